@@ -1,0 +1,21 @@
+"""Policy transportation: transport a demonstrated robot policy to a new scene through a map
+phi = gamma + psi(gamma) fitted on paired source and target keypoints (Franzese et al.)."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = ["PolicyTransport", "TransportResult", "Keypoints", "__version__"]
+
+
+def __getattr__(name: str):
+    # Lazy exports: `import ptcore` (and `pt --help`) must not pay for torch/gpytorch.
+    if name in ("PolicyTransport", "TransportResult"):
+        from ptcore import transport
+
+        return getattr(transport, name)
+    if name == "Keypoints":
+        from ptcore.types import Keypoints
+
+        return Keypoints
+    raise AttributeError(f"module 'ptcore' has no attribute {name!r}")

@@ -1,0 +1,1 @@
+"""Benchmarks run by ``pt bench NAME``; see :mod:`ptcore.commands.bench`."""

@@ -1,0 +1,65 @@
+"""Helpers shared by the benchmarks: machine description, BLAS thread info, median timing."""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from typing import Callable
+
+
+def machine_info() -> dict:
+    """What the numbers were measured on: CPU, cores, Python, BLAS and its thread count."""
+    info = {
+        "machine": platform.machine(),
+        "processor": _cpu_model(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+    try:
+        from threadpoolctl import threadpool_info
+
+        info["blas"] = [
+            f"{p.get('internal_api')} {p.get('version')} threads={p.get('num_threads')}"
+            for p in threadpool_info()
+        ]
+    except ImportError:  # pragma: no cover
+        pass
+    return info
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def median_time(fn: Callable[[], object], repeat: int = 7, warmup: int = 1) -> tuple[float, list[float]]:
+    """Run ``fn`` ``warmup`` times untimed, then ``repeat`` times; return (median seconds, all times)."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def print_machine(console=None) -> None:
+    info = machine_info()
+    line = f"machine: {info['processor']} ({info['cores']} cores, {info['machine']}), python {info['python']}"
+    if console is None:
+        print(line)
+        for b in info.get("blas", []):
+            print(f"  blas: {b}")
+    else:
+        console.print(line)
+        for b in info.get("blas", []):
+            console.print(f"  blas: {b}")

@@ -1,0 +1,1 @@
+"""Sub-commands of ``pt``: one module each, discovered by :mod:`ptcore.cli`."""
