@@ -1,0 +1,27 @@
+"""Episodes as MCAP files: typed dataclasses, a streaming reader, an atomic writer.
+
+>>> from ptcore.episodes import read_episode, write_episode, Episode, CameraFrame, PointCloud
+See docs/episodes.md for the topics, schemas and metadata keys.
+"""
+
+from ptcore.episodes.io import (
+    LABEL_TOPICS,
+    METADATA_NAME,
+    OBSERVATION_TOPICS,
+    EpisodeError,
+    finite_difference_angular_velocities,
+    finite_difference_velocities,
+    iter_messages,
+    read_episode,
+    read_metadata,
+    write_episode,
+)
+from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS
+from ptcore.episodes.types import ROLES, CameraFrame, Episode, PointCloud
+
+__all__ = [
+    "Episode", "CameraFrame", "PointCloud", "ROLES",
+    "read_episode", "write_episode", "read_metadata", "iter_messages", "EpisodeError",
+    "finite_difference_velocities", "finite_difference_angular_velocities",
+    "SCHEMAS", "TOPIC_SCHEMAS", "LABEL_TOPICS", "OBSERVATION_TOPICS", "METADATA_NAME",
+]
