@@ -1,0 +1,40 @@
+"""Thread control for small dense linear algebra.
+
+On small matrices multi-threaded OpenBLAS (and torch's intra-op pool) can be 10-100x slower than
+one thread on shared machines; the GP code runs its kernels single-threaded."""
+
+from __future__ import annotations
+
+import contextlib
+
+from threadpoolctl import ThreadpoolController
+
+_controller: ThreadpoolController | None = None
+
+
+def _get_controller() -> ThreadpoolController:
+    # Building a controller scans the loaded libraries (about a millisecond): do it once.
+    global _controller
+    if _controller is None:
+        _controller = ThreadpoolController()
+    return _controller
+
+
+@contextlib.contextmanager
+def single_threaded():
+    """Limit BLAS/OpenMP pools to one thread inside the block (restored afterwards)."""
+    with _get_controller().limit(limits=1):
+        yield
+
+
+@contextlib.contextmanager
+def torch_single_threaded():
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with single_threaded():
+            yield
+    finally:
+        torch.set_num_threads(before)

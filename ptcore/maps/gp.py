@@ -1,0 +1,367 @@
+"""Exact multi-output GP residual psi with a shared ARD squared-exponential kernel.
+
+The d outputs share lengthscales, signal variance and noise (the paper's appendix), so the kernel
+matrix is factorised once (Cholesky, float64) for all of them. With ``u = (x - c) / s_x`` and
+outputs scaled by ``s_y``::
+
+    k(u, u') = sf2 * exp(-0.5 * sum_j (u_j - u'_j)^2 / l_j^2)
+    mean     = K*  (K + sn2 I)^-1 Y                       (paper eq. mean_gp)
+    var      = k** - K* (K + sn2 I)^-1 K*^T               (eq. variance_gp)
+    mean'    = K*^10 (K + sn2 I)^-1 Y                     (eq. derivative_gp)
+    var'_j   = k**^11_jj - K*^10_j (K + sn2 I)^-1 K*^01_j,   k**^11_jj = sf2 / l_j^2
+
+Hyperparameters maximise the exact log marginal likelihood summed over outputs. The default
+optimiser is L-BFGS-B on analytic gradients in numpy (``backend="numpy"``), about 3x faster here
+than autograd through GPyTorch's kernel, which remains available as ``backend="gpytorch"``
+(same objective, same parameterisation; a test checks they agree).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.linalg.lapack import dpotri
+from scipy.optimize import minimize
+
+from ptcore._threads import single_threaded
+from ptcore.maps import ResidualModel
+
+_LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
+_LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
+_JITTER = 1e-10
+
+
+class ExactGPResidual(ResidualModel):
+    """Exact GP regression of the residual, zero prior mean (far from keypoints psi -> 0).
+
+    Parameters
+    ----------
+    lengthscale : float or (d,) array, optional
+        Initial (or, with ``optimize=False``, fixed) lengthscales in input units. Default: chosen by
+        a coarse likelihood search over isotropic values before the gradient optimisation.
+    signal_std, noise_std : float, optional
+        Initial/fixed prior std of psi and observation noise std, in output units.
+    noise_min : float
+        Lower bound of the noise std relative to the output scale (keeps K well conditioned).
+    optimize : bool
+        Maximise the marginal likelihood (default) or keep the given hyperparameters.
+    max_iter : int
+        L-BFGS iterations.
+    backend : "numpy" | "gpytorch"
+        Hyperparameter optimiser (see module docstring).
+
+    Fitted attributes: ``lengthscale_`` (d,), ``signal_var_``, ``noise_var_`` (all in original
+    units), ``log_marginal_likelihood_``, ``n_iter_``, and the factorisation ``chol_``, ``alpha_``.
+    """
+
+    method = "gp"
+
+    def __init__(
+        self,
+        lengthscale=None,
+        signal_std: float | None = None,
+        noise_std: float | None = None,
+        noise_min: float = 1e-4,
+        optimize: bool = True,
+        max_iter: int = 100,
+        backend: str = "numpy",
+        seed: int = 0,
+    ):
+        if backend not in ("numpy", "gpytorch"):
+            raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
+        self.lengthscale = lengthscale
+        self.signal_std = signal_std
+        self.noise_std = noise_std
+        self.noise_min = noise_min
+        self.optimize = optimize
+        self.max_iter = max_iter
+        self.backend = backend
+        self.seed = seed
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ExactGPResidual":
+        """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
+        n, d = inputs.shape
+        self.x_center_ = inputs.mean(axis=0)
+        spread = float(np.sqrt(np.mean(np.sum((inputs - self.x_center_) ** 2, axis=1)) / d))
+        self.x_scale_ = spread if spread > 0 else 1.0
+        y_rms = float(np.sqrt(np.mean(targets**2)))
+        degenerate = y_rms <= 1e-12 * max(self.x_scale_, 1.0)
+        self.y_scale_ = y_rms if not degenerate else 1.0
+        u = (inputs - self.x_center_) / self.x_scale_
+        z = targets / self.y_scale_
+        self.train_u_ = u
+
+        log_noise_min = 2 * np.log(self.noise_min)
+        theta = self._initial_theta(u, z, d, log_noise_min)
+        self.n_iter_ = 0
+        if degenerate:
+            # No residual to explain (e.g. a rigid motion): psi = 0 and no deformation uncertainty.
+            theta[d] = _LOG_BOUNDS_SIGNAL[0]
+            theta[d + 1] = log_noise_min
+        elif self.optimize:
+            with single_threaded():
+                theta = self._optimize(theta, u, z, log_noise_min)
+        self._set_hyperparameters(theta)
+        with single_threaded():
+            self._factorize(u, z)
+        return self
+
+    def _initial_theta(self, u, z, d, log_noise_min):
+        theta = np.empty(d + 2)
+        sf = self.signal_std / self.y_scale_ if self.signal_std is not None else 1.0
+        sn = self.noise_std / self.y_scale_ if self.noise_std is not None else 1e-2
+        theta[d] = 2 * np.log(max(sf, 1e-3))
+        theta[d + 1] = max(2 * np.log(max(sn, 1e-12)), log_noise_min)
+        if self.lengthscale is not None:
+            ls = np.broadcast_to(np.asarray(self.lengthscale, dtype=np.float64), (d,)) / self.x_scale_
+            if not np.all(ls > 0):
+                raise ValueError("lengthscale: must be positive")
+            theta[:d] = np.log(ls)
+        elif self.optimize:
+            # Coarse search over isotropic lengthscales: the likelihood has poor local optima
+            # (everything explained as noise) that a gradient method started far away can reach.
+            sq = _pairwise_sq(u, u)
+            best = None
+            for log_l in np.log([0.1, 0.2, 0.4, 0.8, 1.6, 3.2]):
+                val = _nll_isotropic(log_l, theta[d], theta[d + 1], sq, z)
+                if best is None or val < best[0]:
+                    best = (val, log_l)
+            theta[:d] = best[1]
+        else:
+            theta[:d] = 0.0
+        return theta
+
+    def _optimize(self, theta0, u, z, log_noise_min):
+        d = u.shape[1]
+        bounds = [_LOG_BOUNDS_LENGTHSCALE] * d + [_LOG_BOUNDS_SIGNAL, (log_noise_min, np.log(1e2))]
+        theta0 = np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])
+        if self.backend == "gpytorch":
+            theta, nit = _optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
+        else:
+            diffs = (u[:, None, :] - u[None, :, :]) ** 2  # (N, N, d), reused by every gradient
+            res = minimize(
+                _nll_and_grad, theta0, args=(diffs, z), jac=True, method="L-BFGS-B", bounds=bounds,
+                options={"maxiter": self.max_iter, "ftol": 1e-9, "gtol": 1e-6},
+            )
+            theta, nit = res.x, int(res.nit)
+        self.n_iter_ = nit
+        return theta
+
+    def _set_hyperparameters(self, theta):
+        d = len(theta) - 2
+        self.theta_ = np.array(theta, dtype=np.float64)
+        self.lengthscale_ = np.exp(theta[:d]) * self.x_scale_
+        self.signal_var_ = float(np.exp(theta[d])) * self.y_scale_**2
+        self.noise_var_ = float(np.exp(theta[d + 1])) * self.y_scale_**2
+
+    def _factorize(self, u, z):
+        d = u.shape[1]
+        ls, sf2, sn2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d]), np.exp(self.theta_[d + 1])
+        K = sf2 * np.exp(-0.5 * _pairwise_sq(u / ls, u / ls))
+        K[np.diag_indices_from(K)] += sn2 + _JITTER
+        try:
+            self.chol_ = cholesky(K, lower=True, check_finite=False)
+        except np.linalg.LinAlgError as exc:
+            raise ValueError(
+                "source: the keypoint kernel matrix is singular (duplicate source keypoints with different targets?)"
+            ) from exc
+        self.alpha_ = cho_solve((self.chol_, True), z, check_finite=False)
+        n = len(z)
+        self.log_marginal_likelihood_ = float(
+            -0.5 * np.sum(z * self.alpha_) - d * np.sum(np.log(np.diag(self.chol_))) - 0.5 * n * d * np.log(2 * np.pi)
+        )
+
+    # --------------------------------------------------------------- prediction
+    def _cross(self, x):
+        """Normalised queries (M, d), cross-covariance K* (M, N) and hyperparameters."""
+        d = x.shape[1]
+        ls, sf2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d])
+        u = (x - self.x_center_) / self.x_scale_
+        ks = sf2 * np.exp(-0.5 * _pairwise_sq(u / ls, self.train_u_ / ls))
+        return u, ks, ls, sf2
+
+    def predict(self, x: np.ndarray, return_std: bool = False):
+        """x (M, d) -> mean (M, d) [, std (M, d)] of psi(x) (latent function, no noise)."""
+        with single_threaded():
+            _, ks, _, sf2 = self._cross(x)
+            mean = (ks @ self.alpha_) * self.y_scale_
+            if not return_std:
+                return mean
+            v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
+            var = np.maximum(sf2 - np.sum(v * v, axis=0), 0.0)
+        std = np.sqrt(var) * self.y_scale_
+        return mean, np.repeat(std[:, None], x.shape[1], axis=1)
+
+    def jacobian(self, x: np.ndarray, return_var: bool = False):
+        """x (M, d) -> J (M, d, d), J[m, i, j] = d psi_i / d x_j [, element-wise variance (M, d, d)]."""
+        _, _, jac, jac_var = self._predict_all(x, need_std=False, need_jac_var=return_var)
+        return (jac, jac_var) if return_var else jac
+
+    def predict_with_jacobian(self, x: np.ndarray):
+        return self._predict_all(x, need_std=True, need_jac_var=True)
+
+    def _predict_all(self, x, need_std, need_jac_var):
+        m, d = x.shape
+        with single_threaded():
+            u, ks, ls, sf2 = self._cross(x)
+            # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
+            dk = -ks[:, :, None] * (u[:, None, :] - self.train_u_[None, :, :]) / ls**2
+            chain = self.y_scale_ / self.x_scale_  # d psi/dx = (s_y / s_x) d z/du
+            jac = np.einsum("mnj,ni->mij", dk, self.alpha_) * chain
+            mean = std = jac_var = None
+            if need_std:
+                mean = (ks @ self.alpha_) * self.y_scale_
+                v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
+                std = np.sqrt(np.maximum(sf2 - np.sum(v * v, axis=0), 0.0)) * self.y_scale_
+                std = np.repeat(std[:, None], d, axis=1)
+            if need_jac_var:
+                n = self.train_u_.shape[0]
+                w = solve_triangular(self.chol_, dk.transpose(1, 0, 2).reshape(n, m * d), lower=True, check_finite=False)
+                reduction = np.sum(w * w, axis=0).reshape(m, d)
+                var_j = np.maximum(sf2 / ls**2 - reduction, 0.0) * chain**2  # (M, d), shared by outputs
+                jac_var = np.repeat(var_j[:, None, :], d, axis=1)
+        return mean, std, jac, jac_var
+
+    def sample(self, x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """x (M, d) -> (n, M, d) joint posterior samples of psi(x)."""
+        m, d = x.shape
+        with single_threaded():
+            u, ks, ls, sf2 = self._cross(x)
+            mean = ks @ self.alpha_
+            v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
+            cov = sf2 * np.exp(-0.5 * _pairwise_sq(u / ls, u / ls)) - v.T @ v
+            cov = 0.5 * (cov + cov.T)
+            evals, evecs = np.linalg.eigh(cov)  # robust to the rank deficiency of near-duplicate queries
+            root = evecs * np.sqrt(np.maximum(evals, 0.0))
+        eps = rng.standard_normal((n, m, d))
+        return (mean[None] + np.einsum("ab,kbd->kad", root, eps)) * self.y_scale_
+
+    # ------------------------------------------------------------- persistence
+    def get_state(self):
+        arrays = {
+            "train_u": self.train_u_, "chol": self.chol_, "alpha": self.alpha_, "theta": self.theta_,
+            "x_center": self.x_center_,
+        }
+        params = {
+            "x_scale": self.x_scale_, "y_scale": self.y_scale_,
+            "lengthscale": self.lengthscale_.tolist(), "signal_var": self.signal_var_,
+            "noise_var": self.noise_var_, "log_marginal_likelihood": self.log_marginal_likelihood_,
+            "n_iter": self.n_iter_,
+            "options": {
+                "lengthscale": None if self.lengthscale is None else np.asarray(self.lengthscale).tolist(),
+                "signal_std": self.signal_std, "noise_std": self.noise_std, "noise_min": self.noise_min,
+                "optimize": self.optimize, "max_iter": self.max_iter, "backend": self.backend, "seed": self.seed,
+            },
+        }
+        return arrays, params
+
+    @classmethod
+    def from_state(cls, arrays, params):
+        model = cls(**params["options"])
+        model.train_u_, model.chol_, model.alpha_ = arrays["train_u"], arrays["chol"], arrays["alpha"]
+        model.x_center_ = arrays["x_center"]
+        model.x_scale_, model.y_scale_ = float(params["x_scale"]), float(params["y_scale"])
+        model._set_hyperparameters(arrays["theta"])
+        model.log_marginal_likelihood_ = params["log_marginal_likelihood"]
+        model.n_iter_ = params["n_iter"]
+        return model
+
+
+def _pairwise_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances (len(a), len(b)), clipped at 0 against round-off."""
+    sq = np.sum(a * a, 1)[:, None] + np.sum(b * b, 1)[None, :] - 2.0 * (a @ b.T)
+    return np.maximum(sq, 0.0)
+
+
+def _nll_isotropic(log_l, log_sf2, log_sn2, sq_dist, z):
+    """Negative log marginal likelihood (without the constant) for an isotropic lengthscale."""
+    K = np.exp(log_sf2) * np.exp(-0.5 * sq_dist / np.exp(2 * log_l))
+    K[np.diag_indices_from(K)] += np.exp(log_sn2) + _JITTER
+    try:
+        L = cholesky(K, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return np.inf
+    alpha = cho_solve((L, True), z, check_finite=False)
+    return 0.5 * np.sum(z * alpha) + z.shape[1] * np.sum(np.log(np.diag(L)))
+
+
+def _nll_and_grad(theta, diffs, z):
+    """Negative log marginal likelihood (summed over the p outputs) and its gradient in
+    theta = [log l_1..l_d, log sf2, log sn2]:  dNLL/dtheta = -0.5 tr((a a^T - p K^-1) dK/dtheta)."""
+    d = diffs.shape[2]
+    n, p = z.shape
+    inv_l2 = np.exp(-2.0 * theta[:d])
+    sf2, sn2 = np.exp(theta[d]), np.exp(theta[d + 1])
+    kf = sf2 * np.exp(-0.5 * (diffs @ inv_l2))
+    K = kf.copy()
+    K[np.diag_indices_from(K)] += sn2 + _JITTER
+    try:
+        L = cholesky(K, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return 1e25, np.zeros_like(theta)
+    alpha = cho_solve((L, True), z, check_finite=False)
+    nll = 0.5 * np.sum(z * alpha) + p * np.sum(np.log(np.diag(L))) + 0.5 * n * p * np.log(2 * np.pi)
+    k_inv, info = dpotri(L, lower=1)  # inverse from the Cholesky factor, lower triangle only
+    if info != 0:
+        return 1e25, np.zeros_like(theta)
+    k_inv = np.tril(k_inv) + np.tril(k_inv, -1).T
+    W = alpha @ alpha.T - p * k_inv
+    WK = W * kf
+    grad = np.empty_like(theta)
+    # dK/dlog l_j = kf * diff_j / l_j^2
+    grad[:d] = -0.5 * (WK.reshape(-1) @ diffs.reshape(-1, d)) * inv_l2
+    grad[d] = -0.5 * np.sum(WK)
+    grad[d + 1] = -0.5 * sn2 * np.trace(W)
+    return nll, grad
+
+
+def _optimize_gpytorch(theta0, u, z, bounds, max_iter):
+    """The same objective with GPyTorch's ScaleKernel(RBFKernel(ARD)) and GaussianLikelihood, by
+    autograd and torch's L-BFGS over their (constrained) raw parameters."""
+    import gpytorch
+    import torch
+
+    from ptcore._threads import torch_single_threaded
+
+    d = u.shape[1]
+    with torch_single_threaded():
+        x = torch.as_tensor(u, dtype=torch.float64)
+        y = torch.as_tensor(z, dtype=torch.float64)
+        noise_floor = float(np.exp(bounds[d + 1][0]))
+        kernel = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=d)).double()
+        likelihood = gpytorch.likelihoods.GaussianLikelihood(
+            noise_constraint=gpytorch.constraints.GreaterThan(noise_floor)
+        ).double()
+        kernel.base_kernel.lengthscale = torch.as_tensor(np.exp(theta0[:d]), dtype=torch.float64)
+        kernel.outputscale = float(np.exp(theta0[d]))
+        likelihood.noise = max(float(np.exp(theta0[d + 1])), 1.01 * noise_floor)
+        params = list(kernel.parameters()) + list(likelihood.parameters())
+        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
+        eye = torch.eye(len(x), dtype=torch.float64)
+        evals = [0]
+
+        def closure():
+            opt.zero_grad()
+            evals[0] += 1
+            K = kernel(x).to_dense() + (likelihood.noise + _JITTER) * eye
+            L = torch.linalg.cholesky(K)
+            alpha = torch.cholesky_solve(y, L)
+            nll = 0.5 * (y * alpha).sum() + y.shape[1] * torch.log(torch.diagonal(L)).sum()
+            nll.backward()
+            return nll
+
+        try:
+            opt.step(closure)
+        except RuntimeError as exc:  # Cholesky failure in a line search
+            warnings.warn(f"gpytorch hyperparameter optimisation stopped early: {exc}", RuntimeWarning, stacklevel=2)
+        with torch.no_grad():
+            theta = np.concatenate([
+                np.log(kernel.base_kernel.lengthscale.numpy().ravel()),
+                [np.log(kernel.outputscale.item()), np.log(likelihood.noise.item())],
+            ])
+    lo = np.array([b[0] for b in bounds])
+    hi = np.array([b[1] for b in bounds])
+    return np.clip(theta, lo, hi), evals[0]

@@ -1,0 +1,296 @@
+"""Policy transportation: fit phi = gamma + psi(gamma) on paired keypoints and transport labels.
+
+    phi(x)      = gamma(x) + psi(gamma(x)),      gamma(x) = A (x - mean S) + mean T
+    J(x)        = A + J_psi(gamma(x)) A
+    x_hat       = phi(x)                          position, with the posterior std of psi
+    x_dot_hat   = J(x) x_dot                      velocity, variance Var(J_psi) (A x_dot)^2
+    R_hat       = polar(J) R                      orientation
+    K_hat       = polar(J) K polar(J)^T           stiffness, damping likewise
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ptcore import __version__
+from ptcore._validation import as_points, as_quaternions, as_rows, as_spd_matrices
+from ptcore.affine import AffineMap
+from ptcore.maps import ResidualModel, residual_class
+from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
+
+FORMAT = "ptcore.PolicyTransport"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class TransportResult:
+    """Transported labels for M queries in d dimensions; fields not asked for are None.
+
+    positions (M, d), position_std (M, d), velocities (M, d), velocity_var (M, d),
+    orientations (M, 4) xyzw, stiffness (M, d, d), damping (M, d, d),
+    jacobian (M, d, d) = d phi / d x, jacobian_det (M,).
+    """
+
+    positions: np.ndarray
+    position_std: np.ndarray
+    jacobian: np.ndarray
+    jacobian_det: np.ndarray
+    velocities: np.ndarray | None = None
+    velocity_var: np.ndarray | None = None
+    orientations: np.ndarray | None = None
+    stiffness: np.ndarray | None = None
+    damping: np.ndarray | None = None
+
+    @property
+    def det_positive_fraction(self) -> float:
+        """Fraction of labels where det J > 0 (the paper's property (ii), checked a posteriori)."""
+        return float(np.mean(self.jacobian_det > 0)) if len(self.jacobian_det) else 1.0
+
+
+class PolicyTransport:
+    """The transportation map phi from source to target keypoints, and label transport.
+
+    Parameters
+    ----------
+    method : "affine" | "gp" | "svgp" | "lwt" | "enn"
+        The residual regressor psi ("affine": none, phi = gamma).
+    scale : bool
+        Fit an isotropic scale in gamma (Umeyama).
+    rotation : bool
+        Fit the rotation in gamma (Kabsch); else gamma is a translation (and scale).
+    seed : int
+        Seed of every random choice (initialisations, samples).
+    **options
+        Passed to the residual model (e.g. ``lengthscale``, ``noise_std``, ``max_iter`` for "gp").
+
+    Fitted attributes: ``affine_`` (:class:`AffineMap`), ``residual_`` (a ResidualModel or None),
+    ``source_``, ``target_`` (N, d), ``keypoint_rmse_``.
+    """
+
+    def __init__(self, method: str = "gp", scale: bool = False, rotation: bool = True, seed: int = 0, **options):
+        if method != "affine":
+            residual_class(method)  # fail early on an unknown method
+        self.method = method
+        self.scale = scale
+        self.rotation = rotation
+        self.seed = seed
+        self.options = options
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, source, target) -> "PolicyTransport":
+        """source, target: (N, d) paired keypoints, d in {2, 3}, N >= 1 -> self."""
+        S = as_points("source", source, min_rows=1)
+        T = as_points("target", target, min_rows=1)
+        if S.shape != T.shape:
+            raise ValueError(
+                f"target: {T.shape[0]} keypoints of dimension {T.shape[1]} do not pair with the "
+                f"{S.shape[0]} source keypoints of dimension {S.shape[1]}"
+            )
+        self.affine_ = AffineMap(rotation=self.rotation, scale=self.scale).fit(S, T)
+        self.residual_ = None
+        if self.method != "affine":
+            gS = self.affine_(S)
+            model_cls = residual_class(self.method)
+            self.residual_ = model_cls(seed=self.seed, **self.options).fit(gS, T - gS)
+        self.source_, self.target_ = S, T
+        self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
+        return self
+
+    @property
+    def keypoint_rmse(self) -> float:
+        """RMSE of phi(S) against T, sqrt(mean_i |phi(s_i) - t_i|^2) (property (i))."""
+        self._check_fitted()
+        return self.keypoint_rmse_
+
+    @property
+    def dim(self) -> int:
+        self._check_fitted()
+        return self.source_.shape[1]
+
+    def _check_fitted(self):
+        if not hasattr(self, "affine_"):
+            raise ValueError("PolicyTransport: not fitted; call fit(source, target) first")
+
+    # --------------------------------------------------------------- map queries
+    def predict(self, x, return_std: bool = False):
+        """x (M, d) -> phi(x) (M, d) [, std (M, d)]."""
+        x = as_points("x", x, dim=self.dim)
+        g = self.affine_(x)
+        if self.residual_ is None:
+            return (g, np.zeros_like(g)) if return_std else g
+        if return_std:
+            mean, std = self.residual_.predict(g, return_std=True)
+            return g + mean, std
+        return g + self.residual_.predict(g)
+
+    def jacobian(self, x, return_var: bool = False):
+        """x (M, d) -> J (M, d, d) = d phi / d x [, element-wise variance (M, d, d)]."""
+        x = as_points("x", x, dim=self.dim)
+        A = self.affine_.A_
+        m, d = x.shape
+        if self.residual_ is None:
+            J = np.broadcast_to(A, (m, d, d)).copy()
+            return (J, np.zeros_like(J)) if return_var else J
+        g = self.affine_(x)
+        if return_var:
+            jpsi, jpsi_var = self.residual_.jacobian(g, return_var=True)
+            # Var(J_psi A)_ij = sum_k Var(J_psi)_ik A_kj^2 (independent entries, as the paper's formula)
+            return A + jpsi @ A, jpsi_var @ (A * A)
+        return A + self.residual_.jacobian(g) @ A
+
+    def sample(self, x, n: int = 10, seed: int | None = 0) -> np.ndarray:
+        """x (M, d) -> (n, M, d) joint posterior samples of phi(x)."""
+        x = as_points("x", x, dim=self.dim)
+        if n < 1:
+            raise ValueError(f"n: number of samples must be >= 1, got {n}")
+        g = self.affine_(x)
+        if self.residual_ is None:
+            return np.broadcast_to(g, (n, *g.shape)).copy()
+        rng = np.random.default_rng(self.seed if seed is None else seed)
+        return g[None] + self.residual_.sample(g, n, rng)
+
+    # ----------------------------------------------------------- label transport
+    def transport(self, positions, velocities=None, orientations=None, stiffness=None, damping=None) -> TransportResult:
+        """Transport M policy labels at once (see the module docstring for the equations).
+
+        positions (M, d); velocities (M, d); orientations (M, 4) unit quaternions x, y, z, w
+        (d == 3); stiffness, damping (M, d, d) or (d, d) symmetric PSD.
+        """
+        d = self.dim
+        x = as_points("positions", positions, dim=d)
+        m = len(x)
+        xdot = as_rows("velocities", velocities, m, (d,)) if velocities is not None else None
+        if orientations is not None:
+            if d != 3:
+                raise ValueError("orientations: only supported for 3D maps (d == 3)")
+            quats = as_quaternions("orientations", orientations, m)
+        K = as_spd_matrices("stiffness", stiffness, m, d) if stiffness is not None else None
+        D = as_spd_matrices("damping", damping, m, d) if damping is not None else None
+
+        A = self.affine_.A_
+        g = self.affine_(x)
+        if self.residual_ is None:
+            pos, std = g, np.zeros_like(g)
+            jpsi = np.zeros((m, d, d))
+            jpsi_var = np.zeros((m, d, d))
+        else:
+            mean, std, jpsi, jpsi_var = self.residual_.predict_with_jacobian(g)
+            pos = g + mean
+        J = A + jpsi @ A
+        out = TransportResult(positions=pos, position_std=std, jacobian=J, jacobian_det=np.linalg.det(J))
+        if xdot is not None:
+            axdot = xdot @ A.T
+            out.velocities = np.einsum("mij,mj->mi", J, xdot)
+            out.velocity_var = np.einsum("mij,mj->mi", jpsi_var, axdot**2)
+        if orientations is not None or K is not None or D is not None:
+            Jr = project_to_so3(J)
+            if orientations is not None:
+                out.orientations = matrix_to_quat(Jr @ quat_to_matrix(quats))
+            if K is not None:
+                out.stiffness = Jr @ K @ np.swapaxes(Jr, 1, 2)
+            if D is not None:
+                out.damping = Jr @ D @ np.swapaxes(Jr, 1, 2)
+        return out
+
+    # ---------------------------------------------------------------- persistence
+    def save(self, path, overwrite: bool = False) -> Path:
+        """Write the fitted map to directory ``path`` (``map.json`` + ``arrays.npz``), atomically."""
+        self._check_fitted()
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path}: already exists (pass overwrite=True to replace it)")
+        arrays = {"source": self.source_, "target": self.target_}
+        arrays.update({f"affine/{k}": v for k, v in self.affine_.get_state().items()})
+        meta = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "ptcore_version": __version__,
+            "method": self.method,
+            "scale": self.scale,
+            "rotation": self.rotation,
+            "seed": self.seed,
+            "options": _jsonable(self.options),
+            "dim": self.dim,
+            "n_keypoints": len(self.source_),
+            "keypoint_rmse": self.keypoint_rmse_,
+        }
+        if self.residual_ is not None:
+            res_arrays, res_params = self.residual_.get_state()
+            arrays.update({f"residual/{k}": v for k, v in res_arrays.items()})
+            meta["residual"] = res_params
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+        try:
+            np.savez(tmp / "arrays.npz", **arrays)
+            (tmp / "map.json").write_text(json.dumps(meta, indent=2))
+            if path.exists():
+                old = path.with_name(f".{path.name}.old-{os.getpid()}")
+                os.replace(path, old)
+                os.replace(tmp, path)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, path)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path) -> "PolicyTransport":
+        """Read a map written by :meth:`save`; its predictions are bit-identical."""
+        path = Path(path)
+        meta_file, array_file = path / "map.json", path / "arrays.npz"
+        if not meta_file.is_file() or not array_file.is_file():
+            raise FileNotFoundError(f"{path}: not a saved PolicyTransport (needs map.json and arrays.npz)")
+        try:
+            meta = json.loads(meta_file.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{meta_file}: corrupt JSON ({exc})") from None
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"{meta_file}: format is {meta.get('format')!r}, expected {FORMAT!r}")
+        try:
+            with np.load(array_file, allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{array_file}: corrupt array file ({exc})") from None
+        tp = cls(method=meta["method"], scale=meta["scale"], rotation=meta["rotation"], seed=meta["seed"], **meta["options"])
+        tp.source_, tp.target_ = arrays["source"], arrays["target"]
+        tp.affine_ = AffineMap.from_state(
+            {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("affine/")},
+            rotation=tp.rotation, scale=tp.scale,
+        )
+        tp.residual_ = None
+        if tp.method != "affine":
+            res_arrays = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("residual/")}
+            tp.residual_ = residual_class(tp.method).from_state(res_arrays, meta["residual"])
+        tp.keypoint_rmse_ = float(meta["keypoint_rmse"])
+        return tp
+
+    def __repr__(self) -> str:
+        fitted = f", fitted on {len(self.source_)} keypoints" if hasattr(self, "source_") else ""
+        return f"PolicyTransport(method={self.method!r}, scale={self.scale}, rotation={self.rotation}{fitted})"
+
+
+def _jsonable(options: dict) -> dict:
+    out = {}
+    for k, v in options.items():
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, np.generic):
+            v = v.item()
+        try:
+            json.dumps(v)
+        except TypeError:
+            raise ValueError(f"{k}: option value {v!r} cannot be saved as JSON") from None
+        out[k] = v
+    return out
+
+
+__all__ = ["PolicyTransport", "TransportResult", "ResidualModel"]
