@@ -1,7 +1,8 @@
 """Thread control for small dense linear algebra.
 
 On small matrices multi-threaded OpenBLAS (and torch's intra-op pool) can be 10-100x slower than
-one thread on shared machines; the GP code runs its kernels single-threaded."""
+one thread on shared machines; the GP code runs its kernels single-threaded. Benchmarks turn the
+guard off with :func:`blas_guard` to show the difference."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import contextlib
 from threadpoolctl import ThreadpoolController
 
 _controller: ThreadpoolController | None = None
+_enabled = True
 
 
 def _get_controller() -> ThreadpoolController:
@@ -23,6 +25,9 @@ def _get_controller() -> ThreadpoolController:
 @contextlib.contextmanager
 def single_threaded():
     """Limit BLAS/OpenMP pools to one thread inside the block (restored afterwards)."""
+    if not _enabled:
+        yield
+        return
     with _get_controller().limit(limits=1):
         yield
 
@@ -32,9 +37,22 @@ def torch_single_threaded():
     import torch
 
     before = torch.get_num_threads()
-    torch.set_num_threads(1)
+    if _enabled:
+        torch.set_num_threads(1)
     try:
         with single_threaded():
             yield
     finally:
         torch.set_num_threads(before)
+
+
+@contextlib.contextmanager
+def blas_guard(enabled: bool):
+    """Turn the single-thread limit on or off inside the block (for benchmarks)."""
+    global _enabled
+    before = _enabled
+    _enabled = enabled
+    try:
+        yield
+    finally:
+        _enabled = before

@@ -1,0 +1,124 @@
+"""``pt bench core``: fit + transport time of the transportation map on the paper's data.
+
+Cases: the real-robot cleaning set (400 gridded keypoints, 263 labels with velocities,
+orientations, stiffness and damping; every target surface) and the ten 2-D ``surfaces2d`` cases
+(demo resampled to 200 points, curves to 20). Each timing is the median of ``--repeat`` runs.
+ptcore runs its small dense algebra on one BLAS thread; ``--compare-threads`` also times the
+same work with the BLAS pool left at its default size, in the same run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ptcore._threads import blas_guard
+from ptcore.bench._common import machine_info, median_time, print_machine
+
+NAME = "core"
+HELP = "fit + transport time of the transportation map (cleaning 400 keypoints, surfaces2d)"
+
+
+def add_arguments(p):
+    p.add_argument("--data", type=Path, default=None, help="reference data folder (default ../shared/reference-data)")
+    p.add_argument("--method", default="gp", help="transport method (default gp)")
+    p.add_argument("--repeat", type=int, default=7, help="timed runs per case (median reported)")
+    p.add_argument("--compare-threads", action="store_true", help="also time with the default BLAS thread count")
+    p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+
+
+def default_reference_dir() -> Path:
+    env = os.environ.get("PT_REFERENCE_DATA")
+    if env:
+        return Path(env)
+    repo = Path(__file__).resolve().parents[2]
+    return repo.parent / "shared" / "reference-data"
+
+
+def cleaning_cases(data: Path):
+    src = np.load(data / "robot/cleaning/source.npz")
+    x, q, s = src["demo_position"], src["demo_quaternion"], src["source_points"]
+    v = np.gradient(x, axis=0) * 20.0  # 20 Hz recording
+    stiffness = np.diag([600.0, 600.0, 200.0])
+    damping = 2.0 * np.sqrt(stiffness)
+    for path in sorted((data / "robot/cleaning").glob("target_*.npz")):
+        tgt = np.load(path)
+        yield path.stem, s, tgt["target_points"], dict(
+            positions=x, velocities=v, orientations=q, stiffness=stiffness, damping=damping
+        ), tgt["rollout_position"]
+
+
+def surface_cases(data: Path):
+    from ptcore.curves import resample_by_arc_length
+
+    for path in sorted((data / "surfaces2d").glob("example*.npz"), key=lambda p: int(p.stem[7:])):
+        d = np.load(path)
+        demo = resample_by_arc_length(d["demo"], 200)
+        s = resample_by_arc_length(d["source_surface"], 20)
+        t = resample_by_arc_length(d["target_surface"], 20)
+        yield path.stem, s, t, dict(positions=demo, velocities=np.gradient(demo, axis=0)), None
+
+
+def run_case(method, s, t, labels, repeat):
+    from ptcore import PolicyTransport
+
+    def work():
+        tp = PolicyTransport(method=method).fit(s, t)
+        return tp, tp.transport(**labels)
+
+    seconds, _ = median_time(lambda: work(), repeat=repeat)
+    tp, out = work()
+    return seconds, tp, out
+
+
+def run(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(width=max(Console().width, 150))
+    data = args.data or default_reference_dir()
+    if not data.is_dir():
+        raise FileNotFoundError(f"{data}: reference data not found (pass --data)")
+    print_machine(console)
+    results = {"machine": machine_info(), "method": args.method, "cases": []}
+    modes = [("1 BLAS thread", lambda: blas_guard(True))]
+    if args.compare_threads:
+        modes.append(("default BLAS threads", lambda: blas_guard(False)))
+
+    for group, cases in (("cleaning", cleaning_cases(data)), ("surfaces2d", surface_cases(data))):
+        table = Table(title=f"{group}: fit + transport, method={args.method}, median of {args.repeat}")
+        for col in ("case", "N", "M", *[f"seconds ({m})" for m, _ in modes], "keypoint RMSE", "det J>0", "mean std", "dist to rollout"):
+            table.add_column(col, justify="right")
+        for name, s, t, labels, rollout in cases:
+            row = {"group": group, "case": name, "n_keypoints": len(s), "n_labels": len(labels["positions"])}
+            timings = []
+            for mode, ctx in modes:
+                with ctx():
+                    seconds, tp, out = run_case(args.method, s, t, labels, args.repeat)
+                timings.append(seconds)
+                row[f"seconds[{mode}]"] = seconds
+            row["seconds"] = timings[0]
+            row["keypoint_rmse"] = tp.keypoint_rmse
+            row["det_positive"] = out.det_positive_fraction
+            row["mean_position_std"] = float(out.position_std.mean())
+            dist = ""
+            if rollout is not None:
+                row["mean_distance_to_rollout"] = float(np.mean(np.linalg.norm(out.positions - rollout, axis=1)))
+                dist = f"{row['mean_distance_to_rollout']:.4f}"
+            results["cases"].append(row)
+            table.add_row(
+                name, str(len(s)), str(len(labels["positions"])), *[f"{x:.4f}" for x in timings],
+                f"{tp.keypoint_rmse:.2e}", f"{out.det_positive_fraction:.3f}", f"{row['mean_position_std']:.2e}", dist,
+            )
+        console.print(table)
+        group_rows = [r for r in results["cases"] if r["group"] == group]
+        console.print(f"{group}: median seconds over cases {np.median([r['seconds'] for r in group_rows]):.4f}")
+    if args.json:
+        from ptcore.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(results, indent=2))
+        console.print(f"wrote {args.json}")
+    return 0

@@ -1,0 +1,44 @@
+"""Atomic file output: write to a temporary file in the target folder, then rename.
+
+A crash or an error never leaves a partial file under the final name, and an existing file is
+only replaced when the caller says so."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+
+@contextlib.contextmanager
+def atomic_output(path, overwrite: bool = True, suffix: str | None = None):
+    """Yield a temporary path next to ``path``; on success it is renamed to ``path``.
+
+    With ``overwrite=False`` an existing ``path`` raises FileExistsError before anything is written.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path}: already exists (refusing to overwrite)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def atomic_write_text(path, text: str, overwrite: bool = True) -> Path:
+    with atomic_output(path, overwrite=overwrite) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def atomic_write_bytes(path, data: bytes, overwrite: bool = True) -> Path:
+    with atomic_output(path, overwrite=overwrite) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
