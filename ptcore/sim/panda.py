@@ -1,0 +1,299 @@
+"""A Franka Emika Panda built from primitive geoms with the published kinematic parameters.
+
+Kinematics: Franka's published modified (Craig) Denavit-Hartenberg table; joint limits, torque
+limits and the flange/hand offsets from the Franka datasheet. Masses, centres of mass and inertia
+tensors per link from the published identification (Gaz et al., RA-L 2019, as used by the
+public franka_description), rounded; the geometry is capsules and boxes of about the links'
+size, so collisions are approximate. No mesh files are needed (everything is built offline).
+
+Body frames coincide with the DH frames: body ``link{i}`` sits at the origin of DH frame i and
+its hinge ``joint{i}`` turns about its local z. A site ``tcp`` marks the controlled point of the
+tool: between the Franka Hand's fingertips (0.1034 m from the flange), at the wiper's face, or at
+the centre of the dressing ring.
+
+All names are prefixed by ``prefix`` (:func:`ptcore.sim.robot.attach_robot` attaches the robot
+with the prefix ``panda/``, so that its names do not clash with the scene's).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mujoco
+
+# (a, d, alpha) per joint i, modified DH: T_{i-1,i} = RotX(alpha_i) TransX(a_i) RotZ(q_i) TransZ(d_i)
+DH = (
+    (0.0, 0.333, 0.0),
+    (0.0, 0.0, -np.pi / 2),
+    (0.0, 0.316, np.pi / 2),
+    (0.0825, 0.0, np.pi / 2),
+    (-0.0825, 0.384, -np.pi / 2),
+    (0.0, 0.0, np.pi / 2),
+    (0.088, 0.0, np.pi / 2),
+)
+FLANGE_D = 0.107
+HAND_TCP = 0.1034
+JOINT_LIMITS = (
+    (-2.8973, 2.8973),
+    (-1.7628, 1.7628),
+    (-2.8973, 2.8973),
+    (-3.0718, -0.0698),
+    (-2.8973, 2.8973),
+    (-0.0175, 3.7525),
+    (-2.8973, 2.8973),
+)
+TORQUE_LIMITS = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+HOME = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
+
+# mass, CoM (link frame), inertia (Ixx, Iyy, Izz, Ixy, Ixz, Iyz) about the CoM; Gaz et al. 2019
+INERTIAL = (
+    (4.970684, (0.003875, 0.002081, -0.04762), (0.70337, 0.70661, 0.009117, -0.000139, 0.006772, 0.019169)),
+    (0.646926, (-0.003141, -0.02872, 0.003495), (0.007962, 0.02811, 0.025995, -0.003925, 0.010254, 0.000704)),
+    (3.228604, (0.027518, 0.039252, -0.066502), (0.037242, 0.036155, 0.01083, -0.004761, -0.011396, -0.012805)),
+    (3.587895, (-0.05317, 0.104419, 0.027454), (0.025853, 0.019552, 0.028323, 0.007796, -0.001332, 0.008641)),
+    (1.225946, (-0.011953, 0.041065, -0.038437), (0.035549, 0.029474, 0.008627, -0.002117, -0.004037, 0.000229)),
+    (1.666555, (0.060149, -0.014117, -0.010517), (0.001964, 0.004354, 0.005433, 0.000109, -0.001158, 0.000341)),
+    (0.735522, (0.010517, -0.004252, 0.061597), (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741)),
+)
+HAND_MASS = 0.73
+FINGER_MASS = 0.015
+
+# Capsules (from, to, radius) per link in its own frame: roughly the Panda's silhouette.
+_LINK_GEOMS = (
+    (((0, 0, -0.19), (0, 0, -0.06), 0.06),),
+    (((0, 0, -0.06), (0, 0, 0.06), 0.06), ((0, 0, 0), (0, -0.12, 0), 0.06)),
+    (((0, 0, -0.22), (0, 0, -0.06), 0.055), ((0, 0, -0.06), (0, 0, 0.05), 0.055)),
+    (((0, 0, -0.05), (0, 0, 0.05), 0.055), ((0, 0, 0), (-0.0825, 0.06, 0), 0.055)),
+    (((0, 0, -0.27), (0, 0, -0.1), 0.05), ((0, 0.08, -0.1), (0, 0.08, -0.02), 0.035)),
+    (((0, 0, -0.04), (0, 0, 0.02), 0.05), ((0, 0, 0), (0.088, 0, 0), 0.045)),
+    (((0, 0, -0.02), (0, 0, 0.08), 0.045),),
+)
+ROBOT_GROUP = 2  # robot geoms collide with the world (conaffinity 1) but not with each other
+TOOLS = ("gripper", "wiper", "ring", "none")
+
+
+def _rotx(a: float) -> np.ndarray:
+    return np.array([np.cos(a / 2), np.sin(a / 2), 0.0, 0.0])  # MuJoCo quaternion w x y z
+
+
+def dh_forward(q) -> np.ndarray:
+    """Flange pose (4, 4) in the base frame from the DH table (for checking the model)."""
+    T = np.eye(4)
+    for (a, d, alpha), qi in zip(DH + ((0.0, FLANGE_D, 0.0),), tuple(q) + (0.0,)):
+        ca, sa, cq, sq = np.cos(alpha), np.sin(alpha), np.cos(qi), np.sin(qi)
+        Ti = np.array([[cq, -sq, 0, a], [sq * ca, cq * ca, -sa, -d * sa], [sq * sa, cq * sa, ca, d * ca], [0, 0, 0, 1]])
+        T = T @ Ti
+    return T
+
+
+def _add_capsule(body, p0, p1, radius, rgba, collide: bool):
+    g = body.add_geom()
+    g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+    g.fromto = np.array([*p0, *p1], dtype=np.float64)
+    g.size = np.array([radius, 0, 0])
+    g.rgba = rgba
+    g.mass = 0.0
+    g.contype = ROBOT_GROUP if collide else 0
+    g.conaffinity = 0
+    return g
+
+
+def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.09, collide_from_link: int = 4) -> mujoco.MjSpec:
+    """The arm with a tool as a standalone :class:`mujoco.MjSpec` (root body ``{prefix}link0``).
+
+    tool: ``gripper`` (Franka Hand, two position-controlled fingers, actuator ``{prefix}fingers``
+    commanding the opening in metres), ``wiper`` (a cylindrical pad on a compliant spring slide
+    along the tool axis, for cleaning), ``ring`` (a rigid ring of capsules in the tool x-y plane, the
+    sleeve of the dressing task), ``none`` (a site at the flange). Links below
+    ``collide_from_link`` have no collision geometry (they only ever touch the table top).
+    Joint torque actuators ``{prefix}tau{i}`` (i = 1..7, gear 1, the Panda's torque limits).
+    """
+    if tool not in TOOLS:
+        raise ValueError(f"tool: {tool!r} is not one of {TOOLS}")
+    spec = mujoco.MjSpec()
+    spec.modelname = "panda"
+    spec.compiler.degree = False  # joint ranges below are radians
+    spec.option.timestep = 0.001
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    grey = np.array([0.92, 0.92, 0.95, 1.0])
+    dark = np.array([0.25, 0.25, 0.28, 1.0])
+
+    base = spec.worldbody.add_body()
+    base.name = f"{prefix}link0"
+    base.mass = 2.81
+    base.ipos = np.array([-0.025, 0.0, 0.06])
+    base.inertia = np.array([0.02, 0.02, 0.02])
+    base.explicitinertial = True
+    g = base.add_geom()
+    g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    g.size = np.array([0.07, 0.07, 0])
+    g.pos = np.array([-0.02, 0, 0.07])
+    g.rgba = grey
+    g.contype = 0
+    g.conaffinity = 0
+    g.mass = 0.0
+
+    parent = base
+    for i, ((a, d, alpha), (lo, hi), (m, com, inertia)) in enumerate(zip(DH, JOINT_LIMITS, INERTIAL), start=1):
+        body = parent.add_body()
+        body.name = f"{prefix}link{i}"
+        body.pos = np.array([a, -np.sin(alpha) * d, np.cos(alpha) * d])
+        body.quat = _rotx(alpha)
+        body.mass = m
+        body.ipos = np.array(com)
+        body.fullinertia = np.array(inertia)
+        body.explicitinertial = True
+        j = body.add_joint()
+        j.name = f"{prefix}joint{i}"
+        j.type = mujoco.mjtJoint.mjJNT_HINGE
+        j.axis = np.array([0.0, 0.0, 1.0])
+        j.range = np.array([lo, hi])
+        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        j.armature = 0.1
+        j.damping = np.array([0.5, 0.0, 0.0])
+        for p0, p1, r in _LINK_GEOMS[i - 1]:
+            _add_capsule(body, p0, p1, r, grey if i % 2 else dark, collide=i >= collide_from_link)
+        parent = body
+
+    flange = parent.add_body()
+    flange.name = f"{prefix}flange"
+    flange.pos = np.array([0.0, 0.0, FLANGE_D])
+    # The Franka Hand is mounted turned by -45 degrees about the flange axis.
+    flange.quat = np.array([np.cos(-np.pi / 8), 0.0, 0.0, np.sin(-np.pi / 8)])
+    _add_tool(spec, flange, tool, prefix, ring_radius)
+
+    for i, lim in enumerate(TORQUE_LIMITS, start=1):
+        act = spec.add_actuator()
+        act.name = f"{prefix}tau{i}"
+        act.target = f"{prefix}joint{i}"
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.gainprm[0] = 1.0
+        act.ctrlrange = np.array([-lim, lim])
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    return spec
+
+
+def _add_tool(spec, flange, tool, prefix, ring_radius):
+    dark = np.array([0.2, 0.2, 0.22, 1.0])
+    if tool == "none":
+        s = flange.add_site()
+        s.name = f"{prefix}tcp"
+        return
+    if tool == "gripper":
+        flange.mass = HAND_MASS
+        flange.ipos = np.array([0.0, 0.0, 0.03])
+        flange.inertia = np.array([0.0025, 0.0006, 0.0025])
+        flange.explicitinertial = True
+        g = flange.add_geom()
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = np.array([0.025, 0.1, 0.03])
+        g.pos = np.array([0.0, 0.0, 0.035])
+        g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
+        g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
+        for side, sign in (("left", 1.0), ("right", -1.0)):
+            f = flange.add_body()
+            f.name = f"{prefix}finger_{side}"
+            f.pos = np.array([0.0, 0.0, 0.0584])
+            f.mass = FINGER_MASS
+            f.inertia = np.array([2e-6, 2e-6, 1e-6])
+            f.explicitinertial = True
+            j = f.add_joint()
+            j.name = f"{prefix}finger_{side}"
+            j.type = mujoco.mjtJoint.mjJNT_SLIDE
+            j.axis = np.array([0.0, sign, 0.0])
+            j.range = np.array([0.0, 0.04])
+            j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+            j.damping = np.array([5.0, 0.0, 0.0])
+            j.armature = 0.05
+            pad = f.add_geom()
+            pad.name = f"{prefix}pad_{side}"
+            pad.type = mujoco.mjtGeom.mjGEOM_BOX
+            pad.size = np.array([0.01, 0.006, 0.022])
+            pad.pos = np.array([0.0, sign * 0.006, 0.045 - 0.0])
+            pad.rgba = dark
+            pad.friction = np.array([1.5, 0.01, 0.001])
+            pad.condim = 4
+            pad.contype, pad.conaffinity, pad.mass = ROBOT_GROUP, 0, 0.0
+            pad.solref = np.array([0.005, 1.0])
+        # Fingers mirror each other (the real hand's mechanical coupling).
+        eq = spec.add_equality()
+        eq.type = mujoco.mjtEq.mjEQ_JOINT
+        eq.name1 = f"{prefix}finger_left"
+        eq.name2 = f"{prefix}finger_right"
+        eq.data[:5] = np.array([0.0, 1.0, 0.0, 0.0, 0.0])
+        act = spec.add_actuator()
+        act.name = f"{prefix}fingers"
+        act.target = f"{prefix}finger_left"
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        # ctrl = opening (m) = 2 * finger_left; position servo with the hand's force limit
+        act.gainprm[0] = 2000.0
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.biasprm[:3] = np.array([0.0, -4000.0, -50.0])
+        act.gear[0] = 1.0
+        act.ctrlrange = np.array([0.0, 0.08])
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = np.array([-70.0, 70.0])
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        s = flange.add_site()
+        s.name = f"{prefix}tcp"
+        s.pos = np.array([0.0, 0.0, HAND_TCP])
+        return
+    if tool == "wiper":
+        flange.mass, flange.explicitinertial = 0.4, True
+        flange.ipos, flange.inertia = np.array([0, 0, 0.04]), np.array([6e-4, 6e-4, 3e-4])
+        g = flange.add_geom()
+        g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+        g.size = np.array([0.02, 0.04, 0])
+        g.pos = np.array([0.0, 0.0, 0.04])
+        g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
+        g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
+        pad_body = flange.add_body()
+        pad_body.name = f"{prefix}wiper"
+        pad_body.pos = np.array([0.0, 0.0, 0.08])
+        pad_body.mass, pad_body.inertia, pad_body.explicitinertial = 0.05, np.array([1e-5, 1e-5, 1e-5]), True
+        j = pad_body.add_joint()
+        j.name = f"{prefix}wiper_spring"
+        j.type = mujoco.mjtJoint.mjJNT_SLIDE
+        j.axis = np.array([0.0, 0.0, 1.0])
+        # The sponge: 10 mm of travel, rest position fully extended, 1500 N/m.
+        j.range = np.array([-0.01, 0.0])
+        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        j.stiffness = np.array([1500.0, 0.0, 0.0])
+        j.springref = 0.0
+        j.damping = np.array([15.0, 0.0, 0.0])
+        pad = pad_body.add_geom()
+        pad.name = f"{prefix}wiper_pad"
+        pad.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+        pad.size = np.array([0.03, 0.01, 0])
+        pad.pos = np.array([0.0, 0.0, 0.01])
+        pad.rgba = np.array([0.2, 0.5, 0.9, 1.0])
+        pad.friction = np.array([0.3, 0.005, 0.0001])
+        pad.contype, pad.conaffinity, pad.mass = ROBOT_GROUP, 0, 0.0
+        s = flange.add_site()
+        s.name = f"{prefix}tcp"
+        # 5 mm inside the pad's rest face: holding the tcp on a surface presses the sponge ~5 mm.
+        s.pos = np.array([0.0, 0.0, 0.08 + 0.02 - 0.005])
+        return
+    if tool == "ring":
+        flange.mass, flange.explicitinertial = 0.5, True
+        flange.ipos, flange.inertia = np.array([0, 0, 0.05]), np.array([2e-3, 2e-3, 2e-3])
+        g = flange.add_geom()
+        g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+        g.fromto = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.1])
+        g.size = np.array([0.015, 0, 0])
+        g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
+        g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
+        ring = flange.add_body()
+        ring.name = f"{prefix}ring"
+        # The ring's centre sits ring_radius beyond the flange along the tool axis; its plane
+        # contains the tool axis (the arm passes through it along the tool x axis).
+        ring.pos = np.array([0.0, 0.0, 0.1 + ring_radius])
+        n = 16
+        ang = np.linspace(0, 2 * np.pi, n + 1)
+        pts = np.column_stack([np.zeros(n + 1), ring_radius * np.cos(ang), ring_radius * np.sin(ang)])
+        for k in range(n):
+            c = _add_capsule(ring, pts[k], pts[k + 1], 0.008, np.array([0.9, 0.4, 0.2, 1.0]), collide=True)
+            c.name = f"{prefix}ring{k}"
+        s = ring.add_site()
+        s.name = f"{prefix}tcp"
+        return

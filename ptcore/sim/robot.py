@@ -1,0 +1,209 @@
+"""The simulated arm in a scene: attaching it to a task scene, state access, IK and the 1 kHz
+Cartesian impedance controller.
+
+Controller (the one of the paper's footnote, franka_human_friendly_controllers, in simulation):
+
+    tau = J_p^T (K (x_d - x) - D xdot) + J_r^T (K_r e_r - D_r omega)
+          + qfrc_bias (gravity + Coriolis compensation) + N (K_n (q_n - q) - D_n qdot)
+
+with e_r the rotation vector of R_d R^T, N = I - J^T pinv(J^T) the null-space projector and
+q_n the posture the null space pulls to. Torques are clipped to the Panda's limits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mujoco
+
+from ptcore.sim import panda as _panda
+
+
+def quat_xyzw_to_wxyz(q):
+    q = np.asarray(q, dtype=np.float64)
+    return np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
+
+
+def quat_wxyz_to_xyzw(q):
+    q = np.asarray(q, dtype=np.float64)
+    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+
+
+def attach_robot(
+    scene: mujoco.MjSpec,
+    tool: str = "gripper",
+    base_pos=(0.0, 0.0, 0.0),
+    base_quat_wxyz=(1.0, 0.0, 0.0, 0.0),
+    prefix: str = "panda/",
+    **tool_options,
+) -> mujoco.MjSpec:
+    """Attach a Panda (see :func:`ptcore.sim.panda.build_panda`) to ``scene`` at ``base_pos``.
+
+    The scene's base frame is the robot base (``panda_link0``), as in the sample data; the
+    timestep is set to 1 ms and the integrator to implicitfast. Returns the same spec."""
+    robot = _panda.build_panda(tool=tool, prefix="", **tool_options)
+    # same options in both specs, so that attaching reports no conflict
+    scene.option.timestep = robot.option.timestep
+    scene.option.integrator = robot.option.integrator
+    frame = scene.worldbody.add_frame()
+    frame.pos = np.asarray(base_pos, dtype=np.float64)
+    frame.quat = np.asarray(base_quat_wxyz, dtype=np.float64)
+    scene.attach(robot, prefix=prefix, frame=frame)
+    return scene
+
+
+def _rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, R.reshape(9))
+    v = np.empty(3)
+    mujoco.mju_quat2Vel(v, q, 1.0)
+    return v
+
+
+class Robot:
+    """Handles to one attached arm in a compiled model: joints, dofs, actuators, the tcp site."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, prefix: str = "panda/"):
+        self.model, self.data, self.prefix = model, data, prefix
+        try:
+            self.joint_ids = np.array([model.joint(f"{prefix}joint{i}").id for i in range(1, 8)])
+            self.actuator_ids = np.array([model.actuator(f"{prefix}tau{i}").id for i in range(1, 8)])
+            self.site_id = model.site(f"{prefix}tcp").id
+        except KeyError as exc:
+            raise ValueError(f"model has no Panda with prefix {prefix!r} ({exc})") from exc
+        self.qpos_adr = model.jnt_qposadr[self.joint_ids]
+        self.dof_adr = model.jnt_dofadr[self.joint_ids]
+        self.finger_actuator = model.actuator(f"{prefix}fingers").id if _has(model.actuator, f"{prefix}fingers") else None
+        self.torque_limits = np.array(_panda.TORQUE_LIMITS)
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self.qpos_adr].copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.data.qvel[self.dof_adr].copy()
+
+    def set_q(self, q) -> None:
+        self.data.qpos[self.qpos_adr] = q
+        self.data.qvel[self.dof_adr] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def tcp_position(self) -> np.ndarray:
+        return self.data.site_xpos[self.site_id].copy()
+
+    def tcp_matrix(self) -> np.ndarray:
+        return self.data.site_xmat[self.site_id].reshape(3, 3).copy()
+
+    def tcp_quat(self) -> np.ndarray:
+        """xyzw."""
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, self.data.site_xmat[self.site_id])
+        return quat_wxyz_to_xyzw(q)
+
+    def jacobian(self) -> tuple[np.ndarray, np.ndarray]:
+        """(3, 7) translational and (3, 7) rotational Jacobians of the tcp site."""
+        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
+        return self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]
+
+    def tcp_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        Jp, Jr = self.jacobian()
+        qd = self.qd
+        return Jp @ qd, Jr @ qd
+
+    def set_gripper(self, opening: float) -> None:
+        if self.finger_actuator is not None:
+            self.data.ctrl[self.finger_actuator] = float(np.clip(opening, 0.0, 0.08))
+
+    def gripper_opening(self) -> float | None:
+        if self.finger_actuator is None:
+            return None
+        j = self.model.joint(f"{self.prefix}finger_left")
+        return 2.0 * float(self.data.qpos[j.qposadr[0]])
+
+    def solve_ik(self, position, quat_xyzw=None, q0=None, iters: int = 300, tol: float = 1e-5) -> np.ndarray:
+        """Damped least squares IK for the tcp pose; sets and returns q (7,).
+
+        Raises ValueError when the pose is not reached within 1 mm / 1 degree."""
+        q = np.array(_panda.HOME if q0 is None else q0, dtype=np.float64)
+        lo = np.array([r[0] for r in _panda.JOINT_LIMITS])
+        hi = np.array([r[1] for r in _panda.JOINT_LIMITS])
+        target_R = None
+        if quat_xyzw is not None:
+            target_R = np.empty(9)
+            mujoco.mju_quat2Mat(target_R, quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64) / np.linalg.norm(quat_xyzw)))
+            target_R = target_R.reshape(3, 3)
+        home = np.array(_panda.HOME)
+        for _ in range(iters):
+            self.set_q(q)
+            e = np.asarray(position, dtype=np.float64) - self.tcp_position()
+            Jp, Jr = self.jacobian()
+            if target_R is not None:
+                er = _rotvec_from_matrix(target_R @ self.tcp_matrix().T)
+                err = np.concatenate([e, er])
+                J = np.vstack([Jp, Jr])
+            else:
+                err, J = e, Jp
+            if np.linalg.norm(err) < tol:
+                break
+            lam = 1e-4
+            dq = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(len(err)), err)
+            # a little pull to the home posture in the null space keeps the solution natural
+            N = np.eye(7) - np.linalg.pinv(J) @ J
+            dq += N @ (0.05 * (home - q))
+            q = np.clip(q + np.clip(dq, -0.2, 0.2), lo + 1e-3, hi - 1e-3)
+        self.set_q(q)
+        pe = np.linalg.norm(np.asarray(position) - self.tcp_position())
+        re = np.linalg.norm(_rotvec_from_matrix(target_R @ self.tcp_matrix().T)) if target_R is not None else 0.0
+        if pe > 1e-3 or re > np.radians(1.0):
+            raise ValueError(f"IK: pose not reachable (position error {pe * 1000:.1f} mm, rotation error {np.degrees(re):.1f} deg)")
+        return q
+
+
+def _has(view, name: str) -> bool:
+    try:
+        view(name)
+        return True
+    except KeyError:
+        return False
+
+
+class CartesianImpedanceController:
+    """tau for :class:`Robot` at the current state towards (x_d, R_d) with stiffness K, damping D.
+
+    K_rot, D_rot: rotational stiffness (Nm/rad) and damping; K_null, D_null: null-space posture
+    gains towards ``q_null`` (default: the posture at construction)."""
+
+    def __init__(self, robot: Robot, K_rot: float = 40.0, D_rot: float | None = None, K_null: float = 5.0, D_null: float | None = None, q_null=None):
+        self.robot = robot
+        self.K_rot = K_rot
+        self.D_rot = 2.0 * np.sqrt(K_rot * 0.1) if D_rot is None else D_rot
+        self.K_null = K_null
+        self.D_null = 2.0 * np.sqrt(K_null * 0.1) if D_null is None else D_null
+        self.q_null = robot.q if q_null is None else np.asarray(q_null, dtype=np.float64)
+
+    def torque(self, x_d, R_d, K, D, K_rot_scale: float = 1.0) -> np.ndarray:
+        r = self.robot
+        Jp, Jr = r.jacobian()
+        qd = r.qd
+        x = r.tcp_position()
+        v = Jp @ qd
+        w = Jr @ qd
+        F = np.asarray(K) @ (np.asarray(x_d) - x) - np.asarray(D) @ v
+        tau = Jp.T @ F
+        if R_d is not None:
+            e_r = _rotvec_from_matrix(np.asarray(R_d) @ r.tcp_matrix().T)
+            kr = self.K_rot * K_rot_scale
+            tau += Jr.T @ (kr * e_r - self.D_rot * np.sqrt(K_rot_scale) * w)
+        J = np.vstack([Jp, Jr])
+        N = np.eye(7) - J.T @ np.linalg.pinv(J.T)
+        tau += N @ (self.K_null * (self.q_null - r.q) - self.D_null * qd)
+        tau += r.data.qfrc_bias[r.dof_adr]
+        return np.clip(tau, -r.torque_limits, r.torque_limits)
+
+    def apply(self, x_d, R_d, K, D, K_rot_scale: float = 1.0) -> np.ndarray:
+        tau = self.torque(x_d, R_d, K, D, K_rot_scale)
+        self.robot.data.ctrl[self.robot.actuator_ids] = tau
+        return tau
