@@ -272,8 +272,11 @@ class GPPolicy:
         self.damping_min_eig_ = self._min_eig(cols["damping"]) if has["damping"] else 1.0
         self.default_stiffness_ = self._as_matrix(self.default_stiffness)
         self.default_damping_ = self._as_matrix(self.default_damping)
-        self.start_position_ = X[np.argmin(S)].copy()
+        first = int(np.argmin(S))
+        self.start_position_ = X[first].copy()
         self.end_position_ = X[np.argmax(S)].copy()
+        self.start_orientation_ = np.concatenate(cols["orientations"])[first].copy() if has["orientations"] else None
+        self.start_gripper_ = float(np.concatenate(cols["gripper"])[first]) if has["gripper"] else None
         return self
 
     def fit_episode(self, episode, velocity_var=None) -> "GPPolicy":
@@ -535,6 +538,8 @@ class GPPolicy:
             velocities=self.velocities_, velocity_var=self.velocity_var_, default_stiffness=self.default_stiffness_,
             default_damping=self.default_damping_, start_position=self.start_position_, end_position=self.end_position_,
         )
+        if self.start_orientation_ is not None:
+            arrays["start_orientation"] = self.start_orientation_
         meta = {
             "format": FORMAT,
             "params": {k: getattr(self, k) for k in self._PARAMS},
@@ -544,6 +549,7 @@ class GPPolicy:
             "n_labels_": self.n_labels_,
             "stiffness_min_eig_": self.stiffness_min_eig_,
             "damping_min_eig_": self.damping_min_eig_,
+            "start_gripper_": self.start_gripper_,
         }
         with tempfile.NamedTemporaryFile(dir=d, suffix=".npz", delete=False) as f:
             np.savez(f, **arrays)
@@ -575,6 +581,8 @@ class GPPolicy:
         self.velocity_var_ = arrays["velocity_var"]
         self.default_stiffness_, self.default_damping_ = arrays["default_stiffness"], arrays["default_damping"]
         self.start_position_, self.end_position_ = arrays["start_position"], arrays["end_position"]
+        self.start_orientation_ = arrays.get("start_orientation")
+        self.start_gripper_ = meta.get("start_gripper_")
         self.duration_ = meta["duration_"]
         self.n_labels_ = meta["n_labels_"]
         self.stiffness_min_eig_ = meta["stiffness_min_eig_"]

@@ -98,7 +98,7 @@ def _add_capsule(body, p0, p1, radius, rgba, collide: bool):
     return g
 
 
-def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.09, collide_from_link: int = 4) -> mujoco.MjSpec:
+def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.1, collide_from_link: int = 4) -> mujoco.MjSpec:
     """The arm with a tool as a standalone :class:`mujoco.MjSpec` (root body ``{prefix}link0``).
 
     tool: ``gripper`` (Franka Hand, two position-controlled fingers, actuator ``{prefix}fingers``

@@ -1,0 +1,249 @@
+"""Per-task replay metrics, accumulated while the simulation runs.
+
+Each tracker is built on the compiled model (names of the task scenes' geoms and sites, see
+``ptcore/sim/<task>.xml``), gets ``update(t)`` at the policy rate and returns a flat dict of
+numbers with a boolean ``success`` from ``result()``.
+
+- reshelving: box centre vs the slot (position error, yaw error modulo the box's 90-degree
+  symmetry), grasp success (box lifted >= ``lift`` while both finger pads touch it);
+- dressing: the ring tool passes the hand, wrist, elbow and shoulder (in that order, its centre
+  within ``pass_radius`` of each), the minimum signed distance between ring and arm geometry
+  (negative = penetration), the peak contact force between them;
+- cleaning: fraction of the surface patch swept by the pad while in contact, normal contact force
+  mean/std while in contact, angle between the tool axis and the surface normal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mujoco
+
+from ptcore.sim.robot import Robot
+
+
+def _geom_ids(model, names=None, prefix=None) -> list[int]:
+    out = []
+    for g in range(model.ngeom):
+        name = model.geom(g).name
+        if (names is not None and name in names) or (prefix is not None and name.startswith(prefix)):
+            out.append(g)
+    return out
+
+
+def _contact_normal_forces(model, data, geoms_a: set, geoms_b: set):
+    """[(force normal N, normal (3,) from a to b, position (3,))] for contacts between the sets."""
+    out = []
+    f6 = np.zeros(6)
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if c.efc_address < 0:
+            continue
+        g1, g2 = c.geom1, c.geom2
+        if g1 in geoms_a and g2 in geoms_b:
+            sign = 1.0
+        elif g2 in geoms_a and g1 in geoms_b:
+            sign = -1.0
+        else:
+            continue
+        mujoco.mj_contactForce(model, data, i, f6)
+        out.append((f6[0], sign * c.frame[:3].copy(), c.pos.copy()))
+    return out
+
+
+def _yaw(R: np.ndarray) -> float:
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+class ReshelvingMetrics:
+    def __init__(self, model, data, robot: Robot, pos_tol: float = 0.03, yaw_tol_deg: float = 15.0, lift: float = 0.03):
+        self.model, self.data, self.robot = model, data, robot
+        try:
+            self.box = model.body("box").id
+            self.slot = model.site("slot").id
+            self.box_geom = model.geom("box_geom").id
+        except KeyError as exc:
+            raise ValueError(f"reshelving scene: missing {exc} (needs body 'box', geom 'box_geom', site 'slot')") from exc
+        self.half_height = float(model.geom_size[self.box_geom][2])
+        self.pads = set(_geom_ids(model, prefix=f"{robot.prefix}pad_"))
+        self.z0 = float(data.xpos[self.box][2])
+        self.pos_tol, self.yaw_tol, self.lift = pos_tol, np.radians(yaw_tol_deg), lift
+        self.grasped = False
+        self.max_lift = 0.0
+        self.trace = []
+
+    def update(self, t: float) -> None:
+        p = self.data.xpos[self.box]
+        lift = float(p[2] - self.z0)
+        touching = {g for g in self.pads if _touches(self.data, g, self.box_geom)}
+        if len(touching) == len(self.pads) and self.pads:
+            self.max_lift = max(self.max_lift, lift)
+            if lift >= self.lift:
+                self.grasped = True
+        self.trace.append(p.copy())
+
+    def result(self) -> dict:
+        p = self.data.xpos[self.box]
+        R = self.data.xmat[self.box].reshape(3, 3)
+        S = self.data.site_xmat[self.slot].reshape(3, 3)
+        target = self.data.site_xpos[self.slot] + S[:, 2] * self.half_height
+        err = p - target
+        dyaw = (_yaw(R) - _yaw(S) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        pos_err = float(np.linalg.norm(err))
+        ok = bool(self.grasped and pos_err < self.pos_tol and abs(dyaw) < self.yaw_tol)
+        return {
+            "success": ok,
+            "position_error": pos_err,
+            "position_error_xy": float(np.linalg.norm(err[:2])),
+            "height_error": float(err[2]),
+            "yaw_error_deg": float(np.degrees(abs(dyaw))),
+            "grasp_success": bool(self.grasped),
+            "max_lift": float(self.max_lift),
+        }
+
+
+def _touches(data, g1: int, g2: int) -> bool:
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if (c.geom1 == g1 and c.geom2 == g2) or (c.geom1 == g2 and c.geom2 == g1):
+            if c.dist < 1e-3:
+                return True
+    return False
+
+
+DRESSING_KEYPOINTS = ("hand_tip", "wrist", "elbow", "shoulder")
+DRESSING_ARM_GEOMS = ("shoulder_ball", "upper_arm", "elbow_ball", "forearm", "hand", "torso", "plate_10", "plate_11", "plate_12", "plate_13")
+
+
+class DressingMetrics:
+    def __init__(self, model, data, robot: Robot, pass_radius: float = 0.05, max_force: float = 20.0, max_penetration: float = 0.005):
+        self.model, self.data, self.robot = model, data, robot
+        try:
+            self.sites = [model.site(n).id for n in DRESSING_KEYPOINTS]
+        except KeyError as exc:
+            raise ValueError(f"dressing scene: missing site {exc} (needs {DRESSING_KEYPOINTS})") from exc
+        self.arm = _geom_ids(model, names=DRESSING_ARM_GEOMS)
+        if not self.arm:
+            raise ValueError(f"dressing scene: none of the arm geoms {DRESSING_ARM_GEOMS}")
+        self.ring = _geom_ids(model, prefix=f"{robot.prefix}ring")
+        if not self.ring:
+            raise ValueError("dressing: the robot has no ring tool (geoms 'panda/ring*')")
+        self.pass_radius, self.max_force, self.max_penetration = pass_radius, max_force, max_penetration
+        self.closest = np.full(len(self.sites), np.inf)
+        self.closest_t = np.full(len(self.sites), np.nan)
+        self.min_distance = np.inf
+        self.peak_force = 0.0
+        self._arm_set, self._ring_set = set(self.arm), set(self.ring)
+        self._fromto = np.zeros(6)
+
+    def update(self, t: float) -> None:
+        c = self.robot.tcp_position()
+        for k, s in enumerate(self.sites):
+            d = float(np.linalg.norm(c - self.data.site_xpos[s]))
+            if d < self.closest[k]:
+                self.closest[k], self.closest_t[k] = d, t
+        for g1 in self.ring:
+            for g2 in self.arm:
+                d = mujoco.mj_geomDistance(self.model, self.data, g1, g2, 0.1, self._fromto)
+                if d < self.min_distance:
+                    self.min_distance = float(d)
+        f = sum(fn for fn, _, _ in _contact_normal_forces(self.model, self.data, self._ring_set, self._arm_set))
+        self.peak_force = max(self.peak_force, float(f))
+
+    def result(self) -> dict:
+        passed = self.closest < self.pass_radius
+        in_order = bool(np.all(np.diff(self.closest_t) >= 0)) if np.all(passed) else False
+        ok = bool(np.all(passed) and in_order and self.min_distance > -self.max_penetration and self.peak_force < self.max_force)
+        out = {"success": ok}
+        for name, p, d in zip(DRESSING_KEYPOINTS, passed, self.closest):
+            out[f"passed_{name}"] = bool(p)
+            out[f"distance_{name}"] = float(d)
+        out.update(
+            passed_in_order=in_order,
+            min_distance=float(self.min_distance),
+            peak_contact_force=float(self.peak_force),
+        )
+        return out
+
+
+class CleaningMetrics:
+    def __init__(self, model, data, robot: Robot, cell: float = 0.01, min_coverage: float = 0.8, region: np.ndarray | None = None):
+        self.model, self.data, self.robot = model, data, robot
+        try:
+            self.surface_geom = model.geom("surface").id
+        except KeyError as exc:
+            raise ValueError("cleaning scene: missing geom 'surface'") from exc
+        self.pad = _geom_ids(model, names=(f"{robot.prefix}wiper_pad",))
+        if not self.pad:
+            raise ValueError("cleaning: the robot has no wiper tool (geom 'panda/wiper_pad')")
+        self.pad_radius = float(model.geom_size[self.pad[0]][0])
+        self.points = surface_points(model, data, self.surface_geom, cell) if region is None else np.asarray(region, dtype=np.float64)
+        self.swept = np.zeros(len(self.points), dtype=bool)
+        self.forces, self.angles = [], []
+        self.min_coverage = min_coverage
+        self._pad_set, self._surf_set = set(self.pad), {self.surface_geom}
+        self.contact_steps = 0
+        self.steps = 0
+
+    def update(self, t: float) -> None:
+        self.steps += 1
+        contacts = _contact_normal_forces(self.model, self.data, self._pad_set, self._surf_set)
+        if not contacts:
+            return
+        self.contact_steps += 1
+        fn = sum(c[0] for c in contacts)
+        n = np.sum([c[0] * c[1] for c in contacts], axis=0)
+        n = n / max(np.linalg.norm(n), 1e-12)
+        axis = self.robot.tcp_matrix()[:, 2]
+        self.forces.append(fn)
+        self.angles.append(float(np.degrees(np.arccos(np.clip(abs(axis @ n), 0.0, 1.0)))))
+        centre = self.data.geom_xpos[self.pad[0]]
+        d = np.linalg.norm(self.points - centre, axis=1)
+        self.swept |= d < self.pad_radius + 0.005
+
+    def result(self) -> dict:
+        cov = float(self.swept.mean()) if len(self.swept) else 0.0
+        f = np.asarray(self.forces)
+        a = np.asarray(self.angles)
+        return {
+            "success": bool(cov >= self.min_coverage),
+            "coverage": cov,
+            "contact_fraction": self.contact_steps / max(self.steps, 1),
+            "force_mean": float(f.mean()) if len(f) else 0.0,
+            "force_std": float(f.std()) if len(f) else 0.0,
+            "force_max": float(f.max()) if len(f) else 0.0,
+            "alignment_deg_mean": float(a.mean()) if len(a) else float("nan"),
+            "alignment_deg_max": float(a.max()) if len(a) else float("nan"),
+        }
+
+
+def surface_points(model, data, geom: int, cell: float = 0.01) -> np.ndarray:
+    """Points on the top of a height-field (or box/plane) geom on a grid of spacing ``cell``, world frame."""
+    pos = data.geom_xpos[geom]
+    R = data.geom_xmat[geom].reshape(3, 3)
+    if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_HFIELD:
+        h = model.geom_dataid[geom]
+        rx, ry, top, _ = model.hfield_size[h]
+        nr, nc = model.hfield_nrow[h], model.hfield_ncol[h]
+        elev = model.hfield_data[model.hfield_adr[h] : model.hfield_adr[h] + nr * nc].reshape(nr, nc)
+        xs = np.arange(-rx + cell / 2, rx, cell)
+        ys = np.arange(-ry + cell / 2, ry, cell)
+        X, Y = np.meshgrid(xs, ys, indexing="xy")
+        from scipy.interpolate import RegularGridInterpolator
+
+        # rows run along y, columns along x (MuJoCo's hfield layout)
+        f = RegularGridInterpolator((np.linspace(-ry, ry, nr), np.linspace(-rx, rx, nc)), elev)
+        Z = f(np.column_stack([Y.ravel(), X.ravel()])) * top
+        local = np.column_stack([X.ravel(), Y.ravel(), Z])
+    else:
+        sx, sy = model.geom_size[geom][:2]
+        sz = model.geom_size[geom][2] if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_BOX else 0.0
+        xs = np.arange(-sx + cell / 2, sx, cell)
+        ys = np.arange(-sy + cell / 2, sy, cell)
+        X, Y = np.meshgrid(xs, ys, indexing="xy")
+        local = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, sz)])
+    return pos + local @ R.T
+
+
+TRACKERS = {"reshelving": ReshelvingMetrics, "dressing": DressingMetrics, "cleaning": CleaningMetrics}
+TOOLS = {"reshelving": "gripper", "dressing": "ring", "cleaning": "wiper"}

@@ -1,0 +1,253 @@
+"""Replay a fitted policy on the simulated Panda in a task scene and measure the task.
+
+Loop: the MuJoCo model steps at 1 kHz with the Cartesian impedance controller; the policy runs at
+``policy_rate`` Hz (100 by default) on the measured tcp position and its own phase belief, and
+sets the attractor x_d = x + attractor_delta, which then moves on with the commanded velocity
+until the next policy tick; orientation, stiffness, damping and gripper are held in between.
+
+Everything is deterministic: MuJoCo is, and the only randomness (an optional perturbation of the
+start position, ``start_noise`` metres) comes from ``seed``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import mujoco
+
+from ptcore.sim.metrics import TOOLS, TRACKERS
+from ptcore.sim.robot import CartesianImpedanceController, Robot, attach_robot
+
+
+@dataclass
+class ReplayResult:
+    """Outcome of one replay.
+
+    task, success, metrics (flat dict of numbers, includes ``success``);
+    t (T,) s at the policy rate; positions (T, 3) and orientations (T, 4) xyzw of the tcp;
+    attractors (T, 3); phases (T,); gripper (T,) commanded opening (NaN without a gripper);
+    uncertainty (T,) the policy's normalised total std; sim_seconds, wall_seconds.
+    """
+
+    task: str
+    success: bool
+    metrics: dict
+    t: np.ndarray
+    positions: np.ndarray
+    orientations: np.ndarray
+    attractors: np.ndarray
+    phases: np.ndarray
+    gripper: np.ndarray
+    uncertainty: np.ndarray
+    sim_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"task": self.task, "success": bool(self.success), **{k: v for k, v in self.metrics.items() if k != "success"}}
+
+    def save_npz(self, path) -> None:
+        path = Path(path)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as f:
+            np.savez(f, t=self.t, positions=self.positions, orientations=self.orientations, attractors=self.attractors,
+                     phases=self.phases, gripper=self.gripper, uncertainty=self.uncertainty)
+        os.replace(f.name, path)
+
+
+def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec | None = None, tool: str | None = None, **tool_options):
+    """Compile the task scene with the arm attached: (model, data, Robot).
+
+    The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``;
+    the tool defaults to the task's (gripper / ring / wiper)."""
+    if spec is None:
+        from ptcore.sim.scenes import build_scene
+
+        spec = build_scene(task, scene_params or {})
+    tool = tool or TOOLS.get(task, "gripper")
+    attach_robot(spec, tool=tool, **tool_options)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    return model, data, Robot(model, data)
+
+
+def replay(
+    policy,
+    task: str,
+    scene_params: dict | None = None,
+    spec: mujoco.MjSpec | None = None,
+    duration: float | None = None,
+    policy_rate: float = 100.0,
+    seed: int = 0,
+    start_noise: float = 0.0,
+    start_position=None,
+    start_orientation=None,
+    settle: float = 0.3,
+    video: str | os.PathLike | None = None,
+    video_fps: int = 25,
+    video_size: tuple[int, int] = (480, 640),
+    metrics_options: dict | None = None,
+    model_data=None,
+) -> ReplayResult:
+    """Run ``policy`` (a fitted :class:`ptcore.policy.GPPolicy`) in the task scene.
+
+    The arm starts (by IK) at the policy's first label pose, or ``start_position`` /
+    ``start_orientation`` (xyzw), perturbed by ``start_noise`` metres (seeded), holds it for
+    ``settle`` s, then runs the policy for ``duration`` s (default: 1.3 x the demonstration + 1 s).
+    ``video``: an .mp4 path, or a directory for PNG frames. Returns a :class:`ReplayResult`."""
+    import time
+
+    if task not in TRACKERS:
+        raise ValueError(f"task: {task!r} is not one of {sorted(TRACKERS)}")
+    model, data, robot = model_data if model_data is not None else task_model(task, scene_params, spec)
+    rng = np.random.default_rng(seed)
+    x0 = np.asarray(policy.start_position_ if start_position is None else start_position, dtype=np.float64)
+    q0 = policy.start_orientation_ if start_orientation is None else start_orientation
+    if start_noise > 0:
+        x0 = x0 + rng.normal(0.0, start_noise, 3)
+    robot.solve_ik(x0, q0)
+    mujoco.mj_forward(model, data)
+    g0 = policy.start_gripper_ if policy.start_gripper_ is not None else 0.08
+    robot.set_gripper(g0)
+    if robot.finger_actuator is not None:
+        j = model.joint(f"{robot.prefix}finger_left")
+        data.qpos[j.qposadr[0]] = data.qpos[model.joint(f"{robot.prefix}finger_right").qposadr[0]] = g0 / 2
+        mujoco.mj_forward(model, data)
+    ctrl = CartesianImpedanceController(robot)
+    tracker = TRACKERS[task](model, data, robot, **(metrics_options or {}))
+
+    dt = model.opt.timestep
+    sub = max(1, int(round(1.0 / (policy_rate * dt))))
+    T = (1.3 * policy.duration_ + 1.0) if duration is None else float(duration)
+    n_settle = int(round(settle / dt))
+    n_run = int(round(T / dt))
+    R_hold = robot.tcp_matrix()
+    x_hold = robot.tcp_position()
+    K0 = policy.predict(x_hold, 0.0).stiffness[0]
+    D0 = policy.predict(x_hold, 0.0).damping[0]
+
+    renderer, frames_dir, writer, frame_every = _video_setup(model, video, video_fps, video_size, dt)
+    log = {k: [] for k in ("t", "x", "q", "xd", "s", "g", "u")}
+    wall0 = time.perf_counter()
+    for _ in range(n_settle):
+        ctrl.apply(x_hold, R_hold, K0, D0)
+        mujoco.mj_step(model, data)
+    s = 0.0
+    g = g0
+    xd_tick = x_hold
+    v_cmd = np.zeros(3)
+    R_d, K, D, kscale = R_hold, K0, D0, 1.0
+    t_tick = 0.0
+    for i in range(n_run):
+        t = i * dt
+        if i % sub == 0:
+            x = robot.tcp_position()
+            qcur = robot.tcp_quat()
+            out = policy.predict(x, s, orientation=qcur, gripper=g)
+            v_cmd = out.velocity[0]
+            xd_tick = x + out.attractor_delta[0]
+            t_tick = t
+            if out.orientation is not None:
+                R_d = _quat_matrix(out.orientation[0])
+            K, D, kscale = out.stiffness[0], out.damping[0], float(out.stiffness_scale[0])
+            if out.gripper is not None:
+                g = float(out.gripper[0])
+            s = float(np.clip(s + out.phase_rate[0] * sub * dt, 0.0, 1.0))
+            tracker.update(t)
+            for k, v in zip(log, (t, x, qcur, xd_tick, s, g if robot.finger_actuator is not None else np.nan, out.uncertainty[0])):
+                log[k].append(v)
+        xd = xd_tick + v_cmd * (t - t_tick)
+        ctrl.apply(xd, R_d, K, D, K_rot_scale=kscale)
+        robot.set_gripper(g)
+        mujoco.mj_step(model, data)
+        if renderer is not None and i % frame_every == 0:
+            _video_frame(renderer, data, frames_dir, writer, i // frame_every)
+    wall = time.perf_counter() - wall0
+    _video_close(renderer, writer)
+    metrics = tracker.result()
+    return ReplayResult(
+        task=task,
+        success=bool(metrics["success"]),
+        metrics=metrics,
+        t=np.asarray(log["t"]),
+        positions=np.asarray(log["x"]),
+        orientations=np.asarray(log["q"]),
+        attractors=np.asarray(log["xd"]),
+        phases=np.asarray(log["s"]),
+        gripper=np.asarray(log["g"], dtype=np.float64),
+        uncertainty=np.asarray(log["u"]),
+        sim_seconds=(n_settle + n_run) * dt,
+        wall_seconds=wall,
+        extra={"tracker": tracker},
+    )
+
+
+def _quat_matrix(q_xyzw) -> np.ndarray:
+    from ptcore.sim.robot import quat_xyzw_to_wxyz
+
+    R = np.empty(9)
+    mujoco.mju_quat2Mat(R, quat_xyzw_to_wxyz(q_xyzw))
+    return R.reshape(3, 3)
+
+
+def _video_setup(model, video, fps, size, dt):
+    if video is None:
+        return None, None, None, 1
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    h, w = size
+    renderer = mujoco.Renderer(model, height=h, width=w)
+    every = max(1, int(round(1.0 / (fps * dt))))
+    path = Path(video)
+    if path.suffix.lower() == ".mp4":
+        import cv2
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        if not writer.isOpened():
+            raise ValueError(f"--video: cannot write {path} (no mp4 encoder); give a directory for PNG frames")
+        return renderer, None, writer, every
+    path.mkdir(parents=True, exist_ok=True)
+    return renderer, path, None, every
+
+
+def _video_frame(renderer, data, frames_dir, writer, k):
+    cam = "camera" if _has_camera(renderer.model if hasattr(renderer, "model") else None) else -1
+    renderer.update_scene(data, camera=cam)
+    img = renderer.render()
+    if writer is not None:
+        writer.write(img[:, :, ::-1])
+    else:
+        import cv2
+
+        cv2.imwrite(str(frames_dir / f"frame_{k:05d}.png"), img[:, :, ::-1])
+
+
+def _has_camera(model) -> bool:
+    if model is None:
+        return False
+    try:
+        model.camera("camera")
+        return True
+    except KeyError:
+        return False
+
+
+def _video_close(renderer, writer):
+    if writer is not None:
+        writer.release()
+    if renderer is not None:
+        renderer.close()
+
+
+def write_json(data: dict, path) -> None:
+    """Write JSON atomically (temp file in the same folder, then os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".json", delete=False) as f:
+        json.dump(data, f, indent=2)
+    os.replace(f.name, path)
