@@ -73,6 +73,11 @@ class Robot:
             raise ValueError(f"model has no Panda with prefix {prefix!r} ({exc})") from exc
         self.qpos_adr = model.jnt_qposadr[self.joint_ids]
         self.dof_adr = model.jnt_dofadr[self.joint_ids]
+        # the arm's dofs are consecutive in any tree MuJoCo builds from attach_robot: slices are cheaper
+        if np.all(np.diff(self.qpos_adr) == 1):
+            self.qpos_adr = slice(int(self.qpos_adr[0]), int(self.qpos_adr[0]) + 7)
+        if np.all(np.diff(self.dof_adr) == 1):
+            self.dof_adr = slice(int(self.dof_adr[0]), int(self.dof_adr[0]) + 7)
         self.finger_actuator = model.actuator(f"{prefix}fingers").id if _has(model.actuator, f"{prefix}fingers") else None
         self.torque_limits = np.array(_panda.TORQUE_LIMITS)
         self._jacp = np.zeros((3, model.nv))
@@ -183,25 +188,26 @@ class CartesianImpedanceController:
         self.K_null = K_null
         self.D_null = 2.0 * np.sqrt(K_null * 0.1) if D_null is None else D_null
         self.q_null = robot.q if q_null is None else np.asarray(q_null, dtype=np.float64)
+        self._eye7, self._eye6 = np.eye(7), np.eye(6)
 
     def torque(self, x_d, R_d, K, D, K_rot_scale: float = 1.0) -> np.ndarray:
         r = self.robot
         Jp, Jr = r.jacobian()
-        qd = r.qd
-        x = r.tcp_position()
-        v = Jp @ qd
-        w = Jr @ qd
-        F = np.asarray(K) @ (np.asarray(x_d) - x) - np.asarray(D) @ v
+        data = r.data
+        qd = data.qvel[r.dof_adr]
+        x = data.site_xpos[r.site_id]
+        F = K @ (x_d - x) - D @ (Jp @ qd)
         tau = Jp.T @ F
         if R_d is not None:
-            e_r = _rotvec_from_matrix(np.asarray(R_d) @ r.tcp_matrix().T)
-            kr = self.K_rot * K_rot_scale
-            tau += Jr.T @ (kr * e_r - self.D_rot * np.sqrt(K_rot_scale) * w)
+            R = data.site_xmat[r.site_id].reshape(3, 3)
+            e_r = _rotvec_from_matrix(R_d @ R.T)
+            tau += Jr.T @ ((self.K_rot * K_rot_scale) * e_r - (self.D_rot * np.sqrt(K_rot_scale)) * (Jr @ qd))
         J = np.vstack([Jp, Jr])
-        N = np.eye(7) - J.T @ np.linalg.pinv(J.T)
-        tau += N @ (self.K_null * (self.q_null - r.q) - self.D_null * qd)
-        tau += r.data.qfrc_bias[r.dof_adr]
-        return np.clip(tau, -r.torque_limits, r.torque_limits)
+        # null-space projector I - J^T (J J^T)^-1 J (the damping keeps it defined at singularities)
+        N = self._eye7 - J.T @ np.linalg.solve(J @ J.T + 1e-6 * self._eye6, J)
+        tau += N @ (self.K_null * (self.q_null - data.qpos[r.qpos_adr]) - self.D_null * qd)
+        tau += data.qfrc_bias[r.dof_adr]
+        return np.minimum(np.maximum(tau, -r.torque_limits), r.torque_limits)
 
     def apply(self, x_d, R_d, K, D, K_rot_scale: float = 1.0) -> np.ndarray:
         tau = self.torque(x_d, R_d, K, D, K_rot_scale)
