@@ -407,7 +407,9 @@ class GPPolicy:
         epistemic = var[:, None] * v_scale**2
         label_var = self._label_var(U)
         total = epistemic + label_var
-        uncertainty = np.sqrt(np.clip((total / v_scale**2).mean(1), 0.0, 1.0))
+        # normalised by the summed prior variance (a per-axis ratio would blow up on an axis the
+        # demonstration hardly moves along)
+        uncertainty = np.sqrt(np.clip(total.sum(1) / (v_scale**2).sum(), 0.0, 1.0))
         if self.lower_stiffness:
             th = self.uncertainty_threshold
             frac = np.clip((1.0 - uncertainty) / (1.0 - th), 0.0, 1.0)

@@ -6,9 +6,9 @@ numbers with a boolean ``success`` from ``result()``.
 
 - reshelving: box centre vs the slot (position error, yaw error modulo the box's 90-degree
   symmetry), grasp success (box lifted >= ``lift`` while both finger pads touch it);
-- dressing: the ring tool passes the hand, wrist, elbow and shoulder (in that order, its centre
-  within ``pass_radius`` of each), the minimum signed distance between ring and arm geometry
-  (negative = penetration), the peak contact force between them;
+- dressing: the ring tool passes the hand, wrist and elbow and reaches the shoulder (its centre's
+  progress along the arm axis, with the arm inside the ring), the minimum signed distance between
+  ring and arm geometry (negative = penetration), the peak contact force between them;
 - cleaning: fraction of the surface patch swept by the pad while in contact, normal contact force
   mean/std while in contact, angle between the tool axis and the surface normal.
 """
@@ -116,7 +116,14 @@ DRESSING_ARM_GEOMS = ("shoulder_ball", "upper_arm", "elbow_ball", "forearm", "ha
 
 
 class DressingMetrics:
-    def __init__(self, model, data, robot: Robot, pass_radius: float = 0.05, max_force: float = 20.0, max_penetration: float = 0.005):
+    """Progress of the ring centre along the arm polyline hand tip -> wrist -> elbow -> shoulder.
+
+    A keypoint counts as passed when the ring centre's projection on the polyline has reached it
+    (within ``shoulder_tol`` for the shoulder, where the torso stops the sleeve) while the arm axis
+    lies inside the ring (lateral distance < ``lateral_tol``)."""
+
+    def __init__(self, model, data, robot: Robot, lateral_tol: float = 0.05, shoulder_tol: float = 0.08,
+                 max_force: float = 20.0, max_penetration: float = 0.005):
         self.model, self.data, self.robot = model, data, robot
         try:
             self.sites = [model.site(n).id for n in DRESSING_KEYPOINTS]
@@ -128,20 +135,37 @@ class DressingMetrics:
         self.ring = _geom_ids(model, prefix=f"{robot.prefix}ring")
         if not self.ring:
             raise ValueError("dressing: the robot has no ring tool (geoms 'panda/ring*')")
-        self.pass_radius, self.max_force, self.max_penetration = pass_radius, max_force, max_penetration
-        self.closest = np.full(len(self.sites), np.inf)
-        self.closest_t = np.full(len(self.sites), np.nan)
+        self.lateral_tol, self.shoulder_tol = lateral_tol, shoulder_tol
+        self.max_force, self.max_penetration = max_force, max_penetration
+        self.points = np.array([data.site_xpos[s].copy() for s in self.sites])  # the mannequin is fixed
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        self.arc = np.r_[0.0, np.cumsum(seg)]
+        self.passed = np.zeros(len(self.sites), dtype=bool)
+        self.progress = 0.0
+        self.min_lateral = np.inf
         self.min_distance = np.inf
         self.peak_force = 0.0
         self._arm_set, self._ring_set = set(self.arm), set(self.ring)
         self._fromto = np.zeros(6)
 
+    def _project(self, c):
+        best = (np.inf, 0.0)
+        for k in range(len(self.points) - 1):
+            a, b = self.points[k], self.points[k + 1]
+            u = b - a
+            s = float(np.clip((c - a) @ u / (u @ u), 0.0, 1.0))
+            d = float(np.linalg.norm(c - (a + s * u)))
+            if d < best[0]:
+                best = (d, self.arc[k] + s * (self.arc[k + 1] - self.arc[k]))
+        return best
+
     def update(self, t: float) -> None:
-        c = self.robot.tcp_position()
-        for k, s in enumerate(self.sites):
-            d = float(np.linalg.norm(c - self.data.site_xpos[s]))
-            if d < self.closest[k]:
-                self.closest[k], self.closest_t[k] = d, t
+        lateral, arc = self._project(self.robot.tcp_position())
+        if lateral < self.lateral_tol:
+            self.progress = max(self.progress, arc)
+            tol = np.array([0.01, 0.01, 0.01, self.shoulder_tol])
+            self.passed |= arc >= self.arc - tol
+        self.min_lateral = min(self.min_lateral, lateral)
         for g1 in self.ring:
             for g2 in self.arm:
                 d = mujoco.mj_geomDistance(self.model, self.data, g1, g2, 0.1, self._fromto)
@@ -151,15 +175,13 @@ class DressingMetrics:
         self.peak_force = max(self.peak_force, float(f))
 
     def result(self) -> dict:
-        passed = self.closest < self.pass_radius
-        in_order = bool(np.all(np.diff(self.closest_t) >= 0)) if np.all(passed) else False
-        ok = bool(np.all(passed) and in_order and self.min_distance > -self.max_penetration and self.peak_force < self.max_force)
+        ok = bool(np.all(self.passed) and self.min_distance > -self.max_penetration and self.peak_force < self.max_force)
         out = {"success": ok}
-        for name, p, d in zip(DRESSING_KEYPOINTS, passed, self.closest):
+        for name, p in zip(DRESSING_KEYPOINTS, self.passed):
             out[f"passed_{name}"] = bool(p)
-            out[f"distance_{name}"] = float(d)
         out.update(
-            passed_in_order=in_order,
+            progress=float(self.progress / self.arc[-1]),
+            distance_to_shoulder=float(self.arc[-1] - self.progress),
             min_distance=float(self.min_distance),
             peak_contact_force=float(self.peak_force),
         )

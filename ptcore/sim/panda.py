@@ -9,7 +9,7 @@ size, so collisions are approximate. No mesh files are needed (everything is bui
 Body frames coincide with the DH frames: body ``link{i}`` sits at the origin of DH frame i and
 its hinge ``joint{i}`` turns about its local z. A site ``tcp`` marks the controlled point of the
 tool: between the Franka Hand's fingertips (0.1034 m from the flange), at the wiper's face, or at
-the centre of the dressing ring.
+the centre of the dressing ring (which hangs beside the hand, its plane normal to tool x).
 
 All names are prefixed by ``prefix`` (:func:`ptcore.sim.robot.attach_robot` attaches the robot
 with the prefix ``panda/``, so that its names do not clash with the scene's).
@@ -98,13 +98,16 @@ def _add_capsule(body, p0, p1, radius, rgba, collide: bool):
     return g
 
 
-def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.1, collide_from_link: int = 4) -> mujoco.MjSpec:
+def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.1, ring_stiffness: float | None = 3.0,
+                collide_from_link: int = 4) -> mujoco.MjSpec:
     """The arm with a tool as a standalone :class:`mujoco.MjSpec` (root body ``{prefix}link0``).
 
     tool: ``gripper`` (Franka Hand, two position-controlled fingers, actuator ``{prefix}fingers``
     commanding the opening in metres), ``wiper`` (a cylindrical pad on a compliant spring slide
     along the tool axis, for cleaning), ``ring`` (a rigid ring of capsules in the tool x-y plane, the
-    sleeve of the dressing task), ``none`` (a site at the flange). Links below
+    sleeve of the dressing task; with ``ring_stiffness`` (Nm/rad) its plane may tilt against a spring,
+    None makes it rigid; the tcp is the ring's nominal centre on the hand), ``none`` (a site at the
+    flange). Links below
     ``collide_from_link`` have no collision geometry (they only ever touch the table top).
     Joint torque actuators ``{prefix}tau{i}`` (i = 1..7, gear 1, the Panda's torque limits).
     """
@@ -160,7 +163,7 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
     flange.pos = np.array([0.0, 0.0, FLANGE_D])
     # The Franka Hand is mounted turned by -45 degrees about the flange axis.
     flange.quat = np.array([np.cos(-np.pi / 8), 0.0, 0.0, np.sin(-np.pi / 8)])
-    _add_tool(spec, flange, tool, prefix, ring_radius)
+    _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness)
 
     for i, lim in enumerate(TORQUE_LIMITS, start=1):
         act = spec.add_actuator()
@@ -173,7 +176,7 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
     return spec
 
 
-def _add_tool(spec, flange, tool, prefix, ring_radius):
+def _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness=None):
     dark = np.array([0.2, 0.2, 0.22, 1.0])
     if tool == "none":
         s = flange.add_site()
@@ -277,23 +280,35 @@ def _add_tool(spec, flange, tool, prefix, ring_radius):
     if tool == "ring":
         flange.mass, flange.explicitinertial = 0.5, True
         flange.ipos, flange.inertia = np.array([0, 0, 0.05]), np.array([2e-3, 2e-3, 2e-3])
-        g = flange.add_geom()
-        g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
-        g.fromto = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.1])
-        g.size = np.array([0.015, 0, 0])
-        g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
-        g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
+        # Holder: down the tool axis, then sideways (+tool y) to the ring's rim, so that the ring hangs
+        # beside the hand: the flange stays 0.13 m closer to the robot than the sleeve (reach).
+        for p0, p1 in (((0.0, 0.0, 0.0), (0.0, 0.0, 0.1)), ((0.0, 0.0, 0.1), (0.0, 0.03, 0.1))):
+            _add_capsule(flange, p0, p1, 0.012, np.array([0.92, 0.92, 0.95, 1.0]), collide=True)
         ring = flange.add_body()
         ring.name = f"{prefix}ring"
-        # The ring's centre sits ring_radius beyond the flange along the tool axis; its plane
-        # contains the tool axis (the arm passes through it along the tool x axis).
-        ring.pos = np.array([0.0, 0.0, 0.1 + ring_radius])
+        # ring in the tool y-z plane (normal = tool x: the arm passes through it along tool x)
+        ring.pos = np.array([0.0, ring_radius + 0.03, 0.1])
+        ring.mass, ring.inertia, ring.explicitinertial = 0.05, np.array([3e-4, 1.5e-4, 1.5e-4]), True
+        if ring_stiffness is not None:
+            # A sleeve yields: the ring may tilt its plane (about tool y and z through its centre)
+            # against a torsional spring, so that contact with the arm turns it instead of jamming.
+            for axis in ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)):
+                j = ring.add_joint()
+                j.name = f"{prefix}ring_tilt_{'z' if axis[2] else 'y'}"
+                j.type = mujoco.mjtJoint.mjJNT_HINGE
+                j.axis = np.array(axis)
+                j.range = np.array([-1.0, 1.0])
+                j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+                j.stiffness = np.array([ring_stiffness, 0.0, 0.0])
+                j.damping = np.array([0.05 * ring_stiffness, 0.0, 0.0])
+                j.armature = 1e-3
+        tcp = flange.add_site()
+        tcp.name = f"{prefix}tcp"
+        tcp.pos = ring.pos.copy()
         n = 16
         ang = np.linspace(0, 2 * np.pi, n + 1)
         pts = np.column_stack([np.zeros(n + 1), ring_radius * np.cos(ang), ring_radius * np.sin(ang)])
         for k in range(n):
             c = _add_capsule(ring, pts[k], pts[k + 1], 0.008, np.array([0.9, 0.4, 0.2, 1.0]), collide=True)
             c.name = f"{prefix}ring{k}"
-        s = ring.add_site()
-        s.name = f"{prefix}tcp"
         return

@@ -28,7 +28,7 @@ TRANSPORT_OPTIONS = {
     "dressing": dict(method="gp", lengthscale=0.1),
     "cleaning": dict(method="gp"),
 }
-CUBE_SIDE = {"reshelving": None, "dressing": False, "cleaning": False}  # None: the tag's own side; False: centre only
+CUBE_SIDE = {"reshelving": None, "dressing": None, "cleaning": False}  # None: the tag's own side; False: centre only
 
 
 @dataclass

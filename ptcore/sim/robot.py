@@ -128,43 +128,62 @@ class Robot:
         j = self.model.joint(f"{self.prefix}finger_left")
         return 2.0 * float(self.data.qpos[j.qposadr[0]])
 
-    def solve_ik(self, position, quat_xyzw=None, q0=None, iters: int = 300, tol: float = 1e-5) -> np.ndarray:
+    def solve_ik(self, position, quat_xyzw=None, q0=None, iters: int = 300, tol: float = 1e-5, restarts: int = 12) -> np.ndarray:
         """Damped least squares IK for the tcp pose; sets and returns q (7,).
 
-        Raises ValueError when the pose is not reached within 1 mm / 1 degree."""
-        q = np.array(_panda.HOME if q0 is None else q0, dtype=np.float64)
+        Starts from ``q0`` (default: the ready pose), then from deterministic variations of it
+        (wrist turned, base turned, seeded random postures). Raises ValueError when no start reaches
+        the pose within 1 mm / 1 degree."""
+        base = np.array(_panda.HOME if q0 is None else q0, dtype=np.float64)
         lo = np.array([r[0] for r in _panda.JOINT_LIMITS])
         hi = np.array([r[1] for r in _panda.JOINT_LIMITS])
+        starts = [base]
+        for dq7 in (np.pi / 2, -np.pi / 2):
+            starts.append(base + np.array([0, 0, 0, 0, 0, 0, dq7]))
+        yaw = np.arctan2(position[1], position[0])
+        starts.append(base + np.array([yaw, 0, 0, 0, 0, 0, 0]))
+        rng = np.random.default_rng(0)
+        starts += [rng.uniform(lo + 0.2, hi - 0.2) for _ in range(restarts)]
+        best = (np.inf, None, "")
+        for q in starts:
+            q, pe, re = self._ik_from(np.clip(q, lo + 1e-3, hi - 1e-3), position, quat_xyzw, lo, hi, iters, tol)
+            if pe <= 1e-3 and re <= np.radians(1.0):
+                self.set_q(q)
+                return q
+            score = pe + 0.1 * re
+            if score < best[0]:
+                best = (score, q, f"position error {pe * 1000:.1f} mm, rotation error {np.degrees(re):.1f} deg")
+        self.set_q(best[1])
+        raise ValueError(f"IK: pose not reachable (best: {best[2]})")
+
+    def _ik_from(self, q, position, quat_xyzw, lo, hi, iters, tol):
         target_R = None
         if quat_xyzw is not None:
             target_R = np.empty(9)
             mujoco.mju_quat2Mat(target_R, quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64) / np.linalg.norm(quat_xyzw)))
             target_R = target_R.reshape(3, 3)
         home = np.array(_panda.HOME)
+        position = np.asarray(position, dtype=np.float64)
         for _ in range(iters):
             self.set_q(q)
-            e = np.asarray(position, dtype=np.float64) - self.tcp_position()
+            e = position - self.tcp_position()
             Jp, Jr = self.jacobian()
             if target_R is not None:
-                er = _rotvec_from_matrix(target_R @ self.tcp_matrix().T)
-                err = np.concatenate([e, er])
+                err = np.concatenate([e, _rotvec_from_matrix(target_R @ self.tcp_matrix().T)])
                 J = np.vstack([Jp, Jr])
             else:
                 err, J = e, Jp
             if np.linalg.norm(err) < tol:
                 break
-            lam = 1e-4
-            dq = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(len(err)), err)
-            # a little pull to the home posture in the null space keeps the solution natural
+            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(len(err)), err)
+            # a little pull to the ready posture in the null space keeps the solution natural
             N = np.eye(7) - np.linalg.pinv(J) @ J
             dq += N @ (0.05 * (home - q))
             q = np.clip(q + np.clip(dq, -0.2, 0.2), lo + 1e-3, hi - 1e-3)
         self.set_q(q)
-        pe = np.linalg.norm(np.asarray(position) - self.tcp_position())
-        re = np.linalg.norm(_rotvec_from_matrix(target_R @ self.tcp_matrix().T)) if target_R is not None else 0.0
-        if pe > 1e-3 or re > np.radians(1.0):
-            raise ValueError(f"IK: pose not reachable (position error {pe * 1000:.1f} mm, rotation error {np.degrees(re):.1f} deg)")
-        return q
+        pe = float(np.linalg.norm(position - self.tcp_position()))
+        re = float(np.linalg.norm(_rotvec_from_matrix(target_R @ self.tcp_matrix().T))) if target_R is not None else 0.0
+        return q, pe, re
 
 
 def _has(view, name: str) -> bool:
