@@ -46,41 +46,38 @@ class EpisodeError(ValueError):
 # ----------------------------------------------------------------------------- low level reading
 
 
-def _open_reader(f):
-    from mcap.reader import NonSeekingReader, SeekingReader
-
-    reader = SeekingReader(f)
-    summary = reader.get_summary()
-    return reader, summary
-
-
-def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, dict | bytes, object]]:
+def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, dict, object]]:
     """Yield ``(topic, schema_name, log_time_ns, decoded, schema_record)`` one message at a time.
 
-    ``decoded`` is the JSON-decoded message (dict). Non-JSON channels raise :class:`EpisodeError`.
-    Truncated or corrupt files raise :class:`EpisodeError` naming the file (and topic if known).
+    ``decoded`` is the JSON-decoded message (dict). Indexed files are read chunk by chunk in log-time
+    order; files without an index (or without a readable footer) linearly. Non-JSON channels,
+    truncated or corrupt files raise :class:`EpisodeError` naming the file and the last topic read.
     """
+    from mcap.reader import NonSeekingReader, SeekingReader
+
     path = Path(path)
     topics = list(topics) if topics is not None else None
-    topic = None
-    try:
-        f = open(path, "rb")
-    except FileNotFoundError:
-        raise
-    with f:
+    state = {"topic": None, "n": 0, "t": None}
+    with open(path, "rb") as f:
+        footer_error = None
         try:
-            from mcap.reader import NonSeekingReader
-
-            reader, summary = _open_reader(f)
-            if summary is not None and summary.chunk_indexes:
-                # heap-ordered by log time, chunk by chunk: bounded memory for time-ordered logs
-                it = reader.iter_messages(topics=topics, log_time_order=True)
-            else:
-                # no index: read linearly (log_time_order=True would sort the whole file in memory)
-                f.seek(0)
-                it = NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
+            reader = SeekingReader(f)
+            summary = reader.get_summary()
+        except Exception as exc:  # no magic, no footer: truncated or not an MCAP file
+            footer_error, summary = exc, None
+        if summary is not None and summary.chunk_indexes:
+            # heap-ordered by log time, one chunk at a time (log_time_order=False would queue every
+            # chunk of the file before the first message: mcap's insert-order queue)
+            it = reader.iter_messages(topics=topics, log_time_order=True)
+        else:
+            # no index: read linearly (log_time_order=True would sort the whole file in memory)
+            f.seek(0)
+            it = NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
+        try:
             for schema, channel, message in it:
-                topic = channel.topic
+                topic = state["topic"] = channel.topic
+                state["n"] += 1
+                state["t"] = message.log_time
                 if channel.message_encoding != "json":
                     raise EpisodeError(path, topic, f"message encoding {channel.message_encoding!r} is not supported (need 'json')")
                 name = schema.name if schema is not None else ""
@@ -91,8 +88,23 @@ def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
                 yield topic, name, message.log_time, decoded, schema
         except EpisodeError:
             raise
-        except Exception as exc:  # mcap raises a zoo (McapError, struct.error, EndOfFile, zstd errors...)
-            raise EpisodeError(path, topic, f"truncated or corrupt MCAP file ({type(exc).__name__}: {exc})") from None
+        except Exception as exc:  # mcap raises a zoo (McapError, EndOfFile, struct.error, zstd errors...)
+            raise EpisodeError(path, state["topic"] or "(no topic read)",
+                               f"truncated or corrupt MCAP file: {_describe(exc)}{_where(state)}") from None
+        if footer_error is not None:
+            raise EpisodeError(path, state["topic"] or "(no topic read)",
+                               f"truncated MCAP file: no valid footer ({_describe(footer_error)}){_where(state)}")
+
+
+def _describe(exc: Exception) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _where(state: dict) -> str:
+    if not state["n"]:
+        return "; no complete message before the damage"
+    return f"; {state['n']} messages read, the last on {state['topic']} at log time {state['t'] / 1e9:.9f} s"
 
 
 def _decode_metadata_value(value: str):
@@ -129,9 +141,11 @@ def _jsonable(value):
 def read_metadata(path: str | Path) -> dict:
     """The decoded ``episode`` metadata record of ``path`` (``{}`` when absent)."""
     path = Path(path)
+    from mcap.reader import SeekingReader
+
     with open(path, "rb") as f:
         try:
-            reader, _ = _open_reader(f)
+            reader = SeekingReader(f)
             out = {}
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
@@ -262,8 +276,6 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None) -> Episo
         want = list(dict.fromkeys(topics))
         if any(t in LABEL_TOPICS for t in want) and "/ee/pose" not in want:
             want.append("/ee/pose")
-    meta = read_metadata(path)
-
     stamps = defaultdict(list)                 # topic -> [ns]
     values = defaultdict(list)                 # topic -> [value]
     colors, depths, calibs, tfs = [], [], [], defaultdict(list)
@@ -336,6 +348,7 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None) -> Episo
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise EpisodeError(path, topic, f"malformed message at log time {log_time} ns ({type(exc).__name__}: {exc})") from None
 
+    meta = read_metadata(path)
     role = meta.pop("role", None)
     task = meta.pop("task", None)
     if role is None:

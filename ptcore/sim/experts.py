@@ -130,7 +130,7 @@ class _Builder:
         idx = np.arange(0, len(p), int(round(step)))
         K = stiffness_profile(v[idx], c[idx], n[idx])
         return Labels(
-            stamps=t0 + idx * dt,
+            stamps=np.round((t0 + idx * dt) * 1e9) / 1e9,  # whole nanoseconds, as stored in MCAP
             positions=p[idx],
             orientations=q[idx],
             velocities=v[idx],
@@ -245,7 +245,8 @@ def dressing(scene_params: dict | None = None, rate_hz: float = 20.0, t0: float 
     length = float(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1)))
     b = _Builder(P[0], R[0])
     b.move("hold", 0.5)
-    b.path("dress", max(4.0, 1.875 * length / speed), P, R)  # min-jerk peak speed = 1.875 x mean
+    duration = round(max(4.0, 1.875 * length / speed), 1)  # min-jerk peak = 1.875 x mean speed; whole 0.1 s
+    b.path("dress", duration, P, R)
     b.move("hold_end", 0.5)
     return b.labels(rate_hz, t0, False, {"tool": "ring", "path_length": round(length, 6)})
 

@@ -26,7 +26,7 @@ SCENES: dict[str, list[tuple[str, dict, bool]]] = {
         ("box yawed 45 deg, shelf raised to 18 cm and yawed 20 deg",
          {"box": {"position": [0.52, -0.08], "yaw_deg": 45.0}, "shelf": {"position": [0.57, 0.26], "yaw_deg": 20.0, "height": 0.18}}, False),
         ("far: box yawed 90 deg and moved 25 cm, shelf moved 12 cm and yawed 35 deg",
-         {"box": {"position": [0.62, 0.0], "yaw_deg": 90.0}, "shelf": {"position": [0.47, 0.31], "yaw_deg": 35.0}}, True),
+         {"box": {"position": [0.63, 0.0], "yaw_deg": 90.0}, "shelf": {"position": [0.47, 0.31], "yaw_deg": 35.0}}, True),
     ],
     "dressing": [
         ("elbow flexed 40 deg", {"elbow_deg": 40.0}, False),

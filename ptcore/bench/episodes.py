@@ -1,0 +1,181 @@
+"""``pt bench episodes``: reading speed of episode MCAP files (messages/s, MB/s) and the memory peak.
+
+Cases: every file of the sample dataset (``data/``), and a generated log of ``--size-mb`` MB
+(default 100) written to a temp folder by plain ``mcap`` code the way a recorder would: labels at
+200 Hz plus 640x480 colour (PNG) and depth (32FC1) frames at 5 Hz with sensor noise, so that
+compression cannot shrink it. The log is read whole, labels only (``topics=/ee/*``: streaming
+means the peak stays far below the file size) and as raw JSON messages (the floor set by mcap +
+json). Times are medians of ``--repeat`` runs; the memory peak is tracemalloc's (Python and
+NumPy allocations) in a separate, untimed run (per file for the sample data). No BLAS is involved.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+from ptcore.bench._common import machine_info, median_time, print_machine
+
+NAME = "episodes"
+HELP = "episode MCAP reading speed (messages/s, MB/s) and memory peak: sample data + a generated 100 MB log"
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def add_arguments(p):
+    p.add_argument("--data", type=Path, default=REPO / "data", help="sample dataset folder (default data/)")
+    p.add_argument("--size-mb", type=float, default=100.0, help="size of the generated log (default 100 MB)")
+    p.add_argument("--repeat", type=int, default=3, help="timed runs per case (median reported)")
+    p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+
+
+def _peak_mb(fn) -> float:
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
+
+
+def write_large_log(path: Path, size_mb: float, seed: int = 0) -> dict:
+    """Write a ~``size_mb`` MB episode with plain mcap + json (streaming); returns counts."""
+    import cv2
+    from mcap.writer import CompressionType, Writer
+
+    from ptcore.episodes.schemas import TOPIC_SCHEMAS, schema_json
+
+    rng = np.random.default_rng(seed)
+    h, w = 480, 640
+    yy, xx = np.mgrid[0:h, 0:w]
+    colors, depths = [], []
+    for k in range(4):  # a few noisy variants, cycled
+        base = np.stack([(xx * 255 // w), (yy * 255 // h), np.full_like(xx, 60 * k)], axis=-1).astype(np.int16)
+        img = np.clip(base + rng.integers(-12, 13, size=base.shape), 0, 255).astype(np.uint8)
+        ok, png = cv2.imencode(".png", img)
+        colors.append(base64.b64encode(png.tobytes()).decode())
+        depth = (0.8 + 0.4 * yy / h + rng.normal(0, 0.002, size=(h, w))).astype("<f4")
+        depths.append(base64.b64encode(depth.tobytes()).decode())
+    target = size_mb * 1e6
+    counts = {"messages": 0, "frames": 0, "labels": 0}
+    with open(path, "wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="pt bench episodes")
+        ch = {}
+        for topic in ("/ee/pose", "/ee/twist", "/ee/stiffness", "/ee/damping", "/ee/gripper", "/camera/color",
+                      "/camera/depth", "/camera/calibration", "/tf"):
+            name = TOPIC_SCHEMAS[topic][0]
+            sid = writer.register_schema(name=name, encoding="jsonschema", data=schema_json(name).encode())
+            ch[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        writer.add_metadata("episode", {"role": "demonstration", "task": "bench", "note": json.dumps("generated")})
+
+        def add(topic, ns, msg):
+            writer.add_message(channel_id=ch[topic], log_time=ns, publish_time=ns, data=json.dumps(msg).encode())
+            counts["messages"] += 1
+
+        K = [600.0, 0, 0, 0, 600.0, 0, 0, 0, 300.0]
+        D = [49.0, 0, 0, 0, 49.0, 0, 0, 0, 34.6]
+        i = 0
+        while f.tell() < target:
+            ns = 5_000_000 * i  # 200 Hz
+            t = ns / 1e9
+            stamp = {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+            p = {"x": 0.5 + 0.1 * np.sin(t), "y": 0.1 * np.cos(t), "z": 0.2}
+            add("/ee/pose", ns, {"timestamp": stamp, "frame_id": "base",
+                                 "pose": {"position": p, "orientation": {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}}})
+            add("/ee/twist", ns, {"timestamp": stamp, "frame_id": "base",
+                                  "linear": {"x": 0.1 * np.cos(t), "y": -0.1 * np.sin(t), "z": 0.0}})
+            add("/ee/stiffness", ns, {"timestamp": stamp, "frame_id": "base", "matrix": K})
+            add("/ee/damping", ns, {"timestamp": stamp, "frame_id": "base", "matrix": D})
+            add("/ee/gripper", ns, {"timestamp": stamp, "value": 0.08})
+            counts["labels"] += 1
+            if i % 40 == 0:  # 5 Hz camera
+                k = counts["frames"] % len(colors)
+                add("/camera/calibration", ns, {"timestamp": stamp, "frame_id": "camera", "width": w, "height": h,
+                                                "distortion_model": "plumb_bob", "D": [0.0] * 5,
+                                                "K": [500.0, 0, 319.5, 0, 500.0, 239.5, 0, 0, 1],
+                                                "R": [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
+                                                "P": [500.0, 0, 319.5, 0, 0, 500.0, 239.5, 0, 0, 0, 1, 0]})
+                add("/tf", ns, {"timestamp": stamp, "parent_frame_id": "base", "child_frame_id": "camera",
+                                "translation": {"x": 1.2, "y": 0.0, "z": 0.7},
+                                "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
+                add("/camera/color", ns, {"timestamp": stamp, "frame_id": "camera", "data": colors[k], "format": "png"})
+                add("/camera/depth", ns, {"timestamp": stamp, "frame_id": "camera", "width": w, "height": h,
+                                          "encoding": "32FC1", "step": 4 * w, "data": depths[k]})
+                counts["frames"] += 1
+            i += 1
+        writer.finish()
+    return counts
+
+
+def run(args) -> int:
+    from ptcore.episodes import LABEL_TOPICS, iter_messages, read_episode
+    from ptcore.episodes.inspect import summarize
+
+    print_machine()
+    results: dict = {"machine": machine_info(), "cases": {}}
+
+    def report(name, path_list, n_msgs, n_bytes, fn, extra=None, peak_fn=None):
+        t, _ = median_time(fn, repeat=args.repeat, warmup=1)
+        peak = peak_fn() if peak_fn else _peak_mb(fn)
+        row = {"files": len(path_list), "messages": n_msgs, "file_mb": n_bytes / 1e6, "median_s": t,
+               "messages_per_s": n_msgs / t, "mb_per_s": n_bytes / 1e6 / t, "peak_mb": peak, **(extra or {})}
+        results["cases"][name] = row
+        print(f"{name:<34} {n_msgs:>8} msgs {n_bytes / 1e6:8.1f} MB  {t * 1e3:9.1f} ms  "
+              f"{row['messages_per_s']:>10.0f} msg/s {row['mb_per_s']:7.1f} MB/s  peak {peak:7.1f} MB")
+
+    files = sorted(Path(args.data).glob("*/*.mcap"))
+    if files:
+        n_msgs = sum(summarize(p)["messages"] for p in files)
+        n_bytes = sum(p.stat().st_size for p in files)
+        # peak = the largest single-file read (the list of all 19 episodes would add up their arrays)
+        report("sample data: read_episode (all)", files, n_msgs, n_bytes, lambda: [read_episode(p) for p in files],
+               peak_fn=lambda: max(_peak_mb(lambda p=p: read_episode(p)) for p in files))
+        demos = [p for p in files if p.name == "demonstration.mcap"]
+        n_d = sum(summarize(p)["messages"] for p in demos)
+        report("sample demos: labels only", demos, n_d, sum(p.stat().st_size for p in demos),
+               lambda: [read_episode(p, topics=LABEL_TOPICS) for p in demos],
+               peak_fn=lambda: max(_peak_mb(lambda p=p: read_episode(p, topics=LABEL_TOPICS)) for p in demos))
+    else:
+        print(f"no sample data under {args.data}: skipped")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "large.mcap"
+        t0 = time.perf_counter()
+        counts = write_large_log(path, args.size_mb)
+        write_s = time.perf_counter() - t0
+        size = path.stat().st_size
+        print(f"generated {path.name}: {size / 1e6:.1f} MB, {counts['messages']} messages "
+              f"({counts['labels']} label instants at 200 Hz, {counts['frames']} camera frames at 5 Hz) in {write_s:.1f} s")
+        results["generated"] = {"size_mb": size / 1e6, **counts, "write_s": write_s}
+        n_lab = counts["labels"] * 5
+        holder = {}
+
+        def full():
+            holder["ep"] = read_episode(path)
+
+        report(f"{size / 1e6:.0f} MB log: read_episode (all)", [path], counts["messages"], size, full)
+        ep = holder.pop("ep")
+        arrays = sum(a.nbytes for a in (ep.stamps, ep.positions, ep.orientations, ep.velocities, ep.stiffness,
+                                        ep.damping, ep.gripper) if a is not None)
+        arrays += sum(c.color.nbytes + c.depth.nbytes for c in ep.cameras)
+        results["cases"][f"{size / 1e6:.0f} MB log: read_episode (all)"]["decoded_arrays_mb"] = arrays / 1e6
+        print(f"{'':<34} decoded arrays held by the Episode: {arrays / 1e6:.1f} MB")
+        del ep
+        report(f"{size / 1e6:.0f} MB log: labels only (/ee/*)", [path], n_lab, size,
+               lambda: read_episode(path, topics=LABEL_TOPICS))
+        report(f"{size / 1e6:.0f} MB log: raw mcap+json iteration", [path], counts["messages"], size,
+               lambda: sum(1 for _ in iter_messages(path)))
+    if args.json:
+        from ptcore.episodes.io import _jsonable
+
+        tmp_path = args.json.with_name(f".{args.json.name}.tmp")
+        tmp_path.write_text(json.dumps(_jsonable(results), indent=2, sort_keys=True))
+        tmp_path.replace(args.json)
+    return 0
