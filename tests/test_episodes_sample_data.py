@@ -159,7 +159,7 @@ def test_cleaning_point_clouds_lie_on_the_surface_in_base_metres(episodes):
         pc = e.point_clouds[0]
         assert pc.frame_id == "base" and len(pc.points) > 2000
         dz = pc.points[:, 2] - scenes.surface_height(s, pc.points[:, 0], pc.points[:, 1])
-        assert np.median(np.abs(dz)) < 2e-4 and np.abs(dz).max() < 3e-3
+        assert np.median(np.abs(dz)) < 1e-4 and np.abs(dz).max() < 5e-4
         # the cloud covers most of the footprint
         x, y = scenes.surface_to_base(s, 0.0, 0.0)
         extent = np.ptp(pc.points[:, :2] - [x, y], axis=0)

@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import jsonschema
-import numpy as np
 import pytest
 
 from ptcore.episodes import SCHEMAS, TOPIC_SCHEMAS, write_episode

@@ -82,7 +82,8 @@ def summarize(path: str | Path) -> dict:
 def validate_file(path: str | Path, max_errors: int = 20) -> tuple[int, list[str]]:
     """Check every message against its channel's JSON schema (and ours for known topics), then read it.
 
-    Returns (number of messages checked, list of one-line problems); empty list = valid.
+    Returns (number of messages checked, list of one-line problems); empty list = valid. Messages
+    of unknown topics without a JSON schema are not counted (nothing to check them against).
     """
     import jsonschema
 
@@ -107,7 +108,10 @@ def validate_file(path: str | Path, max_errors: int = 20) -> tuple[int, list[str
                 report(f"{path}: {topic}: message encoding {channel.message_encoding!r} is not json")
                 continue
             if schema is None or schema.encoding != "jsonschema":
-                report(f"{path}: {topic}: no jsonschema schema (schema encoding {getattr(schema, 'encoding', None)!r})")
+                if topic in TOPIC_SCHEMAS:
+                    report(f"{path}: {topic}: no jsonschema schema (schema encoding {getattr(schema, 'encoding', None)!r})")
+                else:
+                    counts["_unchecked"] += 1  # someone else's schemaless topic: nothing to check against
                 continue
             if topic in TOPIC_SCHEMAS and schema.name not in TOPIC_SCHEMAS[topic]:
                 report(f"{path}: {topic}: unknown schema {schema.name!r} (expected {' or '.join(TOPIC_SCHEMAS[topic])})")
@@ -145,6 +149,7 @@ def validate_file(path: str | Path, max_errors: int = 20) -> tuple[int, list[str
             read_episode(path)
         except EpisodeError as exc:
             report(str(exc))
+    n -= counts["_unchecked"]
     if counts["_total"] > len(problems):
         problems.append(f"... and {counts['_total'] - len(problems)} more problems")
     return n, problems

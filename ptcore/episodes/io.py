@@ -19,7 +19,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS, schema_json
+from ptcore.episodes.schemas import TOPIC_SCHEMAS, schema_json
 from ptcore.episodes.types import CameraFrame, Episode, PointCloud
 from ptcore.types import Keypoints
 
@@ -322,7 +322,12 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None) -> Episo
             elif topic in ("/ee/pose_std", "/ee/twist_var"):
                 values[topic].append(_vec(msg.get("vector")))
             elif topic == "/camera/color":
-                colors.append((ns, msg.get("frame_id", "camera") or "camera", _decode_image(msg, schema)))
+                img = _decode_image(msg, schema)
+                if img.dtype != np.uint8:
+                    raise ValueError(f"colour images must be 8-bit, got {img.dtype}")
+                if img.ndim == 2:  # mono: the contract is (H, W, 3) RGB
+                    img = np.repeat(img[:, :, None], 3, axis=2)
+                colors.append((ns, msg.get("frame_id", "camera") or "camera", img))
             elif topic == "/camera/depth":
                 depth = _decode_image(msg, schema)
                 if depth.ndim != 2:
