@@ -1,0 +1,20 @@
+"""State-of-the-art baselines the paper compares policy transportation with.
+
+Trajectory methods transport the demonstration itself, node by node: they give no map of the
+space, so they cannot transport velocities, orientations or arbitrary points (the velocities of a
+transported trajectory can only be re-differentiated from it):
+
+- :class:`LaplacianEditing` (LE) -- chain or ring graph, Hungarian keypoint-to-node assignment;
+- :class:`ReshapedKMP` -- the paper's time-indexed deformation X_hat = X + phi(t), with a GP over t;
+- :class:`TPGMM` -- task-parameterised GMM with GMR, product of Gaussians over frames (m demos);
+- :class:`DMP` -- a discrete dynamic movement primitive with start and goal adaptation.
+
+The affine-only baseline is ``PolicyTransport(method="affine")`` (a map; it transports everything).
+"""
+
+from ptcore.baselines.dmp import DMP
+from ptcore.baselines.kmp import ReshapedKMP
+from ptcore.baselines.laplacian import LaplacianEditing
+from ptcore.baselines.tpgmm import TPGMM
+
+__all__ = ["DMP", "LaplacianEditing", "ReshapedKMP", "TPGMM"]
