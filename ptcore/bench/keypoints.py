@@ -1,0 +1,230 @@
+"""``pt bench keypoints``: extraction time per frame (tags, grid, DINO, matching); ``--accuracy``: errors vs ground truth.
+
+Timing runs on the sample dataset's images and clouds (``data/``) when present, else on
+synthetic inputs. ``--accuracy`` prints, for every sample episode, each tag placed in the scene:
+visible or not (projected inside the image, facing the camera, not occluded per the depth image),
+found or not, centre position error (mm) and rotation error (deg) against
+``metadata.ground_truth``; and for the cleaning scenes the grid-node height error against the
+simulated surface (``ptcore.sim.scenes.surface_height``).
+"""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+
+import numpy as np
+
+NAME = "keypoints"
+HELP = "keypoint extraction time per frame (apriltag, grid, dino, match); --accuracy: errors vs ground truth"
+
+POSITION_MM, ANGLE_DEG, HEIGHT_MM = 5.0, 2.0, 3.0
+
+
+def add_arguments(p):
+    p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset folder (default data/)")
+    p.add_argument("--repeat", type=int, default=5, help="timed repetitions per case (median reported)")
+    p.add_argument("--accuracy", action="store_true", help="print the accuracy tables instead of timings")
+    p.add_argument("--refine", default="ecc", help="AprilTag corner refinement for --accuracy (default ecc)")
+    p.add_argument("--json", type=Path, help="also write the results as JSON")
+
+
+def _frames(data: Path, task: str):
+    from ptcore.episodes import read_episode
+
+    for f in sorted(glob.glob(str(data / task / "*.mcap"))):
+        yield f, read_episode(f)
+
+
+def tag_visible(gt_tag: dict, cam, margin_px: float = 2.0) -> bool:
+    """All 4 corners project inside the image, the face looks at the camera, the depth image sees it."""
+    from scipy.spatial.transform import Rotation
+
+    T_cb = np.linalg.inv(cam.T_base_camera)
+    corners = np.asarray(gt_tag["corners"]) @ T_cb[:3, :3].T + T_cb[:3, 3]
+    centre = T_cb[:3, :3] @ np.asarray(gt_tag["position"]) + T_cb[:3, 3]
+    if np.any(corners[:, 2] <= 0):
+        return False
+    uv = corners @ cam.K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    H, W = cam.color.shape[:2]
+    if np.any(uv < margin_px) or np.any(uv[:, 0] > W - 1 - margin_px) or np.any(uv[:, 1] > H - 1 - margin_px):
+        return False
+    normal = T_cb[:3, :3] @ Rotation.from_quat(gt_tag["quaternion"]).as_matrix()[:, 2]
+    if normal @ (-centre) <= 0:
+        return False
+    if cam.depth is not None:
+        c = cam.K @ centre
+        u, v = int(round(c[0] / c[2])), int(round(c[1] / c[2]))
+        d = float(cam.depth[v, u])
+        if np.isfinite(d) and d > 0 and abs(d - centre[2]) > 0.01:
+            return False  # something in front of it
+    return True
+
+
+def accuracy(data: Path, refine: str = "ecc") -> dict:
+    from scipy.spatial.transform import Rotation
+
+    from ptcore.keypoints.apriltag import _episode_tag_size, detect_tags
+    from ptcore.keypoints.grid import grid_cloud
+
+    tags_rows, grid_rows = [], []
+    for task in ("reshelving", "dressing"):
+        for f, ep in _frames(data, task):
+            gt = ep.metadata["ground_truth"]["tags"]
+            sizes = _episode_tag_size(ep, None)
+            for k, cam in enumerate(ep.cameras):
+                found = {d.tag_id: d for d in detect_tags(cam.color, cam.K, cam.distortion, sizes, refine=refine)}
+                for tag_id, t in sorted(gt.items(), key=lambda kv: int(kv[0])):
+                    row = {"episode": f, "frame": k, "tag": int(tag_id), "visible": tag_visible(t, cam)}
+                    d = found.get(int(tag_id))
+                    row["found"] = d is not None
+                    if d is not None:
+                        T = cam.T_base_camera @ d.T_camera_tag
+                        row["position_mm"] = float(np.linalg.norm(T[:3, 3] - t["position"]) * 1000)
+                        row["angle_deg"] = float(np.degrees((Rotation.from_matrix(T[:3, :3]).inv()
+                                                             * Rotation.from_quat(t["quaternion"])).magnitude()))
+                        row["side_px"] = float(np.mean(np.linalg.norm(d.corners_px - np.roll(d.corners_px, -1, 0), axis=1)))
+                    tags_rows.append(row)
+    for f, ep in _frames(data, "cleaning"):
+        from ptcore.sim.scenes import surface_height
+
+        s = ep.metadata["ground_truth"]["surface"]["params"]
+        res = grid_cloud(ep.point_clouds[0].points)
+        err = np.abs(res.points[:, 2] - surface_height(s, res.points[:, 0], res.points[:, 1])) * 1000
+        grid_rows.append({"episode": f, "nodes": len(res.points), "holes": int(res.filled.sum()),
+                          "cloud_points": len(ep.point_clouds[0].points), "max_mm": float(err.max()),
+                          "median_mm": float(np.median(err))})
+    return {"tags": tags_rows, "grid": grid_rows}
+
+
+def _print_accuracy(res: dict) -> bool:
+    ok = True
+    print(f"{'episode':<34} {'tag':>4} {'visible':>7} {'found':>6} {'pos mm':>8} {'rot deg':>8} {'side px':>8}")
+    for r in res["tags"]:
+        pos = f"{r['position_mm']:8.2f}" if r["found"] else f"{'-':>8}"
+        ang = f"{r['angle_deg']:8.3f}" if r["found"] else f"{'-':>8}"
+        side = f"{r['side_px']:8.1f}" if r["found"] else f"{'-':>8}"
+        print(f"{r['episode']:<34} {r['tag']:>4} {str(r['visible']):>7} {str(r['found']):>6} {pos} {ang} {side}")
+        if r["visible"] and not r["found"]:
+            ok = False
+        if r["found"] and (r["position_mm"] >= POSITION_MM or r["angle_deg"] >= ANGLE_DEG):
+            ok = False
+    found = [r for r in res["tags"] if r["found"]]
+    vis = [r for r in res["tags"] if r["visible"]]
+    if found:
+        pe = np.array([r["position_mm"] for r in found])
+        ae = np.array([r["angle_deg"] for r in found])
+        print(f"tags: {sum(r['found'] for r in vis)}/{len(vis)} visible found, {len(found)} found in all; "
+              f"position error median {np.median(pe):.2f} max {pe.max():.2f} mm (< {POSITION_MM}); "
+              f"rotation error median {np.median(ae):.3f} max {ae.max():.3f} deg (< {ANGLE_DEG})")
+    print()
+    print(f"{'episode':<34} {'nodes':>6} {'holes':>6} {'points':>7} {'max mm':>8} {'median mm':>10}")
+    for r in res["grid"]:
+        print(f"{r['episode']:<34} {r['nodes']:>6} {r['holes']:>6} {r['cloud_points']:>7} {r['max_mm']:8.2f} {r['median_mm']:10.3f}")
+        if r["nodes"] != 400 or r["max_mm"] >= HEIGHT_MM:
+            ok = False
+    print(f"overall: {'PASS' if ok else 'FAIL'} (tags < {POSITION_MM} mm and < {ANGLE_DEG} deg, every visible tag found; "
+          f"grid heights < {HEIGHT_MM} mm)")
+    return ok
+
+
+def _timings(data: Path, repeat: int) -> list[dict]:
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    from ptcore.bench._common import median_time
+    from ptcore.keypoints._synthetic import default_K, pose_matrix, render_tags
+    from ptcore.keypoints.apriltag import detect_tags
+    from ptcore.keypoints.dino import DinoViT, ViTFeatures, select_matches
+    from ptcore.keypoints.grid import grid_cloud
+    from ptcore.keypoints.match import match
+
+    rows = []
+    images = []
+    for task in ("reshelving", "dressing"):
+        f = data / task / "scene_0.mcap"
+        if f.is_file():
+            from ptcore.episodes import read_episode
+
+            ep = read_episode(f)
+            from ptcore.keypoints.apriltag import _episode_tag_size
+
+            images.append((f"{task}/scene_0 {ep.cameras[0].color.shape[1]}x{ep.cameras[0].color.shape[0]}",
+                           ep.cameras[0], _episode_tag_size(ep, None)))
+    if not images:
+        K = default_K()
+        img = render_tags({0: (pose_matrix([np.pi, 0, 0], [0, 0, 0.5]), 0.05)}, K)
+        from types import SimpleNamespace
+
+        images.append(("synthetic 640x480", SimpleNamespace(color=img, K=K, distortion=None), 0.05))
+    for name, cam, size in images:
+        for refine in ("ecc", "apriltag", "none"):
+            t, _ = median_time(lambda: detect_tags(cam.color, cam.K, cam.distortion, size, refine=refine), repeat)
+            n = len(detect_tags(cam.color, cam.K, cam.distortion, size, refine=refine))
+            rows.append({"case": f"apriltag refine={refine}", "input": f"{name}, {n} tags", "seconds": t})
+    clouds = []
+    for k in (0, 3):
+        f = data / "cleaning" / f"scene_{k}.mcap"
+        if f.is_file():
+            from ptcore.episodes import read_episode
+
+            clouds.append((f"cleaning/scene_{k}", read_episode(f).point_clouds[0].points))
+    if not clouds:
+        rng = np.random.default_rng(0)
+        xy = rng.uniform(-0.15, 0.15, size=(5000, 2))
+        clouds.append(("synthetic", np.column_stack([xy, 0.02 * np.sin(10 * xy[:, 0])])))
+    for name, pts in clouds:
+        t, _ = median_time(lambda: grid_cloud(pts), repeat)
+        rows.append({"case": "grid 20x20", "input": f"{name}, {len(pts)} points", "seconds": t})
+    torch.manual_seed(0)
+    img = images[0][1].color
+    models = {"test-size ViT (patch 14, dim 64, depth 2)": DinoViT(patch_size=14, embed_dim=64, depth=2, num_heads=2, pos_grid=8),
+              "ViT-S/14 shape (dim 384, depth 12), random weights": DinoViT()}
+    for label, model in models.items():
+        model.eval()
+        ex = ViTFeatures(model, load_size=224)
+        t, _ = median_time(lambda: ex(img), repeat)
+        f, s, _ = ex(img)
+        rows.append({"case": f"dino features {label}", "input": f"{img.shape[1]}x{img.shape[0]} -> {len(f)} patches, torch threads {torch.get_num_threads()}", "seconds": t})
+        t, _ = median_time(lambda: select_matches(f, f[::-1].copy(), s, s[::-1].copy()), repeat)
+        rows.append({"case": f"dino best buddies + selection ({label.split(' (')[0]})", "input": f"{len(f)} x {len(f)} patches", "seconds": t})
+    rng = np.random.default_rng(0)
+    u = np.linspace(0, 1, 20)
+    U, V = np.meshgrid(u, u)
+    S = np.column_stack([0.3 * U.ravel(), 0.25 * V.ravel(), 0.02 * np.sin(3 * U.ravel())])
+    T = (S + 0.02 * np.sin(6 * S[:, [1, 0, 0]]))[rng.permutation(400)]
+    for method in ("cpd", "assignment"):
+        t, _ = median_time(lambda: match(S, T, method=method), repeat)
+        rows.append({"case": f"match method={method}", "input": "400 x 400 points (threadpool_limits(1) inside)", "seconds": t})
+    with threadpool_limits(1):
+        pass
+    return rows
+
+
+def run(args) -> int:
+    import json
+
+    from ptcore.bench._common import machine_info, print_machine
+
+    print_machine()
+    if args.accuracy:
+        if not (args.data / "reshelving").is_dir():
+            raise ValueError(f"--accuracy needs the sample dataset: {args.data}/<task>/*.mcap not found")
+        res = accuracy(args.data, args.refine)
+        ok = _print_accuracy(res)
+        out = {"machine": machine_info(), "accuracy": res, "pass": ok}
+    else:
+        rows = _timings(args.data, args.repeat)
+        print(f"{'case':<62} {'median ms':>10}  input")
+        for r in rows:
+            print(f"{r['case']:<62} {r['seconds'] * 1000:10.1f}  {r['input']}")
+        out = {"machine": machine_info(), "timings": rows, "repeat": args.repeat}
+        ok = True
+    if args.json:
+        import os
+
+        tmp = args.json.with_name(f".{args.json.name}.tmp")
+        tmp.write_text(json.dumps(out, indent=1, default=float) + "\n")
+        os.replace(tmp, args.json)
+    return 0 if ok else 1

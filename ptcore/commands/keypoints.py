@@ -1,0 +1,160 @@
+"""``pt keypoints EPISODE.mcap --method apriltag|grid|dino|points``: extract keypoints (in base) from an episode."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+NAME = "keypoints"
+
+
+def _floats(n: int, what: str):
+    def parse(text: str):
+        vals = [float(v) for v in text.replace(",", " ").split()]
+        if len(vals) != n:
+            import argparse
+
+            raise argparse.ArgumentTypeError(f"{what}: expected {n} numbers, got {len(vals)}")
+        return vals
+
+    return parse
+
+
+def _tag_size(text: str):
+    """``0.056`` or ``0=0.056,1=0.04``."""
+    import argparse
+
+    try:
+        if "=" not in text:
+            return float(text)
+        out = {}
+        for item in text.replace(" ", ",").split(","):
+            if item:
+                k, v = item.split("=")
+                out[str(int(k))] = float(v)
+        return out
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--tag-size: {text!r} is not METRES or ID=METRES,ID=METRES") from None
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        NAME, help="extract keypoints (AprilTags, gridded cloud, DINO matches, recorded points) from an episode",
+        description="Print the keypoints of EPISODE (ids, x y z in base) and optionally write them as JSON "
+                    "{ids, points, frame_id, source}. With --target, the keypoints of both episodes, paired "
+                    "(same count and order). See docs/keypoints.md.")
+    p.add_argument("episode", type=Path, metavar="EPISODE.mcap")
+    p.add_argument("--method", choices=("apriltag", "grid", "dino", "points"), default=None,
+                   help="extractor (default: the task's: reshelving apriltag, dressing apriltag --center-only, cleaning grid)")
+    p.add_argument("--target", type=Path, metavar="TARGET.mcap", help="second episode: extract both and pair them (required for dino)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the (source) keypoints as JSON")
+    p.add_argument("--target-json", type=Path, metavar="FILE", help="write the target keypoints as JSON")
+    p.add_argument("--quiet", action="store_true", help="do not print the table")
+    g = p.add_argument_group("apriltag")
+    g.add_argument("--tag-size", type=_tag_size, metavar="METRES",
+                   help="edge of the black square (or ID=METRES,...); default: metadata tag_size, else the scene's ground-truth sizes")
+    g.add_argument("--cube-side", type=float, default=0.05, metavar="METRES", help="side of the cube around each tag (default 0.05)")
+    g.add_argument("--center-only", action="store_true", default=None, help="only the tag centres (no cube corners)")
+    g.add_argument("--min-tags", type=int, default=1, help="fewer tags (after pairing) is an error (default 1)")
+    g.add_argument("--frame", default="0", help="camera frame index, or 'all' to average each tag over every frame (default 0)")
+    g.add_argument("--refine", choices=("ecc", "apriltag", "subpix", "contour", "none"), default="ecc",
+                   help="corner refinement (default ecc: the whole marker pattern aligned by an ECC homography)")
+    g = p.add_argument_group("grid")
+    g.add_argument("--grid-size", type=int, default=20, metavar="N", help="N x N nodes (default 20)")
+    g.add_argument("--roi", type=_floats(12, "--roi"), metavar="'x0 y0 z0 ... x3 y3 z3'",
+                   help="4 ROI corners in base, c0 c1 c2 c3 around the region; c0->c1 runs along a grid row")
+    g.add_argument("--box", type=_floats(6, "--box"), metavar="'xmin ymin zmin xmax ymax zmax'", help="axis-aligned crop in base")
+    g.add_argument("--smoothing", type=float, default=1.0, help="smoothing kernel width in grid spacings (default 1)")
+    g.add_argument("--min-points", type=int, default=None, help="fewest cloud points accepted (default N*N)")
+    g.add_argument("--cloud", default="0", help="/scene/points message index or 'all' (grid, points; default 0)")
+    g = p.add_argument_group("dino")
+    g.add_argument("--dino-weights", type=Path, metavar="FILE", help="DINOv2 checkpoint (.pth / .safetensors), e.g. dinov2_vits14_pretrain.pth")
+    g.add_argument("--saliency-threshold", type=float, default=0.2, help="minimum normalised saliency (default 0.2)")
+    g.add_argument("--max-count", type=int, default=7, help="at most this many matches (default 7)")
+    g.add_argument("--load-size", type=int, default=224, help="shorter image side fed to the ViT, pixels (default 224)")
+    g.add_argument("--stride", type=int, default=None, help="patch stride (default: the patch size)")
+    g.add_argument("--layer", type=int, default=-1, help="ViT block whose features are used (default -1 = last)")
+    g.add_argument("--facet", choices=("key", "query", "value", "token"), default="key")
+    p.set_defaults(func=run)
+    return p
+
+
+def _index(text: str):
+    return "all" if str(text) == "all" else int(text)
+
+
+def _config(method: str, args, task_opts: dict):
+    from ptcore.keypoints import AprilTagConfig, DinoConfig, GridConfig, PointsConfig
+
+    if method == "apriltag":
+        center_only = args.center_only if args.center_only is not None else bool(task_opts.get("center_only", False))
+        return AprilTagConfig(tag_size=args.tag_size, cube_side=args.cube_side, center_only=center_only,
+                              min_tags=args.min_tags, frame=_index(args.frame), refine=args.refine)
+    if method == "grid":
+        import numpy as np
+
+        roi = np.asarray(args.roi).reshape(4, 3) if args.roi else None
+        box = (args.box[:3], args.box[3:]) if args.box else None
+        return GridConfig(n=args.grid_size, roi=roi, box=box, smoothing=args.smoothing, min_points=args.min_points,
+                          cloud=_index(args.cloud))
+    if method == "points":
+        return PointsConfig(cloud=_index(args.cloud))
+    return DinoConfig(weights=args.dino_weights, load_size=args.load_size, stride=args.stride, layer=args.layer,
+                      facet=args.facet, threshold=args.saliency_threshold, max_count=args.max_count)
+
+
+def _write_json(path: Path, kp, episode_path) -> None:
+    import json
+    import os
+    import tempfile
+
+    data = kp.to_json()
+    data["episode"] = str(episode_path)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=1)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _print(kp, title: str) -> None:
+    print(f"# {title}: {len(kp)} keypoints ({kp.source}, frame {kp.frame_id})")
+    print(f"{'id':>8}  {'x':>10} {'y':>10} {'z':>10}")
+    for i, p in zip(kp.ids, kp.points):
+        print(f"{str(i):>8}  {p[0]:10.5f} {p[1]:10.5f} {p[2]:10.5f}")
+
+
+def run(args) -> int:
+    from ptcore.episodes import read_episode
+    from ptcore.keypoints import default_method, extract, extract_pair
+
+    source = read_episode(args.episode)
+    method, task_opts = (args.method, {}) if args.method else default_method(source)
+    if method == "dino" and args.target is None:
+        raise ValueError("--method dino needs --target TARGET.mcap (DINO keypoints are matches between two images)")
+    if args.target_json and args.target is None:
+        raise ValueError("--target-json needs --target TARGET.mcap")
+    config = _config(method, args, task_opts)
+    if args.target is not None:
+        target = read_episode(args.target)
+        a, b = extract_pair(source, target, method, config)
+        if not args.quiet:
+            _print(a, str(args.episode))
+            print()
+            _print(b, str(args.target))
+        if args.json:
+            _write_json(args.json, a, args.episode)
+        if args.target_json:
+            _write_json(args.target_json, b, args.target)
+        return 0
+    kp = extract(source, method, config)
+    if not args.quiet:
+        _print(kp, str(args.episode))
+    if args.json:
+        _write_json(args.json, kp, args.episode)
+    return 0

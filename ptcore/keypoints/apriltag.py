@@ -1,0 +1,365 @@
+"""AprilTag (tag36h11) keypoints: detect with OpenCV ``cv2.aruco``, pose by IPPE, cube corners in base.
+
+Tag frame (OpenCV's): origin at the tag centre, x to the right and y up on the printed marker,
+z out of the marker face (towards a camera that sees it). Corners as detected are in OpenCV's
+order: top-left, top-right, bottom-right, bottom-left of the printed marker (clockwise in the image).
+
+Keypoints per tag, tags in increasing id order: the centre (id ``"<tag>"``), then unless
+``center_only`` the 8 corners of a cube of side ``cube_side`` centred on the tag and aligned with
+its frame (ids ``"<tag>/c0"`` .. ``"<tag>/c7"``; corner k has tag-frame coordinates
+``(sx, sy, sz) * cube_side / 2`` with ``sx = -1 if k & 4 == 0 else 1``, ``sy`` from ``k & 2``,
+``sz`` from ``k & 1``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ptcore.keypoints._geometry import check_calibration, check_transform
+from ptcore.types import Keypoints
+
+__all__ = [
+    "AprilTagConfig",
+    "TagDetection",
+    "detect_tags",
+    "tag_keypoints",
+    "extract_apriltag",
+    "pair_tags",
+    "tag_of",
+    "CUBE_SIGNS",
+]
+
+# corner k of the cube: signs of (x, y, z) in the tag frame, from the bits of k (x = bit 2, y = bit 1, z = bit 0)
+CUBE_SIGNS = np.array([[1 if k & 4 else -1, 1 if k & 2 else -1, 1 if k & 1 else -1] for k in range(8)], dtype=np.float64)
+
+# OpenCV corner refinement run inside the detector, per ``refine`` option ("ecc" detects unrefined,
+# then aligns the whole marker pattern, see _ecc_corners)
+_REFINE = {"ecc": "CORNER_REFINE_NONE", "apriltag": "CORNER_REFINE_APRILTAG", "subpix": "CORNER_REFINE_SUBPIX",
+           "contour": "CORNER_REFINE_CONTOUR", "none": "CORNER_REFINE_NONE"}
+
+
+@dataclass
+class AprilTagConfig:
+    """How to turn tag detections into keypoints.
+
+    tag_size:    edge of the black square in metres: one float, a ``{tag_id: size}`` dict, or None to
+                 read ``metadata["tag_size"]`` (float or dict) from the episode, else the sizes the
+                 sample scenes were built with (``metadata["ground_truth"]["tags"][id]["size"]``)
+    cube_side:   side of the cube around each tag whose 8 corners are keypoints (metres); None = tag size
+    center_only: only the tag centres (the paper's dressing task)
+    min_tags:    fewer tags than this (after pairing, for :func:`pair_tags`) is an error
+    ids:         only these tag ids (None = every tag found)
+    frame:       index of the camera frame to use, or ``"all"``: each tag's pose averaged over every
+                 frame that sees it (positions mean, rotations chordal mean)
+    refine:      corner refinement: ``"ecc"`` (default: the whole marker pattern aligned to the image
+                 by an ECC homography, ~0.02 px on synthetic renders), or one of OpenCV's own
+                 ``"apriltag"`` | ``"subpix"`` | ``"contour"`` | ``"none"`` (0.15-0.5 px; see docs/keypoints.md)
+    """
+
+    tag_size: float | dict | None = None
+    cube_side: float | None = 0.05
+    center_only: bool = False
+    min_tags: int = 1
+    ids: list | None = None
+    frame: int | str = 0
+    refine: str = "ecc"
+
+
+@dataclass
+class TagDetection:
+    """One detected tag with its pose in the camera frame.
+
+    corners_px: (4, 2) image corners (OpenCV order, see module docstring)
+    T_camera_tag: (4, 4); reprojection_error: RMS pixels of the 4 corners under the estimated pose
+    """
+
+    tag_id: int
+    corners_px: np.ndarray
+    T_camera_tag: np.ndarray
+    size: float
+    reprojection_error: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    import cv2
+
+    if image is None:
+        raise ValueError("no colour image")
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[2] == 3:
+        image = cv2.cvtColor(np.ascontiguousarray(image, dtype=np.uint8), cv2.COLOR_RGB2GRAY)
+    elif image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim != 2:
+        raise ValueError(f"image must be (H, W) or (H, W, 3), got shape {image.shape}")
+    if image.dtype != np.uint8:
+        image = np.clip(image, 0, 255).astype(np.uint8)
+    if int(image.max()) - int(image.min()) < 10:
+        raise ValueError(f"image is blank (all pixels within {int(image.min())}..{int(image.max())})")
+    return image
+
+
+def _detector(refine: str):
+    import cv2
+
+    if refine not in _REFINE:
+        raise ValueError(f"refine must be one of {sorted(_REFINE)}, got {refine!r}")
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = getattr(cv2.aruco, _REFINE[refine])
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    return cv2.aruco.ArucoDetector(dictionary, params)
+
+
+def _size_of(tag_size, tag_id: int) -> float:
+    if isinstance(tag_size, dict):
+        for key in (tag_id, str(tag_id)):
+            if key in tag_size:
+                return float(tag_size[key])
+        raise ValueError(f"no tag size for tag {tag_id} (sizes given for {sorted(map(str, tag_size))})")
+    if tag_size is None:
+        raise ValueError("no tag size: give --tag-size METRES (edge of the black square)")
+    return float(tag_size)
+
+
+def _marker_template(tag_id: int, ppb: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Marker with a 1-bit white border at ``ppb`` px per bit; mask (half a bit of the border); corner coords."""
+    import cv2
+
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    tpl = np.full((10 * ppb, 10 * ppb), 255, np.uint8)
+    tpl[ppb : 9 * ppb, ppb : 9 * ppb] = cv2.aruco.generateImageMarker(d, int(tag_id), 8 * ppb, borderBits=1)
+    mask = np.zeros_like(tpl)
+    h = ppb // 2
+    mask[h : 10 * ppb - h, h : 10 * ppb - h] = 255
+    corners = np.array([[ppb, ppb], [9 * ppb, ppb], [9 * ppb, 9 * ppb], [ppb, 9 * ppb]], np.float64) - 0.5
+    return tpl, mask, corners
+
+
+def _ecc_corners(gray: np.ndarray, tag_id: int, corners: np.ndarray) -> np.ndarray | None:
+    """Refine the 4 corners by aligning the known marker pattern to the image (ECC, homography model).
+
+    Uses every edge of the code, not just the outline; returns None when ECC does not converge or the
+    result moves a corner by more than 2 px (the caller then keeps sub-pixel corners).
+    """
+    import cv2
+
+    side = float(np.mean(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)))
+    ppb = int(np.clip(np.ceil(side / 4.0), 4, 16))  # template at ~2x the image scale
+    tpl, mask, tc = _marker_template(tag_id, ppb)
+    H = cv2.getPerspectiveTransform(tc.astype(np.float32), corners.astype(np.float32)).astype(np.float32)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-7)
+    try:
+        cc, H = cv2.findTransformECCWithMask(tpl.astype(np.float32), gray.astype(np.float32), mask,
+                                             np.full(gray.shape, 255, np.uint8), H, cv2.MOTION_HOMOGRAPHY, criteria, 1)
+    except cv2.error:
+        return None
+    refined = cv2.perspectiveTransform(tc.reshape(-1, 1, 2), H.astype(np.float64)).reshape(4, 2)
+    if cc < 0.5 or not np.all(np.isfinite(refined)) or np.abs(refined - corners).max() > 2.0:
+        return None
+    return refined
+
+
+def detect_tags(image, K, distortion=None, tag_size: float | dict | None = None, refine: str = "ecc") -> list[TagDetection]:
+    """Detect tag36h11 markers in ``image`` and estimate their poses (camera frame), sorted by id.
+
+    image: (H, W, 3) uint8 RGB or (H, W) grey; K (3, 3); distortion (k,) plumb_bob or None;
+    tag_size: black-square edge in metres (float or ``{id: size}``); refine: see :class:`AprilTagConfig`.
+    Returns ``[]`` when no tag is found; raises ValueError for a blank image.
+    A tag id seen twice keeps the detection with the larger image area.
+    ``corners_px`` are in the given (distorted) image, OpenCV's pixel convention (centre of the top-left pixel = (0, 0)).
+    """
+    import cv2
+
+    gray = _gray(image)
+    K, distortion = check_calibration(K, distortion)
+    detector = _detector(refine)
+    if refine == "ecc" and distortion is not None:
+        # ECC's homography model holds on the pinhole image: detect and refine there
+        work = cv2.undistort(gray, K, distortion)
+    else:
+        work = gray
+    corners, ids, _ = detector.detectMarkers(work)
+    if ids is None or len(ids) == 0:
+        return []
+    best: dict[int, np.ndarray] = {}
+    for c, i in zip(corners, np.asarray(ids).ravel()):
+        c = np.asarray(c, dtype=np.float64).reshape(4, 2)
+        i = int(i)
+        if i not in best or cv2.contourArea(c.astype(np.float32)) > cv2.contourArea(best[i].astype(np.float32)):
+            best[i] = c
+    out = []
+    for tag_id in sorted(best):
+        c = best[tag_id]
+        method = refine
+        if refine == "apriltag":
+            c = c - 0.5  # the AprilTag refinement puts pixel centres at +0.5 (AprilRobotics/apriltag#121)
+        elif refine == "ecc":
+            e = _ecc_corners(work, tag_id, c)
+            if e is None:
+                c = cv2.cornerSubPix(work, c.astype(np.float32).reshape(-1, 1, 2), (3, 3), (-1, -1),
+                                     (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)).reshape(4, 2).astype(np.float64)
+                method = "subpix"
+            else:
+                c = e
+        if refine == "ecc" and distortion is not None:
+            pinhole, dist = c, np.zeros(5)
+            # report corners in the original (distorted) image
+            rays = np.column_stack([(c - K[:2, 2]) / np.diag(K)[:2], np.ones(4)])
+            c_img, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, distortion)
+            c = c_img.reshape(4, 2)
+        else:
+            pinhole, dist = c, (np.zeros(5) if distortion is None else distortion)
+        try:
+            s = _size_of(tag_size, tag_id)
+        except ValueError:
+            if not isinstance(tag_size, dict):
+                raise
+            warnings.warn(f"tag {tag_id} found but its size is unknown (sizes given for "
+                          f"{', '.join(sorted(map(str, tag_size)))}): skipped", stacklevel=2)
+            continue
+        h = s / 2.0
+        obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, pinhole, K, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if n == 0:
+            continue
+        k = int(np.argmin(np.asarray(errs).ravel()))
+        R, _ = cv2.Rodrigues(rvecs[k])
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = np.asarray(tvecs[k]).ravel()
+        if T[2, 3] <= 0:
+            continue
+        out.append(TagDetection(tag_id, c, T, s, float(np.asarray(errs).ravel()[k]), extra={"refine": method}))
+    return out
+
+
+def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: bool = False,
+                  stamp: float = 0.0, extra: dict | None = None) -> Keypoints:
+    """Keypoints from tag poses in base: ``{tag_id: (T_base_tag (4, 4), size)}`` -> centre (+ 8 cube corners) per tag.
+
+    ``cube_side`` None uses each tag's size.
+    """
+    ids, pts, tags = [], [], {}
+    from scipy.spatial.transform import Rotation
+
+    for tag_id in sorted(tag_poses, key=int):
+        T, size = tag_poses[tag_id]
+        T = np.asarray(T, dtype=np.float64)
+        ids.append(str(tag_id))
+        pts.append(T[:3, 3])
+        if not center_only:
+            half = (size if cube_side is None else float(cube_side)) / 2.0
+            corners = (CUBE_SIGNS * half) @ T[:3, :3].T + T[:3, 3]
+            ids.extend(f"{tag_id}/c{k}" for k in range(8))
+            pts.extend(corners)
+        tags[str(tag_id)] = {"position": T[:3, 3].tolist(),
+                             "quaternion": Rotation.from_matrix(T[:3, :3]).as_quat().tolist(), "size": float(size)}
+    info = dict(extra or {})
+    info["tags"] = tags
+    return Keypoints(ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info)
+
+
+def tag_of(point_id) -> str:
+    """Tag id (str) of a keypoint id: ``"3/c5"`` -> ``"3"``, ``"3"`` -> ``"3"``."""
+    return str(point_id).split("/", 1)[0]
+
+
+def _episode_tag_size(episode, given):
+    """Tag size: given > metadata ``tag_size`` > the sizes the scene was built with (``ground_truth.tags.<id>.size``)."""
+    if given is not None:
+        return given
+    meta = getattr(episode, "metadata", None) or {}
+    if meta.get("tag_size") is not None:
+        return meta["tag_size"]
+    tags = (meta.get("ground_truth") or {}).get("tags") if isinstance(meta.get("ground_truth"), dict) else None
+    if isinstance(tags, dict) and tags and all(isinstance(t, dict) and "size" in t for t in tags.values()):
+        return {str(k): float(t["size"]) for k, t in tags.items()}
+    return None
+
+
+def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints:
+    """AprilTag keypoints of an :class:`~ptcore.episodes.Episode`, in base."""
+    from ptcore.keypoints._episode import context, camera_frames
+
+    config = config or AprilTagConfig()
+    tag_size = _episode_tag_size(episode, config.tag_size)
+    if tag_size is None:
+        with context(episode, "/camera/color"):
+            raise ValueError("no tag size: give --tag-size METRES (edge of the black square) "
+                             "or record metadata 'tag_size'")
+    frames = camera_frames(episode, config.frame, need=("color", "K", "T_base_camera"))
+    poses: dict[int, list] = {}
+    detected_px = {}
+    for idx, cam in frames:
+        with context(episode, "/camera/color", idx):
+            T_base_camera = check_transform(cam.T_base_camera)
+            dets = detect_tags(cam.color, cam.K, cam.distortion, tag_size, refine=config.refine)
+        for d in dets:
+            if config.ids is not None and d.tag_id not in {int(i) for i in config.ids}:
+                continue
+            poses.setdefault(d.tag_id, []).append((T_base_camera @ d.T_camera_tag, d.size))
+            detected_px.setdefault(str(d.tag_id), []).append(d.corners_px.tolist())
+    if len(poses) < max(1, config.min_tags):
+        with context(episode, "/camera/color"):
+            found = ", ".join(map(str, sorted(poses))) or "none"
+            raise ValueError(f"{len(poses)} tag36h11 tag(s) found ({found}), fewer than the {max(1, config.min_tags)} required "
+                             f"in {len(frames)} image(s)")
+    merged = {}
+    for tag_id, items in poses.items():
+        Ts = np.array([T for T, _ in items])
+        T = np.eye(4)
+        T[:3, :3] = _chordal_mean(Ts[:, :3, :3]) if len(Ts) > 1 else Ts[0, :3, :3]
+        T[:3, 3] = Ts[:, :3, 3].mean(axis=0)
+        merged[tag_id] = (T, items[0][1])
+    stamp = frames[0][1].stamp
+    return tag_keypoints(merged, config.cube_side, config.center_only, stamp=stamp,
+                         extra={"corners_px": detected_px, "frames": [i for i, _ in frames]})
+
+
+def pair_tags(source: Keypoints, target: Keypoints, min_tags: int = 1) -> tuple[Keypoints, Keypoints]:
+    """Keep only the tags found in both sets, in tag-id order; warn naming each dropped tag.
+
+    Works on any keypoint sets whose ids follow the ``"<tag>"`` / ``"<tag>/c<k>"`` scheme; a point
+    whose id is missing on the other side is dropped too. Fewer than ``min_tags`` common tags is a
+    ValueError.
+    """
+    src_tags = {tag_of(i) for i in source.ids}
+    tgt_tags = {tag_of(i) for i in target.ids}
+    for tag in sorted(src_tags - tgt_tags, key=_tag_key):
+        warnings.warn(f"tag {tag} is in the source but not in the target: dropped from both", stacklevel=2)
+    for tag in sorted(tgt_tags - src_tags, key=_tag_key):
+        warnings.warn(f"tag {tag} is in the target but not in the source: dropped from both", stacklevel=2)
+    common = src_tags & tgt_tags
+    if len(common) < min_tags:
+        raise ValueError(f"{len(common)} tag(s) common to source and target "
+                         f"({', '.join(sorted(common, key=_tag_key)) or 'none'}), fewer than the {min_tags} required")
+    tgt_index = {str(i): k for k, i in enumerate(target.ids)}
+    keep_s, keep_t, ids = [], [], []
+    for k, i in enumerate(source.ids):
+        if tag_of(i) in common and str(i) in tgt_index:
+            keep_s.append(k)
+            keep_t.append(tgt_index[str(i)])
+            ids.append(source.ids[k])
+    order = sorted(range(len(ids)), key=lambda j: (_tag_key(tag_of(ids[j])), keep_s[j]))
+    keep_s = [keep_s[j] for j in order]
+    keep_t = [keep_t[j] for j in order]
+
+    def sub(kp: Keypoints, keep: list) -> Keypoints:
+        return Keypoints(ids=[kp.ids[j] for j in keep], points=kp.points[keep], frame_id=kp.frame_id,
+                         source=kp.source, stamp=kp.stamp, extra=dict(kp.extra))
+
+    return sub(source, keep_s), sub(target, keep_t)
+
+
+def _tag_key(tag: str):
+    return (0, int(tag), "") if str(tag).lstrip("-").isdigit() else (1, 0, str(tag))

@@ -1,0 +1,299 @@
+"""Gridded point cloud keypoints: crop, clean, smooth along the surface normal, resample on an ordered n x n grid.
+
+The grid lives in the plane of the region of interest (ROI). Corners ``c0 c1 c2 c3`` of the ROI go
+around it; node ``(i, j)`` (row i, column j, both 0..n-1) is the bilinear blend
+``(1-u)(1-v) c0 + u(1-v) c1 + u v c2 + (1-u) v c3`` with ``u = j / (n-1)``, ``v = i / (n-1)``,
+lifted along the plane normal to the smoothed surface; keypoint ``k = i * n + j`` (row-major, id
+``k``). So ``c0 -> c1`` runs along a row and ``c0 -> c3`` along a column, as in the paper's recorded
+20 x 20 surfaces (x fastest, then y).
+
+Without an ROI the grid spans the cloud's minimum-area bounding rectangle in its principal
+plane; its corners are ordered deterministically: ``c0 -> c1`` along the rectangle side closer to
+the base x axis (pointing to +x), ``c0 -> c3`` along the normal x that side (normal pointing up,
+away from the table side of the surface), so a scene and its moved copy get the same ordering.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ptcore.types import Keypoints
+
+__all__ = ["GridConfig", "GridResult", "grid_cloud", "default_roi", "extract_grid"]
+
+
+@dataclass
+class GridConfig:
+    """Options of :func:`grid_cloud`.
+
+    n:            nodes per side (n x n keypoints)
+    roi:          (4, 3) ROI corners in base (order: see module docstring), or None for the default
+    box:          ``(min_xyz, max_xyz)`` axis-aligned crop in base applied first, or None
+    nb_neighbors, std_ratio: Open3D statistical outlier removal (``nb_neighbors=0`` turns it off)
+    smoothing:    width of the Gaussian smoothing kernel in grid spacings (a local plane fit per node)
+    min_support:  points needed within the kernel support for a node to be measured; else it is a hole
+    max_hole_fraction: more holes than this fraction of the nodes is an error
+    min_points:   fewer cloud points than this (after cropping) is an error; None = n * n
+    cloud:        index of the ``/scene/points`` message to use, or ``"all"`` for all of them stacked
+    """
+
+    n: int = 20
+    roi: np.ndarray | None = None
+    box: tuple | None = None
+    nb_neighbors: int = 20
+    std_ratio: float = 2.0
+    smoothing: float = 1.0
+    min_support: int = 3
+    max_hole_fraction: float = 0.5
+    min_points: int | None = None
+    cloud: int | str = 0
+
+
+@dataclass
+class GridResult:
+    """points (n*n, 3) row-major nodes; filled (n*n,) True where a hole was interpolated;
+    corners (4, 3) ROI corners in the plane; normal (3,); support (n*n,) points per node kernel."""
+
+    points: np.ndarray
+    filled: np.ndarray
+    corners: np.ndarray
+    normal: np.ndarray
+    support: np.ndarray
+    n_points: int
+    extra: dict = field(default_factory=dict)
+
+
+def _check_points(points) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"point cloud must be (P, 3), got shape {pts.shape}")
+    bad = ~np.all(np.isfinite(pts), axis=1)
+    if bad.any():
+        raise ValueError(f"point cloud has {int(bad.sum())} point(s) with NaN or inf coordinates")
+    return pts
+
+
+def _plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centroid, unit normal) of the least-squares plane, normal oriented towards +z of base."""
+    c = points.mean(axis=0)
+    _, s, vt = np.linalg.svd(points - c, full_matrices=False)
+    if len(s) < 2 or s[1] < 1e-9 * max(s[0], 1e-300):
+        raise ValueError("points are collinear or coincident: no plane to grid on")
+    n = vt[2] if len(vt) > 2 else np.cross(vt[0], vt[1])
+    if n[2] < 0:
+        n = -n
+    return c, n / np.linalg.norm(n)
+
+
+def _in_plane_axes(normal: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e1 = direction - (direction @ normal) * normal
+    if np.linalg.norm(e1) < 1e-9:
+        raise ValueError("ROI edge c0 -> c1 is parallel to the plane normal")
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
+def default_roi(points: np.ndarray) -> np.ndarray:
+    """(4, 3) corners of the cloud's minimum-area bounding rectangle in its principal plane (ordered, see module)."""
+    import cv2
+
+    pts = _check_points(points)
+    c, n = _plane(pts)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a1, a2 = _in_plane_axes(n, ref)
+    q = (pts - c) @ np.column_stack([a1, a2])
+    box = cv2.boxPoints(cv2.minAreaRect(q.astype(np.float32))).astype(np.float64)  # 4 corners in (a1, a2)
+    edges = [box[1] - box[0], box[2] - box[1]]
+    # side closest to base x (the a1 axis), pointing to +a1
+    d1 = max(edges, key=lambda e: abs(e[0]) / (np.linalg.norm(e) + 1e-300))
+    d1 = d1 / np.linalg.norm(d1)
+    if d1[0] < 0:
+        d1 = -d1
+    d2 = np.array([-d1[1], d1[0]])  # normal x d1 in the plane (right-handed about the up normal)
+    centre = box.mean(axis=0)
+    s1 = np.abs((box - centre) @ d1).max()
+    s2 = np.abs((box - centre) @ d2).max()
+    local = [centre - s1 * d1 - s2 * d2, centre + s1 * d1 - s2 * d2, centre + s1 * d1 + s2 * d2, centre - s1 * d1 + s2 * d2]
+    return np.array([c + p[0] * a1 + p[1] * a2 for p in local])
+
+
+def _remove_outliers(pts: np.ndarray, nb_neighbors: int, std_ratio: float) -> np.ndarray:
+    if nb_neighbors <= 0 or len(pts) <= nb_neighbors:
+        return pts
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    _, keep = pcd.remove_statistical_outlier(nb_neighbors=int(nb_neighbors), std_ratio=float(std_ratio))
+    return pts[np.asarray(keep, dtype=int)]
+
+
+def _crop_box(pts: np.ndarray, box) -> np.ndarray:
+    import open3d as o3d
+
+    lo, hi = (np.asarray(b, dtype=np.float64).reshape(3) for b in box)
+    if np.any(hi <= lo):
+        raise ValueError(f"box: max {hi.tolist()} must exceed min {lo.tolist()} on every axis")
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    idx = o3d.geometry.AxisAlignedBoundingBox(lo, hi).get_point_indices_within_bounding_box(pcd.points)
+    return pts[np.sort(np.asarray(idx, dtype=int))]
+
+
+def _laplace_fill(h: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill invalid nodes of an (n, n) grid with the discrete harmonic interpolation of the valid ones."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    n = h.shape[0]
+    holes = np.flatnonzero(~valid.ravel())
+    if len(holes) == 0:
+        return h
+    index = -np.ones(n * n, dtype=int)
+    index[holes] = np.arange(len(holes))
+    rows, cols, vals = [], [], []
+    rhs = np.zeros(len(holes))
+    flat = h.ravel()
+    for r, k in enumerate(holes):
+        i, j = divmod(k, n)
+        nbrs = [(i + di, j + dj) for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)) if 0 <= i + di < n and 0 <= j + dj < n]
+        rows.append(r), cols.append(r), vals.append(float(len(nbrs)))
+        for a, b in nbrs:
+            m = a * n + b
+            if index[m] >= 0:
+                rows.append(r), cols.append(index[m]), vals.append(-1.0)
+            else:
+                rhs[r] += flat[m]
+    A = sp.csr_matrix((vals, (rows, cols)), shape=(len(holes), len(holes)))
+    out = flat.copy()
+    out[holes] = spsolve(A, rhs)
+    return out.reshape(n, n)
+
+
+def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, std_ratio: float = 2.0,
+               smoothing: float = 1.0, min_support: int = 3, max_hole_fraction: float = 0.5,
+               min_points: int | None = None) -> GridResult:
+    """Resample a cloud (P, 3) onto an ordered n x n grid (see the module docstring and :class:`GridConfig`)."""
+    from scipy.spatial import cKDTree
+
+    n = int(n)
+    if n < 2:
+        raise ValueError(f"grid size must be >= 2, got {n}")
+    pts = _check_points(points)
+    if box is not None:
+        pts = _crop_box(pts, box)
+    need = n * n if min_points is None else int(min_points)
+    if roi is not None:
+        corners = np.asarray(roi, dtype=np.float64)
+        if corners.shape != (4, 3) or not np.all(np.isfinite(corners)):
+            raise ValueError(f"roi must be 4 finite corner points (4, 3), got shape {corners.shape}")
+        origin, normal = _plane(corners)
+        e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
+        quad = (corners - origin) @ np.column_stack([e1, e2])
+        if abs(_area(quad)) < 1e-12:
+            raise ValueError("roi corners are degenerate (zero area)")
+        q = (pts - origin) @ np.column_stack([e1, e2])
+        import matplotlib.path as mpath
+
+        inside = mpath.Path(quad).contains_points(q, radius=1e-9 if _area(quad) > 0 else -1e-9)
+        pts = pts[inside]
+        if len(pts) < need:
+            raise ValueError(f"{len(pts)} point(s) inside the ROI, fewer than the {need} grid nodes "
+                             f"(use a smaller grid size or min_points)")
+        pts = _remove_outliers(pts, nb_neighbors, std_ratio)
+    else:
+        if len(pts) < need:
+            raise ValueError(f"{len(pts)} point(s), fewer than the {need} grid nodes (use a smaller grid size or min_points)")
+        pts = _remove_outliers(pts, nb_neighbors, std_ratio)
+        corners = default_roi(pts)
+        origin, normal = _plane(pts)
+        e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
+        quad = (corners - origin) @ np.column_stack([e1, e2])
+    if len(pts) < 3:
+        raise ValueError(f"{len(pts)} point(s) left after outlier removal")
+    B = np.column_stack([e1, e2])
+    q = (pts - origin) @ B
+    h = (pts - origin) @ normal
+    u = np.linspace(0.0, 1.0, n)
+    U, V = np.meshgrid(u, u)  # row i <-> v, column j <-> u
+    U, V = U.ravel()[:, None], V.ravel()[:, None]
+    nodes = (1 - U) * (1 - V) * quad[0] + U * (1 - V) * quad[1] + U * V * quad[2] + (1 - U) * V * quad[3]
+    spacing = 0.5 * (np.linalg.norm(quad[1] - quad[0]) + np.linalg.norm(quad[3] - quad[0])) / (n - 1)
+    sigma = max(float(smoothing), 1e-3) * spacing
+    radius = 2.0 * sigma
+    tree = cKDTree(q)
+    heights = np.zeros(n * n)
+    support = np.zeros(n * n, dtype=int)
+    for k, neigh in enumerate(tree.query_ball_point(nodes, r=radius)):
+        support[k] = len(neigh)
+        if len(neigh) < max(int(min_support), 1):
+            continue
+        d = q[neigh] - nodes[k]
+        w = np.exp(-0.5 * np.sum(d * d, axis=1) / sigma**2)
+        heights[k] = _local_fit(d / sigma, w, h[neigh])
+    valid = support >= max(int(min_support), 1)
+    n_holes = int((~valid).sum())
+    if n_holes > max_hole_fraction * n * n:
+        raise ValueError(f"{n_holes} of {n * n} grid nodes have fewer than {min_support} points within "
+                         f"{radius * 1000:.1f} mm: the cloud does not cover the ROI")
+    if n_holes:
+        heights = _laplace_fill(heights.reshape(n, n), valid.reshape(n, n)).ravel()
+    grid = origin + nodes @ B.T + heights[:, None] * normal
+    corners3 = origin + quad @ B.T
+    return GridResult(points=grid, filled=~valid, corners=corners3, normal=normal, support=support, n_points=len(pts))
+
+
+def _local_fit(d: np.ndarray, w: np.ndarray, h: np.ndarray) -> float:
+    """Weighted local polynomial of the heights, evaluated at the node (d = offsets in kernel widths).
+
+    Quadratic when there are enough well-spread points (no curvature bias on bumps), else a plane,
+    else the weighted mean.
+    """
+    x, y = d[:, 0], d[:, 1]
+    one = np.ones(len(d))
+    for A in (np.column_stack([one, x, y, x * x, x * y, y * y]), np.column_stack([one, x, y])):
+        if len(d) >= 2 * A.shape[1]:
+            Aw = A * w[:, None]
+            M = A.T @ Aw
+            if np.linalg.cond(M) < 1e6:
+                return float(np.linalg.solve(M, Aw.T @ h)[0])
+    return float(np.sum(w * h) / np.sum(w))
+
+
+def _area(quad: np.ndarray) -> float:
+    x, y = quad[:, 0], quad[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def extract_grid(episode, config: GridConfig | None = None) -> Keypoints:
+    """Gridded ``/scene/points`` of an episode as ``n * n`` keypoints (ids 0 .. n*n-1, row-major).
+
+    Without a point cloud, the depth image of camera frame 0 is back-projected to base instead.
+    """
+    from ptcore.keypoints._episode import camera_frames, context, point_cloud
+
+    config = config or GridConfig()
+    if getattr(episode, "point_clouds", None):
+        topic = "/scene/points"
+        with context(episode, topic):
+            pts, stamp = point_cloud(episode, config.cloud)
+    else:
+        from ptcore.keypoints._geometry import depth_to_points
+
+        topic = "/camera/depth"
+        (idx, cam), = camera_frames(episode, 0, need=("depth", "K", "T_base_camera"))
+        with context(episode, topic, idx):
+            pts, stamp = depth_to_points(cam.depth, cam.K, cam.distortion, cam.T_base_camera, stride=2), cam.stamp
+    with context(episode, topic):
+        res = grid_cloud(pts, n=config.n, roi=config.roi, box=config.box, nb_neighbors=config.nb_neighbors,
+                         std_ratio=config.std_ratio, smoothing=config.smoothing, min_support=config.min_support,
+                         max_hole_fraction=config.max_hole_fraction, min_points=config.min_points)
+    if res.filled.any():
+        from ptcore.keypoints._episode import episode_name
+
+        warnings.warn(f"{episode_name(episode)}: {topic}: {int(res.filled.sum())} of {len(res.filled)} grid nodes "
+                      f"had no points nearby and were interpolated from their neighbours", stacklevel=2)
+    return Keypoints(ids=list(range(len(res.points))), points=res.points, frame_id="base", source="grid", stamp=stamp,
+                     extra={"n": config.n, "roi": res.corners.tolist(), "normal": res.normal.tolist(),
+                            "filled": np.flatnonzero(res.filled).tolist(), "topic": topic, "n_points": res.n_points})
