@@ -29,7 +29,7 @@ class ReshapedKMP:
     noise_std : noise std relative to ``signal_std``.
     max_distance, rotation, scale : as for :class:`LaplacianEditing`.
 
-    Fitted: ``trajectory_`` (T, d), ``std_`` (T, d) the GP std of phi at every node,
+    Fitted: ``trajectory_`` (T, d), ``std_`` (T, d) the GP std of phi at every node, ``affine_``,
     ``nodes_``, ``keypoints_``, ``keypoint_rmse_``.
     """
 
@@ -47,7 +47,7 @@ class ReshapedKMP:
         if not self.lengthscale > 0:
             raise ValueError(f"lengthscale: must be > 0, got {self.lengthscale}")
         s, t, x = check_inputs(source, target, trajectory)
-        _, gx, gs, nodes, kps = affine_then_match(s, t, x, self.rotation, self.scale, self.max_distance)
+        self.affine_, gx, gs, nodes, kps = affine_then_match(s, t, x, self.rotation, self.scale, self.max_distance)
         n = len(gx)
         time = np.linspace(0.0, 1.0, n)
         disp = t[kps] - gs[kps]  # (K, d)

@@ -44,7 +44,7 @@ class LaplacianEditing:
     rotation, scale : options of the mean affine map gamma.
     ring_factor : "auto" closes the ring when |x_0 - x_T| < ring_factor * max step.
 
-    Fitted: ``trajectory_`` (T, d) edited demonstration, ``nodes_``, ``keypoints_`` (matched index
+    Fitted: ``trajectory_`` (T, d) edited demonstration, ``affine_``, ``nodes_``, ``keypoints_`` (matched index
     pairs), ``ring_`` (bool), ``keypoint_rmse_`` (RMSE of the matched nodes against their targets).
     """
 
@@ -62,7 +62,7 @@ class LaplacianEditing:
         if self.graph not in _GRAPHS:
             raise ValueError(f"graph: choose one of {_GRAPHS}, got {self.graph!r}")
         s, t, x = check_inputs(source, target, trajectory)
-        _, gx, gs, nodes, kps = affine_then_match(s, t, x, self.rotation, self.scale, self.max_distance)
+        self.affine_, gx, gs, nodes, kps = affine_then_match(s, t, x, self.rotation, self.scale, self.max_distance)
         if self.graph == "auto":
             step = np.max(np.linalg.norm(np.diff(x, axis=0), axis=1))
             ring = bool(np.linalg.norm(x[0] - x[-1]) < self.ring_factor * step)

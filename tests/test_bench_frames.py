@@ -1,0 +1,60 @@
+import json
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.reference
+
+
+@pytest.fixture(scope="module")
+def demos(reference_dir):
+    from ptcore.bench.frames import load_reach_target
+
+    return load_reach_target(reference_dir / "frames2d" / "reach_target.npz")
+
+
+def test_frame_keypoints_follow_the_frames(demos):
+    from ptcore.bench.frames import frame_keypoints
+
+    d = demos[0]
+    kp = frame_keypoints(d["A"], d["b"], 5, 5.0)
+    assert kp.shape == (10, 2)
+    np.testing.assert_allclose(kp[0], d["b"][0])
+    np.testing.assert_allclose(np.linalg.norm(kp[1:5] - d["b"][0], axis=1), 5.0)
+    le = frame_keypoints(d["A"], d["b"], 2, 5.0)
+    np.testing.assert_allclose(le[3], d["b"][1] + d["A"][1] @ [0, -5.0])
+    with pytest.raises(ValueError, match="per-frame"):
+        frame_keypoints(d["A"], d["b"], 4)
+
+
+def test_protocol_on_two_repetitions(demos):
+    from ptcore.bench.frames import evaluate
+
+    res, seconds = evaluate(demos, ["gp", "affine", "le", "tpgmm", "dmp"], repetitions=2, m_values=(7,), seed=0)
+    assert len(res["gp"]["frechet"]) == 16 and len(res["gp"]["ood_final_angle"]) == 18
+    assert len(res["tpgmm_7"]["frechet"]) == 4 and len(res["tpgmm_9"]["ood_final_position"]) == 18
+    med = {m: {k: float(np.median(v)) for k, v in per.items()} for m, per in res.items()}
+    # the GP transport follows the frames; the affine map alone cannot bend the motion
+    assert med["gp"]["frechet"] < 0.7 * med["affine"]["frechet"]
+    assert med["gp"]["final_position"] < 0.5 * med["affine"]["final_position"]
+    assert med["gp"]["ood_final_angle"] < 0.3  # rad; the published GPT median is 0.094
+    assert med["gp"]["final_position"] == pytest.approx(3.5, abs=1.5)  # the single-demo floor ~3.55
+    again, _ = evaluate(demos, ["gp"], repetitions=2, m_values=(7,), seed=0, ood=False)
+    np.testing.assert_array_equal(again["gp"]["frechet"], res["gp"]["frechet"])
+
+
+def test_cli_writes_the_json_contract(tmp_path, reference_dir):
+    from ptcore.cli import main
+
+    out = tmp_path / "f.json"
+    rc = main(["bench", "frames", "--repetitions", "1", "--methods", "gp,le,tpgmm", "--m", "7",
+               "--data", str(reference_dir), "--out", str(tmp_path / "figs"), "--json", str(out)])
+    assert rc == 0
+    summary = json.loads(out.read_text())
+    assert set(summary) == {"medians", "rank"}
+    assert {"gp", "le", "tpgmm_7", "tpgmm_9"} <= set(summary["medians"])
+    assert set(summary["medians"]["gp"]) == {"frechet", "area", "dtw", "final_position", "final_angle",
+                                             "ood_final_position", "ood_final_angle"}
+    assert summary["rank"]["frechet"]["gp"] >= 1
+    assert (tmp_path / "figs" / "frames_box_in_distribution.png").stat().st_size > 10_000
+    assert (tmp_path / "figs" / "frames_box_ood.png").is_file()
