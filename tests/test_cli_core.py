@@ -8,7 +8,7 @@ from ptcore.curves import resample_by_arc_length
 
 
 def test_pt_demo_writes_a_picture(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--example", "2d", "--out", str(tmp_path)]) == 0
     png = tmp_path / "transport_2d.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 20_000

@@ -1,21 +1,64 @@
-"""``pt demo``: the main job on bundled data."""
+"""``pt demo``: the main job on bundled data.
+
+Default: the whole chain on the sample dataset (``data/<task>/``: reshelving, dressing, cleaning):
+keypoints from the recorded observations, transport maps (cached), transported MCAPs, policy
+refit + MuJoCo replay, the summary table and one Rerun recording, as a Prefect batch flow.
+``--example 2d``: the bundled 2-D surface-cleaning example and its picture (no Prefect).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
+
 NAME = "demo"
+TASKS = ("reshelving", "dressing", "cleaning")
+
+
+def _default_data() -> Path:
+    import ptcore
+
+    repo = Path(ptcore.__file__).resolve().parents[1]
+    return repo / "data" if (repo / "data").is_dir() else Path("data")
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(NAME, help="transport the bundled example and write a picture of it")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
-    p.add_argument("--method", default="gp", help="transport method (default gp)")
+    p = subparsers.add_parser(NAME, help="run the whole chain on the bundled sample dataset (--example 2d: the 2-D example)",
+                              description="Batch over the sample dataset's three tasks: transported MCAPs under "
+                                          "OUT/<task>/, OUT/summary.csv, OUT/run.rrd. Works without a Prefect "
+                                          "server (a temporary one starts) and with PREFECT_API_URL set.")
+    p.add_argument("--example", choices=("dataset", "2d"), default="dataset",
+                   help="dataset: the three sample tasks (default); 2d: the bundled 2-D surface-cleaning picture")
+    p.add_argument("--out", "-o", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    p.add_argument("--data", type=Path, default=None, help="sample dataset folder (default: the repo's data/)")
+    p.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="tasks to run (default all three)")
+    add_config_arguments(p, replay_default=True)
+    add_rerun_arguments(p, default_file=True)
+    add_runner_arguments(p)
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
+    if args.example == "2d":
+        return run_2d(args)
+    from ptcore.commands._pipeline_args import config_from_args
+    from ptcore.commands.batch import run_batch
+
+    config_from_args(args)  # bad options fail here, in one line, before anything starts
+    data = args.data or _default_data()
+    demos = [data / t / "demonstration.mcap" for t in args.tasks]
+    missing = [str(d) for d in demos if not d.is_file()]
+    if missing:
+        raise FileNotFoundError(f"{missing[0]}: sample dataset not found (regenerate it, see docs/episodes.md)")
+    print(f"pt demo: {', '.join(args.tasks)} from {data}/ -> {args.out}/ "
+          f"(keypoints {args.keypoints}, map {args.method}{', replay' if args.replay else ''})", flush=True)
+    result = run_batch(args, demos, None, args.out, title="pt demo: sample dataset")
+    return 1 if result["failed"] else 0
+
+
+def run_2d(args) -> int:
     import numpy as np
 
     from ptcore import PolicyTransport

@@ -1,0 +1,26 @@
+"""Prefect orchestration of :mod:`ptcore.pipeline` (thin wrappers: all computation is in ptcore).
+
+Flows: :func:`flows.core.ingest_flow`, :func:`flows.core.fit_map_flow`, :func:`flows.core.generalize`,
+:func:`flows.batch.batch`; the scheduled deployment in :mod:`flows.serve`. See docs/flows.md.
+Importing :mod:`flows.env` alone does not import Prefect (set the environment first).
+"""
+
+from __future__ import annotations
+
+_EXPORTS = {
+    "ingest_task": "flows.core", "fit_map_task": "flows.core", "transport_task": "flows.core",
+    "replay_task": "flows.core", "generalize_pair": "flows.core", "ingest_flow": "flows.core",
+    "fit_map_flow": "flows.core", "generalize": "flows.core",
+    "batch": "flows.batch", "batch_pairs": "flows.batch", "make_task_runner": "flows.batch",
+    "build_deployment": "flows.serve", "serve": "flows.serve",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'flows' has no attribute {name!r}")

@@ -1,0 +1,84 @@
+"""``pt generalize DEMO.mcap SCENE.mcap -o OUT.mcap``: one demonstration to one new scene."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments
+
+NAME = "generalize"
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(NAME, help="transport a demonstration to a new scene (MCAP out, optional replay)",
+                              description="Demonstration + scene -> keypoints -> transport map (cached) -> "
+                                          "transported episode (MCAP with /ee/pose_std, /ee/twist_var) -> "
+                                          "optional policy refit + MuJoCo replay, as a Prefect flow.")
+    p.add_argument("demo", type=Path, metavar="DEMO.mcap")
+    p.add_argument("scene", type=Path, metavar="SCENE.mcap")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap")
+    add_config_arguments(p)
+    add_rerun_arguments(p, default_file=False)
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the metrics as JSON")
+    p.add_argument("--no-prefect", action="store_true", help="call ptcore directly (no Prefect flow run)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    import json
+
+    from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
+
+    for f in (args.demo, args.scene):
+        if not f.is_file():
+            raise FileNotFoundError(f"{f}: no such episode file")
+    config = config_from_args(args)
+    sink = sink_from_args(args)
+    cache = None if args.cache in ("", "none") else args.cache
+    if args.no_prefect:
+        metrics = _direct(args, config, sink, cache)
+    else:
+        from flows.env import prefect_defaults
+
+        prefect_defaults(args.verbose)
+        from flows.core import generalize
+
+        metrics = generalize(str(args.demo), str(args.scene), str(args.output), config, cache, sink,
+                             use_cache=not args.no_cache)
+    cols = [c for c in ("pair", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
+                        "velocity_var_mean", "cache_hit", "replay_success") if c in metrics]
+    print_table([metrics], cols)
+    print(f"transported episode: {args.output}")
+    if sink and sink.get("mode") == "save":
+        print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
+    if args.json:
+        from ptcore.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(metrics, indent=2, default=str))
+        print(f"metrics: {args.json}")
+    return 0
+
+
+def _direct(args, config, sink, cache):
+    from ptcore import pipeline
+
+    logger = rec = None
+    d = pipeline.ingest(args.demo, config["keypoints"], config["keypoint_options"])
+    s = pipeline.ingest(args.scene, config["keypoints"], config["keypoint_options"])
+    if sink:
+        from ptcore.viz import rerun_log
+
+        name = pipeline.pair_name(args.demo, args.scene)
+        bp = rerun_log.run_blueprint([(name, rerun_log.expected_has(d, s, config["replay"]))], summary=False)
+        rec = rerun_log.open_recording(sink, blueprint=bp, name=name)
+        logger = rerun_log.PairLogger(rec, name)
+    try:
+        res = pipeline.generalize(d, s, args.output, config, pipeline.MapCache(cache) if cache else None,
+                                  logger=logger, use_cache=not args.no_cache)
+    finally:
+        if rec is not None:
+            from ptcore.viz import rerun_log
+
+            rerun_log.close_recording(rec)
+    return res.metrics

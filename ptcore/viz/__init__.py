@@ -1,0 +1,1 @@
+"""Visualisation of runs: Rerun recordings (:mod:`ptcore.viz.rerun_log`)."""

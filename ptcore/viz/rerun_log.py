@@ -1,0 +1,461 @@
+"""Rerun recordings of generalisation runs: every stage of a pair, one recording per run.
+
+Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
+
+    P/world                          base frame, z up (3-D view)
+    P/world/{source,target}/keypoints     demonstration-scene and new-scene keypoints (labels = ids)
+    P/world/{source,target}/points        the scenes' point clouds (subsampled)
+    P/world/{source,target}/camera        camera pose + pinhole; .../image the colour image,
+                                          .../tags the detected tag outlines, .../keypoints projected
+    P/world/correspondences          source -> target segments
+    P/world/deformation/{source,mapped}   a lattice of lines and its image under phi (paper Fig. 2),
+                                          mapped lines coloured by the map's posterior std
+    P/world/demo/{path,frames,stiffness}  the demonstration, orientation frames, stiffness ellipsoids
+    P/world/transported/{path,labels,uncertainty,frames,stiffness,ee}
+                                          transported labels coloured and sized by their std, 2-sigma
+                                          ellipsoids, frames, stiffness, and the moving end effector
+    P/world/replay/{path,ee}         the executed replay
+    P/plots/*                        position std, velocity std and det J along the labels
+    P/replay/*                       contact force, the policy's uncertainty during the replay
+
+Time-varying entities use one timeline, ``time`` (seconds from the start of the skill): the
+labels at their stamps, the replay at its simulated time.
+    P/metrics                        the pair's summary row (markdown)
+    run/summary                      the batch summary table (markdown)
+
+Sinks: a ``.rrd`` file (default), ``spawn`` (a local viewer) or ``connect`` (a running viewer's
+gRPC URL). A batch records each pair from its own task (thread or Dask worker) under one
+``recording_id`` and merges the parts into one file with ``rerun rrd merge``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+APP_ID = "policy-transport"
+
+__all__ = ["APP_ID", "RerunSink", "open_recording", "close_recording", "PairLogger", "pair_prefix", "expected_has",
+           "pair_blueprint", "run_blueprint", "log_summary", "merge_recordings", "rerun_executable", "screenshot"]
+
+SOURCE_RGB = (66, 133, 244)      # demonstration scene
+TARGET_RGB = (244, 160, 0)       # new scene
+DEMO_RGB = (120, 144, 156)
+REPLAY_RGB = (52, 168, 83)
+
+
+class RerunSink(dict):
+    """Where a recording goes, as a plain dict (it travels to Prefect/Dask tasks):
+    ``{"mode": "save", "path": ...}`` | ``{"mode": "spawn"}`` | ``{"mode": "connect", "url": ...}``,
+    plus ``recording_id``."""
+
+    @classmethod
+    def from_args(cls, path=None, spawn: bool = False, connect: str | None = None, recording_id: str | None = None):
+        rid = recording_id or str(uuid.uuid4())
+        if connect:
+            return cls(mode="connect", url=connect, recording_id=rid)
+        if spawn:
+            return cls(mode="spawn", recording_id=rid)
+        if path:
+            return cls(mode="save", path=str(path), recording_id=rid)
+        return None
+
+
+def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None):
+    """A ``rr.RecordingStream`` for ``sink`` (``path`` overrides the sink's file, e.g. a part file)."""
+    import rerun as rr
+
+    rec = rr.RecordingStream(APP_ID, recording_id=sink.get("recording_id"))
+    mode = sink.get("mode", "save")
+    if mode == "save" or path is not None:
+        target = Path(path if path is not None else sink["path"])
+        target.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(target), default_blueprint=blueprint)
+    elif mode == "spawn":
+        rec.spawn(default_blueprint=blueprint)
+    elif mode == "connect":
+        rec.connect_grpc(sink.get("url") or None, default_blueprint=blueprint)
+    else:
+        raise ValueError(f"rerun sink: mode {mode!r} is not one of save, spawn, connect")
+    if name:
+        rec.send_recording_name(name)
+    return rec
+
+
+def close_recording(rec) -> None:
+    rec.flush()
+    rec.disconnect()  # finishes the file sink (footer)
+
+
+def pair_prefix(name: str) -> str:
+    import rerun as rr
+
+    return "pairs/" + "/".join(rr.escape_entity_path_part(p) for p in str(name).split("/") if p)
+
+
+# ----------------------------------------------------------------------------- small helpers
+
+
+def _colormap(values: np.ndarray, vmax: float | None = None) -> np.ndarray:
+    """(n,) non-negative -> (n, 3) uint8 viridis colours, 0 -> dark blue, vmax -> yellow."""
+    from matplotlib import colormaps
+
+    v = np.asarray(values, float)
+    top = float(vmax if vmax is not None else (np.max(v) if v.size else 1.0))
+    x = np.clip(v / top, 0.0, 1.0) if top > 0 else np.zeros_like(v)
+    return (colormaps["viridis"](x)[:, :3] * 255).astype(np.uint8)
+
+
+def _subsample(n: int, k: int) -> np.ndarray:
+    return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int)) if n else np.zeros(0, int)
+
+
+def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    from ptcore.rotations import matrix_to_quat
+
+    return matrix_to_quat(R)
+
+
+def _ellipsoids(K: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3, 3) SPD -> half sizes (M, 3) scaled so the largest axis overall is ``size``, quats xyzw (M, 4)."""
+    w, V = np.linalg.eigh(0.5 * (K + np.swapaxes(K, 1, 2)))
+    V[np.linalg.det(V) < 0, :, 2] *= -1  # eigenvectors as a rotation (det +1)
+    w = np.maximum(w, 0.0)
+    top = w.max() if w.size and w.max() > 0 else 1.0
+    return size * np.maximum(w / top, 0.05), _quat_from_matrix(V)
+
+
+def _frames(positions: np.ndarray, quats: np.ndarray, length: float):
+    from ptcore.rotations import quat_to_matrix
+
+    R = quat_to_matrix(quats)
+    origins = np.repeat(positions, 3, axis=0)
+    vectors = np.concatenate([R[:, :, k:k + 1].transpose(0, 2, 1) for k in range(3)], axis=1).reshape(-1, 3) * length
+    colors = np.tile(np.array([[230, 60, 60], [60, 200, 60], [60, 90, 230]], np.uint8), (len(positions), 1))
+    return origins, vectors, colors
+
+
+def _lattice(points: np.ndarray, n: int = 7, samples: int = 24, pad: float = 0.15) -> list[np.ndarray]:
+    """Lines of a 3-D lattice filling the padded bounding box of ``points``; flat axes get fewer lines."""
+    lo, hi = points.min(0), points.max(0)
+    ext = hi - lo
+    big = max(float(ext.max()), 1e-3)
+    ext = np.maximum(ext, 0.05 * big)
+    mid = 0.5 * (lo + hi)
+    lo, hi = mid - (0.5 + pad) * ext, mid + (0.5 + pad) * ext
+    counts = [int(np.clip(round(n * e / big), 2, n)) for e in ext]
+    axes = [np.linspace(lo[k], hi[k], counts[k]) for k in range(3)]
+    t = np.linspace(0.0, 1.0, samples)
+    lines = []
+    for a in range(3):
+        b, c = [k for k in range(3) if k != a]
+        for vb in axes[b]:
+            for vc in axes[c]:
+                seg = np.zeros((samples, 3))
+                seg[:, a] = lo[a] + t * (hi[a] - lo[a])
+                seg[:, b], seg[:, c] = vb, vc
+                lines.append(seg)
+    return lines
+
+
+# ----------------------------------------------------------------------------- the pair logger
+
+
+class PairLogger:
+    """Logs the stages of :func:`ptcore.pipeline.generalize` for one pair into ``rec`` under ``prefix``.
+
+    Used as the ``logger`` argument of ``generalize``; every method is called once, in order.
+    ``has`` records what was logged (cameras, clouds, replay) for the blueprint.
+    """
+
+    def __init__(self, rec, name: str, max_points: int = 20000, n_markers: int = 16):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+        self.name = name
+        self.prefix = pair_prefix(name)
+        self.max_points = max_points
+        self.n_markers = n_markers
+        self.has: dict[str, bool] = {}
+        self._scale = 0.1
+        rec.log(f"{self.prefix}/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    def _log(self, path: str, *archetypes, static: bool = True):
+        self.rec.log(f"{self.prefix}/{path}", *archetypes, static=static)
+
+    # ---- stage 1: the two episodes and their keypoints
+    def ingest(self, role: str, ingested) -> None:
+        rr = self.rr
+        ep, kp = ingested.episode, ingested.keypoints
+        rgb = SOURCE_RGB if role == "source" else TARGET_RGB
+        base = f"world/{role}"
+        self._log(f"{base}/keypoints", rr.Points3D(kp.points, colors=rgb, radii=0.006,
+                                                    labels=[str(i) for i in kp.ids], show_labels=False))
+        if ep.point_clouds:
+            pts = np.concatenate([pc.points for pc in ep.point_clouds if pc.frame_id in ("base", "", None)] or [np.zeros((0, 3))])
+            if len(pts):
+                idx = np.random.default_rng(0).choice(len(pts), self.max_points, replace=False) if len(pts) > self.max_points else slice(None)
+                shade = (np.array(rgb) * 0.55 + 90).astype(np.uint8)
+                self._log(f"{base}/points", rr.Points3D(pts[idx], colors=shade, radii=0.0015))
+                self.has[f"{role}_points"] = True
+        cams = [c for c in ep.cameras if c.color is not None]
+        if cams:
+            cam = cams[0]
+            H, W = cam.color.shape[:2]
+            if cam.T_base_camera is not None:
+                T = np.asarray(cam.T_base_camera, float)
+                self._log(f"{base}/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+            if cam.K is not None:
+                self._log(f"{base}/camera", rr.Pinhole(image_from_camera=cam.K, resolution=[W, H],
+                                                      camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.05))
+            self._log(f"{base}/camera/image", rr.Image(cam.color).compress(jpeg_quality=85))  # ~20x smaller
+            corners = (kp.extra or {}).get("corners_px") or {}
+            strips, labels = [], []
+            for tag, per_frame in corners.items():
+                if per_frame:
+                    c = np.asarray(per_frame[0], float).reshape(-1, 2)
+                    strips.append(np.vstack([c, c[:1]]))
+                    labels.append(f"tag {tag}")
+            if strips:
+                self._log(f"{base}/camera/tags", rr.LineStrips2D(strips, colors=(255, 40, 40), radii=1.5, labels=labels))
+            if cam.K is not None and cam.T_base_camera is not None:
+                T = np.linalg.inv(np.asarray(cam.T_base_camera, float))
+                pc = kp.points @ T[:3, :3].T + T[:3, 3]
+                front = pc[:, 2] > 1e-6
+                if front.any():
+                    uv = (pc[front] @ np.asarray(cam.K, float).T)
+                    uv = uv[:, :2] / uv[:, 2:3]
+                    self._log(f"{base}/camera/keypoints", rr.Points2D(uv, colors=rgb, radii=3.0))
+            self.has[f"{role}_camera"] = True
+
+    # ---- stage 2: the fitted map
+    def fit(self, tp, source, target) -> None:
+        rr = self.rr
+        S, T = source.points, target.points
+        both = np.vstack([S, T])
+        self._scale = max(float(np.ptp(both, axis=0).max()), 0.05)
+        self.has["look"] = [*map(float, 0.5 * (both.min(0) + both.max(0))), self._scale]
+        self._log("world/correspondences", rr.LineStrips3D(np.stack([S, T], axis=1), colors=(200, 200, 200), radii=0.001))
+        self._tp = tp
+        self._S = S
+
+    def _deformation(self, tp, extra_points: np.ndarray) -> None:
+        rr = self.rr
+        lines = _lattice(np.vstack([self._S, extra_points]), n=5)
+        flat = np.concatenate(lines)
+        mapped, std = tp.predict(flat, return_std=True)
+        n = len(lines[0])
+        mapped = mapped.reshape(len(lines), n, 3)
+        line_std = np.linalg.norm(std, axis=1).reshape(len(lines), n).mean(1)
+        self._log("world/deformation/source", rr.LineStrips3D(lines, colors=(110, 110, 130, 90), radii=0.0005))
+        self._log("world/deformation/mapped", rr.LineStrips3D(list(mapped), colors=_colormap(line_std), radii=0.0008))
+
+    # ---- stage 3: the transported labels
+    def transport(self, demo, transported, out, tp) -> None:
+        rr = self.rr
+        X, Y = demo.positions, transported.positions
+        std = np.linalg.norm(transported.position_std, axis=1)
+        self._deformation(tp, X)
+        self._log("world/demo/path", rr.LineStrips3D([X], colors=DEMO_RGB, radii=0.0015))
+        self._log("world/transported/path", rr.LineStrips3D([Y], colors=TARGET_RGB, radii=0.0015))
+        vmax = max(float(std.max()) if len(std) else 0.0, 1e-9)
+        self._log("world/transported/labels", rr.Points3D(Y, colors=_colormap(std, vmax), radii=0.002 + 0.5 * std))
+        idx = _subsample(len(X), self.n_markers)
+        half = np.maximum(2.0 * transported.position_std[idx], 1e-4)
+        self._log("world/transported/uncertainty", rr.Ellipsoids3D(centers=Y[idx], half_sizes=half,
+                                                                    colors=(244, 160, 0, 60), fill_mode="solid"))
+        length = 0.12 * self._scale
+        for who, ep in (("demo", demo), ("transported", transported)):
+            P = ep.positions[idx]
+            if ep.orientations is not None:
+                o, v, c = _frames(P, ep.orientations[idx], length)
+                self._log(f"world/{who}/frames", rr.Arrows3D(origins=o, vectors=v, colors=c, radii=0.0008))
+            if ep.stiffness is not None:
+                hs, q = _ellipsoids(ep.stiffness[idx], 0.25 * length)
+                self._log(f"world/{who}/stiffness", rr.Ellipsoids3D(centers=P, half_sizes=hs, quaternions=q,
+                                                                     colors=(171, 71, 188), line_radii=0.0005))
+        t = np.asarray(transported.stamps, float)
+        tl = rr.TimeColumn("time", duration=t)
+        self.rec.send_columns(f"{self.prefix}/world/transported/ee", indexes=[tl],
+                              columns=rr.Points3D.columns(positions=Y, radii=np.full(len(Y), 0.006)))
+        self.rec.send_columns(f"{self.prefix}/world/demo/ee", indexes=[tl],
+                              columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)))
+        self.rec.send_columns(f"{self.prefix}/plots/position_std", indexes=[tl], columns=rr.Scalars.columns(scalars=std))
+        self.rec.send_columns(f"{self.prefix}/plots/det_J", indexes=[tl], columns=rr.Scalars.columns(scalars=out.jacobian_det))
+        if transported.velocity_var is not None:
+            self.rec.send_columns(f"{self.prefix}/plots/velocity_std", indexes=[tl],
+                                  columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
+
+    # ---- stage 4: the replay
+    def replay(self, metrics: dict, traj: dict) -> None:
+        rr = self.rr
+        if not traj or "positions" not in traj or not len(traj["positions"]):
+            return
+        P = np.asarray(traj["positions"], float)
+        t = np.asarray(traj["t"], float)
+        self._log("world/replay/path", rr.LineStrips3D([P], colors=REPLAY_RGB, radii=0.002))
+        tl = rr.TimeColumn("time", duration=t)
+        self.rec.send_columns(f"{self.prefix}/world/replay/ee", indexes=[tl],
+                              columns=rr.Points3D.columns(positions=P, radii=np.full(len(P), 0.007)))
+        if "uncertainty" in traj and len(traj["uncertainty"]) == len(t):
+            self.rec.send_columns(f"{self.prefix}/replay/uncertainty", indexes=[tl],
+                                  columns=rr.Scalars.columns(scalars=traj["uncertainty"]))
+        F = traj.get("forces")
+        if F is not None and len(F):
+            F = np.asarray(F, float)
+            tf = rr.TimeColumn("time", duration=np.asarray(traj.get("force_t", t), float)[: len(F)])
+            Fn = np.linalg.norm(F, axis=1) if F.ndim == 2 else F
+            self.rec.send_columns(f"{self.prefix}/replay/force/norm", indexes=[tf], columns=rr.Scalars.columns(scalars=Fn))
+            if F.ndim == 2:
+                for k, axis in enumerate("xyz"[: F.shape[1]]):
+                    self.rec.send_columns(f"{self.prefix}/replay/force/{axis}", indexes=[tf],
+                                          columns=rr.Scalars.columns(scalars=F[:, k]))
+        self.has["replay"] = True
+
+    def metrics(self, metrics: dict) -> None:
+        rows = "\n".join(f"| {k} | {_cell(v)} |" for k, v in metrics.items() if k not in ("demo", "scene", "output"))
+        text = f"## {self.name}\n\n| metric | value |\n|---|---|\n{rows}\n"
+        self._log("metrics", self.rr.TextDocument(text, media_type=self.rr.MediaType.MARKDOWN))
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v).replace("|", "\\|")
+
+
+# ----------------------------------------------------------------------------- blueprints and runs
+
+
+def expected_has(demo, scene, replay: bool) -> dict:
+    """What a :class:`PairLogger` will record for two ingested episodes (to lay out views up front)."""
+    has = {"source_camera": any(c.color is not None for c in demo.episode.cameras),
+           "target_camera": any(c.color is not None for c in scene.episode.cameras),
+           "replay": bool(replay)}
+    pts = np.vstack([demo.keypoints.points.reshape(-1, 3), scene.keypoints.points.reshape(-1, 3)])
+    if len(pts):
+        has["look"] = [*map(float, 0.5 * (pts.min(0) + pts.max(0))), max(float(np.ptp(pts, axis=0).max()), 0.05)]
+    return has
+
+
+def pair_blueprint(name: str, has: dict | None = None):
+    """The views of one pair: 3-D scene | cameras, uncertainty, replay, metrics."""
+    import rerun.blueprint as rrb
+
+    P = pair_prefix(name)
+    every = has is None  # unknown: lay out every view
+
+    def shown(key: str) -> bool:
+        return every or bool(has.get(key))
+
+    side = []
+    cams = [rrb.Spatial2DView(origin=f"{P}/world/{r}/camera", name=f"{'demo' if r == 'source' else 'scene'} camera")
+            for r in ("source", "target") if shown(f"{r}_camera")]
+    if cams:
+        side.append(rrb.Horizontal(*cams))
+    side.append(rrb.TimeSeriesView(origin=f"{P}/plots", name="transport uncertainty, det J"))
+    if shown("replay"):
+        side.append(rrb.TimeSeriesView(origin=f"{P}/replay", name="replay: contact force, uncertainty"))
+    side.append(rrb.TextDocumentView(origin=f"{P}/metrics", name="metrics"))
+    eye = None
+    look = (has or {}).get("look")
+    if look:
+        c, r = np.asarray(look[:3], float), max(float(look[3]), 0.1)
+        eye = rrb.EyeControls3D(position=c + r * np.array([1.1, -1.6, 1.1]), look_target=c, eye_up=[0.0, 0.0, 1.0])
+    view3d = rrb.Spatial3DView(origin=f"{P}/world", name=f"{name}: 3-D", eye_controls=eye)
+    return rrb.Horizontal(view3d, rrb.Vertical(*side), column_shares=[3, 2], name=name)
+
+
+def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_panels: bool = False):
+    """Tabs: the run summary, then one tab per pair (``pairs``: (name, has) from the loggers)."""
+    import rerun.blueprint as rrb
+
+    tabs = [pair_blueprint(n, h) for n, h in pairs]
+    if summary:
+        tabs.insert(0, rrb.TextDocumentView(origin="run/summary", name="summary"))
+    root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs, active_tab=1 if summary and len(tabs) > 1 else 0)
+    return rrb.Blueprint(root, collapse_panels=collapse_panels)
+
+
+def log_summary(rec, rows: list[dict], columns: list[str], title: str = "policy transport run") -> None:
+    import rerun as rr
+
+    head = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
+    body = "".join("| " + " | ".join(_cell(r.get(c, "")) for c in columns) + " |\n" for r in rows)
+    errors = "".join(f"- **{r['pair']}**: {r.get('error', '')}\n" for r in rows if r.get("status") != "ok")
+    text = f"# {title}\n\n{head}{body}" + (f"\n## failed\n\n{errors}" if errors else "")
+    rec.log("run/summary", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def rerun_executable() -> list[str]:
+    """The ``rerun`` CLI shipped with rerun-sdk (the venv's, else PATH's)."""
+    exe = Path(sys.executable).with_name("rerun")
+    if exe.is_file():
+        return [str(exe)]
+    found = shutil.which("rerun")
+    if found:
+        return [found]
+    return [sys.executable, "-m", "rerun"]
+
+
+def merge_recordings(parts: list[str | os.PathLike], output: str | os.PathLike) -> Path:
+    """Merge ``.rrd`` / ``.rbl`` parts into ``output`` (atomically) with ``rerun rrd merge``."""
+    from ptcore.io import atomic_output
+
+    parts = [str(p) for p in parts if Path(p).is_file() and Path(p).stat().st_size > 0]
+    if not parts:
+        raise ValueError(f"{output}: no recording parts to merge")
+    with atomic_output(output, suffix=".rrd") as tmp:
+        proc = subprocess.run([*rerun_executable(), "rrd", "merge", *parts, "-o", str(tmp)],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise ValueError(f"{output}: rerun rrd merge failed: {' '.join(proc.stderr.split())[-300:]}")
+    return Path(output)
+
+
+def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 60.0) -> Path:
+    """Render a recording headless (Rerun's offscreen viewer, 1920x1080) to ``png``; returns the path.
+
+    Needs a Vulkan driver (Mesa's lavapipe on machines without a GPU); waits until the viewer has
+    loaded everything, then ``wait`` more seconds for the views to draw.
+    """
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    from ptcore.io import atomic_output
+
+    exe = rerun_executable()
+    client = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
+                                executable_path=exe[0] if len(exe) == 1 else None)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                client.open(str(Path(rrd).resolve()))
+                break
+            except Exception:  # the viewer is still starting
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        while client.get_state().loading and time.monotonic() < deadline:
+            time.sleep(0.5)
+        time.sleep(wait)
+        with atomic_output(png, suffix=".png") as tmp:
+            client.save_screenshot(str(tmp))
+            for _ in range(100):  # the viewer writes the file asynchronously
+                if tmp.stat().st_size > 0:
+                    break
+                time.sleep(0.1)
+            if tmp.stat().st_size == 0:
+                raise ValueError(f"{png}: the headless viewer wrote no screenshot")
+    finally:
+        client.quit()
+    return Path(png)
