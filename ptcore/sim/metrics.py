@@ -9,8 +9,9 @@ numbers with a boolean ``success`` from ``result()``.
 - dressing: the ring tool passes the hand, wrist and elbow and reaches the shoulder (its centre's
   progress along the arm axis, with the arm inside the ring), the minimum signed distance between
   ring and arm geometry (negative = penetration), the peak contact force between them;
-- cleaning: fraction of the surface patch swept by the pad while in contact, normal contact force
-  mean/std while in contact, angle between the tool axis and the surface normal.
+- cleaning: fraction of the surface patch (less a 2 cm border band) swept by the pad while in
+  contact, normal contact force mean/std while in contact (and the sponge spring's force), angle
+  between the tool axis and the surface normal under the pad.
 """
 
 from __future__ import annotations
@@ -189,7 +190,8 @@ class DressingMetrics:
 
 
 class CleaningMetrics:
-    def __init__(self, model, data, robot: Robot, cell: float = 0.01, min_coverage: float = 0.8, region: np.ndarray | None = None):
+    def __init__(self, model, data, robot: Robot, cell: float = 0.01, margin: float = 0.02, min_coverage: float = 0.8,
+                 region: np.ndarray | None = None):
         self.model, self.data, self.robot = model, data, robot
         try:
             self.surface_geom = model.geom("surface").id
@@ -199,8 +201,17 @@ class CleaningMetrics:
         if not self.pad:
             raise ValueError("cleaning: the robot has no wiper tool (geom 'panda/wiper_pad')")
         self.pad_radius = float(model.geom_size[self.pad[0]][0])
-        self.points = surface_points(model, data, self.surface_geom, cell) if region is None else np.asarray(region, dtype=np.float64)
+        # the area to clean: the surface patch less a ``margin`` band along its border, where the
+        # pad's rim would hang over the edge (the full patch is reported too)
+        full = surface_points(model, data, self.surface_geom, cell, margin=0.0)
+        self.points = surface_points(model, data, self.surface_geom, cell, margin=margin) if region is None else np.asarray(region, dtype=np.float64)
+        self.full_points = full
         self.swept = np.zeros(len(self.points), dtype=bool)
+        self.swept_full = np.zeros(len(full), dtype=bool)
+        spring = f"{robot.prefix}wiper_spring"
+        self.spring = model.joint(spring).id if spring in [model.joint(j).name for j in range(model.njnt)] else None
+        self.spring_forces = []
+        self._height = _hfield_interpolator(model, self.surface_geom)
         self.forces, self.angles = [], []
         self.min_coverage = min_coverage
         self._pad_set, self._surf_set = set(self.pad), {self.surface_geom}
@@ -217,19 +228,43 @@ class CleaningMetrics:
         n = np.sum([c[0] * c[1] for c in contacts], axis=0)
         n = n / max(np.linalg.norm(n), 1e-12)
         axis = self.robot.tcp_matrix()[:, 2]
+        if self._height is not None:
+            # the surface's own normal under the pad (contact normals on height-field prisms jitter)
+            n = self._surface_normal(self.data.geom_xpos[self.pad[0]])
         self.forces.append(fn)
         self.angles.append(float(np.degrees(np.arccos(np.clip(abs(axis @ n), 0.0, 1.0)))))
         centre = self.data.geom_xpos[self.pad[0]]
-        d = np.linalg.norm(self.points - centre, axis=1)
-        self.swept |= d < self.pad_radius + 0.005
+        self.swept |= np.linalg.norm(self.points - centre, axis=1) < self.pad_radius + 0.005
+        self.swept_full |= np.linalg.norm(self.full_points - centre, axis=1) < self.pad_radius + 0.005
+        if self.spring is not None:
+            # the sponge's spring force: what the tool presses with, without contact-solver jitter
+            q = self.data.qpos[self.model.jnt_qposadr[self.spring]]
+            self.spring_forces.append(float(-self.model.jnt_stiffness[self.spring] * q))
+
+    def _surface_normal(self, p_world):
+        pos = self.data.geom_xpos[self.surface_geom]
+        R = self.data.geom_xmat[self.surface_geom].reshape(3, 3)
+        u, v = (R.T @ (p_world - pos))[:2]
+        f, rx, ry = self._height
+        e = 2e-3
+        clip = lambda a, r: float(np.clip(a, -r + e, r - e))
+        u, v = clip(u, rx), clip(v, ry)
+        dzdu = (f([[v, u + e]])[0] - f([[v, u - e]])[0]) / (2 * e)
+        dzdv = (f([[v + e, u]])[0] - f([[v - e, u]])[0]) / (2 * e)
+        n = R @ np.array([-dzdu, -dzdv, 1.0])
+        return n / np.linalg.norm(n)
 
     def result(self) -> dict:
         cov = float(self.swept.mean()) if len(self.swept) else 0.0
         f = np.asarray(self.forces)
         a = np.asarray(self.angles)
+        sf = np.asarray(self.spring_forces)
         return {
             "success": bool(cov >= self.min_coverage),
             "coverage": cov,
+            "coverage_full_patch": float(self.swept_full.mean()) if len(self.swept_full) else 0.0,
+            "sponge_force_mean": float(sf.mean()) if len(sf) else 0.0,
+            "sponge_force_std": float(sf.std()) if len(sf) else 0.0,
             "contact_fraction": self.contact_steps / max(self.steps, 1),
             "force_mean": float(f.mean()) if len(f) else 0.0,
             "force_std": float(f.std()) if len(f) else 0.0,
@@ -239,8 +274,22 @@ class CleaningMetrics:
         }
 
 
-def surface_points(model, data, geom: int, cell: float = 0.01) -> np.ndarray:
-    """Points on the top of a height-field (or box/plane) geom on a grid of spacing ``cell``, world frame."""
+def _hfield_interpolator(model, geom: int):
+    """(f(v, u) -> local height, rx, ry) of a height-field geom, or None for other geoms."""
+    if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_HFIELD:
+        return None
+    from scipy.interpolate import RegularGridInterpolator
+
+    h = model.geom_dataid[geom]
+    rx, ry, top, _ = model.hfield_size[h]
+    nr, nc = model.hfield_nrow[h], model.hfield_ncol[h]
+    elev = model.hfield_data[model.hfield_adr[h] : model.hfield_adr[h] + nr * nc].reshape(nr, nc) * top
+    return RegularGridInterpolator((np.linspace(-ry, ry, nr), np.linspace(-rx, rx, nc)), elev), rx, ry
+
+
+def surface_points(model, data, geom: int, cell: float = 0.01, margin: float = 0.0) -> np.ndarray:
+    """Points on the top of a height-field (or box/plane) geom on a grid of spacing ``cell``, at least
+    ``margin`` inside its border, world frame."""
     pos = data.geom_xpos[geom]
     R = data.geom_xmat[geom].reshape(3, 3)
     if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_HFIELD:
@@ -248,8 +297,8 @@ def surface_points(model, data, geom: int, cell: float = 0.01) -> np.ndarray:
         rx, ry, top, _ = model.hfield_size[h]
         nr, nc = model.hfield_nrow[h], model.hfield_ncol[h]
         elev = model.hfield_data[model.hfield_adr[h] : model.hfield_adr[h] + nr * nc].reshape(nr, nc)
-        xs = np.arange(-rx + cell / 2, rx, cell)
-        ys = np.arange(-ry + cell / 2, ry, cell)
+        xs = np.arange(-rx + margin + cell / 2, rx - margin, cell)
+        ys = np.arange(-ry + margin + cell / 2, ry - margin, cell)
         X, Y = np.meshgrid(xs, ys, indexing="xy")
         from scipy.interpolate import RegularGridInterpolator
 
@@ -260,8 +309,8 @@ def surface_points(model, data, geom: int, cell: float = 0.01) -> np.ndarray:
     else:
         sx, sy = model.geom_size[geom][:2]
         sz = model.geom_size[geom][2] if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_BOX else 0.0
-        xs = np.arange(-sx + cell / 2, sx, cell)
-        ys = np.arange(-sy + cell / 2, sy, cell)
+        xs = np.arange(-sx + margin + cell / 2, sx - margin, cell)
+        ys = np.arange(-sy + margin + cell / 2, sy - margin, cell)
         X, Y = np.meshgrid(xs, ys, indexing="xy")
         local = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, sz)])
     return pos + local @ R.T

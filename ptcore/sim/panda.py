@@ -68,6 +68,7 @@ _LINK_GEOMS = (
     (((0, 0, -0.04), (0, 0, 0.02), 0.05), ((0, 0, 0), (0.088, 0, 0), 0.045)),
     (((0, 0, -0.02), (0, 0, 0.08), 0.045),),
 )
+WIPER_EXTENSION, WIPER_TRAVEL, WIPER_STIFFNESS = 0.035, 0.045, 400.0  # m, m, N/m
 ROBOT_GROUP = 2  # robot geoms collide with the world (conaffinity 1) but not with each other
 TOOLS = ("gripper", "wiper", "ring", "none")
 
@@ -242,6 +243,10 @@ def _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness=None):
         s.pos = np.array([0.0, 0.0, HAND_TCP])
         return
     if tool == "wiper":
+        # A sponge on a soft, long-travel spring: its face rests WIPER_EXTENSION beyond the tcp.
+        # Holding the tcp on a surface with a normal stiffness K_n then gives the series-spring
+        # force F = ext K_n k / (K_n + k) and a compression of ext K_n / (K_n + k): with the sample
+        # data's K_n = 150 N/m about 4 N and 1.2 cm, so that mm-level tracking errors keep contact.
         flange.mass, flange.explicitinertial = 0.4, True
         flange.ipos, flange.inertia = np.array([0, 0, 0.04]), np.array([6e-4, 6e-4, 3e-4])
         g = flange.add_geom()
@@ -250,20 +255,20 @@ def _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness=None):
         g.pos = np.array([0.0, 0.0, 0.04])
         g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
         g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
+        tcp_z = 0.1
         pad_body = flange.add_body()
         pad_body.name = f"{prefix}wiper"
-        pad_body.pos = np.array([0.0, 0.0, 0.08])
+        pad_body.pos = np.array([0.0, 0.0, tcp_z + WIPER_EXTENSION - 0.02])
         pad_body.mass, pad_body.inertia, pad_body.explicitinertial = 0.05, np.array([1e-5, 1e-5, 1e-5]), True
         j = pad_body.add_joint()
         j.name = f"{prefix}wiper_spring"
         j.type = mujoco.mjtJoint.mjJNT_SLIDE
         j.axis = np.array([0.0, 0.0, 1.0])
-        # The sponge: 10 mm of travel, rest position fully extended, 1500 N/m.
-        j.range = np.array([-0.01, 0.0])
+        j.range = np.array([-WIPER_TRAVEL, 0.0])
         j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-        j.stiffness = np.array([1500.0, 0.0, 0.0])
+        j.stiffness = np.array([WIPER_STIFFNESS, 0.0, 0.0])
         j.springref = 0.0
-        j.damping = np.array([15.0, 0.0, 0.0])
+        j.damping = np.array([10.0, 0.0, 0.0])
         pad = pad_body.add_geom()
         pad.name = f"{prefix}wiper_pad"
         pad.type = mujoco.mjtGeom.mjGEOM_CYLINDER
@@ -274,8 +279,7 @@ def _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness=None):
         pad.contype, pad.conaffinity, pad.mass = ROBOT_GROUP, 0, 0.0
         s = flange.add_site()
         s.name = f"{prefix}tcp"
-        # 5 mm inside the pad's rest face: holding the tcp on a surface presses the sponge ~5 mm.
-        s.pos = np.array([0.0, 0.0, 0.08 + 0.02 - 0.005])
+        s.pos = np.array([0.0, 0.0, tcp_z])
         return
     if tool == "ring":
         flange.mass, flange.explicitinertial = 0.5, True

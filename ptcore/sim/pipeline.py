@@ -28,6 +28,10 @@ TRANSPORT_OPTIONS = {
     "dressing": dict(method="gp", lengthscale=0.1),
     "cleaning": dict(method="gp"),
 }
+# GP policy settings per task: the cleaning zig-zag is dense (strokes 5 cm apart), where a nearly
+# noise-free GP swings wildly 2 cm off the labels; more noise and a shorter phase scale keep it
+# within ~2.5 cm/s there, at the price of a smoother (less precise) fit the tag tasks do not want.
+POLICY_OPTIONS = {"cleaning": dict(noise=0.03, phase_length_scale=0.02)}
 CUBE_SIDE = {"reshelving": None, "dressing": None, "cleaning": False}  # None: the tag's own side; False: centre only
 
 
@@ -192,7 +196,9 @@ def run_pair(
         S, T = pair_keypoints(ks, kt)
         labels, tp, out = transport_labels(labels, S, T, task, seed=seed)
         rmse, detpos = tp.keypoint_rmse, out.det_positive_fraction
-    policy = GPPolicy(**(policy_options or {})).fit(**{k: v for k, v in labels.items() if v is not None})
+    options = dict(POLICY_OPTIONS.get(task, {}))
+    options.update(policy_options or {})
+    policy = GPPolicy(**options).fit(**{k: v for k, v in labels.items() if v is not None})
     result = replay(policy, task, scene_params=scene_params, seed=seed, video=video, duration=duration)
     return PairResult(replay=result, keypoint_rmse=rmse, det_positive_fraction=detpos, labels=labels, policy=policy,
                       keypoint_source=source_name)

@@ -110,8 +110,15 @@ def replay(
     q0 = policy.start_orientation_ if start_orientation is None else start_orientation
     if start_noise > 0:
         x0 = x0 + rng.normal(0.0, start_noise, 3)
-    robot.solve_ik(x0, q0)
+    try:
+        robot.solve_ik(x0, q0)
+    except ValueError:
+        # the best posture found is set: start from it when close (the policy pulls it onto the
+        # labels); a transported start can leave the arm's workspace by a few millimetres
+        if np.linalg.norm(robot.tcp_position() - x0) > 0.03:
+            raise
     mujoco.mj_forward(model, data)
+    start_error = float(np.linalg.norm(robot.tcp_position() - x0))
     g0 = policy.start_gripper_ if policy.start_gripper_ is not None else 0.08
     robot.set_gripper(g0)
     if robot.finger_actuator is not None:
@@ -170,6 +177,7 @@ def replay(
     wall = time.perf_counter() - wall0
     _video_close(renderer, writer)
     metrics = tracker.result()
+    metrics["start_error"] = start_error
     return ReplayResult(
         task=task,
         success=bool(metrics["success"]),
