@@ -131,7 +131,6 @@ def _print_accuracy(res: dict) -> bool:
 
 def _timings(data: Path, repeat: int) -> list[dict]:
     import torch
-    from threadpoolctl import threadpool_limits
 
     from ptcore.bench._common import median_time
     from ptcore.keypoints._synthetic import default_K, pose_matrix, render_tags
@@ -197,8 +196,6 @@ def _timings(data: Path, repeat: int) -> list[dict]:
     for method in ("cpd", "assignment"):
         t, _ = median_time(lambda: match(S, T, method=method), repeat)
         rows.append({"case": f"match method={method}", "input": "400 x 400 points (threadpool_limits(1) inside)", "seconds": t})
-    with threadpool_limits(1):
-        pass
     return rows
 
 

@@ -197,11 +197,14 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
         import matplotlib.path as mpath
 
         inside = mpath.Path(quad).contains_points(q, radius=1e-9 if _area(quad) > 0 else -1e-9)
-        pts = pts[inside]
-        if len(pts) < need:
-            raise ValueError(f"{len(pts)} point(s) inside the ROI, fewer than the {need} grid nodes "
+        if inside.sum() < need:
+            raise ValueError(f"{int(inside.sum())} point(s) inside the ROI, fewer than the {need} grid nodes "
                              f"(use a smaller grid size or min_points)")
-        pts = _remove_outliers(pts, nb_neighbors, std_ratio)
+        # heights near the ROI's edges also use the points just outside it (within the kernel
+        # support), so edge nodes are not fitted from one side only
+        spacing = 0.5 * (np.linalg.norm(quad[1] - quad[0]) + np.linalg.norm(quad[3] - quad[0])) / (n - 1)
+        near = inside | (_distance_to_polygon(q, quad) <= 2.0 * max(float(smoothing), 1e-3) * spacing)
+        pts = _remove_outliers(pts[near], nb_neighbors, std_ratio)
     else:
         if len(pts) < need:
             raise ValueError(f"{len(pts)} point(s), fewer than the {need} grid nodes (use a smaller grid size or min_points)")
@@ -244,21 +247,39 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
     return GridResult(points=grid, filled=~valid, corners=corners3, normal=normal, support=support, n_points=len(pts))
 
 
-def _local_fit(d: np.ndarray, w: np.ndarray, h: np.ndarray) -> float:
-    """Weighted local polynomial of the heights, evaluated at the node (d = offsets in kernel widths).
+RIDGE = 0.1
 
-    Quadratic when there are enough well-spread points (no curvature bias on bumps), else a plane,
-    else the weighted mean.
+
+def _local_fit(d: np.ndarray, w: np.ndarray, h: np.ndarray) -> float:
+    """Weighted local quadratic of the heights, evaluated at the node (d = offsets in kernel widths).
+
+    The quadratic terms are ridge-regularised (weight ``RIDGE`` times the total kernel weight): where
+    the support surrounds the node they follow the curvature (no bias on bumps), at an edge of
+    the cloud they shrink towards a plane instead of extrapolating the noise. Fewer than 6 points,
+    points nearly on a line, or a fit outside the range of the heights it came from: the weighted mean.
     """
     x, y = d[:, 0], d[:, 1]
-    one = np.ones(len(d))
-    for A in (np.column_stack([one, x, y, x * x, x * y, y * y]), np.column_stack([one, x, y])):
-        if len(d) >= 2 * A.shape[1]:
-            Aw = A * w[:, None]
-            M = A.T @ Aw
-            if np.linalg.cond(M) < 1e6:
-                return float(np.linalg.solve(M, Aw.T @ h)[0])
-    return float(np.sum(w * h) / np.sum(w))
+    mean = float(np.sum(w * h) / np.sum(w))
+    if len(d) >= 6:
+        A = np.column_stack([np.ones(len(d)), x, y, x * x, x * y, y * y])
+        Aw = A * w[:, None]
+        M = A.T @ Aw + RIDGE * np.sum(w) * np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+        if np.linalg.cond(M[:3, :3]) < 1e4:
+            z = float(np.linalg.solve(M, Aw.T @ h)[0])
+            lo, hi = h.min(), h.max()
+            if lo - 0.25 * (hi - lo) <= z <= hi + 0.25 * (hi - lo):  # no wild extrapolation from a sliver of points
+                return z
+    return mean
+
+
+def _distance_to_polygon(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance of 2D points (P, 2) to the boundary of a polygon (k, 2)."""
+    out = np.full(len(q), np.inf)
+    for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+        ab = b - a
+        t = np.clip(((q - a) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0)
+        out = np.minimum(out, np.linalg.norm(q - (a + t[:, None] * ab), axis=1))
+    return out
 
 
 def _area(quad: np.ndarray) -> float:
