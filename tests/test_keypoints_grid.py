@@ -33,6 +33,17 @@ def test_ordered_grid_on_a_surface_default_roi(rng):
     np.testing.assert_allclose(g[..., 2], surface(g[..., 0], g[..., 1]), atol=5e-4)
 
 
+def test_axis_z_grids_in_base_xy(rng):
+    pts = cloud(rng)
+    res = grid_cloud(pts, axis="z")
+    g = res.points.reshape(20, 20, 3)
+    np.testing.assert_allclose(res.normal, [0, 0, 1])
+    np.testing.assert_allclose(g[0, :, 1], g[0, 0, 1], atol=1e-3)  # rows at constant y (the cloud is x-y aligned)
+    np.testing.assert_allclose(g[..., 2], surface(g[..., 0], g[..., 1]), atol=5e-4)
+    with pytest.raises(ValueError, match="axis must be"):
+        grid_cloud(pts, axis="y")
+
+
 def test_smoothing_removes_noise_and_outliers(rng):
     pts = cloud(rng, noise=0.002)
     pts = np.vstack([pts, [[0.5, 0.0, 0.4], [0.6, 0.05, -0.3], [0.45, -0.05, 0.25]]])  # flying pixels

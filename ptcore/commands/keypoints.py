@@ -65,6 +65,8 @@ def add_parser(subparsers):
     g.add_argument("--box", type=_floats(6, "--box"), metavar="'xmin ymin zmin xmax ymax zmax'", help="axis-aligned crop in base")
     g.add_argument("--smoothing", type=float, default=1.0, help="smoothing kernel width in grid spacings (default 1)")
     g.add_argument("--min-points", type=int, default=None, help="fewest cloud points accepted (default N*N)")
+    g.add_argument("--axis", choices=("plane", "z"), default="plane",
+                   help="grid in the ROI/cloud plane with heights along its normal (default), or in base x-y with z heights")
     g.add_argument("--cloud", default="0", help="/scene/points message index or 'all' (grid, points; default 0)")
     g = p.add_argument_group("dino")
     g.add_argument("--dino-weights", type=Path, metavar="FILE", help="DINOv2 checkpoint (.pth / .safetensors), e.g. dinov2_vits14_pretrain.pth")
@@ -95,7 +97,7 @@ def _config(method: str, args, task_opts: dict):
         roi = np.asarray(args.roi).reshape(4, 3) if args.roi else None
         box = (args.box[:3], args.box[3:]) if args.box else None
         return GridConfig(n=args.grid_size, roi=roi, box=box, smoothing=args.smoothing, min_points=args.min_points,
-                          cloud=_index(args.cloud))
+                          cloud=_index(args.cloud), axis=args.axis)
     if method == "points":
         return PointsConfig(cloud=_index(args.cloud))
     return DinoConfig(weights=args.dino_weights, load_size=args.load_size, stride=args.stride, layer=args.layer,

@@ -38,6 +38,8 @@ class GridConfig:
     max_hole_fraction: more holes than this fraction of the nodes is an error
     min_points:   fewer cloud points than this (after cropping) is an error; None = n * n
     cloud:        index of the ``/scene/points`` message to use, or ``"all"`` for all of them stacked
+    axis:         ``"plane"``: grid in the ROI's (or cloud's) least-squares plane, heights along its
+                  normal; ``"z"``: grid in base x-y, heights along base z (the paper's wording)
     """
 
     n: int = 20
@@ -50,6 +52,7 @@ class GridConfig:
     max_hole_fraction: float = 0.5
     min_points: int | None = None
     cloud: int | str = 0
+    axis: str = "plane"
 
 
 @dataclass
@@ -76,9 +79,14 @@ def _check_points(points) -> np.ndarray:
     return pts
 
 
-def _plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(centroid, unit normal) of the least-squares plane, normal oriented towards +z of base."""
+def _plane(points: np.ndarray, axis: str = "plane") -> tuple[np.ndarray, np.ndarray]:
+    """(centroid, unit normal) of the least-squares plane, normal oriented towards +z of base
+    (``axis="z"``: the horizontal plane through the centroid, the paper's x-y grid with z heights)."""
     c = points.mean(axis=0)
+    if axis == "z":
+        return c, np.array([0.0, 0.0, 1.0])
+    if axis != "plane":
+        raise ValueError(f"axis must be 'plane' or 'z', got {axis!r}")
     _, s, vt = np.linalg.svd(points - c, full_matrices=False)
     if len(s) < 2 or s[1] < 1e-9 * max(s[0], 1e-300):
         raise ValueError("points are collinear or coincident: no plane to grid on")
@@ -96,12 +104,12 @@ def _in_plane_axes(normal: np.ndarray, direction: np.ndarray) -> tuple[np.ndarra
     return e1, np.cross(normal, e1)
 
 
-def default_roi(points: np.ndarray) -> np.ndarray:
+def default_roi(points: np.ndarray, axis: str = "plane") -> np.ndarray:
     """(4, 3) corners of the cloud's minimum-area bounding rectangle in its principal plane (ordered, see module)."""
     import cv2
 
     pts = _check_points(points)
-    c, n = _plane(pts)
+    c, n = _plane(pts, axis)
     ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     a1, a2 = _in_plane_axes(n, ref)
     q = (pts - c) @ np.column_stack([a1, a2])
@@ -173,7 +181,7 @@ def _laplace_fill(h: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, std_ratio: float = 2.0,
                smoothing: float = 1.0, min_support: int = 3, max_hole_fraction: float = 0.5,
-               min_points: int | None = None) -> GridResult:
+               min_points: int | None = None, axis: str = "plane") -> GridResult:
     """Resample a cloud (P, 3) onto an ordered n x n grid (see the module docstring and :class:`GridConfig`)."""
     from scipy.spatial import cKDTree
 
@@ -188,7 +196,7 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
         corners = np.asarray(roi, dtype=np.float64)
         if corners.shape != (4, 3) or not np.all(np.isfinite(corners)):
             raise ValueError(f"roi must be 4 finite corner points (4, 3), got shape {corners.shape}")
-        origin, normal = _plane(corners)
+        origin, normal = _plane(corners, axis)
         e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
         quad = (corners - origin) @ np.column_stack([e1, e2])
         if abs(_area(quad)) < 1e-12:
@@ -209,8 +217,8 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
         if len(pts) < need:
             raise ValueError(f"{len(pts)} point(s), fewer than the {need} grid nodes (use a smaller grid size or min_points)")
         pts = _remove_outliers(pts, nb_neighbors, std_ratio)
-        corners = default_roi(pts)
-        origin, normal = _plane(pts)
+        corners = default_roi(pts, axis)
+        origin, normal = _plane(pts, axis)
         e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
         quad = (corners - origin) @ np.column_stack([e1, e2])
     if len(pts) < 3:
@@ -309,7 +317,7 @@ def extract_grid(episode, config: GridConfig | None = None) -> Keypoints:
     with context(episode, topic):
         res = grid_cloud(pts, n=config.n, roi=config.roi, box=config.box, nb_neighbors=config.nb_neighbors,
                          std_ratio=config.std_ratio, smoothing=config.smoothing, min_support=config.min_support,
-                         max_hole_fraction=config.max_hole_fraction, min_points=config.min_points)
+                         max_hole_fraction=config.max_hole_fraction, min_points=config.min_points, axis=config.axis)
     if res.filled.any():
         from ptcore.keypoints._episode import episode_name
 
