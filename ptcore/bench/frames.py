@@ -423,6 +423,13 @@ def run(args) -> int:
     print(markdown_table(order, cols, cell))
     print("\nrank within the published results (their methods only):")
     print(markdown_table(list(published), cols, lambda m, c: str(pub_summary["rank"].get(c, {}).get(m, "-"))))
+    if published and "gp" in results:
+        # the paper's figure with our GP in place of theirs: our per-trial gp against their baselines
+        mixed = {"gp (ours)": results["gp"], **{m: v for m, v in published.items() if m != "gp"}}
+        mixed_summary = summarize(mixed)
+        print("\nrank of our gp among the published baselines (their per-trial results):")
+        print(markdown_table(list(mixed), cols, lambda m, c: (
+            f"{mixed_summary['rank'][c][m]}" if m in mixed_summary["rank"].get(c, {}) else "-")))
     print("\nseconds per method (all in-distribution fits and rollouts): "
           + ", ".join(f"{m} {s:.1f}" for m, s in seconds.items()))
     print(f"total {time.perf_counter() - t0:.1f} s")

@@ -40,7 +40,7 @@ def dense_grid(points: np.ndarray, side: int, n: int) -> np.ndarray:
 def add_arguments(p):
     p.add_argument("--data", type=Path, default=None, help="reference data folder (default ../shared/reference-data)")
     p.add_argument("--target", type=int, default=0, help="cleaning target index (target_<k>.npz)")
-    p.add_argument("--sides", default="10,14,20,32,45,55,71,100",
+    p.add_argument("--sides", default="10,14,20,26,32,45,55,71,100",
                    help="grid sides n (N = n^2 keypoints; default 100 .. 10,000)")
     p.add_argument("--max-exact", type=int, default=3100, help="largest N fitted with the exact GP")
     p.add_argument("--repeat", type=int, default=1, help="timed fits per size (median reported)")
