@@ -147,8 +147,8 @@ def _posterior_cov(model, a, b):
     """Posterior covariance of psi between query sets a and b (normalised units removed)."""
     d = a.shape[1]
     ls, sf2 = np.exp(model.theta_[:d]), np.exp(model.theta_[d])
-    ua = (a - model.x_center_) / model.x_scale_ / ls
-    ub = (b - model.x_center_) / model.x_scale_ / ls
+    ua = model._normalise(a) / ls
+    ub = model._normalise(b) / ls
     U = model.train_u_ / ls
     k = lambda p, q: sf2 * np.exp(-0.5 * ((p[:, None] - q[None]) ** 2).sum(-1))
     from scipy.linalg import cho_solve
@@ -158,7 +158,8 @@ def _posterior_cov(model, a, b):
 
 def test_jacobian_variance_is_the_k11_posterior(deformed3):
     """Var(d psi/dx_j) from eq. derivative_gp equals the finite-difference limit of the posterior
-    covariance: [C(x+, x+) + C(x-, x-) - 2 C(x+, x-)] / (2h)^2."""
+    covariance: [C(x+, x+) + C(x-, x-) - 2 C(x+, x-)] / (2h)^2 (x_j along the base axes, which
+    are not the kernel's principal axes, so the K^11 cross terms count too)."""
     _, _, tp = deformed3
     model = tp.residual_
     x = np.array([[0.3, 0.6, 0.05], [1.4, -0.3, 0.2], [0.5, 0.5, 0.5]])
@@ -344,11 +345,11 @@ def test_reference_cleaning_case(reference_dir):
     distance to the authors' planned rollout (another implementation: centimetres expected)."""
     src = np.load(reference_dir / "robot/cleaning/source.npz")
     X, Q, S = src["demo_position"], src["demo_quaternion"], src["source_points"]
-    for k, (det_min, dist_max) in enumerate([(0.99, 0.03), (0.85, 0.045), (0.9, 0.055)]):
+    for k, dist_max in enumerate([0.025, 0.035, 0.045]):
         tgt = np.load(reference_dir / f"robot/cleaning/target_{k}.npz")
         tp = PolicyTransport(method="gp").fit(S, tgt["target_points"])
         out = tp.transport(X, velocities=np.gradient(X, axis=0), orientations=Q, stiffness=np.eye(3) * 500)
         assert tp.keypoint_rmse < 1e-3
-        assert out.det_positive_fraction >= det_min
+        assert out.det_positive_fraction == 1.0  # property (ii) on every label
         assert np.mean(np.linalg.norm(out.positions - tgt["rollout_position"], axis=1)) < dist_max
         assert np.all(np.isfinite(out.orientations)) and np.all(out.position_std >= 0)

@@ -67,6 +67,8 @@ class ExactGPResidual(ResidualModel):
         optimize: bool = True,
         max_iter: int = 100,
         backend: str = "numpy",
+        min_lengthscale: float | None = None,
+        flat_tol: float = 0.25,
         seed: int = 0,
     ):
         if backend not in ("numpy", "gpytorch"):
@@ -78,6 +80,8 @@ class ExactGPResidual(ResidualModel):
         self.optimize = optimize
         self.max_iter = max_iter
         self.backend = backend
+        self.min_lengthscale = min_lengthscale
+        self.flat_tol = flat_tol
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
@@ -87,10 +91,25 @@ class ExactGPResidual(ResidualModel):
         self.x_center_ = inputs.mean(axis=0)
         spread = float(np.sqrt(np.mean(np.sum((inputs - self.x_center_) ** 2, axis=1)) / d))
         self.x_scale_ = spread if spread > 0 else 1.0
+        # ARD axes = principal axes of the keypoints. On a flat (or thin) keypoint set an
+        # axis-aligned ARD kernel gives the map a spurious derivative along the surface normal
+        # whenever the surface is tilted against the base frame, which folds it (det J < 0) right
+        # on the surface; in the principal frame the normal derivative vanishes on the surface, as
+        # for an isotropic kernel, and the result no longer depends on how the base frame is turned.
+        _, sv, vt = np.linalg.svd(inputs - self.x_center_, full_matrices=True)
+        self.axes_ = vt.T
+        # Axes along which the keypoints hardly spread (a flat surface's normal, measured with a
+        # little noise) carry no information on how psi varies along them: the training inputs
+        # are flattened onto their principal subspace there, so the likelihood cannot use the
+        # noise and the map's derivative along that axis vanishes on the keypoints.
+        spread_axis = np.zeros(d)
+        spread_axis[: len(sv)] = sv / np.sqrt(n)
+        self.flat_axes_ = spread_axis < self.flat_tol * self._spacing(inputs)
         y_rms = float(np.sqrt(np.mean(targets**2)))
         degenerate = y_rms <= 1e-12 * max(self.x_scale_, 1.0)
         self.y_scale_ = y_rms if not degenerate else 1.0
-        u = (inputs - self.x_center_) / self.x_scale_
+        u = self._normalise(inputs)
+        u[:, self.flat_axes_] = 0.0
         z = targets / self.y_scale_
         self.train_u_ = u
 
@@ -116,7 +135,10 @@ class ExactGPResidual(ResidualModel):
         theta[d] = 2 * np.log(max(sf, 1e-3))
         theta[d + 1] = max(2 * np.log(max(sn, 1e-12)), log_noise_min)
         if self.lengthscale is not None:
-            ls = np.broadcast_to(np.asarray(self.lengthscale, dtype=np.float64), (d,)) / self.x_scale_
+            ls = np.asarray(self.lengthscale, dtype=np.float64)
+            if ls.size == d:  # per-axis lengthscales are given along the base axes: express them
+                ls = np.abs(self.axes_.T) @ ls  # approximately along the principal axes
+            ls = np.broadcast_to(ls, (d,)) / self.x_scale_
             if not np.all(ls > 0):
                 raise ValueError("lengthscale: must be positive")
             theta[:d] = np.log(ls)
@@ -136,7 +158,8 @@ class ExactGPResidual(ResidualModel):
 
     def _optimize(self, theta0, u, z, log_noise_min):
         d = u.shape[1]
-        bounds = [_LOG_BOUNDS_LENGTHSCALE] * d + [_LOG_BOUNDS_SIGNAL, (log_noise_min, np.log(1e2))]
+        lo = max(_LOG_BOUNDS_LENGTHSCALE[0], np.log(self._min_lengthscale(u)))
+        bounds = [(lo, _LOG_BOUNDS_LENGTHSCALE[1])] * d + [_LOG_BOUNDS_SIGNAL, (log_noise_min, np.log(1e2))]
         theta0 = np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])
         if self.backend == "gpytorch":
             theta, nit = _optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
@@ -149,6 +172,30 @@ class ExactGPResidual(ResidualModel):
             theta, nit = res.x, int(res.nit)
         self.n_iter_ = nit
         return theta
+
+    def _normalise(self, x):
+        """Inputs (M, d) in base coordinates -> principal-frame, scale-free coordinates u."""
+        return (x - self.x_center_) @ self.axes_ / self.x_scale_
+
+    @staticmethod
+    def _spacing(x):
+        """Median nearest-neighbour distance of the points x (N, d); 0 for a single point."""
+        if len(x) < 2:
+            return 0.0
+        sq = _pairwise_sq(x, x)
+        np.fill_diagonal(sq, np.inf)
+        return float(np.median(np.sqrt(sq.min(axis=1))))
+
+    def _min_lengthscale(self, u):
+        """Lower bound of the lengthscales in normalised units.
+
+        A lengthscale shorter than the spacing of the keypoints is not supported by the data;
+        along a direction in which the keypoints do not spread at all (a flat surface's normal)
+        the likelihood would otherwise shrink it to explain tiny residual noise, folding the map
+        just off the surface (det J < 0). Default: the median nearest-neighbour distance."""
+        if self.min_lengthscale is not None:
+            return float(self.min_lengthscale) / self.x_scale_
+        return max(self._spacing(u), 1e-2)
 
     def _set_hyperparameters(self, theta):
         d = len(theta) - 2
@@ -179,7 +226,7 @@ class ExactGPResidual(ResidualModel):
         """Normalised queries (M, d), cross-covariance K* (M, N) and hyperparameters."""
         d = x.shape[1]
         ls, sf2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d])
-        u = (x - self.x_center_) / self.x_scale_
+        u = self._normalise(x)
         ks = sf2 * np.exp(-0.5 * _pairwise_sq(u / ls, self.train_u_ / ls))
         return u, ks, ls, sf2
 
@@ -209,8 +256,9 @@ class ExactGPResidual(ResidualModel):
             u, ks, ls, sf2 = self._cross(x)
             # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
             dk = -ks[:, :, None] * (u[:, None, :] - self.train_u_[None, :, :]) / ls**2
-            chain = self.y_scale_ / self.x_scale_  # d psi/dx = (s_y / s_x) d z/du
-            jac = np.einsum("mnj,ni->mij", dk, self.alpha_) * chain
+            # d psi/dx = (s_y / s_x) (d z/du) P^T, P = principal axes
+            chain = self.y_scale_ / self.x_scale_
+            jac = np.einsum("mnk,ni->mik", dk, self.alpha_) @ self.axes_.T * chain
             mean = std = jac_var = None
             if need_std:
                 mean = (ks @ self.alpha_) * self.y_scale_
@@ -220,8 +268,11 @@ class ExactGPResidual(ResidualModel):
             if need_jac_var:
                 n = self.train_u_.shape[0]
                 w = solve_triangular(self.chol_, dk.transpose(1, 0, 2).reshape(n, m * d), lower=True, check_finite=False)
-                reduction = np.sum(w * w, axis=0).reshape(m, d)
-                var_j = np.maximum(sf2 / ls**2 - reduction, 0.0) * chain**2  # (M, d), shared by outputs
+                w = w.reshape(n, m, d)
+                # posterior covariance of the derivative directions (K^11 - K^10 K^-1 K^01), (M, d, d)
+                cov_u = np.diag(sf2 / ls**2)[None] - np.einsum("nmk,nml->mkl", w, w)
+                cov_x = self.axes_ @ cov_u @ self.axes_.T
+                var_j = np.maximum(np.diagonal(cov_x, axis1=1, axis2=2), 0.0) * chain**2  # shared by outputs
                 jac_var = np.repeat(var_j[:, None, :], d, axis=1)
         return mean, std, jac, jac_var
 
@@ -243,7 +294,7 @@ class ExactGPResidual(ResidualModel):
     def get_state(self):
         arrays = {
             "train_u": self.train_u_, "chol": self.chol_, "alpha": self.alpha_, "theta": self.theta_,
-            "x_center": self.x_center_,
+            "x_center": self.x_center_, "axes": self.axes_, "flat_axes": self.flat_axes_,
         }
         params = {
             "x_scale": self.x_scale_, "y_scale": self.y_scale_,
@@ -253,7 +304,8 @@ class ExactGPResidual(ResidualModel):
             "options": {
                 "lengthscale": None if self.lengthscale is None else np.asarray(self.lengthscale).tolist(),
                 "signal_std": self.signal_std, "noise_std": self.noise_std, "noise_min": self.noise_min,
-                "optimize": self.optimize, "max_iter": self.max_iter, "backend": self.backend, "seed": self.seed,
+                "optimize": self.optimize, "max_iter": self.max_iter, "backend": self.backend,
+                "min_lengthscale": self.min_lengthscale, "flat_tol": self.flat_tol, "seed": self.seed,
             },
         }
         return arrays, params
@@ -262,7 +314,7 @@ class ExactGPResidual(ResidualModel):
     def from_state(cls, arrays, params):
         model = cls(**params["options"])
         model.train_u_, model.chol_, model.alpha_ = arrays["train_u"], arrays["chol"], arrays["alpha"]
-        model.x_center_ = arrays["x_center"]
+        model.x_center_, model.axes_, model.flat_axes_ = arrays["x_center"], arrays["axes"], arrays["flat_axes"]
         model.x_scale_, model.y_scale_ = float(params["x_scale"]), float(params["y_scale"])
         model._set_hyperparameters(arrays["theta"])
         model.log_marginal_likelihood_ = params["log_marginal_likelihood"]
