@@ -41,7 +41,7 @@ def test_svgp_closed_form_matches_gpytorch_predictive(fitted):
 
     model, x, _, q = fitted
     gp, _ = model._torch_model
-    xs = torch.from_numpy((q - model.x_mean_) / model.x_scale_)
+    xs = torch.from_numpy(model.frame_(q))
     with torch.no_grad():
         f = gp(xs)
         mean = f.mean.numpy().T * model.y_scale_

@@ -147,8 +147,8 @@ def _posterior_cov(model, a, b):
     """Posterior covariance of psi between query sets a and b (normalised units removed)."""
     d = a.shape[1]
     ls, sf2 = np.exp(model.theta_[:d]), np.exp(model.theta_[d])
-    ua = model._normalise(a) / ls
-    ub = model._normalise(b) / ls
+    ua = model.frame_(a) / ls
+    ub = model.frame_(b) / ls
     U = model.train_u_ / ls
     k = lambda p, q: sf2 * np.exp(-0.5 * ((p[:, None] - q[None]) ** 2).sum(-1))
     from scipy.linalg import cho_solve

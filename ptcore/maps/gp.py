@@ -1,8 +1,9 @@
 """Exact multi-output GP residual psi with a shared ARD squared-exponential kernel.
 
 The d outputs share lengthscales, signal variance and noise (the paper's appendix), so the kernel
-matrix is factorised once (Cholesky, float64) for all of them. With ``u = (x - c) / s_x`` and
-outputs scaled by ``s_y``::
+matrix is factorised once (Cholesky, float64) for all of them. Inputs are expressed in the
+keypoints' principal frame ``u = P^T (x - c) / s_x`` (see :mod:`ptcore.maps._frame`: the ARD axes
+are the principal axes, flat axes flattened), outputs are scaled by ``s_y``::
 
     k(u, u') = sf2 * exp(-0.5 * sum_j (u_j - u'_j)^2 / l_j^2)
     mean     = K*  (K + sn2 I)^-1 Y                       (paper eq. mean_gp)
@@ -27,6 +28,7 @@ from scipy.optimize import minimize
 
 from ptcore._threads import single_threaded
 from ptcore.maps import ResidualModel
+from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
 
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
 _LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
@@ -45,6 +47,12 @@ class ExactGPResidual(ResidualModel):
         Initial/fixed prior std of psi and observation noise std, in output units.
     noise_min : float
         Lower bound of the noise std relative to the output scale (keeps K well conditioned).
+    min_lengthscale : float, optional
+        Lower bound of the lengthscales in input units; default the median keypoint spacing.
+    flat_tol : float
+        An axis along which the keypoints spread less than ``flat_tol`` x their spacing is flat.
+    principal_axes : bool
+        ARD along the keypoints' principal axes (default) or along the input axes as given.
     optimize : bool
         Maximise the marginal likelihood (default) or keep the given hyperparameters.
     max_iter : int
@@ -52,8 +60,9 @@ class ExactGPResidual(ResidualModel):
     backend : "numpy" | "gpytorch"
         Hyperparameter optimiser (see module docstring).
 
-    Fitted attributes: ``lengthscale_`` (d,), ``signal_var_``, ``noise_var_`` (all in original
-    units), ``log_marginal_likelihood_``, ``n_iter_``, and the factorisation ``chol_``, ``alpha_``.
+    Fitted attributes: ``lengthscale_`` (d,) along the principal axes ``frame_.axes_``,
+    ``signal_var_``, ``noise_var_`` (all in original units), ``log_marginal_likelihood_``,
+    ``n_iter_``, and the factorisation ``chol_``, ``alpha_``.
     """
 
     method = "gp"
@@ -69,6 +78,7 @@ class ExactGPResidual(ResidualModel):
         backend: str = "numpy",
         min_lengthscale: float | None = None,
         flat_tol: float = 0.25,
+        principal_axes: bool = True,
         seed: int = 0,
     ):
         if backend not in ("numpy", "gpytorch"):
@@ -82,34 +92,19 @@ class ExactGPResidual(ResidualModel):
         self.backend = backend
         self.min_lengthscale = min_lengthscale
         self.flat_tol = flat_tol
+        self.principal_axes = principal_axes
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ExactGPResidual":
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
         n, d = inputs.shape
-        self.x_center_ = inputs.mean(axis=0)
-        spread = float(np.sqrt(np.mean(np.sum((inputs - self.x_center_) ** 2, axis=1)) / d))
-        self.x_scale_ = spread if spread > 0 else 1.0
-        # ARD axes = principal axes of the keypoints. On a flat (or thin) keypoint set an
-        # axis-aligned ARD kernel gives the map a spurious derivative along the surface normal
-        # whenever the surface is tilted against the base frame, which folds it (det J < 0) right
-        # on the surface; in the principal frame the normal derivative vanishes on the surface, as
-        # for an isotropic kernel, and the result no longer depends on how the base frame is turned.
-        _, sv, vt = np.linalg.svd(inputs - self.x_center_, full_matrices=True)
-        self.axes_ = vt.T
-        # Axes along which the keypoints hardly spread (a flat surface's normal, measured with a
-        # little noise) carry no information on how psi varies along them: the training inputs
-        # are flattened onto their principal subspace there, so the likelihood cannot use the
-        # noise and the map's derivative along that axis vanishes on the keypoints.
-        spread_axis = np.zeros(d)
-        spread_axis[: len(sv)] = sv / np.sqrt(n)
-        self.flat_axes_ = spread_axis < self.flat_tol * self._spacing(inputs)
+        self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
+        self.x_scale_ = self.frame_.scale_
         y_rms = float(np.sqrt(np.mean(targets**2)))
         degenerate = y_rms <= 1e-12 * max(self.x_scale_, 1.0)
         self.y_scale_ = y_rms if not degenerate else 1.0
-        u = self._normalise(inputs)
-        u[:, self.flat_axes_] = 0.0
+        u = self.frame_.training_inputs(inputs)
         z = targets / self.y_scale_
         self.train_u_ = u
 
@@ -137,7 +132,7 @@ class ExactGPResidual(ResidualModel):
         if self.lengthscale is not None:
             ls = np.asarray(self.lengthscale, dtype=np.float64)
             if ls.size == d:  # per-axis lengthscales are given along the base axes: express them
-                ls = np.abs(self.axes_.T) @ ls  # approximately along the principal axes
+                ls = np.abs(self.frame_.axes_.T) @ ls  # approximately along the principal axes
             ls = np.broadcast_to(ls, (d,)) / self.x_scale_
             if not np.all(ls > 0):
                 raise ValueError("lengthscale: must be positive")
@@ -145,7 +140,7 @@ class ExactGPResidual(ResidualModel):
         elif self.optimize:
             # Coarse search over isotropic lengthscales: the likelihood has poor local optima
             # (everything explained as noise) that a gradient method started far away can reach.
-            sq = _pairwise_sq(u, u)
+            sq = pairwise_sq(u, u)
             best = None
             for log_l in np.log([0.1, 0.2, 0.4, 0.8, 1.6, 3.2]):
                 val = _nll_isotropic(log_l, theta[d], theta[d + 1], sq, z)
@@ -173,19 +168,6 @@ class ExactGPResidual(ResidualModel):
         self.n_iter_ = nit
         return theta
 
-    def _normalise(self, x):
-        """Inputs (M, d) in base coordinates -> principal-frame, scale-free coordinates u."""
-        return (x - self.x_center_) @ self.axes_ / self.x_scale_
-
-    @staticmethod
-    def _spacing(x):
-        """Median nearest-neighbour distance of the points x (N, d); 0 for a single point."""
-        if len(x) < 2:
-            return 0.0
-        sq = _pairwise_sq(x, x)
-        np.fill_diagonal(sq, np.inf)
-        return float(np.median(np.sqrt(sq.min(axis=1))))
-
     def _min_lengthscale(self, u):
         """Lower bound of the lengthscales in normalised units.
 
@@ -195,7 +177,7 @@ class ExactGPResidual(ResidualModel):
         just off the surface (det J < 0). Default: the median nearest-neighbour distance."""
         if self.min_lengthscale is not None:
             return float(self.min_lengthscale) / self.x_scale_
-        return max(self._spacing(u), 1e-2)
+        return max(spacing(u), 1e-2)
 
     def _set_hyperparameters(self, theta):
         d = len(theta) - 2
@@ -207,7 +189,7 @@ class ExactGPResidual(ResidualModel):
     def _factorize(self, u, z):
         d = u.shape[1]
         ls, sf2, sn2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d]), np.exp(self.theta_[d + 1])
-        K = sf2 * np.exp(-0.5 * _pairwise_sq(u / ls, u / ls))
+        K = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, u / ls))
         K[np.diag_indices_from(K)] += sn2 + _JITTER
         try:
             self.chol_ = cholesky(K, lower=True, check_finite=False)
@@ -226,8 +208,8 @@ class ExactGPResidual(ResidualModel):
         """Normalised queries (M, d), cross-covariance K* (M, N) and hyperparameters."""
         d = x.shape[1]
         ls, sf2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d])
-        u = self._normalise(x)
-        ks = sf2 * np.exp(-0.5 * _pairwise_sq(u / ls, self.train_u_ / ls))
+        u = self.frame_(x)
+        ks = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, self.train_u_ / ls))
         return u, ks, ls, sf2
 
     def predict(self, x: np.ndarray, return_std: bool = False):
@@ -256,9 +238,7 @@ class ExactGPResidual(ResidualModel):
             u, ks, ls, sf2 = self._cross(x)
             # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
             dk = -ks[:, :, None] * (u[:, None, :] - self.train_u_[None, :, :]) / ls**2
-            # d psi/dx = (s_y / s_x) (d z/du) P^T, P = principal axes
-            chain = self.y_scale_ / self.x_scale_
-            jac = np.einsum("mnk,ni->mik", dk, self.alpha_) @ self.axes_.T * chain
+            jac = self.frame_.jacobian_to_base(np.einsum("mnk,ni->mik", dk, self.alpha_), self.y_scale_)
             mean = std = jac_var = None
             if need_std:
                 mean = (ks @ self.alpha_) * self.y_scale_
@@ -271,8 +251,7 @@ class ExactGPResidual(ResidualModel):
                 w = w.reshape(n, m, d)
                 # posterior covariance of the derivative directions (K^11 - K^10 K^-1 K^01), (M, d, d)
                 cov_u = np.diag(sf2 / ls**2)[None] - np.einsum("nmk,nml->mkl", w, w)
-                cov_x = self.axes_ @ cov_u @ self.axes_.T
-                var_j = np.maximum(np.diagonal(cov_x, axis1=1, axis2=2), 0.0) * chain**2  # shared by outputs
+                var_j = self.frame_.variance_to_base(cov_u, self.y_scale_)  # shared by outputs
                 jac_var = np.repeat(var_j[:, None, :], d, axis=1)
         return mean, std, jac, jac_var
 
@@ -283,7 +262,7 @@ class ExactGPResidual(ResidualModel):
             u, ks, ls, sf2 = self._cross(x)
             mean = ks @ self.alpha_
             v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
-            cov = sf2 * np.exp(-0.5 * _pairwise_sq(u / ls, u / ls)) - v.T @ v
+            cov = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, u / ls)) - v.T @ v
             cov = 0.5 * (cov + cov.T)
             evals, evecs = np.linalg.eigh(cov)  # robust to the rank deficiency of near-duplicate queries
             root = evecs * np.sqrt(np.maximum(evals, 0.0))
@@ -294,10 +273,10 @@ class ExactGPResidual(ResidualModel):
     def get_state(self):
         arrays = {
             "train_u": self.train_u_, "chol": self.chol_, "alpha": self.alpha_, "theta": self.theta_,
-            "x_center": self.x_center_, "axes": self.axes_, "flat_axes": self.flat_axes_,
+            **{f"frame/{k}": v for k, v in self.frame_.get_state().items()},
         }
         params = {
-            "x_scale": self.x_scale_, "y_scale": self.y_scale_,
+            "y_scale": self.y_scale_,
             "lengthscale": self.lengthscale_.tolist(), "signal_var": self.signal_var_,
             "noise_var": self.noise_var_, "log_marginal_likelihood": self.log_marginal_likelihood_,
             "n_iter": self.n_iter_,
@@ -305,7 +284,8 @@ class ExactGPResidual(ResidualModel):
                 "lengthscale": None if self.lengthscale is None else np.asarray(self.lengthscale).tolist(),
                 "signal_std": self.signal_std, "noise_std": self.noise_std, "noise_min": self.noise_min,
                 "optimize": self.optimize, "max_iter": self.max_iter, "backend": self.backend,
-                "min_lengthscale": self.min_lengthscale, "flat_tol": self.flat_tol, "seed": self.seed,
+                "min_lengthscale": self.min_lengthscale, "flat_tol": self.flat_tol,
+                "principal_axes": self.principal_axes, "seed": self.seed,
             },
         }
         return arrays, params
@@ -314,18 +294,12 @@ class ExactGPResidual(ResidualModel):
     def from_state(cls, arrays, params):
         model = cls(**params["options"])
         model.train_u_, model.chol_, model.alpha_ = arrays["train_u"], arrays["chol"], arrays["alpha"]
-        model.x_center_, model.axes_, model.flat_axes_ = arrays["x_center"], arrays["axes"], arrays["flat_axes"]
-        model.x_scale_, model.y_scale_ = float(params["x_scale"]), float(params["y_scale"])
+        model.frame_ = PrincipalFrame.from_state({k[6:]: v for k, v in arrays.items() if k.startswith("frame/")}, model.flat_tol)
+        model.x_scale_, model.y_scale_ = model.frame_.scale_, float(params["y_scale"])
         model._set_hyperparameters(arrays["theta"])
         model.log_marginal_likelihood_ = params["log_marginal_likelihood"]
         model.n_iter_ = params["n_iter"]
         return model
-
-
-def _pairwise_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Squared Euclidean distances (len(a), len(b)), clipped at 0 against round-off."""
-    sq = np.sum(a * a, 1)[:, None] + np.sum(b * b, 1)[None, :] - 2.0 * (a @ b.T)
-    return np.maximum(sq, 0.0)
 
 
 def _nll_isotropic(log_l, log_sf2, log_sn2, sq_dist, z):

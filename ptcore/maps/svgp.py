@@ -32,6 +32,7 @@ from scipy.linalg import cholesky, solve_triangular
 from ptcore.maps import ResidualModel
 from ptcore._threads import single_threaded, torch_single_threaded
 from ptcore.maps._checks import check_fitted, check_query, check_training
+from ptcore.maps._frame import PrincipalFrame
 
 _OPTIMIZERS = ("adam", "ngd")
 _INITS = ("kmeans", "subset")
@@ -117,13 +118,13 @@ class SVGPResidual(ResidualModel):
             raise ValueError("n_inducing, batch_size: must be >= 1; n_iter: must be >= 0")
         n, d = x.shape
         self.dim_ = d
-        self.x_mean_ = x.mean(axis=0)
-        sx = float(np.sqrt(np.mean(np.var(x, axis=0)))) if n > 1 else 0.0
-        self.x_scale_ = sx if sx > 0 else 1.0
+        # the exact GP's input frame: principal axes, flat axes flattened (see maps/_frame.py)
+        self.frame_ = PrincipalFrame().fit(x)
+        self.x_scale_ = self.frame_.scale_
         y_rms = float(np.sqrt(np.mean(y**2)))
         degenerate = y_rms <= 1e-12 * max(self.x_scale_, 1.0)
         self.y_scale_ = y_rms if not degenerate else 1.0
-        xs = (x - self.x_mean_) / self.x_scale_
+        xs = self.frame_.training_inputs(x)
         ys = y / self.y_scale_
         z0 = _init_inducing(xs, int(self.n_inducing), self.init, int(self.seed))
         if degenerate:
@@ -148,7 +149,9 @@ class SVGPResidual(ResidualModel):
         rng = np.random.default_rng(int(self.seed))
         m = min(len(xs), max(int(self.n_inducing), 2))
         idx = np.sort(rng.choice(len(xs), size=m, replace=False))
-        gp = ExactGPResidual(noise_min=np.sqrt(float(self.noise_floor)), seed=int(self.seed)).fit(xs[idx], ys[idx])
+        gp = ExactGPResidual(
+            noise_min=np.sqrt(float(self.noise_floor)), principal_axes=False, seed=int(self.seed)
+        ).fit(xs[idx], ys[idx])  # xs is already in the principal frame: keep its axes
         noise = max(float(gp.noise_var_), 2.0 * float(self.noise_floor))
         return np.asarray(gp.lengthscale_, dtype=np.float64), float(gp.signal_var_), noise
 
@@ -278,7 +281,7 @@ class SVGPResidual(ResidualModel):
 
     # ------------------------------------------------------------- predict
     def _standardise(self, x) -> np.ndarray:
-        return (check_query(x, self.dim_) - self.x_mean_) / self.x_scale_
+        return self.frame_(check_query(x, self.dim_))
 
     def _moments(self, xs: np.ndarray, with_jacobian: bool):
         z = self.inducing_
@@ -296,16 +299,17 @@ class SVGPResidual(ResidualModel):
         dk = -kzx[:, :, None] * diff  # (M_ind, M, d)
         aj = solve_triangular(self.chol_, dk.reshape(len(z), -1), lower=True).reshape(dk.shape)
         jac = np.einsum("ci,imj->mcj", self.q_mean_, aj)  # (M, d_out, d_in)
-        prior = self.outputscale_ / self.lengthscale_**2  # (d_in,)
-        saj = np.einsum("cik,kmj->cimj", self.q_cov_, aj)  # (d_out, M_ind, M, d_in)
-        jvar = prior[None, None, :] - np.sum(aj * aj, axis=0)[:, None, :] + np.einsum("imj,cimj->mcj", aj, saj)
-        return mean, var, jac, np.maximum(jvar, 0.0)
+        # covariance of the derivative directions j, l (the frame turns them onto the base axes)
+        prior = np.diag(self.outputscale_ / self.lengthscale_**2)  # (d_in, d_in)
+        saj = np.einsum("cik,kml->ciml", self.q_cov_, aj)  # (d_out, M_ind, M, d_in)
+        jcov = prior[None, None] - np.einsum("imj,iml->mjl", aj, aj)[:, None] + np.einsum("imj,ciml->mcjl", aj, saj)
+        return mean, var, jac, jcov
 
-    def _to_original(self, mean, var, jac=None, jvar=None):
-        sy, sx = self.y_scale_, self.x_scale_
+    def _to_original(self, mean, var, jac=None, jcov=None):
+        sy = self.y_scale_
         out = [mean * sy, np.sqrt(var) * sy]
         if jac is not None:
-            out += [jac * (sy / sx), jvar * (sy / sx) ** 2]
+            out += [self.frame_.jacobian_to_base(jac, sy), self.frame_.variance_to_base(jcov, sy)]
         return out
 
     def predict(self, x: np.ndarray, return_std: bool = False):
@@ -363,7 +367,7 @@ class SVGPResidual(ResidualModel):
             "q_mean": self.q_mean_,
             "q_cov": self.q_cov_,
             "lengthscale": self.lengthscale_,
-            "x_mean": self.x_mean_,
+            **{f"frame/{k}": v for k, v in self.frame_.get_state().items()},
         }
         params = {
             "method": self.method,
@@ -379,7 +383,6 @@ class SVGPResidual(ResidualModel):
             "noise_floor": float(self.noise_floor),
             "seed": int(self.seed),
             "dim": int(self.dim_),
-            "x_scale": float(self.x_scale_),
             "y_scale": float(self.y_scale_),
             "outputscale": float(self.outputscale_),
             "noise": float(self.noise_),
@@ -394,7 +397,6 @@ class SVGPResidual(ResidualModel):
                 "learn_inducing", "jitter", "noise_floor", "seed",
             )})
             model.dim_ = int(params["dim"])
-            model.x_scale_ = float(params["x_scale"])
             model.y_scale_ = float(params["y_scale"])
             model.outputscale_ = float(params["outputscale"])
             model.noise_ = float(params["noise"])
@@ -402,7 +404,8 @@ class SVGPResidual(ResidualModel):
             model.q_mean_ = np.asarray(arrays["q_mean"], dtype=np.float64)
             model.q_cov_ = np.asarray(arrays["q_cov"], dtype=np.float64)
             model.lengthscale_ = np.asarray(arrays["lengthscale"], dtype=np.float64)
-            model.x_mean_ = np.asarray(arrays["x_mean"], dtype=np.float64)
+            model.frame_ = PrincipalFrame.from_state({k[6:]: v for k, v in arrays.items() if k.startswith("frame/")})
+            model.x_scale_ = model.frame_.scale_
         except KeyError as exc:
             raise ValueError(f"svgp state: missing entry {exc.args[0]!r}") from exc
         m, d = model.inducing_.shape

@@ -1,0 +1,88 @@
+"""The input frame shared by the GP residuals: centred, isotropically scaled, turned onto the
+keypoints' principal axes, with the axes along which they do not spread flattened.
+
+An axis-aligned ARD kernel on a flat keypoint set (every cleaning surface) lets the likelihood
+use millimetre noise along the surface normal and, when the surface is tilted against the base
+frame, gives the map a spurious derivative along the normal that folds it (det J < 0) right on
+the surface. With the kernel axes on the principal axes and the near-zero-spread axes of the
+training inputs flattened, the derivative along those axes vanishes on the keypoints (as for an
+isotropic kernel) and the fit no longer depends on how the base frame is turned.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pairwise_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances (len(a), len(b)), clipped at 0 against round-off."""
+    sq = np.sum(a * a, 1)[:, None] + np.sum(b * b, 1)[None, :] - 2.0 * (a @ b.T)
+    return np.maximum(sq, 0.0)
+
+
+def spacing(x: np.ndarray) -> float:
+    """Median nearest-neighbour distance of the points x (N, d); 0 for a single point."""
+    if len(x) < 2:
+        return 0.0
+    sq = pairwise_sq(x, x)
+    np.fill_diagonal(sq, np.inf)
+    return float(np.median(np.sqrt(sq.min(axis=1))))
+
+
+class PrincipalFrame:
+    """Fitted on training inputs (N, d): ``center_`` (d,), ``scale_`` (RMS spread per axis),
+    ``axes_`` (d, d) columns = principal directions, ``flat_`` (d,) bool: spread along the axis
+    below ``flat_tol`` x the keypoint spacing."""
+
+    def __init__(self, flat_tol: float = 0.25, principal_axes: bool = True):
+        self.flat_tol = flat_tol
+        self.principal_axes = principal_axes
+
+    def fit(self, x: np.ndarray) -> "PrincipalFrame":
+        n, d = x.shape
+        self.center_ = x.mean(axis=0)
+        centred = x - self.center_
+        spread = float(np.sqrt(np.mean(np.sum(centred**2, axis=1)) / d))
+        self.scale_ = spread if spread > 0 else 1.0
+        if self.principal_axes:
+            _, sv, vt = np.linalg.svd(centred, full_matrices=True)
+            self.axes_ = vt.T
+            along = np.zeros(d)
+            along[: len(sv)] = sv / np.sqrt(n)
+        else:  # inputs already in a chosen frame: keep its axes
+            self.axes_ = np.eye(d)
+            along = np.sqrt(np.mean(centred**2, axis=0))
+        self.flat_ = along < self.flat_tol * spacing(x)
+        return self
+
+    def training_inputs(self, x: np.ndarray) -> np.ndarray:
+        """The normalised training inputs, flat axes set to 0."""
+        u = self(x)
+        u[:, self.flat_] = 0.0
+        return u
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Points (M, d) in base coordinates -> normalised principal coordinates (M, d)."""
+        return (x - self.center_) @ self.axes_ / self.scale_
+
+    def jacobian_to_base(self, jac_u: np.ndarray, out_scale: float) -> np.ndarray:
+        """d out/du (M, d_out, d) -> d out/dx (M, d_out, d), outputs multiplied by out_scale."""
+        return jac_u @ self.axes_.T * (out_scale / self.scale_)
+
+    def variance_to_base(self, cov_u: np.ndarray, out_scale: float) -> np.ndarray:
+        """Covariance of the derivative directions (..., d, d) in u -> per-base-axis variances
+        (..., d) of d out/dx_j."""
+        cov_x = self.axes_ @ cov_u @ self.axes_.T
+        return np.maximum(np.diagonal(cov_x, axis1=-2, axis2=-1), 0.0) * (out_scale / self.scale_) ** 2
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        return {"center": self.center_, "scale": np.array(self.scale_), "axes": self.axes_, "flat": self.flat_}
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, np.ndarray], flat_tol: float = 0.25) -> "PrincipalFrame":
+        frame = cls(flat_tol)  # principal_axes only matters to fit
+        frame.center_ = arrays["center"]
+        frame.scale_ = float(arrays["scale"])
+        frame.axes_ = arrays["axes"]
+        frame.flat_ = arrays["flat"].astype(bool)
+        return frame
