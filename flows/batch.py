@@ -13,6 +13,7 @@ import os
 import shutil
 import sys
 import time
+import uuid
 from pathlib import Path
 
 from prefect import flow
@@ -105,6 +106,9 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
 
     run_rec = None
     parts_dir = out / ".rerun-parts"
+    if rerun:
+        rerun = dict(rerun)
+        rerun.setdefault("recording_id", str(uuid.uuid4()))  # one recording per run
     task_sink = rerun
     if rerun:
         from ptcore.viz import rerun_log

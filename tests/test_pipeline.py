@@ -314,3 +314,20 @@ def test_lattice_and_ellipsoids_helpers():
 
     Rq = quat_to_matrix(q)[0]
     np.testing.assert_allclose(Rq @ np.diag(hs[0] / 0.02 * 400.0) @ Rq.T, K[0], atol=1e-9)
+
+
+def test_pt_generalize_without_prefect_and_pt_view_errors(tmp_path, capsys):
+    from ptcore.cli import main
+
+    demo, scenes = write_dataset(tmp_path, 1)
+    out, rrd, js = tmp_path / "o.mcap", tmp_path / "g.rrd", tmp_path / "m.json"
+    assert main(["generalize", str(demo), str(scenes[0]), "-o", str(out), "--keypoints", "given", "--no-prefect",
+                 "--cache", str(tmp_path / "c"), "--rerun", str(rrd), "--json", str(js)]) == 0
+    text = capsys.readouterr().out
+    assert f"transported episode: {out}" in text and f"pt view {rrd}" in text
+    assert read_episode(out).position_std is not None and rrd.stat().st_size > 10_000
+    assert json.loads(js.read_text())["pair"] == "synthetic/scene_0"
+    assert main(["view", str(out)]) == 1
+    assert "not a Rerun recording" in capsys.readouterr().err
+    assert main(["generalize", str(demo), str(tmp_path / "nope.mcap"), "-o", str(out)]) == 1
+    assert "nope.mcap: no such episode file" in capsys.readouterr().err

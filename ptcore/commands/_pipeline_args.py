@@ -80,13 +80,18 @@ def sink_from_args(args, default_file: Path | None = None):
     return RerunSink.from_args(path=args.rerun or default_file, spawn=args.spawn, connect=args.connect)
 
 
+HEADERS = {"n_keypoints": "keypoints", "keypoint_rmse": "kp RMSE m", "det_positive_fraction": "det J>0",
+           "position_std_max": "std max m", "velocity_var_mean": "vel var", "cache_hit": "cached map",
+           "replay_success": "replay ok", "seconds": "s"}
+
+
 def print_table(rows: list[dict], columns: list[str], title: str = "") -> None:
     from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title or None, show_lines=False)
     for c in columns:
-        table.add_column(c.replace("_", " "), overflow="fold", no_wrap=c == "pair")
+        table.add_column(HEADERS.get(c, c.replace("_", " ")), overflow="fold", no_wrap=c == "pair")
     for r in rows:
         cells = []
         for c in columns:

@@ -15,8 +15,8 @@ Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
                                           transported labels coloured and sized by their std, 2-sigma
                                           ellipsoids, frames, stiffness, and the moving end effector
     P/world/replay/{path,ee}         the executed replay
-    P/plots/*                        position std, velocity std and det J along the labels
-    P/replay/*                       contact force, the policy's uncertainty during the replay
+    P/plots/{std/position,std/velocity,det_J}   along the labels
+    P/replay/{force/{norm,x,y,z},uncertainty}  contact force on the arm, the policy's uncertainty
 
 Time-varying entities use one timeline, ``time`` (seconds from the start of the skill): the
 labels at their stamps, the replay at its simulated time.
@@ -112,6 +112,16 @@ def _colormap(values: np.ndarray, vmax: float | None = None) -> np.ndarray:
     return (colormaps["viridis"](x)[:, :3] * 255).astype(np.uint8)
 
 
+def _marker_radius(points: np.ndarray, largest: float = 0.006) -> float:
+    """Sphere radius for keypoints: a quarter of the median nearest-neighbour spacing, at most ``largest``."""
+    if len(points) < 2:
+        return largest
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(min(largest, max(0.25 * np.median(d[:, 1]), 5e-4)))
+
+
 def _subsample(n: int, k: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int)) if n else np.zeros(0, int)
 
@@ -196,7 +206,7 @@ class PairLogger:
         ep, kp = ingested.episode, ingested.keypoints
         rgb = SOURCE_RGB if role == "source" else TARGET_RGB
         base = f"world/{role}"
-        self._log(f"{base}/keypoints", rr.Points3D(kp.points, colors=rgb, radii=0.006,
+        self._log(f"{base}/keypoints", rr.Points3D(kp.points, colors=rgb, radii=_marker_radius(kp.points),
                                                     labels=[str(i) for i in kp.ids], show_labels=False))
         if ep.point_clouds:
             pts = np.concatenate([pc.points for pc in ep.point_clouds if pc.frame_id in ("base", "", None)] or [np.zeros((0, 3))])
@@ -287,10 +297,10 @@ class PairLogger:
                               columns=rr.Points3D.columns(positions=Y, radii=np.full(len(Y), 0.006)))
         self.rec.send_columns(f"{self.prefix}/world/demo/ee", indexes=[tl],
                               columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)))
-        self.rec.send_columns(f"{self.prefix}/plots/position_std", indexes=[tl], columns=rr.Scalars.columns(scalars=std))
+        self.rec.send_columns(f"{self.prefix}/plots/std/position", indexes=[tl], columns=rr.Scalars.columns(scalars=std))
         self.rec.send_columns(f"{self.prefix}/plots/det_J", indexes=[tl], columns=rr.Scalars.columns(scalars=out.jacobian_det))
         if transported.velocity_var is not None:
-            self.rec.send_columns(f"{self.prefix}/plots/velocity_std", indexes=[tl],
+            self.rec.send_columns(f"{self.prefix}/plots/std/velocity", indexes=[tl],
                                   columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
 
     # ---- stage 4: the replay
@@ -360,9 +370,11 @@ def pair_blueprint(name: str, has: dict | None = None):
             for r in ("source", "target") if shown(f"{r}_camera")]
     if cams:
         side.append(rrb.Horizontal(*cams))
-    side.append(rrb.TimeSeriesView(origin=f"{P}/plots", name="transport uncertainty, det J"))
+    side.append(rrb.Horizontal(rrb.TimeSeriesView(origin=f"{P}/plots/std", name="transport std (m, m/s)"),
+                               rrb.TimeSeriesView(origin=f"{P}/plots/det_J", name="det J")))
     if shown("replay"):
-        side.append(rrb.TimeSeriesView(origin=f"{P}/replay", name="replay: contact force, uncertainty"))
+        side.append(rrb.Horizontal(rrb.TimeSeriesView(origin=f"{P}/replay/force", name="replay: contact force (N)"),
+                                   rrb.TimeSeriesView(origin=f"{P}/replay/uncertainty", name="replay: policy uncertainty")))
     side.append(rrb.TextDocumentView(origin=f"{P}/metrics", name="metrics"))
     eye = None
     look = (has or {}).get("look")

@@ -1,0 +1,177 @@
+"""``pt bench batch``: batch throughput (pairs per minute), cold and warm map cache, and Prefect's overhead.
+
+Workload: 1 demonstration x ``--scenes`` (default 50) scene variants. The variants are cheap:
+the sample scene's keypoints (extracted once, AprilTags for reshelving) moved by a random rigid
+motion (yaw +-20 deg, +-5 cm) plus 2 mm noise, written as given-keypoint scene episodes; the
+demonstration is rewritten with its own extracted keypoints, so every pair reads two MCAPs, fits
+(or loads) the GP map, transports every label and writes the transported MCAP. No replay.
+
+Measured, each as the median of ``--repeat`` runs (cold = an empty cache every run):
+  direct    ptcore.pipeline.run_pair in a loop (no Prefect), 1 thread
+  prefect   the batch flow (ThreadPoolTaskRunner, ``--workers``), server already up
+  overhead  per task: (prefect with 1 worker - direct) / pairs, warm cache; and a no-op task
+            mapped ``--scenes`` times (Prefect's own cost per task)
+The temporary Prefect server's start-up is timed once, separately.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ptcore.bench._common import machine_info, print_machine
+
+NAME = "batch"
+HELP = "batch throughput: pairs per minute for 1 demo x 50 scenes, cold/warm cache, Prefect overhead per task"
+
+
+def add_arguments(p):
+    p.add_argument("--task", default="reshelving", help="sample task whose demonstration and scene_0 seed the workload")
+    p.add_argument("--data", type=Path, default=None, help="sample dataset folder (default: the repo's data/)")
+    p.add_argument("--scenes", type=int, default=50, help="scene variants (default 50)")
+    p.add_argument("--workers", type=int, default=None, help="Prefect thread-pool size (default: CPU count)")
+    p.add_argument("--repeat", type=int, default=3, help="runs per measurement (median reported)")
+    p.add_argument("--dask", action="store_true", help="also time the Dask runner (LocalCluster of --workers processes)")
+    p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+
+
+def make_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0) -> tuple[Path, list[Path]]:
+    """Write ``folder/demonstration.mcap`` and ``folder/scene_<k>.mcap`` (given keypoints)."""
+    from scipy.spatial.transform import Rotation
+
+    from ptcore import pipeline
+    from ptcore.episodes import Episode, write_episode
+    from ptcore.types import Keypoints
+
+    d = pipeline.ingest(data / task / "demonstration.mcap")
+    s = pipeline.ingest(data / task / "scene_0.mcap")
+    src, tgt = pipeline.pair_keypoints(d.keypoints, s.keypoints, d.method)
+    demo = d.episode
+    demo.keypoints = [Keypoints(ids=src.ids, points=src.points, source="given")]
+    demo.cameras, demo.point_clouds = [], []
+    demo.metadata.pop("velocities_computed", None)
+    folder.mkdir(parents=True, exist_ok=True)
+    demo_path = write_episode(folder / "demonstration.mcap", demo, overwrite=True)
+    rng = np.random.default_rng(seed)
+    centre = tgt.points.mean(0)
+    scenes = []
+    for k in range(n):
+        R = Rotation.from_euler("z", rng.uniform(-20, 20), degrees=True)
+        pts = R.apply(tgt.points - centre) + centre + rng.uniform(-0.05, 0.05, 3) * [1, 1, 0.2]
+        pts = pts + rng.normal(0.0, 0.002, pts.shape)
+        ep = Episode(role="scene", task=demo.task, metadata={"variant": k},
+                     keypoints=[Keypoints(ids=tgt.ids, points=pts, source="given")])
+        scenes.append(write_episode(folder / f"scene_{k:03d}.mcap", ep, overwrite=True))
+    return demo_path, scenes
+
+
+def _direct(demo, scenes, out: Path, cache: Path) -> float:
+    from ptcore import pipeline
+
+    pipeline._INGEST_MEMO.clear()
+    t0 = time.perf_counter()
+    for sc in scenes:
+        pipeline.run_pair(demo, sc, pipeline.output_path(out, demo, sc), {"keypoints": "given"}, str(cache))
+    return time.perf_counter() - t0
+
+
+def _prefect(batch, demo, out: Path, cache: Path, workers, runner="default") -> float:
+    from ptcore import pipeline
+
+    pipeline._INGEST_MEMO.clear()
+    t0 = time.perf_counter()
+    res = batch([str(demo)], None, str(out), {"keypoints": "given"}, str(cache), None, runner, None, workers,
+                progress=False)
+    dt = time.perf_counter() - t0
+    if res["failed"]:
+        raise ValueError(f"bench batch: {len(res['failed'])} pair(s) failed, e.g. {res['rows'][0].get('error')}")
+    return dt
+
+
+def _median(fn, repeat: int) -> tuple[float, list[float]]:
+    times = [fn() for _ in range(repeat)]
+    return statistics.median(times), times
+
+
+def run(args) -> int:
+    from flows.env import prefect_defaults
+
+    prefect_defaults()
+    from ptcore.commands.demo import _default_data
+
+    data = args.data or _default_data()
+    workers = args.workers or os.cpu_count() or 1
+    n = args.scenes
+    root = Path(tempfile.mkdtemp(prefix="pt-bench-batch-"))
+    try:
+        demo, scenes = make_workload(root / "data", args.task, data, n)
+        results: dict = {"pairs": n, "task": args.task, "workers": workers, "machine": machine_info()}
+
+        def fresh(tag):
+            d = root / tag
+            shutil.rmtree(d, ignore_errors=True)
+            return d
+
+        # --- ptcore directly
+        cold, cold_all = _median(lambda: _direct(demo, scenes, root / "out-direct", fresh("cache-direct")), args.repeat)
+        warm, warm_all = _median(lambda: _direct(demo, scenes, root / "out-direct", root / "cache-direct"), args.repeat)
+        results["direct"] = {"cold_s": cold, "warm_s": warm, "cold_runs": cold_all, "warm_runs": warm_all}
+
+        # --- Prefect: server start-up, then the batch flow
+        t0 = time.perf_counter()
+        from flows.batch import batch
+        from flows.bench import noop_flow
+
+        noop_flow(1)  # starts the temporary server when PREFECT_API_URL is unset
+        results["prefect_startup_s"] = time.perf_counter() - t0
+        _prefect(batch, demo, root / "out-warmup", fresh("cache-warmup"), workers)  # first-call costs, untimed
+        noop_flow(n)
+        cold, cold_all = _median(lambda: _prefect(batch, demo, root / "out-pf", fresh("cache-pf"), workers), args.repeat)
+        warm, warm_all = _median(lambda: _prefect(batch, demo, root / "out-pf", root / "cache-pf", workers), args.repeat)
+        results["prefect"] = {"cold_s": cold, "warm_s": warm, "cold_runs": cold_all, "warm_runs": warm_all}
+        one, one_all = _median(lambda: _prefect(batch, demo, root / "out-pf1", root / "cache-direct", 1), args.repeat)
+        results["prefect_1_worker_warm_s"] = one
+        noop_s, _ = _median(lambda: _timed(noop_flow, n), args.repeat)
+        empty_s, _ = _median(lambda: _timed(noop_flow, 0), args.repeat)
+        results["overhead_per_task_s"] = (one - results["direct"]["warm_s"]) / n
+        results["noop_task_s"] = (noop_s - empty_s) / n
+        if args.dask:
+            cold, _ = _median(lambda: _prefect(batch, demo, root / "out-dask", fresh("cache-dask"), workers, "dask"), args.repeat)
+            warm, _ = _median(lambda: _prefect(batch, demo, root / "out-dask", root / "cache-dask", workers, "dask"), args.repeat)
+            results["dask"] = {"cold_s": cold, "warm_s": warm}
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+    print_machine()
+    print(f"pt bench batch: 1 {args.task} demonstration x {n} scene variants (given keypoints, GP map, no replay); "
+          f"median of {args.repeat}")
+    print(f"  {'':34s} {'cold cache':>18s} {'warm cache':>18s}")
+
+    def line(label, r):
+        print(f"  {label:34s} {r['cold_s']:7.2f} s {60 * n / r['cold_s']:6.0f}/min {r['warm_s']:7.2f} s {60 * n / r['warm_s']:6.0f}/min")
+
+    line("ptcore directly (1 thread)", results["direct"])
+    line(f"Prefect batch ({workers} threads)", results["prefect"])
+    if "dask" in results:
+        line(f"Prefect batch (Dask, {workers} processes)", results["dask"])
+    print(f"  Prefect overhead per task: {1e3 * results['overhead_per_task_s']:.1f} ms (1 worker vs direct, warm); "
+          f"no-op task {1e3 * results['noop_task_s']:.1f} ms; temporary server start {results['prefect_startup_s']:.1f} s")
+    if args.json:
+        from ptcore.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(results, indent=2))
+        print(f"  json: {args.json}")
+    return 0
+
+
+def _timed(fn, *a) -> float:
+    t0 = time.perf_counter()
+    fn(*a)
+    return time.perf_counter() - t0

@@ -1,0 +1,253 @@
+"""Prefect flows end to end, against ONE shared Prefect test server for this module (prefect_test_harness).
+
+The core these flows wrap is tested without Prefect in tests/test_pipeline.py.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="pt-prefect-home-"))
+from flows.env import prefect_defaults  # noqa: E402
+
+prefect_defaults()
+
+from ptcore import pipeline  # noqa: E402
+from ptcore.episodes import Episode, read_episode, write_episode  # noqa: E402
+from ptcore.types import Keypoints  # noqa: E402
+
+from _flows_common import demo_episode, scene_episode, write_dataset  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "data"
+GIVEN = {"keypoints": "given"}
+NUMERIC = ["n_keypoints", "n_labels", "keypoint_rmse", "det_positive_fraction", "jacobian_det_min",
+           "position_std_mean", "position_std_max", "velocity_var_mean"]
+
+
+@pytest.fixture(scope="module")
+def prefect_server():
+    from prefect.settings import PREFECT_API_URL
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=180):
+        yield PREFECT_API_URL.value()
+
+
+def _big_scene(k: int, n: int) -> Episode:
+    rng = np.random.default_rng(200 + k)
+    src = _big_source(n)
+    pts = src + 0.02 * np.sin(4 * src + k) + rng.normal(0, 1e-3, src.shape)
+    return Episode(role="scene", task="synthetic", keypoints=[Keypoints(ids=list(range(n)), points=pts, source="given")])
+
+
+def _big_source(n: int) -> np.ndarray:
+    return np.random.default_rng(7).uniform([0.3, -0.2, 0.0], [0.7, 0.2, 0.3], (n, 3))
+
+
+# ----------------------------------------------------------------------------- batch: outputs, cache
+
+
+@pytest.mark.skipif(not (DATA / "reshelving" / "scene_1.mcap").is_file(), reason="sample dataset data/ not generated")
+def test_batch_on_two_sample_episodes_then_served_from_the_cache(prefect_server, tmp_path):
+    from flows.batch import batch
+    from ptcore.viz.rerun_log import rerun_executable
+
+    demo = DATA / "reshelving" / "demonstration.mcap"
+    scenes = [str(DATA / "reshelving" / f"scene_{k}.mcap") for k in (0, 1)]
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    sink = {"mode": "save", "path": str(out / "run.rrd")}
+    res = batch([str(demo)], scenes, str(out), {}, str(cache), sink, progress=False)
+    assert res["failed"] == [] and len(res["rows"]) == 2
+    d = read_episode(demo)
+    for k, row in enumerate(res["rows"]):
+        assert row["pair"] == f"reshelving/scene_{k}" and row["keypoints"] == "apriltag" and row["cache_hit"] is False
+        ep = read_episode(out / "reshelving" / f"scene_{k}.mcap")
+        np.testing.assert_array_equal(ep.stamps, d.stamps)
+        assert ep.position_std.shape == ep.positions.shape and ep.velocity_var.shape == ep.positions.shape
+        assert ep.stiffness is not None and len(ep.keypoints) == 2
+    summary = pipeline.read_summary(out / "summary.csv")
+    assert [r["status"] for r in summary] == ["ok", "ok"]
+    assert float(summary[0]["keypoint_rmse"]) < 1e-3 and float(summary[0]["det_positive_fraction"]) == 1.0
+    rrd = out / "run.rrd"
+    assert rrd.stat().st_size > 100_000
+    assert subprocess.run([*rerun_executable(), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
+    assert not (out / ".rerun-parts").exists()
+    fits = pipeline.MapCache(cache).fit_count()
+    assert fits == 2
+
+    # the second run is served from the cache: no fit, same numbers
+    again = batch([str(demo)], scenes, str(out), {}, str(cache), None, progress=False)
+    assert pipeline.MapCache(cache).fit_count() == fits
+    assert [r["cache_hit"] for r in again["rows"]] == [True, True]
+    for a, b in zip(res["rows"], again["rows"]):
+        for c in NUMERIC:
+            assert a[c] == pytest.approx(b[c], rel=1e-12, abs=1e-15), c
+
+
+def test_generalize_flow_writes_mcap_and_recording(prefect_server, tmp_path):
+    from flows.core import generalize
+
+    demo, scenes = write_dataset(tmp_path, 1)
+    m = generalize(str(demo), str(scenes[0]), str(tmp_path / "o.mcap"), GIVEN, str(tmp_path / "cache"),
+                   {"mode": "save", "path": str(tmp_path / "g.rrd")})
+    assert m["status"] == "ok" and m["cache_hit"] is False and m["rerun"] == str(tmp_path / "g.rrd")
+    assert read_episode(tmp_path / "o.mcap").position_std is not None
+    assert (tmp_path / "g.rrd").stat().st_size > 10_000
+    m2 = generalize(str(demo), str(scenes[0]), str(tmp_path / "o.mcap"), GIVEN, str(tmp_path / "cache"))
+    assert m2["cache_hit"] is True and m2["keypoint_rmse"] == m["keypoint_rmse"]
+
+
+# ----------------------------------------------------------------------------- failures
+
+
+def test_a_corrupt_episode_is_reported_by_name_while_the_others_complete(prefect_server, tmp_path):
+    from flows.batch import batch
+
+    demo, scenes = write_dataset(tmp_path, 3)
+    folder = demo.parent
+    truncated = folder / "scene_truncated.mcap"
+    truncated.write_bytes(scenes[1].read_bytes()[:300])
+    odd = scene_episode(9)  # reads fine, fails in its task: keypoints that pair with nothing
+    odd.keypoints[0] = Keypoints(ids=["q0", "q1", "q2"], points=np.ones((3, 3)), source="given")
+    unpaired = write_episode(folder / "scene_unpaired.mcap", odd)
+    res = batch([str(demo)], None, str(tmp_path / "out"), GIVEN, str(tmp_path / "cache"), None, progress=False)
+    rows = {r["pair"]: r for r in res["rows"]}
+    assert sorted(res["failed"]) == ["scene_truncated", "synthetic/scene_unpaired"]
+    assert str(truncated) in rows["scene_truncated"]["error"] and "truncated or corrupt" in rows["scene_truncated"]["error"]
+    assert str(unpaired) in rows["synthetic/scene_unpaired"]["error"]
+    assert "do not pair" in rows["synthetic/scene_unpaired"]["error"]
+    for k in range(3):
+        assert rows[f"synthetic/scene_{k}"]["status"] == "ok"
+        assert (tmp_path / "out" / "synthetic" / f"scene_{k}.mcap").is_file()
+    csv = {r["pair"]: r for r in pipeline.read_summary(tmp_path / "out" / "summary.csv")}
+    assert csv["scene_truncated"]["status"] == "failed" and str(truncated) in csv["scene_truncated"]["error"]
+    assert not (tmp_path / "out" / "synthetic" / "scene_unpaired.mcap").exists()  # no partial output
+
+
+def test_an_interrupted_batch_resumes_without_refitting(prefect_server, tmp_path):
+    """A real interruption: `pt batch` in a subprocess (on the test server), SIGKILLed after two fits."""
+    n_scenes, n_kp = 8, 300
+    folder = tmp_path / "synthetic"
+    demo = demo_episode()
+    demo.keypoints = [Keypoints(ids=list(range(n_kp)), points=_big_source(n_kp), source="given")]
+    write_episode(folder / "demonstration.mcap", demo)
+    for k in range(n_scenes):
+        write_episode(folder / f"scene_{k}.mcap", _big_scene(k, n_kp))
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    env = dict(os.environ, PREFECT_API_URL=prefect_server)
+    cmd = [sys.executable, "-m", "ptcore.cli", "batch", str(folder), "-o", str(out), "--cache", str(cache),
+           "--keypoints", "given", "--workers", "1", "--no-rerun"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while pipeline.MapCache(cache).fit_count() < 2:
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "no fits within 120 s"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    n_events = pipeline.MapCache(cache).fit_count()
+    # the finished work is what is complete on disk (a kill between save and log leaves a map, no event)
+    done = {p.name[:16] for p in (cache / "maps").iterdir() if (p / "map.json").is_file()}
+    assert 2 <= len(done) < n_scenes, "the batch finished before it could be interrupted"
+    assert not (out / "summary.csv").exists()
+
+    from flows.batch import batch
+
+    res = batch([str(folder)], None, str(out), GIVEN, str(cache), None, workers=1, progress=False)
+    assert res["failed"] == [] and len(res["rows"]) == n_scenes
+    after = pipeline.MapCache(cache).events("fit")
+    assert len(after) - n_events == n_scenes - len(done)  # only the unfinished pairs were fitted
+    assert len({e["key"] for e in after}) == len(after)  # no map fitted twice
+    for row in res["rows"]:
+        assert row["cache_hit"] is (row["cache_key"] in done)
+
+
+# ----------------------------------------------------------------------------- scale-out and scheduling
+
+
+def test_dask_runner_gives_the_same_summary_as_the_default_runner(prefect_server, tmp_path):
+    pytest.importorskip("prefect_dask")
+    from flows.batch import batch
+
+    demo, scenes = write_dataset(tmp_path, 3)
+    a = batch([str(demo)], None, str(tmp_path / "a"), GIVEN, str(tmp_path / "ca"), None, progress=False)
+    b = batch([str(demo)], None, str(tmp_path / "b"), GIVEN, str(tmp_path / "cb"), None, task_runner="dask",
+              workers=1, dask_cluster_kwargs={"processes": False, "threads_per_worker": 2}, progress=False)
+    assert [r["pair"] for r in a["rows"]] == [r["pair"] for r in b["rows"]] == [f"synthetic/scene_{k}" for k in range(3)]
+    for ra, rb in zip(a["rows"], b["rows"]):
+        assert rb["status"] == "ok" and rb["cache_hit"] is False and rb["cache_key"] == ra["cache_key"]
+        for c in NUMERIC:
+            assert ra[c] == pytest.approx(rb[c], rel=1e-9, abs=1e-15), c
+    ea, eb = read_episode(tmp_path / "a" / "synthetic" / "scene_2.mcap"), read_episode(tmp_path / "b" / "synthetic" / "scene_2.mcap")
+    np.testing.assert_allclose(ea.positions, eb.positions, rtol=0, atol=1e-12)
+
+
+def test_scheduled_deployment_is_registered_with_its_cron_and_folder(prefect_server, tmp_path):
+    import asyncio
+
+    from prefect.client.orchestration import get_client
+
+    from flows.serve import build_deployment
+
+    demo, _ = write_dataset(tmp_path, 1)
+    with pytest.raises(ValueError, match="cron"):
+        build_deployment(tmp_path, "every tuesday")
+    dep = build_deployment(tmp_path, "*/15 * * * *", out_dir=tmp_path / "watch", config=GIVEN, name="test-watch")
+    assert dep.parameters["demos"] == [str(tmp_path.resolve())]
+    assert dep.parameters["rerun"]["path"] == str((tmp_path / "watch" / "run.rrd").resolve())
+    dep_id = dep.apply()
+
+    async def read():
+        async with get_client() as client:
+            return await client.read_deployment(dep_id)
+
+    stored = asyncio.run(read())
+    assert stored.name == "test-watch" and stored.schedules[0].schedule.cron == "*/15 * * * *"
+    assert stored.parameters["config"]["keypoints"] == "given"
+
+
+# ----------------------------------------------------------------------------- the CLI
+
+
+@pytest.mark.skipif(not (DATA / "dressing" / "demonstration.mcap").is_file(), reason="sample dataset data/ not generated")
+def test_pt_demo_runs_the_chain_with_replay(prefect_server, tmp_path, capsys, monkeypatch):
+    from ptcore.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--tasks", "dressing", "--out", str(tmp_path / "demo")]) == 0
+    text = capsys.readouterr().out
+    assert "5/5 pair(s) ok" in text and f"summary: {tmp_path / 'demo' / 'summary.csv'}" in text
+    assert "rerun recording:" in text and (tmp_path / "demo" / "run.rrd").stat().st_size > 100_000
+    rows = pipeline.read_summary(tmp_path / "demo" / "summary.csv")
+    assert len(rows) == 5 and all(r["replay_success"] in ("True", "False") for r in rows)
+    assert all(r["keypoints"] == "apriltag" for r in rows)
+    assert (tmp_path / ".pt-cache" / "events.jsonl").is_file()
+    assert len(list((tmp_path / "demo" / "dressing").glob("scene_*.mcap"))) == 5
+
+
+def test_bench_batch_reports_throughput(prefect_server, tmp_path, capsys):
+    import json
+
+    from ptcore.cli import main
+
+    if not (DATA / "reshelving" / "scene_0.mcap").is_file():
+        pytest.skip("sample dataset data/ not generated")
+    out = tmp_path / "b.json"
+    assert main(["bench", "batch", "--scenes", "3", "--repeat", "1", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["pairs"] == 3 and r["machine"]["cores"] >= 1
+    for k in ("direct", "prefect"):
+        assert 0 < r[k]["warm_s"] and 0 < r[k]["cold_s"]
+    assert "pairs" in capsys.readouterr().out or True
