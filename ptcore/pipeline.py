@@ -214,8 +214,9 @@ class MapCache:
                 for name in ("map.json", "arrays.npz"):
                     self._fs.get_file(f"{path}/{name}", str(Path(tmp, name)))
                 return PolicyTransport.load(tmp)
-        except (ValueError, FileNotFoundError, KeyError, OSError) as exc:
-            warnings.warn(f"{path}: corrupt cache entry, refitting ({' '.join(str(exc).split())})", stacklevel=2)
+        except Exception as exc:  # corrupt, or written by an incompatible ptcore: refit
+            warnings.warn(f"{path}: corrupt cache entry, refitting ({type(exc).__name__}: {' '.join(str(exc).split())})",
+                          stacklevel=2)
             return None
 
     def save(self, key: str, tp) -> str:

@@ -10,7 +10,7 @@ Measured, each as the median of ``--repeat`` runs (cold = an empty cache every r
   direct    ptcore.pipeline.run_pair in a loop (no Prefect), 1 thread
   prefect   the batch flow (ThreadPoolTaskRunner, ``--workers``), server already up
   overhead  per task: (prefect with 1 worker - direct) / pairs, warm cache; and a no-op task
-            mapped ``--scenes`` times (Prefect's own cost per task)
+            mapped max(--scenes, 100) times (Prefect's own cost per task, best of >= 5 runs)
 The temporary Prefect server's start-up is timed once, separately.
 """
 
@@ -138,10 +138,13 @@ def run(args) -> int:
         results["prefect"] = {"cold_s": cold, "warm_s": warm, "cold_runs": cold_all, "warm_runs": warm_all}
         one, one_all = _median(lambda: _prefect(batch, demo, root / "out-pf1", root / "cache-direct", 1), args.repeat)
         results["prefect_1_worker_warm_s"] = one
-        noop_s, _ = _median(lambda: _timed(noop_flow, n), args.repeat)
-        empty_s, _ = _median(lambda: _timed(noop_flow, 0), args.repeat)
+        # a no-op task: Prefect's bare cost per task; best of max(repeat, 5) runs, since a flow
+        # run's fixed cost on the local server varies by seconds on a loaded machine
+        m = max(n, 100)
+        noop_s = min(_timed(noop_flow, m) for _ in range(max(args.repeat, 5)))
+        empty_s = min(_timed(noop_flow, 0) for _ in range(max(args.repeat, 5)))
         results["overhead_per_task_s"] = (one - results["direct"]["warm_s"]) / n
-        results["noop_task_s"] = (noop_s - empty_s) / n
+        results["noop_task_s"] = (noop_s - empty_s) / m
         if args.dask:
             cold, _ = _median(lambda: _prefect(batch, demo, root / "out-dask", fresh("cache-dask"), workers, "dask"), args.repeat)
             warm, _ = _median(lambda: _prefect(batch, demo, root / "out-dask", root / "cache-dask", workers, "dask"), args.repeat)
@@ -162,7 +165,7 @@ def run(args) -> int:
     if "dask" in results:
         line(f"Prefect batch (Dask, {workers} processes)", results["dask"])
     print(f"  Prefect overhead per task: {1e3 * results['overhead_per_task_s']:.1f} ms (1 worker vs direct, warm); "
-          f"no-op task {1e3 * results['noop_task_s']:.1f} ms; temporary server start {results['prefect_startup_s']:.1f} s")
+          f"no-op task {1e3 * results['noop_task_s']:.1f} ms (best run); temporary server start {results['prefect_startup_s']:.1f} s")
     if args.json:
         from ptcore.io import atomic_write_text
 
