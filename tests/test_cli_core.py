@@ -42,3 +42,22 @@ def test_bench_core_runs_on_reference_data(reference_dir, tmp_path, capsys):
     assert len(cleaning) == 3 and all(c["n_keypoints"] == 400 and c["keypoint_rmse"] < 1e-3 for c in cleaning)
     assert len([c for c in res["cases"] if c["group"] == "surfaces2d"]) == 10
     assert "machine:" in capsys.readouterr().out
+
+
+def test_atomic_output_gives_ordinary_permissions_and_leaves_nothing_on_error(tmp_path):
+    import os
+
+    from ptcore.io import atomic_output, atomic_write_text
+
+    out = atomic_write_text(tmp_path / "a.txt", "x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (out.stat().st_mode & 0o777) == (0o666 & ~mask)
+    with pytest.raises(FileExistsError):
+        atomic_write_text(out, "y", overwrite=False)
+    with pytest.raises(RuntimeError):
+        with atomic_output(tmp_path / "b.txt") as tmp:
+            tmp.write_text("partial")
+            raise RuntimeError("boom")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+    assert out.read_text() == "x"

@@ -106,22 +106,12 @@ def _config(method: str, args, task_opts: dict):
 
 def _write_json(path: Path, kp, episode_path) -> None:
     import json
-    import os
-    import tempfile
+
+    from ptcore.io import atomic_write_text
 
     data = kp.to_json()
     data["episode"] = str(episode_path)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, json.dumps(data, indent=1) + "\n")
 
 
 def _print(kp, title: str) -> None:

@@ -12,7 +12,6 @@ import bisect
 import heapq
 import json
 import os
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -651,6 +650,7 @@ def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *
     from mcap.writer import CompressionType, Writer
 
     from ptcore import __version__
+    from ptcore.io import atomic_output
 
     path = Path(path)
     sources = [Path(p) for p in protect] + ([episode.path] if episode.path is not None else [])
@@ -672,38 +672,28 @@ def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *
             continue
         meta[str(k)] = _encode_metadata_value(v)
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            writer = Writer(f, chunk_size=chunk_size, compression=ctype)
-            writer.start(profile="", library=f"ptcore {__version__}")
-            streams = _messages(episode, image_format)
-            channels = {}
-            schema_ids = {}
-            for topic in streams:
-                name = TOPIC_SCHEMAS[topic][0]
-                if name not in schema_ids:
-                    schema_ids[name] = writer.register_schema(name=name, encoding="jsonschema",
-                                                              data=schema_json(name).encode())
-                channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[name])
-            merged = heapq.merge(*[_tagged(topic, gen) for topic, gen in streams.items()], key=lambda x: (x[0], x[1]))
-            counts = defaultdict(int)
-            for n, _, topic, m in merged:
-                writer.add_message(channel_id=channels[topic], log_time=n, publish_time=n, sequence=counts[topic],
-                                   data=json.dumps(m, separators=(",", ":"), allow_nan=False).encode())
-                counts[topic] += 1
-            writer.add_metadata(METADATA_NAME, meta)
-            writer.finish()
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_output(path, overwrite=overwrite) as tmp, open(tmp, "wb") as f:
+        writer = Writer(f, chunk_size=chunk_size, compression=ctype)
+        writer.start(profile="", library=f"ptcore {__version__}")
+        streams = _messages(episode, image_format)
+        channels = {}
+        schema_ids = {}
+        for topic in streams:
+            name = TOPIC_SCHEMAS[topic][0]
+            if name not in schema_ids:
+                schema_ids[name] = writer.register_schema(name=name, encoding="jsonschema",
+                                                          data=schema_json(name).encode())
+            channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[name])
+        merged = heapq.merge(*[_tagged(topic, gen) for topic, gen in streams.items()], key=lambda x: (x[0], x[1]))
+        counts = defaultdict(int)
+        for n, _, topic, m in merged:
+            writer.add_message(channel_id=channels[topic], log_time=n, publish_time=n, sequence=counts[topic],
+                               data=json.dumps(m, separators=(",", ":"), allow_nan=False).encode())
+            counts[topic] += 1
+        writer.add_metadata(METADATA_NAME, meta)
+        writer.finish()
+        f.flush()
+        os.fsync(f.fileno())
     return path
 
 
