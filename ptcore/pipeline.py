@@ -17,13 +17,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import tempfile
 import threading
 import time
 import uuid
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +87,13 @@ class PipelineConfig:
             from ptcore.maps import residual_class
 
             residual_class(self.method)  # one-line ValueError for an unknown method
+
+    def for_task(self, task: str) -> "PipelineConfig":
+        """This configuration with the task's defaults (:mod:`ptcore.tasks`) under its own options."""
+        from ptcore import tasks
+
+        map_opts = tasks.map_options(task, self.map_options) if self.method == "gp" else self.map_options
+        return replace(self, map_options=map_opts, policy_options=tasks.policy_options(task, self.policy_options))
 
     def map_config(self) -> dict:
         """The part of the configuration that determines the fitted map (goes into the cache key)."""
@@ -756,6 +762,7 @@ def generalize(demo, scene, output=None, config: PipelineConfig | dict | None = 
     if logger is not None:
         logger.ingest("source", d)
         logger.ingest("target", s)
+    config = config.for_task(d.episode.task)
     fitted = fit_pair(d, s, config, cache, use_cache)
     if logger is not None:
         logger.fit(fitted["map"], fitted["source"], fitted["target"])

@@ -26,11 +26,13 @@ __all__ = [
 
 METHODS = {"apriltag": AprilTagConfig, "grid": GridConfig, "dino": DinoConfig, "points": PointsConfig}
 
-# the paper's choice per task: reshelving = tag centre + cube corners, dressing = tag centres,
-# cleaning = a 20 x 20 grid of the surface cloud (used when no method is given)
+# per task (used when no method is given): reshelving = tag centre + cube corners (the paper),
+# cleaning = a 20 x 20 grid of the surface cloud (the paper), dressing = tag centre + cube
+# corners: the paper used the 4 tag centres only, with which the map folds at the sample set's
+# 100-degree elbow (the replay fails there); the corners add each arm segment's orientation.
 TASK_DEFAULTS = {
     "reshelving": ("apriltag", {}),
-    "dressing": ("apriltag", {"center_only": True}),
+    "dressing": ("apriltag", {}),
     "cleaning": ("grid", {}),
 }
 

@@ -20,18 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ptcore import tasks as _tasks
+
 from ptcore.types import Keypoints
 
 # Transport settings per task (the authors' kernels: RBF ~0.1 m for the tag tasks).
-TRANSPORT_OPTIONS = {
-    "reshelving": dict(method="gp", lengthscale=0.1),
-    "dressing": dict(method="gp", lengthscale=0.1),
-    "cleaning": dict(method="gp"),
-}
-# GP policy settings per task: the cleaning zig-zag is dense (strokes 5 cm apart), where a nearly
-# noise-free GP swings wildly 2 cm off the labels; more noise and a shorter phase scale keep it
-# within ~2.5 cm/s there, at the price of a smoother (less precise) fit the tag tasks do not want.
-POLICY_OPTIONS = {"cleaning": dict(noise=0.03, phase_length_scale=0.02)}
+# per-task defaults live in ptcore/tasks.py (shared with ptcore.pipeline)
+TRANSPORT_OPTIONS = {task: dict(method="gp", **opts) for task, opts in _tasks.MAP_OPTIONS.items()}
+POLICY_OPTIONS = _tasks.POLICY_OPTIONS
 CUBE_SIDE = {"reshelving": None, "dressing": None, "cleaning": False}  # None: the tag's own side; False: centre only
 
 
