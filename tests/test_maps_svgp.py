@@ -105,9 +105,9 @@ def test_svgp_on_the_cleaning_grid_is_within_2x_of_the_exact_gp(reference_dir):
     demo = np.load(reference_dir / "robot" / "cleaning" / "source.npz")["demo_position"]
     out = svgp.transport(demo, velocities=np.gradient(demo, axis=0))
     ref = exact.transport(demo)
-    # on the surface the two agree to a fraction of a millimetre; where the demonstration leaves
-    # it (extrapolation, different hyperparameters) they differ by about a centimetre
+    # same input frame and (nearly) the same hyperparameters: they agree along the whole demo,
+    # off the surface too (measured: median 0.01 mm, max 0.3 mm)
     gap = np.linalg.norm(out.positions - ref.positions, axis=1)
-    assert np.median(gap) < 1e-3 and gap.max() < 0.03
+    assert np.median(gap) < 1e-4 and gap.max() < 2e-3
     assert out.det_positive_fraction == 1.0
     assert np.all(out.velocity_var >= 0) and out.velocity_var.max() > 0
