@@ -10,6 +10,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 
 @contextlib.contextmanager
 def atomic_output(path, overwrite: bool = True, suffix: str | None = None):
@@ -31,6 +33,21 @@ def atomic_output(path, overwrite: bool = True, suffix: str | None = None):
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def jsonable(value):
+    """``value`` with numpy arrays/scalars, tuples and paths turned into plain JSON types."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
 
 
 def _umask() -> int:

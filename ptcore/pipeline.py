@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from ptcore.io import jsonable as _jsonable
 import ptcore
 from ptcore.episodes import Episode, read_episode, read_metadata, write_episode
 from ptcore.types import Keypoints
@@ -115,20 +116,6 @@ class PipelineConfig:
 
 
 # --------------------------------------------------------------------------------------- hashing
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def _update_array(h, name: str, a) -> None:

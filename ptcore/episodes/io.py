@@ -18,6 +18,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from ptcore.io import jsonable as _jsonable
 from ptcore.episodes.schemas import TOPIC_SCHEMAS, schema_json
 from ptcore.episodes.types import CameraFrame, Episode, PointCloud
 from ptcore.types import Keypoints
@@ -121,20 +122,6 @@ def _encode_metadata_value(value) -> str:
         except (json.JSONDecodeError, ValueError):
             return value
     return json.dumps(_jsonable(value), sort_keys=True, allow_nan=False)
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def read_metadata(path: str | Path) -> dict:
