@@ -1,9 +1,20 @@
 """Replay a fitted policy on the simulated Panda in a task scene and measure the task.
 
 Loop: the MuJoCo model steps at 1 kHz with the Cartesian impedance controller; the policy runs at
-``policy_rate`` Hz (100 by default) on the measured tcp position and its own phase belief, and
-sets the attractor x_d = x + attractor_delta, which then moves on with the commanded velocity
-until the next policy tick; orientation, stiffness, damping and gripper are held in between.
+``policy_rate`` Hz (100 by default) on a reference position and its own phase belief, and sets the
+attractor x_d = x_ref + attractor_delta, which then moves on with the commanded velocity until the
+next policy tick; orientation, stiffness, damping and gripper are held in between.
+
+The reference x_ref is the policy's own state: it integrates the commanded velocity (a rollout of
+the policy's dynamical system) and is kept within ``reference_limit`` of the measured tcp. Were
+the policy evaluated on the measured tcp (``reference_limit=None``, ILoSA's x_d = x + delta), the
+attractor would be re-anchored on the robot at every tick: the spring K (x_d - x) = D v would then
+be a pure velocity command and nothing but the weak stabilising pull would correct a position
+error, so unmodelled forces (arm inertia coupling, joint friction) let the tcp drift 7-10 mm off
+the labels (the reshelving fingers have 5 mm of clearance on each side of the box). With the
+reference the labels' stiffness acts on the deviation from the demonstrated motion, as an
+impedance should, while the limit bounds what a blocked or pushed robot is pulled with
+(|K (x_ref - x)| <= |K| reference_limit) and drags the reference along with it.
 
 Everything is deterministic: MuJoCo is, and the only randomness (an optional perturbation of the
 start position, ``start_noise`` metres) comes from ``seed``.
@@ -93,17 +104,22 @@ def replay(
     video_size: tuple[int, int] = (480, 640),
     metrics_options: dict | None = None,
     model_data=None,
+    reference_limit: float | None = 0.02,
 ) -> ReplayResult:
     """Run ``policy`` (a fitted :class:`ptcore.policy.GPPolicy`) in the task scene.
 
     The arm starts (by IK) at the policy's first label pose, or ``start_position`` /
     ``start_orientation`` (xyzw), perturbed by ``start_noise`` metres (seeded), holds it for
     ``settle`` s, then runs the policy for ``duration`` s (default: 1.3 x the demonstration + 1 s).
-    ``video``: an .mp4 path, or a directory for PNG frames. Returns a :class:`ReplayResult`."""
+    ``video``: an .mp4 path, or a directory for PNG frames. ``reference_limit`` (m): how far the
+    policy's reference position may lead or trail the measured tcp (module docstring); None
+    evaluates the policy on the measured tcp. Returns a :class:`ReplayResult`."""
     import time
 
     if task not in TRACKERS:
         raise ValueError(f"task: {task!r} is not one of {sorted(TRACKERS)}")
+    if reference_limit is not None and not (np.isfinite(reference_limit) and reference_limit > 0):
+        raise ValueError(f"reference_limit: must be a positive number of metres or None, got {reference_limit!r}")
     model, data, robot = model_data if model_data is not None else task_model(task, scene_params, spec)
     rng = np.random.default_rng(seed)
     x0 = np.asarray(policy.start_position_ if start_position is None else start_position, dtype=np.float64)
@@ -150,10 +166,20 @@ def replay(
     v_cmd = np.zeros(3)
     R_d, K, D, kscale = R_hold, K0, D0, 1.0
     t_tick = 0.0
+    x_ref = None
     for i in range(n_run):
         t = i * dt
         if i % sub == 0:
-            x = robot.tcp_position()
+            x_meas = robot.tcp_position()
+            if reference_limit is None or x_ref is None:
+                x_ref = x_meas.copy()
+            else:
+                x_ref = x_ref + v_cmd * (t - t_tick)
+                dev = x_ref - x_meas
+                n_dev = float(np.linalg.norm(dev))
+                if n_dev > reference_limit:
+                    x_ref = x_meas + dev * (reference_limit / n_dev)
+            x = x_ref
             qcur = robot.tcp_quat()
             out = policy.predict(x, s, orientation=qcur, gripper=g)
             v_cmd = out.velocity[0]
@@ -166,7 +192,7 @@ def replay(
                 g = float(out.gripper[0])
             s = float(np.clip(s + out.phase_rate[0] * sub * dt, 0.0, 1.0))
             tracker.update(t)
-            for k, v in zip(log, (t, x, qcur, xd_tick, s, g if robot.finger_actuator is not None else np.nan, out.uncertainty[0])):
+            for k, v in zip(log, (t, x_meas, qcur, xd_tick, s, g if robot.finger_actuator is not None else np.nan, out.uncertainty[0])):
                 log[k].append(v)
         xd = xd_tick + v_cmd * (t - t_tick)
         ctrl.apply(xd, R_d, K, D, K_rot_scale=kscale)
