@@ -51,6 +51,26 @@ def test_reshelving_default_scene_places_the_box(reshelving_policy):
     assert r.sim_seconds == pytest.approx(0.3 + 1.3 * reshelving_policy.duration_ + 1.0, abs=2e-3)
 
 
+def test_reference_keeps_the_fingers_centred_over_the_box(reshelving_policy):
+    # the fingers clear the 7 cm box by 5 mm a side: evaluated on the measured tcp the policy let
+    # it drift ~7 mm off the labels before the grasp (a pad then lands on the box's top edge)
+    p = scenes.default_scene_params("reshelving")
+    box, top = np.asarray(p["box"]["position"]), p["box"]["size"][2]
+
+    def lateral_at_box_top(r):
+        low = r.positions[:, 2] < top + 0.03
+        assert low.any(), "the tcp never came down to the box"
+        i = int(np.argmax(low))
+        return float(np.linalg.norm(r.positions[i, :2] - box))
+
+    with_ref = replay(reshelving_policy, "reshelving", duration=4.0)
+    measured = replay(reshelving_policy, "reshelving", duration=4.0, reference_limit=None)
+    assert lateral_at_box_top(with_ref) < 0.003
+    assert lateral_at_box_top(measured) > 0.005
+    with pytest.raises(ValueError, match="reference_limit"):
+        replay(reshelving_policy, "reshelving", duration=0.1, reference_limit=-1.0)
+
+
 def test_transport_refit_replay_beats_untransported():
     p0 = scenes.default_scene_params("reshelving")
     demo = episode("reshelving", "demonstration", p0, reshelving_demo())
