@@ -99,6 +99,7 @@ def generalize(demo: str, scene: str, output: str | None = None, config: dict | 
     d_fut = ingest_task.submit(str(demo), cfg.keypoints, cfg.keypoint_options)
     s_fut = ingest_task.submit(str(scene), cfg.keypoints, cfg.keypoint_options)
     d, s = d_fut.result(), s_fut.result()
+    cfg = cfg.for_task(d.episode.task)  # the task's defaults (ptcore.tasks), as pipeline.generalize does
     rec = logger = None
     if rerun:
         from ptcore.viz import rerun_log
@@ -118,7 +119,8 @@ def generalize(demo: str, scene: str, output: str | None = None, config: dict | 
         if logger:
             logger.transport(d.episode, ep, out, fitted["map"])
         if cfg.replay:
-            rm, traj = replay_task(ep, d.episode.task, s.episode.metadata.get("scene_params"), cfg.to_json(), cache_dir)
+            rm, traj = replay_task(ep, d.episode.task, s.episode.metadata.get("scene_params"), cfg.to_json(),
+                                   cache_dir if use_cache else None)
             metrics.update({f"replay_{k}": v for k, v in rm.items()})
             if logger:
                 logger.replay(rm, traj)

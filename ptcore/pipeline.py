@@ -759,7 +759,7 @@ def generalize(demo, scene, output=None, config: PipelineConfig | dict | None = 
     traj = None
     if config.replay:
         rm, traj = replay_episode(ep, d.episode.task, s.episode.metadata.get("scene_params"),
-                                  config.policy_options, config.replay_options, cache)
+                                  config.policy_options, config.replay_options, cache if use_cache else None)
         metrics.update({f"replay_{k}": v for k, v in rm.items()})
         if logger is not None:
             logger.replay(rm, traj)
