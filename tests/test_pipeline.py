@@ -331,3 +331,9 @@ def test_pt_generalize_without_prefect_and_pt_view_errors(tmp_path, capsys):
     assert "not a Rerun recording" in capsys.readouterr().err
     assert main(["generalize", str(demo), str(tmp_path / "nope.mcap"), "-o", str(out)]) == 1
     assert "nope.mcap: no such episode file" in capsys.readouterr().err
+    before = out.read_bytes()
+    assert main(["generalize", str(demo), str(scenes[0]), "-o", str(out), "--keypoints", "given", "--no-prefect"]) == 1
+    assert "already exists (pass --overwrite" in capsys.readouterr().err
+    assert out.read_bytes() == before  # an earlier output is never replaced silently
+    assert main(["generalize", str(demo), str(scenes[0]), "-o", str(out), "--keypoints", "given", "--no-prefect",
+                 "--cache", str(tmp_path / "c"), "--overwrite"]) == 0

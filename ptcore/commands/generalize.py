@@ -17,6 +17,7 @@ def add_parser(subparsers):
     p.add_argument("demo", type=Path, metavar="DEMO.mcap")
     p.add_argument("scene", type=Path, metavar="SCENE.mcap")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap if it exists")
     add_config_arguments(p)
     add_rerun_arguments(p, default_file=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the metrics as JSON")
@@ -33,6 +34,8 @@ def run(args) -> int:
     for f in (args.demo, args.scene):
         if not f.is_file():
             raise FileNotFoundError(f"{f}: no such episode file")
+    if args.output.exists() and not args.overwrite:
+        raise FileExistsError(f"{args.output}: already exists (pass --overwrite to replace it)")
     config = config_from_args(args)
     sink = sink_from_args(args)
     cache = None if args.cache in ("", "none") else args.cache
