@@ -28,11 +28,14 @@ METHODS = {"apriltag": AprilTagConfig, "grid": GridConfig, "dino": DinoConfig, "
 
 # per task (used when no method is given): reshelving = tag centre + cube corners (the paper),
 # cleaning = a 20 x 20 grid of the surface cloud (the paper), dressing = tag centre + cube
-# corners: the paper used the 4 tag centres only, with which the map folds at the sample set's
-# 100-degree elbow (the replay fails there); the corners add each arm segment's orientation.
+# corners + 4 points on each arm segment between the tag centres (shoulder 10, elbow 11, wrist
+# 12, hand 13): the paper used the 4 tag centres only, with which the map folds at the sample
+# set's 100-degree elbow (the replay fails there); the corners add each segment's orientation,
+# the segment points keep the segments straight (without them the map swings the demonstration's
+# straight path 5-6 cm outside a 100-degree elbow; see docs/policy_and_sim.md).
 TASK_DEFAULTS = {
     "reshelving": ("apriltag", {}),
-    "dressing": ("apriltag", {}),
+    "dressing": ("apriltag", {"chain": [10, 11, 12, 13], "chain_points": 4}),
     "cleaning": ("grid", {}),
 }
 

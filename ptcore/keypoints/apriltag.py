@@ -9,6 +9,12 @@ Keypoints per tag, tags in increasing id order: the centre (id ``"<tag>"``), the
 its frame (ids ``"<tag>/c0"`` .. ``"<tag>/c7"``; corner k has tag-frame coordinates
 ``(sx, sy, sz) * cube_side / 2`` with ``sx = -1 if k & 4 == 0 else 1``, ``sy`` from ``k & 2``,
 ``sz`` from ``k & 1``).
+
+``chain`` (tag ids along a kinematic chain, e.g. the arm's shoulder, elbow, wrist, hand) with
+``chain_points`` k > 0 adds, after the tags, k points evenly spaced on the segment between each
+two consecutive tag centres (ids ``"<a>-<b>/p1"`` .. ``"<a>-<b>/p<k>"``): a rigid-segment prior,
+the map keeps each segment straight instead of bending a straight demonstration path round a
+fold at the tag only. Segments with a tag that was not found are left out.
 """
 
 from __future__ import annotations
@@ -49,11 +55,13 @@ class AprilTagConfig:
                  read ``metadata["tag_size"]`` (float or dict) from the episode, else the sizes the
                  sample scenes were built with (``metadata["ground_truth"]["tags"][id]["size"]``)
     cube_side:   side of the cube around each tag whose 8 corners are keypoints (metres); None = tag size
-    center_only: only the tag centres (the paper's dressing task)
+    center_only: no cube corners, only the tag centres (the paper's dressing task; chain points are still added)
     min_tags:    fewer tags than this (after pairing, for :func:`pair_tags`) is an error
     ids:         only these tag ids (None = every tag found)
     frame:       index of the camera frame to use, or ``"all"``: each tag's pose averaged over every
                  frame that sees it (positions mean, rotations chordal mean)
+    chain:       tag ids along a chain of rigid segments (e.g. ``[10, 11, 12, 13]``), or None
+    chain_points: points added on each segment of ``chain`` between its tag centres (0 = none)
     refine:      corner refinement: ``"ecc"`` (default: the whole marker pattern aligned to the image
                  by an ECC homography, ~0.02 px on synthetic renders), or one of OpenCV's own
                  ``"apriltag"`` | ``"subpix"`` | ``"contour"`` | ``"none"`` (0.15-0.5 px; see docs/keypoints.md)
@@ -66,6 +74,8 @@ class AprilTagConfig:
     ids: list | None = None
     frame: int | str = 0
     refine: str = "ecc"
+    chain: list | None = None
+    chain_points: int = 0
 
 
 @dataclass
@@ -244,11 +254,13 @@ def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
 
 
 def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: bool = False,
-                  stamp: float = 0.0, extra: dict | None = None) -> Keypoints:
+                  stamp: float = 0.0, extra: dict | None = None, chain: list | None = None,
+                  chain_points: int = 0) -> Keypoints:
     """Keypoints from tag poses in base: ``{tag_id: (T_base_tag (4, 4), size)}`` -> centre (+ 8 cube corners) per tag.
 
-    ``cube_side`` None uses each tag's size.
+    ``cube_side`` None uses each tag's size. ``chain`` / ``chain_points``: see the module docstring.
     """
+    k_chain = _check_chain(chain, chain_points)
     ids, pts, tags = [], [], {}
     from scipy.spatial.transform import Rotation
 
@@ -264,9 +276,31 @@ def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: 
             pts.extend(corners)
         tags[str(tag_id)] = {"position": T[:3, 3].tolist(),
                              "quaternion": Rotation.from_matrix(T[:3, :3]).as_quat().tolist(), "size": float(size)}
+    if k_chain:
+        centres = {str(t): np.asarray(tag_poses[t][0], dtype=np.float64)[:3, 3] for t in tag_poses}
+        for a, b in zip(chain[:-1], chain[1:]):
+            a, b = str(a), str(b)
+            if a not in centres or b not in centres:
+                continue
+            for j in range(1, k_chain + 1):
+                f = j / (k_chain + 1)
+                ids.append(f"{a}-{b}/p{j}")
+                pts.append((1.0 - f) * centres[a] + f * centres[b])
     info = dict(extra or {})
     info["tags"] = tags
     return Keypoints(ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info)
+
+
+def _check_chain(chain, chain_points) -> int:
+    if isinstance(chain_points, bool) or not isinstance(chain_points, (int, np.integer)) or chain_points < 0:
+        raise ValueError(f"chain_points: expected an integer >= 0, got {chain_points!r}")
+    if chain_points == 0:
+        return 0
+    if chain is None or isinstance(chain, (str, bytes)) or len(chain) < 2:
+        raise ValueError(f"chain: chain_points={chain_points} needs at least 2 tag ids in chain, got {chain!r}")
+    if len({str(t) for t in chain}) != len(chain):
+        raise ValueError(f"chain: tag ids repeat in {list(chain)!r}")
+    return int(chain_points)
 
 
 def tag_of(point_id) -> str:
@@ -292,6 +326,7 @@ def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints
     from ptcore.keypoints._episode import context, camera_frames
 
     config = config or AprilTagConfig()
+    _check_chain(config.chain, config.chain_points)
     tag_size = _episode_tag_size(episode, config.tag_size)
     if tag_size is None:
         with context(episode, "/camera/color"):
@@ -323,7 +358,8 @@ def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints
         merged[tag_id] = (T, items[0][1])
     stamp = frames[0][1].stamp
     return tag_keypoints(merged, config.cube_side, config.center_only, stamp=stamp,
-                         extra={"corners_px": detected_px, "frames": [i for i, _ in frames]})
+                         extra={"corners_px": detected_px, "frames": [i for i, _ in frames]},
+                         chain=config.chain, chain_points=config.chain_points)
 
 
 def pair_tags(source: Keypoints, target: Keypoints, min_tags: int = 1) -> tuple[Keypoints, Keypoints]:

@@ -88,7 +88,11 @@ def given_keypoints(episode, task: str | None = None) -> Keypoints:
         T[:3, 3] = t["position"]
         poses[tag_id] = (T, float(t["size"]))
     cube = CUBE_SIDE.get(task, False)
-    kp = tag_keypoints(poses, cube_side=None if cube is None else 0.05, center_only=cube is False)
+    from ptcore.keypoints import TASK_DEFAULTS
+
+    opts = TASK_DEFAULTS.get(task, ("", {}))[1]
+    kp = tag_keypoints(poses, cube_side=None if cube is None else 0.05, center_only=cube is False,
+                       chain=opts.get("chain"), chain_points=opts.get("chain_points", 0))
     return Keypoints(ids=kp.ids, points=kp.points, source="given", extra=kp.extra)
 
 
