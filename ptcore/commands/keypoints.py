@@ -44,7 +44,7 @@ def add_parser(subparsers):
                     "(same count and order). See docs/keypoints.md.")
     p.add_argument("episode", type=Path, metavar="EPISODE.mcap")
     p.add_argument("--method", choices=("apriltag", "grid", "dino", "points"), default=None,
-                   help="extractor (default: the task's: reshelving apriltag, dressing apriltag --center-only, cleaning grid)")
+                   help="extractor (default: the task's: reshelving and dressing apriltag, cleaning grid)")
     p.add_argument("--target", type=Path, metavar="TARGET.mcap", help="second episode: extract both and pair them (required for dino)")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the (source) keypoints as JSON")
     p.add_argument("--target-json", type=Path, metavar="FILE", help="write the target keypoints as JSON")
@@ -89,8 +89,10 @@ def _config(method: str, args, task_opts: dict):
 
     if method == "apriltag":
         center_only = args.center_only if args.center_only is not None else bool(task_opts.get("center_only", False))
+        # the task's segment points (dressing) unless the user asked for the tag centres only
+        chain = {} if args.center_only else {k: task_opts[k] for k in ("chain", "chain_points") if k in task_opts}
         return AprilTagConfig(tag_size=args.tag_size, cube_side=args.cube_side, center_only=center_only,
-                              min_tags=args.min_tags, frame=_index(args.frame), refine=args.refine)
+                              min_tags=args.min_tags, frame=_index(args.frame), refine=args.refine, **chain)
     if method == "grid":
         import numpy as np
 
