@@ -111,7 +111,7 @@ def test_cleaning_on_a_tilted_surface_keeps_contact_and_alignment():
     R = Rotation.align_vectors([-n], [[0, 0, 1.0]])[0]
     lab.update(positions=P, velocities=np.gradient(P, lab["stamps"], axis=0),
                orientations=np.tile(R.as_quat(), (len(P), 1)))
-    from ptcore.sim.pipeline import POLICY_OPTIONS
+    from ptcore.tasks import POLICY_OPTIONS
 
     pol = GPPolicy(**POLICY_OPTIONS["cleaning"]).fit(**lab)
     r = replay(pol, "cleaning", scene_params=params)

@@ -25,9 +25,7 @@ from ptcore import tasks as _tasks
 from ptcore.types import Keypoints
 
 # Transport settings per task (the authors' kernels: RBF ~0.1 m for the tag tasks).
-# per-task defaults live in ptcore/tasks.py (shared with ptcore.pipeline)
-TRANSPORT_OPTIONS = {task: dict(method="gp", **opts) for task, opts in _tasks.MAP_OPTIONS.items()}
-POLICY_OPTIONS = _tasks.POLICY_OPTIONS
+# per-task defaults (map and policy options) live in ptcore/tasks.py, shared with ptcore.pipeline
 CUBE_SIDE = {"reshelving": None, "dressing": None, "cleaning": False}  # None: the tag's own side; False: centre only
 
 
@@ -150,9 +148,7 @@ def transport_labels(labels: dict, source: np.ndarray, target: np.ndarray, task:
     """(transported labels dict with velocity_var, fitted PolicyTransport, TransportResult)."""
     from ptcore import PolicyTransport
 
-    opts = dict(TRANSPORT_OPTIONS.get(task, dict(method="gp")))
-    method = opts.pop("method")
-    tp = PolicyTransport(method=method, seed=seed, **opts).fit(source, target)
+    tp = PolicyTransport(method="gp", seed=seed, **_tasks.map_options(task)).fit(source, target)
     out = tp.transport(labels["positions"], velocities=labels["velocities"], orientations=labels["orientations"],
                        stiffness=labels["stiffness"], damping=labels["damping"])
     new = dict(labels)
@@ -196,9 +192,7 @@ def run_pair(
         S, T = pair_keypoints(ks, kt)
         labels, tp, out = transport_labels(labels, S, T, task, seed=seed)
         rmse, detpos = tp.keypoint_rmse, out.det_positive_fraction
-    options = dict(POLICY_OPTIONS.get(task, {}))
-    options.update(policy_options or {})
-    policy = GPPolicy(**options).fit(**{k: v for k, v in labels.items() if v is not None})
+    policy = GPPolicy(**_tasks.policy_options(task, policy_options)).fit(**{k: v for k, v in labels.items() if v is not None})
     result = replay(policy, task, scene_params=scene_params, seed=seed, video=video, duration=duration)
     return PairResult(replay=result, keypoint_rmse=rmse, det_positive_fraction=detpos, labels=labels, policy=policy,
                       keypoint_source=source_name)
