@@ -279,12 +279,11 @@ class PolicyTransport:
 
 
 def _jsonable(options: dict) -> dict:
+    from ptcore.io import jsonable
+
     out = {}
     for k, v in options.items():
-        if isinstance(v, np.ndarray):
-            v = v.tolist()
-        elif isinstance(v, np.generic):
-            v = v.item()
+        v = jsonable(v)
         try:
             json.dumps(v)
         except TypeError:
