@@ -1,4 +1,4 @@
-"""Prefect tasks over the stages of :mod:`ptcore.pipeline`, and the single-pair flows.
+"""Prefect around :func:`ptcore.pipeline.run`: a hook that makes each stage a task run, and the single-pair flows.
 
 Tasks keep results in memory (no Prefect result persistence, no Prefect cache): the map cache is
 ptcore's own content-hash cache (:class:`ptcore.pipeline.MapCache`), shared by every runner.
@@ -14,6 +14,7 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
 from ptcore import pipeline
+from ptcore.viz.rerun_log import RerunHooks
 
 
 def _transient(task, task_run, state) -> bool:
@@ -30,32 +31,26 @@ def _transient(task, task_run, state) -> bool:
 _TASK = dict(cache_policy=NO_CACHE, persist_result=False)
 
 
+@task(name="stage", retries=1, retry_condition_fn=_transient, **_TASK)
+def stage_task(fn, args: tuple, kwargs: dict):
+    """One stage of :func:`ptcore.pipeline.run` (its name is the task run's name)."""
+    return fn(*args, **kwargs)
+
+
+class PrefectHooks(pipeline.Hooks):
+    """Runs every stage of :func:`ptcore.pipeline.run` as a Prefect task run named ``<stage> <pair>``."""
+
+    def __init__(self, name: str = ""):
+        self.name = name
+
+    def call(self, stage: str, fn, *args, **kwargs):
+        return stage_task.with_options(name=stage, task_run_name=f"{stage} {self.name}".strip())(fn, args, kwargs)
+
+
 @task(name="ingest", task_run_name="ingest {path}", **_TASK)
 def ingest_task(path: str, keypoints: str = "auto", options: dict | None = None) -> pipeline.Ingested:
     """Read + validate an episode and extract its keypoints."""
     return pipeline.ingest(path, keypoints, options)
-
-
-@task(name="fit-map", retries=1, retry_condition_fn=_transient, **_TASK)
-def fit_map_task(demo: pipeline.Ingested, scene: pipeline.Ingested, config: dict, cache_dir: str | None = ".pt-cache",
-                 use_cache: bool = True) -> dict:
-    """Pair the keypoints and fit the map, or load it from the content-hash cache."""
-    cache = pipeline.MapCache(cache_dir) if cache_dir else None
-    return pipeline.fit_pair(demo, scene, pipeline.PipelineConfig.from_json(config), cache, use_cache)
-
-
-@task(name="transport", **_TASK)
-def transport_task(demo: pipeline.Ingested, scene: pipeline.Ingested, fitted: dict, config: dict, output: str | None):
-    """Push every label through the map; write the transported MCAP."""
-    return pipeline.transport_pair(demo, scene, fitted, pipeline.PipelineConfig.from_json(config), output)
-
-
-@task(name="replay", retries=1, retry_condition_fn=_transient, **_TASK)
-def replay_task(episode, task_name: str, scene_params: dict | None, config: dict, cache_dir: str | None = ".pt-cache"):
-    """Refit a policy on the transported labels and replay it in MuJoCo (cached)."""
-    cfg = pipeline.PipelineConfig.from_json(config)
-    cache = pipeline.MapCache(cache_dir) if cache_dir else None
-    return pipeline.replay_episode(episode, task_name, scene_params, cfg.policy_options, cfg.replay_options, cache)
 
 
 @task(name="generalize-pair", retries=1, retry_condition_fn=_transient, **_TASK)
@@ -76,62 +71,35 @@ def ingest_flow(path: str, keypoints: str = "auto", options: dict | None = None)
 @flow(name="pt-fit-map")
 def fit_map_flow(demo: str, scene: str, config: dict | None = None, cache_dir: str = ".pt-cache") -> dict:
     """Fit (or fetch) the map of one pair; returns its cache entry."""
-    cfg = pipeline.PipelineConfig.from_json(config)
-    d = ingest_task.submit(demo, cfg.keypoints, cfg.keypoint_options)
-    s = ingest_task.submit(scene, cfg.keypoints, cfg.keypoint_options)
-    fitted = fit_map_task(d.result(), s.result(), cfg.to_json(), cache_dir)
+    cfg = dict(pipeline.PipelineConfig.from_json(config).to_json(), replay=False)
     cache = pipeline.MapCache(cache_dir)
-    return {"cache_key": fitted["cache_key"], "cache_hit": fitted["cache_hit"], "map": cache.map_path(fitted["cache_key"]),
-            "keypoint_rmse": fitted["map"].keypoint_rmse}
+    name = pipeline.pair_name(demo, scene)
+    res = pipeline.run(pipeline.PairSpec(str(demo), str(scene), None, cfg, cache), PrefectHooks(name))
+    key = res.transported.metadata["transport"]["cache_key"]
+    return {"cache_key": key, "cache_hit": res.metrics["cache_hit"], "map": cache.map_path(key),
+            "keypoint_rmse": res.map.keypoint_rmse}
 
 
 @flow(name="pt-generalize")
 def generalize(demo: str, scene: str, output: str | None = None, config: dict | None = None,
                cache_dir: str | None = ".pt-cache", rerun: dict | None = None, use_cache: bool = True) -> dict:
-    """Demonstration + scene -> transported MCAP (+ replay) -> metrics, one task per stage.
-
-    ``rerun``: a :class:`ptcore.viz.rerun_log.RerunSink` dict; every stage is logged as it ends.
-    """
-    import time
-
-    cfg = pipeline.PipelineConfig.from_json(config)
-    t0 = time.perf_counter()
-    d_fut = ingest_task.submit(str(demo), cfg.keypoints, cfg.keypoint_options)
-    s_fut = ingest_task.submit(str(scene), cfg.keypoints, cfg.keypoint_options)
-    d, s = d_fut.result(), s_fut.result()
-    cfg = cfg.for_task(d.episode.task)  # the task's defaults (ptcore.tasks), as pipeline.generalize does
-    rec = logger = None
-    if rerun:
-        from ptcore.viz import rerun_log
-
-        name = pipeline.pair_name(demo, scene)
-        has = rerun_log.expected_has(d, s, cfg.replay)
-        rec = rerun_log.open_recording(rerun, blueprint=rerun_log.run_blueprint([(name, has)], summary=False), name=name)
-        logger = rerun_log.PairLogger(rec, name)
+    """Demonstration + scene -> transported MCAP (+ replay) -> metrics: :func:`ptcore.pipeline.run`, one
+    task run per stage. ``rerun``: a :class:`ptcore.viz.rerun_log.RerunSink` dict; every stage is logged as it ends."""
+    name = pipeline.pair_name(demo, scene)
+    cache = pipeline.MapCache(cache_dir) if cache_dir else None
+    hooks = [PrefectHooks(name)]
+    rr_hooks = RerunHooks(rerun) if rerun else None
+    if rr_hooks is not None:
+        hooks.append(rr_hooks)
     try:
-        if logger:
-            logger.ingest("source", d)
-            logger.ingest("target", s)
-        fitted = fit_map_task(d, s, cfg.to_json(), cache_dir, use_cache)
-        if logger:
-            logger.fit(fitted["map"], fitted["source"], fitted["target"])
-        ep, out, metrics = transport_task(d, s, fitted, cfg.to_json(), None if output is None else str(output))
-        if logger:
-            logger.transport(d.episode, ep, out, fitted["map"])
-        if cfg.replay:
-            rm, traj = replay_task(ep, d.episode.task, s.episode.metadata.get("scene_params"), cfg.to_json(),
-                                   cache_dir if use_cache else None)
-            metrics.update({f"replay_{k}": v for k, v in rm.items()})
-            if logger:
-                logger.replay(rm, traj)
-        metrics["seconds"] = time.perf_counter() - t0
-        if logger:
-            logger.metrics(metrics)
+        res = pipeline.run(pipeline.PairSpec(str(demo), str(scene), None if output is None else str(output), config,
+                                             cache, use_cache), hooks)
     finally:
-        if rec is not None:
-            from ptcore.viz import rerun_log
-
-            rerun_log.close_recording(rec)
+        if rr_hooks is not None:
+            rr_hooks.close()
+    metrics = dict(res.metrics)
+    if res.notes:
+        metrics["notes"] = "; ".join(res.notes)
     if rerun and rerun.get("mode") == "save":
         metrics["rerun"] = str(Path(rerun["path"]))
     return metrics

@@ -28,11 +28,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
     if not getattr(args, "func", None):
+        if extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
         parser.print_help()
         return 2
     try:
+        if extra:
+            if not hasattr(args, "keypoint_option"):  # only the pipeline commands take section options
+                raise ValueError(f"{extra[0]}: unknown option")
+            from ptcore.commands._pipeline_args import parse_section_flags
+
+            args.section_options = parse_section_flags(extra)
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"pt {args.command}: error: {exc}", file=sys.stderr)

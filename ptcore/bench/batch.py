@@ -47,6 +47,7 @@ def make_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0) ->
     from scipy.spatial.transform import Rotation
 
     from ptcore import pipeline
+    import ptcore.pipeline.runner  # noqa: F401
     from ptcore.episodes import Episode, write_episode
     from ptcore.types import Keypoints
 
@@ -74,8 +75,9 @@ def make_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0) ->
 
 def _direct(demo, scenes, out: Path, cache: Path) -> float:
     from ptcore import pipeline
+    import ptcore.pipeline.runner  # noqa: F401
 
-    pipeline._INGEST_MEMO.clear()
+    pipeline.runner._INGEST_MEMO.clear()
     t0 = time.perf_counter()
     for sc in scenes:
         pipeline.run_pair(demo, sc, pipeline.output_path(out, demo, sc), {"keypoints": "given"}, str(cache))
@@ -84,8 +86,9 @@ def _direct(demo, scenes, out: Path, cache: Path) -> float:
 
 def _prefect(batch, demo, out: Path, cache: Path, workers, runner="default") -> float:
     from ptcore import pipeline
+    import ptcore.pipeline.runner  # noqa: F401
 
-    pipeline._INGEST_MEMO.clear()
+    pipeline.runner._INGEST_MEMO.clear()
     t0 = time.perf_counter()
     res = batch([str(demo)], None, str(out), {"keypoints": "given"}, str(cache), None, runner, None, workers,
                 progress=False)

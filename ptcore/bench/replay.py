@@ -14,11 +14,12 @@ from pathlib import Path
 NAME = "replay"
 HELP = "replay speed (sim s per wall s, one arm at 1 kHz); --table: metrics on data/<task>/scene_*.mcap"
 
-TABLE_COLUMNS = {
-    "reshelving": ("position_error", "yaw_error_deg", "grasp_success"),
-    "dressing": ("min_distance", "peak_contact_force", "passed_shoulder"),
-    "cleaning": ("coverage", "force_mean", "force_std", "alignment_deg_mean"),
-}
+
+def _table_columns(task: str) -> tuple:
+    from ptcore import tasks
+
+    sim = tasks.get_task(task).simulator
+    return sim.table_columns if sim is not None else ()
 
 
 def add_arguments(p):
@@ -26,7 +27,7 @@ def add_arguments(p):
     p.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per timed run")
     p.add_argument("--table", action="store_true", help="run every scene of the sample dataset, both variants")
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
-    p.add_argument("--tasks", nargs="*", default=["reshelving", "dressing", "cleaning"])
+    p.add_argument("--tasks", nargs="*", default=None, help="default: every built-in task with a simulator")
     p.add_argument("--keypoints", default="auto", choices=("auto", "extract", "recorded", "given"))
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
@@ -37,7 +38,10 @@ def run(args) -> int:
     print_machine()
     result = {"machine": machine_info()}
     if args.table:
-        rows = table(args.data, args.tasks, args.keypoints)
+        from ptcore import tasks
+
+        names = args.tasks or [n for n in tasks.task_names() if tasks.get_task(n).simulator is not None]
+        rows = table(args.data, names, args.keypoints)
         result["table"] = rows
         print(format_table(rows))
     else:
@@ -80,10 +84,12 @@ def speed(repeat: int, seconds: float) -> dict:
 
 
 def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:
+    from ptcore import pipeline
+    from ptcore.commands.replay import replay_row
     from ptcore.episodes import read_episode
-    from ptcore.sim.pipeline import run_pair
 
     rows = []
+    config = {"keypoints": {"extract": "auto"}.get(keypoints, keypoints), "replay": True}
     for task in tasks:
         folder = data / task
         demo_path = folder / "demonstration.mcap"
@@ -94,8 +100,8 @@ def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:
         for path in scenes:
             scene = read_episode(path)
             for transport in (True, False):
-                res = run_pair(demo, scene, transport=transport, keypoints=keypoints)
-                row = res.to_json()
+                res = pipeline.run(pipeline.PairSpec(demo, scene, None, config, transport=transport))
+                row = replay_row(res)
                 row.update(task=task, scene=path.stem, variant="transported" if transport else "as demonstrated")
                 rows.append(row)
                 print(f"  {task} {path.stem} {row['variant']}: success={row['success']}", flush=True)
@@ -105,7 +111,7 @@ def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:
 def format_table(rows: list[dict]) -> str:
     lines = []
     for task in dict.fromkeys(r["task"] for r in rows):
-        cols = TABLE_COLUMNS.get(task, ())
+        cols = _table_columns(task)
         lines.append(f"\n### {task}\n")
         lines.append("| scene | policy | success | " + " | ".join(cols) + " |")
         lines.append("|---|---|---|" + "---|" * len(cols))

@@ -5,33 +5,74 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-KEYPOINTS = ("auto", "apriltag", "grid", "dino", "points", "given")
+from ptcore.configs import KEYPOINT_METHODS as KEYPOINTS
+from ptcore.configs import MAP_METHODS, SECTIONS
+
+# --<section>.<option> VALUE: the typed config sections (ptcore.configs); -K / -M are aliases
+SECTION_FLAGS = {"keypoint": "keypoint_options", "map": "map_options", "policy": "policy_options",
+                 "replay": "replay_options"}
+
+
+def _value(v: str):
+    try:
+        return json.loads(v)
+    except json.JSONDecodeError:
+        return v
 
 
 def _kv(text: str) -> tuple[str, object]:
     if "=" not in text:
         raise ValueError(f"option {text!r}: expected KEY=VALUE")
     k, v = text.split("=", 1)
-    try:
-        return k.strip(), json.loads(v)
-    except json.JSONDecodeError:
-        return k.strip(), v
+    return k.strip(), _value(v)
 
 
-def add_config_arguments(p, replay_default: bool = False) -> None:
-    g = p.add_argument_group("pipeline")
-    g.add_argument("--keypoints", choices=KEYPOINTS, default="auto",
-                   help="keypoint extractor (default auto: the episode's metadata, else per task: "
-                        "reshelving/dressing apriltag, cleaning grid; else given/apriltag/points)")
+def parse_section_flags(extra: list[str]) -> dict[str, dict]:
+    """``--map.lengthscale 0.1`` / ``--policy.noise=0.03`` -> {"map_options": {...}, ...}; anything
+    else left over from argparse is a one-line error naming it."""
+    out: dict[str, dict] = {v: {} for v in SECTION_FLAGS.values()}
+    i = 0
+    while i < len(extra):
+        flag = extra[i]
+        name, eq, value = flag.partition("=")
+        section, dot, key = name.removeprefix("--").partition(".")
+        if not (flag.startswith("--") and dot and section in SECTION_FLAGS and key):
+            raise ValueError(f"{flag}: unknown option (sections: " + ", ".join(f"--{s}.KEY" for s in SECTION_FLAGS) + ")")
+        if not eq:
+            if i + 1 >= len(extra):
+                raise ValueError(f"{flag}: expected a value")
+            value = extra[i + 1]
+            i += 1
+        out[SECTION_FLAGS[section]][key] = _value(value)
+        i += 1
+    return out
+
+
+def add_task_arguments(g) -> None:
+    g.add_argument("--task", metavar="NAME_OR_FILE.toml",
+                   help="a built-in task (reshelving, dressing, cleaning) or a task file (docs/tasks.md); "
+                        "default: the episodes' own task")
+    g.add_argument("--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)")
+
+
+def add_config_arguments(p, replay_default: bool | None = False, keypoint_choices=KEYPOINTS) -> None:
+    g = p.add_argument_group("pipeline", description="section options: " + ", ".join(
+        f"--{s}.KEY VALUE ({SECTIONS[s].__doc__.split(':')[0].strip()})" for s in SECTION_FLAGS))
+    add_task_arguments(g)
+    g.add_argument("--keypoints", choices=keypoint_choices, default="auto",
+                   help="keypoint extractor (default auto: the episode's metadata, else the task's recipe, "
+                        "else given/apriltag/points)")
     g.add_argument("--keypoint-option", "-K", action="append", default=[], metavar="KEY=VALUE",
                    help="extractor option, value as JSON (e.g. -K tag_size=0.04 -K center_only=true)")
-    g.add_argument("--method", default="gp", help="transport map: affine, gp, svgp, lwt, enn (default gp)")
+    g.add_argument("--method", default=None, choices=MAP_METHODS, help="transport map (default: the task's, else gp)")
     g.add_argument("--map-option", "-M", action="append", default=[], metavar="KEY=VALUE",
                    help="map option, value as JSON (e.g. -M max_iter=100)")
     g.add_argument("--scale", action="store_true", help="fit an isotropic scale in the affine part")
     g.add_argument("--no-rotation", action="store_true", help="affine part without rotation")
     g.add_argument("--seed", type=int, default=0)
-    if replay_default:
+    if replay_default is None:  # the command always replays
+        p.set_defaults(replay=True)
+    elif replay_default:
         g.add_argument("--no-replay", dest="replay", action="store_false", help="skip the policy refit + MuJoCo replay")
     else:
         g.add_argument("--replay", action="store_true", help="refit a policy and replay it in MuJoCo (metrics in the row)")
@@ -61,14 +102,35 @@ def add_runner_arguments(p) -> None:
     g.add_argument("--workers", type=int, help="threads (default runner) or LocalCluster processes (default: cores, 2 for dask)")
 
 
+def task_from_args(args):
+    """The --task value as it travels: a built-in name, or a task file's table (self-contained)."""
+    from ptcore import tasks
+
+    name = getattr(args, "task", None)
+    if name is None or name in tasks.task_names():
+        return name
+    return tasks.resolve(name).to_json()
+
+
 def config_from_args(args) -> dict:
+    """The PipelineConfig of the flags, validated (unknown or ill-typed options fail here, in one line)."""
+    from ptcore import tasks
     from ptcore.pipeline import PipelineConfig
 
+    sections = getattr(args, "section_options", None) or {}
+    keypoints = {"extract": "auto"}.get(args.keypoints, args.keypoints)
     cfg = PipelineConfig(
-        keypoints=args.keypoints, keypoint_options=dict(_kv(t) for t in args.keypoint_option), method=args.method,
-        scale=args.scale, rotation=not args.no_rotation, seed=args.seed,
-        map_options=dict(_kv(t) for t in args.map_option), replay=bool(args.replay),
+        keypoints=keypoints,
+        keypoint_options={**dict(_kv(t) for t in args.keypoint_option), **sections.get("keypoint_options", {})},
+        method=args.method, scale=True if args.scale else None, rotation=False if args.no_rotation else None,
+        seed=args.seed, map_options={**dict(_kv(t) for t in args.map_option), **sections.get("map_options", {})},
+        replay=bool(args.replay), policy_options=sections.get("policy_options", {}),
+        replay_options=sections.get("replay_options", {}), task=task_from_args(args),
+        profile=str(Path(args.profile).resolve()) if getattr(args, "profile", None) else None,
     )
+    if cfg.task is not None:  # the task's defaults merged with the flags must hold too
+        t = tasks.resolve(cfg.task)
+        cfg.for_task(t).map_cfg()
     return cfg.to_json()
 
 

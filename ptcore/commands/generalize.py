@@ -53,6 +53,8 @@ def run(args) -> int:
                         "velocity_var_mean", "cache_hit", "replay_success") if c in metrics]
     print_table([metrics], cols)
     print(f"transported episode: {args.output}")
+    if metrics.get("notes"):
+        print(metrics["notes"])
     if sink and sink.get("mode") == "save":
         print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
     if args.json:
@@ -65,23 +67,13 @@ def run(args) -> int:
 
 def _direct(args, config, sink, cache):
     from ptcore import pipeline
+    from ptcore.viz.rerun_log import RerunHooks
 
-    logger = rec = None
-    d = pipeline.ingest(args.demo, config["keypoints"], config["keypoint_options"])
-    s = pipeline.ingest(args.scene, config["keypoints"], config["keypoint_options"])
-    if sink:
-        from ptcore.viz import rerun_log
-
-        name = pipeline.pair_name(args.demo, args.scene)
-        bp = rerun_log.run_blueprint([(name, rerun_log.expected_has(d, s, config["replay"]))], summary=False)
-        rec = rerun_log.open_recording(sink, blueprint=bp, name=name)
-        logger = rerun_log.PairLogger(rec, name)
+    hooks = RerunHooks(sink) if sink else None
     try:
-        res = pipeline.generalize(d, s, args.output, config, pipeline.MapCache(cache) if cache else None,
-                                  logger=logger, use_cache=not args.no_cache)
+        res = pipeline.generalize(args.demo, args.scene, args.output, config, pipeline.MapCache(cache) if cache else None,
+                                  use_cache=not args.no_cache, hooks=hooks)
     finally:
-        if rec is not None:
-            from ptcore.viz import rerun_log
-
-            rerun_log.close_recording(rec)
-    return res.metrics
+        if hooks is not None:
+            hooks.close()
+    return dict(res.metrics, **({"notes": "; ".join(res.notes)} if res.notes else {}))

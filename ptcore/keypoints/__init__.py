@@ -18,7 +18,7 @@ from ptcore.keypoints.match import MatchResult, match
 from ptcore.keypoints.points import PointsConfig, check_paired, extract_points
 
 __all__ = [
-    "METHODS", "TASK_DEFAULTS", "default_method", "extract", "extract_pair", "match", "MatchResult",
+    "METHODS", "task_defaults", "default_method", "extract", "extract_pair", "match", "MatchResult",
     "AprilTagConfig", "GridConfig", "DinoConfig", "PointsConfig",
     "detect_tags", "tag_keypoints", "pair_tags", "grid_cloud",
     "extract_apriltag", "extract_grid", "extract_points", "extract_dino", "check_paired",
@@ -26,25 +26,26 @@ __all__ = [
 
 METHODS = {"apriltag": AprilTagConfig, "grid": GridConfig, "dino": DinoConfig, "points": PointsConfig}
 
-# per task (used when no method is given): reshelving = tag centre + cube corners (the paper),
-# cleaning = a 20 x 20 grid of the surface cloud (the paper), dressing = tag centre + cube
-# corners + 4 points on each arm segment between the tag centres (shoulder 10, elbow 11, wrist
-# 12, hand 13): the paper used the 4 tag centres only, with which the map folds at the sample
-# set's 100-degree elbow (the replay fails there); the corners add each segment's orientation,
-# the segment points keep the segments straight (without them the map swings the demonstration's
-# straight path 5-6 cm outside a 100-degree elbow; see docs/policy_and_sim.md).
-TASK_DEFAULTS = {
-    "reshelving": ("apriltag", {}),
-    "dressing": ("apriltag", {"chain": [10, 11, 12, 13], "chain_points": 4}),
-    "cleaning": ("grid", {}),
-}
+def __getattr__(name: str):
+    if name == "TASK_DEFAULTS":  # kept for callers: the recipes now live in ptcore.tasks
+        return task_defaults()
+    raise AttributeError(f"module 'ptcore.keypoints' has no attribute {name!r}")
+
+
+def task_defaults() -> dict[str, tuple[str, dict]]:
+    """{task: (method, options)}: the keypoint recipe of every registered task (:mod:`ptcore.tasks`)."""
+    from ptcore import tasks  # ptcore.tasks imports this package: deferred to break the cycle
+
+    return {n: (t.keypoints.method, dict(t.keypoints.options)) for n in tasks.task_names()
+            for t in [tasks.get_task(n)]}
 
 
 def default_method(episode) -> tuple[str, dict]:
-    """(method, config fields) for an episode: by its task, else by what it observed."""
+    """(method, config fields) for an episode: its task's recipe (:mod:`ptcore.tasks`), else by what it observed."""
     task = getattr(episode, "task", "")
-    if task in TASK_DEFAULTS:
-        m, opts = TASK_DEFAULTS[task]
+    table = task_defaults()
+    if task in table and table[task][0] in METHODS:
+        m, opts = table[task]
         return m, dict(opts)
     if getattr(episode, "point_clouds", None):
         return "grid", {}
@@ -71,7 +72,7 @@ def extract(episode, method: str | None = None, config=None):
     """Keypoints (``ptcore.Keypoints``, in base) of one episode by ``method`` (apriltag, grid, points).
 
     ``config``: the method's config dataclass, a dict of its fields, or None for the defaults.
-    ``method`` None: the task's default (:data:`TASK_DEFAULTS`; a dict ``config`` is merged over
+    ``method`` None: the task's recipe (:func:`task_defaults`; a dict ``config`` is merged over
     its options). DINO correspondences need two images: use :func:`extract_pair`.
     """
     if method is None:

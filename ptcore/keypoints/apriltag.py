@@ -54,13 +54,15 @@ class AprilTagConfig:
     tag_size:    edge of the black square in metres: one float, a ``{tag_id: size}`` dict, or None to
                  read ``metadata["tag_size"]`` (float or dict) from the episode, else the sizes the
                  sample scenes were built with (``metadata["ground_truth"]["tags"][id]["size"]``)
-    cube_side:   side of the cube around each tag whose 8 corners are keypoints (metres); None = tag size
+    cube_side:   side of the cube around each tag whose 8 corners are keypoints (metres); None or ``"tag"``
+                 = each tag's own size
     center_only: no cube corners, only the tag centres (the paper's dressing task; chain points are still added)
     min_tags:    fewer tags than this (after pairing, for :func:`pair_tags`) is an error
     ids:         only these tag ids (None = every tag found)
     frame:       index of the camera frame to use, or ``"all"``: each tag's pose averaged over every
                  frame that sees it (positions mean, rotations chordal mean)
-    chain:       tag ids along a chain of rigid segments (e.g. ``[10, 11, 12, 13]``), or None
+    chain:       tag ids along a chain of rigid segments (e.g. ``[10, 11, 12, 13]``), ``"sorted"`` (every
+                 tag found, in increasing id order), or None; ids that match no tag are a warning
     chain_points: points added on each segment of ``chain`` between its tag centres (0 = none)
     refine:      corner refinement: ``"ecc"`` (default: the whole marker pattern aligned to the image
                  by an ECC homography, ~0.02 px on synthetic renders), or one of OpenCV's own
@@ -68,7 +70,7 @@ class AprilTagConfig:
     """
 
     tag_size: float | dict | None = None
-    cube_side: float | None = 0.05
+    cube_side: float | str | None = 0.05
     center_only: bool = False
     min_tags: int = 1
     ids: list | None = None
@@ -261,6 +263,18 @@ def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: 
     ``cube_side`` None uses each tag's size. ``chain`` / ``chain_points``: see the module docstring.
     """
     k_chain = _check_chain(chain, chain_points)
+    if cube_side == "tag":
+        cube_side = None
+    elif isinstance(cube_side, str):
+        raise ValueError(f"cube_side: expected metres, None or \"tag\", got {cube_side!r}")
+    if k_chain and chain == "sorted":
+        chain = sorted(tag_poses, key=int)
+    elif k_chain:
+        absent = [t for t in chain if str(t) not in {str(k) for k in tag_poses}]
+        if absent:
+            warnings.warn(f"chain: tag id(s) {', '.join(map(str, absent))} matched nothing (tags found: "
+                          f"{', '.join(str(k) for k in sorted(tag_poses, key=int)) or 'none'}); their segments are left out",
+                          stacklevel=2)
     ids, pts, tags = [], [], {}
     from scipy.spatial.transform import Rotation
 
@@ -296,6 +310,10 @@ def _check_chain(chain, chain_points) -> int:
         raise ValueError(f"chain_points: expected an integer >= 0, got {chain_points!r}")
     if chain_points == 0:
         return 0
+    if chain == "sorted":
+        return int(chain_points)
+    if isinstance(chain, str) and chain != "sorted":
+        raise ValueError(f"chain: expected a list of tag ids or \"sorted\", got {chain!r}")
     if chain is None or isinstance(chain, (str, bytes)) or len(chain) < 2:
         raise ValueError(f"chain: chain_points={chain_points} needs at least 2 tag ids in chain, got {chain!r}")
     if len({str(t) for t in chain}) != len(chain):

@@ -30,6 +30,7 @@ gRPC URL). A batch records each pair from its own task (thread or Dask worker) u
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
@@ -41,7 +42,8 @@ import numpy as np
 
 APP_ID = "policy-transport"
 
-__all__ = ["APP_ID", "RerunSink", "open_recording", "close_recording", "PairLogger", "pair_prefix", "expected_has",
+__all__ = ["APP_ID", "RerunSink", "recording", "open_recording", "close_recording", "PairLogger", "LoggerHooks",
+           "RerunHooks", "pair_prefix", "expected_has",
            "pair_blueprint", "run_blueprint", "log_summary", "merge_recordings", "rerun_executable", "screenshot"]
 
 SOURCE_RGB = (66, 133, 244)      # demonstration scene
@@ -91,6 +93,19 @@ def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=
 def close_recording(rec) -> None:
     rec.flush()
     rec.disconnect()  # finishes the file sink (footer)
+
+
+@contextlib.contextmanager
+def recording(sink: dict | None, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None):
+    """The one recording lifecycle: open for ``sink`` (None: yields None), always flushed and closed."""
+    if not sink:
+        yield None
+        return
+    rec = open_recording(sink, path=path, blueprint=blueprint, name=name)
+    try:
+        yield rec
+    finally:
+        close_recording(rec)
 
 
 def pair_prefix(name: str) -> str:
@@ -333,6 +348,67 @@ class PairLogger:
         rows = "\n".join(f"| {k} | {_cell(v)} |" for k, v in metrics.items() if k not in ("demo", "scene", "output"))
         text = f"## {self.name}\n\n| metric | value |\n|---|---|\n{rows}\n"
         self._log("metrics", self.rr.TextDocument(text, media_type=self.rr.MediaType.MARKDOWN))
+
+
+class LoggerHooks:
+    """Pipeline hooks (:class:`ptcore.pipeline.Hooks`) that hand each stage's result to a :class:`PairLogger`."""
+
+    wraps_stages = False
+
+    def __init__(self, logger=None):
+        self.logger = logger
+
+    def call(self, stage, fn, *args, **kwargs):
+        return fn(*args, **kwargs)
+
+    def done(self, stage: str, value, **ctx) -> None:
+        lg = self.logger
+        if lg is None:
+            return
+        if stage == "keypoints":
+            lg.ingest("source", value[0])
+            lg.ingest("target", value[1])
+        elif stage == "fit":
+            lg.fit(value.map, ctx["paired"].source, ctx["paired"].target)
+        elif stage == "transport":
+            lg.transport(ctx["demo"].episode, value.episode, value.result, ctx["map"])
+        elif stage == "replay":
+            lg.replay(value.metrics, value.trajectory)
+        elif stage == "metrics":
+            lg.metrics(value)
+
+
+class RerunHooks(LoggerHooks):
+    """Pipeline hooks that open a recording for ``sink`` once the keypoints are known (its blueprint
+    lays out what will be logged), log every stage into it, and close it with :meth:`close`."""
+
+    def __init__(self, sink: dict, path=None, blueprint: bool = True, name: str | None = None):
+        super().__init__(None)
+        self.sink, self.path, self.blueprint, self.name = sink, path, blueprint, name
+        self.rec = None
+        self._replay = False
+
+    def done(self, stage: str, value, **ctx) -> None:
+        if stage == "ingest":
+            self.name = self.name or ctx.get("name")
+            self._replay = bool(ctx["config"].replay) and ctx["task"].simulator is not None
+        if stage == "keypoints" and self.rec is None:
+            bp = run_blueprint([(self.name, expected_has(value[0], value[1], self._replay))], summary=False) \
+                if self.blueprint else None
+            self.rec = open_recording(self.sink, path=self.path, blueprint=bp, name=self.name if self.blueprint else None)
+            self.logger = PairLogger(self.rec, self.name)
+        super().done(stage, value, **ctx)
+
+    def close(self) -> None:
+        if self.rec is not None:
+            close_recording(self.rec)
+            self.rec = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def _cell(v) -> str:

@@ -1,0 +1,262 @@
+"""The one place the stages are sequenced: :func:`run` (a :class:`PairSpec`, hooks) -> :class:`PairResult`.
+
+Every command and flow goes through here: ``pt generalize``, ``pt batch``, ``pt demo``,
+``pt replay`` (``transport=False``: the demonstration's own policy), ``pt bench replay`` and the
+Prefect flows. Hooks see every stage: ``call(stage, fn, *args)`` runs it (Prefect wraps it in a
+task run there), ``done(stage, value, **context)`` observes its result (the Rerun logger).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ptcore import tasks
+from ptcore.episodes import Episode
+from ptcore.io import jsonable
+from ptcore.pipeline import stages
+from ptcore.pipeline.cache import MapCache
+from ptcore.pipeline.config import PipelineConfig
+from ptcore.pipeline.stages import Ingested, pair_name
+from ptcore.types import Keypoints
+
+__all__ = ["STAGES", "Hooks", "PairSpec", "PairResult", "run", "generalize", "run_pair", "ingest", "ingest_cached",
+           "replay_episode", "no_simulator_note"]
+
+STAGES = ("ingest", "keypoints", "pair", "fit", "transport", "refit", "replay", "metrics")
+
+
+class Hooks:
+    """The identity hook: subclass and override either method."""
+
+    def call(self, stage: str, fn, *args, **kwargs):
+        return fn(*args, **kwargs)
+
+    def done(self, stage: str, value, **context) -> None:
+        pass
+
+
+class _Chain(Hooks):
+    def __init__(self, hooks):
+        self.hooks = [h for h in (hooks if isinstance(hooks, (list, tuple)) else [hooks]) if h is not None]
+        self._runner = next((h for h in self.hooks if type(h).call is not Hooks.call
+                             and getattr(type(h), "wraps_stages", True)), None)
+
+    def call(self, stage, fn, *args, **kwargs):
+        if self._runner is not None:  # the hook that wraps stages runs them (at most one should)
+            return self._runner.call(stage, fn, *args, **kwargs)
+        return fn(*args, **kwargs)
+
+    def done(self, stage, value, **context):
+        for h in self.hooks:
+            h.done(stage, value, **context)
+
+
+@dataclass
+class PairSpec:
+    """One generalisation: demonstration and scene (paths, Episodes or :class:`Ingested`) and what to do."""
+
+    demo: Any
+    scene: Any
+    output: str | Path | None = None
+    config: PipelineConfig | dict | None = None
+    cache: MapCache | None = None
+    use_cache: bool = True
+    overwrite: bool = True
+    transport: bool = True     # False: refit and replay the demonstration's labels as they are
+    video: str | Path | None = None
+
+
+@dataclass
+class PairResult:
+    """Outcome of :func:`run`: the summary row ``metrics`` and the objects behind it."""
+
+    name: str
+    metrics: dict
+    transported: Episode | None
+    transport: Any                       # ptcore.TransportResult
+    map: Any                             # the fitted PolicyTransport
+    demo: Ingested
+    scene: Ingested | None
+    source: Keypoints | None             # paired keypoints the map was fitted on
+    target: Keypoints | None
+    output: Path | None = None
+    trajectory: dict | None = None       # replay trajectory (t, positions, orientations[, forces])
+    task: Any = None                     # the ptcore.tasks.Task it ran as
+    notes: list = field(default_factory=list)
+    replay: Any = None                   # ptcore.sim.replay.ReplayResult (None when cached)
+
+
+def no_simulator_note(task) -> str:
+    return f"task {task.name!r} has no simulator to replay it in: transported only"
+
+
+def _name(x) -> str | None:
+    if isinstance(x, Ingested):
+        return str(x.path) if x.path else None
+    if isinstance(x, Episode):
+        return str(x.path) if x.path else None
+    return str(x)
+
+
+def run(spec: PairSpec, hooks=None) -> PairResult:
+    """Run the stages (:data:`STAGES`) for one pair."""
+    h = _Chain(hooks or [])
+    config = PipelineConfig.from_json(spec.config)
+    t_start = time.perf_counter()
+    name = pair_name(_name(spec.demo) or "demo", _name(spec.scene) or "scene")
+    d_ep = spec.demo.episode if isinstance(spec.demo, Ingested) else h.call("ingest", stages.ingest, spec.demo, config)
+    s_ep = spec.scene.episode if isinstance(spec.scene, Ingested) else h.call("ingest", stages.ingest, spec.scene, config)
+    task = tasks.resolve(config.task, d_ep.task if d_ep.task not in ("", tasks.UNKNOWN) else s_ep.task)
+    config = config.for_task(task)
+    h.done("ingest", (d_ep, s_ep), task=task, config=config, name=name)
+
+    d = spec.demo if isinstance(spec.demo, Ingested) else None
+    s = spec.scene if isinstance(spec.scene, Ingested) else None
+    paired = fitted = tr = None
+    if spec.transport:
+        d = d or h.call("keypoints", stages.keypoints, d_ep, config, task)
+        s = s or h.call("keypoints", stages.keypoints, s_ep, config, task)
+        h.done("keypoints", (d, s), config=config)
+        paired = h.call("pair", stages.pair, d, s, config)
+        fitted = h.call("fit", stages.fit, paired, config, spec.cache, spec.use_cache, task.name)
+        h.done("fit", fitted, paired=paired)
+        tr = h.call("transport", stages.transport, d, s, paired, fitted, config, spec.output, spec.overwrite)
+        h.done("transport", tr, demo=d, map=fitted.map)
+        episode, metrics = tr.episode, tr.metrics
+    else:
+        d = d or Ingested(d_ep.path, d_ep, Keypoints(ids=[], points=stages.np.zeros((0, 3))), "none")
+        s = s or Ingested(s_ep.path, s_ep, Keypoints(ids=[], points=stages.np.zeros((0, 3))), "none")
+        if d_ep.role != "demonstration" or d_ep.positions is None:
+            raise ValueError(f"{d.name}: not a demonstration (needs /ee/pose labels)")
+        episode = d_ep
+        metrics = {"pair": name, "task": d_ep.task, "demo": d.name, "scene": s.name, "status": "ok", "keypoints": "none",
+                   "method": "none"}
+    metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
+    notes: list[str] = []
+    replayed = None
+    if config.replay:
+        if task.simulator is None:
+            notes.append(no_simulator_note(task))
+            metrics["replay"] = "no simulator"
+        else:
+            scene_params = s_ep.metadata.get("scene_params")
+            if not isinstance(scene_params, dict):
+                raise ValueError(f"{s.name}: metadata has no 'scene_params' to rebuild the scene for the replay")
+            cache = spec.cache if spec.use_cache else None
+            sim = task.simulator.scene
+            r = h.call("refit", stages.refit, episode, sim, scene_params, config, cache)
+            replayed = h.call("replay", stages.replay, r, sim, scene_params, config, cache, spec.video)
+            metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
+            h.done("replay", replayed)
+    metrics["seconds"] = float(time.perf_counter() - t_start)
+    h.done("metrics", metrics)
+    return PairResult(name=name, metrics=metrics, transported=tr.episode if tr else None,
+                      transport=tr.result if tr else None, map=fitted.map if fitted else None, demo=d, scene=s,
+                      source=paired.source if paired else None, target=paired.target if paired else None,
+                      output=tr.episode.path if tr and spec.output else None,
+                      trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
+                      replay=replayed.result if replayed else None)
+
+
+# ----------------------------------------------------------------------------- the API people call
+
+
+def generalize(demo, scene, output=None, config: PipelineConfig | dict | None = None, cache: MapCache | None = None,
+               logger=None, overwrite: bool = True, use_cache: bool = True, hooks=None) -> PairResult:
+    """Demonstration + scene (paths, Episodes or :class:`Ingested`) -> :class:`PairResult` (:func:`run`).
+
+    Writes the transported episode to ``output`` (MCAP, atomically) when given. ``logger``: an
+    object with ``ingest / fit / transport / replay / metrics`` methods called after each stage
+    (e.g. :class:`ptcore.viz.rerun_log.PairLogger`). ``cache``: a :class:`MapCache` (None: no caching).
+    """
+    from ptcore.viz.rerun_log import LoggerHooks
+
+    hs = list(hooks) if isinstance(hooks, (list, tuple)) else [hooks]
+    if logger is not None:
+        hs.append(LoggerHooks(logger))
+    return run(PairSpec(demo, scene, output, config, cache, use_cache, overwrite), hs)
+
+
+def ingest(path_or_episode, keypoints: str = "auto", options: dict | None = None, task=None,
+           profile: str | None = None) -> Ingested:
+    """Read and validate an episode and take its keypoints: an :class:`Ingested` (stages ingest + keypoints)."""
+    config = PipelineConfig(keypoints=keypoints, keypoint_options=dict(options or {}), task=task, profile=profile)
+    ep = stages.ingest(path_or_episode, config)
+    t = tasks.resolve(config.task, ep.task)
+    return stages.keypoints(ep, config, t)
+
+
+_INGEST_MEMO: dict = {}
+_INGEST_LOCK = threading.Lock()
+
+
+def ingest_cached(path, keypoints: str = "auto", options: dict | None = None, maxsize: int = 8, task=None,
+                  profile: str | None = None) -> Ingested:
+    """:func:`ingest` memoised per process by (file, size, mtime, method, options, task, profile): a
+    batch reads each demonstration once per worker, not once per scene."""
+    p = Path(path)
+    st = p.stat()
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns, keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
+           json.dumps(jsonable(task), sort_keys=True), profile)
+    with _INGEST_LOCK:
+        lock = _INGEST_MEMO.setdefault(("lock", key), threading.Lock())
+    with lock:
+        hit = _INGEST_MEMO.get(key)
+        if hit is None:
+            hit = ingest(p, keypoints, options, task, profile)
+            with _INGEST_LOCK:
+                entries = [k for k in _INGEST_MEMO if k[0] != "lock"]
+                for old in entries[: max(0, len(entries) - maxsize + 1)]:
+                    _INGEST_MEMO.pop(old, None)
+                _INGEST_MEMO[key] = hit
+    return hit
+
+
+def run_pair(demo, scene, output=None, config: dict | None = None, cache_dir=".pt-cache", rerun: dict | None = None,
+             rerun_part=None, use_cache: bool = True, hooks=None) -> dict:
+    """One batch item with plain arguments and a plain result (for Prefect / Dask tasks).
+
+    Returns the pair's summary row; ``rerun_has`` says what the Rerun logger recorded. Raises on
+    failure (the message names the file). ``rerun``: a :class:`ptcore.viz.rerun_log.RerunSink`
+    dict; ``rerun_part``: this pair's own ``.rrd`` file when the sink saves (merged later).
+    """
+    from ptcore.viz.rerun_log import RerunHooks
+
+    config = PipelineConfig.from_json(config)
+    cache = MapCache(cache_dir) if cache_dir else None
+    d = ingest_cached(demo, config.keypoints, config.keypoint_options, task=config.task, profile=config.profile)
+    hs = [hooks] if hooks is not None else []
+    rr_hooks = None
+    if rerun:
+        rr_hooks = RerunHooks(rerun, path=rerun_part if rerun.get("mode") == "save" else None, blueprint=False)
+        hs.append(rr_hooks)
+    try:
+        res = run(PairSpec(d, scene, output, config, cache, use_cache), hs)
+    finally:
+        if rr_hooks is not None:
+            rr_hooks.close()
+    row = dict(res.metrics)
+    if rr_hooks is not None and rr_hooks.logger is not None:
+        row["rerun_has"] = dict(rr_hooks.logger.has)
+    if res.notes:
+        row["notes"] = "; ".join(res.notes)
+    return row
+
+
+def replay_episode(episode: Episode, task: str | None = None, scene_params: dict | None = None,
+                   policy_options: dict | None = None, replay_options: dict | None = None,
+                   cache: MapCache | None = None):
+    """(metrics dict, trajectory dict): stages refit + replay of one episode in its task's simulator."""
+    t = tasks.resolve(task, episode.task)
+    if t.simulator is None:
+        raise ValueError(f"{episode.path}: {no_simulator_note(t)}")
+    scene_params = scene_params if scene_params is not None else episode.metadata.get("scene_params")
+    config = PipelineConfig(policy_options=dict(policy_options or {}), replay_options=dict(replay_options or {})).for_task(t)
+    r = stages.refit(episode, t.simulator.scene, scene_params, config, cache)
+    out = stages.replay(r, t.simulator.scene, scene_params, config, cache)
+    return out.metrics, out.trajectory

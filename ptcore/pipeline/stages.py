@@ -1,0 +1,310 @@
+"""The stages of one generalisation, as functions on typed values, in the order :func:`ptcore.pipeline.run` calls them:
+
+    ingest(path, config)                         -> Episode      read + validate
+    keypoints(episode, config, task)             -> Ingested     the episode's keypoints
+    pair(demo, scene, config)                    -> Paired       ordered, equal-length source / target
+    fit(paired, config, cache)                   -> Fitted       PolicyTransport, from the cache when possible
+    transport(demo, scene, paired, fitted, ...)  -> Transported  every label through phi (+ the MCAP written)
+    refit(episode, task, scene_params, config)   -> Refit        a GP policy on the labels (or the cached replay)
+    replay(refit, task, scene_params, config)    -> Replayed     MuJoCo replay of the policy, metrics, trajectory
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import ptcore
+from ptcore.episodes import Episode, read_episode, write_episode
+from ptcore.io import jsonable
+from ptcore.keypoints import extract_pair
+from ptcore.pipeline.cache import MapCache, cache_key, content_key
+from ptcore.pipeline.config import PipelineConfig
+from ptcore.pipeline.keypoints import episode_name, extract_keypoints, pair_keypoints, resolve_keypoint_method
+from ptcore.policy import GPPolicy
+from ptcore.rotations import project_to_so3
+from ptcore.transport import PolicyTransport
+from ptcore.types import Keypoints
+
+__all__ = ["Ingested", "Paired", "Fitted", "Transported", "Refit", "Replayed", "ingest", "keypoints", "pair", "fit",
+           "transport", "refit", "replay", "transport_episode", "transport_metrics", "replay_metrics_row"]
+
+# metadata that belongs to the scene an episode was recorded in, not to the skill
+_SCENE_KEYS = ("scene_params", "ground_truth", "velocities_computed", "angular_velocities_computed",
+               "resampled_topics", "tag_size")
+
+
+@dataclass
+class Ingested:
+    """An episode read, validated and reduced to its keypoints (``method`` says which extractor)."""
+
+    path: Path | None
+    episode: Episode
+    keypoints: Keypoints
+    method: str
+
+    @property
+    def name(self) -> str:
+        return str(self.path) if self.path is not None else f"<{self.episode.role}>"
+
+
+@dataclass
+class Paired:
+    source: Keypoints
+    target: Keypoints
+
+
+@dataclass
+class Fitted:
+    map: PolicyTransport
+    cache_key: str
+    cache_hit: bool
+    fit_seconds: float
+
+
+@dataclass
+class Transported:
+    episode: Episode
+    result: Any          # ptcore.TransportResult
+    metrics: dict
+
+
+@dataclass
+class Refit:
+    policy: GPPolicy | None        # None when the replay came from the cache
+    key: str | None
+    cached: tuple[dict, dict] | None
+
+
+@dataclass
+class Replayed:
+    metrics: dict
+    trajectory: dict
+    result: Any = None   # ptcore.sim.replay.ReplayResult (None when cached)
+
+
+# ----------------------------------------------------------------------------- ingest, keypoints, pair, fit
+
+
+def ingest(path_or_episode, config: PipelineConfig | None = None) -> Episode:
+    """Read and validate an episode (through the recording profile when the config names one)."""
+    if isinstance(path_or_episode, Episode):
+        ep = path_or_episode
+    elif config is not None and config.profile is not None:
+        ep = read_episode(path_or_episode, profile=config.profile)
+    else:
+        ep = read_episode(path_or_episode)
+    ep.validate(episode_name(ep))
+    return ep
+
+
+def keypoints(episode: Episode, config: PipelineConfig, task=None) -> Ingested:
+    """The episode's keypoints by the configured method, the task's recipe under the user's options."""
+    method, opts = resolve_keypoint_method(episode, config.keypoints, config.keypoint_options, task)
+    if method == "dino":  # correspondences between two images: extracted per pair in pair()
+        return Ingested(path=episode.path, episode=episode, method=method,
+                        keypoints=Keypoints(ids=[], points=np.zeros((0, 3)), source="dino"))
+    kp = extract_keypoints(episode, method, opts, task)
+    name = episode_name(episode)
+    if len(kp) == 0:
+        raise ValueError(f"{name}: {method}: no keypoints found")
+    if not np.all(np.isfinite(kp.points)):
+        raise ValueError(f"{name}: {method}: NaN or inf in the keypoints")
+    return Ingested(path=episode.path, episode=episode, keypoints=kp, method=method)
+
+
+def pair(d: Ingested, s: Ingested, config: PipelineConfig) -> Paired:
+    if d.method != s.method:
+        raise ValueError(f"{s.name}: keypoints by {s.method!r} cannot pair with the demonstration's {d.method!r}")
+    if d.method == "dino":
+        src, tgt = extract_pair(d.episode, s.episode, "dino", dict(config.keypoint_options))
+    else:
+        src, tgt = pair_keypoints(d.keypoints, s.keypoints, d.method, config.keypoint_options, names=(d.name, s.name))
+    return Paired(src, tgt)
+
+
+def _map_key(config: PipelineConfig, task_name: str | None) -> dict:
+    key = config.map_config()
+    if task_name:
+        key["task"] = task_name
+    if config.profile is not None:
+        key["profile"] = config.profile_hash()
+    return key
+
+
+def fit(paired: Paired, config: PipelineConfig, cache: MapCache | None = None, use_cache: bool = True,
+        task_name: str | None = None) -> Fitted:
+    """Fit (or load) the map; the cache key holds the keypoints, the map config, the task and the profile."""
+    t0 = time.perf_counter()
+    key_cfg = _map_key(config, task_name)  # the map config, plus what else decides the keypoints
+    S, T = paired.source.points, paired.target.points
+    if cache is not None:
+        tp, key, hit = cache.fit(S, T, key_cfg, use_cache=use_cache)
+    else:
+        mc = config.map_config()
+        tp = PolicyTransport(method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"],
+                             **mc["options"]).fit(S, T)
+        key, hit = cache_key(S, T, key_cfg), False
+    return Fitted(tp, key, bool(hit), float(time.perf_counter() - t0))
+
+
+# ----------------------------------------------------------------------------- transport
+
+
+def transport_episode(tp, demo: Episode, source: Keypoints, target: Keypoints, scene: Episode | None = None,
+                      info: dict | None = None):
+    """(Episode, TransportResult): every label of ``demo`` pushed through the fitted map ``tp``.
+
+    Same time stamps; positions, orientations, velocities (+ angular, rotated by polar(J)),
+    stiffness, damping transported; gripper copied; ``position_std`` and ``velocity_var`` added;
+    ``keypoints`` = [source, target] (the pair the map was fitted on). Metadata: the demonstration's
+    (minus its scene), the scene's ``scene_params`` / ``ground_truth``, and ``transport`` (``info``).
+    """
+    name = episode_name(demo)
+    if demo.positions is None or demo.stamps is None:
+        raise ValueError(f"{name}: /ee/pose: the demonstration has no pose labels to transport")
+    out = tp.transport(demo.positions, velocities=demo.velocities, orientations=demo.orientations,
+                       stiffness=demo.stiffness, damping=demo.damping)
+    angular = None
+    if demo.angular_velocities is not None:
+        Jr = project_to_so3(out.jacobian)
+        angular = np.einsum("mij,mj->mi", Jr, demo.angular_velocities)
+    meta = {k: v for k, v in demo.metadata.items() if k not in _SCENE_KEYS}
+    if scene is not None:
+        for k in ("scene_params", "ground_truth", "tag_size"):
+            if k in scene.metadata:
+                meta[k] = scene.metadata[k]
+    meta["transport"] = jsonable({
+        "demonstration": str(demo.path) if demo.path else None,
+        "scene": str(scene.path) if scene is not None and scene.path else None,
+        "keypoint_messages": ["source", "target"],
+        **(info or {}),
+    })
+    t0 = float(demo.stamps[0]) if len(demo.stamps) else 0.0
+
+    def kp_at(kp: Keypoints) -> Keypoints:
+        return Keypoints(ids=list(kp.ids), points=kp.points, frame_id=kp.frame_id, source=kp.source, stamp=t0)
+
+    ep = Episode(
+        path=None, role="demonstration", task=demo.task, metadata=meta, stamps=demo.stamps,
+        positions=out.positions, orientations=out.orientations, velocities=out.velocities,
+        angular_velocities=angular, stiffness=out.stiffness, damping=out.damping,
+        gripper=None if demo.gripper is None else demo.gripper.copy(),
+        position_std=out.position_std, velocity_var=out.velocity_var,
+        keypoints=[kp_at(source), kp_at(target)],
+    )
+    return ep, out
+
+
+def transport_metrics(tp, out) -> dict:
+    """Keypoint RMSE (property i), det J > 0 fraction (property ii) and the uncertainty of the transport."""
+    std_norm = np.linalg.norm(out.position_std, axis=1) if len(out.position_std) else np.zeros(1)
+    vv = out.velocity_var if out.velocity_var is not None else np.zeros((1, 3))
+    return {
+        "n_keypoints": int(len(tp.source_)),
+        "n_labels": int(len(out.positions)),
+        "keypoint_rmse": float(tp.keypoint_rmse),
+        "det_positive_fraction": float(out.det_positive_fraction),
+        "jacobian_det_min": float(np.min(out.jacobian_det)) if len(out.jacobian_det) else float("nan"),
+        "position_std_mean": float(np.mean(std_norm)),
+        "position_std_max": float(np.max(std_norm)),
+        "velocity_var_mean": float(np.mean(np.sum(vv, axis=1))),
+    }
+
+
+def pair_name(demo_path, scene_path) -> str:
+    """``<demo label>/<scene stem>``; the demo label is its folder for ``demonstration.mcap``."""
+    d = Path(demo_path)
+    label = d.parent.name if d.stem == "demonstration" and d.parent.name else d.stem
+    return f"{label}/{Path(scene_path).stem}"
+
+
+def transport(d: Ingested, s: Ingested, paired: Paired, fitted: Fitted, config: PipelineConfig, output=None,
+              overwrite: bool = True) -> Transported:
+    """The transported episode, its TransportResult and the summary row; writes the MCAP to ``output``."""
+    if d.episode.role != "demonstration" or d.episode.positions is None:
+        raise ValueError(f"{d.name}: not a demonstration (needs /ee/pose labels)")
+    tp, key = fitted.map, fitted.cache_key
+    name = pair_name(d.path or "demo", s.path or "scene")
+    info = {"cache_key": key, "keypoints": d.method, "map": config.map_config(), "ptcore_version": ptcore.__version__}
+    ep, out = transport_episode(tp, d.episode, paired.source, paired.target, s.episode, info)
+    metrics = {"pair": name, "task": d.episode.task, "demo": d.name, "scene": s.name, "status": "ok",
+               "keypoints": d.method, "method": config.method, **transport_metrics(tp, out),
+               "cache_hit": fitted.cache_hit, "cache_key": key[:16], "fit_seconds": fitted.fit_seconds}
+    ep.metadata["transport"].update({k: metrics[k] for k in ("keypoint_rmse", "det_positive_fraction", "position_std_max")})
+    if output is not None:
+        output = Path(output)
+        write_episode(output, ep, overwrite=overwrite, protect=[p for p in (d.path, s.path) if p is not None])
+        ep.path = output
+        metrics["output"] = str(output)
+    return Transported(ep, out, metrics)
+
+
+# ----------------------------------------------------------------------------- refit, replay
+
+
+def _replay_key(episode: Episode, scene: str, scene_params, config: PipelineConfig) -> str:
+    params = {"task": scene, "scene_params": scene_params, "policy": config.policy_options,
+              "replay": config.replay_options, "seed": int(config.seed)}
+    if not config.seed:
+        del params["seed"]  # the key of a seed-0 replay is the one it always was
+    return content_key("replay", {f: getattr(episode, f) for f in (
+        "stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper", "velocity_var")}, params)
+
+
+def refit(episode: Episode, scene: str, scene_params: dict | None, config: PipelineConfig,
+          cache: MapCache | None = None) -> Refit:
+    """A GP policy on the episode's labels (with their velocity variance), unless its replay is cached."""
+    key = None
+    if cache is not None:
+        key = _replay_key(episode, scene, scene_params, config)
+        hit = cache.get_json("replays", key)
+        if hit is not None:
+            return Refit(None, key, (dict(hit, cache_hit=True), cache.get_arrays("replays", key) or {}))
+    return Refit(GPPolicy(**config.policy_options).fit_episode(episode), key, None)
+
+
+def replay_metrics_row(res) -> dict:
+    """The numbers of a ReplayResult as a flat JSON row."""
+    metrics = {"success": bool(res.success)}
+    for k, v in res.metrics.items():
+        if isinstance(v, (bool, np.bool_)):
+            metrics[k] = bool(v)
+        elif isinstance(v, (int, float, np.integer, np.floating)):
+            metrics[k] = float(v)
+    metrics["sim_seconds"] = float(res.sim_seconds)
+    metrics["wall_seconds"] = float(res.wall_seconds)
+    return metrics
+
+
+def replay(r: Refit, scene: str, scene_params: dict | None, config: PipelineConfig, cache: MapCache | None = None,
+           video=None) -> Replayed:
+    """Replay the refitted policy in the simulated ``scene`` (metrics, trajectory with the contact-force series)."""
+    if r.cached is not None:
+        return Replayed(*r.cached)
+    from ptcore.pipeline.probe import force_probe  # MuJoCo: deferred until a replay runs
+    from ptcore.sim.replay import replay as sim_replay
+    from ptcore.sim.replay import task_model
+
+    opts = dict(config.replay_options)
+    model, data, robot = task_model(scene, scene_params)
+    probe = force_probe(robot)
+    res = sim_replay(r.policy, scene, scene_params, model_data=(model, data, probe), seed=int(config.seed),
+                     video=video, **opts)
+    metrics = replay_metrics_row(res)
+    traj = {"t": np.asarray(res.t, float), "positions": np.asarray(res.positions, float),
+            "orientations": np.asarray(res.orientations, float), "uncertainty": np.asarray(res.uncertainty, float)}
+    if probe.force_t:
+        traj["forces"] = np.asarray(probe.forces, float)
+        settle = opts.get("settle", inspect.signature(sim_replay).parameters["settle"].default)
+        traj["force_t"] = np.asarray(probe.force_t, float) - float(settle)  # replay t = 0 when the policy starts
+        keep = traj["force_t"] >= 0
+        traj["forces"], traj["force_t"] = traj["forces"][keep], traj["force_t"][keep]
+    if cache is not None and r.key is not None and video is None:
+        cache.put_json("replays", r.key, metrics, traj)
+    return Replayed(dict(metrics, cache_hit=False), traj, res)

@@ -1,0 +1,29 @@
+"""Tasks as data: each built-in task is one small module registering a :class:`Task`.
+
+>>> from ptcore import tasks
+>>> tasks.resolve("dressing")              # a built-in task by name
+>>> tasks.resolve("my_task.toml")          # a task file (docs/tasks.md)
+>>> print(tasks.task_to_toml(tasks.resolve("dressing")))
+
+No other module names a task: the pipeline, the commands and the benchmarks read everything
+task-specific (keypoint recipe, map / policy / replay defaults, simulator) from here. A new
+built-in task or variant: a module beside these that calls :func:`register`, imported below.
+"""
+
+from ptcore.tasks.registry import (UNKNOWN, get_task, register, register_simulator, resolve, simulators,
+                                   task_names)
+from ptcore.tasks.task import Simulator, Task, task_from_toml, task_to_toml
+from ptcore.tasks import cleaning, dressing, reshelving  # noqa: F401  (registrations)
+
+__all__ = ["Task", "Simulator", "register", "register_simulator", "get_task", "task_names", "simulators", "resolve",
+           "task_from_toml", "task_to_toml", "UNKNOWN", "map_options", "policy_options"]
+
+
+def map_options(task: str, explicit: dict | None = None) -> dict:
+    """The task's map options under ``explicit`` (for the task's own map method)."""
+    return {**get_task(task).map.options, **(explicit or {})}
+
+
+def policy_options(task: str, explicit: dict | None = None) -> dict:
+    """The task's policy options under ``explicit``."""
+    return {**get_task(task).policy.options, **(explicit or {})}

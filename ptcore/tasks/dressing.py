@@ -1,0 +1,25 @@
+"""Dressing: pull a sleeve along a mannequin arm (hand, wrist, elbow, shoulder), one tag per segment end.
+
+Keypoints: every detected tag, in increasing id order, is a point of the arm's chain
+(``chain="sorted"``: no tag ids are hard-coded), each with the corners of a 5 cm cube around it,
+and 4 points on each segment between consecutive tag centres. The paper used the tag centres
+only, with which the map folds at a 100-degree elbow; the corners add each segment's orientation,
+the segment points keep the segments straight (docs/policy_and_sim.md).
+Map: RBF from 10 cm, lengthscales bounded below at 15 cm (the tags are 10-24 cm apart; the segment
+points are interpolations 5 cm apart, not observations, and the default bound lets the map bend
+within a segment).
+"""
+
+from ptcore.configs import KeypointConfig, MapConfig
+from ptcore.tasks._tags import tag_ground_truth_keypoints
+from ptcore.tasks.registry import register, register_simulator
+from ptcore.tasks.task import Simulator, Task
+
+TASK = register(Task(
+    name="dressing",
+    description="Pull a sleeve along a mannequin arm from beyond the hand to the shoulder.",
+    keypoints=KeypointConfig("apriltag", {"chain": "sorted", "chain_points": 4}),
+    map=MapConfig("gp", options={"lengthscale": 0.1, "min_lengthscale": 0.15}),
+    simulator=register_simulator(Simulator("dressing", tag_ground_truth_keypoints,
+                                           ("min_distance", "peak_contact_force", "passed_shoulder"))),
+))

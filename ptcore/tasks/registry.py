@@ -1,0 +1,56 @@
+"""The registry of named tasks and simulators, and :func:`resolve`: a name, a file or a table -> a Task."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ptcore.tasks.task import Simulator, Task, task_from_toml
+
+__all__ = ["register", "register_simulator", "get_task", "task_names", "simulators", "resolve", "UNKNOWN"]
+
+_TASKS: dict[str, Task] = {}
+_SIMULATORS: dict[str, Simulator] = {}
+
+
+def register_simulator(sim: Simulator) -> Simulator:
+    _SIMULATORS[sim.scene] = sim
+    return sim
+
+
+def register(task: Task) -> Task:
+    """Make ``task`` available by name (``--task NAME``, and for episodes whose metadata names it)."""
+    _TASKS[task.name] = task
+    return task
+
+
+def simulators() -> dict[str, Simulator]:
+    return dict(_SIMULATORS)
+
+
+def task_names() -> list[str]:
+    return sorted(_TASKS)
+
+
+def get_task(name: str) -> Task:
+    """The registered task ``name``; an unregistered name is a task with no defaults and no simulator."""
+    return _TASKS.get(name) or Task(name=name or UNKNOWN)
+
+
+UNKNOWN = "unknown"
+
+
+def resolve(task, episode_task: str | None = None) -> Task:
+    """A :class:`Task` from a name, a task-file path, a table (``Task.to_json``), a Task, or None
+    (the episode's own task, by name)."""
+    if isinstance(task, Task):
+        return task
+    if isinstance(task, dict):
+        return Task.from_json(task, simulators=_SIMULATORS)
+    if task is None or task == "":
+        return get_task(episode_task or UNKNOWN)
+    text = str(task)
+    if text in _TASKS:
+        return _TASKS[text]
+    if text.endswith(".toml") or Path(text).is_file():
+        return task_from_toml(text, _SIMULATORS)
+    raise ValueError(f"--task: {text!r} is neither a built-in task ({', '.join(task_names())}) nor a task file")
