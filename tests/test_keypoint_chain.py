@@ -36,18 +36,23 @@ def test_a_segment_with_a_missing_tag_is_left_out_and_bad_options_are_errors():
     for chain, k in (([10], 2), (None, 1), ([10, 10], 1), ([10, 11], -1), ([10, 11], 1.5)):
         with pytest.raises(ValueError, match="chain"):
             tag_keypoints(poses([0, 0, 0], [0.3, 0, 0]), chain=chain, chain_points=k)
-    assert TASK_DEFAULTS["dressing"][1]["chain"] == [10, 11, 12, 13]
+    assert TASK_DEFAULTS["dressing"][1]["chain"] == "sorted"  # every tag found, in id order: no ids hard-coded
     AprilTagConfig(**TASK_DEFAULTS["dressing"][1])
+    kp = tag_keypoints(poses([0, 0, 0], [0.3, 0, 0], [0.3, 0.2, 0]), center_only=True, chain="sorted", chain_points=1)
+    assert kp.ids == ["10", "11", "12", "10-11/p1", "11-12/p1"]
+    with pytest.warns(UserWarning, match=r"chain: tag id\(s\) 3, 4 matched nothing \(tags found: 10, 11\)"):
+        kp = tag_keypoints(poses([0, 0, 0], [0.3, 0, 0]), center_only=True, chain=[3, 10, 11, 4], chain_points=1)
+    assert kp.ids == ["10", "11", "10-11/p1"]
 
 
 @pytest.mark.skipif(not (DATA / "scene_4.mcap").exists(), reason="sample dataset data/dressing absent")
 def test_dressing_far_elbow_passes_below_the_force_limit_with_extracted_keypoints():
     # elbow at 100 deg, demonstration at 20 deg: with the tag centres and cube corners only (and
     # the default lengthscale bound) the ring's rim struck the upper arm at 39 N (limit 20 N)
-    from ptcore.sim.pipeline import run_pair
+    from ptcore import pipeline
 
-    r = run_pair(DATA / "demonstration.mcap", DATA / "scene_4.mcap", keypoints="extract")
-    m = r.replay.metrics
-    assert r.replay.success, m
-    assert m["passed_shoulder"] and m["peak_contact_force"] < 15.0
-    assert r.det_positive_fraction == 1.0
+    r = pipeline.run(pipeline.PairSpec(DATA / "demonstration.mcap", DATA / "scene_4.mcap", config={"replay": True}))
+    m = r.metrics
+    assert m["replay_success"], m
+    assert m["replay_passed_shoulder"] and m["replay_peak_contact_force"] < 15.0
+    assert m["det_positive_fraction"] == 1.0

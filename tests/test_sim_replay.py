@@ -12,7 +12,7 @@ import pytest
 from ptcore.episodes import Episode
 from ptcore.policy import GPPolicy
 from ptcore.sim import scenes
-from ptcore.sim.pipeline import run_pair
+from ptcore import pipeline
 from ptcore.sim.replay import replay
 from ptcore.sim.scripted import cleaning_demo, dressing_demo, reshelving_demo
 
@@ -76,12 +76,14 @@ def test_transport_refit_replay_beats_untransported():
     demo = episode("reshelving", "demonstration", p0, reshelving_demo())
     new = {"box": {"position": [0.40, -0.25], "yaw_deg": 30.0}, "shelf": {"position": [0.6, 0.15], "height": 0.2}}
     scene = episode("reshelving", "scene", new)
-    moved = run_pair(demo, scene, transport=True, keypoints="given")
-    assert moved.replay.success, moved.replay.metrics
-    assert moved.keypoint_rmse < 1e-3 and moved.det_positive_fraction == 1.0
-    assert moved.replay.metrics["yaw_error_deg"] < 5.0
-    as_is = run_pair(demo, scene, transport=False, duration=8.0)
-    assert not as_is.replay.success and not as_is.replay.metrics["grasp_success"]
+    moved = pipeline.run(pipeline.PairSpec(demo, scene, config={"keypoints": "given", "replay": True}))
+    m = moved.metrics
+    assert m["replay_success"], m
+    assert m["keypoint_rmse"] < 1e-3 and m["det_positive_fraction"] == 1.0
+    assert m["replay_yaw_error_deg"] < 5.0
+    as_is = pipeline.run(pipeline.PairSpec(demo, scene, transport=False,
+                                           config={"replay": True, "replay_options": {"duration": 8.0}})).metrics
+    assert not as_is["replay_success"] and not as_is["replay_grasp_success"]
 
 
 def test_dressing_passes_the_arm_and_measures_clearance():
@@ -111,9 +113,9 @@ def test_cleaning_on_a_tilted_surface_keeps_contact_and_alignment():
     R = Rotation.align_vectors([-n], [[0, 0, 1.0]])[0]
     lab.update(positions=P, velocities=np.gradient(P, lab["stamps"], axis=0),
                orientations=np.tile(R.as_quat(), (len(P), 1)))
-    from ptcore.tasks import POLICY_OPTIONS
+    from ptcore import tasks
 
-    pol = GPPolicy(**POLICY_OPTIONS["cleaning"]).fit(**lab)
+    pol = GPPolicy(**tasks.get_task("cleaning").policy.options).fit(**lab)
     r = replay(pol, "cleaning", scene_params=params)
     m = r.metrics
     assert on.any()
@@ -131,9 +133,10 @@ def test_cli_replay_writes_metrics_json(tmp_path):
     write_episode(tmp_path / "demo.mcap", episode("reshelving", "demonstration", p0, reshelving_demo()))
     new = {"box": {"position": [0.5, -0.12], "yaw_deg": 20.0}}
     scene = episode("reshelving", "scene", new)
-    from ptcore.sim.pipeline import given_keypoints
+    from ptcore import tasks
 
-    scene.keypoints = [given_keypoints(scene, "reshelving")]  # a scene episode needs an observation
+    t = tasks.get_task("reshelving")
+    scene.keypoints = [t.simulator.ground_truth_keypoints(scene, t.keypoints)]  # a scene episode needs an observation
     write_episode(tmp_path / "scene.mcap", scene)
     rc = main(["replay", str(tmp_path / "demo.mcap"), str(tmp_path / "scene.mcap"), "--keypoints", "given",
                "--json", str(tmp_path / "m.json"), "--trajectory", str(tmp_path / "t.npz")])
