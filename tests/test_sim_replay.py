@@ -76,6 +76,10 @@ def test_transport_refit_replay_beats_untransported():
     demo = episode("reshelving", "demonstration", p0, reshelving_demo())
     new = {"box": {"position": [0.40, -0.25], "yaw_deg": 30.0}, "shelf": {"position": [0.6, 0.15], "height": 0.2}}
     scene = episode("reshelving", "scene", new)
+    from ptcore import tasks
+
+    t = tasks.get_task("reshelving")
+    scene.keypoints = [t.simulator.ground_truth_keypoints(scene, t.keypoints)]  # a scene episode needs an observation
     moved = pipeline.run(pipeline.PairSpec(demo, scene, config={"keypoints": "given", "replay": True}))
     m = moved.metrics
     assert m["replay_success"], m
