@@ -2,13 +2,17 @@
 
 Every module in :mod:`ptcore.commands` that defines ``NAME`` and ``add_parser(subparsers)`` is a
 sub-command; ``add_parser`` must call ``parser.set_defaults(func=run)`` with ``run(args) -> int``.
-Commands import their heavy dependencies inside ``run`` so that ``pt --help`` stays fast.
+Commands import their heavy dependencies inside ``run`` so that ``pt --help`` stays fast. Other
+installed packages add commands through the entry-point group ``ptcore.commands``. Options of the
+pipeline sections (``--map.KEY VALUE``, ``--policy.KEY``, ``--replay.KEY``, ``--keypoint.KEY``)
+are collected from what argparse leaves over and validated by :mod:`ptcore.configs`.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.metadata
 import pkgutil
 import sys
 
@@ -23,6 +27,13 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
         if hasattr(module, "add_parser"):
             module.add_parser(sub)
+    # commands provided by other installed packages: entry points "ptcore.commands" naming a module
+    # with the same NAME / add_parser contract
+    for ep in importlib.metadata.entry_points(group="ptcore.commands"):
+        if ep.name not in sub.choices:
+            module = ep.load()
+            if hasattr(module, "add_parser"):
+                module.add_parser(sub)
     return parser
 
 

@@ -8,7 +8,6 @@ scripted reshelving demonstration in the default scene, one BLAS thread.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 NAME = "replay"

@@ -8,7 +8,6 @@ its marker file (written last) exists. Events are one line per event: appended w
 
 from __future__ import annotations
 
-import json
 import os
 import time
 import uuid
