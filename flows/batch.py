@@ -141,9 +141,8 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
 
         bp = rerun_log.run_blueprint([(r["pair"], r.get("rerun_has")) for r in rows if r.get("status") == "ok"])
         if rerun.get("mode") == "save":
-            head = rerun_log.open_recording(rerun, path=parts_dir / "run.rrd", blueprint=bp, name="pt batch")
-            rerun_log.log_summary(head, rows, _TABLE_COLUMNS)
-            rerun_log.close_recording(head)
+            with rerun_log.recording(rerun, path=parts_dir / "run.rrd", blueprint=bp, name="pt batch") as head:
+                rerun_log.log_summary(head, rows, _TABLE_COLUMNS)
             rrd = str(rerun_log.merge_recordings(sorted(parts_dir.glob("*.rrd")), rerun["path"]))
             shutil.rmtree(parts_dir, ignore_errors=True)
         else:

@@ -25,7 +25,7 @@ __all__ = ["KEYPOINT_METHODS", "MAP_METHODS", "KeypointConfig", "MapConfig", "Po
 # "recorded": the episode's /scene/keypoints; "given": those, else the simulator's ground truth
 # (see ptcore.pipeline.keypoints)
 KEYPOINT_METHODS = ("auto", *sorted(EXTRACTORS), "given", "recorded")
-MAP_METHODS = ("affine", "gp", "svgp", "lwt", "enn")
+MAP_METHODS = ("affine", "gp", "svgp", "lwt", "enn")  # what --help lists; a new residual map is accepted too
 
 # replay() arguments the pipeline sets itself
 _REPLAY_RESERVED = {"policy", "task", "scene_params", "spec", "model_data", "video", "seed"}
@@ -114,8 +114,8 @@ class MapConfig:
     options: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.method not in MAP_METHODS:
-            raise ValueError(f"--method: {self.method!r} is not one of {', '.join(MAP_METHODS)}")
+        if self.method != "affine":
+            residual_class(self.method)  # "method: unknown transport method ..." in one line
         check_options("map", self.options, self.schema(self.method), "--map.")
 
     @staticmethod

@@ -64,7 +64,7 @@ def add_config_arguments(p, replay_default: bool | None = False, keypoint_choice
                         "else given/apriltag/points)")
     g.add_argument("--keypoint-option", "-K", action="append", default=[], metavar="KEY=VALUE",
                    help="extractor option, value as JSON (e.g. -K tag_size=0.04 -K center_only=true)")
-    g.add_argument("--method", default=None, choices=MAP_METHODS, help="transport map (default: the task's, else gp)")
+    g.add_argument("--method", default=None, help=f"transport map: {', '.join(MAP_METHODS)} (default: the task's, else gp)")
     g.add_argument("--map-option", "-M", action="append", default=[], metavar="KEY=VALUE",
                    help="map option, value as JSON (e.g. -M max_iter=100)")
     g.add_argument("--scale", action="store_true", help="fit an isotropic scale in the affine part")

@@ -53,7 +53,7 @@ def run(args) -> int:
     if missing:
         raise FileNotFoundError(f"{missing[0]}: sample dataset not found (regenerate it, see docs/episodes.md)")
     print(f"pt demo: {', '.join(args.tasks)} from {data}/ -> {args.out}/ "
-          f"(keypoints {args.keypoints}, map {args.method}{', replay' if args.replay else ''})", flush=True)
+          f"(keypoints {args.keypoints}, map {args.method or 'gp'}{', replay' if args.replay else ''})", flush=True)
     result = run_batch(args, demos, None, args.out, title="pt demo: sample dataset")
     return 1 if result["failed"] else 0
 
@@ -66,9 +66,10 @@ def run_2d(args) -> int:
     from ptcore.plotting import plot_transport_2d
 
     ex = surface_cleaning_2d()
-    tp = PolicyTransport(method=args.method).fit(ex["source"], ex["target"])
+    method = args.method or "gp"
+    tp = PolicyTransport(method=method).fit(ex["source"], ex["target"])
     out = tp.transport(ex["demo"], velocities=np.gradient(ex["demo"], axis=0))
-    png = plot_transport_2d(tp, ex["demo"], args.out / "transport_2d.png", title=f"pt demo: 2-D surface cleaning, method={args.method}")
+    png = plot_transport_2d(tp, ex["demo"], args.out / "transport_2d.png", title=f"pt demo: 2-D surface cleaning, method={method}")
     print(f"2-D surface cleaning: {len(ex['source'])} keypoints, {len(ex['demo'])} labels")
     print(f"  keypoint RMSE {tp.keypoint_rmse:.3g}, det J > 0 on {out.det_positive_fraction:.1%} of labels, "
           f"mean position std {out.position_std.mean():.3g}")
