@@ -104,9 +104,9 @@ def _median(fn, repeat: int) -> tuple[float, list[float]]:
 
 
 def run(args) -> int:
-    from flows.env import prefect_defaults
+    from ptcore.commands._orchestrator import orchestrator
 
-    prefect_defaults()
+    orch = orchestrator()
     from ptcore.commands.demo import _default_data
 
     data = args.data or _default_data()
@@ -129,8 +129,7 @@ def run(args) -> int:
 
         # --- Prefect: server start-up, then the batch flow
         t0 = time.perf_counter()
-        from flows.batch import batch
-        from flows.bench import noop_flow
+        batch, noop_flow = orch.batch, orch.noop
 
         noop_flow(1)  # starts the temporary server when PREFECT_API_URL is unset
         results["prefect_startup_s"] = time.perf_counter() - t0

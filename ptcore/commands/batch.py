@@ -39,11 +39,9 @@ def run_batch(args, demos, scenes, out: Path, title: str = "pt batch") -> dict:
 
     config = config_from_args(args)
     sink = sink_from_args(args, default_file=Path(out) / "run.rrd")
-    from flows.env import prefect_defaults
+    from ptcore.commands._orchestrator import orchestrator
 
-    prefect_defaults(args.verbose)
-    from flows.batch import batch
-
+    batch = orchestrator(verbose=args.verbose).batch
     runner = "dask" if args.dask_address else args.task_runner
     cache = None if args.cache in ("", "none") else args.cache
     result = batch([str(d) for d in demos], [str(s) for s in scenes] if scenes else None, str(out), config, cache,

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ptcore import tasks
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
 
 NAME = "demo"
-TASKS = ("reshelving", "dressing", "cleaning")
+# the built-in simulated tasks, in their registration order (the sample dataset's data/<task>/)
+TASKS = tuple(n for n in tasks.task_names(ordered=True) if tasks.get_task(n).simulator is not None)
 
 
 def _default_data() -> Path:

@@ -42,12 +42,9 @@ def run(args) -> int:
     if args.no_prefect:
         metrics = _direct(args, config, sink, cache)
     else:
-        from flows.env import prefect_defaults
+        from ptcore.commands._orchestrator import orchestrator
 
-        prefect_defaults(args.verbose)
-        from flows.core import generalize
-
-        metrics = generalize(str(args.demo), str(args.scene), str(args.output), config, cache, sink,
+        metrics = orchestrator(verbose=args.verbose).generalize(str(args.demo), str(args.scene), str(args.output), config, cache, sink,
                              use_cache=not args.no_cache)
     cols = [c for c in ("pair", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
                         "velocity_var_mean", "cache_hit", "replay_success") if c in metrics]

@@ -34,10 +34,9 @@ def run(args) -> int:
     from ptcore.commands._pipeline_args import config_from_args
 
     config = config_from_args(args)
-    from flows.env import prefect_defaults
+    from ptcore.commands._orchestrator import orchestrator
 
-    prefect_defaults(args.verbose)
-    from flows import serve as serving
+    serving = orchestrator(verbose=args.verbose)
 
     kwargs = dict(out_dir=args.out, config=config, cache_dir=args.cache, rerun=not args.no_rerun, name=args.name,
                   task_runner=args.task_runner, dask_address=args.dask_address, workers=args.workers)

@@ -13,7 +13,8 @@ built-in task or variant: a module beside these that calls :func:`register`, imp
 from ptcore.tasks.registry import (UNKNOWN, get_task, register, register_simulator, resolve, simulators,
                                    task_names)
 from ptcore.tasks.task import Simulator, Task, task_from_toml, task_to_toml
-from ptcore.tasks import cleaning, dressing, reshelving  # noqa: F401  (registrations)
+# registrations, in the order the sample dataset and `pt demo` list the tasks
+from ptcore.tasks import reshelving, dressing, cleaning  # noqa: F401, I001
 
 __all__ = ["Task", "Simulator", "register", "register_simulator", "get_task", "task_names", "simulators", "resolve",
            "task_from_toml", "task_to_toml", "UNKNOWN", "map_options", "policy_options"]

@@ -27,8 +27,9 @@ def simulators() -> dict[str, Simulator]:
     return dict(_SIMULATORS)
 
 
-def task_names() -> list[str]:
-    return sorted(_TASKS)
+def task_names(ordered: bool = False) -> list[str]:
+    """Registered task names, sorted (``ordered``: in registration order)."""
+    return list(_TASKS) if ordered else sorted(_TASKS)
 
 
 def get_task(name: str) -> Task:
