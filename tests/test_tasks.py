@@ -128,3 +128,27 @@ def test_a_task_the_project_does_not_know_transports_and_says_there_is_no_simula
     # pt replay has nothing to replay in: one line saying so
     assert main(["replay", str(paths[0]), str(paths[1]), "--task", str(f), "--cache", str(tmp_path / "c")]) == 1
     assert "no simulator to replay it in" in capsys.readouterr().err
+
+
+def test_a_recording_profile_goes_to_read_episode_and_into_the_map_cache_key(tmp_path, monkeypatch):
+    from ptcore.pipeline import PipelineConfig, stages
+
+    prof = tmp_path / "profile.toml"
+    prof.write_text('base_frame = "base"\n')
+    cfg = PipelineConfig(profile=str(prof))
+    k1 = stages._map_key(cfg, "x")
+    prof.write_text('base_frame = "fr3_link0"\n')
+    k2 = stages._map_key(cfg, "x")
+    assert len(k1["profile"]) == 64 and k1 != k2 and "profile" not in stages._map_key(PipelineConfig(), "x")
+    seen = {}
+
+    def fake_read(path, profile=None):
+        seen["profile"] = profile
+        raise ValueError("stop")
+
+    monkeypatch.setattr(stages, "read_episode", fake_read)
+    with pytest.raises(ValueError, match="stop"):
+        stages.ingest(tmp_path / "e.mcap", cfg)
+    assert seen["profile"] == str(prof)
+    with pytest.raises(ValueError, match="--profile: .*no such recording-profile file"):
+        PipelineConfig(profile=str(tmp_path / "nope.toml"))
