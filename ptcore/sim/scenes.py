@@ -23,13 +23,15 @@ from __future__ import annotations
 import copy
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
 SIM_DIR = Path(__file__).resolve().parent
 ASSET_DIR = SIM_DIR / "assets"
-TASKS = ("reshelving", "dressing", "cleaning")
+TASKS = ("reshelving", "dressing", "cleaning")  # the registered scenes (SCENES, register_scene at the end)
 TAG_FAMILY = "tag36h11"
 TAG_IDS = {
     "reshelving": {"box": 0, "slot": 1},
@@ -258,57 +260,7 @@ def build_scene(task: str, scene_params: dict | None = None):
     spec.visual.global_.offwidth = max(int(p["camera"]["width"]), 640)
     spec.visual.global_.offheight = max(int(p["camera"]["height"]), 480)
 
-    if task == "reshelving":
-        box, shelf = p["box"], p["shelf"]
-        sx, sy, sz = (float(v) / 2 for v in box["size"])
-        body = spec.body("box")
-        body.pos = np.array([box["position"][0], box["position"][1], sz])
-        body.quat = yaw_quat_wxyz(box["yaw_deg"])
-        spec.geom("box_geom").size = np.array([sx, sy, sz])
-        spec.geom("tag_0").pos = np.array([0.0, 0.0, sz + 2e-4])
-        spec.site("tag_0").pos = np.array([0.0, 0.0, sz + 2e-4])
-        if min(sx, sy) * 2 < 0.07 - 1e-9:
-            spec.mesh("tag_patch_box").scale = np.array([2 * min(sx, sy), 2 * min(sx, sy), 1.0])
-        body = spec.body("shelf")
-        body.pos = np.array([shelf["position"][0], shelf["position"][1], 0.0])
-        body.quat = yaw_quat_wxyz(shelf["yaw_deg"])
-        h = float(shelf["height"])
-        spec.geom("shelf_board").pos = np.array([0.0, 0.0, h - 0.01])
-        for k in range(4):
-            g = spec.geom(f"shelf_post_{k}")
-            g.pos = np.array([g.pos[0], g.pos[1], (h - 0.02) / 2])
-            g.size = np.array([0.015, 0.015, (h - 0.02) / 2])
-        for k in range(2):
-            g = spec.geom(f"shelf_divider_{k}")
-            g.pos = np.array([0.0, g.pos[1], h + 0.02])
-        spec.geom("tag_1").pos = np.array([0.0, 0.0, h + 2e-4])
-        spec.site("tag_1").pos = np.array([0.0, 0.0, h + 2e-4])
-        spec.site("slot").pos = np.array([0.0, 0.0, h])
-    elif task == "dressing":
-        up = spec.body("upper_arm")
-        up.pos = np.asarray(p["shoulder"], float)
-        up.quat = yaw_quat_wxyz(p["yaw_deg"])
-        spec.body("forearm").quat = yaw_quat_wxyz(p["elbow_deg"])
-        spec.body("hand").quat = yaw_quat_wxyz(p["wrist_deg"])
-        z = float(p["shoulder"][2])
-        if z < 0.14:
-            raise ValueError(f"scene_params: shoulder height {z} m leaves no room under the arm (>= 0.14)")
-        spec.geom("torso_post").fromto = np.array([-0.13, 0.0, -z, -0.13, 0.0, -0.13])
-    elif task == "cleaning":
-        s = p["surface"]
-        U, V, H = _surface_grid(s)
-        hmin, hmax = float(H.min()), float(H.max())
-        if hmin < 0.005:
-            raise ValueError(f"scene_params: surface dips to {hmin:.4f} m, below the table (needs >= 0.005)")
-        hf = spec.hfield("surface")
-        hf.nrow, hf.ncol = H.shape
-        span = max(hmax - hmin, 1e-4)
-        hf.size = np.array([s["size"][0] / 2, s["size"][1] / 2, span, hmin])
-        hf.userdata = ((H - hmin) / span).ravel().tolist()
-        body = spec.body("surface")
-        body.pos = np.array([s["center"][0], s["center"][1], hmin])
-        body.quat = yaw_quat_wxyz(s["yaw_deg"])
-        spec.site("surface_center").pos = np.array([0.0, 0.0, float(surface_height_local(s, 0.0, 0.0)) - hmin])
+    SCENES[task].pose(spec, p)
     return spec
 
 
@@ -356,35 +308,7 @@ def ground_truth(task: str, scene_params: dict | None = None, model=None, data=N
             "size": size,
             "corners": tag_corners(pos, R, size).tolist(),
         }
-    if task == "reshelving":
-        pos, quat, _ = _site_pose(model, data, "slot")
-        out["slot"] = {"position": pos.tolist(), "quaternion": quat.tolist(),
-                       "description": "centre of the slot on the shelf board top; the box is placed with its bottom centre here"}
-        bid = model.body("box").id
-        from scipy.spatial.transform import Rotation
-
-        out["box"] = {"position": data.xpos[bid].tolist(),
-                      "quaternion": Rotation.from_matrix(data.xmat[bid].reshape(3, 3)).as_quat().tolist(),
-                      "size": list(map(float, p["box"]["size"]))}
-    elif task == "dressing":
-        out["arm"] = {name: _site_pose(model, data, name)[0].tolist() for name in ("shoulder", "elbow", "wrist", "hand_tip")}
-        out["arm"]["radii"] = {"upper_arm": 0.045, "forearm": 0.038, "hand": 0.032}
-    elif task == "cleaning":
-        s = p["surface"]
-        lu, lv = s["size"][0] / 2, s["size"][1] / 2
-        uu, vv = np.meshgrid(np.linspace(-0.8 * lu, 0.8 * lu, 5), np.linspace(-0.8 * lv, 0.8 * lv, 5))
-        x, y = surface_to_base(s, uu.ravel(), vv.ravel())
-        z = surface_height(s, x, y)
-        cx, cy = surface_to_base(s, 0.0, 0.0)
-        out["surface"] = {
-            "params": s,
-            "height_function": "z = height + tan(slope_u) u + tan(slope_v) v + curvature (1 - (u / (lu/2))^2) "
-                               "+ sum amp exp(-((u-bu)^2 + (v-bv)^2) / (2 sigma^2)), (u, v) = surface coordinates "
-                               "(yaw_deg about z at center); ptcore.sim.scenes.surface_height",
-            "samples": np.column_stack([x, y, z]).tolist(),
-            "center": [float(cx), float(cy), float(surface_height(s, cx, cy))],
-            "normal_at_center": surface_normal(s, cx, cy).tolist(),
-        }
+    SCENES[task].truth(model, data, p, out)
     return out
 
 
@@ -459,3 +383,130 @@ def surface_point_cloud(surface: dict, frame, stride: int = 4, margin: float = 0
 
 def scene_params_json(params: dict) -> str:
     return json.dumps(params, sort_keys=True)
+
+
+# ----------------------------------------------------------------------------- the scenes, one function each
+
+
+def _pose_reshelving(spec, p: dict) -> None:
+    box, shelf = p["box"], p["shelf"]
+    sx, sy, sz = (float(v) / 2 for v in box["size"])
+    body = spec.body("box")
+    body.pos = np.array([box["position"][0], box["position"][1], sz])
+    body.quat = yaw_quat_wxyz(box["yaw_deg"])
+    spec.geom("box_geom").size = np.array([sx, sy, sz])
+    spec.geom("tag_0").pos = np.array([0.0, 0.0, sz + 2e-4])
+    spec.site("tag_0").pos = np.array([0.0, 0.0, sz + 2e-4])
+    if min(sx, sy) * 2 < 0.07 - 1e-9:
+        spec.mesh("tag_patch_box").scale = np.array([2 * min(sx, sy), 2 * min(sx, sy), 1.0])
+    body = spec.body("shelf")
+    body.pos = np.array([shelf["position"][0], shelf["position"][1], 0.0])
+    body.quat = yaw_quat_wxyz(shelf["yaw_deg"])
+    h = float(shelf["height"])
+    spec.geom("shelf_board").pos = np.array([0.0, 0.0, h - 0.01])
+    for k in range(4):
+        g = spec.geom(f"shelf_post_{k}")
+        g.pos = np.array([g.pos[0], g.pos[1], (h - 0.02) / 2])
+        g.size = np.array([0.015, 0.015, (h - 0.02) / 2])
+    for k in range(2):
+        g = spec.geom(f"shelf_divider_{k}")
+        g.pos = np.array([0.0, g.pos[1], h + 0.02])
+    spec.geom("tag_1").pos = np.array([0.0, 0.0, h + 2e-4])
+    spec.site("tag_1").pos = np.array([0.0, 0.0, h + 2e-4])
+    spec.site("slot").pos = np.array([0.0, 0.0, h])
+
+
+def _pose_dressing(spec, p: dict) -> None:
+    up = spec.body("upper_arm")
+    up.pos = np.asarray(p["shoulder"], float)
+    up.quat = yaw_quat_wxyz(p["yaw_deg"])
+    spec.body("forearm").quat = yaw_quat_wxyz(p["elbow_deg"])
+    spec.body("hand").quat = yaw_quat_wxyz(p["wrist_deg"])
+    z = float(p["shoulder"][2])
+    if z < 0.14:
+        raise ValueError(f"scene_params: shoulder height {z} m leaves no room under the arm (>= 0.14)")
+    spec.geom("torso_post").fromto = np.array([-0.13, 0.0, -z, -0.13, 0.0, -0.13])
+
+
+def _pose_cleaning(spec, p: dict) -> None:
+    s = p["surface"]
+    U, V, H = _surface_grid(s)
+    hmin, hmax = float(H.min()), float(H.max())
+    if hmin < 0.005:
+        raise ValueError(f"scene_params: surface dips to {hmin:.4f} m, below the table (needs >= 0.005)")
+    hf = spec.hfield("surface")
+    hf.nrow, hf.ncol = H.shape
+    span = max(hmax - hmin, 1e-4)
+    hf.size = np.array([s["size"][0] / 2, s["size"][1] / 2, span, hmin])
+    hf.userdata = ((H - hmin) / span).ravel().tolist()
+    body = spec.body("surface")
+    body.pos = np.array([s["center"][0], s["center"][1], hmin])
+    body.quat = yaw_quat_wxyz(s["yaw_deg"])
+    spec.site("surface_center").pos = np.array([0.0, 0.0, float(surface_height_local(s, 0.0, 0.0)) - hmin])
+
+
+def _truth_reshelving(model, data, p: dict, out: dict) -> None:
+    pos, quat, _ = _site_pose(model, data, "slot")
+    out["slot"] = {"position": pos.tolist(), "quaternion": quat.tolist(),
+                   "description": "centre of the slot on the shelf board top; the box is placed with its bottom centre here"}
+    bid = model.body("box").id
+    from scipy.spatial.transform import Rotation
+
+    out["box"] = {"position": data.xpos[bid].tolist(),
+                  "quaternion": Rotation.from_matrix(data.xmat[bid].reshape(3, 3)).as_quat().tolist(),
+                  "size": list(map(float, p["box"]["size"]))}
+
+
+def _truth_dressing(model, data, p: dict, out: dict) -> None:
+    out["arm"] = {name: _site_pose(model, data, name)[0].tolist() for name in ("shoulder", "elbow", "wrist", "hand_tip")}
+    out["arm"]["radii"] = {"upper_arm": 0.045, "forearm": 0.038, "hand": 0.032}
+
+
+def _truth_cleaning(model, data, p: dict, out: dict) -> None:
+    s = p["surface"]
+    lu, lv = s["size"][0] / 2, s["size"][1] / 2
+    uu, vv = np.meshgrid(np.linspace(-0.8 * lu, 0.8 * lu, 5), np.linspace(-0.8 * lv, 0.8 * lv, 5))
+    x, y = surface_to_base(s, uu.ravel(), vv.ravel())
+    z = surface_height(s, x, y)
+    cx, cy = surface_to_base(s, 0.0, 0.0)
+    out["surface"] = {
+        "params": s,
+        "height_function": "z = height + tan(slope_u) u + tan(slope_v) v + curvature (1 - (u / (lu/2))^2) "
+                           "+ sum amp exp(-((u-bu)^2 + (v-bv)^2) / (2 sigma^2)), (u, v) = surface coordinates "
+                           "(yaw_deg about z at center); ptcore.sim.scenes.surface_height",
+        "samples": np.column_stack([x, y, z]).tolist(),
+        "center": [float(cx), float(cy), float(surface_height(s, cx, cy))],
+        "normal_at_center": surface_normal(s, cx, cy).tolist(),
+    }
+
+
+# ----------------------------------------------------------------------------- the registry
+
+
+@dataclass(frozen=True)
+class Scene:
+    """How one scene is posed from its parameters and what its ground truth holds (beyond the tags).
+
+    pose(spec, params): move the objects of ``ptcore/sim/<name>.xml``; truth(model, data, params, out):
+    add the scene's own entries to the ground-truth dict ``out``."""
+
+    pose: Callable[[Any, dict], None]
+    truth: Callable[[Any, Any, dict, dict], None]
+
+
+SCENES: dict[str, Scene] = {
+    "reshelving": Scene(_pose_reshelving, _truth_reshelving),
+    "dressing": Scene(_pose_dressing, _truth_dressing),
+    "cleaning": Scene(_pose_cleaning, _truth_cleaning),
+}
+
+
+def register_scene(name: str, scene: Scene, defaults: dict, camera: dict, tag_ids: dict | None = None) -> Scene:
+    """Add a scene (its MJCF at ``ptcore/sim/<name>.xml``): default parameters, camera pose, tag ids."""
+    global TASKS
+    SCENES[name] = scene
+    _DEFAULTS[name] = copy.deepcopy(defaults)
+    _CAMERAS[name] = dict(camera)
+    TAG_IDS[name] = dict(tag_ids or {})
+    TASKS = tuple(SCENES)
+    return scene
