@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
+
+import numpy as np
+
+from ptcore import tasks
+from ptcore.episodes import read_episode
+from ptcore.keypoints import METHODS, default_method, extract, extract_pair
 
 NAME = "keypoints"
 
@@ -11,8 +18,6 @@ def _floats(n: int, what: str):
     def parse(text: str):
         vals = [float(v) for v in text.replace(",", " ").split()]
         if len(vals) != n:
-            import argparse
-
             raise argparse.ArgumentTypeError(f"{what}: expected {n} numbers, got {len(vals)}")
         return vals
 
@@ -21,8 +26,6 @@ def _floats(n: int, what: str):
 
 def _tag_size(text: str):
     """``0.056`` or ``0=0.056,1=0.04``."""
-    import argparse
-
     try:
         if "=" not in text:
             return float(text)
@@ -44,7 +47,9 @@ def add_parser(subparsers):
                     "(same count and order). See docs/keypoints.md.")
     p.add_argument("episode", type=Path, metavar="EPISODE.mcap")
     p.add_argument("--method", choices=("apriltag", "grid", "dino", "points"), default=None,
-                   help="extractor (default: the task's: reshelving and dressing apriltag, cleaning grid)")
+                   help="extractor (default: the task's recipe, ptcore.tasks; else by what the episode observed)")
+    p.add_argument("--task", metavar="NAME_OR_FILE.toml", help="the task whose keypoint recipe applies (default: the episode's)")
+    p.add_argument("--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)")
     p.add_argument("--target", type=Path, metavar="TARGET.mcap", help="second episode: extract both and pair them (required for dino)")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the (source) keypoints as JSON")
     p.add_argument("--target-json", type=Path, metavar="FILE", help="write the target keypoints as JSON")
@@ -52,30 +57,30 @@ def add_parser(subparsers):
     g = p.add_argument_group("apriltag")
     g.add_argument("--tag-size", type=_tag_size, metavar="METRES",
                    help="edge of the black square (or ID=METRES,...); default: metadata tag_size, else the scene's ground-truth sizes")
-    g.add_argument("--cube-side", type=float, default=0.05, metavar="METRES", help="side of the cube around each tag (default 0.05)")
+    g.add_argument("--cube-side", type=float, default=None, metavar="METRES", help="side of the cube around each tag (default 0.05)")
     g.add_argument("--center-only", action="store_true", default=None, help="only the tag centres (no cube corners)")
-    g.add_argument("--min-tags", type=int, default=1, help="fewer tags (after pairing) is an error (default 1)")
-    g.add_argument("--frame", default="0", help="camera frame index, or 'all' to average each tag over every frame (default 0)")
-    g.add_argument("--refine", choices=("ecc", "apriltag", "subpix", "contour", "none"), default="ecc",
+    g.add_argument("--min-tags", type=int, default=None, help="fewer tags (after pairing) is an error (default 1)")
+    g.add_argument("--frame", default=None, help="camera frame index, or 'all' to average each tag over every frame (default 0)")
+    g.add_argument("--refine", choices=("ecc", "apriltag", "subpix", "contour", "none"), default=None,
                    help="corner refinement (default ecc: the whole marker pattern aligned by an ECC homography)")
     g = p.add_argument_group("grid")
-    g.add_argument("--grid-size", type=int, default=20, metavar="N", help="N x N nodes (default 20)")
+    g.add_argument("--grid-size", type=int, default=None, metavar="N", help="N x N nodes (default 20)")
     g.add_argument("--roi", type=_floats(12, "--roi"), metavar="'x0 y0 z0 ... x3 y3 z3'",
                    help="4 ROI corners in base, c0 c1 c2 c3 around the region; c0->c1 runs along a grid row")
     g.add_argument("--box", type=_floats(6, "--box"), metavar="'xmin ymin zmin xmax ymax zmax'", help="axis-aligned crop in base")
-    g.add_argument("--smoothing", type=float, default=1.0, help="smoothing kernel width in grid spacings (default 1)")
+    g.add_argument("--smoothing", type=float, default=None, help="smoothing kernel width in grid spacings (default 1)")
     g.add_argument("--min-points", type=int, default=None, help="fewest cloud points accepted (default N*N)")
-    g.add_argument("--axis", choices=("plane", "z"), default="plane",
+    g.add_argument("--axis", choices=("plane", "z"), default=None,
                    help="grid in the ROI/cloud plane with heights along its normal (default), or in base x-y with z heights")
-    g.add_argument("--cloud", default="0", help="/scene/points message index or 'all' (grid, points; default 0)")
+    g.add_argument("--cloud", default=None, help="/scene/points message index or 'all' (grid, points; default 0)")
     g = p.add_argument_group("dino")
     g.add_argument("--dino-weights", type=Path, metavar="FILE", help="DINOv2 checkpoint (.pth / .safetensors), e.g. dinov2_vits14_pretrain.pth")
-    g.add_argument("--saliency-threshold", type=float, default=0.2, help="minimum normalised saliency (default 0.2)")
-    g.add_argument("--max-count", type=int, default=7, help="at most this many matches (default 7)")
-    g.add_argument("--load-size", type=int, default=224, help="shorter image side fed to the ViT, pixels (default 224)")
+    g.add_argument("--saliency-threshold", type=float, default=None, help="minimum normalised saliency (default 0.2)")
+    g.add_argument("--max-count", type=int, default=None, help="at most this many matches (default 7)")
+    g.add_argument("--load-size", type=int, default=None, help="shorter image side fed to the ViT, pixels (default 224)")
     g.add_argument("--stride", type=int, default=None, help="patch stride (default: the patch size)")
-    g.add_argument("--layer", type=int, default=-1, help="ViT block whose features are used (default -1 = last)")
-    g.add_argument("--facet", choices=("key", "query", "value", "token"), default="key")
+    g.add_argument("--layer", type=int, default=None, help="ViT block whose features are used (default -1 = last)")
+    g.add_argument("--facet", choices=("key", "query", "value", "token"), default=None, help="(default key)")
     p.set_defaults(func=run)
     return p
 
@@ -84,26 +89,36 @@ def _index(text: str):
     return "all" if str(text) == "all" else int(text)
 
 
+# config field <- flag (only the flags given override the recipe; unset ones keep the config's defaults)
+_FLAGS = {
+    "apriltag": {"tag_size": "tag_size", "cube_side": "cube_side", "center_only": "center_only",
+                 "min_tags": "min_tags", "frame": "frame", "refine": "refine"},
+    "grid": {"n": "grid_size", "roi": "roi", "box": "box", "smoothing": "smoothing", "min_points": "min_points",
+             "cloud": "cloud", "axis": "axis"},
+    "points": {"cloud": "cloud"},
+    "dino": {"weights": "dino_weights", "load_size": "load_size", "stride": "stride", "layer": "layer",
+             "facet": "facet", "threshold": "saliency_threshold", "max_count": "max_count"},
+}
+
+
+def _flag_value(field: str, value):
+    if field in ("frame", "cloud"):
+        return _index(value)
+    if field == "roi":
+        return np.asarray(value).reshape(4, 3)
+    if field == "box":
+        return (value[:3], value[3:])
+    return value
+
+
 def _config(method: str, args, task_opts: dict):
-    from ptcore.keypoints import AprilTagConfig, DinoConfig, GridConfig, PointsConfig
-
-    if method == "apriltag":
-        center_only = args.center_only if args.center_only is not None else bool(task_opts.get("center_only", False))
-        # the task's segment points (dressing) unless the user asked for the tag centres only
-        chain = {} if args.center_only else {k: task_opts[k] for k in ("chain", "chain_points") if k in task_opts}
-        return AprilTagConfig(tag_size=args.tag_size, cube_side=args.cube_side, center_only=center_only,
-                              min_tags=args.min_tags, frame=_index(args.frame), refine=args.refine, **chain)
-    if method == "grid":
-        import numpy as np
-
-        roi = np.asarray(args.roi).reshape(4, 3) if args.roi else None
-        box = (args.box[:3], args.box[3:]) if args.box else None
-        return GridConfig(n=args.grid_size, roi=roi, box=box, smoothing=args.smoothing, min_points=args.min_points,
-                          cloud=_index(args.cloud), axis=args.axis)
-    if method == "points":
-        return PointsConfig(cloud=_index(args.cloud))
-    return DinoConfig(weights=args.dino_weights, load_size=args.load_size, stride=args.stride, layer=args.layer,
-                      facet=args.facet, threshold=args.saliency_threshold, max_count=args.max_count)
+    opts = dict(task_opts)
+    given = {f: _flag_value(f, getattr(args, a)) for f, a in _FLAGS[method].items() if getattr(args, a) is not None}
+    if method == "apriltag" and given.get("center_only"):
+        # the tag centres only: the task's segment points (dressing) are dropped too
+        opts.pop("chain", None)
+        opts.pop("chain_points", None)
+    return METHODS[method](**{**opts, **given})
 
 
 def _write_json(path: Path, kp, episode_path) -> None:
@@ -123,19 +138,32 @@ def _print(kp, title: str) -> None:
         print(f"{str(i):>8}  {p[0]:10.5f} {p[1]:10.5f} {p[2]:10.5f}")
 
 
-def run(args) -> int:
-    from ptcore.episodes import read_episode
-    from ptcore.keypoints import default_method, extract, extract_pair
+def _read(path, profile):
+    return read_episode(path, profile=profile) if profile else read_episode(path)
 
-    source = read_episode(args.episode)
-    method, task_opts = (args.method, {}) if args.method else default_method(source)
+
+def _recipe(episode, args) -> tuple[str, dict]:
+    """(method, options): the task's recipe (``--task`` or the episode's own task) for the method."""
+    task = tasks.resolve(args.task, episode.task)
+    recipe = task.keypoints
+    if args.method:
+        return args.method, dict(recipe.options) if recipe.method == args.method else {}
+    if recipe.method in METHODS:
+        return recipe.method, dict(recipe.options)
+    return default_method(episode)
+
+
+def run(args) -> int:
+    profile = str(Path(args.profile).resolve()) if args.profile else None
+    source = _read(args.episode, profile)
+    method, task_opts = _recipe(source, args)
     if method == "dino" and args.target is None:
         raise ValueError("--method dino needs --target TARGET.mcap (DINO keypoints are matches between two images)")
     if args.target_json and args.target is None:
         raise ValueError("--target-json needs --target TARGET.mcap")
     config = _config(method, args, task_opts)
     if args.target is not None:
-        target = read_episode(args.target)
+        target = _read(args.target, profile)
         a, b = extract_pair(source, target, method, config)
         if not args.quiet:
             _print(a, str(args.episode))
