@@ -9,6 +9,7 @@ A rerun resumes from ptcore's map/replay cache: fitted maps and replays are neve
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import sys
@@ -105,6 +106,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
             print(f"  skipped {path}: {err}", flush=True)
 
     run_rec = None
+    open_recordings = contextlib.ExitStack()  # the spawn/connect recording of the whole run
     parts_dir = out / ".rerun-parts"
     if rerun:
         rerun = dict(rerun)
@@ -114,10 +116,10 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
         from ptcore.viz import rerun_log
 
         if rerun.get("mode") == "spawn":  # one viewer; every task connects to it
-            run_rec = rerun_log.open_recording(rerun, name="pt batch")
+            run_rec = open_recordings.enter_context(rerun_log.recording(rerun, name="pt batch"))
             task_sink = dict(rerun, mode="connect", url=None)
         elif rerun.get("mode") == "connect":
-            run_rec = rerun_log.open_recording(rerun, name="pt batch")
+            run_rec = open_recordings.enter_context(rerun_log.recording(rerun, name="pt batch"))
         else:
             parts_dir.mkdir(parents=True, exist_ok=True)
             for old in parts_dir.glob("*.rrd"):
@@ -148,7 +150,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
         else:
             rerun_log.log_summary(run_rec, rows, _TABLE_COLUMNS)
             run_rec.send_blueprint(bp)
-            rerun_log.close_recording(run_rec)
+            open_recordings.close()
     failed = [r for r in rows if r.get("status") != "ok"]
     return {"summary": str(summary), "rows": rows, "outputs": [r["output"] for r in rows if r.get("output")],
             "rerun": rrd, "failed": [r["pair"] for r in failed]}

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ptcore.configs import KEYPOINT_METHODS
+
 NAME = "replay"
 HELP = "replay speed (sim s per wall s, one arm at 1 kHz); --table: metrics on data/<task>/scene_*.mcap"
 
@@ -27,7 +29,8 @@ def add_arguments(p):
     p.add_argument("--table", action="store_true", help="run every scene of the sample dataset, both variants")
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
     p.add_argument("--tasks", nargs="*", default=None, help="default: every built-in task with a simulator")
-    p.add_argument("--keypoints", default="auto", choices=("auto", "extract", "recorded", "given"))
+    p.add_argument("--keypoints", default="auto", choices=(*KEYPOINT_METHODS, "extract"),
+                   help="as pt replay's (extract = auto: the task's extractor)")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 

@@ -387,6 +387,7 @@ class RerunHooks(LoggerHooks):
         self.sink, self.path, self.blueprint, self.name = sink, path, blueprint, name
         self.rec = None
         self._replay = False
+        self._open = contextlib.ExitStack()
 
     def done(self, stage: str, value, **ctx) -> None:
         if stage == "ingest":
@@ -395,14 +396,14 @@ class RerunHooks(LoggerHooks):
         if stage == "keypoints" and self.rec is None:
             bp = run_blueprint([(self.name, expected_has(value[0], value[1], self._replay))], summary=False) \
                 if self.blueprint else None
-            self.rec = open_recording(self.sink, path=self.path, blueprint=bp, name=self.name if self.blueprint else None)
+            self.rec = self._open.enter_context(recording(self.sink, path=self.path, blueprint=bp,
+                                                          name=self.name if self.blueprint else None))
             self.logger = PairLogger(self.rec, self.name)
         super().done(stage, value, **ctx)
 
     def close(self) -> None:
-        if self.rec is not None:
-            close_recording(self.rec)
-            self.rec = None
+        self._open.close()
+        self.rec = None
 
     def __enter__(self):
         return self
