@@ -17,8 +17,8 @@ from ptcore.pipeline.batch import episode_role, find_episodes, output_path, pair
 from ptcore.pipeline.cache import MapCache, cache_key, content_key
 from ptcore.pipeline.config import KEYPOINT_METHODS, PipelineConfig
 from ptcore.pipeline.keypoints import extract_keypoints, pair_keypoints, recorded_keypoints, resolve_keypoint_method
-from ptcore.pipeline.runner import (STAGES, Hooks, PairResult, PairSpec, generalize, ingest, ingest_cached,
-                                 no_simulator_note, replay_episode, run, run_pair)
+from ptcore.pipeline.runner import (STAGES, Hooks, PairResult, PairSpec, fit_pair, generalize, ingest, ingest_cached,
+                                 no_simulator_note, replay_episode, run, run_pair, transport_pair)
 from ptcore.pipeline.stages import Fitted, Ingested, Paired, Transported, transport_episode, transport_metrics
 from ptcore.pipeline.summary import SUMMARY_COLUMNS, failure_row, read_summary, write_summary
 
@@ -26,7 +26,7 @@ __all__ = [
     "PipelineConfig", "Ingested", "Paired", "Fitted", "Transported", "PairResult", "PairSpec", "Hooks", "STAGES",
     "MapCache", "cache_key", "content_key", "run", "ingest", "ingest_cached", "extract_keypoints",
     "pair_keypoints", "recorded_keypoints", "resolve_keypoint_method", "transport_episode", "transport_metrics",
-    "replay_episode", "generalize", "run_pair", "pair_name", "output_path", "plan_pairs", "find_episodes",
+    "replay_episode", "generalize", "run_pair", "fit_pair", "transport_pair", "pair_name", "output_path", "plan_pairs", "find_episodes",
     "episode_role", "write_summary", "read_summary", "failure_row", "SUMMARY_COLUMNS", "KEYPOINT_METHODS",
     "no_simulator_note",
 ]

@@ -25,7 +25,7 @@ from ptcore.pipeline.stages import Ingested, pair_name
 from ptcore.types import Keypoints
 
 __all__ = ["STAGES", "Hooks", "PairSpec", "PairResult", "run", "generalize", "run_pair", "ingest", "ingest_cached",
-           "replay_episode", "no_simulator_note"]
+           "fit_pair", "transport_pair", "replay_episode", "no_simulator_note"]
 
 STAGES = ("ingest", "keypoints", "pair", "fit", "transport", "refit", "replay", "metrics")
 
@@ -260,3 +260,21 @@ def replay_episode(episode: Episode, task: str | None = None, scene_params: dict
     r = stages.refit(episode, t.simulator.scene, scene_params, config, cache)
     out = stages.replay(r, t.simulator.scene, scene_params, config, cache)
     return out.metrics, out.trajectory
+
+
+def fit_pair(d: Ingested, s: Ingested, config: PipelineConfig, cache: MapCache | None = None, use_cache: bool = True) -> dict:
+    """Stages pair + fit for two ingested episodes, as a dict: ``{"source", "target", "map", "cache_key",
+    "cache_hit", "fit_seconds"}`` (``config`` as given: no task defaults are added here)."""
+    config = PipelineConfig.from_json(config)
+    paired = stages.pair(d, s, config)
+    fitted = stages.fit(paired, config, cache, use_cache, tasks.resolve(config.task, d.episode.task).name)
+    return {"source": paired.source, "target": paired.target, "map": fitted.map, "cache_key": fitted.cache_key,
+            "cache_hit": fitted.cache_hit, "fit_seconds": fitted.fit_seconds}
+
+
+def transport_pair(d: Ingested, s: Ingested, fitted: dict, config: PipelineConfig, output=None, overwrite: bool = True):
+    """Stage transport on :func:`fit_pair`'s dict: (transported Episode, TransportResult, metrics row)."""
+    config = PipelineConfig.from_json(config)
+    f = stages.Fitted(fitted["map"], fitted["cache_key"], fitted["cache_hit"], fitted["fit_seconds"])
+    tr = stages.transport(d, s, stages.Paired(fitted["source"], fitted["target"]), f, config, output, overwrite)
+    return tr.episode, tr.result, tr.metrics
