@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ptcore import tasks
 from ptcore.configs import KEYPOINT_METHODS as KEYPOINTS
-from ptcore.configs import MAP_METHODS, SECTIONS
+from ptcore.configs import MAP_METHODS
 
 # --<section>.<option> VALUE: the typed config sections (ptcore.configs); -K / -M are aliases
 SECTION_FLAGS = {"keypoint": "keypoint_options", "map": "map_options", "policy": "policy_options",
                  "replay": "replay_options"}
+SECTION_HELP = {"keypoint": "the extractor's config", "map": "the residual map's arguments",
+                "policy": "GPPolicy arguments", "replay": "replay() arguments"}
 
 
 def _value(v: str):
@@ -50,14 +53,14 @@ def parse_section_flags(extra: list[str]) -> dict[str, dict]:
 
 def add_task_arguments(g) -> None:
     g.add_argument("--task", metavar="NAME_OR_FILE.toml",
-                   help="a built-in task (reshelving, dressing, cleaning) or a task file (docs/tasks.md); "
+                   help=f"a built-in task ({', '.join(tasks.task_names())}) or a task file (docs/tasks.md); "
                         "default: the episodes' own task")
     g.add_argument("--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)")
 
 
 def add_config_arguments(p, replay_default: bool | None = False, keypoint_choices=KEYPOINTS) -> None:
-    g = p.add_argument_group("pipeline", description="section options: " + ", ".join(
-        f"--{s}.KEY VALUE ({SECTIONS[s].__doc__.split(':')[0].strip()})" for s in SECTION_FLAGS))
+    g = p.add_argument_group("pipeline", description="section options (value as JSON): " + ", ".join(
+        f"--{s}.KEY VALUE ({SECTION_HELP[s]})" for s in SECTION_FLAGS))
     add_task_arguments(g)
     g.add_argument("--keypoints", choices=keypoint_choices, default="auto",
                    help="keypoint extractor (default auto: the episode's metadata, else the task's recipe, "
@@ -104,8 +107,6 @@ def add_runner_arguments(p) -> None:
 
 def task_from_args(args):
     """The --task value as it travels: a built-in name, or a task file's table (self-contained)."""
-    from ptcore import tasks
-
     name = getattr(args, "task", None)
     if name is None or name in tasks.task_names():
         return name
@@ -114,7 +115,6 @@ def task_from_args(args):
 
 def config_from_args(args) -> dict:
     """The PipelineConfig of the flags, validated (unknown or ill-typed options fail here, in one line)."""
-    from ptcore import tasks
     from ptcore.pipeline import PipelineConfig
 
     sections = getattr(args, "section_options", None) or {}
