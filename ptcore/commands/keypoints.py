@@ -46,7 +46,7 @@ def add_parser(subparsers):
                     "{ids, points, frame_id, source}. With --target, the keypoints of both episodes, paired "
                     "(same count and order). See docs/keypoints.md.")
     p.add_argument("episode", type=Path, metavar="EPISODE.mcap")
-    p.add_argument("--method", choices=("apriltag", "grid", "dino", "points"), default=None,
+    p.add_argument("--method", choices=sorted(METHODS), default=None,
                    help="extractor (default: the task's recipe, ptcore.tasks; else by what the episode observed)")
     p.add_argument("--task", metavar="NAME_OR_FILE.toml", help="the task whose keypoint recipe applies (default: the episode's)")
     p.add_argument("--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)")
