@@ -152,3 +152,17 @@ def test_a_recording_profile_goes_to_read_episode_and_into_the_map_cache_key(tmp
     assert seen["profile"] == str(prof)
     with pytest.raises(ValueError, match="--profile: .*no such recording-profile file"):
         PipelineConfig(profile=str(tmp_path / "nope.toml"))
+
+
+def test_a_task_file_travels_in_the_serve_deployment_and_the_cache_key(tmp_path, capsys):
+    from ptcore.pipeline import PipelineConfig, stages
+
+    f = tmp_path / "mine.toml"
+    f.write_text('name = "mine"\n[map.options]\nmax_iter = 50\n')
+    assert main(["serve", str(tmp_path), "--cron", "*/5 * * * *", "--dry-run", "--task", str(f),
+                 "--cache", str(tmp_path / "c"), "-o", str(tmp_path / "o")]) == 0
+    params = json.loads(capsys.readouterr().out)["parameters"]
+    task = params["config"]["task"]
+    assert task["name"] == "mine" and task["map"]["options"] == {"max_iter": 50}  # the table: no file needed
+    cfg = PipelineConfig.from_json(params["config"]).for_task(tasks.resolve(task))
+    assert cfg.map_options == {"max_iter": 50} and stages._map_key(cfg, "mine")["task"] == "mine"
