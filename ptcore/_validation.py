@@ -5,6 +5,38 @@ from __future__ import annotations
 import numpy as np
 
 
+class NotFittedError(ValueError, AttributeError):
+    """A fitted-state method was called before ``fit`` (a ValueError, as scikit-learn's is)."""
+
+
+def check_fitted(model, attr: str, hint: str = "fit()") -> None:
+    """Raise :class:`NotFittedError` unless ``model`` has the fitted attribute ``attr``."""
+    if not hasattr(model, attr):
+        raise NotFittedError(f"{type(model).__name__}: not fitted; call {hint} first")
+
+
+def as_count(name: str, n, minimum: int = 1) -> int:
+    """An integer >= ``minimum`` (bool and non-integral floats refused)."""
+    integral = isinstance(n, (int, np.integer)) or (isinstance(n, (float, np.floating)) and np.isfinite(n) and n == int(n))
+    if isinstance(n, (bool, np.bool_)) or not integral or int(n) < minimum:
+        raise ValueError(f"{name}: expected an integer >= {minimum}, got {n!r}")
+    return int(n)
+
+
+def as_number(name: str, v, lower: float = 0.0, strict: bool = True, allow_none: bool = False) -> float | None:
+    """A finite real number > ``lower`` (``strict``) or >= ``lower``; None passes with ``allow_none``."""
+    if v is None and allow_none:
+        return None
+    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+    if ok:
+        v = float(v)
+        ok = np.isfinite(v) and (v > lower if strict else v >= lower)
+    if not ok:
+        bound = f"> {lower:g}" if strict else f">= {lower:g}"
+        raise ValueError(f"{name}: expected a finite number {bound}{' or None' if allow_none else ''}, got {v!r}")
+    return v
+
+
 def as_points(name: str, x, dim: int | None = None, min_rows: int = 0) -> np.ndarray:
     """(M, d) float64 array with d in {2, 3} (or == dim), finite values, at least ``min_rows`` rows."""
     try:

@@ -6,7 +6,9 @@ only replaced when the caller says so."""
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -33,6 +35,52 @@ def atomic_output(path, overwrite: bool = True, suffix: str | None = None):
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+@contextlib.contextmanager
+def atomic_directory(path, overwrite: bool = False, owned: tuple[str, ...] = ()):
+    """Yield an empty temporary directory beside ``path``; on success it takes the place of ``path``.
+
+    For a saved state made of several files (npz + JSON) that must appear together or not at all.
+    An existing ``path`` is replaced only with ``overwrite``, and only when it holds nothing but the
+    file names in ``owned`` (a state written before, never a user's folder); a file at ``path`` is
+    refused. On any error the temporary directory is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    if path.exists() or path.is_symlink():
+        if not path.is_dir() or path.is_symlink():
+            raise FileExistsError(f"{path}: exists and is not a directory")
+        if not overwrite:
+            raise FileExistsError(f"{path}: already exists (pass overwrite=True to replace it)")
+        if owned:
+            other = sorted(p.name for p in path.iterdir() if p.name not in owned)
+            if other:
+                raise FileExistsError(f"{path}: holds other files ({', '.join(other[:3])}"
+                                      f"{', ...' if len(other) > 3 else ''}); refusing to replace the folder")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    os.chmod(tmp, 0o777 & ~_umask())
+    try:
+        yield tmp
+        if path.exists():
+            old = path.with_name(f".{path.name}.old-{os.getpid()}")
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def file_sha256(path) -> str:
+    """Hex SHA-256 of a file's bytes (recorded beside an npz so that a modified array is noticed)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def jsonable(value):

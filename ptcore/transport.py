@@ -10,17 +10,18 @@
 
 from __future__ import annotations
 
+import inspect
 import json
-import os
-import shutil
-import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ptcore import __version__
-from ptcore._validation import as_points, as_quaternions, as_rows, as_spd_matrices
+from ptcore._validation import as_count, as_points, as_quaternions, as_rows, as_spd_matrices, check_fitted
+from ptcore.io import atomic_directory, file_sha256, jsonable
 from ptcore.affine import AffineMap
 from ptcore.maps import ResidualModel, residual_class
 from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
@@ -76,7 +77,11 @@ class PolicyTransport:
 
     def __init__(self, method: str = "gp", scale: bool = False, rotation: bool = True, seed: int = 0, **options):
         if method != "affine":
-            residual_class(method)  # fail early on an unknown method
+            _check_options(method, residual_class(method), options)  # fail early on an unknown method or option
+        for name, value in (("scale", scale), ("rotation", rotation)):
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name}: expected True or False, got {value!r}")
+        as_count("seed", seed, minimum=0)
         self.method = method
         self.scale = scale
         self.rotation = rotation
@@ -115,8 +120,7 @@ class PolicyTransport:
         return self.source_.shape[1]
 
     def _check_fitted(self):
-        if not hasattr(self, "affine_"):
-            raise ValueError("PolicyTransport: not fitted; call fit(source, target) first")
+        check_fitted(self, "affine_", "fit(source, target)")
 
     # --------------------------------------------------------------- map queries
     def predict(self, x, return_std: bool = False):
@@ -148,8 +152,9 @@ class PolicyTransport:
     def sample(self, x, n: int = 10, seed: int | None = 0) -> np.ndarray:
         """x (M, d) -> (n, M, d) joint posterior samples of phi(x)."""
         x = as_points("x", x, dim=self.dim)
-        if n < 1:
-            raise ValueError(f"n: number of samples must be >= 1, got {n}")
+        n = as_count("n", n)
+        if seed is not None:
+            as_count("seed", seed, minimum=0)
         g = self.affine_(x)
         if self.residual_ is None:
             return np.broadcast_to(g, (n, *g.shape)).copy()
@@ -201,11 +206,10 @@ class PolicyTransport:
 
     # ---------------------------------------------------------------- persistence
     def save(self, path, overwrite: bool = False) -> Path:
-        """Write the fitted map to directory ``path`` (``map.json`` + ``arrays.npz``), atomically."""
+        """Write the fitted map to directory ``path`` (``map.json`` + ``arrays.npz``), atomically.
+
+        An existing ``path`` is replaced only with ``overwrite`` and only if it holds a saved map."""
         self._check_fitted()
-        path = Path(path)
-        if path.exists() and not overwrite:
-            raise FileExistsError(f"{path}: already exists (pass overwrite=True to replace it)")
         arrays = {"source": self.source_, "target": self.target_}
         arrays.update({f"affine/{k}": v for k, v in self.affine_.get_state().items()})
         meta = {
@@ -225,42 +229,38 @@ class PolicyTransport:
             res_arrays, res_params = self.residual_.get_state()
             arrays.update({f"residual/{k}": v for k, v in res_arrays.items()})
             meta["residual"] = res_params
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-        try:
-            np.savez(tmp / "arrays.npz", **arrays)
-            (tmp / "map.json").write_text(json.dumps(meta, indent=2))
-            if path.exists():
-                old = path.with_name(f".{path.name}.old-{os.getpid()}")
-                os.replace(path, old)
-                os.replace(tmp, path)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, path)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        return path
+        with atomic_directory(path, overwrite=overwrite, owned=(_META, _ARRAYS)) as tmp:
+            np.savez(tmp / _ARRAYS, **arrays)
+            meta["arrays_sha256"] = file_sha256(tmp / _ARRAYS)
+            (tmp / _META).write_text(json.dumps(meta, indent=2))
+        return Path(path)
 
     @classmethod
     def load(cls, path) -> "PolicyTransport":
-        """Read a map written by :meth:`save`; its predictions are bit-identical."""
+        """Read a map written by :meth:`save`; its predictions are bit-identical.
+
+        A missing, truncated, modified or inconsistent file is a one-line ValueError naming it."""
         path = Path(path)
-        meta_file, array_file = path / "map.json", path / "arrays.npz"
+        meta_file, array_file = path / _META, path / _ARRAYS
         if not meta_file.is_file() or not array_file.is_file():
             raise FileNotFoundError(f"{path}: not a saved PolicyTransport (needs map.json and arrays.npz)")
+        meta = _read_meta(meta_file)
+        if "arrays_sha256" in meta and file_sha256(array_file) != meta["arrays_sha256"]:
+            raise ValueError(f"{array_file}: contents differ from the checksum in map.json (truncated or modified)")
+        arrays = _read_arrays(array_file)
+        d, n = meta["dim"], meta["n_keypoints"]
+        expect = {"source": (n, d), "target": (n, d), "affine/A": (d, d), "affine/rotation": (d, d), "affine/scale": (),
+                  "affine/source_mean": (d,), "affine/target_mean": (d,), "affine/rank": ()}
+        for key, shape in expect.items():
+            if key not in arrays:
+                raise ValueError(f"{array_file}: missing array {key!r}")
+            if arrays[key].shape != shape:
+                raise ValueError(f"{array_file}: array {key!r} has shape {arrays[key].shape}, expected {shape} "
+                                 f"(map.json says {n} keypoints in {d} dimensions)")
         try:
-            meta = json.loads(meta_file.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{meta_file}: corrupt JSON ({exc})") from None
-        if meta.get("format") != FORMAT:
-            raise ValueError(f"{meta_file}: format is {meta.get('format')!r}, expected {FORMAT!r}")
-        try:
-            with np.load(array_file, allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{array_file}: corrupt array file ({exc})") from None
-        tp = cls(method=meta["method"], scale=meta["scale"], rotation=meta["rotation"], seed=meta["seed"], **meta["options"])
+            tp = cls(method=meta["method"], scale=meta["scale"], rotation=meta["rotation"], seed=meta["seed"], **meta["options"])
+        except ValueError as exc:
+            raise ValueError(f"{meta_file}: {' '.join(str(exc).split())}") from None
         tp.source_, tp.target_ = arrays["source"], arrays["target"]
         tp.affine_ = AffineMap.from_state(
             {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("affine/")},
@@ -269,18 +269,105 @@ class PolicyTransport:
         tp.residual_ = None
         if tp.method != "affine":
             res_arrays = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("residual/")}
-            tp.residual_ = residual_class(tp.method).from_state(res_arrays, meta["residual"])
+            try:
+                tp.residual_ = residual_class(tp.method).from_state(res_arrays, meta["residual"])
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
+                raise ValueError(f"{path}: the {tp.method!r} residual state in map.json / arrays.npz is invalid "
+                                 f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
         tp.keypoint_rmse_ = float(meta["keypoint_rmse"])
+        tp._verify_loaded(path)
         return tp
+
+    def _verify_loaded(self, path: Path) -> None:
+        """The loaded map must answer every query on its own keypoints with the right shapes and
+        finite values, and reproduce the keypoint RMSE it was saved with."""
+        n, d = self.source_.shape
+        head = self.source_[: min(n, 16)]
+        try:
+            out = self.transport(head, velocities=np.ones_like(head))
+            samples = self.sample(head[:3], n=1, seed=0)
+            parts = {"positions": (out.positions, (len(head), d)), "position_std": (out.position_std, (len(head), d)),
+                     "jacobian": (out.jacobian, (len(head), d, d)), "velocity_var": (out.velocity_var, (len(head), d)),
+                     "samples": (samples, (1, min(n, 3), d))}
+            for name, (value, shape) in parts.items():
+                if value.shape != shape or not np.all(np.isfinite(value)):
+                    raise ValueError(f"{name} of shape {value.shape} (expected {shape}) or not finite")
+            sq = sum(float(np.sum((self.predict(self.source_[i : i + 512]) - self.target_[i : i + 512]) ** 2))
+                     for i in range(0, n, 512))
+        except (ValueError, IndexError, TypeError, np.linalg.LinAlgError) as exc:
+            raise ValueError(f"{path}: the saved map does not evaluate on its own keypoints "
+                             f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+        rmse = float(np.sqrt(sq / n))
+        tol = 1e-6 * self.keypoint_rmse_ + 1e-9 * (1.0 + float(np.abs(self.target_).max()))
+        if not abs(rmse - self.keypoint_rmse_) <= tol:
+            raise ValueError(f"{path}: the saved map gives a keypoint RMSE of {rmse:.6g}, map.json records "
+                             f"{self.keypoint_rmse_:.6g}: arrays.npz and map.json do not belong together or were modified")
 
     def __repr__(self) -> str:
         fitted = f", fitted on {len(self.source_)} keypoints" if hasattr(self, "source_") else ""
         return f"PolicyTransport(method={self.method!r}, scale={self.scale}, rotation={self.rotation}{fitted})"
 
 
-def _jsonable(options: dict) -> dict:
-    from ptcore.io import jsonable
+_META, _ARRAYS = "map.json", "arrays.npz"
 
+# map.json keys and their types; "residual" is required for every method but "affine"
+_META_TYPES = {"method": str, "scale": bool, "rotation": bool, "seed": int, "options": dict, "dim": int,
+               "n_keypoints": int, "keypoint_rmse": (int, float)}
+
+
+def _read_meta(meta_file: Path) -> dict:
+    try:
+        meta = json.loads(meta_file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{meta_file}: corrupt JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{meta_file}: expected a JSON object, got a JSON {type(meta).__name__}")
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{meta_file}: format is {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("format_version", FORMAT_VERSION) != FORMAT_VERSION:
+        raise ValueError(f"{meta_file}: format_version {meta.get('format_version')!r}, this ptcore reads {FORMAT_VERSION}")
+    required = dict(_META_TYPES)
+    if meta.get("method") != "affine":
+        required["residual"] = dict
+    for key, kind in required.items():
+        if key not in meta:
+            raise ValueError(f"{meta_file}: missing key {key!r}")
+        value = meta[key]
+        if not isinstance(value, kind) or (kind in (int, (int, float)) and isinstance(value, bool)):
+            raise ValueError(f"{meta_file}: {key!r} is {value!r}, of the wrong type")
+    if meta["dim"] not in (2, 3) or meta["n_keypoints"] < 1:
+        raise ValueError(f"{meta_file}: dim {meta['dim']} / n_keypoints {meta['n_keypoints']} out of range")
+    if not (np.isfinite(meta["keypoint_rmse"]) and meta["keypoint_rmse"] >= 0):
+        raise ValueError(f"{meta_file}: keypoint_rmse {meta['keypoint_rmse']!r} is not a finite number >= 0")
+    return meta
+
+
+def _read_arrays(array_file: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(array_file, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ValueError(f"{array_file}: corrupt array file ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    for key, a in arrays.items():
+        if a.dtype.kind not in "fiub":
+            raise ValueError(f"{array_file}: array {key!r} has dtype {a.dtype}, expected numbers")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise ValueError(f"{array_file}: array {key!r} contains NaN or inf")
+    return arrays
+
+
+def _check_options(method: str, model_cls: type, options: dict) -> None:
+    """Options must be keyword arguments of the residual model (``seed`` is PolicyTransport's own)."""
+    params = inspect.signature(model_cls.__init__).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    known = sorted(k for k in params if k not in ("self", "seed"))
+    for key in options:
+        if key not in known:
+            raise ValueError(f"{key}: unknown option of transport method {method!r} (options: {', '.join(known)})")
+
+
+def _jsonable(options: dict) -> dict:
     out = {}
     for k, v in options.items():
         v = jsonable(v)

@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ptcore._validation import as_count
 from ptcore.maps import ResidualModel
 from ptcore._threads import torch_single_threaded
-from ptcore.maps._checks import check_fitted, check_query, check_training
+from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training, no_spread
 
 _ACTIVATIONS = ("tanh", "softplus")
 
@@ -74,15 +75,23 @@ class EnsembleResidual(ResidualModel):
         x, y = check_training(inputs, targets)
         if self.activation not in _ACTIVATIONS:
             raise ValueError(f"activation: choose one of {_ACTIVATIONS}, got {self.activation!r}")
-        if int(self.n_models) < 1:
-            raise ValueError(f"n_models: must be >= 1, got {self.n_models}")
+        as_count("n_models", self.n_models)
+        as_count("n_epochs", self.n_epochs, minimum=0)
+        for h in self.hidden:
+            as_count("hidden", h)
+        if not float(self.lr) > 0:
+            raise ValueError(f"lr: must be > 0, got {self.lr}")
         d = x.shape[1]
         self.dim_ = d
         self.x_mean_ = x.mean(axis=0)
         sx = float(np.sqrt(np.mean(np.var(x, axis=0)))) if len(x) > 1 else 0.0
-        self.x_scale_ = sx if sx > 0 else 1.0
+        # Identical keypoints: the spread is round-off, and the Jacobian (y_scale / x_scale times
+        # the network's) would reach 1e13; without spread the network sees one input (unit scale).
+        self.x_scale_ = 1.0 if no_spread(sx, x) else sx
         sy = float(np.sqrt(np.mean(y**2)))
-        self.y_scale_ = sy if sy > 0 else 1.0
+        # no residual (up to round-off): a vanishing output scale gives psi ~ 0 rather than the
+        # untrained networks' O(1) outputs
+        self.y_scale_ = max(sy, 1e-9 * self.x_scale_)
         xs = torch.from_numpy((x - self.x_mean_) / self.x_scale_)
         ys = torch.from_numpy(y / self.y_scale_)
         widths = [d, *[int(h) for h in self.hidden], d]
@@ -162,8 +171,9 @@ class EnsembleResidual(ResidualModel):
         """x (M, d) -> (n, M, d): each sample is one member drawn at random (a function, so jointly coherent)."""
         check_fitted(self, "weights_")
         q = check_query(x, self.dim_)
+        n = check_sample_args(n, rng)
         out, _ = self._members(q, with_jacobian=False)
-        idx = rng.integers(0, out.shape[0], size=int(n))
+        idx = rng.integers(0, out.shape[0], size=n)
         return out[idx].copy()
 
     # ------------------------------------------------------------- state

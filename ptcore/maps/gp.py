@@ -27,7 +27,9 @@ from scipy.linalg.lapack import dpotri
 from scipy.optimize import minimize
 
 from ptcore._threads import single_threaded
+from ptcore._validation import as_count, as_number
 from ptcore.maps import ResidualModel
+from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
 
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
@@ -98,6 +100,8 @@ class ExactGPResidual(ResidualModel):
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ExactGPResidual":
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
+        inputs, targets = check_training(inputs, targets)
+        self._check_options()
         n, d = inputs.shape
         self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
         self.x_scale_ = self.frame_.scale_
@@ -122,6 +126,18 @@ class ExactGPResidual(ResidualModel):
         with single_threaded():
             self._factorize(u, z)
         return self
+
+    def _check_options(self):
+        as_number("noise_min", self.noise_min)
+        as_count("max_iter", self.max_iter, minimum=0)
+        as_number("flat_tol", self.flat_tol, strict=False)
+        for name in ("signal_std", "noise_std", "min_lengthscale"):
+            as_number(name, getattr(self, name), allow_none=True)
+
+    def _query(self, x) -> np.ndarray:
+        """x validated against the fitted state: (M, d) float64, finite."""
+        check_fitted(self, "alpha_")
+        return check_query(x, self.train_u_.shape[1])
 
     def _initial_theta(self, u, z, d, log_noise_min):
         theta = np.empty(d + 2)
@@ -214,6 +230,7 @@ class ExactGPResidual(ResidualModel):
 
     def predict(self, x: np.ndarray, return_std: bool = False):
         """x (M, d) -> mean (M, d) [, std (M, d)] of psi(x) (latent function, no noise)."""
+        x = self._query(x)
         with single_threaded():
             _, ks, _, sf2 = self._cross(x)
             mean = (ks @ self.alpha_) * self.y_scale_
@@ -226,10 +243,12 @@ class ExactGPResidual(ResidualModel):
 
     def jacobian(self, x: np.ndarray, return_var: bool = False):
         """x (M, d) -> J (M, d, d), J[m, i, j] = d psi_i / d x_j [, element-wise variance (M, d, d)]."""
+        x = self._query(x)
         _, _, jac, jac_var = self._predict_all(x, need_std=False, need_jac_var=return_var)
         return (jac, jac_var) if return_var else jac
 
     def predict_with_jacobian(self, x: np.ndarray):
+        x = self._query(x)
         return self._predict_all(x, need_std=True, need_jac_var=True)
 
     def _predict_all(self, x, need_std, need_jac_var):
@@ -257,6 +276,8 @@ class ExactGPResidual(ResidualModel):
 
     def sample(self, x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         """x (M, d) -> (n, M, d) joint posterior samples of psi(x)."""
+        x = self._query(x)
+        n = check_sample_args(n, rng)
         m, d = x.shape
         with single_threaded():
             u, ks, ls, sf2 = self._cross(x)
@@ -271,6 +292,7 @@ class ExactGPResidual(ResidualModel):
 
     # ------------------------------------------------------------- persistence
     def get_state(self):
+        check_fitted(self, "alpha_")
         arrays = {
             "train_u": self.train_u_, "chol": self.chol_, "alpha": self.alpha_, "theta": self.theta_,
             **{f"frame/{k}": v for k, v in self.frame_.get_state().items()},
@@ -292,6 +314,10 @@ class ExactGPResidual(ResidualModel):
 
     @classmethod
     def from_state(cls, arrays, params):
+        missing = [k for k in ("train_u", "chol", "alpha", "theta", "frame/center") if k not in arrays]
+        missing += [k for k in ("options", "y_scale", "log_marginal_likelihood", "n_iter") if k not in params]
+        if missing:
+            raise ValueError(f"gp state: missing entry {missing[0]!r}")
         model = cls(**params["options"])
         model.train_u_, model.chol_, model.alpha_ = arrays["train_u"], arrays["chol"], arrays["alpha"]
         model.frame_ = PrincipalFrame.from_state({k[6:]: v for k, v in arrays.items() if k.startswith("frame/")}, model.flat_tol)

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ptcore.maps import ResidualModel
-from ptcore.maps._checks import check_fitted, check_query, check_training
+from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 
 _RHO_V_MAX = np.sqrt(np.e / 2.0)  # sup over x of the kernel-gradient term: det >= 1 - rho|v| / sqrt(e/2)
 
@@ -151,7 +151,7 @@ class LWTResidual(ResidualModel):
     def sample(self, x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         """x (M, d) -> (n, M, d) identical copies of the mean (LWT is deterministic)."""
         mean = self.predict(x)
-        return np.repeat(mean[None], int(n), axis=0)
+        return np.repeat(mean[None], check_sample_args(n, rng), axis=0)
 
     # ------------------------------------------------------------- state
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:

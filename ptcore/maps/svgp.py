@@ -31,7 +31,7 @@ from scipy.linalg import cholesky, solve_triangular
 
 from ptcore.maps import ResidualModel
 from ptcore._threads import single_threaded, torch_single_threaded
-from ptcore.maps._checks import check_fitted, check_query, check_training
+from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 from ptcore.maps._frame import PrincipalFrame
 
 _OPTIMIZERS = ("adam", "ngd")
@@ -348,6 +348,7 @@ class SVGPResidual(ResidualModel):
     def sample(self, x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         """x (M, d) -> (n, M, d) joint samples of the variational posterior of psi at x."""
         mean = self.predict(x)
+        n = check_sample_args(n, rng)
         cov = self.posterior_cov(x)
         m = len(mean)
         out = np.empty((int(n), m, self.dim_))
