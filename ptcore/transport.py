@@ -78,6 +78,8 @@ class PolicyTransport:
     def __init__(self, method: str = "gp", scale: bool = False, rotation: bool = True, seed: int = 0, **options):
         if method != "affine":
             _check_options(method, residual_class(method), options)  # fail early on an unknown method or option
+        elif options:
+            raise ValueError(f"{next(iter(options))}: unknown option of transport method 'affine' (it has none)")
         for name, value in (("scale", scale), ("rotation", rotation)):
             if not isinstance(value, (bool, np.bool_)):
                 raise ValueError(f"{name}: expected True or False, got {value!r}")

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ptcore._validation import NotFittedError, as_count, check_finite
 
-__all__ = ["NotFittedError", "check_training", "check_query", "check_fitted", "check_sample_args", "no_spread"]
+__all__ = ["NotFittedError", "check_training", "check_query", "check_fitted", "check_sample_args", "no_spread",
+           "state_loader"]
 
 
 def _as_float(name: str, a) -> np.ndarray:
@@ -62,3 +65,24 @@ def no_spread(spread: float, x: np.ndarray, rtol: float = 1e-9) -> bool:
     """True when a spread of the points ``x`` is zero up to round-off of their coordinates: identical
     keypoints carried through gamma differ by ~1e-16 relative, which a scale must not be taken from."""
     return not spread > rtol * float(np.max(np.abs(x), initial=0.0))
+
+
+def state_loader(what: str):
+    """Decorate a ``from_state(cls, arrays, params)``: a missing or ill-typed entry is a ValueError
+    ``"<what> state: ..."`` instead of a KeyError or TypeError from deep inside."""
+
+    def decorate(from_state):
+        @functools.wraps(from_state)
+        def wrapper(cls, arrays, params):
+            if not isinstance(arrays, dict) or not isinstance(params, dict):
+                raise ValueError(f"{what} state: expected dicts of arrays and parameters")
+            try:
+                return from_state(cls, arrays, params)
+            except KeyError as exc:
+                raise ValueError(f"{what} state: missing entry {exc.args[0]!r}") from None
+            except (TypeError, AttributeError, IndexError) as exc:
+                raise ValueError(f"{what} state: invalid entry ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+
+        return wrapper
+
+    return decorate

@@ -29,7 +29,7 @@ from scipy.optimize import minimize
 from ptcore._threads import single_threaded
 from ptcore._validation import as_count, as_number
 from ptcore.maps import ResidualModel
-from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
+from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training, state_loader
 from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
 
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
@@ -313,11 +313,8 @@ class ExactGPResidual(ResidualModel):
         return arrays, params
 
     @classmethod
+    @state_loader("gp")
     def from_state(cls, arrays, params):
-        missing = [k for k in ("train_u", "chol", "alpha", "theta", "frame/center") if k not in arrays]
-        missing += [k for k in ("options", "y_scale", "log_marginal_likelihood", "n_iter") if k not in params]
-        if missing:
-            raise ValueError(f"gp state: missing entry {missing[0]!r}")
         model = cls(**params["options"])
         model.train_u_, model.chol_, model.alpha_ = arrays["train_u"], arrays["chol"], arrays["alpha"]
         model.frame_ = PrincipalFrame.from_state({k[6:]: v for k, v in arrays.items() if k.startswith("frame/")}, model.flat_tol)

@@ -175,11 +175,13 @@ class LWTResidual(ResidualModel):
                 n_steps=params["n_steps"], beta=params["beta"], safety=params["safety"], tol=params["tol"], seed=params["seed"]
             )
             model.dim_ = int(params["dim"])
-            model.centres_ = np.asarray(arrays["centres"], dtype=np.float64).reshape(-1, model.dim_)
-            model.shifts_ = np.asarray(arrays["shifts"], dtype=np.float64).reshape(-1, model.dim_)
-            model.rhos_ = np.asarray(arrays["rhos"], dtype=np.float64).reshape(-1)
+            model.centres_ = np.asarray(arrays["centres"], dtype=np.float64)
+            model.shifts_ = np.asarray(arrays["shifts"], dtype=np.float64)
+            model.rhos_ = np.asarray(arrays["rhos"], dtype=np.float64)
         except KeyError as exc:
             raise ValueError(f"lwt state: missing entry {exc.args[0]!r}") from exc
-        if not (len(model.centres_) == len(model.shifts_) == len(model.rhos_)):
-            raise ValueError("lwt state: centres, shifts and rhos have different lengths")
+        k, d = len(model.rhos_), model.dim_
+        if model.centres_.shape != (k, d) or model.shifts_.shape != (k, d) or model.rhos_.shape != (k,):
+            raise ValueError(f"lwt state: centres {model.centres_.shape}, shifts {model.shifts_.shape} and rhos "
+                             f"{model.rhos_.shape} are not (K, {d}), (K, {d}) and (K,)")
         return model
