@@ -42,15 +42,16 @@ def atomic_directory(path, overwrite: bool = False, owned: tuple[str, ...] = ())
     """Yield an empty temporary directory beside ``path``; on success it takes the place of ``path``.
 
     For a saved state made of several files (npz + JSON) that must appear together or not at all.
-    An existing ``path`` is replaced only with ``overwrite``, and only when it holds nothing but the
-    file names in ``owned`` (a state written before, never a user's folder); a file at ``path`` is
-    refused. On any error the temporary directory is removed and ``path`` is left as it was.
+    An existing ``path`` is replaced only with ``overwrite`` (or when it is an empty folder), and
+    only when it holds nothing but the file names in ``owned`` (a state written before, never a
+    user's folder); a file at ``path`` is refused. On any error the temporary directory is removed
+    and ``path`` is left as it was.
     """
     path = Path(path)
     if path.exists() or path.is_symlink():
         if not path.is_dir() or path.is_symlink():
             raise FileExistsError(f"{path}: exists and is not a directory")
-        if not overwrite:
+        if not overwrite and any(path.iterdir()):
             raise FileExistsError(f"{path}: already exists (pass overwrite=True to replace it)")
         if owned:
             other = sorted(p.name for p in path.iterdir() if p.name not in owned)

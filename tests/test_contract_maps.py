@@ -415,3 +415,108 @@ def test_load_of_a_tampered_map_is_one_line_naming_the_file(saved, method, case,
     with pytest.raises(ValueError) as exc:
         PolicyTransport.load(path)
     one_line_error(exc, contains=str(path))
+
+
+# ------------------------------------------- the policy's saved state: the same format and guard
+@pytest.fixture(scope="module")
+def saved_policy(tmp_path_factory):
+    from ptcore.policy import GPPolicy
+
+    t = np.linspace(0.0, 5.0, 60)
+    P = np.c_[0.4 + 0.02 * t, -0.2 + 0.08 * t, np.full_like(t, 0.3)]
+    V = np.gradient(P, t, axis=0)
+    policy = GPPolicy(max_labels=40).fit(P, V, stamps=t, orientations=np.tile([0.0, 0.0, 0.0, 1.0], (60, 1)))
+    return policy, policy.save(tmp_path_factory.mktemp("policy") / "p")
+
+
+def _policy_arrays(change, keep_checksum=False):
+    def tamper(p):
+        with np.load(p / "policy.npz", allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        change(arrays)
+        np.savez(p / "policy.npz", **arrays)
+        meta = json.loads((p / "policy.json").read_text())
+        if not keep_checksum:
+            meta.pop("arrays_sha256", None)
+        (p / "policy.json").write_text(json.dumps(meta))
+
+    return tamper
+
+
+def _policy_meta(change):
+    def tamper(p):
+        meta = json.loads((p / "policy.json").read_text())
+        (p / "policy.json").write_text(json.dumps(change(meta)))
+
+    return tamper
+
+
+POLICY_ARRAYS = ("U", "L", "alpha", "length_scales", "channel_scale", "channel_mean", "X", "phases", "velocities",
+                 "velocity_var", "default_stiffness", "default_damping", "start_position", "end_position", "start_orientation")
+POLICY_TAMPER = {
+    "json-list": lambda p: (p / "policy.json").write_text("[]"),
+    "json-corrupt": lambda p: (p / "policy.json").write_text("{not json"),
+    "json-wrong-format": _policy_meta(lambda m: {**m, "format": "ptcore.GPPolicy/0"}),
+    "json-unknown-param": _policy_meta(lambda m: {**m, "params": {**m["params"], "bogus": 1}}),
+    "json-param-a-string": _policy_meta(lambda m: {**m, "params": {**m["params"], "stabilization": "abc"}}),
+    "json-channel-bad": _policy_meta(lambda m: {**m, "channels": {**m["channels"], "velocity": [0]}}),
+    "json-channel-missing": _policy_meta(lambda m: {**m, "channels": {k: v for k, v in m["channels"].items() if k != "support"}}),
+    "json-noise-negative": _policy_meta(lambda m: {**m, "noise_": -1.0}),
+    "json-labels-wrong": _policy_meta(lambda m: {**m, "n_labels_": m["n_labels_"] + 1}),
+    **{f"json-missing-{k}": _policy_meta((lambda k: lambda m: {a: b for a, b in m.items() if a != k})(k))
+       for k in ("format", "params", "channels", "noise_", "duration_", "n_labels_", "stiffness_min_eig_", "damping_min_eig_")},
+    "npz-truncated": lambda p: (p / "policy.npz").write_bytes((p / "policy.npz").read_bytes()[:100]),
+    "npz-truncated-no-checksum": lambda p: (_policy_meta(lambda m: {k: v for k, v in m.items() if k != "arrays_sha256"})(p),
+                                            (p / "policy.npz").write_bytes((p / "policy.npz").read_bytes()[:-200])),
+    "npz-value-changed": _policy_arrays(lambda a: a.update(alpha=a["alpha"] * 1.5), keep_checksum=True),
+    "npz-alpha-nan": _policy_arrays(lambda a: a["alpha"].__setitem__((0, 0), np.nan)),
+    "npz-U-wrong-shape": _policy_arrays(lambda a: a.update(U=a["U"][:, :3])),
+    "npz-L-strings": _policy_arrays(lambda a: a.update(L=a["L"].astype(str))),
+    "npz-L-not-positive": _policy_arrays(lambda a: a.update(L=-a["L"])),
+    **{f"npz-missing-{k}": _policy_arrays((lambda k: lambda a: a.pop(k))(k)) for k in POLICY_ARRAYS},
+}
+
+
+@pytest.mark.parametrize("case", sorted(POLICY_TAMPER))
+def test_policy_load_of_tampered_files_is_one_line_naming_the_file(saved_policy, case, tmp_path):
+    from ptcore.policy import GPPolicy
+
+    _, original = saved_policy
+    path = tmp_path / "p"
+    shutil.copytree(original, path)
+    POLICY_TAMPER[case](path)
+    with pytest.raises(ValueError) as exc:
+        GPPolicy.load(path)
+    one_line_error(exc, contains=str(path))
+
+
+def test_policy_save_is_atomic_and_never_replaces_a_users_folder(saved_policy, tmp_path, monkeypatch):
+    from ptcore.policy import GPPolicy
+
+    policy, original = saved_policy
+    loaded = GPPolicy.load(original)
+    x = np.array([[0.42, -0.1, 0.3], [1.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(policy.predict(x, [0.3, 0.9]).velocity, loaded.predict(x, [0.3, 0.9]).velocity)
+    path = policy.save(tmp_path / "p")
+    with pytest.raises(FileExistsError):
+        policy.save(path)
+    policy.save(path, overwrite=True)
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "data.mcap").write_bytes(b"a recording")
+    with pytest.raises(FileExistsError, match="holds other files"):
+        policy.save(tmp_path / "mine", overwrite=True)
+    assert (tmp_path / "mine" / "data.mcap").read_bytes() == b"a recording"
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", fail)
+    with pytest.raises(OSError, match="disk full"):
+        policy.save(tmp_path / "q")
+    with pytest.raises(OSError, match="disk full"):
+        policy.save(path, overwrite=True)
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine", "p"]  # nothing half-written, no temp folders
+    np.testing.assert_array_equal(GPPolicy.load(path).predict(x, [0.3, 0.9]).velocity, loaded.predict(x, [0.3, 0.9]).velocity)
+    with pytest.raises(NotFittedError):
+        GPPolicy().save(tmp_path / "r")

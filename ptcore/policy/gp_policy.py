@@ -31,13 +31,15 @@ Shapes: M query points; N labels after subsampling.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ptcore._validation import check_fitted
+from ptcore.io import atomic_directory, file_sha256, jsonable
 from ptcore.policy._gp import SharedKernelGP, lower_factor
 
 _GRAD_PEAK = np.sqrt(2.0) * np.exp(-0.5)  # max over r of |d/dr (1 - exp(-r^2))| in scaled units
@@ -374,8 +376,7 @@ class GPPolicy:
 
     # --------------------------------------------------------------- prediction
     def _check_fitted(self):
-        if not hasattr(self, "gp_"):
-            raise ValueError("GPPolicy: not fitted; call fit() first")
+        check_fitted(self, "gp_")
 
     def _channel(self, Y: np.ndarray, name: str) -> np.ndarray | None:
         if name not in self.channels_:
@@ -528,12 +529,11 @@ class GPPolicy:
         "attractor_limit", "lower_stiffness", "uncertainty_threshold", "min_stiffness_fraction",
     )
 
-    def save(self, directory) -> Path:
-        """Write ``policy.npz`` (arrays) and ``policy.json`` (parameters) into ``directory``
-        (created if needed); each file goes to a temp file first and is then os.replace()d."""
+    def save(self, directory, overwrite: bool = False) -> Path:
+        """Write ``policy.npz`` (arrays) and ``policy.json`` (parameters) as directory ``directory``,
+        atomically: both files appear together or not at all. An existing saved policy there is
+        replaced only with ``overwrite``; a folder holding anything else is never replaced."""
         self._check_fitted()
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
         arrays = dict(
             U=self.gp_.U_, L=lower_factor(self.gp_), alpha=self.gp_.alpha_, length_scales=self.length_scales_,
             channel_scale=self.channel_scale_, channel_mean=self.channel_mean_, X=self.X_, phases=self.phases_,
@@ -544,7 +544,7 @@ class GPPolicy:
             arrays["start_orientation"] = self.start_orientation_
         meta = {
             "format": FORMAT,
-            "params": {k: getattr(self, k) for k in self._PARAMS},
+            "params": jsonable({k: getattr(self, k) for k in self._PARAMS}),
             "channels": {k: list(v) for k, v in self.channels_.items()},
             "noise_": self.gp_.noise_,
             "duration_": self.duration_,
@@ -553,27 +553,29 @@ class GPPolicy:
             "damping_min_eig_": self.damping_min_eig_,
             "start_gripper_": self.start_gripper_,
         }
-        with tempfile.NamedTemporaryFile(dir=d, suffix=".npz", delete=False) as f:
-            np.savez(f, **arrays)
-        os.replace(f.name, d / "policy.npz")
-        with tempfile.NamedTemporaryFile("w", dir=d, suffix=".json", delete=False) as f:
-            json.dump(meta, f, indent=2)
-        os.replace(f.name, d / "policy.json")
-        return d
+        with atomic_directory(directory, overwrite=overwrite, owned=(_POLICY_JSON, _POLICY_NPZ)) as tmp:
+            np.savez(tmp / _POLICY_NPZ, **arrays)
+            meta["arrays_sha256"] = file_sha256(tmp / _POLICY_NPZ)
+            (tmp / _POLICY_JSON).write_text(json.dumps(meta, indent=2))
+        return Path(directory)
 
     @classmethod
     def load(cls, directory) -> "GPPolicy":
+        """Read a policy written by :meth:`save` (predictions bit-identical); a missing, truncated,
+        modified or inconsistent file is a one-line ValueError naming it."""
         d = Path(directory)
+        meta_file, array_file = d / _POLICY_JSON, d / _POLICY_NPZ
+        for f in (meta_file, array_file):
+            if not f.is_file():
+                raise FileNotFoundError(f"{d}: not a saved GPPolicy ({f.name} missing)")
+        meta = _read_policy_meta(meta_file)
+        if "arrays_sha256" in meta and file_sha256(array_file) != meta["arrays_sha256"]:
+            raise ValueError(f"{array_file}: contents differ from the checksum in {_POLICY_JSON} (truncated or modified)")
+        arrays = _read_policy_arrays(array_file, meta)
         try:
-            meta = json.loads((d / "policy.json").read_text())
-            arrays = dict(np.load(d / "policy.npz", allow_pickle=False))
-        except FileNotFoundError as exc:
-            raise FileNotFoundError(f"{d}: not a saved GPPolicy ({exc.filename} missing)") from exc
-        except (json.JSONDecodeError, ValueError, OSError) as exc:
-            raise ValueError(f"{d}: corrupt GPPolicy files ({exc})") from exc
-        if meta.get("format") != FORMAT:
-            raise ValueError(f"{d / 'policy.json'}: format {meta.get('format')!r} is not {FORMAT!r}")
-        self = cls(**meta["params"])
+            self = cls(**meta["params"])
+        except TypeError as exc:
+            raise ValueError(f"{meta_file}: params: {' '.join(str(exc).split())}") from None
         self.gp_ = SharedKernelGP.from_arrays(arrays["U"], arrays["L"], arrays["alpha"], meta["noise_"])
         self.length_scales_ = arrays["length_scales"]
         self.channels_ = {k: tuple(v) for k, v in meta["channels"].items()}
@@ -589,4 +591,77 @@ class GPPolicy:
         self.n_labels_ = meta["n_labels_"]
         self.stiffness_min_eig_ = meta["stiffness_min_eig_"]
         self.damping_min_eig_ = meta["damping_min_eig_"]
+        try:  # the policy must answer at its own labels
+            out = self.predict(self.X_[:3], self.phases_[:3])
+            if not (np.all(np.isfinite(out.velocity)) and np.all(np.isfinite(out.total_var))):
+                raise ValueError("non-finite velocity or variance")
+        except (ValueError, IndexError, TypeError, KeyError, np.linalg.LinAlgError) as exc:
+            raise ValueError(f"{d}: the saved policy does not evaluate at its own labels "
+                             f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
         return self
+
+
+_POLICY_JSON, _POLICY_NPZ = "policy.json", "policy.npz"
+_NUMBER = (int, float)
+
+
+def _read_policy_meta(meta_file: Path) -> dict:
+    try:
+        meta = json.loads(meta_file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{meta_file}: corrupt JSON ({' '.join(str(exc).split())})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{meta_file}: expected a JSON object, got a JSON {type(meta).__name__}")
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{meta_file}: format {meta.get('format')!r} is not {FORMAT!r}")
+    kinds = {"params": dict, "channels": dict, "noise_": _NUMBER, "duration_": _NUMBER, "n_labels_": int,
+             "stiffness_min_eig_": _NUMBER, "damping_min_eig_": _NUMBER}
+    for key, kind in kinds.items():
+        if key not in meta:
+            raise ValueError(f"{meta_file}: missing key {key!r}")
+        value = meta[key]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise ValueError(f"{meta_file}: {key!r} is {value!r}, of the wrong type")
+        if kind is _NUMBER and not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{meta_file}: {key!r} is {value!r}, expected a finite number > 0")
+    gripper = meta.get("start_gripper_")
+    if gripper is not None and (not isinstance(gripper, _NUMBER) or isinstance(gripper, bool) or not np.isfinite(gripper)):
+        raise ValueError(f"{meta_file}: 'start_gripper_' is {gripper!r}, expected a number or null")
+    for name in ("velocity", "phase_rate", "support"):
+        if name not in meta["channels"]:
+            raise ValueError(f"{meta_file}: channels: missing channel {name!r}")
+    for name, span in meta["channels"].items():
+        if not (isinstance(span, list) and len(span) == 2 and all(isinstance(i, int) and not isinstance(i, bool) for i in span)
+                and 0 <= span[0] < span[1]):
+            raise ValueError(f"{meta_file}: channels: {name!r} is {span!r}, expected [start, end) column indices")
+    return meta
+
+
+def _read_policy_arrays(array_file: Path, meta: dict) -> dict[str, np.ndarray]:
+    try:
+        with np.load(array_file, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ValueError(f"{array_file}: corrupt array file ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    n = arrays["X"].shape[0] if "X" in arrays and arrays["X"].ndim == 2 else meta["n_labels_"]
+    c = max(span[1] for span in meta["channels"].values())
+    shapes = {"U": (n, 4), "L": (n, n), "alpha": (n, c), "length_scales": (4,), "channel_scale": (c,),
+              "channel_mean": (c,), "X": (n, 3), "phases": (n,), "velocities": (n, 3), "velocity_var": (n, 3),
+              "default_stiffness": (3, 3), "default_damping": (3, 3), "start_position": (3,), "end_position": (3,)}
+    if "orientation" in meta["channels"]:
+        shapes["start_orientation"] = (4,)
+    for key, shape in shapes.items():
+        if key not in arrays:
+            raise ValueError(f"{array_file}: missing array {key!r}")
+        a = arrays[key]
+        if a.dtype.kind != "f":
+            raise ValueError(f"{array_file}: array {key!r} has dtype {a.dtype}, expected floating point")
+        if a.shape != shape:
+            raise ValueError(f"{array_file}: array {key!r} has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{array_file}: array {key!r} contains NaN or inf")
+    if n != meta["n_labels_"]:
+        raise ValueError(f"{array_file}: {n} labels, {_POLICY_JSON} says {meta['n_labels_']}")
+    if not np.all(arrays["length_scales"] > 0) or not np.all(np.diag(arrays["L"]) > 0):
+        raise ValueError(f"{array_file}: length scales or Cholesky diagonal not positive")
+    return arrays
