@@ -11,6 +11,8 @@ and DINO use ints (row-major node index, recorded row, match rank). See docs/key
 
 from __future__ import annotations
 
+import dataclasses
+
 from ptcore.keypoints.apriltag import AprilTagConfig, detect_tags, extract_apriltag, pair_tags, tag_keypoints
 from ptcore.keypoints.dino import DinoConfig, extract_dino
 from ptcore.keypoints.grid import GridConfig, extract_grid, grid_cloud
@@ -61,6 +63,10 @@ def _config(method: str, config):
     if config is None:
         return METHODS[method]()
     if isinstance(config, dict):
+        known = [f.name for f in dataclasses.fields(METHODS[method])]
+        for key in config:
+            if key not in known:
+                raise ValueError(f"{key}: unknown option of keypoint method {method!r} (options: {', '.join(known)})")
         return METHODS[method](**config)
     if not isinstance(config, METHODS[method]):
         raise ValueError(f"config for {method!r} must be a {METHODS[method].__name__}, got {type(config).__name__}")

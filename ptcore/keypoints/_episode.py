@@ -67,7 +67,11 @@ def point_cloud(episode, frame=0):
     if frame == "all":
         chosen = clouds
     else:
-        i = int(frame)
+        try:
+            i = int(frame)
+        except (TypeError, ValueError):
+            with context(episode, "/scene/points"):
+                raise ValueError(f"cloud must be an index or 'all', got {frame!r}") from None
         if not -len(clouds) <= i < len(clouds):
             with context(episode, "/scene/points"):
                 raise ValueError(f"cloud {i} out of range: the episode has {len(clouds)} point cloud(s)")

@@ -35,6 +35,7 @@ __all__ = [
     "extract_apriltag",
     "pair_tags",
     "tag_of",
+    "check_tag_size",
     "CUBE_SIGNS",
 ]
 
@@ -124,6 +125,30 @@ def _detector(refine: str):
     return cv2.aruco.ArucoDetector(dictionary, params)
 
 
+def check_tag_size(tag_size, name: str = "tag_size"):
+    """A positive edge length in metres, or a ``{tag_id: size}`` dict of them; None passes."""
+    if tag_size is None:
+        return None
+    values = tag_size.values() if isinstance(tag_size, dict) else [tag_size]
+    for v in values:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) or not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: expected a positive edge length in metres (or {{tag_id: size}}), got {tag_size!r}")
+    return tag_size
+
+
+def _check_config(config: "AprilTagConfig") -> None:
+    check_tag_size(config.tag_size)
+    if config.cube_side is not None:
+        v = config.cube_side
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (np.isfinite(v) and v > 0):
+            raise ValueError(f"cube_side: expected a positive length in metres or None, got {v!r}")
+    if isinstance(config.min_tags, bool) or not isinstance(config.min_tags, (int, np.integer)) or config.min_tags < 1:
+        raise ValueError(f"min_tags: expected an integer >= 1, got {config.min_tags!r}")
+    if config.refine not in _REFINE:
+        raise ValueError(f"refine: must be one of {sorted(_REFINE)}, got {config.refine!r}")
+    _check_chain(config.chain, config.chain_points)
+
+
 def _size_of(tag_size, tag_id: int) -> float:
     if isinstance(tag_size, dict):
         for key in (tag_id, str(tag_id)):
@@ -184,6 +209,7 @@ def detect_tags(image, K, distortion=None, tag_size: float | dict | None = None,
     """
     import cv2
 
+    check_tag_size(tag_size)
     gray = _gray(image)
     K, distortion = check_calibration(K, distortion)
     detector = _detector(refine)
@@ -323,11 +349,13 @@ def _episode_tag_size(episode, given):
 
 def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints:
     """AprilTag keypoints of an :class:`~ptcore.episodes.Episode`, in base."""
-    from ptcore.keypoints._episode import context, camera_frames
+    from ptcore.keypoints._episode import camera_frames, context, episode_name
 
     config = config or AprilTagConfig()
-    _check_chain(config.chain, config.chain_points)
+    _check_config(config)
     tag_size = _episode_tag_size(episode, config.tag_size)
+    if config.tag_size is None and tag_size is not None:
+        check_tag_size(tag_size, f"{episode_name(episode)}: metadata tag size")
     if tag_size is None:
         with context(episode, "/camera/color"):
             raise ValueError("no tag size: give --tag-size METRES (edge of the black square) "

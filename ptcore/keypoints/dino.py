@@ -397,6 +397,25 @@ def lift_pixels(uv, depth, K, distortion=None, T_base_camera=None, window: int =
     return pts
 
 
+def _check_config(config: DinoConfig) -> None:
+    def integer(name, lo):
+        v = getattr(config, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f"{name}: expected an integer >= {lo}, got {v!r}")
+
+    integer("load_size", 1)
+    integer("max_count", 1)
+    integer("depth_window", 0)
+    integer("layer", -(10**6))
+    if config.stride is not None:
+        integer("stride", 1)
+    t = config.threshold
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) or not np.isfinite(t):
+        raise ValueError(f"threshold: expected a finite number (saliency, 0..1), got {t!r}")
+    if config.facet not in ("key", "query", "value", "token"):
+        raise ValueError(f"facet: must be key, query, value or token, got {config.facet!r}")
+
+
 def _extractor(config: DinoConfig):
     model = config.model
     if model is None:
@@ -413,6 +432,7 @@ def extract_dino(source, target, config: DinoConfig | None = None) -> tuple[Keyp
     from ptcore.keypoints._episode import camera_frames, context, episode_name
 
     config = config or DinoConfig()
+    _check_config(config)
     extractor = _extractor(config)
     need = ("color", "depth", "K", "T_base_camera")
     (ia, cam_a), = camera_frames(source, config.frame, need=need)

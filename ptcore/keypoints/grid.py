@@ -88,12 +88,28 @@ def _plane(points: np.ndarray, axis: str = "plane") -> tuple[np.ndarray, np.ndar
     if axis != "plane":
         raise ValueError(f"axis must be 'plane' or 'z', got {axis!r}")
     _, s, vt = np.linalg.svd(points - c, full_matrices=False)
-    if len(s) < 2 or s[1] < 1e-9 * max(s[0], 1e-300):
-        raise ValueError("points are collinear or coincident: no plane to grid on")
+    if len(s) < 2 or s[1] < FLAT_RATIO * max(s[0], 1e-300):
+        # float32 coordinates (an MCAP cloud) put a line's points ~1e-7 of its length apart: a
+        # relative tolerance far above round-off, far below any surface patch's aspect ratio
+        rms = s[: 2] / np.sqrt(len(points)) if len(s) else np.zeros(2)
+        raise ValueError(f"points are collinear or coincident (RMS spread {1000 * rms[0]:.3g} mm along their line, "
+                         f"{1000 * (rms[1] if len(rms) > 1 else 0.0):.3g} mm across it): no plane to grid on")
     n = vt[2] if len(vt) > 2 else np.cross(vt[0], vt[1])
     if n[2] < 0:
         n = -n
     return c, n / np.linalg.norm(n)
+
+
+FLAT_RATIO = 1e-3  # a spread across the line below this fraction of the spread along it: collinear
+
+
+def _check_extent(quad: np.ndarray, what: str) -> None:
+    """The grid's rectangle in its plane (4, 2) must have a width: a sliver collapses the grid."""
+    sides = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)
+    longest = float(sides.max())
+    if not longest > 0 or abs(_area(quad)) < FLAT_RATIO * longest**2:
+        raise ValueError(f"{what} spans {1000 * longest:.3g} mm by {1000 * abs(_area(quad)) / max(longest, 1e-300):.3g} mm "
+                         "in its plane: a line, not a surface to grid")
 
 
 def _in_plane_axes(normal: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -109,10 +125,7 @@ def default_roi(points: np.ndarray, axis: str = "plane") -> np.ndarray:
     import cv2
 
     pts = _check_points(points)
-    c, n = _plane(pts, axis)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    a1, a2 = _in_plane_axes(n, ref)
-    q = (pts - c) @ np.column_stack([a1, a2])
+    c, a1, a2, q = _in_plane(pts, axis)
     box = cv2.boxPoints(cv2.minAreaRect(q.astype(np.float32))).astype(np.float64)  # 4 corners in (a1, a2)
     edges = [box[1] - box[0], box[2] - box[1]]
     # side closest to base x (the a1 axis), pointing to +a1
@@ -126,6 +139,20 @@ def default_roi(points: np.ndarray, axis: str = "plane") -> np.ndarray:
     s2 = np.abs((box - centre) @ d2).max()
     local = [centre - s1 * d1 - s2 * d2, centre + s1 * d1 - s2 * d2, centre + s1 * d1 + s2 * d2, centre - s1 * d1 + s2 * d2]
     return np.array([c + p[0] * a1 + p[1] * a2 for p in local])
+
+
+def _in_plane(pts: np.ndarray, axis: str):
+    """(centroid, in-plane axes a1, a2, coordinates (P, 2)) of a cloud in its grid plane; a cloud
+    that is a line or a point there (e.g. a vertical line with ``axis="z"``) is an error."""
+    c, n = _plane(pts, axis)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a1, a2 = _in_plane_axes(n, ref)
+    q = (pts - c) @ np.column_stack([a1, a2])
+    sv = np.linalg.svd(q - q.mean(axis=0), compute_uv=False) / np.sqrt(len(q))
+    if not sv[0] > 1e-12 * max(float(np.abs(pts).max()), 1e-300) or sv[1] < FLAT_RATIO * sv[0]:
+        raise ValueError(f"points lie on a line or a point in the grid plane (RMS spread {1000 * sv[0]:.3g} mm by "
+                         f"{1000 * sv[1]:.3g} mm): no surface to grid")
+    return c, a1, a2, q
 
 
 def _remove_outliers(pts: np.ndarray, nb_neighbors: int, std_ratio: float) -> np.ndarray:
@@ -185,22 +212,30 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
     """Resample a cloud (P, 3) onto an ordered n x n grid (see the module docstring and :class:`GridConfig`)."""
     from scipy.spatial import cKDTree
 
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ValueError(f"n: grid size must be an integer >= 2, got {n!r}")
     n = int(n)
-    if n < 2:
-        raise ValueError(f"grid size must be >= 2, got {n}")
+    for name, v, lo in (("smoothing", smoothing, 0.0), ("std_ratio", std_ratio, 0.0), ("max_hole_fraction", max_hole_fraction, -1e-300)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (np.isfinite(v) and v > lo):
+            raise ValueError(f"{name}: expected a positive number, got {v!r}")
     pts = _check_points(points)
     if box is not None:
         pts = _crop_box(pts, box)
     need = n * n if min_points is None else int(min_points)
     if roi is not None:
-        corners = np.asarray(roi, dtype=np.float64)
+        try:
+            corners = np.asarray(roi, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"roi: must be 4 finite corner points (4, 3), got {roi!r}") from None
         if corners.shape != (4, 3) or not np.all(np.isfinite(corners)):
-            raise ValueError(f"roi must be 4 finite corner points (4, 3), got shape {corners.shape}")
-        origin, normal = _plane(corners, axis)
-        e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
-        quad = (corners - origin) @ np.column_stack([e1, e2])
-        if abs(_area(quad)) < 1e-12:
-            raise ValueError("roi corners are degenerate (zero area)")
+            raise ValueError(f"roi: must be 4 finite corner points (4, 3), got shape {corners.shape}")
+        try:
+            origin, normal = _plane(corners, axis)
+            e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
+            quad = (corners - origin) @ np.column_stack([e1, e2])
+            _check_extent(quad, "the corners")
+        except ValueError as exc:
+            raise ValueError(f"roi: degenerate corners: {exc}") from None
         q = (pts - origin) @ np.column_stack([e1, e2])
         import matplotlib.path as mpath
 
@@ -216,11 +251,15 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
     else:
         if len(pts) < need:
             raise ValueError(f"{len(pts)} point(s), fewer than the {need} grid nodes (use a smaller grid size or min_points)")
+        _in_plane(pts, axis)  # a line or a point is named as such, before outlier removal
         pts = _remove_outliers(pts, nb_neighbors, std_ratio)
+        if len(pts) < 3:
+            raise ValueError(f"{len(pts)} point(s) left after outlier removal")
         corners = default_roi(pts, axis)
         origin, normal = _plane(pts, axis)
         e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
         quad = (corners - origin) @ np.column_stack([e1, e2])
+        _check_extent(quad, "the cloud's bounding rectangle")
     if len(pts) < 3:
         raise ValueError(f"{len(pts)} point(s) left after outlier removal")
     B = np.column_stack([e1, e2])

@@ -58,6 +58,16 @@ def _check(name: str, pts) -> np.ndarray:
         raise ValueError(f"match: {name} must be (n, 2) or (n, 3) with n >= 3, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"match: {name} has NaN or inf coordinates")
+    # the affine CPD step solves with the points' scatter matrix: it must have full rank
+    sv = np.linalg.svd(a - a.mean(axis=0), compute_uv=False)
+    spread = 1e-12 * np.sqrt(len(a)) * max(float(np.abs(a).max()), 1e-300)
+    rank = int(np.sum(sv > 1e-9 * sv[0])) if sv[0] > spread else 0
+    if rank == 0:
+        raise ValueError(f"match: {name} are all identical: there is no shape to register")
+    if rank < a.shape[1]:
+        shape = "collinear" if rank == 1 else "coplanar"
+        raise ValueError(f"match: {name} are {shape} in {a.shape[1]}-D: affine CPD needs points that span every "
+                         f"axis; give them in {rank}-D coordinates of their {'line' if rank == 1 else 'plane'}")
     return a
 
 
