@@ -520,3 +520,49 @@ def test_policy_save_is_atomic_and_never_replaces_a_users_folder(saved_policy, t
     np.testing.assert_array_equal(GPPolicy.load(path).predict(x, [0.3, 0.9]).velocity, loaded.predict(x, [0.3, 0.9]).velocity)
     with pytest.raises(NotFittedError):
         GPPolicy().save(tmp_path / "r")
+
+
+# -------------------- the exact GP against the paper's equations, on its own (residual level)
+# (tests/test_transport.py checks the K^10 Jacobian by finite differences, the K^11 variance by the
+# limit of the posterior covariance, and phi -> gamma far away, through PolicyTransport)
+@pytest.fixture(scope="module")
+def noisy_gp():
+    from ptcore.maps.gp import ExactGPResidual
+
+    rng = np.random.default_rng(8)
+    x = rng.uniform(-1.0, 1.0, (40, 3)) * [0.3, 0.2, 0.25]  # a full-rank cloud: no flat axis
+    y = np.c_[0.02 * np.sin(6 * x[:, 1]), 0.015 * np.cos(5 * x[:, 0]), 0.01 * x[:, 2]] + 0.002 * rng.normal(size=(40, 3))
+    return x, y, ExactGPResidual().fit(x, y)
+
+
+def _kernel(model, a, b):
+    """The fitted ARD kernel in base coordinates: sf2 exp(-0.5 sum_k (P^T (a - b))_k^2 / l_k^2)."""
+    P, ls = model.frame_.axes_, model.lengthscale_
+    diff = ((a[:, None, :] - b[None, :, :]) @ P) / ls
+    return model.signal_var_ * np.exp(-0.5 * np.sum(diff**2, axis=-1))
+
+
+def test_gp_mean_and_variance_are_the_papers_equations(noisy_gp):
+    x, y, model = noisy_gp
+    assert not model.frame_.flat_.any() and model.noise_var_ > 1e-7  # the closed form below applies as written
+    q = np.random.default_rng(9).uniform(-0.4, 0.4, (12, 3))
+    K = _kernel(model, x, x) + model.noise_var_ * np.eye(len(x))
+    Ks = _kernel(model, q, x)
+    mean = Ks @ np.linalg.solve(K, y)  # eq. mean_gp
+    var = model.signal_var_ - np.einsum("mn,nm->m", Ks, np.linalg.solve(K, Ks.T))  # eq. variance_gp
+    got_mean, got_std = model.predict(q, return_std=True)
+    np.testing.assert_allclose(got_mean, mean, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(got_std, np.repeat(np.sqrt(var)[:, None], 3, axis=1), rtol=1e-5, atol=1e-9)
+
+
+def test_gp_far_field_is_the_prior_psi_zero_and_k11_prior_variance(noisy_gp):
+    _, _, model = noisy_gp
+    far = np.array([[30.0, -20.0, 25.0], [-50.0, 40.0, 10.0]])
+    mean, std = model.predict(far, return_std=True)
+    jac, jvar = model.jacobian(far, return_var=True)
+    np.testing.assert_allclose(mean, 0.0, atol=1e-12)
+    np.testing.assert_allclose(std, np.sqrt(model.signal_var_), rtol=1e-9)
+    np.testing.assert_allclose(jac, 0.0, atol=1e-12)
+    # k**^11 of the ARD kernel along base axis j: sf2 sum_k P_jk^2 / l_k^2, the same for every output
+    prior = model.signal_var_ * (model.frame_.axes_**2 / model.lengthscale_**2).sum(axis=1)
+    np.testing.assert_allclose(jvar, np.broadcast_to(prior, (2, 3, 3)), rtol=1e-9)
