@@ -290,7 +290,25 @@ def test_transport_same_seed_same_result(saved, keypoints, method):
     np.testing.assert_array_equal(tp.sample(x, 2, seed=3), again.sample(x, 2, seed=3))
 
 
-@pytest.mark.parametrize("method", RESIDUALS)
+PT_BAD_QUERIES = {
+    "wrong-dim": (np.zeros((4, 2)), "expected 3 columns"),
+    "nan": (np.array([[0.0, np.nan, 1.0]]), "contains NaN or inf"),
+    "inf": (np.array([[0.0, 1.0, np.inf]]), "contains NaN or inf"),
+    "3d-array": (np.zeros((2, 3, 3)), "expected shape (M, d)"),
+}
+
+
+@pytest.mark.parametrize("call, name", [("predict", "x"), ("jacobian", "x"), ("sample", "x"), ("transport", "positions")])
+@pytest.mark.parametrize("case", sorted(PT_BAD_QUERIES))
+@pytest.mark.parametrize("method", TRANSPORTS)
+def test_transport_bad_queries_name_the_argument(saved, method, case, call, name):
+    q, what = PT_BAD_QUERIES[case]
+    with pytest.raises(ValueError) as exc:
+        getattr(saved[method][0], call)(q)
+    one_line_error(exc, starts=f"{name}: ", contains=what)
+
+
+@pytest.mark.parametrize("method", TRANSPORTS)
 def test_unknown_option_is_refused_naming_it(method):
     with pytest.raises(ValueError) as exc:
         PolicyTransport(method=method, not_an_option=1)
