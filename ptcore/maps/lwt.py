@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ptcore.maps import ResidualModel
-from ptcore.maps._checks import check_fitted, check_query, check_training
+from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 
 _RHO_V_MAX = np.sqrt(np.e / 2.0)  # sup over x of the kernel-gradient term: det >= 1 - rho|v| / sqrt(e/2)
 
@@ -151,7 +151,7 @@ class LWTResidual(ResidualModel):
     def sample(self, x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         """x (M, d) -> (n, M, d) identical copies of the mean (LWT is deterministic)."""
         mean = self.predict(x)
-        return np.repeat(mean[None], int(n), axis=0)
+        return np.repeat(mean[None], check_sample_args(n, rng), axis=0)
 
     # ------------------------------------------------------------- state
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
@@ -175,11 +175,13 @@ class LWTResidual(ResidualModel):
                 n_steps=params["n_steps"], beta=params["beta"], safety=params["safety"], tol=params["tol"], seed=params["seed"]
             )
             model.dim_ = int(params["dim"])
-            model.centres_ = np.asarray(arrays["centres"], dtype=np.float64).reshape(-1, model.dim_)
-            model.shifts_ = np.asarray(arrays["shifts"], dtype=np.float64).reshape(-1, model.dim_)
-            model.rhos_ = np.asarray(arrays["rhos"], dtype=np.float64).reshape(-1)
+            model.centres_ = np.asarray(arrays["centres"], dtype=np.float64)
+            model.shifts_ = np.asarray(arrays["shifts"], dtype=np.float64)
+            model.rhos_ = np.asarray(arrays["rhos"], dtype=np.float64)
         except KeyError as exc:
             raise ValueError(f"lwt state: missing entry {exc.args[0]!r}") from exc
-        if not (len(model.centres_) == len(model.shifts_) == len(model.rhos_)):
-            raise ValueError("lwt state: centres, shifts and rhos have different lengths")
+        k, d = len(model.rhos_), model.dim_
+        if model.centres_.shape != (k, d) or model.shifts_.shape != (k, d) or model.rhos_.shape != (k,):
+            raise ValueError(f"lwt state: centres {model.centres_.shape}, shifts {model.shifts_.shape} and rhos "
+                             f"{model.rhos_.shape} are not (K, {d}), (K, {d}) and (K,)")
         return model
