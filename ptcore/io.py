@@ -1,38 +1,276 @@
-"""Atomic file output: write to a temporary file in the target folder, then rename.
+"""The one output guard: every file or folder a run writes goes through :class:`OutputGuard`.
 
-A crash or an error never leaves a partial file under the final name, and an existing file is
-only replaced when the caller says so."""
+- never onto an input of the same run (same resolved path or same inode: hard links, symlinks),
+- never over an existing file without ``overwrite``,
+- never a file where a folder is (and the reverse), never into a folder that cannot be written,
+- written to a temporary name beside the target and renamed: a crash, an error or a SIGKILL
+  leaves either the complete old file, the complete new file, or nothing under the final name.
+
+Every refusal is an :class:`OutputError` (a ``ValueError``) whose one-line message starts with the
+path. Temporary names are ``.<name>.<pid>.<random>.tmp``; those left by a killed process are
+removed the next time the same target is written.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import re
+import secrets
+import shutil
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
+__all__ = ["OutputError", "OutputExistsError", "OutputGuard", "atomic_output", "atomic_folder",
+           "atomic_write_text", "atomic_write_bytes", "jsonable"]
+
+
+class OutputError(ValueError):
+    """An output path that must not or cannot be written; the message starts with the path."""
+
+
+class OutputExistsError(OutputError, FileExistsError):
+    """The output exists and the caller did not allow replacing it."""
+
+
+def _identity(path: Path) -> tuple[int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def _resolved(path) -> Path:
+    return Path(os.path.abspath(os.path.expanduser(os.fspath(path)))).resolve()
+
+
+class OutputGuard:
+    """Checks and writes the outputs of one run.
+
+    inputs:    the files and folders the run reads (episodes, profiles, task files); no output may be
+               one of them, by resolved path or by inode.
+    overwrite: allow replacing existing outputs (``--overwrite``).
+
+    ``check(path)`` refuses a bad output before any work starts (call it for every output first);
+    ``file(path)`` / ``folder(path)`` yield a temporary path beside the target that is renamed onto it
+    when the block ends without an exception. Two outputs of one run may not be the same path.
+    """
+
+    def __init__(self, inputs: Iterable = (), overwrite: bool = False):
+        self.overwrite = bool(overwrite)
+        self._inputs: list[tuple[Path, tuple[int, int] | None]] = []
+        self._outputs: dict[Path, str] = {}
+        for p in inputs:
+            if p is None:
+                continue
+            self.add_input(p)
+
+    def add_input(self, path) -> None:
+        p = Path(path)
+        self._inputs.append((_resolved(p), _identity(p)))
+
+    # ------------------------------------------------------------------ checks
+    def check(self, path, kind: str = "file", option: str | None = None) -> Path:
+        """Refuse ``path`` as an output of ``kind`` ("file" or "folder"); returns it as a Path.
+
+        ``option`` (e.g. ``"--json"``) is named in the message.
+        """
+        if kind not in ("file", "folder"):
+            raise ValueError(f"kind must be 'file' or 'folder', got {kind!r}")
+        path = Path(path)
+        label = f"{path}" if option is None else f"{option} {path}"
+        resolved = _resolved(path)
+        ident = _identity(path)
+        for src, src_id in self._inputs:
+            if resolved == src or (ident is not None and ident == src_id):
+                raise OutputError(f"{label}: is an input of this run ({src}); refusing to write onto it")
+            if kind == "folder" and src.is_relative_to(resolved) and self.overwrite:
+                raise OutputError(f"{label}: contains an input of this run ({src}); refusing to replace it")
+        other = self._outputs.get(resolved)
+        if other is not None and other != label:
+            raise OutputError(f"{label}: is also the output {other} of this run")
+        self._outputs[resolved] = label
+        if path.is_symlink() and not path.exists():
+            raise OutputError(f"{label}: is a dangling symbolic link")
+        if path.exists():
+            if kind == "file" and path.is_dir():
+                raise OutputError(f"{label}: is a folder, expected a file")
+            if kind == "folder" and not path.is_dir():
+                raise OutputError(f"{label}: is a file, expected a folder")
+            if not self.overwrite:
+                raise OutputExistsError(f"{label}: already exists (pass --overwrite to replace it)")
+        parent = _existing_parent(path.parent)
+        if not parent.is_dir():
+            raise OutputError(f"{label}: {parent} is a file, not a folder")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise OutputError(f"{label}: folder {parent} is not writable")
+        return path
+
+    def check_folder(self, path, option: str | None = None) -> Path:
+        """An output folder that the run fills with files of its own (``-o OUT/``): it may exist."""
+        path = Path(path)
+        label = f"{path}" if option is None else f"{option} {path}"
+        if path.exists() and not path.is_dir():
+            raise OutputError(f"{label}: is a file, expected a folder")
+        resolved = _resolved(path)
+        for src, _ in self._inputs:
+            if resolved == src:
+                raise OutputError(f"{label}: is an input of this run; refusing to write into it")
+        parent = _existing_parent(path)
+        if not parent.is_dir():
+            raise OutputError(f"{label}: {parent} is a file, not a folder")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise OutputError(f"{label}: folder {parent} is not writable")
+        return path
+
+    # ------------------------------------------------------------------ writing
+    @contextlib.contextmanager
+    def file(self, path, suffix: str | None = None, option: str | None = None):
+        """Yield a temporary file path beside ``path``; renamed onto ``path`` on success."""
+        path = self.check(path, "file", option) if _resolved(path) not in self._outputs else Path(path)
+        if path.exists() and not self.overwrite:  # appeared since the check
+            raise OutputExistsError(f"{path}: already exists (pass --overwrite to replace it)")
+        tmp = _temp_name(path, suffix)
+        try:
+            with open(tmp, "xb"):
+                pass
+            os.chmod(tmp, 0o666 & ~_umask())
+        except OSError as exc:
+            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        try:
+            yield tmp
+            if path.is_dir():
+                raise OutputError(f"{path}: is a folder, expected a file")
+            _fsync(tmp)
+            os.replace(tmp, path)
+            _fsync(path.parent)
+        except OSError as exc:
+            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        finally:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+
+    @contextlib.contextmanager
+    def folder(self, path, option: str | None = None):
+        """Yield a temporary folder beside ``path``; it replaces ``path`` on success."""
+        path = self.check(path, "folder", option) if _resolved(path) not in self._outputs else Path(path)
+        if path.exists() and not self.overwrite:
+            raise OutputExistsError(f"{path}: already exists (pass --overwrite to replace it)")
+        tmp = _temp_name(path, ".tmpdir")
+        try:
+            tmp.mkdir()
+        except OSError as exc:
+            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        try:
+            yield tmp
+            if path.exists():
+                old = _temp_name(path, ".old")
+                os.replace(path, old)
+                os.replace(tmp, path)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, path)
+            _fsync(path.parent)
+        except OSError as exc:
+            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(tmp(\.[^.]+)?|tmpdir|old)$")
+
+
+def _temp_name(path: Path, suffix: str | None) -> Path:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot create its folder ({exc.strerror or exc})") from None
+    _remove_stale_temps(path)
+    # the suffix stays last: np.savez appends ".npz" and matplotlib picks the format by it
+    kind = suffix if suffix in (".tmpdir", ".old") else ".tmp" + (suffix or "")
+    return path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}{kind}"
+
+
+def _remove_stale_temps(path: Path) -> None:
+    """Temporary files of ``path`` left by processes that no longer run (a SIGKILL mid-write)."""
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:
+        return
+    for e in entries:
+        m = _TEMP.match(e.name)
+        if m is None or m["name"] != path.name or _alive(int(m["pid"])):
+            continue
+        with contextlib.suppress(OSError):
+            shutil.rmtree(e.path) if e.is_dir(follow_symlinks=False) else os.unlink(e.path)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _existing_parent(path: Path) -> Path:
+    path = Path(os.path.abspath(path))
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file's or a folder's entries to disk (a rename is durable only after both)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
 
 @contextlib.contextmanager
-def atomic_output(path, overwrite: bool = True, suffix: str | None = None):
+def atomic_output(path, overwrite: bool = True, suffix: str | None = None, inputs: Iterable = ()):
     """Yield a temporary path next to ``path``; on success it is renamed to ``path``.
 
-    With ``overwrite=False`` an existing ``path`` raises FileExistsError before anything is written.
+    With ``overwrite=False`` an existing ``path`` raises :class:`OutputExistsError` (a
+    FileExistsError) before anything is written. ``inputs``: paths that ``path`` must not be.
     """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path}: already exists (refusing to overwrite)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the file the usual permissions
-    try:
+    with OutputGuard(inputs, overwrite=overwrite).file(path, suffix=suffix) as tmp:
         yield tmp
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+
+
+@contextlib.contextmanager
+def atomic_folder(path, overwrite: bool = True, inputs: Iterable = ()):
+    """Yield a temporary folder next to ``path``; on success it replaces ``path``."""
+    with OutputGuard(inputs, overwrite=overwrite).folder(path) as tmp:
+        yield tmp
+
+
+def atomic_write_text(path, text: str, overwrite: bool = True) -> Path:
+    with atomic_output(path, overwrite=overwrite) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def atomic_write_bytes(path, data: bytes, overwrite: bool = True) -> Path:
+    with atomic_output(path, overwrite=overwrite) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
 
 
 def jsonable(value):
@@ -48,21 +286,3 @@ def jsonable(value):
     if isinstance(value, Path):
         return str(value)
     return value
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_text(path, text: str, overwrite: bool = True) -> Path:
-    with atomic_output(path, overwrite=overwrite) as tmp:
-        tmp.write_text(text)
-    return Path(path)
-
-
-def atomic_write_bytes(path, data: bytes, overwrite: bool = True) -> Path:
-    with atomic_output(path, overwrite=overwrite) as tmp:
-        tmp.write_bytes(data)
-    return Path(path)
