@@ -23,7 +23,7 @@ from typing import Iterable
 
 import numpy as np
 
-__all__ = ["OutputError", "OutputExistsError", "OutputGuard", "atomic_output", "atomic_folder",
+__all__ = ["OutputError", "OutputExistsError", "OutputGuard", "atomic_output", "atomic_folder", "atomic_directory",
            "atomic_write_text", "atomic_write_bytes", "jsonable"]
 
 
@@ -154,11 +154,20 @@ class OutputGuard:
                 tmp.unlink()
 
     @contextlib.contextmanager
-    def folder(self, path, option: str | None = None):
-        """Yield a temporary folder beside ``path``; it replaces ``path`` on success."""
+    def folder(self, path, option: str | None = None, owned: tuple[str, ...] = ()):
+        """Yield a temporary folder beside ``path``; it replaces ``path`` on success.
+
+        ``owned``: the file names a folder written before holds (a saved state); an existing folder
+        holding anything else is a user's folder and is never replaced.
+        """
         path = self.check(path, "folder", option) if _resolved(path) not in self._outputs else Path(path)
         if path.exists() and not self.overwrite:
             raise OutputExistsError(f"{path}: already exists (pass --overwrite to replace it)")
+        if path.is_dir() and owned:
+            other = sorted(p.name for p in path.iterdir() if p.name not in owned)
+            if other:
+                raise OutputError(f"{path}: holds other files ({', '.join(other[:3])}"
+                                  f"{', ...' if len(other) > 3 else ''}); refusing to replace the folder")
         tmp = _temp_name(path, ".tmpdir")
         try:
             tmp.mkdir()
@@ -255,9 +264,16 @@ def atomic_output(path, overwrite: bool = True, suffix: str | None = None, input
 
 
 @contextlib.contextmanager
-def atomic_folder(path, overwrite: bool = True, inputs: Iterable = ()):
-    """Yield a temporary folder next to ``path``; on success it replaces ``path``."""
-    with OutputGuard(inputs, overwrite=overwrite).folder(path) as tmp:
+def atomic_folder(path, overwrite: bool = True, inputs: Iterable = (), owned: tuple[str, ...] = ()):
+    """Yield a temporary folder next to ``path``; on success it replaces ``path`` (see ``OutputGuard.folder``)."""
+    with OutputGuard(inputs, overwrite=overwrite).folder(path, owned=owned) as tmp:
+        yield tmp
+
+
+@contextlib.contextmanager
+def atomic_directory(path, overwrite: bool = False, owned: tuple[str, ...] = ()):
+    """A saved state of several files (npz + JSON) that appear together or not at all."""
+    with atomic_folder(path, overwrite=overwrite, owned=owned) as tmp:
         yield tmp
 
 

@@ -186,3 +186,19 @@ def test_sigkill_at_a_random_moment_leaves_the_file_complete_or_absent(tmp_path)
     subprocess.run([sys.executable, "-c", _WRITER, str(out)], env=env, check=True)
     assert out.read_bytes() == expected
     assert _temps(tmp_path) == []
+
+
+def test_a_saved_state_folder_never_replaces_a_users_folder(tmp_path):
+    from ptcore.io import atomic_directory
+
+    out = tmp_path / "map"
+    with atomic_directory(out, owned=("map.json", "arrays.npz")) as tmp:
+        (tmp / "map.json").write_text("{}")
+    with atomic_directory(out, overwrite=True, owned=("map.json", "arrays.npz")) as tmp:
+        (tmp / "map.json").write_text("{\"v\": 2}")
+    assert (out / "map.json").read_text() == "{\"v\": 2}"
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError, match="holds other files \\(notes.txt\\)"):
+        with atomic_directory(out, overwrite=True, owned=("map.json", "arrays.npz")) as tmp:
+            (tmp / "map.json").write_text("{}")
+    assert (out / "notes.txt").read_text() == "mine"
