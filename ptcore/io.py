@@ -14,6 +14,7 @@ removed the next time the same target is written.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import re
 import secrets
@@ -23,8 +24,8 @@ from typing import Iterable
 
 import numpy as np
 
-__all__ = ["OutputError", "OutputExistsError", "OutputGuard", "atomic_output", "atomic_folder", "atomic_directory",
-           "atomic_write_text", "atomic_write_bytes", "jsonable"]
+__all__ = ["OutputError", "OutputExistsError", "OutputWriteError", "OutputGuard", "atomic_output", "atomic_folder", "atomic_directory",
+           "atomic_write_text", "atomic_write_bytes", "file_sha256", "jsonable"]
 
 
 class OutputError(ValueError):
@@ -33,6 +34,10 @@ class OutputError(ValueError):
 
 class OutputExistsError(OutputError, FileExistsError):
     """The output exists and the caller did not allow replacing it."""
+
+
+class OutputWriteError(OutputError, OSError):
+    """Writing or renaming the output failed (disk full, permissions, a vanished folder)."""
 
 
 def _identity(path: Path) -> tuple[int, int] | None:
@@ -139,7 +144,7 @@ class OutputGuard:
                 pass
             os.chmod(tmp, 0o666 & ~_umask())
         except OSError as exc:
-            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
         try:
             yield tmp
             if path.is_dir():
@@ -148,7 +153,7 @@ class OutputGuard:
             os.replace(tmp, path)
             _fsync(path.parent)
         except OSError as exc:
-            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
         finally:
             with contextlib.suppress(OSError):
                 tmp.unlink()
@@ -166,13 +171,13 @@ class OutputGuard:
         if path.is_dir() and owned:
             other = sorted(p.name for p in path.iterdir() if p.name not in owned)
             if other:
-                raise OutputError(f"{path}: holds other files ({', '.join(other[:3])}"
+                raise OutputExistsError(f"{path}: holds other files ({', '.join(other[:3])}"
                                   f"{', ...' if len(other) > 3 else ''}); refusing to replace the folder")
         tmp = _temp_name(path, ".tmpdir")
         try:
             tmp.mkdir()
         except OSError as exc:
-            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
         try:
             yield tmp
             if path.exists():
@@ -184,7 +189,7 @@ class OutputGuard:
                 os.replace(tmp, path)
             _fsync(path.parent)
         except OSError as exc:
-            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
 
@@ -196,7 +201,7 @@ def _temp_name(path: Path, suffix: str | None) -> Path:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{path}: cannot create its folder ({exc.strerror or exc})") from None
+        raise OutputWriteError(f"{path}: cannot create its folder ({exc.strerror or exc})") from None
     _remove_stale_temps(path)
     # the suffix stays last: np.savez appends ".npz" and matplotlib picks the format by it
     kind = suffix if suffix in (".tmpdir", ".old") else ".tmp" + (suffix or "")
@@ -287,6 +292,15 @@ def atomic_write_bytes(path, data: bytes, overwrite: bool = True) -> Path:
     with atomic_output(path, overwrite=overwrite) as tmp:
         tmp.write_bytes(data)
     return Path(path)
+
+
+def file_sha256(path) -> str:
+    """Hex SHA-256 of a file's bytes (recorded beside an npz so that a modified array is noticed)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def jsonable(value):

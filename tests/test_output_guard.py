@@ -198,7 +198,7 @@ def test_a_saved_state_folder_never_replaces_a_users_folder(tmp_path):
         (tmp / "map.json").write_text("{\"v\": 2}")
     assert (out / "map.json").read_text() == "{\"v\": 2}"
     (out / "notes.txt").write_text("mine")
-    with pytest.raises(OutputError, match="holds other files \\(notes.txt\\)"):
+    with pytest.raises(OutputExistsError, match="holds other files \\(notes.txt\\)"):
         with atomic_directory(out, overwrite=True, owned=("map.json", "arrays.npz")) as tmp:
             (tmp / "map.json").write_text("{}")
     assert (out / "notes.txt").read_text() == "mine"
