@@ -52,12 +52,28 @@ def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
     return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
 
 
+def _texture(model, mat: int) -> np.ndarray | None:
+    """(H, W, C) uint8 RGB(A) image of material ``mat``'s 2-D colour texture, or None."""
+    if mat < 0:
+        return None
+    tex = int(model.mat_texid[mat, int(mujoco.mjtTextureRole.mjTEXROLE_RGB)])
+    if tex < 0 or int(model.tex_nchannel[tex]) not in (3, 4):
+        return None
+    H, W, C = int(model.tex_height[tex]), int(model.tex_width[tex]), int(model.tex_nchannel[tex])
+    adr = int(model.tex_adr[tex])
+    return np.asarray(model.tex_data[adr:adr + H * W * C], np.uint8).reshape(-1, W, C)
+
+
 def _geom_rgba(model, g: int) -> np.ndarray:
-    """The colour MuJoCo draws: the material's unless the geom sets its own rgba."""
+    """The colour MuJoCo draws: the material's unless the geom sets its own rgba; a textured
+    material's times the texture's mean colour (for geoms drawn without the texture)."""
     rgba = np.asarray(model.geom_rgba[g], float)
     mat = int(model.geom_matid[g])
     if mat >= 0 and np.allclose(rgba, _DEFAULT_RGBA):
-        rgba = np.asarray(model.mat_rgba[mat], float)
+        rgba = np.asarray(model.mat_rgba[mat], float).copy()
+        image = _texture(model, mat)
+        if image is not None:
+            rgba[:3] *= image[..., :3].reshape(-1, 3).mean(0) / 255.0
     return (np.clip(rgba, 0.0, 1.0) * 255).round().astype(np.uint8)
 
 
@@ -100,13 +116,11 @@ def _mesh_archetype(model, g: int, rgba: np.ndarray):
     mat = int(model.geom_matid[g])
     tex = int(model.mat_texid[mat, int(mujoco.mjtTextureRole.mjTEXROLE_RGB)]) if mat >= 0 else -1
     ta = int(model.mesh_texcoordadr[m])
-    if tex >= 0 and ta >= 0 and int(model.tex_nchannel[tex]) in (3, 4) and int(model.tex_type[tex]) == int(mujoco.mjtTexture.mjTEXTURE_2D):
+    image = _texture(model, mat)
+    if image is not None and ta >= 0 and int(model.tex_type[tex]) == int(mujoco.mjtTexture.mjTEXTURE_2D):
         # texture coordinates are per face corner in MuJoCo: one vertex per corner
         uv = np.asarray(model.mesh_texcoord[ta:ta + int(model.mesh_texcoordnum[m])], float)
         corner_uv = uv[np.asarray(model.mesh_facetexcoord[fa:fa + fn], np.int64).ravel()]
-        H, W, C = int(model.tex_height[tex]), int(model.tex_width[tex]), int(model.tex_nchannel[tex])
-        adr = int(model.tex_adr[tex])
-        image = np.asarray(model.tex_data[adr:adr + H * W * C], np.uint8).reshape(H, W, C)
         return rr.Mesh3D(vertex_positions=verts[faces.ravel()],
                          triangle_indices=np.arange(3 * fn, dtype=np.uint32).reshape(fn, 3),
                          vertex_texcoords=corner_uv, albedo_texture=image)
@@ -166,7 +180,8 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
             if kind == "boxes":
                 arch = rr.Boxes3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
             elif kind == "capsules":
-                arch = rr.Capsules3D(translations=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1], **common)
+                arch = rr.Capsules3D(translations=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1],
+                                     fill_mode="solid", **common)
             elif kind == "cylinders":
                 arch = rr.Cylinders3D(centers=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1],
                                       fill_mode="solid", **common)
@@ -346,10 +361,10 @@ def log_replay_states(
         colors = _colormap(mag[keep], vmax=max(float(mag.max()) if len(mag) else 0.0, 1.0))
         rec.send_columns(f"{root}/contacts/forces", indexes=time,
                          columns=rr.Arrows3D.columns(origins=cp[keep], vectors=cf[keep] * force_scale,
-                                                     colors=colors, radii=np.full(len(keep), 0.002)).partition(counts))
+                                                     colors=colors, radii=np.full(len(keep), 0.003)).partition(counts))
         rec.send_columns(f"{root}/contacts/points", indexes=time,
                          columns=rr.Points3D.columns(positions=cp[keep], colors=colors,
-                                                     radii=np.full(len(keep), 0.004)).partition(counts))
+                                                     radii=np.full(len(keep), 0.005)).partition(counts))
         n_contacts = int(len(keep))
 
     if attractor is not None:
@@ -422,8 +437,8 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
                 f"+ {P}/world/transported/labels", f"+ {P}/world/replay/**", f"+ {P}/world/target/keypoints"]
     look = (has or {}).get("look")
     c = np.asarray(look[:3], float) if look else np.array([0.45, 0.0, 0.25])
-    r = max(float(look[3]), 0.4) if look else 0.6
-    eye = rrb.EyeControls3D(position=c + r * np.array([1.3, -1.5, 0.9]), look_target=c, eye_up=[0.0, 0.0, 1.0])
+    r = max(float(look[3]), 0.35) if look else 0.6
+    eye = rrb.EyeControls3D(position=c + r * np.array([0.9, -1.2, 0.8]), look_target=c, eye_up=[0.0, 0.0, 1.0])
     view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=contents, name=f"{name}: replay", eye_controls=eye)
     side = [rrb.TimeSeriesView(origin=f"{P}/replay/force", name="contact force (N)"),
             rrb.TimeSeriesView(origin=f"{P}/replay/uncertainty", name="policy uncertainty")]

@@ -1,0 +1,173 @@
+#!/usr/bin/env python
+"""One pair through the pipeline into a Rerun recording whose replay tab shows the simulated robot
+doing the task (ptcore.viz.mujoco_scene), and the size of what the scene adds.
+
+    MUJOCO_GL=egl .venv/bin/python scripts/rerun_replay.py data/dressing/demonstration.mcap \\
+        data/dressing/scene_4.mcap out/replay.rrd [--rate 100] [--camera] [--screenshot docs/img/x.png]
+
+Until ReplayResult carries the recorded fields (record_t, qpos, contacts, attractor, stiffness)
+the replay is run a second time here with the test suite's recorder (tests/_replay_recording.py);
+it is deterministic, so it is the pipeline's replay. Prints the bytes of the pair's scene part
+(geometry + per-tick poses, then with contacts/attractor/stiffness) written to separate files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _size_of(log) -> int:
+    import rerun as rr
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "part.rrd"
+        rec = rr.RecordingStream("size", recording_id="size")
+        rec.save(str(path))
+        log(rec)
+        rec.flush()
+        rec.disconnect()
+        return path.stat().st_size
+
+
+def screenshot_at(rrd: Path, png: Path, seconds: float | None, port: int, wait: float = 10.0, timeout: float = 90.0) -> Path:
+    """ptcore.viz.rerun_log.screenshot with the time cursor put at ``seconds`` on the ``time`` timeline."""
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    from ptcore.io import atomic_output
+    from ptcore.viz.rerun_log import rerun_executable
+
+    exe = rerun_executable()
+    client = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
+                                executable_path=exe[0] if len(exe) == 1 else None)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                client.open(str(rrd.resolve()))
+                break
+            except Exception:  # the viewer is still starting
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        while client.get_state().loading and time.monotonic() < deadline:
+            time.sleep(0.5)
+        if seconds is not None:
+            client.set_time("time", duration=float(seconds), play_state="paused")
+        time.sleep(wait)
+        with atomic_output(png, suffix=".png") as tmp:
+            client.save_screenshot(str(tmp))
+            for _ in range(100):  # written asynchronously
+                if tmp.stat().st_size > 0:
+                    break
+                time.sleep(0.1)
+            if tmp.stat().st_size == 0:
+                raise ValueError(f"{png}: the headless viewer wrote no screenshot")
+    finally:
+        client.quit()
+    return png
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("demo", type=Path)
+    parser.add_argument("scene", type=Path)
+    parser.add_argument("rrd", type=Path)
+    parser.add_argument("--rate", type=float, default=None, help="Hz of the logged poses (default 100)")
+    parser.add_argument("--camera", action="store_true", help="also log the simulated camera's images (5 Hz)")
+    parser.add_argument("--screenshot", type=Path, default=None, help="render the replay tab headless to this PNG")
+    parser.add_argument("--at", type=float, default=None,
+                        help="replay time (s) of the screenshot (default: the peak contact force)")
+    parser.add_argument("--port", type=int, default=9877, help="the headless viewer's port")
+    parser.add_argument("--overwrite", action="store_true")
+    args = parser.parse_args(argv)
+
+    import rerun.blueprint as rrb
+
+    from ptcore.io import atomic_output
+    from ptcore.pipeline import PipelineConfig, generalize, pair_name
+    from ptcore.policy import GPPolicy
+    from ptcore.viz import mujoco_scene as ms
+    from ptcore.viz.rerun_log import PairLogger, RerunSink, close_recording, open_recording, pair_blueprint
+    from tests._replay_recording import recorded_replay
+
+    if args.rrd.exists() and not args.overwrite:
+        print(f"{args.rrd}: already exists (give --overwrite)", file=sys.stderr)
+        return 2
+    name = pair_name(args.demo, args.scene)
+    config = PipelineConfig(replay=True)
+    state = {}
+
+    class SceneLogger(PairLogger):
+        """PairLogger + the MuJoCo scene in its replay stage (what PairLogger.replay will call)."""
+
+        def transport(self, demo, transported, out, tp):
+            super().transport(demo, transported, out, tp)
+            state["transported"] = transported
+
+        def replay(self, metrics, traj):
+            super().replay(metrics, traj)
+            ep = state["transported"]
+            cfg = config.for_task(ep.task)
+            policy = GPPolicy(**cfg.policy_options).fit_episode(ep)
+            result, model, R = recorded_replay(policy, ep.task, state["scene_params"], settle=0.3)
+            state.update(result=result, model=model, R=R)
+            root = f"{self.prefix}/world/sim"
+            ms.log_scene_geometry(self.rec, model, root)
+            info = ms.log_replay_states(self.rec, model, R["record_t"], R["qpos"], root, rate=args.rate,
+                                        contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
+                                        attractor=R["attractor"], stiffness=R["stiffness"],
+                                        camera="camera" if args.camera else None)
+            self.has["sim_camera"] = bool(info["camera_frames"])
+            state["info"] = info
+
+    from ptcore.episodes import read_episode
+
+    state["scene_params"] = read_episode(args.scene).metadata.get("scene_params")
+    with atomic_output(args.rrd, overwrite=True, suffix=".rrd") as tmp:
+        rec = open_recording(RerunSink.from_args(tmp), name=name)
+        logger = SceneLogger(rec, name)
+        res = generalize(args.demo, args.scene, config=config, logger=logger, use_cache=False)
+        rec.send_blueprint(rrb.Blueprint(rrb.Tabs(ms.replay_blueprint(name, has=logger.has),
+                                                  pair_blueprint(name, logger.has), active_tab=0),
+                                         collapse_panels=True))
+        close_recording(rec)
+    info, R, model = state["info"], state["R"], state["model"]
+    root = "sim"
+    geo = _size_of(lambda r: (ms.log_scene_geometry(r, model, root)))
+    poses = _size_of(lambda r: (ms.log_scene_geometry(r, model, root),
+                                ms.log_replay_states(r, model, R["record_t"], R["qpos"], root, rate=args.rate)))
+    full = _size_of(lambda r: (ms.log_scene_geometry(r, model, root),
+                               ms.log_replay_states(r, model, R["record_t"], R["qpos"], root, rate=args.rate,
+                                                    contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
+                                                    attractor=R["attractor"], stiffness=R["stiffness"])))
+    T = float(R["record_t"][-1] - R["record_t"][0])
+    print(f"{name}: replay {T:.2f} s, {info['ticks']} ticks at {info['rate']:g} Hz, {len(info['bodies'])} moving bodies, "
+          f"{len(R['contact_t'])} contacts; pipeline metric success={res.metrics.get('replay_success')}, "
+          f"recorder success={state['result'].success}, peak force pipeline "
+          f"{res.metrics.get('replay_peak_contact_force', float('nan')):.2f} N / recorder "
+          f"{state['result'].metrics.get('peak_contact_force', float('nan')):.2f} N")
+    print(f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
+          f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB")
+    if args.screenshot:
+        import numpy as np
+
+        at = args.at
+        if at is None and len(R["forces"]):
+            at = float(R["record_t"][int(np.argmax(np.linalg.norm(R["forces"], axis=1)))])
+        screenshot_at(args.rrd, args.screenshot, at, port=args.port)
+        print(f"  screenshot at t = {at} s: {args.screenshot}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
