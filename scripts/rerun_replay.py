@@ -17,6 +17,7 @@ import argparse
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -39,8 +40,6 @@ def _size_of(log) -> int:
 
 def screenshot_at(rrd: Path, png: Path, seconds: float | None, port: int, wait: float = 10.0, timeout: float = 90.0) -> Path:
     """ptcore.viz.rerun_log.screenshot with the time cursor put at ``seconds`` on the ``time`` timeline."""
-    import time
-
     from rerun.experimental import ViewerClient
 
     from ptcore.io import atomic_output
@@ -122,11 +121,13 @@ def main(argv=None) -> int:
             result, model, R = recorded_replay(policy, ep.task, state["scene_params"], settle=0.3)
             state.update(result=result, model=model, R=R)
             root = f"{self.prefix}/world/sim"
+            t0 = time.perf_counter()
             ms.log_scene_geometry(self.rec, model, root)
             info = ms.log_replay_states(self.rec, model, R["record_t"], R["qpos"], root, rate=args.rate,
                                         contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
                                         attractor=R["attractor"], stiffness=R["stiffness"],
                                         camera="camera" if args.camera else None)
+            state["log_seconds"] = time.perf_counter() - t0
             self.has["sim_camera"] = bool(info["camera_frames"])
             state["info"] = info
 
@@ -158,6 +159,8 @@ def main(argv=None) -> int:
           f"{state['result'].metrics.get('peak_contact_force', float('nan')):.2f} N")
     print(f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
           f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB")
+    print(f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['result'].wall_seconds:.2f} s wall)"
+          + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else ""))
     if args.screenshot:
         import numpy as np
 

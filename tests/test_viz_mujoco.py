@@ -41,6 +41,11 @@ def _read(path) -> dict:
     return out
 
 
+def _temporal(got, path):
+    (row,) = [r for r in got[path] if not r[0]]
+    return row
+
+
 def _shown_geoms(model):
     return [g for g in range(model.ngeom) if model.geom_group[g] in (0, 1, 2) and model.geom_rgba[g][3] > 0]
 
@@ -136,7 +141,7 @@ def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, 
         assert abs(abs(q @ np.r_[data.xquat[b][1:], data.xquat[b][:1]]) - 1) < 1e-6
 
     # contact arrows: on exactly the ticks where the pad touched the surface (the metrics' contact steps)
-    (_, cols, tt), = got[f"{ROOT}/contacts/forces"]
+    (_, cols, tt) = _temporal(got, f"{ROOT}/contacts/forces")
     counts = np.array([len(v) for v in cols["Arrows3D:vectors"]])
     np.testing.assert_allclose(tt, t, atol=1e-9)
     assert result.metrics["contact_fraction"] > 0.3
@@ -149,6 +154,10 @@ def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, 
         np.testing.assert_allclose(total, R["forces"][k], rtol=1e-4, atol=1e-3)
     origins = np.concatenate([np.reshape(v, (-1, 3)) for v in cols["Arrows3D:origins"]])
     np.testing.assert_allclose(origins, R["contact_pos"], atol=1e-6)
+    (_, points, _) = _temporal(got, f"{ROOT}/contacts/points")
+    assert [len(v) for v in points["Points3D:positions"]] == list(counts)
+    (static, cols, _), = [r for r in got[f"{ROOT}/contacts/forces"] if r[0]]
+    assert cols["Arrows3D:radii"] == [[pytest.approx(0.003)]]
     assert info["contacts"] == len(R["contact_t"])
     # the attractor and the stiffness ellipsoid move with the replay
     (_, cols, tt), = got[f"{ROOT}/attractor"]
@@ -167,7 +176,7 @@ def test_rate_subsamples_the_ticks_and_keeps_the_last(tmp_path, cleaning_replay)
     assert info["ticks"] == len(tt) == 51  # 0, 0.04, ..., 1.96 and the last sample 1.99
     np.testing.assert_allclose(np.diff(tt[:-1]), 0.04, atol=1e-9)
     assert tt[-1] == pytest.approx(R["record_t"][-1])
-    (_, cols, tc), = got[f"{ROOT}/contacts/forces"]
+    (_, cols, tc) = _temporal(got, f"{ROOT}/contacts/forces")
     np.testing.assert_allclose(tc, tt)
     # each kept tick shows the contacts of its own sample only
     k = int(np.flatnonzero([len(v) for v in cols["Arrows3D:vectors"]])[0])

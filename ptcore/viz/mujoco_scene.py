@@ -359,12 +359,15 @@ def log_replay_states(
         keep, counts = _contact_partition(tk, ct, tol=max(0.5 * step, 0.5 / rate if np.isfinite(rate) else 0.0))
         mag = np.linalg.norm(cf, axis=1)
         colors = _colormap(mag[keep], vmax=max(float(mag.max()) if len(mag) else 0.0, 1.0))
+        # radii (and the points' colour) are static, one value for every instance: a cleaning pad
+        # has ~15 contacts per tick on the height field, and per-instance columns would double the bytes
+        rec.log(f"{root}/contacts/forces", rr.Arrows3D.from_fields(radii=0.003), static=True)
+        rec.log(f"{root}/contacts/points", rr.Points3D.from_fields(radii=0.004, colors=(200, 30, 30)), static=True)
         rec.send_columns(f"{root}/contacts/forces", indexes=time,
                          columns=rr.Arrows3D.columns(origins=cp[keep], vectors=cf[keep] * force_scale,
-                                                     colors=colors, radii=np.full(len(keep), 0.003)).partition(counts))
+                                                     colors=colors).partition(counts))
         rec.send_columns(f"{root}/contacts/points", indexes=time,
-                         columns=rr.Points3D.columns(positions=cp[keep], colors=colors,
-                                                     radii=np.full(len(keep), 0.005)).partition(counts))
+                         columns=rr.Points3D.columns(positions=cp[keep]).partition(counts))
         n_contacts = int(len(keep))
 
     if attractor is not None:
@@ -423,8 +426,8 @@ def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size) -> i
 
 
 def replay_blueprint(name: str, root: str | None = None, has: dict | None = None):
-    """The replay tab of pair ``name``: the 3-D scene (robot, objects, transported path and its
-    uncertainty, executed path, contacts) beside the contact force and policy uncertainty plots
+    """The replay tab of pair ``name``: the 3-D scene (robot, objects, contacts, attractor and
+    stiffness, the transported path and its 2-sigma ellipsoids, the executed path) beside the contact force and policy uncertainty plots
     (and the simulated camera when ``has["sim_camera"]``). Rerun's time cursor is one per
     recording, so scrubbing any plot moves the robot. ``root`` defaults to ``<pair>/world/sim``."""
     import rerun.blueprint as rrb
@@ -434,7 +437,7 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
     P = pair_prefix(name)
     root = root or f"{P}/world/sim"
     contents = [f"+ {root}/**", f"+ {P}/world/transported/path", f"+ {P}/world/transported/uncertainty",
-                f"+ {P}/world/transported/labels", f"+ {P}/world/replay/**", f"+ {P}/world/target/keypoints"]
+                f"+ {P}/world/replay/**"]
     look = (has or {}).get("look")
     c = np.asarray(look[:3], float) if look else np.array([0.45, 0.0, 0.25])
     r = max(float(look[3]), 0.35) if look else 0.6
