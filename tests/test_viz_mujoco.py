@@ -226,3 +226,30 @@ def test_replay_blueprint_shows_the_scene_and_the_plots(tmp_path):
     rec.save(str(tmp_path / "bp.rrd"), default_blueprint=rrb.Blueprint(rrb.Tabs(tab)))
     rec.disconnect()
     assert RrdReader(tmp_path / "bp.rrd").blueprints()
+
+
+def test_height_field_mesh_lies_on_the_surface_mujoco_collides_with(tmp_path):
+    model, data, _ = task_model("cleaning", {"surface": {"slope_deg": [6.0, -4.0], "curvature": 0.02, "yaw_deg": 20.0, "height": 0.08}})
+    mujoco.mj_kinematics(model, data)
+    used = _write(tmp_path / "h.rrd", lambda rec: ms.log_scene_geometry(rec, model, ROOT))
+    got = _read(tmp_path / "h.rrd")
+    g = model.geom("surface").id
+    (static, cols, _), = got[f"{used[int(model.geom_bodyid[g])]}/geoms/surface"]
+    verts = np.array(cols["Mesh3D:vertex_positions"][0])
+    local_t = np.array(cols["Transform3D:translation"][0][0])
+    qx = np.array(cols["Transform3D:quaternion"][0][0])
+    R = np.empty(9)
+    mujoco.mju_quat2Mat(R, np.r_[qx[3], qx[:3]])
+    b = int(model.geom_bodyid[g])
+    Rb = data.xmat[b].reshape(3, 3)
+    world = (verts @ R.reshape(3, 3).T + local_t) @ Rb.T + data.xpos[b]
+    assert np.ptp(world[:, 2]) > 0.01  # a tilted, curved surface
+    geomid = np.zeros(1, np.int32)
+    rng = np.random.default_rng(0)
+    inner = [k for k in rng.choice(len(world), 200, replace=False)
+             if np.all(np.abs(verts[k, :2]) < 0.95 * model.hfield_size[model.geom_dataid[g]][:2])]
+    for k in inner[:40]:
+        start = world[k] + np.array([0.0, 0.0, 0.2])
+        d = mujoco.mj_ray(model, data, start, np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+        assert geomid[0] == g
+        assert start[2] - d == pytest.approx(world[k, 2], abs=2e-4)
