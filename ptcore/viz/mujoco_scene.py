@@ -289,9 +289,9 @@ def log_replay_states(
 ) -> dict:
     """Log a replay's states on ``timeline`` (seconds; ``record_t`` as the replay's ``t``).
 
-    record_t (T,) s, increasing; qpos (T, nq) as MuJoCo's ``data.qpos``. Each moving body's world
-    pose (computed with ``mj_kinematics``) goes to ``root/bodies/<body>`` with ``rr.send_columns``,
-    subsampled to ``rate`` Hz (None: :data:`DEFAULT_RATE`, 100 Hz; ``float('inf')``: every sample).
+    record_t (T,) s, increasing; qpos (T, nq) as MuJoCo's ``data.qpos``. The world pose of each
+    moving body with geoms (computed with ``mj_kinematics``) goes to ``root/bodies/<body>`` with
+    ``rr.send_columns``, subsampled to ``rate`` Hz (None: :data:`DEFAULT_RATE`, 100 Hz; ``float('inf')``: every sample).
     contacts: (contact_t (C,), contact_pos (C, 3), contact_force (C, 3)) of individual contacts,
     the force on the robot in the world frame: arrows at the contacts, ``force_scale`` m per N,
     coloured by magnitude (viridis, the replay's largest force yellow), on the same ticks (a tick
@@ -322,7 +322,7 @@ def log_replay_states(
 
     data = mujoco.MjData(model)
     names = _body_names(model)
-    moving = [b for b in range(1, model.nbody) if int(model.body_weldid[b]) != 0]
+    moving = [b for b in range(1, model.nbody) if int(model.body_weldid[b]) != 0 and int(model.body_geomnum[b]) > 0]
     site = None
     if tcp_site is not None:
         try:
