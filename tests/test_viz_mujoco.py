@@ -229,7 +229,8 @@ def test_replay_blueprint_shows_the_scene_and_the_plots(tmp_path):
 
 
 def test_height_field_mesh_lies_on_the_surface_mujoco_collides_with(tmp_path):
-    model, data, _ = task_model("cleaning", {"surface": {"slope_deg": [6.0, -4.0], "curvature": 0.02, "yaw_deg": 20.0, "height": 0.08}})
+    surface = {"slope_deg": [6.0, -4.0], "curvature": 0.02, "yaw_deg": 20.0, "height": 0.08}
+    model, data, _ = task_model("cleaning", {"surface": surface})
     mujoco.mj_kinematics(model, data)
     used = _write(tmp_path / "h.rrd", lambda rec: ms.log_scene_geometry(rec, model, ROOT))
     got = _read(tmp_path / "h.rrd")

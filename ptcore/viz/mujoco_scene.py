@@ -194,7 +194,10 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
         if kind == T.mjGEOM_MESH:
             arch = _mesh_archetype(model, g, rgba)
         else:
-            verts, tris = _plane_mesh(model.geom_size[g]) if kind == T.mjGEOM_PLANE else _hfield_mesh(model, int(model.geom_dataid[g]))
+            if kind == T.mjGEOM_PLANE:
+                verts, tris = _plane_mesh(model.geom_size[g])
+            else:
+                verts, tris = _hfield_mesh(model, int(model.geom_dataid[g]))
             arch = rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, albedo_factor=rgba)
         name = rr.escape_entity_path_part(model.geom(g).name or f"geom_{g}")
         rec.log(f"{used[b]}/geoms/{name}", rr.Transform3D(translation=model.geom_pos[g], quaternion=_xyzw(model.geom_quat[g])),
@@ -427,9 +430,11 @@ def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size) -> i
 
 def replay_blueprint(name: str, root: str | None = None, has: dict | None = None):
     """The replay tab of pair ``name``: the 3-D scene (robot, objects, contacts, attractor and
-    stiffness, the transported path and its 2-sigma ellipsoids, the executed path) beside the contact force and policy uncertainty plots
-    (and the simulated camera when ``has["sim_camera"]``). Rerun's time cursor is one per
-    recording, so scrubbing any plot moves the robot. ``root`` defaults to ``<pair>/world/sim``."""
+    stiffness, the transported path and its 2-sigma ellipsoids, the executed path) beside the
+    contact force and policy uncertainty plots (and the simulated camera when
+    ``has["sim_camera"]``); ``has["look"]`` (as PairLogger's) places the eye. Rerun's time cursor
+    is one per recording, so scrubbing any plot moves the robot. ``root`` defaults to
+    ``<pair>/world/sim``. Returns an ``rrb.Horizontal`` to use as a tab."""
     import rerun.blueprint as rrb
 
     from ptcore.viz.rerun_log import pair_prefix
