@@ -254,3 +254,18 @@ def test_height_field_mesh_lies_on_the_surface_mujoco_collides_with(tmp_path):
         d = mujoco.mj_ray(model, data, start, np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
         assert geomid[0] == g
         assert start[2] - d == pytest.approx(world[k, 2], abs=2e-4)
+
+
+def test_log_replay_scene_takes_the_recorded_fields_by_name(tmp_path, cleaning_replay):
+    _, model, R = cleaning_replay
+    traj = {k: R[k] for k in ("record_t", "qpos", "contact_t", "contact_pos", "contact_force", "attractor", "stiffness")}
+    info = _write(tmp_path / "s.rrd", lambda rec: ms.log_replay_scene(rec, model, traj, ROOT, rate=50.0))
+    got = _read(tmp_path / "s.rrd")
+    assert info["ticks"] == 101 and info["contacts"] > 0
+    (_, _, tt) = _temporal(got, ms.body_entity(ROOT, "panda/wiper"))
+    assert len(tt) == 101
+    for path in ("contacts/forces", "attractor", "stiffness", "spring"):
+        assert len(_temporal(got, f"{ROOT}/{path}")[2]) == 101
+    assert f"{ms.body_entity(ROOT, 'surface')}/geoms/surface" in got
+    with pytest.raises(ValueError, match="record_t"):
+        ms.log_replay_scene(None, model, {"t": R["record_t"]}, ROOT)

@@ -26,7 +26,8 @@ import numpy as np
 
 import mujoco
 
-__all__ = ["DEFAULT_RATE", "body_entity", "log_scene_geometry", "log_replay_states", "replay_blueprint"]
+__all__ = ["DEFAULT_RATE", "body_entity", "log_scene_geometry", "log_replay_states", "log_replay_scene",
+           "replay_blueprint"]
 
 DEFAULT_RATE = 100.0            # Hz of the logged poses, contacts, attractor and stiffness
 FORCE_SCALE = 0.01              # arrow length per newton (m/N): 10 N -> 10 cm
@@ -394,6 +395,29 @@ def log_replay_states(
     if camera is not None:
         frames = _log_camera(rec, model, data, t, Q, root, timeline, camera, camera_rate, camera_size)
     return {"rate": rate, "ticks": n, "bodies": bodies, "contacts": n_contacts, "camera_frames": frames}
+
+
+def log_replay_scene(rec, model: mujoco.MjModel, replay, root: str, rate: float | None = None, **options) -> dict:
+    """:func:`log_scene_geometry` + :func:`log_replay_states` from a replay's recorded fields.
+
+    ``replay``: a ReplayResult or a dict (e.g. the pipeline's trajectory dict) with ``record_t``
+    and ``qpos``, and optionally ``contact_t`` / ``contact_pos`` / ``contact_force``, ``attractor``,
+    ``stiffness`` (all on the replay's time, t = 0 when the policy starts). ``options`` go to
+    :func:`log_replay_states`. Returns its summary."""
+
+    def field(name):
+        value = replay.get(name) if isinstance(replay, dict) else getattr(replay, name, None)
+        return None if value is None else np.asarray(value)
+
+    record_t, qpos = field("record_t"), field("qpos")
+    if record_t is None or qpos is None:
+        raise ValueError("replay: has no recorded record_t / qpos to show the robot with")
+    contacts = None
+    if field("contact_t") is not None:
+        contacts = (field("contact_t"), field("contact_pos"), field("contact_force"))
+    log_scene_geometry(rec, model, root)
+    return log_replay_states(rec, model, record_t, qpos, root, rate=rate, contacts=contacts,
+                             attractor=field("attractor"), stiffness=field("stiffness"), **options)
 
 
 def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size) -> int:
