@@ -141,7 +141,7 @@ def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, 
         assert abs(abs(q @ np.r_[data.xquat[b][1:], data.xquat[b][:1]]) - 1) < 1e-6
 
     # contact arrows: on exactly the ticks where the pad touched the surface (the metrics' contact steps)
-    (_, cols, tt) = _temporal(got, f"{ROOT}/contacts/forces")
+    (_, cols, tt) = _temporal(got, f"{ROOT}/contacts")
     counts = np.array([len(v) for v in cols["Arrows3D:vectors"]])
     np.testing.assert_allclose(tt, t, atol=1e-9)
     assert result.metrics["contact_fraction"] > 0.3
@@ -154,9 +154,7 @@ def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, 
         np.testing.assert_allclose(total, R["forces"][k], rtol=1e-4, atol=1e-3)
     origins = np.concatenate([np.reshape(v, (-1, 3)) for v in cols["Arrows3D:origins"]])
     np.testing.assert_allclose(origins, R["contact_pos"], atol=1e-6)
-    (_, points, _) = _temporal(got, f"{ROOT}/contacts/points")
-    assert [len(v) for v in points["Points3D:positions"]] == list(counts)
-    (static, cols, _), = [r for r in got[f"{ROOT}/contacts/forces"] if r[0]]
+    (static, cols, _), = [r for r in got[f"{ROOT}/contacts"] if r[0]]
     assert cols["Arrows3D:radii"] == [[pytest.approx(0.003)]]
     assert info["contacts"] == len(R["contact_t"])
     # the attractor and the stiffness ellipsoid move with the replay
@@ -176,7 +174,7 @@ def test_rate_subsamples_the_ticks_and_keeps_the_last(tmp_path, cleaning_replay)
     assert info["ticks"] == len(tt) == 51  # 0, 0.04, ..., 1.96 and the last sample 1.99
     np.testing.assert_allclose(np.diff(tt[:-1]), 0.04, atol=1e-9)
     assert tt[-1] == pytest.approx(R["record_t"][-1])
-    (_, cols, tc) = _temporal(got, f"{ROOT}/contacts/forces")
+    (_, cols, tc) = _temporal(got, f"{ROOT}/contacts")
     np.testing.assert_allclose(tc, tt)
     # each kept tick shows the contacts of its own sample only
     k = int(np.flatnonzero([len(v) for v in cols["Arrows3D:vectors"]])[0])
@@ -264,7 +262,7 @@ def test_log_replay_scene_takes_the_recorded_fields_by_name(tmp_path, cleaning_r
     assert info["ticks"] == 101 and info["contacts"] > 0
     (_, _, tt) = _temporal(got, ms.body_entity(ROOT, "panda/wiper"))
     assert len(tt) == 101
-    for path in ("contacts/forces", "attractor", "stiffness", "spring"):
+    for path in ("contacts", "attractor", "stiffness", "spring"):
         assert len(_temporal(got, f"{ROOT}/{path}")[2]) == 101
     assert f"{ms.body_entity(ROOT, 'surface')}/geoms/surface" in got
     with pytest.raises(ValueError, match="record_t"):

@@ -10,7 +10,7 @@ view with the transported path):
                                           the body's geoms of that kind, one batch, each instance at
                                           the geom's pose in the body (static)
     root/bodies/<body>/geoms/<geom>       a mesh, plane or height field geom (Mesh3D + its local pose)
-    root/contacts/{forces,points}         contact forces as arrows at the contacts (force on the
+    root/contacts                         contact forces as arrows at the contacts (force on the
                                           robot, ``force_scale`` m per N), coloured by magnitude
     root/attractor                        the commanded attractor; root/spring the tcp -> attractor line
     root/stiffness                        the stiffness ellipsoid at the tcp (axes ~ eigenvalues)
@@ -363,15 +363,12 @@ def log_replay_states(
         keep, counts = _contact_partition(tk, ct, tol=max(0.5 * step, 0.5 / rate if np.isfinite(rate) else 0.0))
         mag = np.linalg.norm(cf, axis=1)
         colors = _colormap(mag[keep], vmax=max(float(mag.max()) if len(mag) else 0.0, 1.0))
-        # radii (and the points' colour) are static, one value for every instance: a cleaning pad
-        # has ~15 contacts per tick on the height field, and per-instance columns would double the bytes
-        rec.log(f"{root}/contacts/forces", rr.Arrows3D.from_fields(radii=0.003), static=True)
-        rec.log(f"{root}/contacts/points", rr.Points3D.from_fields(radii=0.004, colors=(200, 30, 30)), static=True)
-        rec.send_columns(f"{root}/contacts/forces", indexes=time,
+        # the radius is static, one value for every arrow: a cleaning pad has ~10 contacts per tick
+        # on the height field, which makes the contacts the largest part of a replay
+        rec.log(f"{root}/contacts", rr.Arrows3D.from_fields(radii=0.003), static=True)
+        rec.send_columns(f"{root}/contacts", indexes=time,
                          columns=rr.Arrows3D.columns(origins=cp[keep], vectors=cf[keep] * force_scale,
                                                      colors=colors).partition(counts))
-        rec.send_columns(f"{root}/contacts/points", indexes=time,
-                         columns=rr.Points3D.columns(positions=cp[keep]).partition(counts))
         n_contacts = int(len(keep))
 
     if attractor is not None:
