@@ -1,4 +1,4 @@
-"""Episodes as MCAP files: typed dataclasses, a streaming reader, an atomic writer.
+"""Episodes as MCAP files or rosbag2 folders: typed dataclasses, a streaming reader, an atomic writer.
 
 >>> from ptcore.episodes import read_episode, write_episode, Episode, CameraFrame, PointCloud
 See docs/episodes.md for the topics, schemas and metadata keys.
@@ -16,12 +16,15 @@ from ptcore.episodes.io import (
     read_metadata,
     write_episode,
 )
+from ptcore.episodes.profile import ROLE_TOPICS, ProfileError, RecordingProfile, as_profile, load_profile
 from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS
+from ptcore.episodes.sources import discover_episodes, is_rosbag2
 from ptcore.episodes.types import ROLES, CameraFrame, Episode, PointCloud
 
 __all__ = [
     "Episode", "CameraFrame", "PointCloud", "ROLES",
     "read_episode", "write_episode", "read_metadata", "iter_messages", "EpisodeError",
     "finite_difference_velocities", "finite_difference_angular_velocities",
+    "RecordingProfile", "ProfileError", "load_profile", "as_profile", "ROLE_TOPICS", "discover_episodes", "is_rosbag2",
     "SCHEMAS", "TOPIC_SCHEMAS", "LABEL_TOPICS", "OBSERVATION_TOPICS", "METADATA_NAME",
 ]

@@ -1,8 +1,9 @@
-"""Read and write episodes as MCAP files with JSON messages (see docs/episodes.md).
+"""Read episodes from MCAP files and rosbag2 folders (any encoding); write them as MCAP (JSON) or rosbag2.
 
 Reading streams: messages come one at a time from the MCAP reader (chunk by chunk through the
 summary's chunk index; linearly when a file has no index), so memory holds the decoded arrays, not
-the file. Writing is atomic: a temp file in the destination folder, then ``os.replace``.
+the file. Only the topics that get a role are decoded (see ``ptcore.episodes.profile``). Writing
+is atomic: a temp file in the destination folder, then ``os.replace``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,11 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from ptcore.io import jsonable as _jsonable
+from ptcore.episodes.adapters import FieldError, adapter_for
+from ptcore.episodes.decoders import Decoders, DecoderUnavailable
+from ptcore.episodes.profile import ROLE_TOPICS, ROLE_TYPES, ROLES, RecordingProfile, as_profile, guess_roles
 from ptcore.episodes.schemas import TOPIC_SCHEMAS, schema_json
+from ptcore.episodes.sources import CorruptFile, DamagedListing, EpisodeSource, channels_of, iter_raw, open_source
 from ptcore.episodes.types import CameraFrame, Episode, PointCloud
 from ptcore.types import Keypoints
 
@@ -46,65 +51,55 @@ class EpisodeError(ValueError):
 # ----------------------------------------------------------------------------- low level reading
 
 
-def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, dict, object]]:
-    """Yield ``(topic, schema_name, log_time_ns, decoded, schema_record)`` one message at a time.
-
-    ``decoded`` is the JSON-decoded message (dict). Indexed files are read chunk by chunk in log-time
-    order; files without an index (or without a readable footer) linearly. Non-JSON channels,
-    truncated or corrupt files raise :class:`EpisodeError` naming the file and the last topic read.
-    """
-    from mcap.reader import NonSeekingReader, SeekingReader
-
-    path = Path(path)
-    topics = list(topics) if topics is not None else None
-    state = {"topic": None, "n": 0, "t": None}
-    with open(path, "rb") as f:
-        footer_error = None
-        try:
-            reader = SeekingReader(f)
-            summary = reader.get_summary()
-        except Exception as exc:  # no magic, no footer: truncated or not an MCAP file
-            footer_error, summary = exc, None
-        if summary is not None and summary.chunk_indexes:
-            # heap-ordered by log time, one chunk at a time (log_time_order=False would queue every
-            # chunk of the file before the first message: mcap's insert-order queue)
-            it = reader.iter_messages(topics=topics, log_time_order=True)
-        else:
-            # no index: read linearly (log_time_order=True would sort the whole file in memory)
-            f.seek(0)
-            it = NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
-        try:
-            for schema, channel, message in it:
-                topic = state["topic"] = channel.topic
-                state["n"] += 1
-                state["t"] = message.log_time
-                if channel.message_encoding != "json":
-                    raise EpisodeError(path, topic, f"message encoding {channel.message_encoding!r} is not supported (need 'json')")
-                name = schema.name if schema is not None else ""
-                try:
-                    decoded = json.loads(message.data)
-                except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                    raise EpisodeError(path, topic, f"message at log time {message.log_time} ns is not valid JSON ({exc})") from None
-                yield topic, name, message.log_time, decoded, schema
-        except EpisodeError:
-            raise
-        except Exception as exc:  # mcap raises a zoo (McapError, EndOfFile, struct.error, zstd errors...)
-            raise EpisodeError(path, state["topic"] or "(no topic read)",
-                               f"truncated or corrupt MCAP file: {_describe(exc)}{_where(state)}") from None
-        if footer_error is not None:
-            raise EpisodeError(path, state["topic"] or "(no topic read)",
-                               f"truncated MCAP file: no valid footer ({_describe(footer_error)}){_where(state)}")
-
-
 def _describe(exc: Exception) -> str:
-    text = str(exc).strip()
+    text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def _where(state: dict) -> str:
-    if not state["n"]:
+    if not state.get("n"):
         return "; no complete message before the damage"
     return f"; {state['n']} messages read, the last on {state['topic']} at log time {state['t'] / 1e9:.9f} s"
+
+
+def _iter_source(source: EpisodeSource, topics: Iterable[str] | None) -> Iterator[tuple]:
+    """(file, schema, channel, message) over the files of ``source``, damage as one-line EpisodeError."""
+    for f in source.files:
+        state: dict = {}
+        try:
+            for schema, channel, message in iter_raw(f, topics, state):
+                yield f, schema, channel, message
+        except EpisodeError:
+            raise
+        except Exception as exc:  # mcap raises a zoo (McapError, CRC errors, EndOfFile, struct.error, zstd errors...)
+            what = "corrupt MCAP file" if isinstance(exc, CorruptFile) or "crc" in str(exc).lower() \
+                else "truncated or corrupt MCAP file"
+            raise EpisodeError(f, state.get("topic") or "(no topic read)", f"{what}: {_describe(exc)}{_where(state)}") from None
+        if state.get("footer_error") is not None:
+            raise EpisodeError(f, state.get("topic") or "(no topic read)",
+                               f"truncated MCAP file: no valid footer ({_describe(state['footer_error'])}){_where(state)}")
+
+
+def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, object, object]]:
+    """Yield ``(topic, schema_name, log_time_ns, decoded, schema_record)`` one message at a time.
+
+    ``decoded`` is a dict for JSON messages and the decoding library's object for CDR, protobuf
+    and ROS 1 messages. ``path`` is an MCAP file or a rosbag2 folder. Indexed files are read chunk
+    by chunk in log-time order, others linearly; chunk and data CRCs are checked. Damaged files and
+    channels without a decoder raise :class:`EpisodeError` naming the file and the topic.
+    """
+    source = open_source(path)
+    decoders = Decoders()
+    for f, schema, channel, message in _iter_source(source, topics):
+        try:
+            decode = decoders.decoder_for(schema, channel)
+            decoded = decode(message.data)
+        except DecoderUnavailable as exc:
+            raise EpisodeError(f, channel.topic, str(exc)) from None
+        except Exception as exc:
+            raise EpisodeError(f, channel.topic, f"message at log time {message.log_time} ns cannot be decoded as "
+                                                 f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+        yield channel.topic, schema.name if schema is not None else "", message.log_time, decoded, schema
 
 
 def _decode_metadata_value(value: str):
@@ -125,40 +120,27 @@ def _encode_metadata_value(value) -> str:
 
 
 def read_metadata(path: str | Path) -> dict:
-    """The decoded ``episode`` metadata record of ``path`` (``{}`` when absent)."""
-    path = Path(path)
+    """The decoded ``episode`` metadata record of ``path`` (``{}`` when absent).
+
+    For a rosbag2 folder: its ``metadata.yaml`` ``custom_data``, then the records of its files.
+    """
     from mcap.reader import SeekingReader
 
-    with open(path, "rb") as f:
-        try:
-            reader = SeekingReader(f)
-            out = {}
-            for record in reader.iter_metadata():
-                if record.name == METADATA_NAME:
-                    out.update({k: _decode_metadata_value(v) for k, v in record.metadata.items()})
-            return out
-        except Exception as exc:
-            raise EpisodeError(path, None, f"truncated or corrupt MCAP file ({type(exc).__name__}: {exc})") from None
+    source = open_source(path)
+    out = {k: _decode_metadata_value(v) for k, v in source.custom_data.items()}
+    for f in source.files:
+        with open(f, "rb") as fh:
+            try:
+                reader = SeekingReader(fh)
+                for record in reader.iter_metadata():
+                    if record.name == METADATA_NAME:
+                        out.update({k: _decode_metadata_value(v) for k, v in record.metadata.items()})
+            except Exception as exc:
+                raise EpisodeError(f, None, f"truncated or corrupt MCAP file ({_describe(exc)})") from None
+    return out
 
 
 # ----------------------------------------------------------------------------- message decoding
-
-
-def _num(v) -> float:
-    return float("nan") if v is None else float(v)
-
-
-def _stamp(msg: dict, log_time: int) -> int:
-    """Nanoseconds of the message's own ``timestamp`` (falls back on the log time)."""
-    t = msg.get("timestamp")
-    if isinstance(t, dict):
-        return int(t.get("sec", 0)) * 1_000_000_000 + int(t.get("nsec", 0))
-    return int(log_time)
-
-
-def _vec(d: dict | None, keys="xyz") -> list[float]:
-    d = d or {}
-    return [_num(d.get(k, 0.0)) for k in keys]
 
 
 def _quat_matrix(q) -> np.ndarray:
@@ -172,209 +154,398 @@ def _transform(translation, rotation) -> np.ndarray:
     q = np.asarray(rotation, dtype=float)
     n = np.linalg.norm(q)
     if not np.isfinite(n) or n < 1e-9:
-        raise ValueError(f"invalid rotation quaternion {rotation}")
+        raise ValueError(f"invalid rotation quaternion {list(rotation)}")
     T[:3, :3] = _quat_matrix(q / n)
     T[:3, 3] = translation
     return T
 
 
-_NUMPY_TYPES = {1: "u1", 2: "i1", 3: "<u2", 4: "<i2", 5: "<u4", 6: "<i4", 7: "<f4", 8: "<f8"}
+_RAW_LAYOUTS = {"32FC1": ("f4", 1), "16UC1": ("u2", 1), "mono16": ("u2", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1),
+                "rgb8": ("u1", 3), "bgr8": ("u1", 3), "8UC3": ("u1", 3), "rgba8": ("u1", 4), "bgra8": ("u1", 4)}
 
 
-def _decode_points(msg: dict) -> np.ndarray:
-    data = base64.b64decode(msg.get("data", ""))
-    stride = int(msg["point_stride"])
-    fields = {f["name"]: f for f in msg.get("fields", [])}
-    present = [k for k in "xyz" if k in fields]
-    if len(present) < 2:
-        raise ValueError(f"needs at least two of the fields x, y, z (has {sorted(fields)})")
-    if stride <= 0 or len(data) % stride:
-        raise ValueError(f"data length {len(data)} is not a multiple of point_stride {stride}")
-    n = len(data) // stride
-    dtype = np.dtype({
-        "names": present,
-        "formats": [_NUMPY_TYPES[int(fields[k]["type"])] for k in present],
-        "offsets": [int(fields[k]["offset"]) for k in present],
-        "itemsize": stride,
-    })
-    raw = np.frombuffer(data, dtype=dtype, count=n)
-    pts = np.zeros((n, 3))
-    for i, k in enumerate("xyz"):
-        if k in present:
-            pts[:, i] = raw[k]
-    pts = pts[np.all(np.isfinite(pts), axis=1)]  # organised clouds mark missing points with NaN
-    pose = msg.get("pose")
-    if pose:
-        T = _transform(_vec(pose.get("position")), _vec(pose.get("orientation") or {"w": 1.0}, "xyzw"))
-        if not np.allclose(T, np.eye(4)):
-            pts = pts @ T[:3, :3].T + T[:3, 3]
-    return pts
-
-
-def _decode_image(msg: dict, schema: str) -> np.ndarray:
+def _decode_image(image: tuple) -> tuple[np.ndarray, str]:
+    """(array, encoding) of an adapter's image tuple: compressed (PNG/JPEG) or raw (ROS/Foxglove encodings)."""
     import cv2
 
-    data = base64.b64decode(msg.get("data", ""))
-    if schema == "foxglove.CompressedImage":
+    if image[0] == "compressed":
+        _, data, fmt = image
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
-            raise ValueError(f"cannot decode {msg.get('format', '?')!r} image data")
+            raise ValueError(f"cannot decode {fmt!r} image data")
         if img.ndim == 2:
-            return img
+            return img, "mono16" if img.dtype == np.uint16 else "mono8"
         if img.shape[2] == 4:
             img = img[:, :, :3]
-        return np.ascontiguousarray(img[:, :, ::-1])  # OpenCV decodes BGR
-    w, h, step, enc = int(msg["width"]), int(msg["height"]), int(msg["step"]), msg["encoding"]
-    layouts = {"32FC1": ("<f4", 1), "16UC1": ("<u2", 1), "mono16": ("<u2", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1),
-               "rgb8": ("u1", 3), "bgr8": ("u1", 3), "8UC3": ("u1", 3), "rgba8": ("u1", 4), "bgra8": ("u1", 4)}
-    if enc not in layouts:
-        raise ValueError(f"raw image encoding {enc!r} is not supported")
-    dt, ch = layouts[enc]
-    row = w * ch * np.dtype(dt).itemsize
-    if step < row or len(data) < step * (h - 1) + row:
+        return np.ascontiguousarray(img[:, :, ::-1]), "rgb8"  # OpenCV decodes BGR
+    _, data, w, h, step, enc, bigendian = image
+    if enc not in _RAW_LAYOUTS:
+        raise ValueError(f"raw image encoding {enc!r} is not supported (supported: {', '.join(_RAW_LAYOUTS)})")
+    kind, ch = _RAW_LAYOUTS[enc]
+    dt = np.dtype(kind).newbyteorder(">" if bigendian else "<")
+    row = w * ch * dt.itemsize
+    if w <= 0 or h <= 0 or step < row or len(data) < step * (h - 1) + row:
         raise ValueError(f"{len(data)} bytes do not hold a {w}x{h} {enc} image with step {step}")
-    buf = np.frombuffer(data, np.uint8, count=step * h if len(data) >= step * h else len(data))
-    rows = np.lib.stride_tricks.as_strided(buf, shape=(h, row), strides=(step, 1))
-    img = np.ascontiguousarray(rows).view(dt).reshape(h, w, ch) if ch > 1 else np.ascontiguousarray(rows).view(dt).reshape(h, w)
+    buf = np.frombuffer(data, np.uint8, count=min(len(data), step * h))
+    if len(buf) < step * h:
+        buf = np.concatenate([buf, np.zeros(step * h - len(buf), np.uint8)])
+    rows = buf.reshape(h, step)[:, :row]
+    img = np.ascontiguousarray(rows).view(dt).astype(dt.newbyteorder("="), copy=False)
+    img = img.reshape(h, w, ch) if ch > 1 else img.reshape(h, w)
     if enc in ("bgr8", "bgra8"):
         img = img[:, :, 2::-1]
     elif ch == 4:
         img = img[:, :, :3]
-    return np.ascontiguousarray(img)
+    return np.ascontiguousarray(img), enc
+
+
+# ----------------------------------------------------------------------------- roles of a file's topics
+
+_CANONICAL = ROLE_TOPICS  # role -> the project's topic: the reader's internal key for the role
+
+
+def _channels(source: EpisodeSource) -> dict[str, tuple[str, str, str]]:
+    out: dict[str, tuple[str, str, str]] = {}
+    for f in source.files:
+        try:
+            listed = channels_of(f)
+        except DamagedListing as exc:
+            raise EpisodeError(f, exc.state.get("topic") or "(no topic read)",
+                               f"truncated or corrupt MCAP file: {_describe(exc.cause)}{_where(exc.state)}") from None
+        for topic, info in listed.items():
+            out.setdefault(topic, info)
+    return out
+
+
+def resolve_roles(path, channels: dict, profile: RecordingProfile | None):
+    """(role -> topic or [topics], notes) for a file: profile first, then the project's topics, then by type.
+
+    Raises EpisodeError for a profile topic the file lacks, a topic whose type does not fit its
+    role, and a project topic with a schema we do not know.
+    """
+    types = {t: info[0] for t, info in channels.items()}
+    roles, notes = guess_roles(types, profile)
+    named = set()
+    if profile is not None:
+        named = {r for r in ROLES if (profile.tf_topics if r == "tf" else profile.topic(r)) is not None}
+    have = ", ".join(sorted(channels)) or "none"
+    for role, value in roles.items():
+        for topic in ([value] if isinstance(value, str) else value):
+            if topic not in channels:
+                raise EpisodeError(path, topic, f"the profile's {role} topic is not in the file (topics in the file: {have})")
+            type_name, _, encoding = channels[topic]
+            if adapter_for(role, type_name) is None:
+                accepted = " or ".join(ROLE_TYPES[role])
+                if role in named:
+                    raise EpisodeError(path, topic, f"type {type_name or '(no schema)'!r} ({encoding}) cannot be the "
+                                                    f"{role} role (needs {accepted}); name another topic in the profile")
+                if topic == _CANONICAL.get(role):
+                    raise EpisodeError(path, topic, f"unknown schema {type_name!r} (expected {accepted})")
+                raise EpisodeError(path, topic, f"type {type_name!r} does not fit the {role} role (needs {accepted})")
+    return roles, notes
 
 
 # ----------------------------------------------------------------------------- reading
 
+_FRAME_ROLES = ("pose", "twist", "color", "depth", "calibration", "points", "keypoints")
+_LABEL_ROLES = ("pose", "twist", "stiffness", "damping", "gripper", "pose_std", "twist_var")
+_STATIC_SUFFIX = "_static"
 
-def read_episode(path: str | Path, topics: Iterable[str] | None = None) -> Episode:
-    """Read an episode file into typed arrays.
 
-    topics: read only these topics (``/ee/pose`` is added when any ``/ee/*`` label is asked for).
-    Raises :class:`EpisodeError` (a ValueError) with one line naming the file and topic for a
-    truncated/corrupt file, a missing required topic, an unknown schema, non-monotonic time or a
-    NaN in a pose; FileNotFoundError if there is no file.
+def _wanted_roles(topics, roles: dict) -> set[str] | None:
+    if topics is None:
+        return None
+    by_topic = {v: r for r, v in _CANONICAL.items()}
+    for r, v in roles.items():
+        for t in ([v] if isinstance(v, str) else v):
+            by_topic.setdefault(t, r)
+    want = set()
+    for t in topics:
+        role = t if t in ROLES else by_topic.get(t)
+        if role is not None:
+            want.add(role)
+    if want & set(_LABEL_ROLES):
+        want.add("pose")  # the stamps
+    if want & set(_FRAME_ROLES):
+        want.add("tf")
+    return want
+
+
+class _TfTree:
+    """Transforms parent <- child over time; static ones (``/tf_static``) hold for the whole episode."""
+
+    def __init__(self):
+        self.edges: dict[str, list] = defaultdict(list)  # child -> [(ns, parent, T_parent_child)], sorted
+        self.static: dict[str, tuple] = {}
+        self.frames: set[str] = set()
+
+    def add(self, ns, parent, child, T, static):
+        self.frames.update((parent, child))
+        if static:
+            self.static[child] = (parent, T)
+        else:
+            self.edges[child].append((ns, parent, T))
+
+    def finish(self):
+        for v in self.edges.values():
+            v.sort(key=lambda e: e[0])
+
+    def __bool__(self):
+        return bool(self.frames)
+
+    def _parent(self, child, ns):
+        if child in self.static:
+            return self.static[child]
+        chain = self.edges.get(child)
+        if not chain:
+            return None
+        _, parent, T = _latest(chain, ns)
+        return parent, T
+
+    def lookup(self, frame: str, root: str, ns: int) -> np.ndarray | None:
+        """T_root_frame at ``ns``: up from each frame to the tree's top, joined where the paths meet."""
+        if frame == root:
+            return np.eye(4)
+
+        def up(f):
+            out = {f: np.eye(4)}
+            T, cur = np.eye(4), f
+            for _ in range(64):
+                nxt = self._parent(cur, ns)
+                if nxt is None:
+                    break
+                cur, T = nxt[0], nxt[1] @ T
+                out.setdefault(cur, T)
+            return out
+        a, b = up(frame), up(root)  # T_x_frame, T_x_root
+        common = [x for x in a if x in b]
+        if not common:
+            return None
+        x = common[0]
+        return np.linalg.solve(b[x], a[x])
+
+
+def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profile=None) -> Episode:
+    """Read an episode (an MCAP file or a rosbag2 folder) into typed arrays.
+
+    topics: read only these (the project's topic names, e.g. ``LABEL_TOPICS``, or role names;
+    ``/ee/pose`` is added when any label is asked for). profile: None, a TOML path or a
+    :class:`RecordingProfile` saying which topic holds which role and the base frame; without
+    one, the project's topics and then topics unambiguous by type are used. Topics that get no
+    role are never decoded. Raises :class:`EpisodeError` (a ValueError) with one line naming the
+    file and topic for a damaged file (CRCs are checked), a missing or malformed field (with the
+    message's index), a missing required topic, a topic whose type does not fit its role, an
+    encoding without a decoder, a missing TF link, non-monotonic time or a NaN in a pose;
+    FileNotFoundError if there is no file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such episode file")
-    want = None
-    if topics is not None:
-        want = list(dict.fromkeys(topics))
-        if any(t in LABEL_TOPICS for t in want) and "/ee/pose" not in want:
-            want.append("/ee/pose")
-    stamps = defaultdict(list)                 # topic -> [ns]
-    values = defaultdict(list)                 # topic -> [value]
-    colors, depths, calibs, tfs = [], [], [], defaultdict(list)
+    profile = as_profile(profile)
+    source = open_source(path)
+    channels = _channels(source)
+    roles, _ = resolve_roles(path, channels, profile)
+    want = _wanted_roles(topics, roles)
+    base = profile.base_frame if profile is not None else "base"
+    joints = profile.gripper_joints if profile is not None else ()
+    topic_role: dict[str, str] = {}
+    for role, value in roles.items():
+        if want is not None and role not in want:
+            continue
+        for t in ([value] if isinstance(value, str) else value):
+            topic_role[t] = role
+    name_of = {r: (v if isinstance(v, str) else ", ".join(v)) for r, v in roles.items()}
+
+    stamps = defaultdict(list)                 # canonical topic -> [ns]
+    values = defaultdict(list)                 # canonical topic -> [value]
+    frames = defaultdict(list)                 # canonical topic -> [frame per message]
+    colors, depths, calibs = [], [], []
+    tree = _TfTree()
     clouds, keypoints = [], []
     seen = set()
+    adapters: dict = {}
+    decoders = Decoders()
+    index = defaultdict(int)
 
-    for topic, schema, log_time, msg, _ in iter_messages(path, want):
-        if topic not in TOPIC_SCHEMAS:
-            continue  # other people's extra topics are theirs
-        if schema not in TOPIC_SCHEMAS[topic]:
-            raise EpisodeError(path, topic, f"unknown schema {schema!r} (expected {' or '.join(TOPIC_SCHEMAS[topic])})")
-        seen.add(topic)
+    for f, schema, channel, message in (_iter_source(source, list(topic_role)) if topic_role else ()):
+        topic = channel.topic
+        role = topic_role.get(topic)
+        if role is None:
+            continue
+        k = index[topic]
+        index[topic] += 1
+        key = _CANONICAL[role]
+        seen.add(role)
         try:
-            ns = _stamp(msg, log_time)
-            if topic == "/tf":
-                T = _transform(_vec(msg.get("translation")), _vec(msg.get("rotation") or {"w": 1.0}, "xyzw"))
-                tfs[msg.get("child_frame_id", "")].append((ns, msg.get("parent_frame_id", ""), T))
+            decoded = decoders.decoder_for(schema, channel)(message.data)
+        except DecoderUnavailable as exc:
+            raise EpisodeError(f, topic, str(exc)) from None
+        except Exception as exc:
+            raise EpisodeError(f, topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
+                                         f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+        adapt = adapters.get(channel.id)
+        if adapt is None:
+            adapt = adapters[channel.id] = adapter_for(role, schema.name if schema else "", joints)
+        try:
+            out = adapt(decoded, message.log_time)
+            if role == "tf":
+                static = topic.endswith(_STATIC_SUFFIX)
+                for ns, parent, child, tr, rot in out:
+                    tree.add(ns, parent or base, child, _transform(tr, rot), static)
                 continue
-            prev = stamps[topic][-1] if stamps[topic] else None
-            strict = topic in LABEL_TOPICS
+            ns = out[0]
+            prev = stamps[key][-1] if stamps[key] else None
+            strict = role in _LABEL_ROLES
             if prev is not None and (ns < prev or (strict and ns == prev)):
-                raise EpisodeError(path, topic, f"non-monotonic time: {ns / 1e9:.9f} s after {prev / 1e9:.9f} s")
-            stamps[topic].append(ns)
-            if topic == "/ee/pose":
-                frame = msg.get("frame_id", "base") or "base"
-                if frame != "base":
-                    raise EpisodeError(path, topic, f"frame_id {frame!r} is not 'base'")
-                pose = msg.get("pose") or {}
-                p = _vec(pose.get("position"))
-                q = _vec(pose.get("orientation") or {"w": 1.0}, "xyzw")
+                raise EpisodeError(f, topic, f"non-monotonic time: {ns / 1e9:.9f} s after {prev / 1e9:.9f} s "
+                                             f"(message {k})")
+            stamps[key].append(ns)
+            if role == "pose":
+                _, frame, p, q = out
                 if not np.all(np.isfinite(p + q)):
-                    raise EpisodeError(path, topic, f"NaN or inf in pose at t={ns / 1e9:.9f} s")
-                values[topic].append(p + q)
-            elif topic == "/ee/twist":
-                ang = msg.get("angular")
-                values[topic].append(_vec(msg.get("linear")) + (_vec(ang) if ang is not None else [np.nan] * 3))
-            elif topic in ("/ee/stiffness", "/ee/damping"):
-                m = [_num(v) for v in msg["matrix"]]
-                if len(m) != 9:
-                    raise ValueError(f"matrix has {len(m)} entries, not 9")
-                values[topic].append(m)
-            elif topic == "/ee/gripper":
-                values[topic].append(_num(msg["value"]))
-            elif topic in ("/ee/pose_std", "/ee/twist_var"):
-                values[topic].append(_vec(msg.get("vector")))
-            elif topic == "/camera/color":
-                img = _decode_image(msg, schema)
+                    raise EpisodeError(f, topic, f"NaN or inf in pose at t={ns / 1e9:.9f} s (message {k})")
+                values[key].append(p + q)
+                frames[key].append(frame)
+            elif role == "twist":
+                _, frame, lin, ang = out
+                values[key].append(lin + (ang if ang is not None else [np.nan] * 3))
+                frames[key].append(frame)
+            elif role in ("stiffness", "damping"):
+                values[key].append(list(out[1]))
+            elif role == "gripper":
+                values[key].append(out[1])
+            elif role in ("pose_std", "twist_var"):
+                values[key].append(out[1])
+            elif role == "color":
+                img, enc = _decode_image(out[2])
                 if img.dtype != np.uint8:
-                    raise ValueError(f"colour images must be 8-bit, got {img.dtype}")
+                    raise ValueError(f"colour images must be 8-bit, got {enc!r}")
                 if img.ndim == 2:  # mono: the contract is (H, W, 3) RGB
                     img = np.repeat(img[:, :, None], 3, axis=2)
-                colors.append((ns, msg.get("frame_id", "camera") or "camera", img))
-            elif topic == "/camera/depth":
-                depth = _decode_image(msg, schema)
+                colors.append((ns, out[1] or "camera", img))
+            elif role == "depth":
+                depth, enc = _decode_image(out[2])
                 if depth.ndim != 2:
-                    raise ValueError(f"depth must be single-channel, got encoding {msg.get('encoding')!r}")
-                if msg.get("encoding") in ("16UC1", "mono16"):
+                    raise ValueError(f"depth must be single-channel, got encoding {enc!r}")
+                if depth.dtype == np.uint16:
                     depth = depth.astype(np.float32) / 1000.0  # the ROS convention: millimetres
-                depths.append((ns, msg.get("frame_id", "camera") or "camera", depth.astype(np.float32, copy=False)))
-            elif topic == "/camera/calibration":
-                K = np.asarray([_num(v) for v in msg["K"]], dtype=float).reshape(3, 3)
-                D = np.asarray([_num(v) for v in msg.get("D") or []], dtype=float)
-                calibs.append((ns, msg.get("frame_id", "camera") or "camera", K, D if D.size else None))
-            elif topic == "/scene/points":
-                clouds.append((ns, msg.get("frame_id", "base") or "base", _decode_points(msg)))
-            elif topic == "/scene/keypoints":
-                kp = Keypoints(ids=list(msg.get("ids", [])), points=np.asarray(msg.get("points", []), dtype=float),
-                               frame_id=msg.get("frame_id", "base") or "base", source=msg.get("source", "given"),
-                               stamp=ns / 1e9)
-                if not np.all(np.isfinite(kp.points)):
+                elif depth.dtype != np.float32:
+                    raise ValueError(f"depth encoding {enc!r} is not 16UC1 (mm) or 32FC1 (m)")
+                depths.append((ns, out[1] or "camera", depth.astype(np.float32, copy=False)))
+            elif role == "calibration":
+                calibs.append((ns, out[1] or "camera", out[2], out[3]))
+            elif role == "points":
+                _, frame, pts, pose = out
+                if pose is not None:
+                    T = _transform(*pose)
+                    if not np.allclose(T, np.eye(4)):
+                        pts = pts @ T[:3, :3].T + T[:3, 3]
+                clouds.append((ns, frame or base, pts, topic))
+            elif role == "keypoints":
+                _, frame, ids, pts, src = out
+                if not np.all(np.isfinite(pts)):
                     raise ValueError("NaN or inf in points")
-                keypoints.append(kp)
+                keypoints.append((ns, frame, ids, pts, src, topic))
         except EpisodeError:
             raise
+        except FieldError as exc:
+            raise EpisodeError(f, topic, f"message {k} (t={message.log_time / 1e9:.9f} s, {schema.name if schema else ''}): "
+                                         f"{exc}") from None
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
-            raise EpisodeError(path, topic, f"malformed message at log time {log_time} ns ({type(exc).__name__}: {exc})") from None
+            raise EpisodeError(f, topic, f"malformed message {k} at log time {message.log_time} ns "
+                                         f"({type(exc).__name__}: {exc})") from None
+    tree.finish()
 
     meta = read_metadata(path)
     role = meta.pop("role", None)
     task = meta.pop("task", None)
+    if profile is not None:
+        role = role if role is not None else profile.episode.get("role")
+        task = task if task is not None else profile.episode.get("task")
+        if base != "base":
+            meta["base_frame"] = base
     if role is None:
-        role = "demonstration" if "/ee/pose" in seen else "scene"
+        role = "demonstration" if "pose" in seen else "scene"
     if task is None:
         task = "unknown"
     role, task = str(role), str(task)
 
-    # required topics
-    if role == "demonstration" and (want is None or "/ee/pose" in want) and "/ee/pose" not in seen:
-        raise EpisodeError(path, "/ee/pose", "missing required topic (a demonstration needs /ee/pose)")
+    pose_topic = name_of.get("pose", "/ee/pose")
+    if role == "demonstration" and (want is None or "pose" in want) and "pose" not in seen:
+        raise EpisodeError(path, pose_topic, "missing required topic (a demonstration needs /ee/pose, "
+                                             "or the pose role named in a profile)")
     if role == "scene":
-        asked = OBSERVATION_TOPICS if want is None else [t for t in want if t in OBSERVATION_TOPICS]
-        if asked and not any(t in seen for t in asked):
-            raise EpisodeError(path, "/" + "|".join(t.strip("/") for t in asked),
+        obs = ("color", "depth", "points", "keypoints")
+        asked = obs if want is None else [r for r in want if r in obs]
+        if asked and not any(r in seen for r in asked):
+            names = [_CANONICAL[r] for r in obs if r in asked]
+            raise EpisodeError(path, "/" + "|".join(t.strip("/") for t in names),
                                "missing required topic (a scene needs one observation topic)")
-    labels_seen = [t for t in LABEL_TOPICS if t in seen]
-    if labels_seen and "/ee/pose" not in seen:
-        raise EpisodeError(path, "/ee/pose", f"missing: labels {labels_seen} need /ee/pose time stamps")
+    labels_seen = [_CANONICAL[r] for r in _LABEL_ROLES if r in seen]
+    if labels_seen and "pose" not in seen:
+        raise EpisodeError(path, pose_topic, f"missing: labels {labels_seen} need /ee/pose time stamps")
+
+    tf_names = name_of.get("tf", "/tf")
+
+    def to_base(frame: str, ns: int, what: str, topic: str) -> np.ndarray:
+        if frame in ("", base) or (frame == "base" and not tree):
+            return np.eye(4)
+        T = tree.lookup(frame, base, ns)
+        if T is None:
+            have = ", ".join(sorted(tree.frames)) or "none"
+            raise EpisodeError(path, topic, f"{what}: no transform from frame {frame!r} to the base frame {base!r} "
+                                            f"in {tf_names} (frames in the file: {have})")
+        return T
 
     ep = Episode(path=path, role=role, task=task, metadata=meta)
-    if "/ee/pose" in seen:
-        _fill_labels(ep, path, stamps, values)
-    ep.cameras = _assemble_cameras(colors, depths, calibs, tfs)
-    for ns, frame, pts in clouds:
-        if frame != "base":
-            T = _resolve_tf(tfs, frame, ns)
-            if T is not None:
-                pts, frame = pts @ T[:3, :3].T + T[:3, 3], "base"
-        ep.point_clouds.append(PointCloud(stamp=ns / 1e9, points=pts, frame_id=frame))
-    ep.keypoints = keypoints
+    if "pose" in seen:
+        key = "/ee/pose"
+        pose = np.asarray(values[key], dtype=float).reshape(-1, 7)
+        norms = np.linalg.norm(pose[:, 3:], axis=1)
+        if np.any(np.abs(norms - 1.0) > 1e-3):
+            i = int(np.argmax(np.abs(norms - 1.0) > 1e-3))
+            raise EpisodeError(path, pose_topic, f"quaternion at t={stamps[key][i] / 1e9:.9f} s (message {i}) has norm "
+                                                 f"{norms[i]:.6g}, not 1")
+        for i, frame in enumerate(frames[key]):
+            if frame not in ("", base):
+                if frame != "base" and not tree and base == "base":
+                    raise EpisodeError(path, pose_topic, f"frame_id {frame!r} is not 'base' and the file has no TF")
+                T = to_base(frame, stamps[key][i], "pose", pose_topic)
+                if not np.allclose(T, np.eye(4)):
+                    from scipy.spatial.transform import Rotation
+
+                    pose[i, :3] = T[:3, :3] @ pose[i, :3] + T[:3, 3]
+                    pose[i, 3:] = (Rotation.from_matrix(T[:3, :3]) * Rotation.from_quat(pose[i, 3:])).as_quat()
+        values[key] = pose
+        if "/ee/twist" in values:
+            tw = np.asarray(values["/ee/twist"], dtype=float).reshape(-1, 6)
+            for i, frame in enumerate(frames["/ee/twist"]):
+                if frame not in ("", base):
+                    R = to_base(frame, stamps["/ee/twist"][i], "twist", name_of.get("twist", "/ee/twist"))[:3, :3]
+                    tw[i, :3], tw[i, 3:] = R @ tw[i, :3], R @ tw[i, 3:]
+            values["/ee/twist"] = tw
+        _fill_labels(ep, path, stamps, values, name_of)
+    ep.cameras = _assemble_cameras(colors, depths, calibs)
+    for fr in ep.cameras:
+        ns = int(round(fr.stamp * 1e9))
+        if fr.frame_id in ("", base):
+            fr.T_base_camera = np.eye(4)
+        elif tree:
+            fr.T_base_camera = to_base(fr.frame_id, ns, "camera", name_of.get("color") or name_of.get("depth", "/camera"))
+    for ns, frame, pts, topic in clouds:
+        if frame not in ("", base, "base"):
+            T = to_base(frame, ns, "point cloud", topic)
+            pts = pts @ T[:3, :3].T + T[:3, 3]
+        ep.point_clouds.append(PointCloud(stamp=ns / 1e9, points=pts, frame_id="base"))
+    for ns, frame, ids, pts, src, topic in keypoints:
+        if frame not in ("", base, "base") and len(pts):
+            T = to_base(frame, ns, "keypoints", topic)
+            pts = pts @ T[:3, :3].T + T[:3, 3]
+        ep.keypoints.append(Keypoints(ids=list(ids), points=np.asarray(pts, dtype=float).reshape(-1, 3),
+                                      frame_id="base", source=src or "given", stamp=ns / 1e9))
     return ep
 
 
-def _fill_labels(ep: Episode, path: Path, stamps: dict, values: dict) -> None:
+def _fill_labels(ep: Episode, path: Path, stamps: dict, values: dict, names: dict | None = None) -> None:
+    names = {ROLE_TOPICS[r]: v for r, v in (names or {}).items()}
     t_ns = np.asarray(stamps["/ee/pose"], dtype=np.int64)
     t = t_ns / 1e9
     pose = np.asarray(values["/ee/pose"], dtype=float).reshape(-1, 7)
@@ -383,7 +554,7 @@ def _fill_labels(ep: Episode, path: Path, stamps: dict, values: dict) -> None:
     bad = np.abs(norms - 1.0) > 1e-3
     if np.any(bad):
         i = int(np.argmax(bad))
-        raise EpisodeError(path, "/ee/pose", f"quaternion at t={t[i]:.9f} s has norm {norms[i]:.6g}, not 1")
+        raise EpisodeError(path, names.get("/ee/pose", "/ee/pose"), f"quaternion at t={t[i]:.9f} s has norm {norms[i]:.6g}, not 1")
     ep.stamps, ep.positions, ep.orientations = t, pose[:, :3], q / norms[:, None]
     resampled = []
 
@@ -415,7 +586,7 @@ def _fill_labels(ep: Episode, path: Path, stamps: dict, values: dict) -> None:
             checks[topic] = v
     for topic, v in checks.items():
         if v is not None and not np.all(np.isfinite(v)):
-            raise EpisodeError(path, topic, "NaN or inf in values")
+            raise EpisodeError(path, names.get(topic, topic), "NaN or inf in values")
     if ep.velocities is None:
         ep.velocities = finite_difference_velocities(t, ep.positions)
         ep.metadata["velocities_computed"] = True
@@ -447,6 +618,7 @@ def finite_difference_angular_velocities(t: np.ndarray, q: np.ndarray) -> np.nda
     return d.as_rotvec() / (t[i1] - t[i0])[:, None]
 
 
+
 def _latest(items, ns):
     """The item with the largest stamp <= ns (+ tolerance), else the first; items sorted by stamp."""
     keys = [it[0] for it in items]
@@ -454,20 +626,7 @@ def _latest(items, ns):
     return items[max(i, 0)]
 
 
-def _resolve_tf(tfs: dict, frame: str, ns: int, root: str = "base") -> np.ndarray | None:
-    T = np.eye(4)
-    cur, hops = frame, 0
-    while cur != root:
-        chain = tfs.get(cur)
-        if not chain or hops > 32:
-            return None
-        _, parent, T_pc = _latest(chain, ns)
-        T = T_pc @ T
-        cur, hops = parent, hops + 1
-    return T
-
-
-def _assemble_cameras(colors, depths, calibs, tfs) -> list[CameraFrame]:
+def _assemble_cameras(colors, depths, calibs) -> list[CameraFrame]:
     frames = [CameraFrame(stamp=ns / 1e9, color=img, frame_id=fid) for ns, fid, img in colors]
     keys = [ns for ns, _, _ in colors]
     for ns, fid, depth in depths:
@@ -488,7 +647,6 @@ def _assemble_cameras(colors, depths, calibs, tfs) -> list[CameraFrame]:
         if mine:
             _, _, K, D = _latest(mine, ns)
             fr.K, fr.distortion = K.copy(), None if D is None else D.copy()
-        fr.T_base_camera = _resolve_tf(tfs, fr.frame_id, ns)
     return frames
 
 
