@@ -28,7 +28,7 @@ from ptcore.episodes.sources import CorruptFile, DamagedListing, EpisodeSource, 
 from ptcore.episodes.types import CameraFrame, Episode, PointCloud
 from ptcore.types import Keypoints
 
-__all__ = ["EpisodeError", "read_episode", "write_episode", "iter_messages", "read_metadata",
+__all__ = ["EpisodeError", "read_episode", "write_episode", "iter_messages", "read_metadata", "resolve_roles", "OUTPUT_FORMATS",
            "LABEL_TOPICS", "OBSERVATION_TOPICS", "METADATA_NAME"]
 
 METADATA_NAME = "episode"
@@ -229,10 +229,30 @@ def resolve_roles(path, channels: dict, profile: RecordingProfile | None):
     if profile is not None:
         named = {r for r in ROLES if (profile.tf_topics if r == "tf" else profile.topic(r)) is not None}
     have = ", ".join(sorted(channels)) or "none"
+    # one profile serves a setup's demonstrations and scenes: a named topic the file lacks is left
+    # out (the required-topic checks name it); a profile none of whose topics is there is an error
+    missing = {}
+    for role in list(roles):
+        value = roles[role]
+        if isinstance(value, str):
+            if value not in channels:
+                missing[role] = value
+                del roles[role]
+        else:
+            present = [t for t in value if t in channels]
+            if not present:
+                missing[role] = ", ".join(value)
+                del roles[role]
+            else:
+                roles[role] = present
+    if named and missing and not any(r in named for r in roles):
+        role, topic = next(iter(missing.items()))
+        raise EpisodeError(path, topic, f"none of the profile's topics is in the file (topics in the file: {have}); "
+                                        f"is it the profile for this recording?")
+    for role, topic in missing.items():
+        notes[role] = f"{topic}: named in the profile, not in the file"
     for role, value in roles.items():
         for topic in ([value] if isinstance(value, str) else value):
-            if topic not in channels:
-                raise EpisodeError(path, topic, f"the profile's {role} topic is not in the file (topics in the file: {have})")
             type_name, _, encoding = channels[topic]
             if adapter_for(role, type_name) is None:
                 accepted = " or ".join(ROLE_TYPES[role])
@@ -342,7 +362,7 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
     profile = as_profile(profile)
     source = open_source(path)
     channels = _channels(source)
-    roles, _ = resolve_roles(path, channels, profile)
+    roles, notes = resolve_roles(path, channels, profile)
     want = _wanted_roles(topics, roles)
     base = profile.base_frame if profile is not None else "base"
     joints = profile.gripper_joints if profile is not None else ()
@@ -468,17 +488,18 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         task = "unknown"
     role, task = str(role), str(task)
 
-    pose_topic = name_of.get("pose", "/ee/pose")
+    pose_topic = name_of.get("pose") or (profile.topic("pose") if profile is not None else None) or "/ee/pose"
+    listing = f" (topics in the file: {', '.join(sorted(channels)) or 'none'})" if profile is not None else ""
     if role == "demonstration" and (want is None or "pose" in want) and "pose" not in seen:
         raise EpisodeError(path, pose_topic, "missing required topic (a demonstration needs /ee/pose, "
-                                             "or the pose role named in a profile)")
+                                             f"or the pose role named in a profile){listing}")
     if role == "scene":
         obs = ("color", "depth", "points", "keypoints")
         asked = obs if want is None else [r for r in want if r in obs]
         if asked and not any(r in seen for r in asked):
             names = [_CANONICAL[r] for r in obs if r in asked]
             raise EpisodeError(path, "/" + "|".join(t.strip("/") for t in names),
-                               "missing required topic (a scene needs one observation topic)")
+                               f"missing required topic (a scene needs one observation topic){listing}")
     labels_seen = [_CANONICAL[r] for r in _LABEL_ROLES if r in seen]
     if labels_seen and "pose" not in seen:
         raise EpisodeError(path, pose_topic, f"missing: labels {labels_seen} need /ee/pose time stamps")
@@ -783,14 +804,20 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
     return streams
 
 
-def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *, protect: Iterable[str | Path] = (),
-                  compression: str = "zstd", chunk_size: int = 1 << 20, image_format: str = "png") -> Path:
-    """Write ``episode`` to ``path`` as an MCAP file; returns the path.
+OUTPUT_FORMATS = ("mcap", "ros2")
 
-    Atomic: the file appears complete or not at all (temp file in the same folder, then
-    ``os.replace``). Refuses (ValueError) to write onto ``episode.path`` or any path in ``protect``
-    (the inputs of the run), and (FileExistsError) onto an existing file unless ``overwrite``.
-    Metadata values that are not strings are JSON-encoded.
+
+def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *, protect: Iterable[str | Path] = (),
+                  compression: str = "zstd", chunk_size: int = 1 << 20, image_format: str = "png",
+                  format: str = "mcap", profile=None) -> Path:
+    """Write ``episode`` to ``path``; returns the path.
+
+    format: ``"mcap"`` (the project's JSON layout, one file) or ``"ros2"`` (the labels as a
+    rosbag2 folder of standard ROS 2 messages on the ``profile``'s topics, in its base frame; see
+    :mod:`ptcore.episodes.ros2`). Atomic: the file or folder appears complete or not at all
+    (written beside the target, then renamed). Refuses (ValueError) to write onto
+    ``episode.path`` or any path in ``protect`` (the inputs of the run), and (FileExistsError)
+    onto an existing file unless ``overwrite``. Metadata values that are not strings are JSON-encoded.
     """
     from mcap.writer import CompressionType, Writer
 
@@ -804,6 +831,15 @@ def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *
             raise ValueError(f"{path}: refusing to overwrite an input of this run ({src})")
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
+    if format not in OUTPUT_FORMATS:
+        raise ValueError(f"format: {format!r} is not one of {', '.join(OUTPUT_FORMATS)}")
+    if format == "ros2":
+        from ptcore.episodes.ros2 import write_rosbag2
+
+        episode.validate(str(path))
+        meta = {"role": episode.role, "task": episode.task}
+        meta.update({str(k): _encode_metadata_value(v) for k, v in episode.metadata.items() if k not in ("role", "task")})
+        return write_rosbag2(path, episode, as_profile(profile), overwrite=overwrite, metadata=meta)
     if image_format not in ("png", "jpeg"):
         raise ValueError(f"image_format must be 'png' or 'jpeg', got {image_format!r}")
     episode.validate(str(path))
