@@ -1,4 +1,4 @@
-"""``pt episode info FILE...`` and ``pt episode validate FILE...``: inspect episode MCAP files."""
+"""``pt episode info FILE...`` and ``pt episode validate FILE...``: inspect episode files and rosbag2 folders."""
 
 from __future__ import annotations
 
@@ -8,22 +8,35 @@ NAME = "episode"
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(NAME, help="inspect or validate episode MCAP files")
+    p = subparsers.add_parser(NAME, help="inspect or validate episodes (MCAP files, rosbag2 folders)")
     sub = p.add_subparsers(dest="episode_command", metavar="ACTION", required=True)
-    info = sub.add_parser("info", help="topics, message counts, time span and metadata")
+    info = sub.add_parser("info", help="topics, encodings, the role each topic gets, counts, time span and metadata")
     info.add_argument("files", type=Path, nargs="+", metavar="FILE")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.add_argument("--full", action="store_true", help="print metadata values in full (default: shortened)")
+    info.add_argument("--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role")
+    info.add_argument("--profile-out", type=Path, metavar="FILE.toml",
+                      help="write the roles the reader gives the topics as a starter profile (one FILE only)")
     info.set_defaults(func=run)
-    val = sub.add_parser("validate", help="check every message against its JSON schema, then read the episode")
+    val = sub.add_parser("validate", help="check CRCs, every message against its schema, then read the episode strictly")
     val.add_argument("files", type=Path, nargs="+", metavar="FILE")
     val.add_argument("--max-errors", type=int, default=20)
+    val.add_argument("--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role")
     val.set_defaults(func=run)
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
+    import sys
+
+    from ptcore.episodes import as_profile
+
+    try:
+        args.profile_obj = as_profile(args.profile)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if args.episode_command == "info":
         return _info(args)
     return _validate(args)
@@ -38,11 +51,24 @@ def _short(value, full: bool, width: int = 96) -> str:
 
 def _info(args) -> int:
     import json
+    import sys
 
-    from ptcore.episodes.inspect import summarize
+    from ptcore.episodes.inspect import guess_profile, summarize
+    from ptcore.io import atomic_write_text
 
+    out = getattr(args, "profile_out", None)
+    if out is not None:
+        if len(args.files) != 1:
+            print("error: --profile-out: give exactly one FILE", file=sys.stderr)
+            return 2
+        if out.exists():
+            print(f"error: {out}: exists (refusing to overwrite a profile)", file=sys.stderr)
+            return 2
+        if any(out.resolve() == f.resolve() for f in args.files):
+            print(f"error: {out}: is an input of this run", file=sys.stderr)
+            return 2
     for k, path in enumerate(args.files):
-        s = summarize(path)
+        s = summarize(path, args.profile_obj)
         if args.json:
             print(json.dumps(s, indent=2, sort_keys=True))
             continue
@@ -50,20 +76,36 @@ def _info(args) -> int:
             print()
         meta = dict(s["metadata"])
         role, task = meta.pop("role", "?"), meta.pop("task", "?")
-        print(f"{s['path']}  ({s['size_bytes'] / 1e3:.1f} kB, {s['messages']} messages, library {s['header'].get('library')!r})")
+        kind = f"rosbag2, {len(s['files'])} file(s), " if s["rosbag2"] else ""
+        print(f"{s['path']}  ({kind}{s['size_bytes'] / 1e3:.1f} kB, {s['messages']} messages, "
+              f"library {s['header'].get('library')!r})")
         print(f"role: {role}   task: {task}")
         if s["start"] is not None:
             print(f"time: {s['start']:.3f} .. {s['end']:.3f} s  (span {s['end'] - s['start']:.3f} s)")
         print("topics:")
         width = max((len(t) for t in s["topics"]), default=5)
+        swidth = max((len(t["schema"]) for t in s["topics"].values()), default=6)
         for topic, t in s["topics"].items():
             span = t["end"] - t["start"]
             rate = f"{(t['count'] - 1) / span:7.1f} Hz" if t["count"] > 1 and span > 0 else " " * 10
-            print(f"  {topic:<{width}}  {t['schema']:<26} {t['count']:>7} msgs  {t['start']:8.3f} .. {t['end']:8.3f} s  "
-                  f"{rate}  {t['bytes'] / 1e3:9.1f} kB")
+            role_text = f"role {t['role']}" if t["role"] else "skipped (no role: never decoded)"
+            print(f"  {topic:<{width}}  {t['schema']:<{swidth}} {t['encoding']:<8} {t['count']:>7} msgs  "
+                  f"{t['start']:8.3f} .. {t['end']:8.3f} s  {rate}  {t['bytes'] / 1e3:9.1f} kB  {role_text}")
+        for r, why in s["notes"].items():
+            print(f"  note: {r}: {why}")
+        if s["roles_error"]:
+            print(f"  error: {s['roles_error']}")
         print("metadata (episode):")
         for key in sorted(meta):
             print(f"  {key}: {_short(meta[key], args.full)}")
+    if out is not None:
+        try:
+            text = guess_profile(args.files[0], args.profile_obj)
+            atomic_write_text(out, text, overwrite=False)
+        except (ValueError, OSError) as exc:
+            print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
+        print(f"wrote {out} (a starter profile: check the roles and base_frame)")
     return 0
 
 
@@ -72,7 +114,7 @@ def _validate(args) -> int:
 
     bad = 0
     for path in args.files:
-        n, problems = validate_file(path, max_errors=args.max_errors)
+        n, problems = validate_file(path, max_errors=args.max_errors, profile=args.profile_obj)
         if problems:
             bad += 1
             print(f"{path}: INVALID ({n} messages checked)")

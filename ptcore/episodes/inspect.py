@@ -1,4 +1,4 @@
-"""Summaries and schema validation of episode files (``pt episode info`` / ``pt episode validate``)."""
+"""Summaries and validation of episode files (``pt episode info`` / ``pt episode validate``)."""
 
 from __future__ import annotations
 
@@ -6,44 +6,37 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from ptcore.episodes.io import METADATA_NAME, EpisodeError, _decode_metadata_value, read_episode
+from ptcore.episodes.io import (METADATA_NAME, EpisodeError, _channels, _decode_metadata_value, _describe, _iter_source,
+                                read_episode, resolve_roles)
+from ptcore.episodes.profile import ROLES, as_profile, profile_toml
 from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS
+from ptcore.episodes.sources import open_source
 
-__all__ = ["summarize", "validate_file"]
-
-
-def _raw_messages(path: Path):
-    """(schema, channel, message) without decoding, streaming (see io.iter_messages)."""
-    from mcap.reader import NonSeekingReader, SeekingReader
-
-    topic = None
-    with open(path, "rb") as f:
-        try:
-            reader = SeekingReader(f)
-            summary = reader.get_summary()
-            if summary is not None and summary.chunk_indexes:
-                it = reader.iter_messages(log_time_order=True)
-            else:
-                f.seek(0)
-                it = NonSeekingReader(f).iter_messages(log_time_order=False)
-            for schema, channel, message in it:
-                topic = channel.topic
-                yield schema, channel, message
-        except EpisodeError:
-            raise
-        except Exception as exc:
-            raise EpisodeError(path, topic, f"truncated or corrupt MCAP file ({type(exc).__name__}: {exc})") from None
+__all__ = ["summarize", "validate_file", "guess_profile"]
 
 
-def summarize(path: str | Path) -> dict:
-    """File size, header, per-topic schema/count/time span/bytes, and the decoded ``episode`` metadata."""
+def _roles_by_topic(roles: dict) -> dict[str, str]:
+    out = {}
+    for role, value in roles.items():
+        for t in ([value] if isinstance(value, str) else value):
+            out[t] = role
+    return out
+
+
+def summarize(path: str | Path, profile=None) -> dict:
+    """File size, header, per-topic schema/encoding/count/time span/bytes/role, and the ``episode`` metadata.
+
+    ``topics[t]["role"]`` is the role the reader gives the topic (with ``profile``, or guessed by
+    type without one), or None: the topic is skipped (never decoded). ``notes``: roles left open
+    and why; ``roles_error``: why the reader would refuse the file's topics, if it would.
+    """
     from mcap.reader import SeekingReader
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such episode file")
+    profile = as_profile(profile)
+    source = open_source(path)
     topics: dict[str, dict] = {}
-    for schema, channel, message in _raw_messages(path):
+    for _, schema, channel, message in _iter_source(source, None):
         t = topics.get(channel.topic)
         if t is None:
             t = topics[channel.topic] = {"schema": schema.name if schema else "", "encoding": channel.message_encoding,
@@ -52,48 +45,112 @@ def summarize(path: str | Path) -> dict:
         t["start"] = min(t["start"], message.log_time)
         t["end"] = max(t["end"], message.log_time)
         t["bytes"] += len(message.data)
-    meta, header = {}, {}
-    with open(path, "rb") as f:
-        try:
-            reader = SeekingReader(f)
-            h = reader.get_header()
-            header = {"profile": h.profile, "library": h.library}
-            for record in reader.iter_metadata():
-                if record.name == METADATA_NAME:
-                    meta.update({k: _decode_metadata_value(v) for k, v in record.metadata.items()})
-        except Exception as exc:
-            raise EpisodeError(path, None, f"truncated or corrupt MCAP file ({type(exc).__name__}: {exc})") from None
-    for t in topics.values():
+    meta, header = {k: _decode_metadata_value(v) for k, v in source.custom_data.items()}, {}
+    for f in source.files:
+        with open(f, "rb") as fh:
+            try:
+                reader = SeekingReader(fh)
+                h = reader.get_header()
+                header = header or {"profile": h.profile, "library": h.library}
+                for record in reader.iter_metadata():
+                    if record.name == METADATA_NAME:
+                        meta.update({k: _decode_metadata_value(v) for k, v in record.metadata.items()})
+            except Exception as exc:
+                raise EpisodeError(f, None, f"truncated or corrupt MCAP file ({_describe(exc)})") from None
+    roles, notes, roles_error = {}, {}, None
+    try:
+        roles, notes = resolve_roles(path, _channels(source), profile)
+    except EpisodeError as exc:
+        roles_error = str(exc)
+    by_topic = _roles_by_topic(roles)
+    for name, t in topics.items():
         t["start"], t["end"] = t["start"] / 1e9, t["end"] / 1e9
+        t["role"] = by_topic.get(name)
     starts = [t["start"] for t in topics.values()]
     ends = [t["end"] for t in topics.values()]
+    size = sum(f.stat().st_size for f in source.files)
     return {
         "path": str(path),
-        "size_bytes": path.stat().st_size,
+        "size_bytes": size,
+        "rosbag2": source.rosbag2,
+        "files": [str(f) for f in source.files],
         "header": header,
         "messages": sum(t["count"] for t in topics.values()),
         "start": min(starts) if starts else None,
         "end": max(ends) if ends else None,
         "topics": topics,
+        "roles": {r: roles[r] for r in ROLES if r in roles},
+        "notes": notes,
+        "roles_error": roles_error,
         "metadata": meta,
     }
 
 
-def validate_file(path: str | Path, max_errors: int = 20) -> tuple[int, list[str]]:
-    """Check every message against its channel's JSON schema (and ours for known topics), then read it.
+def guess_profile(path: str | Path, profile=None) -> str:
+    """A starter profile (TOML text) for ``path``: the roles the reader would give its topics, the base frame.
 
-    Returns (number of messages checked, list of one-line problems); empty list = valid. Messages
-    of unknown topics without a JSON schema are not counted (nothing to check them against).
+    The base frame is the pose topic's ``frame_id`` when the file has a pose, else the root of
+    its TF tree (the one frame that is nobody's child), else ``base``.
+    """
+    from ptcore.episodes.io import iter_messages
+    from ptcore.episodes.adapters import adapter_for
+
+    path = Path(path)
+    profile = as_profile(profile)
+    source = open_source(path)
+    channels = _channels(source)
+    roles, notes = resolve_roles(path, channels, profile)
+    base = profile.base_frame if profile is not None else None
+    if base is None and "pose" in roles:
+        adapt = adapter_for("pose", channels[roles["pose"]][0])
+        for _, _, log_time, msg, _ in iter_messages(path, [roles["pose"]]):
+            try:
+                base = adapt(msg, log_time)[1] or None
+            except ValueError:
+                pass
+            break
+    if base is None and "tf" in roles:
+        parents, children = set(), set()
+        for topic, schema, log_time, msg, _ in iter_messages(path, roles["tf"]):
+            adapt = adapter_for("tf", schema)
+            try:
+                for _, parent, child, *_ in adapt(msg, log_time):
+                    parents.add(parent)
+                    children.add(child)
+            except ValueError:
+                continue
+        roots = sorted(parents - children)
+        base = roots[0] if len(roots) == 1 else None
+    header = f"recording profile for {path.name} (guessed by `pt episode info --profile-out`: check it)"
+    if notes:
+        header += "\n" + "\n".join(f"{role}: {why}" for role, why in notes.items())
+    episode = dict(profile.episode) if profile is not None else {}
+    return profile_toml(roles, base_frame=base or "base", episode=episode, header=header)
+
+
+def validate_file(path: str | Path, max_errors: int = 20, profile=None) -> tuple[int, list[str]]:
+    """Check CRCs, every JSON message against its channel's JSON schema (and ours), then read it strictly.
+
+    Returns (number of messages checked, list of one-line problems); empty list = valid. JSON
+    messages are checked against their schema; then :func:`read_episode` (with ``profile``)
+    decodes every topic that has a role, in any encoding, and checks each required field (the
+    message's index is in the line). Messages of topics without a role and without a JSON schema
+    are not counted (nothing to check them against).
     """
     import jsonschema
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such episode file")
+    profile = as_profile(profile)
+    source = open_source(path)
     problems: list[str] = []
     counts = defaultdict(int)
     validators: dict[tuple, object] = {}
     n = 0
+    try:
+        roles, _ = resolve_roles(path, _channels(source), profile)
+    except EpisodeError:
+        roles = {}
+    role_topics = set(_roles_by_topic(roles))
 
     def report(msg):
         counts["_total"] += 1
@@ -101,28 +158,29 @@ def validate_file(path: str | Path, max_errors: int = 20) -> tuple[int, list[str
             problems.append(msg)
 
     try:
-        for schema, channel, message in _raw_messages(path):
+        for f, schema, channel, message in _iter_source(source, None):
             n += 1
             topic = channel.topic
             if channel.message_encoding != "json":
-                report(f"{path}: {topic}: message encoding {channel.message_encoding!r} is not json")
-                continue
+                if topic not in role_topics:
+                    counts["_unchecked"] += 1  # not read, not checked: someone else's topic
+                continue  # decoded and checked by the reader below
             if schema is None or schema.encoding != "jsonschema":
                 if topic in TOPIC_SCHEMAS:
-                    report(f"{path}: {topic}: no jsonschema schema (schema encoding {getattr(schema, 'encoding', None)!r})")
-                else:
+                    report(f"{f}: {topic}: no jsonschema schema (schema encoding {getattr(schema, 'encoding', None)!r})")
+                elif topic not in role_topics:
                     counts["_unchecked"] += 1  # someone else's schemaless topic: nothing to check against
                 continue
             if topic in TOPIC_SCHEMAS and schema.name not in TOPIC_SCHEMAS[topic]:
-                report(f"{path}: {topic}: unknown schema {schema.name!r} (expected {' or '.join(TOPIC_SCHEMAS[topic])})")
+                report(f"{f}: {topic}: unknown schema {schema.name!r} (expected {' or '.join(TOPIC_SCHEMAS[topic])})")
                 continue
-            key = (schema.id, channel.id)
+            key = (schema.id, channel.id, str(f))
             if key not in validators:
                 try:
                     own = json.loads(schema.data)
                     jsonschema.Draft202012Validator.check_schema(own)
                 except (json.JSONDecodeError, UnicodeDecodeError, jsonschema.SchemaError) as exc:
-                    report(f"{path}: {topic}: schema {schema.name!r} is not a valid JSON schema ({str(exc).splitlines()[0]})")
+                    report(f"{f}: {topic}: schema {schema.name!r} is not a valid JSON schema ({str(exc).splitlines()[0]})")
                     validators[key] = None
                     continue
                 vs = [jsonschema.Draft202012Validator(own)]
@@ -134,19 +192,19 @@ def validate_file(path: str | Path, max_errors: int = 20) -> tuple[int, list[str
             try:
                 msg = json.loads(message.data)
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                report(f"{path}: {topic}: message at log time {message.log_time} ns is not JSON ({exc})")
+                report(f"{f}: {topic}: message at log time {message.log_time} ns is not JSON ({exc})")
                 continue
             for v in validators[key]:
                 err = next(iter(v.iter_errors(msg)), None)
                 if err is not None:
                     where = "/".join(map(str, err.absolute_path)) or "(root)"
-                    report(f"{path}: {topic}: message at t={message.log_time / 1e9:.9f} s: {where}: {err.message[:200]}")
+                    report(f"{f}: {topic}: message at t={message.log_time / 1e9:.9f} s: {where}: {err.message[:200]}")
                     break
     except EpisodeError as exc:
         report(str(exc))
     if not problems:
         try:
-            read_episode(path)
+            read_episode(path, profile=profile)
         except EpisodeError as exc:
             report(str(exc))
     n -= counts["_unchecked"]
