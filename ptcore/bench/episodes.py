@@ -1,6 +1,8 @@
 """``pt bench episodes``: reading speed of episode MCAP files (messages/s, MB/s) and the memory peak.
 
-Cases: every file of the sample dataset (``data/``), and a generated log of ``--size-mb`` MB
+Cases: the same recording (poses at 200 Hz, 320x240 colour and depth at 5 Hz) in each encoding
+(``json`` as the project writes it, ``cdr`` by rosbags' rosbag2 writer, ``protobuf`` by
+foxglove-sdk's writer), every file of the sample dataset (``data/``), and a generated log of ``--size-mb`` MB
 (default 100) written to a temp folder by plain ``mcap`` code the way a recorder would: labels at
 200 Hz plus 640x480 colour (PNG) and depth (32FC1) frames at 5 Hz with sensor noise, so that
 compression cannot shrink it. The log is read whole, labels only (``topics=/ee/*``: streaming
@@ -23,7 +25,8 @@ import numpy as np
 from ptcore.bench._common import machine_info, median_time, print_machine
 
 NAME = "episodes"
-HELP = "episode MCAP reading speed (messages/s, MB/s) and memory peak: sample data + a generated 100 MB log"
+HELP = ("episode reading speed (messages/s, MB/s) and memory peak: per encoding (json, cdr, protobuf), "
+        "sample data, a generated 100 MB log")
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -33,6 +36,9 @@ def add_arguments(p):
     p.add_argument("--size-mb", type=float, default=100.0, help="size of the generated log (default 100 MB)")
     p.add_argument("--repeat", type=int, default=3, help="timed runs per case (median reported)")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    p.add_argument("--encoding-seconds", type=float, default=10.0,
+                   help="length of the per-encoding logs (json, cdr, protobuf; default 10 s)")
+    p.add_argument("--encodings-only", action="store_true", help="only the per-encoding comparison")
 
 
 def _peak_mb(fn) -> float:
@@ -114,6 +120,143 @@ def write_large_log(path: Path, size_mb: float, seed: int = 0) -> dict:
     return counts
 
 
+ENCODINGS = ("json", "cdr", "protobuf")
+
+
+def write_encoded_log(path: Path, encoding: str, seconds: float = 10.0, seed: int = 0) -> dict:
+    """The same recording in one encoding: poses at 200 Hz, 320x240 rgb8 colour + 32FC1 depth + calibration at 5 Hz.
+
+    json: the project's layout (``foxglove.PoseInFrame``, ``foxglove.RawImage``, base64 bytes), plain mcap;
+    cdr: ``geometry_msgs/PoseStamped``, ``sensor_msgs/Image``, ``CameraInfo`` in a rosbag2 folder (rosbags' writer);
+    protobuf: the same ``foxglove.*`` messages written by foxglove-sdk (ImportError when it is not installed).
+    Returns counts; ``path`` is a file (json, protobuf) or a rosbag2 folder (cdr).
+    """
+    rng = np.random.default_rng(seed)
+    h, w = 240, 320
+    n_pose, n_frame = int(seconds * 200), int(seconds * 5)
+    color = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    depth = rng.uniform(0.4, 2.0, (h, w)).astype("<f4")
+    K = [300.0, 0, 159.5, 0, 300.0, 119.5, 0, 0, 1]
+    events = []  # (ns, kind, index)
+    events += [(int(i * 5_000_000) + 1_000_000, "pose", i) for i in range(n_pose)]
+    events += [(int(k * 200_000_000), "frame", k) for k in range(n_frame)]
+    events.sort()
+    counts = {"messages": n_pose + 3 * n_frame, "poses": n_pose, "frames": n_frame}
+
+    def pose_of(i):
+        t = i / 200
+        return [0.5 + 0.1 * np.sin(t), 0.1 * np.cos(t), 0.3 + 0.01 * t], [0.0, 0.0, np.sin(t / 4), np.cos(t / 4)]
+
+    if encoding == "json":
+        from mcap.writer import Writer
+
+        from ptcore.episodes.schemas import schema_json
+
+        cb64, db64 = base64.b64encode(color.tobytes()).decode(), base64.b64encode(depth.tobytes()).decode()
+        with open(path, "wb") as f:
+            wr = Writer(f)
+            wr.start(profile="", library="bench")
+            ch = {}
+            for topic, name in (("/ee/pose", "foxglove.PoseInFrame"), ("/camera/color", "foxglove.RawImage"),
+                                ("/camera/depth", "foxglove.RawImage"), ("/camera/calibration", "foxglove.CameraCalibration")):
+                sid = wr.register_schema(name=name, encoding="jsonschema", data=schema_json(name).encode())
+                ch[topic] = wr.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+
+            def add(topic, ns, msg):
+                wr.add_message(channel_id=ch[topic], log_time=ns, publish_time=ns, data=json.dumps(msg).encode())
+            for ns, kind, i in events:
+                stamp = {"sec": ns // 10**9, "nsec": ns % 10**9}
+                if kind == "pose":
+                    p, q = pose_of(i)
+                    add("/ee/pose", ns, {"timestamp": stamp, "frame_id": "base",
+                                         "pose": {"position": dict(zip("xyz", p)), "orientation": dict(zip("xyzw", q))}})
+                else:
+                    add("/camera/color", ns, {"timestamp": stamp, "frame_id": "camera", "width": w, "height": h,
+                                              "encoding": "rgb8", "step": 3 * w, "data": cb64})
+                    add("/camera/depth", ns, {"timestamp": stamp, "frame_id": "camera", "width": w, "height": h,
+                                              "encoding": "32FC1", "step": 4 * w, "data": db64})
+                    add("/camera/calibration", ns, {"timestamp": stamp, "frame_id": "camera", "width": w, "height": h,
+                                                    "distortion_model": "plumb_bob", "D": [0.0] * 5, "K": K,
+                                                    "R": [1.0, 0, 0, 0, 1, 0, 0, 0, 1], "P": K[:3] + [0] + K[3:6] + [0] + K[6:] + [0]})
+            wr.add_metadata("episode", {"role": "demonstration", "task": "bench"})
+            wr.finish()
+    elif encoding == "cdr":
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        ts = get_typestore(Stores.ROS2_HUMBLE)
+        T = ts.types
+
+        def header(ns, frame):
+            return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                            frame_id=frame)
+        with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as wr:
+            wr.set_custom_data("role", "demonstration")
+            wr.set_custom_data("task", "bench")
+            conns = {}
+
+            def add(topic, typ, ns, msg):
+                if topic not in conns:
+                    conns[topic] = wr.add_connection(topic, typ, typestore=ts)
+                wr.write(conns[topic], ns, ts.serialize_cdr(msg, typ))
+            cdata, ddata = color.reshape(-1), np.frombuffer(depth.tobytes(), np.uint8)
+            for ns, kind, i in events:
+                if kind == "pose":
+                    p, q = pose_of(i)
+                    add("/ee/pose", "geometry_msgs/msg/PoseStamped", ns, T["geometry_msgs/msg/PoseStamped"](
+                        header=header(ns, "base"), pose=T["geometry_msgs/msg/Pose"](
+                            position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                            orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))))
+                else:
+                    add("/camera/color", "sensor_msgs/msg/Image", ns, T["sensor_msgs/msg/Image"](
+                        header=header(ns, "camera"), height=h, width=w, encoding="rgb8", is_bigendian=0, step=3 * w,
+                        data=cdata))
+                    add("/camera/depth", "sensor_msgs/msg/Image", ns, T["sensor_msgs/msg/Image"](
+                        header=header(ns, "camera"), height=h, width=w, encoding="32FC1", is_bigendian=0, step=4 * w,
+                        data=ddata))
+                    add("/camera/calibration", "sensor_msgs/msg/CameraInfo", ns, T["sensor_msgs/msg/CameraInfo"](
+                        header=header(ns, "camera"), height=h, width=w, distortion_model="plumb_bob", d=np.zeros(5),
+                        k=np.array(K), r=np.eye(3).ravel(), p=np.array(K[:3] + [0] + K[3:6] + [0] + K[6:] + [0], float),
+                        binning_x=0, binning_y=0, roi=T["sensor_msgs/msg/RegionOfInterest"](
+                            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)))
+    elif encoding == "protobuf":
+        import foxglove
+        from foxglove import channels as fc
+        from foxglove import messages as fm
+
+        ctx = foxglove.Context()
+        with foxglove.open_mcap(str(path), context=ctx) as wr:
+            pose_ch = fc.PoseInFrameChannel("/ee/pose", context=ctx)
+            color_ch = fc.RawImageChannel("/camera/color", context=ctx)
+            depth_ch = fc.RawImageChannel("/camera/depth", context=ctx)
+            cal_ch = fc.CameraCalibrationChannel("/camera/calibration", context=ctx)
+            cbytes, dbytes = color.tobytes(), depth.tobytes()
+            for ns, kind, i in events:
+                stamp = fm.Timestamp(ns // 10**9, ns % 10**9)
+                if kind == "pose":
+                    p, q = pose_of(i)
+                    pose_ch.log(fm.PoseInFrame(timestamp=stamp, frame_id="base", pose=fm.Pose(
+                        position=fm.Vector3(x=p[0], y=p[1], z=p[2]), orientation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))),
+                        log_time=ns)
+                else:
+                    color_ch.log(fm.RawImage(timestamp=stamp, frame_id="camera", width=w, height=h, encoding="rgb8",
+                                             step=3 * w, data=cbytes), log_time=ns)
+                    depth_ch.log(fm.RawImage(timestamp=stamp, frame_id="camera", width=w, height=h, encoding="32FC1",
+                                             step=4 * w, data=dbytes), log_time=ns)
+                    cal_ch.log(fm.CameraCalibration(timestamp=stamp, frame_id="camera", width=w, height=h,
+                                                    distortion_model="plumb_bob", D=[0.0] * 5, K=K,
+                                                    R=[1.0, 0, 0, 0, 1, 0, 0, 0, 1],
+                                                    P=K[:3] + [0.0] + K[3:6] + [0.0] + K[6:] + [0.0]), log_time=ns)
+            wr.write_metadata("episode", {"role": "demonstration", "task": "bench"})
+    else:
+        raise ValueError(f"encoding: {encoding!r} is not one of {', '.join(ENCODINGS)}")
+    return counts
+
+
+def _size(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.iterdir()) if path.is_dir() else path.stat().st_size
+
+
 def run(args) -> int:
     from ptcore.episodes import LABEL_TOPICS, iter_messages, read_episode
     from ptcore.episodes.inspect import summarize
@@ -129,6 +272,20 @@ def run(args) -> int:
         results["cases"][name] = row
         print(f"{name:<34} {n_msgs:>8} msgs {n_bytes / 1e6:8.1f} MB  {t * 1e3:9.1f} ms  "
               f"{row['messages_per_s']:>10.0f} msg/s {row['mb_per_s']:7.1f} MB/s  peak {peak:7.1f} MB")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for enc in ENCODINGS:
+            path = Path(tmp) / (f"log_{enc}" + ("" if enc == "cdr" else ".mcap"))
+            try:
+                counts = write_encoded_log(path, enc, seconds=args.encoding_seconds)
+            except ImportError as exc:
+                print(f"encoding {enc}: skipped ({exc.name} is not installed)")
+                continue
+            report(f"{enc}: read_episode ({args.encoding_seconds:g} s log)", [path], counts["messages"], _size(path),
+                   lambda path=path: read_episode(path), extra={"encoding": enc})
+    if args.encodings_only:
+        _write_json(args, results)
+        return 0
 
     files = sorted(Path(args.data).glob("*/*.mcap"))
     if files:
@@ -172,10 +329,12 @@ def run(args) -> int:
                lambda: read_episode(path, topics=LABEL_TOPICS))
         report(f"{size / 1e6:.0f} MB log: raw mcap+json iteration", [path], counts["messages"], size,
                lambda: sum(1 for _ in iter_messages(path)))
-    if args.json:
-        from ptcore.episodes.io import _jsonable
-
-        tmp_path = args.json.with_name(f".{args.json.name}.tmp")
-        tmp_path.write_text(json.dumps(_jsonable(results), indent=2, sort_keys=True))
-        tmp_path.replace(args.json)
+    _write_json(args, results)
     return 0
+
+
+def _write_json(args, results):
+    if args.json:
+        from ptcore.io import atomic_write_text, jsonable
+
+        atomic_write_text(args.json, json.dumps(jsonable(results), indent=2, sort_keys=True))
