@@ -347,3 +347,81 @@ def test_discovery_takes_mcap_files_and_rosbag2_folders_and_says_what_it_skips(t
     assert found == [tmp_path / "demonstration.mcap", tmp_path / "scene_bag"]
     reasons = dict(skipped)
     assert "sqlite3" in reasons[tmp_path / "old.db3"] and "only mcap storage" in reasons[tmp_path / "broken_bag"]
+
+
+# ----------------------------------------------------------------------------- ros2idl schemas
+
+_IDL = {
+    "builtin_interfaces/msg/Time": "module builtin_interfaces { module msg { struct Time { int32 sec; uint32 nanosec; }; }; };",
+    "std_msgs/msg/Header": '#include "builtin_interfaces/msg/Time.idl"\nmodule std_msgs { module msg { struct Header { '
+                           "builtin_interfaces::msg::Time stamp; string frame_id; }; }; };",
+    "geometry_msgs/msg/Point": "module geometry_msgs { module msg { struct Point { double x; double y; double z; }; }; };",
+    "geometry_msgs/msg/Quaternion": "module geometry_msgs { module msg { struct Quaternion { double x; double y; double z; "
+                                    "double w; }; }; };",
+    "geometry_msgs/msg/Pose": '#include "geometry_msgs/msg/Point.idl"\nmodule geometry_msgs { module msg { struct Pose { '
+                              "geometry_msgs::msg::Point position; geometry_msgs::msg::Quaternion orientation; }; }; };",
+    "geometry_msgs/msg/PoseStamped": "module geometry_msgs { module msg { struct PoseStamped { std_msgs::msg::Header header; "
+                                     "geometry_msgs::msg::Pose pose; }; }; };",
+}
+
+
+def test_cdr_messages_with_a_ros2idl_schema_read(tmp_path):
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ref = read_episode(DATA / "reshelving/demonstration.mcap")
+    names = ["geometry_msgs/msg/PoseStamped"] + [n for n in _IDL if n != "geometry_msgs/msg/PoseStamped"]
+    text = _IDL[names[0]] + "".join("\n" + "=" * 80 + f"\nIDL: {n}\n" + _IDL[n] for n in names[1:])
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    path = tmp_path / "idl.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(name="geometry_msgs/msg/PoseStamped", encoding="ros2idl", data=text.encode())
+        ch = w.register_channel(topic="/robot/pose", message_encoding="cdr", schema_id=sid)
+        for i, s in enumerate(ref.stamps):
+            ns = int(round(s * 1e9))
+            p, q = ref.positions[i], ref.orientations[i]
+            m = T["geometry_msgs/msg/PoseStamped"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                                frame_id="base"),
+                pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                                                 orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
+            w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=ts.serialize_cdr(m, "geometry_msgs/msg/PoseStamped"))
+        w.finish()
+    ep = read_episode(path)  # the one pose-typed topic takes the pose role without a profile
+    np.testing.assert_allclose(ep.positions, ref.positions, atol=1e-12)
+    np.testing.assert_allclose(ep.orientations, ref.orientations, atol=1e-12)
+    assert ep.role == "demonstration" and ep.metadata["velocities_computed"] is True
+
+
+# ----------------------------------------------------------------------------- the commands
+
+
+def test_episode_commands_take_rosbag2_folders_and_profiles(tmp_path, capsys):
+    from ptcore.cli import main
+
+    ref, bag = _franka(tmp_path, "cleaning/scene_3")
+    p = tmp_path / "franka.toml"
+    p.write_text(franka_profile_text())
+    assert main(["episode", "validate", str(bag), "--profile", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{bag}: OK (") and "messages valid" in out
+    assert main(["episode", "info", str(bag), "--profile", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert "rosbag2, 1 file(s)" in out
+    assert "role points" in next(x for x in out.splitlines() if FRANKA_TOPICS["points"] + " " in x)
+    # without the profile the optical-frame cloud has no way into 'base': validate says so in one line
+    assert main(["episode", "validate", str(bag)]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith(f"{bag}: INVALID (")
+    assert "no transform from frame 'camera_color_optical_frame' to the base frame 'base'" in out[1]
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[topics]\nposition = "/x"\n')
+    before = sorted(os.listdir(tmp_path))
+    for cmd in ("info", "validate"):
+        assert main(["episode", cmd, str(bag), "--profile", str(bad)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and f"{bad}: topics.position: not a role" in err
+    assert sorted(os.listdir(tmp_path)) == before

@@ -87,7 +87,9 @@ def _rosbags_idl_decoder(schema):
         part = part.strip()
         if part.startswith("IDL: "):
             part = part.split("\n", 1)[1] if "\n" in part else ""
-        if part:
+        # every dependency is in the schema text itself; rosbags' parser does not take #include
+        part = "\n".join(line for line in part.splitlines() if not line.lstrip().startswith("#include"))
+        if part.strip():
             types.update(get_types_from_idl(part))
     store = get_typestore(Stores.EMPTY)
     store.register(types)
