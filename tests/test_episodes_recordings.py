@@ -425,3 +425,51 @@ def test_episode_commands_take_rosbag2_folders_and_profiles(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and f"{bad}: topics.position: not a role" in err
     assert sorted(os.listdir(tmp_path)) == before
+
+
+# ----------------------------------------------------------------------------- real robot data
+
+REFERENCE = REPO.parent / "shared" / "reference-data" / "robot" / "cleaning"
+
+
+def _real_episodes():
+    from scipy.spatial.transform import Rotation
+
+    from ptcore.episodes import CameraFrame, Episode, PointCloud
+
+    s, t = np.load(REFERENCE / "source.npz"), np.load(REFERENCE / "target_1.npz")
+    T = np.eye(4)  # a camera 1 m above the table in front of the robot, looking down and back
+    T[:3, :3] = Rotation.from_euler("xyz", [np.pi - 0.5, 0.0, -np.pi / 2]).as_matrix()
+    T[:3, 3] = [0.9, 0.05, 1.0]
+
+    def cam():
+        return CameraFrame(stamp=0.0, color=np.zeros((4, 6, 3), np.uint8), depth=np.ones((4, 6), np.float32),
+                           K=np.array([[5.0, 0, 2.5], [0, 5.0, 1.5], [0, 0, 1]]), distortion=np.zeros(5), T_base_camera=T)
+    q = s["demo_quaternion"] / np.linalg.norm(s["demo_quaternion"], axis=1)[:, None]
+    stamps = 0.1 + np.arange(len(q)) / 20  # the authors' recorder ran at 20 Hz
+    demo = Episode(role="demonstration", task="cleaning", stamps=stamps, positions=s["demo_position"], orientations=q,
+                   velocities=np.gradient(s["demo_position"], stamps, axis=0), angular_velocities=np.zeros((len(q), 3)),
+                   cameras=[cam()], point_clouds=[PointCloud(stamp=0.0, points=s["source_points"])])
+    scene = Episode(role="scene", task="cleaning", cameras=[cam()],
+                    point_clouds=[PointCloud(stamp=0.0, points=t["target_points"])])
+    return demo, scene
+
+
+@pytest.mark.reference
+@pytest.mark.skipif(not REFERENCE.is_dir(), reason="needs ../shared/reference-data (the authors' real robot recordings)")
+def test_real_robot_cleaning_recorded_as_a_rosbag2_with_user_topics_reads_and_transports_alike(tmp_path):
+    from ptcore.pipeline import PipelineConfig, generalize
+
+    demo, scene = _real_episodes()
+    profile = tmp_path / "panda.toml"
+    profile.write_text(franka_profile_text(task="cleaning", base="panda_link0"))
+    bags = [write_rosbag2(tmp_path / name, ep, topics=FRANKA_TOPICS, base="panda_link0", optical=True, metadata=False)
+            for name, ep in (("demo", demo), ("scene", scene))]
+    d, s = (read_episode(b, profile=profile) for b in bags)
+    # real quaternions (norms 0.999995), real surface points through the optical frame and back in float32
+    assert_same_episode(demo, d, cloud_atol=2e-6, metadata=False)
+    assert_same_episode(scene, s, cloud_atol=2e-6, metadata=False)
+    config = PipelineConfig(keypoints="points")
+    ref = generalize(demo, scene, config=config).transported
+    got = generalize(d, s, config=config).transported
+    assert np.max(np.linalg.norm(got.positions - ref.positions, axis=1)) < 0.5e-3
