@@ -473,3 +473,45 @@ def test_real_robot_cleaning_recorded_as_a_rosbag2_with_user_topics_reads_and_tr
     ref = generalize(demo, scene, config=config).transported
     got = generalize(d, s, config=config).transported
     assert np.max(np.linalg.norm(got.positions - ref.positions, axis=1)) < 0.5e-3
+
+
+def test_poses_in_another_frame_come_into_the_base_frame_through_tf_also_when_reading_labels_only(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    from scipy.spatial.transform import Rotation
+
+    from ptcore.episodes import LABEL_TOPICS
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    ref = read_episode(DATA / "reshelving/demonstration.mcap", topics=LABEL_TOPICS)
+    R = Rotation.from_euler("z", 90, degrees=True)
+    offset = np.array([0.1, -0.2, 0.05])  # fr3_link0 <- world: p_base = R p_world + offset
+
+    def header(ns, frame):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                        frame_id=frame)
+    with Writer(tmp_path / "bag", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        tf = w.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+        pose = w.add_connection("/robot/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        q = R.as_quat()
+        w.write(tf, 0, ts.serialize_cdr(T["tf2_msgs/msg/TFMessage"](transforms=[T["geometry_msgs/msg/TransformStamped"](
+            header=header(0, "fr3_link0"), child_frame_id="world", transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=offset[0], y=offset[1], z=offset[2]),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))]), "tf2_msgs/msg/TFMessage"))
+        for i, s in enumerate(ref.stamps):
+            ns = int(round(s * 1e9))
+            p = R.inv().apply(ref.positions[i] - offset)
+            qw = (R.inv() * Rotation.from_quat(ref.orientations[i])).as_quat()
+            w.write(pose, ns, ts.serialize_cdr(T["geometry_msgs/msg/PoseStamped"](
+                header=header(ns, "world"), pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=qw[0], y=qw[1], z=qw[2], w=qw[3]))),
+                "geometry_msgs/msg/PoseStamped"))
+    profile = tmp_path / "p.toml"
+    profile.write_text('base_frame = "fr3_link0"\n[topics]\npose = "/robot/pose"\ntf = "/tf_static"\n')
+    for topics in (None, LABEL_TOPICS):
+        ep = read_episode(tmp_path / "bag", topics=topics, profile=profile)
+        np.testing.assert_allclose(ep.positions, ref.positions, atol=1e-12)
+        dots = np.abs(np.sum(ep.orientations * ref.orientations, axis=1))
+        np.testing.assert_allclose(dots, 1.0, atol=1e-12)

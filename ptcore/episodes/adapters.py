@@ -52,7 +52,12 @@ def _path(msg, dotted: str, default=_MISSING):
     return cur
 
 
+_PLAIN = (float, int)
+
+
 def _num(value, where: str) -> float:
+    if type(value) in _PLAIN:  # the common case, without the ABC checks below
+        return float(value)
     if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.number)):
         if value is None:
             raise FieldError(f"NaN or null in {where}")
@@ -89,7 +94,10 @@ def _numbers(value, where: str, n: int | None = None) -> np.ndarray:
             items = list(value)
         except TypeError:
             raise FieldError(f"{where} must be an array of numbers, got {type(value).__name__}") from None
-        arr = np.array([_num(v, f"{where}[{i}]") for i, v in enumerate(items)], dtype=float)
+        if all(type(v) in _PLAIN for v in items):
+            arr = np.array(items, dtype=float)
+        else:
+            arr = np.array([_num(v, f"{where}[{i}]") for i, v in enumerate(items)], dtype=float)
     if n is not None and arr.size != n:
         raise FieldError(f"{where} has {arr.size} entries, not {n}")
     return arr
@@ -115,6 +123,8 @@ def _time(value, where: str) -> int:
     for s, n in (("sec", "nsec"), ("sec", "nanosec"), ("seconds", "nanos"), ("secs", "nsecs")):
         if _has(value, s) and _has(value, n):
             sec, nsec = _get(value, s), _get(value, n)
+            if type(sec) is int and type(nsec) is int:
+                return sec * 1_000_000_000 + nsec
             if isinstance(sec, bool) or not isinstance(sec, (numbers.Integral, np.integer)) \
                     or isinstance(nsec, bool) or not isinstance(nsec, (numbers.Integral, np.integer)):
                 raise FieldError(f"{where} must be integer sec and nsec, got {sec!r}, {nsec!r}")

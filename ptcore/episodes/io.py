@@ -267,7 +267,9 @@ def resolve_roles(path, channels: dict, profile: RecordingProfile | None):
 
 # ----------------------------------------------------------------------------- reading
 
-_FRAME_ROLES = ("pose", "twist", "color", "depth", "calibration", "points", "keypoints")
+# roles whose frames are resolved through TF when read (labels only: TF is read afterwards, and only
+# when a label is not in the base frame, so that a labels-only read never touches the camera chunks)
+_FRAME_ROLES = ("color", "depth", "calibration", "points", "keypoints")
 _LABEL_ROLES = ("pose", "twist", "stiffness", "damping", "gripper", "pose_std", "twist_var")
 _STATIC_SUFFIX = "_static"
 
@@ -343,6 +345,29 @@ class _TfTree:
             return None
         x = common[0]
         return np.linalg.solve(b[x], a[x])
+
+
+def _read_tf(source: EpisodeSource, tf_topics, tree: "_TfTree", base: str, decoders: Decoders) -> None:
+    adapters, index = {}, defaultdict(int)
+    for f, schema, channel, message in _iter_source(source, list(tf_topics)):
+        topic = channel.topic
+        k = index[topic]
+        index[topic] += 1
+        try:
+            decoded = decoders.decoder_for(schema, channel)(message.data)
+        except DecoderUnavailable as exc:
+            raise EpisodeError(f, topic, str(exc)) from None
+        except Exception as exc:
+            raise EpisodeError(f, topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
+                                         f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+        adapt = adapters.get(channel.id) or adapters.setdefault(channel.id, adapter_for("tf", schema.name if schema else ""))
+        try:
+            for ns, parent, child, tr, rot in adapt(decoded, message.log_time):
+                tree.add(ns, parent or base, child, _transform(tr, rot), topic.endswith(_STATIC_SUFFIX))
+        except FieldError as exc:
+            raise EpisodeError(f, topic, f"message {k} (t={message.log_time / 1e9:.9f} s): {exc}") from None
+        except ValueError as exc:
+            raise EpisodeError(f, topic, f"malformed message {k} ({exc})") from None
 
 
 def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profile=None) -> Episode:
@@ -472,6 +497,9 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise EpisodeError(f, topic, f"malformed message {k} at log time {message.log_time} ns "
                                          f"({type(exc).__name__}: {exc})") from None
+    tf_read = "tf" in topic_role.values()
+    if not tf_read and "tf" in roles and any(fr not in ("", base) for key in ("/ee/pose", "/ee/twist") for fr in frames[key]):
+        _read_tf(source, roles["tf"], tree, base, decoders)  # a labels-only read that needs TF after all
     tree.finish()
 
     meta = read_metadata(path)
