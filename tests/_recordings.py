@@ -3,7 +3,8 @@
 - :func:`write_rosbag2`: rosbags' own rosbag2 writer (mcap storage, CDR, ``ros2msg`` schemas),
   with the project's topic names or a user's (franka_ros2 + realsense2_camera style), base frame
   ``base`` or another, the cloud in the camera's optical frame through a TF chain.
-- :func:`write_foxglove`: the foxglove-sdk MCAP writer (protobuf ``foxglove.*`` messages; the
+- :func:`write_foxglove`: the foxglove-sdk MCAP writer (protobuf ``foxglove.*`` messages: PoseInFrame,
+  FrameTransforms, CompressedImage (PNG), RawImage (32FC1), CameraCalibration, PointCloud; the
   ``ptcore.*`` labels, which have no Foxglove type, as JSON channels).
 - :func:`write_ros1`: mcap-ros1-support's writer (``ros1`` messages, ROS 1 message definitions
   from rosbags' noetic type store).
@@ -246,7 +247,7 @@ def write_foxglove(path, ep: Episode) -> Path:
                         {"timestamp": t(ns), "value": float(ep.gripper[i])}, log_time=ns)))
         if ep.cameras:
             tf = fc.FrameTransformsChannel("/tf", context=ctx)
-            color = fc.RawImageChannel("/camera/color", context=ctx)
+            color = fc.CompressedImageChannel("/camera/color", context=ctx)
             depth = fc.RawImageChannel("/camera/depth", context=ctx)
             calib = fc.CameraCalibrationChannel("/camera/calibration", context=ctx)
             for cam in ep.cameras:
@@ -256,9 +257,11 @@ def write_foxglove(path, ep: Episode) -> Path:
                     timestamp=ts(ns), parent_frame_id="base", child_frame_id=cam.frame_id, translation=v3(M[:3, 3]),
                     rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat()))]), log_time=ns)))
                 h, w_ = cam.color.shape[:2]
-                events.append((ns, 6, lambda ns=ns, cam=cam, h=h, w_=w_: color.log(fm.RawImage(
-                    timestamp=ts(ns), frame_id=cam.frame_id, width=w_, height=h, encoding="rgb8", step=3 * w_,
-                    data=np.ascontiguousarray(cam.color).tobytes()), log_time=ns)))
+                import cv2
+
+                png = cv2.imencode(".png", np.ascontiguousarray(cam.color[:, :, ::-1]))[1].tobytes()
+                events.append((ns, 6, lambda ns=ns, cam=cam, png=png: color.log(fm.CompressedImage(
+                    timestamp=ts(ns), frame_id=cam.frame_id, data=png, format="png"), log_time=ns)))
                 events.append((ns, 7, lambda ns=ns, cam=cam, h=h, w_=w_: depth.log(fm.RawImage(
                     timestamp=ts(ns), frame_id=cam.frame_id, width=w_, height=h, encoding="32FC1", step=4 * w_,
                     data=np.ascontiguousarray(cam.depth, dtype="<f4").tobytes()), log_time=ns)))

@@ -8,7 +8,9 @@ from ptcore.episodes.io import (
     LABEL_TOPICS,
     METADATA_NAME,
     OBSERVATION_TOPICS,
+    OUTPUT_FORMATS,
     EpisodeError,
+    episode_role,
     finite_difference_angular_velocities,
     finite_difference_velocities,
     iter_messages,
@@ -23,7 +25,7 @@ from ptcore.episodes.types import ROLES, CameraFrame, Episode, PointCloud
 
 __all__ = [
     "Episode", "CameraFrame", "PointCloud", "ROLES",
-    "read_episode", "write_episode", "read_metadata", "iter_messages", "EpisodeError",
+    "read_episode", "write_episode", "read_metadata", "iter_messages", "EpisodeError", "episode_role", "OUTPUT_FORMATS",
     "finite_difference_velocities", "finite_difference_angular_velocities",
     "RecordingProfile", "ProfileError", "load_profile", "as_profile", "ROLE_TOPICS", "discover_episodes", "is_rosbag2",
     "SCHEMAS", "TOPIC_SCHEMAS", "LABEL_TOPICS", "OBSERVATION_TOPICS", "METADATA_NAME",

@@ -29,6 +29,7 @@ from ptcore.episodes.types import CameraFrame, Episode, PointCloud
 from ptcore.types import Keypoints
 
 __all__ = ["EpisodeError", "read_episode", "write_episode", "iter_messages", "read_metadata", "resolve_roles", "OUTPUT_FORMATS",
+           "episode_role",
            "LABEL_TOPICS", "OBSERVATION_TOPICS", "METADATA_NAME"]
 
 METADATA_NAME = "episode"
@@ -190,7 +191,7 @@ def _decode_image(image: tuple) -> tuple[np.ndarray, str]:
     if len(buf) < step * h:
         buf = np.concatenate([buf, np.zeros(step * h - len(buf), np.uint8)])
     rows = buf.reshape(h, step)[:, :row]
-    img = np.ascontiguousarray(rows).view(dt).astype(dt.newbyteorder("="), copy=False)
+    img = np.ascontiguousarray(rows).view(dt).astype(np.dtype(kind), copy=False)  # native byte order
     img = img.reshape(h, w, ch) if ch > 1 else img.reshape(h, w)
     if enc in ("bgr8", "bgra8"):
         img = img[:, :, 2::-1]
@@ -263,6 +264,23 @@ def resolve_roles(path, channels: dict, profile: RecordingProfile | None):
                     raise EpisodeError(path, topic, f"unknown schema {type_name!r} (expected {accepted})")
                 raise EpisodeError(path, topic, f"type {type_name!r} does not fit the {role} role (needs {accepted})")
     return roles, notes
+
+
+def episode_role(path: str | Path, profile=None) -> tuple[str, str]:
+    """(role, task) of an episode file or rosbag2 folder without decoding its messages.
+
+    The file's metadata first, then the profile's ``[episode]``; a file that says nothing is a
+    demonstration when one of its topics takes the pose role (the reader's rule), else a scene.
+    """
+    profile = as_profile(profile)
+    meta = read_metadata(path)
+    extra = profile.episode if profile is not None else {}
+    role, task = meta.get("role", extra.get("role")), meta.get("task", extra.get("task", "unknown"))
+    if role is None:
+        source = open_source(path)
+        roles, _ = resolve_roles(Path(path), _channels(source), profile)
+        role = "demonstration" if "pose" in roles else "scene"
+    return str(role), str(task)
 
 
 # ----------------------------------------------------------------------------- reading
