@@ -6,7 +6,6 @@ rosbag2 writer (CDR), the foxglove-sdk MCAP writer (protobuf) and mcap-ros1-supp
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
