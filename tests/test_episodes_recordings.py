@@ -514,3 +514,54 @@ def test_poses_in_another_frame_come_into_the_base_frame_through_tf_also_when_re
         np.testing.assert_allclose(ep.positions, ref.positions, atol=1e-12)
         dots = np.abs(np.sum(ep.orientations * ref.orientations, axis=1))
         np.testing.assert_allclose(dots, 1.0, atol=1e-12)
+
+
+def test_a_rosbag2_split_into_two_files_reads_as_one_episode(tmp_path):
+    """``ros2 bag record --max-bag-size`` leaves several files; their channel ids need not agree."""
+    import yaml
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    ref = read_episode(DATA / "reshelving/demonstration.mcap", topics=["/ee/pose", "/ee/twist"])
+    m = len(ref)
+
+    def header(ns):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                        frame_id="base")
+
+    def v3(v, cls="geometry_msgs/msg/Vector3"):
+        return T[cls](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+    parts = []
+    for k, (lo, hi, order) in enumerate(((0, m // 2, ("pose", "twist")), (m // 2, m, ("twist", "pose")))):
+        with Writer(tmp_path / f"part{k}", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+            conns = {}
+            for role in order:  # the second file registers the twist first: other channel and schema ids
+                conns[role] = w.add_connection(f"/ee/{role}", "geometry_msgs/msg/PoseStamped" if role == "pose"
+                                               else "geometry_msgs/msg/TwistStamped", typestore=ts)
+            for i in range(lo, hi):
+                ns = int(round(ref.stamps[i] * 1e9))
+                q = ref.orientations[i]
+                w.write(conns["pose"], ns, ts.serialize_cdr(T["geometry_msgs/msg/PoseStamped"](
+                    header=header(ns), pose=T["geometry_msgs/msg/Pose"](
+                        position=v3(ref.positions[i], "geometry_msgs/msg/Point"),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))),
+                    "geometry_msgs/msg/PoseStamped"))
+                w.write(conns["twist"], ns, ts.serialize_cdr(T["geometry_msgs/msg/TwistStamped"](
+                    header=header(ns), twist=T["geometry_msgs/msg/Twist"](linear=v3(ref.velocities[i]),
+                                                                           angular=v3(ref.angular_velocities[i]))),
+                    "geometry_msgs/msg/TwistStamped"))
+        parts.append(tmp_path / f"part{k}")
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    meta = yaml.safe_load((parts[0] / "metadata.yaml").read_text())
+    names = []
+    for k, part in enumerate(parts):
+        (part / f"part{k}.mcap").rename(bag / f"bag_{k}.mcap")
+        names.append(f"bag_{k}.mcap")
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = names
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    ep = read_episode(bag)
+    for f in ("stamps", "positions", "orientations", "velocities", "angular_velocities"):
+        np.testing.assert_allclose(getattr(ep, f), getattr(ref, f), atol=1e-12, err_msg=f)

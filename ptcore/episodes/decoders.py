@@ -36,7 +36,9 @@ class Decoders:
         self._factories: dict = {}
 
     def decoder_for(self, schema, channel):
-        key = (id(schema), channel.id, channel.topic)
+        # keyed by content: the files of a rosbag2 folder reuse schema and channel ids for other things
+        key = (channel.message_encoding, None) if schema is None else \
+            (channel.message_encoding, schema.name, schema.encoding, bytes(schema.data))
         dec = self._by_channel.get(key)
         if dec is None:
             dec = self._by_channel[key] = self._make(schema, channel)
@@ -50,8 +52,8 @@ class Decoders:
             except ImportError:
                 raise DecoderUnavailable(f"message encoding {encoding!r} needs the {package} package "
                                          f"(pip install {package})") from None
-            self._factories[encoding] = mod.DecoderFactory()
-        return self._factories[encoding]
+            self._factories[encoding] = mod.DecoderFactory
+        return self._factories[encoding]()  # a fresh factory: theirs cache decoders by schema id
 
     def _make(self, schema, channel):
         enc = channel.message_encoding

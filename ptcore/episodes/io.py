@@ -378,7 +378,8 @@ def _read_tf(source: EpisodeSource, tf_topics, tree: "_TfTree", base: str, decod
         except Exception as exc:
             raise EpisodeError(f, topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
                                          f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
-        adapt = adapters.get(channel.id) or adapters.setdefault(channel.id, adapter_for("tf", schema.name if schema else ""))
+        adapt = adapters.get((f, channel.id)) or adapters.setdefault((f, channel.id),
+                                                                     adapter_for("tf", schema.name if schema else ""))
         try:
             for ns, parent, child, tr, rot in adapt(decoded, message.log_time):
                 tree.add(ns, parent or base, child, _transform(tr, rot), topic.endswith(_STATIC_SUFFIX))
@@ -444,9 +445,9 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         except Exception as exc:
             raise EpisodeError(f, topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
                                          f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
-        adapt = adapters.get(channel.id)
+        adapt = adapters.get((f, channel.id))
         if adapt is None:
-            adapt = adapters[channel.id] = adapter_for(role, schema.name if schema else "", joints)
+            adapt = adapters[(f, channel.id)] = adapter_for(role, schema.name if schema else "", joints)
         try:
             out = adapt(decoded, message.log_time)
             if role == "tf":
