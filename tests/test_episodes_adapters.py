@@ -158,3 +158,16 @@ def test_a_decoder_package_that_is_not_installed_says_which_to_install(tmp_path,
     msg = str(info.value)
     assert "/ee/pose: message encoding 'cdr' needs the mcap-ros2-support package (pip install mcap-ros2-support)" in msg
     assert "\n" not in msg
+
+
+def test_compressed_depth_16uc1_from_image_transport():
+    import cv2
+    import struct
+
+    depth_mm = (np.arange(20, dtype=np.uint16).reshape(4, 5) * 37 + 400)
+    png = cv2.imencode(".png", depth_mm)[1].tobytes()
+    data = struct.pack("<iff", 0, 0.0, 0.0) + png  # compressedDepth's ConfigHeader (format, depthQuantA, depthQuantB)
+    out, _ = _decode_image(("compressed", data, "16UC1; compressedDepth png"))
+    np.testing.assert_array_equal(out, depth_mm)
+    with pytest.raises(ValueError, match="only 16UC1"):
+        _decode_image(("compressed", data, "32FC1; compressedDepth png"))

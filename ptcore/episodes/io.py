@@ -171,6 +171,11 @@ def _decode_image(image: tuple) -> tuple[np.ndarray, str]:
 
     if image[0] == "compressed":
         _, data, fmt = image
+        if "compresseddepth" in str(fmt).lower():  # image_transport's compressedDepth: 12-byte header + PNG
+            if "32fc1" in str(fmt).lower():
+                raise ValueError(f"compressedDepth format {fmt!r}: only 16UC1 (mm) compressedDepth is read; "
+                                 "record the raw depth topic or 16UC1")
+            data = data[12:]
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise ValueError(f"cannot decode {fmt!r} image data")

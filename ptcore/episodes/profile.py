@@ -53,7 +53,7 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "pose_std": ("ptcore.Vector3Stamped", "geometry_msgs/Vector3Stamped"),
     "twist_var": ("ptcore.Vector3Stamped", "geometry_msgs/Vector3Stamped"),
     "color": ("foxglove.CompressedImage", "foxglove.RawImage", "sensor_msgs/Image", "sensor_msgs/CompressedImage"),
-    "depth": ("foxglove.RawImage", "sensor_msgs/Image"),
+    "depth": ("foxglove.RawImage", "sensor_msgs/Image", "sensor_msgs/CompressedImage"),
     "calibration": ("foxglove.CameraCalibration", "sensor_msgs/CameraInfo"),
     "tf": ("foxglove.FrameTransform", "foxglove.FrameTransforms", "tf2_msgs/TFMessage", "tf/tfMessage",
            "geometry_msgs/TransformStamped"),
