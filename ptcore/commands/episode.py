@@ -35,7 +35,7 @@ def run(args) -> int:
     try:
         args.profile_obj = as_profile(args.profile)
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"pt episode: error: {exc}", file=sys.stderr)
         return 2
     if args.episode_command == "info":
         return _info(args)
@@ -59,18 +59,20 @@ def _info(args) -> int:
     out = getattr(args, "profile_out", None)
     if out is not None:
         if len(args.files) != 1:
-            print("error: --profile-out: give exactly one FILE", file=sys.stderr)
+            print("pt episode: error: --profile-out: give exactly one FILE", file=sys.stderr)
             return 2
         if out.exists():
-            print(f"error: {out}: exists (refusing to overwrite a profile)", file=sys.stderr)
+            print(f"pt episode: error: {out}: exists (refusing to overwrite a profile)", file=sys.stderr)
             return 2
         if any(out.resolve() == f.resolve() for f in args.files):
-            print(f"error: {out}: is an input of this run", file=sys.stderr)
+            print(f"pt episode: error: {out}: is an input of this run", file=sys.stderr)
             return 2
+    rc = 0
     for k, path in enumerate(args.files):
         s = summarize(path, args.profile_obj)
         if args.json:
             print(json.dumps(s, indent=2, sort_keys=True))
+            rc = rc or (1 if s["roles_error"] else 0)
             continue
         if k:
             print()
@@ -95,18 +97,20 @@ def _info(args) -> int:
             print(f"  note: {r}: {why}")
         if s["roles_error"]:
             print(f"  error: {s['roles_error']}")
+            print(f"pt episode: error: {s['roles_error']}", file=sys.stderr)
+            rc = 1
         print("metadata (episode):")
         for key in sorted(meta):
             print(f"  {key}: {_short(meta[key], args.full)}")
-    if out is not None:
+    if out is not None and not rc:
         try:
             text = guess_profile(args.files[0], args.profile_obj)
             atomic_write_text(out, text, overwrite=False)
         except (ValueError, OSError) as exc:
-            print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+            print(f"pt episode: error: {' '.join(str(exc).split())}", file=sys.stderr)
             return 2
         print(f"wrote {out} (a starter profile: check the roles and base_frame)")
-    return 0
+    return rc
 
 
 def _validate(args) -> int:
