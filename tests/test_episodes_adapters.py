@@ -171,3 +171,37 @@ def test_compressed_depth_16uc1_from_image_transport():
     np.testing.assert_array_equal(out, depth_mm)
     with pytest.raises(ValueError, match="only 16UC1"):
         _decode_image(("compressed", data, "32FC1; compressedDepth png"))
+
+
+def test_frame_transforms_on_the_projects_tf_topic_read_and_validate(tmp_path):
+    """foxglove.FrameTransforms (what Foxglove SDK users publish on /tf) was an 'unknown schema'."""
+    from mcap.writer import Writer
+
+    from ptcore.episodes.inspect import validate_file
+    from ptcore.episodes.io import _time
+    from ptcore.episodes.schemas import schema_json
+
+    src = read_episode("data/reshelving/scene_1.mcap")
+    T = src.cameras[0].T_base_camera
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(T[:3, :3]).as_quat()
+    path = tmp_path / "fox.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        s_tf = w.register_schema(name="foxglove.FrameTransforms", encoding="jsonschema", data=b'{"type": "object"}')
+        s_kp = w.register_schema(name="ptcore.Keypoints", encoding="jsonschema", data=schema_json("ptcore.Keypoints").encode())
+        c_tf = w.register_channel(topic="/tf", message_encoding="json", schema_id=s_tf)
+        c_kp = w.register_channel(topic="/scene/keypoints", message_encoding="json", schema_id=s_kp)
+        tf = {"transforms": [{"timestamp": _time(0), "parent_frame_id": "base", "child_frame_id": "camera",
+                              "translation": dict(zip("xyz", T[:3, 3])), "rotation": dict(zip("xyzw", q))}]}
+        w.add_message(channel_id=c_tf, log_time=0, publish_time=0, data=json.dumps(tf).encode())
+        kp = {"timestamp": _time(0), "frame_id": "camera", "source": "given", "ids": [0, 1], "points": [[0, 0, 1], [0.1, 0, 1]]}
+        w.add_message(channel_id=c_kp, log_time=0, publish_time=0, data=json.dumps(kp).encode())
+        w.add_metadata("episode", {"role": "scene", "task": "x"})
+        w.finish()
+    ep = read_episode(path)
+    np.testing.assert_allclose(ep.keypoints[0].points, (T[:3, :3] @ np.array([[0, 0, 1], [0.1, 0, 1]]).T).T + T[:3, 3],
+                               atol=1e-12)
+    assert validate_file(path) == (2, [])

@@ -146,16 +146,19 @@ def validate_file(path: str | Path, max_errors: int = 20, profile=None) -> tuple
     counts = defaultdict(int)
     validators: dict[tuple, object] = {}
     n = 0
-    try:
-        roles, _ = resolve_roles(path, _channels(source), profile)
-    except EpisodeError:
-        roles = {}
-    role_topics = set(_roles_by_topic(roles))
-
     def report(msg):
+        if msg in problems:
+            return  # the same damage met by the listing and by the reading
         counts["_total"] += 1
         if len(problems) < max_errors:
             problems.append(msg)
+
+    try:
+        roles, _ = resolve_roles(path, _channels(source), profile)
+    except EpisodeError as exc:  # a profile that does not fit, a known topic of an unknown type
+        roles = {}
+        report(str(exc))
+    role_topics = set(_roles_by_topic(roles))
 
     try:
         for f, schema, channel, message in _iter_source(source, None):
@@ -170,9 +173,6 @@ def validate_file(path: str | Path, max_errors: int = 20, profile=None) -> tuple
                     report(f"{f}: {topic}: no jsonschema schema (schema encoding {getattr(schema, 'encoding', None)!r})")
                 elif topic not in role_topics:
                     counts["_unchecked"] += 1  # someone else's schemaless topic: nothing to check against
-                continue
-            if topic in TOPIC_SCHEMAS and schema.name not in TOPIC_SCHEMAS[topic]:
-                report(f"{f}: {topic}: unknown schema {schema.name!r} (expected {' or '.join(TOPIC_SCHEMAS[topic])})")
                 continue
             key = (schema.id, channel.id, str(f))
             if key not in validators:
