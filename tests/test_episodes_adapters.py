@@ -205,3 +205,47 @@ def test_frame_transforms_on_the_projects_tf_topic_read_and_validate(tmp_path):
     np.testing.assert_allclose(ep.keypoints[0].points, (T[:3, :3] @ np.array([[0, 0, 1], [0.1, 0, 1]]).T).T + T[:3, 3],
                                atol=1e-12)
     assert validate_file(path) == (2, [])
+
+
+def test_roles_are_guessed_from_a_full_franka_and_realsense_topic_list():
+    from ptcore.episodes.profile import guess_roles
+
+    channels = {
+        "/franka_robot_state_broadcaster/current_pose": "geometry_msgs/msg/PoseStamped",
+        "/franka_robot_state_broadcaster/last_desired_pose": "geometry_msgs/msg/PoseStamped",
+        "/franka_robot_state_broadcaster/desired_end_effector_twist": "geometry_msgs/msg/TwistStamped",
+        "/franka_robot_state_broadcaster/measured_joint_states": "sensor_msgs/msg/JointState",
+        "/joint_states": "sensor_msgs/msg/JointState",
+        "/franka_gripper/joint_states": "sensor_msgs/msg/JointState",
+        "/cartesian_impedance_controller/stiffness": "std_msgs/msg/Float64MultiArray",
+        "/cartesian_impedance_controller/damping": "std_msgs/msg/Float64MultiArray",
+        "/camera/camera/color/image_raw": "sensor_msgs/msg/Image",
+        "/camera/camera/color/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+        "/camera/camera/depth/image_rect_raw": "sensor_msgs/msg/Image",
+        "/camera/camera/aligned_depth_to_color/image_raw": "sensor_msgs/msg/Image",
+        "/camera/camera/aligned_depth_to_color/image_raw/compressedDepth": "sensor_msgs/msg/CompressedImage",
+        "/camera/camera/color/camera_info": "sensor_msgs/msg/CameraInfo",
+        "/camera/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
+        "/camera/camera/aligned_depth_to_color/camera_info": "sensor_msgs/msg/CameraInfo",
+        "/camera/camera/depth/color/points": "sensor_msgs/msg/PointCloud2",
+        "/tf": "tf2_msgs/msg/TFMessage",
+        "/tf_static": "tf2_msgs/msg/TFMessage",
+        "/rosout": "rcl_interfaces/msg/Log",
+    }
+    roles, notes = guess_roles(channels)
+    assert roles == {
+        "pose": "/franka_robot_state_broadcaster/current_pose",
+        "twist": "/franka_robot_state_broadcaster/desired_end_effector_twist",
+        "stiffness": "/cartesian_impedance_controller/stiffness",
+        "damping": "/cartesian_impedance_controller/damping",
+        "gripper": "/franka_gripper/joint_states",
+        "color": "/camera/camera/color/image_raw",
+        "depth": "/camera/camera/aligned_depth_to_color/image_raw",
+        "calibration": "/camera/camera/color/camera_info",
+        "points": "/camera/camera/depth/color/points",
+        "tf": ["/tf", "/tf_static"],
+    }, roles
+    assert notes == {}
+    # two topics nothing separates: left open, with the candidates named
+    roles, notes = guess_roles({"/a/pose": "geometry_msgs/msg/PoseStamped", "/b/pose": "geometry_msgs/msg/PoseStamped"})
+    assert "pose" not in roles and notes["pose"].startswith("ambiguous: /a/pose, /b/pose")

@@ -232,16 +232,36 @@ def guess_roles(channels: dict[str, str], profile: RecordingProfile | None = Non
             cands = [t for t in cands if "depth" not in t.lower()]
         elif hints and (len(cands) > 1 or role in ("depth", "stiffness", "damping")):
             cands = [t for t in cands if any(h in t.lower() for h in hints)]
-        if role == "calibration" and len(cands) > 1 and "color" in roles:
-            parent = roles["color"].rsplit("/", 1)[0]
-            near = [t for t in cands if t.rsplit("/", 1)[0] == parent]
-            cands = near or cands
+        if len(cands) > 1:
+            cands = _prefer(role, cands, channels, roles)
         if len(cands) == 1:
             roles[role] = cands[0]
             taken.add(cands[0])
         elif len(cands) > 1:
             notes[role] = f"ambiguous: {', '.join(cands)} (name one in the profile's [topics])"
     return roles, notes
+
+
+def _prefer(role: str, cands: list[str], channels: dict, roles: dict) -> list[str]:
+    """Tie-breaks among topics of one type, each applied only when it leaves at least one:
+    raw images over compressed ones, depth aligned to colour (it shares the colour calibration),
+    the calibration beside the colour topic, the measured (``current``) pose over desired ones."""
+    def keep(pred):
+        nonlocal cands
+        chosen = [t for t in cands if pred(t)]
+        if chosen:
+            cands = chosen
+    if role in ("color", "depth"):
+        keep(lambda t: channels[t] in ("sensor_msgs/Image", "foxglove.RawImage"))
+    if role == "depth":
+        keep(lambda t: "aligned" in t.lower())
+    if role == "calibration" and "color" in roles:
+        color = roles["color"]
+        keep(lambda t: t.rsplit("/", 1)[0] == color.rsplit("/", 1)[0])
+        keep(lambda t: "aligned" not in t.lower() and "depth" not in t.lower())
+    if role == "pose":
+        keep(lambda t: "current" in t.lower() or "measured" in t.lower())
+    return cands
 
 
 def profile_toml(roles: dict, base_frame: str = "base", episode: dict | None = None, header: str = "") -> str:
