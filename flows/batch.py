@@ -1,10 +1,14 @@
 """The batch flow: demonstrations x scene episodes as concurrent Prefect tasks, a summary table, one recording.
 
 ``batch`` plans the pairs (ptcore), runs them in the sub-flow ``batch_pairs`` on the chosen task
-runner (threads by default, or Dask: a temporary LocalCluster or an existing scheduler address),
-and writes ``summary.csv`` and the merged Rerun recording. A pair that fails (corrupt file,
-missing topic, degenerate keypoints) becomes a ``failed`` row naming the file; the others finish.
-A rerun resumes from ptcore's map/replay cache: fitted maps and replays are never recomputed.
+runner (by default a pool of worker processes, one per core: a pair's replay and fit are CPU-bound
+Python; or Dask: a temporary LocalCluster or an existing scheduler address), and writes
+``summary.csv`` and the merged Rerun recording. A pair that fails (corrupt file, missing topic,
+degenerate keypoints) becomes a ``failed`` row naming the file; the others finish, and the flow
+run ends ``Failed`` with the failed pairs named in its state message. The flow run is named
+after its work (``batch data/ 16 pairs``), each pair's task run after its pair, every finished
+pair is logged (metrics, cache hits), and the summary table is a markdown artifact
+(``pt-batch-summary``). A rerun resumes from ptcore's map/replay cache.
 """
 
 from __future__ import annotations
@@ -12,40 +16,99 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import socket
 import sys
 import time
 import uuid
 from pathlib import Path
+from urllib.parse import urlsplit
 
-from prefect import flow
+from prefect import flow, get_run_logger
 from prefect.futures import as_completed
-from prefect.task_runners import ThreadPoolTaskRunner
+from prefect.states import Failed
+from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
 
+from flows import report
 from flows.core import generalize_pair
+from flows.report import BatchFailed
 from ptcore import pipeline
 
-TASK_RUNNERS = ("default", "dask")
+TASK_RUNNERS = ("default", "threads", "dask")
+DASK_ADDRESS_ENV = "DASK_SCHEDULER_ADDRESS"
+
+
+def dask_address_from_env(dask_address: str | None = None) -> str | None:
+    """``dask_address``, else ``$DASK_SCHEDULER_ADDRESS`` (Dask's own variable), else None."""
+    return dask_address or os.environ.get(DASK_ADDRESS_ENV) or None
+
+
+def probe_dask_address(address: str, timeout: float = 3.0, what: str = "--dask-address") -> None:
+    """Fail fast, in one line, when nothing listens at a Dask scheduler address (``tcp://host:port``).
+
+    A TCP connection with a short timeout, before any flow starts: Dask's own client would retry
+    for its 30 s connect timeout and end in a long traceback. Schemes other than tcp/tls are not probed.
+    """
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme not in ("tcp", "tls"):
+        return
+    try:
+        host, port = parts.hostname, parts.port or 8786
+    except ValueError:
+        raise ValueError(f"{what}: {address!r} is not a scheduler address (tcp://HOST:PORT)") from None
+    if not host:
+        raise ValueError(f"{what}: {address!r} is not a scheduler address (tcp://HOST:PORT)")
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except socket.timeout:
+        raise ValueError(f"{what}: no Dask scheduler answers at {address} (no answer within {timeout:g} s)") from None
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(f"{what}: no Dask scheduler answers at {address} ({reason})") from None
+
+
+def _worker_init() -> None:
+    """In each worker process: one BLAS/OpenMP/torch thread (the pool has one process per core)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
 
 
 def make_task_runner(kind: str = "default", dask_address: str | None = None, workers: int | None = None,
                      dask_cluster_kwargs: dict | None = None):
-    """``default``: a thread pool of ``workers`` (default: CPU count); ``dask``: prefect-dask's
-    DaskTaskRunner on ``dask_address`` (``tcp://host:8786``) or on a temporary LocalCluster of
-    ``workers`` single-threaded processes (``dask_cluster_kwargs`` override, e.g. ``processes=False``)."""
-    if kind == "default":
-        if dask_address:
-            raise ValueError("dask_address: only with task_runner='dask'")
-        return ThreadPoolTaskRunner(max_workers=workers or os.cpu_count() or 1)
-    if kind == "dask":
-        from prefect_dask import DaskTaskRunner
+    """The task runner of the pairs.
 
-        if dask_address:
-            return DaskTaskRunner(address=dask_address)
-        kwargs = {"n_workers": workers or min(2, os.cpu_count() or 1), "threads_per_worker": 1, "processes": True,
-                  "dashboard_address": None}
-        kwargs.update(dask_cluster_kwargs or {})
-        return DaskTaskRunner(cluster_kwargs=kwargs)
-    raise ValueError(f"task_runner: {kind!r} is not one of {', '.join(TASK_RUNNERS)}")
+    ``default``: a pool of ``workers`` worker processes (default: one per core; Prefect's
+    ProcessPoolTaskRunner, each process on one BLAS thread), a thread pool when ``workers`` is 1;
+    ``threads``: a pool of ``workers`` threads in this process (the pairs share the GIL: for an
+    in-memory cache or cheap pairs); ``dask``: prefect-dask's DaskTaskRunner on ``dask_address``
+    (``tcp://host:8786``, default ``$DASK_SCHEDULER_ADDRESS``) or on a temporary LocalCluster of
+    ``workers`` single-threaded processes (default: one per core; ``dask_cluster_kwargs`` override,
+    e.g. ``processes=False``)."""
+    cores = os.cpu_count() or 1
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers: {workers} is not a positive number of workers")
+    if kind not in TASK_RUNNERS:
+        raise ValueError(f"task_runner: {kind!r} is not one of {', '.join(TASK_RUNNERS)}")
+    if kind != "dask" and dask_address:
+        raise ValueError("dask_address: only with task_runner='dask'")
+    if kind == "threads" or (kind == "default" and (workers or cores) == 1):
+        return ThreadPoolTaskRunner(max_workers=workers or cores)
+    if kind == "default":
+        return ProcessPoolTaskRunner(max_workers=workers or cores, initializer=_worker_init)
+    from prefect_dask import DaskTaskRunner
+
+    if dask_address:
+        return DaskTaskRunner(address=dask_address)
+    kwargs = {"n_workers": workers or cores, "threads_per_worker": 1, "processes": True, "dashboard_address": None}
+    kwargs.update(dask_cluster_kwargs or {})
+    return DaskTaskRunner(cluster_kwargs=kwargs)
 
 
 def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
@@ -63,28 +126,65 @@ def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
 @flow(name="pt-batch-pairs")
 def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | None = ".pt-cache",
                 rerun: dict | None = None, use_cache: bool = True, progress: bool = True) -> list[dict]:
-    """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``) as a concurrent task."""
+    """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``) as a concurrent task
+    (task run ``generalize <pair>``); every finished pair is logged to the flow run."""
+    logger = get_run_logger()
     t0 = time.perf_counter()
     futures = {}
     for it in items:
-        fut = generalize_pair.with_options(task_run_name=f"pair {it['name']}").submit(
+        fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
             it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache)
         futures[fut] = it
     rows = []
     for fut in as_completed(list(futures)):
-        it = futures[fut]
+        it = futures.pop(fut)
         try:
             row = fut.result()
         except Exception as exc:  # the task's own exception: one line naming the file
             row = pipeline.failure_row(it["name"], it["demo"], it["scene"], f"{type(exc).__name__}: {exc}"
                                        if not isinstance(exc, (ValueError, FileNotFoundError)) else str(exc))
         rows.append(row)
+        (logger.info if row.get("status") == "ok" else logger.error)("[%d/%d] %s", len(rows), len(items),
+                                                                      report.pair_line(row))
         if progress:
             _progress(len(rows), len(items), row, t0)
     return rows
 
 
-@flow(name="pt-batch")
+def _title(demos, n_pairs: int | None = None) -> str:
+    shown = [str(d) for d in demos[:3]] + ([f"+{len(demos) - 3} more"] if len(demos) > 3 else [])
+    return "batch " + " ".join(shown) + ("" if n_pairs is None else f" {n_pairs} pair{'s' if n_pairs != 1 else ''}")
+
+
+def _flow_run_title() -> str:
+    from prefect.runtime import flow_run
+
+    return _title(list(flow_run.parameters.get("demos") or []))
+
+
+def _rename_flow_run(name: str, logger) -> None:
+    """Name the running flow run after its work once the pairs are planned (its name at start has no count)."""
+    from prefect.client.orchestration import get_client
+    from prefect.runtime import flow_run
+
+    try:
+        with get_client(sync_client=True) as client:
+            client.update_flow_run(flow_run.id, name=name)
+    except Exception as exc:  # a name is not worth failing the batch for
+        logger.warning("could not rename the flow run to %r: %s", name, exc)
+
+
+def _summary_artifact(rows: list[dict], title: str, summary, rrd, logger) -> None:
+    from prefect.artifacts import create_markdown_artifact
+
+    try:
+        create_markdown_artifact(report.summary_markdown(rows, title, summary, rrd), key=report.ARTIFACT_KEY,
+                                 description=f"{title}: the summary table")
+    except Exception as exc:
+        logger.warning("could not create the summary artifact: %s", exc)
+
+
+@flow(name="pt-batch", flow_run_name=_flow_run_title)
 def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out/batch", config: dict | None = None,
           cache_dir: str | None = ".pt-cache", rerun: dict | None = None, task_runner: str = "default",
           dask_address: str | None = None, workers: int | None = None, dask_cluster_kwargs: dict | None = None,
@@ -93,17 +193,46 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
 
     demos: demonstration files or folders (searched recursively); scenes: files, folders or globs
     (default: each demonstration's own folder). rerun: a :class:`ptcore.viz.rerun_log.RerunSink`
-    dict (``mode`` save/spawn/connect). Returns ``{"summary", "rows", "outputs", "rerun", "failed"}``.
+    dict (``mode`` save/spawn/connect). task_runner: see :func:`make_task_runner`; with
+    ``default`` and ``$DASK_SCHEDULER_ADDRESS`` set, the pairs run on that scheduler. Returns
+    ``{"summary", "rows", "outputs", "rerun", "failed"}``; when a pair failed the flow run ends
+    ``Failed`` (message: the failed pairs) and a direct call raises :class:`BatchFailed` holding
+    that dict as ``.result`` (:func:`run_batch` returns it either way).
     """
+    logger = get_run_logger()
     out = Path(out_dir).resolve()
     cache_dir = str(Path(cache_dir).resolve()) if cache_dir and "://" not in str(cache_dir) else cache_dir
+    dask_address = dask_address if task_runner != "default" else dask_address_from_env(dask_address)
+    if dask_address:
+        task_runner = "dask"
+        probe_dask_address(dask_address, what="dask_address")
     pairs, unreadable = pipeline.plan_pairs(demos, scenes)
-    runner = make_task_runner(task_runner, dask_address, workers, dask_cluster_kwargs)
+    title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
+    _rename_flow_run(title, logger)
+    n_workers = workers
+    if task_runner in ("default", "dask") and not dask_address and pairs:
+        n_workers = min(workers or os.cpu_count() or 1, len(pairs))  # no idle processes to start
+    kind = task_runner
+    if kind == "default" and cache_dir and str(cache_dir).startswith("memory://"):
+        kind = "threads"  # an in-memory cache is per process
+    runner = make_task_runner(kind, dask_address, n_workers, dask_cluster_kwargs)
+    n = n_workers or os.cpu_count() or 1
+    if dask_address:
+        runner_text = f"the Dask scheduler at {dask_address}"
+    elif kind == "dask":
+        runner_text = f"a Dask LocalCluster of {n} processes"
+    elif isinstance(runner, ProcessPoolTaskRunner):
+        runner_text = f"{n} worker processes"
+    else:
+        runner_text = f"{n} thread{'s' if n != 1 else ''}"
+    logger.info("%s on %s%s", title, runner_text, f", {len(unreadable)} unreadable episode(s)" if unreadable else "")
     if progress:
-        print(f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner"
+        print(f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner ({runner_text})"
               + (f", {len(unreadable)} unreadable episode(s)" if unreadable else ""), flush=True)
         for path, err in unreadable:
             print(f"  skipped {path}: {err}", flush=True)
+    for path, err in unreadable:
+        logger.error("skipped %s: %s", path, err)
 
     run_rec = None
     open_recordings = contextlib.ExitStack()  # the spawn/connect recording of the whole run
@@ -130,7 +259,10 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
         items.append({"name": name, "demo": str(Path(d).resolve()), "scene": str(Path(s).resolve()),
                       "output": str(pipeline.output_path(out, d, s)),
                       "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None})
-    rows = batch_pairs.with_options(task_runner=runner)(items, config, cache_dir, task_sink, use_cache, progress) if items else []
+    rows = []
+    if items:
+        rows = batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
+            items, config, cache_dir, task_sink, use_cache, progress)
     for path, err in unreadable:
         rows.append(pipeline.failure_row(Path(path).stem, None, path, err))
     order = {it["name"]: k for k, it in enumerate(items)}
@@ -151,9 +283,28 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
             rerun_log.log_summary(run_rec, rows, _TABLE_COLUMNS)
             run_rec.send_blueprint(bp)
             open_recordings.close()
-    failed = [r for r in rows if r.get("status") != "ok"]
-    return {"summary": str(summary), "rows": rows, "outputs": [r["output"] for r in rows if r.get("output")],
-            "rerun": rrd, "failed": [r["pair"] for r in failed]}
+    failed = [r["pair"] for r in rows if r.get("status") != "ok"]
+    _summary_artifact(rows, title, summary, rrd, logger)
+    result = {"summary": str(summary), "rows": rows, "outputs": [r["output"] for r in rows if r.get("output")],
+              "rerun": rrd, "failed": failed}
+    if failed:
+        message = report.failure_message(failed, len(rows))
+        logger.error(message)
+        return Failed(message=message, data=BatchFailed(message, result))
+    logger.info("%d/%d pair(s) ok; summary %s%s", len(rows), len(rows), summary, f"; recording {rrd}" if rrd else "")
+    return result
+
+
+def run_batch(*args, **kwargs) -> dict:
+    """:func:`batch` (same arguments) returning its dict also when pairs failed (``failed`` names them);
+    the dict's ``state`` is the flow run's final state name (``Completed`` / ``Failed``)."""
+    state = batch(*args, return_state=True, **kwargs)
+    value = state.result(raise_on_failure=False)
+    if isinstance(value, BatchFailed):
+        value = value.result
+    elif isinstance(value, BaseException):
+        raise value
+    return dict(value, state=state.name, state_message=state.message)
 
 
 _TABLE_COLUMNS = ["pair", "status", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",

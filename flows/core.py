@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from prefect import flow, task
+from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
+from flows.report import pair_line
 from ptcore import pipeline
 from ptcore.viz.rerun_log import RerunHooks
 
@@ -29,6 +30,24 @@ def _transient(task, task_run, state) -> bool:
 
 
 _TASK = dict(cache_policy=NO_CACHE, persist_result=False)
+
+
+def _pair_run_name(verb: str):
+    """A flow-run name callable: ``<verb> <pair>`` (``fit-map cleaning/scene_3``) from the run's parameters."""
+
+    def name() -> str:
+        from prefect.runtime import flow_run
+
+        p = flow_run.parameters
+        return f"{verb} {pipeline.pair_name(p['demo'], p['scene'])}"
+
+    return name
+
+
+def _ingest_run_name() -> str:
+    from prefect.runtime import flow_run
+
+    return f"ingest {Path(flow_run.parameters['path']).name}"
 
 
 @task(name="stage", retries=1, retry_condition_fn=_transient, **_TASK)
@@ -56,11 +75,14 @@ def ingest_task(path: str, keypoints: str = "auto", options: dict | None = None)
 @task(name="generalize-pair", retries=1, retry_condition_fn=_transient, **_TASK)
 def generalize_pair(demo: str, scene: str, output: str | None, config: dict, cache_dir: str | None,
                     rerun: dict | None = None, rerun_part: str | None = None, use_cache: bool = True) -> dict:
-    """One batch item (all stages in one task, so a pair is the unit of concurrency): its summary row."""
-    return pipeline.run_pair(demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
+    """One batch item (all stages in one task, so a pair is the unit of concurrency): its summary row,
+    also logged to the task run (metrics, map and replay cache hits)."""
+    row = pipeline.run_pair(demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
+    get_run_logger().info(pair_line(row))
+    return row
 
 
-@flow(name="pt-ingest")
+@flow(name="pt-ingest", flow_run_name=_ingest_run_name)
 def ingest_flow(path: str, keypoints: str = "auto", options: dict | None = None) -> dict:
     """Ingest one episode; returns its keypoints as JSON (+ role, task, label count)."""
     ing = ingest_task(path, keypoints, options)
@@ -68,7 +90,7 @@ def ingest_flow(path: str, keypoints: str = "auto", options: dict | None = None)
             "n_labels": len(ing.episode), "keypoints": ing.keypoints.to_json()}
 
 
-@flow(name="pt-fit-map")
+@flow(name="pt-fit-map", flow_run_name=_pair_run_name("fit-map"))
 def fit_map_flow(demo: str, scene: str, config: dict | None = None, cache_dir: str = ".pt-cache") -> dict:
     """Fit (or fetch) the map of one pair; returns its cache entry."""
     cfg = dict(pipeline.PipelineConfig.from_json(config).to_json(), replay=False)
@@ -80,7 +102,7 @@ def fit_map_flow(demo: str, scene: str, config: dict | None = None, cache_dir: s
             "keypoint_rmse": res.map.keypoint_rmse}
 
 
-@flow(name="pt-generalize")
+@flow(name="pt-generalize", flow_run_name=_pair_run_name("generalize"))
 def generalize(demo: str, scene: str, output: str | None = None, config: dict | None = None,
                cache_dir: str | None = ".pt-cache", rerun: dict | None = None, use_cache: bool = True) -> dict:
     """Demonstration + scene -> transported MCAP (+ replay) -> metrics: :func:`ptcore.pipeline.run`, one
@@ -102,4 +124,5 @@ def generalize(demo: str, scene: str, output: str | None = None, config: dict | 
         metrics["notes"] = "; ".join(res.notes)
     if rerun and rerun.get("mode") == "save":
         metrics["rerun"] = str(Path(rerun["path"]))
+    get_run_logger().info(pair_line(metrics))
     return metrics

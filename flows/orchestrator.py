@@ -21,10 +21,24 @@ class PrefectOrchestrator:
 
         return generalize(*args, **kwargs)
 
-    def batch(self, *args, **kwargs) -> dict:
-        from flows.batch import batch
+    def batch(self, demos, scenes=None, out_dir="out/batch", config=None, cache_dir=".pt-cache", rerun=None,
+              task_runner="default", dask_address=None, *args, **kwargs) -> dict:
+        """The ``pt-batch`` flow; its dict also when pairs failed (the flow run is ``Failed``, the CLI exits 1).
 
-        return batch(*args, **kwargs)
+        A Dask scheduler address (``dask_address``, or ``$DASK_SCHEDULER_ADDRESS`` with the default
+        runner) is probed before Prefect starts: nothing listening there is one line, in seconds."""
+        import os
+
+        from flows.batch import DASK_ADDRESS_ENV, probe_dask_address, run_batch
+
+        what = "--dask-address"
+        if task_runner == "default" and not dask_address and os.environ.get(DASK_ADDRESS_ENV):
+            dask_address, what = os.environ[DASK_ADDRESS_ENV], DASK_ADDRESS_ENV
+        if dask_address and task_runner in ("default", "dask"):
+            probe_dask_address(dask_address, what=what)
+            task_runner = "dask"
+
+        return run_batch(demos, scenes, out_dir, config, cache_dir, rerun, task_runner, dask_address, *args, **kwargs)
 
     def build_deployment(self, *args, **kwargs):
         from flows.serve import build_deployment

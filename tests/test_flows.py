@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -111,7 +112,7 @@ def test_generalize_flow_writes_mcap_and_recording(prefect_server, tmp_path):
 
 
 def test_a_corrupt_episode_is_reported_by_name_while_the_others_complete(prefect_server, tmp_path):
-    from flows.batch import batch
+    from flows.batch import BatchFailed, batch
 
     demo, scenes = write_dataset(tmp_path, 3)
     folder = demo.parent
@@ -120,7 +121,10 @@ def test_a_corrupt_episode_is_reported_by_name_while_the_others_complete(prefect
     odd = scene_episode(9)  # reads fine, fails in its task: keypoints that pair with nothing
     odd.keypoints[0] = Keypoints(ids=["q0", "q1", "q2"], points=np.ones((3, 3)), source="given")
     unpaired = write_episode(folder / "scene_unpaired.mcap", odd)
-    res = batch([str(demo)], None, str(tmp_path / "out"), GIVEN, str(tmp_path / "cache"), None, progress=False)
+    with pytest.raises(BatchFailed, match="2 of 5 pair") as raised:
+        batch([str(demo)], None, str(tmp_path / "out"), GIVEN, str(tmp_path / "cache"), None, task_runner="threads",
+              progress=False)
+    res = raised.value.result
     rows = {r["pair"]: r for r in res["rows"]}
     assert sorted(res["failed"]) == ["scene_truncated", "synthetic/scene_unpaired"]
     assert str(truncated) in rows["scene_truncated"]["error"] and "truncated or corrupt" in rows["scene_truncated"]["error"]
@@ -251,3 +255,137 @@ def test_bench_batch_reports_throughput(prefect_server, tmp_path, capsys):
     for k in ("direct", "prefect"):
         assert 0 < r[k]["warm_s"] and 0 < r[k]["cold_s"]
     assert "pairs" in capsys.readouterr().out or True
+
+
+# ----------------------------------------------------------------------------- what Prefect sees
+
+
+def _flow_run_named(client, name: str):
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterName
+
+    runs = client.read_flow_runs(flow_run_filter=FlowRunFilter(name=FlowRunFilterName(any_=[name])))
+    assert len(runs) == 1, f"{len(runs)} flow run(s) named {name!r}"
+    return runs[0]
+
+
+def test_a_batch_with_a_bad_episode_is_a_failed_flow_run_naming_it_with_the_table_as_artifact(prefect_server, tmp_path,
+                                                                                            capsys):
+    """`pt batch` on the default runner (worker processes) against the test server: exit 1, the flow run
+    `Failed` with the bad pair in its message, named after its work, the pairs' task runs named after
+    them, every pair's metrics and cache hit in the logs, and the summary table as a markdown artifact."""
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import (ArtifactFilter, ArtifactFilterFlowRunId, FlowRunFilter,
+                                                FlowRunFilterParentFlowRunId, LogFilter, LogFilterFlowRunId)
+    from prefect.logging.handlers import APILogHandler
+
+    from ptcore.cli import main
+
+    demo, scenes = write_dataset(tmp_path, 3)
+    truncated = demo.parent / "scene_truncated.mcap"
+    truncated.write_bytes(scenes[1].read_bytes()[:300])
+    out = tmp_path / "out"
+    folder = str(demo.parent)
+    code = main(["batch", folder, "-o", str(out), "--cache", str(tmp_path / "cache"), "--keypoints", "given"])
+    assert code == 1
+    assert "FAILED scene_truncated" in capsys.readouterr().out
+    APILogHandler().flush()
+
+    with get_client(sync_client=True) as client:
+        run = _flow_run_named(client, f"batch {folder} 4 pairs")
+        assert run.state.type.value == "FAILED" and run.state.name == "Failed"
+        assert run.state.message == "1 of 4 pair(s) failed: scene_truncated"
+        pairs_run = client.read_flow_runs(flow_run_filter=FlowRunFilter(
+            parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=[run.id])))
+        if not pairs_run:  # a sub-flow's parent is the parent's task run of it
+            pairs_run = [_flow_run_named(client, f"pairs of batch {folder} 4 pairs")]
+        assert pairs_run[0].name == f"pairs of batch {folder} 4 pairs"
+        task_names = {t.name for t in client.read_task_runs(flow_run_filter=FlowRunFilter(
+            id={"any_": [pairs_run[0].id]}))}
+        assert task_names == {f"generalize synthetic/scene_{k}" for k in range(3)}
+
+        artifacts = client.read_artifacts(artifact_filter=ArtifactFilter(flow_run_id=ArtifactFilterFlowRunId(any_=[run.id])))
+        assert [a.key for a in artifacts] == ["pt-batch-summary"] and artifacts[0].type == "markdown"
+        table = artifacts[0].data
+        assert "**3/4 pair(s) ok**" in table and f"`{out / 'run.rrd'}`" not in table
+        assert f"[{out / 'run.rrd'}]({(out / 'run.rrd').as_uri()})" in table
+        assert f"- `scene_truncated`: {truncated}" in table
+        for k in range(3):
+            assert f"| synthetic/scene_{k} | ok | given | 8 |" in table
+        assert "| scene_truncated | failed |" in table
+
+        ids = [run.id, pairs_run[0].id]
+        deadline = time.monotonic() + 30
+        while True:
+            logs = [log.message for log in client.read_logs(LogFilter(flow_run_id=LogFilterFlowRunId(any_=ids)))]
+            done = [m for m in logs if ": ok, given x8, rmse" in m and "map fitted in" in m]
+            if len(done) >= 6 or time.monotonic() > deadline:  # each pair: its task run and the batch's line
+                break
+            time.sleep(0.5)
+    for k in range(3):
+        assert sum(f"synthetic/scene_{k}: ok" in m for m in done) == 2, logs
+    assert any(m.startswith(f"skipped {truncated}: ") and "truncated or corrupt" in m for m in logs)
+    assert "1 of 4 pair(s) failed: scene_truncated" in logs
+
+    # again from the cache: the log says so
+    from flows.batch import run_batch
+
+    res = run_batch([folder], None, str(out), GIVEN, str(tmp_path / "cache"), None, task_runner="threads",
+                    progress=False)
+    assert res["state"] == "Failed" and res["failed"] == ["scene_truncated"]
+    assert [r["cache_hit"] for r in res["rows"][:3]] == [True, True, True]
+
+
+def test_run_flows_are_named_after_their_pair(prefect_server, tmp_path):
+    from prefect.client.orchestration import get_client
+
+    from flows.core import fit_map_flow, generalize
+
+    demo, scenes = write_dataset(tmp_path, 1, task="cleaning-like")
+    fit_map_flow(str(demo), str(scenes[0]), GIVEN, str(tmp_path / "cache"))
+    generalize(str(demo), str(scenes[0]), None, GIVEN, str(tmp_path / "cache"))
+    with get_client(sync_client=True) as client:
+        assert _flow_run_named(client, "fit-map cleaning-like/scene_0").state.is_completed()
+        assert _flow_run_named(client, "generalize cleaning-like/scene_0").state.is_completed()
+
+
+def test_an_unreachable_dask_scheduler_is_one_line_in_seconds(tmp_path, capsys, monkeypatch):
+    """No Prefect server needed: the address is probed before any flow starts."""
+    from ptcore.cli import main
+
+    demo, _ = write_dataset(tmp_path, 1)
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    args = ["batch", str(demo.parent), "-o", str(tmp_path / "out"), "--no-rerun", "--keypoints", "given"]
+    t0 = time.perf_counter()
+    assert main([*args, "--dask-address", f"tcp://127.0.0.1:{port}"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"pt batch: error: --dask-address: no Dask scheduler answers at tcp://127.0.0.1:{port} "
+                   "(Connection refused)"]
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", f"127.0.0.1:{port}")
+    assert main(args) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"pt batch: error: DASK_SCHEDULER_ADDRESS: no Dask scheduler answers at 127.0.0.1:{port} "
+                   "(Connection refused)"]
+    assert time.perf_counter() - t0 < 20  # Dask's client: 30 s and a 120-line traceback
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_listening_scheduler_address_passes_the_probe_and_a_bad_one_is_named():
+    from flows.batch import probe_dask_address
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        probe_dask_address(f"tcp://127.0.0.1:{s.getsockname()[1]}")  # no error
+    with pytest.raises(ValueError, match=r"^--dask-address: 'tcp://:x' is not a scheduler address"):
+        probe_dask_address("tcp://:x")
+    probe_dask_address("inproc://somewhere")  # not probed
+
+
+def test_the_failure_message_names_the_first_twenty_pairs():
+    from flows.report import failure_message
+
+    assert failure_message(["a/s1", "b/s2"], 16) == "2 of 16 pair(s) failed: a/s1, b/s2"
+    many = failure_message([f"t/scene_{k}" for k in range(25)], 1000)
+    assert many.startswith("25 of 1000 pair(s) failed: t/scene_0, ") and many.endswith("t/scene_19 and 5 more")
