@@ -1,8 +1,8 @@
 """The batch flow: demonstrations x scene episodes as concurrent Prefect tasks, a summary table, one recording.
 
 ``batch`` plans the pairs (ptcore), runs them in the sub-flow ``batch_pairs`` on the chosen task
-runner (by default a pool of worker processes, one per core: a pair's replay and fit are CPU-bound
-Python; or Dask: a temporary LocalCluster or an existing scheduler address), and writes
+runner (by default threads handing the pairs to worker processes, one per core: a pair's replay
+and fit are CPU-bound Python; or Dask: a temporary LocalCluster or an existing scheduler address), and writes
 ``summary.csv`` and the merged Rerun recording. A pair that fails (corrupt file, missing topic,
 degenerate keypoints) becomes a ``failed`` row naming the file; the others finish, and the flow
 run ends ``Failed`` with the failed pairs named in its state message. The flow run is named
@@ -26,7 +26,7 @@ from urllib.parse import urlsplit
 from prefect import flow, get_run_logger
 from prefect.futures import as_completed
 from prefect.states import Failed
-from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
+from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows import report
 from flows.core import generalize_pair
@@ -67,30 +67,40 @@ def probe_dask_address(address: str, timeout: float = 3.0, what: str = "--dask-a
         raise ValueError(f"{what}: no Dask scheduler answers at {address} ({reason})") from None
 
 
-def _worker_init() -> None:
-    """In each worker process: one BLAS/OpenMP/torch thread (the pool has one process per core)."""
-    from threadpoolctl import threadpool_limits
+@contextlib.contextmanager
+def _workers_share_this_server():
+    """Point worker processes at this process's temporary Prefect server.
 
-    threadpool_limits(1)
-    try:
-        import torch
+    Without ``PREFECT_API_URL`` every process that runs a task starts a temporary server of its
+    own (a second or more of start-up and ~0.3 GB each, and their task runs and logs are lost
+    with it): inside this block the setting names the running one, and the process-pool and Dask
+    runners hand their settings to the workers."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
 
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
+    if PREFECT_API_URL.value():
+        yield
+        return
+    from prefect.server.api.server import SubprocessASGIServer
+
+    server = SubprocessASGIServer()
+    if not server.running:
+        yield
+        return
+    with temporary_settings({PREFECT_API_URL: server.api_url}):
+        yield
 
 
 def make_task_runner(kind: str = "default", dask_address: str | None = None, workers: int | None = None,
                      dask_cluster_kwargs: dict | None = None):
     """The task runner of the pairs.
 
-    ``default``: a pool of ``workers`` worker processes (default: one per core; Prefect's
-    ProcessPoolTaskRunner, each process on one BLAS thread), a thread pool when ``workers`` is 1;
-    ``threads``: a pool of ``workers`` threads in this process (the pairs share the GIL: for an
-    in-memory cache or cheap pairs); ``dask``: prefect-dask's DaskTaskRunner on ``dask_address``
-    (``tcp://host:8786``, default ``$DASK_SCHEDULER_ADDRESS``) or on a temporary LocalCluster of
-    ``workers`` single-threaded processes (default: one per core; ``dask_cluster_kwargs`` override,
-    e.g. ``processes=False``)."""
+    ``default``: a pool of ``workers`` threads (default: one per core) whose tasks hand each pair
+    to as many single-threaded worker processes (:mod:`flows.pool`; :func:`batch` does this, and
+    runs in-process when ``workers`` is 1); ``threads``: the same threads, the pairs computed in
+    them (sharing the GIL: for an in-memory cache, or cheap pairs); ``dask``: prefect-dask's
+    DaskTaskRunner on ``dask_address`` (``tcp://host:8786``, default ``$DASK_SCHEDULER_ADDRESS``)
+    or on a temporary LocalCluster of ``workers`` single-threaded processes (default: one per
+    core; ``dask_cluster_kwargs`` override, e.g. ``processes=False``)."""
     cores = os.cpu_count() or 1
     if workers is not None and workers < 1:
         raise ValueError(f"workers: {workers} is not a positive number of workers")
@@ -98,10 +108,8 @@ def make_task_runner(kind: str = "default", dask_address: str | None = None, wor
         raise ValueError(f"task_runner: {kind!r} is not one of {', '.join(TASK_RUNNERS)}")
     if kind != "dask" and dask_address:
         raise ValueError("dask_address: only with task_runner='dask'")
-    if kind == "threads" or (kind == "default" and (workers or cores) == 1):
+    if kind in ("default", "threads"):
         return ThreadPoolTaskRunner(max_workers=workers or cores)
-    if kind == "default":
-        return ProcessPoolTaskRunner(max_workers=workers or cores, initializer=_worker_init)
     from prefect_dask import DaskTaskRunner
 
     if dask_address:
@@ -125,15 +133,18 @@ def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
 
 @flow(name="pt-batch-pairs")
 def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | None = ".pt-cache",
-                rerun: dict | None = None, use_cache: bool = True, progress: bool = True) -> list[dict]:
+                rerun: dict | None = None, use_cache: bool = True, progress: bool = True,
+                pool_workers: int | None = None) -> list[dict]:
     """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``) as a concurrent task
-    (task run ``generalize <pair>``); every finished pair is logged to the flow run."""
+    (task run ``generalize <pair>``; its stages in the worker processes when ``pool_workers``);
+    every finished pair is logged to the flow run."""
     logger = get_run_logger()
     t0 = time.perf_counter()
     futures = {}
     for it in items:
         fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
-            it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache)
+            it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache,
+            pool_workers)
         futures[fut] = it
     rows = []
     for fut in as_completed(list(futures)):
@@ -216,12 +227,14 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     if kind == "default" and cache_dir and str(cache_dir).startswith("memory://"):
         kind = "threads"  # an in-memory cache is per process
     runner = make_task_runner(kind, dask_address, n_workers, dask_cluster_kwargs)
+    pool_workers = (n_workers or os.cpu_count() or 1) if kind == "default" else None
+    pool_workers = pool_workers if pool_workers and pool_workers > 1 else None
     n = n_workers or os.cpu_count() or 1
     if dask_address:
         runner_text = f"the Dask scheduler at {dask_address}"
     elif kind == "dask":
         runner_text = f"a Dask LocalCluster of {n} processes"
-    elif isinstance(runner, ProcessPoolTaskRunner):
+    elif kind == "default" and n > 1:
         runner_text = f"{n} worker processes"
     else:
         runner_text = f"{n} thread{'s' if n != 1 else ''}"
@@ -261,8 +274,9 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
                       "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None})
     rows = []
     if items:
-        rows = batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
-            items, config, cache_dir, task_sink, use_cache, progress)
+        with _workers_share_this_server():
+            rows = batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
+                items, config, cache_dir, task_sink, use_cache, progress, pool_workers)
     for path, err in unreadable:
         rows.append(pipeline.failure_row(Path(path).stem, None, path, err))
     order = {it["name"]: k for k, it in enumerate(items)}

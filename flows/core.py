@@ -74,10 +74,18 @@ def ingest_task(path: str, keypoints: str = "auto", options: dict | None = None)
 
 @task(name="generalize-pair", retries=1, retry_condition_fn=_transient, **_TASK)
 def generalize_pair(demo: str, scene: str, output: str | None, config: dict, cache_dir: str | None,
-                    rerun: dict | None = None, rerun_part: str | None = None, use_cache: bool = True) -> dict:
+                    rerun: dict | None = None, rerun_part: str | None = None, use_cache: bool = True,
+                    pool_workers: int | None = None) -> dict:
     """One batch item (all stages in one task, so a pair is the unit of concurrency): its summary row,
-    also logged to the task run (metrics, map and replay cache hits)."""
-    row = pipeline.run_pair(demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
+    also logged to the task run (metrics, map and replay cache hits). ``pool_workers``: run the
+    stages in the pool of that many worker processes (:mod:`flows.pool`), else in this thread."""
+    args = (demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
+    if pool_workers:
+        from flows.pool import run_in_pool
+
+        row = run_in_pool(pool_workers, pipeline.run_pair, *args)
+    else:
+        row = pipeline.run_pair(*args)
     get_run_logger().info(pair_line(row))
     return row
 

@@ -50,6 +50,13 @@ class PrefectOrchestrator:
 
         return serve(*args, **kwargs)
 
+    def shutdown_workers(self) -> None:
+        """Stop the default runner's worker processes (kept between batches of one process); the next
+        batch starts fresh ones (``pt bench batch`` times every run with its start-up, as a command has it)."""
+        from flows.pool import shutdown
+
+        shutdown()
+
     def noop(self, m: int) -> int:
         """Prefect's own cost per task (``pt bench batch``)."""
         from flows.bench import noop_flow

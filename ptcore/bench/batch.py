@@ -12,6 +12,16 @@ Measured, each as the median of ``--repeat`` runs (cold = an empty cache every r
   overhead  per task: (prefect with 1 worker - direct) / pairs, warm cache; and a no-op task
             mapped max(--scenes, 100) times (Prefect's own cost per task, best of >= 5 runs)
 The temporary Prefect server's start-up is timed once, separately.
+
+``--pairs N`` measures how a batch scales instead: 1 demonstration x N scene variants made from
+the task's sample scenes (variant k: sample scene k mod 5 under a new name, its extracted
+keypoints moved by 1 mm noise, so every pair fits its own map and, with ``--replay``, replays in
+the sample scene's simulator setup). For transport only and (``--replay``) transport + replay,
+on the default runner and (``--dask``) a Dask LocalCluster: pairs/min with a cold cache (empty)
+and warm (the same batch again), the peak resident memory of the whole process tree (this
+process, the temporary Prefect server, the worker processes; sampled every 0.2 s) and the disk
+per pair (outputs + cache). One run each, each starting its worker processes (as a command
+does); no Rerun recording.
 """
 
 from __future__ import annotations
@@ -39,6 +49,12 @@ def add_arguments(p):
     p.add_argument("--workers", type=int, default=None, help="Prefect thread-pool size (default: CPU count)")
     p.add_argument("--repeat", type=int, default=3, help="runs per measurement (median reported)")
     p.add_argument("--dask", action="store_true", help="also time the Dask runner (LocalCluster of --workers processes)")
+    p.add_argument("--pairs", type=int, default=None,
+                   help="scaling run: N pairs (1 demo x N variants of the sample scenes): pairs/min cold and warm, "
+                        "peak memory, disk per pair")
+    p.add_argument("--replay", action="store_true", help="with --pairs: also transport + replay")
+    p.add_argument("--runners", nargs="+", default=["default"], choices=("default", "threads", "dask"),
+                   help="with --pairs: the task runners to time (default: default; --dask adds dask)")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 
@@ -110,6 +126,8 @@ def run(args) -> int:
     from ptcore.commands.demo import _default_data
 
     data = args.data or _default_data()
+    if args.pairs is not None:
+        return run_scaling(args, orch, data)
     workers = args.workers or os.cpu_count() or 1
     n = args.scenes
     root = Path(tempfile.mkdtemp(prefix="pt-bench-batch-"))
@@ -180,3 +198,160 @@ def _timed(fn, *a) -> float:
     t0 = time.perf_counter()
     fn(*a)
     return time.perf_counter() - t0
+
+
+# ----------------------------------------------------------------------------- --pairs: how a batch scales
+
+
+def make_scaling_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0, noise: float = 0.001,
+                          n_samples: int = 5) -> tuple[Path, list[Path]]:
+    """``folder/demonstration.mcap`` (its extracted keypoints, given) and ``n`` scene variants: variant
+    k is sample scene ``k mod n_samples`` (its ``scene_params`` and ``ground_truth``, no sensor data)
+    with the extracted keypoints moved by ``noise`` m (normal): a map and a replay of its own."""
+    from ptcore import pipeline
+    from ptcore.episodes import Episode, write_episode
+    from ptcore.types import Keypoints
+
+    d = pipeline.ingest(data / task / "demonstration.mcap")
+    samples = sorted((data / task).glob("scene_*.mcap"))[:n_samples]
+    if not samples:
+        raise FileNotFoundError(f"{data / task}: no sample scene_*.mcap to make variants of")
+    targets, src = [], None
+    for path in samples:
+        s = pipeline.ingest(path)
+        a, b = pipeline.pair_keypoints(d.keypoints, s.keypoints, d.method)
+        if src is not None and list(a.ids) != list(src.ids):
+            raise ValueError(f"{path}: pairs with other demonstration keypoints than {samples[0].name}")
+        src = a
+        meta = {k: s.episode.metadata[k] for k in ("scene_params", "ground_truth") if k in s.episode.metadata}
+        targets.append((b, meta))
+    demo = d.episode
+    demo.keypoints = [Keypoints(ids=src.ids, points=src.points, source="given")]
+    demo.cameras, demo.point_clouds = [], []
+    demo.metadata.pop("velocities_computed", None)
+    folder.mkdir(parents=True, exist_ok=True)
+    demo_path = write_episode(folder / "demonstration.mcap", demo, overwrite=True)
+    rng = np.random.default_rng(seed)
+    scenes = []
+    for k in range(n):
+        tgt, meta = targets[k % len(targets)]
+        pts = np.asarray(tgt.points) + rng.normal(0.0, noise, np.shape(tgt.points))
+        ep = Episode(role="scene", task=demo.task, metadata=dict(meta, variant=k),
+                     keypoints=[Keypoints(ids=tgt.ids, points=pts, source="given")])
+        scenes.append(write_episode(folder / f"scene_{k:04d}.mcap", ep, overwrite=True))
+    return demo_path, scenes
+
+
+class PeakMemory:
+    """Peak resident memory (bytes) of this process and all its descendants, sampled every ``period`` s."""
+
+    def __init__(self, period: float = 0.2):
+        import threading
+
+        self.period, self.peak = period, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+
+    def _tree_rss(self) -> int:
+        import psutil
+
+        me = psutil.Process()
+        total = 0
+        for p in [me, *me.children(recursive=True)]:
+            try:
+                total += p.memory_info().rss
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                pass
+        return total
+
+    def _sample(self):
+        while not self._stop.is_set():
+            self.peak = max(self.peak, self._tree_rss())
+            self._stop.wait(self.period)
+
+    def __enter__(self):
+        self.peak = self._tree_rss()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, self._tree_rss())
+
+
+def _disk_bytes(*folders: Path) -> int:
+    return sum(f.stat().st_size for d in folders if d.exists() for f in d.rglob("*") if f.is_file())
+
+
+def _load() -> list[float]:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        return []
+
+
+def run_scaling(args, orch, data: Path) -> int:
+    n = args.pairs
+    if n < 1:
+        raise ValueError(f"--pairs: {n} is not a positive number of pairs")
+    workers = args.workers or os.cpu_count() or 1
+    root = Path(tempfile.mkdtemp(prefix="pt-bench-scaling-"))
+    modes = ["transport"] + (["transport + replay"] if args.replay else [])
+    runners = list(dict.fromkeys(list(args.runners) + (["dask"] if args.dask else [])))
+    results: dict = {"pairs": n, "task": args.task, "workers": workers, "machine": machine_info(), "runs": []}
+    try:
+        t0 = time.perf_counter()
+        demo, _ = make_scaling_workload(root / "data", args.task, data, n)
+        results["workload_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        orch.noop(1)  # starts the temporary server when PREFECT_API_URL is unset
+        results["prefect_startup_s"] = time.perf_counter() - t0
+        for mode in modes:
+            config = {"keypoints": "given", "replay": mode != "transport"}
+            for runner in runners:
+                cache, out = root / f"cache-{runner}-{len(results['runs'])}", root / f"out-{runner}-{len(results['runs'])}"
+                entry = {"mode": mode, "runner": runner, "load_before": _load()}
+                for phase in ("cold", "warm"):
+                    if hasattr(orch, "shutdown_workers"):
+                        orch.shutdown_workers()  # every run starts its worker processes, as a command does
+                    with PeakMemory() as mem:
+                        t0 = time.perf_counter()
+                        res = orch.batch([str(demo)], None, str(out), config, str(cache), None, runner, None, workers,
+                                         progress=False)
+                        dt = time.perf_counter() - t0
+                    if res["failed"]:
+                        first = next(r for r in res["rows"] if r.get("status") != "ok")
+                        raise ValueError(f"bench batch: {len(res['failed'])} pair(s) failed, e.g. {first.get('error')}")
+                    entry[f"{phase}_s"], entry[f"{phase}_peak_rss_bytes"] = dt, mem.peak
+                    if phase == "cold":
+                        entry["replay_success_fraction"] = (
+                            float(np.mean([bool(r.get("replay_success")) for r in res["rows"]])) if config["replay"] else None)
+                entry["disk_per_pair_bytes"] = {"outputs": _disk_bytes(out) / n, "cache": _disk_bytes(cache) / n}
+                entry["load_after"] = _load()
+                results["runs"].append(entry)
+                shutil.rmtree(out, ignore_errors=True)
+                shutil.rmtree(cache, ignore_errors=True)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+    print_machine()
+    print(f"pt bench batch --pairs {n}: 1 {args.task} demonstration x {n} variants of the sample scenes "
+          f"(given keypoints, GP map); {workers} workers; one run each; load average before/after each row")
+    print(f"  {'workload':20s} {'runner':8s} {'cold':>18s} {'warm':>18s} {'peak RSS':>9s} {'disk/pair':>16s}  load")
+    for e in results["runs"]:
+        disk = e["disk_per_pair_bytes"]
+        print(f"  {e['mode']:20s} {e['runner']:8s} {e['cold_s']:7.1f} s {60 * n / e['cold_s']:6.0f}/min "
+              f"{e['warm_s']:7.1f} s {60 * n / e['warm_s']:6.0f}/min "
+              f"{max(e['cold_peak_rss_bytes'], e['warm_peak_rss_bytes']) / 2**30:7.2f} GB "
+              f"{disk['outputs'] / 1e3:6.0f}+{disk['cache'] / 1e3:5.0f} kB  "
+              f"{'/'.join(f'{x:.1f}' for x in e['load_before'][:1] + e['load_after'][:1])}"
+              + (f"  replay success {e['replay_success_fraction']:.0%}" if e.get("replay_success_fraction") is not None else ""))
+    print(f"  (disk/pair: transported MCAP + map/replay cache; workload written in {results['workload_s']:.1f} s, "
+          f"temporary Prefect server start {results['prefect_startup_s']:.1f} s, not counted)")
+    if args.json:
+        from ptcore.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(results, indent=2))
+        print(f"  json: {args.json}")
+    return 0
