@@ -97,11 +97,11 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     """
     out = Path(out_dir).resolve()
     cache_dir = str(Path(cache_dir).resolve()) if cache_dir and "://" not in str(cache_dir) else cache_dir
-    pairs, unreadable = pipeline.plan_pairs(demos, scenes)
+    pairs, unreadable = pipeline.plan_pairs(demos, scenes, profile=(config or {}).get("profile"))
     runner = make_task_runner(task_runner, dask_address, workers, dask_cluster_kwargs)
     if progress:
         print(f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner"
-              + (f", {len(unreadable)} unreadable episode(s)" if unreadable else ""), flush=True)
+              + (f", {len(unreadable)} file(s) skipped" if unreadable else ""), flush=True)
         for path, err in unreadable:
             print(f"  skipped {path}: {err}", flush=True)
 
@@ -128,7 +128,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     for k, (d, s) in enumerate(pairs):
         name = pipeline.pair_name(d, s)
         items.append({"name": name, "demo": str(Path(d).resolve()), "scene": str(Path(s).resolve()),
-                      "output": str(pipeline.output_path(out, d, s)),
+                      "output": str(pipeline.output_path(out, d, s, (config or {}).get("output_format", "mcap"))),
                       "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None})
     rows = batch_pairs.with_options(task_runner=runner)(items, config, cache_dir, task_sink, use_cache, progress) if items else []
     for path, err in unreadable:

@@ -31,6 +31,7 @@ class Case:
     names: Callable[[dict], list[str]]            # substrings the error line must contain (any one)
     setup: Callable[[dict], None] | None = None   # make extra inputs / outputs before the run
     env: dict = field(default_factory=dict)
+    report: bool = False                          # pt episode validate: the verdict is its report on stdout
 
 
 def _corrupt_digit(p: dict) -> None:
@@ -222,22 +223,27 @@ CASES = [
     # ---------------------------------------------------------------- corrupt data never read silently
     Case("a digit changed inside an uncompressed chunk (validate)",
          lambda p: ["episode", "validate", _s(p["plain"])],
-         lambda p: ["plain.mcap"], setup=_corrupt_digit),
+         lambda p: ["plain.mcap"], setup=_corrupt_digit, report=True),
     Case("a digit changed inside an uncompressed chunk (generalize)",
          lambda p: G + [_s(p["plain"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
          lambda p: ["plain.mcap"], setup=_corrupt_digit),
     Case("pose message without position (validate)",
          lambda p: ["episode", "validate", _s(p["broken"])],
-         lambda p: ["position"], setup=_pose_without(("pose", "position"))),
+         lambda p: ["position"], setup=_pose_without(("pose", "position")), report=True),
     Case("pose message without position.z (generalize)",
          lambda p: G + [_s(p["broken"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
          lambda p: ["z"], setup=_pose_without(("pose", "position", "z"))),
     Case("pose message without orientation (validate)",
          lambda p: ["episode", "validate", _s(p["broken"])],
-         lambda p: ["orientation"], setup=_pose_without(("pose", "orientation"))),
+         lambda p: ["orientation"], setup=_pose_without(("pose", "orientation")), report=True),
     Case("collinear cloud through grid extraction",
          lambda p: ["keypoints", _s(p["collinear"]), "--method", "grid", "--quiet"],
          lambda p: ["collinear", "degenerate"], setup=_collinear_cloud),
+    # ---------------------------------------------------------------- unbounded work
+    Case("recorded points of raw clouds of different sizes",
+         lambda p: G + [_s(DATA / "cleaning" / "demonstration.mcap"), _s(DATA / "cleaning" / "scene_0.mcap"), "-o",
+                        _s(p["out"] / "o.mcap"), "--keypoints", "points"] + NOP,
+         lambda p: ["scene_0.mcap"]),
     # ---------------------------------------------------------------- silent no-ops
     Case("--scenes glob that matches nothing",
          lambda p: ["batch", _s(p["demo"]), "--scenes", _s(p["work"] / "in" / "nomatch*.mcap"), "-o",
@@ -284,9 +290,14 @@ def test_bad_input(case: Case, paths, monkeypatch):
     rc, out, err = _run(case.argv(paths))
     lines = [ln for ln in err.splitlines() if ln.strip() and not _is_warning(ln)]
     assert rc != 0, f"exit 0; stderr: {err!r}"
-    assert "Traceback" not in err, err
-    assert len(lines) == 1, f"expected one error line, got {len(lines)}: {err!r}"
-    assert any(n in lines[0] for n in case.names(paths)), f"the error does not name {case.names(paths)}: {lines[0]!r}"
+    assert "Traceback" not in err + out, err
+    if case.report:  # the report names the file INVALID and, on the next line, what is wrong
+        verdict = [ln for ln in out.splitlines() if "INVALID" in ln]
+        assert len(verdict) == 1, out
+        assert any(n in out for n in case.names(paths)), f"the report does not name {case.names(paths)}: {out!r}"
+    else:
+        assert len(lines) == 1, f"expected one error line, got {len(lines)}: {err!r}"
+        assert any(n in lines[0] for n in case.names(paths)), f"the error does not name {case.names(paths)}: {lines[0]!r}"
     after = _snapshot(paths["work"])
     assert {k: v for k, v in after.items() if k in before} == before, "an input or earlier output changed"
     assert sorted(set(after) - set(before)) == [], "a new file was left behind"
@@ -303,3 +314,13 @@ def test_corpus_covers_every_command():
                 for c in CASES}
     assert {"generalize", "batch", "replay", "keypoints", "episode"} <= commands
     assert len(CASES) >= 30
+
+
+def test_tags_with_no_common_id_name_both_files():
+    from ptcore.pipeline.keypoints import pair_keypoints
+    from ptcore.types import Keypoints
+
+    a = Keypoints(ids=["1", "1/c0"], points=np.zeros((2, 3)))
+    b = Keypoints(ids=["2", "2/c0"], points=np.ones((2, 3)))
+    with pytest.warns(UserWarning), pytest.raises(ValueError, match=r"^scene.mcap: 0 tag\(s\) common.*demonstration demo.mcap"):
+        pair_keypoints(a, b, "apriltag", names=("demo.mcap", "scene.mcap"))

@@ -8,6 +8,7 @@ from pathlib import Path
 from ptcore import tasks
 from ptcore.configs import KEYPOINT_METHODS as KEYPOINTS
 from ptcore.configs import MAP_METHODS
+from ptcore.episodes import OUTPUT_FORMATS
 
 # --<section>.<option> VALUE: the typed config sections (ptcore.configs); -K / -M are aliases
 SECTION_FLAGS = {"keypoint": "keypoint_options", "map": "map_options", "policy": "policy_options",
@@ -58,7 +59,8 @@ def add_task_arguments(g) -> None:
     g.add_argument("--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)")
 
 
-def add_config_arguments(p, replay_default: bool | None = False, keypoint_choices=KEYPOINTS) -> None:
+def add_config_arguments(p, replay_default: bool | None = False, keypoint_choices=KEYPOINTS,
+                         output_format: bool = False) -> None:
     g = p.add_argument_group("pipeline", description="section options (value as JSON): " + ", ".join(
         f"--{s}.KEY VALUE ({SECTION_HELP[s]})" for s in SECTION_FLAGS))
     add_task_arguments(g)
@@ -83,6 +85,10 @@ def add_config_arguments(p, replay_default: bool | None = False, keypoint_choice
                    help="map cache folder or fsspec URL (default .pt-cache)")
     g.add_argument("--no-cache", action="store_true", help="refit every map (the cache is still written)")
     g.add_argument("--verbose", "-v", action="store_true", help="Prefect's INFO logs on the console")
+    if output_format:
+        g.add_argument("--output-format", choices=OUTPUT_FORMATS, default="mcap",
+                       help="mcap: the project's JSON layout (default); ros2: a rosbag2 folder of standard ROS 2 "
+                            "messages on the --profile's topics, for ros2 bag play")
 
 
 def add_rerun_arguments(p, default_file: bool) -> None:
@@ -127,6 +133,7 @@ def config_from_args(args) -> dict:
         replay=bool(args.replay), policy_options=sections.get("policy_options", {}),
         replay_options=sections.get("replay_options", {}), task=task_from_args(args),
         profile=str(Path(args.profile).resolve()) if getattr(args, "profile", None) else None,
+        output_format=getattr(args, "output_format", "mcap"),
     )
     if cfg.task is not None:  # the task's defaults merged with the flags must hold too
         t = tasks.resolve(cfg.task)
@@ -135,11 +142,14 @@ def config_from_args(args) -> dict:
 
 
 def sink_from_args(args, default_file: Path | None = None):
-    from ptcore.viz.rerun_log import RerunSink
+    """The Rerun sink of the flags; a viewer that cannot be reached is a one-line error here, before any work."""
+    from ptcore.viz.rerun_log import RerunSink, check_sink
 
     if getattr(args, "no_rerun", False):
         return None
-    return RerunSink.from_args(path=args.rerun or default_file, spawn=args.spawn, connect=args.connect)
+    sink = RerunSink.from_args(path=args.rerun or default_file, spawn=args.spawn, connect=args.connect)
+    check_sink(sink)
+    return sink
 
 
 HEADERS = {"n_keypoints": "keypoints", "keypoint_rmse": "kp RMSE m", "det_positive_fraction": "det J>0",

@@ -21,7 +21,9 @@ def add_parser(subparsers):
     p.add_argument("--scenes", nargs="+", metavar="PATH", help="scene files, folders or globs "
                                                                "(default: each demonstration's folder)")
     p.add_argument("-o", "--out", type=Path, default=Path("out/batch"), help="output folder (default out/batch)")
-    add_config_arguments(p)
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier batch in OUT (a rerun is served from the map cache)")
+    add_config_arguments(p, output_format=True)
     add_rerun_arguments(p, default_file=True)
     add_runner_arguments(p)
     p.set_defaults(func=run)
@@ -29,16 +31,37 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    result = run_batch(args, args.demos, args.scenes, args.out)
+    result = run_batch(args, args.demos, args.scenes, args.out, overwrite=args.overwrite)
     return 1 if result["failed"] else 0
 
 
-def run_batch(args, demos, scenes, out: Path, title: str = "pt batch") -> dict:
+def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite: bool) -> None:
+    """Before any work: the pairs exist, and no output (a pair's episode, summary.csv, the recording)
+    is an input or, without ``overwrite``, an existing file."""
+    from ptcore.commands._outputs import guard, run_inputs
+    from ptcore.pipeline import output_path, plan_pairs
+
+    pairs, skipped = plan_pairs(demos, scenes, profile=config.get("profile"))
+    if not pairs:
+        why = "; ".join(f"{p}: {e}" for p, e in skipped[:3])
+        raise ValueError(f"{' '.join(map(str, demos))}: no (demonstration, scene) pair of the same task"
+                         + (f" (skipped {why})" if why else ""))
+    fmt = config.get("output_format", "mcap")
+    kind = "folder" if fmt == "ros2" else "file"
+    outputs = [(out, "outdir", "-o"), (Path(out) / "summary.csv", "file", "-o")]
+    if sink and sink.get("mode") == "save":
+        outputs.append((Path(sink["path"]), "file", "--rerun"))
+    outputs += [(output_path(out, d, s, fmt), kind, "-o") for d, s in pairs]
+    guard([p for pair in pairs for p in pair] + run_inputs(args), outputs, overwrite)
+
+
+def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite: bool = False) -> dict:
     """Shared by ``pt batch`` and ``pt demo``: run the flow, print the table and where things are."""
     from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
 
     config = config_from_args(args)
     sink = sink_from_args(args, default_file=Path(out) / "run.rrd")
+    check_outputs(args, config, sink, demos, scenes, Path(out), overwrite)
     from ptcore.commands._orchestrator import orchestrator
 
     batch = orchestrator(verbose=args.verbose).batch

@@ -32,7 +32,8 @@ def add_parser(subparsers):
                                           "server (a temporary one starts) and with PREFECT_API_URL set.")
     p.add_argument("--example", choices=("dataset", "2d"), default="dataset",
                    help="dataset: the three sample tasks (default); 2d: the bundled 2-D surface-cleaning picture")
-    p.add_argument("--out", "-o", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
+    p.add_argument("--out", "-o", type=Path, default=Path("out/demo"),
+                   help="output folder (default out/demo; each run replaces what the demo wrote there)")
     p.add_argument("--data", type=Path, default=None, help="sample dataset folder (default: the repo's data/)")
     p.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="tasks to run (default all three)")
     add_config_arguments(p, replay_default=True)
@@ -56,7 +57,8 @@ def run(args) -> int:
         raise FileNotFoundError(f"{missing[0]}: sample dataset not found (regenerate it, see docs/episodes.md)")
     print(f"pt demo: {', '.join(args.tasks)} from {data}/ -> {args.out}/ "
           f"(keypoints {args.keypoints}, map {args.method or 'gp'}{', replay' if args.replay else ''})", flush=True)
-    result = run_batch(args, demos, None, args.out, title="pt demo: sample dataset")
+    # the demo's folder holds only what the demo wrote: each run replaces it
+    result = run_batch(args, demos, None, args.out, title="pt demo: sample dataset", overwrite=True)
     return 1 if result["failed"] else 0
 
 

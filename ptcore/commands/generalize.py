@@ -17,8 +17,8 @@ def add_parser(subparsers):
     p.add_argument("demo", type=Path, metavar="DEMO.mcap")
     p.add_argument("scene", type=Path, metavar="SCENE.mcap")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap")
-    p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap if it exists")
-    add_config_arguments(p)
+    p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap, --json and --rerun files that exist")
+    add_config_arguments(p, output_format=True)
     add_rerun_arguments(p, default_file=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the metrics as JSON")
     p.add_argument("--no-prefect", action="store_true", help="call ptcore directly (no Prefect flow run)")
@@ -31,12 +31,16 @@ def run(args) -> int:
 
     from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
 
+    from ptcore.commands._outputs import guard, run_inputs
+
     for f in (args.demo, args.scene):
-        if not f.is_file():
+        if not f.exists():
             raise FileNotFoundError(f"{f}: no such episode file")
-    if args.output.exists() and not args.overwrite:
-        raise FileExistsError(f"{args.output}: already exists (pass --overwrite to replace it)")
     config = config_from_args(args)
+    out_kind = "folder" if config.get("output_format") == "ros2" else "file"
+    outputs = guard([args.demo, args.scene, *run_inputs(args)],
+                    [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
+                    args.overwrite)
     sink = sink_from_args(args)
     cache = None if args.cache in ("", "none") else args.cache
     if args.no_prefect:
@@ -55,9 +59,8 @@ def run(args) -> int:
     if sink and sink.get("mode") == "save":
         print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
     if args.json:
-        from ptcore.io import atomic_write_text
-
-        atomic_write_text(args.json, json.dumps(metrics, indent=2, default=str))
+        with outputs.file(args.json, option="--json") as tmp:
+            tmp.write_text(json.dumps(metrics, indent=2, default=str))
         print(f"metrics: {args.json}")
     return 0
 

@@ -54,6 +54,7 @@ def add_parser(subparsers):
     p.add_argument("--json", type=Path, metavar="FILE", help="write the (source) keypoints as JSON")
     p.add_argument("--target-json", type=Path, metavar="FILE", help="write the target keypoints as JSON")
     p.add_argument("--quiet", action="store_true", help="do not print the table")
+    p.add_argument("--overwrite", action="store_true", help="replace --json / --target-json files that exist")
     g = p.add_argument_group("apriltag")
     g.add_argument("--tag-size", type=_tag_size, metavar="METRES",
                    help="edge of the black square (or ID=METRES,...); default: metadata tag_size, else the scene's ground-truth sizes")
@@ -121,14 +122,13 @@ def _config(method: str, args, task_opts: dict):
     return METHODS[method](**{**opts, **given})
 
 
-def _write_json(path: Path, kp, episode_path) -> None:
+def _write_json(outputs, path: Path, kp, episode_path, option: str) -> None:
     import json
-
-    from ptcore.io import atomic_write_text
 
     data = kp.to_json()
     data["episode"] = str(episode_path)
-    atomic_write_text(path, json.dumps(data, indent=1) + "\n")
+    with outputs.file(path, option=option) as tmp:
+        tmp.write_text(json.dumps(data, indent=1) + "\n")
 
 
 def _print(kp, title: str) -> None:
@@ -154,7 +154,11 @@ def _recipe(episode, args) -> tuple[str, dict]:
 
 
 def run(args) -> int:
+    from ptcore.commands._outputs import guard, run_inputs
+
     profile = str(Path(args.profile).resolve()) if args.profile else None
+    outputs = guard([args.episode, args.target, *run_inputs(args)],
+                    [(args.json, "file", "--json"), (args.target_json, "file", "--target-json")], args.overwrite)
     source = _read(args.episode, profile)
     method, task_opts = _recipe(source, args)
     if method == "dino" and args.target is None:
@@ -170,13 +174,13 @@ def run(args) -> int:
             print()
             _print(b, str(args.target))
         if args.json:
-            _write_json(args.json, a, args.episode)
+            _write_json(outputs, args.json, a, args.episode, "--json")
         if args.target_json:
-            _write_json(args.target_json, b, args.target)
+            _write_json(outputs, args.target_json, b, args.target, "--target-json")
         return 0
     kp = extract(source, method, config)
     if not args.quiet:
         _print(kp, str(args.episode))
     if args.json:
-        _write_json(args.json, kp, args.episode)
+        _write_json(outputs, args.json, kp, args.episode, "--json")
     return 0

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 
 from ptcore.commands._pipeline_args import KEYPOINTS, add_config_arguments, config_from_args
-from ptcore.io import atomic_output, atomic_write_text
 
 NAME = "replay"
 
@@ -23,6 +22,7 @@ def add_parser(subparsers):
     p.add_argument("--trajectory", type=Path, default=None, help="write the executed trajectory (.npz)")
     p.add_argument("--video", type=Path, default=None, help="record an .mp4 (or PNG frames into a folder); MUJOCO_GL=egl")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 1.3 x demo + 1 s)")
+    p.add_argument("--overwrite", action="store_true", help="replace --json, --trajectory and --video outputs that exist")
     # extract = auto (the extractor by task), recorded = the episodes' /scene/keypoints only
     add_config_arguments(p, replay_default=None, keypoint_choices=(*KEYPOINTS, "extract"))
     p.set_defaults(func=run)
@@ -32,9 +32,17 @@ def add_parser(subparsers):
 def run(args) -> int:
     from ptcore import pipeline
 
+    from ptcore.commands._outputs import guard, run_inputs
+
     for path in (args.demo, args.scene):
-        if not path.is_file():
+        if not path.exists():
             raise FileNotFoundError(f"{path}: no such episode file")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration: must be a positive number of simulated seconds, got {args.duration:g}")
+    video_kind = "file" if args.video is not None and args.video.suffix else "outdir"
+    outputs = guard([args.demo, args.scene, *run_inputs(args)],
+                    [(args.json, "file", "--json"), (args.trajectory, "file", "--trajectory"),
+                     (args.video, video_kind, "--video")], args.overwrite)
     if args.duration is not None:
         args.section_options = getattr(args, "section_options", None) or {}
         args.section_options.setdefault("replay_options", {})["duration"] = args.duration
@@ -48,9 +56,10 @@ def run(args) -> int:
     out = replay_row(res)
     out["demo"], out["scene"] = str(args.demo), str(args.scene)
     if args.json:
-        atomic_write_text(args.json, json.dumps(out, indent=2, default=str))
+        with outputs.file(args.json, option="--json") as tmp:
+            tmp.write_text(json.dumps(out, indent=2, default=str))
     if args.trajectory:
-        with atomic_output(args.trajectory, suffix=".npz") as tmp:
+        with outputs.file(args.trajectory, suffix=".npz", option="--trajectory") as tmp:
             np.savez(tmp, **trajectory_arrays(res))
     print(json.dumps(out, indent=2, default=str))
     return 0 if out["success"] else 3

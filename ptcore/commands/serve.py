@@ -22,7 +22,7 @@ def add_parser(subparsers):
     p.add_argument("--port", type=int, default=4200, help="port of the local server started when PREFECT_API_URL is unset")
     p.add_argument("--no-rerun", action="store_true", help="no Rerun recording per run")
     p.add_argument("--dry-run", action="store_true", help="print the deployment (schedule, parameters) and exit")
-    add_config_arguments(p)
+    add_config_arguments(p, output_format=True)
     add_runner_arguments(p)
     p.set_defaults(func=run)
     return p

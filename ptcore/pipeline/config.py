@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ptcore.configs import (KEYPOINT_METHODS, MAP_METHODS, SECTIONS, KeypointConfig, MapConfig, PolicyConfig,
                             ReplayConfig, check_options, known_keys, option_schema)
+from ptcore.episodes import OUTPUT_FORMATS
 from ptcore.io import jsonable
 
 __all__ = ["PipelineConfig", "KEYPOINT_METHODS", "MAP_METHODS", "SECTIONS", "KeypointConfig", "MapConfig",
@@ -22,6 +23,8 @@ class PipelineConfig:
     task:             None (the episodes' own task), a built-in task name, a task file path, or a
                       task's table (:meth:`ptcore.tasks.Task.to_json`): defaults under the options below
     profile:          path of a recording-profile TOML handed to ``read_episode(path, profile=...)``
+    output_format:    ``"mcap"`` (the project's JSON layout) or ``"ros2"`` (a rosbag2 folder of standard
+                      ROS 2 messages on the profile's topics, for ``ros2 bag play``)
     keypoints, keypoint_options:  :class:`KeypointConfig`
     method, scale, rotation, seed, map_options:  :class:`MapConfig` (None: the task's, else gp / no scale / rotation)
     replay:           refit a policy on the transported labels and replay it in MuJoCo
@@ -43,8 +46,11 @@ class PipelineConfig:
     replay_options: dict = field(default_factory=dict)
     task: str | dict | None = None
     profile: str | None = None
+    output_format: str = "mcap"
 
     def __post_init__(self):
+        if self.output_format not in OUTPUT_FORMATS:
+            raise ValueError(f"--output-format: {self.output_format!r} is not one of {', '.join(OUTPUT_FORMATS)}")
         self.keypoint_config()
         self.map_cfg()
         PolicyConfig(self.policy_options)

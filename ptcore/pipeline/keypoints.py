@@ -103,13 +103,24 @@ def extract_keypoints(episode: Episode, method: str, options: dict | None = None
 
 def pair_keypoints(source: Keypoints, target: Keypoints, method: str = "given", options: dict | None = None,
                    names: tuple[str, str] = ("source", "target")) -> tuple[Keypoints, Keypoints]:
-    """Ordered, equal-length (source, target): tags by id, equal ids as they are, else by common ids or order."""
+    """Ordered, equal-length (source, target): tags by id; other keypoints by equal or common ids.
+
+    Points of recorded clouds (``points``) carry no correspondence beyond their index: they pair only
+    when both clouds have the same number of points (tracked points), never by a common prefix.
+    """
     options = options or {}
     if method == "apriltag":
-        return pair_tags(source, target, min_tags=int(options.get("min_tags", 1)))
+        try:
+            return pair_tags(source, target, min_tags=int(options.get("min_tags", 1)))
+        except ValueError as exc:
+            raise ValueError(f"{names[1]}: {exc} (demonstration {names[0]})") from None
     sid, tid = [str(i) for i in source.ids], [str(i) for i in target.ids]
     if sid == tid:
         return source, target
+    if method == "points":
+        raise ValueError(f"{names[1]}: its {len(target)} cloud points do not pair with the {len(source)} of {names[0]} "
+                         "(recorded points pair only point for point): use --keypoints grid, or match the clouds "
+                         "first (ptcore.keypoints.match)")
     common = set(sid) & set(tid)
     if common and len(set(sid)) == len(sid) and len(set(tid)) == len(tid):
         dropped = (len(sid) - len(common)) + (len(tid) - len(common))

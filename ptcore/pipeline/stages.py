@@ -226,20 +226,26 @@ def pair_name(demo_path, scene_path) -> str:
 
 def transport(d: Ingested, s: Ingested, paired: Paired, fitted: Fitted, config: PipelineConfig, output=None,
               overwrite: bool = True) -> Transported:
-    """The transported episode, its TransportResult and the summary row; writes the MCAP to ``output``."""
+    """The transported episode, its TransportResult and the summary row; writes it to ``output``
+    (an MCAP file, or a rosbag2 folder with ``config.output_format="ros2"``)."""
     if d.episode.role != "demonstration" or d.episode.positions is None:
         raise ValueError(f"{d.name}: not a demonstration (needs /ee/pose labels)")
     tp, key = fitted.map, fitted.cache_key
     name = pair_name(d.path or "demo", s.path or "scene")
     info = {"cache_key": key, "keypoints": d.method, "map": config.map_config(), "ptcore_version": ptcore.__version__}
-    ep, out = transport_episode(tp, d.episode, paired.source, paired.target, s.episode, info)
+    try:
+        ep, out = transport_episode(tp, d.episode, paired.source, paired.target, s.episode, info)
+    except ValueError as exc:  # a label the map cannot take (NaN, a non-symmetric stiffness): name the file
+        text = str(exc)
+        raise ValueError(text if text.startswith(d.name) else f"{d.name}: {text}") from None
     metrics = {"pair": name, "task": d.episode.task, "demo": d.name, "scene": s.name, "status": "ok",
                "keypoints": d.method, "method": config.method, **transport_metrics(tp, out),
                "cache_hit": fitted.cache_hit, "cache_key": key[:16], "fit_seconds": fitted.fit_seconds}
     ep.metadata["transport"].update({k: metrics[k] for k in ("keypoint_rmse", "det_positive_fraction", "position_std_max")})
     if output is not None:
         output = Path(output)
-        write_episode(output, ep, overwrite=overwrite, protect=[p for p in (d.path, s.path) if p is not None])
+        write_episode(output, ep, overwrite=overwrite, protect=[p for p in (d.path, s.path) if p is not None],
+                      format=config.output_format, profile=config.profile)
         ep.path = output
         metrics["output"] = str(output)
     return Transported(ep, out, metrics)

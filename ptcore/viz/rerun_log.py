@@ -42,7 +42,7 @@ import numpy as np
 
 APP_ID = "policy-transport"
 
-__all__ = ["APP_ID", "RerunSink", "recording", "open_recording", "close_recording", "PairLogger", "LoggerHooks",
+__all__ = ["APP_ID", "RerunSink", "check_sink", "recording", "open_recording", "close_recording", "PairLogger", "LoggerHooks",
            "RerunHooks", "pair_prefix", "expected_has",
            "pair_blueprint", "run_blueprint", "log_summary", "merge_recordings", "rerun_executable", "screenshot"]
 
@@ -69,16 +69,51 @@ class RerunSink(dict):
         return None
 
 
+def check_sink(sink: dict | None) -> None:
+    """Refuse, in one line and before any work, a sink that would silently drop the data:
+    ``spawn`` with no viewer executable, ``connect`` with nothing listening at the address."""
+    if not sink:
+        return
+    mode = sink.get("mode", "save")
+    if mode == "spawn" and shutil.which("rerun") is None:  # what rr.spawn looks for
+        raise ValueError("--spawn: no Rerun viewer on PATH (the `rerun` command of rerun-sdk); "
+                         "write a file with --rerun FILE.rrd and open it with pt view")
+    if mode == "connect":
+        import socket
+        from urllib.parse import urlsplit
+
+        url = sink.get("url") or "rerun+http://127.0.0.1:9876/proxy"
+        parts = urlsplit(url)
+        host, port = parts.hostname or "127.0.0.1", parts.port or 9876
+        try:
+            socket.create_connection((host, port), timeout=2.0).close()
+        except OSError as exc:
+            raise ValueError(f"--connect {url}: no Rerun viewer listening at {host}:{port} ({exc.strerror or exc}); "
+                             "start one with `rerun` or write a file with --rerun FILE.rrd") from None
+
+
+# a file recording streams into a temporary file beside its target and is renamed when closed
+_FILE_TARGETS: dict[int, tuple[Path, Path]] = {}
+
+
 def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None):
-    """A ``rr.RecordingStream`` for ``sink`` (``path`` overrides the sink's file, e.g. a part file)."""
+    """A ``rr.RecordingStream`` for ``sink`` (``path`` overrides the sink's file, e.g. a part file).
+
+    A file recording is written to a temporary file beside its target: :func:`close_recording`
+    renames it into place (``keep=False`` discards it), so an interrupted run leaves no partial ``.rrd``.
+    """
     import rerun as rr
+
+    from ptcore.io import OutputGuard
 
     rec = rr.RecordingStream(APP_ID, recording_id=sink.get("recording_id"))
     mode = sink.get("mode", "save")
     if mode == "save" or path is not None:
         target = Path(path if path is not None else sink["path"])
-        target.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(target), default_blueprint=blueprint)
+        writer = OutputGuard(overwrite=True).file(target, suffix=".rrd")
+        tmp = writer.__enter__()
+        _FILE_TARGETS[id(rec)] = (writer, target)
+        rec.save(str(tmp), default_blueprint=blueprint)
     elif mode == "spawn":
         rec.spawn(default_blueprint=blueprint)
     elif mode == "connect":
@@ -90,22 +125,31 @@ def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=
     return rec
 
 
-def close_recording(rec) -> None:
+def close_recording(rec, keep: bool = True) -> None:
     rec.flush()
     rec.disconnect()  # finishes the file sink (footer)
+    writer, _ = _FILE_TARGETS.pop(id(rec), (None, None))
+    if writer is not None:
+        if keep:
+            writer.__exit__(None, None, None)
+        else:
+            writer.__exit__(RuntimeError, RuntimeError("discarded"), None)
 
 
 @contextlib.contextmanager
 def recording(sink: dict | None, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None):
-    """The one recording lifecycle: open for ``sink`` (None: yields None), always flushed and closed."""
+    """The one recording lifecycle: open for ``sink`` (None: yields None), always flushed and closed;
+    a file recording appears under its name only when the block ends without an exception."""
     if not sink:
         yield None
         return
     rec = open_recording(sink, path=path, blueprint=blueprint, name=name)
+    ok = False
     try:
         yield rec
+        ok = True
     finally:
-        close_recording(rec)
+        close_recording(rec, keep=ok)
 
 
 def pair_prefix(name: str) -> str:
