@@ -1,4 +1,5 @@
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,3 +21,21 @@ def reference_dir() -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+# Prefect keeps its state out of the user's home during tests (set before prefect is first imported)
+os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="pt-prefect-home-"))
+
+
+@pytest.fixture(scope="session")
+def prefect_server():
+    """ONE Prefect test server for the whole session (prefect_test_harness); yields its API URL."""
+    from prefect.settings import PREFECT_API_URL
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=180):
+        os.environ["PREFECT_API_URL"] = PREFECT_API_URL.value()  # for the commands tests run as subprocesses
+        try:
+            yield PREFECT_API_URL.value()
+        finally:
+            os.environ.pop("PREFECT_API_URL", None)
