@@ -100,7 +100,7 @@ def _add_capsule(body, p0, p1, radius, rgba, collide: bool):
 
 
 def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.1, ring_stiffness: float | None = 3.0,
-                collide_from_link: int = 4) -> mujoco.MjSpec:
+                collide_from_link: int = 4, gravity_compensation: bool = False) -> mujoco.MjSpec:
     """The arm with a tool as a standalone :class:`mujoco.MjSpec` (root body ``{prefix}link0``).
 
     tool: ``gripper`` (Franka Hand, two position-controlled fingers, actuator ``{prefix}fingers``
@@ -111,6 +111,10 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
     flange). Links below
     ``collide_from_link`` have no collision geometry (they only ever touch the table top).
     Joint torque actuators ``{prefix}tau{i}`` (i = 1..7, gear 1, the Panda's torque limits).
+    ``gravity_compensation``: the links and the flange (with the hand) carry MuJoCo's ``gravcomp``
+    and the arm joints clamp their total actuator force (gravity compensation included) to the
+    torque limits, for :class:`ptcore.sim.robot.NativeImpedanceController`; the tool's moving
+    parts (fingers, wiper pad, ring) are not compensated, as with ``qfrc_bias`` on the arm dofs.
     """
     if tool not in TOOLS:
         raise ValueError(f"tool: {tool!r} is not one of {TOOLS}")
@@ -155,6 +159,11 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
         j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
         j.armature = 0.1
         j.damping = np.array([0.5, 0.0, 0.0])
+        if gravity_compensation:
+            body.gravcomp = 1.0
+            j.actgravcomp = True
+            j.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            j.actfrcrange = np.array([-TORQUE_LIMITS[i - 1], TORQUE_LIMITS[i - 1]])
         for p0, p1, r in _LINK_GEOMS[i - 1]:
             _add_capsule(body, p0, p1, r, grey if i % 2 else dark, collide=i >= collide_from_link)
         parent = body
@@ -165,6 +174,8 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
     # The Franka Hand is mounted turned by -45 degrees about the flange axis.
     flange.quat = np.array([np.cos(-np.pi / 8), 0.0, 0.0, np.sin(-np.pi / 8)])
     _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness)
+    if gravity_compensation:
+        flange.gravcomp = 1.0
 
     for i, lim in enumerate(TORQUE_LIMITS, start=1):
         act = spec.add_actuator()

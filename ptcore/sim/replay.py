@@ -33,7 +33,7 @@ import numpy as np
 import mujoco
 
 from ptcore.sim.metrics import TOOLS, TRACKERS
-from ptcore.sim.robot import CartesianImpedanceController, Robot, attach_robot
+from ptcore.sim.robot import CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot
 
 
 @dataclass
@@ -42,8 +42,18 @@ class ReplayResult:
 
     task, success, metrics (flat dict of numbers, includes ``success``);
     t (T,) s at the policy rate; positions (T, 3) and orientations (T, 4) xyzw of the tcp;
-    attractors (T, 3); phases (T,); gripper (T,) commanded opening (NaN without a gripper);
-    uncertainty (T,) the policy's normalised total std; sim_seconds, wall_seconds.
+    attractors (T, 3) the commanded attractor at each tick; phases (T,); gripper (T,) commanded
+    opening (NaN without a gripper); uncertainty (T,) the policy's normalised total std;
+    stiffness, damping (T, 3, 3) commanded at each tick (after stiffness lowering);
+    sim_seconds, wall_seconds; controller (``native`` or ``reference``).
+
+    At ``record_rate`` (R samples, same clock as ``t``: 0 when the policy starts): record_t (R,),
+    qpos (R, nq), qvel (R, nv) of the whole model; force_t (R,) and forces (R, 3): the contact force
+    on the robot and its tool, world frame, summed over contacts between robot geoms and the rest
+    (``mj_contactForce``); and those contacts one by one, flat (C of them): contact_tick (C,) the
+    index into record_t, contact_t (C,), contact_pos (C, 3), contact_force (C, 3) on the robot,
+    world frame, contact_geom (C, 2) (robot geom id, other geom id). Contacts are those MuJoCo
+    found in the step that ended at the sample (as the controller and the metrics see them).
     """
 
     task: str
@@ -59,6 +69,23 @@ class ReplayResult:
     sim_seconds: float = 0.0
     wall_seconds: float = 0.0
     extra: dict = field(default_factory=dict)
+    controller: str = "reference"
+    stiffness: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    damping: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    record_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    qpos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    qvel: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    force_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    forces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_tick: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    contact_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_geom: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+
+    ARRAYS = ("t", "positions", "orientations", "attractors", "phases", "gripper", "uncertainty", "stiffness", "damping",
+              "record_t", "qpos", "qvel", "force_t", "forces", "contact_tick", "contact_t", "contact_pos", "contact_force",
+              "contact_geom")
 
     def to_json(self) -> dict:
         return {"task": self.task, "success": bool(self.success), **{k: v for k, v in self.metrics.items() if k != "success"}}
@@ -66,8 +93,7 @@ class ReplayResult:
     def save_npz(self, path) -> None:
         path = Path(path)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as f:
-            np.savez(f, t=self.t, positions=self.positions, orientations=self.orientations, attractors=self.attractors,
-                     phases=self.phases, gripper=self.gripper, uncertainty=self.uncertainty)
+            np.savez(f, **{k: getattr(self, k) for k in self.ARRAYS})
         os.replace(f.name, path)
 
 
@@ -75,16 +101,23 @@ def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec 
     """Compile the task scene with the arm attached: (model, data, Robot).
 
     The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``;
-    the tool defaults to the task's (gripper / ring / wiper)."""
+    the tool defaults to the task's (gripper / ring / wiper). The model carries the actuators of
+    :class:`ptcore.sim.robot.NativeImpedanceController`, inert (no gravcomp, zero gains) until a
+    replay enables them."""
     if spec is None:
         from ptcore.sim.scenes import build_scene
 
         spec = build_scene(task, scene_params or {})
     tool = tool or TOOLS.get(task, "gripper")
-    attach_robot(spec, tool=tool, **tool_options)
+    attach_robot(spec, tool=tool, impedance_actuators=True, **tool_options)
     model = spec.compile()
     data = mujoco.MjData(model)
-    return model, data, Robot(model, data)
+    robot = Robot(model, data)
+    NativeImpedanceController(robot).disable()
+    return model, data, robot
+
+
+CONTROLLERS = ("native", "reference")
 
 
 def replay(
@@ -105,6 +138,8 @@ def replay(
     metrics_options: dict | None = None,
     model_data=None,
     reference_limit: float | None = 0.02,
+    controller: str = "native",
+    record_rate: float | None = 100.0,
 ) -> ReplayResult:
     """Run ``policy`` (a fitted :class:`ptcore.policy.GPPolicy`) in the task scene.
 
@@ -113,14 +148,26 @@ def replay(
     ``settle`` s, then runs the policy for ``duration`` s (default: 1.3 x the demonstration + 1 s).
     ``video``: an .mp4 path, or a directory for PNG frames. ``reference_limit`` (m): how far the
     policy's reference position may lead or trail the measured tcp (module docstring); None
-    evaluates the policy on the measured tcp. Returns a :class:`ReplayResult`."""
+    evaluates the policy on the measured tcp. ``controller``: ``native`` (MuJoCo evaluates the
+    impedance law inside its steps, Python runs at the policy rate) or ``reference`` (the numpy
+    controller at every step); see :mod:`ptcore.sim.robot`. ``record_rate`` (Hz, None: nothing):
+    the rate of the state, force and contact records. ``model_data`` (model, data, Robot) from
+    :func:`task_model`. Returns a :class:`ReplayResult`."""
     import time
 
     if task not in TRACKERS:
         raise ValueError(f"task: {task!r} is not one of {sorted(TRACKERS)}")
     if reference_limit is not None and not (np.isfinite(reference_limit) and reference_limit > 0):
         raise ValueError(f"reference_limit: must be a positive number of metres or None, got {reference_limit!r}")
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller: {controller!r} is not one of {CONTROLLERS}")
     model, data, robot = model_data if model_data is not None else task_model(task, scene_params, spec)
+    dt = model.opt.timestep
+    if record_rate is not None and not (np.isfinite(record_rate) and 0 < record_rate <= 1.0 / dt):
+        raise ValueError(f"record_rate: must be in (0, {1.0 / dt:g}] Hz or None, got {record_rate!r}")
+    native = NativeImpedanceController(robot) if controller == "native" or _has_impedance_actuators(model, robot) else None
+    if native is not None:
+        native.disable()
     rng = np.random.default_rng(seed)
     x0 = np.asarray(policy.start_position_ if start_position is None else start_position, dtype=np.float64)
     q0 = policy.start_orientation_ if start_orientation is None else start_orientation
@@ -142,9 +189,14 @@ def replay(
         data.qpos[j.qposadr[0]] = data.qpos[model.joint(f"{robot.prefix}finger_right").qposadr[0]] = g0 / 2
         mujoco.mj_forward(model, data)
     ctrl = CartesianImpedanceController(robot)
+    if controller == "native":
+        native = NativeImpedanceController(robot, q_null=ctrl.q_null)
+        native.enable()
+        mujoco.mj_forward(model, data)
+    else:
+        native = None
     tracker = TRACKERS[task](model, data, robot, **(metrics_options or {}))
 
-    dt = model.opt.timestep
     sub = max(1, int(round(1.0 / (policy_rate * dt))))
     T = (1.3 * policy.duration_ + 1.0) if duration is None else float(duration)
     n_settle = int(round(settle / dt))
@@ -153,57 +205,91 @@ def replay(
     x_hold = robot.tcp_position()
     K0 = policy.predict(x_hold, 0.0).stiffness[0]
     D0 = policy.predict(x_hold, 0.0).damping[0]
+    rec_every = max(1, int(round(1.0 / (record_rate * dt)))) if record_rate is not None else 0
+    recorder = _Recorder(model, data, robot.prefix)
 
     renderer, frames_dir, writer, frame_every = _video_setup(model, video, video_fps, video_size, dt)
-    log = {k: [] for k in ("t", "x", "q", "xd", "s", "g", "u")}
+    log = {k: [] for k in ("t", "x", "q", "xd", "s", "g", "u", "K", "D")}
+    st = dict(s=0.0, g=g0, xd_tick=x_hold, v_cmd=np.zeros(3), R_d=R_hold, K=K0, D=D0, kscale=1.0, t_tick=0.0, x_ref=None)
+
+    def tick(t):
+        # the policy at its rate, on its reference position and phase belief (module docstring)
+        x_meas = robot.tcp_position()
+        x_ref = st["x_ref"]
+        if reference_limit is None or x_ref is None:
+            x_ref = x_meas.copy()
+        else:
+            x_ref = x_ref + st["v_cmd"] * (t - st["t_tick"])
+            dev = x_ref - x_meas
+            n_dev = float(np.linalg.norm(dev))
+            if n_dev > reference_limit:
+                x_ref = x_meas + dev * (reference_limit / n_dev)
+        qcur = robot.tcp_quat()
+        out = policy.predict(x_ref, st["s"], orientation=qcur, gripper=st["g"])
+        st["x_ref"] = x_ref
+        st["v_cmd"] = out.velocity[0]
+        st["xd_tick"] = x_ref + out.attractor_delta[0]
+        st["t_tick"] = t
+        if out.orientation is not None:
+            st["R_d"] = _quat_matrix(out.orientation[0])
+        st["K"], st["D"], st["kscale"] = out.stiffness[0], out.damping[0], float(out.stiffness_scale[0])
+        if out.gripper is not None:
+            st["g"] = float(out.gripper[0])
+        st["s"] = float(np.clip(st["s"] + out.phase_rate[0] * sub * dt, 0.0, 1.0))
+        tracker.update(t)
+        g_log = st["g"] if robot.finger_actuator is not None else np.nan
+        for k, v in zip(log, (t, x_meas, qcur, st["xd_tick"], st["s"], g_log, out.uncertainty[0], st["K"], st["D"])):
+            log[k].append(v)
+
     wall0 = time.perf_counter()
-    for _ in range(n_settle):
-        ctrl.apply(x_hold, R_hold, K0, D0)
-        mujoco.mj_step(model, data)
-    s = 0.0
-    g = g0
-    xd_tick = x_hold
-    v_cmd = np.zeros(3)
-    R_d, K, D, kscale = R_hold, K0, D0, 1.0
-    t_tick = 0.0
-    x_ref = None
-    for i in range(n_run):
-        t = i * dt
-        if i % sub == 0:
-            x_meas = robot.tcp_position()
-            if reference_limit is None or x_ref is None:
-                x_ref = x_meas.copy()
-            else:
-                x_ref = x_ref + v_cmd * (t - t_tick)
-                dev = x_ref - x_meas
-                n_dev = float(np.linalg.norm(dev))
-                if n_dev > reference_limit:
-                    x_ref = x_meas + dev * (reference_limit / n_dev)
-            x = x_ref
-            qcur = robot.tcp_quat()
-            out = policy.predict(x, s, orientation=qcur, gripper=g)
-            v_cmd = out.velocity[0]
-            xd_tick = x + out.attractor_delta[0]
-            t_tick = t
-            if out.orientation is not None:
-                R_d = _quat_matrix(out.orientation[0])
-            K, D, kscale = out.stiffness[0], out.damping[0], float(out.stiffness_scale[0])
-            if out.gripper is not None:
-                g = float(out.gripper[0])
-            s = float(np.clip(s + out.phase_rate[0] * sub * dt, 0.0, 1.0))
-            tracker.update(t)
-            for k, v in zip(log, (t, x_meas, qcur, xd_tick, s, g if robot.finger_actuator is not None else np.nan, out.uncertainty[0])):
-                log[k].append(v)
-        xd = xd_tick + v_cmd * (t - t_tick)
-        ctrl.apply(xd, R_d, K, D, K_rot_scale=kscale)
-        robot.set_gripper(g)
-        mujoco.mj_step(model, data)
-        if renderer is not None and i % frame_every == 0:
-            _video_frame(renderer, data, frames_dir, writer, i // frame_every)
+    try:
+        if native is None:
+            for _ in range(n_settle):
+                ctrl.apply(x_hold, R_hold, K0, D0)
+                mujoco.mj_step(model, data)
+            for i in range(n_run):
+                t = i * dt
+                if i % sub == 0:
+                    tick(t)
+                if rec_every and i % rec_every == 0:
+                    recorder.record(t)
+                xd = st["xd_tick"] + st["v_cmd"] * (t - st["t_tick"])
+                ctrl.apply(xd, st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"])
+                robot.set_gripper(st["g"])
+                mujoco.mj_step(model, data)
+                if renderer is not None and i % frame_every == 0:
+                    _video_frame(renderer, data, frames_dir, writer, i // frame_every)
+        else:
+            for k in range(0, n_settle, sub):
+                native.set_target(x_hold, R_hold, K0, D0)
+                mujoco.mj_step(model, data, min(sub, n_settle - k))
+            i = 0
+            while i < n_run:
+                t = i * dt
+                if i % sub == 0:
+                    tick(t)
+                    native.set_target(st["xd_tick"], st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"], velocity=st["v_cmd"])
+                    robot.set_gripper(st["g"])
+                if rec_every and i % rec_every == 0:
+                    recorder.record(t)
+                if renderer is not None and i % frame_every == 0:
+                    _video_frame(renderer, data, frames_dir, writer, i // frame_every)
+                nxt = (i // sub + 1) * sub
+                if rec_every:
+                    nxt = min(nxt, (i // rec_every + 1) * rec_every)
+                if renderer is not None:
+                    nxt = min(nxt, (i // frame_every + 1) * frame_every)
+                nxt = min(nxt, n_run)
+                mujoco.mj_step(model, data, nxt - i)
+                i = nxt
+    finally:
+        if native is not None:
+            native.disable()
+        _video_close(renderer, writer)
     wall = time.perf_counter() - wall0
-    _video_close(renderer, writer)
     metrics = tracker.result()
     metrics["start_error"] = start_error
+    rec = recorder.arrays()
     return ReplayResult(
         task=task,
         success=bool(metrics["success"]),
@@ -218,7 +304,71 @@ def replay(
         sim_seconds=(n_settle + n_run) * dt,
         wall_seconds=wall,
         extra={"tracker": tracker},
+        controller=controller,
+        stiffness=np.asarray(log["K"]).reshape(-1, 3, 3),
+        damping=np.asarray(log["D"]).reshape(-1, 3, 3),
+        **rec,
     )
+
+
+def _has_impedance_actuators(model, robot) -> bool:
+    try:
+        model.actuator(f"{robot.prefix}imp_k0")
+        return True
+    except KeyError:
+        return False
+
+
+class _Recorder:
+    """State, summed robot contact force and the robot's contacts at the record instants (cheap:
+    copies and one ``mj_contactForce`` per robot contact)."""
+
+    def __init__(self, model, data, prefix: str):
+        self.model, self.data = model, data
+        names = [model.body(int(b)).name for b in model.geom_bodyid]
+        self.mine = np.array([n.startswith(prefix) for n in names], dtype=bool)
+        self.t, self.qpos, self.qvel, self.forces = [], [], [], []
+        self.c_tick, self.c_pos, self.c_force, self.c_geom = [], [], [], []
+        self._f6 = np.zeros(6)
+
+    def record(self, t: float) -> None:
+        m, d = self.model, self.data
+        k = len(self.t)
+        self.t.append(t)
+        self.qpos.append(d.qpos.copy())
+        self.qvel.append(d.qvel.copy())
+        total = np.zeros(3)
+        if d.ncon:
+            geom = d.contact.geom
+            g1, g2 = self.mine[geom[:, 0]], self.mine[geom[:, 1]]
+            for i in np.flatnonzero(g1 != g2):
+                if d.contact.efc_address[i] < 0:
+                    continue
+                mujoco.mj_contactForce(m, d, int(i), self._f6)
+                fw = d.contact.frame[i].reshape(3, 3).T @ self._f6[:3]  # of geom1 on geom2, world frame
+                on_robot = fw if g2[i] else -fw
+                total += on_robot
+                self.c_tick.append(k)
+                self.c_pos.append(d.contact.pos[i].copy())
+                self.c_force.append(on_robot)
+                self.c_geom.append(geom[i] if g1[i] else geom[i, ::-1])
+        self.forces.append(total)
+
+    def arrays(self) -> dict:
+        t = np.asarray(self.t, dtype=np.float64)
+        tick = np.asarray(self.c_tick, dtype=np.int64)
+        return dict(
+            record_t=t,
+            qpos=np.asarray(self.qpos).reshape(len(t), self.model.nq),
+            qvel=np.asarray(self.qvel).reshape(len(t), self.model.nv),
+            force_t=t.copy(),
+            forces=np.asarray(self.forces).reshape(len(t), 3),
+            contact_tick=tick,
+            contact_t=t[tick] if len(tick) else np.zeros(0),
+            contact_pos=np.asarray(self.c_pos).reshape(-1, 3),
+            contact_force=np.asarray(self.c_force).reshape(-1, 3),
+            contact_geom=np.asarray(self.c_geom, dtype=np.int64).reshape(-1, 2),
+        )
 
 
 def _quat_matrix(q_xyzw) -> np.ndarray:

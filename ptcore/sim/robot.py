@@ -8,6 +8,24 @@ Controller (the one of the paper's footnote, franka_human_friendly_controllers, 
 
 with e_r the rotation vector of R_d R^T, N = I - J^T pinv(J^T) the null-space projector and
 q_n the posture the null space pulls to. Torques are clipped to the Panda's limits.
+
+Two implementations of that law:
+
+- :class:`CartesianImpedanceController` (the reference): numpy at every 1 ms step, from the state
+  MuJoCo left after the previous step;
+- :class:`NativeImpedanceController`: MuJoCo evaluates the law itself inside every step, from
+  actuators that the policy tick (100 Hz) configures, so that ``mj_step(model, data, nstep)`` runs
+  the 10 steps between ticks without Python. The Cartesian spring and damper are site-transmission
+  actuators on the tcp with a reference site at the attractor (a mocap body) in the eigenframes of
+  K and D: their moment arm is the tcp Jacobian at the current step, so J_p^T (K (x_d - x) - D xdot)
+  and J_r^T (K_r e_r - D_r omega) are exact at 1 kHz; the attractor's motion between ticks
+  (x_d + v t) is the actuators' integrator state. Gravity is MuJoCo's ``gravcomp`` (exact at every
+  step) and the joints clamp the summed torque to the limits like the reference. Frozen between
+  ticks (state at the tick): the null-space projector N (the fixed tendons ``null0/1`` carry its
+  two leading eigenvectors; the others are ~1e-6) and the Coriolis/centrifugal part of qfrc_bias
+  with the gravity of the tool's moving parts. The damping terms are integrated implicitly by
+  implicitfast (they are actuator velocity gains), and the law sees the state of the current step,
+  not the previous one's. Requires a model from ``attach_robot(..., impedance_actuators=True)``.
 """
 
 from __future__ import annotations
@@ -35,13 +53,16 @@ def attach_robot(
     base_pos=(0.0, 0.0, 0.0),
     base_quat_wxyz=(1.0, 0.0, 0.0, 0.0),
     prefix: str = "panda/",
+    impedance_actuators: bool = False,
     **tool_options,
 ) -> mujoco.MjSpec:
     """Attach a Panda (see :func:`ptcore.sim.panda.build_panda`) to ``scene`` at ``base_pos``.
 
     The scene's base frame is the robot base (``panda_link0``), as in the sample data; the
-    timestep is set to 1 ms and the integrator to implicitfast. Returns the same spec."""
-    robot = _panda.build_panda(tool=tool, prefix="", **tool_options)
+    timestep is set to 1 ms and the integrator to implicitfast. ``impedance_actuators`` adds what
+    :class:`NativeImpedanceController` drives (inert until it is enabled: a model with them runs
+    :class:`CartesianImpedanceController` exactly as one without). Returns the same spec."""
+    robot = _panda.build_panda(tool=tool, prefix="", gravity_compensation=impedance_actuators, **tool_options)
     # same options in both specs, so that attaching reports no conflict
     scene.option.timestep = robot.option.timestep
     scene.option.integrator = robot.option.integrator
@@ -49,7 +70,57 @@ def attach_robot(
     frame.pos = np.asarray(base_pos, dtype=np.float64)
     frame.quat = np.asarray(base_quat_wxyz, dtype=np.float64)
     scene.attach(robot, prefix=prefix, frame=frame)
+    if impedance_actuators:
+        _add_impedance_actuators(scene, prefix)
     return scene
+
+
+NULL_RANK = 2  # null-space eigenvectors carried by tendons (a 6-D task on 7 joints leaves one ~1)
+
+
+def _add_impedance_actuators(scene: mujoco.MjSpec, prefix: str) -> None:
+    """The mocap attractor with its three frames, the 9 site actuators on the tcp and the null-space
+    tendons with their actuators; all gains zero (no force) until a controller sets them."""
+    att = scene.worldbody.add_body()
+    att.name = f"{prefix}attractor"
+    att.mocap = True
+    for frame in ("stiffness", "damping", "orientation"):
+        site = att.add_site()
+        site.name = f"{prefix}attractor_{frame}"
+        site.group = 5
+    for kind, frame, dyn in (("k", "stiffness", True), ("d", "damping", False), ("r", "orientation", False)):
+        for i in range(3):
+            a = scene.add_actuator()
+            a.name = f"{prefix}imp_{kind}{i}"
+            a.trntype = mujoco.mjtTrn.mjTRN_SITE
+            a.target = f"{prefix}tcp"
+            a.refsite = f"{prefix}attractor_{frame}"
+            gear = np.zeros(6)
+            gear[i if kind != "r" else 3 + i] = 1.0
+            a.gear = gear
+            a.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+            a.gainprm = np.zeros(10)
+            a.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            a.biasprm = np.zeros(10)
+            a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+            if dyn:
+                # act integrates ctrl = u_i . v: the attractor's displacement since the tick
+                a.dyntype = mujoco.mjtDyn.mjDYN_INTEGRATOR
+                a.actlimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    for k in range(NULL_RANK):
+        t = scene.add_tendon()
+        t.name = f"{prefix}null{k}"
+        for j in range(1, 8):
+            t.wrap_joint(f"{prefix}joint{j}", 1.0)  # coefficients are set per tick
+        a = scene.add_actuator()
+        a.name = f"{prefix}imp_n{k}"
+        a.trntype = mujoco.mjtTrn.mjTRN_TENDON
+        a.target = t.name
+        a.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        a.gainprm = np.zeros(10)
+        a.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        a.biasprm = np.zeros(10)
+        a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
 
 def _rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -232,3 +303,99 @@ class CartesianImpedanceController:
         tau = self.torque(x_d, R_d, K, D, K_rot_scale)
         self.robot.data.ctrl[self.robot.actuator_ids] = tau
         return tau
+
+
+class NativeImpedanceController:
+    """The law of :class:`CartesianImpedanceController`, evaluated by MuJoCo inside every step.
+
+    ``set_target(x_d, R_d, K, D, K_rot_scale, velocity)`` at a policy tick configures the
+    actuators of ``attach_robot(..., impedance_actuators=True)`` for the steps up to the next one
+    (the attractor moves on with ``velocity``); the module docstring lists what is held between
+    ticks. ``enable()`` turns on the gravity compensation it relies on, ``disable()`` makes the model
+    inert again (for :class:`CartesianImpedanceController`). Same gains as the reference."""
+
+    def __init__(self, robot: Robot, K_rot: float = 40.0, D_rot: float | None = None, K_null: float = 5.0, D_null: float | None = None, q_null=None):
+        self.robot = robot
+        m, p = robot.model, robot.prefix
+        self.K_rot = K_rot
+        self.D_rot = 2.0 * np.sqrt(K_rot * 0.1) if D_rot is None else D_rot
+        self.K_null = K_null
+        self.D_null = 2.0 * np.sqrt(K_null * 0.1) if D_null is None else D_null
+        self.q_null = robot.q if q_null is None else np.asarray(q_null, dtype=np.float64)
+        try:
+            self.k_ids = np.array([m.actuator(f"{p}imp_k{i}").id for i in range(3)])
+            self.d_ids = np.array([m.actuator(f"{p}imp_d{i}").id for i in range(3)])
+            self.r_ids = np.array([m.actuator(f"{p}imp_r{i}").id for i in range(3)])
+            self.n_ids = np.array([m.actuator(f"{p}imp_n{k}").id for k in range(NULL_RANK)])
+            self.mocap = int(m.body_mocapid[m.body(f"{p}attractor").id])
+            self.sites = np.array([m.site(f"{p}attractor_{f}").id for f in ("stiffness", "damping", "orientation")])
+            tendons = [m.tendon(f"{p}null{k}").id for k in range(NULL_RANK)]
+        except KeyError as exc:
+            raise ValueError(f"model has no impedance actuators for {p!r} ({exc}); build it with "
+                             "attach_robot(..., impedance_actuators=True) or ptcore.sim.replay.task_model") from exc
+        if m.ngravcomp == 0:
+            raise ValueError("model: the arm has no gravcomp bodies; build it with attach_robot(..., impedance_actuators=True)")
+        # the compiler marks the sites as coinciding with the body (identity pose at compile time),
+        # which would make kinematics skip their quaternions: set per tick here
+        m.site_sameframe[self.sites] = 0
+        self.k_act = m.actuator_actadr[self.k_ids]
+        self.wrap = np.array([m.tendon_adr[t] for t in tendons])
+        self.arm_bodies = np.array([m.body(f"{p}{n}").id for n in [f"link{i}" for i in range(1, 8)] + ["flange"]])
+        self.all_ids = np.concatenate([self.k_ids, self.d_ids, self.r_ids, self.n_ids])
+        self._eye7, self._eye6 = np.eye(7), np.eye(6)
+        self._quat = np.empty(4)
+
+    def enable(self) -> None:
+        """Gravity compensation on (call mj_forward before the first set_target)."""
+        self.robot.model.body_gravcomp[self.arm_bodies] = 1.0
+
+    def disable(self) -> None:
+        """Back to an inert model: no gravcomp, no actuator force from the impedance actuators."""
+        m, d = self.robot.model, self.robot.data
+        m.body_gravcomp[self.arm_bodies] = 0.0
+        m.actuator_gainprm[self.all_ids] = 0.0
+        m.actuator_biasprm[self.all_ids] = 0.0
+        d.ctrl[self.all_ids] = 0.0
+        d.act[self.k_act] = 0.0
+
+    def _frame_quat(self, V: np.ndarray) -> np.ndarray:
+        """Quaternion of the rotation with columns V (a right-handed eigenbasis, see set_target)."""
+        mujoco.mju_mat2Quat(self._quat, np.ascontiguousarray(V).reshape(9))
+        return self._quat.copy()
+
+    def set_target(self, x_d, R_d, K, D, K_rot_scale: float = 1.0, velocity=None) -> None:
+        r = self.robot
+        m, d = r.model, r.data
+        w, V = np.linalg.eigh(np.stack([0.5 * (K + K.T), 0.5 * (D + D.T)]))
+        V[:, :, 2] *= np.sign(np.linalg.det(V))[:, None]  # eigenbases as rotations (site frames)
+        d.mocap_pos[self.mocap] = x_d
+        d.mocap_quat[self.mocap] = (1.0, 0.0, 0.0, 0.0)
+        m.site_quat[self.sites[0]] = self._frame_quat(V[0])
+        m.site_quat[self.sites[1]] = self._frame_quat(V[1])
+        R = np.eye(3) if R_d is None else np.asarray(R_d, dtype=np.float64)
+        m.site_quat[self.sites[2]] = self._frame_quat(R)
+        k_rot = self.K_rot * K_rot_scale if R_d is not None else 0.0
+        d_rot = self.D_rot * np.sqrt(K_rot_scale) if R_d is not None else 0.0
+        # force_i = gain act + b0 + b1 length + b2 velocity along each frame axis
+        m.actuator_gainprm[self.k_ids, 0] = w[0]
+        m.actuator_biasprm[self.k_ids, 1] = -w[0]
+        m.actuator_biasprm[self.d_ids, 2] = -w[1]
+        m.actuator_biasprm[self.r_ids, 1] = -k_rot
+        m.actuator_biasprm[self.r_ids, 2] = -d_rot
+        d.act[self.k_act] = 0.0
+        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=np.float64)
+        d.ctrl[self.k_ids] = v @ V[0]
+        # null space, frozen at the tick: N = sum_k lambda_k n_k n_k^T over its leading eigenvectors
+        Jp, Jr = r.jacobian()
+        J = np.vstack([Jp, Jr])
+        N = self._eye7 - J.T @ np.linalg.solve(J @ J.T + 1e-6 * self._eye6, J)
+        wn, Vn = np.linalg.eigh(N)
+        coef = Vn[:, -NULL_RANK:] * np.sqrt(np.maximum(wn[-NULL_RANK:], 0.0))  # (7, rank)
+        for k in range(NULL_RANK):
+            m.wrap_prm[self.wrap[k] : self.wrap[k] + 7] = coef[:, k]
+        m.actuator_biasprm[self.n_ids, 0] = self.K_null * (coef.T @ self.q_null)
+        m.actuator_biasprm[self.n_ids, 1] = -self.K_null
+        m.actuator_biasprm[self.n_ids, 2] = -self.D_null
+        # what gravcomp does not cover: Coriolis/centrifugal and the tool's moving parts, frozen
+        dof = r.dof_adr
+        d.ctrl[r.actuator_ids] = d.qfrc_bias[dof] - d.qfrc_gravcomp[dof]
