@@ -7,11 +7,17 @@ guard off with :func:`blas_guard` to show the difference."""
 from __future__ import annotations
 
 import contextlib
+import threading
 
 from threadpoolctl import ThreadpoolController
 
 _controller: ThreadpoolController | None = None
 _enabled = True
+# open single_threaded() blocks (any thread): the limits are process-wide, set when the first
+# opens and restored when the last closes
+_depth = 0
+_limiter = None
+_lock = threading.Lock()
 
 
 def _get_controller() -> ThreadpoolController:
@@ -25,11 +31,24 @@ def _get_controller() -> ThreadpoolController:
 @contextlib.contextmanager
 def single_threaded():
     """Limit BLAS/OpenMP pools to one thread inside the block (restored afterwards)."""
+    global _depth, _limiter
     if not _enabled:
         yield
         return
-    with _get_controller().limit(limits=1):
+    # Setting the limits costs ~0.1 ms: a block opened inside another (the GP policy queried 100
+    # times a simulated second inside a replay) finds them set already.
+    with _lock:
+        if _depth == 0:
+            _limiter = _get_controller().limit(limits=1)
+        _depth += 1
+    try:
         yield
+    finally:
+        with _lock:
+            _depth -= 1
+            if _depth == 0:
+                _limiter.restore_original_limits()
+                _limiter = None
 
 
 @contextlib.contextmanager

@@ -51,23 +51,25 @@ class SharedKernelGP:
         gp.noise_ = float(noise)
         return gp
 
-    def predict(self, Uq: np.ndarray, return_var: bool = False, return_grad: bool = False):
+    def predict(self, Uq: np.ndarray, return_var: bool = False, return_grad: bool = False, return_grad_mean: bool = True):
         """Uq (M, D) -> mean (M, C) [, var (M,) unit-prior latent variance in [0, 1]]
-        [, grad_mean (M, C, D), grad_var (M, D)] (gradients w.r.t. the scaled inputs)."""
+        [, grad_mean (M, C, D), grad_var (M, D)] (gradients w.r.t. the scaled inputs);
+        ``return_grad_mean=False`` gives None for grad_mean (not computed)."""
         Uq = np.atleast_2d(np.asarray(Uq, dtype=np.float64))
         with single_threaded():
             Ks = se_kernel(Uq, self.U_)  # (M, N)
             mean = Ks @ self.alpha_
             out = [mean]
             if return_var or return_grad:
-                W = cho_solve(self.chol_, Ks.T).T  # (M, N): (K + noise)^-1 k*
+                # the factor is finite by construction: skip scipy's scan of the N x N matrix
+                W = cho_solve(self.chol_, Ks.T, check_finite=False).T  # (M, N): (K + noise)^-1 k*
                 var = np.clip(1.0 - np.einsum("mn,mn->m", Ks, W), 0.0, 1.0)
                 if return_var:
                     out.append(var)
                 if return_grad:
                     diff = Uq[:, None, :] - self.U_[None, :, :]  # (M, N, D)
                     dK = -Ks[:, :, None] * diff  # d k(u, u_i) / du
-                    grad_mean = np.einsum("mnd,nc->mcd", dK, self.alpha_)
+                    grad_mean = np.einsum("mnd,nc->mcd", dK, self.alpha_) if return_grad_mean else None
                     grad_var = -2.0 * np.einsum("mnd,mn->md", dK, W)
                     out.extend([grad_mean, grad_var])
         return out[0] if len(out) == 1 else tuple(out)

@@ -394,7 +394,7 @@ class GPPolicy:
         m = len(x)
         s = np.broadcast_to(np.asarray(phase, dtype=np.float64), (m,))
         U = np.column_stack([x, s]) / self.length_scales_
-        Y, var, _, grad_var = self.gp_.predict(U, return_var=True, return_grad=True)  # standardised
+        Y, var, _, grad_var = self.gp_.predict(U, return_var=True, return_grad=True, return_grad_mean=False)  # standardised
 
         gp_vel = self._channel(Y, "velocity")
         v_scale = self.channel_scale_[slice(*self.channels_["velocity"])]
