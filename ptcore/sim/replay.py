@@ -32,6 +32,7 @@ import numpy as np
 
 import mujoco
 
+from ptcore._threads import single_threaded
 from ptcore.sim.metrics import TOOLS, TRACKERS
 from ptcore.sim.robot import CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot
 
@@ -243,45 +244,46 @@ def replay(
 
     wall0 = time.perf_counter()
     try:
-        if native is None:
-            for _ in range(n_settle):
-                ctrl.apply(x_hold, R_hold, K0, D0)
-                mujoco.mj_step(model, data)
-            for i in range(n_run):
-                t = i * dt
-                if i % sub == 0:
-                    tick(t)
-                if rec_every and i % rec_every == 0:
-                    recorder.record(t)
-                xd = st["xd_tick"] + st["v_cmd"] * (t - st["t_tick"])
-                ctrl.apply(xd, st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"])
-                robot.set_gripper(st["g"])
-                mujoco.mj_step(model, data)
-                if renderer is not None and i % frame_every == 0:
-                    _video_frame(renderer, data, frames_dir, writer, i // frame_every)
-        else:
-            for k in range(0, n_settle, sub):
-                native.set_target(x_hold, R_hold, K0, D0)
-                mujoco.mj_step(model, data, min(sub, n_settle - k))
-            i = 0
-            while i < n_run:
-                t = i * dt
-                if i % sub == 0:
-                    tick(t)
-                    native.set_target(st["xd_tick"], st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"], velocity=st["v_cmd"])
+        with single_threaded():  # one BLAS-thread limit for the loop (the policy's own guard is then free)
+            if native is None:
+                for _ in range(n_settle):
+                    ctrl.apply(x_hold, R_hold, K0, D0)
+                    mujoco.mj_step(model, data)
+                for i in range(n_run):
+                    t = i * dt
+                    if i % sub == 0:
+                        tick(t)
+                    if rec_every and i % rec_every == 0:
+                        recorder.record(t)
+                    xd = st["xd_tick"] + st["v_cmd"] * (t - st["t_tick"])
+                    ctrl.apply(xd, st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"])
                     robot.set_gripper(st["g"])
-                if rec_every and i % rec_every == 0:
-                    recorder.record(t)
-                if renderer is not None and i % frame_every == 0:
-                    _video_frame(renderer, data, frames_dir, writer, i // frame_every)
-                nxt = (i // sub + 1) * sub
-                if rec_every:
-                    nxt = min(nxt, (i // rec_every + 1) * rec_every)
-                if renderer is not None:
-                    nxt = min(nxt, (i // frame_every + 1) * frame_every)
-                nxt = min(nxt, n_run)
-                mujoco.mj_step(model, data, nxt - i)
-                i = nxt
+                    mujoco.mj_step(model, data)
+                    if renderer is not None and i % frame_every == 0:
+                        _video_frame(renderer, data, frames_dir, writer, i // frame_every)
+            else:
+                for k in range(0, n_settle, sub):
+                    native.set_target(x_hold, R_hold, K0, D0)
+                    mujoco.mj_step(model, data, min(sub, n_settle - k))
+                i = 0
+                while i < n_run:
+                    t = i * dt
+                    if i % sub == 0:
+                        tick(t)
+                        native.set_target(st["xd_tick"], st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"], velocity=st["v_cmd"])
+                        robot.set_gripper(st["g"])
+                    if rec_every and i % rec_every == 0:
+                        recorder.record(t)
+                    if renderer is not None and i % frame_every == 0:
+                        _video_frame(renderer, data, frames_dir, writer, i // frame_every)
+                    nxt = (i // sub + 1) * sub
+                    if rec_every:
+                        nxt = min(nxt, (i // rec_every + 1) * rec_every)
+                    if renderer is not None:
+                        nxt = min(nxt, (i // frame_every + 1) * frame_every)
+                    nxt = min(nxt, n_run)
+                    mujoco.mj_step(model, data, nxt - i)
+                    i = nxt
     finally:
         if native is not None:
             native.disable()

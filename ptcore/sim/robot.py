@@ -342,12 +342,15 @@ class NativeImpedanceController:
         self.wrap = np.array([m.tendon_adr[t] for t in tendons])
         self.arm_bodies = np.array([m.body(f"{p}{n}").id for n in [f"link{i}" for i in range(1, 8)] + ["flange"]])
         self.all_ids = np.concatenate([self.k_ids, self.d_ids, self.r_ids, self.n_ids])
-        self._eye7, self._eye6 = np.eye(7), np.eye(6)
-        self._quat = np.empty(4)
+        self._eye7, self._eye6, self._eye3 = np.eye(7), np.eye(6), np.eye(3)
+        self._frames, self._quats = np.zeros((3, 3, 3)), np.zeros((3, 4))
+        self._bias = np.zeros((len(self.all_ids), 3))
+        self._bias[9:, 1:] = -self.K_null, -self.D_null
 
     def enable(self) -> None:
         """Gravity compensation on (call mj_forward before the first set_target)."""
         self.robot.model.body_gravcomp[self.arm_bodies] = 1.0
+        self.robot.data.mocap_quat[self.mocap] = (1.0, 0.0, 0.0, 0.0)
 
     def disable(self) -> None:
         """Back to an inert model: no gravcomp, no actuator force from the impedance actuators."""
@@ -358,33 +361,21 @@ class NativeImpedanceController:
         d.ctrl[self.all_ids] = 0.0
         d.act[self.k_act] = 0.0
 
-    def _frame_quat(self, V: np.ndarray) -> np.ndarray:
-        """Quaternion of the rotation with columns V (a right-handed eigenbasis, see set_target)."""
-        mujoco.mju_mat2Quat(self._quat, np.ascontiguousarray(V).reshape(9))
-        return self._quat.copy()
-
     def set_target(self, x_d, R_d, K, D, K_rot_scale: float = 1.0, velocity=None) -> None:
+        """Configure the steps up to the next tick: attractor ``x_d`` (3,) moving on with
+        ``velocity`` (3,) m/s, orientation ``R_d`` (3, 3) (None: no rotational spring), stiffness
+        ``K`` and damping ``D`` (3, 3), rotational gains scaled like the reference's."""
         r = self.robot
         m, d = r.model, r.data
-        w, V = np.linalg.eigh(np.stack([0.5 * (K + K.T), 0.5 * (D + D.T)]))
-        V[:, :, 2] *= np.sign(np.linalg.det(V))[:, None]  # eigenbases as rotations (site frames)
+        w, V = np.linalg.eigh(np.stack([K, D]))  # symmetric: eigh reads the lower triangle
+        V[:, :, 2] *= np.sign(np.linalg.det(V))[:, None]  # right-handed: the site frames
         d.mocap_pos[self.mocap] = x_d
-        d.mocap_quat[self.mocap] = (1.0, 0.0, 0.0, 0.0)
-        m.site_quat[self.sites[0]] = self._frame_quat(V[0])
-        m.site_quat[self.sites[1]] = self._frame_quat(V[1])
-        R = np.eye(3) if R_d is None else np.asarray(R_d, dtype=np.float64)
-        m.site_quat[self.sites[2]] = self._frame_quat(R)
-        k_rot = self.K_rot * K_rot_scale if R_d is not None else 0.0
-        d_rot = self.D_rot * np.sqrt(K_rot_scale) if R_d is not None else 0.0
-        # force_i = gain act + b0 + b1 length + b2 velocity along each frame axis
-        m.actuator_gainprm[self.k_ids, 0] = w[0]
-        m.actuator_biasprm[self.k_ids, 1] = -w[0]
-        m.actuator_biasprm[self.d_ids, 2] = -w[1]
-        m.actuator_biasprm[self.r_ids, 1] = -k_rot
-        m.actuator_biasprm[self.r_ids, 2] = -d_rot
-        d.act[self.k_act] = 0.0
-        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=np.float64)
-        d.ctrl[self.k_ids] = v @ V[0]
+        self._frames[:2] = V
+        self._frames[2] = self._eye3 if R_d is None else R_d
+        for k in range(3):
+            mujoco.mju_mat2Quat(self._quats[k], self._frames[k].reshape(9))
+        m.site_quat[self.sites] = self._quats
+        k_rot, d_rot = (self.K_rot * K_rot_scale, self.D_rot * np.sqrt(K_rot_scale)) if R_d is not None else (0.0, 0.0)
         # null space, frozen at the tick: N = sum_k lambda_k n_k n_k^T over its leading eigenvectors
         Jp, Jr = r.jacobian()
         J = np.vstack([Jp, Jr])
@@ -393,9 +384,17 @@ class NativeImpedanceController:
         coef = Vn[:, -NULL_RANK:] * np.sqrt(np.maximum(wn[-NULL_RANK:], 0.0))  # (7, rank)
         for k in range(NULL_RANK):
             m.wrap_prm[self.wrap[k] : self.wrap[k] + 7] = coef[:, k]
-        m.actuator_biasprm[self.n_ids, 0] = self.K_null * (coef.T @ self.q_null)
-        m.actuator_biasprm[self.n_ids, 1] = -self.K_null
-        m.actuator_biasprm[self.n_ids, 2] = -self.D_null
+        # force = gain act + b0 + b1 length + b2 velocity, per actuator (rows k0-2 d0-2 r0-2 n0-1)
+        bias = self._bias
+        bias[0:3, 1] = -w[0]
+        bias[3:6, 2] = -w[1]
+        bias[6:9, 1] = -k_rot
+        bias[6:9, 2] = -d_rot
+        bias[9:, 0] = self.K_null * (coef.T @ self.q_null)
+        m.actuator_biasprm[self.all_ids, :3] = bias
+        m.actuator_gainprm[self.k_ids, 0] = w[0]
+        d.act[self.k_act] = 0.0
+        d.ctrl[self.k_ids] = 0.0 if velocity is None else velocity @ V[0]
         # what gravcomp does not cover: Coriolis/centrifugal and the tool's moving parts, frozen
         dof = r.dof_adr
         d.ctrl[r.actuator_ids] = d.qfrc_bias[dof] - d.qfrc_gravcomp[dof]
