@@ -353,7 +353,7 @@ class _Recorder:
                 self.c_tick.append(k)
                 self.c_pos.append(d.contact.pos[i].copy())
                 self.c_force.append(on_robot)
-                self.c_geom.append(geom[i] if g1[i] else geom[i, ::-1])
+                self.c_geom.append((int(geom[i, 0]), int(geom[i, 1])) if g1[i] else (int(geom[i, 1]), int(geom[i, 0])))
         self.forces.append(total)
 
     def arrays(self) -> dict:
