@@ -1,0 +1,148 @@
+"""``pt bench sim``: replay speed, native controller against the 1 kHz reference, per task.
+
+For each task one pair of the sample dataset (``data/<task>/demonstration.mcap`` -> ``--scene``)
+goes through the pipeline's transport (:func:`ptcore.pipeline.generalize`), a
+:class:`ptcore.policy.GPPolicy` with the task's options is fitted on the transported episode, and
+:func:`ptcore.sim.replay.replay` runs it ``--repeat`` times with each controller (alternating, so
+that a change of load hits both alike). Printed per task and controller: simulated seconds per
+wall second (median and runs) and per CPU second of this process (less sensitive to other
+processes on a shared machine), success, the task's headline metric, and how far the native
+replay's tcp path lies from the reference's. The machine, the load average before and after and
+the BLAS threads are printed too. ``--profile N``: the top N entries (cProfile, internal time) of
+one replay per task and controller.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+from pathlib import Path
+
+NAME = "sim"
+HELP = "replay speed per task: native controller vs the 1 kHz reference (sim s per wall s, medians)"
+
+HEADLINE = {"reshelving": "position_error", "dressing": "peak_contact_force", "cleaning": "coverage"}
+
+
+def add_arguments(p):
+    p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
+    p.add_argument("--scene", default="scene_1", help="scene episode per task (default scene_1)")
+    p.add_argument("--tasks", nargs="*", default=["reshelving", "dressing", "cleaning"])
+    p.add_argument("--controllers", nargs="*", default=["native", "reference"], choices=("native", "reference"))
+    p.add_argument("--repeat", type=int, default=3, help="timed replays per task and controller (median reported)")
+    p.add_argument("--seconds", type=float, default=None, help="simulated seconds per replay (default: the full task)")
+    p.add_argument("--keypoints", default="auto", help="keypoint method of the transport (default auto)")
+    p.add_argument("--profile", type=int, default=0, metavar="N", help="print the top N profile entries of one replay each")
+    p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+
+
+def pair_policy(data: Path, task: str, scene: str, keypoints: str = "auto"):
+    """(policy, scene_params, pair name): the transported, refitted policy of one sample pair."""
+    from ptcore import tasks
+    from ptcore.pipeline import generalize
+    from ptcore.policy import GPPolicy
+
+    demo, target = data / task / "demonstration.mcap", data / task / f"{scene}.mcap"
+    for path in (demo, target):
+        if not path.is_file():
+            raise ValueError(f"--data: {path} not found (the sample dataset, see data/README)")
+    res = generalize(demo, target, config={"keypoints": keypoints})
+    policy = GPPolicy(**tasks.policy_options(task)).fit_episode(res.transported)
+    return policy, res.scene.episode.metadata.get("scene_params"), f"{task}/{scene}"
+
+
+def _timed_replay(policy, task, scene_params, controller, seconds):
+    from ptcore.sim.replay import replay
+
+    c0 = time.process_time()
+    r = replay(policy, task, scene_params, controller=controller, duration=seconds)
+    return r, time.process_time() - c0
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from ptcore._threads import single_threaded
+    from ptcore.bench._common import machine_info, print_machine
+
+    print_machine()
+    load0 = os.getloadavg()
+    print(f"load average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} (1/5/15 min) on {os.cpu_count()} cores")
+    result = {"machine": machine_info(), "load_before": load0, "tasks": {}}
+    for task in args.tasks:
+        try:
+            policy, params, name = pair_policy(args.data, task, args.scene, args.keypoints)
+        except ValueError as exc:
+            print(f"{task}: skipped ({exc})")
+            continue
+        runs = {c: [] for c in args.controllers}
+        with single_threaded():
+            for c in args.controllers:  # untimed: first-call costs (imports, caches) out of the runs
+                _timed_replay(policy, task, params, c, 0.2)
+            for _ in range(args.repeat):
+                for c in args.controllers:
+                    runs[c].append(_timed_replay(policy, task, params, c, args.seconds))
+        row = {"pair": name, "labels": policy.n_labels_}
+        for c, rs in runs.items():
+            r = rs[-1][0]
+            wall = [x.sim_seconds / x.wall_seconds for x, _ in rs]
+            cpu = [x.sim_seconds / t for x, t in rs]
+            row[c] = {"sim_seconds": r.sim_seconds, "rtf_wall": wall, "rtf_wall_median": statistics.median(wall),
+                      "rtf_cpu": cpu, "rtf_cpu_median": statistics.median(cpu), "success": bool(r.success),
+                      "metrics": {k: v for k, v in r.metrics.items() if isinstance(v, (bool, int, float))}}
+        if "native" in runs and "reference" in runs:
+            a, b = runs["native"][-1][0], runs["reference"][-1][0]
+            row["path_difference_max_m"] = float(np.linalg.norm(a.positions - b.positions, axis=1).max())
+            row["path_difference_median_m"] = float(np.median(np.linalg.norm(a.positions - b.positions, axis=1)))
+            row["speedup_wall"] = row["native"]["rtf_wall_median"] / row["reference"]["rtf_wall_median"]
+        result["tasks"][task] = row
+        _print_row(task, row, args.controllers)
+        if args.profile:
+            for c in args.controllers:
+                print(f"  profile, {c}:")
+                print(_profile(policy, task, params, c, args.seconds, args.profile))
+    load1 = os.getloadavg()
+    result["load_after"] = load1
+    print(f"load average after: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    if args.json:
+        import json
+
+        from ptcore.io import atomic_write_text, jsonable
+
+        atomic_write_text(args.json, json.dumps(jsonable(result), indent=2))
+    return 0
+
+
+def _print_row(task, row, controllers):
+    print(f"{task} ({row['pair']}, {row['labels']} labels):")
+    key = HEADLINE.get(task)
+    for c in controllers:
+        d = row[c]
+        runs = ", ".join(f"{x:.1f}" for x in d["rtf_wall"])
+        m = d["metrics"].get(key)
+        print(f"  {c:9s} {d['rtf_wall_median']:6.1f} sim s / wall s (runs {runs}), {d['rtf_cpu_median']:6.1f} / cpu s;"
+              f" {d['sim_seconds']:.1f} s simulated; success {d['success']}, {key} {m:.4g}")
+    if "speedup_wall" in row:
+        print(f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by {row['path_difference_max_m'] * 1000:.2f} mm max,"
+              f" {row['path_difference_median_m'] * 1000:.2f} mm median")
+
+
+def _profile(policy, task, params, controller, seconds, top):
+    import cProfile
+    import io
+    import pstats
+
+    from ptcore._threads import single_threaded
+    from ptcore.sim.replay import replay
+
+    prof = cProfile.Profile()
+    with single_threaded():
+        prof.enable()
+        replay(policy, task, params, controller=controller, duration=seconds)
+        prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    lines = [ln for ln in out.getvalue().splitlines() if ln.strip()]
+    start = next((i for i, ln in enumerate(lines) if ln.lstrip().startswith("ncalls")), 0)
+    return "\n".join("    " + ln.replace(str(Path.cwd()) + "/", "") for ln in lines[start:])
