@@ -148,6 +148,10 @@ class DressingMetrics:
         self.peak_force = 0.0
         self._arm_set, self._ring_set = set(self.arm), set(self.ring)
         self._fromto = np.zeros(6)
+        rb = model.geom_rbound
+        # unbounded geoms (planes: rbound 0) always get the exact call
+        self._rbound_sum = np.where((rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
+                                    rb[self.ring][:, None] + rb[self.arm][None, :], np.inf)
 
     def _project(self, c):
         best = (np.inf, 0.0)
@@ -167,11 +171,17 @@ class DressingMetrics:
             tol = np.array([0.01, 0.01, 0.01, self.shoulder_tol])
             self.passed |= arc >= self.arc - tol
         self.min_lateral = min(self.min_lateral, lateral)
-        for g1 in self.ring:
-            for g2 in self.arm:
-                d = mujoco.mj_geomDistance(self.model, self.data, g1, g2, 0.1, self._fromto)
-                if d < self.min_distance:
-                    self.min_distance = float(d)
+        # Bounding spheres first (the same minimum, ~10x fewer calls): a pair whose spheres are
+        # >= distmax apart returns distmax, one whose spheres are farther than the minimum so far
+        # cannot lower it.
+        xpos, dmax = self.data.geom_xpos, 0.1
+        lower = np.linalg.norm(xpos[self.ring][:, None, :] - xpos[self.arm][None, :, :], axis=2) - self._rbound_sum
+        if (lower >= dmax).any() and dmax < self.min_distance:
+            self.min_distance = dmax
+        for a, b in zip(*np.nonzero(lower < min(self.min_distance, dmax))):
+            d = mujoco.mj_geomDistance(self.model, self.data, self.ring[a], self.arm[b], dmax, self._fromto)
+            if d < self.min_distance:
+                self.min_distance = float(d)
         f = sum(fn for fn, _, _ in _contact_normal_forces(self.model, self.data, self._ring_set, self._arm_set))
         self.peak_force = max(self.peak_force, float(f))
 
