@@ -259,8 +259,9 @@ class CleaningMetrics:
         e = 2e-3
         clip = lambda a, r: float(np.clip(a, -r + e, r - e))
         u, v = clip(u, rx), clip(v, ry)
-        dzdu = (f([[v, u + e]])[0] - f([[v, u - e]])[0]) / (2 * e)
-        dzdv = (f([[v + e, u]])[0] - f([[v - e, u]])[0]) / (2 * e)
+        z = f([[v, u + e], [v, u - e], [v + e, u], [v - e, u]])  # one query: ~4x cheaper, same values
+        dzdu = (z[0] - z[1]) / (2 * e)
+        dzdv = (z[2] - z[3]) / (2 * e)
         n = R @ np.array([-dzdu, -dzdv, 1.0])
         return n / np.linalg.norm(n)
 

@@ -331,7 +331,6 @@ class _Recorder:
         self.mine = np.array([n.startswith(prefix) for n in names], dtype=bool)
         self.t, self.qpos, self.qvel, self.forces = [], [], [], []
         self.c_tick, self.c_pos, self.c_force, self.c_geom = [], [], [], []
-        self._f6 = np.zeros(6)
 
     def record(self, t: float) -> None:
         m, d = self.model, self.data
@@ -339,26 +338,33 @@ class _Recorder:
         self.t.append(t)
         self.qpos.append(d.qpos.copy())
         self.qvel.append(d.qvel.copy())
-        total = np.zeros(3)
-        if d.ncon:
-            geom = d.contact.geom
-            g1, g2 = self.mine[geom[:, 0]], self.mine[geom[:, 1]]
-            for i in np.flatnonzero(g1 != g2):
-                if d.contact.efc_address[i] < 0:
-                    continue
-                mujoco.mj_contactForce(m, d, int(i), self._f6)
-                fw = d.contact.frame[i].reshape(3, 3).T @ self._f6[:3]  # of geom1 on geom2, world frame
-                on_robot = fw if g2[i] else -fw
-                total += on_robot
-                self.c_tick.append(k)
-                self.c_pos.append(d.contact.pos[i].copy())
-                self.c_force.append(on_robot)
-                self.c_geom.append((int(geom[i, 0]), int(geom[i, 1])) if g1[i] else (int(geom[i, 1]), int(geom[i, 0])))
-        self.forces.append(total)
+        if not d.ncon:
+            self.forces.append(np.zeros(3))
+            return
+        con = d.contact
+        geom = con.geom
+        g1, g2 = self.mine[geom[:, 0]], self.mine[geom[:, 1]]
+        idx = np.flatnonzero((g1 != g2) & (con.efc_address >= 0))
+        if not len(idx):
+            self.forces.append(np.zeros(3))
+            return
+        f = np.empty((len(idx), 6))
+        for n, i in enumerate(idx):
+            mujoco.mj_contactForce(m, d, int(i), f[n])
+        # contact frame -> world: the force of geom1 on geom2; on the robot when geom2 is the robot's
+        fw = np.einsum("cji,cj->ci", con.frame[idx].reshape(-1, 3, 3), f[:, :3])
+        fw[~g2[idx]] *= -1.0
+        self.forces.append(fw.sum(0))
+        self.c_tick.append(np.full(len(idx), k))
+        self.c_pos.append(con.pos[idx].copy())
+        self.c_force.append(fw)
+        pair = geom[idx].copy()
+        self.c_geom.append(np.where(g1[idx][:, None], pair, pair[:, ::-1]))
 
     def arrays(self) -> dict:
         t = np.asarray(self.t, dtype=np.float64)
-        tick = np.asarray(self.c_tick, dtype=np.int64)
+        cat = lambda parts, shape, dtype=np.float64: np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
+        tick = cat(self.c_tick, (0,), np.int64)
         return dict(
             record_t=t,
             qpos=np.asarray(self.qpos).reshape(len(t), self.model.nq),
@@ -366,10 +372,10 @@ class _Recorder:
             force_t=t.copy(),
             forces=np.asarray(self.forces).reshape(len(t), 3),
             contact_tick=tick,
-            contact_t=t[tick] if len(tick) else np.zeros(0),
-            contact_pos=np.asarray(self.c_pos).reshape(-1, 3),
-            contact_force=np.asarray(self.c_force).reshape(-1, 3),
-            contact_geom=np.asarray(self.c_geom, dtype=np.int64).reshape(-1, 2),
+            contact_t=t[tick],
+            contact_pos=cat(self.c_pos, (0, 3)),
+            contact_force=cat(self.c_force, (0, 3)),
+            contact_geom=cat(self.c_geom, (0, 2), np.int64),
         )
 
 
