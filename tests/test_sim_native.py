@@ -222,6 +222,13 @@ def test_replay_records_state_forces_and_contacts(pairs):
     pads = {model.geom("panda/pad_left").id, model.geom("panda/pad_right").id}
     assert pads & set(r.contact_geom[:, 0].tolist())
     assert model.geom("box_geom").id in set(r.contact_geom[:, 1].tolist())
+    # body poses for a viewer: the box rises with the grasp, the tcp body follows the logged tcp
+    B = model.nbody
+    assert r.body_pos.shape == (R, B, 3) and r.body_quat.shape == (R, B, 4) and len(r.body_names) == B
+    np.testing.assert_allclose(np.linalg.norm(r.body_quat, axis=2), 1.0, atol=1e-9)
+    box = r.body_names.index("box")
+    assert r.body_pos[:, box, 2].max() - r.body_pos[0, box, 2] > 0.05
+    assert np.all(r.body_pos[:, 0] == 0)  # the world
     assert r.stiffness.shape == (T, 3, 3) and r.damping.shape == (T, 3, 3) and r.attractors.shape == (T, 3)
     assert np.all(np.linalg.eigvalsh(r.stiffness) > 0)
     # commanded attractor = reference position + K^-1 D v, so it leads the tcp by mm to cm

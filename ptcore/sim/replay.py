@@ -34,7 +34,7 @@ import mujoco
 
 from ptcore._threads import single_threaded
 from ptcore.sim.metrics import TOOLS, TRACKERS
-from ptcore.sim.robot import CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot
+from ptcore.sim.robot import CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot, quat_wxyz_to_xyzw
 
 
 @dataclass
@@ -53,8 +53,10 @@ class ReplayResult:
     on the robot and its tool, world frame, summed over contacts between robot geoms and the rest
     (``mj_contactForce``); and those contacts one by one, flat (C of them): contact_tick (C,) the
     index into record_t, contact_t (C,), contact_pos (C, 3), contact_force (C, 3) on the robot,
-    world frame, contact_geom (C, 2) (robot geom id, other geom id). Contacts are those MuJoCo
-    found in the step that ended at the sample (as the controller and the metrics see them).
+    world frame, contact_geom (C, 2) (robot geom id, other geom id); body_names (B,) and
+    body_pos (R, B, 3), body_quat (R, B, 4) xyzw: every body's world pose, for a viewer. Contacts
+    and body poses are those of the step that ended at the sample (as the controller and the
+    metrics see them; qpos is the state that step reached, 1 ms later).
     """
 
     task: str
@@ -83,10 +85,13 @@ class ReplayResult:
     contact_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_geom: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    body_names: tuple = ()
+    body_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
+    body_quat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 4)))
 
     ARRAYS = ("t", "positions", "orientations", "attractors", "phases", "gripper", "uncertainty", "stiffness", "damping",
               "record_t", "qpos", "qvel", "force_t", "forces", "contact_tick", "contact_t", "contact_pos", "contact_force",
-              "contact_geom")
+              "contact_geom", "body_pos", "body_quat")
 
     def to_json(self) -> dict:
         return {"task": self.task, "success": bool(self.success), **{k: v for k, v in self.metrics.items() if k != "success"}}
@@ -329,7 +334,8 @@ class _Recorder:
         self.model, self.data = model, data
         names = [model.body(int(b)).name for b in model.geom_bodyid]
         self.mine = np.array([n.startswith(prefix) for n in names], dtype=bool)
-        self.t, self.qpos, self.qvel, self.forces = [], [], [], []
+        self.body_names = tuple(model.body(b).name for b in range(model.nbody))
+        self.t, self.qpos, self.qvel, self.forces, self.xpos, self.xquat = [], [], [], [], [], []
         self.c_tick, self.c_pos, self.c_force, self.c_geom = [], [], [], []
 
     def record(self, t: float) -> None:
@@ -338,6 +344,8 @@ class _Recorder:
         self.t.append(t)
         self.qpos.append(d.qpos.copy())
         self.qvel.append(d.qvel.copy())
+        self.xpos.append(d.xpos.copy())
+        self.xquat.append(d.xquat.copy())
         if not d.ncon:
             self.forces.append(np.zeros(3))
             return
@@ -376,6 +384,9 @@ class _Recorder:
             contact_pos=cat(self.c_pos, (0, 3)),
             contact_force=cat(self.c_force, (0, 3)),
             contact_geom=cat(self.c_geom, (0, 2), np.int64),
+            body_names=self.body_names,
+            body_pos=np.asarray(self.xpos).reshape(len(t), self.model.nbody, 3),
+            body_quat=quat_wxyz_to_xyzw(np.asarray(self.xquat).reshape(len(t), self.model.nbody, 4)),
         )
 
 
