@@ -394,7 +394,7 @@ class NativeImpedanceController:
         m.actuator_biasprm[self.all_ids, :3] = bias
         m.actuator_gainprm[self.k_ids, 0] = w[0]
         d.act[self.k_act] = 0.0
-        d.ctrl[self.k_ids] = 0.0 if velocity is None else velocity @ V[0]
+        d.ctrl[self.k_ids] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ V[0]
         # what gravcomp does not cover: Coriolis/centrifugal and the tool's moving parts, frozen
         dof = r.dof_adr
         d.ctrl[r.actuator_ids] = d.qfrc_bias[dof] - d.qfrc_gravcomp[dof]
