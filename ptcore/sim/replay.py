@@ -3,7 +3,10 @@
 Loop: the MuJoCo model steps at 1 kHz with the Cartesian impedance controller; the policy runs at
 ``policy_rate`` Hz (100 by default) on a reference position and its own phase belief, and sets the
 attractor x_d = x_ref + attractor_delta, which then moves on with the commanded velocity until the
-next policy tick; orientation, stiffness, damping and gripper are held in between.
+next policy tick; orientation, stiffness, damping and gripper are held in between. The law is
+evaluated by MuJoCo inside its steps (``controller="native"``: Python runs at the policy tick and
+``mj_step`` integrates the steps up to the next one) or by numpy at every step
+(``controller="reference"``); :mod:`ptcore.sim.robot` says what differs.
 
 The reference x_ref is the policy's own state: it integrates the commanded velocity (a rollout of
 the policy's dynamical system) and is kept within ``reference_limit`` of the measured tcp. Were
@@ -34,7 +37,8 @@ import mujoco
 
 from ptcore._threads import single_threaded
 from ptcore.sim.metrics import TOOLS, TRACKERS
-from ptcore.sim.robot import CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot, quat_wxyz_to_xyzw
+from ptcore.sim.robot import (CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot,
+                              quat_wxyz_to_xyzw, quat_xyzw_to_wxyz)
 
 
 @dataclass
@@ -391,8 +395,6 @@ class _Recorder:
 
 
 def _quat_matrix(q_xyzw) -> np.ndarray:
-    from ptcore.sim.robot import quat_xyzw_to_wxyz
-
     R = np.empty(9)
     mujoco.mju_quat2Mat(R, quat_xyzw_to_wxyz(q_xyzw))
     return R.reshape(3, 3)
