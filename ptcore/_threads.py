@@ -13,11 +13,9 @@ from threadpoolctl import ThreadpoolController
 
 _controller: ThreadpoolController | None = None
 _enabled = True
-# open single_threaded() blocks (any thread): the limits are process-wide, set when the first
-# opens and restored when the last closes
-_depth = 0
-_limiter = None
-_lock = threading.Lock()
+# open single_threaded() blocks of this thread: only the outermost sets and restores the limits
+# (an inner block would set 1 where it is 1 and restore 1), exactly as each block did before
+_local = threading.local()
 
 
 def _get_controller() -> ThreadpoolController:
@@ -31,24 +29,25 @@ def _get_controller() -> ThreadpoolController:
 @contextlib.contextmanager
 def single_threaded():
     """Limit BLAS/OpenMP pools to one thread inside the block (restored afterwards)."""
-    global _depth, _limiter
     if not _enabled:
         yield
         return
-    # Setting the limits costs ~0.1 ms: a block opened inside another (the GP policy queried 100
-    # times a simulated second inside a replay) finds them set already.
-    with _lock:
-        if _depth == 0:
-            _limiter = _get_controller().limit(limits=1)
-        _depth += 1
+    # Setting the limits costs ~0.1 ms: a block opened inside another of the same thread (the GP
+    # policy queried 100 times a simulated second inside a replay) finds them set already.
+    depth = getattr(_local, "depth", 0)
+    if depth:
+        _local.depth = depth + 1
+        try:
+            yield
+        finally:
+            _local.depth = depth
+        return
+    _local.depth = 1
     try:
-        yield
+        with _get_controller().limit(limits=1):
+            yield
     finally:
-        with _lock:
-            _depth -= 1
-            if _depth == 0:
-                _limiter.restore_original_limits()
-                _limiter = None
+        _local.depth = 0
 
 
 @contextlib.contextmanager
