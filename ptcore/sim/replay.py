@@ -103,7 +103,7 @@ class ReplayResult:
     def save_npz(self, path) -> None:
         path = Path(path)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as f:
-            np.savez(f, **{k: getattr(self, k) for k in self.ARRAYS})
+            np.savez_compressed(f, **{k: getattr(self, k) for k in self.ARRAYS})  # body poses of a still scene repeat
         os.replace(f.name, path)
 
 
