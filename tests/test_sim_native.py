@@ -251,6 +251,7 @@ def test_record_rate_and_determinism(pairs, tmp_path):
     a.save_npz(tmp_path / "r.npz")
     with np.load(tmp_path / "r.npz") as z:
         assert z["qpos"].shape == a.qpos.shape and z["contact_force"].shape == a.contact_force.shape
+        assert list(z["body_names"]) == list(a.body_names) and z["body_pos"].shape == a.body_pos.shape
     for bad in (0.0, -5.0, 2000.0, float("nan")):
         with pytest.raises(ValueError, match="record_rate"):
             replay(policy, "reshelving", params, record_rate=bad, duration=0.1)

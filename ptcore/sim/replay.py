@@ -103,7 +103,8 @@ class ReplayResult:
     def save_npz(self, path) -> None:
         path = Path(path)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as f:
-            np.savez_compressed(f, **{k: getattr(self, k) for k in self.ARRAYS})  # body poses of a still scene repeat
+            # compressed: the body poses of a still scene repeat; names as a unicode array (no pickle)
+            np.savez_compressed(f, body_names=np.array(self.body_names, dtype=str), **{k: getattr(self, k) for k in self.ARRAYS})
         os.replace(f.name, path)
 
 
