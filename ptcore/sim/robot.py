@@ -342,10 +342,16 @@ class NativeImpedanceController:
         self.wrap = np.array([m.tendon_adr[t] for t in tendons])
         self.arm_bodies = np.array([m.body(f"{p}{n}").id for n in [f"link{i}" for i in range(1, 8)] + ["flange"]])
         self.all_ids = np.concatenate([self.k_ids, self.d_ids, self.r_ids, self.n_ids])
-        self._eye7, self._eye6, self._eye3 = np.eye(7), np.eye(6), np.eye(3)
+        self._eye3 = np.eye(3)
         self._frames, self._quats = np.zeros((3, 3, 3)), np.zeros((3, 4))
         self._bias = np.zeros((len(self.all_ids), 3))
         self._bias[9:, 1:] = -self.K_null, -self.D_null
+        self._jac = np.zeros((6, m.nv))
+        # the bindings build a new array view at every attribute access: keep them
+        d = robot.data
+        self._biasprm, self._gainprm, self._site_quat, self._wrap_prm = m.actuator_biasprm, m.actuator_gainprm, m.site_quat, m.wrap_prm
+        self._act, self._ctrl, self._mocap_pos = d.act, d.ctrl, d.mocap_pos
+        self._qfrc_bias, self._qfrc_gravcomp = d.qfrc_bias, d.qfrc_gravcomp
 
     def enable(self) -> None:
         """Gravity compensation on (call mj_forward before the first set_target)."""
@@ -369,21 +375,23 @@ class NativeImpedanceController:
         m, d = r.model, r.data
         w, V = np.linalg.eigh(np.stack([K, D]))  # symmetric: eigh reads the lower triangle
         V[:, :, 2] *= np.sign(np.linalg.det(V))[:, None]  # right-handed: the site frames
-        d.mocap_pos[self.mocap] = x_d
+        self._mocap_pos[self.mocap] = x_d
         self._frames[:2] = V
         self._frames[2] = self._eye3 if R_d is None else R_d
         for k in range(3):
             mujoco.mju_mat2Quat(self._quats[k], self._frames[k].reshape(9))
-        m.site_quat[self.sites] = self._quats
+        self._site_quat[self.sites] = self._quats
         k_rot, d_rot = (self.K_rot * K_rot_scale, self.D_rot * np.sqrt(K_rot_scale)) if R_d is not None else (0.0, 0.0)
-        # null space, frozen at the tick: N = sum_k lambda_k n_k n_k^T over its leading eigenvectors
-        Jp, Jr = r.jacobian()
-        J = np.vstack([Jp, Jr])
-        N = self._eye7 - J.T @ np.linalg.solve(J @ J.T + 1e-6 * self._eye6, J)
-        wn, Vn = np.linalg.eigh(N)
-        coef = Vn[:, -NULL_RANK:] * np.sqrt(np.maximum(wn[-NULL_RANK:], 0.0))  # (7, rank)
+        # null space, frozen at the tick. With J = U S V^T the reference's projector
+        # N = I - J^T (J J^T + 1e-6 I)^-1 J is V diag(1e-6 / (s_i^2 + 1e-6), 1) V^T: its leading
+        # eigenvectors are J's null vector (eigenvalue 1) and its weakest singular direction
+        mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], r.site_id)
+        _, sv, Vt = np.linalg.svd(self._jac[:, r.dof_adr])
+        lam = np.r_[1e-6 / (sv[6 - NULL_RANK + 1 :] ** 2 + 1e-6), 1.0]  # (rank,) ascending
+        coef = Vt[7 - NULL_RANK :].T * np.sqrt(lam)  # (7, rank)
+        wrap = self._wrap_prm
         for k in range(NULL_RANK):
-            m.wrap_prm[self.wrap[k] : self.wrap[k] + 7] = coef[:, k]
+            wrap[self.wrap[k] : self.wrap[k] + 7] = coef[:, k]
         # force = gain act + b0 + b1 length + b2 velocity, per actuator (rows k0-2 d0-2 r0-2 n0-1)
         bias = self._bias
         bias[0:3, 1] = -w[0]
@@ -391,10 +399,11 @@ class NativeImpedanceController:
         bias[6:9, 1] = -k_rot
         bias[6:9, 2] = -d_rot
         bias[9:, 0] = self.K_null * (coef.T @ self.q_null)
-        m.actuator_biasprm[self.all_ids, :3] = bias
-        m.actuator_gainprm[self.k_ids, 0] = w[0]
-        d.act[self.k_act] = 0.0
-        d.ctrl[self.k_ids] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ V[0]
+        self._biasprm[self.all_ids, :3] = bias
+        self._gainprm[self.k_ids, 0] = w[0]
+        self._act[self.k_act] = 0.0
+        ctrl = self._ctrl
+        ctrl[self.k_ids] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ V[0]
         # what gravcomp does not cover: Coriolis/centrifugal and the tool's moving parts, frozen
         dof = r.dof_adr
-        d.ctrl[r.actuator_ids] = d.qfrc_bias[dof] - d.qfrc_gravcomp[dof]
+        ctrl[r.actuator_ids] = self._qfrc_bias[dof] - self._qfrc_gravcomp[dof]
