@@ -46,7 +46,7 @@ def pair_policy(data: Path, task: str, scene: str, keypoints: str = "auto"):
     demo, target = data / task / "demonstration.mcap", data / task / f"{scene}.mcap"
     for path in (demo, target):
         if not path.is_file():
-            raise ValueError(f"--data: {path} not found (the sample dataset, see data/README)")
+            raise ValueError(f"--data: {path} not found")
     res = generalize(demo, target, config={"keypoints": keypoints})
     policy = GPPolicy(**tasks.policy_options(task)).fit_episode(res.transported)
     return policy, res.scene.episode.metadata.get("scene_params"), f"{task}/{scene}"
@@ -66,6 +66,9 @@ def run(args) -> int:
     from ptcore._threads import single_threaded
     from ptcore.bench._common import machine_info, print_machine
 
+    if args.repeat < 1:
+        print("pt bench sim: --repeat must be at least 1")
+        return 1
     print_machine()
     load0 = os.getloadavg()
     print(f"load average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} (1/5/15 min) on {os.cpu_count()} cores")
