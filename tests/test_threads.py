@@ -3,13 +3,12 @@ block of a thread closes, nested blocks free."""
 
 import threading
 
-from threadpoolctl import threadpool_info
-
-from ptcore._threads import blas_guard, single_threaded
+from ptcore._threads import _get_controller, blas_guard, single_threaded
 
 
 def _blas_threads():
-    return {p["num_threads"] for p in threadpool_info() if p.get("user_api") == "blas"}
+    # the libraries the guard controls (its controller is built once: a BLAS loaded later is not)
+    return {lib.num_threads for lib in _get_controller().lib_controllers if lib.user_api == "blas"}
 
 
 def test_nested_blocks_keep_one_thread_until_the_outermost_closes():
