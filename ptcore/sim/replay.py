@@ -176,9 +176,10 @@ def replay(
     dt = model.opt.timestep
     if record_rate is not None and not (np.isfinite(record_rate) and 0 < record_rate <= 1.0 / dt):
         raise ValueError(f"record_rate: must be in (0, {1.0 / dt:g}] Hz or None, got {record_rate!r}")
-    native = NativeImpedanceController(robot) if controller == "native" or _has_impedance_actuators(model, robot) else None
-    if native is not None:
-        native.disable()
+    if controller == "native" or _has_impedance_actuators(model, robot):
+        # inert until enabled below (the reference then runs as on a model without them); a model
+        # without the actuators is refused here for the native controller, before any work
+        NativeImpedanceController(robot).disable()
     rng = np.random.default_rng(seed)
     x0 = np.asarray(policy.start_position_ if start_position is None else start_position, dtype=np.float64)
     q0 = policy.start_orientation_ if start_orientation is None else start_orientation
