@@ -121,7 +121,7 @@ def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, 
     t = R["record_t"]
     assert info["rate"] == 100.0 and info["ticks"] == len(t) == 200
     data = mujoco.MjData(model)
-    robot_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith("panda/")]
+    robot_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith("panda/") and model.body_geomnum[b] > 0]
     assert len(robot_bodies) == 10
     for b in robot_bodies:
         path = ms.body_entity(ROOT, model.body(b).name)

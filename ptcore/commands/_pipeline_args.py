@@ -101,6 +101,8 @@ def add_rerun_arguments(p, default_file: bool) -> None:
                    help="stream to a running viewer (default rerun+http://127.0.0.1:9876/proxy)")
     if default_file:
         x.add_argument("--no-rerun", action="store_true", help="no recording")
+    g.add_argument("--rerun-rate", type=float, default=None, metavar="HZ",
+                   help="rate of the simulated robot's poses in the recording (default 100 Hz, the policy rate)")
 
 
 def add_runner_arguments(p) -> None:
@@ -147,7 +149,10 @@ def sink_from_args(args, default_file: Path | None = None):
 
     if getattr(args, "no_rerun", False):
         return None
-    sink = RerunSink.from_args(path=args.rerun or default_file, spawn=args.spawn, connect=args.connect)
+    rate = getattr(args, "rerun_rate", None)
+    if rate is not None and not rate > 0:
+        raise ValueError(f"--rerun-rate: must be a positive number of Hz, got {rate:g}")
+    sink = RerunSink.from_args(path=args.rerun or default_file, spawn=args.spawn, connect=args.connect, rate=rate)
     check_sink(sink)
     return sink
 

@@ -152,7 +152,7 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
             r = h.call("refit", stages.refit, episode, sim, scene_params, config, cache)
             replayed = h.call("replay", stages.replay, r, sim, scene_params, config, cache, spec.video)
             metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
-            h.done("replay", replayed)
+            h.done("replay", replayed, scene=sim, scene_params=scene_params)
     metrics["seconds"] = float(time.perf_counter() - t_start)
     h.done("metrics", metrics)
     return PairResult(name=name, metrics=metrics, transported=tr.episode if tr else None,

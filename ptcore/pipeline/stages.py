@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import inspect
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -288,29 +287,34 @@ def replay_metrics_row(res) -> dict:
     return metrics
 
 
+def replay_trajectory(res) -> dict:
+    """The arrays of a replay that the summary, the cache and the Rerun view keep: the policy-rate path,
+    and at the record rate (t = 0 when the policy starts) the contact force on the robot, the model's
+    state and the individual contacts, with the commanded attractor and stiffness at those times."""
+    f = np.asarray
+    traj = {"t": f(res.t, float), "positions": f(res.positions, float), "orientations": f(res.orientations, float),
+            "uncertainty": f(res.uncertainty, float), "force_t": f(res.force_t, float), "forces": f(res.forces, float),
+            "record_t": f(res.record_t, float), "qpos": f(res.qpos, float), "contact_t": f(res.contact_t, float),
+            "contact_pos": f(res.contact_pos, float), "contact_force": f(res.contact_force, float)}
+    t, rt = traj["t"], traj["record_t"]
+    if len(t) and len(rt):
+        tick = np.clip(np.searchsorted(t, rt, side="right") - 1, 0, len(t) - 1)  # the tick in force at each record
+        traj["attractor"] = f(res.attractors, float)[tick]
+        if len(res.stiffness):
+            traj["stiffness"] = f(res.stiffness, float)[tick]
+    return traj
+
+
 def replay(r: Refit, scene: str, scene_params: dict | None, config: PipelineConfig, cache: MapCache | None = None,
            video=None) -> Replayed:
     """Replay the refitted policy in the simulated ``scene`` (metrics, trajectory with the contact-force series)."""
     if r.cached is not None:
         return Replayed(*r.cached)
-    from ptcore.pipeline.probe import force_probe  # MuJoCo: deferred until a replay runs
-    from ptcore.sim.replay import replay as sim_replay
-    from ptcore.sim.replay import task_model
+    from ptcore.sim.replay import replay as sim_replay  # MuJoCo: deferred until a replay runs
 
-    opts = dict(config.replay_options)
-    model, data, robot = task_model(scene, scene_params)
-    probe = force_probe(robot)
-    res = sim_replay(r.policy, scene, scene_params, model_data=(model, data, probe), seed=int(config.seed),
-                     video=video, **opts)
+    res = sim_replay(r.policy, scene, scene_params, seed=int(config.seed), video=video, **dict(config.replay_options))
     metrics = replay_metrics_row(res)
-    traj = {"t": np.asarray(res.t, float), "positions": np.asarray(res.positions, float),
-            "orientations": np.asarray(res.orientations, float), "uncertainty": np.asarray(res.uncertainty, float)}
-    if probe.force_t:
-        traj["forces"] = np.asarray(probe.forces, float)
-        settle = opts.get("settle", inspect.signature(sim_replay).parameters["settle"].default)
-        traj["force_t"] = np.asarray(probe.force_t, float) - float(settle)  # replay t = 0 when the policy starts
-        keep = traj["force_t"] >= 0
-        traj["forces"], traj["force_t"] = traj["forces"][keep], traj["force_t"][keep]
+    traj = replay_trajectory(res)
     if cache is not None and r.key is not None and video is None:
         cache.put_json("replays", r.key, metrics, traj)
     return Replayed(dict(metrics, cache_hit=False), traj, res)

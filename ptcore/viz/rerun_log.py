@@ -58,14 +58,16 @@ class RerunSink(dict):
     plus ``recording_id``."""
 
     @classmethod
-    def from_args(cls, path=None, spawn: bool = False, connect: str | None = None, recording_id: str | None = None):
+    def from_args(cls, path=None, spawn: bool = False, connect: str | None = None, recording_id: str | None = None,
+                  rate: float | None = None):
         rid = recording_id or str(uuid.uuid4())
+        extra = {} if rate is None else {"rate": float(rate)}
         if connect:
-            return cls(mode="connect", url=connect, recording_id=rid)
+            return cls(mode="connect", url=connect, recording_id=rid, **extra)
         if spawn:
-            return cls(mode="spawn", recording_id=rid)
+            return cls(mode="spawn", recording_id=rid, **extra)
         if path:
-            return cls(mode="save", path=str(path), recording_id=rid)
+            return cls(mode="save", path=str(path), recording_id=rid, **extra)
         return None
 
 
@@ -243,10 +245,11 @@ class PairLogger:
     ``has`` records what was logged (cameras, clouds, replay) for the blueprint.
     """
 
-    def __init__(self, rec, name: str, max_points: int = 20000, n_markers: int = 16):
+    def __init__(self, rec, name: str, max_points: int = 20000, n_markers: int = 16, rate: float | None = None):
         import rerun as rr
 
         self.rr = rr
+        self.rate = rate  # Hz of the simulated scene's body poses (None: ptcore.viz.mujoco_scene's default)
         self.rec = rec
         self.name = name
         self.prefix = pair_prefix(name)
@@ -363,7 +366,9 @@ class PairLogger:
                                   columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
 
     # ---- stage 4: the replay
-    def replay(self, metrics: dict, traj: dict) -> None:
+    def replay(self, metrics: dict, traj: dict, scene: str | None = None, scene_params: dict | None = None) -> None:
+        """The replayed path, force and uncertainty series; with ``scene`` and the recorded model state
+        (``traj["qpos"]``) the simulated robot, tool and objects moving on the same time line."""
         rr = self.rr
         if not traj or "positions" not in traj or not len(traj["positions"]):
             return
@@ -387,6 +392,13 @@ class PairLogger:
                     self.rec.send_columns(f"{self.prefix}/replay/force/{axis}", indexes=[tf],
                                           columns=rr.Scalars.columns(scalars=F[:, k]))
         self.has["replay"] = True
+        if scene is not None and len(traj.get("qpos", ())):
+            from ptcore.sim.replay import task_model
+            from ptcore.viz.mujoco_scene import log_replay_scene
+
+            model, _, _ = task_model(scene, scene_params)
+            log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate)
+            self.has["sim"] = True
 
     def metrics(self, metrics: dict) -> None:
         rows = "\n".join(f"| {k} | {_cell(v)} |" for k, v in metrics.items() if k not in ("demo", "scene", "output"))
@@ -417,7 +429,7 @@ class LoggerHooks:
         elif stage == "transport":
             lg.transport(ctx["demo"].episode, value.episode, value.result, ctx["map"])
         elif stage == "replay":
-            lg.replay(value.metrics, value.trajectory)
+            lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"))
         elif stage == "metrics":
             lg.metrics(value)
 
@@ -442,7 +454,7 @@ class RerunHooks(LoggerHooks):
                 if self.blueprint else None
             self.rec = self._open.enter_context(recording(self.sink, path=self.path, blueprint=bp,
                                                           name=self.name if self.blueprint else None))
-            self.logger = PairLogger(self.rec, self.name)
+            self.logger = PairLogger(self.rec, self.name, rate=self.sink.get("rate"))
         super().done(stage, value, **ctx)
 
     def close(self) -> None:
@@ -502,7 +514,8 @@ def pair_blueprint(name: str, has: dict | None = None):
     if look:
         c, r = np.asarray(look[:3], float), max(float(look[3]), 0.1)
         eye = rrb.EyeControls3D(position=c + r * np.array([1.1, -1.6, 1.1]), look_target=c, eye_up=[0.0, 0.0, 1.0])
-    view3d = rrb.Spatial3DView(origin=f"{P}/world", name=f"{name}: 3-D", eye_controls=eye)
+    view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=[f"+ {P}/world/**", f"- {P}/world/sim/**"],
+                               name=f"{name}: 3-D", eye_controls=eye)
     return rrb.Horizontal(view3d, rrb.Vertical(*side), column_shares=[3, 2], name=name)
 
 
@@ -510,7 +523,13 @@ def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_
     """Tabs: the run summary, then one tab per pair (``pairs``: (name, has) from the loggers)."""
     import rerun.blueprint as rrb
 
-    tabs = [pair_blueprint(n, h) for n, h in pairs]
+    from ptcore.viz.mujoco_scene import replay_blueprint
+
+    tabs = []
+    for n, h in pairs:
+        tabs.append(pair_blueprint(n, h))
+        if h is None or h.get("replay"):  # the robot doing the task, beside its force and uncertainty
+            tabs.append(replay_blueprint(n, has=h))
     if summary:
         tabs.insert(0, rrb.TextDocumentView(origin="run/summary", name="summary"))
     root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs, active_tab=1 if summary and len(tabs) > 1 else 0)
