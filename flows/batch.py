@@ -217,7 +217,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     if dask_address:
         task_runner = "dask"
         probe_dask_address(dask_address, what="dask_address")
-    pairs, unreadable = pipeline.plan_pairs(demos, scenes)
+    pairs, unreadable = pipeline.plan_pairs(demos, scenes, profile=(config or {}).get("profile"))
     title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
     _rename_flow_run(title, logger)
     n_workers = workers
@@ -238,10 +238,10 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
         runner_text = f"{n} worker processes"
     else:
         runner_text = f"{n} thread{'s' if n != 1 else ''}"
-    logger.info("%s on %s%s", title, runner_text, f", {len(unreadable)} unreadable episode(s)" if unreadable else "")
+    logger.info("%s on %s%s", title, runner_text, f", {len(unreadable)} file(s) skipped" if unreadable else "")
     if progress:
         print(f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner ({runner_text})"
-              + (f", {len(unreadable)} unreadable episode(s)" if unreadable else ""), flush=True)
+              + (f", {len(unreadable)} file(s) skipped" if unreadable else ""), flush=True)
         for path, err in unreadable:
             print(f"  skipped {path}: {err}", flush=True)
     for path, err in unreadable:
@@ -270,7 +270,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     for k, (d, s) in enumerate(pairs):
         name = pipeline.pair_name(d, s)
         items.append({"name": name, "demo": str(Path(d).resolve()), "scene": str(Path(s).resolve()),
-                      "output": str(pipeline.output_path(out, d, s)),
+                      "output": str(pipeline.output_path(out, d, s, (config or {}).get("output_format", "mcap"))),
                       "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None})
     rows = []
     if items:

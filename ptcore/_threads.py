@@ -7,11 +7,15 @@ guard off with :func:`blas_guard` to show the difference."""
 from __future__ import annotations
 
 import contextlib
+import threading
 
 from threadpoolctl import ThreadpoolController
 
 _controller: ThreadpoolController | None = None
 _enabled = True
+# open single_threaded() blocks of this thread: only the outermost sets and restores the limits
+# (an inner block would set 1 where it is 1 and restore 1), exactly as each block did before
+_local = threading.local()
 
 
 def _get_controller() -> ThreadpoolController:
@@ -28,8 +32,22 @@ def single_threaded():
     if not _enabled:
         yield
         return
-    with _get_controller().limit(limits=1):
-        yield
+    # Setting the limits costs ~0.1 ms: a block opened inside another of the same thread (the GP
+    # policy queried 100 times a simulated second inside a replay) finds them set already.
+    depth = getattr(_local, "depth", 0)
+    if depth:
+        _local.depth = depth + 1
+        try:
+            yield
+        finally:
+            _local.depth = depth
+        return
+    _local.depth = 1
+    try:
+        with _get_controller().limit(limits=1):
+            yield
+    finally:
+        _local.depth = 0
 
 
 @contextlib.contextmanager

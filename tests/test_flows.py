@@ -1,4 +1,4 @@
-"""Prefect flows end to end, against ONE shared Prefect test server for this module (prefect_test_harness).
+"""Prefect flows end to end, against the session's one Prefect test server (``prefect_server`` in conftest.py).
 
 The core these flows wrap is tested without Prefect in tests/test_pipeline.py.
 """
@@ -10,14 +10,12 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="pt-prefect-home-"))
 from flows.env import prefect_defaults  # noqa: E402
 
 prefect_defaults()
@@ -33,15 +31,6 @@ DATA = REPO / "data"
 GIVEN = {"keypoints": "given"}
 NUMERIC = ["n_keypoints", "n_labels", "keypoint_rmse", "det_positive_fraction", "jacobian_det_min",
            "position_std_mean", "position_std_max", "velocity_var_mean"]
-
-
-@pytest.fixture(scope="module")
-def prefect_server():
-    from prefect.settings import PREFECT_API_URL
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=180):
-        yield PREFECT_API_URL.value()
 
 
 def _big_scene(k: int, n: int) -> Episode:
