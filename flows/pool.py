@@ -13,7 +13,9 @@ BrokenProcessPool, the pool is replaced and the task's retry runs them once more
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -23,9 +25,19 @@ _POOLS: dict[int, ProcessPoolExecutor] = {}
 _LOCK = threading.Lock()
 
 
+def _exit_with_parent(parent: int, period: float = 1.0) -> None:
+    while True:
+        time.sleep(period)
+        if os.getppid() != parent:  # the flow's process is gone (SIGKILL, OOM killer): no orphans left behind
+            os._exit(1)
+
+
 def _worker_init() -> None:
-    """In each worker process: one BLAS/OpenMP/torch thread (the pool has one process per core)."""
+    """In each worker process: one BLAS/OpenMP/torch thread (the pool has one process per core), and an
+    exit when the parent dies."""
     from threadpoolctl import threadpool_limits
+
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
     threadpool_limits(1)
     try:

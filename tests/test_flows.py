@@ -277,6 +277,8 @@ def test_a_batch_with_a_bad_episode_is_a_failed_flow_run_naming_it_with_the_tabl
     code = main(["batch", folder, "-o", str(out), "--cache", str(tmp_path / "cache"), "--keypoints", "given"])
     assert code == 1
     assert "FAILED scene_truncated" in capsys.readouterr().out
+    fit_pids = {e["pid"] for e in pipeline.MapCache(tmp_path / "cache").events("fit")}
+    assert len(fit_pids) >= 1 and os.getpid() not in fit_pids  # the maps were fitted in worker processes
     APILogHandler().flush()
 
     with get_client(sync_client=True) as client:

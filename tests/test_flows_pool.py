@@ -1,0 +1,49 @@
+"""The default runner's worker processes (flows/pool.py): pairs run in other processes, in parallel, and a
+worker that dies costs only the calls in flight."""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from flows import pool
+
+
+def _pid_after(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+@pytest.fixture
+def fresh_pools():
+    pool.shutdown()
+    yield
+    pool.shutdown()
+
+
+def test_two_calls_run_at_once_in_two_worker_processes(fresh_pools):
+    with ThreadPoolExecutor(2) as threads:
+        seen, deadline = set(), time.monotonic() + 60  # workers start on demand (spawn + imports): not timed
+        while len(seen) < 2 and time.monotonic() < deadline:
+            seen |= set(threads.map(lambda _: pool.run_in_pool(2, _pid_after, 0.5), range(2)))
+        t0 = time.perf_counter()
+        pids = list(threads.map(lambda _: pool.run_in_pool(2, _pid_after, 1.0), range(2)))
+        elapsed = time.perf_counter() - t0
+    assert len(set(pids)) == 2 and os.getpid() not in pids
+    assert elapsed < 1.9, f"the two 1 s calls took {elapsed:.2f} s: not in parallel"
+
+
+def test_an_exception_in_a_worker_reaches_the_caller_as_it_was(fresh_pools):
+    with pytest.raises(ValueError, match="^invalid literal for int"):
+        pool.run_in_pool(2, int, "abc")
+
+
+def test_a_dead_worker_breaks_the_call_in_flight_and_the_pool_is_replaced(fresh_pools):
+    first = pool.get_pool(2)
+    with pytest.raises(pool.BrokenProcessPool):
+        pool.run_in_pool(2, os._exit, 3)
+    assert pool.get_pool(2) is not first
+    assert pool.run_in_pool(2, _pid_after, 0.0) != os.getpid()
