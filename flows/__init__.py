@@ -12,6 +12,7 @@ _EXPORTS = {
     "generalize_pair": "flows.core", "ingest_flow": "flows.core",
     "fit_map_flow": "flows.core", "generalize": "flows.core",
     "batch": "flows.batch", "batch_pairs": "flows.batch", "make_task_runner": "flows.batch",
+    "run_batch": "flows.batch", "probe_dask_address": "flows.batch", "BatchFailed": "flows.report",
     "build_deployment": "flows.serve", "serve": "flows.serve",
 }
 
