@@ -134,21 +134,31 @@ def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
 @flow(name="pt-batch-pairs")
 def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | None = ".pt-cache",
                 rerun: dict | None = None, use_cache: bool = True, progress: bool = True,
-                pool_workers: int | None = None) -> list[dict]:
+                pool_workers: int | None = None, max_in_flight: int | None = None) -> list[dict]:
     """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``) as a concurrent task
-    (task run ``generalize <pair>``; its stages in the worker processes when ``pool_workers``);
-    every finished pair is logged to the flow run."""
+    (task run ``generalize <pair>``; its stages in the worker processes when ``pool_workers``), at
+    most ``max_in_flight`` submitted at a time (None: all at once); every finished pair is logged."""
     logger = get_run_logger()
     t0 = time.perf_counter()
-    futures = {}
-    for it in items:
-        fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
-            it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache,
-            pool_workers)
-        futures[fut] = it
+    window = max_in_flight or len(items)
+    todo = iter(items)
+    in_flight: dict = {}
+
+    def submit_next() -> None:
+        it = next(todo, None)
+        if it is not None:
+            fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
+                it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache,
+                pool_workers)
+            in_flight[fut] = it
+
+    for _ in range(window):
+        submit_next()
     rows = []
-    for fut in as_completed(list(futures)):
-        it = futures.pop(fut)
+    while in_flight:
+        fut = next(iter(as_completed(list(in_flight))))
+        it = in_flight.pop(fut)
+        submit_next()  # a bounded number of pairs in flight: memory does not grow with the batch
         try:
             row = fut.result()
         except Exception as exc:  # the task's own exception: one line naming the file
@@ -221,7 +231,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
     _rename_flow_run(title, logger)
     n_workers = workers
-    if task_runner in ("default", "dask") and not dask_address and pairs:
+    if not dask_address and pairs:
         n_workers = min(workers or os.cpu_count() or 1, len(pairs))  # no idle processes to start
     kind = task_runner
     if kind == "default" and cache_dir and str(cache_dir).startswith("memory://"):
@@ -229,6 +239,9 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     runner = make_task_runner(kind, dask_address, n_workers, dask_cluster_kwargs)
     pool_workers = (n_workers or os.cpu_count() or 1) if kind == "default" else None
     pool_workers = pool_workers if pool_workers and pool_workers > 1 else None
+    # pairs submitted ahead of the workers: enough to keep them busy, few enough that what each
+    # submitted task holds (Dask keeps its pickled context on the scheduler) stays flat in the batch size
+    in_flight = _IN_FLIGHT_PER_WORKER * n_workers if n_workers else _IN_FLIGHT_REMOTE
     n = n_workers or os.cpu_count() or 1
     if dask_address:
         runner_text = f"the Dask scheduler at {dask_address}"
@@ -276,7 +289,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     if items:
         with _workers_share_this_server():
             rows = batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
-                items, config, cache_dir, task_sink, use_cache, progress, pool_workers)
+                items, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight)
     for path, err in unreadable:
         rows.append(pipeline.failure_row(Path(path).stem, None, path, err))
     order = {it["name"]: k for k, it in enumerate(items)}
@@ -320,6 +333,9 @@ def run_batch(*args, **kwargs) -> dict:
         raise value
     return dict(value, state=state.name, state_message=state.message)
 
+
+_IN_FLIGHT_PER_WORKER = 4
+_IN_FLIGHT_REMOTE = 256  # a scheduler address: its worker count is not known here
 
 _TABLE_COLUMNS = ["pair", "status", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
                   "velocity_var_mean", "cache_hit", "replay_success"]
