@@ -380,3 +380,21 @@ def test_the_failure_message_names_the_first_twenty_pairs():
     assert failure_message(["a/s1", "b/s2"], 16) == "2 of 16 pair(s) failed: a/s1, b/s2"
     many = failure_message([f"t/scene_{k}" for k in range(25)], 1000)
     assert many.startswith("25 of 1000 pair(s) failed: t/scene_0, ") and many.endswith("t/scene_19 and 5 more")
+
+
+def test_bench_batch_pairs_reports_rate_memory_and_disk(prefect_server, tmp_path):
+    import json
+
+    from ptcore.cli import main
+
+    if not (DATA / "reshelving" / "scene_4.mcap").is_file():
+        pytest.skip("sample dataset data/ not generated")
+    out = tmp_path / "p.json"
+    assert main(["bench", "batch", "--pairs", "4", "--runners", "default", "threads", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["pairs"] == 4 and [e["runner"] for e in r["runs"]] == ["default", "threads"]
+    for e in r["runs"]:
+        assert e["mode"] == "transport" and 0 < e["warm_s"] and 0 < e["cold_s"]
+        assert 1e8 < e["cold_peak_rss_bytes"] < 8e9  # at least this process; less than the machine
+        assert 1e4 < e["disk_per_pair_bytes"]["outputs"] < 1e7 and e["disk_per_pair_bytes"]["cache"] > 1e3
+        assert len(e["load_before"]) == 3
