@@ -15,7 +15,7 @@ from ptcore.sim import scenes
 from ptcore.sim.replay import ReplayResult, replay, task_model
 from ptcore.sim.robot import CartesianImpedanceController, NativeImpedanceController
 from ptcore.sim.scripted import cleaning_demo, dressing_demo, reshelving_demo
-from ptcore.tasks import POLICY_OPTIONS
+from ptcore.tasks import get_task
 
 Q_TEST = np.array([0.1, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5])
 Q_NULL = np.array([0.0, -0.7, 0.0, -2.3, 0.0, 1.6, 0.8])
@@ -119,7 +119,7 @@ def pairs():
     P[:, 2] += scenes.surface_height(s, P[:, 0], P[:, 1])
     R = Rotation.align_vectors([-scenes.surface_normal(s, 0.55, 0.0)], [[0, 0, 1.0]])[0]
     lab.update(positions=P, velocities=np.gradient(P, lab["stamps"], axis=0), orientations=np.tile(R.as_quat(), (len(P), 1)))
-    out["cleaning"] = (GPPolicy(**POLICY_OPTIONS["cleaning"]).fit(**lab), params)
+    out["cleaning"] = (GPPolicy(**get_task("cleaning").policy.options).fit(**lab), params)
     return out
 
 

@@ -48,7 +48,7 @@ def pair_policy(data: Path, task: str, scene: str, keypoints: str = "auto"):
         if not path.is_file():
             raise ValueError(f"--data: {path} not found")
     res = generalize(demo, target, config={"keypoints": keypoints})
-    policy = GPPolicy(**tasks.policy_options(task)).fit_episode(res.transported)
+    policy = GPPolicy(**tasks.get_task(task).policy.options).fit_episode(res.transported)
     return policy, res.scene.episode.metadata.get("scene_params"), f"{task}/{scene}"
 
 
