@@ -28,6 +28,39 @@ from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
 FORMAT = "ptcore.PolicyTransport"
 FORMAT_VERSION = 1
 
+# The authors' GP (scikit-learn's GaussianProcessRegressor, alpha=1e-10): ConstantKernel(0.1) *
+# RBF(length_scale=[0.1], bounds) + WhiteKernel(1e-7, fixed), on the inputs and outputs as given.
+_PAPER_GP = dict(
+    method="gp", rotation=False, scale=False, isotropic=True, normalize=False, lengthscale=0.1,
+    signal_std=float(np.sqrt(0.1)), signal_var_bounds=(1e-5, 1e5), noise_std=float(np.sqrt(1e-7)),
+    optimize_noise=False,
+)
+
+#: Named configurations, applied with :func:`preset` / :meth:`PolicyTransport.from_preset`.
+#: ``"transport"``: the PolicyTransport arguments; ``"keypoints"``: the tag keypoint recipe
+#: (``recipe="paper"``: :func:`ptcore.keypoints.apriltag.paper_tag_keypoints` with its
+#: ``square_factor``; ``recipe="centres"``: the tag centres only, i.e. ``center_only=True``).
+#: The paper configurations reproduce the authors' planned rollouts in the public robot data:
+#: reshelving to < 1e-6 m and < 1e-4 deg, dressing to 1-3 cm (docs/benchmarks.md).
+PRESETS: dict[str, dict] = {
+    "paper-reshelving": {
+        "transport": {**_PAPER_GP, "lengthscale_bounds": (0.1, 0.5)},
+        "keypoints": {"recipe": "paper", "square_factor": 2.0},
+    },
+    "paper-dressing": {
+        "transport": {**_PAPER_GP, "lengthscale_bounds": (0.05, 0.15)},
+        "keypoints": {"recipe": "centres", "center_only": True},
+    },
+}
+
+
+def preset(name: str) -> dict:
+    """A copy of ``PRESETS[name]``: ``{"transport": {...}, "keypoints": {...}}``."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    entry = PRESETS[name]
+    return {"transport": dict(entry["transport"]), "keypoints": dict(entry["keypoints"])}
+
 
 @dataclass
 class TransportResult:
@@ -82,6 +115,11 @@ class PolicyTransport:
         self.rotation = rotation
         self.seed = seed
         self.options = options
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides) -> "PolicyTransport":
+        """An unfitted map configured as ``PRESETS[name]["transport"]``, updated by ``overrides``."""
+        return cls(**{**preset(name)["transport"], **overrides})
 
     # ------------------------------------------------------------------ fitting
     def fit(self, source, target) -> "PolicyTransport":
@@ -292,4 +330,4 @@ def _jsonable(options: dict) -> dict:
     return out
 
 
-__all__ = ["PolicyTransport", "TransportResult", "ResidualModel"]
+__all__ = ["PolicyTransport", "TransportResult", "ResidualModel", "PRESETS", "preset"]

@@ -345,11 +345,30 @@ def test_reference_cleaning_case(reference_dir):
     distance to the authors' planned rollout (another implementation: centimetres expected)."""
     src = np.load(reference_dir / "robot/cleaning/source.npz")
     X, Q, S = src["demo_position"], src["demo_quaternion"], src["source_points"]
-    for k, dist_max in enumerate([0.025, 0.035, 0.045]):
+    from ptcore.bench.robot import quat_angle_deg
+
+    def tool_vs_normal(positions, quats, grid):
+        """Angle (deg) of the tool's z axis to the downward normal of the surface under it."""
+        z = Rotation.from_quat(quats).as_matrix()[:, :, 2]
+        out = []
+        for p, zi in zip(positions, z):
+            near = grid[np.argsort(np.linalg.norm(grid - p, axis=1))[:16]]
+            n = np.linalg.svd(near - near.mean(0))[2][-1]
+            out.append(np.degrees(np.arccos(min(1.0, abs(zi @ n)))))
+        return np.array(out)
+
+    # (mean distance, median angle to the authors' plan in deg) measured 0.8-1.9 cm, 3.4-5.9 deg
+    for k, (dist_max, angle_med) in enumerate([(0.025, 4.5), (0.035, 5.5), (0.045, 7.0)]):
         tgt = np.load(reference_dir / f"robot/cleaning/target_{k}.npz")
-        tp = PolicyTransport(method="gp").fit(S, tgt["target_points"])
+        T = tgt["target_points"]
+        tp = PolicyTransport(method="gp").fit(S, T)
         out = tp.transport(X, velocities=np.gradient(X, axis=0), orientations=Q, stiffness=np.eye(3) * 500)
         assert tp.keypoint_rmse < 1e-3
         assert out.det_positive_fraction == 1.0  # property (ii) on every label
         assert np.mean(np.linalg.norm(out.positions - tgt["rollout_position"], axis=1)) < dist_max
-        assert np.all(np.isfinite(out.orientations)) and np.all(out.position_std >= 0)
+        assert np.median(quat_angle_deg(out.orientations, tgt["rollout_quaternion"])) < angle_med
+        # the tool keeps its pose to the surface: 6.4 deg off the normal on the source, 5.4-9.8 on the
+        # targets, which are tilted by up to 23 deg (the untransported orientation would be that far off)
+        assert np.median(tool_vs_normal(out.positions, out.orientations, T)) < 11.0
+        assert np.all(out.position_std >= 0)
+    assert np.median(tool_vs_normal(X, Q, S)) == pytest.approx(6.35, abs=0.1)

@@ -32,6 +32,8 @@ __all__ = [
     "TagDetection",
     "detect_tags",
     "tag_keypoints",
+    "paper_tag_keypoints",
+    "tag_poses_from_arrays",
     "extract_apriltag",
     "pair_tags",
     "tag_of",
@@ -289,6 +291,71 @@ def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: 
     info = dict(extra or {})
     info["tags"] = tags
     return Keypoints(ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info)
+
+
+# the paper's 12 points per tag, in units of the tag side: the corners of a square of twice the
+# side in the tag plane (OpenCV's corner order), then that square one side along the normal, then
+# one side against it
+PAPER_TAG_OFFSETS = np.array(
+    [[x, y, z] for z in (0.0, 1.0, -1.0) for x, y in ((-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0))]
+)
+
+
+def paper_tag_keypoints(tag_poses: dict, square_factor: float = 2.0, stamp: float = 0.0,
+                        extra: dict | None = None) -> Keypoints:
+    """The authors' reshelving keypoints: per tag (increasing id) its centre, then 12 points.
+
+    ``tag_poses``: ``{tag_id: (T_base_tag (4, 4), size)}`` as for :func:`tag_keypoints`. The 12 points
+    (ids ``"<tag>/s0"`` .. ``"<tag>/s11"``) are the 4 corners of a square of side
+    ``square_factor`` x the tag's side in the tag plane, then that square moved by half of
+    ``square_factor`` x the side along the tag normal, then against it (one tag side each way at
+    the default factor 2): :data:`PAPER_TAG_OFFSETS` x ``square_factor * size / 2`` in the tag frame.
+    """
+    factor = float(square_factor)
+    if not factor > 0:
+        raise ValueError(f"square_factor: expected a positive number, got {square_factor!r}")
+    from scipy.spatial.transform import Rotation
+
+    ids, pts, tags = [], [], {}
+    for tag_id in sorted(tag_poses, key=int):
+        T, size = tag_poses[tag_id]
+        T = np.asarray(T, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"tag {tag_id}: pose must be a finite (4, 4) transform, got shape {T.shape}")
+        if not float(size) > 0:
+            raise ValueError(f"tag {tag_id}: size must be positive, got {size!r}")
+        ids.append(str(tag_id))
+        pts.append(T[:3, 3])
+        ids.extend(f"{tag_id}/s{k}" for k in range(len(PAPER_TAG_OFFSETS)))
+        pts.extend((PAPER_TAG_OFFSETS * (factor * float(size) / 2.0)) @ T[:3, :3].T + T[:3, 3])
+        tags[str(tag_id)] = {"position": T[:3, 3].tolist(),
+                             "quaternion": Rotation.from_matrix(T[:3, :3]).as_quat().tolist(), "size": float(size)}
+    info = dict(extra or {})
+    info["tags"] = tags
+    return Keypoints(ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info)
+
+
+def tag_poses_from_arrays(tag_id, position, quaternion_xyzw, tag_size) -> dict:
+    """Arrays of n tags (the reference data's ``tag_id (n,)``, ``position (n, 3)``,
+    ``quaternion_xyzw (n, 4)``, ``tag_size (n,)``) -> ``{tag_id: (T_base_tag, size)}``."""
+    from scipy.spatial.transform import Rotation
+
+    ids = np.asarray(tag_id).reshape(-1)
+    pos = np.asarray(position, dtype=np.float64).reshape(-1, 3)
+    quat = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(-1, 4)
+    size = np.broadcast_to(np.asarray(tag_size, dtype=np.float64), ids.shape)
+    if not len(ids) == len(pos) == len(quat):
+        raise ValueError(f"tag arrays: {len(ids)} ids, {len(pos)} positions, {len(quat)} quaternions")
+    norms = np.linalg.norm(quat, axis=1)
+    if not np.all(np.isfinite(pos)) or not np.all(np.abs(norms - 1.0) < 1e-3):
+        raise ValueError("tag arrays: positions must be finite and quaternion_xyzw unit quaternions (x, y, z, w)")
+    poses = {}
+    for i, p, q, s in zip(ids, pos, quat, size):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat(q).as_matrix()
+        T[:3, 3] = p
+        poses[int(i)] = (T, float(s))
+    return poses
 
 
 def _check_chain(chain, chain_points) -> int:

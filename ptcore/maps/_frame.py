@@ -55,6 +55,14 @@ class PrincipalFrame:
         self.flat_ = along < self.flat_tol * spacing(x)
         return self
 
+    @classmethod
+    def identity(cls, d: int) -> "PrincipalFrame":
+        """The inputs as given: no centring, scaling, turning or flattening."""
+        frame = cls(principal_axes=False)
+        frame.center_, frame.scale_, frame.axes_ = np.zeros(d), 1.0, np.eye(d)
+        frame.flat_ = np.zeros(d, dtype=bool)
+        return frame
+
     def training_inputs(self, x: np.ndarray) -> np.ndarray:
         """The normalised training inputs, flat axes set to 0."""
         u = self(x)

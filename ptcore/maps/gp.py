@@ -49,6 +49,20 @@ class ExactGPResidual(ResidualModel):
         Lower bound of the noise std relative to the output scale (keeps K well conditioned).
     min_lengthscale : float, optional
         Lower bound of the lengthscales in input units; default the median keypoint spacing.
+    lengthscale_bounds : (low, high), optional
+        Bounds of the lengthscales in input units; overrides ``min_lengthscale`` and the default
+        bounds (the paper's robot kernels: ``(0.1, 0.5)`` reshelving, ``(0.05, 0.15)`` dressing).
+    signal_var_bounds : (low, high), optional
+        Bounds of the signal variance in output units squared (scikit-learn's ``ConstantKernel``
+        default is ``(1e-5, 1e5)``); default ``(1e-6, 1e4)`` times the output scale squared.
+    isotropic : bool
+        One lengthscale for every axis (the paper's ``RBF(length_scale=[l])``) instead of ARD.
+    optimize_noise : bool
+        Fit the noise (default) or keep ``noise_std`` fixed (a ``WhiteKernel`` with fixed bounds).
+    normalize : bool
+        Express inputs in the keypoints' normalised principal frame and outputs in their RMS scale
+        (default). False: the kernel on the inputs and outputs as given, no flattening: the
+        authors' (scikit-learn's) GP, for reproducing their plans.
     flat_tol : float
         An axis along which the keypoints spread less than ``flat_tol`` x their spacing is flat.
     principal_axes : bool
@@ -80,6 +94,11 @@ class ExactGPResidual(ResidualModel):
         flat_tol: float = 0.25,
         principal_axes: bool = True,
         seed: int = 0,
+        lengthscale_bounds=None,
+        signal_var_bounds=None,
+        isotropic: bool = False,
+        optimize_noise: bool = True,
+        normalize: bool = True,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -94,16 +113,24 @@ class ExactGPResidual(ResidualModel):
         self.flat_tol = flat_tol
         self.principal_axes = principal_axes
         self.seed = seed
+        self.lengthscale_bounds = lengthscale_bounds
+        self.signal_var_bounds = signal_var_bounds
+        self.isotropic = isotropic
+        self.optimize_noise = optimize_noise
+        self.normalize = normalize
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ExactGPResidual":
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
         n, d = inputs.shape
-        self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
+        if self.normalize:
+            self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
+        else:
+            self.frame_ = PrincipalFrame.identity(d)
         self.x_scale_ = self.frame_.scale_
         y_rms = float(np.sqrt(np.mean(targets**2)))
         degenerate = y_rms <= 1e-12 * max(self.x_scale_, 1.0)
-        self.y_scale_ = y_rms if not degenerate else 1.0
+        self.y_scale_ = y_rms if (self.normalize and not degenerate) else 1.0
         u = self.frame_.training_inputs(inputs)
         z = targets / self.y_scale_
         self.train_u_ = u
@@ -141,8 +168,10 @@ class ExactGPResidual(ResidualModel):
             # Coarse search over isotropic lengthscales: the likelihood has poor local optima
             # (everything explained as noise) that a gradient method started far away can reach.
             sq = pairwise_sq(u, u)
+            spread = 1.0 if self.normalize else float(np.sqrt(np.mean(np.sum((u - u.mean(0)) ** 2, 1)) / d)) or 1.0
+            lo, hi = self._log_lengthscale_bounds(u)
             best = None
-            for log_l in np.log([0.1, 0.2, 0.4, 0.8, 1.6, 3.2]):
+            for log_l in np.clip(np.log(spread * np.array([0.1, 0.2, 0.4, 0.8, 1.6, 3.2])), lo, hi):
                 val = _nll_isotropic(log_l, theta[d], theta[d + 1], sq, z)
                 if best is None or val < best[0]:
                     best = (val, log_l)
@@ -151,20 +180,67 @@ class ExactGPResidual(ResidualModel):
             theta[:d] = 0.0
         return theta
 
+    def _log_lengthscale_bounds(self, u):
+        """(low, high) of log lengthscale in normalised units."""
+        if self.lengthscale_bounds is not None:
+            lo, hi = (float(b) for b in self.lengthscale_bounds)
+            if not 0 < lo <= hi:
+                raise ValueError(f"lengthscale_bounds: expected 0 < low <= high, got {self.lengthscale_bounds!r}")
+            return np.log(lo / self.x_scale_), np.log(hi / self.x_scale_)
+        lo = max(_LOG_BOUNDS_LENGTHSCALE[0], np.log(self._min_lengthscale(u)))
+        return lo, max(lo, _LOG_BOUNDS_LENGTHSCALE[1])
+
+    def _log_signal_bounds(self):
+        if self.signal_var_bounds is None:
+            return _LOG_BOUNDS_SIGNAL
+        lo, hi = (float(b) for b in self.signal_var_bounds)
+        if not 0 < lo <= hi:
+            raise ValueError(f"signal_var_bounds: expected 0 < low <= high, got {self.signal_var_bounds!r}")
+        return np.log(lo / self.y_scale_**2), np.log(hi / self.y_scale_**2)
+
     def _optimize(self, theta0, u, z, log_noise_min):
         d = u.shape[1]
-        lo = max(_LOG_BOUNDS_LENGTHSCALE[0], np.log(self._min_lengthscale(u)))
-        bounds = [(lo, _LOG_BOUNDS_LENGTHSCALE[1])] * d + [_LOG_BOUNDS_SIGNAL, (log_noise_min, np.log(1e2))]
+        lo, hi = self._log_lengthscale_bounds(u)
+        bounds = [(lo, hi)] * d + [self._log_signal_bounds(), (log_noise_min, max(log_noise_min, np.log(1e2)))]
         theta0 = np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])
+        tied = self.isotropic or not self.optimize_noise or not self.normalize
         if self.backend == "gpytorch":
+            if tied:
+                raise ValueError("backend: 'gpytorch' fits the ARD kernel with free noise in the normalised frame only; "
+                                 "use backend='numpy' with isotropic, optimize_noise=False or normalize=False")
             theta, nit = _optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
         else:
             diffs = (u[:, None, :] - u[None, :, :]) ** 2  # (N, N, d), reused by every gradient
+            # free parameters: one (isotropic) or d log lengthscales, log sf2, log sn2 unless fixed
+            n_ls = 1 if self.isotropic else d
+            free_noise = self.optimize_noise
+
+            def full(p):
+                th = np.empty(d + 2)
+                th[:d] = p[:n_ls]
+                th[d] = p[n_ls]
+                th[d + 1] = p[n_ls + 1] if free_noise else theta0[d + 1]
+                return th
+
+            def objective(p):
+                nll, g = _nll_and_grad(full(p), diffs, z)
+                gp = [g[:d].sum()] if self.isotropic else list(g[:d])
+                gp.append(g[d])
+                if free_noise:
+                    gp.append(g[d + 1])
+                return nll, np.array(gp)
+
+            p0 = [theta0[:d].mean()] if self.isotropic else list(theta0[:d])
+            p0.append(theta0[d])
+            pb = bounds[:n_ls] + [bounds[d]]
+            if free_noise:
+                p0.append(theta0[d + 1])
+                pb.append(bounds[d + 1])
             res = minimize(
-                _nll_and_grad, theta0, args=(diffs, z), jac=True, method="L-BFGS-B", bounds=bounds,
-                options={"maxiter": self.max_iter, "ftol": 1e-9, "gtol": 1e-6},
+                objective, np.array(p0), jac=True, method="L-BFGS-B", bounds=pb,
+                options={"maxiter": self.max_iter, "ftol": 1e-12 if tied else 1e-9, "gtol": 1e-8 if tied else 1e-6},
             )
-            theta, nit = res.x, int(res.nit)
+            theta, nit = full(res.x), int(res.nit)
         self.n_iter_ = nit
         return theta
 
@@ -286,6 +362,9 @@ class ExactGPResidual(ResidualModel):
                 "optimize": self.optimize, "max_iter": self.max_iter, "backend": self.backend,
                 "min_lengthscale": self.min_lengthscale, "flat_tol": self.flat_tol,
                 "principal_axes": self.principal_axes, "seed": self.seed,
+                "lengthscale_bounds": None if self.lengthscale_bounds is None else [float(b) for b in self.lengthscale_bounds],
+                "signal_var_bounds": None if self.signal_var_bounds is None else [float(b) for b in self.signal_var_bounds],
+                "isotropic": self.isotropic, "optimize_noise": self.optimize_noise, "normalize": self.normalize,
             },
         }
         return arrays, params
