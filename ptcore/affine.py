@@ -90,3 +90,53 @@ class AffineMap:
         m.target_mean_ = arrays["target_mean"]
         m.rank_ = int(arrays["rank"])
         return m
+
+
+#: ``rotation="auto"``: fewer keypoint groups than this leave the rotation out of gamma
+AUTO_MIN_GROUPS = 5
+#: ... and so does a keypoint set whose second principal spread is below this fraction of the first
+AUTO_COLLINEAR_TOL = 0.15
+#: ... otherwise the rotation is kept when its leave-one-group-out RMSE is below this fraction of
+#: the translation's
+AUTO_LOO_GAIN = 0.9
+
+
+def choose_rotation(source: np.ndarray, target: np.ndarray, groups=None, scale: bool = False) -> tuple[bool, str]:
+    """Whether the keypoints determine the rotation of gamma, and why (one line).
+
+    A rotation estimated from a few keypoints, or from keypoints along a line, is applied to
+    every label, however far from them: an error of a few degrees moves a label 0.7 m away by
+    centimetres, and on the real dressing data (4 tag centres) the approach's start by 50-62 cm.
+    ``groups`` (N,) labels keypoints that are not independent observations (the centre and the
+    corners of one tag); without it every keypoint is its own group. Rules, in order: fewer than
+    :data:`AUTO_MIN_GROUPS` groups -> no rotation; source nearly collinear (second principal
+    spread < :data:`AUTO_COLLINEAR_TOL` x the first) -> no rotation; else the rotation if its
+    leave-one-group-out RMSE of gamma is < :data:`AUTO_LOO_GAIN` x that of the translation.
+    """
+    n = len(source)
+    g = np.arange(n) if groups is None else np.asarray([str(v) for v in groups])
+    if len(g) != n:
+        raise ValueError(f"groups: {len(g)} labels for {n} keypoints")
+    names = list(dict.fromkeys(g.tolist()))
+    if len(names) < AUTO_MIN_GROUPS:
+        return False, f"rotation off: {len(names)} keypoint group(s) < {AUTO_MIN_GROUPS} do not determine it"
+    sv = np.linalg.svd(source - source.mean(axis=0), compute_uv=False)
+    ratio = float(sv[1] / sv[0]) if sv[0] > 0 else 0.0
+    if ratio < AUTO_COLLINEAR_TOL:
+        return False, f"rotation off: keypoints nearly collinear (spread ratio {ratio:.2f} < {AUTO_COLLINEAR_TOL})"
+    loo = {}
+    for rot in (True, False):
+        sq = []
+        for name in names:
+            out = g == name
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                m = AffineMap(rotation=rot, scale=scale).fit(source[~out], target[~out])
+            sq.append(np.sum((m(source[out]) - target[out]) ** 2, axis=1))
+        loo[rot] = float(np.sqrt(np.mean(np.concatenate(sq))))
+    keep = loo[True] < AUTO_LOO_GAIN * loo[False]
+    return bool(keep), (
+        f"rotation {'on' if keep else 'off'}: leave-one-group-out RMSE {loo[True]:.3g} with it, "
+        f"{loo[False]:.3g} without ({len(names)} groups)"
+    )
+

@@ -18,15 +18,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ptcore import __version__
 from ptcore._validation import as_points, as_quaternions, as_rows, as_spd_matrices
-from ptcore.affine import AffineMap
+from ptcore.affine import AffineMap, choose_rotation
 from ptcore.maps import ResidualModel, residual_class
 from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
 
 FORMAT = "ptcore.PolicyTransport"
 FORMAT_VERSION = 1
+
+#: a label farther than this times the keypoints' RMS radius from every keypoint is "far"
+FAR_FACTOR = 1.0
 
 # The authors' GP (scikit-learn's GaussianProcessRegressor, alpha=1e-10): ConstantKernel(0.1) *
 # RBF(length_scale=[0.1], bounds) + WhiteKernel(1e-7, fixed), on the inputs and outputs as given.
@@ -68,7 +72,12 @@ class TransportResult:
 
     positions (M, d), position_std (M, d), velocities (M, d), velocity_var (M, d),
     orientations (M, 4) xyzw, stiffness (M, d, d), damping (M, d, d),
-    jacobian (M, d, d) = d phi / d x, jacobian_det (M,).
+    jacobian (M, d, d) = d phi / d x, jacobian_det (M,);
+    keypoint_distance (M,): distance of each label to the nearest source keypoint;
+    affine_shift (M,): how far the rotation (and scale) of gamma moves each label, beyond the
+    translation, ``|gamma(x) - (x + mean T - mean S)|``; far_from_keypoints (M,) bool: the label is
+    farther from every keypoint than the keypoints' RMS radius (:data:`FAR_FACTOR` x it), where
+    gamma's rotation is an extrapolation (a summary should show these labels and their shift).
     """
 
     positions: np.ndarray
@@ -80,6 +89,14 @@ class TransportResult:
     orientations: np.ndarray | None = None
     stiffness: np.ndarray | None = None
     damping: np.ndarray | None = None
+    keypoint_distance: np.ndarray | None = None
+    affine_shift: np.ndarray | None = None
+    far_from_keypoints: np.ndarray | None = None
+
+    @property
+    def n_far(self) -> int:
+        """Number of labels beyond the keypoints' extent (see :meth:`PolicyTransport.transport`)."""
+        return int(np.sum(self.far_from_keypoints)) if self.far_from_keypoints is not None else 0
 
     @property
     def det_positive_fraction(self) -> float:
@@ -92,22 +109,28 @@ class PolicyTransport:
 
     Parameters
     ----------
-    method : "affine" | "gp" | "svgp" | "lwt" | "enn"
-        The residual regressor psi ("affine": none, phi = gamma).
+    method : "affine" | "gp" | "svgp" | "lwt" | "enn" | "auto"
+        The residual regressor psi ("affine": none, phi = gamma; "auto": the exact GP up to
+        :data:`ptcore.maps.auto.CROSSOVER` keypoints, the SVGP above).
     scale : bool
         Fit an isotropic scale in gamma (Umeyama).
-    rotation : bool
-        Fit the rotation in gamma (Kabsch); else gamma is a translation (and scale).
+    rotation : bool | "auto"
+        Fit the rotation in gamma (Kabsch); else gamma is a translation (and scale). "auto": only
+        where the keypoints determine it (:func:`ptcore.affine.choose_rotation`; pass ``groups``
+        to :meth:`fit` for keypoints that come in groups, e.g. a tag's centre and corners).
     seed : int
         Seed of every random choice (initialisations, samples).
     **options
         Passed to the residual model (e.g. ``lengthscale``, ``noise_std``, ``max_iter`` for "gp").
 
     Fitted attributes: ``affine_`` (:class:`AffineMap`), ``residual_`` (a ResidualModel or None),
-    ``source_``, ``target_`` (N, d), ``keypoint_rmse_``.
+    ``source_``, ``target_`` (N, d), ``keypoint_rmse_``, ``rotation_used_`` (bool) and
+    ``rotation_reason_`` (one line, for a summary).
     """
 
-    def __init__(self, method: str = "gp", scale: bool = False, rotation: bool = True, seed: int = 0, **options):
+    def __init__(self, method: str = "gp", scale: bool = False, rotation: bool | str = True, seed: int = 0, **options):
+        if not (isinstance(rotation, (bool, np.bool_)) or rotation == "auto"):
+            raise ValueError(f"rotation: expected True, False or 'auto', got {rotation!r}")
         if method != "affine":
             residual_class(method)  # fail early on an unknown method
         self.method = method
@@ -122,8 +145,10 @@ class PolicyTransport:
         return cls(**{**preset(name)["transport"], **overrides})
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, source, target) -> "PolicyTransport":
-        """source, target: (N, d) paired keypoints, d in {2, 3}, N >= 1 -> self."""
+    def fit(self, source, target, groups=None) -> "PolicyTransport":
+        """source, target: (N, d) paired keypoints, d in {2, 3}, N >= 1 -> self.
+
+        groups: optional (N,) labels of keypoints observed together (used by ``rotation="auto"``)."""
         S = as_points("source", source, min_rows=1)
         T = as_points("target", target, min_rows=1)
         if S.shape != T.shape:
@@ -131,7 +156,14 @@ class PolicyTransport:
                 f"target: {T.shape[0]} keypoints of dimension {T.shape[1]} do not pair with the "
                 f"{S.shape[0]} source keypoints of dimension {S.shape[1]}"
             )
-        self.affine_ = AffineMap(rotation=self.rotation, scale=self.scale).fit(S, T)
+        if self.rotation == "auto":
+            self.rotation_used_, self.rotation_reason_ = choose_rotation(S, T, groups, self.scale)
+        else:
+            self.rotation_used_ = bool(self.rotation)
+            self.rotation_reason_ = f"rotation {'on' if self.rotation_used_ else 'off'}: as configured"
+        self.affine_ = AffineMap(rotation=self.rotation_used_, scale=self.scale).fit(S, T)
+        centred = S - S.mean(axis=0)
+        self.keypoint_radius_ = float(np.sqrt(np.mean(np.sum(centred**2, axis=1))))
         self.residual_ = None
         if self.method != "affine":
             gS = self.affine_(S)
@@ -223,6 +255,9 @@ class PolicyTransport:
             pos = g + mean
         J = A + jpsi @ A
         out = TransportResult(positions=pos, position_std=std, jacobian=J, jacobian_det=np.linalg.det(J))
+        out.keypoint_distance = cKDTree(self.source_).query(x)[0]
+        out.affine_shift = np.linalg.norm(g - (x - self.affine_.source_mean_ + self.affine_.target_mean_), axis=1)
+        out.far_from_keypoints = out.keypoint_distance > FAR_FACTOR * max(self.keypoint_radius_, 1e-12)
         if xdot is not None:
             axdot = xdot @ A.T
             out.velocities = np.einsum("mij,mj->mi", J, xdot)
@@ -253,6 +288,9 @@ class PolicyTransport:
             "method": self.method,
             "scale": self.scale,
             "rotation": self.rotation,
+            "rotation_used": self.rotation_used_,
+            "rotation_reason": self.rotation_reason_,
+            "keypoint_radius": self.keypoint_radius_,
             "seed": self.seed,
             "options": _jsonable(self.options),
             "dim": self.dim,
@@ -302,13 +340,17 @@ class PolicyTransport:
         tp.source_, tp.target_ = arrays["source"], arrays["target"]
         tp.affine_ = AffineMap.from_state(
             {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("affine/")},
-            rotation=tp.rotation, scale=tp.scale,
+            rotation=bool(meta.get("rotation_used", tp.rotation is True)), scale=tp.scale,
         )
         tp.residual_ = None
         if tp.method != "affine":
             res_arrays = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("residual/")}
             tp.residual_ = residual_class(tp.method).from_state(res_arrays, meta["residual"])
         tp.keypoint_rmse_ = float(meta["keypoint_rmse"])
+        tp.rotation_used_ = bool(meta.get("rotation_used", tp.rotation is True))
+        tp.rotation_reason_ = meta.get("rotation_reason", "")
+        S = tp.source_
+        tp.keypoint_radius_ = float(meta.get("keypoint_radius", np.sqrt(np.mean(np.sum((S - S.mean(0)) ** 2, axis=1)))))
         return tp
 
     def __repr__(self) -> str:

@@ -8,6 +8,8 @@ Per target of cleaning (0-2), dressing (0-7) and reshelving (0-9) in
   dressing the same plus segment points of the chain ``[10, 11, 12, 13]`` (the sample's tag ids:
   none on the real tags 0-3) and ``min_lengthscale=0.15``; cleaning the 20 x 20 grid and the
   default GP;
+- ``auto``: ``default`` with ``rotation="auto"`` (:func:`ptcore.affine.choose_rotation`, the
+  keypoints grouped by tag);
 - ``paper``: the authors' configuration (:data:`ptcore.transport.PRESETS`): reshelving and
   dressing ``paper-reshelving`` / ``paper-dressing``; cleaning an SVGP with 100 inducing points
   (theirs was trained 5 epochs in float32; not reproducible to the millimetre).
@@ -30,7 +32,7 @@ NAME = "robot"
 HELP = "real robot data (cleaning, dressing, reshelving): keypoint RMSE, det J, distance to the authors' plans"
 
 TASK_FOLDERS = {"cleaning": "cleaning", "dressing": "dressing", "reshelving": "pnp"}
-CONFIGS = ("default", "paper")
+CONFIGS = ("default", "auto", "paper")
 
 # the pipeline's per-task map options today (ptcore.tasks.MAP_OPTIONS) and keypoint recipe
 _DEFAULT_MAP = {"reshelving": {"lengthscale": 0.1}, "dressing": {"lengthscale": 0.1, "min_lengthscale": 0.15}, "cleaning": {}}
@@ -66,10 +68,11 @@ def tag_keypoints_for(task: str, config: str, npz):
     return tag_keypoints(poses, cube_side=0.05, chain=chain, chain_points=k)
 
 
-def load_case(data: Path, task: str, k: int, config: str = "paper"):
+def load_case(data: Path, task: str, k: int, config: str = "paper", return_groups: bool = False):
     """(source keypoints (N, 3), target keypoints (N, 3), demo positions (M, 3), demo quaternions
-    (M, 4) xyzw, rollout positions (M, 3), rollout quaternions (M, 4) xyzw) of one target."""
-    from ptcore.keypoints.apriltag import pair_tags
+    (M, 4) xyzw, rollout positions (M, 3), rollout quaternions (M, 4) xyzw) of one target
+    [, the keypoints' groups (N,): their tag ids, None for the cleaning grid]."""
+    from ptcore.keypoints.apriltag import pair_tags, tag_of
 
     folder = Path(data) / "robot" / TASK_FOLDERS[task]
     tgt = np.load(folder / f"target_{k}.npz")
@@ -77,12 +80,15 @@ def load_case(data: Path, task: str, k: int, config: str = "paper"):
         src = np.load(folder / "source.npz")
         S, T = src["source_points"], tgt["target_points"]
         demo = src
+        groups = None
     else:
         demo = np.load(folder / "source_demo.npz")
         ks, kt = pair_tags(tag_keypoints_for(task, config, np.load(folder / "source_tags.npz")),
                            tag_keypoints_for(task, config, tgt))
         S, T = ks.points, kt.points
-    return S, T, demo["demo_position"], demo["demo_quaternion"], tgt["rollout_position"], tgt["rollout_quaternion"]
+        groups = [tag_of(i) for i in ks.ids]
+    out = (S, T, demo["demo_position"], demo["demo_quaternion"], tgt["rollout_position"], tgt["rollout_quaternion"])
+    return (*out, groups) if return_groups else out
 
 
 def n_targets(data: Path, task: str) -> int:
@@ -96,7 +102,7 @@ def transport_for(task: str, config: str):
         if task == "cleaning":
             return PolicyTransport(method="svgp", n_inducing=100)
         return PolicyTransport.from_preset(f"paper-{task}")
-    return PolicyTransport(method="gp", **_DEFAULT_MAP[task])
+    return PolicyTransport(method="gp", rotation="auto" if config == "auto" else True, **_DEFAULT_MAP[task])
 
 
 def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -108,12 +114,12 @@ def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
 def evaluate(data: Path, task: str, k: int, config: str) -> dict:
     import warnings
 
-    S, T, X, Q, P_ref, Q_ref = load_case(data, task, k, config)
+    S, T, X, Q, P_ref, Q_ref, groups = load_case(data, task, k, "paper" if config == "paper" else "default", True)
     tp = transport_for(task, config)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # e.g. an SVGP stopping early: the row shows the result
-        tp.fit(S, T)
+        tp.fit(S, T, groups=groups)
         out = tp.transport(X, orientations=Q)
     seconds = time.perf_counter() - t0
     dp = np.linalg.norm(out.positions - P_ref, axis=1)
@@ -124,6 +130,8 @@ def evaluate(data: Path, task: str, k: int, config: str) -> dict:
         "min_det": float(out.jacobian_det.min()),
         "position_median": float(np.median(dp)), "position_max": float(dp.max()),
         "angle_median": float(np.median(dq)), "angle_max": float(dq.max()), "seconds": seconds,
+        "rotation_used": tp.rotation_used_, "rotation_reason": tp.rotation_reason_,
+        "n_far": out.n_far, "max_far_shift": float(out.affine_shift[out.far_from_keypoints].max(initial=0.0)),
     }
 
 
@@ -145,14 +153,16 @@ def run(args) -> int:
     print_machine()
     rows = [evaluate(data, t, k, c) for t in tasks for k in range(n_targets(data, t)) for c in configs]
     head = ["task", "target", "config", "N", "keypoint RMSE [m]", "det J>0", "min det J",
-            "plan dist. median / max [cm]", "plan angle median / max [deg]", "fit+transport [s]"]
+            "plan dist. median / max [cm]", "plan angle median / max [deg]", "rotation", "far labels (max shift [cm])",
+            "fit+transport [s]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['target']} | {r['config']} | {r['n_keypoints']} | {r['keypoint_rmse']:.2e} | "
             f"{100 * r['det_positive']:.1f} % | {r['min_det']:.3f} | "
             f"{100 * r['position_median']:.2f} / {100 * r['position_max']:.2f} | "
-            f"{r['angle_median']:.2f} / {r['angle_max']:.2f} | {r['seconds']:.2f} |"
+            f"{r['angle_median']:.2f} / {r['angle_max']:.2f} | {'on' if r['rotation_used'] else 'off'} | "
+            f"{r['n_far']} ({100 * r['max_far_shift']:.1f}) | {r['seconds']:.2f} |"
         )
     text = "\n".join(lines)
     if args.markdown:

@@ -17,6 +17,7 @@ METHODS: dict[str, str] = {
     "svgp": "ptcore.maps.svgp:SVGPResidual",
     "lwt": "ptcore.maps.lwt:LWTResidual",
     "enn": "ptcore.maps.enn:EnsembleResidual",
+    "auto": "ptcore.maps.auto:AutoResidual",  # gp up to a measured crossover N, svgp above
 }
 
 

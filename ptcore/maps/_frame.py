@@ -21,22 +21,34 @@ def pairwise_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def spacing(x: np.ndarray) -> float:
-    """Median nearest-neighbour distance of the points x (N, d); 0 for a single point."""
+    """Median nearest-neighbour distance of the points x (N, d); 0 for a single point.
+
+    By a k-d tree (O(N log N) time, O(N) memory: 10,000 keypoints would need 800 MB as a matrix)."""
     if len(x) < 2:
         return 0.0
-    sq = pairwise_sq(x, x)
-    np.fill_diagonal(sq, np.inf)
-    return float(np.median(np.sqrt(sq.min(axis=1))))
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(x).query(x, k=2)
+    return float(np.median(dist[:, 1]))
+
+
+#: An axis is also flat when the keypoints spread along it less than this fraction of their
+#: spread along the widest axis: a bound set by the extent of the keypoints, not their density
+#: (a denser grid of the same flat surface has a smaller spacing, so the spacing test alone stops
+#: flattening the normal and the likelihood then shrinks the normal lengthscale until the map folds).
+FLAT_EXTENT_TOL = 0.05
 
 
 class PrincipalFrame:
     """Fitted on training inputs (N, d): ``center_`` (d,), ``scale_`` (RMS spread per axis),
     ``axes_`` (d, d) columns = principal directions, ``flat_`` (d,) bool: spread along the axis
-    below ``flat_tol`` x the keypoint spacing."""
+    below ``flat_tol`` x the keypoint spacing or below ``extent_tol`` x the spread along the
+    widest axis (:data:`FLAT_EXTENT_TOL`)."""
 
-    def __init__(self, flat_tol: float = 0.25, principal_axes: bool = True):
+    def __init__(self, flat_tol: float = 0.25, principal_axes: bool = True, extent_tol: float = FLAT_EXTENT_TOL):
         self.flat_tol = flat_tol
         self.principal_axes = principal_axes
+        self.extent_tol = extent_tol
 
     def fit(self, x: np.ndarray) -> "PrincipalFrame":
         n, d = x.shape
@@ -45,14 +57,16 @@ class PrincipalFrame:
         spread = float(np.sqrt(np.mean(np.sum(centred**2, axis=1)) / d))
         self.scale_ = spread if spread > 0 else 1.0
         if self.principal_axes:
-            _, sv, vt = np.linalg.svd(centred, full_matrices=True)
+            # the full (d, d) basis; U only as (N, d) when N >= d (it would be (N, N): 800 MB at 10,000)
+            _, sv, vt = np.linalg.svd(centred, full_matrices=n < d)
             self.axes_ = vt.T
             along = np.zeros(d)
             along[: len(sv)] = sv / np.sqrt(n)
         else:  # inputs already in a chosen frame: keep its axes
             self.axes_ = np.eye(d)
             along = np.sqrt(np.mean(centred**2, axis=0))
-        self.flat_ = along < self.flat_tol * spacing(x)
+        self.spread_ = along  # RMS spread along each axis, base units (not saved: fitting only)
+        self.flat_ = (along < self.flat_tol * spacing(x)) | (along < self.extent_tol * along.max(initial=0.0))
         return self
 
     @classmethod

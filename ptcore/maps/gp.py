@@ -33,6 +33,36 @@ from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
 _LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
 _JITTER = 1e-10
+_MIN_LENGTHSCALE_EXTENT = 0.1  # normalised input units: a fraction of the keypoints' RMS spread
+# No lengthscale may exceed the one along the keypoints' widest axis (times this): along an axis
+# in which they barely spread (two tags' cube corners, across the line between the tags) the
+# likelihood is nearly flat in the lengthscale and takes metres, which extrapolates the residual's
+# slope linearly far from the keypoints and folds the map there (reshelving target 3 without
+# rotation: det J < 0 30 cm from the tags, lengthscales 0.25 / 2.9 / 1.3 m).
+_MAX_LENGTHSCALE_RATIO = 1.0
+_QUERY_BLOCK_BYTES = 256 * 2**20  # working memory of one block of Jacobian queries
+
+
+def fit_memory_bytes(n: int, d: int) -> int:
+    """Peak working memory of :meth:`ExactGPResidual.fit` on n keypoints in d dimensions: the
+    (N, N, d) squared differences reused by every gradient and about 8 (N, N) float64 matrices
+    (kernel, its factor and inverse, the gradient's weights)."""
+    return int(8 * n * n * (d + 8))
+
+
+def tie_flat_lengthscales(log_ls: np.ndarray, flat: np.ndarray) -> np.ndarray:
+    """Log lengthscales (d,) with those of the flat axes set to the mean of the others.
+
+    The training inputs do not vary along a flat axis, so the likelihood does not depend on its
+    lengthscale (its gradient is 0) and the value left there is whatever the search started
+    from. It sets how fast psi decays off the surface, where the labels lie (a wiping motion
+    1-20 mm above it): shorter than along the surface, the map folds there. Tied to the
+    surface's own lengthscales the kernel is isotropic across the surface, as the paper's."""
+    out = np.array(log_ls, dtype=np.float64)
+    flat = np.asarray(flat, dtype=bool)
+    if flat.any() and not flat.all():
+        out[flat] = np.mean(out[~flat])
+    return out
 
 
 class ExactGPResidual(ResidualModel):
@@ -63,6 +93,10 @@ class ExactGPResidual(ResidualModel):
         Express inputs in the keypoints' normalised principal frame and outputs in their RMS scale
         (default). False: the kernel on the inputs and outputs as given, no flattening: the
         authors' (scikit-learn's) GP, for reproducing their plans.
+    max_memory_gb : float or None
+        The fit refuses (ValueError) keypoint sets whose working memory, :func:`fit_memory_bytes`
+        (8 N^2 (d + 8) bytes: 3.2 GiB at N = 6,000 in 3-D), would exceed this; None: no bound.
+        Queries run in blocks of at most 256 MiB of working memory.
     flat_tol : float
         An axis along which the keypoints spread less than ``flat_tol`` x their spacing is flat.
     principal_axes : bool
@@ -99,6 +133,7 @@ class ExactGPResidual(ResidualModel):
         isotropic: bool = False,
         optimize_noise: bool = True,
         normalize: bool = True,
+        max_memory_gb: float | None = 4.0,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -118,11 +153,18 @@ class ExactGPResidual(ResidualModel):
         self.isotropic = isotropic
         self.optimize_noise = optimize_noise
         self.normalize = normalize
+        self.max_memory_gb = max_memory_gb
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ExactGPResidual":
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
         n, d = inputs.shape
+        need = fit_memory_bytes(n, d)
+        if self.max_memory_gb is not None and need > float(self.max_memory_gb) * 2**30:
+            raise ValueError(
+                f"inputs: an exact GP on {n} keypoints needs about {need / 2**30:.2f} GiB "
+                f"(max_memory_gb={self.max_memory_gb}); use method='svgp' or 'auto', or fewer keypoints"
+            )
         if self.normalize:
             self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
         else:
@@ -145,6 +187,10 @@ class ExactGPResidual(ResidualModel):
         elif self.optimize:
             with single_threaded():
                 theta = self._optimize(theta, u, z, log_noise_min)
+                cap = self._lengthscale_cap(theta[:d])
+                if cap is not None:  # again, with no axis longer than the widest one
+                    theta = self._optimize(theta, u, z, log_noise_min, upper=cap)
+            theta[:d] = tie_flat_lengthscales(theta[:d], self.frame_.flat_)
         self._set_hyperparameters(theta)
         with single_threaded():
             self._factorize(u, z)
@@ -198,10 +244,30 @@ class ExactGPResidual(ResidualModel):
             raise ValueError(f"signal_var_bounds: expected 0 < low <= high, got {self.signal_var_bounds!r}")
         return np.log(lo / self.y_scale_**2), np.log(hi / self.y_scale_**2)
 
-    def _optimize(self, theta0, u, z, log_noise_min):
+    def _lengthscale_cap(self, log_ls):
+        """Upper bounds (d,) of the log lengthscales if a non-flat axis is longer than the widest
+        axis's lengthscale x _MAX_LENGTHSCALE_RATIO, else None (ARD in the normalised frame only)."""
+        if self.isotropic or not self.normalize or self.lengthscale_bounds is not None:
+            return None
+        spread = getattr(self.frame_, "spread_", None)
+        if spread is None:
+            return None
+        free = ~self.frame_.flat_
+        widest = int(np.argmax(spread))
+        limit = log_ls[widest] + np.log(_MAX_LENGTHSCALE_RATIO)
+        over = free & (log_ls > limit + 1e-9)
+        if not over.any():
+            return None
+        cap = np.full(len(log_ls), np.inf)
+        cap[over] = limit
+        return cap
+
+    def _optimize(self, theta0, u, z, log_noise_min, upper=None):
         d = u.shape[1]
         lo, hi = self._log_lengthscale_bounds(u)
         bounds = [(lo, hi)] * d + [self._log_signal_bounds(), (log_noise_min, max(log_noise_min, np.log(1e2)))]
+        if upper is not None:
+            bounds[:d] = [(lo, max(lo, min(hi, c))) for c in upper]
         theta0 = np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])
         tied = self.isotropic or not self.optimize_noise or not self.normalize
         if self.backend == "gpytorch":
@@ -250,10 +316,12 @@ class ExactGPResidual(ResidualModel):
         A lengthscale shorter than the spacing of the keypoints is not supported by the data;
         along a direction in which the keypoints do not spread at all (a flat surface's normal)
         the likelihood would otherwise shrink it to explain tiny residual noise, folding the map
-        just off the surface (det J < 0). Default: the median nearest-neighbour distance."""
+        just off the surface (det J < 0). Default: the median nearest-neighbour distance, and
+        never below 0.1 x the keypoints' RMS spread (so that a denser set of the same keypoints
+        does not lower it without end)."""
         if self.min_lengthscale is not None:
             return float(self.min_lengthscale) / self.x_scale_
-        return max(spacing(u), 1e-2)
+        return max(spacing(u), _MIN_LENGTHSCALE_EXTENT)
 
     def _set_hyperparameters(self, theta):
         d = len(theta) - 2
@@ -310,6 +378,11 @@ class ExactGPResidual(ResidualModel):
 
     def _predict_all(self, x, need_std, need_jac_var):
         m, d = x.shape
+        n = self.train_u_.shape[0]
+        rows = max(1, int(_QUERY_BLOCK_BYTES // (8 * n * d * 3)))  # dk, w and their products: ~3 (M, N, d)
+        if m > rows:  # in blocks of queries, so that memory stays bounded for any number of labels
+            parts = [self._predict_all(x[i : i + rows], need_std, need_jac_var) for i in range(0, m, rows)]
+            return tuple(None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(4))
         with single_threaded():
             u, ks, ls, sf2 = self._cross(x)
             # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
@@ -365,6 +438,7 @@ class ExactGPResidual(ResidualModel):
                 "lengthscale_bounds": None if self.lengthscale_bounds is None else [float(b) for b in self.lengthscale_bounds],
                 "signal_var_bounds": None if self.signal_var_bounds is None else [float(b) for b in self.signal_var_bounds],
                 "isotropic": self.isotropic, "optimize_noise": self.optimize_noise, "normalize": self.normalize,
+                "max_memory_gb": self.max_memory_gb,
             },
         }
         return arrays, params

@@ -33,6 +33,7 @@ from ptcore.maps import ResidualModel
 from ptcore._threads import single_threaded, torch_single_threaded
 from ptcore.maps._checks import check_fitted, check_query, check_training
 from ptcore.maps._frame import PrincipalFrame
+from ptcore.maps.gp import tie_flat_lengthscales
 
 _OPTIMIZERS = ("adam", "ngd")
 _INITS = ("kmeans", "subset")
@@ -138,6 +139,9 @@ class SVGPResidual(ResidualModel):
             init = self._initial_hyperparameters(xs, ys)
             with torch_single_threaded():
                 self._train(xs, ys, z0, init)
+            # inputs and inducing points are 0 along the flat axes: q does not depend on their
+            # lengthscales, which set how psi decays off the surface (see gp.tie_flat_lengthscales)
+            self.lengthscale_ = np.exp(tie_flat_lengthscales(np.log(self.lengthscale_), self.frame_.flat_))
         self._precompute()
         return self
 

@@ -1,0 +1,67 @@
+"""rotation="auto": gamma's rotation only where the keypoints determine it; far-label flags."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from ptcore import PolicyTransport
+from ptcore.affine import choose_rotation
+
+
+def test_few_groups_or_collinear_keypoints_leave_the_rotation_out(rng):
+    R = Rotation.from_euler("z", 30, degrees=True)
+    S = rng.uniform(-0.1, 0.1, (36, 3))
+    groups = np.repeat(["10", "11", "12", "13"], 9)  # four tags, nine points each
+    used, reason = choose_rotation(S, R.apply(S), groups)
+    assert not used and reason.startswith("rotation off: 4 keypoint group(s) < 5")
+    line = np.c_[np.linspace(0, 1, 12), 0.01 * rng.standard_normal((12, 2))]
+    used, reason = choose_rotation(line, R.apply(line))
+    assert not used and "nearly collinear" in reason
+
+
+def test_a_rotation_the_keypoints_determine_is_kept(rng):
+    R = Rotation.from_euler("xyz", [10, -20, 35], degrees=True)
+    S = rng.uniform(-0.2, 0.2, (30, 3))
+    tp = PolicyTransport(method="affine", rotation="auto").fit(S, R.apply(S) + [0.5, 0, 0])
+    assert tp.rotation_used_ and tp.rotation_reason_.startswith("rotation on: leave-one-group-out RMSE")
+    np.testing.assert_allclose(tp.affine_.rotation_, R.as_matrix(), atol=1e-9)
+    # a target that is only translated and deformed: the rotation does not pay
+    T = S + [0.5, 0, 0] + 0.01 * np.sin(9 * S)
+    tp = PolicyTransport(method="affine", rotation="auto").fit(S, T)
+    assert not tp.rotation_used_ and tp.rotation_reason_.startswith("rotation off: leave-one-group-out")
+
+
+def test_rotation_choice_is_saved(tmp_path, rng):
+    S = rng.uniform(-0.2, 0.2, (12, 3))
+    tp = PolicyTransport(method="affine", rotation="auto").fit(S, S + 0.1, groups=np.repeat([1, 2, 3], 4))
+    back = PolicyTransport.load(tp.save(tmp_path / "m"))
+    assert back.rotation == "auto" and back.rotation_used_ is False and back.rotation_reason_ == tp.rotation_reason_
+    with pytest.raises(ValueError, match="rotation: expected True, False or 'auto'"):
+        PolicyTransport(rotation="yes")
+    with pytest.raises(ValueError, match="groups: 3 labels for 12 keypoints"):
+        PolicyTransport(rotation="auto").fit(S, S, groups=[1, 2, 3])
+
+
+def test_far_labels_are_flagged_with_the_shift_of_the_rotation(rng):
+    R = Rotation.from_euler("z", 10, degrees=True)
+    S = rng.uniform(-0.1, 0.1, (20, 3))
+    tp = PolicyTransport(method="affine").fit(S, R.apply(S))
+    x = np.array([[0.0, 0.0, 0.0], [0.7, 0.0, 0.0]]) + S.mean(axis=0)
+    out = tp.transport(x)
+    assert out.far_from_keypoints.tolist() == [False, True] and out.n_far == 1
+    # a 10-degree rotation moves a label 0.7 m from the keypoints' centre by 2 * 0.7 * sin(5 deg)
+    assert out.affine_shift[1] == pytest.approx(2 * 0.7 * np.sin(np.radians(5)), rel=1e-9)
+    assert out.affine_shift[0] == pytest.approx(0.0, abs=1e-12)
+    assert out.keypoint_distance[1] == pytest.approx(np.min(np.linalg.norm(S - x[1], axis=1)))
+
+
+def test_dressing_default_keypoints_grouped_by_tag_keep_the_approach_on_the_plan(reference_dir):
+    """With the rotation the start of the approach (0.7 m from the arm) lands 22-50 cm from the
+    authors' plan on targets 4-7; with rotation="auto" and the tags as groups it is off, within 17 cm."""
+    from ptcore.bench.robot import evaluate
+
+    for k in (4, 5, 6, 7):
+        row = evaluate(reference_dir, "dressing", k, "auto")
+        assert not row["rotation_used"] and row["det_positive"] == 1.0
+        assert row["position_max"] < 0.17
+        assert row["n_far"] > 0 and row["max_far_shift"] == 0.0
