@@ -65,3 +65,9 @@ def test_dressing_default_keypoints_grouped_by_tag_keep_the_approach_on_the_plan
         assert not row["rotation_used"] and row["det_positive"] == 1.0
         assert row["position_max"] < 0.17
         assert row["n_far"] > 0 and row["max_far_shift"] == 0.0
+
+
+def test_keypoint_groups_put_segment_points_with_their_tag():
+    from ptcore.keypoints.apriltag import keypoint_groups
+
+    assert keypoint_groups(["0", "0/c3", "1/s11", "0-1/p2", "12-13/p1"]) == ["0", "0", "1", "0", "12"]

@@ -72,7 +72,7 @@ def load_case(data: Path, task: str, k: int, config: str = "paper", return_group
     """(source keypoints (N, 3), target keypoints (N, 3), demo positions (M, 3), demo quaternions
     (M, 4) xyzw, rollout positions (M, 3), rollout quaternions (M, 4) xyzw) of one target
     [, the keypoints' groups (N,): their tag ids, None for the cleaning grid]."""
-    from ptcore.keypoints.apriltag import pair_tags, tag_of
+    from ptcore.keypoints.apriltag import keypoint_groups, pair_tags
 
     folder = Path(data) / "robot" / TASK_FOLDERS[task]
     tgt = np.load(folder / f"target_{k}.npz")
@@ -86,7 +86,7 @@ def load_case(data: Path, task: str, k: int, config: str = "paper", return_group
         ks, kt = pair_tags(tag_keypoints_for(task, config, np.load(folder / "source_tags.npz")),
                            tag_keypoints_for(task, config, tgt))
         S, T = ks.points, kt.points
-        groups = [tag_of(i) for i in ks.ids]
+        groups = keypoint_groups(ks.ids)
     out = (S, T, demo["demo_position"], demo["demo_quaternion"], tgt["rollout_position"], tgt["rollout_quaternion"])
     return (*out, groups) if return_groups else out
 

@@ -34,6 +34,7 @@ __all__ = [
     "tag_keypoints",
     "paper_tag_keypoints",
     "tag_poses_from_arrays",
+    "keypoint_groups",
     "extract_apriltag",
     "pair_tags",
     "tag_of",
@@ -356,6 +357,13 @@ def tag_poses_from_arrays(tag_id, position, quaternion_xyzw, tag_size) -> dict:
         T[:3, 3] = p
         poses[int(i)] = (T, float(s))
     return poses
+
+
+def keypoint_groups(ids) -> list[str]:
+    """The observation each keypoint comes from, for ``PolicyTransport.fit(groups=...)``: its tag
+    (``"3/c5"`` -> ``"3"``); a chain's segment point (``"3-4/p2"``) is an interpolation, not an
+    observation, so it joins its first tag (``"3"``)."""
+    return [tag_of(i).split("-", 1)[0] if "/p" in str(i) and "-" in tag_of(i) else tag_of(i) for i in ids]
 
 
 def _check_chain(chain, chain_points) -> int:
