@@ -119,3 +119,26 @@ def test_orientation_follows_a_synthetic_rotation_without_rotation_in_gamma(rng)
     out = tp.transport(x, orientations=q)
     assert np.all(quat_angle_deg(out.orientations, (R * Rotation.from_quat(q)).as_quat()) < 0.5)
     np.testing.assert_allclose(out.positions, R.apply(x) + [0.3, 0.1, 0.0], atol=2e-4)
+
+
+def test_pt_bench_robot_and_density_run(reference_dir, tmp_path, capsys):
+    import json
+
+    from ptcore.cli import main
+
+    out = tmp_path / "robot.json"
+    assert main(["bench", "robot", "--data", str(reference_dir), "--tasks", "reshelving", "--configs", "paper,auto",
+                 "--markdown", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 20 and all(r["det_positive"] == 1.0 for r in rows)
+    assert max(r["position_max"] for r in rows if r["config"] == "paper") < 1e-3
+    assert all(r["rotation_reason"].startswith("rotation off: 2 keypoint group(s)") for r in rows if r["config"] == "auto")
+    assert "| reshelving | 9 | paper | 26 |" in capsys.readouterr().out
+    out = tmp_path / "density.json"
+    assert main(["bench", "density", "--data", str(reference_dir), "--targets", "1", "--sides", "12,30",
+                 "--methods", "gp,auto", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["n_keypoints"], r["method"]) for r in rows] == [(144, "gp"), (144, "auto"), (900, "gp"), (900, "auto")]
+    assert rows[3]["method_used"] == "svgp" and all(r["det_positive"] == 1.0 and r["keypoint_rmse"] < 1e-4 for r in rows)
+    assert main(["bench", "robot", "--data", str(reference_dir), "--configs", "nope"]) == 1
+    assert "--configs: unknown configuration 'nope'" in capsys.readouterr().err
