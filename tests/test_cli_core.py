@@ -40,6 +40,8 @@ def test_bench_core_runs_on_reference_data(reference_dir, tmp_path, capsys):
     res = json.loads(out.read_text())
     cleaning = [c for c in res["cases"] if c["group"] == "cleaning"]
     assert len(cleaning) == 3 and all(c["n_keypoints"] == 400 and c["keypoint_rmse"] < 1e-3 for c in cleaning)
+    # the authors' SVGP plan: 3.4-5.9 deg (median) from ours on the three targets
+    assert all(2.0 < c["median_angle_to_rollout_deg"] < 7.0 for c in cleaning)
     assert len([c for c in res["cases"] if c["group"] == "surfaces2d"]) == 10
     assert "machine:" in capsys.readouterr().out
 

@@ -48,7 +48,7 @@ def cleaning_cases(data: Path):
         tgt = np.load(path)
         yield path.stem, s, tgt["target_points"], dict(
             positions=x, velocities=v, orientations=q, stiffness=stiffness, damping=damping
-        ), tgt["rollout_position"]
+        ), (tgt["rollout_position"], tgt["rollout_quaternion"])  # quaternions x, y, z, w
 
 
 def surface_cases(data: Path):
@@ -90,7 +90,8 @@ def run(args) -> int:
 
     for group, cases in (("cleaning", cleaning_cases(data)), ("surfaces2d", surface_cases(data))):
         table = Table(title=f"{group}: fit + transport, method={args.method}, median of {args.repeat}")
-        for col in ("case", "N", "M", *[f"seconds ({m})" for m, _ in modes], "keypoint RMSE", "det J>0", "mean std", "dist to rollout"):
+        for col in ("case", "N", "M", *[f"seconds ({m})" for m, _ in modes], "keypoint RMSE", "det J>0", "mean std",
+                    "dist to rollout", "angle to rollout [deg]"):
             table.add_column(col, justify="right")
         for name, s, t, labels, rollout in cases:
             row = {"group": group, "case": name, "n_keypoints": len(s), "n_labels": len(labels["positions"])}
@@ -104,14 +105,19 @@ def run(args) -> int:
             row["keypoint_rmse"] = tp.keypoint_rmse
             row["det_positive"] = out.det_positive_fraction
             row["mean_position_std"] = float(out.position_std.mean())
-            dist = ""
+            dist = angle = ""
             if rollout is not None:
-                row["mean_distance_to_rollout"] = float(np.mean(np.linalg.norm(out.positions - rollout, axis=1)))
+                from ptcore.bench.robot import quat_angle_deg
+
+                rollout_pos, rollout_quat = rollout
+                row["mean_distance_to_rollout"] = float(np.mean(np.linalg.norm(out.positions - rollout_pos, axis=1)))
+                row["median_angle_to_rollout_deg"] = float(np.median(quat_angle_deg(out.orientations, rollout_quat)))
                 dist = f"{row['mean_distance_to_rollout']:.4f}"
+                angle = f"{row['median_angle_to_rollout_deg']:.2f}"
             results["cases"].append(row)
             table.add_row(
                 name, str(len(s)), str(len(labels["positions"])), *[f"{x:.4f}" for x in timings],
-                f"{tp.keypoint_rmse:.2e}", f"{out.det_positive_fraction:.3f}", f"{row['mean_position_std']:.2e}", dist,
+                f"{tp.keypoint_rmse:.2e}", f"{out.det_positive_fraction:.3f}", f"{row['mean_position_std']:.2e}", dist, angle,
             )
         console.print(table)
         group_rows = [r for r in results["cases"] if r["group"] == group]
