@@ -111,3 +111,21 @@ def test_queries_in_blocks_give_the_same_answer(monkeypatch, rng):
     monkeypatch.setattr(gp_module, "_QUERY_BLOCK_BYTES", 8 * 50 * 3 * 3 * 4)  # 4 queries per block
     for a, b in zip(whole, model.predict_with_jacobian(x)):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
+
+
+def test_flat_axis_lengthscale_floor_unfolds_the_2d_surfaces(reference_dir):
+    """Off a straight source curve psi's normal part decays over the flat axis's lengthscale; below
+    0.61 max|psi_n| the map folds there. With the floor at max|psi_n|: 100 % on example3, 4, 6
+    (were 93.5 / 96.5 / 92 %); example9 still folds near the curve's end (along-curve compression)."""
+    from ptcore.bench.core import surface_cases
+
+    det = {}
+    for name, s, t, labels, _ in surface_cases(reference_dir):
+        tp = PolicyTransport(method="gp").fit(s, t)
+        det[name] = tp.transport(**labels).det_positive_fraction
+        if name in ("example3", "example4", "example6"):
+            r = tp.residual_
+            normal = np.abs((t - tp.affine_(s)) @ r.frame_.axes_[:, r.frame_.flat_]).max()
+            assert r.lengthscale_[r.frame_.flat_][0] >= normal * (1 - 1e-9)
+    assert [det[f"example{k}"] for k in (0, 1, 2, 3, 4, 6, 7)] == [1.0] * 7
+    assert det["example5"] > 0.96 and det["example8"] > 0.98 and det["example9"] > 0.75

@@ -40,6 +40,7 @@ _MIN_LENGTHSCALE_EXTENT = 0.1  # normalised input units: a fraction of the keypo
 # slope linearly far from the keypoints and folds the map there (reshelving target 3 without
 # rotation: det J < 0 30 cm from the tags, lengthscales 0.25 / 2.9 / 1.3 m).
 _MAX_LENGTHSCALE_RATIO = 1.0
+FLAT_LENGTHSCALE_PER_RESIDUAL = 1.0  # x max|psi along the flat axes|: floor of their lengthscale
 _QUERY_BLOCK_BYTES = 256 * 2**20  # working memory of one block of Jacobian queries
 
 
@@ -50,18 +51,21 @@ def fit_memory_bytes(n: int, d: int) -> int:
     return int(8 * n * n * (d + 8))
 
 
-def tie_flat_lengthscales(log_ls: np.ndarray, flat: np.ndarray) -> np.ndarray:
+def tie_flat_lengthscales(log_ls: np.ndarray, flat: np.ndarray, log_floor: float = -np.inf) -> np.ndarray:
     """Log lengthscales (d,) with those of the flat axes set to the mean of the others.
 
     The training inputs do not vary along a flat axis, so the likelihood does not depend on its
     lengthscale (its gradient is 0) and the value left there is whatever the search started
     from. It sets how fast psi decays off the surface, where the labels lie (a wiping motion
     1-20 mm above it): shorter than along the surface, the map folds there. Tied to the
-    surface's own lengthscales the kernel is isotropic across the surface, as the paper's."""
+    surface's own lengthscales the kernel is isotropic across the surface, as the paper's; and
+    never below ``log_floor``. Off the surface at height h, psi's normal part decays as
+    exp(-h^2 / 2 l^2), so d psi_n / dh reaches 0.61 max|psi_n| / l at h = l: the map folds there
+    unless l > 0.61 max|psi_n| (:data:`FLAT_LENGTHSCALE_PER_RESIDUAL` sets the floor from that)."""
     out = np.array(log_ls, dtype=np.float64)
     flat = np.asarray(flat, dtype=bool)
     if flat.any() and not flat.all():
-        out[flat] = np.mean(out[~flat])
+        out[flat] = max(np.mean(out[~flat]), log_floor)
     return out
 
 
@@ -190,7 +194,7 @@ class ExactGPResidual(ResidualModel):
                 cap = self._lengthscale_cap(theta[:d])
                 if cap is not None:  # again, with no axis longer than the widest one
                     theta = self._optimize(theta, u, z, log_noise_min, upper=cap)
-            theta[:d] = tie_flat_lengthscales(theta[:d], self.frame_.flat_)
+            theta[:d] = tie_flat_lengthscales(theta[:d], self.frame_.flat_, self._log_flat_floor(targets))
         self._set_hyperparameters(theta)
         with single_threaded():
             self._factorize(u, z)
@@ -243,6 +247,14 @@ class ExactGPResidual(ResidualModel):
         if not 0 < lo <= hi:
             raise ValueError(f"signal_var_bounds: expected 0 < low <= high, got {self.signal_var_bounds!r}")
         return np.log(lo / self.y_scale_**2), np.log(hi / self.y_scale_**2)
+
+    def _log_flat_floor(self, targets):
+        """log of the flat axes' lengthscale floor in normalised units (see tie_flat_lengthscales)."""
+        flat = self.frame_.flat_
+        if not flat.any():
+            return -np.inf
+        normal = np.abs(targets @ self.frame_.axes_[:, flat]).max(initial=0.0)
+        return np.log(max(FLAT_LENGTHSCALE_PER_RESIDUAL * normal / self.x_scale_, 1e-300))
 
     def _lengthscale_cap(self, log_ls):
         """Upper bounds (d,) of the log lengthscales if a non-flat axis is longer than the widest

@@ -33,7 +33,7 @@ from ptcore.maps import ResidualModel
 from ptcore._threads import single_threaded, torch_single_threaded
 from ptcore.maps._checks import check_fitted, check_query, check_training
 from ptcore.maps._frame import PrincipalFrame
-from ptcore.maps.gp import tie_flat_lengthscales
+from ptcore.maps.gp import FLAT_LENGTHSCALE_PER_RESIDUAL, tie_flat_lengthscales
 
 _OPTIMIZERS = ("adam", "ngd")
 _INITS = ("kmeans", "subset")
@@ -141,7 +141,10 @@ class SVGPResidual(ResidualModel):
                 self._train(xs, ys, z0, init)
             # inputs and inducing points are 0 along the flat axes: q does not depend on their
             # lengthscales, which set how psi decays off the surface (see gp.tie_flat_lengthscales)
-            self.lengthscale_ = np.exp(tie_flat_lengthscales(np.log(self.lengthscale_), self.frame_.flat_))
+            flat = self.frame_.flat_
+            normal = np.abs(ys @ self.frame_.axes_[:, flat]).max(initial=0.0) if flat.any() else 0.0  # psi along the normal
+            floor = np.log(max(FLAT_LENGTHSCALE_PER_RESIDUAL * normal * self.y_scale_ / self.x_scale_, 1e-300))
+            self.lengthscale_ = np.exp(tie_flat_lengthscales(np.log(self.lengthscale_), flat, floor))
         self._precompute()
         return self
 
