@@ -35,6 +35,40 @@ from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
 _LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
 _JITTER = 1e-10
+_MIN_LENGTHSCALE_EXTENT = 0.1  # normalised input units: a fraction of the keypoints' RMS spread
+# No lengthscale may exceed the one along the keypoints' widest axis (times this): along an axis
+# in which they barely spread (two tags' cube corners, across the line between the tags) the
+# likelihood is nearly flat in the lengthscale and takes metres, which extrapolates the residual's
+# slope linearly far from the keypoints and folds the map there (reshelving target 3 without
+# rotation: det J < 0 30 cm from the tags, lengthscales 0.25 / 2.9 / 1.3 m).
+_MAX_LENGTHSCALE_RATIO = 1.0
+FLAT_LENGTHSCALE_PER_RESIDUAL = 1.0  # x max|psi along the flat axes|: floor of their lengthscale
+_QUERY_BLOCK_BYTES = 256 * 2**20  # working memory of one block of Jacobian queries
+
+
+def fit_memory_bytes(n: int, d: int) -> int:
+    """Peak working memory of :meth:`ExactGPResidual.fit` on n keypoints in d dimensions: the
+    (N, N, d) squared differences reused by every gradient and about 8 (N, N) float64 matrices
+    (kernel, its factor and inverse, the gradient's weights)."""
+    return int(8 * n * n * (d + 8))
+
+
+def tie_flat_lengthscales(log_ls: np.ndarray, flat: np.ndarray, log_floor: float = -np.inf) -> np.ndarray:
+    """Log lengthscales (d,) with those of the flat axes set to the mean of the others.
+
+    The training inputs do not vary along a flat axis, so the likelihood does not depend on its
+    lengthscale (its gradient is 0) and the value left there is whatever the search started
+    from. It sets how fast psi decays off the surface, where the labels lie (a wiping motion
+    1-20 mm above it): shorter than along the surface, the map folds there. Tied to the
+    surface's own lengthscales the kernel is isotropic across the surface, as the paper's; and
+    never below ``log_floor``. Off the surface at height h, psi's normal part decays as
+    exp(-h^2 / 2 l^2), so d psi_n / dh reaches 0.61 max|psi_n| / l at h = l: the map folds there
+    unless l > 0.61 max|psi_n| (:data:`FLAT_LENGTHSCALE_PER_RESIDUAL` sets the floor from that)."""
+    out = np.array(log_ls, dtype=np.float64)
+    flat = np.asarray(flat, dtype=bool)
+    if flat.any() and not flat.all():
+        out[flat] = max(np.mean(out[~flat]), log_floor)
+    return out
 
 
 class ExactGPResidual(ResidualModel):
@@ -51,6 +85,24 @@ class ExactGPResidual(ResidualModel):
         Lower bound of the noise std relative to the output scale (keeps K well conditioned).
     min_lengthscale : float, optional
         Lower bound of the lengthscales in input units; default the median keypoint spacing.
+    lengthscale_bounds : (low, high), optional
+        Bounds of the lengthscales in input units; overrides ``min_lengthscale`` and the default
+        bounds (the paper's robot kernels: ``(0.1, 0.5)`` reshelving, ``(0.05, 0.15)`` dressing).
+    signal_var_bounds : (low, high), optional
+        Bounds of the signal variance in output units squared (scikit-learn's ``ConstantKernel``
+        default is ``(1e-5, 1e5)``); default ``(1e-6, 1e4)`` times the output scale squared.
+    isotropic : bool
+        One lengthscale for every axis (the paper's ``RBF(length_scale=[l])``) instead of ARD.
+    optimize_noise : bool
+        Fit the noise (default) or keep ``noise_std`` fixed (a ``WhiteKernel`` with fixed bounds).
+    normalize : bool
+        Express inputs in the keypoints' normalised principal frame and outputs in their RMS scale
+        (default). False: the kernel on the inputs and outputs as given, no flattening: the
+        authors' (scikit-learn's) GP, for reproducing their plans.
+    max_memory_gb : float or None
+        The fit refuses (ValueError) keypoint sets whose working memory, :func:`fit_memory_bytes`
+        (8 N^2 (d + 8) bytes: 3.2 GiB at N = 6,000 in 3-D), would exceed this; None: no bound.
+        Queries run in blocks of at most 256 MiB of working memory.
     flat_tol : float
         An axis along which the keypoints spread less than ``flat_tol`` x their spacing is flat.
     principal_axes : bool
@@ -82,6 +134,12 @@ class ExactGPResidual(ResidualModel):
         flat_tol: float = 0.25,
         principal_axes: bool = True,
         seed: int = 0,
+        lengthscale_bounds=None,
+        signal_var_bounds=None,
+        isotropic: bool = False,
+        optimize_noise: bool = True,
+        normalize: bool = True,
+        max_memory_gb: float | None = 4.0,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -96,6 +154,12 @@ class ExactGPResidual(ResidualModel):
         self.flat_tol = flat_tol
         self.principal_axes = principal_axes
         self.seed = seed
+        self.lengthscale_bounds = lengthscale_bounds
+        self.signal_var_bounds = signal_var_bounds
+        self.isotropic = isotropic
+        self.optimize_noise = optimize_noise
+        self.normalize = normalize
+        self.max_memory_gb = max_memory_gb
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ExactGPResidual":
@@ -103,11 +167,20 @@ class ExactGPResidual(ResidualModel):
         inputs, targets = check_training(inputs, targets)
         self._check_options()
         n, d = inputs.shape
-        self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
+        need = fit_memory_bytes(n, d)
+        if self.max_memory_gb is not None and need > float(self.max_memory_gb) * 2**30:
+            raise ValueError(
+                f"inputs: an exact GP on {n} keypoints needs about {need / 2**30:.2f} GiB "
+                f"(max_memory_gb={self.max_memory_gb}); use method='svgp' or 'auto', or fewer keypoints"
+            )
+        if self.normalize:
+            self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
+        else:
+            self.frame_ = PrincipalFrame.identity(d)
         self.x_scale_ = self.frame_.scale_
         y_rms = float(np.sqrt(np.mean(targets**2)))
         degenerate = y_rms <= 1e-12 * max(self.x_scale_, 1.0)
-        self.y_scale_ = y_rms if not degenerate else 1.0
+        self.y_scale_ = y_rms if (self.normalize and not degenerate) else 1.0
         u = self.frame_.training_inputs(inputs)
         z = targets / self.y_scale_
         self.train_u_ = u
@@ -122,6 +195,10 @@ class ExactGPResidual(ResidualModel):
         elif self.optimize:
             with single_threaded():
                 theta = self._optimize(theta, u, z, log_noise_min)
+                cap = self._lengthscale_cap(theta[:d])
+                if cap is not None:  # again, with no axis longer than the widest one
+                    theta = self._optimize(theta, u, z, log_noise_min, upper=cap)
+            theta[:d] = tie_flat_lengthscales(theta[:d], self.frame_.flat_, self._log_flat_floor(targets))
         self._set_hyperparameters(theta)
         with single_threaded():
             self._factorize(u, z)
@@ -157,8 +234,10 @@ class ExactGPResidual(ResidualModel):
             # Coarse search over isotropic lengthscales: the likelihood has poor local optima
             # (everything explained as noise) that a gradient method started far away can reach.
             sq = pairwise_sq(u, u)
+            spread = 1.0 if self.normalize else float(np.sqrt(np.mean(np.sum((u - u.mean(0)) ** 2, 1)) / d)) or 1.0
+            lo, hi = self._log_lengthscale_bounds(u)
             best = None
-            for log_l in np.log([0.1, 0.2, 0.4, 0.8, 1.6, 3.2]):
+            for log_l in np.clip(np.log(spread * np.array([0.1, 0.2, 0.4, 0.8, 1.6, 3.2])), lo, hi):
                 val = _nll_isotropic(log_l, theta[d], theta[d + 1], sq, z)
                 if best is None or val < best[0]:
                     best = (val, log_l)
@@ -167,20 +246,95 @@ class ExactGPResidual(ResidualModel):
             theta[:d] = 0.0
         return theta
 
-    def _optimize(self, theta0, u, z, log_noise_min):
-        d = u.shape[1]
+    def _log_lengthscale_bounds(self, u):
+        """(low, high) of log lengthscale in normalised units."""
+        if self.lengthscale_bounds is not None:
+            lo, hi = (float(b) for b in self.lengthscale_bounds)
+            if not 0 < lo <= hi:
+                raise ValueError(f"lengthscale_bounds: expected 0 < low <= high, got {self.lengthscale_bounds!r}")
+            return np.log(lo / self.x_scale_), np.log(hi / self.x_scale_)
         lo = max(_LOG_BOUNDS_LENGTHSCALE[0], np.log(self._min_lengthscale(u)))
-        bounds = [(lo, _LOG_BOUNDS_LENGTHSCALE[1])] * d + [_LOG_BOUNDS_SIGNAL, (log_noise_min, np.log(1e2))]
+        return lo, max(lo, _LOG_BOUNDS_LENGTHSCALE[1])
+
+    def _log_signal_bounds(self):
+        if self.signal_var_bounds is None:
+            return _LOG_BOUNDS_SIGNAL
+        lo, hi = (float(b) for b in self.signal_var_bounds)
+        if not 0 < lo <= hi:
+            raise ValueError(f"signal_var_bounds: expected 0 < low <= high, got {self.signal_var_bounds!r}")
+        return np.log(lo / self.y_scale_**2), np.log(hi / self.y_scale_**2)
+
+    def _log_flat_floor(self, targets):
+        """log of the flat axes' lengthscale floor in normalised units (see tie_flat_lengthscales)."""
+        flat = self.frame_.flat_
+        if not flat.any():
+            return -np.inf
+        normal = np.abs(targets @ self.frame_.axes_[:, flat]).max(initial=0.0)
+        return np.log(max(FLAT_LENGTHSCALE_PER_RESIDUAL * normal / self.x_scale_, 1e-300))
+
+    def _lengthscale_cap(self, log_ls):
+        """Upper bounds (d,) of the log lengthscales if a non-flat axis is longer than the widest
+        axis's lengthscale x _MAX_LENGTHSCALE_RATIO, else None (ARD in the normalised frame only)."""
+        if self.isotropic or not self.normalize or self.lengthscale_bounds is not None:
+            return None
+        spread = getattr(self.frame_, "spread_", None)
+        if spread is None:
+            return None
+        free = ~self.frame_.flat_
+        widest = int(np.argmax(spread))
+        limit = log_ls[widest] + np.log(_MAX_LENGTHSCALE_RATIO)
+        over = free & (log_ls > limit + 1e-9)
+        if not over.any():
+            return None
+        cap = np.full(len(log_ls), np.inf)
+        cap[over] = limit
+        return cap
+
+    def _optimize(self, theta0, u, z, log_noise_min, upper=None):
+        d = u.shape[1]
+        lo, hi = self._log_lengthscale_bounds(u)
+        bounds = [(lo, hi)] * d + [self._log_signal_bounds(), (log_noise_min, max(log_noise_min, np.log(1e2)))]
+        if upper is not None:
+            bounds[:d] = [(lo, max(lo, min(hi, c))) for c in upper]
         theta0 = np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])
+        tied = self.isotropic or not self.optimize_noise or not self.normalize
         if self.backend == "gpytorch":
+            if tied:
+                raise ValueError("backend: 'gpytorch' fits the ARD kernel with free noise in the normalised frame only; "
+                                 "use backend='numpy' with isotropic, optimize_noise=False or normalize=False")
             theta, nit = _optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
         else:
             diffs = (u[:, None, :] - u[None, :, :]) ** 2  # (N, N, d), reused by every gradient
+            # free parameters: one (isotropic) or d log lengthscales, log sf2, log sn2 unless fixed
+            n_ls = 1 if self.isotropic else d
+            free_noise = self.optimize_noise
+
+            def full(p):
+                th = np.empty(d + 2)
+                th[:d] = p[:n_ls]
+                th[d] = p[n_ls]
+                th[d + 1] = p[n_ls + 1] if free_noise else theta0[d + 1]
+                return th
+
+            def objective(p):
+                nll, g = _nll_and_grad(full(p), diffs, z)
+                gp = [g[:d].sum()] if self.isotropic else list(g[:d])
+                gp.append(g[d])
+                if free_noise:
+                    gp.append(g[d + 1])
+                return nll, np.array(gp)
+
+            p0 = [theta0[:d].mean()] if self.isotropic else list(theta0[:d])
+            p0.append(theta0[d])
+            pb = bounds[:n_ls] + [bounds[d]]
+            if free_noise:
+                p0.append(theta0[d + 1])
+                pb.append(bounds[d + 1])
             res = minimize(
-                _nll_and_grad, theta0, args=(diffs, z), jac=True, method="L-BFGS-B", bounds=bounds,
-                options={"maxiter": self.max_iter, "ftol": 1e-9, "gtol": 1e-6},
+                objective, np.array(p0), jac=True, method="L-BFGS-B", bounds=pb,
+                options={"maxiter": self.max_iter, "ftol": 1e-12 if tied else 1e-9, "gtol": 1e-8 if tied else 1e-6},
             )
-            theta, nit = res.x, int(res.nit)
+            theta, nit = full(res.x), int(res.nit)
         self.n_iter_ = nit
         return theta
 
@@ -190,10 +344,12 @@ class ExactGPResidual(ResidualModel):
         A lengthscale shorter than the spacing of the keypoints is not supported by the data;
         along a direction in which the keypoints do not spread at all (a flat surface's normal)
         the likelihood would otherwise shrink it to explain tiny residual noise, folding the map
-        just off the surface (det J < 0). Default: the median nearest-neighbour distance."""
+        just off the surface (det J < 0). Default: the median nearest-neighbour distance, and
+        never below 0.1 x the keypoints' RMS spread (so that a denser set of the same keypoints
+        does not lower it without end)."""
         if self.min_lengthscale is not None:
             return float(self.min_lengthscale) / self.x_scale_
-        return max(spacing(u), 1e-2)
+        return max(spacing(u), _MIN_LENGTHSCALE_EXTENT)
 
     def _set_hyperparameters(self, theta):
         d = len(theta) - 2
@@ -253,6 +409,11 @@ class ExactGPResidual(ResidualModel):
 
     def _predict_all(self, x, need_std, need_jac_var):
         m, d = x.shape
+        n = self.train_u_.shape[0]
+        rows = max(1, int(_QUERY_BLOCK_BYTES // (8 * n * d * 3)))  # dk, w and their products: ~3 (M, N, d)
+        if m > rows:  # in blocks of queries, so that memory stays bounded for any number of labels
+            parts = [self._predict_all(x[i : i + rows], need_std, need_jac_var) for i in range(0, m, rows)]
+            return tuple(None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(4))
         with single_threaded():
             u, ks, ls, sf2 = self._cross(x)
             # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
@@ -308,6 +469,10 @@ class ExactGPResidual(ResidualModel):
                 "optimize": self.optimize, "max_iter": self.max_iter, "backend": self.backend,
                 "min_lengthscale": self.min_lengthscale, "flat_tol": self.flat_tol,
                 "principal_axes": self.principal_axes, "seed": self.seed,
+                "lengthscale_bounds": None if self.lengthscale_bounds is None else [float(b) for b in self.lengthscale_bounds],
+                "signal_var_bounds": None if self.signal_var_bounds is None else [float(b) for b in self.signal_var_bounds],
+                "isotropic": self.isotropic, "optimize_noise": self.optimize_noise, "normalize": self.normalize,
+                "max_memory_gb": self.max_memory_gb,
             },
         }
         return arrays, params
