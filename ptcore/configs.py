@@ -14,6 +14,8 @@ import dataclasses
 import inspect
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ptcore.io import jsonable
 from ptcore.keypoints import METHODS as EXTRACTORS
 from ptcore.maps import residual_class
@@ -49,6 +51,10 @@ def _type_error(flag: str, value, param: inspect.Parameter) -> str | None:
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if isinstance(default, bool) or ann == "bool":
         return None if isinstance(value, bool) else f"expected true or false, got {value!r}"
+    if isinstance(value, (list, tuple)) and ("list" in ann or "tuple" in ann):
+        flat = list(np.ravel(np.array(value, dtype=object)))
+        ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat) if ("float" in ann or "int" in ann) else True
+        return None if ok else f"expected a list of numbers, got {value!r}"
     if isinstance(default, (int, float)) or ann.startswith(("float", "int")):
         if "str" in ann and isinstance(value, str):
             return None

@@ -443,6 +443,7 @@ def _check_options(method: str, model_cls: type, options: dict) -> None:
     """Options must be keyword arguments of the residual model (``seed`` is PolicyTransport's own)."""
     params = inspect.signature(model_cls.__init__).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        model_cls(**options)  # it passes options on and checks them itself (construction is cheap)
         return
     known = sorted(k for k in params if k not in ("self", "seed"))
     for key in options:

@@ -68,6 +68,9 @@ def test_init_stores_its_arguments_only(method):
     assert "seed" in params  # PolicyTransport passes seed= to every method
     assert set(vars(model)) == set(params)
     for name, p in params.items():
+        if p.kind is inspect.Parameter.VAR_KEYWORD:  # options passed on to the models it chooses from
+            assert getattr(model, name) == {}, name
+            continue
         assert getattr(model, name) == p.default, name
 
 

@@ -16,6 +16,7 @@ import inspect
 import numpy as np
 
 from ptcore.maps import ResidualModel
+from ptcore.maps._checks import check_fitted, check_training
 from ptcore.maps.gp import ExactGPResidual, fit_memory_bytes
 from ptcore.maps.svgp import SVGPResidual
 
@@ -24,8 +25,12 @@ CROSSOVER = 800  # keypoints: above this the SVGP fits faster than the exact GP 
 _CLASSES = {"gp": ExactGPResidual, "svgp": SVGPResidual}
 
 
+def _names(cls) -> set[str]:
+    return set(inspect.signature(cls.__init__).parameters) - {"self"}
+
+
 def _accepted(cls, options: dict) -> dict:
-    names = set(inspect.signature(cls.__init__).parameters) - {"self"}
+    names = _names(cls)
     return {k: v for k, v in options.items() if k in names}
 
 
@@ -33,7 +38,7 @@ class AutoResidual(ResidualModel):
     """Chooses the exact GP (N <= ``crossover`` and its fit within ``max_memory_gb``) or the SVGP.
 
     Other options are passed to the chosen model where it accepts them (e.g. ``lengthscale`` to
-    the exact GP, ``n_inducing`` to the SVGP); the rest are ignored.
+    the exact GP, ``n_inducing`` to the SVGP); an option neither model has is refused.
 
     Fitted attributes: ``method_used_`` ("gp" | "svgp"), ``reason_`` (why, one line),
     ``model_`` (the fitted residual).
@@ -42,6 +47,11 @@ class AutoResidual(ResidualModel):
     method = "auto"
 
     def __init__(self, crossover: int = CROSSOVER, max_memory_gb: float = 4.0, seed: int = 0, **options):
+        known = set().union(*(_names(c) for c in _CLASSES.values()))
+        for key in options:
+            if key not in known:
+                raise ValueError(f"{key}: unknown option of transport method 'auto' (known: "
+                                 f"{', '.join(sorted(known | {'crossover', 'max_memory_gb'}))})")
         self.crossover = crossover
         self.max_memory_gb = max_memory_gb
         self.seed = seed
@@ -58,9 +68,7 @@ class AutoResidual(ResidualModel):
 
     def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "AutoResidual":
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
-        x = np.asarray(inputs, dtype=np.float64)
-        if x.ndim != 2:
-            raise ValueError(f"inputs: expected an (N, d) array, got shape {x.shape}")
+        x, _ = check_training(inputs, targets)
         self.method_used_, self.reason_ = self.choose(*x.shape)
         cls = _CLASSES[self.method_used_]
         opts = _accepted(cls, {**self.options, "seed": self.seed})
@@ -70,27 +78,33 @@ class AutoResidual(ResidualModel):
         return self
 
     def predict(self, x, return_std: bool = False):
+        check_fitted(self, "model_")
         return self.model_.predict(x, return_std=return_std)
 
     def jacobian(self, x, return_var: bool = False):
+        check_fitted(self, "model_")
         return self.model_.jacobian(x, return_var=return_var)
 
     def predict_with_jacobian(self, x):
+        check_fitted(self, "model_")
         return self.model_.predict_with_jacobian(x)
 
     def sample(self, x, n: int, rng: np.random.Generator) -> np.ndarray:
+        check_fitted(self, "model_")
         return self.model_.sample(x, n, rng)
 
     def get_state(self):
+        check_fitted(self, "model_")
         arrays, params = self.model_.get_state()
         return arrays, {"method_used": self.method_used_, "reason": self.reason_, "model": params,
                         "crossover": int(self.crossover), "max_memory_gb": float(self.max_memory_gb),
-                        "seed": int(self.seed)}
+                        "seed": int(self.seed), "options": dict(self.options)}
 
     @classmethod
     def from_state(cls, arrays, params):
         try:
-            model = cls(crossover=params["crossover"], max_memory_gb=params["max_memory_gb"], seed=params["seed"])
+            model = cls(crossover=params["crossover"], max_memory_gb=params["max_memory_gb"], seed=params["seed"],
+                        **params.get("options", {}))
             model.method_used_, model.reason_ = params["method_used"], params["reason"]
             model.model_ = _CLASSES[model.method_used_].from_state(arrays, params["model"])
         except KeyError as exc:

@@ -123,7 +123,7 @@ class ExactGPResidual(ResidualModel):
 
     def __init__(
         self,
-        lengthscale=None,
+        lengthscale: float | list[float] | None = None,
         signal_std: float | None = None,
         noise_std: float | None = None,
         noise_min: float = 1e-4,
@@ -134,8 +134,8 @@ class ExactGPResidual(ResidualModel):
         flat_tol: float = 0.25,
         principal_axes: bool = True,
         seed: int = 0,
-        lengthscale_bounds=None,
-        signal_var_bounds=None,
+        lengthscale_bounds: list[float] | None = None,
+        signal_var_bounds: list[float] | None = None,
         isotropic: bool = False,
         optimize_noise: bool = True,
         normalize: bool = True,
