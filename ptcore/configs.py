@@ -40,8 +40,12 @@ def option_schema(target, exclude=()) -> dict[str, inspect.Parameter]:
                                           default=f.default if f.default is not dataclasses.MISSING else None)
                 for f in dataclasses.fields(target) if f.name not in exclude}
     fn = target.__init__ if inspect.isclass(target) else target
-    return {n: p for n, p in inspect.signature(fn).parameters.items()
-            if n != "self" and n not in exclude and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+    own = {n: p for n, p in inspect.signature(fn).parameters.items()
+           if n != "self" and n not in exclude and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+    # a class that hands its **options on (method="auto") takes the options of those it hands them to
+    for other in getattr(target, "passes_options_to", ()):
+        own = {**option_schema(other, exclude), **own}
+    return own
 
 
 def _type_error(flag: str, value, param: inspect.Parameter) -> str | None:
@@ -115,11 +119,13 @@ class MapConfig:
 
     method: str = "gp"
     scale: bool = False
-    rotation: bool = True
+    rotation: bool | str = True   # True, False or "auto" (chosen by what the keypoints determine)
     seed: int = 0
     options: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        if not (isinstance(self.rotation, bool) or self.rotation == "auto"):
+            raise ValueError(f"--map.rotation: expected true, false or \"auto\", got {self.rotation!r}")
         if self.method != "affine":
             residual_class(self.method)  # "method: unknown transport method ..." in one line
         check_options("map", self.options, self.schema(self.method), "--map.")
@@ -130,7 +136,8 @@ class MapConfig:
 
     def to_key(self) -> dict:
         """The part that determines the fitted map (goes into the cache key)."""
-        return {"method": self.method, "scale": bool(self.scale), "rotation": bool(self.rotation),
+        return {"method": self.method, "scale": bool(self.scale),
+                "rotation": self.rotation if self.rotation == "auto" else bool(self.rotation),
                 "seed": int(self.seed), "options": jsonable(self.options)}
 
 

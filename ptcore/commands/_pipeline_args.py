@@ -74,6 +74,9 @@ def add_config_arguments(p, replay_default: bool | None = False, keypoint_choice
                    help="map option, value as JSON (e.g. -M max_iter=100)")
     g.add_argument("--scale", action="store_true", help="fit an isotropic scale in the affine part")
     g.add_argument("--no-rotation", action="store_true", help="affine part without rotation")
+    g.add_argument("--rotation", choices=("true", "false", "auto"), default=None,
+                   help="rotation of the affine part: true, false, or auto (off where the keypoints do not "
+                        "determine it: few tags, nearly collinear points; else by leave-one-out error); default: the task's")
     g.add_argument("--seed", type=int, default=0)
     if replay_default is None:  # the command always replays
         p.set_defaults(replay=True)
@@ -130,7 +133,8 @@ def config_from_args(args) -> dict:
     cfg = PipelineConfig(
         keypoints=keypoints,
         keypoint_options={**dict(_kv(t) for t in args.keypoint_option), **sections.get("keypoint_options", {})},
-        method=args.method, scale=True if args.scale else None, rotation=False if args.no_rotation else None,
+        method=args.method, scale=True if args.scale else None,
+        rotation=False if args.no_rotation else {"true": True, "false": False, "auto": "auto", None: None}[getattr(args, "rotation", None)],
         seed=args.seed, map_options={**dict(_kv(t) for t in args.map_option), **sections.get("map_options", {})},
         replay=bool(args.replay), policy_options=sections.get("policy_options", {}),
         replay_options=sections.get("replay_options", {}), task=task_from_args(args),

@@ -68,6 +68,10 @@ class AprilTagConfig:
     chain:       tag ids along a chain of rigid segments (e.g. ``[10, 11, 12, 13]``), ``"sorted"`` (every
                  tag found, in increasing id order), or None; ids that match no tag are a warning
     chain_points: points added on each segment of ``chain`` between its tag centres (0 = none)
+    recipe:      ``"cube"`` (centre + the cube's 8 corners, above) or ``"paper"`` (the authors' reshelving
+                 keypoints: centre + 12 points of a square of ``square_factor`` x the tag side,
+                 :func:`paper_tag_keypoints`)
+    square_factor: the paper recipe's square side in tag sides (default 2)
     refine:      corner refinement: ``"ecc"`` (default: the whole marker pattern aligned to the image
                  by an ECC homography, ~0.02 px on synthetic renders), or one of OpenCV's own
                  ``"apriltag"`` | ``"subpix"`` | ``"contour"`` | ``"none"`` (0.15-0.5 px; see docs/keypoints.md)
@@ -82,6 +86,8 @@ class AprilTagConfig:
     refine: str = "ecc"
     chain: list | None = None
     chain_points: int = 0
+    recipe: str = "cube"
+    square_factor: float = 2.0
 
 
 @dataclass
@@ -152,6 +158,11 @@ def _check_config(config: "AprilTagConfig") -> None:
     if config.refine not in _REFINE:
         raise ValueError(f"refine: must be one of {sorted(_REFINE)}, got {config.refine!r}")
     _check_chain(config.chain, config.chain_points)
+    if config.recipe not in ("cube", "paper"):
+        raise ValueError(f"recipe: expected \"cube\" or \"paper\", got {config.recipe!r}")
+    if isinstance(config.square_factor, bool) or not isinstance(config.square_factor, (int, float)) \
+            or not config.square_factor > 0:
+        raise ValueError(f"square_factor: expected a positive number, got {config.square_factor!r}")
 
 
 def _size_of(tag_size, tag_id: int) -> float:
@@ -478,8 +489,10 @@ def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints
         T[:3, 3] = Ts[:, :3, 3].mean(axis=0)
         merged[tag_id] = (T, items[0][1])
     stamp = frames[0][1].stamp
-    return tag_keypoints(merged, config.cube_side, config.center_only, stamp=stamp,
-                         extra={"corners_px": detected_px, "frames": [i for i, _ in frames]},
+    extra = {"corners_px": detected_px, "frames": [i for i, _ in frames]}
+    if config.recipe == "paper":
+        return paper_tag_keypoints(merged, config.square_factor, stamp=stamp, extra=extra)
+    return tag_keypoints(merged, config.cube_side, config.center_only, stamp=stamp, extra=extra,
                          chain=config.chain, chain_points=config.chain_points)
 
 

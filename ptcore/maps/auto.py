@@ -45,6 +45,7 @@ class AutoResidual(ResidualModel):
     """
 
     method = "auto"
+    passes_options_to = (ExactGPResidual, SVGPResidual)
 
     def __init__(self, crossover: int = CROSSOVER, max_memory_gb: float = 4.0, seed: int = 0, **options):
         known = set().union(*(_names(c) for c in _CLASSES.values()))

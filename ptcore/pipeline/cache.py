@@ -109,8 +109,10 @@ class MapCache:
                 self.store.write_bytes(f"maps/{key}/{name}", Path(local, name).read_bytes())
         return self.map_path(key)
 
-    def fit(self, source, target, map_config: dict, use_cache: bool = True):
-        """(tp, key, hit): the fitted map for these keypoints and config, from the cache when possible."""
+    def fit(self, source, target, map_config: dict, use_cache: bool = True, groups=None):
+        """(tp, key, hit): the fitted map for these keypoints and config, from the cache when possible.
+        ``groups``: the keypoints' observation labels (``PolicyTransport.fit``); the key must hold them
+        where they change the map (``rotation="auto"``)."""
         key = cache_key(source, target, map_config)
         if use_cache:
             tp = self.load(key)
@@ -121,7 +123,7 @@ class MapCache:
         cfg = dict(map_config)
         t0 = time.perf_counter()
         tp = PolicyTransport(method=cfg["method"], scale=cfg["scale"], rotation=cfg["rotation"], seed=cfg["seed"],
-                             **cfg.get("options", {})).fit(source, target)
+                             **cfg.get("options", {})).fit(source, target, groups=groups)
         seconds = time.perf_counter() - t0
         self.save(key, tp)
         with self._lock:

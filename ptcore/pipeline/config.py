@@ -38,7 +38,7 @@ class PipelineConfig:
     keypoint_options: dict = field(default_factory=dict)
     method: str | None = None
     scale: bool | None = None
-    rotation: bool | None = None
+    rotation: bool | str | None = None
     seed: int = 0
     map_options: dict = field(default_factory=dict)
     replay: bool = False
@@ -65,7 +65,7 @@ class PipelineConfig:
 
     def map_cfg(self) -> MapConfig:
         return MapConfig(self.method or "gp", bool(self.scale) if self.scale is not None else False,
-                         bool(self.rotation) if self.rotation is not None else True, int(self.seed), dict(self.map_options))
+                         self.rotation if self.rotation is not None else True, int(self.seed), dict(self.map_options))
 
     def map_config(self) -> dict:
         """The part of the configuration that determines the fitted map (goes into the cache key)."""

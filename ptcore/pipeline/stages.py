@@ -22,6 +22,7 @@ import ptcore
 from ptcore.episodes import Episode, read_episode, write_episode
 from ptcore.io import jsonable
 from ptcore.keypoints import extract_pair
+from ptcore.keypoints.apriltag import keypoint_groups
 from ptcore.pipeline.cache import MapCache, cache_key, content_key
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name, extract_keypoints, pair_keypoints, resolve_keypoint_method
@@ -142,12 +143,15 @@ def fit(paired: Paired, config: PipelineConfig, cache: MapCache | None = None, u
     t0 = time.perf_counter()
     key_cfg = _map_key(config, task_name)  # the map config, plus what else decides the keypoints
     S, T = paired.source.points, paired.target.points
+    groups = keypoint_groups(paired.source.ids) if paired.source.source == "apriltag" else None
+    if groups is not None and key_cfg.get("rotation") == "auto":
+        key_cfg["groups"] = groups  # which keypoints are one observation decides the rotation
     if cache is not None:
-        tp, key, hit = cache.fit(S, T, key_cfg, use_cache=use_cache)
+        tp, key, hit = cache.fit(S, T, key_cfg, use_cache=use_cache, groups=groups)
     else:
         mc = config.map_config()
         tp = PolicyTransport(method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"],
-                             **mc["options"]).fit(S, T)
+                             **mc["options"]).fit(S, T, groups=groups)
         key, hit = cache_key(S, T, key_cfg), False
     return Fitted(tp, key, bool(hit), float(time.perf_counter() - t0))
 
@@ -213,6 +217,12 @@ def transport_metrics(tp, out) -> dict:
         "position_std_mean": float(np.mean(std_norm)),
         "position_std_max": float(np.max(std_norm)),
         "velocity_var_mean": float(np.mean(np.sum(vv, axis=1))),
+        "rotation": bool(getattr(tp, "rotation_used_", tp.rotation is True)),
+        "rotation_reason": str(getattr(tp, "rotation_reason_", "")),
+        # labels far beyond the keypoints, and how far the rotation of gamma moves them there
+        "n_far_labels": int(out.n_far),
+        "far_affine_shift_max": float(np.max(out.affine_shift[out.far_from_keypoints]))
+        if out.n_far and out.affine_shift is not None else 0.0,
     }
 
 

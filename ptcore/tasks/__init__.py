@@ -14,7 +14,7 @@ from ptcore.tasks.registry import (UNKNOWN, get_task, register, register_simulat
                                    task_names)
 from ptcore.tasks.task import Simulator, Task, task_from_toml, task_to_toml
 # registrations, in the order the sample dataset and `pt demo` list the tasks
-from ptcore.tasks import reshelving, dressing, cleaning  # noqa: F401, I001
+from ptcore.tasks import reshelving, dressing, cleaning, paper  # noqa: F401, I001
 
 __all__ = ["Task", "Simulator", "register", "register_simulator", "get_task", "task_names", "simulators", "resolve",
            "task_from_toml", "task_to_toml", "UNKNOWN", "map_options", "policy_options"]

@@ -6,7 +6,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ptcore.configs import KeypointConfig
-from ptcore.keypoints.apriltag import tag_keypoints
+from ptcore.keypoints.apriltag import paper_tag_keypoints, tag_keypoints
 from ptcore.types import Keypoints
 
 
@@ -23,6 +23,9 @@ def tag_ground_truth_keypoints(episode, keypoints: KeypointConfig) -> Keypoints:
         T[:3, 3] = t["position"]
         poses[tag_id] = (T, float(t["size"]))
     o = keypoints.options
+    if o.get("recipe", "cube") == "paper":
+        kp = paper_tag_keypoints(poses, float(o.get("square_factor", 2.0)))
+        return Keypoints(ids=kp.ids, points=kp.points, source="given", extra=kp.extra)
     kp = tag_keypoints(poses, cube_side=o.get("cube_side", 0.05), center_only=bool(o.get("center_only", False)),
                        chain=o.get("chain"), chain_points=int(o.get("chain_points", 0)))
     return Keypoints(ids=kp.ids, points=kp.points, source="given", extra=kp.extra)

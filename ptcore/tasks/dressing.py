@@ -5,7 +5,9 @@ Keypoints: every detected tag, in increasing id order, is a point of the arm's c
 and 4 points on each segment between consecutive tag centres. The paper used the tag centres
 only, with which the map folds at a 100-degree elbow; the corners add each segment's orientation,
 the segment points keep the segments straight (docs/policy_and_sim.md).
-Map: RBF from 10 cm, lengthscales bounded below at 15 cm (the tags are 10-24 cm apart; the segment
+Map: ``method="auto"`` (the exact GP at this size), the rotation of gamma chosen by what the
+keypoints determine (``rotation="auto"``: off for the few, nearly collinear tags of an arm, where
+a rotation estimated from them swings the approach 50-60 cm on the real data), RBF from 10 cm, lengthscales bounded below at 15 cm (the tags are 10-24 cm apart; the segment
 points are interpolations 5 cm apart, not observations, and the default bound lets the map bend
 within a segment).
 """
@@ -19,7 +21,7 @@ TASK = register(Task(
     name="dressing",
     description="Pull a sleeve along a mannequin arm from beyond the hand to the shoulder.",
     keypoints=KeypointConfig("apriltag", {"chain": "sorted", "chain_points": 4}),
-    map=MapConfig("gp", options={"lengthscale": 0.1, "min_lengthscale": 0.15}),
+    map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1, "min_lengthscale": 0.15}),
     simulator=register_simulator(Simulator("dressing", tag_ground_truth_keypoints,
                                            ("min_distance", "peak_contact_force", "passed_shoulder"))),
 ))
