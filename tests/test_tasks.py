@@ -166,3 +166,16 @@ def test_a_task_file_travels_in_the_serve_deployment_and_the_cache_key(tmp_path,
     assert task["name"] == "mine" and task["map"]["options"] == {"max_iter": 50}  # the table: no file needed
     cfg = PipelineConfig.from_json(params["config"]).for_task(tasks.resolve(task))
     assert cfg.map_options == {"max_iter": 50} and stages._map_key(cfg, "mine")["task"] == "mine"
+
+
+def test_paper_variant_uses_the_authors_keypoints_and_kernel(tmp_path):
+    from ptcore import pipeline
+
+    data = Path(__file__).resolve().parents[1] / "data" / "reshelving"
+    res = pipeline.generalize(data / "demonstration.mcap", data / "scene_0.mcap", None,
+                              {"task": "reshelving-paper"}, None)
+    assert res.metrics["n_keypoints"] == 2 * 13           # centre + 12 square points per tag
+    assert res.map.rotation is False and res.map.options["isotropic"] is True
+    assert res.metrics["rotation"] is False
+    ids = [str(i) for i in res.source.ids]
+    assert sum(i.endswith("/s11") for i in ids) == 2
