@@ -34,9 +34,12 @@ HELP = "real robot data (cleaning, dressing, reshelving): keypoint RMSE, det J, 
 TASK_FOLDERS = {"cleaning": "cleaning", "dressing": "dressing", "reshelving": "pnp"}
 CONFIGS = ("default", "auto", "paper")
 
-# the pipeline's per-task map options today (ptcore.tasks.MAP_OPTIONS) and keypoint recipe
-_DEFAULT_MAP = {"reshelving": {"lengthscale": 0.1}, "dressing": {"lengthscale": 0.1, "min_lengthscale": 0.15}, "cleaning": {}}
-_DEFAULT_CHAIN = {"dressing": ([10, 11, 12, 13], 4)}
+
+def _task(task: str):
+    """The built-in task's defaults (map options, keypoint recipe), as the pipeline applies them."""
+    from ptcore import tasks
+
+    return tasks.get_task(task)
 
 
 def add_arguments(p):
@@ -64,8 +67,9 @@ def tag_keypoints_for(task: str, config: str, npz):
         if recipe["recipe"] == "paper":
             return paper_tag_keypoints(poses, recipe["square_factor"])
         return tag_keypoints(poses, center_only=True)
-    chain, k = _DEFAULT_CHAIN.get(task, (None, 0))
-    return tag_keypoints(poses, cube_side=0.05, chain=chain, chain_points=k)
+    o = _task(task).keypoints.options
+    return tag_keypoints(poses, cube_side=o.get("cube_side", 0.05), chain=o.get("chain"),
+                         chain_points=int(o.get("chain_points", 0)))
 
 
 def load_case(data: Path, task: str, k: int, config: str = "paper", return_groups: bool = False):
@@ -102,7 +106,7 @@ def transport_for(task: str, config: str):
         if task == "cleaning":
             return PolicyTransport(method="svgp", n_inducing=100)
         return PolicyTransport.from_preset(f"paper-{task}")
-    return PolicyTransport(method="gp", rotation="auto" if config == "auto" else True, **_DEFAULT_MAP[task])
+    return PolicyTransport(method="gp", rotation="auto" if config == "auto" else True, **_task(task).map.options)
 
 
 def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
