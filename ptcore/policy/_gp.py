@@ -30,12 +30,13 @@ class SharedKernelGP:
     ``alpha = (K + noise I)^-1 Y`` and the Cholesky factor; queries are in scaled units too.
     """
 
-    def fit(self, U: np.ndarray, Y: np.ndarray, noise: float) -> "SharedKernelGP":
+    def fit(self, U: np.ndarray, Y: np.ndarray, noise, label_noise: np.ndarray | None = None) -> "SharedKernelGP":
+        """noise: float, shared; label_noise: optional (N,) added per input (heteroscedastic)."""
         U = np.ascontiguousarray(U, dtype=np.float64)
         Y = np.ascontiguousarray(Y, dtype=np.float64)
         with single_threaded():
             K = se_kernel(U, U)
-            K[np.diag_indices_from(K)] += noise
+            K[np.diag_indices_from(K)] += noise if label_noise is None else noise + label_noise
             self.chol_ = cho_factor(K, lower=True)
             self.alpha_ = cho_solve(self.chol_, Y)
         self.U_ = U

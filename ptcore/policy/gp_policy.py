@@ -196,22 +196,25 @@ class GPPolicy:
         damping=None,
         gripper=None,
         velocity_var=None,
+        label_noise=None,
     ) -> "GPPolicy":
         """Fit on labels of one or more demonstrations (pass lists of arrays for several).
 
         positions (M, 3) m; velocities (M, 3) m/s; phases (M,) in [0, 1] or stamps (M,) s (phase
         = normalised time; without either, evenly spaced with a 10 s duration); orientations
         (M, 4) xyzw; stiffness, damping (M, 3, 3) or (3, 3); gripper (M,); velocity_var (M, 3)
-        transported-label variance. Returns self.
+        transported-label variance; label_noise (M,) >= 0 extra likelihood noise of each label,
+        relative to the channels' prior variance like ``noise`` (a label with more counts less;
+        several labels at one input combine as a product of Gaussians). Returns self.
         """
-        demos = self._as_demos(positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var)
-        has = {k: all(d[k] is not None for d in demos) for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var")}
+        demos = self._as_demos(positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var, label_noise)
+        has = {k: all(d[k] is not None for d in demos) for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise")}
         for k in has:
             if not has[k] and any(d[k] is not None for d in demos):
                 raise ValueError(f"{k}: given for some demonstrations but not all")
         total = sum(len(d["positions"]) for d in demos)
         keep_frac = min(1.0, self.max_labels / total)
-        cols = {k: [] for k in ("positions", "phases", "velocities", "rate", "orientations", "stiffness", "damping", "gripper", "velocity_var")}
+        cols = {k: [] for k in ("positions", "phases", "velocities", "rate", "orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise")}
         for d in demos:
             m = len(d["positions"])
             n = max(2, int(round(m * keep_frac)))
@@ -220,7 +223,7 @@ class GPPolicy:
             cols["phases"].append(d["phases"][idx])
             cols["velocities"].append(d["velocities"][idx])
             cols["rate"].append(np.full(len(idx), 1.0 / d["duration"]))
-            for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var"):
+            for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise"):
                 if has[k]:
                     cols[k].append(d[k][idx])
         X = np.concatenate(cols["positions"])
@@ -258,7 +261,8 @@ class GPPolicy:
 
         self.length_scales_ = np.array([self.length_scale] * 3 + [self.phase_length_scale], dtype=np.float64)
         U = np.column_stack([X, S]) / self.length_scales_
-        self.gp_ = SharedKernelGP().fit(U, np.hstack(blocks), self.noise)
+        self.gp_ = SharedKernelGP().fit(U, np.hstack(blocks), self.noise,
+                                        np.concatenate(cols["label_noise"]) if has["label_noise"] else None)
         self.channels_ = channels
         self.channel_scale_ = np.concatenate(scales)
         self.channel_mean_ = np.concatenate(means)
@@ -306,7 +310,7 @@ class GPPolicy:
         return v * np.eye(3) if v.ndim == 0 else v.reshape(3, 3)
 
     @staticmethod
-    def _as_demos(positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var):
+    def _as_demos(positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var, label_noise=None):
         multi = isinstance(positions, (list, tuple))
         n = len(positions) if multi else 1
 
@@ -357,6 +361,9 @@ class GPPolicy:
             else:
                 duration = (st[-1] - st[0]) if st is not None else 10.0
             q = arr(part(orientations, i, "orientations"), "orientations", (4,))
+            ln = arr(part(label_noise, i, "label_noise"), "label_noise", ())
+            if ln is not None and np.any(ln < 0):
+                raise ValueError("label_noise: must be >= 0")
             demos.append(
                 dict(
                     positions=P,
@@ -368,6 +375,7 @@ class GPPolicy:
                     damping=arr(part(damping, i, "damping"), "damping", (3, 3)),
                     gripper=arr(part(gripper, i, "gripper"), "gripper", ()),
                     velocity_var=arr(part(velocity_var, i, "velocity_var"), "velocity_var", (3,)),
+                    label_noise=ln,
                 )
             )
         return demos
