@@ -1,0 +1,372 @@
+"""A library of demonstrations of one task: rank the sources for a scene, fuse the best few.
+
+The paper transports one demonstration and names the next step: with many recorded, select the
+best one by its similarity to the observed target. Here:
+
+``rank_sources``  two stages. The pre-screen fits only gamma (rotation + translation, closed form)
+                  from every source's keypoints to the scene's: its keypoint RMSE is the
+                  distortion the residual psi would have to absorb. The ``top_k`` sources with
+                  the smallest one are then fitted in full (:class:`ptcore.PolicyTransport`) and
+                  their labels transported; they are ranked by the transported uncertainty
+                  along the labels: the mean position std plus the integrated displacement std
+                  ``sum_i |std(J(x_i) dx_i)|`` (the Jacobian variance carried along the path, in
+                  length units), a source whose map folds (det J <= 0 on some label) after every
+                  one that does not. The rest keep their pre-screen order.
+``fuse``          k transported label sets on one phase grid (normalised time, optionally
+                  refined by DTW onto the first set), combined per phase as a product of
+                  Gaussians: each label's position variance is its transported variance plus the
+                  between-demonstration variance (the part of the spread no map explains), so a
+                  label whose transported std is large counts less. The disagreement between the
+                  sets (their weighted spread) is returned per phase and, with a 3-D task, goes
+                  into the GP policy's label variance, so the fused policy's total uncertainty
+                  is large where the demonstrations disagree. The policy is one
+                  :class:`ptcore.policy.GPPolicy` fitted on the union of the aligned label sets,
+                  each label with its own likelihood noise (its transported velocity variance):
+                  where labels of several sets meet, the GP's posterior is their product of
+                  Gaussians; elsewhere a label keeps the policy's noise plus its own.
+
+Shapes: K sources, N keypoints of dimension d, M_k labels of source k, P phase samples.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ptcore._validation import as_points
+from ptcore.affine import AffineMap
+
+
+@dataclass
+class SourceScore:
+    """The scores of one candidate source (lengths in the keypoints' units).
+
+    affine_rmse: RMSE of gamma(S) against T (pre-screen); fitted: whether the full map was fitted;
+    keypoint_rmse, position_std (mean |std| over the labels), displacement_std (sum over the labels
+    of |std of J dx|), jacobian_std (mean sqrt(sum Var J)), det_min, det_positive_fraction: from the
+    full map (None when not fitted); score: position_std + displacement_std (the pre-screen RMSE
+    when not fitted); rank: 1 = best; reason: one line saying why it is where it is.
+    """
+
+    index: int
+    name: str
+    affine_rmse: float
+    fitted: bool = False
+    keypoint_rmse: float | None = None
+    position_std: float | None = None
+    displacement_std: float | None = None
+    jacobian_std: float | None = None
+    det_min: float | None = None
+    det_positive_fraction: float | None = None
+    score: float = float("nan")
+    rank: int = 0
+    reason: str = ""
+
+
+@dataclass
+class Ranking:
+    """Candidates best first (``candidates[0]`` is the choice), and how the ranking was made.
+
+    ``transports`` holds the fitted PolicyTransport and TransportResult of every fully fitted
+    candidate by index (not part of the JSON)."""
+
+    candidates: list[SourceScore]
+    top_k: int
+    method: str
+    seconds: float
+    transports: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def best(self) -> int:
+        return self.candidates[0].index
+
+    @property
+    def order(self) -> list[int]:
+        return [c.index for c in self.candidates]
+
+    def to_json(self) -> dict:
+        return {
+            "best": self.best,
+            "order": self.order,
+            "top_k": self.top_k,
+            "method": self.method,
+            "seconds": self.seconds,
+            "candidates": [asdict(c) for c in self.candidates],
+        }
+
+
+def _as_source(i: int, src) -> dict:
+    if isinstance(src, dict):
+        if "keypoints" not in src:
+            raise ValueError(f"sources[{i}]: needs 'keypoints' (N, d)")
+        return src
+    return {"keypoints": src}
+
+
+def _displacements(positions: np.ndarray) -> np.ndarray:
+    if len(positions) < 2:
+        return np.zeros_like(positions)
+    return np.gradient(positions, axis=0)
+
+
+def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_options: dict | None = None,
+                 names=None, seed: int = 0, fold_tolerance: float = 0.0) -> Ranking:
+    """Rank K demonstrations for one scene, best first.
+
+    sources: list of (N, d) keypoint arrays, or dicts with ``keypoints`` (N, d) paired with
+        ``target`` and optionally ``positions`` (M, d) labels (without them the keypoints are the
+        labels) and ``velocities`` (M, d) (without them the steps between successive positions).
+    target: (N, d) scene keypoints. top_k: how many pass the pre-screen to the full fit (0: all).
+    map_options: passed to :class:`ptcore.PolicyTransport` (e.g. the task's lengthscale).
+    fold_tolerance: a map counts as folding when more than this fraction of labels has det J <= 0.
+    Returns a :class:`Ranking`.
+    """
+    from ptcore import PolicyTransport
+
+    t0 = time.perf_counter()
+    if not isinstance(sources, (list, tuple)) or not sources:
+        raise ValueError("sources: expected a non-empty list of demonstrations")
+    T = as_points("target", target, min_rows=1)
+    srcs = [_as_source(i, s) for i, s in enumerate(sources)]
+    names = list(names) if names is not None else [str(i) for i in range(len(srcs))]
+    if len(names) != len(srcs):
+        raise ValueError(f"names: {len(names)} names for {len(srcs)} sources")
+    cands = []
+    for i, s in enumerate(srcs):
+        S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
+        if S.shape != T.shape:
+            raise ValueError(f"sources[{i}].keypoints: shape {S.shape} does not pair with the target's {T.shape}")
+        g = AffineMap(rotation=True, scale=False).fit(S, T)
+        rmse = float(np.sqrt(np.mean(np.sum((g(S) - T) ** 2, axis=1))))
+        cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
+    pre = sorted(cands, key=lambda c: c.affine_rmse)
+    k = len(pre) if top_k <= 0 else min(top_k, len(pre))
+    transports = {}
+    for c in pre[:k]:
+        s = srcs[c.index]
+        S = np.asarray(s["keypoints"], dtype=np.float64)
+        X = as_points(f"sources[{c.index}].positions", s.get("positions", S), dim=T.shape[1])
+        V = s.get("velocities")
+        V = None if V is None else np.asarray(V, dtype=np.float64)
+        tp = PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, T)
+        out = tp.transport(X, velocities=V)
+        c.fitted = True
+        c.keypoint_rmse = tp.keypoint_rmse
+        c.position_std = float(np.mean(np.linalg.norm(out.position_std, axis=1)))
+        # per-label step uncertainty: Var(J dx) for the step dx between labels (units of length)
+        step = _displacements(X)
+        _, jvar = tp.jacobian(X, return_var=True)
+        c.displacement_std = float(np.sum(np.sqrt(np.einsum("mij,mj->m", jvar, step**2))))
+        c.jacobian_std = float(np.mean(np.sqrt(jvar.sum((1, 2)))))
+        c.det_min = float(out.jacobian_det.min())
+        c.det_positive_fraction = out.det_positive_fraction
+        c.score = c.position_std + c.displacement_std
+        transports[c.index] = (tp, out)
+    fitted = [c for c in pre[:k]]
+    fitted.sort(key=lambda c: (1.0 - c.det_positive_fraction > fold_tolerance, c.score))
+    ordered = fitted + pre[k:]
+    for r, c in enumerate(ordered, 1):
+        c.rank = r
+        if not c.fitted:
+            c.reason = f"pre-screen only: gamma residual {c.affine_rmse:.3g} (not in the {k} smallest)"
+        elif 1.0 - c.det_positive_fraction > fold_tolerance:
+            c.reason = (f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
+                        f"(min {c.det_min:.3g}); ranked after the maps that do not")
+        else:
+            c.reason = (f"transported uncertainty {c.score:.3g} = position std {c.position_std:.3g} + "
+                        f"displacement std {c.displacement_std:.3g} (gamma residual {c.affine_rmse:.3g})")
+    return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
+
+
+# --------------------------------------------------------------------------- fusion
+@dataclass
+class Fusion:
+    """k label sets fused on one phase grid.
+
+    phases (P,); positions (P, d) product-of-Gaussians mean; position_std (P, d) its std;
+    disagreement (P, d) weighted std of the sets around it; weights (k, P) normalised precision
+    weights (mean over axes); aligned: list of k dicts with the labels resampled on ``phases``
+    (``positions``, ``position_std``, ``velocities``, ``velocity_var`` when given);
+    between_var (d,) the between-demonstration variance added to every label's;
+    policy: the fitted :class:`ptcore.policy.GPPolicy` (3-D with velocities) or None.
+    """
+
+    phases: np.ndarray
+    positions: np.ndarray
+    position_std: np.ndarray
+    disagreement: np.ndarray
+    weights: np.ndarray
+    aligned: list
+    between_var: np.ndarray
+    policy: object = None
+
+    def to_json(self) -> dict:
+        return {
+            "k": len(self.aligned),
+            "n_phases": len(self.phases),
+            "between_std": np.sqrt(self.between_var).tolist(),
+            "mean_weight": self.weights.mean(1).tolist(),
+            "disagreement_max": float(np.linalg.norm(self.disagreement, axis=1).max()),
+            "disagreement_mean": float(np.linalg.norm(self.disagreement, axis=1).mean()),
+        }
+
+
+def _field(t, name):
+    if isinstance(t, dict):
+        return t.get(name)
+    return getattr(t, name, None)
+
+
+def _resample(values: np.ndarray, phase: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    flat = values.reshape(len(values), -1)
+    out = np.column_stack([np.interp(grid, phase, flat[:, j]) for j in range(flat.shape[1])])
+    return out.reshape((len(grid),) + values.shape[1:])
+
+
+def _dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Indices into b matched to each index of a (DTW on Euclidean costs, a's last match kept)."""
+    n, m = len(a), len(b)
+    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    D = np.full((n + 1, m + 1), np.inf)
+    D[0, 0] = 0.0
+    for i in range(1, n + 1):
+        row = cost[i - 1]
+        for j in range(1, m + 1):
+            D[i, j] = row[j - 1] + min(D[i - 1, j], D[i, j - 1], D[i - 1, j - 1])
+    i, j = n, m
+    match = np.zeros(n)
+    pairs = []
+    while i > 0 and j > 0:
+        pairs.append((i - 1, j - 1))
+        step = np.argmin([D[i - 1, j - 1], D[i - 1, j], D[i, j - 1]])
+        if step == 0:
+            i, j = i - 1, j - 1
+        elif step == 1:
+            i -= 1
+        else:
+            j -= 1
+    pairs = np.array(pairs[::-1])
+    for ia in range(n):
+        match[ia] = pairs[pairs[:, 0] == ia, 1].mean()
+    return match
+
+
+def fuse(transported, phases=None, n_phases: int | None = None, align: str = "time", fit_policy: bool = True,
+         policy_options: dict | None = None, extra_labels=None) -> Fusion:
+    """Fuse k transported label sets (best first) into one.
+
+    transported: list of :class:`ptcore.transport.TransportResult` or dicts with ``positions``
+        (M_k, d), optional ``position_std`` (M_k, d), ``velocities`` (M_k, d), ``velocity_var``
+        (M_k, d), ``stamps`` (M_k,) s.
+    phases: optional list of k (M_k,) phases in [0, 1] (default: normalised stamps, else even).
+    n_phases: grid size P (default: the first set's length). align: ``time`` (phase = normalised
+        time) or ``dtw`` (each set's phase re-timed onto the first set's by DTW of positions).
+    fit_policy: fit a GPPolicy on the union (needs d == 3 and velocities); policy_options go to it.
+    extra_labels: optional list of k dicts of further GPPolicy labels per set (orientations,
+        stiffness, damping, gripper, aligned like the positions).
+    Returns a :class:`Fusion`.
+    """
+    from ptcore.policy import GPPolicy
+
+    if not isinstance(transported, (list, tuple)) or not transported:
+        raise ValueError("transported: expected a non-empty list of transported label sets")
+    if align not in ("time", "dtw"):
+        raise ValueError(f"align: {align!r} is not one of time, dtw")
+    sets = []
+    d = None
+    for i, t in enumerate(transported):
+        X = as_points(f"transported[{i}].positions", _field(t, "positions"), min_rows=2)
+        d = X.shape[1] if d is None else d
+        if X.shape[1] != d:
+            raise ValueError(f"transported[{i}].positions: dimension {X.shape[1]}, the first set's is {d}")
+        std = _field(t, "position_std")
+        std = np.zeros_like(X) if std is None else np.asarray(std, dtype=np.float64)
+        if std.shape != X.shape or not np.all(np.isfinite(std)):
+            raise ValueError(f"transported[{i}].position_std: expected finite {X.shape}")
+        if phases is not None:
+            ph = np.asarray(phases[i], dtype=np.float64)
+        elif _field(t, "stamps") is not None:
+            st = np.asarray(_field(t, "stamps"), dtype=np.float64)
+            ph = (st - st[0]) / (st[-1] - st[0])
+        else:
+            ph = np.linspace(0.0, 1.0, len(X))
+        if ph.shape != (len(X),) or np.any(np.diff(ph) < 0):
+            raise ValueError(f"phases[{i}]: expected {len(X)} non-decreasing values")
+        sets.append({"positions": X, "position_std": std, "phase": ph, "source": t, "index": i})
+    if align == "dtw" and len(sets) > 1:
+        ref = sets[0]
+        for s in sets[1:]:
+            match = _dtw_path(s["positions"], ref["positions"])
+            # the matched reference phase, made strictly increasing for interpolation
+            ph = np.interp(match, np.arange(len(ref["phase"])), ref["phase"])
+            s["phase"] = np.maximum.accumulate(ph + 1e-9 * np.arange(len(ph)))
+            s["phase"] = (s["phase"] - s["phase"][0]) / max(s["phase"][-1] - s["phase"][0], 1e-12)
+    P = n_phases or len(sets[0]["positions"])
+    grid = np.linspace(0.0, 1.0, P)
+    aligned = []
+    for s in sets:
+        a = {"positions": _resample(s["positions"], s["phase"], grid),
+             "position_std": _resample(s["position_std"], s["phase"], grid)}
+        for name in ("velocities", "velocity_var"):
+            v = _field(s["source"], name)
+            if v is not None:
+                a[name] = _resample(np.asarray(v, dtype=np.float64), s["phase"], grid)
+        if extra_labels is not None:
+            for name, v in (extra_labels[s["index"]] or {}).items():
+                if v is not None:
+                    a[name] = _resample(np.asarray(v, dtype=np.float64), s["phase"], grid)
+        st = _field(s["source"], "stamps")
+        a["duration"] = float(st[-1] - st[0]) if st is not None else None
+        aligned.append(a)
+    Xs = np.stack([a["positions"] for a in aligned])  # (k, P, d)
+    var = np.stack([a["position_std"] for a in aligned]) ** 2
+    k = len(aligned)
+    between = Xs.var(0).mean(0) if k > 1 else np.zeros(d)  # (d,) spread no map accounts for
+    prec = 1.0 / np.maximum(var + between, 1e-300)
+    w = prec / prec.sum(0)
+    mean = (w * Xs).sum(0)
+    fused_std = np.sqrt(1.0 / prec.sum(0))
+    disagreement = np.sqrt((w * (Xs - mean) ** 2).sum(0))
+    fusion = Fusion(phases=grid, positions=mean, position_std=fused_std, disagreement=disagreement,
+                    weights=w.mean(2), aligned=aligned, between_var=between)
+    if fit_policy and d == 3 and all("velocities" in a for a in aligned):
+        fusion.policy = _fit_policy(aligned, grid, disagreement, policy_options or {})
+    return fusion
+
+
+def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, options: dict):
+    from ptcore.policy import GPPolicy
+
+    V = np.stack([a["velocities"] for a in aligned])  # (k, P, 3)
+    vvar = np.stack([a.get("velocity_var", np.zeros_like(a["velocities"])) for a in aligned])
+    prec = 1.0 / np.maximum(vvar + V.var(0), 1e-300)
+    w = prec / prec.sum(0)
+    v_mean = (w * V).sum(0)
+    v_disagree = (w * (V - v_mean) ** 2).sum(0)  # where the sets' velocities disagree
+    v_scale2 = np.maximum((V**2).mean((0, 1)), 1e-12)
+    durations = [a["duration"] for a in aligned if a["duration"]]
+    duration = float(np.mean(durations)) if durations else 10.0
+    stamps = grid * duration
+    kw = {k: [] for k in ("positions", "velocities", "phases", "stamps", "velocity_var", "label_noise")}
+    extra = [n for n in ("orientations", "stiffness", "damping", "gripper") if all(n in a for a in aligned)]
+    for n in extra:
+        kw[n] = []
+    for a, var_k in zip(aligned, vvar):
+        kw["positions"].append(a["positions"])
+        kw["velocities"].append(a["velocities"])
+        kw["phases"].append(grid)
+        kw["stamps"].append(stamps)
+        kw["velocity_var"].append(var_k + v_disagree)
+        # the label's own transported variance as likelihood noise, in units of the prior variance
+        kw["label_noise"].append((var_k / v_scale2).mean(1))
+        for n in extra:
+            v = a[n]
+            if n == "orientations":  # one quaternion sign per phase across the sets
+                v = v * np.sign(np.einsum("pi,pi->p", v, aligned[0][n]) + 1e-12)[:, None]
+            kw[n].append(v)
+    return GPPolicy(**options).fit(**kw)
+
+
+__all__ = ["Fusion", "Ranking", "SourceScore", "fuse", "rank_sources"]
