@@ -42,7 +42,8 @@ TITLES = {
     "ood_final_angle": "final angle [rad] (o.o.d.)",
 }
 MAP_METHODS = ("gp", "svgp", "lwt", "enn", "affine")
-DEFAULT_METHODS = "gp,lwt,affine,le,kmp,tpgmm,dmp"
+LIBRARY_METHODS = ("gp_select", "gp_fused")
+DEFAULT_METHODS = "gp,gp_select,gp_fused,lwt,affine,le,kmp,tpgmm,dmp"
 
 # published file -> our method keys
 _PUBLISHED_NAMES = {"GPT": "gp", "LA": "le", "DMP": "dmp"}
@@ -224,6 +225,71 @@ def single_demo_methods(methods, map_options, scale, seed):
     return table
 
 
+# ------------------------------------------------------------------ library methods
+class LibraryMethods:
+    """``gp_select`` and ``gp_fused`` for target index k: the library is the other demos (with their
+    recorded frames); gp_select transports the source ranked first by :func:`ptcore.library.rank_sources`,
+    gp_fused fuses the ``k_fused`` best (:func:`ptcore.library.fuse`). k_fused=None chooses it per
+    library by leave-one-out inside the library (never looking at the target demonstration): each
+    library demo in turn is the target of the others, and the k with the smallest mean error
+    (phase-matched distance + final position error in the goal frame) is taken."""
+
+    def __init__(self, demos, per_frame, size, gp_options, scale, seed, k_fused=None, align="time"):
+        self.demos, self.per_frame, self.size = demos, per_frame, size
+        self.options = dict(gp_options or {})
+        self.scale, self.seed, self.align = scale, seed, align
+        self.k_fused = k_fused
+        self.chosen_k: dict[int, int] = {}
+        self.loo_error: dict[int, list] = {}
+
+    def _kp(self, A, b):
+        return frame_keypoints(A, b, self.per_frame, self.size)
+
+    def _rank(self, library, frames):
+        from ptcore.library import rank_sources
+
+        A, b = frames
+        opts = {"scale": self.scale, **self.options}
+        srcs = [{"keypoints": self._kp(self.demos[j]["A"], self.demos[j]["b"]), "positions": self.demos[j]["x"]} for j in library]
+        return rank_sources(srcs, self._kp(A, b), top_k=0, map_options=opts, names=[str(j) for j in library], seed=self.seed)
+
+    def _fused(self, ranking, k):
+        from ptcore.library import fuse
+
+        sets = [ranking.transports[i][1] for i in ranking.order[:k]]
+        return fuse(sets, align=self.align, fit_policy=False).positions
+
+    def choose_k(self, exclude: int) -> int:
+        from ptcore import metrics
+
+        if self.k_fused is not None:
+            return self.k_fused
+        if exclude in self.chosen_k:
+            return self.chosen_k[exclude]
+        library = [j for j in range(len(self.demos)) if j != exclude]
+        ks = list(range(1, len(library)))
+        err = np.zeros(len(ks))
+        for j in library:
+            ref = self.demos[j]
+            frames = (ref["A"], ref["b"])
+            ranking = self._rank([i for i in library if i != j], frames)
+            for n, k in enumerate(ks):
+                traj = self._fused(ranking, k)
+                grid = np.linspace(0, 1, len(traj))
+                refx = np.column_stack([np.interp(grid, np.linspace(0, 1, len(ref["x"])), ref["x"][:, a]) for a in range(2)])
+                err[n] += np.mean(np.linalg.norm(traj - refx, axis=1)) + metrics.final_position_error(traj, ref["final_local"], *frames)
+        self.loo_error[exclude] = (err / len(library)).tolist()
+        self.chosen_k[exclude] = ks[int(np.argmin(err))]
+        return self.chosen_k[exclude]
+
+    def trajectories(self, target: int, frames) -> dict[str, np.ndarray]:
+        """target: index of the demonstration whose frames these are (left out of the library)."""
+        library = [j for j in range(len(self.demos)) if j != target]
+        ranking = self._rank(library, frames)
+        k = self.choose_k(target)
+        return {"gp_select": ranking.transports[ranking.best][1].positions, "gp_fused": self._fused(ranking, k)}
+
+
 def _scores(traj: np.ndarray, ref: dict, frames, with_curves: bool) -> dict[str, float]:
     from ptcore import metrics
 
@@ -253,13 +319,23 @@ def _gmm_trajectory(model, ref: dict, frames, mode: str) -> np.ndarray:
 
 def evaluate(demos: list[dict], methods: list[str], repetitions: int = 20, m_values=(5, 6, 7), seed: int = 0,
              per_frame: int = 5, size: float = 5.0, map_options: dict | None = None, scale: bool = False,
-             ood: bool = True, gmm_components: int = 6, gmm_mode: str = "tracking", progress=None):
-    """Run the protocol -> (results[method][metric] per-trial arrays, seconds per method)."""
+             ood: bool = True, gmm_components: int = 6, gmm_mode: str = "tracking", progress=None,
+             k_fused: int | None = None, info: dict | None = None):
+    """Run the protocol -> (results[method][metric] per-trial arrays, seconds per method).
+
+    gp_select / gp_fused (library methods) have one in-distribution trial per target frame pair
+    (9: the library of the other 8 demos is fixed, so repetitions would repeat the same values)
+    and one per new frame pair out of distribution (the library again excludes that index).
+    ``info`` (a dict) receives the fused k chosen per left-out demo."""
     from ptcore.baselines import TPGMM
 
     map_options = map_options or {}
     n = len(demos)
     single = single_demo_methods(methods, map_options, scale, seed)
+    library = None
+    lib_methods = [m for m in LIBRARY_METHODS if m in methods]
+    if lib_methods:
+        library = LibraryMethods(demos, per_frame, size, map_options.get("gp", {}), scale, seed, k_fused)
     results: dict[str, dict[str, list]] = {}
     seconds: dict[str, float] = {}
 
@@ -286,7 +362,14 @@ def evaluate(demos: list[dict], methods: list[str], repetitions: int = 20, m_val
                 add(m, _scores(traj, demos[k], frames, with_curves=True))
         if progress:
             progress(f"in distribution: repetition {rep + 1}/{repetitions}")
-    if "tpgmm" in methods:
+    if library is not None:
+        for k in range(n):
+            frames = (demos[k]["A"], demos[k]["b"])
+            t0 = time.perf_counter()
+            trajs = library.trajectories(k, frames)
+            for m in lib_methods:
+                seconds[m] = seconds.get(m, 0.0) + (time.perf_counter() - t0) / len(lib_methods)
+                add(m, _scores(trajs[m], demos[k], frames, with_curves=True))
         for mm in m_values:
             rng = np.random.default_rng([seed, 1, mm])
             for rep in range(repetitions):
@@ -310,6 +393,11 @@ def evaluate(demos: list[dict], methods: list[str], repetitions: int = 20, m_val
                     traj = rollout(demos[src], new[k], per_frame, size)
                     s = _scores(traj, demos[k], new[k], with_curves=False)
                     add(m, {"ood_" + key: v for key, v in s.items()})
+                if library is not None:
+                    trajs = library.trajectories(k, new[k])
+                    for m in lib_methods:
+                        s = _scores(trajs[m], demos[k], new[k], with_curves=False)
+                        add(m, {"ood_" + key: v for key, v in s.items()})
                 if full is not None:
                     traj = _gmm_trajectory(full, demos[k], new[k], gmm_mode)
                     s = _scores(traj, demos[k], new[k], with_curves=False)
@@ -317,6 +405,9 @@ def evaluate(demos: list[dict], methods: list[str], repetitions: int = 20, m_val
             if progress:
                 progress(f"out of distribution: repetition {rep + 1}/{repetitions}")
     arrays = {m: {k: np.asarray(v, dtype=np.float64) for k, v in per.items()} for m, per in results.items()}
+    if info is not None and library is not None:
+        info["fused_k"] = dict(library.chosen_k) if k_fused is None else {j: k_fused for j in range(n)}
+        info["loo_error"] = dict(library.loo_error)
     return arrays, seconds
 
 
@@ -369,6 +460,9 @@ def add_arguments(p):
                    help="TP-GMM output: the paper's execution, a spring-damper tracking the GMR reference "
                         "(default), or the GMR mean itself")
     p.add_argument("--no-ood", action="store_true", help="skip the out-of-distribution part")
+    p.add_argument("--fused-k", type=int, default=None,
+                   help="gp_fused: fuse this many of the best-ranked sources (default: chosen by leave-one-out "
+                        "inside the library)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("out/bench/frames"), help="folder for figures and per-trial values")
     p.add_argument("--json", type=Path, default=None, help="write {medians, rank} as JSON")
@@ -382,7 +476,7 @@ def run(args) -> int:
     data = args.data or default_reference_dir()
     demos = load_reach_target(data / "frames2d" / "reach_target.npz")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    known = set(MAP_METHODS) | {"le", "kmp", "tpgmm", "dmp"}
+    known = set(MAP_METHODS) | set(LIBRARY_METHODS) | {"le", "kmp", "tpgmm", "dmp"}
     bad = [m for m in methods if m not in known]
     if bad:
         raise ValueError(f"--methods: unknown {bad}; choose from {sorted(known)}")
@@ -395,15 +489,19 @@ def run(args) -> int:
         raise ValueError(f"--m: training-set sizes must be in [1, {len(demos) - 1}]")
     if args.repetitions < 1:
         raise ValueError("--repetitions: must be >= 1")
+    if args.fused_k is not None and not 1 <= args.fused_k <= len(demos) - 1:
+        raise ValueError(f"--fused-k: must be in [1, {len(demos) - 1}]")
 
     print_machine()
     print(f"frames: {len(demos)} demonstrations, {args.repetitions} repetitions, seed {args.seed}, "
           f"{args.keypoints} keypoints/frame for the maps (2 for le/kmp), scale={args.scale}, gp options {gp_options}, "
           f"TP-GMM {args.components} components, rollout {args.tpgmm_rollout}")
     t0 = time.perf_counter()
+    info: dict = {}
     results, seconds = evaluate(
         demos, methods, args.repetitions, m_values, args.seed, args.keypoints, args.size, {"gp": gp_options},
         args.scale, not args.no_ood, args.components, args.tpgmm_rollout, progress=None,
+        k_fused=args.fused_k, info=info,
     )
     summary = summarize(results)
     published = load_published(data / "frames2d" / "published_results")
@@ -430,6 +528,17 @@ def run(args) -> int:
         print("\nrank of our gp among the published baselines (their per-trial results):")
         print(markdown_table(list(mixed), cols, lambda m, c: (
             f"{mixed_summary['rank'][c][m]}" if m in mixed_summary["rank"].get(c, {}) else "-")))
+    if published and any(m in results for m in LIBRARY_METHODS):
+        # every method of ours against every published one (their GPT as "published gp")
+        everyone = {**results, **{f"published {m}": v for m, v in published.items()}}
+        everyone_summary = summarize(everyone)
+        print("\nrank among all methods, ours and the published per-trial results:")
+        print(markdown_table(list(everyone), cols, lambda m, c: (
+            f"{fmt(everyone_summary['medians'][m].get(c))} ({everyone_summary['rank'][c][m]})"
+            if m in everyone_summary["rank"].get(c, {}) else "-")))
+    if info.get("fused_k"):
+        print("\ngp_fused: k chosen by leave-one-out inside each library (left-out demo: k): "
+              + ", ".join(f"{j}: {k}" for j, k in sorted(info["fused_k"].items())))
     print("\nseconds per method (all in-distribution fits and rollouts): "
           + ", ".join(f"{m} {s:.1f}" for m, s in seconds.items()))
     print(f"total {time.perf_counter() - t0:.1f} s")
