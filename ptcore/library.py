@@ -7,7 +7,8 @@ best one by its similarity to the observed target. Here:
                   from every source's keypoints to the scene's: its keypoint RMSE is the
                   distortion the residual psi would have to absorb. The ``top_k`` sources with
                   the smallest one are then fitted in full (:class:`ptcore.PolicyTransport`) and
-                  their labels transported; they are ranked by the transported uncertainty
+                  their labels transported; they are ranked by the full map's keypoint RMSE (the
+                  misfit it leaves, which a GP may call noise) plus the transported uncertainty
                   along the labels: the mean position std plus the integrated displacement std
                   ``sum_i |std(J(x_i) dx_i)|`` (the Jacobian variance carried along the path, in
                   length units), a source whose map folds (det J <= 0 on some label) after every
@@ -46,8 +47,8 @@ class SourceScore:
     affine_rmse: RMSE of gamma(S) against T (pre-screen); fitted: whether the full map was fitted;
     keypoint_rmse, position_std (mean |std| over the labels), displacement_std (sum over the labels
     of |std of J dx|), jacobian_std (mean sqrt(sum Var J)), det_min, det_positive_fraction: from the
-    full map (None when not fitted); score: position_std + displacement_std (the pre-screen RMSE
-    when not fitted); rank: 1 = best; reason: one line saying why it is where it is.
+    full map (None when not fitted); score: keypoint_rmse + position_std + displacement_std (the
+    pre-screen RMSE when not fitted); rank: 1 = best; reason: one line saying why it is where it is.
     """
 
     index: int
@@ -162,7 +163,9 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         c.jacobian_std = float(np.mean(np.sqrt(jvar.sum((1, 2)))))
         c.det_min = float(out.jacobian_det.min())
         c.det_positive_fraction = out.det_positive_fraction
-        c.score = c.position_std + c.displacement_std
+        # what the map leaves unexplained at the keypoints (a GP may call misfit noise and then
+        # report a small std) plus its uncertainty along the labels
+        c.score = c.keypoint_rmse + c.position_std + c.displacement_std
         transports[c.index] = (tp, out)
     fitted = [c for c in pre[:k]]
     fitted.sort(key=lambda c: (1.0 - c.det_positive_fraction > fold_tolerance, c.score))
@@ -175,8 +178,9 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
             c.reason = (f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
                         f"(min {c.det_min:.3g}); ranked after the maps that do not")
         else:
-            c.reason = (f"transported uncertainty {c.score:.3g} = position std {c.position_std:.3g} + "
-                        f"displacement std {c.displacement_std:.3g} (gamma residual {c.affine_rmse:.3g})")
+            c.reason = (f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
+                        f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
+                        f"(gamma residual {c.affine_rmse:.3g})")
     return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
 
 

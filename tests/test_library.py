@@ -1,0 +1,142 @@
+import json
+
+import numpy as np
+import pytest
+
+
+def _square(n=6):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.column_stack([np.cos(t), np.sin(t)])
+
+
+def _rot(th):
+    return np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+
+
+def test_rank_sources_prefers_the_source_shaped_like_the_scene():
+    from ptcore.library import rank_sources
+
+    target = _square() @ _rot(0.4).T + [2.0, 1.0]
+    path = np.column_stack([np.linspace(-0.8, 0.8, 40), 0.3 * np.sin(np.linspace(0, 3, 40))])
+    warp = lambda p, a: p + a * np.column_stack([p[:, 1] ** 2, np.sin(2 * p[:, 0])])  # noqa: E731
+    sources = [{"keypoints": warp(_square(), a), "positions": warp(path, a)} for a in (0.3, 0.0, 0.15, 0.45)]
+    r = rank_sources(sources, target, top_k=3, map_options={"lengthscale": 1.0}, names=list("abcd"))
+    assert r.best == 1 and r.candidates[0].name == "b"  # the undistorted copy: gamma alone maps it
+    assert r.candidates[0].affine_rmse < 1e-9
+    assert [c.fitted for c in r.candidates] == [True, True, True, False]  # d (most distorted) pre-screened out
+    assert r.candidates[-1].index == 3 and "pre-screen" in r.candidates[-1].reason
+    fitted = r.candidates[:3]
+    assert all(a.score <= b.score for a, b in zip(fitted, fitted[1:]))
+    assert r.candidates[0].score < 0.5 * r.candidates[2].score
+    data = json.loads(json.dumps(r.to_json()))
+    assert data["order"] == r.order and data["candidates"][0]["rank"] == 1
+    with pytest.raises(ValueError, match=r"sources\[1\].keypoints"):
+        rank_sources([_square(), _square(5)], target)
+    with pytest.raises(ValueError, match="sources"):
+        rank_sources([], target)
+
+
+def test_fuse_weights_by_transported_std_and_reports_disagreement():
+    from ptcore.library import fuse
+
+    t = np.linspace(0, 1, 50)
+    a = np.column_stack([t, 0 * t, 0 * t + 0.2])
+    b = a + [0, 0.02, 0] * np.sin(np.pi * t)[:, None]  # differs in the middle, agrees at the ends
+    c = a + [0, 0.5, 0]  # far off, but very uncertain
+    std = lambda s: np.full((50, 3), s)  # noqa: E731
+    sets = [dict(positions=x, position_std=std(s), velocities=np.gradient(x, axis=0) * 49 / 5, stamps=5 * t,
+                 velocity_var=std(s) ** 2)
+            for x, s in ((a, 1e-3), (b, 1e-3), (c, 10.0))]
+    f = fuse(sets)
+    assert f.weights[2].max() < 1e-3 and f.weights[0].mean() == pytest.approx(0.5, abs=0.01)
+    np.testing.assert_allclose(f.positions[[0, -1]], a[[0, -1]], atol=1e-3)  # the third set counts for ~nothing
+    np.testing.assert_allclose(f.positions[25, 1], 0.01, atol=1e-3)  # the mean of a and b
+    two = fuse(sets[:2])  # a and b: they disagree by 2 cm in the middle, not at the ends
+    assert two.disagreement[25, 1] == pytest.approx(0.01, abs=1e-3) and two.disagreement[0, 1] < 1e-4
+    # the fused policy's label variance: where the sets' velocities disagree (b's y velocity is
+    # largest at the ends, zero in the middle)
+    pol = two.policy
+    mid, end = pol.predict(two.positions[25], 0.5), pol.predict(two.positions[0], 0.0)
+    assert end.label_var[0, 1] > 10 * mid.label_var[0, 1]
+    json.dumps(f.to_json())
+    with pytest.raises(ValueError, match="align"):
+        fuse(sets, align="nope")
+
+
+def test_policy_label_noise_counts_a_noisy_label_less():
+    from ptcore.policy import GPPolicy
+
+    t = np.linspace(0, 1, 50)
+    X = np.column_stack([0.3 * t, 0 * t, 0 * t + 0.2])
+    V1, V2 = np.tile([0.1, 0, 0], (50, 1)), np.tile([0.1, 0.05, 0], (50, 1))
+    equal = GPPolicy().fit([X, X], [V1, V2], phases=[t, t]).predict(X[25], 0.5).gp_velocity[0, 1]
+    weighted = GPPolicy().fit([X, X], [V1, V2], phases=[t, t], label_noise=[np.full(50, 1e-3), np.full(50, 1.0)])
+    assert equal == pytest.approx(0.025, abs=1e-3)
+    assert weighted.predict(X[25], 0.5).gp_velocity[0, 1] < 0.002
+    with pytest.raises(ValueError, match="label_noise"):
+        GPPolicy().fit(X, V1, label_noise=-np.ones(50))
+
+
+@pytest.mark.reference
+def test_frames_library_methods(reference_dir):
+    from ptcore.bench.frames import evaluate, load_reach_target
+
+    demos = load_reach_target(reference_dir / "frames2d" / "reach_target.npz")
+    info = {}
+    res, _ = evaluate(demos, ["gp", "gp_select", "gp_fused"], repetitions=2, seed=0, k_fused=7, info=info)
+    assert len(res["gp_fused"]["frechet"]) == 9 and len(res["gp_fused"]["ood_final_position"]) == 18
+    med = {m: {k: float(np.median(v)) for k, v in per.items()} for m, per in res.items()}
+    # fusing 7 demonstrations averages their ends: below the single-demonstration floor (~3.55)
+    assert med["gp_fused"]["final_position"] < 3.0
+    assert med["gp_fused"]["frechet"] < 0.8 * med["gp"]["frechet"]
+    assert med["gp_select"]["frechet"] < med["gp"]["frechet"]
+    assert info["fused_k"] == {j: 7 for j in range(9)}
+
+
+def _deviation(path, reference):
+    """Mean distance from each point of path to the nearest point of reference."""
+    return float(np.mean(np.min(np.linalg.norm(path[:, None] - reference[None], axis=2), axis=1)))
+
+
+@pytest.mark.slow
+def test_sample_reshelving_library_select_and_fuse_replay():
+    from ptcore import tasks
+    from ptcore.episodes import read_episode
+    from ptcore.library import fuse, rank_sources
+    from ptcore.policy import GPPolicy
+    from ptcore.sim import experts
+    from ptcore.sim.library_data import RESHELVING_SOURCES, demonstration_library
+    from ptcore.sim.pipeline import given_keypoints, pair_keypoints, transport_labels
+    from ptcore.sim.replay import replay
+
+    lib = demonstration_library("reshelving", RESHELVING_SOURCES)
+    assert len(lib) >= 3
+    opts = tasks.policy_options("reshelving")
+    for k in range(5):
+        scene = read_episode(f"data/reshelving/scene_{k}.mcap")
+        params = scene.metadata["scene_params"]
+        kt = given_keypoints(scene, "reshelving")
+        pairs = [pair_keypoints(s["keypoints"], kt) for s in lib]
+        r = rank_sources([{"keypoints": S, "positions": s["labels"]["positions"]} for (S, _), s in zip(pairs, lib)],
+                         pairs[0][1], top_k=len(lib), map_options=tasks.map_options("reshelving"))
+        expert = experts.reshelving(params).positions  # what the expert itself does in this scene
+        runs = {}
+        for i in r.order:
+            labels, _, out = transport_labels(lib[i]["labels"], *pairs[i], "reshelving")
+            policy = GPPolicy(**opts).fit(**{n: v for n, v in labels.items() if v is not None})
+            result = replay(policy, "reshelving", scene_params=params)
+            runs[i] = (labels, out, result, _deviation(result.positions, expert))
+        best, worst = r.order[0], r.order[-1]
+        assert runs[best][2].success, f"scene_{k}: selected source {lib[best]['name']} fails"
+        # the ranking agrees with the replays: the chosen source's motion is at least as close to
+        # the expert's own in this scene as the last-ranked one's, and places the box as well (1 mm)
+        assert runs[best][3] <= runs[worst][3] + 1e-3, (k, [runs[i][3] for i in r.order])
+        errors = [runs[i][2].metrics["position_error"] for i in r.order]
+        assert errors[0] <= min(errors) + 1e-3, (k, errors)
+        fusion = fuse([dict(positions=lab["positions"], position_std=out.position_std, velocities=lab["velocities"],
+                            velocity_var=lab["velocity_var"], stamps=lab["stamps"]) for lab, out, _, _ in runs.values()],
+                      extra_labels=[{n: lab[n] for n in ("orientations", "stiffness", "damping", "gripper")}
+                                    for lab, _, _, _ in runs.values()], policy_options=opts)
+        fused = replay(fusion.policy, "reshelving", scene_params=params)
+        assert fused.success, f"scene_{k}: fused policy fails ({fused.metrics})"
+        assert fused.metrics["position_error"] < 0.015
