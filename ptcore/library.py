@@ -193,7 +193,7 @@ class Fusion:
     disagreement (P, d) weighted std of the sets around it; weights (k, P) normalised precision
     weights (mean over axes); aligned: list of k dicts with the labels resampled on ``phases``
     (``positions``, ``position_std``, ``velocities``, ``velocity_var`` when given);
-    between_var (d,) the between-demonstration variance added to every label's;
+    between_var (P, d) the between-demonstration variance added to every label's;
     policy: the fitted :class:`ptcore.policy.GPPolicy` (3-D with velocities) or None.
     """
 
@@ -210,7 +210,7 @@ class Fusion:
         return {
             "k": len(self.aligned),
             "n_phases": len(self.phases),
-            "between_std": np.sqrt(self.between_var).tolist(),
+            "between_std_mean": np.sqrt(self.between_var).mean(0).tolist(),
             "mean_weight": self.weights.mean(1).tolist(),
             "disagreement_max": float(np.linalg.norm(self.disagreement, axis=1).max()),
             "disagreement_mean": float(np.linalg.norm(self.disagreement, axis=1).mean()),
@@ -255,6 +255,16 @@ def _dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     for ia in range(n):
         match[ia] = pairs[pairs[:, 0] == ia, 1].mean()
     return match
+
+
+def _between_var(Xs: np.ndarray) -> np.ndarray:
+    """(k, P, d) aligned sets -> (P, d) their variance per phase: the spread of the
+    demonstrations that no map's std accounts for (0 for one set). Per phase rather than one
+    constant: on the frames benchmark a constant let the maps' stds decide near the goal frame,
+    where the demos' own spread is small, and fused worse (median area 265 against 233)."""
+    if len(Xs) < 2:
+        return np.zeros(Xs.shape[1:])
+    return Xs.var(0)
 
 
 def fuse(transported, phases=None, n_phases: int | None = None, align: str = "time", fit_policy: bool = True,
@@ -327,7 +337,7 @@ def fuse(transported, phases=None, n_phases: int | None = None, align: str = "ti
     Xs = np.stack([a["positions"] for a in aligned])  # (k, P, d)
     var = np.stack([a["position_std"] for a in aligned]) ** 2
     k = len(aligned)
-    between = Xs.var(0).mean(0) if k > 1 else np.zeros(d)  # (d,) spread no map accounts for
+    between = _between_var(Xs)
     prec = 1.0 / np.maximum(var + between, 1e-300)
     w = prec / prec.sum(0)
     mean = (w * Xs).sum(0)

@@ -232,7 +232,8 @@ class LibraryMethods:
     gp_fused fuses the ``k_fused`` best (:func:`ptcore.library.fuse`). k_fused=None chooses it per
     library by leave-one-out inside the library (never looking at the target demonstration): each
     library demo in turn is the target of the others, and the k with the smallest mean error
-    (phase-matched distance + final position error in the goal frame) is taken."""
+    (phase-matched distance + final position error in the goal frame) is taken; when that is all of
+    the inner library (7), all 8 are fused."""
 
     def __init__(self, demos, per_frame, size, gp_options, scale, seed, k_fused=None, align="time"):
         self.demos, self.per_frame, self.size = demos, per_frame, size
@@ -267,7 +268,7 @@ class LibraryMethods:
         if exclude in self.chosen_k:
             return self.chosen_k[exclude]
         library = [j for j in range(len(self.demos)) if j != exclude]
-        ks = list(range(1, len(library)))
+        ks = list(range(1, len(library)))  # 1 .. size of the inner library
         err = np.zeros(len(ks))
         for j in library:
             ref = self.demos[j]
@@ -279,7 +280,9 @@ class LibraryMethods:
                 refx = np.column_stack([np.interp(grid, np.linspace(0, 1, len(ref["x"])), ref["x"][:, a]) for a in range(2)])
                 err[n] += np.mean(np.linalg.norm(traj - refx, axis=1)) + metrics.final_position_error(traj, ref["final_local"], *frames)
         self.loo_error[exclude] = (err / len(library)).tolist()
-        self.chosen_k[exclude] = ks[int(np.argmin(err))]
+        best = ks[int(np.argmin(err))]
+        # "all of the inner library" carries over as all of the library
+        self.chosen_k[exclude] = len(library) if best == ks[-1] else best
         return self.chosen_k[exclude]
 
     def trajectories(self, target: int, frames) -> dict[str, np.ndarray]:
