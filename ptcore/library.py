@@ -282,8 +282,6 @@ def fuse(transported, phases=None, n_phases: int | None = None, align: str = "ti
         stiffness, damping, gripper, aligned like the positions).
     Returns a :class:`Fusion`.
     """
-    from ptcore.policy import GPPolicy
-
     if not isinstance(transported, (list, tuple)) or not transported:
         raise ValueError("transported: expected a non-empty list of transported label sets")
     if align not in ("time", "dtw"):
@@ -336,7 +334,6 @@ def fuse(transported, phases=None, n_phases: int | None = None, align: str = "ti
         aligned.append(a)
     Xs = np.stack([a["positions"] for a in aligned])  # (k, P, d)
     var = np.stack([a["position_std"] for a in aligned]) ** 2
-    k = len(aligned)
     between = _between_var(Xs)
     prec = 1.0 / np.maximum(var + between, 1e-300)
     w = prec / prec.sum(0)

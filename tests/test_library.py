@@ -1,3 +1,4 @@
+import itertools
 import json
 
 import numpy as np
@@ -18,7 +19,7 @@ def test_rank_sources_prefers_the_source_shaped_like_the_scene():
 
     target = _square() @ _rot(0.4).T + [2.0, 1.0]
     path = np.column_stack([np.linspace(-0.8, 0.8, 40), 0.3 * np.sin(np.linspace(0, 3, 40))])
-    warp = lambda p, a: p + a * np.column_stack([p[:, 1] ** 2, np.sin(2 * p[:, 0])])  # noqa: E731
+    warp = lambda p, a: p + a * np.column_stack([p[:, 1] ** 2, np.sin(2 * p[:, 0])])
     sources = [{"keypoints": warp(_square(), a), "positions": warp(path, a)} for a in (0.3, 0.0, 0.15, 0.45)]
     r = rank_sources(sources, target, top_k=3, map_options={"lengthscale": 1.0}, names=list("abcd"))
     assert r.best == 1 and r.candidates[0].name == "b"  # the undistorted copy: gamma alone maps it
@@ -26,7 +27,7 @@ def test_rank_sources_prefers_the_source_shaped_like_the_scene():
     assert [c.fitted for c in r.candidates] == [True, True, True, False]  # d (most distorted) pre-screened out
     assert r.candidates[-1].index == 3 and "pre-screen" in r.candidates[-1].reason
     fitted = r.candidates[:3]
-    assert all(a.score <= b.score for a, b in zip(fitted, fitted[1:]))
+    assert all(a.score <= b.score for a, b in itertools.pairwise(fitted))
     assert r.candidates[0].score < 0.5 * r.candidates[2].score
     data = json.loads(json.dumps(r.to_json()))
     assert data["order"] == r.order and data["candidates"][0]["rank"] == 1
@@ -43,9 +44,9 @@ def test_fuse_weights_by_transported_std_and_reports_disagreement():
     a = np.column_stack([t, 0 * t, 0 * t + 0.2])
     b = a + [0, 0.02, 0] * np.sin(np.pi * t)[:, None]  # differs in the middle, agrees at the ends
     c = a + [0, 0.5, 0]  # far off, but very uncertain
-    std = lambda s: np.full((50, 3), s)  # noqa: E731
-    sets = [dict(positions=x, position_std=std(s), velocities=np.gradient(x, axis=0) * 49 / 5, stamps=5 * t,
-                 velocity_var=std(s) ** 2)
+    std = lambda s: np.full((50, 3), s)
+    sets = [{"positions": x, "position_std": std(s), "velocities": np.gradient(x, axis=0) * 49 / 5, "stamps": 5 * t,
+             "velocity_var": std(s) ** 2}
             for x, s in ((a, 1e-3), (b, 1e-3), (c, 10.0))]
     f = fuse(sets)
     assert f.weights[2].max() < 1e-3 and f.weights[0].mean() == pytest.approx(0.5, abs=0.01)
@@ -102,11 +103,16 @@ def _deviation(path, reference):
 def test_sample_reshelving_library_select_and_fuse_replay():
     from ptcore import tasks
     from ptcore.episodes import read_episode
-    from ptcore.library import fuse, rank_sources
     from ptcore.policy import GPPolicy
     from ptcore.sim import experts
-    from ptcore.sim.library_data import RESHELVING_SOURCES, demonstration_library
-    from ptcore.sim.pipeline import given_keypoints, pair_keypoints, transport_labels
+    from ptcore.sim.library_data import (
+        RESHELVING_SOURCES,
+        demonstration_library,
+        fuse_transported,
+        rank_library,
+        transport_library,
+    )
+    from ptcore.sim.pipeline import given_keypoints
     from ptcore.sim.replay import replay
 
     lib = demonstration_library("reshelving", RESHELVING_SOURCES)
@@ -116,27 +122,21 @@ def test_sample_reshelving_library_select_and_fuse_replay():
         scene = read_episode(f"data/reshelving/scene_{k}.mcap")
         params = scene.metadata["scene_params"]
         kt = given_keypoints(scene, "reshelving")
-        pairs = [pair_keypoints(s["keypoints"], kt) for s in lib]
-        r = rank_sources([{"keypoints": S, "positions": s["labels"]["positions"]} for (S, _), s in zip(pairs, lib)],
-                         pairs[0][1], top_k=len(lib), map_options=tasks.map_options("reshelving"))
+        r = rank_library(lib, kt, "reshelving", top_k=len(lib))
         expert = experts.reshelving(params).positions  # what the expert itself does in this scene
-        runs = {}
-        for i in r.order:
-            labels, _, out = transport_labels(lib[i]["labels"], *pairs[i], "reshelving")
+        transported = transport_library(lib, kt, "reshelving", r.order)
+        runs = []
+        for labels, _ in transported:
             policy = GPPolicy(**opts).fit(**{n: v for n, v in labels.items() if v is not None})
             result = replay(policy, "reshelving", scene_params=params)
-            runs[i] = (labels, out, result, _deviation(result.positions, expert))
-        best, worst = r.order[0], r.order[-1]
-        assert runs[best][2].success, f"scene_{k}: selected source {lib[best]['name']} fails"
+            runs.append((result, _deviation(result.positions, expert)))
+        assert runs[0][0].success, f"scene_{k}: selected source {r.candidates[0].name} fails"
         # the ranking agrees with the replays: the chosen source's motion is at least as close to
         # the expert's own in this scene as the last-ranked one's, and places the box as well (1 mm)
-        assert runs[best][3] <= runs[worst][3] + 1e-3, (k, [runs[i][3] for i in r.order])
-        errors = [runs[i][2].metrics["position_error"] for i in r.order]
+        assert runs[0][1] <= runs[-1][1] + 1e-3, (k, [d for _, d in runs])
+        errors = [res.metrics["position_error"] for res, _ in runs]
         assert errors[0] <= min(errors) + 1e-3, (k, errors)
-        fusion = fuse([dict(positions=lab["positions"], position_std=out.position_std, velocities=lab["velocities"],
-                            velocity_var=lab["velocity_var"], stamps=lab["stamps"]) for lab, out, _, _ in runs.values()],
-                      extra_labels=[{n: lab[n] for n in ("orientations", "stiffness", "damping", "gripper")}
-                                    for lab, _, _, _ in runs.values()], policy_options=opts)
+        fusion = fuse_transported(transported, "reshelving")
         fused = replay(fusion.policy, "reshelving", scene_params=params)
         assert fused.success, f"scene_{k}: fused policy fails ({fused.metrics})"
         assert fused.metrics["position_error"] < 0.015
