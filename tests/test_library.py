@@ -60,6 +60,10 @@ def test_fuse_weights_by_transported_std_and_reports_disagreement():
     mid, end = pol.predict(two.positions[25], 0.5), pol.predict(two.positions[0], 0.0)
     assert end.label_var[0, 1] > 10 * mid.label_var[0, 1]
     json.dumps(f.to_json())
+    # same timing in both sets: the DTW re-timing keeps the phases (up to the matching's steps)
+    np.testing.assert_allclose(fuse(sets[:2], align="dtw", fit_policy=False).positions, two.positions, atol=2e-3)
+    with pytest.raises(ValueError, match=r"transported\[1\].positions"):
+        fuse([sets[0], {"positions": np.zeros((5, 2))}])
     with pytest.raises(ValueError, match="align"):
         fuse(sets, align="nope")
 
@@ -140,3 +144,14 @@ def test_sample_reshelving_library_select_and_fuse_replay():
         fused = replay(fusion.policy, "reshelving", scene_params=params)
         assert fused.success, f"scene_{k}: fused policy fails ({fused.metrics})"
         assert fused.metrics["position_error"] < 0.015
+
+
+def test_bench_library_command(tmp_path):
+    from ptcore.cli import main
+
+    out = tmp_path / "library.json"
+    assert main(["bench", "library", "--size", "6", "--top-k", "2", "--repeat", "1", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["size"] == 6 and data["top_k"] == 2 and len(data["ranking"]["candidates"]) == 6
+    assert data["full_best_rank_in_selection"] >= 1 and data["seconds"] > 0
+    assert sum(c["fitted"] for c in data["ranking"]["candidates"]) == 2
