@@ -373,6 +373,7 @@ def evaluate(demos: list[dict], methods: list[str], repetitions: int = 20, m_val
             for m in lib_methods:
                 seconds[m] = seconds.get(m, 0.0) + (time.perf_counter() - t0) / len(lib_methods)
                 add(m, _scores(trajs[m], demos[k], frames, with_curves=True))
+    if "tpgmm" in methods:
         for mm in m_values:
             rng = np.random.default_rng([seed, 1, mm])
             for rep in range(repetitions):
