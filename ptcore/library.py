@@ -113,15 +113,20 @@ def _displacements(positions: np.ndarray) -> np.ndarray:
 
 
 def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_options: dict | None = None,
-                 names=None, seed: int = 0, fold_tolerance: float = 0.0) -> Ranking:
+                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None) -> Ranking:
     """Rank K demonstrations for one scene, best first.
 
     sources: list of (N, d) keypoint arrays, or dicts with ``keypoints`` (N, d) paired with
         ``target`` and optionally ``positions`` (M, d) labels (without them the keypoints are the
-        labels) and ``velocities`` (M, d) (without them the steps between successive positions).
+        labels) and ``velocities`` (M, d) (without them the steps between successive positions);
+        a dict's own ``target`` (N_k, d) replaces ``target`` for that source (a source whose
+        keypoints pair with a different subset of the scene's).
     target: (N, d) scene keypoints. top_k: how many pass the pre-screen to the full fit (0: all).
     map_options: passed to :class:`ptcore.PolicyTransport` (e.g. the task's lengthscale).
     fold_tolerance: a map counts as folding when more than this fraction of labels has det J <= 0.
+    fit: optional ``fit(index, source, target) -> fitted PolicyTransport`` used for the full fits
+        instead of ``PolicyTransport(method, seed, **map_options).fit(source, target)`` (the
+        pipeline passes its cached fit stage).
     Returns a :class:`Ranking`.
     """
     from ptcore import PolicyTransport
@@ -135,12 +140,15 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
     if len(names) != len(srcs):
         raise ValueError(f"names: {len(names)} names for {len(srcs)} sources")
     cands = []
+    targets = []
     for i, s in enumerate(srcs):
         S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
-        if S.shape != T.shape:
-            raise ValueError(f"sources[{i}].keypoints: shape {S.shape} does not pair with the target's {T.shape}")
-        g = AffineMap(rotation=True, scale=False).fit(S, T)
-        rmse = float(np.sqrt(np.mean(np.sum((g(S) - T) ** 2, axis=1))))
+        Ti = T if s.get("target") is None else as_points(f"sources[{i}].target", s["target"], dim=T.shape[1])
+        if S.shape != Ti.shape:
+            raise ValueError(f"sources[{i}].keypoints: shape {S.shape} does not pair with the target's {Ti.shape}")
+        targets.append(Ti)
+        g = AffineMap(rotation=True, scale=False).fit(S, Ti)
+        rmse = float(np.sqrt(np.mean(np.sum((g(S) - Ti) ** 2, axis=1))))
         cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
     pre = sorted(cands, key=lambda c: c.affine_rmse)
     k = len(pre) if top_k <= 0 else min(top_k, len(pre))
@@ -151,7 +159,10 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         X = as_points(f"sources[{c.index}].positions", s.get("positions", S), dim=T.shape[1])
         V = s.get("velocities")
         V = None if V is None else np.asarray(V, dtype=np.float64)
-        tp = PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, T)
+        if fit is None:
+            tp = PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, targets[c.index])
+        else:
+            tp = fit(c.index, S, targets[c.index])
         out = tp.transport(X, velocities=V)
         c.fitted = True
         c.keypoint_rmse = tp.keypoint_rmse

@@ -105,7 +105,7 @@ def _deviation(path, reference):
 
 @pytest.mark.slow
 def test_sample_reshelving_library_select_and_fuse_replay():
-    from ptcore import tasks
+    from ptcore import pipeline, tasks
     from ptcore.episodes import read_episode
     from ptcore.policy import GPPolicy
     from ptcore.sim import experts
@@ -116,7 +116,6 @@ def test_sample_reshelving_library_select_and_fuse_replay():
         rank_library,
         transport_library,
     )
-    from ptcore.sim.pipeline import given_keypoints
     from ptcore.sim.replay import replay
 
     lib = demonstration_library("reshelving", RESHELVING_SOURCES)
@@ -125,7 +124,7 @@ def test_sample_reshelving_library_select_and_fuse_replay():
     for k in range(5):
         scene = read_episode(f"data/reshelving/scene_{k}.mcap")
         params = scene.metadata["scene_params"]
-        kt = given_keypoints(scene, "reshelving")
+        kt = pipeline.ingest(scene, keypoints="given", task="reshelving").keypoints
         r = rank_library(lib, kt, "reshelving", top_k=len(lib))
         expert = experts.reshelving(params).positions  # what the expert itself does in this scene
         transported = transport_library(lib, kt, "reshelving", r.order)
@@ -155,3 +154,4 @@ def test_bench_library_command(tmp_path):
     assert data["size"] == 6 and data["top_k"] == 2 and len(data["ranking"]["candidates"]) == 6
     assert data["full_best_rank_in_selection"] >= 1 and data["seconds"] > 0
     assert sum(c["fitted"] for c in data["ranking"]["candidates"]) == 2
+

@@ -46,8 +46,8 @@ def run(args) -> int:
     from ptcore.bench._common import median_time, print_machine
     from ptcore.episodes import read_episode
     from ptcore.library import rank_sources
+    from ptcore import pipeline
     from ptcore.sim.library_data import demonstration_library
-    from ptcore.sim.pipeline import given_keypoints, pair_keypoints
 
     if args.size < 1 or args.top_k < 0 or args.repeat < 1:
         raise ValueError("--size and --repeat must be >= 1, --top-k >= 0")
@@ -56,11 +56,11 @@ def run(args) -> int:
     library = demonstration_library("reshelving", random_reshelving_sources(args.size, args.seed))
     build = time.perf_counter() - t0
     scene = read_episode(args.scene)
-    kt = given_keypoints(scene, "reshelving")
-    pairs = [pair_keypoints(s["keypoints"], kt) for s in library]
-    sources = [{"keypoints": S, "positions": s["labels"]["positions"], "velocities": s["labels"]["velocities"]}
-               for (S, _), s in zip(pairs, library)]
-    target = pairs[0][1]
+    kt = pipeline.ingest(scene, keypoints="given", task="reshelving").keypoints
+    pairs = [pipeline.pair_keypoints(s["keypoints"], kt) for s in library]
+    sources = [{"keypoints": S.points, "target": T.points, "positions": s["labels"]["positions"],
+                "velocities": s["labels"]["velocities"]} for (S, T), s in zip(pairs, library)]
+    target = pairs[0][1].points
     opts = tasks.map_options("reshelving")
 
     def select():

@@ -7,6 +7,7 @@ Read in this order:
     runner.py    run(PairSpec, hooks): the one place they are sequenced; generalize(), run_pair()
     keypoints.py which keypoints an episode gives (method resolution, recorded / given, pairing)
     cache.py     MapCache: fitted maps and replays by content hash, on a store.py backend
+    library.py   generalize_library: a library of demonstrations for one scene (rank, best or fused)
     batch.py     plan_pairs: the pairs a folder holds; summary.py: the CSV of a batch
 
 Task-specific defaults come from :mod:`ptcore.tasks`; :mod:`flows` wraps the stages in Prefect
@@ -16,6 +17,7 @@ task runs through a hook; :mod:`ptcore.viz.rerun_log` logs them through another.
 from ptcore.pipeline.batch import episode_role, find_episodes, output_path, pair_name, plan_pairs
 from ptcore.pipeline.cache import MapCache, cache_key, content_key
 from ptcore.pipeline.config import KEYPOINT_METHODS, PipelineConfig
+from ptcore.pipeline.library import LibraryResult, generalize_library
 from ptcore.pipeline.keypoints import extract_keypoints, pair_keypoints, recorded_keypoints, resolve_keypoint_method
 from ptcore.pipeline.runner import (STAGES, Hooks, PairResult, PairSpec, fit_pair, generalize, ingest, ingest_cached,
                                  no_simulator_note, replay_episode, run, run_pair, transport_pair)
@@ -28,5 +30,5 @@ __all__ = [
     "pair_keypoints", "recorded_keypoints", "resolve_keypoint_method", "transport_episode", "transport_metrics",
     "replay_episode", "generalize", "run_pair", "fit_pair", "transport_pair", "pair_name", "output_path", "plan_pairs", "find_episodes",
     "episode_role", "write_summary", "read_summary", "failure_row", "SUMMARY_COLUMNS", "KEYPOINT_METHODS",
-    "no_simulator_note",
+    "no_simulator_note", "generalize_library", "LibraryResult",
 ]

@@ -1,8 +1,11 @@
 """Libraries of scripted demonstrations: the same task demonstrated in several scenes.
 
-``demonstration_library(task, scenes_overrides)`` records the scripted expert
-(:mod:`ptcore.sim.experts`) in each scene and takes the scene's keypoints from its ground truth
-(as ``ptcore.sim.pipeline.given_keypoints`` does for a recorded episode); nothing is rendered.
+``demonstration_episodes(task, scenes_overrides)`` records the scripted expert
+(:mod:`ptcore.sim.experts`) in each scene as a demonstration :class:`ptcore.episodes.Episode` with
+the scene's ``ground_truth`` and ``scene_params`` (nothing is rendered: its keypoints are the
+task's recipe at the ground truth, ``--keypoints given``). ``demonstration_library`` turns them
+into library entries; ``rank_library`` / ``transport_library`` / ``fuse_transported`` run the
+pipeline's stages (:mod:`ptcore.pipeline.library`) over entries.
 """
 
 from __future__ import annotations
@@ -19,12 +22,10 @@ RESHELVING_SOURCES: list[tuple[str, dict]] = [
 ]
 
 
-def demonstration_library(task: str, sources: list[tuple[str, dict]], rate_hz: float = 20.0) -> list[dict]:
-    """-> one dict per source scene: ``name``, ``scene_params``, ``keypoints``
-    (:class:`ptcore.types.Keypoints`), ``labels`` (positions, velocities, stamps, orientations,
-    stiffness, damping, gripper)."""
+def demonstration_episodes(task: str, sources: list[tuple[str, dict]], rate_hz: float = 20.0) -> list[tuple[str, object]]:
+    """-> (name, demonstration :class:`ptcore.episodes.Episode`) per source scene (``path`` None;
+    metadata ``ground_truth`` and ``scene_params``)."""
     from ptcore.episodes import Episode
-    from ptcore.sim.pipeline import demo_labels, given_keypoints
 
     out = []
     for name, overrides in sources:
@@ -35,19 +36,43 @@ def demonstration_library(task: str, sources: list[tuple[str, dict]], rate_hz: f
         ep = Episode(path=None, role="demonstration", task=task, metadata={"ground_truth": gt, "scene_params": params},
                      stamps=L.stamps, positions=L.positions, orientations=L.orientations, velocities=L.velocities,
                      angular_velocities=L.angular_velocities, stiffness=L.stiffness, damping=L.damping, gripper=L.gripper)
-        out.append({"name": name, "scene_params": params, "keypoints": given_keypoints(ep, task), "labels": demo_labels(ep)})
+        out.append((name, ep))
+    return out
+
+
+def demonstration_library(task: str, sources: list[tuple[str, dict]], rate_hz: float = 20.0) -> list[dict]:
+    """-> one dict per source scene: ``name``, ``scene_params``, ``episode``, ``keypoints``
+    (:class:`ptcore.types.Keypoints`, the task's recipe at the ground truth), ``labels`` (positions,
+    velocities, stamps, orientations, stiffness, damping, gripper)."""
+    from ptcore import pipeline
+    from ptcore.pipeline.library import episode_labels
+
+    out = []
+    for name, ep in demonstration_episodes(task, sources, rate_hz):
+        kp = pipeline.ingest(ep, keypoints="given", task=task).keypoints
+        out.append({"name": name, "scene_params": ep.metadata["scene_params"], "episode": ep, "keypoints": kp,
+                    "labels": episode_labels(ep)})
     return out
 
 
 def episode_source(episode, task: str | None = None, keypoints: str = "auto") -> dict:
     """A recorded demonstration (:class:`ptcore.episodes.Episode`) as a library entry like
-    :func:`demonstration_library`'s (``name`` is the file name)."""
-    from ptcore.sim.pipeline import demo_labels, episode_keypoints
+    :func:`demonstration_library`'s (``name`` is the file name; keypoints by the pipeline's method)."""
+    from ptcore import pipeline
+    from ptcore.pipeline.library import episode_labels
 
     task = task or episode.task
     name = getattr(episode.path, "name", None) or str(episode.path)
-    return {"name": str(name), "scene_params": episode.metadata.get("scene_params"),
-            "keypoints": episode_keypoints(episode, task, keypoints), "labels": demo_labels(episode)}
+    return {"name": str(name), "scene_params": episode.metadata.get("scene_params"), "episode": episode,
+            "keypoints": pipeline.ingest(episode, keypoints=keypoints, task=task).keypoints,
+            "labels": episode_labels(episode)}
+
+
+def _paired(library: list[dict], scene_keypoints):
+    from ptcore import pipeline
+
+    return [pipeline.pair_keypoints(s["keypoints"], scene_keypoints, "given", names=(s["name"], "scene"))
+            for s in library]
 
 
 def rank_library(library: list[dict], scene_keypoints, task: str, top_k: int = 3, seed: int = 0):
@@ -56,27 +81,30 @@ def rank_library(library: list[dict], scene_keypoints, task: str, top_k: int = 3
     the entries' names), with the task's map options. Keypoints are paired by id per entry."""
     from ptcore import tasks
     from ptcore.library import rank_sources
-    from ptcore.sim.pipeline import pair_keypoints
 
-    pairs = [pair_keypoints(s["keypoints"], scene_keypoints) for s in library]
-    if len({T.shape for _, T in pairs}) != 1:
-        raise ValueError("library: the entries share different keypoint ids with the scene; "
-                         "give every demonstration the same keypoint set")
-    sources = [{"keypoints": S, "positions": s["labels"]["positions"]} for (S, _), s in zip(pairs, library)]
-    return rank_sources(sources, pairs[0][1], top_k=top_k, map_options=tasks.map_options(task),
+    pairs = _paired(library, scene_keypoints)
+    sources = [{"keypoints": S.points, "target": T.points, "positions": s["labels"]["positions"]}
+               for (S, T), s in zip(pairs, library)]
+    return rank_sources(sources, pairs[0][1].points, top_k=top_k, map_options=tasks.map_options(task),
                         names=[s["name"] for s in library], seed=seed)
 
 
 def transport_library(library: list[dict], scene_keypoints, task: str, indices, seed: int = 0) -> list[tuple]:
     """Transport the entries ``indices`` (e.g. ``ranking.order[:k]``) to the scene with every label
-    -> list of (transported labels dict with velocity_var, TransportResult)."""
-    from ptcore.sim.pipeline import pair_keypoints, transport_labels
+    (stages fit + transport with the task's map config) -> list of (transported labels dict with
+    velocity_var, TransportResult)."""
+    from ptcore import tasks
+    from ptcore.pipeline import PipelineConfig, stages
+    from ptcore.pipeline.library import episode_labels
 
+    config = PipelineConfig(seed=seed).for_task(tasks.get_task(task))
+    pairs = _paired(library, scene_keypoints)
     out = []
     for i in indices:
-        S, T = pair_keypoints(library[i]["keypoints"], scene_keypoints)
-        labels, _, result = transport_labels(library[i]["labels"], S, T, task, seed=seed)
-        out.append((labels, result))
+        S, T = pairs[i]
+        fitted = stages.fit(stages.Paired(S, T), config, task_name=task)
+        ep, result = stages.transport_episode(fitted.map, library[i]["episode"], S, T)
+        out.append((episode_labels(ep), result))
     return out
 
 

@@ -1,0 +1,241 @@
+"""A library of demonstrations of one task for one scene: rank the sources, then go on with the best or a fusion.
+
+    rank(demos, scene, config, cache)        -> Candidates     pair every source with the scene, fit the
+                                                               pre-screen's top k (the fit stage: cached),
+                                                               :func:`ptcore.library.rank_sources`
+    generalize_library(demos, scene, ...)    -> LibraryResult  ``select="best"``: :func:`ptcore.pipeline.run`
+                                                               on the rank-1 source, exactly as for one
+                                                               demonstration; ``select="fuse"``: the k best
+                                                               transported, one fused policy
+                                                               (:func:`ptcore.library.fuse`) refitted and replayed
+
+The metrics row gets ``library`` (the ranking: :meth:`ptcore.library.Ranking.to_json`),
+``library_ranking`` (one line per candidate, also in the Rerun metrics view), ``select``,
+``selected`` and, with fusion, ``fusion`` (:meth:`ptcore.library.Fusion.to_json` plus the fused
+sources). With fusion the output file holds the rank-1 source's transported episode (what
+``select="best"`` writes); the replay is the fused policy's.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from ptcore import tasks
+from ptcore.episodes import Episode
+from ptcore.library import Fusion, Ranking, fuse, rank_sources
+from ptcore.pipeline import stages
+from ptcore.pipeline.config import PipelineConfig
+from ptcore.pipeline.keypoints import episode_name
+from ptcore.pipeline.runner import Hooks, PairResult, PairSpec, _Chain, no_simulator_note, run
+from ptcore.pipeline.stages import Fitted, Ingested, Paired, pair_name
+
+__all__ = ["SELECT", "Candidates", "LibraryResult", "rank", "generalize_library", "episode_labels", "fuse_episodes"]
+
+SELECT = ("best", "fuse")
+EXTRA_LABELS = ("orientations", "stiffness", "damping", "gripper")
+
+
+@dataclass
+class Candidates:
+    """The sources paired with the scene (``paired[i]`` for ``demos[i]``), the maps fitted for the
+    ranking by source index, and the :class:`ptcore.library.Ranking`."""
+
+    demos: list[Ingested]
+    scene: Ingested
+    paired: list[Paired]
+    fitted: dict[int, Fitted]
+    ranking: Ranking
+
+
+@dataclass
+class LibraryResult:
+    """:class:`ptcore.pipeline.PairResult` of the chosen source (its metrics carry the ranking), the
+    ranking and, with ``select="fuse"``, the :class:`ptcore.library.Fusion` that was replayed."""
+
+    pair: PairResult
+    ranking: Ranking
+    fusion: Fusion | None = None
+
+    @property
+    def metrics(self) -> dict:
+        return self.pair.metrics
+
+
+def episode_labels(episode: Episode) -> dict:
+    """The labels of a demonstration (or transported) episode as :meth:`ptcore.policy.GPPolicy.fit` takes them."""
+    for name in ("positions", "velocities", "stamps"):
+        if getattr(episode, name) is None:
+            raise ValueError(f"{episode_name(episode)}: demonstration has no {name} (/ee/pose)")
+    out = {n: getattr(episode, n) for n in ("positions", "velocities", "stamps", *EXTRA_LABELS)}
+    if episode.velocity_var is not None:
+        out["velocity_var"] = episode.velocity_var
+    return out
+
+
+def fuse_episodes(episodes: list[Episode], policy_options: dict | None = None) -> Fusion:
+    """Fuse transported episodes (best first; each with ``position_std`` and ``velocity_var``) into one
+    :class:`ptcore.library.Fusion` whose ``policy`` is a GPPolicy (``policy_options``) on their union."""
+    sets, extra = [], []
+    for ep in episodes:
+        lab = episode_labels(ep)
+        sets.append({"positions": lab["positions"], "position_std": ep.position_std, "velocities": lab["velocities"],
+                     "velocity_var": ep.velocity_var, "stamps": lab["stamps"]})
+        extra.append({n: lab.get(n) for n in EXTRA_LABELS})
+    return fuse(sets, extra_labels=extra, policy_options=policy_options)
+
+
+def _check_demo(d: Ingested) -> None:
+    if d.episode.role != "demonstration" or d.episode.positions is None:
+        raise ValueError(f"{d.name}: not a demonstration (needs /ee/pose labels)")
+
+
+def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=None, use_cache: bool = True,
+         top_k: int = 3, task_name: str | None = None) -> Candidates:
+    """Rank the library ``demos`` for ``scene`` (all :class:`Ingested`, ``config`` already for the task).
+
+    Every source is paired with the scene (stage pair); the ``top_k`` sources of the gamma pre-screen
+    are fitted through stage fit (so through ``cache``: the replay of the chosen one reuses its map).
+    """
+    if not demos:
+        raise ValueError("library: no demonstrations")
+    for d in demos:
+        _check_demo(d)
+    paired = [stages.pair(d, scene, config) for d in demos]
+    fitted: dict[int, Fitted] = {}
+
+    def fit(i, _source, _target):
+        fitted[i] = stages.fit(paired[i], config, cache, use_cache, task_name)
+        return fitted[i].map
+
+    sources = [{"keypoints": p.source.points, "target": p.target.points, "positions": d.episode.positions,
+                "velocities": d.episode.velocities} for d, p in zip(demos, paired)]
+    ranking = rank_sources(sources, paired[0].target.points, top_k=top_k, method=config.map_config()["method"],
+                           names=[d.name for d in demos], seed=int(config.seed), fit=fit)
+    return Candidates(list(demos), scene, paired, fitted, ranking)
+
+
+def ranking_lines(ranking: Ranking) -> str:
+    """One line per candidate: ``rank. name: reason``."""
+    return "\n".join(f"{c.rank}. {c.name}: {c.reason}" for c in ranking.candidates)
+
+
+class _LibraryRow(Hooks):
+    """Puts the ranking into the metrics row before the other hooks (the Rerun metrics view) see it."""
+
+    wraps_stages = False
+
+    def __init__(self, extra: dict):
+        self.extra = extra
+
+    def done(self, stage, value, **context):
+        if stage == "metrics":
+            value.update(self.extra)
+
+
+def _ingest_all(demos, scene, config: PipelineConfig, h):
+    def read(x):
+        if isinstance(x, Ingested):
+            return x.episode
+        return h.call("ingest", stages.ingest, x, config)
+
+    d_eps = [read(x) for x in demos]
+    s_ep = read(scene)
+    known = [ep.task for ep in d_eps if ep.task not in ("", tasks.UNKNOWN)]
+    if config.task is None:
+        for ep in d_eps:
+            if ep.task not in ("", tasks.UNKNOWN) and known and ep.task != known[0]:
+                raise ValueError(f"{episode_name(ep)}: task {ep.task!r}, the library's first demonstration's "
+                                 f"is {known[0]!r} (a library holds one task; or give --task)")
+    task = tasks.resolve(config.task, known[0] if known else s_ep.task)
+    config = config.for_task(task)
+    ds = [x if isinstance(x, Ingested) else h.call("keypoints", stages.keypoints, ep, config, task)
+          for x, ep in zip(demos, d_eps)]
+    s = scene if isinstance(scene, Ingested) else h.call("keypoints", stages.keypoints, s_ep, config, task)
+    return ds, s, task, config
+
+
+def generalize_library(demos, scene, output=None, config: PipelineConfig | dict | None = None, cache=None,
+                       select: str = "best", top_k: int = 3, fuse_k: int = 3, overwrite: bool = True,
+                       use_cache: bool = True, hooks=None, video=None) -> LibraryResult:
+    """A library of demonstrations (paths, Episodes or :class:`Ingested`) + one scene -> :class:`LibraryResult`.
+
+    select: ``best`` (the rank-1 source through :func:`ptcore.pipeline.run`) or ``fuse`` (the
+    ``fuse_k`` best fused into one policy). top_k: sources fitted in full after the pre-screen
+    (at least ``fuse_k`` with fusion). ``output``, ``cache``, ``overwrite``, ``use_cache``, ``hooks``,
+    ``video`` as for :func:`ptcore.pipeline.run`.
+    """
+    if select not in SELECT:
+        raise ValueError(f"select: {select!r} is not one of {', '.join(SELECT)}")
+    if int(top_k) < 1 or int(fuse_k) < 1:
+        raise ValueError(f"top_k and fuse_k must be >= 1 (got {top_k}, {fuse_k})")
+    demos = list(demos)
+    if not demos:
+        raise ValueError("library: no demonstrations")
+    t_start = time.perf_counter()
+    config = PipelineConfig.from_json(config)
+    hs = [h for h in (hooks if isinstance(hooks, (list, tuple)) else [hooks]) if h is not None]
+    ranking_hooks = _Chain([h for h in hs if getattr(type(h), "wraps_stages", True)])  # the orchestrator's only
+    ds, s, task, config = _ingest_all(demos, scene, config, ranking_hooks)
+    k_fuse = min(int(fuse_k), len(ds)) if select == "fuse" else 1
+    cands = rank(ds, s, config, cache, use_cache, top_k=max(int(top_k), k_fuse), task_name=task.name)
+    ranking = cands.ranking
+    extra = {"select": select, "selected": ranking.candidates[0].name, "library_ranking": ranking_lines(ranking)}
+    best = ranking.best
+    if select == "best":
+        res = run(PairSpec(ds[best], s, output, config, cache, use_cache, overwrite, True, video),
+                  [_LibraryRow(extra), *hs])
+        res.metrics["library"] = ranking.to_json()
+        return LibraryResult(res, ranking)
+    return _fused(cands, task, config, output, overwrite, k_fuse, extra, [_LibraryRow(extra), *hs], video, t_start)
+
+
+def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: bool, k: int, extra: dict, hooks,
+           video, t_start: float) -> LibraryResult:
+    h = _Chain(hooks)
+    ranking, s = cands.ranking, cands.scene
+    order = ranking.order[:k]
+    d0 = cands.demos[order[0]]
+    name = pair_name(d0.path or "demo", s.path or "scene")
+    h.done("ingest", (d0.episode, s.episode), task=task, config=config, name=name)
+    h.done("keypoints", (d0, s), config=config)
+    transported = []
+    for r, i in enumerate(order):
+        d, paired, fitted = cands.demos[i], cands.paired[i], cands.fitted[i]
+        if r == 0:
+            h.done("fit", fitted, paired=paired)
+        tr = h.call("transport", stages.transport, d, s, paired, fitted, config, output if r == 0 else None, overwrite)
+        if r == 0:
+            h.done("transport", tr, demo=d, map=fitted.map)
+        transported.append(tr)
+    fusion = fuse_episodes([tr.episode for tr in transported], config.policy_options)
+    metrics = dict(transported[0].metrics)
+    metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
+    metrics["fusion"] = {**fusion.to_json(), "sources": [cands.demos[i].name for i in order]}
+    notes: list[str] = []
+    replayed = None
+    if config.replay:
+        if task.simulator is None:
+            notes.append(no_simulator_note(task))
+            metrics["replay"] = "no simulator"
+        else:
+            scene_params = s.episode.metadata.get("scene_params")
+            if not isinstance(scene_params, dict):
+                raise ValueError(f"{s.name}: metadata has no 'scene_params' to rebuild the scene for the replay")
+            if fusion.policy is None:
+                raise ValueError(f"{d0.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)")
+            sim = task.simulator.scene
+            r = stages.Refit(fusion.policy, None, None)  # fused policies are not in the replay cache
+            replayed = h.call("replay", stages.replay, r, sim, scene_params, config, None, video)
+            metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
+            h.done("replay", replayed, scene=sim, scene_params=scene_params)
+    metrics["seconds"] = float(time.perf_counter() - t_start)
+    h.done("metrics", metrics)
+    metrics["library"] = ranking.to_json()
+    tr0, p0 = transported[0], cands.paired[order[0]]
+    pair = PairResult(name=name, metrics=metrics, transported=tr0.episode, transport=tr0.result,
+                      map=cands.fitted[order[0]].map, demo=d0, scene=s, source=p0.source, target=p0.target,
+                      output=tr0.episode.path if output else None,
+                      trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
+                      replay=replayed.result if replayed else None)
+    return LibraryResult(pair, ranking, fusion)
