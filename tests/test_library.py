@@ -155,3 +155,63 @@ def test_bench_library_command(tmp_path):
     assert data["full_best_rank_in_selection"] >= 1 and data["seconds"] > 0
     assert sum(c["fitted"] for c in data["ranking"]["candidates"]) == 2
 
+
+@pytest.fixture(scope="module")
+def reshelving_library(tmp_path_factory):
+    """The three scripted-expert reshelving demonstrations as MCAP files in one folder."""
+    from ptcore.episodes import write_episode
+    from ptcore.sim.library_data import RESHELVING_SOURCES, demonstration_episodes
+
+    folder = tmp_path_factory.mktemp("library")
+    for name, ep in demonstration_episodes("reshelving", RESHELVING_SOURCES):
+        write_episode(folder / f"{name}.mcap", ep)
+    return folder
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", ["scene_1", "scene_3"])
+def test_generalize_library_select_best_replays(reshelving_library, tmp_path, scene):
+    from ptcore.cli import main
+
+    out, js = tmp_path / "out.mcap", tmp_path / "metrics.json"
+    args = ["generalize", str(reshelving_library), f"data/reshelving/{scene}.mcap", "-o", str(out), "--select", "best",
+            "--replay", "--keypoints", "given", "--cache", str(tmp_path / "cache"), "--json", str(js)]
+    assert main(args) == 0
+    m = json.loads(js.read_text())
+    assert m["replay_success"] is True and out.is_file()
+    ranking = m["library"]
+    assert len(ranking["candidates"]) == 3 and [c["rank"] for c in ranking["candidates"]] == [1, 2, 3]
+    for c in ranking["candidates"]:
+        assert {"rank", "name", "score", "keypoint_rmse", "position_std", "displacement_std", "det_positive_fraction",
+                "affine_rmse", "reason"} <= set(c)
+        assert c["fitted"] and c["score"] > 0 and c["det_positive_fraction"] == 1.0
+    scores = [c["score"] for c in ranking["candidates"]]
+    assert scores == sorted(scores)
+    best = ranking["candidates"][0]
+    assert m["selected"] == best["name"] and m["demo"] == best["name"]
+    assert m["keypoint_rmse"] == pytest.approx(best["keypoint_rmse"], rel=1e-6)  # the map that was ranked
+    assert m["library_ranking"].startswith(f"1. {best['name']}: score")
+    # the output guard: the same command again without --overwrite refuses and keeps the file
+    size = out.stat().st_size
+    assert main(args) == 1 and out.stat().st_size == size
+
+
+@pytest.mark.slow
+def test_generalize_library_fuse_replays(reshelving_library, tmp_path):
+    from ptcore.cli import main
+
+    out, js = tmp_path / "out.mcap", tmp_path / "metrics.json"
+    demos = sorted(reshelving_library.glob("*.mcap"))
+    assert main(["generalize", *map(str, demos[:2]), "data/reshelving/scene_2.mcap", "-o", str(out), "--select", "fuse",
+                 "--fuse-k", "2", "--replay", "--keypoints", "given", "--cache", "none", "--json", str(js)]) == 0
+    m = json.loads(js.read_text())
+    assert m["replay_success"] is True and m["select"] == "fuse"
+    assert m["fusion"]["k"] == 2 and set(m["fusion"]["sources"]) == set(map(str, demos[:2]))
+    assert m["fusion"]["sources"][0] == m["selected"] == m["library"]["candidates"][0]["name"]
+    assert 0 < m["fusion"]["disagreement_mean"] < 0.05
+    assert m["replay_position_error"] < 0.015
+    with pytest.raises(SystemExit) as exc:  # argparse: one line, exit status 2
+        main(["generalize", str(reshelving_library), "data/reshelving/scene_2.mcap", "-o", str(tmp_path / "x.mcap"),
+              "--select", "nope"])
+    assert exc.value.code == 2
+    assert not (tmp_path / "x.mcap").exists()

@@ -1,4 +1,9 @@
-"""``pt generalize DEMO.mcap SCENE.mcap -o OUT.mcap``: one demonstration to one new scene."""
+"""``pt generalize DEMO.mcap SCENE.mcap -o OUT.mcap``: one demonstration to one new scene.
+
+``pt generalize LIBRARY/ SCENE.mcap -o OUT.mcap --select best|fuse`` (a folder of demonstrations of
+one task, or several DEMO files): the sources are ranked for the scene, then the best goes on as one
+demonstration does, or the ``--fuse-k`` best are fused into one policy (:mod:`ptcore.pipeline.library`).
+"""
 
 from __future__ import annotations
 
@@ -14,7 +19,8 @@ def add_parser(subparsers):
                               description="Demonstration + scene -> keypoints -> transport map (cached) -> "
                                           "transported episode (MCAP with /ee/pose_std, /ee/twist_var) -> "
                                           "optional policy refit + MuJoCo replay, as a Prefect flow.")
-    p.add_argument("demo", type=Path, metavar="DEMO.mcap")
+    p.add_argument("demo", type=Path, nargs="+", metavar="DEMO.mcap",
+                   help="a demonstration; or a library: a folder of demonstrations of one task, or several files")
     p.add_argument("scene", type=Path, metavar="SCENE.mcap")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap")
     p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap, --json and --rerun files that exist")
@@ -22,6 +28,14 @@ def add_parser(subparsers):
     add_rerun_arguments(p, default_file=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the metrics as JSON")
     p.add_argument("--no-prefect", action="store_true", help="call ptcore directly (no Prefect flow run)")
+    g = p.add_argument_group("library", description="several demonstrations (a folder or files): ranked for the "
+                                                    "scene (runs in this process, no Prefect flow run)")
+    g.add_argument("--select", choices=("best", "fuse"), default=None,  # ptcore.pipeline.library.SELECT
+                   help="best: the source ranked first goes on as one demonstration (the default for a library); "
+                        "fuse: the --fuse-k best fused into one policy for the replay (-o gets the best's episode)")
+    g.add_argument("--fuse-k", type=int, default=3, metavar="K", help="sources fused with --select fuse (default 3)")
+    g.add_argument("--top-k", type=int, default=3, metavar="K",
+                   help="sources fitted in full after the affine pre-screen (default 3; at least --fuse-k)")
     p.set_defaults(func=run)
     return p
 
@@ -33,6 +47,10 @@ def run(args) -> int:
 
     from ptcore.commands._outputs import guard, run_inputs
 
+    demos = list(args.demo) if isinstance(args.demo, (list, tuple)) else [args.demo]
+    if args.select is not None or len(demos) > 1 or demos[0].is_dir():
+        return _library(args, demos)
+    args.demo = demos[0]
     for f in (args.demo, args.scene):
         if not f.exists():
             raise FileNotFoundError(f"{f}: no such episode file")
@@ -77,3 +95,65 @@ def _direct(args, config, sink, cache):
         if hooks is not None:
             hooks.close()
     return dict(res.metrics, **({"notes": "; ".join(res.notes)} if res.notes else {}))
+
+
+RANKING_COLUMNS = ("rank", "name", "score", "keypoint_rmse", "position_std", "displacement_std",
+                   "det_positive_fraction", "affine_rmse", "reason")
+
+
+def _library(args, demos) -> int:
+    import json
+
+    from ptcore import pipeline
+    from ptcore.commands._outputs import guard, run_inputs
+    from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
+    from ptcore.viz.rerun_log import RerunHooks
+
+    if args.fuse_k < 1 or args.top_k < 1:
+        raise ValueError(f"--fuse-k and --top-k must be >= 1 (got {args.fuse_k}, {args.top_k})")
+    for f in (*demos, args.scene):
+        if not f.exists():
+            raise FileNotFoundError(f"{f}: no such episode file or folder")
+    paths, skipped = pipeline.find_episodes(demos, role="demonstration", profile=args.profile)
+    scene = args.scene.resolve()
+    paths = [p for p in paths if p.resolve() != scene]
+    for p, why in skipped:
+        print(f"skipped {p}: {why}")
+    if not paths:
+        raise ValueError(f"{' '.join(map(str, demos))}: no demonstration episodes in the library")
+    config = config_from_args(args)
+    out_kind = "folder" if config.get("output_format") == "ros2" else "file"
+    outputs = guard([*paths, args.scene, *run_inputs(args)],
+                    [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
+                    args.overwrite)
+    sink = sink_from_args(args)
+    cache = None if args.cache in ("", "none") else args.cache
+    hooks = RerunHooks(sink) if sink else None
+    try:
+        res = pipeline.generalize_library(paths, args.scene, args.output, config,
+                                          pipeline.MapCache(cache) if cache else None, select=args.select or "best",
+                                          top_k=args.top_k, fuse_k=args.fuse_k, use_cache=not args.no_cache,
+                                          hooks=hooks)
+    finally:
+        if hooks is not None:
+            hooks.close()
+    metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
+    print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
+                title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
+    cols = [c for c in ("pair", "select", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
+                        "velocity_var_mean", "cache_hit", "replay_success") if c in metrics]
+    print_table([metrics], cols)
+    if "fusion" in metrics:
+        f = metrics["fusion"]
+        print(f"fused {f['k']} sources ({', '.join(f['sources'])}): disagreement mean {f['disagreement_mean']:.3g} m, "
+              f"max {f['disagreement_max']:.3g} m")
+    print(f"transported episode ({metrics['selected']}): {args.output}")
+    if metrics.get("notes"):
+        print(metrics["notes"])
+    if sink and sink.get("mode") == "save":
+        print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
+    if args.json:
+        with outputs.file(args.json, option="--json") as tmp:
+            tmp.write_text(json.dumps(metrics, indent=2, default=str))
+        print(f"metrics: {args.json}")
+    return 0
