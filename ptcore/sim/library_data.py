@@ -75,29 +75,38 @@ def _paired(library: list[dict], scene_keypoints):
             for s in library]
 
 
+def _task_config(task: str, seed: int):
+    from ptcore import tasks
+    from ptcore.pipeline import PipelineConfig
+
+    return PipelineConfig(seed=seed).for_task(tasks.get_task(task))
+
+
 def rank_library(library: list[dict], scene_keypoints, task: str, top_k: int = 3, seed: int = 0):
     """Rank library entries (dicts from :func:`demonstration_library` / :func:`episode_source`)
     for a scene's :class:`ptcore.types.Keypoints` -> :class:`ptcore.library.Ranking` (names are
-    the entries' names), with the task's map options. Keypoints are paired by id per entry."""
-    from ptcore import tasks
+    the entries' names), the maps fitted by stage fit with the task's map config (as
+    :func:`transport_library` fits them). Keypoints are paired by id per entry."""
     from ptcore.library import rank_sources
+    from ptcore.pipeline import stages
 
+    config = _task_config(task, seed)
     pairs = _paired(library, scene_keypoints)
     sources = [{"keypoints": S.points, "target": T.points, "positions": s["labels"]["positions"]}
                for (S, T), s in zip(pairs, library)]
-    return rank_sources(sources, pairs[0][1].points, top_k=top_k, map_options=tasks.map_options(task),
-                        names=[s["name"] for s in library], seed=seed)
+    return rank_sources(sources, pairs[0][1].points, top_k=top_k, method=config.map_config()["method"],
+                        names=[s["name"] for s in library], seed=seed,
+                        fit=lambda i, _s, _t: stages.fit(stages.Paired(*pairs[i]), config, task_name=task).map)
 
 
 def transport_library(library: list[dict], scene_keypoints, task: str, indices, seed: int = 0) -> list[tuple]:
     """Transport the entries ``indices`` (e.g. ``ranking.order[:k]``) to the scene with every label
     (stages fit + transport with the task's map config) -> list of (transported labels dict with
     velocity_var, TransportResult)."""
-    from ptcore import tasks
-    from ptcore.pipeline import PipelineConfig, stages
+    from ptcore.pipeline import stages
     from ptcore.pipeline.library import episode_labels
 
-    config = PipelineConfig(seed=seed).for_task(tasks.get_task(task))
+    config = _task_config(task, seed)
     pairs = _paired(library, scene_keypoints)
     out = []
     for i in indices:
