@@ -88,16 +88,21 @@ def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | 
 def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out/batch", config: dict | None = None,
           cache_dir: str | None = ".pt-cache", rerun: dict | None = None, task_runner: str = "default",
           dask_address: str | None = None, workers: int | None = None, dask_cluster_kwargs: dict | None = None,
-          use_cache: bool = True, progress: bool = True) -> dict:
+          use_cache: bool = True, progress: bool = True, pairs: list[list[str]] | None = None) -> dict:
     """Every demonstration x every scene episode (same task) -> transported MCAPs, summary.csv, run.rrd.
 
     demos: demonstration files or folders (searched recursively); scenes: files, folders or globs
     (default: each demonstration's own folder). rerun: a :class:`ptcore.viz.rerun_log.RerunSink`
-    dict (``mode`` save/spawn/connect). Returns ``{"summary", "rows", "outputs", "rerun", "failed"}``.
+    dict (``mode`` save/spawn/connect). pairs: the (demonstration, scene) pairs to run instead of
+    every pair ``demos`` x ``scenes`` plans (``pt batch --select best``: one per scene).
+    Returns ``{"summary", "rows", "outputs", "rerun", "failed"}``.
     """
     out = Path(out_dir).resolve()
     cache_dir = str(Path(cache_dir).resolve()) if cache_dir and "://" not in str(cache_dir) else cache_dir
-    pairs, unreadable = pipeline.plan_pairs(demos, scenes, profile=(config or {}).get("profile"))
+    if pairs is not None:
+        pairs, unreadable = [(Path(d), Path(s)) for d, s in pairs], []
+    else:
+        pairs, unreadable = pipeline.plan_pairs(demos, scenes, profile=(config or {}).get("profile"))
     runner = make_task_runner(task_runner, dask_address, workers, dask_cluster_kwargs)
     if progress:
         print(f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner"

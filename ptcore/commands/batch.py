@@ -26,6 +26,12 @@ def add_parser(subparsers):
     add_config_arguments(p, output_format=True)
     add_rerun_arguments(p, default_file=True)
     add_runner_arguments(p)
+    g = p.add_argument_group("library")
+    g.add_argument("--select", choices=("all", "best"), default="all",
+                   help="all: every demonstration x every scene (default); best: per scene, only the demonstration "
+                        "ranked first for it (rankings in OUT/library.json)")
+    g.add_argument("--top-k", type=int, default=3, metavar="K",
+                   help="with --select best: demonstrations fitted in full after the affine pre-screen (default 3)")
     p.set_defaults(func=run)
     return p
 
@@ -35,9 +41,10 @@ def run(args) -> int:
     return 1 if result["failed"] else 0
 
 
-def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite: bool) -> None:
-    """Before any work: the pairs exist, and no output (a pair's episode, summary.csv, the recording)
-    is an input or, without ``overwrite``, an existing file."""
+def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite: bool, library: bool = False):
+    """Before any work: the pairs exist, and no output (a pair's episode, summary.csv, the recording,
+    with ``library`` OUT/library.json) is an input or, without ``overwrite``, an existing file.
+    Returns (the output guard, the planned pairs)."""
     from ptcore.commands._outputs import guard, run_inputs
     from ptcore.pipeline import output_path, plan_pairs
 
@@ -49,10 +56,12 @@ def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite:
     fmt = config.get("output_format", "mcap")
     kind = "folder" if fmt == "ros2" else "file"
     outputs = [(out, "outdir", "-o"), (Path(out) / "summary.csv", "file", "-o")]
+    if library:
+        outputs.append((Path(out) / "library.json", "file", "-o"))
     if sink and sink.get("mode") == "save":
         outputs.append((Path(sink["path"]), "file", "--rerun"))
     outputs += [(output_path(out, d, s, fmt), kind, "-o") for d, s in pairs]
-    guard([p for pair in pairs for p in pair] + run_inputs(args), outputs, overwrite)
+    return guard([p for pair in pairs for p in pair] + run_inputs(args), outputs, overwrite), pairs
 
 
 def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite: bool = False) -> dict:
@@ -61,14 +70,19 @@ def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite
 
     config = config_from_args(args)
     sink = sink_from_args(args, default_file=Path(out) / "run.rrd")
-    check_outputs(args, config, sink, demos, scenes, Path(out), overwrite)
+    select = getattr(args, "select", "all")  # pt demo runs every pair
+    outputs, pairs = check_outputs(args, config, sink, demos, scenes, Path(out), overwrite, library=select == "best")
     from ptcore.commands._orchestrator import orchestrator
 
     batch = orchestrator(verbose=args.verbose).batch
     runner = "dask" if args.dask_address else args.task_runner
     cache = None if args.cache in ("", "none") else args.cache
+    selected = None
+    if select == "best":
+        selected = _select_best(args, config, cache, pairs, Path(out), outputs)
     result = batch([str(d) for d in demos], [str(s) for s in scenes] if scenes else None, str(out), config, cache,
-                   sink, runner, args.dask_address, args.workers, use_cache=not args.no_cache)
+                   sink, runner, args.dask_address, args.workers, use_cache=not args.no_cache,
+                   **({"pairs": selected} if selected is not None else {}))
     rows = result["rows"]
     print_table(rows, [c for c in TABLE if any(c in r for r in rows)], title=title)
     ok = sum(r.get("status") == "ok" for r in rows)
@@ -80,3 +94,27 @@ def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite
         if r.get("status") != "ok":
             print(f"FAILED {r['pair']}: {r.get('error', '')}")
     return result
+
+
+def _select_best(args, config: dict, cache, pairs, out: Path, outputs) -> list[list[str]]:
+    """Rank the demonstrations per scene (:func:`ptcore.pipeline.library.select_pairs`), write
+    OUT/library.json, print each scene's choice; -> the pairs to run."""
+    import json
+
+    from ptcore.pipeline import MapCache
+    from ptcore.pipeline.library import select_pairs
+
+    if args.top_k < 1:
+        raise ValueError(f"--top-k: must be >= 1, got {args.top_k}")
+    kept, rankings = select_pairs(pairs, config, MapCache(cache) if cache else None, use_cache=not args.no_cache,
+                                  top_k=args.top_k)
+    for scene, r in rankings.items():
+        if "error" in r:
+            print(f"select best: {scene}: not ranked ({r['error']}); every demonstration runs")
+        else:
+            c = r["candidates"][0]
+            print(f"select best: {scene}: {c['name']} (1 of {len(r['candidates'])}: {c['reason']})")
+    out.mkdir(parents=True, exist_ok=True)
+    with outputs.file(out / "library.json", option="-o") as tmp:
+        tmp.write_text(json.dumps({"select": "best", "top_k": args.top_k, "rankings": rankings}, indent=2, default=str))
+    return [[str(d), str(s)] for d, s in kept]

@@ -3,6 +3,8 @@
     rank(demos, scene, config, cache)        -> Candidates     pair every source with the scene, fit the
                                                                pre-screen's top k (the fit stage: cached),
                                                                :func:`ptcore.library.rank_sources`
+    select_pairs(pairs, config, cache)       -> pairs kept     ``pt batch --select best``: per scene, the
+                                                               pair of its rank-1 demonstration
     generalize_library(demos, scene, ...)    -> LibraryResult  ``select="best"``: :func:`ptcore.pipeline.run`
                                                                on the rank-1 source, exactly as for one
                                                                demonstration; ``select="fuse"``: the k best
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from ptcore import tasks
 from ptcore.episodes import Episode
@@ -27,10 +30,11 @@ from ptcore.library import Fusion, Ranking, fuse, rank_sources
 from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name
-from ptcore.pipeline.runner import Hooks, PairResult, PairSpec, _Chain, no_simulator_note, run
+from ptcore.pipeline.runner import Hooks, PairResult, PairSpec, _Chain, ingest_cached, no_simulator_note, run
 from ptcore.pipeline.stages import Fitted, Ingested, Paired, pair_name
 
-__all__ = ["SELECT", "Candidates", "LibraryResult", "rank", "generalize_library", "episode_labels", "fuse_episodes"]
+__all__ = ["SELECT", "Candidates", "LibraryResult", "rank", "generalize_library", "select_pairs", "episode_labels",
+           "fuse_episodes"]
 
 SELECT = ("best", "fuse")
 EXTRA_LABELS = ("orientations", "stiffness", "damping", "gripper")
@@ -239,3 +243,39 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
                       trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
                       replay=replayed.result if replayed else None)
     return LibraryResult(pair, ranking, fusion)
+
+
+def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None, use_cache: bool = True,
+                 top_k: int = 3) -> tuple[list[tuple[Path, Path]], dict[str, dict]]:
+    """``pt batch --select best``: of the (demonstration, scene) ``pairs``, keep per scene the pair of
+    the demonstration ranked first for it (:func:`rank`; its map is fitted through ``cache``, so the
+    batch's own fit of that pair is a cache hit).
+
+    Returns (pairs kept, in the order of the scenes' first pair; {scene path: ranking JSON}). A scene
+    with one demonstration keeps it unranked; a scene whose ranking fails (a file that cannot be
+    read, keypoints that do not pair) keeps all its pairs, which then fail or succeed on their own,
+    and its entry is ``{"error": message}``.
+    """
+    config = PipelineConfig.from_json(config)
+    by_scene: dict[Path, list[Path]] = {}
+    for d, s in pairs:
+        by_scene.setdefault(Path(s), []).append(Path(d))
+    kept, rankings = [], {}
+    for scene, demos in by_scene.items():
+        if len(demos) == 1:
+            kept.append((demos[0], scene))
+            continue
+        try:
+            ds = [ingest_cached(d, config.keypoints, config.keypoint_options, task=config.task, profile=config.profile)
+                  for d in demos]
+            sc = ingest_cached(scene, config.keypoints, config.keypoint_options, task=config.task,
+                               profile=config.profile)
+            task = tasks.resolve(config.task, ds[0].episode.task)
+            cands = rank(ds, sc, config.for_task(task), cache, use_cache, top_k=top_k, task_name=task.name)
+        except (ValueError, FileNotFoundError) as exc:
+            kept += [(d, scene) for d in demos]
+            rankings[str(scene)] = {"error": " ".join(str(exc).split())}
+            continue
+        kept.append((demos[cands.ranking.best], scene))
+        rankings[str(scene)] = cands.ranking.to_json()
+    return kept, rankings
