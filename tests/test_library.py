@@ -223,6 +223,10 @@ def test_generalize_library_fuse_replays(reshelving_library, tmp_path):
               "--select", "nope"])
     assert exc.value.code == 2
     assert not (tmp_path / "x.mcap").exists()
+    # a scene of another task: one line before any fit, nothing written
+    assert main(["generalize", str(reshelving_library), "data/dressing/scene_0.mcap", "-o", str(tmp_path / "x.mcap"),
+                 "--keypoints", "given", "--cache", "none"]) == 1
+    assert not (tmp_path / "x.mcap").exists()
 
 
 @pytest.mark.slow

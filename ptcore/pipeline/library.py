@@ -151,6 +151,9 @@ def _ingest_all(demos, scene, config: PipelineConfig, h):
             if ep.task not in ("", tasks.UNKNOWN) and known and ep.task != known[0]:
                 raise ValueError(f"{episode_name(ep)}: task {ep.task!r}, the library's first demonstration's "
                                  f"is {known[0]!r} (a library holds one task; or give --task)")
+        if known and s_ep.task not in ("", tasks.UNKNOWN) and s_ep.task != known[0]:
+            raise ValueError(f"{episode_name(s_ep)}: a {s_ep.task!r} scene, the library's demonstrations are "
+                             f"{known[0]!r} (or give --task)")
     task = tasks.resolve(config.task, known[0] if known else s_ep.task)
     config = config.for_task(task)
     ds = [x if isinstance(x, Ingested) else h.call("keypoints", stages.keypoints, ep, config, task)
