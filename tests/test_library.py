@@ -252,3 +252,33 @@ def test_batch_select_best_runs_one_pair_per_scene_from_the_ranking_cache(prefec
     # again without --overwrite: refused before any work, the files kept
     before = (out / "library.json").read_text()
     assert main(args) == 1 and (out / "library.json").read_text() == before
+
+
+def test_generalize_library_hooks_see_the_ranking_in_the_metrics(reshelving_library, tmp_path):
+    """The Rerun logger's metrics view gets the ranking (the hooks see it before the row is returned)."""
+    from ptcore.pipeline import Hooks, generalize_library
+
+    class Seen(Hooks):
+        wraps_stages = False
+
+        def __init__(self):
+            self.stages, self.metrics = [], None
+
+        def done(self, stage, value, **context):
+            self.stages.append(stage)
+            if stage == "metrics":
+                self.metrics = dict(value)
+
+    for select in ("best", "fuse"):
+        seen = Seen()
+        res = generalize_library(sorted(reshelving_library.glob("*.mcap")), "data/reshelving/scene_2.mcap",
+                                 tmp_path / f"{select}.mcap", {"keypoints": "given"}, select=select, fuse_k=2,
+                                 hooks=seen)
+        assert seen.stages[-1] == "metrics" and {"ingest", "keypoints", "fit", "transport"} <= set(seen.stages)
+        lines = seen.metrics["library_ranking"].splitlines()
+        assert len(lines) == 3 and lines[0].startswith(f"1. {res.ranking.candidates[0].name}: score")
+        assert seen.metrics["selected"] == res.metrics["selected"] == res.ranking.candidates[0].name
+        assert (tmp_path / f"{select}.mcap").is_file()
+        assert (res.fusion is not None) == (select == "fuse")
+        assert res.pair.map is not None and res.pair.map.keypoint_rmse == pytest.approx(
+            res.ranking.candidates[0].keypoint_rmse, rel=1e-6)
