@@ -103,3 +103,31 @@ def generalize(demo: str, scene: str, output: str | None = None, config: dict | 
     if rerun and rerun.get("mode") == "save":
         metrics["rerun"] = str(Path(rerun["path"]))
     return metrics
+
+
+@flow(name="pt-generalize-library")
+def generalize_library(demos: list[str], scene: str, output: str | None = None, config: dict | None = None,
+                       cache_dir: str | None = ".pt-cache", rerun: dict | None = None, use_cache: bool = True,
+                       select: str = "best", top_k: int = 3, fuse_k: int = 3) -> dict:
+    """A library of demonstrations + one scene: :func:`ptcore.pipeline.generalize_library`, one task run
+    per stage (every source's pair and fit, through the map cache; then the chosen pair's or the
+    fusion's stages). Returns the metrics row with the ranking (``library``) and, fused, ``fusion``."""
+    name = f"library/{Path(scene).stem}"
+    cache = pipeline.MapCache(cache_dir) if cache_dir else None
+    hooks = [PrefectHooks(name)]
+    rr_hooks = RerunHooks(rerun) if rerun else None
+    if rr_hooks is not None:
+        hooks.append(rr_hooks)
+    try:
+        res = pipeline.generalize_library([str(d) for d in demos], str(scene), None if output is None else str(output),
+                                          config, cache, select=select, top_k=top_k, fuse_k=fuse_k,
+                                          use_cache=use_cache, hooks=hooks)
+    finally:
+        if rr_hooks is not None:
+            rr_hooks.close()
+    metrics = dict(res.metrics)
+    if res.pair.notes:
+        metrics["notes"] = "; ".join(res.pair.notes)
+    if rerun and rerun.get("mode") == "save":
+        metrics["rerun"] = str(Path(rerun["path"]))
+    return metrics

@@ -21,6 +21,11 @@ class PrefectOrchestrator:
 
         return generalize(*args, **kwargs)
 
+    def generalize_library(self, *args, **kwargs) -> dict:
+        from flows.core import generalize_library
+
+        return generalize_library(*args, **kwargs)
+
     def batch(self, *args, **kwargs) -> dict:
         from flows.batch import batch
 

@@ -178,7 +178,7 @@ def reshelving_library(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scene", ["scene_1", "scene_3"])
-def test_generalize_library_select_best_replays(reshelving_library, tmp_path, scene):
+def test_generalize_library_select_best_replays(prefect_server, reshelving_library, tmp_path, scene):
     from ptcore.cli import main
 
     out, js = tmp_path / "out.mcap", tmp_path / "metrics.json"
@@ -211,7 +211,7 @@ def test_generalize_library_fuse_replays(reshelving_library, tmp_path):
     out, js = tmp_path / "out.mcap", tmp_path / "metrics.json"
     demos = sorted(reshelving_library.glob("*.mcap"))
     assert main(["generalize", *map(str, demos[:2]), "data/reshelving/scene_2.mcap", "-o", str(out), "--select", "fuse",
-                 "--fuse-k", "2", "--replay", "--keypoints", "given", "--cache", "none", "--json", str(js)]) == 0
+                 "--fuse-k", "2", "--replay", "--keypoints", "given", "--cache", "none", "--json", str(js), "--no-prefect"]) == 0
     m = json.loads(js.read_text())
     assert m["replay_success"] is True and m["select"] == "fuse"
     assert m["fusion"]["k"] == 2 and set(m["fusion"]["sources"]) == set(map(str, demos[:2]))
@@ -225,7 +225,7 @@ def test_generalize_library_fuse_replays(reshelving_library, tmp_path):
     assert not (tmp_path / "x.mcap").exists()
     # a scene of another task: one line before any fit, nothing written
     assert main(["generalize", str(reshelving_library), "data/dressing/scene_0.mcap", "-o", str(tmp_path / "x.mcap"),
-                 "--keypoints", "given", "--cache", "none"]) == 1
+                 "--keypoints", "given", "--cache", "none", "--no-prefect"]) == 1
     assert not (tmp_path / "x.mcap").exists()
 
 

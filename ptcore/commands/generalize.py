@@ -29,7 +29,8 @@ def add_parser(subparsers):
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the metrics as JSON")
     p.add_argument("--no-prefect", action="store_true", help="call ptcore directly (no Prefect flow run)")
     g = p.add_argument_group("library", description="several demonstrations (a folder or files): ranked for the "
-                                                    "scene (runs in this process, no Prefect flow run)")
+                                                    "scene, then the best or a fusion (a Prefect flow run, "
+                                                    "or in this process with --no-prefect)")
     g.add_argument("--select", choices=("best", "fuse"), default=None,  # ptcore.pipeline.library.SELECT
                    help="best: the source ranked first goes on as one demonstration (the default for a library); "
                         "fuse: the --fuse-k best fused into one policy for the replay (-o gets the best's episode)")
@@ -128,16 +129,27 @@ def _library(args, demos) -> int:
                     args.overwrite)
     sink = sink_from_args(args)
     cache = None if args.cache in ("", "none") else args.cache
-    hooks = RerunHooks(sink) if sink else None
-    try:
-        res = pipeline.generalize_library(paths, args.scene, args.output, config,
-                                          pipeline.MapCache(cache) if cache else None, select=args.select or "best",
-                                          top_k=args.top_k, fuse_k=args.fuse_k, use_cache=not args.no_cache,
-                                          hooks=hooks)
-    finally:
-        if hooks is not None:
-            hooks.close()
-    metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
+    select = args.select or "best"
+    if args.no_prefect:
+        hooks = RerunHooks(sink) if sink else None
+        try:
+            res = pipeline.generalize_library(paths, args.scene, args.output, config,
+                                              pipeline.MapCache(cache) if cache else None, select=select,
+                                              top_k=args.top_k, fuse_k=args.fuse_k, use_cache=not args.no_cache,
+                                              hooks=hooks)
+        finally:
+            if hooks is not None:
+                hooks.close()
+        metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
+    else:
+        from ptcore.commands._orchestrator import orchestrator
+
+        orch = orchestrator(verbose=args.verbose)
+        if not hasattr(orch, "generalize_library"):
+            raise ValueError("the installed orchestrator cannot run a library (no generalize_library): "
+                             "pass --no-prefect")
+        metrics = orch.generalize_library([str(p) for p in paths], str(args.scene), str(args.output), config, cache,
+                                          sink, not args.no_cache, select, args.top_k, args.fuse_k)
     print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
                 title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
     cols = [c for c in ("pair", "select", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",

@@ -95,21 +95,23 @@ def _check_demo(d: Ingested) -> None:
 
 
 def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=None, use_cache: bool = True,
-         top_k: int = 3, task_name: str | None = None) -> Candidates:
+         top_k: int = 3, task_name: str | None = None, hooks=None) -> Candidates:
     """Rank the library ``demos`` for ``scene`` (all :class:`Ingested`, ``config`` already for the task).
 
     Every source is paired with the scene (stage pair); the ``top_k`` sources of the gamma pre-screen
     are fitted through stage fit (so through ``cache``: the replay of the chosen one reuses its map).
+    ``hooks``: their ``call`` runs the pair and fit stages (e.g. as Prefect task runs).
     """
     if not demos:
         raise ValueError("library: no demonstrations")
     for d in demos:
         _check_demo(d)
-    paired = [stages.pair(d, scene, config) for d in demos]
+    h = hooks if isinstance(hooks, _Chain) else _Chain(hooks or [])
+    paired = [h.call("pair", stages.pair, d, scene, config) for d in demos]
     fitted: dict[int, Fitted] = {}
 
     def fit(i, _source, _target):
-        fitted[i] = stages.fit(paired[i], config, cache, use_cache, task_name)
+        fitted[i] = h.call("fit", stages.fit, paired[i], config, cache, use_cache, task_name)
         return fitted[i].map
 
     sources = [{"keypoints": p.source.points, "target": p.target.points, "positions": d.episode.positions,
@@ -185,7 +187,8 @@ def generalize_library(demos, scene, output=None, config: PipelineConfig | dict 
     ranking_hooks = _Chain([h for h in hs if getattr(type(h), "wraps_stages", True)])  # the orchestrator's only
     ds, s, task, config = _ingest_all(demos, scene, config, ranking_hooks)
     k_fuse = min(int(fuse_k), len(ds)) if select == "fuse" else 1
-    cands = rank(ds, s, config, cache, use_cache, top_k=max(int(top_k), k_fuse), task_name=task.name)
+    cands = rank(ds, s, config, cache, use_cache, top_k=max(int(top_k), k_fuse), task_name=task.name,
+                 hooks=ranking_hooks)
     ranking = cands.ranking
     extra = {"select": select, "selected": ranking.candidates[0].name, "library_ranking": ranking_lines(ranking)}
     best = ranking.best
