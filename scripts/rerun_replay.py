@@ -5,10 +5,10 @@ doing the task (ptcore.viz.mujoco_scene), and the size of what the scene adds.
     MUJOCO_GL=egl .venv/bin/python scripts/rerun_replay.py data/dressing/demonstration.mcap \\
         data/dressing/scene_4.mcap out/replay.rrd [--rate 100] [--camera] [--screenshot docs/img/x.png]
 
-Until ReplayResult carries the recorded fields (record_t, qpos, contacts, attractor, stiffness)
-the replay is run a second time here with the test suite's recorder (tests/_replay_recording.py);
-it is deterministic, so it is the pipeline's replay. Prints the bytes of the pair's scene part
-(geometry + per-tick poses, then with contacts/attractor/stiffness) written to separate files.
+The scene is logged from the replay's own recorded fields (record_t, qpos, contacts, attractor,
+stiffness), as the pipeline's PairLogger does; here with the replay tab first and optionally the
+simulated camera. Prints the bytes of the pair's scene part (geometry + per-tick poses, then with
+contacts/attractor/stiffness) written to separate files.
 """
 
 from __future__ import annotations
@@ -94,10 +94,9 @@ def main(argv=None) -> int:
 
     from ptcore.io import atomic_output
     from ptcore.pipeline import PipelineConfig, generalize, pair_name
-    from ptcore.policy import GPPolicy
+    from ptcore.sim.replay import task_model
     from ptcore.viz import mujoco_scene as ms
     from ptcore.viz.rerun_log import PairLogger, RerunSink, close_recording, open_recording, pair_blueprint
-    from tests._replay_recording import recorded_replay
 
     if args.rrd.exists() and not args.overwrite:
         print(f"{args.rrd}: already exists (give --overwrite)", file=sys.stderr)
@@ -113,13 +112,11 @@ def main(argv=None) -> int:
             super().transport(demo, transported, out, tp)
             state["transported"] = transported
 
-        def replay(self, metrics, traj):
-            super().replay(metrics, traj)
-            ep = state["transported"]
-            cfg = config.for_task(ep.task)
-            policy = GPPolicy(**cfg.policy_options).fit_episode(ep)
-            result, model, R = recorded_replay(policy, ep.task, state["scene_params"], settle=0.3)
-            state.update(result=result, model=model, R=R)
+        def replay(self, metrics, traj, scene=None, scene_params=None):
+            super().replay(metrics, traj)  # the path and plots; the scene below, with the camera option
+            model, _, _ = task_model(scene, scene_params)
+            R = traj
+            state.update(metrics=metrics, model=model, R=R)
             root = f"{self.prefix}/world/sim"
             t0 = time.perf_counter()
             ms.log_scene_geometry(self.rec, model, root)
@@ -131,9 +128,6 @@ def main(argv=None) -> int:
             self.has["sim_camera"] = bool(info["camera_frames"])
             state["info"] = info
 
-    from ptcore.episodes import read_episode
-
-    state["scene_params"] = read_episode(args.scene).metadata.get("scene_params")
     with atomic_output(args.rrd, overwrite=True, suffix=".rrd") as tmp:
         rec = open_recording(RerunSink.from_args(tmp), name=name)
         logger = SceneLogger(rec, name)
@@ -153,13 +147,11 @@ def main(argv=None) -> int:
                                                     attractor=R["attractor"], stiffness=R["stiffness"])))
     T = float(R["record_t"][-1] - R["record_t"][0])
     print(f"{name}: replay {T:.2f} s, {info['ticks']} ticks at {info['rate']:g} Hz, {len(info['bodies'])} moving bodies, "
-          f"{len(R['contact_t'])} contacts; pipeline metric success={res.metrics.get('replay_success')}, "
-          f"recorder success={state['result'].success}, peak force pipeline "
-          f"{res.metrics.get('replay_peak_contact_force', float('nan')):.2f} N / recorder "
-          f"{state['result'].metrics.get('peak_contact_force', float('nan')):.2f} N")
+          f"{len(R['contact_t'])} contacts; success={res.metrics.get('replay_success')}, peak contact force "
+          f"{res.metrics.get('replay_peak_contact_force', float('nan')):.2f} N")
     print(f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
           f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB")
-    print(f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['result'].wall_seconds:.2f} s wall)"
+    print(f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
           + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else ""))
     if args.screenshot:
         import numpy as np
