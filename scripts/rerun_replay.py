@@ -38,44 +38,6 @@ def _size_of(log) -> int:
         return path.stat().st_size
 
 
-def screenshot_at(rrd: Path, png: Path, seconds: float | None, port: int, wait: float = 10.0, timeout: float = 90.0) -> Path:
-    """ptcore.viz.rerun_log.screenshot with the time cursor put at ``seconds`` on the ``time`` timeline."""
-    from rerun.experimental import ViewerClient
-
-    from ptcore.io import atomic_output
-    from ptcore.viz.rerun_log import rerun_executable
-
-    exe = rerun_executable()
-    client = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
-                                executable_path=exe[0] if len(exe) == 1 else None)
-    try:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                client.open(str(rrd.resolve()))
-                break
-            except Exception:  # the viewer is still starting
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.5)
-        while client.get_state().loading and time.monotonic() < deadline:
-            time.sleep(0.5)
-        if seconds is not None:
-            client.set_time("time", duration=float(seconds), play_state="paused")
-        time.sleep(wait)
-        with atomic_output(png, suffix=".png") as tmp:
-            client.save_screenshot(str(tmp))
-            for _ in range(100):  # written asynchronously
-                if tmp.stat().st_size > 0:
-                    break
-                time.sleep(0.1)
-            if tmp.stat().st_size == 0:
-                raise ValueError(f"{png}: the headless viewer wrote no screenshot")
-    finally:
-        client.quit()
-    return png
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("demo", type=Path)
@@ -159,7 +121,9 @@ def main(argv=None) -> int:
         at = args.at
         if at is None and len(R["forces"]):
             at = float(R["record_t"][int(np.argmax(np.linalg.norm(R["forces"], axis=1)))])
-        screenshot_at(args.rrd, args.screenshot, at, port=args.port)
+        from ptcore.viz.rerun_log import screenshot
+
+        screenshot(args.rrd, args.screenshot, wait=10.0, port=args.port, timeout=90.0, at=at)
         print(f"  screenshot at t = {at} s: {args.screenshot}")
     return 0
 

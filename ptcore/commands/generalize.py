@@ -42,9 +42,8 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    import json
 
-    from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
+    from ptcore.commands._pipeline_args import config_from_args, sink_from_args
 
     from ptcore.commands._outputs import guard, run_inputs
 
@@ -69,10 +68,26 @@ def run(args) -> int:
 
         metrics = orchestrator(verbose=args.verbose).generalize(str(args.demo), str(args.scene), str(args.output), config, cache, sink,
                              use_cache=not args.no_cache)
-    cols = [c for c in ("pair", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
-                        "velocity_var_mean", "cache_hit", "replay_success") if c in metrics]
-    print_table([metrics], cols)
-    print(f"transported episode: {args.output}")
+    _report(args, metrics, sink, outputs, f"transported episode: {args.output}")
+    return 0
+
+
+_COLUMNS = ("pair", "select", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
+            "velocity_var_mean", "rotation", "cache_hit", "replay_success")
+
+
+def _report(args, metrics: dict, sink, outputs, where: str) -> None:
+    """The metrics table, where the outputs are, and the metrics as JSON (``--json``, through the guard)."""
+    import json
+
+    from ptcore.commands._pipeline_args import print_table
+
+    print_table([metrics], [c for c in _COLUMNS if c in metrics])
+    if "fusion" in metrics:
+        f = metrics["fusion"]
+        print(f"fused {f['k']} sources ({', '.join(f['sources'])}): disagreement mean {f['disagreement_mean']:.3g} m, "
+              f"max {f['disagreement_max']:.3g} m")
+    print(where)
     if metrics.get("notes"):
         print(metrics["notes"])
     if sink and sink.get("mode") == "save":
@@ -81,7 +96,6 @@ def run(args) -> int:
         with outputs.file(args.json, option="--json") as tmp:
             tmp.write_text(json.dumps(metrics, indent=2, default=str))
         print(f"metrics: {args.json}")
-    return 0
 
 
 def _direct(args, config, sink, cache):
@@ -103,7 +117,6 @@ RANKING_COLUMNS = ("rank", "name", "score", "keypoint_rmse", "position_std", "di
 
 
 def _library(args, demos) -> int:
-    import json
 
     from ptcore import pipeline
     from ptcore.commands._outputs import guard, run_inputs
@@ -152,20 +165,5 @@ def _library(args, demos) -> int:
                                           sink, not args.no_cache, select, args.top_k, args.fuse_k)
     print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
                 title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
-    cols = [c for c in ("pair", "select", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
-                        "velocity_var_mean", "cache_hit", "replay_success") if c in metrics]
-    print_table([metrics], cols)
-    if "fusion" in metrics:
-        f = metrics["fusion"]
-        print(f"fused {f['k']} sources ({', '.join(f['sources'])}): disagreement mean {f['disagreement_mean']:.3g} m, "
-              f"max {f['disagreement_max']:.3g} m")
-    print(f"transported episode ({metrics['selected']}): {args.output}")
-    if metrics.get("notes"):
-        print(metrics["notes"])
-    if sink and sink.get("mode") == "save":
-        print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
-    if args.json:
-        with outputs.file(args.json, option="--json") as tmp:
-            tmp.write_text(json.dumps(metrics, indent=2, default=str))
-        print(f"metrics: {args.json}")
+    _report(args, metrics, sink, outputs, f"transported episode ({metrics['selected']}): {args.output}")
     return 0

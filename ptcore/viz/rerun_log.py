@@ -572,11 +572,12 @@ def merge_recordings(parts: list[str | os.PathLike], output: str | os.PathLike) 
     return Path(output)
 
 
-def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 60.0) -> Path:
+def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 60.0, at: float | None = None) -> Path:
     """Render a recording headless (Rerun's offscreen viewer, 1920x1080) to ``png``; returns the path.
 
     Needs a Vulkan driver (Mesa's lavapipe on machines without a GPU); waits until the viewer has
-    loaded everything, then ``wait`` more seconds for the views to draw.
+    loaded everything, puts the time cursor at ``at`` seconds (paused) when given, then waits
+    ``wait`` more seconds for the views to draw.
     """
     import time
 
@@ -599,6 +600,8 @@ def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 6
                 time.sleep(0.5)
         while client.get_state().loading and time.monotonic() < deadline:
             time.sleep(0.5)
+        if at is not None:
+            client.set_time("time", duration=float(at), play_state="paused")
         time.sleep(wait)
         with atomic_output(png, suffix=".png") as tmp:
             client.save_screenshot(str(tmp))
