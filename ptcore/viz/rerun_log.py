@@ -361,6 +361,16 @@ class PairLogger:
                               columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)))
         self.rec.send_columns(f"{self.prefix}/plots/std/position", indexes=[tl], columns=rr.Scalars.columns(scalars=std))
         self.rec.send_columns(f"{self.prefix}/plots/det_J", indexes=[tl], columns=rr.Scalars.columns(scalars=out.jacobian_det))
+        far = getattr(out, "far_from_keypoints", None)
+        if far is not None and np.any(far):
+            # labels far beyond the keypoints' extent, where only gamma moves them: the rotation shift as label
+            shift = np.asarray(out.affine_shift, float)[far] if out.affine_shift is not None else np.zeros(int(far.sum()))
+            self._log("world/transported/far_labels", rr.Points3D(
+                Y[far], colors=(229, 57, 53), radii=0.004,
+                labels=[f"gamma shift {v * 100:.1f} cm" if v > 0.01 else "" for v in shift]))
+            self.rec.send_columns(f"{self.prefix}/plots/std/far_from_keypoints", indexes=[tl],
+                                  columns=rr.Scalars.columns(scalars=np.asarray(far, float)))
+            self.has["far_labels"] = True
         if transported.velocity_var is not None:
             self.rec.send_columns(f"{self.prefix}/plots/std/velocity", indexes=[tl],
                                   columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
