@@ -209,13 +209,14 @@ def _summary_artifact(rows: list[dict], title: str, summary, rrd, logger) -> Non
 def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out/batch", config: dict | None = None,
           cache_dir: str | None = ".pt-cache", rerun: dict | None = None, task_runner: str = "default",
           dask_address: str | None = None, workers: int | None = None, dask_cluster_kwargs: dict | None = None,
-          use_cache: bool = True, progress: bool = True) -> dict:
+          use_cache: bool = True, progress: bool = True, pairs: list[list[str]] | None = None) -> dict:
     """Every demonstration x every scene episode (same task) -> transported MCAPs, summary.csv, run.rrd.
 
     demos: demonstration files or folders (searched recursively); scenes: files, folders or globs
     (default: each demonstration's own folder). rerun: a :class:`ptcore.viz.rerun_log.RerunSink`
-    dict (``mode`` save/spawn/connect). task_runner: see :func:`make_task_runner`; with
-    ``default`` and ``$DASK_SCHEDULER_ADDRESS`` set, the pairs run on that scheduler. Returns
+    dict (``mode`` save/spawn/connect). pairs: the (demonstration, scene) pairs to run instead of
+    every pair ``demos`` x ``scenes`` plans (``pt batch --select best``: one per scene).
+    task_runner: see :func:`make_task_runner`; with ``default`` and ``$DASK_SCHEDULER_ADDRESS`` set, the pairs run on that scheduler. Returns
     ``{"summary", "rows", "outputs", "rerun", "failed"}``; when a pair failed the flow run ends
     ``Failed`` (message: the failed pairs) and a direct call raises :class:`BatchFailed` holding
     that dict as ``.result`` (:func:`run_batch` returns it either way).
@@ -227,7 +228,10 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     if dask_address:
         task_runner = "dask"
         probe_dask_address(dask_address, what="dask_address")
-    pairs, unreadable = pipeline.plan_pairs(demos, scenes, profile=(config or {}).get("profile"))
+    if pairs is not None:
+        pairs, unreadable = [(Path(d), Path(s)) for d, s in pairs], []
+    else:
+        pairs, unreadable = pipeline.plan_pairs(demos, scenes, profile=(config or {}).get("profile"))
     title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
     _rename_flow_run(title, logger)
     n_workers = workers

@@ -21,6 +21,11 @@ class PrefectOrchestrator:
 
         return generalize(*args, **kwargs)
 
+    def generalize_library(self, *args, **kwargs) -> dict:
+        from flows.core import generalize_library
+
+        return generalize_library(*args, **kwargs)
+
     def batch(self, demos, scenes=None, out_dir="out/batch", config=None, cache_dir=".pt-cache", rerun=None,
               task_runner="default", dask_address=None, *args, **kwargs) -> dict:
         """The ``pt-batch`` flow; its dict also when pairs failed (the flow run is ``Failed``, the CLI exits 1).

@@ -14,6 +14,8 @@ import dataclasses
 import inspect
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ptcore.io import jsonable
 from ptcore.keypoints import METHODS as EXTRACTORS
 from ptcore.maps import residual_class
@@ -38,8 +40,12 @@ def option_schema(target, exclude=()) -> dict[str, inspect.Parameter]:
                                           default=f.default if f.default is not dataclasses.MISSING else None)
                 for f in dataclasses.fields(target) if f.name not in exclude}
     fn = target.__init__ if inspect.isclass(target) else target
-    return {n: p for n, p in inspect.signature(fn).parameters.items()
-            if n != "self" and n not in exclude and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+    own = {n: p for n, p in inspect.signature(fn).parameters.items()
+           if n != "self" and n not in exclude and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+    # a class that hands its **options on (method="auto") takes the options of those it hands them to
+    for other in getattr(target, "passes_options_to", ()):
+        own = {**option_schema(other, exclude), **own}
+    return own
 
 
 def _type_error(flag: str, value, param: inspect.Parameter) -> str | None:
@@ -49,6 +55,10 @@ def _type_error(flag: str, value, param: inspect.Parameter) -> str | None:
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if isinstance(default, bool) or ann == "bool":
         return None if isinstance(value, bool) else f"expected true or false, got {value!r}"
+    if isinstance(value, (list, tuple)) and ("list" in ann or "tuple" in ann):
+        flat = list(np.ravel(np.array(value, dtype=object)))
+        ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat) if ("float" in ann or "int" in ann) else True
+        return None if ok else f"expected a list of numbers, got {value!r}"
     if isinstance(default, (int, float)) or ann.startswith(("float", "int")):
         if "str" in ann and isinstance(value, str):
             return None
@@ -109,11 +119,13 @@ class MapConfig:
 
     method: str = "gp"
     scale: bool = False
-    rotation: bool = True
+    rotation: bool | str = True   # True, False or "auto" (chosen by what the keypoints determine)
     seed: int = 0
     options: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        if not (isinstance(self.rotation, bool) or self.rotation == "auto"):
+            raise ValueError(f"--map.rotation: expected true, false or \"auto\", got {self.rotation!r}")
         if self.method != "affine":
             residual_class(self.method)  # "method: unknown transport method ..." in one line
         check_options("map", self.options, self.schema(self.method), "--map.")
@@ -124,7 +136,8 @@ class MapConfig:
 
     def to_key(self) -> dict:
         """The part that determines the fitted map (goes into the cache key)."""
-        return {"method": self.method, "scale": bool(self.scale), "rotation": bool(self.rotation),
+        return {"method": self.method, "scale": bool(self.scale),
+                "rotation": self.rotation if self.rotation == "auto" else bool(self.rotation),
                 "seed": int(self.seed), "options": jsonable(self.options)}
 
 

@@ -18,16 +18,53 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ptcore import __version__
 from ptcore._validation import as_count, as_points, as_quaternions, as_rows, as_spd_matrices, check_fitted
+from ptcore.affine import AffineMap, choose_rotation
 from ptcore.io import atomic_directory, file_sha256, jsonable
-from ptcore.affine import AffineMap
 from ptcore.maps import ResidualModel, residual_class
 from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
 
 FORMAT = "ptcore.PolicyTransport"
 FORMAT_VERSION = 1
+
+#: a label farther than this times the keypoints' RMS radius from every keypoint is "far"
+FAR_FACTOR = 1.0
+
+# The authors' GP (scikit-learn's GaussianProcessRegressor, alpha=1e-10): ConstantKernel(0.1) *
+# RBF(length_scale=[0.1], bounds) + WhiteKernel(1e-7, fixed), on the inputs and outputs as given.
+_PAPER_GP = dict(
+    method="gp", rotation=False, scale=False, isotropic=True, normalize=False, lengthscale=0.1,
+    signal_std=float(np.sqrt(0.1)), signal_var_bounds=(1e-5, 1e5), noise_std=float(np.sqrt(1e-7)),
+    optimize_noise=False,
+)
+
+#: Named configurations, applied with :func:`preset` / :meth:`PolicyTransport.from_preset`.
+#: ``"transport"``: the PolicyTransport arguments; ``"keypoints"``: the tag keypoint recipe
+#: (``recipe="paper"``: :func:`ptcore.keypoints.apriltag.paper_tag_keypoints` with its
+#: ``square_factor``; ``recipe="centres"``: the tag centres only, i.e. ``center_only=True``).
+#: The paper configurations reproduce the authors' planned rollouts in the public robot data:
+#: reshelving to < 1e-6 m and < 1e-4 deg, dressing to 1-3 cm (docs/benchmarks.md).
+PRESETS: dict[str, dict] = {
+    "paper-reshelving": {
+        "transport": {**_PAPER_GP, "lengthscale_bounds": (0.1, 0.5)},
+        "keypoints": {"recipe": "paper", "square_factor": 2.0},
+    },
+    "paper-dressing": {
+        "transport": {**_PAPER_GP, "lengthscale_bounds": (0.05, 0.15)},
+        "keypoints": {"recipe": "centres", "center_only": True},
+    },
+}
+
+
+def preset(name: str) -> dict:
+    """A copy of ``PRESETS[name]``: ``{"transport": {...}, "keypoints": {...}}``."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    entry = PRESETS[name]
+    return {"transport": dict(entry["transport"]), "keypoints": dict(entry["keypoints"])}
 
 
 @dataclass
@@ -36,7 +73,12 @@ class TransportResult:
 
     positions (M, d), position_std (M, d), velocities (M, d), velocity_var (M, d),
     orientations (M, 4) xyzw, stiffness (M, d, d), damping (M, d, d),
-    jacobian (M, d, d) = d phi / d x, jacobian_det (M,).
+    jacobian (M, d, d) = d phi / d x, jacobian_det (M,);
+    keypoint_distance (M,): distance of each label to the nearest source keypoint;
+    affine_shift (M,): how far the rotation (and scale) of gamma moves each label, beyond the
+    translation, ``|gamma(x) - (x + mean T - mean S)|``; far_from_keypoints (M,) bool: the label is
+    farther from every keypoint than the keypoints' RMS radius (:data:`FAR_FACTOR` x it), where
+    gamma's rotation is an extrapolation (a summary should show these labels and their shift).
     """
 
     positions: np.ndarray
@@ -48,6 +90,14 @@ class TransportResult:
     orientations: np.ndarray | None = None
     stiffness: np.ndarray | None = None
     damping: np.ndarray | None = None
+    keypoint_distance: np.ndarray | None = None
+    affine_shift: np.ndarray | None = None
+    far_from_keypoints: np.ndarray | None = None
+
+    @property
+    def n_far(self) -> int:
+        """Number of labels beyond the keypoints' extent (see :meth:`PolicyTransport.transport`)."""
+        return int(np.sum(self.far_from_keypoints)) if self.far_from_keypoints is not None else 0
 
     @property
     def det_positive_fraction(self) -> float:
@@ -60,29 +110,34 @@ class PolicyTransport:
 
     Parameters
     ----------
-    method : "affine" | "gp" | "svgp" | "lwt" | "enn"
-        The residual regressor psi ("affine": none, phi = gamma).
+    method : "affine" | "gp" | "svgp" | "lwt" | "enn" | "auto"
+        The residual regressor psi ("affine": none, phi = gamma; "auto": the exact GP up to
+        :data:`ptcore.maps.auto.CROSSOVER` keypoints, the SVGP above).
     scale : bool
         Fit an isotropic scale in gamma (Umeyama).
-    rotation : bool
-        Fit the rotation in gamma (Kabsch); else gamma is a translation (and scale).
+    rotation : bool | "auto"
+        Fit the rotation in gamma (Kabsch); else gamma is a translation (and scale). "auto": only
+        where the keypoints determine it (:func:`ptcore.affine.choose_rotation`; pass ``groups``
+        to :meth:`fit` for keypoints that come in groups, e.g. a tag's centre and corners).
     seed : int
         Seed of every random choice (initialisations, samples).
     **options
         Passed to the residual model (e.g. ``lengthscale``, ``noise_std``, ``max_iter`` for "gp").
 
     Fitted attributes: ``affine_`` (:class:`AffineMap`), ``residual_`` (a ResidualModel or None),
-    ``source_``, ``target_`` (N, d), ``keypoint_rmse_``.
+    ``source_``, ``target_`` (N, d), ``keypoint_rmse_``, ``rotation_used_`` (bool) and
+    ``rotation_reason_`` (one line, for a summary).
     """
 
-    def __init__(self, method: str = "gp", scale: bool = False, rotation: bool = True, seed: int = 0, **options):
+    def __init__(self, method: str = "gp", scale: bool = False, rotation: bool | str = True, seed: int = 0, **options):
+        if not (isinstance(rotation, (bool, np.bool_)) or rotation == "auto"):
+            raise ValueError(f"rotation: expected True, False or 'auto', got {rotation!r}")
         if method != "affine":
             _check_options(method, residual_class(method), options)  # fail early on an unknown method or option
         elif options:
             raise ValueError(f"{next(iter(options))}: unknown option of transport method 'affine' (it has none)")
-        for name, value in (("scale", scale), ("rotation", rotation)):
-            if not isinstance(value, (bool, np.bool_)):
-                raise ValueError(f"{name}: expected True or False, got {value!r}")
+        if not isinstance(scale, (bool, np.bool_)):
+            raise ValueError(f"scale: expected True or False, got {scale!r}")
         as_count("seed", seed, minimum=0)
         self.method = method
         self.scale = scale
@@ -90,9 +145,16 @@ class PolicyTransport:
         self.seed = seed
         self.options = options
 
+    @classmethod
+    def from_preset(cls, name: str, **overrides) -> "PolicyTransport":
+        """An unfitted map configured as ``PRESETS[name]["transport"]``, updated by ``overrides``."""
+        return cls(**{**preset(name)["transport"], **overrides})
+
     # ------------------------------------------------------------------ fitting
-    def fit(self, source, target) -> "PolicyTransport":
-        """source, target: (N, d) paired keypoints, d in {2, 3}, N >= 1 -> self."""
+    def fit(self, source, target, groups=None) -> "PolicyTransport":
+        """source, target: (N, d) paired keypoints, d in {2, 3}, N >= 1 -> self.
+
+        groups: optional (N,) labels of keypoints observed together (used by ``rotation="auto"``)."""
         S = as_points("source", source, min_rows=1)
         T = as_points("target", target, min_rows=1)
         if S.shape != T.shape:
@@ -100,7 +162,14 @@ class PolicyTransport:
                 f"target: {T.shape[0]} keypoints of dimension {T.shape[1]} do not pair with the "
                 f"{S.shape[0]} source keypoints of dimension {S.shape[1]}"
             )
-        self.affine_ = AffineMap(rotation=self.rotation, scale=self.scale).fit(S, T)
+        if self.rotation == "auto":
+            self.rotation_used_, self.rotation_reason_ = choose_rotation(S, T, groups, self.scale)
+        else:
+            self.rotation_used_ = bool(self.rotation)
+            self.rotation_reason_ = f"rotation {'on' if self.rotation_used_ else 'off'}: as configured"
+        self.affine_ = AffineMap(rotation=self.rotation_used_, scale=self.scale).fit(S, T)
+        centred = S - S.mean(axis=0)
+        self.keypoint_radius_ = float(np.sqrt(np.mean(np.sum(centred**2, axis=1))))
         self.residual_ = None
         if self.method != "affine":
             gS = self.affine_(S)
@@ -192,6 +261,9 @@ class PolicyTransport:
             pos = g + mean
         J = A + jpsi @ A
         out = TransportResult(positions=pos, position_std=std, jacobian=J, jacobian_det=np.linalg.det(J))
+        out.keypoint_distance = cKDTree(self.source_).query(x)[0]
+        out.affine_shift = np.linalg.norm(g - (x - self.affine_.source_mean_ + self.affine_.target_mean_), axis=1)
+        out.far_from_keypoints = out.keypoint_distance > FAR_FACTOR * max(self.keypoint_radius_, 1e-12)
         if xdot is not None:
             axdot = xdot @ A.T
             out.velocities = np.einsum("mij,mj->mi", J, xdot)
@@ -221,6 +293,9 @@ class PolicyTransport:
             "method": self.method,
             "scale": self.scale,
             "rotation": self.rotation,
+            "rotation_used": self.rotation_used_,
+            "rotation_reason": self.rotation_reason_,
+            "keypoint_radius": self.keypoint_radius_,
             "seed": self.seed,
             "options": _jsonable(self.options),
             "dim": self.dim,
@@ -266,7 +341,7 @@ class PolicyTransport:
         tp.source_, tp.target_ = arrays["source"], arrays["target"]
         tp.affine_ = AffineMap.from_state(
             {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("affine/")},
-            rotation=tp.rotation, scale=tp.scale,
+            rotation=bool(meta.get("rotation_used", tp.rotation is True)), scale=tp.scale,
         )
         tp.residual_ = None
         if tp.method != "affine":
@@ -277,6 +352,10 @@ class PolicyTransport:
                 raise ValueError(f"{path}: the {tp.method!r} residual state in map.json / arrays.npz is invalid "
                                  f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
         tp.keypoint_rmse_ = float(meta["keypoint_rmse"])
+        tp.rotation_used_ = bool(meta.get("rotation_used", tp.rotation is True))
+        tp.rotation_reason_ = meta.get("rotation_reason", "")
+        S = tp.source_
+        tp.keypoint_radius_ = float(meta.get("keypoint_radius", np.sqrt(np.mean(np.sum((S - S.mean(0)) ** 2, axis=1)))))
         tp._verify_loaded(path)
         return tp
 
@@ -313,7 +392,7 @@ class PolicyTransport:
 _META, _ARRAYS = "map.json", "arrays.npz"
 
 # map.json keys and their types; "residual" is required for every method but "affine"
-_META_TYPES = {"method": str, "scale": bool, "rotation": bool, "seed": int, "options": dict, "dim": int,
+_META_TYPES = {"method": str, "scale": bool, "rotation": (bool, str), "seed": int, "options": dict, "dim": int,
                "n_keypoints": int, "keypoint_rmse": (int, float)}
 
 
@@ -337,6 +416,8 @@ def _read_meta(meta_file: Path) -> dict:
         value = meta[key]
         if not isinstance(value, kind) or (kind in (int, (int, float)) and isinstance(value, bool)):
             raise ValueError(f"{meta_file}: {key!r} is {value!r}, of the wrong type")
+    if isinstance(meta["rotation"], str) and meta["rotation"] != "auto":
+        raise ValueError(f"{meta_file}: 'rotation' is {meta['rotation']!r}, expected true, false or \"auto\"")
     if meta["dim"] not in (2, 3) or meta["n_keypoints"] < 1:
         raise ValueError(f"{meta_file}: dim {meta['dim']} / n_keypoints {meta['n_keypoints']} out of range")
     if not (np.isfinite(meta["keypoint_rmse"]) and meta["keypoint_rmse"] >= 0):
@@ -362,6 +443,7 @@ def _check_options(method: str, model_cls: type, options: dict) -> None:
     """Options must be keyword arguments of the residual model (``seed`` is PolicyTransport's own)."""
     params = inspect.signature(model_cls.__init__).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        model_cls(**options)  # it passes options on and checks them itself (construction is cheap)
         return
     known = sorted(k for k in params if k not in ("self", "seed"))
     for key in options:
@@ -381,4 +463,4 @@ def _jsonable(options: dict) -> dict:
     return out
 
 
-__all__ = ["PolicyTransport", "TransportResult", "ResidualModel"]
+__all__ = ["PolicyTransport", "TransportResult", "ResidualModel", "PRESETS", "preset"]

@@ -5,10 +5,10 @@ doing the task (ptcore.viz.mujoco_scene), and the size of what the scene adds.
     MUJOCO_GL=egl .venv/bin/python scripts/rerun_replay.py data/dressing/demonstration.mcap \\
         data/dressing/scene_4.mcap out/replay.rrd [--rate 100] [--camera] [--screenshot docs/img/x.png]
 
-Until ReplayResult carries the recorded fields (record_t, qpos, contacts, attractor, stiffness)
-the replay is run a second time here with the test suite's recorder (tests/_replay_recording.py);
-it is deterministic, so it is the pipeline's replay. Prints the bytes of the pair's scene part
-(geometry + per-tick poses, then with contacts/attractor/stiffness) written to separate files.
+The scene is logged from the replay's own recorded fields (record_t, qpos, contacts, attractor,
+stiffness), as the pipeline's PairLogger does; here with the replay tab first and optionally the
+simulated camera. Prints the bytes of the pair's scene part (geometry + per-tick poses, then with
+contacts/attractor/stiffness) written to separate files.
 """
 
 from __future__ import annotations
@@ -38,44 +38,6 @@ def _size_of(log) -> int:
         return path.stat().st_size
 
 
-def screenshot_at(rrd: Path, png: Path, seconds: float | None, port: int, wait: float = 10.0, timeout: float = 90.0) -> Path:
-    """ptcore.viz.rerun_log.screenshot with the time cursor put at ``seconds`` on the ``time`` timeline."""
-    from rerun.experimental import ViewerClient
-
-    from ptcore.io import atomic_output
-    from ptcore.viz.rerun_log import rerun_executable
-
-    exe = rerun_executable()
-    client = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
-                                executable_path=exe[0] if len(exe) == 1 else None)
-    try:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                client.open(str(rrd.resolve()))
-                break
-            except Exception:  # the viewer is still starting
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.5)
-        while client.get_state().loading and time.monotonic() < deadline:
-            time.sleep(0.5)
-        if seconds is not None:
-            client.set_time("time", duration=float(seconds), play_state="paused")
-        time.sleep(wait)
-        with atomic_output(png, suffix=".png") as tmp:
-            client.save_screenshot(str(tmp))
-            for _ in range(100):  # written asynchronously
-                if tmp.stat().st_size > 0:
-                    break
-                time.sleep(0.1)
-            if tmp.stat().st_size == 0:
-                raise ValueError(f"{png}: the headless viewer wrote no screenshot")
-    finally:
-        client.quit()
-    return png
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("demo", type=Path)
@@ -94,10 +56,9 @@ def main(argv=None) -> int:
 
     from ptcore.io import atomic_output
     from ptcore.pipeline import PipelineConfig, generalize, pair_name
-    from ptcore.policy import GPPolicy
+    from ptcore.sim.replay import task_model
     from ptcore.viz import mujoco_scene as ms
     from ptcore.viz.rerun_log import PairLogger, RerunSink, close_recording, open_recording, pair_blueprint
-    from tests._replay_recording import recorded_replay
 
     if args.rrd.exists() and not args.overwrite:
         print(f"{args.rrd}: already exists (give --overwrite)", file=sys.stderr)
@@ -113,13 +74,11 @@ def main(argv=None) -> int:
             super().transport(demo, transported, out, tp)
             state["transported"] = transported
 
-        def replay(self, metrics, traj):
-            super().replay(metrics, traj)
-            ep = state["transported"]
-            cfg = config.for_task(ep.task)
-            policy = GPPolicy(**cfg.policy_options).fit_episode(ep)
-            result, model, R = recorded_replay(policy, ep.task, state["scene_params"], settle=0.3)
-            state.update(result=result, model=model, R=R)
+        def replay(self, metrics, traj, scene=None, scene_params=None):
+            super().replay(metrics, traj)  # the path and plots; the scene below, with the camera option
+            model, _, _ = task_model(scene, scene_params)
+            R = traj
+            state.update(metrics=metrics, model=model, R=R)
             root = f"{self.prefix}/world/sim"
             t0 = time.perf_counter()
             ms.log_scene_geometry(self.rec, model, root)
@@ -131,9 +90,6 @@ def main(argv=None) -> int:
             self.has["sim_camera"] = bool(info["camera_frames"])
             state["info"] = info
 
-    from ptcore.episodes import read_episode
-
-    state["scene_params"] = read_episode(args.scene).metadata.get("scene_params")
     with atomic_output(args.rrd, overwrite=True, suffix=".rrd") as tmp:
         rec = open_recording(RerunSink.from_args(tmp), name=name)
         logger = SceneLogger(rec, name)
@@ -153,13 +109,11 @@ def main(argv=None) -> int:
                                                     attractor=R["attractor"], stiffness=R["stiffness"])))
     T = float(R["record_t"][-1] - R["record_t"][0])
     print(f"{name}: replay {T:.2f} s, {info['ticks']} ticks at {info['rate']:g} Hz, {len(info['bodies'])} moving bodies, "
-          f"{len(R['contact_t'])} contacts; pipeline metric success={res.metrics.get('replay_success')}, "
-          f"recorder success={state['result'].success}, peak force pipeline "
-          f"{res.metrics.get('replay_peak_contact_force', float('nan')):.2f} N / recorder "
-          f"{state['result'].metrics.get('peak_contact_force', float('nan')):.2f} N")
+          f"{len(R['contact_t'])} contacts; success={res.metrics.get('replay_success')}, peak contact force "
+          f"{res.metrics.get('replay_peak_contact_force', float('nan')):.2f} N")
     print(f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
           f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB")
-    print(f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['result'].wall_seconds:.2f} s wall)"
+    print(f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
           + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else ""))
     if args.screenshot:
         import numpy as np
@@ -167,7 +121,9 @@ def main(argv=None) -> int:
         at = args.at
         if at is None and len(R["forces"]):
             at = float(R["record_t"][int(np.argmax(np.linalg.norm(R["forces"], axis=1)))])
-        screenshot_at(args.rrd, args.screenshot, at, port=args.port)
+        from ptcore.viz.rerun_log import screenshot
+
+        screenshot(args.rrd, args.screenshot, wait=10.0, port=args.port, timeout=90.0, at=at)
         print(f"  screenshot at t = {at} s: {args.screenshot}")
     return 0
 

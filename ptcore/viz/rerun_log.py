@@ -361,6 +361,16 @@ class PairLogger:
                               columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)))
         self.rec.send_columns(f"{self.prefix}/plots/std/position", indexes=[tl], columns=rr.Scalars.columns(scalars=std))
         self.rec.send_columns(f"{self.prefix}/plots/det_J", indexes=[tl], columns=rr.Scalars.columns(scalars=out.jacobian_det))
+        far = getattr(out, "far_from_keypoints", None)
+        if far is not None and np.any(far):
+            # labels far beyond the keypoints' extent, where only gamma moves them: the rotation shift as label
+            shift = np.asarray(out.affine_shift, float)[far] if out.affine_shift is not None else np.zeros(int(far.sum()))
+            self._log("world/transported/far_labels", rr.Points3D(
+                Y[far], colors=(229, 57, 53), radii=0.004,
+                labels=[f"gamma shift {v * 100:.1f} cm" if v > 0.01 else "" for v in shift]))
+            self.rec.send_columns(f"{self.prefix}/plots/std/far_from_keypoints", indexes=[tl],
+                                  columns=rr.Scalars.columns(scalars=np.asarray(far, float)))
+            self.has["far_labels"] = True
         if transported.velocity_var is not None:
             self.rec.send_columns(f"{self.prefix}/plots/std/velocity", indexes=[tl],
                                   columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
@@ -572,11 +582,12 @@ def merge_recordings(parts: list[str | os.PathLike], output: str | os.PathLike) 
     return Path(output)
 
 
-def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 60.0) -> Path:
+def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 60.0, at: float | None = None) -> Path:
     """Render a recording headless (Rerun's offscreen viewer, 1920x1080) to ``png``; returns the path.
 
     Needs a Vulkan driver (Mesa's lavapipe on machines without a GPU); waits until the viewer has
-    loaded everything, then ``wait`` more seconds for the views to draw.
+    loaded everything, puts the time cursor at ``at`` seconds (paused) when given, then waits
+    ``wait`` more seconds for the views to draw.
     """
     import time
 
@@ -599,6 +610,8 @@ def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 6
                 time.sleep(0.5)
         while client.get_state().loading and time.monotonic() < deadline:
             time.sleep(0.5)
+        if at is not None:
+            client.set_time("time", duration=float(at), play_state="paused")
         time.sleep(wait)
         with atomic_output(png, suffix=".png") as tmp:
             client.save_screenshot(str(tmp))
