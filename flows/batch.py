@@ -216,8 +216,8 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     (default: each demonstration's own folder). rerun: a :class:`ptcore.viz.rerun_log.RerunSink`
     dict (``mode`` save/spawn/connect). pairs: the (demonstration, scene) pairs to run instead of
     every pair ``demos`` x ``scenes`` plans (``pt batch --select best``: one per scene).
-    task_runner: see :func:`make_task_runner`; with ``default`` and ``$DASK_SCHEDULER_ADDRESS`` set, the pairs run on that scheduler. Returns
-    ``{"summary", "rows", "outputs", "rerun", "failed"}``; when a pair failed the flow run ends
+    task_runner: see :func:`make_task_runner`; with ``default`` and ``$DASK_SCHEDULER_ADDRESS``
+    set, the pairs run on that scheduler. Returns ``{"summary", "rows", "outputs", "rerun", "failed"}``; when a pair failed the flow run ends
     ``Failed`` (message: the failed pairs) and a direct call raises :class:`BatchFailed` holding
     that dict as ``.result`` (:func:`run_batch` returns it either way).
     """
