@@ -110,10 +110,12 @@ def add_rerun_arguments(p, default_file: bool) -> None:
 
 def add_runner_arguments(p) -> None:
     g = p.add_argument_group("scale-out")
-    g.add_argument("--task-runner", choices=("default", "dask"), default="default",
-                   help="default: a thread pool; dask: prefect-dask (LocalCluster or --dask-address)")
-    g.add_argument("--dask-address", metavar="tcp://HOST:8786", help="an existing Dask scheduler (implies --task-runner dask)")
-    g.add_argument("--workers", type=int, help="threads (default runner) or LocalCluster processes (default: cores, 2 for dask)")
+    g.add_argument("--task-runner", choices=("default", "threads", "dask"), default="default",
+                   help="default: each pair in a pool of single-threaded worker processes, one per core; threads: "
+                        "the pairs in threads of this process; dask: prefect-dask (LocalCluster or --dask-address)")
+    g.add_argument("--dask-address", metavar="tcp://HOST:8786",
+                   help="an existing Dask scheduler (implies --task-runner dask; default $DASK_SCHEDULER_ADDRESS)")
+    g.add_argument("--workers", type=int, help="worker processes, threads or LocalCluster processes (default: one per core)")
 
 
 def task_from_args(args):
