@@ -42,7 +42,7 @@ def run(args) -> int:
     if args.table:
         from ptcore import tasks
 
-        names = args.tasks or [n for n in tasks.task_names() if tasks.get_task(n).simulator is not None]
+        names = args.tasks or tasks.scene_tasks()
         rows = table(args.data, names, args.keypoints)
         result["table"] = rows
         print(format_table(rows))

@@ -14,8 +14,8 @@ from ptcore import tasks
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
 
 NAME = "demo"
-# the built-in simulated tasks, in their registration order (the sample dataset's data/<task>/)
-TASKS = tuple(n for n in tasks.task_names(ordered=True) if tasks.get_task(n).simulator is not None)
+# the sample dataset's tasks (data/<task>/), in registration order
+TASKS = tuple(tasks.scene_tasks())
 
 
 def _default_data() -> Path:

@@ -32,6 +32,12 @@ def task_names(ordered: bool = False) -> list[str]:
     return list(_TASKS) if ordered else sorted(_TASKS)
 
 
+def scene_tasks() -> list[str]:
+    """The simulated tasks with a scene of their own, in registration order (the sample dataset's
+    ``data/<task>/``); variants such as ``reshelving-paper`` replay in their base task's scene."""
+    return [n for n, t in _TASKS.items() if t.simulator is not None and t.simulator.scene == n]
+
+
 def get_task(name: str) -> Task:
     """The registered task ``name``; an unregistered name is a task with no defaults and no simulator."""
     return _TASKS.get(name) or Task(name=name or UNKNOWN)
