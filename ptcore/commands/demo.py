@@ -56,7 +56,7 @@ def run(args) -> int:
     if missing:
         raise FileNotFoundError(f"{missing[0]}: sample dataset not found (regenerate it, see docs/episodes.md)")
     print(f"pt demo: {', '.join(args.tasks)} from {data}/ -> {args.out}/ "
-          f"(keypoints {args.keypoints}, map {args.method or 'gp'}{', replay' if args.replay else ''})", flush=True)
+          f"(keypoints {args.keypoints}, map {args.method or 'per task'}{', replay' if args.replay else ''})", flush=True)
     # the demo's folder holds only what the demo wrote: each run replaces it
     result = run_batch(args, demos, None, args.out, title="pt demo: sample dataset", overwrite=True)
     return 1 if result["failed"] else 0
