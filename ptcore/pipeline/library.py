@@ -229,12 +229,9 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
             notes.append(no_simulator_note(task))
             metrics["replay"] = "no simulator"
         else:
-            scene_params = s.episode.metadata.get("scene_params")
-            if not isinstance(scene_params, dict):
-                raise ValueError(f"{s.name}: metadata has no 'scene_params' to rebuild the scene for the replay")
+            sim, scene_params = stages.scene_for_replay(task, s)
             if fusion.policy is None:
                 raise ValueError(f"{d0.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)")
-            sim = task.simulator.scene
             r = stages.Refit(fusion.policy, None, None)  # fused policies are not in the replay cache
             replayed = h.call("replay", stages.replay, r, sim, scene_params, config, None, video)
             metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})

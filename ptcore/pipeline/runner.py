@@ -144,11 +144,8 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
             notes.append(no_simulator_note(task))
             metrics["replay"] = "no simulator"
         else:
-            scene_params = s_ep.metadata.get("scene_params")
-            if not isinstance(scene_params, dict):
-                raise ValueError(f"{s.name}: metadata has no 'scene_params' to rebuild the scene for the replay")
+            sim, scene_params = stages.scene_for_replay(task, s)
             cache = spec.cache if spec.use_cache else None
-            sim = task.simulator.scene
             r = h.call("refit", stages.refit, episode, sim, scene_params, config, cache)
             replayed = h.call("replay", stages.replay, r, sim, scene_params, config, cache, spec.video)
             metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})

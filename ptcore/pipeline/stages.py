@@ -297,6 +297,14 @@ def replay_metrics_row(res) -> dict:
     return metrics
 
 
+def scene_for_replay(task, s: Ingested) -> tuple[str, dict]:
+    """(simulated scene, scene_params) to replay ``task`` in the scene of ``s`` (its metadata rebuilds it)."""
+    scene_params = s.episode.metadata.get("scene_params")
+    if not isinstance(scene_params, dict):
+        raise ValueError(f"{s.name}: metadata has no 'scene_params' to rebuild the scene for the replay")
+    return task.simulator.scene, scene_params
+
+
 def replay_trajectory(res) -> dict:
     """The arrays of a replay that the summary, the cache and the Rerun view keep: the policy-rate path,
     and at the record rate (t = 0 when the policy starts) the contact force on the robot, the model's
