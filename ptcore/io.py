@@ -25,7 +25,7 @@ from typing import Iterable
 import numpy as np
 
 __all__ = ["OutputError", "OutputExistsError", "OutputWriteError", "OutputGuard", "atomic_output", "atomic_folder", "atomic_directory",
-           "atomic_write_text", "atomic_write_bytes", "file_sha256", "jsonable"]
+           "atomic_write_text", "atomic_write_bytes", "file_sha256", "jsonable", "read_state_json", "check_state_keys"]
 
 
 class OutputError(ValueError):
@@ -301,6 +301,35 @@ def file_sha256(path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def read_state_json(path, fmt: str) -> dict:
+    """The JSON object of a saved state (map, policy) at ``path``, whose ``format`` must be ``fmt``;
+    anything else is a one-line ValueError naming the file."""
+    import json
+
+    path = Path(path)
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: corrupt JSON ({' '.join(str(exc).split())})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: expected a JSON object, got a JSON {type(meta).__name__}")
+    if meta.get("format") != fmt:
+        raise ValueError(f"{path}: format is {meta.get('format')!r}, expected {fmt!r}")
+    return meta
+
+
+def check_state_keys(path, meta: dict, kinds: dict) -> None:
+    """Every key of ``kinds`` in ``meta`` with a value of that type (a bool is a number only where the
+    type names bool); else a one-line ValueError naming the file."""
+    for key, kind in kinds.items():
+        if key not in meta:
+            raise ValueError(f"{path}: missing key {key!r}")
+        value = meta[key]
+        allowed = kind if isinstance(kind, tuple) else (kind,)
+        if not isinstance(value, kind) or (isinstance(value, bool) and bool not in allowed):
+            raise ValueError(f"{path}: {key!r} is {value!r}, of the wrong type")
 
 
 def jsonable(value):

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 from ptcore import __version__
 from ptcore._validation import as_count, as_points, as_quaternions, as_rows, as_spd_matrices, check_fitted
 from ptcore.affine import AffineMap, choose_rotation
-from ptcore.io import atomic_directory, file_sha256, jsonable
+from ptcore.io import atomic_directory, check_state_keys, file_sha256, jsonable, read_state_json
 from ptcore.maps import ResidualModel, residual_class
 from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
 
@@ -397,25 +397,13 @@ _META_TYPES = {"method": str, "scale": bool, "rotation": (bool, str), "seed": in
 
 
 def _read_meta(meta_file: Path) -> dict:
-    try:
-        meta = json.loads(meta_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{meta_file}: corrupt JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{meta_file}: expected a JSON object, got a JSON {type(meta).__name__}")
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{meta_file}: format is {meta.get('format')!r}, expected {FORMAT!r}")
+    meta = read_state_json(meta_file, FORMAT)
     if meta.get("format_version", FORMAT_VERSION) != FORMAT_VERSION:
         raise ValueError(f"{meta_file}: format_version {meta.get('format_version')!r}, this ptcore reads {FORMAT_VERSION}")
     required = dict(_META_TYPES)
     if meta.get("method") != "affine":
         required["residual"] = dict
-    for key, kind in required.items():
-        if key not in meta:
-            raise ValueError(f"{meta_file}: missing key {key!r}")
-        value = meta[key]
-        if not isinstance(value, kind) or (kind in (int, (int, float)) and isinstance(value, bool)):
-            raise ValueError(f"{meta_file}: {key!r} is {value!r}, of the wrong type")
+    check_state_keys(meta_file, meta, required)
     if isinstance(meta["rotation"], str) and meta["rotation"] != "auto":
         raise ValueError(f"{meta_file}: 'rotation' is {meta['rotation']!r}, expected true, false or \"auto\"")
     if meta["dim"] not in (2, 3) or meta["n_keypoints"] < 1:

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ptcore._validation import check_fitted
-from ptcore.io import atomic_directory, file_sha256, jsonable
+from ptcore.io import atomic_directory, check_state_keys, file_sha256, jsonable, read_state_json
 from ptcore.policy._gp import SharedKernelGP, lower_factor
 
 _GRAD_PEAK = np.sqrt(2.0) * np.exp(-0.5)  # max over r of |d/dr (1 - exp(-r^2))| in scaled units
@@ -614,24 +614,13 @@ _NUMBER = (int, float)
 
 
 def _read_policy_meta(meta_file: Path) -> dict:
-    try:
-        meta = json.loads(meta_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{meta_file}: corrupt JSON ({' '.join(str(exc).split())})") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{meta_file}: expected a JSON object, got a JSON {type(meta).__name__}")
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{meta_file}: format {meta.get('format')!r} is not {FORMAT!r}")
+    meta = read_state_json(meta_file, FORMAT)
     kinds = {"params": dict, "channels": dict, "noise_": _NUMBER, "duration_": _NUMBER, "n_labels_": int,
              "stiffness_min_eig_": _NUMBER, "damping_min_eig_": _NUMBER}
+    check_state_keys(meta_file, meta, kinds)
     for key, kind in kinds.items():
-        if key not in meta:
-            raise ValueError(f"{meta_file}: missing key {key!r}")
-        value = meta[key]
-        if not isinstance(value, kind) or isinstance(value, bool):
-            raise ValueError(f"{meta_file}: {key!r} is {value!r}, of the wrong type")
-        if kind is _NUMBER and not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{meta_file}: {key!r} is {value!r}, expected a finite number > 0")
+        if kind is _NUMBER and not (np.isfinite(meta[key]) and meta[key] > 0):
+            raise ValueError(f"{meta_file}: {key!r} is {meta[key]!r}, expected a finite number > 0")
     gripper = meta.get("start_gripper_")
     if gripper is not None and (not isinstance(gripper, _NUMBER) or isinstance(gripper, bool) or not np.isfinite(gripper)):
         raise ValueError(f"{meta_file}: 'start_gripper_' is {gripper!r}, expected a number or null")
