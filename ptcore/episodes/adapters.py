@@ -271,14 +271,17 @@ def _tf_fox(msg, lt):
              _vec(msg, "translation"), _vec(msg, "rotation", "xyzw"))]
 
 
-def _tf_fox_many(msg, lt):
-    out = []
-    for i, t in enumerate(_get(msg, "transforms")):
-        try:
-            out += _tf_fox(t, lt)
-        except FieldError as exc:
-            raise FieldError(f"transforms[{i}]: {exc}") from None
-    return out
+def _each_transform(one):
+    """An adapter of a list message (``transforms: [...]``) from the adapter ``one`` of its items."""
+    def many(msg, lt):
+        out = []
+        for i, t in enumerate(_get(msg, "transforms")):
+            try:
+                out += one(t, lt)
+            except FieldError as exc:
+                raise FieldError(f"transforms[{i}]: {exc}") from None
+        return out
+    return many
 
 
 def _tf_ros_one(msg, lt):
@@ -286,14 +289,8 @@ def _tf_ros_one(msg, lt):
              _vec(msg, "transform.translation"), _vec(msg, "transform.rotation", "xyzw"))]
 
 
-def _tf_ros(msg, lt):
-    out = []
-    for i, t in enumerate(_get(msg, "transforms")):
-        try:
-            out += _tf_ros_one(t, lt)
-        except FieldError as exc:
-            raise FieldError(f"transforms[{i}]: {exc}") from None
-    return out
+_tf_fox_many = _each_transform(_tf_fox)
+_tf_ros = _each_transform(_tf_ros_one)
 
 
 _FOX_NUMERIC = {1: "u1", 2: "i1", 3: "<u2", 4: "<i2", 5: "<u4", 6: "<i4", 7: "<f4", 8: "<f8"}
