@@ -370,19 +370,24 @@ class _TfTree:
         return np.linalg.solve(b[x], a[x])
 
 
+def _decode(decoders: Decoders, f, schema, channel, message, k: int):
+    """Message ``k`` of ``channel`` decoded; a missing decoder or undecodable bytes as an EpisodeError."""
+    try:
+        return decoders.decoder_for(schema, channel)(message.data)
+    except DecoderUnavailable as exc:
+        raise EpisodeError(f, channel.topic, str(exc)) from None
+    except Exception as exc:
+        raise EpisodeError(f, channel.topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
+                                             f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+
+
 def _read_tf(source: EpisodeSource, tf_topics, tree: "_TfTree", base: str, decoders: Decoders) -> None:
     adapters, index = {}, defaultdict(int)
     for f, schema, channel, message in _iter_source(source, list(tf_topics)):
         topic = channel.topic
         k = index[topic]
         index[topic] += 1
-        try:
-            decoded = decoders.decoder_for(schema, channel)(message.data)
-        except DecoderUnavailable as exc:
-            raise EpisodeError(f, topic, str(exc)) from None
-        except Exception as exc:
-            raise EpisodeError(f, topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
-                                         f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+        decoded = _decode(decoders, f, schema, channel, message, k)
         adapt = adapters.get((f, channel.id)) or adapters.setdefault((f, channel.id),
                                                                      adapter_for("tf", schema.name if schema else ""))
         try:
@@ -443,13 +448,7 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         index[topic] += 1
         key = _CANONICAL[role]
         seen.add(role)
-        try:
-            decoded = decoders.decoder_for(schema, channel)(message.data)
-        except DecoderUnavailable as exc:
-            raise EpisodeError(f, topic, str(exc)) from None
-        except Exception as exc:
-            raise EpisodeError(f, topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
-                                         f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+        decoded = _decode(decoders, f, schema, channel, message, k)
         adapt = adapters.get((f, channel.id))
         if adapt is None:
             adapt = adapters[(f, channel.id)] = adapter_for(role, schema.name if schema else "", joints)
