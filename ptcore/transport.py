@@ -38,7 +38,7 @@ FAR_FACTOR = 1.0
 _PAPER_GP = dict(
     method="gp", rotation=False, scale=False, isotropic=True, normalize=False, lengthscale=0.1,
     signal_std=float(np.sqrt(0.1)), signal_var_bounds=(1e-5, 1e5), noise_std=float(np.sqrt(1e-7)),
-    optimize_noise=False,
+    optimize_noise=False, invertible=False,
 )
 
 #: Named configurations, applied with :func:`preset` / :meth:`PolicyTransport.from_preset`.
@@ -126,7 +126,8 @@ class PolicyTransport:
 
     Fitted attributes: ``affine_`` (:class:`AffineMap`), ``residual_`` (a ResidualModel or None),
     ``source_``, ``target_`` (N, d), ``keypoint_rmse_``, ``rotation_used_`` (bool) and
-    ``rotation_reason_`` (one line, for a summary).
+    ``rotation_reason_`` (one line, for a summary); ``constraint_`` (one line: the residual's
+    invertibility constraint, e.g. ``"no fold (...)"`` or ``"constrained: 3 steps ..."``).
     """
 
     def __init__(self, method: str = "gp", scale: bool = False, rotation: bool | str = True, seed: int = 0, **options):
@@ -151,10 +152,13 @@ class PolicyTransport:
         return cls(**{**preset(name)["transport"], **overrides})
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, source, target, groups=None) -> "PolicyTransport":
+    def fit(self, source, target, groups=None, check_points=None) -> "PolicyTransport":
         """source, target: (N, d) paired keypoints, d in {2, 3}, N >= 1 -> self.
 
-        groups: optional (N,) labels of keypoints observed together (used by ``rotation="auto"``)."""
+        groups: optional (N,) labels of keypoints observed together (used by ``rotation="auto"``).
+        check_points: optional (P, d) source-space points (e.g. the labels' positions) where the
+        residual's invertibility constraint (methods gp, svgp, auto) must keep det J > 0, beyond its
+        own check points around the keypoints; ignored by methods without one."""
         S = as_points("source", source, min_rows=1)
         T = as_points("target", target, min_rows=1)
         if S.shape != T.shape:
@@ -174,10 +178,19 @@ class PolicyTransport:
         if self.method != "affine":
             gS = self.affine_(S)
             model_cls = residual_class(self.method)
-            self.residual_ = model_cls(seed=self.seed, **self.options).fit(gS, T - gS)
+            extra = {}
+            if check_points is not None and "check_points" in inspect.signature(model_cls.fit).parameters:
+                extra["check_points"] = self.affine_(as_points("check_points", check_points, dim=S.shape[1]))
+            self.residual_ = model_cls(seed=self.seed, **self.options).fit(gS, T - gS, **extra)
         self.source_, self.target_ = S, T
         self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
         return self
+
+    @property
+    def constraint_(self) -> str:
+        """The residual's invertibility constraint in one line ("off" where it has none)."""
+        self._check_fitted()
+        return getattr(self.residual_, "constraint_", "off")
 
     @property
     def keypoint_rmse(self) -> float:

@@ -67,16 +67,25 @@ class AutoResidual(ResidualModel):
             return "svgp", f"exact GP would need {need:.1f} GiB > max_memory_gb={self.max_memory_gb}: SVGP"
         return "gp", f"{n} keypoints <= crossover {int(self.crossover)}: exact GP ({need * 1024:.0f} MiB)"
 
-    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "AutoResidual":
-        """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
+    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> "AutoResidual":
+        """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self; check_points (P, d)
+        optional points where the chosen model's invertibility constraint must hold too."""
         x, _ = check_training(inputs, targets)
         self.method_used_, self.reason_ = self.choose(*x.shape)
         cls = _CLASSES[self.method_used_]
         opts = _accepted(cls, {**self.options, "seed": self.seed})
         if self.method_used_ == "gp":
             opts["max_memory_gb"] = self.max_memory_gb
-        self.model_ = cls(**opts).fit(inputs, targets)
+        self.model_ = cls(**opts).fit(inputs, targets, check_points=check_points)
         return self
+
+    @property
+    def constrained_(self) -> bool:
+        return bool(getattr(self.model_, "constrained_", False))
+
+    @property
+    def constraint_(self) -> str:
+        return getattr(self.model_, "constraint_", "off")
 
     def predict(self, x, return_std: bool = False):
         check_fitted(self, "model_")

@@ -31,6 +31,8 @@ from ptcore._validation import as_count, as_number
 from ptcore.maps import ResidualModel
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training, state_loader
 from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
+from ptcore.maps.invertible import MIN_DET, InvertibleSteps, add_steps_state, read_steps_state
+from ptcore.maps.invertible import check_points as grid_check_points
 
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
 _LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
@@ -113,10 +115,20 @@ class ExactGPResidual(ResidualModel):
         L-BFGS iterations.
     backend : "numpy" | "gpytorch"
         Hyperparameter optimiser (see module docstring).
+    invertible : bool
+        Constrain the map x + psi(x) to det J > 0 (default): where the fitted GP folds on the check
+        points (the keypoints and a grid around them), it is taken as a composition of steps that
+        do not (:mod:`ptcore.maps.invertible`); the mean changes there, the uncertainty does not.
+    min_det : float
+        Each step of that composition keeps det(I + lam J) at least this on the check points.
 
     Fitted attributes: ``lengthscale_`` (d,) along the principal axes ``frame_.axes_``,
     ``signal_var_``, ``noise_var_`` (all in original units), ``log_marginal_likelihood_``,
-    ``n_iter_``, and the factorisation ``chol_``, ``alpha_``.
+    ``n_iter_``, the factorisation ``chol_``, ``alpha_``; ``steps_`` (the invertibility constraint's
+    :class:`~ptcore.maps.invertible.InvertibleSteps`, None when off or nothing to constrain),
+    ``constrained_`` (bool: the fitted GP folded and the map is a composition of steps) and
+    ``constraint_`` (one line: how many steps, the smallest det on the check points, the keypoint
+    RMSE before and after).
     """
 
     method = "gp"
@@ -140,6 +152,8 @@ class ExactGPResidual(ResidualModel):
         optimize_noise: bool = True,
         normalize: bool = True,
         max_memory_gb: float | None = 4.0,
+        invertible: bool = True,
+        min_det: float = MIN_DET,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -160,10 +174,15 @@ class ExactGPResidual(ResidualModel):
         self.optimize_noise = optimize_noise
         self.normalize = normalize
         self.max_memory_gb = max_memory_gb
+        self.invertible = invertible
+        self.min_det = min_det
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ExactGPResidual":
-        """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
+    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> "ExactGPResidual":
+        """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self.
+
+        check_points: optional (P, d) points (in the inputs' space, e.g. gamma of the labels) where
+        the invertibility constraint must hold too, beyond its own check points."""
         inputs, targets = check_training(inputs, targets)
         self._check_options()
         n, d = inputs.shape
@@ -202,7 +221,28 @@ class ExactGPResidual(ResidualModel):
         self._set_hyperparameters(theta)
         with single_threaded():
             self._factorize(u, z)
+            self._constrain(inputs, targets, degenerate, check_points)
         return self
+
+    def _constrain(self, inputs, targets, degenerate, extra):
+        """Fit the invertibility constraint (:mod:`ptcore.maps.invertible`) on the fitted GP."""
+        self.steps_, self.constrained_ = None, False
+        if not self.invertible or degenerate:
+            self.constraint_ = "off" if not self.invertible else "no residual"
+            return
+        d = inputs.shape[1]
+        points = grid_check_points(self.frame_, self.train_u_, np.exp(self.theta_[:d]))
+        if extra is not None:
+            points = np.vstack([points, check_query(extra, d, "check_points")])
+
+        def first(x):
+            mean, _, jac, _ = self._plain(x, need_std=False, need_jac_var=False)
+            return mean, jac
+
+        self.steps_ = InvertibleSteps(self.frame_, self.theta_[:d], self.theta_[d], self.theta_[d + 1], self.y_scale_,
+                                      as_number("min_det", self.min_det), seed=self.seed).fit(first, inputs, targets, points)
+        self.constrained_ = self.steps_.constrained
+        self.constraint_ = self.steps_.describe()
 
     def _check_options(self):
         as_number("noise_min", self.noise_min)
@@ -390,6 +430,8 @@ class ExactGPResidual(ResidualModel):
         with single_threaded():
             _, ks, _, sf2 = self._cross(x)
             mean = (ks @ self.alpha_) * self.y_scale_
+            if self.constrained_:
+                mean = self.steps_.compose(x, lambda q: (mean, None), with_jacobian=False)[0]
             if not return_std:
                 return mean
             v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
@@ -408,25 +450,35 @@ class ExactGPResidual(ResidualModel):
         return self._predict_all(x, need_std=True, need_jac_var=True)
 
     def _predict_all(self, x, need_std, need_jac_var):
+        """The fitted GP's moments at x, its mean and Jacobian those of the composition of steps
+        when the invertibility constraint is active (the std and Jacobian variance stay the GP's)."""
+        mean, std, jac, jac_var = self._plain(x, need_std, need_jac_var)
+        if self.constrained_:
+            with single_threaded():
+                psi, jpsi = self.steps_.compose(x, lambda q: (mean, jac), with_jacobian=True)
+            return (psi if need_std else None), std, jpsi, jac_var
+        return (mean if need_std else None), std, jac, jac_var
+
+    def _plain(self, x, need_std, need_jac_var):
+        """(mean, std or None, J, J variance or None) of the fitted GP alone at x (M, d)."""
         m, d = x.shape
         n = self.train_u_.shape[0]
         rows = max(1, int(_QUERY_BLOCK_BYTES // (8 * n * d * 3)))  # dk, w and their products: ~3 (M, N, d)
         if m > rows:  # in blocks of queries, so that memory stays bounded for any number of labels
-            parts = [self._predict_all(x[i : i + rows], need_std, need_jac_var) for i in range(0, m, rows)]
+            parts = [self._plain(x[i : i + rows], need_std, need_jac_var) for i in range(0, m, rows)]
             return tuple(None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(4))
         with single_threaded():
             u, ks, ls, sf2 = self._cross(x)
             # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
             dk = -ks[:, :, None] * (u[:, None, :] - self.train_u_[None, :, :]) / ls**2
             jac = self.frame_.jacobian_to_base(np.einsum("mnk,ni->mik", dk, self.alpha_), self.y_scale_)
-            mean = std = jac_var = None
+            mean = (ks @ self.alpha_) * self.y_scale_
+            std = jac_var = None
             if need_std:
-                mean = (ks @ self.alpha_) * self.y_scale_
                 v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
                 std = np.sqrt(np.maximum(sf2 - np.sum(v * v, axis=0), 0.0)) * self.y_scale_
                 std = np.repeat(std[:, None], d, axis=1)
             if need_jac_var:
-                n = self.train_u_.shape[0]
                 w = solve_triangular(self.chol_, dk.transpose(1, 0, 2).reshape(n, m * d), lower=True, check_finite=False)
                 w = w.reshape(n, m, d)
                 # posterior covariance of the derivative directions (K^11 - K^10 K^-1 K^01), (M, d, d)
@@ -436,7 +488,8 @@ class ExactGPResidual(ResidualModel):
         return mean, std, jac, jac_var
 
     def sample(self, x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-        """x (M, d) -> (n, M, d) joint posterior samples of psi(x)."""
+        """x (M, d) -> (n, M, d) joint posterior samples of psi(x) (about the composition's mean
+        when the invertibility constraint is active)."""
         x = self._query(x)
         n = check_sample_args(n, rng)
         m, d = x.shape
@@ -448,8 +501,11 @@ class ExactGPResidual(ResidualModel):
             cov = 0.5 * (cov + cov.T)
             evals, evecs = np.linalg.eigh(cov)  # robust to the rank deficiency of near-duplicate queries
             root = evecs * np.sqrt(np.maximum(evals, 0.0))
+            centre = mean * self.y_scale_
+            if self.constrained_:
+                centre = self.steps_.compose(x, lambda q: (centre, None), with_jacobian=False)[0]
         eps = rng.standard_normal((n, m, d))
-        return (mean[None] + np.einsum("ab,kbd->kad", root, eps)) * self.y_scale_
+        return centre[None] + np.einsum("ab,kbd->kad", root, eps) * self.y_scale_
 
     # ------------------------------------------------------------- persistence
     def get_state(self):
@@ -472,9 +528,10 @@ class ExactGPResidual(ResidualModel):
                 "lengthscale_bounds": None if self.lengthscale_bounds is None else [float(b) for b in self.lengthscale_bounds],
                 "signal_var_bounds": None if self.signal_var_bounds is None else [float(b) for b in self.signal_var_bounds],
                 "isotropic": self.isotropic, "optimize_noise": self.optimize_noise, "normalize": self.normalize,
-                "max_memory_gb": self.max_memory_gb,
+                "max_memory_gb": self.max_memory_gb, "invertible": self.invertible, "min_det": self.min_det,
             },
         }
+        add_steps_state(self, arrays, params)
         return arrays, params
 
     @classmethod
@@ -487,6 +544,7 @@ class ExactGPResidual(ResidualModel):
         model._set_hyperparameters(arrays["theta"])
         model.log_marginal_likelihood_ = params["log_marginal_likelihood"]
         model.n_iter_ = params["n_iter"]
+        read_steps_state(model, arrays, params)
         return model
 
 

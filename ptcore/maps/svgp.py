@@ -34,6 +34,8 @@ from ptcore._threads import single_threaded, torch_single_threaded
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 from ptcore.maps._frame import PrincipalFrame
 from ptcore.maps.gp import FLAT_LENGTHSCALE_PER_RESIDUAL, tie_flat_lengthscales
+from ptcore.maps.invertible import MIN_DET, InvertibleSteps, add_steps_state, read_steps_state
+from ptcore.maps.invertible import check_points as grid_check_points
 
 _OPTIMIZERS = ("adam", "ngd")
 _INITS = ("kmeans", "subset")
@@ -77,6 +79,12 @@ class SVGPResidual(ResidualModel):
     noise_floor : lower bound of the noise variance (standardised units; 1e-7 is a relative noise std
         of 3e-4, near what the exact GP's marginal likelihood picks for the cleaning grids).
     seed : seeds the inducing initialisation, torch and the minibatch order.
+    invertible : constrain the map x + psi(x) to det J > 0 (default): where the fitted SVGP folds on
+        the check points it is taken as a composition of steps that do not, the later steps exact
+        GPs with the SVGP's kernel on at most 1,000 keypoints (:mod:`ptcore.maps.invertible`).
+    min_det : each step of that composition keeps det(I + lam J) at least this on the check points.
+
+    Fitted attributes include ``steps_``, ``constrained_`` and ``constraint_`` as for the exact GP.
     """
 
     method = "svgp"
@@ -94,6 +102,8 @@ class SVGPResidual(ResidualModel):
         jitter: float = 1e-6,
         noise_floor: float = 1e-7,
         seed: int = 0,
+        invertible: bool = True,
+        min_det: float = MIN_DET,
     ):
         self.n_inducing = n_inducing
         self.n_iter = n_iter
@@ -106,10 +116,14 @@ class SVGPResidual(ResidualModel):
         self.jitter = jitter
         self.noise_floor = noise_floor
         self.seed = seed
+        self.invertible = invertible
+        self.min_det = min_det
 
     # ------------------------------------------------------------------ fit
-    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "SVGPResidual":
-        """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
+    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> "SVGPResidual":
+        """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self.
+
+        check_points: optional (P, d) points where the invertibility constraint must hold too."""
         x, y = check_training(inputs, targets)
         if self.optimizer not in _OPTIMIZERS:
             raise ValueError(f"optimizer: choose one of {_OPTIMIZERS}, got {self.optimizer!r}")
@@ -146,6 +160,24 @@ class SVGPResidual(ResidualModel):
             floor = np.log(max(FLAT_LENGTHSCALE_PER_RESIDUAL * normal * self.y_scale_ / self.x_scale_, 1e-300))
             self.lengthscale_ = np.exp(tie_flat_lengthscales(np.log(self.lengthscale_), flat, floor))
         self._precompute()
+        self.steps_, self.constrained_ = None, False
+        self.constraint_ = "off" if not self.invertible else "no residual"
+        if self.invertible and not degenerate:
+            with single_threaded():
+                points = grid_check_points(self.frame_, xs, self.lengthscale_)
+                if check_points is not None:
+                    points = np.vstack([points, check_query(check_points, d, "check_points")])
+
+                def first(q):
+                    mean, var, jac, jcov = self._moments(self._standardise(q), with_jacobian=True)
+                    return self._to_original(mean, var, jac, jcov)[0::2]
+
+                self.steps_ = InvertibleSteps(
+                    self.frame_, np.log(self.lengthscale_), np.log(self.outputscale_), np.log(self.noise_), self.y_scale_,
+                    float(self.min_det), seed=int(self.seed),
+                ).fit(first, x, y, points)
+            self.constrained_ = self.steps_.constrained
+            self.constraint_ = self.steps_.describe()
         return self
 
     def _initial_hyperparameters(self, xs: np.ndarray, ys: np.ndarray):
@@ -323,23 +355,27 @@ class SVGPResidual(ResidualModel):
         """x (M, d) -> mean (M, d) [, latent std (M, d)]."""
         check_fitted(self, "chol_")
         with single_threaded():
-            mean, var, _, _ = self._moments(self._standardise(x), with_jacobian=False)
+            q = check_query(x, self.dim_)
+            mean, var, _, _ = self._moments(self.frame_(q), with_jacobian=False)
         mean, std = self._to_original(mean, var)
+        if self.constrained_:
+            with single_threaded():
+                mean = self.steps_.compose(q, lambda _: (mean, None), with_jacobian=False)[0]
         return (mean, std) if return_std else mean
 
     def jacobian(self, x: np.ndarray, return_var: bool = False):
         """x (M, d) -> J (M, d, d), J[m, i, j] = d psi_i / d x_j [, its variance (M, d, d)]."""
-        check_fitted(self, "chol_")
-        with single_threaded():
-            mean, var, jac, jvar = self._moments(self._standardise(x), with_jacobian=True)
-        _, _, jac, jvar = self._to_original(mean, var, jac, jvar)
+        _, _, jac, jvar = self.predict_with_jacobian(x)
         return (jac, jvar) if return_var else jac
 
     def predict_with_jacobian(self, x: np.ndarray):
         check_fitted(self, "chol_")
         with single_threaded():
-            moments = self._moments(self._standardise(x), with_jacobian=True)
-        mean, std, jac, jvar = self._to_original(*moments)
+            q = check_query(x, self.dim_)
+            moments = self._moments(self.frame_(q), with_jacobian=True)
+            mean, std, jac, jvar = self._to_original(*moments)
+            if self.constrained_:
+                mean, jac = self.steps_.compose(q, lambda _: (mean, jac), with_jacobian=True)
         return mean, std, jac, jvar
 
     def posterior_cov(self, x: np.ndarray) -> np.ndarray:
@@ -353,7 +389,8 @@ class SVGPResidual(ResidualModel):
         return 0.5 * (cov + np.swapaxes(cov, 1, 2)) * self.y_scale_**2
 
     def sample(self, x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-        """x (M, d) -> (n, M, d) joint samples of the variational posterior of psi at x."""
+        """x (M, d) -> (n, M, d) joint samples of the variational posterior of psi at x (about the
+        composition's mean when the invertibility constraint is active)."""
         mean = self.predict(x)
         n = check_sample_args(n, rng)
         cov = self.posterior_cov(x)
@@ -394,7 +431,10 @@ class SVGPResidual(ResidualModel):
             "y_scale": float(self.y_scale_),
             "outputscale": float(self.outputscale_),
             "noise": float(self.noise_),
+            "invertible": bool(self.invertible),
+            "min_det": float(self.min_det),
         }
+        add_steps_state(self, arrays, params)
         return arrays, params
 
     @classmethod
@@ -403,7 +443,7 @@ class SVGPResidual(ResidualModel):
             model = cls(**{k: params[k] for k in (
                 "n_inducing", "n_iter", "batch_size", "lr", "ngd_lr", "optimizer", "init",
                 "learn_inducing", "jitter", "noise_floor", "seed",
-            )})
+            )}, **{k: params[k] for k in ("invertible", "min_det") if k in params})
             model.dim_ = int(params["dim"])
             model.y_scale_ = float(params["y_scale"])
             model.outputscale_ = float(params["outputscale"])
@@ -420,4 +460,5 @@ class SVGPResidual(ResidualModel):
         if model.q_mean_.shape != (d, m) or model.q_cov_.shape != (d, m, m) or model.lengthscale_.shape != (d,):
             raise ValueError("svgp state: inconsistent array shapes")
         model._precompute()
+        read_steps_state(model, arrays, params)
         return model
