@@ -92,7 +92,12 @@ class AffineMap:
         return m
 
 
-#: ``rotation="auto"``: fewer keypoint groups than this leave the rotation out of gamma
+#: ``rotation="auto"`` with groups that each determine their own rotation (a tag's centre and
+#: corners): the rotation is kept when every group's own rotation is within this many degrees of
+#: the global one (the scene moved rigidly), else left out (the objects moved or the body deformed
+#: separately, and the global rotation is none of theirs)
+AUTO_RIGID_TOL_DEG = 5.0
+#: otherwise, fewer keypoint groups than this leave the rotation out of gamma
 AUTO_MIN_GROUPS = 5
 #: ... and so does a keypoint set whose second principal spread is below this fraction of the first
 AUTO_COLLINEAR_TOL = 0.15
@@ -108,7 +113,14 @@ def choose_rotation(source: np.ndarray, target: np.ndarray, groups=None, scale: 
     every label, however far from them: an error of a few degrees moves a label 0.7 m away by
     centimetres, and on the real dressing data (4 tag centres) the approach's start by 50-62 cm.
     ``groups`` (N,) labels keypoints that are not independent observations (the centre and the
-    corners of one tag); without it every keypoint is its own group. Rules, in order: fewer than
+    corners of one tag); without it every keypoint is its own group.
+
+    Where every group determines its own rotation (its keypoints span a plane or more: a tag's
+    cube corners observe the tag's orientation), the rule is whether they agree: each group's own
+    rotation (Kabsch on its keypoints) within :data:`AUTO_RIGID_TOL_DEG` of the global one -> the
+    scene moved as one rigid body and the rotation is kept; otherwise (two objects moved apart, an
+    arm bent) the global rotation is a compromise that is none of theirs, and it is left out (the
+    residual carries each group's own motion). Otherwise, in order: fewer than
     :data:`AUTO_MIN_GROUPS` groups -> no rotation; source nearly collinear (second principal
     spread < :data:`AUTO_COLLINEAR_TOL` x the first) -> no rotation; else the rotation if its
     leave-one-group-out RMSE of gamma is < :data:`AUTO_LOO_GAIN` x that of the translation.
@@ -118,6 +130,10 @@ def choose_rotation(source: np.ndarray, target: np.ndarray, groups=None, scale: 
     if len(g) != n:
         raise ValueError(f"groups: {len(g)} labels for {n} keypoints")
     names = list(dict.fromkeys(g.tolist()))
+    if groups is not None:
+        rigid = _rigid_groups(source, target, g, names, scale)
+        if rigid is not None:
+            return rigid
     if len(names) < AUTO_MIN_GROUPS:
         return False, f"rotation off: {len(names)} keypoint group(s) < {AUTO_MIN_GROUPS} do not determine it"
     sv = np.linalg.svd(source - source.mean(axis=0), compute_uv=False)
@@ -140,3 +156,30 @@ def choose_rotation(source: np.ndarray, target: np.ndarray, groups=None, scale: 
         f"{loo[False]:.3g} without ({len(names)} groups)"
     )
 
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """The angle (degrees) of a rotation matrix R (d, d), d in {2, 3}."""
+    if R.shape == (2, 2):
+        return float(np.degrees(abs(np.arctan2(R[1, 0], R[0, 0]))))
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _rigid_groups(source, target, g, names, scale):
+    """The rule for groups that each determine their own rotation, or None where one does not."""
+    d = source.shape[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        own = {}
+        for name in names:
+            m = AffineMap(scale=scale).fit(source[g == name], target[g == name])
+            if (g == name).sum() < d or m.rank_ < d - 1:
+                return None
+            own[name] = m.rotation_
+        R = AffineMap(scale=scale).fit(source, target).rotation_
+    apart = {name: rotation_angle_deg(Rg @ R.T) for name, Rg in own.items()}
+    worst = max(apart, key=apart.get)
+    if apart[worst] <= AUTO_RIGID_TOL_DEG:
+        return True, (f"rotation on: every group's own rotation within {apart[worst]:.1f} deg of the global "
+                      f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups move rigidly)")
+    return False, (f"rotation off: group {worst}'s own rotation is {apart[worst]:.1f} deg from the global "
+                   f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups do not move rigidly)")

@@ -11,12 +11,34 @@ from ptcore.affine import choose_rotation
 def test_few_groups_or_collinear_keypoints_leave_the_rotation_out(rng):
     R = Rotation.from_euler("z", 30, degrees=True)
     S = rng.uniform(-0.1, 0.1, (36, 3))
-    groups = np.repeat(["10", "11", "12", "13"], 9)  # four tags, nine points each
-    used, reason = choose_rotation(S, R.apply(S), groups)
+    groups = np.repeat(["10", "11", "12", "13"], 9)
+    # four groups of a single point each: none determines its own rotation
+    used, reason = choose_rotation(S[::9], R.apply(S[::9]), groups[::9])
     assert not used and reason.startswith("rotation off: 4 keypoint group(s) < 5")
     line = np.c_[np.linspace(0, 1, 12), 0.01 * rng.standard_normal((12, 2))]
     used, reason = choose_rotation(line, R.apply(line))
     assert not used and "nearly collinear" in reason
+
+
+def test_groups_that_observe_their_own_rotation_keep_it_when_they_move_rigidly(rng):
+    """Two tags (centre + cube corners each) 0.5 m apart: one rigid motion of both -> on, whatever
+    the number of groups; the box turned by 30 deg on a shelf that stays -> off (the global
+    rotation is neither's)."""
+    cube = np.array([[0, 0, 0]] + [[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * 0.025
+    box, shelf = cube + [0.0, 0.0, 0.0], cube + [0.5, 0.0, 0.1]
+    S = np.vstack([box, shelf])
+    groups = ["0"] * 9 + ["3"] * 9
+    R = Rotation.from_euler("xyz", [5, -10, 30], degrees=True)
+    used, reason = choose_rotation(S, R.apply(S) + [0.2, 0.1, 0.0], groups)
+    assert used and reason.startswith("rotation on: every group's own rotation within 0.0 deg of the global 32.4 deg")
+    turned = Rotation.from_euler("z", 30, degrees=True)
+    T = np.vstack([turned.apply(box - box[0]) + box[0] + [0.1, 0.2, 0.0], shelf])
+    used, reason = choose_rotation(S, T, groups)
+    assert not used and reason.startswith("rotation off: group ") and "(2 groups do not move rigidly)" in reason
+    angle = float(reason.split("rotation is ")[1].split(" deg")[0])
+    assert angle > 10  # the box turned 30 deg about its own centre and moved; the global rotation is neither
+    # the same keypoints without groups: each point its own group, the earlier rules
+    assert choose_rotation(S, T)[1].startswith("rotation off: keypoints nearly collinear")
 
 
 def test_a_rotation_the_keypoints_determine_is_kept(rng):
@@ -35,7 +57,8 @@ def test_rotation_choice_is_saved(tmp_path, rng):
     S = rng.uniform(-0.2, 0.2, (12, 3))
     tp = PolicyTransport(method="affine", rotation="auto").fit(S, S + 0.1, groups=np.repeat([1, 2, 3], 4))
     back = PolicyTransport.load(tp.save(tmp_path / "m"))
-    assert back.rotation == "auto" and back.rotation_used_ is False and back.rotation_reason_ == tp.rotation_reason_
+    assert tp.rotation_reason_.startswith("rotation on: every group's own rotation within 0.0 deg")
+    assert back.rotation == "auto" and back.rotation_used_ is True and back.rotation_reason_ == tp.rotation_reason_
     with pytest.raises(ValueError, match="rotation: expected True, False or 'auto'"):
         PolicyTransport(rotation="yes")
     with pytest.raises(ValueError, match="groups: 3 labels for 12 keypoints"):

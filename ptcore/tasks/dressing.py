@@ -6,8 +6,10 @@ and 4 points on each segment between consecutive tag centres. The paper used the
 only, with which the map folds at a 100-degree elbow; the corners add each segment's orientation,
 the segment points keep the segments straight (docs/policy_and_sim.md).
 Map: ``method="auto"`` (the exact GP at this size), the rotation of gamma chosen by what the
-keypoints determine (``rotation="auto"``: off for the few, nearly collinear tags of an arm, where
-a rotation estimated from them swings the approach 50-60 cm on the real data), RBF from 10 cm, lengthscales bounded below at 15 cm (the tags are 10-24 cm apart; the segment
+keypoints determine (``rotation="auto"``: each tag's corners observe its own rotation; on where
+they all agree with the global one, a rigid motion of the whole arm; off where the arm bent, where
+the global rotation is no segment's and swings the approach 50-60 cm on the real data), RBF from
+10 cm, lengthscales bounded below at 15 cm (the tags are 10-24 cm apart; the segment
 points are interpolations 5 cm apart, not observations, and the default bound lets the map bend
 within a segment).
 """
