@@ -55,6 +55,12 @@ def fit_memory_bytes(n: int, d: int) -> int:
     return int(8 * n * n * (d + 8))
 
 
+def factor_memory_bytes(n: int) -> int:
+    """Peak working memory of the one factorisation on n keypoints after a likelihood search on a
+    subsample (``hyper_subsample``): the kernel matrix, its squared distances and its factor."""
+    return int(8 * n * n * 3)
+
+
 def tie_flat_lengthscales(log_ls: np.ndarray, flat: np.ndarray, log_floor: float = -np.inf) -> np.ndarray:
     """Log lengthscales (d,) with those of the flat axes set to the mean of the others.
 
@@ -102,9 +108,14 @@ class ExactGPResidual(ResidualModel):
         (default). False: the kernel on the inputs and outputs as given, no flattening: the
         authors' (scikit-learn's) GP, for reproducing their plans.
     max_memory_gb : float or None
-        The fit refuses (ValueError) keypoint sets whose working memory, :func:`fit_memory_bytes`
-        (8 N^2 (d + 8) bytes: 3.2 GiB at N = 6,000 in 3-D), would exceed this; None: no bound.
-        Queries run in blocks of at most 256 MiB of working memory.
+        The fit refuses (ValueError) keypoint sets whose working memory would exceed this; None: no
+        bound. It is :func:`fit_memory_bytes` (8 N^2 (d + 8) bytes: 3.2 GiB at N = 6,000 in 3-D) of
+        the likelihood search and :func:`factor_memory_bytes` (24 N^2 bytes: 2.2 GiB at 10,000) of
+        the final factorisation. Queries run in blocks of at most 256 MiB of working memory.
+    hyper_subsample : int or None
+        Above this many keypoints the hyperparameters maximise the likelihood of a random subset of
+        this size (seeded), and the GP is then factorised once on all keypoints (an O(N^3) search
+        at 4,096 keypoints took 9 minutes here); None: always all keypoints.
     flat_tol : float
         An axis along which the keypoints spread less than ``flat_tol`` x their spacing is flat.
     principal_axes : bool
@@ -124,7 +135,8 @@ class ExactGPResidual(ResidualModel):
 
     Fitted attributes: ``lengthscale_`` (d,) along the principal axes ``frame_.axes_``,
     ``signal_var_``, ``noise_var_`` (all in original units), ``log_marginal_likelihood_``,
-    ``n_iter_``, the factorisation ``chol_``, ``alpha_``; ``steps_`` (the invertibility constraint's
+    ``n_iter_``, ``hyper_points_`` (keypoints the likelihood search saw), the factorisation
+    ``chol_``, ``alpha_``; ``steps_`` (the invertibility constraint's
     :class:`~ptcore.maps.invertible.InvertibleSteps`, None when off or nothing to constrain),
     ``constrained_`` (bool: the fitted GP folded and the map is a composition of steps) and
     ``constraint_`` (one line: how many steps, the smallest det on the check points, the keypoint
@@ -152,6 +164,7 @@ class ExactGPResidual(ResidualModel):
         optimize_noise: bool = True,
         normalize: bool = True,
         max_memory_gb: float | None = 4.0,
+        hyper_subsample: int | None = 2000,
         invertible: bool = True,
         min_det: float = MIN_DET,
     ):
@@ -174,6 +187,7 @@ class ExactGPResidual(ResidualModel):
         self.optimize_noise = optimize_noise
         self.normalize = normalize
         self.max_memory_gb = max_memory_gb
+        self.hyper_subsample = hyper_subsample
         self.invertible = invertible
         self.min_det = min_det
 
@@ -186,7 +200,8 @@ class ExactGPResidual(ResidualModel):
         inputs, targets = check_training(inputs, targets)
         self._check_options()
         n, d = inputs.shape
-        need = fit_memory_bytes(n, d)
+        sub = self._subsample_size(n)
+        need = fit_memory_bytes(n, d) if sub is None else max(fit_memory_bytes(sub, d), factor_memory_bytes(n))
         if self.max_memory_gb is not None and need > float(self.max_memory_gb) * 2**30:
             raise ValueError(
                 f"inputs: an exact GP on {n} keypoints needs about {need / 2**30:.2f} GiB "
@@ -203,9 +218,16 @@ class ExactGPResidual(ResidualModel):
         u = self.frame_.training_inputs(inputs)
         z = targets / self.y_scale_
         self.train_u_ = u
+        self._spacing = spacing(u)  # of all keypoints, also where the search sees a subset
+        hu, hz = u, z
+        self.hyper_points_ = n
+        if sub is not None:  # a seeded random subset for the likelihood search
+            pick = np.sort(np.random.default_rng(int(self.seed)).choice(n, size=sub, replace=False))
+            hu, hz = u[pick], z[pick]
+            self.hyper_points_ = sub
 
         log_noise_min = 2 * np.log(self.noise_min)
-        theta = self._initial_theta(u, z, d, log_noise_min)
+        theta = self._initial_theta(hu, hz, d, log_noise_min)
         self.n_iter_ = 0
         if degenerate:
             # No residual to explain (e.g. a rigid motion): psi = 0 and no deformation uncertainty.
@@ -213,10 +235,10 @@ class ExactGPResidual(ResidualModel):
             theta[d + 1] = log_noise_min
         elif self.optimize:
             with single_threaded():
-                theta = self._optimize(theta, u, z, log_noise_min)
+                theta = self._optimize(theta, hu, hz, log_noise_min)
                 cap = self._lengthscale_cap(theta[:d])
                 if cap is not None:  # again, with no axis longer than the widest one
-                    theta = self._optimize(theta, u, z, log_noise_min, upper=cap)
+                    theta = self._optimize(theta, hu, hz, log_noise_min, upper=cap)
             theta[:d] = tie_flat_lengthscales(theta[:d], self.frame_.flat_, self._log_flat_floor(targets))
         self._set_hyperparameters(theta)
         with single_threaded():
@@ -243,6 +265,13 @@ class ExactGPResidual(ResidualModel):
                                       as_number("min_det", self.min_det), seed=self.seed).fit(first, inputs, targets, points)
         self.constrained_ = self.steps_.constrained
         self.constraint_ = self.steps_.describe()
+
+    def _subsample_size(self, n: int) -> int | None:
+        """Keypoints the likelihood search sees when it is a subset, else None."""
+        if self.hyper_subsample is None or not self.optimize:
+            return None
+        k = as_count("hyper_subsample", self.hyper_subsample, minimum=2)
+        return k if n > k else None
 
     def _check_options(self):
         as_number("noise_min", self.noise_min)
@@ -389,7 +418,7 @@ class ExactGPResidual(ResidualModel):
         does not lower it without end)."""
         if self.min_lengthscale is not None:
             return float(self.min_lengthscale) / self.x_scale_
-        return max(spacing(u), _MIN_LENGTHSCALE_EXTENT)
+        return max(getattr(self, "_spacing", None) or spacing(u), _MIN_LENGTHSCALE_EXTENT)
 
     def _set_hyperparameters(self, theta):
         d = len(theta) - 2
@@ -518,7 +547,7 @@ class ExactGPResidual(ResidualModel):
             "y_scale": self.y_scale_,
             "lengthscale": self.lengthscale_.tolist(), "signal_var": self.signal_var_,
             "noise_var": self.noise_var_, "log_marginal_likelihood": self.log_marginal_likelihood_,
-            "n_iter": self.n_iter_,
+            "n_iter": self.n_iter_, "hyper_points": int(self.hyper_points_),
             "options": {
                 "lengthscale": None if self.lengthscale is None else np.asarray(self.lengthscale).tolist(),
                 "signal_std": self.signal_std, "noise_std": self.noise_std, "noise_min": self.noise_min,
@@ -528,7 +557,7 @@ class ExactGPResidual(ResidualModel):
                 "lengthscale_bounds": None if self.lengthscale_bounds is None else [float(b) for b in self.lengthscale_bounds],
                 "signal_var_bounds": None if self.signal_var_bounds is None else [float(b) for b in self.signal_var_bounds],
                 "isotropic": self.isotropic, "optimize_noise": self.optimize_noise, "normalize": self.normalize,
-                "max_memory_gb": self.max_memory_gb, "invertible": self.invertible, "min_det": self.min_det,
+                "max_memory_gb": self.max_memory_gb, "hyper_subsample": self.hyper_subsample, "invertible": self.invertible, "min_det": self.min_det,
             },
         }
         add_steps_state(self, arrays, params)
@@ -544,6 +573,7 @@ class ExactGPResidual(ResidualModel):
         model._set_hyperparameters(arrays["theta"])
         model.log_marginal_likelihood_ = params["log_marginal_likelihood"]
         model.n_iter_ = params["n_iter"]
+        model.hyper_points_ = int(params.get("hyper_points", len(model.train_u_)))
         read_steps_state(model, arrays, params)
         return model
 

@@ -219,6 +219,8 @@ def transport_metrics(tp, out) -> dict:
         "velocity_var_mean": float(np.mean(np.sum(vv, axis=1))),
         "rotation": bool(getattr(tp, "rotation_used_", tp.rotation is True)),
         "rotation_reason": str(getattr(tp, "rotation_reason_", "")),
+        # whether the residual folded and was made a composition of steps with det J > 0
+        "map_constraint": str(getattr(tp.residual_, "constraint_", "off")) if tp.residual_ is not None else "off",
         # labels far beyond the keypoints, and how far the rotation of gamma moves them there
         "n_far_labels": int(out.n_far),
         "far_affine_shift_max": float(np.max(out.affine_shift[out.far_from_keypoints]))
