@@ -95,3 +95,33 @@ def test_largest_step_keeps_the_det_above_its_bound():
     np.testing.assert_allclose(det, [1 - 2 * lam, (1 + 0.5 * lam) ** 2])
     assert largest_step(np.zeros((3, 2, 2)))[0] == 1.0
     assert largest_step(np.array([[[-200.0, 0.0], [0.0, 0.0]]]))[0] == 0.0
+
+
+def test_exact_gp_searches_its_hyperparameters_on_a_subsample_of_many_keypoints(rng, tmp_path):
+    from ptcore.maps.gp import ExactGPResidual, factor_memory_bytes, fit_memory_bytes
+
+    x = rng.uniform(-1, 1, (600, 2))
+    y = 0.1 * np.c_[np.sin(2 * x[:, 0]), np.cos(3 * x[:, 1])]
+    model = ExactGPResidual(hyper_subsample=150).fit(x, y)
+    assert model.hyper_points_ == 150 and model.train_u_.shape == (600, 2)
+    assert np.sqrt(np.mean((model.predict(x) - y) ** 2)) < 1e-3
+    full = ExactGPResidual(hyper_subsample=None).fit(x, y)
+    assert full.hyper_points_ == 600
+    np.testing.assert_allclose(model.lengthscale_, full.lengthscale_, rtol=0.5)
+    back = PolicyTransport(method="gp", hyper_subsample=150).fit(x, x + y)
+    assert PolicyTransport.load(back.save(tmp_path / "m")).residual_.hyper_points_ == 150
+    # the bound: the search on the subsample and the one factorisation on all keypoints
+    assert factor_memory_bytes(10_000) / 2**30 == pytest.approx(2.235, abs=1e-3)
+    assert fit_memory_bytes(10_000, 3) / 2**30 > 8
+    with pytest.raises(ValueError, match=r"inputs: an exact GP on 3000 keypoints needs about 0.33 GiB \(max_memory_gb=0.1\)"):
+        ExactGPResidual(max_memory_gb=0.1).fit(rng.uniform(size=(3000, 3)), rng.uniform(size=(3000, 3)))
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+def test_det_polynomial_is_det_of_i_plus_lambda_j(rng, d):
+    from ptcore.maps.invertible import det_polynomial
+
+    jac = rng.normal(size=(20, d, d))
+    c = det_polynomial(jac)
+    for lam in (0.0, 0.37, 1.0):
+        np.testing.assert_allclose(c @ lam ** np.arange(d + 1), np.linalg.det(np.eye(d) + lam * jac), atol=1e-12)

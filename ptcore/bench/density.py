@@ -5,8 +5,10 @@ n x n grids by bicubic interpolation over the grid indices (N = 400, 1,024, 2,02
 by default), so every N describes the same surface pair; the labels are the real demonstration
 (263 positions, a wiping motion 1-20 mm above the surface). Per method and N: the fraction of
 labels with det J > 0 and the smallest det J, the keypoint RMSE, the fit time and the peak
-memory of the fit (resident set size sampled every 5 ms, above what the process held before).
-The exact GP is skipped above ``--max-exact`` keypoints (its fit is O(N^3): minutes at 4,096).
+memory of the fit (resident set size sampled every 5 ms, above what the process held before),
+and the invertibility constraint's line (``no fold`` or ``constrained: ...``). The exact GP is
+skipped above ``--max-exact`` keypoints; above 2,000 its hyperparameters come from a 2,000-point
+subsample and it is factorised once on all (about 1.5 minutes at 4,096 and at 10,000, 2.4 GiB).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ def add_arguments(p):
     p.add_argument("--targets", default="0,1,2", help="cleaning target indices")
     p.add_argument("--sides", default="20,32,45,64,100", help="grid sides n (N = n^2)")
     p.add_argument("--methods", default="gp,svgp,auto", help="transport methods")
-    p.add_argument("--max-exact", type=int, default=2100, help="largest N fitted with method gp")
+    p.add_argument("--max-exact", type=int, default=10000, help="largest N fitted with method gp")
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
 
 
@@ -78,7 +80,7 @@ def run_one(method: str, S: np.ndarray, T: np.ndarray, X: np.ndarray, seed: int 
         out = tp.transport(X)
     row = {"method": method, "n_keypoints": len(S), "fit_seconds": seconds, "peak_memory_mb": mem.peak_bytes / 2**20,
            "keypoint_rmse": tp.keypoint_rmse, "det_positive": out.det_positive_fraction,
-           "min_det": float(out.jacobian_det.min())}
+           "min_det": float(out.jacobian_det.min()), "constraint": tp.constraint_}
     if method == "auto":
         row["method_used"] = tp.residual_.method_used_
     return row
@@ -107,7 +109,8 @@ def run(args) -> int:
     print_machine()
     PolicyTransport(method="svgp", n_iter=2).fit(src["source_points"][:50], src["source_points"][:50] + 0.01)  # warm-up
     rows = []
-    head = ["target", "N", "method", "det J>0", "min det J", "keypoint RMSE [m]", "fit [s]", "peak memory [MiB]"]
+    head = ["target", "N", "method", "det J>0", "min det J", "keypoint RMSE [m]", "fit [s]", "peak memory [MiB]",
+            "constraint"]
     print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for k in targets:
         tgt = np.load(folder / f"target_{k}.npz")["target_points"]
@@ -120,7 +123,8 @@ def run(args) -> int:
                 rows.append(row)
                 used = f" ({row['method_used']})" if "method_used" in row else ""
                 print(f"| {k} | {len(S)} | {m}{used} | {100 * row['det_positive']:.1f} % | {row['min_det']:.3f} | "
-                      f"{row['keypoint_rmse']:.2e} | {row['fit_seconds']:.2f} | {row['peak_memory_mb']:.0f} |", flush=True)
+                      f"{row['keypoint_rmse']:.2e} | {row['fit_seconds']:.2f} | {row['peak_memory_mb']:.0f} | "
+                      f"{row['constraint'].split(' (')[0]} |", flush=True)
     if args.json:
         from ptcore.io import atomic_write_text
 

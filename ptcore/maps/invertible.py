@@ -60,11 +60,30 @@ def check_points(frame: PrincipalFrame, train_u: np.ndarray, lengthscale_u: np.n
     return frame.center_ + frame.scale_ * (u @ frame.axes_.T)
 
 
+def det_polynomial(jac: np.ndarray) -> np.ndarray:
+    """jac (P, d, d) -> coefficients (P, d + 1) of det(I + lam J) = sum_k c_k lam^k (c_0 = 1): the
+    elementary symmetric polynomials of J's eigenvalues, from traces and the determinant."""
+    p, d = jac.shape[0], jac.shape[-1]
+    c = np.empty((p, d + 1))
+    c[:, 0] = 1.0
+    tr = np.trace(jac, axis1=1, axis2=2)
+    if d == 1:
+        c[:, 1] = tr
+    elif d == 2:
+        c[:, 1], c[:, 2] = tr, np.linalg.det(jac)
+    elif d == 3:
+        tr2 = np.einsum("pij,pji->p", jac, jac)
+        c[:, 1], c[:, 2], c[:, 3] = tr, 0.5 * (tr * tr - tr2), np.linalg.det(jac)
+    else:
+        c[:] = np.real(np.array([np.poly(-m) for m in np.linalg.eigvals(jac)]))  # [1, e_1, ..., e_d]
+    return c
+
+
 def largest_step(jac: np.ndarray, min_det: float = MIN_DET) -> tuple[float, np.ndarray]:
     """jac (P, d, d) of a step's residual -> (lam, det (P,) of I + lam J): the largest lam on a grid of
     (0, 1] with det(I + mu J) >= min_det at every point for every mu <= lam (0 if none)."""
-    mu = np.linalg.eigvals(jac)  # det(I + lam J) = prod_i (1 + lam mu_i)
-    det = np.real(np.prod(1.0 + _LAMBDAS[:, None, None] * mu[None], axis=-1))  # (L, P)
+    powers = _LAMBDAS[:, None] ** np.arange(jac.shape[-1] + 1)[None, :]  # (L, d + 1)
+    det = powers @ det_polynomial(jac).T  # (L, P)
     ok = np.all(det >= min_det, axis=1)
     bad = np.flatnonzero(~ok)
     k = len(_LAMBDAS) - 1 if len(bad) == 0 else max(int(bad[0]) - 1, 0)
