@@ -15,6 +15,7 @@ Per target of cleaning (0-2), dressing (0-7) and reshelving (0-9) in
   (theirs was trained 5 epochs in float32; not reproducible to the millimetre).
 
 Columns: keypoint RMSE, fraction of demonstration labels with det J > 0 and the smallest det J,
+whether the invertibility constraint changed the map (:mod:`ptcore.maps.invertible`),
 and the distance of the transported demonstration to the authors' planned rollout
 (``rollout_position`` / ``rollout_quaternion``), median and max, in position (m) and orientation
 (degrees). The authors' plans are another implementation's output, not ground truth.
@@ -134,7 +135,7 @@ def evaluate(data: Path, task: str, k: int, config: str) -> dict:
         "min_det": float(out.jacobian_det.min()),
         "position_median": float(np.median(dp)), "position_max": float(dp.max()),
         "angle_median": float(np.median(dq)), "angle_max": float(dq.max()), "seconds": seconds,
-        "rotation_used": tp.rotation_used_, "rotation_reason": tp.rotation_reason_,
+        "rotation_used": tp.rotation_used_, "rotation_reason": tp.rotation_reason_, "constraint": tp.constraint_,
         "n_far": out.n_far, "max_far_shift": float(out.affine_shift[out.far_from_keypoints].max(initial=0.0)),
     }
 
@@ -158,7 +159,7 @@ def run(args) -> int:
     rows = [evaluate(data, t, k, c) for t in tasks for k in range(n_targets(data, t)) for c in configs]
     head = ["task", "target", "config", "N", "keypoint RMSE [m]", "det J>0", "min det J",
             "plan dist. median / max [cm]", "plan angle median / max [deg]", "rotation", "far labels (max shift [cm])",
-            "fit+transport [s]"]
+            "fit+transport [s]", "det J constraint"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append(
@@ -166,7 +167,8 @@ def run(args) -> int:
             f"{100 * r['det_positive']:.1f} % | {r['min_det']:.3f} | "
             f"{100 * r['position_median']:.2f} / {100 * r['position_max']:.2f} | "
             f"{r['angle_median']:.2f} / {r['angle_max']:.2f} | {'on' if r['rotation_used'] else 'off'} | "
-            f"{r['n_far']} ({100 * r['max_far_shift']:.1f}) | {r['seconds']:.2f} |"
+            f"{r['n_far']} ({100 * r['max_far_shift']:.1f}) | {r['seconds']:.2f} | "
+            f"{r['constraint'].split(' (')[0].replace('constrained: ', '')} |"
         )
     text = "\n".join(lines)
     if args.markdown:
