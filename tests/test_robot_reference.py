@@ -132,7 +132,9 @@ def test_pt_bench_robot_and_density_run(reference_dir, tmp_path, capsys):
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 20 and all(r["det_positive"] == 1.0 for r in rows)
     assert max(r["position_max"] for r in rows if r["config"] == "paper") < 1e-3
-    assert all(r["rotation_reason"].startswith("rotation off: 2 keypoint group(s)") for r in rows if r["config"] == "auto")
+    assert all(r["rotation_reason"].startswith("rotation off: group ") and "(2 groups do not move rigidly)" in r["rotation_reason"]
+               for r in rows if r["config"] == "auto")
+    assert all(r["constraint"] == "off" for r in rows if r["config"] == "paper")
     assert "| reshelving | 9 | paper | 26 |" in capsys.readouterr().out
     out = tmp_path / "density.json"
     assert main(["bench", "density", "--data", str(reference_dir), "--targets", "1", "--sides", "12,30",
