@@ -19,7 +19,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ptcore.episodes import Episode
-from ptcore.episodes.io import _encode_metadata_value, _ns
+from ptcore.episodes.metadata import _encode_metadata_value
+from ptcore.episodes.writer import _ns
 from ptcore.episodes.schemas import schema_json
 
 FRANKA_TOPICS = {

@@ -10,7 +10,7 @@ import pytest
 
 from ptcore.episodes import EpisodeError, read_episode
 from ptcore.episodes.adapters import FieldError, adapter_for
-from ptcore.episodes.io import _decode_image
+from ptcore.episodes.reader import _decode_image
 
 
 @pytest.mark.parametrize("enc, channels, dtype", [("rgb8", 3, "u1"), ("bgr8", 3, "u1"), ("rgba8", 4, "u1"), ("bgra8", 4, "u1"),
@@ -178,7 +178,7 @@ def test_frame_transforms_on_the_projects_tf_topic_read_and_validate(tmp_path):
     from mcap.writer import Writer
 
     from ptcore.episodes.inspect import validate_file
-    from ptcore.episodes.io import _time
+    from ptcore.episodes.writer import _time
     from ptcore.episodes.schemas import schema_json
 
     src = read_episode("data/reshelving/scene_1.mcap")

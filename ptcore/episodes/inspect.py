@@ -6,7 +6,7 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from ptcore.episodes.io import (METADATA_NAME, EpisodeError, _channels, _decode_metadata_value, _describe, _iter_source,
+from ptcore.episodes.reader import (METADATA_NAME, EpisodeError, _channels, _decode_metadata_value, _describe, _iter_source,
                                 read_episode, resolve_roles)
 from ptcore.episodes.profile import ROLES, as_profile, profile_toml
 from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS
@@ -92,7 +92,7 @@ def guess_profile(path: str | Path, profile=None) -> str:
     The base frame is the pose topic's ``frame_id`` when the file has a pose, else the root of
     its TF tree (the one frame that is nobody's child), else ``base``.
     """
-    from ptcore.episodes.io import iter_messages
+    from ptcore.episodes.reader import iter_messages
     from ptcore.episodes.adapters import adapter_for
 
     path = Path(path)

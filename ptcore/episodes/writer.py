@@ -1,0 +1,242 @@
+"""Write episodes as MCAP (the project's JSON layout) or rosbag2 folders, atomically.
+
+A temp file (or folder) in the destination folder, then ``os.replace``: the output appears complete
+or not at all.
+"""
+
+from __future__ import annotations
+
+import base64
+import heapq
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from ptcore.episodes.metadata import METADATA_NAME, _encode_metadata_value
+from ptcore.episodes.profile import as_profile
+from ptcore.episodes.schemas import TOPIC_SCHEMAS, schema_json
+from ptcore.episodes.types import Episode
+
+__all__ = ["write_episode", "OUTPUT_FORMATS"]
+
+
+def _time(ns: int) -> dict:
+    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
+
+
+def _ns(stamp: float) -> int:
+    return int(round(float(stamp) * 1e9))
+
+
+def _xyz(v) -> dict:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _xyzw(q) -> dict:
+    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
+
+
+def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, dict]]]:
+    """topic -> generator of (log_time_ns, message dict) in time order (generated lazily)."""
+    from scipy.spatial.transform import Rotation
+
+    streams: dict[str, Iterator] = {}
+    if ep.stamps is not None:
+        ns = [_ns(s) for s in ep.stamps]
+
+        def pose():
+            for i, n in enumerate(ns):
+                yield n, {"timestamp": _time(n), "frame_id": "base",
+                          "pose": {"position": _xyz(ep.positions[i]), "orientation": _xyzw(ep.orientations[i])}}
+        streams["/ee/pose"] = pose()
+        if ep.velocities is not None:
+            def twist():
+                for i, n in enumerate(ns):
+                    m = {"timestamp": _time(n), "frame_id": "base", "linear": _xyz(ep.velocities[i])}
+                    if ep.angular_velocities is not None:
+                        m["angular"] = _xyz(ep.angular_velocities[i])
+                    yield n, m
+            streams["/ee/twist"] = twist()
+        def matrix(arr):
+            for i, n in enumerate(ns):
+                yield n, {"timestamp": _time(n), "frame_id": "base", "matrix": [float(v) for v in arr[i].reshape(9)]}
+
+        def vector(arr):
+            for i, n in enumerate(ns):
+                yield n, {"timestamp": _time(n), "frame_id": "base", "vector": _xyz(arr[i])}
+
+        def scalar(arr):
+            for i, n in enumerate(ns):
+                yield n, {"timestamp": _time(n), "value": float(arr[i])}
+
+        for topic, arr, gen in (("/ee/stiffness", ep.stiffness, matrix), ("/ee/damping", ep.damping, matrix),
+                                ("/ee/gripper", ep.gripper, scalar), ("/ee/pose_std", ep.position_std, vector),
+                                ("/ee/twist_var", ep.velocity_var, vector)):
+            if arr is not None:
+                streams[topic] = gen(arr)
+
+    cams = sorted(ep.cameras, key=lambda c: c.stamp)
+    if cams:
+        def calibration():
+            for c in cams:
+                if c.K is None:
+                    continue
+                n = _ns(c.stamp)
+                shape = (c.color if c.color is not None else c.depth).shape
+                K = np.asarray(c.K, dtype=float)
+                D = [] if c.distortion is None else [float(v) for v in np.ravel(c.distortion)]
+                P = np.zeros((3, 4))
+                P[:, :3] = K
+                yield n, {"timestamp": _time(n), "frame_id": c.frame_id, "width": int(shape[1]), "height": int(shape[0]),
+                          "distortion_model": "plumb_bob" if len(D) <= 5 else "rational_polynomial", "D": D,
+                          "K": [float(v) for v in K.reshape(9)], "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                          "P": [float(v) for v in P.reshape(12)]}
+
+        def tf():
+            for c in cams:
+                if c.T_base_camera is None:
+                    continue
+                n = _ns(c.stamp)
+                T = np.asarray(c.T_base_camera, dtype=float)
+                q = Rotation.from_matrix(T[:3, :3]).as_quat()
+                yield n, {"timestamp": _time(n), "parent_frame_id": "base", "child_frame_id": c.frame_id,
+                          "translation": _xyz(T[:3, 3]), "rotation": _xyzw(q)}
+
+        def color():
+            import cv2
+
+            for c in cams:
+                if c.color is None:
+                    continue
+                n = _ns(c.stamp)
+                params = [cv2.IMWRITE_PNG_COMPRESSION, 9] if image_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, 95]
+                ok, buf = cv2.imencode("." + image_format, np.ascontiguousarray(c.color[:, :, ::-1]), params)
+                if not ok:
+                    raise ValueError(f"cannot encode a {c.color.shape} image as {image_format}")
+                yield n, {"timestamp": _time(n), "frame_id": c.frame_id,
+                          "data": base64.b64encode(buf.tobytes()).decode("ascii"), "format": image_format}
+
+        def depth():
+            for c in cams:
+                if c.depth is None:
+                    continue
+                n = _ns(c.stamp)
+                d = np.ascontiguousarray(c.depth, dtype="<f4")
+                yield n, {"timestamp": _time(n), "frame_id": c.frame_id, "width": int(d.shape[1]),
+                          "height": int(d.shape[0]), "encoding": "32FC1", "step": int(d.shape[1] * 4),
+                          "data": base64.b64encode(d.tobytes()).decode("ascii")}
+        streams["/camera/calibration"] = calibration()
+        streams["/tf"] = tf()
+        streams["/camera/color"] = color()
+        streams["/camera/depth"] = depth()
+
+    if ep.point_clouds:
+        def points():
+            for pc in sorted(ep.point_clouds, key=lambda p: p.stamp):
+                n = _ns(pc.stamp)
+                p = np.ascontiguousarray(np.asarray(pc.points, dtype=float), dtype="<f4")
+                yield n, {"timestamp": _time(n), "frame_id": pc.frame_id,
+                          "pose": {"position": _xyz([0, 0, 0]), "orientation": _xyzw([0, 0, 0, 1])},
+                          "point_stride": 12,
+                          "fields": [{"name": k, "offset": 4 * i, "type": 7} for i, k in enumerate("xyz")],
+                          "data": base64.b64encode(p.tobytes()).decode("ascii")}
+        streams["/scene/points"] = points()
+    if ep.keypoints:
+        def kps():
+            for kp in sorted(ep.keypoints, key=lambda k: k.stamp):
+                n = _ns(kp.stamp)
+                yield n, {"timestamp": _time(n), **kp.to_json()}
+        streams["/scene/keypoints"] = kps()
+    return streams
+
+
+OUTPUT_FORMATS = ("mcap", "ros2")
+
+
+def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *, protect: Iterable[str | Path] = (),
+                  compression: str = "zstd", chunk_size: int = 1 << 20, image_format: str = "png",
+                  format: str = "mcap", profile=None) -> Path:
+    """Write ``episode`` to ``path``; returns the path.
+
+    format: ``"mcap"`` (the project's JSON layout, one file) or ``"ros2"`` (the labels as a
+    rosbag2 folder of standard ROS 2 messages on the ``profile``'s topics, in its base frame; see
+    :mod:`ptcore.episodes.ros2`). Atomic: the file or folder appears complete or not at all
+    (written beside the target, then renamed). Refuses (ValueError) to write onto
+    ``episode.path`` or any path in ``protect`` (the inputs of the run), and (FileExistsError)
+    onto an existing file unless ``overwrite``. Metadata values that are not strings are JSON-encoded.
+    """
+    from mcap.writer import CompressionType, Writer
+
+    from ptcore import __version__
+    from ptcore.io import atomic_output
+
+    path = Path(path)
+    sources = [Path(p) for p in protect] + ([episode.path] if episode.path is not None else [])
+    for src in sources:
+        if _same_file(path, src):
+            raise ValueError(f"{path}: refusing to overwrite an input of this run ({src})")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
+    if format not in OUTPUT_FORMATS:
+        raise ValueError(f"format: {format!r} is not one of {', '.join(OUTPUT_FORMATS)}")
+    if format == "ros2":
+        from ptcore.episodes.ros2 import write_rosbag2
+
+        episode.validate(str(path))
+        meta = {"role": episode.role, "task": episode.task}
+        meta.update({str(k): _encode_metadata_value(v) for k, v in episode.metadata.items() if k not in ("role", "task")})
+        return write_rosbag2(path, episode, as_profile(profile), overwrite=overwrite, metadata=meta)
+    if image_format not in ("png", "jpeg"):
+        raise ValueError(f"image_format must be 'png' or 'jpeg', got {image_format!r}")
+    episode.validate(str(path))
+    if compression not in ("zstd", "lz4", "none"):
+        raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
+    ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+
+    meta = {"role": episode.role, "task": episode.task}
+    for k, v in episode.metadata.items():
+        if k in ("role", "task"):
+            continue
+        meta[str(k)] = _encode_metadata_value(v)
+
+    with atomic_output(path, overwrite=overwrite) as tmp, open(tmp, "wb") as f:
+        writer = Writer(f, chunk_size=chunk_size, compression=ctype)
+        writer.start(profile="", library=f"ptcore {__version__}")
+        streams = _messages(episode, image_format)
+        channels = {}
+        schema_ids = {}
+        for topic in streams:
+            name = TOPIC_SCHEMAS[topic][0]
+            if name not in schema_ids:
+                schema_ids[name] = writer.register_schema(name=name, encoding="jsonschema",
+                                                          data=schema_json(name).encode())
+            channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[name])
+        merged = heapq.merge(*[_tagged(topic, gen) for topic, gen in streams.items()], key=lambda x: (x[0], x[1]))
+        counts = defaultdict(int)
+        for n, _, topic, m in merged:
+            writer.add_message(channel_id=channels[topic], log_time=n, publish_time=n, sequence=counts[topic],
+                               data=json.dumps(m, separators=(",", ":"), allow_nan=False).encode())
+            counts[topic] += 1
+        writer.add_metadata(METADATA_NAME, meta)
+        writer.finish()
+        f.flush()
+        os.fsync(f.fileno())
+    return path
+
+
+def _tagged(topic: str, gen):
+    for k, (n, m) in enumerate(gen):
+        yield n, k, topic, m
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
