@@ -7,11 +7,9 @@ import pytest
 import mujoco
 
 from ptcore.policy import GPPolicy
-from ptcore.sim.replay import task_model
+from ptcore.sim.replay import replay, task_model
 from ptcore.sim.scripted import cleaning_demo
 from ptcore.viz import mujoco_scene as ms
-
-from tests._replay_recording import recorded_replay
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -103,8 +101,13 @@ def test_capsules_and_boxes_sit_where_mujoco_puts_them(tmp_path):
 
 @pytest.fixture(scope="module")
 def cleaning_replay():
+    # the replay's own records (at the policy rate: one sample per tick)
     policy = GPPolicy().fit(**cleaning_demo())
-    return recorded_replay(policy, "cleaning", duration=2.0)
+    model, data, robot = task_model("cleaning")
+    result = replay(policy, "cleaning", duration=2.0, settle=0.1, model_data=(model, data, robot))
+    R = {k: getattr(result, k) for k in ("record_t", "qpos", "qvel", "force_t", "forces", "contact_t", "contact_pos", "contact_force")}
+    R["attractor"], R["stiffness"] = result.attractors, result.stiffness
+    return result, model, R
 
 
 def _log_replay(rec, model, R, **kw):
