@@ -139,12 +139,22 @@ def generalize(demo: str, scene: str, output: str | None = None, config: dict | 
 @flow(name="pt-generalize-library")
 def generalize_library(demos: list[str], scene: str, output: str | None = None, config: dict | None = None,
                        cache_dir: str | None = ".pt-cache", rerun: dict | None = None, use_cache: bool = True,
-                       select: str = "best", top_k: int = 3, fuse_k: int = 3) -> dict:
+                       select: str = "best", top_k: int = 3, fuse_k: int = 3, workers: int | None = None) -> dict:
     """A library of demonstrations + one scene: :func:`ptcore.pipeline.generalize_library`, one task run
     per stage (every source's pair and fit, through the map cache; then the chosen pair's or the
-    fusion's stages). Returns the metrics row with the ranking (``library``) and, fused, ``fusion``."""
+    fusion's stages). The top-k fits are task runs at once, each fitting in the worker pool of ``pt
+    batch`` (:mod:`flows.pool`, ``workers`` processes, default one per core; 1: one after another in
+    this process). Returns the metrics row with the ranking (``library``) and, fused, ``fusion``."""
+    import os
+
     name = f"library/{Path(scene).stem}"
     cache = pipeline.MapCache(cache_dir) if cache_dir else None
+    n = workers or os.cpu_count() or 1
+    executor = None
+    if n > 1:
+        from flows.pool import PoolExecutor
+
+        executor = PoolExecutor(n)
     hooks = [PrefectHooks(name)]
     rr_hooks = RerunHooks(rerun) if rerun else None
     if rr_hooks is not None:
@@ -152,7 +162,7 @@ def generalize_library(demos: list[str], scene: str, output: str | None = None, 
     try:
         res = pipeline.generalize_library([str(d) for d in demos], str(scene), None if output is None else str(output),
                                           config, cache, select=select, top_k=top_k, fuse_k=fuse_k,
-                                          use_cache=use_cache, hooks=hooks)
+                                          use_cache=use_cache, hooks=hooks, executor=executor)
     finally:
         if rr_hooks is not None:
             rr_hooks.close()
@@ -162,3 +172,34 @@ def generalize_library(demos: list[str], scene: str, output: str | None = None, 
     if rerun and rerun.get("mode") == "save":
         metrics["rerun"] = str(Path(rerun["path"]))
     return metrics
+
+
+def _select_run_name() -> str:
+    from prefect.runtime import flow_run
+
+    return f"select best of {len(flow_run.parameters['pairs'])} pairs"
+
+
+@flow(name="pt-select-pairs", flow_run_name=_select_run_name)
+def select_pairs_flow(pairs: list[list[str]], config: dict | None = None, cache_dir: str | None = ".pt-cache",
+                      use_cache: bool = True, top_k: int = 3, workers: int | None = None) -> tuple[list[list[str]], dict]:
+    """``pt batch --select best``: :func:`ptcore.pipeline.library.select_pairs`, every source's pair and
+    fit stage a task run (the top-k fits of a scene at once, in the worker pool of ``pt batch``:
+    ``workers`` processes, default one per core). -> (pairs kept, {scene: ranking JSON})."""
+    import os
+
+    from ptcore.pipeline.library import select_pairs
+
+    cache = pipeline.MapCache(cache_dir) if cache_dir else None
+    n = workers or os.cpu_count() or 1
+    executor = None
+    if n > 1:
+        from flows.pool import PoolExecutor
+
+        executor = PoolExecutor(n)
+    kept, rankings = select_pairs([(d, s) for d, s in pairs], config, cache, use_cache, top_k, executor=executor,
+                                  hooks=PrefectHooks("library"))
+    for scene, r in rankings.items():
+        if "error" not in r:
+            get_run_logger().info("%s: %s (%s)", scene, r["candidates"][0]["name"], r["candidates"][0]["reason"])
+    return [[str(d), str(s)] for d, s in kept], rankings

@@ -26,6 +26,11 @@ class PrefectOrchestrator:
 
         return generalize_library(*args, **kwargs)
 
+    def select_pairs(self, *args, **kwargs):
+        from flows.core import select_pairs_flow
+
+        return select_pairs_flow(*args, **kwargs)
+
     def batch(self, demos, scenes=None, out_dir="out/batch", config=None, cache_dir=".pt-cache", rerun=None,
               task_runner="default", dask_address=None, *args, **kwargs) -> dict:
         """The ``pt-batch`` flow; its dict also when pairs failed (the flow run is ``Failed``, the CLI exits 1).

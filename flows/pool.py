@@ -19,7 +19,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
-__all__ = ["run_in_pool", "get_pool", "shutdown", "BrokenProcessPool"]
+__all__ = ["PoolExecutor", "run_in_pool", "get_pool", "shutdown", "BrokenProcessPool"]
 
 _POOLS: dict[int, ProcessPoolExecutor] = {}
 _LOCK = threading.Lock()
@@ -76,6 +76,31 @@ def run_in_pool(workers: int, fn, *args, **kwargs):
     except BrokenProcessPool:
         _discard(workers, pool)
         raise
+
+
+class PoolExecutor:
+    """The pool of ``workers`` processes as an executor (``submit(fn, *args) -> Future``) for ptcore's
+    ``executor`` options (the library's ranking fits): the batch's own worker processes, kept between
+    calls. A worker that died breaks the pool: it is replaced and the call's future fails with
+    :class:`BrokenProcessPool` (the Prefect task's retry runs it again)."""
+
+    def __init__(self, workers: int):
+        self.workers = int(workers)
+
+    def submit(self, fn, /, *args, **kwargs):
+        pool = get_pool(self.workers)
+        try:
+            future = pool.submit(fn, *args, **kwargs)
+        except BrokenProcessPool:
+            _discard(self.workers, pool)
+            raise
+
+        def discard_if_broken(f):
+            if not f.cancelled() and isinstance(f.exception(), BrokenProcessPool):
+                _discard(self.workers, pool)
+
+        future.add_done_callback(discard_if_broken)
+        return future
 
 
 def shutdown() -> None:

@@ -74,3 +74,19 @@ def blas_guard(enabled: bool):
         yield
     finally:
         _enabled = before
+
+
+
+def one_thread_per_process() -> None:
+    """A worker process's initializer: one BLAS/OpenMP and torch thread for the process's life (a pool
+    has one process per core; more threads would only contend). torch is not imported for this (seconds
+    per worker): OMP_NUM_THREADS set here holds when it is imported later."""
+    import os
+    import sys
+
+    from threadpoolctl import threadpool_limits
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    threadpool_limits(1)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)

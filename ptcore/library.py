@@ -31,6 +31,7 @@ Shapes: K sources, N keypoints of dimension d, M_k labels of source k, P phase s
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -112,8 +113,32 @@ def _displacements(positions: np.ndarray) -> np.ndarray:
     return np.gradient(positions, axis=0)
 
 
+def _fit_map(method: str, seed: int, map_options: dict | None, index: int, S: np.ndarray, T: np.ndarray):
+    """The default full fit of :func:`rank_sources` (a module-level function: a process pool pickles it)."""
+    from ptcore import PolicyTransport
+
+    return PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, T)
+
+
+def _candidate(fit, index: int, S: np.ndarray, T: np.ndarray, X: np.ndarray, V) -> tuple:
+    """Fit one candidate's map and score it along its labels -> (map, TransportResult, scores)."""
+    tp = fit(index, S, T)
+    out = tp.transport(X, velocities=V)
+    # per-label step uncertainty: Var(J dx) for the step dx between labels (units of length)
+    _, jvar = tp.jacobian(X, return_var=True)
+    scores = {
+        "keypoint_rmse": tp.keypoint_rmse,
+        "position_std": float(np.mean(np.linalg.norm(out.position_std, axis=1))),
+        "displacement_std": float(np.sum(np.sqrt(np.einsum("mij,mj->m", jvar, _displacements(X) ** 2)))),
+        "jacobian_std": float(np.mean(np.sqrt(jvar.sum((1, 2))))),
+        "det_min": float(out.jacobian_det.min()),
+        "det_positive_fraction": out.det_positive_fraction,
+    }
+    return tp, out, scores
+
+
 def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_options: dict | None = None,
-                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None) -> Ranking:
+                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None, executor=None) -> Ranking:
     """Rank K demonstrations for one scene, best first.
 
     sources: list of (N, d) keypoint arrays, or dicts with ``keypoints`` (N, d) paired with
@@ -127,10 +152,12 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
     fit: optional ``fit(index, source, target) -> fitted PolicyTransport`` used for the full fits
         instead of ``PolicyTransport(method, seed, **map_options).fit(source, target)`` (the
         pipeline passes its cached fit stage).
+    executor: optional executor (``submit(fn, *args) -> future``, e.g. a
+        :class:`concurrent.futures.ProcessPoolExecutor` from :func:`fit_pool`): the top-k fits and
+        their scoring run concurrently in it; with processes ``fit`` must be picklable (the default
+        is). The ranking is the same as without.
     Returns a :class:`Ranking`.
     """
-    from ptcore import PolicyTransport
-
     t0 = time.perf_counter()
     if not isinstance(sources, (list, tuple)) or not sources:
         raise ValueError("sources: expected a non-empty list of demonstrations")
@@ -139,6 +166,8 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
     names = list(names) if names is not None else [str(i) for i in range(len(srcs))]
     if len(names) != len(srcs):
         raise ValueError(f"names: {len(names)} names for {len(srcs)} sources")
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise ValueError(f"executor: expected an object with submit(fn, *args), got {type(executor).__name__}")
     cands = []
     targets = []
     for i, s in enumerate(srcs):
@@ -152,28 +181,24 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
     pre = sorted(cands, key=lambda c: c.affine_rmse)
     k = len(pre) if top_k <= 0 else min(top_k, len(pre))
-    transports = {}
+    fitter = fit if fit is not None else functools.partial(_fit_map, method, seed, map_options)
+    jobs = []
     for c in pre[:k]:
         s = srcs[c.index]
         S = np.asarray(s["keypoints"], dtype=np.float64)
         X = as_points(f"sources[{c.index}].positions", s.get("positions", S), dim=T.shape[1])
         V = s.get("velocities")
-        V = None if V is None else np.asarray(V, dtype=np.float64)
-        if fit is None:
-            tp = PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, targets[c.index])
-        else:
-            tp = fit(c.index, S, targets[c.index])
-        out = tp.transport(X, velocities=V)
+        jobs.append((c.index, S, targets[c.index], X, None if V is None else np.asarray(V, dtype=np.float64)))
+    if executor is None:
+        done = [_candidate(fitter, *job) for job in jobs]
+    else:
+        futures = [executor.submit(_candidate, fitter, *job) for job in jobs]
+        done = [f.result() for f in futures]
+    transports = {}
+    for c, (tp, out, scores) in zip(pre[:k], done):
         c.fitted = True
-        c.keypoint_rmse = tp.keypoint_rmse
-        c.position_std = float(np.mean(np.linalg.norm(out.position_std, axis=1)))
-        # per-label step uncertainty: Var(J dx) for the step dx between labels (units of length)
-        step = _displacements(X)
-        _, jvar = tp.jacobian(X, return_var=True)
-        c.displacement_std = float(np.sum(np.sqrt(np.einsum("mij,mj->m", jvar, step**2))))
-        c.jacobian_std = float(np.mean(np.sqrt(jvar.sum((1, 2)))))
-        c.det_min = float(out.jacobian_det.min())
-        c.det_positive_fraction = out.det_positive_fraction
+        for name, value in scores.items():
+            setattr(c, name, value)
         # what the map leaves unexplained at the keypoints (a GP may call misfit noise and then
         # report a small std) plus its uncertainty along the labels
         c.score = c.keypoint_rmse + c.position_std + c.displacement_std
@@ -193,6 +218,20 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
                         f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
                         f"(gamma residual {c.affine_rmse:.3g})")
     return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
+
+
+def fit_pool(workers: int):
+    """A pool of ``workers`` spawned processes, each on one BLAS/OpenMP/torch thread, for
+    :func:`rank_sources`'s ``executor`` (use it as a context manager, or ``shutdown()`` it)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ptcore._threads import one_thread_per_process
+
+    if int(workers) < 1:
+        raise ValueError(f"workers: must be >= 1 (got {workers})")
+    return ProcessPoolExecutor(max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=one_thread_per_process)
 
 
 # --------------------------------------------------------------------------- fusion
@@ -391,4 +430,4 @@ def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, optio
     return GPPolicy(**options).fit(**kw)
 
 
-__all__ = ["Fusion", "Ranking", "SourceScore", "fuse", "rank_sources"]
+__all__ = ["Fusion", "Ranking", "SourceScore", "fit_pool", "fuse", "rank_sources"]

@@ -282,3 +282,81 @@ def test_generalize_library_hooks_see_the_ranking_in_the_metrics(reshelving_libr
         assert (res.fusion is not None) == (select == "fuse")
         assert res.pair.map is not None and res.pair.map.keypoint_rmse == pytest.approx(
             res.ranking.candidates[0].keypoint_rmse, rel=1e-6)
+
+
+def _library_sources(k=6, seed=0):
+    rng = np.random.default_rng(seed)
+    S0 = rng.normal(size=(16, 3))
+    X = np.cumsum(rng.normal(size=(60, 3)) * 0.05, 0)
+    target = S0 @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]).T + 1.0
+    return [{"keypoints": S0 + 0.05 * rng.normal(size=S0.shape), "positions": X} for _ in range(k)], target
+
+
+def test_rank_sources_fits_concurrently_with_the_same_ranking():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ptcore.library import fit_pool, rank_sources
+
+    sources, target = _library_sources()
+    seq = rank_sources(sources, target, top_k=4)
+    with fit_pool(2) as pool:
+        procs = rank_sources(sources, target, top_k=4, executor=pool)
+    with ThreadPoolExecutor(3) as threads:
+        thr = rank_sources(sources, target, top_k=4, executor=threads)
+    for other in (procs, thr):
+        assert other.order == seq.order
+        np.testing.assert_allclose([c.score for c in other.candidates[:4]], [c.score for c in seq.candidates[:4]],
+                                   rtol=1e-9)
+        assert sorted(other.transports) == sorted(seq.transports)  # the maps come back from the workers
+        i = seq.best
+        np.testing.assert_allclose(other.transports[i][0].predict(target), seq.transports[i][0].predict(target),
+                                   atol=1e-12)
+    with pytest.raises(ValueError, match="executor"):
+        rank_sources(sources, target, executor=object())
+    with pytest.raises(ValueError, match="workers"):
+        fit_pool(0)
+
+
+def test_generalize_library_ranking_fits_run_in_worker_processes(reshelving_library, tmp_path):
+    """The pipeline's ranking with an executor: the top-k fit stages run at once, each fitting in a
+    worker process through the map cache (its events name the workers' pids); the same ranking."""
+    import os
+
+    from ptcore.library import fit_pool
+    from ptcore.pipeline import MapCache, generalize_library
+
+    demos = sorted(reshelving_library.glob("*.mcap"))
+    cfg = {"keypoints": "given", "replay": False}
+    seq = generalize_library(demos, "data/reshelving/scene_2.mcap", None, cfg, MapCache(tmp_path / "a"), top_k=3)
+    cache = MapCache(tmp_path / "b")
+    with fit_pool(2) as pool:
+        conc = generalize_library(demos, "data/reshelving/scene_2.mcap", None, cfg, cache, top_k=3, executor=pool)
+    assert conc.ranking.order == seq.ranking.order
+    np.testing.assert_allclose([c.score for c in conc.ranking.candidates], [c.score for c in seq.ranking.candidates],
+                               rtol=1e-9)
+    pids = [e["pid"] for e in cache.events("fit")]
+    assert len(pids) == 3 and os.getpid() not in pids  # every ranking fit in a worker, none here
+    assert conc.metrics["cache_hit"] is True  # the chosen pair's own fit reads the worker's map
+
+
+def test_library_flow_fits_are_concurrent_task_runs_in_the_worker_pool(prefect_server, reshelving_library, tmp_path):
+    import os
+
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import TaskRunFilter, TaskRunFilterName
+
+    from ptcore.cli import main
+    from ptcore.pipeline import MapCache
+
+    cache, js = tmp_path / "cache", tmp_path / "m.json"
+    assert main(["generalize", str(reshelving_library), "data/reshelving/scene_4.mcap", "-o", str(tmp_path / "o.mcap"),
+                 "--keypoints", "given", "--cache", str(cache), "--workers", "2", "--json", str(js)]) == 0
+    m = json.loads(js.read_text())
+    assert [c["fitted"] for c in m["library"]["candidates"]] == [True, True, True] and m["cache_hit"] is True
+    pids = {e["pid"] for e in MapCache(cache).events("fit")}
+    assert len(MapCache(cache).events("fit")) == 3 and os.getpid() not in pids  # fitted by the pool's workers
+    with get_client(sync_client=True) as client:
+        runs = client.read_task_runs(task_run_filter=TaskRunFilter(name=TaskRunFilterName(any_=["fit library/scene_4"])))
+    assert len(runs) == 4 and all(r.state.is_completed() for r in runs)  # 3 for the ranking, the chosen pair's
+    spans = sorted((r.start_time, r.end_time) for r in runs)[:3]
+    assert spans[1][0] < spans[0][1]  # the second ranking fit's task run started before the first one ended

@@ -3,8 +3,11 @@
 A library of ``--size`` reshelving demonstrations (the scripted expert in scenes with the box and
 the shelf moved and yawed at random, seeded; built untimed) and one sample scene's keypoints.
 Timed: :func:`ptcore.library.rank_sources` with the pre-screen (gamma only, every source) and the
-full GP map for the ``--top-k`` best (median of ``--repeat`` runs after a warm-up). Also reported:
-whether the pre-screen kept the source that fitting every map in full would rank first.
+full GP map for the ``--top-k`` best (median of ``--repeat`` runs after a warm-up), one fit after
+another and, with ``--workers`` > 1, concurrently in a pool of that many single-threaded processes
+(:func:`ptcore.library.fit_pool`; the pool's start is timed apart, as a long-lived process such as
+``pt serve`` or a batch pays it once). Several ``--top-k`` values are measured in one run. Also
+reported: whether the pre-screen kept the source that fitting every map in full would rank first.
 """
 
 from __future__ import annotations
@@ -32,7 +35,10 @@ def random_reshelving_sources(n: int, seed: int = 0) -> list[tuple[str, dict]]:
 
 def add_arguments(p):
     p.add_argument("--size", type=int, default=50, help="demonstrations in the library (default 50)")
-    p.add_argument("--top-k", type=int, default=3, help="sources fitted in full after the pre-screen (default 3)")
+    p.add_argument("--top-k", type=int, nargs="+", default=[3], metavar="K",
+                   help="sources fitted in full after the pre-screen (default 3; several: each measured)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for the concurrent runs (default: one per core; 1: sequential only)")
     p.add_argument("--scene", type=Path, default=Path("data/reshelving/scene_2.mcap"), help="the target scene")
     p.add_argument("--repeat", type=int, default=5, help="timed runs (median reported)")
     p.add_argument("--seed", type=int, default=0)
@@ -41,16 +47,18 @@ def add_arguments(p):
 
 def run(args) -> int:
     import json
+    import os
 
-    from ptcore import tasks
+    from ptcore import pipeline, tasks
     from ptcore.bench._common import median_time, print_machine
     from ptcore.episodes import read_episode
-    from ptcore.library import rank_sources
-    from ptcore import pipeline
+    from ptcore.library import fit_pool, rank_sources
     from ptcore.sim.library_data import demonstration_library
 
-    if args.size < 1 or args.top_k < 0 or args.repeat < 1:
-        raise ValueError("--size and --repeat must be >= 1, --top-k >= 0")
+    top_ks = list(args.top_k) if isinstance(args.top_k, (list, tuple)) else [args.top_k]
+    workers = os.cpu_count() or 1 if args.workers is None else args.workers
+    if args.size < 1 or args.repeat < 1 or min(top_ks) < 0 or workers < 1:
+        raise ValueError("--size, --repeat and --workers must be >= 1, --top-k >= 0")
     print_machine()
     t0 = time.perf_counter()
     library = demonstration_library("reshelving", random_reshelving_sources(args.size, args.seed))
@@ -62,31 +70,70 @@ def run(args) -> int:
                 "velocities": s["labels"]["velocities"]} for (S, T), s in zip(pairs, library)]
     target = pairs[0][1].points
     opts = tasks.map_options("reshelving")
+    print(f"library: {args.size} reshelving demonstrations (built untimed in {build:.1f} s), scene {args.scene}; "
+          f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}")
 
-    def select():
-        return rank_sources(sources, target, top_k=args.top_k, map_options=opts)
+    pool = fit_pool(workers) if workers > 1 else None
+    pool_start = None
+    try:
+        if pool is not None:  # start the workers (spawn + imports) untimed by the selections below
+            t1 = time.perf_counter()
+            list(pool.map(abs, range(workers)))
+            rank_sources(sources[:workers], target, top_k=workers, map_options=opts, executor=pool)
+            pool_start = time.perf_counter() - t1
+        runs = []
+        for k in top_ks:
+            def select(ex=None, k=k):
+                return rank_sources(sources, target, top_k=k, map_options=opts, executor=ex)
 
-    seconds, times = median_time(select, repeat=args.repeat)
-    ranking = select()
-    t1 = time.perf_counter()
-    full = rank_sources(sources, target, top_k=0, map_options=opts)
-    full_seconds = time.perf_counter() - t1
-    pre_rank_of_full_best = next(c.rank for c in ranking.candidates if c.index == full.best)
-    print(f"library: {args.size} reshelving demonstrations (built untimed in {build:.1f} s), scene {args.scene}")
-    print(f"select (pre-screen {args.size} + top {ranking.top_k} GP fits): median {seconds:.3f} s "
-          f"(runs {', '.join(f'{t:.3f}' for t in times)})")
-    print(f"every map in full (top_k=0): {full_seconds:.2f} s; its best source {library[full.best]['name']} "
-          f"is ranked {pre_rank_of_full_best} by the pre-screened selection "
-          f"(chosen: {library[ranking.best]['name']})")
+            seq, seq_times = median_time(select, repeat=args.repeat)
+            run = {"top_k": k, "seconds": seq, "times": seq_times}
+            if pool is not None:
+                conc, conc_times = median_time(lambda: select(pool), repeat=args.repeat)
+                same = select(pool).order == select().order
+                run.update(concurrent_seconds=conc, concurrent_times=conc_times, same_ranking=same)
+            runs.append(run)
+        t1 = time.perf_counter()
+        full = rank_sources(sources, target, top_k=0, map_options=opts)
+        full_seconds = time.perf_counter() - t1
+        full_conc = None
+        if pool is not None:
+            t1 = time.perf_counter()
+            rank_sources(sources, target, top_k=0, map_options=opts, executor=pool)
+            full_conc = time.perf_counter() - t1
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    ranking = rank_sources(sources, target, top_k=top_ks[0], map_options=opts)
+    for run in runs:
+        r = ranking if run["top_k"] == top_ks[0] else rank_sources(sources, target, top_k=run["top_k"], map_options=opts)
+        run["full_best_rank_in_selection"] = next(c.rank for c in r.candidates if c.index == full.best)
+        run["selected"] = r.best
+        line = (f"select (pre-screen {args.size} + top {r.top_k} GP fits): sequential median {run['seconds']:.3f} s "
+                f"(runs {', '.join(f'{t:.3f}' for t in run['times'])})")
+        if pool is not None:
+            line += (f"; {workers} processes median {run['concurrent_seconds']:.3f} s "
+                     f"(runs {', '.join(f'{t:.3f}' for t in run['concurrent_times'])}; "
+                     f"same ranking: {run['same_ranking']})")
+        print(line)
+        print(f"  the full-fit best {library[full.best]['name']} is ranked {run['full_best_rank_in_selection']} "
+              f"(chosen: {library[r.best]['name']})")
+    if pool_start is not None:
+        print(f"process pool start ({workers} workers, once per process): {pool_start:.2f} s")
+    print(f"every map in full (top_k=0): sequential {full_seconds:.2f} s"
+          + (f", {workers} processes {full_conc:.2f} s" if full_conc is not None else ""))
     for c in ranking.candidates[: max(ranking.top_k, 3)]:
         print(f"  {c.rank}. {library[c.index]['name']}: {c.reason}")
     if args.json:
         from ptcore.io import atomic_write_text
 
+        first = runs[0]
         atomic_write_text(args.json, json.dumps({
-            "size": args.size, "top_k": ranking.top_k, "seconds": seconds, "times": times,
+            "size": args.size, "top_k": ranking.top_k, "seconds": first["seconds"], "times": first["times"],
             "full_seconds": full_seconds, "full_best": full.best, "selected": ranking.best,
-            "full_best_rank_in_selection": pre_rank_of_full_best, "ranking": ranking.to_json(),
+            "full_best_rank_in_selection": first["full_best_rank_in_selection"], "ranking": ranking.to_json(),
+            "workers": workers, "pool_start_seconds": pool_start, "full_concurrent_seconds": full_conc,
+            "runs": runs,
         }, indent=2))
         print(f"wrote {args.json}")
     return 0

@@ -79,7 +79,7 @@ def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite
     cache = None if args.cache in ("", "none") else args.cache
     selected = None
     if select == "best":
-        selected = _select_best(args, config, cache, pairs, Path(out), outputs)
+        selected = _select_best(args, config, cache, pairs, Path(out), outputs, orchestrator(verbose=args.verbose))
     result = batch([str(d) for d in demos], [str(s) for s in scenes] if scenes else None, str(out), config, cache,
                    sink, runner, args.dask_address, args.workers, use_cache=not args.no_cache,
                    **({"pairs": selected} if selected is not None else {}))
@@ -96,9 +96,10 @@ def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite
     return result
 
 
-def _select_best(args, config: dict, cache, pairs, out: Path, outputs) -> list[list[str]]:
-    """Rank the demonstrations per scene (:func:`ptcore.pipeline.library.select_pairs`), write
-    OUT/library.json, print each scene's choice; -> the pairs to run."""
+def _select_best(args, config: dict, cache, pairs, out: Path, outputs, orch=None) -> list[list[str]]:
+    """Rank the demonstrations per scene (:func:`ptcore.pipeline.library.select_pairs`; through the
+    orchestrator's ``select_pairs`` when it has one: a flow whose fits are task runs in the batch's
+    worker pool), write OUT/library.json, print each scene's choice; -> the pairs to run."""
     import json
 
     from ptcore.pipeline import MapCache
@@ -106,8 +107,13 @@ def _select_best(args, config: dict, cache, pairs, out: Path, outputs) -> list[l
 
     if args.top_k < 1:
         raise ValueError(f"--top-k: must be >= 1, got {args.top_k}")
-    kept, rankings = select_pairs(pairs, config, MapCache(cache) if cache else None, use_cache=not args.no_cache,
-                                  top_k=args.top_k)
+    if orch is not None and hasattr(orch, "select_pairs"):
+        kept, rankings = orch.select_pairs([[str(d), str(s)] for d, s in pairs], config, cache,
+                                           not args.no_cache, args.top_k, args.workers)
+        kept = [(Path(d), Path(s)) for d, s in kept]
+    else:
+        kept, rankings = select_pairs(pairs, config, MapCache(cache) if cache else None,
+                                      use_cache=not args.no_cache, top_k=args.top_k)
     for scene, r in rankings.items():
         if "error" in r:
             print(f"select best: {scene}: not ranked ({r['error']}); every demonstration runs")

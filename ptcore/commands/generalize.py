@@ -37,6 +37,9 @@ def add_parser(subparsers):
     g.add_argument("--fuse-k", type=int, default=3, metavar="K", help="sources fused with --select fuse (default 3)")
     g.add_argument("--top-k", type=int, default=3, metavar="K",
                    help="sources fitted in full after the affine pre-screen (default 3; at least --fuse-k)")
+    g.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes fitting the top-k maps at once (default: one per core in the Prefect flow, "
+                        "whose worker pool pt batch shares; with --no-prefect one fit after another unless given)")
     p.set_defaults(func=run)
     return p
 
@@ -125,6 +128,9 @@ def _library(args, demos) -> int:
 
     if args.fuse_k < 1 or args.top_k < 1:
         raise ValueError(f"--fuse-k and --top-k must be >= 1 (got {args.fuse_k}, {args.top_k})")
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers: must be >= 1 (got {workers})")
     for f in (*demos, args.scene):
         if not f.exists():
             raise FileNotFoundError(f"{f}: no such episode file or folder")
@@ -144,15 +150,20 @@ def _library(args, demos) -> int:
     cache = None if args.cache in ("", "none") else args.cache
     select = args.select or "best"
     if args.no_prefect:
+        from ptcore.library import fit_pool
+
         hooks = RerunHooks(sink) if sink else None
+        pool = fit_pool(workers) if workers and workers > 1 else None
         try:
             res = pipeline.generalize_library(paths, args.scene, args.output, config,
                                               pipeline.MapCache(cache) if cache else None, select=select,
                                               top_k=args.top_k, fuse_k=args.fuse_k, use_cache=not args.no_cache,
-                                              hooks=hooks)
+                                              hooks=hooks, executor=pool)
         finally:
             if hooks is not None:
                 hooks.close()
+            if pool is not None:
+                pool.shutdown()
         metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
     else:
         from ptcore.commands._orchestrator import orchestrator
@@ -162,7 +173,8 @@ def _library(args, demos) -> int:
             raise ValueError("the installed orchestrator cannot run a library (no generalize_library): "
                              "pass --no-prefect")
         metrics = orch.generalize_library([str(p) for p in paths], str(args.scene), str(args.output), config, cache,
-                                          sink, not args.no_cache, select, args.top_k, args.fuse_k)
+                                          sink, not args.no_cache, select, args.top_k, args.fuse_k,
+                                          **({"workers": workers} if workers is not None else {}))
     print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
                 title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
     _report(args, metrics, sink, outputs, f"transported episode ({metrics['selected']}): {args.output}")

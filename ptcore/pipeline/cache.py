@@ -80,6 +80,14 @@ class MapCache:
     def __repr__(self) -> str:
         return f"MapCache({self.root!r})"
 
+    def __getstate__(self) -> dict:
+        # a worker process gets the same store (its root) and counters of its own; the lock is per process
+        return {"store": self.store, "root": self.root, "fits": 0, "hits": 0}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
     @property
     def is_local(self) -> bool:
         return self.store.is_local

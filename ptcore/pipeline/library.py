@@ -20,7 +20,10 @@ sources). With fusion the output file holds the rank-1 source's transported epis
 
 from __future__ import annotations
 
+import contextvars
+import functools
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -94,13 +97,30 @@ def _check_demo(d: Ingested) -> None:
         raise ValueError(f"{d.name}: not a demonstration (needs /ee/pose labels)")
 
 
+def _in_executor(executor, fn, *args):
+    """``fn(*args)`` run by ``executor`` (a worker process), waited for here."""
+    return executor.submit(fn, *args).result()
+
+
+class _ContextThreads(ThreadPoolExecutor):
+    """Threads that run each call in a copy of the submitter's context (an orchestrator's run context,
+    e.g. Prefect's flow run, reaches the stage calls made in them)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        return super().submit(contextvars.copy_context().run, fn, *args, **kwargs)
+
+
 def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=None, use_cache: bool = True,
-         top_k: int = 3, task_name: str | None = None, hooks=None) -> Candidates:
+         top_k: int = 3, task_name: str | None = None, hooks=None, executor=None) -> Candidates:
     """Rank the library ``demos`` for ``scene`` (all :class:`Ingested`, ``config`` already for the task).
 
     Every source is paired with the scene (stage pair); the ``top_k`` sources of the gamma pre-screen
     are fitted through stage fit (so through ``cache``: the replay of the chosen one reuses its map).
     ``hooks``: their ``call`` runs the pair and fit stages (e.g. as Prefect task runs).
+    ``executor``: where the fit stages' work runs (``submit(fn, *args)``; e.g. the processes of
+    :func:`ptcore.library.fit_pool`): every top-k fit stage is then called at once, each from a thread
+    of its own (so the hooks' task runs overlap), and waits for its fit in the executor. A cache
+    that is not a local folder is per process: with it the fits run in this process's threads.
     """
     if not demos:
         raise ValueError("library: no demonstrations")
@@ -109,15 +129,26 @@ def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=N
     h = hooks if isinstance(hooks, _Chain) else _Chain(hooks or [])
     paired = [h.call("pair", stages.pair, d, scene, config) for d in demos]
     fitted: dict[int, Fitted] = {}
+    fit_stage = stages.fit
+    if executor is not None and (cache is None or cache.is_local):
+        fit_stage = functools.partial(_in_executor, executor, stages.fit)
 
     def fit(i, _source, _target):
-        fitted[i] = h.call("fit", stages.fit, paired[i], config, cache, use_cache, task_name)
+        fitted[i] = h.call("fit", fit_stage, paired[i], config, cache, use_cache, task_name)
         return fitted[i].map
 
     sources = [{"keypoints": p.source.points, "target": p.target.points, "positions": d.episode.positions,
                 "velocities": d.episode.velocities} for d, p in zip(demos, paired)]
-    ranking = rank_sources(sources, paired[0].target.points, top_k=top_k, method=config.map_config()["method"],
-                           names=[d.name for d in demos], seed=int(config.seed), fit=fit)
+    threads = None
+    if executor is not None:
+        n = len(demos) if top_k <= 0 else min(int(top_k), len(demos))
+        threads = _ContextThreads(max_workers=max(n, 1), thread_name_prefix="pt-rank")
+    try:
+        ranking = rank_sources(sources, paired[0].target.points, top_k=top_k, method=config.map_config()["method"],
+                               names=[d.name for d in demos], seed=int(config.seed), fit=fit, executor=threads)
+    finally:
+        if threads is not None:
+            threads.shutdown(wait=True)
     return Candidates(list(demos), scene, paired, fitted, ranking)
 
 
@@ -166,13 +197,14 @@ def _ingest_all(demos, scene, config: PipelineConfig, h):
 
 def generalize_library(demos, scene, output=None, config: PipelineConfig | dict | None = None, cache=None,
                        select: str = "best", top_k: int = 3, fuse_k: int = 3, overwrite: bool = True,
-                       use_cache: bool = True, hooks=None, video=None) -> LibraryResult:
+                       use_cache: bool = True, hooks=None, video=None, executor=None) -> LibraryResult:
     """A library of demonstrations (paths, Episodes or :class:`Ingested`) + one scene -> :class:`LibraryResult`.
 
     select: ``best`` (the rank-1 source through :func:`ptcore.pipeline.run`) or ``fuse`` (the
     ``fuse_k`` best fused into one policy). top_k: sources fitted in full after the pre-screen
     (at least ``fuse_k`` with fusion). ``output``, ``cache``, ``overwrite``, ``use_cache``, ``hooks``,
-    ``video`` as for :func:`ptcore.pipeline.run`.
+    ``video`` as for :func:`ptcore.pipeline.run`. ``executor``: where the ranking's fits run
+    concurrently (:func:`rank`).
     """
     if select not in SELECT:
         raise ValueError(f"select: {select!r} is not one of {', '.join(SELECT)}")
@@ -188,7 +220,7 @@ def generalize_library(demos, scene, output=None, config: PipelineConfig | dict 
     ds, s, task, config = _ingest_all(demos, scene, config, ranking_hooks)
     k_fuse = min(int(fuse_k), len(ds)) if select == "fuse" else 1
     cands = rank(ds, s, config, cache, use_cache, top_k=max(int(top_k), k_fuse), task_name=task.name,
-                 hooks=ranking_hooks)
+                 hooks=ranking_hooks, executor=executor)
     ranking = cands.ranking
     extra = {"select": select, "selected": ranking.candidates[0].name, "library_ranking": ranking_lines(ranking)}
     best = ranking.best
@@ -249,7 +281,7 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
 
 
 def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None, use_cache: bool = True,
-                 top_k: int = 3) -> tuple[list[tuple[Path, Path]], dict[str, dict]]:
+                 top_k: int = 3, executor=None, hooks=None) -> tuple[list[tuple[Path, Path]], dict[str, dict]]:
     """``pt batch --select best``: of the (demonstration, scene) ``pairs``, keep per scene the pair of
     the demonstration ranked first for it (:func:`rank`; its map is fitted through ``cache``, so the
     batch's own fit of that pair is a cache hit).
@@ -257,7 +289,7 @@ def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None,
     Returns (pairs kept, in the order of the scenes' first pair; {scene path: ranking JSON}). A scene
     with one demonstration keeps it unranked; a scene whose ranking fails (a file that cannot be
     read, keypoints that do not pair) keeps all its pairs, which then fail or succeed on their own,
-    and its entry is ``{"error": message}``.
+    and its entry is ``{"error": message}``. ``executor``, ``hooks``: as for :func:`rank`.
     """
     config = PipelineConfig.from_json(config)
     by_scene: dict[Path, list[Path]] = {}
@@ -274,7 +306,8 @@ def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None,
             sc = ingest_cached(scene, config.keypoints, config.keypoint_options, task=config.task,
                                profile=config.profile)
             task = tasks.resolve(config.task, ds[0].episode.task)
-            cands = rank(ds, sc, config.for_task(task), cache, use_cache, top_k=top_k, task_name=task.name)
+            cands = rank(ds, sc, config.for_task(task), cache, use_cache, top_k=top_k, task_name=task.name,
+                         hooks=hooks, executor=executor)
         except (ValueError, FileNotFoundError) as exc:
             kept += [(d, scene) for d in demos]
             rankings[str(scene)] = {"error": " ".join(str(exc).split())}
