@@ -244,7 +244,11 @@ class Fusion:
     weights (mean over axes); aligned: list of k dicts with the labels resampled on ``phases``
     (``positions``, ``position_std``, ``velocities``, ``velocity_var`` when given);
     between_var (P, d) the between-demonstration variance added to every label's;
-    policy: the fitted :class:`ptcore.policy.GPPolicy` (3-D with velocities) or None.
+    policy: the fitted :class:`ptcore.policy.GPPolicy` (3-D with velocities) or None;
+    velocities, velocity_var (P, d): the velocities fused the same way (product of Gaussians of
+    each set's velocity variance plus the sets' spread) and their variance plus the sets' weighted
+    spread around them (None without velocities in every set); duration: the sets' mean duration
+    in seconds (None without stamps).
     """
 
     phases: np.ndarray
@@ -255,6 +259,9 @@ class Fusion:
     aligned: list
     between_var: np.ndarray
     policy: object = None
+    velocities: np.ndarray | None = None
+    velocity_var: np.ndarray | None = None
+    duration: float | None = None
 
     def to_json(self) -> dict:
         return {
@@ -390,11 +397,26 @@ def fuse(transported, phases=None, n_phases: int | None = None, align: str = "ti
     mean = (w * Xs).sum(0)
     fused_std = np.sqrt(1.0 / prec.sum(0))
     disagreement = np.sqrt((w * (Xs - mean) ** 2).sum(0))
+    durations = [a["duration"] for a in aligned if a["duration"]]
     fusion = Fusion(phases=grid, positions=mean, position_std=fused_std, disagreement=disagreement,
-                    weights=w.mean(2), aligned=aligned, between_var=between)
+                    weights=w.mean(2), aligned=aligned, between_var=between,
+                    duration=float(np.mean(durations)) if durations else None)
+    if all("velocities" in a for a in aligned):
+        v_mean, v_prec, v_disagree = _fused_velocities(aligned)
+        fusion.velocities, fusion.velocity_var = v_mean, 1.0 / v_prec.sum(0) + v_disagree
     if fit_policy and d == 3 and all("velocities" in a for a in aligned):
         fusion.policy = _fit_policy(aligned, grid, disagreement, policy_options or {})
     return fusion
+
+
+def _fused_velocities(aligned: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P, d) product-of-Gaussians mean velocity, (k, P, d) precisions, (P, d) weighted spread of the sets."""
+    V = np.stack([a["velocities"] for a in aligned])  # (k, P, d)
+    vvar = np.stack([a.get("velocity_var", np.zeros_like(a["velocities"])) for a in aligned])
+    prec = 1.0 / np.maximum(vvar + V.var(0), 1e-300)
+    w = prec / prec.sum(0)
+    v_mean = (w * V).sum(0)
+    return v_mean, prec, (w * (V - v_mean) ** 2).sum(0)
 
 
 def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, options: dict):
@@ -402,10 +424,7 @@ def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, optio
 
     V = np.stack([a["velocities"] for a in aligned])  # (k, P, 3)
     vvar = np.stack([a.get("velocity_var", np.zeros_like(a["velocities"])) for a in aligned])
-    prec = 1.0 / np.maximum(vvar + V.var(0), 1e-300)
-    w = prec / prec.sum(0)
-    v_mean = (w * V).sum(0)
-    v_disagree = (w * (V - v_mean) ** 2).sum(0)  # where the sets' velocities disagree
+    _, _, v_disagree = _fused_velocities(aligned)  # where the sets' velocities disagree
     v_scale2 = np.maximum((V**2).mean((0, 1)), 1e-12)
     durations = [a["duration"] for a in aligned if a["duration"]]
     duration = float(np.mean(durations)) if durations else 10.0

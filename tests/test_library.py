@@ -360,3 +360,43 @@ def test_library_flow_fits_are_concurrent_task_runs_in_the_worker_pool(prefect_s
     assert len(runs) == 4 and all(r.state.is_completed() for r in runs)  # 3 for the ranking, the chosen pair's
     spans = sorted((r.start_time, r.end_time) for r in runs)[:3]
     assert spans[1][0] < spans[0][1]  # the second ranking fit's task run started before the first one ended
+
+
+@pytest.mark.slow
+def test_fused_replay_is_cached_and_the_output_is_the_fused_episode(reshelving_library, tmp_path):
+    from ptcore import tasks
+    from ptcore.episodes import read_episode
+    from ptcore.pipeline import MapCache, generalize_library
+    from ptcore.policy import GPPolicy
+    from ptcore.sim.replay import replay
+
+    demos = sorted(reshelving_library.glob("*.mcap"))
+    cache = MapCache(tmp_path / "cache")
+    cfg = {"keypoints": "given", "replay": True}
+    first = generalize_library(demos, "data/reshelving/scene_2.mcap", tmp_path / "a.mcap", cfg, cache, select="fuse",
+                               fuse_k=3)
+    again = generalize_library(demos, "data/reshelving/scene_2.mcap", tmp_path / "b.mcap", cfg, cache, select="fuse",
+                               fuse_k=3)
+    m1, m2 = first.metrics, again.metrics
+    assert m1["replay_success"] is True and m1["replay_cache_hit"] is False and m2["replay_cache_hit"] is True
+    assert again.fusion.policy is None  # a cached replay fits no fused policy
+    for k in ("replay_position_error", "replay_success", "replay_sim_seconds"):
+        assert m2[k] == m1[k]
+    assert m1["replay_position_error"] < 0.015
+    # another fusion option (fewer sources) is another key: replayed, not read
+    two = generalize_library(demos, "data/reshelving/scene_2.mcap", None, cfg, cache, select="fuse", fuse_k=2)
+    assert two.metrics["replay_cache_hit"] is False
+    # -o holds the fused labels (not the rank-1 source's episode), with the fusion in its metadata
+    ep = read_episode(tmp_path / "a.mcap")
+    assert m1["output"] == m1["fusion"]["output"] == str(tmp_path / "a.mcap")
+    assert ep.metadata["fusion"]["sources"] == m1["fusion"]["sources"] and len(m1["fusion"]["map_keys"]) == 3
+    np.testing.assert_allclose(ep.positions, first.fusion.positions, atol=1e-9)
+    np.testing.assert_allclose(ep.position_std, first.fusion.position_std, atol=1e-9)
+    assert np.abs(ep.positions - first.pair.transported.positions[np.linspace(
+        0, len(first.pair.transported.positions) - 1, len(ep.positions)).astype(int)]).max() > 1e-3
+    np.testing.assert_allclose(np.linalg.norm(ep.orientations, axis=1), 1.0, atol=1e-9)
+    assert ep.velocity_var.shape == ep.positions.shape and np.all(ep.velocity_var > 0)
+    # and it is a demonstration a user can replay as it is (the fused mean labels refitted)
+    res = replay(GPPolicy(**tasks.policy_options("reshelving")).fit_episode(ep), "reshelving",
+                 scene_params=ep.metadata["scene_params"])
+    assert res.success and res.metrics["position_error"] < 0.015

@@ -33,7 +33,8 @@ def add_parser(subparsers):
                                                     "or in this process with --no-prefect)")
     g.add_argument("--select", choices=("best", "fuse"), default=None,  # ptcore.pipeline.library.SELECT
                    help="best: the source ranked first goes on as one demonstration (the default for a library); "
-                        "fuse: the --fuse-k best fused into one policy for the replay (-o gets the best's episode)")
+                        "fuse: the --fuse-k best fused into one policy for the replay (-o gets the fused episode; "
+                        "the fused replay is cached)")
     g.add_argument("--fuse-k", type=int, default=3, metavar="K", help="sources fused with --select fuse (default 3)")
     g.add_argument("--top-k", type=int, default=3, metavar="K",
                    help="sources fitted in full after the affine pre-screen (default 3; at least --fuse-k)")
@@ -177,5 +178,7 @@ def _library(args, demos) -> int:
                                           **({"workers": workers} if workers is not None else {}))
     print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
                 title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
-    _report(args, metrics, sink, outputs, f"transported episode ({metrics['selected']}): {args.output}")
+    where = (f"fused episode ({len(metrics['fusion']['sources'])} sources): {args.output}" if "fusion" in metrics
+             else f"transported episode ({metrics['selected']}): {args.output}")
+    _report(args, metrics, sink, outputs, where)
     return 0

@@ -14,8 +14,10 @@
 The metrics row gets ``library`` (the ranking: :meth:`ptcore.library.Ranking.to_json`),
 ``library_ranking`` (one line per candidate, also in the Rerun metrics view), ``select``,
 ``selected`` and, with fusion, ``fusion`` (:meth:`ptcore.library.Fusion.to_json` plus the fused
-sources). With fusion the output file holds the rank-1 source's transported episode (what
-``select="best"`` writes); the replay is the fused policy's.
+sources, their map cache keys and ``output``). With fusion the output file holds the fused episode
+(:func:`fused_episode`: the fused labels on the phase grid with their std and velocity variance)
+and the replay is the fused policy's, cached under a content key of the fused sources' transported
+labels, their maps' keys and the fusion's and replay's options (:func:`fused_replay_key`).
 """
 
 from __future__ import annotations
@@ -27,17 +29,21 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ptcore import tasks
-from ptcore.episodes import Episode
+from ptcore.episodes import Episode, write_episode
+from ptcore.io import jsonable
 from ptcore.library import Fusion, Ranking, fuse, rank_sources
 from ptcore.pipeline import stages
+from ptcore.pipeline.cache import content_key
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name
 from ptcore.pipeline.runner import Hooks, PairResult, PairSpec, _Chain, ingest_cached, no_simulator_note, run
 from ptcore.pipeline.stages import Fitted, Ingested, Paired, pair_name
 
 __all__ = ["SELECT", "Candidates", "LibraryResult", "rank", "generalize_library", "select_pairs", "episode_labels",
-           "fuse_episodes"]
+           "fuse_episodes", "fused_episode", "fused_replay_key"]
 
 SELECT = ("best", "fuse")
 EXTRA_LABELS = ("orientations", "stiffness", "damping", "gripper")
@@ -80,16 +86,66 @@ def episode_labels(episode: Episode) -> dict:
     return out
 
 
-def fuse_episodes(episodes: list[Episode], policy_options: dict | None = None) -> Fusion:
+def fuse_episodes(episodes: list[Episode], policy_options: dict | None = None, fit_policy: bool = True) -> Fusion:
     """Fuse transported episodes (best first; each with ``position_std`` and ``velocity_var``) into one
-    :class:`ptcore.library.Fusion` whose ``policy`` is a GPPolicy (``policy_options``) on their union."""
+    :class:`ptcore.library.Fusion` whose ``policy`` is a GPPolicy (``policy_options``) on their union
+    (None with ``fit_policy=False``)."""
     sets, extra = [], []
     for ep in episodes:
         lab = episode_labels(ep)
         sets.append({"positions": lab["positions"], "position_std": ep.position_std, "velocities": lab["velocities"],
                      "velocity_var": ep.velocity_var, "stamps": lab["stamps"]})
         extra.append({n: lab.get(n) for n in EXTRA_LABELS})
-    return fuse(sets, extra_labels=extra, policy_options=policy_options)
+    return fuse(sets, extra_labels=extra, policy_options=policy_options, fit_policy=fit_policy)
+
+
+def fused_episode(fusion: Fusion, episodes: list[Episode], scene: Episode | None = None, info: dict | None = None) -> Episode:
+    """The fused labels as a transported demonstration :class:`Episode` (what ``-o`` holds with fusion).
+
+    On the fusion's phase grid, stamped over the sources' mean duration: positions, position_std
+    (the product of Gaussians' std) and velocities, velocity_var (fused likewise, plus the sources'
+    spread); orientations the precision-weighted mean of the sign-aligned quaternions; stiffness and
+    damping the weighted mean matrices; the gripper the best source's. ``episodes``: the fused
+    transported episodes, best first; keypoints: the scene's (the sources' differ); metadata: the
+    scene's ``scene_params``/``ground_truth``/``tag_size`` and ``fusion`` (``info``)."""
+    a0 = fusion.aligned
+    w = fusion.weights[:, :, None]  # (k, P, 1)
+    duration = fusion.duration or 1.0
+    stamps = float(episodes[0].stamps[0]) + fusion.phases * duration
+    labels = {}
+    if all("orientations" in a for a in a0):
+        Q = np.stack([a["orientations"] for a in a0])
+        Q = Q * np.sign(np.einsum("kpi,pi->kp", Q, Q[0]) + 1e-12)[..., None]
+        q = (w * Q).sum(0)
+        labels["orientations"] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    for name in ("stiffness", "damping"):
+        if all(name in a for a in a0):
+            labels[name] = (w[..., None] * np.stack([a[name] for a in a0])).sum(0)
+    if "gripper" in a0[0]:
+        labels["gripper"] = a0[0]["gripper"]
+    meta = {}
+    if scene is not None:
+        meta.update({k: scene.metadata[k] for k in ("scene_params", "ground_truth", "tag_size") if k in scene.metadata})
+    meta["fusion"] = jsonable(info or {})
+    kps = [episodes[0].keypoints[-1]] if episodes[0].keypoints else []
+    return Episode(path=None, role="demonstration", task=episodes[0].task, metadata=meta, stamps=stamps,
+                   positions=fusion.positions, velocities=fusion.velocities, position_std=fusion.position_std,
+                   velocity_var=fusion.velocity_var, keypoints=kps, **labels)
+
+
+FUSION_OPTIONS = {"align": "time", "n_phases": None}  # what fuse_episodes passes to ptcore.library.fuse
+
+
+def fused_replay_key(episodes: list[Episode], map_keys: list[str], scene: str, scene_params, config: PipelineConfig) -> str:
+    """Content key of a fused replay: every fused source's transported labels (best first) and its map's
+    cache key, the fusion's options, the scene and the policy/replay options (as a pair's replay key)."""
+    fields = ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper", "position_std",
+              "velocity_var")
+    arrays = {f"{r}.{f}": getattr(ep, f) for r, ep in enumerate(episodes) for f in fields}
+    params = {"task": scene, "scene_params": scene_params, "policy": config.policy_options,
+              "replay": config.replay_options, "seed": int(config.seed), "maps": list(map_keys),
+              "fusion": FUSION_OPTIONS}
+    return content_key("fused-replay", arrays, params)
 
 
 def _check_demo(d: Ingested) -> None:
@@ -158,15 +214,20 @@ def ranking_lines(ranking: Ranking) -> str:
 
 
 class _LibraryRow(Hooks):
-    """Puts the ranking into the metrics row before the other hooks (the Rerun metrics view) see it."""
+    """Puts the ranking into the metrics row before the other hooks (the Rerun metrics view) see it;
+    with ``candidates``, hands ``others`` the stage ``library`` (the ranking and its transports) first."""
 
     wraps_stages = False
 
-    def __init__(self, extra: dict):
-        self.extra = extra
+    def __init__(self, extra: dict, candidates: Candidates | None = None, others=()):
+        self.extra, self.candidates, self.others = extra, candidates, list(others)
 
     def done(self, stage, value, **context):
         if stage == "metrics":
+            if self.candidates is not None:
+                r = self.candidates.ranking
+                for h in self.others:
+                    h.done("library", r, fusion=None, transports=r.transports, demos=self.candidates.demos)
             value.update(self.extra)
 
 
@@ -226,14 +287,15 @@ def generalize_library(demos, scene, output=None, config: PipelineConfig | dict 
     best = ranking.best
     if select == "best":
         res = run(PairSpec(ds[best], s, output, config, cache, use_cache, overwrite, True, video),
-                  [_LibraryRow(extra), *hs])
+                  [_LibraryRow(extra, cands, hs), *hs])
         res.metrics["library"] = ranking.to_json()
         return LibraryResult(res, ranking)
-    return _fused(cands, task, config, output, overwrite, k_fuse, extra, [_LibraryRow(extra), *hs], video, t_start)
+    return _fused(cands, task, config, output, overwrite, k_fuse, extra, [_LibraryRow(extra), *hs], video, t_start,
+                  cache, use_cache)
 
 
 def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: bool, k: int, extra: dict, hooks,
-           video, t_start: float) -> LibraryResult:
+           video, t_start: float, cache=None, use_cache: bool = True) -> LibraryResult:
     h = _Chain(hooks)
     ranking, s = cands.ranking, cands.scene
     order = ranking.order[:k]
@@ -246,14 +308,33 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
         d, paired, fitted = cands.demos[i], cands.paired[i], cands.fitted[i]
         if r == 0:
             h.done("fit", fitted, paired=paired)
-        tr = h.call("transport", stages.transport, d, s, paired, fitted, config, output if r == 0 else None, overwrite)
+        tr = h.call("transport", stages.transport, d, s, paired, fitted, config, None, overwrite)
         if r == 0:
             h.done("transport", tr, demo=d, map=fitted.map)
         transported.append(tr)
-    fusion = fuse_episodes([tr.episode for tr in transported], config.policy_options)
+    episodes = [tr.episode for tr in transported]
+    map_keys = [cands.fitted[i].cache_key for i in order]
+    replay_cache = cache if use_cache else None
+    sim = scene_params = key = hit = None
+    if config.replay and task.simulator is not None:
+        sim, scene_params = stages.scene_for_replay(task, s)
+        if replay_cache is not None:
+            key = fused_replay_key(episodes, map_keys, sim, scene_params, config)
+            hit = replay_cache.get_json("replays", key)
+    # a cached replay needs no fused policy: the fusion's labels alone (cheap) go to the output
+    fusion = fuse_episodes(episodes, config.policy_options, fit_policy=hit is None)
     metrics = dict(transported[0].metrics)
     metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
-    metrics["fusion"] = {**fusion.to_json(), "sources": [cands.demos[i].name for i in order]}
+    fusion_info = {**fusion.to_json(), "sources": [cands.demos[i].name for i in order], "map_keys": map_keys}
+    metrics["fusion"] = fusion_info
+    if output is not None:
+        out_ep = fused_episode(fusion, episodes, s.episode, fusion_info)
+        output = Path(output)
+        write_episode(output, out_ep, overwrite=overwrite,
+                      protect=[p for p in (*(cands.demos[i].path for i in order), s.path) if p is not None],
+                      format=config.output_format, profile=config.profile)
+        out_ep.path = output
+        metrics["output"] = fusion_info["output"] = str(output)
     notes: list[str] = []
     replayed = None
     if config.replay:
@@ -261,21 +342,23 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
             notes.append(no_simulator_note(task))
             metrics["replay"] = "no simulator"
         else:
-            sim, scene_params = stages.scene_for_replay(task, s)
-            if fusion.policy is None:
+            if hit is not None:
+                r = stages.Refit(None, key, (dict(hit, cache_hit=True), replay_cache.get_arrays("replays", key) or {}))
+            elif fusion.policy is None:
                 raise ValueError(f"{d0.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)")
-            r = stages.Refit(fusion.policy, None, None)  # fused policies are not in the replay cache
-            replayed = h.call("replay", stages.replay, r, sim, scene_params, config, None, video)
+            else:
+                r = stages.Refit(fusion.policy, key, None)
+            replayed = h.call("replay", stages.replay, r, sim, scene_params, config, replay_cache, video)
             metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
             h.done("replay", replayed, scene=sim, scene_params=scene_params)
+    h.done("library", ranking, fusion=fusion, transports=cands.ranking.transports, demos=cands.demos)
     metrics["seconds"] = float(time.perf_counter() - t_start)
     h.done("metrics", metrics)
     metrics["library"] = ranking.to_json()
     tr0, p0 = transported[0], cands.paired[order[0]]
     pair = PairResult(name=name, metrics=metrics, transported=tr0.episode, transport=tr0.result,
                       map=cands.fitted[order[0]].map, demo=d0, scene=s, source=p0.source, target=p0.target,
-                      output=tr0.episode.path if output else None,
-                      trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
+                      output=output, trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
                       replay=replayed.result if replayed else None)
     return LibraryResult(pair, ranking, fusion)
 
