@@ -400,3 +400,65 @@ def test_fused_replay_is_cached_and_the_output_is_the_fused_episode(reshelving_l
     res = replay(GPPolicy(**tasks.policy_options("reshelving")).fit_episode(ep), "reshelving",
                  scene_params=ep.metadata["scene_params"])
     assert res.success and res.metrics["position_error"] < 0.015
+
+
+def _rrd_entities(path) -> dict[str, dict]:
+    """{entity (without the leading /): {column: list of values}} of a recording, chunks concatenated."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        cols = out.setdefault(chunk.entity_path.lstrip("/"), {})
+        b = chunk.to_record_batch()
+        for name in b.schema.names:
+            if name != "time":  # durations: not needed here
+                cols.setdefault(name, []).extend(b.column(name).to_pylist())
+    return out
+
+
+@pytest.mark.parametrize("select", ["fuse", "best"])
+def test_rerun_view_shows_the_ranking_the_candidates_paths_and_the_fusion(reshelving_library, tmp_path, select):
+    pytest.importorskip("rerun")
+    from ptcore.pipeline import generalize_library
+    from ptcore.viz.rerun_log import RerunHooks, RerunSink, pair_prefix
+
+    path = tmp_path / "lib.rrd"
+    hooks = RerunHooks(RerunSink.from_args(path=path))
+    try:
+        res = generalize_library(sorted(reshelving_library.glob("*.mcap")), "data/reshelving/scene_2.mcap", None,
+                                 {"keypoints": "given", "replay": False}, None, select=select, fuse_k=3, hooks=hooks)
+    finally:
+        hooks.close()
+    got = _rrd_entities(path)
+    P = pair_prefix(res.pair.name).lstrip("/")
+    cands = res.ranking.candidates
+    # the scores per candidate as bars in rank order, the table with each one's reason
+    bars = got[f"{P}/library/scores/score"]
+    np.testing.assert_allclose(bars["BarChart:values"][-1][0]["buffer"], [c.score for c in cands], rtol=1e-6)
+    np.testing.assert_allclose(bars["BarChart:abscissa"][-1][0]["buffer"], np.array([1.0, 2.0, 3.0]) - 0.32, atol=1e-6)
+    for part in ("keypoint_rmse", "position_std", "displacement_std", "affine_rmse"):
+        np.testing.assert_allclose(got[f"{P}/library/scores/{part}"]["BarChart:values"][-1][0]["buffer"],
+                                   [getattr(c, part) for c in cands], rtol=1e-6)
+    table = got[f"{P}/library/table"]["TextDocument:text"][-1][0]
+    assert all(c.name in table and c.reason in table for c in cands)
+    # every candidate's transported path in the 3-D view, the selected one thickest
+    radii = {}
+    for c in cands:
+        e = got[f"{P}/world/library/rank_{c.rank}"]
+        strip = np.array(e["LineStrips3D:strips"][-1][0])
+        np.testing.assert_allclose(strip, res.ranking.transports[c.index][1].positions, atol=1e-6)
+        radii[c.rank] = e["LineStrips3D:radii"][-1][0]
+        assert ("selected" in e["LineStrips3D:labels"][-1][0]) == (c.rank == 1)
+    assert radii[1] > max(radii[2], radii[3])
+    fused = f"{P}/world/library/fused/path"
+    if select == "best":
+        assert fused not in got and f"{P}/plots/fusion/disagreement" not in got
+        return
+    # the fused path, coloured by where the sources disagree; the disagreement on the time line
+    f = res.fusion
+    np.testing.assert_allclose(np.array(got[fused]["LineStrips3D:strips"][-1][0]), f.positions, atol=1e-6)
+    series = np.array(got[f"{P}/plots/fusion/disagreement"]["Scalars:scalars"], float).ravel()
+    np.testing.assert_allclose(series, np.linalg.norm(f.disagreement, axis=1), rtol=1e-6)
+    assert series.max() > 5 * series.min()  # large where the demonstrations part, small where they meet
+    w = sum(np.array(got[f"{P}/plots/fusion/weight/rank_{r}"]["Scalars:scalars"], float).ravel() for r in (1, 2, 3))
+    np.testing.assert_allclose(w, 1.0, atol=1e-6)

@@ -50,6 +50,11 @@ SOURCE_RGB = (66, 133, 244)      # demonstration scene
 TARGET_RGB = (244, 160, 0)       # new scene
 DEMO_RGB = (120, 144, 156)
 REPLAY_RGB = (52, 168, 83)
+SELECTED_RGB = (229, 57, 53)     # the library's rank-1 source
+FUSED_RGB = (255, 255, 255)
+# the library's score components, as bar series (the score is their sum)
+SCORE_BARS = (("score", (158, 158, 158)), ("keypoint_rmse", (66, 133, 244)), ("position_std", (244, 160, 0)),
+              ("displacement_std", (171, 71, 188)), ("affine_rmse", (0, 172, 193)))
 
 
 class RerunSink(dict):
@@ -410,6 +415,63 @@ class PairLogger:
             log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate)
             self.has["sim"] = True
 
+    # ---- a library of demonstrations: the ranking and, fused, where the sources disagree
+    def library(self, ranking, transports: dict | None = None, fusion=None) -> None:
+        """Per candidate (rank order): its scores as bar charts (``library/scores/<name>``, x = rank) and
+        a table with the reason (``library/table``); every fitted candidate's transported path in the
+        3-D view (``world/library/rank_<r>``) coloured by rank, the selected one red and thicker. With
+        ``fusion``: the fused path coloured by the sources' disagreement (``world/library/fused``)
+        and, on the time line, the disagreement, the fused std and each source's weight (``plots/fusion``)."""
+        rr = self.rr
+        cands = list(ranking.candidates)
+        ranks = np.array([c.rank for c in cands], float)
+        width = 0.8 / len(SCORE_BARS)  # grouped bars: one group per candidate, one bar per score part
+        for j, (name, rgb) in enumerate(SCORE_BARS):
+            vals = np.array([np.nan if getattr(c, name) is None else float(getattr(c, name)) for c in cands])
+            x = ranks + (j - (len(SCORE_BARS) - 1) / 2) * width
+            self._log(f"library/scores/{name}", rr.BarChart(np.nan_to_num(vals), abscissa=x, color=rgb,
+                                                            widths=np.full(len(x), 0.9 * width)))
+        head = "| rank | source | score | keypoint rmse | position std | displacement std | det J > 0 | gamma residual | why |\n"
+        rows = "".join(
+            f"| {c.rank} | {_cell(c.name)} | {_cell(c.score)} | {_cell(c.keypoint_rmse)} | {_cell(c.position_std)} | "
+            f"{_cell(c.displacement_std)} | {_cell(c.det_positive_fraction)} | {_cell(c.affine_rmse)} | {_cell(c.reason)} |\n"
+            for c in cands)
+        text = (f"**{self.name}**: {len(cands)} sources ranked, {ranking.top_k} fitted in full\n\n"
+                f"{head}|{'---|' * 9}\n{rows}")
+        self._log("library/table", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
+        transports = transports if transports is not None else getattr(ranking, "transports", {})
+        fitted = [c for c in cands if c.index in transports]
+        n = max(len(fitted), 1)
+        from matplotlib import colormaps
+
+        for c in fitted:
+            path = np.asarray(transports[c.index][1].positions, float)
+            if path.ndim != 2 or path.shape[1] != 3:
+                continue
+            best = c.rank == 1
+            rgb = SELECTED_RGB if best else tuple(int(255 * v) for v in colormaps["cool"]((c.rank - 1) / n)[:3])
+            self._log(f"world/library/rank_{c.rank}", rr.LineStrips3D(
+                [path], colors=rgb, radii=0.003 if best else 0.0012,
+                labels=[f"{c.rank}. {Path(c.name).stem}" + (" (selected)" if best else "")], show_labels=best))
+        self.has["library"] = True
+        if fusion is None or fusion.positions.shape[1] != 3:
+            return
+        X = np.asarray(fusion.positions, float)
+        dis = np.linalg.norm(fusion.disagreement, axis=1)
+        vmax = max(float(dis.max()), 1e-9)
+        self._log("world/library/fused/path", rr.LineStrips3D([X], colors=FUSED_RGB, radii=0.002, labels=["fused"]))
+        self._log("world/library/fused/disagreement", rr.Points3D(X, colors=_colormap(dis, vmax), radii=0.002 + 0.5 * dis))
+        t = fusion.phases * (fusion.duration or 1.0)
+        tl = rr.TimeColumn("time", duration=t)
+        self.rec.send_columns(f"{self.prefix}/plots/fusion/disagreement", indexes=[tl],
+                              columns=rr.Scalars.columns(scalars=dis))
+        self.rec.send_columns(f"{self.prefix}/plots/fusion/std", indexes=[tl],
+                              columns=rr.Scalars.columns(scalars=np.linalg.norm(fusion.position_std, axis=1)))
+        for r, w in enumerate(fusion.weights, 1):
+            self.rec.send_columns(f"{self.prefix}/plots/fusion/weight/rank_{r}", indexes=[tl],
+                                  columns=rr.Scalars.columns(scalars=w))
+        self.has["fusion"] = True
+
     def metrics(self, metrics: dict) -> None:
         rows = "\n".join(f"| {k} | {_cell(v)} |" for k, v in metrics.items() if k not in ("demo", "scene", "output"))
         text = f"## {self.name}\n\n| metric | value |\n|---|---|\n{rows}\n"
@@ -440,6 +502,8 @@ class LoggerHooks:
             lg.transport(ctx["demo"].episode, value.episode, value.result, ctx["map"])
         elif stage == "replay":
             lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"))
+        elif stage == "library":
+            lg.library(value, ctx.get("transports"), ctx.get("fusion"))
         elif stage == "metrics":
             lg.metrics(value)
 
@@ -466,6 +530,9 @@ class RerunHooks(LoggerHooks):
                                                           name=self.name if self.blueprint else None))
             self.logger = PairLogger(self.rec, self.name, rate=self.sink.get("rate"))
         super().done(stage, value, **ctx)
+        if stage == "library" and self.blueprint and self.rec is not None:
+            # the library's views (scores, table, fusion plots) join the layout now that they exist
+            self.rec.send_blueprint(run_blueprint([(self.name, self.logger.has)], summary=False))
 
     def close(self) -> None:
         self._open.close()
@@ -518,6 +585,14 @@ def pair_blueprint(name: str, has: dict | None = None):
     if shown("replay"):
         side.append(rrb.Horizontal(rrb.TimeSeriesView(origin=f"{P}/replay/force", name="replay: contact force (N)"),
                                    rrb.TimeSeriesView(origin=f"{P}/replay/uncertainty", name="replay: policy uncertainty")))
+    if (has or {}).get("library"):  # only where a library was ranked (not for every pair of an unknown layout)
+        side.append(rrb.Horizontal(
+            rrb.BarChartView(origin=f"{P}/library/scores", plot_legend=rrb.PlotLegend(visible=False),
+                             name="library, x = rank: score (grey) = kp rmse (blue) + position std (orange) + "
+                                  "displacement std (purple); gamma residual (cyan)"),
+            rrb.TextDocumentView(origin=f"{P}/library/table", name="library: ranking and why")))
+    if (has or {}).get("fusion"):
+        side.append(rrb.TimeSeriesView(origin=f"{P}/plots/fusion", name="fusion: disagreement, std (m), weights"))
     side.append(rrb.TextDocumentView(origin=f"{P}/metrics", name="metrics"))
     eye = None
     look = (has or {}).get("look")
