@@ -13,6 +13,12 @@ best one by its similarity to the observed target. Here:
                   ``sum_i |std(J(x_i) dx_i)|`` (the Jacobian variance carried along the path, in
                   length units), a source whose map folds (det J <= 0 on some label) after every
                   one that does not. The rest keep their pre-screen order.
+``leave_one_out_errors``  what the keypoints cannot show: where a demonstration ends. Each source is
+                  transported to every other source's keypoints and its end compared with that
+                  source's own end; the mean is its error on the rest of the library. Passed to
+                  ``rank_sources(source_error=...)`` it orders the fitted candidates (the map's
+                  score breaks ties within ``source_error_tolerance``): a typical demonstration,
+                  whose end the others share, before an unusual one.
 ``fuse``          k transported label sets on one phase grid (normalised time, optionally
                   refined by DTW onto the first set), combined per phase as a product of
                   Gaussians: each label's position variance is its transported variance plus the
@@ -49,7 +55,9 @@ class SourceScore:
     keypoint_rmse, position_std (mean |std| over the labels), displacement_std (sum over the labels
     of |std of J dx|), jacobian_std (mean sqrt(sum Var J)), det_min, det_positive_fraction: from the
     full map (None when not fitted); score: keypoint_rmse + position_std + displacement_std (the
-    pre-screen RMSE when not fitted); rank: 1 = best; reason: one line saying why it is where it is.
+    pre-screen RMSE when not fitted); library_error: the source's error on the rest of the library
+    when one was given (:func:`leave_one_out_errors`); rank: 1 = best; reason: one line saying why
+    it is where it is.
     """
 
     index: int
@@ -65,6 +73,7 @@ class SourceScore:
     score: float = float("nan")
     rank: int = 0
     reason: str = ""
+    library_error: float | None = None
 
 
 @dataclass
@@ -138,7 +147,8 @@ def _candidate(fit, index: int, S: np.ndarray, T: np.ndarray, X: np.ndarray, V) 
 
 
 def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_options: dict | None = None,
-                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None, executor=None) -> Ranking:
+                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None, executor=None,
+                 source_error=None, source_error_tolerance: float = 0.0) -> Ranking:
     """Rank K demonstrations for one scene, best first.
 
     sources: list of (N, d) keypoint arrays, or dicts with ``keypoints`` (N, d) paired with
@@ -156,6 +166,9 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         :class:`concurrent.futures.ProcessPoolExecutor` from :func:`fit_pool`): the top-k fits and
         their scoring run concurrently in it; with processes ``fit`` must be picklable (the default
         is). The ranking is the same as without.
+    source_error: optional (K,) per-source error on the rest of the library (lengths, e.g.
+        :func:`leave_one_out_errors`): the fitted candidates that do not fold are then ordered by it,
+        errors within ``source_error_tolerance`` of each other by the map's score.
     Returns a :class:`Ranking`.
     """
     t0 = time.perf_counter()
@@ -166,6 +179,10 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
     names = list(names) if names is not None else [str(i) for i in range(len(srcs))]
     if len(names) != len(srcs):
         raise ValueError(f"names: {len(names)} names for {len(srcs)} sources")
+    if source_error is not None:
+        source_error = np.asarray(source_error, dtype=np.float64)
+        if source_error.shape != (len(srcs),) or not np.all(np.isfinite(source_error)):
+            raise ValueError(f"source_error: expected {len(srcs)} finite values, got shape {source_error.shape}")
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValueError(f"executor: expected an object with submit(fn, *args), got {type(executor).__name__}")
     cands = []
@@ -203,8 +220,19 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         # report a small std) plus its uncertainty along the labels
         c.score = c.keypoint_rmse + c.position_std + c.displacement_std
         transports[c.index] = (tp, out)
+    if source_error is not None:
+        for c in cands:
+            c.library_error = float(source_error[c.index])
+    tol = float(source_error_tolerance)
+
+    def order_key(c):
+        folds = 1.0 - c.det_positive_fraction > fold_tolerance
+        if source_error is None:
+            return (folds, 0.0, c.score)
+        return (folds, np.floor(c.library_error / tol) if tol > 0 else c.library_error, c.score)
+
     fitted = [c for c in pre[:k]]
-    fitted.sort(key=lambda c: (1.0 - c.det_positive_fraction > fold_tolerance, c.score))
+    fitted.sort(key=order_key)
     ordered = fitted + pre[k:]
     for r, c in enumerate(ordered, 1):
         c.rank = r
@@ -217,7 +245,47 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
             c.reason = (f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
                         f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
                         f"(gamma residual {c.affine_rmse:.3g})")
+            if c.library_error is not None:
+                c.reason = f"library error {c.library_error:.3g} (ordered by it), " + c.reason
     return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
+
+
+def _loo_row(fit, j: int, sources: list, ends: list) -> float:
+    S, X = sources[j]["keypoints"], sources[j]["positions"]
+    errs = []
+    for i, other in enumerate(sources):
+        if i != j:
+            end = fit(j, S, other["keypoints"]).transport(X[-1:]).positions[0]
+            errs.append(float(np.linalg.norm(end - ends[i])))
+    return float(np.mean(errs))
+
+
+def leave_one_out_errors(sources, method: str = "gp", map_options: dict | None = None, seed: int = 0,
+                         executor=None) -> np.ndarray:
+    """(K,) each source's error on the rest of the library: its last label transported by the map from
+    its keypoints to each other source's, against that source's own last label, averaged.
+
+    sources: as for :func:`rank_sources` with ``positions`` (M_k, d); every source's keypoints
+    (N, d) must pair with every other's (the same keypoint set, as recorded in its own scene).
+    K (K-1) small fits, in ``executor`` (one task per source) when given.
+    """
+    if not isinstance(sources, (list, tuple)) or len(sources) < 2:
+        raise ValueError("sources: leave-one-out needs at least 2 demonstrations")
+    srcs = []
+    for i, s in enumerate(sources):
+        s = _as_source(i, s)
+        S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
+        if srcs and S.shape != srcs[0]["keypoints"].shape:
+            raise ValueError(f"sources[{i}].keypoints: shape {S.shape}, the first source's is {srcs[0]['keypoints'].shape}")
+        if s.get("positions") is None:
+            raise ValueError(f"sources[{i}]: needs 'positions' (its labels) for a leave-one-out error")
+        srcs.append({"keypoints": S, "positions": as_points(f"sources[{i}].positions", s["positions"], dim=S.shape[1])})
+    ends = [s["positions"][-1] for s in srcs]
+    fit = functools.partial(_fit_map, method, seed, map_options)
+    if executor is None:
+        return np.array([_loo_row(fit, j, srcs, ends) for j in range(len(srcs))])
+    futures = [executor.submit(_loo_row, fit, j, srcs, ends) for j in range(len(srcs))]
+    return np.array([f.result() for f in futures])
 
 
 def fit_pool(workers: int):
@@ -449,4 +517,4 @@ def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, optio
     return GPPolicy(**options).fit(**kw)
 
 
-__all__ = ["Fusion", "Ranking", "SourceScore", "fit_pool", "fuse", "rank_sources"]
+__all__ = ["Fusion", "Ranking", "SourceScore", "fit_pool", "fuse", "leave_one_out_errors", "rank_sources"]

@@ -96,6 +96,9 @@ def test_frames_library_methods(reference_dir):
     assert med["gp_fused"]["final_position"] < 3.0
     assert med["gp_fused"]["frechet"] < 0.8 * med["gp"]["frechet"]
     assert med["gp_select"]["frechet"] < med["gp"]["frechet"]
+    # ordered by its leave-one-out error in the library, the selected demo ends where the others do:
+    # below the single-demonstration floor too (4.03 when ordered by the map's score alone)
+    assert med["gp_select"]["final_position"] < 2.5
     assert info["fused_k"] == {j: 7 for j in range(9)}
 
 
@@ -462,3 +465,41 @@ def test_rerun_view_shows_the_ranking_the_candidates_paths_and_the_fusion(reshel
     assert series.max() > 5 * series.min()  # large where the demonstrations part, small where they meet
     w = sum(np.array(got[f"{P}/plots/fusion/weight/rank_{r}"]["Scalars:scalars"], float).ravel() for r in (1, 2, 3))
     np.testing.assert_allclose(w, 1.0, atol=1e-6)
+
+
+def test_leave_one_out_errors_put_the_typical_ending_first():
+    """Four demos of one motion end at the same place relative to the keypoints, a fifth ends 0.3
+    further: transported to each other's keypoints it misses their ends by 0.3 (and they miss its by
+    0.3/4 on average); ordered by that error the unusual one is never chosen, though its map is as good."""
+    from ptcore.library import leave_one_out_errors, rank_sources
+
+    rng = np.random.default_rng(1)
+    base = _square()
+    path = np.column_stack([np.linspace(-0.8, 0.8, 30), 0.2 * np.sin(np.linspace(0, 3, 30))])
+    sources = []
+    for k in range(5):
+        R, t = _rot(0.3 * k), rng.normal(size=2)
+        end_shift = np.array([0.3, 0.0]) if k == 4 else np.zeros(2)
+        p = path + np.linspace(0, 1, 30)[:, None] * end_shift
+        sources.append({"keypoints": base @ R.T + t, "positions": p @ R.T + t})
+    err = leave_one_out_errors(sources, map_options={"lengthscale": 1.0})
+    np.testing.assert_allclose(err[4], 0.3, rtol=0.05)
+    np.testing.assert_allclose(err[:4], 0.3 / 4, rtol=0.05)
+    target = base @ _rot(1.3).T + [3.0, 1.0]
+    # the scene's keypoints are a rigid copy: every map is gamma alone, the scores all but equal
+    plain = rank_sources(sources, target, top_k=0, map_options={"lengthscale": 1.0})
+    ranked = rank_sources(sources, target, top_k=0, map_options={"lengthscale": 1.0}, source_error=err)
+    assert ranked.candidates[-1].index == 4 and ranked.best != 4
+    assert ranked.candidates[0].library_error == pytest.approx(0.075, rel=0.05)
+    assert ranked.candidates[0].reason.startswith("library error 0.07")
+    assert all(c.library_error is None for c in plain.candidates)
+    # errors within the tolerance fall back to the map's score
+    tied = rank_sources(sources, target, top_k=0, map_options={"lengthscale": 1.0}, source_error=err,
+                        source_error_tolerance=1.0)
+    assert tied.order == plain.order
+    with pytest.raises(ValueError, match="source_error"):
+        rank_sources(sources, target, source_error=[1.0, 2.0])
+    with pytest.raises(ValueError, match="at least 2"):
+        leave_one_out_errors(sources[:1])
+    with pytest.raises(ValueError, match=r"sources\[1\].keypoints"):
+        leave_one_out_errors([sources[0], {"keypoints": _square(5), "positions": path}])

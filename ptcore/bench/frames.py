@@ -228,7 +228,9 @@ def single_demo_methods(methods, map_options, scale, seed):
 # ------------------------------------------------------------------ library methods
 class LibraryMethods:
     """``gp_select`` and ``gp_fused`` for target index k: the library is the other demos (with their
-    recorded frames); gp_select transports the source ranked first by :func:`ptcore.library.rank_sources`,
+    recorded frames); gp_select transports the source ranked first by :func:`ptcore.library.rank_sources`
+    ordered by each source's leave-one-out error inside the library (:func:`ptcore.library.leave_one_out_errors`:
+    where its end lands when transported to the other library demos' frames; never the target's),
     gp_fused fuses the ``k_fused`` best (:func:`ptcore.library.fuse`). k_fused=None chooses it per
     library by leave-one-out inside the library (never looking at the target demonstration): each
     library demo in turn is the target of the others, and the k with the smallest mean error
@@ -242,17 +244,25 @@ class LibraryMethods:
         self.k_fused = k_fused
         self.chosen_k: dict[int, int] = {}
         self.loo_error: dict[int, list] = {}
+        self.source_errors: dict[tuple, np.ndarray] = {}
 
     def _kp(self, A, b):
         return frame_keypoints(A, b, self.per_frame, self.size)
 
-    def _rank(self, library, frames):
-        from ptcore.library import rank_sources
+    def _rank(self, library, frames, by_library_error: bool = False):
+        from ptcore.library import leave_one_out_errors, rank_sources
 
         A, b = frames
         opts = {"scale": self.scale, **self.options}
         srcs = [{"keypoints": self._kp(self.demos[j]["A"], self.demos[j]["b"]), "positions": self.demos[j]["x"]} for j in library]
-        return rank_sources(srcs, self._kp(A, b), top_k=0, map_options=opts, names=[str(j) for j in library], seed=self.seed)
+        errors = None
+        if by_library_error:
+            key = tuple(library)
+            if key not in self.source_errors:
+                self.source_errors[key] = leave_one_out_errors(srcs, map_options=opts, seed=self.seed)
+            errors = self.source_errors[key]
+        return rank_sources(srcs, self._kp(A, b), top_k=0, map_options=opts, names=[str(j) for j in library], seed=self.seed,
+                            source_error=errors)
 
     def _fused(self, ranking, k):
         from ptcore.library import fuse
@@ -289,8 +299,9 @@ class LibraryMethods:
         """target: index of the demonstration whose frames these are (left out of the library)."""
         library = [j for j in range(len(self.demos)) if j != target]
         ranking = self._rank(library, frames)
+        selected = self._rank(library, frames, by_library_error=True)
         k = self.choose_k(target)
-        return {"gp_select": ranking.transports[ranking.best][1].positions, "gp_fused": self._fused(ranking, k)}
+        return {"gp_select": selected.transports[selected.best][1].positions, "gp_fused": self._fused(ranking, k)}
 
 
 def _scores(traj: np.ndarray, ref: dict, frames, with_curves: bool) -> dict[str, float]:
