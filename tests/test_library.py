@@ -160,9 +160,13 @@ def test_bench_library_command(tmp_path):
     from ptcore.cli import main
 
     out = tmp_path / "library.json"
-    assert main(["bench", "library", "--size", "6", "--top-k", "2", "--repeat", "1", "--json", str(out)]) == 0
+    assert main(["bench", "library", "--size", "6", "--top-k", "2", "3", "--repeat", "1", "--workers", "2",
+                 "--dense", "25", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["size"] == 6 and data["top_k"] == 2 and len(data["ranking"]["candidates"]) == 6
+    assert [r["top_k"] for r in data["runs"]] == [2, 3] and data["workers"] == 2
+    assert all(r["same_ranking"] and r["concurrent_seconds"] > 0 for r in data["runs"])
+    assert data["dense"]["keypoints"] == 25 and data["dense"]["same_ranking"] and data["pool_start_seconds"] > 0
     assert data["full_best_rank_in_selection"] >= 1 and data["seconds"] > 0
     assert sum(c["fitted"] for c in data["ranking"]["candidates"]) == 2
 

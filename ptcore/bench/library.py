@@ -37,12 +37,27 @@ def add_arguments(p):
     p.add_argument("--size", type=int, default=50, help="demonstrations in the library (default 50)")
     p.add_argument("--top-k", type=int, nargs="+", default=[3], metavar="K",
                    help="sources fitted in full after the pre-screen (default 3; several: each measured)")
+    p.add_argument("--dense", type=int, default=0, metavar="N",
+                   help="also time 8 synthetic demonstrations over an N-keypoint surface (e.g. 400, the cleaning "
+                        "grid's size), top 4, where one fit takes a good part of a second (default: off)")
     p.add_argument("--workers", type=int, default=None,
                    help="processes for the concurrent runs (default: one per core; 1: sequential only)")
     p.add_argument("--scene", type=Path, default=Path("data/reshelving/scene_2.mcap"), help="the target scene")
     p.add_argument("--repeat", type=int, default=5, help="timed runs (median reported)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+
+
+def dense_sources(n: int, seed: int = 0) -> tuple[list[dict], np.ndarray]:
+    """8 demonstrations over a wavy surface of about n keypoints (each copy jittered by 4 mm) and a
+    target surface bent by up to 3 cm: (sources, target keypoints)."""
+    rng = np.random.default_rng(seed)
+    side = max(int(round(np.sqrt(n))), 2)
+    g = np.linspace(-0.2, 0.2, side)
+    S0 = np.array([[x, y, 0.02 * np.sin(8 * x)] for x in g for y in g])
+    X = np.column_stack([np.linspace(-0.15, 0.15, 200), 0.1 * np.sin(np.linspace(0, 6, 200)), np.full(200, 0.01)])
+    target = S0 + 0.03 * np.sin(5 * S0[:, [1, 0, 2]])
+    return [{"keypoints": S0 + 0.004 * rng.normal(size=S0.shape), "positions": X} for _ in range(8)], target
 
 
 def run(args) -> int:
@@ -93,6 +108,19 @@ def run(args) -> int:
                 same = select(pool).order == select().order
                 run.update(concurrent_seconds=conc, concurrent_times=conc_times, same_ranking=same)
             runs.append(run)
+        dense = None
+        if args.dense > 0:
+            d_src, d_tgt = dense_sources(args.dense, args.seed)
+
+            def dense_select(ex=None):
+                return rank_sources(d_src, d_tgt, top_k=4, executor=ex)
+
+            d_seq, d_times = median_time(dense_select, repeat=args.repeat)
+            dense = {"keypoints": len(d_tgt), "top_k": 4, "seconds": d_seq, "times": d_times}
+            if pool is not None:
+                d_conc, d_ctimes = median_time(lambda: dense_select(pool), repeat=args.repeat)
+                dense.update(concurrent_seconds=d_conc, concurrent_times=d_ctimes,
+                             same_ranking=dense_select(pool).order == dense_select().order)
         t1 = time.perf_counter()
         full = rank_sources(sources, target, top_k=0, map_options=opts)
         full_seconds = time.perf_counter() - t1
@@ -118,6 +146,13 @@ def run(args) -> int:
         print(line)
         print(f"  the full-fit best {library[full.best]['name']} is ranked {run['full_best_rank_in_selection']} "
               f"(chosen: {library[r.best]['name']})")
+    if dense is not None:
+        line = (f"dense: 8 demonstrations x {dense['keypoints']} keypoints, top 4: sequential median "
+                f"{dense['seconds']:.2f} s (runs {', '.join(f'{t:.2f}' for t in dense['times'])})")
+        if "concurrent_seconds" in dense:
+            line += (f"; {workers} processes median {dense['concurrent_seconds']:.2f} s (runs "
+                     f"{', '.join(f'{t:.2f}' for t in dense['concurrent_times'])}; same ranking: {dense['same_ranking']})")
+        print(line)
     if pool_start is not None:
         print(f"process pool start ({workers} workers, once per process): {pool_start:.2f} s")
     print(f"every map in full (top_k=0): sequential {full_seconds:.2f} s"
@@ -133,7 +168,7 @@ def run(args) -> int:
             "full_seconds": full_seconds, "full_best": full.best, "selected": ranking.best,
             "full_best_rank_in_selection": first["full_best_rank_in_selection"], "ranking": ranking.to_json(),
             "workers": workers, "pool_start_seconds": pool_start, "full_concurrent_seconds": full_conc,
-            "runs": runs,
+            "runs": runs, "dense": dense,
         }, indent=2))
         print(f"wrote {args.json}")
     return 0
