@@ -348,6 +348,7 @@ def test_generalize_library_ranking_fits_run_in_worker_processes(reshelving_libr
 
 def test_library_flow_fits_are_concurrent_task_runs_in_the_worker_pool(prefect_server, reshelving_library, tmp_path):
     import os
+    import time
 
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import TaskRunFilter, TaskRunFilterName
@@ -362,8 +363,13 @@ def test_library_flow_fits_are_concurrent_task_runs_in_the_worker_pool(prefect_s
     assert [c["fitted"] for c in m["library"]["candidates"]] == [True, True, True] and m["cache_hit"] is True
     pids = {e["pid"] for e in MapCache(cache).events("fit")}
     assert len(MapCache(cache).events("fit")) == 3 and os.getpid() not in pids  # fitted by the pool's workers
+    deadline = time.monotonic() + 30  # task runs reach the server as events, a moment after the flow returns
     with get_client(sync_client=True) as client:
-        runs = client.read_task_runs(task_run_filter=TaskRunFilter(name=TaskRunFilterName(any_=["fit library/scene_4"])))
+        while True:
+            runs = client.read_task_runs(task_run_filter=TaskRunFilter(name=TaskRunFilterName(any_=["fit library/scene_4"])))
+            if (len(runs) >= 4 and all(r.state.is_completed() and r.end_time for r in runs)) or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
     assert len(runs) == 4 and all(r.state.is_completed() for r in runs)  # 3 for the ranking, the chosen pair's
     spans = sorted((r.start_time, r.end_time) for r in runs)[:3]
     assert spans[1][0] < spans[0][1]  # the second ranking fit's task run started before the first one ended
