@@ -475,6 +475,16 @@ def test_rerun_view_shows_the_ranking_the_candidates_paths_and_the_fusion(reshel
     assert series.max() > 5 * series.min()  # large where the demonstrations part, small where they meet
     w = sum(np.array(got[f"{P}/plots/fusion/weight/rank_{r}"]["Scalars:scalars"], float).ravel() for r in (1, 2, 3))
     np.testing.assert_allclose(w, 1.0, atol=1e-6)
+    # the fused policy's own uncertainty along the path: the label std is large where the sources'
+    # velocities disagree (it carries their spread), and small where they agree
+    out = f.policy.predict(f.positions, f.phases)
+    u = np.array(got[f"{P}/plots/fusion/policy_uncertainty"]["Scalars:scalars"], float).ravel()
+    np.testing.assert_allclose(u, out.uncertainty, rtol=1e-5, atol=1e-7)
+    label_std = np.array(got[f"{P}/plots/fusion/policy_label_std"]["Scalars:scalars"], float).ravel()
+    v_spread = np.linalg.norm(np.stack([a["velocities"] for a in f.aligned]).std(0), axis=1)
+    assert label_std.max() > 3 * label_std.min()
+    assert np.corrcoef(label_std, v_spread)[0, 1] > 0.5
+    assert f"{P}/world/library/fused/policy_uncertainty" in got
 
 
 def test_leave_one_out_errors_put_the_typical_ending_first():

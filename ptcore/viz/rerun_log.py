@@ -421,7 +421,10 @@ class PairLogger:
         a table with the reason (``library/table``); every fitted candidate's transported path in the
         3-D view (``world/library/rank_<r>``) coloured by rank, the selected one red and thicker. With
         ``fusion``: the fused path coloured by the sources' disagreement (``world/library/fused``)
-        and, on the time line, the disagreement, the fused std and each source's weight (``plots/fusion``)."""
+        and, on the time line, the disagreement, the fused std and each source's weight (``plots/fusion``);
+        with its fitted policy (not when the replay came from the cache) the policy's normalised
+        uncertainty and label velocity std along the fused path (``world/library/fused/policy_uncertainty``,
+        ``plots/fusion/policy_uncertainty``, ``plots/fusion/policy_label_std``)."""
         rr = self.rr
         cands = list(ranking.candidates)
         ranks = np.array([c.rank for c in cands], float)
@@ -470,6 +473,15 @@ class PairLogger:
         for r, w in enumerate(fusion.weights, 1):
             self.rec.send_columns(f"{self.prefix}/plots/fusion/weight/rank_{r}", indexes=[tl],
                                   columns=rr.Scalars.columns(scalars=w))
+        if fusion.policy is not None:  # the fused policy's own uncertainty along the fused path
+            out = fusion.policy.predict(X, fusion.phases)
+            u = np.asarray(out.uncertainty, float)
+            self._log("world/library/fused/policy_uncertainty",
+                      rr.Points3D(X, colors=_colormap(u, 1.0), radii=0.0015 + 0.01 * u))
+            self.rec.send_columns(f"{self.prefix}/plots/fusion/policy_uncertainty", indexes=[tl],
+                                  columns=rr.Scalars.columns(scalars=u))
+            self.rec.send_columns(f"{self.prefix}/plots/fusion/policy_label_std", indexes=[tl],
+                                  columns=rr.Scalars.columns(scalars=np.sqrt(np.asarray(out.label_var).sum(1))))
         self.has["fusion"] = True
 
     def metrics(self, metrics: dict) -> None:
