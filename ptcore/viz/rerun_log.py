@@ -604,7 +604,12 @@ def pair_blueprint(name: str, has: dict | None = None):
                                   "displacement std (purple); gamma residual (cyan)"),
             rrb.TextDocumentView(origin=f"{P}/library/table", name="library: ranking and why")))
     if (has or {}).get("fusion"):
-        side.append(rrb.TimeSeriesView(origin=f"{P}/plots/fusion", name="fusion: disagreement, std (m), weights"))
+        f = f"{P}/plots/fusion"
+        side.append(rrb.Horizontal(
+            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/disagreement", f"+ {f}/std", f"+ {f}/policy_label_std"],
+                               name="fusion: disagreement, std (m), policy label std (m/s)"),
+            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/weight/**", f"+ {f}/policy_uncertainty"],
+                               name="fusion: source weights, policy uncertainty (0-1)")))
     side.append(rrb.TextDocumentView(origin=f"{P}/metrics", name="metrics"))
     eye = None
     look = (has or {}).get("look")
