@@ -38,6 +38,7 @@ Shapes: K sources, N keypoints of dimension d, M_k labels of source k, P phase s
 from __future__ import annotations
 
 import functools
+import pickle
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -210,7 +211,13 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         done = [_candidate(fitter, *job) for job in jobs]
     else:
         futures = [executor.submit(_candidate, fitter, *job) for job in jobs]
-        done = [f.result() for f in futures]
+        try:
+            done = [f.result() for f in futures]
+        except (pickle.PicklingError, AttributeError, TypeError) as exc:
+            if "pickle" not in str(exc):
+                raise
+            raise ValueError(f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
+                             f"pass a module-level function or a thread executor") from None
     transports = {}
     for c, (tp, out, scores) in zip(pre[:k], done):
         c.fitted = True

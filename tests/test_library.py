@@ -320,6 +320,8 @@ def test_rank_sources_fits_concurrently_with_the_same_ranking():
                                    atol=1e-12)
     with pytest.raises(ValueError, match="executor"):
         rank_sources(sources, target, executor=object())
+    with fit_pool(1) as pool, pytest.raises(ValueError, match="fit: cannot be sent"):
+        rank_sources(sources, target, top_k=2, executor=pool, fit=lambda i, S, T: None)  # a lambda does not pickle
     with pytest.raises(ValueError, match="workers"):
         fit_pool(0)
 
