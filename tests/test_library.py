@@ -96,6 +96,9 @@ def test_frames_library_methods(reference_dir):
     assert med["gp_fused"]["final_position"] < 3.0
     assert med["gp_fused"]["frechet"] < 0.8 * med["gp"]["frechet"]
     assert med["gp_select"]["frechet"] < med["gp"]["frechet"]
+    # ordered by its leave-one-out error in the library, the selected demo ends where the others do:
+    # below the single-demonstration floor too (4.03 when ordered by the map's score alone)
+    assert med["gp_select"]["final_position"] < 2.5
     assert info["fused_k"] == {j: 7 for j in range(9)}
 
 
@@ -157,9 +160,13 @@ def test_bench_library_command(tmp_path):
     from ptcore.cli import main
 
     out = tmp_path / "library.json"
-    assert main(["bench", "library", "--size", "6", "--top-k", "2", "--repeat", "1", "--json", str(out)]) == 0
+    assert main(["bench", "library", "--size", "6", "--top-k", "2", "3", "--repeat", "1", "--workers", "2",
+                 "--dense", "25", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["size"] == 6 and data["top_k"] == 2 and len(data["ranking"]["candidates"]) == 6
+    assert [r["top_k"] for r in data["runs"]] == [2, 3] and data["workers"] == 2
+    assert all(r["same_ranking"] and r["concurrent_seconds"] > 0 for r in data["runs"])
+    assert data["dense"]["keypoints"] == 25 and data["dense"]["same_ranking"] and data["pool_start_seconds"] > 0
     assert data["full_best_rank_in_selection"] >= 1 and data["seconds"] > 0
     assert sum(c["fitted"] for c in data["ranking"]["candidates"]) == 2
 
@@ -282,3 +289,239 @@ def test_generalize_library_hooks_see_the_ranking_in_the_metrics(reshelving_libr
         assert (res.fusion is not None) == (select == "fuse")
         assert res.pair.map is not None and res.pair.map.keypoint_rmse == pytest.approx(
             res.ranking.candidates[0].keypoint_rmse, rel=1e-6)
+
+
+def _library_sources(k=6, seed=0):
+    rng = np.random.default_rng(seed)
+    S0 = rng.normal(size=(16, 3))
+    X = np.cumsum(rng.normal(size=(60, 3)) * 0.05, 0)
+    target = S0 @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]).T + 1.0
+    return [{"keypoints": S0 + 0.05 * rng.normal(size=S0.shape), "positions": X} for _ in range(k)], target
+
+
+def test_rank_sources_fits_concurrently_with_the_same_ranking():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ptcore.library import fit_pool, rank_sources
+
+    sources, target = _library_sources()
+    seq = rank_sources(sources, target, top_k=4)
+    with fit_pool(2) as pool:
+        procs = rank_sources(sources, target, top_k=4, executor=pool)
+    with ThreadPoolExecutor(3) as threads:
+        thr = rank_sources(sources, target, top_k=4, executor=threads)
+    for other in (procs, thr):
+        assert other.order == seq.order
+        np.testing.assert_allclose([c.score for c in other.candidates[:4]], [c.score for c in seq.candidates[:4]],
+                                   rtol=1e-9)
+        assert sorted(other.transports) == sorted(seq.transports)  # the maps come back from the workers
+        i = seq.best
+        np.testing.assert_allclose(other.transports[i][0].predict(target), seq.transports[i][0].predict(target),
+                                   atol=1e-12)
+    with pytest.raises(ValueError, match="executor"):
+        rank_sources(sources, target, executor=object())
+    with fit_pool(1) as pool, pytest.raises(ValueError, match="fit: cannot be sent"):
+        rank_sources(sources, target, top_k=2, executor=pool, fit=lambda i, S, T: None)  # a lambda does not pickle
+    with pytest.raises(ValueError, match="workers"):
+        fit_pool(0)
+
+
+def test_generalize_library_ranking_fits_run_in_worker_processes(reshelving_library, tmp_path):
+    """The pipeline's ranking with an executor: the top-k fit stages run at once, each fitting in a
+    worker process through the map cache (its events name the workers' pids); the same ranking."""
+    import os
+
+    from ptcore.library import fit_pool
+    from ptcore.pipeline import MapCache, generalize_library
+
+    demos = sorted(reshelving_library.glob("*.mcap"))
+    cfg = {"keypoints": "given", "replay": False}
+    seq = generalize_library(demos, "data/reshelving/scene_2.mcap", None, cfg, MapCache(tmp_path / "a"), top_k=3)
+    cache = MapCache(tmp_path / "b")
+    with fit_pool(2) as pool:
+        conc = generalize_library(demos, "data/reshelving/scene_2.mcap", None, cfg, cache, top_k=3, executor=pool)
+    assert conc.ranking.order == seq.ranking.order
+    np.testing.assert_allclose([c.score for c in conc.ranking.candidates], [c.score for c in seq.ranking.candidates],
+                               rtol=1e-9)
+    pids = [e["pid"] for e in cache.events("fit")]
+    assert len(pids) == 3 and os.getpid() not in pids  # every ranking fit in a worker, none here
+    assert conc.metrics["cache_hit"] is True  # the chosen pair's own fit reads the worker's map
+
+
+def test_library_flow_fits_are_concurrent_task_runs_in_the_worker_pool(prefect_server, reshelving_library, tmp_path):
+    import os
+    import time
+
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import TaskRunFilter, TaskRunFilterName
+
+    from ptcore.cli import main
+    from ptcore.pipeline import MapCache
+
+    cache, js = tmp_path / "cache", tmp_path / "m.json"
+    assert main(["generalize", str(reshelving_library), "data/reshelving/scene_4.mcap", "-o", str(tmp_path / "o.mcap"),
+                 "--keypoints", "given", "--cache", str(cache), "--workers", "2", "--json", str(js)]) == 0
+    m = json.loads(js.read_text())
+    assert [c["fitted"] for c in m["library"]["candidates"]] == [True, True, True] and m["cache_hit"] is True
+    pids = {e["pid"] for e in MapCache(cache).events("fit")}
+    assert len(MapCache(cache).events("fit")) == 3 and os.getpid() not in pids  # fitted by the pool's workers
+    deadline = time.monotonic() + 30  # task runs reach the server as events, a moment after the flow returns
+    with get_client(sync_client=True) as client:
+        while True:
+            runs = client.read_task_runs(task_run_filter=TaskRunFilter(name=TaskRunFilterName(any_=["fit library/scene_4"])))
+            if (len(runs) >= 4 and all(r.state.is_completed() and r.end_time for r in runs)) or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+    assert len(runs) == 4 and all(r.state.is_completed() for r in runs)  # 3 for the ranking, the chosen pair's
+    spans = sorted((r.start_time, r.end_time) for r in runs)[:3]
+    assert spans[1][0] < spans[0][1]  # the second ranking fit's task run started before the first one ended
+
+
+@pytest.mark.slow
+def test_fused_replay_is_cached_and_the_output_is_the_fused_episode(reshelving_library, tmp_path):
+    from ptcore import tasks
+    from ptcore.episodes import read_episode
+    from ptcore.pipeline import MapCache, generalize_library
+    from ptcore.policy import GPPolicy
+    from ptcore.sim.replay import replay
+
+    demos = sorted(reshelving_library.glob("*.mcap"))
+    cache = MapCache(tmp_path / "cache")
+    cfg = {"keypoints": "given", "replay": True}
+    first = generalize_library(demos, "data/reshelving/scene_2.mcap", tmp_path / "a.mcap", cfg, cache, select="fuse",
+                               fuse_k=3)
+    again = generalize_library(demos, "data/reshelving/scene_2.mcap", tmp_path / "b.mcap", cfg, cache, select="fuse",
+                               fuse_k=3)
+    m1, m2 = first.metrics, again.metrics
+    assert m1["replay_success"] is True and m1["replay_cache_hit"] is False and m2["replay_cache_hit"] is True
+    assert again.fusion.policy is None  # a cached replay fits no fused policy
+    for k in ("replay_position_error", "replay_success", "replay_sim_seconds"):
+        assert m2[k] == m1[k]
+    assert m1["replay_position_error"] < 0.015
+    # another fusion option (fewer sources) is another key: replayed, not read
+    two = generalize_library(demos, "data/reshelving/scene_2.mcap", None, cfg, cache, select="fuse", fuse_k=2)
+    assert two.metrics["replay_cache_hit"] is False
+    # -o holds the fused labels (not the rank-1 source's episode), with the fusion in its metadata
+    ep = read_episode(tmp_path / "a.mcap")
+    assert m1["output"] == m1["fusion"]["output"] == str(tmp_path / "a.mcap")
+    assert ep.metadata["fusion"]["sources"] == m1["fusion"]["sources"] and len(m1["fusion"]["map_keys"]) == 3
+    np.testing.assert_allclose(ep.positions, first.fusion.positions, atol=1e-9)
+    np.testing.assert_allclose(ep.position_std, first.fusion.position_std, atol=1e-9)
+    assert np.abs(ep.positions - first.pair.transported.positions[np.linspace(
+        0, len(first.pair.transported.positions) - 1, len(ep.positions)).astype(int)]).max() > 1e-3
+    np.testing.assert_allclose(np.linalg.norm(ep.orientations, axis=1), 1.0, atol=1e-9)
+    assert ep.velocity_var.shape == ep.positions.shape and np.all(ep.velocity_var > 0)
+    # and it is a demonstration a user can replay as it is (the fused mean labels refitted)
+    res = replay(GPPolicy(**tasks.policy_options("reshelving")).fit_episode(ep), "reshelving",
+                 scene_params=ep.metadata["scene_params"])
+    assert res.success and res.metrics["position_error"] < 0.015
+
+
+def _rrd_entities(path) -> dict[str, dict]:
+    """{entity (without the leading /): {column: list of values}} of a recording, chunks concatenated."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        cols = out.setdefault(chunk.entity_path.lstrip("/"), {})
+        b = chunk.to_record_batch()
+        for name in b.schema.names:
+            if name != "time":  # durations: not needed here
+                cols.setdefault(name, []).extend(b.column(name).to_pylist())
+    return out
+
+
+@pytest.mark.parametrize("select", ["fuse", "best"])
+def test_rerun_view_shows_the_ranking_the_candidates_paths_and_the_fusion(reshelving_library, tmp_path, select):
+    pytest.importorskip("rerun")
+    from ptcore.pipeline import generalize_library
+    from ptcore.viz.rerun_log import RerunHooks, RerunSink, pair_prefix
+
+    path = tmp_path / "lib.rrd"
+    hooks = RerunHooks(RerunSink.from_args(path=path))
+    try:
+        res = generalize_library(sorted(reshelving_library.glob("*.mcap")), "data/reshelving/scene_2.mcap", None,
+                                 {"keypoints": "given", "replay": False}, None, select=select, fuse_k=3, hooks=hooks)
+    finally:
+        hooks.close()
+    got = _rrd_entities(path)
+    P = pair_prefix(res.pair.name).lstrip("/")
+    cands = res.ranking.candidates
+    # the scores per candidate as bars in rank order, the table with each one's reason
+    bars = got[f"{P}/library/scores/score"]
+    np.testing.assert_allclose(bars["BarChart:values"][-1][0]["buffer"], [c.score for c in cands], rtol=1e-6)
+    np.testing.assert_allclose(bars["BarChart:abscissa"][-1][0]["buffer"], np.array([1.0, 2.0, 3.0]) - 0.32, atol=1e-6)
+    for part in ("keypoint_rmse", "position_std", "displacement_std", "affine_rmse"):
+        np.testing.assert_allclose(got[f"{P}/library/scores/{part}"]["BarChart:values"][-1][0]["buffer"],
+                                   [getattr(c, part) for c in cands], rtol=1e-6)
+    table = got[f"{P}/library/table"]["TextDocument:text"][-1][0]
+    assert all(c.name in table and c.reason in table for c in cands)
+    # every candidate's transported path in the 3-D view, the selected one thickest
+    radii = {}
+    for c in cands:
+        e = got[f"{P}/world/library/rank_{c.rank}"]
+        strip = np.array(e["LineStrips3D:strips"][-1][0])
+        np.testing.assert_allclose(strip, res.ranking.transports[c.index][1].positions, atol=1e-6)
+        radii[c.rank] = e["LineStrips3D:radii"][-1][0]
+        assert ("selected" in e["LineStrips3D:labels"][-1][0]) == (c.rank == 1)
+    assert radii[1] > max(radii[2], radii[3])
+    fused = f"{P}/world/library/fused/path"
+    if select == "best":
+        assert fused not in got and f"{P}/plots/fusion/disagreement" not in got
+        return
+    # the fused path, coloured by where the sources disagree; the disagreement on the time line
+    f = res.fusion
+    np.testing.assert_allclose(np.array(got[fused]["LineStrips3D:strips"][-1][0]), f.positions, atol=1e-6)
+    series = np.array(got[f"{P}/plots/fusion/disagreement"]["Scalars:scalars"], float).ravel()
+    np.testing.assert_allclose(series, np.linalg.norm(f.disagreement, axis=1), rtol=1e-6)
+    assert series.max() > 5 * series.min()  # large where the demonstrations part, small where they meet
+    w = sum(np.array(got[f"{P}/plots/fusion/weight/rank_{r}"]["Scalars:scalars"], float).ravel() for r in (1, 2, 3))
+    np.testing.assert_allclose(w, 1.0, atol=1e-6)
+    # the fused policy's own uncertainty along the path: the label std is large where the sources'
+    # velocities disagree (it carries their spread), and small where they agree
+    out = f.policy.predict(f.positions, f.phases)
+    u = np.array(got[f"{P}/plots/fusion/policy_uncertainty"]["Scalars:scalars"], float).ravel()
+    np.testing.assert_allclose(u, out.uncertainty, rtol=1e-5, atol=1e-7)
+    label_std = np.array(got[f"{P}/plots/fusion/policy_label_std"]["Scalars:scalars"], float).ravel()
+    v_spread = np.linalg.norm(np.stack([a["velocities"] for a in f.aligned]).std(0), axis=1)
+    assert label_std.max() > 3 * label_std.min()
+    assert np.corrcoef(label_std, v_spread)[0, 1] > 0.5
+    assert f"{P}/world/library/fused/policy_uncertainty" in got
+
+
+def test_leave_one_out_errors_put_the_typical_ending_first():
+    """Four demos of one motion end at the same place relative to the keypoints, a fifth ends 0.3
+    further: transported to each other's keypoints it misses their ends by 0.3 (and they miss its by
+    0.3/4 on average); ordered by that error the unusual one is never chosen, though its map is as good."""
+    from ptcore.library import leave_one_out_errors, rank_sources
+
+    rng = np.random.default_rng(1)
+    base = _square()
+    path = np.column_stack([np.linspace(-0.8, 0.8, 30), 0.2 * np.sin(np.linspace(0, 3, 30))])
+    sources = []
+    for k in range(5):
+        R, t = _rot(0.3 * k), rng.normal(size=2)
+        end_shift = np.array([0.3, 0.0]) if k == 4 else np.zeros(2)
+        p = path + np.linspace(0, 1, 30)[:, None] * end_shift
+        sources.append({"keypoints": base @ R.T + t, "positions": p @ R.T + t})
+    err = leave_one_out_errors(sources, map_options={"lengthscale": 1.0})
+    np.testing.assert_allclose(err[4], 0.3, rtol=0.05)
+    np.testing.assert_allclose(err[:4], 0.3 / 4, rtol=0.05)
+    target = base @ _rot(1.3).T + [3.0, 1.0]
+    # the scene's keypoints are a rigid copy: every map is gamma alone, the scores all but equal
+    plain = rank_sources(sources, target, top_k=0, map_options={"lengthscale": 1.0})
+    ranked = rank_sources(sources, target, top_k=0, map_options={"lengthscale": 1.0}, source_error=err)
+    assert ranked.candidates[-1].index == 4 and ranked.best != 4
+    assert ranked.candidates[0].library_error == pytest.approx(0.075, rel=0.05)
+    assert ranked.candidates[0].reason.startswith("library error 0.07")
+    assert all(c.library_error is None for c in plain.candidates)
+    # errors within the tolerance fall back to the map's score
+    tied = rank_sources(sources, target, top_k=0, map_options={"lengthscale": 1.0}, source_error=err,
+                        source_error_tolerance=1.0)
+    assert tied.order == plain.order
+    with pytest.raises(ValueError, match="source_error"):
+        rank_sources(sources, target, source_error=[1.0, 2.0])
+    with pytest.raises(ValueError, match="at least 2"):
+        leave_one_out_errors(sources[:1])
+    with pytest.raises(ValueError, match=r"sources\[1\].keypoints"):
+        leave_one_out_errors([sources[0], {"keypoints": _square(5), "positions": path}])
