@@ -5,7 +5,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-__all__ = ["PolicyTransport", "TransportResult", "Keypoints", "__version__"]
+__all__ = ["PolicyTransport", "TransportResult", "Keypoints", "OnlinePolicy", "__version__"]
 
 
 def __getattr__(name: str):
@@ -14,6 +14,10 @@ def __getattr__(name: str):
         from ptcore import transport
 
         return getattr(transport, name)
+    if name == "OnlinePolicy":
+        from ptcore.online import OnlinePolicy
+
+        return OnlinePolicy
     if name == "Keypoints":
         from ptcore.types import Keypoints
 

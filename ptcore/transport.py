@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import copy
 import inspect
 import json
 import zipfile
@@ -105,6 +106,51 @@ class TransportResult:
         return float(np.mean(self.jacobian_det > 0)) if len(self.jacobian_det) else 1.0
 
 
+@dataclass
+class PushedLabels:
+    """Labels pushed through the map's Jacobian at their points (see :func:`push_labels`); fields not
+    asked for are None. ``rotation`` (M, d, d) = polar(J), computed when a rule needs it."""
+
+    velocities: np.ndarray | None = None
+    velocity_var: np.ndarray | None = None
+    orientations: np.ndarray | None = None
+    stiffness: np.ndarray | None = None
+    damping: np.ndarray | None = None
+    rotation: np.ndarray | None = None
+
+
+def push_labels(J, A, jpsi_var=None, velocities=None, orientations=None, stiffness=None, damping=None) -> PushedLabels:
+    """The label rules of the module docstring at M points where the map has Jacobian J (M, d, d).
+
+    A (d, d): gamma's matrix; jpsi_var (M, d, d): element-wise variance of J_psi (None: a map
+    without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d).
+    Validation is the caller's: :meth:`PolicyTransport.transport` (labels) and
+    :class:`ptcore.policy.TransportedPolicy` (a policy's outputs) both push through here.
+    """
+    out = PushedLabels()
+    if velocities is not None:
+        out.velocities = np.einsum("mij,mj->mi", J, velocities)
+        if jpsi_var is None:
+            out.velocity_var = np.zeros_like(out.velocities)
+        else:
+            out.velocity_var = np.einsum("mij,mj->mi", jpsi_var, (velocities @ A.T) ** 2)
+    if orientations is not None or stiffness is not None or damping is not None:
+        Jr = out.rotation = project_to_so3(J)
+        if orientations is not None:
+            out.orientations = matrix_to_quat(Jr @ quat_to_matrix(orientations))
+        if stiffness is not None:
+            out.stiffness = Jr @ stiffness @ np.swapaxes(Jr, -1, -2)
+        if damping is not None:
+            out.damping = Jr @ damping @ np.swapaxes(Jr, -1, -2)
+    return out
+
+
+def pull_orientations(rotation, orientations) -> np.ndarray:
+    """Inverse of the orientation rule: xyzw quaternions (M, 4) in the target frame -> the source
+    orientations that :func:`push_labels` sends to them, polar(J)^T R, for rotation = polar(J) (M, 3, 3)."""
+    return matrix_to_quat(np.swapaxes(rotation, -1, -2) @ quat_to_matrix(orientations))
+
+
 class PolicyTransport:
     """The transportation map phi from source to target keypoints, and label transport.
 
@@ -178,6 +224,50 @@ class PolicyTransport:
         self.source_, self.target_ = S, T
         self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
         return self
+
+    def refit(self, target) -> "PolicyTransport":
+        """Warm refit to new target keypoints (N, d) paired with the same source -> self.
+
+        gamma is estimated again (Kabsch / Umeyama, with the rotation choice of the fit kept: a
+        re-choice mid-stream would be a jump); the residual keeps every hyperparameter (and the
+        SVGP its inducing points) and redoes only its solve. gamma is a similarity, so its change
+        carries gamma(S) by a similarity too, and the residual's input frame (the keypoints' own
+        principal frame) moves with it: the kernel matrix at gamma(S), hence its Cholesky factor,
+        is unchanged and the exact GP's refit is alpha = K^-1 z, O(N^2 d). Methods "gp", "svgp",
+        "auto" and "affine" refit; the others raise a ValueError. Nothing is changed when the
+        refit fails. Refitting to the fitted target gives the fitted map back."""
+        self._check_fitted()
+        T = as_points("target", target, dim=self.dim)
+        S = self.source_
+        if T.shape != S.shape:
+            raise ValueError(f"target: {T.shape[0]} keypoints do not pair with the {S.shape[0]} source keypoints of the map")
+        residual = self.residual_
+        if residual is not None and not _can_refit(residual):
+            raise ValueError(f"refit: transport method {self.method!r} has no warm refit (gp, svgp, auto and affine "
+                             "have); fit a new map")
+        old = self.affine_
+        affine = AffineMap(rotation=self.rotation_used_, scale=self.scale).fit(S, T)
+        if residual is not None:
+            gS = affine(S)
+            same = (np.array_equal(affine.A_, old.A_) and np.array_equal(affine.target_mean_, old.target_mean_)
+                    and np.array_equal(affine.source_mean_, old.source_mean_))
+            # gamma_new(gamma_old^-1(g)) = A_new A_old^-1 (g - mean T_old) + mean T_new
+            motion = None if same else (affine.A_ @ np.linalg.inv(old.A_), old.target_mean_, affine.target_mean_)
+            residual.refit(gS, T - gS, motion)
+        self.affine_, self.target_ = affine, T
+        self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
+        return self
+
+    def copy(self) -> "PolicyTransport":
+        """A fitted copy that a :meth:`refit` of either leaves the other unchanged (arrays are shared:
+        fit and refit replace them, never write into them)."""
+        self._check_fitted()
+        out = copy.copy(self)
+        if self.residual_ is not None:
+            out.residual_ = copy.copy(self.residual_)
+            if hasattr(out.residual_, "model_"):  # "auto": the chosen model is the one refitted
+                out.residual_.model_ = copy.copy(out.residual_.model_)
+        return out
 
     @property
     def keypoint_rmse(self) -> float:
@@ -264,18 +354,10 @@ class PolicyTransport:
         out.keypoint_distance = cKDTree(self.source_).query(x)[0]
         out.affine_shift = np.linalg.norm(g - (x - self.affine_.source_mean_ + self.affine_.target_mean_), axis=1)
         out.far_from_keypoints = out.keypoint_distance > FAR_FACTOR * max(self.keypoint_radius_, 1e-12)
-        if xdot is not None:
-            axdot = xdot @ A.T
-            out.velocities = np.einsum("mij,mj->mi", J, xdot)
-            out.velocity_var = np.einsum("mij,mj->mi", jpsi_var, axdot**2)
-        if orientations is not None or K is not None or D is not None:
-            Jr = project_to_so3(J)
-            if orientations is not None:
-                out.orientations = matrix_to_quat(Jr @ quat_to_matrix(quats))
-            if K is not None:
-                out.stiffness = Jr @ K @ np.swapaxes(Jr, 1, 2)
-            if D is not None:
-                out.damping = Jr @ D @ np.swapaxes(Jr, 1, 2)
+        pushed = push_labels(J, A, jpsi_var, velocities=xdot, orientations=quats if orientations is not None else None,
+                             stiffness=K, damping=D)
+        out.velocities, out.velocity_var = pushed.velocities, pushed.velocity_var
+        out.orientations, out.stiffness, out.damping = pushed.orientations, pushed.stiffness, pushed.damping
         return out
 
     # ---------------------------------------------------------------- persistence
@@ -427,6 +509,11 @@ def _read_arrays(array_file: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _can_refit(residual) -> bool:
+    model = getattr(residual, "model_", residual)  # "auto" refits the model it chose
+    return type(model).refit is not ResidualModel.refit
+
+
 def _check_options(method: str, model_cls: type, options: dict) -> None:
     """Options must be keyword arguments of the residual model (``seed`` is PolicyTransport's own)."""
     params = inspect.signature(model_cls.__init__).parameters
@@ -451,4 +538,5 @@ def _jsonable(options: dict) -> dict:
     return out
 
 
-__all__ = ["PolicyTransport", "TransportResult", "ResidualModel", "PRESETS", "preset"]
+__all__ = ["PolicyTransport", "TransportResult", "ResidualModel", "PRESETS", "preset", "PushedLabels", "push_labels",
+           "pull_orientations"]

@@ -43,6 +43,19 @@ class ResidualModel:
         """x (M, d) -> J (M, d, d) with J[m, i, j] = d psi_i / d x_j at x[m] [, var (M, d, d)]."""
         raise NotImplementedError
 
+    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> "ResidualModel":
+        """New training data of the same shape, every hyperparameter kept (a warm refit) -> self.
+
+        ``motion`` = (M, a, b): the similarity x -> M (x - a) + b that carried the previous training
+        inputs to these (gamma's change when the map is refitted to new targets); a model whose
+        input frame follows its inputs moves it along. Models without a warm refit raise
+        NotImplementedError."""
+        raise NotImplementedError(f"{self.method or type(self).__name__}: no warm refit")
+
+    def mean_and_jacobian(self, x: np.ndarray):
+        """x (M, d) -> (mean (M, d), J (M, d, d)), without the uncertainty (Newton steps use it)."""
+        return self.predict(x), self.jacobian(x)
+
     def predict_with_jacobian(self, x: np.ndarray):
         """x (M, d) -> (mean, std, J, J_var); override when sharing work between them pays."""
         mean, std = self.predict(x, return_std=True)

@@ -77,6 +77,24 @@ class PrincipalFrame:
         frame.flat_ = np.zeros(d, dtype=bool)
         return frame
 
+    def moved(self, motion) -> "PrincipalFrame":
+        """This frame carried along by a similarity ``motion = (M, a, b)``, x -> M (x - a) + b with
+        M = c Q (c > 0, Q orthogonal): points moved by it have the same normalised coordinates in the
+        moved frame as the original points in this one (so a kernel on them is unchanged)."""
+        M, a, b = (np.asarray(v, dtype=np.float64) for v in motion)
+        d = M.shape[0]
+        c = float(abs(np.linalg.det(M))) ** (1.0 / d)
+        if not c > 0:
+            raise ValueError("motion: the matrix is singular, not a similarity")
+        frame = PrincipalFrame(self.flat_tol, self.principal_axes, self.extent_tol)
+        frame.center_ = M @ (self.center_ - a) + b
+        frame.axes_ = (M / c) @ self.axes_
+        frame.scale_ = self.scale_ * c
+        frame.flat_ = self.flat_.copy()
+        if hasattr(self, "spread_"):
+            frame.spread_ = self.spread_ * c
+        return frame
+
     def training_inputs(self, x: np.ndarray) -> np.ndarray:
         """The normalised training inputs, flat axes set to 0."""
         u = self(x)

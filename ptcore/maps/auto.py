@@ -90,6 +90,16 @@ class AutoResidual(ResidualModel):
         check_fitted(self, "model_")
         return self.model_.predict_with_jacobian(x)
 
+    def mean_and_jacobian(self, x):
+        check_fitted(self, "model_")
+        return self.model_.mean_and_jacobian(x)
+
+    def refit(self, inputs, targets, motion=None) -> "AutoResidual":
+        """The chosen model's warm refit (the choice is kept) -> self."""
+        check_fitted(self, "model_")
+        self.model_.refit(inputs, targets, motion)
+        return self
+
     def sample(self, x, n: int, rng: np.random.Generator) -> np.ndarray:
         check_fitted(self, "model_")
         return self.model_.sample(x, n, rng)

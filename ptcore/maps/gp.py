@@ -204,6 +204,51 @@ class ExactGPResidual(ResidualModel):
             self._factorize(u, z)
         return self
 
+    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> "ExactGPResidual":
+        """Warm refit: new inputs (N, d) and targets (N, d), N as fitted; lengthscales, signal and
+        noise variance and the output scale kept, only ``alpha_`` (and, where the kernel matrix
+        changed, the Cholesky factor) recomputed -> self.
+
+        With ``motion`` (the similarity that carried the previous inputs to these, see
+        :meth:`ResidualModel.refit`) the principal frame moves with the inputs (``normalize=True``),
+        so their normalised coordinates, hence the kernel matrix and its Cholesky factor, are
+        unchanged: the refit is one triangular solve, O(N^2 d). Otherwise (no motion, the identity
+        frame of ``normalize=False``, or inputs that the motion does not explain) the kernel
+        matrix is rebuilt and factorised, O(N^3). A model fitted on a degenerate residual (psi = 0,
+        a rigid motion) keeps its vanishing prior."""
+        check_fitted(self, "alpha_")
+        inputs, targets = check_training(inputs, targets)
+        if inputs.shape != self.train_u_.shape:
+            raise ValueError(f"inputs: {inputs.shape[0]} points of dimension {inputs.shape[1]}, the model was "
+                             f"fitted on {self.train_u_.shape[0]} of dimension {self.train_u_.shape[1]}")
+        frame = self.frame_.moved(motion) if (motion is not None and self.normalize) else self.frame_
+        u = frame.training_inputs(inputs)
+        z = targets / self.y_scale_
+        keep = bool(np.max(np.abs(u - self.train_u_), initial=0.0) <= 1e-9)
+        with single_threaded():
+            if keep:  # the same normalised inputs: same kernel matrix, same factor
+                chol = self.chol_
+                alpha = cho_solve((chol, True), z, check_finite=False)
+            else:
+                chol, alpha = self._factor(u, z)
+        self.frame_, self.x_scale_ = frame, frame.scale_
+        if not keep:
+            self.train_u_ = u
+        self.chol_, self.alpha_ = chol, alpha
+        self.log_marginal_likelihood_ = self._lml(z)
+        self.refit_kept_factor_ = keep
+        return self
+
+    def mean_and_jacobian(self, x: np.ndarray):
+        """x (M, d) -> (mean (M, d), J (M, d, d)) of psi, without the uncertainty."""
+        x = self._query(x)
+        with single_threaded():
+            u, ks, ls, _ = self._cross(x)
+            mean = (ks @ self.alpha_) * self.y_scale_
+            dk = -ks[:, :, None] * (u[:, None, :] - self.train_u_[None, :, :]) / ls**2
+            jac = self.frame_.jacobian_to_base(np.einsum("mnk,ni->mik", dk, self.alpha_), self.y_scale_)
+        return mean, jac
+
     def _check_options(self):
         as_number("noise_min", self.noise_min)
         as_count("max_iter", self.max_iter, minimum=0)
@@ -359,19 +404,26 @@ class ExactGPResidual(ResidualModel):
         self.noise_var_ = float(np.exp(theta[d + 1])) * self.y_scale_**2
 
     def _factorize(self, u, z):
+        self.chol_, self.alpha_ = self._factor(u, z)
+        self.log_marginal_likelihood_ = self._lml(z)
+
+    def _factor(self, u, z):
+        """(Cholesky factor of K + (sn2 + jitter) I at the normalised inputs u, alpha = (K + ...)^-1 z)."""
         d = u.shape[1]
         ls, sf2, sn2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d]), np.exp(self.theta_[d + 1])
         K = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, u / ls))
         K[np.diag_indices_from(K)] += sn2 + _JITTER
         try:
-            self.chol_ = cholesky(K, lower=True, check_finite=False)
+            chol = cholesky(K, lower=True, check_finite=False)
         except np.linalg.LinAlgError as exc:
             raise ValueError(
                 "source: the keypoint kernel matrix is singular (duplicate source keypoints with different targets?)"
             ) from exc
-        self.alpha_ = cho_solve((self.chol_, True), z, check_finite=False)
-        n = len(z)
-        self.log_marginal_likelihood_ = float(
+        return chol, cho_solve((chol, True), z, check_finite=False)
+
+    def _lml(self, z) -> float:
+        n, d = z.shape
+        return float(
             -0.5 * np.sum(z * self.alpha_) - d * np.sum(np.log(np.diag(self.chol_))) - 0.5 * n * d * np.log(2 * np.pi)
         )
 

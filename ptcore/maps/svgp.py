@@ -127,6 +127,8 @@ class SVGPResidual(ResidualModel):
         self.y_scale_ = y_rms if not degenerate else 1.0
         xs = self.frame_.training_inputs(x)
         ys = y / self.y_scale_
+        self.train_x_, self.train_y_ = xs, ys  # kept for a warm refit (saved with the state)
+        self._response = None
         z0 = _init_inducing(xs, int(self.n_inducing), self.init, int(self.seed))
         if degenerate:
             # nothing to explain (a rigid motion): psi = 0 with a vanishing prior, like the exact GP
@@ -275,6 +277,67 @@ class SVGPResidual(ResidualModel):
                 self.final_loss_ = float(loss.detach()) if int(self.n_iter) > 0 else float("nan")
             self._torch_model = (model, likelihood)  # kept for the consistency test; not saved
 
+    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> "SVGPResidual":
+        """Warm refit: new inputs and targets (N, d), N as fitted; kernel, noise, inducing points and
+        the variational covariance kept -> self.
+
+        For fixed hyperparameters and inducing points the ELBO's optimal variational mean is linear
+        in the (standardised) targets, m*(y) = P y with P = (noise I + a a^T)^-1 a, a = L^-1 K_ZX
+        (whitened), and its covariance does not depend on them. The refit moves the fitted mean by
+        the change of that optimum, ``q_mean += P_new y_new - P_old y_old``: the change of the map
+        is exactly that of the ELBO-optimal posterior, and a refit to the fitted targets gives the
+        fitted map back. With ``motion`` the input frame moves with the inputs (see
+        :meth:`ResidualModel.refit`), so K_ZX and P are unchanged: the refit is one (M, N) product."""
+        check_fitted(self, "chol_")
+        x, y = check_training(inputs, targets)
+        if getattr(self, "train_x_", None) is None:
+            raise ValueError("svgp: refit needs the training inputs, which this saved model does not hold (fit it again)")
+        if x.shape != self.train_x_.shape:
+            raise ValueError(f"inputs: {x.shape[0]} points of dimension {x.shape[1]}, the model was "
+                             f"fitted on {self.train_x_.shape[0]} of dimension {self.train_x_.shape[1]}")
+        frame = self.frame_.moved(motion) if motion is not None else self.frame_
+        xs = frame.training_inputs(x)
+        ys = y / self.y_scale_
+        with single_threaded():
+            p_old = self._optimal_response(self.train_x_)
+            same = bool(np.max(np.abs(xs - self.train_x_), initial=0.0) <= 1e-9)
+            if same:
+                xs, p_new = self.train_x_, p_old
+                q_mean = self.q_mean_ + (p_old @ (ys - self.train_y_)).T
+            else:
+                p_new = self._optimal_response(xs)
+                q_mean = self.q_mean_ + (p_new @ ys - p_old @ self.train_y_).T
+        self.frame_, self.x_scale_ = frame, frame.scale_
+        self.q_mean_, self.train_x_, self.train_y_ = q_mean, xs, ys
+        self._response = (xs, p_new)
+        return self
+
+    def _optimal_response(self, xs: np.ndarray) -> np.ndarray:
+        """P (M_ind, N): the ELBO-optimal whitened variational mean is P y for standardised targets y."""
+        cached = getattr(self, "_response", None)
+        if cached is not None and cached[0] is xs:
+            return cached[1]
+        a = solve_triangular(self.chol_, self._k(self.inducing_, xs), lower=True)
+        gram = a @ a.T
+        gram[np.diag_indices_from(gram)] += self.noise_
+        p = np.linalg.solve(gram, a)
+        self._response = (xs, p)
+        return p
+
+    def mean_and_jacobian(self, x: np.ndarray):
+        """x (M, d) -> (mean (M, d), J (M, d, d)) of psi, without the uncertainty."""
+        check_fitted(self, "chol_")
+        xs = self._standardise(x)
+        with single_threaded():
+            z = self.inducing_
+            kzx = self._k(z, xs)
+            a = solve_triangular(self.chol_, kzx, lower=True)
+            mean = (self.q_mean_ @ a).T
+            dk = -kzx[:, :, None] * ((xs[None, :, :] - z[:, None, :]) / self.lengthscale_**2)
+            aj = solve_triangular(self.chol_, dk.reshape(len(z), -1), lower=True).reshape(dk.shape)
+            jac = np.einsum("ci,imj->mcj", self.q_mean_, aj)
+        return mean * self.y_scale_, self.frame_.jacobian_to_base(jac, self.y_scale_)
+
     def _precompute(self) -> None:
         z = self.inducing_
         kzz = self._k(z, z) + self.jitter * np.eye(len(z))
@@ -377,6 +440,8 @@ class SVGPResidual(ResidualModel):
             "lengthscale": self.lengthscale_,
             **{f"frame/{k}": v for k, v in self.frame_.get_state().items()},
         }
+        if getattr(self, "train_x_", None) is not None:  # for a warm refit after loading
+            arrays["train_x"], arrays["train_y"] = self.train_x_, self.train_y_
         params = {
             "method": self.method,
             "n_inducing": int(self.n_inducing),
@@ -414,6 +479,12 @@ class SVGPResidual(ResidualModel):
             model.lengthscale_ = np.asarray(arrays["lengthscale"], dtype=np.float64)
             model.frame_ = PrincipalFrame.from_state({k[6:]: v for k, v in arrays.items() if k.startswith("frame/")})
             model.x_scale_ = model.frame_.scale_
+            # the training data (for a warm refit): both or, in a state saved before they were kept, neither
+            if ("train_x" in arrays) != ("train_y" in arrays):
+                raise KeyError("train_y" if "train_x" in arrays else "train_x")
+            model.train_x_ = np.asarray(arrays["train_x"], dtype=np.float64) if "train_x" in arrays else None
+            model.train_y_ = np.asarray(arrays["train_y"], dtype=np.float64) if "train_y" in arrays else None
+            model._response = None
         except KeyError as exc:
             raise ValueError(f"svgp state: missing entry {exc.args[0]!r}") from exc
         m, d = model.inducing_.shape

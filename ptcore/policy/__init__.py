@@ -1,6 +1,8 @@
 """Policies fitted on (transported) demonstration labels: :class:`GPPolicy`, a GP dynamical system
-on (position, phase) with epistemic + transported-label velocity uncertainty."""
+on (position, phase) with epistemic + transported-label velocity uncertainty; and
+:class:`TransportedPolicy`, a fitted policy pushed through a transportation map without a refit."""
 
 from ptcore.policy.gp_policy import GPPolicy, PolicyOutput, Rollout, slerp
+from ptcore.policy.transported import TransportedOutput, TransportedPolicy
 
-__all__ = ["GPPolicy", "PolicyOutput", "Rollout", "slerp"]
+__all__ = ["GPPolicy", "PolicyOutput", "Rollout", "slerp", "TransportedPolicy", "TransportedOutput"]

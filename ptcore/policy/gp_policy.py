@@ -419,12 +419,7 @@ class GPPolicy:
         # normalised by the summed prior variance (a per-axis ratio would blow up on an axis the
         # demonstration hardly moves along)
         uncertainty = np.sqrt(np.clip(total.sum(1) / (v_scale**2).sum(), 0.0, 1.0))
-        if self.lower_stiffness:
-            th = self.uncertainty_threshold
-            frac = np.clip((1.0 - uncertainty) / (1.0 - th), 0.0, 1.0)
-            k_scale = np.where(uncertainty > th, self.min_stiffness_fraction + (1 - self.min_stiffness_fraction) * frac, 1.0)
-        else:
-            k_scale = np.ones(m)
+        k_scale = self.stiffness_scale(uncertainty)
 
         K = self._channel(Y, "stiffness")
         K = _spd(_sym_from_triu(K), self.stiffness_min_eig_) if K is not None else np.broadcast_to(self.default_stiffness_, (m, 3, 3)).copy()
@@ -465,6 +460,17 @@ class GPPolicy:
             total_var=total,
             uncertainty=uncertainty,
         )
+
+    def stiffness_scale(self, uncertainty: np.ndarray) -> np.ndarray:
+        """(M,) factor on the stiffness for normalised total uncertainties (M,): 1 up to
+        ``uncertainty_threshold``, then linearly down to ``min_stiffness_fraction`` at 1 (all ones
+        without ``lower_stiffness``); damping takes its square root."""
+        uncertainty = np.asarray(uncertainty, dtype=np.float64)
+        if not self.lower_stiffness:
+            return np.ones(uncertainty.shape)
+        th = self.uncertainty_threshold
+        frac = np.clip((1.0 - uncertainty) / (1.0 - th), 0.0, 1.0)
+        return np.where(uncertainty > th, self.min_stiffness_fraction + (1 - self.min_stiffness_fraction) * frac, 1.0)
 
     def _label_var(self, U: np.ndarray) -> np.ndarray:
         # Normalised kernel weights (Nadaraya-Watson) in log space: far from all labels this tends

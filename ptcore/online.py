@@ -1,0 +1,200 @@
+"""Online re-transport: a policy that follows moving target keypoints without refitting the policy.
+
+The paper's discussion: "the transportation policy can be updated inexpensively online since only
+the label [...] and the (cheap) linear transformation needs to be recomputed. However, the fitting
+of the transported policy makes it challenging to perform the generalization online." Here the
+policy is never refitted: :class:`OnlinePolicy` pushes the SOURCE policy through the current map
+(:class:`ptcore.policy.TransportedPolicy`), and each keypoint observation only warm-refits the map
+(:meth:`ptcore.PolicyTransport.refit`: gamma again, the residual's hyperparameters kept, one solve).
+
+Switching maps. A new map starts a switch from the previous push-forward (``from``) to the new
+one (``to``): over ``blend_time`` seconds every commanded output is the blend
+``(1 - w) from + w to`` (orientation by slerp), with the weight w rising linearly from 0 to 1.
+Between two policy ticks dt apart, at the same state (x, s), the switch therefore changes the
+commanded velocity by at most
+
+    |v(t + dt) - v(t)| <= (dt / blend_time) * |v_to(x, s) - v_from(x, s)|
+
+(dt / blend_time of the jump that switching at once would make; the linear ramp has the smallest
+maximum slope of any blend from 0 to 1 in that time), and likewise the attractor offset, the
+stiffness and the damping. An observation that arrives during a switch starts a new one from the
+map refitted to the keypoints being commanded, ``(1 - w) T_from + w T_to``: for a map whose gamma
+has no rotation that map equals the blend of the two (phi is then linear in its targets); with a
+rotation it differs from it to second order in the keypoints' motion, the only jump a restart
+adds. For keypoints moving steadily the commanded map lags the observations by about
+``blend_time / 2`` (a switch is restarted at every observation).
+
+A refit that folds the map on the source policy's labels (det J <= 0 at any of them) is rejected:
+the last good map stays and ``n_rejected_`` counts it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ptcore._validation import as_number, check_fitted
+from ptcore.policy.gp_policy import slerp
+from ptcore.policy.transported import TransportedOutput, TransportedPolicy
+
+# outputs blended linearly between the two push-forwards (orientation by slerp, converged by "and")
+_LINEAR = ("velocity", "gp_velocity", "stabilization", "attractor_delta", "phase_rate", "support", "stiffness",
+           "damping", "stiffness_scale", "gripper", "epistemic_var", "label_var", "total_var", "uncertainty",
+           "source_position", "position_std", "jacobian")
+
+
+class OnlinePolicy:
+    """A source policy pushed through a map that is warm-refitted as target keypoints arrive.
+
+    Parameters
+    ----------
+    source_policy : fitted :class:`ptcore.policy.GPPolicy` on the source demonstration
+    source_keypoints : (N, 3) the source keypoints the map was fitted on (checked against it)
+    transport : :class:`ptcore.PolicyTransport` fitted on the first target observation; its
+        method must have a warm refit ("gp", "svgp", "auto", "affine"). It is not modified (the
+        policy refits copies).
+    blend_time : seconds over which a new map takes over (module docstring); 0 switches at once
+    newton_tol, newton_max_iter : of the push-forwards' inverse (:class:`TransportedPolicy`)
+
+    Attributes: ``t_`` (the clock, s), ``transport_`` (the map being switched to, or in use),
+    ``target_`` (N, 3) its keypoints, ``n_rejected_`` (folding refits rejected), ``updates_``
+    (one ``(t, refit seconds, keypoint RMSE)`` per accepted observation), and like GPPolicy
+    ``start_position_``, ``start_orientation_``, ``start_gripper_``, ``duration_`` (of the first map).
+    """
+
+    def __init__(self, source_policy, source_keypoints, transport, blend_time: float = 0.2,
+                 newton_tol: float = 1e-10, newton_max_iter: int = 20):
+        check_fitted(transport, "affine_", "PolicyTransport.fit(source, target)")
+        S = np.asarray(source_keypoints, dtype=np.float64)
+        if S.shape != transport.source_.shape or not np.allclose(S, transport.source_, rtol=0, atol=1e-9):
+            raise ValueError(f"source_keypoints: {S.shape} do not match the {transport.source_.shape} source keypoints "
+                             "the transport was fitted on")
+        self.source_policy = source_policy
+        self.source_keypoints = S
+        self.blend_time = as_number("blend_time", blend_time, strict=False)
+        self.newton_tol = newton_tol
+        self.newton_max_iter = newton_max_iter
+        first = transport.copy()
+        first.refit(transport.target_)  # fails early on a method without a warm refit; the same map
+        self._to = self._push(first)
+        self._from = None
+        self._t_switch = 0.0
+        self.t_ = 0.0
+        self.n_rejected_ = 0
+        self.updates_: list[tuple[float, float, float]] = []
+        self._start = self._to  # the replay starts where the first map puts the source start
+
+    def _push(self, tp) -> TransportedPolicy:
+        return TransportedPolicy(self.source_policy, tp, newton_tol=self.newton_tol, newton_max_iter=self.newton_max_iter)
+
+    # ------------------------------------------------------------- attributes
+    @property
+    def transport_(self):
+        return self._to.transport
+
+    @property
+    def target_(self) -> np.ndarray:
+        return self._to.transport.target_
+
+    @property
+    def duration_(self) -> float:
+        return self.source_policy.duration_
+
+    @property
+    def start_gripper_(self):
+        return self.source_policy.start_gripper_
+
+    @property
+    def start_position_(self) -> np.ndarray:
+        return self._start.start_position_
+
+    @property
+    def start_orientation_(self):
+        return self._start.start_orientation_
+
+    @property
+    def blend_weight_(self) -> float:
+        """w of the switch under way at ``t_`` (1 when none is)."""
+        return self._weight(self.t_)
+
+    def _weight(self, t: float) -> float:
+        if self._from is None:
+            return 1.0
+        if self.blend_time <= 0:
+            return 1.0
+        return float(np.clip((t - self._t_switch) / self.blend_time, 0.0, 1.0))
+
+    # ------------------------------------------------------------- observations
+    def observe(self, t, target_keypoints=None) -> "OnlinePolicy":
+        """Advance the clock to ``t`` (s, not before the last); with ``target_keypoints`` (N, 3),
+        paired with the source keypoints, warm-refit the map and start switching to it -> self.
+
+        NaN / inf or wrong-shaped keypoints are a one-line ValueError; a refit that folds the map
+        on the source labels is rejected (``n_rejected_``)."""
+        t = as_number("t", t, lower=-np.inf)
+        if t < self.t_:
+            raise ValueError(f"t: {t:g} s is before the last observation's {self.t_:g} s (the clock only advances)")
+        T = None
+        if target_keypoints is not None:
+            T = np.asarray(target_keypoints, dtype=np.float64)
+            if T.shape != self.source_keypoints.shape:
+                raise ValueError(f"target_keypoints: shape {T.shape}, expected {self.source_keypoints.shape} "
+                                 "(one target per source keypoint, in the same order)")
+            if not np.all(np.isfinite(T)):
+                bad = int(np.argwhere(~np.isfinite(T))[0][0])
+                raise ValueError(f"target_keypoints: keypoint {bad} is NaN or inf")
+        self.t_ = t
+        w = self._weight(t)
+        if self._from is not None and w >= 1.0:
+            self._from = None  # the switch is over
+        if T is None:
+            return self
+        t0 = time.perf_counter()
+        current = self._to.transport
+        new = current.copy().refit(T)
+        if not self._unfolded(new):
+            self.n_rejected_ += 1
+            return self
+        if self._from is not None:  # restart from the keypoints being commanded
+            blended = (1.0 - w) * self._from.transport.target_ + w * current.target_
+            start = current.copy().refit(blended)
+            self._from = self._push(start)
+        elif self.blend_time > 0:
+            self._from = self._to
+        self._to = self._push(new)
+        self._t_switch = t
+        self.updates_.append((t, float(time.perf_counter() - t0), float(new.keypoint_rmse_)))
+        return self
+
+    def _unfolded(self, tp) -> bool:
+        X = self.source_policy.X_
+        return bool(np.all(np.linalg.det(tp.jacobian(X)) > 0))
+
+    # ------------------------------------------------------------- prediction
+    def predict(self, x, phase, orientation=None, gripper=None) -> TransportedOutput:
+        """The policy at ``t_`` (see :meth:`observe`), like :meth:`ptcore.policy.GPPolicy.predict`:
+        x (M, 3) or (3,), phase (M,) or scalar, the robot's current orientation / gripper."""
+        w = self._weight(self.t_)
+        b = self._to.predict(x, phase, orientation=orientation, gripper=gripper)
+        if self._from is None or w >= 1.0:
+            return b
+        a = self._from.predict(x, phase, orientation=orientation, gripper=gripper)
+        return blend_outputs(a, b, w)
+
+
+def blend_outputs(a: TransportedOutput, b: TransportedOutput, w: float) -> TransportedOutput:
+    """(1 - w) a + w b field by field (orientation: slerp; converged: both)."""
+    fields = {}
+    for name in _LINEAR:
+        va, vb = getattr(a, name), getattr(b, name)
+        fields[name] = None if va is None or vb is None else (1.0 - w) * va + w * vb
+    if a.orientation is not None and b.orientation is not None:
+        fields["orientation"] = slerp(a.orientation, b.orientation, np.full(len(a.orientation), w))
+    else:
+        fields["orientation"] = b.orientation
+    fields["converged"] = a.converged & b.converged
+    return TransportedOutput(**fields)
+
+
+__all__ = ["OnlinePolicy", "blend_outputs"]
