@@ -58,7 +58,8 @@ class OnlinePolicy:
     newton_tol, newton_max_iter : of the push-forwards' inverse (:class:`TransportedPolicy`)
 
     Attributes: ``t_`` (the clock, s), ``transport_`` (the map being switched to, or in use),
-    ``target_`` (N, 3) its keypoints, ``n_rejected_`` (folding refits rejected), ``updates_``
+    ``transport_from_`` (the map being switched from, None when none is), ``blend_weight_`` (w of
+    the switch), ``target_`` (N, 3) the keypoints of ``transport_``, ``n_rejected_`` (folding refits rejected), ``updates_``
     (one ``(t, refit seconds, keypoint RMSE)`` per accepted observation), and like GPPolicy
     ``start_position_``, ``start_orientation_``, ``start_gripper_``, ``duration_`` (of the first map).
     """
@@ -92,6 +93,11 @@ class OnlinePolicy:
     @property
     def transport_(self):
         return self._to.transport
+
+    @property
+    def transport_from_(self):
+        """The map being switched from, or None when no switch is under way at ``t_``."""
+        return None if self._from is None or self._weight(self.t_) >= 1.0 else self._from.transport
 
     @property
     def target_(self) -> np.ndarray:

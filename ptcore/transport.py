@@ -119,11 +119,13 @@ class PushedLabels:
     rotation: np.ndarray | None = None
 
 
-def push_labels(J, A, jpsi_var=None, velocities=None, orientations=None, stiffness=None, damping=None) -> PushedLabels:
+def push_labels(J, A, jpsi_var=None, velocities=None, orientations=None, stiffness=None, damping=None,
+                rotation=None) -> PushedLabels:
     """The label rules of the module docstring at M points where the map has Jacobian J (M, d, d).
 
     A (d, d): gamma's matrix; jpsi_var (M, d, d): element-wise variance of J_psi (None: a map
-    without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d).
+    without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d);
+    rotation: polar(J) when the caller has it already.
     Validation is the caller's: :meth:`PolicyTransport.transport` (labels) and
     :class:`ptcore.policy.TransportedPolicy` (a policy's outputs) both push through here.
     """
@@ -135,7 +137,7 @@ def push_labels(J, A, jpsi_var=None, velocities=None, orientations=None, stiffne
         else:
             out.velocity_var = np.einsum("mij,mj->mi", jpsi_var, (velocities @ A.T) ** 2)
     if orientations is not None or stiffness is not None or damping is not None:
-        Jr = out.rotation = project_to_so3(J)
+        Jr = out.rotation = project_to_so3(J) if rotation is None else rotation
         if orientations is not None:
             out.orientations = matrix_to_quat(Jr @ quat_to_matrix(orientations))
         if stiffness is not None:

@@ -119,6 +119,13 @@ class TransportedPolicy:
         y, converged, _ = self._inverse(x)
         return y, converged
 
+    def _inverse_matrix(self, aff) -> np.ndarray:
+        """(A^-1)^T of gamma, kept while the map's gamma is the same object (a refit replaces it)."""
+        cached = getattr(self, "_a_inv", None)
+        if cached is None or cached[0] is not aff:
+            cached = self._a_inv = (aff, np.linalg.inv(aff.A_).T)
+        return cached[1]
+
     def _points(self, x) -> np.ndarray:
         return as_points("x", np.atleast_2d(np.asarray(x, dtype=np.float64)), dim=3)
 
@@ -135,36 +142,41 @@ class TransportedPolicy:
             g = x.copy()
             mean, jac = res.mean_and_jacobian(g)
             r = g + mean - x
-            nr = np.linalg.norm(r, axis=1)
+            nr = np.sqrt(np.sum(r * r, axis=1))
             failed = np.zeros(m, dtype=bool)
             eye = np.eye(3)
             for _ in range(self.newton_max_iter):
-                todo = np.flatnonzero((nr > self.newton_tol) & ~failed)
-                if len(todo) == 0:
+                active = (nr > self.newton_tol) & ~failed
+                if not active.any():
                     break
+                todo = np.flatnonzero(active)
                 H = eye + jac[todo]
                 singular = ~(np.abs(np.linalg.det(H)) > 1e-12)
-                failed[todo[singular]] = True
-                todo, H = todo[~singular], H[~singular]
+                if singular.any():
+                    failed[todo[singular]] = True
+                    todo, H = todo[~singular], H[~singular]
                 step = np.linalg.solve(H, r[todo][:, :, None])[:, :, 0]
-                lam = np.ones(len(todo))
+                lam = 1.0
                 for _ in range(_MAX_HALVINGS):
-                    gt = g[todo] - lam[:, None] * step
+                    gt = g[todo] - lam * step
                     mt, jt = res.mean_and_jacobian(gt)
                     rt = gt + mt - x[todo]
-                    nt = np.linalg.norm(rt, axis=1)
+                    nt = np.sqrt(np.sum(rt * rt, axis=1))
                     ok = nt < nr[todo]
+                    if ok.all():  # the usual case: every full (or equally halved) step decreases |h|
+                        g[todo], mean[todo], jac[todo], r[todo], nr[todo] = gt, mt, jt, rt, nt
+                        todo = todo[:0]
+                        break
                     rows = todo[ok]
                     g[rows], mean[rows], jac[rows], r[rows], nr[rows] = gt[ok], mt[ok], jt[ok], rt[ok], nt[ok]
-                    todo, lam, step = todo[~ok], 0.5 * lam[~ok], step[~ok]
-                    if len(todo) == 0:
-                        break
+                    todo, step = todo[~ok], step[~ok]
+                    lam = 0.5 * lam
                 failed[todo] = True  # no halving decreased |h|
             converged = (nr <= self.newton_tol) & ~failed
             if not converged.all():
                 g[~converged] = x[~converged]  # gamma^-1(x)
             final = res.predict_with_jacobian(g)
-        y = (g - aff.target_mean_) @ np.linalg.inv(aff.A_).T + aff.source_mean_
+        y = (g - aff.target_mean_) @ self._inverse_matrix(aff) + aff.source_mean_
         return y, converged, final
 
     # ------------------------------------------------------------- prediction
@@ -188,10 +200,11 @@ class TransportedPolicy:
         else:
             _, std, jpsi, jpsi_var = final
             J = A + jpsi @ A
+        Jr = project_to_so3(J)
         q_src = None
         if orientation is not None:
             cur = np.broadcast_to(np.asarray(orientation, dtype=np.float64), (m, 4))
-            q_src = pull_orientations(project_to_so3(J), cur)
+            q_src = pull_orientations(Jr, cur)
         out = src.predict(y, phase, orientation=q_src, gripper=gripper)
 
         # the source's stiffness came lowered by its own uncertainty: lower by the total instead
@@ -199,7 +212,7 @@ class TransportedPolicy:
         safe = np.where(k_src > 0, k_src, 1.0)
         pushed = push_labels(J, A, jpsi_var, velocities=out.velocity, orientations=out.orientation,
                              stiffness=out.stiffness / safe[:, None, None],
-                             damping=out.damping / np.sqrt(safe)[:, None, None])
+                             damping=out.damping / np.sqrt(safe)[:, None, None], rotation=Jr)
         vel = pushed.velocities
         JJ = J * J  # Var((J v)_i) = sum_j J_ij^2 Var(v_j) for independent axes
         epistemic = np.einsum("mij,mj->mi", JJ, out.epistemic_var)
