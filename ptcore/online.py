@@ -18,11 +18,13 @@ commanded velocity by at most
 (dt / blend_time of the jump that switching at once would make; the linear ramp has the smallest
 maximum slope of any blend from 0 to 1 in that time), and likewise the attractor offset, the
 stiffness and the damping. An observation that arrives during a switch starts a new one from the
-map refitted to the keypoints being commanded, ``(1 - w) T_from + w T_to``: for a map whose gamma
-has no rotation that map equals the blend of the two (phi is then linear in its targets); with a
-rotation it differs from it to second order in the keypoints' motion, the only jump a restart
-adds. For keypoints moving steadily the commanded map lags the observations by about
-``blend_time / 2`` (a switch is restarted at every observation).
+map refitted to the keypoints being commanded, ``(1 - w) T_from + w T_to`` (one more refit). For
+a gamma without rotation that map is exactly the blend of the two maps (phi is then linear in its
+targets); the push-forward is not linear in the map, so the restart moves the command by a term
+of second order in |T_to - T_from|: for the sample reshelving policy with keypoints moving at
+5 cm/s, observed at 33 Hz, blend_time 0.1 s, about 5 % of a tick's change, a quarter of that at
+half the speed (tests/test_online.py). For keypoints moving steadily the commanded map lags the
+observations by about ``blend_time / 2`` (a switch is restarted at every observation).
 
 A refit that folds the map on the source policy's labels (det J <= 0 at any of them) is rejected:
 the last good map stays and ``n_rejected_`` counts it.

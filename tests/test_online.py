@@ -129,8 +129,22 @@ def test_push_forward_is_exact_for_a_rigid_motion(reshelving):
     np.testing.assert_allclose(pol.start_position_, ref.start_position_, atol=1e-12)
 
 
-def test_newton_inverse_round_trip(reshelving):
-    tp, src = reshelving["map"], reshelving["source"]
+@pytest.fixture(scope="module")
+def dressing():
+    config = PipelineConfig()
+    demo = stages.ingest(DATA / "dressing" / "demonstration.mcap", config)
+    target = stages.ingest(DATA / "dressing" / "scene_1.mcap", config)
+    task = tasks.resolve(None, demo.task)
+    config = config.for_task(task)
+    paired = stages.pair(stages.keypoints(demo, config, task), stages.keypoints(target, config, task), config)
+    tp = stages.fit(paired, config, None, False, task.name).map
+    return dict(map=tp, source=GPPolicy(**config.policy_options).fit_episode(demo))
+
+
+@pytest.mark.parametrize("case", ["reshelving", "dressing"])
+def test_newton_inverse_round_trip(case, request):
+    """Also where the residual GP is ill conditioned (dressing, cond 1e10: |h| stalls at 1e-11 m)."""
+    tp, src = request.getfixturevalue(case)["map"], request.getfixturevalue(case)["source"]
     pol = TransportedPolicy(src, tp)
     rng = np.random.default_rng(1)
     c = tp.target_.mean(0)
@@ -138,6 +152,12 @@ def test_newton_inverse_round_trip(reshelving):
     y, converged = pol.inverse(X)
     assert converged.all()
     assert np.abs(tp.predict(y) - X).max() < 1e-9
+    # refitted to noisy keypoints the dressing GP's alpha reaches 2e5: phi itself then evaluates to
+    # +-5e-10 m (1e-13 m changes in its input move it by that), which bounds any inverse
+    moved_map = tp.copy().refit(moved(tp.target_, 1.0, wobble=0.001))
+    y, converged = TransportedPolicy(src, moved_map).inverse(X)
+    assert converged.all()
+    assert np.abs(moved_map.predict(y) - X).max() < 1e-7
     y1, c1 = pol.inverse(X[0])  # a single (3,) point
     assert y1.shape == (1, 3) and c1.shape == (1,)
     # residual is not zero: the inverse is not gamma^-1
@@ -180,18 +200,9 @@ def _reference_gp_mean(model, train_u, targets, query):
     return Ks @ np.linalg.solve(K, targets / model.y_scale_) * model.y_scale_
 
 
-@pytest.mark.parametrize("scene", ["reshelving", "dressing"])
-def test_refit_is_a_fit_with_the_hyperparameters_kept(scene, reshelving):
-    if scene == "reshelving":
-        tp = reshelving["map"]
-    else:
-        config = PipelineConfig()
-        demo = stages.ingest(DATA / "dressing" / "demonstration.mcap", config)
-        tgt = stages.ingest(DATA / "dressing" / "scene_1.mcap", config)
-        task = tasks.resolve(None, demo.task)
-        config = config.for_task(task)
-        paired = stages.pair(stages.keypoints(demo, config, task), stages.keypoints(tgt, config, task), config)
-        tp = stages.fit(paired, config, None, False, task.name).map
+@pytest.mark.parametrize("case", ["reshelving", "dressing"])
+def test_refit_is_a_fit_with_the_hyperparameters_kept(case, request):
+    tp = request.getfixturevalue(case)["map"]
     S, T0 = tp.source_, tp.target_
     old = tp.residual_.model_
     theta, frame = old.theta_.copy(), old.frame_

@@ -32,6 +32,10 @@ from ptcore.transport import pull_orientations, push_labels
 from ptcore.rotations import project_to_so3
 
 _MAX_HALVINGS = 12  # step halvings of one damped Newton iteration before the row is given up
+# |h| below this times newton_tol where no step decreases it is psi's round-off, not a failure: an
+# ill-conditioned residual GP (the dressing tags' after a refit to noisy keypoints, alpha ~ 1e5)
+# evaluates psi to +-5e-10 m
+_STALL_FACTOR = 1e3
 
 
 @dataclass
@@ -109,7 +113,9 @@ class TransportedPolicy:
         Newton's method on h(g) = g + psi(g) - x in gamma's image g = gamma(y) (so y = gamma^-1(g)),
         started at g = x, i.e. y = gamma^-1(x), the exact answer far from the keypoints where psi
         vanishes. Each step solves (I + J_psi(g)) dg = -h(g) and is halved until |h| decreases
-        (damped Newton). Where det J > 0 along the way the iteration converges quadratically
+        (damped Newton); the iteration has converged when |h| <= ``newton_tol``, or the correction
+        |dg| is, or |h| <= 1e3 ``newton_tol`` and no step decreases it (psi's own round-off: an
+        ill-conditioned residual GP evaluates to +-5e-10 m). Where det J > 0 along the way the iteration converges quadratically
         (a few steps for the tag tasks). Where it does not reach ``newton_tol`` in
         ``newton_max_iter`` steps, or the Jacobian is singular, or no halving decreases |h| (the
         map folds, det J <= 0, between y and the start), the row falls back to y = gamma^-1(x)
@@ -144,9 +150,10 @@ class TransportedPolicy:
             r = g + mean - x
             nr = np.sqrt(np.sum(r * r, axis=1))
             failed = np.zeros(m, dtype=bool)
+            small_step = np.zeros(m, dtype=bool)
             eye = np.eye(3)
             for _ in range(self.newton_max_iter):
-                active = (nr > self.newton_tol) & ~failed
+                active = (nr > self.newton_tol) & ~failed & ~small_step
                 if not active.any():
                     break
                 todo = np.flatnonzero(active)
@@ -156,6 +163,16 @@ class TransportedPolicy:
                     failed[todo[singular]] = True
                     todo, H = todo[~singular], H[~singular]
                 step = np.linalg.solve(H, r[todo][:, :, None])[:, :, 0]
+                # a correction below the tolerance has converged: |h| is then at the round-off of psi
+                # (an ill-conditioned residual GP evaluates to ~1e-11 m), where no step decreases it
+                tiny = np.sqrt(np.sum(step * step, axis=1)) <= self.newton_tol
+                if tiny.any():
+                    rows = todo[tiny]
+                    g[rows] -= step[tiny]
+                    small_step[rows] = True
+                    todo, step = todo[~tiny], step[~tiny]
+                    if len(todo) == 0:
+                        continue
                 lam = 1.0
                 for _ in range(_MAX_HALVINGS):
                     gt = g[todo] - lam * step
@@ -170,9 +187,16 @@ class TransportedPolicy:
                     rows = todo[ok]
                     g[rows], mean[rows], jac[rows], r[rows], nr[rows] = gt[ok], mt[ok], jt[ok], rt[ok], nt[ok]
                     todo, step = todo[~ok], step[~ok]
+                    # stalled at psi's round-off (a full step that does not decrease |h| there): done
+                    stalled = nr[todo] <= _STALL_FACTOR * self.newton_tol
+                    if stalled.any():
+                        small_step[todo[stalled]] = True
+                        todo, step = todo[~stalled], step[~stalled]
+                        if len(todo) == 0:
+                            break
                     lam = 0.5 * lam
                 failed[todo] = True  # no halving decreased |h|
-            converged = (nr <= self.newton_tol) & ~failed
+            converged = ((nr <= self.newton_tol) | small_step) & ~failed
             if not converged.all():
                 g[~converged] = x[~converged]  # gamma^-1(x)
             final = res.predict_with_jacobian(g)

@@ -1,0 +1,167 @@
+"""``pt bench online``: latency of online re-transport (:class:`ptcore.OnlinePolicy`).
+
+For each task of the sample dataset (``data/<task>/demonstration.mcap`` and a scene: the real keypoint
+layouts, 18 tag keypoints for reshelving, 48 for dressing, the 400-point grid for cleaning) the map
+is fitted once through the pipeline's stages with the task's configuration, then a stream of
+``--updates`` keypoint observations follows, each the previous one turned by up to ``--degrees``
+about a random axis through the keypoints' centroid, shifted by up to ``--mm`` and jittered by
+0.3 mm per keypoint (seeded). Per update it times the warm refit plus the first policy query
+(``observe(t, keypoints)`` then ``predict``, the replay's order; a query during a switch evaluates
+two push-forwards), with ``--rate`` observations per second against a 100 Hz policy clock. It also
+times one query of the push-forward (:class:`ptcore.policy.TransportedPolicy`) at states along the
+transported demonstration, and, for reference, one query of the source GPPolicy that it calls.
+Everything runs inside one single-BLAS-thread block, as in a replay.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+NAME = "online"
+HELP = "online re-transport latency: keypoint update (warm refit + first query) and one push-forward query"
+
+
+def add_arguments(p):
+    p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
+    p.add_argument("--tasks", nargs="*", default=None, help="default: reshelving dressing cleaning")
+    p.add_argument("--scene", type=int, default=1, help="scene_<k>.mcap of each task (the first target)")
+    p.add_argument("--updates", type=int, default=60, help="keypoint observations per task")
+    p.add_argument("--queries", type=int, default=300, help="timed single queries per task")
+    p.add_argument("--degrees", type=float, default=1.0, help="largest rotation per update")
+    p.add_argument("--mm", type=float, default=3.0, help="largest translation per update, millimetres")
+    p.add_argument("--rate", type=float, default=30.0, help="observations per second (policy at 100 Hz)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
+
+
+def _pair(data: Path, task_name: str, scene: int):
+    from ptcore import tasks
+    from ptcore.pipeline import stages
+    from ptcore.pipeline.config import PipelineConfig
+    from ptcore.policy import GPPolicy
+
+    config = PipelineConfig()
+    demo_path, scene_path = data / task_name / "demonstration.mcap", data / task_name / f"scene_{scene}.mcap"
+    for f in (demo_path, scene_path):
+        if not f.is_file():
+            raise ValueError(f"{f}: not found (pt bench online reads the sample dataset; --data names its root)")
+    demo, target = stages.ingest(demo_path, config), stages.ingest(scene_path, config)
+    task = tasks.resolve(None, demo.task)
+    config = config.for_task(task)
+    paired = stages.pair(stages.keypoints(demo, config, task), stages.keypoints(target, config, task), config)
+    fitted = stages.fit(paired, config, None, False, task.name)
+    source = GPPolicy(**config.policy_options).fit_episode(demo)
+    return demo, paired, fitted, source
+
+
+def _small_motion(T: np.ndarray, rng, degrees: float, mm: float) -> np.ndarray:
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.deg2rad(degrees) * rng.uniform(-1.0, 1.0)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    c = T.mean(0)
+    shift = rng.uniform(-1.0, 1.0, 3) * mm * 1e-3
+    return (T - c) @ R.T + c + shift + rng.normal(0.0, 3e-4, T.shape)
+
+
+def _stats(seconds: list[float]) -> dict:
+    ms = [1e3 * s for s in seconds]
+    return {"median_ms": statistics.median(ms), "max_ms": max(ms), "n": len(ms)}
+
+
+def measure(data: Path, task_name: str, args) -> dict:
+    from ptcore._threads import single_threaded
+    from ptcore.online import OnlinePolicy
+    from ptcore.policy import TransportedPolicy
+
+    demo, paired, fitted, source = _pair(data, task_name, args.scene)
+    tp = fitted.map
+    rng = np.random.default_rng(args.seed)
+    push = TransportedPolicy(source, tp)
+    X = tp.predict(demo.positions)
+    s = (demo.stamps - demo.stamps[0]) / (demo.stamps[-1] - demo.stamps[0])
+    Q = push.predict(X[:1], s[:1]).orientation
+    Q = np.broadcast_to(Q[0], (len(X), 4)) if Q is not None else None
+    pick = rng.integers(0, len(X), args.queries)
+    with single_threaded():
+        online = OnlinePolicy(source, paired.source.points, tp)
+        T = tp.target_.copy()
+        dt = 0.01
+        every = max(1, int(round(1.0 / (args.rate * dt))))
+        updates, refits = [], []
+        k = 0
+        while len(updates) < args.updates:
+            k += 1
+            t = k * dt
+            i = int(pick[k % len(pick)])
+            x, q = X[i], None if Q is None else Q[i]
+            if k % every:
+                online.observe(t)
+                online.predict(x, s[i], orientation=q)
+                continue
+            T = _small_motion(T, rng, args.degrees, args.mm)
+            t0 = time.perf_counter()
+            online.observe(t, T)
+            online.predict(x, s[i], orientation=q)
+            updates.append(time.perf_counter() - t0)
+            refits.append(online.updates_[-1][1] if online.updates_ and online.updates_[-1][0] == t else float("nan"))
+        queries, source_queries = [], []
+        for i in pick:
+            q = None if Q is None else Q[i]
+            t0 = time.perf_counter()
+            push.predict(X[i], s[i], orientation=q)
+            queries.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            source.predict(demo.positions[i], s[i], orientation=q)
+            source_queries.append(time.perf_counter() - t0)
+    method = tp.method if tp.residual_ is None else getattr(tp.residual_, "method_used_", tp.method)
+    return {
+        "task": task_name, "n_keypoints": int(len(tp.source_)), "method": method, "n_labels": int(source.n_labels_),
+        "update": _stats(updates), "refit": _stats([r for r in refits if np.isfinite(r)]),
+        "query": _stats(queries), "source_query": _stats(source_queries),
+        "n_rejected": int(online.n_rejected_), "fit_seconds": float(fitted.fit_seconds),
+    }
+
+
+def format_table(rows: list[dict]) -> str:
+    head = ("| task | keypoints | map | update median / max (ms) | of which refit, median (ms) | "
+            "push-forward query median / max (ms) | source GPPolicy query median (ms) | rejected |")
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {r['n_keypoints']} | {r['method']} | {r['update']['median_ms']:.2f} / {r['update']['max_ms']:.2f} | "
+            f"{r['refit']['median_ms']:.2f} | {r['query']['median_ms']:.2f} / {r['query']['max_ms']:.2f} | "
+            f"{r['source_query']['median_ms']:.2f} | {r['n_rejected']} |")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from ptcore.bench._common import machine_info, print_machine
+    from ptcore.io import atomic_write_text
+
+    print_machine()
+    try:
+        load = Path("/proc/loadavg").read_text().split()[:3]
+    except OSError:
+        load = []
+    if load:
+        print(f"load average before: {' '.join(load)}")
+    names = args.tasks or ["reshelving", "dressing", "cleaning"]
+    rows = []
+    for name in names:
+        row = measure(args.data, name, args)
+        rows.append(row)
+        print(f"{name}: {row['n_keypoints']} keypoints ({row['method']}), update median {row['update']['median_ms']:.2f} ms "
+              f"max {row['update']['max_ms']:.2f} ms, push-forward query median {row['query']['median_ms']:.2f} ms", flush=True)
+    print(format_table(rows))
+    if args.json:
+        atomic_write_text(args.json, json.dumps({"machine": machine_info(), "load": load, "rows": rows}, indent=2),
+                          overwrite=args.overwrite)
+    return 0
