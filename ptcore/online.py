@@ -33,12 +33,13 @@ the last good map stays and ``n_rejected_`` counts it.
 from __future__ import annotations
 
 import time
+from dataclasses import fields
 
 import numpy as np
 
 from ptcore._validation import as_number, check_fitted
 from ptcore.policy.gp_policy import slerp
-from ptcore.policy.transported import TransportedOutput, TransportedPolicy
+from ptcore.policy.transported import Pulled, TransportedOutput, TransportedPolicy
 
 # outputs blended linearly between the two push-forwards (orientation by slerp, converged by "and")
 _LINEAR = ("velocity", "gp_velocity", "stabilization", "attractor_delta", "phase_rate", "support", "stiffness",
@@ -176,33 +177,50 @@ class OnlinePolicy:
         return self
 
     def _unfolded(self, tp) -> bool:
+        """det J > 0 at every label of the source policy (J = A + J_psi(gamma(x)) A)."""
         X = self.source_policy.X_
-        return bool(np.all(np.linalg.det(tp.jacobian(X)) > 0))
+        A = tp.affine_.A_
+        if tp.residual_ is None:
+            return bool(np.linalg.det(A) > 0)
+        _, jpsi = tp.residual_.mean_and_jacobian(tp.affine_(X))
+        return bool(np.all(np.linalg.det(A + jpsi @ A) > 0))
 
     # ------------------------------------------------------------- prediction
     def predict(self, x, phase, orientation=None, gripper=None) -> TransportedOutput:
         """The policy at ``t_`` (see :meth:`observe`), like :meth:`ptcore.policy.GPPolicy.predict`:
         x (M, 3) or (3,), phase (M,) or scalar, the robot's current orientation / gripper."""
         w = self._weight(self.t_)
-        b = self._to.predict(x, phase, orientation=orientation, gripper=gripper)
         if self._from is None or w >= 1.0:
-            return b
-        a = self._from.predict(x, phase, orientation=orientation, gripper=gripper)
-        return blend_outputs(a, b, w)
+            return self._to.predict(x, phase, orientation=orientation, gripper=gripper)
+        # both push-forwards, their source states stacked through one call of the source policy
+        pulled = Pulled.stack([self._from.pull(x, orientation), self._to.pull(x, orientation)])
+        m = len(pulled.y) // 2
+
+        def twice(v):
+            return None if v is None else np.tile(np.broadcast_to(np.asarray(v, dtype=np.float64), (m,)), 2)
+
+        out = self.source_policy.predict(pulled.y, twice(phase), orientation=pulled.orientation, gripper=twice(gripper))
+        both = self._to.push(pulled, out)
+        return blend_outputs(_rows(both, slice(0, m)), _rows(both, slice(m, 2 * m)), w)
+
+
+def _rows(out: TransportedOutput, rows: slice) -> TransportedOutput:
+    return TransportedOutput(**{f.name: None if getattr(out, f.name) is None else getattr(out, f.name)[rows]
+                                for f in fields(out)})
 
 
 def blend_outputs(a: TransportedOutput, b: TransportedOutput, w: float) -> TransportedOutput:
     """(1 - w) a + w b field by field (orientation: slerp; converged: both)."""
-    fields = {}
+    out = {}
     for name in _LINEAR:
         va, vb = getattr(a, name), getattr(b, name)
-        fields[name] = None if va is None or vb is None else (1.0 - w) * va + w * vb
+        out[name] = None if va is None or vb is None else (1.0 - w) * va + w * vb
     if a.orientation is not None and b.orientation is not None:
-        fields["orientation"] = slerp(a.orientation, b.orientation, np.full(len(a.orientation), w))
+        out["orientation"] = slerp(a.orientation, b.orientation, np.full(len(a.orientation), w))
     else:
-        fields["orientation"] = b.orientation
-    fields["converged"] = a.converged & b.converged
-    return TransportedOutput(**fields)
+        out["orientation"] = b.orientation
+    out["converged"] = a.converged & b.converged
+    return TransportedOutput(**out)
 
 
 __all__ = ["OnlinePolicy", "blend_outputs"]

@@ -123,7 +123,7 @@ def push_labels(J, A, jpsi_var=None, velocities=None, orientations=None, stiffne
                 rotation=None) -> PushedLabels:
     """The label rules of the module docstring at M points where the map has Jacobian J (M, d, d).
 
-    A (d, d): gamma's matrix; jpsi_var (M, d, d): element-wise variance of J_psi (None: a map
+    A (d, d): gamma's matrix (or (M, d, d), one per point); jpsi_var (M, d, d): element-wise variance of J_psi (None: a map
     without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d);
     rotation: polar(J) when the caller has it already.
     Validation is the caller's: :meth:`PolicyTransport.transport` (labels) and
@@ -135,7 +135,8 @@ def push_labels(J, A, jpsi_var=None, velocities=None, orientations=None, stiffne
         if jpsi_var is None:
             out.velocity_var = np.zeros_like(out.velocities)
         else:
-            out.velocity_var = np.einsum("mij,mj->mi", jpsi_var, (velocities @ A.T) ** 2)
+            av = velocities @ A.T if A.ndim == 2 else (A @ velocities[:, :, None])[:, :, 0]
+            out.velocity_var = np.einsum("mij,mj->mi", jpsi_var, av**2)
     if orientations is not None or stiffness is not None or damping is not None:
         Jr = out.rotation = project_to_so3(J) if rotation is None else rotation
         if orientations is not None:

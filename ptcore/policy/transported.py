@@ -54,6 +54,36 @@ class TransportedOutput(PolicyOutput):
     converged: np.ndarray | None = None
 
 
+@dataclass
+class Pulled:
+    """Target states pulled back to the source (:meth:`TransportedPolicy.pull`), M rows: y (M, 3),
+    orientation (M, 4) or None (the current one in the source frame), jacobian J(y) and rotation
+    polar(J) (M, 3, 3), affine (M, 3, 3) gamma's A per row, jpsi_var (M, 3, 3) or None,
+    position_std (M, 3), converged (M,). Rows of several maps can be stacked (:meth:`stack`) and
+    sent through the source policy in one call."""
+
+    y: np.ndarray
+    orientation: np.ndarray | None
+    jacobian: np.ndarray
+    rotation: np.ndarray
+    affine: np.ndarray
+    jpsi_var: np.ndarray | None
+    position_std: np.ndarray
+    converged: np.ndarray
+
+    @staticmethod
+    def stack(parts: list["Pulled"]) -> "Pulled":
+        def cat(name, fill=None):
+            vals = [getattr(p, name) for p in parts]
+            if all(v is None for v in vals):
+                return None
+            return np.concatenate([v if v is not None else fill(p) for v, p in zip(vals, parts)])
+
+        return Pulled(y=cat("y"), orientation=cat("orientation"), jacobian=cat("jacobian"), rotation=cat("rotation"),
+                      affine=cat("affine"), jpsi_var=cat("jpsi_var", lambda p: np.zeros_like(p.jacobian)),
+                      position_std=cat("position_std"), converged=cat("converged"))
+
+
 class TransportedPolicy:
     """The push-forward f_hat(x) = J(phi^-1(x)) f(phi^-1(x)) of a fitted source policy (module docstring).
 
@@ -211,39 +241,46 @@ class TransportedPolicy:
         :meth:`ptcore.policy.GPPolicy.predict` (the orientation is pulled back to the source frame
         for the source policy). Returns a :class:`TransportedOutput` (PolicyOutput's fields, same
         meaning, in the target frame)."""
+        pulled = self.pull(x, orientation)
+        out = self.source_policy.predict(pulled.y, phase, orientation=pulled.orientation, gripper=gripper)
+        return self.push(pulled, out)
+
+    def pull(self, x, orientation=None) -> "Pulled":
+        """Stage 1 of :meth:`predict`: target states -> where the source policy is asked (``Pulled``)."""
         x = self._points(x)
         m = len(x)
-        src = self.source_policy
-        tp = self.transport
-        A = tp.affine_.A_
+        A = self.transport.affine_.A_
         y, converged, final = self._inverse(x)
         if final is None:
-            std = np.zeros_like(x)
+            std, jpsi_var = np.zeros_like(x), None
             J = np.broadcast_to(A, (m, 3, 3)).copy()
-            jpsi_var = None
         else:
             _, std, jpsi, jpsi_var = final
             J = A + jpsi @ A
         Jr = project_to_so3(J)
         q_src = None
         if orientation is not None:
-            cur = np.broadcast_to(np.asarray(orientation, dtype=np.float64), (m, 4))
-            q_src = pull_orientations(Jr, cur)
-        out = src.predict(y, phase, orientation=q_src, gripper=gripper)
+            q_src = pull_orientations(Jr, np.broadcast_to(np.asarray(orientation, dtype=np.float64), (m, 4)))
+        return Pulled(y=y, orientation=q_src, jacobian=J, rotation=Jr, affine=np.broadcast_to(A, (m, 3, 3)),
+                      jpsi_var=jpsi_var, position_std=std, converged=converged)
 
+    def push(self, pulled: "Pulled", out) -> TransportedOutput:
+        """Stage 2 of :meth:`predict`: the source policy's output at ``pulled.y`` -> the target frame."""
+        src = self.source_policy
+        J, Jr = pulled.jacobian, pulled.rotation
         # the source's stiffness came lowered by its own uncertainty: lower by the total instead
         k_src = out.stiffness_scale
         safe = np.where(k_src > 0, k_src, 1.0)
-        pushed = push_labels(J, A, jpsi_var, velocities=out.velocity, orientations=out.orientation,
+        pushed = push_labels(J, pulled.affine, pulled.jpsi_var, velocities=out.velocity, orientations=out.orientation,
                              stiffness=out.stiffness / safe[:, None, None],
                              damping=out.damping / np.sqrt(safe)[:, None, None], rotation=Jr)
         vel = pushed.velocities
         JJ = J * J  # Var((J v)_i) = sum_j J_ij^2 Var(v_j) for independent axes
-        epistemic = np.einsum("mij,mj->mi", JJ, out.epistemic_var)
-        label_var = np.einsum("mij,mj->mi", JJ, out.label_var) + pushed.velocity_var
+        epistemic = (JJ @ out.epistemic_var[:, :, None])[:, :, 0]
+        label_var = (JJ @ out.label_var[:, :, None])[:, :, 0] + pushed.velocity_var
         total = epistemic + label_var
         a, b = src.channels_["velocity"]
-        prior = np.einsum("mij,j->mi", JJ, src.channel_scale_[a:b] ** 2).sum(1)
+        prior = (JJ @ src.channel_scale_[a:b] ** 2).sum(1)
         uncertainty = np.sqrt(np.clip(total.sum(1) / prior, 0.0, 1.0))
         k_scale = src.stiffness_scale(uncertainty)
         K = pushed.stiffness * k_scale[:, None, None]
@@ -252,8 +289,8 @@ class TransportedPolicy:
         delta = np.clip(np.linalg.solve(K, (D @ vel[:, :, None]))[:, :, 0], -limit, limit)
         return TransportedOutput(
             velocity=vel,
-            gp_velocity=np.einsum("mij,mj->mi", J, out.gp_velocity),
-            stabilization=np.einsum("mij,mj->mi", J, out.stabilization),
+            gp_velocity=(J @ out.gp_velocity[:, :, None])[:, :, 0],
+            stabilization=(J @ out.stabilization[:, :, None])[:, :, 0],
             attractor_delta=delta,
             phase_rate=out.phase_rate,
             support=out.support,
@@ -266,14 +303,14 @@ class TransportedPolicy:
             label_var=label_var,
             total_var=total,
             uncertainty=uncertainty,
-            source_position=y,
-            position_std=std,
+            source_position=pulled.y,
+            position_std=pulled.position_std,
             jacobian=J,
-            converged=converged,
+            converged=pulled.converged,
         )
 
     def __repr__(self) -> str:
         return f"TransportedPolicy({self.source_policy.__class__.__name__}, {self.transport!r})"
 
 
-__all__ = ["TransportedPolicy", "TransportedOutput"]
+__all__ = ["TransportedPolicy", "TransportedOutput", "Pulled"]
