@@ -3,9 +3,9 @@
 For each task of the sample dataset (``data/<task>/demonstration.mcap`` and a scene: the real keypoint
 layouts, 18 tag keypoints for reshelving, 48 for dressing, the 400-point grid for cleaning) the map
 is fitted once through the pipeline's stages with the task's configuration, then a stream of
-``--updates`` keypoint observations follows, each the previous one turned by up to ``--degrees``
-about a random axis through the keypoints' centroid, shifted by up to ``--mm`` and jittered by
-0.3 mm per keypoint (seeded). Per update it times the warm refit plus the first policy query
+``--updates`` keypoint observations follows: the scene takes a rigid step per observation (turned by
+up to ``--degrees`` about a random axis through the keypoints' centroid, shifted by up to ``--mm``)
+and each observation adds 0.3 mm of noise per keypoint (seeded). Per update it times the warm refit plus the first policy query
 (``observe(t, keypoints)`` then ``predict``, the replay's order; a query during a switch evaluates
 two push-forwards), with ``--rate`` observations per second against a 100 Hz policy clock. It also
 times one query of the push-forward (:class:`ptcore.policy.TransportedPolicy`) at states along the
@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 NAME = "online"
+_NOISE = 3e-4  # m, per keypoint and observation
 HELP = "online re-transport latency: keypoint update (warm refit + first query) and one push-forward query"
 
 
@@ -61,19 +62,20 @@ def _pair(data: Path, task_name: str, scene: int):
 
 
 def _small_motion(T: np.ndarray, rng, degrees: float, mm: float) -> np.ndarray:
+    """T (N, 3) turned by up to ``degrees`` about a random axis through its centroid and shifted by up
+    to ``mm`` millimetres (a rigid step of the scene)."""
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     angle = np.deg2rad(degrees) * rng.uniform(-1.0, 1.0)
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
     c = T.mean(0)
-    shift = rng.uniform(-1.0, 1.0, 3) * mm * 1e-3
-    return (T - c) @ R.T + c + shift + rng.normal(0.0, 3e-4, T.shape)
+    return (T - c) @ R.T + c + rng.uniform(-1.0, 1.0, 3) * mm * 1e-3
 
 
 def _stats(seconds: list[float]) -> dict:
     ms = [1e3 * s for s in seconds]
-    return {"median_ms": statistics.median(ms), "max_ms": max(ms), "n": len(ms)}
+    return {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms), "n": len(ms)}
 
 
 def measure(data: Path, task_name: str, args) -> dict:
@@ -95,7 +97,7 @@ def measure(data: Path, task_name: str, args) -> dict:
         T = tp.target_.copy()
         dt = 0.01
         every = max(1, int(round(1.0 / (args.rate * dt))))
-        updates, refits = [], []
+        updates, refits, rmse = [], [], []
         k = 0
         while len(updates) < args.updates:
             k += 1
@@ -107,11 +109,13 @@ def measure(data: Path, task_name: str, args) -> dict:
                 online.predict(x, s[i], orientation=q)
                 continue
             T = _small_motion(T, rng, args.degrees, args.mm)
+            observed = T + rng.normal(0.0, _NOISE, T.shape)  # the camera's noise, not accumulated
             t0 = time.perf_counter()
-            online.observe(t, T)
+            online.observe(t, observed)
             online.predict(x, s[i], orientation=q)
             updates.append(time.perf_counter() - t0)
             refits.append(online.updates_[-1][1] if online.updates_ and online.updates_[-1][0] == t else float("nan"))
+            rmse.append(online.updates_[-1][2] if online.updates_ and online.updates_[-1][0] == t else float("nan"))
         queries, source_queries = [], []
         for i in pick:
             q = None if Q is None else Q[i]
@@ -127,18 +131,23 @@ def measure(data: Path, task_name: str, args) -> dict:
         "update": _stats(updates), "refit": _stats([r for r in refits if np.isfinite(r)]),
         "query": _stats(queries), "source_query": _stats(source_queries),
         "n_rejected": int(online.n_rejected_), "fit_seconds": float(fitted.fit_seconds),
+        "keypoint_rmse_median_mm": float(1e3 * np.nanmedian(rmse)),
     }
 
 
+def _three(st: dict) -> str:
+    return f"{st['median_ms']:.2f} / {st['min_ms']:.2f} / {st['max_ms']:.2f}"
+
+
 def format_table(rows: list[dict]) -> str:
-    head = ("| task | keypoints | map | update median / max (ms) | of which refit, median (ms) | "
-            "push-forward query median / max (ms) | source GPPolicy query median (ms) | rejected |")
-    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    head = ("| task | keypoints | map | update median / min / max (ms) | of which refit, median (ms) | "
+            "push-forward query median / min / max (ms) | source GPPolicy query median (ms) | keypoint RMSE (mm) | rejected |")
+    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
-            f"| {r['task']} | {r['n_keypoints']} | {r['method']} | {r['update']['median_ms']:.2f} / {r['update']['max_ms']:.2f} | "
-            f"{r['refit']['median_ms']:.2f} | {r['query']['median_ms']:.2f} / {r['query']['max_ms']:.2f} | "
-            f"{r['source_query']['median_ms']:.2f} | {r['n_rejected']} |")
+            f"| {r['task']} | {r['n_keypoints']} | {r['method']} | {_three(r['update'])} | "
+            f"{r['refit']['median_ms']:.2f} | {_three(r['query'])} | "
+            f"{r['source_query']['median_ms']:.2f} | {r['keypoint_rmse_median_mm']:.2f} | {r['n_rejected']} |")
     return "\n".join(lines)
 
 

@@ -147,7 +147,7 @@ class TransportedPolicy:
         |dg| is, or |h| <= 1e3 ``newton_tol`` and no step decreases it (psi's own round-off: an
         ill-conditioned residual GP evaluates to +-5e-10 m). Where det J > 0 along the way the iteration converges quadratically
         (a few steps for the tag tasks). Where it does not reach ``newton_tol`` in
-        ``newton_max_iter`` steps, or the Jacobian is singular, or no halving decreases |h| (the
+        ``newton_max_iter`` steps, or I + J_psi is singular, or no halving decreases |h| (the
         map folds, det J <= 0, between y and the start), the row falls back to y = gamma^-1(x)
         and is flagged ``converged=False``. A fold makes the preimage not unique: Newton returns
         the one it reaches from gamma^-1(x) (``predict``'s ``jacobian`` tells det J there)."""
@@ -179,53 +179,60 @@ class TransportedPolicy:
             mean, jac = res.mean_and_jacobian(g)
             r = g + mean - x
             nr = np.sqrt(np.sum(r * r, axis=1))
+            tol = self.newton_tol
             failed = np.zeros(m, dtype=bool)
-            small_step = np.zeros(m, dtype=bool)
+            small_step = np.zeros(m, dtype=bool)  # converged by the size of the correction
+            open_ = nr > tol
             eye = np.eye(3)
             for _ in range(self.newton_max_iter):
-                active = (nr > self.newton_tol) & ~failed & ~small_step
-                if not active.any():
+                if not open_.any():
                     break
-                todo = np.flatnonzero(active)
-                H = eye + jac[todo]
-                singular = ~(np.abs(np.linalg.det(H)) > 1e-12)
-                if singular.any():
-                    failed[todo[singular]] = True
-                    todo, H = todo[~singular], H[~singular]
-                step = np.linalg.solve(H, r[todo][:, :, None])[:, :, 0]
-                # a correction below the tolerance has converged: |h| is then at the round-off of psi
-                # (an ill-conditioned residual GP evaluates to ~1e-11 m), where no step decreases it
-                tiny = np.sqrt(np.sum(step * step, axis=1)) <= self.newton_tol
+                todo = np.flatnonzero(open_)
+                rows = slice(None) if len(todo) == m else todo  # a view when every row iterates (M = 1)
+                try:
+                    step = np.linalg.solve(eye + jac[rows], r[rows][:, :, None])[:, :, 0]
+                except np.linalg.LinAlgError:  # I + J_psi exactly singular somewhere: give those rows up
+                    bad = todo[np.linalg.det(eye + jac[todo]) == 0]
+                    bad = bad if len(bad) else todo
+                    failed[bad], open_[bad] = True, False
+                    continue
+                # a correction below the tolerance has converged: |h| is then at the round-off of psi,
+                # where no step decreases it
+                tiny = np.sqrt(np.sum(step * step, axis=1)) <= tol
                 if tiny.any():
-                    rows = todo[tiny]
-                    g[rows] -= step[tiny]
-                    small_step[rows] = True
+                    done = todo[tiny]
+                    g[done] -= step[tiny]
+                    small_step[done], open_[done] = True, False
                     todo, step = todo[~tiny], step[~tiny]
+                    rows = todo
                     if len(todo) == 0:
                         continue
                 lam = 1.0
                 for _ in range(_MAX_HALVINGS):
-                    gt = g[todo] - lam * step
+                    gt = g[rows] - lam * step
                     mt, jt = res.mean_and_jacobian(gt)
-                    rt = gt + mt - x[todo]
+                    rt = gt + mt - x[rows]
                     nt = np.sqrt(np.sum(rt * rt, axis=1))
-                    ok = nt < nr[todo]
+                    ok = nt < nr[rows]
                     if ok.all():  # the usual case: every full (or equally halved) step decreases |h|
-                        g[todo], mean[todo], jac[todo], r[todo], nr[todo] = gt, mt, jt, rt, nt
+                        g[rows], mean[rows], jac[rows], r[rows], nr[rows] = gt, mt, jt, rt, nt
+                        open_[todo] = nt > tol
                         todo = todo[:0]
                         break
-                    rows = todo[ok]
-                    g[rows], mean[rows], jac[rows], r[rows], nr[rows] = gt[ok], mt[ok], jt[ok], rt[ok], nt[ok]
+                    acc = todo[ok]
+                    g[acc], mean[acc], jac[acc], r[acc], nr[acc] = gt[ok], mt[ok], jt[ok], rt[ok], nt[ok]
+                    open_[acc] = nt[ok] > tol
                     todo, step = todo[~ok], step[~ok]
                     # stalled at psi's round-off (a full step that does not decrease |h| there): done
-                    stalled = nr[todo] <= _STALL_FACTOR * self.newton_tol
+                    stalled = nr[todo] <= _STALL_FACTOR * tol
                     if stalled.any():
-                        small_step[todo[stalled]] = True
+                        small_step[todo[stalled]], open_[todo[stalled]] = True, False
                         todo, step = todo[~stalled], step[~stalled]
-                        if len(todo) == 0:
-                            break
+                    rows = todo
+                    if len(todo) == 0:
+                        break
                     lam = 0.5 * lam
-                failed[todo] = True  # no halving decreased |h|
+                failed[todo], open_[todo] = True, False  # no halving decreased |h|
             converged = ((nr <= self.newton_tol) | small_step) & ~failed
             if not converged.all():
                 g[~converged] = x[~converged]  # gamma^-1(x)
