@@ -412,3 +412,25 @@ def test_online_policy_inputs(reshelving):
     lwt = PolicyTransport(method="lwt").fit(S, tp.target_)
     with pytest.raises(ValueError, match="^refit: "):
         OnlinePolicy(src, S, lwt)
+
+
+def test_bench_online_reports_every_field(tmp_path, capsys):
+    """pt bench online on the sample reshelving pair, a few updates: the table and the JSON rows."""
+    import argparse
+    import json
+
+    from ptcore.bench import online as bench
+
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    out = tmp_path / "online.json"
+    args = p.parse_args(["--data", str(DATA), "--tasks", "reshelving", "--updates", "4", "--queries", "5",
+                         "--json", str(out)])
+    assert bench.run(args) == 0
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["n_keypoints"] == 18 and row["update"]["n"] == 4 and row["query"]["n"] == 5
+    assert 0 < row["update"]["min_ms"] <= row["update"]["median_ms"] <= row["update"]["max_ms"]
+    assert row["n_rejected"] == 0 and row["keypoint_rmse_median_mm"] < 1.0
+    assert "| reshelving | 18 | gp |" in capsys.readouterr().out
+    with pytest.raises(FileExistsError):  # the output guard: no --overwrite, no replacing
+        bench.run(args)

@@ -155,6 +155,10 @@ def run(args) -> int:
     from ptcore.bench._common import machine_info, print_machine
     from ptcore.io import atomic_write_text
 
+    if args.json and args.json.exists() and not args.overwrite:  # before the minutes of measuring, not after
+        from ptcore.io import OutputExistsError
+
+        raise OutputExistsError(f"{args.json}: exists; pass --overwrite to replace it")
     print_machine()
     try:
         load = Path("/proc/loadavg").read_text().split()[:3]
