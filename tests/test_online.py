@@ -434,3 +434,20 @@ def test_bench_online_reports_every_field(tmp_path, capsys):
     assert "| reshelving | 18 | gp |" in capsys.readouterr().out
     with pytest.raises(FileExistsError):  # the output guard: no --overwrite, no replacing
         bench.run(args)
+
+
+def test_a_constrained_residual_is_not_warm_refitted(reshelving):
+    """A residual made a composition of invertibility steps (``constrained_``) is more than alpha: the
+    refit refuses it, and the Newton evaluations go through its predict / jacobian."""
+    tp = reshelving["map"].copy()
+    model = tp.residual_.model_
+    model.constrained_ = True
+    try:
+        with pytest.raises(ValueError, match="^refit: this map's residual is constrained"):
+            tp.refit(tp.target_ + 0.001)
+        x = tp.target_[:3] + 0.01
+        mean, jac = model.mean_and_jacobian(x)
+        np.testing.assert_array_equal(mean, model.predict(x))
+        np.testing.assert_array_equal(jac, model.jacobian(x))
+    finally:
+        del model.constrained_

@@ -218,6 +218,9 @@ class ExactGPResidual(ResidualModel):
         a rigid motion) keeps its vanishing prior."""
         check_fitted(self, "alpha_")
         inputs, targets = check_training(inputs, targets)
+        if getattr(self, "constrained_", False):  # psi is a composition of invertibility steps, not alpha alone
+            raise ValueError("refit: this map's residual is constrained to invertible steps (invertible=True folded "
+                             "at fit), which a warm refit does not redo; fit a new map")
         if inputs.shape != self.train_u_.shape:
             raise ValueError(f"inputs: {inputs.shape[0]} points of dimension {inputs.shape[1]}, the model was "
                              f"fitted on {self.train_u_.shape[0]} of dimension {self.train_u_.shape[1]}")
@@ -245,6 +248,8 @@ class ExactGPResidual(ResidualModel):
         The Jacobian as two matrix products, sum_n k_mn (u_mk - u_nk) a_ni = u_mk (K a)_mi -
         (K (u_k a_i))_m, O(M N d^2) without the (M, N, d) array of the other queries: 5x faster for
         the 300 labels x 400 keypoints of a fold check, and exact to the round-off of K a."""
+        if getattr(self, "constrained_", False):  # the composition of steps: the general path
+            return self.predict(x), self.jacobian(x)
         x = self._query(x)
         with single_threaded():
             u, ks, ls, _ = self._cross(x)

@@ -290,6 +290,9 @@ class SVGPResidual(ResidualModel):
         :meth:`ResidualModel.refit`), so K_ZX and P are unchanged: the refit is one (M, N) product."""
         check_fitted(self, "chol_")
         x, y = check_training(inputs, targets)
+        if getattr(self, "constrained_", False):  # psi is a composition of invertibility steps, not alpha alone
+            raise ValueError("refit: this map's residual is constrained to invertible steps (invertible=True folded "
+                             "at fit), which a warm refit does not redo; fit a new map")
         if getattr(self, "train_x_", None) is None:
             raise ValueError("svgp: refit needs the training inputs, which this saved model does not hold (fit it again)")
         if x.shape != self.train_x_.shape:
@@ -326,6 +329,8 @@ class SVGPResidual(ResidualModel):
 
     def mean_and_jacobian(self, x: np.ndarray):
         """x (M, d) -> (mean (M, d), J (M, d, d)) of psi, without the uncertainty."""
+        if getattr(self, "constrained_", False):  # the composition of steps: the general path
+            return self.predict(x), self.jacobian(x)
         check_fitted(self, "chol_")
         xs = self._standardise(x)
         with single_threaded():
