@@ -296,7 +296,6 @@ def test_refit_refuses_what_it_cannot_do(reshelving):
 @pytest.fixture(scope="module")
 def probe(reshelving):
     tp, src = reshelving["map"], reshelving["source"]
-    pol = TransportedPolicy(src, tp)
     i = len(src.X_) // 3
     return tp.predict(src.X_[i : i + 1])[0], float(src.phases_[i])
 
