@@ -13,6 +13,12 @@ best one by its similarity to the observed target. Here:
                   ``sum_i |std(J(x_i) dx_i)|`` (the Jacobian variance carried along the path, in
                   length units), a source whose map folds (det J <= 0 on some label) after every
                   one that does not. The rest keep their pre-screen order.
+``leave_one_out_errors``  what the keypoints cannot show: where a demonstration ends. Each source is
+                  transported to every other source's keypoints and its end compared with that
+                  source's own end; the mean is its error on the rest of the library. Passed to
+                  ``rank_sources(source_error=...)`` it orders the fitted candidates (the map's
+                  score breaks ties within ``source_error_tolerance``): a typical demonstration,
+                  whose end the others share, before an unusual one.
 ``fuse``          k transported label sets on one phase grid (normalised time, optionally
                   refined by DTW onto the first set), combined per phase as a product of
                   Gaussians: each label's position variance is its transported variance plus the
@@ -31,6 +37,8 @@ Shapes: K sources, N keypoints of dimension d, M_k labels of source k, P phase s
 
 from __future__ import annotations
 
+import functools
+import pickle
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -48,7 +56,9 @@ class SourceScore:
     keypoint_rmse, position_std (mean |std| over the labels), displacement_std (sum over the labels
     of |std of J dx|), jacobian_std (mean sqrt(sum Var J)), det_min, det_positive_fraction: from the
     full map (None when not fitted); score: keypoint_rmse + position_std + displacement_std (the
-    pre-screen RMSE when not fitted); rank: 1 = best; reason: one line saying why it is where it is.
+    pre-screen RMSE when not fitted); library_error: the source's error on the rest of the library
+    when one was given (:func:`leave_one_out_errors`); rank: 1 = best; reason: one line saying why
+    it is where it is.
     """
 
     index: int
@@ -64,6 +74,7 @@ class SourceScore:
     score: float = float("nan")
     rank: int = 0
     reason: str = ""
+    library_error: float | None = None
 
 
 @dataclass
@@ -112,8 +123,33 @@ def _displacements(positions: np.ndarray) -> np.ndarray:
     return np.gradient(positions, axis=0)
 
 
+def _fit_map(method: str, seed: int, map_options: dict | None, index: int, S: np.ndarray, T: np.ndarray):
+    """The default full fit of :func:`rank_sources` (a module-level function: a process pool pickles it)."""
+    from ptcore import PolicyTransport
+
+    return PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, T)
+
+
+def _candidate(fit, index: int, S: np.ndarray, T: np.ndarray, X: np.ndarray, V) -> tuple:
+    """Fit one candidate's map and score it along its labels -> (map, TransportResult, scores)."""
+    tp = fit(index, S, T)
+    out = tp.transport(X, velocities=V)
+    # per-label step uncertainty: Var(J dx) for the step dx between labels (units of length)
+    _, jvar = tp.jacobian(X, return_var=True)
+    scores = {
+        "keypoint_rmse": tp.keypoint_rmse,
+        "position_std": float(np.mean(np.linalg.norm(out.position_std, axis=1))),
+        "displacement_std": float(np.sum(np.sqrt(np.einsum("mij,mj->m", jvar, _displacements(X) ** 2)))),
+        "jacobian_std": float(np.mean(np.sqrt(jvar.sum((1, 2))))),
+        "det_min": float(out.jacobian_det.min()),
+        "det_positive_fraction": out.det_positive_fraction,
+    }
+    return tp, out, scores
+
+
 def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_options: dict | None = None,
-                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None) -> Ranking:
+                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None, executor=None,
+                 source_error=None, source_error_tolerance: float = 0.0) -> Ranking:
     """Rank K demonstrations for one scene, best first.
 
     sources: list of (N, d) keypoint arrays, or dicts with ``keypoints`` (N, d) paired with
@@ -127,10 +163,15 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
     fit: optional ``fit(index, source, target) -> fitted PolicyTransport`` used for the full fits
         instead of ``PolicyTransport(method, seed, **map_options).fit(source, target)`` (the
         pipeline passes its cached fit stage).
+    executor: optional executor (``submit(fn, *args) -> future``, e.g. a
+        :class:`concurrent.futures.ProcessPoolExecutor` from :func:`fit_pool`): the top-k fits and
+        their scoring run concurrently in it; with processes ``fit`` must be picklable (the default
+        is). The ranking is the same as without.
+    source_error: optional (K,) per-source error on the rest of the library (lengths, e.g.
+        :func:`leave_one_out_errors`): the fitted candidates that do not fold are then ordered by it,
+        errors within ``source_error_tolerance`` of each other by the map's score.
     Returns a :class:`Ranking`.
     """
-    from ptcore import PolicyTransport
-
     t0 = time.perf_counter()
     if not isinstance(sources, (list, tuple)) or not sources:
         raise ValueError("sources: expected a non-empty list of demonstrations")
@@ -139,6 +180,12 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
     names = list(names) if names is not None else [str(i) for i in range(len(srcs))]
     if len(names) != len(srcs):
         raise ValueError(f"names: {len(names)} names for {len(srcs)} sources")
+    if source_error is not None:
+        source_error = np.asarray(source_error, dtype=np.float64)
+        if source_error.shape != (len(srcs),) or not np.all(np.isfinite(source_error)):
+            raise ValueError(f"source_error: expected {len(srcs)} finite values, got shape {source_error.shape}")
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise ValueError(f"executor: expected an object with submit(fn, *args), got {type(executor).__name__}")
     cands = []
     targets = []
     for i, s in enumerate(srcs):
@@ -152,34 +199,47 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
     pre = sorted(cands, key=lambda c: c.affine_rmse)
     k = len(pre) if top_k <= 0 else min(top_k, len(pre))
-    transports = {}
+    fitter = fit if fit is not None else functools.partial(_fit_map, method, seed, map_options)
+    jobs = []
     for c in pre[:k]:
         s = srcs[c.index]
         S = np.asarray(s["keypoints"], dtype=np.float64)
         X = as_points(f"sources[{c.index}].positions", s.get("positions", S), dim=T.shape[1])
         V = s.get("velocities")
-        V = None if V is None else np.asarray(V, dtype=np.float64)
-        if fit is None:
-            tp = PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, targets[c.index])
-        else:
-            tp = fit(c.index, S, targets[c.index])
-        out = tp.transport(X, velocities=V)
+        jobs.append((c.index, S, targets[c.index], X, None if V is None else np.asarray(V, dtype=np.float64)))
+    if executor is None:
+        done = [_candidate(fitter, *job) for job in jobs]
+    else:
+        futures = [executor.submit(_candidate, fitter, *job) for job in jobs]
+        try:
+            done = [f.result() for f in futures]
+        except (pickle.PicklingError, AttributeError, TypeError) as exc:
+            if "pickle" not in str(exc):
+                raise
+            raise ValueError(f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
+                             f"pass a module-level function or a thread executor") from None
+    transports = {}
+    for c, (tp, out, scores) in zip(pre[:k], done):
         c.fitted = True
-        c.keypoint_rmse = tp.keypoint_rmse
-        c.position_std = float(np.mean(np.linalg.norm(out.position_std, axis=1)))
-        # per-label step uncertainty: Var(J dx) for the step dx between labels (units of length)
-        step = _displacements(X)
-        _, jvar = tp.jacobian(X, return_var=True)
-        c.displacement_std = float(np.sum(np.sqrt(np.einsum("mij,mj->m", jvar, step**2))))
-        c.jacobian_std = float(np.mean(np.sqrt(jvar.sum((1, 2)))))
-        c.det_min = float(out.jacobian_det.min())
-        c.det_positive_fraction = out.det_positive_fraction
+        for name, value in scores.items():
+            setattr(c, name, value)
         # what the map leaves unexplained at the keypoints (a GP may call misfit noise and then
         # report a small std) plus its uncertainty along the labels
         c.score = c.keypoint_rmse + c.position_std + c.displacement_std
         transports[c.index] = (tp, out)
+    if source_error is not None:
+        for c in cands:
+            c.library_error = float(source_error[c.index])
+    tol = float(source_error_tolerance)
+
+    def order_key(c):
+        folds = 1.0 - c.det_positive_fraction > fold_tolerance
+        if source_error is None:
+            return (folds, 0.0, c.score)
+        return (folds, np.floor(c.library_error / tol) if tol > 0 else c.library_error, c.score)
+
     fitted = [c for c in pre[:k]]
-    fitted.sort(key=lambda c: (1.0 - c.det_positive_fraction > fold_tolerance, c.score))
+    fitted.sort(key=order_key)
     ordered = fitted + pre[k:]
     for r, c in enumerate(ordered, 1):
         c.rank = r
@@ -192,7 +252,61 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
             c.reason = (f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
                         f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
                         f"(gamma residual {c.affine_rmse:.3g})")
+            if c.library_error is not None:
+                c.reason = f"library error {c.library_error:.3g} (ordered by it), " + c.reason
     return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
+
+
+def _loo_row(fit, j: int, sources: list, ends: list) -> float:
+    S, X = sources[j]["keypoints"], sources[j]["positions"]
+    errs = []
+    for i, other in enumerate(sources):
+        if i != j:
+            end = fit(j, S, other["keypoints"]).transport(X[-1:]).positions[0]
+            errs.append(float(np.linalg.norm(end - ends[i])))
+    return float(np.mean(errs))
+
+
+def leave_one_out_errors(sources, method: str = "gp", map_options: dict | None = None, seed: int = 0,
+                         executor=None) -> np.ndarray:
+    """(K,) each source's error on the rest of the library: its last label transported by the map from
+    its keypoints to each other source's, against that source's own last label, averaged.
+
+    sources: as for :func:`rank_sources` with ``positions`` (M_k, d); every source's keypoints
+    (N, d) must pair with every other's (the same keypoint set, as recorded in its own scene).
+    K (K-1) small fits, in ``executor`` (one task per source) when given.
+    """
+    if not isinstance(sources, (list, tuple)) or len(sources) < 2:
+        raise ValueError("sources: leave-one-out needs at least 2 demonstrations")
+    srcs = []
+    for i, s in enumerate(sources):
+        s = _as_source(i, s)
+        S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
+        if srcs and S.shape != srcs[0]["keypoints"].shape:
+            raise ValueError(f"sources[{i}].keypoints: shape {S.shape}, the first source's is {srcs[0]['keypoints'].shape}")
+        if s.get("positions") is None:
+            raise ValueError(f"sources[{i}]: needs 'positions' (its labels) for a leave-one-out error")
+        srcs.append({"keypoints": S, "positions": as_points(f"sources[{i}].positions", s["positions"], dim=S.shape[1])})
+    ends = [s["positions"][-1] for s in srcs]
+    fit = functools.partial(_fit_map, method, seed, map_options)
+    if executor is None:
+        return np.array([_loo_row(fit, j, srcs, ends) for j in range(len(srcs))])
+    futures = [executor.submit(_loo_row, fit, j, srcs, ends) for j in range(len(srcs))]
+    return np.array([f.result() for f in futures])
+
+
+def fit_pool(workers: int):
+    """A pool of ``workers`` spawned processes, each on one BLAS/OpenMP/torch thread, for
+    :func:`rank_sources`'s ``executor`` (use it as a context manager, or ``shutdown()`` it)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ptcore._threads import one_thread_per_process
+
+    if int(workers) < 1:
+        raise ValueError(f"workers: must be >= 1 (got {workers})")
+    return ProcessPoolExecutor(max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=one_thread_per_process)
 
 
 # --------------------------------------------------------------------------- fusion
@@ -205,7 +319,11 @@ class Fusion:
     weights (mean over axes); aligned: list of k dicts with the labels resampled on ``phases``
     (``positions``, ``position_std``, ``velocities``, ``velocity_var`` when given);
     between_var (P, d) the between-demonstration variance added to every label's;
-    policy: the fitted :class:`ptcore.policy.GPPolicy` (3-D with velocities) or None.
+    policy: the fitted :class:`ptcore.policy.GPPolicy` (3-D with velocities) or None;
+    velocities, velocity_var (P, d): the velocities fused the same way (product of Gaussians of
+    each set's velocity variance plus the sets' spread) and their variance plus the sets' weighted
+    spread around them (None without velocities in every set); duration: the sets' mean duration
+    in seconds (None without stamps).
     """
 
     phases: np.ndarray
@@ -216,6 +334,9 @@ class Fusion:
     aligned: list
     between_var: np.ndarray
     policy: object = None
+    velocities: np.ndarray | None = None
+    velocity_var: np.ndarray | None = None
+    duration: float | None = None
 
     def to_json(self) -> dict:
         return {
@@ -351,11 +472,26 @@ def fuse(transported, phases=None, n_phases: int | None = None, align: str = "ti
     mean = (w * Xs).sum(0)
     fused_std = np.sqrt(1.0 / prec.sum(0))
     disagreement = np.sqrt((w * (Xs - mean) ** 2).sum(0))
+    durations = [a["duration"] for a in aligned if a["duration"]]
     fusion = Fusion(phases=grid, positions=mean, position_std=fused_std, disagreement=disagreement,
-                    weights=w.mean(2), aligned=aligned, between_var=between)
+                    weights=w.mean(2), aligned=aligned, between_var=between,
+                    duration=float(np.mean(durations)) if durations else None)
+    if all("velocities" in a for a in aligned):
+        v_mean, v_prec, v_disagree = _fused_velocities(aligned)
+        fusion.velocities, fusion.velocity_var = v_mean, 1.0 / v_prec.sum(0) + v_disagree
     if fit_policy and d == 3 and all("velocities" in a for a in aligned):
         fusion.policy = _fit_policy(aligned, grid, disagreement, policy_options or {})
     return fusion
+
+
+def _fused_velocities(aligned: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P, d) product-of-Gaussians mean velocity, (k, P, d) precisions, (P, d) weighted spread of the sets."""
+    V = np.stack([a["velocities"] for a in aligned])  # (k, P, d)
+    vvar = np.stack([a.get("velocity_var", np.zeros_like(a["velocities"])) for a in aligned])
+    prec = 1.0 / np.maximum(vvar + V.var(0), 1e-300)
+    w = prec / prec.sum(0)
+    v_mean = (w * V).sum(0)
+    return v_mean, prec, (w * (V - v_mean) ** 2).sum(0)
 
 
 def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, options: dict):
@@ -363,10 +499,7 @@ def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, optio
 
     V = np.stack([a["velocities"] for a in aligned])  # (k, P, 3)
     vvar = np.stack([a.get("velocity_var", np.zeros_like(a["velocities"])) for a in aligned])
-    prec = 1.0 / np.maximum(vvar + V.var(0), 1e-300)
-    w = prec / prec.sum(0)
-    v_mean = (w * V).sum(0)
-    v_disagree = (w * (V - v_mean) ** 2).sum(0)  # where the sets' velocities disagree
+    _, _, v_disagree = _fused_velocities(aligned)  # where the sets' velocities disagree
     v_scale2 = np.maximum((V**2).mean((0, 1)), 1e-12)
     durations = [a["duration"] for a in aligned if a["duration"]]
     duration = float(np.mean(durations)) if durations else 10.0
@@ -391,4 +524,4 @@ def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, optio
     return GPPolicy(**options).fit(**kw)
 
 
-__all__ = ["Fusion", "Ranking", "SourceScore", "fuse", "rank_sources"]
+__all__ = ["Fusion", "Ranking", "SourceScore", "fit_pool", "fuse", "leave_one_out_errors", "rank_sources"]

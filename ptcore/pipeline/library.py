@@ -14,27 +14,36 @@
 The metrics row gets ``library`` (the ranking: :meth:`ptcore.library.Ranking.to_json`),
 ``library_ranking`` (one line per candidate, also in the Rerun metrics view), ``select``,
 ``selected`` and, with fusion, ``fusion`` (:meth:`ptcore.library.Fusion.to_json` plus the fused
-sources). With fusion the output file holds the rank-1 source's transported episode (what
-``select="best"`` writes); the replay is the fused policy's.
+sources, their map cache keys and ``output``). With fusion the output file holds the fused episode
+(:func:`fused_episode`: the fused labels on the phase grid with their std and velocity variance)
+and the replay is the fused policy's, cached under a content key of the fused sources' transported
+labels, their maps' keys and the fusion's and replay's options (:func:`fused_replay_key`).
 """
 
 from __future__ import annotations
 
+import contextvars
+import functools
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ptcore import tasks
-from ptcore.episodes import Episode
+from ptcore.episodes import Episode, write_episode
+from ptcore.io import jsonable
 from ptcore.library import Fusion, Ranking, fuse, rank_sources
 from ptcore.pipeline import stages
+from ptcore.pipeline.cache import content_key
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name
 from ptcore.pipeline.runner import Hooks, PairResult, PairSpec, _Chain, ingest_cached, no_simulator_note, run
 from ptcore.pipeline.stages import Fitted, Ingested, Paired, pair_name
 
 __all__ = ["SELECT", "Candidates", "LibraryResult", "rank", "generalize_library", "select_pairs", "episode_labels",
-           "fuse_episodes"]
+           "fuse_episodes", "fused_episode", "fused_replay_key"]
 
 SELECT = ("best", "fuse")
 EXTRA_LABELS = ("orientations", "stiffness", "damping", "gripper")
@@ -77,16 +86,66 @@ def episode_labels(episode: Episode) -> dict:
     return out
 
 
-def fuse_episodes(episodes: list[Episode], policy_options: dict | None = None) -> Fusion:
+def fuse_episodes(episodes: list[Episode], policy_options: dict | None = None, fit_policy: bool = True) -> Fusion:
     """Fuse transported episodes (best first; each with ``position_std`` and ``velocity_var``) into one
-    :class:`ptcore.library.Fusion` whose ``policy`` is a GPPolicy (``policy_options``) on their union."""
+    :class:`ptcore.library.Fusion` whose ``policy`` is a GPPolicy (``policy_options``) on their union
+    (None with ``fit_policy=False``)."""
     sets, extra = [], []
     for ep in episodes:
         lab = episode_labels(ep)
         sets.append({"positions": lab["positions"], "position_std": ep.position_std, "velocities": lab["velocities"],
                      "velocity_var": ep.velocity_var, "stamps": lab["stamps"]})
         extra.append({n: lab.get(n) for n in EXTRA_LABELS})
-    return fuse(sets, extra_labels=extra, policy_options=policy_options)
+    return fuse(sets, extra_labels=extra, policy_options=policy_options, fit_policy=fit_policy)
+
+
+def fused_episode(fusion: Fusion, episodes: list[Episode], scene: Episode | None = None, info: dict | None = None) -> Episode:
+    """The fused labels as a transported demonstration :class:`Episode` (what ``-o`` holds with fusion).
+
+    On the fusion's phase grid, stamped over the sources' mean duration: positions, position_std
+    (the product of Gaussians' std) and velocities, velocity_var (fused likewise, plus the sources'
+    spread); orientations the precision-weighted mean of the sign-aligned quaternions; stiffness and
+    damping the weighted mean matrices; the gripper the best source's. ``episodes``: the fused
+    transported episodes, best first; keypoints: the scene's (the sources' differ); metadata: the
+    scene's ``scene_params``/``ground_truth``/``tag_size`` and ``fusion`` (``info``)."""
+    a0 = fusion.aligned
+    w = fusion.weights[:, :, None]  # (k, P, 1)
+    duration = fusion.duration or 1.0
+    stamps = float(episodes[0].stamps[0]) + fusion.phases * duration
+    labels = {}
+    if all("orientations" in a for a in a0):
+        Q = np.stack([a["orientations"] for a in a0])
+        Q = Q * np.sign(np.einsum("kpi,pi->kp", Q, Q[0]) + 1e-12)[..., None]
+        q = (w * Q).sum(0)
+        labels["orientations"] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    for name in ("stiffness", "damping"):
+        if all(name in a for a in a0):
+            labels[name] = (w[..., None] * np.stack([a[name] for a in a0])).sum(0)
+    if "gripper" in a0[0]:
+        labels["gripper"] = a0[0]["gripper"]
+    meta = {}
+    if scene is not None:
+        meta.update({k: scene.metadata[k] for k in ("scene_params", "ground_truth", "tag_size") if k in scene.metadata})
+    meta["fusion"] = jsonable(info or {})
+    kps = [episodes[0].keypoints[-1]] if episodes[0].keypoints else []
+    return Episode(path=None, role="demonstration", task=episodes[0].task, metadata=meta, stamps=stamps,
+                   positions=fusion.positions, velocities=fusion.velocities, position_std=fusion.position_std,
+                   velocity_var=fusion.velocity_var, keypoints=kps, **labels)
+
+
+FUSION_OPTIONS = {"align": "time", "n_phases": None}  # what fuse_episodes passes to ptcore.library.fuse
+
+
+def fused_replay_key(episodes: list[Episode], map_keys: list[str], scene: str, scene_params, config: PipelineConfig) -> str:
+    """Content key of a fused replay: every fused source's transported labels (best first) and its map's
+    cache key, the fusion's options, the scene and the policy/replay options (as a pair's replay key)."""
+    fields = ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper", "position_std",
+              "velocity_var")
+    arrays = {f"{r}.{f}": getattr(ep, f) for r, ep in enumerate(episodes) for f in fields}
+    params = {"task": scene, "scene_params": scene_params, "policy": config.policy_options,
+              "replay": config.replay_options, "seed": int(config.seed), "maps": list(map_keys),
+              "fusion": FUSION_OPTIONS}
+    return content_key("fused-replay", arrays, params)
 
 
 def _check_demo(d: Ingested) -> None:
@@ -94,13 +153,30 @@ def _check_demo(d: Ingested) -> None:
         raise ValueError(f"{d.name}: not a demonstration (needs /ee/pose labels)")
 
 
+def _in_executor(executor, fn, *args):
+    """``fn(*args)`` run by ``executor`` (a worker process), waited for here."""
+    return executor.submit(fn, *args).result()
+
+
+class _ContextThreads(ThreadPoolExecutor):
+    """Threads that run each call in a copy of the submitter's context (an orchestrator's run context,
+    e.g. Prefect's flow run, reaches the stage calls made in them)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        return super().submit(contextvars.copy_context().run, fn, *args, **kwargs)
+
+
 def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=None, use_cache: bool = True,
-         top_k: int = 3, task_name: str | None = None, hooks=None) -> Candidates:
+         top_k: int = 3, task_name: str | None = None, hooks=None, executor=None) -> Candidates:
     """Rank the library ``demos`` for ``scene`` (all :class:`Ingested`, ``config`` already for the task).
 
     Every source is paired with the scene (stage pair); the ``top_k`` sources of the gamma pre-screen
     are fitted through stage fit (so through ``cache``: the replay of the chosen one reuses its map).
     ``hooks``: their ``call`` runs the pair and fit stages (e.g. as Prefect task runs).
+    ``executor``: where the fit stages' work runs (``submit(fn, *args)``; e.g. the processes of
+    :func:`ptcore.library.fit_pool`): every top-k fit stage is then called at once, each from a thread
+    of its own (so the hooks' task runs overlap), and waits for its fit in the executor. A cache
+    that is not a local folder is per process: with it the fits run in this process's threads.
     """
     if not demos:
         raise ValueError("library: no demonstrations")
@@ -109,15 +185,26 @@ def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=N
     h = hooks if isinstance(hooks, _Chain) else _Chain(hooks or [])
     paired = [h.call("pair", stages.pair, d, scene, config) for d in demos]
     fitted: dict[int, Fitted] = {}
+    fit_stage = stages.fit
+    if executor is not None and (cache is None or cache.is_local):
+        fit_stage = functools.partial(_in_executor, executor, stages.fit)
 
     def fit(i, _source, _target):
-        fitted[i] = h.call("fit", stages.fit, paired[i], config, cache, use_cache, task_name)
+        fitted[i] = h.call("fit", fit_stage, paired[i], config, cache, use_cache, task_name)
         return fitted[i].map
 
     sources = [{"keypoints": p.source.points, "target": p.target.points, "positions": d.episode.positions,
                 "velocities": d.episode.velocities} for d, p in zip(demos, paired)]
-    ranking = rank_sources(sources, paired[0].target.points, top_k=top_k, method=config.map_config()["method"],
-                           names=[d.name for d in demos], seed=int(config.seed), fit=fit)
+    threads = None
+    if executor is not None:
+        n = len(demos) if top_k <= 0 else min(int(top_k), len(demos))
+        threads = _ContextThreads(max_workers=max(n, 1), thread_name_prefix="pt-rank")
+    try:
+        ranking = rank_sources(sources, paired[0].target.points, top_k=top_k, method=config.map_config()["method"],
+                               names=[d.name for d in demos], seed=int(config.seed), fit=fit, executor=threads)
+    finally:
+        if threads is not None:
+            threads.shutdown(wait=True)
     return Candidates(list(demos), scene, paired, fitted, ranking)
 
 
@@ -127,15 +214,20 @@ def ranking_lines(ranking: Ranking) -> str:
 
 
 class _LibraryRow(Hooks):
-    """Puts the ranking into the metrics row before the other hooks (the Rerun metrics view) see it."""
+    """Puts the ranking into the metrics row before the other hooks (the Rerun metrics view) see it;
+    with ``candidates``, hands ``others`` the stage ``library`` (the ranking and its transports) first."""
 
     wraps_stages = False
 
-    def __init__(self, extra: dict):
-        self.extra = extra
+    def __init__(self, extra: dict, candidates: Candidates | None = None, others=()):
+        self.extra, self.candidates, self.others = extra, candidates, list(others)
 
     def done(self, stage, value, **context):
         if stage == "metrics":
+            if self.candidates is not None:
+                r = self.candidates.ranking
+                for h in self.others:
+                    h.done("library", r, fusion=None, transports=r.transports, demos=self.candidates.demos)
             value.update(self.extra)
 
 
@@ -166,13 +258,14 @@ def _ingest_all(demos, scene, config: PipelineConfig, h):
 
 def generalize_library(demos, scene, output=None, config: PipelineConfig | dict | None = None, cache=None,
                        select: str = "best", top_k: int = 3, fuse_k: int = 3, overwrite: bool = True,
-                       use_cache: bool = True, hooks=None, video=None) -> LibraryResult:
+                       use_cache: bool = True, hooks=None, video=None, executor=None) -> LibraryResult:
     """A library of demonstrations (paths, Episodes or :class:`Ingested`) + one scene -> :class:`LibraryResult`.
 
     select: ``best`` (the rank-1 source through :func:`ptcore.pipeline.run`) or ``fuse`` (the
     ``fuse_k`` best fused into one policy). top_k: sources fitted in full after the pre-screen
     (at least ``fuse_k`` with fusion). ``output``, ``cache``, ``overwrite``, ``use_cache``, ``hooks``,
-    ``video`` as for :func:`ptcore.pipeline.run`.
+    ``video`` as for :func:`ptcore.pipeline.run`. ``executor``: where the ranking's fits run
+    concurrently (:func:`rank`).
     """
     if select not in SELECT:
         raise ValueError(f"select: {select!r} is not one of {', '.join(SELECT)}")
@@ -188,20 +281,21 @@ def generalize_library(demos, scene, output=None, config: PipelineConfig | dict 
     ds, s, task, config = _ingest_all(demos, scene, config, ranking_hooks)
     k_fuse = min(int(fuse_k), len(ds)) if select == "fuse" else 1
     cands = rank(ds, s, config, cache, use_cache, top_k=max(int(top_k), k_fuse), task_name=task.name,
-                 hooks=ranking_hooks)
+                 hooks=ranking_hooks, executor=executor)
     ranking = cands.ranking
     extra = {"select": select, "selected": ranking.candidates[0].name, "library_ranking": ranking_lines(ranking)}
     best = ranking.best
     if select == "best":
         res = run(PairSpec(ds[best], s, output, config, cache, use_cache, overwrite, True, video),
-                  [_LibraryRow(extra), *hs])
+                  [_LibraryRow(extra, cands, hs), *hs])
         res.metrics["library"] = ranking.to_json()
         return LibraryResult(res, ranking)
-    return _fused(cands, task, config, output, overwrite, k_fuse, extra, [_LibraryRow(extra), *hs], video, t_start)
+    return _fused(cands, task, config, output, overwrite, k_fuse, extra, [_LibraryRow(extra), *hs], video, t_start,
+                  cache, use_cache)
 
 
 def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: bool, k: int, extra: dict, hooks,
-           video, t_start: float) -> LibraryResult:
+           video, t_start: float, cache=None, use_cache: bool = True) -> LibraryResult:
     h = _Chain(hooks)
     ranking, s = cands.ranking, cands.scene
     order = ranking.order[:k]
@@ -214,14 +308,33 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
         d, paired, fitted = cands.demos[i], cands.paired[i], cands.fitted[i]
         if r == 0:
             h.done("fit", fitted, paired=paired)
-        tr = h.call("transport", stages.transport, d, s, paired, fitted, config, output if r == 0 else None, overwrite)
+        tr = h.call("transport", stages.transport, d, s, paired, fitted, config, None, overwrite)
         if r == 0:
             h.done("transport", tr, demo=d, map=fitted.map)
         transported.append(tr)
-    fusion = fuse_episodes([tr.episode for tr in transported], config.policy_options)
+    episodes = [tr.episode for tr in transported]
+    map_keys = [cands.fitted[i].cache_key for i in order]
+    replay_cache = cache if use_cache else None
+    sim = scene_params = key = hit = None
+    if config.replay and task.simulator is not None:
+        sim, scene_params = stages.scene_for_replay(task, s)
+        if replay_cache is not None:
+            key = fused_replay_key(episodes, map_keys, sim, scene_params, config)
+            hit = replay_cache.get_json("replays", key)
+    # a cached replay needs no fused policy: the fusion's labels alone (cheap) go to the output
+    fusion = fuse_episodes(episodes, config.policy_options, fit_policy=hit is None)
     metrics = dict(transported[0].metrics)
     metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
-    metrics["fusion"] = {**fusion.to_json(), "sources": [cands.demos[i].name for i in order]}
+    fusion_info = {**fusion.to_json(), "sources": [cands.demos[i].name for i in order], "map_keys": map_keys}
+    metrics["fusion"] = fusion_info
+    if output is not None:
+        out_ep = fused_episode(fusion, episodes, s.episode, fusion_info)
+        output = Path(output)
+        write_episode(output, out_ep, overwrite=overwrite,
+                      protect=[p for p in (*(cands.demos[i].path for i in order), s.path) if p is not None],
+                      format=config.output_format, profile=config.profile)
+        out_ep.path = output
+        metrics["output"] = fusion_info["output"] = str(output)
     notes: list[str] = []
     replayed = None
     if config.replay:
@@ -229,27 +342,29 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
             notes.append(no_simulator_note(task))
             metrics["replay"] = "no simulator"
         else:
-            sim, scene_params = stages.scene_for_replay(task, s)
-            if fusion.policy is None:
+            if hit is not None:
+                r = stages.Refit(None, key, (dict(hit, cache_hit=True), replay_cache.get_arrays("replays", key) or {}))
+            elif fusion.policy is None:
                 raise ValueError(f"{d0.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)")
-            r = stages.Refit(fusion.policy, None, None)  # fused policies are not in the replay cache
-            replayed = h.call("replay", stages.replay, r, sim, scene_params, config, None, video)
+            else:
+                r = stages.Refit(fusion.policy, key, None)
+            replayed = h.call("replay", stages.replay, r, sim, scene_params, config, replay_cache, video)
             metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
             h.done("replay", replayed, scene=sim, scene_params=scene_params)
+    h.done("library", ranking, fusion=fusion, transports=cands.ranking.transports, demos=cands.demos)
     metrics["seconds"] = float(time.perf_counter() - t_start)
     h.done("metrics", metrics)
     metrics["library"] = ranking.to_json()
     tr0, p0 = transported[0], cands.paired[order[0]]
     pair = PairResult(name=name, metrics=metrics, transported=tr0.episode, transport=tr0.result,
                       map=cands.fitted[order[0]].map, demo=d0, scene=s, source=p0.source, target=p0.target,
-                      output=tr0.episode.path if output else None,
-                      trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
+                      output=output, trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
                       replay=replayed.result if replayed else None)
     return LibraryResult(pair, ranking, fusion)
 
 
 def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None, use_cache: bool = True,
-                 top_k: int = 3) -> tuple[list[tuple[Path, Path]], dict[str, dict]]:
+                 top_k: int = 3, executor=None, hooks=None) -> tuple[list[tuple[Path, Path]], dict[str, dict]]:
     """``pt batch --select best``: of the (demonstration, scene) ``pairs``, keep per scene the pair of
     the demonstration ranked first for it (:func:`rank`; its map is fitted through ``cache``, so the
     batch's own fit of that pair is a cache hit).
@@ -257,7 +372,7 @@ def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None,
     Returns (pairs kept, in the order of the scenes' first pair; {scene path: ranking JSON}). A scene
     with one demonstration keeps it unranked; a scene whose ranking fails (a file that cannot be
     read, keypoints that do not pair) keeps all its pairs, which then fail or succeed on their own,
-    and its entry is ``{"error": message}``.
+    and its entry is ``{"error": message}``. ``executor``, ``hooks``: as for :func:`rank`.
     """
     config = PipelineConfig.from_json(config)
     by_scene: dict[Path, list[Path]] = {}
@@ -274,7 +389,8 @@ def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None,
             sc = ingest_cached(scene, config.keypoints, config.keypoint_options, task=config.task,
                                profile=config.profile)
             task = tasks.resolve(config.task, ds[0].episode.task)
-            cands = rank(ds, sc, config.for_task(task), cache, use_cache, top_k=top_k, task_name=task.name)
+            cands = rank(ds, sc, config.for_task(task), cache, use_cache, top_k=top_k, task_name=task.name,
+                         hooks=hooks, executor=executor)
         except (ValueError, FileNotFoundError) as exc:
             kept += [(d, scene) for d in demos]
             rankings[str(scene)] = {"error": " ".join(str(exc).split())}
