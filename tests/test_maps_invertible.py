@@ -125,3 +125,12 @@ def test_det_polynomial_is_det_of_i_plus_lambda_j(rng, d):
     c = det_polynomial(jac)
     for lam in (0.0, 0.37, 1.0):
         np.testing.assert_allclose(c @ lam ** np.arange(d + 1), np.linalg.det(np.eye(d) + lam * jac), atol=1e-12)
+
+
+def test_the_summary_row_says_whether_the_constraint_acted(cases):
+    from ptcore.pipeline.stages import transport_metrics
+
+    tp, out = _fit(cases[9], method="gp")
+    assert transport_metrics(tp, out)["map_constraint"].startswith("constrained: 5 steps (first 0.39)")
+    tp, out = _fit(cases[9], method="lwt")
+    assert transport_metrics(tp, out)["map_constraint"] == "off"
