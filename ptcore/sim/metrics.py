@@ -4,10 +4,10 @@ Each tracker is built on the compiled model (names of the task scenes' geoms and
 ``ptcore/sim/<task>.xml``), gets ``update(t)`` at the policy rate and returns a flat dict of
 numbers with a boolean ``success`` from ``result()``.
 
-- reshelving: box centre vs the slot (position error, yaw error modulo the box's 90-degree
+- reshelving: box centre vs the slot where it is at the end (position error, yaw error modulo the box's 90-degree
   symmetry), grasp success (box lifted >= ``lift`` while both finger pads touch it);
 - dressing: the ring tool passes the hand, wrist and elbow and reaches the shoulder (its centre's
-  progress along the arm axis, with the arm inside the ring), the minimum signed distance between
+  progress along the arm axis where the arm is at that tick, with the arm inside the ring), the minimum signed distance between
   ring and arm geometry (negative = penetration), the peak contact force between them;
 - cleaning: fraction of the surface patch (less a 2 cm border band) swept by the pad while in
   contact, normal contact force mean/std while in contact (and the sponge spring's force), angle
@@ -138,9 +138,7 @@ class DressingMetrics:
             raise ValueError("dressing: the robot has no ring tool (geoms 'panda/ring*')")
         self.lateral_tol, self.shoulder_tol = lateral_tol, shoulder_tol
         self.max_force, self.max_penetration = max_force, max_penetration
-        self.points = np.array([data.site_xpos[s].copy() for s in self.sites])  # the mannequin is fixed
-        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        self.arc = np.r_[0.0, np.cumsum(seg)]
+        self._locate()
         self.passed = np.zeros(len(self.sites), dtype=bool)
         self.progress = 0.0
         self.min_lateral = np.inf
@@ -152,6 +150,12 @@ class DressingMetrics:
         # unbounded geoms (planes: rbound 0) always get the exact call
         self._rbound_sum = np.where((rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
                                     rb[self.ring][:, None] + rb[self.arm][None, :], np.inf)
+
+    def _locate(self) -> None:
+        # the arm polyline where the mannequin is now (a moving scene rotates it)
+        self.points = np.array([self.data.site_xpos[s].copy() for s in self.sites])
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        self.arc = np.r_[0.0, np.cumsum(seg)]
 
     def _project(self, c):
         best = (np.inf, 0.0)
@@ -165,6 +169,7 @@ class DressingMetrics:
         return best
 
     def update(self, t: float) -> None:
+        self._locate()
         lateral, arc = self._project(self.robot.tcp_position())
         if lateral < self.lateral_tol:
             self.progress = max(self.progress, arc)

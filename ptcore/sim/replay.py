@@ -19,8 +19,15 @@ reference the labels' stiffness acts on the deviation from the demonstrated moti
 impedance should, while the limit bounds what a blocked or pushed robot is pulled with
 (|K (x_ref - x)| <= |K| reference_limit) and drags the reference along with it.
 
+Moving scenes (``scene_motion``, :mod:`ptcore.sim.moving`): the motion sets the moved bodies'
+state at every simulation step (t = 0 when the policy starts; the settle sees the scene still),
+and at ``camera_rate`` Hz a :class:`ptcore.sim.moving.KeypointCamera` observes the task's
+keypoints (ground truth + optional noise): a policy with ``observe`` gets ``observe(t, keypoints)``
+at the first policy tick at or after each camera frame and ``observe(t)`` at the other ticks,
+before its ``predict``. Without a motion and a camera the replay is the one it always was.
+
 Everything is deterministic: MuJoCo is, and the only randomness (an optional perturbation of the
-start position, ``start_noise`` metres) comes from ``seed``.
+start position, ``start_noise`` metres, and the keypoint noise) comes from ``seed``.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ import mujoco
 
 from ptcore._threads import single_threaded
 from ptcore.sim.metrics import TOOLS, TRACKERS
+from ptcore.sim.moving import KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.robot import (CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot,
                               quat_wxyz_to_xyzw, quat_xyzw_to_wxyz)
 
@@ -61,6 +69,11 @@ class ReplayResult:
     body_pos (R, B, 3), body_quat (R, B, 4) xyzw: every body's world pose, for a viewer. Contacts
     and body poses are those of the step that ended at the sample (as the controller and the
     metrics see them; qpos is the state that step reached, 1 ms later).
+
+    A moving scene adds mocap_pos (R, nmocap, 3) and mocap_quat (R, nmocap, 4) xyzw at the record
+    instants (the displaced bodies' poses, which qpos does not hold); a keypoint camera adds
+    keypoint_t (K,), keypoints (K, N, 3) and keypoint_ids (N,) of the frames it observed, and
+    map_update_t (U,): the frames after which the policy's count of map updates (``updates_``) grew.
     """
 
     task: str
@@ -92,7 +105,14 @@ class ReplayResult:
     body_names: tuple = ()
     body_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
     body_quat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 4)))
+    mocap_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
+    mocap_quat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 4)))
+    keypoint_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    keypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
+    keypoint_ids: tuple = ()
+    map_update_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
+    MOVING_ARRAYS = ("mocap_pos", "mocap_quat", "keypoint_t", "keypoints", "map_update_t")  # saved when not empty
     ARRAYS = ("t", "positions", "orientations", "attractors", "phases", "gripper", "uncertainty", "stiffness", "damping",
               "record_t", "qpos", "qvel", "force_t", "forces", "contact_tick", "contact_t", "contact_pos", "contact_force",
               "contact_geom", "body_pos", "body_quat")
@@ -104,21 +124,29 @@ class ReplayResult:
         path = Path(path)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as f:
             # compressed: the body poses of a still scene repeat; names as a unicode array (no pickle)
-            np.savez_compressed(f, body_names=np.array(self.body_names, dtype=str), **{k: getattr(self, k) for k in self.ARRAYS})
+            moving = {k: getattr(self, k) for k in self.MOVING_ARRAYS if getattr(self, k).size}
+            if self.keypoint_ids:
+                moving["keypoint_ids"] = np.array([str(i) for i in self.keypoint_ids], dtype=str)
+            np.savez_compressed(f, body_names=np.array(self.body_names, dtype=str), **{k: getattr(self, k) for k in self.ARRAYS},
+                                **moving)
         os.replace(f.name, path)
 
 
-def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec | None = None, tool: str | None = None, **tool_options):
+def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec | None = None, tool: str | None = None,
+               scene_motion: dict | None = None, **tool_options):
     """Compile the task scene with the arm attached: (model, data, Robot).
 
     The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``;
     the tool defaults to the task's (gripper / ring / wiper). The model carries the actuators of
     :class:`ptcore.sim.robot.NativeImpedanceController`, inert (no gravcomp, zero gains) until a
-    replay enables them."""
+    replay enables them. ``scene_motion``: the bodies it displaces become mocap bodies
+    (:func:`ptcore.sim.moving.apply_scene_motion`)."""
     if spec is None:
         from ptcore.sim.scenes import build_scene
 
         spec = build_scene(task, scene_params or {})
+    if scene_motion:
+        apply_scene_motion(spec, scene_motion)
     tool = tool or TOOLS.get(task, "gripper")
     attach_robot(spec, tool=tool, impedance_actuators=True, **tool_options)
     model = spec.compile()
@@ -151,6 +179,10 @@ def replay(
     reference_limit: float | None = 0.02,
     controller: str = "native",
     record_rate: float | None = 100.0,
+    scene_motion: dict | None = None,
+    camera_rate: float | None = None,
+    keypoint_noise: float = 0.0,
+    keypoint_options: dict | None = None,
 ) -> ReplayResult:
     """Run ``policy`` (a fitted :class:`ptcore.policy.GPPolicy`) in the task scene.
 
@@ -163,7 +195,11 @@ def replay(
     impedance law inside its steps, Python runs at the policy rate) or ``reference`` (the numpy
     controller at every step); see :mod:`ptcore.sim.robot`. ``record_rate`` (Hz, None: nothing):
     the rate of the state, force and contact records. ``model_data`` (model, data, Robot) from
-    :func:`task_model`. Returns a :class:`ReplayResult`."""
+    :func:`task_model`. ``scene_motion``: a moving scene (:mod:`ptcore.sim.moving`; JSON);
+    ``camera_rate`` (Hz): observe the task's keypoints at this rate (default: 20 Hz for a policy
+    with ``observe``, else only with an explicit rate), with ``keypoint_noise`` metres of noise on
+    the tag corners and ``keypoint_options`` over the task's keypoint recipe. Returns a
+    :class:`ReplayResult`."""
     import time
 
     if task not in TRACKERS:
@@ -172,7 +208,15 @@ def replay(
         raise ValueError(f"reference_limit: must be a positive number of metres or None, got {reference_limit!r}")
     if controller not in CONTROLLERS:
         raise ValueError(f"controller: {controller!r} is not one of {CONTROLLERS}")
-    model, data, robot = model_data if model_data is not None else task_model(task, scene_params, spec)
+    if scene_motion:
+        check_scene_motion(scene_motion)
+    observes = callable(getattr(policy, "observe", None))
+    if camera_rate is None and observes:
+        camera_rate = 20.0
+    if camera_rate is not None and not (np.isfinite(camera_rate) and 0 < camera_rate <= policy_rate):
+        raise ValueError(f"camera_rate: must be in (0, {policy_rate:g}] Hz (the policy rate) or None, got {camera_rate!r}")
+    model, data, robot = model_data if model_data is not None else task_model(task, scene_params, spec,
+                                                                               scene_motion=scene_motion or None)
     dt = model.opt.timestep
     if record_rate is not None and not (np.isfinite(record_rate) and 0 < record_rate <= 1.0 / dt):
         raise ValueError(f"record_rate: must be in (0, {1.0 / dt:g}] Hz or None, got {record_rate!r}")
@@ -208,6 +252,10 @@ def replay(
     else:
         native = None
     tracker = TRACKERS[task](model, data, robot, **(metrics_options or {}))
+    camera = KeypointCamera(task, model, data, robot.prefix, noise=keypoint_noise, seed=seed,
+                            options=keypoint_options) if camera_rate is not None else None
+    motion = None
+    stream = {"t": [], "kp": [], "ids": None, "updates": [], "next": 0, "n_updates": 0}
 
     sub = max(1, int(round(1.0 / (policy_rate * dt))))
     T = (1.3 * policy.duration_ + 1.0) if duration is None else float(duration)
@@ -218,14 +266,33 @@ def replay(
     K0 = policy.predict(x_hold, 0.0).stiffness[0]
     D0 = policy.predict(x_hold, 0.0).damping[0]
     rec_every = max(1, int(round(1.0 / (record_rate * dt)))) if record_rate is not None else 0
-    recorder = _Recorder(model, data, robot.prefix)
+    recorder = _Recorder(model, data, robot.prefix, mocap=bool(scene_motion))
 
     renderer, frames_dir, writer, frame_every = _video_setup(model, video, video_fps, video_size, dt)
     log = {k: [] for k in ("t", "x", "q", "xd", "s", "g", "u", "K", "D")}
     st = dict(s=0.0, g=g0, xd_tick=x_hold, v_cmd=np.zeros(3), R_d=R_hold, K=K0, D=D0, kscale=1.0, t_tick=0.0, x_ref=None)
 
+    def observe(t):
+        # the camera frame due at this tick, if any, then the policy's observe (module docstring)
+        kp = None
+        if camera is not None and t >= stream["next"] / camera_rate - 1e-9:
+            kp = camera.observe(t)
+            stream["next"] = int(np.floor(t * camera_rate + 1e-9)) + 1
+            if stream["ids"] is None:
+                stream["ids"] = tuple(kp.ids)
+            stream["t"].append(t)
+            stream["kp"].append(kp.points.copy())
+        if observes:
+            policy.observe(t, kp) if kp is not None else policy.observe(t)
+            n = len(getattr(policy, "updates_", ()) or ())
+            if n > stream["n_updates"]:
+                stream["n_updates"] = n
+                stream["updates"].append(t)
+
     def tick(t):
         # the policy at its rate, on its reference position and phase belief (module docstring)
+        if camera is not None or observes:
+            observe(t)
         x_meas = robot.tcp_position()
         x_ref = st["x_ref"]
         if reference_limit is None or x_ref is None:
@@ -260,8 +327,11 @@ def replay(
                 for _ in range(n_settle):
                     ctrl.apply(x_hold, R_hold, K0, D0)
                     mujoco.mj_step(model, data)
+                motion = SceneMotion(scene_motion, model, data, robot.prefix) if scene_motion else None
                 for i in range(n_run):
                     t = i * dt
+                    if motion is not None:
+                        motion.step(t)
                     if i % sub == 0:
                         tick(t)
                     if rec_every and i % rec_every == 0:
@@ -276,9 +346,12 @@ def replay(
                 for k in range(0, n_settle, sub):
                     native.set_target(x_hold, R_hold, K0, D0)
                     mujoco.mj_step(model, data, min(sub, n_settle - k))
+                motion = SceneMotion(scene_motion, model, data, robot.prefix) if scene_motion else None
                 i = 0
                 while i < n_run:
                     t = i * dt
+                    if motion is not None:
+                        motion.step(t)
                     if i % sub == 0:
                         tick(t)
                         native.set_target(st["xd_tick"], st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"], velocity=st["v_cmd"])
@@ -292,6 +365,8 @@ def replay(
                         nxt = min(nxt, (i // rec_every + 1) * rec_every)
                     if renderer is not None:
                         nxt = min(nxt, (i // frame_every + 1) * frame_every)
+                    if motion is not None:
+                        nxt = i + 1  # the motion sets the moved bodies at every step
                     nxt = min(nxt, n_run)
                     mujoco.mj_step(model, data, nxt - i)
                     i = nxt
@@ -302,7 +377,17 @@ def replay(
     wall = time.perf_counter() - wall0
     metrics = tracker.result()
     metrics["start_error"] = start_error
+    if motion is not None:
+        for name, held in motion.held_t_.items():
+            metrics[f"motion_{name}_held_t"] = held
+    if observes:
+        metrics["map_updates"] = len(getattr(policy, "updates_", ()) or ())
+        if hasattr(policy, "n_rejected_"):
+            metrics["map_updates_rejected"] = int(policy.n_rejected_)
     rec = recorder.arrays()
+    if stream["t"]:
+        rec.update(keypoint_t=np.asarray(stream["t"], float), keypoints=np.asarray(stream["kp"], float),
+                   keypoint_ids=stream["ids"], map_update_t=np.asarray(stream["updates"], float))
     return ReplayResult(
         task=task,
         success=bool(metrics["success"]),
@@ -336,8 +421,10 @@ class _Recorder:
     """State, summed robot contact force and the robot's contacts at the record instants (cheap:
     copies and one ``mj_contactForce`` per robot contact)."""
 
-    def __init__(self, model, data, prefix: str):
+    def __init__(self, model, data, prefix: str, mocap: bool = False):
         self.model, self.data = model, data
+        self.mocap = mocap and model.nmocap > 0
+        self.mocap_pos, self.mocap_quat = [], []
         names = [model.body(int(b)).name for b in model.geom_bodyid]
         self.mine = np.array([n.startswith(prefix) for n in names], dtype=bool)
         self.body_names = tuple(model.body(b).name for b in range(model.nbody))
@@ -352,6 +439,9 @@ class _Recorder:
         self.qvel.append(d.qvel.copy())
         self.xpos.append(d.xpos.copy())
         self.xquat.append(d.xquat.copy())
+        if self.mocap:
+            self.mocap_pos.append(d.mocap_pos.copy())
+            self.mocap_quat.append(d.mocap_quat.copy())
         if not d.ncon:
             self.forces.append(np.zeros(3))
             return
@@ -379,7 +469,13 @@ class _Recorder:
         t = np.asarray(self.t, dtype=np.float64)
         cat = lambda parts, shape, dtype=np.float64: np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
         tick = cat(self.c_tick, (0,), np.int64)
+        moving = {}
+        if self.mocap:
+            nm = self.model.nmocap
+            moving = dict(mocap_pos=np.asarray(self.mocap_pos).reshape(len(t), nm, 3),
+                          mocap_quat=quat_wxyz_to_xyzw(np.asarray(self.mocap_quat).reshape(len(t), nm, 4)))
         return dict(
+            **moving,
             record_t=t,
             qpos=np.asarray(self.qpos).reshape(len(t), self.model.nq),
             qvel=np.asarray(self.qvel).reshape(len(t), self.model.nv),
