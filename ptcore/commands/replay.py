@@ -1,5 +1,10 @@
 """``pt replay DEMO.mcap SCENE.mcap``: transport the demonstration to the scene, refit the GP policy,
-replay it on the simulated Panda and print/write the task metrics (the pipeline's stages, :func:`ptcore.pipeline.run`)."""
+replay it on the simulated Panda and print/write the task metrics (the pipeline's stages, :func:`ptcore.pipeline.run`).
+
+``--moving MOTION``: the scene moves during the replay (:mod:`ptcore.sim.moving`); the pair runs
+twice through the pipeline, with the one-shot transport (the map fitted once on the scene
+episode, the refitted policy: today's pipeline) and with the online policy (the demonstration's
+policy pushed through the map, re-transported at every camera frame), and both rows are reported."""
 
 from __future__ import annotations
 
@@ -8,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ptcore.commands._pipeline_args import KEYPOINTS, add_config_arguments, config_from_args
+from ptcore.commands._pipeline_args import KEYPOINTS, add_config_arguments, add_rerun_arguments, config_from_args, sink_from_args
+from ptcore.sim.moving import VARIANTS
 
 NAME = "replay"
 
@@ -22,9 +28,20 @@ def add_parser(subparsers):
     p.add_argument("--trajectory", type=Path, default=None, help="write the executed trajectory (.npz)")
     p.add_argument("--video", type=Path, default=None, help="record an .mp4 (or PNG frames into a folder); MUJOCO_GL=egl")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 1.3 x demo + 1 s)")
-    p.add_argument("--overwrite", action="store_true", help="replace --json, --trajectory and --video outputs that exist")
+    p.add_argument("--overwrite", action="store_true", help="replace --json, --trajectory, --video and --rerun outputs that exist")
+    m = p.add_argument_group("moving scene")
+    m.add_argument("--moving", metavar="MOTION", default=None,
+                   help="move the scene during the replay and run both the one-shot transport and the online "
+                        f"policy: a variant ({', '.join(sorted(VARIANTS))}; each belongs to one task's scene), "
+                        "a motion JSON file or a JSON string {\"moves\": [...]} (docs/moving.md); "
+                        "--trajectory and --video then record the online run")
+    m.add_argument("--camera-rate", type=float, default=20.0, metavar="HZ",
+                   help="with --moving: rate of the simulated camera's keypoints (ground truth + noise), default 20")
+    m.add_argument("--keypoint-noise", type=float, default=0.0, metavar="MM",
+                   help="with --moving: Gaussian noise on the observed tag corners, millimetres (seeded by --seed)")
     # extract = auto (the extractor by task), recorded = the episodes' /scene/keypoints only
     add_config_arguments(p, replay_default=None, keypoint_choices=(*KEYPOINTS, "extract"))
+    add_rerun_arguments(p, default_file=False)
     p.set_defaults(func=run)
     return p
 
@@ -39,21 +56,47 @@ def run(args) -> int:
             raise FileNotFoundError(f"{path}: no such episode file")
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration: must be a positive number of simulated seconds, got {args.duration:g}")
+    moving = None
+    if args.moving is not None:
+        from ptcore.sim.moving import motion_from_text
+
+        if args.no_transport:
+            raise ValueError("--moving: compares transports; it cannot run with --no-transport")
+        if not (0 < args.camera_rate <= 100):
+            raise ValueError(f"--camera-rate: must be in (0, 100] Hz (the policy rate), got {args.camera_rate:g}")
+        if not args.keypoint_noise >= 0:
+            raise ValueError(f"--keypoint-noise: must be >= 0 mm, got {args.keypoint_noise:g}")
+        moving = motion_from_text(args.moving)
     video_kind = "file" if args.video is not None and args.video.suffix else "outdir"
     outputs = guard([args.demo, args.scene, *run_inputs(args)],
                     [(args.json, "file", "--json"), (args.trajectory, "file", "--trajectory"),
-                     (args.video, video_kind, "--video")], args.overwrite)
+                     (args.video, video_kind, "--video"), (args.rerun, "file", "--rerun")], args.overwrite)
+    sink = sink_from_args(args)
     if args.duration is not None:
         args.section_options = getattr(args, "section_options", None) or {}
         args.section_options.setdefault("replay_options", {})["duration"] = args.duration
+    if moving is not None:
+        args.section_options = getattr(args, "section_options", None) or {}
+        ro = args.section_options.setdefault("replay_options", {})
+        ro.update(scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0)
     config = config_from_args(args)
     cache = None if args.cache in ("", "none") else pipeline.MapCache(args.cache)
     uses_cache = not args.no_cache and args.video is None and args.trajectory is None
-    res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache, use_cache=uses_cache,
-                                         transport=not args.no_transport, video=args.video))
-    if res.notes:
-        raise ValueError(f"{args.scene}: {res.notes[0]}")
-    out = replay_row(res)
+    if moving is not None:
+        res, out = _run_moving(args, config, cache, uses_cache, sink, moving)
+    else:
+        from ptcore.viz.rerun_log import RerunHooks
+
+        hooks = RerunHooks(sink) if sink else None
+        try:
+            res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache, use_cache=uses_cache,
+                                                 transport=not args.no_transport, video=args.video), hooks)
+        finally:
+            if hooks is not None:
+                hooks.close()
+        if res.notes:
+            raise ValueError(f"{args.scene}: {res.notes[0]}")
+        out = replay_row(res)
     out["demo"], out["scene"] = str(args.demo), str(args.scene)
     if args.json:
         with outputs.file(args.json, option="--json") as tmp:
@@ -62,7 +105,38 @@ def run(args) -> int:
         with outputs.file(args.trajectory, suffix=".npz", option="--trajectory") as tmp:
             np.savez(tmp, **trajectory_arrays(res))
     print(json.dumps(out, indent=2, default=str))
+    if sink and sink.get("mode") == "save":
+        print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
     return 0 if out["success"] else 3
+
+
+def _run_moving(args, config, cache, uses_cache, sink, moving):
+    """The pair on the moving scene twice through the pipeline: one-shot, then online. (online
+    PairResult, the printed row: ``success`` = the online run's, ``one_shot`` and ``online`` rows)."""
+    from ptcore import pipeline
+    from ptcore.pipeline.stages import pair_name
+    from ptcore.viz.rerun_log import LoggerHooks, PairLogger, recording, run_blueprint
+
+    name = pair_name(args.demo, args.scene)
+    runs = (("one_shot", False), ("online", True))
+    rows, res = {}, None
+    layout = run_blueprint([(f"{name}/{kind}", None) for kind, _ in runs], summary=False) if sink else None
+    with recording(sink, blueprint=layout, name=f"{name} moving") as rec:
+        for kind, online in runs:
+            hooks = [LoggerHooks(PairLogger(rec, f"{name}/{kind}", rate=sink.get("rate")))] if rec is not None else []
+            res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache,
+                                                 use_cache=uses_cache and not online, online=online,
+                                                 video=args.video if online else None), hooks)
+            if res.notes:
+                raise ValueError(f"{args.scene}: {res.notes[0]}")
+            rows[kind] = replay_row(res)
+    variant, motion = moving
+    out = {"task": rows["online"]["task"], "success": rows["online"]["success"],
+           "moving": variant or "custom", "scene_motion": motion,
+           "camera_rate": float(args.camera_rate), "keypoint_noise_mm": float(args.keypoint_noise),
+           "one_shot_success": rows["one_shot"]["success"], "online_success": rows["online"]["success"],
+           "one_shot": rows["one_shot"], "online": rows["online"]}
+    return res, out
 
 
 def replay_row(res) -> dict:

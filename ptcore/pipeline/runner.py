@@ -68,6 +68,7 @@ class PairSpec:
     use_cache: bool = True
     overwrite: bool = True
     transport: bool = True     # False: refit and replay the demonstration's labels as they are
+    online: bool = False       # replay the online policy (stages.online) instead of the refitted one
     video: str | Path | None = None
 
 
@@ -146,10 +147,14 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
         else:
             sim, scene_params = stages.scene_for_replay(task, s)
             cache = spec.cache if spec.use_cache else None
-            r = h.call("refit", stages.refit, episode, sim, scene_params, config, cache)
+            if spec.online and fitted is not None:
+                r = h.call("refit", stages.online, d.episode, paired, fitted, config)
+            else:
+                r = h.call("refit", stages.refit, episode, sim, scene_params, config, cache)
             replayed = h.call("replay", stages.replay, r, sim, scene_params, config, cache, spec.video)
             metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
-            h.done("replay", replayed, scene=sim, scene_params=scene_params)
+            h.done("replay", replayed, scene=sim, scene_params=scene_params,
+                   scene_motion=config.replay_options.get("scene_motion"))
     metrics["seconds"] = float(time.perf_counter() - t_start)
     h.done("metrics", metrics)
     return PairResult(name=name, metrics=metrics, transported=tr.episode if tr else None,

@@ -6,6 +6,8 @@
     fit(paired, config, cache)                   -> Fitted       PolicyTransport, from the cache when possible
     transport(demo, scene, paired, fitted, ...)  -> Transported  every label through phi (+ the MCAP written)
     refit(episode, task, scene_params, config)   -> Refit        a GP policy on the labels (or the cached replay)
+    online(demo, paired, fitted, config)         -> Refit        or: the demonstration's policy pushed through the
+                                                                 map, re-transported online (ptcore.online)
     replay(refit, task, scene_params, config)    -> Replayed     MuJoCo replay of the policy, metrics, trajectory
 """
 
@@ -32,7 +34,7 @@ from ptcore.transport import PolicyTransport
 from ptcore.types import Keypoints
 
 __all__ = ["Ingested", "Paired", "Fitted", "Transported", "Refit", "Replayed", "ingest", "keypoints", "pair", "fit",
-           "transport", "refit", "replay", "transport_episode", "transport_metrics", "replay_metrics_row"]
+           "transport", "refit", "online", "replay", "transport_episode", "transport_metrics", "replay_metrics_row"]
 
 # metadata that belongs to the scene an episode was recorded in, not to the skill
 _SCENE_KEYS = ("scene_params", "ground_truth", "velocities_computed", "angular_velocities_computed",
@@ -284,6 +286,22 @@ def refit(episode: Episode, scene: str, scene_params: dict | None, config: Pipel
     return Refit(GPPolicy(**config.policy_options).fit_episode(episode), key, None)
 
 
+def _online_policy_class():
+    from ptcore.online import OnlinePolicy
+
+    return OnlinePolicy
+
+
+def online(demo: Episode, paired: Paired, fitted: Fitted, config: PipelineConfig) -> Refit:
+    """The online policy: a GP policy on the demonstration's own labels, pushed forward through the
+    fitted map and re-transported as keypoints come (:class:`ptcore.online.OnlinePolicy`); nothing of
+    it is cached (its replay depends on the stream of keypoints)."""
+    if demo.positions is None:
+        raise ValueError(f"{episode_name(demo)}: /ee/pose: the demonstration has no pose labels for a policy")
+    source_policy = GPPolicy(**config.policy_options).fit_episode(demo)
+    return Refit(_online_policy_class()(source_policy, paired.source, fitted.map), None, None)
+
+
 def replay_metrics_row(res) -> dict:
     """The numbers of a ReplayResult as a flat JSON row."""
     metrics = {"success": bool(res.success)}
@@ -314,6 +332,12 @@ def replay_trajectory(res) -> dict:
             "uncertainty": f(res.uncertainty, float), "force_t": f(res.force_t, float), "forces": f(res.forces, float),
             "record_t": f(res.record_t, float), "qpos": f(res.qpos, float), "contact_t": f(res.contact_t, float),
             "contact_pos": f(res.contact_pos, float), "contact_force": f(res.contact_force, float)}
+    for k in ("mocap_pos", "mocap_quat", "keypoint_t", "keypoints", "map_update_t"):  # a moving scene's
+        v = getattr(res, k, None)
+        if v is not None and np.size(v):
+            traj[k] = f(v, float)
+    if getattr(res, "keypoint_ids", ()):
+        traj["keypoint_ids"] = np.array([str(i) for i in res.keypoint_ids], dtype=str)
     t, rt = traj["t"], traj["record_t"]
     if len(t) and len(rt):
         tick = np.clip(np.searchsorted(t, rt, side="right") - 1, 0, len(t) - 1)  # the tick in force at each record
@@ -330,7 +354,11 @@ def replay(r: Refit, scene: str, scene_params: dict | None, config: PipelineConf
         return Replayed(*r.cached)
     from ptcore.sim.replay import replay as sim_replay  # MuJoCo: deferred until a replay runs
 
-    res = sim_replay(r.policy, scene, scene_params, seed=int(config.seed), video=video, **dict(config.replay_options))
+    options = dict(config.replay_options)
+    if callable(getattr(r.policy, "observe", None)) and config.keypoint_options:
+        # the camera's keypoints by the recipe the pair's keypoints were taken with
+        options.setdefault("keypoint_options", dict(config.keypoint_options))
+    res = sim_replay(r.policy, scene, scene_params, seed=int(config.seed), video=video, **options)
     metrics = replay_metrics_row(res)
     traj = replay_trajectory(res)
     if cache is not None and r.key is not None and video is None:

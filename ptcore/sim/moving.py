@@ -39,8 +39,6 @@ from types import SimpleNamespace
 
 import numpy as np
 
-import mujoco
-
 __all__ = ["VARIANTS", "Variant", "SceneMotion", "KeypointCamera", "check_scene_motion", "motion_from_text",
            "apply_scene_motion", "holding"]
 
@@ -134,8 +132,8 @@ def _numbers(v) -> bool:
     return isinstance(v, (list, tuple)) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
 
 
-def apply_scene_motion(spec: mujoco.MjSpec, motion: dict) -> None:
-    """Prepare the scene ``spec`` for ``motion``: displaced bodies become mocap bodies."""
+def apply_scene_motion(spec, motion: dict) -> None:
+    """Prepare the scene ``spec`` (a ``mujoco.MjSpec``) for ``motion``: displaced bodies become mocap bodies."""
     check_scene_motion(motion)
     for k, m in enumerate(motion["moves"]):
         body = spec.body(m["body"])
@@ -173,6 +171,14 @@ def _yaw_quat(deg: float) -> np.ndarray:
     return np.array([np.cos(a), 0.0, 0.0, np.sin(a)])
 
 
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of two wxyz quaternions (MuJoCo's order)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
 def _smoothstep(x: float) -> float:
     x = min(max(x, 0.0), 1.0)
     return x * x * (3.0 - 2.0 * x)
@@ -184,6 +190,8 @@ class SceneMotion:
     ``held_t_`` {body: the time the robot first held it (conveyor bodies), NaN before}."""
 
     def __init__(self, motion: dict, model, data, prefix: str = "panda/"):
+        import mujoco  # deferred: the variants and the motion checks are read without MuJoCo (the CLI's help)
+
         check_scene_motion(motion)
         self.motion, self.model, self.data = motion, model, data
         self.pads = _pads(model, prefix)
@@ -234,13 +242,11 @@ class SceneMotion:
             d.qvel[da + 3:da + 6] = 0.0
         for m in self.displaced:
             s = _smoothstep((t - m["start"]) / m["duration"]) if m["duration"] > 0 else float(t >= m["start"])
-            q = _yaw_quat(s * m["yaw"])
-            R = np.empty(9)
-            mujoco.mju_quat2Mat(R, q)
-            d.mocap_pos[m["mid"]] = m["pivot"] + R.reshape(3, 3) @ (m["p0"] - m["pivot"]) + s * m["d"]
-            out = np.empty(4)
-            mujoco.mju_mulQuat(out, q, m["q0"])
-            d.mocap_quat[m["mid"]] = out
+            a = np.deg2rad(s * m["yaw"])
+            c, sn = np.cos(a), np.sin(a)
+            R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+            d.mocap_pos[m["mid"]] = m["pivot"] + R @ (m["p0"] - m["pivot"]) + s * m["d"]
+            d.mocap_quat[m["mid"]] = _quat_mul(_yaw_quat(s * m["yaw"]), m["q0"])
 
 
 class KeypointCamera:

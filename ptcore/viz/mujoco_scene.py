@@ -48,6 +48,14 @@ def _body_names(model) -> list[str]:
     return [model.body(b).name or f"body_{b}" for b in range(model.nbody)]
 
 
+def _mocap_moved(model) -> np.ndarray:
+    """(nbody,) bool: the body is a mocap body or hangs from one (a moving scene displaces it)."""
+    moved = np.zeros(model.nbody, dtype=bool)
+    for b in range(1, model.nbody):  # parents come before their children
+        moved[b] = int(model.body_mocapid[b]) >= 0 or moved[int(model.body_parentid[b])]
+    return moved
+
+
 def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
     q = np.asarray(q_wxyz, float)
     return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
@@ -203,8 +211,9 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
         name = rr.escape_entity_path_part(model.geom(g).name or f"geom_{g}")
         rec.log(f"{used[b]}/geoms/{name}", rr.Transform3D(translation=model.geom_pos[g], quaternion=_xyzw(model.geom_quat[g])),
                 arch, static=True)
+    moved = _mocap_moved(model)
     for b, path in used.items():
-        if int(model.body_weldid[b]) == 0:  # fixed to the world: one pose for the whole recording
+        if int(model.body_weldid[b]) == 0 and not moved[b]:  # fixed to the world: one pose for the whole recording
             rec.log(path, rr.Transform3D(translation=data.xpos[b], quaternion=_xyzw(data.xquat[b])), static=True)
     return used
 
@@ -290,6 +299,8 @@ def log_replay_states(
     camera: str | None = None,
     camera_rate: float = 5.0,
     camera_size: tuple[int, int] = (240, 320),
+    mocap_pos=None,
+    mocap_quat=None,
 ) -> dict:
     """Log a replay's states on ``timeline`` (seconds; ``record_t`` as the replay's ``t``).
 
@@ -303,7 +314,9 @@ def log_replay_states(
     commanded attractor, the tcp -> attractor spring and the stiffness ellipsoid at the tcp site
     (``tcp_site``, default the site whose name ends in ``tcp``). camera: a model camera's name, to
     log its rendered images at ``camera_rate`` Hz (JPEG, ``camera_size`` = (height, width); needs
-    an OpenGL context, e.g. ``MUJOCO_GL=egl``). :func:`log_scene_geometry` logs the geometry.
+    an OpenGL context, e.g. ``MUJOCO_GL=egl``). mocap_pos (T, nmocap, 3) / mocap_quat (T, nmocap, 4)
+    xyzw: the mocap bodies' poses of a moving scene (qpos does not hold them; their bodies and
+    those hanging from them are then logged on the timeline). :func:`log_scene_geometry` logs the geometry.
     Returns {"rate", "ticks", "bodies" (entity paths with poses on the timeline), "contacts",
     "camera_frames"}.
     """
@@ -326,7 +339,14 @@ def log_replay_states(
 
     data = mujoco.MjData(model)
     names = _body_names(model)
-    moving = [b for b in range(1, model.nbody) if int(model.body_weldid[b]) != 0 and int(model.body_geomnum[b]) > 0]
+    MP = MQ = None
+    if mocap_pos is not None and model.nmocap:
+        MP = _checked("mocap_pos", mocap_pos, (len(t), model.nmocap, 3))
+        MQ = _checked("mocap_quat", mocap_quat, (len(t), model.nmocap, 4))
+        MQ = np.concatenate([MQ[..., 3:], MQ[..., :3]], axis=-1)  # xyzw -> MuJoCo's wxyz
+    moved = _mocap_moved(model)
+    moving = [b for b in range(1, model.nbody) if (int(model.body_weldid[b]) != 0 or moved[b])
+              and int(model.body_geomnum[b]) > 0]
     site = None
     if tcp_site is not None:
         try:
@@ -340,6 +360,8 @@ def log_replay_states(
     tcp = np.empty((n, 3))
     for k, i in enumerate(idx):
         data.qpos[:] = Q[i]
+        if MP is not None:
+            data.mocap_pos[:], data.mocap_quat[:] = MP[i], MQ[i]
         mujoco.mj_kinematics(model, data)
         P[k] = data.xpos[moving]
         R[k] = data.xquat[moving]
@@ -414,7 +436,8 @@ def log_replay_scene(rec, model: mujoco.MjModel, replay, root: str, rate: float 
         contacts = (field("contact_t"), field("contact_pos"), field("contact_force"))
     log_scene_geometry(rec, model, root)
     return log_replay_states(rec, model, record_t, qpos, root, rate=rate, contacts=contacts,
-                             attractor=field("attractor"), stiffness=field("stiffness"), **options)
+                             attractor=field("attractor"), stiffness=field("stiffness"),
+                             mocap_pos=field("mocap_pos"), mocap_quat=field("mocap_quat"), **options)
 
 
 def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size) -> int:

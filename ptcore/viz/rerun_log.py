@@ -15,6 +15,8 @@ Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
                                           transported labels coloured and sized by their std, 2-sigma
                                           ellipsoids, frames, stiffness, and the moving end effector
     P/world/replay/{path,ee}         the executed replay
+    P/world/stream/keypoints         a moving scene: the keypoints the simulated camera observed, on the timeline
+    P/world/deformation/online       the lattice under the online policy's map at each map update (timeline)
     P/plots/{std/position,std/velocity,det_J}   along the labels
     P/replay/{force/{norm,x,y,z},uncertainty}  contact force on the arm, the policy's uncertainty
 
@@ -317,10 +319,13 @@ class PairLogger:
         self._log("world/correspondences", rr.LineStrips3D(np.stack([S, T], axis=1), colors=(200, 200, 200), radii=0.001))
         self._tp = tp
         self._S = S
+        self._source_ids = [str(i) for i in source.ids]
+        self._tag_groups = source.source == "apriltag"  # as the fit stage groups them
+        self._lines = None
 
     def _deformation(self, tp, extra_points: np.ndarray) -> None:
         rr = self.rr
-        lines = _lattice(np.vstack([self._S, extra_points]), n=5)
+        lines = self._lines = _lattice(np.vstack([self._S, extra_points]), n=5)
         flat = np.concatenate(lines)
         mapped, std = tp.predict(flat, return_std=True)
         n = len(lines[0])
@@ -376,9 +381,11 @@ class PairLogger:
                                   columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
 
     # ---- stage 4: the replay
-    def replay(self, metrics: dict, traj: dict, scene: str | None = None, scene_params: dict | None = None) -> None:
+    def replay(self, metrics: dict, traj: dict, scene: str | None = None, scene_params: dict | None = None,
+               scene_motion: dict | None = None) -> None:
         """The replayed path, force and uncertainty series; with ``scene`` and the recorded model state
-        (``traj["qpos"]``) the simulated robot, tool and objects moving on the same time line."""
+        (``traj["qpos"]``) the simulated robot, tool and objects moving on the same time line; a moving
+        scene's keypoint stream and map updates (:meth:`stream`)."""
         rr = self.rr
         if not traj or "positions" not in traj or not len(traj["positions"]):
             return
@@ -406,9 +413,50 @@ class PairLogger:
             from ptcore.sim.replay import task_model
             from ptcore.viz.mujoco_scene import log_replay_scene
 
-            model, _, _ = task_model(scene, scene_params)
+            model, _, _ = task_model(scene, scene_params, scene_motion=scene_motion)
             log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate)
             self.has["sim"] = True
+        if traj.get("keypoint_t") is not None and len(traj["keypoint_t"]):
+            self.stream(traj)
+
+    def stream(self, traj: dict, max_lattices: int = 40) -> None:
+        """The observed keypoints at their frames' times, and at each map update (at most
+        ``max_lattices``, evenly chosen) the lattice of the transport view under the map fitted to that
+        frame's keypoints with the pair's map configuration: the online policy's map, up to its
+        hyperparameters (it keeps the first fit's; this refits them)."""
+        rr = self.rr
+        t = np.asarray(traj["keypoint_t"], float)
+        K = np.asarray(traj["keypoints"], float)
+        n = K.shape[1]
+        self.rec.send_columns(f"{self.prefix}/world/stream/keypoints", indexes=[rr.TimeColumn("time", duration=t)],
+                              columns=rr.Points3D.columns(positions=K.reshape(-1, 3),
+                                                          radii=np.full(len(t) * n, 0.003)).partition(np.full(len(t), n)))
+        self.has["stream"] = True
+        updates = np.asarray(traj.get("map_update_t", ()), float)
+        tp = getattr(self, "_tp", None)
+        if not len(updates) or tp is None or self._lines is None or "keypoint_ids" not in traj:
+            return
+        from ptcore.keypoints.apriltag import keypoint_groups
+        from ptcore.transport import PolicyTransport
+
+        index = {str(i): k for k, i in enumerate(traj["keypoint_ids"])}
+        if any(i not in index for i in self._source_ids):
+            return
+        order = [index[i] for i in self._source_ids]
+        groups = keypoint_groups(self._source_ids) if self._tag_groups else None
+        flat = np.concatenate(self._lines)
+        m = len(self._lines[0])
+        for tu in updates[_subsample(len(updates), max_lattices)]:
+            frame = int(np.clip(np.searchsorted(t, tu + 1e-9) - 1, 0, len(t) - 1))
+            fit = PolicyTransport(tp.method, tp.scale, tp.rotation, tp.seed, **tp.options).fit(tp.source_, K[frame][order],
+                                                                                              groups=groups)
+            mapped, std = fit.predict(flat, return_std=True)
+            line_std = np.linalg.norm(std, axis=1).reshape(len(self._lines), m).mean(1)
+            self.rec.set_time("time", duration=float(tu))
+            self.rec.log(f"{self.prefix}/world/deformation/online",
+                         rr.LineStrips3D(list(mapped.reshape(len(self._lines), m, 3)), colors=_colormap(line_std), radii=0.0008))
+        self.rec.reset_time()
+        self.has["online_lattice"] = True
 
     def metrics(self, metrics: dict) -> None:
         rows = "\n".join(f"| {k} | {_cell(v)} |" for k, v in metrics.items() if k not in ("demo", "scene", "output"))
@@ -439,7 +487,8 @@ class LoggerHooks:
         elif stage == "transport":
             lg.transport(ctx["demo"].episode, value.episode, value.result, ctx["map"])
         elif stage == "replay":
-            lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"))
+            lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"),
+                      scene_motion=ctx.get("scene_motion"))
         elif stage == "metrics":
             lg.metrics(value)
 
