@@ -168,5 +168,9 @@ def test_pt_replay_moving_end_to_end(tmp_path, online_class, capsys):
     assert lattice.min() == 0.0 and np.sum((lattice >= 5.0) & (lattice <= 5.35)) >= 5 and lattice.max() < 6.0
     shelf = np.array(times[f"{online}/world/sim/bodies/shelf"])
     assert shelf.max() > 15.0  # the bumped shelf moves on the timeline
-    with pytest.raises(ValueError, match="--moving: compares transports"):
-        main(["replay", str(demo), str(scene), "--moving", "conveyor", "--no-transport"])
+    capsys.readouterr()
+    assert main(["replay", str(demo), str(scene), "--moving", "conveyor", "--no-transport"]) == 1
+    assert main(["replay", str(demo), str(scene), "--moving", '{"moves": [{"body": "crate", "yaw_deg": 3}]}']) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["pt replay: error: --moving: compares transports; it cannot run with --no-transport",
+                   "pt replay: error: scene_motion.moves[0]: the scene has no body 'crate'"]
