@@ -11,22 +11,12 @@ import numpy as np
 import pytest
 
 from ptcore import pipeline
-from ptcore.pipeline import stages
 from ptcore.sim import scenes
 from ptcore.sim.moving import VARIANTS, KeypointCamera, SceneMotion, check_scene_motion, motion_from_text
 from ptcore.sim.replay import replay, task_model
 from ptcore.tasks import get_task
 
-from _online_standin import StandInOnlinePolicy
-
 DATA = Path(__file__).resolve().parents[1] / "data"
-
-
-@pytest.fixture
-def online_class(monkeypatch):
-    """The online policy the pipeline's online stage builds (the stand-in until ptcore.online lands)."""
-    monkeypatch.setattr(stages, "_online_policy_class", lambda: StandInOnlinePolicy)
-    return StandInOnlinePolicy
 
 
 def _run_motion(motion, task="reshelving", seconds=1.0, params=None):
@@ -113,7 +103,7 @@ def test_no_motion_replay_is_unchanged_by_the_camera_and_an_empty_motion():
     assert a.keypoints.size == 0 and a.mocap_pos.size == 0 and b.keypoints.shape == (20, 18, 3)
 
 
-def test_conveyor_one_shot_fails_and_online_succeeds(online_class):
+def test_conveyor_one_shot_fails_and_online_succeeds():
     motion = VARIANTS["conveyor-2"].motion
     cfg = {"replay": True, "replay_options": {"scene_motion": motion, "camera_rate": 20.0}}
     demo, scene = DATA / "reshelving" / "demonstration.mcap", DATA / "reshelving" / "scene_0.mcap"
@@ -140,7 +130,7 @@ def test_conveyor_one_shot_fails_and_online_succeeds(online_class):
     assert np.ptp(r.keypoints[r.keypoint_t < held - 0.1][:, box_kp, 0], axis=0).min() > 0.05
 
 
-def test_pt_replay_moving_end_to_end(tmp_path, online_class, capsys):
+def test_pt_replay_moving_end_to_end(tmp_path, capsys):
     from rerun.chunk import RrdReader
 
     from ptcore.cli import main

@@ -34,7 +34,7 @@ from ptcore.transport import PolicyTransport
 from ptcore.types import Keypoints
 
 __all__ = ["Ingested", "Paired", "Fitted", "Transported", "Refit", "Replayed", "ingest", "keypoints", "pair", "fit",
-           "transport", "refit", "online", "replay", "transport_episode", "transport_metrics", "replay_metrics_row"]
+           "transport", "refit", "online", "PairedOnlinePolicy", "replay", "transport_episode", "transport_metrics", "replay_metrics_row"]
 
 # metadata that belongs to the scene an episode was recorded in, not to the skill
 _SCENE_KEYS = ("scene_params", "ground_truth", "velocities_computed", "angular_velocities_computed",
@@ -292,14 +292,40 @@ def _online_policy_class():
     return OnlinePolicy
 
 
+class PairedOnlinePolicy:
+    """An online policy as the replay drives it: ``observe(t, keypoints)`` with a camera's
+    :class:`~ptcore.types.Keypoints` (ids) hands the policy their points in the order of the source
+    keypoints its map was fitted on. A frame that lacks one of them is skipped (``n_unpaired_``);
+    everything else is the wrapped policy's."""
+
+    def __init__(self, policy, source: Keypoints):
+        self.policy = policy
+        self.source_ids = [str(i) for i in source.ids]
+        self.n_unpaired_ = 0
+
+    def observe(self, t, keypoints=None):
+        if keypoints is None:
+            return self.policy.observe(t)
+        index = {str(i): k for k, i in enumerate(keypoints.ids)}
+        if any(i not in index for i in self.source_ids):
+            self.n_unpaired_ += 1
+            return self.policy.observe(t)
+        return self.policy.observe(t, keypoints.points[[index[i] for i in self.source_ids]])
+
+    def __getattr__(self, name):
+        return getattr(self.policy, name)
+
+
 def online(demo: Episode, paired: Paired, fitted: Fitted, config: PipelineConfig) -> Refit:
     """The online policy: a GP policy on the demonstration's own labels, pushed forward through the
-    fitted map and re-transported as keypoints come (:class:`ptcore.online.OnlinePolicy`); nothing of
-    it is cached (its replay depends on the stream of keypoints)."""
+    fitted map and re-transported as keypoints come (:class:`ptcore.online.OnlinePolicy`, paired to
+    the camera's keypoints by :class:`PairedOnlinePolicy`); nothing of it is cached (its replay
+    depends on the stream of keypoints)."""
     if demo.positions is None:
         raise ValueError(f"{episode_name(demo)}: /ee/pose: the demonstration has no pose labels for a policy")
     source_policy = GPPolicy(**config.policy_options).fit_episode(demo)
-    return Refit(_online_policy_class()(source_policy, paired.source, fitted.map), None, None)
+    policy = _online_policy_class()(source_policy, paired.source.points, fitted.map)
+    return Refit(PairedOnlinePolicy(policy, paired.source), None, None)
 
 
 def replay_metrics_row(res) -> dict:

@@ -320,7 +320,6 @@ class PairLogger:
         self._tp = tp
         self._S = S
         self._source_ids = [str(i) for i in source.ids]
-        self._tag_groups = source.source == "apriltag"  # as the fit stage groups them
         self._lines = None
 
     def _deformation(self, tp, extra_points: np.ndarray) -> None:
@@ -419,11 +418,12 @@ class PairLogger:
         if traj.get("keypoint_t") is not None and len(traj["keypoint_t"]):
             self.stream(traj)
 
-    def stream(self, traj: dict, max_lattices: int = 40) -> None:
-        """The observed keypoints at their frames' times, and at each map update (at most
-        ``max_lattices``, evenly chosen) the lattice of the transport view under the map fitted to that
-        frame's keypoints with the pair's map configuration: the online policy's map, up to its
-        hyperparameters (it keeps the first fit's; this refits them)."""
+    def stream(self, traj: dict, max_lattices: int = 100, min_change: float = 5e-4) -> None:
+        """The observed keypoints at their frames' times, and at the map updates whose keypoints moved
+        by more than ``min_change`` m from the last lattice drawn (at most ``max_lattices``) the
+        lattice of the transport view under the pair's map warm-refitted to that frame's keypoints
+        (:meth:`ptcore.PolicyTransport.refit`, as the online policy refits it; the blend between two
+        maps is not drawn)."""
         rr = self.rr
         t = np.asarray(traj["keypoint_t"], float)
         K = np.asarray(traj["keypoints"], float)
@@ -436,20 +436,23 @@ class PairLogger:
         tp = getattr(self, "_tp", None)
         if not len(updates) or tp is None or self._lines is None or "keypoint_ids" not in traj:
             return
-        from ptcore.keypoints.apriltag import keypoint_groups
-        from ptcore.transport import PolicyTransport
-
         index = {str(i): k for k, i in enumerate(traj["keypoint_ids"])}
         if any(i not in index for i in self._source_ids):
             return
         order = [index[i] for i in self._source_ids]
-        groups = keypoint_groups(self._source_ids) if self._tag_groups else None
         flat = np.concatenate(self._lines)
         m = len(self._lines[0])
-        for tu in updates[_subsample(len(updates), max_lattices)]:
+        last, drawn = None, 0
+        for tu in updates:
             frame = int(np.clip(np.searchsorted(t, tu + 1e-9) - 1, 0, len(t) - 1))
-            fit = PolicyTransport(tp.method, tp.scale, tp.rotation, tp.seed, **tp.options).fit(tp.source_, K[frame][order],
-                                                                                              groups=groups)
+            target = K[frame][order]
+            if drawn >= max_lattices or (last is not None and np.abs(target - last).max() <= min_change):
+                continue
+            last, drawn = target, drawn + 1
+            try:
+                fit = tp.copy().refit(target)
+            except ValueError:  # a map method without a warm refit: no online lattice
+                break
             mapped, std = fit.predict(flat, return_std=True)
             line_std = np.linalg.norm(std, axis=1).reshape(len(self._lines), m).mean(1)
             self.rec.set_time("time", duration=float(tu))
