@@ -24,6 +24,8 @@ def add_arguments(p):
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
     p.add_argument("--camera-rate", type=float, default=20.0, metavar="HZ", help="keypoint camera rate (default 20)")
     p.add_argument("--keypoint-noise", type=float, default=0.0, metavar="MM", help="tag-corner noise, mm (default 0)")
+    p.add_argument("--blend-time", type=float, default=None, metavar="S",
+                   help="the online policy's map switch time (default: one camera period, 1 / --camera-rate)")
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
 
 
@@ -35,18 +37,21 @@ def run(args) -> int:
     if unknown:
         raise ValueError(f"--variants: {', '.join(unknown)}: not one of {', '.join(sorted(VARIANTS))}")
     print_machine()
-    rows = table(args.data, args.variants, args.scenes, args.camera_rate, args.keypoint_noise / 1000.0)
+    online = {} if args.blend_time is None else {"blend_time": float(args.blend_time)}
+    rows = table(args.data, args.variants, args.scenes, args.camera_rate, args.keypoint_noise / 1000.0, online)
     print(format_table(rows))
     if args.json:
         from ptcore.sim.replay import write_json
 
         write_json({"machine": machine_info(), "camera_rate": args.camera_rate, "keypoint_noise_mm": args.keypoint_noise,
-                    "rows": rows}, args.json)
+                    "blend_time": args.blend_time, "rows": rows}, args.json)
     return 0
 
 
-def table(data: Path, variants, scene_names, camera_rate: float = 20.0, noise: float = 0.0) -> list[dict]:
-    """One row per (variant, scene, policy): ``pt replay --moving``'s rows."""
+def table(data: Path, variants, scene_names, camera_rate: float = 20.0, noise: float = 0.0,
+          online_options: dict | None = None) -> list[dict]:
+    """One row per (variant, scene, policy): ``pt replay --moving``'s rows (``online_options``: the
+    online policy's keyword arguments)."""
     from ptcore import pipeline
     from ptcore.commands.replay import replay_row
     from ptcore.episodes import read_episode
@@ -70,7 +75,8 @@ def table(data: Path, variants, scene_names, camera_rate: float = 20.0, noise: f
                 raise FileNotFoundError(f"{path}: no such scene episode")
             ep = read_episode(path)
             for policy, online in (("one-shot", False), ("online", True)):
-                res = pipeline.run(pipeline.PairSpec(demos[v.task], ep, None, config, None, use_cache=False, online=online))
+                res = pipeline.run(pipeline.PairSpec(demos[v.task], ep, None, config, None, use_cache=False, online=online,
+                                                     online_options=online_options if online else None))
                 row = replay_row(res)
                 row.update(variant=name, scene=scene, policy=policy)
                 rows.append(row)

@@ -37,6 +37,9 @@ def add_parser(subparsers):
                         "--trajectory and --video then record the online run")
     m.add_argument("--camera-rate", type=float, default=20.0, metavar="HZ",
                    help="with --moving: rate of the simulated camera's keypoints (ground truth + noise), default 20")
+    m.add_argument("--blend-time", type=float, default=None, metavar="S",
+                   help="with --moving: seconds over which the online policy switches to a new map "
+                        "(default: one camera period, 1 / --camera-rate)")
     m.add_argument("--keypoint-noise", type=float, default=0.0, metavar="MM",
                    help="with --moving: Gaussian noise on the observed tag corners, millimetres (seeded by --seed)")
     # extract = auto (the extractor by task), recorded = the episodes' /scene/keypoints only
@@ -64,6 +67,8 @@ def run(args) -> int:
             raise ValueError("--moving: compares transports; it cannot run with --no-transport")
         if not (0 < args.camera_rate <= 100):
             raise ValueError(f"--camera-rate: must be in (0, 100] Hz (the policy rate), got {args.camera_rate:g}")
+        if args.blend_time is not None and not args.blend_time >= 0:
+            raise ValueError(f"--blend-time: must be >= 0 s, got {args.blend_time:g}")
         if not args.keypoint_noise >= 0:
             raise ValueError(f"--keypoint-noise: must be >= 0 mm, got {args.keypoint_noise:g}")
         moving = motion_from_text(args.moving)
@@ -110,6 +115,10 @@ def run(args) -> int:
     return 0 if out["success"] else 3
 
 
+def _online_options(args) -> dict:
+    return {} if args.blend_time is None else {"blend_time": float(args.blend_time)}
+
+
 def _run_moving(args, config, cache, uses_cache, sink, moving):
     """The pair on the moving scene twice through the pipeline: one-shot, then online. (online
     PairResult, the printed row: ``success`` = the online run's, ``one_shot`` and ``online`` rows)."""
@@ -126,6 +135,7 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
             hooks = [LoggerHooks(PairLogger(rec, f"{name}/{kind}", rate=sink.get("rate")))] if rec is not None else []
             res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache,
                                                  use_cache=uses_cache and not online, online=online,
+                                                 online_options=_online_options(args),
                                                  video=args.video if online else None), hooks)
             if res.notes:
                 raise ValueError(f"{args.scene}: {res.notes[0]}")
@@ -134,6 +144,7 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
     out = {"task": rows["online"]["task"], "success": rows["online"]["success"],
            "moving": variant or "custom", "scene_motion": motion,
            "camera_rate": float(args.camera_rate), "keypoint_noise_mm": float(args.keypoint_noise),
+           "blend_time": args.blend_time if args.blend_time is not None else 1.0 / float(args.camera_rate),
            "one_shot_success": rows["one_shot"]["success"], "online_success": rows["online"]["success"],
            "one_shot": rows["one_shot"], "online": rows["online"]}
     return res, out

@@ -69,6 +69,7 @@ class PairSpec:
     overwrite: bool = True
     transport: bool = True     # False: refit and replay the demonstration's labels as they are
     online: bool = False       # replay the online policy (stages.online) instead of the refitted one
+    online_options: dict | None = None   # its keyword arguments (ptcore.online.OnlinePolicy: blend_time)
     video: str | Path | None = None
 
 
@@ -148,7 +149,7 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
             sim, scene_params = stages.scene_for_replay(task, s)
             cache = spec.cache if spec.use_cache else None
             if spec.online and fitted is not None:
-                r = h.call("refit", stages.online, d.episode, paired, fitted, config)
+                r = h.call("refit", stages.online, d.episode, paired, fitted, config, spec.online_options)
             else:
                 r = h.call("refit", stages.refit, episode, sim, scene_params, config, cache)
             replayed = h.call("replay", stages.replay, r, sim, scene_params, config, cache, spec.video)

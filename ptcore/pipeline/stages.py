@@ -316,15 +316,23 @@ class PairedOnlinePolicy:
         return getattr(self.policy, name)
 
 
-def online(demo: Episode, paired: Paired, fitted: Fitted, config: PipelineConfig) -> Refit:
+def online(demo: Episode, paired: Paired, fitted: Fitted, config: PipelineConfig, options: dict | None = None) -> Refit:
     """The online policy: a GP policy on the demonstration's own labels, pushed forward through the
     fitted map and re-transported as keypoints come (:class:`ptcore.online.OnlinePolicy`, paired to
-    the camera's keypoints by :class:`PairedOnlinePolicy`); nothing of it is cached (its replay
-    depends on the stream of keypoints)."""
+    the camera's keypoints by :class:`PairedOnlinePolicy`; ``options``: its keyword arguments).
+    ``blend_time`` defaults to one period of the replay's camera (``camera_rate``, 20 Hz unless
+    set): each frame's map has taken over before the next frame arrives. A longer switch is
+    restarted by every frame and the commanded map then trails the keypoints by about half of it
+    (the OnlinePolicy's own default, 0.2 s, trails a box on a 5 cm/s conveyor by 5 mm; the
+    fingers have 5 mm on each side). Nothing of it is cached (its replay depends on the stream)."""
     if demo.positions is None:
         raise ValueError(f"{episode_name(demo)}: /ee/pose: the demonstration has no pose labels for a policy")
     source_policy = GPPolicy(**config.policy_options).fit_episode(demo)
-    policy = _online_policy_class()(source_policy, paired.source.points, fitted.map)
+    from ptcore.sim.moving import DEFAULT_CAMERA_RATE
+
+    options = dict(options or {})
+    options.setdefault("blend_time", 1.0 / float(config.replay_options.get("camera_rate") or DEFAULT_CAMERA_RATE))
+    policy = _online_policy_class()(source_policy, paired.source.points, fitted.map, **options)
     return Refit(PairedOnlinePolicy(policy, paired.source), None, None)
 
 

@@ -39,8 +39,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["VARIANTS", "Variant", "SceneMotion", "KeypointCamera", "check_scene_motion", "motion_from_text",
+__all__ = ["DEFAULT_CAMERA_RATE", "VARIANTS", "Variant", "SceneMotion", "KeypointCamera", "check_scene_motion", "motion_from_text",
            "apply_scene_motion", "holding"]
+
+DEFAULT_CAMERA_RATE = 20.0  # Hz of the keypoint camera for a policy that observes (replay's camera_rate)
 
 _CONVEYOR_KEYS = {"body", "velocity", "start", "stop"}
 _DISPLACE_KEYS = {"body", "translation", "yaw_deg", "start", "duration", "pivot"}

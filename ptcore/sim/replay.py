@@ -44,7 +44,7 @@ import mujoco
 
 from ptcore._threads import single_threaded
 from ptcore.sim.metrics import TOOLS, TRACKERS
-from ptcore.sim.moving import KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
+from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.robot import (CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot,
                               quat_wxyz_to_xyzw, quat_xyzw_to_wxyz)
 
@@ -212,7 +212,7 @@ def replay(
         check_scene_motion(scene_motion)
     observes = callable(getattr(policy, "observe", None))
     if camera_rate is None and observes:
-        camera_rate = 20.0
+        camera_rate = DEFAULT_CAMERA_RATE
     if camera_rate is not None and not (np.isfinite(camera_rate) and 0 < camera_rate <= policy_rate):
         raise ValueError(f"camera_rate: must be in (0, {policy_rate:g}] Hz (the policy rate) or None, got {camera_rate!r}")
     model, data, robot = model_data if model_data is not None else task_model(task, scene_params, spec,
