@@ -68,9 +68,9 @@ class PairSpec:
     use_cache: bool = True
     overwrite: bool = True
     transport: bool = True     # False: refit and replay the demonstration's labels as they are
+    video: str | Path | None = None
     online: bool = False       # replay the online policy (stages.online) instead of the refitted one
     online_options: dict | None = None   # its keyword arguments (ptcore.online.OnlinePolicy: blend_time)
-    video: str | Path | None = None
 
 
 @dataclass
