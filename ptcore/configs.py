@@ -162,6 +162,13 @@ class ReplayConfig:
         d = self.options.get("duration")
         if d is not None and not d > 0:
             raise ValueError(f"--replay.duration: must be a positive number of seconds, got {d!r}")
+        if self.options.get("scene_motion"):
+            from ptcore.sim.moving import check_scene_motion
+
+            try:
+                check_scene_motion(self.options["scene_motion"])
+            except ValueError as exc:
+                raise ValueError(f"--replay.{exc}") from None
 
     @staticmethod
     def schema() -> dict:

@@ -73,6 +73,10 @@ def test_scene_motion_bad_input_is_one_line():
         SceneMotion({"moves": [{"body": "shelf", "velocity": [0.1, 0, 0]}]}, *task_model_and_motion[:2])
     with pytest.raises(ValueError, match="neither a variant"):
         motion_from_text("conveyer")
+    with pytest.raises(ValueError, match=r"^--moving: scene_motion\.moves\[0\]\.velocity: expected 3"):
+        motion_from_text('{"moves": [{"body": "box", "velocity": [1]}]}')
+    with pytest.raises(ValueError, match=r"^--replay\.scene_motion\.moves\[0\]: unknown keys \['speed'\]"):
+        pipeline.PipelineConfig(replay_options={"scene_motion": {"moves": [{"body": "box", "speed": 1}]}})
 
 
 def test_keypoint_camera_is_the_recipe_on_the_true_poses_plus_seeded_noise():

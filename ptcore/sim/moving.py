@@ -89,7 +89,10 @@ def motion_from_text(text: str) -> tuple[str | None, dict]:
         except json.JSONDecodeError:
             raise ValueError(f"--moving: {text!r} is neither a variant ({', '.join(sorted(VARIANTS))}), "
                              "a JSON file nor a JSON motion") from None
-    check_scene_motion(data)
+    try:
+        check_scene_motion(data)
+    except ValueError as exc:
+        raise ValueError(f"--moving: {exc}") from None
     return None, data
 
 
