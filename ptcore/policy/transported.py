@@ -32,6 +32,10 @@ from ptcore.transport import pull_orientations, push_labels
 from ptcore.rotations import project_to_so3
 
 _MAX_HALVINGS = 12  # step halvings of one damped Newton iteration before the row is given up
+# |h| below this times newton_tol where no step decreases it is psi's round-off, not a failure: an
+# ill-conditioned residual GP (the dressing tags' after a refit to noisy keypoints, alpha ~ 1e5)
+# evaluates psi to +-5e-10 m
+_STALL_FACTOR = 1e3
 
 
 @dataclass
@@ -48,6 +52,36 @@ class TransportedOutput(PolicyOutput):
     position_std: np.ndarray | None = None
     jacobian: np.ndarray | None = None
     converged: np.ndarray | None = None
+
+
+@dataclass
+class Pulled:
+    """Target states pulled back to the source (:meth:`TransportedPolicy.pull`), M rows: y (M, 3),
+    orientation (M, 4) or None (the current one in the source frame), jacobian J(y) and rotation
+    polar(J) (M, 3, 3), affine (M, 3, 3) gamma's A per row, jpsi_var (M, 3, 3) or None,
+    position_std (M, 3), converged (M,). Rows of several maps can be stacked (:meth:`stack`) and
+    sent through the source policy in one call."""
+
+    y: np.ndarray
+    orientation: np.ndarray | None
+    jacobian: np.ndarray
+    rotation: np.ndarray
+    affine: np.ndarray
+    jpsi_var: np.ndarray | None
+    position_std: np.ndarray
+    converged: np.ndarray
+
+    @staticmethod
+    def stack(parts: list["Pulled"]) -> "Pulled":
+        def cat(name, fill=None):
+            vals = [getattr(p, name) for p in parts]
+            if all(v is None for v in vals):
+                return None
+            return np.concatenate([v if v is not None else fill(p) for v, p in zip(vals, parts)])
+
+        return Pulled(y=cat("y"), orientation=cat("orientation"), jacobian=cat("jacobian"), rotation=cat("rotation"),
+                      affine=cat("affine"), jpsi_var=cat("jpsi_var", lambda p: np.zeros_like(p.jacobian)),
+                      position_std=cat("position_std"), converged=cat("converged"))
 
 
 class TransportedPolicy:
@@ -109,15 +143,24 @@ class TransportedPolicy:
         Newton's method on h(g) = g + psi(g) - x in gamma's image g = gamma(y) (so y = gamma^-1(g)),
         started at g = x, i.e. y = gamma^-1(x), the exact answer far from the keypoints where psi
         vanishes. Each step solves (I + J_psi(g)) dg = -h(g) and is halved until |h| decreases
-        (damped Newton). Where det J > 0 along the way the iteration converges quadratically
+        (damped Newton); the iteration has converged when |h| <= ``newton_tol``, or the correction
+        |dg| is, or |h| <= 1e3 ``newton_tol`` and no step decreases it (psi's own round-off: an
+        ill-conditioned residual GP evaluates to +-5e-10 m). Where det J > 0 along the way the iteration converges quadratically
         (a few steps for the tag tasks). Where it does not reach ``newton_tol`` in
-        ``newton_max_iter`` steps, or the Jacobian is singular, or no halving decreases |h| (the
+        ``newton_max_iter`` steps, or I + J_psi is singular, or no halving decreases |h| (the
         map folds, det J <= 0, between y and the start), the row falls back to y = gamma^-1(x)
         and is flagged ``converged=False``. A fold makes the preimage not unique: Newton returns
         the one it reaches from gamma^-1(x) (``predict``'s ``jacobian`` tells det J there)."""
         x = self._points(x)
         y, converged, _ = self._inverse(x)
         return y, converged
+
+    def _inverse_matrix(self, aff) -> np.ndarray:
+        """(A^-1)^T of gamma, kept while the map's gamma is the same object (a refit replaces it)."""
+        cached = getattr(self, "_a_inv", None)
+        if cached is None or cached[0] is not aff:
+            cached = self._a_inv = (aff, np.linalg.inv(aff.A_).T)
+        return cached[1]
 
     def _points(self, x) -> np.ndarray:
         return as_points("x", np.atleast_2d(np.asarray(x, dtype=np.float64)), dim=3)
@@ -135,36 +178,66 @@ class TransportedPolicy:
             g = x.copy()
             mean, jac = res.mean_and_jacobian(g)
             r = g + mean - x
-            nr = np.linalg.norm(r, axis=1)
+            nr = np.sqrt(np.sum(r * r, axis=1))
+            tol = self.newton_tol
             failed = np.zeros(m, dtype=bool)
+            small_step = np.zeros(m, dtype=bool)  # converged by the size of the correction
+            open_ = nr > tol
             eye = np.eye(3)
             for _ in range(self.newton_max_iter):
-                todo = np.flatnonzero((nr > self.newton_tol) & ~failed)
-                if len(todo) == 0:
+                if not open_.any():
                     break
-                H = eye + jac[todo]
-                singular = ~(np.abs(np.linalg.det(H)) > 1e-12)
-                failed[todo[singular]] = True
-                todo, H = todo[~singular], H[~singular]
-                step = np.linalg.solve(H, r[todo][:, :, None])[:, :, 0]
-                lam = np.ones(len(todo))
+                todo = np.flatnonzero(open_)
+                rows = slice(None) if len(todo) == m else todo  # a view when every row iterates (M = 1)
+                try:
+                    step = np.linalg.solve(eye + jac[rows], r[rows][:, :, None])[:, :, 0]
+                except np.linalg.LinAlgError:  # I + J_psi exactly singular somewhere: give those rows up
+                    bad = todo[np.linalg.det(eye + jac[todo]) == 0]
+                    bad = bad if len(bad) else todo
+                    failed[bad], open_[bad] = True, False
+                    continue
+                # a correction below the tolerance has converged: |h| is then at the round-off of psi,
+                # where no step decreases it
+                tiny = np.sqrt(np.sum(step * step, axis=1)) <= tol
+                if tiny.any():
+                    done = todo[tiny]
+                    g[done] -= step[tiny]
+                    small_step[done], open_[done] = True, False
+                    todo, step = todo[~tiny], step[~tiny]
+                    rows = todo
+                    if len(todo) == 0:
+                        continue
+                lam = 1.0
                 for _ in range(_MAX_HALVINGS):
-                    gt = g[todo] - lam[:, None] * step
+                    gt = g[rows] - lam * step
                     mt, jt = res.mean_and_jacobian(gt)
-                    rt = gt + mt - x[todo]
-                    nt = np.linalg.norm(rt, axis=1)
-                    ok = nt < nr[todo]
-                    rows = todo[ok]
-                    g[rows], mean[rows], jac[rows], r[rows], nr[rows] = gt[ok], mt[ok], jt[ok], rt[ok], nt[ok]
-                    todo, lam, step = todo[~ok], 0.5 * lam[~ok], step[~ok]
+                    rt = gt + mt - x[rows]
+                    nt = np.sqrt(np.sum(rt * rt, axis=1))
+                    ok = nt < nr[rows]
+                    if ok.all():  # the usual case: every full (or equally halved) step decreases |h|
+                        g[rows], mean[rows], jac[rows], r[rows], nr[rows] = gt, mt, jt, rt, nt
+                        open_[todo] = nt > tol
+                        todo = todo[:0]
+                        break
+                    acc = todo[ok]
+                    g[acc], mean[acc], jac[acc], r[acc], nr[acc] = gt[ok], mt[ok], jt[ok], rt[ok], nt[ok]
+                    open_[acc] = nt[ok] > tol
+                    todo, step = todo[~ok], step[~ok]
+                    # stalled at psi's round-off (a full step that does not decrease |h| there): done
+                    stalled = nr[todo] <= _STALL_FACTOR * tol
+                    if stalled.any():
+                        small_step[todo[stalled]], open_[todo[stalled]] = True, False
+                        todo, step = todo[~stalled], step[~stalled]
+                    rows = todo
                     if len(todo) == 0:
                         break
-                failed[todo] = True  # no halving decreased |h|
-            converged = (nr <= self.newton_tol) & ~failed
+                    lam = 0.5 * lam
+                failed[todo], open_[todo] = True, False  # no halving decreased |h|
+            converged = ((nr <= self.newton_tol) | small_step) & ~failed
             if not converged.all():
                 g[~converged] = x[~converged]  # gamma^-1(x)
             final = res.predict_with_jacobian(g)
-        y = (g - aff.target_mean_) @ np.linalg.inv(aff.A_).T + aff.source_mean_
+        y = (g - aff.target_mean_) @ self._inverse_matrix(aff) + aff.source_mean_
         return y, converged, final
 
     # ------------------------------------------------------------- prediction
@@ -175,38 +248,46 @@ class TransportedPolicy:
         :meth:`ptcore.policy.GPPolicy.predict` (the orientation is pulled back to the source frame
         for the source policy). Returns a :class:`TransportedOutput` (PolicyOutput's fields, same
         meaning, in the target frame)."""
+        pulled = self.pull(x, orientation)
+        out = self.source_policy.predict(pulled.y, phase, orientation=pulled.orientation, gripper=gripper)
+        return self.push(pulled, out)
+
+    def pull(self, x, orientation=None) -> "Pulled":
+        """Stage 1 of :meth:`predict`: target states -> where the source policy is asked (``Pulled``)."""
         x = self._points(x)
         m = len(x)
-        src = self.source_policy
-        tp = self.transport
-        A = tp.affine_.A_
+        A = self.transport.affine_.A_
         y, converged, final = self._inverse(x)
         if final is None:
-            std = np.zeros_like(x)
+            std, jpsi_var = np.zeros_like(x), None
             J = np.broadcast_to(A, (m, 3, 3)).copy()
-            jpsi_var = None
         else:
             _, std, jpsi, jpsi_var = final
             J = A + jpsi @ A
+        Jr = project_to_so3(J)
         q_src = None
         if orientation is not None:
-            cur = np.broadcast_to(np.asarray(orientation, dtype=np.float64), (m, 4))
-            q_src = pull_orientations(project_to_so3(J), cur)
-        out = src.predict(y, phase, orientation=q_src, gripper=gripper)
+            q_src = pull_orientations(Jr, np.broadcast_to(np.asarray(orientation, dtype=np.float64), (m, 4)))
+        return Pulled(y=y, orientation=q_src, jacobian=J, rotation=Jr, affine=np.broadcast_to(A, (m, 3, 3)),
+                      jpsi_var=jpsi_var, position_std=std, converged=converged)
 
+    def push(self, pulled: "Pulled", out) -> TransportedOutput:
+        """Stage 2 of :meth:`predict`: the source policy's output at ``pulled.y`` -> the target frame."""
+        src = self.source_policy
+        J, Jr = pulled.jacobian, pulled.rotation
         # the source's stiffness came lowered by its own uncertainty: lower by the total instead
         k_src = out.stiffness_scale
         safe = np.where(k_src > 0, k_src, 1.0)
-        pushed = push_labels(J, A, jpsi_var, velocities=out.velocity, orientations=out.orientation,
+        pushed = push_labels(J, pulled.affine, pulled.jpsi_var, velocities=out.velocity, orientations=out.orientation,
                              stiffness=out.stiffness / safe[:, None, None],
-                             damping=out.damping / np.sqrt(safe)[:, None, None])
+                             damping=out.damping / np.sqrt(safe)[:, None, None], rotation=Jr)
         vel = pushed.velocities
         JJ = J * J  # Var((J v)_i) = sum_j J_ij^2 Var(v_j) for independent axes
-        epistemic = np.einsum("mij,mj->mi", JJ, out.epistemic_var)
-        label_var = np.einsum("mij,mj->mi", JJ, out.label_var) + pushed.velocity_var
+        epistemic = (JJ @ out.epistemic_var[:, :, None])[:, :, 0]
+        label_var = (JJ @ out.label_var[:, :, None])[:, :, 0] + pushed.velocity_var
         total = epistemic + label_var
         a, b = src.channels_["velocity"]
-        prior = np.einsum("mij,j->mi", JJ, src.channel_scale_[a:b] ** 2).sum(1)
+        prior = (JJ @ src.channel_scale_[a:b] ** 2).sum(1)
         uncertainty = np.sqrt(np.clip(total.sum(1) / prior, 0.0, 1.0))
         k_scale = src.stiffness_scale(uncertainty)
         K = pushed.stiffness * k_scale[:, None, None]
@@ -215,8 +296,8 @@ class TransportedPolicy:
         delta = np.clip(np.linalg.solve(K, (D @ vel[:, :, None]))[:, :, 0], -limit, limit)
         return TransportedOutput(
             velocity=vel,
-            gp_velocity=np.einsum("mij,mj->mi", J, out.gp_velocity),
-            stabilization=np.einsum("mij,mj->mi", J, out.stabilization),
+            gp_velocity=(J @ out.gp_velocity[:, :, None])[:, :, 0],
+            stabilization=(J @ out.stabilization[:, :, None])[:, :, 0],
             attractor_delta=delta,
             phase_rate=out.phase_rate,
             support=out.support,
@@ -229,14 +310,14 @@ class TransportedPolicy:
             label_var=label_var,
             total_var=total,
             uncertainty=uncertainty,
-            source_position=y,
-            position_std=std,
+            source_position=pulled.y,
+            position_std=pulled.position_std,
             jacobian=J,
-            converged=converged,
+            converged=pulled.converged,
         )
 
     def __repr__(self) -> str:
         return f"TransportedPolicy({self.source_policy.__class__.__name__}, {self.transport!r})"
 
 
-__all__ = ["TransportedPolicy", "TransportedOutput"]
+__all__ = ["TransportedPolicy", "TransportedOutput", "Pulled"]
