@@ -129,7 +129,8 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
     name = pair_name(args.demo, args.scene)
     runs = (("one_shot", False), ("online", True))
     rows, res = {}, None
-    layout = run_blueprint([(f"{name}/{kind}", None) for kind, _ in runs], summary=False) if sink else None
+    # the online run's tabs first: the keypoints and the lattice moving on the timeline
+    layout = run_blueprint([(f"{name}/{kind}", None) for kind, _ in runs[::-1]], summary=False) if sink else None
     with recording(sink, blueprint=layout, name=f"{name} moving") as rec:
         for kind, online in runs:
             hooks = [LoggerHooks(PairLogger(rec, f"{name}/{kind}", rate=sink.get("rate")))] if rec is not None else []

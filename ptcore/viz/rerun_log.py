@@ -16,7 +16,7 @@ Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
                                           ellipsoids, frames, stiffness, and the moving end effector
     P/world/replay/{path,ee}         the executed replay
     P/world/stream/keypoints         a moving scene: the keypoints the simulated camera observed, on the timeline
-    P/world/deformation/online       the lattice under the online policy's map at each map update (timeline)
+    P/world/deformation/online       the lattice under the online policy's map at its updates (timeline, red)
     P/plots/{std/position,std/velocity,det_J}   along the labels
     P/replay/{force/{norm,x,y,z},uncertainty}  contact force on the arm, the policy's uncertainty
 
@@ -52,6 +52,7 @@ SOURCE_RGB = (66, 133, 244)      # demonstration scene
 TARGET_RGB = (244, 160, 0)       # new scene
 DEMO_RGB = (120, 144, 156)
 REPLAY_RGB = (52, 168, 83)
+ONLINE_RGB = (229, 57, 53)       # the online policy's map
 
 
 class RerunSink(dict):
@@ -429,8 +430,8 @@ class PairLogger:
         K = np.asarray(traj["keypoints"], float)
         n = K.shape[1]
         self.rec.send_columns(f"{self.prefix}/world/stream/keypoints", indexes=[rr.TimeColumn("time", duration=t)],
-                              columns=rr.Points3D.columns(positions=K.reshape(-1, 3),
-                                                          radii=np.full(len(t) * n, 0.003)).partition(np.full(len(t), n)))
+                              columns=rr.Points3D.columns(positions=K.reshape(-1, 3), radii=np.full(len(t) * n, 0.003),
+                                                          colors=np.tile(TARGET_RGB, (len(t) * n, 1))).partition(np.full(len(t), n)))
         self.has["stream"] = True
         updates = np.asarray(traj.get("map_update_t", ()), float)
         tp = getattr(self, "_tp", None)
@@ -453,11 +454,11 @@ class PairLogger:
                 fit = tp.copy().refit(target)
             except ValueError:  # a map method without a warm refit: no online lattice
                 break
-            mapped, std = fit.predict(flat, return_std=True)
-            line_std = np.linalg.norm(std, axis=1).reshape(len(self._lines), m).mean(1)
+            mapped = fit.predict(flat)
             self.rec.set_time("time", duration=float(tu))
+            # one colour (the one-shot's lattice beside it is coloured by the map's std)
             self.rec.log(f"{self.prefix}/world/deformation/online",
-                         rr.LineStrips3D(list(mapped.reshape(len(self._lines), m, 3)), colors=_colormap(line_std), radii=0.0008))
+                         rr.LineStrips3D(list(mapped.reshape(len(self._lines), m, 3)), colors=ONLINE_RGB, radii=0.0008))
         self.rec.reset_time()
         self.has["online_lattice"] = True
 
