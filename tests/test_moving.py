@@ -168,3 +168,22 @@ def test_pt_replay_moving_end_to_end(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert err == ["pt replay: error: --moving: compares transports; it cannot run with --no-transport",
                    "pt replay: error: scene_motion.moves[0]: the scene has no body 'crate'"]
+
+
+def test_bench_moving_table_counts_the_rescues_and_refuses_an_existing_json(tmp_path):
+    from ptcore.bench.moving import format_table
+    from ptcore.cli import main
+
+    def row(scene, policy, ok):
+        return {"variant": "conveyor-5", "scene": scene, "policy": policy, "success": ok, "position_error": 0.01,
+                "yaw_error_deg": 1.0, "grasp_success": ok, "motion_box_held_t": 3.6, "map_updates": 309.0}
+
+    rows = [row("scene_0", "one-shot", False), row("scene_0", "online", True), row("scene_1", "one-shot", False),
+            row("scene_1", "online", False), row("scene_2", "one-shot", True), row("scene_2", "online", True)]
+    text = format_table(rows)
+    assert "| scene_1 | online | NO | 0.01 | 1 | False | 3.6 | 309 |" in text
+    assert ("one-shot: 1/3 successful; online: 2/3; online succeeds where the one-shot fails: 1/2 (not on scene_1)"
+            in text)
+    out = tmp_path / "bench.json"
+    out.write_text("{}")
+    assert main(["bench", "moving", "--json", str(out)]) == 1 and out.read_text() == "{}"

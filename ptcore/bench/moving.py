@@ -27,24 +27,35 @@ def add_arguments(p):
     p.add_argument("--blend-time", type=float, default=None, metavar="S",
                    help="the online policy's map switch time (default: one camera period, 1 / --camera-rate)")
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
 
 
 def run(args) -> int:
+    import json
+
     from ptcore.bench._common import machine_info, print_machine
+    from ptcore.io import OutputExistsError, atomic_write_text, jsonable
     from ptcore.sim.moving import VARIANTS
 
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
         raise ValueError(f"--variants: {', '.join(unknown)}: not one of {', '.join(sorted(VARIANTS))}")
+    if args.json and args.json.exists() and not args.overwrite:  # before the minutes of replays, not after
+        raise OutputExistsError(f"{args.json}: exists; pass --overwrite to replace it")
     print_machine()
+    try:
+        load = Path("/proc/loadavg").read_text().split()[:3]
+    except OSError:
+        load = []
+    if load:
+        print(f"load average before: {' '.join(load)}")
     online = {} if args.blend_time is None else {"blend_time": float(args.blend_time)}
     rows = table(args.data, args.variants, args.scenes, args.camera_rate, args.keypoint_noise / 1000.0, online)
     print(format_table(rows))
     if args.json:
-        from ptcore.sim.replay import write_json
-
-        write_json({"machine": machine_info(), "camera_rate": args.camera_rate, "keypoint_noise_mm": args.keypoint_noise,
-                    "blend_time": args.blend_time, "rows": rows}, args.json)
+        result = {"machine": machine_info(), "load": load, "camera_rate": args.camera_rate,
+                  "keypoint_noise_mm": args.keypoint_noise, "blend_time": args.blend_time, "rows": rows}
+        atomic_write_text(args.json, json.dumps(jsonable(result), indent=2, default=str), overwrite=args.overwrite)
     return 0
 
 
