@@ -412,7 +412,7 @@ def log_replay_states(
                                                              line_radii=np.full(n, 0.0008)))
     frames = 0
     if camera is not None:
-        frames = _log_camera(rec, model, data, t, Q, root, timeline, camera, camera_rate, camera_size)
+        frames = _log_camera(rec, model, data, t, Q, root, timeline, camera, camera_rate, camera_size, MP, MQ)
     return {"rate": rate, "ticks": n, "bodies": bodies, "contacts": n_contacts, "camera_frames": frames}
 
 
@@ -440,7 +440,7 @@ def log_replay_scene(rec, model: mujoco.MjModel, replay, root: str, rate: float 
                              mocap_pos=field("mocap_pos"), mocap_quat=field("mocap_quat"), **options)
 
 
-def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size) -> int:
+def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size, MP=None, MQ=None) -> int:
     import rerun as rr
 
     try:
@@ -457,6 +457,8 @@ def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size) -> i
         frames = 0
         for i in _ticks(t, rate):
             data.qpos[:] = Q[i]
+            if MP is not None:
+                data.mocap_pos[:], data.mocap_quat[:] = MP[i], MQ[i]
             mujoco.mj_kinematics(model, data)
             mujoco.mj_camlight(model, data)
             renderer.update_scene(data, camera=cam)
