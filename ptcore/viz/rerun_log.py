@@ -15,6 +15,8 @@ Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
                                           transported labels coloured and sized by their std, 2-sigma
                                           ellipsoids, frames, stiffness, and the moving end effector
     P/world/replay/{path,ee}         the executed replay
+    P/world/stream/keypoints         a moving scene: the keypoints the simulated camera observed, on the timeline
+    P/world/deformation/online       the lattice under the online policy's map at its updates (timeline, red)
     P/plots/{std/position,std/velocity,det_J}   along the labels
     P/replay/{force/{norm,x,y,z},uncertainty}  contact force on the arm, the policy's uncertainty
 
@@ -55,6 +57,7 @@ FUSED_RGB = (255, 255, 255)
 # the library's score components, as bar series (the score is their sum)
 SCORE_BARS = (("score", (158, 158, 158)), ("keypoint_rmse", (66, 133, 244)), ("position_std", (244, 160, 0)),
               ("displacement_std", (171, 71, 188)), ("affine_rmse", (0, 172, 193)))
+ONLINE_RGB = (229, 57, 53)       # the online policy's map
 
 
 class RerunSink(dict):
@@ -322,10 +325,12 @@ class PairLogger:
         self._log("world/correspondences", rr.LineStrips3D(np.stack([S, T], axis=1), colors=(200, 200, 200), radii=0.001))
         self._tp = tp
         self._S = S
+        self._source_ids = [str(i) for i in source.ids]
+        self._lines = None
 
     def _deformation(self, tp, extra_points: np.ndarray) -> None:
         rr = self.rr
-        lines = _lattice(np.vstack([self._S, extra_points]), n=5)
+        lines = self._lines = _lattice(np.vstack([self._S, extra_points]), n=5)
         flat = np.concatenate(lines)
         mapped, std = tp.predict(flat, return_std=True)
         n = len(lines[0])
@@ -381,9 +386,11 @@ class PairLogger:
                                   columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
 
     # ---- stage 4: the replay
-    def replay(self, metrics: dict, traj: dict, scene: str | None = None, scene_params: dict | None = None) -> None:
+    def replay(self, metrics: dict, traj: dict, scene: str | None = None, scene_params: dict | None = None,
+               scene_motion: dict | None = None) -> None:
         """The replayed path, force and uncertainty series; with ``scene`` and the recorded model state
-        (``traj["qpos"]``) the simulated robot, tool and objects moving on the same time line."""
+        (``traj["qpos"]``) the simulated robot, tool and objects moving on the same time line; a moving
+        scene's keypoint stream and map updates (:meth:`stream`)."""
         rr = self.rr
         if not traj or "positions" not in traj or not len(traj["positions"]):
             return
@@ -411,9 +418,54 @@ class PairLogger:
             from ptcore.sim.replay import task_model
             from ptcore.viz.mujoco_scene import log_replay_scene
 
-            model, _, _ = task_model(scene, scene_params)
+            model, _, _ = task_model(scene, scene_params, scene_motion=scene_motion)
             log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate)
             self.has["sim"] = True
+        if traj.get("keypoint_t") is not None and len(traj["keypoint_t"]):
+            self.stream(traj)
+
+    def stream(self, traj: dict, max_lattices: int = 100, min_change: float = 5e-4) -> None:
+        """The observed keypoints at their frames' times, and at the map updates whose keypoints moved
+        by more than ``min_change`` m from the last lattice drawn (at most ``max_lattices``) the
+        lattice of the transport view under the pair's map warm-refitted to that frame's keypoints
+        (:meth:`ptcore.PolicyTransport.refit`, as the online policy refits it; the blend between two
+        maps is not drawn)."""
+        rr = self.rr
+        t = np.asarray(traj["keypoint_t"], float)
+        K = np.asarray(traj["keypoints"], float)
+        n = K.shape[1]
+        self.rec.send_columns(f"{self.prefix}/world/stream/keypoints", indexes=[rr.TimeColumn("time", duration=t)],
+                              columns=rr.Points3D.columns(positions=K.reshape(-1, 3), radii=np.full(len(t) * n, 0.003),
+                                                          colors=np.tile(TARGET_RGB, (len(t) * n, 1))).partition(np.full(len(t), n)))
+        self.has["stream"] = True
+        updates = np.asarray(traj.get("map_update_t", ()), float)
+        tp = getattr(self, "_tp", None)
+        if not len(updates) or tp is None or self._lines is None or "keypoint_ids" not in traj:
+            return
+        index = {str(i): k for k, i in enumerate(traj["keypoint_ids"])}
+        if any(i not in index for i in self._source_ids):
+            return
+        order = [index[i] for i in self._source_ids]
+        flat = np.concatenate(self._lines)
+        m = len(self._lines[0])
+        last, drawn = None, 0
+        for tu in updates:
+            frame = int(np.clip(np.searchsorted(t, tu + 1e-9) - 1, 0, len(t) - 1))
+            target = K[frame][order]
+            if drawn >= max_lattices or (last is not None and np.abs(target - last).max() <= min_change):
+                continue
+            last, drawn = target, drawn + 1
+            try:
+                fit = tp.copy().refit(target)
+            except ValueError:  # a map method without a warm refit: no online lattice
+                break
+            mapped = fit.predict(flat)
+            self.rec.set_time("time", duration=float(tu))
+            # one colour (the one-shot's lattice beside it is coloured by the map's std)
+            self.rec.log(f"{self.prefix}/world/deformation/online",
+                         rr.LineStrips3D(list(mapped.reshape(len(self._lines), m, 3)), colors=ONLINE_RGB, radii=0.0008))
+        self.rec.reset_time()
+        self.has["online_lattice"] = True
 
     # ---- a library of demonstrations: the ranking and, fused, where the sources disagree
     def library(self, ranking, transports: dict | None = None, fusion=None) -> None:
@@ -516,6 +568,8 @@ class LoggerHooks:
             lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"))
         elif stage == "library":
             lg.library(value, ctx.get("transports"), ctx.get("fusion"))
+            lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"),
+                      scene_motion=ctx.get("scene_motion"))
         elif stage == "metrics":
             lg.metrics(value)
 
