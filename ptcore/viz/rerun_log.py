@@ -565,11 +565,10 @@ class LoggerHooks:
         elif stage == "transport":
             lg.transport(ctx["demo"].episode, value.episode, value.result, ctx["map"])
         elif stage == "replay":
-            lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"))
-        elif stage == "library":
-            lg.library(value, ctx.get("transports"), ctx.get("fusion"))
             lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"),
                       scene_motion=ctx.get("scene_motion"))
+        elif stage == "library":
+            lg.library(value, ctx.get("transports"), ctx.get("fusion"))
         elif stage == "metrics":
             lg.metrics(value)
 
