@@ -31,6 +31,7 @@ Shapes: M query points; N labels after subsampling.
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -86,6 +87,84 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     w1 = np.where(small, t, np.sin(t * theta) / np.where(small, 1.0, sin))
     q = w0[:, None] * q0 + w1[:, None] * q1
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _spd_one(triu: np.ndarray, min_eig: float) -> np.ndarray:
+    """:func:`_spd` of one matrix given by its upper triangle (6,): the symmetric matrix itself when
+    no eigenvalue lies below ``min_eig`` by more than rounding (Sylvester's criterion on
+    M - (min_eig - tol) I: the clipping would change it by less than tol), else the
+    eigen-decomposition. A mean of constant labels sits at min_eig itself."""
+    a, b, c, d, e, f = triu.tolist()  # [[a b c] [b d e] [c e f]]
+    shift = min_eig - 1e-14 * (abs(a) + abs(d) + abs(f))
+    A, Dd, F = a - shift, d - shift, f - shift
+    M = np.array([[a, b, c], [b, d, e], [c, e, f]])
+    if A > 0.0 and A * Dd - b * b > 0.0 and A * (Dd * F - e * e) - b * (b * F - e * c) + c * (b * e - Dd * c) > 0.0:
+        return M
+    return _spd(M, min_eig)
+
+
+def _solve_spd3(K: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """K^-1 r for one symmetric positive definite 3 x 3 K (Cholesky on scalars)."""
+    (k00, k01, k02), (_, k11, k12), (_, _, k22) = K.tolist()
+    l00 = math.sqrt(k00)
+    l10, l20 = k01 / l00, k02 / l00
+    l11 = math.sqrt(k11 - l10 * l10)
+    l21 = (k12 - l20 * l10) / l11
+    l22 = math.sqrt(k22 - l20 * l20 - l21 * l21)
+    r0, r1, r2 = r.tolist()
+    z0 = r0 / l00
+    z1 = (r1 - l10 * z0) / l11
+    z2 = (r2 - l20 * z0 - l21 * z1) / l22
+    x2 = z2 / l22
+    x1 = (z1 - l21 * x2) / l11
+    x0 = (z0 - l10 * x1 - l20 * x2) / l00
+    return np.array([x0, x1, x2])
+
+
+def _slerp_one(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
+    """:func:`slerp` of one pair (4,) with fraction t."""
+    dot = float(q0 @ q1)
+    if dot < 0:
+        q1 = -q1
+    dot = min(abs(dot), 1.0)
+    theta = math.acos(dot)
+    sin = math.sin(theta)
+    if sin < 1e-8:
+        w0, w1 = 1.0 - t, t
+    else:
+        w0, w1 = math.sin((1.0 - t) * theta) / sin, math.sin(t * theta) / sin
+    q = w0 * q0 + w1 * q1
+    return q / math.sqrt(float(q @ q))
+
+
+class _OneQuery:
+    """What :meth:`GPPolicy._predict_one` reads at every query, laid out once per fitted GP."""
+
+    def __init__(self, policy: "GPPolicy"):
+        from scipy.linalg.blas import dtrsv
+
+        gp = policy.gp_
+        self.gp, self.alpha = gp, gp.alpha_
+        self.U = np.ascontiguousarray(gp.U_)
+        self.U_sq = (self.U * self.U).sum(1)
+        self.L = np.asfortranarray(gp.chol_[0])  # LAPACK's layout: no copy per call
+        # (K + noise I) = L L^T (lower) or U^T U: solve the factor that comes first, then its transpose
+        self.lower = int(bool(gp.chol_[1]))
+        self.forward = 0 if self.lower else 1
+        self.trsv = dtrsv
+        self.length_scales = policy.length_scales_
+        self.scale, self.mean = policy.channel_scale_, policy.channel_mean_
+        ch = policy.channels_
+        span = lambda name: slice(*ch[name]) if name in ch else None
+        self.vel, self.support = span("velocity"), ch["support"][0]
+        self.rate = ch["phase_rate"][0]
+        self.orientation, self.stiffness, self.damping = span("orientation"), span("stiffness"), span("damping")
+        self.gripper = ch["gripper"][0] if "gripper" in ch else None
+        v_scale = policy.channel_scale_[self.vel]
+        self.v_scale_sq = v_scale**2
+        self.v_scale_sq_sum = float(self.v_scale_sq.sum())
+        self.velocity_var = policy.velocity_var_
+        self.has_label_var = bool(np.any(policy.velocity_var_))
 
 
 @dataclass
@@ -185,6 +264,11 @@ class GPPolicy:
         self.min_stiffness_fraction = min_stiffness_fraction
         self.default_stiffness = default_stiffness
         self.default_damping = default_damping
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_one_query", None)  # derived from the fitted state, rebuilt on the next query
+        return state
 
     # ------------------------------------------------------------------ fitting
     def fit(
@@ -399,6 +483,13 @@ class GPPolicy:
         blended from them towards the GP's by the support (so far from the data nothing rotates).
         """
         self._check_fitted()
+        x = np.asarray(x, dtype=np.float64)
+        if x.size == 3 and np.size(phase) == 1 and (orientation is None or np.size(orientation) == 4) \
+                and (gripper is None or np.size(gripper) == 1):
+            return self._predict_one(x.reshape(3), float(np.reshape(phase, -1)[0]), orientation, gripper)
+        return self._predict_batch(x, phase, orientation, gripper)
+
+    def _predict_batch(self, x, phase, orientation=None, gripper=None) -> PolicyOutput:
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
         m = len(x)
         s = np.broadcast_to(np.asarray(phase, dtype=np.float64), (m,))
@@ -465,6 +556,88 @@ class GPPolicy:
             total_var=total,
             uncertainty=uncertainty,
         )
+
+    def _predict_one(self, x: np.ndarray, s: float, orientation=None, gripper=None) -> PolicyOutput:
+        """:meth:`predict` at one query (x (3,), s), the same numbers (to rounding) at a fraction of
+        the cost: a replay asks 100 times a simulated second. One pass over the labels gives the
+        kernel row, its gradient and the label-variance weights; the variance solve calls LAPACK's
+        triangular solves directly; the 3 x 3 algebra runs on scalars (the eigen-decomposition of
+        the SPD projection only when an eigenvalue needs clipping)."""
+        c = self._one_query_cache()
+        u = np.empty(4)
+        u[:3] = x
+        u[3] = s
+        u /= c.length_scales
+        diff = u - c.U  # (N, 4)
+        # the kernel as se_kernel evaluates it (|u|^2 + |u_i|^2 - 2 u.u_i), for the same rounding
+        d2 = (u * u).sum() + c.U_sq - 2.0 * (c.U @ u)
+        k = np.exp(-0.5 * np.maximum(d2, 0.0, out=d2), out=d2)
+        y = (k @ c.alpha) * c.scale + c.mean  # every channel, in its own units
+        z = c.trsv(c.L, k, lower=c.lower, trans=c.forward)  # the two triangular solves of cho_solve,
+        w = c.trsv(c.L, z, lower=c.lower, trans=1 - c.forward)  # one vector each: half its cost
+        var = min(max(1.0 - float(k @ w), 0.0), 1.0)
+        grad_var = 2.0 * ((k * w) @ diff)  # -2 sum_i dk_i/du w_i, dk_i/du = -k_i (u - u_i)
+        gp_vel = y[c.vel]
+        stab = -(self.stabilization / _GRAD_PEAK) * grad_var[:3]
+        vel = gp_vel + stab
+        nominal_rate = 1.0 / self.duration_
+        rate = float(y[c.rate]) - (self.phase_stabilization * nominal_rate / _GRAD_PEAK) * float(grad_var[3])
+        support = min(max(float(y[c.support]), 0.0), 1.0)
+        epistemic = var * c.v_scale_sq
+        if c.has_label_var:
+            d2l = np.einsum("nd,nd->n", diff, diff)
+            wl = np.exp(-0.5 * (d2l - d2l.min()))
+            label_var = (wl @ c.velocity_var) / wl.sum()
+        else:
+            label_var = np.zeros(3)
+        total = epistemic + label_var
+        uncertainty = math.sqrt(min(max(float(total.sum()) / c.v_scale_sq_sum, 0.0), 1.0))
+        k_scale = 1.0
+        if self.lower_stiffness and uncertainty > self.uncertainty_threshold:
+            frac = min(max((1.0 - uncertainty) / (1.0 - self.uncertainty_threshold), 0.0), 1.0)
+            k_scale = self.min_stiffness_fraction + (1 - self.min_stiffness_fraction) * frac
+        K = _spd_one(y[c.stiffness], self.stiffness_min_eig_) if c.stiffness is not None else self.default_stiffness_.copy()
+        D = _spd_one(y[c.damping], self.damping_min_eig_) if c.damping is not None else self.default_damping_.copy()
+        K *= k_scale
+        D *= math.sqrt(k_scale)
+        delta = np.clip(_solve_spd3(K, D @ vel), -self.attractor_limit, self.attractor_limit)
+
+        q = None
+        if c.orientation is not None:
+            q = y[c.orientation]
+            q = q / max(math.sqrt(float(q @ q)), 1e-12)
+            if orientation is not None:
+                q = _slerp_one(np.asarray(orientation, dtype=np.float64).reshape(4), q, support)
+            q = q[None]
+        g = None
+        if c.gripper is not None:
+            g = float(y[c.gripper])
+            if gripper is not None:
+                g = g + (1.0 - support) * float(np.reshape(gripper, -1)[0])
+            g = np.array([g])
+        return PolicyOutput(
+            velocity=vel[None],
+            gp_velocity=gp_vel[None],
+            stabilization=stab[None],
+            attractor_delta=delta[None],
+            phase_rate=np.array([rate]),
+            support=np.array([support]),
+            orientation=q,
+            stiffness=K[None],
+            damping=D[None],
+            stiffness_scale=np.array([k_scale]),
+            gripper=g,
+            epistemic_var=epistemic[None],
+            label_var=label_var[None],
+            total_var=total[None],
+            uncertainty=np.array([uncertainty]),
+        )
+
+    def _one_query_cache(self) -> "_OneQuery":
+        c = getattr(self, "_one_query", None)
+        if c is None or c.gp is not self.gp_ or c.alpha is not self.gp_.alpha_:
+            c = self._one_query = _OneQuery(self)
+        return c
 
     def _label_var(self, U: np.ndarray) -> np.ndarray:
         # Normalised kernel weights (Nadaraya-Watson) in log space: far from all labels this tends

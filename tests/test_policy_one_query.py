@@ -1,0 +1,129 @@
+"""GPPolicy.predict at one query (the replay's path, 100 times a simulated second) gives the batch
+path's numbers: every output field, with and without orientation and gripper channels and
+arguments, near and far from the labels, with transported-label variance, with the SPD
+projection clipping, and with the stiffness lowered."""
+
+import copy
+import pickle
+
+import numpy as np
+import pytest
+
+from ptcore.policy import GPPolicy
+from ptcore.sim.scripted import reshelving_demo
+
+FIELDS = ("velocity", "gp_velocity", "stabilization", "attractor_delta", "phase_rate", "support", "orientation",
+          "stiffness", "damping", "stiffness_scale", "gripper", "epistemic_var", "label_var", "total_var", "uncertainty")
+
+
+def _queries(policy, n=240, seed=0):
+    """Queries on the labels, 3 mm, 3 cm, 20 cm and 1 m off them, phases around the labels' and
+    beyond [0, 1]; random current orientations (xyzw) and gripper openings."""
+    rng = np.random.default_rng(seed)
+    j = rng.integers(len(policy.X_), size=n)
+    spread = np.array([0.0, 0.003, 0.03, 0.2, 1.0])[np.arange(n) % 5]
+    X = policy.X_[j] + rng.normal(0.0, 1.0, (n, 3)) * spread[:, None]
+    S = np.clip(policy.phases_[j] + rng.normal(0.0, 0.05, n), -0.1, 1.1)
+    Q = rng.normal(size=(n, 4))
+    Q /= np.linalg.norm(Q, axis=1, keepdims=True)
+    G = rng.uniform(0.0, 0.08, n)
+    return X, S, Q, G
+
+
+def _assert_one_query_is_batch(policy, orientation: bool, gripper: bool, seed=0):
+    X, S, Q, G = _queries(policy, seed=seed)
+    one, batch = [], []
+    for i in range(len(X)):
+        kw = {}
+        if orientation:
+            kw["orientation"] = Q[i]
+        if gripper:
+            kw["gripper"] = G[i]
+        one.append(policy.predict(X[i], S[i], **kw))
+        batch.append(policy._predict_batch(X[i][None], np.array([S[i]]),
+                                           **{k: np.atleast_1d(v)[None] if k == "orientation" else np.atleast_1d(v)
+                                              for k, v in kw.items()}))
+    for f in FIELDS:
+        a, b = [getattr(o, f) for o in one], [getattr(o, f) for o in batch]
+        if b[0] is None:
+            assert all(v is None for v in a + b), f
+            continue
+        a, b = np.concatenate(a), np.concatenate(b)
+        assert a.shape == b.shape, f
+        # relative to the field's size over the queries (a field far from the labels is ~0)
+        scale = np.abs(b).max()
+        assert np.abs(a - b).max() <= 1e-12 * max(scale, 1e-300), f"{f}: {np.abs(a - b).max() / scale:.3g} relative"
+    return one, batch
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return reshelving_demo()
+
+
+@pytest.fixture(scope="module")
+def full_policy(demo):
+    """Every channel (velocity, phase rate, support, orientation, stiffness, damping, gripper) and a
+    transported-label variance that varies along the demonstration."""
+    n = len(demo["positions"])
+    var = (1e-4 * (1.0 + np.sin(np.linspace(0.0, 6.0, n)))[:, None] * np.array([1.0, 2.0, 0.5]))
+    return GPPolicy().fit(**demo, velocity_var=var)
+
+
+@pytest.mark.parametrize("orientation,gripper", [(True, True), (False, False), (True, False), (False, True)])
+def test_one_query_equals_batch_every_channel(full_policy, orientation, gripper):
+    one, _ = _assert_one_query_is_batch(full_policy, orientation, gripper)
+    scale = np.concatenate([o.stiffness_scale for o in one])
+    assert (scale < 1.0).any() and (scale == 1.0).any()  # the lowering rule acted on some queries only
+    assert np.concatenate([o.label_var for o in one]).min() > 0
+
+
+def test_one_query_equals_batch_without_orientation_and_gripper_channels(demo):
+    policy = GPPolicy(lower_stiffness=False).fit(demo["positions"], demo["velocities"], stamps=demo["stamps"])
+    assert set(policy.channels_) == {"velocity", "phase_rate", "support"}
+    one, _ = _assert_one_query_is_batch(policy, orientation=True, gripper=True)
+    assert all(o.orientation is None and o.gripper is None for o in one)
+    np.testing.assert_array_equal(one[0].stiffness[0], policy.default_stiffness_)
+
+
+def test_one_query_equals_batch_where_the_spd_projection_clips(demo):
+    # varying stiffness labels, and a floor above some of the GP mean's eigenvalues: both branches
+    rng = np.random.default_rng(3)
+    n = len(demo["positions"])
+    R = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    K = R @ (rng.uniform(200.0, 1000.0, (n, 3))[:, :, None] * np.swapaxes(R, 1, 2))
+    policy = GPPolicy().fit(**dict(demo, stiffness=K))
+    policy.stiffness_min_eig_ = 450.0
+    X, S, _, _ = _queries(policy)
+    out = policy._predict_batch(X, S)
+    lowest = np.linalg.eigvalsh(out.stiffness / out.stiffness_scale[:, None, None])[:, 0]
+    assert (np.abs(lowest - 450.0) < 1e-9).sum() > 10 and (lowest > 450.0 + 1e-6).sum() > 10  # clipped, and not
+    _assert_one_query_is_batch(policy, orientation=True, gripper=True)
+
+
+def test_one_query_shapes_and_argument_forms(full_policy):
+    x, s = full_policy.X_[40], full_policy.phases_[40]
+    q = full_policy.start_orientation_
+    a = full_policy.predict(x, s, orientation=q, gripper=0.03)
+    b = full_policy.predict(x[None], np.array([s]), orientation=q[None], gripper=np.array([0.03]))
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert a.velocity.shape == (1, 3) and a.stiffness.shape == (1, 3, 3) and a.orientation.shape == (1, 4)
+    assert a.phase_rate.shape == a.gripper.shape == a.uncertainty.shape == (1,)
+    # several queries still take the batch path, and agree with one query at a time to rounding
+    m = full_policy.predict(full_policy.X_[:5], full_policy.phases_[:5])
+    for i in range(5):
+        np.testing.assert_allclose(full_policy.predict(full_policy.X_[i], full_policy.phases_[i]).velocity[0],
+                                   m.velocity[i], rtol=1e-9, atol=1e-12)
+
+
+def test_one_query_follows_a_refit_and_pickles(demo, full_policy):
+    policy = copy.deepcopy(full_policy)
+    x, s = policy.X_[10] + 0.01, policy.phases_[10]
+    before = policy.predict(x, s).velocity
+    clone = pickle.loads(pickle.dumps(policy))  # the per-query cache is not part of the state
+    assert "_one_query" not in clone.__dict__
+    np.testing.assert_array_equal(clone.predict(x, s).velocity, before)
+    policy.fit(demo["positions"][::-1], -demo["velocities"][::-1], stamps=demo["stamps"])
+    np.testing.assert_allclose(policy.predict(x, s).velocity, policy._predict_batch(x[None], [s]).velocity, rtol=1e-12, atol=1e-15)
+    assert not np.allclose(policy.predict(x, s).velocity, before)
