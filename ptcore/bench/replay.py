@@ -1,9 +1,11 @@
-"""``pt bench replay``: simulation speed of one Panda at 1 kHz, and (``--table``) the metrics of
-every scene of the sample dataset for the transported policy and the untransported one.
+"""``pt bench replay``: simulation speed of one Panda, and (``--table``) the metrics of every scene
+of the sample dataset for the transported policy and the untransported one.
 
-Speed: simulated seconds per wall second of :func:`ptcore.sim.replay.replay` (impedance
-controller every 1 ms step, GP policy at 100 Hz, task metrics), median of ``--repeat`` runs of a
-scripted reshelving demonstration in the default scene, one BLAS thread.
+Speed: simulated seconds per wall second of :func:`ptcore.sim.replay.replay` with its default
+controller (``native``: MuJoCo evaluates the impedance law in every 1 ms step, Python runs the GP
+policy and the task metrics at 100 Hz), median of ``--repeat`` runs of a scripted reshelving
+demonstration in the default scene, one BLAS thread; and bare ``mj_step`` on the same model.
+``pt bench sim`` times each task's sample pair with both controllers.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from pathlib import Path
 from ptcore.configs import KEYPOINT_METHODS
 
 NAME = "replay"
-HELP = "replay speed (sim s per wall s, one arm at 1 kHz); --table: metrics on data/<task>/scene_*.mcap"
+HELP = "replay speed (sim s per wall s, native controller, 100 Hz policy); --table: metrics on data/<task>/scene_*.mcap"
 
 
 def _table_columns(task: str) -> tuple:
@@ -49,7 +51,7 @@ def run(args) -> int:
     else:
         result["speed"] = speed(args.repeat, args.seconds)
         s = result["speed"]
-        print(f"replay, one Panda, 1 kHz control, 100 Hz GP policy ({s['n_labels']} labels): "
+        print(f"replay, one Panda, {s['controller']} controller (1 ms steps), 100 Hz GP policy ({s['n_labels']} labels): "
               f"{s['median_rtf']:.2f} simulated s per wall s (median of {args.repeat}; runs {', '.join(f'{r:.2f}' for r in s['rtf'])})")
         print(f"  of which bare mj_step: {s['mj_step_rtf']:.1f} sim s / wall s")
     if args.json:
@@ -82,7 +84,8 @@ def speed(repeat: int, seconds: float) -> dict:
             mujoco.mj_step(model, data)
         bare = n * model.opt.timestep / (time.perf_counter() - t0)
     rtf_sorted = sorted(rtf)
-    return {"rtf": rtf, "median_rtf": rtf_sorted[len(rtf) // 2], "mj_step_rtf": bare, "seconds": seconds, "n_labels": policy.n_labels_}
+    return {"rtf": rtf, "median_rtf": rtf_sorted[len(rtf) // 2], "mj_step_rtf": bare, "seconds": seconds, "n_labels": policy.n_labels_,
+            "controller": r.controller}
 
 
 def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:

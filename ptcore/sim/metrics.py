@@ -16,6 +16,8 @@ numbers with a boolean ``success`` from ``result()``.
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 import mujoco
@@ -32,23 +34,31 @@ def _geom_ids(model, names=None, prefix=None) -> list[int]:
     return out
 
 
-def _contact_normal_forces(model, data, geoms_a: set, geoms_b: set):
-    """[(force normal N, normal (3,) from a to b, position (3,))] for contacts between the sets."""
+def _geom_mask(model, geoms) -> np.ndarray:
+    mask = np.zeros(model.ngeom, dtype=bool)
+    mask[list(geoms)] = True
+    return mask
+
+
+def _contact_normal_forces(model, data, in_a: np.ndarray, in_b: np.ndarray):
+    """[(force normal N, normal (3,) from a to b, position (3,))] for contacts between the geom sets
+    given as masks over the geom ids (the contacts are picked out in one vectorised pass: a tick
+    of a wiping pad has ~30 contacts)."""
+    if not data.ncon:
+        return []
+    con = data.contact
+    geom = con.geom
+    g1, g2 = geom[:, 0], geom[:, 1]
+    forward = in_a[g1] & in_b[g2]
+    pick = np.flatnonzero((forward | (in_a[g2] & in_b[g1])) & (con.efc_address >= 0))
     out = []
+    if not len(pick):
+        return out
+    frame, pos = con.frame, con.pos
     f6 = np.zeros(6)
-    for i in range(data.ncon):
-        c = data.contact[i]
-        if c.efc_address < 0:
-            continue
-        g1, g2 = c.geom1, c.geom2
-        if g1 in geoms_a and g2 in geoms_b:
-            sign = 1.0
-        elif g2 in geoms_a and g1 in geoms_b:
-            sign = -1.0
-        else:
-            continue
+    for i in pick.tolist():
         mujoco.mj_contactForce(model, data, i, f6)
-        out.append((f6[0], sign * c.frame[:3].copy(), c.pos.copy()))
+        out.append((f6[0], (1.0 if forward[i] else -1.0) * frame[i, :3], pos[i].copy()))
     return out
 
 
@@ -67,6 +77,7 @@ class ReshelvingMetrics:
             raise ValueError(f"reshelving scene: missing {exc} (needs body 'box', geom 'box_geom', site 'slot')") from exc
         self.half_height = float(model.geom_size[self.box_geom][2])
         self.pads = set(_geom_ids(model, prefix=f"{robot.prefix}pad_"))
+        self._pad_mask = _geom_mask(model, self.pads)
         self.z0 = float(data.xpos[self.box][2])
         self.pos_tol, self.yaw_tol, self.lift = pos_tol, np.radians(yaw_tol_deg), lift
         self.grasped = False
@@ -76,7 +87,7 @@ class ReshelvingMetrics:
     def update(self, t: float) -> None:
         p = self.data.xpos[self.box]
         lift = float(p[2] - self.z0)
-        touching = {g for g in self.pads if _touches(self.data, g, self.box_geom)}
+        touching = _touching(self.data, self._pad_mask, self.box_geom)
         if len(touching) == len(self.pads) and self.pads:
             self.max_lift = max(self.max_lift, lift)
             if lift >= self.lift:
@@ -103,13 +114,16 @@ class ReshelvingMetrics:
         }
 
 
-def _touches(data, g1: int, g2: int) -> bool:
-    for i in range(data.ncon):
-        c = data.contact[i]
-        if (c.geom1 == g1 and c.geom2 == g2) or (c.geom1 == g2 and c.geom2 == g1):
-            if c.dist < 1e-3:
-                return True
-    return False
+def _touching(data, geoms: np.ndarray, other: int) -> set:
+    """The geoms among ``geoms`` (a mask over geom ids) with a contact closer than 1 mm to ``other``."""
+    if not data.ncon:
+        return set()
+    con = data.contact
+    geom = con.geom
+    close = con.dist < 1e-3
+    a = geom[close & (geom[:, 1] == other), 0]
+    b = geom[close & (geom[:, 0] == other), 1]
+    return {int(g) for g in np.concatenate([a, b]) if geoms[g]}
 
 
 DRESSING_KEYPOINTS = ("hand_tip", "wrist", "elbow", "shoulder")
@@ -141,12 +155,14 @@ class DressingMetrics:
         self.points = np.array([data.site_xpos[s].copy() for s in self.sites])  # the mannequin is fixed
         seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
         self.arc = np.r_[0.0, np.cumsum(seg)]
+        self._seg_a, self._seg_u = self.points[:-1], np.diff(self.points, axis=0)
+        self._seg_uu = np.einsum("kd,kd->k", self._seg_u, self._seg_u)
         self.passed = np.zeros(len(self.sites), dtype=bool)
         self.progress = 0.0
         self.min_lateral = np.inf
         self.min_distance = np.inf
         self.peak_force = 0.0
-        self._arm_set, self._ring_set = set(self.arm), set(self.ring)
+        self._arm_set, self._ring_set = _geom_mask(model, self.arm), _geom_mask(model, self.ring)
         self._fromto = np.zeros(6)
         rb = model.geom_rbound
         # unbounded geoms (planes: rbound 0) always get the exact call
@@ -154,15 +170,11 @@ class DressingMetrics:
                                     rb[self.ring][:, None] + rb[self.arm][None, :], np.inf)
 
     def _project(self, c):
-        best = (np.inf, 0.0)
-        for k in range(len(self.points) - 1):
-            a, b = self.points[k], self.points[k + 1]
-            u = b - a
-            s = float(np.clip((c - a) @ u / (u @ u), 0.0, 1.0))
-            d = float(np.linalg.norm(c - (a + s * u)))
-            if d < best[0]:
-                best = (d, self.arc[k] + s * (self.arc[k + 1] - self.arc[k]))
-        return best
+        """(distance to the polyline, arc length of the nearest point) of the point c (3,)."""
+        s = np.clip(np.einsum("kd,kd->k", c - self._seg_a, self._seg_u) / self._seg_uu, 0.0, 1.0)
+        d = np.linalg.norm(c - (self._seg_a + s[:, None] * self._seg_u), axis=1)
+        k = int(np.argmin(d))  # the first of equal distances, as a strict < scan picks
+        return float(d[k]), float(self.arc[k] + s[k] * (self.arc[k + 1] - self.arc[k]))
 
     def update(self, t: float) -> None:
         lateral, arc = self._project(self.robot.tcp_position())
@@ -224,7 +236,7 @@ class CleaningMetrics:
         self._height = _hfield_interpolator(model, self.surface_geom)
         self.forces, self.angles = [], []
         self.min_coverage = min_coverage
-        self._pad_set, self._surf_set = set(self.pad), {self.surface_geom}
+        self._pad_set, self._surf_set = _geom_mask(model, self.pad), _geom_mask(model, [self.surface_geom])
         self.contact_steps = 0
         self.steps = 0
 
@@ -289,13 +301,31 @@ def _hfield_interpolator(model, geom: int):
     """(f(v, u) -> local height, rx, ry) of a height-field geom, or None for other geoms."""
     if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_HFIELD:
         return None
-    from scipy.interpolate import RegularGridInterpolator
-
     h = model.geom_dataid[geom]
     rx, ry, top, _ = model.hfield_size[h]
     nr, nc = model.hfield_nrow[h], model.hfield_ncol[h]
     elev = model.hfield_data[model.hfield_adr[h] : model.hfield_adr[h] + nr * nc].reshape(nr, nc) * top
-    return RegularGridInterpolator((np.linspace(-ry, ry, nr), np.linspace(-rx, rx, nc)), elev), rx, ry
+    return _Bilinear(np.linspace(-ry, ry, nr), np.linspace(-rx, rx, nc), elev), rx, ry
+
+
+class _Bilinear:
+    """Bilinear interpolation on a regular grid, points (M, 2) inside it: scipy's
+    RegularGridInterpolator (method linear) without its per-call checks (~5x cheaper on the 4
+    points of a surface normal, asked at every tick in contact)."""
+
+    def __init__(self, ys: np.ndarray, xs: np.ndarray, values: np.ndarray):
+        self.ys, self.xs, self.values = ys.tolist(), xs.tolist(), values.tolist()
+
+    def __call__(self, points) -> np.ndarray:
+        ys, xs, v = self.ys, self.xs, self.values
+        out = []
+        for y, x in np.asarray(points, dtype=np.float64).tolist():
+            i = min(max(bisect.bisect_right(ys, y) - 1, 0), len(ys) - 2)
+            j = min(max(bisect.bisect_right(xs, x) - 1, 0), len(xs) - 2)
+            ty = (y - ys[i]) / (ys[i + 1] - ys[i])
+            tx = (x - xs[j]) / (xs[j + 1] - xs[j])
+            out.append((1 - ty) * ((1 - tx) * v[i][j] + tx * v[i][j + 1]) + ty * ((1 - tx) * v[i + 1][j] + tx * v[i + 1][j + 1]))
+        return np.array(out)
 
 
 def surface_points(model, data, geom: int, cell: float = 0.01, margin: float = 0.0) -> np.ndarray:

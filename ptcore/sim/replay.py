@@ -26,6 +26,7 @@ start position, ``start_noise`` metres) comes from ``seed``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -108,17 +109,30 @@ class ReplayResult:
         os.replace(f.name, path)
 
 
-def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec | None = None, tool: str | None = None, **tool_options):
+# Grid spacing (m) of a cleaning surface's height field in a replay. Contact cost grows with the
+# grid cells under the 6 cm pad (MuJoCo collides it with two prisms per cell: 288 at the scenes'
+# 5 mm, most of a step's time); at 10 mm a flat or tilted surface is the same and a bump of the
+# sample scenes' size (2 cm high, sigma 2.5 cm) is within 0.4 mm of the 5 mm one.
+REPLAY_SURFACE_RESOLUTION = 0.01
+
+
+def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec | None = None, tool: str | None = None,
+               surface_resolution: float | None = REPLAY_SURFACE_RESOLUTION, **tool_options):
     """Compile the task scene with the arm attached: (model, data, Robot).
 
-    The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``;
-    the tool defaults to the task's (gripper / ring / wiper). The model carries the actuators of
+    The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``
+    with a cleaning surface's height field on a grid of at least ``surface_resolution`` m (None:
+    the scene's own ``surface.resolution``; see ``REPLAY_SURFACE_RESOLUTION``); the tool defaults
+    to the task's (gripper / ring / wiper). The model carries the actuators of
     :class:`ptcore.sim.robot.NativeImpedanceController`, inert (no gravcomp, zero gains) until a
     replay enables them."""
     if spec is None:
-        from ptcore.sim.scenes import build_scene
+        from ptcore.sim.scenes import build_scene, resolve_scene_params
 
-        spec = build_scene(task, scene_params or {})
+        params = resolve_scene_params(task, scene_params)
+        if surface_resolution is not None and "surface" in params:
+            params["surface"]["resolution"] = max(float(params["surface"]["resolution"]), float(surface_resolution))
+        spec = build_scene(task, params)
     tool = tool or TOOLS.get(task, "gripper")
     attach_robot(spec, tool=tool, impedance_actuators=True, **tool_options)
     model = spec.compile()
@@ -233,7 +247,7 @@ def replay(
         else:
             x_ref = x_ref + st["v_cmd"] * (t - st["t_tick"])
             dev = x_ref - x_meas
-            n_dev = float(np.linalg.norm(dev))
+            n_dev = math.sqrt(float(dev @ dev))
             if n_dev > reference_limit:
                 x_ref = x_meas + dev * (reference_limit / n_dev)
         qcur = robot.tcp_quat()
@@ -398,8 +412,11 @@ class _Recorder:
 
 def _quat_matrix(q_xyzw) -> np.ndarray:
     R = np.empty(9)
-    mujoco.mju_quat2Mat(R, quat_xyzw_to_wxyz(q_xyzw))
+    mujoco.mju_quat2Mat(R, np.asarray(q_xyzw, dtype=np.float64)[_XYZW_TO_WXYZ])
     return R.reshape(3, 3)
+
+
+_XYZW_TO_WXYZ = np.array([3, 0, 1, 2])
 
 
 def _video_setup(model, video, fps, size, dt):

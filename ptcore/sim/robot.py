@@ -33,8 +33,12 @@ from __future__ import annotations
 import numpy as np
 
 import mujoco
+from scipy.linalg.lapack import dgesdd as _gesdd, dsyevd as _syevd
 
 from ptcore.sim import panda as _panda
+
+
+_WXYZ_TO_XYZW = np.array([1, 2, 3, 0])
 
 
 def quat_xyzw_to_wxyz(q):
@@ -123,6 +127,11 @@ def _add_impedance_actuators(scene: mujoco.MjSpec, prefix: str) -> None:
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
 
+def _det3(V: np.ndarray) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = V.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
 def _rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
     q = np.empty(4)
     mujoco.mju_mat2Quat(q, R.reshape(9))
@@ -177,7 +186,7 @@ class Robot:
         """xyzw."""
         q = np.empty(4)
         mujoco.mju_mat2Quat(q, self.data.site_xmat[self.site_id])
-        return quat_wxyz_to_xyzw(q)
+        return q[_WXYZ_TO_XYZW]
 
     def jacobian(self) -> tuple[np.ndarray, np.ndarray]:
         """(3, 7) translational and (3, 7) rotational Jacobians of the tcp site."""
@@ -191,7 +200,7 @@ class Robot:
 
     def set_gripper(self, opening: float) -> None:
         if self.finger_actuator is not None:
-            self.data.ctrl[self.finger_actuator] = float(np.clip(opening, 0.0, 0.08))
+            self.data.ctrl[self.finger_actuator] = min(max(float(opening), 0.0), 0.08)
 
     def gripper_opening(self) -> float | None:
         if self.finger_actuator is None:
@@ -343,7 +352,8 @@ class NativeImpedanceController:
         self.arm_bodies = np.array([m.body(f"{p}{n}").id for n in [f"link{i}" for i in range(1, 8)] + ["flange"]])
         self.all_ids = np.concatenate([self.k_ids, self.d_ids, self.r_ids, self.n_ids])
         self._eye3 = np.eye(3)
-        self._frames, self._quats = np.zeros((3, 3, 3)), np.zeros((3, 4))
+        self._frames, self._quats, self._w = np.zeros((3, 3, 3)), np.zeros((3, 4)), np.zeros((2, 3))
+        self._lam = np.ones(NULL_RANK)
         self._bias = np.zeros((len(self.all_ids), 3))
         self._bias[9:, 1:] = -self.K_null, -self.D_null
         self._jac = np.zeros((6, m.nv))
@@ -373,11 +383,18 @@ class NativeImpedanceController:
         ``K`` and damping ``D`` (3, 3), rotational gains scaled like the reference's."""
         r = self.robot
         m, d = r.model, r.data
-        w, V = np.linalg.eigh(np.stack([K, D]))  # symmetric: eigh reads the lower triangle
-        V[:, :, 2] *= np.sign(np.linalg.det(V))[:, None]  # right-handed: the site frames
+        # LAPACK's symmetric eigensolver called directly (numpy's eigh costs ~10x more on 3 x 3);
+        # it reads the lower triangle, as eigh does
+        w = self._w
+        frames = self._frames
+        for k, M in enumerate((K, D)):
+            w[k], frames[k], _ = _syevd(M, compute_v=1, lower=1)
+            v = frames[k]
+            if _det3(v) < 0.0:  # right-handed: the site frames
+                v[:, 2] *= -1.0
+        V = frames[:2]
         self._mocap_pos[self.mocap] = x_d
-        self._frames[:2] = V
-        self._frames[2] = self._eye3 if R_d is None else R_d
+        frames[2] = self._eye3 if R_d is None else R_d
         for k in range(3):
             mujoco.mju_mat2Quat(self._quats[k], self._frames[k].reshape(9))
         self._site_quat[self.sites] = self._quats
@@ -386,8 +403,9 @@ class NativeImpedanceController:
         # N = I - J^T (J J^T + 1e-6 I)^-1 J is V diag(1e-6 / (s_i^2 + 1e-6), 1) V^T: its leading
         # eigenvectors are J's null vector (eigenvalue 1) and its weakest singular direction
         mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], r.site_id)
-        _, sv, Vt = np.linalg.svd(self._jac[:, r.dof_adr])
-        lam = np.r_[1e-6 / (sv[6 - NULL_RANK + 1 :] ** 2 + 1e-6), 1.0]  # (rank,) ascending
+        _, sv, Vt, _ = _gesdd(self._jac[:, r.dof_adr], compute_uv=1, full_matrices=1)
+        lam = self._lam  # (rank,) ascending
+        lam[:-1] = 1e-6 / (sv[7 - NULL_RANK :] ** 2 + 1e-6)
         coef = Vt[7 - NULL_RANK :].T * np.sqrt(lam)  # (7, rank)
         wrap = self._wrap_prm
         for k in range(NULL_RANK):

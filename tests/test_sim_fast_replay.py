@@ -1,0 +1,79 @@
+"""The replay's fast paths keep its trajectory: the policy's one-query path and the controller's
+direct LAPACK calls against the batch policy path and numpy's eigh/svd (the previous replay), and
+the cleaning surface's replay grid (10 mm) against the scene's own (5 mm) on the task metrics.
+
+Pairs are test_sim_native.py's (scripted demonstrations on the task scenes)."""
+
+import numpy as np
+import pytest
+
+from ptcore.policy import GPPolicy
+from ptcore.sim import robot as sim_robot
+from ptcore.sim.replay import REPLAY_SURFACE_RESOLUTION, replay, task_model
+
+from test_sim_native import pairs  # noqa: F401  (the module-scoped fixture)
+
+
+def _previous_replay(monkeypatch):
+    """Route the replay through what it called before: GPPolicy's batch path for every query, and
+    numpy's eigh / svd in the native controller's tick."""
+
+    def one_as_batch(self, x, s, orientation=None, gripper=None):
+        return self._predict_batch(x[None], np.array([s]), None if orientation is None else np.reshape(orientation, (1, 4)),
+                                   None if gripper is None else np.atleast_1d(gripper))
+
+    def syevd(M, compute_v=1, lower=1):
+        w, V = np.linalg.eigh(M)
+        return w, V, 0
+
+    def gesdd(J, compute_uv=1, full_matrices=1):
+        U, s, Vt = np.linalg.svd(J)
+        return U, s, Vt, 0
+
+    monkeypatch.setattr(GPPolicy, "_predict_one", one_as_batch)
+    monkeypatch.setattr(sim_robot, "_syevd", syevd)
+    monkeypatch.setattr(sim_robot, "_gesdd", gesdd)
+
+
+@pytest.mark.parametrize("task", ["reshelving", "dressing"])
+def test_fast_replay_keeps_the_trajectory(task, pairs, monkeypatch):  # noqa: F811
+    policy, params = pairs[task]
+    fast = replay(policy, task, params)
+    with monkeypatch.context() as mp:
+        _previous_replay(mp)
+        before = replay(policy, task, params)
+    assert fast.success and before.success
+    assert fast.positions.shape == before.positions.shape
+    # the issue's bound is 1 mm; the paths differ only by rounding (measured ~1e-12 m)
+    dist = np.linalg.norm(fast.positions - before.positions, axis=1).max()
+    assert dist < 1e-6, dist
+    np.testing.assert_allclose(fast.stiffness, before.stiffness, rtol=1e-9, atol=1e-9)
+    for k, v in before.metrics.items():
+        if isinstance(v, bool):
+            assert fast.metrics[k] == v, k
+        else:
+            assert fast.metrics[k] == pytest.approx(v, rel=1e-6, abs=1e-6), k
+
+
+def test_cleaning_replay_grid_keeps_the_task_metrics(pairs):  # noqa: F811
+    """The replay's 10 mm grid against the scene's 5 mm one, beside the 5 mm replay's own spread
+    (a 10 um start perturbation). On a height field the pad's path is sensitive (that perturbation
+    alone moves it by millimetres), so the metrics are compared, not the path."""
+    policy, params = pairs["cleaning"]
+    kw = dict(duration=6.0)
+    model, _, _ = task_model("cleaning", params)
+    fine_model = task_model("cleaning", params, surface_resolution=None)
+    h = model.hfield_ncol[0], fine_model[0].hfield_ncol[0]
+    assert REPLAY_SURFACE_RESOLUTION == 0.01 and h == (21, 41)  # 0.2 m at 10 mm and at the scene's 5 mm
+    coarse = replay(policy, "cleaning", params, **kw)
+    fine = replay(policy, "cleaning", params, model_data=fine_model, **kw)
+    spread = replay(policy, "cleaning", params, model_data=task_model("cleaning", params, surface_resolution=None),
+                    start_noise=1e-5, seed=1, **kw)
+    assert coarse.metrics["contact_fraction"] > 0.3 and fine.metrics["coverage"] > 0.2
+    for k, floor in {"coverage": 0.03, "contact_fraction": 0.03}.items():
+        noise = abs(spread.metrics[k] - fine.metrics[k])
+        assert abs(coarse.metrics[k] - fine.metrics[k]) <= max(floor, 2 * noise), (k, coarse.metrics[k], fine.metrics[k], noise)
+    # what the sponge presses with: within 5 % (the contact solver's summed force is not compared:
+    # it counts the contact points, two per grid cell under the pad)
+    assert coarse.metrics["sponge_force_mean"] == pytest.approx(fine.metrics["sponge_force_mean"], rel=0.05)
+    assert coarse.metrics["alignment_deg_mean"] < 1.0 and fine.metrics["alignment_deg_mean"] < 1.0
