@@ -186,7 +186,8 @@ class ExactGPResidual(ResidualModel):
         self.train_u_ = u
 
         log_noise_min = 2 * np.log(self.noise_min)
-        theta = self._initial_theta(u, z, d, log_noise_min)
+        with single_threaded():  # N x N Cholesky factorisations, like the optimisation's
+            theta = self._initial_theta(u, z, d, log_noise_min)
         self.n_iter_ = 0
         if degenerate:
             # No residual to explain (e.g. a rigid motion): psi = 0 and no deformation uncertainty.
