@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -34,9 +35,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("base", help="the older commit (any git revision)")
     p.add_argument("--rounds", type=int, default=1, help="runs per tree, alternating (default 1)")
-    p.add_argument("command", nargs=argparse.REMAINDER, help="after --: the ptcore.cli arguments, e.g. bench sim")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    split = argv.index("--") if "--" in argv else len(argv)
+    argv, command = argv[:split], argv[split + 1 :]
+    p.epilog = "after --: the ptcore.cli arguments, e.g. -- bench sim --repeat 3"
     args = p.parse_args(argv)
-    command = args.command[1:] if args.command[:1] == ["--"] else args.command
     if not command:
         p.error("give the pt command after --, e.g. -- bench sim --repeat 3")
     if args.rounds < 1:
@@ -47,6 +50,7 @@ def main(argv=None) -> int:
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"], capture_output=True,
                            text=True).stdout.strip()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a kill still removes the temporary worktree
     tmp = Path(tempfile.mkdtemp(prefix="pt-bench-base-"))
     base_tree = tmp / "tree"
     subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "--quiet", str(base_tree), args.base], check=True)
