@@ -243,10 +243,6 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     runner = make_task_runner(kind, dask_address, n_workers, dask_cluster_kwargs)
     pool_workers = (n_workers or os.cpu_count() or 1) if kind == "default" else None
     pool_workers = pool_workers if pool_workers and pool_workers > 1 else None
-    if pool_workers:  # a pool started ahead (run_batch) with more workers than pairs serves as well
-        from flows.pool import started_size
-
-        pool_workers = started_size(pool_workers) or pool_workers
     # pairs submitted ahead of the workers: enough to keep them busy, few enough that what each
     # submitted task holds (Dask keeps its pickled context on the scheduler) stays flat in the batch size
     in_flight = _IN_FLIGHT_PER_WORKER * n_workers if n_workers else _IN_FLIGHT_REMOTE
@@ -332,10 +328,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
 
 def run_batch(*args, **kwargs) -> dict:
     """:func:`batch` (same arguments) returning its dict also when pairs failed (``failed`` names them);
-    the dict's ``state`` is the flow run's final state name (``Completed`` / ``Failed``). The default
-    runner's worker processes start (and import what a pair needs) before the flow, while Prefect
-    starts its temporary server."""
-    _prestart_workers(*args, **kwargs)
+    the dict's ``state`` is the flow run's final state name (``Completed`` / ``Failed``)."""
     state = batch(*args, return_state=True, **kwargs)
     value = state.result(raise_on_failure=False)
     if isinstance(value, BatchFailed):
@@ -343,25 +336,6 @@ def run_batch(*args, **kwargs) -> dict:
     elif isinstance(value, BaseException):
         raise value
     return dict(value, state=state.name, state_message=state.message)
-
-
-def _prestart_workers(*args, **kwargs) -> None:
-    import inspect
-
-    try:
-        a = inspect.signature(batch.fn).bind(*args, **kwargs).arguments
-    except TypeError:
-        return  # the flow call itself reports the bad arguments
-    runner, cache = a.get("task_runner", "default"), a.get("cache_dir", ".pt-cache")
-    if runner != "default" or a.get("dask_address") or dask_address_from_env() or str(cache or "").startswith("memory://"):
-        return
-    n = a.get("workers") or os.cpu_count() or 1
-    if a.get("pairs") is not None:
-        n = min(n, len(a["pairs"]))
-    if n > 1:
-        from flows.pool import prestart
-
-        prestart(n)
 
 
 _IN_FLIGHT_PER_WORKER = 4

@@ -19,11 +19,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
-__all__ = ["run_in_pool", "get_pool", "prestart", "started_size", "shutdown", "BrokenProcessPool"]
-
-# what a pair imports in a worker (a few seconds each on 2 cores): loaded by prestart's warm-up
-WARM_MODULES = ("ptcore.pipeline.runner", "ptcore.pipeline.stages", "ptcore.sim.replay", "ptcore.viz.rerun_log", "rerun",
-                "scipy.optimize", "scipy.interpolate")
+__all__ = ["run_in_pool", "get_pool", "shutdown", "BrokenProcessPool"]
 
 _POOLS: dict[int, ProcessPoolExecutor] = {}
 _LOCK = threading.Lock()
@@ -63,34 +59,6 @@ def get_pool(workers: int) -> ProcessPoolExecutor:
                                        initializer=_worker_init)
             _POOLS[workers] = pool
         return pool
-
-
-def _warm_up(modules: tuple[str, ...]) -> int:
-    import importlib
-
-    for name in modules:
-        try:
-            importlib.import_module(name)
-        except ImportError:  # an optional dependency: the pair that needs it says so
-            pass
-    return os.getpid()
-
-
-def prestart(workers: int, modules: tuple[str, ...] = WARM_MODULES) -> ProcessPoolExecutor:
-    """Start the pool of ``workers`` processes now and let each import ``modules``, without waiting:
-    a batch calls this before its Prefect flow starts (the temporary server's start-up, ~10-20 s on
-    2 cores, then overlaps the workers' spawn and imports)."""
-    pool = get_pool(workers)
-    for _ in range(workers):
-        pool.submit(_warm_up, tuple(modules))
-    return pool
-
-
-def started_size(at_least: int) -> int | None:
-    """The size of the smallest pool already started with at least ``at_least`` workers, or None."""
-    with _LOCK:
-        sizes = [n for n in _POOLS if n >= at_least]
-    return min(sizes) if sizes else None
 
 
 def _discard(workers: int, pool: ProcessPoolExecutor) -> None:
