@@ -380,7 +380,7 @@ class _Recorder:
         for n, i in enumerate(idx):
             mujoco.mj_contactForce(m, d, int(i), f[n])
         # contact frame -> world: the force of geom1 on geom2; on the robot when geom2 is the robot's
-        fw = np.einsum("cji,cj->ci", con.frame[idx].reshape(-1, 3, 3), f[:, :3])
+        fw = np.matmul(f[:, None, :3], con.frame[idx].reshape(-1, 3, 3))[:, 0]  # sum_j f_j frame_ji
         fw[~g2[idx]] *= -1.0
         self.forces.append(fw.sum(0))
         self.c_tick.append(np.full(len(idx), k))

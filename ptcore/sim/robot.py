@@ -127,6 +127,14 @@ def _add_impedance_actuators(scene: mujoco.MjSpec, prefix: str) -> None:
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
 
+def _as_slice(ids: np.ndarray):
+    """``ids`` as a slice when they are consecutive and ascending (cheaper indexing), else as they are."""
+    ids = np.asarray(ids)
+    if len(ids) and np.all(np.diff(ids) == 1):
+        return slice(int(ids[0]), int(ids[-1]) + 1)
+    return ids
+
+
 def _det3(V: np.ndarray) -> float:
     (a, b, c), (d, e, f), (g, h, i) = V.tolist()
     return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
@@ -351,6 +359,9 @@ class NativeImpedanceController:
         self.wrap = np.array([m.tendon_adr[t] for t in tendons])
         self.arm_bodies = np.array([m.body(f"{p}{n}").id for n in [f"link{i}" for i in range(1, 8)] + ["flange"]])
         self.all_ids = np.concatenate([self.k_ids, self.d_ids, self.r_ids, self.n_ids])
+        # per-tick writes through slices where the ids are consecutive (as attach_robot builds them)
+        self._k, self._all, self._sites = _as_slice(self.k_ids), _as_slice(self.all_ids), _as_slice(self.sites)
+        self._k_act, self._tau = _as_slice(self.k_act), _as_slice(robot.actuator_ids)
         self._eye3 = np.eye(3)
         self._frames, self._quats, self._w = np.zeros((3, 3, 3)), np.zeros((3, 4)), np.zeros((2, 3))
         self._lam = np.ones(NULL_RANK)
@@ -397,7 +408,7 @@ class NativeImpedanceController:
         frames[2] = self._eye3 if R_d is None else R_d
         for k in range(3):
             mujoco.mju_mat2Quat(self._quats[k], self._frames[k].reshape(9))
-        self._site_quat[self.sites] = self._quats
+        self._site_quat[self._sites] = self._quats
         k_rot, d_rot = (self.K_rot * K_rot_scale, self.D_rot * np.sqrt(K_rot_scale)) if R_d is not None else (0.0, 0.0)
         # null space, frozen at the tick. With J = U S V^T the reference's projector
         # N = I - J^T (J J^T + 1e-6 I)^-1 J is V diag(1e-6 / (s_i^2 + 1e-6), 1) V^T: its leading
@@ -417,11 +428,11 @@ class NativeImpedanceController:
         bias[6:9, 1] = -k_rot
         bias[6:9, 2] = -d_rot
         bias[9:, 0] = self.K_null * (coef.T @ self.q_null)
-        self._biasprm[self.all_ids, :3] = bias
-        self._gainprm[self.k_ids, 0] = w[0]
-        self._act[self.k_act] = 0.0
+        self._biasprm[self._all, :3] = bias
+        self._gainprm[self._k, 0] = w[0]
+        self._act[self._k_act] = 0.0
         ctrl = self._ctrl
-        ctrl[self.k_ids] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ V[0]
+        ctrl[self._k] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ V[0]
         # what gravcomp does not cover: Coriolis/centrifugal and the tool's moving parts, frozen
         dof = r.dof_adr
-        ctrl[r.actuator_ids] = self._qfrc_bias[dof] - self._qfrc_gravcomp[dof]
+        ctrl[self._tau] = self._qfrc_bias[dof] - self._qfrc_gravcomp[dof]
