@@ -17,6 +17,7 @@ numbers with a boolean ``success`` from ``result()``.
 from __future__ import annotations
 
 import bisect
+import math
 
 import numpy as np
 
@@ -247,17 +248,20 @@ class CleaningMetrics:
             return
         self.contact_steps += 1
         fn = sum(c[0] for c in contacts)
-        n = np.sum([c[0] * c[1] for c in contacts], axis=0)
-        n = n / max(np.linalg.norm(n), 1e-12)
         axis = self.robot.tcp_matrix()[:, 2]
         if self._height is not None:
             # the surface's own normal under the pad (contact normals on height-field prisms jitter)
             n = self._surface_normal(self.data.geom_xpos[self.pad[0]])
+        else:
+            n = np.sum([c[0] * c[1] for c in contacts], axis=0)
+            n = n / max(np.linalg.norm(n), 1e-12)
         self.forces.append(fn)
-        self.angles.append(float(np.degrees(np.arccos(np.clip(abs(axis @ n), 0.0, 1.0)))))
+        self.angles.append(math.degrees(math.acos(min(max(abs(float(axis @ n)), 0.0), 1.0))))
         centre = self.data.geom_xpos[self.pad[0]]
-        self.swept |= np.linalg.norm(self.points - centre, axis=1) < self.pad_radius + 0.005
-        self.swept_full |= np.linalg.norm(self.full_points - centre, axis=1) < self.pad_radius + 0.005
+        reach2 = (self.pad_radius + 0.005) ** 2  # squared distances: no square root per grid point
+        for points, swept in ((self.points, self.swept), (self.full_points, self.swept_full)):
+            d = points - centre
+            swept |= np.einsum("nd,nd->n", d, d) < reach2
         if self.spring is not None:
             # the sponge's spring force: what the tool presses with, without contact-solver jitter
             q = self.data.qpos[self.model.jnt_qposadr[self.spring]]
@@ -269,7 +273,7 @@ class CleaningMetrics:
         u, v = (R.T @ (p_world - pos))[:2]
         f, rx, ry = self._height
         e = 2e-3
-        clip = lambda a, r: float(np.clip(a, -r + e, r - e))
+        clip = lambda a, r: min(max(float(a), -r + e), r - e)
         u, v = clip(u, rx), clip(v, ry)
         z = f([[v, u + e], [v, u - e], [v + e, u], [v - e, u]])  # one query: ~4x cheaper, same values
         dzdu = (z[0] - z[1]) / (2 * e)
