@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scipy.linalg.lapack import dsyevd as _syevd
+
 from ptcore._validation import check_fitted
 from ptcore.io import atomic_directory, check_state_keys, file_sha256, jsonable, read_state_json
 from ptcore.policy._gp import SharedKernelGP, lower_factor
@@ -100,7 +102,8 @@ def _spd_one(triu: np.ndarray, min_eig: float) -> np.ndarray:
     M = np.array([[a, b, c], [b, d, e], [c, e, f]])
     if A > 0.0 and A * Dd - b * b > 0.0 and A * (Dd * F - e * e) - b * (b * F - e * c) + c * (b * e - Dd * c) > 0.0:
         return M
-    return _spd(M, min_eig)
+    w, V, _ = _syevd(M, compute_v=1, lower=1)  # LAPACK's eigh (lower triangle, as numpy's), without numpy's wrapper
+    return (V * np.maximum(w, min_eig)) @ V.T
 
 
 def _solve_spd3(K: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -600,7 +603,8 @@ class GPPolicy:
         D = _spd_one(y[c.damping], self.damping_min_eig_) if c.damping is not None else self.default_damping_.copy()
         K *= k_scale
         D *= math.sqrt(k_scale)
-        delta = np.clip(_solve_spd3(K, D @ vel), -self.attractor_limit, self.attractor_limit)
+        lim = self.attractor_limit
+        delta = np.minimum(np.maximum(_solve_spd3(K, D @ vel), -lim), lim)
 
         q = None
         if c.orientation is not None:
