@@ -35,6 +35,8 @@ def _exit_with_parent(parent: int, period: float = 1.0) -> None:
 def _worker_init() -> None:
     """In each worker process: one BLAS/OpenMP/torch thread (the pool has one process per core), and an
     exit when the parent dies."""
+    import numpy  # noqa: F401  (their BLAS libraries loaded first: threadpoolctl limits only what is loaded)
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()

@@ -227,7 +227,8 @@ class ExactGPResidual(ResidualModel):
             self.hyper_points_ = sub
 
         log_noise_min = 2 * np.log(self.noise_min)
-        theta = self._initial_theta(hu, hz, d, log_noise_min)
+        with single_threaded():  # N x N Cholesky factorisations, like the optimisation's
+            theta = self._initial_theta(hu, hz, d, log_noise_min)
         self.n_iter_ = 0
         if degenerate:
             # No residual to explain (e.g. a rigid motion): psi = 0 and no deformation uncertainty.
