@@ -224,3 +224,41 @@ def blend_outputs(a: TransportedOutput, b: TransportedOutput, w: float) -> Trans
 
 
 __all__ = ["OnlinePolicy", "blend_outputs"]
+
+
+def points_in_order(keypoints, ids) -> np.ndarray | None:
+    """The points (N, 3) of a :class:`ptcore.types.Keypoints` frame in the order of ``ids`` (the
+    source keypoints' ids the map was fitted on; compared as strings), or None when the frame lacks
+    one of them (an occluded tag: the frame cannot update a map fitted on all of them)."""
+    index = {str(i): k for k, i in enumerate(keypoints.ids)}
+    order = [index.get(str(i)) for i in ids]
+    if any(k is None for k in order):
+        return None
+    return keypoints.points[order]
+
+
+def keypoint_stream(frames, ids, t0: float | None = None) -> tuple[list[tuple[float, np.ndarray]], int]:
+    """A recording's keypoint frames as the stream :meth:`OnlinePolicy.observe` takes.
+
+    frames: :class:`ptcore.types.Keypoints` with their ``stamp`` (s), e.g. ``Episode.keypoints``
+    (every ``/scene/keypoints`` message of an MCAP or rosbag2 recording, read by
+    :func:`ptcore.episodes.read_episode`); ids: the source keypoints' ids, in the map's order;
+    t0: the stamp of time 0 (default: the first frame's). Returns (``[(t, points (N, 3))]`` in stamp
+    order, the number of frames skipped because they lack one of ``ids``)::
+
+        stream, _ = keypoint_stream(read_episode("scene.mcap").keypoints, paired.source.ids)
+        for t, points in stream:
+            policy.observe(t, points)
+    """
+    frames = sorted(frames, key=lambda kp: float(kp.stamp))
+    if not frames:
+        raise ValueError("frames: no keypoint frames (a recording without /scene/keypoints messages?)")
+    t0 = float(frames[0].stamp) if t0 is None else float(t0)
+    stream, skipped = [], 0
+    for kp in frames:
+        points = points_in_order(kp, ids)
+        if points is None:
+            skipped += 1
+            continue
+        stream.append((float(kp.stamp) - t0, points))
+    return stream, skipped

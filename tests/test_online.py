@@ -450,3 +450,43 @@ def test_a_constrained_residual_is_not_warm_refitted(reshelving):
         np.testing.assert_array_equal(jac, model.jacobian(x))
     finally:
         del model.constrained_
+
+
+# ------------------------------------------------------------------------------------------ recorded stream
+def test_a_recordings_keypoint_stream_moves_the_online_map(reshelving, tmp_path):
+    """A scene recording whose /scene/keypoints move (the box 1 cm along x per frame, one frame
+    without the shelf's tag), written as MCAP and read back, drives the online policy frame by frame."""
+    from ptcore.episodes import Episode, read_episode, write_episode
+    from ptcore.online import keypoint_stream
+    from ptcore.types import Keypoints
+
+    paired, tp = reshelving["paired"], reshelving["map"]
+    ids, T0 = [str(i) for i in paired.target.ids], paired.target.points
+    box = np.array([i == "0" or i.startswith("0/") for i in ids])
+    assert 0 < box.sum() < len(ids)
+    frames = []
+    for k in range(6):
+        T = T0.copy()
+        T[box, 0] += 0.01 * k
+        keep = slice(None) if k != 3 else box  # frame 3 lacks the shelf tag
+        frames.append(Keypoints(ids=list(np.array(ids)[keep]), points=T[keep], stamp=100.0 + 0.05 * k, source="given"))
+    path = write_episode(tmp_path / "moving_scene.mcap", Episode(role="scene", task="reshelving", keypoints=frames[::-1]))
+    stream, skipped = keypoint_stream(read_episode(path).keypoints, paired.source.ids)
+    assert skipped == 1 and [round(t, 6) for t, _ in stream] == [0.0, 0.05, 0.1, 0.2, 0.25]
+    np.testing.assert_allclose(stream[-1][1], frames[-1].points, atol=1e-12)
+
+    policy = OnlinePolicy(reshelving["source"], paired.source.points, tp, blend_time=0.0)
+    for t, points in stream:
+        policy.observe(t, points)
+    assert len(policy.updates_) == 5 and policy.n_rejected_ == 0
+    np.testing.assert_allclose(policy.target_, frames[-1].points, atol=1e-12)
+    # the map follows the box: the keypoints it now interpolates moved 5 cm, the shelf's stayed
+    np.testing.assert_allclose(policy.transport_.predict(paired.source.points), frames[-1].points, atol=1e-3)
+    # the demonstration's grasp (its first closed-gripper label, at the box) moved with the box along x;
+    # the replay's start stays the first map's (start_position_)
+    src = reshelving["demo"].episode if hasattr(reshelving["demo"], "episode") else reshelving["demo"]
+    grasp = src.positions[int(np.argmax(src.gripper < 0.5 * src.gripper.max()))]
+    shift = policy.transport_.predict(grasp[None])[0] - tp.predict(grasp[None])[0]
+    assert abs(shift[0] - 0.05) < 0.005 and abs(shift[1]) < 0.002 and abs(shift[2]) < 0.002
+    with pytest.raises(ValueError, match="no keypoint frames"):
+        keypoint_stream([], paired.source.ids)

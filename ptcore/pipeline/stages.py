@@ -25,6 +25,7 @@ from ptcore.episodes import Episode, read_episode, write_episode
 from ptcore.io import jsonable
 from ptcore.keypoints import extract_pair
 from ptcore.keypoints.apriltag import keypoint_groups
+from ptcore.online import points_in_order
 from ptcore.pipeline.cache import MapCache, cache_key, content_key
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name, extract_keypoints, pair_keypoints, resolve_keypoint_method
@@ -308,11 +309,11 @@ class PairedOnlinePolicy:
     def observe(self, t, keypoints=None):
         if keypoints is None:
             return self.policy.observe(t)
-        index = {str(i): k for k, i in enumerate(keypoints.ids)}
-        if any(i not in index for i in self.source_ids):
+        points = points_in_order(keypoints, self.source_ids)
+        if points is None:
             self.n_unpaired_ += 1
             return self.policy.observe(t)
-        return self.policy.observe(t, keypoints.points[[index[i] for i in self.source_ids]])
+        return self.policy.observe(t, points)
 
     def __getattr__(self, name):
         return getattr(self.policy, name)
