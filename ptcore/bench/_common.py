@@ -63,3 +63,10 @@ def print_machine(console=None) -> None:
         console.print(line)
         for b in info.get("blas", []):
             console.print(f"  blas: {b}")
+
+
+def print_load(when: str = "before") -> tuple[float, float, float]:
+    """Print and return the 1/5/15-minute load average (the machines are shared: every table says it)."""
+    load = os.getloadavg()
+    print(f"load average {when}: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (1/5/15 min) on {os.cpu_count()} cores")
+    return load

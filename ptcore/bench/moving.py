@@ -33,7 +33,7 @@ def add_arguments(p):
 def run(args) -> int:
     import json
 
-    from ptcore.bench._common import machine_info, print_machine
+    from ptcore.bench._common import machine_info, print_load, print_machine
     from ptcore.io import OutputExistsError, atomic_write_text, jsonable
     from ptcore.sim.moving import VARIANTS
 
@@ -43,12 +43,7 @@ def run(args) -> int:
     if args.json and args.json.exists() and not args.overwrite:  # before the minutes of replays, not after
         raise OutputExistsError(f"{args.json}: exists; pass --overwrite to replace it")
     print_machine()
-    try:
-        load = Path("/proc/loadavg").read_text().split()[:3]
-    except OSError:
-        load = []
-    if load:
-        print(f"load average before: {' '.join(load)}")
+    load = list(print_load())
     online = {} if args.blend_time is None else {"blend_time": float(args.blend_time)}
     rows = table(args.data, args.variants, args.scenes, args.camera_rate, args.keypoint_noise / 1000.0, online)
     print(format_table(rows))

@@ -152,7 +152,7 @@ def format_table(rows: list[dict]) -> str:
 
 
 def run(args) -> int:
-    from ptcore.bench._common import machine_info, print_machine
+    from ptcore.bench._common import machine_info, print_load, print_machine
     from ptcore.io import atomic_write_text
 
     if args.json and args.json.exists() and not args.overwrite:  # before the minutes of measuring, not after
@@ -160,12 +160,7 @@ def run(args) -> int:
 
         raise OutputExistsError(f"{args.json}: exists; pass --overwrite to replace it")
     print_machine()
-    try:
-        load = Path("/proc/loadavg").read_text().split()[:3]
-    except OSError:
-        load = []
-    if load:
-        print(f"load average before: {' '.join(load)}")
+    load = list(print_load())
     names = args.tasks or ["reshelving", "dressing", "cleaning"]
     rows = []
     for name in names:

@@ -14,7 +14,6 @@ one replay per task and controller.
 
 from __future__ import annotations
 
-import os
 import statistics
 import time
 from pathlib import Path
@@ -64,14 +63,13 @@ def run(args) -> int:
     import numpy as np
 
     from ptcore._threads import single_threaded
-    from ptcore.bench._common import machine_info, print_machine
+    from ptcore.bench._common import machine_info, print_load, print_machine
 
     if args.repeat < 1:
         print("pt bench sim: --repeat must be at least 1")
         return 1
     print_machine()
-    load0 = os.getloadavg()
-    print(f"load average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} (1/5/15 min) on {os.cpu_count()} cores")
+    load0 = print_load()
     result = {"machine": machine_info(), "load_before": load0, "tasks": {}}
     for task in args.tasks:
         try:
@@ -105,9 +103,7 @@ def run(args) -> int:
             for c in args.controllers:
                 print(f"  profile, {c}:")
                 print(_profile(policy, task, params, c, args.seconds, args.profile))
-    load1 = os.getloadavg()
-    result["load_after"] = load1
-    print(f"load average after: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    result["load_after"] = print_load("after")
     if args.json:
         import json
 
