@@ -25,7 +25,7 @@ from ptcore.episodes import Episode, read_episode, write_episode
 from ptcore.io import jsonable
 from ptcore.keypoints import extract_pair
 from ptcore.keypoints.apriltag import keypoint_groups
-from ptcore.online import points_in_order
+from ptcore.online import OnlinePolicy, points_in_order
 from ptcore.pipeline.cache import MapCache, cache_key, content_key
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name, extract_keypoints, pair_keypoints, resolve_keypoint_method
@@ -289,12 +289,6 @@ def refit(episode: Episode, scene: str, scene_params: dict | None, config: Pipel
     return Refit(GPPolicy(**config.policy_options).fit_episode(episode), key, None)
 
 
-def _online_policy_class():
-    from ptcore.online import OnlinePolicy
-
-    return OnlinePolicy
-
-
 class PairedOnlinePolicy:
     """An online policy as the replay drives it: ``observe(t, keypoints)`` with a camera's
     :class:`~ptcore.types.Keypoints` (ids) hands the policy their points in the order of the source
@@ -335,7 +329,7 @@ def online(demo: Episode, paired: Paired, fitted: Fitted, config: PipelineConfig
 
     options = dict(options or {})
     options.setdefault("blend_time", 1.0 / float(config.replay_options.get("camera_rate") or DEFAULT_CAMERA_RATE))
-    policy = _online_policy_class()(source_policy, paired.source.points, fitted.map, **options)
+    policy = OnlinePolicy(source_policy, paired.source.points, fitted.map, **options)
     return Refit(PairedOnlinePolicy(policy, paired.source), None, None)
 
 
