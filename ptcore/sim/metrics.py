@@ -23,6 +23,7 @@ import numpy as np
 
 import mujoco
 
+from ptcore.sim.contacts import ContactSnapshot
 from ptcore.sim.robot import Robot
 
 
@@ -41,26 +42,20 @@ def _geom_mask(model, geoms) -> np.ndarray:
     return mask
 
 
-def _contact_normal_forces(model, data, in_a: np.ndarray, in_b: np.ndarray):
-    """[(force normal N, normal (3,) from a to b, position (3,))] for contacts between the geom sets
-    given as masks over the geom ids (the contacts are picked out in one vectorised pass: a tick
-    of a wiping pad has ~30 contacts)."""
-    if not data.ncon:
-        return []
-    con = data.contact
-    geom = con.geom
-    g1, g2 = geom[:, 0], geom[:, 1]
-    forward = in_a[g1] & in_b[g2]
-    pick = np.flatnonzero((forward | (in_a[g2] & in_b[g1])) & (con.efc_address >= 0))
-    out = []
-    if not len(pick):
-        return out
-    frame, pos = con.frame, con.pos
-    f6 = np.zeros(6)
-    for i in pick.tolist():
-        mujoco.mj_contactForce(model, data, i, f6)
-        out.append((f6[0], (1.0 if forward[i] else -1.0) * frame[i, :3], pos[i].copy()))
-    return out
+def _contact_normal_forces(contacts: ContactSnapshot, in_a: np.ndarray, in_b: np.ndarray):
+    """(normal forces (C,) N, normals (C, 3) from a to b, positions (C, 3)) of the contacts between
+    the geom sets given as masks over the geom ids, in contact order (``mj_contactForce``, each
+    contact's once per instant, shared with the recorder through the snapshot)."""
+    if not contacts.ncon:
+        return _NO_FORCES
+    idx, forward = contacts.between(in_a, in_b)
+    if not len(idx):
+        return _NO_FORCES
+    sign = np.where(forward, 1.0, -1.0)
+    return contacts.forces(idx)[:, 0], sign[:, None] * contacts.frame[idx, :3], contacts.pos[idx]
+
+
+_NO_FORCES = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
 
 
 def _yaw(R: np.ndarray) -> float:
@@ -68,8 +63,10 @@ def _yaw(R: np.ndarray) -> float:
 
 
 class ReshelvingMetrics:
-    def __init__(self, model, data, robot: Robot, pos_tol: float = 0.03, yaw_tol_deg: float = 15.0, lift: float = 0.03):
+    def __init__(self, model, data, robot: Robot, pos_tol: float = 0.03, yaw_tol_deg: float = 15.0, lift: float = 0.03,
+                 contacts: ContactSnapshot | None = None):
         self.model, self.data, self.robot = model, data, robot
+        self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         try:
             self.box = model.body("box").id
             self.slot = model.site("slot").id
@@ -88,7 +85,7 @@ class ReshelvingMetrics:
     def update(self, t: float) -> None:
         p = self.data.xpos[self.box]
         lift = float(p[2] - self.z0)
-        touching = _touching(self.data, self._pad_mask, self.box_geom)
+        touching = _touching(self.contacts.refresh(), self._pad_mask, self.box_geom)
         if len(touching) == len(self.pads) and self.pads:
             self.max_lift = max(self.max_lift, lift)
             if lift >= self.lift:
@@ -115,16 +112,20 @@ class ReshelvingMetrics:
         }
 
 
-def _touching(data, geoms: np.ndarray, other: int) -> set:
+def _touching(contacts: ContactSnapshot, geoms: np.ndarray, other: int) -> set:
     """The geoms among ``geoms`` (a mask over geom ids) with a contact closer than 1 mm to ``other``."""
-    if not data.ncon:
-        return set()
-    con = data.contact
-    geom = con.geom
-    close = con.dist < 1e-3
-    a = geom[close & (geom[:, 1] == other), 0]
-    b = geom[close & (geom[:, 0] == other), 1]
-    return {int(g) for g in np.concatenate([a, b]) if geoms[g]}
+    out = set()
+    if not contacts.ncon:
+        return out
+    # a plain loop: a grasp has ~10 contacts, fewer than a numpy pass pays for
+    for (a, b), near in zip(contacts.geom.tolist(), (contacts.dist < 1e-3).tolist()):
+        if near:
+            if b == other:
+                if geoms[a]:
+                    out.add(a)
+            elif a == other and geoms[b]:
+                out.add(b)
+    return out
 
 
 DRESSING_KEYPOINTS = ("hand_tip", "wrist", "elbow", "shoulder")
@@ -139,8 +140,9 @@ class DressingMetrics:
     lies inside the ring (lateral distance < ``lateral_tol``)."""
 
     def __init__(self, model, data, robot: Robot, lateral_tol: float = 0.05, shoulder_tol: float = 0.08,
-                 max_force: float = 20.0, max_penetration: float = 0.005):
+                 max_force: float = 20.0, max_penetration: float = 0.005, contacts: ContactSnapshot | None = None):
         self.model, self.data, self.robot = model, data, robot
+        self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         try:
             self.sites = [model.site(n).id for n in DRESSING_KEYPOINTS]
         except KeyError as exc:
@@ -153,6 +155,8 @@ class DressingMetrics:
             raise ValueError("dressing: the robot has no ring tool (geoms 'panda/ring*')")
         self.lateral_tol, self.shoulder_tol = lateral_tol, shoulder_tol
         self.max_force, self.max_penetration = max_force, max_penetration
+        self._pass_tol = np.array([0.01, 0.01, 0.01, self.shoulder_tol])
+        self.points = None
         self._locate()
         self.passed = np.zeros(len(self.sites), dtype=bool)
         self.progress = 0.0
@@ -165,43 +169,59 @@ class DressingMetrics:
         # unbounded geoms (planes: rbound 0) always get the exact call
         self._rbound_sum = np.where((rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
                                     rb[self.ring][:, None] + rb[self.arm][None, :], np.inf)
+        self._ring_idx, self._arm_idx = np.array(self.ring), np.array(self.arm)
 
     def _locate(self) -> None:
-        # the arm polyline where the mannequin is now (a moving scene rotates it)
-        self.points = np.array([self.data.site_xpos[s].copy() for s in self.sites])
+        # the arm polyline where the mannequin is now (a moving scene rotates it); recomputed only
+        # when a keypoint site moved, so a still scene pays a comparison per tick
+        points = self.data.site_xpos[self.sites]
+        if self.points is not None and not (points != self.points).any():
+            return
+        self.points = points
         seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
         self.arc = np.r_[0.0, np.cumsum(seg)]
         self._seg_a, self._seg_u = self.points[:-1], np.diff(self.points, axis=0)
         self._seg_uu = np.einsum("kd,kd->k", self._seg_u, self._seg_u)
+        self._pass_at = self.arc - self._pass_tol
+        # the same segments as Python floats for _project (3 segments: cheaper than numpy calls)
+        self._segs = list(zip(self._seg_a.tolist(), self._seg_u.tolist(), self._seg_uu.tolist(),
+                              self.arc[:-1].tolist(), np.diff(self.arc).tolist()))
 
     def _project(self, c):
         """(distance to the polyline, arc length of the nearest point) of the point c (3,)."""
-        s = np.clip(np.einsum("kd,kd->k", c - self._seg_a, self._seg_u) / self._seg_uu, 0.0, 1.0)
-        d = np.linalg.norm(c - (self._seg_a + s[:, None] * self._seg_u), axis=1)
-        k = int(np.argmin(d))  # the first of equal distances, as a strict < scan picks
-        return float(d[k]), float(self.arc[k] + s[k] * (self.arc[k + 1] - self.arc[k]))
+        cx, cy, cz = c.tolist()
+        best = None
+        for (ax, ay, az), (ux, uy, uz), uu, arc0, length in self._segs:
+            dx, dy, dz = cx - ax, cy - ay, cz - az
+            s = min(max((dx * ux + dy * uy + dz * uz) / uu, 0.0), 1.0)
+            ex, ey, ez = cx - (ax + s * ux), cy - (ay + s * uy), cz - (az + s * uz)
+            d = math.sqrt(ex * ex + ey * ey + ez * ez)
+            if best is None or d < best[0]:  # the first of equal distances
+                best = (d, arc0 + s * length)
+        return best
 
     def update(self, t: float) -> None:
         self._locate()
         lateral, arc = self._project(self.robot.tcp_position())
         if lateral < self.lateral_tol:
             self.progress = max(self.progress, arc)
-            tol = np.array([0.01, 0.01, 0.01, self.shoulder_tol])
-            self.passed |= arc >= self.arc - tol
+            self.passed |= arc >= self._pass_at
         self.min_lateral = min(self.min_lateral, lateral)
         # Bounding spheres first (the same minimum, ~10x fewer calls): a pair whose spheres are
         # >= distmax apart returns distmax, one whose spheres are farther than the minimum so far
         # cannot lower it.
         xpos, dmax = self.data.geom_xpos, 0.1
-        lower = np.linalg.norm(xpos[self.ring][:, None, :] - xpos[self.arm][None, :, :], axis=2) - self._rbound_sum
-        if (lower >= dmax).any() and dmax < self.min_distance:
+        diff = xpos[self._ring_idx][:, None, :] - xpos[self._arm_idx][None, :, :]
+        lower = np.sqrt(np.add.reduce(diff * diff, axis=2)) - self._rbound_sum  # np.linalg.norm's own sum
+        if dmax < self.min_distance and (lower >= dmax).any():
             self.min_distance = dmax
-        for a, b in zip(*np.nonzero(lower < min(self.min_distance, dmax))):
-            d = mujoco.mj_geomDistance(self.model, self.data, self.ring[a], self.arm[b], dmax, self._fromto)
-            if d < self.min_distance:
-                self.min_distance = float(d)
-        f = sum(fn for fn, _, _ in _contact_normal_forces(self.model, self.data, self._ring_set, self._arm_set))
-        self.peak_force = max(self.peak_force, float(f))
+        m, d, ring, arm, fromto = self.model, self.data, self.ring, self.arm, self._fromto
+        for a, b in np.argwhere(lower < min(self.min_distance, dmax)).tolist():
+            dist = mujoco.mj_geomDistance(m, d, ring[a], arm[b], dmax, fromto)
+            if dist < self.min_distance:
+                self.min_distance = float(dist)
+        fn = _contact_normal_forces(self.contacts.refresh(), self._ring_set, self._arm_set)[0]
+        self.peak_force = max(self.peak_force, float(sum(fn.tolist())))
 
     def result(self) -> dict:
         ok = bool(np.all(self.passed) and self.min_distance > -self.max_penetration and self.peak_force < self.max_force)
@@ -219,8 +239,9 @@ class DressingMetrics:
 
 class CleaningMetrics:
     def __init__(self, model, data, robot: Robot, cell: float = 0.01, margin: float = 0.02, min_coverage: float = 0.8,
-                 region: np.ndarray | None = None):
+                 region: np.ndarray | None = None, contacts: ContactSnapshot | None = None):
         self.model, self.data, self.robot = model, data, robot
+        self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         try:
             self.surface_geom = model.geom("surface").id
         except KeyError as exc:
@@ -245,28 +266,31 @@ class CleaningMetrics:
         self._pad_set, self._surf_set = _geom_mask(model, self.pad), _geom_mask(model, [self.surface_geom])
         self.contact_steps = 0
         self.steps = 0
+        self._reach2 = (self.pad_radius + 0.005) ** 2  # squared distances: no square root per grid point
+        # the grid points by x, so that a tick tests only the strip the pad can reach
+        self._by_x = [_XStrips(pts) for pts in (self.points, self.full_points)]
 
     def update(self, t: float) -> None:
         self.steps += 1
-        contacts = _contact_normal_forces(self.model, self.data, self._pad_set, self._surf_set)
-        if not contacts:
+        fn, normals, _ = _contact_normal_forces(self.contacts.refresh(), self._pad_set, self._surf_set)
+        if not len(fn):
             return
         self.contact_steps += 1
-        fn = sum(c[0] for c in contacts)
         axis = self.robot.tcp_matrix()[:, 2]
         if self._height is not None:
             # the surface's own normal under the pad (contact normals on height-field prisms jitter)
             n = self._surface_normal(self.data.geom_xpos[self.pad[0]])
         else:
-            n = np.sum([c[0] * c[1] for c in contacts], axis=0)
+            n = np.sum(fn[:, None] * normals, axis=0)
             n = n / max(np.linalg.norm(n), 1e-12)
-        self.forces.append(fn)
+        self.forces.append(sum(fn.tolist()))
         self.angles.append(math.degrees(math.acos(min(max(abs(float(axis @ n)), 0.0), 1.0))))
         centre = self.data.geom_xpos[self.pad[0]]
-        reach2 = (self.pad_radius + 0.005) ** 2  # squared distances: no square root per grid point
-        for points, swept in ((self.points, self.swept), (self.full_points, self.swept_full)):
-            d = points - centre
-            swept |= np.einsum("nd,nd->n", d, d) < reach2
+        reach2 = self._reach2
+        for strips, points, swept in zip(self._by_x, (self.points, self.full_points), (self.swept, self.swept_full)):
+            near = strips.near(float(centre[0]), self.pad_radius + 0.006)
+            d = points[near] - centre
+            swept[near] |= np.einsum("nd,nd->n", d, d) < reach2
         if self.spring is not None:
             # the sponge's spring force: what the tool presses with, without contact-solver jitter
             q = self.data.qpos[self.model.jnt_qposadr[self.spring]]
@@ -278,13 +302,12 @@ class CleaningMetrics:
         u, v = (R.T @ (p_world - pos))[:2]
         f, rx, ry = self._height
         e = 2e-3
-        clip = lambda a, r: min(max(float(a), -r + e), r - e)
-        u, v = clip(u, rx), clip(v, ry)
-        z = f([[v, u + e], [v, u - e], [v + e, u], [v - e, u]])  # one query: ~4x cheaper, same values
-        dzdu = (z[0] - z[1]) / (2 * e)
-        dzdv = (z[2] - z[3]) / (2 * e)
+        u, v = _clip(u, -rx + e, rx - e), _clip(v, -ry + e, ry - e)
+        at = f.at
+        dzdu = (at(v, u + e) - at(v, u - e)) / (2 * e)
+        dzdv = (at(v + e, u) - at(v - e, u)) / (2 * e)
         n = R @ np.array([-dzdu, -dzdv, 1.0])
-        return n / np.linalg.norm(n)
+        return n / math.sqrt(n.dot(n))  # np.linalg.norm of a vector, without its checks
 
     def result(self) -> dict:
         cov = float(self.swept.mean()) if len(self.swept) else 0.0
@@ -317,6 +340,23 @@ def _hfield_interpolator(model, geom: int):
     return _Bilinear(np.linspace(-ry, ry, nr), np.linspace(-rx, rx, nc), elev), rx, ry
 
 
+def _clip(a, lo: float, hi: float) -> float:
+    return min(max(float(a), lo), hi)
+
+
+class _XStrips:
+    """Points (N, 3) sorted by x: ``near(x, r)`` the indices of those with x - r <= x_i < x + r
+    (a superset of the points closer than r to a point at x)."""
+
+    def __init__(self, points: np.ndarray):
+        self.order = np.argsort(points[:, 0], kind="stable")
+        self.xs = points[self.order, 0]
+
+    def near(self, x: float, r: float) -> np.ndarray:
+        lo, hi = np.searchsorted(self.xs, (x - r, x + r)).tolist()
+        return self.order[lo:hi]
+
+
 class _Bilinear:
     """Bilinear interpolation on a regular grid, points (M, 2) inside it: scipy's
     RegularGridInterpolator (method linear) without its per-call checks (~5x cheaper on the 4
@@ -326,15 +366,16 @@ class _Bilinear:
         self.ys, self.xs, self.values = ys.tolist(), xs.tolist(), values.tolist()
 
     def __call__(self, points) -> np.ndarray:
+        return np.array([self.at(y, x) for y, x in np.asarray(points, dtype=np.float64).tolist()])
+
+    def at(self, y: float, x: float) -> float:
+        """The height at one point (y, x), Python floats."""
         ys, xs, v = self.ys, self.xs, self.values
-        out = []
-        for y, x in np.asarray(points, dtype=np.float64).tolist():
-            i = min(max(bisect.bisect_right(ys, y) - 1, 0), len(ys) - 2)
-            j = min(max(bisect.bisect_right(xs, x) - 1, 0), len(xs) - 2)
-            ty = (y - ys[i]) / (ys[i + 1] - ys[i])
-            tx = (x - xs[j]) / (xs[j + 1] - xs[j])
-            out.append((1 - ty) * ((1 - tx) * v[i][j] + tx * v[i][j + 1]) + ty * ((1 - tx) * v[i + 1][j] + tx * v[i + 1][j + 1]))
-        return np.array(out)
+        i = min(max(bisect.bisect_right(ys, y) - 1, 0), len(ys) - 2)
+        j = min(max(bisect.bisect_right(xs, x) - 1, 0), len(xs) - 2)
+        ty = (y - ys[i]) / (ys[i + 1] - ys[i])
+        tx = (x - xs[j]) / (xs[j + 1] - xs[j])
+        return (1 - ty) * ((1 - tx) * v[i][j] + tx * v[i][j + 1]) + ty * ((1 - tx) * v[i + 1][j] + tx * v[i + 1][j + 1])
 
 
 def surface_points(model, data, geom: int, cell: float = 0.01, margin: float = 0.0) -> np.ndarray:

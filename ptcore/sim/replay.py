@@ -44,6 +44,7 @@ import numpy as np
 import mujoco
 
 from ptcore._threads import single_threaded
+from ptcore.sim.contacts import ContactSnapshot
 from ptcore.sim.metrics import TOOLS, TRACKERS
 from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.robot import (CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot,
@@ -265,7 +266,8 @@ def replay(
         mujoco.mj_forward(model, data)
     else:
         native = None
-    tracker = TRACKERS[task](model, data, robot, **(metrics_options or {}))
+    contacts = ContactSnapshot(model, data)  # one read of the contacts per instant, for the tracker and the recorder
+    tracker = TRACKERS[task](model, data, robot, **(metrics_options or {}), contacts=contacts)
     camera = KeypointCamera(task, model, data, robot.prefix, noise=keypoint_noise, seed=seed,
                             options=keypoint_options) if camera_rate is not None else None
     motion = None
@@ -280,7 +282,8 @@ def replay(
     K0 = policy.predict(x_hold, 0.0).stiffness[0]
     D0 = policy.predict(x_hold, 0.0).damping[0]
     rec_every = max(1, int(round(1.0 / (record_rate * dt)))) if record_rate is not None else 0
-    recorder = _Recorder(model, data, robot.prefix, mocap=bool(scene_motion))
+    n_records = -(-n_run // rec_every) if rec_every else 0  # the instants i % rec_every == 0 of range(n_run)
+    recorder = _Recorder(model, data, robot.prefix, mocap=bool(scene_motion), contacts=contacts, capacity=n_records)
 
     renderer, frames_dir, writer, frame_every = _video_setup(model, video, video_fps, video_size, dt)
     log = {k: [] for k in ("t", "x", "q", "xd", "s", "g", "u", "K", "D")}
@@ -432,77 +435,99 @@ def _has_impedance_actuators(model, robot) -> bool:
 
 
 class _Recorder:
-    """State, summed robot contact force and the robot's contacts at the record instants (cheap:
-    copies and one ``mj_contactForce`` per robot contact)."""
+    """State, summed robot contact force and the robot's contacts at the record instants.
 
-    def __init__(self, model, data, prefix: str, mocap: bool = False):
+    Cheap per instant: copies into buffers preallocated for ``capacity`` instants (grown when
+    more come) and ``mj_contactForce`` of the robot's contacts through the contact snapshot that
+    the task tracker shares; the contacts' world frame, sign and per-instant sums are computed
+    once, in :meth:`arrays`."""
+
+    def __init__(self, model, data, prefix: str, mocap: bool = False, contacts: ContactSnapshot | None = None,
+                 capacity: int = 0):
         self.model, self.data = model, data
+        self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         self.mocap = mocap and model.nmocap > 0
-        self.mocap_pos, self.mocap_quat = [], []
         names = [model.body(int(b)).name for b in model.geom_bodyid]
         self.mine = np.array([n.startswith(prefix) for n in names], dtype=bool)
         self.body_names = tuple(model.body(b).name for b in range(model.nbody))
-        self.t, self.qpos, self.qvel, self.forces, self.xpos, self.xquat = [], [], [], [], [], []
-        self.c_tick, self.c_pos, self.c_force, self.c_geom = [], [], [], []
+        # MjData's arrays keep their memory: views read once
+        self._sources = [data.qpos, data.qvel, data.xpos, data.xquat] + ([data.mocap_pos, data.mocap_quat] if self.mocap else [])
+        capacity = max(int(capacity), 1)
+        self._t = np.empty(capacity)
+        self._buffers = [np.empty((capacity,) + a.shape) for a in self._sources]
+        self.n = 0
+        # per instant with robot contacts: its index, and its contacts' contact-frame forces (n, 3),
+        # frames (n, 9), positions (n, 3), geom pairs (n, 2) and whether geom2 is the robot's (n,)
+        self._c_tick, self._c_force, self._c_frame, self._c_pos, self._c_geom, self._c_robot2 = [], [], [], [], [], []
 
     def record(self, t: float) -> None:
-        m, d = self.model, self.data
-        k = len(self.t)
-        self.t.append(t)
-        self.qpos.append(d.qpos.copy())
-        self.qvel.append(d.qvel.copy())
-        self.xpos.append(d.xpos.copy())
-        self.xquat.append(d.xquat.copy())
-        if self.mocap:
-            self.mocap_pos.append(d.mocap_pos.copy())
-            self.mocap_quat.append(d.mocap_quat.copy())
-        if not d.ncon:
-            self.forces.append(np.zeros(3))
+        k = self.n
+        if k == len(self._t):
+            self._grow()
+        self._t[k] = t
+        for buf, src in zip(self._buffers, self._sources):
+            buf[k] = src
+        self.n = k + 1
+        c = self.contacts.refresh()
+        if not c.ncon:
             return
-        con = d.contact
-        geom = con.geom
-        g1, g2 = self.mine[geom[:, 0]], self.mine[geom[:, 1]]
-        idx = np.flatnonzero((g1 != g2) & (con.efc_address >= 0))
+        mine = self.mine[c.geom]
+        robot2 = mine[:, 1]
+        idx = np.flatnonzero((mine[:, 0] != robot2) & c.active)
         if not len(idx):
-            self.forces.append(np.zeros(3))
             return
-        f = np.empty((len(idx), 6))
-        for n, i in enumerate(idx):
-            mujoco.mj_contactForce(m, d, int(i), f[n])
-        # contact frame -> world: the force of geom1 on geom2; on the robot when geom2 is the robot's
-        fw = np.matmul(f[:, None, :3], con.frame[idx].reshape(-1, 3, 3))[:, 0]  # sum_j f_j frame_ji
-        fw[~g2[idx]] *= -1.0
-        self.forces.append(fw.sum(0))
-        self.c_tick.append(np.full(len(idx), k))
-        self.c_pos.append(con.pos[idx].copy())
-        self.c_force.append(fw)
-        pair = geom[idx].copy()
-        self.c_geom.append(np.where(g1[idx][:, None], pair, pair[:, ::-1]))
+        self._c_tick.append(k)
+        self._c_force.append(c.forces(idx)[:, :3])
+        self._c_frame.append(c.frame[idx])
+        self._c_pos.append(c.pos[idx])
+        self._c_geom.append(c.geom[idx])
+        self._c_robot2.append(robot2[idx])
+
+    def _grow(self) -> None:
+        n = len(self._t)
+        self._t = np.concatenate([self._t, np.empty(n)])
+        self._buffers = [np.concatenate([b, np.empty_like(b)]) for b in self._buffers]
 
     def arrays(self) -> dict:
-        t = np.asarray(self.t, dtype=np.float64)
-        cat = lambda parts, shape, dtype=np.float64: np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
-        tick = cat(self.c_tick, (0,), np.int64)
+        R, m = self.n, self.model
+        t = self._t[:R].copy()
+        state = [b[:R].copy() for b in self._buffers]
+        forces = np.zeros((R, 3))
+        if self._c_tick:
+            counts = [len(p) for p in self._c_pos]
+            tick = np.repeat(np.asarray(self._c_tick, dtype=np.int64), counts)
+            frames = np.concatenate(self._c_frame).reshape(-1, 3, 3)
+            # contact frame -> world: the force of geom1 on geom2; on the robot when geom2 is the robot's
+            fw = np.matmul(np.concatenate(self._c_force)[:, None, :], frames)[:, 0]  # sum_j f_j frame_ji
+            robot2 = np.concatenate(self._c_robot2)
+            fw[~robot2] *= -1.0
+            end = np.cumsum(counts)
+            for k, a, b in zip(self._c_tick, (end - counts).tolist(), end.tolist()):
+                forces[k] = fw[a:b].sum(0)  # per instant: numpy's summation order, as it always was
+            pos = np.concatenate(self._c_pos)
+            pair = np.concatenate(self._c_geom).astype(np.int64)
+            pair[robot2] = pair[robot2, ::-1]  # (robot geom, other geom)
+        else:
+            tick = np.zeros(0, dtype=np.int64)
+            fw, pos, pair = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)
         moving = {}
         if self.mocap:
-            nm = self.model.nmocap
-            moving = dict(mocap_pos=np.asarray(self.mocap_pos).reshape(len(t), nm, 3),
-                          mocap_quat=quat_wxyz_to_xyzw(np.asarray(self.mocap_quat).reshape(len(t), nm, 4)))
+            moving = dict(mocap_pos=state[4], mocap_quat=quat_wxyz_to_xyzw(state[5]))
         return dict(
             **moving,
             record_t=t,
-            qpos=np.asarray(self.qpos).reshape(len(t), self.model.nq),
-            qvel=np.asarray(self.qvel).reshape(len(t), self.model.nv),
+            qpos=state[0].reshape(R, m.nq),
+            qvel=state[1].reshape(R, m.nv),
             force_t=t.copy(),
-            forces=np.asarray(self.forces).reshape(len(t), 3),
+            forces=forces,
             contact_tick=tick,
             contact_t=t[tick],
-            contact_pos=cat(self.c_pos, (0, 3)),
-            contact_force=cat(self.c_force, (0, 3)),
-            contact_geom=cat(self.c_geom, (0, 2), np.int64),
+            contact_pos=pos,
+            contact_force=fw,
+            contact_geom=pair,
             body_names=self.body_names,
-            body_pos=np.asarray(self.xpos).reshape(len(t), self.model.nbody, 3),
-            body_quat=quat_wxyz_to_xyzw(np.asarray(self.xquat).reshape(len(t), self.model.nbody, 4)),
+            body_pos=state[2].reshape(R, m.nbody, 3),
+            body_quat=quat_wxyz_to_xyzw(state[3].reshape(R, m.nbody, 4)),
         )
 
 

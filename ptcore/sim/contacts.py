@@ -1,0 +1,88 @@
+"""The contact list of the simulation state at one instant, read once for all who need it.
+
+The replay's recorder and its task tracker run at the same instants and walk the same contacts.
+The bindings build a new array for every field read of ``data.contact`` and every
+``mj_contactForce`` is a Python call, so a :class:`ContactSnapshot` reads the fields once per
+instant and computes each contact's force at most once, for whoever asks first.
+
+An instant is identified by ``data.time``, ``data.ncon`` and MuJoCo's counts of collision and
+constraint passes (``data.timer[...].number``, counted whether or not timing is on): a step, a
+``mj_forward`` or a collision pass alone all move the key, so that a snapshot never serves the
+contacts of an earlier state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mujoco
+
+
+class ContactSnapshot:
+    """The contacts of ``data`` now: call :meth:`refresh` at each instant, then read.
+
+    Attributes after ``refresh()`` (valid until the state changes; copy what you keep):
+    ncon; geom (ncon, 2) geom ids; efc_address (ncon,); active (ncon,) bool, efc_address >= 0
+    (the contacts that carry a force); dist (ncon,); frame (ncon, 9) rows: normal, tangents;
+    pos (ncon, 3). With ncon 0 the arrays are empty."""
+
+    def __init__(self, model, data):
+        self.model, self.data = model, data
+        # live views of MuJoCo's counters (mjTimerStat of data)
+        self._collisions = data.timer[mujoco.mjtTimer.mjTIMER_POS_COLLISION]
+        self._solves = data.timer[mujoco.mjtTimer.mjTIMER_CONSTRAINT]
+        self._key = None
+        self.ncon = 0
+        self.geom = np.zeros((0, 2), dtype=np.int32)
+        self.efc_address = np.zeros(0, dtype=np.int32)
+        self.active = np.zeros(0, dtype=bool)
+        self.dist = np.zeros(0)
+        self.frame = np.zeros((0, 9))
+        self.pos = np.zeros((0, 3))
+        self._force = None
+        self._known = None
+
+    def refresh(self) -> "ContactSnapshot":
+        """Read the contacts when the state is not the one last read; returns self."""
+        d = self.data
+        key = (d.time, d.ncon, self._collisions.number, self._solves.number)
+        if key == self._key:
+            return self
+        self._key = key
+        self.ncon = n = key[1]
+        self._force = self._known = None
+        if n:
+            con = d.contact
+            self.geom = con.geom
+            self.efc_address = con.efc_address
+            self.active = self.efc_address >= 0
+            self.dist = con.dist
+            self.frame = con.frame
+            self.pos = con.pos
+        else:
+            self.geom, self.efc_address, self.active = self.geom[:0], self.efc_address[:0], self.active[:0]
+            self.dist, self.frame, self.pos = self.dist[:0], self.frame[:0], self.pos[:0]
+        return self
+
+    def forces(self, idx: np.ndarray) -> np.ndarray:
+        """(len(idx), 6) ``mj_contactForce`` of the contacts ``idx`` (indices of active contacts):
+        normal force, tangential forces, torques, in the contact frame, force of geom1 on geom2."""
+        if self._force is None:
+            self._force = np.empty((self.ncon, 6))
+            self._known = np.zeros(self.ncon, dtype=bool)
+            todo = idx
+        else:
+            todo = idx[~self._known[idx]]
+        m, d, f = self.model, self.data, self._force
+        for i in todo.tolist():
+            mujoco.mj_contactForce(m, d, i, f[i])
+        self._known[todo] = True
+        return f[idx]
+
+    def between(self, in_a: np.ndarray, in_b: np.ndarray):
+        """(idx, forward): the active contacts between the geom sets given as masks over geom ids,
+        in contact order, and for each whether geom1 is in ``in_a`` (and geom2 in ``in_b``)."""
+        g1, g2 = self.geom[:, 0], self.geom[:, 1]
+        forward = in_a[g1] & in_b[g2]
+        idx = np.flatnonzero((forward | (in_a[g2] & in_b[g1])) & self.active)
+        return idx, forward[idx]
