@@ -308,3 +308,38 @@ def test_snapshot_follows_the_state():
     mujoco.mj_forward(model, data)
     assert data.ncon == snap.ncon and snap.refresh().dist == pytest.approx(dist - 1e-3, abs=1e-5)
     np.testing.assert_array_equal(snap.dist, data.contact.dist)
+
+
+def test_pair_lookup_and_masks_pick_the_same_contacts(monkeypatch):
+    from ptcore.sim.contacts import GeomPairs
+
+    model, data, robot = rp.task_model("reshelving")
+    mujoco.mj_step(model, data, 5)
+    snap = ContactSnapshot(model, data).refresh()
+    box = np.zeros(model.ngeom, dtype=bool)
+    box[model.geom("box_geom").id] = True
+    for in_a, in_b in ((~box, box), (box, ~box), (box, box)):
+        table = GeomPairs(in_a, in_b)
+        monkeypatch.setattr(GeomPairs, "MAX_TABLE", 0)
+        masks = GeomPairs(in_a, in_b)
+        monkeypatch.undo()
+        assert table.table is not None and masks.table is None
+        (i1, f1), (i2, f2) = snap.between(table), snap.between(masks)
+        np.testing.assert_array_equal(i1, i2)
+        np.testing.assert_array_equal(f1, f2)
+    i1, f1 = snap.between(GeomPairs(~box, box))
+    assert len(i1) == snap.active.sum() > 0  # the box on its table, geom1 the table's
+    assert f1.all()
+
+
+def test_recorder_grows_past_its_capacity():
+    model, data, robot = rp.task_model("reshelving")
+    rec = rp._Recorder(model, data, robot.prefix, capacity=2)
+    for k in range(5):
+        mujoco.mj_step(model, data)
+        rec.record(k * 1e-3)
+    out = rec.arrays()
+    assert out["qpos"].shape == (5, model.nq) and out["body_pos"].shape == (5, model.nbody, 3)
+    np.testing.assert_array_equal(out["record_t"], np.arange(5) * 1e-3)
+    np.testing.assert_array_equal(out["qpos"][-1], data.qpos)
+    assert len(out["contact_tick"]) == 0 and not out["forces"].any()  # nothing of the robot touches yet

@@ -79,10 +79,32 @@ class ContactSnapshot:
         self._known[todo] = True
         return f[idx]
 
-    def between(self, in_a: np.ndarray, in_b: np.ndarray):
-        """(idx, forward): the active contacts between the geom sets given as masks over geom ids,
-        in contact order, and for each whether geom1 is in ``in_a`` (and geom2 in ``in_b``)."""
-        g1, g2 = self.geom[:, 0], self.geom[:, 1]
+    def between(self, pairs: "GeomPairs"):
+        """(idx, forward): the active contacts between two geom sets (:class:`GeomPairs`), in
+        contact order, and for each whether geom1 is in the first set (and geom2 in the second)."""
+        geom = self.geom
+        g1, g2 = geom[:, 0], geom[:, 1]
+        if pairs.table is not None:
+            code = pairs.table[g1, g2]
+            idx = (code * self.active.view(np.int8)).nonzero()[0]  # int8 throughout: no casts
+            return idx, code[idx] > 0
+        in_a, in_b = pairs.in_a, pairs.in_b
         forward = in_a[g1] & in_b[g2]
-        idx = np.flatnonzero((forward | (in_a[g2] & in_b[g1])) & self.active)
+        idx = ((forward | (in_a[g2] & in_b[g1])) & self.active).nonzero()[0]
         return idx, forward[idx]
+
+
+class GeomPairs:
+    """Two geom sets, masks (ngeom,) over the geom ids, as a lookup of geom pairs: +1 where geom1 is
+    in ``in_a`` and geom2 in ``in_b``, -1 the other way round, 0 otherwise (one indexing per
+    instant instead of four; masks only for models of more than ``MAX_TABLE`` geoms)."""
+
+    MAX_TABLE = 2048
+
+    def __init__(self, in_a: np.ndarray, in_b: np.ndarray):
+        self.in_a, self.in_b = np.asarray(in_a, dtype=bool), np.asarray(in_b, dtype=bool)
+        n = len(self.in_a)
+        self.table = None
+        if n <= self.MAX_TABLE:
+            forward = self.in_a[:, None] & self.in_b[None, :]
+            self.table = np.where(forward, 1, np.where(forward.T, -1, 0)).astype(np.int8)

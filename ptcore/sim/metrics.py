@@ -23,7 +23,7 @@ import numpy as np
 
 import mujoco
 
-from ptcore.sim.contacts import ContactSnapshot
+from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.robot import Robot
 
 
@@ -42,20 +42,22 @@ def _geom_mask(model, geoms) -> np.ndarray:
     return mask
 
 
-def _contact_normal_forces(contacts: ContactSnapshot, in_a: np.ndarray, in_b: np.ndarray):
-    """(normal forces (C,) N, normals (C, 3) from a to b, positions (C, 3)) of the contacts between
-    the geom sets given as masks over the geom ids, in contact order (``mj_contactForce``, each
-    contact's once per instant, shared with the recorder through the snapshot)."""
+def _contact_normal_forces(contacts: ContactSnapshot, pairs: GeomPairs, normals: bool = False):
+    """Normal forces (C,) N of the contacts between two geom sets, in contact order
+    (``mj_contactForce``, each contact's once per instant, shared with the recorder through the
+    snapshot); with ``normals`` also (C, 3) the contact normals from the first set to the second."""
     if not contacts.ncon:
-        return _NO_FORCES
-    idx, forward = contacts.between(in_a, in_b)
+        return (_NO_FORCE, _NO_NORMAL) if normals else _NO_FORCE
+    idx, forward = contacts.between(pairs)
+    fn = contacts.forces(idx)[:, 0] if len(idx) else _NO_FORCE
+    if not normals:
+        return fn
     if not len(idx):
-        return _NO_FORCES
-    sign = np.where(forward, 1.0, -1.0)
-    return contacts.forces(idx)[:, 0], sign[:, None] * contacts.frame[idx, :3], contacts.pos[idx]
+        return fn, _NO_NORMAL
+    return fn, np.where(forward, 1.0, -1.0)[:, None] * contacts.frame[idx, :3]
 
 
-_NO_FORCES = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+_NO_FORCE, _NO_NORMAL = np.zeros(0), np.zeros((0, 3))
 
 
 def _yaw(R: np.ndarray) -> float:
@@ -164,6 +166,7 @@ class DressingMetrics:
         self.min_distance = np.inf
         self.peak_force = 0.0
         self._arm_set, self._ring_set = _geom_mask(model, self.arm), _geom_mask(model, self.ring)
+        self._ring_arm = GeomPairs(self._ring_set, self._arm_set)
         self._fromto = np.zeros(6)
         rb = model.geom_rbound
         # unbounded geoms (planes: rbound 0) always get the exact call
@@ -220,7 +223,7 @@ class DressingMetrics:
             dist = mujoco.mj_geomDistance(m, d, ring[a], arm[b], dmax, fromto)
             if dist < self.min_distance:
                 self.min_distance = float(dist)
-        fn = _contact_normal_forces(self.contacts.refresh(), self._ring_set, self._arm_set)[0]
+        fn = _contact_normal_forces(self.contacts.refresh(), self._ring_arm)
         self.peak_force = max(self.peak_force, float(sum(fn.tolist())))
 
     def result(self) -> dict:
@@ -252,9 +255,12 @@ class CleaningMetrics:
         self.pad_radius = float(model.geom_size[self.pad[0]][0])
         # the area to clean: the surface patch less a ``margin`` band along its border, where the
         # pad's rim would hang over the edge (the full patch is reported too)
-        full = surface_points(model, data, self.surface_geom, cell, margin=0.0)
-        self.points = surface_points(model, data, self.surface_geom, cell, margin=margin) if region is None else np.asarray(region, dtype=np.float64)
+        # both sorted by x, so that a tick tests only the strip of points the pad can reach
+        full = _by_x(surface_points(model, data, self.surface_geom, cell, margin=0.0))
+        self.points = _by_x(surface_points(model, data, self.surface_geom, cell, margin=margin) if region is None
+                            else np.asarray(region, dtype=np.float64))
         self.full_points = full
+        self._xs = (self.points[:, 0].tolist(), full[:, 0].tolist())
         self.swept = np.zeros(len(self.points), dtype=bool)
         self.swept_full = np.zeros(len(full), dtype=bool)
         spring = f"{robot.prefix}wiper_spring"
@@ -264,33 +270,35 @@ class CleaningMetrics:
         self.forces, self.angles = [], []
         self.min_coverage = min_coverage
         self._pad_set, self._surf_set = _geom_mask(model, self.pad), _geom_mask(model, [self.surface_geom])
+        self._pad_surface = GeomPairs(self._pad_set, self._surf_set)
         self.contact_steps = 0
         self.steps = 0
         self._reach2 = (self.pad_radius + 0.005) ** 2  # squared distances: no square root per grid point
-        # the grid points by x, so that a tick tests only the strip the pad can reach
-        self._by_x = [_XStrips(pts) for pts in (self.points, self.full_points)]
 
     def update(self, t: float) -> None:
         self.steps += 1
-        fn, normals, _ = _contact_normal_forces(self.contacts.refresh(), self._pad_set, self._surf_set)
+        hfield = self._height is not None
+        out = _contact_normal_forces(self.contacts.refresh(), self._pad_surface, normals=not hfield)
+        fn = out if hfield else out[0]
         if not len(fn):
             return
         self.contact_steps += 1
         axis = self.robot.tcp_matrix()[:, 2]
-        if self._height is not None:
+        if hfield:
             # the surface's own normal under the pad (contact normals on height-field prisms jitter)
             n = self._surface_normal(self.data.geom_xpos[self.pad[0]])
         else:
-            n = np.sum(fn[:, None] * normals, axis=0)
+            n = np.sum(fn[:, None] * out[1], axis=0)
             n = n / max(np.linalg.norm(n), 1e-12)
         self.forces.append(sum(fn.tolist()))
         self.angles.append(math.degrees(math.acos(min(max(abs(float(axis @ n)), 0.0), 1.0))))
         centre = self.data.geom_xpos[self.pad[0]]
         reach2 = self._reach2
-        for strips, points, swept in zip(self._by_x, (self.points, self.full_points), (self.swept, self.swept_full)):
-            near = strips.near(float(centre[0]), self.pad_radius + 0.006)
-            d = points[near] - centre
-            swept[near] |= np.einsum("nd,nd->n", d, d) < reach2
+        x, r = float(centre[0]), self.pad_radius + 0.006  # beyond r in x is beyond the reach
+        for xs, points, swept in zip(self._xs, (self.points, self.full_points), (self.swept, self.swept_full)):
+            lo, hi = bisect.bisect_left(xs, x - r), bisect.bisect_left(xs, x + r)
+            d = points[lo:hi] - centre
+            swept[lo:hi] |= np.einsum("nd,nd->n", d, d) < reach2
         if self.spring is not None:
             # the sponge's spring force: what the tool presses with, without contact-solver jitter
             q = self.data.qpos[self.model.jnt_qposadr[self.spring]]
@@ -344,17 +352,8 @@ def _clip(a, lo: float, hi: float) -> float:
     return min(max(float(a), lo), hi)
 
 
-class _XStrips:
-    """Points (N, 3) sorted by x: ``near(x, r)`` the indices of those with x - r <= x_i < x + r
-    (a superset of the points closer than r to a point at x)."""
-
-    def __init__(self, points: np.ndarray):
-        self.order = np.argsort(points[:, 0], kind="stable")
-        self.xs = points[self.order, 0]
-
-    def near(self, x: float, r: float) -> np.ndarray:
-        lo, hi = np.searchsorted(self.xs, (x - r, x + r)).tolist()
-        return self.order[lo:hi]
+def _by_x(points: np.ndarray) -> np.ndarray:
+    return points[np.argsort(points[:, 0], kind="stable")]
 
 
 class _Bilinear:

@@ -44,7 +44,7 @@ import numpy as np
 import mujoco
 
 from ptcore._threads import single_threaded
-from ptcore.sim.contacts import ContactSnapshot
+from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.metrics import TOOLS, TRACKERS
 from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.robot import (CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot,
@@ -449,6 +449,7 @@ class _Recorder:
         self.mocap = mocap and model.nmocap > 0
         names = [model.body(int(b)).name for b in model.geom_bodyid]
         self.mine = np.array([n.startswith(prefix) for n in names], dtype=bool)
+        self._robot_other = GeomPairs(self.mine, ~self.mine)
         self.body_names = tuple(model.body(b).name for b in range(model.nbody))
         # MjData's arrays keep their memory: views read once
         self._sources = [data.qpos, data.qvel, data.xpos, data.xquat] + ([data.mocap_pos, data.mocap_quat] if self.mocap else [])
@@ -471,9 +472,7 @@ class _Recorder:
         c = self.contacts.refresh()
         if not c.ncon:
             return
-        mine = self.mine[c.geom]
-        robot2 = mine[:, 1]
-        idx = np.flatnonzero((mine[:, 0] != robot2) & c.active)
+        idx, robot1 = c.between(self._robot_other)
         if not len(idx):
             return
         self._c_tick.append(k)
@@ -481,7 +480,7 @@ class _Recorder:
         self._c_frame.append(c.frame[idx])
         self._c_pos.append(c.pos[idx])
         self._c_geom.append(c.geom[idx])
-        self._c_robot2.append(robot2[idx])
+        self._c_robot2.append(~robot1)
 
     def _grow(self) -> None:
         n = len(self._t)
