@@ -62,7 +62,7 @@ def test_zero_motion_far_from_labels(policy):
     assert out.uncertainty[0] == pytest.approx(1.0)
     assert out.stiffness_scale[0] == pytest.approx(0.2)  # lowered where uncertain
     assert out.uncertainty[1] < 0.1 and out.stiffness_scale[1] == 1.0
-    np.testing.assert_allclose(out.velocity[1], policy.predict(np.array([0.45, 0.0, 0.3]), 0.5).velocity[0])
+    np.testing.assert_allclose(out.velocity[1], policy.predict(np.array([0.45, 0.0, 0.3]), 0.5).velocity[0], rtol=1e-9, atol=1e-12)
 
 
 def test_total_variance_is_epistemic_plus_label():

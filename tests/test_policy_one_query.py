@@ -50,9 +50,12 @@ def _assert_one_query_is_batch(policy, orientation: bool, gripper: bool, seed=0)
             continue
         a, b = np.concatenate(a), np.concatenate(b)
         assert a.shape == b.shape, f
-        # relative to the field's size over the queries (a field far from the labels is ~0)
+        # relative to the field's size over the queries (a field far from the labels is ~0); the
+        # one-query path multiplies by the explicit (K + noise)^-1 where the batch path solves with
+        # the Cholesky factor: rounding ~ cond eps (cond ~2e4 here; measured <= 5e-12, the
+        # uncertainty's square root amplifying it near the labels)
         scale = np.abs(b).max()
-        assert np.abs(a - b).max() <= 1e-12 * max(scale, 1e-300), f"{f}: {np.abs(a - b).max() / scale:.3g} relative"
+        assert np.abs(a - b).max() <= 1e-10 * max(scale, 1e-300), f"{f}: {np.abs(a - b).max() / scale:.3g} relative"
     return one, batch
 
 

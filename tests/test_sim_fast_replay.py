@@ -56,23 +56,27 @@ def test_fast_replay_keeps_the_trajectory(task, pairs, monkeypatch):  # noqa: F8
 
 
 def test_cleaning_replay_grid_keeps_the_task_metrics(pairs):  # noqa: F811
-    """The replay's 10 mm grid against the scene's 5 mm one, beside the 5 mm replay's own spread
-    (a 10 um start perturbation). On a height field the pad's path is sensitive (that perturbation
-    alone moves it by millimetres), so the metrics are compared, not the path."""
+    """The replay's 10 mm grid against the scene's 5 mm one, three replays each (10 um start
+    perturbations but the first). On a height field the pad's path is sensitive (that perturbation
+    alone moves it by millimetres and the coverage after 6 s by up to 0.04), so the metrics' means
+    are compared, not the path. Over six replays each the 10 mm grid swept 0.570 of the patch in
+    those 6 s against 0.536 (spreads 0.05 and 0.04): a few points faster, hence 0.05 on coverage;
+    full replays of the sample pairs reach 1.0 on both."""
     policy, params = pairs["cleaning"]
     kw = dict(duration=6.0)
     model, _, _ = task_model("cleaning", params)
     fine_model = task_model("cleaning", params, surface_resolution=None)
     h = model.hfield_ncol[0], fine_model[0].hfield_ncol[0]
     assert REPLAY_SURFACE_RESOLUTION == 0.01 and h == (21, 41)  # 0.2 m at 10 mm and at the scene's 5 mm
-    coarse = replay(policy, "cleaning", params, **kw)
-    fine = replay(policy, "cleaning", params, model_data=fine_model, **kw)
-    spread = replay(policy, "cleaning", params, model_data=task_model("cleaning", params, surface_resolution=None),
-                    start_noise=1e-5, seed=1, **kw)
-    assert coarse.metrics["contact_fraction"] > 0.3 and fine.metrics["coverage"] > 0.2
-    for k, floor in {"coverage": 0.03, "contact_fraction": 0.03}.items():
-        noise = abs(spread.metrics[k] - fine.metrics[k])
-        assert abs(coarse.metrics[k] - fine.metrics[k]) <= max(floor, 2 * noise), (k, coarse.metrics[k], fine.metrics[k], noise)
+    runs = {}
+    for name, res in (("coarse", REPLAY_SURFACE_RESOLUTION), ("fine", None)):
+        runs[name] = [replay(policy, "cleaning", params, model_data=task_model("cleaning", params, surface_resolution=res),
+                             start_noise=1e-5 if seed else 0.0, seed=seed, **kw) for seed in range(3)]
+    mean = lambda name, k: float(np.mean([r.metrics[k] for r in runs[name]]))
+    coarse, fine = runs["coarse"][0], runs["fine"][0]
+    assert mean("coarse", "contact_fraction") > 0.3 and mean("fine", "coverage") > 0.2
+    for k, tol in {"coverage": 0.05, "contact_fraction": 0.03}.items():
+        assert abs(mean("coarse", k) - mean("fine", k)) <= tol, (k, mean("coarse", k), mean("fine", k))
     # what the sponge presses with: within 5 % (the contact solver's summed force is not compared:
     # it counts the contact points, two per grid cell under the pad)
     assert coarse.metrics["sponge_force_mean"] == pytest.approx(fine.metrics["sponge_force_mean"], rel=0.05)

@@ -39,8 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
+from scipy.linalg import cho_solve
 from scipy.linalg.lapack import dsyevd as _syevd
 
+from ptcore._threads import single_threaded
 from ptcore._validation import check_fitted
 from ptcore.io import atomic_directory, check_state_keys, file_sha256, jsonable, read_state_json
 from ptcore.policy._gp import SharedKernelGP, lower_factor
@@ -141,20 +143,25 @@ def _slerp_one(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
 
 
 class _OneQuery:
-    """What :meth:`GPPolicy._predict_one` reads at every query, laid out once per fitted GP."""
+    """What :meth:`GPPolicy._predict_one` reads at every query, laid out once per fitted GP.
+
+    ``B`` = [alpha | (K + noise)^-1 | velocity_var | 1] (N, C + N + 4): one matrix-vector product
+    with the kernel row gives every channel's mean, the weights (K + noise)^-1 k of the variance and
+    its gradient, and the label-variance weights' sums. The explicit inverse (from the Cholesky
+    factor, symmetrised) costs N^2 floats once; its rounding (~cond eps, cond <= 1 + N / noise) is
+    far below what a variance in [0, 1] resolves."""
 
     def __init__(self, policy: "GPPolicy"):
-        from scipy.linalg.blas import dtrsv
-
         gp = policy.gp_
         self.gp, self.alpha = gp, gp.alpha_
         self.U = np.ascontiguousarray(gp.U_)
         self.U_sq = (self.U * self.U).sum(1)
-        self.L = np.asfortranarray(gp.chol_[0])  # LAPACK's layout: no copy per call
-        # (K + noise I) = L L^T (lower) or U^T U: solve the factor that comes first, then its transpose
-        self.lower = int(bool(gp.chol_[1]))
-        self.forward = 0 if self.lower else 1
-        self.trsv = dtrsv
+        n, c = gp.alpha_.shape
+        with single_threaded():
+            inv = cho_solve(gp.chol_, np.eye(n), check_finite=False)
+        self.B = np.ascontiguousarray(np.hstack([gp.alpha_, 0.5 * (inv + inv.T), policy.velocity_var_, np.ones((n, 1))]))
+        self.w = slice(c, c + n)
+        self.lv = slice(c + n, c + n + 3)
         self.length_scales = policy.length_scales_
         self.scale, self.mean = policy.channel_scale_, policy.channel_mean_
         ch = policy.channels_
@@ -567,25 +574,26 @@ class GPPolicy:
         return np.where(uncertainty > th, self.min_stiffness_fraction + (1 - self.min_stiffness_fraction) * frac, 1.0)
 
     def _predict_one(self, x: np.ndarray, s: float, orientation=None, gripper=None) -> PolicyOutput:
-        """:meth:`predict` at one query (x (3,), s), the same numbers (to rounding) at a fraction of
-        the cost: a replay asks 100 times a simulated second. One pass over the labels gives the
-        kernel row, its gradient and the label-variance weights; the variance solve calls LAPACK's
-        triangular solves directly; the 3 x 3 algebra runs on scalars (the eigen-decomposition of
-        the SPD projection only when an eigenvalue needs clipping)."""
+        """:meth:`predict` at one query (x (3,), s), the same numbers (to rounding: ~1e-12 relative)
+        at a fraction of the cost: a replay asks 100 times a simulated second. One product of the
+        kernel row with :class:`_OneQuery`'s matrix gives the channels' means, the variance weights
+        and the label-variance weights; the 3 x 3 algebra runs on scalars (the eigen-decomposition
+        of the SPD projection only when an eigenvalue needs clipping)."""
         c = self._one_query_cache()
         u = np.empty(4)
         u[:3] = x
         u[3] = s
         u /= c.length_scales
-        diff = u - c.U  # (N, 4)
         # the kernel as se_kernel evaluates it (|u|^2 + |u_i|^2 - 2 u.u_i), for the same rounding
         d2 = (u * u).sum() + c.U_sq - 2.0 * (c.U @ u)
         k = np.exp(-0.5 * np.maximum(d2, 0.0, out=d2), out=d2)
-        y = (k @ c.alpha) * c.scale + c.mean  # every channel, in its own units
-        z = c.trsv(c.L, k, lower=c.lower, trans=c.forward)  # the two triangular solves of cho_solve,
-        w = c.trsv(c.L, z, lower=c.lower, trans=1 - c.forward)  # one vector each: half its cost
-        var = min(max(1.0 - float(k @ w), 0.0), 1.0)
-        grad_var = 2.0 * ((k * w) @ diff)  # -2 sum_i dk_i/du w_i, dk_i/du = -k_i (u - u_i)
+        r = k @ c.B
+        C = len(c.scale)
+        y = r[:C] * c.scale + c.mean  # every channel, in its own units
+        kw = k * r[c.w]  # k_i ((K + noise)^-1 k)_i
+        kw_sum = float(kw.sum())
+        var = min(max(1.0 - kw_sum, 0.0), 1.0)
+        grad_var = 2.0 * (kw_sum * u - kw @ c.U)  # -2 sum_i dk_i/du w_i, dk_i/du = -k_i (u - u_i)
         gp_vel = y[c.vel]
         stab = -(self.stabilization / _GRAD_PEAK) * grad_var[:3]
         vel = gp_vel + stab
@@ -593,12 +601,15 @@ class GPPolicy:
         rate = float(y[c.rate]) - (self.phase_stabilization * nominal_rate / _GRAD_PEAK) * float(grad_var[3])
         support = min(max(float(y[c.support]), 0.0), 1.0)
         epistemic = var * c.v_scale_sq
-        if c.has_label_var:
+        if not c.has_label_var:
+            label_var = np.zeros(3)
+        elif r[-1] > 1e-200:
+            label_var = r[c.lv] / r[-1]  # the kernel weights normalised: what _label_var computes
+        else:  # every weight underflows far from the labels: _label_var's log-space form
+            diff = u - c.U
             d2l = np.einsum("nd,nd->n", diff, diff)
             wl = np.exp(-0.5 * (d2l - d2l.min()))
             label_var = (wl @ c.velocity_var) / wl.sum()
-        else:
-            label_var = np.zeros(3)
         total = epistemic + label_var
         uncertainty = math.sqrt(min(max(float(total.sum()) / c.v_scale_sq_sum, 0.0), 1.0))
         k_scale = 1.0
@@ -622,7 +633,7 @@ class GPPolicy:
         if c.gripper is not None:
             g = float(y[c.gripper])
             if gripper is not None:
-                g = g + (1.0 - support) * float(np.reshape(gripper, -1)[0])
+                g = g + (1.0 - support) * (gripper if isinstance(gripper, float) else float(np.reshape(gripper, -1)[0]))
             g = np.array([g])
         return PolicyOutput(
             velocity=vel[None],
