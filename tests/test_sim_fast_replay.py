@@ -1,6 +1,7 @@
 """The replay's fast paths keep its trajectory: the policy's one-query path and the controller's
 direct LAPACK calls against the batch policy path and numpy's eigh/svd (the previous replay), and
-the cleaning surface's replay grid (10 mm) against the scene's own (5 mm) on the task metrics.
+the cleaning surface's replay grid (``replay_surface_resolution``: 20 mm on a plane) against the
+scene's own (5 mm) on the task metrics.
 
 Pairs are test_sim_native.py's (scripted demonstrations on the task scenes)."""
 
@@ -9,7 +10,8 @@ import pytest
 
 from ptcore.policy import GPPolicy
 from ptcore.sim import robot as sim_robot
-from ptcore.sim.replay import REPLAY_SURFACE_RESOLUTION, replay, task_model
+from ptcore.sim.replay import REPLAY_SURFACE_RESOLUTION, REPLAY_SURFACE_TOLERANCE, replay, replay_surface_resolution, task_model
+from ptcore.sim.scenes import _surface_grid, resolve_scene_params
 
 from test_sim_native import pairs  # noqa: F401  (the module-scoped fixture)
 
@@ -56,18 +58,18 @@ def test_fast_replay_keeps_the_trajectory(task, pairs, monkeypatch):  # noqa: F8
 
 
 def test_cleaning_replay_grid_keeps_the_task_metrics(pairs):  # noqa: F811
-    """The replay's 10 mm grid against the scene's 5 mm one, three replays each (10 um start
-    perturbations but the first). On a height field the pad's path is sensitive (that perturbation
-    alone moves it by millimetres and the coverage after 6 s by up to 0.04), so the metrics' means
-    are compared, not the path. Over six replays each the 10 mm grid swept 0.570 of the patch in
-    those 6 s against 0.536 (spreads 0.05 and 0.04): a few points faster, hence 0.05 on coverage;
-    full replays of the sample pairs reach 1.0 on both."""
+    """The replay's grid (20 mm on this tilted plane) against the scene's own 5 mm, three replays
+    each (10 um start perturbations but the first). On a height field the pad's path is sensitive
+    (that perturbation alone moves it by millimetres and the coverage after 6 s by up to 0.04), so
+    the metrics' means are compared, not the path. Over six replays each a 10 mm grid swept 0.570
+    of the patch in those 6 s against the 5 mm grid's 0.536 (spreads 0.05 and 0.04), hence 0.05 on
+    coverage; full replays of the six sample scenes agree within their spread on every grid."""
     policy, params = pairs["cleaning"]
     kw = dict(duration=6.0)
     model, _, _ = task_model("cleaning", params)
     fine_model = task_model("cleaning", params, surface_resolution=None)
     h = model.hfield_ncol[0], fine_model[0].hfield_ncol[0]
-    assert REPLAY_SURFACE_RESOLUTION == 0.01 and h == (21, 41)  # 0.2 m at 10 mm and at the scene's 5 mm
+    assert REPLAY_SURFACE_RESOLUTION == "auto" and h == (11, 41)  # 0.2 m at 20 mm and at the scene's 5 mm
     runs = {}
     for name, res in (("coarse", REPLAY_SURFACE_RESOLUTION), ("fine", None)):
         runs[name] = [replay(policy, "cleaning", params, model_data=task_model("cleaning", params, surface_resolution=res),
@@ -78,6 +80,37 @@ def test_cleaning_replay_grid_keeps_the_task_metrics(pairs):  # noqa: F811
     for k, tol in {"coverage": 0.05, "contact_fraction": 0.03}.items():
         assert abs(mean("coarse", k) - mean("fine", k)) <= tol, (k, mean("coarse", k), mean("fine", k))
     # what the sponge presses with: within 5 % (the contact solver's summed force is not compared:
-    # it counts the contact points, two per grid cell under the pad)
+    # it grows with the contact points, up to two per grid cell under the pad)
     assert coarse.metrics["sponge_force_mean"] == pytest.approx(fine.metrics["sponge_force_mean"], rel=0.05)
     assert coarse.metrics["alignment_deg_mean"] < 1.0 and fine.metrics["alignment_deg_mean"] < 1.0
+
+
+def _grid_error(surface, g):
+    """Max |bilinear interpolation of the g-spaced grid - the surface| on the scene's own grid."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    U, V, H = _surface_grid(surface)
+    Uc, Vc, Hc = _surface_grid({**surface, "resolution": g})
+    f = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)
+    return float(np.abs(f(np.column_stack([V.ravel(), U.ravel()])) - H.ravel()).max())
+
+
+def test_replay_surface_resolution_follows_the_surface():
+    """Planes (flat or tilted, any yaw) and a gentle curvature take a third of the pad's diameter;
+    a bump takes the coarsest grid within the tolerance (and one step coarser is not); a tolerance
+    nothing meets falls back to the scene's own grid; bad values are refused by name."""
+    plane = resolve_scene_params("cleaning", {"surface": {"slope_deg": [25.0, 8.0], "yaw_deg": 30.0}})["surface"]
+    assert replay_surface_resolution(plane) == pytest.approx(0.02)
+    assert replay_surface_resolution(plane, pad_radius=0.045) == pytest.approx(0.03)
+    assert _grid_error(plane, 0.02) < 1e-12
+    curved = resolve_scene_params("cleaning", {"surface": {"curvature": 0.05}})["surface"]
+    assert replay_surface_resolution(curved) == pytest.approx(0.02) and _grid_error(curved, 0.02) < REPLAY_SURFACE_TOLERANCE
+    bump = resolve_scene_params("cleaning", {"surface": {"bumps": [[0.0, 0.0, 0.02, 0.025]]}})["surface"]
+    g = replay_surface_resolution(bump)
+    assert 0.007 < g < 0.0125
+    assert _grid_error(bump, g) <= REPLAY_SURFACE_TOLERANCE < _grid_error(bump, g / 0.8)
+    assert replay_surface_resolution(bump, tolerance=1e-9) == bump["resolution"]
+    model = task_model("cleaning", {"surface": bump}, surface_resolution=0.015)[0]
+    assert model.hfield_ncol[0] == round(bump["size"][0] / 0.015) + 1
+    with pytest.raises(ValueError, match="surface_resolution"):
+        task_model("cleaning", None, surface_resolution="fine")

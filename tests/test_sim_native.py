@@ -163,10 +163,21 @@ def test_native_replay_follows_the_reference(task, pairs, monkeypatch):
     # within 1 mm, or (contact-rich cleaning on a height field) within what reading the state one
     # step later does to the reference itself
     assert dist < max(1e-3, 1.5 * spread), (dist, spread)
-    for k, tol in METRIC_TOL.items():
-        if k in ref.metrics:
-            noise = abs(fresh.metrics[k] - ref.metrics[k])
-            assert abs(nat.metrics[k] - ref.metrics[k]) <= max(tol, 2 * noise), (k, nat.metrics[k], ref.metrics[k], noise)
+    if task == "cleaning":
+        # contact-rich metrics on a height field scatter from run to run (the contact solver's summed
+        # force over four 10 um start perturbations of the reference: 11.0-13.3 N): means of three
+        # runs per controller, against the spread of either's runs
+        refs = [ref] + [replay(policy, task, params, controller="reference", start_noise=1e-5, seed=s, **kw) for s in (1, 2)]
+        nats = [nat] + [replay(policy, task, params, controller="native", start_noise=1e-5, seed=s, **kw) for s in (1, 2)]
+        for k, tol in ((k, tol) for k, tol in METRIC_TOL.items() if k in ref.metrics):
+            a, b = [np.array([r.metrics[k] for r in runs]) for runs in (nats, refs)]
+            noise = max(np.ptp(a), np.ptp(b), abs(fresh.metrics[k] - ref.metrics[k]))
+            assert abs(a.mean() - b.mean()) <= max(tol, noise), (k, a, b)
+    else:
+        for k, tol in METRIC_TOL.items():
+            if k in ref.metrics:
+                noise = abs(fresh.metrics[k] - ref.metrics[k])
+                assert abs(nat.metrics[k] - ref.metrics[k]) <= max(tol, 2 * noise), (k, nat.metrics[k], ref.metrics[k], noise)
     for k, v in ref.metrics.items():
         if isinstance(v, bool):
             assert nat.metrics[k] == v, k

@@ -69,6 +69,7 @@ _LINK_GEOMS = (
     (((0, 0, -0.02), (0, 0, 0.08), 0.045),),
 )
 WIPER_EXTENSION, WIPER_TRAVEL, WIPER_STIFFNESS = 0.035, 0.045, 400.0  # m, m, N/m
+WIPER_PAD_RADIUS, WIPER_PAD_HALF_HEIGHT = 0.03, 0.01  # m
 ROBOT_GROUP = 2  # robot geoms collide with the world (conaffinity 1) but not with each other
 TOOLS = ("gripper", "wiper", "ring", "none")
 
@@ -283,7 +284,7 @@ def _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness=None):
         pad = pad_body.add_geom()
         pad.name = f"{prefix}wiper_pad"
         pad.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-        pad.size = np.array([0.03, 0.01, 0])
+        pad.size = np.array([WIPER_PAD_RADIUS, WIPER_PAD_HALF_HEIGHT, 0])
         pad.pos = np.array([0.0, 0.0, 0.01])
         pad.rgba = np.array([0.2, 0.5, 0.9, 1.0])
         pad.friction = np.array([0.3, 0.005, 0.0001])

@@ -45,6 +45,7 @@ import mujoco
 
 from ptcore._threads import single_threaded
 from ptcore.sim.metrics import TOOLS, TRACKERS
+from ptcore.sim.panda import WIPER_PAD_RADIUS
 from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.robot import (CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot,
                               quat_wxyz_to_xyzw)
@@ -133,31 +134,64 @@ class ReplayResult:
         os.replace(f.name, path)
 
 
-# Grid spacing (m) of a cleaning surface's height field in a replay. Contact cost grows with the
-# grid cells under the 6 cm pad (MuJoCo collides it with two prisms per cell: 288 at the scenes'
-# 5 mm, most of a step's time); at 10 mm a flat or tilted surface is the same and a bump of the
-# sample scenes' size (2 cm high, sigma 2.5 cm) is within 0.4 mm of the 5 mm one.
-REPLAY_SURFACE_RESOLUTION = 0.01
+# A cleaning surface's height field in a replay. MuJoCo collides the pad with two prisms per grid
+# cell under it (288 at the sample scenes' 5 mm: most of a step's time), so the replay takes the
+# coarsest grid whose surface stays within REPLAY_SURFACE_TOLERANCE of the scene's own grid, with at
+# least three cells across the pad's diameter so that its contacts spread over its face: a flat,
+# tilted or gently curved surface gets 20 mm for the 6 cm pad, the sample scenes' bumps (2 cm high,
+# sigma 2.5 cm) about 10 mm. ``surface_resolution`` of task_model overrides it.
+REPLAY_SURFACE_TOLERANCE = 5e-4  # m
+REPLAY_SURFACE_RESOLUTION = "auto"
+
+
+def replay_surface_resolution(surface: dict, pad_radius: float = WIPER_PAD_RADIUS,
+                              tolerance: float = REPLAY_SURFACE_TOLERANCE) -> float:
+    """Grid spacing (m) of a cleaning ``surface`` (resolved scene parameters) in a replay: the
+    coarsest of pad diameter / 3, then 0.8 times less each, whose bilinear interpolation lies
+    within ``tolerance`` m of the surface on the scene's own grid; the scene's own spacing when
+    none does."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    from ptcore.sim.scenes import _surface_grid
+
+    own = float(surface["resolution"])
+    U, V, H = _surface_grid(surface)
+    points = np.column_stack([V.ravel(), U.ravel()])
+    g = 2.0 * pad_radius / 3.0
+    while g > own * 1.0001:
+        Uc, Vc, Hc = _surface_grid({**surface, "resolution": g})
+        coarse = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)
+        if float(np.abs(coarse(points) - H.ravel()).max()) <= tolerance:
+            return g
+        g *= 0.8
+    return own
 
 
 def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec | None = None, tool: str | None = None,
-               scene_motion: dict | None = None, surface_resolution: float | None = REPLAY_SURFACE_RESOLUTION,
+               scene_motion: dict | None = None, surface_resolution: float | str | None = REPLAY_SURFACE_RESOLUTION,
                **tool_options):
     """Compile the task scene with the arm attached: (model, data, Robot).
 
     The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``
-    with a cleaning surface's height field on a grid of at least ``surface_resolution`` m (None:
-    the scene's own ``surface.resolution``; see ``REPLAY_SURFACE_RESOLUTION``); the tool defaults
+    with a cleaning surface's height field on the grid of :func:`replay_surface_resolution`
+    (``surface_resolution="auto"``), on one of at least ``surface_resolution`` m (a number), or on
+    the scene's own ``surface.resolution`` (None); the tool defaults
     to the task's (gripper / ring / wiper). The model carries the actuators of
     :class:`ptcore.sim.robot.NativeImpedanceController`, inert (no gravcomp, zero gains) until a
     replay enables them. ``scene_motion``: the bodies it displaces become mocap bodies
     (:func:`ptcore.sim.moving.apply_scene_motion`)."""
+    if not (surface_resolution is None or surface_resolution == "auto"
+            or (isinstance(surface_resolution, (int, float)) and np.isfinite(surface_resolution) and surface_resolution > 0)):
+        raise ValueError(f"surface_resolution: must be 'auto', a positive number of metres or None, got {surface_resolution!r}")
     if spec is None:
         from ptcore.sim.scenes import build_scene, resolve_scene_params
 
         params = resolve_scene_params(task, scene_params)
         if surface_resolution is not None and "surface" in params:
-            params["surface"]["resolution"] = max(float(params["surface"]["resolution"]), float(surface_resolution))
+            if surface_resolution == "auto":
+                params["surface"]["resolution"] = replay_surface_resolution(params["surface"])
+            else:
+                params["surface"]["resolution"] = max(float(params["surface"]["resolution"]), float(surface_resolution))
         spec = build_scene(task, params)
     if scene_motion:
         apply_scene_motion(spec, scene_motion)
