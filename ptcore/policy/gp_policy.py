@@ -93,6 +93,13 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
+def _size(v) -> int:
+    """np.size without its dispatch for the common per-tick arguments (a float, an array)."""
+    if isinstance(v, float):
+        return 1
+    return v.size if isinstance(v, np.ndarray) else np.size(v)
+
+
 def _spd_one(triu: np.ndarray, min_eig: float) -> np.ndarray:
     """:func:`_spd` of one matrix given by its upper triangle (6,): the symmetric matrix itself when
     no eigenvalue lies below ``min_eig`` by more than rounding (Sylvester's criterion on
@@ -494,9 +501,10 @@ class GPPolicy:
         """
         self._check_fitted()
         x = np.asarray(x, dtype=np.float64)
-        if x.size == 3 and np.size(phase) == 1 and (orientation is None or np.size(orientation) == 4) \
-                and (gripper is None or np.size(gripper) == 1):
-            return self._predict_one(x.reshape(3), float(np.reshape(phase, -1)[0]), orientation, gripper)
+        if x.size == 3 and _size(phase) == 1 and (orientation is None or _size(orientation) == 4) \
+                and (gripper is None or _size(gripper) == 1):
+            return self._predict_one(x.reshape(3), phase if isinstance(phase, float) else float(np.reshape(phase, -1)[0]),
+                                     orientation, gripper)
         return self._predict_batch(x, phase, orientation, gripper)
 
     def _predict_batch(self, x, phase, orientation=None, gripper=None) -> PolicyOutput:

@@ -362,7 +362,7 @@ def replay(
         st["K"], st["D"], st["kscale"] = out.stiffness[0], out.damping[0], float(out.stiffness_scale[0])
         if out.gripper is not None:
             st["g"] = float(out.gripper[0])
-        st["s"] = float(np.clip(st["s"] + out.phase_rate[0] * sub * dt, 0.0, 1.0))
+        st["s"] = min(max(st["s"] + float(out.phase_rate[0]) * sub * dt, 0.0), 1.0)
         tracker.update(t)
         g_log = st["g"] if robot.finger_actuator is not None else np.nan
         for k, v in zip(log, (t, x_meas, qcur, st["xd_tick"], st["s"], g_log, out.uncertainty[0], st["K"], st["D"])):
