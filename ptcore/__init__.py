@@ -3,7 +3,7 @@ phi = gamma + psi(gamma) fitted on paired source and target keypoints (Franzese 
 
 from __future__ import annotations
 
-__version__ = "0.2.0"
+__version__ = "0.2.1"
 
 __all__ = ["PolicyTransport", "TransportResult", "Keypoints", "OnlinePolicy", "__version__"]
 
