@@ -268,6 +268,14 @@ def test_native_replay_records_and_metrics_are_the_per_tick_code_s(monkeypatch, 
     assert r.success
 
 
+def test_dressing_against_the_arm_records_the_same(monkeypatch, sample_pairs):
+    # scene_1's policy in the default scene, whose arm lies elsewhere: the ring pushes on it
+    policy, _ = sample_pairs["dressing"]
+    r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "dressing", None, duration=6.0)
+    _assert_same(r, old_metrics, old_arrays, TOL["dressing"])
+    assert r.metrics["peak_contact_force"] > 5.0 and r.metrics["min_distance"] < 0 and len(r.contact_tick) > 500
+
+
 def test_reference_controller_records_the_same(monkeypatch, sample_pairs):
     policy, params = sample_pairs["cleaning"]
     r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "cleaning", params, controller="reference",
