@@ -351,3 +351,20 @@ def test_recorder_grows_past_its_capacity():
     np.testing.assert_array_equal(out["record_t"], np.arange(5) * 1e-3)
     np.testing.assert_array_equal(out["qpos"][-1], data.qpos)
     assert len(out["contact_tick"]) == 0 and not out["forces"].any()  # nothing of the robot touches yet
+
+
+def test_a_tracker_without_the_snapshot_keyword_still_runs(monkeypatch, sample_pairs):
+    class Counting:  # a registered tracker written before the snapshot existed
+        def __init__(self, model, data, robot):
+            self.n = 0
+
+        def update(self, t):
+            self.n += 1
+
+        def result(self):
+            return {"success": True, "updates": self.n}
+
+    monkeypatch.setitem(rp.TRACKERS, "reshelving", Counting)
+    policy, params = sample_pairs["reshelving"]
+    r = rp.replay(policy, "reshelving", params, duration=0.5, settle=0.05)
+    assert r.metrics["updates"] == 50 and len(r.record_t) == 50

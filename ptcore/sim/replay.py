@@ -32,6 +32,7 @@ start position, ``start_noise`` metres, and the keypoint noise) comes from ``see
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import os
@@ -301,7 +302,10 @@ def replay(
     else:
         native = None
     contacts = ContactSnapshot(model, data)  # one read of the contacts per instant, for the tracker and the recorder
-    tracker = TRACKERS[task](model, data, robot, **(metrics_options or {}), contacts=contacts)
+    tracker_options = dict(metrics_options or {})
+    if "contacts" in inspect.signature(TRACKERS[task]).parameters:  # a registered tracker may predate the snapshot
+        tracker_options["contacts"] = contacts
+    tracker = TRACKERS[task](model, data, robot, **tracker_options)
     camera = KeypointCamera(task, model, data, robot.prefix, noise=keypoint_noise, seed=seed,
                             options=keypoint_options) if camera_rate is not None else None
     motion = None
