@@ -276,6 +276,15 @@ def test_dressing_against_the_arm_records_the_same(monkeypatch, sample_pairs):
     assert r.metrics["peak_contact_force"] > 5.0 and r.metrics["min_distance"] < 0 and len(r.contact_tick) > 500
 
 
+def test_cleaning_normal_from_the_contacts_is_the_same(monkeypatch, sample_pairs):
+    # a surface that is not a height field: the alignment is measured against the contact normals
+    monkeypatch.setattr(M, "_hfield_interpolator", lambda model, geom: None)
+    policy, params = sample_pairs["cleaning"]
+    r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "cleaning", params, duration=4.0)
+    _assert_same(r, old_metrics, old_arrays)
+    assert r.metrics["contact_fraction"] > 0.2 and np.isfinite(r.metrics["alignment_deg_mean"])
+
+
 def test_reference_controller_records_the_same(monkeypatch, sample_pairs):
     policy, params = sample_pairs["cleaning"]
     r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "cleaning", params, controller="reference",

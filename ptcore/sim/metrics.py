@@ -2,7 +2,9 @@
 
 Each tracker is built on the compiled model (names of the task scenes' geoms and sites, see
 ``ptcore/sim/<task>.xml``), gets ``update(t)`` at the policy rate and returns a flat dict of
-numbers with a boolean ``success`` from ``result()``.
+numbers with a boolean ``success`` from ``result()``. The contacts come through a
+:class:`ptcore.sim.contacts.ContactSnapshot` (``contacts=``: the replay shares its own with the
+recorder, so that an instant's contacts are read and their forces computed once).
 
 - reshelving: box centre vs the slot where it is at the end (position error, yaw error modulo the box's 90-degree
   symmetry), grasp success (box lifted >= ``lift`` while both finger pads touch it);
