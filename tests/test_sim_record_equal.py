@@ -285,9 +285,11 @@ def test_cleaning_normal_from_the_contacts_is_the_same(monkeypatch, sample_pairs
     assert r.metrics["contact_fraction"] > 0.2 and np.isfinite(r.metrics["alignment_deg_mean"])
 
 
-def test_reference_controller_records_the_same(monkeypatch, sample_pairs):
+@pytest.mark.parametrize("controller", ["reference", "native"])
+def test_record_rate_off_the_policy_rate_records_the_same(monkeypatch, sample_pairs, controller):
+    # records every 4 ms, ticks every 10 ms: the instants coincide every 20 ms only
     policy, params = sample_pairs["cleaning"]
-    r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "cleaning", params, controller="reference",
+    r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "cleaning", params, controller=controller,
                                               duration=3.0, record_rate=250.0)
     _assert_same(r, old_metrics, old_arrays)
     assert len(r.record_t) == 750 and len(r.contact_tick) > 100  # the pad on the surface from 2.1 s
