@@ -13,6 +13,8 @@ contacts of an earlier state.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 import mujoco
@@ -41,6 +43,7 @@ class ContactSnapshot:
         self.pos = np.zeros((0, 3))
         self._force = None
         self._known = None
+        self._pair_id = None
 
     def refresh(self) -> "ContactSnapshot":
         """Read the contacts when the state is not the one last read; returns self."""
@@ -50,7 +53,7 @@ class ContactSnapshot:
             return self
         self._key = key
         self.ncon = n = key[1]
-        self._force = self._known = None
+        self._force = self._known = self._pair_id = None
         if n:
             con = d.contact
             self.geom = con.geom
@@ -82,12 +85,20 @@ class ContactSnapshot:
     def between(self, pairs: "GeomPairs"):
         """(idx, forward): the active contacts between two geom sets (:class:`GeomPairs`), in
         contact order, and for each whether geom1 is in the first set (and geom2 in the second)."""
-        geom = self.geom
-        g1, g2 = geom[:, 0], geom[:, 1]
-        if pairs.table is not None:
-            code = pairs.table[g1, g2]
-            idx = (code * self.active.view(np.int8)).nonzero()[0]  # int8 throughout: no casts
+        table = pairs.table
+        if table is not None:
+            pair_id = self._pair_id
+            if pair_id is None:
+                if len(table) != self.model.ngeom ** 2 + 1:
+                    raise ValueError(f"GeomPairs: masks over {math.isqrt(len(table) - 1)} geoms, the model has {self.model.ngeom}")
+                # the contacts' rows in every GeomPairs table of the model, inactive ones on its trailing 0
+                pair_id = self._pair_id = self.geom[:, 0] * self.model.ngeom + self.geom[:, 1]
+                if not self.active.all():
+                    pair_id[~self.active] = self.model.ngeom ** 2
+            code = table.take(pair_id)
+            idx = code.nonzero()[0]
             return idx, code[idx] > 0
+        g1, g2 = self.geom[:, 0], self.geom[:, 1]
         in_a, in_b = pairs.in_a, pairs.in_b
         forward = in_a[g1] & in_b[g2]
         idx = ((forward | (in_a[g2] & in_b[g1])) & self.active).nonzero()[0]
@@ -95,9 +106,10 @@ class ContactSnapshot:
 
 
 class GeomPairs:
-    """Two geom sets, masks (ngeom,) over the geom ids, as a lookup of geom pairs: +1 where geom1 is
-    in ``in_a`` and geom2 in ``in_b``, -1 the other way round, 0 otherwise (one indexing per
-    instant instead of four; masks only for models of more than ``MAX_TABLE`` geoms)."""
+    """Two geom sets, masks (ngeom,) over the geom ids, as a lookup of geom pairs: ``table``
+    (ngeom * ngeom + 1,) flat, +1 where geom1 is in ``in_a`` and geom2 in ``in_b``, -1 the other way
+    round, 0 otherwise and at the end (one ``take`` per instant instead of four masks; masks only
+    for models of more than ``MAX_TABLE`` geoms)."""
 
     MAX_TABLE = 2048
 
@@ -107,4 +119,4 @@ class GeomPairs:
         self.table = None
         if n <= self.MAX_TABLE:
             forward = self.in_a[:, None] & self.in_b[None, :]
-            self.table = np.where(forward, 1, np.where(forward.T, -1, 0)).astype(np.int8)
+            self.table = np.append(np.where(forward, 1, np.where(forward.T, -1, 0)).ravel(), 0).astype(np.int8)
