@@ -349,6 +349,9 @@ def test_pair_lookup_and_masks_pick_the_same_contacts(monkeypatch):
     i1, f1 = snap.between(GeomPairs(~box, box))
     assert len(i1) == snap.active.sum() > 0  # the box on its table, geom1 the table's
     assert f1.all()
+    fresh = ContactSnapshot(model, data).refresh()
+    with pytest.raises(ValueError, match=r"^GeomPairs: masks over 3 geoms, the model has"):
+        fresh.between(GeomPairs(box[:3], box[:3]))
 
 
 def test_recorder_grows_past_its_capacity():
