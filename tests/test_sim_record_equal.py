@@ -92,7 +92,7 @@ class OldDressing(M.DressingMetrics):
         if (lower >= dmax).any() and dmax < self.min_distance:
             self.min_distance = dmax
         for a, b in zip(*np.nonzero(lower < min(self.min_distance, dmax))):
-            d = mujoco.mj_geomDistance(self.model, self.data, self.ring[a], self.arm[b], dmax, self._fromto)
+            d = mujoco.mj_geomDistance(self.model, self.data, self.ring[a], self.arm[b], dmax, np.zeros(6))
             if d < self.min_distance:
                 self.min_distance = float(d)
         f = sum(fn for fn, _, _ in _old_contact_normal_forces(self.model, self.data, self._ring_set, self._arm_set))

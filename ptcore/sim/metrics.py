@@ -169,7 +169,6 @@ class DressingMetrics:
         self.peak_force = 0.0
         self._arm_set, self._ring_set = _geom_mask(model, self.arm), _geom_mask(model, self.ring)
         self._ring_arm = GeomPairs(self._ring_set, self._arm_set)
-        self._fromto = np.zeros(6)
         rb = model.geom_rbound
         # unbounded geoms (planes: rbound 0) always get the exact call
         self._rbound_sum = np.where((rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
@@ -220,9 +219,9 @@ class DressingMetrics:
         lower = np.sqrt(np.add.reduce(diff * diff, axis=2)) - self._rbound_sum  # np.linalg.norm's own sum
         if dmax < self.min_distance and (lower >= dmax).any():
             self.min_distance = dmax
-        m, d, ring, arm, fromto = self.model, self.data, self.ring, self.arm, self._fromto
+        m, d, ring, arm = self.model, self.data, self.ring, self.arm
         for a, b in np.argwhere(lower < min(self.min_distance, dmax)).tolist():
-            dist = mujoco.mj_geomDistance(m, d, ring[a], arm[b], dmax, fromto)
+            dist = mujoco.mj_geomDistance(m, d, ring[a], arm[b], dmax, None)  # no closest points: ~25% cheaper
             if dist < self.min_distance:
                 self.min_distance = float(dist)
         fn = _contact_normal_forces(self.contacts.refresh(), self._ring_arm)
