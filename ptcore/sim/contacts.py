@@ -44,6 +44,7 @@ class ContactSnapshot:
         self._force = None
         self._known = None
         self._pair_id = None
+        self._table_size = model.ngeom ** 2 + 1  # of the model's GeomPairs tables
 
     def refresh(self) -> "ContactSnapshot":
         """Read the contacts when the state is not the one last read; returns self."""
@@ -87,14 +88,15 @@ class ContactSnapshot:
         contact order, and for each whether geom1 is in the first set (and geom2 in the second)."""
         table = pairs.table
         if table is not None:
+            ngeom = self.model.ngeom
+            if len(table) != self._table_size:
+                raise ValueError(f"GeomPairs: masks over {math.isqrt(len(table) - 1)} geoms, the model has {ngeom}")
             pair_id = self._pair_id
             if pair_id is None:
-                if len(table) != self.model.ngeom ** 2 + 1:
-                    raise ValueError(f"GeomPairs: masks over {math.isqrt(len(table) - 1)} geoms, the model has {self.model.ngeom}")
                 # the contacts' rows in every GeomPairs table of the model, inactive ones on its trailing 0
-                pair_id = self._pair_id = self.geom[:, 0] * self.model.ngeom + self.geom[:, 1]
+                pair_id = self._pair_id = self.geom[:, 0] * ngeom + self.geom[:, 1]
                 if not self.active.all():
-                    pair_id[~self.active] = self.model.ngeom ** 2
+                    pair_id[~self.active] = ngeom ** 2
             code = table.take(pair_id)
             idx = code.nonzero()[0]
             return idx, code[idx] > 0

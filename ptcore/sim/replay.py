@@ -490,7 +490,9 @@ class _Recorder:
         self._robot_other = GeomPairs(self.mine, ~self.mine)
         self.body_names = tuple(model.body(b).name for b in range(model.nbody))
         # MjData's arrays keep their memory: views read once
-        self._sources = [data.qpos, data.qvel, data.xpos, data.xquat] + ([data.mocap_pos, data.mocap_quat] if self.mocap else [])
+        self._sources = [data.qpos, data.qvel, data.xpos, data.xquat]
+        if self.mocap:
+            self._sources += [data.mocap_pos, data.mocap_quat]
         capacity = max(int(capacity), 1)
         self._t = np.empty(capacity)
         self._buffers = [np.empty((capacity,) + a.shape) for a in self._sources]
