@@ -119,6 +119,27 @@ def make_task_runner(kind: str = "default", dask_address: str | None = None, wor
     return DaskTaskRunner(cluster_kwargs=kwargs)
 
 
+@contextlib.contextmanager
+def short_dask_message_logs(length: int | None = None):
+    """Keep Dask's developer logs of recent messages short while a Dask client or cluster starts in this block.
+
+    Every comm's ``BatchedSend`` (client -> scheduler, scheduler -> each worker, worker -> scheduler),
+    the scheduler's transition log and each worker's state-machine log keep their last
+    ``distributed.admin.low-level-log-length`` entries (Dask's default: 1,000), every message under
+    1 MB whole. A Prefect task's message carries its pickled run context (the flow function by
+    value, ~45 kB, and the sub-flow's parameters twice: every pair of the batch, ~0.35 kB a pair),
+    so those logs held up to 1,000 x 0.4 MB at 1,000 pairs: the memory that grew with the batch.
+    ``length`` (default :data:`DASK_MESSAGE_LOG_LENGTH`) is the most each log keeps; a shorter
+    setting of the user's is kept. The setting is read when each comm, scheduler and worker is
+    made (worker processes get the setting from their nanny), and restored on leaving."""
+    import dask
+
+    length = DASK_MESSAGE_LOG_LENGTH if length is None else length
+    current = dask.config.get("distributed.admin.low-level-log-length", None)
+    with dask.config.set({"distributed.admin.low-level-log-length": length if current is None else min(current, length)}):
+        yield
+
+
 def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
     stream = stream or sys.stdout
     if row.get("status") == "ok":
@@ -291,7 +312,8 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
                       "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None})
     rows = []
     if items:
-        with _workers_share_this_server():
+        logs = short_dask_message_logs() if kind == "dask" else contextlib.nullcontext()
+        with _workers_share_this_server(), logs:
             rows = batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
                 items, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight)
     for path, err in unreadable:
@@ -338,6 +360,7 @@ def run_batch(*args, **kwargs) -> dict:
     return dict(value, state=state.name, state_message=state.message)
 
 
+DASK_MESSAGE_LOG_LENGTH = 10  # entries per Dask developer log (debugging only) during a Dask batch
 _IN_FLIGHT_PER_WORKER = 4
 _IN_FLIGHT_REMOTE = 256  # a scheduler address: its worker count is not known here
 
