@@ -187,6 +187,52 @@ def test_dask_runner_gives_the_same_summary_as_the_default_runner(prefect_server
     np.testing.assert_allclose(ea.positions, eb.positions, rtol=0, atol=1e-12)
 
 
+def test_a_dask_batch_keeps_dasks_message_logs_short_and_restores_the_setting(prefect_server, tmp_path, monkeypatch):
+    """Every Dask comm keeps its last N messages (default 1,000), each holding a task's pickled Prefect
+    context (O(pairs) bytes): a Dask batch's memory grew with its size until the batch made them short."""
+    pytest.importorskip("prefect_dask")
+    import dask
+    from distributed.batched import BatchedSend
+
+    from flows.batch import DASK_MESSAGE_LOG_LENGTH, batch
+
+    made = []
+    init = BatchedSend.__init__
+
+    def recording_init(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        made.append(self)
+
+    monkeypatch.setattr(BatchedSend, "__init__", recording_init)
+    before = dask.config.get("distributed.admin.low-level-log-length")
+    demo, _ = write_dataset(tmp_path, 2)
+    res = batch([str(demo)], None, str(tmp_path / "out"), GIVEN, str(tmp_path / "cache"), None, task_runner="dask",
+                workers=1, dask_cluster_kwargs={"processes": False}, progress=False)
+    assert [r["status"] for r in res["rows"]] == ["ok", "ok"]
+    # the client's comm to the scheduler, the scheduler's to the worker and the worker's to the scheduler
+    assert len(made) >= 3
+    assert {b.recent_message_log.maxlen for b in made} == {DASK_MESSAGE_LOG_LENGTH}
+    assert before > DASK_MESSAGE_LOG_LENGTH  # Dask's default (1,000): the test above would fail without the setting
+    assert dask.config.get("distributed.admin.low-level-log-length") == before
+
+
+def test_short_dask_message_logs_keep_a_shorter_user_setting():
+    pytest.importorskip("dask")
+    import dask
+
+    from flows.batch import short_dask_message_logs
+
+    with dask.config.set({"distributed.admin.low-level-log-length": 3}):
+        with short_dask_message_logs(10):
+            assert dask.config.get("distributed.admin.low-level-log-length") == 3
+        with short_dask_message_logs(2):
+            assert dask.config.get("distributed.admin.low-level-log-length") == 2
+        assert dask.config.get("distributed.admin.low-level-log-length") == 3
+    with dask.config.set({"distributed.admin.low-level-log-length": None}):  # None: unbounded in Dask
+        with short_dask_message_logs(10):
+            assert dask.config.get("distributed.admin.low-level-log-length") == 10
+
+
 def test_scheduled_deployment_is_registered_with_its_cron_and_folder(prefect_server, tmp_path):
     import asyncio
 
