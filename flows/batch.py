@@ -127,7 +127,7 @@ def short_dask_message_logs(length: int | None = None):
     the scheduler's transition log and each worker's state-machine log keep their last
     ``distributed.admin.low-level-log-length`` entries (Dask's default: 1,000), every message under
     1 MB whole. A Prefect task's message carries its pickled run context (the flow function by
-    value, ~45 kB, and the sub-flow's parameters twice: every pair of the batch, ~0.35 kB a pair),
+    value, ~42 kB, and the sub-flow's parameters twice: every pair of the batch, ~0.35 kB a pair),
     so those logs held up to 1,000 x 0.4 MB at 1,000 pairs: the memory that grew with the batch.
     ``length`` (default :data:`DASK_MESSAGE_LOG_LENGTH`) is the most each log keeps; a shorter
     setting of the user's is kept. The setting is read when each comm, scheduler and worker is
@@ -136,7 +136,8 @@ def short_dask_message_logs(length: int | None = None):
 
     length = DASK_MESSAGE_LOG_LENGTH if length is None else length
     current = dask.config.get("distributed.admin.low-level-log-length", None)
-    with dask.config.set({"distributed.admin.low-level-log-length": length if current is None else min(current, length)}):
+    length = length if current is None else min(current, length)
+    with dask.config.set({"distributed.admin.low-level-log-length": length}):
         yield
 
 
