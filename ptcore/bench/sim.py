@@ -9,7 +9,10 @@ wall second (median and runs) and per CPU second of this process (less sensitive
 processes on a shared machine), success, the task's headline metric, and how far the native
 replay's tcp path lies from the reference's. The machine, the load average before and after and
 the BLAS threads are printed too. ``--profile N``: the top N entries (cProfile, internal time) of
-one replay per task and controller.
+one replay per task and controller. ``--parts``: where a native replay's tick goes, the wall
+microseconds per 10 ms policy tick of ``mj_step``, the policy query, the controller's
+``set_target``, the task tracker, the recorder and the rest of the loop (each timed by a wrapper
+around it, in one further replay per task).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ def add_arguments(p):
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds per replay (default: the full task)")
     p.add_argument("--keypoints", default="auto", help="keypoint method of the transport (default auto)")
     p.add_argument("--profile", type=int, default=0, metavar="N", help="print the top N profile entries of one replay each")
+    p.add_argument("--parts", action="store_true", help="print where a native replay's tick goes (wall us per policy tick)")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 
@@ -99,6 +103,9 @@ def run(args) -> int:
             row["speedup_wall"] = row["native"]["rtf_wall_median"] / row["reference"]["rtf_wall_median"]
         result["tasks"][task] = row
         _print_row(task, row, args.controllers)
+        if args.parts:
+            row["parts_us_per_tick"] = _parts(policy, task, params, args.seconds)
+            print("  native tick, wall us: " + ", ".join(f"{k} {v:.0f}" for k, v in row["parts_us_per_tick"].items()))
         if args.profile:
             for c in args.controllers:
                 print(f"  profile, {c}:")
@@ -145,3 +152,47 @@ def _profile(policy, task, params, controller, seconds, top):
     lines = [ln for ln in out.getvalue().splitlines() if ln.strip()]
     start = next((i for i, ln in enumerate(lines) if ln.lstrip().startswith("ncalls")), 0)
     return "\n".join("    " + ln.replace(str(Path.cwd()) + "/", "") for ln in lines[start:])
+
+
+def _parts(policy, task, params, seconds) -> dict:
+    """Wall microseconds per policy tick of each part of one native replay (wrappers around the
+    policy's predict, the controller's set_target, the tracker's update, the recorder and mj_step;
+    'loop' is the rest), and 'tick' the whole."""
+    import mujoco
+
+    from ptcore._threads import single_threaded
+    from ptcore.sim import replay as sim_replay
+    from ptcore.sim.robot import NativeImpedanceController
+
+    spent = {"mj_step": 0.0, "policy": 0.0, "set_target": 0.0, "tracker": 0.0, "recorder": 0.0}
+
+    def timed(fn, part):
+        def wrapper(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                spent[part] += time.perf_counter() - t0
+        return wrapper
+
+    tracker_cls = sim_replay.TRACKERS[task]
+    patches = [(sim_replay.mujoco, "mj_step", mujoco.mj_step, "mj_step"),
+               (NativeImpedanceController, "set_target", NativeImpedanceController.set_target, "set_target"),
+               (sim_replay._Recorder, "record", sim_replay._Recorder.record, "recorder"),
+               (tracker_cls, "update", tracker_cls.update, "tracker")]
+    predict = policy.predict
+    try:
+        for obj, name, fn, part in patches:
+            setattr(obj, name, timed(fn, part))
+        policy.predict = timed(predict, "policy")
+        with single_threaded():
+            r = sim_replay.replay(policy, task, params, controller="native", duration=seconds)
+    finally:
+        for obj, name, fn, _ in patches:
+            setattr(obj, name, fn)
+        del policy.predict
+    ticks = len(r.t)
+    out = {k: v / ticks * 1e6 for k, v in spent.items()}
+    out["loop"] = r.wall_seconds / ticks * 1e6 - sum(out.values())
+    out["tick"] = r.wall_seconds / ticks * 1e6
+    return out
