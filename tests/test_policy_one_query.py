@@ -130,3 +130,19 @@ def test_one_query_follows_a_refit_and_pickles(demo, full_policy):
     policy.fit(demo["positions"][::-1], -demo["velocities"][::-1], stamps=demo["stamps"])
     np.testing.assert_allclose(policy.predict(x, s).velocity, policy._predict_batch(x[None], [s]).velocity, rtol=1e-12, atol=1e-15)
     assert not np.allclose(policy.predict(x, s).velocity, before)
+
+
+def test_one_query_label_variance_where_every_kernel_weight_underflows(full_policy):
+    """Far from the labels (kernel weights below 1e-200, here exactly 0) the normalised weights of
+    the label variance come from the log-space form: the nearest labels' variance, as the batch
+    path gives, not 0/0."""
+    c = full_policy._one_query_cache()
+    x = full_policy.X_[0] + np.array([30.0, 0.0, 0.0])
+    s = float(full_policy.phases_[0])
+    u = np.r_[x, s] / c.length_scales
+    assert np.exp(-0.5 * ((u - c.U) ** 2).sum(1)).max() < 1e-200
+    one = full_policy.predict(x, s)
+    batch = full_policy._predict_batch(x[None], np.array([s]))
+    assert np.all(np.isfinite(one.label_var)) and one.label_var.min() > 0
+    np.testing.assert_allclose(one.label_var, batch.label_var, rtol=1e-12)
+    np.testing.assert_allclose(one.total_var, batch.total_var, rtol=1e-12)

@@ -180,7 +180,6 @@ class _OneQuery:
         v_scale = policy.channel_scale_[self.vel]
         self.v_scale_sq = v_scale**2
         self.v_scale_sq_sum = float(self.v_scale_sq.sum())
-        self.velocity_var = policy.velocity_var_
         self.has_label_var = bool(np.any(policy.velocity_var_))
 
 
@@ -614,10 +613,7 @@ class GPPolicy:
         elif r[-1] > 1e-200:
             label_var = r[c.lv] / r[-1]  # the kernel weights normalised: what _label_var computes
         else:  # every weight underflows far from the labels: _label_var's log-space form
-            diff = u - c.U
-            d2l = np.einsum("nd,nd->n", diff, diff)
-            wl = np.exp(-0.5 * (d2l - d2l.min()))
-            label_var = (wl @ c.velocity_var) / wl.sum()
+            label_var = self._label_var(u[None])[0]
         total = epistemic + label_var
         uncertainty = math.sqrt(min(max(float(total.sum()) / c.v_scale_sq_sum, 0.0), 1.0))
         k_scale = 1.0
