@@ -10,8 +10,9 @@ import pytest
 
 from ptcore.policy import GPPolicy
 from ptcore.sim import robot as sim_robot
-from ptcore.sim.replay import REPLAY_SURFACE_RESOLUTION, REPLAY_SURFACE_TOLERANCE, replay, replay_surface_resolution, task_model
-from ptcore.sim.scenes import _surface_grid, resolve_scene_params
+from ptcore.sim.replay import (REPLAY_SURFACE_RESOLUTION, REPLAY_SURFACE_TOLERANCE, replay, replay_surface_resolution,
+                               surface_grid_error, task_model)
+from ptcore.sim.scenes import resolve_scene_params
 
 from test_sim_native import pairs  # noqa: F401  (the module-scoped fixture)
 
@@ -85,16 +86,6 @@ def test_cleaning_replay_grid_keeps_the_task_metrics(pairs):  # noqa: F811
     assert coarse.metrics["alignment_deg_mean"] < 1.0 and fine.metrics["alignment_deg_mean"] < 1.0
 
 
-def _grid_error(surface, g):
-    """Max |bilinear interpolation of the g-spaced grid - the surface| on the scene's own grid."""
-    from scipy.interpolate import RegularGridInterpolator
-
-    U, V, H = _surface_grid(surface)
-    Uc, Vc, Hc = _surface_grid({**surface, "resolution": g})
-    f = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)
-    return float(np.abs(f(np.column_stack([V.ravel(), U.ravel()])) - H.ravel()).max())
-
-
 def test_replay_surface_resolution_follows_the_surface():
     """Planes (flat or tilted, any yaw) and a gentle curvature take a third of the pad's diameter;
     a bump takes the coarsest grid within the tolerance (and one step coarser is not); a tolerance
@@ -102,13 +93,13 @@ def test_replay_surface_resolution_follows_the_surface():
     plane = resolve_scene_params("cleaning", {"surface": {"slope_deg": [25.0, 8.0], "yaw_deg": 30.0}})["surface"]
     assert replay_surface_resolution(plane) == pytest.approx(0.02)
     assert replay_surface_resolution(plane, pad_radius=0.045) == pytest.approx(0.03)
-    assert _grid_error(plane, 0.02) < 1e-12
+    assert surface_grid_error(plane, 0.02) < 1e-12
     curved = resolve_scene_params("cleaning", {"surface": {"curvature": 0.05}})["surface"]
-    assert replay_surface_resolution(curved) == pytest.approx(0.02) and _grid_error(curved, 0.02) < REPLAY_SURFACE_TOLERANCE
+    assert replay_surface_resolution(curved) == pytest.approx(0.02) and surface_grid_error(curved, 0.02) < REPLAY_SURFACE_TOLERANCE
     bump = resolve_scene_params("cleaning", {"surface": {"bumps": [[0.0, 0.0, 0.02, 0.025]]}})["surface"]
     g = replay_surface_resolution(bump)
     assert 0.007 < g < 0.0125
-    assert _grid_error(bump, g) <= REPLAY_SURFACE_TOLERANCE < _grid_error(bump, g / 0.8)
+    assert surface_grid_error(bump, g) <= REPLAY_SURFACE_TOLERANCE < surface_grid_error(bump, g / 0.8)
     assert replay_surface_resolution(bump, tolerance=1e-9) == bump["resolution"]
     model = task_model("cleaning", {"surface": bump}, surface_resolution=0.015)[0]
     assert model.hfield_ncol[0] == round(bump["size"][0] / 0.015) + 1

@@ -146,24 +146,28 @@ REPLAY_SURFACE_TOLERANCE = 5e-4  # m
 REPLAY_SURFACE_RESOLUTION = "auto"
 
 
-def replay_surface_resolution(surface: dict, pad_radius: float = WIPER_PAD_RADIUS,
-                              tolerance: float = REPLAY_SURFACE_TOLERANCE) -> float:
-    """Grid spacing (m) of a cleaning ``surface`` (resolved scene parameters) in a replay: the
-    coarsest of pad diameter / 3, then 0.8 times less each, whose bilinear interpolation lies
-    within ``tolerance`` m of the surface on the scene's own grid; the scene's own spacing when
-    none does."""
+def surface_grid_error(surface: dict, spacing: float) -> float:
+    """Max |bilinear interpolation of a ``spacing``-m grid of the cleaning ``surface`` - the
+    surface| (m) over the scene's own grid (resolved scene parameters)."""
     from scipy.interpolate import RegularGridInterpolator
 
     from ptcore.sim.scenes import _surface_grid
 
-    own = float(surface["resolution"])
     U, V, H = _surface_grid(surface)
-    points = np.column_stack([V.ravel(), U.ravel()])
+    Uc, Vc, Hc = _surface_grid({**surface, "resolution": spacing})
+    coarse = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)
+    return float(np.abs(coarse(np.column_stack([V.ravel(), U.ravel()])) - H.ravel()).max())
+
+
+def replay_surface_resolution(surface: dict, pad_radius: float = WIPER_PAD_RADIUS,
+                              tolerance: float = REPLAY_SURFACE_TOLERANCE) -> float:
+    """Grid spacing (m) of a cleaning ``surface`` (resolved scene parameters) in a replay: the
+    coarsest of pad diameter / 3, then 0.8 times less each, whose :func:`surface_grid_error` is
+    within ``tolerance`` m; the scene's own spacing when none is."""
+    own = float(surface["resolution"])
     g = 2.0 * pad_radius / 3.0
     while g > own * 1.0001:
-        Uc, Vc, Hc = _surface_grid({**surface, "resolution": g})
-        coarse = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)
-        if float(np.abs(coarse(points) - H.ravel()).max()) <= tolerance:
+        if surface_grid_error(surface, g) <= tolerance:
             return g
         g *= 0.8
     return own
