@@ -1,6 +1,8 @@
-"""DINO correspondences: the DINOv2-compatible ViT (strict state-dict loading), best buddies, saliency
-threshold, max count, 3D lifting, checked exactly on a small random ViT and on a feature stub."""
+"""DINO correspondences: the DINOv2-compatible ViT (strict state-dict loading, the official model's outputs at
+non-native sizes, the recognised hub variant), best buddies, saliency threshold, max count, 3D lifting, checked
+exactly on a small random ViT and on a feature stub."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +11,11 @@ import torch
 
 from ptcore.episodes import CameraFrame, Episode
 from ptcore.keypoints import extract_pair
-from ptcore.keypoints.dino import (DinoConfig, DinoViT, ViTFeatures, best_buddies, correspondences, extract_dino,
-                                   lift_pixels, load_dino, select_matches)
+from ptcore.keypoints.dino import (DinoConfig, DinoViT, ViTFeatures, _hash_uniform, best_buddies, correspondences,
+                                   dino_architecture, extract_dino, lift_pixels, load_dino, portable_random_image,
+                                   portable_random_weights, select_matches)
+
+REFERENCE = Path(__file__).parent / "data" / "dinov2_reference.npz"
 
 K = np.array([[500.0, 0.0, 159.5], [0.0, 500.0, 119.5], [0.0, 0.0, 1.0]])
 
@@ -214,3 +219,106 @@ def test_bad_inputs():
     ep.cameras[0].depth = None
     with pytest.raises(ValueError, match=r"^nodepth\.mcap: /camera/depth\[0\]: camera frame has no depth"):
         extract_dino(ep, _episode(other), DinoConfig(model=st))
+
+
+# ----------------------------------------------------------------------------- the official DINOv2
+
+
+def _relative(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def test_portable_random_numbers_are_pinned():
+    # the stored reference outputs were made from these weights and inputs: a change here is a change there
+    np.testing.assert_array_equal(_hash_uniform("pos_embed", 3, 0), [0.750507256492775, -0.809141634420476,
+                                                                     -0.7125445796262708])
+    np.testing.assert_array_equal(_hash_uniform("x", 2, 7), [-0.19594218873213487, 0.2998549593878377])
+
+
+@pytest.mark.parametrize("name", ["mlp", "registers", "swiglu"])
+def test_outputs_match_the_official_dinov2_at_non_native_sizes(tmp_path, name):
+    """Stored outputs of the official code (scripts/dinov2_reference.py write; float64): an official-architecture
+    model with 2 blocks, dim 128, 2 heads, an 8 x 8 position grid, portable random weights, at 6 x 9 and 10 x 11
+    patches. Ours runs in float32 through load_dino: 1e-5 relative is ~100 float32 roundings, far below the
+    1e-3..1e-1 of a different interpolation (asserted too, so that the test can fail)."""
+    ref = np.load(REFERENCE, allow_pickle=False)
+    cfg = json.loads(str(ref["config"]))
+    common, kw = cfg["common"], cfg["models"][name]
+    arch = dict(patch_size=common["patch_size"], embed_dim=common["embed_dim"], depth=common["depth"],
+                num_heads=common["num_heads"], num_register_tokens=kw["num_register_tokens"],
+                pos_grid=common["img_size"] // common["patch_size"],
+                ffn_layer="swiglu" if kw["ffn_layer"] == "swiglufused" else "mlp")
+    path = tmp_path / f"{name}.pth"
+    torch.save(portable_random_weights(DinoViT(**arch).state_dict(), cfg["seed"]), path)
+    model = load_dino(path)
+    assert dino_architecture(torch.load(path, weights_only=True))["variant"] is None and model.variant is None
+    assert (model.interpolate_offset, model.interpolate_antialias) == (kw["interpolate_offset"],
+                                                                       kw["interpolate_antialias"])
+    sizes = [tuple(s) for s in cfg["sizes"]]
+    assert all(s != (common["img_size"],) * 2 for s in sizes)
+
+    def differences():
+        out = []
+        for h, w in sizes:
+            x = portable_random_image(h, w, cfg["seed"])
+            with torch.inference_mode():
+                key, sal, hw = model.forward_features(x, facet="key")
+                normed, _, _ = model.forward_features(x, facet="normed_token")
+            assert hw == (h // 14, w // 14)
+            out += [_relative(key, ref[f"{name}/{h}x{w}/key"]), _relative(sal, ref[f"{name}/{h}x{w}/saliency"]),
+                    _relative(normed, ref[f"{name}/{h}x{w}/normed_token"])]
+        return np.array(out)
+
+    assert differences().max() < 1e-5
+    for offset, antialias in ((0.0, False), (0.1, True), (0.0, not kw["interpolate_antialias"])):
+        if (offset, antialias) == (kw["interpolate_offset"], kw["interpolate_antialias"]):
+            continue
+        model.interpolate_offset, model.interpolate_antialias = offset, antialias
+        d = differences()
+        assert d[0::3].min() > 1e-3, (offset, antialias, d)  # the key facet at both sizes
+
+
+HUB_SHAPES = {"vits14": {}, "vitb14": {"embed_dim": 768, "num_heads": 12},
+              "vitl14": {"embed_dim": 1024, "depth": 24, "num_heads": 16},
+              "vitg14": {"embed_dim": 1536, "depth": 40, "num_heads": 24, "ffn_layer": "swiglu"}}
+
+
+@pytest.mark.parametrize("registers", [0, 4])
+@pytest.mark.parametrize("variant", list(HUB_SHAPES))
+def test_hub_variant_recognised_from_the_shapes(variant, registers):
+    with torch.device("meta"):  # shapes only, no memory (ViT-g has 1.1 B parameters)
+        m = DinoViT(**HUB_SHAPES[variant], num_register_tokens=registers)
+    sd = m.state_dict()
+    arch = dino_architecture(sd)
+    name = variant + ("_reg" if registers else "")
+    assert arch["variant"] == m.variant == name
+    assert arch["num_heads"] == HUB_SHAPES[variant].get("num_heads", 6)
+    if variant == "vitg14":  # the official SwiGLUFFNFused: 2/3 of 4 x 1536, to a multiple of 8
+        assert tuple(sd["blocks.39.mlp.w12.weight"].shape) == (8192, 1536) and arch["hidden_features"] == 4096
+    assert m.interpolation() == ({"offset": 0.0, "antialias": True, "grid": 37} if registers else
+                                 {"offset": 0.1, "antialias": False, "grid": 37})
+    assert m.describe().startswith(name + ";")
+    with torch.device("meta"):
+        assert DinoViT(**{**HUB_SHAPES[variant], "depth": 2}).variant is None
+
+
+def test_interpolation_override_and_facets(tmp_path):
+    m = small_vit(registers=4)
+    torch.save(m.state_dict(), tmp_path / "reg.pth")
+    loaded = load_dino(tmp_path / "reg.pth", interpolate_offset=0.1, interpolate_antialias=False)
+    assert loaded.interpolation() == {"offset": 0.1, "antialias": False, "grid": 6}
+    x = portable_random_image(56, 70)
+    with torch.inference_mode():
+        tok, sal, _ = m.forward_features(x, facet="token")
+        normed, sal2, _ = m.forward_features(x, facet="normed_token")
+        mid, _, _ = m.forward_features(x, layer=1, facet="normed_token")
+        mid_tok, _, _ = m.forward_features(x, layer=1, facet="token")
+        torch.testing.assert_close(normed, m.norm(tok))  # normed_token: the final LayerNorm of the token facet
+        torch.testing.assert_close(mid, m.norm(mid_tok))
+    torch.testing.assert_close(sal, sal2)
+    assert not torch.allclose(mid_tok, tok)
+    f, s, uv = ViTFeatures(m, facet="normed_token")(texture())
+    assert f.shape == (320, 64)
+    with pytest.raises(ValueError, match="facet must be one of key, query, value, token, normed_token"):
+        ViTFeatures(m, facet="x_norm")
