@@ -322,3 +322,34 @@ def test_interpolation_override_and_facets(tmp_path):
     assert f.shape == (320, 64)
     with pytest.raises(ValueError, match="facet must be one of key, query, value, token, normed_token"):
         ViTFeatures(m, facet="x_norm")
+
+
+def test_bench_dino_accuracy_on_the_sample_pairs(tmp_path):
+    """``pt bench keypoints --accuracy --dino-weights F``: the DINO rows of the sample pairs (a small random ViT
+    through a weights file: the numbers say nothing about DINOv2, the path and the bookkeeping are checked)."""
+    from ptcore.bench.keypoints import dino_accuracy
+
+    data = Path(__file__).resolve().parents[1] / "data"
+    if not (data / "reshelving" / "demonstration.mcap").is_file():
+        pytest.skip("sample dataset data/ not generated")
+    torch.save(small_vit(seed=1).state_dict(), tmp_path / "vit.pth")
+    rows = dino_accuracy(data, load_dino(tmp_path / "vit.pth"), tasks=("reshelving",))
+    assert [Path(r["episode"]).name for r in rows] == [f"scene_{k}.mcap" for k in range(5)]
+    for r in rows:
+        assert 1 <= r["matches"] <= 7 <= r["best_buddies"] and r["tags"] == 2
+        if r["matches"] >= 3:
+            e = r["affine_tag_mm"]
+            assert np.isfinite(e["median"]) and e["median"] <= e["max"]
+
+
+def test_bench_dino_without_weights_names_the_file_to_download():
+    import argparse
+
+    from ptcore.bench import keypoints as bench
+
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    with pytest.raises(ValueError, match=r"^--dino: .*dinov2_vits14_pretrain\.pth downloaded once by hand"):
+        bench.run(p.parse_args(["--accuracy", "--dino"]))
+    with pytest.raises(FileNotFoundError, match=r"dinov2_vits14_pretrain\.pth does not exist"):
+        bench.run(p.parse_args(["--accuracy", "--dino-weights", "/nonexistent/dinov2_vits14_pretrain.pth"]))

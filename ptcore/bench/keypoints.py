@@ -5,7 +5,11 @@ synthetic inputs. ``--accuracy`` prints, for every sample episode, each tag plac
 visible or not (projected inside the image, facing the camera, not occluded per the depth image),
 found or not, centre position error (mm) and rotation error (deg) against
 ``metadata.ground_truth``; and for the cleaning scenes the grid-node height error against the
-simulated surface (``ptcore.sim.scenes.surface_height``).
+simulated surface (``ptcore.sim.scenes.surface_height``). With ``--dino-weights FILE`` (a DINOv2 checkpoint;
+``--dino`` without one is an error that names the file to download by hand) also the DINO correspondences of
+every demonstration-scene pair: matches found and lifted, and how well they transport the scene: the
+ground-truth tag centres of the demonstration pushed through the map fitted on the DINO keypoints (affine and
+GP), against the scene's own tag centres (mm).
 """
 
 from __future__ import annotations
@@ -27,6 +31,11 @@ def add_arguments(p):
     p.add_argument("--accuracy", action="store_true", help="print the accuracy tables instead of timings")
     p.add_argument("--refine", default="ecc", help="AprilTag corner refinement for --accuracy (default ecc)")
     p.add_argument("--json", type=Path, help="also write the results as JSON")
+    p.add_argument("--dino", action="store_true", help="with --accuracy: also the DINO correspondences (needs --dino-weights)")
+    p.add_argument("--dino-weights", type=Path, metavar="FILE",
+                   help="DINOv2 checkpoint (.pth / .safetensors, e.g. dinov2_vits14_pretrain.pth): DINO accuracy of "
+                        "the sample pairs with --accuracy, its feature time otherwise")
+    p.add_argument("--load-size", type=int, default=224, help="DINO: shorter image side in pixels (default 224)")
 
 
 def _frames(data: Path, task: str):
@@ -98,6 +107,69 @@ def accuracy(data: Path, refine: str = "ecc") -> dict:
     return {"tags": tags_rows, "grid": grid_rows}
 
 
+def dino_accuracy(data: Path, model, load_size: int = 224,
+                  tasks: tuple[str, ...] = ("reshelving", "dressing", "cleaning")) -> list[dict]:
+    """DINO keypoints of every demonstration-scene pair of the sample dataset, and the tag-centre transport error
+    of the maps fitted on them (the tags are ground truth the DINO keypoints never see)."""
+    import warnings
+
+    from ptcore.episodes import read_episode
+    from ptcore.keypoints.dino import DinoConfig, extract_dino
+    from ptcore.transport import PolicyTransport
+
+    config = DinoConfig(model=model, load_size=load_size)
+    rows = []
+    for task in tasks:
+        demo_file = data / task / "demonstration.mcap"
+        if not demo_file.is_file():
+            continue
+        demo = read_episode(demo_file)
+        for f in sorted(glob.glob(str(data / task / "scene_*.mcap"))):
+            scene = read_episode(f)
+            row = {"episode": f, "matches": 0}
+            try:
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    src, tgt = extract_dino(demo, scene, config)
+            except ValueError as exc:  # no salient best buddy, no depth: reported, not fatal
+                rows.append({**row, "error": str(exc)})
+                continue
+            row.update(matches=len(src.ids), best_buddies=int(src.extra["best_buddies"]),
+                       dropped_no_depth=sum("without a depth" in str(w.message) for w in caught))
+            gt_a, gt_b = demo.metadata["ground_truth"]["tags"], scene.metadata["ground_truth"]["tags"]
+            ids = sorted(set(gt_a) & set(gt_b), key=int)
+            ta = np.array([gt_a[i]["position"] for i in ids], float)
+            tb = np.array([gt_b[i]["position"] for i in ids], float)
+            row["tags"] = len(ids)
+            for method, least in (("affine", 3), ("gp", 4)):
+                if len(src.ids) < least or not ids:
+                    continue
+                tp = PolicyTransport(method=method, seed=0).fit(src.points, tgt.points)
+                err = np.linalg.norm(tp.predict(ta) - tb, axis=1) * 1000
+                row[f"{method}_tag_mm"] = {"median": float(np.median(err)), "max": float(err.max())}
+                row[f"{method}_keypoint_rmse_mm"] = float(tp.keypoint_rmse * 1000)
+            rows.append(row)
+    return rows
+
+
+def _print_dino(rows: list[dict], describe: str) -> None:
+    print()
+    print(f"DINO correspondences ({describe}); tag-centre error of the map fitted on them, mm (median / max)")
+    print(f"{'episode':<34} {'buddies':>7} {'matches':>7} {'no depth':>8} {'tags':>5} {'affine':>15} {'gp':>15}")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['episode']:<34} {'-':>7} {0:>7} {'-':>8}  {r['error'][:80]}")
+            continue
+        cells = []
+        for m in ("affine", "gp"):
+            e = r.get(f"{m}_tag_mm")
+            cells.append(f"{e['median']:7.1f} /{e['max']:6.1f}" if e else f"{'-':>15}")
+        print(f"{r['episode']:<34} {r['best_buddies']:>7} {r['matches']:>7} {r['dropped_no_depth']:>8} {r['tags']:>5} "
+              f"{cells[0]:>15} {cells[1]:>15}")
+    print("(tags: ground-truth tag centres common to both episodes; none in the cleaning scenes, whose ground truth "
+          "is the surface)")
+
+
 def _print_accuracy(res: dict) -> bool:
     ok = True
     print(f"{'episode':<34} {'tag':>4} {'visible':>7} {'found':>6} {'pos mm':>8} {'rot deg':>8} {'side px':>8}")
@@ -129,7 +201,7 @@ def _print_accuracy(res: dict) -> bool:
     return ok
 
 
-def _timings(data: Path, repeat: int) -> list[dict]:
+def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
     import torch
 
     from ptcore.bench._common import median_time
@@ -180,6 +252,8 @@ def _timings(data: Path, repeat: int) -> list[dict]:
     img = images[0][1].color
     models = {"test-size ViT (patch 14, dim 64, depth 2)": DinoViT(patch_size=14, embed_dim=64, depth=2, num_heads=2, pos_grid=8),
               "ViT-S/14 shape (dim 384, depth 12), random weights": DinoViT()}
+    if dino_model is not None:
+        models[f"{dino_model.describe().split(';')[0]} (--dino-weights)"] = dino_model
     for label, model in models.items():
         model.eval()
         ex = ViTFeatures(model, load_size=224)
@@ -204,15 +278,30 @@ def run(args) -> int:
 
     from ptcore.bench._common import machine_info, print_machine
 
+    dino_model = None
+    if args.dino and args.dino_weights is None:
+        from ptcore.keypoints.dino import WEIGHTS_HELP
+
+        raise ValueError(f"--dino: {WEIGHTS_HELP}")
+    if args.dino_weights is not None:
+        from ptcore.keypoints.dino import load_dino
+
+        dino_model = load_dino(args.dino_weights)  # a missing or bad file fails here, before any work
     print_machine()
     if args.accuracy:
         if not (args.data / "reshelving").is_dir():
             raise ValueError(f"--accuracy needs the sample dataset: {args.data}/<task>/*.mcap not found")
         res = accuracy(args.data, args.refine)
         ok = _print_accuracy(res)
+        if dino_model is not None:
+            res["dino"] = dino_accuracy(args.data, dino_model, args.load_size)
+            res["dino_model"] = dino_model.describe()
+            _print_dino(res["dino"], res["dino_model"])
+        else:
+            print("DINO: not run (give --dino-weights FILE, e.g. dinov2_vits14_pretrain.pth)")
         out = {"machine": machine_info(), "accuracy": res, "pass": ok}
     else:
-        rows = _timings(args.data, args.repeat)
+        rows = _timings(args.data, args.repeat, dino_model)
         print(f"{'case':<62} {'median ms':>10}  input")
         for r in rows:
             print(f"{r['case']:<62} {r['seconds'] * 1000:10.1f}  {r['input']}")
