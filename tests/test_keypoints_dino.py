@@ -320,6 +320,9 @@ def test_interpolation_override_and_facets(tmp_path):
     assert not torch.allclose(mid_tok, tok)
     f, s, uv = ViTFeatures(m, facet="normed_token")(texture())
     assert f.shape == (320, 64)
+    a, b = extract_dino(_episode(texture(seed=4)), _episode(np.roll(texture(seed=4), 28, axis=1)),
+                        DinoConfig(model=m, facet="normed_token"))
+    assert a.extra["model"] == m.describe() and a.extra["facet"] == "normed_token" and len(a.ids) >= 1
     with pytest.raises(ValueError, match="facet must be one of key, query, value, token, normed_token"):
         ViTFeatures(m, facet="x_norm")
 

@@ -311,7 +311,12 @@ _CLASS = None
 
 
 def DinoViT(**kwargs):
-    """A DINOv2-style ViT (torch ``nn.Module``); defaults are ViT-S/14. See :func:`load_dino`."""
+    """A DINOv2-style ViT (torch ``nn.Module``); defaults are ViT-S/14. See :func:`load_dino`.
+
+    ``interpolate_offset`` / ``interpolate_antialias`` default to the official hub models' (offset 0.1 without
+    registers; offset 0 with antialiasing with ``num_register_tokens``); ``ffn_layer="swiglu"`` is ViT-g's
+    feed-forward (``hidden_features`` default: the official 2/3 rounding of ``embed_dim * mlp_ratio``).
+    """
     global _CLASS
     if _CLASS is None:
         _CLASS = _build_modules()
@@ -662,6 +667,9 @@ def extract_dino(source, target, config: DinoConfig | None = None) -> tuple[Keyp
     ids = list(range(int(ok.sum())))
     common = {"similarity": info["similarity"][ok].tolist(), "saliency": info["saliency"][ok].tolist(),
               "best_buddies": info["best_buddies"]}
+    vit = getattr(extractor, "model", None)
+    if hasattr(vit, "describe"):  # which model, interpolation and facet made these keypoints
+        common.update(model=vit.describe(), facet=config.facet, layer=config.layer)
     ka = Keypoints(ids=ids, points=xa[ok], source="dino", stamp=cam_a.stamp, extra={**common, "uv": uva[pa][ok].tolist()})
     kb = Keypoints(ids=ids, points=xb[ok], source="dino", stamp=cam_b.stamp, extra={**common, "uv": uvb[pb][ok].tolist()})
     return ka, kb
