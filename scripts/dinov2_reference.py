@@ -143,7 +143,7 @@ def measure(args) -> int:
     rows = []
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; state dicts in {workdir}")
     print(f"{'model':<12} {'recognised':<12} {'interpolation':<28} {'size':>8} "
-          + " ".join(f"{f:>13}" for f in FACETS) + f" {'s ours':>7} {'s off.':>7}")
+          + " ".join(f"{f:>13}" for f in FACETS) + f" {'s ours x3':>10} {'s official':>10}")
     worst = 0.0
     for name in names:
         official = randomised(getattr(backbones, f"dinov2_{name}")(pretrained=False), SEED)
@@ -165,7 +165,7 @@ def measure(args) -> int:
                          "offset": ours.interpolate_offset, "antialias": ours.interpolate_antialias,
                          "relative_difference": diff, "seconds_official": t1 - t0, "seconds_ours_3_facets": t2 - t1})
             print(f"{name:<12} {str(ours.variant):<12} {interp:<28} {f'{h}x{w}':>8} "
-                  + " ".join(f"{diff[f]:13.2e}" for f in FACETS) + f" {t2 - t1:7.2f} {t1 - t0:7.2f}", flush=True)
+                  + " ".join(f"{diff[f]:13.2e}" for f in FACETS) + f" {t2 - t1:10.2f} {t1 - t0:10.2f}", flush=True)
         assert (official.interpolate_offset, official.interpolate_antialias) == (ours.interpolate_offset,
                                                                                 ours.interpolate_antialias)
         del official, ours
