@@ -171,6 +171,8 @@ def measure(args) -> int:
         del official, ours
         if not args.workdir:
             path.unlink()
+    if not args.workdir:
+        workdir.rmdir()
     print(f"largest relative difference: {worst:.2e} ({'below' if worst < 1e-5 else 'NOT below'} 1e-5)")
     if args.json is not None:
         with guard.file(args.json) as tmp:
