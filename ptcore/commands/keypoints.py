@@ -10,6 +10,7 @@ import numpy as np
 from ptcore import tasks
 from ptcore.episodes import read_episode
 from ptcore.keypoints import METHODS, default_method, extract, extract_pair
+from ptcore.keypoints.dino import FACETS
 
 NAME = "keypoints"
 
@@ -81,7 +82,8 @@ def add_parser(subparsers):
     g.add_argument("--load-size", type=int, default=None, help="shorter image side fed to the ViT, pixels (default 224)")
     g.add_argument("--stride", type=int, default=None, help="patch stride (default: the patch size)")
     g.add_argument("--layer", type=int, default=None, help="ViT block whose features are used (default -1 = last)")
-    g.add_argument("--facet", choices=("key", "query", "value", "token"), default=None, help="(default key)")
+    g.add_argument("--facet", choices=FACETS, default=None,
+                   help="(default key; token = the block's output, normed_token = DINOv2's x_norm_patchtokens)")
     p.set_defaults(func=run)
     return p
 
