@@ -12,7 +12,7 @@ def synthetic_episode(index: int, seed: int | None = None, length: int = 12, fps
                       cameras: tuple[str, ...] = ("scene", "hand"), size: tuple[int, int] = (32, 48),
                       success: bool = True, task: str = "reshelving", depth: bool = True) -> RecordedEpisode:
     """Episode ``index``: state column c of frame t is ``index + 0.01 t + 0.001 c`` (the same ramp plus
-    0.5 in the action), images of ``size`` (H, W) from ``seed`` (default ``index``): a random coarse
+    0.5 in the action; quaternion keys normalised), images of ``size`` (H, W) from ``seed`` (default ``index``): a random coarse
     pattern, smoothly upsampled, drifting one pixel a frame, plus +-4 levels of noise (so that a lossy
     video codec keeps them within a few levels, while two seeds differ by tens of levels)."""
     seed = index if seed is None else seed
@@ -30,6 +30,10 @@ def synthetic_episode(index: int, seed: int | None = None, length: int = 12, fps
     for key, k in ACTION_KEYS.items():
         actions[key] = ramp(k, 0.5) + np.float32(0.001 * col)
         col += k
+    for group in (low_dim, actions):
+        for key in group:
+            if key.endswith("quat"):  # the ramp, normalised: quaternions are unit (x, y, z, w)
+                group[key] = (group[key] / np.linalg.norm(group[key], axis=1, keepdims=True)).astype(np.float32)
     h, w = size
     images = {cam: _smooth_images(rng, length, h, w) for cam in cameras}
     depths = {cam: rng.uniform(0.3, 2.0, (length, h, w)).astype(np.float32) for cam in cameras} if depth else {}

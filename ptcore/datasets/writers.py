@@ -154,7 +154,7 @@ def _format_module(name: str):
     elif name == "robomimic":
         from ptcore.datasets import robomimic as mod
     else:
-        from ptcore.datasets import mcap as mod
+        from ptcore.datasets import mcap_episodes as mod
     return mod
 
 
