@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
+import shutil
 from pathlib import Path
 
 from ptcore.io import OutputGuard
@@ -40,3 +42,37 @@ def remove(path: Path) -> None:
     """Remove a file or do nothing when it is not there."""
     with contextlib.suppress(FileNotFoundError):
         os.unlink(path)
+
+
+# the output guard's temporary names: .<name>.<pid>.<8 hex>.tmp[.ext] | .tmpdir | .old (ptcore/io.py)
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(tmp(\.[^.]+)?|tmpdir|old)$")
+
+
+def remove_stale_temps(folder: Path) -> int:
+    """Remove, under ``folder``, the temporary files of processes that no longer run (a killed run's
+    unfinished parts); returns how many."""
+    n = 0
+    if not Path(folder).is_dir():
+        return 0
+    for dirpath, dirnames, filenames in os.walk(folder):
+        for name in filenames + dirnames:
+            m = _TEMP.match(name)
+            if m is None or _alive(int(m["pid"])):
+                continue
+            path = Path(dirpath) / name
+            with contextlib.suppress(OSError):
+                shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else os.unlink(path)
+                n += 1
+    return n
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Iterable
 
 from ptcore.datasets.episode import RecordedEpisode
+from ptcore.datasets.parts import remove_stale_temps
 from ptcore.io import OutputGuard
 
 FORMATS = ("lerobot", "robomimic", "mcap")
@@ -68,6 +69,18 @@ def existing_episodes(root, formats: Iterable[str] = FORMATS) -> list[ExistingEp
     ignored (its parts are not counted).
     """
     return _existing(Path(root), _check_formats(formats))
+
+
+def recover(root, formats: Iterable[str] = FORMATS) -> list[ExistingEpisode]:
+    """Bring a dataset folder that a killed run left back to its last commit (remove the interrupted
+    commit's files and temporary files, rebuild the index files) and return its episodes. ``open_writers``
+    does the same when it opens a folder; call this to read a folder with other tools before resuming."""
+    writers = open_writers(root, formats)
+    for name in SPLITS:
+        if (writers.root / SPLITS[name]).is_dir():
+            writers._split(name)
+    writers.close()
+    return existing_episodes(root, formats)
 
 
 class DatasetWriters:
@@ -211,6 +224,7 @@ class _Split:
             for name, w in self.writers.items():
                 w.rollback(journal.get(name))
             self._remove_journal()
+        remove_stale_temps(folder)
         self.pending = 0
         self._journal_open = False
 

@@ -1,0 +1,139 @@
+"""Appending and resuming: a run SIGKILLed before each of the renames of its commits (every state the
+folder can be left in) leaves the dataset as its last commit left it, in every format and read by each
+format's own library; resuming then adds exactly the missing episodes, none twice."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+h5py = pytest.importorskip("h5py")
+pq = pytest.importorskip("pyarrow.parquet")
+av = pytest.importorskip("av")
+
+from ptcore.datasets import existing_episodes, open_writers, recover  # noqa: E402
+from ptcore.datasets.synthetic import synthetic_episode  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+FIRST = range(3)           # the first run's attempts
+SECOND = range(10, 14)     # the second run's (another seed), committed two at a time
+
+
+def _episode(i):
+    return synthetic_episode(i, seed=1000 + i, length=4 + i % 3, cameras=("scene",), size=(16, 16))
+
+
+# a run that adds SECOND with commit_every=2 and kills itself before the N-th os.replace
+_RUN = """
+import os, signal, sys
+sys.path.insert(0, {repo!r})
+from tests.test_datasets_resume import _episode
+from ptcore.datasets import open_writers, existing_episodes
+kill_at, calls = int(sys.argv[2]), [0]
+real = os.replace
+def replace(*a, **k):
+    calls[0] += 1
+    if calls[0] == kill_at:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real(*a, **k)
+os.replace = replace
+done = {{e.index for e in existing_episodes(sys.argv[1])}}
+with open_writers(sys.argv[1], commit_every=2) as w:
+    for i in {second!r}:
+        if i not in done:
+            w.add_episode(_episode(i))
+print(calls[0])
+"""
+
+
+def _run(root: Path, kill_at: int) -> subprocess.CompletedProcess:
+    code = _RUN.format(repo=str(REPO), second=list(SECOND))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.run([sys.executable, "-c", code, str(root), str(kill_at)], env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+def _check(root: Path, attempts: list[int]) -> None:
+    """Every format holds exactly ``attempts`` (in this order), read by its own library; nothing half-written."""
+    n = len(attempts)
+    lengths = [_episode(i).length for i in attempts]
+    lr = root / "lerobot"
+    info = json.loads((lr / "meta/info.json").read_text())
+    assert info["total_episodes"] == n and info["total_frames"] == sum(lengths)
+    meta = [r for p in sorted((lr / "meta/episodes").rglob("file-*.parquet")) for r in pq.read_table(p).to_pylist()]
+    assert [r["attempt_index"] for r in meta] == attempts and [r["episode_index"] for r in meta] == list(range(n))
+    frames = [pq.read_table(p) for p in sorted((lr / "data").rglob("file-*.parquet"))]
+    index = np.concatenate([np.asarray(t.column("index")) for t in frames])
+    assert index.tolist() == list(range(sum(lengths)))
+    videos = sorted((lr / "videos/observation.images.scene").rglob("file-*.mp4"))
+    n_video = 0
+    for p in videos:
+        with av.open(str(p)) as f:
+            n_video += sum(1 for _ in f.decode(video=0))
+    assert n_video == sum(lengths)
+    stats = json.loads((lr / "meta/stats.json").read_text())
+    assert stats["index"]["count"] == [sum(lengths)]
+    with h5py.File(root / "robomimic/dataset.hdf5", "r") as f:
+        assert [f[f"data/demo_{k}"].attrs["attempt_index"] for k in range(n)] == attempts
+        assert len(f["data"]) == n and f["data"].attrs["total"] == sum(lengths)
+        for k in range(n):
+            assert f[f"data/demo_{k}/obs/scene_image"].shape[0] == lengths[k]
+    mcaps = sorted((root / "mcap").glob("*.mcap"))
+    assert [p.name for p in mcaps] == [f"episode_{k}.mcap" for k in range(n)]
+    leftovers = [str(p.relative_to(root)) for p in root.rglob(".*")]
+    assert leftovers == [], leftovers
+    assert [e.index for e in existing_episodes(root)] == attempts
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("first")
+    with open_writers(root, commit_every=2) as w:
+        for i in FIRST:
+            w.add_episode(_episode(i))
+    _check(root, list(FIRST))
+    return root
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst, symlinks=True)
+    return dst
+
+
+def test_append_keeps_every_earlier_episode(first_run, tmp_path):
+    root = _copy(first_run, tmp_path / "ds")
+    r = _run(root, kill_at=10 ** 9)    # never killed
+    assert r.returncode == 0, r.stderr
+    _check(root, list(FIRST) + list(SECOND))
+
+
+def test_kill_before_each_rename_then_resume(first_run, tmp_path):
+    root = _copy(first_run, tmp_path / "full")
+    r = _run(root, kill_at=10 ** 9)
+    assert r.returncode == 0, r.stderr
+    renames = int(r.stdout.split()[-1])
+    assert renames >= 20               # two commits of journal, parts and index files
+    seen = set()
+    for kill_at in range(1, renames + 1):
+        root = _copy(first_run, tmp_path / f"kill{kill_at}")
+        r = _run(root, kill_at)
+        assert r.returncode == -9, (kill_at, r.stderr[-2000:])
+        # what an earlier commit wrote is there, whole commits only, nothing of the interrupted one
+        got = [e.index for e in existing_episodes(root)]
+        assert got in (list(FIRST), list(FIRST) + [10, 11]), (kill_at, got)
+        seen.add(len(got))
+        assert [e.index for e in recover(root)] == got
+        _check(root, got)
+        # resuming adds the missing ones, none twice
+        r = _run(root, kill_at=10 ** 9)
+        assert r.returncode == 0, r.stderr
+        _check(root, list(FIRST) + list(SECOND))
+    assert seen == {3, 5}
