@@ -19,6 +19,7 @@ av = pytest.importorskip("av")
 
 from ptcore.datasets import existing_episodes, open_writers, recover  # noqa: E402
 from ptcore.datasets.synthetic import synthetic_episode  # noqa: E402
+from ptcore.io import OutputGuard  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 FIRST = range(3)           # the first run's attempts
@@ -113,6 +114,15 @@ def test_append_keeps_every_earlier_episode(first_run, tmp_path):
     r = _run(root, kill_at=10 ** 9)    # never killed
     assert r.returncode == 0, r.stderr
     _check(root, list(FIRST) + list(SECOND))
+    # a third run through a run's guard without --overwrite still appends (the index files are the writers')
+    with open_writers(root, guard=OutputGuard(overwrite=False)) as w:
+        assert w.add_episode(_episode(20)) == 7
+    _check(root, list(FIRST) + list(SECOND) + [20])
+
+
+def test_input_folder_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="input of this run"):
+        open_writers(tmp_path, guard=OutputGuard(inputs=[tmp_path]))
 
 
 def test_kill_before_each_rename_then_resume(first_run, tmp_path):

@@ -49,7 +49,8 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     valid_fraction: robomimic's mask/valid share (every round(1/f)-th demo; stable when appending)
     image_format:   MCAP images, "png" (lossless) or "jpeg"
     video_codec:    LeRobot videos, None: libsvtav1 when PyAV has it, else libx264
-    guard:          the run's OutputGuard (its inputs are refused as outputs); a fresh one by default
+    guard:          the run's OutputGuard: the folder may not be one of its inputs (the files under the folder
+                    are the writers' own, and the index files are replaced at each commit whatever its overwrite)
 
     An existing dataset is appended to: earlier episodes keep their numbers and files. The parts of a
     commit that a killed run left unfinished are removed first. Raises ValueError (one line) for an
@@ -107,8 +108,11 @@ class DatasetWriters:
         self.options = dict(fps=fps, tasks=dict(tasks or {}), robot_type=robot_type,
                             valid_fraction=float(valid_fraction), image_format=image_format, video_codec=video_codec)
         self.commit_every = int(commit_every)
-        self.guard = guard if guard is not None else OutputGuard(overwrite=True)
-        self.guard.check_folder(self.root, option="-o")
+        # the run's guard refuses a folder that is an input of the run; the files under it are the writers'
+        # own, written through a guard that may replace them (the index files change at every commit,
+        # whatever the run's --overwrite)
+        (guard if guard is not None else OutputGuard()).check_folder(self.root, option="-o")
+        self.guard = OutputGuard(overwrite=True)
         self._splits: dict[str, _Split] = {}
         self._closed = False
 
