@@ -159,6 +159,22 @@ def test_bad_episode_is_refused(tmp_path):
     with pytest.raises(ValueError, match="even width and height"):
         _write(tmp_path, [ep])
     ep = synthetic_episode(0)
-    ep.timestamps = ep.timestamps * 1.1
+    ep.timestamps = ep.timestamps * 1.1    # 10 % slower than 20 Hz: 2.75 frames behind at the end
     with pytest.raises(ValueError, match="timestamps"):
         _write(tmp_path / "b", [ep])
+    # before any episode: the options LeRobot cannot take
+    with pytest.raises(ValueError, match="fps"):
+        open_writers(tmp_path / "c", fps=12.5)
+    with pytest.raises(ValueError, match="image_size"):
+        open_writers(tmp_path / "c", image_size=85)
+    with pytest.raises(ValueError, match="video_codec"):
+        open_writers(tmp_path / "c", video_codec="no-such-codec")
+    open_writers(tmp_path / "c", formats=("robomimic",), fps=12.5, image_size=85).close()
+
+
+def test_recorded_times_may_start_late(tmp_path):
+    ep = synthetic_episode(0, length=6)
+    ep.timestamps = ep.timestamps + 0.01 + 1e-3 * np.sin(np.arange(6))   # a replay that records from t = 10 ms
+    _write(tmp_path, [ep])
+    t = pq.read_table(tmp_path / "lerobot/data/chunk-000/file-000.parquet").column("timestamp").to_pylist()
+    np.testing.assert_allclose(t, np.arange(6) / 20, atol=1e-7)

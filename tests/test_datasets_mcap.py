@@ -101,6 +101,15 @@ def test_reads_back_as_a_demonstration(dataset):
     np.testing.assert_allclose(np.diagonal(demo.stiffness, axis1=1, axis2=2), ep.actions["stiffness"][:, :3], rtol=1e-6)
 
 
+def test_full_gain_matrices(tmp_path):
+    ep = synthetic_episode(0, length=3, cameras=())
+    K = np.array([[500.0, 20, 0], [20, 600, 0], [0, 0, 700]])
+    ep.actions["stiffness_matrix"] = np.tile(K.ravel(), (3, 1)).astype(np.float32)
+    _write(tmp_path, [ep])
+    demo = read_episode(tmp_path / "mcap" / "episode_0.mcap", topics=["/ee/stiffness"])
+    np.testing.assert_allclose(demo.stiffness[1], K)
+
+
 def test_existing_and_append(tmp_path):
     _write(tmp_path, [synthetic_episode(i, length=4, cameras=("scene",)) for i in range(2)])
     ks = _write(tmp_path, [synthetic_episode(1, length=4, cameras=("scene",)),

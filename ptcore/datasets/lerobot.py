@@ -8,7 +8,7 @@ dataset_metadata.py, compute_stats.py, video_utils.py; codebase_version "v3.0"):
   total_frames, total_tasks, chunks_size 1000, data_files_size_in_mb 100, video_files_size_in_mb 200,
   ``data_path`` / ``video_path`` templates, splits {"train": "0:N"}.
 - ``data/chunk-CCC/file-FFF.parquet``: one row a frame; ``observation.state`` and ``action`` as fixed-size
-  float32 lists, ``timestamp`` float32 (frame_index / fps), ``frame_index``, ``episode_index``, ``index``,
+  float32 lists, ``timestamp`` float32 (frame_index / fps, as LeRobot records), ``frame_index``, ``episode_index``, ``index``,
   ``task_index`` int64.
 - ``videos/observation.images.<camera>/chunk-CCC/file-FFF.mp4``: the episodes of a file one after the other;
   an episode's frames start at its ``videos/<key>/from_timestamp``.
@@ -234,10 +234,13 @@ class Writer:
         if abs(ep.fps - fps) > 1e-9:
             raise ValueError(f"episode {ep.index}: fps {ep.fps} differs from the dataset's {fps} "
                              f"({self.folder / 'meta' / 'info.json'})")
-        # LeRobot's readers check that timestamps step by 1/fps within tolerance_s = 1e-4 s
-        drift = np.abs(np.asarray(ep.timestamps, np.float64) - np.arange(ep.length) / fps)
-        if drift.size and drift.max() > 1e-4:
-            raise ValueError(f"episode {ep.index}: timestamps are not frame_index / fps (off by up to "
+        # LeRobot's timestamps are frame_index / fps (its readers check the steps within tolerance_s =
+        # 1e-4 s); they are written so, and the recorded times must be those frames: from the first
+        # frame's time, each within half a frame of k / fps (the recorded times stay in robomimic and MCAP)
+        t = np.asarray(ep.timestamps, np.float64)
+        drift = np.abs(t - t[0] - np.arange(ep.length) / fps) if t.size else t
+        if drift.size and drift.max() > 0.5 / fps:
+            raise ValueError(f"episode {ep.index}: timestamps are not one frame every 1/fps (off by up to "
                              f"{drift.max():.3g} s at {fps} Hz)")
         return fps
 

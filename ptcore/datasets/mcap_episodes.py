@@ -10,7 +10,7 @@ topic                       schema                     content
 /camera/<camera>/depth      foxglove.RawImage          32FC1, metres
 /robot/eef_pose             foxglove.PoseInFrame       measured end-effector pose (eef_pos, eef_quat x y z w)
 /ee/pose                    foxglove.PoseInFrame       commanded equilibrium pose (eq_pos, eq_quat): the label
-/ee/stiffness, /ee/damping  ptcore.Matrix3             the translational diagonal of the commanded gains
+/ee/stiffness, /ee/damping  ptcore.Matrix3             the commanded translational gains (<key>_matrix, else diagonal)
 /ee/gripper                 ptcore.Scalar              the commanded gripper opening
 /robot/state                ptcore.RobotState          every low-dimensional observation key, and label_std
 /robot/action               ptcore.RobotAction         every action key
@@ -201,12 +201,14 @@ class Writer:
             cid = channel("/ee/pose", "foxglove.PoseInFrame")
             streams.append((cid, lambda i: _pose(ns[i], act["eq_pos"][i], act["eq_quat"][i])))
         for key in ("stiffness", "damping"):
-            if key in act and np.shape(act[key])[1] >= 3:
+            full = act.get(f"{key}_matrix")   # the translational 3x3, row-major, when the recorder has it
+            if (full is not None and np.shape(full)[1] == 9) or (key in act and np.shape(act[key])[1] >= 3):
                 cid = channel(f"/ee/{key}", "ptcore.Matrix3")
 
-                def gains(i, key=key):
-                    return {"timestamp": _time(ns[i]), "matrix": np.diag(np.asarray(act[key][i][:3], float))
-                            .ravel().tolist()}
+                def gains(i, key=key, full=full):
+                    m = np.asarray(full[i], float) if full is not None and np.shape(full)[1] == 9 \
+                        else np.diag(np.asarray(act[key][i][:3], float)).ravel()
+                    return {"timestamp": _time(ns[i]), "matrix": m.tolist()}
                 streams.append((cid, gains))
         if "gripper_cmd" in act:
             cid = channel("/ee/gripper", "ptcore.Scalar")

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
+import numpy as np
+
 from ptcore.datasets.episode import RecordedEpisode
 from ptcore.datasets.parts import remove_stale_temps
 from ptcore.io import OutputGuard
@@ -38,7 +40,7 @@ class ExistingEpisode:
 def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = None,
                  tasks: dict[str, str] | None = None, robot_type: str = "panda", commit_every: int = 25,
                  valid_fraction: float = 0.1, image_format: str = "png", video_codec: str | None = None,
-                 guard: OutputGuard | None = None) -> "DatasetWriters":
+                 guard: OutputGuard | None = None, image_size=None) -> "DatasetWriters":
     """Open (create or append to) the dataset folder ``root`` for the given formats.
 
     formats:        any of "lerobot", "robomimic", "mcap" (default all three)
@@ -49,6 +51,8 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     valid_fraction: robomimic's mask/valid share (every round(1/f)-th demo; stable when appending)
     image_format:   MCAP images, "png" (lossless) or "jpeg"
     video_codec:    LeRobot videos, None: libsvtav1 when PyAV has it, else libx264
+    image_size:     the cameras' size (an int or (H, W)), optional: checked here, before any work, as the
+                    episodes would be (the LeRobot video needs even sides)
     guard:          the run's OutputGuard: the folder may not be one of its inputs (the files under the folder
                     are the writers' own, and the index files are replaced at each commit whatever its overwrite)
 
@@ -58,7 +62,7 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     """
     return DatasetWriters(root, formats, fps=fps, tasks=tasks, robot_type=robot_type, commit_every=commit_every,
                           valid_fraction=valid_fraction, image_format=image_format, video_codec=video_codec,
-                          guard=guard)
+                          guard=guard, image_size=image_size)
 
 
 def existing_episodes(root, formats: Iterable[str] = FORMATS) -> list[ExistingEpisode]:
@@ -94,7 +98,7 @@ class DatasetWriters:
     """
 
     def __init__(self, root, formats, *, fps, tasks, robot_type, commit_every, valid_fraction, image_format,
-                 video_codec, guard):
+                 video_codec, guard, image_size=None):
         self.root = Path(root)
         self.formats = _check_formats(formats)
         if fps is not None and not float(fps) > 0:
@@ -103,6 +107,16 @@ class DatasetWriters:
             raise ValueError(f"commit_every: must be at least 1, got {commit_every}")
         if not 0.0 <= float(valid_fraction) < 1.0:
             raise ValueError(f"valid_fraction: must be in [0, 1), got {valid_fraction}")
+        if "lerobot" in self.formats:
+            from ptcore.datasets.lerobot import video_codec_available
+
+            video_codec_available(video_codec)
+            if fps is not None and (abs(float(fps) - round(float(fps))) > 1e-9):
+                raise ValueError(f"fps: the LeRobot format needs a whole number of frames per second, got {fps}")
+            for side in np.atleast_1d(image_size if image_size is not None else []):
+                if int(side) % 2:
+                    raise ValueError(f"image_size: the LeRobot format's yuv420p video needs an even width and "
+                                     f"height, got {image_size}")
         if image_format not in ("png", "jpeg"):
             raise ValueError(f"image_format: must be 'png' or 'jpeg', got {image_format!r}")
         self.options = dict(fps=fps, tasks=dict(tasks or {}), robot_type=robot_type,
@@ -120,6 +134,8 @@ class DatasetWriters:
         if self._closed:
             raise ValueError("add_episode: the writers are closed")
         ep.validate()
+        if ep.length < 1:
+            raise ValueError(f"episode {ep.index}: no frames")
         split = self._split("success" if ep.success else "failed")
         k = split.add(ep)
         if split.pending >= self.commit_every:
