@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import base64
 import json
+import os
+import shutil
+import subprocess
+import sys
 from collections import Counter
 
 import cv2
@@ -108,6 +112,32 @@ def test_full_gain_matrices(tmp_path):
     _write(tmp_path, [ep])
     demo = read_episode(tmp_path / "mcap" / "episode_0.mcap", topics=["/ee/stiffness"])
     np.testing.assert_allclose(demo.stiffness[1], K)
+
+
+def test_protobuf_images_for_rerun(tmp_path):
+    from mcap_protobuf.decoder import DecoderFactory
+
+    ep = synthetic_episode(0, length=3, cameras=("scene",), depth=False)
+    _write(tmp_path, [ep], image_encoding="protobuf")
+    path = tmp_path / "mcap" / "episode_0.mcap"
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        images = [(sc.name, sc.encoding, ch.message_encoding, m) for sc, ch, _, m in
+                  reader.iter_decoded_messages(topics=["/camera/scene/color"])]
+    assert len(images) == 3 and {i[:3] for i in images} == {("foxglove.CompressedImage", "protobuf", "protobuf")}
+    for i, (*_, m) in enumerate(images):
+        assert m.format == "png" and m.frame_id == "scene"
+        assert m.timestamp.seconds * 10 ** 9 + m.timestamp.nanos == round(ep.timestamps[i] * 1e9)
+        img = cv2.imdecode(np.frombuffer(m.data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+        np.testing.assert_array_equal(img, ep.images["scene"][i])
+    # Rerun's MCAP loader makes images of them (JSON ones it keeps as raw messages)
+    rerun = shutil.which("rerun", path=os.path.dirname(sys.executable))
+    if rerun is None:
+        pytest.skip("no rerun executable beside the interpreter")
+    rrd = tmp_path / "ep.rrd"
+    subprocess.run([rerun, "mcap", "convert", str(path), "-o", str(rrd)], check=True, capture_output=True, timeout=120)
+    out = subprocess.run([rerun, "rrd", "print", str(rrd)], check=True, capture_output=True, text=True, timeout=120)
+    assert any("/camera/scene/color" in line and "EncodedImage:blob" in line for line in out.stdout.splitlines())
 
 
 def test_existing_and_append(tmp_path):

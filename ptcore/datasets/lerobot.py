@@ -107,7 +107,7 @@ class Writer:
     """A LeRobot v3.0 root, appended to commit by commit (see ``ptcore.datasets``)."""
 
     def __init__(self, folder: Path, *, success: bool, guard, fps, tasks, robot_type, valid_fraction,
-                 image_format, video_codec):
+                 image_format, video_codec, image_encoding):
         self.folder = Path(folder)
         self.guard = guard
         self.fps_option = fps

@@ -6,7 +6,8 @@ JSON messages with ``jsonschema`` schemas; Foxglove's well-known schemas by name
 ==========================  =========================  ================================================
 topic                       schema                     content
 ==========================  =========================  ================================================
-/camera/<camera>/color      foxglove.CompressedImage   PNG (lossless; or JPEG), frame_id <camera>
+/camera/<camera>/color      foxglove.CompressedImage   PNG (lossless; or JPEG), frame_id <camera>; JSON, or
+                                                       protobuf with ``image_encoding="protobuf"`` (Rerun shows those)
 /camera/<camera>/depth      foxglove.RawImage          32FC1, metres
 /robot/eef_pose             foxglove.PoseInFrame       measured end-effector pose (eef_pos, eef_quat x y z w)
 /ee/pose                    foxglove.PoseInFrame       commanded equilibrium pose (eq_pos, eq_quat): the label
@@ -93,6 +94,30 @@ def committed(folder: Path, plan: dict | None) -> list[tuple[int, int, int]]:
     return out
 
 
+def _protobuf_compressed_image():
+    """Foxglove's protobuf ``foxglove.CompressedImage`` (foxglove/CompressedImage.proto: timestamp 1, data 2,
+    format 3, frame_id 4) as a message class and the FileDescriptorSet that MCAP's protobuf schemas hold."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
+
+    ts = descriptor_pb2.FileDescriptorProto()
+    timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
+    fd = descriptor_pb2.FileDescriptorProto(name="foxglove/CompressedImage.proto", package="foxglove",
+                                            syntax="proto3", dependency=[ts.name])
+    msg = fd.message_type.add(name="CompressedImage")
+    F = descriptor_pb2.FieldDescriptorProto
+    for name, number, kind, type_name in (("timestamp", 1, F.TYPE_MESSAGE, ".google.protobuf.Timestamp"),
+                                          ("frame_id", 4, F.TYPE_STRING, None), ("data", 2, F.TYPE_BYTES, None),
+                                          ("format", 3, F.TYPE_STRING, None)):
+        field = msg.field.add(name=name, number=number, type=kind, label=F.LABEL_OPTIONAL)
+        if type_name:
+            field.type_name = type_name
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(ts)
+    pool.Add(fd)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("foxglove.CompressedImage"))
+    return cls, descriptor_pb2.FileDescriptorSet(file=[ts, fd]).SerializeToString()
+
+
 def _time(ns: int) -> dict:
     return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
 
@@ -108,10 +133,11 @@ class Writer:
     """``episode_<k>.mcap`` files; each written under a temporary name, renamed at the commit."""
 
     def __init__(self, folder: Path, *, success: bool, guard, fps, tasks, robot_type, valid_fraction,
-                 image_format, video_codec):
+                 image_format, video_codec, image_encoding):
         self.folder = Path(folder)
         self.guard = guard
         self.image_format = image_format
+        self.image_encoding = image_encoding
         self._pending: list[PartFile] = []
         self._load()
 
@@ -172,17 +198,33 @@ class Writer:
 
         ns = [int(round(float(t) * 1e9)) for t in ep.timestamps]
         streams = []   # (channel id, message builder(i))
+        proto = None
+        if self.image_encoding == "protobuf":
+            proto, descriptor_set = _protobuf_compressed_image()
+            image_schema = w.register_schema(name="foxglove.CompressedImage", encoding="protobuf", data=descriptor_set)
         for cam, frames in ep.images.items():
-            cid = channel(f"/camera/{cam}/color", "foxglove.CompressedImage")
             fmt = self.image_format
             params = [cv2.IMWRITE_PNG_COMPRESSION, 3] if fmt == "png" else [cv2.IMWRITE_JPEG_QUALITY, 95]
 
-            def color(i, frames=frames, cam=cam, fmt=fmt, params=params):
+            def encoded(i, frames=frames, cam=cam, fmt=fmt, params=params) -> bytes:
                 ok, buf = cv2.imencode("." + fmt, np.ascontiguousarray(frames[i][:, :, ::-1]), params)
                 if not ok:
                     raise ValueError(f"episode {ep.index}: cannot encode images[{cam!r}] as {fmt}")
-                return {"timestamp": _time(ns[i]), "frame_id": cam,
-                        "data": base64.b64encode(buf.tobytes()).decode("ascii"), "format": fmt}
+                return buf.tobytes()
+            if proto is None:
+                cid = channel(f"/camera/{cam}/color", "foxglove.CompressedImage")
+
+                def color(i, cam=cam, fmt=fmt, encoded=encoded):
+                    return {"timestamp": _time(ns[i]), "frame_id": cam,
+                            "data": base64.b64encode(encoded(i)).decode("ascii"), "format": fmt}
+            else:
+                cid = w.register_channel(topic=f"/camera/{cam}/color", message_encoding="protobuf",
+                                         schema_id=image_schema)
+
+                def color(i, cam=cam, fmt=fmt, encoded=encoded):
+                    m = proto(frame_id=cam, data=encoded(i), format=fmt)
+                    m.timestamp.seconds, m.timestamp.nanos = divmod(ns[i], 1_000_000_000)
+                    return m.SerializeToString()
             streams.append((cid, color))
         for cam, depth in ep.depth.items():
             cid = channel(f"/camera/{cam}/depth", "foxglove.RawImage")
@@ -227,8 +269,9 @@ class Writer:
                                         "values": {key: np.asarray(v[i], float).tolist() for key, v in act.items()}}))
         for i in range(ep.length):
             for cid, build in streams:
-                w.add_message(channel_id=cid, log_time=ns[i], publish_time=ns[i], sequence=i,
-                              data=json.dumps(build(i), separators=(",", ":"), allow_nan=False).encode())
+                m = build(i)
+                data = m if isinstance(m, bytes) else json.dumps(m, separators=(",", ":"), allow_nan=False).encode()
+                w.add_message(channel_id=cid, log_time=ns[i], publish_time=ns[i], sequence=i, data=data)
         meta = {"role": "demonstration", "task": ep.task, "dataset_index": k, "attempt_index": int(ep.index),
                 "seed": int(ep.seed), "source": ep.source, "success": bool(ep.success),
                 "failure_reason": ep.failure_reason, "metrics": {a: float(b) for a, b in ep.metrics.items()},

@@ -84,7 +84,7 @@ class Writer:
     """A robomimic dataset.hdf5 appended commit by commit (see the module docstring)."""
 
     def __init__(self, folder: Path, *, success: bool, guard, fps, tasks, robot_type, valid_fraction,
-                 image_format, video_codec):
+                 image_format, video_codec, image_encoding):
         self.folder = Path(folder)
         self.guard = guard
         self.success = success

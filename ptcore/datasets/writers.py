@@ -40,7 +40,7 @@ class ExistingEpisode:
 def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = None,
                  tasks: dict[str, str] | None = None, robot_type: str = "panda", commit_every: int = 25,
                  valid_fraction: float = 0.1, image_format: str = "png", video_codec: str | None = None,
-                 guard: OutputGuard | None = None, image_size=None) -> "DatasetWriters":
+                 guard: OutputGuard | None = None, image_size=None, image_encoding: str = "json") -> "DatasetWriters":
     """Open (create or append to) the dataset folder ``root`` for the given formats.
 
     formats:        any of "lerobot", "robomimic", "mcap" (default all three)
@@ -50,6 +50,8 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     commit_every:   commit after this many episodes (each commit closes the part files and updates the indices)
     valid_fraction: robomimic's mask/valid share (every round(1/f)-th demo; stable when appending)
     image_format:   MCAP images, "png" (lossless) or "jpeg"
+    image_encoding: MCAP images as "json" (foxglove.CompressedImage in the project's JSON layout, default) or
+                    "protobuf" (the same schema as Foxglove's protobuf, which Rerun also decodes into images)
     video_codec:    LeRobot videos, None: libsvtav1 when PyAV has it, else libx264
     image_size:     the cameras' size (an int or (H, W)), optional: checked here, before any work, as the
                     episodes would be (the LeRobot video needs even sides)
@@ -62,7 +64,7 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     """
     return DatasetWriters(root, formats, fps=fps, tasks=tasks, robot_type=robot_type, commit_every=commit_every,
                           valid_fraction=valid_fraction, image_format=image_format, video_codec=video_codec,
-                          guard=guard, image_size=image_size)
+                          guard=guard, image_size=image_size, image_encoding=image_encoding)
 
 
 def existing_episodes(root, formats: Iterable[str] = FORMATS) -> list[ExistingEpisode]:
@@ -98,7 +100,7 @@ class DatasetWriters:
     """
 
     def __init__(self, root, formats, *, fps, tasks, robot_type, commit_every, valid_fraction, image_format,
-                 video_codec, guard, image_size=None):
+                 video_codec, guard, image_size=None, image_encoding="json"):
         self.root = Path(root)
         self.formats = _check_formats(formats)
         if fps is not None and not float(fps) > 0:
@@ -119,8 +121,11 @@ class DatasetWriters:
                                      f"height, got {image_size}")
         if image_format not in ("png", "jpeg"):
             raise ValueError(f"image_format: must be 'png' or 'jpeg', got {image_format!r}")
+        if image_encoding not in ("json", "protobuf"):
+            raise ValueError(f"image_encoding: must be 'json' or 'protobuf', got {image_encoding!r}")
         self.options = dict(fps=fps, tasks=dict(tasks or {}), robot_type=robot_type,
-                            valid_fraction=float(valid_fraction), image_format=image_format, video_codec=video_codec)
+                            valid_fraction=float(valid_fraction), image_format=image_format, video_codec=video_codec,
+                            image_encoding=image_encoding)
         self.commit_every = int(commit_every)
         # the run's guard refuses a folder that is an input of the run; the files under it are the writers'
         # own, written through a guard that may replace them (the index files change at every commit,
