@@ -154,6 +154,20 @@ def test_existing_and_append(tmp_path):
     assert m.column("videos/observation.images.scene/from_timestamp").to_pylist() == [0.0, 0.25, 0.0]
 
 
+def test_failures_in_their_own_dataset(tmp_path):
+    ks = _write(tmp_path, [synthetic_episode(0, length=5), synthetic_episode(1, length=6, success=False),
+                           synthetic_episode(2, length=4)])
+    assert ks == [0, 0, 1]
+    ok = json.loads((tmp_path / "lerobot/meta/info.json").read_text())
+    bad = json.loads((tmp_path / "failed/lerobot/meta/info.json").read_text())
+    assert (ok["total_episodes"], ok["total_frames"], bad["total_episodes"], bad["total_frames"]) == (2, 9, 1, 6)
+    m = pq.read_table(tmp_path / "failed/lerobot/meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    assert [(r["attempt_index"], r["success"], r["failure_reason"]) for r in m] == [(1, False, "object_dropped")]
+    assert json.loads(m[0]["metrics"]) == {"position_error": 0.001, "success": 0.0}
+    done = existing_episodes(tmp_path, formats=("lerobot",))
+    assert [(e.index, e.success, e.dataset_index) for e in done] == [(0, True, 0), (2, True, 1), (1, False, 0)]
+
+
 def test_bad_episode_is_refused(tmp_path):
     ep = synthetic_episode(0, size=(31, 48))
     with pytest.raises(ValueError, match="even width and height"):

@@ -136,7 +136,7 @@ class Writer:
             t = pq.read_table(self.folder / TASKS_PATH)
             self.tasks = dict(zip(t.column("task").to_pylist(), t.column("task_index").to_pylist()))
         self.held: dict[int, int] = {}
-        self.episode_stats: list[dict] = []
+        self.stats: dict | None = None   # the running aggregate over every episode (aggregation is associative)
         self.n_episodes = self.n_frames = 0
         files = _episode_files(self.folder)
         for _, path in files:
@@ -145,13 +145,16 @@ class Writer:
             for row in t.to_pylist():
                 self.held[int(row["attempt_index"])] = int(row["episode_index"])
                 self.n_frames = max(self.n_frames, int(row["dataset_to_index"]))
-                self.episode_stats.append(_stats_from_row(row, cols))
+                self._aggregate(_stats_from_row(row, cols))
             self.n_episodes += t.num_rows
         if sorted(self.held.values()) != list(range(self.n_episodes)):
             raise ValueError(f"{self.folder / 'meta' / 'episodes'}: episode_index is not 0..{self.n_episodes - 1}")
         self.next_part = files[-1][0][0] * CHUNKS_SIZE + files[-1][0][1] + 1 if files else 0
         self.features = self.info["features"] if self.info else None
         self.fps = int(self.info["fps"]) if self.info else None
+
+    def _aggregate(self, stats: dict) -> None:
+        self.stats = stats if self.stats is None else aggregate_stats([self.stats, stats])
 
     def plan(self) -> dict:
         chunk, file = _part_of(self.next_part)
@@ -220,7 +223,7 @@ class Writer:
                     "success": bool(ep.success), "failure_reason": ep.failure_reason,
                     "metrics": json.dumps({k_: float(v) for k_, v in ep.metrics.items()}, sort_keys=True)})
         part["rows"].append(row)
-        self.episode_stats.append(stats)
+        self._aggregate(stats)
         self.held[int(ep.index)] = k
         self.n_episodes += 1
         self.n_frames += n
@@ -331,7 +334,7 @@ class Writer:
         path.parent.mkdir(parents=True, exist_ok=True)
         with self.guard.file(path, suffix=".parquet") as tmp:
             pq.write_table(table, tmp)
-        write_json(self.guard, self.folder / "meta" / "stats.json", _jsonable(aggregate_stats(self.episode_stats)))
+        write_json(self.guard, self.folder / "meta" / "stats.json", _jsonable(self.stats or {}))
         info = {
             "codebase_version": CODEBASE_VERSION,
             "robot_type": self.robot_type,
