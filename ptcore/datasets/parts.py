@@ -5,11 +5,10 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import re
 import shutil
 from pathlib import Path
 
-from ptcore.io import OutputGuard
+from ptcore.io import _TEMP, OutputGuard, _alive  # the guard's own temporary-name pattern and liveness test
 
 
 class PartFile:
@@ -44,10 +43,6 @@ def remove(path: Path) -> None:
         os.unlink(path)
 
 
-# the output guard's temporary names: .<name>.<pid>.<8 hex>.tmp[.ext] | .tmpdir | .old (ptcore/io.py)
-_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(tmp(\.[^.]+)?|tmpdir|old)$")
-
-
 def remove_stale_temps(folder: Path) -> int:
     """Remove, under ``folder``, the temporary files of processes that no longer run (a killed run's
     unfinished parts); returns how many."""
@@ -65,14 +60,3 @@ def remove_stale_temps(folder: Path) -> int:
                 n += 1
     return n
 
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
