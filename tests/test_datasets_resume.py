@@ -147,3 +147,19 @@ def test_kill_before_each_rename_then_resume(first_run, tmp_path):
         assert r.returncode == 0, r.stderr
         _check(root, list(FIRST) + list(SECOND))
     assert seen == {3, 5}
+
+
+def test_a_run_with_fewer_formats_still_rolls_back_every_format(first_run, tmp_path):
+    root = _copy(first_run, tmp_path / "ds")
+    r = _run(root, kill_at=4)   # after the journal and the LeRobot video and data files, before its episodes file
+    assert r.returncode == -9
+    assert (root / ".commit.json").is_file()
+    with open_writers(root, formats=("mcap",)) as w:
+        assert w.add_episode(_episode(10)) == 3
+    assert not (root / ".commit.json").exists()
+    assert [e.index for e in existing_episodes(root, formats=("lerobot", "robomimic"))] == list(FIRST)
+    assert [e.index for e in existing_episodes(root, formats=("mcap",))] == list(FIRST) + [10]
+    leftovers = [str(p.relative_to(root)) for p in root.rglob("*") if p.name.startswith(".")]
+    assert leftovers == [], leftovers
+    assert sorted(p.name for p in (root / "lerobot/videos/observation.images.scene/chunk-000").iterdir()) == [
+        "file-000.mp4", "file-001.mp4"]

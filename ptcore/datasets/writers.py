@@ -248,6 +248,10 @@ class _Split:
         if journal:
             for name, w in self.writers.items():
                 w.rollback(journal.get(name))
+            for name in journal:   # formats this run does not write, but the interrupted commit did
+                if name not in self.writers and name in FORMATS:
+                    _format_module(name).Writer(folder / name, success=success, guard=guard,
+                                                **options).rollback(journal[name])
             self._remove_journal()
         remove_stale_temps(folder)
         self.pending = 0
