@@ -32,7 +32,7 @@ def _decode(path):
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("ds")
     eps = [synthetic_episode(i, seed=100 + i, length=n) for i, n in enumerate(LENGTHS)]
-    ks = _write(root, eps, tasks={"reshelving": "put the box on the shelf"})
+    ks = _write(root, eps, tasks={"synthetic": "put the box on the shelf"})
     return root / "lerobot", eps, ks
 
 

@@ -65,7 +65,7 @@ def test_files_schemas_and_counts(dataset):
     assert set(counts.values()) == {LENGTHS[1]} and len(counts) == 11
     assert summary.statistics.message_count == 11 * LENGTHS[1]
     m = meta["episode"]
-    assert m["role"] == "demonstration" and m["task"] == "reshelving"
+    assert m["role"] == "demonstration" and m["task"] == "synthetic"
     assert json.loads(m["attempt_index"]) == 1 and json.loads(m["seed"]) == 101 and json.loads(m["success"]) is True
 
 
@@ -100,7 +100,7 @@ def test_reads_back_as_a_demonstration(dataset):
     root, eps, _ = dataset
     ep = eps[0]
     demo = read_episode(root / "mcap" / "episode_0.mcap", topics=["/ee/pose", "/ee/stiffness", "/ee/gripper"])
-    assert demo.role == "demonstration" and demo.task == "reshelving"
+    assert demo.role == "demonstration" and demo.task == "synthetic"
     np.testing.assert_allclose(demo.positions, ep.actions["eq_pos"], rtol=1e-6)
     np.testing.assert_allclose(np.diagonal(demo.stiffness, axis1=1, axis2=2), ep.actions["stiffness"][:, :3], rtol=1e-6)
 

@@ -73,7 +73,7 @@ def test_every_key(dataset, tmp_path):
             assert sorted(f["data"].keys()) == ["demo_0", "demo_1", "demo_2"]
             assert f["data"].attrs["total"] == sum(LENGTHS)
             env = json.loads(f["data"].attrs["env_args"])
-            assert env["env_name"] == "PandaReshelving" and env["type"] == 1 and "env_kwargs" in env
+            assert env["env_name"] == "PandaSynthetic" and env["type"] == 1 and "env_kwargs" in env
             for k, ep in enumerate(eps[:3]):
                 _check_demo(f[f"data/demo_{k}"], ep)
             masks = {k: sorted(v.decode() for v in f[f"mask/{k}"][()]) for k in f["mask"]}

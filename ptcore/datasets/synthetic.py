@@ -10,7 +10,7 @@ from ptcore.datasets.episode import ACTION_KEYS, LOW_DIM_KEYS, RecordedEpisode
 
 def synthetic_episode(index: int, seed: int | None = None, length: int = 12, fps: float = 20.0,
                       cameras: tuple[str, ...] = ("scene", "hand"), size: tuple[int, int] = (32, 48),
-                      success: bool = True, task: str = "reshelving", depth: bool = True) -> RecordedEpisode:
+                      success: bool = True, task: str = "synthetic", depth: bool = True) -> RecordedEpisode:
     """Episode ``index``: state column c of frame t is ``index + 0.01 t + 0.001 c`` (the same ramp plus
     0.5 in the action; quaternion keys normalised), images of ``size`` (H, W) from ``seed`` (default ``index``): a random coarse
     pattern, smoothly upsampled, drifting one pixel a frame, plus +-4 levels of noise (so that a lossy
@@ -44,7 +44,7 @@ def synthetic_episode(index: int, seed: int | None = None, length: int = 12, fps
         states=np.stack([np.linspace(0, 1, 16) + 0.01 * i for i in t]).astype(np.float64),
         metrics={"position_error": 0.001 * index, "success": float(success)},
         label_std=np.full(length, 0.002, np.float32),
-        env_args={"env_name": "PandaReshelving", "type": 1, "env_kwargs": {"control_freq": fps}},
+        env_args={"env_name": "PandaSynthetic", "type": 1, "env_kwargs": {"control_freq": fps}},
     )
 
 
