@@ -37,7 +37,8 @@ ACTION_KEYS = {
 @dataclass
 class RecordedEpisode:
     """task:           the task's name
-    index:          the episode's index in its dataset (given by the generator; stable under resume)
+    index:          the generator's number for this attempt, unique in its dataset over all runs and stable
+                    under resume (the writers number each split 0, 1, ... themselves and record this beside it)
     seed:           the seed of the scene drawn from the task's scene distribution
     source:         the source demonstration (file name)
     success:        the replay's task success
