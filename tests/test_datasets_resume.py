@@ -120,6 +120,14 @@ def test_append_keeps_every_earlier_episode(first_run, tmp_path):
     _check(root, list(FIRST) + list(SECOND) + [20])
 
 
+def test_one_writer_at_a_time(tmp_path):
+    w = open_writers(tmp_path)
+    with pytest.raises(ValueError, match="another process"):
+        open_writers(tmp_path)
+    w.close()
+    open_writers(tmp_path).close()
+
+
 def test_input_folder_is_refused(tmp_path):
     with pytest.raises(ValueError, match="input of this run"):
         open_writers(tmp_path, guard=OutputGuard(inputs=[tmp_path]))

@@ -96,6 +96,7 @@ class DatasetWriters:
     ``add_episode(ep)`` validates ``ep`` and streams it into the split its ``success`` selects (in each
     format that does not hold its ``index`` yet) and returns its number in that split;
     ``commit()`` makes every episode added so far part of the dataset; ``close()`` commits and closes.
+    While open they hold an exclusive lock on the folder: a second writer of the same folder is refused.
     A context manager: leaving the block closes (commits) even on an exception.
     """
 
@@ -132,6 +133,7 @@ class DatasetWriters:
         # whatever the run's --overwrite)
         (guard if guard is not None else OutputGuard()).check_folder(self.root, option="-o")
         self.guard = OutputGuard(overwrite=True)
+        self._lock = _lock_folder(self.root)
         self._splits: dict[str, _Split] = {}
         self._closed = False
 
@@ -160,6 +162,7 @@ class DatasetWriters:
         finally:
             for split in self._splits.values():
                 split.close()
+            os.close(self._lock)   # releases the folder's lock
 
     def __enter__(self):
         return self
@@ -173,6 +176,24 @@ class DatasetWriters:
             self._splits[name] = _Split(self.root / SPLITS[name], name == "success", self.formats, self.options,
                                         self.guard)
         return self._splits[name]
+
+
+def _lock_folder(root: Path) -> int:
+    """An exclusive lock on the dataset folder for as long as the writers are open (flock on the folder
+    itself: no lock file; the kernel drops it when the process dies, so a killed run never leaves it)."""
+    import fcntl
+
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(root, os.O_RDONLY)
+    except OSError as exc:
+        raise ValueError(f"{root}: cannot open the dataset folder ({exc.strerror or exc})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ValueError(f"{root}: another process (or writers not yet closed) is writing this dataset") from None
+    return fd
 
 
 def _check_formats(formats) -> tuple[str, ...]:
