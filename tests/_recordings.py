@@ -6,6 +6,9 @@
 - :func:`write_foxglove`: the foxglove-sdk MCAP writer (protobuf ``foxglove.*`` messages: PoseInFrame,
   FrameTransforms, CompressedImage (PNG), RawImage (32FC1), CameraCalibration, PointCloud; the
   ``ptcore.*`` labels, which have no Foxglove type, as JSON channels).
+- :func:`write_rosbag1`: rosbags' ROS 1 bag writer (v2.0, Noetic types, uncompressed, bz2 or lz4
+  chunks, the camera pose on a latched ``/tf_static``); :func:`downgrade_rosbag2` turns a sqlite3
+  rosbag2 written by rosbags (metadata version 8/9) into the layout of older rosbag2 releases.
 - :func:`write_ros1`: mcap-ros1-support's writer (``ros1`` messages, ROS 1 message definitions
   from rosbags' noetic type store).
 """
@@ -74,7 +77,9 @@ def _cloud_in(pc, T_base_frame):
 
 
 def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = "base", optical: bool = False,
-                  depth_16uc1: bool = False, compressed_color: bool = False, metadata: bool = True) -> Path:
+                  depth_16uc1: bool = False, compressed_color: bool = False, metadata: bool = True,
+                  storage: str = "mcap", version: int = 9) -> Path:
+    """rosbags' rosbag2 writer; ``storage`` "mcap" or "sqlite3", ``version`` 8 or 9 (see :func:`downgrade_rosbag2`)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -177,7 +182,8 @@ def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = 
             header=header(ns, frame), height=1, width=n + 1, fields=fields, is_bigendian=False, point_step=20,
             row_step=20 * (n + 1), data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=False)))
     msgs.sort(key=lambda m: m[0])
-    with Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP) as w:
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    with Writer(Path(path), version=version, storage_plugin=plugin) as w:
         if metadata:
             w.set_custom_data("role", ep.role)
             w.set_custom_data("task", ep.task)
@@ -392,3 +398,149 @@ def franka_profile_text(task: str | None = None, base: str = "fr3_link0") -> str
     if task:
         lines += ["", "[episode]", f'task = "{task}"']
     return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- ROS 1 bags (rosbags)
+
+
+def noetic_store():
+    """rosbags' Noetic store plus tf2_msgs/TFMessage (which it lacks), defined as Noetic defines it."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    if "tf2_msgs/msg/TFMessage" not in store.fielddefs:
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    return store
+
+
+def write_rosbag1(path, ep: Episode, *, compression: str | None = None, chunk_threshold: int | None = None,
+                  skip_definition: tuple = ()) -> Path:
+    """rosbags' rosbag1 writer (v2.0) with Noetic types on the project's topics; ``compression`` None, "bz2" or "lz4".
+
+    ``skip_definition``: topics whose connection gets an empty message definition and md5sum "0"*32
+    (what a broken writer leaves).
+    """
+    from rosbags.rosbag1 import Writer
+
+    store = noetic_store()
+    T = store.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    V3, Pt, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
+
+    def header(ns, frame):
+        s, n = _sec_ns(ns)
+        return Header(seq=0, stamp=Time(sec=s, nanosec=n), frame_id=frame)
+
+    def v3(v, cls=V3):
+        return cls(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+    def quat(q):
+        return Q(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+    msgs = []  # (ns, topic, type, message)
+    for i, s in enumerate(ep.stamps if ep.stamps is not None else []):
+        ns = _ns(s)
+        msgs.append((ns, "/ee/pose", "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
+            header=header(ns, "base"), pose=T["geometry_msgs/msg/Pose"](position=v3(ep.positions[i], Pt),
+                                                                         orientation=quat(ep.orientations[i])))))
+        msgs.append((ns, "/ee/twist", "geometry_msgs/msg/TwistStamped", T["geometry_msgs/msg/TwistStamped"](
+            header=header(ns, "base"), twist=T["geometry_msgs/msg/Twist"](linear=v3(ep.velocities[i]),
+                                                                           angular=v3(ep.angular_velocities[i])))))
+        for topic, arr in (("/ee/stiffness", ep.stiffness), ("/ee/damping", ep.damping)):
+            if arr is not None:
+                msgs.append((ns, topic, "std_msgs/msg/Float64MultiArray", T["std_msgs/msg/Float64MultiArray"](
+                    layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
+                    data=np.asarray(arr[i], dtype=np.float64).reshape(9))))
+        if ep.gripper is not None:
+            w = float(ep.gripper[i])
+            msgs.append((ns, "/ee/gripper", "sensor_msgs/msg/JointState", T["sensor_msgs/msg/JointState"](
+                header=header(ns, ""), name=["panda_finger_joint1", "panda_finger_joint2"],
+                position=np.array([w / 2, w / 2]), velocity=np.zeros(0), effort=np.zeros(0))))
+    for cam in ep.cameras:
+        ns = _ns(cam.stamp)
+        M = np.asarray(cam.T_base_camera)
+        tr = T["geometry_msgs/msg/TransformStamped"](
+            header=header(ns, "base"), child_frame_id=cam.frame_id,
+            transform=T["geometry_msgs/msg/Transform"](translation=v3(M[:3, 3]),
+                                                      rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat())))
+        msgs.append((ns, "/tf_static", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=[tr])))
+        h, w_ = cam.color.shape[:2]
+        msgs.append((ns, "/camera/color", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
+            header=header(ns, cam.frame_id), height=h, width=w_, encoding="bgr8", is_bigendian=0, step=3 * w_,
+            data=np.ascontiguousarray(cam.color[:, :, ::-1]).reshape(-1))))
+        if cam.depth is not None:
+            msgs.append((ns, "/camera/depth", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
+                header=header(ns, cam.frame_id), height=h, width=w_, encoding="32FC1", is_bigendian=0, step=4 * w_,
+                data=np.frombuffer(np.ascontiguousarray(cam.depth, dtype="<f4").tobytes(), np.uint8))))
+        K = np.asarray(cam.K, dtype=float)
+        P = np.zeros((3, 4))
+        P[:, :3] = K
+        msgs.append((ns, "/camera/calibration", "sensor_msgs/msg/CameraInfo", T["sensor_msgs/msg/CameraInfo"](
+            header=header(ns, cam.frame_id), height=h, width=w_, distortion_model="plumb_bob",
+            D=np.asarray(cam.distortion if cam.distortion is not None else np.zeros(5), dtype=float),
+            K=K.reshape(9), R=np.eye(3).reshape(9), P=P.reshape(12), binning_x=0, binning_y=0,
+            roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))))
+    for pc in ep.point_clouds:
+        ns = _ns(pc.stamp)
+        pts = np.ascontiguousarray(np.asarray(pc.points), dtype="<f4")
+        PF = T["sensor_msgs/msg/PointField"]
+        msgs.append((ns, "/scene/points", "sensor_msgs/msg/PointCloud2", T["sensor_msgs/msg/PointCloud2"](
+            header=header(ns, "base"), height=1, width=len(pts), is_bigendian=False, point_step=12, row_step=12 * len(pts),
+            fields=[PF(name=k, offset=4 * j, datatype=7, count=1) for j, k in enumerate("xyz")],
+            data=np.frombuffer(pts.tobytes(), np.uint8), is_dense=True)))
+    msgs.sort(key=lambda m: m[0])
+    w = Writer(Path(path))
+    if compression is not None:
+        w.set_compression({"bz2": Writer.CompressionFormat.BZ2, "lz4": Writer.CompressionFormat.LZ4}[compression])
+    if chunk_threshold is not None:
+        w.chunk_threshold = chunk_threshold
+    with w:
+        conns = {}
+        for ns, topic, typ, m in msgs:
+            if topic not in conns:
+                if topic in skip_definition:
+                    conns[topic] = w.add_connection(topic, typ, msgdef="", md5sum="0" * 32)
+                else:
+                    conns[topic] = w.add_connection(topic, typ, typestore=store,
+                                                    latching=1 if topic.endswith("_static") else None)
+            w.write(conns[topic], ns, store.serialize_ros1(m, typ))
+    return Path(path)
+
+
+def downgrade_rosbag2(bag, version: int) -> Path:
+    """A sqlite3 rosbag2 written by rosbags (version 8/9) rewritten as rosbag2 ``version`` (4-7) leaves it.
+
+    Before version 8 (Iron) there is no ``message_definitions`` table and no type hashes; the
+    database's schema version is 3 (Humble); ``custom_data`` arrived in version 6, ``ros_distro`` in 8.
+    """
+    import sqlite3
+
+    import yaml
+
+    bag = Path(bag)
+    meta_path = bag / "metadata.yaml"
+    doc = yaml.safe_load(meta_path.read_text())
+    info = doc["rosbag2_bagfile_information"]
+    info["version"] = version
+    con = sqlite3.connect(bag / info["relative_file_paths"][0])
+    qos = dict(con.execute("SELECT name, offered_qos_profiles FROM topics"))
+    con.close()
+    for t in info["topics_with_message_count"]:
+        t["topic_metadata"].pop("type_description_hash", None)
+        t["topic_metadata"]["offered_qos_profiles"] = qos.get(t["topic_metadata"]["name"], "")  # a YAML string before 9
+    info.pop("ros_distro", None)
+    if version < 6:
+        info.pop("custom_data", None)
+    if version < 5:
+        info.pop("files", None)
+    meta_path.write_text(yaml.safe_dump(doc))
+    for name in info["relative_file_paths"]:
+        con = sqlite3.connect(bag / name)
+        with con:
+            con.execute("DROP TABLE IF EXISTS message_definitions")
+            con.execute("ALTER TABLE topics DROP COLUMN type_description_hash")
+            con.execute("UPDATE schema SET schema_version = 3")
+            con.execute("DROP TABLE IF EXISTS metadata")
+        con.execute("VACUUM")
+        con.close()
+    return bag

@@ -345,7 +345,9 @@ def test_discovery_takes_mcap_files_and_rosbag2_folders_and_says_what_it_skips(t
     found, skipped = discover_episodes(tmp_path)
     assert found == [tmp_path / "demonstration.mcap", tmp_path / "scene_bag"]
     reasons = dict(skipped)
-    assert "sqlite3" in reasons[tmp_path / "old.db3"] and "only mcap storage" in reasons[tmp_path / "broken_bag"]
+    # sqlite3 storage is read (tests/test_episodes_ros_bags.py); these two are damaged
+    assert "truncated or not an sqlite3 database" in reasons[tmp_path / "old.db3"]
+    assert "without .db3 files" in reasons[tmp_path / "broken_bag"]
 
 
 # ----------------------------------------------------------------------------- ros2idl schemas

@@ -92,6 +92,9 @@ def add_config_arguments(p, replay_default: bool | None = False, keypoint_choice
         g.add_argument("--output-format", choices=OUTPUT_FORMATS, default="mcap",
                        help="mcap: the project's JSON layout (default); ros2: a rosbag2 folder of standard ROS 2 "
                             "messages on the --profile's topics, for ros2 bag play")
+        g.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
+                       help="the rosbag2 storage of --output-format ros2: mcap (default) or sqlite3 (.db3, "
+                            "what a Humble install plays without the mcap plugin)")
 
 
 def add_rerun_arguments(p, default_file: bool) -> None:
@@ -142,6 +145,7 @@ def config_from_args(args) -> dict:
         replay_options=sections.get("replay_options", {}), task=task_from_args(args),
         profile=str(Path(args.profile).resolve()) if getattr(args, "profile", None) else None,
         output_format=getattr(args, "output_format", "mcap"),
+        output_storage=getattr(args, "storage", "mcap"),
     )
     if cfg.task is not None:  # the task's defaults merged with the flags must hold too
         t = tasks.resolve(cfg.task)

@@ -1,4 +1,6 @@
-"""``pt episode info FILE...`` and ``pt episode validate FILE...``: inspect episode files and rosbag2 folders."""
+"""``pt episode info FILE...``, ``pt episode validate FILE...``: inspect recordings (MCAP files, rosbag2
+folders of mcap or sqlite3 storage, ROS 1 bags); ``pt episode convert IN OUT``: any of them to the
+project's MCAP."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ NAME = "episode"
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(NAME, help="inspect or validate episodes (MCAP files, rosbag2 folders)")
+    p = subparsers.add_parser(NAME, help="inspect, validate or convert episodes (MCAP, rosbag2, ROS 1 bags)")
     sub = p.add_subparsers(dest="episode_command", metavar="ACTION", required=True)
     info = sub.add_parser("info", help="topics, encodings, the role each topic gets, counts, time span and metadata")
     info.add_argument("files", type=Path, nargs="+", metavar="FILE")
@@ -23,6 +25,13 @@ def add_parser(subparsers):
     val.add_argument("--max-errors", type=int, default=20)
     val.add_argument("--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role")
     val.set_defaults(func=run)
+    conv = sub.add_parser("convert", help="a recording (MCAP, rosbag2 folder of mcap or sqlite3 storage, ROS 1 .bag) "
+                                          "to the project's MCAP: the roles' topics only, the profile applied")
+    conv.add_argument("input", type=Path, metavar="IN")
+    conv.add_argument("output", type=Path, metavar="OUT.mcap")
+    conv.add_argument("--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role")
+    conv.add_argument("--overwrite", action="store_true", help="replace OUT.mcap if it exists")
+    conv.set_defaults(func=run)
     p.set_defaults(func=run)
     return p
 
@@ -39,6 +48,8 @@ def run(args) -> int:
         return 2
     if args.episode_command == "info":
         return _info(args)
+    if args.episode_command == "convert":
+        return _convert(args)
     return _validate(args)
 
 
@@ -78,7 +89,7 @@ def _info(args) -> int:
             print()
         meta = dict(s["metadata"])
         role, task = meta.pop("role", "?"), meta.pop("task", "?")
-        kind = f"rosbag2, {len(s['files'])} file(s), " if s["rosbag2"] else ""
+        kind = "" if s["container"] == "MCAP file" else f"{s['container']}, {len(s['files'])} file(s), "
         print(f"{s['path']}  ({kind}{s['size_bytes'] / 1e3:.1f} kB, {s['messages']} messages, "
               f"library {s['header'].get('library')!r})")
         print(f"role: {role}   task: {task}")
@@ -127,3 +138,23 @@ def _validate(args) -> int:
         else:
             print(f"{path}: OK ({n} messages valid)")
     return 1 if bad else 0
+
+
+def _convert(args) -> int:
+    """Read IN as the pipeline does (roles, profile, base frame, strict checks), write it as the project's MCAP."""
+    from ptcore.commands._outputs import guard
+    from ptcore.episodes import read_episode, write_episode
+    from ptcore.episodes.sources import open_source
+
+    if not args.input.exists():
+        raise FileNotFoundError(f"{args.input}: no such recording")
+    outputs = guard([args.input, args.profile], [(args.output, "file", "OUT")], args.overwrite)
+    source = open_source(args.input)
+    ep = read_episode(args.input, profile=args.profile_obj)
+    ep.metadata["converted_from"] = {"path": args.input.name, "container": source.container}
+    with outputs.file(args.output, option="OUT") as tmp:
+        write_episode(tmp, ep, overwrite=True, protect=[args.input])
+    parts = [f"{len(ep)} poses" if ep.stamps is not None else "no labels", f"{len(ep.cameras)} camera frame(s)",
+             f"{len(ep.point_clouds)} point cloud(s)", f"{len(ep.keypoints)} keypoint set(s)"]
+    print(f"{args.output}: {ep.role} ({ep.task}) from {source.container} {args.input}: {', '.join(parts)}")
+    return 0

@@ -2,7 +2,8 @@
 
 ``json`` is parsed here; ``cdr`` (``ros2msg`` schemas) by mcap-ros2-support, ``protobuf`` by
 mcap-protobuf-support, ``ros1`` by mcap-ros1-support, and ``cdr`` with ``ros2idl`` schemas by
-rosbags' type system. A decoder is made once per channel, and only for channels the reader needs.
+rosbags' type system; the connections of ROS 1 bags and sqlite3 rosbag2 recordings by rosbags' type
+system too (their schema records bring their own decoder). A decoder is made once per channel, and only for channels the reader needs.
 """
 
 from __future__ import annotations
@@ -36,6 +37,12 @@ class Decoders:
         self._factories: dict = {}
 
     def decoder_for(self, schema, channel):
+        make = getattr(schema, "make_decoder", None)
+        if make is not None:  # a bag connection (ptcore.episodes.sources.BagSchema): rosbags' type system
+            dec = self._by_channel.get(schema)
+            if dec is None:
+                dec = self._by_channel[schema] = make()
+            return dec
         # keyed by content: the files of a rosbag2 folder reuse schema and channel ids for other things
         key = (channel.message_encoding, None) if schema is None else \
             (channel.message_encoding, schema.name, schema.encoding, bytes(schema.data))

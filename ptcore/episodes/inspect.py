@@ -6,8 +6,7 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from ptcore.episodes.reader import (METADATA_NAME, EpisodeError, _channels, _decode_metadata_value, _describe, _iter_source,
-                                read_episode, resolve_roles)
+from ptcore.episodes.reader import EpisodeError, _channels, _iter_source, read_episode, resolve_roles, source_metadata
 from ptcore.episodes.profile import ROLES, as_profile, profile_toml
 from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS
 from ptcore.episodes.sources import open_source
@@ -30,8 +29,6 @@ def summarize(path: str | Path, profile=None) -> dict:
     type without one), or None: the topic is skipped (never decoded). ``notes``: roles left open
     and why; ``roles_error``: why the reader would refuse the file's topics, if it would.
     """
-    from mcap.reader import SeekingReader
-
     path = Path(path)
     profile = as_profile(profile)
     source = open_source(path)
@@ -45,18 +42,7 @@ def summarize(path: str | Path, profile=None) -> dict:
         t["start"] = min(t["start"], message.log_time)
         t["end"] = max(t["end"], message.log_time)
         t["bytes"] += len(message.data)
-    meta, header = {k: _decode_metadata_value(v) for k, v in source.custom_data.items()}, {}
-    for f in source.files:
-        with open(f, "rb") as fh:
-            try:
-                reader = SeekingReader(fh)
-                h = reader.get_header()
-                header = header or {"profile": h.profile, "library": h.library}
-                for record in reader.iter_metadata():
-                    if record.name == METADATA_NAME:
-                        meta.update({k: _decode_metadata_value(v) for k, v in record.metadata.items()})
-            except Exception as exc:
-                raise EpisodeError(f, None, f"truncated or corrupt MCAP file ({_describe(exc)})") from None
+    meta, header = source_metadata(source)
     roles, notes, roles_error = {}, {}, None
     try:
         roles, notes = resolve_roles(path, _channels(source), profile)
@@ -73,6 +59,7 @@ def summarize(path: str | Path, profile=None) -> dict:
         "path": str(path),
         "size_bytes": size,
         "rosbag2": source.rosbag2,
+        "container": source.container,
         "files": [str(f) for f in source.files],
         "header": header,
         "messages": sum(t["count"] for t in topics.values()),

@@ -1,7 +1,8 @@
-"""Read episodes from MCAP files and rosbag2 folders, any encoding.
+"""Read episodes from MCAP files, rosbag2 folders (mcap or sqlite3 storage) and ROS 1 bags, any encoding.
 
-Reading streams: messages come one at a time from the MCAP reader (chunk by chunk through the
-summary's chunk index; linearly when a file has no index), so memory holds the decoded arrays, not
+Reading streams: messages come one at a time from the container's reader (MCAP chunk by chunk
+through the summary's chunk index, linearly when a file has no index; a ROS 1 bag chunk by chunk;
+sqlite3 from an SQL cursor: :mod:`ptcore.episodes.sources`), so memory holds the decoded arrays, not
 the file. Only the topics that get a role are decoded (see ``ptcore.episodes.profile``).
 """
 
@@ -18,7 +19,8 @@ from ptcore.episodes.adapters import FieldError, adapter_for
 from ptcore.episodes.decoders import Decoders, DecoderUnavailable
 from ptcore.episodes.metadata import METADATA_NAME, _decode_metadata_value
 from ptcore.episodes.profile import ROLE_TOPICS, ROLE_TYPES, ROLES, RecordingProfile, as_profile, guess_roles
-from ptcore.episodes.sources import CorruptFile, DamagedListing, EpisodeSource, channels_of, iter_raw, open_source
+from ptcore.episodes.sources import (CorruptFile, DamagedListing, DamagedRecording, EpisodeSource, channels_of, iter_raw,
+                                     open_source)
 from ptcore.episodes.types import CameraFrame, Episode, PointCloud
 from ptcore.types import Keypoints
 
@@ -56,10 +58,31 @@ def _where(state: dict) -> str:
     return f"; {state['n']} messages read, the last on {state['topic']} at log time {state['t'] / 1e9:.9f} s"
 
 
+def _container(source: EpisodeSource):
+    """The module reading a bag container (``channels``, ``iter_records``), or None for MCAP files."""
+    if source.kind == "ros1":
+        from ptcore.episodes import rosbag1
+
+        return rosbag1
+    if source.kind == "rosbag2-sqlite3":
+        from ptcore.episodes import rosbag2_sqlite3
+
+        return rosbag2_sqlite3
+    return None
+
+
 def _iter_source(source: EpisodeSource, topics: Iterable[str] | None) -> Iterator[tuple]:
     """(file, schema, channel, message) over the files of ``source``, damage as one-line EpisodeError."""
-    for f in source.files:
+    container = _container(source)
+    if container is not None:
         state: dict = {}
+        try:
+            yield from container.iter_records(source, topics, state)
+        except DamagedRecording as exc:
+            raise EpisodeError(exc.file, state.get("topic") or "(no topic read)", f"{exc.what}{_where(state)}") from None
+        return
+    for f in source.files:
+        state = {}
         try:
             for schema, channel, message in iter_raw(f, topics, state):
                 yield f, schema, channel, message
@@ -101,20 +124,32 @@ def read_metadata(path: str | Path) -> dict:
 
     For a rosbag2 folder: its ``metadata.yaml`` ``custom_data``, then the records of its files.
     """
+    return source_metadata(open_source(path))[0]
+
+
+def source_metadata(source: EpisodeSource) -> tuple[dict, dict]:
+    """(episode metadata, header {profile, library}) of a source: rosbag2 ``custom_data``, then the
+    ``episode`` records of its MCAP files (bags other than MCAP have no such records)."""
     from mcap.reader import SeekingReader
 
-    source = open_source(path)
     out = {k: _decode_metadata_value(v) for k, v in source.custom_data.items()}
+    if source.kind == "ros1":
+        return out, {"profile": "ros1", "library": "ROS 1 bag v2.0"}
+    if source.kind == "rosbag2-sqlite3":
+        return out, {"profile": "ros2", "library": "rosbag2 sqlite3 storage"}
+    header: dict = {}
     for f in source.files:
         with open(f, "rb") as fh:
             try:
                 reader = SeekingReader(fh)
+                h = reader.get_header()
+                header = header or {"profile": h.profile, "library": h.library}
                 for record in reader.iter_metadata():
                     if record.name == METADATA_NAME:
                         out.update({k: _decode_metadata_value(v) for k, v in record.metadata.items()})
             except Exception as exc:
                 raise EpisodeError(f, None, f"truncated or corrupt MCAP file ({_describe(exc)})") from None
-    return out
+    return out, header
 
 
 # ----------------------------------------------------------------------------- message decoding
@@ -187,6 +222,12 @@ _CANONICAL = ROLE_TOPICS  # role -> the project's topic: the reader's internal k
 
 
 def _channels(source: EpisodeSource) -> dict[str, tuple[str, str, str]]:
+    container = _container(source)
+    if container is not None:
+        try:
+            return container.channels(source)
+        except DamagedRecording as exc:
+            raise EpisodeError(exc.file, "(no topic read)", exc.what) from None
     out: dict[str, tuple[str, str, str]] = {}
     for f in source.files:
         try:

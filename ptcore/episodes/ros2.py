@@ -1,4 +1,4 @@
-"""Write an episode's labels as a rosbag2 folder (mcap storage, CDR) for ``ros2 bag play``.
+"""Write an episode's labels as a rosbag2 folder (mcap or sqlite3 storage, CDR) for ``ros2 bag play``.
 
 The topics are the profile's (the project's own names without one); the types are the standard
 ones the reader also takes: ``geometry_msgs/PoseStamped`` (pose, in the profile's base frame),
@@ -8,6 +8,10 @@ Franka hand's two fingers by default), ``geometry_msgs/Vector3Stamped`` (pose_st
 Message log times are the label stamps. The episode metadata goes into ``custom_data``.
 Observations (cameras, clouds, keypoints) stay in the project's MCAP layout and are not written.
 The folder appears whole or not at all: it is written beside the target and renamed.
+
+Storage ``mcap`` (the default) writes metadata version 9; ``sqlite3`` (``<name>.db3``, the storage a
+Humble install plays without the mcap plugin) writes version 8, whose QoS profiles are the string
+form that Humble's rosbag2 parses (version 9 changed them).
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ import numpy as np
 from ptcore.episodes.profile import ROLE_TOPICS, RecordingProfile
 from ptcore.episodes.types import Episode
 
-__all__ = ["write_rosbag2", "ROS2_TYPES"]
+__all__ = ["write_rosbag2", "ROS2_TYPES", "ROS2_STORAGES"]
+
+ROS2_STORAGES = ("mcap", "sqlite3")
 
 ROS2_TYPES = {
     "pose": "geometry_msgs/msg/PoseStamped",
@@ -82,16 +88,19 @@ def _messages(ep: Episode, profile: RecordingProfile | None, T) -> list[tuple[in
 
 
 def write_rosbag2(path: str | Path, episode: Episode, profile: RecordingProfile | None = None,
-                  overwrite: bool = False, metadata: dict | None = None) -> Path:
+                  overwrite: bool = False, metadata: dict | None = None, storage: str = "mcap") -> Path:
     """Write ``episode``'s labels as a rosbag2 folder at ``path``; returns the path.
 
-    ``metadata``: the custom_data strings (already encoded). An existing ``path`` is replaced only
-    with ``overwrite`` and only when it is a rosbag2 folder (never a file or another folder).
+    ``metadata``: the custom_data strings (already encoded). ``storage``: ``"mcap"`` or ``"sqlite3"``.
+    An existing ``path`` is replaced only with ``overwrite`` and only when it is a rosbag2 folder
+    (never a file or another folder).
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
+    if storage not in ROS2_STORAGES:
+        raise ValueError(f"--storage: {storage!r} is not one of {', '.join(ROS2_STORAGES)}")
     if episode.stamps is None or not len(episode.stamps):
         raise ValueError(f"{path}: --output-format ros2 writes labels; the episode has none (/ee/pose)")
     if path.exists() or path.is_symlink():
@@ -106,7 +115,8 @@ def write_rosbag2(path: str | Path, episode: Episode, profile: RecordingProfile 
     trash = None
     try:
         bag = tmp / path.name
-        with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        plugin, version = (StoragePlugin.MCAP, 9) if storage == "mcap" else (StoragePlugin.SQLITE3, 8)
+        with Writer(bag, version=version, storage_plugin=plugin) as w:
             for k, v in (metadata or {}).items():
                 w.set_custom_data(str(k), str(v))
             conns = {}

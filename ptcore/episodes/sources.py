@@ -1,9 +1,17 @@
-"""Where an episode's messages come from: one MCAP file, or a rosbag2 folder of MCAP files.
+"""Where an episode's messages come from: one recording, in any of the containers ROS users have.
 
-Reading is strict: chunk CRCs are checked as each chunk is read and the data-section CRC (where
-the writer stored one) before the first message; a damaged file is one line naming it. A rosbag2
-folder (``metadata.yaml`` + ``.mcap`` files, as ``ros2 bag record -s mcap`` leaves it) is read file
-after file in the order its metadata lists them; its ``custom_data`` counts as episode metadata.
+- an MCAP file, or a rosbag2 folder of MCAP files (``ros2 bag record -s mcap``): read here, chunk
+  by chunk; chunk CRCs are checked as each chunk is read and the data-section CRC (where the
+  writer stored one) before the first message;
+- a rosbag2 folder with sqlite3 storage (``.db3``, Humble's default; also a lone ``.db3``):
+  :mod:`ptcore.episodes.rosbag2_sqlite3`;
+- a ROS 1 bag (v2.0, ``.bag``): :mod:`ptcore.episodes.rosbag1`.
+
+Every container yields the same ``(file, schema, channel, message)`` records (the MCAP library's,
+or :class:`BagSchema` / :class:`BagChannel` / :class:`BagMessage` with the same fields), so the
+roles, adapters and strict checks of the reader are one code path. A damaged file is one line
+naming it. A rosbag2 folder is read file after file in the order its metadata lists them; its
+``custom_data`` counts as episode metadata.
 """
 
 from __future__ import annotations
@@ -12,27 +20,79 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
-__all__ = ["EpisodeSource", "open_source", "iter_raw", "is_rosbag2", "discover_episodes", "CorruptFile"]
+__all__ = ["EpisodeSource", "open_source", "iter_raw", "is_rosbag2", "recording_kind", "discover_episodes",
+           "CorruptFile", "DamagedRecording", "BagSchema", "BagChannel", "BagMessage", "RECORDING_KINDS"]
 
 _MAGIC = b"\x89MCAP0\r\n"
+_ROS1_MAGIC = b"#ROSBAG V"
+_SQLITE_MAGIC = b"SQLite format 3\x00"
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
 _DATA_END_LEN = 1 + 8 + 4
+
+# what recording_kind() answers, and what each is called in messages
+RECORDING_KINDS = {"mcap": "MCAP file", "rosbag2": "rosbag2 folder (mcap storage)",
+                   "rosbag2-sqlite3": "rosbag2 recording (sqlite3 storage)", "ros1": "ROS 1 bag"}
 
 
 class CorruptFile(ValueError):
     """A CRC mismatch or a damaged record (message says which)."""
 
 
+class DamagedRecording(ValueError):
+    """A bag that cannot be read further: ``file`` (the damaged file) and ``what`` (one line)."""
+
+    def __init__(self, file, what: str):
+        self.file, self.what = Path(file), " ".join(str(what).split())
+        super().__init__(f"{self.file}: {self.what}")
+
+
 @dataclass
 class EpisodeSource:
-    """The MCAP files of one episode and what its container says about it."""
+    """The files of one episode and what its container says about it.
+
+    kind: a key of :data:`RECORDING_KINDS`; ``files``: the MCAP files (``mcap``, ``rosbag2``), the
+    ``.db3`` files (``rosbag2-sqlite3``) or the ``.bag`` (``ros1``).
+    """
 
     path: Path
     files: list[Path]
     custom_data: dict = field(default_factory=dict)  # rosbag2 metadata.yaml custom_data (strings)
     rosbag2: bool = False
+    kind: str = "mcap"
+
+    @property
+    def container(self) -> str:
+        return RECORDING_KINDS[self.kind]
+
+
+@dataclass(frozen=True)
+class BagSchema:
+    """A bag connection's type, as the MCAP reader's Schema: ``name`` (the bag's own type name),
+    ``encoding`` (``ros1msg``, ``ros2msg``, ``ros2idl`` or ``""`` when the bag has no definition),
+    ``data`` (the definition text). ``make_decoder()`` -> ``bytes -> message`` (raises
+    :class:`ptcore.episodes.decoders.DecoderUnavailable` when the type cannot be resolved)."""
+
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+    make_decoder: Callable = field(compare=False, repr=False)
+
+
+@dataclass(frozen=True)
+class BagChannel:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_id: int
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    log_time: int
+    data: bytes
 
 
 def is_rosbag2(path: str | Path) -> bool:
@@ -40,11 +100,63 @@ def is_rosbag2(path: str | Path) -> bool:
     return path.is_dir() and (path / "metadata.yaml").is_file()
 
 
+def _head(path: Path, n: int = 16) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read(n)
+    except OSError:
+        return b""
+
+
+def recording_kind(path: str | Path) -> str | None:
+    """Which recording ``path`` is (a key of :data:`RECORDING_KINDS`), or None when it is none of them.
+
+    By content, not by name: a file's first bytes (MCAP magic, ``#ROSBAG V``, SQLite's header) and a
+    folder's ``metadata.yaml`` storage. A ``.mcap`` file whose magic is damaged is still ``mcap``
+    (reading it says what is damaged). Nothing is decoded; a folder's kind is not a promise that
+    it reads (``open_source`` checks its files).
+    """
+    path = Path(path)
+    if path.is_dir():
+        if not is_rosbag2(path):
+            return None
+        try:
+            storage = _rosbag2_info(path).get("storage_identifier", "mcap")
+        except ValueError:
+            return "rosbag2"  # a damaged metadata.yaml: open_source names the damage
+        return "rosbag2-sqlite3" if storage == "sqlite3" else "rosbag2"
+    if not path.is_file():
+        return None
+    head = _head(path)
+    if head.startswith(_MAGIC) or path.suffix == ".mcap":
+        return "mcap"
+    if head.startswith(_ROS1_MAGIC):
+        return "ros1"
+    if head.startswith(_SQLITE_MAGIC) and path.suffix in (".db3", ".db"):
+        return "rosbag2-sqlite3"
+    return None
+
+
 def open_source(path: str | Path) -> EpisodeSource:
-    """The files of ``path`` (an MCAP file or a rosbag2 folder); FileNotFoundError / ValueError."""
+    """The files of ``path`` (any recording :func:`recording_kind` knows); FileNotFoundError / ValueError."""
     path = Path(path)
     if path.is_file():
-        return EpisodeSource(path=path, files=[path])
+        kind = recording_kind(path)
+        if kind == "mcap":
+            return EpisodeSource(path=path, files=[path])
+        if kind == "ros1":
+            from ptcore.episodes.rosbag1 import check_version
+
+            check_version(path)
+            return EpisodeSource(path=path, files=[path], kind="ros1")
+        if kind == "rosbag2-sqlite3":
+            from ptcore.episodes.rosbag2_sqlite3 import check_file
+
+            check_file(path)
+            return EpisodeSource(path=path, files=[path], rosbag2=True, kind="rosbag2-sqlite3")
+        head = _head(path, 12)
+        what = "an empty file" if not head else f"it starts with {head!r}"
+        raise ValueError(f"{path}: not an MCAP file, a ROS 1 bag (v2.0) or a rosbag2 recording ({what})")
     if path.is_dir():
         meta = path / "metadata.yaml"
         if not meta.is_file():
@@ -53,34 +165,52 @@ def open_source(path: str | Path) -> EpisodeSource:
     raise FileNotFoundError(f"{path}: no such episode file")
 
 
-def _rosbag2_source(path: Path) -> EpisodeSource:
+def _rosbag2_info(path: Path) -> dict:
     import yaml
 
     meta_path = path / "metadata.yaml"
     try:
         doc = yaml.safe_load(meta_path.read_text())
         info = doc["rosbag2_bagfile_information"]
+        if not isinstance(info, dict):
+            raise TypeError("rosbag2_bagfile_information is not a mapping")
     except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise ValueError(f"{meta_path}: not a rosbag2 metadata file ({type(exc).__name__}: "
                          f"{' '.join(str(exc).split())[:160]})") from None
+    return info
+
+
+def _rosbag2_source(path: Path) -> EpisodeSource:
+    meta_path = path / "metadata.yaml"
+    info = _rosbag2_info(path)
     storage = info.get("storage_identifier", "mcap")
-    if storage != "mcap":
-        raise ValueError(f"{meta_path}: storage {storage!r}: only mcap storage is read "
+    if storage not in ("mcap", "sqlite3"):
+        raise ValueError(f"{meta_path}: storage {storage!r}: only mcap and sqlite3 storage are read "
                          "(convert with `ros2 bag convert` to storage_id mcap)")
-    names = info.get("relative_file_paths") or sorted(p.name for p in path.glob("*.mcap"))
+    version = info.get("version")
+    if storage == "sqlite3" and isinstance(version, int) and not 1 <= version <= 9:
+        raise ValueError(f"{meta_path}: rosbag2 metadata version {version}: versions 1-9 are read")
+    suffix = ".mcap" if storage == "mcap" else ".db3"
+    names = info.get("relative_file_paths") or sorted(p.name for p in path.glob(f"*{suffix}"))
     files = []
     for name in names:
-        f = path / name
+        f = path / Path(str(name)).name
         if not f.is_file():
             raise ValueError(f"{meta_path}: lists {name!r}, which is not in the folder")
-        if f.suffix in (".zstd", ".lz4"):
+        if storage == "mcap" and f.suffix in (".zstd", ".lz4"):
             raise ValueError(f"{f}: file-compressed rosbag2 files are not read (decompress with "
                              "`ros2 bag decompress` or record with chunk compression)")
         files.append(f)
     if not files:
-        raise ValueError(f"{path}: rosbag2 folder without .mcap files")
+        raise ValueError(f"{path}: rosbag2 folder without {suffix} files")
+    if storage == "sqlite3":
+        from ptcore.episodes.rosbag2_sqlite3 import check_file
+
+        for f in files:
+            check_file(f)
     custom = info.get("custom_data") or {}
-    return EpisodeSource(path=path, files=files, custom_data={str(k): str(v) for k, v in custom.items()}, rosbag2=True)
+    return EpisodeSource(path=path, files=files, custom_data={str(k): str(v) for k, v in custom.items()}, rosbag2=True,
+                         kind="rosbag2" if storage == "mcap" else "rosbag2-sqlite3")
 
 
 def check_data_crc(f, path) -> None:
@@ -186,12 +316,13 @@ class DamagedListing(ValueError):
 
 
 def discover_episodes(folder: str | Path, recursive: bool = True) -> tuple[list[Path], list[tuple[Path, str]]]:
-    """Episodes in a batch folder: ``.mcap`` files and rosbag2 folders.
+    """Episodes in a batch folder: ``.mcap`` files, ROS 1 ``.bag`` files, rosbag2 folders (mcap or
+    sqlite3 storage) and lone ``.db3`` files.
 
     Returns (episode paths, skipped [(path, reason)]), both sorted. A rosbag2 folder is one
-    episode (its own ``.mcap`` files are not listed again); a folder with ``.mcap`` files but no
-    ``metadata.yaml`` is read as separate files; anything else that looks like a recording
-    (``.db3``, ``.bag``, a ``metadata.yaml`` without ``.mcap``) is skipped with the reason.
+    episode (its own files are not listed again); a folder with ``.mcap`` files but no
+    ``metadata.yaml`` is read as separate files; a file named like a recording (``.bag``,
+    ``.db3``) that is not one, or a rosbag2 folder that cannot be opened, is skipped with the reason.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -199,33 +330,28 @@ def discover_episodes(folder: str | Path, recursive: bool = True) -> tuple[list[
     episodes: list[Path] = []
     skipped: list[tuple[Path, str]] = []
 
-    def visit(d: Path, top: bool):
-        if not top and is_rosbag2(d):
-            try:
-                open_source(d)
-                episodes.append(d)
-            except ValueError as exc:
-                skipped.append((d, str(exc).split(": ", 1)[-1]))
-            return
+    def take(p: Path):
+        try:
+            open_source(p)
+            episodes.append(p)
+        except ValueError as exc:
+            skipped.append((p, str(exc).split(": ", 1)[-1]))
+
+    def visit(d: Path):
         for p in sorted(d.iterdir()):
             if p.name.startswith("."):
                 continue  # temp files of atomic writes, hidden folders
             if p.is_dir():
-                if recursive or is_rosbag2(p):
-                    visit(p, False)
+                if is_rosbag2(p):
+                    take(p)
+                elif recursive:
+                    visit(p)
             elif p.suffix == ".mcap":
                 episodes.append(p)
-            elif p.suffix == ".db3":
-                skipped.append((p, "sqlite3 rosbag2 storage is not read (convert with `ros2 bag convert` to mcap)"))
-            elif p.suffix == ".bag":
-                skipped.append((p, "ROS 1 .bag files are not read (convert with `mcap convert FILE.bag FILE.mcap`)"))
-            elif p.name == "metadata.yaml" and top and is_rosbag2(d):
-                pass
+            elif p.suffix in (".bag", ".db3"):
+                take(p)
     if is_rosbag2(folder):
-        try:
-            open_source(folder)
-            return [folder], []
-        except ValueError as exc:
-            return [], [(folder, str(exc).split(": ", 1)[-1])]
-    visit(folder, True)
+        take(folder)
+        return episodes, skipped
+    visit(folder)
     return sorted(episodes), sorted(skipped)

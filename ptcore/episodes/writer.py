@@ -159,12 +159,12 @@ OUTPUT_FORMATS = ("mcap", "ros2")
 
 def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *, protect: Iterable[str | Path] = (),
                   compression: str = "zstd", chunk_size: int = 1 << 20, image_format: str = "png",
-                  format: str = "mcap", profile=None) -> Path:
+                  format: str = "mcap", profile=None, storage: str = "mcap") -> Path:
     """Write ``episode`` to ``path``; returns the path.
 
     format: ``"mcap"`` (the project's JSON layout, one file) or ``"ros2"`` (the labels as a
     rosbag2 folder of standard ROS 2 messages on the ``profile``'s topics, in its base frame; see
-    :mod:`ptcore.episodes.ros2`). Atomic: the file or folder appears complete or not at all
+    :mod:`ptcore.episodes.ros2`; ``storage`` ``"mcap"`` or ``"sqlite3"``). Atomic: the file or folder appears complete or not at all
     (written beside the target, then renamed). Refuses (ValueError) to write onto
     ``episode.path`` or any path in ``protect`` (the inputs of the run), and (FileExistsError)
     onto an existing file unless ``overwrite``. Metadata values that are not strings are JSON-encoded.
@@ -189,7 +189,7 @@ def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *
         episode.validate(str(path))
         meta = {"role": episode.role, "task": episode.task}
         meta.update({str(k): _encode_metadata_value(v) for k, v in episode.metadata.items() if k not in ("role", "task")})
-        return write_rosbag2(path, episode, as_profile(profile), overwrite=overwrite, metadata=meta)
+        return write_rosbag2(path, episode, as_profile(profile), overwrite=overwrite, metadata=meta, storage=storage)
     if image_format not in ("png", "jpeg"):
         raise ValueError(f"image_format must be 'png' or 'jpeg', got {image_format!r}")
     episode.validate(str(path))

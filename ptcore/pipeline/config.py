@@ -10,6 +10,7 @@ from pathlib import Path
 from ptcore.configs import (KEYPOINT_METHODS, MAP_METHODS, SECTIONS, KeypointConfig, MapConfig, PolicyConfig,
                             ReplayConfig, check_options, known_keys, option_schema)
 from ptcore.episodes import OUTPUT_FORMATS
+from ptcore.episodes.ros2 import ROS2_STORAGES
 from ptcore.io import jsonable
 
 __all__ = ["PipelineConfig", "KEYPOINT_METHODS", "MAP_METHODS", "SECTIONS", "KeypointConfig", "MapConfig",
@@ -25,6 +26,7 @@ class PipelineConfig:
     profile:          path of a recording-profile TOML handed to ``read_episode(path, profile=...)``
     output_format:    ``"mcap"`` (the project's JSON layout) or ``"ros2"`` (a rosbag2 folder of standard
                       ROS 2 messages on the profile's topics, for ``ros2 bag play``)
+    output_storage:   the rosbag2 storage of ``"ros2"`` output: ``"mcap"`` or ``"sqlite3"`` (Humble's default)
     keypoints, keypoint_options:  :class:`KeypointConfig`
     method, scale, rotation, seed, map_options:  :class:`MapConfig` (None: the task's, else gp / no scale / rotation)
     replay:           refit a policy on the transported labels and replay it in MuJoCo
@@ -47,10 +49,16 @@ class PipelineConfig:
     task: str | dict | None = None
     profile: str | None = None
     output_format: str = "mcap"
+    output_storage: str = "mcap"
 
     def __post_init__(self):
         if self.output_format not in OUTPUT_FORMATS:
             raise ValueError(f"--output-format: {self.output_format!r} is not one of {', '.join(OUTPUT_FORMATS)}")
+        if self.output_storage not in ROS2_STORAGES:
+            raise ValueError(f"--storage: {self.output_storage!r} is not one of {', '.join(ROS2_STORAGES)}")
+        if self.output_storage != "mcap" and self.output_format != "ros2":
+            raise ValueError(f"--storage {self.output_storage}: the storage of a rosbag2 output; "
+                             "give it with --output-format ros2")
         self.keypoint_config()
         self.map_cfg()
         PolicyConfig(self.policy_options)

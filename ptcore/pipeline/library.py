@@ -332,7 +332,7 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
         output = Path(output)
         write_episode(output, out_ep, overwrite=overwrite,
                       protect=[p for p in (*(cands.demos[i].path for i in order), s.path) if p is not None],
-                      format=config.output_format, profile=config.profile)
+                      format=config.output_format, profile=config.profile, storage=config.output_storage)
         out_ep.path = output
         metrics["output"] = fusion_info["output"] = str(output)
     notes: list[str] = []

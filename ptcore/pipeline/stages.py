@@ -259,7 +259,8 @@ def transport(d: Ingested, s: Ingested, paired: Paired, fitted: Fitted, config: 
     if output is not None:
         output = Path(output)
         write_episode(output, ep, overwrite=overwrite, protect=[p for p in (d.path, s.path) if p is not None],
-                      format=config.output_format, profile=config.profile)
+                      format=config.output_format, profile=config.profile,
+                      storage=config.output_storage)
         ep.path = output
         metrics["output"] = str(output)
     return Transported(ep, out, metrics)
