@@ -2,7 +2,8 @@
 
 Cases: the same recording (poses at 200 Hz, 320x240 colour and depth at 5 Hz) in each encoding
 (``json`` as the project writes it, ``cdr`` by rosbags' rosbag2 writer, ``protobuf`` by
-foxglove-sdk's writer), every file of the sample dataset (``data/``), and a generated log of ``--size-mb`` MB
+foxglove-sdk's writer) and in each container a ROS user has (rosbag2 with mcap or sqlite3
+storage, ROS 1 bag with uncompressed, bz2 or lz4 chunks, all by rosbags' writers), every file of the sample dataset (``data/``), and a generated log of ``--size-mb`` MB
 (default 100) written to a temp folder by plain ``mcap`` code the way a recorder would: labels at
 200 Hz plus 640x480 colour (PNG) and depth (32FC1) frames at 5 Hz with sensor noise, so that
 compression cannot shrink it. The log is read whole, labels only (``topics=/ee/*``: streaming
@@ -26,7 +27,7 @@ from ptcore.bench._common import machine_info, median_time, print_machine
 
 NAME = "episodes"
 HELP = ("episode reading speed (messages/s, MB/s) and memory peak: per encoding (json, cdr, protobuf), "
-        "sample data, a generated 100 MB log")
+        "per container (rosbag2 mcap/sqlite3, ROS 1 bag), sample data, a generated 100 MB log")
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -39,6 +40,9 @@ def add_arguments(p):
     p.add_argument("--encoding-seconds", type=float, default=10.0,
                    help="length of the per-encoding logs (json, cdr, protobuf; default 10 s)")
     p.add_argument("--encodings-only", action="store_true", help="only the per-encoding comparison")
+    p.add_argument("--containers-only", action="store_true",
+                   help="the per-encoding comparison and the same CDR/ROS 1 recording in each container (rosbag2 "
+                        "mcap and sqlite3, ROS 1 bag uncompressed, bz2, lz4)")
 
 
 def _peak_mb(fn) -> float:
@@ -123,13 +127,17 @@ def write_large_log(path: Path, size_mb: float, seed: int = 0) -> dict:
 ENCODINGS = ("json", "cdr", "protobuf")
 
 
-def write_encoded_log(path: Path, encoding: str, seconds: float = 10.0, seed: int = 0) -> dict:
+def write_encoded_log(path: Path, encoding: str, seconds: float = 10.0, seed: int = 0, storage: str = "mcap",
+                      compression: str | None = None) -> dict:
     """The same recording in one encoding: poses at 200 Hz, 320x240 rgb8 colour + 32FC1 depth + calibration at 5 Hz.
 
     json: the project's layout (``foxglove.PoseInFrame``, ``foxglove.RawImage``, base64 bytes), plain mcap;
     cdr: ``geometry_msgs/PoseStamped``, ``sensor_msgs/Image``, ``CameraInfo`` in a rosbag2 folder (rosbags' writer);
-    protobuf: the same ``foxglove.*`` messages written by foxglove-sdk (ImportError when it is not installed).
-    Returns counts; ``path`` is a file (json, protobuf) or a rosbag2 folder (cdr).
+    protobuf: the same ``foxglove.*`` messages written by foxglove-sdk (ImportError when it is not installed);
+    ros1: the same ROS messages (Noetic) in a ROS 1 bag written by rosbags' rosbag1 writer.
+    ``storage``: the rosbag2 storage of ``cdr`` (``mcap`` or ``sqlite3``); ``compression``: the ROS 1
+    bag's chunks (None, ``bz2``, ``lz4``). Returns counts; ``path`` is a file (json, protobuf, ros1)
+    or a rosbag2 folder (cdr).
     """
     rng = np.random.default_rng(seed)
     h, w = 240, 320
@@ -180,25 +188,37 @@ def write_encoded_log(path: Path, encoding: str, seconds: float = 10.0, seed: in
                                                     "R": [1.0, 0, 0, 0, 1, 0, 0, 0, 1], "P": K[:3] + [0] + K[3:6] + [0] + K[6:] + [0]})
             wr.add_metadata("episode", {"role": "demonstration", "task": "bench"})
             wr.finish()
-    elif encoding == "cdr":
-        from rosbags.rosbag2 import StoragePlugin, Writer
+    elif encoding in ("cdr", "ros1"):
         from rosbags.typesys import Stores, get_typestore
 
-        ts = get_typestore(Stores.ROS2_HUMBLE)
+        ros1 = encoding == "ros1"
+        ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
         T = ts.types
 
         def header(ns, frame):
-            return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
-                                            frame_id=frame)
-        with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as wr:
-            wr.set_custom_data("role", "demonstration")
-            wr.set_custom_data("task", "bench")
+            stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+            return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame) if ros1 else \
+                T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+        if ros1:
+            from rosbags.rosbag1 import Writer as Bag1Writer
+
+            wr = Bag1Writer(path)
+            if compression is not None:
+                wr.set_compression({"bz2": Bag1Writer.CompressionFormat.BZ2, "lz4": Bag1Writer.CompressionFormat.LZ4}[compression])
+        else:
+            from rosbags.rosbag2 import StoragePlugin, Writer
+
+            wr = Writer(path, version=9, storage_plugin={"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage])
+        with wr:
+            if not ros1:
+                wr.set_custom_data("role", "demonstration")
+                wr.set_custom_data("task", "bench")
             conns = {}
 
             def add(topic, typ, ns, msg):
                 if topic not in conns:
                     conns[topic] = wr.add_connection(topic, typ, typestore=ts)
-                wr.write(conns[topic], ns, ts.serialize_cdr(msg, typ))
+                wr.write(conns[topic], ns, ts.serialize_ros1(msg, typ) if ros1 else ts.serialize_cdr(msg, typ))
             cdata, ddata = color.reshape(-1), np.frombuffer(depth.tobytes(), np.uint8)
             for ns, kind, i in events:
                 if kind == "pose":
@@ -214,9 +234,12 @@ def write_encoded_log(path: Path, encoding: str, seconds: float = 10.0, seed: in
                     add("/camera/depth", "sensor_msgs/msg/Image", ns, T["sensor_msgs/msg/Image"](
                         header=header(ns, "camera"), height=h, width=w, encoding="32FC1", is_bigendian=0, step=4 * w,
                         data=ddata))
+                    cal = {"d": np.zeros(5), "k": np.array(K, float), "r": np.eye(3).ravel(),
+                           "p": np.array(K[:3] + [0] + K[3:6] + [0] + K[6:] + [0], float)}
+                    if ros1:  # Noetic's CameraInfo spells them D, K, R, P
+                        cal = {k.upper(): v for k, v in cal.items()}
                     add("/camera/calibration", "sensor_msgs/msg/CameraInfo", ns, T["sensor_msgs/msg/CameraInfo"](
-                        header=header(ns, "camera"), height=h, width=w, distortion_model="plumb_bob", d=np.zeros(5),
-                        k=np.array(K), r=np.eye(3).ravel(), p=np.array(K[:3] + [0] + K[3:6] + [0] + K[6:] + [0], float),
+                        header=header(ns, "camera"), height=h, width=w, distortion_model="plumb_bob", **cal,
                         binning_x=0, binning_y=0, roi=T["sensor_msgs/msg/RegionOfInterest"](
                             x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)))
     elif encoding == "protobuf":
@@ -286,6 +309,10 @@ def run(args) -> int:
     if args.encodings_only:
         _write_json(args, results)
         return 0
+    _containers(args, report)
+    if args.containers_only:
+        _write_json(args, results)
+        return 0
 
     files = sorted(Path(args.data).glob("*/*.mcap"))
     if files:
@@ -331,6 +358,31 @@ def run(args) -> int:
                lambda: sum(1 for _ in iter_messages(path)))
     _write_json(args, results)
     return 0
+
+
+# container -> (encoding, rosbag2 storage, ROS 1 chunk compression, path suffix)
+CONTAINERS = {
+    "rosbag2 mcap": ("cdr", "mcap", None, ""),
+    "rosbag2 sqlite3": ("cdr", "sqlite3", None, ""),
+    "ros1 bag": ("ros1", None, None, ".bag"),
+    "ros1 bag bz2": ("ros1", None, "bz2", ".bag"),
+    "ros1 bag lz4": ("ros1", None, "lz4", ".bag"),
+}
+
+
+def _containers(args, report) -> None:
+    """The per-encoding recording (CDR / ROS 1 messages) in each container a ROS user has: read whole, labels only."""
+    from ptcore.episodes import LABEL_TOPICS, read_episode
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (enc, storage, compression, suffix) in CONTAINERS.items():
+            path = Path(tmp) / (name.replace(" ", "_") + suffix)
+            counts = write_encoded_log(path, enc, seconds=args.encoding_seconds, storage=storage or "mcap",
+                                       compression=compression)
+            report(f"{name}: read_episode", [path], counts["messages"], _size(path),
+                   lambda path=path: read_episode(path), extra={"container": name})
+            report(f"{name}: labels only", [path], counts["poses"], _size(path),
+                   lambda path=path: read_episode(path, topics=LABEL_TOPICS), extra={"container": name})
 
 
 def _write_json(args, results):
