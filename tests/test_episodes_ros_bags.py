@@ -225,14 +225,9 @@ def test_bad_input_is_one_line_naming_the_file_and_nothing_is_written(tmp_path, 
     assert "MCAP file:" not in text and "corrupt MCAP" not in text  # a bag is never called a damaged MCAP file
     out = tmp_path / "out"
     out.mkdir()
-    # info lists without decoding: a type nobody can resolve is validate's and the reader's to find
-    info_rc = 0 if make is _no_definition else 1
-    for args, rc in ((("episode", "validate", path), 1), (("episode", "info", path), info_rc),
+    for args, rc in ((("episode", "validate", path), 1), (("episode", "info", path), 1),
                      (("episode", "convert", path, out / "x.mcap"), 1)):
         r = _pt(capsys, *args)
-        if rc == 0:
-            assert r.returncode == 0 and "role pose" in r.stdout
-            continue
         assert r.returncode == rc, (args, r.stdout, r.stderr)
         assert "Traceback" not in r.stderr + r.stdout and str(named) in r.stderr + r.stdout
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
@@ -280,7 +275,7 @@ def test_info_and_starter_profile_on_a_humble_bag(tmp_path, capsys):
     out = tmp_path / "starter.toml"
     r = _pt(capsys, "episode", "info", bag, "--profile-out", out)
     assert r.returncode == 0, r.stderr
-    assert "rosbag2 recording (sqlite3 storage)" in r.stdout and "sensor_msgs/msg/PointCloud2" in r.stdout
+    assert "(rosbag2 sqlite3, 1 file(s), " in r.stdout and "sensor_msgs/msg/PointCloud2" in r.stdout
     ref = read_episode(DATA / "cleaning/scene_3.mcap")
     ep = read_episode(bag, profile=out)
     assert ep.metadata["base_frame"] == "fr3_link0"

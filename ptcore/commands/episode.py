@@ -89,7 +89,9 @@ def _info(args) -> int:
             print()
         meta = dict(s["metadata"])
         role, task = meta.pop("role", "?"), meta.pop("task", "?")
-        kind = "" if s["container"] == "MCAP file" else f"{s['container']}, {len(s['files'])} file(s), "
+        short = {"rosbag2 folder (mcap storage)": "rosbag2", "rosbag2 recording (sqlite3 storage)": "rosbag2 sqlite3",
+                 "ROS 1 bag": "ROS 1 bag"}.get(s["container"])
+        kind = "" if short is None else f"{short}, " if short == "ROS 1 bag" else f"{short}, {len(s['files'])} file(s), "
         print(f"{s['path']}  ({kind}{s['size_bytes'] / 1e3:.1f} kB, {s['messages']} messages, "
               f"library {s['header'].get('library')!r})")
         print(f"role: {role}   task: {task}")

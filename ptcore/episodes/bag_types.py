@@ -140,3 +140,22 @@ def bag_channels(records: dict) -> dict[str, tuple[str, str, str]]:
     for schema, channel in records.values():
         out.setdefault(channel.topic, (schema.name, schema.encoding, channel.message_encoding))
     return out
+
+
+class UnresolvedType(ValueError):
+    """A role topic's type the bag does not define: ``file``, ``topic`` and the one-line ``what``."""
+
+    def __init__(self, file, topic: str, what: str):
+        self.file, self.topic, self.what = file, topic, what
+        super().__init__(f"{file}: {topic}: {what}")
+
+
+def check_records(records: dict, topics, file) -> None:
+    """Make the decoder of every connection on ``topics``; the first that cannot be made is an UnresolvedType."""
+    wanted = set(topics)
+    for schema, channel in records.values():
+        if channel.topic in wanted:
+            try:
+                schema.make_decoder()
+            except DecoderUnavailable as exc:
+                raise UnresolvedType(file, channel.topic, str(exc)) from None

@@ -6,7 +6,8 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from ptcore.episodes.reader import EpisodeError, _channels, _iter_source, read_episode, resolve_roles, source_metadata
+from ptcore.episodes.reader import (EpisodeError, _channels, _check_types, _iter_source, read_episode, resolve_roles,
+                                    source_metadata)
 from ptcore.episodes.profile import ROLES, as_profile, profile_toml
 from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS
 from ptcore.episodes.sources import open_source
@@ -46,6 +47,7 @@ def summarize(path: str | Path, profile=None) -> dict:
     roles, notes, roles_error = {}, {}, None
     try:
         roles, notes = resolve_roles(path, _channels(source), profile)
+        _check_types(source, list(_roles_by_topic(roles)))  # a bag's type without definition: said before reading
     except EpisodeError as exc:
         roles_error = str(exc)
     by_topic = _roles_by_topic(roles)

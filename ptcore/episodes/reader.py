@@ -221,6 +221,21 @@ def _decode_image(image: tuple) -> tuple[np.ndarray, str]:
 _CANONICAL = ROLE_TOPICS  # role -> the project's topic: the reader's internal key for the role
 
 
+def _check_types(source: EpisodeSource, topics: list[str]) -> None:
+    """In a bag, resolve the types of the topics to be read before reading (one line naming file, topic, type)."""
+    container = _container(source)
+    if container is None or not topics:
+        return
+    from ptcore.episodes.bag_types import UnresolvedType
+
+    try:
+        container.check_types(source, topics)
+    except UnresolvedType as exc:
+        raise EpisodeError(exc.file, exc.topic, exc.what) from None
+    except DamagedRecording as exc:
+        raise EpisodeError(exc.file, "(no topic read)", exc.what) from None
+
+
 def _channels(source: EpisodeSource) -> dict[str, tuple[str, str, str]]:
     container = _container(source)
     if container is not None:
@@ -435,6 +450,8 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
     channels = _channels(source)
     roles, notes = resolve_roles(path, channels, profile)
     want = _wanted_roles(topics, roles)
+    _check_types(source, [t for r, v in roles.items() if want is None or r in want
+                          for t in ([v] if isinstance(v, str) else v)])
     base = profile.base_frame if profile is not None else "base"
     joints = profile.gripper_joints if profile is not None else ()
     topic_role: dict[str, str] = {}

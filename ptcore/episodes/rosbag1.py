@@ -13,10 +13,10 @@ import re
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from ptcore.episodes.bag_types import bag_channels, bag_records
+from ptcore.episodes.bag_types import bag_channels, bag_records, check_records
 from ptcore.episodes.sources import BagMessage, DamagedRecording
 
-__all__ = ["check_version", "channels", "iter_records"]
+__all__ = ["check_version", "channels", "check_types", "iter_records"]
 
 _VERSION = re.compile(rb"#ROSBAG V(\d+)\.(\d+)\n")
 
@@ -58,6 +58,16 @@ def channels(source) -> dict[str, tuple[str, str, str]]:
     reader = _open(path)
     try:
         return bag_channels(bag_records(reader.connections, 1))
+    finally:
+        reader.close()
+
+
+def check_types(source, topics) -> None:
+    """Resolve the types of ``topics`` now (DecoderUnavailable names the type), before any message is read."""
+    path = source.files[0]
+    reader = _open(path)
+    try:
+        check_records(bag_records(reader.connections, 1), topics, path)
     finally:
         reader.close()
 

@@ -14,10 +14,10 @@ import struct
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from ptcore.episodes.bag_types import bag_channels, bag_records
+from ptcore.episodes.bag_types import bag_channels, bag_records, check_records
 from ptcore.episodes.sources import BagMessage, DamagedRecording
 
-__all__ = ["check_file", "channels", "iter_records"]
+__all__ = ["check_file", "channels", "check_types", "iter_records"]
 
 _HEADER = 100
 
@@ -46,7 +46,8 @@ def _open(source):
     from rosbags.rosbag2 import Reader
 
     for f in source.files:
-        check_file(f)
+        if f.suffix != ".zstd":
+            check_file(f)
     where = source.files[0] if len(source.files) == 1 else source.path
     reader = Reader(source.path)
     try:
@@ -60,6 +61,15 @@ def channels(source) -> dict[str, tuple[str, str, str]]:
     reader, _ = _open(source)
     try:
         return bag_channels(bag_records(reader.connections, 2))
+    finally:
+        reader.close()
+
+
+def check_types(source, topics) -> None:
+    """Resolve the types of ``topics`` now (DecoderUnavailable names the type), before any message is read."""
+    reader, where = _open(source)
+    try:
+        check_records(bag_records(reader.connections, 2), topics, where)
     finally:
         reader.close()
 

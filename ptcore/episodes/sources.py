@@ -207,7 +207,8 @@ def _rosbag2_source(path: Path) -> EpisodeSource:
         from ptcore.episodes.rosbag2_sqlite3 import check_file
 
         for f in files:
-            check_file(f)
+            if f.suffix != ".zstd":  # file-compressed: rosbags decompresses it to a temp folder first
+                check_file(f)
     custom = info.get("custom_data") or {}
     return EpisodeSource(path=path, files=files, custom_data={str(k): str(v) for k, v in custom.items()}, rosbag2=True,
                          kind="rosbag2" if storage == "mcap" else "rosbag2-sqlite3")
