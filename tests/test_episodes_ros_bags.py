@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from _recordings import FRANKA_TOPICS, downgrade_rosbag2, franka_profile_text, write_rosbag1, write_rosbag2
-from test_episodes_recordings import assert_same_episode
+from test_episodes_recordings import REFERENCE, _real_episodes, assert_same_episode
 from ptcore.episodes import EpisodeError, read_episode, write_episode
 from ptcore.episodes.sources import discover_episodes, recording_kind
 
@@ -167,6 +167,32 @@ def test_generalize_on_bags_gives_the_json_samples_transported_pose(tmp_path, ba
         got = generalize(d, s, config=config).transported
         assert np.max(np.linalg.norm(got.positions - ref.positions, axis=1)) < 0.5e-3
         np.testing.assert_allclose(np.abs(np.sum(got.orientations * ref.orientations, axis=1)), 1.0, atol=1e-6)
+
+
+@pytest.mark.reference
+@pytest.mark.skipif(not REFERENCE.is_dir(), reason="needs ../shared/reference-data (the authors' real robot recordings)")
+def test_real_robot_cleaning_as_a_humble_bag_and_a_noetic_bag_reads_and_transports_alike(tmp_path):
+    from ptcore.pipeline import PipelineConfig, generalize
+
+    demo, scene = _real_episodes()
+    profile = tmp_path / "panda.toml"
+    profile.write_text(franka_profile_text(task="cleaning", base="panda_link0"))
+    humble = []
+    for name, ep in (("demo", demo), ("scene", scene)):
+        bag = write_rosbag2(tmp_path / name, ep, topics=FRANKA_TOPICS, base="panda_link0", optical=True, metadata=False,
+                            storage="sqlite3", version=8)
+        humble.append(read_episode(downgrade_rosbag2(bag, 5), profile=profile))
+    task = _task_profile(tmp_path, "cleaning")
+    noetic = [read_episode(write_rosbag1(tmp_path / f"{name}.bag", ep, compression="lz4"), profile=task)
+              for name, ep in (("demo", demo), ("scene", scene))]
+    config = PipelineConfig(keypoints="points")
+    ref = generalize(demo, scene, config=config).transported
+    for d, s in (humble, noetic):
+        # real quaternions (norms 0.999995), real surface points in float32 (through the optical frame for Humble)
+        assert_same_episode(demo, d, cloud_atol=2e-6, metadata=False)
+        assert_same_episode(scene, s, cloud_atol=2e-6, metadata=False)
+        got = generalize(d, s, config=config).transported
+        assert np.max(np.linalg.norm(got.positions - ref.positions, axis=1)) < 0.5e-3
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -343,3 +369,16 @@ def test_generalize_writes_a_sqlite3_rosbag2_with_storage_and_refuses_storage_wi
     r = _pt(capsys, "generalize", demo, scene, "-o", tmp_path / "x.mcap", "--storage", "sqlite3", "--no-prefect")
     assert r.returncode == 1 and "--storage sqlite3" in r.stderr and "--output-format ros2" in r.stderr
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_bag_is_known_by_its_content_not_its_name(tmp_path, bags):
+    """A ROS 1 bag saved as .mcap is read as a bag; a damaged .mcap is still reported as MCAP damage."""
+    renamed = tmp_path / "demo.mcap"
+    renamed.write_bytes(bags[("ros1", "reshelving/demonstration")].read_bytes())
+    assert recording_kind(renamed) == "ros1"
+    ref = read_episode(DATA / "reshelving/demonstration.mcap")
+    np.testing.assert_allclose(read_episode(renamed).positions, ref.positions, atol=1e-12)
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(b"\x00" * 64)
+    with pytest.raises(EpisodeError, match="broken.mcap: .*MCAP"):
+        read_episode(broken)

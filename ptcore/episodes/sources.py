@@ -128,13 +128,13 @@ def recording_kind(path: str | Path) -> str | None:
     if not path.is_file():
         return None
     head = _head(path)
-    if head.startswith(_MAGIC) or path.suffix == ".mcap":
+    if head.startswith(_MAGIC):
         return "mcap"
     if head.startswith(_ROS1_MAGIC):
-        return "ros1"
+        return "ros1"  # whatever its name: a valid bag is never read as a damaged MCAP file
     if head.startswith(_SQLITE_MAGIC) and path.suffix in (".db3", ".db"):
         return "rosbag2-sqlite3"
-    return None
+    return "mcap" if path.suffix == ".mcap" else None
 
 
 def open_source(path: str | Path) -> EpisodeSource:
