@@ -15,7 +15,7 @@ from typing import Callable
 
 from ptcore.episodes.decoders import DecoderUnavailable
 
-__all__ = ["BagTypes", "ros1_name"]
+__all__ = ["BagTypes", "ros1_name", "bag_records", "bag_channels", "check_records", "iter_bag", "UnresolvedType"]
 
 
 def ros1_name(msgtype: str) -> str:
@@ -23,8 +23,10 @@ def ros1_name(msgtype: str) -> str:
     return msgtype.replace("/msg/", "/", 1)
 
 
-def _short(exc: Exception) -> str:
-    return " ".join(f"{type(exc).__name__}: {exc}".split())[:160]
+def short_error(exc: Exception) -> str:
+    """``Type: message`` of an exception, on one line, at most 200 characters."""
+    text = " ".join(str(exc).split())
+    return (f"{type(exc).__name__}: {text}" if text else type(exc).__name__)[:200]
 
 
 class BagTypes:
@@ -84,7 +86,7 @@ class BagTypes:
             store.get_msgdef(name)
         except Exception as exc:  # rosbags' parser: TypesysError, its PEG errors, KeyError for a missing sub-type
             raise DecoderUnavailable(f"type {self._shown(name)}: the bag's message definition cannot be parsed "
-                                     f"({_short(exc)})") from None
+                                     f"({short_error(exc)})") from None
         if self.ros1 and digest and digest != "*":
             md5 = store.generate_msgdef(name)[1]
             if md5 != digest:
@@ -159,3 +161,30 @@ def check_records(records: dict, topics, file) -> None:
                 schema.make_decoder()
             except DecoderUnavailable as exc:
                 raise UnresolvedType(file, channel.topic, str(exc)) from None
+
+
+def iter_bag(reader, records: dict, topics, state: dict, file, damaged: str):
+    """(file, schema, channel, message) of an open rosbags reader's messages on ``topics`` (None: all).
+
+    ``state`` tracks the last topic read; an error met on the way is a DamagedRecording of ``file``
+    saying ``damaged`` and the cause.
+    """
+    from ptcore.episodes.sources import BagMessage, DamagedRecording
+
+    wanted = None if topics is None else set(topics)
+    conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+    if not conns:
+        return  # rosbags reads every connection when given none
+    it = reader.messages(connections=conns)
+    while True:
+        try:
+            conn, ns, data = next(it)
+        except StopIteration:
+            break
+        except Exception as exc:  # a chunk that does not decompress, a torn record, a damaged sqlite3 page
+            raise DamagedRecording(file, f"{damaged} ({short_error(exc)})") from None
+        schema, channel = records[conn.id]
+        state["topic"] = channel.topic
+        state["n"] = state.get("n", 0) + 1
+        state["t"] = ns
+        yield file, schema, channel, BagMessage(ns, data)

@@ -13,17 +13,12 @@ import re
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from ptcore.episodes.bag_types import bag_channels, bag_records, check_records
-from ptcore.episodes.sources import BagMessage, DamagedRecording
+from ptcore.episodes.bag_types import bag_channels, bag_records, check_records, iter_bag, short_error
+from ptcore.episodes.sources import DamagedRecording
 
 __all__ = ["check_version", "channels", "check_types", "iter_records"]
 
 _VERSION = re.compile(rb"#ROSBAG V(\d+)\.(\d+)\n")
-
-
-def _short(exc: Exception) -> str:
-    text = " ".join(str(exc).split())
-    return (f"{type(exc).__name__}: {text}" if text else type(exc).__name__)[:200]
 
 
 def check_version(path: Path) -> None:
@@ -45,7 +40,7 @@ def _open(path: Path):
     try:
         reader.open()
     except Exception as exc:  # ReaderError (index, chunk headers), struct/Unicode errors of a torn record
-        text = _short(exc)
+        text = short_error(exc)
         if "not indexed" in text:
             raise DamagedRecording(path, "ROS 1 bag without an index (an interrupted recording?): run "
                                          "`rosbag reindex` on it") from None
@@ -77,23 +72,7 @@ def iter_records(source, topics: Iterable[str] | None, state: dict) -> Iterator[
     path = source.files[0]
     reader = _open(path)
     try:
-        records = bag_records(reader.connections, 1)
-        wanted = None if topics is None else set(topics)
-        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        if not conns:
-            return
-        it = reader.messages(connections=conns)
-        while True:
-            try:
-                conn, ns, data = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:  # a chunk that does not decompress, a torn record inside it
-                raise DamagedRecording(path, f"damaged ROS 1 bag: a chunk cannot be read ({_short(exc)})") from None
-            schema, channel = records[conn.id]
-            state["topic"] = channel.topic
-            state["n"] = state.get("n", 0) + 1
-            state["t"] = ns
-            yield path, schema, channel, BagMessage(ns, data)
+        yield from iter_bag(reader, bag_records(reader.connections, 1), topics, state, path,
+                            "damaged ROS 1 bag: a chunk cannot be read")
     finally:
         reader.close()

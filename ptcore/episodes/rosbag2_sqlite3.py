@@ -14,17 +14,12 @@ import struct
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from ptcore.episodes.bag_types import bag_channels, bag_records, check_records
-from ptcore.episodes.sources import BagMessage, DamagedRecording
+from ptcore.episodes.bag_types import bag_channels, bag_records, check_records, iter_bag, short_error
+from ptcore.episodes.sources import DamagedRecording
 
 __all__ = ["check_file", "channels", "check_types", "iter_records"]
 
 _HEADER = 100
-
-
-def _short(exc: Exception) -> str:
-    text = " ".join(str(exc).split())
-    return (f"{type(exc).__name__}: {text}" if text else type(exc).__name__)[:200]
 
 
 def check_file(path: Path) -> None:
@@ -53,7 +48,7 @@ def _open(source):
     try:
         reader.open()
     except Exception as exc:  # ReaderError, apsw's CorruptError / NotADBError
-        raise DamagedRecording(where, f"damaged rosbag2 sqlite3 recording: it cannot be opened ({_short(exc)})") from None
+        raise DamagedRecording(where, f"damaged rosbag2 sqlite3 recording: it cannot be opened ({short_error(exc)})") from None
     return reader, where
 
 
@@ -78,23 +73,7 @@ def iter_records(source, topics: Iterable[str] | None, state: dict) -> Iterator[
     """(file, schema, channel, message) in time order within each file; ``state`` tracks the last topic read."""
     reader, where = _open(source)
     try:
-        records = bag_records(reader.connections, 2)
-        wanted = None if topics is None else set(topics)
-        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        if not conns:
-            return
-        it = reader.messages(connections=conns)
-        while True:
-            try:
-                conn, ns, data = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:  # apsw.CorruptError: a damaged page met on the way
-                raise DamagedRecording(where, f"damaged sqlite3 database: a message cannot be read ({_short(exc)})") from None
-            schema, channel = records[conn.id]
-            state["topic"] = channel.topic
-            state["n"] = state.get("n", 0) + 1
-            state["t"] = ns
-            yield where, schema, channel, BagMessage(ns, data)
+        yield from iter_bag(reader, bag_records(reader.connections, 2), topics, state, where,
+                            "damaged sqlite3 database: a message cannot be read")
     finally:
         reader.close()
