@@ -382,3 +382,24 @@ def test_a_bag_is_known_by_its_content_not_its_name(tmp_path, bags):
     broken.write_bytes(b"\x00" * 64)
     with pytest.raises(EpisodeError, match="broken.mcap: .*MCAP"):
         read_episode(broken)
+
+
+def test_reading_labels_of_a_ros1_bag_holds_the_index_of_their_topics_only(tmp_path):
+    """rosbags keeps one object per message of every connection it indexes; other topics' index is skipped."""
+    from ptcore.episodes import LABEL_TOPICS
+    from ptcore.episodes.rosbag1 import _open
+
+    ref = read_episode(DATA / "reshelving/demonstration.mcap")
+    path = write_rosbag1(tmp_path / "demo.bag", ref, chunk_threshold=4 << 10)  # many chunks, each a few messages
+    reader = _open(path, topics=["/ee/pose"])
+    try:
+        held = {c.topic: len(reader.indexes[c.id]) for c in reader.connections}
+        n_chunks = len(reader.chunk_infos)
+    finally:
+        reader.close()
+    assert n_chunks > 20 and held["/ee/pose"] == len(ref)
+    assert sum(held.values()) - held["/ee/pose"] <= 10  # at most the first index record, which rosbags parses itself
+    ep = read_episode(path, topics=LABEL_TOPICS)
+    for f in ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper"):
+        np.testing.assert_allclose(getattr(ep, f), getattr(ref, f), rtol=0, atol=1e-12, err_msg=f)
+    assert ep.cameras == []

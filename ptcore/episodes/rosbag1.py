@@ -9,7 +9,9 @@ topic like any other: the reader holds transforms on a ``*_static`` topic for th
 
 from __future__ import annotations
 
+import os
 import re
+import struct
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -33,10 +35,40 @@ def check_version(path: Path) -> None:
                          "(`rosbag fix` or `rosbag reindex` writes v2.0)")
 
 
-def _open(path: Path):
+def _reader_class():
     from rosbags.rosbag1 import Reader
 
-    reader = Reader(path)
+    class TopicReader(Reader):
+        """rosbags' reader that keeps the index of the ``topics`` connections only (None: all).
+
+        rosbags reads every connection's index when a bag is opened, one Python object per message
+        (about 140 bytes and 30 us each: 600 k messages of a 1 kHz topic hold 88 MB for 20 s). The
+        index records of other connections are skipped unread; listing a bag's connections reads none.
+        """
+
+        topics: set | None = None
+        _topic_of: dict | None = None
+
+        def read_index_data(self, pos, indexes):
+            offsets = self.index_data_header_offsets
+            if self.topics is not None and offsets is not None:  # the first record goes to rosbags: it finds the offsets
+                if self._topic_of is None:
+                    self._topic_of = {c.id: c.topic for c in self.connections}  # read before the chunk infos
+                start = self.bio.tell()
+                head = self.bio.read(55)
+                if len(head) == 55 and self._topic_of.get(struct.unpack_from("<I", head, offsets[0])[0]) not in self.topics:
+                    self.bio.seek(struct.unpack_from("<I", head, 51)[0], os.SEEK_CUR)  # its data: 12 bytes a message
+                    return
+                self.bio.seek(start)
+            super().read_index_data(pos, indexes)
+
+    return TopicReader
+
+
+def _open(path: Path, topics=None):
+    """rosbags' reader of ``path``, open, holding the index of ``topics`` only (None: all, ``()``: none)."""
+    reader = _reader_class()(path)
+    reader.topics = None if topics is None else set(topics)
     try:
         reader.open()
     except Exception as exc:  # ReaderError (index, chunk headers), struct/Unicode errors of a torn record
@@ -50,7 +82,7 @@ def _open(path: Path):
 
 def channels(source) -> dict[str, tuple[str, str, str]]:
     path = source.files[0]
-    reader = _open(path)
+    reader = _open(path, topics=())
     try:
         return bag_channels(bag_records(reader.connections, 1))
     finally:
@@ -60,7 +92,7 @@ def channels(source) -> dict[str, tuple[str, str, str]]:
 def check_types(source, topics) -> None:
     """Resolve the types of ``topics`` now (DecoderUnavailable names the type), before any message is read."""
     path = source.files[0]
-    reader = _open(path)
+    reader = _open(path, topics=())
     try:
         check_records(bag_records(reader.connections, 1), topics, path)
     finally:
@@ -70,7 +102,7 @@ def check_types(source, topics) -> None:
 def iter_records(source, topics: Iterable[str] | None, state: dict) -> Iterator[tuple]:
     """(file, schema, channel, message) in time order; ``state`` tracks the last topic read."""
     path = source.files[0]
-    reader = _open(path)
+    reader = _open(path, topics=topics)
     try:
         yield from iter_bag(reader, bag_records(reader.connections, 1), topics, state, path,
                             "damaged ROS 1 bag: a chunk cannot be read")
