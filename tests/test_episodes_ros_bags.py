@@ -403,3 +403,32 @@ def test_reading_labels_of_a_ros1_bag_holds_the_index_of_their_topics_only(tmp_p
     for f in ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper"):
         np.testing.assert_allclose(getattr(ep, f), getattr(ref, f), rtol=0, atol=1e-12, err_msg=f)
     assert ep.cameras == []
+
+
+def _set_definition(bag: Path, typename: str, encoding: str, text: str) -> None:
+    db = sqlite3.connect(bag / f"{bag.name}.db3")
+    with db:
+        n = db.execute("UPDATE message_definitions SET encoding = ?, encoded_message_definition = ? WHERE topic_type = ?",
+                       (encoding, text, typename)).rowcount
+    db.close()
+    assert n == 1
+
+
+def test_sqlite3_message_definitions_in_ros2idl_read_and_a_garbled_one_is_one_line(tmp_path):
+    from test_episodes_recordings import _IDL
+
+    ref = read_episode(DATA / "reshelving/demonstration.mcap")
+    bag = write_rosbag2(tmp_path / "idl", ref, storage="sqlite3")
+    sep = "=" * 80 + "\n"
+    _set_definition(bag, "geometry_msgs/msg/PoseStamped", "ros2idl",
+                    "".join(f"{sep}IDL: {name}\n{text}\n" for name, text in _IDL.items()))
+    ep = read_episode(bag)
+    np.testing.assert_allclose(ep.positions, ref.positions, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ep.orientations, ref.orientations, rtol=0, atol=1e-12)
+
+    bad = write_rosbag2(tmp_path / "bad", ref, storage="sqlite3")
+    _set_definition(bad, "geometry_msgs/msg/TwistStamped", "ros2msg", "this is not { a message definition")
+    with pytest.raises(EpisodeError, match=r"bad/bad.db3: /ee/twist: type geometry_msgs/msg/TwistStamped: the bag's message "
+                                           r"definition cannot be parsed \("):
+        read_episode(bad)
+    assert len(read_episode(bad, topics=["/ee/pose"])) == len(ref)  # a topic not read is never resolved
