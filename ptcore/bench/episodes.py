@@ -3,7 +3,8 @@
 Cases: the same recording (poses at 200 Hz, 320x240 colour and depth at 5 Hz) in each encoding
 (``json`` as the project writes it, ``cdr`` by rosbags' rosbag2 writer, ``protobuf`` by
 foxglove-sdk's writer) and in each container a ROS user has (rosbag2 with mcap or sqlite3
-storage, ROS 1 bag with uncompressed, bz2 or lz4 chunks, all by rosbags' writers), every file of the sample dataset (``data/``), and a generated log of ``--size-mb`` MB
+storage, ROS 1 bag with uncompressed, bz2 or lz4 chunks, all by rosbags' writers), every file of
+the sample dataset (``data/``), and a generated log of ``--size-mb`` MB
 (default 100) written to a temp folder by plain ``mcap`` code the way a recorder would: labels at
 200 Hz plus 640x480 colour (PNG) and depth (32FC1) frames at 5 Hz with sensor noise, so that
 compression cannot shrink it. The log is read whole, labels only (``topics=/ee/*``: streaming

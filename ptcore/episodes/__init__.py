@@ -1,4 +1,5 @@
-"""Episodes as MCAP files, rosbag2 folders (mcap or sqlite3 storage) or ROS 1 bags: typed dataclasses, a streaming reader, an atomic writer.
+"""Episodes as MCAP files, rosbag2 folders (mcap or sqlite3 storage) or ROS 1 bags: typed dataclasses,
+a streaming reader, an atomic writer.
 
 >>> from ptcore.episodes import read_episode, write_episode, Episode, CameraFrame, PointCloud
 See docs/episodes.md for the topics, schemas and metadata keys.

@@ -131,7 +131,8 @@ def bag_records(connections, ros_version: int) -> dict:
                                            "ros2idl" if fmt == MessageDefinitionFormat.IDL else "ros2msg")
         schema = BagSchema(id=conn.id, name=ros1_name(conn.msgtype) if ros1 else conn.msgtype, encoding=encoding,
                            data=(conn.msgdef.data or "").encode(), make_decoder=lambda c=conn: types.decoder(c))
-        channel = BagChannel(id=conn.id, topic=conn.topic, message_encoding="ros1" if ros1 else "cdr", schema_id=conn.id)
+        channel = BagChannel(id=conn.id, topic=conn.topic, message_encoding="ros1" if ros1 else "cdr",
+                             schema_id=conn.id)
         out[conn.id] = (schema, channel)
     return out
 

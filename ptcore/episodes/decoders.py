@@ -3,7 +3,8 @@
 ``json`` is parsed here; ``cdr`` (``ros2msg`` schemas) by mcap-ros2-support, ``protobuf`` by
 mcap-protobuf-support, ``ros1`` by mcap-ros1-support, and ``cdr`` with ``ros2idl`` schemas by
 rosbags' type system; the connections of ROS 1 bags and sqlite3 rosbag2 recordings by rosbags' type
-system too (their schema records bring their own decoder). A decoder is made once per channel, and only for channels the reader needs.
+system too (their schema records bring their own decoder). A decoder is made once per channel, and
+only for channels the reader needs.
 """
 
 from __future__ import annotations

@@ -51,12 +51,14 @@ def _reader_class():
 
         def read_index_data(self, pos, indexes):
             offsets = self.index_data_header_offsets
-            if self.topics is not None and offsets is not None:  # the first record goes to rosbags: it finds the offsets
+            # the first record goes to rosbags: it finds the offsets of the fields in the record's header
+            if self.topics is not None and offsets is not None:
                 if self._topic_of is None:
                     self._topic_of = {c.id: c.topic for c in self.connections}  # read before the chunk infos
                 start = self.bio.tell()
                 head = self.bio.read(55)
-                if len(head) == 55 and self._topic_of.get(struct.unpack_from("<I", head, offsets[0])[0]) not in self.topics:
+                conn = struct.unpack_from("<I", head, offsets[0])[0] if len(head) == 55 else None
+                if conn is not None and self._topic_of.get(conn) not in self.topics:
                     self.bio.seek(struct.unpack_from("<I", head, 51)[0], os.SEEK_CUR)  # its data: 12 bytes a message
                     return
                 self.bio.seek(start)

@@ -48,7 +48,8 @@ def _open(source):
     try:
         reader.open()
     except Exception as exc:  # ReaderError, apsw's CorruptError / NotADBError
-        raise DamagedRecording(where, f"damaged rosbag2 sqlite3 recording: it cannot be opened ({short_error(exc)})") from None
+        raise DamagedRecording(where, "damaged rosbag2 sqlite3 recording: it cannot be opened "
+                                      f"({short_error(exc)})") from None
     return reader, where
 
 

@@ -164,8 +164,8 @@ def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *
 
     format: ``"mcap"`` (the project's JSON layout, one file) or ``"ros2"`` (the labels as a
     rosbag2 folder of standard ROS 2 messages on the ``profile``'s topics, in its base frame; see
-    :mod:`ptcore.episodes.ros2`; ``storage`` ``"mcap"`` or ``"sqlite3"``). Atomic: the file or folder appears complete or not at all
-    (written beside the target, then renamed). Refuses (ValueError) to write onto
+    :mod:`ptcore.episodes.ros2`; ``storage`` ``"mcap"`` or ``"sqlite3"``). Atomic: the file or folder
+    appears complete or not at all (written beside the target, then renamed). Refuses (ValueError) to write onto
     ``episode.path`` or any path in ``protect`` (the inputs of the run), and (FileExistsError)
     onto an existing file unless ``overwrite``. Metadata values that are not strings are JSON-encoded.
     """
