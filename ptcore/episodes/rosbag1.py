@@ -9,6 +9,7 @@ topic like any other: the reader holds transforms on a ``*_static`` topic for th
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import struct
@@ -35,6 +36,7 @@ def check_version(path: Path) -> None:
                          "(`rosbag fix` or `rosbag reindex` writes v2.0)")
 
 
+@functools.cache
 def _reader_class():
     from rosbags.rosbag1 import Reader
 
