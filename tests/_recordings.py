@@ -78,9 +78,10 @@ def _cloud_in(pc, T_base_frame):
 
 def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = "base", optical: bool = False,
                   depth_16uc1: bool = False, compressed_color: bool = False, metadata: bool = True,
-                  storage: str = "mcap", version: int = 9) -> Path:
-    """rosbags' rosbag2 writer; ``storage`` "mcap" or "sqlite3", ``version`` 8 or 9 (see :func:`downgrade_rosbag2`)."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+                  storage: str = "mcap", version: int = 9, compression: str | None = None) -> Path:
+    """rosbags' rosbag2 writer; ``storage`` "mcap" or "sqlite3", ``version`` 8 or 9 (see :func:`downgrade_rosbag2`),
+    ``compression`` None, "message" or "file" (zstd)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     topics = topics or PROJECT_TOPICS
@@ -183,7 +184,11 @@ def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = 
             row_step=20 * (n + 1), data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=False)))
     msgs.sort(key=lambda m: m[0])
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
-    with Writer(Path(path), version=version, storage_plugin=plugin) as w:
+    w = Writer(Path(path), version=version, storage_plugin=plugin)
+    if compression is not None:
+        w.set_compression({"message": CompressionMode.MESSAGE, "file": CompressionMode.FILE}[compression],
+                          CompressionFormat.ZSTD)
+    with w:
         if metadata:
             w.set_custom_data("role", ep.role)
             w.set_custom_data("task", ep.task)

@@ -101,6 +101,15 @@ def test_sqlite3_rosbag2_of_every_metadata_version_reads(tmp_path, version):
     assert ep.task == (ref.task if version >= 6 else "unknown")  # custom_data arrived in version 6
 
 
+@pytest.mark.parametrize("compression", ["message", "file"])
+def test_a_zstd_compressed_sqlite3_rosbag2_reads(tmp_path, compression):
+    """``ros2 bag record --compression-mode message|file --compression-format zstd``."""
+    ref = read_episode(DATA / "cleaning/scene_3.mcap")
+    bag = write_rosbag2(tmp_path / "bag", ref, storage="sqlite3", compression=compression)
+    assert any(f.suffix == ".zstd" for f in bag.iterdir()) == (compression == "file")
+    assert_same_episode(ref, read_episode(bag))
+
+
 def _cut(ep, lo, hi, cameras):
     import dataclasses
 
