@@ -41,6 +41,8 @@ def add_arguments(p):
     p.add_argument("--encoding-seconds", type=float, default=10.0,
                    help="length of the per-encoding logs (json, cdr, protobuf; default 10 s)")
     p.add_argument("--encodings-only", action="store_true", help="only the per-encoding comparison")
+    p.add_argument("--busy-seconds", type=float, default=120.0,
+                   help="length of the ROS 1 bag with a 1 kHz topic nobody reads (default 120 s)")
     p.add_argument("--containers-only", action="store_true",
                    help="the per-encoding comparison and the same CDR/ROS 1 recording in each container (rosbag2 "
                         "mcap and sqlite3, ROS 1 bag uncompressed, bz2, lz4)")
@@ -384,6 +386,52 @@ def _containers(args, report) -> None:
                    lambda path=path: read_episode(path), extra={"container": name})
             report(f"{name}: labels only", [path], counts["poses"], _size(path),
                    lambda path=path: read_episode(path, topics=LABEL_TOPICS), extra={"container": name})
+        # a ROS 1 bag with a 1 kHz topic that has no role (an IMU): what its index costs
+        path = Path(tmp) / "imu.bag"
+        n = write_ros1_busy_bag(path, seconds=args.busy_seconds)
+        report("ros1 bag + 1 kHz unread topic: labels", [path], n["poses"], _size(path),
+               lambda: read_episode(path, topics=LABEL_TOPICS), extra={"container": "ros1 bag", **n})
+
+        def rosbags_open():
+            from rosbags.rosbag1 import Reader
+
+            with Reader(path):
+                pass
+        report("  the same bag: rosbags Reader.open", [path], n["messages"], _size(path), rosbags_open,
+               extra={"container": "ros1 bag", **n})
+
+
+def write_ros1_busy_bag(path: Path, seconds: float = 120.0) -> dict:
+    """A ROS 1 bag (rosbags' writer, Noetic types) of poses at 200 Hz and sensor_msgs/Imu at 1 kHz; returns counts."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+
+    def header(ns):
+        return T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                        frame_id="base")
+    n_imu, n_pose = int(seconds * 1000), int(seconds * 200)
+    V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    with Writer(path) as wr:
+        ci = wr.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=ts)
+        cp = wr.add_connection("/ee/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        for i in range(n_imu):
+            ns = 10**9 + i * 1_000_000
+            wr.write(ci, ns, ts.serialize_ros1(T["sensor_msgs/msg/Imu"](
+                header=header(ns), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0), orientation_covariance=np.zeros(9),
+                angular_velocity=V3(x=0.0, y=0.0, z=0.1), angular_velocity_covariance=np.zeros(9),
+                linear_acceleration=V3(x=0.0, y=0.0, z=9.81), linear_acceleration_covariance=np.zeros(9)),
+                "sensor_msgs/msg/Imu"))
+            if i % 5 == 0:
+                t = i / 1000
+                wr.write(cp, ns, ts.serialize_ros1(T["geometry_msgs/msg/PoseStamped"](
+                    header=header(ns), pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](x=0.5 + 0.1 * np.sin(t), y=0.0, z=0.3),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
+                    "geometry_msgs/msg/PoseStamped"))
+    return {"messages": n_imu + n_pose, "poses": n_pose, "imu": n_imu}
 
 
 def _write_json(args, results):
