@@ -387,6 +387,10 @@ def test_a_bag_is_known_by_its_content_not_its_name(tmp_path, bags):
     assert recording_kind(renamed) == "ros1"
     ref = read_episode(DATA / "reshelving/demonstration.mcap")
     np.testing.assert_allclose(read_episode(renamed).positions, ref.positions, atol=1e-12)
+    lone = tmp_path / "lone.db3"  # a .db3 without its metadata.yaml: rosbags reads the database alone
+    lone.write_bytes((bags[("sqlite3", "reshelving/demonstration")] / "sqlite3_reshelving_demonstration.db3").read_bytes())
+    assert recording_kind(lone) == "rosbag2-sqlite3"
+    np.testing.assert_allclose(read_episode(lone).positions, ref.positions, atol=1e-12)
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(b"\x00" * 64)
     with pytest.raises(EpisodeError, match="broken.mcap: .*MCAP"):
