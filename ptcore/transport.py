@@ -486,6 +486,27 @@ class PolicyTransport:
         fitted = f", fitted on {len(self.source_)} keypoints" if hasattr(self, "source_") else ""
         return f"PolicyTransport(method={self.method!r}, scale={self.scale}, rotation={self.rotation}{fitted})"
 
+    def suggest_keypoints(self, candidates, k: int, along, criterion: str = "position"):
+        """The k candidate source keypoints (C, d) that most lower the map's integrated posterior
+        variance along the points ``along`` (M, d; the demonstration's positions), chosen greedily
+        with the hyperparameters fixed -> :class:`ptcore.maps.selection.KeypointSuggestion` (the order
+        and the expected std after each addition).
+
+        criterion: ``"position"`` (Var phi, the transported positions' std) or ``"jacobian"``
+        (Var J_phi, on which velocity, orientation, stiffness and damping depend). Needs the exact
+        GP map ("gp", or "auto" below its crossover). See :mod:`ptcore.maps.selection`."""
+        from ptcore.maps.selection import exact_gp, suggest
+
+        self._check_fitted()
+        model = exact_gp(self.residual_)
+        d = self.dim
+        C = as_points("candidates", candidates, dim=d, min_rows=1)
+        X = as_points("along", along, dim=d, min_rows=1)
+        A = self.affine_.A_
+        out = suggest(model, self.affine_(C), self.affine_(X), k, criterion, jacobian_weights=np.sum(A * A, axis=1))
+        out.points = C[out.order]  # the source keypoints, not gamma of them
+        return out
+
 
 _META, _ARRAYS = "map.json", "arrays.npz"
 
