@@ -20,7 +20,8 @@ derivative at a query (``"jacobian"``: ``k(r, c)`` is then the kernel's derivati
 the paper's ``K^10``). Adding the chosen candidate c* borders the Cholesky factor by one row
 ``[w_c*, sqrt(s_c*)]`` (the rank-one update: no refactorisation); its new row of ``L^-1 k(., c)``
 is ``e_c = (k(c*, c) - w_c* . w_c) / sqrt(s_c*)``, and ``C <- C - C[:, c*] e / sqrt(s_c*)``,
-``s <- s - e^2``: O(rows x candidates) per step.
+``s <- s - e^2``: O(rows x candidates) per step (C is kept as C0 minus the steps' outer products,
+and only its column norms, the scores, are updated: one matrix-vector product per step).
 
 The criterion is the integrated posterior variance along the queries:
 
@@ -105,7 +106,7 @@ def _rows(model, uq: np.ndarray, criterion: str, weights: np.ndarray | None):
     ls2 = np.exp(2 * theta[:d])
     if criterion == "position":
         return lambda b: _kernel(theta, uq, b), np.full(len(uq), np.exp(theta[d]))
-    # directions: rows of R = diag(sqrt r) axes^T... as variance_to_base turns them (see module docstring)
+    # the derivative's directions in u: rows of R = diag(sqrt r) axes, as variance_to_base turns them
     axes = model.frame_.axes_
     r = np.ones(d) if weights is None else weights
     R = np.sqrt(r)[:, None] * axes  # (d base, d principal): base direction k of the derivative in u
@@ -114,7 +115,7 @@ def _rows(model, uq: np.ndarray, criterion: str, weights: np.ndarray | None):
     def cross(b):
         k = _kernel(theta, uq, b)  # (M, B)
         dk = -k[:, None, :] * (uq[:, :, None] - b.T[None, :, :]) / ls2[None, :, None]  # (M, d principal, B)
-        return np.einsum("kj,mjb->mkb", R, dk).reshape(len(uq) * d, len(b))
+        return np.matmul(R, dk).reshape(len(uq) * d, len(b))
 
     return cross, np.tile(prior, len(uq))
 
@@ -149,9 +150,11 @@ def suggest(model, candidates: np.ndarray, along: np.ndarray, k: int, criterion:
         W = np.empty((n + k, nc))  # L^-1 k(X, c), one row more per chosen keypoint
         W[:n] = solve_triangular(L, _kernel(theta, X, uc), lower=True, check_finite=False)
         V = solve_triangular(L, cross(X).T, lower=True, check_finite=False)  # (N, R)
-        C = cross(uc) - V.T @ W[:n]  # (R, C) conditional covariances
+        C0 = cross(uc) - V.T @ W[:n]  # (R, C) conditional covariances before any addition
         row_var = row_var - np.sum(V * V, axis=0)
         s = sf2 + noise - np.sum(W[:n] ** 2, axis=0)  # conditional variance of each candidate's observation
+        norm = np.einsum("rc,rc->c", C0, C0)  # sum_r C_rc^2, kept up to date below
+        F = np.empty((k, len(row_var)))  # the rows' new factor entries, one per step: C_t = C0 - F^T W[n:]
         chol = np.zeros((n + k, n + k))
         chol[:n, :n] = L
         per = d if criterion == "jacobian" else 1
@@ -161,7 +164,7 @@ def suggest(model, candidates: np.ndarray, along: np.ndarray, k: int, criterion:
         free = np.ones(nc, dtype=bool)
         gain_var = None
         for t in range(k):
-            score = np.where(free, np.sum(C * C, axis=0) / np.maximum(s, 1e-300), -np.inf)
+            score = np.where(free, np.maximum(norm, 0.0) / np.maximum(s, 1e-300), -np.inf)
             if gain_var is None:
                 gain_var = np.where(free, score, 0.0)
             c = int(np.argmax(score))
@@ -170,9 +173,12 @@ def suggest(model, candidates: np.ndarray, along: np.ndarray, k: int, criterion:
             chol[n + t, : n + t] = W[: n + t, c]
             chol[n + t, n + t] = root
             e = (_kernel(theta, uc[c : c + 1], uc)[0] - W[: n + t, c] @ W[: n + t]) / root
-            f = C[:, c] / root
-            W[n + t] = e
-            C -= np.outer(f, e)
+            f = (C0[:, c] - F[:t].T @ W[n : n + t, c]) / root
+            # |C_t+1[:, j]|^2 = |C_t[:, j]|^2 - 2 e_j (C_t^T f)_j + e_j^2 |f|^2, without forming C_t+1:
+            # one product with C0 per step instead of a rank-one update of the whole (R, C) matrix
+            ctf = C0.T @ f - W[n : n + t].T @ (F[:t] @ f)
+            norm = norm - 2.0 * e * ctf + e * e * (f @ f)
+            W[n + t], F[t] = e, f
             s = s - e * e
             row_var = row_var - f * f
             query_var[t + 1] = np.maximum(row_var, 0.0).reshape(m, per).sum(axis=1)
