@@ -185,6 +185,19 @@ class OnlinePolicy:
         _, jpsi = tp.residual_.mean_and_jacobian(tp.affine_(X))
         return bool(np.all(np.linalg.det(A + jpsi @ A) > 0))
 
+    # ------------------------------------------------------------- where to look next
+    def suggest_keypoints(self, candidates, k: int = 1, phase=None, criterion: str = "position"):
+        """The k candidate source keypoints (C, 3) that most lower the current map's expected
+        uncertainty along the source policy's labels still ahead (phase >= ``phase``; None: all of them)
+        -> :class:`ptcore.maps.selection.KeypointSuggestion` (:meth:`PolicyTransport.suggest_keypoints`
+        on ``transport_``). The keypoint set of :meth:`observe` stays the same: a chosen keypoint joins
+        the map when it is fitted again with it (a new OnlinePolicy)."""
+        X = self.source_policy.X_
+        if phase is not None:
+            ahead = np.asarray(self.source_policy.phases_) >= as_number("phase", phase, lower=-np.inf)
+            X = X[ahead] if ahead.any() else X[-1:]
+        return self.transport_.suggest_keypoints(candidates, k, along=X, criterion=criterion)
+
     # ------------------------------------------------------------- prediction
     def predict(self, x, phase, orientation=None, gripper=None) -> TransportedOutput:
         """The policy at ``t_`` (see :meth:`observe`), like :meth:`ptcore.policy.GPPolicy.predict`:

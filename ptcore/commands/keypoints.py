@@ -1,8 +1,14 @@
-"""``pt keypoints EPISODE.mcap --method apriltag|grid|dino|points``: extract keypoints (in base) from an episode."""
+"""``pt keypoints EPISODE.mcap --method apriltag|grid|dino|points``: extract keypoints (in base) from an episode.
+
+``pt keypoints suggest DEMO.mcap SCENE.mcap --budget K``: which keypoints to observe next
+(:meth:`ptcore.PolicyTransport.suggest_keypoints`). ``suggest`` is a first positional word, not a file:
+``pt keypoints EPISODE ...`` parses exactly as before (a file named ``suggest`` in the working folder
+is still read as an episode)."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +18,7 @@ from ptcore.episodes import read_episode
 from ptcore.keypoints import METHODS, default_method, extract, extract_pair
 
 NAME = "keypoints"
+SUGGEST = "suggest"
 
 
 def _floats(n: int, what: str):
@@ -41,10 +48,13 @@ def _tag_size(text: str):
 
 def add_parser(subparsers):
     p = subparsers.add_parser(
-        NAME, help="extract keypoints (AprilTags, gridded cloud, DINO matches, recorded points) from an episode",
+        NAME, help="extract keypoints (AprilTags, gridded cloud, DINO matches, recorded points) from an episode; "
+                   "'pt keypoints suggest DEMO SCENE --budget K': which to observe next",
         description="Print the keypoints of EPISODE (ids, x y z in base) and optionally write them as JSON "
                     "{ids, points, frame_id, source}. With --target, the keypoints of both episodes, paired "
-                    "(same count and order). See docs/keypoints.md.")
+                    "(same count and order). See docs/keypoints.md. "
+                    "'pt keypoints suggest DEMO SCENE --budget K': the keypoints that most lower the transported "
+                    "policy's uncertainty (see pt keypoints suggest --help, docs/selection.md).")
     p.add_argument("episode", type=Path, metavar="EPISODE.mcap")
     p.add_argument("--method", choices=sorted(METHODS), default=None,
                    help="extractor (default: the task's recipe, ptcore.tasks; else by what the episode observed)")
@@ -83,7 +93,50 @@ def add_parser(subparsers):
     g.add_argument("--layer", type=int, default=None, help="ViT block whose features are used (default -1 = last)")
     g.add_argument("--facet", choices=("key", "query", "value", "token"), default=None, help="(default key)")
     p.set_defaults(func=run)
+    _add_suggest(p)
     return p
+
+
+def _add_suggest(p) -> None:
+    """``suggest`` as a first positional word: a parser of its own, dispatched to before ``EPISODE`` is read."""
+    sp = type(p)(prog=f"{p.prog} {SUGGEST}", description=(
+        "Fit the map on START well-spread keypoints of the pair (as if only those had been observed in the "
+        "scene), then choose the BUDGET other keypoints that most lower the map's expected uncertainty along "
+        "the demonstration's positions, greedily, the map's hyperparameters fixed. Prints the order (ids) "
+        "and the expected std after each addition. See docs/selection.md."))
+    sp.add_argument("demo", type=Path, metavar="DEMO.mcap", help="demonstration episode")
+    sp.add_argument("scene", type=Path, metavar="SCENE.mcap", help="scene episode")
+    sp.add_argument("--budget", type=int, required=True, metavar="K", help="how many keypoints to choose")
+    sp.add_argument("--start", type=int, default=16, metavar="N",
+                    help="keypoints observed already: the N best spread of the pair (farthest points; default 16)")
+    sp.add_argument("--observed", default=None, metavar="ID,ID,...",
+                    help="the ids of the keypoints observed already (instead of --start)")
+    sp.add_argument("--criterion", choices=("position", "jacobian"), default="position",
+                    help="lower the transported positions' variance (default) or the Jacobian's (orientation, "
+                         "stiffness and damping follow J)")
+    sp.add_argument("--task", metavar="NAME_OR_FILE.toml", help="the task whose keypoint recipe and map apply")
+    sp.add_argument("--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)")
+    sp.add_argument("--keypoints", default="auto", help="keypoint extractor (default auto: the task's recipe)")
+    sp.add_argument("--keypoint-option", "-K", action="append", default=[], metavar="KEY=VALUE", help="extractor option")
+    sp.add_argument("--method", default=None, help="transport map: gp or auto (default: the task's)")
+    sp.add_argument("--map-option", "-M", action="append", default=[], metavar="KEY=VALUE", help="map option")
+    sp.add_argument("--json", type=Path, metavar="FILE", help="write the suggestion as JSON")
+    sp.add_argument("--rerun", type=Path, metavar="FILE.rrd",
+                    help="write a Rerun view: candidates coloured by their expected reduction, the chosen ones "
+                         "numbered, the std band before and after")
+    sp.add_argument("--quiet", action="store_true", help="do not print the table")
+    sp.add_argument("--overwrite", action="store_true", help="replace --json / --rerun files that exist")
+    sp.set_defaults(func=run_suggest)
+    base = type(p)
+
+    class _KeypointsParser(base):
+        def parse_known_args(self, args=None, namespace=None):
+            args = list(sys.argv[1:] if args is None else args)
+            if args and args[0] == SUGGEST and not Path(SUGGEST).exists():
+                return sp.parse_known_args(args[1:], namespace)
+            return super().parse_known_args(args, namespace)
+
+    p.__class__ = _KeypointsParser
 
 
 def _index(text: str):
@@ -184,3 +237,95 @@ def run(args) -> int:
     if args.json:
         _write_json(outputs, args.json, kp, args.episode, "--json")
     return 0
+
+
+def run_suggest(args) -> int:
+    """``pt keypoints suggest DEMO SCENE --budget K``."""
+    import json
+
+    from ptcore import tasks
+    from ptcore.commands._outputs import guard, run_inputs
+    from ptcore.commands._pipeline_args import _kv
+    from ptcore.maps.selection import farthest_points
+    from ptcore.pipeline import PipelineConfig, stages
+
+    for path in (args.demo, args.scene):
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no such episode file")
+    if args.budget < 1:
+        raise ValueError(f"--budget: expected an integer >= 1, got {args.budget}")
+    if args.observed is None and args.start < 1:
+        raise ValueError(f"--start: expected an integer >= 1, got {args.start}")
+    outputs = guard([args.demo, args.scene, *run_inputs(args)],
+                    [(args.json, "file", "--json"), (args.rerun, "file", "--rerun")], args.overwrite)
+    config = PipelineConfig(keypoints=args.keypoints, keypoint_options=dict(_kv(t) for t in args.keypoint_option),
+                            method=args.method, map_options=dict(_kv(t) for t in args.map_option), task=args.task,
+                            profile=str(Path(args.profile).resolve()) if args.profile else None)
+    d_ep, s_ep = stages.ingest(args.demo, config), stages.ingest(args.scene, config)
+    task = tasks.resolve(config.task, d_ep.task if d_ep.task not in ("", tasks.UNKNOWN) else s_ep.task)
+    config = config.for_task(task)
+    if d_ep.positions is None:
+        raise ValueError(f"{args.demo}: /ee/pose: the demonstration has no positions to lower the uncertainty along")
+    paired = stages.pair(stages.keypoints(d_ep, config, task), stages.keypoints(s_ep, config, task), config)
+    S, T, ids = paired.source.points, paired.target.points, list(paired.source.ids)
+    if args.observed is not None:
+        names = [v.strip() for v in args.observed.split(",") if v.strip()]
+        by_id = {str(i): j for j, i in enumerate(ids)}
+        missing = [v for v in names if v not in by_id]
+        if missing or not names:
+            raise ValueError(f"--observed: {', '.join(missing) or 'no ids'}: not keypoint ids of the pair "
+                             f"({len(ids)} keypoints, ids {ids[0]} .. {ids[-1]})")
+        start = np.array(sorted({by_id[v] for v in names}))
+    else:
+        if args.start >= len(S):
+            raise ValueError(f"--start: {args.start} keypoints observed leaves no candidates (the pair has {len(S)})")
+        start = farthest_points(S, args.start)
+    rest = np.setdiff1d(np.arange(len(S)), start)
+    if args.budget > len(rest):
+        raise ValueError(f"--budget: {args.budget} keypoints asked for, but there are only {len(rest)} candidates")
+    mc = config.map_config()
+    from ptcore import PolicyTransport
+
+    tp = PolicyTransport(method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"],
+                         **mc["options"]).fit(S[start], T[start])
+    try:
+        out = tp.suggest_keypoints(S[rest], args.budget, along=d_ep.positions, criterion=args.criterion)
+    except ValueError as exc:
+        if str(exc).startswith("method:"):
+            raise ValueError(f"--method: {str(exc)[len('method: '):]}") from None
+        raise
+    chosen = [ids[rest[i]] for i in out.order]
+    unit, scale = ("mm", 1e3) if args.criterion == "position" else ("", 1.0)
+    if not args.quiet:
+        print(f"# {len(start)} keypoints observed, {len(rest)} candidates, {len(d_ep.positions)} demonstration "
+              f"positions; criterion {args.criterion}, expected RMS std {scale * out.std[0]:.4g} {unit} before")
+        print(f"{'#':>3}  {'id':>8}  {'x':>9} {'y':>9} {'z':>9}  {'expected std':>12}")
+        for i, (kid, p) in enumerate(zip(chosen, out.points)):
+            print(f"{i + 1:>3}  {str(kid):>8}  {p[0]:9.4f} {p[1]:9.4f} {p[2]:9.4f}  {scale * out.std[i + 1]:10.4g} {unit}")
+    if args.json:
+        data = {"demo": str(args.demo), "scene": str(args.scene), "task": task.name, "criterion": args.criterion,
+                "observed": [ids[i] for i in start], "chosen": chosen, "points": out.points.tolist(),
+                "expected_std": out.std.tolist(), "expected_std_unit": "m" if args.criterion == "position" else "1",
+                "candidates": [ids[i] for i in rest], "gain": out.gain.tolist(),
+                "lengthscale": _lengthscale(tp)}
+        with outputs.file(args.json, option="--json") as tmp:
+            tmp.write_text(json.dumps(_jsonable(data), indent=1) + "\n")
+    if args.rerun:
+        from ptcore.viz.rerun_log import RerunSink, recording
+        from ptcore.viz.suggestion import log_suggestion
+
+        with recording(RerunSink.from_args(path=args.rerun)) as rec:
+            log_suggestion(rec, out, S[rest], S[start], d_ep.positions, unit="mm" if args.criterion == "position" else "")
+    return 0
+
+
+def _lengthscale(tp) -> list[float]:
+    from ptcore.maps.selection import exact_gp
+
+    return exact_gp(tp.residual_).lengthscale_.tolist()
+
+
+def _jsonable(v):
+    from ptcore.io import jsonable
+
+    return jsonable(v)
