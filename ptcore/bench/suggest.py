@@ -142,7 +142,7 @@ def orders_for(case, seeds: int) -> dict[str, list[np.ndarray]]:
     else:
         out["uniform"] = [farthest_points(S, n)]
     out["random"] = [np.r_[start, np.random.default_rng(s).permutation(rest)] for s in range(seeds)]
-    out["_expected_std"] = sug.std
+    out["_expected_std"] = sug.query_std.mean(axis=1)  # the mean over the labels, as the transported std is shown
     return out
 
 
@@ -261,7 +261,7 @@ def plot_family(results: list[dict], path: Path, tol: float) -> None:
             axes[2, j].semilogy(n, np.maximum(1e3 * np.array(curve["fixed_error"]), 1e-4), color=colours[name], label=name)
             axes[3, j].semilogy(n, np.maximum(1e3 * np.array(curve["own_gamma_error"]), 1e-4), color=colours[name])
             axes[4, j].plot(n, 1e3 * np.array(curve["refit_std"]), color=colours[name], label=name)
-        axes[4, j].plot(n, 1e3 * np.array(res["expected_std"]), "k--", lw=1, label="expected RMS std (suggest)")
+        axes[4, j].plot(n, 1e3 * np.array(res["expected_std"]), "k--", lw=1, label="expected mean std (suggest)")
         for i in (0, 1, 2, 3):
             axes[i, j].axhline(1e3 * res["tol"], color="k", lw=0.6)
         axes[0, j].set_title(res["name"], fontsize=9)
@@ -275,7 +275,7 @@ def plot_family(results: list[dict], path: Path, tol: float) -> None:
     axes[0, 0].legend(fontsize=7)
     axes[4, 0].legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90 if cols <= 4 else 60)
     plt.close(fig)
 
 
