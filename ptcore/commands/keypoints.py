@@ -295,13 +295,13 @@ def run_suggest(args) -> int:
             raise ValueError(f"--method: {str(exc)[len('method: '):]}") from None
         raise
     chosen = [ids[rest[i]] for i in out.order]
-    unit, scale = ("mm", 1e3) if args.criterion == "position" else ("", 1.0)
+    unit, scale = (" mm", 1e3) if args.criterion == "position" else ("", 1.0)
     if not args.quiet:
         print(f"# {len(start)} keypoints observed, {len(rest)} candidates, {len(d_ep.positions)} demonstration "
-              f"positions; criterion {args.criterion}, expected RMS std {scale * out.std[0]:.4g} {unit} before")
+              f"positions; criterion {args.criterion}, expected RMS std {scale * out.std[0]:.4g}{unit} before")
         print(f"{'#':>3}  {'id':>8}  {'x':>9} {'y':>9} {'z':>9}  {'expected std':>12}")
         for i, (kid, p) in enumerate(zip(chosen, out.points)):
-            print(f"{i + 1:>3}  {str(kid):>8}  {p[0]:9.4f} {p[1]:9.4f} {p[2]:9.4f}  {scale * out.std[i + 1]:10.4g} {unit}")
+            print(f"{i + 1:>3}  {str(kid):>8}  {p[0]:9.4f} {p[1]:9.4f} {p[2]:9.4f}  {scale * out.std[i + 1]:10.4g}{unit}")
     if args.json:
         data = {"demo": str(args.demo), "scene": str(args.scene), "task": task.name, "criterion": args.criterion,
                 "observed": [ids[i] for i in start], "chosen": chosen, "points": out.points.tolist(),
