@@ -153,3 +153,24 @@ def test_expected_std_on_the_real_cleaning_grid(reference_dir, criterion):
     # the demonstration's approach runs 0.5 m above the surface, where no surface keypoint lowers the
     # std (it stays the prior's there): the RMS falls, but not by half
     assert np.all(np.diff(out.std) <= 0) and out.std[30] < out.std[0]
+
+
+def test_farthest_points_and_the_benchmarks_reach():
+    from ptcore.bench.suggest import n_grid, reach
+    from ptcore.maps.selection import farthest_points
+
+    u, v = np.meshgrid(np.arange(5.0), np.arange(5.0))
+    P = np.column_stack([u.ravel(), v.ravel()])
+    order = farthest_points(P, 25)
+    assert order[0] == 12 and set(order[1:5].tolist()) == {0, 4, 20, 24}  # the centre, then the corners
+    np.testing.assert_array_equal(farthest_points(P, 7), order[:7])
+    assert sorted(order.tolist()) == list(range(25))
+    with pytest.raises(ValueError, match="^n: 26 points asked for"):
+        farthest_points(P, 26)
+    grid = np.array([16, 17, 18, 19, 20])
+    # the smallest n from which the error stays below the tolerance (a dip below it at 17 does not count)
+    assert reach(grid, [2.0, 0.5, 1.5, 0.9, 0.0], 1.0) == 19
+    assert reach(grid, [0.1, 0.1, 0.1, 0.1, 0.0], 1.0) == 16
+    assert reach(grid, [2.0, 2.0, 2.0, 2.0, 2.0], 1.0) is None
+    g = n_grid(16, 400)
+    assert g[0] == 16 and g[-1] == 400 and np.all(np.diff(g) > 0) and 64 in g and 65 not in g
