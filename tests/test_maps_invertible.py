@@ -88,6 +88,33 @@ def test_check_points_are_points_where_the_constraint_must_hold_too(cases):
     PolicyTransport(method="lwt").fit(case["source"], case["target"], check_points=case["demo"])  # no constraint: ignored
 
 
+@pytest.mark.parametrize("method", ["gp", "svgp"])
+def test_a_warm_refit_keeps_the_constraint_and_carries_the_check_points(cases, method, tmp_path):
+    """A map constrained at the fit stays constrained through a warm refit: the steps are fitted again
+    (the kernel kept) and the check points given with the fit move with gamma; a rigid motion of the
+    targets moves the map rigidly; saved and loaded, the refit is the same."""
+    case = cases[9]
+    tp = PolicyTransport(method=method).fit(case["source"], case["target"], check_points=case["demo"])
+    assert tp.residual_.constrained_
+    a = np.deg2rad(20.0)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    t = np.array([3.0, -2.0])
+    new = tp.copy().refit(case["target"] @ R.T + t)
+    steps = new.residual_.steps_
+    assert steps is not tp.residual_.steps_ and new.residual_.constrained_
+    np.testing.assert_allclose(steps.extra_points_, new.affine_(case["demo"]), atol=1e-9)
+    # to round-off through the steps' solves (the SVGP's ELBO-optimum response: 2e-6 of a 30-unit scene)
+    np.testing.assert_allclose(new.predict(case["demo"]), tp.predict(case["demo"]) @ R.T + t, rtol=0,
+                               atol=1e-7 if method == "gp" else 1e-5)
+    out = new.transport(case["demo"], velocities=np.gradient(case["demo"], axis=0))
+    assert out.det_positive_fraction == 1.0 and out.jacobian_det.min() > 0
+    wobbled = new.copy().refit(case["target"] + np.random.default_rng(0).normal(0.0, 0.3, case["target"].shape))
+    assert wobbled.transport(case["demo"]).jacobian_det.min() > 0  # each step's det >= min_det, the product > 0
+    back = PolicyTransport.load(tp.save(tmp_path / "m"))
+    np.testing.assert_allclose(back.refit(case["target"] @ R.T + t).predict(case["demo"]), new.predict(case["demo"]),
+                               rtol=0, atol=1e-12)
+
+
 def test_largest_step_keeps_the_det_above_its_bound():
     jac = np.array([[[-2.0, 0.0], [0.0, 0.0]], [[0.5, 0.0], [0.0, 0.5]]])
     lam, det = largest_step(jac, 0.1)  # det(I + lam J) = 1 - 2 lam on the first point: >= 0.1 up to 0.45

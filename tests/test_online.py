@@ -435,21 +435,60 @@ def test_bench_online_reports_every_field(tmp_path, capsys):
         bench.run(args)
 
 
-def test_a_constrained_residual_is_not_warm_refitted(reshelving):
-    """A residual made a composition of invertibility steps (``constrained_``) is more than alpha: the
-    refit refuses it, and the Newton evaluations go through its predict / jacobian."""
-    tp = reshelving["map"].copy()
+@pytest.fixture(scope="module")
+def constrained():
+    """The sample dressing pair whose GP folds at the fit (scene 4): the map is a composition of
+    invertibility steps (``constrained_``)."""
+    config = PipelineConfig()
+    demo = stages.ingest(DATA / "dressing" / "demonstration.mcap", config)
+    target = stages.ingest(DATA / "dressing" / "scene_4.mcap", config)
+    task = tasks.resolve(None, demo.task)
+    config = config.for_task(task)
+    paired = stages.pair(stages.keypoints(demo, config, task), stages.keypoints(target, config, task), config)
+    tp = stages.fit(paired, config, None, False, task.name).map
+    assert tp.residual_.model_.constrained_
+    return dict(map=tp, source=GPPolicy(**config.policy_options).fit_episode(demo))
+
+
+def _check_dets(tp):
+    """det(I + J_psi) of a map's residual on its own check points (the keypoints' grid, the labels)."""
+    from ptcore.maps.invertible import check_points
+
     model = tp.residual_.model_
-    model.constrained_ = True
-    try:
-        with pytest.raises(ValueError, match="^refit: this map's residual is constrained"):
-            tp.refit(tp.target_ + 0.001)
-        x = tp.target_[:3] + 0.01
-        mean, jac = model.mean_and_jacobian(x)
-        np.testing.assert_array_equal(mean, model.predict(x))
-        np.testing.assert_array_equal(jac, model.jacobian(x))
-    finally:
-        del model.constrained_
+    d = model.train_u_.shape[1]
+    points = check_points(model.frame_, model.train_u_, np.exp(model.theta_[:d]))
+    if model.steps_.extra_points_ is not None:
+        points = np.vstack([points, model.steps_.extra_points_])
+    return np.linalg.det(np.eye(d) + model.jacobian(points))
+
+
+def test_a_constrained_map_is_warm_refitted_with_its_constraint(constrained):
+    """A residual made a composition of invertibility steps at the fit keeps the constraint through
+    warm refits: the steps are fitted again on the new keypoints (kernel kept), the map does not fold
+    on the check points moved with them; back to the fitted keypoints it is the fitted map; a
+    translation of every keypoint translates the map; the online policy accepts the refits."""
+    tp, src = constrained["map"], constrained["source"]
+    model = tp.residual_.model_
+    assert _check_dets(tp).min() > 0
+    rng = np.random.default_rng(3)
+    x = np.vstack([src.X_[::25], tp.source_ + rng.normal(0.0, 0.02, tp.source_.shape)])
+    back = tp.copy().refit(tp.target_)
+    np.testing.assert_array_equal(back.predict(x), tp.predict(x))
+    np.testing.assert_array_equal(back.jacobian(x), tp.jacobian(x))
+    shift = np.array([0.03, -0.01, 0.005])
+    moved_map = tp.copy().refit(tp.target_ + shift)
+    np.testing.assert_allclose(moved_map.predict(x), tp.predict(x) + shift, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(moved_map.jacobian(x), tp.jacobian(x), rtol=0, atol=1e-8)
+    new = tp.copy().refit(moved(tp.target_, deg=3.0, wobble=0.003))
+    m = new.residual_.model_
+    assert m.refit_kept_factor_ and m.refit_constrained_ and m.steps_ is not model.steps_
+    dets = _check_dets(new)
+    assert dets.min() > 0 and new.constraint_.startswith(("constrained: ", "no fold"))
+    assert model.steps_.lam_[0] < 1.0 and tp.residual_.model_ is model  # the original map is left alone
+    op = OnlinePolicy(src, tp.source_, tp, blend_time=0.05)
+    for k in range(1, 4):
+        op.observe(0.05 * k, moved(tp.target_, deg=k, shift=(0.01 * k, 0.0, 0.0)))
+    assert len(op.updates_) == 3 and op.n_rejected_ == 0
 
 
 # ------------------------------------------------------------------------------------------ recorded stream

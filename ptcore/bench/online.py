@@ -29,7 +29,9 @@ HELP = "online re-transport latency: keypoint update (warm refit + first query) 
 
 def add_arguments(p):
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
-    p.add_argument("--tasks", nargs="*", default=None, help="default: reshelving dressing cleaning")
+    p.add_argument("--tasks", nargs="*", default=None,
+                   help="default: reshelving dressing cleaning dressing:4 (NAME:K: scene_K instead of --scene; "
+                        "dressing's scene_4 map is constrained to invertible steps at its fit, which every refit redoes)")
     p.add_argument("--scene", type=int, default=1, help="scene_<k>.mcap of each task (the first target)")
     p.add_argument("--updates", type=int, default=60, help="keypoint observations per task")
     p.add_argument("--queries", type=int, default=300, help="timed single queries per task")
@@ -78,13 +80,15 @@ def _stats(seconds: list[float]) -> dict:
     return {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms), "n": len(ms)}
 
 
-def measure(data: Path, task_name: str, args) -> dict:
+def measure(data: Path, task_name: str, args, scene: int | None = None) -> dict:
     from ptcore._threads import single_threaded
     from ptcore.online import OnlinePolicy
     from ptcore.policy import TransportedPolicy
 
-    demo, paired, fitted, source = _pair(data, task_name, args.scene)
+    scene = args.scene if scene is None else scene
+    demo, paired, fitted, source = _pair(data, task_name, scene)
     tp = fitted.map
+    constrained_at_fit = tp.constraint_.startswith("constrained")
     rng = np.random.default_rng(args.seed)
     push = TransportedPolicy(source, tp)
     X = tp.predict(demo.positions)
@@ -132,6 +136,7 @@ def measure(data: Path, task_name: str, args) -> dict:
         "query": _stats(queries), "source_query": _stats(source_queries),
         "n_rejected": int(online.n_rejected_), "fit_seconds": float(fitted.fit_seconds),
         "keypoint_rmse_median_mm": float(1e3 * np.nanmedian(rmse)),
+        "scene": int(scene), "constrained": bool(constrained_at_fit), "constraint": tp.constraint_,
     }
 
 
@@ -141,13 +146,15 @@ def _three(st: dict) -> str:
 
 def format_table(rows: list[dict]) -> str:
     head = ("| task | keypoints | map | update median / min / max (ms) | of which refit, median (ms) | "
-            "push-forward query median / min / max (ms) | source GPPolicy query median (ms) | keypoint RMSE (mm) | rejected |")
-    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
+            "push-forward query median / min / max (ms) | source GPPolicy query median (ms) | keypoint RMSE (mm) | rejected | "
+            "scene | map at fit |")
+    lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['n_keypoints']} | {r['method']} | {_three(r['update'])} | "
             f"{r['refit']['median_ms']:.2f} | {_three(r['query'])} | "
-            f"{r['source_query']['median_ms']:.2f} | {r['keypoint_rmse_median_mm']:.2f} | {r['n_rejected']} |")
+            f"{r['source_query']['median_ms']:.2f} | {r['keypoint_rmse_median_mm']:.2f} | {r['n_rejected']} | "
+            f"scene_{r['scene']} | {'constrained (steps refitted)' if r['constrained'] else 'no fold'} |")
     return "\n".join(lines)
 
 
@@ -161,10 +168,15 @@ def run(args) -> int:
         raise OutputExistsError(f"{args.json}: exists; pass --overwrite to replace it")
     print_machine()
     load = list(print_load())
-    names = args.tasks or ["reshelving", "dressing", "cleaning"]
+    names = args.tasks or ["reshelving", "dressing", "cleaning", "dressing:4"]
     rows = []
-    for name in names:
-        row = measure(args.data, name, args)
+    for spec in names:
+        name, _, k = spec.partition(":")
+        try:
+            scene = int(k) if k else None
+        except ValueError:
+            raise ValueError(f"--tasks: {spec!r}: expected NAME or NAME:SCENE_NUMBER") from None
+        row = measure(args.data, name, args, scene)
         rows.append(row)
         print(f"{name}: {row['n_keypoints']} keypoints ({row['method']}), update median {row['update']['median_ms']:.2f} ms "
               f"max {row['update']['max_ms']:.2f} ms, push-forward query median {row['query']['median_ms']:.2f} ms", flush=True)

@@ -256,12 +256,11 @@ class ExactGPResidual(ResidualModel):
         d = inputs.shape[1]
         points = grid_check_points(self.frame_, self.train_u_, np.exp(self.theta_[:d]))
         if extra is not None:
-            points = np.vstack([points, check_query(extra, d, "check_points")])
-
+            extra = check_query(extra, d, "check_points")
         self.steps_ = InvertibleSteps(self.frame_, self.theta_[:d], self.theta_[d], self.theta_[d + 1], self.y_scale_,
                                       as_number("min_det", self.min_det), seed=self.seed).fit(
-            self._plain_mean_and_jacobian, inputs, targets, points)
-        self.constrained_ = self.steps_.constrained
+            self._plain_mean_and_jacobian, inputs, targets, points, extra)
+        self.constrained_ = self.refit_constrained_ = self.steps_.constrained
         self.constraint_ = self.steps_.describe()
 
     def _subsample_size(self, n: int) -> int | None:
@@ -282,12 +281,16 @@ class ExactGPResidual(ResidualModel):
         unchanged: the refit is one triangular solve, O(N^2 d). Otherwise (no motion, the identity
         frame of ``normalize=False``, or inputs that the motion does not explain) the kernel
         matrix is rebuilt and factorised, O(N^3). A model fitted on a degenerate residual (psi = 0,
-        a rigid motion) keeps its vanishing prior."""
+        a rigid motion) keeps its vanishing prior.
+
+        The invertibility constraint is kept: where it acted at the fit (``constrained_``; then
+        ``refit_constrained_`` stays True), every refit fits the steps again on the new keypoints
+        with the kernel kept (:meth:`InvertibleSteps.refit`), on the check points moved with them,
+        so the refitted map does not fold on them either (dressing's 48 keypoints: ~10-20 ms). A map
+        that did not fold at the fit is refitted as the GP alone (one solve; the online policy
+        rejects a refit that folds on its labels)."""
         check_fitted(self, "alpha_")
         inputs, targets = check_training(inputs, targets)
-        if getattr(self, "constrained_", False):  # psi is a composition of invertibility steps, not alpha alone
-            raise ValueError("refit: this map's residual is constrained to invertible steps (invertible=True folded "
-                             "at fit), which a warm refit does not redo; fit a new map")
         if inputs.shape != self.train_u_.shape:
             raise ValueError(f"inputs: {inputs.shape[0]} points of dimension {inputs.shape[1]}, the model was "
                              f"fitted on {self.train_u_.shape[0]} of dimension {self.train_u_.shape[1]}")
@@ -307,6 +310,14 @@ class ExactGPResidual(ResidualModel):
         self.chol_, self.alpha_ = chol, alpha
         self.log_marginal_likelihood_ = self._lml(z)
         self.refit_kept_factor_ = keep
+        steps = getattr(self, "steps_", None)
+        if steps is not None and getattr(self, "refit_constrained_", steps.constrained):
+            d = inputs.shape[1]
+            with single_threaded():
+                points = grid_check_points(self.frame_, self.train_u_, np.exp(self.theta_[:d]))
+                self.steps_ = steps.refit(self.frame_, self._plain_mean_and_jacobian, inputs, targets, points, motion)
+            self.constrained_ = self.steps_.constrained
+            self.constraint_ = self.steps_.describe()
         return self
 
     def mean_and_jacobian(self, x: np.ndarray):

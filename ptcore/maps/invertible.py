@@ -19,6 +19,11 @@ points carried through the steps so far. The composition's det J on the check po
 of the steps' dets: positive by construction. The steps stop at the first full step (``lam_k = 1``),
 after :data:`MAX_STEPS`, or when a step can no longer move (``lam_k`` < 1e-3).
 
+A warm refit (:meth:`InvertibleSteps.refit`, the residuals' ``refit``) keeps the constraint: the
+model's weights are solved again for the new keypoints and the steps fitted again on them with the
+same kernel, on the check points moved with the keypoints (no fold on the check points, before or
+after a refit).
+
 Uncertainty: the posterior std, Jacobian variance and samples are the first model's (its posterior
 over the whole residual given the keypoints); the steps change the mean only.
 """
@@ -115,9 +120,14 @@ class InvertibleSteps:
     def constrained(self) -> bool:
         return bool(self.lam_[0] < 1.0)
 
-    def fit(self, first, inputs: np.ndarray, targets: np.ndarray, points: np.ndarray) -> "InvertibleSteps":
+    def fit(self, first, inputs: np.ndarray, targets: np.ndarray, points: np.ndarray,
+            extra_points: np.ndarray | None = None) -> "InvertibleSteps":
         """first(x) -> (mean (M, d), jac (M, d, d)) of the fitted model in base units; inputs, targets
-        (N, d) its training data (targets the residual); points (P, d) the check points."""
+        (N, d) its training data (targets the residual); points (P, d) the check points of the
+        keypoints' grid, extra_points (Q, d) those given with the fit (the labels), kept for a refit."""
+        self.extra_points_ = None if extra_points is None else np.asarray(extra_points, dtype=np.float64)
+        if self.extra_points_ is not None:
+            points = np.vstack([points, self.extra_points_])
         goal = inputs + targets
         mean_p, jac_p = first(points)
         lam, det = largest_step(jac_p, self.min_det)
@@ -158,6 +168,21 @@ class InvertibleSteps:
         self.keypoint_rmse_after_ = _rmse(x, goal)
         return self
 
+    def refit(self, frame: PrincipalFrame, first, inputs: np.ndarray, targets: np.ndarray, points: np.ndarray,
+              motion=None) -> "InvertibleSteps":
+        """The same constraint (kernel, min_det, max_steps, seed) fitted again for a warm refit of the
+        model -> a new InvertibleSteps (self unchanged). frame: the model's input frame after the
+        refit; first, inputs, targets, points as in :meth:`fit` (points: the grid of the moved
+        keypoints); motion (M, a, b), x -> M (x - a) + b, the similarity that carried the previous
+        inputs to these (None: not moved), which carries the fit's extra check points along."""
+        extra = getattr(self, "extra_points_", None)
+        if extra is not None and motion is not None:
+            M, a, b = (np.asarray(v, dtype=np.float64) for v in motion)
+            extra = (extra - a) @ M.T + b
+        steps = InvertibleSteps(frame, self.log_lengthscale, self.log_signal_var, self.log_noise_var, self.y_scale,
+                                self.min_det, self.max_steps, self.seed)
+        return steps.fit(first, inputs, targets, points, extra)
+
     def _fit_step(self, x, r):
         u = self.frame(x)
         # the first model's flat axes stay flat while the moved keypoints still barely spread along
@@ -180,13 +205,12 @@ class InvertibleSteps:
         mean = (ks @ alpha) * self.y_scale
         if not jac:
             return mean, None
-        out = np.empty((len(x), x.shape[1], x.shape[1]))
-        rows = max(1, int(2**27 // (8 * len(u_train) * x.shape[1])))
-        for i in range(0, len(x), rows):
-            s = slice(i, i + rows)
-            dk = -ks[s, :, None] * (u[s, None, :] - u_train[None, :, :]) / ls**2
-            out[s] = self.frame.jacobian_to_base(np.einsum("mnk,ni->mik", dk, alpha), self.y_scale)
-        return mean, out
+        # sum_n dk_mn/du_k a_ni = -(u_mk (K a)_mi - (K (u_k a_i))_m) / l_k^2: two products, no (M, N, d)
+        # array (the exact GP's mean_and_jacobian)
+        n, d = u_train.shape
+        kua = (ks @ (alpha[:, :, None] * u_train[:, None, :]).reshape(n, -1)).reshape(len(x), -1, d)
+        jac_u = -(u[:, None, :] * (ks @ alpha)[:, :, None] - kua) / ls**2
+        return mean, self.frame.jacobian_to_base(jac_u, self.y_scale)
 
     def compose(self, x: np.ndarray, first, with_jacobian: bool):
         """x (M, d), first(x) -> (mean, jac or None) of the fitted model -> (psi (M, d), J_psi or None)."""
@@ -214,6 +238,8 @@ class InvertibleSteps:
         arrays = {"lam": np.asarray(self.lam_), "kernel": np.r_[self.log_lengthscale, self.log_signal_var, self.log_noise_var]}
         for k, (u, a) in enumerate(zip(self.step_u_, self.step_alpha_)):
             arrays[f"u{k}"], arrays[f"alpha{k}"] = u, a
+        if getattr(self, "extra_points_", None) is not None:
+            arrays["extra_points"] = self.extra_points_
         params = {"y_scale": self.y_scale, "min_det": self.min_det, "max_steps": self.max_steps, "seed": self.seed,
                   "min_det_fitted": self.min_det_, "n_check": self.n_check_, "stopped": self.stopped_,
                   "keypoint_rmse_before": self.keypoint_rmse_before_, "keypoint_rmse_after": self.keypoint_rmse_after_}
@@ -232,6 +258,8 @@ class InvertibleSteps:
         steps.min_det_, steps.n_check_, steps.stopped_ = float(params["min_det_fitted"]), int(params["n_check"]), params["stopped"]
         steps.keypoint_rmse_before_ = float(params["keypoint_rmse_before"])
         steps.keypoint_rmse_after_ = float(params["keypoint_rmse_after"])
+        extra = arrays.get("extra_points")  # absent in a state saved before refits redid the steps
+        steps.extra_points_ = None if extra is None else np.asarray(extra, dtype=np.float64)
         return steps
 
 

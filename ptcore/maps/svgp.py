@@ -167,14 +167,12 @@ class SVGPResidual(ResidualModel):
         if self.invertible and not degenerate:
             with single_threaded():
                 points = grid_check_points(self.frame_, xs, self.lengthscale_)
-                if check_points is not None:
-                    points = np.vstack([points, check_query(check_points, d, "check_points")])
-
+                extra = None if check_points is None else check_query(check_points, d, "check_points")
                 self.steps_ = InvertibleSteps(  # mean_and_jacobian is the SVGP's own until constrained_ is set
                     self.frame_, np.log(self.lengthscale_), np.log(self.outputscale_), np.log(self.noise_), self.y_scale_,
                     float(self.min_det), seed=int(self.seed),
-                ).fit(self.mean_and_jacobian, x, y, points)
-            self.constrained_ = self.steps_.constrained
+                ).fit(self.mean_and_jacobian, x, y, points, extra)
+            self.constrained_ = self.refit_constrained_ = self.steps_.constrained
             self.constraint_ = self.steps_.describe()
         return self
 
@@ -318,9 +316,6 @@ class SVGPResidual(ResidualModel):
         :meth:`ResidualModel.refit`), so K_ZX and P are unchanged: the refit is one (M, N) product."""
         check_fitted(self, "chol_")
         x, y = check_training(inputs, targets)
-        if getattr(self, "constrained_", False):  # psi is a composition of invertibility steps, not alpha alone
-            raise ValueError("refit: this map's residual is constrained to invertible steps (invertible=True folded "
-                             "at fit), which a warm refit does not redo; fit a new map")
         if getattr(self, "train_x_", None) is None:
             raise ValueError("svgp: refit needs the training inputs, which this saved model does not hold (fit it again)")
         if x.shape != self.train_x_.shape:
@@ -341,6 +336,15 @@ class SVGPResidual(ResidualModel):
         self.frame_, self.x_scale_ = frame, frame.scale_
         self.q_mean_, self.train_x_, self.train_y_ = q_mean, xs, ys
         self._response = (xs, p_new)
+        steps = getattr(self, "steps_", None)
+        if steps is not None and getattr(self, "refit_constrained_", steps.constrained):
+            # the invertibility constraint kept: its steps fitted again (ExactGPResidual.refit)
+            self.constrained_ = False  # mean_and_jacobian: the SVGP's own while the steps are fitted
+            with single_threaded():
+                points = grid_check_points(self.frame_, xs, self.lengthscale_)
+                self.steps_ = steps.refit(self.frame_, self.mean_and_jacobian, x, y, points, motion)
+            self.constrained_ = self.steps_.constrained
+            self.constraint_ = self.steps_.describe()
         return self
 
     def _optimal_response(self, xs: np.ndarray) -> np.ndarray:
