@@ -26,6 +26,15 @@ of second order in |T_to - T_from|: for the sample reshelving policy with keypoi
 half the speed (tests/test_online.py). For keypoints moving steadily the commanded map lags the
 observations by about ``blend_time / 2`` (a switch is restarted at every observation).
 
+The moving map. The push-forward of a map that changes in time, x(t) = phi_t(y(t)), moves with
+velocity J y_dot + d phi_t / dt: besides the source policy's velocity pushed through J, the
+velocity of the map itself at the source point. During a switch the commanded map moves from
+phi_from to phi_to over ``blend_time``, and the commanded velocity carries that motion,
+``(phi_to(y) - phi_from(y)) / blend_time`` at y = phi_from^-1(x) (the attractor offset follows
+from the velocity as the push-forward's does). Without it the robot trails a scene that moves
+steadily by its speed over the policy's stabilisation gain: 2-3 cm behind a box on a 5 cm/s
+conveyor (docs/moving.md). A still scene's switches (keypoint noise) add their jitter's rate.
+
 A refit that folds the map on the source policy's labels (det J <= 0 at any of them) is rejected:
 the last good map stays and ``n_rejected_`` counts it.
 """
@@ -33,7 +42,7 @@ the last good map stays and ``n_rejected_`` counts it.
 from __future__ import annotations
 
 import time
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -59,6 +68,10 @@ class OnlinePolicy:
         policy refits copies).
     blend_time : seconds over which a new map takes over (module docstring); 0 switches at once
     newton_tol, newton_max_iter : of the push-forwards' inverse (:class:`TransportedPolicy`)
+    map_velocity : add the velocity of the commanded map during a switch to the commanded
+        velocity (module docstring, "The moving map"; default). Off, a switch changes the command
+        by at most dt / blend_time of the jump per tick (the switch bound), and the robot trails a
+        steadily moving scene.
 
     Attributes: ``t_`` (the clock, s), ``transport_`` (the map being switched to, or in use),
     ``transport_from_`` (the map being switched from, None when none is), ``blend_weight_`` (w of
@@ -68,7 +81,7 @@ class OnlinePolicy:
     """
 
     def __init__(self, source_policy, source_keypoints, transport, blend_time: float = 0.2,
-                 newton_tol: float = 1e-10, newton_max_iter: int = 20):
+                 newton_tol: float = 1e-10, newton_max_iter: int = 20, map_velocity: bool = True):
         check_fitted(transport, "affine_", "PolicyTransport.fit(source, target)")
         S = np.asarray(source_keypoints, dtype=np.float64)
         if S.shape != transport.source_.shape or not np.allclose(S, transport.source_, rtol=0, atol=1e-9):
@@ -79,6 +92,7 @@ class OnlinePolicy:
         self.blend_time = as_number("blend_time", blend_time, strict=False)
         self.newton_tol = newton_tol
         self.newton_max_iter = newton_max_iter
+        self.map_velocity = bool(map_velocity)
         first = transport.copy()
         first.refit(transport.target_)  # fails early on a method without a warm refit; the same map
         self._to = self._push(first)
@@ -185,6 +199,22 @@ class OnlinePolicy:
         _, jpsi = tp.residual_.mean_and_jacobian(tp.affine_(X))
         return bool(np.all(np.linalg.det(A + jpsi @ A) > 0))
 
+    def _with_map_velocity(self, both: TransportedOutput, m: int) -> TransportedOutput:
+        """The push-forwards of a switch (rows 0..m-1 from, m..2m-1 to, at the same states x) with the
+        velocity of the commanded map added (module docstring, "The moving map"): a point y of the
+        source moves from phi_from(y) to phi_to(y) over ``blend_time``; at the y_from = phi_from^-1(x)
+        of the robot's state that is J_to(y_to) (y_from - y_to) / blend_time to first order in the
+        change (exact where the map is affine between y_to and y_from). The attractor offset is recomputed from the velocity as
+        :meth:`TransportedPolicy.push` computes it."""
+        if not self.map_velocity:
+            return both
+        ya, yb = both.source_position[:m], both.source_position[m:]
+        v_map = (both.jacobian[m:] @ (ya - yb)[:, :, None])[:, :, 0] / self.blend_time
+        vel = both.velocity + np.vstack([v_map, v_map])
+        limit = self.source_policy.attractor_limit
+        delta = np.clip(np.linalg.solve(both.stiffness, both.damping @ vel[:, :, None])[:, :, 0], -limit, limit)
+        return replace(both, velocity=vel, attractor_delta=delta)
+
     # ------------------------------------------------------------- prediction
     def predict(self, x, phase, orientation=None, gripper=None) -> TransportedOutput:
         """The policy at ``t_`` (see :meth:`observe`), like :meth:`ptcore.policy.GPPolicy.predict`:
@@ -200,7 +230,7 @@ class OnlinePolicy:
             return None if v is None else np.tile(np.broadcast_to(np.asarray(v, dtype=np.float64), (m,)), 2)
 
         out = self.source_policy.predict(pulled.y, twice(phase), orientation=pulled.orientation, gripper=twice(gripper))
-        both = self._to.push(pulled, out)
+        both = self._with_map_velocity(self._to.push(pulled, out), m)
         return blend_outputs(_rows(both, slice(0, m)), _rows(both, slice(m, 2 * m)), w)
 
 

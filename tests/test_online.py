@@ -311,7 +311,7 @@ def test_switch_bound_per_tick(reshelving, probe):
     jump = np.linalg.norm(v_to - v_from)
     assert jump > 1e-3
     dt, blend = 0.01, 0.2
-    op = OnlinePolicy(src, tp.source_, tp, blend_time=blend)
+    op = OnlinePolicy(src, tp.source_, tp, blend_time=blend, map_velocity=False)
     vs = []
     for k in range(40):
         op.observe(k * dt, T1 if k == 5 else None)
@@ -350,7 +350,7 @@ def test_restart_mid_switch(reshelving, probe):
     dt, blend = 0.01, 0.1
 
     def stream(speed):
-        op = OnlinePolicy(src, S, tp, blend_time=blend)
+        op = OnlinePolicy(src, S, tp, blend_time=blend, map_velocity=False)
         v = op.predict(xp, s).velocity[0]
         restarts, excess, steps = [], [], []
         for k in range(1, 45):
@@ -375,6 +375,33 @@ def test_restart_mid_switch(reshelving, probe):
     assert jump < 0.1 * step  # measured: 5 % (a few 1e-5 m/s)
     _, jump_half, step_half = stream(0.025)
     assert jump_half < 0.35 * jump and step_half == pytest.approx(step / 2, rel=0.2)  # quadratic vs linear
+
+
+def test_the_command_carries_the_velocity_of_the_moving_map(reshelving, probe):
+    """During a switch the commanded velocity is the switch's blend plus the velocity of the commanded
+    map at the robot's source point, (phi_to(y) - phi_from(y)) / blend_time: for keypoints translated
+    by d (the residual unchanged) d / blend_time, to first order in d; the attractor offset
+    follows (K^-1 D v); after the switch, and with map_velocity=False, nothing is added."""
+    tp, src = reshelving["map"], reshelving["source"]
+    x, s = probe
+    d = np.array([0.0025, -0.001, 0.0005])  # a 5 cm/s conveyor's step between two 20 Hz frames
+    blend, dt = 0.05, 0.01
+    on = OnlinePolicy(src, tp.source_, tp, blend_time=blend)
+    off = OnlinePolicy(src, tp.source_, tp, blend_time=blend, map_velocity=False)
+    for op in (on, off):
+        op.observe(0.0)
+        op.observe(dt, tp.target_ + d)
+        op.observe(2 * dt)
+    a, b = on.predict(x, s), off.predict(x, s)
+    # to first order in the 2.7 mm step: J varies between the two source points (measured 6.5e-4 of it)
+    np.testing.assert_allclose(a.velocity - b.velocity, (d / blend)[None], rtol=0, atol=2e-3 * np.linalg.norm(d) / blend)
+    # (each push-forward's K^-1 D v, then blended: to the two maps' difference of K and D, 1e-5 here)
+    ff = np.linalg.solve(a.stiffness, a.damping @ (a.velocity - b.velocity)[:, :, None])[:, :, 0]
+    assert np.abs(a.attractor_delta).max() < src.attractor_limit  # not clipped here
+    np.testing.assert_allclose(a.attractor_delta - b.attractor_delta, ff, rtol=1e-3, atol=1e-3 * np.abs(ff).max())
+    on.observe(dt + blend + 1e-9)
+    off.observe(dt + blend + 1e-9)
+    np.testing.assert_array_equal(on.predict(x, s).velocity, off.predict(x, s).velocity)
 
 
 def test_folding_refit_is_rejected(reshelving, probe):
