@@ -94,8 +94,10 @@ class AffineMap:
 
 #: ``rotation="auto"`` with groups that each determine their own rotation (a tag's centre and
 #: corners): the rotation is kept when every group's own rotation is within this many degrees of
-#: the global one (the scene moved rigidly), else left out (the objects moved or the body deformed
-#: separately, and the global rotation is none of theirs)
+#: the global one (the scene moved rigidly), or when the global rotation brings every group's
+#: orientation at least this many degrees nearer its own than no rotation does (the objects turned
+#: separately but all the same way, as a box turned 90 deg on a shelf turned 35 deg); else left out
+#: (the global rotation takes some group away from its own orientation: it is none of theirs)
 AUTO_RIGID_TOL_DEG = 5.0
 #: otherwise, fewer keypoint groups than this leave the rotation out of gamma
 AUTO_MIN_GROUPS = 5
@@ -118,9 +120,13 @@ def choose_rotation(source: np.ndarray, target: np.ndarray, groups=None, scale: 
     Where every group determines its own rotation (its keypoints span a plane or more: a tag's
     cube corners observe the tag's orientation), the rule is whether they agree: each group's own
     rotation (Kabsch on its keypoints) within :data:`AUTO_RIGID_TOL_DEG` of the global one -> the
-    scene moved as one rigid body and the rotation is kept; otherwise (two objects moved apart, an
-    arm bent) the global rotation is a compromise that is none of theirs, and it is left out (the
-    residual carries each group's own motion). Otherwise, in order: fewer than
+    scene moved as one rigid body and the rotation is kept; the global rotation brings every
+    group's orientation at least :data:`AUTO_RIGID_TOL_DEG` nearer its own than no rotation does
+    (angle(R_g) - angle(R_g R^T)) -> the objects turned separately but the same way, and the
+    rotation is kept too (the residual, at a 10 cm lengthscale, does not carry a box's own 45-90
+    deg turn to the approach above it); otherwise (an object that stayed while another turned, an
+    arm bent) the global rotation takes some group away from its own orientation, and it is left
+    out (the residual carries each group's own motion). Otherwise, in order: fewer than
     :data:`AUTO_MIN_GROUPS` groups -> no rotation; source nearly collinear (second principal
     spread < :data:`AUTO_COLLINEAR_TOL` x the first) -> no rotation; else the rotation if its
     leave-one-group-out RMSE of gamma is < :data:`AUTO_LOO_GAIN` x that of the translation.
@@ -181,5 +187,14 @@ def _rigid_groups(source, target, g, names, scale):
     if apart[worst] <= AUTO_RIGID_TOL_DEG:
         return True, (f"rotation on: every group's own rotation within {apart[worst]:.1f} deg of the global "
                       f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups move rigidly)")
+    # each group observes its own orientation: the global rotation helps where it brings every one of
+    # them nearer its own than no rotation does (by more than an observation's tolerance)
+    nearer = {name: rotation_angle_deg(Rg) - apart[name] for name, Rg in own.items()}
+    least = min(nearer, key=nearer.get)
+    if nearer[least] >= AUTO_RIGID_TOL_DEG:
+        return True, (f"rotation on: the global {rotation_angle_deg(R):.1f} deg brings every group's orientation "
+                      f"at least {nearer[least]:.1f} deg nearer its own (group {least}; {len(names)} groups turned "
+                      "separately, the same way)")
     return False, (f"rotation off: group {worst}'s own rotation is {apart[worst]:.1f} deg from the global "
-                   f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups do not move rigidly)")
+                   f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups do not move rigidly); it would bring group "
+                   f"{least} {nearer[least]:.1f} deg nearer its own orientation (< {AUTO_RIGID_TOL_DEG:g})")

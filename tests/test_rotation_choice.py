@@ -41,6 +41,29 @@ def test_groups_that_observe_their_own_rotation_keep_it_when_they_move_rigidly(r
     assert choose_rotation(S, T)[1].startswith("rotation off: keypoints nearly collinear")
 
 
+def test_groups_that_turned_separately_but_the_same_way_keep_the_rotation():
+    """Each tag's 9 keypoints (centre + cube corners) observe its orientation: the box turned 90 deg
+    and the shelf 35 deg about z (the sample reshelving scene_4) -> the global rotation brings both
+    nearer their own orientation than none -> on; the box turned 30 deg on a shelf turned 3 deg the
+    other way -> the global rotation takes the shelf away from its own -> off."""
+    cube = np.array([[0, 0, 0]] + [[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * 0.025
+    box, shelf = cube + [0.0, 0.0, 0.0], cube + [0.5, 0.0, 0.1]
+    S = np.vstack([box, shelf])
+    groups = ["0"] * 9 + ["3"] * 9
+
+    def turned(deg_box, deg_shelf):
+        rb, rs = (Rotation.from_euler("z", a, degrees=True) for a in (deg_box, deg_shelf))
+        return np.vstack([rb.apply(box - box[0]) + box[0] + [0.1, 0.0, 0.0],
+                          rs.apply(shelf - shelf[0]) + shelf[0] + [0.0, 0.1, 0.0]])
+
+    used, reason = choose_rotation(S, turned(90, 35), groups)
+    assert used and reason.startswith("rotation on: the global ") and "(group 3; 2 groups turned separately" in reason
+    nearer = float(reason.split("at least ")[1].split(" deg")[0])
+    assert nearer >= 5.0
+    used, reason = choose_rotation(S, turned(30, -3), groups)
+    assert not used and "(2 groups do not move rigidly); it would bring group 3 -" in reason
+
+
 def test_a_rotation_the_keypoints_determine_is_kept(rng):
     R = Rotation.from_euler("xyz", [10, -20, 35], degrees=True)
     S = rng.uniform(-0.2, 0.2, (30, 3))

@@ -20,7 +20,8 @@ DEFAULT_VARIANTS = ("conveyor-2", "conveyor-5", "shelf-bump", "arm-rotate")
 
 def add_arguments(p):
     p.add_argument("--variants", nargs="*", default=list(DEFAULT_VARIANTS), help="ptcore.sim.moving.VARIANTS names")
-    p.add_argument("--scenes", nargs="*", default=["scene_0", "scene_1", "scene_2"], help="scene episodes per task")
+    p.add_argument("--scenes", nargs="*", default=["scene_0", "scene_1", "scene_2", "scene_3", "scene_4"],
+                   help="scene episodes per task (default: all five of the sample data)")
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
     p.add_argument("--camera-rate", type=float, default=20.0, metavar="HZ", help="keypoint camera rate (default 20)")
     p.add_argument("--keypoint-noise", type=float, default=0.0, metavar="MM", help="tag-corner noise, mm (default 0)")
