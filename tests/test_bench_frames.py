@@ -58,3 +58,27 @@ def test_cli_writes_the_json_contract(tmp_path, reference_dir):
     assert summary["rank"]["frechet"]["gp"] >= 1
     assert (tmp_path / "figs" / "frames_box_in_distribution.png").stat().st_size > 10_000
     assert (tmp_path / "figs" / "frames_box_ood.png").is_file()
+
+
+@pytest.mark.slow
+def test_frames_gp_medians_hold_the_committed_table(demos):
+    """pt bench frames' GP medians at seed 0 (20 repetitions, the paper's protocol) against the row
+    committed in docs/benchmarks.md ("The GP's medians now"): a change of the map's defaults or of
+    the protocol that moves any of the seven medians by more than 2 % fails here (the table prints
+    3 significant digits: its rounding is <= 0.6 % of any entry)."""
+    from pathlib import Path
+
+    from ptcore.bench._report import summarize
+    from ptcore.bench.frames import METRICS_IN, METRICS_OOD, evaluate
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md").read_text()
+    section = doc[doc.index("**The GP's medians now**"):]
+    header = next(line for line in section.splitlines() if line.startswith("| seed |"))
+    cols = [c.strip() for c in header.strip("|").split("|")][1:]
+    row = next(line for line in section.splitlines() if line.startswith("| 0 |"))
+    committed = dict(zip(cols, (float(c) for c in row.strip("|").split("|")[1:])))
+    assert set(cols) == set(METRICS_IN + METRICS_OOD)
+    res, _ = evaluate(demos, ["gp"], repetitions=20, m_values=(5,), seed=0)
+    medians = summarize(res)["medians"]["gp"]
+    drift = {k: medians[k] / committed[k] - 1 for k in cols}
+    assert all(abs(v) <= 0.02 for v in drift.values()), drift
