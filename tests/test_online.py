@@ -311,7 +311,7 @@ def test_switch_bound_per_tick(reshelving, probe):
     jump = np.linalg.norm(v_to - v_from)
     assert jump > 1e-3
     dt, blend = 0.01, 0.2
-    op = OnlinePolicy(src, tp.source_, tp, blend_time=blend)
+    op = OnlinePolicy(src, tp.source_, tp, blend_time=blend, map_velocity=False)
     vs = []
     for k in range(40):
         op.observe(k * dt, T1 if k == 5 else None)
@@ -350,7 +350,7 @@ def test_restart_mid_switch(reshelving, probe):
     dt, blend = 0.01, 0.1
 
     def stream(speed):
-        op = OnlinePolicy(src, S, tp, blend_time=blend)
+        op = OnlinePolicy(src, S, tp, blend_time=blend, map_velocity=False)
         v = op.predict(xp, s).velocity[0]
         restarts, excess, steps = [], [], []
         for k in range(1, 45):
@@ -375,6 +375,33 @@ def test_restart_mid_switch(reshelving, probe):
     assert jump < 0.1 * step  # measured: 5 % (a few 1e-5 m/s)
     _, jump_half, step_half = stream(0.025)
     assert jump_half < 0.35 * jump and step_half == pytest.approx(step / 2, rel=0.2)  # quadratic vs linear
+
+
+def test_the_command_carries_the_velocity_of_the_moving_map(reshelving, probe):
+    """During a switch the commanded velocity is the switch's blend plus the velocity of the commanded
+    map at the robot's source point, (phi_to(y) - phi_from(y)) / blend_time: for keypoints translated
+    by d (the residual unchanged) d / blend_time, to first order in d; the attractor offset
+    follows (K^-1 D v); after the switch, and with map_velocity=False, nothing is added."""
+    tp, src = reshelving["map"], reshelving["source"]
+    x, s = probe
+    d = np.array([0.0025, -0.001, 0.0005])  # a 5 cm/s conveyor's step between two 20 Hz frames
+    blend, dt = 0.05, 0.01
+    on = OnlinePolicy(src, tp.source_, tp, blend_time=blend)
+    off = OnlinePolicy(src, tp.source_, tp, blend_time=blend, map_velocity=False)
+    for op in (on, off):
+        op.observe(0.0)
+        op.observe(dt, tp.target_ + d)
+        op.observe(2 * dt)
+    a, b = on.predict(x, s), off.predict(x, s)
+    # to first order in the 2.7 mm step: J varies between the two source points (measured 6.5e-4 of it)
+    np.testing.assert_allclose(a.velocity - b.velocity, (d / blend)[None], rtol=0, atol=2e-3 * np.linalg.norm(d) / blend)
+    # (each push-forward's K^-1 D v, then blended: to the two maps' difference of K and D, 1e-5 here)
+    ff = np.linalg.solve(a.stiffness, a.damping @ (a.velocity - b.velocity)[:, :, None])[:, :, 0]
+    assert np.abs(a.attractor_delta).max() < src.attractor_limit  # not clipped here
+    np.testing.assert_allclose(a.attractor_delta - b.attractor_delta, ff, rtol=1e-3, atol=1e-3 * np.abs(ff).max())
+    on.observe(dt + blend + 1e-9)
+    off.observe(dt + blend + 1e-9)
+    np.testing.assert_array_equal(on.predict(x, s).velocity, off.predict(x, s).velocity)
 
 
 def test_folding_refit_is_rejected(reshelving, probe):
@@ -435,21 +462,60 @@ def test_bench_online_reports_every_field(tmp_path, capsys):
         bench.run(args)
 
 
-def test_a_constrained_residual_is_not_warm_refitted(reshelving):
-    """A residual made a composition of invertibility steps (``constrained_``) is more than alpha: the
-    refit refuses it, and the Newton evaluations go through its predict / jacobian."""
-    tp = reshelving["map"].copy()
+@pytest.fixture(scope="module")
+def constrained():
+    """The sample dressing pair whose GP folds at the fit (scene 4): the map is a composition of
+    invertibility steps (``constrained_``)."""
+    config = PipelineConfig()
+    demo = stages.ingest(DATA / "dressing" / "demonstration.mcap", config)
+    target = stages.ingest(DATA / "dressing" / "scene_4.mcap", config)
+    task = tasks.resolve(None, demo.task)
+    config = config.for_task(task)
+    paired = stages.pair(stages.keypoints(demo, config, task), stages.keypoints(target, config, task), config)
+    tp = stages.fit(paired, config, None, False, task.name).map
+    assert tp.residual_.model_.constrained_
+    return dict(map=tp, source=GPPolicy(**config.policy_options).fit_episode(demo))
+
+
+def _check_dets(tp):
+    """det(I + J_psi) of a map's residual on its own check points (the keypoints' grid, the labels)."""
+    from ptcore.maps.invertible import check_points
+
     model = tp.residual_.model_
-    model.constrained_ = True
-    try:
-        with pytest.raises(ValueError, match="^refit: this map's residual is constrained"):
-            tp.refit(tp.target_ + 0.001)
-        x = tp.target_[:3] + 0.01
-        mean, jac = model.mean_and_jacobian(x)
-        np.testing.assert_array_equal(mean, model.predict(x))
-        np.testing.assert_array_equal(jac, model.jacobian(x))
-    finally:
-        del model.constrained_
+    d = model.train_u_.shape[1]
+    points = check_points(model.frame_, model.train_u_, np.exp(model.theta_[:d]))
+    if model.steps_.extra_points_ is not None:
+        points = np.vstack([points, model.steps_.extra_points_])
+    return np.linalg.det(np.eye(d) + model.jacobian(points))
+
+
+def test_a_constrained_map_is_warm_refitted_with_its_constraint(constrained):
+    """A residual made a composition of invertibility steps at the fit keeps the constraint through
+    warm refits: the steps are fitted again on the new keypoints (kernel kept), the map does not fold
+    on the check points moved with them; back to the fitted keypoints it is the fitted map; a
+    translation of every keypoint translates the map; the online policy accepts the refits."""
+    tp, src = constrained["map"], constrained["source"]
+    model = tp.residual_.model_
+    assert _check_dets(tp).min() > 0
+    rng = np.random.default_rng(3)
+    x = np.vstack([src.X_[::25], tp.source_ + rng.normal(0.0, 0.02, tp.source_.shape)])
+    back = tp.copy().refit(tp.target_)
+    np.testing.assert_array_equal(back.predict(x), tp.predict(x))
+    np.testing.assert_array_equal(back.jacobian(x), tp.jacobian(x))
+    shift = np.array([0.03, -0.01, 0.005])
+    moved_map = tp.copy().refit(tp.target_ + shift)
+    np.testing.assert_allclose(moved_map.predict(x), tp.predict(x) + shift, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(moved_map.jacobian(x), tp.jacobian(x), rtol=0, atol=1e-8)
+    new = tp.copy().refit(moved(tp.target_, deg=3.0, wobble=0.003))
+    m = new.residual_.model_
+    assert m.refit_kept_factor_ and m.refit_constrained_ and m.steps_ is not model.steps_
+    dets = _check_dets(new)
+    assert dets.min() > 0 and new.constraint_.startswith(("constrained: ", "no fold"))
+    assert model.steps_.lam_[0] < 1.0 and tp.residual_.model_ is model  # the original map is left alone
+    op = OnlinePolicy(src, tp.source_, tp, blend_time=0.05)
+    for k in range(1, 4):
+        op.observe(0.05 * k, moved(tp.target_, deg=k, shift=(0.01 * k, 0.0, 0.0)))
+    assert len(op.updates_) == 3 and op.n_rejected_ == 0
 
 
 # ------------------------------------------------------------------------------------------ recorded stream
