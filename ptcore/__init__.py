@@ -5,6 +5,12 @@ from __future__ import annotations
 
 __version__ = "0.2.1"
 
+# MuJoCo reads MUJOCO_GL once, when it is first imported: choose the offscreen platform (EGL, else
+# OSMesa) before any ptcore module imports mujoco (ptcore/sim/gl.py says how and why).
+from ptcore.sim.gl import choose_platform as _choose_gl_platform  # noqa: E402
+
+_choose_gl_platform()
+
 __all__ = ["PolicyTransport", "TransportResult", "Keypoints", "OnlinePolicy", "__version__"]
 
 

@@ -7,13 +7,18 @@
   leaves either the complete old file, the complete new file, or nothing under the final name.
 
 Every refusal is an :class:`OutputError` (a ``ValueError``) whose one-line message starts with the
-path. Temporary names are ``.<name>.<pid>.<random>.tmp``; those left by a killed process are
+path. A write that fails is an :class:`OutputWriteError` (also an ``OSError``); a full disk or quota is
+its subclass :class:`OutputSpaceError`, ``<file>: no space left on device``, also where the writer
+reports it in its own words (Rerun's ``File-writer thread shut down prematurely``): whatever fails
+inside a guarded block while the target's file system has no room left is that error. Either way the
+temporary file is removed and the earlier file under the target's name, if any, is kept. Temporary names are ``.<name>.<pid>.<random>.tmp``; those left by a killed process are
 removed the next time the same target is written.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import os
 import re
@@ -24,7 +29,8 @@ from typing import Iterable
 
 import numpy as np
 
-__all__ = ["OutputError", "OutputExistsError", "OutputWriteError", "OutputGuard", "atomic_output", "atomic_folder", "atomic_directory",
+__all__ = ["OutputError", "OutputExistsError", "OutputWriteError", "OutputSpaceError", "Discard", "OutputGuard",
+           "write_error", "write_failure", "disk_full", "free_bytes", "atomic_output", "atomic_folder", "atomic_directory",
            "atomic_write_text", "atomic_write_bytes", "file_sha256", "jsonable", "read_state_json", "check_state_keys"]
 
 
@@ -38,6 +44,47 @@ class OutputExistsError(OutputError, FileExistsError):
 
 class OutputWriteError(OutputError, OSError):
     """Writing or renaming the output failed (disk full, permissions, a vanished folder)."""
+
+
+class OutputSpaceError(OutputWriteError):
+    """The output's file system (or the user's quota) is full: ``<file>: no space left on device``."""
+
+    errno = errno.ENOSPC
+
+
+class Discard(Exception):
+    """Thrown into a guarded block (``__exit__(Discard, ...)``) to drop its temporary output quietly."""
+
+
+#: below this many free bytes a file system counts as full (a writer's failure is then put down to it)
+FULL_BELOW = 64 * 1024
+
+
+def free_bytes(path) -> int | None:
+    """Bytes the calling user may still write on the file system of ``path`` (None if unknown)."""
+    try:
+        st = os.statvfs(_existing_parent(Path(path)))
+    except OSError:
+        return None
+    blocks = st.f_bfree if os.geteuid() == 0 else st.f_bavail  # root may use the reserved blocks
+    return int(blocks) * int(st.f_frsize)
+
+
+def disk_full(path) -> bool:
+    free = free_bytes(path)
+    return free is not None and free < FULL_BELOW
+
+
+def write_error(path, exc: BaseException) -> OutputWriteError:
+    """The one-line error of a failed write of ``path``: :class:`OutputSpaceError` for ENOSPC / EDQUOT or
+    any failure while the file system is full, else :class:`OutputWriteError` with the reason."""
+    if isinstance(exc, OutputWriteError):
+        return exc
+    if (isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)) or disk_full(path):
+        return OutputSpaceError(f"{path}: no space left on device")
+    if isinstance(exc, OSError):
+        return OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})")
+    return OutputWriteError(f"{path}: cannot write ({' '.join(str(exc).split()) or type(exc).__name__})")
 
 
 def _identity(path: Path) -> tuple[int, int] | None:
@@ -144,16 +191,21 @@ class OutputGuard:
                 pass
             os.chmod(tmp, 0o666 & ~_umask())
         except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise write_error(path, exc) from None
         try:
             yield tmp
             if path.is_dir():
                 raise OutputError(f"{path}: is a folder, expected a file")
-            _fsync(tmp)
+            _fsync(tmp, strict=True)
             os.replace(tmp, path)
             _fsync(path.parent)
-        except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        except (OutputError, Discard):
+            raise
+        except Exception as exc:
+            err = write_failure(path, exc)
+            if err is exc:
+                raise
+            raise err from None
         finally:
             with contextlib.suppress(OSError):
                 tmp.unlink()
@@ -177,7 +229,7 @@ class OutputGuard:
         try:
             tmp.mkdir()
         except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise write_error(path, exc) from None
         try:
             yield tmp
             if path.exists():
@@ -188,10 +240,23 @@ class OutputGuard:
             else:
                 os.replace(tmp, path)
             _fsync(path.parent)
-        except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        except (OutputError, Discard):
+            raise
+        except Exception as exc:
+            err = write_failure(path, exc)
+            if err is exc:
+                raise
+            raise err from None
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_failure(path, exc: Exception) -> Exception:
+    """What a guarded block's failure becomes: an OSError (or any error while the disk is full) the
+    one-line :func:`write_error`; any other error of the writer passes through unchanged."""
+    if isinstance(exc, OSError) or disk_full(Path(path).parent):
+        return write_error(path, exc)
+    return exc
 
 
 _TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(tmp(\.[^.]+)?|tmpdir|old)$")
@@ -241,14 +306,22 @@ def _existing_parent(path: Path) -> Path:
     return path
 
 
-def _fsync(path: Path) -> None:
-    """Flush a file's or a folder's entries to disk (a rename is durable only after both)."""
-    with contextlib.suppress(OSError):
+def _fsync(path: Path, strict: bool = False) -> None:
+    """Flush a file's or a folder's entries to disk (a rename is durable only after both).
+
+    ``strict``: a failing fsync of a file (ENOSPC, EIO of delayed allocation) raises, so that the
+    file is not renamed into place incomplete; a folder's fsync is best effort."""
+    try:
         fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if strict and exc.errno not in (errno.EINVAL, errno.EROFS, errno.ENOTSUP):
+            raise
+    finally:
+        os.close(fd)
 
 
 def _umask() -> int:

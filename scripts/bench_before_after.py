@@ -66,7 +66,7 @@ def main(argv=None) -> int:
         for k in range(args.rounds):
             for label, tree in trees:
                 env = dict(os.environ, PYTHONPATH=str(tree))
-                env.setdefault("MUJOCO_GL", "egl")
+                env.setdefault("MUJOCO_GL", "egl")  # older trees may predate ptcore/sim/gl.py
                 print(f"\n===== round {k + 1}, {label}; load before {_load()}", flush=True)
                 t0 = time.perf_counter()
                 run = subprocess.run([sys.executable, "-m", "ptcore.cli", *command], cwd=tree, env=env)

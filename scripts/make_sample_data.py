@@ -2,22 +2,21 @@
 """Regenerate the sample dataset (data/<task>/*.mcap), the schema files (schemas/*.json) and the tag
 textures (ptcore/sim/assets/*.png), deterministically.
 
-    MUJOCO_GL=egl .venv/bin/python scripts/make_sample_data.py            # everything
+    .venv/bin/python scripts/make_sample_data.py            # everything
     .venv/bin/python scripts/make_sample_data.py --schemas-only           # just schemas/*.json
-    MUJOCO_GL=egl .venv/bin/python scripts/make_sample_data.py --check    # regenerate to a temp dir, compare
+    .venv/bin/python scripts/make_sample_data.py --check    # regenerate to a temp dir, compare
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-os.environ.setdefault("MUJOCO_GL", "egl")
+import ptcore  # noqa: E402,F401  (chooses MuJoCo's offscreen GL platform: ptcore/sim/gl.py)
 
 
 def main(argv=None) -> int:

@@ -2,7 +2,7 @@
 """One pair through the pipeline into a Rerun recording whose replay tab shows the simulated robot
 doing the task (ptcore.viz.mujoco_scene), and the size of what the scene adds.
 
-    MUJOCO_GL=egl .venv/bin/python scripts/rerun_replay.py data/dressing/demonstration.mcap \\
+    .venv/bin/python scripts/rerun_replay.py data/dressing/demonstration.mcap \\
         data/dressing/scene_4.mcap out/replay.rrd [--rate 100] [--camera] [--screenshot docs/img/x.png]
 
 The scene is logged from the replay's own recorded fields (record_t, qpos, contacts, attractor,
@@ -14,7 +14,6 @@ contacts/attractor/stiffness) written to separate files.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-os.environ.setdefault("MUJOCO_GL", "egl")
+import ptcore  # noqa: E402,F401  (chooses MuJoCo's offscreen GL platform: ptcore/sim/gl.py)
 
 
 def _size_of(log) -> int:

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import ptcore  # noqa: E402,F401  (chooses MuJoCo's offscreen GL platform before any test imports mujoco)
 
 REPO = Path(__file__).resolve().parents[1]
 REFERENCE = Path(os.environ.get("PT_REFERENCE_DATA", REPO.parent / "shared" / "reference-data"))

@@ -26,7 +26,7 @@ def add_parser(subparsers):
     p.add_argument("--no-transport", action="store_true", help="replay the demonstration's policy as is")
     p.add_argument("--json", type=Path, default=None, help="write the metrics as JSON to this file")
     p.add_argument("--trajectory", type=Path, default=None, help="write the executed trajectory (.npz)")
-    p.add_argument("--video", type=Path, default=None, help="record an .mp4 (or PNG frames into a folder); MUJOCO_GL=egl")
+    p.add_argument("--video", type=Path, default=None, help="record an .mp4 (or PNG frames into a folder); headless EGL, else OSMesa (ptcore.sim.gl)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 1.3 x demo + 1 s)")
     p.add_argument("--overwrite", action="store_true", help="replace --json, --trajectory, --video and --rerun outputs that exist")
     m = p.add_argument_group("moving scene")

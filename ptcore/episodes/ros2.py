@@ -91,6 +91,8 @@ def write_rosbag2(path: str | Path, episode: Episode, profile: RecordingProfile 
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
+    from ptcore.io import write_failure
+
     path = Path(path)
     if episode.stamps is None or not len(episode.stamps):
         raise ValueError(f"{path}: --output-format ros2 writes labels; the episode has none (/ee/pose)")
@@ -121,10 +123,13 @@ def write_rosbag2(path: str | Path, episode: Episode, profile: RecordingProfile 
             trash = tmp / ".replaced"
             os.replace(path, trash)
         os.replace(bag, path)
-    except BaseException:
+    except BaseException as exc:
         if trash is not None and trash.exists() and not path.exists():
             os.replace(trash, path)  # put the old folder back
-        raise
+        err = write_failure(path, exc) if isinstance(exc, Exception) else exc
+        if err is exc:
+            raise
+        raise err from None  # the output guard's one line: "<folder>: no space left on device"
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return path

@@ -145,8 +145,13 @@ class MapCache:
                                             "version": ptcore.__version__, **info}))
 
     def events(self, event: str | None = None) -> list[dict]:
-        out = [json.loads(x) for x in self.store.event_lines() if x.strip()]
-        return [e for e in out if event is None or e.get("event") == event]
+        out = []
+        for line in self.store.event_lines():
+            try:
+                out.append(json.loads(line))
+            except ValueError:  # a line cut short (a full disk, a killed writer): not an event
+                continue
+        return [e for e in out if isinstance(e, dict) and (event is None or e.get("event") == event)]
 
     def fit_count(self) -> int:
         """Number of fits ever recorded in this cache (all processes)."""

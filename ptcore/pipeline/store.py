@@ -13,7 +13,7 @@ import time
 import uuid
 from pathlib import Path
 
-from ptcore.io import atomic_write_bytes
+from ptcore.io import atomic_write_bytes, write_error
 
 __all__ = ["Store", "LocalStore", "FsspecStore", "open_store"]
 
@@ -62,11 +62,15 @@ class LocalStore(Store):
     def append_event(self, line: str) -> None:
         Path(self.root).mkdir(parents=True, exist_ok=True)
         # one write() on an O_APPEND file: lines from concurrent processes never interleave
-        fd = os.open(Path(self.root, "events.jsonl"), os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        path = Path(self.root, "events.jsonl")
         try:
-            os.write(fd, (line + "\n").encode())
-        finally:
-            os.close(fd)
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                os.write(fd, (line + "\n").encode())
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise write_error(path, exc) from None
 
     def event_lines(self) -> list[str]:
         p = Path(self.root, "events.jsonl")

@@ -32,11 +32,11 @@ start position, ``start_noise`` metres, and the keypoint noise) comes from ``see
 
 from __future__ import annotations
 
+import errno
 import inspect
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +45,7 @@ import numpy as np
 import mujoco
 
 from ptcore._threads import single_threaded
+from ptcore.io import Discard, OutputGuard, disk_full
 from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.metrics import TOOLS, TRACKERS
 from ptcore.sim.panda import WIPER_PAD_RADIUS
@@ -125,15 +126,13 @@ class ReplayResult:
         return {"task": self.task, "success": bool(self.success), **{k: v for k, v in self.metrics.items() if k != "success"}}
 
     def save_npz(self, path) -> None:
-        path = Path(path)
-        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as f:
+        with OutputGuard(overwrite=True).file(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
             # compressed: the body poses of a still scene repeat; names as a unicode array (no pickle)
             moving = {k: getattr(self, k) for k in self.MOVING_ARRAYS if getattr(self, k).size}
             if self.keypoint_ids:
                 moving["keypoint_ids"] = np.array([str(i) for i in self.keypoint_ids], dtype=str)
             np.savez_compressed(f, body_names=np.array(self.body_names, dtype=str), **{k: getattr(self, k) for k in self.ARRAYS},
                                 **moving)
-        os.replace(f.name, path)
 
 
 # A cleaning surface's height field in a replay. MuJoCo collides the pad with two prisms per grid
@@ -327,7 +326,7 @@ def replay(
     n_records = -(-n_run // rec_every) if rec_every else 0  # the instants i % rec_every == 0 of range(n_run)
     recorder = _Recorder(model, data, robot.prefix, mocap=bool(scene_motion), contacts=contacts, capacity=n_records)
 
-    renderer, frames_dir, writer, frame_every = _video_setup(model, video, video_fps, video_size, dt)
+    renderer, frames_dir, writer, frame_every, video_out = _video_setup(model, video, video_fps, video_size, dt)
     log = {k: [] for k in ("t", "x", "q", "xd", "s", "g", "u", "K", "D")}
     st = dict(s=0.0, g=g0, xd_tick=x_hold, v_cmd=np.zeros(3), R_d=R_hold, K=K0, D=D0, kscale=1.0, t_tick=0.0, x_ref=None)
 
@@ -380,6 +379,7 @@ def replay(
             log[k].append(v)
 
     wall0 = time.perf_counter()
+    video_ok = False
     try:
         with single_threaded():  # one BLAS-thread limit for the loop (the policy's own guard is then free)
             if native is None:
@@ -429,10 +429,11 @@ def replay(
                     nxt = min(nxt, n_run)
                     mujoco.mj_step(model, data, nxt - i)
                     i = nxt
+        video_ok = True
     finally:
         if native is not None:
             native.disable()
-        _video_close(renderer, writer)
+        _video_close(renderer, writer, video_out, video_ok, video)
     wall = time.perf_counter() - wall0
     metrics = tracker.result()
     metrics["start_error"] = start_error
@@ -584,23 +585,35 @@ _XYZW_TO_WXYZ = np.array([3, 0, 1, 2])
 
 
 def _video_setup(model, video, fps, size, dt):
+    """(renderer, frames folder, mp4 writer, render every n steps, the guarded output) of ``--video``.
+
+    The .mp4 (or the PNG folder) is written under a temporary name beside its target through the
+    output guard and renamed by :func:`_video_close` when the replay ends: a failed or interrupted
+    replay leaves no partial video.
+    """
     if video is None:
-        return None, None, None, 1
-    os.environ.setdefault("MUJOCO_GL", "egl")
+        return None, None, None, 1, None
+    from ptcore.sim.gl import renderer as make_renderer
+
     h, w = size
-    renderer = mujoco.Renderer(model, height=h, width=w)
+    renderer = make_renderer(model, h, w)
     every = max(1, int(round(1.0 / (fps * dt))))
     path = Path(video)
+    guard = OutputGuard(overwrite=True)
     if path.suffix.lower() == ".mp4":
         import cv2
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        out = guard.file(path, suffix=".mp4")
+        tmp = out.__enter__()
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
         if not writer.isOpened():
+            out.__exit__(Discard, Discard("no mp4 encoder"), None)
+            renderer.close()
             raise ValueError(f"--video: cannot write {path} (no mp4 encoder); give a directory for PNG frames")
-        return renderer, None, writer, every
-    path.mkdir(parents=True, exist_ok=True)
-    return renderer, path, None, every
+        return renderer, None, writer, every, out
+    out = guard.folder(path) if not path.is_dir() or not any(path.iterdir()) else None
+    frames = out.__enter__() if out is not None else path  # an existing folder with files: frames added in place
+    return renderer, frames, None, every, out
 
 
 def _video_frame(renderer, data, frames_dir, writer, k):
@@ -612,7 +625,9 @@ def _video_frame(renderer, data, frames_dir, writer, k):
     else:
         import cv2
 
-        cv2.imwrite(str(frames_dir / f"frame_{k:05d}.png"), img[:, :, ::-1])
+        frame = frames_dir / f"frame_{k:05d}.png"
+        if not cv2.imwrite(str(frame), img[:, :, ::-1]):  # OpenCV reports a failed write only so
+            raise OSError(errno.ENOSPC if disk_full(frames_dir) else errno.EIO, "cannot write the frame", str(frame))
 
 
 def _has_camera(model) -> bool:
@@ -625,17 +640,25 @@ def _has_camera(model) -> bool:
         return False
 
 
-def _video_close(renderer, writer):
+def _video_close(renderer, writer, out=None, ok: bool = True, path=None):
     if writer is not None:
         writer.release()
     if renderer is not None:
         renderer.close()
+    if out is not None:
+        if ok and writer is not None and path is not None and disk_full(Path(path).parent):
+            # OpenCV's VideoWriter drops frames it cannot write without a word: a full disk fails here
+            full = OSError(errno.ENOSPC, "no space left on device")
+            out.__exit__(OSError, full, None)  # raises the guard's one-line error, removes the temporary file
+            raise full
+        if ok:
+            out.__exit__(None, None, None)
+        else:
+            out.__exit__(Discard, Discard("replay failed"), None)
 
 
 def write_json(data: dict, path) -> None:
-    """Write JSON atomically (temp file in the same folder, then os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".json", delete=False) as f:
-        json.dump(data, f, indent=2)
-    os.replace(f.name, path)
+    """Write JSON atomically through the output guard (temporary file beside it, then renamed)."""
+    from ptcore.io import atomic_write_text
+
+    atomic_write_text(path, json.dumps(data, indent=2))

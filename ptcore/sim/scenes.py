@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -138,9 +137,9 @@ def write_tag_assets() -> list[Path]:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    from ptcore.io import atomic_write_bytes
+
+    atomic_write_bytes(path, data)
 
 
 # ----------------------------------------------------------------------------- geometry helpers
@@ -330,15 +329,15 @@ def render_observation(task: str, scene_params: dict | None = None, stamp: float
     depth_quantum: round depth to multiples of this many metres (a power of two such as 2**-13
     keeps the values exact in float32 and lets the file compress ~3x; None = MuJoCo's raw depth).
     """
-    import mujoco
 
     from ptcore.episodes import CameraFrame
+    from ptcore.sim import gl
 
     p = resolve_scene_params(task, scene_params)
     if model is None:
         model, data = compile_scene(task, p)
     w, h = int(p["camera"]["width"]), int(p["camera"]["height"])
-    renderer = mujoco.Renderer(model, height=h, width=w)
+    renderer = gl.renderer(model, h, w)
     try:
         renderer.update_scene(data, camera="camera")
         color = renderer.render().copy()

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 import mujoco
+from ptcore.sim.gl import renderer as offscreen_renderer
 
 __all__ = ["DEFAULT_RATE", "body_entity", "log_scene_geometry", "log_replay_states", "log_replay_scene",
            "replay_blueprint"]
@@ -314,7 +315,7 @@ def log_replay_states(
     commanded attractor, the tcp -> attractor spring and the stiffness ellipsoid at the tcp site
     (``tcp_site``, default the site whose name ends in ``tcp``). camera: a model camera's name, to
     log its rendered images at ``camera_rate`` Hz (JPEG, ``camera_size`` = (height, width); needs
-    an OpenGL context, e.g. ``MUJOCO_GL=egl``). mocap_pos (T, nmocap, 3) / mocap_quat (T, nmocap, 4)
+    an offscreen OpenGL context: ``ptcore.sim.gl``). mocap_pos (T, nmocap, 3) / mocap_quat (T, nmocap, 4)
     xyzw: the mocap bodies' poses of a moving scene (qpos does not hold them; their bodies and
     those hanging from them are then logged on the timeline). :func:`log_scene_geometry` logs the geometry.
     Returns {"rate", "ticks", "bodies" (entity paths with poses on the timeline), "contacts",
@@ -452,7 +453,7 @@ def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size, MP=N
     # MuJoCo cameras look along -z with y up: Rerun's RUB
     rec.log(f"{root}/camera", rr.Pinhole(focal_length=float(f), width=W, height=H, camera_xyz=rr.ViewCoordinates.RUB,
                                          image_plane_distance=0.1), static=True)
-    renderer = mujoco.Renderer(model, height=H, width=W)
+    renderer = offscreen_renderer(model, H, W)
     try:
         frames = 0
         for i in _ticks(t, rate):

@@ -44,6 +44,11 @@ import numpy as np
 
 APP_ID = "policy-transport"
 
+# A file sink that fails (a full disk) is reported once, by the output guard naming the .rrd
+# (close_recording); Rerun's own log lines about it would repeat it in three more lines. Set before
+# rerun is first imported (its logger reads RUST_LOG then); a RUST_LOG of the user's own is kept.
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off")
+
 __all__ = ["APP_ID", "RerunSink", "check_sink", "recording", "open_recording", "close_recording", "PairLogger", "LoggerHooks",
            "RerunHooks", "pair_prefix", "expected_has",
            "pair_blueprint", "run_blueprint", "log_summary", "merge_recordings", "rerun_executable", "screenshot"]
@@ -136,14 +141,26 @@ def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=
 
 
 def close_recording(rec, keep: bool = True) -> None:
-    rec.flush()
-    rec.disconnect()  # finishes the file sink (footer)
+    """Finish ``rec``; a file recording is renamed into place (``keep``) or removed.
+
+    A file sink that failed (Rerun's ``File-writer thread shut down prematurely`` on a full disk)
+    is the output guard's one-line error naming the ``.rrd``, and its temporary file is removed."""
+    from ptcore.io import Discard
+
     writer, _ = _FILE_TARGETS.pop(id(rec), (None, None))
+    try:
+        rec.flush()
+        rec.disconnect()  # finishes the file sink (footer)
+    except Exception as exc:
+        if writer is None:
+            raise
+        writer.__exit__(type(exc), exc, exc.__traceback__)  # raises the guard's error where it has one
+        raise
     if writer is not None:
         if keep:
             writer.__exit__(None, None, None)
         else:
-            writer.__exit__(RuntimeError, RuntimeError("discarded"), None)
+            writer.__exit__(Discard, Discard("discarded"), None)
 
 
 @contextlib.contextmanager
