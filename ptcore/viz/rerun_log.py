@@ -127,8 +127,12 @@ def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=
         target = Path(path if path is not None else sink["path"])
         writer = OutputGuard(overwrite=True).file(target, suffix=".rrd")
         tmp = writer.__enter__()
+        try:
+            rec.save(str(tmp), default_blueprint=blueprint)
+        except Exception as exc:  # e.g. "Failed to encode LogMsg: ... No space left on device"
+            writer.__exit__(type(exc), exc, exc.__traceback__)  # the guard's one line where it has one
+            raise
         _FILE_TARGETS[id(rec)] = (writer, target)
-        rec.save(str(tmp), default_blueprint=blueprint)
     elif mode == "spawn":
         rec.spawn(default_blueprint=blueprint)
     elif mode == "connect":
