@@ -115,6 +115,7 @@ class OutputGuard:
         self.overwrite = bool(overwrite)
         self._inputs: list[tuple[Path, tuple[int, int] | None]] = []
         self._outputs: dict[Path, str] = {}
+        self._kinds: dict[Path, tuple[Path, str]] = {}  # resolved -> (the path as given, "file" / "folder" / "outdir")
         for p in inputs:
             if p is None:
                 continue
@@ -145,6 +146,7 @@ class OutputGuard:
         if other is not None and other != label:
             raise OutputError(f"{label}: is also the output {other} of this run")
         self._outputs[resolved] = label
+        self._kinds[resolved] = (path, kind)
         if path.is_symlink() and not path.exists():
             raise OutputError(f"{label}: is a dangling symbolic link")
         if path.exists():
@@ -171,12 +173,58 @@ class OutputGuard:
         for src, _ in self._inputs:
             if resolved == src:
                 raise OutputError(f"{label}: is an input of this run; refusing to write into it")
+        self._kinds.setdefault(resolved, (path, "outdir"))
         parent = _existing_parent(path)
         if not parent.is_dir():
             raise OutputError(f"{label}: {parent} is a file, not a folder")
         if not os.access(parent, os.W_OK | os.X_OK):
             raise OutputError(f"{label}: folder {parent} is not writable")
         return path
+
+    # ------------------------------------------------------------------ a run's outputs together
+    @contextlib.contextmanager
+    def all_or_nothing(self):
+        """The checked outputs stand only if the block succeeds.
+
+        On an exception (a failed stage, a full disk, Ctrl-C) every checked output the block wrote
+        is removed and the file or folder it replaced is put back, so that a failing command leaves
+        nothing behind (its map-cache entries, valid on their own, stay). The earlier outputs are
+        kept as hard links (a folder: a tree of hard links) under temporary names while the block
+        runs; where a link cannot be made the new output is kept rather than losing both. An
+        ``"outdir"`` (a folder the run fills with files of its own) is removed only if the block
+        created it.
+        """
+        saved = []
+        for path, kind in self._kinds.values():
+            before = _identity(path)
+            backup = None
+            if before is not None and kind != "outdir":
+                backup = _temp_name(path, ".old")
+                try:
+                    if path.is_dir():
+                        shutil.copytree(path, backup, symlinks=True, copy_function=os.link)
+                    else:
+                        os.link(path, backup)
+                except OSError:
+                    _remove(backup)
+                    backup = None
+            saved.append((path, kind, before, backup))
+        try:
+            yield self
+        except BaseException:
+            for path, kind, before, backup in saved:
+                if _identity(path) == before:
+                    continue  # not written by the block
+                if before is None:
+                    _remove(path)
+                elif backup is not None:
+                    _remove(path)
+                    os.replace(backup, path)
+            raise
+        finally:
+            for _, _, _, backup in saved:
+                if backup is not None:
+                    _remove(backup)
 
     # ------------------------------------------------------------------ writing
     @contextlib.contextmanager
@@ -285,6 +333,14 @@ def _remove_stale_temps(path: Path) -> None:
             continue
         with contextlib.suppress(OSError):
             shutil.rmtree(e.path) if e.is_dir(follow_symlinks=False) else os.unlink(e.path)
+
+
+def _remove(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
 
 
 def _alive(pid: int) -> bool:

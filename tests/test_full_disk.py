@@ -85,7 +85,7 @@ def test_generalize_full_disk(small_fs, tmp_path, writer):
     work.mkdir()
     first = pt("generalize", DEMO, SCENE, "--no-prefect", *args(small_fs, work))
     assert first.returncode == 0, first.stderr[-2000:]
-    before = {p: (p.read_bytes() if p.is_file() else None) for p in small_fs.rglob("*")}
+    before = {p: (p.read_bytes() if p.is_file() else None) for p in (*small_fs.rglob("*"), *work.glob("*.mcap"))}
     assert before  # the earlier outputs are on the small file system
     if writer == "cache":  # a cache entry is written only when the map is not cached yet
         args_again = ["-o", work / "o.mcap", "--cache", small_fs / "cache2"]
@@ -96,7 +96,8 @@ def test_generalize_full_disk(small_fs, tmp_path, writer):
     _one_line_error(res, "generalize", named(small_fs) if writer != "cache" else
                     re.escape(str(small_fs / "cache2" / "maps")) + r"/[0-9a-f]{64}/(arrays\.npz|map\.json)")
     assert temp_files(small_fs) == [] and temp_files(work) == []
-    for p, data in before.items():  # every earlier output is still there, unchanged
+    for p, data in before.items():  # every earlier output is still there, unchanged (o.mcap too: the failing
+        # run's other output is put back as it was, OutputGuard.all_or_nothing)
         assert p.exists(), p
         if data is not None:
             assert p.read_bytes() == data, p

@@ -63,16 +63,17 @@ def run(args) -> int:
     outputs = guard([args.demo, args.scene, *run_inputs(args)],
                     [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
                     args.overwrite)
-    sink = sink_from_args(args)
-    cache = None if args.cache in ("", "none") else args.cache
-    if args.no_prefect:
-        metrics = _direct(args, config, sink, cache)
-    else:
-        from ptcore.commands._orchestrator import orchestrator
+    with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
+        sink = sink_from_args(args)
+        cache = None if args.cache in ("", "none") else args.cache
+        if args.no_prefect:
+            metrics = _direct(args, config, sink, cache)
+        else:
+            from ptcore.commands._orchestrator import orchestrator
 
-        metrics = orchestrator(verbose=args.verbose).generalize(str(args.demo), str(args.scene), str(args.output), config, cache, sink,
-                             use_cache=not args.no_cache)
-    _report(args, metrics, sink, outputs, f"transported episode: {args.output}")
+            metrics = orchestrator(verbose=args.verbose).generalize(str(args.demo), str(args.scene), str(args.output), config, cache, sink,
+                                 use_cache=not args.no_cache)
+        _report(args, metrics, sink, outputs, f"transported episode: {args.output}")
     return 0
 
 
@@ -147,38 +148,39 @@ def _library(args, demos) -> int:
     outputs = guard([*paths, args.scene, *run_inputs(args)],
                     [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
                     args.overwrite)
-    sink = sink_from_args(args)
-    cache = None if args.cache in ("", "none") else args.cache
-    select = args.select or "best"
-    if args.no_prefect:
-        from ptcore.library import fit_pool
+    with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
+        sink = sink_from_args(args)
+        cache = None if args.cache in ("", "none") else args.cache
+        select = args.select or "best"
+        if args.no_prefect:
+            from ptcore.library import fit_pool
 
-        hooks = RerunHooks(sink) if sink else None
-        pool = fit_pool(workers) if workers and workers > 1 else None
-        try:
-            res = pipeline.generalize_library(paths, args.scene, args.output, config,
-                                              pipeline.MapCache(cache) if cache else None, select=select,
-                                              top_k=args.top_k, fuse_k=args.fuse_k, use_cache=not args.no_cache,
-                                              hooks=hooks, executor=pool)
-        finally:
-            if hooks is not None:
-                hooks.close()
-            if pool is not None:
-                pool.shutdown()
-        metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
-    else:
-        from ptcore.commands._orchestrator import orchestrator
+            hooks = RerunHooks(sink) if sink else None
+            pool = fit_pool(workers) if workers and workers > 1 else None
+            try:
+                res = pipeline.generalize_library(paths, args.scene, args.output, config,
+                                                  pipeline.MapCache(cache) if cache else None, select=select,
+                                                  top_k=args.top_k, fuse_k=args.fuse_k, use_cache=not args.no_cache,
+                                                  hooks=hooks, executor=pool)
+            finally:
+                if hooks is not None:
+                    hooks.close()
+                if pool is not None:
+                    pool.shutdown()
+            metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
+        else:
+            from ptcore.commands._orchestrator import orchestrator
 
-        orch = orchestrator(verbose=args.verbose)
-        if not hasattr(orch, "generalize_library"):
-            raise ValueError("the installed orchestrator cannot run a library (no generalize_library): "
-                             "pass --no-prefect")
-        metrics = orch.generalize_library([str(p) for p in paths], str(args.scene), str(args.output), config, cache,
-                                          sink, not args.no_cache, select, args.top_k, args.fuse_k,
-                                          **({"workers": workers} if workers is not None else {}))
-    print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
-                title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
-    where = (f"fused episode ({len(metrics['fusion']['sources'])} sources): {args.output}" if "fusion" in metrics
-             else f"transported episode ({metrics['selected']}): {args.output}")
-    _report(args, metrics, sink, outputs, where)
+            orch = orchestrator(verbose=args.verbose)
+            if not hasattr(orch, "generalize_library"):
+                raise ValueError("the installed orchestrator cannot run a library (no generalize_library): "
+                                 "pass --no-prefect")
+            metrics = orch.generalize_library([str(p) for p in paths], str(args.scene), str(args.output), config, cache,
+                                              sink, not args.no_cache, select, args.top_k, args.fuse_k,
+                                              **({"workers": workers} if workers is not None else {}))
+        print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
+                    title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
+        where = (f"fused episode ({len(metrics['fusion']['sources'])} sources): {args.output}" if "fusion" in metrics
+                 else f"transported episode ({metrics['selected']}): {args.output}")
+        _report(args, metrics, sink, outputs, where)
     return 0

@@ -173,10 +173,11 @@ def run(args) -> int:
             _print(a, str(args.episode))
             print()
             _print(b, str(args.target))
-        if args.json:
-            _write_json(outputs, args.json, a, args.episode, "--json")
-        if args.target_json:
-            _write_json(outputs, args.target_json, b, args.target, "--target-json")
+        with outputs.all_or_nothing():  # both files or neither
+            if args.json:
+                _write_json(outputs, args.json, a, args.episode, "--json")
+            if args.target_json:
+                _write_json(outputs, args.target_json, b, args.target, "--target-json")
         return 0
     kp = extract(source, method, config)
     if not args.quiet:

@@ -76,42 +76,43 @@ def run(args) -> int:
     outputs = guard([args.demo, args.scene, *run_inputs(args)],
                     [(args.json, "file", "--json"), (args.trajectory, "file", "--trajectory"),
                      (args.video, video_kind, "--video"), (args.rerun, "file", "--rerun")], args.overwrite)
-    sink = sink_from_args(args)
-    if args.duration is not None:
-        args.section_options = getattr(args, "section_options", None) or {}
-        args.section_options.setdefault("replay_options", {})["duration"] = args.duration
-    if moving is not None:
-        args.section_options = getattr(args, "section_options", None) or {}
-        ro = args.section_options.setdefault("replay_options", {})
-        ro.update(scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0)
-    config = config_from_args(args)
-    cache = None if args.cache in ("", "none") else pipeline.MapCache(args.cache)
-    uses_cache = not args.no_cache and args.video is None and args.trajectory is None
-    if moving is not None:
-        res, out = _run_moving(args, config, cache, uses_cache, sink, moving)
-    else:
-        from ptcore.viz.rerun_log import RerunHooks
+    with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
+        sink = sink_from_args(args)
+        if args.duration is not None:
+            args.section_options = getattr(args, "section_options", None) or {}
+            args.section_options.setdefault("replay_options", {})["duration"] = args.duration
+        if moving is not None:
+            args.section_options = getattr(args, "section_options", None) or {}
+            ro = args.section_options.setdefault("replay_options", {})
+            ro.update(scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0)
+        config = config_from_args(args)
+        cache = None if args.cache in ("", "none") else pipeline.MapCache(args.cache)
+        uses_cache = not args.no_cache and args.video is None and args.trajectory is None
+        if moving is not None:
+            res, out = _run_moving(args, config, cache, uses_cache, sink, moving)
+        else:
+            from ptcore.viz.rerun_log import RerunHooks
 
-        hooks = RerunHooks(sink) if sink else None
-        try:
-            res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache, use_cache=uses_cache,
-                                                 transport=not args.no_transport, video=args.video), hooks)
-        finally:
-            if hooks is not None:
-                hooks.close()
-        if res.notes:
-            raise ValueError(f"{args.scene}: {res.notes[0]}")
-        out = replay_row(res)
-    out["demo"], out["scene"] = str(args.demo), str(args.scene)
-    if args.json:
-        with outputs.file(args.json, option="--json") as tmp:
-            tmp.write_text(json.dumps(out, indent=2, default=str))
-    if args.trajectory:
-        with outputs.file(args.trajectory, suffix=".npz", option="--trajectory") as tmp:
-            np.savez(tmp, **trajectory_arrays(res))
-    print(json.dumps(out, indent=2, default=str))
-    if sink and sink.get("mode") == "save":
-        print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
+            hooks = RerunHooks(sink) if sink else None
+            try:
+                res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache, use_cache=uses_cache,
+                                                     transport=not args.no_transport, video=args.video), hooks)
+            finally:
+                if hooks is not None:
+                    hooks.close()
+            if res.notes:
+                raise ValueError(f"{args.scene}: {res.notes[0]}")
+            out = replay_row(res)
+        out["demo"], out["scene"] = str(args.demo), str(args.scene)
+        if args.json:
+            with outputs.file(args.json, option="--json") as tmp:
+                tmp.write_text(json.dumps(out, indent=2, default=str))
+        if args.trajectory:
+            with outputs.file(args.trajectory, suffix=".npz", option="--trajectory") as tmp:
+                np.savez(tmp, **trajectory_arrays(res))
+        print(json.dumps(out, indent=2, default=str))
+        if sink and sink.get("mode") == "save":
+            print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
     return 0 if out["success"] else 3
 
 

@@ -316,8 +316,9 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
     map_keys = [cands.fitted[i].cache_key for i in order]
     replay_cache = cache if use_cache else None
     sim = scene_params = key = hit = None
-    if config.replay and task.simulator is not None:
-        sim, scene_params = stages.scene_for_replay(task, s)
+    found = stages.scene_for_replay(task, s, required=False) if config.replay and task.simulator is not None else None
+    if found is not None:
+        sim, scene_params = found
         if replay_cache is not None:
             key = fused_replay_key(episodes, map_keys, sim, scene_params, config)
             hit = replay_cache.get_json("replays", key)
@@ -341,6 +342,9 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
         if task.simulator is None:
             notes.append(no_simulator_note(task))
             metrics["replay"] = "no simulator"
+        elif found is None:
+            notes.append(stages.NO_SCENE_NOTE)
+            metrics["replay"] = "no simulated scene"
         else:
             if hit is not None:
                 r = stages.Refit(None, key, (dict(hit, cache_hit=True), replay_cache.get_arrays("replays", key) or {}))

@@ -145,8 +145,11 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
         if task.simulator is None:
             notes.append(no_simulator_note(task))
             metrics["replay"] = "no simulator"
+        elif (found := stages.scene_for_replay(task, s, required=False)) is None:
+            notes.append(stages.NO_SCENE_NOTE)
+            metrics["replay"] = "no simulated scene"
         else:
-            sim, scene_params = stages.scene_for_replay(task, s)
+            sim, scene_params = found
             cache = spec.cache if spec.use_cache else None
             if spec.online and fitted is not None:
                 r = h.call("refit", stages.online, d.episode, paired, fitted, config, spec.online_options)

@@ -346,10 +346,19 @@ def replay_metrics_row(res) -> dict:
     return metrics
 
 
-def scene_for_replay(task, s: Ingested) -> tuple[str, dict]:
-    """(simulated scene, scene_params) to replay ``task`` in the scene of ``s`` (its metadata rebuilds it)."""
+#: the note of a pair whose scene recording has no simulated scene (a real recording): transported only
+NO_SCENE_NOTE = "the scene recording has no simulated scene to replay in (no metadata 'scene_params'): transported only"
+
+
+def scene_for_replay(task, s: Ingested, required: bool = True) -> tuple[str, dict] | None:
+    """(simulated scene, scene_params) to replay ``task`` in the scene of ``s`` (its metadata rebuilds it).
+
+    A recording without ``scene_params`` (a real robot's) has none: a ValueError naming the file, or
+    None when not ``required`` (the pipeline then transports only, with :data:`NO_SCENE_NOTE`)."""
     scene_params = s.episode.metadata.get("scene_params")
     if not isinstance(scene_params, dict):
+        if not required:
+            return None
         raise ValueError(f"{s.name}: metadata has no 'scene_params' to rebuild the scene for the replay")
     return task.simulator.scene, scene_params
 
