@@ -201,14 +201,44 @@ _INGEST_MEMO: dict = {}
 _INGEST_LOCK = threading.Lock()
 
 
+def file_fingerprint(path) -> tuple:
+    """What says that a file (or every file of a folder, a rosbag2 bag) is still the one read before:
+    device, inode, size, mtime and ctime of each. The ctime cannot be set back: a rewrite whose mtime
+    was restored (``os.utime``, ``rsync -t``, a backup's restore) still changes it, and a file
+    replaced by a rename has another inode. None for a path that does not exist."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        return (str(p), None)
+    own = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    if not p.is_dir():
+        return (str(p.resolve()), own)
+    files = []
+    for f in sorted(p.rglob("*")):
+        if f.is_file():
+            fs = f.stat()
+            files.append((str(f.relative_to(p)), fs.st_ino, fs.st_size, fs.st_mtime_ns, fs.st_ctime_ns))
+    return (str(p.resolve()), own, tuple(files))
+
+
+def _file_argument(value) -> tuple | None:
+    """The fingerprint of a task or profile given as a file (``--task FILE.toml``, ``--profile P.toml``)."""
+    if isinstance(value, (str, Path)) and str(value).endswith(".toml"):
+        return file_fingerprint(value)
+    return None
+
+
 def ingest_cached(path, keypoints: str = "auto", options: dict | None = None, maxsize: int = 8, task=None,
                   profile: str | None = None) -> Ingested:
-    """:func:`ingest` memoised per process by (file, size, mtime, method, options, task, profile): a
-    batch reads each demonstration once per worker, not once per scene."""
+    """:func:`ingest` memoised per process by (the file's :func:`file_fingerprint`, method, options,
+    task, profile, and the task and profile files' fingerprints): a batch reads each demonstration
+    once per worker, not once per scene, and a long-running process (``pt serve``'s workers, a
+    notebook) reads a file again once it changed, even with its size and mtime kept."""
     p = Path(path)
-    st = p.stat()
-    key = (str(p.resolve()), st.st_size, st.st_mtime_ns, keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
-           json.dumps(jsonable(task), sort_keys=True), profile)
+    p.stat()  # a missing file: FileNotFoundError naming it
+    key = (file_fingerprint(p), keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
+           json.dumps(jsonable(task), sort_keys=True), profile, _file_argument(task), _file_argument(profile))
     with _INGEST_LOCK:
         lock = _INGEST_MEMO.setdefault(("lock", key), threading.Lock())
     with lock:
