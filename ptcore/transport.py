@@ -68,6 +68,33 @@ def preset(name: str) -> dict:
     return {"transport": dict(entry["transport"]), "keypoints": dict(entry["keypoints"])}
 
 
+#: source and target keypoint sets whose spreads differ by this factor or more are a units mistake
+#: (millimetres against metres is 1000, centimetres 100); on real data the factor stays below 2: 1.12
+#: (cleaning, 9 robot surfaces), 1.48 (reshelving tags, 10 targets), 1.28 (dressing), 1.81 (the 2-D
+#: frames, 72 pairs), 1.49 / 1.02 (the 2-D / 3-D surfaces), 1.19 (the sample scenes)
+UNITS_FACTOR = 10.0
+
+
+def check_keypoint_scales(source: np.ndarray, target: np.ndarray) -> float | None:
+    """Warn (UserWarning) when the keypoint sets' spreads (RMS distance from their centroid) differ by
+    :data:`UNITS_FACTOR` or more: keypoints in different units (millimetres against metres) give a
+    map that fits (gamma has no scale) and transports nonsense. Returns the factor (None for a
+    single point or a set without spread)."""
+    rs = float(np.sqrt(np.mean(np.sum((source - source.mean(axis=0)) ** 2, axis=1))))
+    rt = float(np.sqrt(np.mean(np.sum((target - target.mean(axis=0)) ** 2, axis=1))))
+    size = max(1.0, float(np.abs(source).max()), float(np.abs(target).max()))
+    if len(source) < 2 or not (np.isfinite(rs) and np.isfinite(rt)) or min(rs, rt) <= 1e-9 * size:
+        return None  # a single point, or points that coincide up to rounding: no spread to compare
+    factor = max(rs, rt) / min(rs, rt)
+    if factor >= UNITS_FACTOR:
+        import warnings
+
+        warnings.warn(f"source / target keypoints: spreads {rs:.4g} and {rt:.4g} (RMS distance from their centroid, "
+                      f"in the units given) differ by a factor {factor:.3g} (about 10^{np.log10(factor):.0f}): keypoints "
+                      "in different units (millimetres against metres?); give both in metres", UserWarning, stacklevel=3)
+    return factor
+
+
 @dataclass
 class TransportResult:
     """Transported labels for M queries in d dimensions; fields not asked for are None.
@@ -215,6 +242,7 @@ class PolicyTransport:
                 f"target: {T.shape[0]} keypoints of dimension {T.shape[1]} do not pair with the "
                 f"{S.shape[0]} source keypoints of dimension {S.shape[1]}"
             )
+        check_keypoint_scales(S, T)
         if self.rotation == "auto":
             self.rotation_used_, self.rotation_reason_ = choose_rotation(S, T, groups, self.scale)
         else:

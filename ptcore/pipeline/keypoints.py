@@ -18,7 +18,7 @@ import warnings
 from ptcore.configs import KEYPOINT_METHODS, KeypointConfig
 from ptcore.episodes import Episode
 from ptcore.keypoints import extract
-from ptcore.keypoints.apriltag import pair_tags
+from ptcore.keypoints.apriltag import check_tag_size, pair_tags
 from ptcore.types import Keypoints
 
 __all__ = ["resolve_keypoint_method", "extract_keypoints", "recorded_keypoints", "pair_keypoints", "episode_name"]
@@ -97,6 +97,9 @@ def extract_keypoints(episode: Episode, method: str, options: dict | None = None
     if method == "apriltag" and options.get("tag_size") is None:
         sizes = _tag_sizes(episode)
         if sizes is not None:
+            # a size from the file is checked here, naming the file (the extractor would name only tag_size)
+            field = "tag_size" if episode.metadata.get("tag_size") is not None else "ground_truth.tags.<id>.size"
+            check_tag_size(sizes, f"{name}: metadata {field}")
             options["tag_size"] = sizes
     return extract(episode, method, options)
 
