@@ -128,3 +128,18 @@ def test_batch_full_disk_fails_the_pairs_it_cannot_write(small_fs, tmp_path):
         assert "/ee/pose" in topics
     assert temp_files(small_fs) == []
     assert sorted(p.name for p in (out / "reshelving").iterdir()) == sorted(Path(r["output"]).name for r in ok)
+
+
+@pytest.mark.parametrize("video", ["v.mp4", "frames"])
+def test_replay_video_full_disk(small_fs, tmp_path, video):
+    """`pt replay --video` onto a full disk (OpenCV reports failed writes only by a return value or a
+    warning): one line naming the video, no partial video or temporary file, the --json elsewhere not
+    written either (a failing run leaves nothing)."""
+    fill(small_fs, 200 * 1024)
+    js = tmp_path / "r.json"
+    res = pt("replay", DEMO, SCENE, "--video", small_fs / video, "--json", js, "--cache", "none")
+    assert res.returncode == 1, res.stderr[-2000:]
+    last = res.stderr.strip().splitlines()[-1]
+    assert last == f"pt replay: error: {small_fs / video}: no space left on device", res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    assert sorted(p.name for p in small_fs.iterdir()) == ["filler"] and not js.exists()

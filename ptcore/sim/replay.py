@@ -45,7 +45,7 @@ import numpy as np
 import mujoco
 
 from ptcore._threads import single_threaded
-from ptcore.io import Discard, OutputGuard, disk_full
+from ptcore.io import Discard, OutputGuard, OutputSpaceError, disk_full
 from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.metrics import TOOLS, TRACKERS
 from ptcore.sim.panda import WIPER_PAD_RADIUS
@@ -610,24 +610,34 @@ def _video_setup(model, video, fps, size, dt):
             out.__exit__(Discard, Discard("no mp4 encoder"), None)
             renderer.close()
             raise ValueError(f"--video: cannot write {path} (no mp4 encoder); give a directory for PNG frames")
-        return renderer, None, writer, every, out
+        return renderer, path, writer, every, out
     out = guard.folder(path) if not path.is_dir() or not any(path.iterdir()) else None
     frames = out.__enter__() if out is not None else path  # an existing folder with files: frames added in place
+    _FRAME_TARGETS[Path(frames)] = path
     return renderer, frames, None, every, out
 
 
+_FRAME_TARGETS: dict[Path, Path] = {}  # the temporary PNG folder of a --video folder -> the folder named
+
+
 def _video_frame(renderer, data, frames_dir, writer, k):
+    """Render frame ``k`` into the mp4 ``writer`` (``frames_dir``: then the .mp4's path) or as a PNG into ``frames_dir``."""
     cam = "camera" if _has_camera(renderer.model if hasattr(renderer, "model") else None) else -1
     renderer.update_scene(data, camera=cam)
     img = renderer.render()
     if writer is not None:
         writer.write(img[:, :, ::-1])
+        if disk_full(frames_dir):  # OpenCV drops frames it cannot write with a warning each: stop at once
+            raise OutputSpaceError(f"{frames_dir}: no space left on device")
     else:
         import cv2
 
         frame = frames_dir / f"frame_{k:05d}.png"
         if not cv2.imwrite(str(frame), img[:, :, ::-1]):  # OpenCV reports a failed write only so
-            raise OSError(errno.ENOSPC if disk_full(frames_dir) else errno.EIO, "cannot write the frame", str(frame))
+            target = _FRAME_TARGETS.get(Path(frames_dir), frames_dir)
+            if disk_full(frames_dir):
+                raise OutputSpaceError(f"{target}: no space left on device")
+            raise OSError(errno.EIO, f"cannot write frame {frame.name}", str(target))
 
 
 def _has_camera(model) -> bool:
