@@ -48,6 +48,10 @@ def test_choose_platform_order():
     assert env["MUJOCO_GL"] == "osmesa"
     env = {}
     assert gl.choose_platform(env, loadable=lambda n: False, modules={}) is None and "MUJOCO_GL" not in env
+    env = {"PYOPENGL_PLATFORM": "osmesa"}  # mujoco's EGL back-end would refuse it: OSMesa or nothing
+    assert gl.choose_platform(env, loadable=lambda n: True, modules={}) == "osmesa"
+    env = {"PYOPENGL_PLATFORM": "osmesa"}
+    assert gl.choose_platform(env, loadable=lambda n: "EGL" in n, modules={}) is None
     env = {"MUJOCO_GL": "glfw"}
     assert gl.choose_platform(env, loadable=lambda n: True, modules={}) == "glfw" and env["MUJOCO_GL"] == "glfw"
     env = {}

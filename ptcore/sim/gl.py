@@ -8,6 +8,7 @@ been loaded``. Setting the variable later changes nothing. So ``ptcore/__init__.
 the package's init first; ``ptcore.sim.gl`` itself imports neither mujoco nor the rest of ptcore):
 
 - ``MUJOCO_GL`` already set (by the user): kept as it is;
+- ``PYOPENGL_PLATFORM`` set to ``egl`` or ``osmesa`` (by the user): that platform, where it loads;
 - else EGL (headless, a GPU's driver or Mesa's software renderer) when ``libEGL`` loads,
 - else OSMesa (software) when ``libOSMesa`` loads,
 - else nothing is set, and :func:`renderer` raises :class:`RenderUnavailable`, one line naming the
@@ -66,7 +67,10 @@ def choose_platform(environ=None, loadable=_loadable, modules=None) -> str | Non
     if not sys.platform.startswith("linux"):
         _CHOSEN.update(platform=None, how="MuJoCo's default for this system")
         return None
-    for name, libs, _ in PLATFORMS:
+    # mujoco's EGL and OSMesa back-ends refuse a PyOpenGL platform other than their own
+    pyopengl = environ.get("PYOPENGL_PLATFORM", "").strip().lower()
+    candidates = [p for p in PLATFORMS if p[0] == pyopengl] or PLATFORMS
+    for name, libs, _ in candidates:
         if any(loadable(lib) for lib in libs):
             environ["MUJOCO_GL"] = name
             _CHOSEN.update(platform=name, how=f"{name}: the first of {', '.join(p[0] for p in PLATFORMS)} that loads")
