@@ -32,6 +32,7 @@ PLATFORMS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 _CHOSEN: dict = {"platform": None, "how": "not chosen yet"}
+_MARK = "PT_MUJOCO_GL_CHOSEN"  # set beside MUJOCO_GL when ptcore chose it, so that child processes know
 
 
 class RenderUnavailable(OSError):
@@ -58,8 +59,9 @@ def choose_platform(environ=None, loadable=_loadable, modules=None) -> str | Non
     environ = os.environ if environ is None else environ
     modules = sys.modules if modules is None else modules
     given = environ.get("MUJOCO_GL", "").strip()
-    if given:
-        _CHOSEN.update(platform=given.lower(), how="MUJOCO_GL as set")
+    if given:  # the user's, or ptcore's own choice inherited by a child process (a worker)
+        inherited = environ.get(_MARK) == given
+        _CHOSEN.update(platform=given.lower(), how=f"{given}: chosen by ptcore" if inherited else "MUJOCO_GL as set")
         return given.lower()
     if "mujoco" in modules:
         _CHOSEN.update(platform=None, how="mujoco was imported before ptcore, with MUJOCO_GL unset (GLFW)")
@@ -73,6 +75,7 @@ def choose_platform(environ=None, loadable=_loadable, modules=None) -> str | Non
     for name, libs, _ in candidates:
         if any(loadable(lib) for lib in libs):
             environ["MUJOCO_GL"] = name
+            environ[_MARK] = name
             _CHOSEN.update(platform=name, how=f"{name}: the first of {', '.join(p[0] for p in PLATFORMS)} that loads")
             return name
     _CHOSEN.update(platform=None, how="no EGL or OSMesa library loads")
