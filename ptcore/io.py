@@ -11,8 +11,10 @@ path. A write that fails is an :class:`OutputWriteError` (also an ``OSError``); 
 its subclass :class:`OutputSpaceError`, ``<file>: no space left on device``, also where the writer
 reports it in its own words (Rerun's ``File-writer thread shut down prematurely``): whatever fails
 inside a guarded block while the target's file system has no room left is that error. Either way the
-temporary file is removed and the earlier file under the target's name, if any, is kept. Temporary names are ``.<name>.<pid>.<random>.tmp``; those left by a killed process are
-removed the next time the same target is written.
+temporary file is removed and the earlier file under the target's name, if any, is kept.
+:meth:`OutputGuard.all_or_nothing` keeps a command's outputs together: a run that fails leaves none.
+Temporary names are ``.<name>.<pid>.<random>.tmp``; those left by a killed process are removed the
+next time the same target is written.
 """
 
 from __future__ import annotations

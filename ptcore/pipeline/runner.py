@@ -222,6 +222,18 @@ def file_fingerprint(path) -> tuple:
     return (str(p.resolve()), own, tuple(files))
 
 
+#: a file changed less than this long ago is read again each time instead of memoised (ns)
+SETTLE_NS = 1_000_000_000
+
+
+def _newest_change_ns(fingerprint: tuple) -> int:
+    """The latest ctime in a :func:`file_fingerprint` (0 for a missing path)."""
+    own = fingerprint[1]
+    if own is None:
+        return 0
+    return max([own[4], *(f[4] for f in (fingerprint[2] if len(fingerprint) > 2 else ()))])
+
+
 def _file_argument(value) -> tuple | None:
     """The fingerprint of a task or profile given as a file (``--task FILE.toml``, ``--profile P.toml``)."""
     if isinstance(value, (str, Path)) and str(value).endswith(".toml"):
@@ -237,7 +249,13 @@ def ingest_cached(path, keypoints: str = "auto", options: dict | None = None, ma
     notebook) reads a file again once it changed, even with its size and mtime kept."""
     p = Path(path)
     p.stat()  # a missing file: FileNotFoundError naming it
-    key = (file_fingerprint(p), keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
+    seen_ns = time.time_ns()
+    fingerprint = file_fingerprint(p)
+    if seen_ns - _newest_change_ns(fingerprint) < SETTLE_NS:
+        # changed a moment ago: a rewrite within the file system's timestamp granularity (a few ms)
+        # would keep the same ctime, so only a file that has settled is memoised
+        return ingest(p, keypoints, options, task, profile)
+    key = (fingerprint, keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
            json.dumps(jsonable(task), sort_keys=True), profile, _file_argument(task), _file_argument(profile))
     with _INGEST_LOCK:
         lock = _INGEST_MEMO.setdefault(("lock", key), threading.Lock())
