@@ -96,6 +96,8 @@ def test_generalize_full_disk(small_fs, tmp_path, writer):
     _one_line_error(res, "generalize", named(small_fs) if writer != "cache" else
                     re.escape(str(small_fs / "cache2" / "maps")) + r"/[0-9a-f]{64}/(arrays\.npz|map\.json)")
     assert temp_files(small_fs) == [] and temp_files(work) == []
+    if writer == "cache":  # no empty entry folder left by the failed write
+        assert not (small_fs / "cache2" / "maps").exists() or not list((small_fs / "cache2" / "maps").iterdir())
     for p, data in before.items():  # every earlier output is still there, unchanged (o.mcap too: the failing
         # run's other output is put back as it was, OutputGuard.all_or_nothing)
         assert p.exists(), p

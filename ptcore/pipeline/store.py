@@ -8,6 +8,7 @@ its marker file (written last) exists. Events are one line per event: appended w
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 import uuid
@@ -57,7 +58,13 @@ class LocalStore(Store):
         return Path(self.root, rel).read_bytes()
 
     def write_bytes(self, rel: str, data: bytes) -> None:
-        atomic_write_bytes(Path(self.root, rel), data)
+        path = Path(self.root, rel)
+        try:
+            atomic_write_bytes(path, data)
+        except OSError:
+            with contextlib.suppress(OSError):
+                path.parent.rmdir()  # an entry's folder left empty by the failed write (a full disk)
+            raise
 
     def append_event(self, line: str) -> None:
         Path(self.root).mkdir(parents=True, exist_ok=True)
