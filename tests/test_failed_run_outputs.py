@@ -104,3 +104,25 @@ def test_replay_of_a_recording_without_simulated_scene_is_transported_only(tmp_p
     assert res.returncode == 1 and "transported only" not in res.stdout
     assert res.stderr.strip().splitlines()[-1].startswith(f"pt replay: error: {real_recording}: ")
     assert not rj.exists()
+
+
+def test_pair_failing_after_its_output_was_written_leaves_none(tmp_path, monkeypatch):
+    """pipeline.run (each pair of a batch, the API): a replay failing after the transported episode was
+    written removes it, and puts back the episode it replaced."""
+    from ptcore import pipeline
+    from ptcore.pipeline import stages
+
+    def failing_replay(*args, **kwargs):
+        raise ValueError("replay failed on purpose")
+
+    out = tmp_path / "out.mcap"
+    cfg = pipeline.PipelineConfig(replay=True)
+    monkeypatch.setattr(stages, "replay", failing_replay)
+    with pytest.raises(ValueError, match="on purpose"):
+        pipeline.generalize(DEMO, DATA / "reshelving" / "scene_0.mcap", out, cfg)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    pipeline.generalize(DEMO, DATA / "reshelving" / "scene_1.mcap", out, pipeline.PipelineConfig())
+    earlier = out.read_bytes()
+    with pytest.raises(ValueError, match="on purpose"):
+        pipeline.generalize(DEMO, DATA / "reshelving" / "scene_0.mcap", out, cfg, overwrite=True)
+    assert out.read_bytes() == earlier and sorted(p.name for p in tmp_path.iterdir()) == ["out.mcap"]

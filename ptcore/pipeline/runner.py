@@ -106,7 +106,23 @@ def _name(x) -> str | None:
 
 
 def run(spec: PairSpec, hooks=None) -> PairResult:
-    """Run the stages (:data:`STAGES`) for one pair."""
+    """Run the stages (:data:`STAGES`) for one pair.
+
+    A pair that fails after its transported episode was written (a replay that cannot run, a full
+    disk) leaves no ``spec.output``: the file (or rosbag2 folder) is removed, and one it replaced is
+    put back (:meth:`ptcore.io.OutputGuard.all_or_nothing`)."""
+    if spec.output is None:
+        return _run_stages(spec, hooks)
+    from ptcore.io import OutputGuard
+
+    config = PipelineConfig.from_json(spec.config)
+    outputs = OutputGuard(overwrite=True)  # only to roll back: the transport stage's writer refuses what it must
+    outputs.check(spec.output, "folder" if config.output_format == "ros2" else "file")
+    with outputs.all_or_nothing():
+        return _run_stages(spec, hooks)
+
+
+def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
     h = _Chain(hooks or [])
     config = PipelineConfig.from_json(spec.config)
     t_start = time.perf_counter()
