@@ -75,18 +75,19 @@ def preset(name: str) -> dict:
 UNITS_FACTOR = 10.0
 
 
-def check_keypoint_scales(source: np.ndarray, target: np.ndarray) -> float | None:
+def check_keypoint_scales(source: np.ndarray, target: np.ndarray, warn: bool = True) -> float | None:
     """Warn (UserWarning) when the keypoint sets' spreads (RMS distance from their centroid) differ by
     :data:`UNITS_FACTOR` or more: keypoints in different units (millimetres against metres) give a
     map that fits (gamma has no scale) and transports nonsense. Returns the factor (None for a
-    single point or a set without spread)."""
+    single point or a set without spread); ``warn=False`` only measures it."""
+    source, target = np.asarray(source, float), np.asarray(target, float)
     rs = float(np.sqrt(np.mean(np.sum((source - source.mean(axis=0)) ** 2, axis=1))))
     rt = float(np.sqrt(np.mean(np.sum((target - target.mean(axis=0)) ** 2, axis=1))))
     size = max(1.0, float(np.abs(source).max()), float(np.abs(target).max()))
     if len(source) < 2 or not (np.isfinite(rs) and np.isfinite(rt)) or min(rs, rt) <= 1e-9 * size:
         return None  # a single point, or points that coincide up to rounding: no spread to compare
     factor = max(rs, rt) / min(rs, rt)
-    if factor >= UNITS_FACTOR:
+    if warn and factor >= UNITS_FACTOR:
         import warnings
 
         warnings.warn(f"source / target keypoints: spreads {rs:.4g} and {rt:.4g} (RMS distance from their centroid, "

@@ -3,6 +3,7 @@ and keypoints in millimetres against keypoints in kilometres (a units mistake, s
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -99,3 +100,11 @@ def test_units_mistake_in_recorded_keypoints_cli(tmp_path):
     assert "millimetres against metres" in res.stderr
     with open(out, "rb") as f:
         assert "/ee/pose" in {ch.topic for ch in make_reader(f).get_summary().channels.values()}
+    # again, the map now served from the cache (no fit, no warning): the pair's note still says it
+    res = pt("generalize", demo, scene, "-o", out, "--overwrite", "--keypoints", "given", "--method", "affine",
+             "--no-prefect", "--cache", tmp_path / "cache", "--json", tmp_path / "m.json")
+    assert res.returncode == 0, res.stderr[-2000:]
+    note = f"{demo} / {scene}: the keypoints' spreads differ by a factor 1."
+    assert note in res.stdout
+    metrics = json.loads((tmp_path / "m.json").read_text())
+    assert metrics["cache_hit"] is True and note in metrics["notes"]

@@ -9,6 +9,7 @@ policy pushed through the map, re-transported at every camera frame), and both r
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -100,8 +101,7 @@ def run(args) -> int:
             finally:
                 if hooks is not None:
                     hooks.close()
-            if res.notes:
-                raise ValueError(f"{args.scene}: {res.notes[0]}")
+            _no_replay(args, res)
             out = replay_row(res)
         out["demo"], out["scene"] = str(args.demo), str(args.scene)
         if args.json:
@@ -114,6 +114,15 @@ def run(args) -> int:
         if sink and sink.get("mode") == "save":
             print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
     return 0 if out["success"] else 3
+
+
+def _no_replay(args, res) -> None:
+    """pt replay exists to replay: a pair the pipeline could only transport is an error; other notes
+    (a units warning) are printed."""
+    for note in res.notes:
+        if res.replay is None and note.endswith("transported only"):
+            raise ValueError(f"{args.scene}: {note}")
+        print(f"note: {note}", file=sys.stderr)
 
 
 def _online_options(args) -> dict:
@@ -139,8 +148,7 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
                                                  use_cache=uses_cache and not online, online=online,
                                                  online_options=_online_options(args),
                                                  video=args.video if online else None), hooks)
-            if res.notes:
-                raise ValueError(f"{args.scene}: {res.notes[0]}")
+            _no_replay(args, res)
             rows[kind] = replay_row(res)
     variant, motion = moving
     out = {"task": rows["online"]["task"], "success": rows["online"]["success"],

@@ -135,7 +135,7 @@ def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
 
     d = spec.demo if isinstance(spec.demo, Ingested) else None
     s = spec.scene if isinstance(spec.scene, Ingested) else None
-    paired = fitted = tr = None
+    paired = fitted = tr = units = None
     if spec.transport:
         d = d or h.call("keypoints", stages.keypoints, d_ep, config, task)
         s = s or h.call("keypoints", stages.keypoints, s_ep, config, task)
@@ -143,6 +143,7 @@ def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
         paired = h.call("pair", stages.pair, d, s, config)
         fitted = h.call("fit", stages.fit, paired, config, spec.cache, spec.use_cache, task.name)
         h.done("fit", fitted, paired=paired)
+        units = stages.units_note(paired, d, s)  # also for a map served from the cache (fit warns only when fitting)
         tr = h.call("transport", stages.transport, d, s, paired, fitted, config, spec.output, spec.overwrite)
         h.done("transport", tr, demo=d, map=fitted.map)
         episode, metrics = tr.episode, tr.metrics
@@ -155,7 +156,7 @@ def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
         metrics = {"pair": name, "task": d_ep.task, "demo": d.name, "scene": s.name, "status": "ok", "keypoints": "none",
                    "method": "none"}
     metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
-    notes: list[str] = []
+    notes: list[str] = [units] if units else []
     replayed = None
     if config.replay:
         if task.simulator is None:

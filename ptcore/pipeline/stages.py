@@ -159,6 +159,17 @@ def fit(paired: Paired, config: PipelineConfig, cache: MapCache | None = None, u
     return Fitted(tp, key, bool(hit), float(time.perf_counter() - t0))
 
 
+def units_note(paired: Paired, demo: Ingested, scene: Ingested) -> str | None:
+    """A note when the paired keypoints' spreads differ by ``UNITS_FACTOR`` or more (a units mistake)."""
+    from ptcore.transport import UNITS_FACTOR, check_keypoint_scales
+
+    factor = check_keypoint_scales(paired.source.points, paired.target.points, warn=False)
+    if factor is None or factor < UNITS_FACTOR:
+        return None
+    return (f"{demo.name} / {scene.name}: the keypoints' spreads differ by a factor {factor:.3g}: keypoints in "
+            "different units (millimetres against metres?)")
+
+
 # ----------------------------------------------------------------------------- transport
 
 
