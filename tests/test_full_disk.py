@@ -145,3 +145,31 @@ def test_replay_video_full_disk(small_fs, tmp_path, video):
     assert last == f"pt replay: error: {small_fs / video}: no space left on device", res.stderr[-2000:]
     assert "Traceback" not in res.stderr
     assert sorted(p.name for p in small_fs.iterdir()) == ["filler"] and not js.exists()
+
+
+def test_guard_turns_a_writer_failure_on_a_full_disk_into_one_line(tmp_path, monkeypatch):
+    """Without a mount: ENOSPC from a writer, and a writer's own error while the file system is full
+    (Rerun's RuntimeError), become OutputSpaceError naming the target; another error passes unchanged."""
+    import errno
+
+    from ptcore import io
+
+    target = tmp_path / "out.bin"
+    target.write_bytes(b"earlier")
+    g = io.OutputGuard(overwrite=True)
+    with pytest.raises(io.OutputSpaceError, match=rf"^{re.escape(str(target))}: no space left on device$") as info:
+        with g.file(target) as tmp:
+            tmp.write_bytes(b"partial")
+            raise OSError(errno.ENOSPC, "No space left on device")
+    assert isinstance(info.value, OSError) and isinstance(info.value, ValueError) and info.value.errno == errno.ENOSPC
+    with pytest.raises(RuntimeError, match="not about the disk"):
+        with g.file(target):
+            raise RuntimeError("not about the disk")
+    monkeypatch.setattr(io, "free_bytes", lambda path: 0)
+    with pytest.raises(io.OutputSpaceError):
+        with g.file(target):
+            raise RuntimeError("File-writer thread shut down prematurely")
+    with pytest.raises(io.OutputSpaceError):
+        with g.folder(tmp_path / "bag"):
+            raise RuntimeError("a writer's own words")
+    assert target.read_bytes() == b"earlier" and sorted(p.name for p in tmp_path.iterdir()) == ["out.bin"]
