@@ -295,11 +295,13 @@ def schema_json(name: str) -> str:
 
 def write_schema_files(directory: str | Path) -> list[Path]:
     """Write every schema as ``<directory>/<name>.json``; returns the paths."""
+    from ptcore.io import atomic_write_text
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     out = []
     for name in SCHEMAS:
         path = directory / schema_filename(name)
-        path.write_text(schema_json(name))
+        atomic_write_text(path, schema_json(name))  # through the output guard: complete files or none
         out.append(path)
     return out
