@@ -73,6 +73,10 @@ def run(args) -> int:
         if not args.keypoint_noise >= 0:
             raise ValueError(f"--keypoint-noise: must be >= 0 mm, got {args.keypoint_noise:g}")
         moving = motion_from_text(args.moving)
+    if args.video is not None:
+        from ptcore.sim.gl import check_can_render
+
+        check_can_render()  # before any work: no offscreen GL is one line now, not after the transport
     video_kind = "file" if args.video is not None and args.video.suffix else "outdir"
     outputs = guard([args.demo, args.scene, *run_inputs(args)],
                     [(args.json, "file", "--json"), (args.trajectory, "file", "--trajectory"),

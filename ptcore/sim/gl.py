@@ -23,7 +23,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["PLATFORMS", "RenderUnavailable", "choose_platform", "chosen_platform", "renderer"]
+__all__ = ["PLATFORMS", "RenderUnavailable", "choose_platform", "chosen_platform", "renderer", "check_can_render"]
 
 #: (MUJOCO_GL value, the shared libraries that provide it, the Debian package), in order of preference
 PLATFORMS: tuple[tuple[str, tuple[str, ...], str], ...] = (
@@ -113,3 +113,13 @@ def _why(exc: BaseException) -> str:
         return f"MUJOCO_GL={gl} ({detail}); unset MUJOCO_GL to let ptcore choose EGL or OSMesa ({_missing()})"
     other = "osmesa" if gl == "egl" else "egl"
     return f"MUJOCO_GL={gl}, chosen by ptcore ({detail}); try MUJOCO_GL={other} ({_missing()})"
+
+
+def check_can_render() -> None:
+    """Raise :class:`RenderUnavailable` now if no offscreen context can be made (an 8 x 8 render of an
+    empty model, ~0.1 s): a command that will render checks this before any work."""
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+    r = renderer(model, 8, 8)
+    r.close()
