@@ -302,9 +302,12 @@ class OutputGuard:
 
 
 def write_failure(path, exc: Exception) -> Exception:
-    """What a guarded block's failure becomes: an OSError (or any error while the disk is full) the
-    one-line :func:`write_error`; any other error of the writer passes through unchanged."""
-    if isinstance(exc, OSError) or disk_full(Path(path).parent):
+    """What a guarded block's failure becomes: an OSError, or a writer's own error (Rerun's
+    RuntimeError) while the disk is full, the one-line :func:`write_error`; a ValueError or TypeError
+    (bad data, not the disk) and any other error on a disk with room pass through unchanged."""
+    if isinstance(exc, OSError):
+        return write_error(path, exc)
+    if not isinstance(exc, (ValueError, TypeError)) and disk_full(Path(path).parent):
         return write_error(path, exc)
     return exc
 

@@ -173,3 +173,14 @@ def test_guard_turns_a_writer_failure_on_a_full_disk_into_one_line(tmp_path, mon
         with g.folder(tmp_path / "bag"):
             raise RuntimeError("a writer's own words")
     assert target.read_bytes() == b"earlier" and sorted(p.name for p in tmp_path.iterdir()) == ["out.bin"]
+
+
+def test_a_data_error_on_a_full_disk_stays_itself(tmp_path, monkeypatch):
+    """A ValueError of the writer (bad data) is not put down to a full disk."""
+    from ptcore import io
+
+    monkeypatch.setattr(io, "free_bytes", lambda path: 0)
+    with pytest.raises(ValueError, match="bad labels") as info:
+        with io.OutputGuard().file(tmp_path / "x.mcap"):
+            raise ValueError("bad labels")
+    assert not isinstance(info.value, io.OutputSpaceError) and list(tmp_path.iterdir()) == []

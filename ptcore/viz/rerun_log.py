@@ -744,6 +744,10 @@ def merge_recordings(parts: list[str | os.PathLike], output: str | os.PathLike) 
         proc = subprocess.run([*rerun_executable(), "rrd", "merge", *parts, "-o", str(tmp)],
                               capture_output=True, text=True)
         if proc.returncode != 0:
+            from ptcore.io import OutputSpaceError, disk_full
+
+            if disk_full(Path(output).parent):
+                raise OutputSpaceError(f"{output}: no space left on device")
             raise ValueError(f"{output}: rerun rrd merge failed: {' '.join(proc.stderr.split())[-300:]}")
     return Path(output)
 
