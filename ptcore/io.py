@@ -243,19 +243,13 @@ class OutputGuard:
         except OSError as exc:
             raise write_error(path, exc) from None
         try:
-            yield tmp
-            if path.is_dir():
-                raise OutputError(f"{path}: is a folder, expected a file")
-            _fsync(tmp, strict=True)
-            os.replace(tmp, path)
-            _fsync(path.parent)
-        except (OutputError, Discard):
-            raise
-        except Exception as exc:
-            err = write_failure(path, exc)
-            if err is exc:
-                raise
-            raise err from None
+            with _write_errors(path):
+                yield tmp
+                if path.is_dir():
+                    raise OutputError(f"{path}: is a folder, expected a file")
+                _fsync(tmp, strict=True)
+                os.replace(tmp, path)
+                _fsync(path.parent)
         finally:
             with contextlib.suppress(OSError):
                 tmp.unlink()
@@ -281,24 +275,32 @@ class OutputGuard:
         except OSError as exc:
             raise write_error(path, exc) from None
         try:
-            yield tmp
-            if path.exists():
-                old = _temp_name(path, ".old")
-                os.replace(path, old)
-                os.replace(tmp, path)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, path)
-            _fsync(path.parent)
-        except (OutputError, Discard):
-            raise
-        except Exception as exc:
-            err = write_failure(path, exc)
-            if err is exc:
-                raise
-            raise err from None
+            with _write_errors(path):
+                yield tmp
+                if path.exists():
+                    old = _temp_name(path, ".old")
+                    os.replace(path, old)
+                    os.replace(tmp, path)
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    os.replace(tmp, path)
+                _fsync(path.parent)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _write_errors(path: Path):
+    """A guarded block's failure as :func:`write_failure` makes it (the guard's own refusals as they are)."""
+    try:
+        yield
+    except (OutputError, Discard):
+        raise
+    except Exception as exc:
+        err = write_failure(path, exc)
+        if err is exc:
+            raise
+        raise err from None
 
 
 def write_failure(path, exc: Exception) -> Exception:
