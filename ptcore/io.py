@@ -7,13 +7,20 @@
   leaves either the complete old file, the complete new file, or nothing under the final name.
 
 Every refusal is an :class:`OutputError` (a ``ValueError``) whose one-line message starts with the
-path. Temporary names are ``.<name>.<pid>.<random>.tmp``; those left by a killed process are
-removed the next time the same target is written.
+path. A write that fails is an :class:`OutputWriteError` (also an ``OSError``); a full disk or quota is
+its subclass :class:`OutputSpaceError`, ``<file>: no space left on device``, also where the writer
+reports it in its own words (Rerun's ``File-writer thread shut down prematurely``): whatever fails
+inside a guarded block while the target's file system has no room left is that error. Either way the
+temporary file is removed and the earlier file under the target's name, if any, is kept.
+:meth:`OutputGuard.all_or_nothing` keeps a command's outputs together: a run that fails leaves none.
+Temporary names are ``.<name>.<pid>.<random>.tmp``; those left by a killed process are removed the
+next time the same target is written.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import os
 import re
@@ -24,7 +31,8 @@ from typing import Iterable
 
 import numpy as np
 
-__all__ = ["OutputError", "OutputExistsError", "OutputWriteError", "OutputGuard", "atomic_output", "atomic_folder", "atomic_directory",
+__all__ = ["OutputError", "OutputExistsError", "OutputWriteError", "OutputSpaceError", "Discard", "OutputGuard",
+           "write_error", "write_failure", "disk_full", "free_bytes", "atomic_output", "atomic_folder", "atomic_directory",
            "atomic_write_text", "atomic_write_bytes", "file_sha256", "jsonable", "read_state_json", "check_state_keys"]
 
 
@@ -38,6 +46,47 @@ class OutputExistsError(OutputError, FileExistsError):
 
 class OutputWriteError(OutputError, OSError):
     """Writing or renaming the output failed (disk full, permissions, a vanished folder)."""
+
+
+class OutputSpaceError(OutputWriteError):
+    """The output's file system (or the user's quota) is full: ``<file>: no space left on device``."""
+
+    errno = errno.ENOSPC
+
+
+class Discard(Exception):
+    """Thrown into a guarded block (``__exit__(Discard, ...)``) to drop its temporary output quietly."""
+
+
+#: below this many free bytes a file system counts as full (a writer's failure is then put down to it)
+FULL_BELOW = 64 * 1024
+
+
+def free_bytes(path) -> int | None:
+    """Bytes the calling user may still write on the file system of ``path`` (None if unknown)."""
+    try:
+        st = os.statvfs(_existing_parent(Path(path)))
+    except OSError:
+        return None
+    blocks = st.f_bfree if os.geteuid() == 0 else st.f_bavail  # root may use the reserved blocks
+    return int(blocks) * int(st.f_frsize)
+
+
+def disk_full(path) -> bool:
+    free = free_bytes(path)
+    return free is not None and free < FULL_BELOW
+
+
+def write_error(path, exc: BaseException) -> OutputWriteError:
+    """The one-line error of a failed write of ``path``: :class:`OutputSpaceError` for ENOSPC / EDQUOT or
+    any failure while the file system is full, else :class:`OutputWriteError` with the reason."""
+    if isinstance(exc, OutputWriteError):
+        return exc
+    if (isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)) or disk_full(path):
+        return OutputSpaceError(f"{path}: no space left on device")
+    if isinstance(exc, OSError):
+        return OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})")
+    return OutputWriteError(f"{path}: cannot write ({' '.join(str(exc).split()) or type(exc).__name__})")
 
 
 def _identity(path: Path) -> tuple[int, int] | None:
@@ -68,6 +117,7 @@ class OutputGuard:
         self.overwrite = bool(overwrite)
         self._inputs: list[tuple[Path, tuple[int, int] | None]] = []
         self._outputs: dict[Path, str] = {}
+        self._kinds: dict[Path, tuple[Path, str]] = {}  # resolved -> (the path as given, "file" / "folder" / "outdir")
         for p in inputs:
             if p is None:
                 continue
@@ -98,6 +148,7 @@ class OutputGuard:
         if other is not None and other != label:
             raise OutputError(f"{label}: is also the output {other} of this run")
         self._outputs[resolved] = label
+        self._kinds[resolved] = (path, kind)
         if path.is_symlink() and not path.exists():
             raise OutputError(f"{label}: is a dangling symbolic link")
         if path.exists():
@@ -124,12 +175,58 @@ class OutputGuard:
         for src, _ in self._inputs:
             if resolved == src:
                 raise OutputError(f"{label}: is an input of this run; refusing to write into it")
+        self._kinds.setdefault(resolved, (path, "outdir"))
         parent = _existing_parent(path)
         if not parent.is_dir():
             raise OutputError(f"{label}: {parent} is a file, not a folder")
         if not os.access(parent, os.W_OK | os.X_OK):
             raise OutputError(f"{label}: folder {parent} is not writable")
         return path
+
+    # ------------------------------------------------------------------ a run's outputs together
+    @contextlib.contextmanager
+    def all_or_nothing(self):
+        """The checked outputs stand only if the block succeeds.
+
+        On an exception (a failed stage, a full disk, Ctrl-C) every checked output the block wrote
+        is removed and the file or folder it replaced is put back, so that a failing command leaves
+        nothing behind (its map-cache entries, valid on their own, stay). The earlier outputs are
+        kept as hard links (a folder: a tree of hard links) under temporary names while the block
+        runs; where a link cannot be made the new output is kept rather than losing both. An
+        ``"outdir"`` (a folder the run fills with files of its own) is removed only if the block
+        created it.
+        """
+        saved = []
+        for path, kind in self._kinds.values():
+            before = _identity(path)
+            backup = None
+            if before is not None and kind != "outdir":
+                backup = _temp_name(path, ".old")
+                try:
+                    if path.is_dir():
+                        shutil.copytree(path, backup, symlinks=True, copy_function=os.link)
+                    else:
+                        os.link(path, backup)
+                except OSError:
+                    _remove(backup)
+                    backup = None
+            saved.append((path, kind, before, backup))
+        try:
+            yield self
+        except BaseException:
+            for path, kind, before, backup in saved:
+                if _identity(path) == before:
+                    continue  # not written by the block
+                if before is None:
+                    _remove(path)
+                elif backup is not None:
+                    _remove(path)
+                    os.replace(backup, path)
+            raise
+        finally:
+            for _, _, _, backup in saved:
+                if backup is not None:
+                    _remove(backup)
 
     # ------------------------------------------------------------------ writing
     @contextlib.contextmanager
@@ -144,16 +241,15 @@ class OutputGuard:
                 pass
             os.chmod(tmp, 0o666 & ~_umask())
         except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise write_error(path, exc) from None
         try:
-            yield tmp
-            if path.is_dir():
-                raise OutputError(f"{path}: is a folder, expected a file")
-            _fsync(tmp)
-            os.replace(tmp, path)
-            _fsync(path.parent)
-        except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            with _write_errors(path):
+                yield tmp
+                if path.is_dir():
+                    raise OutputError(f"{path}: is a folder, expected a file")
+                _fsync(tmp, strict=True)
+                os.replace(tmp, path)
+                _fsync(path.parent)
         finally:
             with contextlib.suppress(OSError):
                 tmp.unlink()
@@ -177,21 +273,45 @@ class OutputGuard:
         try:
             tmp.mkdir()
         except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            raise write_error(path, exc) from None
         try:
-            yield tmp
-            if path.exists():
-                old = _temp_name(path, ".old")
-                os.replace(path, old)
-                os.replace(tmp, path)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, path)
-            _fsync(path.parent)
-        except OSError as exc:
-            raise OutputWriteError(f"{path}: cannot write ({exc.strerror or exc})") from None
+            with _write_errors(path):
+                yield tmp
+                if path.exists():
+                    old = _temp_name(path, ".old")
+                    os.replace(path, old)
+                    os.replace(tmp, path)
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    os.replace(tmp, path)
+                _fsync(path.parent)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _write_errors(path: Path):
+    """A guarded block's failure as :func:`write_failure` makes it (the guard's own refusals as they are)."""
+    try:
+        yield
+    except (OutputError, Discard):
+        raise
+    except Exception as exc:
+        err = write_failure(path, exc)
+        if err is exc:
+            raise
+        raise err from None
+
+
+def write_failure(path, exc: Exception) -> Exception:
+    """What a guarded block's failure becomes: an OSError, or a writer's own error (Rerun's
+    RuntimeError) while the disk is full, the one-line :func:`write_error`; a ValueError or TypeError
+    (bad data, not the disk) and any other error on a disk with room pass through unchanged."""
+    if isinstance(exc, OSError):
+        return write_error(path, exc)
+    if not isinstance(exc, (ValueError, TypeError)) and disk_full(Path(path).parent):
+        return write_error(path, exc)
+    return exc
 
 
 _TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(tmp(\.[^.]+)?|tmpdir|old)$")
@@ -222,6 +342,14 @@ def _remove_stale_temps(path: Path) -> None:
             shutil.rmtree(e.path) if e.is_dir(follow_symlinks=False) else os.unlink(e.path)
 
 
+def _remove(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+
+
 def _alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
@@ -241,14 +369,22 @@ def _existing_parent(path: Path) -> Path:
     return path
 
 
-def _fsync(path: Path) -> None:
-    """Flush a file's or a folder's entries to disk (a rename is durable only after both)."""
-    with contextlib.suppress(OSError):
+def _fsync(path: Path, strict: bool = False) -> None:
+    """Flush a file's or a folder's entries to disk (a rename is durable only after both).
+
+    ``strict``: a failing fsync of a file (ENOSPC, EIO of delayed allocation) raises, so that the
+    file is not renamed into place incomplete; a folder's fsync is best effort."""
+    try:
         fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if strict and exc.errno not in (errno.EINVAL, errno.EROFS, errno.ENOTSUP):
+            raise
+    finally:
+        os.close(fd)
 
 
 def _umask() -> int:

@@ -9,6 +9,7 @@ policy pushed through the map, re-transported at every camera frame), and both r
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ def add_parser(subparsers):
     p.add_argument("--no-transport", action="store_true", help="replay the demonstration's policy as is")
     p.add_argument("--json", type=Path, default=None, help="write the metrics as JSON to this file")
     p.add_argument("--trajectory", type=Path, default=None, help="write the executed trajectory (.npz)")
-    p.add_argument("--video", type=Path, default=None, help="record an .mp4 (or PNG frames into a folder); MUJOCO_GL=egl")
+    p.add_argument("--video", type=Path, default=None, help="record an .mp4 (or PNG frames into a folder); headless EGL, else OSMesa (ptcore.sim.gl)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 1.3 x demo + 1 s)")
     p.add_argument("--overwrite", action="store_true", help="replace --json, --trajectory, --video and --rerun outputs that exist")
     m = p.add_argument_group("moving scene")
@@ -72,47 +73,60 @@ def run(args) -> int:
         if not args.keypoint_noise >= 0:
             raise ValueError(f"--keypoint-noise: must be >= 0 mm, got {args.keypoint_noise:g}")
         moving = motion_from_text(args.moving)
+    if args.video is not None:
+        from ptcore.sim.gl import check_can_render
+
+        check_can_render()  # before any work: no offscreen GL is one line now, not after the transport
     video_kind = "file" if args.video is not None and args.video.suffix else "outdir"
     outputs = guard([args.demo, args.scene, *run_inputs(args)],
                     [(args.json, "file", "--json"), (args.trajectory, "file", "--trajectory"),
                      (args.video, video_kind, "--video"), (args.rerun, "file", "--rerun")], args.overwrite)
-    sink = sink_from_args(args)
-    if args.duration is not None:
-        args.section_options = getattr(args, "section_options", None) or {}
-        args.section_options.setdefault("replay_options", {})["duration"] = args.duration
-    if moving is not None:
-        args.section_options = getattr(args, "section_options", None) or {}
-        ro = args.section_options.setdefault("replay_options", {})
-        ro.update(scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0)
-    config = config_from_args(args)
-    cache = None if args.cache in ("", "none") else pipeline.MapCache(args.cache)
-    uses_cache = not args.no_cache and args.video is None and args.trajectory is None
-    if moving is not None:
-        res, out = _run_moving(args, config, cache, uses_cache, sink, moving)
-    else:
-        from ptcore.viz.rerun_log import RerunHooks
+    with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
+        sink = sink_from_args(args)
+        if args.duration is not None:
+            args.section_options = getattr(args, "section_options", None) or {}
+            args.section_options.setdefault("replay_options", {})["duration"] = args.duration
+        if moving is not None:
+            args.section_options = getattr(args, "section_options", None) or {}
+            ro = args.section_options.setdefault("replay_options", {})
+            ro.update(scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0)
+        config = config_from_args(args)
+        cache = None if args.cache in ("", "none") else pipeline.MapCache(args.cache)
+        uses_cache = not args.no_cache and args.video is None and args.trajectory is None
+        if moving is not None:
+            res, out = _run_moving(args, config, cache, uses_cache, sink, moving)
+        else:
+            from ptcore.viz.rerun_log import RerunHooks
 
-        hooks = RerunHooks(sink) if sink else None
-        try:
-            res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache, use_cache=uses_cache,
-                                                 transport=not args.no_transport, video=args.video), hooks)
-        finally:
-            if hooks is not None:
-                hooks.close()
-        if res.notes:
-            raise ValueError(f"{args.scene}: {res.notes[0]}")
-        out = replay_row(res)
-    out["demo"], out["scene"] = str(args.demo), str(args.scene)
-    if args.json:
-        with outputs.file(args.json, option="--json") as tmp:
-            tmp.write_text(json.dumps(out, indent=2, default=str))
-    if args.trajectory:
-        with outputs.file(args.trajectory, suffix=".npz", option="--trajectory") as tmp:
-            np.savez(tmp, **trajectory_arrays(res))
-    print(json.dumps(out, indent=2, default=str))
-    if sink and sink.get("mode") == "save":
-        print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
+            hooks = RerunHooks(sink) if sink else None
+            try:
+                res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache, use_cache=uses_cache,
+                                                     transport=not args.no_transport, video=args.video), hooks)
+            finally:
+                if hooks is not None:
+                    hooks.close()
+            _no_replay(args, res)
+            out = replay_row(res)
+        out["demo"], out["scene"] = str(args.demo), str(args.scene)
+        if args.json:
+            with outputs.file(args.json, option="--json") as tmp:
+                tmp.write_text(json.dumps(out, indent=2, default=str))
+        if args.trajectory:
+            with outputs.file(args.trajectory, suffix=".npz", option="--trajectory") as tmp:
+                np.savez(tmp, **trajectory_arrays(res))
+        print(json.dumps(out, indent=2, default=str))
+        if sink and sink.get("mode") == "save":
+            print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
     return 0 if out["success"] else 3
+
+
+def _no_replay(args, res) -> None:
+    """pt replay exists to replay: a pair the pipeline could only transport is an error; other notes
+    (a units warning) are printed."""
+    for note in res.notes:
+        if res.replay is None and note.endswith("transported only"):
+            raise ValueError(f"{args.scene}: {note}")
+        print(f"note: {note}", file=sys.stderr)
 
 
 def _online_options(args) -> dict:
@@ -138,8 +152,7 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
                                                  use_cache=uses_cache and not online, online=online,
                                                  online_options=_online_options(args),
                                                  video=args.video if online else None), hooks)
-            if res.notes:
-                raise ValueError(f"{args.scene}: {res.notes[0]}")
+            _no_replay(args, res)
             rows[kind] = replay_row(res)
     variant, motion = moving
     out = {"task": rows["online"]["task"], "success": rows["online"]["success"],

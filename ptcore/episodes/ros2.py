@@ -98,6 +98,8 @@ def write_rosbag2(path: str | Path, episode: Episode, profile: RecordingProfile 
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
+    from ptcore.io import write_failure
+
     path = Path(path)
     if storage not in ROS2_STORAGES:
         raise ValueError(f"--storage: {storage!r} is not one of {', '.join(ROS2_STORAGES)}")
@@ -131,10 +133,13 @@ def write_rosbag2(path: str | Path, episode: Episode, profile: RecordingProfile 
             trash = tmp / ".replaced"
             os.replace(path, trash)
         os.replace(bag, path)
-    except BaseException:
+    except BaseException as exc:
         if trash is not None and trash.exists() and not path.exists():
             os.replace(trash, path)  # put the old folder back
-        raise
+        err = write_failure(path, exc) if isinstance(exc, Exception) else exc
+        if err is exc:
+            raise
+        raise err from None  # the output guard's one line: "<folder>: no space left on device"
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return path

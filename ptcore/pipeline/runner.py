@@ -106,7 +106,23 @@ def _name(x) -> str | None:
 
 
 def run(spec: PairSpec, hooks=None) -> PairResult:
-    """Run the stages (:data:`STAGES`) for one pair."""
+    """Run the stages (:data:`STAGES`) for one pair.
+
+    A pair that fails after its transported episode was written (a replay that cannot run, a full
+    disk) leaves no ``spec.output``: the file (or rosbag2 folder) is removed, and one it replaced is
+    put back (:meth:`ptcore.io.OutputGuard.all_or_nothing`)."""
+    if spec.output is None:
+        return _run_stages(spec, hooks)
+    from ptcore.io import OutputGuard
+
+    config = PipelineConfig.from_json(spec.config)
+    outputs = OutputGuard(overwrite=True)  # only to roll back: the transport stage's writer refuses what it must
+    outputs.check(spec.output, "folder" if config.output_format == "ros2" else "file")
+    with outputs.all_or_nothing():
+        return _run_stages(spec, hooks)
+
+
+def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
     h = _Chain(hooks or [])
     config = PipelineConfig.from_json(spec.config)
     t_start = time.perf_counter()
@@ -119,7 +135,7 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
 
     d = spec.demo if isinstance(spec.demo, Ingested) else None
     s = spec.scene if isinstance(spec.scene, Ingested) else None
-    paired = fitted = tr = None
+    paired = fitted = tr = units = None
     if spec.transport:
         d = d or h.call("keypoints", stages.keypoints, d_ep, config, task)
         s = s or h.call("keypoints", stages.keypoints, s_ep, config, task)
@@ -127,6 +143,7 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
         paired = h.call("pair", stages.pair, d, s, config)
         fitted = h.call("fit", stages.fit, paired, config, spec.cache, spec.use_cache, task.name)
         h.done("fit", fitted, paired=paired)
+        units = stages.units_note(paired, d, s)  # also for a map served from the cache (fit warns only when fitting)
         tr = h.call("transport", stages.transport, d, s, paired, fitted, config, spec.output, spec.overwrite)
         h.done("transport", tr, demo=d, map=fitted.map)
         episode, metrics = tr.episode, tr.metrics
@@ -139,14 +156,17 @@ def run(spec: PairSpec, hooks=None) -> PairResult:
         metrics = {"pair": name, "task": d_ep.task, "demo": d.name, "scene": s.name, "status": "ok", "keypoints": "none",
                    "method": "none"}
     metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
-    notes: list[str] = []
+    notes: list[str] = [units] if units else []
     replayed = None
     if config.replay:
         if task.simulator is None:
             notes.append(no_simulator_note(task))
             metrics["replay"] = "no simulator"
+        elif (found := stages.scene_for_replay(task, s, required=False)) is None:
+            notes.append(stages.NO_SCENE_NOTE)
+            metrics["replay"] = "no simulated scene"
         else:
-            sim, scene_params = stages.scene_for_replay(task, s)
+            sim, scene_params = found
             cache = spec.cache if spec.use_cache else None
             if spec.online and fitted is not None:
                 r = h.call("refit", stages.online, d.episode, paired, fitted, config, spec.online_options)
@@ -198,14 +218,62 @@ _INGEST_MEMO: dict = {}
 _INGEST_LOCK = threading.Lock()
 
 
+def file_fingerprint(path) -> tuple:
+    """What says that a file (or every file of a folder, a rosbag2 bag) is still the one read before:
+    device, inode, size, mtime and ctime of each. The ctime cannot be set back: a rewrite whose mtime
+    was restored (``os.utime``, ``rsync -t``, a backup's restore) still changes it, and a file
+    replaced by a rename has another inode. None for a path that does not exist."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        return (str(p), None)
+    own = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    if not p.is_dir():
+        return (str(p.resolve()), own)
+    files = []
+    for f in sorted(p.rglob("*")):
+        if f.is_file():
+            fs = f.stat()
+            files.append((str(f.relative_to(p)), fs.st_ino, fs.st_size, fs.st_mtime_ns, fs.st_ctime_ns))
+    return (str(p.resolve()), own, tuple(files))
+
+
+#: a file changed less than this long ago is read again each time instead of memoised (ns)
+SETTLE_NS = 1_000_000_000
+
+
+def _newest_change_ns(fingerprint: tuple) -> int:
+    """The latest ctime in a :func:`file_fingerprint` (0 for a missing path)."""
+    own = fingerprint[1]
+    if own is None:
+        return 0
+    return max([own[4], *(f[4] for f in (fingerprint[2] if len(fingerprint) > 2 else ()))])
+
+
+def _file_argument(value) -> tuple | None:
+    """The fingerprint of a task or profile given as a file (``--task FILE.toml``, ``--profile P.toml``)."""
+    if isinstance(value, (str, Path)) and str(value).endswith(".toml"):
+        return file_fingerprint(value)
+    return None
+
+
 def ingest_cached(path, keypoints: str = "auto", options: dict | None = None, maxsize: int = 8, task=None,
                   profile: str | None = None) -> Ingested:
-    """:func:`ingest` memoised per process by (file, size, mtime, method, options, task, profile): a
-    batch reads each demonstration once per worker, not once per scene."""
+    """:func:`ingest` memoised per process by (the file's :func:`file_fingerprint`, method, options,
+    task, profile, and the task and profile files' fingerprints): a batch reads each demonstration
+    once per worker, not once per scene, and a long-running process (``pt serve``'s workers, a
+    notebook) reads a file again once it changed, even with its size and mtime kept."""
     p = Path(path)
-    st = p.stat()
-    key = (str(p.resolve()), st.st_size, st.st_mtime_ns, keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
-           json.dumps(jsonable(task), sort_keys=True), profile)
+    p.stat()  # a missing file: FileNotFoundError naming it
+    seen_ns = time.time_ns()
+    fingerprint = file_fingerprint(p)
+    if seen_ns - _newest_change_ns(fingerprint) < SETTLE_NS:
+        # changed a moment ago: a rewrite within the file system's timestamp granularity (a few ms)
+        # would keep the same ctime, so only a file that has settled is memoised
+        return ingest(p, keypoints, options, task, profile)
+    key = (fingerprint, keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
+           json.dumps(jsonable(task), sort_keys=True), profile, _file_argument(task), _file_argument(profile))
     with _INGEST_LOCK:
         lock = _INGEST_MEMO.setdefault(("lock", key), threading.Lock())
     with lock:

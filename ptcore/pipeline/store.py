@@ -8,12 +8,13 @@ its marker file (written last) exists. Events are one line per event: appended w
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 import uuid
 from pathlib import Path
 
-from ptcore.io import atomic_write_bytes
+from ptcore.io import atomic_write_bytes, write_error
 
 __all__ = ["Store", "LocalStore", "FsspecStore", "open_store"]
 
@@ -57,16 +58,26 @@ class LocalStore(Store):
         return Path(self.root, rel).read_bytes()
 
     def write_bytes(self, rel: str, data: bytes) -> None:
-        atomic_write_bytes(Path(self.root, rel), data)
+        path = Path(self.root, rel)
+        try:
+            atomic_write_bytes(path, data)
+        except OSError:
+            with contextlib.suppress(OSError):
+                path.parent.rmdir()  # an entry's folder left empty by the failed write (a full disk)
+            raise
 
     def append_event(self, line: str) -> None:
         Path(self.root).mkdir(parents=True, exist_ok=True)
         # one write() on an O_APPEND file: lines from concurrent processes never interleave
-        fd = os.open(Path(self.root, "events.jsonl"), os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        path = Path(self.root, "events.jsonl")
         try:
-            os.write(fd, (line + "\n").encode())
-        finally:
-            os.close(fd)
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                os.write(fd, (line + "\n").encode())
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise write_error(path, exc) from None
 
     def event_lines(self) -> list[str]:
         p = Path(self.root, "events.jsonl")

@@ -44,6 +44,11 @@ import numpy as np
 
 APP_ID = "policy-transport"
 
+# A file sink that fails (a full disk) is reported once, by the output guard naming the .rrd
+# (close_recording); Rerun's own log lines about it would repeat it in three more lines. Set before
+# rerun is first imported (its logger reads RUST_LOG then); a RUST_LOG of the user's own is kept.
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off")
+
 __all__ = ["APP_ID", "RerunSink", "check_sink", "recording", "open_recording", "close_recording", "PairLogger", "LoggerHooks",
            "RerunHooks", "pair_prefix", "expected_has",
            "pair_blueprint", "run_blueprint", "log_summary", "merge_recordings", "rerun_executable", "screenshot"]
@@ -122,8 +127,12 @@ def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=
         target = Path(path if path is not None else sink["path"])
         writer = OutputGuard(overwrite=True).file(target, suffix=".rrd")
         tmp = writer.__enter__()
+        try:
+            rec.save(str(tmp), default_blueprint=blueprint)
+        except Exception as exc:  # e.g. "Failed to encode LogMsg: ... No space left on device"
+            writer.__exit__(type(exc), exc, exc.__traceback__)  # the guard's one line where it has one
+            raise
         _FILE_TARGETS[id(rec)] = (writer, target)
-        rec.save(str(tmp), default_blueprint=blueprint)
     elif mode == "spawn":
         rec.spawn(default_blueprint=blueprint)
     elif mode == "connect":
@@ -136,14 +145,26 @@ def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=
 
 
 def close_recording(rec, keep: bool = True) -> None:
-    rec.flush()
-    rec.disconnect()  # finishes the file sink (footer)
+    """Finish ``rec``; a file recording is renamed into place (``keep``) or removed.
+
+    A file sink that failed (Rerun's ``File-writer thread shut down prematurely`` on a full disk)
+    is the output guard's one-line error naming the ``.rrd``, and its temporary file is removed."""
+    from ptcore.io import Discard
+
     writer, _ = _FILE_TARGETS.pop(id(rec), (None, None))
+    try:
+        rec.flush()
+        rec.disconnect()  # finishes the file sink (footer)
+    except Exception as exc:
+        if writer is None:
+            raise
+        writer.__exit__(type(exc), exc, exc.__traceback__)  # raises the guard's error where it has one
+        raise
     if writer is not None:
         if keep:
             writer.__exit__(None, None, None)
         else:
-            writer.__exit__(RuntimeError, RuntimeError("discarded"), None)
+            writer.__exit__(Discard, Discard("discarded"), None)
 
 
 @contextlib.contextmanager
@@ -723,6 +744,10 @@ def merge_recordings(parts: list[str | os.PathLike], output: str | os.PathLike) 
         proc = subprocess.run([*rerun_executable(), "rrd", "merge", *parts, "-o", str(tmp)],
                               capture_output=True, text=True)
         if proc.returncode != 0:
+            from ptcore.io import OutputSpaceError, disk_full
+
+            if disk_full(Path(output).parent):
+                raise OutputSpaceError(f"{output}: no space left on device")
             raise ValueError(f"{output}: rerun rrd merge failed: {' '.join(proc.stderr.split())[-300:]}")
     return Path(output)
 
