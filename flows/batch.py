@@ -292,6 +292,7 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     if rerun:
         rerun = dict(rerun)
         rerun.setdefault("recording_id", str(uuid.uuid4()))  # one recording per run
+        rerun["per_pair"] = True  # each pair its own recording (application) in it, beside the index
     task_sink = rerun
     if rerun:
         from ptcore.viz import rerun_log
@@ -327,15 +328,11 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     if rerun:
         from ptcore.viz import rerun_log
 
-        bp = rerun_log.run_blueprint([(r["pair"], r.get("rerun_has")) for r in rows if r.get("status") == "ok"])
+        merged = rerun_log.finish_batch(rerun, rows, _TABLE_COLUMNS, parts_dir, run_rec)
         if rerun.get("mode") == "save":
-            with rerun_log.recording(rerun, path=parts_dir / "run.rrd", blueprint=bp, name="pt batch") as head:
-                rerun_log.log_summary(head, rows, _TABLE_COLUMNS)
-            rrd = str(rerun_log.merge_recordings(sorted(parts_dir.glob("*.rrd")), rerun["path"]))
+            rrd = str(merged)
             shutil.rmtree(parts_dir, ignore_errors=True)
         else:
-            rerun_log.log_summary(run_rec, rows, _TABLE_COLUMNS)
-            run_rec.send_blueprint(bp)
             open_recordings.close()
     failed = [r["pair"] for r in rows if r.get("status") != "ok"]
     _summary_artifact(rows, title, summary, rrd, logger)

@@ -217,8 +217,8 @@ def test_replay_blueprint_shows_the_scene_and_the_plots(tmp_path):
             else:
                 walk(x)
     walk(tab)
-    assert set(views) == {"demo/scene_0: replay", "contact force (N)", "policy uncertainty", "simulated camera"}
-    v3 = views["demo/scene_0: replay"]
+    assert set(views) == {"replay", "contact force (N)", "policy uncertainty", "simulated camera"}
+    v3 = views["replay"]
     assert str(v3.origin) == "pairs/demo/scene_0/world"
     assert f"+ {ROOT}/**" in v3.contents and "+ pairs/demo/scene_0/world/transported/uncertainty" in v3.contents
     assert str(views["contact force (N)"].origin) == "pairs/demo/scene_0/replay/force"

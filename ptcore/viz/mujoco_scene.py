@@ -27,7 +27,7 @@ import numpy as np
 import mujoco
 
 __all__ = ["DEFAULT_RATE", "body_entity", "log_scene_geometry", "log_replay_states", "log_replay_scene",
-           "replay_blueprint"]
+           "replay_blueprint", "scene_bounds", "framing_eye"]
 
 DEFAULT_RATE = 100.0            # Hz of the logged poses, contacts, attractor and stiffness
 FORCE_SCALE = 0.01              # arrow length per newton (m/N): 10 N -> 10 cm
@@ -71,6 +71,20 @@ def _texture(model, mat: int) -> np.ndarray | None:
     H, W, C = int(model.tex_height[tex]), int(model.tex_width[tex]), int(model.tex_nchannel[tex])
     adr = int(model.tex_adr[tex])
     return np.asarray(model.tex_data[adr:adr + H * W * C], np.uint8).reshape(-1, W, C)
+
+
+def _compact_texture(image: np.ndarray, smallest: int = 32) -> np.ndarray:
+    """``image`` shrunk by the largest factor k whose k x k blocks are each one colour (an AprilTag's
+    cells blown up to pixels), while both sides stay at least ``smallest``: the same picture in
+    1/k^2 of the bytes (a 160 px tag texture is 77 kB in every pair of a batch)."""
+    H, W = image.shape[:2]
+    for k in range(min(H, W) // smallest, 1, -1):
+        if H % k or W % k:
+            continue
+        small = image[::k, ::k]
+        if np.array_equal(np.repeat(np.repeat(small, k, axis=0), k, axis=1), image):
+            return np.ascontiguousarray(small)
+    return image
 
 
 def _geom_rgba(model, g: int) -> np.ndarray:
@@ -126,6 +140,8 @@ def _mesh_archetype(model, g: int, rgba: np.ndarray):
     tex = int(model.mat_texid[mat, int(mujoco.mjtTextureRole.mjTEXROLE_RGB)]) if mat >= 0 else -1
     ta = int(model.mesh_texcoordadr[m])
     image = _texture(model, mat)
+    if image is not None:
+        image = _compact_texture(image)
     if image is not None and ta >= 0 and int(model.tex_type[tex]) == int(mujoco.mjtTexture.mjTEXTURE_2D):
         # texture coordinates are per face corner in MuJoCo: one vertex per corner
         uv = np.asarray(model.mesh_texcoord[ta:ta + int(model.mesh_texcoordnum[m])], float)
@@ -218,6 +234,57 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
     return used
 
 
+def scene_bounds(model: mujoco.MjModel, qpos=None, samples: int = 12, mocap_pos=None, mocap_quat=None,
+                 groups=(0, 1, 2)) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) world box around every drawn geom (planes excepted: they are infinite) at up to
+    ``samples`` states of ``qpos`` (T, nq) (None: the model's reference pose), from MuJoCo's own
+    geom boxes (``geom_aabb``): the part of the scene a view must frame to show the whole robot."""
+    data = mujoco.MjData(model)
+    groups = set(int(k) for k in groups)
+    geoms = np.array([g for g in range(model.ngeom) if int(model.geom_group[g]) in groups
+                      and model.geom_rgba[g][3] > 0 and int(model.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_PLANE)], int)
+    if not len(geoms):
+        return np.zeros(3), np.zeros(3)
+    Q = None if qpos is None else np.asarray(qpos, float).reshape(-1, model.nq)
+    rows = [None] if Q is None or not len(Q) else _subsample_rows(len(Q), samples)
+    centre, half = model.geom_aabb[geoms, :3], model.geom_aabb[geoms, 3:]
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for i in rows:
+        if i is not None:
+            data.qpos[:] = Q[i]
+            if mocap_pos is not None and model.nmocap:
+                data.mocap_pos[:] = np.asarray(mocap_pos, float)[i]
+                data.mocap_quat[:] = _wxyz(np.asarray(mocap_quat, float)[i])
+        mujoco.mj_kinematics(model, data)
+        R = data.geom_xmat[geoms].reshape(-1, 3, 3)
+        c = data.geom_xpos[geoms] + np.einsum("gij,gj->gi", R, centre)
+        h = np.einsum("gij,gj->gi", np.abs(R), half)
+        lo, hi = np.minimum(lo, (c - h).min(0)), np.maximum(hi, (c + h).max(0))
+    return lo, hi
+
+
+def _subsample_rows(n: int, k: int) -> list[int]:
+    return sorted(set(np.linspace(0, n - 1, min(n, k)).round().astype(int).tolist()))
+
+
+def _wxyz(q_xyzw: np.ndarray) -> np.ndarray:
+    return np.concatenate([q_xyzw[..., 3:], q_xyzw[..., :3]], axis=-1)
+
+
+def framing_eye(lo, hi, direction=(1.0, -1.25, 0.75), margin: float = 1.15):
+    """An orbital eye that shows the whole box ``lo``..``hi``: it looks at the box's centre from
+    ``direction``, far enough that the box's bounding sphere fits the 3-D view's vertical field of
+    view (the viewer's default, about 55 degrees) with ``margin``. Returns ``rrb.EyeControls3D``."""
+    import rerun.blueprint as rrb
+
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    c = 0.5 * (lo + hi)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 0.05)
+    d = np.asarray(direction, float)
+    distance = margin * radius / np.sin(np.deg2rad(55.0) / 2)
+    return rrb.EyeControls3D(position=c + distance * d / np.linalg.norm(d), look_target=c, eye_up=[0.0, 0.0, 1.0])
+
+
 # ----------------------------------------------------------------------------- the replay
 
 
@@ -301,6 +368,8 @@ def log_replay_states(
     camera_size: tuple[int, int] = (240, 320),
     mocap_pos=None,
     mocap_quat=None,
+    min_motion: float | None = None,
+    control_rate: float | None = None,
 ) -> dict:
     """Log a replay's states on ``timeline`` (seconds; ``record_t`` as the replay's ``t``).
 
@@ -316,7 +385,11 @@ def log_replay_states(
     log its rendered images at ``camera_rate`` Hz (JPEG, ``camera_size`` = (height, width); needs
     an OpenGL context, e.g. ``MUJOCO_GL=egl``). mocap_pos (T, nmocap, 3) / mocap_quat (T, nmocap, 4)
     xyzw: the mocap bodies' poses of a moving scene (qpos does not hold them; their bodies and
-    those hanging from them are then logged on the timeline). :func:`log_scene_geometry` logs the geometry.
+    those hanging from them are then logged on the timeline). min_motion (m): a body's pose is logged
+    only on the ticks where it moved by more than this (or turned by more than ``min_motion`` / 0.1 m
+    rad) since its last logged pose, and on the first and last tick (None: every tick); the viewer
+    shows the latest pose, so a resting body costs nothing. control_rate (Hz): the attractor, spring and
+    stiffness at this lower rate (None: on every tick). :func:`log_scene_geometry` logs the geometry.
     Returns {"rate", "ticks", "bodies" (entity paths with poses on the timeline), "contacts",
     "camera_frames"}.
     """
@@ -372,7 +445,9 @@ def log_replay_states(
     bodies = []
     for j, b in enumerate(moving):
         path = body_entity(root, names[b])
-        rec.send_columns(path, indexes=time, columns=rr.Transform3D.columns(translation=P[:, j], quaternion=R[:, j]))
+        rows = _moved_rows(P[:, j], R[:, j], min_motion) if min_motion else slice(None)
+        rec.send_columns(path, indexes=[rr.TimeColumn(timeline, duration=tk[rows])],
+                         columns=rr.Transform3D.columns(translation=P[rows, j], quaternion=R[rows, j]))
         bodies.append(path)
 
     n_contacts = 0
@@ -393,27 +468,51 @@ def log_replay_states(
                                                      colors=colors).partition(counts))
         n_contacts = int(len(keep))
 
+    # the controller's state (attractor, spring, stiffness) at ``control_rate`` (None: every tick)
+    sub = np.arange(n) if control_rate is None else _ticks(tk, float(control_rate))
+    m, ctime = len(sub), [rr.TimeColumn(timeline, duration=tk[sub])]
     if attractor is not None:
         A = _checked("attractor", attractor, (len(t), 3))[idx]
-        rec.send_columns(f"{root}/attractor", indexes=time,
-                         columns=rr.Points3D.columns(positions=A, radii=np.full(n, 0.006), colors=np.tile([233, 30, 99], (n, 1))))
+        rec.send_columns(f"{root}/attractor", indexes=ctime,
+                         columns=rr.Points3D.columns(positions=A[sub], radii=np.full(m, 0.006),
+                                                     colors=np.tile([233, 30, 99], (m, 1))))
         if site is not None:
-            rec.send_columns(f"{root}/spring", indexes=time,
-                             columns=rr.LineStrips3D.columns(strips=list(np.stack([tcp, A], axis=1)),
-                                                             radii=np.full(n, 0.0015), colors=np.tile([233, 30, 99], (n, 1))))
+            rec.send_columns(f"{root}/spring", indexes=ctime,
+                             columns=rr.LineStrips3D.columns(strips=list(np.stack([tcp[sub], A[sub]], axis=1)),
+                                                             radii=np.full(m, 0.0015), colors=np.tile([233, 30, 99], (m, 1))))
     if stiffness is not None:
         K = _checked("stiffness", stiffness, (len(t), 3, 3))[idx]
         centers = tcp if site is not None else (A if attractor is not None else None)
         if centers is not None:
-            half, quats = _stiffness_ellipsoids(K, STIFFNESS_SIZE)
-            rec.send_columns(f"{root}/stiffness", indexes=time,
-                             columns=rr.Ellipsoids3D.columns(centers=centers, half_sizes=half, quaternions=quats,
-                                                             colors=np.tile([171, 71, 188], (n, 1)),
-                                                             line_radii=np.full(n, 0.0008)))
+            half, quats = _stiffness_ellipsoids(K[sub], STIFFNESS_SIZE)
+            rec.send_columns(f"{root}/stiffness", indexes=ctime,
+                             columns=rr.Ellipsoids3D.columns(centers=centers[sub], half_sizes=half, quaternions=quats,
+                                                             colors=np.tile([171, 71, 188], (m, 1)),
+                                                             line_radii=np.full(m, 0.0008)))
     frames = 0
     if camera is not None:
         frames = _log_camera(rec, model, data, t, Q, root, timeline, camera, camera_rate, camera_size, MP, MQ)
     return {"rate": rate, "ticks": n, "bodies": bodies, "contacts": n_contacts, "camera_frames": frames}
+
+
+def _moved_rows(P: np.ndarray, Q: np.ndarray, min_motion: float) -> np.ndarray:
+    """Rows of the poses (P (n, 3), quaternions Q (n, 4)) that moved more than ``min_motion`` m, or
+    turned more than ``min_motion / 0.1`` rad, from the last row kept; the first and last rows too."""
+    n = len(P)
+    if n <= 2:
+        return np.arange(n)
+    keep, last = [0], 0
+    turn = float(min_motion) / 0.1
+    for i in range(1, n - 1):
+        moved = np.linalg.norm(P[i] - P[last]) > min_motion
+        if not moved:
+            c = min(abs(float(Q[i] @ Q[last])), 1.0)
+            moved = 2.0 * np.arccos(c) > turn
+        if moved:
+            keep.append(i)
+            last = i
+    keep.append(n - 1)
+    return np.asarray(keep)
 
 
 def log_replay_scene(rec, model: mujoco.MjModel, replay, root: str, rate: float | None = None, **options) -> dict:
@@ -478,8 +577,9 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
     """The replay tab of pair ``name``: the 3-D scene (robot, objects, contacts, attractor and
     stiffness, the transported path and its 2-sigma ellipsoids, the executed path) beside the
     contact force and policy uncertainty plots (and the simulated camera when
-    ``has["sim_camera"]``); ``has["look"]`` (as PairLogger's) places the eye. Rerun's time cursor
-    is one per recording, so scrubbing any plot moves the robot. ``root`` defaults to
+    ``has["sim_camera"]``). The eye frames ``has["scene_box"]`` (lo + hi, the robot and the scene
+    over the replay, :func:`scene_bounds`), else ``has["look"]`` (as PairLogger's). Rerun's time
+    cursor is one per recording, so scrubbing any plot moves the robot. ``root`` defaults to
     ``<pair>/world/sim``. Returns an ``rrb.Horizontal`` to use as a tab."""
     import rerun.blueprint as rrb
 
@@ -489,13 +589,18 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
     root = root or f"{P}/world/sim"
     contents = [f"+ {root}/**", f"+ {P}/world/transported/path", f"+ {P}/world/transported/uncertainty",
                 f"+ {P}/world/replay/**"]
+    box = (has or {}).get("scene_box")
     look = (has or {}).get("look")
-    c = np.asarray(look[:3], float) if look else np.array([0.45, 0.0, 0.25])
-    r = max(float(look[3]), 0.35) if look else 0.6
-    eye = rrb.EyeControls3D(position=c + r * np.array([0.9, -1.2, 0.8]), look_target=c, eye_up=[0.0, 0.0, 1.0])
-    view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=contents, name=f"{name}: replay", eye_controls=eye)
+    if box:
+        eye = framing_eye(box[:3], box[3:])
+    else:
+        c = np.asarray(look[:3], float) if look else np.array([0.45, 0.0, 0.25])
+        r = max(float(look[3]), 0.35) if look else 0.6
+        eye = rrb.EyeControls3D(position=c + r * np.array([0.9, -1.2, 0.8]), look_target=c, eye_up=[0.0, 0.0, 1.0])
+    view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=contents, name="replay", eye_controls=eye)
     side = [rrb.TimeSeriesView(origin=f"{P}/replay/force", name="contact force (N)"),
-            rrb.TimeSeriesView(origin=f"{P}/replay/uncertainty", name="policy uncertainty")]
+            rrb.TimeSeriesView(origin=f"{P}/replay/uncertainty", name="policy uncertainty",
+                               axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))]
     if (has or {}).get("sim_camera"):
         side.insert(0, rrb.Spatial2DView(origin=f"{root}/camera", name="simulated camera"))
-    return rrb.Horizontal(view3d, rrb.Vertical(*side), column_shares=[3, 2], name=f"{name}: replay")
+    return rrb.Horizontal(view3d, rrb.Vertical(*side), column_shares=[3, 1], name=f"{name}: replay")

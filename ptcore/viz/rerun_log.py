@@ -26,8 +26,14 @@ labels at their stamps, the replay at its simulated time.
     run/summary                      the batch summary table (markdown)
 
 Sinks: a ``.rrd`` file (default), ``spawn`` (a local viewer) or ``connect`` (a running viewer's
-gRPC URL). A batch records each pair from its own task (thread or Dask worker) under one
-``recording_id`` and merges the parts into one file with ``rerun rrd merge``.
+gRPC URL). A batch records each pair from its own task (thread or Dask worker) as a recording of
+its own (named by the pair; the viewer's sources panel lists them) under ``pairs/<group>`` (the
+group: the demonstration's label, e.g. ``reshelving``), in one application per group
+(:func:`pair_application_id`), so that one blueprint per group, sent once, lays out every pair of
+it; an index recording holds the summary table (``run/summary``). The parts are merged into one
+file with ``rerun rrd merge``. A batch pair's replay is thinned for size (:data:`BATCH_RATE`,
+:data:`BATCH_MIN_MOTION`, ...): the robot's poses only where it moved, the plots at 20 Hz keeping
+each bin's peak, camera pictures at half size, the contact force as its norm.
 """
 
 from __future__ import annotations
@@ -46,7 +52,9 @@ APP_ID = "policy-transport"
 
 __all__ = ["APP_ID", "RerunSink", "check_sink", "recording", "open_recording", "close_recording", "PairLogger", "LoggerHooks",
            "RerunHooks", "pair_prefix", "expected_has",
-           "pair_blueprint", "run_blueprint", "log_summary", "merge_recordings", "rerun_executable", "screenshot"]
+           "pair_blueprint", "run_blueprint", "index_blueprint", "finish_batch", "pair_application_id", "pair_group",
+           "group_has", "log_summary",
+           "merge_recordings", "rerun_executable", "screenshot"]
 
 SOURCE_RGB = (66, 133, 244)      # demonstration scene
 TARGET_RGB = (244, 160, 0)       # new scene
@@ -58,6 +66,13 @@ FUSED_RGB = (255, 255, 255)
 SCORE_BARS = (("score", (158, 158, 158)), ("keypoint_rmse", (66, 133, 244)), ("position_std", (244, 160, 0)),
               ("displacement_std", (171, 71, 188)), ("affine_rmse", (0, 172, 193)))
 ONLINE_RGB = (229, 57, 53)       # the online policy's map
+# Hz of a batch pair's replay on the timeline (the robot's poses, contacts, the plots; the paths keep
+# every sample): a quarter of the policy rate keeps a batch of many pairs small and quick to load
+BATCH_RATE = 20.0
+BATCH_MIN_MOTION = 1e-3  # m: a batch pair's body pose is logged when it moved (ptcore.viz.mujoco_scene.log_replay_states)
+BATCH_CONTROL_RATE = 10.0  # Hz of a batch pair's attractor, spring and stiffness ellipsoid
+BATCH_MAX_POINTS = 4000  # points of each scene's cloud in a batch pair
+BATCH_IMAGE_SCALE = 0.5  # of a batch pair's camera pictures; its force plot shows the norm only (no x, y, z)
 
 
 class RerunSink(dict):
@@ -106,8 +121,10 @@ def check_sink(sink: dict | None) -> None:
 _FILE_TARGETS: dict[int, tuple[Path, Path]] = {}
 
 
-def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None):
-    """A ``rr.RecordingStream`` for ``sink`` (``path`` overrides the sink's file, e.g. a part file).
+def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None,
+                   application_id: str | None = None):
+    """A ``rr.RecordingStream`` for ``sink`` (``path`` overrides the sink's file, e.g. a part file);
+    ``application_id`` (default :data:`APP_ID`) picks the blueprint it shares (one per application).
 
     A file recording is written to a temporary file beside its target: :func:`close_recording`
     renames it into place (``keep=False`` discards it), so an interrupted run leaves no partial ``.rrd``.
@@ -116,7 +133,7 @@ def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=
 
     from ptcore.io import OutputGuard
 
-    rec = rr.RecordingStream(APP_ID, recording_id=sink.get("recording_id"))
+    rec = rr.RecordingStream(application_id or APP_ID, recording_id=sink.get("recording_id"))
     mode = sink.get("mode", "save")
     if mode == "save" or path is not None:
         target = Path(path if path is not None else sink["path"])
@@ -147,19 +164,41 @@ def close_recording(rec, keep: bool = True) -> None:
 
 
 @contextlib.contextmanager
-def recording(sink: dict | None, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None):
+def recording(sink: dict | None, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None,
+              application_id: str | None = None):
     """The one recording lifecycle: open for ``sink`` (None: yields None), always flushed and closed;
     a file recording appears under its name only when the block ends without an exception."""
     if not sink:
         yield None
         return
-    rec = open_recording(sink, path=path, blueprint=blueprint, name=name)
+    rec = open_recording(sink, path=path, blueprint=blueprint, name=name, application_id=application_id)
     ok = False
     try:
         yield rec
         ok = True
     finally:
         close_recording(rec, keep=ok)
+
+
+def pair_group(name: str) -> str:
+    """The group of pair ``name`` (``<demo label>/<scene>`` -> ``<demo label>``: its task's demonstration)."""
+    return str(name).rsplit("/", 1)[0] if "/" in str(name) else str(name)
+
+
+def pair_application_id(name: str) -> str:
+    """The application id of pair ``name``'s own recording in a batch: one per group
+    (``policy-transport-<demo label>``). Rerun gives each application one blueprint, shared by its
+    recordings: a batch logs each pair as its own recording under ``pairs/<group>``, so that one
+    blueprint per group shows any of its pairs, picked in the viewer's sources panel."""
+    import re
+
+    # what Rerun accepts as an entry name
+    return re.sub(r"[^A-Za-z0-9_-]+", "-", f"{APP_ID}-{pair_group(name)}").strip("-")
+
+
+def pair_recording_id(run_id: str | None, name: str) -> str:
+    """The recording id of pair ``name`` in the batch run ``run_id`` (the same for every rerun of that run)."""
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, f"{run_id or ''}/{name}"))
 
 
 def pair_prefix(name: str) -> str:
@@ -193,6 +232,19 @@ def _marker_radius(points: np.ndarray, largest: float = 0.006) -> float:
 
 def _subsample(n: int, k: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int)) if n else np.zeros(0, int)
+
+
+def _peaks(t: np.ndarray, values: np.ndarray, rate: float | None) -> np.ndarray:
+    """Indices of one sample per 1/``rate`` s bin of the sorted times ``t``: the bin's largest
+    ``values`` (so a short spike survives the thinning), plus the last sample. ``rate`` None or
+    inf: every sample."""
+    n = len(t)
+    if rate is None or not np.isfinite(rate) or n == 0:
+        return np.arange(n)
+    bins = np.floor((np.asarray(t, float) - t[0]) * float(rate) + 1e-6).astype(np.int64)
+    order = np.lexsort((-np.nan_to_num(np.asarray(values, float), nan=-np.inf), bins))
+    first = order[np.r_[True, np.diff(bins[order]) > 0]]
+    return np.unique(np.r_[first, n - 1])
 
 
 def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -253,14 +305,19 @@ class PairLogger:
     ``has`` records what was logged (cameras, clouds, replay) for the blueprint.
     """
 
-    def __init__(self, rec, name: str, max_points: int = 20000, n_markers: int = 16, rate: float | None = None):
+    def __init__(self, rec, name: str, max_points: int = 20000, n_markers: int = 16, rate: float | None = None,
+                 min_motion: float | None = None, prefix: str | None = None, image_scale: float = 1.0,
+                 force_axes: bool = True):
         import rerun as rr
 
         self.rr = rr
-        self.rate = rate  # Hz of the simulated scene's body poses (None: ptcore.viz.mujoco_scene's default)
+        self.min_motion = min_motion  # m: the robot's poses only where they moved (None: every tick)
+        self.image_scale = image_scale  # of the camera pictures (their pixel coordinates scale with them)
+        self.force_axes = force_axes  # the contact force's x, y, z beside its norm
+        self.rate = rate  # Hz of the replay on the timeline: poses, plots (None: every sample, the poses at 100 Hz)
         self.rec = rec
         self.name = name
-        self.prefix = pair_prefix(name)
+        self.prefix = prefix or pair_prefix(name)  # a batch's pair: its group's prefix (pair_group)
         self.max_points = max_points
         self.n_markers = n_markers
         self.has: dict[str, bool] = {}
@@ -288,19 +345,26 @@ class PairLogger:
         cams = [c for c in ep.cameras if c.color is not None]
         if cams:
             cam = cams[0]
-            H, W = cam.color.shape[:2]
+            image, sc = cam.color, float(self.image_scale)
+            if sc != 1.0:  # a batch's smaller picture: pixel coordinates (K, tags, keypoints) scale with it
+                import cv2
+
+                image = cv2.resize(image, (max(1, round(image.shape[1] * sc)), max(1, round(image.shape[0] * sc))),
+                                   interpolation=cv2.INTER_AREA)
+            H, W = image.shape[:2]
+            K = None if cam.K is None else np.diag([sc, sc, 1.0]) @ np.asarray(cam.K, float)
             if cam.T_base_camera is not None:
                 T = np.asarray(cam.T_base_camera, float)
                 self._log(f"{base}/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-            if cam.K is not None:
-                self._log(f"{base}/camera", rr.Pinhole(image_from_camera=cam.K, resolution=[W, H],
+            if K is not None:
+                self._log(f"{base}/camera", rr.Pinhole(image_from_camera=K, resolution=[W, H],
                                                       camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.05))
-            self._log(f"{base}/camera/image", rr.Image(cam.color).compress(jpeg_quality=85))  # ~20x smaller
+            self._log(f"{base}/camera/image", rr.Image(image).compress(jpeg_quality=85))  # ~20x smaller
             corners = (kp.extra or {}).get("corners_px") or {}
             strips, labels = [], []
             for tag, per_frame in corners.items():
                 if per_frame:
-                    c = np.asarray(per_frame[0], float).reshape(-1, 2)
+                    c = np.asarray(per_frame[0], float).reshape(-1, 2) * sc
                     strips.append(np.vstack([c, c[:1]]))
                     labels.append(f"tag {tag}")
             if strips:
@@ -310,7 +374,7 @@ class PairLogger:
                 pc = kp.points @ T[:3, :3].T + T[:3, 3]
                 front = pc[:, 2] > 1e-6
                 if front.any():
-                    uv = (pc[front] @ np.asarray(cam.K, float).T)
+                    uv = (pc[front] @ K.T)
                     uv = uv[:, :2] / uv[:, 2:3]
                     self._log(f"{base}/camera/keypoints", rr.Points2D(uv, colors=rgb, radii=3.0))
             self.has[f"{role}_camera"] = True
@@ -336,8 +400,15 @@ class PairLogger:
         n = len(lines[0])
         mapped = mapped.reshape(len(lines), n, 3)
         line_std = np.linalg.norm(std, axis=1).reshape(len(lines), n).mean(1)
-        self._log("world/deformation/source", rr.LineStrips3D(lines, colors=(110, 110, 130, 90), radii=0.0005))
+        # the source lattice's lines are straight: their two ends draw them
+        self._log("world/deformation/source", rr.LineStrips3D([ln[[0, -1]] for ln in lines], colors=(110, 110, 130, 90),
+                                                             radii=0.0005))
         self._log("world/deformation/mapped", rr.LineStrips3D(list(mapped), colors=_colormap(line_std), radii=0.0008))
+        # what the transport view frames: both keypoint sets, the lattice and its image, the paths
+        box = np.vstack([self._S, extra_points, flat, mapped.reshape(-1, 3)])
+        box = box[np.all(np.isfinite(box), axis=1)]
+        if len(box):
+            self.has["transport_box"] = [*map(float, box.min(0)), *map(float, box.max(0))]
 
     # ---- stage 3: the transported labels
     def transport(self, demo, transported, out, tp) -> None:
@@ -375,9 +446,17 @@ class PairLogger:
         if far is not None and np.any(far):
             # labels far beyond the keypoints' extent, where only gamma moves them: the rotation shift as label
             shift = np.asarray(out.affine_shift, float)[far] if out.affine_shift is not None else np.zeros(int(far.sum()))
-            self._log("world/transported/far_labels", rr.Points3D(
-                Y[far], colors=(229, 57, 53), radii=0.004,
-                labels=[f"gamma shift {v * 100:.1f} cm" if v > 0.01 else "" for v in shift]))
+            self._log("world/transported/far_labels", rr.Points3D(Y[far], colors=(229, 57, 53), radii=0.004))
+            # one label, at the current time's label only (a label per point piles into one unreadable stack)
+            shown = far.copy()
+            shown[far] = shift > 0.01
+            text = [f"gamma shift {v * 100:.1f} cm" for v in shift[shift > 0.01]]
+            if text:
+                self.rec.send_columns(f"{self.prefix}/world/transported/far_label", indexes=[tl],
+                                      columns=rr.Points3D.columns(positions=Y[shown], labels=text,
+                                                                  radii=np.full(len(text), 0.006),
+                                                                  colors=np.tile((229, 57, 53), (len(text), 1)))
+                                      .partition(shown.astype(int)))
             self.rec.send_columns(f"{self.prefix}/plots/std/far_from_keypoints", indexes=[tl],
                                   columns=rr.Scalars.columns(scalars=np.asarray(far, float)))
             self.has["far_labels"] = True
@@ -396,31 +475,43 @@ class PairLogger:
             return
         P = np.asarray(traj["positions"], float)
         t = np.asarray(traj["t"], float)
-        self._log("world/replay/path", rr.LineStrips3D([P], colors=REPLAY_RGB, radii=0.002))
-        tl = rr.TimeColumn("time", duration=t)
-        self.rec.send_columns(f"{self.prefix}/world/replay/ee", indexes=[tl],
-                              columns=rr.Points3D.columns(positions=P, radii=np.full(len(P), 0.007)))
+        keep = _peaks(t, np.zeros(len(t)), self.rate)  # at the recording's rate
+        self._log("world/replay/path", rr.LineStrips3D([P[keep]], colors=REPLAY_RGB, radii=0.002))
+        self.rec.log(f"{self.prefix}/world/replay/ee", rr.Points3D.from_fields(radii=0.007), static=True)
+        self.rec.send_columns(f"{self.prefix}/world/replay/ee", indexes=[rr.TimeColumn("time", duration=t[keep])],
+                              columns=rr.Points3D.columns(positions=P[keep]))
         if "uncertainty" in traj and len(traj["uncertainty"]) == len(t):
-            self.rec.send_columns(f"{self.prefix}/replay/uncertainty", indexes=[tl],
-                                  columns=rr.Scalars.columns(scalars=traj["uncertainty"]))
+            u = np.asarray(traj["uncertainty"], float)
+            keep = _peaks(t, u, self.rate)
+            self.rec.send_columns(f"{self.prefix}/replay/uncertainty", indexes=[rr.TimeColumn("time", duration=t[keep])],
+                                  columns=rr.Scalars.columns(scalars=u[keep]))
         F = traj.get("forces")
         if F is not None and len(F):
             F = np.asarray(F, float)
-            tf = rr.TimeColumn("time", duration=np.asarray(traj.get("force_t", t), float)[: len(F)])
+            ft = np.asarray(traj.get("force_t", t), float)[: len(F)]
             Fn = np.linalg.norm(F, axis=1) if F.ndim == 2 else F
-            self.rec.send_columns(f"{self.prefix}/replay/force/norm", indexes=[tf], columns=rr.Scalars.columns(scalars=Fn))
-            if F.ndim == 2:
+            keep = _peaks(ft, Fn, self.rate)  # each bin's largest force: a contact spike stays visible
+            tf = rr.TimeColumn("time", duration=ft[keep])
+            self.rec.send_columns(f"{self.prefix}/replay/force/norm", indexes=[tf],
+                                  columns=rr.Scalars.columns(scalars=Fn[keep]))
+            if F.ndim == 2 and self.force_axes:
                 for k, axis in enumerate("xyz"[: F.shape[1]]):
                     self.rec.send_columns(f"{self.prefix}/replay/force/{axis}", indexes=[tf],
-                                          columns=rr.Scalars.columns(scalars=F[:, k]))
+                                          columns=rr.Scalars.columns(scalars=F[keep, k]))
         self.has["replay"] = True
         if scene is not None and len(traj.get("qpos", ())):
             from ptcore.sim.replay import task_model
             from ptcore.viz.mujoco_scene import log_replay_scene
 
+            from ptcore.viz.mujoco_scene import scene_bounds
+
             model, _, _ = task_model(scene, scene_params, scene_motion=scene_motion)
-            log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate)
+            log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate, min_motion=self.min_motion,
+                             control_rate=BATCH_CONTROL_RATE if self.min_motion else None)
             self.has["sim"] = True
+            lo, hi = scene_bounds(model, traj["qpos"], mocap_pos=traj.get("mocap_pos"), mocap_quat=traj.get("mocap_quat"))
+            lo, hi = np.minimum(lo, P.min(0)), np.maximum(hi, P.max(0))
+            self.has["scene_box"] = [*map(float, lo), *map(float, hi)]
         if traj.get("keypoint_t") is not None and len(traj["keypoint_t"]):
             self.stream(traj)
 
@@ -589,14 +680,24 @@ class RerunHooks(LoggerHooks):
             self.name = self.name or ctx.get("name")
             self._replay = bool(ctx["config"].replay) and ctx["task"].simulator is not None
         if stage == "keypoints" and self.rec is None:
+            # a batch's pair: its own recording, named by the pair, in its group's application (whose
+            # blueprint the batch sends once: :func:`finish_batch`)
+            per_pair = bool(self.sink.get("per_pair"))
+            sink = dict(self.sink, recording_id=pair_recording_id(self.sink.get("recording_id"), self.name)) \
+                if per_pair else self.sink
             bp = run_blueprint([(self.name, expected_has(value[0], value[1], self._replay))], summary=False) \
                 if self.blueprint else None
-            self.rec = self._open.enter_context(recording(self.sink, path=self.path, blueprint=bp,
-                                                          name=self.name if self.blueprint else None))
-            self.logger = PairLogger(self.rec, self.name, rate=self.sink.get("rate"))
+            self.rec = self._open.enter_context(recording(
+                sink, path=self.path, blueprint=bp, name=self.name if self.blueprint or per_pair else None,
+                application_id=pair_application_id(self.name) if per_pair else None))
+            rate = self.sink.get("rate") or (BATCH_RATE if per_pair else None)
+            batch = {"min_motion": BATCH_MIN_MOTION, "max_points": BATCH_MAX_POINTS, "image_scale": BATCH_IMAGE_SCALE,
+                     "force_axes": False, "prefix": pair_prefix(pair_group(self.name))} if per_pair else {}
+            self.logger = PairLogger(self.rec, self.name, rate=rate, **batch)
         super().done(stage, value, **ctx)
-        if stage == "library" and self.blueprint and self.rec is not None:
-            # the library's views (scores, table, fusion plots) join the layout now that they exist
+        if stage in ("library", "metrics") and self.blueprint and self.rec is not None:
+            # the library's views (scores, table, fusion plots) join the layout now that they exist, and
+            # the eyes frame what was logged (the lattice, the robot over the replay)
             self.rec.send_blueprint(run_blueprint([(self.name, self.logger.has)], summary=False))
 
     def close(self) -> None:
@@ -631,8 +732,12 @@ def expected_has(demo, scene, replay: bool) -> dict:
 
 
 def pair_blueprint(name: str, has: dict | None = None):
-    """The views of one pair: 3-D scene | cameras, uncertainty, replay, metrics."""
+    """The views of one pair: the 3-D transport view | cameras, uncertainty plots (one unit per
+    axis), metrics. The eye frames ``has["transport_box"]`` (keypoints, lattice and paths), else
+    ``has["look"]``; the replay's plots are on the replay tab (:func:`replay_blueprint`)."""
     import rerun.blueprint as rrb
+
+    from ptcore.viz.mujoco_scene import framing_eye
 
     P = pair_prefix(name)
     every = has is None  # unknown: lay out every view
@@ -640,42 +745,58 @@ def pair_blueprint(name: str, has: dict | None = None):
     def shown(key: str) -> bool:
         return every or bool(has.get(key))
 
-    side = []
+    side, shares = [], []
     cams = [rrb.Spatial2DView(origin=f"{P}/world/{r}/camera", name=f"{'demo' if r == 'source' else 'scene'} camera")
             for r in ("source", "target") if shown(f"{r}_camera")]
     if cams:
         side.append(rrb.Horizontal(*cams))
-    side.append(rrb.Horizontal(rrb.TimeSeriesView(origin=f"{P}/plots/std", name="transport std (m, m/s)"),
-                               rrb.TimeSeriesView(origin=f"{P}/plots/det_J", name="det J")))
-    if shown("replay"):
-        side.append(rrb.Horizontal(rrb.TimeSeriesView(origin=f"{P}/replay/force", name="replay: contact force (N)"),
-                                   rrb.TimeSeriesView(origin=f"{P}/replay/uncertainty", name="replay: policy uncertainty")))
+        shares.append(3)
+    std = f"{P}/plots/std"
+    side.append(rrb.Horizontal(
+        rrb.TimeSeriesView(origin=std, contents=[f"+ {std}/position"], name="position std (m)",
+                           plot_legend=rrb.PlotLegend(visible=False)),
+        rrb.TimeSeriesView(origin=std, contents=[f"+ {std}/velocity"], name="velocity std (m/s)",
+                           plot_legend=rrb.PlotLegend(visible=False))))
+    plots = [rrb.TimeSeriesView(origin=f"{P}/plots/det_J", name="det J", plot_legend=rrb.PlotLegend(visible=False))]
+    if every or has.get("far_labels"):  # a 0/1 flag: its own axis, not beside stds in metres
+        plots.append(rrb.TimeSeriesView(origin=std, contents=[f"+ {std}/far_from_keypoints"], name="far from keypoints",
+                                        axis_y=rrb.ScalarAxis(range=(-0.05, 1.05)),
+                                        plot_legend=rrb.PlotLegend(visible=False)))
+    side.append(rrb.Horizontal(*plots))
+    shares += [2, 2]
     if (has or {}).get("library"):  # only where a library was ranked (not for every pair of an unknown layout)
         side.append(rrb.Horizontal(
             rrb.BarChartView(origin=f"{P}/library/scores", plot_legend=rrb.PlotLegend(visible=False),
-                             name="library, x = rank: score (grey) = kp rmse (blue) + position std (orange) + "
-                                  "displacement std (purple); gamma residual (cyan)"),
-            rrb.TextDocumentView(origin=f"{P}/library/table", name="library: ranking and why")))
+                             name="library scores by rank"),
+            rrb.TextDocumentView(origin=f"{P}/library/table", name="library ranking")))
+        shares.append(3)
     if (has or {}).get("fusion"):
         f = f"{P}/plots/fusion"
         side.append(rrb.Horizontal(
-            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/disagreement", f"+ {f}/std", f"+ {f}/policy_label_std"],
-                               name="fusion: disagreement, std (m), policy label std (m/s)"),
+            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/disagreement", f"+ {f}/std"], name="fusion (m)"),
+            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/policy_label_std"], name="fusion label std (m/s)"),
             rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/weight/**", f"+ {f}/policy_uncertainty"],
-                               name="fusion: source weights, policy uncertainty (0-1)")))
+                               name="fusion weights (0-1)")))
+        shares.append(2)
     side.append(rrb.TextDocumentView(origin=f"{P}/metrics", name="metrics"))
+    shares.append(5)
     eye = None
+    box = (has or {}).get("transport_box")
     look = (has or {}).get("look")
-    if look:
+    if box:
+        eye = framing_eye(box[:3], box[3:], margin=1.05)
+    elif look:
         c, r = np.asarray(look[:3], float), max(float(look[3]), 0.1)
         eye = rrb.EyeControls3D(position=c + r * np.array([1.1, -1.6, 1.1]), look_target=c, eye_up=[0.0, 0.0, 1.0])
     view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=[f"+ {P}/world/**", f"- {P}/world/sim/**"],
-                               name=f"{name}: 3-D", eye_controls=eye)
-    return rrb.Horizontal(view3d, rrb.Vertical(*side), column_shares=[3, 2], name=name)
+                               name="transport", eye_controls=eye)
+    return rrb.Horizontal(view3d, rrb.Vertical(*side, row_shares=shares), column_shares=[3, 2], name=name)
 
 
 def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_panels: bool = False):
-    """Tabs: the run summary, then one tab per pair (``pairs``: (name, has) from the loggers)."""
+    """Tabs: the run summary, then per pair (``pairs``: (name, has) from the loggers) its transport
+    and replay tabs. The selection panel starts collapsed (the views get the width); the left panel
+    (the recordings, i.e. a batch's pairs, and the entities) and the time panel stay."""
     import rerun.blueprint as rrb
 
     from ptcore.viz.mujoco_scene import replay_blueprint
@@ -688,7 +809,68 @@ def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_
     if summary:
         tabs.insert(0, rrb.TextDocumentView(origin="run/summary", name="summary"))
     root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs, active_tab=1 if summary and len(tabs) > 1 else 0)
-    return rrb.Blueprint(root, collapse_panels=collapse_panels)
+    if collapse_panels:
+        return rrb.Blueprint(root, collapse_panels=True)
+    return rrb.Blueprint(root, rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"))
+
+
+def index_blueprint():
+    """The batch's index recording: the summary table of every pair (each pair is its own recording)."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(rrb.TextDocumentView(origin="run/summary", name="summary"),
+                         rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"))
+
+
+def group_has(rows: list[dict]) -> dict[str, dict]:
+    """{group: what its ok pairs recorded, merged}: any pair's view is laid out, the eyes frame every pair."""
+    out: dict[str, dict] = {}
+    for r in rows:
+        if r.get("status") != "ok" or not r.get("rerun_has"):
+            continue
+        h, g = r["rerun_has"], out.setdefault(pair_group(r["pair"]), {})
+        for k, v in h.items():
+            if k.endswith("_box") and v and g.get(k):
+                g[k] = [*np.minimum(g[k][:3], v[:3]).tolist(), *np.maximum(g[k][3:], v[3:]).tolist()]
+            elif k.endswith("_box") or k == "look":
+                g.setdefault(k, v)
+            else:
+                g[k] = bool(g.get(k)) or bool(v)
+    return out
+
+
+def finish_batch(sink: dict, rows: list[dict], columns: list[str], parts_dir=None, run_rec=None) -> Path | None:
+    """End a batch's recording: the index recording (the summary table), one blueprint per group of
+    pairs (:func:`pair_application_id`; each pair is its own recording, listed in the viewer's
+    sources panel) and, for a file sink, every part merged into ``sink["path"]`` (returned), the
+    index first."""
+    import rerun as rr
+
+    groups = group_has(rows)
+    if sink.get("mode", "save") != "save":
+        log_summary(run_rec, rows, columns)
+        run_rec.send_blueprint(index_blueprint())
+        for g, has in groups.items():
+            rec = rr.RecordingStream(pair_application_id(g), recording_id=sink.get("recording_id"))
+            rec.connect_grpc(sink.get("url") or None)
+            rec.send_blueprint(run_blueprint([(g, has)], summary=False))
+            rec.flush()
+            rec.disconnect()
+        return None
+    from ptcore.io import OutputGuard
+
+    parts_dir = Path(parts_dir)
+    head = parts_dir / "index.rrd"
+    with recording(sink, path=head, blueprint=index_blueprint(), name="pt batch: summary") as rec:
+        log_summary(rec, rows, columns)
+    layouts = []
+    for k, (g, has) in enumerate(groups.items()):
+        part = parts_dir / f"layout_{k:04d}.rbl"
+        with OutputGuard(overwrite=True).file(part, suffix=".rbl") as tmp:
+            run_blueprint([(g, has)], summary=False).save(pair_application_id(g), str(tmp))
+        layouts.append(part)
+    pairs = sorted(p for p in parts_dir.glob("*.rrd") if p != head)
+    return merge_recordings([head, *layouts, *pairs], sink["path"])
 
 
 def log_summary(rec, rows: list[dict], columns: list[str], title: str = "policy transport run") -> None:
