@@ -16,8 +16,8 @@ and writes the final picture to ``--png``.
 
 ``--docs`` makes the pictures in docs/img: it runs one pair (reshelving, scene 0, with its
 replay) into a recording of its own, then shows it twice, once with the transport tab active
-(``rerun_transport.png``) and once with the replay tab (``rerun_replay_reshelving.png``, the whole
-arm), and ``pt demo``'s recording as it opens (``rerun_demo.png``, the batch's first pair).
+(``rerun_demo.png``, the README's) and once with the replay tab (``rerun_replay_reshelving.png``,
+the whole arm), and, given ``pt demo``'s recording, that as it opens (``rerun_batch.png``).
 
 Needs ``chromium`` (Debian: ``apt-get install chromium``). Only loopback addresses are used.
 """
@@ -61,6 +61,22 @@ def _wait_port(port: int, timeout: float) -> None:
         except OSError:
             time.sleep(0.2)
     raise RuntimeError(f"nothing listening on {HOST}:{port} after {timeout:.0f} s")
+
+
+def _end(proc: subprocess.Popen) -> None:
+    """Stop ``proc``'s process group (it was started with a session of its own), then wait for it."""
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(10)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def _changed_fraction(a: bytes, b: bytes) -> float:
@@ -137,7 +153,7 @@ def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 6.
     with tempfile.TemporaryDirectory() as profile:
         viewer = subprocess.Popen([*rerun_executable(), "--serve-web", "--bind", HOST, "--port", str(grpc),
                                    "--web-viewer-port", str(web), str(rrd), *map(str, extra)],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         browser = None
         try:
             _wait_port(web, 60)
@@ -146,7 +162,7 @@ def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 6.
                                         "--enable-unsafe-swiftshader", f"--window-size={size[0]},{size[1]}",
                                         f"--remote-debugging-address={HOST}", f"--remote-debugging-port={devtools}",
                                         f"--user-data-dir={profile}", "--no-first-run", "about:blank"],
-                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
             _wait_port(devtools, 60)
             with urllib.request.urlopen(f"http://{HOST}:{devtools}/json/list", timeout=10) as r:
                 page = next(p for p in json.load(r) if p.get("type") == "page")
@@ -155,13 +171,9 @@ def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 6.
             seconds, picture = asyncio.run(_watch(page["webSocketDebuggerUrl"], url, every, settle, timeout, size,
                                                       frames))
         finally:
-            for p in (browser, viewer):
+            for p in (browser, viewer):  # each started in a session of its own: end it and its children
                 if p is not None:
-                    p.terminate()
-                    try:
-                        p.wait(10)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
+                    _end(p)
     if png is not None:
         from ptcore.io import atomic_output
 
@@ -170,9 +182,33 @@ def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 6.
     return seconds
 
 
-def _pair_recording(demo: Path, scene: Path, rrd: Path) -> dict:
+def recording_sizes(rrd: Path) -> list[tuple[str, str, int]]:
+    """(application id, recording name or id, Arrow bytes of its chunks) per recording in ``rrd``."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(rrd)
+    out = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for store in reader.recordings():
+            n, name = 0, store.recording_id
+            for chunk in reader.stream(store=store).to_chunks():
+                n += chunk.to_record_batch().nbytes
+                if chunk.entity_path.endswith("__properties") and chunk.is_static:
+                    b = chunk.to_record_batch()
+                    for col in b.schema.names:
+                        if col.endswith(":name"):
+                            v = b.column(col).to_pylist()[0]
+                            name = str(v[0] if isinstance(v, list) and v else v)
+            out.append((store.application_id, name, n))
+    return out
+
+
+def _pair_recording(demo: Path, scene: Path, rrd: Path) -> tuple[dict, str]:
     """One pair with its replay into ``rrd`` (as ``pt generalize --replay --rerun`` records it); returns
-    what its logger recorded (for the blueprints)."""
+    what its logger recorded (for the blueprints) and the pair's name."""
     from ptcore.pipeline import MapCache, PairSpec, PipelineConfig, run
     from ptcore.pipeline.runner import ingest_cached
     from ptcore.viz.rerun_log import RerunHooks, RerunSink
@@ -198,18 +234,20 @@ def docs(out: Path, demo_rrd: Path | None, **kw) -> None:
     with tempfile.TemporaryDirectory() as d:
         rrd = Path(d) / "pair.rrd"
         has, name = _pair_recording(data / "demonstration.mcap", data / "scene_0.mcap", rrd)
-        for tab, png in ((0, "rerun_transport.png"), (1, "rerun_replay_reshelving.png")):
+        for tab, png in ((0, "rerun_demo.png"), (1, "rerun_replay_reshelving.png")):
             bp = Path(d) / f"tab{tab}.rbl"
             rrb.Blueprint(rrb.Tabs(pair_blueprint(name, has), replay_blueprint(name, has=has), active_tab=tab),
                           rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="collapsed")).save(APP_ID, str(bp))
             s = web_view(rrd, out / png, extra=[bp], **kw)
             print(f"{out / png}: first full view {s:.1f} s", flush=True)
     if demo_rrd is not None:
-        s = web_view(demo_rrd, out / "rerun_demo.png", **kw)
-        print(f"{out / 'rerun_demo.png'} ({demo_rrd}, {demo_rrd.stat().st_size / 1e6:.1f} MB): first full view {s:.1f} s")
+        s = web_view(demo_rrd, out / "rerun_batch.png", **kw)
+        print(f"{out / 'rerun_batch.png'} ({demo_rrd}, {demo_rrd.stat().st_size / 1e6:.1f} MB): first full view {s:.1f} s")
 
 
 def main(argv=None) -> int:
+    import numpy as np
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("rrd", type=Path, nargs="?", default=None, help="recording to open (with --docs: pt demo's)")
     parser.add_argument("--png", type=Path, default=None, help="write the first full view here")
@@ -219,6 +257,7 @@ def main(argv=None) -> int:
     parser.add_argument("--settle", type=float, default=6.0, help="seconds without change that make a view full")
     parser.add_argument("--timeout", type=float, default=240.0)
     parser.add_argument("--frames", type=Path, default=None, help="keep every screenshot in this folder")
+    parser.add_argument("--sizes-only", action="store_true", help="print the recordings' sizes, open no viewer")
     args = parser.parse_args(argv)
     kw = dict(every=args.every, settle=args.settle, timeout=args.timeout, frames=args.frames)
     if args.docs:
@@ -226,6 +265,16 @@ def main(argv=None) -> int:
         return 0
     if args.rrd is None:
         parser.error("give a recording (or --docs)")
+    sizes = recording_sizes(args.rrd)
+    pairs = [x for x in sizes if x[2] > 10_000]
+    for app, name, n in sizes:
+        print(f"  {n / 1e3:8.1f} kB  {app}  {name}")
+    if pairs:
+        print(f"{args.rrd}: {args.rrd.stat().st_size / 1e6:.2f} MB, {len(sizes)} recordings; "
+              f"{args.rrd.stat().st_size / len(pairs) / 1e3:.0f} kB of the file per pair recording "
+              f"(Arrow data {np.median([x[2] for x in pairs]) / 1e3:.0f} kB median)", flush=True)
+    if args.sizes_only:
+        return 0
     s = web_view(args.rrd, args.png, **kw)
     load = os.getloadavg()
     print(f"{args.rrd} ({args.rrd.stat().st_size / 1e6:.1f} MB): first full view in the web viewer {s:.1f} s "

@@ -370,6 +370,7 @@ def log_replay_states(
     mocap_quat=None,
     min_motion: float | None = None,
     control_rate: float | None = None,
+    spring: bool = True,
 ) -> dict:
     """Log a replay's states on ``timeline`` (seconds; ``record_t`` as the replay's ``t``).
 
@@ -389,7 +390,8 @@ def log_replay_states(
     only on the ticks where it moved by more than this (or turned by more than ``min_motion`` / 0.1 m
     rad) since its last logged pose, and on the first and last tick (None: every tick); the viewer
     shows the latest pose, so a resting body costs nothing. control_rate (Hz): the attractor, spring and
-    stiffness at this lower rate (None: on every tick). :func:`log_scene_geometry` logs the geometry.
+    stiffness at this lower rate (None: on every tick); spring False: no tcp -> attractor line.
+    :func:`log_scene_geometry` logs the geometry.
     Returns {"rate", "ticks", "bodies" (entity paths with poses on the timeline), "contacts",
     "camera_frames"}.
     """
@@ -476,7 +478,7 @@ def log_replay_states(
         rec.send_columns(f"{root}/attractor", indexes=ctime,
                          columns=rr.Points3D.columns(positions=A[sub], radii=np.full(m, 0.006),
                                                      colors=np.tile([233, 30, 99], (m, 1))))
-        if site is not None:
+        if site is not None and spring:
             rec.send_columns(f"{root}/spring", indexes=ctime,
                              columns=rr.LineStrips3D.columns(strips=list(np.stack([tcp[sub], A[sub]], axis=1)),
                                                              radii=np.full(m, 0.0015), colors=np.tile([233, 30, 99], (m, 1))))

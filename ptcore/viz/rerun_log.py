@@ -32,7 +32,7 @@ group: the demonstration's label, e.g. ``reshelving``), in one application per g
 (:func:`pair_application_id`), so that one blueprint per group, sent once, lays out every pair of
 it; an index recording holds the summary table (``run/summary``). The parts are merged into one
 file with ``rerun rrd merge``. A batch pair's replay is thinned for size (:data:`BATCH_RATE`,
-:data:`BATCH_MIN_MOTION`, ...): the robot's poses only where it moved, the plots at 20 Hz keeping
+:data:`BATCH_MIN_MOTION`, ...): the robot's poses only where it moved, the plots at 10 Hz keeping
 each bin's peak, camera pictures at half size, the contact force as its norm.
 """
 
@@ -67,11 +67,11 @@ SCORE_BARS = (("score", (158, 158, 158)), ("keypoint_rmse", (66, 133, 244)), ("p
               ("displacement_std", (171, 71, 188)), ("affine_rmse", (0, 172, 193)))
 ONLINE_RGB = (229, 57, 53)       # the online policy's map
 # Hz of a batch pair's replay on the timeline (the robot's poses, contacts, the plots; the paths keep
-# every sample): a quarter of the policy rate keeps a batch of many pairs small and quick to load
-BATCH_RATE = 20.0
+# every sample): well below the policy rate (100 Hz) keeps a batch of many pairs small and quick to load
+BATCH_RATE = 10.0
 BATCH_MIN_MOTION = 1e-3  # m: a batch pair's body pose is logged when it moved (ptcore.viz.mujoco_scene.log_replay_states)
-BATCH_CONTROL_RATE = 10.0  # Hz of a batch pair's attractor, spring and stiffness ellipsoid
-BATCH_MAX_POINTS = 4000  # points of each scene's cloud in a batch pair
+BATCH_CONTROL_RATE = 5.0  # Hz of a batch pair's attractor, spring and stiffness ellipsoid
+BATCH_MAX_POINTS = 2000  # points of each scene's cloud in a batch pair
 BATCH_IMAGE_SCALE = 0.5  # of a batch pair's camera pictures; its force plot shows the norm only (no x, y, z)
 
 
@@ -307,13 +307,14 @@ class PairLogger:
 
     def __init__(self, rec, name: str, max_points: int = 20000, n_markers: int = 16, rate: float | None = None,
                  min_motion: float | None = None, prefix: str | None = None, image_scale: float = 1.0,
-                 force_axes: bool = True):
+                 force_axes: bool = True, lean: bool = False):
         import rerun as rr
 
         self.rr = rr
         self.min_motion = min_motion  # m: the robot's poses only where they moved (None: every tick)
         self.image_scale = image_scale  # of the camera pictures (their pixel coordinates scale with them)
         self.force_axes = force_axes  # the contact force's x, y, z beside its norm
+        self.lean = lean  # a batch's pair: no demonstration marker on the timeline, no spring line, JPEG 75
         self.rate = rate  # Hz of the replay on the timeline: poses, plots (None: every sample, the poses at 100 Hz)
         self.rec = rec
         self.name = name
@@ -353,13 +354,16 @@ class PairLogger:
                                    interpolation=cv2.INTER_AREA)
             H, W = image.shape[:2]
             K = None if cam.K is None else np.diag([sc, sc, 1.0]) @ np.asarray(cam.K, float)
+            camera = []  # pose and pinhole in one call: one chunk (each costs a few kB in the file)
             if cam.T_base_camera is not None:
                 T = np.asarray(cam.T_base_camera, float)
-                self._log(f"{base}/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+                camera.append(rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
             if K is not None:
-                self._log(f"{base}/camera", rr.Pinhole(image_from_camera=K, resolution=[W, H],
-                                                      camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.05))
-            self._log(f"{base}/camera/image", rr.Image(image).compress(jpeg_quality=85))  # ~20x smaller
+                camera.append(rr.Pinhole(image_from_camera=K, resolution=[W, H],
+                                         camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.05))
+            if camera:
+                self._log(f"{base}/camera", *camera)
+            self._log(f"{base}/camera/image", rr.Image(image).compress(jpeg_quality=75 if self.lean else 85))
             corners = (kp.extra or {}).get("corners_px") or {}
             strips, labels = [], []
             for tag, per_frame in corners.items():
@@ -438,8 +442,9 @@ class PairLogger:
         tl = rr.TimeColumn("time", duration=t)
         self.rec.send_columns(f"{self.prefix}/world/transported/ee", indexes=[tl],
                               columns=rr.Points3D.columns(positions=Y, radii=np.full(len(Y), 0.006)))
-        self.rec.send_columns(f"{self.prefix}/world/demo/ee", indexes=[tl],
-                              columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)))
+        if not self.lean:
+            self.rec.send_columns(f"{self.prefix}/world/demo/ee", indexes=[tl],
+                                  columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)))
         self.rec.send_columns(f"{self.prefix}/plots/std/position", indexes=[tl], columns=rr.Scalars.columns(scalars=std))
         self.rec.send_columns(f"{self.prefix}/plots/det_J", indexes=[tl], columns=rr.Scalars.columns(scalars=out.jacobian_det))
         far = getattr(out, "far_from_keypoints", None)
@@ -477,9 +482,8 @@ class PairLogger:
         t = np.asarray(traj["t"], float)
         keep = _peaks(t, np.zeros(len(t)), self.rate)  # at the recording's rate
         self._log("world/replay/path", rr.LineStrips3D([P[keep]], colors=REPLAY_RGB, radii=0.002))
-        self.rec.log(f"{self.prefix}/world/replay/ee", rr.Points3D.from_fields(radii=0.007), static=True)
         self.rec.send_columns(f"{self.prefix}/world/replay/ee", indexes=[rr.TimeColumn("time", duration=t[keep])],
-                              columns=rr.Points3D.columns(positions=P[keep]))
+                              columns=rr.Points3D.columns(positions=P[keep], radii=np.full(len(keep), 0.007)))
         if "uncertainty" in traj and len(traj["uncertainty"]) == len(t):
             u = np.asarray(traj["uncertainty"], float)
             keep = _peaks(t, u, self.rate)
@@ -507,7 +511,7 @@ class PairLogger:
 
             model, _, _ = task_model(scene, scene_params, scene_motion=scene_motion)
             log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate, min_motion=self.min_motion,
-                             control_rate=BATCH_CONTROL_RATE if self.min_motion else None)
+                             control_rate=BATCH_CONTROL_RATE if self.min_motion else None, spring=not self.lean)
             self.has["sim"] = True
             lo, hi = scene_bounds(model, traj["qpos"], mocap_pos=traj.get("mocap_pos"), mocap_quat=traj.get("mocap_quat"))
             lo, hi = np.minimum(lo, P.min(0)), np.maximum(hi, P.max(0))
@@ -692,7 +696,7 @@ class RerunHooks(LoggerHooks):
                 application_id=pair_application_id(self.name) if per_pair else None))
             rate = self.sink.get("rate") or (BATCH_RATE if per_pair else None)
             batch = {"min_motion": BATCH_MIN_MOTION, "max_points": BATCH_MAX_POINTS, "image_scale": BATCH_IMAGE_SCALE,
-                     "force_axes": False, "prefix": pair_prefix(pair_group(self.name))} if per_pair else {}
+                     "force_axes": False, "lean": True, "prefix": pair_prefix(pair_group(self.name))} if per_pair else {}
             self.logger = PairLogger(self.rec, self.name, rate=rate, **batch)
         super().done(stage, value, **ctx)
         if stage in ("library", "metrics") and self.blueprint and self.rec is not None:
@@ -842,8 +846,8 @@ def group_has(rows: list[dict]) -> dict[str, dict]:
 def finish_batch(sink: dict, rows: list[dict], columns: list[str], parts_dir=None, run_rec=None) -> Path | None:
     """End a batch's recording: the index recording (the summary table), one blueprint per group of
     pairs (:func:`pair_application_id`; each pair is its own recording, listed in the viewer's
-    sources panel) and, for a file sink, every part merged into ``sink["path"]`` (returned), the
-    index first."""
+    sources panel) and, for a file sink, every part merged into ``sink["path"]`` (returned): the
+    index, the blueprints, then the pairs from the last to the first."""
     import rerun as rr
 
     groups = group_has(rows)
@@ -869,7 +873,9 @@ def finish_batch(sink: dict, rows: list[dict], columns: list[str], parts_dir=Non
         with OutputGuard(overwrite=True).file(part, suffix=".rbl") as tmp:
             run_blueprint([(g, has)], summary=False).save(pair_application_id(g), str(tmp))
         layouts.append(part)
-    pairs = sorted(p for p in parts_dir.glob("*.rrd") if p != head)
+    # the viewer shows each recording as it arrives: the batch's first pair comes last, so that it is
+    # the one on screen once everything is in
+    pairs = sorted((p for p in parts_dir.glob("*.rrd") if p != head), reverse=True)
     return merge_recordings([head, *layouts, *pairs], sink["path"])
 
 
