@@ -207,8 +207,9 @@ def recording_sizes(rrd: Path) -> list[tuple[str, str, int]]:
 
 
 def _pair_recording(demo: Path, scene: Path, rrd: Path) -> tuple[dict, str]:
-    """One pair with its replay into ``rrd`` (as ``pt generalize --replay --rerun`` records it); returns
-    what its logger recorded (for the blueprints) and the pair's name."""
+    """One pair with its replay into ``rrd``; returns
+    what its logger recorded (for the blueprints) and the pair's name (as ``pt generalize --replay
+    --rerun`` records it, less the blueprint)."""
     from ptcore.pipeline import MapCache, PairSpec, PipelineConfig, run
     from ptcore.pipeline.runner import ingest_cached
     from ptcore.viz.rerun_log import RerunHooks, RerunSink
@@ -216,7 +217,8 @@ def _pair_recording(demo: Path, scene: Path, rrd: Path) -> tuple[dict, str]:
     config = PipelineConfig(replay=True)
     d = ingest_cached(demo, config.keypoints, config.keypoint_options)
     with tempfile.TemporaryDirectory() as cache:
-        hooks = RerunHooks(RerunSink.from_args(path=rrd), path=rrd)
+        # no blueprint in the recording: the one given beside it (which tab is active) is the only one
+        hooks = RerunHooks(RerunSink.from_args(path=rrd), path=rrd, blueprint=False)
         try:
             run(PairSpec(d, scene, None, config, MapCache(cache), True), [hooks])
         finally:
@@ -237,7 +239,8 @@ def docs(out: Path, demo_rrd: Path | None, **kw) -> None:
         for tab, png in ((0, "rerun_demo.png"), (1, "rerun_replay_reshelving.png")):
             bp = Path(d) / f"tab{tab}.rbl"
             rrb.Blueprint(rrb.Tabs(pair_blueprint(name, has), replay_blueprint(name, has=has), active_tab=tab),
-                          rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="collapsed")).save(APP_ID, str(bp))
+                          rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="collapsed"),
+                          rrb.TimePanel(state="collapsed")).save(APP_ID, str(bp))
             s = web_view(rrd, out / png, extra=[bp], **kw)
             print(f"{out / png}: first full view {s:.1f} s", flush=True)
     if demo_rrd is not None:

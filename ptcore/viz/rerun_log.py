@@ -800,7 +800,7 @@ def pair_blueprint(name: str, has: dict | None = None):
 def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_panels: bool = False):
     """Tabs: the run summary, then per pair (``pairs``: (name, has) from the loggers) its transport
     and replay tabs. The selection panel starts collapsed (the views get the width); the left panel
-    (the recordings, i.e. a batch's pairs, and the entities) and the time panel stay."""
+    (the recordings, i.e. a batch's pairs, and the entities) stays, the time panel is its one-line bar."""
     import rerun.blueprint as rrb
 
     from ptcore.viz.mujoco_scene import replay_blueprint
@@ -815,7 +815,9 @@ def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_
     root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs, active_tab=1 if summary and len(tabs) > 1 else 0)
     if collapse_panels:
         return rrb.Blueprint(root, collapse_panels=True)
-    return rrb.Blueprint(root, rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"))
+    # the time panel as its one-line bar: the views get the height (the metrics table most)
+    return rrb.Blueprint(root, rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"),
+                         rrb.TimePanel(state="collapsed"))
 
 
 def index_blueprint():
@@ -823,7 +825,8 @@ def index_blueprint():
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(rrb.TextDocumentView(origin="run/summary", name="summary"),
-                         rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"))
+                         rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"),
+                         rrb.TimePanel(state="collapsed"))
 
 
 def group_has(rows: list[dict]) -> dict[str, dict]:
