@@ -240,7 +240,7 @@ def docs(out: Path, demo_rrd: Path | None, **kw) -> None:
             bp = Path(d) / f"tab{tab}.rbl"
             rrb.Blueprint(rrb.Tabs(pair_blueprint(name, has), replay_blueprint(name, has=has), active_tab=tab),
                           rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="collapsed"),
-                          rrb.TimePanel(state="collapsed")).save(APP_ID, str(bp))
+                          rrb.TimePanel(state="collapsed", timeline="time")).save(APP_ID, str(bp))
             s = web_view(rrd, out / png, extra=[bp], **kw)
             print(f"{out / png}: first full view {s:.1f} s", flush=True)
     if demo_rrd is not None:

@@ -816,8 +816,9 @@ def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_
     if collapse_panels:
         return rrb.Blueprint(root, collapse_panels=True)
     # the time panel as its one-line bar: the views get the height (the metrics table most)
+    # and on the skill's timeline (the viewer may otherwise pick log_time, where the plots are empty)
     return rrb.Blueprint(root, rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"),
-                         rrb.TimePanel(state="collapsed"))
+                         rrb.TimePanel(state="collapsed", timeline="time"))
 
 
 def index_blueprint():
