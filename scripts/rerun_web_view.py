@@ -11,7 +11,8 @@ server, the web viewer is served over HTTP) and headless Chromium with its softw
 a screenshot every ``--every`` seconds; the *first full view* is the time from opening the page to
 the first screenshot after which the picture no longer changes (``--settle`` seconds with fewer
 than 0.5 % of pixels different) and that differs from the viewer's first picture (its welcome
-screen, before any data) by more than 10 % of the pixels. Prints that time
+screen, before any data) by more than 10 % of the pixels. A load that stalls for ``--settle`` seconds
+passes too (the viewer's page says nothing about its progress): look at the picture. Prints that time
 and writes the final picture to ``--png``.
 
 ``--docs`` makes the pictures in docs/img: it runs one pair (reshelving, scene 0, with its
@@ -140,7 +141,7 @@ async def _watch(ws_url: str, page_url: str, every: float, settle: float, timeou
         return float("nan"), shots[-1][1]
 
 
-def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 6.0, timeout: float = 240.0,
+def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 10.0, timeout: float = 240.0,
              size=(1600, 1000), extra: list[Path] = (), frames: Path | None = None) -> float:
     """Seconds to the first full view of ``rrd`` (+ ``extra`` files, e.g. a ``.rbl`` blueprint) in
     the web viewer; the final picture goes to ``png``."""
@@ -257,7 +258,7 @@ def main(argv=None) -> int:
     parser.add_argument("--docs", action="store_true", help="regenerate docs/img's Rerun pictures")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "img", help="folder of --docs's pictures")
     parser.add_argument("--every", type=float, default=1.0, help="seconds between screenshots")
-    parser.add_argument("--settle", type=float, default=6.0, help="seconds without change that make a view full")
+    parser.add_argument("--settle", type=float, default=10.0, help="seconds without change that make a view full")
     parser.add_argument("--timeout", type=float, default=240.0)
     parser.add_argument("--frames", type=Path, default=None, help="keep every screenshot in this folder")
     parser.add_argument("--sizes-only", action="store_true", help="print the recordings' sizes, open no viewer")
