@@ -292,11 +292,27 @@ def test_experts_run_in_every_scene(episodes):
             assert np.all(np.isfinite(L.positions)) and len(L.stamps) > 100
 
 
+# Regenerating on another machine is not bit-exact: OpenBLAS picks its kernels by CPU (or by
+# OPENBLAS_CORETYPE), and e.g. np.linalg.eigh in critical_damping rounds differently with the Haswell
+# kernels than with the SkylakeX ones the committed data was made with (4 ulp of 40 on this AMD EPYC);
+# numpy's SIMD transcendentals (sin, exp, power in the minimum-jerk profiles and slerp) differ by 1-4 ulp
+# between AVX2, AVX-512 and baseline builds. The bound per label array is ULPS ulp of its largest
+# value: a few ulp per operation times the ~10-20 operations (eigh of a 3x3: a few hundred flops, the
+# error backward-stable in ||K||) that make a label from the scene parameters.
+LABEL_ULPS = 64
+
+
+def _assert_within_ulps(actual, desired, name, ulps=LABEL_ULPS):
+    actual, desired = np.asarray(actual, dtype=float), np.asarray(desired, dtype=float)
+    bound = ulps * np.finfo(float).eps * max(np.abs(desired).max(), np.finfo(float).tiny)
+    np.testing.assert_allclose(actual, desired, rtol=0, atol=bound, err_msg=f"{name}: beyond {ulps} ulp of its scale")
+
+
 def test_regeneration_gives_the_same_arrays(episodes, can_render):
     e = episodes["dressing"][-1]
     fresh = sample_data.scene_episode("dressing", e.metadata["scene_index"])
     a, b = fresh.cameras[0], e.cameras[0]
-    np.testing.assert_array_equal(a.K, b.K)
+    np.testing.assert_array_equal(a.K, b.K)  # written from the scene's parameters, no arithmetic on the way
     np.testing.assert_allclose(a.T_base_camera, b.T_base_camera, atol=1e-12)
     # same pixels on the same machine; tolerate a different GL driver's rounding elsewhere
     assert np.mean(np.abs(a.color.astype(int) - b.color.astype(int))) < 1.0
@@ -304,7 +320,53 @@ def test_regeneration_gives_the_same_arrays(episodes, can_render):
     d = sample_data.demonstration_episode("reshelving")
     ref = episodes["reshelving"][0]
     for name in ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper"):
-        np.testing.assert_array_equal(getattr(d, name), getattr(ref, name), err_msg=name)
+        _assert_within_ulps(getattr(d, name), getattr(ref, name), name)
+    # the same machine gives the same bits twice
+    again = sample_data.demonstration_episode("reshelving")
+    for name in ("positions", "damping"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(d, name), err_msg=name)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_regenerated_sample_data_transports_the_same(episodes, can_render, task):
+    """The demonstration and the far scene regenerated here (as scripts/make_sample_data.py makes them)
+    give the committed pair's transported episode within bounds that follow from the computation.
+
+    - keypoints: AprilTag corners / grid nodes move by at most 0.1 px of the camera (a GL driver's
+      rounding of a few pixel values shifts a subpixel corner by hundredths of a pixel) -- 0.1 px is
+      ``0.1 * z / f`` metres at the camera's distance; on the same GL stack they agree to rounding.
+    - transported positions: the affine part follows the keypoints with the lever arm of the labels
+      over the keypoints' spread, and the GP's hyperparameters stop where L-BFGS-B's ftol = 1e-9
+      (relative) is met, so a keypoint change of rounding size can move them by ~sqrt(ftol) = 3e-5
+      (log scale), which moves the residual by 3e-5 of its size.
+    """
+    from ptcore import pipeline
+
+    demo, scene = episodes[task][0], episodes[task][-1]
+    assert scene.metadata["far_from_demonstration"]
+    fresh_demo = sample_data.demonstration_episode(task)
+    fresh_scene = sample_data.scene_episode(task, scene.metadata["scene_index"])
+    a, b = pipeline.generalize(demo, scene), pipeline.generalize(fresh_demo, fresh_scene)
+    cam = scene.cameras[0]
+    z = np.linalg.norm(cam.T_base_camera[:3, 3] - np.asarray(scene.metadata["scene_params"]["camera"]["target"]))
+    px = z / cam.K[0, 0]  # metres per pixel at the workspace
+    dkp = max(np.abs(a.source.points - b.source.points).max(), np.abs(a.target.points - b.target.points).max())
+    assert dkp <= 0.1 * px, f"keypoints moved by {dkp:.2e} m (> 0.1 px = {0.1 * px:.2e} m)"
+    S = a.source.points
+    spread = np.sqrt(np.mean(np.sum((S - S.mean(0)) ** 2, axis=1)))
+    lever = 1.0 + np.linalg.norm(demo.positions - S.mean(0), axis=1).max() / spread
+    residual = np.abs(a.transported.positions - a.map.affine_(demo.positions)).max()
+    bound = 2.0 * lever * dkp + 3e-5 * residual + LABEL_ULPS * np.finfo(float).eps
+    dpos = np.abs(a.transported.positions - b.transported.positions).max()
+    print(f"{task}: keypoints {dkp:.1e} m, positions {dpos:.1e} m (bound {bound:.1e} m)")
+    assert dpos <= bound, f"{task}: transported positions differ by {dpos:.2e} m (bound {bound:.2e} m)"
+    # orientations: the same rotation (q and -q alike) within the position bound over the lever arm
+    qa, qb = a.transported.orientations, b.transported.orientations
+    dq = np.minimum(np.linalg.norm(qa - qb, axis=1), np.linalg.norm(qa + qb, axis=1))  # half the angle
+    assert dq.max() <= bound / spread + LABEL_ULPS * np.finfo(float).eps, f"{task}: orientations differ by {dq.max():.2e}"
+    if a.transported.position_std is not None:
+        np.testing.assert_allclose(b.transported.position_std, a.transported.position_std,
+                                   rtol=3e-5, atol=2.0 * lever * dkp + 1e-12)
 
 
 def test_tag_textures_are_the_opencv_markers():
