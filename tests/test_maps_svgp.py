@@ -22,18 +22,54 @@ def test_svgp_jacobian_mean_matches_finite_differences(fitted):
     np.testing.assert_allclose(jac, fd_jacobian(model.predict, q, 1e-4), atol=1e-8)
 
 
+def _difference_variance(model, q, h, e):
+    """Var(f(q + h e) - f(q - h e)) per query and output, formed from the kernel differences.
+
+    The same posterior as ``posterior_cov``, but the difference is taken before the quadratic forms:
+    ``Var = dk_prior - |L^-1 dk|^2 + dk^T L^-T S L^-1 dk`` with ``dk = k(Z, x+) - k(Z, x-)`` and
+    ``dk_prior = 2 s (1 - exp(-|x+ - x-|^2 / 2 l^2))`` (expm1). Adding the four entries of the joint
+    covariance instead cancels two O(s) numbers down to O(h^2 Var(f')), which multiplies their rounding
+    (eps * cond(K_ZZ + jitter) * s, 3e6 here) by s / (4 h^2 Var(f')) ~ 1e9: a 1e-3 relative error that
+    moves with the BLAS kernel (Haswell vs SkylakeX) and the last bits of the fit.
+    """
+    from scipy.linalg import solve_triangular
+
+    xp, xm = model._standardise(q + h * e), model._standardise(q - h * e)
+    a = solve_triangular(model.chol_, model._k(model.inducing_, xp) - model._k(model.inducing_, xm), lower=True)
+    r2 = np.sum(((xp - xm) / model.lengthscale_) ** 2, axis=1)
+    var = (-2.0 * model.outputscale_ * np.expm1(-0.5 * r2))[None] - np.sum(a * a, axis=0)[None] \
+        + np.einsum("im,cij,jm->cm", a, model.q_cov_, a)
+    return (var * model.y_scale_**2).T  # (M, d)
+
+
 def test_svgp_jacobian_variance_is_the_derivative_process_variance(fitted):
     model, _, _, q = fitted
     _, jvar = model.jacobian(q, return_var=True)
     assert jvar.min() >= 0 and jvar.max() > 0
+    # Var((f(x+h e) - f(x-h e)) / 2h) -> Var(d f / d x_j) as h -> 0. Error budget, per entry:
+    # - truncation O(h^2): estimated from the same difference at 2h (Richardson: fd(2h) - fd(h) = 3 c h^2);
+    # - rounding: eps * cond(K_ZZ + jitter) * (prior derivative variance, jvar at the far query), times 16
+    #   for the terms and solves; both bounds together are < 1e-3 of the smallest entry here.
+    eps, kappa = np.finfo(float).eps, np.linalg.cond(model.chol_) ** 2
+    prior = jvar[-1].max()  # q[-1] is 90 m from the data: the prior's derivative variance
+    assert np.linalg.norm(q[-1]) > 100
     h = 1e-3
     for j, e in enumerate(np.eye(2)):
-        # Var((f(x+h e) - f(x-h e)) / 2h) from the joint posterior covariance -> Var(d f / d x_j)
-        for m in range(len(q)):
-            pts = np.array([q[m] + h * e, q[m] - h * e])
-            cov = model.posterior_cov(pts)  # (d, 2, 2)
-            fd_var = (cov[:, 0, 0] + cov[:, 1, 1] - 2 * cov[:, 0, 1]) / (4 * h * h)
-            np.testing.assert_allclose(jvar[m, :, j], fd_var, rtol=2e-3, atol=1e-10)
+        fd = _difference_variance(model, q, h, e) / (4 * h * h)
+        fd2 = _difference_variance(model, q, 2 * h, e) / (16 * h * h)
+        bound = np.abs(fd2 - fd) + 16 * eps * kappa * prior  # 3x the truncation estimate |fd2 - fd| / 3
+        assert np.all(bound < 1e-3 * jvar[:, :, j].min()), "the check would be too loose to fail"
+        err = np.abs(jvar[:, :, j] - fd)
+        assert np.all(err <= bound), f"axis {j}: worst error / bound {np.max(err / bound):.2f}"
+    # the public joint covariance gives the same difference variance (its own cancellation bounded
+    # by the rounding of its entries: eps * cond * prior variance of f, times 4 entries / 4 h^2)
+    h = 1e-2
+    for j, e in enumerate(np.eye(2)):
+        for m in range(len(q) - 1):
+            cov = model.posterior_cov(np.array([q[m] + h * e, q[m] - h * e]))  # (d, 2, 2)
+            pair = cov[:, 0, 0] + cov[:, 1, 1] - 2 * cov[:, 0, 1]
+            tol = 16 * eps * kappa * model.outputscale_ * model.y_scale_**2
+            np.testing.assert_allclose(pair, _difference_variance(model, q[m:m + 1], h, e)[0], rtol=0, atol=tol)
 
 
 def test_svgp_closed_form_matches_gpytorch_predictive(fitted):
