@@ -26,7 +26,7 @@ for a in "$@"; do
     esac
 done
 
-PY=${PYTHON:-python3}
+PY=${PYTHON:-$(command -v python3.11 || command -v python3)}
 [ -x .venv-lock/bin/python ] || "$PY" -m venv .venv-lock
 [ "$(.venv-lock/bin/uv --version 2>/dev/null | cut -d' ' -f2)" = "$UV_VERSION" ] \
     || .venv-lock/bin/python -m pip install -q "uv==$UV_VERSION"

@@ -20,8 +20,11 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 
 LOCK=requirements-lock.txt
-PY=${PYTHON:-python3}
+# the lock is resolved for CPython 3.11 (scripts/lock.sh)
+PY=${PYTHON:-$(command -v python3.11 || command -v python3)}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' \
+    || echo "setup: warning: .venv runs Python $(.venv/bin/python -V 2>&1 | cut -d' ' -f2); $LOCK is resolved for 3.11" >&2
 pip() { .venv/bin/python -m pip "$@"; }
 before=$(pip freeze --all 2>/dev/null)
 
