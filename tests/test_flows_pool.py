@@ -17,6 +17,12 @@ def _pid_after(seconds: float) -> int:
     return os.getpid()
 
 
+def _span(seconds: float) -> tuple[int, float, float]:
+    start = time.monotonic()
+    time.sleep(seconds)
+    return os.getpid(), start, time.monotonic()
+
+
 @pytest.fixture
 def fresh_pools():
     pool.shutdown()
@@ -29,11 +35,13 @@ def test_two_calls_run_at_once_in_two_worker_processes(fresh_pools):
         seen, deadline = set(), time.monotonic() + 60  # workers start on demand (spawn + imports): not timed
         while len(seen) < 2 and time.monotonic() < deadline:
             seen |= set(threads.map(lambda _: pool.run_in_pool(2, _pid_after, 0.5), range(2)))
-        t0 = time.perf_counter()
-        pids = list(threads.map(lambda _: pool.run_in_pool(2, _pid_after, 1.0), range(2)))
-        elapsed = time.perf_counter() - t0
+        spans = list(threads.map(lambda _: pool.run_in_pool(2, _span, 1.0), range(2)))
+    pids = [pid for pid, _, _ in spans]
     assert len(set(pids)) == 2 and os.getpid() not in pids
-    assert elapsed < 1.9, f"the two 1 s calls took {elapsed:.2f} s: not in parallel"
+    # in parallel: the two calls' sleeps overlap in time (CLOCK_MONOTONIC is one clock for all processes),
+    # which holds however loaded the machine is, unlike a bound on the wall time of both
+    (_, s0, e0), (_, s1, e1) = spans
+    assert max(s0, s1) < min(e0, e1), f"the two 1 s calls did not overlap: {spans}"
 
 
 def test_an_exception_in_a_worker_reaches_the_caller_as_it_was(fresh_pools):

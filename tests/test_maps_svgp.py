@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 
@@ -133,11 +131,9 @@ def test_svgp_on_the_cleaning_grid_is_within_2x_of_the_exact_gp(reference_dir):
     src = np.load(reference_dir / "robot" / "cleaning" / "source.npz")["source_points"]
     tgt = np.load(reference_dir / "robot" / "cleaning" / "target_0.npz")["target_points"]
     exact = PolicyTransport(method="gp").fit(src, tgt)
-    t0 = time.perf_counter()
-    svgp = PolicyTransport(method="svgp").fit(src, tgt)  # 400 keypoints, 100 inducing
+    svgp = PolicyTransport(method="svgp").fit(src, tgt)  # 400 keypoints, 100 inducing (timed by `pt bench svgp-scaling`)
     assert svgp.residual_.inducing_.shape == (100, 3)
     assert svgp.keypoint_rmse <= 2.0 * exact.keypoint_rmse, (svgp.keypoint_rmse, exact.keypoint_rmse)
-    assert time.perf_counter() - t0 < 60  # generous; timings belong to `pt bench svgp-scaling`
     demo = np.load(reference_dir / "robot" / "cleaning" / "source.npz")["demo_position"]
     out = svgp.transport(demo, velocities=np.gradient(demo, axis=0))
     ref = exact.transport(demo)
