@@ -5,6 +5,7 @@ textures (ptcore/sim/assets/*.png), deterministically.
     MUJOCO_GL=egl .venv/bin/python scripts/make_sample_data.py            # everything
     .venv/bin/python scripts/make_sample_data.py --schemas-only           # just schemas/*.json
     MUJOCO_GL=egl .venv/bin/python scripts/make_sample_data.py --check    # regenerate to a temp dir, compare
+                                                    # (labels within sample_data.regeneration_bounds, images within a GL driver's rounding)
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ def main(argv=None) -> int:
     parser.add_argument("--tasks", nargs="*", default=None, help="only these tasks")
     parser.add_argument("--schemas-only", action="store_true", help="only write schemas/*.json")
     parser.add_argument("--check", action="store_true",
-                        help="regenerate into a temp folder and compare with --out (bytes, else arrays)")
+                        help="regenerate into a temp folder and compare with --out (bytes, else arrays within bounds)")
     args = parser.parse_args(argv)
 
     from ptcore.episodes.schemas import write_schema_files
@@ -50,6 +51,7 @@ def _compare(fresh_dir: Path, old_dir: Path, fresh: list[Path]) -> int:
     import numpy as np
 
     from ptcore.episodes import read_episode
+    from ptcore.sim import sample_data
 
     bad = 0
     for path in fresh:
@@ -63,21 +65,29 @@ def _compare(fresh_dir: Path, old_dir: Path, fresh: list[Path]) -> int:
             print(f"{rel}: identical bytes")
             continue
         a, b = read_episode(path), read_episode(old)
-        diffs = []
-        for name in ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper"):
-            x, y = getattr(a, name), getattr(b, name)
-            if (x is None) != (y is None) or (x is not None and not np.array_equal(x, y)):
-                diffs.append(name)
+        diffs, notes = [], []
+        # labels: within sample_data.regeneration_bounds (another machine's BLAS kernels and SIMD loops
+        # round differently; the bounds follow each array's computation)
+        if a.positions is not None or b.positions is not None:
+            for name, (diff, bound) in sample_data.regeneration_differences(a, b).items():
+                if diff > 0:
+                    (diffs if diff > bound else notes).append(f"{name} ({diff:.1e}, bound {bound:.1e})")
+        # images: a GL driver's rounding changes a few pixel values (the bounds of the sample-data test)
         for i, (ca, cb) in enumerate(zip(a.cameras, b.cameras)):
-            for name in ("color", "depth", "K", "T_base_camera"):
-                if not np.array_equal(getattr(ca, name), getattr(cb, name)):
-                    d = np.abs(getattr(ca, name).astype(float) - getattr(cb, name).astype(float))
-                    diffs.append(f"camera[{i}].{name} (max abs diff {d.max():.3g}, {np.mean(d > 0):.2%} differ)")
+            for name in ("K", "T_base_camera"):
+                if not np.allclose(getattr(ca, name), getattr(cb, name), rtol=0, atol=1e-12):
+                    diffs.append(f"camera[{i}].{name}")
+            dc = np.abs(ca.color.astype(int) - cb.color.astype(int))
+            dd = np.abs(ca.depth.astype(float) - cb.depth.astype(float))
+            if dc.mean() >= 1.0 or np.mean(dd > 1e-3) >= 0.01:
+                diffs.append(f"camera[{i}] images (mean |colour diff| {dc.mean():.3g}, {np.mean(dd > 1e-3):.2%} depth > 1 mm)")
+            elif dc.any() or dd.any():
+                notes.append(f"camera[{i}] images (mean |colour diff| {dc.mean():.3g}, max depth diff {dd.max():.3g} m)")
         if diffs:
             bad += 1
-            print(f"{rel}: DIFFERENT: {', '.join(diffs)}")
+            print(f"{rel}: DIFFERENT: {', '.join(diffs + notes)}")
         else:
-            print(f"{rel}: same arrays (bytes differ)")
+            print(f"{rel}: same within bounds" + (f": {', '.join(notes)}" if notes else " (bytes differ)"))
     return 1 if bad else 0
 
 

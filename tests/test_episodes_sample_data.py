@@ -292,20 +292,14 @@ def test_experts_run_in_every_scene(episodes):
             assert np.all(np.isfinite(L.positions)) and len(L.stamps) > 100
 
 
-# Regenerating on another machine is not bit-exact: OpenBLAS picks its kernels by CPU (or by
-# OPENBLAS_CORETYPE), and e.g. np.linalg.eigh in critical_damping rounds differently with the Haswell
-# kernels than with the SkylakeX ones the committed data was made with (4 ulp of 40 on this AMD EPYC);
-# numpy's SIMD transcendentals (sin, exp, power in the minimum-jerk profiles and slerp) differ by 1-4 ulp
-# between AVX2, AVX-512 and baseline builds. The bound per label array is ULPS ulp of its largest
-# value: a few ulp per operation times the ~10-20 operations (eigh of a 3x3: a few hundred flops, the
-# error backward-stable in ||K||) that make a label from the scene parameters.
-LABEL_ULPS = 64
+# Regenerating on another machine is not bit-exact (OpenBLAS kernels, numpy's SIMD loops): label
+# arrays agree within sample_data.regeneration_bounds, derived there from each array's computation.
+LABEL_ULPS = sample_data.REGENERATION_ULPS
 
 
-def _assert_within_ulps(actual, desired, name, ulps=LABEL_ULPS):
-    actual, desired = np.asarray(actual, dtype=float), np.asarray(desired, dtype=float)
-    bound = ulps * np.finfo(float).eps * max(np.abs(desired).max(), np.finfo(float).tiny)
-    np.testing.assert_allclose(actual, desired, rtol=0, atol=bound, err_msg=f"{name}: beyond {ulps} ulp of its scale")
+def _assert_regenerated(fresh, ref, where):
+    for name, (diff, bound) in sample_data.regeneration_differences(fresh, ref).items():
+        assert diff <= bound, f"{where}.{name}: differs by {diff:.2e} (bound {bound:.2e})"
 
 
 def test_regeneration_gives_the_same_arrays(episodes, can_render):
@@ -317,13 +311,12 @@ def test_regeneration_gives_the_same_arrays(episodes, can_render):
     # same pixels on the same machine; tolerate a different GL driver's rounding elsewhere
     assert np.mean(np.abs(a.color.astype(int) - b.color.astype(int))) < 1.0
     assert np.mean(np.abs(a.depth - b.depth) > 1e-3) < 0.01
-    d = sample_data.demonstration_episode("reshelving")
-    ref = episodes["reshelving"][0]
-    for name in ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper"):
-        _assert_within_ulps(getattr(d, name), getattr(ref, name), name)
+    for task in TASKS:
+        d = sample_data.demonstration_episode(task)
+        _assert_regenerated(d, episodes[task][0], task)
     # the same machine gives the same bits twice
-    again = sample_data.demonstration_episode("reshelving")
-    for name in ("positions", "damping"):
+    again = sample_data.demonstration_episode(task)
+    for name in ("positions", "velocities", "damping"):
         np.testing.assert_array_equal(getattr(again, name), getattr(d, name), err_msg=name)
 
 

@@ -2,6 +2,13 @@
 
 Everything is deterministic (no random numbers; MuJoCo renders the same pixels on the same
 machine and driver). ``scripts/make_sample_data.py`` is the command line.
+
+Deterministic is not bit-identical across machines: OpenBLAS picks its kernels by CPU (or by
+``OPENBLAS_CORETYPE``), and e.g. ``np.linalg.eigh`` in :func:`ptcore.sim.experts.critical_damping` or
+the spline solve of the dressing path round differently with the Haswell kernels than with the
+SkylakeX ones (1-4 ulp on an AMD EPYC against the committed data); numpy's SIMD transcendentals
+differ by 1-4 ulp between AVX2, AVX-512 and baseline loops. :func:`regeneration_bounds` gives, per
+label array, how far a regeneration on another machine may be from the committed one.
 """
 
 from __future__ import annotations
@@ -15,6 +22,9 @@ from ptcore.sim import experts, scenes
 RATE_HZ = 20.0
 LABEL_T0 = 0.1  # the camera observation is at t = 0, the motion starts after it
 DEPTH_QUANTUM = 2.0**-13  # 0.12 mm steps, like a depth sensor's quantisation; compresses ~3x
+# rounding steps allowed per label value: a few ulp per operation times the 10-20 operations that make
+# a label from the scene parameters (eigh of a 3x3 is backward-stable in ||K||)
+REGENERATION_ULPS = 64
 
 # Scene variations per task: (description, scene_params overrides, far outside the demonstration?)
 SCENES: dict[str, list[tuple[str, dict, bool]]] = {
@@ -128,3 +138,44 @@ def make_sample_data(out_dir: str | Path, tasks=scenes.TASKS, log=print) -> list
             written.append(path)
             log(f"wrote {path} ({path.stat().st_size / 1e3:.0f} kB)")
     return written
+
+
+def regeneration_bounds(reference) -> dict[str, float]:
+    """Largest difference (absolute, per label array) between a regeneration on another machine and
+    ``reference`` (an Episode or Labels), following each array's computation:
+
+    - stamps, positions, orientations, gripper: REGENERATION_ULPS ulp of the array's largest value;
+    - velocities are central differences of the 1 kHz positions, (p[i+1] - p[i-1]) / 2 dt: a rounding
+      difference dp of the positions becomes dp / dt, 1000 times larger;
+    - stiffness is k_iso I + (k_along - k_iso) min(|v| / v_ref, 1) u u^T: Lipschitz in v with constant
+      3 (k_along - k_iso) / v_ref;
+    - damping is 2 sqrt(K): d sqrt(K) <= dK / (2 sqrt(lambda_min)), lambda_min >= k_normal.
+
+    Each term adds the array's own REGENERATION_ULPS ulp.
+    """
+    eps = np.finfo(float).eps
+
+    def ulps(a) -> float:
+        return REGENERATION_ULPS * eps * float(np.abs(np.asarray(a, dtype=float)).max(initial=0.0))
+
+    dp = ulps(reference.positions)
+    dv = dp * experts.DENSE_HZ + ulps(reference.velocities)
+    dk = 3.0 * (experts.K_ALONG - experts.K_ISO) / experts.V_REF * dv + ulps(reference.stiffness)
+    dd = dk / np.sqrt(experts.K_NORMAL) + ulps(reference.damping)
+    bounds = {"stamps": ulps(reference.stamps), "positions": dp, "orientations": ulps(reference.orientations),
+              "velocities": dv, "stiffness": dk, "damping": dd}
+    if getattr(reference, "gripper", None) is not None:
+        bounds["gripper"] = ulps(reference.gripper)
+    return bounds
+
+
+def regeneration_differences(fresh, reference) -> dict[str, tuple[float, float]]:
+    """name -> (largest |fresh - reference|, its bound from :func:`regeneration_bounds`) per label array."""
+    out = {}
+    for name, bound in regeneration_bounds(reference).items():
+        a, b = getattr(fresh, name), getattr(reference, name)
+        if a is None or np.shape(a) != np.shape(b):
+            out[name] = (float("inf"), bound)
+        else:
+            out[name] = (float(np.abs(np.asarray(a, float) - np.asarray(b, float)).max(initial=0.0)), bound)
+    return out
