@@ -7,9 +7,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 need=()
-ldconfig -p | grep -q 'libusb-1.0.so' || need+=(libusb-1.0-0)   # open3d
-ldconfig -p | grep -q 'libEGL.so.1' || need+=(libegl1)          # MuJoCo headless rendering
-ldconfig -p | grep -q 'libGL.so.1' || need+=(libgl1)
+# read the cache once: `ldconfig -p | grep -q` under pipefail fails when grep stops reading early
+# (ldconfig gets SIGPIPE), which asked for installed libraries again on some runs
+libs=$(ldconfig -p)
+grep -q 'libusb-1.0.so' <<< "$libs" || need+=(libusb-1.0-0)   # open3d
+grep -q 'libEGL.so.1' <<< "$libs" || need+=(libegl1)          # MuJoCo headless rendering
+grep -q 'libGL.so.1' <<< "$libs" || need+=(libgl1)
 if [ ${#need[@]} -gt 0 ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
         echo "setup: installing system libraries: ${need[*]}"
