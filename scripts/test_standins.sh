@@ -30,12 +30,12 @@ declare -A STANDIN=(
     [oldest]="OPENBLAS_CORETYPE=Prescott;MKL_ENABLE_INSTRUCTIONS=SSE4_2;ATEN_CPU_CAPABILITY=default;NPY_DISABLE_CPU_FEATURES=$NPY_BASELINE"
 )
 ORDER=(machine haswell skylakex zen sandybridge numpy-baseline oldest)
-# the files whose assertions go through BLAS/LAPACK, SIMD math, optimisers or MuJoCo with tight bounds
+# the files whose assertions go through BLAS/LAPACK, SIMD math or optimisers with tight bounds (the
+# replays in MuJoCo, which has no kernel switch, are left to the whole-suite runs)
 SENSITIVE=(tests/test_episodes_sample_data.py tests/test_maps_svgp.py tests/test_maps_transport.py
            tests/test_maps_density.py tests/test_maps_lwt.py tests/test_maps_enn.py tests/test_maps_invertible.py
            tests/test_contract_maps.py tests/test_transport.py tests/test_rotation_choice.py tests/test_policy.py
-           tests/test_policy_one_query.py tests/test_online.py tests/test_robot_reference.py
-           tests/test_sim_native.py tests/test_sim_fast_replay.py tests/test_tasks.py)
+           tests/test_policy_one_query.py tests/test_online.py tests/test_robot_reference.py)
 
 only="" pytest_args=()
 while [ $# -gt 0 ]; do
