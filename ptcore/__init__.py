@@ -3,7 +3,7 @@ phi = gamma + psi(gamma) fitted on paired source and target keypoints (Franzese 
 
 from __future__ import annotations
 
-__version__ = "0.2.1"
+__version__ = "0.3.0"
 
 # MuJoCo reads MUJOCO_GL once, when it is first imported: choose the offscreen platform (EGL, else
 # OSMesa) before any ptcore module imports mujoco (ptcore/sim/gl.py says how and why).
