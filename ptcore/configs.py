@@ -30,7 +30,7 @@ KEYPOINT_METHODS = ("auto", *sorted(EXTRACTORS), "given", "recorded")
 MAP_METHODS = ("affine", "gp", "svgp", "lwt", "enn")  # what --help lists; a new residual map is accepted too
 
 # replay() arguments the pipeline sets itself
-_REPLAY_RESERVED = {"policy", "task", "scene_params", "spec", "model_data", "video", "seed"}
+_REPLAY_RESERVED = {"policy", "task", "scene_params", "spec", "model_data", "video", "seed", "observer"}
 
 
 def option_schema(target, exclude=()) -> dict[str, inspect.Parameter]:

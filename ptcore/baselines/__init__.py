@@ -7,7 +7,9 @@ transported trajectory can only be re-differentiated from it):
 - :class:`LaplacianEditing` (LE) -- chain or ring graph, Hungarian keypoint-to-node assignment;
 - :class:`ReshapedKMP` -- the paper's time-indexed deformation X_hat = X + phi(t), with a GP over t;
 - :class:`TPGMM` -- task-parameterised GMM with GMR, product of Gaussians over frames (m demos);
-- :class:`DMP` -- a discrete dynamic movement primitive with start and goal adaptation.
+- :class:`DMP` -- a discrete dynamic movement primitive with start and goal adaptation;
+- :class:`RigidPerObject` -- MimicGen's: segments cut where the contact changes, each moved rigidly
+  with the object it acts on (``pt generate --method rigid-per-object``).
 
 The affine-only baseline is ``PolicyTransport(method="affine")`` (a map; it transports everything).
 """
@@ -15,6 +17,10 @@ The affine-only baseline is ``PolicyTransport(method="affine")`` (a map; it tran
 from ptcore.baselines.dmp import DMP
 from ptcore.baselines.kmp import ReshapedKMP
 from ptcore.baselines.laplacian import LaplacianEditing
+from ptcore.baselines.rigid_segments import RigidPerObject
 from ptcore.baselines.tpgmm import TPGMM
 
-__all__ = ["DMP", "LaplacianEditing", "ReshapedKMP", "TPGMM"]
+__all__ = ["DMP", "LaplacianEditing", "ReshapedKMP", "RigidPerObject", "TPGMM"]
+
+# label-transport baselines that pt generate runs in place of a map (--method NAME)
+LABEL_METHODS = {RigidPerObject.method: RigidPerObject}

@@ -175,6 +175,7 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
     # The Franka Hand is mounted turned by -45 degrees about the flange axis.
     flange.quat = np.array([np.cos(-np.pi / 8), 0.0, 0.0, np.sin(-np.pi / 8)])
     _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness)
+    _add_hand_camera(flange, prefix)
     if gravity_compensation:
         flange.gravcomp = 1.0
 
@@ -187,6 +188,25 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
         act.ctrlrange = np.array([-lim, lim])
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
     return spec
+
+
+# The camera on the hand (a wrist camera like a RealSense on the Franka Hand): beside the hand, off the
+# fingers' plane, looking down the tool axis at what the tool is about to touch; visual only.
+HAND_CAMERA = {"position": (0.07, 0.0, 0.04), "target": (0.0, 0.0, 0.3), "fovy_deg": 60.0}
+
+
+def _add_hand_camera(flange, prefix: str) -> None:
+    pos, target = np.asarray(HAND_CAMERA["position"], float), np.asarray(HAND_CAMERA["target"], float)
+    forward = (target - pos) / np.linalg.norm(target - pos)
+    right = np.cross(forward, [1.0, 0.0, 0.0])  # image up towards the camera's side of the hand
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    cam = flange.add_camera()
+    cam.name = f"{prefix}hand_camera"
+    cam.pos = pos
+    cam.alt.type = mujoco.mjtOrientation.mjORIENTATION_XYAXES
+    cam.alt.xyaxes = np.concatenate([right, up])
+    cam.fovy = float(HAND_CAMERA["fovy_deg"])
 
 
 def _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness=None):

@@ -237,6 +237,7 @@ def replay(
     camera_rate: float | None = None,
     keypoint_noise: float = 0.0,
     keypoint_options: dict | None = None,
+    observer=None,
 ) -> ReplayResult:
     """Run ``policy`` (a fitted :class:`ptcore.policy.GPPolicy`) in the task scene.
 
@@ -252,8 +253,10 @@ def replay(
     :func:`task_model`. ``scene_motion``: a moving scene (:mod:`ptcore.sim.moving`; JSON);
     ``camera_rate`` (Hz): observe the task's keypoints at this rate (default: 20 Hz for a policy
     with ``observe``, else only with an explicit rate), with ``keypoint_noise`` metres of noise on
-    the tag corners and ``keypoint_options`` over the task's keypoint recipe. Returns a
-    :class:`ReplayResult`."""
+    the tag corners and ``keypoint_options`` over the task's keypoint recipe. ``observer``: called
+    as ``observer(t, command)`` at every record instant (before that instant's step; ``command``: the
+    commanded ``xd_tick``, ``v_cmd``, ``t_tick``, ``R_d``, ``K``, ``D``, ``kscale``, ``g`` and the phase ``s``), e.g. a
+    :class:`ptcore.sim.observation.ObservationRecorder`. Returns a :class:`ReplayResult`."""
     import time
 
     if task not in TRACKERS:
@@ -274,6 +277,8 @@ def replay(
     dt = model.opt.timestep
     if record_rate is not None and not (np.isfinite(record_rate) and 0 < record_rate <= 1.0 / dt):
         raise ValueError(f"record_rate: must be in (0, {1.0 / dt:g}] Hz or None, got {record_rate!r}")
+    if observer is not None and record_rate is None:
+        raise ValueError("observer: needs a record_rate (it is called at the record instants)")
     if controller == "native" or _has_impedance_actuators(model, robot):
         # inert until enabled below (the reference then runs as on a model without them); a model
         # without the actuators is refused here for the native controller, before any work
@@ -395,6 +400,8 @@ def replay(
                         tick(t)
                     if rec_every and i % rec_every == 0:
                         recorder.record(t)
+                        if observer is not None:
+                            observer(t, st)
                     xd = st["xd_tick"] + st["v_cmd"] * (t - st["t_tick"])
                     ctrl.apply(xd, st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"])
                     robot.set_gripper(st["g"])
@@ -417,6 +424,8 @@ def replay(
                         robot.set_gripper(st["g"])
                     if rec_every and i % rec_every == 0:
                         recorder.record(t)
+                        if observer is not None:
+                            observer(t, st)
                     if renderer is not None and i % frame_every == 0:
                         _video_frame(renderer, data, frames_dir, writer, i // frame_every)
                     nxt = (i // sub + 1) * sub

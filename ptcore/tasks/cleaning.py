@@ -8,6 +8,7 @@ and a shorter phase scale keep it on them.
 import numpy as np
 
 from ptcore.configs import KeypointConfig, PolicyConfig
+from ptcore.tasks.generate import GenerateConfig
 from ptcore.tasks.registry import register, register_simulator
 from ptcore.tasks.task import Simulator, Task
 from ptcore.types import Keypoints
@@ -30,6 +31,14 @@ def surface_ground_truth_keypoints(episode, keypoints: KeypointConfig) -> Keypoi
     return Keypoints(ids=ids, points=np.column_stack([x, y, z]), source="given")
 
 
+# pt generate: the surface moved by 5 cm, yawed 20 deg, raised 2-6 cm, tilted up to 8 deg along
+# each axis and bulged up to 5 cm (its lowest corner stays >= 1.5 cm above the table)
+GENERATE = GenerateConfig(
+    scenes={"surface.center.0": [0.50, 0.60], "surface.center.1": [-0.05, 0.05], "surface.yaw_deg": [-20.0, 20.0],
+            "surface.height": [0.06, 0.10], "surface.slope_deg.0": [-8.0, 8.0], "surface.slope_deg.1": [-8.0, 8.0],
+            "surface.curvature": [0.0, 0.05]},
+    gate_std=0.02, gate_det_min=0.0)
+
 TASK = register(Task(
     name="cleaning",
     description="Wipe the surface in a zig-zag in contact, the tool along the surface normal.",
@@ -37,4 +46,5 @@ TASK = register(Task(
     policy=PolicyConfig({"noise": 0.03, "phase_length_scale": 0.02}),
     simulator=register_simulator(Simulator("cleaning", surface_ground_truth_keypoints,
                                            ("coverage", "force_mean", "force_std", "alignment_deg_mean"))),
+    generate=GENERATE,
 ))

@@ -22,7 +22,7 @@ def _variant(base: Task, name: str, preset_name: str, keypoint_options: dict) ->
         keypoints=KeypointConfig("apriltag", keypoint_options),
         map=MapConfig(method, scale=scale, rotation=rotation, options={k: list(v) if isinstance(v, tuple) else v
                                                                        for k, v in t.items()}),
-        policy=base.policy, replay=base.replay, simulator=base.simulator,
+        policy=base.policy, replay=base.replay, simulator=base.simulator, generate=base.generate,
     ))
 
 

@@ -46,18 +46,24 @@ def get_task(name: str) -> Task:
 UNKNOWN = "unknown"
 
 
+def generate_defaults() -> dict:
+    """Scene name -> the generation config of the task that owns the scene (a task file naming the
+    simulator starts from it)."""
+    return {n: t.generate for n, t in _TASKS.items() if t.simulator is not None and t.simulator.scene == n}
+
+
 def resolve(task, episode_task: str | None = None) -> Task:
     """A :class:`Task` from a name, a task-file path, a table (``Task.to_json``), a Task, or None
     (the episode's own task, by name)."""
     if isinstance(task, Task):
         return task
     if isinstance(task, dict):
-        return Task.from_json(task, simulators=_SIMULATORS)
+        return Task.from_json(task, simulators=_SIMULATORS, generate_defaults=generate_defaults())
     if task is None or task == "":
         return get_task(episode_task or UNKNOWN)
     text = str(task)
     if text in _TASKS:
         return _TASKS[text]
     if text.endswith(".toml") or Path(text).is_file():
-        return task_from_toml(text, _SIMULATORS)
+        return task_from_toml(text, _SIMULATORS, generate_defaults())
     raise ValueError(f"--task: {text!r} is neither a built-in task ({', '.join(task_names())}) nor a task file")

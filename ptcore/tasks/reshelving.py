@@ -7,8 +7,18 @@ with its rotation. ``--task reshelving-paper`` is the authors' configuration (no
 
 from ptcore.configs import KeypointConfig, MapConfig
 from ptcore.tasks._tags import tag_ground_truth_keypoints
+from ptcore.tasks.generate import GenerateConfig
 from ptcore.tasks.registry import register, register_simulator
 from ptcore.tasks.task import Simulator, Task
+
+# pt generate: the box anywhere on the table in front of the robot (yawed up to 30 deg), the shelf
+# moved, yawed and raised within the sample scenes' spread (ptcore.sim.scenes' scene_params); both tags
+# stay in the camera's view and the box clear of the shelf's posts
+GENERATE = GenerateConfig(
+    scenes={"box.position.0": [0.38, 0.54], "box.position.1": [-0.24, -0.10], "box.yaw_deg": [-30.0, 30.0],
+            "shelf.position.0": [0.48, 0.62], "shelf.position.1": [0.15, 0.27], "shelf.yaw_deg": [-20.0, 20.0],
+            "shelf.height": [0.12, 0.18]},
+    gate_std=0.02, gate_det_min=0.0)
 
 TASK = register(Task(
     name="reshelving",
@@ -19,4 +29,5 @@ TASK = register(Task(
     map=MapConfig("auto", rotation=True, options={"lengthscale": 0.1}),
     simulator=register_simulator(Simulator("reshelving", tag_ground_truth_keypoints,
                                            ("position_error", "yaw_error_deg", "grasp_success"))),
+    generate=GENERATE,
 ))

@@ -13,6 +13,8 @@
     lengthscale = 0.1
     [policy.options]                   # ptcore.configs.PolicyConfig (GPPolicy arguments)
     [replay.options]                   # ptcore.configs.ReplayConfig (replay() arguments)
+    [generate]                         # ptcore.tasks.generate.GenerateConfig (pt generate: gate thresholds)
+    [generate.scenes]                  # its scene distribution: "box.yaw_deg" = [-30, 30]
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ptcore.configs import KeypointConfig, MapConfig, PolicyConfig, ReplayConfig, known_keys
+from ptcore.tasks.generate import GenerateConfig
 
 __all__ = ["Task", "Simulator", "task_from_toml", "task_to_toml"]
 
@@ -45,7 +48,8 @@ class Simulator:
 
 @dataclass(frozen=True)
 class Task:
-    """name, description, the four configs (defaults under the user's options) and an optional simulator."""
+    """name, description, the four configs (defaults under the user's options), an optional simulator
+    and, for a simulated task, what ``pt generate`` draws its scenes from (``generate``)."""
 
     name: str
     keypoints: KeypointConfig = field(default_factory=KeypointConfig)
@@ -54,6 +58,7 @@ class Task:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     simulator: Simulator | None = None
     description: str = ""
+    generate: GenerateConfig = field(default_factory=GenerateConfig)
 
     def to_json(self) -> dict:
         """The task as a plain table (the keys of a task file; the simulator by its scene name)."""
@@ -69,11 +74,15 @@ class Task:
                       "seed": self.map.seed, "options": dict(self.map.options)}
         out["policy"] = {"options": dict(self.policy.options)}
         out["replay"] = {"options": dict(self.replay.options)}
+        if self.generate != GenerateConfig():
+            out["generate"] = self.generate.to_json()
         return jsonable(out)
 
     @classmethod
-    def from_json(cls, data: dict, where: str = "task", simulators: dict | None = None) -> "Task":
-        """A task from its table; ``simulators``: scene name -> :class:`Simulator` (the registered ones)."""
+    def from_json(cls, data: dict, where: str = "task", simulators: dict | None = None,
+                  generate_defaults: dict | None = None) -> "Task":
+        """A task from its table; ``simulators``: scene name -> :class:`Simulator` (the registered ones);
+        ``generate_defaults``: scene name -> the :class:`GenerateConfig` its ``[generate]`` keys go over."""
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table, got {type(data).__name__}")
         data = dict(data)
@@ -98,9 +107,18 @@ class Task:
             except ValueError as exc:
                 raise ValueError(f"{where}: [{key}]: {exc}") from None
 
+        gen = data.get("generate") or {}
+        if not isinstance(gen, dict):
+            raise ValueError(f"{where}: [generate]: expected a table")
+        try:
+            generate = GenerateConfig.from_json(gen, (generate_defaults or {}).get(sim), where=f"{where}: [generate]")
+        except ValueError as exc:
+            text = str(exc)
+            raise ValueError(text if text.startswith(where) else f"{where}: {text}") from None
         return cls(name=name, description=str(data.get("description", "")), simulator=simulator,
                    keypoints=section("keypoints", KeypointConfig), map=section("map", MapConfig),
-                   policy=section("policy", PolicyConfig), replay=section("replay", ReplayConfig))
+                   policy=section("policy", PolicyConfig), replay=section("replay", ReplayConfig),
+                   generate=generate)
 
 
 @dataclass
@@ -112,9 +130,10 @@ class _FileKeys:  # the top-level keys of a task file
     map: dict | None = None
     policy: dict | None = None
     replay: dict | None = None
+    generate: dict | None = None
 
 
-def task_from_toml(path, simulators: dict | None = None) -> Task:
+def task_from_toml(path, simulators: dict | None = None, generate_defaults: dict | None = None) -> Task:
     """Read a task file; errors name the file and the key."""
     path = Path(path)
     try:
@@ -123,7 +142,7 @@ def task_from_toml(path, simulators: dict | None = None) -> Task:
         raise FileNotFoundError(f"{path}: no such task file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: not a TOML task file ({' '.join(str(exc).split())})") from None
-    return Task.from_json(data, where=str(path), simulators=simulators)
+    return Task.from_json(data, where=str(path), simulators=simulators, generate_defaults=generate_defaults)
 
 
 def _toml_value(v) -> str:
@@ -134,6 +153,11 @@ def _toml_value(v) -> str:
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise ValueError(f"task file: cannot write {v!r} in TOML")
+
+
+def _toml_key(key: str) -> str:
+    """A bare TOML key, or quoted (a scene-distribution path such as "box.position.0" has dots)."""
+    return key if key and all(c.isalnum() or c in "_-" for c in key) else json.dumps(key)
 
 
 def task_to_toml(task: Task) -> str:
@@ -152,5 +176,5 @@ def task_to_toml(task: Task) -> str:
             for kk, vv in v.items():
                 if isinstance(vv, dict):
                     lines.append(f"\n[{k}.{kk}]")
-                    lines.extend(f"{a} = {_toml_value(b)}" for a, b in vv.items() if b is not None)
+                    lines.extend(f"{_toml_key(a)} = {_toml_value(b)}" for a, b in vv.items() if b is not None)
     return "\n".join(lines) + "\n"
