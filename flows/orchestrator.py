@@ -50,6 +50,16 @@ class PrefectOrchestrator:
 
         return run_batch(demos, scenes, out_dir, config, cache_dir, rerun, task_runner, dask_address, *args, **kwargs)
 
+    def generate(self, spec: dict, task_runner: str = "default", dask_address: str | None = None) -> dict:
+        """The ``pt-generate`` flow (flows/generate.py); its statistics."""
+        if dask_address:
+            from flows.batch import probe_dask_address
+
+            probe_dask_address(dask_address)
+        from flows.generate import run_generate
+
+        return run_generate(spec, task_runner, dask_address)
+
     def build_deployment(self, *args, **kwargs):
         from flows.serve import build_deployment
 

@@ -355,7 +355,7 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
     map_fn = map_fn or (lambda fn, items: pool_map(fn, items, workers))
     writers = writers if writers is not None else _open_writers(p)
     attempts = p.ledger["attempts"]
-    run_rows = list(p.kept.values())
+    run_rows = []  # this invocation's attempts (the kept ones count in the dataset's numbers)
     sample = _RerunSample(p, spec)
     t0 = time.perf_counter()
     done = 0
@@ -366,7 +366,7 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
         wall = time.perf_counter() - t0
         rows = list(attempts.values())
         stats = statistics(rows, run_rows, wall, spec.seed, p.gate, spec.gate)
-        stats["complete"] = final and len(run_rows) == spec.n
+        stats["complete"] = final and len(run_rows) + len(p.kept) == spec.n
         with p.guard.file(out / LEDGER) as tmp:
             tmp.write_text(json.dumps(p.ledger, indent=1))
         with p.guard.file(out / STATS) as tmp:
