@@ -359,6 +359,7 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
     sample = _RerunSample(p, spec)
     t0 = time.perf_counter()
     done = 0
+    write_s = [0.0]  # the writers' time in this process (encoding, parquet, HDF5), beside the workers' attempts
 
     def checkpoint(final: bool = False):
         if writers is not None:
@@ -367,6 +368,7 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
         rows = list(attempts.values())
         stats = statistics(rows, run_rows, wall, spec.seed, p.gate, spec.gate)
         stats["complete"] = final and len(run_rows) + len(p.kept) == spec.n
+        stats["run"]["writer_s"] = write_s[0]
         with p.guard.file(out / LEDGER) as tmp:
             tmp.write_text(json.dumps(p.ledger, indent=1))
         with p.guard.file(out / STATS) as tmp:
@@ -378,7 +380,9 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
             done += 1
             ep = o.pop("episode", None)
             if ep is not None and writers is not None:
+                tw = time.perf_counter()
                 writers.add_episode(ep)
+                write_s[0] += time.perf_counter() - tw
             sample.add(o, ep)
             row = _row(o)
             attempts[str(o["index"])] = row
