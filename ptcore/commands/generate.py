@@ -41,6 +41,9 @@ def add_parser(subparsers):
     p.add_argument("--workers", type=int, help="worker processes (default: one per core)")
     p.add_argument("--keypoints", default="auto", help="keypoint extractor (default auto: the task's recipe)")
     p.add_argument("--rerun", metavar="FILE.rrd", help="the recording (default DATASET/generate.rrd; '' for none)")
+    p.add_argument("--commit-every", type=int, default=25, metavar="K",
+                   help="commit the dataset (and the ledger, stats.json) every K attempts (default 25): a killed run "
+                        "loses at most the attempts since the last commit, which a rerun makes again")
     p.add_argument("--rerun-episodes", type=int, default=3, metavar="K", help="episodes shown with their cameras (default 3)")
     g = p.add_argument_group("scale-out")
     g.add_argument("--task-runner", choices=("default", "dask"), default="default",
@@ -71,7 +74,7 @@ def spec_from_args(args):
                         seed=args.seed, method=args.method, formats=args.format, cameras=args.cameras,
                         image_size=args.image_size, rate=args.rate, depth=args.depth, gate_std=args.gate_std,
                         gate=args.gate, scenes=args.scenes, workers=args.workers, config=config,
-                        rerun=args.rerun, rerun_episodes=args.rerun_episodes)
+                        rerun=args.rerun, rerun_episodes=args.rerun_episodes, commit_every=args.commit_every)
 
 
 def progress_line(k: int, n: int, o: dict, elapsed: float, stream=None) -> None:

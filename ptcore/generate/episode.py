@@ -140,7 +140,7 @@ def attempt(job: dict) -> dict:
     from ptcore.sim.observation import ObservationRecorder
     from ptcore.sim.replay import replay, task_model
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     task = tasks.resolve(job["task"])
     config = PipelineConfig.from_json(job["config"]).for_task(task)
     demo = ingest_cached(job["demo"], config.keypoints, config.keypoint_options, task=job["task"])
@@ -154,12 +154,14 @@ def attempt(job: dict) -> dict:
         transported, values, info = _transport(job, task, config, demo, s)
     except ValueError as exc:
         text = " ".join(str(exc).split())
-        return dict(out, status="rejected", reason="keypoints", detail=text, wall_s=time.perf_counter() - t0)
+        return dict(out, status="rejected", reason="keypoints", detail=text, wall_s=time.perf_counter() - t0,
+                    cpu_s=time.process_time() - c0)
     out.update(gate=values, transport=info)
     would_reject = gate_decision(values, job["gate"])
     out["gate_reason"] = would_reject
     if would_reject is not None and job.get("gate_on", True):
-        return dict(out, status="gated", reason=would_reject, wall_s=time.perf_counter() - t0)
+        return dict(out, status="gated", reason=would_reject, wall_s=time.perf_counter() - t0,
+                    cpu_s=time.process_time() - c0)
     t_transport = time.perf_counter()
 
     policy = GPPolicy(**config.policy_options).fit_episode(transported)
@@ -174,7 +176,7 @@ def attempt(job: dict) -> dict:
     duration = options.get("duration") or (1.3 * policy.duration_ + 1.0)
     recorder = ObservationRecorder(model, data, robot, cameras=job["cameras"], size=int(job["image_size"]),
                                    depth=bool(job.get("depth", True)), label_std=std, label_phase=phase,
-                                   capacity=int(np.ceil(duration * rate)) + 1)
+                                   capacity=int(np.ceil(duration * rate)) + 1, tail=job.get("tail", 1.0))
     try:
         res = replay(policy, sim, params, model_data=(model, data, robot), seed=int(job["scene_seed"]) % 2**31,
                      record_rate=rate, observer=recorder, **options)
@@ -195,6 +197,6 @@ def attempt(job: dict) -> dict:
         **arrays)
     t_end = time.perf_counter()
     return dict(out, status="success" if success else "failure", reason=reason, episode=episode, metrics=metrics,
-                length=episode.length, wall_s=t_end - t0,
+                length=episode.length, wall_s=t_end - t0, cpu_s=time.process_time() - c0,
                 timing={"render_s": t_render - t0, "transport_s": t_transport - t_render, "replay_s": t_end - t_transport,
                         "sim_s": float(res.sim_seconds)})

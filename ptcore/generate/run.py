@@ -134,6 +134,8 @@ def _check_spec(spec: GenerateSpec) -> None:
         _fail("--gate-std", f"must be a positive number of metres (inf: no std gate), got {spec.gate_std!r}")
     if spec.method not in METHODS():
         _fail("--method", f"{spec.method!r} is not one of {', '.join(METHODS())}")
+    if isinstance(spec.commit_every, bool) or not isinstance(spec.commit_every, (int, np.integer)) or spec.commit_every < 1:
+        _fail("--commit-every", f"must be >= 1, got {spec.commit_every!r}")
     if spec.workers is not None and spec.workers < 1:
         _fail("--workers", f"must be >= 1, got {spec.workers}")
     if spec.scenes is not None:
@@ -360,6 +362,7 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
     t0 = time.perf_counter()
     done = 0
     write_s = [0.0]  # the writers' time in this process (encoding, parquet, HDF5), beside the workers' attempts
+    cpu0, attempt_cpu = time.process_time(), [0.0]
 
     def checkpoint(final: bool = False):
         if writers is not None:
@@ -368,7 +371,14 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
         rows = list(attempts.values())
         stats = statistics(rows, run_rows, wall, spec.seed, p.gate, spec.gate)
         stats["complete"] = final and len(run_rows) + len(p.kept) == spec.n
-        stats["run"]["writer_s"] = write_s[0]
+        r = stats["run"]
+        r["writer_s"] = write_s[0]
+        # CPU seconds, the measure that other jobs' load does not inflate: the attempts' (in their workers)
+        # and this process's (the writers); a 2-core machine to itself makes 7200 / cpu_per_success an hour
+        r["cpu_s_attempts"], r["cpu_s_main"] = attempt_cpu[0], time.process_time() - cpu0
+        cpu = r["cpu_s_attempts"] + r["cpu_s_main"]
+        r["cpu_s_per_success"] = cpu / r["successes"] if r["successes"] else None
+        r["episodes_per_hour_2_cores_by_cpu"] = 2 * 3600 / r["cpu_s_per_success"] if r["successes"] else 0.0
         with p.guard.file(out / LEDGER) as tmp:
             tmp.write_text(json.dumps(p.ledger, indent=1))
         with p.guard.file(out / STATS) as tmp:
@@ -384,6 +394,7 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
                 writers.add_episode(ep)
                 write_s[0] += time.perf_counter() - tw
             sample.add(o, ep)
+            attempt_cpu[0] += float(o.get("cpu_s", 0.0))
             row = _row(o)
             attempts[str(o["index"])] = row
             run_rows.append(row)

@@ -138,10 +138,12 @@ class ObservationRecorder:
 
     label_std: (M,) the transported labels' position std (norm over axes) and label_phase (M,) their
     phase in [0, 1]: the std recorded at an instant is the labels' at the policy's phase belief.
-    capacity: the number of instants expected (the arrays grow when more come)."""
+    capacity: the number of instants expected (the arrays grow when more come). tail: stop recording this
+    many seconds after the policy's phase reached its end (None: record the whole replay; the replay and
+    its metrics run on either way)."""
 
     def __init__(self, model, data, robot, cameras=("scene", "hand"), size: int = 84, depth: bool = True,
-                 label_std=None, label_phase=None, capacity: int = 0):
+                 label_std=None, label_phase=None, capacity: int = 0, tail: float | None = None):
         self.model, self.data, self.robot = model, data, robot
         self.cameras = tuple(cameras)
         self.names = [camera_name(c, robot.prefix) for c in self.cameras]
@@ -149,6 +151,7 @@ class ObservationRecorder:
             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
                 raise ValueError(f"--cameras: the model has no camera {name!r}")
         self.size, self.depth = int(size), bool(depth)
+        self.tail, self._t_end = (None if tail is None else float(tail)), None
         _no_multisampling(model)
         self._cam = _Camera(model, self.size) if self.cameras else None
         self.label_std = None if label_std is None else np.asarray(label_std, float)
@@ -177,6 +180,11 @@ class ObservationRecorder:
         self._state = grow(self._state)
 
     def __call__(self, t: float, cmd: dict) -> None:
+        if self.tail is not None:
+            if float(cmd["s"]) >= 1.0 and self._t_end is None:
+                self._t_end = t
+            if self._t_end is not None and t > self._t_end + self.tail:
+                return  # the policy finished its phase `tail` s ago: the rest of the replay only settles
         k = self.n
         if k == len(self._state):
             self._grow()
