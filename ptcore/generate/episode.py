@@ -4,7 +4,8 @@ gated -> refitted -> replayed with recording -> a :class:`ptcore.datasets.Record
 :func:`attempt` takes a plain job dict (it travels to worker processes and Dask workers) and returns
 a plain outcome dict: ``status`` is ``success`` / ``failure`` (replayed; ``episode`` holds the
 recording), ``gated`` (rejected by the uncertainty gate, not simulated) or ``rejected`` (no usable
-keypoints in the rendered scene: the extractor's one-line reason). Keypoints always come from the
+keypoints in the rendered scene, or a transported start out of the arm's reach: the one-line reason in
+``detail``). Keypoints always come from the
 task's extractor on the rendered camera image and depth (AprilTags in the image, a grid of the
 depth's point cloud), never from the simulator's ground truth.
 """
@@ -133,6 +134,18 @@ def _transport(job: dict, task, config: PipelineConfig, demo, scene_ingested):
 
 
 def attempt(job: dict) -> dict:
+    """One attempt (module docstring); an unexpected exception is an ``error`` outcome naming it (the run
+    goes on; a resumed run tries the attempt again)."""
+    try:
+        return _attempt(job)
+    except Exception as exc:  # a bug or a lost resource in one attempt must not end a 1000-attempt run
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())
+        return {"index": int(job["index"]), "scene_seed": int(job["scene_seed"]), "run_seed": int(job["run_seed"]),
+                "attempt": int(job["attempt"]), "source": str(job["demo"]), "status": "error",
+                "reason": f"error: {type(exc).__name__}", "detail": text[:500], "episode": None}
+
+
+def _attempt(job: dict) -> dict:
     """One attempt (module docstring). ``job``: index, scene_seed, demo (path), task (name or table),
     config (PipelineConfig JSON, the map method already in it), method, cameras, image_size, rate,
     depth, gate (thresholds), gate_on (False: evaluate the gate, simulate anyway), env (for env_args)."""
@@ -180,6 +193,11 @@ def attempt(job: dict) -> dict:
     try:
         res = replay(policy, sim, params, model_data=(model, data, robot), seed=int(job["scene_seed"]) % 2**31,
                      record_rate=rate, observer=recorder, **options)
+    except ValueError as exc:  # the transported start is out of the arm's reach (IK): nothing to record
+        text = " ".join(str(exc).split())
+        reason = "unreachable start" if text.startswith("IK") else "replay"
+        return dict(out, status="rejected", reason=reason, detail=text, wall_s=time.perf_counter() - t0,
+                    cpu_s=time.process_time() - c0)
     finally:
         recorder.close()
     arrays = recorder.arrays()
