@@ -157,10 +157,15 @@ def _attempt(job: dict) -> dict:
     task = tasks.resolve(job["task"])
     config = PipelineConfig.from_json(job["config"]).for_task(task)
     demo = ingest_cached(job["demo"], config.keypoints, config.keypoint_options, task=job["task"])
-    params = scene_params(task, job["scene_seed"])
+    if job.get("scene_path"):  # a recorded scene: its own observations; replayed when it can be rebuilt
+        scene = stages.ingest(job["scene_path"], config)
+        params = scene.metadata.get("scene_params") if task.simulator is not None else None
+    else:
+        params = scene_params(task, job["scene_seed"])
+        scene = scene_episode(task, params, _tag_sizes(demo.episode))
     out = {"index": int(job["index"]), "scene_seed": int(job["scene_seed"]), "run_seed": int(job["run_seed"]),
-           "attempt": int(job["attempt"]), "source": str(job["demo"]), "scene_params": params, "episode": None}
-    scene = scene_episode(task, params, _tag_sizes(demo.episode))
+           "attempt": int(job["attempt"]), "source": str(job["demo"]), "scene_params": params, "episode": None,
+           **({"scene": job["scene_path"]} if job.get("scene_path") else {})}
     t_render = time.perf_counter()
     try:
         s = stages.keypoints(scene, config, task)
@@ -174,6 +179,15 @@ def _attempt(job: dict) -> dict:
     out["gate_reason"] = would_reject
     if would_reject is not None and job.get("gate_on", True):
         return dict(out, status="gated", reason=would_reject, wall_s=time.perf_counter() - t0,
+                    cpu_s=time.process_time() - c0)
+    if job.get("scene_path") and not isinstance(params, dict):  # no simulator, or a scene it cannot rebuild
+        from ptcore.episodes import write_episode
+
+        from pathlib import Path
+
+        target = Path(job["transported_dir"]) / f"{Path(job['scene_path']).stem}.mcap"
+        write_episode(target, transported, overwrite=True, protect=[job["scene_path"], job["demo"]])
+        return dict(out, status="transported", reason=None, output=str(target), wall_s=time.perf_counter() - t0,
                     cpu_s=time.process_time() - c0)
     t_transport = time.perf_counter()
 

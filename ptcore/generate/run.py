@@ -138,8 +138,6 @@ def _check_spec(spec: GenerateSpec) -> None:
         _fail("--commit-every", f"must be >= 1, got {spec.commit_every!r}")
     if spec.workers is not None and spec.workers < 1:
         _fail("--workers", f"must be >= 1, got {spec.workers}")
-    if spec.scenes is not None:
-        _fail("--scenes", "recorded scenes are not generated from yet: pt batch DEMO --scenes FOLDER transports them")
 
 
 def _read_ledger(path: Path) -> dict:
@@ -187,15 +185,26 @@ def plan(spec: GenerateSpec) -> Plan:
         demo_tasks.add(t)
     task = tasks.resolve(spec.task if spec.task is not None else config.task,
                          next(iter(demo_tasks)) if len(demo_tasks) == 1 else None)
-    if task.simulator is None:
-        _fail("--task", f"task {task.name!r} has no simulator to draw and replay scenes in "
-                        "(pt generate needs a simulated task; pt batch --scenes FOLDER transports recorded scenes)")
-    dist = task.generate.scenes
-    if not dist.ranges:
-        _fail("--task", f"task {task.name!r} declares no scene distribution ([generate.scenes] in its task file)")
-    from ptcore.sim import scenes
+    recorded = None
+    if spec.scenes is not None:  # recorded scenes: replayed where the task has a simulator, else transported only
+        from ptcore.pipeline import find_episodes
 
-    dist.check_against(scenes.default_scene_params(task.simulator.scene), where=f"task {task.name}: [generate.scenes]")
+        recorded, _skipped = find_episodes([spec.scenes], role="scene")
+        recorded = sorted(recorded)
+        if not recorded:
+            _fail("--scenes", f"{spec.scenes}: no scene episodes")
+        if spec.n > len(recorded):
+            _fail("--n", f"{spec.n} attempts but {len(recorded)} recorded scene(s) in {spec.scenes}")
+    elif task.simulator is None:
+        _fail("--task", f"task {task.name!r} has no simulator to draw and replay scenes in "
+                        "(pt generate needs a simulated task, or --scenes FOLDER to transport recorded scenes)")
+    if recorded is None:
+        dist = task.generate.scenes
+        if not dist.ranges:
+            _fail("--task", f"task {task.name!r} declares no scene distribution ([generate.scenes] in its task file)")
+        from ptcore.sim import scenes
+
+        dist.check_against(scenes.default_scene_params(task.simulator.scene), where=f"task {task.name}: [generate.scenes]")
     gcfg = task.generate
     gate = {"std": float(spec.gate_std) if spec.gate_std is not None else gcfg.gate_std,
             "det_min": gcfg.gate_det_min, "distance": gcfg.gate_distance}
@@ -212,7 +221,8 @@ def plan(spec: GenerateSpec) -> Plan:
         guard.check(rrd, "file", "--rerun")
     ledger = _read_ledger(out / LEDGER)
     committed = _committed(out, spec.formats)
-    identity = {"seed": int(spec.seed), "task": task.name, "method": spec.method}
+    identity = {"seed": int(spec.seed), "task": task.name, "method": spec.method,
+                **({"scenes": str(Path(spec.scenes).resolve())} if recorded is not None else {})}
     runs = ledger["runs"]
     run = next((r for r in runs if all(r.get(k) == v for k, v in identity.items())), None)
     end = max((r["first_index"] + r["n"] for r in runs), default=0)
@@ -234,7 +244,7 @@ def plan(spec: GenerateSpec) -> Plan:
         if idx in committed:
             kept[idx] = row if row is not None else {"index": idx, "attempt": i, "status": "success" if committed[idx]
                                                      else "failure", "reason": None if committed[idx] else "unknown"}
-        elif row is not None and row.get("status") in ("gated", "rejected"):
+        elif row is not None and row.get("status") in ("gated", "rejected", "transported"):
             kept[idx] = row
         else:
             todo.append(i)
@@ -244,13 +254,25 @@ def plan(spec: GenerateSpec) -> Plan:
                  "gate_on": bool(spec.gate), "run_seed": int(spec.seed)}
     if spec.method != "rigid-per-object":
         jobs_base["config"] = dict(jobs_base["config"], method=spec.method)
+    if recorded is not None:
+        jobs_base["scene_paths"] = [str(Path(r).resolve()) for r in recorded]
+        jobs_base["transported_dir"] = str((out / "transported").resolve())
+        for r in recorded:
+            guard.add_input(r)
     return Plan(spec, task, guard, run, ledger, todo, kept, gate, jobs_base)
 
 
 def jobs(p: Plan) -> list[dict]:
     demos = p.run["demos"] if p.run.get("demos") else [str(d) for d in p.spec.demos]
-    return [dict(p.jobs_base, attempt=i, index=p.run["first_index"] + i, scene_seed=scene_seed(p.spec.seed, i),
-                 demo=str(Path(demos[i % len(demos)]).resolve())) for i in p.todo]
+    out = []
+    for i in p.todo:
+        job = dict(p.jobs_base, attempt=i, index=p.run["first_index"] + i, scene_seed=scene_seed(p.spec.seed, i),
+                   demo=str(Path(demos[i % len(demos)]).resolve()))
+        paths = job.pop("scene_paths", None)
+        if paths is not None:
+            job["scene_path"] = paths[i]
+        out.append(job)
+    return out
 
 
 def _worker_init() -> None:
@@ -287,7 +309,7 @@ def pool_map(fn, items, workers: int):
 
 def _row(o: dict) -> dict:
     keep = ("index", "attempt", "scene_seed", "run_seed", "source", "status", "reason", "detail", "gate",
-            "gate_reason", "length", "wall_s", "transport")
+            "gate_reason", "length", "wall_s", "transport", "scene", "output")
     row = {k: o[k] for k in keep if k in o}
     if o.get("metrics"):
         row["metrics"] = {k: v for k, v in o["metrics"].items() if isinstance(v, (int, float, bool))}
@@ -303,11 +325,12 @@ def statistics(rows: list[dict], run_rows: list[dict], wall_s: float, seed: int,
         sim = succ + st.count("failure")
         reasons: dict = {}
         for r in rs:
-            if r["status"] != "success":
+            if r["status"] not in ("success", "transported"):
                 key = r.get("reason") or "unknown"
                 reasons[key] = reasons.get(key, 0) + 1
         lengths = [r["length"] for r in rs if r.get("length")]
         return {"attempts": n, "gated": st.count("gated"), "rejected": st.count("rejected"), "simulated": sim,
+                "transported_only": st.count("transported"), "errors": st.count("error"),
                 "successes": succ, "failures": st.count("failure"),
                 "success_rate": succ / n if n else 0.0, "success_rate_simulated": succ / sim if sim else 0.0,
                 "failure_reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
@@ -444,12 +467,13 @@ class _RerunSample:
         from ptcore.viz.rerun_log import recording
 
         with recording({"mode": "save", "path": str(self.path)}, name="pt generate") as rec:
-            keys, pts = self.dist.points([s[1] for s in self.scenes])
-            colors = np.array([self.COLORS.get(s[0], (0, 0, 0)) for s in self.scenes], np.uint8)
+            drawn = [s for s in self.scenes if isinstance(s[1], dict)]
+            keys, pts = self.dist.points([s[1] for s in drawn]) if self.dist.ranges and drawn else ([], None)
+            colors = np.array([self.COLORS.get(s[0], (0, 0, 0)) for s in drawn], np.uint8)
             if len(keys) >= 2:
                 xyz = pts[:, :3] if len(keys) >= 3 else np.column_stack([pts, np.zeros(len(pts))])
                 rec.log("scene_distribution/points", rr.Points3D(xyz, colors=colors, radii=0.004 * np.ptp(xyz, axis=0).max()
-                        if np.ptp(xyz) > 0 else 0.004, labels=[f"{s[2]} {s[0]}" for s in self.scenes]), static=True)
+                        if np.ptp(xyz) > 0 else 0.004, labels=[f"{s[2]} {s[0]}" for s in drawn]), static=True)
                 rec.log("scene_distribution/axes", rr.TextDocument("axes: " + ", ".join(keys[:3])), static=True)
             for ep in self.episodes:
                 base = f"episodes/{ep.index:06d}"
