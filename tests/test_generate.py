@@ -153,8 +153,12 @@ def test_generate_writes_reads_back_and_first_frames_are_fresh_renders(tmp_path)
     from ptcore.sim.replay import task_model
 
     out = tmp_path / "DATASET"
-    r = _generate(out, 2, "--seed", "3")
+    rrd = tmp_path / "g.rrd"
+    r = _generate(out, 2, "--seed", "3", "--rerun", str(rrd))
     assert r.returncode == 0, r.stderr
+    from ptcore.viz.rerun_log import rerun_executable
+
+    assert subprocess.run([*rerun_executable(), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
     stats = json.loads((out / "stats.json").read_text())
     for key in ("attempts", "gated", "simulated", "successes", "success_rate", "failure_reasons", "wall_s",
                 "episodes_per_hour", "seed"):
@@ -165,6 +169,17 @@ def test_generate_writes_reads_back_and_first_frames_are_fresh_renders(tmp_path)
     eps = existing_episodes(out)
     assert sorted(e.index for e in eps) == [0, 1]
     assert {e.seed for e in eps} == {scene_seed(3, 0), scene_seed(3, 1)}
+
+    # the LeRobot side, read with pyarrow: fps, the cameras as video features, frames per episode
+    import pyarrow.parquet as pq
+
+    for split in {out if e.success else out / "failed" for e in eps}:
+        info = json.loads((split / "lerobot" / "meta" / "info.json").read_text())
+        assert info["codebase_version"] == "v3.0" and info["fps"] == 5
+        assert {"observation.images.scene", "observation.images.hand", "observation.state", "action"} <= set(info["features"])
+        table = pq.read_table(next((split / "lerobot" / "data").rglob("*.parquet")))
+        assert table.num_rows == info["total_frames"] and set(table["episode_index"].to_pylist()) == set(
+            range(info["total_episodes"]))
 
     # every episode's first frame is a fresh render of its seed's scene at the recorded state
     task = tasks.resolve("reshelving")
