@@ -37,7 +37,9 @@ GENERATE = GenerateConfig(
     scenes={"surface.center.0": [0.50, 0.60], "surface.center.1": [-0.05, 0.05], "surface.yaw_deg": [-20.0, 20.0],
             "surface.height": [0.06, 0.10], "surface.slope_deg.0": [-8.0, 8.0], "surface.slope_deg.1": [-8.0, 8.0],
             "surface.curvature": [0.0, 0.05]},
-    gate_std=0.02, gate_det_min=0.0)
+    # measured with the gate off (docs/generate.md): successes up to 6.5 cm of position std (one pair; the rest
+    # under 3.1 cm)
+    gate_std=0.07, gate_det_min=0.0)
 
 TASK = register(Task(
     name="cleaning",

@@ -25,7 +25,8 @@ from ptcore.tasks.task import Simulator, Task
 GENERATE = GenerateConfig(
     scenes={"shoulder.0": [0.45, 0.55], "shoulder.1": [0.26, 0.33], "shoulder.2": [0.17, 0.23],
             "yaw_deg": [-105.0, -75.0], "elbow_deg": [0.0, 60.0], "wrist_deg": [-15.0, 15.0]},
-    gate_std=0.03, gate_det_min=0.0)
+    # measured with the gate off (docs/generate.md): successes up to 4.0 cm of position std
+    gate_std=0.05, gate_det_min=0.0)
 
 TASK = register(Task(
     name="dressing",
