@@ -119,19 +119,25 @@ def test_rigid_per_object_moves_each_segment_with_its_object():
     (["--n", "2", "--cameras", "scene,wrist"], "--cameras: unknown camera 'wrist'"),
     (["--n", "2", "--task", "NOSIM"], "has no simulator to draw and replay scenes in"),
     (["--n", "2", "--task", "EMPTY"], "empty range [10, -10]"),
+    (["--n", "2"], "MINE"),  # a folder of the user's own: never written into
 ])
 def test_bad_input_is_one_line_before_any_work(tmp_path, capsys, args, message):
     from ptcore.cli import main
 
     (tmp_path / "nosim.toml").write_text('name = "nosim"\n[keypoints]\nmethod = "apriltag"\n')
     (tmp_path / "empty.toml").write_text('name = "e"\nsimulator = "reshelving"\n[generate.scenes]\n"box.yaw_deg" = [10, -10]\n')
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "stats.json").write_text("{}")
     args = [str(tmp_path / "nosim.toml") if a == "NOSIM" else str(tmp_path / "empty.toml") if a == "EMPTY" else a
             for a in args]
-    out = tmp_path / "DATASET"
+    out = tmp_path / ("mine" if message == "MINE" else "DATASET")
     assert main(["generate", str(DEMO), "-o", str(out), *args, "--no-prefect"]) == 1
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and message in err, err
-    assert not out.exists()
+    assert err.count("\n") == 0 and (message if message != "MINE" else "is not a pt generate dataset") in err, err
+    if message == "MINE":
+        assert sorted(p.name for p in out.iterdir()) == ["stats.json"] and (out / "stats.json").read_text() == "{}"
+    else:
+        assert not out.exists()
 
 
 # ----------------------------------------------------------------------------- a run, read back, resumed

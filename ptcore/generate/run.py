@@ -219,6 +219,8 @@ def plan(spec: GenerateSpec) -> Plan:
     rrd = None if spec.rerun == "" else Path(spec.rerun or out / RERUN)
     if rrd is not None:
         guard.check(rrd, "file", "--rerun")
+    if out.is_dir() and not (out / LEDGER).exists() and any(out.iterdir()):
+        _fail("-o", f"{out}: exists and is not a pt generate dataset (no {LEDGER}); refusing to write into it")
     ledger = _read_ledger(out / LEDGER)
     committed = _committed(out, spec.formats)
     identity = {"seed": int(spec.seed), "task": task.name, "method": spec.method,
@@ -408,6 +410,8 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
             tmp.write_text(json.dumps(jsonable(stats), indent=2))
         return stats
 
+    with p.guard.file(out / LEDGER) as tmp:  # the run's entry first: a kill before the first commit still resumes
+        tmp.write_text(json.dumps(p.ledger, indent=1))
     try:
         for o in map_fn(attempt, work):
             done += 1
