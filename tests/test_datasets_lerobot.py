@@ -32,7 +32,7 @@ def _decode(path):
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("ds")
     eps = [synthetic_episode(i, seed=100 + i, length=n) for i, n in enumerate(LENGTHS)]
-    ks = _write(root, eps, tasks={"reshelving": "put the box on the shelf"})
+    ks = _write(root, eps, tasks={"synthetic": "put the box on the shelf"})
     return root / "lerobot", eps, ks
 
 
@@ -154,11 +154,41 @@ def test_existing_and_append(tmp_path):
     assert m.column("videos/observation.images.scene/from_timestamp").to_pylist() == [0.0, 0.25, 0.0]
 
 
+def test_failures_in_their_own_dataset(tmp_path):
+    ks = _write(tmp_path, [synthetic_episode(0, length=5), synthetic_episode(1, length=6, success=False),
+                           synthetic_episode(2, length=4)])
+    assert ks == [0, 0, 1]
+    ok = json.loads((tmp_path / "lerobot/meta/info.json").read_text())
+    bad = json.loads((tmp_path / "failed/lerobot/meta/info.json").read_text())
+    assert (ok["total_episodes"], ok["total_frames"], bad["total_episodes"], bad["total_frames"]) == (2, 9, 1, 6)
+    m = pq.read_table(tmp_path / "failed/lerobot/meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    assert [(r["attempt_index"], r["success"], r["failure_reason"]) for r in m] == [(1, False, "object_dropped")]
+    assert json.loads(m[0]["metrics"]) == {"position_error": 0.001, "success": 0.0}
+    done = existing_episodes(tmp_path, formats=("lerobot",))
+    assert [(e.index, e.success, e.dataset_index) for e in done] == [(0, True, 0), (2, True, 1), (1, False, 0)]
+
+
 def test_bad_episode_is_refused(tmp_path):
     ep = synthetic_episode(0, size=(31, 48))
     with pytest.raises(ValueError, match="even width and height"):
         _write(tmp_path, [ep])
     ep = synthetic_episode(0)
-    ep.timestamps = ep.timestamps * 1.1
+    ep.timestamps = ep.timestamps * 1.1    # 10 % slower than 20 Hz: 2.75 frames behind at the end
     with pytest.raises(ValueError, match="timestamps"):
         _write(tmp_path / "b", [ep])
+    # before any episode: the options LeRobot cannot take
+    with pytest.raises(ValueError, match="fps"):
+        open_writers(tmp_path / "c", fps=12.5)
+    with pytest.raises(ValueError, match="image_size"):
+        open_writers(tmp_path / "c", image_size=85)
+    with pytest.raises(ValueError, match="video_codec"):
+        open_writers(tmp_path / "c", video_codec="no-such-codec")
+    open_writers(tmp_path / "c", formats=("robomimic",), fps=12.5, image_size=85).close()
+
+
+def test_recorded_times_may_start_late(tmp_path):
+    ep = synthetic_episode(0, length=6)
+    ep.timestamps = ep.timestamps + 0.01 + 1e-3 * np.sin(np.arange(6))   # a replay that records from t = 10 ms
+    _write(tmp_path, [ep])
+    t = pq.read_table(tmp_path / "lerobot/data/chunk-000/file-000.parquet").column("timestamp").to_pylist()
+    np.testing.assert_allclose(t, np.arange(6) / 20, atol=1e-7)

@@ -8,7 +8,7 @@ dataset_metadata.py, compute_stats.py, video_utils.py; codebase_version "v3.0"):
   total_frames, total_tasks, chunks_size 1000, data_files_size_in_mb 100, video_files_size_in_mb 200,
   ``data_path`` / ``video_path`` templates, splits {"train": "0:N"}.
 - ``data/chunk-CCC/file-FFF.parquet``: one row a frame; ``observation.state`` and ``action`` as fixed-size
-  float32 lists, ``timestamp`` float32 (frame_index / fps), ``frame_index``, ``episode_index``, ``index``,
+  float32 lists, ``timestamp`` float32 (frame_index / fps, as LeRobot records), ``frame_index``, ``episode_index``, ``index``,
   ``task_index`` int64.
 - ``videos/observation.images.<camera>/chunk-CCC/file-FFF.mp4``: the episodes of a file one after the other;
   an episode's frames start at its ``videos/<key>/from_timestamp``.
@@ -107,7 +107,7 @@ class Writer:
     """A LeRobot v3.0 root, appended to commit by commit (see ``ptcore.datasets``)."""
 
     def __init__(self, folder: Path, *, success: bool, guard, fps, tasks, robot_type, valid_fraction,
-                 image_format, video_codec):
+                 image_format, video_codec, image_encoding):
         self.folder = Path(folder)
         self.guard = guard
         self.fps_option = fps
@@ -136,7 +136,7 @@ class Writer:
             t = pq.read_table(self.folder / TASKS_PATH)
             self.tasks = dict(zip(t.column("task").to_pylist(), t.column("task_index").to_pylist()))
         self.held: dict[int, int] = {}
-        self.episode_stats: list[dict] = []
+        self.stats: dict | None = None   # the running aggregate over every episode (aggregation is associative)
         self.n_episodes = self.n_frames = 0
         files = _episode_files(self.folder)
         for _, path in files:
@@ -145,13 +145,16 @@ class Writer:
             for row in t.to_pylist():
                 self.held[int(row["attempt_index"])] = int(row["episode_index"])
                 self.n_frames = max(self.n_frames, int(row["dataset_to_index"]))
-                self.episode_stats.append(_stats_from_row(row, cols))
+                self._aggregate(_stats_from_row(row, cols))
             self.n_episodes += t.num_rows
         if sorted(self.held.values()) != list(range(self.n_episodes)):
             raise ValueError(f"{self.folder / 'meta' / 'episodes'}: episode_index is not 0..{self.n_episodes - 1}")
         self.next_part = files[-1][0][0] * CHUNKS_SIZE + files[-1][0][1] + 1 if files else 0
         self.features = self.info["features"] if self.info else None
         self.fps = int(self.info["fps"]) if self.info else None
+
+    def _aggregate(self, stats: dict) -> None:
+        self.stats = stats if self.stats is None else aggregate_stats([self.stats, stats])
 
     def plan(self) -> dict:
         chunk, file = _part_of(self.next_part)
@@ -220,7 +223,7 @@ class Writer:
                     "success": bool(ep.success), "failure_reason": ep.failure_reason,
                     "metrics": json.dumps({k_: float(v) for k_, v in ep.metrics.items()}, sort_keys=True)})
         part["rows"].append(row)
-        self.episode_stats.append(stats)
+        self._aggregate(stats)
         self.held[int(ep.index)] = k
         self.n_episodes += 1
         self.n_frames += n
@@ -234,10 +237,13 @@ class Writer:
         if abs(ep.fps - fps) > 1e-9:
             raise ValueError(f"episode {ep.index}: fps {ep.fps} differs from the dataset's {fps} "
                              f"({self.folder / 'meta' / 'info.json'})")
-        # LeRobot's readers check that timestamps step by 1/fps within tolerance_s = 1e-4 s
-        drift = np.abs(np.asarray(ep.timestamps, np.float64) - np.arange(ep.length) / fps)
-        if drift.size and drift.max() > 1e-4:
-            raise ValueError(f"episode {ep.index}: timestamps are not frame_index / fps (off by up to "
+        # LeRobot's timestamps are frame_index / fps (its readers check the steps within tolerance_s =
+        # 1e-4 s); they are written so, and the recorded times must be those frames: from the first
+        # frame's time, each within half a frame of k / fps (the recorded times stay in robomimic and MCAP)
+        t = np.asarray(ep.timestamps, np.float64)
+        drift = np.abs(t - t[0] - np.arange(ep.length) / fps) if t.size else t
+        if drift.size and drift.max() > 0.5 / fps:
+            raise ValueError(f"episode {ep.index}: timestamps are not one frame every 1/fps (off by up to "
                              f"{drift.max():.3g} s at {fps} Hz)")
         return fps
 
@@ -328,7 +334,7 @@ class Writer:
         path.parent.mkdir(parents=True, exist_ok=True)
         with self.guard.file(path, suffix=".parquet") as tmp:
             pq.write_table(table, tmp)
-        write_json(self.guard, self.folder / "meta" / "stats.json", _jsonable(aggregate_stats(self.episode_stats)))
+        write_json(self.guard, self.folder / "meta" / "stats.json", _jsonable(self.stats or {}))
         info = {
             "codebase_version": CODEBASE_VERSION,
             "robot_type": self.robot_type,

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
+import numpy as np
+
 from ptcore.datasets.episode import RecordedEpisode
 from ptcore.datasets.parts import remove_stale_temps
 from ptcore.io import OutputGuard
@@ -38,7 +40,7 @@ class ExistingEpisode:
 def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = None,
                  tasks: dict[str, str] | None = None, robot_type: str = "panda", commit_every: int = 25,
                  valid_fraction: float = 0.1, image_format: str = "png", video_codec: str | None = None,
-                 guard: OutputGuard | None = None) -> "DatasetWriters":
+                 guard: OutputGuard | None = None, image_size=None, image_encoding: str = "json") -> "DatasetWriters":
     """Open (create or append to) the dataset folder ``root`` for the given formats.
 
     formats:        any of "lerobot", "robomimic", "mcap" (default all three)
@@ -48,7 +50,11 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     commit_every:   commit after this many episodes (each commit closes the part files and updates the indices)
     valid_fraction: robomimic's mask/valid share (every round(1/f)-th demo; stable when appending)
     image_format:   MCAP images, "png" (lossless) or "jpeg"
+    image_encoding: MCAP images as "json" (foxglove.CompressedImage in the project's JSON layout, default) or
+                    "protobuf" (the same schema as Foxglove's protobuf, which Rerun also decodes into images)
     video_codec:    LeRobot videos, None: libsvtav1 when PyAV has it, else libx264
+    image_size:     the cameras' size (an int or (H, W)), optional: checked here, before any work, as the
+                    episodes would be (the LeRobot video needs even sides)
     guard:          the run's OutputGuard: the folder may not be one of its inputs (the files under the folder
                     are the writers' own, and the index files are replaced at each commit whatever its overwrite)
 
@@ -58,7 +64,7 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     """
     return DatasetWriters(root, formats, fps=fps, tasks=tasks, robot_type=robot_type, commit_every=commit_every,
                           valid_fraction=valid_fraction, image_format=image_format, video_codec=video_codec,
-                          guard=guard)
+                          guard=guard, image_size=image_size, image_encoding=image_encoding)
 
 
 def existing_episodes(root, formats: Iterable[str] = FORMATS) -> list[ExistingEpisode]:
@@ -90,11 +96,12 @@ class DatasetWriters:
     ``add_episode(ep)`` validates ``ep`` and streams it into the split its ``success`` selects (in each
     format that does not hold its ``index`` yet) and returns its number in that split;
     ``commit()`` makes every episode added so far part of the dataset; ``close()`` commits and closes.
+    While open they hold an exclusive lock on the folder: a second writer of the same folder is refused.
     A context manager: leaving the block closes (commits) even on an exception.
     """
 
     def __init__(self, root, formats, *, fps, tasks, robot_type, commit_every, valid_fraction, image_format,
-                 video_codec, guard):
+                 video_codec, guard, image_size=None, image_encoding="json"):
         self.root = Path(root)
         self.formats = _check_formats(formats)
         if fps is not None and not float(fps) > 0:
@@ -103,16 +110,30 @@ class DatasetWriters:
             raise ValueError(f"commit_every: must be at least 1, got {commit_every}")
         if not 0.0 <= float(valid_fraction) < 1.0:
             raise ValueError(f"valid_fraction: must be in [0, 1), got {valid_fraction}")
+        if "lerobot" in self.formats:
+            from ptcore.datasets.lerobot import video_codec_available
+
+            video_codec_available(video_codec)
+            if fps is not None and (abs(float(fps) - round(float(fps))) > 1e-9):
+                raise ValueError(f"fps: the LeRobot format needs a whole number of frames per second, got {fps}")
+            for side in np.atleast_1d(image_size if image_size is not None else []):
+                if int(side) % 2:
+                    raise ValueError(f"image_size: the LeRobot format's yuv420p video needs an even width and "
+                                     f"height, got {image_size}")
         if image_format not in ("png", "jpeg"):
             raise ValueError(f"image_format: must be 'png' or 'jpeg', got {image_format!r}")
+        if image_encoding not in ("json", "protobuf"):
+            raise ValueError(f"image_encoding: must be 'json' or 'protobuf', got {image_encoding!r}")
         self.options = dict(fps=fps, tasks=dict(tasks or {}), robot_type=robot_type,
-                            valid_fraction=float(valid_fraction), image_format=image_format, video_codec=video_codec)
+                            valid_fraction=float(valid_fraction), image_format=image_format, video_codec=video_codec,
+                            image_encoding=image_encoding)
         self.commit_every = int(commit_every)
         # the run's guard refuses a folder that is an input of the run; the files under it are the writers'
         # own, written through a guard that may replace them (the index files change at every commit,
         # whatever the run's --overwrite)
         (guard if guard is not None else OutputGuard()).check_folder(self.root, option="-o")
         self.guard = OutputGuard(overwrite=True)
+        self._lock = _lock_folder(self.root)
         self._splits: dict[str, _Split] = {}
         self._closed = False
 
@@ -120,6 +141,8 @@ class DatasetWriters:
         if self._closed:
             raise ValueError("add_episode: the writers are closed")
         ep.validate()
+        if ep.length < 1:
+            raise ValueError(f"episode {ep.index}: no frames")
         split = self._split("success" if ep.success else "failed")
         k = split.add(ep)
         if split.pending >= self.commit_every:
@@ -139,6 +162,7 @@ class DatasetWriters:
         finally:
             for split in self._splits.values():
                 split.close()
+            os.close(self._lock)   # releases the folder's lock
 
     def __enter__(self):
         return self
@@ -152,6 +176,24 @@ class DatasetWriters:
             self._splits[name] = _Split(self.root / SPLITS[name], name == "success", self.formats, self.options,
                                         self.guard)
         return self._splits[name]
+
+
+def _lock_folder(root: Path) -> int:
+    """An exclusive lock on the dataset folder for as long as the writers are open (flock on the folder
+    itself: no lock file; the kernel drops it when the process dies, so a killed run never leaves it)."""
+    import fcntl
+
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(root, os.O_RDONLY)
+    except OSError as exc:
+        raise ValueError(f"{root}: cannot open the dataset folder ({exc.strerror or exc})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ValueError(f"{root}: another process (or writers not yet closed) is writing this dataset") from None
+    return fd
 
 
 def _check_formats(formats) -> tuple[str, ...]:
@@ -227,6 +269,10 @@ class _Split:
         if journal:
             for name, w in self.writers.items():
                 w.rollback(journal.get(name))
+            for name in journal:   # formats this run does not write, but the interrupted commit did
+                if name not in self.writers and name in FORMATS:
+                    _format_module(name).Writer(folder / name, success=success, guard=guard,
+                                                **options).rollback(journal[name])
             self._remove_journal()
         remove_stale_temps(folder)
         self.pending = 0
