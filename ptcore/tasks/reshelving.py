@@ -18,8 +18,8 @@ GENERATE = GenerateConfig(
     scenes={"box.position.0": [0.38, 0.54], "box.position.1": [-0.24, -0.10], "box.yaw_deg": [-30.0, 30.0],
             "shelf.position.0": [0.48, 0.62], "shelf.position.1": [0.15, 0.27], "shelf.yaw_deg": [-20.0, 20.0],
             "shelf.height": [0.12, 0.18]},
-    # measured with the gate off (docs/generate.md): the successes' largest position std reached 3.8 cm, two of
-    # the three failures were above 3.5 cm
+    # measured with the gate off (docs/generate.md, 140 attempts): it rejects 1 of 124 successes and 2 of 16
+    # failures; the std barely predicts a missed grasp here (failures at 2.0-4.3 cm, successes 0.6-4.4 cm)
     gate_std=0.04, gate_det_min=0.0)
 
 TASK = register(Task(
