@@ -156,11 +156,17 @@ def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
 @flow(name="pt-batch-pairs")
 def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | None = ".pt-cache",
                 rerun: dict | None = None, use_cache: bool = True, progress: bool = True,
-                pool_workers: int | None = None, max_in_flight: int | None = None) -> list[dict]:
-    """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``) as a concurrent task
+                pool_workers: int | None = None, max_in_flight: int | None = None,
+                out_dir: str | None = None) -> list[dict]:
+    """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``, ``key``) as a concurrent task
     (task run ``generalize <pair>``; its stages in the worker processes when ``pool_workers``), at
-    most ``max_in_flight`` submitted at a time (None: all at once); every finished pair is logged."""
+    most ``max_in_flight`` submitted at a time (None: all at once); every finished pair is logged,
+    and with ``out_dir`` each completed output is recorded in its manifest as it comes (a killed
+    batch keeps what it finished). One row per item, whatever the runner did twice."""
+    from ptcore.pipeline.manifest import BatchManifest
+
     logger = get_run_logger()
+    manifest = BatchManifest(out_dir) if out_dir else None
     t0 = time.perf_counter()
     window = max_in_flight or len(items)
     todo = iter(items)
@@ -171,7 +177,7 @@ def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | 
         if it is not None:
             fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
                 it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache,
-                pool_workers)
+                pool_workers, it.get("key"), out_dir)
             in_flight[fut] = it
 
     for _ in range(window):
@@ -184,14 +190,41 @@ def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | 
         try:
             row = fut.result()
         except Exception as exc:  # the task's own exception: one line naming the file
-            row = pipeline.failure_row(it["name"], it["demo"], it["scene"], f"{type(exc).__name__}: {exc}"
-                                       if not isinstance(exc, (ValueError, FileNotFoundError)) else str(exc))
+            row = pipeline.failure_row(it["name"], it["demo"], it["scene"], _error_text(exc))
+        _release(fut)
+        if row.get("status") == "ok" and manifest is not None and row.get("output") and it.get("key"):
+            try:
+                manifest.record(row["output"], it["key"], row)
+            except OSError as exc:  # the output stands; a rerun redoes it
+                logger.warning("%s: not recorded in %s (%s)", it["name"], manifest.path, exc)
         rows.append(row)
         (logger.info if row.get("status") == "ok" else logger.error)("[%d/%d] %s", len(rows), len(items),
                                                                       report.pair_line(row))
         if progress:
             _progress(len(rows), len(items), row, t0)
     return rows
+
+
+KEPT_NOTE = "kept: completed by an earlier run of this batch"
+
+
+def _error_text(exc: BaseException) -> str:
+    from flows.pool import WorkerError
+
+    if isinstance(exc, (ValueError, FileNotFoundError, WorkerError)):
+        return str(exc)
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _release(fut) -> None:
+    """Let Dask forget a finished pair: a Dask future still referenced keeps its result on its worker,
+    and when that worker dies the scheduler computes it again (PrefectHQ/prefect#15442)."""
+    release = getattr(getattr(fut, "wrapped_future", None), "release", None)
+    if callable(release):
+        try:
+            release()
+        except Exception:  # noqa: BLE001 - a client already closing
+            pass
 
 
 def _title(demos, n_pairs: int | None = None) -> str:
@@ -231,7 +264,8 @@ def _summary_artifact(rows: list[dict], title: str, summary, rrd, logger) -> Non
 def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out/batch", config: dict | None = None,
           cache_dir: str | None = ".pt-cache", rerun: dict | None = None, task_runner: str = "default",
           dask_address: str | None = None, workers: int | None = None, dask_cluster_kwargs: dict | None = None,
-          use_cache: bool = True, progress: bool = True, pairs: list[list[str]] | None = None) -> dict:
+          use_cache: bool = True, progress: bool = True, pairs: list[list[str]] | None = None,
+          resume: bool = True, lock_timeout: float | None = 0.0, settle: float | None = None) -> dict:
     """Every demonstration x every scene episode (same task) -> transported MCAPs, summary.csv, run.rrd.
 
     demos: demonstration files or folders (searched recursively); scenes: files, folders or globs
@@ -239,21 +273,61 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     dict (``mode`` save/spawn/connect). pairs: the (demonstration, scene) pairs to run instead of
     every pair ``demos`` x ``scenes`` plans (``pt batch --select best``: one per scene).
     task_runner: see :func:`make_task_runner`; with ``default`` and ``$DASK_SCHEDULER_ADDRESS``
-    set, the pairs run on that scheduler. Returns ``{"summary", "rows", "outputs", "rerun", "failed"}``; when a pair failed the flow run ends
-    ``Failed`` (message: the failed pairs) and a direct call raises :class:`BatchFailed` holding
-    that dict as ``.result`` (:func:`run_batch` returns it either way).
+    set, the pairs run on that scheduler. Returns ``{"summary", "rows", "outputs", "rerun", "failed",
+    "kept", "incomplete"}``; when a pair failed the flow run ends ``Failed`` (message: the failed
+    pairs) and a direct call raises :class:`BatchFailed` holding that dict as ``.result``
+    (:func:`run_batch` returns it either way).
+
+    resume: keep the outputs that an earlier run of this batch completed (the manifest
+    ``OUT/.pt-batch/manifest.jsonl`` says so, by the inputs' content keys; :mod:`ptcore.pipeline.manifest`)
+    and count their rows, instead of redoing them; False redoes every pair. lock_timeout: how long to
+    wait for another run writing into ``out_dir`` (:func:`ptcore.locks.folder_lock`; 0: refuse at
+    once, None: wait). settle: seconds a recording without its end must have been quiet before it is
+    taken for truncated rather than still being written (default
+    :data:`ptcore.pipeline.batch.SETTLE_SECONDS`); recordings still being written are left for the next run.
     """
-    logger = get_run_logger()
+    from ptcore.locks import folder_lock
+
     out = Path(out_dir).resolve()
+    with folder_lock(out, timeout=lock_timeout, command=f"the pt-batch flow ({_title(demos)})"):
+        return _batch(demos, scenes, out, config, cache_dir, rerun, task_runner, dask_address, workers,
+                      dask_cluster_kwargs, use_cache, progress, pairs, resume, settle)
+
+
+def _input_keys(items: list[dict]) -> None:
+    """Each item's ``key``: the content key of its inputs and configuration (each input hashed once)."""
+    from ptcore.pipeline.manifest import input_key
+
+    seen: dict[str, str] = {}
+    for it in items:
+        for p in (it["demo"], it["scene"]):
+            if p not in seen:
+                try:
+                    seen[p] = input_key(p)
+                except OSError:
+                    seen[p] = ""
+        it["inputs"] = [seen[it["demo"]], seen[it["scene"]]]
+
+
+def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask_address, workers, dask_cluster_kwargs,
+           use_cache, progress, pairs, resume, settle) -> dict:
+    from ptcore.pipeline.manifest import BATCH_FILE_KEY, BatchManifest, pair_key
+
+    logger = get_run_logger()
     cache_dir = str(Path(cache_dir).resolve()) if cache_dir and "://" not in str(cache_dir) else cache_dir
     dask_address = dask_address if task_runner != "default" else dask_address_from_env(dask_address)
     if dask_address:
         task_runner = "dask"
         probe_dask_address(dask_address, what="dask_address")
+    incomplete: list = []
     if pairs is not None:
         pairs, unreadable = [(Path(d), Path(s)) for d, s in pairs], []
     else:
-        pairs, unreadable = pipeline.plan_pairs(demos, scenes, profile=(config or {}).get("profile"))
+        from ptcore.pipeline.batch import SETTLE_SECONDS, plan_batch
+
+        plan = plan_batch(demos, scenes, profile=(config or {}).get("profile"),
+                          settle=SETTLE_SECONDS if settle is None else settle)
+        pairs, unreadable, incomplete = plan.pairs, plan.unreadable, plan.incomplete
     title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
     _rename_flow_run(title, logger)
     n_workers = workers
@@ -283,8 +357,12 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
               + (f", {len(unreadable)} file(s) skipped" if unreadable else ""), flush=True)
         for path, err in unreadable:
             print(f"  skipped {path}: {err}", flush=True)
+        for path in incomplete:
+            print(f"  incomplete, will retry: {path} (still being written)", flush=True)
     for path, err in unreadable:
         logger.error("skipped %s: %s", path, err)
+    for path in incomplete:
+        logger.warning("incomplete, will retry: %s (still being written)", path)
 
     run_rec = None
     open_recordings = contextlib.ExitStack()  # the spawn/connect recording of the whole run
@@ -311,27 +389,47 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
         items.append({"name": name, "demo": str(Path(d).resolve()), "scene": str(Path(s).resolve()),
                       "output": str(pipeline.output_path(out, d, s, (config or {}).get("output_format", "mcap"))),
                       "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None})
-    rows = []
-    if items:
+    manifest = BatchManifest(out)
+    _input_keys(items)
+    for it in items:
+        it["key"] = pair_key(*it["inputs"], config)
+    entries = manifest.entries() if resume else {}
+    rows, todo = [], []
+    for it in items:
+        done = manifest.completed(it["output"], it["key"], entries) if resume and all(it["inputs"]) else None
+        if done is None:
+            todo.append(it)
+            continue
+        row = dict(done["row"], output=it["output"])
+        row["notes"] = "; ".join(x for x in (row.get("notes"), KEPT_NOTE) if x)
+        rows.append(row)
+    if rows:
+        logger.info("%d pair(s) kept: completed by an earlier run of this batch", len(rows))
+        if progress:
+            print(f"  {len(rows)} pair(s) kept: completed by an earlier run of this batch", flush=True)
+    if todo:
         logs = short_dask_message_logs() if kind == "dask" else contextlib.nullcontext()
         with _workers_share_this_server(), logs:
-            rows = batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
-                items, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight)
+            rows += batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
+                todo, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight, str(out))
     for path, err in unreadable:
         rows.append(pipeline.failure_row(Path(path).stem, None, path, err))
     order = {it["name"]: k for k, it in enumerate(items)}
     rows.sort(key=lambda r: (order.get(r["pair"], len(order)), r["pair"]))
     summary = pipeline.write_summary(rows, out / "summary.csv")
+    manifest.record(summary, BATCH_FILE_KEY, {})
 
     rrd = None
     if rerun:
         from ptcore.viz import rerun_log
 
-        bp = rerun_log.run_blueprint([(r["pair"], r.get("rerun_has")) for r in rows if r.get("status") == "ok"])
+        bp = rerun_log.run_blueprint([(r["pair"], r.get("rerun_has")) for r in rows if r.get("status") == "ok"
+                                      and KEPT_NOTE not in str(r.get("notes", ""))])  # kept pairs: no part now
         if rerun.get("mode") == "save":
             with rerun_log.recording(rerun, path=parts_dir / "run.rrd", blueprint=bp, name="pt batch") as head:
                 rerun_log.log_summary(head, rows, _TABLE_COLUMNS)
             rrd = str(rerun_log.merge_recordings(sorted(parts_dir.glob("*.rrd")), rerun["path"]))
+            manifest.record(rrd, BATCH_FILE_KEY, {})
             shutil.rmtree(parts_dir, ignore_errors=True)
         else:
             rerun_log.log_summary(run_rec, rows, _TABLE_COLUMNS)
@@ -339,8 +437,10 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
             open_recordings.close()
     failed = [r["pair"] for r in rows if r.get("status") != "ok"]
     _summary_artifact(rows, title, summary, rrd, logger)
+    manifest.compact()
     result = {"summary": str(summary), "rows": rows, "outputs": [r["output"] for r in rows if r.get("output")],
-              "rerun": rrd, "failed": failed}
+              "rerun": rrd, "failed": failed, "kept": sum(KEPT_NOTE in str(r.get("notes", "")) for r in rows),
+              "incomplete": [str(p) for p in incomplete]}
     if failed:
         message = report.failure_message(failed, len(rows))
         logger.error(message)

@@ -72,20 +72,66 @@ def ingest_task(path: str, keypoints: str = "auto", options: dict | None = None)
     return pipeline.ingest(path, keypoints, options)
 
 
+class InputChangedError(ValueError):
+    """An input file changed while the pair read it (a recorder still writing it): retried by the next run."""
+
+
+def _snapshot(paths) -> list:
+    """(size, mtime, inode) of every input file (every file of a rosbag2 folder)."""
+    shot = []
+    for p in paths:
+        p = Path(p)
+        for f in ([p] if not p.is_dir() else sorted(x for x in p.rglob("*") if x.is_file())):
+            try:
+                st = f.stat()
+                shot.append((str(f), st.st_size, st.st_mtime_ns, st.st_ino))
+            except OSError:
+                shot.append((str(f), None, None, None))
+    return shot
+
+
 @task(name="generalize-pair", retries=1, retry_condition_fn=_transient, **_TASK)
 def generalize_pair(demo: str, scene: str, output: str | None, config: dict, cache_dir: str | None,
                     rerun: dict | None = None, rerun_part: str | None = None, use_cache: bool = True,
-                    pool_workers: int | None = None) -> dict:
+                    pool_workers: int | None = None, key: str | None = None, out_dir: str | None = None) -> dict:
     """One batch item (all stages in one task, so a pair is the unit of concurrency): its summary row,
     also logged to the task run (metrics, map and replay cache hits). ``pool_workers``: run the
-    stages in the pool of that many worker processes (:mod:`flows.pool`), else in this thread."""
-    args = (demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
-    if pool_workers:
-        from flows.pool import run_in_pool
+    stages in the pool of that many worker processes (:mod:`flows.pool`), else in this thread.
 
-        row = run_in_pool(pool_workers, pipeline.run_pair, *args)
-    else:
-        row = pipeline.run_pair(*args)
+    ``key``, ``out_dir``: the pair's content key and the batch's folder; an output that the folder's
+    manifest already records as completed for ``key`` is not made again (a runner that runs a
+    finished task twice, as Dask does for the tasks of a worker that died, writes nothing twice).
+    An input that changes while it is read fails the pair (InputChangedError, its output removed):
+    the next run, which plans it afresh, takes it up."""
+    if key and out_dir and output and Path(output).exists():
+        from ptcore.pipeline.manifest import BatchManifest
+
+        done = BatchManifest(out_dir).completed(output, key)
+        if done is not None:
+            get_run_logger().info("%s: already completed by this batch; not made again", done["row"].get("pair"))
+            return dict(done["row"], output=output)
+    existed = output is not None and Path(output).exists()
+    before = _snapshot([demo, scene])
+    args = (demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
+    try:
+        if pool_workers:
+            from flows.pool import run_in_pool
+
+            row = run_in_pool(pool_workers, pipeline.run_pair, *args)
+        else:
+            row = pipeline.run_pair(*args)
+    finally:
+        after = _snapshot([demo, scene])
+        changed = [f for (f, *a), (_, *b) in zip(before, after) if a != b]
+        if len(after) != len(before):
+            changed = changed or [scene]
+        if changed:
+            if output and not existed and Path(output).exists():
+                import shutil
+
+                shutil.rmtree(output) if Path(output).is_dir() else Path(output).unlink()
+            raise InputChangedError(f"{changed[0]}: changed while it was read (still being written?); "
+                                    "not used: the next run takes it up")
     get_run_logger().info(pair_line(row))
     return row
 

@@ -6,23 +6,47 @@ of single-threaded processes (spawned, one per core), so the Python parts of rep
 parallel instead of taking turns on one GIL. Prefect's own ProcessPoolTaskRunner would run the
 whole task engine in the worker for every task: measured at about 0.35 s per task on 2 cores,
 more than a cheap pair costs. The pool is kept between batches of the same process (``pt
-serve``, benchmarks); when a worker dies (killed, out of memory) the pairs in flight fail with
-BrokenProcessPool, the pool is replaced and the task's retry runs them once more.
+serve``, benchmarks).
+
+Faults stay with the call that met them. Each worker process runs one call at a time over a pipe
+of its own (not ``concurrent.futures.ProcessPoolExecutor``, where one dead worker breaks every
+call in flight and one exception that does not unpickle breaks the whole pool):
+
+- an exception raised in the worker reaches the caller as it was when it pickles both ways,
+  else as the same kind (``ValueError`` / ``FileNotFoundError``, so that input errors stay input
+  errors) or :class:`WorkerError` with its type and message;
+- a worker that dies (SIGKILL, ``os._exit``, a crash in native code, the OOM killer) fails only
+  the call it was running, with :class:`WorkerDied` (a ``BrokenProcessPool``: the Prefect task's
+  retry runs it again), and is replaced for the next call.
 """
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
+import multiprocessing.util  # noqa: F401  (its exit handler is registered before ours: ours runs first)
 import os
+import pickle
+import queue
+import signal
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 
-__all__ = ["PoolExecutor", "run_in_pool", "get_pool", "shutdown", "BrokenProcessPool"]
+__all__ = ["PoolExecutor", "WorkerPool", "WorkerDied", "WorkerError", "run_in_pool", "get_pool", "shutdown",
+           "BrokenProcessPool"]
 
-_POOLS: dict[int, ProcessPoolExecutor] = {}
+_POOLS: dict[int, "WorkerPool"] = {}
 _LOCK = threading.Lock()
+
+
+class WorkerDied(BrokenProcessPool):
+    """The worker process running this call died before it answered (the call's own failure only)."""
+
+
+class WorkerError(RuntimeError):
+    """An exception of the worker that could not be sent back as it was: ``<Type>: <message>``."""
 
 
 def _exit_with_parent(parent: int, period: float = 1.0) -> None:
@@ -50,65 +74,237 @@ def _worker_init() -> None:
         pass
 
 
-def get_pool(workers: int) -> ProcessPoolExecutor:
-    """The process pool of ``workers`` processes (made on first use, kept for the process's life)."""
+def portable_exception(exc: BaseException) -> BaseException:
+    """``exc`` if it survives a pickle round trip as the same type, else a stand-in with its message:
+    the same built-in kind for input errors (FileNotFoundError, ValueError), else :class:`WorkerError`."""
+    try:
+        back = pickle.loads(pickle.dumps(exc))
+        if type(back) is type(exc):
+            return exc
+    except Exception:  # noqa: BLE001 - any failure to pickle or unpickle: replaced below
+        pass
+    message = " ".join(str(exc).split())
+    for kind in (FileNotFoundError, FileExistsError, ValueError):
+        if isinstance(exc, kind):
+            return kind(message)
+    return WorkerError(f"{type(exc).__name__}: {message}" if message else type(exc).__name__)
+
+
+def _worker_main(conn, initializer) -> None:
+    """A worker process: run each ``(fn, args, kwargs)`` received, send back ``("ok", value)`` or
+    ``("error", exception)``; exit when the pipe closes."""
+    if initializer is not None:
+        initializer()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the flow's to handle; it ends the workers
+    while True:
+        try:
+            fn, args, kwargs = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            reply = ("ok", fn(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - every failure is the call's, never the worker's
+            reply = ("error", portable_exception(exc))
+        try:
+            conn.send(reply)
+        except Exception as exc:  # noqa: BLE001 - a result that does not pickle
+            conn.send(("error", WorkerError(f"the result of {_name(fn)} could not be sent back "
+                                            f"({type(exc).__name__}: {exc})")))
+
+
+def _name(fn) -> str:
+    return getattr(fn, "__qualname__", None) or repr(fn)
+
+
+def _death(proc) -> str:
+    code = proc.exitcode
+    if code is not None and code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+class _Job:
+    __slots__ = ("future", "fn", "args", "kwargs")
+
+    def __init__(self, fn, args, kwargs):
+        self.future, self.fn, self.args, self.kwargs = Future(), fn, args, kwargs
+
+
+class WorkerPool:
+    """``workers`` worker processes (spawned on first use), each running one call at a time.
+
+    ``submit(fn, *args, **kwargs) -> Future``: the call's value or its exception; a worker that dies
+    fails its own call with :class:`WorkerDied` and is started again for the next one.
+    """
+
+    def __init__(self, workers: int, initializer=_worker_init, poll: float = 0.2):
+        self.workers = int(workers)
+        self._initializer = initializer
+        self._poll = poll
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._closed = False
+        self._procs: list = []
+        self._ctx = multiprocessing.get_context("spawn")
+        self._threads = [threading.Thread(target=self._serve, name=f"pt-pool-{k}", daemon=True)
+                         for k in range(self.workers)]
+        for t in self._threads:
+            t.start()
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        if self._closed:
+            raise RuntimeError("the worker pool was shut down")
+        job = _Job(fn, args, kwargs)
+        self._jobs.put(job)
+        return job.future
+
+    def pids(self) -> list[int]:
+        """The worker processes running now (tests, diagnostics)."""
+        return [p.pid for p in list(self._procs) if p is not None and p.is_alive()]
+
+    def _start(self):
+        parent, child = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(target=_worker_main, args=(child, self._initializer), name="pt-worker")
+        proc.start()
+        child.close()
+        self._procs.append(proc)
+        return proc, parent
+
+    def _stop(self, proc, conn) -> None:
+        if proc is None:
+            return
+        try:
+            conn.close()
+        except OSError:
+            pass
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=5)
+        if proc in self._procs:
+            self._procs.remove(proc)
+
+    def _serve(self) -> None:
+        """One worker process's dispatcher thread: jobs from the shared queue, one at a time."""
+        proc = conn = None
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                break
+            if not job.future.set_running_or_notify_cancel():
+                continue
+            try:
+                if proc is None or not proc.is_alive():
+                    self._stop(proc, conn)
+                    proc, conn = self._start()
+                conn.send((job.fn, job.args, job.kwargs))
+            except (pickle.PicklingError, TypeError, AttributeError) as exc:  # the call does not pickle
+                job.future.set_exception(exc)
+                continue
+            except (OSError, EOFError):  # the worker died before it took the call
+                job.future.set_exception(WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) "
+                                                    f"before it ran {_name(job.fn)}"))
+                continue
+            self._wait(job, proc, conn)
+            if not proc.is_alive():
+                self._stop(proc, conn)
+                proc = conn = None
+        self._stop(proc, conn)
+
+    def _wait(self, job: _Job, proc, conn) -> None:
+        while True:
+            try:
+                ready = conn.poll(self._poll)
+            except (OSError, EOFError):
+                ready = False
+            if ready:
+                try:
+                    status, value = conn.recv()
+                except (EOFError, OSError):
+                    proc.join(timeout=5)
+                    job.future.set_exception(WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) "
+                                                        f"while running {_name(job.fn)}"))
+                    return
+                except Exception as exc:  # noqa: BLE001 - a value that does not unpickle here
+                    job.future.set_exception(WorkerError(f"the result of {_name(job.fn)} could not be read "
+                                                         f"({type(exc).__name__}: {exc})"))
+                    return
+                (job.future.set_result if status == "ok" else job.future.set_exception)(value)
+                return
+            if not proc.is_alive():
+                if conn.poll(0):  # it answered, then exited
+                    continue
+                job.future.set_exception(WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) "
+                                                    f"while running {_name(job.fn)}"))
+                return
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = True) -> None:
+        """Stop the workers: queued calls are cancelled (``cancel_futures``), running ones finish (``wait``)."""
+        self._closed = True
+        if cancel_futures:
+            while True:
+                try:
+                    job = self._jobs.get_nowait()
+                except queue.Empty:
+                    break
+                if job is not None:
+                    job.future.cancel()
+        for _ in self._threads:
+            self._jobs.put(None)
+        if wait:
+            for t in self._threads:
+                t.join()
+
+
+def get_pool(workers: int) -> WorkerPool:
+    """The pool of ``workers`` processes (made on first use, kept for the process's life)."""
     with _LOCK:
         pool = _POOLS.get(workers)
         if pool is None:
-            pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                       initializer=_worker_init)
-            _POOLS[workers] = pool
+            pool = _POOLS[workers] = WorkerPool(workers)
         return pool
 
 
-def _discard(workers: int, pool: ProcessPoolExecutor) -> None:
-    with _LOCK:
-        if _POOLS.get(workers) is pool:
-            del _POOLS[workers]
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
 def run_in_pool(workers: int, fn, *args, **kwargs):
-    """``fn(*args, **kwargs)`` in a worker process of the pool of ``workers``; its result or its exception.
-
-    A broken pool (a worker died) is replaced and :class:`BrokenProcessPool` raised for this call."""
-    pool = get_pool(workers)
-    try:
-        return pool.submit(fn, *args, **kwargs).result()
-    except BrokenProcessPool:
-        _discard(workers, pool)
-        raise
+    """``fn(*args, **kwargs)`` in a worker process of the pool of ``workers``; its result or its exception
+    (:class:`WorkerDied` when that worker died running it)."""
+    return get_pool(workers).submit(fn, *args, **kwargs).result()
 
 
 class PoolExecutor:
     """The pool of ``workers`` processes as an executor (``submit(fn, *args) -> Future``) for ptcore's
     ``executor`` options (the library's ranking fits): the batch's own worker processes, kept between
-    calls. A worker that died breaks the pool: it is replaced and the call's future fails with
-    :class:`BrokenProcessPool` (the Prefect task's retry runs it again)."""
+    calls. A worker that died fails only its call's future, with :class:`WorkerDied`."""
 
     def __init__(self, workers: int):
         self.workers = int(workers)
 
     def submit(self, fn, /, *args, **kwargs):
-        pool = get_pool(self.workers)
-        try:
-            future = pool.submit(fn, *args, **kwargs)
-        except BrokenProcessPool:
-            _discard(self.workers, pool)
-            raise
-
-        def discard_if_broken(f):
-            if not f.cancelled() and isinstance(f.exception(), BrokenProcessPool):
-                _discard(self.workers, pool)
-
-        future.add_done_callback(discard_if_broken)
-        return future
+        return get_pool(self.workers).submit(fn, *args, **kwargs)
 
 
 def shutdown() -> None:
-    """Stop every pool's workers (tests; the interpreter does it at exit)."""
+    """Stop every pool's workers (tests, benchmarks; at exit too)."""
     with _LOCK:
         pools = list(_POOLS.values())
         _POOLS.clear()
     for pool in pools:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_at_exit() -> None:
+    """At interpreter exit: queued calls cancelled, worker processes stopped without waiting for their calls
+    (multiprocessing's own exit handler, which runs after this one, would wait for them forever)."""
+    with _LOCK:
+        pools = list(_POOLS.values())
+        _POOLS.clear()
+    for pool in pools:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list(pool._procs):
+            proc.kill()
+            proc.join(timeout=5)
+
+
+atexit.register(_stop_at_exit)

@@ -41,9 +41,13 @@ def test_an_exception_in_a_worker_reaches_the_caller_as_it_was(fresh_pools):
         pool.run_in_pool(2, int, "abc")
 
 
-def test_a_dead_worker_breaks_the_call_in_flight_and_the_pool_is_replaced(fresh_pools):
+def test_a_dead_worker_fails_only_its_own_call_and_is_replaced(fresh_pools):
     first = pool.get_pool(2)
-    with pytest.raises(pool.BrokenProcessPool):
-        pool.run_in_pool(2, os._exit, 3)
-    assert pool.get_pool(2) is not first
+    with ThreadPoolExecutor(2) as threads:
+        slow = threads.submit(pool.run_in_pool, 2, _pid_after, 3.0)
+        time.sleep(0.5)
+        with pytest.raises(pool.WorkerDied, match="died .exit code 3. while running _exit"):
+            pool.run_in_pool(2, os._exit, 3)
+        assert slow.result() != os.getpid()  # the other worker's call stands
+    assert pool.get_pool(2) is first
     assert pool.run_in_pool(2, _pid_after, 0.0) != os.getpid()

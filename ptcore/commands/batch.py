@@ -61,11 +61,23 @@ def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite:
     if sink and sink.get("mode") == "save":
         outputs.append((Path(sink["path"]), "file", "--rerun"))
     outputs += [(output_path(out, d, s, fmt), kind, "-o") for d, s in pairs]
+    if not overwrite:  # a rerun: what an earlier run of this batch completed is kept (or, summary and recording, rewritten)
+        from ptcore.pipeline.manifest import completed_outputs
+
+        ours = completed_outputs(out, pairs, config, fmt, [p for p, k, _ in outputs if k == "file"])
+        outputs = [(None if p in ours else p, k, o) for p, k, o in outputs]
     return guard([p for pair in pairs for p in pair] + run_inputs(args), outputs, overwrite), pairs
 
 
 def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite: bool = False) -> dict:
     """Shared by ``pt batch`` and ``pt demo``: run the flow, print the table and where things are."""
+    from ptcore.locks import folder_lock
+
+    with folder_lock(out, command=title):  # one writer per output folder; the flow takes it again
+        return _run_batch_locked(args, demos, scenes, out, title, overwrite)
+
+
+def _run_batch_locked(args, demos, scenes, out: Path, title: str, overwrite: bool) -> dict:
     from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
 
     config = config_from_args(args)
@@ -81,12 +93,15 @@ def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite
     if select == "best":
         selected = _select_best(args, config, cache, pairs, Path(out), outputs, orchestrator(verbose=args.verbose))
     result = batch([str(d) for d in demos], [str(s) for s in scenes] if scenes else None, str(out), config, cache,
-                   sink, runner, args.dask_address, args.workers, use_cache=not args.no_cache,
+                   sink, runner, args.dask_address, args.workers, use_cache=not args.no_cache, resume=not overwrite,
                    **({"pairs": selected} if selected is not None else {}))
     rows = result["rows"]
     print_table(rows, [c for c in TABLE if any(c in r for r in rows)], title=title)
     ok = sum(r.get("status") == "ok" for r in rows)
-    print(f"{ok}/{len(rows)} pair(s) ok; transported episodes under {Path(out)}/")
+    kept = f" ({result['kept']} kept from an earlier run)" if result.get("kept") else ""
+    print(f"{ok}/{len(rows)} pair(s) ok{kept}; transported episodes under {Path(out)}/")
+    for p in result.get("incomplete") or []:
+        print(f"incomplete, will retry: {p} (still being written)")
     print(f"summary: {result['summary']}")
     if result["rerun"]:
         print(f"rerun recording: {result['rerun']}  (open with: pt view {result['rerun']})")

@@ -1,0 +1,116 @@
+"""One writer per output folder: :func:`folder_lock`, an advisory ``flock`` on ``<folder>/.pt-lock``.
+
+Two runs into the same output (two ``pt batch -o OUT``, ``pt generate`` into one dataset folder, a
+scheduled run of ``pt serve`` beside a manual one) would interleave their writes: the second
+deletes the first's Rerun parts, both append to its manifest. The lock makes the second one wait
+(``timeout``) or refuse in one line naming the holder.
+
+The lock is the kernel's ``flock`` on an open file, so a holder that dies in any way (SIGKILL, the
+OOM killer, a lost machine on a local disk) releases it with its last file descriptor: nothing is
+ever left stuck. The lock file stays (deleting it would race with a waiter that has it open); it
+holds the holder's pid, host, command and start time, for the message only. A process that holds a
+folder's lock may take it again (re-entrant per process: the ``pt batch`` command and the flow it
+runs both take it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+__all__ = ["LOCK_NAME", "FolderLockedError", "folder_lock", "lock_holder"]
+
+LOCK_NAME = ".pt-lock"
+
+_HELD: dict[str, list] = {}   # resolved lock path -> [fd, depth]: this process's locks
+_HELD_LOCK = threading.Lock()
+
+
+class FolderLockedError(RuntimeError):
+    """Another process holds the folder's lock; the one-line message names the folder and the holder."""
+
+    def __init__(self, message: str, holder: dict | None = None):
+        super().__init__(message)
+        self.holder = holder or {}
+
+
+def lock_holder(folder) -> dict:
+    """What ``<folder>/.pt-lock`` says about its last holder (``pid``, ``host``, ``command``,
+    ``since``); {} when there is none or it cannot be read. It may be stale: only the flock counts."""
+    try:
+        return json.loads((Path(folder) / LOCK_NAME).read_text() or "{}")
+    except (OSError, ValueError):
+        return {}
+
+
+def _describe(folder: Path, holder: dict, what: str) -> str:
+    who = holder.get("command") or "another run"
+    bits = [f"pid {holder['pid']}" if holder.get("pid") else None,
+            f"on {holder['host']}" if holder.get("host") and holder.get("host") != socket.gethostname() else None,
+            f"since {holder['since']}" if holder.get("since") else None]
+    detail = ", ".join(b for b in bits if b)
+    return (f"{folder}: in use by {who}" + (f" ({detail})" if detail else "")
+            + f"; {what}wait for it to finish or write elsewhere")
+
+
+@contextlib.contextmanager
+def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None, poll: float = 0.5):
+    """Hold the lock of output folder ``folder`` (made if missing) for the block.
+
+    timeout: 0 (default) refuses at once when another process holds it; a number of seconds waits
+    that long first; None waits as long as it takes. A refusal is :class:`FolderLockedError`
+    (one line: ``OUT: in use by pt batch (pid 4242, since 2026-12-23T23:40:02Z); wait for it ...``).
+    command: what the holder is, for that message (default: this process's command line).
+    Yields the lock file's path.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_NAME
+    key = str(path.resolve())
+    with _HELD_LOCK:
+        held = _HELD.get(key)
+        if held is not None:
+            held[1] += 1
+    if held is not None:  # this process holds it already
+        try:
+            yield path
+        finally:
+            with _HELD_LOCK:
+                held[1] -= 1
+        return
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    try:
+        deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if deadline is not None and time.monotonic() >= deadline:
+                    holder = lock_holder(folder)
+                    waited = f"waited {timeout:g} s; " if timeout else ""
+                    raise FolderLockedError(_describe(folder, holder, waited), holder) from None
+                time.sleep(poll)
+        info = {"pid": os.getpid(), "host": socket.gethostname(),
+                "command": command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:3]).strip(),
+                "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(info).encode(), 0)
+        with _HELD_LOCK:
+            _HELD[key] = [fd, 1]
+        try:
+            yield path
+        finally:
+            with _HELD_LOCK:
+                _HELD.pop(key, None)
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, 0)  # no stale holder shown once released
+    finally:
+        os.close(fd)  # closing the last descriptor releases the flock
