@@ -18,6 +18,7 @@ import os
 import shutil
 import socket
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -175,6 +176,8 @@ def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | 
     def submit_next() -> None:
         it = next(todo, None)
         if it is not None:
+            if manifest is not None and it.get("key") and it.get("output"):
+                manifest.intend(it["output"], it["key"])
             fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
                 it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache,
                 pool_workers, it.get("key"), out_dir)
@@ -206,6 +209,65 @@ def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | 
 
 
 KEPT_NOTE = "kept: completed by an earlier run of this batch"
+SERVER_LOST_ENV = "PT_EXIT_WHEN_SERVER_LOST"
+"""Set (to 1) by the ``pt`` commands: a batch whose Prefect server stops answering writes what it has and exits."""
+
+
+class ServerWatch:
+    """Polls the Prefect server's ``/health`` while a batch runs (every ``period`` s, in a thread).
+
+    When the server stops answering (``misses`` connection failures in a row) and ``exit_on_loss``,
+    the batch cannot finish its flow run (Prefect's client retries every call and event for minutes,
+    then fails): ``on_loss()`` writes what is complete (summary.csv from the manifest) and returns
+    the one line to print, and the process exits with status 1. A rerun resumes from the manifest
+    and the cache. Without ``exit_on_loss`` (Python callers) the loss is only logged."""
+
+    def __init__(self, api_url: str | None, on_loss, exit_on_loss: bool, period: float = 2.0, misses: int = 3):
+        self.api_url, self.on_loss, self.exit_on_loss = api_url, on_loss, exit_on_loss
+        self.period, self.misses = period, misses
+        self._stop = threading.Event()
+        self._thread = None
+
+    def alive(self) -> bool:
+        import urllib.error
+        import urllib.request
+
+        try:
+            with urllib.request.urlopen(f"{self.api_url.rstrip('/')}/health", timeout=self.period):
+                return True
+        except urllib.error.HTTPError:
+            return True  # it answers (an API without /health, a proxy): not lost
+        except (OSError, ValueError):
+            return False
+
+    def _watch(self) -> None:
+        missed = 0
+        while not self._stop.wait(self.period):
+            missed = 0 if self.alive() else missed + 1
+            if missed >= self.misses:
+                break
+        if self._stop.is_set():
+            return
+        try:
+            line = self.on_loss()
+        except Exception as exc:  # noqa: BLE001 - the line is said whatever happened
+            line = f"the Prefect server at {self.api_url} stopped answering ({type(exc).__name__}: {exc})"
+        print(f"pt batch: error: {line}", file=sys.stderr, flush=True)
+        if self.exit_on_loss:
+            sys.stdout.flush()
+            os._exit(1)  # Prefect's engine would wait on the lost server for minutes
+
+    def __enter__(self):
+        if self.api_url:
+            self._thread = threading.Thread(target=self._watch, name="pt-server-watch", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+
+
+SERVER_LOST_ROW = "not run: the Prefect server stopped answering; run the batch again to finish it"
 
 
 def _error_text(exc: BaseException) -> str:
@@ -288,10 +350,38 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     """
     from ptcore.locks import folder_lock
 
+    from prefect.settings import PREFECT_API_URL
+
     out = Path(out_dir).resolve()
-    with folder_lock(out, timeout=lock_timeout, command=f"the pt-batch flow ({_title(demos)})"):
+    running: dict = {}  # the planned items and the manifest, once known: what a lost server leaves written
+    api_url = PREFECT_API_URL.value()
+    watch = ServerWatch(api_url, lambda: _written_so_far(running, out, api_url), os.environ.get(SERVER_LOST_ENV) == "1")
+    with folder_lock(out, timeout=lock_timeout, command=f"the pt-batch flow ({_title(demos)})"), watch:
         return _batch(demos, scenes, out, config, cache_dir, rerun, task_runner, dask_address, workers,
-                      dask_cluster_kwargs, use_cache, progress, pairs, resume, settle)
+                      dask_cluster_kwargs, use_cache, progress, pairs, resume, settle, running)
+
+
+def _written_so_far(running: dict, out: Path, api_url: str) -> str:
+    """summary.csv of what is complete now (the manifest's rows, the other pairs as not run) and the line to say."""
+    from ptcore.pipeline.manifest import BATCH_FILE_KEY
+
+    items, manifest = running.get("items"), running.get("manifest")
+    if not items:
+        return f"the Prefect server at {api_url} stopped answering before any pair ran: nothing written"
+    entries = manifest.entries()
+    rows = []
+    for it in items:
+        e = entries.get(manifest.relative(it["output"]))
+        if e is not None and e.get("key") == it["key"]:
+            rows.append(dict(e["row"], output=it["output"]))
+        else:
+            rows.append(pipeline.failure_row(it["name"], it["demo"], it["scene"], SERVER_LOST_ROW))
+    path = pipeline.write_summary(rows, out / "summary.csv")
+    manifest.record(path, BATCH_FILE_KEY, {})
+    ok = sum(r.get("status") == "ok" for r in rows)
+    rest = ("run the batch again to finish the rest from the cache" if ok < len(rows)
+            else "its flow run could not be ended")
+    return f"the Prefect server at {api_url} stopped answering: {ok} of {len(rows)} pair(s) written ({path}); {rest}"
 
 
 def _input_keys(items: list[dict]) -> None:
@@ -310,7 +400,7 @@ def _input_keys(items: list[dict]) -> None:
 
 
 def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask_address, workers, dask_cluster_kwargs,
-           use_cache, progress, pairs, resume, settle) -> dict:
+           use_cache, progress, pairs, resume, settle, running: dict) -> dict:
     from ptcore.pipeline.manifest import BATCH_FILE_KEY, BatchManifest, pair_key
 
     logger = get_run_logger()
@@ -407,6 +497,7 @@ def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask
         logger.info("%d pair(s) kept: completed by an earlier run of this batch", len(rows))
         if progress:
             print(f"  {len(rows)} pair(s) kept: completed by an earlier run of this batch", flush=True)
+    running.update(items=items, manifest=manifest)
     if todo:
         logs = short_dask_message_logs() if kind == "dask" else contextlib.nullcontext()
         with _workers_share_this_server(), logs:

@@ -48,6 +48,9 @@ class PrefectOrchestrator:
             probe_dask_address(dask_address, what=what)
             task_runner = "dask"
 
+        from flows.batch import SERVER_LOST_ENV
+
+        os.environ.setdefault(SERVER_LOST_ENV, "1")  # a command: a lost server ends it with one line, not a hang
         return run_batch(demos, scenes, out_dir, config, cache_dir, rerun, task_runner, dask_address, *args, **kwargs)
 
     def build_deployment(self, *args, **kwargs):

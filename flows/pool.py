@@ -77,8 +77,8 @@ def _worker_init() -> None:
 def portable_exception(exc: BaseException) -> BaseException:
     """``exc`` if it survives a pickle round trip as the same type, else a stand-in with its message:
     the same built-in kind for input errors (FileNotFoundError, ValueError), else :class:`WorkerError`."""
-    try:
-        back = pickle.loads(pickle.dumps(exc))
+    try:  # SystemExit, KeyboardInterrupt: the worker's, never to be raised in the caller as they are
+        back = pickle.loads(pickle.dumps(exc)) if isinstance(exc, Exception) else None
         if type(back) is type(exc):
             return exc
     except Exception:  # noqa: BLE001 - any failure to pickle or unpickle: replaced below

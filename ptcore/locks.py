@@ -33,7 +33,7 @@ _HELD: dict[str, list] = {}   # resolved lock path -> [fd, depth]: this process'
 _HELD_LOCK = threading.Lock()
 
 
-class FolderLockedError(RuntimeError):
+class FolderLockedError(OSError):
     """Another process holds the folder's lock; the one-line message names the folder and the holder."""
 
     def __init__(self, message: str, holder: dict | None = None):

@@ -4,6 +4,7 @@ A batch that is killed (SIGKILL, a lost machine, a vanished Prefect server) and 
 finish what is missing without redoing or refusing what it already made, while still refusing to
 write over anything else. Each line says what one completed output is::
 
+    {"output": "alpha/scene_0.mcap", "key": "<sha256 of the pair's inputs>", "intent": true}
     {"output": "alpha/scene_0.mcap", "key": "<sha256 of the pair's inputs>", "output_sha256": "...", "row": {...}}
 
 ``key`` is :func:`pair_key`: the SHA-256 of both input files' bytes (every file of a rosbag2
@@ -11,7 +12,8 @@ folder), the pipeline configuration as sorted JSON and ``ptcore.__version__``. A
 is *completed by this batch* only when the manifest's last line for it has the same key and the
 file's bytes still hash to ``output_sha256``: a changed scene, another configuration, a new
 version, or a file someone else put there is not, and the output guard treats it as it did
-before (refused without ``--overwrite``).
+before (refused without ``--overwrite``). The ``intent`` line, written before a pair is started,
+covers a run killed between writing an output and recording it: that file is made again.
 
 Lines are appended with one ``write()`` on an ``O_APPEND`` file by the one process that holds the
 folder's lock (:mod:`ptcore.locks`); a line cut short by a kill does not parse and is ignored.
@@ -73,7 +75,7 @@ class BatchManifest:
         self.out = Path(out_dir)
         self.path = self.out / MANIFEST_PATH
 
-    def _rel(self, output) -> str:
+    def relative(self, output) -> str:
         p = Path(output)
         try:
             return p.resolve().relative_to(self.out.resolve()).as_posix()
@@ -99,7 +101,7 @@ class BatchManifest:
     def completed(self, output, key: str, entries: dict | None = None) -> dict | None:
         """The manifest line of ``output`` if it is the completed output of inputs ``key`` and still the
         bytes that were recorded; else None."""
-        e = (self.entries() if entries is None else entries).get(self._rel(output))
+        e = (self.entries() if entries is None else entries).get(self.relative(output))
         if e is None or e.get("key") != key or not Path(output).exists():
             return None
         try:
@@ -109,14 +111,27 @@ class BatchManifest:
             return None
         return e
 
+    def claimed(self, output, key: str, entries: dict | None = None) -> bool:
+        """``output`` was being made by a run of this batch (inputs ``key``) that did not record it
+        complete (killed in between): the file, if any, is that run's (the guard wrote it whole), and
+        a rerun makes it again."""
+        e = (self.entries() if entries is None else entries).get(self.relative(output))
+        return e is not None and e.get("key") == key and e.get("intent") is True
+
+    def intend(self, output, key: str) -> dict:
+        """Append the line saying this batch is about to make ``output`` from inputs ``key``."""
+        return self._append({"output": self.relative(output), "key": key, "intent": True, "time": time.time()})
+
     def record(self, output, key: str, row: dict) -> dict:
         """Append the line saying ``output`` is complete (call it after the output was renamed into place)."""
-        e = {"output": self._rel(output), "key": key, "output_sha256": tree_sha256(output),
-             "row": jsonable({k: v for k, v in row.items() if k != "rerun_has"}), "time": time.time()}
+        return self._append({"output": self.relative(output), "key": key, "output_sha256": tree_sha256(output),
+                             "row": jsonable({k: v for k, v in row.items() if k != "rerun_has"}), "time": time.time()})
+
+    def _append(self, e: dict) -> dict:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         try:
-            os.write(fd, (json.dumps(e, sort_keys=True) + "\n").encode())
+            os.write(fd, (json.dumps(e, sort_keys=True) + "\n").encode())  # one write: lines never interleave
         finally:
             os.close(fd)
         return e
@@ -133,7 +148,7 @@ class BatchManifest:
 
 def completed_outputs(out_dir, pairs, config: dict | None, output_format: str = "mcap", extra=()) -> set[Path]:
     """The outputs of ``pairs`` (and the batch files ``extra``) that an earlier run of this batch
-    completed: what a rerun keeps (or, for ``extra``, may rewrite) without ``--overwrite``."""
+    completed or was making when it stopped: what a rerun keeps, or makes again, without ``--overwrite``."""
     from ptcore.pipeline.batch import output_path
 
     manifest = BatchManifest(out_dir)
@@ -151,8 +166,10 @@ def completed_outputs(out_dir, pairs, config: dict | None, output_format: str = 
     done = set()
     for d, s in pairs:
         target = output_path(out_dir, d, s, output_format)
-        if target.exists() and manifest.completed(target, pair_key(key(d), key(s), config), entries):
-            done.add(Path(target))
+        if target.exists():
+            k = pair_key(key(d), key(s), config)
+            if manifest.completed(target, k, entries) or manifest.claimed(target, k, entries):
+                done.add(Path(target))
     for f in extra:
         if f is not None and Path(f).exists() and manifest.completed(f, BATCH_FILE_KEY, entries):
             done.add(Path(f))
