@@ -19,8 +19,14 @@ DEFAULT_NAME = "pt-batch-watch"
 
 def build_deployment(folder, cron: str, out_dir="out/watch", config: dict | None = None, cache_dir: str = ".pt-cache",
                      rerun: bool = True, name: str = DEFAULT_NAME, task_runner: str = "default",
-                     dask_address: str | None = None, workers: int | None = None, scenes: list[str] | None = None):
-    """A RunnerDeployment of :func:`flows.batch.batch` on ``cron`` over ``folder`` (absolute paths)."""
+                     dask_address: str | None = None, workers: int | None = None, scenes: list[str] | None = None,
+                     settle: float | None = None, lock_timeout: float | None = 0.0):
+    """A RunnerDeployment of :func:`flows.batch.batch` on ``cron`` over ``folder`` (absolute paths).
+
+    Each run keeps what earlier runs completed (the output folder's manifest), leaves recordings
+    still being written (``settle``: see :func:`ptcore.pipeline.batch.plan_batch`) for the next run,
+    and, when another batch writes into the output folder, ends at once, ``Failed``, with one line
+    naming it (``lock_timeout`` 0; None: waits for it)."""
     from prefect.client.schemas.schedules import CronSchedule
 
     from flows.batch import batch
@@ -38,6 +44,7 @@ def build_deployment(folder, cron: str, out_dir="out/watch", config: dict | None
         "demos": [str(folder)], "scenes": scenes, "out_dir": str(out), "config": config or {}, "cache_dir": cache,
         "rerun": {"mode": "save", "path": str(out / "run.rrd")} if rerun else None,
         "task_runner": "dask" if dask_address else task_runner, "dask_address": dask_address, "workers": workers,
+        "settle": settle, "lock_timeout": lock_timeout,
     }
     return batch.to_deployment(name=name, cron=cron, parameters=params,
                                description=f"pt batch over {folder} on '{cron}' -> {out}",

@@ -23,6 +23,9 @@ def add_parser(subparsers):
     p.add_argument("-o", "--out", type=Path, default=Path("out/batch"), help="output folder (default out/batch)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the outputs of an earlier batch in OUT (a rerun is served from the map cache)")
+    p.add_argument("--settle", type=float, default=None, metavar="S",
+                   help="a recording without its end (MCAP footer, rosbag2 metadata.yaml) changed in the last S "
+                        "seconds is still being written: skipped as incomplete, taken up by a later run (default 120)")
     add_config_arguments(p, output_format=True)
     add_rerun_arguments(p, default_file=True)
     add_runner_arguments(p)
@@ -94,6 +97,7 @@ def _run_batch_locked(args, demos, scenes, out: Path, title: str, overwrite: boo
         selected = _select_best(args, config, cache, pairs, Path(out), outputs, orchestrator(verbose=args.verbose))
     result = batch([str(d) for d in demos], [str(s) for s in scenes] if scenes else None, str(out), config, cache,
                    sink, runner, args.dask_address, args.workers, use_cache=not args.no_cache, resume=not overwrite,
+                   settle=getattr(args, "settle", None),
                    **({"pairs": selected} if selected is not None else {}))
     rows = result["rows"]
     print_table(rows, [c for c in TABLE if any(c in r for r in rows)], title=title)

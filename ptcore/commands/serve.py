@@ -22,6 +22,9 @@ def add_parser(subparsers):
     p.add_argument("--port", type=int, default=4200, help="port of the local server started when PREFECT_API_URL is unset")
     p.add_argument("--no-rerun", action="store_true", help="no Rerun recording per run")
     p.add_argument("--dry-run", action="store_true", help="print the deployment (schedule, parameters) and exit")
+    p.add_argument("--settle", type=float, default=None, metavar="S",
+                   help="a recording without its end (MCAP footer, rosbag2 metadata.yaml) changed in the last S "
+                        "seconds is still being written: left for the next run (default 120)")
     add_config_arguments(p, output_format=True)
     add_runner_arguments(p)
     p.set_defaults(func=run)
@@ -39,7 +42,8 @@ def run(args) -> int:
     serving = orchestrator(verbose=args.verbose)
 
     kwargs = dict(out_dir=args.out, config=config, cache_dir=args.cache, rerun=not args.no_rerun, name=args.name,
-                  task_runner=args.task_runner, dask_address=args.dask_address, workers=args.workers)
+                  task_runner=args.task_runner, dask_address=args.dask_address, workers=args.workers,
+                  settle=args.settle)
     if args.dry_run:
         dep = serving.build_deployment(args.folder, args.cron, **kwargs)
         print(json.dumps({"flow": "pt-batch", "deployment": dep.name, "cron": args.cron,
