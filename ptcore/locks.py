@@ -7,8 +7,10 @@ deletes the first's Rerun parts, both append to its manifest. The lock makes the
 
 The lock is the kernel's ``flock`` on an open file, so a holder that dies in any way (SIGKILL, the
 OOM killer, a lost machine on a local disk) releases it with its last file descriptor: nothing is
-ever left stuck. The lock file stays (deleting it would race with a waiter that has it open); it
-holds the holder's pid, host, command and start time, for the message only. A process that holds a
+ever left stuck. The file holds the holder's pid, host, command and start time, for the message
+only. A holder removes it on release (while still holding it; a waiter that then gets the lock of
+the removed file sees that it is no longer the file at that path and takes the new one), and
+removes the folders it made for it when the run left nothing in them: a refused run leaves nothing. A process that holds a
 folder's lock may take it again (re-entrant per process: the ``pt batch`` command and the flow it
 runs both take it).
 """
@@ -71,6 +73,7 @@ def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None,
     Yields the lock file's path.
     """
     folder = Path(folder)
+    made = [] if folder.is_dir() else [p for p in [folder, *folder.parents] if not p.exists()]
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_NAME
     key = str(path.resolve())
@@ -85,19 +88,24 @@ def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None,
             with _HELD_LOCK:
                 held[1] -= 1
         return
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
+    fd = -1
     try:
-        deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
         while True:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
+                if _same_file(fd, path):
+                    break
+                # its holder removed the file on release after we opened it: take the new one
             except BlockingIOError:
                 if deadline is not None and time.monotonic() >= deadline:
                     holder = lock_holder(folder)
                     waited = f"waited {timeout:g} s; " if timeout else ""
                     raise FolderLockedError(_describe(folder, holder, waited), holder) from None
                 time.sleep(poll)
+            os.close(fd)
+            fd = -1
         info = {"pid": os.getpid(), "host": socket.gethostname(),
                 "command": command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:3]).strip(),
                 "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -111,6 +119,18 @@ def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None,
             with _HELD_LOCK:
                 _HELD.pop(key, None)
             with contextlib.suppress(OSError):
-                os.ftruncate(fd, 0)  # no stale holder shown once released
+                os.unlink(path)  # while still held: a waiter that locks the unlinked file sees it and retries
+            for d in made:  # the folders made for the lock, when the run left nothing in them
+                with contextlib.suppress(OSError):
+                    d.rmdir()
     finally:
-        os.close(fd)  # closing the last descriptor releases the flock
+        if fd >= 0:
+            os.close(fd)  # closing the last descriptor releases the flock
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        a, b = os.fstat(fd), os.stat(path)
+    except OSError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)

@@ -74,8 +74,10 @@ def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite:
 
 def run_batch(args, demos, scenes, out: Path, title: str = "pt batch", overwrite: bool = False) -> dict:
     """Shared by ``pt batch`` and ``pt demo``: run the flow, print the table and where things are."""
+    from ptcore.io import OutputGuard
     from ptcore.locks import folder_lock
 
+    OutputGuard().check_folder(out, "-o")  # a file there, or no writable folder: said before the lock makes it
     with folder_lock(out, command=title):  # one writer per output folder; the flow takes it again
         return _run_batch_locked(args, demos, scenes, out, title, overwrite)
 
