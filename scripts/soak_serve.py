@@ -152,9 +152,19 @@ def main(argv=None) -> int:
                              start_new_session=True, cwd=REPO)
     wlog = root / "written.jsonl"
     w = multiprocessing.get_context("spawn").Process(target=writer, args=(str(watch), args.recordings,
-                                                                          args.minutes * 60, str(wlog)))
+                                                                          args.minutes * 60, str(wlog)), daemon=True)
     t_start = time.time()
     w.start()
+    try:
+        return _watch_and_check(args, root, serve, w, wlog, out, cache, t_start)
+    finally:
+        if w.is_alive():
+            w.kill()
+        if serve.poll() is None:
+            os.killpg(serve.pid, signal.SIGKILL)
+
+
+def _watch_and_check(args, root, serve, w, wlog, out, cache, t_start) -> int:
     samples, first_seen = [], {}
     summary = out / "summary.csv"
 

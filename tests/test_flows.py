@@ -33,6 +33,12 @@ NUMERIC = ["n_keypoints", "n_labels", "keypoint_rmse", "det_positive_fraction", 
            "position_std_mean", "position_std_max", "velocity_var_mean"]
 
 
+def _quiet_for_an_hour(path: Path) -> None:
+    """A file without its MCAP end that changed an hour ago: truncated (a fresh one is still being written)."""
+    t = time.time() - 3600
+    os.utime(path, (t, t))
+
+
 def _big_scene(k: int, n: int) -> Episode:
     rng = np.random.default_rng(200 + k)
     src = _big_source(n)
@@ -75,8 +81,9 @@ def test_batch_on_two_sample_episodes_then_served_from_the_cache(prefect_server,
     fits = pipeline.MapCache(cache).fit_count()
     assert fits == 2
 
-    # the second run is served from the cache: no fit, same numbers
-    again = batch([str(demo)], scenes, str(out), {}, str(cache), None, progress=False)
+    # the second run, redoing every pair (resume=False; by default it keeps them: the manifest), is served
+    # from the cache: no fit, same numbers
+    again = batch([str(demo)], scenes, str(out), {}, str(cache), None, progress=False, resume=False)
     assert pipeline.MapCache(cache).fit_count() == fits
     assert [r["cache_hit"] for r in again["rows"]] == [True, True]
     for a, b in zip(res["rows"], again["rows"]):
@@ -107,6 +114,7 @@ def test_a_corrupt_episode_is_reported_by_name_while_the_others_complete(prefect
     folder = demo.parent
     truncated = folder / "scene_truncated.mcap"
     truncated.write_bytes(scenes[1].read_bytes()[:300])
+    _quiet_for_an_hour(truncated)  # truncated, not still being written (that is left for the next run)
     odd = scene_episode(9)  # reads fine, fails in its task: keypoints that pair with nothing
     odd.keypoints[0] = Keypoints(ids=["q0", "q1", "q2"], points=np.ones((3, 3)), source="given")
     unpaired = write_episode(folder / "scene_unpaired.mcap", odd)
@@ -318,6 +326,7 @@ def test_a_batch_with_a_bad_episode_is_a_failed_flow_run_naming_it_with_the_tabl
     demo, scenes = write_dataset(tmp_path, 3)
     truncated = demo.parent / "scene_truncated.mcap"
     truncated.write_bytes(scenes[1].read_bytes()[:300])
+    _quiet_for_an_hour(truncated)
     out = tmp_path / "out"
     folder = str(demo.parent)
     code = main(["batch", folder, "-o", str(out), "--cache", str(tmp_path / "cache"), "--keypoints", "given"])

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -257,6 +259,7 @@ def test_plan_pairs_matches_tasks_and_reports_unreadable_files(tmp_path):
     demo_a, scenes_a = write_dataset(tmp_path, 2, task="alpha")
     demo_b, scenes_b = write_dataset(tmp_path, 1, task="beta")
     (tmp_path / "alpha" / "broken.mcap").write_bytes(b"\x89MCAP0\r\nnope")
+    os.utime(tmp_path / "alpha" / "broken.mcap", (time.time() - 3600,) * 2)  # truncated, not being written
     pairs, bad = pipeline.plan_pairs([tmp_path])
     assert sorted((p[0].parent.name, p[1].name) for p in pairs) == [("alpha", "scene_0.mcap"), ("alpha", "scene_1.mcap"),
                                                                     ("beta", "scene_0.mcap")]

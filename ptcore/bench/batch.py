@@ -107,7 +107,7 @@ def _prefect(batch, demo, out: Path, cache: Path, workers, runner="default") -> 
     pipeline.runner._INGEST_MEMO.clear()
     t0 = time.perf_counter()
     res = batch([str(demo)], None, str(out), {"keypoints": "given"}, str(cache), None, runner, None, workers,
-                progress=False)
+                progress=False, resume=False)
     dt = time.perf_counter() - t0
     if res["failed"]:
         raise ValueError(f"bench batch: {len(res['failed'])} pair(s) failed, e.g. {res['rows'][0].get('error')}")
@@ -318,7 +318,7 @@ def run_scaling(args, orch, data: Path) -> int:
                     with PeakMemory() as mem:
                         t0 = time.perf_counter()
                         res = orch.batch([str(demo)], None, str(out), config, str(cache), None, runner, None, workers,
-                                         progress=False)
+                                         progress=False, resume=False)
                         dt = time.perf_counter() - t0
                     if res["failed"]:
                         first = next(r for r in res["rows"] if r.get("status") != "ok")

@@ -101,7 +101,7 @@ def find_episodes(specs, role: str | None = None, profile=None) -> tuple[list[Pa
     raised. A glob that matches nothing and a path that does not exist are errors.
     """
     paths, skipped, incomplete = _find_episodes(specs, role, profile)
-    return paths, sorted(skipped + [(p, INCOMPLETE) for p in incomplete])
+    return paths, sorted(skipped + [(p, f"{p}: {INCOMPLETE}") for p in incomplete])
 
 
 def _find_episodes(specs, role=None, profile=None, settle: float = SETTLE_SECONDS):
@@ -156,7 +156,7 @@ def plan_pairs(demos, scenes=None, profile=None) -> tuple[list[tuple[Path, Path]
     ``profile``: the recording profile (its ``[episode]`` table says the role/task a file does not).
     """
     plan = plan_batch(demos, scenes, profile)
-    return plan.pairs, sorted(plan.unreadable + [(p, INCOMPLETE) for p in plan.incomplete])
+    return plan.pairs, sorted(plan.unreadable + [(p, f"{p}: {INCOMPLETE}") for p in plan.incomplete])
 
 
 def plan_batch(demos, scenes=None, profile=None, settle: float = SETTLE_SECONDS) -> BatchPlan:
