@@ -252,7 +252,7 @@ class ServerWatch:
             line = self.on_loss()
         except Exception as exc:  # noqa: BLE001 - the line is said whatever happened
             line = f"the Prefect server at {self.api_url} stopped answering ({type(exc).__name__}: {exc})"
-        print(f"pt batch: error: {line}", file=sys.stderr, flush=True)
+        print(f"\npt batch: error: {line}", file=sys.stderr, flush=True)  # Prefect's own last words end without one
         if self.exit_on_loss:
             sys.stdout.flush()
             os._exit(1)  # Prefect's engine would wait on the lost server for minutes

@@ -113,9 +113,10 @@ def inodes(out: Path) -> dict[str, int]:
     return {str(p.relative_to(out)): p.stat().st_ino for p in out.rglob("*.mcap") if not p.name.startswith(".")}
 
 
-def check_disk(out: Path, cache: Path | None, n_pairs: int) -> list[dict]:
+def check_disk(out: Path, cache: Path | None, n_pairs: int, allow_temps: bool = False) -> list[dict]:
     """Every pair once in summary.csv, each output a complete MCAP (read by the mcap library), every map
-    cache entry complete, no temporary file left. Returns the summary rows."""
+    cache entry complete, no temporary file left (``allow_temps``: a process killed mid-write may have left
+    hidden ones, which the next write of the same target removes). Returns the summary rows."""
     from mcap.reader import make_reader
 
     from ptcore.pipeline import read_summary
@@ -130,7 +131,7 @@ def check_disk(out: Path, cache: Path | None, n_pairs: int) -> list[dict]:
                 reader = make_reader(f)
                 assert reader.get_summary() is not None and sum(1 for _ in reader.iter_messages()) > 0
     temps = [p for p in out.rglob(".*") if p.name not in (".pt-lock", ".pt-batch", "manifest.jsonl")]
-    assert temps == [], temps
+    assert allow_temps or temps == [], temps
     if cache is not None and (cache / "maps").is_dir():
         for entry in (cache / "maps").iterdir():
             assert not entry.name.startswith("."), f"temporary cache entry left: {entry}"

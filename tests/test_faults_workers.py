@@ -289,10 +289,13 @@ def test_two_batches_into_one_folder_the_second_is_refused_and_the_first_is_whol
 
 
 def test_an_exception_that_round_trips_is_sent_as_it_was_and_others_keep_their_kind():
+    import pickle
+
     exc = FileNotFoundError(2, "No such file", "x.mcap")
     assert pool.portable_exception(exc) is exc
-    kept = pool.portable_exception(NeedsThreeArguments("a.mcap", "/t", "bad"))
-    assert type(kept) is ValueError and str(kept) == "a.mcap: /t: bad"
+    # as it was where it round trips (tblib, once Dask is imported, makes more of them do), else a ValueError
+    kept = pickle.loads(pickle.dumps(pool.portable_exception(NeedsThreeArguments("a.mcap", "/t", "bad"))))
+    assert isinstance(kept, ValueError) and str(kept) == "a.mcap: /t: bad"
     other = pool.portable_exception(HoldsALock())
     assert type(other) is pool.WorkerError and str(other) == "HoldsALock: cannot be pickled"
 

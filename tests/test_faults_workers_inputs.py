@@ -115,7 +115,8 @@ def test_a_prefect_server_stopped_mid_batch_leaves_a_summary_of_what_was_written
                                str(port)], env=env(PREFECT_HOME=str(tmp_path / "home"), PREFECT_API_URL=None),
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     data, out, cache, log = tmp_path / "data" / "synthetic", tmp_path / "out", tmp_path / "cache", tmp_path / "log"
-    slow_dataset(data, 8)
+    n = 10
+    slow_dataset(data, n, n_kp=500)  # pairs slow enough that some are not made when the loss is noticed
     cmd = pt("batch", data.parent, "-o", out, "--cache", cache, "--keypoints", "given", "--no-rerun", "--workers", "1")
     try:
         import urllib.request
@@ -144,16 +145,16 @@ def test_a_prefect_server_stopped_mid_batch_leaves_a_summary_of_what_was_written
     assert rc == 1, text[-3000:]
     lines = [line for line in text.splitlines() if line.startswith("pt batch: error: ")]
     assert len(lines) == 1 and f"the Prefect server at {url} stopped answering: " in lines[0], text[-3000:]
-    rows = check_disk(out, cache, 8)
+    rows = check_disk(out, cache, n, allow_temps=True)  # the workers were ended mid-pair
     ok = [r for r in rows if r["status"] == "ok"]
-    assert len(ok) >= 2 and f"{len(ok)} of 8 pair(s) written ({out / 'summary.csv'})" in lines[0]
+    assert len(ok) >= 2 and f"{len(ok)} of {n} pair(s) written ({out / 'summary.csv'})" in lines[0]
     assert all(Path(r["output"]).is_file() for r in ok)
     assert all("not run: the Prefect server stopped answering" in r["error"] for r in rows if r["status"] != "ok")
     assert stopped_after < 120
 
     again = subprocess.run(cmd, env=env(PREFECT_API_URL=prefect_server), capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
-    rows = check_disk(out, cache, 8)
+    rows = check_disk(out, cache, n)
     assert all(r["status"] == "ok" for r in rows)
     assert sum("kept" in r.get("notes", "") for r in rows) == len(ok)
 
