@@ -36,3 +36,32 @@ def make_episode(m: int = 41, with_camera: bool = True) -> Episode:
         point_clouds=[PointCloud(stamp=0.0, points=rng.uniform(-1, 1, (500, 3)))],
         keypoints=[Keypoints(ids=[0, 1, "c"], points=rng.normal(size=(3, 3)), source="apriltag", stamp=0.0)],
     )
+
+
+def rewrite_mcap(src, dst, topic: str, edit) -> None:
+    """Copy the MCAP file ``src`` to ``dst`` message by message (schemas, channels, metadata kept, CRCs
+    recomputed by the writer), with ``edit(k, payload) -> payload`` applied to the k-th message of ``topic``."""
+    import io
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    r, out = make_reader(io.BytesIO(Path(src).read_bytes())), io.BytesIO()
+    w = Writer(out)
+    w.start(profile="", library="test")
+    ids, sids, k = {}, {}, 0
+    for s, c, m in r.iter_messages():
+        if s.id not in sids:
+            sids[s.id] = w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+        if c.id not in ids:
+            ids[c.id] = w.register_channel(topic=c.topic, message_encoding=c.message_encoding, schema_id=sids[s.id])
+        payload = m.data
+        if c.topic == topic:
+            payload = edit(k, payload)
+            k += 1
+        w.add_message(channel_id=ids[c.id], log_time=m.log_time, publish_time=m.publish_time, data=payload)
+    for rec in r.iter_metadata():
+        w.add_metadata(rec.name, rec.metadata)
+    w.finish()
+    Path(dst).write_bytes(out.getvalue())

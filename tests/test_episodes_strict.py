@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from _episodes_common import make_episode
+from _episodes_common import make_episode, rewrite_mcap
 from ptcore.episodes import EpisodeError, read_episode, write_episode
 from ptcore.episodes.inspect import validate_file
 
@@ -138,29 +138,8 @@ def test_labels_missing_their_values_name_topic_and_index(tmp_path):
     path = write_episode(tmp_path / "ep.mcap", ep, compression="none")
     data = path.read_bytes()
     # same length edit: the 3rd twist message loses its "linear" key (renamed), the CRC is recomputed by rewriting
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
     out = tmp_path / "edited.mcap"
-    with open(path, "rb") as fi, open(out, "wb") as fo:
-        r = make_reader(fi)
-        w = Writer(fo)
-        w.start(profile="", library="test")
-        ids, sids, k = {}, {}, 0
-        for s, c, m in r.iter_messages():
-            if s.id not in sids:
-                sids[s.id] = w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-            if c.id not in ids:
-                ids[c.id] = w.register_channel(topic=c.topic, message_encoding=c.message_encoding, schema_id=sids[s.id])
-            payload = m.data
-            if c.topic == "/ee/twist":
-                if k == 2:
-                    payload = payload.replace(b'"linear"', b'"lineal"')
-                k += 1
-            w.add_message(channel_id=ids[c.id], log_time=m.log_time, publish_time=m.publish_time, data=payload)
-        for rec in r.iter_metadata():
-            w.add_metadata(rec.name, rec.metadata)
-        w.finish()
+    rewrite_mcap(path, out, "/ee/twist", lambda k, p: p.replace(b'"linear"', b'"lineal"') if k == 2 else p)
     assert len(data) > 0
     with pytest.raises(EpisodeError, match=r"/ee/twist: message 2 .*missing field linear"):
         read_episode(out)

@@ -18,6 +18,7 @@ import pytest
 
 from _faults_workers_common import (check_disk, env, inodes, kill_group, manifest_pairs, pt, slow_dataset, start,
                                     wait_for, worker_processes)
+from _episodes_common import rewrite_mcap
 from _flows_common import write_dataset
 from flows import pool
 from ptcore.locks import FolderLockedError, folder_lock, lock_holder
@@ -95,32 +96,15 @@ def test_every_worker_side_fault_fails_only_its_own_call(fresh_pools):
 
 def _nan_pose(path: Path, index: int = 3) -> None:
     """Rewrite an episode with one /ee/pose message's position made NaN (the writer refuses to write one)."""
-    import io
 
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
+    def edit(k, payload):
+        if k != index:
+            return payload
+        msg = json.loads(payload)
+        msg["pose"]["position"]["y"] = float("nan")
+        return json.dumps(msg).encode()
 
-    data, out = path.read_bytes(), io.BytesIO()
-    r, w = make_reader(io.BytesIO(data)), Writer(out)
-    w.start(profile="", library="test")
-    ids, sids, k = {}, {}, 0
-    for s, c, m in r.iter_messages():
-        if s.id not in sids:
-            sids[s.id] = w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-        if c.id not in ids:
-            ids[c.id] = w.register_channel(topic=c.topic, message_encoding=c.message_encoding, schema_id=sids[s.id])
-        payload = m.data
-        if c.topic == "/ee/pose":
-            if k == index:
-                msg = json.loads(payload)
-                msg["pose"]["position"]["y"] = float("nan")
-                payload = json.dumps(msg).encode()
-            k += 1
-        w.add_message(channel_id=ids[c.id], log_time=m.log_time, publish_time=m.publish_time, data=payload)
-    for rec in r.iter_metadata():
-        w.add_metadata(rec.name, rec.metadata)
-    w.finish()
-    path.write_bytes(out.getvalue())
+    rewrite_mcap(path, path, "/ee/pose", edit)
 
 
 @pytest.mark.slow
