@@ -8,12 +8,21 @@ Importing :mod:`flows.env` alone does not import Prefect (set the environment fi
 from __future__ import annotations
 
 _EXPORTS = {
-    "ingest_task": "flows.core", "stage_task": "flows.core", "PrefectHooks": "flows.core",
-    "generalize_pair": "flows.core", "ingest_flow": "flows.core",
-    "fit_map_flow": "flows.core", "generalize": "flows.core",
-    "batch": "flows.batch", "batch_pairs": "flows.batch", "make_task_runner": "flows.batch",
-    "run_batch": "flows.batch", "probe_dask_address": "flows.batch", "BatchFailed": "flows.report",
-    "build_deployment": "flows.serve", "serve": "flows.serve",
+    "ingest_task": "flows.core",
+    "stage_task": "flows.core",
+    "PrefectHooks": "flows.core",
+    "generalize_pair": "flows.core",
+    "ingest_flow": "flows.core",
+    "fit_map_flow": "flows.core",
+    "generalize": "flows.core",
+    "batch": "flows.batch",
+    "batch_pairs": "flows.batch",
+    "make_task_runner": "flows.batch",
+    "run_batch": "flows.batch",
+    "probe_dask_address": "flows.batch",
+    "BatchFailed": "flows.report",
+    "build_deployment": "flows.serve",
+    "serve": "flows.serve",
 }
 
 __all__ = sorted(_EXPORTS)

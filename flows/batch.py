@@ -61,7 +61,7 @@ def probe_dask_address(address: str, timeout: float = 3.0, what: str = "--dask-a
     try:
         with socket.create_connection((host, port), timeout=timeout):
             pass
-    except socket.timeout:
+    except TimeoutError:
         raise ValueError(f"{what}: no Dask scheduler answers at {address} (no answer within {timeout:g} s)") from None
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
@@ -91,8 +91,12 @@ def _workers_share_this_server():
         yield
 
 
-def make_task_runner(kind: str = "default", dask_address: str | None = None, workers: int | None = None,
-                     dask_cluster_kwargs: dict | None = None):
+def make_task_runner(
+    kind: str = "default",
+    dask_address: str | None = None,
+    workers: int | None = None,
+    dask_cluster_kwargs: dict | None = None,
+):
     """The task runner of the pairs.
 
     ``default``: a pool of ``workers`` threads (default: one per core) whose tasks hand each pair
@@ -145,8 +149,10 @@ def short_dask_message_logs(length: int | None = None):
 def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
     stream = stream or sys.stdout
     if row.get("status") == "ok":
-        what = (f"rmse {row['keypoint_rmse']:.2g} m, det J>0 {row['det_positive_fraction']:.0%}, "
-                f"std max {row['position_std_max']:.2g} m" + (" (cached map)" if row.get("cache_hit") else ""))
+        what = (
+            f"rmse {row['keypoint_rmse']:.2g} m, det J>0 {row['det_positive_fraction']:.0%}, "
+            f"std max {row['position_std_max']:.2g} m" + (" (cached map)" if row.get("cache_hit") else "")
+        )
         if "replay_success" in row:
             what += f", replay {'success' if row['replay_success'] else 'FAIL'}"
     else:
@@ -155,10 +161,17 @@ def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
 
 
 @flow(name="pt-batch-pairs")
-def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | None = ".pt-cache",
-                rerun: dict | None = None, use_cache: bool = True, progress: bool = True,
-                pool_workers: int | None = None, max_in_flight: int | None = None,
-                out_dir: str | None = None) -> list[dict]:
+def batch_pairs(
+    items: list[dict],
+    config: dict | None = None,
+    cache_dir: str | None = ".pt-cache",
+    rerun: dict | None = None,
+    use_cache: bool = True,
+    progress: bool = True,
+    pool_workers: int | None = None,
+    max_in_flight: int | None = None,
+    out_dir: str | None = None,
+) -> list[dict]:
     """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``, ``key``) as a concurrent task
     (task run ``generalize <pair>``; its stages in the worker processes when ``pool_workers``), at
     most ``max_in_flight`` submitted at a time (None: all at once); every finished pair is logged,
@@ -179,8 +192,18 @@ def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | 
             if manifest is not None and it.get("key") and it.get("output"):
                 manifest.intend(it["output"], it["key"])
             fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
-                it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache,
-                pool_workers, it.get("key"), out_dir)
+                it["demo"],
+                it["scene"],
+                it["output"],
+                config,
+                cache_dir,
+                rerun,
+                it.get("rerun_part"),
+                use_cache,
+                pool_workers,
+                it.get("key"),
+                out_dir,
+            )
             in_flight[fut] = it
 
     for _ in range(window):
@@ -201,8 +224,9 @@ def batch_pairs(items: list[dict], config: dict | None = None, cache_dir: str | 
             except OSError as exc:  # the output stands; a rerun redoes it
                 logger.warning("%s: not recorded in %s (%s)", it["name"], manifest.path, exc)
         rows.append(row)
-        (logger.info if row.get("status") == "ok" else logger.error)("[%d/%d] %s", len(rows), len(items),
-                                                                      report.pair_line(row))
+        (logger.info if row.get("status") == "ok" else logger.error)(
+            "[%d/%d] %s", len(rows), len(items), report.pair_line(row)
+        )
         if progress:
             _progress(len(rows), len(items), row, t0)
     return rows
@@ -316,18 +340,34 @@ def _summary_artifact(rows: list[dict], title: str, summary, rrd, logger) -> Non
     from prefect.artifacts import create_markdown_artifact
 
     try:
-        create_markdown_artifact(report.summary_markdown(rows, title, summary, rrd), key=report.ARTIFACT_KEY,
-                                 description=f"{title}: the summary table")
+        create_markdown_artifact(
+            report.summary_markdown(rows, title, summary, rrd),
+            key=report.ARTIFACT_KEY,
+            description=f"{title}: the summary table",
+        )
     except Exception as exc:
         logger.warning("could not create the summary artifact: %s", exc)
 
 
 @flow(name="pt-batch", flow_run_name=_flow_run_title)
-def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out/batch", config: dict | None = None,
-          cache_dir: str | None = ".pt-cache", rerun: dict | None = None, task_runner: str = "default",
-          dask_address: str | None = None, workers: int | None = None, dask_cluster_kwargs: dict | None = None,
-          use_cache: bool = True, progress: bool = True, pairs: list[list[str]] | None = None,
-          resume: bool = True, lock_timeout: float | None = 0.0, settle: float | None = None) -> dict:
+def batch(
+    demos: list[str],
+    scenes: list[str] | None = None,
+    out_dir: str = "out/batch",
+    config: dict | None = None,
+    cache_dir: str | None = ".pt-cache",
+    rerun: dict | None = None,
+    task_runner: str = "default",
+    dask_address: str | None = None,
+    workers: int | None = None,
+    dask_cluster_kwargs: dict | None = None,
+    use_cache: bool = True,
+    progress: bool = True,
+    pairs: list[list[str]] | None = None,
+    resume: bool = True,
+    lock_timeout: float | None = 0.0,
+    settle: float | None = None,
+) -> dict:
     """Every demonstration x every scene episode (same task) -> transported MCAPs, summary.csv, run.rrd.
 
     demos: demonstration files or folders (searched recursively); scenes: files, folders or globs
@@ -348,17 +388,33 @@ def batch(demos: list[str], scenes: list[str] | None = None, out_dir: str = "out
     taken for truncated rather than still being written (default
     :data:`ptcore.pipeline.batch.SETTLE_SECONDS`); recordings still being written are left for the next run.
     """
-    from ptcore.locks import folder_lock
-
     from prefect.settings import PREFECT_API_URL
+
+    from ptcore.locks import folder_lock
 
     out = Path(out_dir).resolve()
     running: dict = {}  # the planned items and the manifest, once known: what a lost server leaves written
     api_url = PREFECT_API_URL.value()
     watch = ServerWatch(api_url, lambda: _written_so_far(running, out, api_url), os.environ.get(SERVER_LOST_ENV) == "1")
     with folder_lock(out, timeout=lock_timeout, command=f"the pt-batch flow ({_title(demos)})"), watch:
-        return _batch(demos, scenes, out, config, cache_dir, rerun, task_runner, dask_address, workers,
-                      dask_cluster_kwargs, use_cache, progress, pairs, resume, settle, running)
+        return _batch(
+            demos,
+            scenes,
+            out,
+            config,
+            cache_dir,
+            rerun,
+            task_runner,
+            dask_address,
+            workers,
+            dask_cluster_kwargs,
+            use_cache,
+            progress,
+            pairs,
+            resume,
+            settle,
+            running,
+        )
 
 
 def _written_so_far(running: dict, out: Path, api_url: str) -> str:
@@ -379,8 +435,9 @@ def _written_so_far(running: dict, out: Path, api_url: str) -> str:
     path = pipeline.write_summary(rows, out / "summary.csv")
     manifest.record(path, BATCH_FILE_KEY, {})
     ok = sum(r.get("status") == "ok" for r in rows)
-    rest = ("run the batch again to finish the rest from the cache" if ok < len(rows)
-            else "its flow run could not be ended")
+    rest = (
+        "run the batch again to finish the rest from the cache" if ok < len(rows) else "its flow run could not be ended"
+    )
     return f"the Prefect server at {api_url} stopped answering: {ok} of {len(rows)} pair(s) written ({path}); {rest}"
 
 
@@ -399,8 +456,24 @@ def _input_keys(items: list[dict]) -> None:
         it["inputs"] = [seen[it["demo"]], seen[it["scene"]]]
 
 
-def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask_address, workers, dask_cluster_kwargs,
-           use_cache, progress, pairs, resume, settle, running: dict) -> dict:
+def _batch(
+    demos,
+    scenes,
+    out: Path,
+    config,
+    cache_dir,
+    rerun,
+    task_runner,
+    dask_address,
+    workers,
+    dask_cluster_kwargs,
+    use_cache,
+    progress,
+    pairs,
+    resume,
+    settle,
+    running: dict,
+) -> dict:
     from ptcore.pipeline.manifest import BATCH_FILE_KEY, BatchManifest, pair_key
 
     logger = get_run_logger()
@@ -415,8 +488,9 @@ def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask
     else:
         from ptcore.pipeline.batch import SETTLE_SECONDS, plan_batch
 
-        plan = plan_batch(demos, scenes, profile=(config or {}).get("profile"),
-                          settle=SETTLE_SECONDS if settle is None else settle)
+        plan = plan_batch(
+            demos, scenes, profile=(config or {}).get("profile"), settle=SETTLE_SECONDS if settle is None else settle
+        )
         pairs, unreadable, incomplete = plan.pairs, plan.unreadable, plan.incomplete
     title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
     _rename_flow_run(title, logger)
@@ -443,8 +517,11 @@ def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask
         runner_text = f"{n} thread{'s' if n != 1 else ''}"
     logger.info("%s on %s%s", title, runner_text, f", {len(unreadable)} file(s) skipped" if unreadable else "")
     if progress:
-        print(f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner ({runner_text})"
-              + (f", {len(unreadable)} file(s) skipped" if unreadable else ""), flush=True)
+        print(
+            f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner ({runner_text})"
+            + (f", {len(unreadable)} file(s) skipped" if unreadable else ""),
+            flush=True,
+        )
         for path, err in unreadable:
             print(f"  skipped {path}: {err}", flush=True)
         for path in incomplete:
@@ -477,9 +554,15 @@ def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask
     items = []
     for k, (d, s) in enumerate(pairs):
         name = pipeline.pair_name(d, s)
-        items.append({"name": name, "demo": str(Path(d).resolve()), "scene": str(Path(s).resolve()),
-                      "output": str(pipeline.output_path(out, d, s, (config or {}).get("output_format", "mcap"))),
-                      "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None})
+        items.append(
+            {
+                "name": name,
+                "demo": str(Path(d).resolve()),
+                "scene": str(Path(s).resolve()),
+                "output": str(pipeline.output_path(out, d, s, (config or {}).get("output_format", "mcap"))),
+                "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None,
+            }
+        )
     manifest = BatchManifest(out)
     _input_keys(items)
     for it in items:
@@ -503,7 +586,8 @@ def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask
         logs = short_dask_message_logs() if kind == "dask" else contextlib.nullcontext()
         with _workers_share_this_server(), logs:
             rows += batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
-                todo, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight, str(out))
+                todo, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight, str(out)
+            )
     for path, err in unreadable:
         rows.append(pipeline.failure_row(Path(path).stem, None, path, err))
     order = {it["name"]: k for k, it in enumerate(items)}
@@ -525,9 +609,15 @@ def _batch(demos, scenes, out: Path, config, cache_dir, rerun, task_runner, dask
     failed = [r["pair"] for r in rows if r.get("status") != "ok"]
     _summary_artifact(rows, title, summary, rrd, logger)
     manifest.compact()
-    result = {"summary": str(summary), "rows": rows, "outputs": [r["output"] for r in rows if r.get("output")],
-              "rerun": rrd, "failed": failed, "kept": sum(KEPT_NOTE in str(r.get("notes", "")) for r in rows),
-              "incomplete": [str(p) for p in incomplete]}
+    result = {
+        "summary": str(summary),
+        "rows": rows,
+        "outputs": [r["output"] for r in rows if r.get("output")],
+        "rerun": rrd,
+        "failed": failed,
+        "kept": sum(KEPT_NOTE in str(r.get("notes", "")) for r in rows),
+        "incomplete": [str(p) for p in incomplete],
+    }
     if failed:
         message = report.failure_message(failed, len(rows))
         logger.error(message)
@@ -552,5 +642,14 @@ DASK_MESSAGE_LOG_LENGTH = 10  # entries per Dask developer log (debugging only) 
 _IN_FLIGHT_PER_WORKER = 4
 _IN_FLIGHT_REMOTE = 256  # a scheduler address: its worker count is not known here
 
-_TABLE_COLUMNS = ["pair", "status", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
-                  "velocity_var_mean", "cache_hit", "replay_success"]
+_TABLE_COLUMNS = [
+    "pair",
+    "status",
+    "n_keypoints",
+    "keypoint_rmse",
+    "det_positive_fraction",
+    "position_std_max",
+    "velocity_var_mean",
+    "cache_hit",
+    "replay_success",
+]

@@ -81,7 +81,7 @@ def _snapshot(paths) -> list:
     shot = []
     for p in paths:
         p = Path(p)
-        for f in ([p] if not p.is_dir() else sorted(x for x in p.rglob("*") if x.is_file())):
+        for f in [p] if not p.is_dir() else sorted(x for x in p.rglob("*") if x.is_file()):
             try:
                 st = f.stat()
                 shot.append((str(f), st.st_size, st.st_mtime_ns, st.st_ino))
@@ -91,9 +91,19 @@ def _snapshot(paths) -> list:
 
 
 @task(name="generalize-pair", retries=1, retry_condition_fn=_transient, **_TASK)
-def generalize_pair(demo: str, scene: str, output: str | None, config: dict, cache_dir: str | None,
-                    rerun: dict | None = None, rerun_part: str | None = None, use_cache: bool = True,
-                    pool_workers: int | None = None, key: str | None = None, out_dir: str | None = None) -> dict:
+def generalize_pair(
+    demo: str,
+    scene: str,
+    output: str | None,
+    config: dict,
+    cache_dir: str | None,
+    rerun: dict | None = None,
+    rerun_part: str | None = None,
+    use_cache: bool = True,
+    pool_workers: int | None = None,
+    key: str | None = None,
+    out_dir: str | None = None,
+) -> dict:
     """One batch item (all stages in one task, so a pair is the unit of concurrency): its summary row,
     also logged to the task run (metrics, map and replay cache hits). ``pool_workers``: run the
     stages in the pool of that many worker processes (:mod:`flows.pool`), else in this thread.
@@ -122,7 +132,7 @@ def generalize_pair(demo: str, scene: str, output: str | None, config: dict, cac
             row = pipeline.run_pair(*args)
     finally:
         after = _snapshot([demo, scene])
-        changed = [f for (f, *a), (_, *b) in zip(before, after) if a != b]
+        changed = [f for (f, *a), (_, *b) in zip(before, after, strict=False) if a != b]
         if len(after) != len(before):
             changed = changed or [scene]
         if changed:
@@ -130,8 +140,9 @@ def generalize_pair(demo: str, scene: str, output: str | None, config: dict, cac
                 import shutil
 
                 shutil.rmtree(output) if Path(output).is_dir() else Path(output).unlink()
-            raise InputChangedError(f"{changed[0]}: changed while it was read (still being written?); "
-                                    "not used: the next run takes it up")
+            raise InputChangedError(
+                f"{changed[0]}: changed while it was read (still being written?); not used: the next run takes it up"
+            )
     get_run_logger().info(pair_line(row))
     return row
 
@@ -140,8 +151,14 @@ def generalize_pair(demo: str, scene: str, output: str | None, config: dict, cac
 def ingest_flow(path: str, keypoints: str = "auto", options: dict | None = None) -> dict:
     """Ingest one episode; returns its keypoints as JSON (+ role, task, label count)."""
     ing = ingest_task(path, keypoints, options)
-    return {"path": str(path), "role": ing.episode.role, "task": ing.episode.task, "method": ing.method,
-            "n_labels": len(ing.episode), "keypoints": ing.keypoints.to_json()}
+    return {
+        "path": str(path),
+        "role": ing.episode.role,
+        "task": ing.episode.task,
+        "method": ing.method,
+        "n_labels": len(ing.episode),
+        "keypoints": ing.keypoints.to_json(),
+    }
 
 
 @flow(name="pt-fit-map", flow_run_name=_pair_run_name("fit-map"))
@@ -152,13 +169,24 @@ def fit_map_flow(demo: str, scene: str, config: dict | None = None, cache_dir: s
     name = pipeline.pair_name(demo, scene)
     res = pipeline.run(pipeline.PairSpec(str(demo), str(scene), None, cfg, cache), PrefectHooks(name))
     key = res.transported.metadata["transport"]["cache_key"]
-    return {"cache_key": key, "cache_hit": res.metrics["cache_hit"], "map": cache.map_path(key),
-            "keypoint_rmse": res.map.keypoint_rmse}
+    return {
+        "cache_key": key,
+        "cache_hit": res.metrics["cache_hit"],
+        "map": cache.map_path(key),
+        "keypoint_rmse": res.map.keypoint_rmse,
+    }
 
 
 @flow(name="pt-generalize", flow_run_name=_pair_run_name("generalize"))
-def generalize(demo: str, scene: str, output: str | None = None, config: dict | None = None,
-               cache_dir: str | None = ".pt-cache", rerun: dict | None = None, use_cache: bool = True) -> dict:
+def generalize(
+    demo: str,
+    scene: str,
+    output: str | None = None,
+    config: dict | None = None,
+    cache_dir: str | None = ".pt-cache",
+    rerun: dict | None = None,
+    use_cache: bool = True,
+) -> dict:
     """Demonstration + scene -> transported MCAP (+ replay) -> metrics: :func:`ptcore.pipeline.run`, one
     task run per stage. ``rerun``: a :class:`ptcore.viz.rerun_log.RerunSink` dict; every stage is logged as it ends."""
     name = pipeline.pair_name(demo, scene)
@@ -168,8 +196,10 @@ def generalize(demo: str, scene: str, output: str | None = None, config: dict | 
     if rr_hooks is not None:
         hooks.append(rr_hooks)
     try:
-        res = pipeline.run(pipeline.PairSpec(str(demo), str(scene), None if output is None else str(output), config,
-                                             cache, use_cache), hooks)
+        res = pipeline.run(
+            pipeline.PairSpec(str(demo), str(scene), None if output is None else str(output), config, cache, use_cache),
+            hooks,
+        )
     finally:
         if rr_hooks is not None:
             rr_hooks.close()
@@ -183,9 +213,19 @@ def generalize(demo: str, scene: str, output: str | None = None, config: dict | 
 
 
 @flow(name="pt-generalize-library")
-def generalize_library(demos: list[str], scene: str, output: str | None = None, config: dict | None = None,
-                       cache_dir: str | None = ".pt-cache", rerun: dict | None = None, use_cache: bool = True,
-                       select: str = "best", top_k: int = 3, fuse_k: int = 3, workers: int | None = None) -> dict:
+def generalize_library(
+    demos: list[str],
+    scene: str,
+    output: str | None = None,
+    config: dict | None = None,
+    cache_dir: str | None = ".pt-cache",
+    rerun: dict | None = None,
+    use_cache: bool = True,
+    select: str = "best",
+    top_k: int = 3,
+    fuse_k: int = 3,
+    workers: int | None = None,
+) -> dict:
     """A library of demonstrations + one scene: :func:`ptcore.pipeline.generalize_library`, one task run
     per stage (every source's pair and fit, through the map cache; then the chosen pair's or the
     fusion's stages). The top-k fits are task runs at once, each fitting in the worker pool of ``pt
@@ -206,9 +246,19 @@ def generalize_library(demos: list[str], scene: str, output: str | None = None, 
     if rr_hooks is not None:
         hooks.append(rr_hooks)
     try:
-        res = pipeline.generalize_library([str(d) for d in demos], str(scene), None if output is None else str(output),
-                                          config, cache, select=select, top_k=top_k, fuse_k=fuse_k,
-                                          use_cache=use_cache, hooks=hooks, executor=executor)
+        res = pipeline.generalize_library(
+            [str(d) for d in demos],
+            str(scene),
+            None if output is None else str(output),
+            config,
+            cache,
+            select=select,
+            top_k=top_k,
+            fuse_k=fuse_k,
+            use_cache=use_cache,
+            hooks=hooks,
+            executor=executor,
+        )
     finally:
         if rr_hooks is not None:
             rr_hooks.close()
@@ -227,8 +277,14 @@ def _select_run_name() -> str:
 
 
 @flow(name="pt-select-pairs", flow_run_name=_select_run_name)
-def select_pairs_flow(pairs: list[list[str]], config: dict | None = None, cache_dir: str | None = ".pt-cache",
-                      use_cache: bool = True, top_k: int = 3, workers: int | None = None) -> tuple[list[list[str]], dict]:
+def select_pairs_flow(
+    pairs: list[list[str]],
+    config: dict | None = None,
+    cache_dir: str | None = ".pt-cache",
+    use_cache: bool = True,
+    top_k: int = 3,
+    workers: int | None = None,
+) -> tuple[list[list[str]], dict]:
     """``pt batch --select best``: :func:`ptcore.pipeline.library.select_pairs`, every source's pair and
     fit stage a task run (the top-k fits of a scene at once, in the worker pool of ``pt batch``:
     ``workers`` processes, default one per core). -> (pairs kept, {scene: ranking JSON})."""
@@ -243,8 +299,9 @@ def select_pairs_flow(pairs: list[list[str]], config: dict | None = None, cache_
         from flows.pool import PoolExecutor
 
         executor = PoolExecutor(n)
-    kept, rankings = select_pairs([(d, s) for d, s in pairs], config, cache, use_cache, top_k, executor=executor,
-                                  hooks=PrefectHooks("library"))
+    kept, rankings = select_pairs(
+        [(d, s) for d, s in pairs], config, cache, use_cache, top_k, executor=executor, hooks=PrefectHooks("library")
+    )
     for scene, r in rankings.items():
         if "error" not in r:
             get_run_logger().info("%s: %s (%s)", scene, r["candidates"][0]["name"], r["candidates"][0]["reason"])

@@ -40,21 +40,39 @@ def attempt_task(job: dict, pool_workers: int | None = None) -> dict:
 def stats_markdown(stats: dict, title: str) -> str:
     """The statistics as the artifact shows them (MimicGen's numbers first)."""
     r = stats["run"]
-    rows = [("attempts", stats["attempts"]), ("gated", stats["gated"]), ("rejected (keypoints)", stats["rejected"]),
-            ("simulated", stats["simulated"]), ("successes", stats["successes"]), ("failures", stats["failures"]),
-            ("success rate", f"{stats['success_rate']:.1%}"),
-            ("success rate of the simulated", f"{stats['success_rate_simulated']:.1%}"),
-            ("this run: wall s", f"{r['wall_s']:.1f}"), ("this run: validated episodes / hour", f"{r['episodes_per_hour']:.0f}"),
-            ("seed", stats["seed"])]
+    rows = [
+        ("attempts", stats["attempts"]),
+        ("gated", stats["gated"]),
+        ("rejected (keypoints)", stats["rejected"]),
+        ("simulated", stats["simulated"]),
+        ("successes", stats["successes"]),
+        ("failures", stats["failures"]),
+        ("success rate", f"{stats['success_rate']:.1%}"),
+        ("success rate of the simulated", f"{stats['success_rate_simulated']:.1%}"),
+        ("this run: wall s", f"{r['wall_s']:.1f}"),
+        ("this run: validated episodes / hour", f"{r['episodes_per_hour']:.0f}"),
+        ("seed", stats["seed"]),
+    ]
     lines = [f"# {title}", "", "| | |", "|---|---|", *[f"| {k} | {v} |" for k, v in rows], ""]
     if stats["failure_reasons"]:
-        lines += ["## Failure reasons", "", "| reason | count |", "|---|---|",
-                  *[f"| {k} | {v} |" for k, v in stats["failure_reasons"].items()], ""]
+        lines += [
+            "## Failure reasons",
+            "",
+            "| reason | count |",
+            "|---|---|",
+            *[f"| {k} | {v} |" for k, v in stats["failure_reasons"].items()],
+            "",
+        ]
     ev = stats.get("gate_evaluation")
     if ev:
-        lines += ["## Gate", "", f"{ev['note']}: would reject {ev['would_reject_success']} success(es) and "
-                  f"{ev['would_reject_failure']} failure(s); would let through {ev['would_pass_success']} success(es) "
-                  f"and {ev['would_pass_failure']} failure(s).", ""]
+        lines += [
+            "## Gate",
+            "",
+            f"{ev['note']}: would reject {ev['would_reject_success']} success(es) and "
+            f"{ev['would_reject_failure']} failure(s); would let through {ev['would_pass_success']} success(es) "
+            f"and {ev['would_pass_failure']} failure(s).",
+            "",
+        ]
     lines += [f"statistics: `{stats['stats_path']}`"]
     if stats.get("rerun"):
         lines += [f"recording: [{stats['rerun']}](file://{stats['rerun']}) (`pt view {stats['rerun']}`)"]
@@ -85,8 +103,9 @@ def generate(spec: dict, pool_workers: int | None = None, in_flight: int = 4, pr
         def submit():
             job = next(todo, None)
             if job is not None:
-                fut = attempt_task.with_options(task_run_name=f"attempt {job['index']} seed {job['scene_seed']}").submit(
-                    job, pool_workers)
+                fut = attempt_task.with_options(
+                    task_run_name=f"attempt {job['index']} seed {job['scene_seed']}"
+                ).submit(job, pool_workers)
                 running[fut] = job
 
         for _ in range(in_flight):
@@ -98,8 +117,15 @@ def generate(spec: dict, pool_workers: int | None = None, in_flight: int = 4, pr
             yield fut.result()
 
     def log(k, n, o, elapsed):
-        logger.info("[%d/%d] episode %s seed %s: %s%s", k, n, o["index"], o["scene_seed"], o["status"],
-                    f" ({o['reason']})" if o.get("reason") else "")
+        logger.info(
+            "[%d/%d] episode %s seed %s: %s%s",
+            k,
+            n,
+            o["index"],
+            o["scene_seed"],
+            o["status"],
+            f" ({o['reason']})" if o.get("reason") else "",
+        )
         if progress:
             from ptcore.commands.generate import progress_line
 
@@ -116,8 +142,12 @@ def generate(spec: dict, pool_workers: int | None = None, in_flight: int = 4, pr
     p = gen.plan(s)
     _rename_flow_run(f"{title} ({len(p.todo)} to do)", logger)
     stats = gen.generate(s, map_fn=map_fn, progress=log, artifact=artifact)
-    logger.info("%d successes of %d attempts; %.0f validated episodes/hour", stats["successes"], stats["attempts"],
-                stats["episodes_per_hour"])
+    logger.info(
+        "%d successes of %d attempts; %.0f validated episodes/hour",
+        stats["successes"],
+        stats["attempts"],
+        stats["episodes_per_hour"],
+    )
     return stats
 
 

@@ -31,8 +31,19 @@ class PrefectOrchestrator:
 
         return select_pairs_flow(*args, **kwargs)
 
-    def batch(self, demos, scenes=None, out_dir="out/batch", config=None, cache_dir=".pt-cache", rerun=None,
-              task_runner="default", dask_address=None, *args, **kwargs) -> dict:
+    def batch(
+        self,
+        demos,
+        scenes=None,
+        out_dir="out/batch",
+        config=None,
+        cache_dir=".pt-cache",
+        rerun=None,
+        task_runner="default",
+        dask_address=None,
+        *args,
+        **kwargs,
+    ) -> dict:
         """The ``pt-batch`` flow; its dict also when pairs failed (the flow run is ``Failed``, the CLI exits 1).
 
         A Dask scheduler address (``dask_address``, or ``$DASK_SCHEDULER_ADDRESS`` with the default

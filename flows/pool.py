@@ -34,10 +34,18 @@ import time
 from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 
-__all__ = ["PoolExecutor", "WorkerPool", "WorkerDied", "WorkerError", "run_in_pool", "get_pool", "shutdown",
-           "BrokenProcessPool"]
+__all__ = [
+    "PoolExecutor",
+    "WorkerPool",
+    "WorkerDied",
+    "WorkerError",
+    "run_in_pool",
+    "get_pool",
+    "shutdown",
+    "BrokenProcessPool",
+]
 
-_POOLS: dict[int, "WorkerPool"] = {}
+_POOLS: dict[int, WorkerPool] = {}
 _LOCK = threading.Lock()
 
 
@@ -108,8 +116,12 @@ def _worker_main(conn, initializer) -> None:
         try:
             conn.send(reply)
         except Exception as exc:  # noqa: BLE001 - a result that does not pickle
-            conn.send(("error", WorkerError(f"the result of {_name(fn)} could not be sent back "
-                                            f"({type(exc).__name__}: {exc})")))
+            conn.send(
+                (
+                    "error",
+                    WorkerError(f"the result of {_name(fn)} could not be sent back ({type(exc).__name__}: {exc})"),
+                )
+            )
 
 
 def _name(fn) -> str:
@@ -148,8 +160,9 @@ class WorkerPool:
         self._closed = False
         self._procs: list = []
         self._ctx = multiprocessing.get_context("spawn")
-        self._threads = [threading.Thread(target=self._serve, name=f"pt-pool-{k}", daemon=True)
-                         for k in range(self.workers)]
+        self._threads = [
+            threading.Thread(target=self._serve, name=f"pt-pool-{k}", daemon=True) for k in range(self.workers)
+        ]
         for t in self._threads:
             t.start()
 
@@ -204,8 +217,9 @@ class WorkerPool:
                 job.future.set_exception(exc)
                 continue
             except (OSError, EOFError):  # the worker died before it took the call
-                job.future.set_exception(WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) "
-                                                    f"before it ran {_name(job.fn)}"))
+                job.future.set_exception(
+                    WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) before it ran {_name(job.fn)}")
+                )
                 continue
             self._wait(job, proc, conn)
             if not proc.is_alive():
@@ -224,20 +238,23 @@ class WorkerPool:
                     status, value = conn.recv()
                 except (EOFError, OSError):
                     proc.join(timeout=5)
-                    job.future.set_exception(WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) "
-                                                        f"while running {_name(job.fn)}"))
+                    job.future.set_exception(
+                        WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) while running {_name(job.fn)}")
+                    )
                     return
                 except Exception as exc:  # noqa: BLE001 - a value that does not unpickle here
-                    job.future.set_exception(WorkerError(f"the result of {_name(job.fn)} could not be read "
-                                                         f"({type(exc).__name__}: {exc})"))
+                    job.future.set_exception(
+                        WorkerError(f"the result of {_name(job.fn)} could not be read ({type(exc).__name__}: {exc})")
+                    )
                     return
                 (job.future.set_result if status == "ok" else job.future.set_exception)(value)
                 return
             if not proc.is_alive():
                 if conn.poll(0):  # it answered, then exited
                     continue
-                job.future.set_exception(WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) "
-                                                    f"while running {_name(job.fn)}"))
+                job.future.set_exception(
+                    WorkerDied(f"worker process {proc.pid} died ({_death(proc)}) while running {_name(job.fn)}")
+                )
                 return
 
     def shutdown(self, wait: bool = True, cancel_futures: bool = True) -> None:

@@ -9,8 +9,20 @@ import math
 from pathlib import Path
 
 ARTIFACT_KEY = "pt-batch-summary"
-ARTIFACT_COLUMNS = ["pair", "status", "keypoints", "n_keypoints", "keypoint_rmse", "det_positive_fraction",
-                    "position_std_max", "cache_hit", "replay_success", "replay_cache_hit", "seconds", "error"]
+ARTIFACT_COLUMNS = [
+    "pair",
+    "status",
+    "keypoints",
+    "n_keypoints",
+    "keypoint_rmse",
+    "det_positive_fraction",
+    "position_std_max",
+    "cache_hit",
+    "replay_success",
+    "replay_cache_hit",
+    "seconds",
+    "error",
+]
 _NAMED = 20  # failed pairs named in a state message (the artifact and the summary hold all of them)
 
 
@@ -38,13 +50,19 @@ def pair_line(row: dict) -> str:
     """One log line for a finished pair: its status, the transport metrics, both cache hits, the replay."""
     if row.get("status") != "ok":
         return f"{row['pair']}: FAILED: {row.get('error', '')}"
-    parts = [f"{row['pair']}: ok", f"{row.get('keypoints')} x{row.get('n_keypoints')}",
-             f"rmse {_num(row.get('keypoint_rmse'))} m", f"det J>0 {_pct(row.get('det_positive_fraction'))}",
-             f"std max {_num(row.get('position_std_max'))} m",
-             "map cache hit" if row.get("cache_hit") else f"map fitted in {_num(row.get('fit_seconds'))} s"]
+    parts = [
+        f"{row['pair']}: ok",
+        f"{row.get('keypoints')} x{row.get('n_keypoints')}",
+        f"rmse {_num(row.get('keypoint_rmse'))} m",
+        f"det J>0 {_pct(row.get('det_positive_fraction'))}",
+        f"std max {_num(row.get('position_std_max'))} m",
+        "map cache hit" if row.get("cache_hit") else f"map fitted in {_num(row.get('fit_seconds'))} s",
+    ]
     if "replay_success" in row:
-        parts.append(f"replay {'success' if row['replay_success'] else 'FAIL'}"
-                     + (" (cache hit)" if row.get("replay_cache_hit") else ""))
+        parts.append(
+            f"replay {'success' if row['replay_success'] else 'FAIL'}"
+            + (" (cache hit)" if row.get("replay_cache_hit") else "")
+        )
     parts.append(f"{_num(row.get('seconds'))} s")
     return ", ".join(parts)
 

@@ -17,10 +17,21 @@ from pathlib import Path
 DEFAULT_NAME = "pt-batch-watch"
 
 
-def build_deployment(folder, cron: str, out_dir="out/watch", config: dict | None = None, cache_dir: str = ".pt-cache",
-                     rerun: bool = True, name: str = DEFAULT_NAME, task_runner: str = "default",
-                     dask_address: str | None = None, workers: int | None = None, scenes: list[str] | None = None,
-                     settle: float | None = None, lock_timeout: float | None = 0.0):
+def build_deployment(
+    folder,
+    cron: str,
+    out_dir="out/watch",
+    config: dict | None = None,
+    cache_dir: str = ".pt-cache",
+    rerun: bool = True,
+    name: str = DEFAULT_NAME,
+    task_runner: str = "default",
+    dask_address: str | None = None,
+    workers: int | None = None,
+    scenes: list[str] | None = None,
+    settle: float | None = None,
+    lock_timeout: float | None = 0.0,
+):
     """A RunnerDeployment of :func:`flows.batch.batch` on ``cron`` over ``folder`` (absolute paths).
 
     Each run keeps what earlier runs completed (the output folder's manifest), leaves recordings
@@ -37,30 +48,48 @@ def build_deployment(folder, cron: str, out_dir="out/watch", config: dict | None
     try:
         CronSchedule(cron=cron)
     except ValueError as exc:
-        raise ValueError(f"cron: {cron!r} is not a valid cron expression ({' '.join(str(exc).split())[:120]})") from None
+        raise ValueError(
+            f"cron: {cron!r} is not a valid cron expression ({' '.join(str(exc).split())[:120]})"
+        ) from None
     out = Path(out_dir).resolve()
     cache = cache_dir if "://" in str(cache_dir) else str(Path(cache_dir).resolve())
     params = {
-        "demos": [str(folder)], "scenes": scenes, "out_dir": str(out), "config": config or {}, "cache_dir": cache,
+        "demos": [str(folder)],
+        "scenes": scenes,
+        "out_dir": str(out),
+        "config": config or {},
+        "cache_dir": cache,
         "rerun": {"mode": "save", "path": str(out / "run.rrd")} if rerun else None,
-        "task_runner": "dask" if dask_address else task_runner, "dask_address": dask_address, "workers": workers,
-        "settle": settle, "lock_timeout": lock_timeout,
+        "task_runner": "dask" if dask_address else task_runner,
+        "dask_address": dask_address,
+        "workers": workers,
+        "settle": settle,
+        "lock_timeout": lock_timeout,
     }
-    return batch.to_deployment(name=name, cron=cron, parameters=params,
-                               description=f"pt batch over {folder} on '{cron}' -> {out}",
-                               tags=["policy-transport"])
+    return batch.to_deployment(
+        name=name,
+        cron=cron,
+        parameters=params,
+        description=f"pt batch over {folder} on '{cron}' -> {out}",
+        tags=["policy-transport"],
+    )
 
 
 def _start_local_server(port: int = 4200, timeout: float = 120.0) -> subprocess.Popen:
     import urllib.request
 
     url = f"http://127.0.0.1:{port}/api"
-    proc = subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1", "--port", str(port)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise ValueError(f"prefect server start exited with {proc.returncode} (is port {port} taken? set PREFECT_API_URL)")
+            raise ValueError(
+                f"prefect server start exited with {proc.returncode} (is port {port} taken? set PREFECT_API_URL)"
+            )
         try:
             with urllib.request.urlopen(f"{url}/health", timeout=2) as r:
                 if r.status == 200:
@@ -86,8 +115,11 @@ def serve(folder, cron: str, port: int = 4200, **kwargs) -> None:
         from prefect import serve as prefect_serve
 
         dep = build_deployment(folder, cron, **kwargs)
-        print(f"pt serve: deployment 'pt-batch/{dep.name}' on '{cron}' over {Path(folder).resolve()} "
-              f"(UI: {os.environ['PREFECT_API_URL'].removesuffix('/api')})", flush=True)
+        print(
+            f"pt serve: deployment 'pt-batch/{dep.name}' on '{cron}' over {Path(folder).resolve()} "
+            f"(UI: {os.environ['PREFECT_API_URL'].removesuffix('/api')})",
+            flush=True,
+        )
         prefect_serve(dep, limit=1, print_starting_message=False)
     finally:
         if server is not None:

@@ -76,7 +76,6 @@ def blas_guard(enabled: bool):
         _enabled = before
 
 
-
 def one_thread_per_process() -> None:
     """A worker process's initializer: one BLAS/OpenMP and torch thread for the process's life (a pool
     has one process per core; more threads would only contend). torch is not imported for this (seconds

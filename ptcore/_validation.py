@@ -17,7 +17,9 @@ def check_fitted(model, attr: str, hint: str = "fit()") -> None:
 
 def as_count(name: str, n, minimum: int = 1) -> int:
     """An integer >= ``minimum`` (bool and non-integral floats refused)."""
-    integral = isinstance(n, (int, np.integer)) or (isinstance(n, (float, np.floating)) and np.isfinite(n) and n == int(n))
+    integral = isinstance(n, (int, np.integer)) or (
+        isinstance(n, (float, np.floating)) and np.isfinite(n) and n == int(n)
+    )
     if isinstance(n, (bool, np.bool_)) or not integral or int(n) < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {n!r}")
     return int(n)
@@ -85,7 +87,9 @@ def as_quaternions(name: str, q, m: int, atol: float = 1e-3) -> np.ndarray:
     off = np.abs(norms - 1.0) > atol
     if off.any():
         i = int(np.argmax(off))
-        raise ValueError(f"{name}: quaternion {i} has norm {norms[i]:.6f}, expected unit norm (x, y, z, w) within {atol}")
+        raise ValueError(
+            f"{name}: quaternion {i} has norm {norms[i]:.6f}, expected unit norm (x, y, z, w) within {atol}"
+        )
     return a / norms[:, None]
 
 

@@ -26,7 +26,7 @@ class AffineMap:
         self.scale = scale
         self.rank_tol = rank_tol
 
-    def fit(self, source: np.ndarray, target: np.ndarray) -> "AffineMap":
+    def fit(self, source: np.ndarray, target: np.ndarray) -> AffineMap:
         """source, target: (N, d) paired keypoints -> self."""
         d = source.shape[1]
         self.source_mean_ = source.mean(axis=0)
@@ -81,7 +81,7 @@ class AffineMap:
         }
 
     @classmethod
-    def from_state(cls, arrays: dict[str, np.ndarray], rotation: bool, scale: bool) -> "AffineMap":
+    def from_state(cls, arrays: dict[str, np.ndarray], rotation: bool, scale: bool) -> AffineMap:
         m = cls(rotation=rotation, scale=scale)
         m.A_ = arrays["A"]
         m.rotation_ = arrays["rotation"]
@@ -185,16 +185,22 @@ def _rigid_groups(source, target, g, names, scale):
     apart = {name: rotation_angle_deg(Rg @ R.T) for name, Rg in own.items()}
     worst = max(apart, key=apart.get)
     if apart[worst] <= AUTO_RIGID_TOL_DEG:
-        return True, (f"rotation on: every group's own rotation within {apart[worst]:.1f} deg of the global "
-                      f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups move rigidly)")
+        return True, (
+            f"rotation on: every group's own rotation within {apart[worst]:.1f} deg of the global "
+            f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups move rigidly)"
+        )
     # each group observes its own orientation: the global rotation helps where it brings every one of
     # them nearer its own than no rotation does (by more than an observation's tolerance)
     nearer = {name: rotation_angle_deg(Rg) - apart[name] for name, Rg in own.items()}
     least = min(nearer, key=nearer.get)
     if nearer[least] >= AUTO_RIGID_TOL_DEG:
-        return True, (f"rotation on: the global {rotation_angle_deg(R):.1f} deg brings every group's orientation "
-                      f"at least {nearer[least]:.1f} deg nearer its own (group {least}; {len(names)} groups turned "
-                      "separately, the same way)")
-    return False, (f"rotation off: group {worst}'s own rotation is {apart[worst]:.1f} deg from the global "
-                   f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups do not move rigidly); it would bring group "
-                   f"{least} {nearer[least]:.1f} deg nearer its own orientation (< {AUTO_RIGID_TOL_DEG:g})")
+        return True, (
+            f"rotation on: the global {rotation_angle_deg(R):.1f} deg brings every group's orientation "
+            f"at least {nearer[least]:.1f} deg nearer its own (group {least}; {len(names)} groups turned "
+            "separately, the same way)"
+        )
+    return False, (
+        f"rotation off: group {worst}'s own rotation is {apart[worst]:.1f} deg from the global "
+        f"{rotation_angle_deg(R):.1f} deg ({len(names)} groups do not move rigidly); it would bring group "
+        f"{least} {nearer[least]:.1f} deg nearer its own orientation (< {AUTO_RIGID_TOL_DEG:g})"
+    )

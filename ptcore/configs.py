@@ -21,8 +21,17 @@ from ptcore.keypoints import METHODS as EXTRACTORS
 from ptcore.maps import residual_class
 from ptcore.policy import GPPolicy
 
-__all__ = ["KEYPOINT_METHODS", "MAP_METHODS", "KeypointConfig", "MapConfig", "PolicyConfig", "ReplayConfig",
-           "option_schema", "check_options", "SECTIONS"]
+__all__ = [
+    "KEYPOINT_METHODS",
+    "MAP_METHODS",
+    "KeypointConfig",
+    "MapConfig",
+    "PolicyConfig",
+    "ReplayConfig",
+    "option_schema",
+    "check_options",
+    "SECTIONS",
+]
 
 # "recorded": the episode's /scene/keypoints; "given": those, else the simulator's ground truth
 # (see ptcore.pipeline.keypoints)
@@ -36,12 +45,22 @@ _REPLAY_RESERVED = {"policy", "task", "scene_params", "spec", "model_data", "vid
 def option_schema(target, exclude=()) -> dict[str, inspect.Parameter]:
     """Keyword options of a callable, a class (its ``__init__``) or a dataclass, by name."""
     if dataclasses.is_dataclass(target):
-        return {f.name: inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=f.type,
-                                          default=f.default if f.default is not dataclasses.MISSING else None)
-                for f in dataclasses.fields(target) if f.name not in exclude}
+        return {
+            f.name: inspect.Parameter(
+                f.name,
+                inspect.Parameter.KEYWORD_ONLY,
+                annotation=f.type,
+                default=f.default if f.default is not dataclasses.MISSING else None,
+            )
+            for f in dataclasses.fields(target)
+            if f.name not in exclude
+        }
     fn = target.__init__ if inspect.isclass(target) else target
-    own = {n: p for n, p in inspect.signature(fn).parameters.items()
-           if n != "self" and n not in exclude and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+    own = {
+        n: p
+        for n, p in inspect.signature(fn).parameters.items()
+        if n != "self" and n not in exclude and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+    }
     # a class that hands its **options on (method="auto") takes the options of those it hands them to
     for other in getattr(target, "passes_options_to", ()):
         own = {**option_schema(other, exclude), **own}
@@ -57,7 +76,11 @@ def _type_error(flag: str, value, param: inspect.Parameter) -> str | None:
         return None if isinstance(value, bool) else f"expected true or false, got {value!r}"
     if isinstance(value, (list, tuple)) and ("list" in ann or "tuple" in ann):
         flat = list(np.ravel(np.array(value, dtype=object)))
-        ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat) if ("float" in ann or "int" in ann) else True
+        ok = (
+            all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat)
+            if ("float" in ann or "int" in ann)
+            else True
+        )
         return None if ok else f"expected a list of numbers, got {value!r}"
     if isinstance(default, (int, float)) or ann.startswith(("float", "int")):
         if "str" in ann and isinstance(value, str):
@@ -66,8 +89,12 @@ def _type_error(flag: str, value, param: inspect.Parameter) -> str | None:
             return None
         if not number:
             return f"expected a number, got {value!r}"
-        if (isinstance(default, int) and not isinstance(default, bool) and "float" not in ann
-                and not float(value).is_integer()):
+        if (
+            isinstance(default, int)
+            and not isinstance(default, bool)
+            and "float" not in ann
+            and not float(value).is_integer()
+        ):
             return f"expected an integer, got {value!r}"
         return None
     if isinstance(default, str) and ann in ("str", "") and not isinstance(value, str):
@@ -104,7 +131,9 @@ class KeypointConfig:
     @staticmethod
     def schema(method: str) -> dict:
         if method in ("given", "recorded"):
-            return {"index": inspect.Parameter("index", inspect.Parameter.KEYWORD_ONLY, default=0, annotation="int | None")}
+            return {
+                "index": inspect.Parameter("index", inspect.Parameter.KEYWORD_ONLY, default=0, annotation="int | None")
+            }
         if method == "auto":  # resolved per episode: any extractor's option
             out = {}
             for m in sorted(EXTRACTORS):
@@ -119,13 +148,13 @@ class MapConfig:
 
     method: str = "gp"
     scale: bool = False
-    rotation: bool | str = True   # True, False or "auto" (chosen by what the keypoints determine)
+    rotation: bool | str = True  # True, False or "auto" (chosen by what the keypoints determine)
     seed: int = 0
     options: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if not (isinstance(self.rotation, bool) or self.rotation == "auto"):
-            raise ValueError(f"--map.rotation: expected true, false or \"auto\", got {self.rotation!r}")
+            raise ValueError(f'--map.rotation: expected true, false or "auto", got {self.rotation!r}')
         if self.method != "affine":
             residual_class(self.method)  # "method: unknown transport method ..." in one line
         check_options("map", self.options, self.schema(self.method), "--map.")
@@ -136,9 +165,13 @@ class MapConfig:
 
     def to_key(self) -> dict:
         """The part that determines the fitted map (goes into the cache key)."""
-        return {"method": self.method, "scale": bool(self.scale),
-                "rotation": self.rotation if self.rotation == "auto" else bool(self.rotation),
-                "seed": int(self.seed), "options": jsonable(self.options)}
+        return {
+            "method": self.method,
+            "scale": bool(self.scale),
+            "rotation": self.rotation if self.rotation == "auto" else bool(self.rotation),
+            "seed": int(self.seed),
+            "options": jsonable(self.options),
+        }
 
 
 @dataclass
@@ -184,5 +217,7 @@ def known_keys(cls, data: dict, where: str) -> dict:
     """``data`` if its keys are fields of the dataclass ``cls``; else a one-line ValueError."""
     unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
     if unknown:
-        raise ValueError(f"{where}: unknown keys {sorted(unknown)} (known: {', '.join(f.name for f in dataclasses.fields(cls))})")
+        raise ValueError(
+            f"{where}: unknown keys {sorted(unknown)} (known: {', '.join(f.name for f in dataclasses.fields(cls))})"
+        )
     return data

@@ -19,7 +19,7 @@ def resample_by_arc_length(points: np.ndarray, n: int, closed: bool = False) -> 
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         raise ValueError("points: the curve has zero length")
-    targets = np.linspace(0.0, s[-1], n + 1 if closed else n)[: n]
+    targets = np.linspace(0.0, s[-1], n + 1 if closed else n)[:n]
     keep = np.concatenate([[True], seg > 0])  # drop repeated points so s is strictly increasing
     s, pts = s[keep], pts[keep]
     return np.stack([np.interp(targets, s, pts[:, j]) for j in range(pts.shape[1])], axis=1)

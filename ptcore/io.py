@@ -26,14 +26,32 @@ import os
 import re
 import secrets
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
-__all__ = ["OutputError", "OutputExistsError", "OutputWriteError", "OutputSpaceError", "Discard", "OutputGuard",
-           "write_error", "write_failure", "disk_full", "free_bytes", "atomic_output", "atomic_folder", "atomic_directory",
-           "atomic_write_text", "atomic_write_bytes", "file_sha256", "jsonable", "read_state_json", "check_state_keys"]
+__all__ = [
+    "OutputError",
+    "OutputExistsError",
+    "OutputWriteError",
+    "OutputSpaceError",
+    "Discard",
+    "OutputGuard",
+    "write_error",
+    "write_failure",
+    "disk_full",
+    "free_bytes",
+    "atomic_output",
+    "atomic_folder",
+    "atomic_directory",
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "file_sha256",
+    "jsonable",
+    "read_state_json",
+    "check_state_keys",
+]
 
 
 class OutputError(ValueError):
@@ -267,8 +285,10 @@ class OutputGuard:
         if path.is_dir() and owned:
             other = sorted(p.name for p in path.iterdir() if p.name not in owned)
             if other:
-                raise OutputExistsError(f"{path}: holds other files ({', '.join(other[:3])}"
-                                  f"{', ...' if len(other) > 3 else ''}); refusing to replace the folder")
+                raise OutputExistsError(
+                    f"{path}: holds other files ({', '.join(other[:3])}"
+                    f"{', ...' if len(other) > 3 else ''}); refusing to replace the folder"
+                )
         tmp = _temp_name(path, ".tmpdir")
         try:
             tmp.mkdir()

@@ -147,9 +147,20 @@ def _candidate(fit, index: int, S: np.ndarray, T: np.ndarray, X: np.ndarray, V) 
     return tp, out, scores
 
 
-def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_options: dict | None = None,
-                 names=None, seed: int = 0, fold_tolerance: float = 0.0, fit=None, executor=None,
-                 source_error=None, source_error_tolerance: float = 0.0) -> Ranking:
+def rank_sources(
+    sources,
+    target,
+    top_k: int = 3,
+    method: str = "gp",
+    map_options: dict | None = None,
+    names=None,
+    seed: int = 0,
+    fold_tolerance: float = 0.0,
+    fit=None,
+    executor=None,
+    source_error=None,
+    source_error_tolerance: float = 0.0,
+) -> Ranking:
     """Rank K demonstrations for one scene, best first.
 
     sources: list of (N, d) keypoint arrays, or dicts with ``keypoints`` (N, d) paired with
@@ -216,10 +227,12 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         except (pickle.PicklingError, AttributeError, TypeError) as exc:
             if "pickle" not in str(exc):
                 raise
-            raise ValueError(f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
-                             f"pass a module-level function or a thread executor") from None
+            raise ValueError(
+                f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
+                f"pass a module-level function or a thread executor"
+            ) from None
     transports = {}
-    for c, (tp, out, scores) in zip(pre[:k], done):
+    for c, (tp, out, scores) in zip(pre[:k], done, strict=False):
         c.fitted = True
         for name, value in scores.items():
             setattr(c, name, value)
@@ -246,12 +259,16 @@ def rank_sources(sources, target, top_k: int = 3, method: str = "gp", map_option
         if not c.fitted:
             c.reason = f"pre-screen only: gamma residual {c.affine_rmse:.3g} (not in the {k} smallest)"
         elif 1.0 - c.det_positive_fraction > fold_tolerance:
-            c.reason = (f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
-                        f"(min {c.det_min:.3g}); ranked after the maps that do not")
+            c.reason = (
+                f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
+                f"(min {c.det_min:.3g}); ranked after the maps that do not"
+            )
         else:
-            c.reason = (f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
-                        f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
-                        f"(gamma residual {c.affine_rmse:.3g})")
+            c.reason = (
+                f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
+                f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
+                f"(gamma residual {c.affine_rmse:.3g})"
+            )
             if c.library_error is not None:
                 c.reason = f"library error {c.library_error:.3g} (ordered by it), " + c.reason
     return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
@@ -267,8 +284,9 @@ def _loo_row(fit, j: int, sources: list, ends: list) -> float:
     return float(np.mean(errs))
 
 
-def leave_one_out_errors(sources, method: str = "gp", map_options: dict | None = None, seed: int = 0,
-                         executor=None) -> np.ndarray:
+def leave_one_out_errors(
+    sources, method: str = "gp", map_options: dict | None = None, seed: int = 0, executor=None
+) -> np.ndarray:
     """(K,) each source's error on the rest of the library: its last label transported by the map from
     its keypoints to each other source's, against that source's own last label, averaged.
 
@@ -283,7 +301,9 @@ def leave_one_out_errors(sources, method: str = "gp", map_options: dict | None =
         s = _as_source(i, s)
         S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
         if srcs and S.shape != srcs[0]["keypoints"].shape:
-            raise ValueError(f"sources[{i}].keypoints: shape {S.shape}, the first source's is {srcs[0]['keypoints'].shape}")
+            raise ValueError(
+                f"sources[{i}].keypoints: shape {S.shape}, the first source's is {srcs[0]['keypoints'].shape}"
+            )
         if s.get("positions") is None:
             raise ValueError(f"sources[{i}]: needs 'positions' (its labels) for a leave-one-out error")
         srcs.append({"keypoints": S, "positions": as_points(f"sources[{i}].positions", s["positions"], dim=S.shape[1])})
@@ -305,8 +325,9 @@ def fit_pool(workers: int):
 
     if int(workers) < 1:
         raise ValueError(f"workers: must be >= 1 (got {workers})")
-    return ProcessPoolExecutor(max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"),
-                               initializer=one_thread_per_process)
+    return ProcessPoolExecutor(
+        max_workers=int(workers), mp_context=multiprocessing.get_context("spawn"), initializer=one_thread_per_process
+    )
 
 
 # --------------------------------------------------------------------------- fusion
@@ -399,8 +420,15 @@ def _between_var(Xs: np.ndarray) -> np.ndarray:
     return Xs.var(0)
 
 
-def fuse(transported, phases=None, n_phases: int | None = None, align: str = "time", fit_policy: bool = True,
-         policy_options: dict | None = None, extra_labels=None) -> Fusion:
+def fuse(
+    transported,
+    phases=None,
+    n_phases: int | None = None,
+    align: str = "time",
+    fit_policy: bool = True,
+    policy_options: dict | None = None,
+    extra_labels=None,
+) -> Fusion:
     """Fuse k transported label sets (best first) into one.
 
     transported: list of :class:`ptcore.transport.TransportResult` or dicts with ``positions``
@@ -451,8 +479,10 @@ def fuse(transported, phases=None, n_phases: int | None = None, align: str = "ti
     grid = np.linspace(0.0, 1.0, P)
     aligned = []
     for s in sets:
-        a = {"positions": _resample(s["positions"], s["phase"], grid),
-             "position_std": _resample(s["position_std"], s["phase"], grid)}
+        a = {
+            "positions": _resample(s["positions"], s["phase"], grid),
+            "position_std": _resample(s["position_std"], s["phase"], grid),
+        }
         for name in ("velocities", "velocity_var"):
             v = _field(s["source"], name)
             if v is not None:
@@ -473,9 +503,16 @@ def fuse(transported, phases=None, n_phases: int | None = None, align: str = "ti
     fused_std = np.sqrt(1.0 / prec.sum(0))
     disagreement = np.sqrt((w * (Xs - mean) ** 2).sum(0))
     durations = [a["duration"] for a in aligned if a["duration"]]
-    fusion = Fusion(phases=grid, positions=mean, position_std=fused_std, disagreement=disagreement,
-                    weights=w.mean(2), aligned=aligned, between_var=between,
-                    duration=float(np.mean(durations)) if durations else None)
+    fusion = Fusion(
+        phases=grid,
+        positions=mean,
+        position_std=fused_std,
+        disagreement=disagreement,
+        weights=w.mean(2),
+        aligned=aligned,
+        between_var=between,
+        duration=float(np.mean(durations)) if durations else None,
+    )
     if all("velocities" in a for a in aligned):
         v_mean, v_prec, v_disagree = _fused_velocities(aligned)
         fusion.velocities, fusion.velocity_var = v_mean, 1.0 / v_prec.sum(0) + v_disagree
@@ -508,7 +545,7 @@ def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, optio
     extra = [n for n in ("orientations", "stiffness", "damping", "gripper") if all(n in a for a in aligned)]
     for n in extra:
         kw[n] = []
-    for a, var_k in zip(aligned, vvar):
+    for a, var_k in zip(aligned, vvar, strict=False):
         kw["positions"].append(a["positions"])
         kw["velocities"].append(a["velocities"])
         kw["phases"].append(grid)

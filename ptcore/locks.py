@@ -31,7 +31,7 @@ __all__ = ["LOCK_NAME", "FolderLockedError", "folder_lock", "lock_holder"]
 
 LOCK_NAME = ".pt-lock"
 
-_HELD: dict[str, list] = {}   # resolved lock path -> [fd, depth]: this process's locks
+_HELD: dict[str, list] = {}  # resolved lock path -> [fd, depth]: this process's locks
 _HELD_LOCK = threading.Lock()
 
 
@@ -54,12 +54,17 @@ def lock_holder(folder) -> dict:
 
 def _describe(folder: Path, holder: dict, what: str) -> str:
     who = holder.get("command") or "another run"
-    bits = [f"pid {holder['pid']}" if holder.get("pid") else None,
-            f"on {holder['host']}" if holder.get("host") and holder.get("host") != socket.gethostname() else None,
-            f"since {holder['since']}" if holder.get("since") else None]
+    bits = [
+        f"pid {holder['pid']}" if holder.get("pid") else None,
+        f"on {holder['host']}" if holder.get("host") and holder.get("host") != socket.gethostname() else None,
+        f"since {holder['since']}" if holder.get("since") else None,
+    ]
     detail = ", ".join(b for b in bits if b)
-    return (f"{folder}: in use by {who}" + (f" ({detail})" if detail else "")
-            + f"; {what}wait for it to finish or write elsewhere")
+    return (
+        f"{folder}: in use by {who}"
+        + (f" ({detail})" if detail else "")
+        + f"; {what}wait for it to finish or write elsewhere"
+    )
 
 
 @contextlib.contextmanager
@@ -106,9 +111,12 @@ def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None,
                 time.sleep(poll)
             os.close(fd)
             fd = -1
-        info = {"pid": os.getpid(), "host": socket.gethostname(),
-                "command": command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:3]).strip(),
-                "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "command": command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:3]).strip(),
+            "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps(info).encode(), 0)
         with _HELD_LOCK:

@@ -74,14 +74,18 @@ def final_angle_error(rollout, reference_angle: float, A, lag: int = 4) -> float
     return angle_difference(approach_angle(rollout, A, lag), reference_angle)
 
 
-def mann_whitney_points(results: dict[str, np.ndarray], alpha: float = 0.05, lower_is_better: bool = True) -> dict[str, int]:
+def mann_whitney_points(
+    results: dict[str, np.ndarray], alpha: float = 0.05, lower_is_better: bool = True
+) -> dict[str, int]:
     """For every ordered pair (a, b) of methods, a gets one point when a one-sided Mann-Whitney U test
     says a's values are statistically lower (higher with ``lower_is_better=False``) than b's (p < alpha).
 
     NaN values are dropped; a method with no values gets no points and gives none."""
     from scipy.stats import mannwhitneyu
 
-    clean = {k: np.asarray(v, dtype=np.float64)[np.isfinite(np.asarray(v, dtype=np.float64))] for k, v in results.items()}
+    clean = {
+        k: np.asarray(v, dtype=np.float64)[np.isfinite(np.asarray(v, dtype=np.float64))] for k, v in results.items()
+    }
     points = {k: 0 for k in results}
     alternative = "less" if lower_is_better else "greater"
     for a, va in clean.items():
@@ -101,12 +105,23 @@ def rank_from_points(points: dict[str, int]) -> dict[str, int]:
     return {k: levels.index(v) + 1 for k, v in points.items()}
 
 
-def mann_whitney_rank(results: dict[str, np.ndarray], alpha: float = 0.05, lower_is_better: bool = True) -> dict[str, int]:
+def mann_whitney_rank(
+    results: dict[str, np.ndarray], alpha: float = 0.05, lower_is_better: bool = True
+) -> dict[str, int]:
     """The paper's ranking: :func:`mann_whitney_points` then :func:`rank_from_points`."""
     return rank_from_points(mann_whitney_points(results, alpha, lower_is_better))
 
 
 __all__ = [
-    "angle_difference", "approach_angle", "area", "dtw", "final_angle_error", "final_position_error",
-    "frechet", "mann_whitney_points", "mann_whitney_rank", "rank_from_points", "to_frame",
+    "angle_difference",
+    "approach_angle",
+    "area",
+    "dtw",
+    "final_angle_error",
+    "final_position_error",
+    "frechet",
+    "mann_whitney_points",
+    "mann_whitney_rank",
+    "rank_from_points",
+    "to_frame",
 ]

@@ -51,9 +51,25 @@ from ptcore.policy.gp_policy import slerp
 from ptcore.policy.transported import Pulled, TransportedOutput, TransportedPolicy
 
 # outputs blended linearly between the two push-forwards (orientation by slerp, converged by "and")
-_LINEAR = ("velocity", "gp_velocity", "stabilization", "attractor_delta", "phase_rate", "support", "stiffness",
-           "damping", "stiffness_scale", "gripper", "epistemic_var", "label_var", "total_var", "uncertainty",
-           "source_position", "position_std", "jacobian")
+_LINEAR = (
+    "velocity",
+    "gp_velocity",
+    "stabilization",
+    "attractor_delta",
+    "phase_rate",
+    "support",
+    "stiffness",
+    "damping",
+    "stiffness_scale",
+    "gripper",
+    "epistemic_var",
+    "label_var",
+    "total_var",
+    "uncertainty",
+    "source_position",
+    "position_std",
+    "jacobian",
+)
 
 
 class OnlinePolicy:
@@ -80,13 +96,23 @@ class OnlinePolicy:
     ``start_position_``, ``start_orientation_``, ``start_gripper_``, ``duration_`` (of the first map).
     """
 
-    def __init__(self, source_policy, source_keypoints, transport, blend_time: float = 0.2,
-                 newton_tol: float = 1e-10, newton_max_iter: int = 20, map_velocity: bool = True):
+    def __init__(
+        self,
+        source_policy,
+        source_keypoints,
+        transport,
+        blend_time: float = 0.2,
+        newton_tol: float = 1e-10,
+        newton_max_iter: int = 20,
+        map_velocity: bool = True,
+    ):
         check_fitted(transport, "affine_", "PolicyTransport.fit(source, target)")
         S = np.asarray(source_keypoints, dtype=np.float64)
         if S.shape != transport.source_.shape or not np.allclose(S, transport.source_, rtol=0, atol=1e-9):
-            raise ValueError(f"source_keypoints: {S.shape} do not match the {transport.source_.shape} source keypoints "
-                             "the transport was fitted on")
+            raise ValueError(
+                f"source_keypoints: {S.shape} do not match the {transport.source_.shape} source keypoints "
+                "the transport was fitted on"
+            )
         self.source_policy = source_policy
         self.source_keypoints = S
         self.blend_time = as_number("blend_time", blend_time, strict=False)
@@ -104,7 +130,9 @@ class OnlinePolicy:
         self._start = self._to  # the replay starts where the first map puts the source start
 
     def _push(self, tp) -> TransportedPolicy:
-        return TransportedPolicy(self.source_policy, tp, newton_tol=self.newton_tol, newton_max_iter=self.newton_max_iter)
+        return TransportedPolicy(
+            self.source_policy, tp, newton_tol=self.newton_tol, newton_max_iter=self.newton_max_iter
+        )
 
     # ------------------------------------------------------------- attributes
     @property
@@ -149,7 +177,7 @@ class OnlinePolicy:
         return float(np.clip((t - self._t_switch) / self.blend_time, 0.0, 1.0))
 
     # ------------------------------------------------------------- observations
-    def observe(self, t, target_keypoints=None) -> "OnlinePolicy":
+    def observe(self, t, target_keypoints=None) -> OnlinePolicy:
         """Advance the clock to ``t`` (s, not before the last); with ``target_keypoints`` (N, 3),
         paired with the source keypoints, warm-refit the map and start switching to it -> self.
 
@@ -162,8 +190,10 @@ class OnlinePolicy:
         if target_keypoints is not None:
             T = np.asarray(target_keypoints, dtype=np.float64)
             if T.shape != self.source_keypoints.shape:
-                raise ValueError(f"target_keypoints: shape {T.shape}, expected {self.source_keypoints.shape} "
-                                 "(one target per source keypoint, in the same order)")
+                raise ValueError(
+                    f"target_keypoints: shape {T.shape}, expected {self.source_keypoints.shape} "
+                    "(one target per source keypoint, in the same order)"
+                )
             if not np.all(np.isfinite(T)):
                 bad = int(np.argwhere(~np.isfinite(T))[0][0])
                 raise ValueError(f"target_keypoints: keypoint {bad} is NaN or inf")
@@ -248,8 +278,9 @@ class OnlinePolicy:
 
 
 def _rows(out: TransportedOutput, rows: slice) -> TransportedOutput:
-    return TransportedOutput(**{f.name: None if getattr(out, f.name) is None else getattr(out, f.name)[rows]
-                                for f in fields(out)})
+    return TransportedOutput(
+        **{f.name: None if getattr(out, f.name) is None else getattr(out, f.name)[rows] for f in fields(out)}
+    )
 
 
 def blend_outputs(a: TransportedOutput, b: TransportedOutput, w: float) -> TransportedOutput:

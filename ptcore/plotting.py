@@ -31,7 +31,7 @@ def plot_transport_2d(tp, demo: np.ndarray, path, title: str = "", n_samples: in
     ax = axes[0]
     ax.plot(S[:, 0], S[:, 1], "o-", color="tab:blue", ms=4, label="source keypoints")
     ax.plot(T[:, 0], T[:, 1], "o-", color="black", ms=4, label="target keypoints")
-    for s, t in zip(S, T):
+    for s, t in zip(S, T, strict=False):
         ax.plot([s[0], t[0]], [s[1], t[1]], color="0.7", lw=0.6)
     ax.plot(demo[:, 0], demo[:, 1], "--", color="tab:red", label="demonstration")
     ax.set_title("distribution match")
@@ -40,7 +40,9 @@ def plot_transport_2d(tp, demo: np.ndarray, path, title: str = "", n_samples: in
     pts = np.vstack([S, T, demo])
     lo, hi = pts.min(0), pts.max(0)
     pad = 0.15 * (hi - lo)
-    gx, gy = np.meshgrid(np.linspace(lo[0] - pad[0], hi[0] + pad[0], grid_n), np.linspace(lo[1] - pad[1], hi[1] + pad[1], grid_n))
+    gx, gy = np.meshgrid(
+        np.linspace(lo[0] - pad[0], hi[0] + pad[0], grid_n), np.linspace(lo[1] - pad[1], hi[1] + pad[1], grid_n)
+    )
     grid = np.c_[gx.ravel(), gy.ravel()]
     warped = tp.predict(grid).reshape(grid_n, grid_n, 2)
     for i in range(grid_n):
@@ -58,7 +60,7 @@ def plot_transport_2d(tp, demo: np.ndarray, path, title: str = "", n_samples: in
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle
 
-    discs = [Circle(p, 2 * s) for p, s in zip(mean, std[:, 0])]
+    discs = [Circle(p, 2 * s) for p, s in zip(mean, std[:, 0], strict=False)]
     ax.add_collection(PatchCollection(discs, facecolor="orange", alpha=0.12, edgecolor="none"))
     ax.plot(mean[:, 0], mean[:, 1], color="tab:red", lw=1.5, label="transported demo")
     ax.set_title(f"transported (2σ band, {n_samples} samples); det J>0: {out.det_positive_fraction:.0%}")

@@ -1,11 +1,11 @@
 """Policy transportation: fit phi = gamma + psi(gamma) on paired keypoints and transport labels.
 
-    phi(x)      = gamma(x) + psi(gamma(x)),      gamma(x) = A (x - mean S) + mean T
-    J(x)        = A + J_psi(gamma(x)) A
-    x_hat       = phi(x)                          position, with the posterior std of psi
-    x_dot_hat   = J(x) x_dot                      velocity, variance Var(J_psi) (A x_dot)^2
-    R_hat       = polar(J) R                      orientation
-    K_hat       = polar(J) K polar(J)^T           stiffness, damping likewise
+phi(x)      = gamma(x) + psi(gamma(x)),      gamma(x) = A (x - mean S) + mean T
+J(x)        = A + J_psi(gamma(x)) A
+x_hat       = phi(x)                          position, with the posterior std of psi
+x_dot_hat   = J(x) x_dot                      velocity, variance Var(J_psi) (A x_dot)^2
+R_hat       = polar(J) R                      orientation
+K_hat       = polar(J) K polar(J)^T           stiffness, damping likewise
 """
 
 from __future__ import annotations
@@ -37,9 +37,17 @@ FAR_FACTOR = 1.0
 # The authors' GP (scikit-learn's GaussianProcessRegressor, alpha=1e-10): ConstantKernel(0.1) *
 # RBF(length_scale=[0.1], bounds) + WhiteKernel(1e-7, fixed), on the inputs and outputs as given.
 _PAPER_GP = dict(
-    method="gp", rotation=False, scale=False, isotropic=True, normalize=False, lengthscale=0.1,
-    signal_std=float(np.sqrt(0.1)), signal_var_bounds=(1e-5, 1e5), noise_std=float(np.sqrt(1e-7)),
-    optimize_noise=False, invertible=False,
+    method="gp",
+    rotation=False,
+    scale=False,
+    isotropic=True,
+    normalize=False,
+    lengthscale=0.1,
+    signal_std=float(np.sqrt(0.1)),
+    signal_var_bounds=(1e-5, 1e5),
+    noise_std=float(np.sqrt(1e-7)),
+    optimize_noise=False,
+    invertible=False,
 )
 
 #: Named configurations, applied with :func:`preset` / :meth:`PolicyTransport.from_preset`.
@@ -90,9 +98,13 @@ def check_keypoint_scales(source: np.ndarray, target: np.ndarray, warn: bool = T
     if warn and factor >= UNITS_FACTOR:
         import warnings
 
-        warnings.warn(f"source / target keypoints: spreads {rs:.4g} and {rt:.4g} (RMS distance from their centroid, "
-                      f"in the units given) differ by a factor {factor:.3g} (about 10^{np.log10(factor):.0f}): keypoints "
-                      "in different units (millimetres against metres?); give both in metres", UserWarning, stacklevel=3)
+        warnings.warn(
+            f"source / target keypoints: spreads {rs:.4g} and {rt:.4g} (RMS distance from their centroid, "
+            f"in the units given) differ by a factor {factor:.3g} (about 10^{np.log10(factor):.0f}): keypoints "
+            "in different units (millimetres against metres?); give both in metres",
+            UserWarning,
+            stacklevel=3,
+        )
     return factor
 
 
@@ -147,8 +159,9 @@ class PushedLabels:
     rotation: np.ndarray | None = None
 
 
-def push_labels(J, A, jpsi_var=None, velocities=None, orientations=None, stiffness=None, damping=None,
-                rotation=None) -> PushedLabels:
+def push_labels(
+    J, A, jpsi_var=None, velocities=None, orientations=None, stiffness=None, damping=None, rotation=None
+) -> PushedLabels:
     """The label rules of the module docstring at M points where the map has Jacobian J (M, d, d).
 
     A (d, d): gamma's matrix (or (M, d, d), one per point); jpsi_var (M, d, d): element-wise variance of J_psi (None: a map
@@ -224,12 +237,12 @@ class PolicyTransport:
         self.options = options
 
     @classmethod
-    def from_preset(cls, name: str, **overrides) -> "PolicyTransport":
+    def from_preset(cls, name: str, **overrides) -> PolicyTransport:
         """An unfitted map configured as ``PRESETS[name]["transport"]``, updated by ``overrides``."""
         return cls(**{**preset(name)["transport"], **overrides})
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, source, target, groups=None, check_points=None) -> "PolicyTransport":
+    def fit(self, source, target, groups=None, check_points=None) -> PolicyTransport:
         """source, target: (N, d) paired keypoints, d in {2, 3}, N >= 1 -> self.
 
         groups: optional (N,) labels of keypoints observed together (used by ``rotation="auto"``).
@@ -264,7 +277,7 @@ class PolicyTransport:
         self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
         return self
 
-    def refit(self, target) -> "PolicyTransport":
+    def refit(self, target) -> PolicyTransport:
         """Warm refit to new target keypoints (N, d) paired with the same source -> self.
 
         gamma is estimated again (Kabsch / Umeyama, with the rotation choice of the fit kept: a
@@ -279,17 +292,24 @@ class PolicyTransport:
         T = as_points("target", target, dim=self.dim)
         S = self.source_
         if T.shape != S.shape:
-            raise ValueError(f"target: {T.shape[0]} keypoints do not pair with the {S.shape[0]} source keypoints of the map")
+            raise ValueError(
+                f"target: {T.shape[0]} keypoints do not pair with the {S.shape[0]} source keypoints of the map"
+            )
         residual = self.residual_
         if residual is not None and not _can_refit(residual):
-            raise ValueError(f"refit: transport method {self.method!r} has no warm refit (gp, svgp, auto and affine "
-                             "have); fit a new map")
+            raise ValueError(
+                f"refit: transport method {self.method!r} has no warm refit (gp, svgp, auto and affine "
+                "have); fit a new map"
+            )
         old = self.affine_
         affine = AffineMap(rotation=self.rotation_used_, scale=self.scale).fit(S, T)
         if residual is not None:
             gS = affine(S)
-            same = (np.array_equal(affine.A_, old.A_) and np.array_equal(affine.target_mean_, old.target_mean_)
-                    and np.array_equal(affine.source_mean_, old.source_mean_))
+            same = (
+                np.array_equal(affine.A_, old.A_)
+                and np.array_equal(affine.target_mean_, old.target_mean_)
+                and np.array_equal(affine.source_mean_, old.source_mean_)
+            )
             # gamma_new(gamma_old^-1(g)) = A_new A_old^-1 (g - mean T_old) + mean T_new
             motion = None if same else (affine.A_ @ np.linalg.inv(old.A_), old.target_mean_, affine.target_mean_)
             residual.refit(gS, T - gS, motion)
@@ -297,7 +317,7 @@ class PolicyTransport:
         self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
         return self
 
-    def copy(self) -> "PolicyTransport":
+    def copy(self) -> PolicyTransport:
         """A fitted copy that a :meth:`refit` of either leaves the other unchanged (arrays are shared:
         fit and refit replace them, never write into them)."""
         self._check_fitted()
@@ -399,8 +419,15 @@ class PolicyTransport:
         out.keypoint_distance = cKDTree(self.source_).query(x)[0]
         out.affine_shift = np.linalg.norm(g - (x - self.affine_.source_mean_ + self.affine_.target_mean_), axis=1)
         out.far_from_keypoints = out.keypoint_distance > FAR_FACTOR * max(self.keypoint_radius_, 1e-12)
-        pushed = push_labels(J, A, jpsi_var, velocities=xdot, orientations=quats if orientations is not None else None,
-                             stiffness=K, damping=D)
+        pushed = push_labels(
+            J,
+            A,
+            jpsi_var,
+            velocities=xdot,
+            orientations=quats if orientations is not None else None,
+            stiffness=K,
+            damping=D,
+        )
         out.velocities, out.velocity_var = pushed.velocities, pushed.velocity_var
         out.orientations, out.stiffness, out.damping = pushed.orientations, pushed.stiffness, pushed.damping
         return out
@@ -440,7 +467,7 @@ class PolicyTransport:
         return Path(path)
 
     @classmethod
-    def load(cls, path) -> "PolicyTransport":
+    def load(cls, path) -> PolicyTransport:
         """Read a map written by :meth:`save`; its predictions are bit-identical.
 
         A missing, truncated, modified or inconsistent file is a one-line ValueError naming it."""
@@ -453,22 +480,39 @@ class PolicyTransport:
             raise ValueError(f"{array_file}: contents differ from the checksum in map.json (truncated or modified)")
         arrays = _read_arrays(array_file)
         d, n = meta["dim"], meta["n_keypoints"]
-        expect = {"source": (n, d), "target": (n, d), "affine/A": (d, d), "affine/rotation": (d, d), "affine/scale": (),
-                  "affine/source_mean": (d,), "affine/target_mean": (d,), "affine/rank": ()}
+        expect = {
+            "source": (n, d),
+            "target": (n, d),
+            "affine/A": (d, d),
+            "affine/rotation": (d, d),
+            "affine/scale": (),
+            "affine/source_mean": (d,),
+            "affine/target_mean": (d,),
+            "affine/rank": (),
+        }
         for key, shape in expect.items():
             if key not in arrays:
                 raise ValueError(f"{array_file}: missing array {key!r}")
             if arrays[key].shape != shape:
-                raise ValueError(f"{array_file}: array {key!r} has shape {arrays[key].shape}, expected {shape} "
-                                 f"(map.json says {n} keypoints in {d} dimensions)")
+                raise ValueError(
+                    f"{array_file}: array {key!r} has shape {arrays[key].shape}, expected {shape} "
+                    f"(map.json says {n} keypoints in {d} dimensions)"
+                )
         try:
-            tp = cls(method=meta["method"], scale=meta["scale"], rotation=meta["rotation"], seed=meta["seed"], **meta["options"])
+            tp = cls(
+                method=meta["method"],
+                scale=meta["scale"],
+                rotation=meta["rotation"],
+                seed=meta["seed"],
+                **meta["options"],
+            )
         except ValueError as exc:
             raise ValueError(f"{meta_file}: {' '.join(str(exc).split())}") from None
         tp.source_, tp.target_ = arrays["source"], arrays["target"]
         tp.affine_ = AffineMap.from_state(
             {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("affine/")},
-            rotation=bool(meta.get("rotation_used", tp.rotation is True)), scale=tp.scale,
+            rotation=bool(meta.get("rotation_used", tp.rotation is True)),
+            scale=tp.scale,
         )
         tp.residual_ = None
         if tp.method != "affine":
@@ -476,8 +520,10 @@ class PolicyTransport:
             try:
                 tp.residual_ = residual_class(tp.method).from_state(res_arrays, meta["residual"])
             except (KeyError, IndexError, TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
-                raise ValueError(f"{path}: the {tp.method!r} residual state in map.json / arrays.npz is invalid "
-                                 f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+                raise ValueError(
+                    f"{path}: the {tp.method!r} residual state in map.json / arrays.npz is invalid "
+                    f"({type(exc).__name__}: {' '.join(str(exc).split())})"
+                ) from None
         tp.keypoint_rmse_ = float(meta["keypoint_rmse"])
         tp.rotation_used_ = bool(meta.get("rotation_used", tp.rotation is True))
         tp.rotation_reason_ = meta.get("rotation_reason", "")
@@ -494,22 +540,32 @@ class PolicyTransport:
         try:
             out = self.transport(head, velocities=np.ones_like(head))
             samples = self.sample(head[:3], n=1, seed=0)
-            parts = {"positions": (out.positions, (len(head), d)), "position_std": (out.position_std, (len(head), d)),
-                     "jacobian": (out.jacobian, (len(head), d, d)), "velocity_var": (out.velocity_var, (len(head), d)),
-                     "samples": (samples, (1, min(n, 3), d))}
+            parts = {
+                "positions": (out.positions, (len(head), d)),
+                "position_std": (out.position_std, (len(head), d)),
+                "jacobian": (out.jacobian, (len(head), d, d)),
+                "velocity_var": (out.velocity_var, (len(head), d)),
+                "samples": (samples, (1, min(n, 3), d)),
+            }
             for name, (value, shape) in parts.items():
                 if value.shape != shape or not np.all(np.isfinite(value)):
                     raise ValueError(f"{name} of shape {value.shape} (expected {shape}) or not finite")
-            sq = sum(float(np.sum((self.predict(self.source_[i : i + 512]) - self.target_[i : i + 512]) ** 2))
-                     for i in range(0, n, 512))
+            sq = sum(
+                float(np.sum((self.predict(self.source_[i : i + 512]) - self.target_[i : i + 512]) ** 2))
+                for i in range(0, n, 512)
+            )
         except (ValueError, IndexError, TypeError, np.linalg.LinAlgError) as exc:
-            raise ValueError(f"{path}: the saved map does not evaluate on its own keypoints "
-                             f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+            raise ValueError(
+                f"{path}: the saved map does not evaluate on its own keypoints "
+                f"({type(exc).__name__}: {' '.join(str(exc).split())})"
+            ) from None
         rmse = float(np.sqrt(sq / n))
         tol = 1e-6 * self.keypoint_rmse_ + 1e-9 * (1.0 + float(np.abs(self.target_).max()))
         if not abs(rmse - self.keypoint_rmse_) <= tol:
-            raise ValueError(f"{path}: the saved map gives a keypoint RMSE of {rmse:.6g}, map.json records "
-                             f"{self.keypoint_rmse_:.6g}: arrays.npz and map.json do not belong together or were modified")
+            raise ValueError(
+                f"{path}: the saved map gives a keypoint RMSE of {rmse:.6g}, map.json records "
+                f"{self.keypoint_rmse_:.6g}: arrays.npz and map.json do not belong together or were modified"
+            )
 
     def __repr__(self) -> str:
         fitted = f", fitted on {len(self.source_)} keypoints" if hasattr(self, "source_") else ""
@@ -540,14 +596,24 @@ class PolicyTransport:
 _META, _ARRAYS = "map.json", "arrays.npz"
 
 # map.json keys and their types; "residual" is required for every method but "affine"
-_META_TYPES = {"method": str, "scale": bool, "rotation": (bool, str), "seed": int, "options": dict, "dim": int,
-               "n_keypoints": int, "keypoint_rmse": (int, float)}
+_META_TYPES = {
+    "method": str,
+    "scale": bool,
+    "rotation": (bool, str),
+    "seed": int,
+    "options": dict,
+    "dim": int,
+    "n_keypoints": int,
+    "keypoint_rmse": (int, float),
+}
 
 
 def _read_meta(meta_file: Path) -> dict:
     meta = read_state_json(meta_file, FORMAT)
     if meta.get("format_version", FORMAT_VERSION) != FORMAT_VERSION:
-        raise ValueError(f"{meta_file}: format_version {meta.get('format_version')!r}, this ptcore reads {FORMAT_VERSION}")
+        raise ValueError(
+            f"{meta_file}: format_version {meta.get('format_version')!r}, this ptcore reads {FORMAT_VERSION}"
+        )
     required = dict(_META_TYPES)
     if meta.get("method") != "affine":
         required["residual"] = dict
@@ -566,7 +632,9 @@ def _read_arrays(array_file: Path) -> dict[str, np.ndarray]:
         with np.load(array_file, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
-        raise ValueError(f"{array_file}: corrupt array file ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+        raise ValueError(
+            f"{array_file}: corrupt array file ({type(exc).__name__}: {' '.join(str(exc).split())})"
+        ) from None
     for key, a in arrays.items():
         if a.dtype.kind not in "fiub":
             raise ValueError(f"{array_file}: array {key!r} has dtype {a.dtype}, expected numbers")
@@ -604,5 +672,13 @@ def _jsonable(options: dict) -> dict:
     return out
 
 
-__all__ = ["PolicyTransport", "TransportResult", "ResidualModel", "PRESETS", "preset", "PushedLabels", "push_labels",
-           "pull_orientations"]
+__all__ = [
+    "PolicyTransport",
+    "TransportResult",
+    "ResidualModel",
+    "PRESETS",
+    "preset",
+    "PushedLabels",
+    "push_labels",
+    "pull_orientations",
+]

@@ -27,7 +27,9 @@ class Keypoints:
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        self.points = np.asarray(self.points, dtype=np.float64).reshape(-1, 3) if np.size(self.points) else np.zeros((0, 3))
+        self.points = (
+            np.asarray(self.points, dtype=np.float64).reshape(-1, 3) if np.size(self.points) else np.zeros((0, 3))
+        )
         self.ids = list(self.ids)
         if len(self.ids) != len(self.points):
             raise ValueError(f"Keypoints: {len(self.ids)} ids for {len(self.points)} points")
@@ -46,7 +48,7 @@ class Keypoints:
         }
 
     @classmethod
-    def from_json(cls, data: dict) -> "Keypoints":
+    def from_json(cls, data: dict) -> Keypoints:
         return cls(
             ids=list(data["ids"]),
             points=np.asarray(data["points"], dtype=np.float64),

@@ -47,20 +47,30 @@ def main(argv=None) -> int:
     rev = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", args.base], capture_output=True, text=True)
     if rev.returncode:
         p.error(f"base: {args.base!r} is not a revision of {REPO} ({rev.stderr.strip()})")
-    head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                           text=True).stdout.strip()
+    head = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+    ).stdout.strip()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a kill still removes the temporary worktree
     tmp = Path(tempfile.mkdtemp(prefix="pt-bench-base-"))
     base_tree = tmp / "tree"
-    subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "--quiet", str(base_tree), args.base], check=True)
-    trees = [(f"before: {args.base} ({rev.stdout.strip()})", base_tree),
-             (f"after: this tree ({head}{', with uncommitted changes' if dirty else ''})", REPO)]
+    subprocess.run(
+        ["git", "-C", str(REPO), "worktree", "add", "--detach", "--quiet", str(base_tree), args.base], check=True
+    )
+    trees = [
+        (f"before: {args.base} ({rev.stdout.strip()})", base_tree),
+        (f"after: this tree ({head}{', with uncommitted changes' if dirty else ''})", REPO),
+    ]
     sys.path.insert(0, str(REPO))
     from ptcore.bench._common import print_machine
 
     print_machine()
-    print(f"pt {' '.join(command)}: {args.rounds} round(s), before and after alternating; load average 1/5/15 min", flush=True)
+    print(
+        f"pt {' '.join(command)}: {args.rounds} round(s), before and after alternating; load average 1/5/15 min",
+        flush=True,
+    )
     status = 0
     try:
         for k in range(args.rounds):
@@ -70,8 +80,11 @@ def main(argv=None) -> int:
                 print(f"\n===== round {k + 1}, {label}; load before {_load()}", flush=True)
                 t0 = time.perf_counter()
                 run = subprocess.run([sys.executable, "-m", "ptcore.cli", *command], cwd=tree, env=env)
-                print(f"===== round {k + 1}, {label}: exit {run.returncode}, {time.perf_counter() - t0:.1f} s; "
-                      f"load after {_load()}", flush=True)
+                print(
+                    f"===== round {k + 1}, {label}: exit {run.returncode}, {time.perf_counter() - t0:.1f} s; "
+                    f"load after {_load()}",
+                    flush=True,
+                )
                 status = status or run.returncode
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(base_tree)], check=False)

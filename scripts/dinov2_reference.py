@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ptcore.keypoints.dino import (load_dino, portable_random_image, portable_random_weights)
+from ptcore.keypoints.dino import load_dino, portable_random_image, portable_random_weights
 
 HUB_MODELS = ("vits14", "vitb14", "vitl14", "vitg14", "vits14_reg", "vitb14_reg", "vitl14_reg", "vitg14_reg")
 FACETS = ("key", "saliency", "token", "normed_token")
@@ -45,20 +45,38 @@ STORED = ("key", "saliency", "normed_token")  # token (x_prenorm) is normed_toke
 # the small models of the stored reference: name -> (official constructor arguments beyond the common ones)
 REFERENCE_MODELS = {
     "mlp": {"num_register_tokens": 0, "interpolate_offset": 0.1, "interpolate_antialias": False, "ffn_layer": "mlp"},
-    "registers": {"num_register_tokens": 4, "interpolate_offset": 0.0, "interpolate_antialias": True,
-                  "ffn_layer": "mlp"},
-    "swiglu": {"num_register_tokens": 0, "interpolate_offset": 0.1, "interpolate_antialias": False,
-               "ffn_layer": "swiglufused"},
+    "registers": {
+        "num_register_tokens": 4,
+        "interpolate_offset": 0.0,
+        "interpolate_antialias": True,
+        "ffn_layer": "mlp",
+    },
+    "swiglu": {
+        "num_register_tokens": 0,
+        "interpolate_offset": 0.1,
+        "interpolate_antialias": False,
+        "ffn_layer": "swiglufused",
+    },
 }
-REFERENCE_COMMON = {"img_size": 8 * 14, "patch_size": 14, "embed_dim": 128, "depth": 2, "num_heads": 2,
-                    "mlp_ratio": 4, "init_values": 1.0, "block_chunks": 0}
+REFERENCE_COMMON = {
+    "img_size": 8 * 14,
+    "patch_size": 14,
+    "embed_dim": 128,
+    "depth": 2,
+    "num_heads": 2,
+    "mlp_ratio": 4,
+    "init_values": 1.0,
+    "block_chunks": 0,
+}
 REFERENCE_SIZES = ((84, 126), (140, 154))  # 6 x 9 patches (fewer rows, more columns), 10 x 11 (more of both)
 SEED = 0
 
 
 def import_official(checkout: Path):
     if not (checkout / "dinov2" / "models" / "vision_transformer.py").is_file():
-        raise SystemExit(f"{checkout}: not a checkout of facebookresearch/dinov2 (no dinov2/models/vision_transformer.py)")
+        raise SystemExit(
+            f"{checkout}: not a checkout of facebookresearch/dinov2 (no dinov2/models/vision_transformer.py)"
+        )
     os.environ["XFORMERS_DISABLED"] = "1"
     sys.path.insert(0, str(checkout))
     with warnings.catch_warnings():
@@ -90,8 +108,12 @@ def official_outputs(model, x) -> dict:
     q, k = qkv[:, :, 0].transpose(1, 2), qkv[:, :, 1].transpose(1, 2)  # (B, heads, N, hd)
     probs = ((q * attn.scale) @ k.transpose(-2, -1)).softmax(dim=-1)
     first = 1 + model.num_register_tokens
-    return {"key": qkv[0, first:, 1].reshape(N - first, C), "saliency": probs[0, :, 0, first:].mean(dim=0),
-            "token": out["x_prenorm"][0, first:], "normed_token": out["x_norm_patchtokens"][0]}
+    return {
+        "key": qkv[0, first:, 1].reshape(N - first, C),
+        "saliency": probs[0, :, 0, first:].mean(dim=0),
+        "token": out["x_prenorm"][0, first:],
+        "normed_token": out["x_norm_patchtokens"][0],
+    }
 
 
 def our_outputs(model, x) -> dict:
@@ -142,8 +164,11 @@ def measure(args) -> int:
     torch.set_num_threads(args.threads)
     rows = []
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; state dicts in {workdir}")
-    print(f"{'model':<12} {'recognised':<12} {'interpolation':<28} {'size':>8} "
-          + " ".join(f"{f:>13}" for f in FACETS) + f" {'s ours x3':>10} {'s official':>10}")
+    print(
+        f"{'model':<12} {'recognised':<12} {'interpolation':<28} {'size':>8} "
+        + " ".join(f"{f:>13}" for f in FACETS)
+        + f" {'s ours x3':>10} {'s official':>10}"
+    )
     worst = 0.0
     for name in names:
         official = randomised(getattr(backbones, f"dinov2_{name}")(pretrained=False), SEED)
@@ -160,14 +185,30 @@ def measure(args) -> int:
             t2 = time.perf_counter()
             diff = {f: relative_difference(got[f], ref[f]) for f in FACETS}
             worst = max(worst, *diff.values())
-            rows.append({"model": name, "variant": ours.variant, "size": [h, w], "official_offset":
-                         official.interpolate_offset, "official_antialias": official.interpolate_antialias,
-                         "offset": ours.interpolate_offset, "antialias": ours.interpolate_antialias,
-                         "relative_difference": diff, "seconds_official": t1 - t0, "seconds_ours_3_facets": t2 - t1})
-            print(f"{name:<12} {str(ours.variant):<12} {interp:<28} {f'{h}x{w}':>8} "
-                  + " ".join(f"{diff[f]:13.2e}" for f in FACETS) + f" {t2 - t1:10.2f} {t1 - t0:10.2f}", flush=True)
-        assert (official.interpolate_offset, official.interpolate_antialias) == (ours.interpolate_offset,
-                                                                                ours.interpolate_antialias)
+            rows.append(
+                {
+                    "model": name,
+                    "variant": ours.variant,
+                    "size": [h, w],
+                    "official_offset": official.interpolate_offset,
+                    "official_antialias": official.interpolate_antialias,
+                    "offset": ours.interpolate_offset,
+                    "antialias": ours.interpolate_antialias,
+                    "relative_difference": diff,
+                    "seconds_official": t1 - t0,
+                    "seconds_ours_3_facets": t2 - t1,
+                }
+            )
+            print(
+                f"{name:<12} {str(ours.variant):<12} {interp:<28} {f'{h}x{w}':>8} "
+                + " ".join(f"{diff[f]:13.2e}" for f in FACETS)
+                + f" {t2 - t1:10.2f} {t1 - t0:10.2f}",
+                flush=True,
+            )
+        assert (official.interpolate_offset, official.interpolate_antialias) == (
+            ours.interpolate_offset,
+            ours.interpolate_antialias,
+        )
         del official, ours
         if not args.workdir:
             path.unlink()
@@ -176,8 +217,13 @@ def measure(args) -> int:
     print(f"largest relative difference: {worst:.2e} ({'below' if worst < 1e-5 else 'NOT below'} 1e-5)")
     if args.json is not None:
         with guard.file(args.json) as tmp:
-            Path(tmp).write_text(json.dumps({"torch": torch.__version__, "threads": torch.get_num_threads(),
-                                             "rows": rows, "largest": worst}, indent=1) + "\n")
+            Path(tmp).write_text(
+                json.dumps(
+                    {"torch": torch.__version__, "threads": torch.get_num_threads(), "rows": rows, "largest": worst},
+                    indent=1,
+                )
+                + "\n"
+            )
     return 0 if worst < 1e-5 else 1
 
 
@@ -190,11 +236,19 @@ def write(args) -> int:
     guard = OutputGuard(inputs=[args.checkout], overwrite=args.overwrite)
     guard.check(args.out)
     arrays = {}
-    config = {"seed": SEED, "common": REFERENCE_COMMON, "models": REFERENCE_MODELS,
-              "sizes": [list(s) for s in REFERENCE_SIZES], "dtype": "float64 (official code), stored float32",
-              "facets": list(STORED), "torch": torch.__version__}
+    config = {
+        "seed": SEED,
+        "common": REFERENCE_COMMON,
+        "models": REFERENCE_MODELS,
+        "sizes": [list(s) for s in REFERENCE_SIZES],
+        "dtype": "float64 (official code), stored float32",
+        "facets": list(STORED),
+        "torch": torch.__version__,
+    }
     for name, kw in REFERENCE_MODELS.items():
-        model = vits.DinoVisionTransformer(**REFERENCE_COMMON, **kw, block_fn=partial(Block, attn_class=MemEffAttention))
+        model = vits.DinoVisionTransformer(
+            **REFERENCE_COMMON, **kw, block_fn=partial(Block, attn_class=MemEffAttention)
+        )
         model = randomised(model, SEED).double()
         for h, w in REFERENCE_SIZES:
             ref = official_outputs(model, portable_random_image(h, w, SEED).double())
@@ -210,7 +264,9 @@ def write(args) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("checkout", type=Path, help="local checkout of facebookresearch/dinov2")
     sub = p.add_subparsers(dest="command", required=True)
     m = sub.add_parser("measure", help="hub models (random weights) vs load_dino, relative differences")

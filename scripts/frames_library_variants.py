@@ -51,8 +51,9 @@ class Variants:
         return F.frame_keypoints(A, b, 5, 5.0)
 
     def sources(self, lib):
-        return [{"keypoints": self.kp(self.demos[j]["A"], self.demos[j]["b"]), "positions": self.demos[j]["x"]}
-                for j in lib]
+        return [
+            {"keypoints": self.kp(self.demos[j]["A"], self.demos[j]["b"]), "positions": self.demos[j]["x"]} for j in lib
+        ]
 
     def __call__(self, target: int, frames) -> dict[str, np.ndarray]:
         lib = [j for j in range(len(self.demos)) if j != target]

@@ -25,8 +25,11 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "data", help="dataset folder (default: data/)")
     parser.add_argument("--tasks", nargs="*", default=None, help="only these tasks")
     parser.add_argument("--schemas-only", action="store_true", help="only write schemas/*.json")
-    parser.add_argument("--check", action="store_true",
-                        help="regenerate into a temp folder and compare with --out (bytes, else arrays within bounds)")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="regenerate into a temp folder and compare with --out (bytes, else arrays within bounds)",
+    )
     args = parser.parse_args(argv)
 
     from ptcore.episodes.schemas import write_schema_files
@@ -72,16 +75,20 @@ def _compare(fresh_dir: Path, old_dir: Path, fresh: list[Path]) -> int:
                 if diff > 0:
                     (diffs if diff > bound else notes).append(f"{name} ({diff:.1e}, bound {bound:.1e})")
         # images: a GL driver's rounding changes a few pixel values (the bounds of the sample-data test)
-        for i, (ca, cb) in enumerate(zip(a.cameras, b.cameras)):
+        for i, (ca, cb) in enumerate(zip(a.cameras, b.cameras, strict=False)):
             for name in ("K", "T_base_camera"):
                 if not np.allclose(getattr(ca, name), getattr(cb, name), rtol=0, atol=1e-12):
                     diffs.append(f"camera[{i}].{name}")
             dc = np.abs(ca.color.astype(int) - cb.color.astype(int))
             dd = np.abs(ca.depth.astype(float) - cb.depth.astype(float))
             if dc.mean() >= 1.0 or np.mean(dd > 1e-3) >= 0.01:
-                diffs.append(f"camera[{i}] images (mean |colour diff| {dc.mean():.3g}, {np.mean(dd > 1e-3):.2%} depth > 1 mm)")
+                diffs.append(
+                    f"camera[{i}] images (mean |colour diff| {dc.mean():.3g}, {np.mean(dd > 1e-3):.2%} depth > 1 mm)"
+                )
             elif dc.any() or dd.any():
-                notes.append(f"camera[{i}] images (mean |colour diff| {dc.mean():.3g}, max depth diff {dd.max():.3g} m)")
+                notes.append(
+                    f"camera[{i}] images (mean |colour diff| {dc.mean():.3g}, max depth diff {dd.max():.3g} m)"
+                )
         if diffs:
             bad += 1
             print(f"{rel}: DIFFERENT: {', '.join(diffs + notes)}")

@@ -45,8 +45,9 @@ def main(argv=None) -> int:
     parser.add_argument("--rate", type=float, default=None, help="Hz of the logged poses (default 100)")
     parser.add_argument("--camera", action="store_true", help="also log the simulated camera's images (5 Hz)")
     parser.add_argument("--screenshot", type=Path, default=None, help="render the replay tab headless to this PNG")
-    parser.add_argument("--at", type=float, default=None,
-                        help="replay time (s) of the screenshot (default: the peak contact force)")
+    parser.add_argument(
+        "--at", type=float, default=None, help="replay time (s) of the screenshot (default: the peak contact force)"
+    )
     parser.add_argument("--port", type=int, default=9877, help="the headless viewer's port")
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
@@ -81,10 +82,18 @@ def main(argv=None) -> int:
             root = f"{self.prefix}/world/sim"
             t0 = time.perf_counter()
             ms.log_scene_geometry(self.rec, model, root)
-            info = ms.log_replay_states(self.rec, model, R["record_t"], R["qpos"], root, rate=args.rate,
-                                        contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
-                                        attractor=R["attractor"], stiffness=R["stiffness"],
-                                        camera="camera" if args.camera else None)
+            info = ms.log_replay_states(
+                self.rec,
+                model,
+                R["record_t"],
+                R["qpos"],
+                root,
+                rate=args.rate,
+                contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
+                attractor=R["attractor"],
+                stiffness=R["stiffness"],
+                camera="camera" if args.camera else None,
+            )
             state["log_seconds"] = time.perf_counter() - t0
             self.has["sim_camera"] = bool(info["camera_frames"])
             state["info"] = info
@@ -93,27 +102,52 @@ def main(argv=None) -> int:
         rec = open_recording(RerunSink.from_args(tmp), name=name)
         logger = SceneLogger(rec, name)
         res = generalize(args.demo, args.scene, config=config, logger=logger, use_cache=False)
-        rec.send_blueprint(rrb.Blueprint(rrb.Tabs(ms.replay_blueprint(name, has=logger.has),
-                                                  pair_blueprint(name, logger.has), active_tab=0),
-                                         collapse_panels=True))
+        rec.send_blueprint(
+            rrb.Blueprint(
+                rrb.Tabs(ms.replay_blueprint(name, has=logger.has), pair_blueprint(name, logger.has), active_tab=0),
+                collapse_panels=True,
+            )
+        )
         close_recording(rec)
     info, R, model = state["info"], state["R"], state["model"]
     root = "sim"
-    geo = _size_of(lambda r: (ms.log_scene_geometry(r, model, root)))
-    poses = _size_of(lambda r: (ms.log_scene_geometry(r, model, root),
-                                ms.log_replay_states(r, model, R["record_t"], R["qpos"], root, rate=args.rate)))
-    full = _size_of(lambda r: (ms.log_scene_geometry(r, model, root),
-                               ms.log_replay_states(r, model, R["record_t"], R["qpos"], root, rate=args.rate,
-                                                    contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
-                                                    attractor=R["attractor"], stiffness=R["stiffness"])))
+    geo = _size_of(lambda r: ms.log_scene_geometry(r, model, root))
+    poses = _size_of(
+        lambda r: (
+            ms.log_scene_geometry(r, model, root),
+            ms.log_replay_states(r, model, R["record_t"], R["qpos"], root, rate=args.rate),
+        )
+    )
+    full = _size_of(
+        lambda r: (
+            ms.log_scene_geometry(r, model, root),
+            ms.log_replay_states(
+                r,
+                model,
+                R["record_t"],
+                R["qpos"],
+                root,
+                rate=args.rate,
+                contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
+                attractor=R["attractor"],
+                stiffness=R["stiffness"],
+            ),
+        )
+    )
     T = float(R["record_t"][-1] - R["record_t"][0])
-    print(f"{name}: replay {T:.2f} s, {info['ticks']} ticks at {info['rate']:g} Hz, {len(info['bodies'])} moving bodies, "
-          f"{len(R['contact_t'])} contacts; success={res.metrics.get('replay_success')}, peak contact force "
-          f"{res.metrics.get('replay_peak_contact_force', float('nan')):.2f} N")
-    print(f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
-          f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB")
-    print(f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
-          + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else ""))
+    print(
+        f"{name}: replay {T:.2f} s, {info['ticks']} ticks at {info['rate']:g} Hz, {len(info['bodies'])} moving bodies, "
+        f"{len(R['contact_t'])} contacts; success={res.metrics.get('replay_success')}, peak contact force "
+        f"{res.metrics.get('replay_peak_contact_force', float('nan')):.2f} N"
+    )
+    print(
+        f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
+        f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB"
+    )
+    print(
+        f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
+        + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else "")
+    )
     if args.screenshot:
         import numpy as np
 

@@ -100,8 +100,9 @@ def _looks_loading(png: bytes) -> bool:
     return float(x.std()) < 6.0
 
 
-async def _watch(ws_url: str, page_url: str, every: float, settle: float, timeout: float, size,
-                 frames: Path | None = None) -> tuple[float, bytes]:
+async def _watch(
+    ws_url: str, page_url: str, every: float, settle: float, timeout: float, size, frames: Path | None = None
+) -> tuple[float, bytes]:
     import websockets
 
     async with websockets.connect(ws_url, max_size=1 << 28) as ws:
@@ -117,7 +118,9 @@ async def _watch(ws_url: str, page_url: str, every: float, settle: float, timeou
                         raise RuntimeError(f"{method}: {msg['error']}")
                     return msg.get("result", {})
 
-        await call("Emulation.setDeviceMetricsOverride", width=size[0], height=size[1], deviceScaleFactor=1, mobile=False)
+        await call(
+            "Emulation.setDeviceMetricsOverride", width=size[0], height=size[1], deviceScaleFactor=1, mobile=False
+        )
         t0 = time.monotonic()
         await call("Page.navigate", url=page_url)
         shots: list[tuple[float, bytes]] = []
@@ -128,8 +131,12 @@ async def _watch(ws_url: str, page_url: str, every: float, settle: float, timeou
             now = time.monotonic() - t0
             if welcome is None and not _looks_loading(png):
                 welcome = png  # the viewer's first picture: its welcome screen, before any data
-            if (shots and welcome is not None and _changed_fraction(shots[-1][1], png) < 0.005
-                    and _changed_fraction(welcome, png) > 0.1):
+            if (
+                shots
+                and welcome is not None
+                and _changed_fraction(shots[-1][1], png) < 0.005
+                and _changed_fraction(welcome, png) > 0.1
+            ):
                 first_stable = first_stable if first_stable is not None else shots[-1][0]
                 if now - first_stable >= settle:
                     return first_stable, png
@@ -141,8 +148,16 @@ async def _watch(ws_url: str, page_url: str, every: float, settle: float, timeou
         return float("nan"), shots[-1][1]
 
 
-def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 10.0, timeout: float = 240.0,
-             size=(1600, 1000), extra: list[Path] = (), frames: Path | None = None) -> float:
+def web_view(
+    rrd: Path,
+    png: Path | None,
+    every: float = 1.0,
+    settle: float = 10.0,
+    timeout: float = 240.0,
+    size=(1600, 1000),
+    extra: list[Path] = (),
+    frames: Path | None = None,
+) -> float:
     """Seconds to the first full view of ``rrd`` (+ ``extra`` files, e.g. a ``.rbl`` blueprint) in
     the web viewer; the final picture goes to ``png``."""
     from ptcore.viz.rerun_log import rerun_executable
@@ -152,25 +167,53 @@ def web_view(rrd: Path, png: Path | None, every: float = 1.0, settle: float = 10
         raise SystemExit("chromium: not found (Debian: apt-get install chromium)")
     grpc, web, devtools = _free_port(), _free_port(), _free_port()
     with tempfile.TemporaryDirectory() as profile:
-        viewer = subprocess.Popen([*rerun_executable(), "--serve-web", "--bind", HOST, "--port", str(grpc),
-                                   "--web-viewer-port", str(web), str(rrd), *map(str, extra)],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        viewer = subprocess.Popen(
+            [
+                *rerun_executable(),
+                "--serve-web",
+                "--bind",
+                HOST,
+                "--port",
+                str(grpc),
+                "--web-viewer-port",
+                str(web),
+                str(rrd),
+                *map(str, extra),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         browser = None
         try:
             _wait_port(web, 60)
             _wait_port(grpc, 60)
-            browser = subprocess.Popen([chromium, "--headless", "--no-sandbox", "--use-angle=swiftshader",
-                                        "--enable-unsafe-swiftshader", f"--window-size={size[0]},{size[1]}",
-                                        f"--remote-debugging-address={HOST}", f"--remote-debugging-port={devtools}",
-                                        f"--user-data-dir={profile}", "--no-first-run", "about:blank"],
-                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+            browser = subprocess.Popen(
+                [
+                    chromium,
+                    "--headless",
+                    "--no-sandbox",
+                    "--use-angle=swiftshader",
+                    "--enable-unsafe-swiftshader",
+                    f"--window-size={size[0]},{size[1]}",
+                    f"--remote-debugging-address={HOST}",
+                    f"--remote-debugging-port={devtools}",
+                    f"--user-data-dir={profile}",
+                    "--no-first-run",
+                    "about:blank",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
             _wait_port(devtools, 60)
             with urllib.request.urlopen(f"http://{HOST}:{devtools}/json/list", timeout=10) as r:
                 page = next(p for p in json.load(r) if p.get("type") == "page")
             proxy = urllib.parse.quote(f"rerun+http://{HOST}:{grpc}/proxy", safe="")
             url = f"http://{HOST}:{web}/?url={proxy}"
-            seconds, picture = asyncio.run(_watch(page["webSocketDebuggerUrl"], url, every, settle, timeout, size,
-                                                      frames))
+            seconds, picture = asyncio.run(
+                _watch(page["webSocketDebuggerUrl"], url, every, settle, timeout, size, frames)
+            )
         finally:
             for p in (browser, viewer):  # each started in a session of its own: end it and its children
                 if p is not None:
@@ -239,14 +282,19 @@ def docs(out: Path, demo_rrd: Path | None, **kw) -> None:
         has, name = _pair_recording(data / "demonstration.mcap", data / "scene_0.mcap", rrd)
         for tab, png in ((0, "rerun_demo.png"), (1, "rerun_replay_reshelving.png")):
             bp = Path(d) / f"tab{tab}.rbl"
-            rrb.Blueprint(rrb.Tabs(pair_blueprint(name, has), replay_blueprint(name, has=has), active_tab=tab),
-                          rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="collapsed"),
-                          rrb.TimePanel(state="collapsed", timeline="time")).save(APP_ID, str(bp))
+            rrb.Blueprint(
+                rrb.Tabs(pair_blueprint(name, has), replay_blueprint(name, has=has), active_tab=tab),
+                rrb.SelectionPanel(state="collapsed"),
+                rrb.BlueprintPanel(state="collapsed"),
+                rrb.TimePanel(state="collapsed", timeline="time"),
+            ).save(APP_ID, str(bp))
             s = web_view(rrd, out / png, extra=[bp], **kw)
             print(f"{out / png}: first full view {s:.1f} s", flush=True)
     if demo_rrd is not None:
         s = web_view(demo_rrd, out / "rerun_batch.png", **kw)
-        print(f"{out / 'rerun_batch.png'} ({demo_rrd}, {demo_rrd.stat().st_size / 1e6:.1f} MB): first full view {s:.1f} s")
+        print(
+            f"{out / 'rerun_batch.png'} ({demo_rrd}, {demo_rrd.stat().st_size / 1e6:.1f} MB): first full view {s:.1f} s"
+        )
 
 
 def main(argv=None) -> int:
@@ -274,15 +322,20 @@ def main(argv=None) -> int:
     for app, name, n in sizes:
         print(f"  {n / 1e3:8.1f} kB  {app}  {name}")
     if pairs:
-        print(f"{args.rrd}: {args.rrd.stat().st_size / 1e6:.2f} MB, {len(sizes)} recordings; "
-              f"{args.rrd.stat().st_size / len(pairs) / 1e3:.0f} kB of the file per pair recording "
-              f"(Arrow data {np.median([x[2] for x in pairs]) / 1e3:.0f} kB median)", flush=True)
+        print(
+            f"{args.rrd}: {args.rrd.stat().st_size / 1e6:.2f} MB, {len(sizes)} recordings; "
+            f"{args.rrd.stat().st_size / len(pairs) / 1e3:.0f} kB of the file per pair recording "
+            f"(Arrow data {np.median([x[2] for x in pairs]) / 1e3:.0f} kB median)",
+            flush=True,
+        )
     if args.sizes_only:
         return 0
     s = web_view(args.rrd, args.png, **kw)
     load = os.getloadavg()
-    print(f"{args.rrd} ({args.rrd.stat().st_size / 1e6:.1f} MB): first full view in the web viewer {s:.1f} s "
-          f"(load {load[0]:.1f}, {os.cpu_count()} CPUs)")
+    print(
+        f"{args.rrd} ({args.rrd.stat().st_size / 1e6:.1f} MB): first full view in the web viewer {s:.1f} s "
+        f"(load {load[0]:.1f}, {os.cpu_count()} CPUs)"
+    )
     return 0 if s == s else 1
 
 

@@ -64,9 +64,17 @@ def write_demo(folder: Path) -> None:
     pos = np.column_stack([0.4 + 0.2 * s, 0.1 * np.sin(2 * np.pi * s), 0.15 - 0.1 * s])
     quat = np.column_stack([np.zeros(m), np.zeros(m), np.sin(0.25 * s), np.cos(0.25 * s)])
     kp = Keypoints(ids=[f"k{i}" for i in range(8)], points=_keypoints(np.random.default_rng(0)), source="given")
-    ep = Episode(role="demonstration", task="soak", stamps=3.0 * s, positions=pos, orientations=quat,
-                 stiffness=np.tile(np.diag([600.0, 400.0, 300.0]), (m, 1, 1)),
-                 damping=np.tile(np.diag([40.0, 35.0, 30.0]), (m, 1, 1)), gripper=np.full(m, 0.04), keypoints=[kp])
+    ep = Episode(
+        role="demonstration",
+        task="soak",
+        stamps=3.0 * s,
+        positions=pos,
+        orientations=quat,
+        stiffness=np.tile(np.diag([600.0, 400.0, 300.0]), (m, 1, 1)),
+        damping=np.tile(np.diag([40.0, 35.0, 30.0]), (m, 1, 1)),
+        gripper=np.full(m, 0.04),
+        keypoints=[kp],
+    )
     write_episode(folder / "demonstration.mcap", ep)
 
 
@@ -103,7 +111,7 @@ def writer(folder: str, n: int, seconds: float, log: str) -> None:
                     parts += 1
                     with open(path, "r+b") as f:
                         f.seek(0, os.SEEK_END)
-                        f.write(data[f.tell(): len(data) * parts // 10])
+                        f.write(data[f.tell() : len(data) * parts // 10])
                     item[2], item[3] = parts, now + 4.0
                     if parts == 10:
                         slow.remove(item)
@@ -145,14 +153,39 @@ def main(argv=None) -> int:
     write_demo(watch)
     env = dict(os.environ, PREFECT_HOME=str(root / "prefect-home"))
     env.pop("PREFECT_API_URL", None)
-    serve = subprocess.Popen([sys.executable, "-m", "ptcore.cli", "serve", str(watch), "--cron", "* * * * *",
-                              "-o", str(out), "--cache", str(cache), "--keypoints", "given", "--no-rerun",
-                              "--settle", "45", "--workers", "2", "--port", str(args.port)],
-                             env=env, stdout=open(root / "serve.log", "wb"), stderr=subprocess.STDOUT,
-                             start_new_session=True, cwd=REPO)
+    serve = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "ptcore.cli",
+            "serve",
+            str(watch),
+            "--cron",
+            "* * * * *",
+            "-o",
+            str(out),
+            "--cache",
+            str(cache),
+            "--keypoints",
+            "given",
+            "--no-rerun",
+            "--settle",
+            "45",
+            "--workers",
+            "2",
+            "--port",
+            str(args.port),
+        ],
+        env=env,
+        stdout=open(root / "serve.log", "wb"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        cwd=REPO,
+    )
     wlog = root / "written.jsonl"
-    w = multiprocessing.get_context("spawn").Process(target=writer, args=(str(watch), args.recordings,
-                                                                          args.minutes * 60, str(wlog)), daemon=True)
+    w = multiprocessing.get_context("spawn").Process(
+        target=writer, args=(str(watch), args.recordings, args.minutes * 60, str(wlog)), daemon=True
+    )
     t_start = time.time()
     w.start()
     try:
@@ -207,7 +240,9 @@ def _watch_and_check(args, root, serve, w, wlog, out, cache, t_start) -> int:
     truncated = [x["name"] for x in written if x["kind"] == "truncated"]
     missing = [n for n in complete if rows.get(n, {}).get("status") != "ok"]
     unnamed = [n for n in truncated if rows.get(n, {}).get("status") != "failed" or n not in rows[n].get("error", "")]
-    rewritten = [n for n, ino in first_seen.items() if (out / "watch" / n).exists() and (out / "watch" / n).stat().st_ino != ino]
+    rewritten = [
+        n for n, ino in first_seen.items() if (out / "watch" / n).exists() and (out / "watch" / n).stat().st_ino != ino
+    ]
     fits = MapCache(cache).events("fit")
     keys = [e["key"] for e in fits]
     refits = len(keys) - len(set(keys))
@@ -218,10 +253,16 @@ def _watch_and_check(args, root, serve, w, wlog, out, cache, t_start) -> int:
     per_minute = [max(v) / 1e9 for _, v in sorted(minute.items())]
     early, late = max(per_minute[1:4] or per_minute), max(per_minute[-3:])
     figures = {
-        "recordings": len(written), "complete": len(complete), "truncated": len(truncated),
-        "ok_rows": sum(r["status"] == "ok" for r in rows.values()), "failed_rows": sum(r["status"] != "ok" for r in rows.values()),
-        "complete_not_ok": missing, "truncated_not_named": unnamed, "outputs_rewritten": rewritten,
-        "map_fits": len(keys), "maps_fitted_twice": refits,
+        "recordings": len(written),
+        "complete": len(complete),
+        "truncated": len(truncated),
+        "ok_rows": sum(r["status"] == "ok" for r in rows.values()),
+        "failed_rows": sum(r["status"] != "ok" for r in rows.values()),
+        "complete_not_ok": missing,
+        "truncated_not_named": unnamed,
+        "outputs_rewritten": rewritten,
+        "map_fits": len(keys),
+        "maps_fitted_twice": refits,
         "incomplete_lines_in_log": log_text.count("incomplete, will retry"),
         "wall_minutes": round((time.time() - t_start) / 60, 1),
         "peak_rss_gb_per_minute": [round(x, 2) for x in per_minute],

@@ -22,17 +22,41 @@ def make_episode(m: int = 41, with_camera: bool = True) -> Episode:
     T[:3, 3] = [1.1, 0.05, 0.7]
     cams = []
     if with_camera:
-        cams = [CameraFrame(stamp=0.0, color=rng.integers(0, 256, (24, 32, 3), dtype=np.uint8),
-                            depth=rng.uniform(0.5, 2, (24, 32)).astype(np.float32), K=K,
-                            distortion=np.array([0.01, -0.02, 0.0, 0.0, 0.003]), T_base_camera=T)]
+        cams = [
+            CameraFrame(
+                stamp=0.0,
+                color=rng.integers(0, 256, (24, 32, 3), dtype=np.uint8),
+                depth=rng.uniform(0.5, 2, (24, 32)).astype(np.float32),
+                K=K,
+                distortion=np.array([0.01, -0.02, 0.0, 0.0, 0.003]),
+                T_base_camera=T,
+            )
+        ]
     return Episode(
-        path=None, role="demonstration", task="reshelving",
-        metadata={"scene_params": {"box": {"position": [0.4, -0.1]}}, "note": "3", "flag": True, "n": 7,
-                  "ratio": 0.25, "list": [1, "a"], "plain": "hello", "quoted": "true"},
-        stamps=t, positions=pos, orientations=q, velocities=rng.normal(size=(m, 3)),
-        angular_velocities=rng.normal(size=(m, 3)), stiffness=stiffness, damping=2 * np.sqrt(stiffness),
-        gripper=np.linspace(0.08, 0.0, m), position_std=rng.uniform(0, 0.01, (m, 3)),
-        velocity_var=rng.uniform(0, 0.001, (m, 3)), cameras=cams,
+        path=None,
+        role="demonstration",
+        task="reshelving",
+        metadata={
+            "scene_params": {"box": {"position": [0.4, -0.1]}},
+            "note": "3",
+            "flag": True,
+            "n": 7,
+            "ratio": 0.25,
+            "list": [1, "a"],
+            "plain": "hello",
+            "quoted": "true",
+        },
+        stamps=t,
+        positions=pos,
+        orientations=q,
+        velocities=rng.normal(size=(m, 3)),
+        angular_velocities=rng.normal(size=(m, 3)),
+        stiffness=stiffness,
+        damping=2 * np.sqrt(stiffness),
+        gripper=np.linspace(0.08, 0.0, m),
+        position_std=rng.uniform(0, 0.01, (m, 3)),
+        velocity_var=rng.uniform(0, 0.001, (m, 3)),
+        cameras=cams,
         point_clouds=[PointCloud(stamp=0.0, points=rng.uniform(-1, 1, (500, 3)))],
         keypoints=[Keypoints(ids=[0, 1, "c"], points=rng.normal(size=(3, 3)), source="apriltag", stamp=0.0)],
     )

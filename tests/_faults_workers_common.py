@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from _flows_common import demo_episode
+
 from ptcore.episodes import Episode, write_episode
 from ptcore.types import Keypoints
 
@@ -66,7 +66,7 @@ def manifest_pairs(out: Path, completed: bool = True) -> list[dict]:
     complete, or (``completed=False``) every line, the ones saying a pair was started too."""
     p = out / ".pt-batch" / "manifest.jsonl"
     lines = []
-    for line in (p.read_text().splitlines() if p.is_file() else []):
+    for line in p.read_text().splitlines() if p.is_file() else []:
         try:
             e = json.loads(line)
         except ValueError:
@@ -83,11 +83,14 @@ def wait_for(predicate, proc: subprocess.Popen | None, timeout: float, what: str
         if value:
             return value
         if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the command ended ({proc.returncode}) before {what}:\n"
-                                 + (log.read_text()[-3000:] if log and log.exists() else ""))
+            raise AssertionError(
+                f"the command ended ({proc.returncode}) before {what}:\n"
+                + (log.read_text()[-3000:] if log and log.exists() else "")
+            )
         if time.monotonic() > deadline:
-            raise AssertionError(f"no {what} within {timeout:.0f} s:\n"
-                                 + (log.read_text()[-3000:] if log and log.exists() else ""))
+            raise AssertionError(
+                f"no {what} within {timeout:.0f} s:\n" + (log.read_text()[-3000:] if log and log.exists() else "")
+            )
         time.sleep(0.05)
 
 

@@ -25,8 +25,18 @@ def demo_episode(task: str = "synthetic", m: int = 60) -> Episode:
     K = np.tile(np.diag([600.0, 400.0, 300.0]), (m, 1, 1))
     D = np.tile(np.diag([40.0, 35.0, 30.0]), (m, 1, 1))
     kp = Keypoints(ids=[f"k{i}" for i in range(8)], points=cube_keypoints(), source="given", stamp=0.0)
-    return Episode(role="demonstration", task=task, metadata={"note": "synthetic"}, stamps=t, positions=pos,
-                   orientations=quat, stiffness=K, damping=D, gripper=np.full(m, 0.04), keypoints=[kp])
+    return Episode(
+        role="demonstration",
+        task=task,
+        metadata={"note": "synthetic"},
+        stamps=t,
+        positions=pos,
+        orientations=quat,
+        stiffness=K,
+        damping=D,
+        gripper=np.full(m, 0.04),
+        keypoints=[kp],
+    )
 
 
 def scene_episode(k: int, task: str = "synthetic", scale: float = 0.03) -> Episode:
@@ -40,5 +50,7 @@ def write_dataset(root: Path, n_scenes: int = 2, task: str = "synthetic") -> tup
     """``root/<task>/demonstration.mcap`` and ``scene_<k>.mcap``; returns (demo, scenes)."""
     folder = Path(root) / task
     demo = write_episode(folder / "demonstration.mcap", demo_episode(task), overwrite=True)
-    scenes = [write_episode(folder / f"scene_{k}.mcap", scene_episode(k, task), overwrite=True) for k in range(n_scenes)]
+    scenes = [
+        write_episode(folder / f"scene_{k}.mcap", scene_episode(k, task), overwrite=True) for k in range(n_scenes)
+    ]
     return demo, scenes

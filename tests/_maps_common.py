@@ -34,7 +34,7 @@ def roundtrip(model, tmp_path):
 
 
 def assert_identical_outputs(a, b, x, rng_seed: int = 3):
-    for out_a, out_b in zip(a.predict_with_jacobian(x), b.predict_with_jacobian(x)):
+    for out_a, out_b in zip(a.predict_with_jacobian(x), b.predict_with_jacobian(x), strict=False):
         np.testing.assert_array_equal(out_a, out_b)
     sa = a.sample(x, 4, np.random.default_rng(rng_seed))
     sb = b.sample(x, 4, np.random.default_rng(rng_seed))

@@ -23,8 +23,8 @@ from scipy.spatial.transform import Rotation
 
 from ptcore.episodes import Episode
 from ptcore.episodes.metadata import _encode_metadata_value
-from ptcore.episodes.writer import _ns
 from ptcore.episodes.schemas import schema_json
+from ptcore.episodes.writer import _ns
 
 FRANKA_TOPICS = {
     "pose": "/franka_robot_state_broadcaster/current_pose",
@@ -38,9 +38,18 @@ FRANKA_TOPICS = {
     "tf": ["/tf", "/tf_static"],
     "points": "/camera/camera/depth/color/points",
 }
-PROJECT_TOPICS = {"pose": "/ee/pose", "twist": "/ee/twist", "stiffness": "/ee/stiffness", "damping": "/ee/damping",
-                  "gripper": "/ee/gripper", "color": "/camera/color", "depth": "/camera/depth",
-                  "calibration": "/camera/calibration", "tf": ["/tf"], "points": "/scene/points"}
+PROJECT_TOPICS = {
+    "pose": "/ee/pose",
+    "twist": "/ee/twist",
+    "stiffness": "/ee/stiffness",
+    "damping": "/ee/damping",
+    "gripper": "/ee/gripper",
+    "color": "/camera/color",
+    "depth": "/camera/depth",
+    "calibration": "/camera/calibration",
+    "tf": ["/tf"],
+    "points": "/scene/points",
+}
 OPTICAL = "camera_color_optical_frame"
 # camera_link -> optical frame: the REP 103 rotation (z forward, x right, y down)
 T_LINK_OPTICAL = np.eye(4)
@@ -76,9 +85,20 @@ def _cloud_in(pc, T_base_frame):
 # ----------------------------------------------------------------------------- rosbag2 (rosbags)
 
 
-def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = "base", optical: bool = False,
-                  depth_16uc1: bool = False, compressed_color: bool = False, metadata: bool = True,
-                  storage: str = "mcap", version: int = 9, compression: str | None = None) -> Path:
+def write_rosbag2(
+    path,
+    ep: Episode,
+    *,
+    topics: dict | None = None,
+    base: str = "base",
+    optical: bool = False,
+    depth_16uc1: bool = False,
+    compressed_color: bool = False,
+    metadata: bool = True,
+    storage: str = "mcap",
+    version: int = 9,
+    compression: str | None = None,
+) -> Path:
     """rosbags' rosbag2 writer; ``storage`` "mcap" or "sqlite3", ``version`` 8 or 9 (see :func:`downgrade_rosbag2`),
     ``compression`` None, "message" or "file" (zstd)."""
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
@@ -102,48 +122,122 @@ def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = 
 
     def tstamped(ns, parent, child, M):
         q = Rotation.from_matrix(M[:3, :3]).as_quat()
-        return T["geometry_msgs/msg/TransformStamped"](header=header(ns, parent), child_frame_id=child,
-                                                       transform=T["geometry_msgs/msg/Transform"](translation=v3(M[:3, 3]),
-                                                                                                 rotation=quat(q)))
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=header(ns, parent),
+            child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](translation=v3(M[:3, 3]), rotation=quat(q)),
+        )
+
     msgs = []  # (ns, topic, type, message)
     stamps = [_ns(s) for s in ep.stamps] if ep.stamps is not None else []
     for i, ns in enumerate(stamps):
-        msgs.append((ns, topics["pose"], "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
-            header=header(ns, base), pose=T["geometry_msgs/msg/Pose"](position=v3(ep.positions[i], Pt),
-                                                                       orientation=quat(ep.orientations[i])))))
+        msgs.append(
+            (
+                ns,
+                topics["pose"],
+                "geometry_msgs/msg/PoseStamped",
+                T["geometry_msgs/msg/PoseStamped"](
+                    header=header(ns, base),
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=v3(ep.positions[i], Pt), orientation=quat(ep.orientations[i])
+                    ),
+                ),
+            )
+        )
         if ep.velocities is not None:
-            msgs.append((ns, topics["twist"], "geometry_msgs/msg/TwistStamped", T["geometry_msgs/msg/TwistStamped"](
-                header=header(ns, base), twist=T["geometry_msgs/msg/Twist"](linear=v3(ep.velocities[i]),
-                                                                             angular=v3(ep.angular_velocities[i])))))
+            msgs.append(
+                (
+                    ns,
+                    topics["twist"],
+                    "geometry_msgs/msg/TwistStamped",
+                    T["geometry_msgs/msg/TwistStamped"](
+                        header=header(ns, base),
+                        twist=T["geometry_msgs/msg/Twist"](
+                            linear=v3(ep.velocities[i]), angular=v3(ep.angular_velocities[i])
+                        ),
+                    ),
+                )
+            )
         for role, arr in (("stiffness", ep.stiffness), ("damping", ep.damping)):
             if arr is not None:
-                layout = T["std_msgs/msg/MultiArrayLayout"](dim=[T["std_msgs/msg/MultiArrayDimension"](label=l, size=3, stride=s)
-                                                                 for l, s in (("rows", 9), ("cols", 3))], data_offset=0)
-                msgs.append((ns, topics[role], "std_msgs/msg/Float64MultiArray", T["std_msgs/msg/Float64MultiArray"](
-                    layout=layout, data=np.asarray(arr[i], dtype=np.float64).reshape(9))))
+                layout = T["std_msgs/msg/MultiArrayLayout"](
+                    dim=[
+                        T["std_msgs/msg/MultiArrayDimension"](label=l, size=3, stride=s)
+                        for l, s in (("rows", 9), ("cols", 3))
+                    ],
+                    data_offset=0,
+                )
+                msgs.append(
+                    (
+                        ns,
+                        topics[role],
+                        "std_msgs/msg/Float64MultiArray",
+                        T["std_msgs/msg/Float64MultiArray"](
+                            layout=layout, data=np.asarray(arr[i], dtype=np.float64).reshape(9)
+                        ),
+                    )
+                )
         if ep.gripper is not None:
             w = float(ep.gripper[i])
-            msgs.append((ns, topics["gripper"], "sensor_msgs/msg/JointState", T["sensor_msgs/msg/JointState"](
-                header=header(ns, ""), name=["fr3_finger_joint1", "fr3_finger_joint2"],
-                position=np.array([w / 2, w / 2]), velocity=np.zeros(2), effort=np.zeros(2))))
+            msgs.append(
+                (
+                    ns,
+                    topics["gripper"],
+                    "sensor_msgs/msg/JointState",
+                    T["sensor_msgs/msg/JointState"](
+                        header=header(ns, ""),
+                        name=["fr3_finger_joint1", "fr3_finger_joint2"],
+                        position=np.array([w / 2, w / 2]),
+                        velocity=np.zeros(2),
+                        effort=np.zeros(2),
+                    ),
+                )
+            )
     for cam in ep.cameras:
         ns = _ns(cam.stamp)
         frame = OPTICAL if optical else cam.frame_id
         chain = _tf_chain(cam, base, optical)
-        msgs.append((ns, topics["tf"][-1], "tf2_msgs/msg/TFMessage",
-                     T["tf2_msgs/msg/TFMessage"](transforms=[tstamped(ns, p, c, M) for p, c, M in chain])))
+        msgs.append(
+            (
+                ns,
+                topics["tf"][-1],
+                "tf2_msgs/msg/TFMessage",
+                T["tf2_msgs/msg/TFMessage"](transforms=[tstamped(ns, p, c, M) for p, c, M in chain]),
+            )
+        )
         if cam.color is not None:
             if compressed_color:
                 import cv2
 
                 ok, buf = cv2.imencode(".png", np.ascontiguousarray(cam.color[:, :, ::-1]))
-                msgs.append((ns, topics["color"], "sensor_msgs/msg/CompressedImage", T["sensor_msgs/msg/CompressedImage"](
-                    header=header(ns, frame), format="png", data=np.frombuffer(buf.tobytes(), np.uint8))))
+                msgs.append(
+                    (
+                        ns,
+                        topics["color"],
+                        "sensor_msgs/msg/CompressedImage",
+                        T["sensor_msgs/msg/CompressedImage"](
+                            header=header(ns, frame), format="png", data=np.frombuffer(buf.tobytes(), np.uint8)
+                        ),
+                    )
+                )
             else:
                 h, w_, _ = cam.color.shape
-                msgs.append((ns, topics["color"], "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
-                    header=header(ns, frame), height=h, width=w_, encoding="rgb8", is_bigendian=0, step=3 * w_,
-                    data=np.ascontiguousarray(cam.color).reshape(-1))))
+                msgs.append(
+                    (
+                        ns,
+                        topics["color"],
+                        "sensor_msgs/msg/Image",
+                        T["sensor_msgs/msg/Image"](
+                            header=header(ns, frame),
+                            height=h,
+                            width=w_,
+                            encoding="rgb8",
+                            is_bigendian=0,
+                            step=3 * w_,
+                            data=np.ascontiguousarray(cam.color).reshape(-1),
+                        ),
+                    )
+                )
         if cam.depth is not None:
             h, w_ = cam.depth.shape
             if depth_16uc1:
@@ -151,19 +245,50 @@ def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = 
                 enc, step = "16UC1", 2 * w_
             else:
                 d, enc, step = np.ascontiguousarray(cam.depth, dtype="<f4"), "32FC1", 4 * w_
-            msgs.append((ns, topics["depth"], "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
-                header=header(ns, frame), height=h, width=w_, encoding=enc, is_bigendian=0, step=step,
-                data=np.frombuffer(d.tobytes(), np.uint8))))
+            msgs.append(
+                (
+                    ns,
+                    topics["depth"],
+                    "sensor_msgs/msg/Image",
+                    T["sensor_msgs/msg/Image"](
+                        header=header(ns, frame),
+                        height=h,
+                        width=w_,
+                        encoding=enc,
+                        is_bigendian=0,
+                        step=step,
+                        data=np.frombuffer(d.tobytes(), np.uint8),
+                    ),
+                )
+            )
         if cam.K is not None:
             shape = (cam.color if cam.color is not None else cam.depth).shape
             K = np.asarray(cam.K, dtype=float)
             P = np.zeros((3, 4))
             P[:, :3] = K
             D = np.zeros(5) if cam.distortion is None else np.asarray(cam.distortion, dtype=float)
-            msgs.append((ns, topics["calibration"], "sensor_msgs/msg/CameraInfo", T["sensor_msgs/msg/CameraInfo"](
-                header=header(ns, frame), height=shape[0], width=shape[1], distortion_model="plumb_bob", d=D,
-                k=K.reshape(9), r=np.eye(3).reshape(9), p=P.reshape(12), binning_x=0, binning_y=0,
-                roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))))
+            msgs.append(
+                (
+                    ns,
+                    topics["calibration"],
+                    "sensor_msgs/msg/CameraInfo",
+                    T["sensor_msgs/msg/CameraInfo"](
+                        header=header(ns, frame),
+                        height=shape[0],
+                        width=shape[1],
+                        distortion_model="plumb_bob",
+                        d=D,
+                        k=K.reshape(9),
+                        r=np.eye(3).reshape(9),
+                        p=P.reshape(12),
+                        binning_x=0,
+                        binning_y=0,
+                        roi=T["sensor_msgs/msg/RegionOfInterest"](
+                            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                        ),
+                    ),
+                )
+            )
     cam0 = ep.cameras[0] if ep.cameras else None
     for pc in ep.point_clouds:
         ns = _ns(pc.stamp)
@@ -173,21 +298,41 @@ def write_rosbag2(path, ep: Episode, *, topics: dict | None = None, base: str = 
             pts, frame = np.asarray(pc.points, dtype="<f4"), base
         # an organised-looking layout with padding and a NaN point: x y z at 0/4/8, rgb at 16, stride 20
         n = len(pts)
-        rec = np.zeros(n + 1, dtype=np.dtype({"names": ["x", "y", "z", "rgb"], "formats": ["<f4"] * 4,
-                                              "offsets": [0, 4, 8, 16], "itemsize": 20}))
+        rec = np.zeros(
+            n + 1,
+            dtype=np.dtype(
+                {"names": ["x", "y", "z", "rgb"], "formats": ["<f4"] * 4, "offsets": [0, 4, 8, 16], "itemsize": 20}
+            ),
+        )
         rec["x"][:n], rec["y"][:n], rec["z"][:n] = pts[:, 0], pts[:, 1], pts[:, 2]
         rec["x"][n] = rec["y"][n] = rec["z"][n] = np.nan
         PF = T["sensor_msgs/msg/PointField"]
         fields = [PF(name=k, offset=o, datatype=7, count=1) for k, o in (("x", 0), ("y", 4), ("z", 8), ("rgb", 16))]
-        msgs.append((ns, topics["points"], "sensor_msgs/msg/PointCloud2", T["sensor_msgs/msg/PointCloud2"](
-            header=header(ns, frame), height=1, width=n + 1, fields=fields, is_bigendian=False, point_step=20,
-            row_step=20 * (n + 1), data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=False)))
+        msgs.append(
+            (
+                ns,
+                topics["points"],
+                "sensor_msgs/msg/PointCloud2",
+                T["sensor_msgs/msg/PointCloud2"](
+                    header=header(ns, frame),
+                    height=1,
+                    width=n + 1,
+                    fields=fields,
+                    is_bigendian=False,
+                    point_step=20,
+                    row_step=20 * (n + 1),
+                    data=np.frombuffer(rec.tobytes(), np.uint8),
+                    is_dense=False,
+                ),
+            )
+        )
     msgs.sort(key=lambda m: m[0])
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
     w = Writer(Path(path), version=version, storage_plugin=plugin)
     if compression is not None:
-        w.set_compression({"message": CompressionMode.MESSAGE, "file": CompressionMode.FILE}[compression],
-                          CompressionFormat.ZSTD)
+        w.set_compression(
+            {"message": CompressionMode.MESSAGE, "file": CompressionMode.FILE}[compression], CompressionFormat.ZSTD
+        )
     with w:
         if metadata:
             w.set_custom_data("role", ep.role)
@@ -224,12 +369,17 @@ def write_foxglove(path, ep: Episode) -> Path:
         return fm.Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
 
     def json_channel(topic, name):
-        return Channel(topic, message_encoding="json", context=ctx,
-                       schema=Schema(name=name, encoding="jsonschema", data=schema_json(name).encode()))
+        return Channel(
+            topic,
+            message_encoding="json",
+            context=ctx,
+            schema=Schema(name=name, encoding="jsonschema", data=schema_json(name).encode()),
+        )
 
     def t(ns):
         s, n = _sec_ns(ns)
         return {"sec": s, "nsec": n}
+
     events = []  # (ns, order, callable)
     with foxglove.open_mcap(str(path), context=ctx) as writer:
         if ep.stamps is not None:
@@ -240,23 +390,75 @@ def write_foxglove(path, ep: Episode) -> Path:
             grip = json_channel("/ee/gripper", "ptcore.Scalar")
             for i, s in enumerate(ep.stamps):
                 ns = _ns(s)
-                events.append((ns, 0, lambda ns=ns, i=i: pose.log(fm.PoseInFrame(
-                    timestamp=ts(ns), frame_id="base",
-                    pose=fm.Pose(position=v3(ep.positions[i]), orientation=quat(ep.orientations[i]))), log_time=ns)))
-                events.append((ns, 1, lambda ns=ns, i=i: twist.log(
-                    {"timestamp": t(ns), "frame_id": "base", "linear": dict(zip("xyz", map(float, ep.velocities[i]))),
-                     "angular": dict(zip("xyz", map(float, ep.angular_velocities[i])))}, log_time=ns)))
+                events.append(
+                    (
+                        ns,
+                        0,
+                        lambda ns=ns, i=i: pose.log(
+                            fm.PoseInFrame(
+                                timestamp=ts(ns),
+                                frame_id="base",
+                                pose=fm.Pose(position=v3(ep.positions[i]), orientation=quat(ep.orientations[i])),
+                            ),
+                            log_time=ns,
+                        ),
+                    )
+                )
+                events.append(
+                    (
+                        ns,
+                        1,
+                        lambda ns=ns, i=i: twist.log(
+                            {
+                                "timestamp": t(ns),
+                                "frame_id": "base",
+                                "linear": dict(zip("xyz", map(float, ep.velocities[i]), strict=False)),
+                                "angular": dict(zip("xyz", map(float, ep.angular_velocities[i]), strict=False)),
+                            },
+                            log_time=ns,
+                        ),
+                    )
+                )
                 if ep.stiffness is not None:
-                    events.append((ns, 2, lambda ns=ns, i=i: stiff.log(
-                        {"timestamp": t(ns), "frame_id": "base", "matrix": [float(v) for v in ep.stiffness[i].ravel()]},
-                        log_time=ns)))
+                    events.append(
+                        (
+                            ns,
+                            2,
+                            lambda ns=ns, i=i: stiff.log(
+                                {
+                                    "timestamp": t(ns),
+                                    "frame_id": "base",
+                                    "matrix": [float(v) for v in ep.stiffness[i].ravel()],
+                                },
+                                log_time=ns,
+                            ),
+                        )
+                    )
                 if ep.damping is not None:
-                    events.append((ns, 3, lambda ns=ns, i=i: damp.log(
-                        {"timestamp": t(ns), "frame_id": "base", "matrix": [float(v) for v in ep.damping[i].ravel()]},
-                        log_time=ns)))
+                    events.append(
+                        (
+                            ns,
+                            3,
+                            lambda ns=ns, i=i: damp.log(
+                                {
+                                    "timestamp": t(ns),
+                                    "frame_id": "base",
+                                    "matrix": [float(v) for v in ep.damping[i].ravel()],
+                                },
+                                log_time=ns,
+                            ),
+                        )
+                    )
                 if ep.gripper is not None:
-                    events.append((ns, 4, lambda ns=ns, i=i: grip.log(
-                        {"timestamp": t(ns), "value": float(ep.gripper[i])}, log_time=ns)))
+                    events.append(
+                        (
+                            ns,
+                            4,
+                            lambda ns=ns, i=i: grip.log(
+                                {"timestamp": t(ns), "value": float(ep.gripper[i])}, log_time=ns
+                            ),
+                        )
+                    )
         if ep.cameras:
             tf = fc.FrameTransformsChannel("/tf", context=ctx)
             color = fc.CompressedImageChannel("/camera/color", context=ctx)
@@ -265,36 +467,108 @@ def write_foxglove(path, ep: Episode) -> Path:
             for cam in ep.cameras:
                 ns = _ns(cam.stamp)
                 M = np.asarray(cam.T_base_camera)
-                events.append((ns, 5, lambda ns=ns, M=M, cam=cam: tf.log(fm.FrameTransforms(transforms=[fm.FrameTransform(
-                    timestamp=ts(ns), parent_frame_id="base", child_frame_id=cam.frame_id, translation=v3(M[:3, 3]),
-                    rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat()))]), log_time=ns)))
+                events.append(
+                    (
+                        ns,
+                        5,
+                        lambda ns=ns, M=M, cam=cam: tf.log(
+                            fm.FrameTransforms(
+                                transforms=[
+                                    fm.FrameTransform(
+                                        timestamp=ts(ns),
+                                        parent_frame_id="base",
+                                        child_frame_id=cam.frame_id,
+                                        translation=v3(M[:3, 3]),
+                                        rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat()),
+                                    )
+                                ]
+                            ),
+                            log_time=ns,
+                        ),
+                    )
+                )
                 h, w_ = cam.color.shape[:2]
                 import cv2
 
                 png = cv2.imencode(".png", np.ascontiguousarray(cam.color[:, :, ::-1]))[1].tobytes()
-                events.append((ns, 6, lambda ns=ns, cam=cam, png=png: color.log(fm.CompressedImage(
-                    timestamp=ts(ns), frame_id=cam.frame_id, data=png, format="png"), log_time=ns)))
-                events.append((ns, 7, lambda ns=ns, cam=cam, h=h, w_=w_: depth.log(fm.RawImage(
-                    timestamp=ts(ns), frame_id=cam.frame_id, width=w_, height=h, encoding="32FC1", step=4 * w_,
-                    data=np.ascontiguousarray(cam.depth, dtype="<f4").tobytes()), log_time=ns)))
+                events.append(
+                    (
+                        ns,
+                        6,
+                        lambda ns=ns, cam=cam, png=png: color.log(
+                            fm.CompressedImage(timestamp=ts(ns), frame_id=cam.frame_id, data=png, format="png"),
+                            log_time=ns,
+                        ),
+                    )
+                )
+                events.append(
+                    (
+                        ns,
+                        7,
+                        lambda ns=ns, cam=cam, h=h, w_=w_: depth.log(
+                            fm.RawImage(
+                                timestamp=ts(ns),
+                                frame_id=cam.frame_id,
+                                width=w_,
+                                height=h,
+                                encoding="32FC1",
+                                step=4 * w_,
+                                data=np.ascontiguousarray(cam.depth, dtype="<f4").tobytes(),
+                            ),
+                            log_time=ns,
+                        ),
+                    )
+                )
                 K = np.asarray(cam.K, dtype=float)
                 P = np.zeros((3, 4))
                 P[:, :3] = K
-                events.append((ns, 8, lambda ns=ns, cam=cam, h=h, w_=w_, K=K, P=P: calib.log(fm.CameraCalibration(
-                    timestamp=ts(ns), frame_id=cam.frame_id, width=w_, height=h, distortion_model="plumb_bob",
-                    D=[float(v) for v in (cam.distortion if cam.distortion is not None else np.zeros(5))],
-                    K=[float(v) for v in K.ravel()], R=[float(v) for v in np.eye(3).ravel()],
-                    P=[float(v) for v in P.ravel()]), log_time=ns)))
+                events.append(
+                    (
+                        ns,
+                        8,
+                        lambda ns=ns, cam=cam, h=h, w_=w_, K=K, P=P: calib.log(
+                            fm.CameraCalibration(
+                                timestamp=ts(ns),
+                                frame_id=cam.frame_id,
+                                width=w_,
+                                height=h,
+                                distortion_model="plumb_bob",
+                                D=[float(v) for v in (cam.distortion if cam.distortion is not None else np.zeros(5))],
+                                K=[float(v) for v in K.ravel()],
+                                R=[float(v) for v in np.eye(3).ravel()],
+                                P=[float(v) for v in P.ravel()],
+                            ),
+                            log_time=ns,
+                        ),
+                    )
+                )
         if ep.point_clouds:
             points = fc.PointCloudChannel("/scene/points", context=ctx)
             for pc in ep.point_clouds:
                 ns = _ns(pc.stamp)
                 p = np.ascontiguousarray(np.asarray(pc.points), dtype="<f4")
-                events.append((ns, 9, lambda ns=ns, p=p: points.log(fm.PointCloud(
-                    timestamp=ts(ns), frame_id="base", pose=fm.Pose(position=v3([0, 0, 0]), orientation=quat([0, 0, 0, 1])),
-                    point_stride=12, fields=[fm.PackedElementField(name=k, offset=4 * j,
-                                                                   type=fm.PackedElementFieldNumericType.Float32)
-                                             for j, k in enumerate("xyz")], data=p.tobytes()), log_time=ns)))
+                events.append(
+                    (
+                        ns,
+                        9,
+                        lambda ns=ns, p=p: points.log(
+                            fm.PointCloud(
+                                timestamp=ts(ns),
+                                frame_id="base",
+                                pose=fm.Pose(position=v3([0, 0, 0]), orientation=quat([0, 0, 0, 1])),
+                                point_stride=12,
+                                fields=[
+                                    fm.PackedElementField(
+                                        name=k, offset=4 * j, type=fm.PackedElementFieldNumericType.Float32
+                                    )
+                                    for j, k in enumerate("xyz")
+                                ],
+                                data=p.tobytes(),
+                            ),
+                            log_time=ns,
+                        ),
+                    )
+                )
         for _, _, log in sorted(events, key=lambda e: (e[0], e[1])):
             log()
         meta = {"role": ep.role, "task": ep.task}
@@ -318,8 +592,10 @@ def write_ros1(path, ep: Episode) -> Path:
         if name not in classes:
             if name == "tf2_msgs/TFMessage":  # not in rosbags' noetic store: its one-line definition + deps
                 sub, _ = store.generate_msgdef("geometry_msgs/msg/TransformStamped", ros_version=1)
-                text = ("geometry_msgs/TransformStamped[] transforms\n" + "=" * 80 + "\n"
-                        "MSG: geometry_msgs/TransformStamped\n" + sub)
+                text = (
+                    "geometry_msgs/TransformStamped[] transforms\n" + "=" * 80 + "\n"
+                    "MSG: geometry_msgs/TransformStamped\n" + sub
+                )
             else:
                 text, _ = store.generate_msgdef(name.replace("/", "/msg/", 1), ros_version=1)
             classes[name] = generate_dynamic(name, text)[name]
@@ -340,50 +616,140 @@ def write_ros1(path, ep: Episode) -> Path:
     msgs = []
     for i, s in enumerate(ep.stamps if ep.stamps is not None else []):
         ns = _ns(s)
-        msgs.append((ns, "/ee/pose", cls("geometry_msgs/PoseStamped")(header=header(ns, "base"), pose=cls("geometry_msgs/Pose")(
-            position=v3(ep.positions[i], "geometry_msgs/Point"), orientation=quat(ep.orientations[i])))))
-        msgs.append((ns, "/ee/twist", cls("geometry_msgs/TwistStamped")(header=header(ns, "base"), twist=cls("geometry_msgs/Twist")(
-            linear=v3(ep.velocities[i]), angular=v3(ep.angular_velocities[i])))))
+        msgs.append(
+            (
+                ns,
+                "/ee/pose",
+                cls("geometry_msgs/PoseStamped")(
+                    header=header(ns, "base"),
+                    pose=cls("geometry_msgs/Pose")(
+                        position=v3(ep.positions[i], "geometry_msgs/Point"), orientation=quat(ep.orientations[i])
+                    ),
+                ),
+            )
+        )
+        msgs.append(
+            (
+                ns,
+                "/ee/twist",
+                cls("geometry_msgs/TwistStamped")(
+                    header=header(ns, "base"),
+                    twist=cls("geometry_msgs/Twist")(linear=v3(ep.velocities[i]), angular=v3(ep.angular_velocities[i])),
+                ),
+            )
+        )
         for topic, arr in (("/ee/stiffness", ep.stiffness), ("/ee/damping", ep.damping)):
             if arr is not None:
-                msgs.append((ns, topic, cls("std_msgs/Float64MultiArray")(
-                    layout=cls("std_msgs/MultiArrayLayout")(dim=[], data_offset=0), data=[float(v) for v in arr[i].ravel()])))
+                msgs.append(
+                    (
+                        ns,
+                        topic,
+                        cls("std_msgs/Float64MultiArray")(
+                            layout=cls("std_msgs/MultiArrayLayout")(dim=[], data_offset=0),
+                            data=[float(v) for v in arr[i].ravel()],
+                        ),
+                    )
+                )
         if ep.gripper is not None:
             w = float(ep.gripper[i])
-            msgs.append((ns, "/ee/gripper", cls("sensor_msgs/JointState")(
-                header=header(ns, ""), name=["panda_finger_joint1", "panda_finger_joint2"], position=[w / 2, w / 2],
-                velocity=[], effort=[])))
+            msgs.append(
+                (
+                    ns,
+                    "/ee/gripper",
+                    cls("sensor_msgs/JointState")(
+                        header=header(ns, ""),
+                        name=["panda_finger_joint1", "panda_finger_joint2"],
+                        position=[w / 2, w / 2],
+                        velocity=[],
+                        effort=[],
+                    ),
+                )
+            )
     for cam in ep.cameras:
         ns = _ns(cam.stamp)
         M = np.asarray(cam.T_base_camera)
-        tr = cls("geometry_msgs/TransformStamped")(header=header(ns, "base"), child_frame_id=cam.frame_id,
-                                                   transform=cls("geometry_msgs/Transform")(
-                                                       translation=v3(M[:3, 3]),
-                                                       rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat())))
+        tr = cls("geometry_msgs/TransformStamped")(
+            header=header(ns, "base"),
+            child_frame_id=cam.frame_id,
+            transform=cls("geometry_msgs/Transform")(
+                translation=v3(M[:3, 3]), rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat())
+            ),
+        )
         msgs.append((ns, "/tf_static", cls("tf2_msgs/TFMessage")(transforms=[tr])))
         h, w_ = cam.color.shape[:2]
-        msgs.append((ns, "/camera/color", cls("sensor_msgs/Image")(header=header(ns, cam.frame_id), height=h, width=w_,
-                                                                   encoding="bgr8", is_bigendian=0, step=3 * w_,
-                                                                   data=np.ascontiguousarray(cam.color[:, :, ::-1]).tobytes())))
-        msgs.append((ns, "/camera/depth", cls("sensor_msgs/Image")(header=header(ns, cam.frame_id), height=h, width=w_,
-                                                                   encoding="32FC1", is_bigendian=0, step=4 * w_,
-                                                                   data=np.ascontiguousarray(cam.depth, dtype="<f4").tobytes())))
+        msgs.append(
+            (
+                ns,
+                "/camera/color",
+                cls("sensor_msgs/Image")(
+                    header=header(ns, cam.frame_id),
+                    height=h,
+                    width=w_,
+                    encoding="bgr8",
+                    is_bigendian=0,
+                    step=3 * w_,
+                    data=np.ascontiguousarray(cam.color[:, :, ::-1]).tobytes(),
+                ),
+            )
+        )
+        msgs.append(
+            (
+                ns,
+                "/camera/depth",
+                cls("sensor_msgs/Image")(
+                    header=header(ns, cam.frame_id),
+                    height=h,
+                    width=w_,
+                    encoding="32FC1",
+                    is_bigendian=0,
+                    step=4 * w_,
+                    data=np.ascontiguousarray(cam.depth, dtype="<f4").tobytes(),
+                ),
+            )
+        )
         K = np.asarray(cam.K, dtype=float)
         P = np.zeros((3, 4))
         P[:, :3] = K
-        msgs.append((ns, "/camera/calibration", cls("sensor_msgs/CameraInfo")(
-            header=header(ns, cam.frame_id), height=h, width=w_, distortion_model="plumb_bob",
-            D=[float(v) for v in (cam.distortion if cam.distortion is not None else np.zeros(5))],
-            K=[float(v) for v in K.ravel()], R=[float(v) for v in np.eye(3).ravel()], P=[float(v) for v in P.ravel()],
-            binning_x=0, binning_y=0, roi=cls("sensor_msgs/RegionOfInterest")())))
+        msgs.append(
+            (
+                ns,
+                "/camera/calibration",
+                cls("sensor_msgs/CameraInfo")(
+                    header=header(ns, cam.frame_id),
+                    height=h,
+                    width=w_,
+                    distortion_model="plumb_bob",
+                    D=[float(v) for v in (cam.distortion if cam.distortion is not None else np.zeros(5))],
+                    K=[float(v) for v in K.ravel()],
+                    R=[float(v) for v in np.eye(3).ravel()],
+                    P=[float(v) for v in P.ravel()],
+                    binning_x=0,
+                    binning_y=0,
+                    roi=cls("sensor_msgs/RegionOfInterest")(),
+                ),
+            )
+        )
     for pc in ep.point_clouds:
         ns = _ns(pc.stamp)
         p = np.ascontiguousarray(np.asarray(pc.points), dtype="<f4")
         PF = cls("sensor_msgs/PointField")
-        msgs.append((ns, "/scene/points", cls("sensor_msgs/PointCloud2")(
-            header=header(ns, "base"), height=1, width=len(p), is_bigendian=False, point_step=12, row_step=12 * len(p),
-            fields=[PF(name=k, offset=4 * j, datatype=7, count=1) for j, k in enumerate("xyz")], data=p.tobytes(),
-            is_dense=True)))
+        msgs.append(
+            (
+                ns,
+                "/scene/points",
+                cls("sensor_msgs/PointCloud2")(
+                    header=header(ns, "base"),
+                    height=1,
+                    width=len(p),
+                    is_bigendian=False,
+                    point_step=12,
+                    row_step=12 * len(p),
+                    fields=[PF(name=k, offset=4 * j, datatype=7, count=1) for j, k in enumerate("xyz")],
+                    data=p.tobytes(),
+                    is_dense=True,
+                ),
+            )
+        )
     msgs.sort(key=lambda m: m[0])
     with open(path, "wb") as f:
         w = Writer(f)
@@ -418,8 +784,14 @@ def noetic_store():
     return store
 
 
-def write_rosbag1(path, ep: Episode, *, compression: str | None = None, chunk_threshold: int | None = None,
-                  skip_definition: tuple = ()) -> Path:
+def write_rosbag1(
+    path,
+    ep: Episode,
+    *,
+    compression: str | None = None,
+    chunk_threshold: int | None = None,
+    skip_definition: tuple = (),
+) -> Path:
     """rosbags' rosbag1 writer (v2.0) with Noetic types on the project's topics; ``compression`` None, "bz2" or "lz4".
 
     ``skip_definition``: topics whose connection gets an empty message definition and md5sum "0"*32
@@ -445,54 +817,153 @@ def write_rosbag1(path, ep: Episode, *, compression: str | None = None, chunk_th
     msgs = []  # (ns, topic, type, message)
     for i, s in enumerate(ep.stamps if ep.stamps is not None else []):
         ns = _ns(s)
-        msgs.append((ns, "/ee/pose", "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
-            header=header(ns, "base"), pose=T["geometry_msgs/msg/Pose"](position=v3(ep.positions[i], Pt),
-                                                                         orientation=quat(ep.orientations[i])))))
-        msgs.append((ns, "/ee/twist", "geometry_msgs/msg/TwistStamped", T["geometry_msgs/msg/TwistStamped"](
-            header=header(ns, "base"), twist=T["geometry_msgs/msg/Twist"](linear=v3(ep.velocities[i]),
-                                                                           angular=v3(ep.angular_velocities[i])))))
+        msgs.append(
+            (
+                ns,
+                "/ee/pose",
+                "geometry_msgs/msg/PoseStamped",
+                T["geometry_msgs/msg/PoseStamped"](
+                    header=header(ns, "base"),
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=v3(ep.positions[i], Pt), orientation=quat(ep.orientations[i])
+                    ),
+                ),
+            )
+        )
+        msgs.append(
+            (
+                ns,
+                "/ee/twist",
+                "geometry_msgs/msg/TwistStamped",
+                T["geometry_msgs/msg/TwistStamped"](
+                    header=header(ns, "base"),
+                    twist=T["geometry_msgs/msg/Twist"](
+                        linear=v3(ep.velocities[i]), angular=v3(ep.angular_velocities[i])
+                    ),
+                ),
+            )
+        )
         for topic, arr in (("/ee/stiffness", ep.stiffness), ("/ee/damping", ep.damping)):
             if arr is not None:
-                msgs.append((ns, topic, "std_msgs/msg/Float64MultiArray", T["std_msgs/msg/Float64MultiArray"](
-                    layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
-                    data=np.asarray(arr[i], dtype=np.float64).reshape(9))))
+                msgs.append(
+                    (
+                        ns,
+                        topic,
+                        "std_msgs/msg/Float64MultiArray",
+                        T["std_msgs/msg/Float64MultiArray"](
+                            layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
+                            data=np.asarray(arr[i], dtype=np.float64).reshape(9),
+                        ),
+                    )
+                )
         if ep.gripper is not None:
             w = float(ep.gripper[i])
-            msgs.append((ns, "/ee/gripper", "sensor_msgs/msg/JointState", T["sensor_msgs/msg/JointState"](
-                header=header(ns, ""), name=["panda_finger_joint1", "panda_finger_joint2"],
-                position=np.array([w / 2, w / 2]), velocity=np.zeros(0), effort=np.zeros(0))))
+            msgs.append(
+                (
+                    ns,
+                    "/ee/gripper",
+                    "sensor_msgs/msg/JointState",
+                    T["sensor_msgs/msg/JointState"](
+                        header=header(ns, ""),
+                        name=["panda_finger_joint1", "panda_finger_joint2"],
+                        position=np.array([w / 2, w / 2]),
+                        velocity=np.zeros(0),
+                        effort=np.zeros(0),
+                    ),
+                )
+            )
     for cam in ep.cameras:
         ns = _ns(cam.stamp)
         M = np.asarray(cam.T_base_camera)
         tr = T["geometry_msgs/msg/TransformStamped"](
-            header=header(ns, "base"), child_frame_id=cam.frame_id,
-            transform=T["geometry_msgs/msg/Transform"](translation=v3(M[:3, 3]),
-                                                      rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat())))
+            header=header(ns, "base"),
+            child_frame_id=cam.frame_id,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=v3(M[:3, 3]), rotation=quat(Rotation.from_matrix(M[:3, :3]).as_quat())
+            ),
+        )
         msgs.append((ns, "/tf_static", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=[tr])))
         h, w_ = cam.color.shape[:2]
-        msgs.append((ns, "/camera/color", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
-            header=header(ns, cam.frame_id), height=h, width=w_, encoding="bgr8", is_bigendian=0, step=3 * w_,
-            data=np.ascontiguousarray(cam.color[:, :, ::-1]).reshape(-1))))
+        msgs.append(
+            (
+                ns,
+                "/camera/color",
+                "sensor_msgs/msg/Image",
+                T["sensor_msgs/msg/Image"](
+                    header=header(ns, cam.frame_id),
+                    height=h,
+                    width=w_,
+                    encoding="bgr8",
+                    is_bigendian=0,
+                    step=3 * w_,
+                    data=np.ascontiguousarray(cam.color[:, :, ::-1]).reshape(-1),
+                ),
+            )
+        )
         if cam.depth is not None:
-            msgs.append((ns, "/camera/depth", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
-                header=header(ns, cam.frame_id), height=h, width=w_, encoding="32FC1", is_bigendian=0, step=4 * w_,
-                data=np.frombuffer(np.ascontiguousarray(cam.depth, dtype="<f4").tobytes(), np.uint8))))
+            msgs.append(
+                (
+                    ns,
+                    "/camera/depth",
+                    "sensor_msgs/msg/Image",
+                    T["sensor_msgs/msg/Image"](
+                        header=header(ns, cam.frame_id),
+                        height=h,
+                        width=w_,
+                        encoding="32FC1",
+                        is_bigendian=0,
+                        step=4 * w_,
+                        data=np.frombuffer(np.ascontiguousarray(cam.depth, dtype="<f4").tobytes(), np.uint8),
+                    ),
+                )
+            )
         K = np.asarray(cam.K, dtype=float)
         P = np.zeros((3, 4))
         P[:, :3] = K
-        msgs.append((ns, "/camera/calibration", "sensor_msgs/msg/CameraInfo", T["sensor_msgs/msg/CameraInfo"](
-            header=header(ns, cam.frame_id), height=h, width=w_, distortion_model="plumb_bob",
-            D=np.asarray(cam.distortion if cam.distortion is not None else np.zeros(5), dtype=float),
-            K=K.reshape(9), R=np.eye(3).reshape(9), P=P.reshape(12), binning_x=0, binning_y=0,
-            roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))))
+        msgs.append(
+            (
+                ns,
+                "/camera/calibration",
+                "sensor_msgs/msg/CameraInfo",
+                T["sensor_msgs/msg/CameraInfo"](
+                    header=header(ns, cam.frame_id),
+                    height=h,
+                    width=w_,
+                    distortion_model="plumb_bob",
+                    D=np.asarray(cam.distortion if cam.distortion is not None else np.zeros(5), dtype=float),
+                    K=K.reshape(9),
+                    R=np.eye(3).reshape(9),
+                    P=P.reshape(12),
+                    binning_x=0,
+                    binning_y=0,
+                    roi=T["sensor_msgs/msg/RegionOfInterest"](
+                        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                    ),
+                ),
+            )
+        )
     for pc in ep.point_clouds:
         ns = _ns(pc.stamp)
         pts = np.ascontiguousarray(np.asarray(pc.points), dtype="<f4")
         PF = T["sensor_msgs/msg/PointField"]
-        msgs.append((ns, "/scene/points", "sensor_msgs/msg/PointCloud2", T["sensor_msgs/msg/PointCloud2"](
-            header=header(ns, "base"), height=1, width=len(pts), is_bigendian=False, point_step=12, row_step=12 * len(pts),
-            fields=[PF(name=k, offset=4 * j, datatype=7, count=1) for j, k in enumerate("xyz")],
-            data=np.frombuffer(pts.tobytes(), np.uint8), is_dense=True)))
+        msgs.append(
+            (
+                ns,
+                "/scene/points",
+                "sensor_msgs/msg/PointCloud2",
+                T["sensor_msgs/msg/PointCloud2"](
+                    header=header(ns, "base"),
+                    height=1,
+                    width=len(pts),
+                    is_bigendian=False,
+                    point_step=12,
+                    row_step=12 * len(pts),
+                    fields=[PF(name=k, offset=4 * j, datatype=7, count=1) for j, k in enumerate("xyz")],
+                    data=np.frombuffer(pts.tobytes(), np.uint8),
+                    is_dense=True,
+                ),
+            )
+        )
     msgs.sort(key=lambda m: m[0])
     w = Writer(Path(path))
     if compression is not None:
@@ -506,8 +977,9 @@ def write_rosbag1(path, ep: Episode, *, compression: str | None = None, chunk_th
                 if topic in skip_definition:
                     conns[topic] = w.add_connection(topic, typ, msgdef="", md5sum="0" * 32)
                 else:
-                    conns[topic] = w.add_connection(topic, typ, typestore=store,
-                                                    latching=1 if topic.endswith("_static") else None)
+                    conns[topic] = w.add_connection(
+                        topic, typ, typestore=store, latching=1 if topic.endswith("_static") else None
+                    )
             w.write(conns[topic], ns, store.serialize_ros1(m, typ))
     return Path(path)
 

@@ -11,10 +11,10 @@ import hashlib
 import io
 import json
 import shutil
+from collections.abc import Callable
 from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest
@@ -27,11 +27,11 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 @dataclass
 class Case:
     id: str
-    argv: Callable[[dict], list[str]]             # paths -> argv
-    names: Callable[[dict], list[str]]            # substrings the error line must contain (any one)
-    setup: Callable[[dict], None] | None = None   # make extra inputs / outputs before the run
+    argv: Callable[[dict], list[str]]  # paths -> argv
+    names: Callable[[dict], list[str]]  # substrings the error line must contain (any one)
+    setup: Callable[[dict], None] | None = None  # make extra inputs / outputs before the run
     env: dict = field(default_factory=dict)
-    report: bool = False                          # pt episode validate: the verdict is its report on stdout
+    report: bool = False  # pt episode validate: the verdict is its report on stdout
 
 
 def _corrupt_digit(p: dict) -> None:
@@ -68,7 +68,7 @@ def _pose_without(field_path: tuple[str, ...]):
             for cid, c in summary.channels.items():
                 channels[cid] = w.register_channel(c.topic, c.message_encoding, schemas.get(c.schema_id, 0))
             n_pose = 0
-            for schema, channel, msg in reader.iter_messages():
+            for _schema, channel, msg in reader.iter_messages():
                 data = msg.data
                 if channel.topic == "/ee/pose":
                     n_pose += 1
@@ -84,6 +84,7 @@ def _pose_without(field_path: tuple[str, ...]):
                 w.add_metadata(rec.name, rec.metadata)
             w.finish()
         p["broken"] = out
+
     return setup
 
 
@@ -117,6 +118,7 @@ def _existing(name: str, content: bytes = b"earlier"):
         f = p["work"] / "out" / name
         f.write_bytes(content)
         p[name] = f
+
     return setup
 
 
@@ -124,6 +126,7 @@ def _folder(name: str):
     def setup(p: dict) -> None:
         (p["work"] / "out" / name).mkdir()
         p[name] = p["work"] / "out" / name
+
     return setup
 
 
@@ -136,125 +139,260 @@ NOP = ["--no-prefect", "--cache", "none"]
 
 CASES = [
     # ---------------------------------------------------------------- inputs never overwritten
-    Case("generalize --json onto the demonstration",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--json", _s(p["demo"])] + NOP,
-         lambda p: [p["demo"].name]),
-    Case("generalize --rerun onto the demonstration",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--rerun", _s(p["demo"])] + NOP,
-         lambda p: [p["demo"].name]),
-    Case("generalize -o onto the scene with --overwrite",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["scene"]), "--overwrite"] + NOP,
-         lambda p: [p["scene"].name]),
-    Case("generalize -o an existing file without --overwrite",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["o.mcap"])] + NOP,
-         lambda p: ["o.mcap"], setup=_existing("o.mcap")),
-    Case("generalize --rerun over an earlier recording without --overwrite",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--rerun", _s(p["r.rrd"])] + NOP,
-         lambda p: ["r.rrd"], setup=_existing("r.rrd")),
-    Case("generalize --json the same path as -o",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--json",
-                        _s(p["out"] / "o.mcap")] + NOP,
-         lambda p: ["o.mcap"]),
-    Case("keypoints --json onto the episode",
-         lambda p: ["keypoints", _s(p["scene"]), "--json", _s(p["scene"]), "--quiet"],
-         lambda p: [p["scene"].name]),
-    Case("keypoints --target-json onto the demonstration",
-         lambda p: ["keypoints", _s(p["demo"]), "--target", _s(p["scene"]), "--target-json", _s(p["demo"]), "--quiet"],
-         lambda p: [p["demo"].name]),
-    Case("replay --json onto the demonstration",
-         lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--json", _s(p["demo"])],
-         lambda p: [p["demo"].name]),
-    Case("replay --trajectory onto the scene",
-         lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--trajectory", _s(p["scene"])],
-         lambda p: [p["scene"].name]),
-    Case("replay --json over an earlier result without --overwrite",
-         lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--json", _s(p["m.json"])],
-         lambda p: ["m.json"], setup=_existing("m.json")),
-    Case("batch --rerun onto the demonstration",
-         lambda p: ["batch", _s(p["demo"]), "--scenes", _s(p["scene"]), "-o", _s(p["out"] / "b"),
-                    "--rerun", _s(p["demo"]), "--cache", "none"],
-         lambda p: [p["demo"].name]),
+    Case(
+        "generalize --json onto the demonstration",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--json", _s(p["demo"])] + NOP,
+        lambda p: [p["demo"].name],
+    ),
+    Case(
+        "generalize --rerun onto the demonstration",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--rerun", _s(p["demo"])] + NOP,
+        lambda p: [p["demo"].name],
+    ),
+    Case(
+        "generalize -o onto the scene with --overwrite",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["scene"]), "--overwrite"] + NOP,
+        lambda p: [p["scene"].name],
+    ),
+    Case(
+        "generalize -o an existing file without --overwrite",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["o.mcap"])] + NOP,
+        lambda p: ["o.mcap"],
+        setup=_existing("o.mcap"),
+    ),
+    Case(
+        "generalize --rerun over an earlier recording without --overwrite",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--rerun", _s(p["r.rrd"])] + NOP,
+        lambda p: ["r.rrd"],
+        setup=_existing("r.rrd"),
+    ),
+    Case(
+        "generalize --json the same path as -o",
+        lambda p: (
+            G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--json", _s(p["out"] / "o.mcap")] + NOP
+        ),
+        lambda p: ["o.mcap"],
+    ),
+    Case(
+        "keypoints --json onto the episode",
+        lambda p: ["keypoints", _s(p["scene"]), "--json", _s(p["scene"]), "--quiet"],
+        lambda p: [p["scene"].name],
+    ),
+    Case(
+        "keypoints --target-json onto the demonstration",
+        lambda p: ["keypoints", _s(p["demo"]), "--target", _s(p["scene"]), "--target-json", _s(p["demo"]), "--quiet"],
+        lambda p: [p["demo"].name],
+    ),
+    Case(
+        "replay --json onto the demonstration",
+        lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--json", _s(p["demo"])],
+        lambda p: [p["demo"].name],
+    ),
+    Case(
+        "replay --trajectory onto the scene",
+        lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--trajectory", _s(p["scene"])],
+        lambda p: [p["scene"].name],
+    ),
+    Case(
+        "replay --json over an earlier result without --overwrite",
+        lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--json", _s(p["m.json"])],
+        lambda p: ["m.json"],
+        setup=_existing("m.json"),
+    ),
+    Case(
+        "batch --rerun onto the demonstration",
+        lambda p: [
+            "batch",
+            _s(p["demo"]),
+            "--scenes",
+            _s(p["scene"]),
+            "-o",
+            _s(p["out"] / "b"),
+            "--rerun",
+            _s(p["demo"]),
+            "--cache",
+            "none",
+        ],
+        lambda p: [p["demo"].name],
+    ),
     # ---------------------------------------------------------------- one line, not a traceback
-    Case("generalize -o a folder with --overwrite",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["dir"]), "--overwrite"] + NOP,
-         lambda p: ["dir"], setup=_folder("dir")),
-    Case("batch -o an existing file",
-         lambda p: ["batch", _s(p["demo"]), "--scenes", _s(p["scene"]), "-o", _s(p["f.txt"]), "--cache", "none"],
-         lambda p: ["f.txt"], setup=_existing("f.txt")),
-    Case("generalize -o inside a file",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["f.txt"] / "o.mcap")] + NOP,
-         lambda p: ["f.txt"], setup=_existing("f.txt")),
-    Case("unknown map option",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "-M", "bogus=1"] + NOP,
-         lambda p: ["bogus"]),
-    Case("unknown keypoint option",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "-K", "bogus=1"] + NOP,
-         lambda p: ["bogus"]),
-    Case("ill-typed map option",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "-M", "lengthscale=abc"] + NOP,
-         lambda p: ["lengthscale"]),
-    Case("unknown map method",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--method", "nope"] + NOP,
-         lambda p: ["nope"]),
-    Case("--spawn without a viewer on PATH",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--spawn"] + NOP,
-         lambda p: ["spawn", "viewer", "rerun"], env={"PATH": "/nonexistent"}),
-    Case("--connect with no viewer listening",
-         lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--connect",
-                        "rerun+http://127.0.0.1:9/proxy"] + NOP,
-         lambda p: ["127.0.0.1:9", "connect"]),
-    Case("missing demonstration file",
-         lambda p: G + [_s(p["work"] / "in" / "nope.mcap"), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
-         lambda p: ["nope.mcap"]),
+    Case(
+        "generalize -o a folder with --overwrite",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["dir"]), "--overwrite"] + NOP,
+        lambda p: ["dir"],
+        setup=_folder("dir"),
+    ),
+    Case(
+        "batch -o an existing file",
+        lambda p: ["batch", _s(p["demo"]), "--scenes", _s(p["scene"]), "-o", _s(p["f.txt"]), "--cache", "none"],
+        lambda p: ["f.txt"],
+        setup=_existing("f.txt"),
+    ),
+    Case(
+        "generalize -o inside a file",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["f.txt"] / "o.mcap")] + NOP,
+        lambda p: ["f.txt"],
+        setup=_existing("f.txt"),
+    ),
+    Case(
+        "unknown map option",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "-M", "bogus=1"] + NOP,
+        lambda p: ["bogus"],
+    ),
+    Case(
+        "unknown keypoint option",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "-K", "bogus=1"] + NOP,
+        lambda p: ["bogus"],
+    ),
+    Case(
+        "ill-typed map option",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "-M", "lengthscale=abc"] + NOP,
+        lambda p: ["lengthscale"],
+    ),
+    Case(
+        "unknown map method",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--method", "nope"] + NOP,
+        lambda p: ["nope"],
+    ),
+    Case(
+        "--spawn without a viewer on PATH",
+        lambda p: G + [_s(p["demo"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap"), "--spawn"] + NOP,
+        lambda p: ["spawn", "viewer", "rerun"],
+        env={"PATH": "/nonexistent"},
+    ),
+    Case(
+        "--connect with no viewer listening",
+        lambda p: (
+            G
+            + [
+                _s(p["demo"]),
+                _s(p["scene"]),
+                "-o",
+                _s(p["out"] / "o.mcap"),
+                "--connect",
+                "rerun+http://127.0.0.1:9/proxy",
+            ]
+            + NOP
+        ),
+        lambda p: ["127.0.0.1:9", "connect"],
+    ),
+    Case(
+        "missing demonstration file",
+        lambda p: G + [_s(p["work"] / "in" / "nope.mcap"), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
+        lambda p: ["nope.mcap"],
+    ),
     # ---------------------------------------------------------------- errors that say where
-    Case("negative --duration",
-         lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--duration", "-1"],
-         lambda p: ["--duration"]),
-    Case("negative tag size",
-         lambda p: ["keypoints", _s(p["scene"]), "--tag-size", "-0.05", "--quiet"],
-         lambda p: ["tag"]),
-    Case("degenerate grid ROI",
-         lambda p: ["keypoints", _s(DATA / "cleaning" / "scene_0.mcap"), "--method", "grid", "--quiet", "--roi",
-                    "0.5 0 0.1 0.5 0 0.1 0.5 0 0.1 0.5 0 0.1"],
-         lambda p: ["--roi", "roi", "ROI"]),
-    Case("non-symmetric stiffness in the demonstration",
-         lambda p: G + [_s(p["asym"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
-         lambda p: ["asym.mcap"], setup=_asymmetric_stiffness),
+    Case(
+        "negative --duration",
+        lambda p: ["replay", _s(p["demo"]), _s(p["scene"]), "--duration", "-1"],
+        lambda p: ["--duration"],
+    ),
+    Case(
+        "negative tag size",
+        lambda p: ["keypoints", _s(p["scene"]), "--tag-size", "-0.05", "--quiet"],
+        lambda p: ["tag"],
+    ),
+    Case(
+        "degenerate grid ROI",
+        lambda p: [
+            "keypoints",
+            _s(DATA / "cleaning" / "scene_0.mcap"),
+            "--method",
+            "grid",
+            "--quiet",
+            "--roi",
+            "0.5 0 0.1 0.5 0 0.1 0.5 0 0.1 0.5 0 0.1",
+        ],
+        lambda p: ["--roi", "roi", "ROI"],
+    ),
+    Case(
+        "non-symmetric stiffness in the demonstration",
+        lambda p: G + [_s(p["asym"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
+        lambda p: ["asym.mcap"],
+        setup=_asymmetric_stiffness,
+    ),
     # ---------------------------------------------------------------- corrupt data never read silently
-    Case("a digit changed inside an uncompressed chunk (validate)",
-         lambda p: ["episode", "validate", _s(p["plain"])],
-         lambda p: ["plain.mcap"], setup=_corrupt_digit, report=True),
-    Case("a digit changed inside an uncompressed chunk (generalize)",
-         lambda p: G + [_s(p["plain"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
-         lambda p: ["plain.mcap"], setup=_corrupt_digit),
-    Case("pose message without position (validate)",
-         lambda p: ["episode", "validate", _s(p["broken"])],
-         lambda p: ["position"], setup=_pose_without(("pose", "position")), report=True),
-    Case("pose message without position.z (generalize)",
-         lambda p: G + [_s(p["broken"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
-         lambda p: ["z"], setup=_pose_without(("pose", "position", "z"))),
-    Case("pose message without orientation (validate)",
-         lambda p: ["episode", "validate", _s(p["broken"])],
-         lambda p: ["orientation"], setup=_pose_without(("pose", "orientation")), report=True),
-    Case("collinear cloud through grid extraction",
-         lambda p: ["keypoints", _s(p["collinear"]), "--method", "grid", "--quiet"],
-         lambda p: ["collinear", "degenerate"], setup=_collinear_cloud),
+    Case(
+        "a digit changed inside an uncompressed chunk (validate)",
+        lambda p: ["episode", "validate", _s(p["plain"])],
+        lambda p: ["plain.mcap"],
+        setup=_corrupt_digit,
+        report=True,
+    ),
+    Case(
+        "a digit changed inside an uncompressed chunk (generalize)",
+        lambda p: G + [_s(p["plain"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
+        lambda p: ["plain.mcap"],
+        setup=_corrupt_digit,
+    ),
+    Case(
+        "pose message without position (validate)",
+        lambda p: ["episode", "validate", _s(p["broken"])],
+        lambda p: ["position"],
+        setup=_pose_without(("pose", "position")),
+        report=True,
+    ),
+    Case(
+        "pose message without position.z (generalize)",
+        lambda p: G + [_s(p["broken"]), _s(p["scene"]), "-o", _s(p["out"] / "o.mcap")] + NOP,
+        lambda p: ["z"],
+        setup=_pose_without(("pose", "position", "z")),
+    ),
+    Case(
+        "pose message without orientation (validate)",
+        lambda p: ["episode", "validate", _s(p["broken"])],
+        lambda p: ["orientation"],
+        setup=_pose_without(("pose", "orientation")),
+        report=True,
+    ),
+    Case(
+        "collinear cloud through grid extraction",
+        lambda p: ["keypoints", _s(p["collinear"]), "--method", "grid", "--quiet"],
+        lambda p: ["collinear", "degenerate"],
+        setup=_collinear_cloud,
+    ),
     # ---------------------------------------------------------------- unbounded work
-    Case("recorded points of raw clouds of different sizes",
-         lambda p: G + [_s(DATA / "cleaning" / "demonstration.mcap"), _s(DATA / "cleaning" / "scene_0.mcap"), "-o",
-                        _s(p["out"] / "o.mcap"), "--keypoints", "points"] + NOP,
-         lambda p: ["scene_0.mcap"]),
+    Case(
+        "recorded points of raw clouds of different sizes",
+        lambda p: (
+            G
+            + [
+                _s(DATA / "cleaning" / "demonstration.mcap"),
+                _s(DATA / "cleaning" / "scene_0.mcap"),
+                "-o",
+                _s(p["out"] / "o.mcap"),
+                "--keypoints",
+                "points",
+            ]
+            + NOP
+        ),
+        lambda p: ["scene_0.mcap"],
+    ),
     # ---------------------------------------------------------------- silent no-ops
-    Case("--scenes glob that matches nothing",
-         lambda p: ["batch", _s(p["demo"]), "--scenes", _s(p["work"] / "in" / "nomatch*.mcap"), "-o",
-                    _s(p["out"] / "b"), "--cache", "none", "--no-rerun"],
-         lambda p: ["nomatch"]),
+    Case(
+        "--scenes glob that matches nothing",
+        lambda p: [
+            "batch",
+            _s(p["demo"]),
+            "--scenes",
+            _s(p["work"] / "in" / "nomatch*.mcap"),
+            "-o",
+            _s(p["out"] / "b"),
+            "--cache",
+            "none",
+            "--no-rerun",
+        ],
+        lambda p: ["nomatch"],
+    ),
 ]
 
 
 def _snapshot(root: Path) -> dict[str, str]:
-    return {str(f.relative_to(root)): hashlib.sha256(f.read_bytes()).hexdigest()
-            for f in sorted(root.rglob("*")) if f.is_file()}
+    return {
+        str(f.relative_to(root)): hashlib.sha256(f.read_bytes()).hexdigest()
+        for f in sorted(root.rglob("*"))
+        if f.is_file()
+    }
 
 
 @pytest.fixture
@@ -297,7 +435,9 @@ def test_bad_input(case: Case, paths, monkeypatch):
         assert any(n in out for n in case.names(paths)), f"the report does not name {case.names(paths)}: {out!r}"
     else:
         assert len(lines) == 1, f"expected one error line, got {len(lines)}: {err!r}"
-        assert any(n in lines[0] for n in case.names(paths)), f"the error does not name {case.names(paths)}: {lines[0]!r}"
+        assert any(n in lines[0] for n in case.names(paths)), (
+            f"the error does not name {case.names(paths)}: {lines[0]!r}"
+        )
     after = _snapshot(paths["work"])
     assert {k: v for k, v in after.items() if k in before} == before, "an input or earlier output changed"
     assert sorted(set(after) - set(before)) == [], "a new file was left behind"
@@ -309,9 +449,29 @@ def _is_warning(line: str) -> bool:
 
 
 def test_corpus_covers_every_command():
-    commands = {c.argv({k: Path("x") for k in ("work", "demo", "scene", "out", "plain", "broken", "collinear",
-                                                "asym", "o.mcap", "r.rrd", "m.json", "dir", "f.txt")})[0]
-                for c in CASES}
+    commands = {
+        c.argv(
+            {
+                k: Path("x")
+                for k in (
+                    "work",
+                    "demo",
+                    "scene",
+                    "out",
+                    "plain",
+                    "broken",
+                    "collinear",
+                    "asym",
+                    "o.mcap",
+                    "r.rrd",
+                    "m.json",
+                    "dir",
+                    "f.txt",
+                )
+            }
+        )[0]
+        for c in CASES
+    }
     assert {"generalize", "batch", "replay", "keypoints", "episode"} <= commands
     assert len(CASES) >= 30
 
@@ -322,5 +482,8 @@ def test_tags_with_no_common_id_name_both_files():
 
     a = Keypoints(ids=["1", "1/c0"], points=np.zeros((2, 3)))
     b = Keypoints(ids=["2", "2/c0"], points=np.ones((2, 3)))
-    with pytest.warns(UserWarning), pytest.raises(ValueError, match=r"^scene.mcap: 0 tag\(s\) common.*demonstration demo.mcap"):
+    with (
+        pytest.warns(UserWarning),
+        pytest.raises(ValueError, match=r"^scene.mcap: 0 tag\(s\) common.*demonstration demo.mcap"),
+    ):
         pair_keypoints(a, b, "apriltag", names=("demo.mcap", "scene.mcap"))

@@ -47,14 +47,37 @@ def test_cli_writes_the_json_contract(tmp_path, reference_dir):
     from ptcore.cli import main
 
     out = tmp_path / "f.json"
-    rc = main(["bench", "frames", "--repetitions", "1", "--methods", "gp,le,tpgmm", "--m", "7",
-               "--data", str(reference_dir), "--out", str(tmp_path / "figs"), "--json", str(out)])
+    rc = main(
+        [
+            "bench",
+            "frames",
+            "--repetitions",
+            "1",
+            "--methods",
+            "gp,le,tpgmm",
+            "--m",
+            "7",
+            "--data",
+            str(reference_dir),
+            "--out",
+            str(tmp_path / "figs"),
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     summary = json.loads(out.read_text())
     assert set(summary) == {"medians", "rank"}
     assert {"gp", "le", "tpgmm_7", "tpgmm_9"} <= set(summary["medians"])
-    assert set(summary["medians"]["gp"]) == {"frechet", "area", "dtw", "final_position", "final_angle",
-                                             "ood_final_position", "ood_final_angle"}
+    assert set(summary["medians"]["gp"]) == {
+        "frechet",
+        "area",
+        "dtw",
+        "final_position",
+        "final_angle",
+        "ood_final_position",
+        "ood_final_angle",
+    }
     assert summary["rank"]["frechet"]["gp"] >= 1
     assert (tmp_path / "figs" / "frames_box_in_distribution.png").stat().st_size > 10_000
     assert (tmp_path / "figs" / "frames_box_ood.png").is_file()
@@ -72,11 +95,11 @@ def test_frames_gp_medians_hold_the_committed_table(demos):
     from ptcore.bench.frames import METRICS_IN, METRICS_OOD, evaluate
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md").read_text()
-    section = doc[doc.index("**The GP's medians now**"):]
+    section = doc[doc.index("**The GP's medians now**") :]
     header = next(line for line in section.splitlines() if line.startswith("| seed |"))
     cols = [c.strip() for c in header.strip("|").split("|")][1:]
     row = next(line for line in section.splitlines() if line.startswith("| 0 |"))
-    committed = dict(zip(cols, (float(c) for c in row.strip("|").split("|")[1:])))
+    committed = dict(zip(cols, (float(c) for c in row.strip("|").split("|")[1:]), strict=False))
     assert set(cols) == set(METRICS_IN + METRICS_OOD)
     res, _ = evaluate(demos, ["gp"], repetitions=20, m_values=(5,), seed=0)
     medians = summarize(res)["medians"]["gp"]

@@ -31,8 +31,12 @@ def test_goal_frame_errors():
 
 def test_mann_whitney_ranking_counts_one_sided_wins():
     rng = np.random.default_rng(0)
-    res = {"good": rng.normal(1, 0.1, 40), "mid": rng.normal(2, 0.1, 40), "mid2": rng.normal(2, 0.1, 40),
-           "bad": rng.normal(3, 0.1, 40)}
+    res = {
+        "good": rng.normal(1, 0.1, 40),
+        "mid": rng.normal(2, 0.1, 40),
+        "mid2": rng.normal(2, 0.1, 40),
+        "bad": rng.normal(3, 0.1, 40),
+    }
     pts = metrics.mann_whitney_points(res)
     assert pts == {"good": 3, "mid": 1, "mid2": 1, "bad": 0}  # mid and mid2: same distribution, no win
     rank = metrics.mann_whitney_rank(res)
@@ -74,8 +78,15 @@ def test_published_results_give_the_papers_medians_and_ranking(reference_dir):
     s = summarize(pub)
     gp = s["medians"]["gp"]
     # the quoted medians of the paper's GPT
-    for key, value in {"frechet": 9.55, "area": 396, "dtw": 405, "final_position": 3.48, "final_angle": 0.125,
-                       "ood_final_position": 3.32, "ood_final_angle": 0.094}.items():
+    for key, value in {
+        "frechet": 9.55,
+        "area": 396,
+        "dtw": 405,
+        "final_position": 3.48,
+        "final_angle": 0.125,
+        "ood_final_position": 3.32,
+        "ood_final_angle": 0.094,
+    }.items():
         assert gp[key] == pytest.approx(value, rel=0.01), key
     # and the paper's claims: GPT first on Frechet, final position, final angle and both o.o.d. metrics
     for metric in ("frechet", "final_position", "final_angle", "ood_final_position", "ood_final_angle"):

@@ -23,8 +23,24 @@ def test_surfaces_cli_json_and_figures(tmp_path, reference_dir):
     from ptcore.cli import main
 
     out = tmp_path / "s.json"
-    rc = main(["bench", "surfaces", "--cases", "1,9", "--methods", "gp,lwt,le,kmp", "--repeat", "1",
-               "--data", str(reference_dir), "--out", str(tmp_path / "figs"), "--json", str(out)])
+    rc = main(
+        [
+            "bench",
+            "surfaces",
+            "--cases",
+            "1,9",
+            "--methods",
+            "gp,lwt,le,kmp",
+            "--repeat",
+            "1",
+            "--data",
+            str(reference_dir),
+            "--out",
+            str(tmp_path / "figs"),
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     summary = json.loads(out.read_text())
     assert set(summary) == {"medians", "rank"}

@@ -18,8 +18,20 @@ def test_dense_grid_keeps_the_surface(reference_dir):
 def test_scaling_cli_runs_small(tmp_path, reference_dir, capsys):
     from ptcore.cli import main
 
-    rc = main(["bench", "svgp-scaling", "--sides", "10,12", "--data", str(reference_dir),
-               "--out", str(tmp_path), "--json", str(tmp_path / "s.json")])
+    rc = main(
+        [
+            "bench",
+            "svgp-scaling",
+            "--sides",
+            "10,12",
+            "--data",
+            str(reference_dir),
+            "--out",
+            str(tmp_path),
+            "--json",
+            str(tmp_path / "s.json"),
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "| 100 |" in text and "| 144 |" in text

@@ -15,8 +15,8 @@ import warnings
 
 import numpy as np
 import pytest
-
 from _maps_common import assert_identical_outputs, fd_jacobian, roundtrip, wave_problem
+
 from ptcore import PolicyTransport
 from ptcore._validation import NotFittedError
 from ptcore.maps import METHODS, residual_class
@@ -143,8 +143,15 @@ def test_bad_queries_are_one_line_errors_naming_x(fitted, method, case, call):
     one_line_error(exc, starts=starts)
 
 
-@pytest.mark.parametrize("n, rng, starts", [(0, np.random.default_rng(0), "n:"), (2.5, np.random.default_rng(0), "n:"),
-                                            (True, np.random.default_rng(0), "n:"), (2, 7, "rng:")])
+@pytest.mark.parametrize(
+    "n, rng, starts",
+    [
+        (0, np.random.default_rng(0), "n:"),
+        (2.5, np.random.default_rng(0), "n:"),
+        (True, np.random.default_rng(0), "n:"),
+        (2, 7, "rng:"),
+    ],
+)
 @pytest.mark.parametrize("method", RESIDUALS)
 def test_bad_sample_arguments(fitted, method, n, rng, starts):
     with pytest.raises(ValueError) as exc:
@@ -175,7 +182,7 @@ def test_outputs_have_the_documented_shapes_and_agree(fitted, problem3, method):
     assert mean.shape == std.shape == (m, d) and jac.shape == jvar.shape == (m, d, d)
     assert np.all(std >= 0) and np.all(jvar >= 0)
     np.testing.assert_array_equal(model.predict(q), mean)
-    for a, b in zip(model.predict_with_jacobian(q), (mean, std, jac, jvar)):
+    for a, b in zip(model.predict_with_jacobian(q), (mean, std, jac, jvar), strict=False):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
     samples = model.sample(q, 3, np.random.default_rng(1))
     assert samples.shape == (3, m, d) and np.all(np.isfinite(samples))
@@ -243,10 +250,16 @@ def test_transport_fit_returns_self_and_unfitted_use_is_refused(keypoints, metho
     S, T = keypoints
     tp = transport(method)
     x = np.zeros((2, 3))
-    calls = {"predict": lambda: tp.predict(x), "jacobian": lambda: tp.jacobian(x), "sample": lambda: tp.sample(x),
-             "transport": lambda: tp.transport(x), "save": lambda: tp.save(tmp_path / "m"),
-             "keypoint_rmse": lambda: tp.keypoint_rmse, "dim": lambda: tp.dim}
-    for name, call in calls.items():
+    calls = {
+        "predict": lambda: tp.predict(x),
+        "jacobian": lambda: tp.jacobian(x),
+        "sample": lambda: tp.sample(x),
+        "transport": lambda: tp.transport(x),
+        "save": lambda: tp.save(tmp_path / "m"),
+        "keypoint_rmse": lambda: tp.keypoint_rmse,
+        "dim": lambda: tp.dim,
+    }
+    for _name, call in calls.items():
         with pytest.raises(NotFittedError) as exc:
             call()
         one_line_error(exc, starts="PolicyTransport: not fitted")
@@ -301,7 +314,9 @@ PT_BAD_QUERIES = {
 }
 
 
-@pytest.mark.parametrize("call, name", [("predict", "x"), ("jacobian", "x"), ("sample", "x"), ("transport", "positions")])
+@pytest.mark.parametrize(
+    "call, name", [("predict", "x"), ("jacobian", "x"), ("sample", "x"), ("transport", "positions")]
+)
 @pytest.mark.parametrize("case", sorted(PT_BAD_QUERIES))
 @pytest.mark.parametrize("method", TRANSPORTS)
 def test_transport_bad_queries_name_the_argument(saved, method, case, call, name):
@@ -347,7 +362,9 @@ def test_degenerate_keypoints_give_a_finite_jacobian_or_a_clear_error(method, ca
         try:
             tp = transport(method).fit(S, T)
         except ValueError as err:
-            assert "\n" not in str(err) and str(err).split(":")[0] in ("source", "target", "inputs", "targets"), str(err)
+            assert "\n" not in str(err) and str(err).split(":")[0] in ("source", "target", "inputs", "targets"), str(
+                err
+            )
             return
     x = np.vstack([S, S + 0.01, S.mean(0) + [[0.2, 0.1, -0.1], [2.0, 2.0, 2.0]]])
     out = tp.transport(x, velocities=np.ones_like(x))
@@ -382,7 +399,9 @@ def _drop(key):
 
 
 def _first_residual(arrays, kind="f"):
-    return next(k for k in sorted(arrays) if k.startswith("residual/") and arrays[k].dtype.kind == kind and arrays[k].size > 1)
+    return next(
+        k for k in sorted(arrays) if k.startswith("residual/") and arrays[k].dtype.kind == kind and arrays[k].size > 1
+    )
 
 
 def _scale_first_float(arrays):
@@ -398,15 +417,24 @@ TAMPER = {
     "json-method-unknown": lambda p: _edit_meta(p, lambda m: {**m, "method": "nope"}),
     "json-dim-string": lambda p: _edit_meta(p, lambda m: {**m, "dim": "3"}),
     "json-n-keypoints-wrong": lambda p: _edit_meta(p, lambda m: {**m, "n_keypoints": m["n_keypoints"] + 1}),
-    "json-rmse-nan": lambda p: (p / "map.json").write_text((p / "map.json").read_text().replace('"keypoint_rmse": ', '"keypoint_rmse": NaN, "x": ')),
+    "json-rmse-nan": lambda p: (p / "map.json").write_text(
+        (p / "map.json").read_text().replace('"keypoint_rmse": ', '"keypoint_rmse": NaN, "x": ')
+    ),
     "json-option-unknown": lambda p: _edit_meta(p, lambda m: {**m, "options": {**m["options"], "bogus": 1}}),
-    **{f"json-missing-{k}": (lambda k: lambda p: _edit_meta(p, _drop(k)))(k)
-       for k in ("format", "method", "scale", "rotation", "seed", "options", "dim", "n_keypoints", "keypoint_rmse")},
+    **{
+        f"json-missing-{k}": (lambda k: lambda p: _edit_meta(p, _drop(k)))(k)
+        for k in ("format", "method", "scale", "rotation", "seed", "options", "dim", "n_keypoints", "keypoint_rmse")
+    },
     "npz-truncated": lambda p: (p / "arrays.npz").write_bytes((p / "arrays.npz").read_bytes()[:200]),
     "npz-not-a-zip": lambda p: (p / "arrays.npz").write_bytes(b"not a zip file at all"),
-    "npz-truncated-no-checksum": lambda p: (_edit_meta(p, _drop("arrays_sha256")),
-                                            (p / "arrays.npz").write_bytes((p / "arrays.npz").read_bytes()[:-300])),
-    "npz-not-a-zip-no-checksum": lambda p: (_edit_meta(p, _drop("arrays_sha256")), (p / "arrays.npz").write_bytes(b"PK\x03\x04")),
+    "npz-truncated-no-checksum": lambda p: (
+        _edit_meta(p, _drop("arrays_sha256")),
+        (p / "arrays.npz").write_bytes((p / "arrays.npz").read_bytes()[:-300]),
+    ),
+    "npz-not-a-zip-no-checksum": lambda p: (
+        _edit_meta(p, _drop("arrays_sha256")),
+        (p / "arrays.npz").write_bytes(b"PK\x03\x04"),
+    ),
     "npz-value-changed": lambda p: _rewrite_arrays(p, _scale_first_float, keep_checksum=True),
     "npz-value-changed-no-checksum": lambda p: _rewrite_arrays(p, _scale_first_float),
     "npz-missing-source": lambda p: _rewrite_arrays(p, lambda a: a.pop("source")),
@@ -420,11 +448,19 @@ RESIDUAL_TAMPER = {
     "json-residual-a-list": lambda p: _edit_meta(p, lambda m: {**m, "residual": [1, 2]}),
     "json-residual-emptied": lambda p: _edit_meta(p, lambda m: {**m, "residual": {}}),
     "npz-missing-residual-array": lambda p: _rewrite_arrays(p, lambda a: a.pop(_first_residual(a))),
-    "npz-residual-wrong-shape": lambda p: _rewrite_arrays(p, lambda a: a.update({_first_residual(a): a[_first_residual(a)].ravel()[:-1]})),
-    "npz-residual-extra-axis": lambda p: _rewrite_arrays(p, lambda a: a.update({_first_residual(a): a[_first_residual(a)][..., None]})),
-    "npz-residual-int": lambda p: _rewrite_arrays(p, lambda a: a.update({_first_residual(a): np.zeros(3, dtype=np.int64)})),
+    "npz-residual-wrong-shape": lambda p: _rewrite_arrays(
+        p, lambda a: a.update({_first_residual(a): a[_first_residual(a)].ravel()[:-1]})
+    ),
+    "npz-residual-extra-axis": lambda p: _rewrite_arrays(
+        p, lambda a: a.update({_first_residual(a): a[_first_residual(a)][..., None]})
+    ),
+    "npz-residual-int": lambda p: _rewrite_arrays(
+        p, lambda a: a.update({_first_residual(a): np.zeros(3, dtype=np.int64)})
+    ),
 }
-TAMPER_CASES = [(m, c) for m in TRANSPORTS for c in sorted(TAMPER)] + [(m, c) for m in RESIDUALS for c in sorted(RESIDUAL_TAMPER)]
+TAMPER_CASES = [(m, c) for m in TRANSPORTS for c in sorted(TAMPER)] + [
+    (m, c) for m in RESIDUALS for c in sorted(RESIDUAL_TAMPER)
+]
 
 
 @pytest.mark.parametrize("method, case", TAMPER_CASES)
@@ -472,8 +508,23 @@ def _policy_meta(change):
     return tamper
 
 
-POLICY_ARRAYS = ("U", "L", "alpha", "length_scales", "channel_scale", "channel_mean", "X", "phases", "velocities",
-                 "velocity_var", "default_stiffness", "default_damping", "start_position", "end_position", "start_orientation")
+POLICY_ARRAYS = (
+    "U",
+    "L",
+    "alpha",
+    "length_scales",
+    "channel_scale",
+    "channel_mean",
+    "X",
+    "phases",
+    "velocities",
+    "velocity_var",
+    "default_stiffness",
+    "default_damping",
+    "start_position",
+    "end_position",
+    "start_orientation",
+)
 POLICY_TAMPER = {
     "json-list": lambda p: (p / "policy.json").write_text("[]"),
     "json-corrupt": lambda p: (p / "policy.json").write_text("{not json"),
@@ -481,14 +532,29 @@ POLICY_TAMPER = {
     "json-unknown-param": _policy_meta(lambda m: {**m, "params": {**m["params"], "bogus": 1}}),
     "json-param-a-string": _policy_meta(lambda m: {**m, "params": {**m["params"], "stabilization": "abc"}}),
     "json-channel-bad": _policy_meta(lambda m: {**m, "channels": {**m["channels"], "velocity": [0]}}),
-    "json-channel-missing": _policy_meta(lambda m: {**m, "channels": {k: v for k, v in m["channels"].items() if k != "support"}}),
+    "json-channel-missing": _policy_meta(
+        lambda m: {**m, "channels": {k: v for k, v in m["channels"].items() if k != "support"}}
+    ),
     "json-noise-negative": _policy_meta(lambda m: {**m, "noise_": -1.0}),
     "json-labels-wrong": _policy_meta(lambda m: {**m, "n_labels_": m["n_labels_"] + 1}),
-    **{f"json-missing-{k}": _policy_meta((lambda k: lambda m: {a: b for a, b in m.items() if a != k})(k))
-       for k in ("format", "params", "channels", "noise_", "duration_", "n_labels_", "stiffness_min_eig_", "damping_min_eig_")},
+    **{
+        f"json-missing-{k}": _policy_meta((lambda k: lambda m: {a: b for a, b in m.items() if a != k})(k))
+        for k in (
+            "format",
+            "params",
+            "channels",
+            "noise_",
+            "duration_",
+            "n_labels_",
+            "stiffness_min_eig_",
+            "damping_min_eig_",
+        )
+    },
     "npz-truncated": lambda p: (p / "policy.npz").write_bytes((p / "policy.npz").read_bytes()[:100]),
-    "npz-truncated-no-checksum": lambda p: (_policy_meta(lambda m: {k: v for k, v in m.items() if k != "arrays_sha256"})(p),
-                                            (p / "policy.npz").write_bytes((p / "policy.npz").read_bytes()[:-200])),
+    "npz-truncated-no-checksum": lambda p: (
+        _policy_meta(lambda m: {k: v for k, v in m.items() if k != "arrays_sha256"})(p),
+        (p / "policy.npz").write_bytes((p / "policy.npz").read_bytes()[:-200]),
+    ),
     "npz-value-changed": _policy_arrays(lambda a: a.update(alpha=a["alpha"] * 1.5), keep_checksum=True),
     "npz-alpha-nan": _policy_arrays(lambda a: a["alpha"].__setitem__((0, 0), np.nan)),
     "npz-U-wrong-shape": _policy_arrays(lambda a: a.update(U=a["U"][:, :3])),
@@ -538,7 +604,9 @@ def test_policy_save_is_atomic_and_never_replaces_a_users_folder(saved_policy, t
         policy.save(path, overwrite=True)
     monkeypatch.undo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine", "p"]  # nothing half-written, no temp folders
-    np.testing.assert_array_equal(GPPolicy.load(path).predict(x, [0.3, 0.9]).velocity, loaded.predict(x, [0.3, 0.9]).velocity)
+    np.testing.assert_array_equal(
+        GPPolicy.load(path).predict(x, [0.3, 0.9]).velocity, loaded.predict(x, [0.3, 0.9]).velocity
+    )
     with pytest.raises(NotFittedError):
         GPPolicy().save(tmp_path / "r")
 
@@ -552,7 +620,9 @@ def noisy_gp():
 
     rng = np.random.default_rng(8)
     x = rng.uniform(-1.0, 1.0, (40, 3)) * [0.3, 0.2, 0.25]  # a full-rank cloud: no flat axis
-    y = np.c_[0.02 * np.sin(6 * x[:, 1]), 0.015 * np.cos(5 * x[:, 0]), 0.01 * x[:, 2]] + 0.002 * rng.normal(size=(40, 3))
+    y = np.c_[0.02 * np.sin(6 * x[:, 1]), 0.015 * np.cos(5 * x[:, 0]), 0.01 * x[:, 2]] + 0.002 * rng.normal(
+        size=(40, 3)
+    )
     return x, y, ExactGPResidual().fit(x, y)
 
 

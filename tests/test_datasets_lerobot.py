@@ -99,7 +99,7 @@ def test_episodes_parquet_and_videos(dataset):
         key = f"observation.images.{cam}"
         frames = _decode(lr / f"videos/{key}/chunk-000/file-000.mp4")
         assert len(frames) == sum(LENGTHS)
-        for r, ep in zip(m, eps):
+        for r, ep in zip(m, eps, strict=False):
             assert (r[f"videos/{key}/chunk_index"], r[f"videos/{key}/file_index"]) == (0, 0)
             assert r[f"videos/{key}/to_timestamp"] - r[f"videos/{key}/from_timestamp"] == pytest.approx(ep.length / 20)
             # the frame LeRobot decodes for an episode's frame 0: at from_timestamp (tolerance_s 1e-4)
@@ -126,7 +126,7 @@ def test_stats_json(dataset):
     assert set(s) >= {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
     img = stats["observation.images.scene"]
     assert np.asarray(img["mean"]).shape == (3, 1, 1)
-    assert img["count"] == [sum(LENGTHS)]        # all frames are sampled below 100 a episode
+    assert img["count"] == [sum(LENGTHS)]  # all frames are sampled below 100 a episode
     pixels = np.concatenate([ep.images["scene"] for ep in eps]).reshape(-1, 3) / 255.0
     # from the frames given to the writer (LeRobot computes them from the frames before encoding)
     np.testing.assert_allclose(np.asarray(img["mean"]).ravel(), pixels.mean(0), rtol=1e-9)
@@ -155,8 +155,10 @@ def test_existing_and_append(tmp_path):
 
 
 def test_failures_in_their_own_dataset(tmp_path):
-    ks = _write(tmp_path, [synthetic_episode(0, length=5), synthetic_episode(1, length=6, success=False),
-                           synthetic_episode(2, length=4)])
+    ks = _write(
+        tmp_path,
+        [synthetic_episode(0, length=5), synthetic_episode(1, length=6, success=False), synthetic_episode(2, length=4)],
+    )
     assert ks == [0, 0, 1]
     ok = json.loads((tmp_path / "lerobot/meta/info.json").read_text())
     bad = json.loads((tmp_path / "failed/lerobot/meta/info.json").read_text())
@@ -173,7 +175,7 @@ def test_bad_episode_is_refused(tmp_path):
     with pytest.raises(ValueError, match="even width and height"):
         _write(tmp_path, [ep])
     ep = synthetic_episode(0)
-    ep.timestamps = ep.timestamps * 1.1    # 10 % slower than 20 Hz: 2.75 frames behind at the end
+    ep.timestamps = ep.timestamps * 1.1  # 10 % slower than 20 Hz: 2.75 frames behind at the end
     with pytest.raises(ValueError, match="timestamps"):
         _write(tmp_path / "b", [ep])
     # before any episode: the options LeRobot cannot take
@@ -188,7 +190,7 @@ def test_bad_episode_is_refused(tmp_path):
 
 def test_recorded_times_may_start_late(tmp_path):
     ep = synthetic_episode(0, length=6)
-    ep.timestamps = ep.timestamps + 0.01 + 1e-3 * np.sin(np.arange(6))   # a replay that records from t = 10 ms
+    ep.timestamps = ep.timestamps + 0.01 + 1e-3 * np.sin(np.arange(6))  # a replay that records from t = 10 ms
     _write(tmp_path, [ep])
     t = pq.read_table(tmp_path / "lerobot/data/chunk-000/file-000.parquet").column("timestamp").to_pylist()
     np.testing.assert_allclose(t, np.arange(6) / 20, atol=1e-7)

@@ -41,8 +41,10 @@ def _messages(path):
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        msgs = [(ch.topic, sc.name, sc.encoding, ch.message_encoding, m.log_time, json.loads(m.data))
-                for sc, ch, m in reader.iter_messages()]
+        msgs = [
+            (ch.topic, sc.name, sc.encoding, ch.message_encoding, m.log_time, json.loads(m.data))
+            for sc, ch, m in reader.iter_messages()
+        ]
         meta = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
     return summary, msgs, meta
 
@@ -55,11 +57,18 @@ def test_files_schemas_and_counts(dataset):
     summary, msgs, meta = _messages(root / "mcap" / "episode_1.mcap")
     schemas = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
     assert schemas == {
-        "/camera/scene/color": "foxglove.CompressedImage", "/camera/hand/color": "foxglove.CompressedImage",
-        "/camera/scene/depth": "foxglove.RawImage", "/camera/hand/depth": "foxglove.RawImage",
-        "/robot/eef_pose": "foxglove.PoseInFrame", "/ee/pose": "foxglove.PoseInFrame",
-        "/ee/stiffness": "ptcore.Matrix3", "/ee/damping": "ptcore.Matrix3", "/ee/gripper": "ptcore.Scalar",
-        "/robot/state": "ptcore.RobotState", "/robot/action": "ptcore.RobotAction"}
+        "/camera/scene/color": "foxglove.CompressedImage",
+        "/camera/hand/color": "foxglove.CompressedImage",
+        "/camera/scene/depth": "foxglove.RawImage",
+        "/camera/hand/depth": "foxglove.RawImage",
+        "/robot/eef_pose": "foxglove.PoseInFrame",
+        "/ee/pose": "foxglove.PoseInFrame",
+        "/ee/stiffness": "ptcore.Matrix3",
+        "/ee/damping": "ptcore.Matrix3",
+        "/ee/gripper": "ptcore.Scalar",
+        "/robot/state": "ptcore.RobotState",
+        "/robot/action": "ptcore.RobotAction",
+    }
     assert {(s, e) for _, _, s, e, _, _ in msgs} == {("jsonschema", "json")}
     counts = Counter(topic for topic, *_ in msgs)
     assert set(counts.values()) == {LENGTHS[1]} and len(counts) == 11
@@ -122,12 +131,14 @@ def test_protobuf_images_for_rerun(tmp_path):
     path = tmp_path / "mcap" / "episode_0.mcap"
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        images = [(sc.name, sc.encoding, ch.message_encoding, m) for sc, ch, _, m in
-                  reader.iter_decoded_messages(topics=["/camera/scene/color"])]
+        images = [
+            (sc.name, sc.encoding, ch.message_encoding, m)
+            for sc, ch, _, m in reader.iter_decoded_messages(topics=["/camera/scene/color"])
+        ]
     assert len(images) == 3 and {i[:3] for i in images} == {("foxglove.CompressedImage", "protobuf", "protobuf")}
     for i, (*_, m) in enumerate(images):
         assert m.format == "png" and m.frame_id == "scene"
-        assert m.timestamp.seconds * 10 ** 9 + m.timestamp.nanos == round(ep.timestamps[i] * 1e9)
+        assert m.timestamp.seconds * 10**9 + m.timestamp.nanos == round(ep.timestamps[i] * 1e9)
         img = cv2.imdecode(np.frombuffer(m.data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
         np.testing.assert_array_equal(img, ep.images["scene"][i])
     # Rerun's MCAP loader makes images of them (JSON ones it keeps as raw messages)
@@ -142,9 +153,17 @@ def test_protobuf_images_for_rerun(tmp_path):
 
 def test_existing_and_append(tmp_path):
     _write(tmp_path, [synthetic_episode(i, length=4, cameras=("scene",)) for i in range(2)])
-    ks = _write(tmp_path, [synthetic_episode(1, length=4, cameras=("scene",)),
-                           synthetic_episode(4, seed=44, length=4, cameras=("scene",))])
+    ks = _write(
+        tmp_path,
+        [
+            synthetic_episode(1, length=4, cameras=("scene",)),
+            synthetic_episode(4, seed=44, length=4, cameras=("scene",)),
+        ],
+    )
     assert ks == [-1, 2]
     done = existing_episodes(tmp_path, formats=("mcap",))
-    assert [(e.index, e.seed, e.dataset_index, e.success) for e in done] == [(0, 0, 0, True), (1, 1, 1, True),
-                                                                             (4, 44, 2, True)]
+    assert [(e.index, e.seed, e.dataset_index, e.success) for e in done] == [
+        (0, 0, 0, True),
+        (1, 1, 1, True),
+        (4, 44, 2, True),
+    ]

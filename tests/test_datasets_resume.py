@@ -22,8 +22,8 @@ from ptcore.datasets.synthetic import synthetic_episode  # noqa: E402
 from ptcore.io import OutputGuard  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-FIRST = range(3)           # the first run's attempts
-SECOND = range(10, 14)     # the second run's (another seed), committed two at a time
+FIRST = range(3)  # the first run's attempts
+SECOND = range(10, 14)  # the second run's (another seed), committed two at a time
 
 
 def _episode(i):
@@ -56,8 +56,9 @@ print(calls[0])
 def _run(root: Path, kill_at: int) -> subprocess.CompletedProcess:
     code = _RUN.format(repo=str(REPO), second=list(SECOND))
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.run([sys.executable, "-c", code, str(root), str(kill_at)], env=env, capture_output=True,
-                          text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-c", code, str(root), str(kill_at)], env=env, capture_output=True, text=True, timeout=120
+    )
 
 
 def _check(root: Path, attempts: list[int]) -> None:
@@ -111,7 +112,7 @@ def _copy(src: Path, dst: Path) -> Path:
 
 def test_append_keeps_every_earlier_episode(first_run, tmp_path):
     root = _copy(first_run, tmp_path / "ds")
-    r = _run(root, kill_at=10 ** 9)    # never killed
+    r = _run(root, kill_at=10**9)  # never killed
     assert r.returncode == 0, r.stderr
     _check(root, list(FIRST) + list(SECOND))
     # a third run through a run's guard without --overwrite still appends (the index files are the writers')
@@ -135,10 +136,10 @@ def test_input_folder_is_refused(tmp_path):
 
 def test_kill_before_each_rename_then_resume(first_run, tmp_path):
     root = _copy(first_run, tmp_path / "full")
-    r = _run(root, kill_at=10 ** 9)
+    r = _run(root, kill_at=10**9)
     assert r.returncode == 0, r.stderr
     renames = int(r.stdout.split()[-1])
-    assert renames >= 20               # two commits of journal, parts and index files
+    assert renames >= 20  # two commits of journal, parts and index files
     seen = set()
     for kill_at in range(1, renames + 1):
         root = _copy(first_run, tmp_path / f"kill{kill_at}")
@@ -151,7 +152,7 @@ def test_kill_before_each_rename_then_resume(first_run, tmp_path):
         assert [e.index for e in recover(root)] == got
         _check(root, got)
         # resuming adds the missing ones, none twice
-        r = _run(root, kill_at=10 ** 9)
+        r = _run(root, kill_at=10**9)
         assert r.returncode == 0, r.stderr
         _check(root, list(FIRST) + list(SECOND))
     assert seen == {3, 5}
@@ -159,7 +160,7 @@ def test_kill_before_each_rename_then_resume(first_run, tmp_path):
 
 def test_a_run_with_fewer_formats_still_rolls_back_every_format(first_run, tmp_path):
     root = _copy(first_run, tmp_path / "ds")
-    r = _run(root, kill_at=4)   # after the journal and the LeRobot video and data files, before its episodes file
+    r = _run(root, kill_at=4)  # after the journal and the LeRobot video and data files, before its episodes file
     assert r.returncode == -9
     assert (root / ".commit.json").is_file()
     with open_writers(root, formats=("mcap",)) as w:
@@ -170,4 +171,6 @@ def test_a_run_with_fewer_formats_still_rolls_back_every_format(first_run, tmp_p
     leftovers = [str(p.relative_to(root)) for p in root.rglob("*") if p.name.startswith(".")]
     assert leftovers == [], leftovers
     assert sorted(p.name for p in (root / "lerobot/videos/observation.images.scene/chunk-000").iterdir()) == [
-        "file-000.mp4", "file-001.mp4"]
+        "file-000.mp4",
+        "file-001.mp4",
+    ]

@@ -79,8 +79,11 @@ def test_every_key(dataset, tmp_path):
             masks = {k: sorted(v.decode() for v in f[f"mask/{k}"][()]) for k in f["mask"]}
             assert f["mask/train"].dtype.kind == "S"
             # valid_fraction 0.34: demo k is valid when floor((k+1) f) > floor(k f) -> demo_2 only
-            assert masks == {"train": ["demo_0", "demo_1"], "valid": ["demo_2"],
-                             "success": ["demo_0", "demo_1", "demo_2"]}
+            assert masks == {
+                "train": ["demo_0", "demo_1"],
+                "valid": ["demo_2"],
+                "success": ["demo_0", "demo_1", "demo_2"],
+            }
         with h5py.File(root / "failed" / "robomimic" / "dataset.hdf5", "r") as f:
             assert list(f["data"].keys()) == ["demo_0"]
             _check_demo(f["data/demo_0"], eps[3])
@@ -111,5 +114,8 @@ def test_existing_and_append(tmp_path):
         assert f["data"].attrs["total"] == 16
         assert f["data/demo_2"].attrs["seed"] == 90 and f["data/demo_0"].attrs["num_samples"] == 5
         links = {n: f["data"].get(n, getlink=True).filename for n in f["data"]}
-    assert links == {"demo_0": "parts/part-000000.hdf5", "demo_1": "parts/part-000000.hdf5",
-                     "demo_2": "parts/part-000001.hdf5"}
+    assert links == {
+        "demo_0": "parts/part-000000.hdf5",
+        "demo_1": "parts/part-000000.hdf5",
+        "demo_2": "parts/part-000001.hdf5",
+    }

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _episodes_common import make_episode
 from scipy.spatial.transform import Rotation
 
 from ptcore.episodes import LABEL_TOPICS, Episode, EpisodeError, read_episode, write_episode
-from _episodes_common import make_episode
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,8 +23,18 @@ def test_write_then_read_gives_back_the_same_arrays(tmp_path):
     path = write_episode(tmp_path / "ep.mcap", ep)
     r = read_episode(path)
     assert r.path == path and r.role == "demonstration" and r.task == "reshelving"
-    for name in ("stamps", "positions", "orientations", "velocities", "angular_velocities", "stiffness", "damping",
-                 "gripper", "position_std", "velocity_var"):
+    for name in (
+        "stamps",
+        "positions",
+        "orientations",
+        "velocities",
+        "angular_velocities",
+        "stiffness",
+        "damping",
+        "gripper",
+        "position_std",
+        "velocity_var",
+    ):
         np.testing.assert_allclose(getattr(r, name), getattr(ep, name), rtol=0, atol=1e-12, err_msg=name)
     # metadata values of every JSON type come back typed; JSON-looking strings stay strings
     assert r.metadata == ep.metadata
@@ -85,8 +95,11 @@ def test_labels_at_another_rate_are_interpolated_to_the_pose_stamps(tmp_path):
     with open(path, "wb") as f:
         w = _plain_writer(f)
         pose, grip = _channel(w, "/ee/pose", "foxglove.PoseInFrame"), _channel(w, "/ee/gripper", "ptcore.Scalar")
-        msgs = [(ns, pose, _pose_msg(ns, [ti, 0, 0.2])) for ti, ns in zip(t, _ns(t))]
-        msgs += [(ns, grip, {"timestamp": _stamp(ns), "value": 0.04 * ti}) for ti, ns in zip(t[::10], _ns(t[::10]))]
+        msgs = [(ns, pose, _pose_msg(ns, [ti, 0, 0.2])) for ti, ns in zip(t, _ns(t), strict=False)]
+        msgs += [
+            (ns, grip, {"timestamp": _stamp(ns), "value": 0.04 * ti})
+            for ti, ns in zip(t[::10], _ns(t[::10]), strict=False)
+        ]
         for ns, ch, m in sorted(msgs, key=lambda x: x[0]):
             w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=json.dumps(m).encode())
         w.add_metadata("episode", {"role": "demonstration", "task": "x"})
@@ -125,8 +138,14 @@ def _stamp(ns):
 
 
 def _pose_msg(ns, p, q=(1.0, 0.0, 0.0, 0.0)):
-    return {"timestamp": _stamp(ns), "frame_id": "base",
-            "pose": {"position": dict(zip("xyz", map(float, p))), "orientation": dict(zip("xyzw", map(float, q)))}}
+    return {
+        "timestamp": _stamp(ns),
+        "frame_id": "base",
+        "pose": {
+            "position": dict(zip("xyz", map(float, p), strict=False)),
+            "orientation": dict(zip("xyzw", map(float, q), strict=False)),
+        },
+    }
 
 
 def test_a_file_written_by_plain_mcap_and_json_with_foxglove_schemas_reads(tmp_path):
@@ -144,10 +163,17 @@ def test_a_file_written_by_plain_mcap_and_json_with_foxglove_schemas_reads(tmp_p
     R_opt = Rotation.from_matrix(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
     with open(path, "wb") as f:
         w = _plain_writer(f)
-        ch = {topic: _channel(w, topic, name) for topic, name in [
-            ("/ee/pose", "foxglove.PoseInFrame"), ("/camera/color", "foxglove.CompressedImage"),
-            ("/camera/depth", "foxglove.RawImage"), ("/camera/calibration", "foxglove.CameraCalibration"),
-            ("/tf", "foxglove.FrameTransform"), ("/scene/points", "foxglove.PointCloud")]}
+        ch = {
+            topic: _channel(w, topic, name)
+            for topic, name in [
+                ("/ee/pose", "foxglove.PoseInFrame"),
+                ("/camera/color", "foxglove.CompressedImage"),
+                ("/camera/depth", "foxglove.RawImage"),
+                ("/camera/calibration", "foxglove.CameraCalibration"),
+                ("/tf", "foxglove.FrameTransform"),
+                ("/scene/points", "foxglove.PointCloud"),
+            ]
+        }
         ch["/other"] = w.register_channel(topic="/other", message_encoding="json", schema_id=0)
         n0 = _ns(9.9)[0]
         ok, jpg = cv2.imencode(".png", color[:, :, ::-1])
@@ -159,30 +185,86 @@ def test_a_file_written_by_plain_mcap_and_json_with_foxglove_schemas_reads(tmp_p
         pc_data["x"], pc_data["y"], pc_data["z"] = pts.T
         pc_data["x"][3] = np.nan  # an invalid point is dropped
         messages = [
-            (n0, "/tf", {"timestamp": _stamp(n0), "parent_frame_id": "base", "child_frame_id": "camera_link",
-                         "translation": {"x": 1.0, "y": 0.0, "z": 0.5}, "rotation": {"x": 0, "y": 0, "z": 0, "w": 1}}),
-            (n0, "/tf", {"timestamp": _stamp(n0), "parent_frame_id": "camera_link", "child_frame_id": "camera_optical",
-                         "translation": {"x": 0, "y": 0, "z": 0},
-                         "rotation": dict(zip("xyzw", R_opt.as_quat().tolist()))}),
-            (n0, "/camera/calibration", {"timestamp": _stamp(n0), "frame_id": "camera_optical", "width": 64, "height": 48,
-                                         "distortion_model": "plumb_bob", "D": [0.1, 0, 0, 0, 0],
-                                         "K": [50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1], "R": [1, 0, 0, 0, 1, 0, 0, 0, 1],
-                                         "P": [50.0, 0, 31.5, 0, 0, 50.0, 23.5, 0, 0, 0, 1, 0]}),
-            (n0, "/camera/color", {"timestamp": _stamp(n0), "frame_id": "camera_optical", "format": "png",
-                                   "data": b64(jpg.tobytes())}),
-            (n0 + 200_000, "/camera/depth", {"timestamp": _stamp(n0 + 200_000), "frame_id": "camera_optical",
-                                             "width": 64, "height": 48, "encoding": "16UC1", "step": 160,
-                                             "data": b64(padded.tobytes())}),
-            (n0, "/scene/points", {"timestamp": _stamp(n0), "frame_id": "camera_link",
-                                   "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.1},
-                                            "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
-                                   "point_stride": 28, "data": b64(pc_data.tobytes()),
-                                   "fields": [{"name": "x", "offset": 0, "type": 8}, {"name": "y", "offset": 8, "type": 8},
-                                              {"name": "z", "offset": 16, "type": 8}, {"name": "i", "offset": 24, "type": 7}]}),
+            (
+                n0,
+                "/tf",
+                {
+                    "timestamp": _stamp(n0),
+                    "parent_frame_id": "base",
+                    "child_frame_id": "camera_link",
+                    "translation": {"x": 1.0, "y": 0.0, "z": 0.5},
+                    "rotation": {"x": 0, "y": 0, "z": 0, "w": 1},
+                },
+            ),
+            (
+                n0,
+                "/tf",
+                {
+                    "timestamp": _stamp(n0),
+                    "parent_frame_id": "camera_link",
+                    "child_frame_id": "camera_optical",
+                    "translation": {"x": 0, "y": 0, "z": 0},
+                    "rotation": dict(zip("xyzw", R_opt.as_quat().tolist(), strict=False)),
+                },
+            ),
+            (
+                n0,
+                "/camera/calibration",
+                {
+                    "timestamp": _stamp(n0),
+                    "frame_id": "camera_optical",
+                    "width": 64,
+                    "height": 48,
+                    "distortion_model": "plumb_bob",
+                    "D": [0.1, 0, 0, 0, 0],
+                    "K": [50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1],
+                    "R": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                    "P": [50.0, 0, 31.5, 0, 0, 50.0, 23.5, 0, 0, 0, 1, 0],
+                },
+            ),
+            (
+                n0,
+                "/camera/color",
+                {"timestamp": _stamp(n0), "frame_id": "camera_optical", "format": "png", "data": b64(jpg.tobytes())},
+            ),
+            (
+                n0 + 200_000,
+                "/camera/depth",
+                {
+                    "timestamp": _stamp(n0 + 200_000),
+                    "frame_id": "camera_optical",
+                    "width": 64,
+                    "height": 48,
+                    "encoding": "16UC1",
+                    "step": 160,
+                    "data": b64(padded.tobytes()),
+                },
+            ),
+            (
+                n0,
+                "/scene/points",
+                {
+                    "timestamp": _stamp(n0),
+                    "frame_id": "camera_link",
+                    "pose": {
+                        "position": {"x": 0.0, "y": 0.0, "z": 0.1},
+                        "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+                    },
+                    "point_stride": 28,
+                    "data": b64(pc_data.tobytes()),
+                    "fields": [
+                        {"name": "x", "offset": 0, "type": 8},
+                        {"name": "y", "offset": 8, "type": 8},
+                        {"name": "z", "offset": 16, "type": 8},
+                        {"name": "i", "offset": 24, "type": 7},
+                    ],
+                },
+            ),
             (n0, "/other", {"anything": 1}),
         ]
-        messages += [(ns, "/ee/pose", _pose_msg(ns, [0.4 + 0.1 * ti, 0.0, 0.3]))
-                     for ti, ns in zip(t, _ns(t))]
+        messages += [
+            (ns, "/ee/pose", _pose_msg(ns, [0.4 + 0.1 * ti, 0.0, 0.3])) for ti, ns in zip(t, _ns(t), strict=False)
+        ]
         for ns, topic, m in sorted(messages, key=lambda x: x[0]):
             w.add_message(channel_id=ch[topic], log_time=ns, publish_time=ns, data=json.dumps(m).encode())
         w.add_metadata("episode", {"role": "demonstration", "task": "cleaning", "operator": "alice", "trial": "3"})
@@ -218,11 +300,20 @@ def test_a_file_without_index_or_summary_reads(tmp_path):
     path = tmp_path / "noindex.mcap"
     t = np.arange(5) * 0.1
     with open(path, "wb") as f:
-        w = _plain_writer(f, use_chunking=False, index_types=IndexType.NONE, use_summary_offsets=False,
-                          use_statistics=False, repeat_channels=False, repeat_schemas=False)
+        w = _plain_writer(
+            f,
+            use_chunking=False,
+            index_types=IndexType.NONE,
+            use_summary_offsets=False,
+            use_statistics=False,
+            repeat_channels=False,
+            repeat_schemas=False,
+        )
         ch = _channel(w, "/ee/pose", "foxglove.PoseInFrame")
-        for ti, ns in zip(t, _ns(t)):
-            w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=json.dumps(_pose_msg(ns, [ti, 0, 0])).encode())
+        for ti, ns in zip(t, _ns(t), strict=False):
+            w.add_message(
+                channel_id=ch, log_time=ns, publish_time=ns, data=json.dumps(_pose_msg(ns, [ti, 0, 0])).encode()
+            )
         w.add_metadata("episode", {"role": "demonstration", "task": "x"})
         w.finish()
     ep = read_episode(path)
@@ -238,12 +329,17 @@ def _write_plain(path, messages, metadata=None, schema_name="foxglove.PoseInFram
     with open(path, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="test")
-        data = (REPO / "schemas" / f"{schema_name}.json").read_bytes() if (REPO / "schemas" / f"{schema_name}.json").exists() \
+        data = (
+            (REPO / "schemas" / f"{schema_name}.json").read_bytes()
+            if (REPO / "schemas" / f"{schema_name}.json").exists()
             else b'{"type": "object"}'
+        )
         sid = w.register_schema(name=schema_name, encoding="jsonschema", data=data)
         ch = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         for ns, m in messages:
-            w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=m if isinstance(m, bytes) else json.dumps(m).encode())
+            w.add_message(
+                channel_id=ch, log_time=ns, publish_time=ns, data=m if isinstance(m, bytes) else json.dumps(m).encode()
+            )
         w.add_metadata("episode", metadata or {"role": "demonstration", "task": "x"})
         w.finish()
     return path
@@ -251,7 +347,7 @@ def _write_plain(path, messages, metadata=None, schema_name="foxglove.PoseInFram
 
 def _poses(t, nan_at=None):
     out = []
-    for i, (ti, ns) in enumerate(zip(t, _ns(t))):
+    for i, (ti, ns) in enumerate(zip(t, _ns(t), strict=False)):
         p = [ti, 0.0, 0.0]
         if i == nan_at:
             out.append((ns, json.dumps(_pose_msg(ns, p)).replace('"x": %r' % float(ti), '"x": NaN', 1).encode()))
@@ -266,18 +362,33 @@ def _bad_files(tmp_path):
     truncated = tmp_path / "truncated.mcap"
     truncated.write_bytes(data[: int(len(data) * 0.9)])
     t = np.arange(10) * 0.1
-    missing = _write_plain(tmp_path / "missing.mcap", [(0, {"timestamp": _stamp(0), "value": 1.0})],
-                           schema_name="ptcore.Scalar", topic="/ee/gripper")
+    missing = _write_plain(
+        tmp_path / "missing.mcap",
+        [(0, {"timestamp": _stamp(0), "value": 1.0})],
+        schema_name="ptcore.Scalar",
+        topic="/ee/gripper",
+    )
     unknown = _write_plain(tmp_path / "unknown.mcap", _poses(t), schema_name="my.Pose")
     msgs = _poses(t)
     ns5 = msgs[5][0]
     msgs[5] = (ns5, _pose_msg(ns5 - 300_000_000, [0.5, 0, 0]))  # the message's own stamp goes back in time
     nonmono = _write_plain(tmp_path / "nonmonotonic.mcap", msgs)
     nan = _write_plain(tmp_path / "nan.mcap", _poses(t, nan_at=4))
-    null = _write_plain(tmp_path / "null.mcap", [(ns, _pose_msg(ns, [0, 0, 0]) if i != 2 else
-                                                 {**_pose_msg(ns, [0, 0, 0]), "pose": {"position": {"x": None, "y": 0, "z": 0},
-                                                                                      "orientation": {"w": 1}}})
-                                                for i, (ti, ns) in enumerate(zip(t, _ns(t)))])
+    null = _write_plain(
+        tmp_path / "null.mcap",
+        [
+            (
+                ns,
+                _pose_msg(ns, [0, 0, 0])
+                if i != 2
+                else {
+                    **_pose_msg(ns, [0, 0, 0]),
+                    "pose": {"position": {"x": None, "y": 0, "z": 0}, "orientation": {"w": 1}},
+                },
+            )
+            for i, (ti, ns) in enumerate(zip(t, _ns(t), strict=False))
+        ],
+    )
     return {
         "truncated": (truncated, "/camera/depth|/ee/|/scene/|/tf|/camera/"),
         "missing": (missing, "/ee/pose"),
@@ -304,8 +415,14 @@ def test_bad_files_give_one_line_errors_naming_file_and_topic_and_leave_no_outpu
     assert isinstance(info.value, ValueError)
     assert not out.parent.exists() or os.listdir(out.parent) == []
     assert sorted(os.listdir(tmp_path)) == before
-    expected = {"truncated": "truncated", "missing": "missing required topic", "unknown": "unknown schema 'my.Pose'",
-                "nonmonotonic": "non-monotonic time", "nan": "NaN", "null": "NaN"}[case]
+    expected = {
+        "truncated": "truncated",
+        "missing": "missing required topic",
+        "unknown": "unknown schema 'my.Pose'",
+        "nonmonotonic": "non-monotonic time",
+        "nan": "NaN",
+        "null": "NaN",
+    }[case]
     assert expected in msg
 
 
@@ -329,8 +446,13 @@ def test_non_unit_quaternion_and_duplicate_stamps_are_errors(tmp_path):
 
 
 def test_a_scene_needs_an_observation(tmp_path):
-    path = _write_plain(tmp_path / "scene.mcap", [(0, {"timestamp": _stamp(0), "value": 1.0})],
-                        metadata={"role": "scene", "task": "x"}, schema_name="ptcore.Scalar", topic="/other")
+    path = _write_plain(
+        tmp_path / "scene.mcap",
+        [(0, {"timestamp": _stamp(0), "value": 1.0})],
+        metadata={"role": "scene", "task": "x"},
+        schema_name="ptcore.Scalar",
+        topic="/other",
+    )
     with pytest.raises(EpisodeError, match=r"scene.mcap: /camera/color\|camera/depth.*missing required topic"):
         read_episode(path)
 

@@ -13,8 +13,18 @@ from ptcore.episodes.adapters import FieldError, adapter_for
 from ptcore.episodes.reader import _decode_image
 
 
-@pytest.mark.parametrize("enc, channels, dtype", [("rgb8", 3, "u1"), ("bgr8", 3, "u1"), ("rgba8", 4, "u1"), ("bgra8", 4, "u1"),
-                                                  ("mono8", 1, "u1"), ("16UC1", 1, "<u2"), ("32FC1", 1, "<f4")])
+@pytest.mark.parametrize(
+    "enc, channels, dtype",
+    [
+        ("rgb8", 3, "u1"),
+        ("bgr8", 3, "u1"),
+        ("rgba8", 4, "u1"),
+        ("bgra8", 4, "u1"),
+        ("mono8", 1, "u1"),
+        ("16UC1", 1, "<u2"),
+        ("32FC1", 1, "<f4"),
+    ],
+)
 def test_raw_image_encodings_with_row_padding(enc, channels, dtype):
     rng = np.random.default_rng(1)
     h, w = 5, 7
@@ -58,13 +68,26 @@ def test_an_organised_pointcloud2_with_padded_rows_and_nans():
     pts[1, 2] = np.nan
     rows = []
     for r in range(h):
-        rec = np.zeros(w, dtype=np.dtype({"names": ["x", "y", "z", "i"], "formats": ["<f4"] * 4,
-                                          "offsets": [0, 4, 8, 12], "itemsize": step}))
+        rec = np.zeros(
+            w,
+            dtype=np.dtype(
+                {"names": ["x", "y", "z", "i"], "formats": ["<f4"] * 4, "offsets": [0, 4, 8, 12], "itemsize": step}
+            ),
+        )
         rec["x"], rec["y"], rec["z"] = pts[r, :, 0], pts[r, :, 1], pts[r, :, 2]
         rows.append(rec.tobytes() + b"\xee" * 8)  # row_step = w * step + 8
     fields = [_Obj(name=k, offset=o, datatype=7, count=1) for k, o in (("x", 0), ("y", 4), ("z", 8), ("intensity", 12))]
-    msg = _Obj(header=_header(), height=h, width=w, fields=fields, is_bigendian=False, point_step=step,
-               row_step=w * step + 8, data=b"".join(rows), is_dense=False)
+    msg = _Obj(
+        header=_header(),
+        height=h,
+        width=w,
+        fields=fields,
+        is_bigendian=False,
+        point_step=step,
+        row_step=w * step + 8,
+        data=b"".join(rows),
+        is_dense=False,
+    )
     ns, frame, out, pose = adapter_for("points", "sensor_msgs/msg/PointCloud2")(msg, 0)
     assert ns == 1_500_000_000 and frame == "cam" and pose is None
     expect = pts.reshape(-1, 3)
@@ -74,11 +97,22 @@ def test_an_organised_pointcloud2_with_padded_rows_and_nans():
 
 def test_pointcloud2_float64_fields_in_another_order():
     pts = np.random.default_rng(2).normal(size=(6, 3))
-    rec = np.zeros(6, dtype=np.dtype({"names": ["z", "x", "y"], "formats": ["<f8"] * 3, "offsets": [0, 8, 16], "itemsize": 24}))
+    rec = np.zeros(
+        6, dtype=np.dtype({"names": ["z", "x", "y"], "formats": ["<f8"] * 3, "offsets": [0, 8, 16], "itemsize": 24})
+    )
     rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     fields = [_Obj(name=k, offset=o, datatype=8, count=1) for k, o in (("z", 0), ("x", 8), ("y", 16))]
-    msg = _Obj(header=_header(), height=1, width=6, fields=fields, is_bigendian=False, point_step=24, row_step=144,
-               data=rec.tobytes(), is_dense=True)
+    msg = _Obj(
+        header=_header(),
+        height=1,
+        width=6,
+        fields=fields,
+        is_bigendian=False,
+        point_step=24,
+        row_step=144,
+        data=rec.tobytes(),
+        is_dense=True,
+    )
     np.testing.assert_array_equal(adapter_for("points", "sensor_msgs/PointCloud2")(msg, 0)[2], pts)
 
 
@@ -93,11 +127,18 @@ def test_a_6x6_cartesian_stiffness_gives_its_translational_block_and_other_sizes
 
 
 def test_joint_state_gripper_needs_finger_joints_or_named_ones():
-    msg = _Obj(header=_header(), name=["fr3_joint1", "fr3_finger_joint1", "fr3_finger_joint2"], position=[0.3, 0.01, 0.015],
-               velocity=[], effort=[])
+    msg = _Obj(
+        header=_header(),
+        name=["fr3_joint1", "fr3_finger_joint1", "fr3_finger_joint2"],
+        position=[0.3, 0.01, 0.015],
+        velocity=[],
+        effort=[],
+    )
     assert adapter_for("gripper", "sensor_msgs/msg/JointState")(msg, 0)[1] == pytest.approx(0.025)
     assert adapter_for("gripper", "sensor_msgs/msg/JointState", ["fr3_joint1"])(msg, 0)[1] == pytest.approx(0.3)
-    with pytest.raises(FieldError, match=r"no finger joints among \['a', 'b'\]: name the gripper's joints with gripper_joints"):
+    with pytest.raises(
+        FieldError, match=r"no finger joints among \['a', 'b'\]: name the gripper's joints with gripper_joints"
+    ):
         adapter_for("gripper", "sensor_msgs/JointState")(_Obj(header=_header(), name=["a", "b"], position=[0, 0]), 0)
 
 
@@ -123,9 +164,21 @@ def test_foxglove_json_poses_in_frame_as_keypoints_and_frame_transforms_on_tf(tm
     from mcap.writer import Writer
 
     path = tmp_path / "kp.mcap"
-    poses = [{"position": {"x": 0.1 * i, "y": 0.2, "z": 0.0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}} for i in range(4)]
-    tfs = {"transforms": [{"timestamp": _stamp(0), "parent_frame_id": "base", "child_frame_id": "table",
-                           "translation": {"x": 1.0, "y": 0.0, "z": 0.5}, "rotation": {"x": 0, "y": 0, "z": 0, "w": 1}}]}
+    poses = [
+        {"position": {"x": 0.1 * i, "y": 0.2, "z": 0.0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}
+        for i in range(4)
+    ]
+    tfs = {
+        "transforms": [
+            {
+                "timestamp": _stamp(0),
+                "parent_frame_id": "base",
+                "child_frame_id": "table",
+                "translation": {"x": 1.0, "y": 0.0, "z": 0.5},
+                "rotation": {"x": 0, "y": 0, "z": 0, "w": 1},
+            }
+        ]
+    }
     with open(path, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="test")
@@ -134,8 +187,12 @@ def test_foxglove_json_poses_in_frame_as_keypoints_and_frame_transforms_on_tf(tm
         c1 = w.register_channel(topic="/markers", message_encoding="json", schema_id=s1)
         c2 = w.register_channel(topic="/tf", message_encoding="json", schema_id=s2)
         w.add_message(channel_id=c2, log_time=0, publish_time=0, data=json.dumps(tfs).encode())
-        w.add_message(channel_id=c1, log_time=0, publish_time=0,
-                      data=json.dumps({"timestamp": _stamp(0), "frame_id": "table", "poses": poses}).encode())
+        w.add_message(
+            channel_id=c1,
+            log_time=0,
+            publish_time=0,
+            data=json.dumps({"timestamp": _stamp(0), "frame_id": "table", "poses": poses}).encode(),
+        )
         w.finish()
     p = tmp_path / "p.toml"
     p.write_text('[topics]\nkeypoints = "/markers"\n[episode]\nrole = "scene"\ntask = "t"\n')
@@ -147,9 +204,9 @@ def test_foxglove_json_poses_in_frame_as_keypoints_and_frame_transforms_on_tf(tm
 
 
 def test_a_decoder_package_that_is_not_installed_says_which_to_install(tmp_path, monkeypatch):
-    from ptcore.episodes import decoders
-
     from _recordings import write_rosbag2
+
+    from ptcore.episodes import decoders
 
     bag = write_rosbag2(tmp_path / "bag", read_episode("data/reshelving/demonstration.mcap", topics=["/ee/pose"]))
     monkeypatch.setitem(decoders.SUPPORTED_ENCODINGS, "cdr", ("not_an_installed_module", "mcap-ros2-support"))
@@ -161,10 +218,11 @@ def test_a_decoder_package_that_is_not_installed_says_which_to_install(tmp_path,
 
 
 def test_compressed_depth_16uc1_from_image_transport():
-    import cv2
     import struct
 
-    depth_mm = (np.arange(20, dtype=np.uint16).reshape(4, 5) * 37 + 400)
+    import cv2
+
+    depth_mm = np.arange(20, dtype=np.uint16).reshape(4, 5) * 37 + 400
     png = cv2.imencode(".png", depth_mm)[1].tobytes()
     data = struct.pack("<iff", 0, 0.0, 0.0) + png  # compressedDepth's ConfigHeader (format, depthQuantA, depthQuantB)
     out, _ = _decode_image(("compressed", data, "16UC1; compressedDepth png"))
@@ -178,8 +236,8 @@ def test_frame_transforms_on_the_projects_tf_topic_read_and_validate(tmp_path):
     from mcap.writer import Writer
 
     from ptcore.episodes.inspect import validate_file
-    from ptcore.episodes.writer import _time
     from ptcore.episodes.schemas import schema_json
+    from ptcore.episodes.writer import _time
 
     src = read_episode("data/reshelving/scene_1.mcap")
     T = src.cameras[0].T_base_camera
@@ -191,19 +249,37 @@ def test_frame_transforms_on_the_projects_tf_topic_read_and_validate(tmp_path):
         w = Writer(f)
         w.start(profile="", library="test")
         s_tf = w.register_schema(name="foxglove.FrameTransforms", encoding="jsonschema", data=b'{"type": "object"}')
-        s_kp = w.register_schema(name="ptcore.Keypoints", encoding="jsonschema", data=schema_json("ptcore.Keypoints").encode())
+        s_kp = w.register_schema(
+            name="ptcore.Keypoints", encoding="jsonschema", data=schema_json("ptcore.Keypoints").encode()
+        )
         c_tf = w.register_channel(topic="/tf", message_encoding="json", schema_id=s_tf)
         c_kp = w.register_channel(topic="/scene/keypoints", message_encoding="json", schema_id=s_kp)
-        tf = {"transforms": [{"timestamp": _time(0), "parent_frame_id": "base", "child_frame_id": "camera",
-                              "translation": dict(zip("xyz", T[:3, 3])), "rotation": dict(zip("xyzw", q))}]}
+        tf = {
+            "transforms": [
+                {
+                    "timestamp": _time(0),
+                    "parent_frame_id": "base",
+                    "child_frame_id": "camera",
+                    "translation": dict(zip("xyz", T[:3, 3], strict=False)),
+                    "rotation": dict(zip("xyzw", q, strict=False)),
+                }
+            ]
+        }
         w.add_message(channel_id=c_tf, log_time=0, publish_time=0, data=json.dumps(tf).encode())
-        kp = {"timestamp": _time(0), "frame_id": "camera", "source": "given", "ids": [0, 1], "points": [[0, 0, 1], [0.1, 0, 1]]}
+        kp = {
+            "timestamp": _time(0),
+            "frame_id": "camera",
+            "source": "given",
+            "ids": [0, 1],
+            "points": [[0, 0, 1], [0.1, 0, 1]],
+        }
         w.add_message(channel_id=c_kp, log_time=0, publish_time=0, data=json.dumps(kp).encode())
         w.add_metadata("episode", {"role": "scene", "task": "x"})
         w.finish()
     ep = read_episode(path)
-    np.testing.assert_allclose(ep.keypoints[0].points, (T[:3, :3] @ np.array([[0, 0, 1], [0.1, 0, 1]]).T).T + T[:3, 3],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        ep.keypoints[0].points, (T[:3, :3] @ np.array([[0, 0, 1], [0.1, 0, 1]]).T).T + T[:3, 3], atol=1e-12
+    )
     assert validate_file(path) == (2, [])
 
 

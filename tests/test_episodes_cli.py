@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-
 from ptcore.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -71,8 +70,9 @@ def _corpus(tmp_path):
     (broken_yaml / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
     lost_file = tmp_path / "lost_bag"
     lost_file.mkdir()
-    (lost_file / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  storage_identifier: mcap\n"
-                                             "  relative_file_paths: [lost_bag_0.mcap]\n")
+    (lost_file / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  storage_identifier: mcap\n  relative_file_paths: [lost_bag_0.mcap]\n"
+    )
     demo = tmp_path / "demo.mcap"
     shutil.copy(DEMO, demo)
     profiles = {
@@ -100,17 +100,37 @@ def _corpus(tmp_path):
             (f"{cmd} rosbag2 missing its file", [cmd, str(lost_file)], 1),
             (f"{cmd} missing profile", [cmd, str(demo), "--profile", str(tmp_path / "nope.toml")], 2),
         ]
-        cases += [(f"{cmd} profile {n}", [cmd, str(demo), "--profile", str(tmp_path / f"{n}.toml")], 2)
-                  for n in ("not_a_role", "unknown_key", "bad_toml")]
+        cases += [
+            (f"{cmd} profile {n}", [cmd, str(demo), "--profile", str(tmp_path / f"{n}.toml")], 2)
+            for n in ("not_a_role", "unknown_key", "bad_toml")
+        ]
     cases += [
         ("validate profile wrong_type", ["validate", str(demo), "--profile", str(tmp_path / "wrong_type.toml")], 1),
-        ("validate profile absent_topics", ["validate", str(demo), "--profile", str(tmp_path / "absent_topics.toml")], 1),
+        (
+            "validate profile absent_topics",
+            ["validate", str(demo), "--profile", str(tmp_path / "absent_topics.toml")],
+            1,
+        ),
         ("info --profile-out existing", ["info", str(demo), "--profile-out", str(existing)], 2),
         ("info --profile-out onto the input", ["info", str(demo), "--profile-out", str(demo)], 2),
-        ("info --profile-out two files", ["info", str(demo), str(demo), "--profile-out", str(tmp_path / "new.toml")], 2),
+        (
+            "info --profile-out two files",
+            ["info", str(demo), str(demo), "--profile-out", str(tmp_path / "new.toml")],
+            2,
+        ),
         ("info profile wrong_type", ["info", str(demo), "--profile", str(tmp_path / "wrong_type.toml")], 1),
-        ("info --profile-out wrong_type", ["info", str(demo), "--profile", str(tmp_path / "wrong_type.toml"),
-                                           "--profile-out", str(tmp_path / "new.toml")], 1),
+        (
+            "info --profile-out wrong_type",
+            [
+                "info",
+                str(demo),
+                "--profile",
+                str(tmp_path / "wrong_type.toml"),
+                "--profile-out",
+                str(tmp_path / "new.toml"),
+            ],
+            1,
+        ),
     ]
     return cases
 
@@ -122,8 +142,11 @@ def test_bad_input_corpus_one_line_no_traceback_nothing_written_inputs_untouched
     assert len(cases) == 31
 
     def snapshot():
-        return {p: (hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir")
-                for p in sorted(tmp_path.rglob("*"))}
+        return {
+            p: (hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir")
+            for p in sorted(tmp_path.rglob("*"))
+        }
+
     before = snapshot()
     for name, argv, rc in cases:
         got = main(["episode", *argv])

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from _recordings import FRANKA_TOPICS, OPTICAL, franka_profile_text, write_foxglove, write_ros1, write_rosbag2
+
 from ptcore.episodes import EpisodeError, load_profile, read_episode, write_episode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,14 +40,24 @@ def recordings(tmp_path_factory):
 
 def assert_same_episode(ref, ep, *, depth_atol=0.0, cloud_atol=0.0, metadata=True):
     assert ep.role == ref.role and ep.task == ref.task
-    for f in ("stamps", "positions", "orientations", "velocities", "angular_velocities", "stiffness", "damping",
-              "gripper", "position_std", "velocity_var"):
+    for f in (
+        "stamps",
+        "positions",
+        "orientations",
+        "velocities",
+        "angular_velocities",
+        "stiffness",
+        "damping",
+        "gripper",
+        "position_std",
+        "velocity_var",
+    ):
         a, b = getattr(ref, f), getattr(ep, f)
         assert (a is None) == (b is None), f
         if a is not None:
             np.testing.assert_allclose(b, a, rtol=0, atol=1e-6, err_msg=f)
     assert len(ep.cameras) == len(ref.cameras)
-    for c, d in zip(ref.cameras, ep.cameras):
+    for c, d in zip(ref.cameras, ep.cameras, strict=False):
         assert d.stamp == c.stamp
         np.testing.assert_array_equal(d.color, c.color)  # pixel-exact
         np.testing.assert_allclose(d.depth, c.depth, rtol=0, atol=depth_atol)
@@ -55,7 +65,7 @@ def assert_same_episode(ref, ep, *, depth_atol=0.0, cloud_atol=0.0, metadata=Tru
         np.testing.assert_allclose(d.distortion, c.distortion, rtol=0, atol=1e-12)
         np.testing.assert_allclose(d.T_base_camera, c.T_base_camera, rtol=0, atol=1e-9)
     assert len(ep.point_clouds) == len(ref.point_clouds)
-    for c, d in zip(ref.point_clouds, ep.point_clouds):
+    for c, d in zip(ref.point_clouds, ep.point_clouds, strict=False):
         assert d.points.shape == c.points.shape and d.frame_id == "base"
         np.testing.assert_allclose(d.points, c.points, rtol=0, atol=cloud_atol)
     if metadata:
@@ -79,8 +89,9 @@ def test_16uc1_depth_reads_in_metres_to_the_millimetre(tmp_path):
 
 def _franka(tmp_path, stem, metadata=True):
     ref = read_episode(DATA / f"{stem}.mcap")
-    bag = write_rosbag2(tmp_path / stem.replace("/", "_"), ref, topics=FRANKA_TOPICS, base="fr3_link0", optical=True,
-                        metadata=metadata)
+    bag = write_rosbag2(
+        tmp_path / stem.replace("/", "_"), ref, topics=FRANKA_TOPICS, base="fr3_link0", optical=True, metadata=metadata
+    )
     return ref, bag
 
 
@@ -94,7 +105,9 @@ def test_a_rosbag2_with_user_topics_a_base_link_and_an_optical_frame_cloud_reads
     assert ep.task == "cleaning" and ep.role == "scene" and ep.metadata["base_frame"] == "fr3_link0"
     assert ep.cameras[0].frame_id == OPTICAL
     # without the profile the roles are still found by type, but the base frame is unknown
-    with pytest.raises(EpisodeError, match="no transform from frame 'camera_color_optical_frame' to the base frame 'base'"):
+    with pytest.raises(
+        EpisodeError, match="no transform from frame 'camera_color_optical_frame' to the base frame 'base'"
+    ):
         read_episode(bag)
 
 
@@ -118,7 +131,9 @@ def test_generalize_on_each_tools_files_gives_the_json_samples_transported_pose(
     from ptcore.pipeline import generalize
 
     ref = generalize(DATA / "reshelving/demonstration.mcap", DATA / "reshelving/scene_1.mcap").transported
-    got = generalize(recordings[(writer, "reshelving/demonstration")], recordings[(writer, "reshelving/scene_1")]).transported
+    got = generalize(
+        recordings[(writer, "reshelving/demonstration")], recordings[(writer, "reshelving/scene_1")]
+    ).transported
     assert np.max(np.linalg.norm(got.positions - ref.positions, axis=1)) < 0.5e-3
     np.testing.assert_allclose(got.orientations, ref.orientations, atol=1e-6)
 
@@ -164,12 +179,21 @@ def _add_foreign_topics(src: Path, dst: Path, garbage: bool = True) -> Path:
             if schema.id not in schemas:
                 schemas[schema.id] = w.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data)
             if channel.id not in channels:
-                channels[channel.id] = w.register_channel(topic=channel.topic, message_encoding=channel.message_encoding,
-                                                          schema_id=schemas[schema.id])
-            w.add_message(channel_id=channels[channel.id], log_time=message.log_time, publish_time=message.publish_time,
-                          data=message.data)
-            w.add_message(channel_id=extra_c, log_time=message.log_time, publish_time=message.log_time,
-                          data=b"\xff" * 7 if garbage else b"")
+                channels[channel.id] = w.register_channel(
+                    topic=channel.topic, message_encoding=channel.message_encoding, schema_id=schemas[schema.id]
+                )
+            w.add_message(
+                channel_id=channels[channel.id],
+                log_time=message.log_time,
+                publish_time=message.publish_time,
+                data=message.data,
+            )
+            w.add_message(
+                channel_id=extra_c,
+                log_time=message.log_time,
+                publish_time=message.log_time,
+                data=b"\xff" * 7 if garbage else b"",
+            )
             w.add_message(channel_id=pb_c, log_time=message.log_time, publish_time=message.log_time, data=b"\xff\xff")
         for record in reader.iter_metadata():
             w.add_metadata(record.name, record.metadata)
@@ -224,13 +248,16 @@ def test_info_writes_a_starter_profile_that_reads_the_recording(tmp_path, capsys
     assert "exists" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("text, match", [
-    ('[topics]\nposition = "/x"\n', r"topics\.position: not a role \(roles: pose, twist"),
-    ('basefame = "x"\n', r"basefame: unknown key"),
-    ('[topics]\ntf = 3\n', r"topics\.tf: must be a topic name or a list of them"),
-    ('[episode]\ntask = 3\n', r"episode\.task: must be a non-empty string"),
-    ('base_frame = \n', r"not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ('[topics]\nposition = "/x"\n', r"topics\.position: not a role \(roles: pose, twist"),
+        ('basefame = "x"\n', r"basefame: unknown key"),
+        ("[topics]\ntf = 3\n", r"topics\.tf: must be a topic name or a list of them"),
+        ("[episode]\ntask = 3\n", r"episode\.task: must be a non-empty string"),
+        ("base_frame = \n", r"not valid TOML"),
+    ],
+)
 def test_a_bad_profile_is_one_line_naming_file_and_key(tmp_path, text, match):
     from ptcore.episodes import ProfileError
 
@@ -256,8 +283,11 @@ def test_a_topic_of_the_wrong_type_for_its_role_names_topic_type_and_what_to_do(
 def test_a_profile_whose_topics_are_not_in_the_file_lists_the_files_topics(tmp_path):
     p = tmp_path / "p.toml"
     p.write_text('[topics]\npose = "/robot/pose"\n')
-    with pytest.raises(EpisodeError, match=r"/robot/pose: none of the profile's topics is in the file \(topics in the file: "
-                                           r"/camera/calibration, /camera/color"):
+    with pytest.raises(
+        EpisodeError,
+        match=r"/robot/pose: none of the profile's topics is in the file \(topics in the file: "
+        r"/camera/calibration, /camera/color",
+    ):
         read_episode(DATA / "reshelving/demonstration.mcap", profile=p)
 
 
@@ -341,7 +371,9 @@ def test_discovery_takes_mcap_files_and_rosbag2_folders_and_says_what_it_skips(t
     (tmp_path / "demonstration.mcap").write_bytes((DATA / "reshelving/demonstration.mcap").read_bytes())
     (tmp_path / "old.db3").write_bytes(b"SQLite format 3\x00")
     (tmp_path / "broken_bag").mkdir()
-    (tmp_path / "broken_bag" / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n")
+    (tmp_path / "broken_bag" / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n"
+    )
     found, skipped = discover_episodes(tmp_path)
     assert found == [tmp_path / "demonstration.mcap", tmp_path / "scene_bag"]
     reasons = dict(skipped)
@@ -355,14 +387,14 @@ def test_discovery_takes_mcap_files_and_rosbag2_folders_and_says_what_it_skips(t
 _IDL = {
     "builtin_interfaces/msg/Time": "module builtin_interfaces { module msg { struct Time { int32 sec; uint32 nanosec; }; }; };",
     "std_msgs/msg/Header": '#include "builtin_interfaces/msg/Time.idl"\nmodule std_msgs { module msg { struct Header { '
-                           "builtin_interfaces::msg::Time stamp; string frame_id; }; }; };",
+    "builtin_interfaces::msg::Time stamp; string frame_id; }; }; };",
     "geometry_msgs/msg/Point": "module geometry_msgs { module msg { struct Point { double x; double y; double z; }; }; };",
     "geometry_msgs/msg/Quaternion": "module geometry_msgs { module msg { struct Quaternion { double x; double y; double z; "
-                                    "double w; }; }; };",
+    "double w; }; }; };",
     "geometry_msgs/msg/Pose": '#include "geometry_msgs/msg/Point.idl"\nmodule geometry_msgs { module msg { struct Pose { '
-                              "geometry_msgs::msg::Point position; geometry_msgs::msg::Quaternion orientation; }; }; };",
+    "geometry_msgs::msg::Point position; geometry_msgs::msg::Quaternion orientation; }; }; };",
     "geometry_msgs/msg/PoseStamped": "module geometry_msgs { module msg { struct PoseStamped { std_msgs::msg::Header header; "
-                                     "geometry_msgs::msg::Pose pose; }; }; };",
+    "geometry_msgs::msg::Pose pose; }; }; };",
 }
 
 
@@ -385,11 +417,17 @@ def test_cdr_messages_with_a_ros2idl_schema_read(tmp_path):
             ns = int(round(s * 1e9))
             p, q = ref.positions[i], ref.orientations[i]
             m = T["geometry_msgs/msg/PoseStamped"](
-                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
-                                                frame_id="base"),
-                pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
-                                                 orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
-            w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=ts.serialize_cdr(m, "geometry_msgs/msg/PoseStamped"))
+                header=T["std_msgs/msg/Header"](
+                    stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="base"
+                ),
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                ),
+            )
+            w.add_message(
+                channel_id=ch, log_time=ns, publish_time=ns, data=ts.serialize_cdr(m, "geometry_msgs/msg/PoseStamped")
+            )
         w.finish()
     ep = read_episode(path)  # the one pose-typed topic takes the pose role without a profile
     np.testing.assert_allclose(ep.positions, ref.positions, atol=1e-12)
@@ -444,28 +482,48 @@ def _real_episodes():
     T[:3, 3] = [0.9, 0.05, 1.0]
 
     def cam():
-        return CameraFrame(stamp=0.0, color=np.zeros((4, 6, 3), np.uint8), depth=np.ones((4, 6), np.float32),
-                           K=np.array([[5.0, 0, 2.5], [0, 5.0, 1.5], [0, 0, 1]]), distortion=np.zeros(5), T_base_camera=T)
+        return CameraFrame(
+            stamp=0.0,
+            color=np.zeros((4, 6, 3), np.uint8),
+            depth=np.ones((4, 6), np.float32),
+            K=np.array([[5.0, 0, 2.5], [0, 5.0, 1.5], [0, 0, 1]]),
+            distortion=np.zeros(5),
+            T_base_camera=T,
+        )
+
     q = s["demo_quaternion"] / np.linalg.norm(s["demo_quaternion"], axis=1)[:, None]
     stamps = 0.1 + np.arange(len(q)) / 20  # the authors' recorder ran at 20 Hz
-    demo = Episode(role="demonstration", task="cleaning", stamps=stamps, positions=s["demo_position"], orientations=q,
-                   velocities=np.gradient(s["demo_position"], stamps, axis=0), angular_velocities=np.zeros((len(q), 3)),
-                   cameras=[cam()], point_clouds=[PointCloud(stamp=0.0, points=s["source_points"])])
-    scene = Episode(role="scene", task="cleaning", cameras=[cam()],
-                    point_clouds=[PointCloud(stamp=0.0, points=t["target_points"])])
+    demo = Episode(
+        role="demonstration",
+        task="cleaning",
+        stamps=stamps,
+        positions=s["demo_position"],
+        orientations=q,
+        velocities=np.gradient(s["demo_position"], stamps, axis=0),
+        angular_velocities=np.zeros((len(q), 3)),
+        cameras=[cam()],
+        point_clouds=[PointCloud(stamp=0.0, points=s["source_points"])],
+    )
+    scene = Episode(
+        role="scene", task="cleaning", cameras=[cam()], point_clouds=[PointCloud(stamp=0.0, points=t["target_points"])]
+    )
     return demo, scene
 
 
 @pytest.mark.reference
-@pytest.mark.skipif(not REFERENCE.is_dir(), reason="needs ../shared/reference-data (the authors' real robot recordings)")
+@pytest.mark.skipif(
+    not REFERENCE.is_dir(), reason="needs ../shared/reference-data (the authors' real robot recordings)"
+)
 def test_real_robot_cleaning_recorded_as_a_rosbag2_with_user_topics_reads_and_transports_alike(tmp_path):
     from ptcore.pipeline import PipelineConfig, generalize
 
     demo, scene = _real_episodes()
     profile = tmp_path / "panda.toml"
     profile.write_text(franka_profile_text(task="cleaning", base="panda_link0"))
-    bags = [write_rosbag2(tmp_path / name, ep, topics=FRANKA_TOPICS, base="panda_link0", optical=True, metadata=False)
-            for name, ep in (("demo", demo), ("scene", scene))]
+    bags = [
+        write_rosbag2(tmp_path / name, ep, topics=FRANKA_TOPICS, base="panda_link0", optical=True, metadata=False)
+        for name, ep in (("demo", demo), ("scene", scene))
+    ]
     d, s = (read_episode(b, profile=profile) for b in bags)
     # real quaternions (norms 0.999995), real surface points through the optical frame and back in float32
     assert_same_episode(demo, d, cloud_atol=2e-6, metadata=False)
@@ -490,25 +548,51 @@ def test_poses_in_another_frame_come_into_the_base_frame_through_tf_also_when_re
     offset = np.array([0.1, -0.2, 0.05])  # fr3_link0 <- world: p_base = R p_world + offset
 
     def header(ns, frame):
-        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
-                                        frame_id=frame)
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id=frame
+        )
+
     with Writer(tmp_path / "bag", version=9, storage_plugin=StoragePlugin.MCAP) as w:
         tf = w.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
         pose = w.add_connection("/robot/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
         q = R.as_quat()
-        w.write(tf, 0, ts.serialize_cdr(T["tf2_msgs/msg/TFMessage"](transforms=[T["geometry_msgs/msg/TransformStamped"](
-            header=header(0, "fr3_link0"), child_frame_id="world", transform=T["geometry_msgs/msg/Transform"](
-                translation=T["geometry_msgs/msg/Vector3"](x=offset[0], y=offset[1], z=offset[2]),
-                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))]), "tf2_msgs/msg/TFMessage"))
+        w.write(
+            tf,
+            0,
+            ts.serialize_cdr(
+                T["tf2_msgs/msg/TFMessage"](
+                    transforms=[
+                        T["geometry_msgs/msg/TransformStamped"](
+                            header=header(0, "fr3_link0"),
+                            child_frame_id="world",
+                            transform=T["geometry_msgs/msg/Transform"](
+                                translation=T["geometry_msgs/msg/Vector3"](x=offset[0], y=offset[1], z=offset[2]),
+                                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                            ),
+                        )
+                    ]
+                ),
+                "tf2_msgs/msg/TFMessage",
+            ),
+        )
         for i, s in enumerate(ref.stamps):
             ns = int(round(s * 1e9))
             p = R.inv().apply(ref.positions[i] - offset)
             qw = (R.inv() * Rotation.from_quat(ref.orientations[i])).as_quat()
-            w.write(pose, ns, ts.serialize_cdr(T["geometry_msgs/msg/PoseStamped"](
-                header=header(ns, "world"), pose=T["geometry_msgs/msg/Pose"](
-                    position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
-                    orientation=T["geometry_msgs/msg/Quaternion"](x=qw[0], y=qw[1], z=qw[2], w=qw[3]))),
-                "geometry_msgs/msg/PoseStamped"))
+            w.write(
+                pose,
+                ns,
+                ts.serialize_cdr(
+                    T["geometry_msgs/msg/PoseStamped"](
+                        header=header(ns, "world"),
+                        pose=T["geometry_msgs/msg/Pose"](
+                            position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                            orientation=T["geometry_msgs/msg/Quaternion"](x=qw[0], y=qw[1], z=qw[2], w=qw[3]),
+                        ),
+                    ),
+                    "geometry_msgs/msg/PoseStamped",
+                ),
+            )
     profile = tmp_path / "p.toml"
     profile.write_text('base_frame = "fr3_link0"\n[topics]\npose = "/robot/pose"\ntf = "/tf_static"\n')
     for topics in (None, LABEL_TOPICS):
@@ -530,30 +614,53 @@ def test_a_rosbag2_split_into_two_files_reads_as_one_episode(tmp_path):
     m = len(ref)
 
     def header(ns):
-        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
-                                        frame_id="base")
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="base"
+        )
 
     def v3(v, cls="geometry_msgs/msg/Vector3"):
         return T[cls](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
     parts = []
     for k, (lo, hi, order) in enumerate(((0, m // 2, ("pose", "twist")), (m // 2, m, ("twist", "pose")))):
         with Writer(tmp_path / f"part{k}", version=9, storage_plugin=StoragePlugin.MCAP) as w:
             conns = {}
             for role in order:  # the second file registers the twist first: other channel and schema ids
-                conns[role] = w.add_connection(f"/ee/{role}", "geometry_msgs/msg/PoseStamped" if role == "pose"
-                                               else "geometry_msgs/msg/TwistStamped", typestore=ts)
+                conns[role] = w.add_connection(
+                    f"/ee/{role}",
+                    "geometry_msgs/msg/PoseStamped" if role == "pose" else "geometry_msgs/msg/TwistStamped",
+                    typestore=ts,
+                )
             for i in range(lo, hi):
                 ns = int(round(ref.stamps[i] * 1e9))
                 q = ref.orientations[i]
-                w.write(conns["pose"], ns, ts.serialize_cdr(T["geometry_msgs/msg/PoseStamped"](
-                    header=header(ns), pose=T["geometry_msgs/msg/Pose"](
-                        position=v3(ref.positions[i], "geometry_msgs/msg/Point"),
-                        orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))),
-                    "geometry_msgs/msg/PoseStamped"))
-                w.write(conns["twist"], ns, ts.serialize_cdr(T["geometry_msgs/msg/TwistStamped"](
-                    header=header(ns), twist=T["geometry_msgs/msg/Twist"](linear=v3(ref.velocities[i]),
-                                                                           angular=v3(ref.angular_velocities[i]))),
-                    "geometry_msgs/msg/TwistStamped"))
+                w.write(
+                    conns["pose"],
+                    ns,
+                    ts.serialize_cdr(
+                        T["geometry_msgs/msg/PoseStamped"](
+                            header=header(ns),
+                            pose=T["geometry_msgs/msg/Pose"](
+                                position=v3(ref.positions[i], "geometry_msgs/msg/Point"),
+                                orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                            ),
+                        ),
+                        "geometry_msgs/msg/PoseStamped",
+                    ),
+                )
+                w.write(
+                    conns["twist"],
+                    ns,
+                    ts.serialize_cdr(
+                        T["geometry_msgs/msg/TwistStamped"](
+                            header=header(ns),
+                            twist=T["geometry_msgs/msg/Twist"](
+                                linear=v3(ref.velocities[i]), angular=v3(ref.angular_velocities[i])
+                            ),
+                        ),
+                        "geometry_msgs/msg/TwistStamped",
+                    ),
+                )
         parts.append(tmp_path / f"part{k}")
     bag = tmp_path / "bag"
     bag.mkdir()

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from _recordings import FRANKA_TOPICS, downgrade_rosbag2, franka_profile_text, write_rosbag1, write_rosbag2
 from test_episodes_recordings import REFERENCE, _real_episodes, assert_same_episode
+
 from ptcore.episodes import EpisodeError, read_episode, write_episode
 from ptcore.episodes.sources import discover_episodes, recording_kind
 
@@ -114,7 +114,16 @@ def _cut(ep, lo, hi, cameras):
     import dataclasses
 
     out = dataclasses.replace(ep, cameras=list(ep.cameras) if cameras else [], point_clouds=[], keypoints=[])
-    for f in ("stamps", "positions", "orientations", "velocities", "angular_velocities", "stiffness", "damping", "gripper"):
+    for f in (
+        "stamps",
+        "positions",
+        "orientations",
+        "velocities",
+        "angular_velocities",
+        "stiffness",
+        "damping",
+        "gripper",
+    ):
         v = getattr(ep, f)
         setattr(out, f, None if v is None else v[lo:hi])
     return out
@@ -124,8 +133,10 @@ def test_a_sqlite3_rosbag2_split_into_two_db3_files_reads_as_one_episode(tmp_pat
     """``ros2 bag record --max-bag-size`` leaves ``<name>_0.db3``, ``<name>_1.db3``; metadata.yaml lists both."""
     ref = read_episode(DATA / "reshelving/demonstration.mcap")
     m = len(ref)
-    parts = [write_rosbag2(tmp_path / f"part{k}", _cut(ref, lo, hi, k == 0), storage="sqlite3")
-             for k, (lo, hi) in enumerate(((0, m // 2), (m // 2, m)))]
+    parts = [
+        write_rosbag2(tmp_path / f"part{k}", _cut(ref, lo, hi, k == 0), storage="sqlite3")
+        for k, (lo, hi) in enumerate(((0, m // 2), (m // 2, m)))
+    ]
     bag = tmp_path / "demo"
     bag.mkdir()
     meta = yaml.safe_load((parts[0] / "metadata.yaml").read_text())
@@ -154,8 +165,15 @@ def test_a_latched_tf_static_in_a_ros1_bag_holds_for_the_whole_episode(bags):
 def _franka_humble(tmp_path, stem):
     """A Humble user's bag: sqlite3, metadata version 5 (no message definitions), user topics, fr3_link0."""
     ref = read_episode(DATA / f"{stem}.mcap")
-    bag = write_rosbag2(tmp_path / stem.replace("/", "_"), ref, topics=FRANKA_TOPICS, base="fr3_link0", optical=True,
-                        storage="sqlite3", version=8)
+    bag = write_rosbag2(
+        tmp_path / stem.replace("/", "_"),
+        ref,
+        topics=FRANKA_TOPICS,
+        base="fr3_link0",
+        optical=True,
+        storage="sqlite3",
+        version=8,
+    )
     return downgrade_rosbag2(bag, 5)
 
 
@@ -165,10 +183,14 @@ def test_generalize_on_bags_gives_the_json_samples_transported_pose(tmp_path, ba
     ref = generalize(DATA / "reshelving/demonstration.mcap", DATA / "reshelving/scene_1.mcap").transported
     profile = tmp_path / "franka.toml"
     profile.write_text(franka_profile_text(task="reshelving"))
-    humble = [read_episode(_franka_humble(tmp_path, s), profile=profile)
-              for s in ("reshelving/demonstration", "reshelving/scene_1")]
+    humble = [
+        read_episode(_franka_humble(tmp_path, s), profile=profile)
+        for s in ("reshelving/demonstration", "reshelving/scene_1")
+    ]
     task = _task_profile(tmp_path, "reshelving")
-    noetic = [read_episode(bags[("ros1-bz2", s)], profile=task) for s in ("reshelving/demonstration", "reshelving/scene_1")]
+    noetic = [
+        read_episode(bags[("ros1-bz2", s)], profile=task) for s in ("reshelving/demonstration", "reshelving/scene_1")
+    ]
     # neither a Humble bag (no custom_data before metadata version 6) nor a ROS 1 bag carries the
     # episode metadata: the tag size is given, as on the command line (-K tag_size=0.056)
     config = {"keypoint_options": {"tag_size": 0.056}}
@@ -179,7 +201,9 @@ def test_generalize_on_bags_gives_the_json_samples_transported_pose(tmp_path, ba
 
 
 @pytest.mark.reference
-@pytest.mark.skipif(not REFERENCE.is_dir(), reason="needs ../shared/reference-data (the authors' real robot recordings)")
+@pytest.mark.skipif(
+    not REFERENCE.is_dir(), reason="needs ../shared/reference-data (the authors' real robot recordings)"
+)
 def test_real_robot_cleaning_as_a_humble_bag_and_a_noetic_bag_reads_and_transports_alike(tmp_path):
     from ptcore.pipeline import PipelineConfig, generalize
 
@@ -188,12 +212,22 @@ def test_real_robot_cleaning_as_a_humble_bag_and_a_noetic_bag_reads_and_transpor
     profile.write_text(franka_profile_text(task="cleaning", base="panda_link0"))
     humble = []
     for name, ep in (("demo", demo), ("scene", scene)):
-        bag = write_rosbag2(tmp_path / name, ep, topics=FRANKA_TOPICS, base="panda_link0", optical=True, metadata=False,
-                            storage="sqlite3", version=8)
+        bag = write_rosbag2(
+            tmp_path / name,
+            ep,
+            topics=FRANKA_TOPICS,
+            base="panda_link0",
+            optical=True,
+            metadata=False,
+            storage="sqlite3",
+            version=8,
+        )
         humble.append(read_episode(downgrade_rosbag2(bag, 5), profile=profile))
     task = _task_profile(tmp_path, "cleaning")
-    noetic = [read_episode(write_rosbag1(tmp_path / f"{name}.bag", ep, compression="lz4"), profile=task)
-              for name, ep in (("demo", demo), ("scene", scene))]
+    noetic = [
+        read_episode(write_rosbag1(tmp_path / f"{name}.bag", ep, compression="lz4"), profile=task)
+        for name, ep in (("demo", demo), ("scene", scene))
+    ]
     config = PipelineConfig(keypoints="points")
     ref = generalize(demo, scene, config=config).transported
     for d, s in (humble, noetic):
@@ -218,8 +252,12 @@ def _truncated_db3(tmp_path):
 def _broken_chunk(tmp_path):
     from rosbags.rosbag1 import Reader
 
-    path = write_rosbag1(tmp_path / "demo.bag", read_episode(DATA / "reshelving/demonstration.mcap"), compression="bz2",
-                         chunk_threshold=16 << 10)
+    path = write_rosbag1(
+        tmp_path / "demo.bag",
+        read_episode(DATA / "reshelving/demonstration.mcap"),
+        compression="bz2",
+        chunk_threshold=16 << 10,
+    )
     with Reader(path) as r:
         chunks = sorted(r.chunks.values(), key=lambda c: c.datapos)
     assert len(chunks) > 3
@@ -231,8 +269,9 @@ def _broken_chunk(tmp_path):
 
 
 def _no_definition(tmp_path):
-    path = write_rosbag1(tmp_path / "demo.bag", read_episode(DATA / "reshelving/demonstration.mcap"),
-                         skip_definition=("/ee/pose",))
+    path = write_rosbag1(
+        tmp_path / "demo.bag", read_episode(DATA / "reshelving/demonstration.mcap"), skip_definition=("/ee/pose",)
+    )
     return path, path, "/ee/pose: type geometry_msgs/PoseStamped: the bag has no message definition"
 
 
@@ -260,8 +299,11 @@ def test_bad_input_is_one_line_naming_the_file_and_nothing_is_written(tmp_path, 
     assert "MCAP file:" not in text and "corrupt MCAP" not in text  # a bag is never called a damaged MCAP file
     out = tmp_path / "out"
     out.mkdir()
-    for args, rc in ((("episode", "validate", path), 1), (("episode", "info", path), 1),
-                     (("episode", "convert", path, out / "x.mcap"), 1)):
+    for args, rc in (
+        (("episode", "validate", path), 1),
+        (("episode", "info", path), 1),
+        (("episode", "convert", path, out / "x.mcap"), 1),
+    ):
         r = _pt(capsys, *args)
         assert r.returncode == rc, (args, r.stdout, r.stderr)
         assert "Traceback" not in r.stderr + r.stdout and str(named) in r.stderr + r.stdout
@@ -293,14 +335,27 @@ def test_discovery_takes_mcap_files_rosbag2_folders_of_either_storage_and_bags(t
     write_rosbag1(tmp_path / "sub" / "demo_ros1.bag", read_episode(DATA / "reshelving/demonstration.mcap"))
     (tmp_path / "old.bag").write_bytes(b"#ROSBAG V1.2\n")
     found, skipped = discover_episodes(tmp_path)
-    assert found == sorted([tmp_path / "demonstration.mcap", tmp_path / "scene_mcap", tmp_path / "scene_sqlite",
-                            tmp_path / "scene_ros1.bag", tmp_path / "sub" / "demo_ros1.bag"])
+    assert found == sorted(
+        [
+            tmp_path / "demonstration.mcap",
+            tmp_path / "scene_mcap",
+            tmp_path / "scene_sqlite",
+            tmp_path / "scene_ros1.bag",
+            tmp_path / "sub" / "demo_ros1.bag",
+        ]
+    )
     assert [(p.name, "only v2.0 is read" in why) for p, why in skipped] == [("old.bag", True)]
     assert {p.name: recording_kind(p) for p in found} == {
-        "demonstration.mcap": "mcap", "scene_mcap": "rosbag2", "scene_sqlite": "rosbag2-sqlite3",
-        "scene_ros1.bag": "ros1", "demo_ros1.bag": "ros1"}
-    assert recording_kind(tmp_path) is None and recording_kind(tmp_path / "scene_sqlite" / "scene_sqlite.db3") \
-        == "rosbag2-sqlite3"
+        "demonstration.mcap": "mcap",
+        "scene_mcap": "rosbag2",
+        "scene_sqlite": "rosbag2-sqlite3",
+        "scene_ros1.bag": "ros1",
+        "demo_ros1.bag": "ros1",
+    }
+    assert (
+        recording_kind(tmp_path) is None
+        and recording_kind(tmp_path / "scene_sqlite" / "scene_sqlite.db3") == "rosbag2-sqlite3"
+    )
     scenes, _ = find_episodes([tmp_path], role="scene")
     assert scenes == [tmp_path / "scene_mcap", tmp_path / "scene_ros1.bag", tmp_path / "scene_sqlite"]
 
@@ -370,8 +425,21 @@ def test_ros2_output_with_sqlite3_storage_reads_back_with_rosbags_and_the_reader
 def test_generalize_writes_a_sqlite3_rosbag2_with_storage_and_refuses_storage_without_ros2(tmp_path, capsys):
     demo, scene = DATA / "reshelving/demonstration.mcap", DATA / "reshelving/scene_1.mcap"
     out = tmp_path / "transported"
-    r = _pt(capsys, "generalize", demo, scene, "-o", out, "--output-format", "ros2", "--storage", "sqlite3", "--no-prefect",
-            "--cache", "none")
+    r = _pt(
+        capsys,
+        "generalize",
+        demo,
+        scene,
+        "-o",
+        out,
+        "--output-format",
+        "ros2",
+        "--storage",
+        "sqlite3",
+        "--no-prefect",
+        "--cache",
+        "none",
+    )
     assert r.returncode == 0, r.stderr
     assert sorted(os.listdir(out)) == ["metadata.yaml", "transported.db3"]
     assert read_episode(out).positions.shape[1] == 3
@@ -388,7 +456,9 @@ def test_a_bag_is_known_by_its_content_not_its_name(tmp_path, bags):
     ref = read_episode(DATA / "reshelving/demonstration.mcap")
     np.testing.assert_allclose(read_episode(renamed).positions, ref.positions, atol=1e-12)
     lone = tmp_path / "lone.db3"  # a .db3 without its metadata.yaml: rosbags reads the database alone
-    lone.write_bytes((bags[("sqlite3", "reshelving/demonstration")] / "sqlite3_reshelving_demonstration.db3").read_bytes())
+    lone.write_bytes(
+        (bags[("sqlite3", "reshelving/demonstration")] / "sqlite3_reshelving_demonstration.db3").read_bytes()
+    )
     assert recording_kind(lone) == "rosbag2-sqlite3"
     np.testing.assert_allclose(read_episode(lone).positions, ref.positions, atol=1e-12)
     broken = tmp_path / "broken.mcap"
@@ -421,8 +491,10 @@ def test_reading_labels_of_a_ros1_bag_holds_the_index_of_their_topics_only(tmp_p
 def _set_definition(bag: Path, typename: str, encoding: str, text: str) -> None:
     db = sqlite3.connect(bag / f"{bag.name}.db3")
     with db:
-        n = db.execute("UPDATE message_definitions SET encoding = ?, encoded_message_definition = ? WHERE topic_type = ?",
-                       (encoding, text, typename)).rowcount
+        n = db.execute(
+            "UPDATE message_definitions SET encoding = ?, encoded_message_definition = ? WHERE topic_type = ?",
+            (encoding, text, typename),
+        ).rowcount
     db.close()
     assert n == 1
 
@@ -433,15 +505,22 @@ def test_sqlite3_message_definitions_in_ros2idl_read_and_a_garbled_one_is_one_li
     ref = read_episode(DATA / "reshelving/demonstration.mcap")
     bag = write_rosbag2(tmp_path / "idl", ref, storage="sqlite3")
     sep = "=" * 80 + "\n"
-    _set_definition(bag, "geometry_msgs/msg/PoseStamped", "ros2idl",
-                    "".join(f"{sep}IDL: {name}\n{text}\n" for name, text in _IDL.items()))
+    _set_definition(
+        bag,
+        "geometry_msgs/msg/PoseStamped",
+        "ros2idl",
+        "".join(f"{sep}IDL: {name}\n{text}\n" for name, text in _IDL.items()),
+    )
     ep = read_episode(bag)
     np.testing.assert_allclose(ep.positions, ref.positions, rtol=0, atol=1e-12)
     np.testing.assert_allclose(ep.orientations, ref.orientations, rtol=0, atol=1e-12)
 
     bad = write_rosbag2(tmp_path / "bad", ref, storage="sqlite3")
     _set_definition(bad, "geometry_msgs/msg/TwistStamped", "ros2msg", "this is not { a message definition")
-    with pytest.raises(EpisodeError, match=r"bad/bad.db3: /ee/twist: type geometry_msgs/msg/TwistStamped: the bag's message "
-                                           r"definition cannot be parsed \("):
+    with pytest.raises(
+        EpisodeError,
+        match=r"bad/bad.db3: /ee/twist: type geometry_msgs/msg/TwistStamped: the bag's message "
+        r"definition cannot be parsed \(",
+    ):
         read_episode(bad)
     assert len(read_episode(bad, topics=["/ee/pose"])) == len(ref)  # a topic not read is never resolved

@@ -67,7 +67,9 @@ def test_layout_size_and_metadata(episodes):
             assert "tags" in e.metadata["ground_truth"]
             assert len(e.cameras) == 1
             cam = e.cameras[0]
-            assert cam.color.shape == (768, 1024, 3) and cam.depth.shape == (768, 1024) and cam.depth.dtype == np.float32
+            assert (
+                cam.color.shape == (768, 1024, 3) and cam.depth.shape == (768, 1024) and cam.depth.dtype == np.float32
+            )
             assert cam.frame_id == "camera" and cam.stamp == 0.0
             # the camera is 0.8-1.2 m from the workspace it looks at
             target = np.asarray(params["camera"]["target"])
@@ -78,11 +80,16 @@ def test_layout_size_and_metadata(episodes):
 
 
 def test_far_scenes_are_far(episodes):
-    far = {task: [e.metadata["scene_params"] for e in episodes[task][1:] if e.metadata["far_from_demonstration"]]
-           for task in TASKS}
+    far = {
+        task: [e.metadata["scene_params"] for e in episodes[task][1:] if e.metadata["far_from_demonstration"]]
+        for task in TASKS
+    }
     demo = {task: episodes[task][0].metadata["scene_params"] for task in TASKS}
-    assert any(abs(p["box"]["yaw_deg"]) >= 90 and np.hypot(*np.subtract(p["box"]["position"], demo["reshelving"]["box"]["position"])) >= 0.249
-               for p in far["reshelving"])
+    assert any(
+        abs(p["box"]["yaw_deg"]) >= 90
+        and np.hypot(*np.subtract(p["box"]["position"], demo["reshelving"]["box"]["position"])) >= 0.249
+        for p in far["reshelving"]
+    )
     assert any(p["elbow_deg"] >= 100 for p in far["dressing"])
     assert any(max(np.abs(p["surface"]["slope_deg"])) >= 25 for p in far["cleaning"])
 
@@ -118,7 +125,7 @@ def test_tags_are_detected_on_their_ground_truth_corners_and_depth_is_metric(epi
         for e in episodes[task]:
             cam = e.cameras[0]
             corners, ids, _ = detector.detectMarkers(cv2.cvtColor(cam.color, cv2.COLOR_RGB2GRAY))
-            found = {int(i): c[0] for i, c in zip(ids.ravel(), corners)}
+            found = {int(i): c[0] for i, c in zip(ids.ravel(), corners, strict=False)}
             tags = e.metadata["ground_truth"]["tags"]
             assert set(found) == {int(k) for k in tags}, (e.path, sorted(found))
             for k, tag in tags.items():
@@ -142,14 +149,16 @@ def test_tags_are_detected_on_their_ground_truth_corners_and_depth_is_metric(epi
 def test_ground_truth_tag_frames_and_sizes(episodes):
     for task in ("reshelving", "dressing"):
         for e in episodes[task]:
-            for k, tag in e.metadata["ground_truth"]["tags"].items():
+            for _k, tag in e.metadata["ground_truth"]["tags"].items():
                 R = Rotation.from_quat(tag["quaternion"]).as_matrix()
                 np.testing.assert_allclose(R[:, 2], [0, 0, 1], atol=1e-9)  # all tags face up
                 c = np.asarray(tag["corners"])
                 np.testing.assert_allclose(np.linalg.norm(c[1] - c[0]), tag["size"], atol=1e-9)
                 np.testing.assert_allclose(c.mean(axis=0), tag["position"], atol=1e-12)
             sizes = {k: t["size"] for k, t in e.metadata["ground_truth"]["tags"].items()}
-            assert sizes == ({"0": 0.056, "1": 0.056} if task == "reshelving" else dict.fromkeys(["10", "11", "12", "13"], 0.064))
+            assert sizes == (
+                {"0": 0.056, "1": 0.056} if task == "reshelving" else dict.fromkeys(["10", "11", "12", "13"], 0.064)
+            )
 
 
 def test_cleaning_point_clouds_lie_on_the_surface_in_base_metres(episodes):
@@ -172,8 +181,15 @@ def test_cleaning_point_clouds_lie_on_the_surface_in_base_metres(episodes):
 def test_the_height_field_is_the_height_function():
     import mujoco
 
-    params = {"surface": {"slope_deg": [20.0, -8.0], "height": 0.12, "yaw_deg": 30.0, "curvature": 0.02,
-                          "bumps": [[0.05, 0.02, 0.02, 0.03]]}}
+    params = {
+        "surface": {
+            "slope_deg": [20.0, -8.0],
+            "height": 0.12,
+            "yaw_deg": 30.0,
+            "curvature": 0.02,
+            "bumps": [[0.05, 0.02, 0.02, 0.03]],
+        }
+    }
     model, data = scenes.compile_scene("cleaning", params)
     s = scenes.resolve_scene_params("cleaning", params)["surface"]
     rng = np.random.default_rng(0)
@@ -181,7 +197,7 @@ def test_the_height_field_is_the_height_function():
     x, y = scenes.surface_to_base(s, uv[:, 0], uv[:, 1])
     gid = np.array([model.geom("surface").id], dtype=np.int32)
     hits = []
-    for xi, yi in zip(x, y):
+    for xi, yi in zip(x, y, strict=False):
         geomid = np.zeros(1, dtype=np.int32)
         dist = mujoco.mj_ray(model, data, np.array([xi, yi, 1.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
         assert geomid[0] == gid[0]
@@ -217,7 +233,7 @@ def test_reshelving_demonstration_grasps_the_box_and_places_it_in_the_slot(episo
     g = d.gripper
     assert g[0] == pytest.approx(0.08) and g[-1] == pytest.approx(0.08)
     grasp, place = at(ph["grasp"]["end"]), at(ph["place"]["end"])
-    assert g[grasp] == pytest.approx(0.0) and np.all(g[grasp:place + 1] < 1e-9)
+    assert g[grasp] == pytest.approx(0.0) and np.all(g[grasp : place + 1] < 1e-9)
     box = np.asarray(gt["box"]["position"])
     np.testing.assert_allclose(d.positions[grasp, :2], box[:2], atol=1e-9)
     assert 0.0 < gt["box"]["size"][2] / 2 + box[2] - d.positions[grasp, 2] < 0.04  # fingers on the upper box
@@ -231,7 +247,7 @@ def test_reshelving_demonstration_grasps_the_box_and_places_it_in_the_slot(episo
     np.testing.assert_allclose(z_axis, np.tile([0, 0, -1.0], (len(d), 1)), atol=1e-9)
     # approach from above: the descent is vertical
     i0, i1 = at(ph["descend"]["start"]), at(ph["descend"]["end"])
-    np.testing.assert_allclose(d.positions[i0:i1 + 1, :2], np.tile(box[:2], (i1 - i0 + 1, 1)), atol=1e-9)
+    np.testing.assert_allclose(d.positions[i0 : i1 + 1, :2], np.tile(box[:2], (i1 - i0 + 1, 1)), atol=1e-9)
 
 
 def test_dressing_demonstration_follows_the_arm_from_hand_to_shoulder(episodes):
@@ -242,7 +258,9 @@ def test_dressing_demonstration_follows_the_arm_from_hand_to_shoulder(episodes):
     assert np.linalg.norm(d.positions[0] - T) < 0.06 and np.linalg.norm(d.positions[0] - W) > np.linalg.norm(T - W)
     assert np.linalg.norm(d.positions[-1] - S) < 0.07
     # monotone progress along the arm; the ring centre stays near the arm axis (ring radius 9 cm)
-    dist = np.array([_distance_to_polyline(p, [T + 0.05 * (T - W) / np.linalg.norm(T - W), T, W, E, S]) for p in d.positions])
+    dist = np.array(
+        [_distance_to_polyline(p, [T + 0.05 * (T - W) / np.linalg.norm(T - W), T, W, E, S]) for p in d.positions]
+    )
     assert dist.max() < 0.02
     to_shoulder = np.linalg.norm(d.positions - S, axis=1)
     assert np.all(np.diff(to_shoulder) <= 1e-9 + 0.01)  # never moves back along the arm (spline wiggle < 1 cm)
@@ -256,7 +274,7 @@ def test_dressing_demonstration_follows_the_arm_from_hand_to_shoulder(episodes):
 
 def _distance_to_polyline(p, pts):
     best = np.inf
-    for a, b in zip(pts[:-1], pts[1:]):
+    for a, b in zip(pts[:-1], pts[1:], strict=False):
         ab = b - a
         s = np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0, 1)
         best = min(best, np.linalg.norm(p - (a + s * ab)))
@@ -356,10 +374,13 @@ def test_regenerated_sample_data_transports_the_same(episodes, can_render, task)
     # orientations: the same rotation (q and -q alike) within the position bound over the lever arm
     qa, qb = a.transported.orientations, b.transported.orientations
     dq = np.minimum(np.linalg.norm(qa - qb, axis=1), np.linalg.norm(qa + qb, axis=1))  # half the angle
-    assert dq.max() <= bound / spread + LABEL_ULPS * np.finfo(float).eps, f"{task}: orientations differ by {dq.max():.2e}"
+    assert dq.max() <= bound / spread + LABEL_ULPS * np.finfo(float).eps, (
+        f"{task}: orientations differ by {dq.max():.2e}"
+    )
     if a.transported.position_std is not None:
-        np.testing.assert_allclose(b.transported.position_std, a.transported.position_std,
-                                   rtol=3e-5, atol=2.0 * lever * dkp + 1e-12)
+        np.testing.assert_allclose(
+            b.transported.position_std, a.transported.position_std, rtol=3e-5, atol=2.0 * lever * dkp + 1e-12
+        )
 
 
 def test_tag_textures_are_the_opencv_markers():

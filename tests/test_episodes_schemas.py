@@ -76,11 +76,23 @@ def test_validate_reports_a_schema_violation_with_file_and_topic(tmp_path):
     with open(path, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="test")
-        sid = w.register_schema(name="foxglove.CameraCalibration", encoding="jsonschema",
-                                data=schema_json("foxglove.CameraCalibration").encode())
+        sid = w.register_schema(
+            name="foxglove.CameraCalibration",
+            encoding="jsonschema",
+            data=schema_json("foxglove.CameraCalibration").encode(),
+        )
         ch = w.register_channel(topic="/camera/calibration", message_encoding="json", schema_id=sid)
-        msg = {"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "camera", "width": 4, "height": 3,
-               "distortion_model": "plumb_bob", "D": [], "K": [1.0] * 8, "R": [1.0] * 9, "P": [1.0] * 12}
+        msg = {
+            "timestamp": {"sec": 0, "nsec": 0},
+            "frame_id": "camera",
+            "width": 4,
+            "height": 3,
+            "distortion_model": "plumb_bob",
+            "D": [],
+            "K": [1.0] * 8,
+            "R": [1.0] * 9,
+            "P": [1.0] * 12,
+        }
         w.add_message(channel_id=ch, log_time=0, publish_time=0, data=json.dumps(msg).encode())
         w.add_metadata("episode", {"role": "scene", "task": "x"})
         w.finish()

@@ -7,15 +7,18 @@ import re
 
 import numpy as np
 import pytest
-
 from _episodes_common import make_episode, rewrite_mcap
+
 from ptcore.episodes import EpisodeError, read_episode, write_episode
 from ptcore.episodes.inspect import validate_file
 
 
 def _pose(ns, x=0.1):
-    return {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "frame_id": "base",
-            "pose": {"position": {"x": x, "y": 0.0, "z": 0.3}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+    return {
+        "timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9},
+        "frame_id": "base",
+        "pose": {"position": {"x": x, "y": 0.0, "z": 0.3}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+    }
 
 
 def _write_poses(path, messages, *, chunked=True, data_crc=False, compression="zstd"):
@@ -24,14 +27,22 @@ def _write_poses(path, messages, *, chunked=True, data_crc=False, compression="z
     from ptcore.episodes.schemas import schema_json
 
     with open(path, "wb") as f:
-        w = Writer(f, use_chunking=chunked, enable_data_crcs=data_crc,
-                   compression={"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression])
+        w = Writer(
+            f,
+            use_chunking=chunked,
+            enable_data_crcs=data_crc,
+            compression={"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression],
+        )
         w.start(profile="", library="test")
-        sid = w.register_schema(name="foxglove.PoseInFrame", encoding="jsonschema", data=schema_json("foxglove.PoseInFrame").encode())
+        sid = w.register_schema(
+            name="foxglove.PoseInFrame", encoding="jsonschema", data=schema_json("foxglove.PoseInFrame").encode()
+        )
         ch = w.register_channel(topic="/ee/pose", message_encoding="json", schema_id=sid)
         for i, m in enumerate(messages):
             ns = (i + 1) * 100_000_000
-            w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=json.dumps(m(ns) if callable(m) else m).encode())
+            w.add_message(
+                channel_id=ch, log_time=ns, publish_time=ns, data=json.dumps(m(ns) if callable(m) else m).encode()
+            )
         w.add_metadata("episode", {"role": "demonstration", "task": "x"})
         w.finish()
     return path
@@ -85,13 +96,16 @@ def test_a_changed_metadata_byte_outside_the_chunks_fails_the_data_section_crc(t
     assert "data section CRC mismatch" in validate_file(path)[1][0]
 
 
-@pytest.mark.parametrize("drop, field", [
-    (("pose",), "pose"),
-    (("pose", "position"), "pose.position"),
-    (("pose", "position", "z"), "pose.position.z"),
-    (("pose", "orientation"), "pose.orientation"),
-    (("pose", "orientation", "w"), "pose.orientation.w"),
-])
+@pytest.mark.parametrize(
+    "drop, field",
+    [
+        (("pose",), "pose"),
+        (("pose", "position"), "pose.position"),
+        (("pose", "position", "z"), "pose.position.z"),
+        (("pose", "orientation"), "pose.orientation"),
+        (("pose", "orientation", "w"), "pose.orientation.w"),
+    ],
+)
 def test_a_pose_message_without_a_required_field_is_an_error_with_its_index(tmp_path, drop, field):
     def broken(ns):
         m = _pose(ns)
@@ -100,6 +114,7 @@ def test_a_pose_message_without_a_required_field_is_an_error_with_its_index(tmp_
             d = d[k]
         del d[drop[-1]]
         return m
+
     msgs = [lambda ns: _pose(ns)] * 4 + [broken] + [lambda ns: _pose(ns)] * 2
     path = _write_poses(tmp_path / "p.mcap", msgs)
     with pytest.raises(EpisodeError) as info:
@@ -111,13 +126,21 @@ def test_a_pose_message_without_a_required_field_is_an_error_with_its_index(tmp_
     assert len(problems) == 1 and problems[0] == msg  # pt episode validate reports the same
 
 
-@pytest.mark.parametrize("value, what", [("abc", "must be a number, got str 'abc'"), (True, "must be a number, got bool"),
-                                         (None, "NaN or null in pose.position.z"), ([1], "must be a number, got list")])
+@pytest.mark.parametrize(
+    "value, what",
+    [
+        ("abc", "must be a number, got str 'abc'"),
+        (True, "must be a number, got bool"),
+        (None, "NaN or null in pose.position.z"),
+        ([1], "must be a number, got list"),
+    ],
+)
 def test_a_field_of_the_wrong_type_is_an_error_naming_it(tmp_path, value, what):
     def broken(ns):
         m = _pose(ns)
         m["pose"]["position"]["z"] = value
         return m
+
     path = _write_poses(tmp_path / "p.mcap", [lambda ns: _pose(ns), broken])
     with pytest.raises(EpisodeError, match=rf"/ee/pose: message 1 .*{re.escape(what)}"):
         read_episode(path)
@@ -128,6 +151,7 @@ def test_a_timestamp_that_is_not_a_time_is_an_error(tmp_path):
         m = _pose(ns)
         m["timestamp"] = {"sec": "1", "nsec": 0}
         return m
+
     path = _write_poses(tmp_path / "p.mcap", [lambda ns: _pose(ns), broken])
     with pytest.raises(EpisodeError, match=r"message 1 .*timestamp must be integer sec and nsec"):
         read_episode(path)

@@ -22,8 +22,14 @@ DEMO = DATA / "reshelving" / "demonstration.mcap"
 def pt(*args, timeout=400) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
-    return subprocess.run([sys.executable, "-m", "ptcore.cli", *map(str, args)], env=env, cwd=REPO,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "ptcore.cli", *map(str, args)],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_all_or_nothing_restores_and_removes(tmp_path):
@@ -89,8 +95,19 @@ def test_replay_of_a_recording_without_simulated_scene_is_transported_only(tmp_p
     from mcap.reader import make_reader
 
     out, js = tmp_path / "out.mcap", tmp_path / "m.json"
-    res = pt("generalize", DEMO, real_recording, "-o", out, "--replay", "--json", js, "--no-prefect",
-             "--cache", tmp_path / "cache")
+    res = pt(
+        "generalize",
+        DEMO,
+        real_recording,
+        "-o",
+        out,
+        "--replay",
+        "--json",
+        js,
+        "--no-prefect",
+        "--cache",
+        tmp_path / "cache",
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert "transported only" in res.stdout
     metrics = json.loads(js.read_text())

@@ -15,11 +15,21 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-
-from _faults_workers_common import (check_disk, env, inodes, kill_group, manifest_pairs, pt, slow_dataset, start,
-                                    wait_for, worker_processes)
 from _episodes_common import rewrite_mcap
+from _faults_workers_common import (
+    check_disk,
+    env,
+    inodes,
+    kill_group,
+    manifest_pairs,
+    pt,
+    slow_dataset,
+    start,
+    wait_for,
+    worker_processes,
+)
 from _flows_common import write_dataset
+
 from flows import pool
 from ptcore.locks import FolderLockedError, folder_lock, lock_holder
 
@@ -76,12 +86,14 @@ def fresh_pools():
 
 
 def test_every_worker_side_fault_fails_only_its_own_call(fresh_pools):
-    faults = {_raise_unpicklable_input_error: (ValueError, "scene.mcap: /ee/pose: NaN or inf in pose"),
-              _raise_unpicklable_error: (pool.WorkerError, "HoldsALock: cannot be pickled"),
-              _return_unpicklable: (pool.WorkerError, "could not be sent back"),
-              _sigkill_self: (pool.WorkerDied, r"killed by SIGKILL\) while running _sigkill_self"),
-              _exit_now: (pool.WorkerDied, r"exit code 7\) while running _exit_now"),
-              _sys_exit: (pool.WorkerError, "SystemExit: 2")}
+    faults = {
+        _raise_unpicklable_input_error: (ValueError, "scene.mcap: /ee/pose: NaN or inf in pose"),
+        _raise_unpicklable_error: (pool.WorkerError, "HoldsALock: cannot be pickled"),
+        _return_unpicklable: (pool.WorkerError, "could not be sent back"),
+        _sigkill_self: (pool.WorkerDied, r"killed by SIGKILL\) while running _sigkill_self"),
+        _exit_now: (pool.WorkerDied, r"exit code 7\) while running _exit_now"),
+        _sys_exit: (pool.WorkerError, "SystemExit: 2"),
+    }
     p = pool.get_pool(2)
     good = [p.submit(_value, k) for k in range(4)]
     bad = {fn: p.submit(fn) for fn in faults}
@@ -113,15 +125,22 @@ def test_a_nan_pose_in_one_task_folder_fails_only_that_tasks_pairs(prefect_serve
     bad_demo, _ = write_dataset(data, 3, task="alpha")
     write_dataset(data, 3, task="beta")
     _nan_pose(bad_demo)
-    proc = subprocess.run(pt("batch", data, "-o", out, "--cache", tmp_path / "cache", "--no-rerun", "--workers", "2"),
-                          env=env(PREFECT_API_URL=prefect_server), capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        pt("batch", data, "-o", out, "--cache", tmp_path / "cache", "--no-rerun", "--workers", "2"),
+        env=env(PREFECT_API_URL=prefect_server),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 1, proc.stdout[-3000:] + proc.stderr[-3000:]
     rows = {r["pair"]: r for r in check_disk(out, tmp_path / "cache", 6)}
     for k in range(3):
         assert rows[f"beta/scene_{k}"]["status"] == "ok" and (out / "beta" / f"scene_{k}.mcap").is_file()
         alpha = rows[f"alpha/scene_{k}"]
         assert alpha["status"] == "failed" and not (out / "alpha" / f"scene_{k}.mcap").exists()
-        assert alpha["error"].startswith(f"{bad_demo}: /ee/pose: NaN"), alpha["error"]  # the cause, not BrokenProcessPool
+        assert alpha["error"].startswith(f"{bad_demo}: /ee/pose: NaN"), alpha[
+            "error"
+        ]  # the cause, not BrokenProcessPool
     assert "BrokenProcessPool" not in proc.stdout + proc.stderr
 
 
@@ -133,11 +152,32 @@ def _run_and_kill_a_worker(tmp_path, prefect_server, runner_args: list[str], n_s
     (exit code, log text, the outputs' inodes when the worker was killed, the killed pid)."""
     data, out, cache, log = tmp_path / "data" / "synthetic", tmp_path / "out", tmp_path / "cache", tmp_path / "log"
     slow_dataset(data, n_scenes)
-    proc = start(pt("batch", data.parent, "-o", out, "--cache", cache, "--keypoints", "given", "--no-rerun",
-                    "--workers", "2", *runner_args), env(PREFECT_API_URL=prefect_server), log)
+    proc = start(
+        pt(
+            "batch",
+            data.parent,
+            "-o",
+            out,
+            "--cache",
+            cache,
+            "--keypoints",
+            "given",
+            "--no-rerun",
+            "--workers",
+            "2",
+            *runner_args,
+        ),
+        env(PREFECT_API_URL=prefect_server),
+        log,
+    )
     try:
-        wait_for(lambda: len(manifest_pairs(out)) >= 1 and len(worker_processes(proc.pid)) >= 2, proc, 300,
-                 "a completed pair with two workers up", log)
+        wait_for(
+            lambda: len(manifest_pairs(out)) >= 1 and len(worker_processes(proc.pid)) >= 2,
+            proc,
+            300,
+            "a completed pair with two workers up",
+            log,
+        )
         done = {e["output"] for e in manifest_pairs(out)}
         assert len(done) < n_scenes, "the batch finished before a worker could be killed"
         before = {k: v for k, v in inodes(out).items() if k in done}
@@ -169,8 +209,9 @@ def test_a_sigkilled_dask_worker_loses_no_pair_and_rewrites_none(prefect_server,
     assert rc == 0 or all(r["status"] == "ok" or "died" in r["error"] or "KilledWorker" in r["error"] for r in rows)
     assert sum(r["status"] == "ok" for r in rows) >= 7, [r.get("error") for r in rows]
     after = inodes(out)
-    assert all(after[k] == v for k, v in before.items()), \
+    assert all(after[k] == v for k, v in before.items()), (
         "an output completed before the kill was written again (Dask recomputed a finished task)"
+    )
 
 
 # ----------------------------------------------------------------------------- resume
@@ -259,8 +300,10 @@ def test_two_batches_into_one_folder_the_second_is_refused_and_the_first_is_whol
         second = subprocess.run(cmd, env=environ, capture_output=True, text=True, timeout=300)
         assert first.poll() is None, "the first batch ended before the second started"
         assert second.returncode == 1
-        assert second.stderr == (f"pt batch: error: {out}: in use by pt batch (pid {first.pid}, since "
-                                 f"{lock_holder(out)['since']}); wait for it to finish or write elsewhere\n")
+        assert second.stderr == (
+            f"pt batch: error: {out}: in use by pt batch (pid {first.pid}, since "
+            f"{lock_holder(out)['since']}); wait for it to finish or write elsewhere\n"
+        )
         assert first.wait(timeout=600) == 0, log.read_text()[-3000:]
     finally:
         if first.poll() is None:

@@ -12,9 +12,9 @@ import time
 from pathlib import Path
 
 import pytest
-
 from _faults_workers_common import check_disk, env, kill_group, manifest_pairs, pt, slow_dataset, start, wait_for
 from _flows_common import demo_episode, write_dataset
+
 from ptcore.episodes import write_episode
 from ptcore.pipeline import read_summary
 from ptcore.pipeline.batch import plan_batch, plan_pairs, recording_state
@@ -36,10 +36,10 @@ def _age(path: Path, seconds: float) -> None:
 def test_recordings_still_being_written_are_left_for_the_next_run_and_truncated_ones_are_named(tmp_path):
     demo, scenes = write_dataset(tmp_path, 4)
     folder = demo.parent
-    writing = _cut(scenes[1])                       # being written: no footer, changed just now
-    _cut(scenes[2])                                 # truncated: no footer, quiet for an hour
+    writing = _cut(scenes[1])  # being written: no footer, changed just now
+    _cut(scenes[2])  # truncated: no footer, quiet for an hour
     _age(scenes[2], 3600)
-    bag = folder / "rec_0001"                       # a rosbag2 recorder's folder before its metadata.yaml
+    bag = folder / "rec_0001"  # a rosbag2 recorder's folder before its metadata.yaml
     write_episode(bag, demo_episode(), format="ros2")
     metadata = (bag / "metadata.yaml").read_bytes()
     (bag / "metadata.yaml").unlink()
@@ -53,7 +53,7 @@ def test_recordings_still_being_written_are_left_for_the_next_run_and_truncated_
     pairs, skipped = plan_pairs([folder])  # the old view: every file not paired is named with its reason
     assert {p.name for p, _ in skipped} == {"rec_0001_0.mcap", "scene_1.mcap", "scene_2.mcap"}
 
-    scenes[1].write_bytes(writing)                  # the recorders finish
+    scenes[1].write_bytes(writing)  # the recorders finish
     (bag / "rec_0001_0.mcap").rename(bag / "rec_0001.mcap")
     (bag / "metadata.yaml").write_bytes(metadata)
     plan = plan_batch([folder])
@@ -68,14 +68,17 @@ def test_a_batch_skips_a_scene_being_written_and_takes_it_up_once_complete(prefe
     demo, scenes = write_dataset(tmp_path / "data", 3)
     whole = _cut(scenes[2])
     out, cache = tmp_path / "out", tmp_path / "cache"
-    first = batch([str(demo.parent)], None, str(out), {"keypoints": "given"}, str(cache), None, workers=1, progress=False)
+    first = batch(
+        [str(demo.parent)], None, str(out), {"keypoints": "given"}, str(cache), None, workers=1, progress=False
+    )
     assert first["failed"] == [] and first["incomplete"] == [str(scenes[2].resolve())]
     assert [r["pair"] for r in read_summary(out / "summary.csv")] == ["synthetic/scene_0", "synthetic/scene_1"]
     assert not (out / "synthetic" / "scene_2.mcap").exists()
 
     scenes[2].write_bytes(whole)
-    second = batch([str(demo.parent)], None, str(out), {"keypoints": "given"}, str(cache), None, workers=1,
-                   progress=False)
+    second = batch(
+        [str(demo.parent)], None, str(out), {"keypoints": "given"}, str(cache), None, workers=1, progress=False
+    )
     assert second["failed"] == [] and second["incomplete"] == [] and second["kept"] == 2
     rows = check_disk(out, cache, 3)
     assert [r["status"] for r in rows] == ["ok"] * 3
@@ -108,12 +111,17 @@ def _free_port() -> int:
 
 @pytest.mark.slow
 def test_a_prefect_server_stopped_mid_batch_leaves_a_summary_of_what_was_written_and_a_rerun_finishes(
-        prefect_server, tmp_path):
+    prefect_server, tmp_path
+):
     port = _free_port()
     url = f"http://127.0.0.1:{port}/api"
-    server = subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1", "--port",
-                               str(port)], env=env(PREFECT_HOME=str(tmp_path / "home"), PREFECT_API_URL=None),
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1", "--port", str(port)],
+        env=env(PREFECT_HOME=str(tmp_path / "home"), PREFECT_API_URL=None),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     data, out, cache, log = tmp_path / "data" / "synthetic", tmp_path / "out", tmp_path / "cache", tmp_path / "log"
     n = 10
     slow_dataset(data, n, n_kp=500)  # pairs slow enough that some are not made when the loss is noticed
@@ -162,6 +170,5 @@ def test_a_prefect_server_stopped_mid_batch_leaves_a_summary_of_what_was_written
 def test_serve_passes_the_lock_and_settle_options_to_each_scheduled_run(tmp_path):
     from flows.serve import build_deployment
 
-    dep = build_deployment(tmp_path, "* * * * *", out_dir=tmp_path / "out", cache_dir=str(tmp_path / "c"),
-                           settle=30.0)
+    dep = build_deployment(tmp_path, "* * * * *", out_dir=tmp_path / "out", cache_dir=str(tmp_path / "c"), settle=30.0)
     assert dep.parameters["settle"] == 30.0 and dep.parameters["lock_timeout"] == 0.0

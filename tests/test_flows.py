@@ -20,17 +20,25 @@ from flows.env import prefect_defaults  # noqa: E402
 
 prefect_defaults()
 
+from _flows_common import demo_episode, scene_episode, write_dataset  # noqa: E402
+
 from ptcore import pipeline  # noqa: E402
 from ptcore.episodes import Episode, read_episode, write_episode  # noqa: E402
 from ptcore.types import Keypoints  # noqa: E402
 
-from _flows_common import demo_episode, scene_episode, write_dataset  # noqa: E402
-
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
 GIVEN = {"keypoints": "given"}
-NUMERIC = ["n_keypoints", "n_labels", "keypoint_rmse", "det_positive_fraction", "jacobian_det_min",
-           "position_std_mean", "position_std_max", "velocity_var_mean"]
+NUMERIC = [
+    "n_keypoints",
+    "n_labels",
+    "keypoint_rmse",
+    "det_positive_fraction",
+    "jacobian_det_min",
+    "position_std_mean",
+    "position_std_max",
+    "velocity_var_mean",
+]
 
 
 def _quiet_for_an_hour(path: Path) -> None:
@@ -43,7 +51,9 @@ def _big_scene(k: int, n: int) -> Episode:
     rng = np.random.default_rng(200 + k)
     src = _big_source(n)
     pts = src + 0.02 * np.sin(4 * src + k) + rng.normal(0, 1e-3, src.shape)
-    return Episode(role="scene", task="synthetic", keypoints=[Keypoints(ids=list(range(n)), points=pts, source="given")])
+    return Episode(
+        role="scene", task="synthetic", keypoints=[Keypoints(ids=list(range(n)), points=pts, source="given")]
+    )
 
 
 def _big_source(n: int) -> np.ndarray:
@@ -86,7 +96,7 @@ def test_batch_on_two_sample_episodes_then_served_from_the_cache(prefect_server,
     again = batch([str(demo)], scenes, str(out), {}, str(cache), None, progress=False, resume=False)
     assert pipeline.MapCache(cache).fit_count() == fits
     assert [r["cache_hit"] for r in again["rows"]] == [True, True]
-    for a, b in zip(res["rows"], again["rows"]):
+    for a, b in zip(res["rows"], again["rows"], strict=False):
         for c in NUMERIC:
             assert a[c] == pytest.approx(b[c], rel=1e-12, abs=1e-15), c
 
@@ -95,8 +105,14 @@ def test_generalize_flow_writes_mcap_and_recording(prefect_server, tmp_path):
     from flows.core import generalize
 
     demo, scenes = write_dataset(tmp_path, 1)
-    m = generalize(str(demo), str(scenes[0]), str(tmp_path / "o.mcap"), GIVEN, str(tmp_path / "cache"),
-                   {"mode": "save", "path": str(tmp_path / "g.rrd")})
+    m = generalize(
+        str(demo),
+        str(scenes[0]),
+        str(tmp_path / "o.mcap"),
+        GIVEN,
+        str(tmp_path / "cache"),
+        {"mode": "save", "path": str(tmp_path / "g.rrd")},
+    )
     assert m["status"] == "ok" and m["cache_hit"] is False and m["rerun"] == str(tmp_path / "g.rrd")
     assert read_episode(tmp_path / "o.mcap").position_std is not None
     assert (tmp_path / "g.rrd").stat().st_size > 10_000
@@ -119,12 +135,23 @@ def test_a_corrupt_episode_is_reported_by_name_while_the_others_complete(prefect
     odd.keypoints[0] = Keypoints(ids=["q0", "q1", "q2"], points=np.ones((3, 3)), source="given")
     unpaired = write_episode(folder / "scene_unpaired.mcap", odd)
     with pytest.raises(BatchFailed, match="2 of 5 pair") as raised:
-        batch([str(demo)], None, str(tmp_path / "out"), GIVEN, str(tmp_path / "cache"), None, task_runner="threads",
-              progress=False)
+        batch(
+            [str(demo)],
+            None,
+            str(tmp_path / "out"),
+            GIVEN,
+            str(tmp_path / "cache"),
+            None,
+            task_runner="threads",
+            progress=False,
+        )
     res = raised.value.result
     rows = {r["pair"]: r for r in res["rows"]}
     assert sorted(res["failed"]) == ["scene_truncated", "synthetic/scene_unpaired"]
-    assert str(truncated) in rows["scene_truncated"]["error"] and "truncated or corrupt" in rows["scene_truncated"]["error"]
+    assert (
+        str(truncated) in rows["scene_truncated"]["error"]
+        and "truncated or corrupt" in rows["scene_truncated"]["error"]
+    )
     assert str(unpaired) in rows["synthetic/scene_unpaired"]["error"]
     assert "do not pair" in rows["synthetic/scene_unpaired"]["error"]
     for k in range(3):
@@ -146,8 +173,22 @@ def test_an_interrupted_batch_resumes_without_refitting(prefect_server, tmp_path
         write_episode(folder / f"scene_{k}.mcap", _big_scene(k, n_kp))
     cache, out = tmp_path / "cache", tmp_path / "out"
     env = dict(os.environ, PREFECT_API_URL=prefect_server)
-    cmd = [sys.executable, "-m", "ptcore.cli", "batch", str(folder), "-o", str(out), "--cache", str(cache),
-           "--keypoints", "given", "--workers", "1", "--no-rerun"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ptcore.cli",
+        "batch",
+        str(folder),
+        "-o",
+        str(out),
+        "--cache",
+        str(cache),
+        "--keypoints",
+        "given",
+        "--workers",
+        "1",
+        "--no-rerun",
+    ]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
@@ -184,14 +225,29 @@ def test_dask_runner_gives_the_same_summary_as_the_default_runner(prefect_server
 
     demo, scenes = write_dataset(tmp_path, 3)
     a = batch([str(demo)], None, str(tmp_path / "a"), GIVEN, str(tmp_path / "ca"), None, progress=False)
-    b = batch([str(demo)], None, str(tmp_path / "b"), GIVEN, str(tmp_path / "cb"), None, task_runner="dask",
-              workers=1, dask_cluster_kwargs={"processes": False, "threads_per_worker": 2}, progress=False)
-    assert [r["pair"] for r in a["rows"]] == [r["pair"] for r in b["rows"]] == [f"synthetic/scene_{k}" for k in range(3)]
-    for ra, rb in zip(a["rows"], b["rows"]):
+    b = batch(
+        [str(demo)],
+        None,
+        str(tmp_path / "b"),
+        GIVEN,
+        str(tmp_path / "cb"),
+        None,
+        task_runner="dask",
+        workers=1,
+        dask_cluster_kwargs={"processes": False, "threads_per_worker": 2},
+        progress=False,
+    )
+    assert (
+        [r["pair"] for r in a["rows"]] == [r["pair"] for r in b["rows"]] == [f"synthetic/scene_{k}" for k in range(3)]
+    )
+    for ra, rb in zip(a["rows"], b["rows"], strict=False):
         assert rb["status"] == "ok" and rb["cache_hit"] is False and rb["cache_key"] == ra["cache_key"]
         for c in NUMERIC:
             assert ra[c] == pytest.approx(rb[c], rel=1e-9, abs=1e-15), c
-    ea, eb = read_episode(tmp_path / "a" / "synthetic" / "scene_2.mcap"), read_episode(tmp_path / "b" / "synthetic" / "scene_2.mcap")
+    ea, eb = (
+        read_episode(tmp_path / "a" / "synthetic" / "scene_2.mcap"),
+        read_episode(tmp_path / "b" / "synthetic" / "scene_2.mcap"),
+    )
     np.testing.assert_allclose(ea.positions, eb.positions, rtol=0, atol=1e-12)
 
 
@@ -214,8 +270,18 @@ def test_a_dask_batch_keeps_dasks_message_logs_short_and_restores_the_setting(pr
     monkeypatch.setattr(BatchedSend, "__init__", recording_init)
     before = dask.config.get("distributed.admin.low-level-log-length")
     demo, _ = write_dataset(tmp_path, 2)
-    res = batch([str(demo)], None, str(tmp_path / "out"), GIVEN, str(tmp_path / "cache"), None, task_runner="dask",
-                workers=1, dask_cluster_kwargs={"processes": False}, progress=False)
+    res = batch(
+        [str(demo)],
+        None,
+        str(tmp_path / "out"),
+        GIVEN,
+        str(tmp_path / "cache"),
+        None,
+        task_runner="dask",
+        workers=1,
+        dask_cluster_kwargs={"processes": False},
+        progress=False,
+    )
     assert [r["status"] for r in res["rows"]] == ["ok", "ok"]
     # the client's comm to the scheduler, the scheduler's to the worker and the worker's to the scheduler
     assert len(made) >= 3
@@ -268,7 +334,9 @@ def test_scheduled_deployment_is_registered_with_its_cron_and_folder(prefect_ser
 # ----------------------------------------------------------------------------- the CLI
 
 
-@pytest.mark.skipif(not (DATA / "dressing" / "demonstration.mcap").is_file(), reason="sample dataset data/ not generated")
+@pytest.mark.skipif(
+    not (DATA / "dressing" / "demonstration.mcap").is_file(), reason="sample dataset data/ not generated"
+)
 def test_pt_demo_runs_the_chain_with_replay(prefect_server, tmp_path, capsys, monkeypatch):
     from ptcore.cli import main
 
@@ -311,14 +379,21 @@ def _flow_run_named(client, name: str):
     return runs[0]
 
 
-def test_a_batch_with_a_bad_episode_is_a_failed_flow_run_naming_it_with_the_table_as_artifact(prefect_server, tmp_path,
-                                                                                            capsys):
+def test_a_batch_with_a_bad_episode_is_a_failed_flow_run_naming_it_with_the_table_as_artifact(
+    prefect_server, tmp_path, capsys
+):
     """`pt batch` on the default runner (worker processes) against the test server: exit 1, the flow run
     `Failed` with the bad pair in its message, named after its work, the pairs' task runs named after
     them, every pair's metrics and cache hit in the logs, and the summary table as a markdown artifact."""
     from prefect.client.orchestration import get_client
-    from prefect.client.schemas.filters import (ArtifactFilter, ArtifactFilterFlowRunId, FlowRunFilter,
-                                                FlowRunFilterParentFlowRunId, LogFilter, LogFilterFlowRunId)
+    from prefect.client.schemas.filters import (
+        ArtifactFilter,
+        ArtifactFilterFlowRunId,
+        FlowRunFilter,
+        FlowRunFilterParentFlowRunId,
+        LogFilter,
+        LogFilterFlowRunId,
+    )
     from prefect.logging.handlers import APILogHandler
 
     from ptcore.cli import main
@@ -340,16 +415,20 @@ def test_a_batch_with_a_bad_episode_is_a_failed_flow_run_naming_it_with_the_tabl
         run = _flow_run_named(client, f"batch {folder} 4 pairs")
         assert run.state.type.value == "FAILED" and run.state.name == "Failed"
         assert run.state.message == "1 of 4 pair(s) failed: scene_truncated"
-        pairs_run = client.read_flow_runs(flow_run_filter=FlowRunFilter(
-            parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=[run.id])))
+        pairs_run = client.read_flow_runs(
+            flow_run_filter=FlowRunFilter(parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=[run.id]))
+        )
         if not pairs_run:  # a sub-flow's parent is the parent's task run of it
             pairs_run = [_flow_run_named(client, f"pairs of batch {folder} 4 pairs")]
         assert pairs_run[0].name == f"pairs of batch {folder} 4 pairs"
-        task_names = {t.name for t in client.read_task_runs(flow_run_filter=FlowRunFilter(
-            id={"any_": [pairs_run[0].id]}))}
+        task_names = {
+            t.name for t in client.read_task_runs(flow_run_filter=FlowRunFilter(id={"any_": [pairs_run[0].id]}))
+        }
         assert task_names == {f"generalize synthetic/scene_{k}" for k in range(3)}
 
-        artifacts = client.read_artifacts(artifact_filter=ArtifactFilter(flow_run_id=ArtifactFilterFlowRunId(any_=[run.id])))
+        artifacts = client.read_artifacts(
+            artifact_filter=ArtifactFilter(flow_run_id=ArtifactFilterFlowRunId(any_=[run.id]))
+        )
         assert [a.key for a in artifacts] == ["pt-batch-summary"] and artifacts[0].type == "markdown"
         table = artifacts[0].data
         assert "**3/4 pair(s) ok**" in table and f"`{out / 'run.rrd'}`" not in table
@@ -375,8 +454,9 @@ def test_a_batch_with_a_bad_episode_is_a_failed_flow_run_naming_it_with_the_tabl
     # again from the cache: the log says so
     from flows.batch import run_batch
 
-    res = run_batch([folder], None, str(out), GIVEN, str(tmp_path / "cache"), None, task_runner="threads",
-                    progress=False)
+    res = run_batch(
+        [folder], None, str(out), GIVEN, str(tmp_path / "cache"), None, task_runner="threads", progress=False
+    )
     assert res["state"] == "Failed" and res["failed"] == ["scene_truncated"]
     assert [r["cache_hit"] for r in res["rows"][:3]] == [True, True, True]
 
@@ -406,13 +486,15 @@ def test_an_unreachable_dask_scheduler_is_one_line_in_seconds(tmp_path, capsys, 
     t0 = time.perf_counter()
     assert main([*args, "--dask-address", f"tcp://127.0.0.1:{port}"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"pt batch: error: --dask-address: no Dask scheduler answers at tcp://127.0.0.1:{port} "
-                   "(Connection refused)"]
+    assert err == [
+        f"pt batch: error: --dask-address: no Dask scheduler answers at tcp://127.0.0.1:{port} (Connection refused)"
+    ]
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", f"127.0.0.1:{port}")
     assert main(args) != 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"pt batch: error: DASK_SCHEDULER_ADDRESS: no Dask scheduler answers at 127.0.0.1:{port} "
-                   "(Connection refused)"]
+    assert err == [
+        f"pt batch: error: DASK_SCHEDULER_ADDRESS: no Dask scheduler answers at 127.0.0.1:{port} (Connection refused)"
+    ]
     assert time.perf_counter() - t0 < 20  # Dask's client: 30 s and a 120-line traceback
     assert not (tmp_path / "out").exists()
 

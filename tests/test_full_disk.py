@@ -26,8 +26,10 @@ def small_fs(tmp_path):
     mnt.mkdir()
     res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mnt)], capture_output=True, text=True)
     if res.returncode != 0:
-        pytest.skip(f"cannot mount a 4 MiB tmpfs at {mnt} ({' '.join(res.stderr.split()) or 'mount failed'}): "
-                    "needs root (or CAP_SYS_ADMIN)")
+        pytest.skip(
+            f"cannot mount a 4 MiB tmpfs at {mnt} ({' '.join(res.stderr.split()) or 'mount failed'}): "
+            "needs root (or CAP_SYS_ADMIN)"
+        )
     try:
         yield mnt
     finally:
@@ -53,8 +55,14 @@ def temp_files(root: Path) -> list[str]:
 def pt(*args, timeout=400) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
-    return subprocess.run([sys.executable, "-m", "ptcore.cli", *map(str, args)], env=env, cwd=REPO,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "ptcore.cli", *map(str, args)],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def _one_line_error(res, command: str, file_pattern: str) -> None:
@@ -66,15 +74,26 @@ def _one_line_error(res, command: str, file_pattern: str) -> None:
 
 # (writer, the arguments that put it on the small file system, the file the error must name)
 WRITERS = {
-    "mcap": (lambda fs, tmp: ["-o", fs / "out.mcap", "--cache", tmp / "cache"], lambda fs: re.escape(str(fs / "out.mcap"))),
-    "ros2": (lambda fs, tmp: ["-o", fs / "outbag", "--output-format", "ros2", "--cache", tmp / "cache"],
-             lambda fs: re.escape(str(fs / "outbag"))),
-    "cache": (lambda fs, tmp: ["-o", tmp / "o.mcap", "--cache", fs / "cache"],
-              lambda fs: re.escape(str(fs / "cache" / "maps")) + r"/[0-9a-f]{64}/(arrays\.npz|map\.json)"),
-    "rrd": (lambda fs, tmp: ["-o", tmp / "o.mcap", "--cache", tmp / "cache", "--rerun", fs / "run.rrd"],
-            lambda fs: re.escape(str(fs / "run.rrd"))),
-    "json": (lambda fs, tmp: ["-o", tmp / "o.mcap", "--cache", tmp / "cache", "--json", fs / "m.json"],
-             lambda fs: re.escape(str(fs / "m.json"))),
+    "mcap": (
+        lambda fs, tmp: ["-o", fs / "out.mcap", "--cache", tmp / "cache"],
+        lambda fs: re.escape(str(fs / "out.mcap")),
+    ),
+    "ros2": (
+        lambda fs, tmp: ["-o", fs / "outbag", "--output-format", "ros2", "--cache", tmp / "cache"],
+        lambda fs: re.escape(str(fs / "outbag")),
+    ),
+    "cache": (
+        lambda fs, tmp: ["-o", tmp / "o.mcap", "--cache", fs / "cache"],
+        lambda fs: re.escape(str(fs / "cache" / "maps")) + r"/[0-9a-f]{64}/(arrays\.npz|map\.json)",
+    ),
+    "rrd": (
+        lambda fs, tmp: ["-o", tmp / "o.mcap", "--cache", tmp / "cache", "--rerun", fs / "run.rrd"],
+        lambda fs: re.escape(str(fs / "run.rrd")),
+    ),
+    "json": (
+        lambda fs, tmp: ["-o", tmp / "o.mcap", "--cache", tmp / "cache", "--json", fs / "m.json"],
+        lambda fs: re.escape(str(fs / "m.json")),
+    ),
 }
 
 
@@ -93,8 +112,13 @@ def test_generalize_full_disk(small_fs, tmp_path, writer):
         args_again = args(small_fs, work)
     fill(small_fs, 0)
     res = pt("generalize", DEMO, SCENE, "--no-prefect", "--overwrite", *args_again)
-    _one_line_error(res, "generalize", named(small_fs) if writer != "cache" else
-                    re.escape(str(small_fs / "cache2" / "maps")) + r"/[0-9a-f]{64}/(arrays\.npz|map\.json)")
+    _one_line_error(
+        res,
+        "generalize",
+        named(small_fs)
+        if writer != "cache"
+        else re.escape(str(small_fs / "cache2" / "maps")) + r"/[0-9a-f]{64}/(arrays\.npz|map\.json)",
+    )
     assert temp_files(small_fs) == [] and temp_files(work) == []
     if writer == "cache":  # no empty entry folder left by the failed write
         assert not (small_fs / "cache2" / "maps").exists() or not list((small_fs / "cache2" / "maps").iterdir())

@@ -20,8 +20,20 @@ REPO = Path(__file__).resolve().parents[1]
 DEMO = REPO / "data" / "reshelving" / "demonstration.mcap"
 PT = [sys.executable, "-m", "ptcore.cli"]
 # small and quick: 32 px, 5 Hz, 4 s of replay (too short to place the box: failures, in DATASET/failed/)
-SMALL = ["--image-size", "32", "--rate", "5", "--replay.duration", "4", "--no-prefect", "--workers", "1",
-         "--no-gate", "--rerun", ""]
+SMALL = [
+    "--image-size",
+    "32",
+    "--rate",
+    "5",
+    "--replay.duration",
+    "4",
+    "--no-prefect",
+    "--workers",
+    "1",
+    "--no-gate",
+    "--rerun",
+    "",
+]
 
 
 # ----------------------------------------------------------------------------- the scene distribution
@@ -51,15 +63,20 @@ def test_distribution_is_seeded_validated_and_in_the_task():
 
 def test_task_file_overrides_the_distribution(tmp_path):
     path = tmp_path / "narrow.toml"
-    path.write_text('name = "narrow"\nsimulator = "reshelving"\n[generate]\ngate_std = 0.05\n'
-                    '[generate.scenes]\n"box.yaw_deg" = [0, 5]\n')
+    path.write_text(
+        'name = "narrow"\nsimulator = "reshelving"\n[generate]\ngate_std = 0.05\n'
+        '[generate.scenes]\n"box.yaw_deg" = [0, 5]\n'
+    )
     t = tasks.resolve(str(path))
     base = tasks.resolve("reshelving").generate
     assert t.generate.gate_std == 0.05
     assert t.generate.scenes.ranges["box.yaw_deg"] == (0.0, 5.0)
-    assert t.generate.scenes.ranges["shelf.height"] == base.scenes.ranges["shelf.height"]  # the rest from the simulator's task
-    back = tasks.Task.from_json(t.to_json(), simulators=tasks.simulators(),
-                                generate_defaults=tasks.registry.generate_defaults())
+    assert (
+        t.generate.scenes.ranges["shelf.height"] == base.scenes.ranges["shelf.height"]
+    )  # the rest from the simulator's task
+    back = tasks.Task.from_json(
+        t.to_json(), simulators=tasks.simulators(), generate_defaults=tasks.registry.generate_defaults()
+    )
     assert back.generate == t.generate
     text = tasks.task_to_toml(t)
     assert '"box.yaw_deg" = [0.0, 5.0]' in text
@@ -89,13 +106,21 @@ def test_rigid_per_object_moves_each_segment_with_its_object():
     target = np.vstack([box @ R1.T + t1, slot @ R2.T + t2])
     groups = ["0"] * 9 + ["1"] * 9
     t = np.linspace(0, 6, 121)
-    x = np.column_stack([np.interp(t, [0, 2, 4, 6], [0.35, 0.45, 0.55, 0.5]),
-                         np.interp(t, [0, 2, 4, 6], [0.0, -0.18, 0.2, 0.1]), np.full_like(t, 0.2)])
+    x = np.column_stack(
+        [
+            np.interp(t, [0, 2, 4, 6], [0.35, 0.45, 0.55, 0.5]),
+            np.interp(t, [0, 2, 4, 6], [0.0, -0.18, 0.2, 0.1]),
+            np.full_like(t, 0.2),
+        ]
+    )
     g = np.where((t >= 2) & (t < 4), 0.0, 0.08)  # closes at the box, opens at the slot
     q = np.tile(Rotation.from_euler("x", 180, degrees=True).as_quat(), (len(t), 1))
     K = np.tile(np.diag([400.0, 800.0, 400.0]), (len(t), 1, 1))
-    out = RigidPerObject(blend_time=0.5).fit(source, target, groups).transport(t, x, q, np.gradient(x, t, axis=0),
-                                                                             None, K, K, g)
+    out = (
+        RigidPerObject(blend_time=0.5)
+        .fit(source, target, groups)
+        .transport(t, x, q, np.gradient(x, t, axis=0), None, K, K, g)
+    )
     assert out.cut_by == "gripper" and out.objects == ["0", "1", "1"]
     assert out.boundaries == [int(np.argmax(t >= 2)), int(np.argmax(t >= 4))]
     before = t < 2
@@ -106,7 +131,7 @@ def test_rigid_per_object_moves_each_segment_with_its_object():
     # across the grasp the transform is blended: no step takes the jump between the two objects' transforms at once
     b = out.boundaries[0]
     jump = np.linalg.norm((R1 @ x[b] + t1) - (R2 @ x[b] + t2))
-    steps = np.linalg.norm(np.diff(out.positions[b - 1: b + 12], axis=0), axis=1)
+    steps = np.linalg.norm(np.diff(out.positions[b - 1 : b + 12], axis=0), axis=1)
     assert jump > 0.1 and steps.max() < jump / 4, (jump, steps.max())
     assert np.all(out.position_std == 0)
 
@@ -114,22 +139,29 @@ def test_rigid_per_object_moves_each_segment_with_its_object():
 # ----------------------------------------------------------------------------- bad input, one line, before any work
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--n", "0"], "--n: must be a positive number of attempts, got 0"),
-    (["--n", "2", "--cameras", "scene,wrist"], "--cameras: unknown camera 'wrist'"),
-    (["--n", "2", "--task", "NOSIM"], "has no simulator to draw and replay scenes in"),
-    (["--n", "2", "--task", "EMPTY"], "empty range [10, -10]"),
-    (["--n", "2"], "MINE"),  # a folder of the user's own: never written into
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--n", "0"], "--n: must be a positive number of attempts, got 0"),
+        (["--n", "2", "--cameras", "scene,wrist"], "--cameras: unknown camera 'wrist'"),
+        (["--n", "2", "--task", "NOSIM"], "has no simulator to draw and replay scenes in"),
+        (["--n", "2", "--task", "EMPTY"], "empty range [10, -10]"),
+        (["--n", "2"], "MINE"),  # a folder of the user's own: never written into
+    ],
+)
 def test_bad_input_is_one_line_before_any_work(tmp_path, capsys, args, message):
     from ptcore.cli import main
 
     (tmp_path / "nosim.toml").write_text('name = "nosim"\n[keypoints]\nmethod = "apriltag"\n')
-    (tmp_path / "empty.toml").write_text('name = "e"\nsimulator = "reshelving"\n[generate.scenes]\n"box.yaw_deg" = [10, -10]\n')
+    (tmp_path / "empty.toml").write_text(
+        'name = "e"\nsimulator = "reshelving"\n[generate.scenes]\n"box.yaw_deg" = [10, -10]\n'
+    )
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "stats.json").write_text("{}")
-    args = [str(tmp_path / "nosim.toml") if a == "NOSIM" else str(tmp_path / "empty.toml") if a == "EMPTY" else a
-            for a in args]
+    args = [
+        str(tmp_path / "nosim.toml") if a == "NOSIM" else str(tmp_path / "empty.toml") if a == "EMPTY" else a
+        for a in args
+    ]
     out = tmp_path / ("mine" if message == "MINE" else "DATASET")
     assert main(["generate", str(DEMO), "-o", str(out), *args, "--no-prefect"]) == 1
     err = capsys.readouterr().err.strip()
@@ -145,8 +177,14 @@ def test_bad_input_is_one_line_before_any_work(tmp_path, capsys, args, message):
 
 def _generate(out, n, *extra, timeout=600):
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    return subprocess.run([*PT, "generate", str(DEMO), "-o", str(out), "--n", str(n), *SMALL, *extra], cwd=REPO,
-                          env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [*PT, "generate", str(DEMO), "-o", str(out), "--n", str(n), *SMALL, *extra],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_generate_writes_reads_back_and_first_frames_are_fresh_renders(tmp_path):
@@ -166,8 +204,17 @@ def test_generate_writes_reads_back_and_first_frames_are_fresh_renders(tmp_path)
 
     assert subprocess.run([*rerun_executable(), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
     stats = json.loads((out / "stats.json").read_text())
-    for key in ("attempts", "gated", "simulated", "successes", "success_rate", "failure_reasons", "wall_s",
-                "episodes_per_hour", "seed"):
+    for key in (
+        "attempts",
+        "gated",
+        "simulated",
+        "successes",
+        "success_rate",
+        "failure_reasons",
+        "wall_s",
+        "episodes_per_hour",
+        "seed",
+    ):
         assert key in stats
     assert stats["attempts"] == 2 and stats["simulated"] == 2 and stats["seed"] == 3
     assert sum(stats["failure_reasons"].values()) == stats["attempts"] - stats["successes"]
@@ -182,10 +229,13 @@ def test_generate_writes_reads_back_and_first_frames_are_fresh_renders(tmp_path)
     for split in {out if e.success else out / "failed" for e in eps}:
         info = json.loads((split / "lerobot" / "meta" / "info.json").read_text())
         assert info["codebase_version"] == "v3.0" and info["fps"] == 5
-        assert {"observation.images.scene", "observation.images.hand", "observation.state", "action"} <= set(info["features"])
+        assert {"observation.images.scene", "observation.images.hand", "observation.state", "action"} <= set(
+            info["features"]
+        )
         table = pq.read_table(next((split / "lerobot" / "data").rglob("*.parquet")))
         assert table.num_rows == info["total_frames"] and set(table["episode_index"].to_pylist()) == set(
-            range(info["total_episodes"]))
+            range(info["total_episodes"])
+        )
 
     # every episode's first frame is a fresh render of its seed's scene at the recorded state
     task = tasks.resolve("reshelving")
@@ -197,7 +247,7 @@ def test_generate_writes_reads_back_and_first_frames_are_fresh_renders(tmp_path)
             frames = {c: demo[f"obs/{c}_image"][0] for c in ("scene", "hand")}
             assert demo.attrs["seed"] == e.seed
         model, data, robot = task_model("reshelving", scene_params(task, e.seed))
-        data.qpos[:], data.qvel[:] = state0[:model.nq], state0[model.nq:]
+        data.qpos[:], data.qvel[:] = state0[: model.nq], state0[model.nq :]
         import mujoco
 
         mujoco.mj_forward(model, data)
@@ -215,9 +265,28 @@ def test_killed_run_resumes_without_losing_or_duplicating(tmp_path):
     out = tmp_path / "DATASET"
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     n = 5
-    proc = subprocess.Popen([*PT, "generate", str(DEMO), "-o", str(out), "--n", str(n), *SMALL, "--commit-every", "2",
-                             "--format", "robomimic,mcap"], cwd=REPO, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            *PT,
+            "generate",
+            str(DEMO),
+            "-o",
+            str(out),
+            "--n",
+            str(n),
+            *SMALL,
+            "--commit-every",
+            "2",
+            "--format",
+            "robomimic,mcap",
+        ],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     seen = 0
     deadline = time.time() + 300
     for line in proc.stdout:  # kill it after the third attempt: one commit of two is done, one attempt is not

@@ -27,8 +27,14 @@ DEMO = DATA / "demonstration.mcap"
 def pt(*args, timeout=400) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
-    return subprocess.run([sys.executable, "-m", "ptcore.cli", *map(str, args)], env=env, cwd=REPO,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "ptcore.cli", *map(str, args)],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def _copy(src: Path, dst: Path, **metadata) -> Path:
@@ -93,16 +99,43 @@ def test_units_mistake_in_recorded_keypoints_cli(tmp_path):
     demo = with_keypoints(DEMO, tmp_path / "demo_mm.mcap", 1000.0)
     scene = with_keypoints(DATA / "scene_0.mcap", tmp_path / "scene_km.mcap", 1e-3)
     out = tmp_path / "out.mcap"
-    res = pt("generalize", demo, scene, "-o", out, "--keypoints", "given", "--method", "affine", "--no-prefect",
-             "--cache", tmp_path / "cache")
+    res = pt(
+        "generalize",
+        demo,
+        scene,
+        "-o",
+        out,
+        "--keypoints",
+        "given",
+        "--method",
+        "affine",
+        "--no-prefect",
+        "--cache",
+        tmp_path / "cache",
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert re.search(r"spreads 20\d(\.\d+)? and 0\.000\d+ .* differ by a factor 1\.\d+e\+06", res.stderr), res.stderr
     assert "millimetres against metres" in res.stderr
     with open(out, "rb") as f:
         assert "/ee/pose" in {ch.topic for ch in make_reader(f).get_summary().channels.values()}
     # again, the map now served from the cache (no fit, no warning): the pair's note still says it
-    res = pt("generalize", demo, scene, "-o", out, "--overwrite", "--keypoints", "given", "--method", "affine",
-             "--no-prefect", "--cache", tmp_path / "cache", "--json", tmp_path / "m.json")
+    res = pt(
+        "generalize",
+        demo,
+        scene,
+        "-o",
+        out,
+        "--overwrite",
+        "--keypoints",
+        "given",
+        "--method",
+        "affine",
+        "--no-prefect",
+        "--cache",
+        tmp_path / "cache",
+        "--json",
+        tmp_path / "m.json",
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     note = f"{demo} / {scene}: the keypoints' spreads differ by a factor 1."
     assert note in res.stdout

@@ -23,8 +23,9 @@ def test_chain_points_lie_evenly_on_each_segment_after_the_tags():
     p = poses([0, 0, 0], [0.3, 0, 0], [0.3, 0.2, 0])
     kp = tag_keypoints(p, center_only=True, chain=[10, 11, 12], chain_points=2)
     assert kp.ids == ["10", "11", "12", "10-11/p1", "10-11/p2", "11-12/p1", "11-12/p2"]
-    np.testing.assert_allclose(kp.points[3:], [[0.1, 0, 0], [0.2, 0, 0], [0.3, 0.2 / 3, 0], [0.3, 0.4 / 3, 0]],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        kp.points[3:], [[0.1, 0, 0], [0.2, 0, 0], [0.3, 0.2 / 3, 0], [0.3, 0.4 / 3, 0]], atol=1e-12
+    )
     with_corners = tag_keypoints(p, cube_side=0.05, chain=[10, 11, 12], chain_points=2)
     assert len(with_corners.ids) == 3 * 9 + 4
 

@@ -44,7 +44,9 @@ def test_pose_on_synthetic_renders(distortion):
         obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
         import cv2
 
-        uv, _ = cv2.projectPoints(obj, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K, np.zeros(5) if distortion is None else distortion)
+        uv, _ = cv2.projectPoints(
+            obj, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K, np.zeros(5) if distortion is None else distortion
+        )
         assert np.abs(d.corners_px - uv.reshape(4, 2)).max() < 0.15
     assert np.median(pos) < 1e-3 and max(pos) < 3e-3  # metres
     assert max(ang) < 1.0  # degrees
@@ -96,8 +98,12 @@ def _episode(tags, path="scene.mcap", size=(480, 640), color=None, tag_size=None
 
 
 def test_extract_in_base_and_pairing_warns():
-    src = _episode({0: ([0.45, -0.05, 0.0], 10.0), 1: ([0.55, 0.06, 0.0], -30.0), 4: ([0.5, 0.1, 0.0], 0.0)}, "demo.mcap")
-    tgt = _episode({0: ([0.48, -0.02, 0.0], 40.0), 1: ([0.52, 0.02, 0.0], 5.0), 9: ([0.42, 0.1, 0.0], 0.0)}, "scene.mcap")
+    src = _episode(
+        {0: ([0.45, -0.05, 0.0], 10.0), 1: ([0.55, 0.06, 0.0], -30.0), 4: ([0.5, 0.1, 0.0], 0.0)}, "demo.mcap"
+    )
+    tgt = _episode(
+        {0: ([0.48, -0.02, 0.0], 40.0), 1: ([0.52, 0.02, 0.0], 5.0), 9: ([0.42, 0.1, 0.0], 0.0)}, "scene.mcap"
+    )
     cfg = AprilTagConfig(tag_size=0.04, cube_side=0.05)
     a = extract(src, "apriltag", cfg)
     assert [i for i in a.ids if "/" not in i] == ["0", "1", "4"] and len(a) == 27
@@ -147,7 +153,9 @@ def test_frames_all_averages_detections():
     assert kp.extra["frames"] == [0, 1]
 
 
-@pytest.mark.skipif(not (REPO / "data" / "reshelving" / "scene_0.mcap").is_file(), reason="sample dataset data/ not generated")
+@pytest.mark.skipif(
+    not (REPO / "data" / "reshelving" / "scene_0.mcap").is_file(), reason="sample dataset data/ not generated"
+)
 def test_sample_scenes_match_ground_truth():
     from ptcore.episodes import read_episode
 
@@ -156,7 +164,7 @@ def test_sample_scenes_match_ground_truth():
         kp = extract(ep, "apriltag", {"center_only": True})
         gt = ep.metadata["ground_truth"]["tags"]
         assert kp.ids == sorted(gt, key=int)
-        for i, p in zip(kp.ids, kp.points):
+        for i, p in zip(kp.ids, kp.points, strict=False):
             assert np.linalg.norm(p - gt[i]["position"]) < 5e-3
             q = kp.extra["tags"][i]["quaternion"]
             assert (Rotation.from_quat(q).inv() * Rotation.from_quat(gt[i]["quaternion"])).magnitude() < np.radians(2)

@@ -11,9 +11,21 @@ import torch
 
 from ptcore.episodes import CameraFrame, Episode
 from ptcore.keypoints import extract_pair
-from ptcore.keypoints.dino import (DinoConfig, DinoViT, ViTFeatures, _hash_uniform, best_buddies, correspondences,
-                                   dino_architecture, extract_dino, lift_pixels, load_dino, portable_random_image,
-                                   portable_random_weights, select_matches)
+from ptcore.keypoints.dino import (
+    DinoConfig,
+    DinoViT,
+    ViTFeatures,
+    _hash_uniform,
+    best_buddies,
+    correspondences,
+    dino_architecture,
+    extract_dino,
+    lift_pixels,
+    load_dino,
+    portable_random_image,
+    portable_random_weights,
+    select_matches,
+)
 
 REFERENCE = Path(__file__).parent / "data" / "dinov2_reference.npz"
 
@@ -41,10 +53,25 @@ def texture(seed=0, shape=(224, 280)):
 
 def test_official_dinov2_key_names():
     keys = set(small_vit(registers=4).state_dict())
-    for k in ("cls_token", "pos_embed", "mask_token", "register_tokens", "patch_embed.proj.weight", "patch_embed.proj.bias",
-              "blocks.0.norm1.weight", "blocks.0.attn.qkv.weight", "blocks.0.attn.qkv.bias", "blocks.0.attn.proj.weight",
-              "blocks.0.ls1.gamma", "blocks.0.norm2.bias", "blocks.0.mlp.fc1.weight", "blocks.0.mlp.fc2.bias",
-              "blocks.2.ls2.gamma", "norm.weight", "norm.bias"):
+    for k in (
+        "cls_token",
+        "pos_embed",
+        "mask_token",
+        "register_tokens",
+        "patch_embed.proj.weight",
+        "patch_embed.proj.bias",
+        "blocks.0.norm1.weight",
+        "blocks.0.attn.qkv.weight",
+        "blocks.0.attn.qkv.bias",
+        "blocks.0.attn.proj.weight",
+        "blocks.0.ls1.gamma",
+        "blocks.0.norm2.bias",
+        "blocks.0.mlp.fc1.weight",
+        "blocks.0.mlp.fc2.bias",
+        "blocks.2.ls2.gamma",
+        "norm.weight",
+        "norm.bias",
+    ):
         assert k in keys, k
     # ViT-S/14 defaults have the shapes of dinov2_vits14_pretrain.pth
     sd = DinoViT().state_dict()
@@ -70,7 +97,7 @@ def test_checkpoint_roundtrip_strict(tmp_path, suffix, registers):
     ref = small_vit(registers=registers)
     ref_heads = [b.attn.num_heads for b in ref.blocks]
     for b in ref.blocks:
-        b.attn.num_heads, b.attn.scale = 1, 64 ** -0.5
+        b.attn.num_heads, b.attn.scale = 1, 64**-0.5
     fa, sa, uva = ViTFeatures(loaded)(img)
     fb, sb, uvb = ViTFeatures(ref)(img)
     np.testing.assert_allclose(fa, fb, atol=1e-5)
@@ -136,7 +163,7 @@ class Stub:
         fb = rng.normal(size=(n, 64)) * 0.01 + codes[11]
         sal_obj = np.array([0.9, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.3, 0.15])  # last one below 0.2
         self.sa, self.sb = np.full(n, 0.05), np.full(n, 0.05)
-        for k, (i, j) in enumerate(zip(self.objects_a, self.objects_b)):
+        for k, (i, j) in enumerate(zip(self.objects_a, self.objects_b, strict=False)):
             fa[i] = codes[k] + 0.001 * rng.normal(size=64)
             fb[j] = codes[k] + 0.001 * rng.normal(size=64)
             self.sa[i], self.sb[j] = sal_obj[k], sal_obj[k] + 0.05
@@ -152,20 +179,24 @@ class Stub:
 def test_stub_best_buddies_threshold_and_count():
     st = Stub()
     ia, ib, sim = best_buddies(st.fa, st.fb)
-    pairs = set(zip(ia.tolist(), ib.tolist()))
-    assert set(zip(st.objects_a.tolist(), st.objects_b.tolist())) <= pairs
+    pairs = set(zip(ia.tolist(), ib.tolist(), strict=False))
+    assert set(zip(st.objects_a.tolist(), st.objects_b.tolist(), strict=False)) <= pairs
     ia, ib, info = select_matches(st.fa, st.fb, st.sa, st.sb, threshold=0.2, max_count=20)
     np.testing.assert_array_equal(ia, st.objects_a[:9])  # the 0.15-saliency object is cut, order by saliency
     np.testing.assert_array_equal(ib, st.objects_b[:9])
     ia, ib, info = select_matches(st.fa, st.fb, st.sa, st.sb, threshold=0.2, max_count=7)
-    assert len(ia) == 7 and set(zip(ia.tolist(), ib.tolist())) <= set(zip(st.objects_a.tolist(), st.objects_b.tolist()))
+    assert len(ia) == 7 and set(zip(ia.tolist(), ib.tolist(), strict=False)) <= set(
+        zip(st.objects_a.tolist(), st.objects_b.tolist(), strict=False)
+    )
     ia2, ib2, _ = select_matches(st.fa, st.fb, st.sa, st.sb, threshold=0.2, max_count=7)
     np.testing.assert_array_equal(ia, ia2)  # deterministic
 
 
 def _episode(color, depth=None, T=None, path="ep.mcap"):
     depth = np.full(color.shape[:2], 0.8, np.float32) if depth is None else depth
-    cam = CameraFrame(stamp=1.0, color=color, depth=depth, K=K, distortion=None, T_base_camera=np.eye(4) if T is None else T)
+    cam = CameraFrame(
+        stamp=1.0, color=color, depth=depth, K=K, distortion=None, T_base_camera=np.eye(4) if T is None else T
+    )
     return Episode(path=Path(path), role="scene", task="food", cameras=[cam])
 
 
@@ -187,7 +218,11 @@ def test_stub_lifting_exact():
     uv_a, uv_b = st.uv_a[st.objects_a[:9]], st.uv_b[st.objects_b[:9]]
     za = 0.8 + 0.001 * uv_a[:, 0] + 0.0005 * uv_a[:, 1]
     exp_a = np.column_stack([(uv_a[:, 0] - 159.5) / 500 * za, (uv_a[:, 1] - 119.5) / 500 * za, za])
-    exp_b = np.column_stack([(uv_b[:, 0] - 159.5) / 500 * 1.2, (uv_b[:, 1] - 119.5) / 500 * 1.2, np.full(9, 1.2)]) + [0.1, -0.2, 0.3]
+    exp_b = np.column_stack([(uv_b[:, 0] - 159.5) / 500 * 1.2, (uv_b[:, 1] - 119.5) / 500 * 1.2, np.full(9, 1.2)]) + [
+        0.1,
+        -0.2,
+        0.3,
+    ]
     np.testing.assert_allclose(a.points, exp_a, atol=1e-6)
     np.testing.assert_allclose(b.points, exp_b, atol=1e-6)
     np.testing.assert_allclose(a.extra["uv"], uv_a)
@@ -209,12 +244,16 @@ def test_bad_inputs():
     img[5:, 5:] = 200
     other = 200 - img
     with pytest.raises(ValueError, match=r"^b\.mcap: /camera/depth\[0\]: depth image has no valid reading"):
-        extract_dino(_episode(img, path="a.mcap"), _episode(other, np.zeros((240, 320), np.float32), path="b.mcap"),
-                     DinoConfig(model=st))
+        extract_dino(
+            _episode(img, path="a.mcap"),
+            _episode(other, np.zeros((240, 320), np.float32), path="b.mcap"),
+            DinoConfig(model=st),
+        )
     m = small_vit()
     with pytest.raises(ValueError, match=r"^black\.mcap: /camera/color\[0\]: colour image is blank"):
-        extract_dino(_episode(np.zeros((240, 320, 3), np.uint8), path="black.mcap"), _episode(texture()),
-                     DinoConfig(model=m))
+        extract_dino(
+            _episode(np.zeros((240, 320, 3), np.uint8), path="black.mcap"), _episode(texture()), DinoConfig(model=m)
+        )
     ep = _episode(img, path="nodepth.mcap")
     ep.cameras[0].depth = None
     with pytest.raises(ValueError, match=r"^nodepth\.mcap: /camera/depth\[0\]: camera frame has no depth"):
@@ -231,8 +270,9 @@ def _relative(a, b):
 
 def test_portable_random_numbers_are_pinned():
     # the stored reference outputs were made from these weights and inputs: a change here is a change there
-    np.testing.assert_array_equal(_hash_uniform("pos_embed", 3, 0), [0.750507256492775, -0.809141634420476,
-                                                                     -0.7125445796262708])
+    np.testing.assert_array_equal(
+        _hash_uniform("pos_embed", 3, 0), [0.750507256492775, -0.809141634420476, -0.7125445796262708]
+    )
     np.testing.assert_array_equal(_hash_uniform("x", 2, 7), [-0.19594218873213487, 0.2998549593878377])
 
 
@@ -245,16 +285,23 @@ def test_outputs_match_the_official_dinov2_at_non_native_sizes(tmp_path, name):
     ref = np.load(REFERENCE, allow_pickle=False)
     cfg = json.loads(str(ref["config"]))
     common, kw = cfg["common"], cfg["models"][name]
-    arch = dict(patch_size=common["patch_size"], embed_dim=common["embed_dim"], depth=common["depth"],
-                num_heads=common["num_heads"], num_register_tokens=kw["num_register_tokens"],
-                pos_grid=common["img_size"] // common["patch_size"],
-                ffn_layer="swiglu" if kw["ffn_layer"] == "swiglufused" else "mlp")
+    arch = dict(
+        patch_size=common["patch_size"],
+        embed_dim=common["embed_dim"],
+        depth=common["depth"],
+        num_heads=common["num_heads"],
+        num_register_tokens=kw["num_register_tokens"],
+        pos_grid=common["img_size"] // common["patch_size"],
+        ffn_layer="swiglu" if kw["ffn_layer"] == "swiglufused" else "mlp",
+    )
     path = tmp_path / f"{name}.pth"
     torch.save(portable_random_weights(DinoViT(**arch).state_dict(), cfg["seed"]), path)
     model = load_dino(path)
     assert dino_architecture(torch.load(path, weights_only=True))["variant"] is None and model.variant is None
-    assert (model.interpolate_offset, model.interpolate_antialias) == (kw["interpolate_offset"],
-                                                                       kw["interpolate_antialias"])
+    assert (model.interpolate_offset, model.interpolate_antialias) == (
+        kw["interpolate_offset"],
+        kw["interpolate_antialias"],
+    )
     sizes = [tuple(s) for s in cfg["sizes"]]
     assert all(s != (common["img_size"],) * 2 for s in sizes)
 
@@ -266,8 +313,11 @@ def test_outputs_match_the_official_dinov2_at_non_native_sizes(tmp_path, name):
                 key, sal, hw = model.forward_features(x, facet="key")
                 normed, _, _ = model.forward_features(x, facet="normed_token")
             assert hw == (h // 14, w // 14)
-            out += [_relative(key, ref[f"{name}/{h}x{w}/key"]), _relative(sal, ref[f"{name}/{h}x{w}/saliency"]),
-                    _relative(normed, ref[f"{name}/{h}x{w}/normed_token"])]
+            out += [
+                _relative(key, ref[f"{name}/{h}x{w}/key"]),
+                _relative(sal, ref[f"{name}/{h}x{w}/saliency"]),
+                _relative(normed, ref[f"{name}/{h}x{w}/normed_token"]),
+            ]
         return np.array(out)
 
     assert differences().max() < 1e-5
@@ -279,9 +329,12 @@ def test_outputs_match_the_official_dinov2_at_non_native_sizes(tmp_path, name):
         assert d[0::3].min() > 1e-3, (offset, antialias, d)  # the key facet at both sizes
 
 
-HUB_SHAPES = {"vits14": {}, "vitb14": {"embed_dim": 768, "num_heads": 12},
-              "vitl14": {"embed_dim": 1024, "depth": 24, "num_heads": 16},
-              "vitg14": {"embed_dim": 1536, "depth": 40, "num_heads": 24, "ffn_layer": "swiglu"}}
+HUB_SHAPES = {
+    "vits14": {},
+    "vitb14": {"embed_dim": 768, "num_heads": 12},
+    "vitl14": {"embed_dim": 1024, "depth": 24, "num_heads": 16},
+    "vitg14": {"embed_dim": 1536, "depth": 40, "num_heads": 24, "ffn_layer": "swiglu"},
+}
 
 
 @pytest.mark.parametrize("registers", [0, 4])
@@ -296,8 +349,9 @@ def test_hub_variant_recognised_from_the_shapes(variant, registers):
     assert arch["num_heads"] == HUB_SHAPES[variant].get("num_heads", 6)
     if variant == "vitg14":  # the official SwiGLUFFNFused: 2/3 of 4 x 1536, to a multiple of 8
         assert tuple(sd["blocks.39.mlp.w12.weight"].shape) == (8192, 1536) and arch["hidden_features"] == 4096
-    assert m.interpolation() == ({"offset": 0.0, "antialias": True, "grid": 37} if registers else
-                                 {"offset": 0.1, "antialias": False, "grid": 37})
+    assert m.interpolation() == (
+        {"offset": 0.0, "antialias": True, "grid": 37} if registers else {"offset": 0.1, "antialias": False, "grid": 37}
+    )
     assert m.describe().startswith(name + ";")
     with torch.device("meta"):
         assert DinoViT(**{**HUB_SHAPES[variant], "depth": 2}).variant is None
@@ -320,8 +374,11 @@ def test_interpolation_override_and_facets(tmp_path):
     assert not torch.allclose(mid_tok, tok)
     f, s, uv = ViTFeatures(m, facet="normed_token")(texture())
     assert f.shape == (320, 64)
-    a, b = extract_dino(_episode(texture(seed=4)), _episode(np.roll(texture(seed=4), 28, axis=1)),
-                        DinoConfig(model=m, facet="normed_token"))
+    a, b = extract_dino(
+        _episode(texture(seed=4)),
+        _episode(np.roll(texture(seed=4), 28, axis=1)),
+        DinoConfig(model=m, facet="normed_token"),
+    )
     assert a.extra["model"] == m.describe() and a.extra["facet"] == "normed_token" and len(a.ids) >= 1
     with pytest.raises(ValueError, match="facet must be one of key, query, value, token, normed_token"):
         ViTFeatures(m, facet="x_norm")

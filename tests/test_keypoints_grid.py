@@ -121,15 +121,24 @@ def test_episode_adapter_errors_and_pairing(rng):
     with pytest.raises(ValueError, match=r"^few\.mcap: /scene/points: 50 point\(s\), fewer than the 400 grid nodes"):
         extract(_episode(cloud(rng, n=50), "few.mcap"), "grid")
     K = np.array([[300.0, 0, 79.5], [0, 300, 59.5], [0, 0, 1]])
-    cam = CameraFrame(stamp=0.0, color=None, depth=np.zeros((120, 160), np.float32), K=K, distortion=None, T_base_camera=np.eye(4))
+    cam = CameraFrame(
+        stamp=0.0, color=None, depth=np.zeros((120, 160), np.float32), K=K, distortion=None, T_base_camera=np.eye(4)
+    )
     with pytest.raises(ValueError, match=r"^zero\.mcap: /camera/depth\[0\]: depth image has no valid reading"):
         extract(Episode(path=Path("zero.mcap"), task="cleaning", cameras=[cam]), "grid")
 
 
 def test_depth_fallback_when_no_cloud():
     K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
-    cam = CameraFrame(stamp=0.0, color=None, depth=np.full((120, 160), 0.5, np.float32), K=K, distortion=None,
-                      T_base_camera=np.diag([1.0, -1.0, -1.0, 1.0]) @ np.eye(4) + np.array([[0, 0, 0, 0.4], [0, 0, 0, 0], [0, 0, 0, 0.6], [0, 0, 0, 0]]))
+    cam = CameraFrame(
+        stamp=0.0,
+        color=None,
+        depth=np.full((120, 160), 0.5, np.float32),
+        K=K,
+        distortion=None,
+        T_base_camera=np.diag([1.0, -1.0, -1.0, 1.0]) @ np.eye(4)
+        + np.array([[0, 0, 0, 0.4], [0, 0, 0, 0], [0, 0, 0, 0.6], [0, 0, 0, 0]]),
+    )
     kp = extract(Episode(path=Path("d.mcap"), task="cleaning", cameras=[cam]), "grid", GridConfig(n=8))
     np.testing.assert_allclose(kp.points[:, 2], 0.1, atol=1e-6)  # camera at z = 0.6 looking down 0.5 m
     assert kp.extra["topic"] == "/camera/depth"
@@ -154,7 +163,9 @@ def test_reference_pointclouds_grid_to_20x20(reference_dir):
         assert (np.percentile(d, 95) < 0.04) if f.name.startswith("dustbin") else (d.max() < 0.03), f.name
 
 
-@pytest.mark.skipif(not (REPO / "data" / "cleaning" / "scene_0.mcap").is_file(), reason="sample dataset data/ not generated")
+@pytest.mark.skipif(
+    not (REPO / "data" / "cleaning" / "scene_0.mcap").is_file(), reason="sample dataset data/ not generated"
+)
 def test_sample_cleaning_scenes_within_3mm():
     from ptcore.episodes import read_episode
     from ptcore.sim.scenes import surface_height

@@ -36,7 +36,9 @@ def test_the_orchestrator_entry_point_is_declared():
     assert eps == {"prefect": "flows.orchestrator:ORCHESTRATOR"}
     from flows.orchestrator import ORCHESTRATOR
 
-    assert all(callable(getattr(ORCHESTRATOR, m)) for m in ("setup", "generalize", "batch", "serve", "build_deployment"))
+    assert all(
+        callable(getattr(ORCHESTRATOR, m)) for m in ("setup", "generalize", "batch", "serve", "build_deployment")
+    )
 
 
 def test_no_module_outside_ptcore_tasks_and_sim_names_a_builtin_task():

@@ -46,9 +46,16 @@ def test_fuse_weights_by_transported_std_and_reports_disagreement():
     b = a + [0, 0.02, 0] * np.sin(np.pi * t)[:, None]  # differs in the middle, agrees at the ends
     c = a + [0, 0.5, 0]  # far off, but very uncertain
     std = lambda s: np.full((50, 3), s)
-    sets = [{"positions": x, "position_std": std(s), "velocities": np.gradient(x, axis=0) * 49 / 5, "stamps": 5 * t,
-             "velocity_var": std(s) ** 2}
-            for x, s in ((a, 1e-3), (b, 1e-3), (c, 10.0))]
+    sets = [
+        {
+            "positions": x,
+            "position_std": std(s),
+            "velocities": np.gradient(x, axis=0) * 49 / 5,
+            "stamps": 5 * t,
+            "velocity_var": std(s) ** 2,
+        }
+        for x, s in ((a, 1e-3), (b, 1e-3), (c, 10.0))
+    ]
     f = fuse(sets)
     assert f.weights[2].max() < 1e-3 and f.weights[0].mean() == pytest.approx(0.5, abs=0.01)
     np.testing.assert_allclose(f.positions[[0, -1]], a[[0, -1]], atol=1e-3)  # the third set counts for ~nothing
@@ -160,8 +167,28 @@ def test_bench_library_command(tmp_path):
     from ptcore.cli import main
 
     out = tmp_path / "library.json"
-    assert main(["bench", "library", "--size", "6", "--top-k", "2", "3", "--repeat", "1", "--workers", "2",
-                 "--dense", "25", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "library",
+                "--size",
+                "6",
+                "--top-k",
+                "2",
+                "3",
+                "--repeat",
+                "1",
+                "--workers",
+                "2",
+                "--dense",
+                "25",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = json.loads(out.read_text())
     assert data["size"] == 6 and data["top_k"] == 2 and len(data["ranking"]["candidates"]) == 6
     assert [r["top_k"] for r in data["runs"]] == [2, 3] and data["workers"] == 2
@@ -189,16 +216,39 @@ def test_generalize_library_select_best_replays(prefect_server, reshelving_libra
     from ptcore.cli import main
 
     out, js = tmp_path / "out.mcap", tmp_path / "metrics.json"
-    args = ["generalize", str(reshelving_library), f"data/reshelving/{scene}.mcap", "-o", str(out), "--select", "best",
-            "--replay", "--keypoints", "given", "--cache", str(tmp_path / "cache"), "--json", str(js)]
+    args = [
+        "generalize",
+        str(reshelving_library),
+        f"data/reshelving/{scene}.mcap",
+        "-o",
+        str(out),
+        "--select",
+        "best",
+        "--replay",
+        "--keypoints",
+        "given",
+        "--cache",
+        str(tmp_path / "cache"),
+        "--json",
+        str(js),
+    ]
     assert main(args) == 0
     m = json.loads(js.read_text())
     assert m["replay_success"] is True and out.is_file()
     ranking = m["library"]
     assert len(ranking["candidates"]) == 3 and [c["rank"] for c in ranking["candidates"]] == [1, 2, 3]
     for c in ranking["candidates"]:
-        assert {"rank", "name", "score", "keypoint_rmse", "position_std", "displacement_std", "det_positive_fraction",
-                "affine_rmse", "reason"} <= set(c)
+        assert {
+            "rank",
+            "name",
+            "score",
+            "keypoint_rmse",
+            "position_std",
+            "displacement_std",
+            "det_positive_fraction",
+            "affine_rmse",
+            "reason",
+        } <= set(c)
         assert c["fitted"] and c["score"] > 0 and c["det_positive_fraction"] == 1.0
     scores = [c["score"] for c in ranking["candidates"]]
     assert scores == sorted(scores)
@@ -217,8 +267,30 @@ def test_generalize_library_fuse_replays(reshelving_library, tmp_path):
 
     out, js = tmp_path / "out.mcap", tmp_path / "metrics.json"
     demos = sorted(reshelving_library.glob("*.mcap"))
-    assert main(["generalize", *map(str, demos[:2]), "data/reshelving/scene_2.mcap", "-o", str(out), "--select", "fuse",
-                 "--fuse-k", "2", "--replay", "--keypoints", "given", "--cache", "none", "--json", str(js), "--no-prefect"]) == 0
+    assert (
+        main(
+            [
+                "generalize",
+                *map(str, demos[:2]),
+                "data/reshelving/scene_2.mcap",
+                "-o",
+                str(out),
+                "--select",
+                "fuse",
+                "--fuse-k",
+                "2",
+                "--replay",
+                "--keypoints",
+                "given",
+                "--cache",
+                "none",
+                "--json",
+                str(js),
+                "--no-prefect",
+            ]
+        )
+        == 0
+    )
     m = json.loads(js.read_text())
     assert m["replay_success"] is True and m["select"] == "fuse"
     assert m["fusion"]["k"] == 2 and set(m["fusion"]["sources"]) == set(map(str, demos[:2]))
@@ -226,13 +298,37 @@ def test_generalize_library_fuse_replays(reshelving_library, tmp_path):
     assert 0 < m["fusion"]["disagreement_mean"] < 0.05
     assert m["replay_position_error"] < 0.015
     with pytest.raises(SystemExit) as exc:  # argparse: one line, exit status 2
-        main(["generalize", str(reshelving_library), "data/reshelving/scene_2.mcap", "-o", str(tmp_path / "x.mcap"),
-              "--select", "nope"])
+        main(
+            [
+                "generalize",
+                str(reshelving_library),
+                "data/reshelving/scene_2.mcap",
+                "-o",
+                str(tmp_path / "x.mcap"),
+                "--select",
+                "nope",
+            ]
+        )
     assert exc.value.code == 2
     assert not (tmp_path / "x.mcap").exists()
     # a scene of another task: one line before any fit, nothing written
-    assert main(["generalize", str(reshelving_library), "data/dressing/scene_0.mcap", "-o", str(tmp_path / "x.mcap"),
-                 "--keypoints", "given", "--cache", "none", "--no-prefect"]) == 1
+    assert (
+        main(
+            [
+                "generalize",
+                str(reshelving_library),
+                "data/dressing/scene_0.mcap",
+                "-o",
+                str(tmp_path / "x.mcap"),
+                "--keypoints",
+                "given",
+                "--cache",
+                "none",
+                "--no-prefect",
+            ]
+        )
+        == 1
+    )
     assert not (tmp_path / "x.mcap").exists()
 
 
@@ -243,8 +339,24 @@ def test_batch_select_best_runs_one_pair_per_scene_from_the_ranking_cache(prefec
 
     out, cache = tmp_path / "out", tmp_path / "cache"
     scenes = ["data/reshelving/scene_1.mcap", "data/reshelving/scene_3.mcap"]
-    args = ["batch", str(reshelving_library), "--scenes", *scenes, "-o", str(out), "--select", "best", "--replay",
-            "--keypoints", "given", "--cache", str(cache), "--no-rerun", "--workers", "1"]
+    args = [
+        "batch",
+        str(reshelving_library),
+        "--scenes",
+        *scenes,
+        "-o",
+        str(out),
+        "--select",
+        "best",
+        "--replay",
+        "--keypoints",
+        "given",
+        "--cache",
+        str(cache),
+        "--no-rerun",
+        "--workers",
+        "1",
+    ]
     assert main(args) == 0
     rankings = json.loads((out / "library.json").read_text())["rankings"]
     assert set(rankings) == set(scenes)
@@ -278,9 +390,15 @@ def test_generalize_library_hooks_see_the_ranking_in_the_metrics(reshelving_libr
 
     for select in ("best", "fuse"):
         seen = Seen()
-        res = generalize_library(sorted(reshelving_library.glob("*.mcap")), "data/reshelving/scene_2.mcap",
-                                 tmp_path / f"{select}.mcap", {"keypoints": "given"}, select=select, fuse_k=2,
-                                 hooks=seen)
+        res = generalize_library(
+            sorted(reshelving_library.glob("*.mcap")),
+            "data/reshelving/scene_2.mcap",
+            tmp_path / f"{select}.mcap",
+            {"keypoints": "given"},
+            select=select,
+            fuse_k=2,
+            hooks=seen,
+        )
         assert seen.stages[-1] == "metrics" and {"ingest", "keypoints", "fit", "transport"} <= set(seen.stages)
         lines = seen.metrics["library_ranking"].splitlines()
         assert len(lines) == 3 and lines[0].startswith(f"1. {res.ranking.candidates[0].name}: score")
@@ -288,7 +406,8 @@ def test_generalize_library_hooks_see_the_ranking_in_the_metrics(reshelving_libr
         assert (tmp_path / f"{select}.mcap").is_file()
         assert (res.fusion is not None) == (select == "fuse")
         assert res.pair.map is not None and res.pair.map.keypoint_rmse == pytest.approx(
-            res.ranking.candidates[0].keypoint_rmse, rel=1e-6)
+            res.ranking.candidates[0].keypoint_rmse, rel=1e-6
+        )
 
 
 def _library_sources(k=6, seed=0):
@@ -312,12 +431,14 @@ def test_rank_sources_fits_concurrently_with_the_same_ranking():
         thr = rank_sources(sources, target, top_k=4, executor=threads)
     for other in (procs, thr):
         assert other.order == seq.order
-        np.testing.assert_allclose([c.score for c in other.candidates[:4]], [c.score for c in seq.candidates[:4]],
-                                   rtol=1e-9)
+        np.testing.assert_allclose(
+            [c.score for c in other.candidates[:4]], [c.score for c in seq.candidates[:4]], rtol=1e-9
+        )
         assert sorted(other.transports) == sorted(seq.transports)  # the maps come back from the workers
         i = seq.best
-        np.testing.assert_allclose(other.transports[i][0].predict(target), seq.transports[i][0].predict(target),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            other.transports[i][0].predict(target), seq.transports[i][0].predict(target), atol=1e-12
+        )
     with pytest.raises(ValueError, match="executor"):
         rank_sources(sources, target, executor=object())
     with fit_pool(1) as pool, pytest.raises(ValueError, match="fit: cannot be sent"):
@@ -341,8 +462,9 @@ def test_generalize_library_ranking_fits_run_in_worker_processes(reshelving_libr
     with fit_pool(2) as pool:
         conc = generalize_library(demos, "data/reshelving/scene_2.mcap", None, cfg, cache, top_k=3, executor=pool)
     assert conc.ranking.order == seq.ranking.order
-    np.testing.assert_allclose([c.score for c in conc.ranking.candidates], [c.score for c in seq.ranking.candidates],
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        [c.score for c in conc.ranking.candidates], [c.score for c in seq.ranking.candidates], rtol=1e-9
+    )
     pids = [e["pid"] for e in cache.events("fit")]
     assert len(pids) == 3 and os.getpid() not in pids  # every ranking fit in a worker, none here
     assert conc.metrics["cache_hit"] is True  # the chosen pair's own fit reads the worker's map
@@ -359,8 +481,26 @@ def test_library_flow_fits_are_concurrent_task_runs_in_the_worker_pool(prefect_s
     from ptcore.pipeline import MapCache
 
     cache, js = tmp_path / "cache", tmp_path / "m.json"
-    assert main(["generalize", str(reshelving_library), "data/reshelving/scene_4.mcap", "-o", str(tmp_path / "o.mcap"),
-                 "--keypoints", "given", "--cache", str(cache), "--workers", "2", "--json", str(js)]) == 0
+    assert (
+        main(
+            [
+                "generalize",
+                str(reshelving_library),
+                "data/reshelving/scene_4.mcap",
+                "-o",
+                str(tmp_path / "o.mcap"),
+                "--keypoints",
+                "given",
+                "--cache",
+                str(cache),
+                "--workers",
+                "2",
+                "--json",
+                str(js),
+            ]
+        )
+        == 0
+    )
     m = json.loads(js.read_text())
     assert [c["fitted"] for c in m["library"]["candidates"]] == [True, True, True] and m["cache_hit"] is True
     pids = {e["pid"] for e in MapCache(cache).events("fit")}
@@ -368,8 +508,12 @@ def test_library_flow_fits_are_concurrent_task_runs_in_the_worker_pool(prefect_s
     deadline = time.monotonic() + 30  # task runs reach the server as events, a moment after the flow returns
     with get_client(sync_client=True) as client:
         while True:
-            runs = client.read_task_runs(task_run_filter=TaskRunFilter(name=TaskRunFilterName(any_=["fit library/scene_4"])))
-            if (len(runs) >= 4 and all(r.state.is_completed() and r.end_time for r in runs)) or time.monotonic() > deadline:
+            runs = client.read_task_runs(
+                task_run_filter=TaskRunFilter(name=TaskRunFilterName(any_=["fit library/scene_4"]))
+            )
+            if (
+                len(runs) >= 4 and all(r.state.is_completed() and r.end_time for r in runs)
+            ) or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
     assert len(runs) == 4 and all(r.state.is_completed() for r in runs)  # 3 for the ranking, the chosen pair's
@@ -388,10 +532,12 @@ def test_fused_replay_is_cached_and_the_output_is_the_fused_episode(reshelving_l
     demos = sorted(reshelving_library.glob("*.mcap"))
     cache = MapCache(tmp_path / "cache")
     cfg = {"keypoints": "given", "replay": True}
-    first = generalize_library(demos, "data/reshelving/scene_2.mcap", tmp_path / "a.mcap", cfg, cache, select="fuse",
-                               fuse_k=3)
-    again = generalize_library(demos, "data/reshelving/scene_2.mcap", tmp_path / "b.mcap", cfg, cache, select="fuse",
-                               fuse_k=3)
+    first = generalize_library(
+        demos, "data/reshelving/scene_2.mcap", tmp_path / "a.mcap", cfg, cache, select="fuse", fuse_k=3
+    )
+    again = generalize_library(
+        demos, "data/reshelving/scene_2.mcap", tmp_path / "b.mcap", cfg, cache, select="fuse", fuse_k=3
+    )
     m1, m2 = first.metrics, again.metrics
     assert m1["replay_success"] is True and m1["replay_cache_hit"] is False and m2["replay_cache_hit"] is True
     assert again.fusion.policy is None  # a cached replay fits no fused policy
@@ -407,13 +553,23 @@ def test_fused_replay_is_cached_and_the_output_is_the_fused_episode(reshelving_l
     assert ep.metadata["fusion"]["sources"] == m1["fusion"]["sources"] and len(m1["fusion"]["map_keys"]) == 3
     np.testing.assert_allclose(ep.positions, first.fusion.positions, atol=1e-9)
     np.testing.assert_allclose(ep.position_std, first.fusion.position_std, atol=1e-9)
-    assert np.abs(ep.positions - first.pair.transported.positions[np.linspace(
-        0, len(first.pair.transported.positions) - 1, len(ep.positions)).astype(int)]).max() > 1e-3
+    assert (
+        np.abs(
+            ep.positions
+            - first.pair.transported.positions[
+                np.linspace(0, len(first.pair.transported.positions) - 1, len(ep.positions)).astype(int)
+            ]
+        ).max()
+        > 1e-3
+    )
     np.testing.assert_allclose(np.linalg.norm(ep.orientations, axis=1), 1.0, atol=1e-9)
     assert ep.velocity_var.shape == ep.positions.shape and np.all(ep.velocity_var > 0)
     # and it is a demonstration a user can replay as it is (the fused mean labels refitted)
-    res = replay(GPPolicy(**tasks.policy_options("reshelving")).fit_episode(ep), "reshelving",
-                 scene_params=ep.metadata["scene_params"])
+    res = replay(
+        GPPolicy(**tasks.policy_options("reshelving")).fit_episode(ep),
+        "reshelving",
+        scene_params=ep.metadata["scene_params"],
+    )
     assert res.success and res.metrics["position_error"] < 0.015
 
 
@@ -440,8 +596,16 @@ def test_rerun_view_shows_the_ranking_the_candidates_paths_and_the_fusion(reshel
     path = tmp_path / "lib.rrd"
     hooks = RerunHooks(RerunSink.from_args(path=path))
     try:
-        res = generalize_library(sorted(reshelving_library.glob("*.mcap")), "data/reshelving/scene_2.mcap", None,
-                                 {"keypoints": "given", "replay": False}, None, select=select, fuse_k=3, hooks=hooks)
+        res = generalize_library(
+            sorted(reshelving_library.glob("*.mcap")),
+            "data/reshelving/scene_2.mcap",
+            None,
+            {"keypoints": "given", "replay": False},
+            None,
+            select=select,
+            fuse_k=3,
+            hooks=hooks,
+        )
     finally:
         hooks.close()
     got = _rrd_entities(path)
@@ -452,8 +616,11 @@ def test_rerun_view_shows_the_ranking_the_candidates_paths_and_the_fusion(reshel
     np.testing.assert_allclose(bars["BarChart:values"][-1][0]["buffer"], [c.score for c in cands], rtol=1e-6)
     np.testing.assert_allclose(bars["BarChart:abscissa"][-1][0]["buffer"], np.array([1.0, 2.0, 3.0]) - 0.32, atol=1e-6)
     for part in ("keypoint_rmse", "position_std", "displacement_std", "affine_rmse"):
-        np.testing.assert_allclose(got[f"{P}/library/scores/{part}"]["BarChart:values"][-1][0]["buffer"],
-                                   [getattr(c, part) for c in cands], rtol=1e-6)
+        np.testing.assert_allclose(
+            got[f"{P}/library/scores/{part}"]["BarChart:values"][-1][0]["buffer"],
+            [getattr(c, part) for c in cands],
+            rtol=1e-6,
+        )
     table = got[f"{P}/library/table"]["TextDocument:text"][-1][0]
     assert all(c.name in table and c.reason in table for c in cands)
     # every candidate's transported path in the 3-D view, the selected one thickest
@@ -516,8 +683,9 @@ def test_leave_one_out_errors_put_the_typical_ending_first():
     assert ranked.candidates[0].reason.startswith("library error 0.07")
     assert all(c.library_error is None for c in plain.candidates)
     # errors within the tolerance fall back to the map's score
-    tied = rank_sources(sources, target, top_k=0, map_options={"lengthscale": 1.0}, source_error=err,
-                        source_error_tolerance=1.0)
+    tied = rank_sources(
+        sources, target, top_k=0, map_options={"lengthscale": 1.0}, source_error=err, source_error_tolerance=1.0
+    )
     assert tied.order == plain.order
     with pytest.raises(ValueError, match="source_error"):
         rank_sources(sources, target, source_error=[1.0, 2.0])

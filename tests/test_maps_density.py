@@ -99,7 +99,9 @@ def test_auto_saves_and_loads_bit_identically(tmp_path, rng):
 def test_exact_gp_states_and_keeps_its_memory_bound(rng):
     assert fit_memory_bytes(10_000, 3) == 8 * 10_000**2 * 11
     S = rng.uniform(0, 1, (400, 3))
-    with pytest.raises(ValueError, match=r"inputs: an exact GP on 400 keypoints needs about 0.01 GiB \(max_memory_gb=0.01\)"):
+    with pytest.raises(
+        ValueError, match=r"inputs: an exact GP on 400 keypoints needs about 0.01 GiB \(max_memory_gb=0.01\)"
+    ):
         ExactGPResidual(max_memory_gb=0.01).fit(S, 0.01 * S)
 
 
@@ -109,7 +111,7 @@ def test_queries_in_blocks_give_the_same_answer(monkeypatch, rng):
     x = rng.uniform(0, 1, (37, 3))
     whole = model.predict_with_jacobian(x)
     monkeypatch.setattr(gp_module, "_QUERY_BLOCK_BYTES", 8 * 50 * 3 * 3 * 4)  # 4 queries per block
-    for a, b in zip(whole, model.predict_with_jacobian(x)):
+    for a, b in zip(whole, model.predict_with_jacobian(x), strict=False):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from _maps_common import assert_identical_outputs, fd_jacobian, roundtrip, wave_problem
+
 from ptcore.maps.enn import EnsembleResidual
 
 
@@ -25,6 +25,7 @@ def test_enn_mean_variance_and_jacobian_variance_come_from_the_members(fitted):
     assert members.shape == (4, len(q), 2)
     # each member's Jacobian is its own derivative
     for k in range(4):
+
         def member_k(z, k=k):
             return model._members(z, with_jacobian=False)[0][k]
 

@@ -85,7 +85,9 @@ def test_check_points_are_points_where_the_constraint_must_hold_too(cases):
     assert tp.transport(case["demo"]).det_positive_fraction == 1.0
     with pytest.raises(ValueError, match="check_points: expected 2 columns"):
         PolicyTransport(method="gp").fit(case["source"], case["target"], check_points=np.zeros((4, 3)))
-    PolicyTransport(method="lwt").fit(case["source"], case["target"], check_points=case["demo"])  # no constraint: ignored
+    PolicyTransport(method="lwt").fit(
+        case["source"], case["target"], check_points=case["demo"]
+    )  # no constraint: ignored
 
 
 @pytest.mark.parametrize("method", ["gp", "svgp"])
@@ -104,15 +106,17 @@ def test_a_warm_refit_keeps_the_constraint_and_carries_the_check_points(cases, m
     assert steps is not tp.residual_.steps_ and new.residual_.constrained_
     np.testing.assert_allclose(steps.extra_points_, new.affine_(case["demo"]), atol=1e-9)
     # to round-off through the steps' solves (the SVGP's ELBO-optimum response: 2e-6 of a 30-unit scene)
-    np.testing.assert_allclose(new.predict(case["demo"]), tp.predict(case["demo"]) @ R.T + t, rtol=0,
-                               atol=1e-7 if method == "gp" else 1e-5)
+    np.testing.assert_allclose(
+        new.predict(case["demo"]), tp.predict(case["demo"]) @ R.T + t, rtol=0, atol=1e-7 if method == "gp" else 1e-5
+    )
     out = new.transport(case["demo"], velocities=np.gradient(case["demo"], axis=0))
     assert out.det_positive_fraction == 1.0 and out.jacobian_det.min() > 0
     wobbled = new.copy().refit(case["target"] + np.random.default_rng(0).normal(0.0, 0.3, case["target"].shape))
     assert wobbled.transport(case["demo"]).jacobian_det.min() > 0  # each step's det >= min_det, the product > 0
     back = PolicyTransport.load(tp.save(tmp_path / "m"))
-    np.testing.assert_allclose(back.refit(case["target"] @ R.T + t).predict(case["demo"]), new.predict(case["demo"]),
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        back.refit(case["target"] @ R.T + t).predict(case["demo"]), new.predict(case["demo"]), rtol=0, atol=1e-12
+    )
 
 
 def test_largest_step_keeps_the_det_above_its_bound():
@@ -140,7 +144,9 @@ def test_exact_gp_searches_its_hyperparameters_on_a_subsample_of_many_keypoints(
     # the bound: the search on the subsample and the one factorisation on all keypoints
     assert factor_memory_bytes(10_000) / 2**30 == pytest.approx(2.235, abs=1e-3)
     assert fit_memory_bytes(10_000, 3) / 2**30 > 8
-    with pytest.raises(ValueError, match=r"inputs: an exact GP on 3000 keypoints needs about 0.33 GiB \(max_memory_gb=0.1\)"):
+    with pytest.raises(
+        ValueError, match=r"inputs: an exact GP on 3000 keypoints needs about 0.33 GiB \(max_memory_gb=0.1\)"
+    ):
         ExactGPResidual(max_memory_gb=0.1).fit(rng.uniform(size=(3000, 3)), rng.uniform(size=(3000, 3)))
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from _maps_common import assert_identical_outputs, fd_jacobian, roundtrip, wave_problem
+
 from ptcore.maps.lwt import LWTResidual
 
 

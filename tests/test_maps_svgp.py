@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from _maps_common import assert_identical_outputs, fd_jacobian, roundtrip, wave_problem
+
 from ptcore.maps.svgp import SVGPResidual
 
 
@@ -35,8 +35,11 @@ def _difference_variance(model, q, h, e):
     xp, xm = model._standardise(q + h * e), model._standardise(q - h * e)
     a = solve_triangular(model.chol_, model._k(model.inducing_, xp) - model._k(model.inducing_, xm), lower=True)
     r2 = np.sum(((xp - xm) / model.lengthscale_) ** 2, axis=1)
-    var = (-2.0 * model.outputscale_ * np.expm1(-0.5 * r2))[None] - np.sum(a * a, axis=0)[None] \
+    var = (
+        (-2.0 * model.outputscale_ * np.expm1(-0.5 * r2))[None]
+        - np.sum(a * a, axis=0)[None]
         + np.einsum("im,cij,jm->cm", a, model.q_cov_, a)
+    )
     return (var * model.y_scale_**2).T  # (M, d)
 
 
@@ -67,7 +70,7 @@ def test_svgp_jacobian_variance_is_the_derivative_process_variance(fitted):
             cov = model.posterior_cov(np.array([q[m] + h * e, q[m] - h * e]))  # (d, 2, 2)
             pair = cov[:, 0, 0] + cov[:, 1, 1] - 2 * cov[:, 0, 1]
             tol = 16 * eps * kappa * model.outputscale_ * model.y_scale_**2
-            np.testing.assert_allclose(pair, _difference_variance(model, q[m:m + 1], h, e)[0], rtol=0, atol=tol)
+            np.testing.assert_allclose(pair, _difference_variance(model, q[m : m + 1], h, e)[0], rtol=0, atol=tol)
 
 
 def test_svgp_closed_form_matches_gpytorch_predictive(fitted):
@@ -131,7 +134,9 @@ def test_svgp_on_the_cleaning_grid_is_within_2x_of_the_exact_gp(reference_dir):
     src = np.load(reference_dir / "robot" / "cleaning" / "source.npz")["source_points"]
     tgt = np.load(reference_dir / "robot" / "cleaning" / "target_0.npz")["target_points"]
     exact = PolicyTransport(method="gp").fit(src, tgt)
-    svgp = PolicyTransport(method="svgp").fit(src, tgt)  # 400 keypoints, 100 inducing (timed by `pt bench svgp-scaling`)
+    svgp = PolicyTransport(method="svgp").fit(
+        src, tgt
+    )  # 400 keypoints, 100 inducing (timed by `pt bench svgp-scaling`)
     assert svgp.residual_.inducing_.shape == (100, 3)
     assert svgp.keypoint_rmse <= 2.0 * exact.keypoint_rmse, (svgp.keypoint_rmse, exact.keypoint_rmse)
     demo = np.load(reference_dir / "robot" / "cleaning" / "source.npz")["demo_position"]

@@ -1,5 +1,4 @@
 import numpy as np
-
 from _maps_common import wave_problem
 
 

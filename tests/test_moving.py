@@ -33,8 +33,12 @@ def _run_motion(motion, task="reshelving", seconds=1.0, params=None):
 
 
 def test_motion_moves_what_it_says_and_is_deterministic():
-    motion = {"moves": [{"body": "box", "velocity": [0.05, -0.02, 0.0], "start": 0.2},
-                        {"body": "shelf", "translation": [0.03, 0.01, 0.0], "yaw_deg": 10.0, "start": 0.3, "duration": 0.4}]}
+    motion = {
+        "moves": [
+            {"body": "box", "velocity": [0.05, -0.02, 0.0], "start": 0.2},
+            {"body": "shelf", "translation": [0.03, 0.01, 0.0], "yaw_deg": 10.0, "start": 0.3, "duration": 0.4},
+        ]
+    }
     model, data, trace = _run_motion(motion, seconds=1.0)
     p = scenes.resolve_scene_params("reshelving", None)
     box = data.xpos[model.body("box").id]
@@ -88,7 +92,10 @@ def test_keypoint_camera_is_the_recipe_on_the_true_poses_plus_seeded_noise():
     truth = get_task("reshelving").simulator.ground_truth_keypoints(episode, get_task("reshelving").keypoints)
     assert kp.ids == truth.ids and len(kp) == 18
     np.testing.assert_allclose(kp.points, truth.points, atol=1e-9)
-    noisy = [KeypointCamera("reshelving", model, data, robot.prefix, noise=0.002, seed=s).observe(0.0).points for s in (3, 3, 4)]
+    noisy = [
+        KeypointCamera("reshelving", model, data, robot.prefix, noise=0.002, seed=s).observe(0.0).points
+        for s in (3, 3, 4)
+    ]
     np.testing.assert_array_equal(noisy[0], noisy[1])
     err = np.linalg.norm(noisy[0] - truth.points, axis=1)
     assert 2e-4 < np.sqrt(np.mean(err**2)) < 1e-2 and not np.allclose(noisy[0], noisy[2])
@@ -142,8 +149,20 @@ def test_pt_replay_moving_end_to_end(tmp_path, capsys):
 
     out, rrd = tmp_path / "moving.json", tmp_path / "moving.rrd"
     demo, scene = DATA / "reshelving" / "demonstration.mcap", DATA / "reshelving" / "scene_1.mcap"
-    rc = main(["replay", str(demo), str(scene), "--moving", "shelf-bump", "--json", str(out), "--rerun", str(rrd),
-               "--no-cache"])
+    rc = main(
+        [
+            "replay",
+            str(demo),
+            str(scene),
+            "--moving",
+            "shelf-bump",
+            "--json",
+            str(out),
+            "--rerun",
+            str(rrd),
+            "--no-cache",
+        ]
+    )
     row = json.loads(out.read_text())
     assert rc == 0 and row["moving"] == "shelf-bump" and row["scene_motion"] == VARIANTS["shelf-bump"].motion
     assert not row["one_shot_success"] and row["online_success"]
@@ -166,8 +185,10 @@ def test_pt_replay_moving_end_to_end(tmp_path, capsys):
     assert main(["replay", str(demo), str(scene), "--moving", "conveyor", "--no-transport"]) == 1
     assert main(["replay", str(demo), str(scene), "--moving", '{"moves": [{"body": "crate", "yaw_deg": 3}]}']) == 1
     err = capsys.readouterr().err.splitlines()
-    assert err == ["pt replay: error: --moving: compares transports; it cannot run with --no-transport",
-                   "pt replay: error: scene_motion.moves[0]: the scene has no body 'crate'"]
+    assert err == [
+        "pt replay: error: --moving: compares transports; it cannot run with --no-transport",
+        "pt replay: error: scene_motion.moves[0]: the scene has no body 'crate'",
+    ]
 
 
 def test_bench_moving_table_counts_the_rescues_and_refuses_an_existing_json(tmp_path):
@@ -175,15 +196,31 @@ def test_bench_moving_table_counts_the_rescues_and_refuses_an_existing_json(tmp_
     from ptcore.cli import main
 
     def row(scene, policy, ok):
-        return {"variant": "conveyor-5", "scene": scene, "policy": policy, "success": ok, "position_error": 0.01,
-                "yaw_error_deg": 1.0, "grasp_success": ok, "motion_box_held_t": 3.6, "map_updates": 309.0}
+        return {
+            "variant": "conveyor-5",
+            "scene": scene,
+            "policy": policy,
+            "success": ok,
+            "position_error": 0.01,
+            "yaw_error_deg": 1.0,
+            "grasp_success": ok,
+            "motion_box_held_t": 3.6,
+            "map_updates": 309.0,
+        }
 
-    rows = [row("scene_0", "one-shot", False), row("scene_0", "online", True), row("scene_1", "one-shot", False),
-            row("scene_1", "online", False), row("scene_2", "one-shot", True), row("scene_2", "online", True)]
+    rows = [
+        row("scene_0", "one-shot", False),
+        row("scene_0", "online", True),
+        row("scene_1", "one-shot", False),
+        row("scene_1", "online", False),
+        row("scene_2", "one-shot", True),
+        row("scene_2", "online", True),
+    ]
     text = format_table(rows)
     assert "| scene_1 | online | NO | 0.01 | 1 | False | 3.6 | 309 |" in text
-    assert ("one-shot: 1/3 successful; online: 2/3; online succeeds where the one-shot fails: 1/2 (not on scene_1)"
-            in text)
+    assert (
+        "one-shot: 1/3 successful; online: 2/3; online succeeds where the one-shot fails: 1/2 (not on scene_1)" in text
+    )
     out = tmp_path / "bench.json"
     out.write_text("{}")
     assert main(["bench", "moving", "--json", str(out)]) == 1 and out.read_text() == "{}"

@@ -5,12 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ptcore import OnlinePolicy, PolicyTransport
+from ptcore import OnlinePolicy, PolicyTransport, tasks
 from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.policy import GPPolicy, TransportedPolicy
 from ptcore.rotations import quat_to_matrix
-from ptcore import tasks
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
@@ -94,8 +93,11 @@ def test_push_forward_equals_the_refitted_policy_on_the_transported_labels(reshe
     # stiffness (not lowered at the labels by either policy): Frobenius norms, polar(J) is orthogonal
     assert np.all(a.stiffness_scale == 1.0) and np.all(b.stiffness_scale == 1.0)
     dk = np.linalg.norm(a.stiffness - b.stiffness, axis=(1, 2))
-    bound_k = (np.linalg.norm(f.stiffness - demo.stiffness, axis=(1, 2))
-               + np.linalg.norm(b.stiffness - out.stiffness, axis=(1, 2)) + 1e-9)
+    bound_k = (
+        np.linalg.norm(f.stiffness - demo.stiffness, axis=(1, 2))
+        + np.linalg.norm(b.stiffness - out.stiffness, axis=(1, 2))
+        + 1e-9
+    )
     assert np.all(dk <= bound_k)
     # the map's velocity variance at a label is the transported label's own (with f(y) for the label)
     rel = np.abs(a.label_var.sum(1) - out.velocity_var.sum(1)) / np.maximum(out.velocity_var.sum(1), 1e-300)
@@ -121,8 +123,19 @@ def test_push_forward_is_exact_for_a_rigid_motion(reshelving):
     P, Q = np.concatenate([s, s]), np.vstack([out.orientations, out.orientations])
     a = pol.predict(X, P, orientation=Q[::-1], gripper=0.03)
     b = ref.predict(X, P, orientation=Q[::-1], gripper=0.03)
-    for name in ("velocity", "gp_velocity", "stabilization", "attractor_delta", "phase_rate", "support",
-                 "stiffness", "damping", "stiffness_scale", "gripper", "uncertainty"):
+    for name in (
+        "velocity",
+        "gp_velocity",
+        "stabilization",
+        "attractor_delta",
+        "phase_rate",
+        "support",
+        "stiffness",
+        "damping",
+        "stiffness_scale",
+        "gripper",
+        "uncertainty",
+    ):
         va, vb = getattr(a, name), getattr(b, name)
         np.testing.assert_allclose(va, vb, rtol=0, atol=1e-9 * max(np.abs(vb).max(), 1e-3), err_msg=name)
     assert np.abs(np.abs(np.sum(a.orientation * b.orientation, axis=1)) - 1).max() < 1e-9
@@ -213,8 +226,9 @@ def test_refit_is_a_fit_with_the_hyperparameters_kept(case, request):
     np.testing.assert_array_equal(model.theta_, theta)
     # its frame is the old one carried by gamma's change (so the kernel matrix is the same)
     M = new.affine_.A_ @ np.linalg.inv(tp.affine_.A_)
-    np.testing.assert_allclose(model.frame_.center_, M @ (frame.center_ - tp.affine_.target_mean_)
-                               + new.affine_.target_mean_, atol=1e-12)
+    np.testing.assert_allclose(
+        model.frame_.center_, M @ (frame.center_ - tp.affine_.target_mean_) + new.affine_.target_mean_, atol=1e-12
+    )
     np.testing.assert_allclose(model.frame_.axes_, M @ frame.axes_, atol=1e-12)
     gS = new.affine_(S)
     u = model.frame_.training_inputs(gS)
@@ -230,7 +244,11 @@ def test_refit_is_a_fit_with_the_hyperparameters_kept(case, request):
     # back to the fitted target: the fitted map exactly; and after a round trip to round-off
     x = np.vstack([S, S.mean(0) + rng.uniform(-0.2, 0.2, (50, 3))])
     back = tp.copy().refit(T0)
-    for a, b in zip((*tp.predict(x, return_std=True), tp.jacobian(x)), (*back.predict(x, return_std=True), back.jacobian(x))):
+    for a, b in zip(
+        (*tp.predict(x, return_std=True), tp.jacobian(x)),
+        (*back.predict(x, return_std=True), back.jacobian(x)),
+        strict=False,
+    ):
         np.testing.assert_array_equal(a, b)
     trip = new.copy().refit(T0)
     assert np.abs(trip.predict(x) - tp.predict(x)).max() < 1e-12
@@ -356,7 +374,9 @@ def test_restart_mid_switch(reshelving, probe):
         for k in range(1, 45):
             bound = 0.0
             if op.transport_from_ is not None:
-                ends = [TransportedPolicy(src, m).predict(xp, s).velocity[0] for m in (op.transport_from_, op.transport_)]
+                ends = [
+                    TransportedPolicy(src, m).predict(xp, s).velocity[0] for m in (op.transport_from_, op.transport_)
+                ]
                 bound = dt / blend * np.linalg.norm(ends[1] - ends[0])
             op.observe(k * dt)
             v_tick = op.predict(xp, s).velocity[0]
@@ -394,7 +414,9 @@ def test_the_command_carries_the_velocity_of_the_moving_map(reshelving, probe):
         op.observe(2 * dt)
     a, b = on.predict(x, s), off.predict(x, s)
     # to first order in the 2.7 mm step: J varies between the two source points (measured 6.5e-4 of it)
-    np.testing.assert_allclose(a.velocity - b.velocity, (d / blend)[None], rtol=0, atol=2e-3 * np.linalg.norm(d) / blend)
+    np.testing.assert_allclose(
+        a.velocity - b.velocity, (d / blend)[None], rtol=0, atol=2e-3 * np.linalg.norm(d) / blend
+    )
     # (each push-forward's K^-1 D v, then blended: to the two maps' difference of K and D, 1e-5 here)
     ff = np.linalg.solve(a.stiffness, a.damping @ (a.velocity - b.velocity)[:, :, None])[:, :, 0]
     assert np.abs(a.attractor_delta).max() < src.attractor_limit  # not clipped here
@@ -426,7 +448,10 @@ def test_online_policy_inputs(reshelving):
     assert op.duration_ == src.duration_ and op.start_gripper_ == src.start_gripper_
     bad = tp.target_.copy()
     bad[3, 1] = np.nan
-    for arg, msg in ((bad, "^target_keypoints: keypoint 3 is NaN"), (tp.target_[:-1], r"^target_keypoints: shape \(17, 3\)")):
+    for arg, msg in (
+        (bad, "^target_keypoints: keypoint 3 is NaN"),
+        (tp.target_[:-1], r"^target_keypoints: shape \(17, 3\)"),
+    ):
         with pytest.raises(ValueError, match=msg) as exc:
             op.observe(0.1, arg)
         assert "\n" not in str(exc.value)
@@ -450,8 +475,9 @@ def test_bench_online_reports_every_field(tmp_path, capsys):
     p = argparse.ArgumentParser()
     bench.add_arguments(p)
     out = tmp_path / "online.json"
-    args = p.parse_args(["--data", str(DATA), "--tasks", "reshelving", "--updates", "4", "--queries", "5",
-                         "--json", str(out)])
+    args = p.parse_args(
+        ["--data", str(DATA), "--tasks", "reshelving", "--updates", "4", "--queries", "5", "--json", str(out)]
+    )
     assert bench.run(args) == 0
     row = json.loads(out.read_text())["rows"][0]
     assert row["n_keypoints"] == 18 and row["update"]["n"] == 4 and row["query"]["n"] == 5
@@ -536,7 +562,9 @@ def test_a_recordings_keypoint_stream_moves_the_online_map(reshelving, tmp_path)
         T[box, 0] += 0.01 * k
         keep = slice(None) if k != 3 else box  # frame 3 lacks the shelf tag
         frames.append(Keypoints(ids=list(np.array(ids)[keep]), points=T[keep], stamp=100.0 + 0.05 * k, source="given"))
-    path = write_episode(tmp_path / "moving_scene.mcap", Episode(role="scene", task="reshelving", keypoints=frames[::-1]))
+    path = write_episode(
+        tmp_path / "moving_scene.mcap", Episode(role="scene", task="reshelving", keypoints=frames[::-1])
+    )
     stream, skipped = keypoint_stream(read_episode(path).keypoints, paired.source.ids)
     assert skipped == 1 and [round(t, 6) for t, _ in stream] == [0.0, 0.05, 0.1, 0.2, 0.25]
     np.testing.assert_allclose(stream[-1][1], frames[-1].points, atol=1e-12)

@@ -54,8 +54,12 @@ def test_existing_file_is_refused_without_overwrite_and_untouched(tmp_path):
 def test_an_input_is_never_an_output(tmp_path, how, monkeypatch):
     src = tmp_path / "demo.mcap"
     src.write_bytes(b"precious")
-    target = {"same path": src, "relative path": None, "hard link": tmp_path / "link.mcap",
-              "symbolic link": tmp_path / "sym.mcap"}[how]
+    target = {
+        "same path": src,
+        "relative path": None,
+        "hard link": tmp_path / "link.mcap",
+        "symbolic link": tmp_path / "sym.mcap",
+    }[how]
     if how == "relative path":
         monkeypatch.chdir(tmp_path)
         target = type(src)("demo.mcap")
@@ -195,8 +199,8 @@ def test_a_saved_state_folder_never_replaces_a_users_folder(tmp_path):
     with atomic_directory(out, owned=("map.json", "arrays.npz")) as tmp:
         (tmp / "map.json").write_text("{}")
     with atomic_directory(out, overwrite=True, owned=("map.json", "arrays.npz")) as tmp:
-        (tmp / "map.json").write_text("{\"v\": 2}")
-    assert (out / "map.json").read_text() == "{\"v\": 2}"
+        (tmp / "map.json").write_text('{"v": 2}')
+    assert (out / "map.json").read_text() == '{"v": 2}'
     (out / "notes.txt").write_text("mine")
     with pytest.raises(OutputExistsError, match="holds other files \\(notes.txt\\)"):
         with atomic_directory(out, overwrite=True, owned=("map.json", "arrays.npz")) as tmp:

@@ -10,16 +10,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _flows_common import demo_episode, scene_episode, write_dataset
 
 import ptcore
 from ptcore import pipeline
 from ptcore.episodes import read_episode, write_episode
 
-from _flows_common import demo_episode, scene_episode, write_dataset
-
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
-needs_data = pytest.mark.skipif(not (DATA / "reshelving" / "demonstration.mcap").is_file(), reason="sample dataset data/ not generated")
+needs_data = pytest.mark.skipif(
+    not (DATA / "reshelving" / "demonstration.mcap").is_file(), reason="sample dataset data/ not generated"
+)
 
 GIVEN = {"keypoints": "given"}
 
@@ -49,7 +50,9 @@ def test_cache_key_is_a_content_hash(monkeypatch):
 
 
 def test_config_round_trip_and_errors():
-    cfg = pipeline.PipelineConfig(keypoints="apriltag", keypoint_options={"tag_size": 0.04}, method="affine", replay=True)
+    cfg = pipeline.PipelineConfig(
+        keypoints="apriltag", keypoint_options={"tag_size": 0.04}, method="affine", replay=True
+    )
     assert pipeline.PipelineConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
     with pytest.raises(ValueError, match="keypoints: 'nope'"):
         pipeline.PipelineConfig(keypoints="nope")
@@ -152,7 +155,9 @@ def test_generalize_with_a_rigid_map_transports_every_label_exactly(tmp_path):
     assert m["status"] == "ok" and m["n_labels"] == len(d) and m["n_keypoints"] == 8
     assert m["keypoint_rmse"] < 1e-9 and m["det_positive_fraction"] == 1.0
     assert m["jacobian_det_min"] == pytest.approx(1.0, abs=1e-9)
-    assert ep.metadata["transport"]["cache_key"] == res.metrics["cache_key"] + ep.metadata["transport"]["cache_key"][16:]
+    assert (
+        ep.metadata["transport"]["cache_key"] == res.metrics["cache_key"] + ep.metadata["transport"]["cache_key"][16:]
+    )
     assert ep.metadata["transport"]["scene"] == str(spath) and ep.metadata["note"] == "synthetic"
 
 
@@ -236,8 +241,9 @@ def test_reshelving_sample_transport_lands_on_the_new_box_and_slot():
 @needs_data
 def test_replay_metrics_and_contact_force_series(tmp_path):
     cache = pipeline.MapCache(tmp_path)
-    res = pipeline.generalize(DATA / "dressing" / "demonstration.mcap", DATA / "dressing" / "scene_0.mcap", None,
-                              {"replay": True}, cache)
+    res = pipeline.generalize(
+        DATA / "dressing" / "demonstration.mcap", DATA / "dressing" / "scene_0.mcap", None, {"replay": True}, cache
+    )
     m = res.metrics
     assert isinstance(m["replay_success"], bool) and m["replay_cache_hit"] is False
     assert 0.0 <= m["replay_progress"] <= 1.0
@@ -247,7 +253,9 @@ def test_replay_metrics_and_contact_force_series(tmp_path):
     assert np.all(np.diff(tr["force_t"]) > 0) and tr["force_t"][0] >= 0
     # the peak of the series is the tracker's peak contact force (same contacts, ring vs arm)
     assert np.linalg.norm(tr["forces"], axis=1).max() >= m["replay_peak_contact_force"] - 1e-6
-    again, traj = pipeline.replay_episode(res.transported, "dressing", res.scene.episode.metadata["scene_params"], cache=cache)
+    again, traj = pipeline.replay_episode(
+        res.transported, "dressing", res.scene.episode.metadata["scene_params"], cache=cache
+    )
     assert again["cache_hit"] is True and again["success"] == m["replay_success"]
     np.testing.assert_array_equal(traj["positions"], tr["positions"])
 
@@ -261,8 +269,11 @@ def test_plan_pairs_matches_tasks_and_reports_unreadable_files(tmp_path):
     (tmp_path / "alpha" / "broken.mcap").write_bytes(b"\x89MCAP0\r\nnope")
     os.utime(tmp_path / "alpha" / "broken.mcap", (time.time() - 3600,) * 2)  # truncated, not being written
     pairs, bad = pipeline.plan_pairs([tmp_path])
-    assert sorted((p[0].parent.name, p[1].name) for p in pairs) == [("alpha", "scene_0.mcap"), ("alpha", "scene_1.mcap"),
-                                                                    ("beta", "scene_0.mcap")]
+    assert sorted((p[0].parent.name, p[1].name) for p in pairs) == [
+        ("alpha", "scene_0.mcap"),
+        ("alpha", "scene_1.mcap"),
+        ("beta", "scene_0.mcap"),
+    ]
     assert [p.name for p, _ in bad] == ["broken.mcap"] and "broken.mcap" in bad[0][1]
     pairs, _ = pipeline.plan_pairs([demo_a], [str(tmp_path / "*" / "scene_*.mcap")])  # glob, other task filtered
     assert len(pairs) == 2
@@ -272,8 +283,10 @@ def test_plan_pairs_matches_tasks_and_reports_unreadable_files(tmp_path):
 
 
 def test_summary_csv_round_trip(tmp_path):
-    rows = [{"pair": "a/s0", "status": "ok", "keypoint_rmse": 1.5e-6, "cache_hit": True, "replay_success": False},
-            pipeline.failure_row("a/s1", "d.mcap", "s1.mcap", "s1.mcap: /ee/pose: missing\nrequired topic")]
+    rows = [
+        {"pair": "a/s0", "status": "ok", "keypoint_rmse": 1.5e-6, "cache_hit": True, "replay_success": False},
+        pipeline.failure_row("a/s1", "d.mcap", "s1.mcap", "s1.mcap: /ee/pose: missing\nrequired topic"),
+    ]
     path = pipeline.write_summary(rows, tmp_path / "summary.csv")
     back = pipeline.read_summary(path)
     assert [r["pair"] for r in back] == ["a/s0", "a/s1"]
@@ -287,9 +300,15 @@ def test_rerun_recording_of_a_pair(tmp_path):
     demo, scenes = write_dataset(tmp_path, 2)
     parts = []
     for k, s in enumerate(scenes):
-        row = pipeline.run_pair(demo, s, tmp_path / f"o{k}.mcap", GIVEN, tmp_path / "cache",
-                                rerun_log.RerunSink.from_args(path=tmp_path / "run.rrd", recording_id="r1"),
-                                rerun_part=tmp_path / f"part{k}.rrd")
+        row = pipeline.run_pair(
+            demo,
+            s,
+            tmp_path / f"o{k}.mcap",
+            GIVEN,
+            tmp_path / "cache",
+            rerun_log.RerunSink.from_args(path=tmp_path / "run.rrd", recording_id="r1"),
+            rerun_part=tmp_path / f"part{k}.rrd",
+        )
         assert row["status"] == "ok" and "look" in row["rerun_has"]
         parts.append(tmp_path / f"part{k}.rrd")
     out = rerun_log.merge_recordings(parts, tmp_path / "run.rrd")
@@ -323,8 +342,27 @@ def test_pt_generalize_without_prefect_and_pt_view_errors(tmp_path, capsys):
 
     demo, scenes = write_dataset(tmp_path, 1)
     out, rrd, js = tmp_path / "o.mcap", tmp_path / "g.rrd", tmp_path / "m.json"
-    assert main(["generalize", str(demo), str(scenes[0]), "-o", str(out), "--keypoints", "given", "--no-prefect",
-                 "--cache", str(tmp_path / "c"), "--rerun", str(rrd), "--json", str(js)]) == 0
+    assert (
+        main(
+            [
+                "generalize",
+                str(demo),
+                str(scenes[0]),
+                "-o",
+                str(out),
+                "--keypoints",
+                "given",
+                "--no-prefect",
+                "--cache",
+                str(tmp_path / "c"),
+                "--rerun",
+                str(rrd),
+                "--json",
+                str(js),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert f"transported episode: {out}" in text and f"pt view {rrd}" in text
     assert read_episode(out).position_std is not None and rrd.stat().st_size > 10_000
@@ -337,5 +375,21 @@ def test_pt_generalize_without_prefect_and_pt_view_errors(tmp_path, capsys):
     assert main(["generalize", str(demo), str(scenes[0]), "-o", str(out), "--keypoints", "given", "--no-prefect"]) == 1
     assert "already exists (pass --overwrite" in capsys.readouterr().err
     assert out.read_bytes() == before  # an earlier output is never replaced silently
-    assert main(["generalize", str(demo), str(scenes[0]), "-o", str(out), "--keypoints", "given", "--no-prefect",
-                 "--cache", str(tmp_path / "c"), "--overwrite"]) == 0
+    assert (
+        main(
+            [
+                "generalize",
+                str(demo),
+                str(scenes[0]),
+                "-o",
+                str(out),
+                "--keypoints",
+                "given",
+                "--no-prefect",
+                "--cache",
+                str(tmp_path / "c"),
+                "--overwrite",
+            ]
+        )
+        == 0
+    )

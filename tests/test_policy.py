@@ -40,7 +40,7 @@ def test_fit_returns_self_and_subsamples(policy):
 def test_reproduces_straight_line(policy):
     t, P, V = line_demo()
     r = policy.rollout(A, dt=0.01, duration=T)
-    assert np.abs(r.positions - P[:: 1]).max() < 2e-3  # same timing as the demonstration
+    assert np.abs(r.positions - P[::1]).max() < 2e-3  # same timing as the demonstration
     assert np.linalg.norm(r.positions[-1] - B) < 2e-3
     assert dist_to_line(r.positions).max() < 1e-6
 
@@ -62,7 +62,9 @@ def test_zero_motion_far_from_labels(policy):
     assert out.uncertainty[0] == pytest.approx(1.0)
     assert out.stiffness_scale[0] == pytest.approx(0.2)  # lowered where uncertain
     assert out.uncertainty[1] < 0.1 and out.stiffness_scale[1] == 1.0
-    np.testing.assert_allclose(out.velocity[1], policy.predict(np.array([0.45, 0.0, 0.3]), 0.5).velocity[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        out.velocity[1], policy.predict(np.array([0.45, 0.0, 0.3]), 0.5).velocity[0], rtol=1e-9, atol=1e-12
+    )
 
 
 def test_total_variance_is_epistemic_plus_label():
@@ -102,7 +104,9 @@ def test_orientation_stiffness_gripper_channels():
     np.testing.assert_allclose(np.abs(far.orientation[0]), [0, 0, 0, 1], atol=1e-9)
     assert far.gripper[0] == pytest.approx(0.04)
     # the attractor makes the steady-state impedance velocity equal the commanded one
-    np.testing.assert_allclose(out.stiffness @ out.attractor_delta[:, :, None], out.damping @ out.velocity[:, :, None], rtol=1e-9)
+    np.testing.assert_allclose(
+        out.stiffness @ out.attractor_delta[:, :, None], out.damping @ out.velocity[:, :, None], rtol=1e-9
+    )
 
 
 def test_save_load_roundtrip(tmp_path, policy):

@@ -12,8 +12,23 @@ import pytest
 from ptcore.policy import GPPolicy
 from ptcore.sim.scripted import reshelving_demo
 
-FIELDS = ("velocity", "gp_velocity", "stabilization", "attractor_delta", "phase_rate", "support", "orientation",
-          "stiffness", "damping", "stiffness_scale", "gripper", "epistemic_var", "label_var", "total_var", "uncertainty")
+FIELDS = (
+    "velocity",
+    "gp_velocity",
+    "stabilization",
+    "attractor_delta",
+    "phase_rate",
+    "support",
+    "orientation",
+    "stiffness",
+    "damping",
+    "stiffness_scale",
+    "gripper",
+    "epistemic_var",
+    "label_var",
+    "total_var",
+    "uncertainty",
+)
 
 
 def _queries(policy, n=240, seed=0):
@@ -40,9 +55,13 @@ def _assert_one_query_is_batch(policy, orientation: bool, gripper: bool, seed=0)
         if gripper:
             kw["gripper"] = G[i]
         one.append(policy.predict(X[i], S[i], **kw))
-        batch.append(policy._predict_batch(X[i][None], np.array([S[i]]),
-                                           **{k: np.atleast_1d(v)[None] if k == "orientation" else np.atleast_1d(v)
-                                              for k, v in kw.items()}))
+        batch.append(
+            policy._predict_batch(
+                X[i][None],
+                np.array([S[i]]),
+                **{k: np.atleast_1d(v)[None] if k == "orientation" else np.atleast_1d(v) for k, v in kw.items()},
+            )
+        )
     for f in FIELDS:
         a, b = [getattr(o, f) for o in one], [getattr(o, f) for o in batch]
         if b[0] is None:
@@ -69,7 +88,7 @@ def full_policy(demo):
     """Every channel (velocity, phase rate, support, orientation, stiffness, damping, gripper) and a
     transported-label variance that varies along the demonstration."""
     n = len(demo["positions"])
-    var = (1e-4 * (1.0 + np.sin(np.linspace(0.0, 6.0, n)))[:, None] * np.array([1.0, 2.0, 0.5]))
+    var = 1e-4 * (1.0 + np.sin(np.linspace(0.0, 6.0, n)))[:, None] * np.array([1.0, 2.0, 0.5])
     return GPPolicy().fit(**demo, velocity_var=var)
 
 
@@ -116,8 +135,12 @@ def test_one_query_shapes_and_argument_forms(full_policy):
     # several queries still take the batch path, and agree with one query at a time to rounding
     m = full_policy.predict(full_policy.X_[:5], full_policy.phases_[:5])
     for i in range(5):
-        np.testing.assert_allclose(full_policy.predict(full_policy.X_[i], full_policy.phases_[i]).velocity[0],
-                                   m.velocity[i], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            full_policy.predict(full_policy.X_[i], full_policy.phases_[i]).velocity[0],
+            m.velocity[i],
+            rtol=1e-9,
+            atol=1e-12,
+        )
 
 
 def test_one_query_follows_a_refit_and_pickles(demo, full_policy):
@@ -128,7 +151,9 @@ def test_one_query_follows_a_refit_and_pickles(demo, full_policy):
     assert "_one_query" not in clone.__dict__
     np.testing.assert_array_equal(clone.predict(x, s).velocity, before)
     policy.fit(demo["positions"][::-1], -demo["velocities"][::-1], stamps=demo["stamps"])
-    np.testing.assert_allclose(policy.predict(x, s).velocity, policy._predict_batch(x[None], [s]).velocity, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(
+        policy.predict(x, s).velocity, policy._predict_batch(x[None], [s]).velocity, rtol=1e-12, atol=1e-15
+    )
     assert not np.allclose(policy.predict(x, s).velocity, before)
 
 

@@ -36,8 +36,9 @@ ctypes.CDLL.__init__ = _init
 
 def _run(code: str, hidden=(), timeout: float = 240) -> subprocess.CompletedProcess:
     script = (_HIDE.format(hidden=tuple(hidden)) if hidden else "") + code
-    return subprocess.run([sys.executable, "-c", script], env=_plain_env(), cwd=REPO, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-c", script], env=_plain_env(), cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_choose_platform_order():
@@ -62,10 +63,12 @@ def test_choose_platform_order():
 def test_render_observation_without_mujoco_gl():
     """A camera frame of a sample scene renders in a subprocess without MUJOCO_GL (as the sample-data
     script and the dataset generator render), through EGL here; the image is not blank."""
-    code = ("import os, numpy as np, ptcore\n"
-            "from ptcore.sim import scenes\n"
-            "f = scenes.render_observation('reshelving')\n"
-            "print(os.environ.get('MUJOCO_GL'), f.color.shape, float(f.color.std()), float((f.depth > 0).mean()))\n")
+    code = (
+        "import os, numpy as np, ptcore\n"
+        "from ptcore.sim import scenes\n"
+        "f = scenes.render_observation('reshelving')\n"
+        "print(os.environ.get('MUJOCO_GL'), f.color.shape, float(f.color.std()), float((f.depth > 0).mean()))\n"
+    )
     res = _run(code)
     assert res.returncode == 0, res.stderr[-2000:]
     platform, *rest = res.stdout.split()
@@ -80,9 +83,23 @@ def test_replay_video_without_mujoco_gl(tmp_path):
     import cv2
 
     out = tmp_path / "out" / "r.mp4"
-    res = subprocess.run([sys.executable, "-m", "ptcore.cli", "replay", str(DATA / "demonstration.mcap"),
-                          str(DATA / "scene_0.mcap"), "--video", str(out)], env=_plain_env(), cwd=REPO,
-                         capture_output=True, text=True, timeout=400)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ptcore.cli",
+            "replay",
+            str(DATA / "demonstration.mcap"),
+            str(DATA / "scene_0.mcap"),
+            "--video",
+            str(out),
+        ],
+        env=_plain_env(),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert sorted(p.name for p in out.parent.iterdir()) == ["r.mp4"]  # no temporary file left
     cap = cv2.VideoCapture(str(out))
@@ -98,24 +115,26 @@ def test_osmesa_fallback_is_chosen_without_egl():
     really installed the frame renders; else (here OSMesa only appears to load while ptcore chooses)
     the render fails in one line naming the platform and the libraries."""
     really = any(gl._loadable(lib) for lib in gl.PLATFORMS[1][1])
-    code = ("import ctypes, os\n"
-            "_real = ctypes.CDLL.__init__\n"
-            "def _init(self, name, *a, **k):\n"
-            "    if name and str(name).startswith('libEGL'):\n"
-            "        raise OSError(f'{name}: cannot open shared object file')\n"
-            f"    if name and str(name).startswith('libOSMesa') and not {really}:\n"
-            "        return\n"
-            "    _real(self, name, *a, **k)\n"
-            "ctypes.CDLL.__init__ = _init\n"
-            "import ptcore\n"
-            "ctypes.CDLL.__init__ = _real\n"
-            "from ptcore.sim import scenes\n"
-            "print('GL', os.environ.get('MUJOCO_GL'))\n"
-            "try:\n"
-            "    f = scenes.render_observation('reshelving')\n"
-            "    print('RENDERED', float(f.color.std()))\n"
-            "except OSError as exc:\n"
-            "    print('ERROR', type(exc).__name__, exc)\n")
+    code = (
+        "import ctypes, os\n"
+        "_real = ctypes.CDLL.__init__\n"
+        "def _init(self, name, *a, **k):\n"
+        "    if name and str(name).startswith('libEGL'):\n"
+        "        raise OSError(f'{name}: cannot open shared object file')\n"
+        f"    if name and str(name).startswith('libOSMesa') and not {really}:\n"
+        "        return\n"
+        "    _real(self, name, *a, **k)\n"
+        "ctypes.CDLL.__init__ = _init\n"
+        "import ptcore\n"
+        "ctypes.CDLL.__init__ = _real\n"
+        "from ptcore.sim import scenes\n"
+        "print('GL', os.environ.get('MUJOCO_GL'))\n"
+        "try:\n"
+        "    f = scenes.render_observation('reshelving')\n"
+        "    print('RENDERED', float(f.color.std()))\n"
+        "except OSError as exc:\n"
+        "    print('ERROR', type(exc).__name__, exc)\n"
+    )
     res = _run(code)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "GL osmesa" in res.stdout
@@ -131,9 +150,11 @@ def test_osmesa_fallback_is_chosen_without_egl():
 def test_no_gl_library_is_one_line(tmp_path):
     """Neither EGL nor OSMesa: `pt replay --video` ends with one line naming both libraries, no video file."""
     out = tmp_path / "v.mp4"
-    code = ("import sys\nfrom ptcore.cli import main\n"
-            f"sys.exit(main(['replay', {str(DATA / 'demonstration.mcap')!r}, {str(DATA / 'scene_0.mcap')!r}, "
-            f"'--video', {str(out)!r}]))\n")
+    code = (
+        "import sys\nfrom ptcore.cli import main\n"
+        f"sys.exit(main(['replay', {str(DATA / 'demonstration.mcap')!r}, {str(DATA / 'scene_0.mcap')!r}, "
+        f"'--video', {str(out)!r}]))\n"
+    )
     res = _run(code, hidden=("libEGL", "libOSMesa"), timeout=400)
     assert res.returncode == 1, res.stderr[-2000:]
     err = res.stderr.strip().splitlines()

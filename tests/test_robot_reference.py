@@ -102,8 +102,14 @@ def test_paper_gp_matches_the_authors_kernel_on_a_known_fit():
     base = r.log_marginal_likelihood_
     for dl, ds in ((1.05, 1), (1 / 1.05, 1), (1, 1.2), (1, 1 / 1.2)):
         ls = min(max(r.lengthscale_[0] * dl, 0.1), 0.5)
-        other = PolicyTransport(**{**preset("paper-reshelving")["transport"], "optimize": False,
-                                   "lengthscale": ls, "signal_std": np.sqrt(r.signal_var_ * ds)}).fit(S, T)
+        other = PolicyTransport(
+            **{
+                **preset("paper-reshelving")["transport"],
+                "optimize": False,
+                "lengthscale": ls,
+                "signal_std": np.sqrt(r.signal_var_ * ds),
+            }
+        ).fit(S, T)
         assert other.residual_.log_marginal_likelihood_ <= base + 1e-9
 
 
@@ -127,20 +133,59 @@ def test_pt_bench_robot_and_density_run(reference_dir, tmp_path, capsys):
     from ptcore.cli import main
 
     out = tmp_path / "robot.json"
-    assert main(["bench", "robot", "--data", str(reference_dir), "--tasks", "reshelving", "--configs", "paper,auto",
-                 "--markdown", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "robot",
+                "--data",
+                str(reference_dir),
+                "--tasks",
+                "reshelving",
+                "--configs",
+                "paper,auto",
+                "--markdown",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 20 and all(r["det_positive"] == 1.0 for r in rows)
     assert max(r["position_max"] for r in rows if r["config"] == "paper") < 1e-3
-    assert all(r["rotation_reason"].startswith("rotation off: group ") and "(2 groups do not move rigidly)" in r["rotation_reason"]
-               for r in rows if r["config"] == "auto")
+    assert all(
+        r["rotation_reason"].startswith("rotation off: group ")
+        and "(2 groups do not move rigidly)" in r["rotation_reason"]
+        for r in rows
+        if r["config"] == "auto"
+    )
     assert all(r["constraint"] == "off" for r in rows if r["config"] == "paper")
     assert "| reshelving | 9 | paper | 26 |" in capsys.readouterr().out
     out = tmp_path / "density.json"
-    assert main(["bench", "density", "--data", str(reference_dir), "--targets", "1", "--sides", "12,30",
-                 "--methods", "gp,auto", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "density",
+                "--data",
+                str(reference_dir),
+                "--targets",
+                "1",
+                "--sides",
+                "12,30",
+                "--methods",
+                "gp,auto",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rows = json.loads(out.read_text())["rows"]
     assert [(r["n_keypoints"], r["method"]) for r in rows] == [(144, "gp"), (144, "auto"), (900, "gp"), (900, "auto")]
-    assert rows[3]["method_used"] == "svgp" and all(r["det_positive"] == 1.0 and r["keypoint_rmse"] < 1e-4 for r in rows)
+    assert rows[3]["method_used"] == "svgp" and all(
+        r["det_positive"] == 1.0 and r["keypoint_rmse"] < 1e-4 for r in rows
+    )
     assert main(["bench", "robot", "--data", str(reference_dir), "--configs", "nope"]) == 1
     assert "--configs: unknown configuration 'nope'" in capsys.readouterr().err

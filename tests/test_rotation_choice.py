@@ -53,8 +53,9 @@ def test_groups_that_turned_separately_but_the_same_way_keep_the_rotation():
 
     def turned(deg_box, deg_shelf):
         rb, rs = (Rotation.from_euler("z", a, degrees=True) for a in (deg_box, deg_shelf))
-        return np.vstack([rb.apply(box - box[0]) + box[0] + [0.1, 0.0, 0.0],
-                          rs.apply(shelf - shelf[0]) + shelf[0] + [0.0, 0.1, 0.0]])
+        return np.vstack(
+            [rb.apply(box - box[0]) + box[0] + [0.1, 0.0, 0.0], rs.apply(shelf - shelf[0]) + shelf[0] + [0.0, 0.1, 0.0]]
+        )
 
     used, reason = choose_rotation(S, turned(90, 35), groups)
     assert used and reason.startswith("rotation on: the global ") and "(group 3; 2 groups turned separately" in reason

@@ -82,8 +82,11 @@ def test_the_greedy_step_takes_the_best_candidate(rng):
     out = tp.suggest_keypoints(cand, 4, along=path)
     for t in range(4):
         chosen = cand[out.order[:t]]
-        best = min(np.mean(_refitted_std(tp, np.vstack([chosen, c[None]]), path, "position")[0] ** 2)
-                   for j, c in enumerate(cand) if j not in out.order[:t])
+        best = min(
+            np.mean(_refitted_std(tp, np.vstack([chosen, c[None]]), path, "position")[0] ** 2)
+            for j, c in enumerate(cand)
+            if j not in out.order[:t]
+        )
         assert out.std[t + 1] ** 2 <= best + 1e-15
 
 

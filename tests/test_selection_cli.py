@@ -29,9 +29,16 @@ def test_suggest_command_writes_json_and_a_rerun_view(tmp_path, capsys):
     # the first chosen is the candidate with the largest expected reduction
     assert data["chosen"][0] == data["candidates"][int(np.argmax(data["gain"]))]
     entities = {chunk.entity_path.lstrip("/") for chunk in RrdReader(rrd).stream().to_chunks()}
-    for e in ("suggest/world/candidates", "suggest/world/chosen", "suggest/world/observed",
-              "suggest/world/demo/before", "suggest/world/demo/after", "suggest/plots/std/before",
-              "suggest/plots/std/after", "suggest/plots/expected_std"):
+    for e in (
+        "suggest/world/candidates",
+        "suggest/world/chosen",
+        "suggest/world/observed",
+        "suggest/world/demo/before",
+        "suggest/world/demo/after",
+        "suggest/plots/std/before",
+        "suggest/plots/std/after",
+        "suggest/plots/expected_std",
+    ):
         assert e in entities, e
     # an existing output is refused before any work
     rc = main(["keypoints", "suggest", str(DEMO), str(SCENE), "--budget", "6", "--json", str(out)])
@@ -44,13 +51,16 @@ def test_the_episode_command_is_unchanged(tmp_path, capsys):
     assert len(json.loads(out.read_text())["ids"]) == 25
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--budget", "0"], "--budget: expected an integer >= 1"),
-    (["--budget", "385"], "--budget: 385 keypoints asked for, but there are only 384 candidates"),
-    (["--budget", "3", "--start", "400"], "--start: 400 keypoints observed leaves no candidates"),
-    (["--budget", "3", "--observed", "1,2,nope"], "--observed: nope: not keypoint ids"),
-    (["--budget", "3", "--method", "lwt"], "--method: keypoint suggestion needs the exact GP map"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--budget", "0"], "--budget: expected an integer >= 1"),
+        (["--budget", "385"], "--budget: 385 keypoints asked for, but there are only 384 candidates"),
+        (["--budget", "3", "--start", "400"], "--start: 400 keypoints observed leaves no candidates"),
+        (["--budget", "3", "--observed", "1,2,nope"], "--observed: nope: not keypoint ids"),
+        (["--budget", "3", "--method", "lwt"], "--method: keypoint suggestion needs the exact GP map"),
+    ],
+)
 def test_suggest_bad_input_is_one_line(capsys, argv, needle):
     rc = main(["keypoints", "suggest", str(DEMO), str(SCENE), *argv, "--quiet"])
     err = capsys.readouterr().err.strip()

@@ -21,8 +21,9 @@ DATA = REPO / "data" / "reshelving"
 
 
 def _env(**extra) -> dict:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
-               MUJOCO_GL="egl", **extra)
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]), MUJOCO_GL="egl", **extra
+    )
     return env
 
 
@@ -63,9 +64,21 @@ def test_sigkill_during_generalize_leaves_complete_files_or_none(tmp_path):
     rng = np.random.default_rng(1)
     out, cache = tmp_path / "out", tmp_path / "cache"
     target = out / "o.mcap"
-    cmd = [sys.executable, "-m", "ptcore.cli", "generalize", str(DATA / "demonstration.mcap"),
-           str(DATA / "scene_0.mcap"), "-o", str(target), "--no-prefect", "--cache", str(cache),
-           "--no-cache", "--overwrite"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ptcore.cli",
+        "generalize",
+        str(DATA / "demonstration.mcap"),
+        str(DATA / "scene_0.mcap"),
+        "-o",
+        str(target),
+        "--no-prefect",
+        "--cache",
+        str(cache),
+        "--no-cache",
+        "--overwrite",
+    ]
     env = _env()
     t0 = time.perf_counter()
     assert _kill_at(cmd, 120, env) == 0  # how long a whole run takes here
@@ -86,9 +99,24 @@ def test_sigkill_during_generalize_leaves_complete_files_or_none(tmp_path):
 def test_sigkill_during_batch_leaves_complete_files_or_none(prefect_server, tmp_path):
     rng = np.random.default_rng(2)
     out, cache = tmp_path / "out", tmp_path / "cache"
-    cmd = [sys.executable, "-m", "ptcore.cli", "batch", str(DATA / "demonstration.mcap"), "--scenes",
-           str(DATA / "scene_0.mcap"), str(DATA / "scene_1.mcap"), "-o", str(out), "--cache", str(cache),
-           "--no-cache", "--overwrite", "--keypoints", "given"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ptcore.cli",
+        "batch",
+        str(DATA / "demonstration.mcap"),
+        "--scenes",
+        str(DATA / "scene_0.mcap"),
+        str(DATA / "scene_1.mcap"),
+        "-o",
+        str(out),
+        "--cache",
+        str(cache),
+        "--no-cache",
+        "--overwrite",
+        "--keypoints",
+        "given",
+    ]
     env = _env(PREFECT_API_URL=os.environ["PREFECT_API_URL"])
     t0 = time.perf_counter()
     assert _kill_at(cmd, 300, env) == 0

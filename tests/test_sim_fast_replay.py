@@ -7,14 +7,19 @@ Pairs are test_sim_native.py's (scripted demonstrations on the task scenes)."""
 
 import numpy as np
 import pytest
+from test_sim_native import pairs  # noqa: F401  (the module-scoped fixture)
 
 from ptcore.policy import GPPolicy
 from ptcore.sim import robot as sim_robot
-from ptcore.sim.replay import (REPLAY_SURFACE_RESOLUTION, REPLAY_SURFACE_TOLERANCE, replay, replay_surface_resolution,
-                               surface_grid_error, task_model)
+from ptcore.sim.replay import (
+    REPLAY_SURFACE_RESOLUTION,
+    REPLAY_SURFACE_TOLERANCE,
+    replay,
+    replay_surface_resolution,
+    surface_grid_error,
+    task_model,
+)
 from ptcore.sim.scenes import resolve_scene_params
-
-from test_sim_native import pairs  # noqa: F401  (the module-scoped fixture)
 
 
 def _previous_replay(monkeypatch):
@@ -22,8 +27,12 @@ def _previous_replay(monkeypatch):
     numpy's eigh / svd in the native controller's tick."""
 
     def one_as_batch(self, x, s, orientation=None, gripper=None):
-        return self._predict_batch(x[None], np.array([s]), None if orientation is None else np.reshape(orientation, (1, 4)),
-                                   None if gripper is None else np.atleast_1d(gripper))
+        return self._predict_batch(
+            x[None],
+            np.array([s]),
+            None if orientation is None else np.reshape(orientation, (1, 4)),
+            None if gripper is None else np.atleast_1d(gripper),
+        )
 
     def syevd(M, compute_v=1, lower=1):
         w, V = np.linalg.eigh(M)
@@ -73,8 +82,18 @@ def test_cleaning_replay_grid_keeps_the_task_metrics(pairs):  # noqa: F811
     assert REPLAY_SURFACE_RESOLUTION == "auto" and h == (11, 41)  # 0.2 m at 20 mm and at the scene's 5 mm
     runs = {}
     for name, res in (("coarse", REPLAY_SURFACE_RESOLUTION), ("fine", None)):
-        runs[name] = [replay(policy, "cleaning", params, model_data=task_model("cleaning", params, surface_resolution=res),
-                             start_noise=1e-5 if seed else 0.0, seed=seed, **kw) for seed in range(3)]
+        runs[name] = [
+            replay(
+                policy,
+                "cleaning",
+                params,
+                model_data=task_model("cleaning", params, surface_resolution=res),
+                start_noise=1e-5 if seed else 0.0,
+                seed=seed,
+                **kw,
+            )
+            for seed in range(3)
+        ]
     mean = lambda name, k: float(np.mean([r.metrics[k] for r in runs[name]]))
     coarse, fine = runs["coarse"][0], runs["fine"][0]
     assert mean("coarse", "contact_fraction") > 0.3 and mean("fine", "coverage") > 0.2
@@ -95,7 +114,10 @@ def test_replay_surface_resolution_follows_the_surface():
     assert replay_surface_resolution(plane, pad_radius=0.045) == pytest.approx(0.03)
     assert surface_grid_error(plane, 0.02) < 1e-12
     curved = resolve_scene_params("cleaning", {"surface": {"curvature": 0.05}})["surface"]
-    assert replay_surface_resolution(curved) == pytest.approx(0.02) and surface_grid_error(curved, 0.02) < REPLAY_SURFACE_TOLERANCE
+    assert (
+        replay_surface_resolution(curved) == pytest.approx(0.02)
+        and surface_grid_error(curved, 0.02) < REPLAY_SURFACE_TOLERANCE
+    )
     bump = resolve_scene_params("cleaning", {"surface": {"bumps": [[0.0, 0.0, 0.02, 0.025]]}})["surface"]
     g = replay_surface_resolution(bump)
     assert 0.007 < g < 0.0125

@@ -102,7 +102,11 @@ def test_an_inert_model_runs_the_reference_and_a_plain_one_is_refused():
     nat.set_target(x_d, R_d, K, D)
     assert np.all(model.body_gravcomp[nat.arm_bodies] == 1) and model.actuator_biasprm[imp].any()
     nat.disable()
-    assert np.all(model.body_gravcomp == 0) and not model.actuator_gainprm[imp].any() and not model.actuator_biasprm[imp].any()
+    assert (
+        np.all(model.body_gravcomp == 0)
+        and not model.actuator_gainprm[imp].any()
+        and not model.actuator_biasprm[imp].any()
+    )
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +122,9 @@ def pairs():
     P = lab["positions"].copy()
     P[:, 2] += scenes.surface_height(s, P[:, 0], P[:, 1])
     R = Rotation.align_vectors([-scenes.surface_normal(s, 0.55, 0.0)], [[0, 0, 1.0]])[0]
-    lab.update(positions=P, velocities=np.gradient(P, lab["stamps"], axis=0), orientations=np.tile(R.as_quat(), (len(P), 1)))
+    lab.update(
+        positions=P, velocities=np.gradient(P, lab["stamps"], axis=0), orientations=np.tile(R.as_quat(), (len(P), 1))
+    )
     out["cleaning"] = (GPPolicy(**get_task("cleaning").policy.options).fit(**lab), params)
     return out
 
@@ -137,9 +143,16 @@ def _fresh_reference(monkeypatch):
 
 
 METRIC_TOL = {  # absolute floors; beside them the reference's own one-step sensitivity counts
-    "position_error": 0.002, "yaw_error_deg": 0.5, "max_lift": 0.002,
-    "progress": 0.01, "min_distance": 0.001, "peak_contact_force": 0.5,
-    "coverage": 0.02, "force_mean": 0.5, "sponge_force_mean": 0.2, "alignment_deg_mean": 0.2,
+    "position_error": 0.002,
+    "yaw_error_deg": 0.5,
+    "max_lift": 0.002,
+    "progress": 0.01,
+    "min_distance": 0.001,
+    "peak_contact_force": 0.5,
+    "coverage": 0.02,
+    "force_mean": 0.5,
+    "sponge_force_mean": 0.2,
+    "alignment_deg_mean": 0.2,
 }
 
 
@@ -167,8 +180,12 @@ def test_native_replay_follows_the_reference(task, pairs, monkeypatch):
         # contact-rich metrics on a height field scatter from run to run (the contact solver's summed
         # force over four 10 um start perturbations of the reference: 11.0-13.3 N): means of three
         # runs per controller, against the spread of either's runs
-        refs = [ref] + [replay(policy, task, params, controller="reference", start_noise=1e-5, seed=s, **kw) for s in (1, 2)]
-        nats = [nat] + [replay(policy, task, params, controller="native", start_noise=1e-5, seed=s, **kw) for s in (1, 2)]
+        refs = [ref] + [
+            replay(policy, task, params, controller="reference", start_noise=1e-5, seed=s, **kw) for s in (1, 2)
+        ]
+        nats = [nat] + [
+            replay(policy, task, params, controller="native", start_noise=1e-5, seed=s, **kw) for s in (1, 2)
+        ]
         for k, tol in ((k, tol) for k, tol in METRIC_TOL.items() if k in ref.metrics):
             a, b = [np.array([r.metrics[k] for r in runs]) for runs in (nats, refs)]
             noise = max(np.ptp(a), np.ptp(b), abs(fresh.metrics[k] - ref.metrics[k]))
@@ -177,7 +194,12 @@ def test_native_replay_follows_the_reference(task, pairs, monkeypatch):
         for k, tol in METRIC_TOL.items():
             if k in ref.metrics:
                 noise = abs(fresh.metrics[k] - ref.metrics[k])
-                assert abs(nat.metrics[k] - ref.metrics[k]) <= max(tol, 2 * noise), (k, nat.metrics[k], ref.metrics[k], noise)
+                assert abs(nat.metrics[k] - ref.metrics[k]) <= max(tol, 2 * noise), (
+                    k,
+                    nat.metrics[k],
+                    ref.metrics[k],
+                    noise,
+                )
     for k, v in ref.metrics.items():
         if isinstance(v, bool):
             assert nat.metrics[k] == v, k
@@ -224,7 +246,9 @@ def test_replay_records_state_forces_and_contacts(pairs):
     # the grasp: the pads squeeze the box, the box weighs on the fingers (~0.1 kg lifted)
     assert np.linalg.norm(r.forces, axis=1).max() > 1.0
     C = len(r.contact_tick)
-    assert C > 0 and r.contact_pos.shape == (C, 3) and r.contact_force.shape == (C, 3) and r.contact_geom.shape == (C, 2)
+    assert (
+        C > 0 and r.contact_pos.shape == (C, 3) and r.contact_force.shape == (C, 3) and r.contact_geom.shape == (C, 2)
+    )
     assert np.all(np.diff(r.contact_tick) >= 0) and r.contact_tick.max() < R
     np.testing.assert_allclose(r.contact_t, r.record_t[r.contact_tick])
     summed = np.zeros((R, 3))

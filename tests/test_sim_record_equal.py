@@ -25,6 +25,7 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 
 # ---- the oracle: the per-tick code as it was -------------------------------------------------
 
+
 def _old_contact_normal_forces(model, data, in_a, in_b):
     if not data.ncon:
         return []
@@ -91,7 +92,7 @@ class OldDressing(M.DressingMetrics):
         lower = np.linalg.norm(xpos[self.ring][:, None, :] - xpos[self.arm][None, :, :], axis=2) - self._rbound_sum
         if (lower >= dmax).any() and dmax < self.min_distance:
             self.min_distance = dmax
-        for a, b in zip(*np.nonzero(lower < min(self.min_distance, dmax))):
+        for a, b in zip(*np.nonzero(lower < min(self.min_distance, dmax)), strict=False):
             d = mujoco.mj_geomDistance(self.model, self.data, self.ring[a], self.arm[b], dmax, np.zeros(6))
             if d < self.min_distance:
                 self.min_distance = float(d)
@@ -184,22 +185,35 @@ class OldRecorder:
 
     def arrays(self):
         t = np.asarray(self.t, dtype=np.float64)
-        cat = lambda parts, shape, dtype=np.float64: np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
+        cat = lambda parts, shape, dtype=np.float64: (
+            np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
+        )
         tick = cat(self.c_tick, (0,), np.int64)
         R, m = len(t), self.model
-        out = dict(record_t=t, qpos=np.asarray(self.qpos).reshape(R, m.nq), qvel=np.asarray(self.qvel).reshape(R, m.nv),
-                   force_t=t.copy(), forces=np.asarray(self.forces).reshape(R, 3), contact_tick=tick, contact_t=t[tick],
-                   contact_pos=cat(self.c_pos, (0, 3)), contact_force=cat(self.c_force, (0, 3)),
-                   contact_geom=cat(self.c_geom, (0, 2), np.int64),
-                   body_pos=np.asarray(self.xpos).reshape(R, m.nbody, 3),
-                   body_quat=quat_wxyz_to_xyzw(np.asarray(self.xquat).reshape(R, m.nbody, 4)))
+        out = dict(
+            record_t=t,
+            qpos=np.asarray(self.qpos).reshape(R, m.nq),
+            qvel=np.asarray(self.qvel).reshape(R, m.nv),
+            force_t=t.copy(),
+            forces=np.asarray(self.forces).reshape(R, 3),
+            contact_tick=tick,
+            contact_t=t[tick],
+            contact_pos=cat(self.c_pos, (0, 3)),
+            contact_force=cat(self.c_force, (0, 3)),
+            contact_geom=cat(self.c_geom, (0, 2), np.int64),
+            body_pos=np.asarray(self.xpos).reshape(R, m.nbody, 3),
+            body_quat=quat_wxyz_to_xyzw(np.asarray(self.xquat).reshape(R, m.nbody, 4)),
+        )
         if self.mocap:
-            out.update(mocap_pos=np.asarray(self.mocap_pos).reshape(R, m.nmocap, 3),
-                       mocap_quat=quat_wxyz_to_xyzw(np.asarray(self.mocap_quat).reshape(R, m.nmocap, 4)))
+            out.update(
+                mocap_pos=np.asarray(self.mocap_pos).reshape(R, m.nmocap, 3),
+                mocap_quat=quat_wxyz_to_xyzw(np.asarray(self.mocap_quat).reshape(R, m.nmocap, 4)),
+            )
         return out
 
 
 # ---- both side by side in one replay ---------------------------------------------------------
+
 
 def _twin_replay(monkeypatch, policy, task, params, **kw):
     """(new result, old metrics, old record arrays) of one replay running both implementations."""
@@ -289,8 +303,9 @@ def test_cleaning_normal_from_the_contacts_is_the_same(monkeypatch, sample_pairs
 def test_record_rate_off_the_policy_rate_records_the_same(monkeypatch, sample_pairs, controller):
     # records every 4 ms, ticks every 10 ms: the instants coincide every 20 ms only
     policy, params = sample_pairs["cleaning"]
-    r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "cleaning", params, controller=controller,
-                                              duration=3.0, record_rate=250.0)
+    r, old_metrics, old_arrays = _twin_replay(
+        monkeypatch, policy, "cleaning", params, controller=controller, duration=3.0, record_rate=250.0
+    )
     _assert_same(r, old_metrics, old_arrays)
     assert len(r.record_t) == 750 and len(r.contact_tick) > 100  # the pad on the surface from 2.1 s
 
@@ -317,8 +332,8 @@ def test_snapshot_follows_the_state():
     idx = np.flatnonzero(snap.active)
     assert len(idx) > 0
     f = np.zeros(6)
-    for twice in range(2):  # computed once, then served
-        for row, i in zip(snap.forces(idx), idx.tolist()):
+    for _twice in range(2):  # computed once, then served
+        for row, i in zip(snap.forces(idx), idx.tolist(), strict=False):
             mujoco.mj_contactForce(model, data, i, f)
             np.testing.assert_array_equal(row, f)
     # the same time and contact count, but the box 1 mm lower and a collision pass since: read again

@@ -9,10 +9,10 @@ import json
 import numpy as np
 import pytest
 
+from ptcore import pipeline
 from ptcore.episodes import Episode
 from ptcore.policy import GPPolicy
 from ptcore.sim import scenes
-from ptcore import pipeline
 from ptcore.sim.replay import replay
 from ptcore.sim.scripted import cleaning_demo, dressing_demo, reshelving_demo
 
@@ -23,8 +23,12 @@ def reshelving_policy():
 
 
 def episode(task, role, params, labels=None):
-    ep = Episode(path=None, role=role, task=task,
-                 metadata={"scene_params": params, "ground_truth": scenes.ground_truth(task, params)})
+    ep = Episode(
+        path=None,
+        role=role,
+        task=task,
+        metadata={"scene_params": params, "ground_truth": scenes.ground_truth(task, params)},
+    )
     for k, v in (labels or {}).items():
         setattr(ep, k, v)
     return ep
@@ -85,8 +89,9 @@ def test_transport_refit_replay_beats_untransported():
     assert m["replay_success"], m
     assert m["keypoint_rmse"] < 1e-3 and m["det_positive_fraction"] == 1.0
     assert m["replay_yaw_error_deg"] < 5.0
-    as_is = pipeline.run(pipeline.PairSpec(demo, scene, transport=False,
-                                           config={"replay": True, "replay_options": {"duration": 8.0}})).metrics
+    as_is = pipeline.run(
+        pipeline.PairSpec(demo, scene, transport=False, config={"replay": True, "replay_options": {"duration": 8.0}})
+    ).metrics
     assert not as_is["replay_success"] and not as_is["replay_grasp_success"]
 
 
@@ -115,8 +120,9 @@ def test_cleaning_on_a_tilted_surface_keeps_contact_and_alignment():
     P[:, 2] += scenes.surface_height(s, P[:, 0], P[:, 1])
     n = scenes.surface_normal(s, 0.55, 0.0)
     R = Rotation.align_vectors([-n], [[0, 0, 1.0]])[0]
-    lab.update(positions=P, velocities=np.gradient(P, lab["stamps"], axis=0),
-               orientations=np.tile(R.as_quat(), (len(P), 1)))
+    lab.update(
+        positions=P, velocities=np.gradient(P, lab["stamps"], axis=0), orientations=np.tile(R.as_quat(), (len(P), 1))
+    )
     from ptcore import tasks
 
     pol = GPPolicy(**tasks.get_task("cleaning").policy.options).fit(**lab)
@@ -142,8 +148,19 @@ def test_cli_replay_writes_metrics_json(tmp_path):
     t = tasks.get_task("reshelving")
     scene.keypoints = [t.simulator.ground_truth_keypoints(scene, t.keypoints)]  # a scene episode needs an observation
     write_episode(tmp_path / "scene.mcap", scene)
-    rc = main(["replay", str(tmp_path / "demo.mcap"), str(tmp_path / "scene.mcap"), "--keypoints", "given",
-               "--json", str(tmp_path / "m.json"), "--trajectory", str(tmp_path / "t.npz")])
+    rc = main(
+        [
+            "replay",
+            str(tmp_path / "demo.mcap"),
+            str(tmp_path / "scene.mcap"),
+            "--keypoints",
+            "given",
+            "--json",
+            str(tmp_path / "m.json"),
+            "--trajectory",
+            str(tmp_path / "t.npz"),
+        ]
+    )
     out = json.loads((tmp_path / "m.json").read_text())
     assert rc == 0 and out["task"] == "reshelving" and out["success"] is True
     assert out["keypoints"] in ("given/given", "given/recorded", "apriltag/given") or "given" in out["keypoints"]
@@ -157,7 +174,9 @@ def test_cli_replay_writes_metrics_json(tmp_path):
 def test_video_frames(tmp_path, reshelving_policy):
     pytest.importorskip("mujoco")
     try:
-        r = replay(reshelving_policy, "reshelving", duration=0.2, settle=0.0, video=tmp_path / "frames", video_size=(120, 160))
+        r = replay(
+            reshelving_policy, "reshelving", duration=0.2, settle=0.0, video=tmp_path / "frames", video_size=(120, 160)
+        )
     except Exception as exc:  # no EGL/OSMesa on this machine
         pytest.skip(f"no offscreen rendering: {exc}")
     frames = sorted((tmp_path / "frames").glob("frame_*.png"))

@@ -22,7 +22,9 @@ def make(tool):
 def test_kinematics_match_published_dh():
     model, data, robot = make("none")
     rng = np.random.default_rng(1)
-    Rz = np.array([[np.cos(-np.pi / 4), -np.sin(-np.pi / 4), 0], [np.sin(-np.pi / 4), np.cos(-np.pi / 4), 0], [0, 0, 1]])
+    Rz = np.array(
+        [[np.cos(-np.pi / 4), -np.sin(-np.pi / 4), 0], [np.sin(-np.pi / 4), np.cos(-np.pi / 4), 0], [0, 0, 1]]
+    )
     for q in [np.array(HOME), rng.uniform(-1.0, 1.0, 7)]:
         robot.set_q(q)
         T = dh_forward(q)

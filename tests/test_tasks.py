@@ -17,7 +17,9 @@ from ptcore.sim.scripted import reshelving_demo
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
-needs_data = pytest.mark.skipif(not (DATA / "dressing" / "demonstration.mcap").is_file(), reason="sample dataset data/ absent")
+needs_data = pytest.mark.skipif(
+    not (DATA / "dressing" / "demonstration.mcap").is_file(), reason="sample dataset data/ absent"
+)
 
 
 def test_task_file_round_trip_and_errors(tmp_path):
@@ -38,14 +40,23 @@ def test_task_file_round_trip_and_errors(tmp_path):
 
 
 def test_unknown_or_ill_typed_options_fail_in_one_line_before_any_work(tmp_path, capsys):
-    args = ["generalize", str(tmp_path / "d.mcap"), str(tmp_path / "s.mcap"), "-o", str(tmp_path / "o.mcap"), "--no-prefect"]
+    args = [
+        "generalize",
+        str(tmp_path / "d.mcap"),
+        str(tmp_path / "s.mcap"),
+        "-o",
+        str(tmp_path / "o.mcap"),
+        "--no-prefect",
+    ]
     (tmp_path / "d.mcap").write_bytes(b"x")
     (tmp_path / "s.mcap").write_bytes(b"x")  # never read: the options fail first
-    for extra, msg in ((["--map.lenghtscale", "0.1"], "--map.lenghtscale: unknown map option"),
-                       (["--policy.noise", "abc"], "--policy.noise: expected a number, got 'abc'"),
-                       (["-M", "bogus=1"], "--map.bogus: unknown map option"),
-                       (["--replay.duration", "-2"], "--replay.duration: must be a positive number"),
-                       (["--frobnicate.x", "1"], "--frobnicate.x: unknown option")):
+    for extra, msg in (
+        (["--map.lenghtscale", "0.1"], "--map.lenghtscale: unknown map option"),
+        (["--policy.noise", "abc"], "--policy.noise: expected a number, got 'abc'"),
+        (["-M", "bogus=1"], "--map.bogus: unknown map option"),
+        (["--replay.duration", "-2"], "--replay.duration: must be a positive number"),
+        (["--frobnicate.x", "1"], "--frobnicate.x: unknown option"),
+    ):
         assert main(args + extra) == 1
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1, err
@@ -55,13 +66,21 @@ def test_unknown_or_ill_typed_options_fail_in_one_line_before_any_work(tmp_path,
 def _reshelving_pair(tmp_path):
     p0 = scenes.default_scene_params("reshelving")
     t = tasks.get_task("reshelving")
-    demo = Episode(path=None, role="demonstration", task="reshelving",
-                   metadata={"scene_params": p0, "ground_truth": scenes.ground_truth("reshelving", p0)})
+    demo = Episode(
+        path=None,
+        role="demonstration",
+        task="reshelving",
+        metadata={"scene_params": p0, "ground_truth": scenes.ground_truth("reshelving", p0)},
+    )
     for k, v in reshelving_demo().items():
         setattr(demo, k, v)
     new = {"box": {"position": [0.5, -0.12], "yaw_deg": 20.0}}
-    scene = Episode(path=None, role="scene", task="reshelving",
-                    metadata={"scene_params": new, "ground_truth": scenes.ground_truth("reshelving", new)})
+    scene = Episode(
+        path=None,
+        role="scene",
+        task="reshelving",
+        metadata={"scene_params": new, "ground_truth": scenes.ground_truth("reshelving", new)},
+    )
     scene.keypoints = [t.simulator.ground_truth_keypoints(scene, t.keypoints)]
     return write_episode(tmp_path / "demo.mcap", demo), write_episode(tmp_path / "scene.mcap", scene)
 
@@ -70,8 +89,23 @@ def test_pt_replay_and_pt_generalize_replay_give_equal_metrics(tmp_path):
     demo, scene = _reshelving_pair(tmp_path)
     common = ["--keypoints", "given", "--no-cache", "--cache", str(tmp_path / "c")]
     assert main(["replay", str(demo), str(scene), "--json", str(tmp_path / "r.json"), *common]) == 0
-    assert main(["generalize", str(demo), str(scene), "-o", str(tmp_path / "o.mcap"), "--replay", "--no-prefect",
-                 "--json", str(tmp_path / "g.json"), *common]) == 0
+    assert (
+        main(
+            [
+                "generalize",
+                str(demo),
+                str(scene),
+                "-o",
+                str(tmp_path / "o.mcap"),
+                "--replay",
+                "--no-prefect",
+                "--json",
+                str(tmp_path / "g.json"),
+                *common,
+            ]
+        )
+        == 0
+    )
     r = json.loads((tmp_path / "r.json").read_text())
     g = json.loads((tmp_path / "g.json").read_text())
     assert r["success"] is True and g["replay_success"] is True
@@ -91,8 +125,26 @@ def test_builtin_dressing_task_written_as_a_file_gives_the_builtin_result_exactl
     outs = []
     for k, task in enumerate(("dressing", str(f))):
         out = tmp_path / f"o{k}.mcap"
-        assert main(["generalize", str(d), str(s), "-o", str(out), "--task", task, "--no-prefect", "--no-cache",
-                     "--cache", str(tmp_path / f"c{k}"), "--json", str(tmp_path / f"m{k}.json")]) == 0
+        assert (
+            main(
+                [
+                    "generalize",
+                    str(d),
+                    str(s),
+                    "-o",
+                    str(out),
+                    "--task",
+                    task,
+                    "--no-prefect",
+                    "--no-cache",
+                    "--cache",
+                    str(tmp_path / f"c{k}"),
+                    "--json",
+                    str(tmp_path / f"m{k}.json"),
+                ]
+            )
+            == 0
+        )
         outs.append((read_episode(out), json.loads((tmp_path / f"m{k}.json").read_text())))
     (a, ma), (b, mb) = outs
     np.testing.assert_array_equal(a.positions, b.positions)
@@ -109,15 +161,38 @@ def test_a_task_the_project_does_not_know_transports_and_says_there_is_no_simula
     for name in ("demonstration", "scene_1"):
         ep = read_episode(DATA / "reshelving" / f"{name}.mcap")
         ep.task = "unknown"
-        ep.metadata = {k: v for k, v in ep.metadata.items()
-                       if k not in ("task", "ground_truth", "scene_params", "tag_size", "description")}
+        ep.metadata = {
+            k: v
+            for k, v in ep.metadata.items()
+            if k not in ("task", "ground_truth", "scene_params", "tag_size", "description")
+        }
         paths.append(write_episode(tmp_path / f"{name}.mcap", ep))
     f = tmp_path / "shelf_stocking.toml"
-    f.write_text('name = "shelf_stocking"\n\n[keypoints]\nmethod = "apriltag"\n\n[keypoints.options]\n'
-                 'tag_size = 0.056\n\n[map]\nmethod = "gp"\n\n[map.options]\nlengthscale = 0.1\n')
+    f.write_text(
+        'name = "shelf_stocking"\n\n[keypoints]\nmethod = "apriltag"\n\n[keypoints.options]\n'
+        'tag_size = 0.056\n\n[map]\nmethod = "gp"\n\n[map.options]\nlengthscale = 0.1\n'
+    )
     out = tmp_path / "out.mcap"
-    assert main(["generalize", str(paths[0]), str(paths[1]), "-o", str(out), "--task", str(f), "--replay",
-                 "--no-prefect", "--cache", str(tmp_path / "c"), "--json", str(tmp_path / "m.json")]) == 0
+    assert (
+        main(
+            [
+                "generalize",
+                str(paths[0]),
+                str(paths[1]),
+                "-o",
+                str(out),
+                "--task",
+                str(f),
+                "--replay",
+                "--no-prefect",
+                "--cache",
+                str(tmp_path / "c"),
+                "--json",
+                str(tmp_path / "m.json"),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "task 'shelf_stocking' has no simulator to replay it in" in text
     m = json.loads((tmp_path / "m.json").read_text())
@@ -159,8 +234,24 @@ def test_a_task_file_travels_in_the_serve_deployment_and_the_cache_key(tmp_path,
 
     f = tmp_path / "mine.toml"
     f.write_text('name = "mine"\n[map.options]\nmax_iter = 50\n')
-    assert main(["serve", str(tmp_path), "--cron", "*/5 * * * *", "--dry-run", "--task", str(f),
-                 "--cache", str(tmp_path / "c"), "-o", str(tmp_path / "o")]) == 0
+    assert (
+        main(
+            [
+                "serve",
+                str(tmp_path),
+                "--cron",
+                "*/5 * * * *",
+                "--dry-run",
+                "--task",
+                str(f),
+                "--cache",
+                str(tmp_path / "c"),
+                "-o",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 0
+    )
     params = json.loads(capsys.readouterr().out)["parameters"]
     task = params["config"]["task"]
     assert task["name"] == "mine" and task["map"]["options"] == {"max_iter": 50}  # the table: no file needed
@@ -172,9 +263,10 @@ def test_paper_variant_uses_the_authors_keypoints_and_kernel(tmp_path):
     from ptcore import pipeline
 
     data = Path(__file__).resolve().parents[1] / "data" / "reshelving"
-    res = pipeline.generalize(data / "demonstration.mcap", data / "scene_0.mcap", None,
-                              {"task": "reshelving-paper"}, None)
-    assert res.metrics["n_keypoints"] == 2 * 13           # centre + 12 square points per tag
+    res = pipeline.generalize(
+        data / "demonstration.mcap", data / "scene_0.mcap", None, {"task": "reshelving-paper"}, None
+    )
+    assert res.metrics["n_keypoints"] == 2 * 13  # centre + 12 square points per tag
     assert res.map.rotation is False and res.map.options["isotropic"] is True
     assert res.metrics["rotation"] is False
     ids = [str(i) for i in res.source.ids]

@@ -170,7 +170,9 @@ def test_jacobian_variance_is_the_k11_posterior(deformed3):
         e[j] = h
         for m in range(len(x)):
             p, q = x[m : m + 1] + e, x[m : m + 1] - e
-            fd = (_posterior_cov(model, p, p) + _posterior_cov(model, q, q) - 2 * _posterior_cov(model, p, q))[0, 0] / (2 * h) ** 2
+            fd = (_posterior_cov(model, p, p) + _posterior_cov(model, q, q) - 2 * _posterior_cov(model, p, q))[0, 0] / (
+                2 * h
+            ) ** 2
             assert var[m, 0, j] == pytest.approx(fd, rel=1e-3, abs=1e-9)
             np.testing.assert_allclose(var[m, :, j], var[m, 0, j])  # shared kernel: same for all outputs
 
@@ -232,7 +234,9 @@ def test_gpytorch_backend_reaches_the_same_likelihood(deformed3):
 def test_fixed_hyperparameters_are_kept():
     rng = np.random.default_rng(2)
     S = rng.uniform(0, 1, (20, 3))
-    tp = PolicyTransport(method="gp", lengthscale=0.3, signal_std=0.05, noise_std=1e-3, optimize=False).fit(S, _deform3(S))
+    tp = PolicyTransport(method="gp", lengthscale=0.3, signal_std=0.05, noise_std=1e-3, optimize=False).fit(
+        S, _deform3(S)
+    )
     np.testing.assert_allclose(tp.residual_.lengthscale_, 0.3)
     assert tp.residual_.signal_var_ == pytest.approx(0.05**2)
     assert tp.residual_.noise_var_ == pytest.approx(1e-6)
@@ -335,7 +339,9 @@ def test_unknown_method_and_unfitted_use():
         PolicyTransport().predict([[0, 0, 0]])
     tp = PolicyTransport(method="affine").fit(np.eye(3), np.eye(3))
     with pytest.raises(ValueError, match="orientations: only supported for 3D"):
-        PolicyTransport(method="affine").fit(np.eye(2), np.eye(2)).transport(np.zeros((1, 2)), orientations=[[0, 0, 0, 1]])
+        PolicyTransport(method="affine").fit(np.eye(2), np.eye(2)).transport(
+            np.zeros((1, 2)), orientations=[[0, 0, 0, 1]]
+        )
     assert tp.keypoint_rmse == pytest.approx(0.0, abs=1e-12)
 
 
@@ -351,7 +357,7 @@ def test_reference_cleaning_case(reference_dir):
         """Angle (deg) of the tool's z axis to the downward normal of the surface under it."""
         z = Rotation.from_quat(quats).as_matrix()[:, :, 2]
         out = []
-        for p, zi in zip(positions, z):
+        for p, zi in zip(positions, z, strict=False):
             near = grid[np.argsort(np.linalg.norm(grid - p, axis=1))[:16]]
             n = np.linalg.svd(near - near.mean(0))[2][-1]
             out.append(np.degrees(np.arccos(min(1.0, abs(zi @ n)))))

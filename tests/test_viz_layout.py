@@ -3,10 +3,9 @@ plot axis, batch recordings that stay small (one recording per pair, one bluepri
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
-
-import mujoco
 
 from ptcore.sim.replay import task_model
 from ptcore.viz import mujoco_scene as ms
@@ -25,6 +24,7 @@ def _views(container) -> dict:
                 out[x.name] = x
             else:
                 walk(x)
+
     walk(container)
     return out
 
@@ -57,8 +57,13 @@ def test_framing_eye_sees_the_whole_box():
 
 
 def test_transport_plots_have_one_unit_per_axis():
-    has = {"source_camera": True, "target_camera": True, "far_labels": True, "replay": True,
-           "transport_box": [0, 0, 0, 1, 1, 1]}
+    has = {
+        "source_camera": True,
+        "target_camera": True,
+        "far_labels": True,
+        "replay": True,
+        "transport_box": [0, 0, 0, 1, 1, 1],
+    }
     views = _views(rl.pair_blueprint("reshelving/scene_0", has))
     P = "pairs/reshelving/scene_0/plots/std"
     assert views["position std (m)"].contents == [f"+ {P}/position"]
@@ -102,13 +107,21 @@ def test_compact_texture_is_lossless():
 
 
 def test_batch_groups_share_one_blueprint_and_frame_every_pair():
-    rows = [{"pair": "reshelving/scene_0", "status": "ok", "rerun_has": {"replay": True, "scene_box": [0, 0, 0, 1, 1, 1]}},
-            {"pair": "reshelving/scene_1", "status": "ok",
-             "rerun_has": {"far_labels": True, "scene_box": [-1, 0, 0, 1, 2, 1]}},
-            {"pair": "cleaning/scene_0", "status": "failed"}]
+    rows = [
+        {"pair": "reshelving/scene_0", "status": "ok", "rerun_has": {"replay": True, "scene_box": [0, 0, 0, 1, 1, 1]}},
+        {
+            "pair": "reshelving/scene_1",
+            "status": "ok",
+            "rerun_has": {"far_labels": True, "scene_box": [-1, 0, 0, 1, 2, 1]},
+        },
+        {"pair": "cleaning/scene_0", "status": "failed"},
+    ]
     groups = rl.group_has(rows)
     assert set(groups) == {"reshelving"}
     g = groups["reshelving"]
     assert g["replay"] and g["far_labels"] and g["scene_box"] == [-1, 0, 0, 1, 2, 1]
-    assert rl.pair_application_id("reshelving/scene_0") == rl.pair_application_id("reshelving/scene_1") \
+    assert (
+        rl.pair_application_id("reshelving/scene_0")
+        == rl.pair_application_id("reshelving/scene_1")
         == "policy-transport-reshelving"
+    )

@@ -1,10 +1,9 @@
 """The MuJoCo scene of a replay in a Rerun recording (ptcore.viz.mujoco_scene), read back with
 Rerun's own reader (rerun.chunk.RrdReader)."""
 
+import mujoco
 import numpy as np
 import pytest
-
-import mujoco
 
 from ptcore.policy import GPPolicy
 from ptcore.sim.replay import replay, task_model
@@ -56,8 +55,12 @@ def test_every_geom_is_logged_once_under_its_body(tmp_path, task):
     got = _read(tmp_path / "g.rrd")
     counted = 0
     for b, path in used.items():
-        for kind, arch in (("boxes", "Boxes3D"), ("capsules", "Capsules3D"), ("cylinders", "Cylinders3D"),
-                           ("spheres", "Ellipsoids3D")):
+        for kind, arch in (
+            ("boxes", "Boxes3D"),
+            ("capsules", "Capsules3D"),
+            ("cylinders", "Cylinders3D"),
+            ("spheres", "Ellipsoids3D"),
+        ):
             for static, cols, _ in got.get(f"{path}/geoms/{kind}", []):
                 assert static
                 counted += len(cols[f"{arch}:labels"][0])
@@ -68,7 +71,7 @@ def test_every_geom_is_logged_once_under_its_body(tmp_path, task):
     assert set(used) == {int(model.geom_bodyid[g]) for g in _shown_geoms(model)}
     for b, path in used.items():
         if model.body_weldid[b] == 0:
-            (static, cols, _), = got[path]
+            ((static, cols, _),) = got[path]
             assert static
             np.testing.assert_allclose(cols["Transform3D:translation"][0][0], data.xpos[b], atol=1e-6)
 
@@ -79,7 +82,7 @@ def test_capsules_and_boxes_sit_where_mujoco_puts_them(tmp_path):
     _write(tmp_path / "g.rrd", lambda rec: ms.log_scene_geometry(rec, model, ROOT))
     got = _read(tmp_path / "g.rrd")
     link = model.body("panda/link3").id
-    (_, cols, _), = got[f"{ROOT}/bodies/panda/link3/geoms/capsules"]
+    ((_, cols, _),) = got[f"{ROOT}/bodies/panda/link3/geoms/capsules"]
     starts = np.array(cols["Capsules3D:translations"][0])
     quats = np.array(cols["Capsules3D:quaternions"][0])  # xyzw
     lengths = np.array(cols["Capsules3D:lengths"][0])
@@ -95,7 +98,7 @@ def test_capsules_and_boxes_sit_where_mujoco_puts_them(tmp_path):
         ends = [Rb.T @ (data.geom_xpos[g] + s * axis - data.xpos[link]) for s in (-1, 1)]
         np.testing.assert_allclose(starts[k], ends[0], atol=1e-6)
         np.testing.assert_allclose(end, ends[1], atol=1e-6)
-    (_, cols, _), = got[f"{ROOT}/bodies/box/geoms/boxes"]
+    ((_, cols, _),) = got[f"{ROOT}/bodies/box/geoms/boxes"]
     np.testing.assert_allclose(cols["Boxes3D:half_sizes"][0][0], model.geom("box_geom").size, atol=1e-7)
 
 
@@ -105,16 +108,27 @@ def cleaning_replay():
     policy = GPPolicy().fit(**cleaning_demo())
     model, data, robot = task_model("cleaning")
     result = replay(policy, "cleaning", duration=2.0, settle=0.1, model_data=(model, data, robot))
-    R = {k: getattr(result, k) for k in ("record_t", "qpos", "qvel", "force_t", "forces", "contact_t", "contact_pos", "contact_force")}
+    R = {
+        k: getattr(result, k)
+        for k in ("record_t", "qpos", "qvel", "force_t", "forces", "contact_t", "contact_pos", "contact_force")
+    }
     R["attractor"], R["stiffness"] = result.attractors, result.stiffness
     return result, model, R
 
 
 def _log_replay(rec, model, R, **kw):
     ms.log_scene_geometry(rec, model, ROOT)
-    return ms.log_replay_states(rec, model, R["record_t"], R["qpos"], ROOT,
-                                contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
-                                attractor=R["attractor"], stiffness=R["stiffness"], **kw)
+    return ms.log_replay_states(
+        rec,
+        model,
+        R["record_t"],
+        R["qpos"],
+        ROOT,
+        contacts=(R["contact_t"], R["contact_pos"], R["contact_force"]),
+        attractor=R["attractor"],
+        stiffness=R["stiffness"],
+        **kw,
+    )
 
 
 def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, cleaning_replay):
@@ -124,7 +138,9 @@ def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, 
     t = R["record_t"]
     assert info["rate"] == 100.0 and info["ticks"] == len(t) == 200
     data = mujoco.MjData(model)
-    robot_bodies = [b for b in range(model.nbody) if model.body(b).name.startswith("panda/") and model.body_geomnum[b] > 0]
+    robot_bodies = [
+        b for b in range(model.nbody) if model.body(b).name.startswith("panda/") and model.body_geomnum[b] > 0
+    ]
     assert len(robot_bodies) == 10
     for b in robot_bodies:
         path = ms.body_entity(ROOT, model.body(b).name)
@@ -157,13 +173,13 @@ def test_replay_bodies_move_over_the_whole_replay_with_contact_arrows(tmp_path, 
         np.testing.assert_allclose(total, R["forces"][k], rtol=1e-4, atol=1e-3)
     origins = np.concatenate([np.reshape(v, (-1, 3)) for v in cols["Arrows3D:origins"]])
     np.testing.assert_allclose(origins, R["contact_pos"], atol=1e-6)
-    (static, cols, _), = [r for r in got[f"{ROOT}/contacts"] if r[0]]
+    ((static, cols, _),) = [r for r in got[f"{ROOT}/contacts"] if r[0]]
     assert cols["Arrows3D:radii"] == [[pytest.approx(0.003)]]
     assert info["contacts"] == len(R["contact_t"])
     # the attractor and the stiffness ellipsoid move with the replay
-    (_, cols, tt), = got[f"{ROOT}/attractor"]
+    ((_, cols, tt),) = got[f"{ROOT}/attractor"]
     np.testing.assert_allclose(np.concatenate(cols["Points3D:positions"]), R["attractor"], atol=1e-6)
-    (_, cols, tt), = got[f"{ROOT}/stiffness"]
+    ((_, cols, tt),) = got[f"{ROOT}/stiffness"]
     assert len(tt) == len(t)
     half = np.concatenate(cols["Ellipsoids3D:half_sizes"])
     assert half.max() == pytest.approx(ms.STIFFNESS_SIZE, rel=1e-5)
@@ -173,7 +189,7 @@ def test_rate_subsamples_the_ticks_and_keeps_the_last(tmp_path, cleaning_replay)
     _, model, R = cleaning_replay
     info = _write(tmp_path / "r.rrd", lambda rec: _log_replay(rec, model, R, rate=25.0))
     got = _read(tmp_path / "r.rrd")
-    (_, _, tt), = [r for r in got[ms.body_entity(ROOT, "panda/link7")] if not r[0]]
+    ((_, _, tt),) = [r for r in got[ms.body_entity(ROOT, "panda/link7")] if not r[0]]
     assert info["ticks"] == len(tt) == 51  # 0, 0.04, ..., 1.96 and the last sample 1.99
     np.testing.assert_allclose(np.diff(tt[:-1]), 0.04, atol=1e-9)
     assert tt[-1] == pytest.approx(R["record_t"][-1])
@@ -197,8 +213,14 @@ def test_bad_replay_arrays_name_the_argument(tmp_path, cleaning_replay):
     with pytest.raises(ValueError, match="record_t"):
         ms.log_replay_states(rec, model, R["record_t"][::-1], R["qpos"], ROOT)
     with pytest.raises(ValueError, match="contact_force"):
-        ms.log_replay_states(rec, model, R["record_t"], R["qpos"], ROOT,
-                             contacts=(R["contact_t"], R["contact_pos"], R["contact_force"][:-1]))
+        ms.log_replay_states(
+            rec,
+            model,
+            R["record_t"],
+            R["qpos"],
+            ROOT,
+            contacts=(R["contact_t"], R["contact_pos"], R["contact_force"][:-1]),
+        )
     with pytest.raises(ValueError, match="rate"):
         ms.log_replay_states(rec, model, R["record_t"], R["qpos"], ROOT, rate=0)
     rec.disconnect()
@@ -216,6 +238,7 @@ def test_replay_blueprint_shows_the_scene_and_the_plots(tmp_path):
                 views[x.name] = x
             else:
                 walk(x)
+
     walk(tab)
     assert set(views) == {"replay", "contact force (N)", "policy uncertainty", "simulated camera"}
     v3 = views["replay"]
@@ -236,7 +259,7 @@ def test_height_field_mesh_lies_on_the_surface_mujoco_collides_with(tmp_path):
     used = _write(tmp_path / "h.rrd", lambda rec: ms.log_scene_geometry(rec, model, ROOT))
     got = _read(tmp_path / "h.rrd")
     g = model.geom("surface").id
-    (static, cols, _), = got[f"{used[int(model.geom_bodyid[g])]}/geoms/surface"]
+    ((static, cols, _),) = got[f"{used[int(model.geom_bodyid[g])]}/geoms/surface"]
     verts = np.array(cols["Mesh3D:vertex_positions"][0])
     local_t = np.array(cols["Transform3D:translation"][0][0])
     qx = np.array(cols["Transform3D:quaternion"][0][0])
@@ -248,8 +271,11 @@ def test_height_field_mesh_lies_on_the_surface_mujoco_collides_with(tmp_path):
     assert np.ptp(world[:, 2]) > 0.01  # a tilted, curved surface
     geomid = np.zeros(1, np.int32)
     rng = np.random.default_rng(0)
-    inner = [k for k in rng.choice(len(world), 200, replace=False)
-             if np.all(np.abs(verts[k, :2]) < 0.95 * model.hfield_size[model.geom_dataid[g]][:2])]
+    inner = [
+        k
+        for k in rng.choice(len(world), 200, replace=False)
+        if np.all(np.abs(verts[k, :2]) < 0.95 * model.hfield_size[model.geom_dataid[g]][:2])
+    ]
     for k in inner[:40]:
         start = world[k] + np.array([0.0, 0.0, 0.2])
         d = mujoco.mj_ray(model, data, start, np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
@@ -259,7 +285,9 @@ def test_height_field_mesh_lies_on_the_surface_mujoco_collides_with(tmp_path):
 
 def test_log_replay_scene_takes_the_recorded_fields_by_name(tmp_path, cleaning_replay):
     _, model, R = cleaning_replay
-    traj = {k: R[k] for k in ("record_t", "qpos", "contact_t", "contact_pos", "contact_force", "attractor", "stiffness")}
+    traj = {
+        k: R[k] for k in ("record_t", "qpos", "contact_t", "contact_pos", "contact_force", "attractor", "stiffness")
+    }
     info = _write(tmp_path / "s.rrd", lambda rec: ms.log_replay_scene(rec, model, traj, ROOT, rate=50.0))
     got = _read(tmp_path / "s.rrd")
     assert info["ticks"] == 101 and info["contacts"] > 0

@@ -35,8 +35,9 @@ def test_recording_holds_the_robot_moving_and_its_contacts(tmp_path, task, scene
     path = tmp_path / "run.rrd"
     hooks = RerunHooks(RerunSink.from_args(path=path))
     try:
-        res = pipeline.generalize(DATA / task / "demonstration.mcap", DATA / task / f"{scene}.mcap", None,
-                                  {"replay": True}, None, hooks=hooks)
+        res = pipeline.generalize(
+            DATA / task / "demonstration.mcap", DATA / task / f"{scene}.mcap", None, {"replay": True}, None, hooks=hooks
+        )
     finally:
         hooks.close()
     traj = res.trajectory
@@ -44,21 +45,30 @@ def test_recording_holds_the_robot_moving_and_its_contacts(tmp_path, task, scene
     got = _times(path)
     root = f"{pair_prefix(res.name)}/world/sim".lstrip("/")
     model, _, robot = task_model(task)
-    robot_bodies = [model.body(b).name for b in range(1, model.nbody)
-                    if model.body(b).name.startswith(robot.prefix) and model.body_weldid[b] != 0 and model.body_geomnum[b] > 0]
+    robot_bodies = [
+        model.body(b).name
+        for b in range(1, model.nbody)
+        if model.body(b).name.startswith(robot.prefix) and model.body_weldid[b] != 0 and model.body_geomnum[b] > 0
+    ]
     assert len(robot_bodies) >= 7
     for name in robot_bodies:
         entity = f"{root}/bodies/{name}"
         assert entity in got, f"{entity} is not in the recording"
         t = np.concatenate(got[entity]) if got[entity] else np.zeros(0)
         assert t.size, f"{entity}: no poses on the time line"
-        assert t.min() <= 0.02 and t.max() >= end - 0.02, f"{entity}: poses span {t.min():.2f}-{t.max():.2f} s of 0-{end:.2f}"
+        assert t.min() <= 0.02 and t.max() >= end - 0.02, (
+            f"{entity}: poses span {t.min():.2f}-{t.max():.2f} s of 0-{end:.2f}"
+        )
     touching = np.linalg.norm(traj["forces"], axis=1) > 1e-6
     arrows = np.concatenate(got.get(f"{root}/contacts", [])) if got.get(f"{root}/contacts") else np.zeros(0)
     if touching.any():
         contact_times = traj["force_t"][touching]
         # an arrow is logged at (within one record tick of) every time the replay touched something
-        near = np.min(np.abs(contact_times[:, None] - arrows[None, :]), axis=1) if arrows.size else np.full(len(contact_times), np.inf)
+        near = (
+            np.min(np.abs(contact_times[:, None] - arrows[None, :]), axis=1)
+            if arrows.size
+            else np.full(len(contact_times), np.inf)
+        )
         assert np.mean(near <= 0.011) > 0.95, "contact-force arrows missing where the replay reports contact"
     if task == "dressing":
         assert res.metrics["replay_peak_contact_force"] > 1.0 and touching.any()  # scene_4 touches the arm

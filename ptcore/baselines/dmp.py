@@ -44,8 +44,15 @@ class DMP:
     substeps : Euler substeps per output sample in :meth:`rollout`.
     """
 
-    def __init__(self, n_basis: int = 50, alpha_z: float = 25.0, beta_z: float | None = None, alpha_s: float = 4.0,
-                 scaling: str = "rotation", substeps: int = 10):
+    def __init__(
+        self,
+        n_basis: int = 50,
+        alpha_z: float = 25.0,
+        beta_z: float | None = None,
+        alpha_s: float = 4.0,
+        scaling: str = "rotation",
+        substeps: int = 10,
+    ):
         self.n_basis = n_basis
         self.alpha_z = alpha_z
         self.beta_z = beta_z
@@ -53,7 +60,7 @@ class DMP:
         self.scaling = scaling
         self.substeps = substeps
 
-    def fit(self, demo) -> "DMP":
+    def fit(self, demo) -> DMP:
         """demo (T, D), sampled uniformly over the unit duration -> self."""
         if self.scaling not in _SCALINGS:
             raise ValueError(f"scaling: choose one of {_SCALINGS}, got {self.scaling!r}")

@@ -33,8 +33,15 @@ class ReshapedKMP:
     ``nodes_``, ``keypoints_``, ``keypoint_rmse_``.
     """
 
-    def __init__(self, lengthscale: float = 0.02, signal_std: float | None = None, noise_std: float = 1e-3,
-                 max_distance: float | None = None, rotation: bool = True, scale: bool = False):
+    def __init__(
+        self,
+        lengthscale: float = 0.02,
+        signal_std: float | None = None,
+        noise_std: float = 1e-3,
+        max_distance: float | None = None,
+        rotation: bool = True,
+        scale: bool = False,
+    ):
         self.lengthscale = lengthscale
         self.signal_std = signal_std
         self.noise_std = noise_std
@@ -42,7 +49,7 @@ class ReshapedKMP:
         self.rotation = rotation
         self.scale = scale
 
-    def fit(self, source, target, trajectory) -> "ReshapedKMP":
+    def fit(self, source, target, trajectory) -> ReshapedKMP:
         """source, target (N, d) keypoints; trajectory (T, d) demonstration -> self."""
         if not self.lengthscale > 0:
             raise ValueError(f"lengthscale: must be > 0, got {self.lengthscale}")
@@ -73,7 +80,9 @@ class ReshapedKMP:
         self.std_ = np.repeat(np.sqrt(var)[:, None], gx.shape[1], axis=1)
         self.nodes_, self.keypoints_ = nodes, kps
         goal = gx[nodes] + disp
-        self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.trajectory_[nodes] - goal) ** 2, axis=1)))) if len(nodes) else 0.0
+        self.keypoint_rmse_ = (
+            float(np.sqrt(np.mean(np.sum((self.trajectory_[nodes] - goal) ** 2, axis=1)))) if len(nodes) else 0.0
+        )
         return self
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -48,8 +48,15 @@ class LaplacianEditing:
     pairs), ``ring_`` (bool), ``keypoint_rmse_`` (RMSE of the matched nodes against their targets).
     """
 
-    def __init__(self, graph: str = "auto", weight: float = 1.0, max_distance: float | None = None,
-                 rotation: bool = True, scale: bool = False, ring_factor: float = 5.0):
+    def __init__(
+        self,
+        graph: str = "auto",
+        weight: float = 1.0,
+        max_distance: float | None = None,
+        rotation: bool = True,
+        scale: bool = False,
+        ring_factor: float = 5.0,
+    ):
         self.graph = graph
         self.weight = weight
         self.max_distance = max_distance
@@ -57,7 +64,7 @@ class LaplacianEditing:
         self.scale = scale
         self.ring_factor = ring_factor
 
-    def fit(self, source, target, trajectory) -> "LaplacianEditing":
+    def fit(self, source, target, trajectory) -> LaplacianEditing:
         """source, target (N, d) keypoints; trajectory (T, d) demonstration, T >= N -> self."""
         if self.graph not in _GRAPHS:
             raise ValueError(f"graph: choose one of {_GRAPHS}, got {self.graph!r}")
@@ -72,7 +79,9 @@ class LaplacianEditing:
         lap = graph_laplacian(n, ring)
         delta = lap @ gx
         goal = gx[nodes] + (t[kps] - gs[kps])
-        sel = sp.csr_matrix((np.full(len(nodes), float(self.weight)), (np.arange(len(nodes)), nodes)), shape=(len(nodes), n))
+        sel = sp.csr_matrix(
+            (np.full(len(nodes), float(self.weight)), (np.arange(len(nodes)), nodes)), shape=(len(nodes), n)
+        )
         a = sp.vstack([lap, sel]).tocsr()
         b = np.vstack([delta, self.weight * goal])
         normal = (a.T @ a).tocsc()

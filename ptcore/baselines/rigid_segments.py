@@ -44,9 +44,9 @@ class RigidSegments:
     stiffness: np.ndarray | None
     damping: np.ndarray | None
     position_std: np.ndarray
-    boundaries: list        # label index where each segment after the first starts
-    objects: list           # the object (group name) of each segment
-    cut_by: str             # "gripper", "nearest object" or "none"
+    boundaries: list  # label index where each segment after the first starts
+    objects: list  # the object (group name) of each segment
+    cut_by: str  # "gripper", "nearest object" or "none"
 
 
 class RigidPerObject:
@@ -60,7 +60,7 @@ class RigidPerObject:
             raise ValueError(f"blend_time: must be >= 0 s, got {blend_time!r}")
         self.blend_time = float(blend_time)
 
-    def fit(self, source: np.ndarray, target: np.ndarray, groups=None) -> "RigidPerObject":
+    def fit(self, source: np.ndarray, target: np.ndarray, groups=None) -> RigidPerObject:
         source, target = np.asarray(source, float), np.asarray(target, float)
         if source.shape != target.shape or source.ndim != 2 or source.shape[1] != 3:
             raise ValueError(f"keypoints: source {source.shape} and target {target.shape} must be the same (N, 3)")
@@ -98,8 +98,17 @@ class RigidPerObject:
             bounds, cut_by, objects = [], "none", [self.objects_[0]]
         return bounds, objects, cut_by
 
-    def transport(self, stamps, positions, orientations=None, velocities=None, angular_velocities=None,
-                  stiffness=None, damping=None, gripper=None) -> RigidSegments:
+    def transport(
+        self,
+        stamps,
+        positions,
+        orientations=None,
+        velocities=None,
+        angular_velocities=None,
+        stiffness=None,
+        damping=None,
+        gripper=None,
+    ) -> RigidSegments:
         t = np.asarray(stamps, float)
         x = np.asarray(positions, float)
         bounds, objects, cut_by = self._segments(x, None if gripper is None else np.asarray(gripper, float))
@@ -142,6 +151,15 @@ class RigidPerObject:
         def conj(A):
             return None if A is None else np.einsum("mij,mjk,mlk->mil", Rm, np.asarray(A, float), Rm)
 
-        return RigidSegments(positions=xp, orientations=out_q, velocities=v, angular_velocities=w_,
-                             stiffness=conj(stiffness), damping=conj(damping), position_std=np.zeros_like(xp),
-                             boundaries=bounds, objects=objects, cut_by=cut_by)
+        return RigidSegments(
+            positions=xp,
+            orientations=out_q,
+            velocities=v,
+            angular_velocities=w_,
+            stiffness=conj(stiffness),
+            damping=conj(damping),
+            position_std=np.zeros_like(xp),
+            boundaries=bounds,
+            objects=objects,
+            cut_by=cut_by,
+        )

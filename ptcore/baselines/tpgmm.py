@@ -62,13 +62,13 @@ class TPGMM:
         self.reg = reg
         self.tol = tol
 
-    def fit(self, demos, frames) -> "TPGMM":
+    def fit(self, demos, frames) -> TPGMM:
         """demos: list of (T_i, D) trajectories; frames: list of (A (P, D, D), b (P, D)) per demo -> self."""
         if len(demos) == 0 or len(demos) != len(frames):
             raise ValueError(f"demos/frames: need one frame set per demonstration, got {len(demos)} and {len(frames)}")
         dim = np.asarray(demos[0]).shape[1]
         z_all = []
-        for i, (x, (A, b)) in enumerate(zip(demos, frames)):
+        for i, (x, (A, b)) in enumerate(zip(demos, frames, strict=False)):
             x = np.asarray(x, dtype=np.float64)
             if x.ndim != 2 or x.shape[1] != dim or len(x) < 2 or not np.all(np.isfinite(x)):
                 raise ValueError(f"demos[{i}]: expected a finite (T >= 2, {dim}) trajectory, got shape {x.shape}")
@@ -139,8 +139,11 @@ class TPGMM:
         mean, cov = self.frame_product(A, b)
         t = np.linspace(0.0, 1.0, int(n_points))
         # responsibilities of each component for the phase t
-        logw = np.log(self.priors_)[None] - 0.5 * (t[:, None] - mean[None, :, 0]) ** 2 / cov[None, :, 0, 0] \
+        logw = (
+            np.log(self.priors_)[None]
+            - 0.5 * (t[:, None] - mean[None, :, 0]) ** 2 / cov[None, :, 0, 0]
             - 0.5 * np.log(2 * np.pi * cov[None, :, 0, 0])
+        )
         h = np.exp(logw - logsumexp(logw, axis=1, keepdims=True))  # (n, K)
         gain = cov[:, 1:, 0] / cov[:, 0, 0][:, None]  # (K, D)
         mu = mean[None, :, 1:] + gain[None] * (t[:, None, None] - mean[None, :, 0:1])  # (n, K, D)
@@ -150,7 +153,9 @@ class TPGMM:
         sigma = np.einsum("nk,kij->nij", h, cond) + np.einsum("nk,nki,nkj->nij", h, dev, dev)
         return x, sigma
 
-    def rollout(self, A, b, start, n_points: int = 100, kp: float = 150.0, kv: float = 20.0, dt: float = 0.01) -> np.ndarray:
+    def rollout(
+        self, A, b, start, n_points: int = 100, kp: float = 150.0, kv: float = 20.0, dt: float = 0.01
+    ) -> np.ndarray:
         """Track the GMR reference for frames (A, b) with a spring-damper from ``start`` (D,) -> (n, D)."""
         ref, _ = self.reproduce(A, b, n_points)
         x = np.asarray(start, dtype=np.float64).copy()
@@ -163,4 +168,3 @@ class TPGMM:
             x = x + v * dt
             out[i] = x
         return out
-

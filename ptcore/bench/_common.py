@@ -6,7 +6,7 @@ import os
 import platform
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable
 
 
 def machine_info() -> dict:
@@ -21,8 +21,7 @@ def machine_info() -> dict:
         from threadpoolctl import threadpool_info
 
         info["blas"] = [
-            f"{p.get('internal_api')} {p.get('version')} threads={p.get('num_threads')}"
-            for p in threadpool_info()
+            f"{p.get('internal_api')} {p.get('version')} threads={p.get('num_threads')}" for p in threadpool_info()
         ]
     except ImportError:  # pragma: no cover
         pass

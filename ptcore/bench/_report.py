@@ -46,7 +46,9 @@ def summarize(results: dict[str, dict[str, np.ndarray]], higher_is_better: tuple
 def write_json(path: Path, summary: dict) -> None:
     from ptcore.io import atomic_write_text
 
-    atomic_write_text(path, json.dumps({"medians": summary["medians"], "rank": summary["rank"]}, indent=2, sort_keys=True))
+    atomic_write_text(
+        path, json.dumps({"medians": summary["medians"], "rank": summary["rank"]}, indent=2, sort_keys=True)
+    )
 
 
 def write_trials(path: Path, results: dict[str, dict[str, np.ndarray]]) -> None:
@@ -103,7 +105,7 @@ def box_plots(results, metrics: list[str], titles: dict[str, str], rank: dict, p
     """One box plot per metric, methods side by side, the Mann-Whitney rank above each box."""
     plt = pyplot()
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.6 * len(metrics), 4.2), squeeze=False)
-    for ax, metric in zip(axes[0], metrics):
+    for ax, metric in zip(axes[0], metrics, strict=False):
         methods = [m for m in results if metric in results[m] and np.any(np.isfinite(results[m][metric]))]
         data = [np.asarray(results[m][metric])[np.isfinite(results[m][metric])] for m in methods]
         if not methods:
@@ -116,8 +118,15 @@ def box_plots(results, metrics: list[str], titles: dict[str, str], rank: dict, p
         for i, m in enumerate(methods):
             r = rank.get(metric, {}).get(m)
             if r is not None:
-                ax.annotate(str(r), (i + 1, 1.0), xycoords=("data", "axes fraction"), ha="center", va="bottom",
-                            fontsize=9, fontweight="bold")
+                ax.annotate(
+                    str(r),
+                    (i + 1, 1.0),
+                    xycoords=("data", "axes fraction"),
+                    ha="center",
+                    va="bottom",
+                    fontsize=9,
+                    fontweight="bold",
+                )
         ax.set_ylim(top=top * 1.05 if top > 0 else None)
     if suptitle:
         fig.suptitle(suptitle, y=1.04)

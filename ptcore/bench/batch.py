@@ -48,13 +48,24 @@ def add_arguments(p):
     p.add_argument("--scenes", type=int, default=50, help="scene variants (default 50)")
     p.add_argument("--workers", type=int, default=None, help="Prefect thread-pool size (default: CPU count)")
     p.add_argument("--repeat", type=int, default=3, help="runs per measurement (median reported)")
-    p.add_argument("--dask", action="store_true", help="also time the Dask runner (LocalCluster of --workers processes)")
-    p.add_argument("--pairs", type=int, default=None,
-                   help="scaling run: N pairs (1 demo x N variants of the sample scenes): pairs/min cold and warm, "
-                        "peak memory, disk per pair")
+    p.add_argument(
+        "--dask", action="store_true", help="also time the Dask runner (LocalCluster of --workers processes)"
+    )
+    p.add_argument(
+        "--pairs",
+        type=int,
+        default=None,
+        help="scaling run: N pairs (1 demo x N variants of the sample scenes): pairs/min cold and warm, "
+        "peak memory, disk per pair",
+    )
     p.add_argument("--replay", action="store_true", help="with --pairs: also transport + replay")
-    p.add_argument("--runners", nargs="+", default=["default"], choices=("default", "threads", "dask"),
-                   help="with --pairs: the task runners to time (default: default; --dask adds dask)")
+    p.add_argument(
+        "--runners",
+        nargs="+",
+        default=["default"],
+        choices=("default", "threads", "dask"),
+        help="with --pairs: the task runners to time (default: default; --dask adds dask)",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 
@@ -62,8 +73,8 @@ def make_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0) ->
     """Write ``folder/demonstration.mcap`` and ``folder/scene_<k>.mcap`` (given keypoints)."""
     from scipy.spatial.transform import Rotation
 
-    from ptcore import pipeline
     import ptcore.pipeline.runner  # noqa: F401
+    from ptcore import pipeline
     from ptcore.episodes import Episode, write_episode
     from ptcore.types import Keypoints
 
@@ -83,15 +94,19 @@ def make_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0) ->
         R = Rotation.from_euler("z", rng.uniform(-20, 20), degrees=True)
         pts = R.apply(tgt.points - centre) + centre + rng.uniform(-0.05, 0.05, 3) * [1, 1, 0.2]
         pts = pts + rng.normal(0.0, 0.002, pts.shape)
-        ep = Episode(role="scene", task=demo.task, metadata={"variant": k},
-                     keypoints=[Keypoints(ids=tgt.ids, points=pts, source="given")])
+        ep = Episode(
+            role="scene",
+            task=demo.task,
+            metadata={"variant": k},
+            keypoints=[Keypoints(ids=tgt.ids, points=pts, source="given")],
+        )
         scenes.append(write_episode(folder / f"scene_{k:03d}.mcap", ep, overwrite=True))
     return demo_path, scenes
 
 
 def _direct(demo, scenes, out: Path, cache: Path) -> float:
-    from ptcore import pipeline
     import ptcore.pipeline.runner  # noqa: F401
+    from ptcore import pipeline
 
     pipeline.runner._INGEST_MEMO.clear()
     t0 = time.perf_counter()
@@ -101,13 +116,24 @@ def _direct(demo, scenes, out: Path, cache: Path) -> float:
 
 
 def _prefect(batch, demo, out: Path, cache: Path, workers, runner="default") -> float:
-    from ptcore import pipeline
     import ptcore.pipeline.runner  # noqa: F401
+    from ptcore import pipeline
 
     pipeline.runner._INGEST_MEMO.clear()
     t0 = time.perf_counter()
-    res = batch([str(demo)], None, str(out), {"keypoints": "given"}, str(cache), None, runner, None, workers,
-                progress=False, resume=False)
+    res = batch(
+        [str(demo)],
+        None,
+        str(out),
+        {"keypoints": "given"},
+        str(cache),
+        None,
+        runner,
+        None,
+        workers,
+        progress=False,
+        resume=False,
+    )
     dt = time.perf_counter() - t0
     if res["failed"]:
         raise ValueError(f"bench batch: {len(res['failed'])} pair(s) failed, e.g. {res['rows'][0].get('error')}")
@@ -153,8 +179,12 @@ def run(args) -> int:
         results["prefect_startup_s"] = time.perf_counter() - t0
         _prefect(batch, demo, root / "out-warmup", fresh("cache-warmup"), workers)  # first-call costs, untimed
         noop_flow(n)
-        cold, cold_all = _median(lambda: _prefect(batch, demo, root / "out-pf", fresh("cache-pf"), workers), args.repeat)
-        warm, warm_all = _median(lambda: _prefect(batch, demo, root / "out-pf", root / "cache-pf", workers), args.repeat)
+        cold, cold_all = _median(
+            lambda: _prefect(batch, demo, root / "out-pf", fresh("cache-pf"), workers), args.repeat
+        )
+        warm, warm_all = _median(
+            lambda: _prefect(batch, demo, root / "out-pf", root / "cache-pf", workers), args.repeat
+        )
         results["prefect"] = {"cold_s": cold, "warm_s": warm, "cold_runs": cold_all, "warm_runs": warm_all}
         one, one_all = _median(lambda: _prefect(batch, demo, root / "out-pf1", root / "cache-direct", 1), args.repeat)
         results["prefect_1_worker_warm_s"] = one
@@ -166,26 +196,36 @@ def run(args) -> int:
         results["overhead_per_task_s"] = (one - results["direct"]["warm_s"]) / n
         results["noop_task_s"] = (noop_s - empty_s) / m
         if args.dask:
-            cold, _ = _median(lambda: _prefect(batch, demo, root / "out-dask", fresh("cache-dask"), workers, "dask"), args.repeat)
-            warm, _ = _median(lambda: _prefect(batch, demo, root / "out-dask", root / "cache-dask", workers, "dask"), args.repeat)
+            cold, _ = _median(
+                lambda: _prefect(batch, demo, root / "out-dask", fresh("cache-dask"), workers, "dask"), args.repeat
+            )
+            warm, _ = _median(
+                lambda: _prefect(batch, demo, root / "out-dask", root / "cache-dask", workers, "dask"), args.repeat
+            )
             results["dask"] = {"cold_s": cold, "warm_s": warm}
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
     print_machine()
-    print(f"pt bench batch: 1 {args.task} demonstration x {n} scene variants (given keypoints, GP map, no replay); "
-          f"median of {args.repeat}")
+    print(
+        f"pt bench batch: 1 {args.task} demonstration x {n} scene variants (given keypoints, GP map, no replay); "
+        f"median of {args.repeat}"
+    )
     print(f"  {'':34s} {'cold cache':>18s} {'warm cache':>18s}")
 
     def line(label, r):
-        print(f"  {label:34s} {r['cold_s']:7.2f} s {60 * n / r['cold_s']:6.0f}/min {r['warm_s']:7.2f} s {60 * n / r['warm_s']:6.0f}/min")
+        print(
+            f"  {label:34s} {r['cold_s']:7.2f} s {60 * n / r['cold_s']:6.0f}/min {r['warm_s']:7.2f} s {60 * n / r['warm_s']:6.0f}/min"
+        )
 
     line("ptcore directly (1 thread)", results["direct"])
     line(f"Prefect batch ({workers} threads)", results["prefect"])
     if "dask" in results:
         line(f"Prefect batch (Dask, {workers} processes)", results["dask"])
-    print(f"  Prefect overhead per task: {1e3 * results['overhead_per_task_s']:.1f} ms (1 worker vs direct, warm); "
-          f"no-op task {1e3 * results['noop_task_s']:.1f} ms (best run); temporary server start {results['prefect_startup_s']:.1f} s")
+    print(
+        f"  Prefect overhead per task: {1e3 * results['overhead_per_task_s']:.1f} ms (1 worker vs direct, warm); "
+        f"no-op task {1e3 * results['noop_task_s']:.1f} ms (best run); temporary server start {results['prefect_startup_s']:.1f} s"
+    )
     if args.json:
         from ptcore.io import atomic_write_text
 
@@ -203,8 +243,9 @@ def _timed(fn, *a) -> float:
 # ----------------------------------------------------------------------------- --pairs: how a batch scales
 
 
-def make_scaling_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0, noise: float = 0.001,
-                          n_samples: int = 5) -> tuple[Path, list[Path]]:
+def make_scaling_workload(
+    folder: Path, task: str, data: Path, n: int, seed: int = 0, noise: float = 0.001, n_samples: int = 5
+) -> tuple[Path, list[Path]]:
     """``folder/demonstration.mcap`` (its extracted keypoints, given) and ``n`` scene variants: variant
     k is sample scene ``k mod n_samples`` (its ``scene_params`` and ``ground_truth``, no sensor data)
     with the extracted keypoints moved by ``noise`` m (normal): a map and a replay of its own."""
@@ -236,8 +277,12 @@ def make_scaling_workload(folder: Path, task: str, data: Path, n: int, seed: int
     for k in range(n):
         tgt, meta = targets[k % len(targets)]
         pts = np.asarray(tgt.points) + rng.normal(0.0, noise, np.shape(tgt.points))
-        ep = Episode(role="scene", task=demo.task, metadata=dict(meta, variant=k),
-                     keypoints=[Keypoints(ids=tgt.ids, points=pts, source="given")])
+        ep = Episode(
+            role="scene",
+            task=demo.task,
+            metadata=dict(meta, variant=k),
+            keypoints=[Keypoints(ids=tgt.ids, points=pts, source="given")],
+        )
         scenes.append(write_episode(folder / f"scene_{k:04d}.mcap", ep, overwrite=True))
     return demo_path, scenes
 
@@ -310,15 +355,29 @@ def run_scaling(args, orch, data: Path) -> int:
         for mode in modes:
             config = {"keypoints": "given", "replay": mode != "transport"}
             for runner in runners:
-                cache, out = root / f"cache-{runner}-{len(results['runs'])}", root / f"out-{runner}-{len(results['runs'])}"
+                cache, out = (
+                    root / f"cache-{runner}-{len(results['runs'])}",
+                    root / f"out-{runner}-{len(results['runs'])}",
+                )
                 entry = {"mode": mode, "runner": runner, "load_before": _load()}
                 for phase in ("cold", "warm"):
                     if hasattr(orch, "shutdown_workers"):
                         orch.shutdown_workers()  # every run starts its worker processes, as a command does
                     with PeakMemory() as mem:
                         t0 = time.perf_counter()
-                        res = orch.batch([str(demo)], None, str(out), config, str(cache), None, runner, None, workers,
-                                         progress=False, resume=False)
+                        res = orch.batch(
+                            [str(demo)],
+                            None,
+                            str(out),
+                            config,
+                            str(cache),
+                            None,
+                            runner,
+                            None,
+                            workers,
+                            progress=False,
+                            resume=False,
+                        )
                         dt = time.perf_counter() - t0
                     if res["failed"]:
                         first = next(r for r in res["rows"] if r.get("status") != "ok")
@@ -326,7 +385,10 @@ def run_scaling(args, orch, data: Path) -> int:
                     entry[f"{phase}_s"], entry[f"{phase}_peak_rss_bytes"] = dt, mem.peak
                     if phase == "cold":
                         entry["replay_success_fraction"] = (
-                            float(np.mean([bool(r.get("replay_success")) for r in res["rows"]])) if config["replay"] else None)
+                            float(np.mean([bool(r.get("replay_success")) for r in res["rows"]]))
+                            if config["replay"]
+                            else None
+                        )
                 entry["disk_per_pair_bytes"] = {"outputs": _disk_bytes(out) / n, "cache": _disk_bytes(cache) / n}
                 entry["load_after"] = _load()
                 results["runs"].append(entry)
@@ -336,19 +398,29 @@ def run_scaling(args, orch, data: Path) -> int:
         shutil.rmtree(root, ignore_errors=True)
 
     print_machine()
-    print(f"pt bench batch --pairs {n}: 1 {args.task} demonstration x {n} variants of the sample scenes "
-          f"(given keypoints, GP map); {workers} workers; one run each; load average before/after each row")
+    print(
+        f"pt bench batch --pairs {n}: 1 {args.task} demonstration x {n} variants of the sample scenes "
+        f"(given keypoints, GP map); {workers} workers; one run each; load average before/after each row"
+    )
     print(f"  {'workload':20s} {'runner':8s} {'cold':>18s} {'warm':>18s} {'peak RSS':>9s} {'disk/pair':>16s}  load")
     for e in results["runs"]:
         disk = e["disk_per_pair_bytes"]
-        print(f"  {e['mode']:20s} {e['runner']:8s} {e['cold_s']:7.1f} s {60 * n / e['cold_s']:6.0f}/min "
-              f"{e['warm_s']:7.1f} s {60 * n / e['warm_s']:6.0f}/min "
-              f"{max(e['cold_peak_rss_bytes'], e['warm_peak_rss_bytes']) / 2**30:7.2f} GB "
-              f"{disk['outputs'] / 1e3:6.0f}+{disk['cache'] / 1e3:5.0f} kB  "
-              f"{'/'.join(f'{x:.1f}' for x in e['load_before'][:1] + e['load_after'][:1])}"
-              + (f"  replay success {e['replay_success_fraction']:.0%}" if e.get("replay_success_fraction") is not None else ""))
-    print(f"  (disk/pair: transported MCAP + map/replay cache; workload written in {results['workload_s']:.1f} s, "
-          f"temporary Prefect server start {results['prefect_startup_s']:.1f} s, not counted)")
+        print(
+            f"  {e['mode']:20s} {e['runner']:8s} {e['cold_s']:7.1f} s {60 * n / e['cold_s']:6.0f}/min "
+            f"{e['warm_s']:7.1f} s {60 * n / e['warm_s']:6.0f}/min "
+            f"{max(e['cold_peak_rss_bytes'], e['warm_peak_rss_bytes']) / 2**30:7.2f} GB "
+            f"{disk['outputs'] / 1e3:6.0f}+{disk['cache'] / 1e3:5.0f} kB  "
+            f"{'/'.join(f'{x:.1f}' for x in e['load_before'][:1] + e['load_after'][:1])}"
+            + (
+                f"  replay success {e['replay_success_fraction']:.0%}"
+                if e.get("replay_success_fraction") is not None
+                else ""
+            )
+        )
+    print(
+        f"  (disk/pair: transported MCAP + map/replay cache; workload written in {results['workload_s']:.1f} s, "
+        f"temporary Prefect server start {results['prefect_startup_s']:.1f} s, not counted)"
+    )
     if args.json:
         from ptcore.io import atomic_write_text
 

@@ -46,9 +46,13 @@ def cleaning_cases(data: Path):
     damping = 2.0 * np.sqrt(stiffness)
     for path in sorted((data / "robot/cleaning").glob("target_*.npz")):
         tgt = np.load(path)
-        yield path.stem, s, tgt["target_points"], dict(
-            positions=x, velocities=v, orientations=q, stiffness=stiffness, damping=damping
-        ), (tgt["rollout_position"], tgt["rollout_quaternion"])  # quaternions x, y, z, w
+        yield (
+            path.stem,
+            s,
+            tgt["target_points"],
+            dict(positions=x, velocities=v, orientations=q, stiffness=stiffness, damping=damping),
+            (tgt["rollout_position"], tgt["rollout_quaternion"]),
+        )  # quaternions x, y, z, w
 
 
 def surface_cases(data: Path):
@@ -90,8 +94,17 @@ def run(args) -> int:
 
     for group, cases in (("cleaning", cleaning_cases(data)), ("surfaces2d", surface_cases(data))):
         table = Table(title=f"{group}: fit + transport, method={args.method}, median of {args.repeat}")
-        for col in ("case", "N", "M", *[f"seconds ({m})" for m, _ in modes], "keypoint RMSE", "det J>0", "mean std",
-                    "dist to rollout", "angle to rollout [deg]"):
+        for col in (
+            "case",
+            "N",
+            "M",
+            *[f"seconds ({m})" for m, _ in modes],
+            "keypoint RMSE",
+            "det J>0",
+            "mean std",
+            "dist to rollout",
+            "angle to rollout [deg]",
+        ):
             table.add_column(col, justify="right")
         for name, s, t, labels, rollout in cases:
             row = {"group": group, "case": name, "n_keypoints": len(s), "n_labels": len(labels["positions"])}
@@ -116,8 +129,15 @@ def run(args) -> int:
                 angle = f"{row['median_angle_to_rollout_deg']:.2f}"
             results["cases"].append(row)
             table.add_row(
-                name, str(len(s)), str(len(labels["positions"])), *[f"{x:.4f}" for x in timings],
-                f"{tp.keypoint_rmse:.2e}", f"{out.det_positive_fraction:.3f}", f"{row['mean_position_std']:.2e}", dist, angle,
+                name,
+                str(len(s)),
+                str(len(labels["positions"])),
+                *[f"{x:.4f}" for x in timings],
+                f"{tp.keypoint_rmse:.2e}",
+                f"{out.det_positive_fraction:.3f}",
+                f"{row['mean_position_std']:.2e}",
+                dist,
+                angle,
             )
         console.print(table)
         group_rows = [r for r in results["cases"] if r["group"] == group]

@@ -78,9 +78,16 @@ def run_one(method: str, S: np.ndarray, T: np.ndarray, X: np.ndarray, seed: int 
             tp = PolicyTransport(method=method, seed=seed).fit(S, T)
             seconds = time.perf_counter() - t0
         out = tp.transport(X)
-    row = {"method": method, "n_keypoints": len(S), "fit_seconds": seconds, "peak_memory_mb": mem.peak_bytes / 2**20,
-           "keypoint_rmse": tp.keypoint_rmse, "det_positive": out.det_positive_fraction,
-           "min_det": float(out.jacobian_det.min()), "constraint": tp.constraint_}
+    row = {
+        "method": method,
+        "n_keypoints": len(S),
+        "fit_seconds": seconds,
+        "peak_memory_mb": mem.peak_bytes / 2**20,
+        "keypoint_rmse": tp.keypoint_rmse,
+        "det_positive": out.det_positive_fraction,
+        "min_det": float(out.jacobian_det.min()),
+        "constraint": tp.constraint_,
+    }
     if method == "auto":
         row["method_used"] = tp.residual_.method_used_
     return row
@@ -109,8 +116,17 @@ def run(args) -> int:
     print_machine()
     PolicyTransport(method="svgp", n_iter=2).fit(src["source_points"][:50], src["source_points"][:50] + 0.01)  # warm-up
     rows = []
-    head = ["target", "N", "method", "det J>0", "min det J", "keypoint RMSE [m]", "fit [s]", "peak memory [MiB]",
-            "constraint"]
+    head = [
+        "target",
+        "N",
+        "method",
+        "det J>0",
+        "min det J",
+        "keypoint RMSE [m]",
+        "fit [s]",
+        "peak memory [MiB]",
+        "constraint",
+    ]
     print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for k in targets:
         tgt = np.load(folder / f"target_{k}.npz")["target_points"]
@@ -122,9 +138,12 @@ def run(args) -> int:
                 row = {"target": k, **run_one(m, S, T, X)}
                 rows.append(row)
                 used = f" ({row['method_used']})" if "method_used" in row else ""
-                print(f"| {k} | {len(S)} | {m}{used} | {100 * row['det_positive']:.1f} % | {row['min_det']:.3f} | "
-                      f"{row['keypoint_rmse']:.2e} | {row['fit_seconds']:.2f} | {row['peak_memory_mb']:.0f} | "
-                      f"{row['constraint'].split(' (')[0]} |", flush=True)
+                print(
+                    f"| {k} | {len(S)} | {m}{used} | {100 * row['det_positive']:.1f} % | {row['min_det']:.3f} | "
+                    f"{row['keypoint_rmse']:.2e} | {row['fit_seconds']:.2f} | {row['peak_memory_mb']:.0f} | "
+                    f"{row['constraint'].split(' (')[0]} |",
+                    flush=True,
+                )
     if args.json:
         from ptcore.io import atomic_write_text
 

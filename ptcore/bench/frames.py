@@ -37,8 +37,12 @@ HELP = "multi-reference-frame comparison (paper protocol, Mann-Whitney ranking, 
 METRICS_IN = ["frechet", "area", "dtw", "final_position", "final_angle"]
 METRICS_OOD = ["ood_final_position", "ood_final_angle"]
 TITLES = {
-    "frechet": "Frechet", "area": "area between curves", "dtw": "DTW", "final_position": "final position",
-    "final_angle": "final angle [rad]", "ood_final_position": "final position (o.o.d.)",
+    "frechet": "Frechet",
+    "area": "area between curves",
+    "dtw": "DTW",
+    "final_position": "final position",
+    "final_angle": "final angle [rad]",
+    "ood_final_position": "final position (o.o.d.)",
     "ood_final_angle": "final angle [rad] (o.o.d.)",
 }
 MAP_METHODS = ("gp", "svgp", "lwt", "enn", "affine")
@@ -48,8 +52,11 @@ DEFAULT_METHODS = "gp,gp_select,gp_fused,lwt,affine,le,kmp,tpgmm,dmp"
 # published file -> our method keys
 _PUBLISHED_NAMES = {"GPT": "gp", "LA": "le", "DMP": "dmp"}
 _PUBLISHED_METRICS = {
-    "results_df": "frechet", "results_area": "area", "results_dtw": "dtw",
-    "results_fde": "final_position", "results_fad": "final_angle",
+    "results_df": "frechet",
+    "results_area": "area",
+    "results_dtw": "dtw",
+    "results_fde": "final_position",
+    "results_fad": "final_angle",
 }
 
 
@@ -61,11 +68,17 @@ def load_reach_target(path: Path) -> list[dict]:
     with np.load(path, allow_pickle=False) as d:
         try:
             n = int(d["n_demos"])
-            demos = [{"x": d[f"x_{i}"].astype(np.float64), "A": d[f"A_{i}"][0].astype(np.float64),
-                      "b": d[f"b_{i}"][0].astype(np.float64)} for i in range(n)]
+            demos = [
+                {
+                    "x": d[f"x_{i}"].astype(np.float64),
+                    "A": d[f"A_{i}"][0].astype(np.float64),
+                    "b": d[f"b_{i}"][0].astype(np.float64),
+                }
+                for i in range(n)
+            ]
         except KeyError as exc:
             raise ValueError(f"{path}: missing array {exc.args[0]!r}") from None
-    for i, demo in enumerate(demos):
+    for _i, demo in enumerate(demos):
         demo["final_local"] = np.linalg.solve(demo["A"][1], demo["x"][-1] - demo["b"][1])
         v = np.linalg.solve(demo["A"][1], demo["x"][-1] - demo["x"][-2])
         demo["final_angle"] = float(np.arctan2(v[1], v[0]))
@@ -83,7 +96,7 @@ def frame_keypoints(A: np.ndarray, b: np.ndarray, per_frame: int = 5, size: floa
         5: [[0, 0], [0, size], [0, -size], [size, 0], [-size, 0]],
     }
     pts = []
-    for j, (a, o) in enumerate(zip(A, b)):
+    for j, (a, o) in enumerate(zip(A, b, strict=False)):
         if per_frame == 2:
             off = np.array([[0, 0], [0, size if j == 0 else -size]], dtype=np.float64)
         elif per_frame in offsets:
@@ -116,9 +129,12 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
     floats). Load them without running arbitrary code: only numpy's array rebuild is allowed."""
 
     _ALLOWED = {
-        ("numpy._core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "_reconstruct"),
-        ("numpy._core.multiarray", "scalar"), ("numpy.core.multiarray", "scalar"),
-        ("numpy", "ndarray"), ("numpy", "dtype"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
     }
 
     def find_class(self, module, name):
@@ -133,7 +149,9 @@ def _read_npz_safely(path: Path) -> dict[str, np.ndarray]:
         for member in z.namelist():
             raw = io.BytesIO(z.read(member))
             version = np.lib.format.read_magic(raw)
-            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            read_header = (
+                np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            )
             shape, fortran, dtype = read_header(raw)
             key = member[:-4] if member.endswith(".npy") else member
             if dtype.hasobject:
@@ -158,8 +176,10 @@ def load_published(folder: Path) -> dict[str, dict[str, np.ndarray]]:
             if key not in data:
                 continue
             rows = data[key]
-            rows = [np.asarray(r, dtype=np.float64).ravel() for r in (rows if rows.dtype == object else np.atleast_2d(rows))]
-            for name, row in zip(names, rows):
+            rows = [
+                np.asarray(r, dtype=np.float64).ravel() for r in (rows if rows.dtype == object else np.atleast_2d(rows))
+            ]
+            for name, row in zip(names, rows, strict=False):
                 method = _published_key(name)
                 results.setdefault(method, {})[("ood_" if ood else "") + metric] = row
     return results
@@ -170,7 +190,7 @@ def _published_key(name: str) -> str:
         return _PUBLISHED_NAMES[name]
     for prefix, key in (("TP-GMM", "tpgmm"), ("HMM", "hmm")):
         if name.startswith(prefix):
-            return f"{key}_{name[len(prefix):].lstrip('_')}"
+            return f"{key}_{name[len(prefix) :].lstrip('_')}"
     return name.lower()
 
 
@@ -190,7 +210,9 @@ def _map_rollout(method, options, scale, seed):
 def _reshape_rollout(cls, options):
     def rollout(src: dict, frames, per_frame, size):
         A, b = frames
-        model = cls(**options).fit(frame_keypoints(src["A"], src["b"], 2, size), frame_keypoints(A, b, 2, size), src["x"])
+        model = cls(**options).fit(
+            frame_keypoints(src["A"], src["b"], 2, size), frame_keypoints(A, b, 2, size), src["x"]
+        )
         return model.trajectory_
 
     return rollout
@@ -254,15 +276,25 @@ class LibraryMethods:
 
         A, b = frames
         opts = {"scale": self.scale, **self.options}
-        srcs = [{"keypoints": self._kp(self.demos[j]["A"], self.demos[j]["b"]), "positions": self.demos[j]["x"]} for j in library]
+        srcs = [
+            {"keypoints": self._kp(self.demos[j]["A"], self.demos[j]["b"]), "positions": self.demos[j]["x"]}
+            for j in library
+        ]
         errors = None
         if by_library_error:
             key = tuple(library)
             if key not in self.source_errors:
                 self.source_errors[key] = leave_one_out_errors(srcs, map_options=opts, seed=self.seed)
             errors = self.source_errors[key]
-        return rank_sources(srcs, self._kp(A, b), top_k=0, map_options=opts, names=[str(j) for j in library], seed=self.seed,
-                            source_error=errors)
+        return rank_sources(
+            srcs,
+            self._kp(A, b),
+            top_k=0,
+            map_options=opts,
+            names=[str(j) for j in library],
+            seed=self.seed,
+            source_error=errors,
+        )
 
     def _fused(self, ranking, k):
         from ptcore.library import fuse
@@ -287,8 +319,12 @@ class LibraryMethods:
             for n, k in enumerate(ks):
                 traj = self._fused(ranking, k)
                 grid = np.linspace(0, 1, len(traj))
-                refx = np.column_stack([np.interp(grid, np.linspace(0, 1, len(ref["x"])), ref["x"][:, a]) for a in range(2)])
-                err[n] += np.mean(np.linalg.norm(traj - refx, axis=1)) + metrics.final_position_error(traj, ref["final_local"], *frames)
+                refx = np.column_stack(
+                    [np.interp(grid, np.linspace(0, 1, len(ref["x"])), ref["x"][:, a]) for a in range(2)]
+                )
+                err[n] += np.mean(np.linalg.norm(traj - refx, axis=1)) + metrics.final_position_error(
+                    traj, ref["final_local"], *frames
+                )
         self.loo_error[exclude] = (err / len(library)).tolist()
         best = ks[int(np.argmin(err))]
         # "all of the inner library" carries over as all of the library
@@ -331,10 +367,23 @@ def _gmm_trajectory(model, ref: dict, frames, mode: str) -> np.ndarray:
     return model.rollout(A, b, start, n_points=n)
 
 
-def evaluate(demos: list[dict], methods: list[str], repetitions: int = 20, m_values=(5, 6, 7), seed: int = 0,
-             per_frame: int = 5, size: float = 5.0, map_options: dict | None = None, scale: bool = False,
-             ood: bool = True, gmm_components: int = 6, gmm_mode: str = "tracking", progress=None,
-             k_fused: int | None = None, info: dict | None = None):
+def evaluate(
+    demos: list[dict],
+    methods: list[str],
+    repetitions: int = 20,
+    m_values=(5, 6, 7),
+    seed: int = 0,
+    per_frame: int = 5,
+    size: float = 5.0,
+    map_options: dict | None = None,
+    scale: bool = False,
+    ood: bool = True,
+    gmm_components: int = 6,
+    gmm_mode: str = "tracking",
+    progress=None,
+    k_fused: int | None = None,
+    info: dict | None = None,
+):
     """Run the protocol -> (results[method][metric] per-trial arrays, seconds per method).
 
     gp_select / gp_fused (library methods) have one in-distribution trial per target frame pair
@@ -389,8 +438,12 @@ def evaluate(demos: list[dict], methods: list[str], repetitions: int = 20, m_val
             rng = np.random.default_rng([seed, 1, mm])
             for rep in range(repetitions):
                 train = np.sort(rng.choice(n, size=mm, replace=False))
-                model = timed(f"tpgmm_{mm}", lambda: TPGMM(n_components=gmm_components).fit(
-                    [demos[i]["x"] for i in train], [(demos[i]["A"], demos[i]["b"]) for i in train]))
+                model = timed(
+                    f"tpgmm_{mm}",
+                    lambda: TPGMM(n_components=gmm_components).fit(
+                        [demos[i]["x"] for i in train], [(demos[i]["A"], demos[i]["b"]) for i in train]
+                    ),
+                )
                 for k in sorted(set(range(n)) - set(train)):
                     frames = (demos[k]["A"], demos[k]["b"])
                     traj = _gmm_trajectory(model, demos[k], frames, gmm_mode)
@@ -437,15 +490,21 @@ def plot_examples(demos, path: Path, per_frame: int, size: float, seed: int, map
     src = len(demos) // 2
     new = random_frames(demos, np.random.default_rng([seed, 3]))
     fig, axes = plt.subplots(1, 2, figsize=(13, 6))
-    for ax, frames_list, title in ((axes[0], [(d["A"], d["b"]) for d in demos], "recorded frame pairs"),
-                                    (axes[1], new, "random frame pairs (o.o.d.)")):
+    for ax, frames_list, title in (
+        (axes[0], [(d["A"], d["b"]) for d in demos], "recorded frame pairs"),
+        (axes[1], new, "random frame pairs (o.o.d.)"),
+    ):
         for k, (A, b) in enumerate(frames_list):
             kt = frame_keypoints(A, b, per_frame, size)
             tp = PolicyTransport(method="gp", scale=scale, seed=seed, **map_options.get("gp", {}))
             tp.fit(frame_keypoints(demos[src]["A"], demos[src]["b"], per_frame, size), kt)
             mean, std = tp.predict(demos[src]["x"], return_std=True)
-            ax.fill_between(mean[:, 0], mean[:, 1] - 2 * std[:, 1], mean[:, 1] + 2 * std[:, 1], color="orange", alpha=0.25, lw=0)
-            ax.fill_betweenx(mean[:, 1], mean[:, 0] - 2 * std[:, 0], mean[:, 0] + 2 * std[:, 0], color="orange", alpha=0.25, lw=0)
+            ax.fill_between(
+                mean[:, 0], mean[:, 1] - 2 * std[:, 1], mean[:, 1] + 2 * std[:, 1], color="orange", alpha=0.25, lw=0
+            )
+            ax.fill_betweenx(
+                mean[:, 1], mean[:, 0] - 2 * std[:, 0], mean[:, 0] + 2 * std[:, 0], color="orange", alpha=0.25, lw=0
+            )
             ax.plot(mean[:, 0], mean[:, 1], color="deeppink", lw=1.5)
             if frames_list is not new:
                 ax.plot(demos[k]["x"][:, 0], demos[k]["x"][:, 1], "k--", lw=0.8)
@@ -463,21 +522,32 @@ def plot_examples(demos, path: Path, per_frame: int, size: float, seed: int, map
 def add_arguments(p):
     p.add_argument("--data", type=Path, default=None, help="reference data folder (default ../shared/reference-data)")
     p.add_argument("--repetitions", type=int, default=20, help="random repetitions (paper: 20)")
-    p.add_argument("--methods", default=DEFAULT_METHODS,
-                   help=f"comma list from gp,svgp,lwt,enn,affine,le,kmp,tpgmm,dmp (default {DEFAULT_METHODS})")
+    p.add_argument(
+        "--methods",
+        default=DEFAULT_METHODS,
+        help=f"comma list from gp,svgp,lwt,enn,affine,le,kmp,tpgmm,dmp (default {DEFAULT_METHODS})",
+    )
     p.add_argument("--m", default="5,6,7", help="TP-GMM training-set sizes (default 5,6,7)")
     p.add_argument("--keypoints", type=int, default=5, choices=(1, 2, 3, 5), help="keypoints per frame for the maps")
     p.add_argument("--size", type=float, default=5.0, help="distance of the axis keypoints from the frame origin")
     p.add_argument("--scale", action="store_true", help="fit an isotropic scale in gamma")
     p.add_argument("--gp-options", default="{}", help="JSON options of the gp residual, e.g. '{\"lengthscale\": 20}'")
     p.add_argument("--components", type=int, default=6, help="TP-GMM components")
-    p.add_argument("--tpgmm-rollout", choices=("tracking", "gmr"), default="tracking",
-                   help="TP-GMM output: the paper's execution, a spring-damper tracking the GMR reference "
-                        "(default), or the GMR mean itself")
+    p.add_argument(
+        "--tpgmm-rollout",
+        choices=("tracking", "gmr"),
+        default="tracking",
+        help="TP-GMM output: the paper's execution, a spring-damper tracking the GMR reference "
+        "(default), or the GMR mean itself",
+    )
     p.add_argument("--no-ood", action="store_true", help="skip the out-of-distribution part")
-    p.add_argument("--fused-k", type=int, default=None,
-                   help="gp_fused: fuse this many of the best-ranked sources (default: chosen by leave-one-out "
-                        "inside the library)")
+    p.add_argument(
+        "--fused-k",
+        type=int,
+        default=None,
+        help="gp_fused: fuse this many of the best-ranked sources (default: chosen by leave-one-out "
+        "inside the library)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("out/bench/frames"), help="folder for figures and per-trial values")
     p.add_argument("--json", type=Path, default=None, help="write {medians, rank} as JSON")
@@ -486,7 +556,15 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ptcore.bench._common import print_machine
-    from ptcore.bench._report import box_plots, default_reference_dir, fmt, markdown_table, summarize, write_json, write_trials
+    from ptcore.bench._report import (
+        box_plots,
+        default_reference_dir,
+        fmt,
+        markdown_table,
+        summarize,
+        write_json,
+        write_trials,
+    )
 
     data = args.data or default_reference_dir()
     demos = load_reach_target(data / "frames2d" / "reach_target.npz")
@@ -508,15 +586,29 @@ def run(args) -> int:
         raise ValueError(f"--fused-k: must be in [1, {len(demos) - 1}]")
 
     print_machine()
-    print(f"frames: {len(demos)} demonstrations, {args.repetitions} repetitions, seed {args.seed}, "
-          f"{args.keypoints} keypoints/frame for the maps (2 for le/kmp), scale={args.scale}, gp options {gp_options}, "
-          f"TP-GMM {args.components} components, rollout {args.tpgmm_rollout}")
+    print(
+        f"frames: {len(demos)} demonstrations, {args.repetitions} repetitions, seed {args.seed}, "
+        f"{args.keypoints} keypoints/frame for the maps (2 for le/kmp), scale={args.scale}, gp options {gp_options}, "
+        f"TP-GMM {args.components} components, rollout {args.tpgmm_rollout}"
+    )
     t0 = time.perf_counter()
     info: dict = {}
     results, seconds = evaluate(
-        demos, methods, args.repetitions, m_values, args.seed, args.keypoints, args.size, {"gp": gp_options},
-        args.scale, not args.no_ood, args.components, args.tpgmm_rollout, progress=None,
-        k_fused=args.fused_k, info=info,
+        demos,
+        methods,
+        args.repetitions,
+        m_values,
+        args.seed,
+        args.keypoints,
+        args.size,
+        {"gp": gp_options},
+        args.scale,
+        not args.no_ood,
+        args.components,
+        args.tpgmm_rollout,
+        progress=None,
+        k_fused=args.fused_k,
+        info=info,
     )
     summary = summarize(results)
     published = load_published(data / "frames2d" / "published_results")
@@ -541,31 +633,64 @@ def run(args) -> int:
         mixed = {"gp (ours)": results["gp"], **{m: v for m, v in published.items() if m != "gp"}}
         mixed_summary = summarize(mixed)
         print("\nrank of our gp among the published baselines (their per-trial results):")
-        print(markdown_table(list(mixed), cols, lambda m, c: (
-            f"{mixed_summary['rank'][c][m]}" if m in mixed_summary["rank"].get(c, {}) else "-")))
+        print(
+            markdown_table(
+                list(mixed),
+                cols,
+                lambda m, c: f"{mixed_summary['rank'][c][m]}" if m in mixed_summary["rank"].get(c, {}) else "-",
+            )
+        )
     if published and any(m in results for m in LIBRARY_METHODS):
         # every method of ours against every published one (their GPT as "published gp")
         everyone = {**results, **{f"published {m}": v for m, v in published.items()}}
         everyone_summary = summarize(everyone)
         print("\nrank among all methods, ours and the published per-trial results:")
-        print(markdown_table(list(everyone), cols, lambda m, c: (
-            f"{fmt(everyone_summary['medians'][m].get(c))} ({everyone_summary['rank'][c][m]})"
-            if m in everyone_summary["rank"].get(c, {}) else "-")))
+        print(
+            markdown_table(
+                list(everyone),
+                cols,
+                lambda m, c: (
+                    f"{fmt(everyone_summary['medians'][m].get(c))} ({everyone_summary['rank'][c][m]})"
+                    if m in everyone_summary["rank"].get(c, {})
+                    else "-"
+                ),
+            )
+        )
     if info.get("fused_k"):
-        print("\ngp_fused: k chosen by leave-one-out inside each library (left-out demo: k): "
-              + ", ".join(f"{j}: {k}" for j, k in sorted(info["fused_k"].items())))
-    print("\nseconds per method (all in-distribution fits and rollouts): "
-          + ", ".join(f"{m} {s:.1f}" for m, s in seconds.items()))
+        print(
+            "\ngp_fused: k chosen by leave-one-out inside each library (left-out demo: k): "
+            + ", ".join(f"{j}: {k}" for j, k in sorted(info["fused_k"].items()))
+        )
+    print(
+        "\nseconds per method (all in-distribution fits and rollouts): "
+        + ", ".join(f"{m} {s:.1f}" for m, s in seconds.items())
+    )
     print(f"total {time.perf_counter() - t0:.1f} s")
 
     args.out.mkdir(parents=True, exist_ok=True)
     write_trials(args.out / "frames_trials.npz", results)
     if not args.no_figures:
-        box_plots(results, METRICS_IN, TITLES, summary["rank"], args.out / "frames_box_in_distribution.png",
-                  "in distribution (rank on top)")
+        box_plots(
+            results,
+            METRICS_IN,
+            TITLES,
+            summary["rank"],
+            args.out / "frames_box_in_distribution.png",
+            "in distribution (rank on top)",
+        )
         if not args.no_ood:
-            box_plots(results, METRICS_OOD, TITLES, summary["rank"], args.out / "frames_box_ood.png", "out of distribution")
-        plot_examples(demos, args.out / "frames_examples.png", args.keypoints, args.size, args.seed, {"gp": gp_options}, args.scale)
+            box_plots(
+                results, METRICS_OOD, TITLES, summary["rank"], args.out / "frames_box_ood.png", "out of distribution"
+            )
+        plot_examples(
+            demos,
+            args.out / "frames_examples.png",
+            args.keypoints,
+            args.size,
+            args.seed,
+            {"gp": gp_options},
+            args.scale,
+        )
         print(f"figures and per-trial values in {args.out}/")
     if args.json:
         write_json(args.json, summary)

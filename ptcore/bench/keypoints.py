@@ -31,10 +31,16 @@ def add_arguments(p):
     p.add_argument("--accuracy", action="store_true", help="print the accuracy tables instead of timings")
     p.add_argument("--refine", default="ecc", help="AprilTag corner refinement for --accuracy (default ecc)")
     p.add_argument("--json", type=Path, help="also write the results as JSON")
-    p.add_argument("--dino", action="store_true", help="with --accuracy: also the DINO correspondences (needs --dino-weights)")
-    p.add_argument("--dino-weights", type=Path, metavar="FILE",
-                   help="DINOv2 checkpoint (.pth / .safetensors, e.g. dinov2_vits14_pretrain.pth): DINO accuracy of "
-                        "the sample pairs with --accuracy, its feature time otherwise")
+    p.add_argument(
+        "--dino", action="store_true", help="with --accuracy: also the DINO correspondences (needs --dino-weights)"
+    )
+    p.add_argument(
+        "--dino-weights",
+        type=Path,
+        metavar="FILE",
+        help="DINOv2 checkpoint (.pth / .safetensors, e.g. dinov2_vits14_pretrain.pth): DINO accuracy of "
+        "the sample pairs with --accuracy, its feature time otherwise",
+    )
     p.add_argument("--load-size", type=int, default=224, help="DINO: shorter image side in pixels (default 224)")
 
 
@@ -91,9 +97,16 @@ def accuracy(data: Path, refine: str = "ecc") -> dict:
                     if d is not None:
                         T = cam.T_base_camera @ d.T_camera_tag
                         row["position_mm"] = float(np.linalg.norm(T[:3, 3] - t["position"]) * 1000)
-                        row["angle_deg"] = float(np.degrees((Rotation.from_matrix(T[:3, :3]).inv()
-                                                             * Rotation.from_quat(t["quaternion"])).magnitude()))
-                        row["side_px"] = float(np.mean(np.linalg.norm(d.corners_px - np.roll(d.corners_px, -1, 0), axis=1)))
+                        row["angle_deg"] = float(
+                            np.degrees(
+                                (
+                                    Rotation.from_matrix(T[:3, :3]).inv() * Rotation.from_quat(t["quaternion"])
+                                ).magnitude()
+                            )
+                        )
+                        row["side_px"] = float(
+                            np.mean(np.linalg.norm(d.corners_px - np.roll(d.corners_px, -1, 0), axis=1))
+                        )
                     tags_rows.append(row)
     for f, ep in _frames(data, "cleaning"):
         from ptcore.sim.scenes import surface_height
@@ -101,14 +114,22 @@ def accuracy(data: Path, refine: str = "ecc") -> dict:
         s = ep.metadata["ground_truth"]["surface"]["params"]
         res = grid_cloud(ep.point_clouds[0].points)
         err = np.abs(res.points[:, 2] - surface_height(s, res.points[:, 0], res.points[:, 1])) * 1000
-        grid_rows.append({"episode": f, "nodes": len(res.points), "holes": int(res.filled.sum()),
-                          "cloud_points": len(ep.point_clouds[0].points), "max_mm": float(err.max()),
-                          "median_mm": float(np.median(err))})
+        grid_rows.append(
+            {
+                "episode": f,
+                "nodes": len(res.points),
+                "holes": int(res.filled.sum()),
+                "cloud_points": len(ep.point_clouds[0].points),
+                "max_mm": float(err.max()),
+                "median_mm": float(np.median(err)),
+            }
+        )
     return {"tags": tags_rows, "grid": grid_rows}
 
 
-def dino_accuracy(data: Path, model, load_size: int = 224,
-                  tasks: tuple[str, ...] = ("reshelving", "dressing", "cleaning")) -> list[dict]:
+def dino_accuracy(
+    data: Path, model, load_size: int = 224, tasks: tuple[str, ...] = ("reshelving", "dressing", "cleaning")
+) -> list[dict]:
     """DINO keypoints of every demonstration-scene pair of the sample dataset, and the tag-centre transport error
     of the maps fitted on them (the tags are ground truth the DINO keypoints never see)."""
     import warnings
@@ -134,8 +155,11 @@ def dino_accuracy(data: Path, model, load_size: int = 224,
             except ValueError as exc:  # no salient best buddy, no depth: reported, not fatal
                 rows.append({**row, "error": str(exc)})
                 continue
-            row.update(matches=len(src.ids), best_buddies=int(src.extra["best_buddies"]),
-                       dropped_no_depth=sum("without a depth" in str(w.message) for w in caught))
+            row.update(
+                matches=len(src.ids),
+                best_buddies=int(src.extra["best_buddies"]),
+                dropped_no_depth=sum("without a depth" in str(w.message) for w in caught),
+            )
             gt_a, gt_b = demo.metadata["ground_truth"]["tags"], scene.metadata["ground_truth"]["tags"]
             ids = sorted(set(gt_a) & set(gt_b), key=int)
             ta = np.array([gt_a[i]["position"] for i in ids], float)
@@ -164,10 +188,14 @@ def _print_dino(rows: list[dict], describe: str) -> None:
         for m in ("affine", "gp"):
             e = r.get(f"{m}_tag_mm")
             cells.append(f"{e['median']:7.1f} /{e['max']:6.1f}" if e else f"{'-':>15}")
-        print(f"{r['episode']:<34} {r['best_buddies']:>7} {r['matches']:>7} {r['dropped_no_depth']:>8} {r['tags']:>5} "
-              f"{cells[0]:>15} {cells[1]:>15}")
-    print("(tags: ground-truth tag centres common to both episodes; none in the cleaning scenes, whose ground truth "
-          "is the surface)")
+        print(
+            f"{r['episode']:<34} {r['best_buddies']:>7} {r['matches']:>7} {r['dropped_no_depth']:>8} {r['tags']:>5} "
+            f"{cells[0]:>15} {cells[1]:>15}"
+        )
+    print(
+        "(tags: ground-truth tag centres common to both episodes; none in the cleaning scenes, whose ground truth "
+        "is the surface)"
+    )
 
 
 def _print_accuracy(res: dict) -> bool:
@@ -187,17 +215,23 @@ def _print_accuracy(res: dict) -> bool:
     if found:
         pe = np.array([r["position_mm"] for r in found])
         ae = np.array([r["angle_deg"] for r in found])
-        print(f"tags: {sum(r['found'] for r in vis)}/{len(vis)} visible found, {len(found)} found in all; "
-              f"position error median {np.median(pe):.2f} max {pe.max():.2f} mm (< {POSITION_MM}); "
-              f"rotation error median {np.median(ae):.3f} max {ae.max():.3f} deg (< {ANGLE_DEG})")
+        print(
+            f"tags: {sum(r['found'] for r in vis)}/{len(vis)} visible found, {len(found)} found in all; "
+            f"position error median {np.median(pe):.2f} max {pe.max():.2f} mm (< {POSITION_MM}); "
+            f"rotation error median {np.median(ae):.3f} max {ae.max():.3f} deg (< {ANGLE_DEG})"
+        )
     print()
     print(f"{'episode':<34} {'nodes':>6} {'holes':>6} {'points':>7} {'max mm':>8} {'median mm':>10}")
     for r in res["grid"]:
-        print(f"{r['episode']:<34} {r['nodes']:>6} {r['holes']:>6} {r['cloud_points']:>7} {r['max_mm']:8.2f} {r['median_mm']:10.3f}")
+        print(
+            f"{r['episode']:<34} {r['nodes']:>6} {r['holes']:>6} {r['cloud_points']:>7} {r['max_mm']:8.2f} {r['median_mm']:10.3f}"
+        )
         if r["nodes"] != 400 or r["max_mm"] >= HEIGHT_MM:
             ok = False
-    print(f"overall: {'PASS' if ok else 'FAIL'} (tags < {POSITION_MM} mm and < {ANGLE_DEG} deg, every visible tag found; "
-          f"grid heights < {HEIGHT_MM} mm)")
+    print(
+        f"overall: {'PASS' if ok else 'FAIL'} (tags < {POSITION_MM} mm and < {ANGLE_DEG} deg, every visible tag found; "
+        f"grid heights < {HEIGHT_MM} mm)"
+    )
     return ok
 
 
@@ -221,8 +255,13 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
             ep = read_episode(f)
             from ptcore.keypoints.apriltag import _episode_tag_size
 
-            images.append((f"{task}/scene_0 {ep.cameras[0].color.shape[1]}x{ep.cameras[0].color.shape[0]}",
-                           ep.cameras[0], _episode_tag_size(ep, None)))
+            images.append(
+                (
+                    f"{task}/scene_0 {ep.cameras[0].color.shape[1]}x{ep.cameras[0].color.shape[0]}",
+                    ep.cameras[0],
+                    _episode_tag_size(ep, None),
+                )
+            )
     if not images:
         K = default_K()
         img = render_tags({0: (pose_matrix([np.pi, 0, 0], [0, 0, 0.5]), 0.05)}, K)
@@ -250,8 +289,12 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
         rows.append({"case": "grid 20x20", "input": f"{name}, {len(pts)} points", "seconds": t})
     torch.manual_seed(0)
     img = images[0][1].color
-    models = {"test-size ViT (patch 14, dim 64, depth 2)": DinoViT(patch_size=14, embed_dim=64, depth=2, num_heads=2, pos_grid=8),
-              "ViT-S/14 shape (dim 384, depth 12), random weights": DinoViT()}
+    models = {
+        "test-size ViT (patch 14, dim 64, depth 2)": DinoViT(
+            patch_size=14, embed_dim=64, depth=2, num_heads=2, pos_grid=8
+        ),
+        "ViT-S/14 shape (dim 384, depth 12), random weights": DinoViT(),
+    }
     if dino_model is not None:
         models[f"{dino_model.describe().split(';')[0]} (--dino-weights)"] = dino_model
     for label, model in models.items():
@@ -259,9 +302,21 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
         ex = ViTFeatures(model, load_size=224)
         t, _ = median_time(lambda: ex(img), repeat)
         f, s, _ = ex(img)
-        rows.append({"case": f"dino features {label}", "input": f"{img.shape[1]}x{img.shape[0]} -> {len(f)} patches, torch threads {torch.get_num_threads()}", "seconds": t})
+        rows.append(
+            {
+                "case": f"dino features {label}",
+                "input": f"{img.shape[1]}x{img.shape[0]} -> {len(f)} patches, torch threads {torch.get_num_threads()}",
+                "seconds": t,
+            }
+        )
         t, _ = median_time(lambda: select_matches(f, f[::-1].copy(), s, s[::-1].copy()), repeat)
-        rows.append({"case": f"dino best buddies + selection ({label.split(' (')[0]})", "input": f"{len(f)} x {len(f)} patches", "seconds": t})
+        rows.append(
+            {
+                "case": f"dino best buddies + selection ({label.split(' (')[0]})",
+                "input": f"{len(f)} x {len(f)} patches",
+                "seconds": t,
+            }
+        )
     rng = np.random.default_rng(0)
     u = np.linspace(0, 1, 20)
     U, V = np.meshgrid(u, u)
@@ -269,7 +324,9 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
     T = (S + 0.02 * np.sin(6 * S[:, [1, 0, 0]]))[rng.permutation(400)]
     for method in ("cpd", "assignment"):
         t, _ = median_time(lambda: match(S, T, method=method), repeat)
-        rows.append({"case": f"match method={method}", "input": "400 x 400 points (threadpool_limits(1) inside)", "seconds": t})
+        rows.append(
+            {"case": f"match method={method}", "input": "400 x 400 points (threadpool_limits(1) inside)", "seconds": t}
+        )
     return rows
 
 

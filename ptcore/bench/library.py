@@ -28,20 +28,42 @@ def random_reshelving_sources(n: int, seed: int = 0) -> list[tuple[str, dict]]:
     for i in range(n):
         box = [0.45 + rng.uniform(-0.08, 0.08), -0.15 + rng.uniform(-0.08, 0.08)]
         shelf = [0.55 + rng.uniform(-0.06, 0.06), 0.25 + rng.uniform(-0.05, 0.05)]
-        out.append((f"random_{i}", {"box": {"position": box, "yaw_deg": float(rng.uniform(-30, 30))},
-                                    "shelf": {"position": shelf, "yaw_deg": float(rng.uniform(-30, 30))}}))
+        out.append(
+            (
+                f"random_{i}",
+                {
+                    "box": {"position": box, "yaw_deg": float(rng.uniform(-30, 30))},
+                    "shelf": {"position": shelf, "yaw_deg": float(rng.uniform(-30, 30))},
+                },
+            )
+        )
     return out
 
 
 def add_arguments(p):
     p.add_argument("--size", type=int, default=50, help="demonstrations in the library (default 50)")
-    p.add_argument("--top-k", type=int, nargs="+", default=[3], metavar="K",
-                   help="sources fitted in full after the pre-screen (default 3; several: each measured)")
-    p.add_argument("--dense", type=int, default=0, metavar="N",
-                   help="also time 8 synthetic demonstrations over an N-keypoint surface (e.g. 400, the cleaning "
-                        "grid's size), top 4, where one fit takes a good part of a second (default: off)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes for the concurrent runs (default: one per core; 1: sequential only)")
+    p.add_argument(
+        "--top-k",
+        type=int,
+        nargs="+",
+        default=[3],
+        metavar="K",
+        help="sources fitted in full after the pre-screen (default 3; several: each measured)",
+    )
+    p.add_argument(
+        "--dense",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also time 8 synthetic demonstrations over an N-keypoint surface (e.g. 400, the cleaning "
+        "grid's size), top 4, where one fit takes a good part of a second (default: off)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes for the concurrent runs (default: one per core; 1: sequential only)",
+    )
     p.add_argument("--scene", type=Path, default=Path("data/reshelving/scene_2.mcap"), help="the target scene")
     p.add_argument("--repeat", type=int, default=5, help="timed runs (median reported)")
     p.add_argument("--seed", type=int, default=0)
@@ -81,12 +103,21 @@ def run(args) -> int:
     scene = read_episode(args.scene)
     kt = pipeline.ingest(scene, keypoints="given", task="reshelving").keypoints
     pairs = [pipeline.pair_keypoints(s["keypoints"], kt) for s in library]
-    sources = [{"keypoints": S.points, "target": T.points, "positions": s["labels"]["positions"],
-                "velocities": s["labels"]["velocities"]} for (S, T), s in zip(pairs, library)]
+    sources = [
+        {
+            "keypoints": S.points,
+            "target": T.points,
+            "positions": s["labels"]["positions"],
+            "velocities": s["labels"]["velocities"],
+        }
+        for (S, T), s in zip(pairs, library, strict=False)
+    ]
     target = pairs[0][1].points
     opts = tasks.map_options("reshelving")
-    print(f"library: {args.size} reshelving demonstrations (built untimed in {build:.1f} s), scene {args.scene}; "
-          f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}")
+    print(
+        f"library: {args.size} reshelving demonstrations (built untimed in {build:.1f} s), scene {args.scene}; "
+        f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}"
+    )
 
     pool = fit_pool(workers) if workers > 1 else None
     pool_start = None
@@ -98,6 +129,7 @@ def run(args) -> int:
             pool_start = time.perf_counter() - t1
         runs = []
         for k in top_ks:
+
             def select(ex=None, k=k):
                 return rank_sources(sources, target, top_k=k, map_options=opts, executor=ex)
 
@@ -119,8 +151,11 @@ def run(args) -> int:
             dense = {"keypoints": len(d_tgt), "top_k": 4, "seconds": d_seq, "times": d_times}
             if pool is not None:
                 d_conc, d_ctimes = median_time(lambda: dense_select(pool), repeat=args.repeat)
-                dense.update(concurrent_seconds=d_conc, concurrent_times=d_ctimes,
-                             same_ranking=dense_select(pool).order == dense_select().order)
+                dense.update(
+                    concurrent_seconds=d_conc,
+                    concurrent_times=d_ctimes,
+                    same_ranking=dense_select(pool).order == dense_select().order,
+                )
         t1 = time.perf_counter()
         full = rank_sources(sources, target, top_k=0, map_options=opts)
         full_seconds = time.perf_counter() - t1
@@ -134,41 +169,72 @@ def run(args) -> int:
             pool.shutdown()
     ranking = rank_sources(sources, target, top_k=top_ks[0], map_options=opts)
     for run in runs:
-        r = ranking if run["top_k"] == top_ks[0] else rank_sources(sources, target, top_k=run["top_k"], map_options=opts)
+        r = (
+            ranking
+            if run["top_k"] == top_ks[0]
+            else rank_sources(sources, target, top_k=run["top_k"], map_options=opts)
+        )
         run["full_best_rank_in_selection"] = next(c.rank for c in r.candidates if c.index == full.best)
         run["selected"] = r.best
-        line = (f"select (pre-screen {args.size} + top {r.top_k} GP fits): sequential median {run['seconds']:.3f} s "
-                f"(runs {', '.join(f'{t:.3f}' for t in run['times'])})")
+        line = (
+            f"select (pre-screen {args.size} + top {r.top_k} GP fits): sequential median {run['seconds']:.3f} s "
+            f"(runs {', '.join(f'{t:.3f}' for t in run['times'])})"
+        )
         if pool is not None:
-            line += (f"; {workers} processes median {run['concurrent_seconds']:.3f} s "
-                     f"(runs {', '.join(f'{t:.3f}' for t in run['concurrent_times'])}; "
-                     f"same ranking: {run['same_ranking']})")
+            line += (
+                f"; {workers} processes median {run['concurrent_seconds']:.3f} s "
+                f"(runs {', '.join(f'{t:.3f}' for t in run['concurrent_times'])}; "
+                f"same ranking: {run['same_ranking']})"
+            )
         print(line)
-        print(f"  the full-fit best {library[full.best]['name']} is ranked {run['full_best_rank_in_selection']} "
-              f"(chosen: {library[r.best]['name']})")
+        print(
+            f"  the full-fit best {library[full.best]['name']} is ranked {run['full_best_rank_in_selection']} "
+            f"(chosen: {library[r.best]['name']})"
+        )
     if dense is not None:
-        line = (f"dense: 8 demonstrations x {dense['keypoints']} keypoints, top 4: sequential median "
-                f"{dense['seconds']:.2f} s (runs {', '.join(f'{t:.2f}' for t in dense['times'])})")
+        line = (
+            f"dense: 8 demonstrations x {dense['keypoints']} keypoints, top 4: sequential median "
+            f"{dense['seconds']:.2f} s (runs {', '.join(f'{t:.2f}' for t in dense['times'])})"
+        )
         if "concurrent_seconds" in dense:
-            line += (f"; {workers} processes median {dense['concurrent_seconds']:.2f} s (runs "
-                     f"{', '.join(f'{t:.2f}' for t in dense['concurrent_times'])}; same ranking: {dense['same_ranking']})")
+            line += (
+                f"; {workers} processes median {dense['concurrent_seconds']:.2f} s (runs "
+                f"{', '.join(f'{t:.2f}' for t in dense['concurrent_times'])}; same ranking: {dense['same_ranking']})"
+            )
         print(line)
     if pool_start is not None:
         print(f"process pool start ({workers} workers, once per process): {pool_start:.2f} s")
-    print(f"every map in full (top_k=0): sequential {full_seconds:.2f} s"
-          + (f", {workers} processes {full_conc:.2f} s" if full_conc is not None else ""))
+    print(
+        f"every map in full (top_k=0): sequential {full_seconds:.2f} s"
+        + (f", {workers} processes {full_conc:.2f} s" if full_conc is not None else "")
+    )
     for c in ranking.candidates[: max(ranking.top_k, 3)]:
         print(f"  {c.rank}. {library[c.index]['name']}: {c.reason}")
     if args.json:
         from ptcore.io import atomic_write_text
 
         first = runs[0]
-        atomic_write_text(args.json, json.dumps({
-            "size": args.size, "top_k": ranking.top_k, "seconds": first["seconds"], "times": first["times"],
-            "full_seconds": full_seconds, "full_best": full.best, "selected": ranking.best,
-            "full_best_rank_in_selection": first["full_best_rank_in_selection"], "ranking": ranking.to_json(),
-            "workers": workers, "pool_start_seconds": pool_start, "full_concurrent_seconds": full_conc,
-            "runs": runs, "dense": dense,
-        }, indent=2))
+        atomic_write_text(
+            args.json,
+            json.dumps(
+                {
+                    "size": args.size,
+                    "top_k": ranking.top_k,
+                    "seconds": first["seconds"],
+                    "times": first["times"],
+                    "full_seconds": full_seconds,
+                    "full_best": full.best,
+                    "selected": ranking.best,
+                    "full_best_rank_in_selection": first["full_best_rank_in_selection"],
+                    "ranking": ranking.to_json(),
+                    "workers": workers,
+                    "pool_start_seconds": pool_start,
+                    "full_concurrent_seconds": full_conc,
+                    "runs": runs,
+                    "dense": dense,
+                },
+                indent=2,
+            ),
+        )
         print(f"wrote {args.json}")
     return 0

@@ -20,13 +20,22 @@ DEFAULT_VARIANTS = ("conveyor-2", "conveyor-5", "shelf-bump", "arm-rotate")
 
 def add_arguments(p):
     p.add_argument("--variants", nargs="*", default=list(DEFAULT_VARIANTS), help="ptcore.sim.moving.VARIANTS names")
-    p.add_argument("--scenes", nargs="*", default=["scene_0", "scene_1", "scene_2", "scene_3", "scene_4"],
-                   help="scene episodes per task (default: all five of the sample data)")
+    p.add_argument(
+        "--scenes",
+        nargs="*",
+        default=["scene_0", "scene_1", "scene_2", "scene_3", "scene_4"],
+        help="scene episodes per task (default: all five of the sample data)",
+    )
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
     p.add_argument("--camera-rate", type=float, default=20.0, metavar="HZ", help="keypoint camera rate (default 20)")
     p.add_argument("--keypoint-noise", type=float, default=0.0, metavar="MM", help="tag-corner noise, mm (default 0)")
-    p.add_argument("--blend-time", type=float, default=None, metavar="S",
-                   help="the online policy's map switch time (default: one camera period, 1 / --camera-rate)")
+    p.add_argument(
+        "--blend-time",
+        type=float,
+        default=None,
+        metavar="S",
+        help="the online policy's map switch time (default: one camera period, 1 / --camera-rate)",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
 
@@ -49,14 +58,21 @@ def run(args) -> int:
     rows = table(args.data, args.variants, args.scenes, args.camera_rate, args.keypoint_noise / 1000.0, online)
     print(format_table(rows))
     if args.json:
-        result = {"machine": machine_info(), "load": load, "camera_rate": args.camera_rate,
-                  "keypoint_noise_mm": args.keypoint_noise, "blend_time": args.blend_time, "rows": rows}
+        result = {
+            "machine": machine_info(),
+            "load": load,
+            "camera_rate": args.camera_rate,
+            "keypoint_noise_mm": args.keypoint_noise,
+            "blend_time": args.blend_time,
+            "rows": rows,
+        }
         atomic_write_text(args.json, json.dumps(jsonable(result), indent=2, default=str), overwrite=args.overwrite)
     return 0
 
 
-def table(data: Path, variants, scene_names, camera_rate: float = 20.0, noise: float = 0.0,
-          online_options: dict | None = None) -> list[dict]:
+def table(
+    data: Path, variants, scene_names, camera_rate: float = 20.0, noise: float = 0.0, online_options: dict | None = None
+) -> list[dict]:
     """One row per (variant, scene, policy): ``pt replay --moving``'s rows (``online_options``: the
     online policy's keyword arguments)."""
     from ptcore import pipeline
@@ -74,16 +90,32 @@ def table(data: Path, variants, scene_names, camera_rate: float = 20.0, noise: f
             if not path.is_file():
                 raise FileNotFoundError(f"{path}: no demonstration (generate the sample dataset first)")
             demos[v.task] = pipeline.ingest(read_episode(path))
-        config = {"replay": True, "replay_options": {"scene_motion": v.motion, "camera_rate": float(camera_rate),
-                                                     "keypoint_noise": float(noise)}}
+        config = {
+            "replay": True,
+            "replay_options": {
+                "scene_motion": v.motion,
+                "camera_rate": float(camera_rate),
+                "keypoint_noise": float(noise),
+            },
+        }
         for scene in scene_names:
             path = folder / f"{scene}.mcap"
             if not path.is_file():
                 raise FileNotFoundError(f"{path}: no such scene episode")
             ep = read_episode(path)
             for policy, online in (("one-shot", False), ("online", True)):
-                res = pipeline.run(pipeline.PairSpec(demos[v.task], ep, None, config, None, use_cache=False, online=online,
-                                                     online_options=online_options if online else None))
+                res = pipeline.run(
+                    pipeline.PairSpec(
+                        demos[v.task],
+                        ep,
+                        None,
+                        config,
+                        None,
+                        use_cache=False,
+                        online=online,
+                        online_options=online_options if online else None,
+                    )
+                )
                 row = replay_row(res)
                 row.update(variant=name, scene=scene, policy=policy)
                 rows.append(row)
@@ -112,12 +144,16 @@ def format_table(rows: list[dict]) -> str:
             for c in cols:
                 x = r.get(c, "")
                 vals.append(f"{x:.3g}" if isinstance(x, float) else str(x))
-            lines.append(f"| {r['scene']} | {r['policy']} | {'yes' if r['success'] else 'NO'} | " + " | ".join(vals) + " |")
+            lines.append(
+                f"| {r['scene']} | {r['policy']} | {'yes' if r['success'] else 'NO'} | " + " | ".join(vals) + " |"
+            )
         one = {r["scene"]: r["success"] for r in mine if r["policy"] == "one-shot"}
         on = {r["scene"]: r["success"] for r in mine if r["policy"] == "online"}
         rescued = [s for s in one if not one[s] and on.get(s)]
         missed = [s for s in one if not one[s] and not on.get(s)]
-        lines.append(f"\none-shot: {sum(one.values())}/{len(one)} successful; online: {sum(on.values())}/{len(on)}; "
-                     f"online succeeds where the one-shot fails: {len(rescued)}/{len(rescued) + len(missed)}"
-                     + (f" (not on {', '.join(missed)})" if missed else ""))
+        lines.append(
+            f"\none-shot: {sum(one.values())}/{len(one)} successful; online: {sum(on.values())}/{len(on)}; "
+            f"online succeeds where the one-shot fails: {len(rescued)}/{len(rescued) + len(missed)}"
+            + (f" (not on {', '.join(missed)})" if missed else "")
+        )
     return "\n".join(lines)

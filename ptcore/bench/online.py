@@ -29,9 +29,13 @@ HELP = "online re-transport latency: keypoint update (warm refit + first query) 
 
 def add_arguments(p):
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
-    p.add_argument("--tasks", nargs="*", default=None,
-                   help="default: reshelving dressing cleaning dressing:4 (NAME:K: scene_K instead of --scene; "
-                        "dressing's scene_4 map is constrained to invertible steps at its fit, which every refit redoes)")
+    p.add_argument(
+        "--tasks",
+        nargs="*",
+        default=None,
+        help="default: reshelving dressing cleaning dressing:4 (NAME:K: scene_K instead of --scene; "
+        "dressing's scene_4 map is constrained to invertible steps at its fit, which every refit redoes)",
+    )
     p.add_argument("--scene", type=int, default=1, help="scene_<k>.mcap of each task (the first target)")
     p.add_argument("--updates", type=int, default=60, help="keypoint observations per task")
     p.add_argument("--queries", type=int, default=300, help="timed single queries per task")
@@ -131,12 +135,20 @@ def measure(data: Path, task_name: str, args, scene: int | None = None) -> dict:
             source_queries.append(time.perf_counter() - t0)
     method = tp.method if tp.residual_ is None else getattr(tp.residual_, "method_used_", tp.method)
     return {
-        "task": task_name, "n_keypoints": int(len(tp.source_)), "method": method, "n_labels": int(source.n_labels_),
-        "update": _stats(updates), "refit": _stats([r for r in refits if np.isfinite(r)]),
-        "query": _stats(queries), "source_query": _stats(source_queries),
-        "n_rejected": int(online.n_rejected_), "fit_seconds": float(fitted.fit_seconds),
+        "task": task_name,
+        "n_keypoints": int(len(tp.source_)),
+        "method": method,
+        "n_labels": int(source.n_labels_),
+        "update": _stats(updates),
+        "refit": _stats([r for r in refits if np.isfinite(r)]),
+        "query": _stats(queries),
+        "source_query": _stats(source_queries),
+        "n_rejected": int(online.n_rejected_),
+        "fit_seconds": float(fitted.fit_seconds),
         "keypoint_rmse_median_mm": float(1e3 * np.nanmedian(rmse)),
-        "scene": int(scene), "constrained": bool(constrained_at_fit), "constraint": tp.constraint_,
+        "scene": int(scene),
+        "constrained": bool(constrained_at_fit),
+        "constraint": tp.constraint_,
     }
 
 
@@ -145,16 +157,19 @@ def _three(st: dict) -> str:
 
 
 def format_table(rows: list[dict]) -> str:
-    head = ("| task | keypoints | map | update median / min / max (ms) | of which refit, median (ms) | "
-            "push-forward query median / min / max (ms) | source GPPolicy query median (ms) | keypoint RMSE (mm) | rejected | "
-            "scene | map at fit |")
+    head = (
+        "| task | keypoints | map | update median / min / max (ms) | of which refit, median (ms) | "
+        "push-forward query median / min / max (ms) | source GPPolicy query median (ms) | keypoint RMSE (mm) | rejected | "
+        "scene | map at fit |"
+    )
     lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['n_keypoints']} | {r['method']} | {_three(r['update'])} | "
             f"{r['refit']['median_ms']:.2f} | {_three(r['query'])} | "
             f"{r['source_query']['median_ms']:.2f} | {r['keypoint_rmse_median_mm']:.2f} | {r['n_rejected']} | "
-            f"scene_{r['scene']} | {'constrained (steps refitted)' if r['constrained'] else 'no fold'} |")
+            f"scene_{r['scene']} | {'constrained (steps refitted)' if r['constrained'] else 'no fold'} |"
+        )
     return "\n".join(lines)
 
 
@@ -178,10 +193,16 @@ def run(args) -> int:
             raise ValueError(f"--tasks: {spec!r}: expected NAME or NAME:SCENE_NUMBER") from None
         row = measure(args.data, name, args, scene)
         rows.append(row)
-        print(f"{name}: {row['n_keypoints']} keypoints ({row['method']}), update median {row['update']['median_ms']:.2f} ms "
-              f"max {row['update']['max_ms']:.2f} ms, push-forward query median {row['query']['median_ms']:.2f} ms", flush=True)
+        print(
+            f"{name}: {row['n_keypoints']} keypoints ({row['method']}), update median {row['update']['median_ms']:.2f} ms "
+            f"max {row['update']['max_ms']:.2f} ms, push-forward query median {row['query']['median_ms']:.2f} ms",
+            flush=True,
+        )
     print(format_table(rows))
     if args.json:
-        atomic_write_text(args.json, json.dumps({"machine": machine_info(), "load": load, "rows": rows}, indent=2),
-                          overwrite=args.overwrite)
+        atomic_write_text(
+            args.json,
+            json.dumps({"machine": machine_info(), "load": load, "rows": rows}, indent=2),
+            overwrite=args.overwrite,
+        )
     return 0

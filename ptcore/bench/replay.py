@@ -31,8 +31,12 @@ def add_arguments(p):
     p.add_argument("--table", action="store_true", help="run every scene of the sample dataset, both variants")
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
     p.add_argument("--tasks", nargs="*", default=None, help="default: every built-in task with a simulator")
-    p.add_argument("--keypoints", default="auto", choices=(*KEYPOINT_METHODS, "extract"),
-                   help="as pt replay's (extract = auto: the task's extractor)")
+    p.add_argument(
+        "--keypoints",
+        default="auto",
+        choices=(*KEYPOINT_METHODS, "extract"),
+        help="as pt replay's (extract = auto: the task's extractor)",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 
@@ -51,8 +55,10 @@ def run(args) -> int:
     else:
         result["speed"] = speed(args.repeat, args.seconds)
         s = result["speed"]
-        print(f"replay, one Panda, {s['controller']} controller (1 ms steps), 100 Hz GP policy ({s['n_labels']} labels): "
-              f"{s['median_rtf']:.2f} simulated s per wall s (median of {args.repeat}; runs {', '.join(f'{r:.2f}' for r in s['rtf'])})")
+        print(
+            f"replay, one Panda, {s['controller']} controller (1 ms steps), 100 Hz GP policy ({s['n_labels']} labels): "
+            f"{s['median_rtf']:.2f} simulated s per wall s (median of {args.repeat}; runs {', '.join(f'{r:.2f}' for r in s['rtf'])})"
+        )
         print(f"  of which bare mj_step: {s['mj_step_rtf']:.1f} sim s / wall s")
     if args.json:
         from ptcore.sim.replay import write_json
@@ -84,8 +90,14 @@ def speed(repeat: int, seconds: float) -> dict:
             mujoco.mj_step(model, data)
         bare = n * model.opt.timestep / (time.perf_counter() - t0)
     rtf_sorted = sorted(rtf)
-    return {"rtf": rtf, "median_rtf": rtf_sorted[len(rtf) // 2], "mj_step_rtf": bare, "seconds": seconds, "n_labels": policy.n_labels_,
-            "controller": r.controller}
+    return {
+        "rtf": rtf,
+        "median_rtf": rtf_sorted[len(rtf) // 2],
+        "mj_step_rtf": bare,
+        "seconds": seconds,
+        "n_labels": policy.n_labels_,
+        "controller": r.controller,
+    }
 
 
 def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:
@@ -101,7 +113,10 @@ def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:
         if not demo_path.is_file():
             raise FileNotFoundError(f"{demo_path}: no demonstration (generate the sample dataset first)")
         demo = read_episode(demo_path)
-        scenes = sorted(folder.glob("scene_*.mcap"), key=lambda p: int(p.stem.split("_")[1]) if p.stem.split("_")[1].isdigit() else p.stem)
+        scenes = sorted(
+            folder.glob("scene_*.mcap"),
+            key=lambda p: int(p.stem.split("_")[1]) if p.stem.split("_")[1].isdigit() else p.stem,
+        )
         for path in scenes:
             scene = read_episode(path)
             for transport in (True, False):
@@ -127,7 +142,9 @@ def format_table(rows: list[dict]) -> str:
             for c in cols:
                 v = r.get(c)
                 vals.append(f"{v:.3g}" if isinstance(v, float) else str(v))
-            lines.append(f"| {r['scene']} | {r['variant']} | {'yes' if r['success'] else 'NO'} | " + " | ".join(vals) + " |")
+            lines.append(
+                f"| {r['scene']} | {r['variant']} | {'yes' if r['success'] else 'NO'} | " + " | ".join(vals) + " |"
+            )
         n_ok = sum(r["success"] for r in rows if r["task"] == task and r["variant"] == "transported")
         n = sum(1 for r in rows if r["task"] == task and r["variant"] == "transported")
         n_ok_b = sum(r["success"] for r in rows if r["task"] == task and r["variant"] != "transported")

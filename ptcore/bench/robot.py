@@ -69,8 +69,9 @@ def tag_keypoints_for(task: str, config: str, npz):
             return paper_tag_keypoints(poses, recipe["square_factor"])
         return tag_keypoints(poses, center_only=True)
     o = _task(task).keypoints.options
-    return tag_keypoints(poses, cube_side=o.get("cube_side", 0.05), chain=o.get("chain"),
-                         chain_points=int(o.get("chain_points", 0)))
+    return tag_keypoints(
+        poses, cube_side=o.get("cube_side", 0.05), chain=o.get("chain"), chain_points=int(o.get("chain_points", 0))
+    )
 
 
 def load_case(data: Path, task: str, k: int, config: str = "paper", return_groups: bool = False):
@@ -88,8 +89,9 @@ def load_case(data: Path, task: str, k: int, config: str = "paper", return_group
         groups = None
     else:
         demo = np.load(folder / "source_demo.npz")
-        ks, kt = pair_tags(tag_keypoints_for(task, config, np.load(folder / "source_tags.npz")),
-                           tag_keypoints_for(task, config, tgt))
+        ks, kt = pair_tags(
+            tag_keypoints_for(task, config, np.load(folder / "source_tags.npz")), tag_keypoints_for(task, config, tgt)
+        )
         S, T = ks.points, kt.points
         groups = keypoint_groups(ks.ids)
     out = (S, T, demo["demo_position"], demo["demo_quaternion"], tgt["rollout_position"], tgt["rollout_quaternion"])
@@ -130,13 +132,24 @@ def evaluate(data: Path, task: str, k: int, config: str) -> dict:
     dp = np.linalg.norm(out.positions - P_ref, axis=1)
     dq = quat_angle_deg(out.orientations, Q_ref)
     return {
-        "task": task, "target": k, "config": config, "n_keypoints": len(S), "n_labels": len(X),
-        "keypoint_rmse": tp.keypoint_rmse, "det_positive": out.det_positive_fraction,
+        "task": task,
+        "target": k,
+        "config": config,
+        "n_keypoints": len(S),
+        "n_labels": len(X),
+        "keypoint_rmse": tp.keypoint_rmse,
+        "det_positive": out.det_positive_fraction,
         "min_det": float(out.jacobian_det.min()),
-        "position_median": float(np.median(dp)), "position_max": float(dp.max()),
-        "angle_median": float(np.median(dq)), "angle_max": float(dq.max()), "seconds": seconds,
-        "rotation_used": tp.rotation_used_, "rotation_reason": tp.rotation_reason_, "constraint": tp.constraint_,
-        "n_far": out.n_far, "max_far_shift": float(out.affine_shift[out.far_from_keypoints].max(initial=0.0)),
+        "position_median": float(np.median(dp)),
+        "position_max": float(dp.max()),
+        "angle_median": float(np.median(dq)),
+        "angle_max": float(dq.max()),
+        "seconds": seconds,
+        "rotation_used": tp.rotation_used_,
+        "rotation_reason": tp.rotation_reason_,
+        "constraint": tp.constraint_,
+        "n_far": out.n_far,
+        "max_far_shift": float(out.affine_shift[out.far_from_keypoints].max(initial=0.0)),
     }
 
 
@@ -157,9 +170,21 @@ def run(args) -> int:
             raise ValueError(f"--configs: unknown configuration {c!r}; choose from {list(CONFIGS)}")
     print_machine()
     rows = [evaluate(data, t, k, c) for t in tasks for k in range(n_targets(data, t)) for c in configs]
-    head = ["task", "target", "config", "N", "keypoint RMSE [m]", "det J>0", "min det J",
-            "plan dist. median / max [cm]", "plan angle median / max [deg]", "rotation", "far labels (max shift [cm])",
-            "fit+transport [s]", "det J constraint"]
+    head = [
+        "task",
+        "target",
+        "config",
+        "N",
+        "keypoint RMSE [m]",
+        "det J>0",
+        "min det J",
+        "plan dist. median / max [cm]",
+        "plan angle median / max [deg]",
+        "rotation",
+        "far labels (max shift [cm])",
+        "fit+transport [s]",
+        "det J constraint",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append(

@@ -35,8 +35,12 @@ def add_arguments(p):
     p.add_argument("--repeat", type=int, default=3, help="timed replays per task and controller (median reported)")
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds per replay (default: the full task)")
     p.add_argument("--keypoints", default="auto", help="keypoint method of the transport (default auto)")
-    p.add_argument("--profile", type=int, default=0, metavar="N", help="print the top N profile entries of one replay each")
-    p.add_argument("--parts", action="store_true", help="print where a native replay's tick goes (wall us per policy tick)")
+    p.add_argument(
+        "--profile", type=int, default=0, metavar="N", help="print the top N profile entries of one replay each"
+    )
+    p.add_argument(
+        "--parts", action="store_true", help="print where a native replay's tick goes (wall us per policy tick)"
+    )
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 
@@ -93,9 +97,15 @@ def run(args) -> int:
             r = rs[-1][0]
             wall = [x.sim_seconds / x.wall_seconds for x, _ in rs]
             cpu = [x.sim_seconds / t for x, t in rs]
-            row[c] = {"sim_seconds": r.sim_seconds, "rtf_wall": wall, "rtf_wall_median": statistics.median(wall),
-                      "rtf_cpu": cpu, "rtf_cpu_median": statistics.median(cpu), "success": bool(r.success),
-                      "metrics": {k: v for k, v in r.metrics.items() if isinstance(v, (bool, int, float))}}
+            row[c] = {
+                "sim_seconds": r.sim_seconds,
+                "rtf_wall": wall,
+                "rtf_wall_median": statistics.median(wall),
+                "rtf_cpu": cpu,
+                "rtf_cpu_median": statistics.median(cpu),
+                "success": bool(r.success),
+                "metrics": {k: v for k, v in r.metrics.items() if isinstance(v, (bool, int, float))},
+            }
         if "native" in runs and "reference" in runs:
             a, b = runs["native"][-1][0], runs["reference"][-1][0]
             row["path_difference_max_m"] = float(np.linalg.norm(a.positions - b.positions, axis=1).max())
@@ -127,11 +137,15 @@ def _print_row(task, row, controllers):
         d = row[c]
         runs = ", ".join(f"{x:.1f}" for x in d["rtf_wall"])
         m = d["metrics"].get(key)
-        print(f"  {c:9s} {d['rtf_wall_median']:6.1f} sim s / wall s (runs {runs}), {d['rtf_cpu_median']:6.1f} / cpu s;"
-              f" {d['sim_seconds']:.1f} s simulated; success {d['success']}, {key} {m:.4g}")
+        print(
+            f"  {c:9s} {d['rtf_wall_median']:6.1f} sim s / wall s (runs {runs}), {d['rtf_cpu_median']:6.1f} / cpu s;"
+            f" {d['sim_seconds']:.1f} s simulated; success {d['success']}, {key} {m:.4g}"
+        )
     if "speedup_wall" in row:
-        print(f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by {row['path_difference_max_m'] * 1000:.2f} mm max,"
-              f" {row['path_difference_median_m'] * 1000:.2f} mm median")
+        print(
+            f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by {row['path_difference_max_m'] * 1000:.2f} mm max,"
+            f" {row['path_difference_median_m'] * 1000:.2f} mm median"
+        )
 
 
 def _profile(policy, task, params, controller, seconds, top):
@@ -173,13 +187,16 @@ def _parts(policy, task, params, seconds) -> dict:
                 return fn(*a, **kw)
             finally:
                 spent[part] += time.perf_counter() - t0
+
         return wrapper
 
     tracker_cls = sim_replay.TRACKERS[task]
-    patches = [(sim_replay.mujoco, "mj_step", mujoco.mj_step, "mj_step"),
-               (NativeImpedanceController, "set_target", NativeImpedanceController.set_target, "set_target"),
-               (sim_replay._Recorder, "record", sim_replay._Recorder.record, "recorder"),
-               (tracker_cls, "update", tracker_cls.update, "tracker")]
+    patches = [
+        (sim_replay.mujoco, "mj_step", mujoco.mj_step, "mj_step"),
+        (NativeImpedanceController, "set_target", NativeImpedanceController.set_target, "set_target"),
+        (sim_replay._Recorder, "record", sim_replay._Recorder.record, "recorder"),
+        (tracker_cls, "update", tracker_cls.update, "tracker"),
+    ]
     predict = policy.predict
     try:
         for obj, name, fn, part in patches:

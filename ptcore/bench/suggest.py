@@ -57,8 +57,17 @@ def cleaning_cases(data: Path) -> list[dict]:
     cases = []
     for path in sorted(folder.glob("target_*.npz")):
         T = np.load(path)["target_points"]
-        cases.append({"family": "cleaning", "name": f"cleaning {path.stem[7:]}", "source": src["source_points"],
-                      "target": T, "labels": src["demo_position"], "n0": 16, "options": {"method": "gp"}})
+        cases.append(
+            {
+                "family": "cleaning",
+                "name": f"cleaning {path.stem[7:]}",
+                "source": src["source_points"],
+                "target": T,
+                "labels": src["demo_position"],
+                "n0": 16,
+                "options": {"method": "gp"},
+            }
+        )
     return cases
 
 
@@ -67,8 +76,17 @@ def surface_cases(data: Path, n_curve: int = 100) -> list[dict]:
 
     cases = []
     for c in load_cases(Path(data) / "surfaces2d", n_curve=n_curve):
-        cases.append({"family": "surfaces2d", "name": c["name"], "source": c["source"], "target": c["target"],
-                      "labels": c["demo"], "n0": 16, "options": {"method": "gp"}})
+        cases.append(
+            {
+                "family": "surfaces2d",
+                "name": c["name"],
+                "source": c["source"],
+                "target": c["target"],
+                "labels": c["demo"],
+                "n0": 16,
+                "options": {"method": "gp"},
+            }
+        )
     return cases
 
 
@@ -83,8 +101,18 @@ def dressing_cases(data: Path) -> list[dict]:
     for k in range(n_targets(data, "dressing")):
         S, T, X, _, _, _, groups = load_case(data, "dressing", k, "default", True)
         centres = np.array([groups.index(g) for g in dict.fromkeys(groups)])  # each tag's first keypoint: its centre
-        cases.append({"family": "dressing", "name": f"dressing {k}", "source": S, "target": T, "labels": X,
-                      "n0": len(centres), "start": centres, "options": {"method": "gp", **opts}})
+        cases.append(
+            {
+                "family": "dressing",
+                "name": f"dressing {k}",
+                "source": S,
+                "target": T,
+                "labels": X,
+                "n0": len(centres),
+                "start": centres,
+                "options": {"method": "gp", **opts},
+            }
+        )
     return cases
 
 
@@ -178,12 +206,26 @@ def evaluate_case(case, seeds: int, tol: float = 1e-3) -> dict:
     expected = orders.pop("_expected_std")
     grid = n_grid(case["n0"], n)
     tol = tolerance(case, tol)
-    res = {"name": case["name"], "family": case["family"], "n": grid.tolist(), "n_keypoints": n, "n_labels": len(X),
-           "n_near_labels": int(near.sum()), "tol": tol,
-           "expected_std": expected[grid - case["n0"]].tolist(), "curves": {}}
+    res = {
+        "name": case["name"],
+        "family": case["family"],
+        "n": grid.tolist(),
+        "n_keypoints": n,
+        "n_labels": len(X),
+        "n_near_labels": int(near.sum()),
+        "tol": tol,
+        "expected_std": expected[grid - case["n0"]].tolist(),
+        "curves": {},
+    }
     for name, runs in orders.items():
-        per = {"refit_error": [], "refit_near_error": [], "refit_std": [], "fixed_error": [], "fixed_std": [],
-               "own_gamma_error": []}
+        per = {
+            "refit_error": [],
+            "refit_near_error": [],
+            "refit_std": [],
+            "fixed_error": [],
+            "fixed_std": [],
+            "own_gamma_error": [],
+        }
         for order in runs:
             cur = {k: [] for k in per}
             for m in grid:
@@ -203,8 +245,9 @@ def evaluate_case(case, seeds: int, tol: float = 1e-3) -> dict:
                 per[k].append(cur[k])
         res["curves"][name] = {k: np.median(np.array(v), axis=0).tolist() for k, v in per.items()}
         res["curves"][name]["runs"] = len(runs)
-        res["curves"][name]["reach_runs"] = {mode: [reach(grid, np.array(v), tol) for v in per[f"{mode}_error"]]
-                                             for mode in MODES}
+        res["curves"][name]["reach_runs"] = {
+            mode: [reach(grid, np.array(v), tol) for v in per[f"{mode}_error"]] for mode in MODES
+        }
     return res
 
 
@@ -214,7 +257,6 @@ def reach(grid, error, tol) -> int | None:
     bad = np.flatnonzero(~ok)
     first = 0 if not len(bad) else bad[-1] + 1
     return int(grid[first]) if first < len(grid) else None
-
 
 
 def reach_of(res, name, mode) -> float | None:
@@ -256,9 +298,13 @@ def plot_family(results: list[dict], path: Path, tol: float) -> None:
     for j, res in enumerate(results):
         n = np.array(res["n"])
         for name, curve in res["curves"].items():
-            axes[0, j].semilogy(n, np.maximum(1e3 * np.array(curve["refit_error"]), 1e-4), color=colours[name], label=name)
+            axes[0, j].semilogy(
+                n, np.maximum(1e3 * np.array(curve["refit_error"]), 1e-4), color=colours[name], label=name
+            )
             axes[1, j].semilogy(n, np.maximum(1e3 * np.array(curve["refit_near_error"]), 1e-4), color=colours[name])
-            axes[2, j].semilogy(n, np.maximum(1e3 * np.array(curve["fixed_error"]), 1e-4), color=colours[name], label=name)
+            axes[2, j].semilogy(
+                n, np.maximum(1e3 * np.array(curve["fixed_error"]), 1e-4), color=colours[name], label=name
+            )
             axes[3, j].semilogy(n, np.maximum(1e3 * np.array(curve["own_gamma_error"]), 1e-4), color=colours[name])
             axes[4, j].plot(n, 1e3 * np.array(curve["refit_std"]), color=colours[name], label=name)
         axes[4, j].plot(n, 1e3 * np.array(res["expected_std"]), "k--", lw=1, label="expected mean std (suggest)")
@@ -307,8 +353,10 @@ def run(args) -> int:
     timing = time_selection(data, args.repeat) if args.timing else None
     if timing:
         for c, t in timing.items():
-            print(f"choose 50 of 400 for 263 labels, {c}: median {t['median_ms']:.1f} ms "
-                  f"(min {t['min_ms']:.1f}, max {t['max_ms']:.1f}, {args.repeat} runs)")
+            print(
+                f"choose 50 of 400 for 263 labels, {c}: median {t['median_ms']:.1f} ms "
+                f"(min {t['min_ms']:.1f}, max {t['max_ms']:.1f}, {args.repeat} runs)"
+            )
     loaders = {"cleaning": cleaning_cases, "surfaces2d": surface_cases, "dressing": dressing_cases}
     results = {}
     t0 = time.perf_counter()
@@ -319,11 +367,15 @@ def run(args) -> int:
             results[fam].append(evaluate_case(case, args.seeds, args.tol))
             print(f"  {case['name']}: {time.perf_counter() - t1:.1f} s", flush=True)
     load_after = print_load("after")
-    lines = [f"keypoints to reach {1e3 * args.tol:g} mm max error against all keypoints: fixed (the full set's gamma "
-             "and hyperparameters) / own gamma (the subset's gamma, the full set's hyperparameters) / refit (the map "
-             f"fitted on the subset) / refit, labels near the keypoints; random: median of {args.seeds}; "
-             "- : not even with all", "",
-             "| case | keypoints | start | " + " | ".join(ORDERS) + " |", "|" + "---|" * (3 + len(ORDERS))]
+    lines = [
+        f"keypoints to reach {1e3 * args.tol:g} mm max error against all keypoints: fixed (the full set's gamma "
+        "and hyperparameters) / own gamma (the subset's gamma, the full set's hyperparameters) / refit (the map "
+        f"fitted on the subset) / refit, labels near the keypoints; random: median of {args.seeds}; "
+        "- : not even with all",
+        "",
+        "| case | keypoints | start | " + " | ".join(ORDERS) + " |",
+        "|" + "---|" * (3 + len(ORDERS)),
+    ]
     for fam in families:
         for res in results[fam]:
             cells = []
@@ -336,8 +388,16 @@ def run(args) -> int:
     for fam in families:
         with guard.file(figures[fam], suffix=".png") as tmp:
             plot_family(results[fam], tmp, args.tol)
-    payload = {"machine": machine_info(), "load_before": load_before, "load_after": load_after, "tol": args.tol,
-               "seconds": time.perf_counter() - t0, "timing": timing, "results": results, "table": lines}
+    payload = {
+        "machine": machine_info(),
+        "load_before": load_before,
+        "load_after": load_after,
+        "tol": args.tol,
+        "seconds": time.perf_counter() - t0,
+        "timing": timing,
+        "results": results,
+        "table": lines,
+    }
     with guard.file(args.out / "suggest.json") as tmp:
         Path(tmp).write_text(json.dumps(payload, indent=1))
     print(f"figures and JSON in {args.out}/")

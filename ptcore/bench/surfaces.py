@@ -41,14 +41,16 @@ def load_cases(folder: Path, n_demo: int = 200, n_curve: int = 20) -> list[dict]
                 demo, src, tgt = d["demo"], d["source_surface"], d["target_surface"]
             except KeyError as exc:
                 raise ValueError(f"{path}: missing array {exc.args[0]!r}") from None
-        cases.append({
-            "name": path.stem,
-            "demo": resample_by_arc_length(demo, n_demo),
-            "source": resample_by_arc_length(src, n_curve),
-            "target": resample_by_arc_length(tgt, n_curve),
-            "target_full": np.asarray(tgt, dtype=np.float64),
-            "source_full": np.asarray(src, dtype=np.float64),
-        })
+        cases.append(
+            {
+                "name": path.stem,
+                "demo": resample_by_arc_length(demo, n_demo),
+                "source": resample_by_arc_length(src, n_curve),
+                "target": resample_by_arc_length(tgt, n_curve),
+                "target_full": np.asarray(tgt, dtype=np.float64),
+                "source_full": np.asarray(src, dtype=np.float64),
+            }
+        )
     return cases
 
 
@@ -61,8 +63,13 @@ def run_method(method: str, case: dict, seed: int = 0, options: dict | None = No
 
         tp = PolicyTransport(method=method, seed=seed, **options).fit(src, tgt)
         out = tp.transport(demo, velocities=np.gradient(demo, axis=0))
-        res = {"trajectory": out.positions, "std": out.position_std, "keypoint_rmse": tp.keypoint_rmse,
-               "det_positive": out.det_positive_fraction, "model": tp}
+        res = {
+            "trajectory": out.positions,
+            "std": out.position_std,
+            "keypoint_rmse": tp.keypoint_rmse,
+            "det_positive": out.det_positive_fraction,
+            "model": tp,
+        }
         if n_samples:
             res["samples"] = tp.sample(demo, n=n_samples, seed=seed)
         return res
@@ -76,8 +83,13 @@ def run_method(method: str, case: dict, seed: int = 0, options: dict | None = No
         std = model.std_
     else:
         raise ValueError(f"method: unknown surfaces method {method!r}")
-    res = {"trajectory": model.trajectory_, "std": std, "keypoint_rmse": model.keypoint_rmse_,
-           "det_positive": float("nan"), "model": model}
+    res = {
+        "trajectory": model.trajectory_,
+        "std": std,
+        "keypoint_rmse": model.keypoint_rmse_,
+        "det_positive": float("nan"),
+        "model": model,
+    }
     if n_samples and method == "kmp":
         res["samples"] = model.sample(n_samples, np.random.default_rng(seed))
     return res
@@ -139,7 +151,7 @@ def plot_comparison(case: dict, methods: list[str], seed: int, options: dict, pa
         traj, std = res["trajectory"], res["std"]
         if std is not None and np.any(std > 0):
             draw_band(ax, traj, std)
-        for s in res.get("samples", [])[: n_samples]:
+        for s in res.get("samples", [])[:n_samples]:
             ax.plot(s[:, 0], s[:, 1], lw=0.6, alpha=0.8)
         ax.plot(traj[:, 0], traj[:, 1], color="tab:red", lw=1.2)
         ax.plot(case["target_full"][:, 0], case["target_full"][:, 1], "k-", lw=2)
@@ -190,7 +202,9 @@ def add_arguments(p):
     p.add_argument("--repeat", type=int, default=3, help="timed runs per case and method (median reported)")
     p.add_argument("--figure-case", type=int, default=0, help="case of the per-method comparison figure")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("out/bench/surfaces"), help="folder for figures and per-case values")
+    p.add_argument(
+        "--out", type=Path, default=Path("out/bench/surfaces"), help="folder for figures and per-case values"
+    )
     p.add_argument("--json", type=Path, default=None, help="write {medians, rank} as JSON")
     p.add_argument("--no-figures", action="store_true")
 
@@ -219,14 +233,33 @@ def run(args) -> int:
     summary = summarize(results, higher_is_better=("det_positive",))
 
     print("\nmedians over the cases (Mann-Whitney rank):")
-    print(markdown_table(methods, METRICS, lambda m, c: (
-        f"{fmt(summary['medians'][m].get(c))} ({summary['rank'].get(c, {}).get(m, '-')})"
-        if c in summary["medians"][m] else "n/a")))
+    print(
+        markdown_table(
+            methods,
+            METRICS,
+            lambda m, c: (
+                f"{fmt(summary['medians'][m].get(c))} ({summary['rank'].get(c, {}).get(m, '-')})"
+                if c in summary["medians"][m]
+                else "n/a"
+            ),
+        )
+    )
     print("\nper case, keypoint RMSE / seconds / det J > 0 fraction:")
     cols = [c["name"] for c in cases]
-    print(markdown_table(methods, cols, lambda m, c: (
-        f"{fmt(results[m]['keypoint_rmse'][cols.index(c)])} / {results[m]['seconds'][cols.index(c)]:.3f} / "
-        + (f"{results[m]['det_positive'][cols.index(c)]:.3f}" if np.isfinite(results[m]["det_positive"][cols.index(c)]) else "n/a"))))
+    print(
+        markdown_table(
+            methods,
+            cols,
+            lambda m, c: (
+                f"{fmt(results[m]['keypoint_rmse'][cols.index(c)])} / {results[m]['seconds'][cols.index(c)]:.3f} / "
+                + (
+                    f"{results[m]['det_positive'][cols.index(c)]:.3f}"
+                    if np.isfinite(results[m]["det_positive"][cols.index(c)])
+                    else "n/a"
+                )
+            ),
+        )
+    )
     print(f"total {time.perf_counter() - t0:.1f} s")
 
     args.out.mkdir(parents=True, exist_ok=True)

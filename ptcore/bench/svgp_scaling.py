@@ -40,8 +40,9 @@ def dense_grid(points: np.ndarray, side: int, n: int) -> np.ndarray:
 def add_arguments(p):
     p.add_argument("--data", type=Path, default=None, help="reference data folder (default ../shared/reference-data)")
     p.add_argument("--target", type=int, default=0, help="cleaning target index (target_<k>.npz)")
-    p.add_argument("--sides", default="10,14,20,26,32,45,55,71,100",
-                   help="grid sides n (N = n^2 keypoints; default 100 .. 10,000)")
+    p.add_argument(
+        "--sides", default="10,14,20,26,32,45,55,71,100", help="grid sides n (N = n^2 keypoints; default 100 .. 10,000)"
+    )
     p.add_argument("--max-exact", type=int, default=3100, help="largest N fitted with the exact GP")
     p.add_argument("--repeat", type=int, default=1, help="timed fits per size (median reported)")
     p.add_argument("--seed", type=int, default=0)
@@ -69,8 +70,10 @@ def run(args) -> int:
         raise ValueError("--sides: every side must be >= 2")
 
     print_machine()
-    print(f"svgp-scaling: cleaning target_{args.target}, grids {sides}, exact GP up to {args.max_exact} keypoints, "
-          f"repeat {args.repeat}, seed {args.seed}")
+    print(
+        f"svgp-scaling: cleaning target_{args.target}, grids {sides}, exact GP up to {args.max_exact} keypoints, "
+        f"repeat {args.repeat}, seed {args.seed}"
+    )
     PolicyTransport(method="svgp", n_iter=2).fit(src[:50], tgt[:50])  # warm-up: imports, first calls
     PolicyTransport(method="gp").fit(src[:50], tgt[:50])
     rows = []
@@ -88,8 +91,11 @@ def run(args) -> int:
                 times.append(time.perf_counter() - t0)
             row[method] = {"seconds": float(np.median(times)), "keypoint_rmse": float(tp.keypoint_rmse)}
         rows.append(row)
-        print(f"  N={len(s):6d}  gp {fmt(row['gp']['seconds']) + ' s' if row['gp'] else 'skipped'}  "
-              f"svgp {fmt(row['svgp']['seconds'])} s", flush=True)
+        print(
+            f"  N={len(s):6d}  gp {fmt(row['gp']['seconds']) + ' s' if row['gp'] else 'skipped'}  "
+            f"svgp {fmt(row['svgp']['seconds'])} s",
+            flush=True,
+        )
 
     def cell(r, c):
         row = next(x for x in rows if str(x["n"]) == r)
@@ -97,10 +103,16 @@ def run(args) -> int:
         return fmt(row[method][key]) if row[method] else "skipped"
 
     print("\nfit time [s] and keypoint RMSE [m] (PolicyTransport.fit, median of repeats):")
-    print(markdown_table([str(r["n"]) for r in rows], ["gp seconds", "svgp seconds", "gp keypoint_rmse", "svgp keypoint_rmse"], cell))
+    print(
+        markdown_table(
+            [str(r["n"]) for r in rows], ["gp seconds", "svgp seconds", "gp keypoint_rmse", "svgp keypoint_rmse"], cell
+        )
+    )
     both = [r for r in rows if r["gp"] and r["svgp"]]
     faster = [r["n"] for r in both if r["svgp"]["seconds"] < r["gp"]["seconds"]]
-    print(f"SVGP faster than the exact GP from N = {min(faster)}" if faster else "SVGP never faster in the fitted range")
+    print(
+        f"SVGP faster than the exact GP from N = {min(faster)}" if faster else "SVGP never faster in the fitted range"
+    )
 
     if not args.no_figures:
         plt = pyplot()
@@ -108,7 +120,7 @@ def run(args) -> int:
         for method, color in (("gp", "tab:blue"), ("svgp", "tab:orange")):
             pts = [(r["n"], r[method]["seconds"], r[method]["keypoint_rmse"]) for r in rows if r[method]]
             if pts:
-                n, sec, rmse = map(np.array, zip(*pts))
+                n, sec, rmse = map(np.array, zip(*pts, strict=False))
                 axes[0].loglog(n, sec, "o-", color=color, label="exact GP" if method == "gp" else "SVGP (100 inducing)")
                 axes[1].loglog(n, rmse, "o-", color=color)
         axes[0].set_xlabel("keypoints N")

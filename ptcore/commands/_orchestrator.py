@@ -12,8 +12,10 @@ def orchestrator(name: str = "prefect", verbose: bool = False):
     """The installed orchestrator ``name``, set up (``setup(verbose)``); a one-line ValueError when absent."""
     found = {ep.name: ep for ep in entry_points(group=GROUP)}
     if name not in found:
-        raise ValueError(f"orchestrator {name!r}: not installed (no entry point {name!r} in the group {GROUP}; "
-                         "`pip install -e .` registers the flows package's) - `pt generalize --no-prefect` runs without it")
+        raise ValueError(
+            f"orchestrator {name!r}: not installed (no entry point {name!r} in the group {GROUP}; "
+            "`pip install -e .` registers the flows package's) - `pt generalize --no-prefect` runs without it"
+        )
     orch = found[name].load()
     orch.setup(verbose)
     return orch

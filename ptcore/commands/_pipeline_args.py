@@ -11,10 +11,18 @@ from ptcore.configs import MAP_METHODS
 from ptcore.episodes import OUTPUT_FORMATS
 
 # --<section>.<option> VALUE: the typed config sections (ptcore.configs); -K / -M are aliases
-SECTION_FLAGS = {"keypoint": "keypoint_options", "map": "map_options", "policy": "policy_options",
-                 "replay": "replay_options"}
-SECTION_HELP = {"keypoint": "the extractor's config", "map": "the residual map's arguments",
-                "policy": "GPPolicy arguments", "replay": "replay() arguments"}
+SECTION_FLAGS = {
+    "keypoint": "keypoint_options",
+    "map": "map_options",
+    "policy": "policy_options",
+    "replay": "replay_options",
+}
+SECTION_HELP = {
+    "keypoint": "the extractor's config",
+    "map": "the residual map's arguments",
+    "policy": "GPPolicy arguments",
+    "replay": "replay() arguments",
+}
 
 
 def _value(v: str):
@@ -41,7 +49,9 @@ def parse_section_flags(extra: list[str]) -> dict[str, dict]:
         name, eq, value = flag.partition("=")
         section, dot, key = name.removeprefix("--").partition(".")
         if not (flag.startswith("--") and dot and section in SECTION_FLAGS and key):
-            raise ValueError(f"{flag}: unknown option (sections: " + ", ".join(f"--{s}.KEY" for s in SECTION_FLAGS) + ")")
+            raise ValueError(
+                f"{flag}: unknown option (sections: " + ", ".join(f"--{s}.KEY" for s in SECTION_FLAGS) + ")"
+            )
         if not eq:
             if i + 1 >= len(extra):
                 raise ValueError(f"{flag}: expected a value")
@@ -53,72 +63,137 @@ def parse_section_flags(extra: list[str]) -> dict[str, dict]:
 
 
 def add_task_arguments(g) -> None:
-    g.add_argument("--task", metavar="NAME_OR_FILE.toml",
-                   help=f"a built-in task ({', '.join(tasks.task_names())}) or a task file (docs/tasks.md); "
-                        "default: the episodes' own task")
-    g.add_argument("--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)")
+    g.add_argument(
+        "--task",
+        metavar="NAME_OR_FILE.toml",
+        help=f"a built-in task ({', '.join(tasks.task_names())}) or a task file (docs/tasks.md); "
+        "default: the episodes' own task",
+    )
+    g.add_argument(
+        "--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)"
+    )
 
 
-def add_config_arguments(p, replay_default: bool | None = False, keypoint_choices=KEYPOINTS,
-                         output_format: bool = False) -> None:
-    g = p.add_argument_group("pipeline", description="section options (value as JSON): " + ", ".join(
-        f"--{s}.KEY VALUE ({SECTION_HELP[s]})" for s in SECTION_FLAGS))
+def add_config_arguments(
+    p, replay_default: bool | None = False, keypoint_choices=KEYPOINTS, output_format: bool = False
+) -> None:
+    g = p.add_argument_group(
+        "pipeline",
+        description="section options (value as JSON): "
+        + ", ".join(f"--{s}.KEY VALUE ({SECTION_HELP[s]})" for s in SECTION_FLAGS),
+    )
     add_task_arguments(g)
-    g.add_argument("--keypoints", choices=keypoint_choices, default="auto",
-                   help="keypoint extractor (default auto: the episode's metadata, else the task's recipe, "
-                        "else given/apriltag/points)")
-    g.add_argument("--keypoint-option", "-K", action="append", default=[], metavar="KEY=VALUE",
-                   help="extractor option, value as JSON (e.g. -K tag_size=0.04 -K center_only=true)")
-    g.add_argument("--method", default=None, help=f"transport map: {', '.join(MAP_METHODS)} (default: the task's, else gp)")
-    g.add_argument("--map-option", "-M", action="append", default=[], metavar="KEY=VALUE",
-                   help="map option, value as JSON (e.g. -M max_iter=100)")
+    g.add_argument(
+        "--keypoints",
+        choices=keypoint_choices,
+        default="auto",
+        help="keypoint extractor (default auto: the episode's metadata, else the task's recipe, "
+        "else given/apriltag/points)",
+    )
+    g.add_argument(
+        "--keypoint-option",
+        "-K",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extractor option, value as JSON (e.g. -K tag_size=0.04 -K center_only=true)",
+    )
+    g.add_argument(
+        "--method", default=None, help=f"transport map: {', '.join(MAP_METHODS)} (default: the task's, else gp)"
+    )
+    g.add_argument(
+        "--map-option",
+        "-M",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="map option, value as JSON (e.g. -M max_iter=100)",
+    )
     g.add_argument("--scale", action="store_true", help="fit an isotropic scale in the affine part")
     g.add_argument("--no-rotation", action="store_true", help="affine part without rotation")
-    g.add_argument("--rotation", choices=("true", "false", "auto"), default=None,
-                   help="rotation of the affine part: true, false, or auto (off where the keypoints do not "
-                        "determine it: few tags, nearly collinear points; else by leave-one-out error); default: the task's")
+    g.add_argument(
+        "--rotation",
+        choices=("true", "false", "auto"),
+        default=None,
+        help="rotation of the affine part: true, false, or auto (off where the keypoints do not "
+        "determine it: few tags, nearly collinear points; else by leave-one-out error); default: the task's",
+    )
     g.add_argument("--seed", type=int, default=0)
     if replay_default is None:  # the command always replays
         p.set_defaults(replay=True)
     elif replay_default:
         g.add_argument("--no-replay", dest="replay", action="store_false", help="skip the policy refit + MuJoCo replay")
     else:
-        g.add_argument("--replay", action="store_true", help="refit a policy and replay it in MuJoCo (metrics in the row)")
-    g.add_argument("--cache", default=".pt-cache", metavar="DIR_OR_URL",
-                   help="map cache folder or fsspec URL (default .pt-cache)")
+        g.add_argument(
+            "--replay", action="store_true", help="refit a policy and replay it in MuJoCo (metrics in the row)"
+        )
+    g.add_argument(
+        "--cache", default=".pt-cache", metavar="DIR_OR_URL", help="map cache folder or fsspec URL (default .pt-cache)"
+    )
     g.add_argument("--no-cache", action="store_true", help="refit every map (the cache is still written)")
     g.add_argument("--verbose", "-v", action="store_true", help="Prefect's INFO logs on the console")
     if output_format:
-        g.add_argument("--output-format", choices=OUTPUT_FORMATS, default="mcap",
-                       help="mcap: the project's JSON layout (default); ros2: a rosbag2 folder of standard ROS 2 "
-                            "messages on the --profile's topics, for ros2 bag play")
-        g.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
-                       help="the rosbag2 storage of --output-format ros2: mcap (default) or sqlite3 (.db3, "
-                            "what a Humble install plays without the mcap plugin)")
+        g.add_argument(
+            "--output-format",
+            choices=OUTPUT_FORMATS,
+            default="mcap",
+            help="mcap: the project's JSON layout (default); ros2: a rosbag2 folder of standard ROS 2 "
+            "messages on the --profile's topics, for ros2 bag play",
+        )
+        g.add_argument(
+            "--storage",
+            choices=("mcap", "sqlite3"),
+            default="mcap",
+            help="the rosbag2 storage of --output-format ros2: mcap (default) or sqlite3 (.db3, "
+            "what a Humble install plays without the mcap plugin)",
+        )
 
 
 def add_rerun_arguments(p, default_file: bool) -> None:
     g = p.add_argument_group("rerun")
     x = g.add_mutually_exclusive_group()
-    x.add_argument("--rerun", metavar="FILE.rrd", type=Path,
-                   help="write the recording here" + (" (default OUT/run.rrd)" if default_file else ""))
+    x.add_argument(
+        "--rerun",
+        metavar="FILE.rrd",
+        type=Path,
+        help="write the recording here" + (" (default OUT/run.rrd)" if default_file else ""),
+    )
     x.add_argument("--spawn", action="store_true", help="stream to a new local Rerun viewer")
-    x.add_argument("--connect", metavar="URL", nargs="?", const="rerun+http://127.0.0.1:9876/proxy",
-                   help="stream to a running viewer (default rerun+http://127.0.0.1:9876/proxy)")
+    x.add_argument(
+        "--connect",
+        metavar="URL",
+        nargs="?",
+        const="rerun+http://127.0.0.1:9876/proxy",
+        help="stream to a running viewer (default rerun+http://127.0.0.1:9876/proxy)",
+    )
     if default_file:
         x.add_argument("--no-rerun", action="store_true", help="no recording")
-    g.add_argument("--rerun-rate", type=float, default=None, metavar="HZ",
-                   help="rate of the simulated robot's poses in the recording (default 100 Hz, the policy rate)")
+    g.add_argument(
+        "--rerun-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="rate of the simulated robot's poses in the recording (default 100 Hz, the policy rate)",
+    )
 
 
 def add_runner_arguments(p) -> None:
     g = p.add_argument_group("scale-out")
-    g.add_argument("--task-runner", choices=("default", "threads", "dask"), default="default",
-                   help="default: each pair in a pool of single-threaded worker processes, one per core; threads: "
-                        "the pairs in threads of this process; dask: prefect-dask (LocalCluster or --dask-address)")
-    g.add_argument("--dask-address", metavar="tcp://HOST:8786",
-                   help="an existing Dask scheduler (implies --task-runner dask; default $DASK_SCHEDULER_ADDRESS)")
-    g.add_argument("--workers", type=int, help="worker processes, threads or LocalCluster processes (default: one per core)")
+    g.add_argument(
+        "--task-runner",
+        choices=("default", "threads", "dask"),
+        default="default",
+        help="default: each pair in a pool of single-threaded worker processes, one per core; threads: "
+        "the pairs in threads of this process; dask: prefect-dask (LocalCluster or --dask-address)",
+    )
+    g.add_argument(
+        "--dask-address",
+        metavar="tcp://HOST:8786",
+        help="an existing Dask scheduler (implies --task-runner dask; default $DASK_SCHEDULER_ADDRESS)",
+    )
+    g.add_argument(
+        "--workers", type=int, help="worker processes, threads or LocalCluster processes (default: one per core)"
+    )
 
 
 def task_from_args(args):
@@ -138,11 +213,17 @@ def config_from_args(args) -> dict:
     cfg = PipelineConfig(
         keypoints=keypoints,
         keypoint_options={**dict(_kv(t) for t in args.keypoint_option), **sections.get("keypoint_options", {})},
-        method=args.method, scale=True if args.scale else None,
-        rotation=False if args.no_rotation else {"true": True, "false": False, "auto": "auto", None: None}[getattr(args, "rotation", None)],
-        seed=args.seed, map_options={**dict(_kv(t) for t in args.map_option), **sections.get("map_options", {})},
-        replay=bool(args.replay), policy_options=sections.get("policy_options", {}),
-        replay_options=sections.get("replay_options", {}), task=task_from_args(args),
+        method=args.method,
+        scale=True if args.scale else None,
+        rotation=False
+        if args.no_rotation
+        else {"true": True, "false": False, "auto": "auto", None: None}[getattr(args, "rotation", None)],
+        seed=args.seed,
+        map_options={**dict(_kv(t) for t in args.map_option), **sections.get("map_options", {})},
+        replay=bool(args.replay),
+        policy_options=sections.get("policy_options", {}),
+        replay_options=sections.get("replay_options", {}),
+        task=task_from_args(args),
         profile=str(Path(args.profile).resolve()) if getattr(args, "profile", None) else None,
         output_format=getattr(args, "output_format", "mcap"),
         output_storage=getattr(args, "storage", "mcap"),
@@ -167,9 +248,16 @@ def sink_from_args(args, default_file: Path | None = None):
     return sink
 
 
-HEADERS = {"n_keypoints": "keypoints", "keypoint_rmse": "kp RMSE m", "det_positive_fraction": "det J>0",
-           "position_std_max": "std max m", "velocity_var_mean": "vel var", "cache_hit": "cached map",
-           "replay_success": "replay ok", "seconds": "s"}
+HEADERS = {
+    "n_keypoints": "keypoints",
+    "keypoint_rmse": "kp RMSE m",
+    "det_positive_fraction": "det J>0",
+    "position_std_max": "std max m",
+    "velocity_var_mean": "vel var",
+    "cache_hit": "cached map",
+    "replay_success": "replay ok",
+    "seconds": "s",
+}
 
 
 def print_table(rows: list[dict], columns: list[str], title: str = "") -> None:

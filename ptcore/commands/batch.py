@@ -7,34 +7,68 @@ from pathlib import Path
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
 
 NAME = "batch"
-TABLE = ["pair", "status", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
-         "velocity_var_mean", "cache_hit", "replay_success", "seconds"]
+TABLE = [
+    "pair",
+    "status",
+    "n_keypoints",
+    "keypoint_rmse",
+    "det_positive_fraction",
+    "position_std_max",
+    "velocity_var_mean",
+    "cache_hit",
+    "replay_success",
+    "seconds",
+]
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(NAME, help="generalize demonstrations to every scene in a folder (summary table)",
-                              description="Demonstrations x scene episodes (same task) as concurrent Prefect tasks: "
-                                          "transported MCAPs under OUT/<demo>/<scene>.mcap, OUT/summary.csv, "
-                                          "one Rerun recording. Failed pairs are reported by name; a rerun resumes "
-                                          "from the map cache.")
+    p = subparsers.add_parser(
+        NAME,
+        help="generalize demonstrations to every scene in a folder (summary table)",
+        description="Demonstrations x scene episodes (same task) as concurrent Prefect tasks: "
+        "transported MCAPs under OUT/<demo>/<scene>.mcap, OUT/summary.csv, "
+        "one Rerun recording. Failed pairs are reported by name; a rerun resumes "
+        "from the map cache.",
+    )
     p.add_argument("demos", nargs="+", metavar="DEMO", help="demonstration files, or folders searched for them")
-    p.add_argument("--scenes", nargs="+", metavar="PATH", help="scene files, folders or globs "
-                                                               "(default: each demonstration's folder)")
+    p.add_argument(
+        "--scenes",
+        nargs="+",
+        metavar="PATH",
+        help="scene files, folders or globs (default: each demonstration's folder)",
+    )
     p.add_argument("-o", "--out", type=Path, default=Path("out/batch"), help="output folder (default out/batch)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace the outputs of an earlier batch in OUT (a rerun is served from the map cache)")
-    p.add_argument("--settle", type=float, default=None, metavar="S",
-                   help="a recording without its end (MCAP footer, rosbag2 metadata.yaml) changed in the last S "
-                        "seconds is still being written: skipped as incomplete, taken up by a later run (default 120)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the outputs of an earlier batch in OUT (a rerun is served from the map cache)",
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=None,
+        metavar="S",
+        help="a recording without its end (MCAP footer, rosbag2 metadata.yaml) changed in the last S "
+        "seconds is still being written: skipped as incomplete, taken up by a later run (default 120)",
+    )
     add_config_arguments(p, output_format=True)
     add_rerun_arguments(p, default_file=True)
     add_runner_arguments(p)
     g = p.add_argument_group("library")
-    g.add_argument("--select", choices=("all", "best"), default="all",
-                   help="all: every demonstration x every scene (default); best: per scene, only the demonstration "
-                        "ranked first for it (rankings in OUT/library.json)")
-    g.add_argument("--top-k", type=int, default=3, metavar="K",
-                   help="with --select best: demonstrations fitted in full after the affine pre-screen (default 3)")
+    g.add_argument(
+        "--select",
+        choices=("all", "best"),
+        default="all",
+        help="all: every demonstration x every scene (default); best: per scene, only the demonstration "
+        "ranked first for it (rankings in OUT/library.json)",
+    )
+    g.add_argument(
+        "--top-k",
+        type=int,
+        default=3,
+        metavar="K",
+        help="with --select best: demonstrations fitted in full after the affine pre-screen (default 3)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -54,8 +88,10 @@ def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite:
     pairs, skipped = plan_pairs(demos, scenes, profile=config.get("profile"))
     if not pairs:
         why = "; ".join(f"{p}: {e}" for p, e in skipped[:3])
-        raise ValueError(f"{' '.join(map(str, demos))}: no (demonstration, scene) pair of the same task"
-                         + (f" (skipped {why})" if why else ""))
+        raise ValueError(
+            f"{' '.join(map(str, demos))}: no (demonstration, scene) pair of the same task"
+            + (f" (skipped {why})" if why else "")
+        )
     fmt = config.get("output_format", "mcap")
     kind = "folder" if fmt == "ros2" else "file"
     outputs = [(out, "outdir", "-o"), (Path(out) / "summary.csv", "file", "-o")]
@@ -64,7 +100,9 @@ def check_outputs(args, config: dict, sink, demos, scenes, out: Path, overwrite:
     if sink and sink.get("mode") == "save":
         outputs.append((Path(sink["path"]), "file", "--rerun"))
     outputs += [(output_path(out, d, s, fmt), kind, "-o") for d, s in pairs]
-    if not overwrite:  # a rerun: what an earlier run of this batch completed is kept (or, summary and recording, rewritten)
+    if (
+        not overwrite
+    ):  # a rerun: what an earlier run of this batch completed is kept (or, summary and recording, rewritten)
         from ptcore.pipeline.manifest import completed_outputs
 
         ours = completed_outputs(out, pairs, config, fmt, [p for p, k, _ in outputs if k == "file"])
@@ -97,10 +135,21 @@ def _run_batch_locked(args, demos, scenes, out: Path, title: str, overwrite: boo
     selected = None
     if select == "best":
         selected = _select_best(args, config, cache, pairs, Path(out), outputs, orchestrator(verbose=args.verbose))
-    result = batch([str(d) for d in demos], [str(s) for s in scenes] if scenes else None, str(out), config, cache,
-                   sink, runner, args.dask_address, args.workers, use_cache=not args.no_cache, resume=not overwrite,
-                   settle=getattr(args, "settle", None),
-                   **({"pairs": selected} if selected is not None else {}))
+    result = batch(
+        [str(d) for d in demos],
+        [str(s) for s in scenes] if scenes else None,
+        str(out),
+        config,
+        cache,
+        sink,
+        runner,
+        args.dask_address,
+        args.workers,
+        use_cache=not args.no_cache,
+        resume=not overwrite,
+        settle=getattr(args, "settle", None),
+        **({"pairs": selected} if selected is not None else {}),
+    )
     rows = result["rows"]
     print_table(rows, [c for c in TABLE if any(c in r for r in rows)], title=title)
     ok = sum(r.get("status") == "ok" for r in rows)
@@ -129,12 +178,14 @@ def _select_best(args, config: dict, cache, pairs, out: Path, outputs, orch=None
     if args.top_k < 1:
         raise ValueError(f"--top-k: must be >= 1, got {args.top_k}")
     if orch is not None and hasattr(orch, "select_pairs"):
-        kept, rankings = orch.select_pairs([[str(d), str(s)] for d, s in pairs], config, cache,
-                                           not args.no_cache, args.top_k, args.workers)
+        kept, rankings = orch.select_pairs(
+            [[str(d), str(s)] for d, s in pairs], config, cache, not args.no_cache, args.top_k, args.workers
+        )
         kept = [(Path(d), Path(s)) for d, s in kept]
     else:
-        kept, rankings = select_pairs(pairs, config, MapCache(cache) if cache else None,
-                                      use_cache=not args.no_cache, top_k=args.top_k)
+        kept, rankings = select_pairs(
+            pairs, config, MapCache(cache) if cache else None, use_cache=not args.no_cache, top_k=args.top_k
+        )
     for scene, r in rankings.items():
         if "error" in r:
             print(f"select best: {scene}: not ranked ({r['error']}); every demonstration runs")

@@ -16,20 +16,35 @@ def add_parser(subparsers):
     info.add_argument("files", type=Path, nargs="+", metavar="FILE")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.add_argument("--full", action="store_true", help="print metadata values in full (default: shortened)")
-    info.add_argument("--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role")
-    info.add_argument("--profile-out", type=Path, metavar="FILE.toml",
-                      help="write the roles the reader gives the topics as a starter profile (one FILE only)")
+    info.add_argument(
+        "--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role"
+    )
+    info.add_argument(
+        "--profile-out",
+        type=Path,
+        metavar="FILE.toml",
+        help="write the roles the reader gives the topics as a starter profile (one FILE only)",
+    )
     info.set_defaults(func=run)
-    val = sub.add_parser("validate", help="check CRCs, every message against its schema, then read the episode strictly")
+    val = sub.add_parser(
+        "validate", help="check CRCs, every message against its schema, then read the episode strictly"
+    )
     val.add_argument("files", type=Path, nargs="+", metavar="FILE")
     val.add_argument("--max-errors", type=int, default=20)
-    val.add_argument("--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role")
+    val.add_argument(
+        "--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role"
+    )
     val.set_defaults(func=run)
-    conv = sub.add_parser("convert", help="a recording (MCAP, rosbag2 folder of mcap or sqlite3 storage, ROS 1 .bag) "
-                                          "to the project's MCAP: the roles' topics only, the profile applied")
+    conv = sub.add_parser(
+        "convert",
+        help="a recording (MCAP, rosbag2 folder of mcap or sqlite3 storage, ROS 1 .bag) "
+        "to the project's MCAP: the roles' topics only, the profile applied",
+    )
     conv.add_argument("input", type=Path, metavar="IN")
     conv.add_argument("output", type=Path, metavar="OUT.mcap")
-    conv.add_argument("--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role")
+    conv.add_argument(
+        "--profile", type=Path, metavar="FILE.toml", help="recording profile: which topic holds which role"
+    )
     conv.add_argument("--overwrite", action="store_true", help="replace OUT.mcap if it exists")
     conv.set_defaults(func=run)
     p.set_defaults(func=run)
@@ -89,11 +104,18 @@ def _info(args) -> int:
             print()
         meta = dict(s["metadata"])
         role, task = meta.pop("role", "?"), meta.pop("task", "?")
-        short = {"rosbag2 folder (mcap storage)": "rosbag2", "rosbag2 recording (sqlite3 storage)": "rosbag2 sqlite3",
-                 "ROS 1 bag": "ROS 1 bag"}.get(s["container"])
-        kind = "" if short is None else f"{short}, " if short == "ROS 1 bag" else f"{short}, {len(s['files'])} file(s), "
-        print(f"{s['path']}  ({kind}{s['size_bytes'] / 1e3:.1f} kB, {s['messages']} messages, "
-              f"library {s['header'].get('library')!r})")
+        short = {
+            "rosbag2 folder (mcap storage)": "rosbag2",
+            "rosbag2 recording (sqlite3 storage)": "rosbag2 sqlite3",
+            "ROS 1 bag": "ROS 1 bag",
+        }.get(s["container"])
+        kind = (
+            "" if short is None else f"{short}, " if short == "ROS 1 bag" else f"{short}, {len(s['files'])} file(s), "
+        )
+        print(
+            f"{s['path']}  ({kind}{s['size_bytes'] / 1e3:.1f} kB, {s['messages']} messages, "
+            f"library {s['header'].get('library')!r})"
+        )
         print(f"role: {role}   task: {task}")
         if s["start"] is not None:
             print(f"time: {s['start']:.3f} .. {s['end']:.3f} s  (span {s['end'] - s['start']:.3f} s)")
@@ -104,8 +126,10 @@ def _info(args) -> int:
             span = t["end"] - t["start"]
             rate = f"{(t['count'] - 1) / span:7.1f} Hz" if t["count"] > 1 and span > 0 else " " * 10
             role_text = f"role {t['role']}" if t["role"] else "skipped (no role: never decoded)"
-            print(f"  {topic:<{width}}  {t['schema']:<{swidth}} {t['encoding']:<8} {t['count']:>7} msgs  "
-                  f"{t['start']:8.3f} .. {t['end']:8.3f} s  {rate}  {t['bytes'] / 1e3:9.1f} kB  {role_text}")
+            print(
+                f"  {topic:<{width}}  {t['schema']:<{swidth}} {t['encoding']:<8} {t['count']:>7} msgs  "
+                f"{t['start']:8.3f} .. {t['end']:8.3f} s  {rate}  {t['bytes'] / 1e3:9.1f} kB  {role_text}"
+            )
         for r, why in s["notes"].items():
             print(f"  note: {r}: {why}")
         if s["roles_error"]:
@@ -156,7 +180,11 @@ def _convert(args) -> int:
     ep.metadata["converted_from"] = {"path": args.input.name, "container": source.container}
     with outputs.file(args.output, option="OUT") as tmp:
         write_episode(tmp, ep, overwrite=True, protect=[args.input])
-    parts = [f"{len(ep)} poses" if ep.stamps is not None else "no labels", f"{len(ep.cameras)} camera frame(s)",
-             f"{len(ep.point_clouds)} point cloud(s)", f"{len(ep.keypoints)} keypoint set(s)"]
+    parts = [
+        f"{len(ep)} poses" if ep.stamps is not None else "no labels",
+        f"{len(ep.cameras)} camera frame(s)",
+        f"{len(ep.point_clouds)} point cloud(s)",
+        f"{len(ep.keypoints)} keypoint set(s)",
+    ]
     print(f"{args.output}: {ep.role} ({ep.task}) from {source.container} {args.input}: {', '.join(parts)}")
     return 0

@@ -15,12 +15,20 @@ NAME = "generalize"
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(NAME, help="transport a demonstration to a new scene (MCAP out, optional replay)",
-                              description="Demonstration + scene -> keypoints -> transport map (cached) -> "
-                                          "transported episode (MCAP with /ee/pose_std, /ee/twist_var) -> "
-                                          "optional policy refit + MuJoCo replay, as a Prefect flow.")
-    p.add_argument("demo", type=Path, nargs="+", metavar="DEMO.mcap",
-                   help="a demonstration; or a library: a folder of demonstrations of one task, or several files")
+    p = subparsers.add_parser(
+        NAME,
+        help="transport a demonstration to a new scene (MCAP out, optional replay)",
+        description="Demonstration + scene -> keypoints -> transport map (cached) -> "
+        "transported episode (MCAP with /ee/pose_std, /ee/twist_var) -> "
+        "optional policy refit + MuJoCo replay, as a Prefect flow.",
+    )
+    p.add_argument(
+        "demo",
+        type=Path,
+        nargs="+",
+        metavar="DEMO.mcap",
+        help="a demonstration; or a library: a folder of demonstrations of one task, or several files",
+    )
     p.add_argument("scene", type=Path, metavar="SCENE.mcap")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.mcap")
     p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap, --json and --rerun files that exist")
@@ -28,28 +36,44 @@ def add_parser(subparsers):
     add_rerun_arguments(p, default_file=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the metrics as JSON")
     p.add_argument("--no-prefect", action="store_true", help="call ptcore directly (no Prefect flow run)")
-    g = p.add_argument_group("library", description="several demonstrations (a folder or files): ranked for the "
-                                                    "scene, then the best or a fusion (a Prefect flow run, "
-                                                    "or in this process with --no-prefect)")
-    g.add_argument("--select", choices=("best", "fuse"), default=None,  # ptcore.pipeline.library.SELECT
-                   help="best: the source ranked first goes on as one demonstration (the default for a library); "
-                        "fuse: the --fuse-k best fused into one policy for the replay (-o gets the fused episode; "
-                        "the fused replay is cached)")
+    g = p.add_argument_group(
+        "library",
+        description="several demonstrations (a folder or files): ranked for the "
+        "scene, then the best or a fusion (a Prefect flow run, "
+        "or in this process with --no-prefect)",
+    )
+    g.add_argument(
+        "--select",
+        choices=("best", "fuse"),
+        default=None,  # ptcore.pipeline.library.SELECT
+        help="best: the source ranked first goes on as one demonstration (the default for a library); "
+        "fuse: the --fuse-k best fused into one policy for the replay (-o gets the fused episode; "
+        "the fused replay is cached)",
+    )
     g.add_argument("--fuse-k", type=int, default=3, metavar="K", help="sources fused with --select fuse (default 3)")
-    g.add_argument("--top-k", type=int, default=3, metavar="K",
-                   help="sources fitted in full after the affine pre-screen (default 3; at least --fuse-k)")
-    g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="processes fitting the top-k maps at once (default: one per core in the Prefect flow, "
-                        "whose worker pool pt batch shares; with --no-prefect one fit after another unless given)")
+    g.add_argument(
+        "--top-k",
+        type=int,
+        default=3,
+        metavar="K",
+        help="sources fitted in full after the affine pre-screen (default 3; at least --fuse-k)",
+    )
+    g.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes fitting the top-k maps at once (default: one per core in the Prefect flow, "
+        "whose worker pool pt batch shares; with --no-prefect one fit after another unless given)",
+    )
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
 
-    from ptcore.commands._pipeline_args import config_from_args, sink_from_args
-
     from ptcore.commands._outputs import guard, run_inputs
+    from ptcore.commands._pipeline_args import config_from_args, sink_from_args
 
     demos = list(args.demo) if isinstance(args.demo, (list, tuple)) else [args.demo]
     if args.select is not None or len(demos) > 1 or demos[0].is_dir():
@@ -60,9 +84,11 @@ def run(args) -> int:
             raise FileNotFoundError(f"{f}: no such episode file")
     config = config_from_args(args)
     out_kind = "folder" if config.get("output_format") == "ros2" else "file"
-    outputs = guard([args.demo, args.scene, *run_inputs(args)],
-                    [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
-                    args.overwrite)
+    outputs = guard(
+        [args.demo, args.scene, *run_inputs(args)],
+        [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
+        args.overwrite,
+    )
     with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
         sink = sink_from_args(args)
         cache = None if args.cache in ("", "none") else args.cache
@@ -71,14 +97,25 @@ def run(args) -> int:
         else:
             from ptcore.commands._orchestrator import orchestrator
 
-            metrics = orchestrator(verbose=args.verbose).generalize(str(args.demo), str(args.scene), str(args.output), config, cache, sink,
-                                 use_cache=not args.no_cache)
+            metrics = orchestrator(verbose=args.verbose).generalize(
+                str(args.demo), str(args.scene), str(args.output), config, cache, sink, use_cache=not args.no_cache
+            )
         _report(args, metrics, sink, outputs, f"transported episode: {args.output}")
     return 0
 
 
-_COLUMNS = ("pair", "select", "n_keypoints", "keypoint_rmse", "det_positive_fraction", "position_std_max",
-            "velocity_var_mean", "rotation", "cache_hit", "replay_success")
+_COLUMNS = (
+    "pair",
+    "select",
+    "n_keypoints",
+    "keypoint_rmse",
+    "det_positive_fraction",
+    "position_std_max",
+    "velocity_var_mean",
+    "rotation",
+    "cache_hit",
+    "replay_success",
+)
 
 
 def _report(args, metrics: dict, sink, outputs, where: str) -> None:
@@ -90,8 +127,10 @@ def _report(args, metrics: dict, sink, outputs, where: str) -> None:
     print_table([metrics], [c for c in _COLUMNS if c in metrics])
     if "fusion" in metrics:
         f = metrics["fusion"]
-        print(f"fused {f['k']} sources ({', '.join(f['sources'])}): disagreement mean {f['disagreement_mean']:.3g} m, "
-              f"max {f['disagreement_max']:.3g} m")
+        print(
+            f"fused {f['k']} sources ({', '.join(f['sources'])}): disagreement mean {f['disagreement_mean']:.3g} m, "
+            f"max {f['disagreement_max']:.3g} m"
+        )
     print(where)
     if metrics.get("notes"):
         print(metrics["notes"])
@@ -109,16 +148,32 @@ def _direct(args, config, sink, cache):
 
     hooks = RerunHooks(sink) if sink else None
     try:
-        res = pipeline.generalize(args.demo, args.scene, args.output, config, pipeline.MapCache(cache) if cache else None,
-                                  use_cache=not args.no_cache, hooks=hooks)
+        res = pipeline.generalize(
+            args.demo,
+            args.scene,
+            args.output,
+            config,
+            pipeline.MapCache(cache) if cache else None,
+            use_cache=not args.no_cache,
+            hooks=hooks,
+        )
     finally:
         if hooks is not None:
             hooks.close()
     return dict(res.metrics, **({"notes": "; ".join(res.notes)} if res.notes else {}))
 
 
-RANKING_COLUMNS = ("rank", "name", "score", "keypoint_rmse", "position_std", "displacement_std",
-                   "det_positive_fraction", "affine_rmse", "reason")
+RANKING_COLUMNS = (
+    "rank",
+    "name",
+    "score",
+    "keypoint_rmse",
+    "position_std",
+    "displacement_std",
+    "det_positive_fraction",
+    "affine_rmse",
+    "reason",
+)
 
 
 def _library(args, demos) -> int:
@@ -145,9 +200,11 @@ def _library(args, demos) -> int:
         raise ValueError(f"{' '.join(map(str, demos))}: no demonstration episodes in the library")
     config = config_from_args(args)
     out_kind = "folder" if config.get("output_format") == "ros2" else "file"
-    outputs = guard([*paths, args.scene, *run_inputs(args)],
-                    [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
-                    args.overwrite)
+    outputs = guard(
+        [*paths, args.scene, *run_inputs(args)],
+        [(args.output, out_kind, "-o"), (args.json, "file", "--json"), (args.rerun, "file", "--rerun")],
+        args.overwrite,
+    )
     with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
         sink = sink_from_args(args)
         cache = None if args.cache in ("", "none") else args.cache
@@ -158,10 +215,19 @@ def _library(args, demos) -> int:
             hooks = RerunHooks(sink) if sink else None
             pool = fit_pool(workers) if workers and workers > 1 else None
             try:
-                res = pipeline.generalize_library(paths, args.scene, args.output, config,
-                                                  pipeline.MapCache(cache) if cache else None, select=select,
-                                                  top_k=args.top_k, fuse_k=args.fuse_k, use_cache=not args.no_cache,
-                                                  hooks=hooks, executor=pool)
+                res = pipeline.generalize_library(
+                    paths,
+                    args.scene,
+                    args.output,
+                    config,
+                    pipeline.MapCache(cache) if cache else None,
+                    select=select,
+                    top_k=args.top_k,
+                    fuse_k=args.fuse_k,
+                    use_cache=not args.no_cache,
+                    hooks=hooks,
+                    executor=pool,
+                )
             finally:
                 if hooks is not None:
                     hooks.close()
@@ -173,14 +239,31 @@ def _library(args, demos) -> int:
 
             orch = orchestrator(verbose=args.verbose)
             if not hasattr(orch, "generalize_library"):
-                raise ValueError("the installed orchestrator cannot run a library (no generalize_library): "
-                                 "pass --no-prefect")
-            metrics = orch.generalize_library([str(p) for p in paths], str(args.scene), str(args.output), config, cache,
-                                              sink, not args.no_cache, select, args.top_k, args.fuse_k,
-                                              **({"workers": workers} if workers is not None else {}))
-        print_table([c for c in metrics["library"]["candidates"]], list(RANKING_COLUMNS),
-                    title=f"library: {len(paths)} demonstrations ranked for {args.scene}")
-        where = (f"fused episode ({len(metrics['fusion']['sources'])} sources): {args.output}" if "fusion" in metrics
-                 else f"transported episode ({metrics['selected']}): {args.output}")
+                raise ValueError(
+                    "the installed orchestrator cannot run a library (no generalize_library): pass --no-prefect"
+                )
+            metrics = orch.generalize_library(
+                [str(p) for p in paths],
+                str(args.scene),
+                str(args.output),
+                config,
+                cache,
+                sink,
+                not args.no_cache,
+                select,
+                args.top_k,
+                args.fuse_k,
+                **({"workers": workers} if workers is not None else {}),
+            )
+        print_table(
+            [c for c in metrics["library"]["candidates"]],
+            list(RANKING_COLUMNS),
+            title=f"library: {len(paths)} demonstrations ranked for {args.scene}",
+        )
+        where = (
+            f"fused episode ({len(metrics['fusion']['sources'])} sources): {args.output}"
+            if "fusion" in metrics
+            else f"transported episode ({metrics['selected']}): {args.output}"
+        )
         _report(args, metrics, sink, outputs, where)
     return 0

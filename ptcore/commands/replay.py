@@ -14,7 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ptcore.commands._pipeline_args import KEYPOINTS, add_config_arguments, add_rerun_arguments, config_from_args, sink_from_args
+from ptcore.commands._pipeline_args import (
+    KEYPOINTS,
+    add_config_arguments,
+    add_rerun_arguments,
+    config_from_args,
+    sink_from_args,
+)
 from ptcore.sim.moving import VARIANTS
 
 NAME = "replay"
@@ -27,22 +33,48 @@ def add_parser(subparsers):
     p.add_argument("--no-transport", action="store_true", help="replay the demonstration's policy as is")
     p.add_argument("--json", type=Path, default=None, help="write the metrics as JSON to this file")
     p.add_argument("--trajectory", type=Path, default=None, help="write the executed trajectory (.npz)")
-    p.add_argument("--video", type=Path, default=None, help="record an .mp4 (or PNG frames into a folder); headless EGL, else OSMesa (ptcore.sim.gl)")
+    p.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        help="record an .mp4 (or PNG frames into a folder); headless EGL, else OSMesa (ptcore.sim.gl)",
+    )
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 1.3 x demo + 1 s)")
-    p.add_argument("--overwrite", action="store_true", help="replace --json, --trajectory, --video and --rerun outputs that exist")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace --json, --trajectory, --video and --rerun outputs that exist"
+    )
     m = p.add_argument_group("moving scene")
-    m.add_argument("--moving", metavar="MOTION", default=None,
-                   help="move the scene during the replay and run both the one-shot transport and the online "
-                        f"policy: a variant ({', '.join(sorted(VARIANTS))}; each belongs to one task's scene), "
-                        "a motion JSON file or a JSON string {\"moves\": [...]} (docs/moving.md); "
-                        "--trajectory and --video then record the online run")
-    m.add_argument("--camera-rate", type=float, default=20.0, metavar="HZ",
-                   help="with --moving: rate of the simulated camera's keypoints (ground truth + noise), default 20")
-    m.add_argument("--blend-time", type=float, default=None, metavar="S",
-                   help="with --moving: seconds over which the online policy switches to a new map "
-                        "(default: one camera period, 1 / --camera-rate)")
-    m.add_argument("--keypoint-noise", type=float, default=0.0, metavar="MM",
-                   help="with --moving: Gaussian noise on the observed tag corners, millimetres (seeded by --seed)")
+    m.add_argument(
+        "--moving",
+        metavar="MOTION",
+        default=None,
+        help="move the scene during the replay and run both the one-shot transport and the online "
+        f"policy: a variant ({', '.join(sorted(VARIANTS))}; each belongs to one task's scene), "
+        'a motion JSON file or a JSON string {"moves": [...]} (docs/moving.md); '
+        "--trajectory and --video then record the online run",
+    )
+    m.add_argument(
+        "--camera-rate",
+        type=float,
+        default=20.0,
+        metavar="HZ",
+        help="with --moving: rate of the simulated camera's keypoints (ground truth + noise), default 20",
+    )
+    m.add_argument(
+        "--blend-time",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --moving: seconds over which the online policy switches to a new map "
+        "(default: one camera period, 1 / --camera-rate)",
+    )
+    m.add_argument(
+        "--keypoint-noise",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="with --moving: Gaussian noise on the observed tag corners, millimetres (seeded by --seed)",
+    )
     # extract = auto (the extractor by task), recorded = the episodes' /scene/keypoints only
     add_config_arguments(p, replay_default=None, keypoint_choices=(*KEYPOINTS, "extract"))
     add_rerun_arguments(p, default_file=False)
@@ -52,7 +84,6 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     from ptcore import pipeline
-
     from ptcore.commands._outputs import guard, run_inputs
 
     for path in (args.demo, args.scene):
@@ -78,9 +109,16 @@ def run(args) -> int:
 
         check_can_render()  # before any work: no offscreen GL is one line now, not after the transport
     video_kind = "file" if args.video is not None and args.video.suffix else "outdir"
-    outputs = guard([args.demo, args.scene, *run_inputs(args)],
-                    [(args.json, "file", "--json"), (args.trajectory, "file", "--trajectory"),
-                     (args.video, video_kind, "--video"), (args.rerun, "file", "--rerun")], args.overwrite)
+    outputs = guard(
+        [args.demo, args.scene, *run_inputs(args)],
+        [
+            (args.json, "file", "--json"),
+            (args.trajectory, "file", "--trajectory"),
+            (args.video, video_kind, "--video"),
+            (args.rerun, "file", "--rerun"),
+        ],
+        args.overwrite,
+    )
     with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
         sink = sink_from_args(args)
         if args.duration is not None:
@@ -89,7 +127,9 @@ def run(args) -> int:
         if moving is not None:
             args.section_options = getattr(args, "section_options", None) or {}
             ro = args.section_options.setdefault("replay_options", {})
-            ro.update(scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0)
+            ro.update(
+                scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0
+            )
         config = config_from_args(args)
         cache = None if args.cache in ("", "none") else pipeline.MapCache(args.cache)
         uses_cache = not args.no_cache and args.video is None and args.trajectory is None
@@ -100,8 +140,19 @@ def run(args) -> int:
 
             hooks = RerunHooks(sink) if sink else None
             try:
-                res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache, use_cache=uses_cache,
-                                                     transport=not args.no_transport, video=args.video), hooks)
+                res = pipeline.run(
+                    pipeline.PairSpec(
+                        args.demo,
+                        args.scene,
+                        None,
+                        config,
+                        cache,
+                        use_cache=uses_cache,
+                        transport=not args.no_transport,
+                        video=args.video,
+                    ),
+                    hooks,
+                )
             finally:
                 if hooks is not None:
                     hooks.close()
@@ -148,19 +199,36 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
     with recording(sink, blueprint=layout, name=f"{name} moving") as rec:
         for kind, online in runs:
             hooks = [LoggerHooks(PairLogger(rec, f"{name}/{kind}", rate=sink.get("rate")))] if rec is not None else []
-            res = pipeline.run(pipeline.PairSpec(args.demo, args.scene, None, config, cache,
-                                                 use_cache=uses_cache and not online, online=online,
-                                                 online_options=_online_options(args),
-                                                 video=args.video if online else None), hooks)
+            res = pipeline.run(
+                pipeline.PairSpec(
+                    args.demo,
+                    args.scene,
+                    None,
+                    config,
+                    cache,
+                    use_cache=uses_cache and not online,
+                    online=online,
+                    online_options=_online_options(args),
+                    video=args.video if online else None,
+                ),
+                hooks,
+            )
             _no_replay(args, res)
             rows[kind] = replay_row(res)
     variant, motion = moving
-    out = {"task": rows["online"]["task"], "success": rows["online"]["success"],
-           "moving": variant or "custom", "scene_motion": motion,
-           "camera_rate": float(args.camera_rate), "keypoint_noise_mm": float(args.keypoint_noise),
-           "blend_time": args.blend_time if args.blend_time is not None else 1.0 / float(args.camera_rate),
-           "one_shot_success": rows["one_shot"]["success"], "online_success": rows["online"]["success"],
-           "one_shot": rows["one_shot"], "online": rows["online"]}
+    out = {
+        "task": rows["online"]["task"],
+        "success": rows["online"]["success"],
+        "moving": variant or "custom",
+        "scene_motion": motion,
+        "camera_rate": float(args.camera_rate),
+        "keypoint_noise_mm": float(args.keypoint_noise),
+        "blend_time": args.blend_time if args.blend_time is not None else 1.0 / float(args.camera_rate),
+        "one_shot_success": rows["one_shot"]["success"],
+        "online_success": rows["online"]["success"],
+        "one_shot": rows["one_shot"],
+        "online": rows["online"],
+    }
     return res, out
 
 
@@ -168,7 +236,9 @@ def replay_row(res) -> dict:
     """The replay's metrics as ``pt replay`` prints them: the task metrics unprefixed, plus the transport's."""
     m = res.metrics
     out = {"task": m.get("task"), "success": bool(m["replay_success"])}
-    out.update({k.removeprefix("replay_"): v for k, v in m.items() if k.startswith("replay_") and k != "replay_success"})
+    out.update(
+        {k.removeprefix("replay_"): v for k, v in m.items() if k.startswith("replay_") and k != "replay_success"}
+    )
     out["transport"] = res.map is not None
     if res.map is not None:
         out["keypoint_rmse"] = m["keypoint_rmse"]
@@ -181,6 +251,13 @@ def trajectory_arrays(res) -> dict:
     arrays = dict(res.trajectory or {})
     r = res.replay
     if r is not None:
-        arrays.update(t=r.t, positions=r.positions, orientations=r.orientations, attractors=r.attractors,
-                      phases=r.phases, gripper=r.gripper, uncertainty=r.uncertainty)
+        arrays.update(
+            t=r.t,
+            positions=r.positions,
+            orientations=r.orientations,
+            attractors=r.attractors,
+            phases=r.phases,
+            gripper=r.gripper,
+            uncertainty=r.uncertainty,
+        )
     return arrays

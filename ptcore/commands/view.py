@@ -8,15 +8,20 @@ NAME = "view"
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(NAME, help="open a Rerun recording (.rrd) in the viewer",
-                              description="Opens FILE.rrd in the native Rerun viewer; --web serves the web viewer; "
-                                          "--screenshot renders it headless to a PNG (needs a Vulkan driver: "
-                                          "Mesa's lavapipe, apt-get install mesa-vulkan-drivers).")
+    p = subparsers.add_parser(
+        NAME,
+        help="open a Rerun recording (.rrd) in the viewer",
+        description="Opens FILE.rrd in the native Rerun viewer; --web serves the web viewer; "
+        "--screenshot renders it headless to a PNG (needs a Vulkan driver: "
+        "Mesa's lavapipe, apt-get install mesa-vulkan-drivers).",
+    )
     p.add_argument("file", type=Path, metavar="FILE.rrd")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--web", action="store_true", help="serve the web viewer (http://localhost:9090) instead")
     g.add_argument("--screenshot", type=Path, metavar="PNG", help="render headless to this PNG and exit")
-    p.add_argument("--wait", type=float, default=8.0, help="seconds to let the headless viewer load and draw (default 8)")
+    p.add_argument(
+        "--wait", type=float, default=8.0, help="seconds to let the headless viewer load and draw (default 8)"
+    )
     p.add_argument("--port", type=int, default=9877, help="gRPC port of the headless viewer (default 9877)")
     p.set_defaults(func=run)
     return p

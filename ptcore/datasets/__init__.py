@@ -41,8 +41,16 @@ which are replaced atomically through :class:`ptcore.io.OutputGuard`.
 from __future__ import annotations
 
 from ptcore.datasets.episode import ACTION_KEYS, LOW_DIM_KEYS, RecordedEpisode
-from ptcore.datasets.writers import (FORMATS, DatasetWriters, ExistingEpisode, existing_episodes, open_writers,
-                                    recover)
+from ptcore.datasets.writers import FORMATS, DatasetWriters, ExistingEpisode, existing_episodes, open_writers, recover
 
-__all__ = ["ACTION_KEYS", "LOW_DIM_KEYS", "RecordedEpisode", "FORMATS", "DatasetWriters", "ExistingEpisode",
-           "existing_episodes", "open_writers", "recover"]
+__all__ = [
+    "ACTION_KEYS",
+    "LOW_DIM_KEYS",
+    "RecordedEpisode",
+    "FORMATS",
+    "DatasetWriters",
+    "ExistingEpisode",
+    "existing_episodes",
+    "open_writers",
+    "recover",
+]

@@ -16,20 +16,20 @@ import numpy as np
 # The low-dimensional observation keys a simulated arm task records, with their widths. A task may
 # add its own keys (e.g. "keypoints": the scene's keypoints, flattened); writers keep every key.
 LOW_DIM_KEYS = {
-    "joint_pos": 7,    # rad
-    "joint_vel": 7,    # rad/s
-    "eef_pos": 3,      # m, robot base frame
-    "eef_quat": 4,     # x, y, z, w
-    "eef_vel": 6,      # linear m/s then angular rad/s, base frame
-    "gripper": 1,      # opening, m (0 for a tool without fingers)
+    "joint_pos": 7,  # rad
+    "joint_vel": 7,  # rad/s
+    "eef_pos": 3,  # m, robot base frame
+    "eef_quat": 4,  # x, y, z, w
+    "eef_vel": 6,  # linear m/s then angular rad/s, base frame
+    "gripper": 1,  # opening, m (0 for a tool without fingers)
 }
 
 # The commanded action, in the order a writer concatenates it into one "action" vector.
 ACTION_KEYS = {
-    "eq_pos": 3,       # the impedance controller's equilibrium position, m
-    "eq_quat": 4,      # its orientation, x, y, z, w
-    "stiffness": 6,    # translational then rotational diagonal stiffness (N/m, Nm/rad)
-    "damping": 6,      # the same for damping
+    "eq_pos": 3,  # the impedance controller's equilibrium position, m
+    "eq_quat": 4,  # its orientation, x, y, z, w
+    "stiffness": 6,  # translational then rotational diagonal stiffness (N/m, Nm/rad)
+    "damping": 6,  # the same for damping
     "gripper_cmd": 1,  # commanded opening, m
 }
 
@@ -95,7 +95,8 @@ class RecordedEpisode:
                     raise ValueError(f"episode {self.index}: {group}[{key!r}] has {len(a)} frames, timestamps {n}")
         for key, a in self.images.items():
             if a.dtype != np.uint8 or a.ndim != 4 or a.shape[-1] != 3:
-                raise ValueError(f"episode {self.index}: images[{key!r}] must be (T, H, W, 3) uint8, got "
-                                 f"{a.shape} {a.dtype}")
+                raise ValueError(
+                    f"episode {self.index}: images[{key!r}] must be (T, H, W, 3) uint8, got {a.shape} {a.dtype}"
+                )
         if self.states is not None and len(self.states) != n:
             raise ValueError(f"episode {self.index}: states has {len(self.states)} frames, timestamps {n}")

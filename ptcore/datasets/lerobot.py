@@ -83,7 +83,7 @@ def committed(folder: Path, plan: dict | None) -> list[tuple[int, int, int]]:
         if plan and part == (plan["chunk"], plan["file"]):
             continue
         t = pq.read_table(path, columns=["episode_index", "attempt_index", "seed"])
-        out += list(zip(*(t.column(c).to_pylist() for c in t.column_names)))
+        out += list(zip(*(t.column(c).to_pylist() for c in t.column_names), strict=False))
     return out
 
 
@@ -106,8 +106,20 @@ def _part_of(n: int) -> tuple[int, int]:
 class Writer:
     """A LeRobot v3.0 root, appended to commit by commit (see ``ptcore.datasets``)."""
 
-    def __init__(self, folder: Path, *, success: bool, guard, fps, tasks, robot_type, valid_fraction,
-                 image_format, video_codec, image_encoding):
+    def __init__(
+        self,
+        folder: Path,
+        *,
+        success: bool,
+        guard,
+        fps,
+        tasks,
+        robot_type,
+        valid_fraction,
+        image_format,
+        video_codec,
+        image_encoding,
+    ):
         self.folder = Path(folder)
         self.guard = guard
         self.fps_option = fps
@@ -129,14 +141,16 @@ class Writer:
             except ValueError as exc:
                 raise ValueError(f"{info_path}: not JSON ({exc})") from None
             if self.info.get("codebase_version") != CODEBASE_VERSION:
-                raise ValueError(f"{info_path}: codebase_version {self.info.get('codebase_version')!r}, "
-                                 f"this writer appends to {CODEBASE_VERSION!r} only")
+                raise ValueError(
+                    f"{info_path}: codebase_version {self.info.get('codebase_version')!r}, "
+                    f"this writer appends to {CODEBASE_VERSION!r} only"
+                )
         self.tasks: dict[str, int] = {}
         if (self.folder / TASKS_PATH).is_file():
             t = pq.read_table(self.folder / TASKS_PATH)
-            self.tasks = dict(zip(t.column("task").to_pylist(), t.column("task_index").to_pylist()))
+            self.tasks = dict(zip(t.column("task").to_pylist(), t.column("task_index").to_pylist(), strict=False))
         self.held: dict[int, int] = {}
-        self.stats: dict | None = None   # the running aggregate over every episode (aggregation is associative)
+        self.stats: dict | None = None  # the running aggregate over every episode (aggregation is associative)
         self.n_episodes = self.n_frames = 0
         files = _episode_files(self.folder)
         for _, path in files:
@@ -201,9 +215,13 @@ class Writer:
         part = self._part
         part["data_writer"].write_table(_frames_table(columns, part["schema"]))
         row = {
-            "episode_index": k, "tasks": [task], "length": n,
-            "data/chunk_index": part["chunk"], "data/file_index": part["file"],
-            "dataset_from_index": start, "dataset_to_index": start + n,
+            "episode_index": k,
+            "tasks": [task],
+            "length": n,
+            "data/chunk_index": part["chunk"],
+            "data/file_index": part["file"],
+            "dataset_from_index": start,
+            "dataset_to_index": start + n,
         }
         stats = {key: _numeric_stats(columns[key]) for key in columns}
         for cam, frames in ep.images.items():
@@ -211,17 +229,29 @@ class Writer:
             video = part["videos"][key]
             first = video.frames
             video.add(frames)
-            row.update({f"videos/{key}/chunk_index": part["chunk"], f"videos/{key}/file_index": part["file"],
-                        f"videos/{key}/from_timestamp": first / fps,
-                        f"videos/{key}/to_timestamp": video.frames / fps})
+            row.update(
+                {
+                    f"videos/{key}/chunk_index": part["chunk"],
+                    f"videos/{key}/file_index": part["file"],
+                    f"videos/{key}/from_timestamp": first / fps,
+                    f"videos/{key}/to_timestamp": video.frames / fps,
+                }
+            )
             stats[key] = _image_stats(frames)
         row.update({"meta/episodes/chunk_index": part["chunk"], "meta/episodes/file_index": part["file"]})
         for key, s in stats.items():
             for name, value in s.items():
                 row[f"stats/{key}/{name}"] = value.tolist()
-        row.update({"attempt_index": int(ep.index), "seed": int(ep.seed), "source": str(ep.source),
-                    "success": bool(ep.success), "failure_reason": ep.failure_reason,
-                    "metrics": json.dumps({k_: float(v) for k_, v in ep.metrics.items()}, sort_keys=True)})
+        row.update(
+            {
+                "attempt_index": int(ep.index),
+                "seed": int(ep.seed),
+                "source": str(ep.source),
+                "success": bool(ep.success),
+                "failure_reason": ep.failure_reason,
+                "metrics": json.dumps({k_: float(v) for k_, v in ep.metrics.items()}, sort_keys=True),
+            }
+        )
         part["rows"].append(row)
         self._aggregate(stats)
         self.held[int(ep.index)] = k
@@ -235,16 +265,20 @@ class Writer:
             raise ValueError(f"fps: LeRobot needs a whole number of frames per second, got {fps}")
         fps = int(round(fps))
         if abs(ep.fps - fps) > 1e-9:
-            raise ValueError(f"episode {ep.index}: fps {ep.fps} differs from the dataset's {fps} "
-                             f"({self.folder / 'meta' / 'info.json'})")
+            raise ValueError(
+                f"episode {ep.index}: fps {ep.fps} differs from the dataset's {fps} "
+                f"({self.folder / 'meta' / 'info.json'})"
+            )
         # LeRobot's timestamps are frame_index / fps (its readers check the steps within tolerance_s =
         # 1e-4 s); they are written so, and the recorded times must be those frames: from the first
         # frame's time, each within half a frame of k / fps (the recorded times stay in robomimic and MCAP)
         t = np.asarray(ep.timestamps, np.float64)
         drift = np.abs(t - t[0] - np.arange(ep.length) / fps) if t.size else t
         if drift.size and drift.max() > 0.5 / fps:
-            raise ValueError(f"episode {ep.index}: timestamps are not one frame every 1/fps (off by up to "
-                             f"{drift.max():.3g} s at {fps} Hz)")
+            raise ValueError(
+                f"episode {ep.index}: timestamps are not one frame every 1/fps (off by up to "
+                f"{drift.max():.3g} s at {fps} Hz)"
+            )
         return fps
 
     def _episode_features(self, ep, fps, state_names, action_names) -> dict:
@@ -255,10 +289,15 @@ class Writer:
         for cam, frames in ep.images.items():
             h, w = frames.shape[1:3]
             if h % 2 or w % 2:
-                raise ValueError(f"episode {ep.index}: images[{cam!r}] is {w}x{h}; {VIDEO_PIX_FMT} video needs "
-                                 "an even width and height")
-            feats[f"observation.images.{cam}"] = {"dtype": "video", "shape": [int(h), int(w), 3],
-                                                  "names": ["height", "width", "channels"]}
+                raise ValueError(
+                    f"episode {ep.index}: images[{cam!r}] is {w}x{h}; {VIDEO_PIX_FMT} video needs "
+                    "an even width and height"
+                )
+            feats[f"observation.images.{cam}"] = {
+                "dtype": "video",
+                "shape": [int(h), int(w), 3],
+                "names": ["height", "width", "channels"],
+            }
         for key in DEFAULT_FEATURES:
             feats[key] = {"dtype": "float32" if key == "timestamp" else "int64", "shape": [1], "names": None}
         return feats
@@ -267,8 +306,10 @@ class Writer:
         for key in set(features) | set(self.features):
             a, b = features.get(key), self.features.get(key)
             if a is None or b is None or a["shape"] != list(b["shape"]) or a["names"] != b["names"]:
-                raise ValueError(f"episode {ep.index}: feature {key!r} differs from the dataset's "
-                                 f"({self.folder / 'meta' / 'info.json'}): {a and a['shape']} vs {b and b['shape']}")
+                raise ValueError(
+                    f"episode {ep.index}: feature {key!r} differs from the dataset's "
+                    f"({self.folder / 'meta' / 'info.json'}): {a and a['shape']} vs {b and b['shape']}"
+                )
 
     # ------------------------------------------------------------------ parts
     def _open_part(self) -> None:
@@ -285,8 +326,9 @@ class Writer:
         for key, ft in self.features.items():
             if ft["dtype"] == "video":
                 path = self.folder / VIDEO_PATH.format(video_key=key, **names)
-                part["videos"][key] = _VideoPart(PartFile(self.guard, path, suffix=".mp4"), codec, self.fps,
-                                                 ft["shape"][1], ft["shape"][0])
+                part["videos"][key] = _VideoPart(
+                    PartFile(self.guard, path, suffix=".mp4"), codec, self.fps, ft["shape"][1], ft["shape"][0]
+                )
 
     def finish_parts(self) -> None:
         """Close the open commit's files and rename them: videos, data, then the episodes file."""
@@ -298,9 +340,11 @@ class Writer:
         part["data_writer"].close()
         for video in part["videos"].values():
             video.close()
-        episodes = PartFile(self.guard, self.folder / EPISODES_PATH.format(chunk_index=part["chunk"],
-                                                                              file_index=part["file"]),
-                            suffix=".parquet")
+        episodes = PartFile(
+            self.guard,
+            self.folder / EPISODES_PATH.format(chunk_index=part["chunk"], file_index=part["file"]),
+            suffix=".parquet",
+        )
         try:
             pq.write_table(_episodes_table(part["rows"]), episodes.tmp, compression="snappy")
         except BaseException:
@@ -327,8 +371,12 @@ class Writer:
                 path = self.folder / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
                 ft["info"] = _probe_video(path, video_codec_available(self.video_codec))
         tasks = sorted(self.tasks.items(), key=lambda kv: kv[1])
-        table = pa.table({"task_index": pa.array([i for _, i in tasks], pa.int64()),
-                          "task": pa.array([t for t, _ in tasks], pa.string())})
+        table = pa.table(
+            {
+                "task_index": pa.array([i for _, i in tasks], pa.int64()),
+                "task": pa.array([t for t, _ in tasks], pa.string()),
+            }
+        )
         table = table.replace_schema_metadata({b"pandas": json.dumps(_PANDAS_TASKS_METADATA).encode()})
         path = self.folder / TASKS_PATH
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -370,11 +418,23 @@ class Writer:
 # pd.read_parquet(meta/tasks.parquet) gives LeRobot's tasks table (index "task")
 _PANDAS_TASKS_METADATA = {
     "index_columns": ["task"],
-    "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                        "metadata": {"encoding": "UTF-8"}}],
+    "column_indexes": [
+        {
+            "name": None,
+            "field_name": None,
+            "pandas_type": "unicode",
+            "numpy_type": "object",
+            "metadata": {"encoding": "UTF-8"},
+        }
+    ],
     "columns": [
-        {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-         "metadata": None},
+        {
+            "name": "task_index",
+            "field_name": "task_index",
+            "pandas_type": "int64",
+            "numpy_type": "int64",
+            "metadata": None,
+        },
         {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
     ],
     "creator": {"library": "pyarrow", "version": "15.0.0"},
@@ -436,10 +496,18 @@ def _probe_video(path: Path, codec: str) -> dict:
             "video.channels": 3,
             "has_audio": False,
         }
-    info.update({"video.g": VIDEO_G, "video.crf": VIDEO_CRF,
-                 "video.preset": SVTAV1_PRESET if codec == "libsvtav1" else None, "video.fast_decode": 0,
-                 "video.extra_options": {}, "video.video_backend": "pyav", "video.encoder": codec,
-                 "is_depth_map": False})
+    info.update(
+        {
+            "video.g": VIDEO_G,
+            "video.crf": VIDEO_CRF,
+            "video.preset": SVTAV1_PRESET if codec == "libsvtav1" else None,
+            "video.fast_decode": 0,
+            "video.extra_options": {},
+            "video.video_backend": "pyav",
+            "video.encoder": codec,
+            "is_depth_map": False,
+        }
+    )
     return info
 
 
@@ -453,9 +521,15 @@ def _frames_schema(features: dict):
             continue
         t = pa.float32() if ft["dtype"] == "float32" else pa.int64()
         fields.append(pa.field(key, pa.list_(t, ft["shape"][0]) if key in ("observation.state", "action") else t))
-    hf = {key: ({"feature": {"dtype": ft["dtype"], "_type": "Value"}, "length": ft["shape"][0], "_type": "Sequence"}
-                if key in ("observation.state", "action") else {"dtype": ft["dtype"], "_type": "Value"})
-          for key, ft in features.items() if ft["dtype"] != "video"}
+    hf = {
+        key: (
+            {"feature": {"dtype": ft["dtype"], "_type": "Value"}, "length": ft["shape"][0], "_type": "Sequence"}
+            if key in ("observation.state", "action")
+            else {"dtype": ft["dtype"], "_type": "Value"}
+        )
+        for key, ft in features.items()
+        if ft["dtype"] != "video"
+    }
     # the Hugging Face datasets features, which datasets.load_dataset("parquet") reads back
     return pa.schema(fields, metadata={b"huggingface": json.dumps({"info": {"features": hf}}).encode()})
 
@@ -467,8 +541,9 @@ def _frames_table(columns: dict, schema):
     for f in schema:
         a = np.asarray(columns[f.name])
         if pa.types.is_fixed_size_list(f.type):
-            arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1), f.type.value_type),
-                                                            f.type.list_size))
+            arrays.append(
+                pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1), f.type.value_type), f.type.list_size)
+            )
         else:
             arrays.append(pa.array(a, f.type))
     return pa.Table.from_arrays(arrays, schema=schema)
@@ -502,9 +577,14 @@ def _numeric_stats(data: np.ndarray) -> dict[str, np.ndarray]:
     """compute_episode_stats on a numeric feature: over frames; a (T,) column keeps a (1,) axis."""
     a = np.asarray(data, np.float64)
     a = a.reshape(len(a), -1)
-    out = {"min": a.min(axis=0), "max": a.max(axis=0), "mean": a.mean(axis=0), "std": a.std(axis=0),
-           "count": np.array([len(a)], np.int64)}
-    for q, key in zip(QUANTILES, STAT_KEYS[5:]):
+    out = {
+        "min": a.min(axis=0),
+        "max": a.max(axis=0),
+        "mean": a.mean(axis=0),
+        "std": a.std(axis=0),
+        "count": np.array([len(a)], np.int64),
+    }
+    for q, key in zip(QUANTILES, STAT_KEYS[5:], strict=False):
         out[key] = np.quantile(a, q, axis=0)
     return out
 
@@ -512,7 +592,7 @@ def _numeric_stats(data: np.ndarray) -> dict[str, np.ndarray]:
 def sample_indices(n: int) -> np.ndarray:
     """LeRobot's frame sample for image stats: n**0.75 frames (100 to 10,000, all when fewer), evenly spaced."""
     lo = min(100, n)
-    k = max(lo, min(int(n ** 0.75), 10_000))
+    k = max(lo, min(int(n**0.75), 10_000))
     return np.round(np.linspace(0, n - 1, k)).astype(int)
 
 
@@ -529,7 +609,7 @@ def _image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
     out = {k: v.reshape(3, 1, 1) for k, v in out.items()}
     out["count"] = np.array([len(imgs)], np.int64)
     flat = x.transpose(1, 0, 2, 3).reshape(3, -1)
-    for q, key in zip(QUANTILES, STAT_KEYS[5:]):
+    for q, key in zip(QUANTILES, STAT_KEYS[5:], strict=False):
         out[key] = np.quantile(flat, q, axis=1).reshape(3, 1, 1)
     return out
 
@@ -548,9 +628,15 @@ def aggregate_stats(episodes: list[dict]) -> dict:
         c = counts.reshape(counts.shape + (1,) * (means.ndim - counts.ndim))
         mean = (means * c).sum(axis=0) / total.reshape(total.shape + (1,) * (means.ndim - 1 - total.ndim))
         pooled = ((var + (means - mean) ** 2) * c).sum(axis=0) / total.reshape(
-            total.shape + (1,) * (means.ndim - 1 - total.ndim))
-        agg = {"min": np.min([x["min"] for x in s], axis=0), "max": np.max([x["max"] for x in s], axis=0),
-               "mean": mean, "std": np.sqrt(pooled), "count": total.astype(np.int64)}
+            total.shape + (1,) * (means.ndim - 1 - total.ndim)
+        )
+        agg = {
+            "min": np.min([x["min"] for x in s], axis=0),
+            "max": np.max([x["max"] for x in s], axis=0),
+            "mean": mean,
+            "std": np.sqrt(pooled),
+            "count": total.astype(np.int64),
+        }
         for q in STAT_KEYS[5:]:
             vals = np.stack([x[q] for x in s])
             agg[q] = vals.min(axis=0) if int(q[1:]) <= 50 else vals.max(axis=0)
@@ -562,7 +648,7 @@ def _stats_from_row(row: dict, columns: list[str]) -> dict:
     stats: dict[str, dict] = {}
     for c in columns:
         if c.startswith("stats/"):
-            key, name = c[len("stats/"):].rsplit("/", 1)
+            key, name = c[len("stats/") :].rsplit("/", 1)
             stats.setdefault(key, {})[name] = np.asarray(row[c], np.int64 if name == "count" else np.float64)
     return stats
 

@@ -37,23 +37,34 @@ from ptcore.datasets.parts import PartFile, remove
 _FILE = re.compile(r"^episode_(\d+)\.mcap$")
 
 _ARRAYS = {"type": "object", "additionalProperties": {"type": "array", "items": {"type": "number"}}}
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                          "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+_TIME = {
+    "type": "object",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+}
 LOW_DIM_SCHEMAS = {
     "ptcore.RobotState": {
-        "title": "ptcore.RobotState", "type": "object",
+        "title": "ptcore.RobotState",
+        "type": "object",
         "description": "ptcore (policy transportation) project message: one recorded frame's low-dimensional "
-                       "observation, a number array per key (joint_pos, joint_vel, eef_pos, eef_quat x y z w, "
-                       "eef_vel, gripper, the task's own) and label_std (m); see docs/datasets.md",
-        "properties": {"timestamp": _TIME, "frame_index": {"type": "integer"}, "values": _ARRAYS,
-                       "label_std": {"type": "number"}},
+        "observation, a number array per key (joint_pos, joint_vel, eef_pos, eef_quat x y z w, "
+        "eef_vel, gripper, the task's own) and label_std (m); see docs/datasets.md",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_index": {"type": "integer"},
+            "values": _ARRAYS,
+            "label_std": {"type": "number"},
+        },
         "required": ["timestamp", "values"],
     },
     "ptcore.RobotAction": {
-        "title": "ptcore.RobotAction", "type": "object",
+        "title": "ptcore.RobotAction",
+        "type": "object",
         "description": "ptcore (policy transportation) project message: one recorded frame's commanded action, "
-                       "a number array per key (eq_pos, eq_quat x y z w, stiffness, damping, gripper_cmd, ...); "
-                       "see docs/datasets.md",
+        "a number array per key (eq_pos, eq_quat x y z w, stiffness, damping, gripper_cmd, ...); "
+        "see docs/datasets.md",
         "properties": {"timestamp": _TIME, "frame_index": {"type": "integer"}, "values": _ARRAYS},
         "required": ["timestamp", "values"],
     },
@@ -101,13 +112,17 @@ def _protobuf_compressed_image():
 
     ts = descriptor_pb2.FileDescriptorProto()
     timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
-    fd = descriptor_pb2.FileDescriptorProto(name="foxglove/CompressedImage.proto", package="foxglove",
-                                            syntax="proto3", dependency=[ts.name])
+    fd = descriptor_pb2.FileDescriptorProto(
+        name="foxglove/CompressedImage.proto", package="foxglove", syntax="proto3", dependency=[ts.name]
+    )
     msg = fd.message_type.add(name="CompressedImage")
     F = descriptor_pb2.FieldDescriptorProto
-    for name, number, kind, type_name in (("timestamp", 1, F.TYPE_MESSAGE, ".google.protobuf.Timestamp"),
-                                          ("frame_id", 4, F.TYPE_STRING, None), ("data", 2, F.TYPE_BYTES, None),
-                                          ("format", 3, F.TYPE_STRING, None)):
+    for name, number, kind, type_name in (
+        ("timestamp", 1, F.TYPE_MESSAGE, ".google.protobuf.Timestamp"),
+        ("frame_id", 4, F.TYPE_STRING, None),
+        ("data", 2, F.TYPE_BYTES, None),
+        ("format", 3, F.TYPE_STRING, None),
+    ):
         field = msg.field.add(name=name, number=number, type=kind, label=F.LABEL_OPTIONAL)
         if type_name:
             field.type_name = type_name
@@ -123,17 +138,33 @@ def _time(ns: int) -> dict:
 
 
 def _pose(ns, pos, quat) -> dict:
-    return {"timestamp": _time(ns), "frame_id": "base",
-            "pose": {"position": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
-                     "orientation": {"x": float(quat[0]), "y": float(quat[1]), "z": float(quat[2]),
-                                     "w": float(quat[3])}}}
+    return {
+        "timestamp": _time(ns),
+        "frame_id": "base",
+        "pose": {
+            "position": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
+            "orientation": {"x": float(quat[0]), "y": float(quat[1]), "z": float(quat[2]), "w": float(quat[3])},
+        },
+    }
 
 
 class Writer:
     """``episode_<k>.mcap`` files; each written under a temporary name, renamed at the commit."""
 
-    def __init__(self, folder: Path, *, success: bool, guard, fps, tasks, robot_type, valid_fraction,
-                 image_format, video_codec, image_encoding):
+    def __init__(
+        self,
+        folder: Path,
+        *,
+        success: bool,
+        guard,
+        fps,
+        tasks,
+        robot_type,
+        valid_fraction,
+        image_format,
+        video_codec,
+        image_encoding,
+    ):
         self.folder = Path(folder)
         self.guard = guard
         self.image_format = image_format
@@ -197,7 +228,7 @@ class Writer:
             return w.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[schema])
 
         ns = [int(round(float(t) * 1e9)) for t in ep.timestamps]
-        streams = []   # (channel id, message builder(i))
+        streams = []  # (channel id, message builder(i))
         proto = None
         if self.image_encoding == "protobuf":
             proto, descriptor_set = _protobuf_compressed_image()
@@ -211,29 +242,43 @@ class Writer:
                 if not ok:
                     raise ValueError(f"episode {ep.index}: cannot encode images[{cam!r}] as {fmt}")
                 return buf.tobytes()
+
             if proto is None:
                 cid = channel(f"/camera/{cam}/color", "foxglove.CompressedImage")
 
                 def color(i, cam=cam, fmt=fmt, encoded=encoded):
-                    return {"timestamp": _time(ns[i]), "frame_id": cam,
-                            "data": base64.b64encode(encoded(i)).decode("ascii"), "format": fmt}
+                    return {
+                        "timestamp": _time(ns[i]),
+                        "frame_id": cam,
+                        "data": base64.b64encode(encoded(i)).decode("ascii"),
+                        "format": fmt,
+                    }
             else:
-                cid = w.register_channel(topic=f"/camera/{cam}/color", message_encoding="protobuf",
-                                         schema_id=image_schema)
+                cid = w.register_channel(
+                    topic=f"/camera/{cam}/color", message_encoding="protobuf", schema_id=image_schema
+                )
 
                 def color(i, cam=cam, fmt=fmt, encoded=encoded):
                     m = proto(frame_id=cam, data=encoded(i), format=fmt)
                     m.timestamp.seconds, m.timestamp.nanos = divmod(ns[i], 1_000_000_000)
                     return m.SerializeToString()
+
             streams.append((cid, color))
         for cam, depth in ep.depth.items():
             cid = channel(f"/camera/{cam}/depth", "foxglove.RawImage")
 
             def raw(i, depth=depth, cam=cam):
                 d = np.ascontiguousarray(depth[i], dtype="<f4")
-                return {"timestamp": _time(ns[i]), "frame_id": cam, "width": int(d.shape[1]),
-                        "height": int(d.shape[0]), "encoding": "32FC1", "step": int(d.shape[1] * 4),
-                        "data": base64.b64encode(d.tobytes()).decode("ascii")}
+                return {
+                    "timestamp": _time(ns[i]),
+                    "frame_id": cam,
+                    "width": int(d.shape[1]),
+                    "height": int(d.shape[0]),
+                    "encoding": "32FC1",
+                    "step": int(d.shape[1] * 4),
+                    "data": base64.b64encode(d.tobytes()).decode("ascii"),
+                }
+
             streams.append((cid, raw))
         lo, act = ep.low_dim, ep.actions
         if "eef_pos" in lo and "eef_quat" in lo:
@@ -243,14 +288,18 @@ class Writer:
             cid = channel("/ee/pose", "foxglove.PoseInFrame")
             streams.append((cid, lambda i: _pose(ns[i], act["eq_pos"][i], act["eq_quat"][i])))
         for key in ("stiffness", "damping"):
-            full = act.get(f"{key}_matrix")   # the translational 3x3, row-major, when the recorder has it
+            full = act.get(f"{key}_matrix")  # the translational 3x3, row-major, when the recorder has it
             if (full is not None and np.shape(full)[1] == 9) or (key in act and np.shape(act[key])[1] >= 3):
                 cid = channel(f"/ee/{key}", "ptcore.Matrix3")
 
                 def gains(i, key=key, full=full):
-                    m = np.asarray(full[i], float) if full is not None and np.shape(full)[1] == 9 \
+                    m = (
+                        np.asarray(full[i], float)
+                        if full is not None and np.shape(full)[1] == 9
                         else np.diag(np.asarray(act[key][i][:3], float)).ravel()
+                    )
                     return {"timestamp": _time(ns[i]), "matrix": m.tolist()}
+
                 streams.append((cid, gains))
         if "gripper_cmd" in act:
             cid = channel("/ee/gripper", "ptcore.Scalar")
@@ -258,24 +307,44 @@ class Writer:
         cid = channel("/robot/state", "ptcore.RobotState")
 
         def state(i):
-            m = {"timestamp": _time(ns[i]), "frame_index": i,
-                 "values": {key: np.asarray(v[i], float).tolist() for key, v in lo.items()}}
+            m = {
+                "timestamp": _time(ns[i]),
+                "frame_index": i,
+                "values": {key: np.asarray(v[i], float).tolist() for key, v in lo.items()},
+            }
             if ep.label_std is not None:
                 m["label_std"] = float(ep.label_std[i])
             return m
+
         streams.append((cid, state))
         cid = channel("/robot/action", "ptcore.RobotAction")
-        streams.append((cid, lambda i: {"timestamp": _time(ns[i]), "frame_index": i,
-                                        "values": {key: np.asarray(v[i], float).tolist() for key, v in act.items()}}))
+        streams.append(
+            (
+                cid,
+                lambda i: {
+                    "timestamp": _time(ns[i]),
+                    "frame_index": i,
+                    "values": {key: np.asarray(v[i], float).tolist() for key, v in act.items()},
+                },
+            )
+        )
         for i in range(ep.length):
             for cid, build in streams:
                 m = build(i)
                 data = m if isinstance(m, bytes) else json.dumps(m, separators=(",", ":"), allow_nan=False).encode()
                 w.add_message(channel_id=cid, log_time=ns[i], publish_time=ns[i], sequence=i, data=data)
-        meta = {"role": "demonstration", "task": ep.task, "dataset_index": k, "attempt_index": int(ep.index),
-                "seed": int(ep.seed), "source": ep.source, "success": bool(ep.success),
-                "failure_reason": ep.failure_reason, "metrics": {a: float(b) for a, b in ep.metrics.items()},
-                "fps": float(ep.fps)}
+        meta = {
+            "role": "demonstration",
+            "task": ep.task,
+            "dataset_index": k,
+            "attempt_index": int(ep.index),
+            "seed": int(ep.seed),
+            "source": ep.source,
+            "success": bool(ep.success),
+            "failure_reason": ep.failure_reason,
+            "metrics": {a: float(b) for a, b in ep.metrics.items()},
+            "fps": float(ep.fps),
+        }
         w.add_metadata(METADATA_NAME, {key: _encode_metadata_value(v) for key, v in meta.items()})
         w.finish()
 

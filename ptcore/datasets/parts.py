@@ -59,4 +59,3 @@ def remove_stale_temps(folder: Path) -> int:
                 shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else os.unlink(path)
                 n += 1
     return n
-

@@ -66,10 +66,17 @@ def _read_index(folder: Path) -> list[dict]:
                 if not isinstance(link, h5py.ExternalLink) or not name.startswith("demo_"):
                     raise ValueError(f"{path}: data/{name} is not a demo written by ptcore.datasets")
                 a = data[name].attrs
-                out.append({"k": int(name[len("demo_"):]), "part": Path(link.filename).name,
-                            "num_samples": int(a["num_samples"]), "attempt_index": int(a["attempt_index"]),
-                            "seed": int(a["seed"]), "success": bool(a["success"]),
-                            "failure_reason": str(a.get("failure_reason", ""))})
+                out.append(
+                    {
+                        "k": int(name[len("demo_") :]),
+                        "part": Path(link.filename).name,
+                        "num_samples": int(a["num_samples"]),
+                        "attempt_index": int(a["attempt_index"]),
+                        "seed": int(a["seed"]),
+                        "success": bool(a["success"]),
+                        "failure_reason": str(a.get("failure_reason", "")),
+                    }
+                )
     except (OSError, KeyError) as exc:
         raise ValueError(f"{path}: not a readable robomimic dataset ({exc})") from None
     return sorted(out, key=lambda r: r["k"])
@@ -83,8 +90,20 @@ def committed(folder: Path, plan: dict | None) -> list[tuple[int, int, int]]:
 class Writer:
     """A robomimic dataset.hdf5 appended commit by commit (see the module docstring)."""
 
-    def __init__(self, folder: Path, *, success: bool, guard, fps, tasks, robot_type, valid_fraction,
-                 image_format, video_codec, image_encoding):
+    def __init__(
+        self,
+        folder: Path,
+        *,
+        success: bool,
+        guard,
+        fps,
+        tasks,
+        robot_type,
+        valid_fraction,
+        image_format,
+        video_codec,
+        image_encoding,
+    ):
         self.folder = Path(folder)
         self.guard = guard
         self.success = success
@@ -105,8 +124,11 @@ class Writer:
             with h5py.File(self.folder / DATASET, "r") as f:
                 self.env_args = f["data"].attrs["env_args"]
                 self.action_names = [str(n) for n in json.loads(f["data"].attrs["action_names"])]
-        parts = [int(m[1]) for p in (self.folder / PARTS).glob("part-*.hdf5") if (m := _PART.match(p.name))] \
-            if (self.folder / PARTS).is_dir() else []
+        parts = (
+            [int(m[1]) for p in (self.folder / PARTS).glob("part-*.hdf5") if (m := _PART.match(p.name))]
+            if (self.folder / PARTS).is_dir()
+            else []
+        )
         used = [int(_PART.match(r["part"])[1]) for r in self.demos]
         self.next_part = max(parts + used, default=-1) + 1
 
@@ -130,11 +152,14 @@ class Writer:
         actions, names = ep.action_vector()
         if self.action_names is None:
             self.action_names = names
-            self.env_args = json.dumps(ep.env_args or {"env_name": ep.task, "type": None, "env_kwargs": {}},
-                                       indent=4, sort_keys=True)
+            self.env_args = json.dumps(
+                ep.env_args or {"env_name": ep.task, "type": None, "env_kwargs": {}}, indent=4, sort_keys=True
+            )
         elif names != self.action_names:
-            raise ValueError(f"episode {ep.index}: action columns differ from the dataset's "
-                             f"({self.folder / DATASET}: data.attrs['action_names'])")
+            raise ValueError(
+                f"episode {ep.index}: action columns differ from the dataset's "
+                f"({self.folder / DATASET}: data.attrs['action_names'])"
+            )
         if self._part is None:
             name = _part_name(self.next_part)
             file = PartFile(self.guard, self.folder / PARTS / name, suffix=".hdf5")
@@ -150,8 +175,12 @@ class Writer:
             obs[f"{cam}_depth"] = np.asarray(d, np.float32)[..., None]
         for key, value in obs.items():
             big = value.ndim >= 3
-            ds = g.create_dataset(f"obs/{key}", data=value, compression="gzip" if big else None,
-                                  chunks=(1,) + value.shape[1:] if big else None)
+            ds = g.create_dataset(
+                f"obs/{key}",
+                data=value,
+                compression="gzip" if big else None,
+                chunks=(1,) + value.shape[1:] if big else None,
+            )
             layout = h5py.VirtualLayout(shape=value.shape, dtype=value.dtype)
             src = h5py.VirtualSource(".", ds.name, shape=value.shape)
             if n > 1:
@@ -173,10 +202,17 @@ class Writer:
         g.create_dataset("timestamps", data=np.asarray(ep.timestamps, np.float64))
         if ep.label_std is not None:
             g.create_dataset("label_std", data=np.asarray(ep.label_std, np.float32))
-        row = {"k": k, "part": part["name"], "num_samples": n, "attempt_index": int(ep.index), "seed": int(ep.seed),
-               "success": bool(ep.success), "failure_reason": ep.failure_reason or "",
-               "source": str(ep.source), "metrics": json.dumps({a: float(b) for a, b in ep.metrics.items()},
-                                                               sort_keys=True)}
+        row = {
+            "k": k,
+            "part": part["name"],
+            "num_samples": n,
+            "attempt_index": int(ep.index),
+            "seed": int(ep.seed),
+            "success": bool(ep.success),
+            "failure_reason": ep.failure_reason or "",
+            "source": str(ep.source),
+            "metrics": json.dumps({a: float(b) for a, b in ep.metrics.items()}, sort_keys=True),
+        }
         for key in ("num_samples", "attempt_index", "seed", "success", "failure_reason", "source", "metrics"):
             g.attrs[key] = row[key]
         part["rows"].append(row)

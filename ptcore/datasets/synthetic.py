@@ -8,9 +8,17 @@ import numpy as np
 from ptcore.datasets.episode import ACTION_KEYS, LOW_DIM_KEYS, RecordedEpisode
 
 
-def synthetic_episode(index: int, seed: int | None = None, length: int = 12, fps: float = 20.0,
-                      cameras: tuple[str, ...] = ("scene", "hand"), size: tuple[int, int] = (32, 48),
-                      success: bool = True, task: str = "synthetic", depth: bool = True) -> RecordedEpisode:
+def synthetic_episode(
+    index: int,
+    seed: int | None = None,
+    length: int = 12,
+    fps: float = 20.0,
+    cameras: tuple[str, ...] = ("scene", "hand"),
+    size: tuple[int, int] = (32, 48),
+    success: bool = True,
+    task: str = "synthetic",
+    depth: bool = True,
+) -> RecordedEpisode:
     """Episode ``index``: state column c of frame t is ``index + 0.01 t + 0.001 c`` (the same ramp plus
     0.5 in the action; quaternion keys normalised), images of ``size`` (H, W) from ``seed`` (default ``index``): a random coarse
     pattern, smoothly upsampled, drifting one pixel a frame, plus +-4 levels of noise (so that a lossy
@@ -38,9 +46,18 @@ def synthetic_episode(index: int, seed: int | None = None, length: int = 12, fps
     images = {cam: _smooth_images(rng, length, h, w) for cam in cameras}
     depths = {cam: rng.uniform(0.3, 2.0, (length, h, w)).astype(np.float32) for cam in cameras} if depth else {}
     return RecordedEpisode(
-        task=task, index=int(index), seed=int(seed), source="demonstration.mcap", success=bool(success),
-        failure_reason=None if success else "object_dropped", fps=float(fps), timestamps=t / float(fps),
-        images=images, depth=depths, low_dim=low_dim, actions=actions,
+        task=task,
+        index=int(index),
+        seed=int(seed),
+        source="demonstration.mcap",
+        success=bool(success),
+        failure_reason=None if success else "object_dropped",
+        fps=float(fps),
+        timestamps=t / float(fps),
+        images=images,
+        depth=depths,
+        low_dim=low_dim,
+        actions=actions,
         states=np.stack([np.linspace(0, 1, 16) + 0.01 * i for i in t]).astype(np.float64),
         metrics={"position_error": 0.001 * index, "success": float(success)},
         label_std=np.full(length, 0.002, np.float32),
@@ -54,8 +71,12 @@ def _smooth_images(rng: np.random.Generator, length: int, h: int, w: int) -> np.
     xx = np.linspace(0, 4, w)[None, :]
     y0, x0 = np.minimum(yy.astype(int), 3), np.minimum(xx.astype(int), 3)
     fy, fx = (yy - y0)[..., None], (xx - x0)[..., None]
-    big = (coarse[y0, x0] * (1 - fy) * (1 - fx) + coarse[y0 + 1, x0] * fy * (1 - fx)
-           + coarse[y0, x0 + 1] * (1 - fy) * fx + coarse[y0 + 1, x0 + 1] * fy * fx)
-    frames = np.stack([big[t:t + h] for t in range(length)])
+    big = (
+        coarse[y0, x0] * (1 - fy) * (1 - fx)
+        + coarse[y0 + 1, x0] * fy * (1 - fx)
+        + coarse[y0, x0 + 1] * (1 - fy) * fx
+        + coarse[y0 + 1, x0 + 1] * fy * fx
+    )
+    frames = np.stack([big[t : t + h] for t in range(length)])
     frames = frames + rng.uniform(-4, 4, frames.shape)
     return np.clip(np.round(frames), 0, 255).astype(np.uint8)

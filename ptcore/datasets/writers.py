@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -15,8 +15,8 @@ from ptcore.datasets.parts import remove_stale_temps
 from ptcore.io import OutputGuard
 
 FORMATS = ("lerobot", "robomimic", "mcap")
-SPLITS = {"success": "", "failed": "failed"}   # split -> sub-folder of DATASET
-JOURNAL = ".commit.json"                       # an open commit of one split: what to remove if it never ends
+SPLITS = {"success": "", "failed": "failed"}  # split -> sub-folder of DATASET
+JOURNAL = ".commit.json"  # an open commit of one split: what to remove if it never ends
 
 
 @dataclass(frozen=True)
@@ -37,10 +37,21 @@ class ExistingEpisode:
     formats: tuple[str, ...]
 
 
-def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = None,
-                 tasks: dict[str, str] | None = None, robot_type: str = "panda", commit_every: int = 25,
-                 valid_fraction: float = 0.1, image_format: str = "png", video_codec: str | None = None,
-                 guard: OutputGuard | None = None, image_size=None, image_encoding: str = "json") -> "DatasetWriters":
+def open_writers(
+    root,
+    formats: Iterable[str] = FORMATS,
+    *,
+    fps: float | None = None,
+    tasks: dict[str, str] | None = None,
+    robot_type: str = "panda",
+    commit_every: int = 25,
+    valid_fraction: float = 0.1,
+    image_format: str = "png",
+    video_codec: str | None = None,
+    guard: OutputGuard | None = None,
+    image_size=None,
+    image_encoding: str = "json",
+) -> DatasetWriters:
     """Open (create or append to) the dataset folder ``root`` for the given formats.
 
     formats:        any of "lerobot", "robomimic", "mcap" (default all three)
@@ -62,9 +73,20 @@ def open_writers(root, formats: Iterable[str] = FORMATS, *, fps: float | None = 
     commit that a killed run left unfinished are removed first. Raises ValueError (one line) for an
     unknown format, a bad option or a folder that is not a dataset of these formats.
     """
-    return DatasetWriters(root, formats, fps=fps, tasks=tasks, robot_type=robot_type, commit_every=commit_every,
-                          valid_fraction=valid_fraction, image_format=image_format, video_codec=video_codec,
-                          guard=guard, image_size=image_size, image_encoding=image_encoding)
+    return DatasetWriters(
+        root,
+        formats,
+        fps=fps,
+        tasks=tasks,
+        robot_type=robot_type,
+        commit_every=commit_every,
+        valid_fraction=valid_fraction,
+        image_format=image_format,
+        video_codec=video_codec,
+        guard=guard,
+        image_size=image_size,
+        image_encoding=image_encoding,
+    )
 
 
 def existing_episodes(root, formats: Iterable[str] = FORMATS) -> list[ExistingEpisode]:
@@ -100,8 +122,22 @@ class DatasetWriters:
     A context manager: leaving the block closes (commits) even on an exception.
     """
 
-    def __init__(self, root, formats, *, fps, tasks, robot_type, commit_every, valid_fraction, image_format,
-                 video_codec, guard, image_size=None, image_encoding="json"):
+    def __init__(
+        self,
+        root,
+        formats,
+        *,
+        fps,
+        tasks,
+        robot_type,
+        commit_every,
+        valid_fraction,
+        image_format,
+        video_codec,
+        guard,
+        image_size=None,
+        image_encoding="json",
+    ):
         self.root = Path(root)
         self.formats = _check_formats(formats)
         if fps is not None and not float(fps) > 0:
@@ -118,15 +154,23 @@ class DatasetWriters:
                 raise ValueError(f"fps: the LeRobot format needs a whole number of frames per second, got {fps}")
             for side in np.atleast_1d(image_size if image_size is not None else []):
                 if int(side) % 2:
-                    raise ValueError(f"image_size: the LeRobot format's yuv420p video needs an even width and "
-                                     f"height, got {image_size}")
+                    raise ValueError(
+                        f"image_size: the LeRobot format's yuv420p video needs an even width and "
+                        f"height, got {image_size}"
+                    )
         if image_format not in ("png", "jpeg"):
             raise ValueError(f"image_format: must be 'png' or 'jpeg', got {image_format!r}")
         if image_encoding not in ("json", "protobuf"):
             raise ValueError(f"image_encoding: must be 'json' or 'protobuf', got {image_encoding!r}")
-        self.options = dict(fps=fps, tasks=dict(tasks or {}), robot_type=robot_type,
-                            valid_fraction=float(valid_fraction), image_format=image_format, video_codec=video_codec,
-                            image_encoding=image_encoding)
+        self.options = dict(
+            fps=fps,
+            tasks=dict(tasks or {}),
+            robot_type=robot_type,
+            valid_fraction=float(valid_fraction),
+            image_format=image_format,
+            video_codec=video_codec,
+            image_encoding=image_encoding,
+        )
         self.commit_every = int(commit_every)
         # the run's guard refuses a folder that is an input of the run; the files under it are the writers'
         # own, written through a guard that may replace them (the index files change at every commit,
@@ -162,7 +206,7 @@ class DatasetWriters:
         finally:
             for split in self._splits.values():
                 split.close()
-            os.close(self._lock)   # releases the folder's lock
+            os.close(self._lock)  # releases the folder's lock
 
     def __enter__(self):
         return self
@@ -171,10 +215,11 @@ class DatasetWriters:
         self.close()
         return False
 
-    def _split(self, name: str) -> "_Split":
+    def _split(self, name: str) -> _Split:
         if name not in self._splits:
-            self._splits[name] = _Split(self.root / SPLITS[name], name == "success", self.formats, self.options,
-                                        self.guard)
+            self._splits[name] = _Split(
+                self.root / SPLITS[name], name == "success", self.formats, self.options, self.guard
+            )
         return self._splits[name]
 
 
@@ -202,8 +247,11 @@ def _check_formats(formats) -> tuple[str, ...]:
     out = tuple(dict.fromkeys(str(f).strip() for f in formats))
     bad = [f for f in out if f not in FORMATS]
     if bad or not out:
-        raise ValueError(f"formats: unknown format {bad[0]!r} (known: {', '.join(FORMATS)})" if bad
-                         else "formats: at least one of " + ", ".join(FORMATS))
+        raise ValueError(
+            f"formats: unknown format {bad[0]!r} (known: {', '.join(FORMATS)})"
+            if bad
+            else "formats: at least one of " + ", ".join(FORMATS)
+        )
     return out
 
 
@@ -235,8 +283,11 @@ def _existing(root: Path, formats: tuple[str, ...]) -> list[ExistingEpisode]:
         first = held[next(iter(held))]
         for i in sorted(common, key=lambda i: first[i][0]):
             k, s = first[i]
-            out.append(ExistingEpisode(index=int(i), seed=int(s), success=split == "success", dataset_index=int(k),
-                                       formats=tuple(held)))
+            out.append(
+                ExistingEpisode(
+                    index=int(i), seed=int(s), success=split == "success", dataset_index=int(k), formats=tuple(held)
+                )
+            )
     return out
 
 
@@ -269,10 +320,11 @@ class _Split:
         if journal:
             for name, w in self.writers.items():
                 w.rollback(journal.get(name))
-            for name in journal:   # formats this run does not write, but the interrupted commit did
+            for name in journal:  # formats this run does not write, but the interrupted commit did
                 if name not in self.writers and name in FORMATS:
-                    _format_module(name).Writer(folder / name, success=success, guard=guard,
-                                                **options).rollback(journal[name])
+                    _format_module(name).Writer(folder / name, success=success, guard=guard, **options).rollback(
+                        journal[name]
+                    )
             self._remove_journal()
         remove_stale_temps(folder)
         self.pending = 0

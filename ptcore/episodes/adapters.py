@@ -48,7 +48,7 @@ def _path(msg, dotted: str, default=_MISSING):
         if cur is default and default is not _MISSING and k < len(parts) - 1:
             return default
         if cur is None and k < len(parts) - 1:
-            raise FieldError(f"field {'.'.join(parts[:k + 1])} is null")
+            raise FieldError(f"field {'.'.join(parts[: k + 1])} is null")
     return cur
 
 
@@ -125,12 +125,18 @@ def _time(value, where: str) -> int:
             sec, nsec = _get(value, s), _get(value, n)
             if type(sec) is int and type(nsec) is int:
                 return sec * 1_000_000_000 + nsec
-            if isinstance(sec, bool) or not isinstance(sec, (numbers.Integral, np.integer)) \
-                    or isinstance(nsec, bool) or not isinstance(nsec, (numbers.Integral, np.integer)):
+            if (
+                isinstance(sec, bool)
+                or not isinstance(sec, (numbers.Integral, np.integer))
+                or isinstance(nsec, bool)
+                or not isinstance(nsec, (numbers.Integral, np.integer))
+            ):
                 raise FieldError(f"{where} must be integer sec and nsec, got {sec!r}, {nsec!r}")
             return int(sec) * 1_000_000_000 + int(nsec)
     if isinstance(value, dict) and ("sec" in value or "nsec" in value):
-        return int(_num(value.get("sec", 0), f"{where}.sec")) * 1_000_000_000 + int(_num(value.get("nsec", 0), f"{where}.nsec"))
+        return int(_num(value.get("sec", 0), f"{where}.sec")) * 1_000_000_000 + int(
+            _num(value.get("nsec", 0), f"{where}.nsec")
+        )
     raise FieldError(f"{where} is not a time (sec + nsec)")
 
 
@@ -167,8 +173,12 @@ def _pose_ros(msg, lt):
 
 
 def _pose_transform_ros(msg, lt):
-    return (_stamp_ros(msg, lt), _header_frame(msg), _vec(msg, "transform.translation"),
-            _vec(msg, "transform.rotation", "xyzw"))
+    return (
+        _stamp_ros(msg, lt),
+        _header_frame(msg),
+        _vec(msg, "transform.translation"),
+        _vec(msg, "transform.rotation", "xyzw"),
+    )
 
 
 def _pose_transform_fox(msg, lt):
@@ -184,8 +194,7 @@ def _pose_poses_fox(msg, lt):
 
 def _twist_pt(msg, lt):
     ang = _get(msg, "angular", None)
-    return (_stamp_fox(msg, lt), _frame(msg), _vec(msg, "linear"),
-            None if ang is None else _vec(msg, "angular"))
+    return (_stamp_fox(msg, lt), _frame(msg), _vec(msg, "linear"), None if ang is None else _vec(msg, "angular"))
 
 
 def _twist_ros(msg, lt):
@@ -228,6 +237,7 @@ def _joint_state(joints):
             want = f"joints {list(joints)}" if joints else "finger joints"
             raise FieldError(f"no {want} among {names}: name the gripper's joints with gripper_joints in the profile")
         return _stamp_ros(msg, lt), float(np.sum(pos[use]))
+
     return adapt
 
 
@@ -236,21 +246,43 @@ def _image_fox_compressed(msg, lt):
 
 
 def _image_fox_raw(msg, lt):
-    return _stamp_fox(msg, lt), _frame(msg), ("raw", _bytes(_get(msg, "data"), "data"),
-                                               int(_num(_get(msg, "width"), "width")), int(_num(_get(msg, "height"), "height")),
-                                               int(_num(_get(msg, "step"), "step")), _str(_get(msg, "encoding"), "encoding"), False)
+    return (
+        _stamp_fox(msg, lt),
+        _frame(msg),
+        (
+            "raw",
+            _bytes(_get(msg, "data"), "data"),
+            int(_num(_get(msg, "width"), "width")),
+            int(_num(_get(msg, "height"), "height")),
+            int(_num(_get(msg, "step"), "step")),
+            _str(_get(msg, "encoding"), "encoding"),
+            False,
+        ),
+    )
 
 
 def _image_ros(msg, lt):
-    return _stamp_ros(msg, lt), _header_frame(msg), ("raw", _bytes(_get(msg, "data"), "data"),
-                                                     int(_num(_get(msg, "width"), "width")), int(_num(_get(msg, "height"), "height")),
-                                                     int(_num(_get(msg, "step"), "step")), _str(_get(msg, "encoding"), "encoding"),
-                                                     bool(_get(msg, "is_bigendian", 0)))
+    return (
+        _stamp_ros(msg, lt),
+        _header_frame(msg),
+        (
+            "raw",
+            _bytes(_get(msg, "data"), "data"),
+            int(_num(_get(msg, "width"), "width")),
+            int(_num(_get(msg, "height"), "height")),
+            int(_num(_get(msg, "step"), "step")),
+            _str(_get(msg, "encoding"), "encoding"),
+            bool(_get(msg, "is_bigendian", 0)),
+        ),
+    )
 
 
 def _image_ros_compressed(msg, lt):
-    return _stamp_ros(msg, lt), _header_frame(msg), ("compressed", _bytes(_get(msg, "data"), "data"),
-                                                     _str(_get(msg, "format"), "format"))
+    return (
+        _stamp_ros(msg, lt),
+        _header_frame(msg),
+        ("compressed", _bytes(_get(msg, "data"), "data"), _str(_get(msg, "format"), "format")),
+    )
 
 
 def _calibration_fox(msg, lt):
@@ -267,12 +299,20 @@ def _calibration_ros(msg, lt):
 
 
 def _tf_fox(msg, lt):
-    return [(_stamp_fox(msg, lt), _frame(msg, "parent_frame_id"), _str(_get(msg, "child_frame_id"), "child_frame_id"),
-             _vec(msg, "translation"), _vec(msg, "rotation", "xyzw"))]
+    return [
+        (
+            _stamp_fox(msg, lt),
+            _frame(msg, "parent_frame_id"),
+            _str(_get(msg, "child_frame_id"), "child_frame_id"),
+            _vec(msg, "translation"),
+            _vec(msg, "rotation", "xyzw"),
+        )
+    ]
 
 
 def _each_transform(one):
     """An adapter of a list message (``transforms: [...]``) from the adapter ``one`` of its items."""
+
     def many(msg, lt):
         out = []
         for i, t in enumerate(_get(msg, "transforms")):
@@ -281,12 +321,20 @@ def _each_transform(one):
             except FieldError as exc:
                 raise FieldError(f"transforms[{i}]: {exc}") from None
         return out
+
     return many
 
 
 def _tf_ros_one(msg, lt):
-    return [(_stamp_ros(msg, lt), _header_frame(msg), _str(_get(msg, "child_frame_id"), "child_frame_id"),
-             _vec(msg, "transform.translation"), _vec(msg, "transform.rotation", "xyzw"))]
+    return [
+        (
+            _stamp_ros(msg, lt),
+            _header_frame(msg),
+            _str(_get(msg, "child_frame_id"), "child_frame_id"),
+            _vec(msg, "transform.translation"),
+            _vec(msg, "transform.rotation", "xyzw"),
+        )
+    ]
 
 
 _tf_fox_many = _each_transform(_tf_fox)
@@ -298,8 +346,9 @@ _FOX_NAMES = {"UINT8": 1, "INT8": 2, "UINT16": 3, "INT16": 4, "UINT32": 5, "INT3
 _ROS_NUMERIC = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
-def _cloud(data: bytes, fields: dict, stride: int, n: int, row_step: int | None = None, rows: int = 1,
-           bigendian: bool = False) -> np.ndarray:
+def _cloud(
+    data: bytes, fields: dict, stride: int, n: int, row_step: int | None = None, rows: int = 1, bigendian: bool = False
+) -> np.ndarray:
     present = [k for k in "xyz" if k in fields]
     if len(present) < 2:
         raise FieldError(f"needs at least two of the fields x, y, z (has {sorted(fields)})")
@@ -309,13 +358,21 @@ def _cloud(data: bytes, fields: dict, stride: int, n: int, row_step: int | None 
         if fields[k][0] + np.dtype(fields[k][1]).itemsize > stride:
             raise FieldError(f"field {k} at offset {fields[k][0]} does not fit the point stride {stride}")
     end = ">" if bigendian else "<"
-    dtype = np.dtype({"names": present, "offsets": [fields[k][0] for k in present],
-                      "formats": [np.dtype(fields[k][1]).newbyteorder(end) if np.dtype(fields[k][1]).itemsize > 1
-                                  else fields[k][1] for k in present], "itemsize": stride})
+    dtype = np.dtype(
+        {
+            "names": present,
+            "offsets": [fields[k][0] for k in present],
+            "formats": [
+                np.dtype(fields[k][1]).newbyteorder(end) if np.dtype(fields[k][1]).itemsize > 1 else fields[k][1]
+                for k in present
+            ],
+            "itemsize": stride,
+        }
+    )
     if row_step is not None and rows > 1 and row_step != n * stride:
         if row_step < n * stride or len(data) < row_step * (rows - 1) + n * stride:
             raise FieldError(f"{len(data)} bytes do not hold {rows} rows of {n} points (row_step {row_step})")
-        data = b"".join(data[r * row_step: r * row_step + n * stride] for r in range(rows))
+        data = b"".join(data[r * row_step : r * row_step + n * stride] for r in range(rows))
     total = n * rows
     if len(data) < total * stride:
         raise FieldError(f"data holds {len(data)} bytes, not {total} points of {stride} bytes")
@@ -336,8 +393,10 @@ def _points_fox(msg, lt):
         t = _FOX_NAMES.get(t, t) if isinstance(t, str) else t
         if int(t) not in _FOX_NUMERIC:
             raise FieldError(f"fields[{i}].type {t!r} is not a numeric type")
-        fields[_str(_get(fd, "name"), f"fields[{i}].name")] = (int(_num(_get(fd, "offset"), f"fields[{i}].offset")),
-                                                                _FOX_NUMERIC[int(t)])
+        fields[_str(_get(fd, "name"), f"fields[{i}].name")] = (
+            int(_num(_get(fd, "offset"), f"fields[{i}].offset")),
+            _FOX_NUMERIC[int(t)],
+        )
     if stride <= 0 or len(data) % stride:
         raise FieldError(f"data length {len(data)} is not a multiple of point_stride {stride}")
     pts = _cloud(data, fields, stride, len(data) // stride)
@@ -345,8 +404,11 @@ def _points_fox(msg, lt):
     T = None
     if pose is not None and (not isinstance(pose, dict) or pose):
         p = _vec(msg, "pose.position") if _has(pose, "position") and _get(pose, "position") is not None else [0.0] * 3
-        q = _vec(msg, "pose.orientation", "xyzw") if _has(pose, "orientation") and _get(pose, "orientation") is not None \
+        q = (
+            _vec(msg, "pose.orientation", "xyzw")
+            if _has(pose, "orientation") and _get(pose, "orientation") is not None
             else [0.0, 0.0, 0.0, 1.0]
+        )
         if q == [0.0, 0.0, 0.0, 0.0]:  # protobuf default for an unset orientation
             q = [0.0, 0.0, 0.0, 1.0]
         T = (p, q)
@@ -360,8 +422,10 @@ def _points_ros(msg, lt):
         t = int(_num(_get(fd, "datatype"), f"fields[{i}].datatype"))
         if t not in _ROS_NUMERIC:
             raise FieldError(f"fields[{i}].datatype {t} is not a PointField type")
-        fields[_str(_get(fd, "name"), f"fields[{i}].name")] = (int(_num(_get(fd, "offset"), f"fields[{i}].offset")),
-                                                                _ROS_NUMERIC[t])
+        fields[_str(_get(fd, "name"), f"fields[{i}].name")] = (
+            int(_num(_get(fd, "offset"), f"fields[{i}].offset")),
+            _ROS_NUMERIC[t],
+        )
     width, height = int(_num(_get(msg, "width"), "width")), int(_num(_get(msg, "height"), "height"))
     stride = int(_num(_get(msg, "point_step"), "point_step"))
     row_step = int(_num(_get(msg, "row_step"), "row_step"))
@@ -371,7 +435,9 @@ def _points_ros(msg, lt):
 
 def _keypoints_pt(msg, lt):
     ids = list(_get(msg, "ids"))
-    pts = np.array([_numbers(p, f"points[{i}]", 3) for i, p in enumerate(_get(msg, "points"))], dtype=float).reshape(-1, 3)
+    pts = np.array([_numbers(p, f"points[{i}]", 3) for i, p in enumerate(_get(msg, "points"))], dtype=float).reshape(
+        -1, 3
+    )
     if len(ids) != len(pts):
         raise FieldError(f"{len(ids)} ids for {len(pts)} points")
     return _stamp_fox(msg, lt), _frame(msg) or "base", ids, pts, _get(msg, "source", "given")
@@ -413,9 +479,21 @@ _ADAPTERS = {
     ("keypoints", "ptcore.Keypoints"): _keypoints_pt,
     ("keypoints", "foxglove.PosesInFrame"): _keypoints_poses,
 }
-KINDS = {"pose": "pose", "twist": "twist", "stiffness": "matrix", "damping": "matrix", "gripper": "scalar",
-         "pose_std": "vector", "twist_var": "vector", "color": "image", "depth": "image", "calibration": "calibration",
-         "tf": "tf", "points": "points", "keypoints": "keypoints"}
+KINDS = {
+    "pose": "pose",
+    "twist": "twist",
+    "stiffness": "matrix",
+    "damping": "matrix",
+    "gripper": "scalar",
+    "pose_std": "vector",
+    "twist_var": "vector",
+    "color": "image",
+    "depth": "image",
+    "calibration": "calibration",
+    "tf": "tf",
+    "points": "points",
+    "keypoints": "keypoints",
+}
 
 
 def adapter_for(role: str, type_name: str, gripper_joints=()):

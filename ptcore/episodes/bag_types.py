@@ -11,7 +11,7 @@ resolved, so a bag may carry types nobody can decode.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from ptcore.episodes.decoders import DecoderUnavailable
 
@@ -85,33 +85,42 @@ class BagTypes:
             store.register(types)
             store.get_msgdef(name)
         except Exception as exc:  # rosbags' parser: TypesysError, its PEG errors, KeyError for a missing sub-type
-            raise DecoderUnavailable(f"type {self._shown(name)}: the bag's message definition cannot be parsed "
-                                     f"({short_error(exc)})") from None
+            raise DecoderUnavailable(
+                f"type {self._shown(name)}: the bag's message definition cannot be parsed ({short_error(exc)})"
+            ) from None
         if self.ros1 and digest and digest != "*":
             md5 = store.generate_msgdef(name)[1]
             if md5 != digest:
-                raise DecoderUnavailable(f"type {self._shown(name)}: the bag's message definition does not match its "
-                                         f"md5sum ({digest} in the bag, {md5} computed): the connection record is damaged")
+                raise DecoderUnavailable(
+                    f"type {self._shown(name)}: the bag's message definition does not match its "
+                    f"md5sum ({digest} in the bag, {md5} computed): the connection record is damaged"
+                )
         return store
 
     def _from_distro(self, name, digest):
         store = self._distro_store()
         distro = "Noetic" if self.ros1 else "Humble"
         if name not in store.fielddefs:
-            raise DecoderUnavailable(f"type {self._shown(name)}: the bag has no message definition for it and it is not a "
-                                     f"standard ROS {1 if self.ros1 else 2} type ({distro}); record with the type's "
-                                     "definition (ROS 2: rosbag2 from Iron on stores them)")
+            raise DecoderUnavailable(
+                f"type {self._shown(name)}: the bag has no message definition for it and it is not a "
+                f"standard ROS {1 if self.ros1 else 2} type ({distro}); record with the type's "
+                "definition (ROS 2: rosbag2 from Iron on stores them)"
+            )
         if self.ros1 and digest != "*":
             md5 = store.generate_msgdef(name)[1]
             if md5 != digest:
-                raise DecoderUnavailable(f"type {self._shown(name)}: the bag has no message definition for it and its "
-                                         f"md5sum {digest or '(none)'} is not {distro}'s ({md5}): a type of the same "
-                                         "name but another layout cannot be read")
+                raise DecoderUnavailable(
+                    f"type {self._shown(name)}: the bag has no message definition for it and its "
+                    f"md5sum {digest or '(none)'} is not {distro}'s ({md5}): a type of the same "
+                    "name but another layout cannot be read"
+                )
         elif not self.ros1 and digest.startswith("RIHS01_"):
             have = store.hash_rihs01(name)
             if have != digest:
-                raise DecoderUnavailable(f"type {self._shown(name)}: the bag has no message definition for it and its "
-                                         f"hash {digest} is not {distro}'s ({have})")
+                raise DecoderUnavailable(
+                    f"type {self._shown(name)}: the bag has no message definition for it and its "
+                    f"hash {digest} is not {distro}'s ({have})"
+                )
         return store
 
 
@@ -127,12 +136,21 @@ def bag_records(connections, ros_version: int) -> dict:
     for conn in connections:
         fmt = conn.msgdef.format
         has_def = fmt != MessageDefinitionFormat.NONE and bool((conn.msgdef.data or "").strip())
-        encoding = "" if not has_def else ("ros1msg" if ros1 else
-                                           "ros2idl" if fmt == MessageDefinitionFormat.IDL else "ros2msg")
-        schema = BagSchema(id=conn.id, name=ros1_name(conn.msgtype) if ros1 else conn.msgtype, encoding=encoding,
-                           data=(conn.msgdef.data or "").encode(), make_decoder=lambda c=conn: types.decoder(c))
-        channel = BagChannel(id=conn.id, topic=conn.topic, message_encoding="ros1" if ros1 else "cdr",
-                             schema_id=conn.id)
+        encoding = (
+            ""
+            if not has_def
+            else ("ros1msg" if ros1 else "ros2idl" if fmt == MessageDefinitionFormat.IDL else "ros2msg")
+        )
+        schema = BagSchema(
+            id=conn.id,
+            name=ros1_name(conn.msgtype) if ros1 else conn.msgtype,
+            encoding=encoding,
+            data=(conn.msgdef.data or "").encode(),
+            make_decoder=lambda c=conn: types.decoder(c),
+        )
+        channel = BagChannel(
+            id=conn.id, topic=conn.topic, message_encoding="ros1" if ros1 else "cdr", schema_id=conn.id
+        )
         out[conn.id] = (schema, channel)
     return out
 

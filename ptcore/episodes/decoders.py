@@ -45,8 +45,11 @@ class Decoders:
                 dec = self._by_channel[schema] = make()
             return dec
         # keyed by content: the files of a rosbag2 folder reuse schema and channel ids for other things
-        key = (channel.message_encoding, None) if schema is None else \
-            (channel.message_encoding, schema.name, schema.encoding, bytes(schema.data))
+        key = (
+            (channel.message_encoding, None)
+            if schema is None
+            else (channel.message_encoding, schema.name, schema.encoding, bytes(schema.data))
+        )
         dec = self._by_channel.get(key)
         if dec is None:
             dec = self._by_channel[key] = self._make(schema, channel)
@@ -58,8 +61,9 @@ class Decoders:
             try:
                 mod = __import__(f"{module}.decoder", fromlist=["DecoderFactory"])
             except ImportError:
-                raise DecoderUnavailable(f"message encoding {encoding!r} needs the {package} package "
-                                         f"(pip install {package})") from None
+                raise DecoderUnavailable(
+                    f"message encoding {encoding!r} needs the {package} package (pip install {package})"
+                ) from None
             self._factories[encoding] = mod.DecoderFactory
         return self._factories[encoding]()  # a fresh factory: theirs cache decoders by schema id
 
@@ -70,8 +74,10 @@ class Decoders:
         if enc == "json":
             return _json
         if enc not in SUPPORTED_ENCODINGS:
-            raise DecoderUnavailable(f"type {sname}: message encoding {enc!r} has no decoder (supported: "
-                                     f"{', '.join(SUPPORTED_ENCODINGS)}); convert the topic or leave it out of the profile")
+            raise DecoderUnavailable(
+                f"type {sname}: message encoding {enc!r} has no decoder (supported: "
+                f"{', '.join(SUPPORTED_ENCODINGS)}); convert the topic or leave it out of the profile"
+            )
         if enc == "cdr" and senc == "ros2idl":
             return _rosbags_idl_decoder(schema)
         try:
@@ -79,16 +85,20 @@ class Decoders:
         except DecoderUnavailable:
             raise
         except Exception as exc:  # a schema the library cannot parse
-            raise DecoderUnavailable(f"type {sname}: cannot parse its {senc or 'missing'} schema for {enc!r} messages "
-                                     f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]})") from None
+            raise DecoderUnavailable(
+                f"type {sname}: cannot parse its {senc or 'missing'} schema for {enc!r} messages "
+                f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]})"
+            ) from None
         if dec is None:
-            raise DecoderUnavailable(f"type {sname}: {enc!r} messages with a {senc or 'missing'!r} schema have no decoder")
+            raise DecoderUnavailable(
+                f"type {sname}: {enc!r} messages with a {senc or 'missing'!r} schema have no decoder"
+            )
         return dec
 
 
 def _rosbags_idl_decoder(schema):
     try:
-        from rosbags.typesys import get_types_from_idl, get_typestore, Stores
+        from rosbags.typesys import Stores, get_types_from_idl, get_typestore
     except ImportError:
         raise DecoderUnavailable("ros2idl schemas need the rosbags package (pip install rosbags)") from None
     text = schema.data.decode()
@@ -107,4 +117,5 @@ def _rosbags_idl_decoder(schema):
 
     def decode(data: bytes):
         return store.deserialize_cdr(data, name)
+
     return decode

@@ -6,9 +6,16 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from ptcore.episodes.reader import (EpisodeError, _channels, _check_types, _iter_source, read_episode, resolve_roles,
-                                    source_metadata)
 from ptcore.episodes.profile import ROLES, as_profile, profile_toml
+from ptcore.episodes.reader import (
+    EpisodeError,
+    _channels,
+    _check_types,
+    _iter_source,
+    read_episode,
+    resolve_roles,
+    source_metadata,
+)
 from ptcore.episodes.schemas import SCHEMAS, TOPIC_SCHEMAS
 from ptcore.episodes.sources import open_source
 
@@ -18,7 +25,7 @@ __all__ = ["summarize", "validate_file", "guess_profile"]
 def _roles_by_topic(roles: dict) -> dict[str, str]:
     out = {}
     for role, value in roles.items():
-        for t in ([value] if isinstance(value, str) else value):
+        for t in [value] if isinstance(value, str) else value:
             out[t] = role
     return out
 
@@ -37,8 +44,14 @@ def summarize(path: str | Path, profile=None) -> dict:
     for _, schema, channel, message in _iter_source(source, None):
         t = topics.get(channel.topic)
         if t is None:
-            t = topics[channel.topic] = {"schema": schema.name if schema else "", "encoding": channel.message_encoding,
-                                         "count": 0, "start": message.log_time, "end": message.log_time, "bytes": 0}
+            t = topics[channel.topic] = {
+                "schema": schema.name if schema else "",
+                "encoding": channel.message_encoding,
+                "count": 0,
+                "start": message.log_time,
+                "end": message.log_time,
+                "bytes": 0,
+            }
         t["count"] += 1
         t["start"] = min(t["start"], message.log_time)
         t["end"] = max(t["end"], message.log_time)
@@ -81,8 +94,8 @@ def guess_profile(path: str | Path, profile=None) -> str:
     The base frame is the pose topic's ``frame_id`` when the file has a pose, else the root of
     its TF tree (the one frame that is nobody's child), else ``base``.
     """
-    from ptcore.episodes.reader import iter_messages
     from ptcore.episodes.adapters import adapter_for
+    from ptcore.episodes.reader import iter_messages
 
     path = Path(path)
     profile = as_profile(profile)
@@ -100,7 +113,7 @@ def guess_profile(path: str | Path, profile=None) -> str:
             break
     if base is None and "tf" in roles:
         parents, children = set(), set()
-        for topic, schema, log_time, msg, _ in iter_messages(path, roles["tf"]):
+        for _topic, schema, log_time, msg, _ in iter_messages(path, roles["tf"]):
             adapt = adapter_for("tf", schema)
             try:
                 for _, parent, child, *_ in adapt(msg, log_time):
@@ -135,6 +148,7 @@ def validate_file(path: str | Path, max_errors: int = 20, profile=None) -> tuple
     counts = defaultdict(int)
     validators: dict[tuple, object] = {}
     n = 0
+
     def report(msg):
         if msg in problems:
             return  # the same damage met by the listing and by the reading
@@ -159,7 +173,9 @@ def validate_file(path: str | Path, max_errors: int = 20, profile=None) -> tuple
                 continue  # decoded and checked by the reader below
             if schema is None or schema.encoding != "jsonschema":
                 if topic in TOPIC_SCHEMAS:
-                    report(f"{f}: {topic}: no jsonschema schema (schema encoding {getattr(schema, 'encoding', None)!r})")
+                    report(
+                        f"{f}: {topic}: no jsonschema schema (schema encoding {getattr(schema, 'encoding', None)!r})"
+                    )
                 elif topic not in role_topics:
                     counts["_unchecked"] += 1  # someone else's schemaless topic: nothing to check against
                 continue
@@ -169,7 +185,9 @@ def validate_file(path: str | Path, max_errors: int = 20, profile=None) -> tuple
                     own = json.loads(schema.data)
                     jsonschema.Draft202012Validator.check_schema(own)
                 except (json.JSONDecodeError, UnicodeDecodeError, jsonschema.SchemaError) as exc:
-                    report(f"{f}: {topic}: schema {schema.name!r} is not a valid JSON schema ({str(exc).splitlines()[0]})")
+                    report(
+                        f"{f}: {topic}: schema {schema.name!r} is not a valid JSON schema ({str(exc).splitlines()[0]})"
+                    )
                     validators[key] = None
                     continue
                 vs = [jsonschema.Draft202012Validator(own)]

@@ -21,8 +21,18 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["RecordingProfile", "ProfileError", "load_profile", "as_profile", "ROLES", "ROLE_TOPICS",
-           "ROLE_TYPES", "normalize_type", "guess_roles", "profile_toml"]
+__all__ = [
+    "RecordingProfile",
+    "ProfileError",
+    "load_profile",
+    "as_profile",
+    "ROLES",
+    "ROLE_TOPICS",
+    "ROLE_TYPES",
+    "normalize_type",
+    "guess_roles",
+    "profile_toml",
+]
 
 # role -> the project's own topic for it (the default layout)
 ROLE_TOPICS: dict[str, str] = {
@@ -44,8 +54,13 @@ ROLES = tuple(ROLE_TOPICS)
 
 # role -> message types it accepts (names as normalize_type gives them: ROS 1 and ROS 2 spell alike)
 ROLE_TYPES: dict[str, tuple[str, ...]] = {
-    "pose": ("foxglove.PoseInFrame", "geometry_msgs/PoseStamped", "geometry_msgs/TransformStamped",
-             "foxglove.FrameTransform", "foxglove.PosesInFrame"),
+    "pose": (
+        "foxglove.PoseInFrame",
+        "geometry_msgs/PoseStamped",
+        "geometry_msgs/TransformStamped",
+        "foxglove.FrameTransform",
+        "foxglove.PosesInFrame",
+    ),
     "twist": ("ptcore.Twist", "geometry_msgs/TwistStamped"),
     "stiffness": ("ptcore.Matrix3", "std_msgs/Float64MultiArray"),
     "damping": ("ptcore.Matrix3", "std_msgs/Float64MultiArray"),
@@ -55,8 +70,13 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "color": ("foxglove.CompressedImage", "foxglove.RawImage", "sensor_msgs/Image", "sensor_msgs/CompressedImage"),
     "depth": ("foxglove.RawImage", "sensor_msgs/Image", "sensor_msgs/CompressedImage"),
     "calibration": ("foxglove.CameraCalibration", "sensor_msgs/CameraInfo"),
-    "tf": ("foxglove.FrameTransform", "foxglove.FrameTransforms", "tf2_msgs/TFMessage", "tf/tfMessage",
-           "geometry_msgs/TransformStamped"),
+    "tf": (
+        "foxglove.FrameTransform",
+        "foxglove.FrameTransforms",
+        "tf2_msgs/TFMessage",
+        "tf/tfMessage",
+        "geometry_msgs/TransformStamped",
+    ),
     "points": ("foxglove.PointCloud", "sensor_msgs/PointCloud2"),
     "keypoints": ("ptcore.Keypoints", "foxglove.PosesInFrame"),
 }
@@ -75,8 +95,13 @@ _GUESS_TYPES: dict[str, tuple[str, ...]] = {
     "keypoints": ("ptcore.Keypoints",),
 }
 # name hints that separate topics of one type (a Float64MultiArray is stiffness or damping, ...)
-_HINTS = {"stiffness": ("stiff",), "damping": ("damp",), "gripper": ("gripper", "hand", "finger"),
-          "depth": ("depth",), "color": ("color", "rgb", "image")}
+_HINTS = {
+    "stiffness": ("stiff",),
+    "damping": ("damp",),
+    "gripper": ("gripper", "hand", "finger"),
+    "depth": ("depth",),
+    "color": ("color", "rgb", "image"),
+}
 _EPISODE_KEYS = ("task", "role")
 _TOP_KEYS = ("base_frame", "topics", "episode", "gripper_joints")
 
@@ -118,15 +143,17 @@ class RecordingProfile:
 
     def to_dict(self) -> dict:
         """JSON-able content (what changes what is read: for cache keys and configs)."""
-        out = {"base_frame": self.base_frame, "topics": {k: (list(v) if not isinstance(v, str) else v)
-                                                          for k, v in sorted(self.topics.items())},
-               "episode": dict(sorted(self.episode.items()))}
+        out = {
+            "base_frame": self.base_frame,
+            "topics": {k: (list(v) if not isinstance(v, str) else v) for k, v in sorted(self.topics.items())},
+            "episode": dict(sorted(self.episode.items())),
+        }
         if self.gripper_joints:
             out["gripper_joints"] = list(self.gripper_joints)
         return out
 
     @classmethod
-    def from_dict(cls, data: dict, source: str | None = None) -> "RecordingProfile":
+    def from_dict(cls, data: dict, source: str | None = None) -> RecordingProfile:
         where = source or "profile"
         if not isinstance(data, dict):
             raise ProfileError(f"{where}: a profile is a table of keys, got {type(data).__name__}")
@@ -218,8 +245,11 @@ def guess_roles(channels: dict[str, str], profile: RecordingProfile | None = Non
             roles[role] = topic
             taken.add(topic)
     if "tf" not in roles:
-        tf = [t for t, s in channels.items() if s in ROLE_TYPES["tf"] and t not in taken
-              and (s != "geometry_msgs/TransformStamped" or "tf" in t.lower())]
+        tf = [
+            t
+            for t, s in channels.items()
+            if s in ROLE_TYPES["tf"] and t not in taken and (s != "geometry_msgs/TransformStamped" or "tf" in t.lower())
+        ]
         if tf:
             roles["tf"] = tf
             taken.update(tf)
@@ -246,11 +276,13 @@ def _prefer(role: str, cands: list[str], channels: dict, roles: dict) -> list[st
     """Tie-breaks among topics of one type, each applied only when it leaves at least one:
     raw images over compressed ones, depth aligned to colour (it shares the colour calibration),
     the calibration beside the colour topic, the measured (``current``) pose over desired ones."""
+
     def keep(pred):
         nonlocal cands
         chosen = [t for t in cands if pred(t)]
         if chosen:
             cands = chosen
+
     if role in ("color", "depth"):
         keep(lambda t: channels[t] in ("sensor_msgs/Image", "foxglove.RawImage"))
     if role == "depth":

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import bisect
 from collections import defaultdict
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -19,20 +19,37 @@ from ptcore.episodes.adapters import FieldError, adapter_for
 from ptcore.episodes.decoders import Decoders, DecoderUnavailable
 from ptcore.episodes.metadata import METADATA_NAME, _decode_metadata_value
 from ptcore.episodes.profile import ROLE_TOPICS, ROLE_TYPES, ROLES, RecordingProfile, as_profile, guess_roles
-from ptcore.episodes.sources import (CorruptFile, DamagedListing, DamagedRecording, EpisodeSource, channels_of, iter_raw,
-                                     open_source)
+from ptcore.episodes.sources import (
+    CorruptFile,
+    DamagedListing,
+    DamagedRecording,
+    EpisodeSource,
+    channels_of,
+    iter_raw,
+    open_source,
+)
 from ptcore.episodes.types import CameraFrame, Episode, PointCloud
 from ptcore.types import Keypoints
 
-__all__ = ["EpisodeError", "read_episode", "iter_messages", "read_metadata", "resolve_roles", "episode_role",
-           "finite_difference_velocities", "finite_difference_angular_velocities",
-           "LABEL_TOPICS", "OBSERVATION_TOPICS", "METADATA_NAME"]
+__all__ = [
+    "EpisodeError",
+    "read_episode",
+    "iter_messages",
+    "read_metadata",
+    "resolve_roles",
+    "episode_role",
+    "finite_difference_velocities",
+    "finite_difference_angular_velocities",
+    "LABEL_TOPICS",
+    "OBSERVATION_TOPICS",
+    "METADATA_NAME",
+]
 
 LABEL_TOPICS = ("/ee/pose", "/ee/twist", "/ee/stiffness", "/ee/damping", "/ee/gripper", "/ee/pose_std", "/ee/twist_var")
 OBSERVATION_TOPICS = ("/camera/color", "/camera/depth", "/scene/points", "/scene/keypoints")
 CAMERA_TOPICS = ("/camera/color", "/camera/depth", "/camera/calibration", "/tf")
 _PAIR_TOL_NS = 1_000_000  # colour and depth within 1 ms are one frame
-_MATCH_TOL_S = 1e-6       # a label stamp this close to a pose stamp is the same instant
+_MATCH_TOL_S = 1e-6  # a label stamp this close to a pose stamp is the same instant
 
 
 class EpisodeError(ValueError):
@@ -79,7 +96,9 @@ def _iter_source(source: EpisodeSource, topics: Iterable[str] | None) -> Iterato
         try:
             yield from container.iter_records(source, topics, state)
         except DamagedRecording as exc:
-            raise EpisodeError(exc.file, state.get("topic") or "(no topic read)", f"{exc.what}{_where(state)}") from None
+            raise EpisodeError(
+                exc.file, state.get("topic") or "(no topic read)", f"{exc.what}{_where(state)}"
+            ) from None
         return
     for f in source.files:
         state = {}
@@ -89,15 +108,25 @@ def _iter_source(source: EpisodeSource, topics: Iterable[str] | None) -> Iterato
         except EpisodeError:
             raise
         except Exception as exc:  # mcap raises a zoo (McapError, CRC errors, EndOfFile, struct.error, zstd errors...)
-            what = "corrupt MCAP file" if isinstance(exc, CorruptFile) or "crc" in str(exc).lower() \
+            what = (
+                "corrupt MCAP file"
+                if isinstance(exc, CorruptFile) or "crc" in str(exc).lower()
                 else "truncated or corrupt MCAP file"
-            raise EpisodeError(f, state.get("topic") or "(no topic read)", f"{what}: {_describe(exc)}{_where(state)}") from None
+            )
+            raise EpisodeError(
+                f, state.get("topic") or "(no topic read)", f"{what}: {_describe(exc)}{_where(state)}"
+            ) from None
         if state.get("footer_error") is not None:
-            raise EpisodeError(f, state.get("topic") or "(no topic read)",
-                               f"truncated MCAP file: no valid footer ({_describe(state['footer_error'])}){_where(state)}")
+            raise EpisodeError(
+                f,
+                state.get("topic") or "(no topic read)",
+                f"truncated MCAP file: no valid footer ({_describe(state['footer_error'])}){_where(state)}",
+            )
 
 
-def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, object, object]]:
+def iter_messages(
+    path: str | Path, topics: Iterable[str] | None = None
+) -> Iterator[tuple[str, str, int, object, object]]:
     """Yield ``(topic, schema_name, log_time_ns, decoded, schema_record)`` one message at a time.
 
     ``decoded`` is a dict for JSON messages and the decoding library's object for CDR, protobuf
@@ -114,8 +143,12 @@ def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
         except DecoderUnavailable as exc:
             raise EpisodeError(f, channel.topic, str(exc)) from None
         except Exception as exc:
-            raise EpisodeError(f, channel.topic, f"message at log time {message.log_time} ns cannot be decoded as "
-                                                 f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+            raise EpisodeError(
+                f,
+                channel.topic,
+                f"message at log time {message.log_time} ns cannot be decoded as "
+                f"{channel.message_encoding} ({_describe(exc)[:200]})",
+            ) from None
         yield channel.topic, schema.name if schema is not None else "", message.log_time, decoded, schema
 
 
@@ -172,8 +205,18 @@ def _transform(translation, rotation) -> np.ndarray:
     return T
 
 
-_RAW_LAYOUTS = {"32FC1": ("f4", 1), "16UC1": ("u2", 1), "mono16": ("u2", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1),
-                "rgb8": ("u1", 3), "bgr8": ("u1", 3), "8UC3": ("u1", 3), "rgba8": ("u1", 4), "bgra8": ("u1", 4)}
+_RAW_LAYOUTS = {
+    "32FC1": ("f4", 1),
+    "16UC1": ("u2", 1),
+    "mono16": ("u2", 1),
+    "mono8": ("u1", 1),
+    "8UC1": ("u1", 1),
+    "rgb8": ("u1", 3),
+    "bgr8": ("u1", 3),
+    "8UC3": ("u1", 3),
+    "rgba8": ("u1", 4),
+    "bgra8": ("u1", 4),
+}
 
 
 def _decode_image(image: tuple) -> tuple[np.ndarray, str]:
@@ -184,8 +227,10 @@ def _decode_image(image: tuple) -> tuple[np.ndarray, str]:
         _, data, fmt = image
         if "compresseddepth" in str(fmt).lower():  # image_transport's compressedDepth: 12-byte header + PNG
             if "32fc1" in str(fmt).lower():
-                raise ValueError(f"compressedDepth format {fmt!r}: only 16UC1 (mm) compressedDepth is read; "
-                                 "record the raw depth topic or 16UC1")
+                raise ValueError(
+                    f"compressedDepth format {fmt!r}: only 16UC1 (mm) compressedDepth is read; "
+                    "record the raw depth topic or 16UC1"
+                )
             data = data[12:]
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
@@ -248,8 +293,11 @@ def _channels(source: EpisodeSource) -> dict[str, tuple[str, str, str]]:
         try:
             listed = channels_of(f)
         except DamagedListing as exc:
-            raise EpisodeError(f, exc.state.get("topic") or "(no topic read)",
-                               f"truncated or corrupt MCAP file: {_describe(exc.cause)}{_where(exc.state)}") from None
+            raise EpisodeError(
+                f,
+                exc.state.get("topic") or "(no topic read)",
+                f"truncated or corrupt MCAP file: {_describe(exc.cause)}{_where(exc.state)}",
+            ) from None
         for topic, info in listed.items():
             out.setdefault(topic, info)
     return out
@@ -285,18 +333,26 @@ def resolve_roles(path, channels: dict, profile: RecordingProfile | None):
                 roles[role] = present
     if named and missing and not any(r in named for r in roles):
         role, topic = next(iter(missing.items()))
-        raise EpisodeError(path, topic, f"none of the profile's topics is in the file (topics in the file: {have}); "
-                                        f"is it the profile for this recording?")
+        raise EpisodeError(
+            path,
+            topic,
+            f"none of the profile's topics is in the file (topics in the file: {have}); "
+            f"is it the profile for this recording?",
+        )
     for role, topic in missing.items():
         notes[role] = f"{topic}: named in the profile, not in the file"
     for role, value in roles.items():
-        for topic in ([value] if isinstance(value, str) else value):
+        for topic in [value] if isinstance(value, str) else value:
             type_name, _, encoding = channels[topic]
             if adapter_for(role, type_name) is None:
                 accepted = " or ".join(ROLE_TYPES[role])
                 if role in named:
-                    raise EpisodeError(path, topic, f"type {type_name or '(no schema)'!r} ({encoding}) cannot be the "
-                                                    f"{role} role (needs {accepted}); name another topic in the profile")
+                    raise EpisodeError(
+                        path,
+                        topic,
+                        f"type {type_name or '(no schema)'!r} ({encoding}) cannot be the "
+                        f"{role} role (needs {accepted}); name another topic in the profile",
+                    )
                 if topic == _CANONICAL.get(role):
                     raise EpisodeError(path, topic, f"unknown schema {type_name!r} (expected {accepted})")
                 raise EpisodeError(path, topic, f"type {type_name!r} does not fit the {role} role (needs {accepted})")
@@ -334,7 +390,7 @@ def _wanted_roles(topics, roles: dict) -> set[str] | None:
         return None
     by_topic = {v: r for r, v in _CANONICAL.items()}
     for r, v in roles.items():
-        for t in ([v] if isinstance(v, str) else v):
+        for t in [v] if isinstance(v, str) else v:
             by_topic.setdefault(t, r)
     want = set()
     for t in topics:
@@ -394,6 +450,7 @@ class _TfTree:
                 cur, T = nxt[0], nxt[1] @ T
                 out.setdefault(cur, T)
             return out
+
         a, b = up(frame), up(root)  # T_x_frame, T_x_root
         common = [x for x in a if x in b]
         if not common:
@@ -409,19 +466,24 @@ def _decode(decoders: Decoders, f, schema, channel, message, k: int):
     except DecoderUnavailable as exc:
         raise EpisodeError(f, channel.topic, str(exc)) from None
     except Exception as exc:
-        raise EpisodeError(f, channel.topic, f"message {k} (log time {message.log_time} ns) cannot be decoded as "
-                                             f"{channel.message_encoding} ({_describe(exc)[:200]})") from None
+        raise EpisodeError(
+            f,
+            channel.topic,
+            f"message {k} (log time {message.log_time} ns) cannot be decoded as "
+            f"{channel.message_encoding} ({_describe(exc)[:200]})",
+        ) from None
 
 
-def _read_tf(source: EpisodeSource, tf_topics, tree: "_TfTree", base: str, decoders: Decoders) -> None:
+def _read_tf(source: EpisodeSource, tf_topics, tree: _TfTree, base: str, decoders: Decoders) -> None:
     adapters, index = {}, defaultdict(int)
     for f, schema, channel, message in _iter_source(source, list(tf_topics)):
         topic = channel.topic
         k = index[topic]
         index[topic] += 1
         decoded = _decode(decoders, f, schema, channel, message, k)
-        adapt = adapters.get((f, channel.id)) or adapters.setdefault((f, channel.id),
-                                                                     adapter_for("tf", schema.name if schema else ""))
+        adapt = adapters.get((f, channel.id)) or adapters.setdefault(
+            (f, channel.id), adapter_for("tf", schema.name if schema else "")
+        )
         try:
             for ns, parent, child, tr, rot in adapt(decoded, message.log_time):
                 tree.add(ns, parent or base, child, _transform(tr, rot), topic.endswith(_STATIC_SUFFIX))
@@ -450,21 +512,22 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
     channels = _channels(source)
     roles, notes = resolve_roles(path, channels, profile)
     want = _wanted_roles(topics, roles)
-    _check_types(source, [t for r, v in roles.items() if want is None or r in want
-                          for t in ([v] if isinstance(v, str) else v)])
+    _check_types(
+        source, [t for r, v in roles.items() if want is None or r in want for t in ([v] if isinstance(v, str) else v)]
+    )
     base = profile.base_frame if profile is not None else "base"
     joints = profile.gripper_joints if profile is not None else ()
     topic_role: dict[str, str] = {}
     for role, value in roles.items():
         if want is not None and role not in want:
             continue
-        for t in ([value] if isinstance(value, str) else value):
+        for t in [value] if isinstance(value, str) else value:
             topic_role[t] = role
     name_of = {r: (v if isinstance(v, str) else ", ".join(v)) for r, v in roles.items()}
 
-    stamps = defaultdict(list)                 # canonical topic -> [ns]
-    values = defaultdict(list)                 # canonical topic -> [value]
-    frames = defaultdict(list)                 # canonical topic -> [frame per message]
+    stamps = defaultdict(list)  # canonical topic -> [ns]
+    values = defaultdict(list)  # canonical topic -> [value]
+    frames = defaultdict(list)  # canonical topic -> [frame per message]
     colors, depths, calibs = [], [], []
     tree = _TfTree()
     clouds, keypoints = [], []
@@ -473,7 +536,7 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
     decoders = Decoders()
     index = defaultdict(int)
 
-    for f, schema, channel, message in (_iter_source(source, list(topic_role)) if topic_role else ()):
+    for f, schema, channel, message in _iter_source(source, list(topic_role)) if topic_role else ():
         topic = channel.topic
         role = topic_role.get(topic)
         if role is None:
@@ -497,8 +560,9 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
             prev = stamps[key][-1] if stamps[key] else None
             strict = role in _LABEL_ROLES
             if prev is not None and (ns < prev or (strict and ns == prev)):
-                raise EpisodeError(f, topic, f"non-monotonic time: {ns / 1e9:.9f} s after {prev / 1e9:.9f} s "
-                                             f"(message {k})")
+                raise EpisodeError(
+                    f, topic, f"non-monotonic time: {ns / 1e9:.9f} s after {prev / 1e9:.9f} s (message {k})"
+                )
             stamps[key].append(ns)
             if role == "pose":
                 _, frame, p, q = out
@@ -549,13 +613,19 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         except EpisodeError:
             raise
         except FieldError as exc:
-            raise EpisodeError(f, topic, f"message {k} (t={message.log_time / 1e9:.9f} s, {schema.name if schema else ''}): "
-                                         f"{exc}") from None
+            raise EpisodeError(
+                f, topic, f"message {k} (t={message.log_time / 1e9:.9f} s, {schema.name if schema else ''}): {exc}"
+            ) from None
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
-            raise EpisodeError(f, topic, f"malformed message {k} at log time {message.log_time} ns "
-                                         f"({type(exc).__name__}: {exc})") from None
+            raise EpisodeError(
+                f, topic, f"malformed message {k} at log time {message.log_time} ns ({type(exc).__name__}: {exc})"
+            ) from None
     tf_read = "tf" in topic_role.values()
-    if not tf_read and "tf" in roles and any(fr not in ("", base) for key in ("/ee/pose", "/ee/twist") for fr in frames[key]):
+    if (
+        not tf_read
+        and "tf" in roles
+        and any(fr not in ("", base) for key in ("/ee/pose", "/ee/twist") for fr in frames[key])
+    ):
         _read_tf(source, roles["tf"], tree, base, decoders)  # a labels-only read that needs TF after all
     tree.finish()
 
@@ -576,15 +646,21 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
     pose_topic = name_of.get("pose") or (profile.topic("pose") if profile is not None else None) or "/ee/pose"
     listing = f" (topics in the file: {', '.join(sorted(channels)) or 'none'})" if profile is not None else ""
     if role == "demonstration" and (want is None or "pose" in want) and "pose" not in seen:
-        raise EpisodeError(path, pose_topic, "missing required topic (a demonstration needs /ee/pose, "
-                                             f"or the pose role named in a profile){listing}")
+        raise EpisodeError(
+            path,
+            pose_topic,
+            f"missing required topic (a demonstration needs /ee/pose, or the pose role named in a profile){listing}",
+        )
     if role == "scene":
         obs = ("color", "depth", "points", "keypoints")
         asked = obs if want is None else [r for r in want if r in obs]
         if asked and not any(r in seen for r in asked):
             names = [_CANONICAL[r] for r in obs if r in asked]
-            raise EpisodeError(path, "/" + "|".join(t.strip("/") for t in names),
-                               f"missing required topic (a scene needs one observation topic){listing}")
+            raise EpisodeError(
+                path,
+                "/" + "|".join(t.strip("/") for t in names),
+                f"missing required topic (a scene needs one observation topic){listing}",
+            )
     labels_seen = [_CANONICAL[r] for r in _LABEL_ROLES if r in seen]
     if labels_seen and "pose" not in seen:
         raise EpisodeError(path, pose_topic, f"missing: labels {labels_seen} need /ee/pose time stamps")
@@ -597,8 +673,12 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         T = tree.lookup(frame, base, ns)
         if T is None:
             have = ", ".join(sorted(tree.frames)) or "none"
-            raise EpisodeError(path, topic, f"{what}: no transform from frame {frame!r} to the base frame {base!r} "
-                                            f"in {tf_names} (frames in the file: {have})")
+            raise EpisodeError(
+                path,
+                topic,
+                f"{what}: no transform from frame {frame!r} to the base frame {base!r} "
+                f"in {tf_names} (frames in the file: {have})",
+            )
         return T
 
     ep = Episode(path=path, role=role, task=task, metadata=meta)
@@ -608,8 +688,11 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         norms = np.linalg.norm(pose[:, 3:], axis=1)
         if np.any(np.abs(norms - 1.0) > 1e-3):
             i = int(np.argmax(np.abs(norms - 1.0) > 1e-3))
-            raise EpisodeError(path, pose_topic, f"quaternion at t={stamps[key][i] / 1e9:.9f} s (message {i}) has norm "
-                                                 f"{norms[i]:.6g}, not 1")
+            raise EpisodeError(
+                path,
+                pose_topic,
+                f"quaternion at t={stamps[key][i] / 1e9:.9f} s (message {i}) has norm {norms[i]:.6g}, not 1",
+            )
         for i, frame in enumerate(frames[key]):
             if frame not in ("", base):
                 if frame != "base" and not tree and base == "base":
@@ -635,7 +718,9 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         if fr.frame_id in ("", base):
             fr.T_base_camera = np.eye(4)
         elif tree:
-            fr.T_base_camera = to_base(fr.frame_id, ns, "camera", name_of.get("color") or name_of.get("depth", "/camera"))
+            fr.T_base_camera = to_base(
+                fr.frame_id, ns, "camera", name_of.get("color") or name_of.get("depth", "/camera")
+            )
     for ns, frame, pts, topic in clouds:
         if frame not in ("", base, "base"):
             T = to_base(frame, ns, "point cloud", topic)
@@ -645,8 +730,15 @@ def read_episode(path: str | Path, topics: Iterable[str] | None = None, *, profi
         if frame not in ("", base, "base") and len(pts):
             T = to_base(frame, ns, "keypoints", topic)
             pts = pts @ T[:3, :3].T + T[:3, 3]
-        ep.keypoints.append(Keypoints(ids=list(ids), points=np.asarray(pts, dtype=float).reshape(-1, 3),
-                                      frame_id="base", source=src or "given", stamp=ns / 1e9))
+        ep.keypoints.append(
+            Keypoints(
+                ids=list(ids),
+                points=np.asarray(pts, dtype=float).reshape(-1, 3),
+                frame_id="base",
+                source=src or "given",
+                stamp=ns / 1e9,
+            )
+        )
     return ep
 
 
@@ -660,7 +752,9 @@ def _fill_labels(ep: Episode, path: Path, stamps: dict, values: dict, names: dic
     bad = np.abs(norms - 1.0) > 1e-3
     if np.any(bad):
         i = int(np.argmax(bad))
-        raise EpisodeError(path, names.get("/ee/pose", "/ee/pose"), f"quaternion at t={t[i]:.9f} s has norm {norms[i]:.6g}, not 1")
+        raise EpisodeError(
+            path, names.get("/ee/pose", "/ee/pose"), f"quaternion at t={t[i]:.9f} s has norm {norms[i]:.6g}, not 1"
+        )
     ep.stamps, ep.positions, ep.orientations = t, pose[:, :3], q / norms[:, None]
     resampled = []
 
@@ -683,9 +777,13 @@ def _fill_labels(ep: Episode, path: Path, stamps: dict, values: dict, names: dic
         ang = tw[:, 3:]
         ep.angular_velocities = None if np.all(np.isnan(ang)) else ang
         checks["/ee/twist"] = ep.velocities
-    for topic, attr, shape in (("/ee/stiffness", "stiffness", (3, 3)), ("/ee/damping", "damping", (3, 3)),
-                               ("/ee/gripper", "gripper", ()), ("/ee/pose_std", "position_std", (3,)),
-                               ("/ee/twist_var", "velocity_var", (3,))):
+    for topic, attr, shape in (
+        ("/ee/stiffness", "stiffness", (3, 3)),
+        ("/ee/damping", "damping", (3, 3)),
+        ("/ee/gripper", "gripper", ()),
+        ("/ee/pose_std", "position_std", (3,)),
+        ("/ee/twist_var", "velocity_var", (3,)),
+    ):
         if topic in stamps:
             v = aligned(topic, shape)
             setattr(ep, attr, v)
@@ -724,7 +822,6 @@ def finite_difference_angular_velocities(t: np.ndarray, q: np.ndarray) -> np.nda
     return d.as_rotvec() / (t[i1] - t[i0])[:, None]
 
 
-
 def _latest(items, ns):
     """The item with the largest stamp <= ns (+ tolerance), else the first; items sorted by stamp."""
     keys = [it[0] for it in items]
@@ -739,8 +836,13 @@ def _assemble_cameras(colors, depths, calibs) -> list[CameraFrame]:
         i = bisect.bisect_left(keys, ns)
         best = None
         for j in (i - 1, i):
-            if 0 <= j < len(keys) and abs(keys[j] - ns) <= _PAIR_TOL_NS and frames[j].depth is None \
-                    and frames[j].frame_id == fid and (best is None or abs(keys[j] - ns) < abs(keys[best] - ns)):
+            if (
+                0 <= j < len(keys)
+                and abs(keys[j] - ns) <= _PAIR_TOL_NS
+                and frames[j].depth is None
+                and frames[j].frame_id == fid
+                and (best is None or abs(keys[j] - ns) < abs(keys[best] - ns))
+            ):
                 best = j
         if best is None:
             frames.append(CameraFrame(stamp=ns / 1e9, depth=depth, frame_id=fid))
@@ -757,5 +859,3 @@ def _assemble_cameras(colors, depths, calibs) -> list[CameraFrame]:
 
 
 # ----------------------------------------------------------------------------- writing
-
-

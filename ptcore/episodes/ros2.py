@@ -59,36 +59,84 @@ def _messages(ep: Episode, profile: RecordingProfile | None, T) -> list[tuple[in
         return cls(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
     layout = T["std_msgs/msg/MultiArrayLayout"](
-        dim=[T["std_msgs/msg/MultiArrayDimension"](label=label, size=3, stride=stride)
-             for label, stride in (("rows", 9), ("cols", 3))], data_offset=0)
+        dim=[
+            T["std_msgs/msg/MultiArrayDimension"](label=label, size=3, stride=stride)
+            for label, stride in (("rows", 9), ("cols", 3))
+        ],
+        data_offset=0,
+    )
     out = []
     for i, s in enumerate(ep.stamps):
         ns = int(round(float(s) * 1e9))
         q = ep.orientations[i]
-        out.append((ns, "pose", ROS2_TYPES["pose"], T[ROS2_TYPES["pose"]](
-            header=header(ns), pose=T["geometry_msgs/msg/Pose"](
-                position=v3(ep.positions[i], Pt), orientation=Q(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))))))
+        out.append(
+            (
+                ns,
+                "pose",
+                ROS2_TYPES["pose"],
+                T[ROS2_TYPES["pose"]](
+                    header=header(ns),
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=v3(ep.positions[i], Pt),
+                        orientation=Q(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+                    ),
+                ),
+            )
+        )
         if ep.velocities is not None:
             ang = ep.angular_velocities[i] if ep.angular_velocities is not None else np.zeros(3)
-            out.append((ns, "twist", ROS2_TYPES["twist"], T[ROS2_TYPES["twist"]](
-                header=header(ns), twist=T["geometry_msgs/msg/Twist"](linear=v3(ep.velocities[i]), angular=v3(ang)))))
+            out.append(
+                (
+                    ns,
+                    "twist",
+                    ROS2_TYPES["twist"],
+                    T[ROS2_TYPES["twist"]](
+                        header=header(ns),
+                        twist=T["geometry_msgs/msg/Twist"](linear=v3(ep.velocities[i]), angular=v3(ang)),
+                    ),
+                )
+            )
         for role, arr in (("stiffness", ep.stiffness), ("damping", ep.damping)):
             if arr is not None:
-                out.append((ns, role, ROS2_TYPES[role], T[ROS2_TYPES[role]](
-                    layout=layout, data=np.asarray(arr[i], dtype=np.float64).reshape(9))))
+                out.append(
+                    (
+                        ns,
+                        role,
+                        ROS2_TYPES[role],
+                        T[ROS2_TYPES[role]](layout=layout, data=np.asarray(arr[i], dtype=np.float64).reshape(9)),
+                    )
+                )
         if ep.gripper is not None:
             share = float(ep.gripper[i]) / len(joints)
             n = len(joints)
-            out.append((ns, "gripper", ROS2_TYPES["gripper"], T[ROS2_TYPES["gripper"]](
-                header=header(ns), name=list(joints), position=np.full(n, share), velocity=np.zeros(0), effort=np.zeros(0))))
+            out.append(
+                (
+                    ns,
+                    "gripper",
+                    ROS2_TYPES["gripper"],
+                    T[ROS2_TYPES["gripper"]](
+                        header=header(ns),
+                        name=list(joints),
+                        position=np.full(n, share),
+                        velocity=np.zeros(0),
+                        effort=np.zeros(0),
+                    ),
+                )
+            )
         for role, arr in (("pose_std", ep.position_std), ("twist_var", ep.velocity_var)):
             if arr is not None:
                 out.append((ns, role, ROS2_TYPES[role], T[ROS2_TYPES[role]](header=header(ns), vector=v3(arr[i]))))
     return out
 
 
-def write_rosbag2(path: str | Path, episode: Episode, profile: RecordingProfile | None = None,
-                  overwrite: bool = False, metadata: dict | None = None, storage: str = "mcap") -> Path:
+def write_rosbag2(
+    path: str | Path,
+    episode: Episode,
+    profile: RecordingProfile | None = None,
+    overwrite: bool = False,
+    metadata: dict | None = None,
+    storage: str = "mcap",
+) -> Path:
     """Write ``episode``'s labels as a rosbag2 folder at ``path``; returns the path.
 
     ``metadata``: the custom_data strings (already encoded). ``storage``: ``"mcap"`` or ``"sqlite3"``.

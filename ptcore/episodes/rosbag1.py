@@ -13,8 +13,8 @@ import functools
 import os
 import re
 import struct
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from ptcore.episodes.bag_types import bag_channels, bag_records, check_records, iter_bag, short_error
 from ptcore.episodes.sources import DamagedRecording
@@ -32,8 +32,10 @@ def check_version(path: Path) -> None:
     if m is None:
         raise ValueError(f"{path}: a damaged ROS 1 bag header ({line[:16]!r})")
     if (int(m.group(1)), int(m.group(2))) != (2, 0):
-        raise ValueError(f"{path}: ROS 1 bag version {m.group(1).decode()}.{m.group(2).decode()}: only v2.0 is read "
-                         "(`rosbag fix` or `rosbag reindex` writes v2.0)")
+        raise ValueError(
+            f"{path}: ROS 1 bag version {m.group(1).decode()}.{m.group(2).decode()}: only v2.0 is read "
+            "(`rosbag fix` or `rosbag reindex` writes v2.0)"
+        )
 
 
 @functools.cache
@@ -78,8 +80,9 @@ def _open(path: Path, topics=None):
     except Exception as exc:  # ReaderError (index, chunk headers), struct/Unicode errors of a torn record
         text = short_error(exc)
         if "not indexed" in text:
-            raise DamagedRecording(path, "ROS 1 bag without an index (an interrupted recording?): run "
-                                         "`rosbag reindex` on it") from None
+            raise DamagedRecording(
+                path, "ROS 1 bag without an index (an interrupted recording?): run `rosbag reindex` on it"
+            ) from None
         raise DamagedRecording(path, f"damaged ROS 1 bag: its index cannot be read ({text})") from None
     return reader
 
@@ -108,7 +111,8 @@ def iter_records(source, topics: Iterable[str] | None, state: dict) -> Iterator[
     path = source.files[0]
     reader = _open(path, topics=topics)
     try:
-        yield from iter_bag(reader, bag_records(reader.connections, 1), topics, state, path,
-                            "damaged ROS 1 bag: a chunk cannot be read")
+        yield from iter_bag(
+            reader, bag_records(reader.connections, 1), topics, state, path, "damaged ROS 1 bag: a chunk cannot be read"
+        )
     finally:
         reader.close()

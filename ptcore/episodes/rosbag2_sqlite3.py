@@ -11,8 +11,8 @@ header gives before it is opened, so a truncated file is one line naming it.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from ptcore.episodes.bag_types import bag_channels, bag_records, check_records, iter_bag, short_error
 from ptcore.episodes.sources import DamagedRecording
@@ -33,8 +33,11 @@ def check_file(path: Path) -> None:
     page = 65536 if page == 1 else page
     pages, counter, valid_for = struct.unpack_from(">I", head, 28)[0], head[24:28], head[92:96]
     if pages and counter == valid_for and size < page * pages:
-        raise DamagedRecording(path, f"truncated sqlite3 database: its header gives {pages} pages of {page} bytes "
-                                     f"({page * pages} bytes), the file has {size}")
+        raise DamagedRecording(
+            path,
+            f"truncated sqlite3 database: its header gives {pages} pages of {page} bytes "
+            f"({page * pages} bytes), the file has {size}",
+        )
 
 
 def _open(source):
@@ -48,8 +51,9 @@ def _open(source):
     try:
         reader.open()
     except Exception as exc:  # ReaderError, apsw's CorruptError / NotADBError
-        raise DamagedRecording(where, "damaged rosbag2 sqlite3 recording: it cannot be opened "
-                                      f"({short_error(exc)})") from None
+        raise DamagedRecording(
+            where, f"damaged rosbag2 sqlite3 recording: it cannot be opened ({short_error(exc)})"
+        ) from None
     return reader, where
 
 
@@ -74,7 +78,13 @@ def iter_records(source, topics: Iterable[str] | None, state: dict) -> Iterator[
     """(file, schema, channel, message) in time order within each file; ``state`` tracks the last topic read."""
     reader, where = _open(source)
     try:
-        yield from iter_bag(reader, bag_records(reader.connections, 2), topics, state, where,
-                            "damaged sqlite3 database: a message cannot be read")
+        yield from iter_bag(
+            reader,
+            bag_records(reader.connections, 2),
+            topics,
+            state,
+            where,
+            "damaged sqlite3 database: a message cannot be read",
+        )
     finally:
         reader.close()

@@ -18,12 +18,24 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
 
-__all__ = ["EpisodeSource", "open_source", "iter_raw", "is_rosbag2", "recording_kind", "discover_episodes",
-           "CorruptFile", "DamagedRecording", "BagSchema", "BagChannel", "BagMessage", "RECORDING_KINDS"]
+__all__ = [
+    "EpisodeSource",
+    "open_source",
+    "iter_raw",
+    "is_rosbag2",
+    "recording_kind",
+    "discover_episodes",
+    "CorruptFile",
+    "DamagedRecording",
+    "BagSchema",
+    "BagChannel",
+    "BagMessage",
+    "RECORDING_KINDS",
+]
 
 _MAGIC = b"\x89MCAP0\r\n"
 _ROS1_MAGIC = b"#ROSBAG V"
@@ -32,8 +44,12 @@ _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset
 _DATA_END_LEN = 1 + 8 + 4
 
 # what recording_kind() answers, and what each is called in messages
-RECORDING_KINDS = {"mcap": "MCAP file", "rosbag2": "rosbag2 folder (mcap storage)",
-                   "rosbag2-sqlite3": "rosbag2 recording (sqlite3 storage)", "ros1": "ROS 1 bag"}
+RECORDING_KINDS = {
+    "mcap": "MCAP file",
+    "rosbag2": "rosbag2 folder (mcap storage)",
+    "rosbag2-sqlite3": "rosbag2 recording (sqlite3 storage)",
+    "ros1": "ROS 1 bag",
+}
 
 
 class CorruptFile(ValueError):
@@ -175,8 +191,9 @@ def _rosbag2_info(path: Path) -> dict:
         if not isinstance(info, dict):
             raise TypeError("rosbag2_bagfile_information is not a mapping")
     except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise ValueError(f"{meta_path}: not a rosbag2 metadata file ({type(exc).__name__}: "
-                         f"{' '.join(str(exc).split())[:160]})") from None
+        raise ValueError(
+            f"{meta_path}: not a rosbag2 metadata file ({type(exc).__name__}: {' '.join(str(exc).split())[:160]})"
+        ) from None
     return info
 
 
@@ -185,8 +202,10 @@ def _rosbag2_source(path: Path) -> EpisodeSource:
     info = _rosbag2_info(path)
     storage = info.get("storage_identifier", "mcap")
     if storage not in ("mcap", "sqlite3"):
-        raise ValueError(f"{meta_path}: storage {storage!r}: only mcap and sqlite3 storage are read "
-                         "(convert with `ros2 bag convert` to storage_id mcap)")
+        raise ValueError(
+            f"{meta_path}: storage {storage!r}: only mcap and sqlite3 storage are read "
+            "(convert with `ros2 bag convert` to storage_id mcap)"
+        )
     version = info.get("version")
     if storage == "sqlite3" and isinstance(version, int) and not 1 <= version <= 9:
         raise ValueError(f"{meta_path}: rosbag2 metadata version {version}: versions 1-9 are read")
@@ -198,8 +217,10 @@ def _rosbag2_source(path: Path) -> EpisodeSource:
         if not f.is_file():
             raise ValueError(f"{meta_path}: lists {name!r}, which is not in the folder")
         if storage == "mcap" and f.suffix in (".zstd", ".lz4"):
-            raise ValueError(f"{f}: file-compressed rosbag2 files are not read (decompress with "
-                             "`ros2 bag decompress` or record with chunk compression)")
+            raise ValueError(
+                f"{f}: file-compressed rosbag2 files are not read (decompress with "
+                "`ros2 bag decompress` or record with chunk compression)"
+            )
         files.append(f)
     if not files:
         raise ValueError(f"{path}: rosbag2 folder without {suffix} files")
@@ -210,8 +231,13 @@ def _rosbag2_source(path: Path) -> EpisodeSource:
             if f.suffix != ".zstd":  # file-compressed: rosbags decompresses it to a temp folder first
                 check_file(f)
     custom = info.get("custom_data") or {}
-    return EpisodeSource(path=path, files=files, custom_data={str(k): str(v) for k, v in custom.items()}, rosbag2=True,
-                         kind="rosbag2" if storage == "mcap" else "rosbag2-sqlite3")
+    return EpisodeSource(
+        path=path,
+        files=files,
+        custom_data={str(k): str(v) for k, v in custom.items()},
+        rosbag2=True,
+        kind="rosbag2" if storage == "mcap" else "rosbag2-sqlite3",
+    )
 
 
 def check_data_crc(f, path) -> None:
@@ -244,7 +270,9 @@ def check_data_crc(f, path) -> None:
         crc = zlib.crc32(block, crc)
         left -= len(block)
     if crc != expected:
-        raise CorruptFile(f"data section CRC mismatch (stored {expected:#010x}, computed {crc:#010x}): the file is damaged")
+        raise CorruptFile(
+            f"data section CRC mismatch (stored {expected:#010x}, computed {crc:#010x}): the file is damaged"
+        )
 
 
 def iter_raw(path: Path, topics: Iterable[str] | None = None, state: dict | None = None) -> Iterator[tuple]:
@@ -272,7 +300,9 @@ def iter_raw(path: Path, topics: Iterable[str] | None = None, state: dict | None
         else:
             # no index: read linearly (log_time_order=True would sort the whole file in memory)
             f.seek(0)
-            it = NonSeekingReader(f, validate_crcs=footer_error is None).iter_messages(topics=topics, log_time_order=False)
+            it = NonSeekingReader(f, validate_crcs=footer_error is None).iter_messages(
+                topics=topics, log_time_order=False
+            )
         for schema, channel, message in it:
             state["topic"] = channel.topic
             state["n"] = state.get("n", 0) + 1
@@ -351,6 +381,7 @@ def discover_episodes(folder: str | Path, recursive: bool = True) -> tuple[list[
                 episodes.append(p)
             elif p.suffix in (".bag", ".db3"):
                 take(p)
+
     if is_rosbag2(folder):
         take(folder)
         return episodes, skipped

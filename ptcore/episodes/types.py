@@ -102,7 +102,7 @@ class Episode:
     def __len__(self) -> int:
         return 0 if self.stamps is None else len(self.stamps)
 
-    def validate(self, name: str | None = None) -> "Episode":
+    def validate(self, name: str | None = None) -> Episode:
         """Check shapes, finiteness and time order; raise a one-line ValueError naming the field."""
         where = name or (str(self.path) if self.path else "episode")
         if self.role not in ROLES:
@@ -140,17 +140,25 @@ class Episode:
                     i = int(np.argmax(np.abs(norms - 1.0)))
                     raise ValueError(f"{where}: orientations: quaternion at index {i} has norm {norms[i]:.6g}, not 1")
         if self.role == "scene" and not (self.cameras or self.point_clouds or self.keypoints):
-            raise ValueError(f"{where}: a scene episode needs an observation (/camera/*, /scene/points or /scene/keypoints)")
+            raise ValueError(
+                f"{where}: a scene episode needs an observation (/camera/*, /scene/points or /scene/keypoints)"
+            )
         for k, cam in enumerate(self.cameras):
             if cam.color is None and cam.depth is None:
                 raise ValueError(f"{where}: cameras[{k}]: neither color nor depth")
-            if cam.color is not None and (cam.color.ndim != 3 or cam.color.shape[2] != 3 or cam.color.dtype != np.uint8):
-                raise ValueError(f"{where}: cameras[{k}].color must be (H, W, 3) uint8, got {cam.color.shape} {cam.color.dtype}")
+            if cam.color is not None and (
+                cam.color.ndim != 3 or cam.color.shape[2] != 3 or cam.color.dtype != np.uint8
+            ):
+                raise ValueError(
+                    f"{where}: cameras[{k}].color must be (H, W, 3) uint8, got {cam.color.shape} {cam.color.dtype}"
+                )
             if cam.depth is not None and cam.depth.ndim != 2:
                 raise ValueError(f"{where}: cameras[{k}].depth must be (H, W), got {cam.depth.shape}")
             if cam.K is not None and (np.shape(cam.K) != (3, 3) or not np.all(np.isfinite(cam.K))):
                 raise ValueError(f"{where}: cameras[{k}].K must be a finite (3, 3) matrix")
-            if cam.T_base_camera is not None and (np.shape(cam.T_base_camera) != (4, 4) or not np.all(np.isfinite(cam.T_base_camera))):
+            if cam.T_base_camera is not None and (
+                np.shape(cam.T_base_camera) != (4, 4) or not np.all(np.isfinite(cam.T_base_camera))
+            ):
                 raise ValueError(f"{where}: cameras[{k}].T_base_camera must be a finite (4, 4) matrix")
         for k, pc in enumerate(self.point_clouds):
             p = np.asarray(pc.points)

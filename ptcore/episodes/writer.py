@@ -11,8 +11,8 @@ import heapq
 import json
 import os
 from collections import defaultdict
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -50,17 +50,27 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
 
         def pose():
             for i, n in enumerate(ns):
-                yield n, {"timestamp": _time(n), "frame_id": "base",
-                          "pose": {"position": _xyz(ep.positions[i]), "orientation": _xyzw(ep.orientations[i])}}
+                yield (
+                    n,
+                    {
+                        "timestamp": _time(n),
+                        "frame_id": "base",
+                        "pose": {"position": _xyz(ep.positions[i]), "orientation": _xyzw(ep.orientations[i])},
+                    },
+                )
+
         streams["/ee/pose"] = pose()
         if ep.velocities is not None:
+
             def twist():
                 for i, n in enumerate(ns):
                     m = {"timestamp": _time(n), "frame_id": "base", "linear": _xyz(ep.velocities[i])}
                     if ep.angular_velocities is not None:
                         m["angular"] = _xyz(ep.angular_velocities[i])
                     yield n, m
+
             streams["/ee/twist"] = twist()
+
         def matrix(arr):
             for i, n in enumerate(ns):
                 yield n, {"timestamp": _time(n), "frame_id": "base", "matrix": [float(v) for v in arr[i].reshape(9)]}
@@ -73,14 +83,19 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
             for i, n in enumerate(ns):
                 yield n, {"timestamp": _time(n), "value": float(arr[i])}
 
-        for topic, arr, gen in (("/ee/stiffness", ep.stiffness, matrix), ("/ee/damping", ep.damping, matrix),
-                                ("/ee/gripper", ep.gripper, scalar), ("/ee/pose_std", ep.position_std, vector),
-                                ("/ee/twist_var", ep.velocity_var, vector)):
+        for topic, arr, gen in (
+            ("/ee/stiffness", ep.stiffness, matrix),
+            ("/ee/damping", ep.damping, matrix),
+            ("/ee/gripper", ep.gripper, scalar),
+            ("/ee/pose_std", ep.position_std, vector),
+            ("/ee/twist_var", ep.velocity_var, vector),
+        ):
             if arr is not None:
                 streams[topic] = gen(arr)
 
     cams = sorted(ep.cameras, key=lambda c: c.stamp)
     if cams:
+
         def calibration():
             for c in cams:
                 if c.K is None:
@@ -91,10 +106,20 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
                 D = [] if c.distortion is None else [float(v) for v in np.ravel(c.distortion)]
                 P = np.zeros((3, 4))
                 P[:, :3] = K
-                yield n, {"timestamp": _time(n), "frame_id": c.frame_id, "width": int(shape[1]), "height": int(shape[0]),
-                          "distortion_model": "plumb_bob" if len(D) <= 5 else "rational_polynomial", "D": D,
-                          "K": [float(v) for v in K.reshape(9)], "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                          "P": [float(v) for v in P.reshape(12)]}
+                yield (
+                    n,
+                    {
+                        "timestamp": _time(n),
+                        "frame_id": c.frame_id,
+                        "width": int(shape[1]),
+                        "height": int(shape[0]),
+                        "distortion_model": "plumb_bob" if len(D) <= 5 else "rational_polynomial",
+                        "D": D,
+                        "K": [float(v) for v in K.reshape(9)],
+                        "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                        "P": [float(v) for v in P.reshape(12)],
+                    },
+                )
 
         def tf():
             for c in cams:
@@ -103,8 +128,16 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
                 n = _ns(c.stamp)
                 T = np.asarray(c.T_base_camera, dtype=float)
                 q = Rotation.from_matrix(T[:3, :3]).as_quat()
-                yield n, {"timestamp": _time(n), "parent_frame_id": "base", "child_frame_id": c.frame_id,
-                          "translation": _xyz(T[:3, 3]), "rotation": _xyzw(q)}
+                yield (
+                    n,
+                    {
+                        "timestamp": _time(n),
+                        "parent_frame_id": "base",
+                        "child_frame_id": c.frame_id,
+                        "translation": _xyz(T[:3, 3]),
+                        "rotation": _xyzw(q),
+                    },
+                )
 
         def color():
             import cv2
@@ -117,8 +150,15 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
                 ok, buf = cv2.imencode("." + image_format, np.ascontiguousarray(c.color[:, :, ::-1]), params)
                 if not ok:
                     raise ValueError(f"cannot encode a {c.color.shape} image as {image_format}")
-                yield n, {"timestamp": _time(n), "frame_id": c.frame_id,
-                          "data": base64.b64encode(buf.tobytes()).decode("ascii"), "format": image_format}
+                yield (
+                    n,
+                    {
+                        "timestamp": _time(n),
+                        "frame_id": c.frame_id,
+                        "data": base64.b64encode(buf.tobytes()).decode("ascii"),
+                        "format": image_format,
+                    },
+                )
 
         def depth():
             for c in cams:
@@ -126,30 +166,50 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
                     continue
                 n = _ns(c.stamp)
                 d = np.ascontiguousarray(c.depth, dtype="<f4")
-                yield n, {"timestamp": _time(n), "frame_id": c.frame_id, "width": int(d.shape[1]),
-                          "height": int(d.shape[0]), "encoding": "32FC1", "step": int(d.shape[1] * 4),
-                          "data": base64.b64encode(d.tobytes()).decode("ascii")}
+                yield (
+                    n,
+                    {
+                        "timestamp": _time(n),
+                        "frame_id": c.frame_id,
+                        "width": int(d.shape[1]),
+                        "height": int(d.shape[0]),
+                        "encoding": "32FC1",
+                        "step": int(d.shape[1] * 4),
+                        "data": base64.b64encode(d.tobytes()).decode("ascii"),
+                    },
+                )
+
         streams["/camera/calibration"] = calibration()
         streams["/tf"] = tf()
         streams["/camera/color"] = color()
         streams["/camera/depth"] = depth()
 
     if ep.point_clouds:
+
         def points():
             for pc in sorted(ep.point_clouds, key=lambda p: p.stamp):
                 n = _ns(pc.stamp)
                 p = np.ascontiguousarray(np.asarray(pc.points, dtype=float), dtype="<f4")
-                yield n, {"timestamp": _time(n), "frame_id": pc.frame_id,
-                          "pose": {"position": _xyz([0, 0, 0]), "orientation": _xyzw([0, 0, 0, 1])},
-                          "point_stride": 12,
-                          "fields": [{"name": k, "offset": 4 * i, "type": 7} for i, k in enumerate("xyz")],
-                          "data": base64.b64encode(p.tobytes()).decode("ascii")}
+                yield (
+                    n,
+                    {
+                        "timestamp": _time(n),
+                        "frame_id": pc.frame_id,
+                        "pose": {"position": _xyz([0, 0, 0]), "orientation": _xyzw([0, 0, 0, 1])},
+                        "point_stride": 12,
+                        "fields": [{"name": k, "offset": 4 * i, "type": 7} for i, k in enumerate("xyz")],
+                        "data": base64.b64encode(p.tobytes()).decode("ascii"),
+                    },
+                )
+
         streams["/scene/points"] = points()
     if ep.keypoints:
+
         def kps():
             for kp in sorted(ep.keypoints, key=lambda k: k.stamp):
                 n = _ns(kp.stamp)
                 yield n, {"timestamp": _time(n), **kp.to_json()}
+
         streams["/scene/keypoints"] = kps()
     return streams
 
@@ -157,9 +217,19 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
 OUTPUT_FORMATS = ("mcap", "ros2")
 
 
-def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *, protect: Iterable[str | Path] = (),
-                  compression: str = "zstd", chunk_size: int = 1 << 20, image_format: str = "png",
-                  format: str = "mcap", profile=None, storage: str = "mcap") -> Path:
+def write_episode(
+    path: str | Path,
+    episode: Episode,
+    overwrite: bool = False,
+    *,
+    protect: Iterable[str | Path] = (),
+    compression: str = "zstd",
+    chunk_size: int = 1 << 20,
+    image_format: str = "png",
+    format: str = "mcap",
+    profile=None,
+    storage: str = "mcap",
+) -> Path:
     """Write ``episode`` to ``path``; returns the path.
 
     format: ``"mcap"`` (the project's JSON layout, one file) or ``"ros2"`` (the labels as a
@@ -188,7 +258,9 @@ def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *
 
         episode.validate(str(path))
         meta = {"role": episode.role, "task": episode.task}
-        meta.update({str(k): _encode_metadata_value(v) for k, v in episode.metadata.items() if k not in ("role", "task")})
+        meta.update(
+            {str(k): _encode_metadata_value(v) for k, v in episode.metadata.items() if k not in ("role", "task")}
+        )
         return write_rosbag2(path, episode, as_profile(profile), overwrite=overwrite, metadata=meta, storage=storage)
     if image_format not in ("png", "jpeg"):
         raise ValueError(f"image_format must be 'png' or 'jpeg', got {image_format!r}")
@@ -212,14 +284,20 @@ def write_episode(path: str | Path, episode: Episode, overwrite: bool = False, *
         for topic in streams:
             name = TOPIC_SCHEMAS[topic][0]
             if name not in schema_ids:
-                schema_ids[name] = writer.register_schema(name=name, encoding="jsonschema",
-                                                          data=schema_json(name).encode())
+                schema_ids[name] = writer.register_schema(
+                    name=name, encoding="jsonschema", data=schema_json(name).encode()
+                )
             channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[name])
         merged = heapq.merge(*[_tagged(topic, gen) for topic, gen in streams.items()], key=lambda x: (x[0], x[1]))
         counts = defaultdict(int)
         for n, _, topic, m in merged:
-            writer.add_message(channel_id=channels[topic], log_time=n, publish_time=n, sequence=counts[topic],
-                               data=json.dumps(m, separators=(",", ":"), allow_nan=False).encode())
+            writer.add_message(
+                channel_id=channels[topic],
+                log_time=n,
+                publish_time=n,
+                sequence=counts[topic],
+                data=json.dumps(m, separators=(",", ":"), allow_nan=False).encode(),
+            )
             counts[topic] += 1
         writer.add_metadata(METADATA_NAME, meta)
         writer.finish()

@@ -12,5 +12,15 @@ The scene distribution and the gate's defaults are the task's (``Task.generate``
 from ptcore.generate.episode import attempt, failure_reason, gate_decision, gate_values, scene_params
 from ptcore.generate.run import GenerateSpec, generate, plan, scene_seed, statistics
 
-__all__ = ["GenerateSpec", "generate", "plan", "scene_seed", "statistics", "attempt", "scene_params", "gate_values",
-           "gate_decision", "failure_reason"]
+__all__ = [
+    "GenerateSpec",
+    "generate",
+    "plan",
+    "scene_seed",
+    "statistics",
+    "attempt",
+    "scene_params",
+    "gate_values",
+    "gate_decision",
+    "failure_reason",
+]

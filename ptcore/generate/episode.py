@@ -24,8 +24,15 @@ from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.runner import ingest_cached
 
-__all__ = ["attempt", "scene_params", "scene_episode", "gate_values", "gate_decision", "failure_reason",
-           "LABEL_METHODS"]
+__all__ = [
+    "attempt",
+    "scene_params",
+    "scene_episode",
+    "gate_values",
+    "gate_decision",
+    "failure_reason",
+    "LABEL_METHODS",
+]
 
 
 def _label_methods():
@@ -74,13 +81,17 @@ def _tag_sizes(demo: Episode):
     return None
 
 
-def gate_values(source: np.ndarray, target: np.ndarray, position_std: np.ndarray, jacobian_det: np.ndarray | None) -> dict:
+def gate_values(
+    source: np.ndarray, target: np.ndarray, position_std: np.ndarray, jacobian_det: np.ndarray | None
+) -> dict:
     """What the gate looks at: the largest transported position std (m, norm over axes), the smallest
     det J over the labels, and the largest keypoint displacement |target - source| (m)."""
     std = np.linalg.norm(position_std, axis=1) if len(position_std) else np.zeros(1)
-    return {"position_std_max": float(np.max(std)),
-            "jacobian_det_min": float(np.min(jacobian_det)) if jacobian_det is not None and len(jacobian_det) else 1.0,
-            "keypoint_distance_max": float(np.max(np.linalg.norm(np.asarray(target) - np.asarray(source), axis=1)))}
+    return {
+        "position_std_max": float(np.max(std)),
+        "jacobian_det_min": float(np.min(jacobian_det)) if jacobian_det is not None and len(jacobian_det) else 1.0,
+        "keypoint_distance_max": float(np.max(np.linalg.norm(np.asarray(target) - np.asarray(source), axis=1))),
+    }
 
 
 def gate_decision(values: dict, gate: dict) -> str | None:
@@ -116,13 +127,32 @@ def _transport(job: dict, task, config: PipelineConfig, demo, scene_ingested):
     if method in LABEL_METHODS:
         groups = keypoint_groups(src.ids) if src.source == "apriltag" else None
         base = _label_methods()[method](**job.get("method_options", {})).fit(src.points, tgt.points, groups)
-        out = base.transport(ep.stamps, ep.positions, ep.orientations, ep.velocities, ep.angular_velocities,
-                             ep.stiffness, ep.damping, ep.gripper)
-        tr = Episode(path=None, role="demonstration", task=ep.task, metadata={"transport": {"method": method}},
-                     stamps=ep.stamps, positions=out.positions, orientations=out.orientations,
-                     velocities=out.velocities, angular_velocities=out.angular_velocities, stiffness=out.stiffness,
-                     damping=out.damping, gripper=None if ep.gripper is None else ep.gripper.copy(),
-                     position_std=out.position_std, velocity_var=np.zeros_like(out.positions))
+        out = base.transport(
+            ep.stamps,
+            ep.positions,
+            ep.orientations,
+            ep.velocities,
+            ep.angular_velocities,
+            ep.stiffness,
+            ep.damping,
+            ep.gripper,
+        )
+        tr = Episode(
+            path=None,
+            role="demonstration",
+            task=ep.task,
+            metadata={"transport": {"method": method}},
+            stamps=ep.stamps,
+            positions=out.positions,
+            orientations=out.orientations,
+            velocities=out.velocities,
+            angular_velocities=out.angular_velocities,
+            stiffness=out.stiffness,
+            damping=out.damping,
+            gripper=None if ep.gripper is None else ep.gripper.copy(),
+            position_std=out.position_std,
+            velocity_var=np.zeros_like(out.positions),
+        )
         values = gate_values(src.points, tgt.points, out.position_std, None)
         info = {"segments": len(out.objects), "cut_by": out.cut_by, "objects": out.objects}
         return tr, values, info
@@ -140,9 +170,17 @@ def attempt(job: dict) -> dict:
         return _attempt(job)
     except Exception as exc:  # a bug or a lost resource in one attempt must not end a 1000-attempt run
         text = " ".join(f"{type(exc).__name__}: {exc}".split())
-        return {"index": int(job["index"]), "scene_seed": int(job["scene_seed"]), "run_seed": int(job["run_seed"]),
-                "attempt": int(job["attempt"]), "source": str(job["demo"]), "status": "error",
-                "reason": f"error: {type(exc).__name__}", "detail": text[:500], "episode": None}
+        return {
+            "index": int(job["index"]),
+            "scene_seed": int(job["scene_seed"]),
+            "run_seed": int(job["run_seed"]),
+            "attempt": int(job["attempt"]),
+            "source": str(job["demo"]),
+            "status": "error",
+            "reason": f"error: {type(exc).__name__}",
+            "detail": text[:500],
+            "episode": None,
+        }
 
 
 def _attempt(job: dict) -> dict:
@@ -163,32 +201,52 @@ def _attempt(job: dict) -> dict:
     else:
         params = scene_params(task, job["scene_seed"])
         scene = scene_episode(task, params, _tag_sizes(demo.episode))
-    out = {"index": int(job["index"]), "scene_seed": int(job["scene_seed"]), "run_seed": int(job["run_seed"]),
-           "attempt": int(job["attempt"]), "source": str(job["demo"]), "scene_params": params, "episode": None,
-           **({"scene": job["scene_path"]} if job.get("scene_path") else {})}
+    out = {
+        "index": int(job["index"]),
+        "scene_seed": int(job["scene_seed"]),
+        "run_seed": int(job["run_seed"]),
+        "attempt": int(job["attempt"]),
+        "source": str(job["demo"]),
+        "scene_params": params,
+        "episode": None,
+        **({"scene": job["scene_path"]} if job.get("scene_path") else {}),
+    }
     t_render = time.perf_counter()
     try:
         s = stages.keypoints(scene, config, task)
         transported, values, info = _transport(job, task, config, demo, s)
     except ValueError as exc:
         text = " ".join(str(exc).split())
-        return dict(out, status="rejected", reason="keypoints", detail=text, wall_s=time.perf_counter() - t0,
-                    cpu_s=time.process_time() - c0)
+        return dict(
+            out,
+            status="rejected",
+            reason="keypoints",
+            detail=text,
+            wall_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
+        )
     out.update(gate=values, transport=info)
     would_reject = gate_decision(values, job["gate"])
     out["gate_reason"] = would_reject
     if would_reject is not None and job.get("gate_on", True):
-        return dict(out, status="gated", reason=would_reject, wall_s=time.perf_counter() - t0,
-                    cpu_s=time.process_time() - c0)
+        return dict(
+            out, status="gated", reason=would_reject, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0
+        )
     if job.get("scene_path") and not isinstance(params, dict):  # no simulator, or a scene it cannot rebuild
-        from ptcore.episodes import write_episode
-
         from pathlib import Path
+
+        from ptcore.episodes import write_episode
 
         target = Path(job["transported_dir"]) / f"{Path(job['scene_path']).stem}.mcap"
         write_episode(target, transported, overwrite=True, protect=[job["scene_path"], job["demo"]])
-        return dict(out, status="transported", reason=None, output=str(target), wall_s=time.perf_counter() - t0,
-                    cpu_s=time.process_time() - c0)
+        return dict(
+            out,
+            status="transported",
+            reason=None,
+            output=str(target),
+            wall_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
+        )
     t_transport = time.perf_counter()
 
     policy = GPPolicy(**config.policy_options).fit_episode(transported)
@@ -201,17 +259,40 @@ def _attempt(job: dict) -> dict:
     options = dict(config.replay_options)
     options.pop("record_rate", None)
     duration = options.get("duration") or (1.3 * policy.duration_ + 1.0)
-    recorder = ObservationRecorder(model, data, robot, cameras=job["cameras"], size=int(job["image_size"]),
-                                   depth=bool(job.get("depth", True)), label_std=std, label_phase=phase,
-                                   capacity=int(np.ceil(duration * rate)) + 1, tail=job.get("tail", 1.0))
+    recorder = ObservationRecorder(
+        model,
+        data,
+        robot,
+        cameras=job["cameras"],
+        size=int(job["image_size"]),
+        depth=bool(job.get("depth", True)),
+        label_std=std,
+        label_phase=phase,
+        capacity=int(np.ceil(duration * rate)) + 1,
+        tail=job.get("tail", 1.0),
+    )
     try:
-        res = replay(policy, sim, params, model_data=(model, data, robot), seed=int(job["scene_seed"]) % 2**31,
-                     record_rate=rate, observer=recorder, **options)
+        res = replay(
+            policy,
+            sim,
+            params,
+            model_data=(model, data, robot),
+            seed=int(job["scene_seed"]) % 2**31,
+            record_rate=rate,
+            observer=recorder,
+            **options,
+        )
     except ValueError as exc:  # the transported start is out of the arm's reach (IK): nothing to record
         text = " ".join(str(exc).split())
         reason = "unreachable start" if text.startswith("IK") else "replay"
-        return dict(out, status="rejected", reason=reason, detail=text, wall_s=time.perf_counter() - t0,
-                    cpu_s=time.process_time() - c0)
+        return dict(
+            out,
+            status="rejected",
+            reason=reason,
+            detail=text,
+            wall_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
+        )
     finally:
         recorder.close()
     arrays = recorder.arrays()
@@ -219,16 +300,50 @@ def _attempt(job: dict) -> dict:
     success = bool(res.success)
     reason = None if success else failure_reason(res.metrics)
     episode = RecordedEpisode(
-        task=task.name, index=int(job["index"]), seed=int(job["scene_seed"]), source=str(job["demo"]), success=success,
-        failure_reason=reason, fps=rate, metrics=metrics,
-        env_args={"env_name": f"pt-{sim}", "type": "ptcore.sim", "env_kwargs": {
-            "task": task.name, "scene": sim, "scene_params": params, "scene_seed": int(job["scene_seed"]),
-            "run_seed": int(job["run_seed"]), "attempt": int(job["attempt"]), "method": job["method"],
-            "cameras": list(job["cameras"]), "image_size": int(job["image_size"]), "rate_hz": rate,
-            "controller": res.controller, "policy_rate_hz": 100.0, "gate": values, **(job.get("env") or {})}},
-        **arrays)
+        task=task.name,
+        index=int(job["index"]),
+        seed=int(job["scene_seed"]),
+        source=str(job["demo"]),
+        success=success,
+        failure_reason=reason,
+        fps=rate,
+        metrics=metrics,
+        env_args={
+            "env_name": f"pt-{sim}",
+            "type": "ptcore.sim",
+            "env_kwargs": {
+                "task": task.name,
+                "scene": sim,
+                "scene_params": params,
+                "scene_seed": int(job["scene_seed"]),
+                "run_seed": int(job["run_seed"]),
+                "attempt": int(job["attempt"]),
+                "method": job["method"],
+                "cameras": list(job["cameras"]),
+                "image_size": int(job["image_size"]),
+                "rate_hz": rate,
+                "controller": res.controller,
+                "policy_rate_hz": 100.0,
+                "gate": values,
+                **(job.get("env") or {}),
+            },
+        },
+        **arrays,
+    )
     t_end = time.perf_counter()
-    return dict(out, status="success" if success else "failure", reason=reason, episode=episode, metrics=metrics,
-                length=episode.length, wall_s=t_end - t0, cpu_s=time.process_time() - c0,
-                timing={"render_s": t_render - t0, "transport_s": t_transport - t_render, "replay_s": t_end - t_transport,
-                        "sim_s": float(res.sim_seconds)})
+    return dict(
+        out,
+        status="success" if success else "failure",
+        reason=reason,
+        episode=episode,
+        metrics=metrics,
+        length=episode.length,
+        wall_s=t_end - t0,
+        cpu_s=time.process_time() - c0,
+        timing={
+            "render_s": t_render - t0,
+            "transport_s": t_transport - t_render,
+            "replay_s": t_end - t_transport,
+            "sim_s": float(res.sim_seconds),
+        },
+    )

@@ -99,10 +99,10 @@ class Plan:
     spec: GenerateSpec
     task: object
     guard: OutputGuard
-    run: dict             # this run's ledger entry
+    run: dict  # this run's ledger entry
     ledger: dict
-    todo: list            # attempt numbers i still to do
-    kept: dict            # index -> ledger row of finished attempts kept from earlier runs
+    todo: list  # attempt numbers i still to do
+    kept: dict  # index -> ledger row of finished attempts kept from earlier runs
     gate: dict
     jobs_base: dict
 
@@ -126,7 +126,11 @@ def _check_spec(spec: GenerateSpec) -> None:
     if bad:
         _fail("--cameras", f"unknown camera {bad[0]!r} (known: {', '.join(CAMERAS)})")
     spec.cameras = tuple(dict.fromkeys(cams))
-    if isinstance(spec.image_size, bool) or not isinstance(spec.image_size, (int, np.integer)) or not 8 <= spec.image_size <= 1024:
+    if (
+        isinstance(spec.image_size, bool)
+        or not isinstance(spec.image_size, (int, np.integer))
+        or not 8 <= spec.image_size <= 1024
+    ):
         _fail("--image-size", f"must be a whole number of pixels in [8, 1024], got {spec.image_size!r}")
     if not (isinstance(spec.rate, (int, float)) and math.isfinite(spec.rate) and 0 < spec.rate <= 100):
         _fail("--rate", f"must be in (0, 100] Hz (the policy rate), got {spec.rate!r}")
@@ -134,7 +138,11 @@ def _check_spec(spec: GenerateSpec) -> None:
         _fail("--gate-std", f"must be a positive number of metres (inf: no std gate), got {spec.gate_std!r}")
     if spec.method not in METHODS():
         _fail("--method", f"{spec.method!r} is not one of {', '.join(METHODS())}")
-    if isinstance(spec.commit_every, bool) or not isinstance(spec.commit_every, (int, np.integer)) or spec.commit_every < 1:
+    if (
+        isinstance(spec.commit_every, bool)
+        or not isinstance(spec.commit_every, (int, np.integer))
+        or spec.commit_every < 1
+    ):
         _fail("--commit-every", f"must be >= 1, got {spec.commit_every!r}")
     if spec.workers is not None and spec.workers < 1:
         _fail("--workers", f"must be >= 1, got {spec.workers}")
@@ -148,7 +156,9 @@ def _read_ledger(path: Path) -> dict:
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: unreadable generation ledger ({' '.join(str(exc).split())})") from None
     if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT:
-        raise ValueError(f"{path}: not a pt generate ledger (format {data.get('format') if isinstance(data, dict) else None!r})")
+        raise ValueError(
+            f"{path}: not a pt generate ledger (format {data.get('format') if isinstance(data, dict) else None!r})"
+        )
     return data
 
 
@@ -173,8 +183,11 @@ def plan(spec: GenerateSpec) -> Plan:
             _fail(str(d), "no such demonstration file")
     config = PipelineConfig.from_json(spec.config)
     if config.keypoints in ("given", "recorded"):
-        _fail("--keypoints", f"{config.keypoints!r} would take the simulator's or the file's keypoints; pt generate "
-                             "extracts them from the rendered scene (auto or an extractor)")
+        _fail(
+            "--keypoints",
+            f"{config.keypoints!r} would take the simulator's or the file's keypoints; pt generate "
+            "extracts them from the rendered scene (auto or an extractor)",
+        )
     from ptcore.episodes import episode_role
 
     demo_tasks = set()
@@ -183,8 +196,9 @@ def plan(spec: GenerateSpec) -> Plan:
         if role != "demonstration":
             _fail(str(d), f"is a {role} episode, not a demonstration")
         demo_tasks.add(t)
-    task = tasks.resolve(spec.task if spec.task is not None else config.task,
-                         next(iter(demo_tasks)) if len(demo_tasks) == 1 else None)
+    task = tasks.resolve(
+        spec.task if spec.task is not None else config.task, next(iter(demo_tasks)) if len(demo_tasks) == 1 else None
+    )
     recorded = None
     if spec.scenes is not None:  # recorded scenes: replayed where the task has a simulator, else transported only
         from ptcore.pipeline import find_episodes
@@ -196,18 +210,26 @@ def plan(spec: GenerateSpec) -> Plan:
         if spec.n > len(recorded):
             _fail("--n", f"{spec.n} attempts but {len(recorded)} recorded scene(s) in {spec.scenes}")
     elif task.simulator is None:
-        _fail("--task", f"task {task.name!r} has no simulator to draw and replay scenes in "
-                        "(pt generate needs a simulated task, or --scenes FOLDER to transport recorded scenes)")
+        _fail(
+            "--task",
+            f"task {task.name!r} has no simulator to draw and replay scenes in "
+            "(pt generate needs a simulated task, or --scenes FOLDER to transport recorded scenes)",
+        )
     if recorded is None:
         dist = task.generate.scenes
         if not dist.ranges:
             _fail("--task", f"task {task.name!r} declares no scene distribution ([generate.scenes] in its task file)")
         from ptcore.sim import scenes
 
-        dist.check_against(scenes.default_scene_params(task.simulator.scene), where=f"task {task.name}: [generate.scenes]")
+        dist.check_against(
+            scenes.default_scene_params(task.simulator.scene), where=f"task {task.name}: [generate.scenes]"
+        )
     gcfg = task.generate
-    gate = {"std": float(spec.gate_std) if spec.gate_std is not None else gcfg.gate_std,
-            "det_min": gcfg.gate_det_min, "distance": gcfg.gate_distance}
+    gate = {
+        "std": float(spec.gate_std) if spec.gate_std is not None else gcfg.gate_std,
+        "det_min": gcfg.gate_det_min,
+        "distance": gcfg.gate_distance,
+    }
     if gate["std"] is not None and math.isinf(gate["std"]):
         gate["std"] = None
 
@@ -223,20 +245,34 @@ def plan(spec: GenerateSpec) -> Plan:
         _fail("-o", f"{out}: exists and is not a pt generate dataset (no {LEDGER}); refusing to write into it")
     ledger = _read_ledger(out / LEDGER)
     committed = _committed(out, spec.formats)
-    identity = {"seed": int(spec.seed), "task": task.name, "method": spec.method,
-                **({"scenes": str(Path(spec.scenes).resolve())} if recorded is not None else {})}
+    identity = {
+        "seed": int(spec.seed),
+        "task": task.name,
+        "method": spec.method,
+        **({"scenes": str(Path(spec.scenes).resolve())} if recorded is not None else {}),
+    }
     runs = ledger["runs"]
     run = next((r for r in runs if all(r.get(k) == v for k, v in identity.items())), None)
     end = max((r["first_index"] + r["n"] for r in runs), default=0)
     end = max(end, max(committed, default=-1) + 1)
     if run is None:
-        run = {**identity, "first_index": end, "n": int(spec.n), "demos": [str(d) for d in demos],
-               "cameras": list(spec.cameras), "image_size": int(spec.image_size), "rate": float(spec.rate)}
+        run = {
+            **identity,
+            "first_index": end,
+            "n": int(spec.n),
+            "demos": [str(d) for d in demos],
+            "cameras": list(spec.cameras),
+            "image_size": int(spec.image_size),
+            "rate": float(spec.rate),
+        }
         runs.append(run)
     elif spec.n > run["n"]:
         if run["first_index"] + run["n"] != end:
-            _fail("--n", f"the run with seed {spec.seed} is followed by later runs in {out}: it cannot grow "
-                         f"past {run['n']} attempts (give another --seed)")
+            _fail(
+                "--n",
+                f"the run with seed {spec.seed} is followed by later runs in {out}: it cannot grow "
+                f"past {run['n']} attempts (give another --seed)",
+            )
         run["n"] = int(spec.n)
     attempts = ledger["attempts"]
     kept, todo = {}, []
@@ -244,16 +280,33 @@ def plan(spec: GenerateSpec) -> Plan:
         idx = run["first_index"] + i
         row = attempts.get(str(idx))
         if idx in committed:
-            kept[idx] = row if row is not None else {"index": idx, "attempt": i, "status": "success" if committed[idx]
-                                                     else "failure", "reason": None if committed[idx] else "unknown"}
+            kept[idx] = (
+                row
+                if row is not None
+                else {
+                    "index": idx,
+                    "attempt": i,
+                    "status": "success" if committed[idx] else "failure",
+                    "reason": None if committed[idx] else "unknown",
+                }
+            )
         elif row is not None and row.get("status") in ("gated", "rejected", "transported"):
             kept[idx] = row
         else:
             todo.append(i)
     registered = task.name in tasks.task_names() and tasks.get_task(task.name) is task
-    jobs_base = {"task": task.name if registered else task.to_json(), "config": config.to_json(), "method": spec.method, "cameras": list(spec.cameras),
-                 "image_size": int(spec.image_size), "rate": float(spec.rate), "depth": bool(spec.depth), "gate": gate,
-                 "gate_on": bool(spec.gate), "run_seed": int(spec.seed)}
+    jobs_base = {
+        "task": task.name if registered else task.to_json(),
+        "config": config.to_json(),
+        "method": spec.method,
+        "cameras": list(spec.cameras),
+        "image_size": int(spec.image_size),
+        "rate": float(spec.rate),
+        "depth": bool(spec.depth),
+        "gate": gate,
+        "gate_on": bool(spec.gate),
+        "run_seed": int(spec.seed),
+    }
     if spec.method != "rigid-per-object":
         jobs_base["config"] = dict(jobs_base["config"], method=spec.method)
     if recorded is not None:
@@ -268,8 +321,13 @@ def jobs(p: Plan) -> list[dict]:
     demos = p.run["demos"] if p.run.get("demos") else [str(d) for d in p.spec.demos]
     out = []
     for i in p.todo:
-        job = dict(p.jobs_base, attempt=i, index=p.run["first_index"] + i, scene_seed=scene_seed(p.spec.seed, i),
-                   demo=str(Path(demos[i % len(demos)]).resolve()))
+        job = dict(
+            p.jobs_base,
+            attempt=i,
+            index=p.run["first_index"] + i,
+            scene_seed=scene_seed(p.spec.seed, i),
+            demo=str(Path(demos[i % len(demos)]).resolve()),
+        )
         paths = job.pop("scene_paths", None)
         if paths is not None:
             job["scene_path"] = paths[i]
@@ -310,8 +368,23 @@ def pool_map(fn, items, workers: int):
 
 
 def _row(o: dict) -> dict:
-    keep = ("index", "attempt", "scene_seed", "run_seed", "source", "status", "reason", "detail", "gate",
-            "gate_reason", "length", "wall_s", "transport", "scene", "output")
+    keep = (
+        "index",
+        "attempt",
+        "scene_seed",
+        "run_seed",
+        "source",
+        "status",
+        "reason",
+        "detail",
+        "gate",
+        "gate_reason",
+        "length",
+        "wall_s",
+        "transport",
+        "scene",
+        "output",
+    )
     row = {k: o[k] for k in keep if k in o}
     if o.get("metrics"):
         row["metrics"] = {k: v for k, v in o["metrics"].items() if isinstance(v, (int, float, bool))}
@@ -331,28 +404,49 @@ def statistics(rows: list[dict], run_rows: list[dict], wall_s: float, seed: int,
                 key = r.get("reason") or "unknown"
                 reasons[key] = reasons.get(key, 0) + 1
         lengths = [r["length"] for r in rs if r.get("length")]
-        return {"attempts": n, "gated": st.count("gated"), "rejected": st.count("rejected"), "simulated": sim,
-                "transported_only": st.count("transported"), "errors": st.count("error"),
-                "successes": succ, "failures": st.count("failure"),
-                "success_rate": succ / n if n else 0.0, "success_rate_simulated": succ / sim if sim else 0.0,
-                "failure_reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
-                "episode_length": {"mean": float(np.mean(lengths)), "min": int(min(lengths)), "max": int(max(lengths))}
-                if lengths else {}}
+        return {
+            "attempts": n,
+            "gated": st.count("gated"),
+            "rejected": st.count("rejected"),
+            "simulated": sim,
+            "transported_only": st.count("transported"),
+            "errors": st.count("error"),
+            "successes": succ,
+            "failures": st.count("failure"),
+            "success_rate": succ / n if n else 0.0,
+            "success_rate_simulated": succ / sim if sim else 0.0,
+            "failure_reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
+            "episode_length": {"mean": float(np.mean(lengths)), "min": int(min(lengths)), "max": int(max(lengths))}
+            if lengths
+            else {},
+        }
 
     out = count(rows)
     this = count(run_rows)
-    this.update(wall_s=wall_s, episodes_per_hour=this["successes"] / wall_s * 3600 if wall_s > 0 else 0.0,
-                attempts_per_hour=this["attempts"] / wall_s * 3600 if wall_s > 0 else 0.0)
-    out.update(wall_s=wall_s, episodes_per_hour=this["episodes_per_hour"], attempts_per_hour=this["attempts_per_hour"],
-               seed=int(seed), gate={**gate, "applied": bool(gate_on)}, run=this)
+    this.update(
+        wall_s=wall_s,
+        episodes_per_hour=this["successes"] / wall_s * 3600 if wall_s > 0 else 0.0,
+        attempts_per_hour=this["attempts"] / wall_s * 3600 if wall_s > 0 else 0.0,
+    )
+    out.update(
+        wall_s=wall_s,
+        episodes_per_hour=this["episodes_per_hour"],
+        attempts_per_hour=this["attempts_per_hour"],
+        seed=int(seed),
+        gate={**gate, "applied": bool(gate_on)},
+        run=this,
+    )
     sims = [r for r in rows if r["status"] in ("success", "failure") and "gate" in r]
     if sims:
         ev = {"would_reject_success": 0, "would_reject_failure": 0, "would_pass_success": 0, "would_pass_failure": 0}
         for r in sims:
             ev[f"would_{'reject' if r.get('gate_reason') else 'pass'}_{r['status']}"] += 1
         ev["simulated"] = len(sims)
-        ev["note"] = ("the gate applied: only passed pairs were simulated" if gate_on else
-                      "measured with the gate off: every pair simulated")
+        ev["note"] = (
+            "the gate applied: only passed pairs were simulated"
+            if gate_on
+            else "measured with the gate off: every pair simulated"
+        )
         out["gate_evaluation"] = ev
     return out
 
@@ -362,8 +456,14 @@ def _open_writers(p: Plan):
         from ptcore.datasets import open_writers
     except ImportError:
         return None
-    return open_writers(p.spec.out, p.spec.formats, fps=p.spec.rate, tasks={p.task.name: p.task.description or p.task.name},
-                        guard=p.guard, commit_every=p.spec.commit_every)
+    return open_writers(
+        p.spec.out,
+        p.spec.formats,
+        fps=p.spec.rate,
+        tasks={p.task.name: p.task.description or p.task.name},
+        guard=p.guard,
+        commit_every=p.spec.commit_every,
+    )
 
 
 def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artifact=None) -> dict:
@@ -436,8 +536,9 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
             if writers is not None:
                 writers.close()
     stats["rerun"] = sample.save()
-    stats.update(stats_path=str(out / STATS), ledger_path=str(out / LEDGER), todo=len(work),
-                 kept=len(p.kept), workers=workers)
+    stats.update(
+        stats_path=str(out / STATS), ledger_path=str(out / LEDGER), todo=len(work), kept=len(p.kept), workers=workers
+    )
     if artifact is not None:
         artifact(stats)
     return stats
@@ -476,17 +577,31 @@ class _RerunSample:
             colors = np.array([self.COLORS.get(s[0], (0, 0, 0)) for s in drawn], np.uint8)
             if len(keys) >= 2:
                 xyz = pts[:, :3] if len(keys) >= 3 else np.column_stack([pts, np.zeros(len(pts))])
-                rec.log("scene_distribution/points", rr.Points3D(xyz, colors=colors, radii=0.004 * np.ptp(xyz, axis=0).max()
-                        if np.ptp(xyz) > 0 else 0.004, labels=[f"{s[2]} {s[0]}" for s in drawn]), static=True)
+                rec.log(
+                    "scene_distribution/points",
+                    rr.Points3D(
+                        xyz,
+                        colors=colors,
+                        radii=0.004 * np.ptp(xyz, axis=0).max() if np.ptp(xyz) > 0 else 0.004,
+                        labels=[f"{s[2]} {s[0]}" for s in drawn],
+                    ),
+                    static=True,
+                )
                 rec.log("scene_distribution/axes", rr.TextDocument("axes: " + ", ".join(keys[:3])), static=True)
             for ep in self.episodes:
                 base = f"episodes/{ep.index:06d}"
-                rec.log(f"{base}/info", rr.TextDocument(f"seed {ep.seed}, {'success' if ep.success else ep.failure_reason}, "
-                                                         f"source {Path(ep.source).name}"), static=True)
+                rec.log(
+                    f"{base}/info",
+                    rr.TextDocument(
+                        f"seed {ep.seed}, {'success' if ep.success else ep.failure_reason}, "
+                        f"source {Path(ep.source).name}"
+                    ),
+                    static=True,
+                )
                 for k, t in enumerate(ep.timestamps):
                     rec.set_time("episode_time", duration=float(t))
                     for cam, frames in ep.images.items():
                         rec.log(f"{base}/{cam}", rr.Image(frames[k]))
-                    rec.log(f"{base}/eef", rr.Points3D(ep.low_dim["eef_pos"][k:k + 1]))
+                    rec.log(f"{base}/eef", rr.Points3D(ep.low_dim["eef_pos"][k : k + 1]))
                     rec.log(f"{base}/label_std", rr.Scalars(float(ep.label_std[k])))
         return str(self.path)

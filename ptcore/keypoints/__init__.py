@@ -20,13 +20,30 @@ from ptcore.keypoints.match import MatchResult, match
 from ptcore.keypoints.points import PointsConfig, check_paired, extract_points
 
 __all__ = [
-    "METHODS", "task_defaults", "default_method", "extract", "extract_pair", "match", "MatchResult",
-    "AprilTagConfig", "GridConfig", "DinoConfig", "PointsConfig",
-    "detect_tags", "tag_keypoints", "pair_tags", "grid_cloud",
-    "extract_apriltag", "extract_grid", "extract_points", "extract_dino", "check_paired",
+    "METHODS",
+    "task_defaults",
+    "default_method",
+    "extract",
+    "extract_pair",
+    "match",
+    "MatchResult",
+    "AprilTagConfig",
+    "GridConfig",
+    "DinoConfig",
+    "PointsConfig",
+    "detect_tags",
+    "tag_keypoints",
+    "pair_tags",
+    "grid_cloud",
+    "extract_apriltag",
+    "extract_grid",
+    "extract_points",
+    "extract_dino",
+    "check_paired",
 ]
 
 METHODS = {"apriltag": AprilTagConfig, "grid": GridConfig, "dino": DinoConfig, "points": PointsConfig}
+
 
 def __getattr__(name: str):
     if name == "TASK_DEFAULTS":  # kept for callers: the recipes now live in ptcore.tasks
@@ -38,8 +55,7 @@ def task_defaults() -> dict[str, tuple[str, dict]]:
     """{task: (method, options)}: the keypoint recipe of every registered task (:mod:`ptcore.tasks`)."""
     from ptcore import tasks  # ptcore.tasks imports this package: deferred to break the cycle
 
-    return {n: (t.keypoints.method, dict(t.keypoints.options)) for n in tasks.task_names()
-            for t in [tasks.get_task(n)]}
+    return {n: (t.keypoints.method, dict(t.keypoints.options)) for n in tasks.task_names() for t in [tasks.get_task(n)]}
 
 
 def default_method(episode) -> tuple[str, dict]:

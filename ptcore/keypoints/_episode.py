@@ -9,7 +9,11 @@ __all__ = ["context", "episode_name", "camera_frames", "point_cloud"]
 
 def episode_name(episode) -> str:
     path = getattr(episode, "path", None)
-    return str(path) if path is not None else f"<{getattr(episode, 'role', 'episode')} {getattr(episode, 'task', '')}>".replace(" >", ">")
+    return (
+        str(path)
+        if path is not None
+        else f"<{getattr(episode, 'role', 'episode')} {getattr(episode, 'task', '')}>".replace(" >", ">")
+    )
 
 
 @contextmanager
@@ -26,8 +30,7 @@ def context(episode, topic: str, index: int | None = None):
         raise ValueError(prefix + msg) from exc
 
 
-_TOPIC = {"color": "/camera/color", "depth": "/camera/depth", "K": "/camera/calibration",
-          "T_base_camera": "/tf"}
+_TOPIC = {"color": "/camera/color", "depth": "/camera/depth", "K": "/camera/calibration", "T_base_camera": "/tf"}
 
 
 def camera_frames(episode, frame, need=("color",)) -> list:

@@ -13,7 +13,9 @@ def check_calibration(K, distortion=None) -> tuple[np.ndarray, np.ndarray | None
         raise ValueError("no camera calibration (K)")
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"camera intrinsics K must be a finite (3, 3) matrix with positive focal lengths, got {K.tolist()}")
+        raise ValueError(
+            f"camera intrinsics K must be a finite (3, 3) matrix with positive focal lengths, got {K.tolist()}"
+        )
     if distortion is not None:
         distortion = np.asarray(distortion, dtype=np.float64).ravel()
         if not np.all(np.isfinite(distortion)):
@@ -46,8 +48,15 @@ def pixels_to_rays(uv: np.ndarray, K: np.ndarray, distortion: np.ndarray | None 
         import cv2
 
         # the default 5 iterations leave ~0.1 px for strong distortion
-        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, distortion, None, None, None,
-                                 (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)).reshape(-1, 2)
+        xy = cv2.undistortPoints(
+            uv.reshape(-1, 1, 2),
+            K,
+            distortion,
+            None,
+            None,
+            None,
+            (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
+        ).reshape(-1, 2)
     return np.column_stack([xy, np.ones(len(xy))])
 
 

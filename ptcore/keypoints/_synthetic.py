@@ -76,8 +76,15 @@ def render_tags(
         if distortion is None:
             rays = np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))])
         else:
-            xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist, None, None, None,
-                                     (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)).reshape(-1, 2)
+            xy = cv2.undistortPoints(
+                uv.reshape(-1, 1, 2),
+                K,
+                dist,
+                None,
+                None,
+                None,
+                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
+            ).reshape(-1, 2)
             rays = np.column_stack([xy, np.ones(len(xy))])
         n = R[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -92,7 +99,9 @@ def render_tags(
         row = (0.5 - y) * S - 0.5
         inside = hit & (col >= -0.5) & (col <= S - 0.5) & (row >= -0.5) & (row <= S - 0.5)
         vals = np.full(len(x), 255.0)
-        vals[inside] = tex[np.clip(np.round(row[inside]).astype(int), 0, S - 1), np.clip(np.round(col[inside]).astype(int), 0, S - 1)]
+        vals[inside] = tex[
+            np.clip(np.round(row[inside]).astype(int), 0, S - 1), np.clip(np.round(col[inside]).astype(int), 0, S - 1)
+        ]
         sub_img = image[v0 * s : (v1 + 1) * s, u0 * s : (u1 + 1) * s].ravel()
         sub_img[hit] = vals[hit]
         sub_depth[hit] = lam[hit]

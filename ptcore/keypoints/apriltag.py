@@ -43,12 +43,19 @@ __all__ = [
 ]
 
 # corner k of the cube: signs of (x, y, z) in the tag frame, from the bits of k (x = bit 2, y = bit 1, z = bit 0)
-CUBE_SIGNS = np.array([[1 if k & 4 else -1, 1 if k & 2 else -1, 1 if k & 1 else -1] for k in range(8)], dtype=np.float64)
+CUBE_SIGNS = np.array(
+    [[1 if k & 4 else -1, 1 if k & 2 else -1, 1 if k & 1 else -1] for k in range(8)], dtype=np.float64
+)
 
 # OpenCV corner refinement run inside the detector, per ``refine`` option ("ecc" detects unrefined,
 # then aligns the whole marker pattern, see _ecc_corners)
-_REFINE = {"ecc": "CORNER_REFINE_NONE", "apriltag": "CORNER_REFINE_APRILTAG", "subpix": "CORNER_REFINE_SUBPIX",
-           "contour": "CORNER_REFINE_CONTOUR", "none": "CORNER_REFINE_NONE"}
+_REFINE = {
+    "ecc": "CORNER_REFINE_NONE",
+    "apriltag": "CORNER_REFINE_APRILTAG",
+    "subpix": "CORNER_REFINE_SUBPIX",
+    "contour": "CORNER_REFINE_CONTOUR",
+    "none": "CORNER_REFINE_NONE",
+}
 
 
 @dataclass
@@ -142,16 +149,26 @@ def check_tag_size(tag_size, name: str = "tag_size"):
         return None
     values = tag_size.values() if isinstance(tag_size, dict) else [tag_size]
     for v in values:
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) or not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name}: expected a positive edge length in metres (or {{tag_id: size}}), got {tag_size!r}")
+        if (
+            isinstance(v, (bool, np.bool_))
+            or not isinstance(v, (int, float, np.integer, np.floating))
+            or not (np.isfinite(v) and v > 0)
+        ):
+            raise ValueError(
+                f"{name}: expected a positive edge length in metres (or {{tag_id: size}}), got {tag_size!r}"
+            )
     return tag_size
 
 
-def _check_config(config: "AprilTagConfig") -> None:
+def _check_config(config: AprilTagConfig) -> None:
     check_tag_size(config.tag_size)
     if config.cube_side is not None:
         v = config.cube_side
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (np.isfinite(v) and v > 0):
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float, np.integer, np.floating))
+            or not (np.isfinite(v) and v > 0)
+        ):
             raise ValueError(f"cube_side: expected a positive length in metres or None, got {v!r}")
     if isinstance(config.min_tags, bool) or not isinstance(config.min_tags, (int, np.integer)) or config.min_tags < 1:
         raise ValueError(f"min_tags: expected an integer >= 1, got {config.min_tags!r}")
@@ -159,9 +176,12 @@ def _check_config(config: "AprilTagConfig") -> None:
         raise ValueError(f"refine: must be one of {sorted(_REFINE)}, got {config.refine!r}")
     _check_chain(config.chain, config.chain_points)
     if config.recipe not in ("cube", "paper"):
-        raise ValueError(f"recipe: expected \"cube\" or \"paper\", got {config.recipe!r}")
-    if isinstance(config.square_factor, bool) or not isinstance(config.square_factor, (int, float)) \
-            or not config.square_factor > 0:
+        raise ValueError(f'recipe: expected "cube" or "paper", got {config.recipe!r}')
+    if (
+        isinstance(config.square_factor, bool)
+        or not isinstance(config.square_factor, (int, float))
+        or not config.square_factor > 0
+    ):
         raise ValueError(f"square_factor: expected a positive number, got {config.square_factor!r}")
 
 
@@ -204,8 +224,16 @@ def _ecc_corners(gray: np.ndarray, tag_id: int, corners: np.ndarray) -> np.ndarr
     H = cv2.getPerspectiveTransform(tc.astype(np.float32), corners.astype(np.float32)).astype(np.float32)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-7)
     try:
-        cc, H = cv2.findTransformECCWithMask(tpl.astype(np.float32), gray.astype(np.float32), mask,
-                                             np.full(gray.shape, 255, np.uint8), H, cv2.MOTION_HOMOGRAPHY, criteria, 1)
+        cc, H = cv2.findTransformECCWithMask(
+            tpl.astype(np.float32),
+            gray.astype(np.float32),
+            mask,
+            np.full(gray.shape, 255, np.uint8),
+            H,
+            cv2.MOTION_HOMOGRAPHY,
+            criteria,
+            1,
+        )
     except cv2.error:
         return None
     refined = cv2.perspectiveTransform(tc.reshape(-1, 1, 2), H.astype(np.float64)).reshape(4, 2)
@@ -214,7 +242,9 @@ def _ecc_corners(gray: np.ndarray, tag_id: int, corners: np.ndarray) -> np.ndarr
     return refined
 
 
-def detect_tags(image, K, distortion=None, tag_size: float | dict | None = None, refine: str = "ecc") -> list[TagDetection]:
+def detect_tags(
+    image, K, distortion=None, tag_size: float | dict | None = None, refine: str = "ecc"
+) -> list[TagDetection]:
     """Detect tag36h11 markers in ``image`` and estimate their poses (camera frame), sorted by id.
 
     image: (H, W, 3) uint8 RGB or (H, W) grey; K (3, 3); distortion (k,) plumb_bob or None;
@@ -238,7 +268,7 @@ def detect_tags(image, K, distortion=None, tag_size: float | dict | None = None,
     if ids is None or len(ids) == 0:
         return []
     best: dict[int, np.ndarray] = {}
-    for c, i in zip(corners, np.asarray(ids).ravel()):
+    for c, i in zip(corners, np.asarray(ids).ravel(), strict=False):
         c = np.asarray(c, dtype=np.float64).reshape(4, 2)
         i = int(i)
         if i not in best or cv2.contourArea(c.astype(np.float32)) > cv2.contourArea(best[i].astype(np.float32)):
@@ -252,8 +282,17 @@ def detect_tags(image, K, distortion=None, tag_size: float | dict | None = None,
         elif refine == "ecc":
             e = _ecc_corners(work, tag_id, c)
             if e is None:
-                c = cv2.cornerSubPix(work, c.astype(np.float32).reshape(-1, 1, 2), (3, 3), (-1, -1),
-                                     (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)).reshape(4, 2).astype(np.float64)
+                c = (
+                    cv2.cornerSubPix(
+                        work,
+                        c.astype(np.float32).reshape(-1, 1, 2),
+                        (3, 3),
+                        (-1, -1),
+                        (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01),
+                    )
+                    .reshape(4, 2)
+                    .astype(np.float64)
+                )
                 method = "subpix"
             else:
                 c = e
@@ -270,8 +309,11 @@ def detect_tags(image, K, distortion=None, tag_size: float | dict | None = None,
         except ValueError:
             if not isinstance(tag_size, dict):
                 raise
-            warnings.warn(f"tag {tag_id} found but its size is unknown (sizes given for "
-                          f"{', '.join(sorted(map(str, tag_size)))}): skipped", stacklevel=2)
+            warnings.warn(
+                f"tag {tag_id} found but its size is unknown (sizes given for "
+                f"{', '.join(sorted(map(str, tag_size)))}): skipped",
+                stacklevel=2,
+            )
             continue
         h = s / 2.0
         obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
@@ -295,9 +337,15 @@ def _chordal_mean(Rs: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
-def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: bool = False,
-                  stamp: float = 0.0, extra: dict | None = None, chain: list | None = None,
-                  chain_points: int = 0) -> Keypoints:
+def tag_keypoints(
+    tag_poses: dict,
+    cube_side: float | None = 0.05,
+    center_only: bool = False,
+    stamp: float = 0.0,
+    extra: dict | None = None,
+    chain: list | None = None,
+    chain_points: int = 0,
+) -> Keypoints:
     """Keypoints from tag poses in base: ``{tag_id: (T_base_tag (4, 4), size)}`` -> centre (+ 8 cube corners) per tag.
 
     ``cube_side`` None uses each tag's size. ``chain`` / ``chain_points``: see the module docstring.
@@ -306,15 +354,17 @@ def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: 
     if cube_side == "tag":
         cube_side = None
     elif isinstance(cube_side, str):
-        raise ValueError(f"cube_side: expected metres, None or \"tag\", got {cube_side!r}")
+        raise ValueError(f'cube_side: expected metres, None or "tag", got {cube_side!r}')
     if k_chain and chain == "sorted":
         chain = sorted(tag_poses, key=int)
     elif k_chain:
         absent = [t for t in chain if str(t) not in {str(k) for k in tag_poses}]
         if absent:
-            warnings.warn(f"chain: tag id(s) {', '.join(map(str, absent))} matched nothing (tags found: "
-                          f"{', '.join(str(k) for k in sorted(tag_poses, key=int)) or 'none'}); their segments are left out",
-                          stacklevel=2)
+            warnings.warn(
+                f"chain: tag id(s) {', '.join(map(str, absent))} matched nothing (tags found: "
+                f"{', '.join(str(k) for k in sorted(tag_poses, key=int)) or 'none'}); their segments are left out",
+                stacklevel=2,
+            )
     ids, pts, tags = [], [], {}
     from scipy.spatial.transform import Rotation
 
@@ -328,11 +378,14 @@ def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: 
             corners = (CUBE_SIGNS * half) @ T[:3, :3].T + T[:3, 3]
             ids.extend(f"{tag_id}/c{k}" for k in range(8))
             pts.extend(corners)
-        tags[str(tag_id)] = {"position": T[:3, 3].tolist(),
-                             "quaternion": Rotation.from_matrix(T[:3, :3]).as_quat().tolist(), "size": float(size)}
+        tags[str(tag_id)] = {
+            "position": T[:3, 3].tolist(),
+            "quaternion": Rotation.from_matrix(T[:3, :3]).as_quat().tolist(),
+            "size": float(size),
+        }
     if k_chain:
         centres = {str(t): np.asarray(tag_poses[t][0], dtype=np.float64)[:3, 3] for t in tag_poses}
-        for a, b in zip(chain[:-1], chain[1:]):
+        for a, b in zip(chain[:-1], chain[1:], strict=False):
             a, b = str(a), str(b)
             if a not in centres or b not in centres:
                 continue
@@ -342,7 +395,9 @@ def tag_keypoints(tag_poses: dict, cube_side: float | None = 0.05, center_only: 
                 pts.append((1.0 - f) * centres[a] + f * centres[b])
     info = dict(extra or {})
     info["tags"] = tags
-    return Keypoints(ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info)
+    return Keypoints(
+        ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info
+    )
 
 
 # the paper's 12 points per tag, in units of the tag side: the corners of a square of twice the
@@ -353,8 +408,9 @@ PAPER_TAG_OFFSETS = np.array(
 )
 
 
-def paper_tag_keypoints(tag_poses: dict, square_factor: float = 2.0, stamp: float = 0.0,
-                        extra: dict | None = None) -> Keypoints:
+def paper_tag_keypoints(
+    tag_poses: dict, square_factor: float = 2.0, stamp: float = 0.0, extra: dict | None = None
+) -> Keypoints:
     """The authors' reshelving keypoints: per tag (increasing id) its centre, then 12 points.
 
     ``tag_poses``: ``{tag_id: (T_base_tag (4, 4), size)}`` as for :func:`tag_keypoints`. The 12 points
@@ -380,11 +436,16 @@ def paper_tag_keypoints(tag_poses: dict, square_factor: float = 2.0, stamp: floa
         pts.append(T[:3, 3])
         ids.extend(f"{tag_id}/s{k}" for k in range(len(PAPER_TAG_OFFSETS)))
         pts.extend((PAPER_TAG_OFFSETS * (factor * float(size) / 2.0)) @ T[:3, :3].T + T[:3, 3])
-        tags[str(tag_id)] = {"position": T[:3, 3].tolist(),
-                             "quaternion": Rotation.from_matrix(T[:3, :3]).as_quat().tolist(), "size": float(size)}
+        tags[str(tag_id)] = {
+            "position": T[:3, 3].tolist(),
+            "quaternion": Rotation.from_matrix(T[:3, :3]).as_quat().tolist(),
+            "size": float(size),
+        }
     info = dict(extra or {})
     info["tags"] = tags
-    return Keypoints(ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info)
+    return Keypoints(
+        ids=ids, points=np.array(pts).reshape(-1, 3), frame_id="base", source="apriltag", stamp=stamp, extra=info
+    )
 
 
 def tag_poses_from_arrays(tag_id, position, quaternion_xyzw, tag_size) -> dict:
@@ -402,7 +463,7 @@ def tag_poses_from_arrays(tag_id, position, quaternion_xyzw, tag_size) -> dict:
     if not np.all(np.isfinite(pos)) or not np.all(np.abs(norms - 1.0) < 1e-3):
         raise ValueError("tag arrays: positions must be finite and quaternion_xyzw unit quaternions (x, y, z, w)")
     poses = {}
-    for i, p, q, s in zip(ids, pos, quat, size):
+    for i, p, q, s in zip(ids, pos, quat, size, strict=False):
         T = np.eye(4)
         T[:3, :3] = Rotation.from_quat(q).as_matrix()
         T[:3, 3] = p
@@ -425,7 +486,7 @@ def _check_chain(chain, chain_points) -> int:
     if chain == "sorted":
         return int(chain_points)
     if isinstance(chain, str) and chain != "sorted":
-        raise ValueError(f"chain: expected a list of tag ids or \"sorted\", got {chain!r}")
+        raise ValueError(f'chain: expected a list of tag ids or "sorted", got {chain!r}')
     if chain is None or isinstance(chain, (str, bytes)) or len(chain) < 2:
         raise ValueError(f"chain: chain_points={chain_points} needs at least 2 tag ids in chain, got {chain!r}")
     if len({str(t) for t in chain}) != len(chain):
@@ -462,8 +523,9 @@ def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints
         check_tag_size(tag_size, f"{episode_name(episode)}: metadata tag size")
     if tag_size is None:
         with context(episode, "/camera/color"):
-            raise ValueError("no tag size: give --tag-size METRES (edge of the black square) "
-                             "or record metadata 'tag_size'")
+            raise ValueError(
+                "no tag size: give --tag-size METRES (edge of the black square) or record metadata 'tag_size'"
+            )
     frames = camera_frames(episode, config.frame, need=("color", "K", "T_base_camera"))
     poses: dict[int, list] = {}
     detected_px = {}
@@ -479,8 +541,10 @@ def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints
     if len(poses) < max(1, config.min_tags):
         with context(episode, "/camera/color"):
             found = ", ".join(map(str, sorted(poses))) or "none"
-            raise ValueError(f"{len(poses)} tag36h11 tag(s) found ({found}), fewer than the {max(1, config.min_tags)} required "
-                             f"in {len(frames)} image(s)")
+            raise ValueError(
+                f"{len(poses)} tag36h11 tag(s) found ({found}), fewer than the {max(1, config.min_tags)} required "
+                f"in {len(frames)} image(s)"
+            )
     merged = {}
     for tag_id, items in poses.items():
         Ts = np.array([T for T, _ in items])
@@ -492,8 +556,15 @@ def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints
     extra = {"corners_px": detected_px, "frames": [i for i, _ in frames]}
     if config.recipe == "paper":
         return paper_tag_keypoints(merged, config.square_factor, stamp=stamp, extra=extra)
-    return tag_keypoints(merged, config.cube_side, config.center_only, stamp=stamp, extra=extra,
-                         chain=config.chain, chain_points=config.chain_points)
+    return tag_keypoints(
+        merged,
+        config.cube_side,
+        config.center_only,
+        stamp=stamp,
+        extra=extra,
+        chain=config.chain,
+        chain_points=config.chain_points,
+    )
 
 
 def pair_tags(source: Keypoints, target: Keypoints, min_tags: int = 1) -> tuple[Keypoints, Keypoints]:
@@ -511,8 +582,10 @@ def pair_tags(source: Keypoints, target: Keypoints, min_tags: int = 1) -> tuple[
         warnings.warn(f"tag {tag} is in the target but not in the source: dropped from both", stacklevel=2)
     common = src_tags & tgt_tags
     if len(common) < min_tags:
-        raise ValueError(f"{len(common)} tag(s) common to source and target "
-                         f"({', '.join(sorted(common, key=_tag_key)) or 'none'}), fewer than the {min_tags} required")
+        raise ValueError(
+            f"{len(common)} tag(s) common to source and target "
+            f"({', '.join(sorted(common, key=_tag_key)) or 'none'}), fewer than the {min_tags} required"
+        )
     tgt_index = {str(i): k for k, i in enumerate(target.ids)}
     keep_s, keep_t, ids = [], [], []
     for k, i in enumerate(source.ids):
@@ -525,8 +598,14 @@ def pair_tags(source: Keypoints, target: Keypoints, min_tags: int = 1) -> tuple[
     keep_t = [keep_t[j] for j in order]
 
     def sub(kp: Keypoints, keep: list) -> Keypoints:
-        return Keypoints(ids=[kp.ids[j] for j in keep], points=kp.points[keep], frame_id=kp.frame_id,
-                         source=kp.source, stamp=kp.stamp, extra=dict(kp.extra))
+        return Keypoints(
+            ids=[kp.ids[j] for j in keep],
+            points=kp.points[keep],
+            frame_id=kp.frame_id,
+            source=kp.source,
+            stamp=kp.stamp,
+            extra=dict(kp.extra),
+        )
 
     return sub(source, keep_s), sub(target, keep_t)
 

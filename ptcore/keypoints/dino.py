@@ -30,16 +30,30 @@ import numpy as np
 
 from ptcore.types import Keypoints
 
-__all__ = ["DinoConfig", "DinoViT", "ViTFeatures", "load_dino", "dino_architecture", "FACETS",
-           "portable_random_weights", "portable_random_image", "best_buddies",
-           "select_matches",
-           "correspondences", "lift_pixels", "extract_dino", "WEIGHTS_HELP"]
+__all__ = [
+    "DinoConfig",
+    "DinoViT",
+    "ViTFeatures",
+    "load_dino",
+    "dino_architecture",
+    "FACETS",
+    "portable_random_weights",
+    "portable_random_image",
+    "best_buddies",
+    "select_matches",
+    "correspondences",
+    "lift_pixels",
+    "extract_dino",
+    "WEIGHTS_HELP",
+]
 
-WEIGHTS_HELP = ("DINO needs ViT weights from a local file: give --dino-weights FILE (Python: "
-                "DinoConfig(weights=FILE)), an official DINOv2 checkpoint (.pth or .safetensors), e.g. ViT-S/14 "
-                "dinov2_vits14_pretrain.pth downloaded once by hand from "
-                "https://dl.fbaipublicfiles.com/dinov2/dinov2_vits14/dinov2_vits14_pretrain.pth "
-                "(see https://github.com/facebookresearch/dinov2); nothing is fetched at run time")
+WEIGHTS_HELP = (
+    "DINO needs ViT weights from a local file: give --dino-weights FILE (Python: "
+    "DinoConfig(weights=FILE)), an official DINOv2 checkpoint (.pth or .safetensors), e.g. ViT-S/14 "
+    "dinov2_vits14_pretrain.pth downloaded once by hand from "
+    "https://dl.fbaipublicfiles.com/dinov2/dinov2_vits14/dinov2_vits14_pretrain.pth "
+    "(see https://github.com/facebookresearch/dinov2); nothing is fetched at run time"
+)
 
 _MEAN = np.array([0.485, 0.456, 0.406])
 _STD = np.array([0.229, 0.224, 0.225])
@@ -170,9 +184,20 @@ def _build_modules():
         any grid as the official model does), optional register tokens, pre-norm blocks with LayerScale,
         GELU MLP (ViT-S/B/L) or SwiGLU (ViT-g) feed-forward."""
 
-        def __init__(self, patch_size=14, embed_dim=384, depth=12, num_heads=6, mlp_ratio=4.0,
-                     num_register_tokens=0, pos_grid=37, ffn_layer="mlp", hidden_features=None,
-                     interpolate_offset=None, interpolate_antialias=None):
+        def __init__(
+            self,
+            patch_size=14,
+            embed_dim=384,
+            depth=12,
+            num_heads=6,
+            mlp_ratio=4.0,
+            num_register_tokens=0,
+            pos_grid=37,
+            ffn_layer="mlp",
+            hidden_features=None,
+            interpolate_offset=None,
+            interpolate_antialias=None,
+        ):
             super().__init__()
             if ffn_layer not in ("mlp", "swiglu"):
                 raise ValueError(f"ffn_layer must be 'mlp' or 'swiglu', got {ffn_layer!r}")
@@ -196,8 +221,9 @@ def _build_modules():
                 hidden_features = int(embed_dim * mlp_ratio)
                 if ffn_layer == "swiglu":  # the official SwiGLUFFNFused rounding: 2/3 of it, to a multiple of 8
                     hidden_features = (int(hidden_features * 2 / 3) + 7) // 8 * 8
-            self.blocks = nn.ModuleList([Block(embed_dim, num_heads, int(hidden_features), ffn_layer)
-                                         for _ in range(depth)])
+            self.blocks = nn.ModuleList(
+                [Block(embed_dim, num_heads, int(hidden_features), ffn_layer) for _ in range(depth)]
+            )
             self.norm = nn.LayerNorm(embed_dim, eps=1e-6)
 
         @property
@@ -208,22 +234,31 @@ def _build_modules():
         def variant(self) -> str | None:
             """The official hub model this architecture is (``"vits14"`` .. ``"vitg14"``, ``"_reg"`` with
             registers), or None for any other shape."""
-            return _hub_variant(self.patch_size, self.embed_dim, len(self.blocks), self.ffn_layer,
-                                self.num_register_tokens, self.pos_grid)
+            return _hub_variant(
+                self.patch_size,
+                self.embed_dim,
+                len(self.blocks),
+                self.ffn_layer,
+                self.num_register_tokens,
+                self.pos_grid,
+            )
 
         def interpolation(self) -> dict:
             """How the position embedding is resized: ``offset`` > 0 passes ``scale_factor = (n + offset) / grid``
             to bicubic interpolation (DINOv2's ``interpolate_offset``; the hub models without registers use
             0.1), ``offset`` 0 passes the output size; ``antialias`` is DINOv2's ``interpolate_antialias``
             (True for the hub models with registers)."""
-            return {"offset": self.interpolate_offset, "antialias": self.interpolate_antialias,
-                    "grid": self.pos_grid}
+            return {"offset": self.interpolate_offset, "antialias": self.interpolate_antialias, "grid": self.pos_grid}
 
         def describe(self) -> str:
-            name = self.variant or (f"ViT (patch {self.patch_size}, dim {self.embed_dim}, depth {len(self.blocks)}, "
-                                    f"{self.num_register_tokens} registers, {self.ffn_layer})")
-            return (f"{name}; position embedding {self.pos_grid}x{self.pos_grid}, bicubic, offset "
-                    f"{self.interpolate_offset:g}, antialias {self.interpolate_antialias}")
+            name = self.variant or (
+                f"ViT (patch {self.patch_size}, dim {self.embed_dim}, depth {len(self.blocks)}, "
+                f"{self.num_register_tokens} registers, {self.ffn_layer})"
+            )
+            return (
+                f"{name}; position embedding {self.pos_grid}x{self.pos_grid}, bicubic, offset "
+                f"{self.interpolate_offset:g}, antialias {self.interpolate_antialias}"
+            )
 
         def _pos(self, h, w):
             pos = self.pos_embed
@@ -234,7 +269,9 @@ def _build_modules():
             if self.interpolate_offset:
                 # DINOv2's historical offset: the scale factors (not the size) set both the output size
                 # (floor(m * scale) = n) and the sampling positions, which differ from size=(h, w)
-                size = {"scale_factor": (float(h + self.interpolate_offset) / m, float(w + self.interpolate_offset) / m)}
+                size = {
+                    "scale_factor": (float(h + self.interpolate_offset) / m, float(w + self.interpolate_offset) / m)
+                }
             else:
                 size = {"size": (h, w)}
             grid = F.interpolate(grid, mode="bicubic", antialias=self.interpolate_antialias, **size)
@@ -295,8 +332,12 @@ def _build_modules():
 _HUB_INTERPOLATION = {False: (0.1, False), True: (0.0, True)}
 # the official hub architectures (hubconf dinov2_vit*14[_reg]): (embed_dim, depth, ffn) -> name; patch 14,
 # position grid 37 (img_size 518), heads = dim / 64, 4 registers in the *_reg models
-_HUB_ARCH = {(384, 12, "mlp"): "vits14", (768, 12, "mlp"): "vitb14", (1024, 24, "mlp"): "vitl14",
-             (1536, 40, "swiglu"): "vitg14"}
+_HUB_ARCH = {
+    (384, 12, "mlp"): "vits14",
+    (768, 12, "mlp"): "vitb14",
+    (1024, 24, "mlp"): "vitl14",
+    (1536, 40, "swiglu"): "vitg14",
+}
 FACETS = ("key", "query", "value", "token", "normed_token")
 
 
@@ -335,8 +376,10 @@ def _read_state_dict(path: Path) -> dict:
         try:
             sd = torch.load(str(path), map_location="cpu", weights_only=True)
         except Exception as exc:  # corrupt file or a pickle with code objects
-            raise ValueError(f"--dino-weights: {path}: cannot read as a tensor state dict ({exc.__class__.__name__}: "
-                             f"{' '.join(str(exc).split())[:200]})") from None
+            raise ValueError(
+                f"--dino-weights: {path}: cannot read as a tensor state dict ({exc.__class__.__name__}: "
+                f"{' '.join(str(exc).split())[:200]})"
+            ) from None
     for wrapper in ("teacher", "model", "state_dict"):
         if isinstance(sd, dict) and wrapper in sd and isinstance(sd[wrapper], dict):
             sd = sd[wrapper]
@@ -372,8 +415,16 @@ def dino_architecture(state_dict: dict) -> dict:
     if grid * grid != n:
         raise ValueError(f"pos_embed has {n} patch positions, not a square grid")
     regs = int(sd["register_tokens"].shape[1]) if "register_tokens" in sd else 0
-    arch = {"patch_size": patch, "embed_dim": dim, "depth": depth, "num_heads": max(1, dim // 64),
-            "num_register_tokens": regs, "pos_grid": grid, "ffn_layer": ffn, "hidden_features": hidden}
+    arch = {
+        "patch_size": patch,
+        "embed_dim": dim,
+        "depth": depth,
+        "num_heads": max(1, dim // 64),
+        "num_register_tokens": regs,
+        "pos_grid": grid,
+        "ffn_layer": ffn,
+        "hidden_features": hidden,
+    }
     return {**arch, "variant": _hub_variant(patch, dim, depth, ffn, regs, grid)}
 
 
@@ -396,7 +447,9 @@ def load_dino(weights: str | Path, interpolate_offset: float | None = None, inte
     try:
         model.load_state_dict(sd, strict=True)
     except RuntimeError as exc:
-        raise ValueError(f"--dino-weights: {path}: keys do not match a DINOv2 ViT: {' '.join(str(exc).split())[:300]}") from None
+        raise ValueError(
+            f"--dino-weights: {path}: keys do not match a DINOv2 ViT: {' '.join(str(exc).split())[:300]}"
+        ) from None
     return model.eval()
 
 
@@ -438,8 +491,15 @@ def portable_random_weights(state_dict: dict, seed: int = 0) -> dict:
             c = shape[2]
             f = _hash_uniform(name + "/waves", 9 * c, seed).reshape(3, 3, c)  # 3 waves: fy, fx, phase
             yy, xx = np.meshgrid(np.arange(m) / m, np.arange(m) / m, indexing="ij")
-            grid = sum(np.sin(2 * np.pi * (2.5 * f[k, 0] * yy[..., None] + 2.5 * f[k, 1] * xx[..., None])
-                              + np.pi * f[k, 2]) for k in range(3)) / 3
+            grid = (
+                sum(
+                    np.sin(
+                        2 * np.pi * (2.5 * f[k, 0] * yy[..., None] + 2.5 * f[k, 1] * xx[..., None]) + np.pi * f[k, 2]
+                    )
+                    for k in range(3)
+                )
+                / 3
+            )
             rough = 0.2 * u.reshape(shape)[0, 1:].reshape(m, m, c)
             a = np.concatenate([0.5 * u.reshape(shape)[0, :1], (grid + rough).reshape(m * m, c)])[None]
         elif name in ("cls_token", "register_tokens", "mask_token"):
@@ -638,16 +698,18 @@ def extract_dino(source, target, config: DinoConfig | None = None) -> tuple[Keyp
     _check_config(config)
     extractor = _extractor(config)
     need = ("color", "depth", "K", "T_base_camera")
-    (ia, cam_a), = camera_frames(source, config.frame, need=need)
-    (ib, cam_b), = camera_frames(target, config.frame, need=need)
+    ((ia, cam_a),) = camera_frames(source, config.frame, need=need)
+    ((ib, cam_b),) = camera_frames(target, config.frame, need=need)
     with context(source, "/camera/color", ia):
         fa, sa, uva = extractor(cam_a.color)
     with context(target, "/camera/color", ib):
         fb, sb, uvb = extractor(cam_b.color)
     pa, pb, info = select_matches(fa, fb, sa, sb, config.threshold, config.max_count, config.seed)
     if len(pa) == 0:
-        raise ValueError(f"{episode_name(source)} / {episode_name(target)}: /camera/color: no DINO correspondence "
-                         f"above saliency {config.threshold} ({info['best_buddies']} best buddies in all)")
+        raise ValueError(
+            f"{episode_name(source)} / {episode_name(target)}: /camera/color: no DINO correspondence "
+            f"above saliency {config.threshold} ({info['best_buddies']} best buddies in all)"
+        )
     for ep, cam, i in ((source, cam_a, ia), (target, cam_b, ib)):
         d = np.asarray(cam.depth, dtype=np.float64)
         if not np.any(np.isfinite(d) & (d > 0)):
@@ -659,17 +721,29 @@ def extract_dino(source, target, config: DinoConfig | None = None) -> tuple[Keyp
         xb = lift_pixels(uvb[pb], cam_b.depth, cam_b.K, cam_b.distortion, cam_b.T_base_camera, config.depth_window)
     ok = np.all(np.isfinite(xa), axis=1) & np.all(np.isfinite(xb), axis=1)
     if not ok.all():
-        warnings.warn(f"{episode_name(source)} / {episode_name(target)}: /camera/depth: {int((~ok).sum())} DINO "
-                      "match(es) without a depth reading dropped", stacklevel=2)
+        warnings.warn(
+            f"{episode_name(source)} / {episode_name(target)}: /camera/depth: {int((~ok).sum())} DINO "
+            "match(es) without a depth reading dropped",
+            stacklevel=2,
+        )
     if not ok.any():
-        raise ValueError(f"{episode_name(source)} / {episode_name(target)}: /camera/depth: no valid depth at any of "
-                         f"the {len(ok)} DINO matches")
+        raise ValueError(
+            f"{episode_name(source)} / {episode_name(target)}: /camera/depth: no valid depth at any of "
+            f"the {len(ok)} DINO matches"
+        )
     ids = list(range(int(ok.sum())))
-    common = {"similarity": info["similarity"][ok].tolist(), "saliency": info["saliency"][ok].tolist(),
-              "best_buddies": info["best_buddies"]}
+    common = {
+        "similarity": info["similarity"][ok].tolist(),
+        "saliency": info["saliency"][ok].tolist(),
+        "best_buddies": info["best_buddies"],
+    }
     vit = getattr(extractor, "model", None)
     if hasattr(vit, "describe"):  # which model, interpolation and facet made these keypoints
         common.update(model=vit.describe(), facet=config.facet, layer=config.layer)
-    ka = Keypoints(ids=ids, points=xa[ok], source="dino", stamp=cam_a.stamp, extra={**common, "uv": uva[pa][ok].tolist()})
-    kb = Keypoints(ids=ids, points=xb[ok], source="dino", stamp=cam_b.stamp, extra={**common, "uv": uvb[pb][ok].tolist()})
+    ka = Keypoints(
+        ids=ids, points=xa[ok], source="dino", stamp=cam_a.stamp, extra={**common, "uv": uva[pa][ok].tolist()}
+    )
+    kb = Keypoints(
+        ids=ids, points=xb[ok], source="dino", stamp=cam_b.stamp, extra={**common, "uv": uvb[pb][ok].tolist()}
+    )
     return ka, kb

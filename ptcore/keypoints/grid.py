@@ -91,9 +91,11 @@ def _plane(points: np.ndarray, axis: str = "plane") -> tuple[np.ndarray, np.ndar
     if len(s) < 2 or s[1] < FLAT_RATIO * max(s[0], 1e-300):
         # float32 coordinates (an MCAP cloud) put a line's points ~1e-7 of its length apart: a
         # relative tolerance far above round-off, far below any surface patch's aspect ratio
-        rms = s[: 2] / np.sqrt(len(points)) if len(s) else np.zeros(2)
-        raise ValueError(f"points are collinear or coincident (RMS spread {1000 * rms[0]:.3g} mm along their line, "
-                         f"{1000 * (rms[1] if len(rms) > 1 else 0.0):.3g} mm across it): no plane to grid on")
+        rms = s[:2] / np.sqrt(len(points)) if len(s) else np.zeros(2)
+        raise ValueError(
+            f"points are collinear or coincident (RMS spread {1000 * rms[0]:.3g} mm along their line, "
+            f"{1000 * (rms[1] if len(rms) > 1 else 0.0):.3g} mm across it): no plane to grid on"
+        )
     n = vt[2] if len(vt) > 2 else np.cross(vt[0], vt[1])
     if n[2] < 0:
         n = -n
@@ -108,8 +110,10 @@ def _check_extent(quad: np.ndarray, what: str) -> None:
     sides = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)
     longest = float(sides.max())
     if not longest > 0 or abs(_area(quad)) < FLAT_RATIO * longest**2:
-        raise ValueError(f"{what} spans {1000 * longest:.3g} mm by {1000 * abs(_area(quad)) / max(longest, 1e-300):.3g} mm "
-                         "in its plane: a line, not a surface to grid")
+        raise ValueError(
+            f"{what} spans {1000 * longest:.3g} mm by {1000 * abs(_area(quad)) / max(longest, 1e-300):.3g} mm "
+            "in its plane: a line, not a surface to grid"
+        )
 
 
 def _in_plane_axes(normal: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,7 +141,12 @@ def default_roi(points: np.ndarray, axis: str = "plane") -> np.ndarray:
     centre = box.mean(axis=0)
     s1 = np.abs((box - centre) @ d1).max()
     s2 = np.abs((box - centre) @ d2).max()
-    local = [centre - s1 * d1 - s2 * d2, centre + s1 * d1 - s2 * d2, centre + s1 * d1 + s2 * d2, centre - s1 * d1 + s2 * d2]
+    local = [
+        centre - s1 * d1 - s2 * d2,
+        centre + s1 * d1 - s2 * d2,
+        centre + s1 * d1 + s2 * d2,
+        centre - s1 * d1 + s2 * d2,
+    ]
     return np.array([c + p[0] * a1 + p[1] * a2 for p in local])
 
 
@@ -150,8 +159,10 @@ def _in_plane(pts: np.ndarray, axis: str):
     q = (pts - c) @ np.column_stack([a1, a2])
     sv = np.linalg.svd(q - q.mean(axis=0), compute_uv=False) / np.sqrt(len(q))
     if not sv[0] > 1e-12 * max(float(np.abs(pts).max()), 1e-300) or sv[1] < FLAT_RATIO * sv[0]:
-        raise ValueError(f"points lie on a line or a point in the grid plane (RMS spread {1000 * sv[0]:.3g} mm by "
-                         f"{1000 * sv[1]:.3g} mm): no surface to grid")
+        raise ValueError(
+            f"points lie on a line or a point in the grid plane (RMS spread {1000 * sv[0]:.3g} mm by "
+            f"{1000 * sv[1]:.3g} mm): no surface to grid"
+        )
     return c, a1, a2, q
 
 
@@ -192,7 +203,9 @@ def _laplace_fill(h: np.ndarray, valid: np.ndarray) -> np.ndarray:
     flat = h.ravel()
     for r, k in enumerate(holes):
         i, j = divmod(k, n)
-        nbrs = [(i + di, j + dj) for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)) if 0 <= i + di < n and 0 <= j + dj < n]
+        nbrs = [
+            (i + di, j + dj) for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)) if 0 <= i + di < n and 0 <= j + dj < n
+        ]
         rows.append(r), cols.append(r), vals.append(float(len(nbrs)))
         for a, b in nbrs:
             m = a * n + b
@@ -206,17 +219,35 @@ def _laplace_fill(h: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return out.reshape(n, n)
 
 
-def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, std_ratio: float = 2.0,
-               smoothing: float = 1.0, min_support: int = 3, max_hole_fraction: float = 0.5,
-               min_points: int | None = None, axis: str = "plane") -> GridResult:
+def grid_cloud(
+    points,
+    n: int = 20,
+    roi=None,
+    box=None,
+    nb_neighbors: int = 20,
+    std_ratio: float = 2.0,
+    smoothing: float = 1.0,
+    min_support: int = 3,
+    max_hole_fraction: float = 0.5,
+    min_points: int | None = None,
+    axis: str = "plane",
+) -> GridResult:
     """Resample a cloud (P, 3) onto an ordered n x n grid (see the module docstring and :class:`GridConfig`)."""
     from scipy.spatial import cKDTree
 
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
         raise ValueError(f"n: grid size must be an integer >= 2, got {n!r}")
     n = int(n)
-    for name, v, lo in (("smoothing", smoothing, 0.0), ("std_ratio", std_ratio, 0.0), ("max_hole_fraction", max_hole_fraction, -1e-300)):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (np.isfinite(v) and v > lo):
+    for name, v, lo in (
+        ("smoothing", smoothing, 0.0),
+        ("std_ratio", std_ratio, 0.0),
+        ("max_hole_fraction", max_hole_fraction, -1e-300),
+    ):
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float, np.integer, np.floating))
+            or not (np.isfinite(v) and v > lo)
+        ):
             raise ValueError(f"{name}: expected a positive number, got {v!r}")
     pts = _check_points(points)
     if box is not None:
@@ -241,8 +272,10 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
 
         inside = mpath.Path(quad).contains_points(q, radius=1e-9 if _area(quad) > 0 else -1e-9)
         if inside.sum() < need:
-            raise ValueError(f"{int(inside.sum())} point(s) inside the ROI, fewer than the {need} grid nodes "
-                             f"(use a smaller grid size or min_points)")
+            raise ValueError(
+                f"{int(inside.sum())} point(s) inside the ROI, fewer than the {need} grid nodes "
+                f"(use a smaller grid size or min_points)"
+            )
         # heights near the ROI's edges also use the points just outside it (within the kernel
         # support), so edge nodes are not fitted from one side only
         spacing = 0.5 * (np.linalg.norm(quad[1] - quad[0]) + np.linalg.norm(quad[3] - quad[0])) / (n - 1)
@@ -250,7 +283,9 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
         pts = _remove_outliers(pts[near], nb_neighbors, std_ratio)
     else:
         if len(pts) < need:
-            raise ValueError(f"{len(pts)} point(s), fewer than the {need} grid nodes (use a smaller grid size or min_points)")
+            raise ValueError(
+                f"{len(pts)} point(s), fewer than the {need} grid nodes (use a smaller grid size or min_points)"
+            )
         _in_plane(pts, axis)  # a line or a point is named as such, before outlier removal
         pts = _remove_outliers(pts, nb_neighbors, std_ratio)
         if len(pts) < 3:
@@ -285,8 +320,10 @@ def grid_cloud(points, n: int = 20, roi=None, box=None, nb_neighbors: int = 20, 
     valid = support >= max(int(min_support), 1)
     n_holes = int((~valid).sum())
     if n_holes > max_hole_fraction * n * n:
-        raise ValueError(f"{n_holes} of {n * n} grid nodes have fewer than {min_support} points within "
-                         f"{radius * 1000:.1f} mm: the cloud does not cover the ROI")
+        raise ValueError(
+            f"{n_holes} of {n * n} grid nodes have fewer than {min_support} points within "
+            f"{radius * 1000:.1f} mm: the cloud does not cover the ROI"
+        )
     if n_holes:
         heights = _laplace_fill(heights.reshape(n, n), valid.reshape(n, n)).ravel()
     grid = origin + nodes @ B.T + heights[:, None] * normal
@@ -322,7 +359,7 @@ def _local_fit(d: np.ndarray, w: np.ndarray, h: np.ndarray) -> float:
 def _distance_to_polygon(q: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Distance of 2D points (P, 2) to the boundary of a polygon (k, 2)."""
     out = np.full(len(q), np.inf)
-    for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=False):
         ab = b - a
         t = np.clip(((q - a) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0)
         out = np.minimum(out, np.linalg.norm(q - (a + t[:, None] * ab), axis=1))
@@ -350,18 +387,43 @@ def extract_grid(episode, config: GridConfig | None = None) -> Keypoints:
         from ptcore.keypoints._geometry import depth_to_points
 
         topic = "/camera/depth"
-        (idx, cam), = camera_frames(episode, 0, need=("depth", "K", "T_base_camera"))
+        ((idx, cam),) = camera_frames(episode, 0, need=("depth", "K", "T_base_camera"))
         with context(episode, topic, idx):
             pts, stamp = depth_to_points(cam.depth, cam.K, cam.distortion, cam.T_base_camera, stride=2), cam.stamp
     with context(episode, topic):
-        res = grid_cloud(pts, n=config.n, roi=config.roi, box=config.box, nb_neighbors=config.nb_neighbors,
-                         std_ratio=config.std_ratio, smoothing=config.smoothing, min_support=config.min_support,
-                         max_hole_fraction=config.max_hole_fraction, min_points=config.min_points, axis=config.axis)
+        res = grid_cloud(
+            pts,
+            n=config.n,
+            roi=config.roi,
+            box=config.box,
+            nb_neighbors=config.nb_neighbors,
+            std_ratio=config.std_ratio,
+            smoothing=config.smoothing,
+            min_support=config.min_support,
+            max_hole_fraction=config.max_hole_fraction,
+            min_points=config.min_points,
+            axis=config.axis,
+        )
     if res.filled.any():
         from ptcore.keypoints._episode import episode_name
 
-        warnings.warn(f"{episode_name(episode)}: {topic}: {int(res.filled.sum())} of {len(res.filled)} grid nodes "
-                      f"had no points nearby and were interpolated from their neighbours", stacklevel=2)
-    return Keypoints(ids=list(range(len(res.points))), points=res.points, frame_id="base", source="grid", stamp=stamp,
-                     extra={"n": config.n, "roi": res.corners.tolist(), "normal": res.normal.tolist(),
-                            "filled": np.flatnonzero(res.filled).tolist(), "topic": topic, "n_points": res.n_points})
+        warnings.warn(
+            f"{episode_name(episode)}: {topic}: {int(res.filled.sum())} of {len(res.filled)} grid nodes "
+            f"had no points nearby and were interpolated from their neighbours",
+            stacklevel=2,
+        )
+    return Keypoints(
+        ids=list(range(len(res.points))),
+        points=res.points,
+        frame_id="base",
+        source="grid",
+        stamp=stamp,
+        extra={
+            "n": config.n,
+            "roi": res.corners.tolist(),
+            "normal": res.normal.tolist(),
+            "filled": np.flatnonzero(res.filled).tolist(),
+            "topic": topic,
+            "n_points": res.n_points,
+        },
+    )

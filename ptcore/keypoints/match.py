@@ -66,8 +66,10 @@ def _check(name: str, pts) -> np.ndarray:
         raise ValueError(f"match: {name} are all identical: there is no shape to register")
     if rank < a.shape[1]:
         shape = "collinear" if rank == 1 else "coplanar"
-        raise ValueError(f"match: {name} are {shape} in {a.shape[1]}-D: affine CPD needs points that span every "
-                         f"axis; give them in {rank}-D coordinates of their {'line' if rank == 1 else 'plane'}")
+        raise ValueError(
+            f"match: {name} are {shape} in {a.shape[1]}-D: affine CPD needs points that span every "
+            f"axis; give them in {rank}-D coordinates of their {'line' if rank == 1 else 'plane'}"
+        )
     return a
 
 
@@ -136,15 +138,27 @@ def cpd_nonrigid(X, Y, beta: float = 2.0, lam: float = 2.0, w: float = 0.0, max_
         PX = P @ X
         W = np.linalg.solve(P1[:, None] * G + lam * sigma2 * np.eye(M), PX - P1[:, None] * Y)
         TY = Y + G @ W
-        sigma2 = max(float((np.sum(Pt1 * (X * X).sum(1)) - 2.0 * np.sum(PX * TY) + np.sum(P1 * (TY * TY).sum(1))) / (Np * D)), 1e-12)
+        sigma2 = max(
+            float((np.sum(Pt1 * (X * X).sum(1)) - 2.0 * np.sum(PX * TY) + np.sum(P1 * (TY * TY).sum(1))) / (Np * D)),
+            1e-12,
+        )
         if abs(prev - sigma2) < tol * max(sigma2, 1e-12) or sigma2 <= 1e-10:
             break
         prev = sigma2
     return TY, sigma2
 
 
-def match(source_points, target_points, method: str = "cpd", *, beta: float = 2.0, lam: float = 2.0,
-          w: float | None = None, reject: bool = True, outlier_factor: float = 3.0) -> MatchResult:
+def match(
+    source_points,
+    target_points,
+    method: str = "cpd",
+    *,
+    beta: float = 2.0,
+    lam: float = 2.0,
+    w: float | None = None,
+    reject: bool = True,
+    outlier_factor: float = 3.0,
+) -> MatchResult:
     """Pair unordered sets: ``source, target = match(S (M, d), T (N, d))`` (see :class:`MatchResult`).
 
     method: ``"cpd"`` (affine CPD, then non-rigid CPD, then assignment) or ``"assignment"`` (affine
@@ -202,5 +216,14 @@ def match(source_points, target_points, method: str = "cpd", *, beta: float = 2.
     si, ti = rows[keep][order], cols[keep][order]
     residual = float(np.sqrt(np.mean(d[keep] ** 2))) if keep.any() else float("inf")
     rejected = np.setdiff1d(np.arange(len(S)), si)
-    return MatchResult(source=S[si], target=T[ti], source_index=si, target_index=ti, residual=residual,
-                       registered=registered, rejected=rejected, method=method, info=info)
+    return MatchResult(
+        source=S[si],
+        target=T[ti],
+        source_index=si,
+        target_index=ti,
+        residual=residual,
+        registered=registered,
+        rejected=rejected,
+        method=method,
+        info=info,
+    )

@@ -33,13 +33,21 @@ def extract_points(episode, config: PointsConfig | None = None) -> Keypoints:
             raise ValueError(f"{int(bad.sum())} of {len(pts)} point(s) have NaN or inf coordinates")
         if len(pts) == 0:
             raise ValueError("point cloud is empty")
-    return Keypoints(ids=list(range(len(pts))), points=pts, frame_id="base", source="points", stamp=stamp,
-                     extra={"topic": "/scene/points"})
+    return Keypoints(
+        ids=list(range(len(pts))),
+        points=pts,
+        frame_id="base",
+        source="points",
+        stamp=stamp,
+        extra={"topic": "/scene/points"},
+    )
 
 
 def check_paired(source: Keypoints, target: Keypoints) -> None:
     """Recorded clouds pair row by row: a count mismatch is an error that names the ways out."""
     if len(source) != len(target):
-        raise ValueError(f"recorded points: source has {len(source)} points and target {len(target)}: they cannot be "
-                         "paired row by row; use --method grid (resample both on the same n x n grid) or pair them "
-                         "with ptcore.keypoints.match (Coherent Point Drift / assignment)")
+        raise ValueError(
+            f"recorded points: source has {len(source)} points and target {len(target)}: they cannot be "
+            "paired row by row; use --method grid (resample both on the same n x n grid) or pair them "
+            "with ptcore.keypoints.match (Coherent Point Drift / assignment)"
+        )

@@ -31,7 +31,7 @@ class ResidualModel:
 
     method: str = ""
 
-    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "ResidualModel":
+    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> ResidualModel:
         """inputs (N, d), targets (N, d) -> self."""
         raise NotImplementedError
 
@@ -43,7 +43,7 @@ class ResidualModel:
         """x (M, d) -> J (M, d, d) with J[m, i, j] = d psi_i / d x_j at x[m] [, var (M, d, d)]."""
         raise NotImplementedError
 
-    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> "ResidualModel":
+    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> ResidualModel:
         """New training data of the same shape, every hyperparameter kept (a warm refit) -> self.
 
         ``motion`` = (M, a, b): the similarity x -> M (x - a) + b that carried the previous training
@@ -71,7 +71,7 @@ class ResidualModel:
         raise NotImplementedError
 
     @classmethod
-    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> "ResidualModel":
+    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> ResidualModel:
         """Inverse of :meth:`get_state`; predictions must be bit-identical."""
         raise NotImplementedError
 

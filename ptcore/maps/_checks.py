@@ -8,8 +8,15 @@ import numpy as np
 
 from ptcore._validation import NotFittedError, as_count, check_finite
 
-__all__ = ["NotFittedError", "check_training", "check_query", "check_fitted", "check_sample_args", "no_spread",
-           "state_loader"]
+__all__ = [
+    "NotFittedError",
+    "check_training",
+    "check_query",
+    "check_fitted",
+    "check_sample_args",
+    "no_spread",
+    "state_loader",
+]
 
 
 def _as_float(name: str, a) -> np.ndarray:
@@ -81,7 +88,9 @@ def state_loader(what: str):
             except KeyError as exc:
                 raise ValueError(f"{what} state: missing entry {exc.args[0]!r}") from None
             except (TypeError, AttributeError, IndexError) as exc:
-                raise ValueError(f"{what} state: invalid entry ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+                raise ValueError(
+                    f"{what} state: invalid entry ({type(exc).__name__}: {' '.join(str(exc).split())})"
+                ) from None
 
         return wrapper
 

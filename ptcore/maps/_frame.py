@@ -50,7 +50,7 @@ class PrincipalFrame:
         self.principal_axes = principal_axes
         self.extent_tol = extent_tol
 
-    def fit(self, x: np.ndarray) -> "PrincipalFrame":
+    def fit(self, x: np.ndarray) -> PrincipalFrame:
         n, d = x.shape
         self.center_ = x.mean(axis=0)
         centred = x - self.center_
@@ -70,14 +70,14 @@ class PrincipalFrame:
         return self
 
     @classmethod
-    def identity(cls, d: int) -> "PrincipalFrame":
+    def identity(cls, d: int) -> PrincipalFrame:
         """The inputs as given: no centring, scaling, turning or flattening."""
         frame = cls(principal_axes=False)
         frame.center_, frame.scale_, frame.axes_ = np.zeros(d), 1.0, np.eye(d)
         frame.flat_ = np.zeros(d, dtype=bool)
         return frame
 
-    def moved(self, motion) -> "PrincipalFrame":
+    def moved(self, motion) -> PrincipalFrame:
         """This frame carried along by a similarity ``motion = (M, a, b)``, x -> M (x - a) + b with
         M = c Q (c > 0, Q orthogonal): points moved by it have the same normalised coordinates in the
         moved frame as the original points in this one (so a kernel on them is unchanged)."""
@@ -119,7 +119,7 @@ class PrincipalFrame:
         return {"center": self.center_, "scale": np.array(self.scale_), "axes": self.axes_, "flat": self.flat_}
 
     @classmethod
-    def from_state(cls, arrays: dict[str, np.ndarray], flat_tol: float = 0.25) -> "PrincipalFrame":
+    def from_state(cls, arrays: dict[str, np.ndarray], flat_tol: float = 0.25) -> PrincipalFrame:
         frame = cls(flat_tol)  # principal_axes only matters to fit
         frame.center_ = arrays["center"]
         frame.scale_ = float(arrays["scale"])

@@ -51,8 +51,10 @@ class AutoResidual(ResidualModel):
         known = set().union(*(_names(c) for c in _CLASSES.values()))
         for key in options:
             if key not in known:
-                raise ValueError(f"{key}: unknown option of transport method 'auto' (known: "
-                                 f"{', '.join(sorted(known | {'crossover', 'max_memory_gb'}))})")
+                raise ValueError(
+                    f"{key}: unknown option of transport method 'auto' (known: "
+                    f"{', '.join(sorted(known | {'crossover', 'max_memory_gb'}))})"
+                )
         self.crossover = crossover
         self.max_memory_gb = max_memory_gb
         self.seed = seed
@@ -67,7 +69,7 @@ class AutoResidual(ResidualModel):
             return "svgp", f"exact GP would need {need:.1f} GiB > max_memory_gb={self.max_memory_gb}: SVGP"
         return "gp", f"{n} keypoints <= crossover {int(self.crossover)}: exact GP ({need * 1024:.0f} MiB)"
 
-    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> "AutoResidual":
+    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> AutoResidual:
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self; check_points (P, d)
         optional points where the chosen model's invertibility constraint must hold too."""
         x, _ = check_training(inputs, targets)
@@ -103,7 +105,7 @@ class AutoResidual(ResidualModel):
         check_fitted(self, "model_")
         return self.model_.mean_and_jacobian(x)
 
-    def refit(self, inputs, targets, motion=None) -> "AutoResidual":
+    def refit(self, inputs, targets, motion=None) -> AutoResidual:
         """The chosen model's warm refit (the choice is kept) -> self."""
         check_fitted(self, "model_")
         self.model_.refit(inputs, targets, motion)
@@ -116,15 +118,25 @@ class AutoResidual(ResidualModel):
     def get_state(self):
         check_fitted(self, "model_")
         arrays, params = self.model_.get_state()
-        return arrays, {"method_used": self.method_used_, "reason": self.reason_, "model": params,
-                        "crossover": int(self.crossover), "max_memory_gb": float(self.max_memory_gb),
-                        "seed": int(self.seed), "options": dict(self.options)}
+        return arrays, {
+            "method_used": self.method_used_,
+            "reason": self.reason_,
+            "model": params,
+            "crossover": int(self.crossover),
+            "max_memory_gb": float(self.max_memory_gb),
+            "seed": int(self.seed),
+            "options": dict(self.options),
+        }
 
     @classmethod
     def from_state(cls, arrays, params):
         try:
-            model = cls(crossover=params["crossover"], max_memory_gb=params["max_memory_gb"], seed=params["seed"],
-                        **params.get("options", {}))
+            model = cls(
+                crossover=params["crossover"],
+                max_memory_gb=params["max_memory_gb"],
+                seed=params["seed"],
+                **params.get("options", {}),
+            )
             model.method_used_, model.reason_ = params["method_used"], params["reason"]
             model.model_ = _CLASSES[model.method_used_].from_state(arrays, params["model"])
         except KeyError as exc:

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ptcore._threads import torch_single_threaded
 from ptcore._validation import as_count
 from ptcore.maps import ResidualModel
-from ptcore._threads import torch_single_threaded
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training, no_spread
 
 _ACTIVATIONS = ("tanh", "softplus")
@@ -68,7 +68,7 @@ class EnsembleResidual(ResidualModel):
         self.seed = seed
 
     # ------------------------------------------------------------------ fit
-    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "EnsembleResidual":
+    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> EnsembleResidual:
         """inputs (N, d), targets (N, d) -> self."""
         import torch
 
@@ -101,7 +101,9 @@ class EnsembleResidual(ResidualModel):
         with torch_single_threaded(), torch.random.fork_rng(devices=[]):
             for k in range(int(self.n_models)):
                 torch.manual_seed(int(self.seed) + k)
-                layers = [torch.nn.Linear(a, b, dtype=torch.float64) for a, b in zip(widths[:-1], widths[1:])]
+                layers = [
+                    torch.nn.Linear(a, b, dtype=torch.float64) for a, b in zip(widths[:-1], widths[1:], strict=False)
+                ]
                 params = [p for layer in layers for p in layer.parameters()]
                 opt = torch.optim.Adam(params, lr=self.lr, weight_decay=self.weight_decay)
                 for _ in range(int(self.n_epochs)):
@@ -112,7 +114,9 @@ class EnsembleResidual(ResidualModel):
                     loss = torch.mean((layers[-1](h) - ys) ** 2)
                     loss.backward()
                     opt.step()
-                members.append([(layer.weight.detach().numpy().copy(), layer.bias.detach().numpy().copy()) for layer in layers])
+                members.append(
+                    [(layer.weight.detach().numpy().copy(), layer.bias.detach().numpy().copy()) for layer in layers]
+                )
         # stacked per layer: weights (K, out, in), biases (K, out)
         self.weights_ = [np.stack([m[i][0] for m in members]) for i in range(len(widths) - 1)]
         self.biases_ = [np.stack([m[i][1] for m in members]) for i in range(len(widths) - 1)]
@@ -127,7 +131,7 @@ class EnsembleResidual(ResidualModel):
         if with_jacobian:
             jac = np.broadcast_to(np.eye(self.dim_), (h.shape[0], h.shape[1], self.dim_, self.dim_))
         n_layers = len(self.weights_)
-        for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
+        for i, (w, b) in enumerate(zip(self.weights_, self.biases_, strict=False)):
             pre = np.einsum("koi,kmi->kmo", w, h) + b[:, None, :]
             if with_jacobian:
                 jac = np.einsum("koi,kmij->kmoj", w, jac)
@@ -180,7 +184,7 @@ class EnsembleResidual(ResidualModel):
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
         check_fitted(self, "weights_")
         arrays = {"x_mean": self.x_mean_}
-        for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
+        for i, (w, b) in enumerate(zip(self.weights_, self.biases_, strict=False)):
             arrays[f"weight_{i}"] = w
             arrays[f"bias_{i}"] = b
         params = {
@@ -200,7 +204,7 @@ class EnsembleResidual(ResidualModel):
         return arrays, params
 
     @classmethod
-    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> "EnsembleResidual":
+    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> EnsembleResidual:
         try:
             model = cls(
                 n_models=params["n_models"],

@@ -192,7 +192,7 @@ class ExactGPResidual(ResidualModel):
         self.min_det = min_det
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> "ExactGPResidual":
+    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> ExactGPResidual:
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self.
 
         check_points: optional (P, d) points (in the inputs' space, e.g. gamma of the labels) where
@@ -257,9 +257,15 @@ class ExactGPResidual(ResidualModel):
         points = grid_check_points(self.frame_, self.train_u_, np.exp(self.theta_[:d]))
         if extra is not None:
             extra = check_query(extra, d, "check_points")
-        self.steps_ = InvertibleSteps(self.frame_, self.theta_[:d], self.theta_[d], self.theta_[d + 1], self.y_scale_,
-                                      as_number("min_det", self.min_det), seed=self.seed).fit(
-            self._plain_mean_and_jacobian, inputs, targets, points, extra)
+        self.steps_ = InvertibleSteps(
+            self.frame_,
+            self.theta_[:d],
+            self.theta_[d],
+            self.theta_[d + 1],
+            self.y_scale_,
+            as_number("min_det", self.min_det),
+            seed=self.seed,
+        ).fit(self._plain_mean_and_jacobian, inputs, targets, points, extra)
         self.constrained_ = self.refit_constrained_ = self.steps_.constrained
         self.constraint_ = self.steps_.describe()
 
@@ -270,7 +276,7 @@ class ExactGPResidual(ResidualModel):
         k = as_count("hyper_subsample", self.hyper_subsample, minimum=2)
         return k if n > k else None
 
-    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> "ExactGPResidual":
+    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> ExactGPResidual:
         """Warm refit: new inputs (N, d) and targets (N, d), N as fitted; lengthscales, signal and
         noise variance and the output scale kept, only ``alpha_`` (and, where the kernel matrix
         changed, the Cholesky factor) recomputed -> self.
@@ -292,8 +298,10 @@ class ExactGPResidual(ResidualModel):
         check_fitted(self, "alpha_")
         inputs, targets = check_training(inputs, targets)
         if inputs.shape != self.train_u_.shape:
-            raise ValueError(f"inputs: {inputs.shape[0]} points of dimension {inputs.shape[1]}, the model was "
-                             f"fitted on {self.train_u_.shape[0]} of dimension {self.train_u_.shape[1]}")
+            raise ValueError(
+                f"inputs: {inputs.shape[0]} points of dimension {inputs.shape[1]}, the model was "
+                f"fitted on {self.train_u_.shape[0]} of dimension {self.train_u_.shape[1]}"
+            )
         frame = self.frame_.moved(motion) if (motion is not None and self.normalize) else self.frame_
         u = frame.training_inputs(inputs)
         z = targets / self.y_scale_
@@ -438,8 +446,10 @@ class ExactGPResidual(ResidualModel):
         tied = self.isotropic or not self.optimize_noise or not self.normalize
         if self.backend == "gpytorch":
             if tied:
-                raise ValueError("backend: 'gpytorch' fits the ARD kernel with free noise in the normalised frame only; "
-                                 "use backend='numpy' with isotropic, optimize_noise=False or normalize=False")
+                raise ValueError(
+                    "backend: 'gpytorch' fits the ARD kernel with free noise in the normalised frame only; "
+                    "use backend='numpy' with isotropic, optimize_noise=False or normalize=False"
+                )
             theta, nit = _optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
         else:
             diffs = (u[:, None, :] - u[None, :, :]) ** 2  # (N, N, d), reused by every gradient
@@ -469,7 +479,11 @@ class ExactGPResidual(ResidualModel):
                 p0.append(theta0[d + 1])
                 pb.append(bounds[d + 1])
             res = minimize(
-                objective, np.array(p0), jac=True, method="L-BFGS-B", bounds=pb,
+                objective,
+                np.array(p0),
+                jac=True,
+                method="L-BFGS-B",
+                bounds=pb,
                 options={"maxiter": self.max_iter, "ftol": 1e-12 if tied else 1e-9, "gtol": 1e-8 if tied else 1e-6},
             )
             theta, nit = full(res.x), int(res.nit)
@@ -584,7 +598,9 @@ class ExactGPResidual(ResidualModel):
                 std = np.sqrt(np.maximum(sf2 - np.sum(v * v, axis=0), 0.0)) * self.y_scale_
                 std = np.repeat(std[:, None], d, axis=1)
             if need_jac_var:
-                w = solve_triangular(self.chol_, dk.transpose(1, 0, 2).reshape(n, m * d), lower=True, check_finite=False)
+                w = solve_triangular(
+                    self.chol_, dk.transpose(1, 0, 2).reshape(n, m * d), lower=True, check_finite=False
+                )
                 w = w.reshape(n, m, d)
                 # posterior covariance of the derivative directions (K^11 - K^10 K^-1 K^01), (M, d, d)
                 cov_u = np.diag(sf2 / ls**2)[None] - np.einsum("nmk,nml->mkl", w, w)
@@ -616,24 +632,45 @@ class ExactGPResidual(ResidualModel):
     def get_state(self):
         check_fitted(self, "alpha_")
         arrays = {
-            "train_u": self.train_u_, "chol": self.chol_, "alpha": self.alpha_, "theta": self.theta_,
+            "train_u": self.train_u_,
+            "chol": self.chol_,
+            "alpha": self.alpha_,
+            "theta": self.theta_,
             **{f"frame/{k}": v for k, v in self.frame_.get_state().items()},
         }
         params = {
             "y_scale": self.y_scale_,
-            "lengthscale": self.lengthscale_.tolist(), "signal_var": self.signal_var_,
-            "noise_var": self.noise_var_, "log_marginal_likelihood": self.log_marginal_likelihood_,
-            "n_iter": self.n_iter_, "hyper_points": int(self.hyper_points_),
+            "lengthscale": self.lengthscale_.tolist(),
+            "signal_var": self.signal_var_,
+            "noise_var": self.noise_var_,
+            "log_marginal_likelihood": self.log_marginal_likelihood_,
+            "n_iter": self.n_iter_,
+            "hyper_points": int(self.hyper_points_),
             "options": {
                 "lengthscale": None if self.lengthscale is None else np.asarray(self.lengthscale).tolist(),
-                "signal_std": self.signal_std, "noise_std": self.noise_std, "noise_min": self.noise_min,
-                "optimize": self.optimize, "max_iter": self.max_iter, "backend": self.backend,
-                "min_lengthscale": self.min_lengthscale, "flat_tol": self.flat_tol,
-                "principal_axes": self.principal_axes, "seed": self.seed,
-                "lengthscale_bounds": None if self.lengthscale_bounds is None else [float(b) for b in self.lengthscale_bounds],
-                "signal_var_bounds": None if self.signal_var_bounds is None else [float(b) for b in self.signal_var_bounds],
-                "isotropic": self.isotropic, "optimize_noise": self.optimize_noise, "normalize": self.normalize,
-                "max_memory_gb": self.max_memory_gb, "hyper_subsample": self.hyper_subsample, "invertible": self.invertible, "min_det": self.min_det,
+                "signal_std": self.signal_std,
+                "noise_std": self.noise_std,
+                "noise_min": self.noise_min,
+                "optimize": self.optimize,
+                "max_iter": self.max_iter,
+                "backend": self.backend,
+                "min_lengthscale": self.min_lengthscale,
+                "flat_tol": self.flat_tol,
+                "principal_axes": self.principal_axes,
+                "seed": self.seed,
+                "lengthscale_bounds": None
+                if self.lengthscale_bounds is None
+                else [float(b) for b in self.lengthscale_bounds],
+                "signal_var_bounds": None
+                if self.signal_var_bounds is None
+                else [float(b) for b in self.signal_var_bounds],
+                "isotropic": self.isotropic,
+                "optimize_noise": self.optimize_noise,
+                "normalize": self.normalize,
+                "max_memory_gb": self.max_memory_gb,
+                "hyper_subsample": self.hyper_subsample,
+                "invertible": self.invertible,
+                "min_det": self.min_det,
             },
         }
         add_steps_state(self, arrays, params)
@@ -644,7 +681,9 @@ class ExactGPResidual(ResidualModel):
     def from_state(cls, arrays, params):
         model = cls(**params["options"])
         model.train_u_, model.chol_, model.alpha_ = arrays["train_u"], arrays["chol"], arrays["alpha"]
-        model.frame_ = PrincipalFrame.from_state({k[6:]: v for k, v in arrays.items() if k.startswith("frame/")}, model.flat_tol)
+        model.frame_ = PrincipalFrame.from_state(
+            {k[6:]: v for k, v in arrays.items() if k.startswith("frame/")}, model.flat_tol
+        )
         model.x_scale_, model.y_scale_ = model.frame_.scale_, float(params["y_scale"])
         model._set_hyperparameters(arrays["theta"])
         model.log_marginal_likelihood_ = params["log_marginal_likelihood"]
@@ -736,10 +775,12 @@ def _optimize_gpytorch(theta0, u, z, bounds, max_iter):
         except RuntimeError as exc:  # Cholesky failure in a line search
             warnings.warn(f"gpytorch hyperparameter optimisation stopped early: {exc}", RuntimeWarning, stacklevel=2)
         with torch.no_grad():
-            theta = np.concatenate([
-                np.log(kernel.base_kernel.lengthscale.numpy().ravel()),
-                [np.log(kernel.outputscale.item()), np.log(likelihood.noise.item())],
-            ])
+            theta = np.concatenate(
+                [
+                    np.log(kernel.base_kernel.lengthscale.numpy().ravel()),
+                    [np.log(kernel.outputscale.item()), np.log(likelihood.noise.item())],
+                ]
+            )
     lo = np.array([b[0] for b in bounds])
     hi = np.array([b[1] for b in bounds])
     return np.clip(theta, lo, hi), evals[0]

@@ -44,8 +44,9 @@ _LAMBDAS = np.linspace(0.0, 1.0, 129)
 _JITTER = 1e-10
 
 
-def check_points(frame: PrincipalFrame, train_u: np.ndarray, lengthscale_u: np.ndarray,
-                 max_points: int = MAX_CHECK_POINTS) -> np.ndarray:
+def check_points(
+    frame: PrincipalFrame, train_u: np.ndarray, lengthscale_u: np.ndarray, max_points: int = MAX_CHECK_POINTS
+) -> np.ndarray:
     """The keypoints and a grid over their principal box widened by :data:`CHECK_MARGIN` x the
     lengthscale on each side (normalised units ``train_u`` (N, d), ``lengthscale_u`` (d,)), about
     ``max_points`` grid points spaced evenly relative to the lengthscales -> base coordinates (P, d)."""
@@ -104,9 +105,17 @@ class InvertibleSteps:
     ``keypoint_rmse_before_`` / ``keypoint_rmse_after_``, ``stopped_`` (why the steps ended).
     """
 
-    def __init__(self, frame: PrincipalFrame, log_lengthscale: np.ndarray, log_signal_var: float,
-                 log_noise_var: float, y_scale: float, min_det: float = MIN_DET, max_steps: int = MAX_STEPS,
-                 seed: int = 0):
+    def __init__(
+        self,
+        frame: PrincipalFrame,
+        log_lengthscale: np.ndarray,
+        log_signal_var: float,
+        log_noise_var: float,
+        y_scale: float,
+        min_det: float = MIN_DET,
+        max_steps: int = MAX_STEPS,
+        seed: int = 0,
+    ):
         self.frame = frame
         self.log_lengthscale = np.asarray(log_lengthscale, dtype=np.float64)
         self.log_signal_var = float(log_signal_var)
@@ -120,8 +129,9 @@ class InvertibleSteps:
     def constrained(self) -> bool:
         return bool(self.lam_[0] < 1.0)
 
-    def fit(self, first, inputs: np.ndarray, targets: np.ndarray, points: np.ndarray,
-            extra_points: np.ndarray | None = None) -> "InvertibleSteps":
+    def fit(
+        self, first, inputs: np.ndarray, targets: np.ndarray, points: np.ndarray, extra_points: np.ndarray | None = None
+    ) -> InvertibleSteps:
         """first(x) -> (mean (M, d), jac (M, d, d)) of the fitted model in base units; inputs, targets
         (N, d) its training data (targets the residual); points (P, d) the check points of the
         keypoints' grid, extra_points (Q, d) those given with the fit (the labels), kept for a refit."""
@@ -147,7 +157,11 @@ class InvertibleSteps:
         rng = np.random.default_rng(self.seed)
         self.stopped_ = f"{self.max_steps} steps"
         for _ in range(self.max_steps - 1):
-            idx = np.arange(len(x)) if len(x) <= MAX_STEP_POINTS else np.sort(rng.choice(len(x), MAX_STEP_POINTS, replace=False))
+            idx = (
+                np.arange(len(x))
+                if len(x) <= MAX_STEP_POINTS
+                else np.sort(rng.choice(len(x), MAX_STEP_POINTS, replace=False))
+            )
             u, alpha = self._fit_step(x[idx], goal[idx] - x[idx])
             mean_s, jac_s = self._step(u, alpha, p)
             lam, det = largest_step(jac_s, self.min_det)
@@ -168,8 +182,9 @@ class InvertibleSteps:
         self.keypoint_rmse_after_ = _rmse(x, goal)
         return self
 
-    def refit(self, frame: PrincipalFrame, first, inputs: np.ndarray, targets: np.ndarray, points: np.ndarray,
-              motion=None) -> "InvertibleSteps":
+    def refit(
+        self, frame: PrincipalFrame, first, inputs: np.ndarray, targets: np.ndarray, points: np.ndarray, motion=None
+    ) -> InvertibleSteps:
         """The same constraint (kernel, min_det, max_steps, seed) fitted again for a warm refit of the
         model -> a new InvertibleSteps (self unchanged). frame: the model's input frame after the
         refit; first, inputs, targets, points as in :meth:`fit` (points: the grid of the moved
@@ -179,8 +194,16 @@ class InvertibleSteps:
         if extra is not None and motion is not None:
             M, a, b = (np.asarray(v, dtype=np.float64) for v in motion)
             extra = (extra - a) @ M.T + b
-        steps = InvertibleSteps(frame, self.log_lengthscale, self.log_signal_var, self.log_noise_var, self.y_scale,
-                                self.min_det, self.max_steps, self.seed)
+        steps = InvertibleSteps(
+            frame,
+            self.log_lengthscale,
+            self.log_signal_var,
+            self.log_noise_var,
+            self.y_scale,
+            self.min_det,
+            self.max_steps,
+            self.seed,
+        )
         return steps.fit(first, inputs, targets, points, extra)
 
     def _fit_step(self, x, r):
@@ -218,7 +241,7 @@ class InvertibleSteps:
         mean, jac = first(x)
         y = x + self.lam_[0] * mean
         J = np.eye(d) + self.lam_[0] * jac if with_jacobian else None
-        for lam, u, alpha in zip(self.lam_[1:], self.step_u_, self.step_alpha_):
+        for lam, u, alpha in zip(self.lam_[1:], self.step_u_, self.step_alpha_, strict=False):
             m, j = self._step(u, alpha, y, jac=with_jacobian)
             if with_jacobian:
                 J = (np.eye(d) + lam * j) @ J
@@ -229,33 +252,58 @@ class InvertibleSteps:
         """One line for a summary: whether and how the map was constrained."""
         if not self.constrained:
             return f"no fold (min det {self.min_det_:.3g} on {self.n_check_} check points)"
-        return (f"constrained: {len(self.lam_)} steps (first {self.lam_[0]:.2f}), min det {self.min_det_:.3g} on "
-                f"{self.n_check_} check points, keypoint RMSE {self.keypoint_rmse_before_:.3g} -> "
-                f"{self.keypoint_rmse_after_:.3g} ({self.stopped_})")
+        return (
+            f"constrained: {len(self.lam_)} steps (first {self.lam_[0]:.2f}), min det {self.min_det_:.3g} on "
+            f"{self.n_check_} check points, keypoint RMSE {self.keypoint_rmse_before_:.3g} -> "
+            f"{self.keypoint_rmse_after_:.3g} ({self.stopped_})"
+        )
 
     # ------------------------------------------------------------- persistence
     def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
-        arrays = {"lam": np.asarray(self.lam_), "kernel": np.r_[self.log_lengthscale, self.log_signal_var, self.log_noise_var]}
-        for k, (u, a) in enumerate(zip(self.step_u_, self.step_alpha_)):
+        arrays = {
+            "lam": np.asarray(self.lam_),
+            "kernel": np.r_[self.log_lengthscale, self.log_signal_var, self.log_noise_var],
+        }
+        for k, (u, a) in enumerate(zip(self.step_u_, self.step_alpha_, strict=False)):
             arrays[f"u{k}"], arrays[f"alpha{k}"] = u, a
         if getattr(self, "extra_points_", None) is not None:
             arrays["extra_points"] = self.extra_points_
-        params = {"y_scale": self.y_scale, "min_det": self.min_det, "max_steps": self.max_steps, "seed": self.seed,
-                  "min_det_fitted": self.min_det_, "n_check": self.n_check_, "stopped": self.stopped_,
-                  "keypoint_rmse_before": self.keypoint_rmse_before_, "keypoint_rmse_after": self.keypoint_rmse_after_}
+        params = {
+            "y_scale": self.y_scale,
+            "min_det": self.min_det,
+            "max_steps": self.max_steps,
+            "seed": self.seed,
+            "min_det_fitted": self.min_det_,
+            "n_check": self.n_check_,
+            "stopped": self.stopped_,
+            "keypoint_rmse_before": self.keypoint_rmse_before_,
+            "keypoint_rmse_after": self.keypoint_rmse_after_,
+        }
         return arrays, params
 
     @classmethod
-    def from_state(cls, frame: PrincipalFrame, arrays: dict, params: dict) -> "InvertibleSteps":
+    def from_state(cls, frame: PrincipalFrame, arrays: dict, params: dict) -> InvertibleSteps:
         kernel = np.asarray(arrays["kernel"], dtype=np.float64)
         d = len(kernel) - 2
-        steps = cls(frame, kernel[:d], kernel[d], kernel[d + 1], params["y_scale"], params["min_det"],
-                    params["max_steps"], params["seed"])
+        steps = cls(
+            frame,
+            kernel[:d],
+            kernel[d],
+            kernel[d + 1],
+            params["y_scale"],
+            params["min_det"],
+            params["max_steps"],
+            params["seed"],
+        )
         steps.lam_ = np.asarray(arrays["lam"], dtype=np.float64)
         n = len(steps.lam_) - 1
         steps.step_u_ = [np.asarray(arrays[f"u{k}"], dtype=np.float64) for k in range(n)]
         steps.step_alpha_ = [np.asarray(arrays[f"alpha{k}"], dtype=np.float64) for k in range(n)]
-        steps.min_det_, steps.n_check_, steps.stopped_ = float(params["min_det_fitted"]), int(params["n_check"]), params["stopped"]
+        steps.min_det_, steps.n_check_, steps.stopped_ = (
+            float(params["min_det_fitted"]),
+            int(params["n_check"]),
+            params["stopped"],
+        )
         steps.keypoint_rmse_before_ = float(params["keypoint_rmse_before"])
         steps.keypoint_rmse_after_ = float(params["keypoint_rmse_after"])
         extra = arrays.get("extra_points")  # absent in a state saved before refits redid the steps
@@ -287,9 +335,13 @@ def read_steps_state(model, arrays: dict, params: dict) -> None:
                 sub = {k[6:]: v for k, v in arrays.items() if k.startswith("steps/")}
                 model.steps_ = InvertibleSteps.from_state(model.frame_, sub, saved)
         except KeyError as exc:
-            raise ValueError(f"{model.method} state: missing entry {exc.args[0]!r} of the invertibility steps") from None
+            raise ValueError(
+                f"{model.method} state: missing entry {exc.args[0]!r} of the invertibility steps"
+            ) from None
         except (TypeError, ValueError, IndexError) as exc:
-            raise ValueError(f"{model.method} state: invalid invertibility steps ({' '.join(str(exc).split())})") from None
+            raise ValueError(
+                f"{model.method} state: invalid invertibility steps ({' '.join(str(exc).split())})"
+            ) from None
     model.constrained_ = bool(model.steps_ is not None and model.steps_.constrained)
 
 

@@ -49,7 +49,7 @@ class LWTResidual(ResidualModel):
         self.seed = seed
 
     # ------------------------------------------------------------------ fit
-    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> "LWTResidual":
+    def fit(self, inputs: np.ndarray, targets: np.ndarray) -> LWTResidual:
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self."""
         x, r = check_training(inputs, targets)
         if not (0.0 < self.beta <= 1.0):
@@ -85,7 +85,7 @@ class LWTResidual(ResidualModel):
             centres.append(p)
             shifts.append(v)
             rhos.append(rho)
-            xi = xi + np.exp(-rho**2 * sq)[:, None] * v
+            xi = xi + np.exp(-(rho**2) * sq)[:, None] * v
         d = x.shape[1]
         self.centres_ = np.array(centres, dtype=np.float64).reshape(-1, d)
         self.shifts_ = np.array(shifts, dtype=np.float64).reshape(-1, d)
@@ -97,9 +97,9 @@ class LWTResidual(ResidualModel):
     def _forward(self, x: np.ndarray, with_jacobian: bool):
         y = x.copy()
         jac = np.broadcast_to(np.eye(self.dim_), (len(x), self.dim_, self.dim_)).copy() if with_jacobian else None
-        for p, v, rho in zip(self.centres_, self.shifts_, self.rhos_):
+        for p, v, rho in zip(self.centres_, self.shifts_, self.rhos_, strict=False):
             diff = y - p
-            w = np.exp(-rho**2 * np.sum(diff**2, axis=1))
+            w = np.exp(-(rho**2) * np.sum(diff**2, axis=1))
             if with_jacobian:
                 grad = (-2.0 * rho**2 * w)[:, None] * diff  # d w / d y, (M, d)
                 step = np.eye(self.dim_) + v[None, :, None] * grad[:, None, :]  # I + v g^T
@@ -141,9 +141,9 @@ class LWTResidual(ResidualModel):
         q = check_query(x, self.dim_)
         y = q.copy()
         det = np.ones(len(q))
-        for p, v, rho in zip(self.centres_, self.shifts_, self.rhos_):
+        for p, v, rho in zip(self.centres_, self.shifts_, self.rhos_, strict=False):
             diff = y - p
-            w = np.exp(-rho**2 * np.sum(diff**2, axis=1))
+            w = np.exp(-(rho**2) * np.sum(diff**2, axis=1))
             det *= 1.0 - 2.0 * rho**2 * w * (diff @ v)
             y = y + w[:, None] * v
         return det
@@ -169,10 +169,14 @@ class LWTResidual(ResidualModel):
         return arrays, params
 
     @classmethod
-    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> "LWTResidual":
+    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> LWTResidual:
         try:
             model = cls(
-                n_steps=params["n_steps"], beta=params["beta"], safety=params["safety"], tol=params["tol"], seed=params["seed"]
+                n_steps=params["n_steps"],
+                beta=params["beta"],
+                safety=params["safety"],
+                tol=params["tol"],
+                seed=params["seed"],
             )
             model.dim_ = int(params["dim"])
             model.centres_ = np.asarray(arrays["centres"], dtype=np.float64)
@@ -182,6 +186,8 @@ class LWTResidual(ResidualModel):
             raise ValueError(f"lwt state: missing entry {exc.args[0]!r}") from exc
         k, d = len(model.rhos_), model.dim_
         if model.centres_.shape != (k, d) or model.shifts_.shape != (k, d) or model.rhos_.shape != (k,):
-            raise ValueError(f"lwt state: centres {model.centres_.shape}, shifts {model.shifts_.shape} and rhos "
-                             f"{model.rhos_.shape} are not (K, {d}), (K, {d}) and (K,)")
+            raise ValueError(
+                f"lwt state: centres {model.centres_.shape}, shifts {model.shifts_.shape} and rhos "
+                f"{model.rhos_.shape} are not (K, {d}), (K, {d}) and (K,)"
+            )
         return model

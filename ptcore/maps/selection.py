@@ -71,8 +71,13 @@ class KeypointSuggestion:
     cholesky: np.ndarray
 
     def to_json(self) -> dict:
-        return {"criterion": self.criterion, "order": self.order.tolist(), "points": self.points.tolist(),
-                "std": self.std.tolist(), "gain": self.gain.tolist()}
+        return {
+            "criterion": self.criterion,
+            "order": self.order.tolist(),
+            "points": self.points.tolist(),
+            "std": self.std.tolist(),
+            "gain": self.gain.tolist(),
+        }
 
 
 def exact_gp(residual):
@@ -83,8 +88,10 @@ def exact_gp(residual):
     model = getattr(residual, "model_", residual)  # "auto": the model it chose
     if not isinstance(model, ExactGPResidual):
         name = getattr(model, "method", type(model).__name__) if model is not None else "affine"
-        raise ValueError(f"method: keypoint suggestion needs the exact GP map (method 'gp', or 'auto' up to its "
-                         f"crossover), this map's residual is {name!r}")
+        raise ValueError(
+            f"method: keypoint suggestion needs the exact GP map (method 'gp', or 'auto' up to its "
+            f"crossover), this map's residual is {name!r}"
+        )
     check_fitted(model, "alpha_")
     return model
 
@@ -120,8 +127,14 @@ def _rows(model, uq: np.ndarray, criterion: str, weights: np.ndarray | None):
     return cross, np.tile(prior, len(uq))
 
 
-def suggest(model, candidates: np.ndarray, along: np.ndarray, k: int, criterion: str = "position",
-            jacobian_weights: np.ndarray | None = None) -> KeypointSuggestion:
+def suggest(
+    model,
+    candidates: np.ndarray,
+    along: np.ndarray,
+    k: int,
+    criterion: str = "position",
+    jacobian_weights: np.ndarray | None = None,
+) -> KeypointSuggestion:
     """Greedy choice of k of the candidates for a fitted ExactGPResidual (see the module docstring).
 
     candidates (C, d), along (M, d): points in the residual's input space (gamma's image);
@@ -186,8 +199,13 @@ def suggest(model, candidates: np.ndarray, along: np.ndarray, k: int, criterion:
     total0 = float(query_var[0].mean())
     gain = (np.sqrt(total0) - np.sqrt(np.maximum(total0 - gain_var / m, 0.0))) * scale
     return KeypointSuggestion(
-        order=order, points=candidates[order], std=np.sqrt(query_var.mean(axis=1)) * scale,
-        query_std=np.sqrt(query_var) * scale, gain=gain, criterion=criterion, cholesky=chol,
+        order=order,
+        points=candidates[order],
+        std=np.sqrt(query_var.mean(axis=1)) * scale,
+        query_std=np.sqrt(query_var) * scale,
+        gain=gain,
+        criterion=criterion,
+        cholesky=chol,
     )
 
 

@@ -29,8 +29,8 @@ import warnings
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from ptcore.maps import ResidualModel
 from ptcore._threads import single_threaded, torch_single_threaded
+from ptcore.maps import ResidualModel
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 from ptcore.maps._frame import PrincipalFrame
 from ptcore.maps.gp import FLAT_LENGTHSCALE_PER_RESIDUAL, tie_flat_lengthscales
@@ -120,7 +120,7 @@ class SVGPResidual(ResidualModel):
         self.min_det = min_det
 
     # ------------------------------------------------------------------ fit
-    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> "SVGPResidual":
+    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> SVGPResidual:
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self.
 
         check_points: optional (P, d) points where the invertibility constraint must hold too."""
@@ -158,7 +158,9 @@ class SVGPResidual(ResidualModel):
             # inputs and inducing points are 0 along the flat axes: q does not depend on their
             # lengthscales, which set how psi decays off the surface (see gp.tie_flat_lengthscales)
             flat = self.frame_.flat_
-            normal = np.abs(ys @ self.frame_.axes_[:, flat]).max(initial=0.0) if flat.any() else 0.0  # psi along the normal
+            normal = (
+                np.abs(ys @ self.frame_.axes_[:, flat]).max(initial=0.0) if flat.any() else 0.0
+            )  # psi along the normal
             floor = np.log(max(FLAT_LENGTHSCALE_PER_RESIDUAL * normal * self.y_scale_ / self.x_scale_, 1e-300))
             self.lengthscale_ = np.exp(tie_flat_lengthscales(np.log(self.lengthscale_), flat, floor))
         self._precompute()
@@ -169,8 +171,13 @@ class SVGPResidual(ResidualModel):
                 points = grid_check_points(self.frame_, xs, self.lengthscale_)
                 extra = None if check_points is None else check_query(check_points, d, "check_points")
                 self.steps_ = InvertibleSteps(  # mean_and_jacobian is the SVGP's own until constrained_ is set
-                    self.frame_, np.log(self.lengthscale_), np.log(self.outputscale_), np.log(self.noise_), self.y_scale_,
-                    float(self.min_det), seed=int(self.seed),
+                    self.frame_,
+                    np.log(self.lengthscale_),
+                    np.log(self.outputscale_),
+                    np.log(self.noise_),
+                    self.y_scale_,
+                    float(self.min_det),
+                    seed=int(self.seed),
                 ).fit(self.mean_and_jacobian, x, y, points, extra)
             self.constrained_ = self.refit_constrained_ = self.steps_.constrained
             self.constraint_ = self.steps_.describe()
@@ -184,9 +191,9 @@ class SVGPResidual(ResidualModel):
         rng = np.random.default_rng(int(self.seed))
         m = min(len(xs), max(int(self.n_inducing), 2))
         idx = np.sort(rng.choice(len(xs), size=m, replace=False))
-        gp = ExactGPResidual(
-            noise_min=np.sqrt(float(self.noise_floor)), principal_axes=False, seed=int(self.seed)
-        ).fit(xs[idx], ys[idx])  # xs is already in the principal frame: keep its axes
+        gp = ExactGPResidual(noise_min=np.sqrt(float(self.noise_floor)), principal_axes=False, seed=int(self.seed)).fit(
+            xs[idx], ys[idx]
+        )  # xs is already in the principal frame: keep its axes
         noise = max(float(gp.noise_var_), 2.0 * float(self.noise_floor))
         return np.asarray(gp.lengthscale_, dtype=np.float64), float(gp.signal_var_), noise
 
@@ -303,7 +310,7 @@ class SVGPResidual(ResidualModel):
                 self.final_loss_ = float(loss.detach()) if int(self.n_iter) > 0 else float("nan")
             self._torch_model = (model, likelihood)  # kept for the consistency test; not saved
 
-    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> "SVGPResidual":
+    def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> SVGPResidual:
         """Warm refit: new inputs and targets (N, d), N as fitted; kernel, noise, inducing points and
         the variational covariance kept -> self.
 
@@ -317,10 +324,14 @@ class SVGPResidual(ResidualModel):
         check_fitted(self, "chol_")
         x, y = check_training(inputs, targets)
         if getattr(self, "train_x_", None) is None:
-            raise ValueError("svgp: refit needs the training inputs, which this saved model does not hold (fit it again)")
+            raise ValueError(
+                "svgp: refit needs the training inputs, which this saved model does not hold (fit it again)"
+            )
         if x.shape != self.train_x_.shape:
-            raise ValueError(f"inputs: {x.shape[0]} points of dimension {x.shape[1]}, the model was "
-                             f"fitted on {self.train_x_.shape[0]} of dimension {self.train_x_.shape[1]}")
+            raise ValueError(
+                f"inputs: {x.shape[0]} points of dimension {x.shape[1]}, the model was "
+                f"fitted on {self.train_x_.shape[0]} of dimension {self.train_x_.shape[1]}"
+            )
         frame = self.frame_.moved(motion) if motion is not None else self.frame_
         xs = frame.training_inputs(x)
         ys = y / self.y_scale_
@@ -508,12 +519,27 @@ class SVGPResidual(ResidualModel):
         return arrays, params
 
     @classmethod
-    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> "SVGPResidual":
+    def from_state(cls, arrays: dict[str, np.ndarray], params: dict) -> SVGPResidual:
         try:
-            model = cls(**{k: params[k] for k in (
-                "n_inducing", "n_iter", "batch_size", "lr", "ngd_lr", "optimizer", "init",
-                "learn_inducing", "jitter", "noise_floor", "seed",
-            )}, **{k: params[k] for k in ("invertible", "min_det") if k in params})
+            model = cls(
+                **{
+                    k: params[k]
+                    for k in (
+                        "n_inducing",
+                        "n_iter",
+                        "batch_size",
+                        "lr",
+                        "ngd_lr",
+                        "optimizer",
+                        "init",
+                        "learn_inducing",
+                        "jitter",
+                        "noise_floor",
+                        "seed",
+                    )
+                },
+                **{k: params[k] for k in ("invertible", "min_det") if k in params},
+            )
             model.dim_ = int(params["dim"])
             model.y_scale_ = float(params["y_scale"])
             model.outputscale_ = float(params["outputscale"])

@@ -19,8 +19,17 @@ from pathlib import Path
 from ptcore.episodes import discover_episodes, episode_role, is_rosbag2
 from ptcore.pipeline.stages import pair_name
 
-__all__ = ["episode_role", "find_episodes", "plan_pairs", "plan_batch", "BatchPlan", "recording_state",
-           "SETTLE_SECONDS", "pair_name", "output_path"]
+__all__ = [
+    "episode_role",
+    "find_episodes",
+    "plan_pairs",
+    "plan_batch",
+    "BatchPlan",
+    "recording_state",
+    "SETTLE_SECONDS",
+    "pair_name",
+    "output_path",
+]
 
 SETTLE_SECONDS = 120.0
 """A recording without its end that changed within this many seconds is still being written."""
@@ -107,7 +116,7 @@ def find_episodes(specs, role: str | None = None, profile=None) -> tuple[list[Pa
 def _find_episodes(specs, role=None, profile=None, settle: float = SETTLE_SECONDS):
     found: list[Path] = []
     skipped: list[tuple[Path, str]] = []
-    for spec in ([specs] if isinstance(specs, (str, os.PathLike)) else specs):
+    for spec in [specs] if isinstance(specs, (str, os.PathLike)) else specs:
         p = Path(spec)
         if p.is_dir() and not is_rosbag2(p):
             eps, skip = discover_episodes(p)
@@ -165,7 +174,7 @@ def plan_batch(demos, scenes=None, profile=None, settle: float = SETTLE_SECONDS)
     bad: dict[Path, str] = {}
     waiting: set[Path] = set()
     demo_paths: list[Path] = []
-    for spec in ([demos] if isinstance(demos, (str, os.PathLike)) else demos):
+    for spec in [demos] if isinstance(demos, (str, os.PathLike)) else demos:
         p = Path(spec)
         if p.is_dir() and not is_rosbag2(p):
             ds, dbad, dinc = _find_episodes([p], role="demonstration", profile=profile, settle=settle)

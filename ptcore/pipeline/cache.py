@@ -106,8 +106,11 @@ class MapCache:
                     Path(tmp, name).write_bytes(self.store.read_bytes(f"maps/{key}/{name}"))
                 return PolicyTransport.load(tmp)
         except Exception as exc:  # corrupt, or written by an incompatible ptcore: refit
-            warnings.warn(f"{self.map_path(key)}: corrupt cache entry, refitting "
-                          f"({type(exc).__name__}: {' '.join(str(exc).split())})", stacklevel=2)
+            warnings.warn(
+                f"{self.map_path(key)}: corrupt cache entry, refitting "
+                f"({type(exc).__name__}: {' '.join(str(exc).split())})",
+                stacklevel=2,
+            )
             return None
 
     def save(self, key: str, tp) -> str:
@@ -130,19 +133,27 @@ class MapCache:
                 return tp, key, True
         cfg = dict(map_config)
         t0 = time.perf_counter()
-        tp = PolicyTransport(method=cfg["method"], scale=cfg["scale"], rotation=cfg["rotation"], seed=cfg["seed"],
-                             **cfg.get("options", {})).fit(source, target, groups=groups)
+        tp = PolicyTransport(
+            method=cfg["method"],
+            scale=cfg["scale"],
+            rotation=cfg["rotation"],
+            seed=cfg["seed"],
+            **cfg.get("options", {}),
+        ).fit(source, target, groups=groups)
         seconds = time.perf_counter() - t0
         self.save(key, tp)
         with self._lock:
             self.fits += 1
-        self.record("fit", key=key, seconds=round(seconds, 6), n_keypoints=int(np.shape(source)[0]), method=cfg["method"])
+        self.record(
+            "fit", key=key, seconds=round(seconds, 6), n_keypoints=int(np.shape(source)[0]), method=cfg["method"]
+        )
         return tp, key, False
 
     # ---- events and small results
     def record(self, event: str, **info) -> None:
-        self.store.append_event(json.dumps({"event": event, "time": time.time(), "pid": os.getpid(),
-                                            "version": ptcore.__version__, **info}))
+        self.store.append_event(
+            json.dumps({"event": event, "time": time.time(), "pid": os.getpid(), "version": ptcore.__version__, **info})
+        )
 
     def events(self, event: str | None = None) -> list[dict]:
         out = []

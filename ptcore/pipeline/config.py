@@ -7,14 +7,34 @@ import hashlib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from ptcore.configs import (KEYPOINT_METHODS, MAP_METHODS, SECTIONS, KeypointConfig, MapConfig, PolicyConfig,
-                            ReplayConfig, check_options, known_keys, option_schema)
+from ptcore.configs import (
+    KEYPOINT_METHODS,
+    MAP_METHODS,
+    SECTIONS,
+    KeypointConfig,
+    MapConfig,
+    PolicyConfig,
+    ReplayConfig,
+    check_options,
+    known_keys,
+    option_schema,
+)
 from ptcore.episodes import OUTPUT_FORMATS
 from ptcore.episodes.ros2 import ROS2_STORAGES
 from ptcore.io import jsonable
 
-__all__ = ["PipelineConfig", "KEYPOINT_METHODS", "MAP_METHODS", "SECTIONS", "KeypointConfig", "MapConfig",
-           "PolicyConfig", "ReplayConfig", "check_options", "option_schema"]
+__all__ = [
+    "PipelineConfig",
+    "KEYPOINT_METHODS",
+    "MAP_METHODS",
+    "SECTIONS",
+    "KeypointConfig",
+    "MapConfig",
+    "PolicyConfig",
+    "ReplayConfig",
+    "check_options",
+    "option_schema",
+]
 
 
 @dataclass
@@ -57,8 +77,9 @@ class PipelineConfig:
         if self.output_storage not in ROS2_STORAGES:
             raise ValueError(f"--storage: {self.output_storage!r} is not one of {', '.join(ROS2_STORAGES)}")
         if self.output_storage != "mcap" and self.output_format != "ros2":
-            raise ValueError(f"--storage {self.output_storage}: the storage of a rosbag2 output; "
-                             "give it with --output-format ros2")
+            raise ValueError(
+                f"--storage {self.output_storage}: the storage of a rosbag2 output; give it with --output-format ros2"
+            )
         self.keypoint_config()
         self.map_cfg()
         PolicyConfig(self.policy_options)
@@ -72,8 +93,13 @@ class PipelineConfig:
         return KeypointConfig(self.keypoints, dict(self.keypoint_options))
 
     def map_cfg(self) -> MapConfig:
-        return MapConfig(self.method or "gp", bool(self.scale) if self.scale is not None else False,
-                         self.rotation if self.rotation is not None else True, int(self.seed), dict(self.map_options))
+        return MapConfig(
+            self.method or "gp",
+            bool(self.scale) if self.scale is not None else False,
+            self.rotation if self.rotation is not None else True,
+            int(self.seed),
+            dict(self.map_options),
+        )
 
     def map_config(self) -> dict:
         """The part of the configuration that determines the fitted map (goes into the cache key)."""
@@ -83,22 +109,27 @@ class PipelineConfig:
         """SHA-256 of the recording profile's bytes (it changes what is read: part of the cache key)."""
         return None if self.profile is None else hashlib.sha256(Path(self.profile).read_bytes()).hexdigest()
 
-    def for_task(self, task) -> "PipelineConfig":
+    def for_task(self, task) -> PipelineConfig:
         """This configuration with ``task``'s map, policy and replay defaults (a :class:`ptcore.tasks.Task`)
         under its own options; the task's keypoint recipe is applied per episode (:mod:`ptcore.pipeline.keypoints`)."""
         mc = task.map
         method = self.method or mc.method
         map_opts = {**mc.options, **self.map_options} if method == mc.method else dict(self.map_options)
-        return replace(self, method=method, map_options=map_opts,
-                       scale=mc.scale if self.scale is None else self.scale,
-                       rotation=mc.rotation if self.rotation is None else self.rotation, policy_options={**task.policy.options, **self.policy_options},
-                       replay_options={**task.replay.options, **self.replay_options})
+        return replace(
+            self,
+            method=method,
+            map_options=map_opts,
+            scale=mc.scale if self.scale is None else self.scale,
+            rotation=mc.rotation if self.rotation is None else self.rotation,
+            policy_options={**task.policy.options, **self.policy_options},
+            replay_options={**task.replay.options, **self.replay_options},
+        )
 
     def to_json(self) -> dict:
         return jsonable(asdict(self))
 
     @classmethod
-    def from_json(cls, data: dict | None) -> "PipelineConfig":
+    def from_json(cls, data: dict | None) -> PipelineConfig:
         if isinstance(data, PipelineConfig):
             return data
         return cls(**known_keys(cls, dict(data or {}), "config"))

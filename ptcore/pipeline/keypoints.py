@@ -28,8 +28,9 @@ def episode_name(episode: Episode) -> str:
     return str(episode.path) if episode.path is not None else f"<{episode.role} {episode.task}>"
 
 
-def resolve_keypoint_method(episode: Episode, method: str = "auto", options: dict | None = None,
-                            task=None) -> tuple[str, dict]:
+def resolve_keypoint_method(
+    episode: Episode, method: str = "auto", options: dict | None = None, task=None
+) -> tuple[str, dict]:
     """(method, options) for an episode; ``task``: its :class:`~ptcore.tasks.Task` (recipe under ``options``)."""
     options = dict(options or {})
     if method != "auto":
@@ -47,8 +48,10 @@ def resolve_keypoint_method(episode: Episode, method: str = "auto", options: dic
         return "apriltag", options
     if episode.point_clouds:
         return "points", options
-    raise ValueError(f"{episode_name(episode)}: no observation to take keypoints from "
-                     "(/scene/keypoints, /camera/color or /scene/points)")
+    raise ValueError(
+        f"{episode_name(episode)}: no observation to take keypoints from "
+        "(/scene/keypoints, /camera/color or /scene/points)"
+    )
 
 
 def recorded_keypoints(episode: Episode, index: int | None = None) -> Keypoints:
@@ -60,8 +63,9 @@ def recorded_keypoints(episode: Episode, index: int | None = None) -> Keypoints:
     try:
         return episode.keypoints[int(index)]
     except IndexError:
-        raise ValueError(f"{episode_name(episode)}: /scene/keypoints: no message {index} "
-                         f"({len(episode.keypoints)} recorded)") from None
+        raise ValueError(
+            f"{episode_name(episode)}: /scene/keypoints: no message {index} ({len(episode.keypoints)} recorded)"
+        ) from None
 
 
 def _tag_sizes(episode: Episode):
@@ -90,10 +94,14 @@ def extract_keypoints(episode: Episode, method: str, options: dict | None = None
         sim = task.simulator if task is not None else None
         if sim is not None and isinstance(episode.metadata.get("ground_truth"), dict):
             recipe = task.keypoints
-            return sim.ground_truth_keypoints(episode, KeypointConfig(recipe.method, {**recipe.options, **options})
-                                              if recipe.method != "auto" else recipe)
-        raise ValueError(f"{name}: /scene/keypoints: no keypoints recorded and no ground_truth metadata "
-                         "(--keypoints given needs one of them)")
+            return sim.ground_truth_keypoints(
+                episode,
+                KeypointConfig(recipe.method, {**recipe.options, **options}) if recipe.method != "auto" else recipe,
+            )
+        raise ValueError(
+            f"{name}: /scene/keypoints: no keypoints recorded and no ground_truth metadata "
+            "(--keypoints given needs one of them)"
+        )
     if method == "apriltag" and options.get("tag_size") is None:
         sizes = _tag_sizes(episode)
         if sizes is not None:
@@ -104,8 +112,13 @@ def extract_keypoints(episode: Episode, method: str, options: dict | None = None
     return extract(episode, method, options)
 
 
-def pair_keypoints(source: Keypoints, target: Keypoints, method: str = "given", options: dict | None = None,
-                   names: tuple[str, str] = ("source", "target")) -> tuple[Keypoints, Keypoints]:
+def pair_keypoints(
+    source: Keypoints,
+    target: Keypoints,
+    method: str = "given",
+    options: dict | None = None,
+    names: tuple[str, str] = ("source", "target"),
+) -> tuple[Keypoints, Keypoints]:
     """Ordered, equal-length (source, target): tags by id; other keypoints by equal or common ids.
 
     Points of recorded clouds (``points``) carry no correspondence beyond their index: they pair only
@@ -121,9 +134,11 @@ def pair_keypoints(source: Keypoints, target: Keypoints, method: str = "given", 
     if sid == tid:
         return source, target
     if method == "points":
-        raise ValueError(f"{names[1]}: its {len(target)} cloud points do not pair with the {len(source)} of {names[0]} "
-                         "(recorded points pair only point for point): use --keypoints grid, or match the clouds "
-                         "first (ptcore.keypoints.match)")
+        raise ValueError(
+            f"{names[1]}: its {len(target)} cloud points do not pair with the {len(source)} of {names[0]} "
+            "(recorded points pair only point for point): use --keypoints grid, or match the clouds "
+            "first (ptcore.keypoints.match)"
+        )
     common = set(sid) & set(tid)
     if common and len(set(sid)) == len(sid) and len(set(tid)) == len(tid):
         dropped = (len(sid) - len(common)) + (len(tid) - len(common))
@@ -135,10 +150,18 @@ def pair_keypoints(source: Keypoints, target: Keypoints, method: str = "given", 
         return _subset(source, ks), _subset(target, kt)
     if len(source) == len(target):
         return source, target
-    raise ValueError(f"{names[1]}: {len(target)} keypoints do not pair with the {len(source)} of {names[0]} "
-                     "(no common ids): use --keypoints grid or match the sets first (ptcore.keypoints.match)")
+    raise ValueError(
+        f"{names[1]}: {len(target)} keypoints do not pair with the {len(source)} of {names[0]} "
+        "(no common ids): use --keypoints grid or match the sets first (ptcore.keypoints.match)"
+    )
 
 
 def _subset(kp: Keypoints, keep: list[int]) -> Keypoints:
-    return Keypoints(ids=[kp.ids[k] for k in keep], points=kp.points[keep], frame_id=kp.frame_id, source=kp.source,
-                     stamp=kp.stamp, extra=dict(kp.extra))
+    return Keypoints(
+        ids=[kp.ids[k] for k in keep],
+        points=kp.points[keep],
+        frame_id=kp.frame_id,
+        source=kp.source,
+        stamp=kp.stamp,
+        extra=dict(kp.extra),
+    )

@@ -42,8 +42,18 @@ from ptcore.pipeline.keypoints import episode_name
 from ptcore.pipeline.runner import Hooks, PairResult, PairSpec, _Chain, ingest_cached, no_simulator_note, run
 from ptcore.pipeline.stages import Fitted, Ingested, Paired, pair_name
 
-__all__ = ["SELECT", "Candidates", "LibraryResult", "rank", "generalize_library", "select_pairs", "episode_labels",
-           "fuse_episodes", "fused_episode", "fused_replay_key"]
+__all__ = [
+    "SELECT",
+    "Candidates",
+    "LibraryResult",
+    "rank",
+    "generalize_library",
+    "select_pairs",
+    "episode_labels",
+    "fuse_episodes",
+    "fused_episode",
+    "fused_replay_key",
+]
 
 SELECT = ("best", "fuse")
 EXTRA_LABELS = ("orientations", "stiffness", "damping", "gripper")
@@ -93,13 +103,22 @@ def fuse_episodes(episodes: list[Episode], policy_options: dict | None = None, f
     sets, extra = [], []
     for ep in episodes:
         lab = episode_labels(ep)
-        sets.append({"positions": lab["positions"], "position_std": ep.position_std, "velocities": lab["velocities"],
-                     "velocity_var": ep.velocity_var, "stamps": lab["stamps"]})
+        sets.append(
+            {
+                "positions": lab["positions"],
+                "position_std": ep.position_std,
+                "velocities": lab["velocities"],
+                "velocity_var": ep.velocity_var,
+                "stamps": lab["stamps"],
+            }
+        )
         extra.append({n: lab.get(n) for n in EXTRA_LABELS})
     return fuse(sets, extra_labels=extra, policy_options=policy_options, fit_policy=fit_policy)
 
 
-def fused_episode(fusion: Fusion, episodes: list[Episode], scene: Episode | None = None, info: dict | None = None) -> Episode:
+def fused_episode(
+    fusion: Fusion, episodes: list[Episode], scene: Episode | None = None, info: dict | None = None
+) -> Episode:
     """The fused labels as a transported demonstration :class:`Episode` (what ``-o`` holds with fusion).
 
     On the fusion's phase grid, stamped over the sources' mean duration: positions, position_std
@@ -128,23 +147,50 @@ def fused_episode(fusion: Fusion, episodes: list[Episode], scene: Episode | None
         meta.update({k: scene.metadata[k] for k in ("scene_params", "ground_truth", "tag_size") if k in scene.metadata})
     meta["fusion"] = jsonable(info or {})
     kps = [episodes[0].keypoints[-1]] if episodes[0].keypoints else []
-    return Episode(path=None, role="demonstration", task=episodes[0].task, metadata=meta, stamps=stamps,
-                   positions=fusion.positions, velocities=fusion.velocities, position_std=fusion.position_std,
-                   velocity_var=fusion.velocity_var, keypoints=kps, **labels)
+    return Episode(
+        path=None,
+        role="demonstration",
+        task=episodes[0].task,
+        metadata=meta,
+        stamps=stamps,
+        positions=fusion.positions,
+        velocities=fusion.velocities,
+        position_std=fusion.position_std,
+        velocity_var=fusion.velocity_var,
+        keypoints=kps,
+        **labels,
+    )
 
 
 FUSION_OPTIONS = {"align": "time", "n_phases": None}  # what fuse_episodes passes to ptcore.library.fuse
 
 
-def fused_replay_key(episodes: list[Episode], map_keys: list[str], scene: str, scene_params, config: PipelineConfig) -> str:
+def fused_replay_key(
+    episodes: list[Episode], map_keys: list[str], scene: str, scene_params, config: PipelineConfig
+) -> str:
     """Content key of a fused replay: every fused source's transported labels (best first) and its map's
     cache key, the fusion's options, the scene and the policy/replay options (as a pair's replay key)."""
-    fields = ("stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper", "position_std",
-              "velocity_var")
+    fields = (
+        "stamps",
+        "positions",
+        "orientations",
+        "velocities",
+        "stiffness",
+        "damping",
+        "gripper",
+        "position_std",
+        "velocity_var",
+    )
     arrays = {f"{r}.{f}": getattr(ep, f) for r, ep in enumerate(episodes) for f in fields}
-    params = {"task": scene, "scene_params": scene_params, "policy": config.policy_options,
-              "replay": config.replay_options, "seed": int(config.seed), "maps": list(map_keys),
-              "fusion": FUSION_OPTIONS}
+    params = {
+        "task": scene,
+        "scene_params": scene_params,
+        "policy": config.policy_options,
+        "replay": config.replay_options,
+        "seed": int(config.seed),
+        "maps": list(map_keys),
+        "fusion": FUSION_OPTIONS,
+    }
     return content_key("fused-replay", arrays, params)
 
 
@@ -166,8 +212,17 @@ class _ContextThreads(ThreadPoolExecutor):
         return super().submit(contextvars.copy_context().run, fn, *args, **kwargs)
 
 
-def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=None, use_cache: bool = True,
-         top_k: int = 3, task_name: str | None = None, hooks=None, executor=None) -> Candidates:
+def rank(
+    demos: list[Ingested],
+    scene: Ingested,
+    config: PipelineConfig,
+    cache=None,
+    use_cache: bool = True,
+    top_k: int = 3,
+    task_name: str | None = None,
+    hooks=None,
+    executor=None,
+) -> Candidates:
     """Rank the library ``demos`` for ``scene`` (all :class:`Ingested`, ``config`` already for the task).
 
     Every source is paired with the scene (stage pair); the ``top_k`` sources of the gamma pre-screen
@@ -193,15 +248,30 @@ def rank(demos: list[Ingested], scene: Ingested, config: PipelineConfig, cache=N
         fitted[i] = h.call("fit", fit_stage, paired[i], config, cache, use_cache, task_name)
         return fitted[i].map
 
-    sources = [{"keypoints": p.source.points, "target": p.target.points, "positions": d.episode.positions,
-                "velocities": d.episode.velocities} for d, p in zip(demos, paired)]
+    sources = [
+        {
+            "keypoints": p.source.points,
+            "target": p.target.points,
+            "positions": d.episode.positions,
+            "velocities": d.episode.velocities,
+        }
+        for d, p in zip(demos, paired, strict=False)
+    ]
     threads = None
     if executor is not None:
         n = len(demos) if top_k <= 0 else min(int(top_k), len(demos))
         threads = _ContextThreads(max_workers=max(n, 1), thread_name_prefix="pt-rank")
     try:
-        ranking = rank_sources(sources, paired[0].target.points, top_k=top_k, method=config.map_config()["method"],
-                               names=[d.name for d in demos], seed=int(config.seed), fit=fit, executor=threads)
+        ranking = rank_sources(
+            sources,
+            paired[0].target.points,
+            top_k=top_k,
+            method=config.map_config()["method"],
+            names=[d.name for d in demos],
+            seed=int(config.seed),
+            fit=fit,
+            executor=threads,
+        )
     finally:
         if threads is not None:
             threads.shutdown(wait=True)
@@ -243,22 +313,40 @@ def _ingest_all(demos, scene, config: PipelineConfig, h):
     if config.task is None:
         for ep in d_eps:
             if ep.task not in ("", tasks.UNKNOWN) and known and ep.task != known[0]:
-                raise ValueError(f"{episode_name(ep)}: task {ep.task!r}, the library's first demonstration's "
-                                 f"is {known[0]!r} (a library holds one task; or give --task)")
+                raise ValueError(
+                    f"{episode_name(ep)}: task {ep.task!r}, the library's first demonstration's "
+                    f"is {known[0]!r} (a library holds one task; or give --task)"
+                )
         if known and s_ep.task not in ("", tasks.UNKNOWN) and s_ep.task != known[0]:
-            raise ValueError(f"{episode_name(s_ep)}: a {s_ep.task!r} scene, the library's demonstrations are "
-                             f"{known[0]!r} (or give --task)")
+            raise ValueError(
+                f"{episode_name(s_ep)}: a {s_ep.task!r} scene, the library's demonstrations are "
+                f"{known[0]!r} (or give --task)"
+            )
     task = tasks.resolve(config.task, known[0] if known else s_ep.task)
     config = config.for_task(task)
-    ds = [x if isinstance(x, Ingested) else h.call("keypoints", stages.keypoints, ep, config, task)
-          for x, ep in zip(demos, d_eps)]
+    ds = [
+        x if isinstance(x, Ingested) else h.call("keypoints", stages.keypoints, ep, config, task)
+        for x, ep in zip(demos, d_eps, strict=False)
+    ]
     s = scene if isinstance(scene, Ingested) else h.call("keypoints", stages.keypoints, s_ep, config, task)
     return ds, s, task, config
 
 
-def generalize_library(demos, scene, output=None, config: PipelineConfig | dict | None = None, cache=None,
-                       select: str = "best", top_k: int = 3, fuse_k: int = 3, overwrite: bool = True,
-                       use_cache: bool = True, hooks=None, video=None, executor=None) -> LibraryResult:
+def generalize_library(
+    demos,
+    scene,
+    output=None,
+    config: PipelineConfig | dict | None = None,
+    cache=None,
+    select: str = "best",
+    top_k: int = 3,
+    fuse_k: int = 3,
+    overwrite: bool = True,
+    use_cache: bool = True,
+    hooks=None,
+    video=None,
+    executor=None,
+) -> LibraryResult:
     """A library of demonstrations (paths, Episodes or :class:`Ingested`) + one scene -> :class:`LibraryResult`.
 
     select: ``best`` (the rank-1 source through :func:`ptcore.pipeline.run`) or ``fuse`` (the
@@ -280,22 +368,57 @@ def generalize_library(demos, scene, output=None, config: PipelineConfig | dict 
     ranking_hooks = _Chain([h for h in hs if getattr(type(h), "wraps_stages", True)])  # the orchestrator's only
     ds, s, task, config = _ingest_all(demos, scene, config, ranking_hooks)
     k_fuse = min(int(fuse_k), len(ds)) if select == "fuse" else 1
-    cands = rank(ds, s, config, cache, use_cache, top_k=max(int(top_k), k_fuse), task_name=task.name,
-                 hooks=ranking_hooks, executor=executor)
+    cands = rank(
+        ds,
+        s,
+        config,
+        cache,
+        use_cache,
+        top_k=max(int(top_k), k_fuse),
+        task_name=task.name,
+        hooks=ranking_hooks,
+        executor=executor,
+    )
     ranking = cands.ranking
     extra = {"select": select, "selected": ranking.candidates[0].name, "library_ranking": ranking_lines(ranking)}
     best = ranking.best
     if select == "best":
-        res = run(PairSpec(ds[best], s, output, config, cache, use_cache, overwrite, True, video),
-                  [_LibraryRow(extra, cands, hs), *hs])
+        res = run(
+            PairSpec(ds[best], s, output, config, cache, use_cache, overwrite, True, video),
+            [_LibraryRow(extra, cands, hs), *hs],
+        )
         res.metrics["library"] = ranking.to_json()
         return LibraryResult(res, ranking)
-    return _fused(cands, task, config, output, overwrite, k_fuse, extra, [_LibraryRow(extra), *hs], video, t_start,
-                  cache, use_cache)
+    return _fused(
+        cands,
+        task,
+        config,
+        output,
+        overwrite,
+        k_fuse,
+        extra,
+        [_LibraryRow(extra), *hs],
+        video,
+        t_start,
+        cache,
+        use_cache,
+    )
 
 
-def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: bool, k: int, extra: dict, hooks,
-           video, t_start: float, cache=None, use_cache: bool = True) -> LibraryResult:
+def _fused(
+    cands: Candidates,
+    task,
+    config: PipelineConfig,
+    output,
+    overwrite: bool,
+    k: int,
+    extra: dict,
+    hooks,
+    video,
+    t_start: float,
+    cache=None,
+    use_cache: bool = True,
+) -> LibraryResult:
     h = _Chain(hooks)
     ranking, s = cands.ranking, cands.scene
     order = ranking.order[:k]
@@ -331,9 +454,15 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
     if output is not None:
         out_ep = fused_episode(fusion, episodes, s.episode, fusion_info)
         output = Path(output)
-        write_episode(output, out_ep, overwrite=overwrite,
-                      protect=[p for p in (*(cands.demos[i].path for i in order), s.path) if p is not None],
-                      format=config.output_format, profile=config.profile, storage=config.output_storage)
+        write_episode(
+            output,
+            out_ep,
+            overwrite=overwrite,
+            protect=[p for p in (*(cands.demos[i].path for i in order), s.path) if p is not None],
+            format=config.output_format,
+            profile=config.profile,
+            storage=config.output_storage,
+        )
         out_ep.path = output
         metrics["output"] = fusion_info["output"] = str(output)
     notes: list[str] = []
@@ -349,7 +478,9 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
             if hit is not None:
                 r = stages.Refit(None, key, (dict(hit, cache_hit=True), replay_cache.get_arrays("replays", key) or {}))
             elif fusion.policy is None:
-                raise ValueError(f"{d0.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)")
+                raise ValueError(
+                    f"{d0.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)"
+                )
             else:
                 r = stages.Refit(fusion.policy, key, None)
             replayed = h.call("replay", stages.replay, r, sim, scene_params, config, replay_cache, video)
@@ -360,15 +491,34 @@ def _fused(cands: Candidates, task, config: PipelineConfig, output, overwrite: b
     h.done("metrics", metrics)
     metrics["library"] = ranking.to_json()
     tr0, p0 = transported[0], cands.paired[order[0]]
-    pair = PairResult(name=name, metrics=metrics, transported=tr0.episode, transport=tr0.result,
-                      map=cands.fitted[order[0]].map, demo=d0, scene=s, source=p0.source, target=p0.target,
-                      output=output, trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
-                      replay=replayed.result if replayed else None)
+    pair = PairResult(
+        name=name,
+        metrics=metrics,
+        transported=tr0.episode,
+        transport=tr0.result,
+        map=cands.fitted[order[0]].map,
+        demo=d0,
+        scene=s,
+        source=p0.source,
+        target=p0.target,
+        output=output,
+        trajectory=replayed.trajectory if replayed else None,
+        task=task,
+        notes=notes,
+        replay=replayed.result if replayed else None,
+    )
     return LibraryResult(pair, ranking, fusion)
 
 
-def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None, use_cache: bool = True,
-                 top_k: int = 3, executor=None, hooks=None) -> tuple[list[tuple[Path, Path]], dict[str, dict]]:
+def select_pairs(
+    pairs,
+    config: PipelineConfig | dict | None = None,
+    cache=None,
+    use_cache: bool = True,
+    top_k: int = 3,
+    executor=None,
+    hooks=None,
+) -> tuple[list[tuple[Path, Path]], dict[str, dict]]:
     """``pt batch --select best``: of the (demonstration, scene) ``pairs``, keep per scene the pair of
     the demonstration ranked first for it (:func:`rank`; its map is fitted through ``cache``, so the
     batch's own fit of that pair is a cache hit).
@@ -388,13 +538,25 @@ def select_pairs(pairs, config: PipelineConfig | dict | None = None, cache=None,
             kept.append((demos[0], scene))
             continue
         try:
-            ds = [ingest_cached(d, config.keypoints, config.keypoint_options, task=config.task, profile=config.profile)
-                  for d in demos]
-            sc = ingest_cached(scene, config.keypoints, config.keypoint_options, task=config.task,
-                               profile=config.profile)
+            ds = [
+                ingest_cached(d, config.keypoints, config.keypoint_options, task=config.task, profile=config.profile)
+                for d in demos
+            ]
+            sc = ingest_cached(
+                scene, config.keypoints, config.keypoint_options, task=config.task, profile=config.profile
+            )
             task = tasks.resolve(config.task, ds[0].episode.task)
-            cands = rank(ds, sc, config.for_task(task), cache, use_cache, top_k=top_k, task_name=task.name,
-                         hooks=hooks, executor=executor)
+            cands = rank(
+                ds,
+                sc,
+                config.for_task(task),
+                cache,
+                use_cache,
+                top_k=top_k,
+                task_name=task.name,
+                hooks=hooks,
+                executor=executor,
+            )
         except (ValueError, FileNotFoundError) as exc:
             kept += [(d, scene) for d in demos]
             rankings[str(scene)] = {"error": " ".join(str(exc).split())}

@@ -31,8 +31,15 @@ from pathlib import Path
 import ptcore
 from ptcore.io import atomic_write_text, jsonable
 
-__all__ = ["MANIFEST_PATH", "BATCH_FILE_KEY", "BatchManifest", "input_key", "pair_key", "tree_sha256",
-           "completed_outputs"]
+__all__ = [
+    "MANIFEST_PATH",
+    "BATCH_FILE_KEY",
+    "BatchManifest",
+    "input_key",
+    "pair_key",
+    "tree_sha256",
+    "completed_outputs",
+]
 
 MANIFEST_PATH = Path(".pt-batch") / "manifest.jsonl"
 BATCH_FILE_KEY = "batch-file"
@@ -124,8 +131,15 @@ class BatchManifest:
 
     def record(self, output, key: str, row: dict) -> dict:
         """Append the line saying ``output`` is complete (call it after the output was renamed into place)."""
-        return self._append({"output": self.relative(output), "key": key, "output_sha256": tree_sha256(output),
-                             "row": jsonable({k: v for k, v in row.items() if k != "rerun_has"}), "time": time.time()})
+        return self._append(
+            {
+                "output": self.relative(output),
+                "key": key,
+                "output_sha256": tree_sha256(output),
+                "row": jsonable({k: v for k, v in row.items() if k != "rerun_has"}),
+                "time": time.time(),
+            }
+        )
 
     def _append(self, e: dict) -> dict:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -141,8 +155,11 @@ class BatchManifest:
         entries = self.entries()
         if not self.path.exists():
             return
-        lines = [json.dumps(e, sort_keys=True) for rel, e in sorted(entries.items())
-                 if Path(self.out, rel).exists() or Path(rel).exists()]
+        lines = [
+            json.dumps(e, sort_keys=True)
+            for rel, e in sorted(entries.items())
+            if Path(self.out, rel).exists() or Path(rel).exists()
+        ]
         atomic_write_text(self.path, "".join(line + "\n" for line in lines))
 
 

@@ -24,8 +24,21 @@ from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.stages import Ingested, pair_name
 from ptcore.types import Keypoints
 
-__all__ = ["STAGES", "Hooks", "PairSpec", "PairResult", "run", "generalize", "run_pair", "ingest", "ingest_cached",
-           "fit_pair", "transport_pair", "replay_episode", "no_simulator_note"]
+__all__ = [
+    "STAGES",
+    "Hooks",
+    "PairSpec",
+    "PairResult",
+    "run",
+    "generalize",
+    "run_pair",
+    "ingest",
+    "ingest_cached",
+    "fit_pair",
+    "transport_pair",
+    "replay_episode",
+    "no_simulator_note",
+]
 
 STAGES = ("ingest", "keypoints", "pair", "fit", "transport", "refit", "replay", "metrics")
 
@@ -43,8 +56,9 @@ class Hooks:
 class _Chain(Hooks):
     def __init__(self, hooks):
         self.hooks = [h for h in (hooks if isinstance(hooks, (list, tuple)) else [hooks]) if h is not None]
-        self._runner = next((h for h in self.hooks if type(h).call is not Hooks.call
-                             and getattr(type(h), "wraps_stages", True)), None)
+        self._runner = next(
+            (h for h in self.hooks if type(h).call is not Hooks.call and getattr(type(h), "wraps_stages", True)), None
+        )
 
     def call(self, stage, fn, *args, **kwargs):
         if self._runner is not None:  # the hook that wraps stages runs them (at most one should)
@@ -67,10 +81,10 @@ class PairSpec:
     cache: MapCache | None = None
     use_cache: bool = True
     overwrite: bool = True
-    transport: bool = True     # False: refit and replay the demonstration's labels as they are
+    transport: bool = True  # False: refit and replay the demonstration's labels as they are
     video: str | Path | None = None
-    online: bool = False       # replay the online policy (stages.online) instead of the refitted one
-    online_options: dict | None = None   # its keyword arguments (ptcore.online.OnlinePolicy: blend_time)
+    online: bool = False  # replay the online policy (stages.online) instead of the refitted one
+    online_options: dict | None = None  # its keyword arguments (ptcore.online.OnlinePolicy: blend_time)
 
 
 @dataclass
@@ -80,17 +94,17 @@ class PairResult:
     name: str
     metrics: dict
     transported: Episode | None
-    transport: Any                       # ptcore.TransportResult
-    map: Any                             # the fitted PolicyTransport
+    transport: Any  # ptcore.TransportResult
+    map: Any  # the fitted PolicyTransport
     demo: Ingested
     scene: Ingested | None
-    source: Keypoints | None             # paired keypoints the map was fitted on
+    source: Keypoints | None  # paired keypoints the map was fitted on
     target: Keypoints | None
     output: Path | None = None
-    trajectory: dict | None = None       # replay trajectory (t, positions, orientations[, forces])
-    task: Any = None                     # the ptcore.tasks.Task it ran as
+    trajectory: dict | None = None  # replay trajectory (t, positions, orientations[, forces])
+    task: Any = None  # the ptcore.tasks.Task it ran as
     notes: list = field(default_factory=list)
-    replay: Any = None                   # ptcore.sim.replay.ReplayResult (None when cached)
+    replay: Any = None  # ptcore.sim.replay.ReplayResult (None when cached)
 
 
 def no_simulator_note(task) -> str:
@@ -128,7 +142,9 @@ def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
     t_start = time.perf_counter()
     name = pair_name(_name(spec.demo) or "demo", _name(spec.scene) or "scene")
     d_ep = spec.demo.episode if isinstance(spec.demo, Ingested) else h.call("ingest", stages.ingest, spec.demo, config)
-    s_ep = spec.scene.episode if isinstance(spec.scene, Ingested) else h.call("ingest", stages.ingest, spec.scene, config)
+    s_ep = (
+        spec.scene.episode if isinstance(spec.scene, Ingested) else h.call("ingest", stages.ingest, spec.scene, config)
+    )
     task = tasks.resolve(config.task, d_ep.task if d_ep.task not in ("", tasks.UNKNOWN) else s_ep.task)
     config = config.for_task(task)
     h.done("ingest", (d_ep, s_ep), task=task, config=config, name=name)
@@ -153,8 +169,15 @@ def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
         if d_ep.role != "demonstration" or d_ep.positions is None:
             raise ValueError(f"{d.name}: not a demonstration (needs /ee/pose labels)")
         episode = d_ep
-        metrics = {"pair": name, "task": d_ep.task, "demo": d.name, "scene": s.name, "status": "ok", "keypoints": "none",
-                   "method": "none"}
+        metrics = {
+            "pair": name,
+            "task": d_ep.task,
+            "demo": d.name,
+            "scene": s.name,
+            "status": "ok",
+            "keypoints": "none",
+            "method": "none",
+        }
     metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
     notes: list[str] = [units] if units else []
     replayed = None
@@ -174,23 +197,47 @@ def _run_stages(spec: PairSpec, hooks=None) -> PairResult:
                 r = h.call("refit", stages.refit, episode, sim, scene_params, config, cache)
             replayed = h.call("replay", stages.replay, r, sim, scene_params, config, cache, spec.video)
             metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
-            h.done("replay", replayed, scene=sim, scene_params=scene_params,
-                   scene_motion=config.replay_options.get("scene_motion"))
+            h.done(
+                "replay",
+                replayed,
+                scene=sim,
+                scene_params=scene_params,
+                scene_motion=config.replay_options.get("scene_motion"),
+            )
     metrics["seconds"] = float(time.perf_counter() - t_start)
     h.done("metrics", metrics)
-    return PairResult(name=name, metrics=metrics, transported=tr.episode if tr else None,
-                      transport=tr.result if tr else None, map=fitted.map if fitted else None, demo=d, scene=s,
-                      source=paired.source if paired else None, target=paired.target if paired else None,
-                      output=tr.episode.path if tr and spec.output else None,
-                      trajectory=replayed.trajectory if replayed else None, task=task, notes=notes,
-                      replay=replayed.result if replayed else None)
+    return PairResult(
+        name=name,
+        metrics=metrics,
+        transported=tr.episode if tr else None,
+        transport=tr.result if tr else None,
+        map=fitted.map if fitted else None,
+        demo=d,
+        scene=s,
+        source=paired.source if paired else None,
+        target=paired.target if paired else None,
+        output=tr.episode.path if tr and spec.output else None,
+        trajectory=replayed.trajectory if replayed else None,
+        task=task,
+        notes=notes,
+        replay=replayed.result if replayed else None,
+    )
 
 
 # ----------------------------------------------------------------------------- the API people call
 
 
-def generalize(demo, scene, output=None, config: PipelineConfig | dict | None = None, cache: MapCache | None = None,
-               logger=None, overwrite: bool = True, use_cache: bool = True, hooks=None) -> PairResult:
+def generalize(
+    demo,
+    scene,
+    output=None,
+    config: PipelineConfig | dict | None = None,
+    cache: MapCache | None = None,
+    logger=None,
+    overwrite: bool = True,
+    use_cache: bool = True,
+    hooks=None,
+) -> PairResult:
     """Demonstration + scene (paths, Episodes or :class:`Ingested`) -> :class:`PairResult` (:func:`run`).
 
     Writes the transported episode to ``output`` (MCAP, atomically) when given. ``logger``: an
@@ -205,8 +252,9 @@ def generalize(demo, scene, output=None, config: PipelineConfig | dict | None = 
     return run(PairSpec(demo, scene, output, config, cache, use_cache, overwrite), hs)
 
 
-def ingest(path_or_episode, keypoints: str = "auto", options: dict | None = None, task=None,
-           profile: str | None = None) -> Ingested:
+def ingest(
+    path_or_episode, keypoints: str = "auto", options: dict | None = None, task=None, profile: str | None = None
+) -> Ingested:
     """Read and validate an episode and take its keypoints: an :class:`Ingested` (stages ingest + keypoints)."""
     config = PipelineConfig(keypoints=keypoints, keypoint_options=dict(options or {}), task=task, profile=profile)
     ep = stages.ingest(path_or_episode, config)
@@ -258,8 +306,9 @@ def _file_argument(value) -> tuple | None:
     return None
 
 
-def ingest_cached(path, keypoints: str = "auto", options: dict | None = None, maxsize: int = 8, task=None,
-                  profile: str | None = None) -> Ingested:
+def ingest_cached(
+    path, keypoints: str = "auto", options: dict | None = None, maxsize: int = 8, task=None, profile: str | None = None
+) -> Ingested:
     """:func:`ingest` memoised per process by (the file's :func:`file_fingerprint`, method, options,
     task, profile, and the task and profile files' fingerprints): a batch reads each demonstration
     once per worker, not once per scene, and a long-running process (``pt serve``'s workers, a
@@ -272,8 +321,15 @@ def ingest_cached(path, keypoints: str = "auto", options: dict | None = None, ma
         # changed a moment ago: a rewrite within the file system's timestamp granularity (a few ms)
         # would keep the same ctime, so only a file that has settled is memoised
         return ingest(p, keypoints, options, task, profile)
-    key = (fingerprint, keypoints, json.dumps(jsonable(options or {}), sort_keys=True),
-           json.dumps(jsonable(task), sort_keys=True), profile, _file_argument(task), _file_argument(profile))
+    key = (
+        fingerprint,
+        keypoints,
+        json.dumps(jsonable(options or {}), sort_keys=True),
+        json.dumps(jsonable(task), sort_keys=True),
+        profile,
+        _file_argument(task),
+        _file_argument(profile),
+    )
     with _INGEST_LOCK:
         lock = _INGEST_MEMO.setdefault(("lock", key), threading.Lock())
     with lock:
@@ -288,8 +344,17 @@ def ingest_cached(path, keypoints: str = "auto", options: dict | None = None, ma
     return hit
 
 
-def run_pair(demo, scene, output=None, config: dict | None = None, cache_dir=".pt-cache", rerun: dict | None = None,
-             rerun_part=None, use_cache: bool = True, hooks=None) -> dict:
+def run_pair(
+    demo,
+    scene,
+    output=None,
+    config: dict | None = None,
+    cache_dir=".pt-cache",
+    rerun: dict | None = None,
+    rerun_part=None,
+    use_cache: bool = True,
+    hooks=None,
+) -> dict:
     """One batch item with plain arguments and a plain result (for Prefect / Dask tasks).
 
     Returns the pair's summary row; ``rerun_has`` says what the Rerun logger recorded. Raises on
@@ -319,28 +384,43 @@ def run_pair(demo, scene, output=None, config: dict | None = None, cache_dir=".p
     return row
 
 
-def replay_episode(episode: Episode, task: str | None = None, scene_params: dict | None = None,
-                   policy_options: dict | None = None, replay_options: dict | None = None,
-                   cache: MapCache | None = None):
+def replay_episode(
+    episode: Episode,
+    task: str | None = None,
+    scene_params: dict | None = None,
+    policy_options: dict | None = None,
+    replay_options: dict | None = None,
+    cache: MapCache | None = None,
+):
     """(metrics dict, trajectory dict): stages refit + replay of one episode in its task's simulator."""
     t = tasks.resolve(task, episode.task)
     if t.simulator is None:
         raise ValueError(f"{episode.path}: {no_simulator_note(t)}")
     scene_params = scene_params if scene_params is not None else episode.metadata.get("scene_params")
-    config = PipelineConfig(policy_options=dict(policy_options or {}), replay_options=dict(replay_options or {})).for_task(t)
+    config = PipelineConfig(
+        policy_options=dict(policy_options or {}), replay_options=dict(replay_options or {})
+    ).for_task(t)
     r = stages.refit(episode, t.simulator.scene, scene_params, config, cache)
     out = stages.replay(r, t.simulator.scene, scene_params, config, cache)
     return out.metrics, out.trajectory
 
 
-def fit_pair(d: Ingested, s: Ingested, config: PipelineConfig, cache: MapCache | None = None, use_cache: bool = True) -> dict:
+def fit_pair(
+    d: Ingested, s: Ingested, config: PipelineConfig, cache: MapCache | None = None, use_cache: bool = True
+) -> dict:
     """Stages pair + fit for two ingested episodes, as a dict: ``{"source", "target", "map", "cache_key",
     "cache_hit", "fit_seconds"}`` (``config`` as given: no task defaults are added here)."""
     config = PipelineConfig.from_json(config)
     paired = stages.pair(d, s, config)
     fitted = stages.fit(paired, config, cache, use_cache, tasks.resolve(config.task, d.episode.task).name)
-    return {"source": paired.source, "target": paired.target, "map": fitted.map, "cache_key": fitted.cache_key,
-            "cache_hit": fitted.cache_hit, "fit_seconds": fitted.fit_seconds}
+    return {
+        "source": paired.source,
+        "target": paired.target,
+        "map": fitted.map,
+        "cache_key": fitted.cache_key,
+        "cache_hit": fitted.cache_hit,
+        "fit_seconds": fitted.fit_seconds,
+    }
 
 
 def transport_pair(d: Ingested, s: Ingested, fitted: dict, config: PipelineConfig, output=None, overwrite: bool = True):

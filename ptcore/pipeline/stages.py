@@ -1,14 +1,14 @@
 """The stages of one generalisation, as functions on typed values, in the order :func:`ptcore.pipeline.run` calls them:
 
-    ingest(path, config)                         -> Episode      read + validate
-    keypoints(episode, config, task)             -> Ingested     the episode's keypoints
-    pair(demo, scene, config)                    -> Paired       ordered, equal-length source / target
-    fit(paired, config, cache)                   -> Fitted       PolicyTransport, from the cache when possible
-    transport(demo, scene, paired, fitted, ...)  -> Transported  every label through phi (+ the MCAP written)
-    refit(episode, task, scene_params, config)   -> Refit        a GP policy on the labels (or the cached replay)
-    online(demo, paired, fitted, config)         -> Refit        or: the demonstration's policy pushed through the
-                                                                 map, re-transported online (ptcore.online)
-    replay(refit, task, scene_params, config)    -> Replayed     MuJoCo replay of the policy, metrics, trajectory
+ingest(path, config)                         -> Episode      read + validate
+keypoints(episode, config, task)             -> Ingested     the episode's keypoints
+pair(demo, scene, config)                    -> Paired       ordered, equal-length source / target
+fit(paired, config, cache)                   -> Fitted       PolicyTransport, from the cache when possible
+transport(demo, scene, paired, fitted, ...)  -> Transported  every label through phi (+ the MCAP written)
+refit(episode, task, scene_params, config)   -> Refit        a GP policy on the labels (or the cached replay)
+online(demo, paired, fitted, config)         -> Refit        or: the demonstration's policy pushed through the
+                                                             map, re-transported online (ptcore.online)
+replay(refit, task, scene_params, config)    -> Replayed     MuJoCo replay of the policy, metrics, trajectory
 """
 
 from __future__ import annotations
@@ -34,12 +34,36 @@ from ptcore.rotations import project_to_so3
 from ptcore.transport import PolicyTransport
 from ptcore.types import Keypoints
 
-__all__ = ["Ingested", "Paired", "Fitted", "Transported", "Refit", "Replayed", "ingest", "keypoints", "pair", "fit",
-           "transport", "refit", "online", "PairedOnlinePolicy", "replay", "transport_episode", "transport_metrics", "replay_metrics_row"]
+__all__ = [
+    "Ingested",
+    "Paired",
+    "Fitted",
+    "Transported",
+    "Refit",
+    "Replayed",
+    "ingest",
+    "keypoints",
+    "pair",
+    "fit",
+    "transport",
+    "refit",
+    "online",
+    "PairedOnlinePolicy",
+    "replay",
+    "transport_episode",
+    "transport_metrics",
+    "replay_metrics_row",
+]
 
 # metadata that belongs to the scene an episode was recorded in, not to the skill
-_SCENE_KEYS = ("scene_params", "ground_truth", "velocities_computed", "angular_velocities_computed",
-               "resampled_topics", "tag_size")
+_SCENE_KEYS = (
+    "scene_params",
+    "ground_truth",
+    "velocities_computed",
+    "angular_velocities_computed",
+    "resampled_topics",
+    "tag_size",
+)
 
 
 @dataclass
@@ -73,13 +97,13 @@ class Fitted:
 @dataclass
 class Transported:
     episode: Episode
-    result: Any          # ptcore.TransportResult
+    result: Any  # ptcore.TransportResult
     metrics: dict
 
 
 @dataclass
 class Refit:
-    policy: GPPolicy | None        # None when the replay came from the cache
+    policy: GPPolicy | None  # None when the replay came from the cache
     key: str | None
     cached: tuple[dict, dict] | None
 
@@ -88,7 +112,7 @@ class Refit:
 class Replayed:
     metrics: dict
     trajectory: dict
-    result: Any = None   # ptcore.sim.replay.ReplayResult (None when cached)
+    result: Any = None  # ptcore.sim.replay.ReplayResult (None when cached)
 
 
 # ----------------------------------------------------------------------------- ingest, keypoints, pair, fit
@@ -110,8 +134,12 @@ def keypoints(episode: Episode, config: PipelineConfig, task=None) -> Ingested:
     """The episode's keypoints by the configured method, the task's recipe under the user's options."""
     method, opts = resolve_keypoint_method(episode, config.keypoints, config.keypoint_options, task)
     if method == "dino":  # correspondences between two images: extracted per pair in pair()
-        return Ingested(path=episode.path, episode=episode, method=method,
-                        keypoints=Keypoints(ids=[], points=np.zeros((0, 3)), source="dino"))
+        return Ingested(
+            path=episode.path,
+            episode=episode,
+            method=method,
+            keypoints=Keypoints(ids=[], points=np.zeros((0, 3)), source="dino"),
+        )
     kp = extract_keypoints(episode, method, opts, task)
     name = episode_name(episode)
     if len(kp) == 0:
@@ -140,8 +168,13 @@ def _map_key(config: PipelineConfig, task_name: str | None) -> dict:
     return key
 
 
-def fit(paired: Paired, config: PipelineConfig, cache: MapCache | None = None, use_cache: bool = True,
-        task_name: str | None = None) -> Fitted:
+def fit(
+    paired: Paired,
+    config: PipelineConfig,
+    cache: MapCache | None = None,
+    use_cache: bool = True,
+    task_name: str | None = None,
+) -> Fitted:
     """Fit (or load) the map; the cache key holds the keypoints, the map config, the task and the profile."""
     t0 = time.perf_counter()
     key_cfg = _map_key(config, task_name)  # the map config, plus what else decides the keypoints
@@ -153,8 +186,9 @@ def fit(paired: Paired, config: PipelineConfig, cache: MapCache | None = None, u
         tp, key, hit = cache.fit(S, T, key_cfg, use_cache=use_cache, groups=groups)
     else:
         mc = config.map_config()
-        tp = PolicyTransport(method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"],
-                             **mc["options"]).fit(S, T, groups=groups)
+        tp = PolicyTransport(
+            method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"], **mc["options"]
+        ).fit(S, T, groups=groups)
         key, hit = cache_key(S, T, key_cfg), False
     return Fitted(tp, key, bool(hit), float(time.perf_counter() - t0))
 
@@ -166,15 +200,18 @@ def units_note(paired: Paired, demo: Ingested, scene: Ingested) -> str | None:
     factor = check_keypoint_scales(paired.source.points, paired.target.points, warn=False)
     if factor is None or factor < UNITS_FACTOR:
         return None
-    return (f"{demo.name} / {scene.name}: the keypoints' spreads differ by a factor {factor:.3g}: keypoints in "
-            "different units (millimetres against metres?)")
+    return (
+        f"{demo.name} / {scene.name}: the keypoints' spreads differ by a factor {factor:.3g}: keypoints in "
+        "different units (millimetres against metres?)"
+    )
 
 
 # ----------------------------------------------------------------------------- transport
 
 
-def transport_episode(tp, demo: Episode, source: Keypoints, target: Keypoints, scene: Episode | None = None,
-                      info: dict | None = None):
+def transport_episode(
+    tp, demo: Episode, source: Keypoints, target: Keypoints, scene: Episode | None = None, info: dict | None = None
+):
     """(Episode, TransportResult): every label of ``demo`` pushed through the fitted map ``tp``.
 
     Same time stamps; positions, orientations, velocities (+ angular, rotated by polar(J)),
@@ -185,8 +222,13 @@ def transport_episode(tp, demo: Episode, source: Keypoints, target: Keypoints, s
     name = episode_name(demo)
     if demo.positions is None or demo.stamps is None:
         raise ValueError(f"{name}: /ee/pose: the demonstration has no pose labels to transport")
-    out = tp.transport(demo.positions, velocities=demo.velocities, orientations=demo.orientations,
-                       stiffness=demo.stiffness, damping=demo.damping)
+    out = tp.transport(
+        demo.positions,
+        velocities=demo.velocities,
+        orientations=demo.orientations,
+        stiffness=demo.stiffness,
+        damping=demo.damping,
+    )
     angular = None
     if demo.angular_velocities is not None:
         Jr = project_to_so3(out.jacobian)
@@ -196,23 +238,34 @@ def transport_episode(tp, demo: Episode, source: Keypoints, target: Keypoints, s
         for k in ("scene_params", "ground_truth", "tag_size"):
             if k in scene.metadata:
                 meta[k] = scene.metadata[k]
-    meta["transport"] = jsonable({
-        "demonstration": str(demo.path) if demo.path else None,
-        "scene": str(scene.path) if scene is not None and scene.path else None,
-        "keypoint_messages": ["source", "target"],
-        **(info or {}),
-    })
+    meta["transport"] = jsonable(
+        {
+            "demonstration": str(demo.path) if demo.path else None,
+            "scene": str(scene.path) if scene is not None and scene.path else None,
+            "keypoint_messages": ["source", "target"],
+            **(info or {}),
+        }
+    )
     t0 = float(demo.stamps[0]) if len(demo.stamps) else 0.0
 
     def kp_at(kp: Keypoints) -> Keypoints:
         return Keypoints(ids=list(kp.ids), points=kp.points, frame_id=kp.frame_id, source=kp.source, stamp=t0)
 
     ep = Episode(
-        path=None, role="demonstration", task=demo.task, metadata=meta, stamps=demo.stamps,
-        positions=out.positions, orientations=out.orientations, velocities=out.velocities,
-        angular_velocities=angular, stiffness=out.stiffness, damping=out.damping,
+        path=None,
+        role="demonstration",
+        task=demo.task,
+        metadata=meta,
+        stamps=demo.stamps,
+        positions=out.positions,
+        orientations=out.orientations,
+        velocities=out.velocities,
+        angular_velocities=angular,
+        stiffness=out.stiffness,
+        damping=out.damping,
         gripper=None if demo.gripper is None else demo.gripper.copy(),
-        position_std=out.position_std, velocity_var=out.velocity_var,
+        position_std=out.position_std,
+        velocity_var=out.velocity_var,
         keypoints=[kp_at(source), kp_at(target)],
     )
     return ep, out
@@ -238,7 +291,8 @@ def transport_metrics(tp, out) -> dict:
         # labels far beyond the keypoints, and how far the rotation of gamma moves them there
         "n_far_labels": int(out.n_far),
         "far_affine_shift_max": float(np.max(out.affine_shift[out.far_from_keypoints]))
-        if out.n_far and out.affine_shift is not None else 0.0,
+        if out.n_far and out.affine_shift is not None
+        else 0.0,
     }
 
 
@@ -249,8 +303,15 @@ def pair_name(demo_path, scene_path) -> str:
     return f"{label}/{Path(scene_path).stem}"
 
 
-def transport(d: Ingested, s: Ingested, paired: Paired, fitted: Fitted, config: PipelineConfig, output=None,
-              overwrite: bool = True) -> Transported:
+def transport(
+    d: Ingested,
+    s: Ingested,
+    paired: Paired,
+    fitted: Fitted,
+    config: PipelineConfig,
+    output=None,
+    overwrite: bool = True,
+) -> Transported:
     """The transported episode, its TransportResult and the summary row; writes it to ``output``
     (an MCAP file, or a rosbag2 folder with ``config.output_format="ros2"``)."""
     if d.episode.role != "demonstration" or d.episode.positions is None:
@@ -263,15 +324,33 @@ def transport(d: Ingested, s: Ingested, paired: Paired, fitted: Fitted, config: 
     except ValueError as exc:  # a label the map cannot take (NaN, a non-symmetric stiffness): name the file
         text = str(exc)
         raise ValueError(text if text.startswith(d.name) else f"{d.name}: {text}") from None
-    metrics = {"pair": name, "task": d.episode.task, "demo": d.name, "scene": s.name, "status": "ok",
-               "keypoints": d.method, "method": config.method, **transport_metrics(tp, out),
-               "cache_hit": fitted.cache_hit, "cache_key": key[:16], "fit_seconds": fitted.fit_seconds}
-    ep.metadata["transport"].update({k: metrics[k] for k in ("keypoint_rmse", "det_positive_fraction", "position_std_max")})
+    metrics = {
+        "pair": name,
+        "task": d.episode.task,
+        "demo": d.name,
+        "scene": s.name,
+        "status": "ok",
+        "keypoints": d.method,
+        "method": config.method,
+        **transport_metrics(tp, out),
+        "cache_hit": fitted.cache_hit,
+        "cache_key": key[:16],
+        "fit_seconds": fitted.fit_seconds,
+    }
+    ep.metadata["transport"].update(
+        {k: metrics[k] for k in ("keypoint_rmse", "det_positive_fraction", "position_std_max")}
+    )
     if output is not None:
         output = Path(output)
-        write_episode(output, ep, overwrite=overwrite, protect=[p for p in (d.path, s.path) if p is not None],
-                      format=config.output_format, profile=config.profile,
-                      storage=config.output_storage)
+        write_episode(
+            output,
+            ep,
+            overwrite=overwrite,
+            protect=[p for p in (d.path, s.path) if p is not None],
+            format=config.output_format,
+            profile=config.profile,
+            storage=config.output_storage,
+        )
         ep.path = output
         metrics["output"] = str(output)
     return Transported(ep, out, metrics)
@@ -281,16 +360,37 @@ def transport(d: Ingested, s: Ingested, paired: Paired, fitted: Fitted, config: 
 
 
 def _replay_key(episode: Episode, scene: str, scene_params, config: PipelineConfig) -> str:
-    params = {"task": scene, "scene_params": scene_params, "policy": config.policy_options,
-              "replay": config.replay_options, "seed": int(config.seed)}
+    params = {
+        "task": scene,
+        "scene_params": scene_params,
+        "policy": config.policy_options,
+        "replay": config.replay_options,
+        "seed": int(config.seed),
+    }
     if not config.seed:
         del params["seed"]  # the key of a seed-0 replay is the one it always was
-    return content_key("replay", {f: getattr(episode, f) for f in (
-        "stamps", "positions", "orientations", "velocities", "stiffness", "damping", "gripper", "velocity_var")}, params)
+    return content_key(
+        "replay",
+        {
+            f: getattr(episode, f)
+            for f in (
+                "stamps",
+                "positions",
+                "orientations",
+                "velocities",
+                "stiffness",
+                "damping",
+                "gripper",
+                "velocity_var",
+            )
+        },
+        params,
+    )
 
 
-def refit(episode: Episode, scene: str, scene_params: dict | None, config: PipelineConfig,
-          cache: MapCache | None = None) -> Refit:
+def refit(
+    episode: Episode, scene: str, scene_params: dict | None, config: PipelineConfig, cache: MapCache | None = None
+) -> Refit:
     """A GP policy on the episode's labels (with their velocity variance), unless its replay is cached."""
     key = None
     if cache is not None:
@@ -380,10 +480,19 @@ def replay_trajectory(res) -> dict:
     and at the record rate (t = 0 when the policy starts) the contact force on the robot, the model's
     state and the individual contacts, with the commanded attractor and stiffness at those times."""
     f = np.asarray
-    traj = {"t": f(res.t, float), "positions": f(res.positions, float), "orientations": f(res.orientations, float),
-            "uncertainty": f(res.uncertainty, float), "force_t": f(res.force_t, float), "forces": f(res.forces, float),
-            "record_t": f(res.record_t, float), "qpos": f(res.qpos, float), "contact_t": f(res.contact_t, float),
-            "contact_pos": f(res.contact_pos, float), "contact_force": f(res.contact_force, float)}
+    traj = {
+        "t": f(res.t, float),
+        "positions": f(res.positions, float),
+        "orientations": f(res.orientations, float),
+        "uncertainty": f(res.uncertainty, float),
+        "force_t": f(res.force_t, float),
+        "forces": f(res.forces, float),
+        "record_t": f(res.record_t, float),
+        "qpos": f(res.qpos, float),
+        "contact_t": f(res.contact_t, float),
+        "contact_pos": f(res.contact_pos, float),
+        "contact_force": f(res.contact_force, float),
+    }
     for k in ("mocap_pos", "mocap_quat", "keypoint_t", "keypoints", "map_update_t"):  # a moving scene's
         v = getattr(res, k, None)
         if v is not None and np.size(v):
@@ -399,8 +508,9 @@ def replay_trajectory(res) -> dict:
     return traj
 
 
-def replay(r: Refit, scene: str, scene_params: dict | None, config: PipelineConfig, cache: MapCache | None = None,
-           video=None) -> Replayed:
+def replay(
+    r: Refit, scene: str, scene_params: dict | None, config: PipelineConfig, cache: MapCache | None = None, video=None
+) -> Replayed:
     """Replay the refitted policy in the simulated ``scene`` (metrics, trajectory with the contact-force series)."""
     if r.cached is not None:
         return Replayed(*r.cached)

@@ -120,5 +120,3 @@ def open_store(root) -> Store:
     """A local folder (a path or ``file://``) or any other fsspec URL (``s3://``, ``memory://``)."""
     root = str(root)
     return FsspecStore(root) if "://" in root and not root.startswith("file://") else LocalStore(root)
-
-

@@ -11,20 +11,44 @@ from ptcore.io import atomic_write_text
 __all__ = ["SUMMARY_COLUMNS", "failure_row", "write_summary", "read_summary"]
 
 
-SUMMARY_COLUMNS = ["pair", "task", "status", "keypoints", "method", "n_keypoints", "keypoint_rmse",
-                   "det_positive_fraction", "jacobian_det_min", "position_std_mean", "position_std_max",
-                   "velocity_var_mean", "cache_hit", "fit_seconds", "seconds"]
+SUMMARY_COLUMNS = [
+    "pair",
+    "task",
+    "status",
+    "keypoints",
+    "method",
+    "n_keypoints",
+    "keypoint_rmse",
+    "det_positive_fraction",
+    "jacobian_det_min",
+    "position_std_mean",
+    "position_std_max",
+    "velocity_var_mean",
+    "cache_hit",
+    "fit_seconds",
+    "seconds",
+]
 
 
 def failure_row(name: str, demo, scene, error: str, task: str = "") -> dict:
-    return {"pair": name, "task": task, "demo": str(demo) if demo else "", "scene": str(scene) if scene else "",
-            "status": "failed", "error": " ".join(str(error).split())}
+    return {
+        "pair": name,
+        "task": task,
+        "demo": str(demo) if demo else "",
+        "scene": str(scene) if scene else "",
+        "status": "failed",
+        "error": " ".join(str(error).split()),
+    }
 
 
 def write_summary(rows: list[dict], path) -> Path:
     """CSV of the summary rows (columns: :data:`SUMMARY_COLUMNS`, replay_*, output, error), atomically."""
     cols = list(SUMMARY_COLUMNS)
-    extra = sorted({k for r in rows for k in r} - set(cols) - {"output", "error", "demo", "scene", "cache_key", "rerun_has", "notes"})
+    extra = sorted(
+        {k for r in rows for k in r}
+        - set(cols)
+        - {"output", "error", "demo", "scene", "cache_key", "rerun_has", "notes"}
+    )
     cols += [k for k in extra if k.startswith("replay_")] + [k for k in extra if not k.startswith("replay_")]
     cols += ["cache_key", "demo", "scene", "output", "error"] + (["notes"] if any("notes" in r for r in rows) else [])
     buf = io.StringIO()

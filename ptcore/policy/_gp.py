@@ -30,7 +30,7 @@ class SharedKernelGP:
     ``alpha = (K + noise I)^-1 Y`` and the Cholesky factor; queries are in scaled units too.
     """
 
-    def fit(self, U: np.ndarray, Y: np.ndarray, noise, label_noise: np.ndarray | None = None) -> "SharedKernelGP":
+    def fit(self, U: np.ndarray, Y: np.ndarray, noise, label_noise: np.ndarray | None = None) -> SharedKernelGP:
         """noise: float, shared; label_noise: optional (N,) added per input (heteroscedastic)."""
         U = np.ascontiguousarray(U, dtype=np.float64)
         Y = np.ascontiguousarray(Y, dtype=np.float64)
@@ -44,7 +44,7 @@ class SharedKernelGP:
         return self
 
     @classmethod
-    def from_arrays(cls, U: np.ndarray, L: np.ndarray, alpha: np.ndarray, noise: float) -> "SharedKernelGP":
+    def from_arrays(cls, U: np.ndarray, L: np.ndarray, alpha: np.ndarray, noise: float) -> SharedKernelGP:
         gp = cls()
         gp.U_ = np.asarray(U, dtype=np.float64)
         gp.chol_ = (np.asarray(L, dtype=np.float64), True)
@@ -52,7 +52,9 @@ class SharedKernelGP:
         gp.noise_ = float(noise)
         return gp
 
-    def predict(self, Uq: np.ndarray, return_var: bool = False, return_grad: bool = False, return_grad_mean: bool = True):
+    def predict(
+        self, Uq: np.ndarray, return_var: bool = False, return_grad: bool = False, return_grad_mean: bool = True
+    ):
         """Uq (M, D) -> mean (M, C) [, var (M,) unit-prior latent variance in [0, 1]]
         [, grad_mean (M, C, D), grad_var (M, D)] (gradients w.r.t. the scaled inputs);
         ``return_grad_mean=False`` gives None for grad_mean (not computed)."""

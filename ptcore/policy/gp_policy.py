@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from scipy.linalg import cho_solve
 from scipy.linalg.lapack import dsyevd as _syevd
 
@@ -158,7 +157,7 @@ class _OneQuery:
     factor, symmetrised) costs N^2 floats once; its rounding (~cond eps, cond <= 1 + N / noise) is
     far below what a variance in [0, 1] resolves."""
 
-    def __init__(self, policy: "GPPolicy"):
+    def __init__(self, policy: GPPolicy):
         gp = policy.gp_
         self.gp, self.alpha = gp, gp.alpha_
         self.U = np.ascontiguousarray(gp.U_)
@@ -166,7 +165,9 @@ class _OneQuery:
         n, c = gp.alpha_.shape
         with single_threaded():
             inv = cho_solve(gp.chol_, np.eye(n), check_finite=False)
-        self.B = np.ascontiguousarray(np.hstack([gp.alpha_, 0.5 * (inv + inv.T), policy.velocity_var_, np.ones((n, 1))]))
+        self.B = np.ascontiguousarray(
+            np.hstack([gp.alpha_, 0.5 * (inv + inv.T), policy.velocity_var_, np.ones((n, 1))])
+        )
         self.w = slice(c, c + n)
         self.lv = slice(c + n, c + n + 3)
         self.length_scales = policy.length_scales_
@@ -299,7 +300,7 @@ class GPPolicy:
         gripper=None,
         velocity_var=None,
         label_noise=None,
-    ) -> "GPPolicy":
+    ) -> GPPolicy:
         """Fit on labels of one or more demonstrations (pass lists of arrays for several).
 
         positions (M, 3) m; velocities (M, 3) m/s; phases (M,) in [0, 1] or stamps (M,) s (phase
@@ -309,14 +310,33 @@ class GPPolicy:
         relative to the channels' prior variance like ``noise`` (a label with more counts less;
         several labels at one input combine as a product of Gaussians). Returns self.
         """
-        demos = self._as_demos(positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var, label_noise)
-        has = {k: all(d[k] is not None for d in demos) for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise")}
+        demos = self._as_demos(
+            positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var, label_noise
+        )
+        has = {
+            k: all(d[k] is not None for d in demos)
+            for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise")
+        }
         for k in has:
             if not has[k] and any(d[k] is not None for d in demos):
                 raise ValueError(f"{k}: given for some demonstrations but not all")
         total = sum(len(d["positions"]) for d in demos)
         keep_frac = min(1.0, self.max_labels / total)
-        cols = {k: [] for k in ("positions", "phases", "velocities", "rate", "orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise")}
+        cols = {
+            k: []
+            for k in (
+                "positions",
+                "phases",
+                "velocities",
+                "rate",
+                "orientations",
+                "stiffness",
+                "damping",
+                "gripper",
+                "velocity_var",
+                "label_noise",
+            )
+        }
         for d in demos:
             m = len(d["positions"])
             n = max(2, int(round(m * keep_frac)))
@@ -363,8 +383,9 @@ class GPPolicy:
 
         self.length_scales_ = np.array([self.length_scale] * 3 + [self.phase_length_scale], dtype=np.float64)
         U = np.column_stack([X, S]) / self.length_scales_
-        self.gp_ = SharedKernelGP().fit(U, np.hstack(blocks), self.noise,
-                                        np.concatenate(cols["label_noise"]) if has["label_noise"] else None)
+        self.gp_ = SharedKernelGP().fit(
+            U, np.hstack(blocks), self.noise, np.concatenate(cols["label_noise"]) if has["label_noise"] else None
+        )
         self.channels_ = channels
         self.channel_scale_ = np.concatenate(scales)
         self.channel_mean_ = np.concatenate(means)
@@ -385,11 +406,13 @@ class GPPolicy:
         self.start_gripper_ = float(np.concatenate(cols["gripper"])[first]) if has["gripper"] else None
         return self
 
-    def fit_episode(self, episode, velocity_var=None) -> "GPPolicy":
+    def fit_episode(self, episode, velocity_var=None) -> GPPolicy:
         """Fit on an :class:`ptcore.episodes.Episode` (a demonstration or a transported one)."""
         ep = episode
         if ep.positions is None or ep.velocities is None:
-            raise ValueError(f"episode {getattr(ep, 'path', '')}: needs /ee/pose positions and velocities to fit a policy")
+            raise ValueError(
+                f"episode {getattr(ep, 'path', '')}: needs /ee/pose positions and velocities to fit a policy"
+            )
         return self.fit(
             ep.positions,
             ep.velocities,
@@ -412,7 +435,9 @@ class GPPolicy:
         return v * np.eye(3) if v.ndim == 0 else v.reshape(3, 3)
 
     @staticmethod
-    def _as_demos(positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var, label_noise=None):
+    def _as_demos(
+        positions, velocities, phases, stamps, orientations, stiffness, damping, gripper, velocity_var, label_noise=None
+    ):
         multi = isinstance(positions, (list, tuple))
         n = len(positions) if multi else 1
 
@@ -500,10 +525,18 @@ class GPPolicy:
         """
         self._check_fitted()
         x = np.asarray(x, dtype=np.float64)
-        if x.size == 3 and _size(phase) == 1 and (orientation is None or _size(orientation) == 4) \
-                and (gripper is None or _size(gripper) == 1):
-            return self._predict_one(x.reshape(3), phase if isinstance(phase, float) else float(np.reshape(phase, -1)[0]),
-                                     orientation, gripper)
+        if (
+            x.size == 3
+            and _size(phase) == 1
+            and (orientation is None or _size(orientation) == 4)
+            and (gripper is None or _size(gripper) == 1)
+        ):
+            return self._predict_one(
+                x.reshape(3),
+                phase if isinstance(phase, float) else float(np.reshape(phase, -1)[0]),
+                orientation,
+                gripper,
+            )
         return self._predict_batch(x, phase, orientation, gripper)
 
     def _predict_batch(self, x, phase, orientation=None, gripper=None) -> PolicyOutput:
@@ -511,14 +544,19 @@ class GPPolicy:
         m = len(x)
         s = np.broadcast_to(np.asarray(phase, dtype=np.float64), (m,))
         U = np.column_stack([x, s]) / self.length_scales_
-        Y, var, _, grad_var = self.gp_.predict(U, return_var=True, return_grad=True, return_grad_mean=False)  # standardised
+        Y, var, _, grad_var = self.gp_.predict(
+            U, return_var=True, return_grad=True, return_grad_mean=False
+        )  # standardised
 
         gp_vel = self._channel(Y, "velocity")
         v_scale = self.channel_scale_[slice(*self.channels_["velocity"])]
         stab = -(self.stabilization / _GRAD_PEAK) * grad_var[:, :3]
         vel = gp_vel + stab
         nominal_rate = 1.0 / self.duration_
-        rate = self._channel(Y, "phase_rate")[:, 0] - (self.phase_stabilization * nominal_rate / _GRAD_PEAK) * grad_var[:, 3]
+        rate = (
+            self._channel(Y, "phase_rate")[:, 0]
+            - (self.phase_stabilization * nominal_rate / _GRAD_PEAK) * grad_var[:, 3]
+        )
         support = np.clip(self._channel(Y, "support")[:, 0], 0.0, 1.0)
 
         epistemic = var[:, None] * v_scale**2
@@ -530,9 +568,17 @@ class GPPolicy:
         k_scale = self.stiffness_scale(uncertainty)
 
         K = self._channel(Y, "stiffness")
-        K = _spd(_sym_from_triu(K), self.stiffness_min_eig_) if K is not None else np.broadcast_to(self.default_stiffness_, (m, 3, 3)).copy()
+        K = (
+            _spd(_sym_from_triu(K), self.stiffness_min_eig_)
+            if K is not None
+            else np.broadcast_to(self.default_stiffness_, (m, 3, 3)).copy()
+        )
         D = self._channel(Y, "damping")
-        D = _spd(_sym_from_triu(D), self.damping_min_eig_) if D is not None else np.broadcast_to(self.default_damping_, (m, 3, 3)).copy()
+        D = (
+            _spd(_sym_from_triu(D), self.damping_min_eig_)
+            if D is not None
+            else np.broadcast_to(self.default_damping_, (m, 3, 3)).copy()
+        )
         K = K * k_scale[:, None, None]
         D = D * np.sqrt(k_scale)[:, None, None]
         delta = np.clip(np.linalg.solve(K, (D @ vel[:, :, None]))[:, :, 0], -self.attractor_limit, self.attractor_limit)
@@ -619,7 +665,11 @@ class GPPolicy:
         k_scale = 1.0
         if self.lower_stiffness and uncertainty > self.uncertainty_threshold:  # the rule only where it lowers
             k_scale = float(self.stiffness_scale(uncertainty))
-        K = _spd_one(y[c.stiffness], self.stiffness_min_eig_) if c.stiffness is not None else self.default_stiffness_.copy()
+        K = (
+            _spd_one(y[c.stiffness], self.stiffness_min_eig_)
+            if c.stiffness is not None
+            else self.default_stiffness_.copy()
+        )
         D = _spd_one(y[c.damping], self.damping_min_eig_) if c.damping is not None else self.default_damping_.copy()
         K *= k_scale
         D *= math.sqrt(k_scale)
@@ -657,7 +707,7 @@ class GPPolicy:
             uncertainty=np.array([uncertainty]),
         )
 
-    def _one_query_cache(self) -> "_OneQuery":
+    def _one_query_cache(self) -> _OneQuery:
         c = getattr(self, "_one_query", None)
         if c is None or c.gp is not self.gp_ or c.alpha is not self.gp_.alpha_:
             c = self._one_query = _OneQuery(self)
@@ -682,7 +732,9 @@ class GPPolicy:
         return np.sqrt(self.predict(x, phase).total_var)
 
     # ------------------------------------------------------------------ rollout
-    def rollout(self, x0, phase0: float = 0.0, dt: float = 0.01, duration: float | None = None, orientation0=None) -> Rollout:
+    def rollout(
+        self, x0, phase0: float = 0.0, dt: float = 0.01, duration: float | None = None, orientation0=None
+    ) -> Rollout:
         """Integrate x' = v(x, s), s' = rate(x, s) (explicit Euler, s clipped to [0, 1]) from x0.
 
         duration defaults to 1.5 demo durations. Returns a :class:`Rollout`."""
@@ -701,7 +753,14 @@ class GPPolicy:
                 Q.append(q)
             x = x + dt * out.velocity[0]
             s = float(np.clip(s + dt * out.phase_rate[0], 0.0, 1.0))
-        return Rollout(t=np.arange(n) * dt, positions=P, phases=S, velocities=Vs, orientations=np.array(Q) if Q else None, total_std=STD)
+        return Rollout(
+            t=np.arange(n) * dt,
+            positions=P,
+            phases=S,
+            velocities=Vs,
+            orientations=np.array(Q) if Q else None,
+            total_std=STD,
+        )
 
     def vector_field(self, center, extent: float | tuple = 0.2, n: int = 21, phase: float = 0.5, axes=(0, 1)) -> dict:
         """Velocity field on an n x n grid in the plane of ``axes`` through ``center`` (3,).
@@ -730,8 +789,16 @@ class GPPolicy:
 
     # -------------------------------------------------------------- persistence
     _PARAMS = (
-        "length_scale", "phase_length_scale", "noise", "max_labels", "stabilization", "phase_stabilization",
-        "attractor_limit", "lower_stiffness", "uncertainty_threshold", "min_stiffness_fraction",
+        "length_scale",
+        "phase_length_scale",
+        "noise",
+        "max_labels",
+        "stabilization",
+        "phase_stabilization",
+        "attractor_limit",
+        "lower_stiffness",
+        "uncertainty_threshold",
+        "min_stiffness_fraction",
     )
 
     def save(self, directory, overwrite: bool = False) -> Path:
@@ -740,10 +807,20 @@ class GPPolicy:
         replaced only with ``overwrite``; a folder holding anything else is never replaced."""
         self._check_fitted()
         arrays = dict(
-            U=self.gp_.U_, L=lower_factor(self.gp_), alpha=self.gp_.alpha_, length_scales=self.length_scales_,
-            channel_scale=self.channel_scale_, channel_mean=self.channel_mean_, X=self.X_, phases=self.phases_,
-            velocities=self.velocities_, velocity_var=self.velocity_var_, default_stiffness=self.default_stiffness_,
-            default_damping=self.default_damping_, start_position=self.start_position_, end_position=self.end_position_,
+            U=self.gp_.U_,
+            L=lower_factor(self.gp_),
+            alpha=self.gp_.alpha_,
+            length_scales=self.length_scales_,
+            channel_scale=self.channel_scale_,
+            channel_mean=self.channel_mean_,
+            X=self.X_,
+            phases=self.phases_,
+            velocities=self.velocities_,
+            velocity_var=self.velocity_var_,
+            default_stiffness=self.default_stiffness_,
+            default_damping=self.default_damping_,
+            start_position=self.start_position_,
+            end_position=self.end_position_,
         )
         if self.start_orientation_ is not None:
             arrays["start_orientation"] = self.start_orientation_
@@ -765,7 +842,7 @@ class GPPolicy:
         return Path(directory)
 
     @classmethod
-    def load(cls, directory) -> "GPPolicy":
+    def load(cls, directory) -> GPPolicy:
         """Read a policy written by :meth:`save` (predictions bit-identical); a missing, truncated,
         modified or inconsistent file is a one-line ValueError naming it."""
         d = Path(directory)
@@ -775,7 +852,9 @@ class GPPolicy:
                 raise FileNotFoundError(f"{d}: not a saved GPPolicy ({f.name} missing)")
         meta = _read_policy_meta(meta_file)
         if "arrays_sha256" in meta and file_sha256(array_file) != meta["arrays_sha256"]:
-            raise ValueError(f"{array_file}: contents differ from the checksum in {_POLICY_JSON} (truncated or modified)")
+            raise ValueError(
+                f"{array_file}: contents differ from the checksum in {_POLICY_JSON} (truncated or modified)"
+            )
         arrays = _read_policy_arrays(array_file, meta)
         try:
             self = cls(**meta["params"])
@@ -801,8 +880,10 @@ class GPPolicy:
             if not (np.all(np.isfinite(out.velocity)) and np.all(np.isfinite(out.total_var))):
                 raise ValueError("non-finite velocity or variance")
         except (ValueError, IndexError, TypeError, KeyError, np.linalg.LinAlgError) as exc:
-            raise ValueError(f"{d}: the saved policy does not evaluate at its own labels "
-                             f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+            raise ValueError(
+                f"{d}: the saved policy does not evaluate at its own labels "
+                f"({type(exc).__name__}: {' '.join(str(exc).split())})"
+            ) from None
         return self
 
 
@@ -812,21 +893,34 @@ _NUMBER = (int, float)
 
 def _read_policy_meta(meta_file: Path) -> dict:
     meta = read_state_json(meta_file, FORMAT)
-    kinds = {"params": dict, "channels": dict, "noise_": _NUMBER, "duration_": _NUMBER, "n_labels_": int,
-             "stiffness_min_eig_": _NUMBER, "damping_min_eig_": _NUMBER}
+    kinds = {
+        "params": dict,
+        "channels": dict,
+        "noise_": _NUMBER,
+        "duration_": _NUMBER,
+        "n_labels_": int,
+        "stiffness_min_eig_": _NUMBER,
+        "damping_min_eig_": _NUMBER,
+    }
     check_state_keys(meta_file, meta, kinds)
     for key, kind in kinds.items():
         if kind is _NUMBER and not (np.isfinite(meta[key]) and meta[key] > 0):
             raise ValueError(f"{meta_file}: {key!r} is {meta[key]!r}, expected a finite number > 0")
     gripper = meta.get("start_gripper_")
-    if gripper is not None and (not isinstance(gripper, _NUMBER) or isinstance(gripper, bool) or not np.isfinite(gripper)):
+    if gripper is not None and (
+        not isinstance(gripper, _NUMBER) or isinstance(gripper, bool) or not np.isfinite(gripper)
+    ):
         raise ValueError(f"{meta_file}: 'start_gripper_' is {gripper!r}, expected a number or null")
     for name in ("velocity", "phase_rate", "support"):
         if name not in meta["channels"]:
             raise ValueError(f"{meta_file}: channels: missing channel {name!r}")
     for name, span in meta["channels"].items():
-        if not (isinstance(span, list) and len(span) == 2 and all(isinstance(i, int) and not isinstance(i, bool) for i in span)
-                and 0 <= span[0] < span[1]):
+        if not (
+            isinstance(span, list)
+            and len(span) == 2
+            and all(isinstance(i, int) and not isinstance(i, bool) for i in span)
+            and 0 <= span[0] < span[1]
+        ):
             raise ValueError(f"{meta_file}: channels: {name!r} is {span!r}, expected [start, end) column indices")
     return meta
 
@@ -836,12 +930,27 @@ def _read_policy_arrays(array_file: Path, meta: dict) -> dict[str, np.ndarray]:
         with np.load(array_file, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
-        raise ValueError(f"{array_file}: corrupt array file ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+        raise ValueError(
+            f"{array_file}: corrupt array file ({type(exc).__name__}: {' '.join(str(exc).split())})"
+        ) from None
     n = arrays["X"].shape[0] if "X" in arrays and arrays["X"].ndim == 2 else meta["n_labels_"]
     c = max(span[1] for span in meta["channels"].values())
-    shapes = {"U": (n, 4), "L": (n, n), "alpha": (n, c), "length_scales": (4,), "channel_scale": (c,),
-              "channel_mean": (c,), "X": (n, 3), "phases": (n,), "velocities": (n, 3), "velocity_var": (n, 3),
-              "default_stiffness": (3, 3), "default_damping": (3, 3), "start_position": (3,), "end_position": (3,)}
+    shapes = {
+        "U": (n, 4),
+        "L": (n, n),
+        "alpha": (n, c),
+        "length_scales": (4,),
+        "channel_scale": (c,),
+        "channel_mean": (c,),
+        "X": (n, 3),
+        "phases": (n,),
+        "velocities": (n, 3),
+        "velocity_var": (n, 3),
+        "default_stiffness": (3, 3),
+        "default_damping": (3, 3),
+        "start_position": (3,),
+        "end_position": (3,),
+    }
     if "orientation" in meta["channels"]:
         shapes["start_orientation"] = (4,)
     for key, shape in shapes.items():

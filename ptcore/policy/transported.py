@@ -28,8 +28,8 @@ import numpy as np
 
 from ptcore._validation import as_count, as_number, as_points, check_fitted
 from ptcore.policy.gp_policy import PolicyOutput
-from ptcore.transport import pull_orientations, push_labels
 from ptcore.rotations import project_to_so3
+from ptcore.transport import pull_orientations, push_labels
 
 _MAX_HALVINGS = 12  # step halvings of one damped Newton iteration before the row is given up
 # |h| below this times newton_tol where no step decreases it is psi's round-off, not a failure: an
@@ -72,16 +72,23 @@ class Pulled:
     converged: np.ndarray
 
     @staticmethod
-    def stack(parts: list["Pulled"]) -> "Pulled":
+    def stack(parts: list[Pulled]) -> Pulled:
         def cat(name, fill=None):
             vals = [getattr(p, name) for p in parts]
             if all(v is None for v in vals):
                 return None
-            return np.concatenate([v if v is not None else fill(p) for v, p in zip(vals, parts)])
+            return np.concatenate([v if v is not None else fill(p) for v, p in zip(vals, parts, strict=False)])
 
-        return Pulled(y=cat("y"), orientation=cat("orientation"), jacobian=cat("jacobian"), rotation=cat("rotation"),
-                      affine=cat("affine"), jpsi_var=cat("jpsi_var", lambda p: np.zeros_like(p.jacobian)),
-                      position_std=cat("position_std"), converged=cat("converged"))
+        return Pulled(
+            y=cat("y"),
+            orientation=cat("orientation"),
+            jacobian=cat("jacobian"),
+            rotation=cat("rotation"),
+            affine=cat("affine"),
+            jpsi_var=cat("jpsi_var", lambda p: np.zeros_like(p.jacobian)),
+            position_std=cat("position_std"),
+            converged=cat("converged"),
+        )
 
 
 class TransportedPolicy:
@@ -252,7 +259,7 @@ class TransportedPolicy:
         out = self.source_policy.predict(pulled.y, phase, orientation=pulled.orientation, gripper=gripper)
         return self.push(pulled, out)
 
-    def pull(self, x, orientation=None) -> "Pulled":
+    def pull(self, x, orientation=None) -> Pulled:
         """Stage 1 of :meth:`predict`: target states -> where the source policy is asked (``Pulled``)."""
         x = self._points(x)
         m = len(x)
@@ -268,19 +275,34 @@ class TransportedPolicy:
         q_src = None
         if orientation is not None:
             q_src = pull_orientations(Jr, np.broadcast_to(np.asarray(orientation, dtype=np.float64), (m, 4)))
-        return Pulled(y=y, orientation=q_src, jacobian=J, rotation=Jr, affine=np.broadcast_to(A, (m, 3, 3)),
-                      jpsi_var=jpsi_var, position_std=std, converged=converged)
+        return Pulled(
+            y=y,
+            orientation=q_src,
+            jacobian=J,
+            rotation=Jr,
+            affine=np.broadcast_to(A, (m, 3, 3)),
+            jpsi_var=jpsi_var,
+            position_std=std,
+            converged=converged,
+        )
 
-    def push(self, pulled: "Pulled", out) -> TransportedOutput:
+    def push(self, pulled: Pulled, out) -> TransportedOutput:
         """Stage 2 of :meth:`predict`: the source policy's output at ``pulled.y`` -> the target frame."""
         src = self.source_policy
         J, Jr = pulled.jacobian, pulled.rotation
         # the source's stiffness came lowered by its own uncertainty: lower by the total instead
         k_src = out.stiffness_scale
         safe = np.where(k_src > 0, k_src, 1.0)
-        pushed = push_labels(J, pulled.affine, pulled.jpsi_var, velocities=out.velocity, orientations=out.orientation,
-                             stiffness=out.stiffness / safe[:, None, None],
-                             damping=out.damping / np.sqrt(safe)[:, None, None], rotation=Jr)
+        pushed = push_labels(
+            J,
+            pulled.affine,
+            pulled.jpsi_var,
+            velocities=out.velocity,
+            orientations=out.orientation,
+            stiffness=out.stiffness / safe[:, None, None],
+            damping=out.damping / np.sqrt(safe)[:, None, None],
+            rotation=Jr,
+        )
         vel = pushed.velocities
         JJ = J * J  # Var((J v)_i) = sum_j J_ij^2 Var(v_j) for independent axes
         epistemic = (JJ @ out.epistemic_var[:, :, None])[:, :, 0]

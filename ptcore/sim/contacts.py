@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 import mujoco
+import numpy as np
 
 
 class ContactSnapshot:
@@ -44,9 +43,9 @@ class ContactSnapshot:
         self._force = None
         self._known = None
         self._pair_id = None
-        self._table_size = model.ngeom ** 2 + 1  # of the model's GeomPairs tables
+        self._table_size = model.ngeom**2 + 1  # of the model's GeomPairs tables
 
-    def refresh(self) -> "ContactSnapshot":
+    def refresh(self) -> ContactSnapshot:
         """Read the contacts when the state is not the one last read; returns self."""
         d = self.data
         key = (d.time, d.ncon, self._collisions.number, self._solves.number)
@@ -83,7 +82,7 @@ class ContactSnapshot:
         self._known[todo] = True
         return f[idx]
 
-    def between(self, pairs: "GeomPairs"):
+    def between(self, pairs: GeomPairs):
         """(idx, forward): the active contacts between two geom sets (:class:`GeomPairs`), in
         contact order, and for each whether geom1 is in the first set (and geom2 in the second)."""
         table = pairs.table
@@ -96,7 +95,7 @@ class ContactSnapshot:
                 # the contacts' rows in every GeomPairs table of the model, inactive ones on its trailing 0
                 pair_id = self._pair_id = self.geom[:, 0] * ngeom + self.geom[:, 1]
                 if not self.active.all():
-                    pair_id[~self.active] = ngeom ** 2
+                    pair_id[~self.active] = ngeom**2
             code = table.take(pair_id)
             idx = code.nonzero()[0]
             return idx, code[idx] > 0

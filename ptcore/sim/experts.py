@@ -69,7 +69,9 @@ class _Builder:
     def last(self):
         return self.p[-1][-1], Rotation.from_quat(self.R[-1][-1]), self.g[-1][-1], self.c[-1][-1], self.n[-1][-1]
 
-    def move(self, name: str, duration: float, p1=None, R1: Rotation | None = None, gripper=None, contact=None, normal=None):
+    def move(
+        self, name: str, duration: float, p1=None, R1: Rotation | None = None, gripper=None, contact=None, normal=None
+    ):
         p0, R0, g0, c0, n0 = self.last
         p1 = p0 if p1 is None else np.asarray(p1, float)
         R1 = R0 if R1 is None else R1
@@ -207,8 +209,11 @@ def reshelving(scene_params: dict | None = None, rate_hz: float = 20.0, t0: floa
     b.move("place", 1.4, [sx, sy, z_place])
     b.move("release", 0.8, gripper=0.08)
     b.move("retreat", 1.2, [sx, sy, z_place + 0.12])
-    info = {"tool": "gripper", "grasp_depth_below_top": grasp_depth,
-            "gripper_semantics": "commanded finger opening in m: 0.08 open, 0.0 close (the hand stops on the box)"}
+    info = {
+        "tool": "gripper",
+        "grasp_depth_below_top": grasp_depth,
+        "gripper_semantics": "commanded finger opening in m: 0.08 open, 0.0 close (the hand stops on the box)",
+    }
     return b.labels(rate_hz, t0, True, info)
 
 
@@ -281,21 +286,25 @@ def cleaning(scene_params: dict | None = None, rate_hz: float = 20.0, t0: float 
     for i, u in enumerate(us):
         v0, v1 = (-v_end, v_end) if i % 2 == 0 else (v_end, -v_end)
         vv = np.linspace(v0, v1, 60)
-        pts, nrm = zip(*(surf(u, v) for v in vv))
+        pts, nrm = zip(*(surf(u, v) for v in vv), strict=False)
         pts, nrm = np.array(pts), np.array(nrm)
         rots = Rotation.concatenate([tool_rotation(n) for n in nrm])
         b.path(f"wipe_{i}", 1.2, pts, rots, contact=1.0, normals=nrm)
         if i + 1 < len(us):
             uu = np.linspace(u, us[i + 1], 12)
-            pts, nrm = zip(*(surf(x, v1) for x in uu))
+            pts, nrm = zip(*(surf(x, v1) for x in uu), strict=False)
             pts, nrm = np.array(pts), np.array(nrm)
             rots = Rotation.concatenate([tool_rotation(n) for n in nrm])
             b.path(f"step_{i}", 0.5, pts, rots, contact=1.0, normals=nrm)
     end, n_end = b.last[0], b.last[4]
     b.move("lift", 1.0, end + 0.10 * n_end, contact=0.0)
     b.move("retreat", 1.0, end + 0.10 * n_end + np.array([0.0, 0.0, 0.05]))
-    return b.labels(rate_hz, t0, False, {"tool": "wiper", "strokes": strokes,
-                                         "contact": "tcp on the surface; the wiper's sponge presses ~5 mm"})
+    return b.labels(
+        rate_hz,
+        t0,
+        False,
+        {"tool": "wiper", "strokes": strokes, "contact": "tcp on the surface; the wiper's sponge presses ~5 mm"},
+    )
 
 
 EXPERTS = {"reshelving": reshelving, "dressing": dressing, "cleaning": cleaning}

@@ -88,8 +88,10 @@ def chosen_platform() -> dict:
 
 
 def _missing() -> str:
-    return "; ".join(f"{name.upper() if name == 'egl' else 'OSMesa'}: {libs[0]} (Debian package {pkg})"
-                     for name, libs, pkg in PLATFORMS)
+    return "; ".join(
+        f"{name.upper() if name == 'egl' else 'OSMesa'}: {libs[0]} (Debian package {pkg})"
+        for name, libs, pkg in PLATFORMS
+    )
 
 
 def renderer(model, height: int, width: int):

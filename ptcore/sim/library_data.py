@@ -17,12 +17,16 @@ from ptcore.sim import experts, scenes
 RESHELVING_SOURCES: list[tuple[str, dict]] = [
     ("default", {}),
     ("box_left_yaw_-30", {"box": {"position": [0.42, -0.2], "yaw_deg": -30.0}}),
-    ("shelf_right_yaw_25", {"box": {"position": [0.55, -0.05], "yaw_deg": 30.0},
-                            "shelf": {"position": [0.55, 0.28], "yaw_deg": 25.0}}),
+    (
+        "shelf_right_yaw_25",
+        {"box": {"position": [0.55, -0.05], "yaw_deg": 30.0}, "shelf": {"position": [0.55, 0.28], "yaw_deg": 25.0}},
+    ),
 ]
 
 
-def demonstration_episodes(task: str, sources: list[tuple[str, dict]], rate_hz: float = 20.0) -> list[tuple[str, object]]:
+def demonstration_episodes(
+    task: str, sources: list[tuple[str, dict]], rate_hz: float = 20.0
+) -> list[tuple[str, object]]:
     """-> (name, demonstration :class:`ptcore.episodes.Episode`) per source scene (``path`` None;
     metadata ``ground_truth`` and ``scene_params``)."""
     from ptcore.episodes import Episode
@@ -33,9 +37,20 @@ def demonstration_episodes(task: str, sources: list[tuple[str, dict]], rate_hz: 
         model, data = scenes.compile_scene(task, params)
         gt = scenes.ground_truth(task, params, model, data)
         L = experts.demonstrate(task, params, rate_hz=rate_hz)
-        ep = Episode(path=None, role="demonstration", task=task, metadata={"ground_truth": gt, "scene_params": params},
-                     stamps=L.stamps, positions=L.positions, orientations=L.orientations, velocities=L.velocities,
-                     angular_velocities=L.angular_velocities, stiffness=L.stiffness, damping=L.damping, gripper=L.gripper)
+        ep = Episode(
+            path=None,
+            role="demonstration",
+            task=task,
+            metadata={"ground_truth": gt, "scene_params": params},
+            stamps=L.stamps,
+            positions=L.positions,
+            orientations=L.orientations,
+            velocities=L.velocities,
+            angular_velocities=L.angular_velocities,
+            stiffness=L.stiffness,
+            damping=L.damping,
+            gripper=L.gripper,
+        )
         out.append((name, ep))
     return out
 
@@ -50,8 +65,15 @@ def demonstration_library(task: str, sources: list[tuple[str, dict]], rate_hz: f
     out = []
     for name, ep in demonstration_episodes(task, sources, rate_hz):
         kp = pipeline.ingest(ep, keypoints="given", task=task).keypoints
-        out.append({"name": name, "scene_params": ep.metadata["scene_params"], "episode": ep, "keypoints": kp,
-                    "labels": episode_labels(ep)})
+        out.append(
+            {
+                "name": name,
+                "scene_params": ep.metadata["scene_params"],
+                "episode": ep,
+                "keypoints": kp,
+                "labels": episode_labels(ep),
+            }
+        )
     return out
 
 
@@ -63,16 +85,21 @@ def episode_source(episode, task: str | None = None, keypoints: str = "auto") ->
 
     task = task or episode.task
     name = getattr(episode.path, "name", None) or str(episode.path)
-    return {"name": str(name), "scene_params": episode.metadata.get("scene_params"), "episode": episode,
-            "keypoints": pipeline.ingest(episode, keypoints=keypoints, task=task).keypoints,
-            "labels": episode_labels(episode)}
+    return {
+        "name": str(name),
+        "scene_params": episode.metadata.get("scene_params"),
+        "episode": episode,
+        "keypoints": pipeline.ingest(episode, keypoints=keypoints, task=task).keypoints,
+        "labels": episode_labels(episode),
+    }
 
 
 def _paired(library: list[dict], scene_keypoints):
     from ptcore import pipeline
 
-    return [pipeline.pair_keypoints(s["keypoints"], scene_keypoints, "given", names=(s["name"], "scene"))
-            for s in library]
+    return [
+        pipeline.pair_keypoints(s["keypoints"], scene_keypoints, "given", names=(s["name"], "scene")) for s in library
+    ]
 
 
 def _task_config(task: str, seed: int):
@@ -92,11 +119,19 @@ def rank_library(library: list[dict], scene_keypoints, task: str, top_k: int = 3
 
     config = _task_config(task, seed)
     pairs = _paired(library, scene_keypoints)
-    sources = [{"keypoints": S.points, "target": T.points, "positions": s["labels"]["positions"]}
-               for (S, T), s in zip(pairs, library)]
-    return rank_sources(sources, pairs[0][1].points, top_k=top_k, method=config.map_config()["method"],
-                        names=[s["name"] for s in library], seed=seed,
-                        fit=lambda i, _s, _t: stages.fit(stages.Paired(*pairs[i]), config, task_name=task).map)
+    sources = [
+        {"keypoints": S.points, "target": T.points, "positions": s["labels"]["positions"]}
+        for (S, T), s in zip(pairs, library, strict=False)
+    ]
+    return rank_sources(
+        sources,
+        pairs[0][1].points,
+        top_k=top_k,
+        method=config.map_config()["method"],
+        names=[s["name"] for s in library],
+        seed=seed,
+        fit=lambda i, _s, _t: stages.fit(stages.Paired(*pairs[i]), config, task_name=task).map,
+    )
 
 
 def transport_library(library: list[dict], scene_keypoints, task: str, indices, seed: int = 0) -> list[tuple]:
@@ -123,7 +158,15 @@ def fuse_transported(transported: list[tuple], task: str, policy_options: dict |
     from ptcore import tasks
     from ptcore.library import fuse
 
-    sets = [{"positions": lab["positions"], "position_std": res.position_std, "velocities": lab["velocities"],
-             "velocity_var": lab["velocity_var"], "stamps": lab["stamps"]} for lab, res in transported]
+    sets = [
+        {
+            "positions": lab["positions"],
+            "position_std": res.position_std,
+            "velocities": lab["velocities"],
+            "velocity_var": lab["velocity_var"],
+            "stamps": lab["stamps"],
+        }
+        for lab, res in transported
+    ]
     extra = [{n: lab.get(n) for n in ("orientations", "stiffness", "damping", "gripper")} for lab, _ in transported]
     return fuse(sets, extra_labels=extra, policy_options=tasks.policy_options(task, policy_options))

@@ -21,9 +21,8 @@ from __future__ import annotations
 import bisect
 import math
 
-import numpy as np
-
 import mujoco
+import numpy as np
 
 from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.robot import Robot
@@ -67,8 +66,16 @@ def _yaw(R: np.ndarray) -> float:
 
 
 class ReshelvingMetrics:
-    def __init__(self, model, data, robot: Robot, pos_tol: float = 0.03, yaw_tol_deg: float = 15.0, lift: float = 0.03,
-                 contacts: ContactSnapshot | None = None):
+    def __init__(
+        self,
+        model,
+        data,
+        robot: Robot,
+        pos_tol: float = 0.03,
+        yaw_tol_deg: float = 15.0,
+        lift: float = 0.03,
+        contacts: ContactSnapshot | None = None,
+    ):
         self.model, self.data, self.robot = model, data, robot
         self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         try:
@@ -76,7 +83,9 @@ class ReshelvingMetrics:
             self.slot = model.site("slot").id
             self.box_geom = model.geom("box_geom").id
         except KeyError as exc:
-            raise ValueError(f"reshelving scene: missing {exc} (needs body 'box', geom 'box_geom', site 'slot')") from exc
+            raise ValueError(
+                f"reshelving scene: missing {exc} (needs body 'box', geom 'box_geom', site 'slot')"
+            ) from exc
         self.half_height = float(model.geom_size[self.box_geom][2])
         self.pads = set(_geom_ids(model, prefix=f"{robot.prefix}pad_"))
         self._pad_mask = _geom_mask(model, self.pads)
@@ -122,7 +131,7 @@ def _touching(contacts: ContactSnapshot, geoms: np.ndarray, other: int) -> set:
     if not contacts.ncon:
         return out
     # a plain loop: a grasp has ~10 contacts, fewer than a numpy pass pays for
-    for (a, b), near in zip(contacts.geom.tolist(), (contacts.dist < 1e-3).tolist()):
+    for (a, b), near in zip(contacts.geom.tolist(), (contacts.dist < 1e-3).tolist(), strict=False):
         if near:
             if b == other:
                 if geoms[a]:
@@ -133,7 +142,18 @@ def _touching(contacts: ContactSnapshot, geoms: np.ndarray, other: int) -> set:
 
 
 DRESSING_KEYPOINTS = ("hand_tip", "wrist", "elbow", "shoulder")
-DRESSING_ARM_GEOMS = ("shoulder_ball", "upper_arm", "elbow_ball", "forearm", "hand", "torso", "plate_10", "plate_11", "plate_12", "plate_13")
+DRESSING_ARM_GEOMS = (
+    "shoulder_ball",
+    "upper_arm",
+    "elbow_ball",
+    "forearm",
+    "hand",
+    "torso",
+    "plate_10",
+    "plate_11",
+    "plate_12",
+    "plate_13",
+)
 
 
 class DressingMetrics:
@@ -143,8 +163,17 @@ class DressingMetrics:
     (within ``shoulder_tol`` for the shoulder, where the torso stops the sleeve) while the arm axis
     lies inside the ring (lateral distance < ``lateral_tol``)."""
 
-    def __init__(self, model, data, robot: Robot, lateral_tol: float = 0.05, shoulder_tol: float = 0.08,
-                 max_force: float = 20.0, max_penetration: float = 0.005, contacts: ContactSnapshot | None = None):
+    def __init__(
+        self,
+        model,
+        data,
+        robot: Robot,
+        lateral_tol: float = 0.05,
+        shoulder_tol: float = 0.08,
+        max_force: float = 20.0,
+        max_penetration: float = 0.005,
+        contacts: ContactSnapshot | None = None,
+    ):
         self.model, self.data, self.robot = model, data, robot
         self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         try:
@@ -171,8 +200,11 @@ class DressingMetrics:
         self._ring_arm = GeomPairs(self._ring_set, self._arm_set)
         rb = model.geom_rbound
         # unbounded geoms (planes: rbound 0) always get the exact call
-        self._rbound_sum = np.where((rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
-                                    rb[self.ring][:, None] + rb[self.arm][None, :], np.inf)
+        self._rbound_sum = np.where(
+            (rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
+            rb[self.ring][:, None] + rb[self.arm][None, :],
+            np.inf,
+        )
         self._ring_idx, self._arm_idx = np.array(self.ring), np.array(self.arm)
 
     def _locate(self) -> None:
@@ -188,8 +220,16 @@ class DressingMetrics:
         self._seg_uu = np.einsum("kd,kd->k", self._seg_u, self._seg_u)
         self._pass_at = self.arc - self._pass_tol
         # the same segments as Python floats for _project (3 segments: cheaper than numpy calls)
-        self._segs = list(zip(self._seg_a.tolist(), self._seg_u.tolist(), self._seg_uu.tolist(),
-                              self.arc[:-1].tolist(), np.diff(self.arc).tolist()))
+        self._segs = list(
+            zip(
+                self._seg_a.tolist(),
+                self._seg_u.tolist(),
+                self._seg_uu.tolist(),
+                self.arc[:-1].tolist(),
+                np.diff(self.arc).tolist(),
+                strict=False,
+            )
+        )
 
     def _project(self, c):
         """(distance to the polyline, arc length of the nearest point) of the point c (3,)."""
@@ -228,9 +268,11 @@ class DressingMetrics:
         self.peak_force = max(self.peak_force, float(sum(fn.tolist())))
 
     def result(self) -> dict:
-        ok = bool(np.all(self.passed) and self.min_distance > -self.max_penetration and self.peak_force < self.max_force)
+        ok = bool(
+            np.all(self.passed) and self.min_distance > -self.max_penetration and self.peak_force < self.max_force
+        )
         out = {"success": ok}
-        for name, p in zip(DRESSING_KEYPOINTS, self.passed):
+        for name, p in zip(DRESSING_KEYPOINTS, self.passed, strict=False):
             out[f"passed_{name}"] = bool(p)
         out.update(
             progress=float(self.progress / self.arc[-1]),
@@ -242,8 +284,17 @@ class DressingMetrics:
 
 
 class CleaningMetrics:
-    def __init__(self, model, data, robot: Robot, cell: float = 0.01, margin: float = 0.02, min_coverage: float = 0.8,
-                 region: np.ndarray | None = None, contacts: ContactSnapshot | None = None):
+    def __init__(
+        self,
+        model,
+        data,
+        robot: Robot,
+        cell: float = 0.01,
+        margin: float = 0.02,
+        min_coverage: float = 0.8,
+        region: np.ndarray | None = None,
+        contacts: ContactSnapshot | None = None,
+    ):
         self.model, self.data, self.robot = model, data, robot
         self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         try:
@@ -258,8 +309,11 @@ class CleaningMetrics:
         # pad's rim would hang over the edge (the full patch is reported too)
         # both sorted by x, so that a tick tests only the strip of points the pad can reach
         full = _by_x(surface_points(model, data, self.surface_geom, cell, margin=0.0))
-        self.points = _by_x(surface_points(model, data, self.surface_geom, cell, margin=margin) if region is None
-                            else np.asarray(region, dtype=np.float64))
+        self.points = _by_x(
+            surface_points(model, data, self.surface_geom, cell, margin=margin)
+            if region is None
+            else np.asarray(region, dtype=np.float64)
+        )
         self.full_points = full
         self._xs = (self.points[:, 0].tolist(), full[:, 0].tolist())
         self.swept = np.zeros(len(self.points), dtype=bool)
@@ -296,7 +350,9 @@ class CleaningMetrics:
         centre = self.data.geom_xpos[self.pad[0]]
         reach2 = self._reach2
         x, r = float(centre[0]), self.pad_radius + 0.006  # beyond r in x is beyond the reach
-        for xs, points, swept in zip(self._xs, (self.points, self.full_points), (self.swept, self.swept_full)):
+        for xs, points, swept in zip(
+            self._xs, (self.points, self.full_points), (self.swept, self.swept_full), strict=False
+        ):
             lo, hi = bisect.bisect_left(xs, x - r), bisect.bisect_left(xs, x + r)
             d = points[lo:hi] - centre
             swept[lo:hi] |= np.einsum("nd,nd->n", d, d) < reach2

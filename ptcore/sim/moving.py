@@ -39,8 +39,17 @@ from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["DEFAULT_CAMERA_RATE", "VARIANTS", "Variant", "SceneMotion", "KeypointCamera", "check_scene_motion", "motion_from_text",
-           "apply_scene_motion", "holding"]
+__all__ = [
+    "DEFAULT_CAMERA_RATE",
+    "VARIANTS",
+    "Variant",
+    "SceneMotion",
+    "KeypointCamera",
+    "check_scene_motion",
+    "motion_from_text",
+    "apply_scene_motion",
+    "holding",
+]
 
 DEFAULT_CAMERA_RATE = 20.0  # Hz of the keypoint camera for a policy that observes (replay's camera_rate)
 
@@ -58,15 +67,26 @@ class Variant:
 
 
 VARIANTS: dict[str, Variant] = {
-    "conveyor-2": Variant("reshelving", "the box carried on a conveyor at 2 cm/s along +x during the reach",
-                          {"moves": [{"body": "box", "velocity": [0.02, 0.0, 0.0], "start": 0.0}]}),
-    "conveyor-5": Variant("reshelving", "the box carried on a conveyor at 5 cm/s along +x during the reach",
-                          {"moves": [{"body": "box", "velocity": [0.05, 0.0, 0.0], "start": 0.0}]}),
-    "shelf-bump": Variant("reshelving", "the shelf bumped 4 cm along +x and 3 deg at t = 5 s, over 0.3 s (during the carry)",
-                          {"moves": [{"body": "shelf", "translation": [0.04, 0.0, 0.0], "yaw_deg": 3.0,
-                                      "start": 5.0, "duration": 0.3}]}),
-    "arm-rotate": Variant("dressing", "the arm rotating 8 deg about the shoulder (vertical axis) over t = 0.5-3.5 s",
-                          {"moves": [{"body": "upper_arm", "yaw_deg": 8.0, "start": 0.5, "duration": 3.0}]}),
+    "conveyor-2": Variant(
+        "reshelving",
+        "the box carried on a conveyor at 2 cm/s along +x during the reach",
+        {"moves": [{"body": "box", "velocity": [0.02, 0.0, 0.0], "start": 0.0}]},
+    ),
+    "conveyor-5": Variant(
+        "reshelving",
+        "the box carried on a conveyor at 5 cm/s along +x during the reach",
+        {"moves": [{"body": "box", "velocity": [0.05, 0.0, 0.0], "start": 0.0}]},
+    ),
+    "shelf-bump": Variant(
+        "reshelving",
+        "the shelf bumped 4 cm along +x and 3 deg at t = 5 s, over 0.3 s (during the carry)",
+        {"moves": [{"body": "shelf", "translation": [0.04, 0.0, 0.0], "yaw_deg": 3.0, "start": 5.0, "duration": 0.3}]},
+    ),
+    "arm-rotate": Variant(
+        "dressing",
+        "the arm rotating 8 deg about the shoulder (vertical axis) over t = 0.5-3.5 s",
+        {"moves": [{"body": "upper_arm", "yaw_deg": 8.0, "start": 0.5, "duration": 3.0}]},
+    ),
 }
 VARIANTS["conveyor"] = VARIANTS["conveyor-2"]
 
@@ -87,8 +107,10 @@ def motion_from_text(text: str) -> tuple[str | None, dict]:
         try:
             data = json.loads(text)
         except json.JSONDecodeError:
-            raise ValueError(f"--moving: {text!r} is neither a variant ({', '.join(sorted(VARIANTS))}), "
-                             "a JSON file nor a JSON motion") from None
+            raise ValueError(
+                f"--moving: {text!r} is neither a variant ({', '.join(sorted(VARIANTS))}), "
+                "a JSON file nor a JSON motion"
+            ) from None
     try:
         check_scene_motion(data)
     except ValueError as exc:
@@ -100,7 +122,7 @@ def check_scene_motion(motion) -> dict:
     """``motion`` if it is a well-formed scene motion (module docstring); else a one-line ValueError."""
     where = "scene_motion"
     if not isinstance(motion, dict) or set(motion) - {"moves"} or not isinstance(motion.get("moves"), list):
-        raise ValueError(f"{where}: expected {{\"moves\": [...]}}, got {motion!r}"[:300])
+        raise ValueError(f'{where}: expected {{"moves": [...]}}, got {motion!r}'[:300])
     seen = set()
     for k, m in enumerate(motion["moves"]):
         w = f"{where}.moves[{k}]"
@@ -113,8 +135,10 @@ def check_scene_motion(motion) -> dict:
         allowed = _CONVEYOR_KEYS if conveyor else _DISPLACE_KEYS
         extra = set(m) - allowed
         if extra:
-            raise ValueError(f"{w}: unknown keys {sorted(extra)} (a {'conveyor' if conveyor else 'displacement'} "
-                             f"takes {', '.join(sorted(allowed))})")
+            raise ValueError(
+                f"{w}: unknown keys {sorted(extra)} (a {'conveyor' if conveyor else 'displacement'} "
+                f"takes {', '.join(sorted(allowed))})"
+            )
         for key, n in (("velocity", 3), ("translation", 3), ("pivot", 3)):
             if key in m and m[key] is not None:
                 v = np.asarray(m[key], dtype=float) if _numbers(m[key]) else None
@@ -147,8 +171,10 @@ def apply_scene_motion(spec, motion: dict) -> None:
         if "velocity" in m:
             continue
         if body.parent.name != spec.worldbody.name or body.first_joint() is not None:
-            raise ValueError(f"scene_motion.moves[{k}]: body {m['body']!r} must be a child of the world without "
-                             "joints to be displaced (a free body moves as a conveyor: give velocity)")
+            raise ValueError(
+                f"scene_motion.moves[{k}]: body {m['body']!r} must be a child of the world without "
+                "joints to be displaced (a free body moves as a conveyor: give velocity)"
+            )
         body.mocap = True
 
 
@@ -180,8 +206,14 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of two wxyz quaternions (MuJoCo's order)."""
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def _smoothstep(x: float) -> float:
@@ -211,22 +243,42 @@ class SceneMotion:
                 if j < 0 or model.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE:
                     raise ValueError(f"scene_motion.moves[{k}]: body {m['body']!r} has no free joint to be carried")
                 qa, da = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])
-                self.conveyors.append(dict(name=m["body"], qadr=qa, dadr=da, geoms=_body_geoms(model, b),
-                                           v=np.asarray(m["velocity"], float), start=float(m.get("start", 0.0)),
-                                           stop=None if m.get("stop") is None else float(m["stop"]),
-                                           p0=data.qpos[qa:qa + 3].copy(), q0=data.qpos[qa + 3:qa + 7].copy(),
-                                           held=False))
+                self.conveyors.append(
+                    dict(
+                        name=m["body"],
+                        qadr=qa,
+                        dadr=da,
+                        geoms=_body_geoms(model, b),
+                        v=np.asarray(m["velocity"], float),
+                        start=float(m.get("start", 0.0)),
+                        stop=None if m.get("stop") is None else float(m["stop"]),
+                        p0=data.qpos[qa : qa + 3].copy(),
+                        q0=data.qpos[qa + 3 : qa + 7].copy(),
+                        held=False,
+                    )
+                )
             else:
                 mid = int(model.body_mocapid[b])
                 if mid < 0:
-                    raise ValueError(f"scene_motion.moves[{k}]: body {m['body']!r} is not a mocap body "
-                                     "(build the model with the motion: task_model(..., scene_motion=...))")
+                    raise ValueError(
+                        f"scene_motion.moves[{k}]: body {m['body']!r} is not a mocap body "
+                        "(build the model with the motion: task_model(..., scene_motion=...))"
+                    )
                 p0, q0 = data.mocap_pos[mid].copy(), data.mocap_quat[mid].copy()
                 pivot = p0 if m.get("pivot") is None else np.asarray(m["pivot"], float)
-                self.displaced.append(dict(name=m["body"], mid=mid, p0=p0, q0=q0, pivot=pivot,
-                                           d=np.asarray(m.get("translation", [0.0, 0.0, 0.0]), float),
-                                           yaw=float(m.get("yaw_deg", 0.0)), start=float(m.get("start", 0.0)),
-                                           duration=float(m.get("duration", 0.0) or 0.0)))
+                self.displaced.append(
+                    dict(
+                        name=m["body"],
+                        mid=mid,
+                        p0=p0,
+                        q0=q0,
+                        pivot=pivot,
+                        d=np.asarray(m.get("translation", [0.0, 0.0, 0.0]), float),
+                        yaw=float(m.get("yaw_deg", 0.0)),
+                        start=float(m.get("start", 0.0)),
+                        duration=float(m.get("duration", 0.0) or 0.0),
+                    )
+                )
         self.held_t_ = {c["name"]: float("nan") for c in self.conveyors}
 
     def step(self, t: float) -> None:
@@ -241,10 +293,10 @@ class SceneMotion:
             end = c["stop"] if c["stop"] is not None else np.inf
             tau = min(max(t - c["start"], 0.0), end - c["start"])
             qa, da = c["qadr"], c["dadr"]
-            d.qpos[qa:qa + 3] = c["p0"] + c["v"] * tau
-            d.qpos[qa + 3:qa + 7] = c["q0"]
-            d.qvel[da:da + 3] = c["v"] if c["start"] <= t < end else 0.0
-            d.qvel[da + 3:da + 6] = 0.0
+            d.qpos[qa : qa + 3] = c["p0"] + c["v"] * tau
+            d.qpos[qa + 3 : qa + 7] = c["q0"]
+            d.qvel[da : da + 3] = c["v"] if c["start"] <= t < end else 0.0
+            d.qvel[da + 3 : da + 6] = 0.0
         for m in self.displaced:
             s = _smoothstep((t - m["start"]) / m["duration"]) if m["duration"] > 0 else float(t >= m["start"])
             a = np.deg2rad(s * m["yaw"])
@@ -260,8 +312,16 @@ class KeypointCamera:
 
     ``observe(t)`` -> :class:`ptcore.types.Keypoints` (``stamp`` = t, ids and order as the recipe gives them)."""
 
-    def __init__(self, task: str, model, data, prefix: str = "panda/", noise: float = 0.0, seed: int = 0,
-                 options: dict | None = None):
+    def __init__(
+        self,
+        task: str,
+        model,
+        data,
+        prefix: str = "panda/",
+        noise: float = 0.0,
+        seed: int = 0,
+        options: dict | None = None,
+    ):
         from ptcore.configs import KeypointConfig
         from ptcore.sim.scenes import TAG_IDS, _tag_size
         from ptcore.tasks import get_task
@@ -280,8 +340,11 @@ class KeypointCamera:
         for tag_id in sorted(TAG_IDS[task].values()):
             sid = model.site(f"tag_{tag_id}").id
             body = int(model.site_bodyid[sid])
-            self.tags.append(dict(id=int(tag_id), site=sid, size=_tag_size(model, tag_id), geoms=_body_geoms(model, body),
-                                  frozen=None))
+            self.tags.append(
+                dict(
+                    id=int(tag_id), site=sid, size=_tag_size(model, tag_id), geoms=_body_geoms(model, body), frozen=None
+                )
+            )
 
     def _pose(self, tag):
         from scipy.spatial.transform import Rotation

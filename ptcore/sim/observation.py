@@ -16,9 +16,8 @@ map costs ~70 ms a frame on a CPU renderer (llvmpipe), the plain pass under 1 ms
 
 from __future__ import annotations
 
-import numpy as np
-
 import mujoco
+import numpy as np
 
 __all__ = ["CAMERAS", "ObservationRecorder", "camera_name", "render_cameras", "K_ROT", "D_ROT"]
 
@@ -84,8 +83,9 @@ class _Camera:
         self._z = np.empty((self.height, self.width), np.float32)
         self._rgb = np.empty((self.height, self.width, 3), np.uint8)
 
-    def render(self, data, camera: str, rgb_out: np.ndarray, depth_out: np.ndarray | None,
-               depth_pass: bool = False) -> None:
+    def render(
+        self, data, camera: str, rgb_out: np.ndarray, depth_out: np.ndarray | None, depth_pass: bool = False
+    ) -> None:
         """``depth_pass``: read depth from a second, segmentation-coloured pass, as mujoco.Renderer
         does (with multisampling the first pass's depth mixes foreground and background at edges)."""
         _gl_context(self.width, self.height)
@@ -142,8 +142,19 @@ class ObservationRecorder:
     many seconds after the policy's phase reached its end (None: record the whole replay; the replay and
     its metrics run on either way)."""
 
-    def __init__(self, model, data, robot, cameras=("scene", "hand"), size: int = 84, depth: bool = True,
-                 label_std=None, label_phase=None, capacity: int = 0, tail: float | None = None):
+    def __init__(
+        self,
+        model,
+        data,
+        robot,
+        cameras=("scene", "hand"),
+        size: int = 84,
+        depth: bool = True,
+        label_std=None,
+        label_phase=None,
+        capacity: int = 0,
+        tail: float | None = None,
+    ):
         self.model, self.data, self.robot = model, data, robot
         self.cameras = tuple(cameras)
         self.names = [camera_name(c, robot.prefix) for c in self.cameras]
@@ -161,13 +172,32 @@ class ObservationRecorder:
         s = self.size
         self._rgb = {c: np.empty((cap, s, s, 3), np.uint8) for c in self.cameras}
         self._depth = {c: np.empty((cap, s, s), np.float32) for c in self.cameras} if self.depth else {}
-        widths = {"t": 1, "joint_pos": 7, "joint_vel": 7, "eef_pos": 3, "eef_quat": 4, "eef_vel": 6, "gripper": 1,
-                  "eq_pos": 3, "eq_quat": 4, "stiffness": 6, "damping": 6, "gripper_cmd": 1, "stiffness_matrix": 9,
-                  "damping_matrix": 9, "joint_torque": 7, "label_std": 1, "phase": 1}
+        widths = {
+            "t": 1,
+            "joint_pos": 7,
+            "joint_vel": 7,
+            "eef_pos": 3,
+            "eef_quat": 4,
+            "eef_vel": 6,
+            "gripper": 1,
+            "eq_pos": 3,
+            "eq_quat": 4,
+            "stiffness": 6,
+            "damping": 6,
+            "gripper_cmd": 1,
+            "stiffness_matrix": 9,
+            "damping_matrix": 9,
+            "joint_torque": 7,
+            "label_std": 1,
+            "phase": 1,
+        }
         self._low = {k: np.empty((cap, w)) for k, w in widths.items()}
         self._state = np.empty((cap, model.nq + model.nv))
-        self._fingers = [model.joint(f"{robot.prefix}finger_{s}").qposadr[0] for s in ("left", "right")] \
-            if robot.finger_actuator is not None else None
+        self._fingers = (
+            [model.joint(f"{robot.prefix}finger_{s}").qposadr[0] for s in ("left", "right")]
+            if robot.finger_actuator is not None
+            else None
+        )
         self._quat = np.empty(4)
 
     def _grow(self) -> None:
@@ -190,7 +220,7 @@ class ObservationRecorder:
             self._grow()
         m, d, r = self.model, self.data, self.robot
         if self._cam is not None:
-            for c, name in zip(self.cameras, self.names):
+            for c, name in zip(self.cameras, self.names, strict=False):
                 self._cam.render(d, name, self._rgb[c][k], self._depth[c][k] if self.depth else None)
         low = self._low
         low["t"][k] = t
@@ -215,7 +245,7 @@ class ObservationRecorder:
         s = float(cmd["s"])
         low["phase"][k] = s
         low["label_std"][k] = np.interp(s, self.label_phase, self.label_std) if self.label_std is not None else 0.0
-        self._state[k, :m.nq], self._state[k, m.nq:] = d.qpos, d.qvel
+        self._state[k, : m.nq], self._state[k, m.nq :] = d.qpos, d.qvel
         self.n = k + 1
 
     def close(self) -> None:
@@ -232,10 +262,23 @@ class ObservationRecorder:
             "timestamps": low["t"][:n, 0].copy(),
             "images": {c: self._rgb[c][:n].copy() for c in self.cameras},
             "depth": {c: self._depth[c][:n].copy() for c in self.cameras} if self.depth else {},
-            "low_dim": {k: low[k][:n].astype(f32) for k in ("joint_pos", "joint_vel", "eef_pos", "eef_quat", "eef_vel",
-                                                               "gripper", "phase")},
-            "actions": {k: low[k][:n].astype(f32) for k in ("eq_pos", "eq_quat", "stiffness", "damping", "gripper_cmd",
-                                                               "joint_torque", "stiffness_matrix", "damping_matrix")},
+            "low_dim": {
+                k: low[k][:n].astype(f32)
+                for k in ("joint_pos", "joint_vel", "eef_pos", "eef_quat", "eef_vel", "gripper", "phase")
+            },
+            "actions": {
+                k: low[k][:n].astype(f32)
+                for k in (
+                    "eq_pos",
+                    "eq_quat",
+                    "stiffness",
+                    "damping",
+                    "gripper_cmd",
+                    "joint_torque",
+                    "stiffness_matrix",
+                    "damping_matrix",
+                )
+            },
             "states": self._state[:n].copy(),
             "label_std": low["label_std"][:n, 0].astype(f32),
         }
@@ -261,5 +304,12 @@ def render_scene_camera(scene: str, params: dict, model=None, data=None, depth_q
         cam.close()
     if depth_quantum:
         depth = (np.round(depth / depth_quantum) * depth_quantum).astype(np.float32)
-    return CameraFrame(stamp=0.0, color=color, depth=depth, K=scenes.camera_intrinsics(w, h, p["camera"]["fovy_deg"]),
-                       distortion=np.zeros(5), T_base_camera=scenes.camera_pose(model, data), frame_id="camera")
+    return CameraFrame(
+        stamp=0.0,
+        color=color,
+        depth=depth,
+        K=scenes.camera_intrinsics(w, h, p["camera"]["fovy_deg"]),
+        distortion=np.zeros(5),
+        T_base_camera=scenes.camera_pose(model, data),
+        frame_id="camera",
+    )

@@ -17,9 +17,8 @@ with the prefix ``panda/``, so that its names do not clash with the scene's).
 
 from __future__ import annotations
 
-import numpy as np
-
 import mujoco
+import numpy as np
 
 # (a, d, alpha) per joint i, modified DH: T_{i-1,i} = RotX(alpha_i) TransX(a_i) RotZ(q_i) TransZ(d_i)
 DH = (
@@ -81,7 +80,7 @@ def _rotx(a: float) -> np.ndarray:
 def dh_forward(q) -> np.ndarray:
     """Flange pose (4, 4) in the base frame from the DH table (for checking the model)."""
     T = np.eye(4)
-    for (a, d, alpha), qi in zip(DH + ((0.0, FLANGE_D, 0.0),), tuple(q) + (0.0,)):
+    for (a, d, alpha), qi in zip(DH + ((0.0, FLANGE_D, 0.0),), tuple(q) + (0.0,), strict=False):
         ca, sa, cq, sq = np.cos(alpha), np.sin(alpha), np.cos(qi), np.sin(qi)
         Ti = np.array([[cq, -sq, 0, a], [sq * ca, cq * ca, -sa, -d * sa], [sq * sa, cq * sa, ca, d * ca], [0, 0, 0, 1]])
         T = T @ Ti
@@ -100,8 +99,14 @@ def _add_capsule(body, p0, p1, radius, rgba, collide: bool):
     return g
 
 
-def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.1, ring_stiffness: float | None = 3.0,
-                collide_from_link: int = 4, gravity_compensation: bool = False) -> mujoco.MjSpec:
+def build_panda(
+    tool: str = "gripper",
+    prefix: str = "",
+    ring_radius: float = 0.1,
+    ring_stiffness: float | None = 3.0,
+    collide_from_link: int = 4,
+    gravity_compensation: bool = False,
+) -> mujoco.MjSpec:
     """The arm with a tool as a standalone :class:`mujoco.MjSpec` (root body ``{prefix}link0``).
 
     tool: ``gripper`` (Franka Hand, two position-controlled fingers, actuator ``{prefix}fingers``
@@ -143,7 +148,9 @@ def build_panda(tool: str = "gripper", prefix: str = "", ring_radius: float = 0.
     g.mass = 0.0
 
     parent = base
-    for i, ((a, d, alpha), (lo, hi), (m, com, inertia)) in enumerate(zip(DH, JOINT_LIMITS, INERTIAL), start=1):
+    for i, ((a, d, alpha), (lo, hi), (m, com, inertia)) in enumerate(
+        zip(DH, JOINT_LIMITS, INERTIAL, strict=False), start=1
+    ):
         body = parent.add_body()
         body.name = f"{prefix}link{i}"
         body.pos = np.array([a, -np.sin(alpha) * d, np.cos(alpha) * d])

@@ -40,18 +40,22 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 import mujoco
+import numpy as np
 
 from ptcore._threads import single_threaded
 from ptcore.io import Discard, OutputGuard, OutputSpaceError, disk_full
 from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.metrics import TOOLS, TRACKERS
-from ptcore.sim.panda import WIPER_PAD_RADIUS
 from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
-from ptcore.sim.robot import (CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot,
-                              quat_wxyz_to_xyzw)
+from ptcore.sim.panda import WIPER_PAD_RADIUS
+from ptcore.sim.robot import (
+    CartesianImpedanceController,
+    NativeImpedanceController,
+    Robot,
+    attach_robot,
+    quat_wxyz_to_xyzw,
+)
 
 
 @dataclass
@@ -118,12 +122,36 @@ class ReplayResult:
     map_update_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     MOVING_ARRAYS = ("mocap_pos", "mocap_quat", "keypoint_t", "keypoints", "map_update_t")  # saved when not empty
-    ARRAYS = ("t", "positions", "orientations", "attractors", "phases", "gripper", "uncertainty", "stiffness", "damping",
-              "record_t", "qpos", "qvel", "force_t", "forces", "contact_tick", "contact_t", "contact_pos", "contact_force",
-              "contact_geom", "body_pos", "body_quat")
+    ARRAYS = (
+        "t",
+        "positions",
+        "orientations",
+        "attractors",
+        "phases",
+        "gripper",
+        "uncertainty",
+        "stiffness",
+        "damping",
+        "record_t",
+        "qpos",
+        "qvel",
+        "force_t",
+        "forces",
+        "contact_tick",
+        "contact_t",
+        "contact_pos",
+        "contact_force",
+        "contact_geom",
+        "body_pos",
+        "body_quat",
+    )
 
     def to_json(self) -> dict:
-        return {"task": self.task, "success": bool(self.success), **{k: v for k, v in self.metrics.items() if k != "success"}}
+        return {
+            "task": self.task,
+            "success": bool(self.success),
+            **{k: v for k, v in self.metrics.items() if k != "success"},
+        }
 
     def save_npz(self, path) -> None:
         with OutputGuard(overwrite=True).file(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
@@ -131,8 +159,12 @@ class ReplayResult:
             moving = {k: getattr(self, k) for k in self.MOVING_ARRAYS if getattr(self, k).size}
             if self.keypoint_ids:
                 moving["keypoint_ids"] = np.array([str(i) for i in self.keypoint_ids], dtype=str)
-            np.savez_compressed(f, body_names=np.array(self.body_names, dtype=str), **{k: getattr(self, k) for k in self.ARRAYS},
-                                **moving)
+            np.savez_compressed(
+                f,
+                body_names=np.array(self.body_names, dtype=str),
+                **{k: getattr(self, k) for k in self.ARRAYS},
+                **moving,
+            )
 
 
 # A cleaning surface's height field in a replay. MuJoCo collides the pad with two prisms per grid
@@ -158,8 +190,9 @@ def surface_grid_error(surface: dict, spacing: float) -> float:
     return float(np.abs(coarse(np.column_stack([V.ravel(), U.ravel()])) - H.ravel()).max())
 
 
-def replay_surface_resolution(surface: dict, pad_radius: float = WIPER_PAD_RADIUS,
-                              tolerance: float = REPLAY_SURFACE_TOLERANCE) -> float:
+def replay_surface_resolution(
+    surface: dict, pad_radius: float = WIPER_PAD_RADIUS, tolerance: float = REPLAY_SURFACE_TOLERANCE
+) -> float:
     """Grid spacing (m) of a cleaning ``surface`` (resolved scene parameters) in a replay: the
     coarsest of pad diameter / 3, then 0.8 times less each, whose :func:`surface_grid_error` is
     within ``tolerance`` m; the scene's own spacing when none is."""
@@ -172,9 +205,15 @@ def replay_surface_resolution(surface: dict, pad_radius: float = WIPER_PAD_RADIU
     return own
 
 
-def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec | None = None, tool: str | None = None,
-               scene_motion: dict | None = None, surface_resolution: float | str | None = REPLAY_SURFACE_RESOLUTION,
-               **tool_options):
+def task_model(
+    task: str,
+    scene_params: dict | None = None,
+    spec: mujoco.MjSpec | None = None,
+    tool: str | None = None,
+    scene_motion: dict | None = None,
+    surface_resolution: float | str | None = REPLAY_SURFACE_RESOLUTION,
+    **tool_options,
+):
     """Compile the task scene with the arm attached: (model, data, Robot).
 
     The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``
@@ -185,9 +224,14 @@ def task_model(task: str, scene_params: dict | None = None, spec: mujoco.MjSpec 
     :class:`ptcore.sim.robot.NativeImpedanceController`, inert (no gravcomp, zero gains) until a
     replay enables them. ``scene_motion``: the bodies it displaces become mocap bodies
     (:func:`ptcore.sim.moving.apply_scene_motion`)."""
-    if not (surface_resolution is None or surface_resolution == "auto"
-            or (isinstance(surface_resolution, (int, float)) and np.isfinite(surface_resolution) and surface_resolution > 0)):
-        raise ValueError(f"surface_resolution: must be 'auto', a positive number of metres or None, got {surface_resolution!r}")
+    if not (
+        surface_resolution is None
+        or surface_resolution == "auto"
+        or (isinstance(surface_resolution, (int, float)) and np.isfinite(surface_resolution) and surface_resolution > 0)
+    ):
+        raise ValueError(
+            f"surface_resolution: must be 'auto', a positive number of metres or None, got {surface_resolution!r}"
+        )
     if spec is None:
         from ptcore.sim.scenes import build_scene, resolve_scene_params
 
@@ -270,9 +314,14 @@ def replay(
     if camera_rate is None and observes:
         camera_rate = DEFAULT_CAMERA_RATE
     if camera_rate is not None and not (np.isfinite(camera_rate) and 0 < camera_rate <= policy_rate):
-        raise ValueError(f"camera_rate: must be in (0, {policy_rate:g}] Hz (the policy rate) or None, got {camera_rate!r}")
-    model, data, robot = model_data if model_data is not None else task_model(task, scene_params, spec,
-                                                                               scene_motion=scene_motion or None)
+        raise ValueError(
+            f"camera_rate: must be in (0, {policy_rate:g}] Hz (the policy rate) or None, got {camera_rate!r}"
+        )
+    model, data, robot = (
+        model_data
+        if model_data is not None
+        else task_model(task, scene_params, spec, scene_motion=scene_motion or None)
+    )
     dt = model.opt.timestep
     if record_rate is not None and not (np.isfinite(record_rate) and 0 < record_rate <= 1.0 / dt):
         raise ValueError(f"record_rate: must be in (0, {1.0 / dt:g}] Hz or None, got {record_rate!r}")
@@ -314,8 +363,11 @@ def replay(
     if "contacts" in inspect.signature(TRACKERS[task]).parameters:  # a registered tracker may predate the snapshot
         tracker_options["contacts"] = contacts
     tracker = TRACKERS[task](model, data, robot, **tracker_options)
-    camera = KeypointCamera(task, model, data, robot.prefix, noise=keypoint_noise, seed=seed,
-                            options=keypoint_options) if camera_rate is not None else None
+    camera = (
+        KeypointCamera(task, model, data, robot.prefix, noise=keypoint_noise, seed=seed, options=keypoint_options)
+        if camera_rate is not None
+        else None
+    )
     motion = None
     stream = {"t": [], "kp": [], "ids": None, "updates": [], "next": 0, "n_updates": 0}
 
@@ -333,7 +385,9 @@ def replay(
 
     renderer, frames_dir, writer, frame_every, video_out = _video_setup(model, video, video_fps, video_size, dt)
     log = {k: [] for k in ("t", "x", "q", "xd", "s", "g", "u", "K", "D")}
-    st = dict(s=0.0, g=g0, xd_tick=x_hold, v_cmd=np.zeros(3), R_d=R_hold, K=K0, D=D0, kscale=1.0, t_tick=0.0, x_ref=None)
+    st = dict(
+        s=0.0, g=g0, xd_tick=x_hold, v_cmd=np.zeros(3), R_d=R_hold, K=K0, D=D0, kscale=1.0, t_tick=0.0, x_ref=None
+    )
 
     def observe(t):
         # the camera frame due at this tick, if any, then the policy's observe (module docstring)
@@ -380,7 +434,9 @@ def replay(
         st["s"] = min(max(st["s"] + float(out.phase_rate[0]) * sub * dt, 0.0), 1.0)
         tracker.update(t)
         g_log = st["g"] if robot.finger_actuator is not None else np.nan
-        for k, v in zip(log, (t, x_meas, qcur, st["xd_tick"], st["s"], g_log, out.uncertainty[0], st["K"], st["D"])):
+        for k, v in zip(
+            log, (t, x_meas, qcur, st["xd_tick"], st["s"], g_log, out.uncertainty[0], st["K"], st["D"]), strict=False
+        ):
             log[k].append(v)
 
     wall0 = time.perf_counter()
@@ -420,7 +476,9 @@ def replay(
                         motion.step(t)
                     if i % sub == 0:
                         tick(t)
-                        native.set_target(st["xd_tick"], st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"], velocity=st["v_cmd"])
+                        native.set_target(
+                            st["xd_tick"], st["R_d"], st["K"], st["D"], K_rot_scale=st["kscale"], velocity=st["v_cmd"]
+                        )
                         robot.set_gripper(st["g"])
                     if rec_every and i % rec_every == 0:
                         recorder.record(t)
@@ -455,8 +513,12 @@ def replay(
             metrics["map_updates_rejected"] = int(policy.n_rejected_)
     rec = recorder.arrays()
     if stream["t"]:
-        rec.update(keypoint_t=np.asarray(stream["t"], float), keypoints=np.asarray(stream["kp"], float),
-                   keypoint_ids=stream["ids"], map_update_t=np.asarray(stream["updates"], float))
+        rec.update(
+            keypoint_t=np.asarray(stream["t"], float),
+            keypoints=np.asarray(stream["kp"], float),
+            keypoint_ids=stream["ids"],
+            map_update_t=np.asarray(stream["updates"], float),
+        )
     return ReplayResult(
         task=task,
         success=bool(metrics["success"]),
@@ -494,8 +556,9 @@ class _Recorder:
     the task tracker shares; the contacts' world frame, sign and per-instant sums are computed
     once, in :meth:`arrays`."""
 
-    def __init__(self, model, data, prefix: str, mocap: bool = False, contacts: ContactSnapshot | None = None,
-                 capacity: int = 0):
+    def __init__(
+        self, model, data, prefix: str, mocap: bool = False, contacts: ContactSnapshot | None = None, capacity: int = 0
+    ):
         self.model, self.data = model, data
         self.contacts = ContactSnapshot(model, data) if contacts is None else contacts
         self.mocap = mocap and model.nmocap > 0
@@ -520,7 +583,7 @@ class _Recorder:
         if k == len(self._t):
             self._grow()
         self._t[k] = t
-        for buf, src in zip(self._buffers, self._sources):
+        for buf, src in zip(self._buffers, self._sources, strict=False):
             buf[k] = src
         self.n = k + 1
         c = self.contacts.refresh()
@@ -555,7 +618,7 @@ class _Recorder:
             robot2 = np.concatenate(self._c_robot2)
             fw[~robot2] *= -1.0
             end = np.cumsum(counts)
-            for k, a, b in zip(self._c_tick, (end - counts).tolist(), end.tolist()):
+            for k, a, b in zip(self._c_tick, (end - counts).tolist(), end.tolist(), strict=False):
                 forces[k] = fw[a:b].sum(0)  # per instant: numpy's summation order, as it always was
             pos = np.concatenate(self._c_pos)
             pair = np.concatenate(self._c_geom).astype(np.int64)

@@ -30,13 +30,12 @@ Two implementations of that law:
 
 from __future__ import annotations
 
-import numpy as np
-
 import mujoco
-from scipy.linalg.lapack import dgesdd as _gesdd, dsyevd as _syevd
+import numpy as np
+from scipy.linalg.lapack import dgesdd as _gesdd
+from scipy.linalg.lapack import dsyevd as _syevd
 
 from ptcore.sim import panda as _panda
-
 
 _WXYZ_TO_XYZW = np.array([1, 2, 3, 0])
 
@@ -166,7 +165,9 @@ class Robot:
             self.qpos_adr = slice(int(self.qpos_adr[0]), int(self.qpos_adr[0]) + 7)
         if np.all(np.diff(self.dof_adr) == 1):
             self.dof_adr = slice(int(self.dof_adr[0]), int(self.dof_adr[0]) + 7)
-        self.finger_actuator = model.actuator(f"{prefix}fingers").id if _has(model.actuator, f"{prefix}fingers") else None
+        self.finger_actuator = (
+            model.actuator(f"{prefix}fingers").id if _has(model.actuator, f"{prefix}fingers") else None
+        )
         self.torque_limits = np.array(_panda.TORQUE_LIMITS)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
@@ -216,7 +217,9 @@ class Robot:
         j = self.model.joint(f"{self.prefix}finger_left")
         return 2.0 * float(self.data.qpos[j.qposadr[0]])
 
-    def solve_ik(self, position, quat_xyzw=None, q0=None, iters: int = 300, tol: float = 1e-5, restarts: int = 12) -> np.ndarray:
+    def solve_ik(
+        self, position, quat_xyzw=None, q0=None, iters: int = 300, tol: float = 1e-5, restarts: int = 12
+    ) -> np.ndarray:
         """Damped least squares IK for the tcp pose; sets and returns q (7,).
 
         Starts from ``q0`` (default: the ready pose), then from deterministic variations of it
@@ -248,7 +251,9 @@ class Robot:
         target_R = None
         if quat_xyzw is not None:
             target_R = np.empty(9)
-            mujoco.mju_quat2Mat(target_R, quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64) / np.linalg.norm(quat_xyzw)))
+            mujoco.mju_quat2Mat(
+                target_R, quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64) / np.linalg.norm(quat_xyzw))
+            )
             target_R = target_R.reshape(3, 3)
         home = np.array(_panda.HOME)
         position = np.asarray(position, dtype=np.float64)
@@ -288,7 +293,15 @@ class CartesianImpedanceController:
     K_rot, D_rot: rotational stiffness (Nm/rad) and damping; K_null, D_null: null-space posture
     gains towards ``q_null`` (default: the posture at construction)."""
 
-    def __init__(self, robot: Robot, K_rot: float = 40.0, D_rot: float | None = None, K_null: float = 5.0, D_null: float | None = None, q_null=None):
+    def __init__(
+        self,
+        robot: Robot,
+        K_rot: float = 40.0,
+        D_rot: float | None = None,
+        K_null: float = 5.0,
+        D_null: float | None = None,
+        q_null=None,
+    ):
         self.robot = robot
         self.K_rot = K_rot
         self.D_rot = 2.0 * np.sqrt(K_rot * 0.1) if D_rot is None else D_rot
@@ -331,7 +344,15 @@ class NativeImpedanceController:
     ticks. ``enable()`` turns on the gravity compensation it relies on, ``disable()`` makes the model
     inert again (for :class:`CartesianImpedanceController`). Same gains as the reference."""
 
-    def __init__(self, robot: Robot, K_rot: float = 40.0, D_rot: float | None = None, K_null: float = 5.0, D_null: float | None = None, q_null=None):
+    def __init__(
+        self,
+        robot: Robot,
+        K_rot: float = 40.0,
+        D_rot: float | None = None,
+        K_null: float = 5.0,
+        D_null: float | None = None,
+        q_null=None,
+    ):
         self.robot = robot
         m, p = robot.model, robot.prefix
         self.K_rot = K_rot
@@ -348,10 +369,14 @@ class NativeImpedanceController:
             self.sites = np.array([m.site(f"{p}attractor_{f}").id for f in ("stiffness", "damping", "orientation")])
             tendons = [m.tendon(f"{p}null{k}").id for k in range(NULL_RANK)]
         except KeyError as exc:
-            raise ValueError(f"model has no impedance actuators for {p!r} ({exc}); build it with "
-                             "attach_robot(..., impedance_actuators=True) or ptcore.sim.replay.task_model") from exc
+            raise ValueError(
+                f"model has no impedance actuators for {p!r} ({exc}); build it with "
+                "attach_robot(..., impedance_actuators=True) or ptcore.sim.replay.task_model"
+            ) from exc
         if m.ngravcomp == 0:
-            raise ValueError("model: the arm has no gravcomp bodies; build it with attach_robot(..., impedance_actuators=True)")
+            raise ValueError(
+                "model: the arm has no gravcomp bodies; build it with attach_robot(..., impedance_actuators=True)"
+            )
         # the compiler marks the sites as coinciding with the body (identity pose at compile time),
         # which would make kinematics skip their quaternions: set per tick here
         m.site_sameframe[self.sites] = 0
@@ -370,7 +395,12 @@ class NativeImpedanceController:
         self._jac = np.zeros((6, m.nv))
         # the bindings build a new array view at every attribute access: keep them
         d = robot.data
-        self._biasprm, self._gainprm, self._site_quat, self._wrap_prm = m.actuator_biasprm, m.actuator_gainprm, m.site_quat, m.wrap_prm
+        self._biasprm, self._gainprm, self._site_quat, self._wrap_prm = (
+            m.actuator_biasprm,
+            m.actuator_gainprm,
+            m.site_quat,
+            m.wrap_prm,
+        )
         self._act, self._ctrl, self._mocap_pos = d.act, d.ctrl, d.mocap_pos
         self._qfrc_bias, self._qfrc_gravcomp = d.qfrc_bias, d.qfrc_gravcomp
 

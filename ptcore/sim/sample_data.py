@@ -31,34 +31,81 @@ SCENES: dict[str, list[tuple[str, dict, bool]]] = {
     "reshelving": [
         ("box moved 8 cm and yawed 20 deg", {"box": {"position": [0.5, -0.12], "yaw_deg": 20.0}}, False),
         ("shelf moved 6 cm and yawed -15 deg", {"shelf": {"position": [0.6, 0.23], "yaw_deg": -15.0}}, False),
-        ("box and shelf moved, yawed -25 / 10 deg",
-         {"box": {"position": [0.4, -0.22], "yaw_deg": -25.0}, "shelf": {"position": [0.5, 0.17], "yaw_deg": 10.0}}, False),
-        ("box yawed 45 deg, shelf raised to 18 cm and yawed 20 deg",
-         {"box": {"position": [0.52, -0.08], "yaw_deg": 45.0}, "shelf": {"position": [0.57, 0.26], "yaw_deg": 20.0, "height": 0.18}}, False),
-        ("far: box yawed 90 deg and moved 25 cm, shelf moved 12 cm and yawed 35 deg",
-         {"box": {"position": [0.63, 0.0], "yaw_deg": 90.0}, "shelf": {"position": [0.47, 0.31], "yaw_deg": 35.0}}, True),
+        (
+            "box and shelf moved, yawed -25 / 10 deg",
+            {"box": {"position": [0.4, -0.22], "yaw_deg": -25.0}, "shelf": {"position": [0.5, 0.17], "yaw_deg": 10.0}},
+            False,
+        ),
+        (
+            "box yawed 45 deg, shelf raised to 18 cm and yawed 20 deg",
+            {
+                "box": {"position": [0.52, -0.08], "yaw_deg": 45.0},
+                "shelf": {"position": [0.57, 0.26], "yaw_deg": 20.0, "height": 0.18},
+            },
+            False,
+        ),
+        (
+            "far: box yawed 90 deg and moved 25 cm, shelf moved 12 cm and yawed 35 deg",
+            {"box": {"position": [0.63, 0.0], "yaw_deg": 90.0}, "shelf": {"position": [0.47, 0.31], "yaw_deg": 35.0}},
+            True,
+        ),
     ],
     "dressing": [
         ("elbow flexed 40 deg", {"elbow_deg": 40.0}, False),
-        ("shoulder moved and raised 2 cm, arm yawed -100 deg",
-         {"shoulder": [0.55, 0.28, 0.22], "yaw_deg": -100.0}, False),
-        ("shoulder moved, arm yawed -80 deg, elbow 35 deg, wrist 15 deg",
-         {"shoulder": [0.46, 0.32, 0.18], "yaw_deg": -80.0, "elbow_deg": 35.0, "wrist_deg": 15.0}, False),
-        ("elbow flexed 60 deg, arm yawed -95 deg", {"shoulder": [0.48, 0.3, 0.2], "yaw_deg": -95.0, "elbow_deg": 60.0}, False),
-        ("far: elbow flexed 100 deg, shoulder moved 10 cm, arm yawed -100 deg",
-         {"shoulder": [0.4, 0.32, 0.2], "yaw_deg": -100.0, "elbow_deg": 100.0}, True),
+        (
+            "shoulder moved and raised 2 cm, arm yawed -100 deg",
+            {"shoulder": [0.55, 0.28, 0.22], "yaw_deg": -100.0},
+            False,
+        ),
+        (
+            "shoulder moved, arm yawed -80 deg, elbow 35 deg, wrist 15 deg",
+            {"shoulder": [0.46, 0.32, 0.18], "yaw_deg": -80.0, "elbow_deg": 35.0, "wrist_deg": 15.0},
+            False,
+        ),
+        (
+            "elbow flexed 60 deg, arm yawed -95 deg",
+            {"shoulder": [0.48, 0.3, 0.2], "yaw_deg": -95.0, "elbow_deg": 60.0},
+            False,
+        ),
+        (
+            "far: elbow flexed 100 deg, shoulder moved 10 cm, arm yawed -100 deg",
+            {"shoulder": [0.4, 0.32, 0.2], "yaw_deg": -100.0, "elbow_deg": 100.0},
+            True,
+        ),
     ],
     "cleaning": [
         ("tilted 10 deg along u and raised", {"surface": {"slope_deg": [10.0, 0.0], "height": 0.07}}, False),
         ("raised 6 cm", {"surface": {"height": 0.10}}, False),
         ("curved: 5 cm cylindrical bulge", {"surface": {"curvature": 0.05}}, False),
-        ("bumpy: four 1.5-2.5 cm bumps",
-         {"surface": {"bumps": [[-0.08, -0.06, 0.02, 0.03], [0.06, 0.05, 0.025, 0.035], [0.1, -0.07, 0.015, 0.025],
-                                [-0.07, 0.07, 0.018, 0.03]]}}, False),
+        (
+            "bumpy: four 1.5-2.5 cm bumps",
+            {
+                "surface": {
+                    "bumps": [
+                        [-0.08, -0.06, 0.02, 0.03],
+                        [0.06, 0.05, 0.025, 0.035],
+                        [0.1, -0.07, 0.015, 0.025],
+                        [-0.07, 0.07, 0.018, 0.03],
+                    ]
+                }
+            },
+            False,
+        ),
         ("far: tilted 25 deg along u and raised 9 cm", {"surface": {"slope_deg": [25.0, 0.0], "height": 0.13}}, True),
-        ("moved 5 cm, yawed 20 deg, tilted 12 deg along v, curved and bumpy",
-         {"surface": {"center": [0.58, 0.05], "yaw_deg": 20.0, "slope_deg": [0.0, 12.0], "height": 0.08,
-                      "curvature": 0.03, "bumps": [[0.05, 0.0, 0.02, 0.03]]}}, True),
+        (
+            "moved 5 cm, yawed 20 deg, tilted 12 deg along v, curved and bumpy",
+            {
+                "surface": {
+                    "center": [0.58, 0.05],
+                    "yaw_deg": 20.0,
+                    "slope_deg": [0.0, 12.0],
+                    "height": 0.08,
+                    "curvature": 0.03,
+                    "bumps": [[0.05, 0.0, 0.02, 0.03]],
+                }
+            },
+            True,
+        ),
     ],
 }
 
@@ -106,11 +153,31 @@ def demonstration_episode(task: str):
     frame, clouds, gt = observation(task, params)
     L = experts.demonstrate(task, params, rate_hz=RATE_HZ, t0=LABEL_T0)
     meta = _metadata(task, "demonstration", params, gt, "demonstration in the default scene", False)
-    meta.update({"rate_hz": RATE_HZ, "tool": L.info["tool"], "phases": L.phases, "expert": L.info,
-                 "tcp": "tool centre point of ptcore.sim.panda (tcp site) for the tool named in `tool`"})
-    return Episode(path=None, role="demonstration", task=task, metadata=meta, stamps=L.stamps, positions=L.positions,
-                   orientations=L.orientations, velocities=L.velocities, angular_velocities=L.angular_velocities,
-                   stiffness=L.stiffness, damping=L.damping, gripper=L.gripper, cameras=[frame], point_clouds=clouds)
+    meta.update(
+        {
+            "rate_hz": RATE_HZ,
+            "tool": L.info["tool"],
+            "phases": L.phases,
+            "expert": L.info,
+            "tcp": "tool centre point of ptcore.sim.panda (tcp site) for the tool named in `tool`",
+        }
+    )
+    return Episode(
+        path=None,
+        role="demonstration",
+        task=task,
+        metadata=meta,
+        stamps=L.stamps,
+        positions=L.positions,
+        orientations=L.orientations,
+        velocities=L.velocities,
+        angular_velocities=L.angular_velocities,
+        stiffness=L.stiffness,
+        damping=L.damping,
+        gripper=L.gripper,
+        cameras=[frame],
+        point_clouds=clouds,
+    )
 
 
 def scene_episode(task: str, k: int):
@@ -162,8 +229,14 @@ def regeneration_bounds(reference) -> dict[str, float]:
     dv = dp * experts.DENSE_HZ + ulps(reference.velocities)
     dk = 3.0 * (experts.K_ALONG - experts.K_ISO) / experts.V_REF * dv + ulps(reference.stiffness)
     dd = dk / np.sqrt(experts.K_NORMAL) + ulps(reference.damping)
-    bounds = {"stamps": ulps(reference.stamps), "positions": dp, "orientations": ulps(reference.orientations),
-              "velocities": dv, "stiffness": dk, "damping": dd}
+    bounds = {
+        "stamps": ulps(reference.stamps),
+        "positions": dp,
+        "orientations": ulps(reference.orientations),
+        "velocities": dv,
+        "stiffness": dk,
+        "damping": dd,
+    }
     if getattr(reference, "gripper", None) is not None:
         bounds["gripper"] = ulps(reference.gripper)
     return bounds

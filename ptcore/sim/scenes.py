@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import copy
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -53,20 +54,20 @@ _DEFAULTS = {
     },
     "dressing": {
         "shoulder": [0.5, 0.3, 0.2],
-        "yaw_deg": -90.0,   # direction of the upper arm (shoulder -> elbow) about +z from +x
+        "yaw_deg": -90.0,  # direction of the upper arm (shoulder -> elbow) about +z from +x
         "elbow_deg": 20.0,  # flexion of the forearm about +z relative to the upper arm
-        "wrist_deg": 0.0,   # flexion of the hand about +z relative to the forearm
+        "wrist_deg": 0.0,  # flexion of the hand about +z relative to the forearm
     },
     "cleaning": {
         "surface": {
             "center": [0.55, 0.0],
             "yaw_deg": 0.0,
-            "size": [0.36, 0.28],      # footprint along the surface's local u (x) and v (y), m
-            "height": 0.04,            # height above the table at the centre, m
-            "slope_deg": [0.0, 0.0],   # inclination along u and along v (z rises by tan(angle) per m)
-            "curvature": 0.0,          # height of a cylindrical bulge along u: c (1 - (u / (lx/2))^2)
-            "bumps": [],               # [[u, v, amplitude, sigma], ...] Gaussian bumps, m
-            "resolution": 0.005,       # height-field grid spacing, m
+            "size": [0.36, 0.28],  # footprint along the surface's local u (x) and v (y), m
+            "height": 0.04,  # height above the table at the centre, m
+            "slope_deg": [0.0, 0.0],  # inclination along u and along v (z rises by tan(angle) per m)
+            "curvature": 0.0,  # height of a cylindrical bulge along u: c (1 - (u / (lx/2))^2)
+            "bumps": [],  # [[u, v, amplitude, sigma], ...] Gaussian bumps, m
+            "resolution": 0.005,  # height-field grid spacing, m
         },
     },
 }
@@ -314,7 +315,7 @@ def ground_truth(task: str, scene_params: dict | None = None, model=None, data=N
 def _tag_size(model, tag_id: int) -> float:
     gid = model.geom(f"tag_{tag_id}").id
     mid = model.geom_dataid[gid]
-    verts = model.mesh_vert[model.mesh_vertadr[mid]: model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
+    verts = model.mesh_vert[model.mesh_vertadr[mid] : model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
     patch = float(np.ptp(verts, axis=0).max())
     return round(patch * 0.8, 6)  # black square = 8 of the 10 cells
 
@@ -322,8 +323,14 @@ def _tag_size(model, tag_id: int) -> float:
 # ----------------------------------------------------------------------------- rendering
 
 
-def render_observation(task: str, scene_params: dict | None = None, stamp: float = 0.0, model=None, data=None,
-                       depth_quantum: float | None = None):
+def render_observation(
+    task: str,
+    scene_params: dict | None = None,
+    stamp: float = 0.0,
+    model=None,
+    data=None,
+    depth_quantum: float | None = None,
+):
     """Render the fixed camera: a :class:`~ptcore.episodes.CameraFrame` (colour, depth, K, pose).
 
     depth_quantum: round depth to multiples of this many metres (a power of two such as 2**-13
@@ -350,12 +357,20 @@ def render_observation(task: str, scene_params: dict | None = None, stamp: float
     depth[depth >= 0.999 * far] = 0.0  # nothing hit: no reading
     if depth_quantum:
         depth = (np.round(depth / depth_quantum) * depth_quantum).astype(np.float32)
-    return CameraFrame(stamp=float(stamp), color=color, depth=depth,
-                       K=camera_intrinsics(w, h, p["camera"]["fovy_deg"]), distortion=np.zeros(5),
-                       T_base_camera=camera_pose(model, data), frame_id="camera")
+    return CameraFrame(
+        stamp=float(stamp),
+        color=color,
+        depth=depth,
+        K=camera_intrinsics(w, h, p["camera"]["fovy_deg"]),
+        distortion=np.zeros(5),
+        T_base_camera=camera_pose(model, data),
+        frame_id="camera",
+    )
 
 
-def depth_to_points(depth: np.ndarray, K: np.ndarray, T_base_camera: np.ndarray, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def depth_to_points(
+    depth: np.ndarray, K: np.ndarray, T_base_camera: np.ndarray, stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """Back-project a depth image (metres along the optical axis) to base.
 
     Returns (P, 3) points and their (P, 2) pixel coordinates (u, v); pixels with depth 0/NaN are skipped.
@@ -446,18 +461,25 @@ def _pose_cleaning(spec, p: dict) -> None:
 
 def _truth_reshelving(model, data, p: dict, out: dict) -> None:
     pos, quat, _ = _site_pose(model, data, "slot")
-    out["slot"] = {"position": pos.tolist(), "quaternion": quat.tolist(),
-                   "description": "centre of the slot on the shelf board top; the box is placed with its bottom centre here"}
+    out["slot"] = {
+        "position": pos.tolist(),
+        "quaternion": quat.tolist(),
+        "description": "centre of the slot on the shelf board top; the box is placed with its bottom centre here",
+    }
     bid = model.body("box").id
     from scipy.spatial.transform import Rotation
 
-    out["box"] = {"position": data.xpos[bid].tolist(),
-                  "quaternion": Rotation.from_matrix(data.xmat[bid].reshape(3, 3)).as_quat().tolist(),
-                  "size": list(map(float, p["box"]["size"]))}
+    out["box"] = {
+        "position": data.xpos[bid].tolist(),
+        "quaternion": Rotation.from_matrix(data.xmat[bid].reshape(3, 3)).as_quat().tolist(),
+        "size": list(map(float, p["box"]["size"])),
+    }
 
 
 def _truth_dressing(model, data, p: dict, out: dict) -> None:
-    out["arm"] = {name: _site_pose(model, data, name)[0].tolist() for name in ("shoulder", "elbow", "wrist", "hand_tip")}
+    out["arm"] = {
+        name: _site_pose(model, data, name)[0].tolist() for name in ("shoulder", "elbow", "wrist", "hand_tip")
+    }
     out["arm"]["radii"] = {"upper_arm": 0.045, "forearm": 0.038, "hand": 0.032}
 
 
@@ -471,8 +493,8 @@ def _truth_cleaning(model, data, p: dict, out: dict) -> None:
     out["surface"] = {
         "params": s,
         "height_function": "z = height + tan(slope_u) u + tan(slope_v) v + curvature (1 - (u / (lu/2))^2) "
-                           "+ sum amp exp(-((u-bu)^2 + (v-bv)^2) / (2 sigma^2)), (u, v) = surface coordinates "
-                           "(yaw_deg about z at center); ptcore.sim.scenes.surface_height",
+        "+ sum amp exp(-((u-bu)^2 + (v-bv)^2) / (2 sigma^2)), (u, v) = surface coordinates "
+        "(yaw_deg about z at center); ptcore.sim.scenes.surface_height",
         "samples": np.column_stack([x, y, z]).tolist(),
         "center": [float(cx), float(cy), float(surface_height(s, cx, cy))],
         "normal_at_center": surface_normal(s, cx, cy).tolist(),

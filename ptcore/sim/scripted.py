@@ -17,7 +17,7 @@ def min_jerk(waypoints, durations, pauses=None, rate: float = 100.0):
     pauses = pauses or [0.0] * len(durations)
     P, T, seg = [W[:1]], [np.zeros(1)], [np.zeros(1, int)]
     t0 = 0.0
-    for k, (d, p) in enumerate(zip(durations, pauses)):
+    for k, (d, p) in enumerate(zip(durations, pauses, strict=False)):
         n = max(2, int(round(d * rate)))
         tau = np.linspace(0, 1, n + 1)[1:]
         s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
@@ -50,7 +50,14 @@ def reshelving_demo(box=(0.45, -0.18, 0.04), slot=(0.55, 0.2, 0.15), box_half=0.
     box, slot = np.asarray(box, float), np.asarray(slot, float)
     grasp_z = box[2] + 0.01
     place = slot + np.array([0.0, 0.0, box_half + 0.01 + 0.003])
-    W = [box + [0, 0, 0.2], [box[0], box[1], grasp_z], box + [0, 0, 0.25], place + [0, 0, 0.15], place, place + [0, 0, 0.15]]
+    W = [
+        box + [0, 0, 0.2],
+        [box[0], box[1], grasp_z],
+        box + [0, 0, 0.25],
+        place + [0, 0, 0.15],
+        place,
+        place + [0, 0, 0.15],
+    ]
     W[0][2] = box[2] + 0.2
     P, t, seg = min_jerk(W, [2.0, 1.5, 2.5, 1.5, 1.5], pauses=[0.8, 0.0, 0.0, 0.8, 0.0], rate=rate)
     closed = (seg >= 1) & ~((seg == 3) & (t > t[seg == 3][-1] - 0.4)) & (seg <= 3)
@@ -83,7 +90,9 @@ def _heading_quat(d) -> np.ndarray:
     return Rotation.from_matrix(np.column_stack([d, np.cross(z, d), z])).as_quat()
 
 
-def dressing_demo(hand_tip, wrist, elbow, shoulder, lead_in: float = 0.08, speed: float = 0.06, rate: float = 100.0) -> dict:
+def dressing_demo(
+    hand_tip, wrist, elbow, shoulder, lead_in: float = 0.08, speed: float = 0.06, rate: float = 100.0
+) -> dict:
     """The ring centre along the arm axis from beyond the hand tip to the shoulder, tool x along
     the arm (towards the shoulder), tool z down."""
     K = [np.asarray(p, float) for p in (hand_tip, wrist, elbow, shoulder)]

@@ -10,14 +10,36 @@ task-specific (keypoint recipe, map / policy / replay defaults, simulator) from 
 built-in task or variant: a module beside these that calls :func:`register`, imported below.
 """
 
-from ptcore.tasks.registry import (UNKNOWN, get_task, register, register_simulator, resolve, scene_tasks,
-                                   simulators, task_names)
-from ptcore.tasks.task import Simulator, Task, task_from_toml, task_to_toml
 # registrations, in the order the sample dataset and `pt demo` list the tasks
-from ptcore.tasks import reshelving, dressing, cleaning, paper  # noqa: F401, I001
+from ptcore.tasks import cleaning, dressing, paper, reshelving  # noqa: F401, I001
+from ptcore.tasks.registry import (
+    UNKNOWN,
+    get_task,
+    register,
+    register_simulator,
+    resolve,
+    scene_tasks,
+    simulators,
+    task_names,
+)
+from ptcore.tasks.task import Simulator, Task, task_from_toml, task_to_toml
 
-__all__ = ["Task", "Simulator", "register", "register_simulator", "get_task", "task_names", "scene_tasks", "simulators", "resolve",
-           "task_from_toml", "task_to_toml", "UNKNOWN", "map_options", "policy_options"]
+__all__ = [
+    "Task",
+    "Simulator",
+    "register",
+    "register_simulator",
+    "get_task",
+    "task_names",
+    "scene_tasks",
+    "simulators",
+    "resolve",
+    "task_from_toml",
+    "task_to_toml",
+    "UNKNOWN",
+    "map_options",
+    "policy_options",
+]
 
 
 def map_options(task: str, explicit: dict | None = None) -> dict:

@@ -26,6 +26,11 @@ def tag_ground_truth_keypoints(episode, keypoints: KeypointConfig) -> Keypoints:
     if o.get("recipe", "cube") == "paper":
         kp = paper_tag_keypoints(poses, float(o.get("square_factor", 2.0)))
         return Keypoints(ids=kp.ids, points=kp.points, source="given", extra=kp.extra)
-    kp = tag_keypoints(poses, cube_side=o.get("cube_side", 0.05), center_only=bool(o.get("center_only", False)),
-                       chain=o.get("chain"), chain_points=int(o.get("chain_points", 0)))
+    kp = tag_keypoints(
+        poses,
+        cube_side=o.get("cube_side", 0.05),
+        center_only=bool(o.get("center_only", False)),
+        chain=o.get("chain"),
+        chain_points=int(o.get("chain_points", 0)),
+    )
     return Keypoints(ids=kp.ids, points=kp.points, source="given", extra=kp.extra)

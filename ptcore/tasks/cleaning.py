@@ -34,19 +34,34 @@ def surface_ground_truth_keypoints(episode, keypoints: KeypointConfig) -> Keypoi
 # pt generate: the surface moved by 5 cm, yawed 20 deg, raised 2-6 cm, tilted up to 8 deg along
 # each axis and bulged up to 5 cm (its lowest corner stays >= 1.5 cm above the table)
 GENERATE = GenerateConfig(
-    scenes={"surface.center.0": [0.50, 0.60], "surface.center.1": [-0.05, 0.05], "surface.yaw_deg": [-20.0, 20.0],
-            "surface.height": [0.06, 0.10], "surface.slope_deg.0": [-8.0, 8.0], "surface.slope_deg.1": [-8.0, 8.0],
-            "surface.curvature": [0.0, 0.05]},
+    scenes={
+        "surface.center.0": [0.50, 0.60],
+        "surface.center.1": [-0.05, 0.05],
+        "surface.yaw_deg": [-20.0, 20.0],
+        "surface.height": [0.06, 0.10],
+        "surface.slope_deg.0": [-8.0, 8.0],
+        "surface.slope_deg.1": [-8.0, 8.0],
+        "surface.curvature": [0.0, 0.05],
+    },
     # measured with the gate off (docs/generate.md): successes up to 6.5 cm of position std (one pair; the rest
     # under 3.1 cm)
-    gate_std=0.07, gate_det_min=0.0)
+    gate_std=0.07,
+    gate_det_min=0.0,
+)
 
-TASK = register(Task(
-    name="cleaning",
-    description="Wipe the surface in a zig-zag in contact, the tool along the surface normal.",
-    keypoints=KeypointConfig("grid"),
-    policy=PolicyConfig({"noise": 0.03, "phase_length_scale": 0.02}),
-    simulator=register_simulator(Simulator("cleaning", surface_ground_truth_keypoints,
-                                           ("coverage", "force_mean", "force_std", "alignment_deg_mean"))),
-    generate=GENERATE,
-))
+TASK = register(
+    Task(
+        name="cleaning",
+        description="Wipe the surface in a zig-zag in contact, the tool along the surface normal.",
+        keypoints=KeypointConfig("grid"),
+        policy=PolicyConfig({"noise": 0.03, "phase_length_scale": 0.02}),
+        simulator=register_simulator(
+            Simulator(
+                "cleaning",
+                surface_ground_truth_keypoints,
+                ("coverage", "force_mean", "force_std", "alignment_deg_mean"),
+            )
+        ),
+        generate=GENERATE,
+    )
+)

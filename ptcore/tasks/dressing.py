@@ -23,17 +23,28 @@ from ptcore.tasks.task import Simulator, Task
 # pt generate: the mannequin's shoulder moved by up to 5 cm, the arm yawed by 15 deg either way, the
 # elbow flexed 0-60 deg and the wrist +-15 deg (the sample scenes' non-far spread)
 GENERATE = GenerateConfig(
-    scenes={"shoulder.0": [0.45, 0.55], "shoulder.1": [0.26, 0.33], "shoulder.2": [0.17, 0.23],
-            "yaw_deg": [-105.0, -75.0], "elbow_deg": [0.0, 60.0], "wrist_deg": [-15.0, 15.0]},
+    scenes={
+        "shoulder.0": [0.45, 0.55],
+        "shoulder.1": [0.26, 0.33],
+        "shoulder.2": [0.17, 0.23],
+        "yaw_deg": [-105.0, -75.0],
+        "elbow_deg": [0.0, 60.0],
+        "wrist_deg": [-15.0, 15.0],
+    },
     # measured with the gate off (docs/generate.md): successes up to 4.0 cm of position std
-    gate_std=0.05, gate_det_min=0.0)
+    gate_std=0.05,
+    gate_det_min=0.0,
+)
 
-TASK = register(Task(
-    name="dressing",
-    description="Pull a sleeve along a mannequin arm from beyond the hand to the shoulder.",
-    keypoints=KeypointConfig("apriltag", {"chain": "sorted", "chain_points": 4}),
-    map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1, "min_lengthscale": 0.15}),
-    simulator=register_simulator(Simulator("dressing", tag_ground_truth_keypoints,
-                                           ("min_distance", "peak_contact_force", "passed_shoulder"))),
-    generate=GENERATE,
-))
+TASK = register(
+    Task(
+        name="dressing",
+        description="Pull a sleeve along a mannequin arm from beyond the hand to the shoulder.",
+        keypoints=KeypointConfig("apriltag", {"chain": "sorted", "chain_points": 4}),
+        map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1, "min_lengthscale": 0.15}),
+        simulator=register_simulator(
+            Simulator("dressing", tag_ground_truth_keypoints, ("min_distance", "peak_contact_force", "passed_shoulder"))
+        ),
+        generate=GENERATE,
+    )
+)

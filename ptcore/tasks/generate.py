@@ -77,7 +77,9 @@ class SceneDistribution:
     def points(self, params_list: list[dict]) -> tuple[list[str], np.ndarray]:
         """(keys, (S, K) array) of the ranged values of drawn scenes: the distribution as points."""
         keys = sorted(self.ranges)
-        return keys, np.array([[float(_get(p, k, k)) for k in keys] for p in params_list], dtype=float).reshape(-1, len(keys))
+        return keys, np.array([[float(_get(p, k, k)) for k in keys] for p in params_list], dtype=float).reshape(
+            -1, len(keys)
+        )
 
     def to_json(self) -> dict:
         return {k: [lo, hi] for k, (lo, hi) in self.ranges.items()}
@@ -156,7 +158,9 @@ class GenerateConfig:
         return out
 
     @classmethod
-    def from_json(cls, data: dict | None, base: "GenerateConfig | None" = None, where: str = "[generate]") -> "GenerateConfig":
+    def from_json(
+        cls, data: dict | None, base: GenerateConfig | None = None, where: str = "[generate]"
+    ) -> GenerateConfig:
         """A section's table over ``base`` (its ranges key by key, its gates by name)."""
         data = dict(data or {})
         known = {"scenes", "gate_std", "gate_det_min", "gate_distance"}

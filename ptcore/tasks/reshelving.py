@@ -16,22 +16,33 @@ from ptcore.tasks.task import Simulator, Task
 # moved, yawed and raised within the sample scenes' spread (ptcore.sim.scenes' scene_params); both tags
 # stay in the camera's view and the box clear of the shelf's posts
 GENERATE = GenerateConfig(
-    scenes={"box.position.0": [0.38, 0.54], "box.position.1": [-0.24, -0.10], "box.yaw_deg": [-30.0, 30.0],
-            "shelf.position.0": [0.48, 0.62], "shelf.position.1": [0.15, 0.27], "shelf.yaw_deg": [-20.0, 20.0],
-            "shelf.height": [0.12, 0.18]},
+    scenes={
+        "box.position.0": [0.38, 0.54],
+        "box.position.1": [-0.24, -0.10],
+        "box.yaw_deg": [-30.0, 30.0],
+        "shelf.position.0": [0.48, 0.62],
+        "shelf.position.1": [0.15, 0.27],
+        "shelf.yaw_deg": [-20.0, 20.0],
+        "shelf.height": [0.12, 0.18],
+    },
     # measured with the gate off (docs/generate.md, 140 attempts): it rejects 1 of 124 successes and 2 of 16
     # failures; the std barely predicts a missed grasp here (failures at 2.0-4.3 cm, successes 0.6-4.4 cm)
-    gate_std=0.04, gate_det_min=0.0)
+    gate_std=0.04,
+    gate_det_min=0.0,
+)
 
-TASK = register(Task(
-    name="reshelving",
-    description="Pick the tagged box from the table and place it in the tagged shelf slot.",
-    keypoints=KeypointConfig("apriltag"),
-    # rotation "auto": each tag's cube corners observe its orientation; on where the global rotation
-    # brings both tags nearer their own (the sample's scene_3/scene_4, whose box turned 45/90 deg: the GP
-    # alone misses the grasp there), off where it takes one away (the real targets 0-9)
-    map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1}),
-    simulator=register_simulator(Simulator("reshelving", tag_ground_truth_keypoints,
-                                           ("position_error", "yaw_error_deg", "grasp_success"))),
-    generate=GENERATE,
-))
+TASK = register(
+    Task(
+        name="reshelving",
+        description="Pick the tagged box from the table and place it in the tagged shelf slot.",
+        keypoints=KeypointConfig("apriltag"),
+        # rotation "auto": each tag's cube corners observe its orientation; on where the global rotation
+        # brings both tags nearer their own (the sample's scene_3/scene_4, whose box turned 45/90 deg: the GP
+        # alone misses the grasp there), off where it takes one away (the real targets 0-9)
+        map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1}),
+        simulator=register_simulator(
+            Simulator("reshelving", tag_ground_truth_keypoints, ("position_error", "yaw_error_deg", "grasp_success"))
+        ),
+        generate=GENERATE,
+    )
+)

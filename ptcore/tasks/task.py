@@ -1,29 +1,30 @@
 """A :class:`Task`: everything task-specific, as data. A task file (TOML) holds the same keys.
 
-    name = "dressing"
-    simulator = "dressing"            # a registered simulator scene; leave out for a real-robot task
-    [keypoints]                        # ptcore.configs.KeypointConfig
-    method = "apriltag"
-    [keypoints.options]
-    chain = "sorted"
-    chain_points = 4
-    [map]                              # ptcore.configs.MapConfig
-    method = "gp"
-    [map.options]
-    lengthscale = 0.1
-    [policy.options]                   # ptcore.configs.PolicyConfig (GPPolicy arguments)
-    [replay.options]                   # ptcore.configs.ReplayConfig (replay() arguments)
-    [generate]                         # ptcore.tasks.generate.GenerateConfig (pt generate: gate thresholds)
-    [generate.scenes]                  # its scene distribution: "box.yaw_deg" = [-30, 30]
+name = "dressing"
+simulator = "dressing"            # a registered simulator scene; leave out for a real-robot task
+[keypoints]                        # ptcore.configs.KeypointConfig
+method = "apriltag"
+[keypoints.options]
+chain = "sorted"
+chain_points = 4
+[map]                              # ptcore.configs.MapConfig
+method = "gp"
+[map.options]
+lengthscale = 0.1
+[policy.options]                   # ptcore.configs.PolicyConfig (GPPolicy arguments)
+[replay.options]                   # ptcore.configs.ReplayConfig (replay() arguments)
+[generate]                         # ptcore.tasks.generate.GenerateConfig (pt generate: gate thresholds)
+[generate.scenes]                  # its scene distribution: "box.yaw_deg" = [-30, 30]
 """
 
 from __future__ import annotations
 
 import json
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from ptcore.configs import KeypointConfig, MapConfig, PolicyConfig, ReplayConfig, known_keys
 from ptcore.tasks.generate import GenerateConfig
@@ -70,8 +71,13 @@ class Task:
         if self.simulator is not None:
             out["simulator"] = self.simulator.scene
         out["keypoints"] = {"method": self.keypoints.method, "options": dict(self.keypoints.options)}
-        out["map"] = {"method": self.map.method, "scale": self.map.scale, "rotation": self.map.rotation,
-                      "seed": self.map.seed, "options": dict(self.map.options)}
+        out["map"] = {
+            "method": self.map.method,
+            "scale": self.map.scale,
+            "rotation": self.map.rotation,
+            "seed": self.map.seed,
+            "options": dict(self.map.options),
+        }
         out["policy"] = {"options": dict(self.policy.options)}
         out["replay"] = {"options": dict(self.replay.options)}
         if self.generate != GenerateConfig():
@@ -79,8 +85,9 @@ class Task:
         return jsonable(out)
 
     @classmethod
-    def from_json(cls, data: dict, where: str = "task", simulators: dict | None = None,
-                  generate_defaults: dict | None = None) -> "Task":
+    def from_json(
+        cls, data: dict, where: str = "task", simulators: dict | None = None, generate_defaults: dict | None = None
+    ) -> Task:
         """A task from its table; ``simulators``: scene name -> :class:`Simulator` (the registered ones);
         ``generate_defaults``: scene name -> the :class:`GenerateConfig` its ``[generate]`` keys go over."""
         if not isinstance(data, dict):
@@ -94,8 +101,10 @@ class Task:
         simulator = None
         if sim is not None:
             if sim not in (simulators or {}):
-                raise ValueError(f"{where}: simulator: {sim!r} is not a simulated scene "
-                                 f"(known: {', '.join(sorted(simulators or {})) or 'none'}); leave it out for a real-robot task")
+                raise ValueError(
+                    f"{where}: simulator: {sim!r} is not a simulated scene "
+                    f"(known: {', '.join(sorted(simulators or {})) or 'none'}); leave it out for a real-robot task"
+                )
             simulator = simulators[sim]
 
         def section(key, cls_):
@@ -115,10 +124,16 @@ class Task:
         except ValueError as exc:
             text = str(exc)
             raise ValueError(text if text.startswith(where) else f"{where}: {text}") from None
-        return cls(name=name, description=str(data.get("description", "")), simulator=simulator,
-                   keypoints=section("keypoints", KeypointConfig), map=section("map", MapConfig),
-                   policy=section("policy", PolicyConfig), replay=section("replay", ReplayConfig),
-                   generate=generate)
+        return cls(
+            name=name,
+            description=str(data.get("description", "")),
+            simulator=simulator,
+            keypoints=section("keypoints", KeypointConfig),
+            map=section("map", MapConfig),
+            policy=section("policy", PolicyConfig),
+            replay=section("replay", ReplayConfig),
+            generate=generate,
+        )
 
 
 @dataclass

@@ -22,18 +22,26 @@ Only poses are logged per tick (from ``qpos`` with ``mj_kinematics``); geometry 
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
-import mujoco
 from ptcore.sim.gl import renderer as offscreen_renderer
 
-__all__ = ["DEFAULT_RATE", "body_entity", "log_scene_geometry", "log_replay_states", "log_replay_scene",
-           "replay_blueprint", "scene_bounds", "framing_eye"]
+__all__ = [
+    "DEFAULT_RATE",
+    "body_entity",
+    "log_scene_geometry",
+    "log_replay_states",
+    "log_replay_scene",
+    "replay_blueprint",
+    "scene_bounds",
+    "framing_eye",
+]
 
-DEFAULT_RATE = 100.0            # Hz of the logged poses, contacts, attractor and stiffness
-FORCE_SCALE = 0.01              # arrow length per newton (m/N): 10 N -> 10 cm
-STIFFNESS_SIZE = 0.05           # half length of the stiffest axis of the stiffness ellipsoid (m)
-PLANE_HALF_SIZE = 1.5           # half extent (m) drawn for an infinite MuJoCo plane
+DEFAULT_RATE = 100.0  # Hz of the logged poses, contacts, attractor and stiffness
+FORCE_SCALE = 0.01  # arrow length per newton (m/N): 10 N -> 10 cm
+STIFFNESS_SIZE = 0.05  # half length of the stiffest axis of the stiffness ellipsoid (m)
+PLANE_HALF_SIZE = 1.5  # half extent (m) drawn for an infinite MuJoCo plane
 _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0])  # MuJoCo's geom rgba when none is given
 
 
@@ -71,7 +79,7 @@ def _texture(model, mat: int) -> np.ndarray | None:
         return None
     H, W, C = int(model.tex_height[tex]), int(model.tex_width[tex]), int(model.tex_nchannel[tex])
     adr = int(model.tex_adr[tex])
-    return np.asarray(model.tex_data[adr:adr + H * W * C], np.uint8).reshape(-1, W, C)
+    return np.asarray(model.tex_data[adr : adr + H * W * C], np.uint8).reshape(-1, W, C)
 
 
 def _compact_texture(image: np.ndarray, smallest: int = 32) -> np.ndarray:
@@ -119,7 +127,7 @@ def _hfield_mesh(model, h: int) -> tuple[np.ndarray, np.ndarray]:
     nr, nc = int(model.hfield_nrow[h]), int(model.hfield_ncol[h])
     sx, sy, sz, _ = model.hfield_size[h]
     adr = int(model.hfield_adr[h])
-    z = np.asarray(model.hfield_data[adr:adr + nr * nc], float).reshape(nr, nc) * sz
+    z = np.asarray(model.hfield_data[adr : adr + nr * nc], float).reshape(nr, nc) * sz
     xx, yy = np.meshgrid(np.linspace(-sx, sx, nc), np.linspace(-sy, sy, nr))
     verts = np.column_stack([xx.ravel(), yy.ravel(), z.ravel()])
     i = np.arange(nr * nc).reshape(nr, nc)
@@ -135,8 +143,8 @@ def _mesh_archetype(model, g: int, rgba: np.ndarray):
     m = int(model.geom_dataid[g])
     va, vn = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
     fa, fn = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
-    verts = np.asarray(model.mesh_vert[va:va + vn], float)
-    faces = np.asarray(model.mesh_face[fa:fa + fn], np.int64)
+    verts = np.asarray(model.mesh_vert[va : va + vn], float)
+    faces = np.asarray(model.mesh_face[fa : fa + fn], np.int64)
     mat = int(model.geom_matid[g])
     tex = int(model.mat_texid[mat, int(mujoco.mjtTextureRole.mjTEXROLE_RGB)]) if mat >= 0 else -1
     ta = int(model.mesh_texcoordadr[m])
@@ -145,11 +153,14 @@ def _mesh_archetype(model, g: int, rgba: np.ndarray):
         image = _compact_texture(image)
     if image is not None and ta >= 0 and int(model.tex_type[tex]) == int(mujoco.mjtTexture.mjTEXTURE_2D):
         # texture coordinates are per face corner in MuJoCo: one vertex per corner
-        uv = np.asarray(model.mesh_texcoord[ta:ta + int(model.mesh_texcoordnum[m])], float)
-        corner_uv = uv[np.asarray(model.mesh_facetexcoord[fa:fa + fn], np.int64).ravel()]
-        return rr.Mesh3D(vertex_positions=verts[faces.ravel()],
-                         triangle_indices=np.arange(3 * fn, dtype=np.uint32).reshape(fn, 3),
-                         vertex_texcoords=corner_uv, albedo_texture=image)
+        uv = np.asarray(model.mesh_texcoord[ta : ta + int(model.mesh_texcoordnum[m])], float)
+        corner_uv = uv[np.asarray(model.mesh_facetexcoord[fa : fa + fn], np.int64).ravel()]
+        return rr.Mesh3D(
+            vertex_positions=verts[faces.ravel()],
+            triangle_indices=np.arange(3 * fn, dtype=np.uint32).reshape(fn, 3),
+            vertex_texcoords=corner_uv,
+            albedo_texture=image,
+        )
     return rr.Mesh3D(vertex_positions=verts, triangle_indices=faces.astype(np.uint32), albedo_factor=rgba)
 
 
@@ -206,11 +217,23 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
             if kind == "boxes":
                 arch = rr.Boxes3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
             elif kind == "capsules":
-                arch = rr.Capsules3D(translations=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1],
-                                     fill_mode="solid", **common)
+                arch = rr.Capsules3D(
+                    translations=pos,
+                    quaternions=quats,
+                    radii=size[:, 0],
+                    lengths=2 * size[:, 1],
+                    fill_mode="solid",
+                    **common,
+                )
             elif kind == "cylinders":
-                arch = rr.Cylinders3D(centers=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1],
-                                      fill_mode="solid", **common)
+                arch = rr.Cylinders3D(
+                    centers=pos,
+                    quaternions=quats,
+                    radii=size[:, 0],
+                    lengths=2 * size[:, 1],
+                    fill_mode="solid",
+                    **common,
+                )
             else:
                 arch = rr.Ellipsoids3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
             rec.log(f"{path}/geoms/{kind}", arch, static=True)
@@ -226,8 +249,12 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
                 verts, tris = _hfield_mesh(model, int(model.geom_dataid[g]))
             arch = rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, albedo_factor=rgba)
         name = rr.escape_entity_path_part(model.geom(g).name or f"geom_{g}")
-        rec.log(f"{used[b]}/geoms/{name}", rr.Transform3D(translation=model.geom_pos[g], quaternion=_xyzw(model.geom_quat[g])),
-                arch, static=True)
+        rec.log(
+            f"{used[b]}/geoms/{name}",
+            rr.Transform3D(translation=model.geom_pos[g], quaternion=_xyzw(model.geom_quat[g])),
+            arch,
+            static=True,
+        )
     moved = _mocap_moved(model)
     for b, path in used.items():
         if int(model.body_weldid[b]) == 0 and not moved[b]:  # fixed to the world: one pose for the whole recording
@@ -235,15 +262,24 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
     return used
 
 
-def scene_bounds(model: mujoco.MjModel, qpos=None, samples: int = 12, mocap_pos=None, mocap_quat=None,
-                 groups=(0, 1, 2)) -> tuple[np.ndarray, np.ndarray]:
+def scene_bounds(
+    model: mujoco.MjModel, qpos=None, samples: int = 12, mocap_pos=None, mocap_quat=None, groups=(0, 1, 2)
+) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) world box around every drawn geom (planes excepted: they are infinite) at up to
     ``samples`` states of ``qpos`` (T, nq) (None: the model's reference pose), from MuJoCo's own
     geom boxes (``geom_aabb``): the part of the scene a view must frame to show the whole robot."""
     data = mujoco.MjData(model)
     groups = set(int(k) for k in groups)
-    geoms = np.array([g for g in range(model.ngeom) if int(model.geom_group[g]) in groups
-                      and model.geom_rgba[g][3] > 0 and int(model.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_PLANE)], int)
+    geoms = np.array(
+        [
+            g
+            for g in range(model.ngeom)
+            if int(model.geom_group[g]) in groups
+            and model.geom_rgba[g][3] > 0
+            and int(model.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_PLANE)
+        ],
+        int,
+    )
     if not len(geoms):
         return np.zeros(3), np.zeros(3)
     Q = None if qpos is None else np.asarray(qpos, float).reshape(-1, model.nq)
@@ -421,8 +457,11 @@ def log_replay_states(
         MQ = _checked("mocap_quat", mocap_quat, (len(t), model.nmocap, 4))
         MQ = np.concatenate([MQ[..., 3:], MQ[..., :3]], axis=-1)  # xyzw -> MuJoCo's wxyz
     moved = _mocap_moved(model)
-    moving = [b for b in range(1, model.nbody) if (int(model.body_weldid[b]) != 0 or moved[b])
-              and int(model.body_geomnum[b]) > 0]
+    moving = [
+        b
+        for b in range(1, model.nbody)
+        if (int(model.body_weldid[b]) != 0 or moved[b]) and int(model.body_geomnum[b]) > 0
+    ]
     site = None
     if tcp_site is not None:
         try:
@@ -449,8 +488,11 @@ def log_replay_states(
     for j, b in enumerate(moving):
         path = body_entity(root, names[b])
         rows = _moved_rows(P[:, j], R[:, j], min_motion) if min_motion else slice(None)
-        rec.send_columns(path, indexes=[rr.TimeColumn(timeline, duration=tk[rows])],
-                         columns=rr.Transform3D.columns(translation=P[rows, j], quaternion=R[rows, j]))
+        rec.send_columns(
+            path,
+            indexes=[rr.TimeColumn(timeline, duration=tk[rows])],
+            columns=rr.Transform3D.columns(translation=P[rows, j], quaternion=R[rows, j]),
+        )
         bodies.append(path)
 
     n_contacts = 0
@@ -466,9 +508,13 @@ def log_replay_states(
         # the radius is static, one value for every arrow: a cleaning pad has ~10 contacts per tick
         # on the height field, which makes the contacts the largest part of a replay
         rec.log(f"{root}/contacts", rr.Arrows3D.from_fields(radii=0.003), static=True)
-        rec.send_columns(f"{root}/contacts", indexes=time,
-                         columns=rr.Arrows3D.columns(origins=cp[keep], vectors=cf[keep] * force_scale,
-                                                     colors=colors).partition(counts))
+        rec.send_columns(
+            f"{root}/contacts",
+            indexes=time,
+            columns=rr.Arrows3D.columns(origins=cp[keep], vectors=cf[keep] * force_scale, colors=colors).partition(
+                counts
+            ),
+        )
         n_contacts = int(len(keep))
 
     # the controller's state (attractor, spring, stiffness) at ``control_rate`` (None: every tick)
@@ -476,22 +522,39 @@ def log_replay_states(
     m, ctime = len(sub), [rr.TimeColumn(timeline, duration=tk[sub])]
     if attractor is not None:
         A = _checked("attractor", attractor, (len(t), 3))[idx]
-        rec.send_columns(f"{root}/attractor", indexes=ctime,
-                         columns=rr.Points3D.columns(positions=A[sub], radii=np.full(m, 0.006),
-                                                     colors=np.tile([233, 30, 99], (m, 1))))
+        rec.send_columns(
+            f"{root}/attractor",
+            indexes=ctime,
+            columns=rr.Points3D.columns(
+                positions=A[sub], radii=np.full(m, 0.006), colors=np.tile([233, 30, 99], (m, 1))
+            ),
+        )
         if site is not None and spring:
-            rec.send_columns(f"{root}/spring", indexes=ctime,
-                             columns=rr.LineStrips3D.columns(strips=list(np.stack([tcp[sub], A[sub]], axis=1)),
-                                                             radii=np.full(m, 0.0015), colors=np.tile([233, 30, 99], (m, 1))))
+            rec.send_columns(
+                f"{root}/spring",
+                indexes=ctime,
+                columns=rr.LineStrips3D.columns(
+                    strips=list(np.stack([tcp[sub], A[sub]], axis=1)),
+                    radii=np.full(m, 0.0015),
+                    colors=np.tile([233, 30, 99], (m, 1)),
+                ),
+            )
     if stiffness is not None:
         K = _checked("stiffness", stiffness, (len(t), 3, 3))[idx]
         centers = tcp if site is not None else (A if attractor is not None else None)
         if centers is not None:
             half, quats = _stiffness_ellipsoids(K[sub], STIFFNESS_SIZE)
-            rec.send_columns(f"{root}/stiffness", indexes=ctime,
-                             columns=rr.Ellipsoids3D.columns(centers=centers[sub], half_sizes=half, quaternions=quats,
-                                                             colors=np.tile([171, 71, 188], (m, 1)),
-                                                             line_radii=np.full(m, 0.0008)))
+            rec.send_columns(
+                f"{root}/stiffness",
+                indexes=ctime,
+                columns=rr.Ellipsoids3D.columns(
+                    centers=centers[sub],
+                    half_sizes=half,
+                    quaternions=quats,
+                    colors=np.tile([171, 71, 188], (m, 1)),
+                    line_radii=np.full(m, 0.0008),
+                ),
+            )
     frames = 0
     if camera is not None:
         frames = _log_camera(rec, model, data, t, Q, root, timeline, camera, camera_rate, camera_size, MP, MQ)
@@ -537,9 +600,20 @@ def log_replay_scene(rec, model: mujoco.MjModel, replay, root: str, rate: float 
     if field("contact_t") is not None:
         contacts = (field("contact_t"), field("contact_pos"), field("contact_force"))
     log_scene_geometry(rec, model, root)
-    return log_replay_states(rec, model, record_t, qpos, root, rate=rate, contacts=contacts,
-                             attractor=field("attractor"), stiffness=field("stiffness"),
-                             mocap_pos=field("mocap_pos"), mocap_quat=field("mocap_quat"), **options)
+    return log_replay_states(
+        rec,
+        model,
+        record_t,
+        qpos,
+        root,
+        rate=rate,
+        contacts=contacts,
+        attractor=field("attractor"),
+        stiffness=field("stiffness"),
+        mocap_pos=field("mocap_pos"),
+        mocap_quat=field("mocap_quat"),
+        **options,
+    )
 
 
 def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size, MP=None, MQ=None) -> int:
@@ -552,8 +626,13 @@ def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size, MP=N
     H, W = int(size[0]), int(size[1])
     f = 0.5 * H / np.tan(np.deg2rad(float(model.cam_fovy[cam])) / 2)
     # MuJoCo cameras look along -z with y up: Rerun's RUB
-    rec.log(f"{root}/camera", rr.Pinhole(focal_length=float(f), width=W, height=H, camera_xyz=rr.ViewCoordinates.RUB,
-                                         image_plane_distance=0.1), static=True)
+    rec.log(
+        f"{root}/camera",
+        rr.Pinhole(
+            focal_length=float(f), width=W, height=H, camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.1
+        ),
+        static=True,
+    )
     renderer = offscreen_renderer(model, H, W)
     try:
         frames = 0
@@ -565,7 +644,10 @@ def _log_camera(rec, model, data, t, Q, root, timeline, camera, rate, size, MP=N
             mujoco.mj_camlight(model, data)
             renderer.update_scene(data, camera=cam)
             rec.set_time(timeline, duration=float(t[i]))
-            rec.log(f"{root}/camera", rr.Transform3D(translation=data.cam_xpos[cam], mat3x3=data.cam_xmat[cam].reshape(3, 3)))
+            rec.log(
+                f"{root}/camera",
+                rr.Transform3D(translation=data.cam_xpos[cam], mat3x3=data.cam_xmat[cam].reshape(3, 3)),
+            )
             rec.log(f"{root}/camera/image", rr.Image(renderer.render()).compress(jpeg_quality=80))
             frames += 1
     finally:
@@ -590,8 +672,12 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
 
     P = pair_prefix(name)
     root = root or f"{P}/world/sim"
-    contents = [f"+ {root}/**", f"+ {P}/world/transported/path", f"+ {P}/world/transported/uncertainty",
-                f"+ {P}/world/replay/**"]
+    contents = [
+        f"+ {root}/**",
+        f"+ {P}/world/transported/path",
+        f"+ {P}/world/transported/uncertainty",
+        f"+ {P}/world/replay/**",
+    ]
     box = (has or {}).get("scene_box")
     look = (has or {}).get("look")
     if box:
@@ -601,9 +687,12 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
         r = max(float(look[3]), 0.35) if look else 0.6
         eye = rrb.EyeControls3D(position=c + r * np.array([0.9, -1.2, 0.8]), look_target=c, eye_up=[0.0, 0.0, 1.0])
     view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=contents, name="replay", eye_controls=eye)
-    side = [rrb.TimeSeriesView(origin=f"{P}/replay/force", name="contact force (N)"),
-            rrb.TimeSeriesView(origin=f"{P}/replay/uncertainty", name="policy uncertainty",
-                               axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))]
+    side = [
+        rrb.TimeSeriesView(origin=f"{P}/replay/force", name="contact force (N)"),
+        rrb.TimeSeriesView(
+            origin=f"{P}/replay/uncertainty", name="policy uncertainty", axis_y=rrb.ScalarAxis(range=(0.0, 1.0))
+        ),
+    ]
     if (has or {}).get("sim_camera"):
         side.insert(0, rrb.Spatial2DView(origin=f"{root}/camera", name="simulated camera"))
     return rrb.Horizontal(view3d, rrb.Vertical(*side), column_shares=[3, 1], name=f"{name}: replay")

@@ -55,26 +55,52 @@ APP_ID = "policy-transport"
 # rerun is first imported (its logger reads RUST_LOG then); a RUST_LOG of the user's own is kept.
 os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off")
 
-__all__ = ["APP_ID", "RerunSink", "check_sink", "recording", "open_recording", "close_recording", "PairLogger", "LoggerHooks",
-           "RerunHooks", "pair_prefix", "expected_has",
-           "pair_blueprint", "run_blueprint", "index_blueprint", "finish_batch", "pair_application_id", "pair_group",
-           "group_has", "log_summary",
-           "merge_recordings", "rerun_executable", "screenshot"]
+__all__ = [
+    "APP_ID",
+    "RerunSink",
+    "check_sink",
+    "recording",
+    "open_recording",
+    "close_recording",
+    "PairLogger",
+    "LoggerHooks",
+    "RerunHooks",
+    "pair_prefix",
+    "expected_has",
+    "pair_blueprint",
+    "run_blueprint",
+    "index_blueprint",
+    "finish_batch",
+    "pair_application_id",
+    "pair_group",
+    "group_has",
+    "log_summary",
+    "merge_recordings",
+    "rerun_executable",
+    "screenshot",
+]
 
-SOURCE_RGB = (66, 133, 244)      # demonstration scene
-TARGET_RGB = (244, 160, 0)       # new scene
+SOURCE_RGB = (66, 133, 244)  # demonstration scene
+TARGET_RGB = (244, 160, 0)  # new scene
 DEMO_RGB = (120, 144, 156)
 REPLAY_RGB = (52, 168, 83)
-SELECTED_RGB = (229, 57, 53)     # the library's rank-1 source
+SELECTED_RGB = (229, 57, 53)  # the library's rank-1 source
 FUSED_RGB = (255, 255, 255)
 # the library's score components, as bar series (the score is their sum)
-SCORE_BARS = (("score", (158, 158, 158)), ("keypoint_rmse", (66, 133, 244)), ("position_std", (244, 160, 0)),
-              ("displacement_std", (171, 71, 188)), ("affine_rmse", (0, 172, 193)))
-ONLINE_RGB = (229, 57, 53)       # the online policy's map
+SCORE_BARS = (
+    ("score", (158, 158, 158)),
+    ("keypoint_rmse", (66, 133, 244)),
+    ("position_std", (244, 160, 0)),
+    ("displacement_std", (171, 71, 188)),
+    ("affine_rmse", (0, 172, 193)),
+)
+ONLINE_RGB = (229, 57, 53)  # the online policy's map
 # Hz of a batch pair's replay on the timeline (the robot's poses, contacts, the plots; the paths keep
 # every sample): well below the policy rate (100 Hz) keeps a batch of many pairs small and quick to load
 BATCH_RATE = 10.0
-BATCH_MIN_MOTION = 1e-3  # m: a batch pair's body pose is logged when it moved (ptcore.viz.mujoco_scene.log_replay_states)
+BATCH_MIN_MOTION = (
+    1e-3  # m: a batch pair's body pose is logged when it moved (ptcore.viz.mujoco_scene.log_replay_states)
+)
 BATCH_CONTROL_RATE = 5.0  # Hz of a batch pair's attractor, spring and stiffness ellipsoid
 BATCH_MAX_POINTS = 2000  # points of each scene's cloud in a batch pair
 BATCH_IMAGE_SCALE = 0.5  # of a batch pair's camera pictures; its force plot shows the norm only (no x, y, z)
@@ -86,8 +112,14 @@ class RerunSink(dict):
     plus ``recording_id``."""
 
     @classmethod
-    def from_args(cls, path=None, spawn: bool = False, connect: str | None = None, recording_id: str | None = None,
-                  rate: float | None = None):
+    def from_args(
+        cls,
+        path=None,
+        spawn: bool = False,
+        connect: str | None = None,
+        recording_id: str | None = None,
+        rate: float | None = None,
+    ):
         rid = recording_id or str(uuid.uuid4())
         extra = {} if rate is None else {"rate": float(rate)}
         if connect:
@@ -106,8 +138,10 @@ def check_sink(sink: dict | None) -> None:
         return
     mode = sink.get("mode", "save")
     if mode == "spawn" and shutil.which("rerun") is None:  # what rr.spawn looks for
-        raise ValueError("--spawn: no Rerun viewer on PATH (the `rerun` command of rerun-sdk); "
-                         "write a file with --rerun FILE.rrd and open it with pt view")
+        raise ValueError(
+            "--spawn: no Rerun viewer on PATH (the `rerun` command of rerun-sdk); "
+            "write a file with --rerun FILE.rrd and open it with pt view"
+        )
     if mode == "connect":
         import socket
         from urllib.parse import urlsplit
@@ -118,16 +152,23 @@ def check_sink(sink: dict | None) -> None:
         try:
             socket.create_connection((host, port), timeout=2.0).close()
         except OSError as exc:
-            raise ValueError(f"--connect {url}: no Rerun viewer listening at {host}:{port} ({exc.strerror or exc}); "
-                             "start one with `rerun` or write a file with --rerun FILE.rrd") from None
+            raise ValueError(
+                f"--connect {url}: no Rerun viewer listening at {host}:{port} ({exc.strerror or exc}); "
+                "start one with `rerun` or write a file with --rerun FILE.rrd"
+            ) from None
 
 
 # a file recording streams into a temporary file beside its target and is renamed when closed
 _FILE_TARGETS: dict[int, tuple[Path, Path]] = {}
 
 
-def open_recording(sink: dict, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None,
-                   application_id: str | None = None):
+def open_recording(
+    sink: dict,
+    path: str | os.PathLike | None = None,
+    blueprint=None,
+    name: str | None = None,
+    application_id: str | None = None,
+):
     """A ``rr.RecordingStream`` for ``sink`` (``path`` overrides the sink's file, e.g. a part file);
     ``application_id`` (default :data:`APP_ID`) picks the blueprint it shares (one per application).
 
@@ -185,8 +226,13 @@ def close_recording(rec, keep: bool = True) -> None:
 
 
 @contextlib.contextmanager
-def recording(sink: dict | None, path: str | os.PathLike | None = None, blueprint=None, name: str | None = None,
-              application_id: str | None = None):
+def recording(
+    sink: dict | None,
+    path: str | os.PathLike | None = None,
+    blueprint=None,
+    name: str | None = None,
+    application_id: str | None = None,
+):
     """The one recording lifecycle: open for ``sink`` (None: yields None), always flushed and closed;
     a file recording appears under its name only when the block ends without an exception."""
     if not sink:
@@ -288,7 +334,7 @@ def _frames(positions: np.ndarray, quats: np.ndarray, length: float):
 
     R = quat_to_matrix(quats)
     origins = np.repeat(positions, 3, axis=0)
-    vectors = np.concatenate([R[:, :, k:k + 1].transpose(0, 2, 1) for k in range(3)], axis=1).reshape(-1, 3) * length
+    vectors = np.concatenate([R[:, :, k : k + 1].transpose(0, 2, 1) for k in range(3)], axis=1).reshape(-1, 3) * length
     colors = np.tile(np.array([[230, 60, 60], [60, 200, 60], [60, 90, 230]], np.uint8), (len(positions), 1))
     return origins, vectors, colors
 
@@ -326,9 +372,19 @@ class PairLogger:
     ``has`` records what was logged (cameras, clouds, replay) for the blueprint.
     """
 
-    def __init__(self, rec, name: str, max_points: int = 20000, n_markers: int = 16, rate: float | None = None,
-                 min_motion: float | None = None, prefix: str | None = None, image_scale: float = 1.0,
-                 force_axes: bool = True, lean: bool = False):
+    def __init__(
+        self,
+        rec,
+        name: str,
+        max_points: int = 20000,
+        n_markers: int = 16,
+        rate: float | None = None,
+        min_motion: float | None = None,
+        prefix: str | None = None,
+        image_scale: float = 1.0,
+        force_axes: bool = True,
+        lean: bool = False,
+    ):
         import rerun as rr
 
         self.rr = rr
@@ -355,12 +411,26 @@ class PairLogger:
         ep, kp = ingested.episode, ingested.keypoints
         rgb = SOURCE_RGB if role == "source" else TARGET_RGB
         base = f"world/{role}"
-        self._log(f"{base}/keypoints", rr.Points3D(kp.points, colors=rgb, radii=_marker_radius(kp.points),
-                                                    labels=[str(i) for i in kp.ids], show_labels=False))
+        self._log(
+            f"{base}/keypoints",
+            rr.Points3D(
+                kp.points,
+                colors=rgb,
+                radii=_marker_radius(kp.points),
+                labels=[str(i) for i in kp.ids],
+                show_labels=False,
+            ),
+        )
         if ep.point_clouds:
-            pts = np.concatenate([pc.points for pc in ep.point_clouds if pc.frame_id in ("base", "", None)] or [np.zeros((0, 3))])
+            pts = np.concatenate(
+                [pc.points for pc in ep.point_clouds if pc.frame_id in ("base", "", None)] or [np.zeros((0, 3))]
+            )
             if len(pts):
-                idx = np.random.default_rng(0).choice(len(pts), self.max_points, replace=False) if len(pts) > self.max_points else slice(None)
+                idx = (
+                    np.random.default_rng(0).choice(len(pts), self.max_points, replace=False)
+                    if len(pts) > self.max_points
+                    else slice(None)
+                )
                 shade = (np.array(rgb) * 0.55 + 90).astype(np.uint8)
                 self._log(f"{base}/points", rr.Points3D(pts[idx], colors=shade, radii=0.0015))
                 self.has[f"{role}_points"] = True
@@ -371,8 +441,11 @@ class PairLogger:
             if sc != 1.0:  # a batch's smaller picture: pixel coordinates (K, tags, keypoints) scale with it
                 import cv2
 
-                image = cv2.resize(image, (max(1, round(image.shape[1] * sc)), max(1, round(image.shape[0] * sc))),
-                                   interpolation=cv2.INTER_AREA)
+                image = cv2.resize(
+                    image,
+                    (max(1, round(image.shape[1] * sc)), max(1, round(image.shape[0] * sc))),
+                    interpolation=cv2.INTER_AREA,
+                )
             H, W = image.shape[:2]
             K = None if cam.K is None else np.diag([sc, sc, 1.0]) @ np.asarray(cam.K, float)
             camera = []  # pose and pinhole in one call: one chunk (each costs a few kB in the file)
@@ -380,8 +453,14 @@ class PairLogger:
                 T = np.asarray(cam.T_base_camera, float)
                 camera.append(rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
             if K is not None:
-                camera.append(rr.Pinhole(image_from_camera=K, resolution=[W, H],
-                                         camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.05))
+                camera.append(
+                    rr.Pinhole(
+                        image_from_camera=K,
+                        resolution=[W, H],
+                        camera_xyz=rr.ViewCoordinates.RDF,
+                        image_plane_distance=0.05,
+                    )
+                )
             if camera:
                 self._log(f"{base}/camera", *camera)
             self._log(f"{base}/camera/image", rr.Image(image).compress(jpeg_quality=75 if self.lean else 85))
@@ -393,13 +472,15 @@ class PairLogger:
                     strips.append(np.vstack([c, c[:1]]))
                     labels.append(f"tag {tag}")
             if strips:
-                self._log(f"{base}/camera/tags", rr.LineStrips2D(strips, colors=(255, 40, 40), radii=1.5, labels=labels))
+                self._log(
+                    f"{base}/camera/tags", rr.LineStrips2D(strips, colors=(255, 40, 40), radii=1.5, labels=labels)
+                )
             if cam.K is not None and cam.T_base_camera is not None:
                 T = np.linalg.inv(np.asarray(cam.T_base_camera, float))
                 pc = kp.points @ T[:3, :3].T + T[:3, 3]
                 front = pc[:, 2] > 1e-6
                 if front.any():
-                    uv = (pc[front] @ K.T)
+                    uv = pc[front] @ K.T
                     uv = uv[:, :2] / uv[:, 2:3]
                     self._log(f"{base}/camera/keypoints", rr.Points2D(uv, colors=rgb, radii=3.0))
             self.has[f"{role}_camera"] = True
@@ -411,7 +492,9 @@ class PairLogger:
         both = np.vstack([S, T])
         self._scale = max(float(np.ptp(both, axis=0).max()), 0.05)
         self.has["look"] = [*map(float, 0.5 * (both.min(0) + both.max(0))), self._scale]
-        self._log("world/correspondences", rr.LineStrips3D(np.stack([S, T], axis=1), colors=(200, 200, 200), radii=0.001))
+        self._log(
+            "world/correspondences", rr.LineStrips3D(np.stack([S, T], axis=1), colors=(200, 200, 200), radii=0.001)
+        )
         self._tp = tp
         self._S = S
         self._source_ids = [str(i) for i in source.ids]
@@ -426,8 +509,10 @@ class PairLogger:
         mapped = mapped.reshape(len(lines), n, 3)
         line_std = np.linalg.norm(std, axis=1).reshape(len(lines), n).mean(1)
         # the source lattice's lines are straight: their two ends draw them
-        self._log("world/deformation/source", rr.LineStrips3D([ln[[0, -1]] for ln in lines], colors=(110, 110, 130, 90),
-                                                             radii=0.0005))
+        self._log(
+            "world/deformation/source",
+            rr.LineStrips3D([ln[[0, -1]] for ln in lines], colors=(110, 110, 130, 90), radii=0.0005),
+        )
         self._log("world/deformation/mapped", rr.LineStrips3D(list(mapped), colors=_colormap(line_std), radii=0.0008))
         # what the transport view frames: both keypoint sets, the lattice and its image, the paths
         box = np.vstack([self._S, extra_points, flat, mapped.reshape(-1, 3)])
@@ -447,8 +532,10 @@ class PairLogger:
         self._log("world/transported/labels", rr.Points3D(Y, colors=_colormap(std, vmax), radii=0.002 + 0.5 * std))
         idx = _subsample(len(X), self.n_markers)
         half = np.maximum(2.0 * transported.position_std[idx], 1e-4)
-        self._log("world/transported/uncertainty", rr.Ellipsoids3D(centers=Y[idx], half_sizes=half,
-                                                                    colors=(244, 160, 0, 60), fill_mode="solid"))
+        self._log(
+            "world/transported/uncertainty",
+            rr.Ellipsoids3D(centers=Y[idx], half_sizes=half, colors=(244, 160, 0, 60), fill_mode="solid"),
+        )
         length = 0.12 * self._scale
         for who, ep in (("demo", demo), ("transported", transported)):
             P = ep.positions[idx]
@@ -457,42 +544,73 @@ class PairLogger:
                 self._log(f"world/{who}/frames", rr.Arrows3D(origins=o, vectors=v, colors=c, radii=0.0008))
             if ep.stiffness is not None:
                 hs, q = _ellipsoids(ep.stiffness[idx], 0.25 * length)
-                self._log(f"world/{who}/stiffness", rr.Ellipsoids3D(centers=P, half_sizes=hs, quaternions=q,
-                                                                     colors=(171, 71, 188), line_radii=0.0005))
+                self._log(
+                    f"world/{who}/stiffness",
+                    rr.Ellipsoids3D(centers=P, half_sizes=hs, quaternions=q, colors=(171, 71, 188), line_radii=0.0005),
+                )
         t = np.asarray(transported.stamps, float)
         tl = rr.TimeColumn("time", duration=t)
-        self.rec.send_columns(f"{self.prefix}/world/transported/ee", indexes=[tl],
-                              columns=rr.Points3D.columns(positions=Y, radii=np.full(len(Y), 0.006)))
+        self.rec.send_columns(
+            f"{self.prefix}/world/transported/ee",
+            indexes=[tl],
+            columns=rr.Points3D.columns(positions=Y, radii=np.full(len(Y), 0.006)),
+        )
         if not self.lean:
-            self.rec.send_columns(f"{self.prefix}/world/demo/ee", indexes=[tl],
-                                  columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)))
-        self.rec.send_columns(f"{self.prefix}/plots/std/position", indexes=[tl], columns=rr.Scalars.columns(scalars=std))
-        self.rec.send_columns(f"{self.prefix}/plots/det_J", indexes=[tl], columns=rr.Scalars.columns(scalars=out.jacobian_det))
+            self.rec.send_columns(
+                f"{self.prefix}/world/demo/ee",
+                indexes=[tl],
+                columns=rr.Points3D.columns(positions=X, radii=np.full(len(X), 0.005)),
+            )
+        self.rec.send_columns(
+            f"{self.prefix}/plots/std/position", indexes=[tl], columns=rr.Scalars.columns(scalars=std)
+        )
+        self.rec.send_columns(
+            f"{self.prefix}/plots/det_J", indexes=[tl], columns=rr.Scalars.columns(scalars=out.jacobian_det)
+        )
         far = getattr(out, "far_from_keypoints", None)
         if far is not None and np.any(far):
             # labels far beyond the keypoints' extent, where only gamma moves them: the rotation shift as label
-            shift = np.asarray(out.affine_shift, float)[far] if out.affine_shift is not None else np.zeros(int(far.sum()))
+            shift = (
+                np.asarray(out.affine_shift, float)[far] if out.affine_shift is not None else np.zeros(int(far.sum()))
+            )
             self._log("world/transported/far_labels", rr.Points3D(Y[far], colors=(229, 57, 53), radii=0.004))
             # one label, at the current time's label only (a label per point piles into one unreadable stack)
             shown = far.copy()
             shown[far] = shift > 0.01
             text = [f"gamma shift {v * 100:.1f} cm" for v in shift[shift > 0.01]]
             if text:
-                self.rec.send_columns(f"{self.prefix}/world/transported/far_label", indexes=[tl],
-                                      columns=rr.Points3D.columns(positions=Y[shown], labels=text,
-                                                                  radii=np.full(len(text), 0.006),
-                                                                  colors=np.tile((229, 57, 53), (len(text), 1)))
-                                      .partition(shown.astype(int)))
-            self.rec.send_columns(f"{self.prefix}/plots/std/far_from_keypoints", indexes=[tl],
-                                  columns=rr.Scalars.columns(scalars=np.asarray(far, float)))
+                self.rec.send_columns(
+                    f"{self.prefix}/world/transported/far_label",
+                    indexes=[tl],
+                    columns=rr.Points3D.columns(
+                        positions=Y[shown],
+                        labels=text,
+                        radii=np.full(len(text), 0.006),
+                        colors=np.tile((229, 57, 53), (len(text), 1)),
+                    ).partition(shown.astype(int)),
+                )
+            self.rec.send_columns(
+                f"{self.prefix}/plots/std/far_from_keypoints",
+                indexes=[tl],
+                columns=rr.Scalars.columns(scalars=np.asarray(far, float)),
+            )
             self.has["far_labels"] = True
         if transported.velocity_var is not None:
-            self.rec.send_columns(f"{self.prefix}/plots/std/velocity", indexes=[tl],
-                                  columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))))
+            self.rec.send_columns(
+                f"{self.prefix}/plots/std/velocity",
+                indexes=[tl],
+                columns=rr.Scalars.columns(scalars=np.sqrt(transported.velocity_var.sum(1))),
+            )
 
     # ---- stage 4: the replay
-    def replay(self, metrics: dict, traj: dict, scene: str | None = None, scene_params: dict | None = None,
-               scene_motion: dict | None = None) -> None:
+    def replay(
+        self,
+        metrics: dict,
+        traj: dict,
+        scene: str | None = None,
+        scene_params: dict | None = None,
+        scene_motion: dict | None = None,
+    ) -> None:
         """The replayed path, force and uncertainty series; with ``scene`` and the recorded model state
         (``traj["qpos"]``) the simulated robot, tool and objects moving on the same time line; a moving
         scene's keypoint stream and map updates (:meth:`stream`)."""
@@ -503,13 +621,19 @@ class PairLogger:
         t = np.asarray(traj["t"], float)
         keep = _peaks(t, np.zeros(len(t)), self.rate)  # at the recording's rate
         self._log("world/replay/path", rr.LineStrips3D([P[keep]], colors=REPLAY_RGB, radii=0.002))
-        self.rec.send_columns(f"{self.prefix}/world/replay/ee", indexes=[rr.TimeColumn("time", duration=t[keep])],
-                              columns=rr.Points3D.columns(positions=P[keep], radii=np.full(len(keep), 0.007)))
+        self.rec.send_columns(
+            f"{self.prefix}/world/replay/ee",
+            indexes=[rr.TimeColumn("time", duration=t[keep])],
+            columns=rr.Points3D.columns(positions=P[keep], radii=np.full(len(keep), 0.007)),
+        )
         if "uncertainty" in traj and len(traj["uncertainty"]) == len(t):
             u = np.asarray(traj["uncertainty"], float)
             keep = _peaks(t, u, self.rate)
-            self.rec.send_columns(f"{self.prefix}/replay/uncertainty", indexes=[rr.TimeColumn("time", duration=t[keep])],
-                                  columns=rr.Scalars.columns(scalars=u[keep]))
+            self.rec.send_columns(
+                f"{self.prefix}/replay/uncertainty",
+                indexes=[rr.TimeColumn("time", duration=t[keep])],
+                columns=rr.Scalars.columns(scalars=u[keep]),
+            )
         F = traj.get("forces")
         if F is not None and len(F):
             F = np.asarray(F, float)
@@ -517,24 +641,36 @@ class PairLogger:
             Fn = np.linalg.norm(F, axis=1) if F.ndim == 2 else F
             keep = _peaks(ft, Fn, self.rate)  # each bin's largest force: a contact spike stays visible
             tf = rr.TimeColumn("time", duration=ft[keep])
-            self.rec.send_columns(f"{self.prefix}/replay/force/norm", indexes=[tf],
-                                  columns=rr.Scalars.columns(scalars=Fn[keep]))
+            self.rec.send_columns(
+                f"{self.prefix}/replay/force/norm", indexes=[tf], columns=rr.Scalars.columns(scalars=Fn[keep])
+            )
             if F.ndim == 2 and self.force_axes:
                 for k, axis in enumerate("xyz"[: F.shape[1]]):
-                    self.rec.send_columns(f"{self.prefix}/replay/force/{axis}", indexes=[tf],
-                                          columns=rr.Scalars.columns(scalars=F[keep, k]))
+                    self.rec.send_columns(
+                        f"{self.prefix}/replay/force/{axis}",
+                        indexes=[tf],
+                        columns=rr.Scalars.columns(scalars=F[keep, k]),
+                    )
         self.has["replay"] = True
         if scene is not None and len(traj.get("qpos", ())):
             from ptcore.sim.replay import task_model
-            from ptcore.viz.mujoco_scene import log_replay_scene
-
-            from ptcore.viz.mujoco_scene import scene_bounds
+            from ptcore.viz.mujoco_scene import log_replay_scene, scene_bounds
 
             model, _, _ = task_model(scene, scene_params, scene_motion=scene_motion)
-            log_replay_scene(self.rec, model, traj, f"{self.prefix}/world/sim", rate=self.rate, min_motion=self.min_motion,
-                             control_rate=BATCH_CONTROL_RATE if self.min_motion else None, spring=not self.lean)
+            log_replay_scene(
+                self.rec,
+                model,
+                traj,
+                f"{self.prefix}/world/sim",
+                rate=self.rate,
+                min_motion=self.min_motion,
+                control_rate=BATCH_CONTROL_RATE if self.min_motion else None,
+                spring=not self.lean,
+            )
             self.has["sim"] = True
-            lo, hi = scene_bounds(model, traj["qpos"], mocap_pos=traj.get("mocap_pos"), mocap_quat=traj.get("mocap_quat"))
+            lo, hi = scene_bounds(
+                model, traj["qpos"], mocap_pos=traj.get("mocap_pos"), mocap_quat=traj.get("mocap_quat")
+            )
             lo, hi = np.minimum(lo, P.min(0)), np.maximum(hi, P.max(0))
             self.has["scene_box"] = [*map(float, lo), *map(float, hi)]
         if traj.get("keypoint_t") is not None and len(traj["keypoint_t"]):
@@ -550,9 +686,15 @@ class PairLogger:
         t = np.asarray(traj["keypoint_t"], float)
         K = np.asarray(traj["keypoints"], float)
         n = K.shape[1]
-        self.rec.send_columns(f"{self.prefix}/world/stream/keypoints", indexes=[rr.TimeColumn("time", duration=t)],
-                              columns=rr.Points3D.columns(positions=K.reshape(-1, 3), radii=np.full(len(t) * n, 0.003),
-                                                          colors=np.tile(TARGET_RGB, (len(t) * n, 1))).partition(np.full(len(t), n)))
+        self.rec.send_columns(
+            f"{self.prefix}/world/stream/keypoints",
+            indexes=[rr.TimeColumn("time", duration=t)],
+            columns=rr.Points3D.columns(
+                positions=K.reshape(-1, 3),
+                radii=np.full(len(t) * n, 0.003),
+                colors=np.tile(TARGET_RGB, (len(t) * n, 1)),
+            ).partition(np.full(len(t), n)),
+        )
         self.has["stream"] = True
         updates = np.asarray(traj.get("map_update_t", ()), float)
         tp = getattr(self, "_tp", None)
@@ -578,8 +720,10 @@ class PairLogger:
             mapped = fit.predict(flat)
             self.rec.set_time("time", duration=float(tu))
             # one colour (the one-shot's lattice beside it is coloured by the map's std)
-            self.rec.log(f"{self.prefix}/world/deformation/online",
-                         rr.LineStrips3D(list(mapped.reshape(len(self._lines), m, 3)), colors=ONLINE_RGB, radii=0.0008))
+            self.rec.log(
+                f"{self.prefix}/world/deformation/online",
+                rr.LineStrips3D(list(mapped.reshape(len(self._lines), m, 3)), colors=ONLINE_RGB, radii=0.0008),
+            )
         self.rec.reset_time()
         self.has["online_lattice"] = True
 
@@ -600,15 +744,20 @@ class PairLogger:
         for j, (name, rgb) in enumerate(SCORE_BARS):
             vals = np.array([np.nan if getattr(c, name) is None else float(getattr(c, name)) for c in cands])
             x = ranks + (j - (len(SCORE_BARS) - 1) / 2) * width
-            self._log(f"library/scores/{name}", rr.BarChart(np.nan_to_num(vals), abscissa=x, color=rgb,
-                                                            widths=np.full(len(x), 0.9 * width)))
+            self._log(
+                f"library/scores/{name}",
+                rr.BarChart(np.nan_to_num(vals), abscissa=x, color=rgb, widths=np.full(len(x), 0.9 * width)),
+            )
         head = "| rank | source | score | keypoint rmse | position std | displacement std | det J > 0 | gamma residual | why |\n"
         rows = "".join(
             f"| {c.rank} | {_cell(c.name)} | {_cell(c.score)} | {_cell(c.keypoint_rmse)} | {_cell(c.position_std)} | "
             f"{_cell(c.displacement_std)} | {_cell(c.det_positive_fraction)} | {_cell(c.affine_rmse)} | {_cell(c.reason)} |\n"
-            for c in cands)
-        text = (f"**{self.name}**: {len(cands)} sources ranked, {ranking.top_k} fitted in full\n\n"
-                f"{head}|{'---|' * 9}\n{rows}")
+            for c in cands
+        )
+        text = (
+            f"**{self.name}**: {len(cands)} sources ranked, {ranking.top_k} fitted in full\n\n"
+            f"{head}|{'---|' * 9}\n{rows}"
+        )
         self._log("library/table", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
         transports = transports if transports is not None else getattr(ranking, "transports", {})
         fitted = [c for c in cands if c.index in transports]
@@ -621,9 +770,16 @@ class PairLogger:
                 continue
             best = c.rank == 1
             rgb = SELECTED_RGB if best else tuple(int(255 * v) for v in colormaps["cool"]((c.rank - 1) / n)[:3])
-            self._log(f"world/library/rank_{c.rank}", rr.LineStrips3D(
-                [path], colors=rgb, radii=0.003 if best else 0.0012,
-                labels=[f"{c.rank}. {Path(c.name).stem}" + (" (selected)" if best else "")], show_labels=best))
+            self._log(
+                f"world/library/rank_{c.rank}",
+                rr.LineStrips3D(
+                    [path],
+                    colors=rgb,
+                    radii=0.003 if best else 0.0012,
+                    labels=[f"{c.rank}. {Path(c.name).stem}" + (" (selected)" if best else "")],
+                    show_labels=best,
+                ),
+            )
         self.has["library"] = True
         if fusion is None or fusion.positions.shape[1] != 3:
             return
@@ -631,25 +787,38 @@ class PairLogger:
         dis = np.linalg.norm(fusion.disagreement, axis=1)
         vmax = max(float(dis.max()), 1e-9)
         self._log("world/library/fused/path", rr.LineStrips3D([X], colors=FUSED_RGB, radii=0.002, labels=["fused"]))
-        self._log("world/library/fused/disagreement", rr.Points3D(X, colors=_colormap(dis, vmax), radii=0.002 + 0.5 * dis))
+        self._log(
+            "world/library/fused/disagreement", rr.Points3D(X, colors=_colormap(dis, vmax), radii=0.002 + 0.5 * dis)
+        )
         t = fusion.phases * (fusion.duration or 1.0)
         tl = rr.TimeColumn("time", duration=t)
-        self.rec.send_columns(f"{self.prefix}/plots/fusion/disagreement", indexes=[tl],
-                              columns=rr.Scalars.columns(scalars=dis))
-        self.rec.send_columns(f"{self.prefix}/plots/fusion/std", indexes=[tl],
-                              columns=rr.Scalars.columns(scalars=np.linalg.norm(fusion.position_std, axis=1)))
+        self.rec.send_columns(
+            f"{self.prefix}/plots/fusion/disagreement", indexes=[tl], columns=rr.Scalars.columns(scalars=dis)
+        )
+        self.rec.send_columns(
+            f"{self.prefix}/plots/fusion/std",
+            indexes=[tl],
+            columns=rr.Scalars.columns(scalars=np.linalg.norm(fusion.position_std, axis=1)),
+        )
         for r, w in enumerate(fusion.weights, 1):
-            self.rec.send_columns(f"{self.prefix}/plots/fusion/weight/rank_{r}", indexes=[tl],
-                                  columns=rr.Scalars.columns(scalars=w))
+            self.rec.send_columns(
+                f"{self.prefix}/plots/fusion/weight/rank_{r}", indexes=[tl], columns=rr.Scalars.columns(scalars=w)
+            )
         if fusion.policy is not None:  # the fused policy's own uncertainty along the fused path
             out = fusion.policy.predict(X, fusion.phases)
             u = np.asarray(out.uncertainty, float)
-            self._log("world/library/fused/policy_uncertainty",
-                      rr.Points3D(X, colors=_colormap(u, 1.0), radii=0.0015 + 0.01 * u))
-            self.rec.send_columns(f"{self.prefix}/plots/fusion/policy_uncertainty", indexes=[tl],
-                                  columns=rr.Scalars.columns(scalars=u))
-            self.rec.send_columns(f"{self.prefix}/plots/fusion/policy_label_std", indexes=[tl],
-                                  columns=rr.Scalars.columns(scalars=np.sqrt(np.asarray(out.label_var).sum(1))))
+            self._log(
+                "world/library/fused/policy_uncertainty",
+                rr.Points3D(X, colors=_colormap(u, 1.0), radii=0.0015 + 0.01 * u),
+            )
+            self.rec.send_columns(
+                f"{self.prefix}/plots/fusion/policy_uncertainty", indexes=[tl], columns=rr.Scalars.columns(scalars=u)
+            )
+            self.rec.send_columns(
+                f"{self.prefix}/plots/fusion/policy_label_std",
+                indexes=[tl],
+                columns=rr.Scalars.columns(scalars=np.sqrt(np.asarray(out.label_var).sum(1))),
+            )
         self.has["fusion"] = True
 
     def metrics(self, metrics: dict) -> None:
@@ -681,8 +850,13 @@ class LoggerHooks:
         elif stage == "transport":
             lg.transport(ctx["demo"].episode, value.episode, value.result, ctx["map"])
         elif stage == "replay":
-            lg.replay(value.metrics, value.trajectory, scene=ctx.get("scene"), scene_params=ctx.get("scene_params"),
-                      scene_motion=ctx.get("scene_motion"))
+            lg.replay(
+                value.metrics,
+                value.trajectory,
+                scene=ctx.get("scene"),
+                scene_params=ctx.get("scene_params"),
+                scene_motion=ctx.get("scene_motion"),
+            )
         elif stage == "library":
             lg.library(value, ctx.get("transports"), ctx.get("fusion"))
         elif stage == "metrics":
@@ -708,16 +882,38 @@ class RerunHooks(LoggerHooks):
             # a batch's pair: its own recording, named by the pair, in its group's application (whose
             # blueprint the batch sends once: :func:`finish_batch`)
             per_pair = bool(self.sink.get("per_pair"))
-            sink = dict(self.sink, recording_id=pair_recording_id(self.sink.get("recording_id"), self.name)) \
-                if per_pair else self.sink
-            bp = run_blueprint([(self.name, expected_has(value[0], value[1], self._replay))], summary=False) \
-                if self.blueprint else None
-            self.rec = self._open.enter_context(recording(
-                sink, path=self.path, blueprint=bp, name=self.name if self.blueprint or per_pair else None,
-                application_id=pair_application_id(self.name) if per_pair else None))
+            sink = (
+                dict(self.sink, recording_id=pair_recording_id(self.sink.get("recording_id"), self.name))
+                if per_pair
+                else self.sink
+            )
+            bp = (
+                run_blueprint([(self.name, expected_has(value[0], value[1], self._replay))], summary=False)
+                if self.blueprint
+                else None
+            )
+            self.rec = self._open.enter_context(
+                recording(
+                    sink,
+                    path=self.path,
+                    blueprint=bp,
+                    name=self.name if self.blueprint or per_pair else None,
+                    application_id=pair_application_id(self.name) if per_pair else None,
+                )
+            )
             rate = self.sink.get("rate") or (BATCH_RATE if per_pair else None)
-            batch = {"min_motion": BATCH_MIN_MOTION, "max_points": BATCH_MAX_POINTS, "image_scale": BATCH_IMAGE_SCALE,
-                     "force_axes": False, "lean": True, "prefix": pair_prefix(pair_group(self.name))} if per_pair else {}
+            batch = (
+                {
+                    "min_motion": BATCH_MIN_MOTION,
+                    "max_points": BATCH_MAX_POINTS,
+                    "image_scale": BATCH_IMAGE_SCALE,
+                    "force_axes": False,
+                    "lean": True,
+                    "prefix": pair_prefix(pair_group(self.name)),
+                }
+                if per_pair
+                else {}
+            )
             self.logger = PairLogger(self.rec, self.name, rate=rate, **batch)
         super().done(stage, value, **ctx)
         if stage in ("library", "metrics") and self.blueprint and self.rec is not None:
@@ -747,9 +943,11 @@ def _cell(v) -> str:
 
 def expected_has(demo, scene, replay: bool) -> dict:
     """What a :class:`PairLogger` will record for two ingested episodes (to lay out views up front)."""
-    has = {"source_camera": any(c.color is not None for c in demo.episode.cameras),
-           "target_camera": any(c.color is not None for c in scene.episode.cameras),
-           "replay": bool(replay)}
+    has = {
+        "source_camera": any(c.color is not None for c in demo.episode.cameras),
+        "target_camera": any(c.color is not None for c in scene.episode.cameras),
+        "replay": bool(replay),
+    }
     pts = np.vstack([demo.keypoints.points.reshape(-1, 3), scene.keypoints.points.reshape(-1, 3)])
     if len(pts):
         has["look"] = [*map(float, 0.5 * (pts.min(0) + pts.max(0))), max(float(np.ptp(pts, axis=0).max()), 0.05)]
@@ -771,37 +969,67 @@ def pair_blueprint(name: str, has: dict | None = None):
         return every or bool(has.get(key))
 
     side, shares = [], []
-    cams = [rrb.Spatial2DView(origin=f"{P}/world/{r}/camera", name=f"{'demo' if r == 'source' else 'scene'} camera")
-            for r in ("source", "target") if shown(f"{r}_camera")]
+    cams = [
+        rrb.Spatial2DView(origin=f"{P}/world/{r}/camera", name=f"{'demo' if r == 'source' else 'scene'} camera")
+        for r in ("source", "target")
+        if shown(f"{r}_camera")
+    ]
     if cams:
         side.append(rrb.Horizontal(*cams))
         shares.append(3)
     std = f"{P}/plots/std"
-    side.append(rrb.Horizontal(
-        rrb.TimeSeriesView(origin=std, contents=[f"+ {std}/position"], name="position std (m)",
-                           plot_legend=rrb.PlotLegend(visible=False)),
-        rrb.TimeSeriesView(origin=std, contents=[f"+ {std}/velocity"], name="velocity std (m/s)",
-                           plot_legend=rrb.PlotLegend(visible=False))))
+    side.append(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(
+                origin=std,
+                contents=[f"+ {std}/position"],
+                name="position std (m)",
+                plot_legend=rrb.PlotLegend(visible=False),
+            ),
+            rrb.TimeSeriesView(
+                origin=std,
+                contents=[f"+ {std}/velocity"],
+                name="velocity std (m/s)",
+                plot_legend=rrb.PlotLegend(visible=False),
+            ),
+        )
+    )
     plots = [rrb.TimeSeriesView(origin=f"{P}/plots/det_J", name="det J", plot_legend=rrb.PlotLegend(visible=False))]
     if every or has.get("far_labels"):  # a 0/1 flag: its own axis, not beside stds in metres
-        plots.append(rrb.TimeSeriesView(origin=std, contents=[f"+ {std}/far_from_keypoints"], name="far from keypoints",
-                                        axis_y=rrb.ScalarAxis(range=(-0.05, 1.05)),
-                                        plot_legend=rrb.PlotLegend(visible=False)))
+        plots.append(
+            rrb.TimeSeriesView(
+                origin=std,
+                contents=[f"+ {std}/far_from_keypoints"],
+                name="far from keypoints",
+                axis_y=rrb.ScalarAxis(range=(-0.05, 1.05)),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+        )
     side.append(rrb.Horizontal(*plots))
     shares += [2, 2]
     if (has or {}).get("library"):  # only where a library was ranked (not for every pair of an unknown layout)
-        side.append(rrb.Horizontal(
-            rrb.BarChartView(origin=f"{P}/library/scores", plot_legend=rrb.PlotLegend(visible=False),
-                             name="library scores by rank"),
-            rrb.TextDocumentView(origin=f"{P}/library/table", name="library ranking")))
+        side.append(
+            rrb.Horizontal(
+                rrb.BarChartView(
+                    origin=f"{P}/library/scores",
+                    plot_legend=rrb.PlotLegend(visible=False),
+                    name="library scores by rank",
+                ),
+                rrb.TextDocumentView(origin=f"{P}/library/table", name="library ranking"),
+            )
+        )
         shares.append(3)
     if (has or {}).get("fusion"):
         f = f"{P}/plots/fusion"
-        side.append(rrb.Horizontal(
-            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/disagreement", f"+ {f}/std"], name="fusion (m)"),
-            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/policy_label_std"], name="fusion label std (m/s)"),
-            rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/weight/**", f"+ {f}/policy_uncertainty"],
-                               name="fusion weights (0-1)")))
+        side.append(
+            rrb.Horizontal(
+                rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/disagreement", f"+ {f}/std"], name="fusion (m)"),
+                rrb.TimeSeriesView(origin=f, contents=[f"+ {f}/policy_label_std"], name="fusion label std (m/s)"),
+                rrb.TimeSeriesView(
+                    origin=f, contents=[f"+ {f}/weight/**", f"+ {f}/policy_uncertainty"], name="fusion weights (0-1)"
+                ),
+            )
+        )
         shares.append(2)
     side.append(rrb.TextDocumentView(origin=f"{P}/metrics", name="metrics"))
     shares.append(5)
@@ -813,8 +1041,9 @@ def pair_blueprint(name: str, has: dict | None = None):
     elif look:
         c, r = np.asarray(look[:3], float), max(float(look[3]), 0.1)
         eye = rrb.EyeControls3D(position=c + r * np.array([1.1, -1.6, 1.1]), look_target=c, eye_up=[0.0, 0.0, 1.0])
-    view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=[f"+ {P}/world/**", f"- {P}/world/sim/**"],
-                               name="transport", eye_controls=eye)
+    view3d = rrb.Spatial3DView(
+        origin=f"{P}/world", contents=[f"+ {P}/world/**", f"- {P}/world/sim/**"], name="transport", eye_controls=eye
+    )
     return rrb.Horizontal(view3d, rrb.Vertical(*side, row_shares=shares), column_shares=[3, 2], name=name)
 
 
@@ -838,17 +1067,24 @@ def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_
         return rrb.Blueprint(root, collapse_panels=True)
     # the time panel as its one-line bar: the views get the height (the metrics table most)
     # and on the skill's timeline (the viewer may otherwise pick log_time, where the plots are empty)
-    return rrb.Blueprint(root, rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"),
-                         rrb.TimePanel(state="collapsed", timeline="time"))
+    return rrb.Blueprint(
+        root,
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="expanded"),
+        rrb.TimePanel(state="collapsed", timeline="time"),
+    )
 
 
 def index_blueprint():
     """The batch's index recording: the summary table of every pair (each pair is its own recording)."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(rrb.TextDocumentView(origin="run/summary", name="summary"),
-                         rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="expanded"),
-                         rrb.TimePanel(state="collapsed"))
+    return rrb.Blueprint(
+        rrb.TextDocumentView(origin="run/summary", name="summary"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="expanded"),
+        rrb.TimePanel(state="collapsed"),
+    )
 
 
 def group_has(rows: list[dict]) -> dict[str, dict]:
@@ -933,8 +1169,9 @@ def merge_recordings(parts: list[str | os.PathLike], output: str | os.PathLike) 
     if not parts:
         raise ValueError(f"{output}: no recording parts to merge")
     with atomic_output(output, suffix=".rrd") as tmp:
-        proc = subprocess.run([*rerun_executable(), "rrd", "merge", *parts, "-o", str(tmp)],
-                              capture_output=True, text=True)
+        proc = subprocess.run(
+            [*rerun_executable(), "rrd", "merge", *parts, "-o", str(tmp)], capture_output=True, text=True
+        )
         if proc.returncode != 0:
             from ptcore.io import OutputSpaceError, disk_full
 
@@ -958,8 +1195,9 @@ def screenshot(rrd, png, wait: float = 8.0, port: int = 9877, timeout: float = 6
     from ptcore.io import atomic_output
 
     exe = rerun_executable()
-    client = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
-                                executable_path=exe[0] if len(exe) == 1 else None)
+    client = ViewerClient.spawn(
+        headless=True, port=port, hide_welcome_screen=True, executable_path=exe[0] if len(exe) == 1 else None
+    )
     try:
         deadline = time.monotonic() + timeout
         while True:

@@ -32,22 +32,46 @@ def log_suggestion(rec, suggestion, candidates, observed, along, unit: str = "mm
     scale = 1e3 if unit == "mm" else 1.0
     radius = _marker_radius(np.vstack([candidates, observed]))
     gain = np.asarray(suggestion.gain, float)
-    rec.log(f"{prefix}/world/candidates", rr.Points3D(
-        candidates, colors=_colormap(gain, max(float(gain.max(initial=0.0)), 1e-12)), radii=radius,
-        labels=[f"{scale * g:.2g}" for g in gain], show_labels=False), static=True)
+    rec.log(
+        f"{prefix}/world/candidates",
+        rr.Points3D(
+            candidates,
+            colors=_colormap(gain, max(float(gain.max(initial=0.0)), 1e-12)),
+            radii=radius,
+            labels=[f"{scale * g:.2g}" for g in gain],
+            show_labels=False,
+        ),
+        static=True,
+    )
     rec.log(f"{prefix}/world/observed", rr.Points3D(observed, colors=(150, 150, 150), radii=radius), static=True)
-    rec.log(f"{prefix}/world/chosen", rr.Points3D(
-        suggestion.points, colors=(229, 57, 53), radii=1.6 * radius,
-        labels=[str(i + 1) for i in range(len(suggestion.order))], show_labels=True), static=True)
+    rec.log(
+        f"{prefix}/world/chosen",
+        rr.Points3D(
+            suggestion.points,
+            colors=(229, 57, 53),
+            radii=1.6 * radius,
+            labels=[str(i + 1) for i in range(len(suggestion.order))],
+            show_labels=True,
+        ),
+        static=True,
+    )
     if suggestion.criterion == "position":  # the std band: the labels' expected std as a tube around the path
         for name, row, colour in (("before", 0, (244, 160, 0, 90)), ("after", -1, (30, 136, 229, 140))):
             std = suggestion.query_std[row]
-            rec.log(f"{prefix}/world/demo/{name}", rr.Points3D(along, colors=colour, radii=np.maximum(2.0 * std, 1e-4)),
-                    static=True)
+            rec.log(
+                f"{prefix}/world/demo/{name}",
+                rr.Points3D(along, colors=colour, radii=np.maximum(2.0 * std, 1e-4)),
+                static=True,
+            )
     rec.log(f"{prefix}/world/demo/path", rr.LineStrips3D([along], colors=(90, 90, 90), radii=0.001), static=True)
     label = rr.TimeColumn("label", sequence=np.arange(len(along)))
     for name, row in (("before", 0), ("after", -1)):
-        rec.send_columns(f"{prefix}/plots/std/{name}", indexes=[label],
-                         columns=rr.Scalars.columns(scalars=scale * suggestion.query_std[row]))
+        rec.send_columns(
+            f"{prefix}/plots/std/{name}",
+            indexes=[label],
+            columns=rr.Scalars.columns(scalars=scale * suggestion.query_std[row]),
+        )
     steps = rr.TimeColumn("keypoints_added", sequence=np.arange(len(suggestion.std)))
-    rec.send_columns(f"{prefix}/plots/expected_std", indexes=[steps], columns=rr.Scalars.columns(scalars=scale * suggestion.std))
+    rec.send_columns(
+        f"{prefix}/plots/expected_std", indexes=[steps], columns=rr.Scalars.columns(scalars=scale * suggestion.std)
+    )
