@@ -232,7 +232,7 @@ class OutputGuard:
         try:
             yield self
         except BaseException:
-            for path, kind, before, backup in saved:
+            for path, _kind, before, backup in saved:
                 if _identity(path) == before:
                     continue  # not written by the block
                 if before is None:

@@ -10,8 +10,8 @@ OOM killer, a lost machine on a local disk) releases it with its last file descr
 ever left stuck. The file holds the holder's pid, host, command and start time, for the message
 only. A holder removes it on release (while still holding it; a waiter that then gets the lock of
 the removed file sees that it is no longer the file at that path and takes the new one), and
-removes the folders it made for it when the run left nothing in them: a refused run leaves nothing. A process that holds a
-folder's lock may take it again (re-entrant per process: the ``pt batch`` command and the flow it
+removes the folders it made for it when the run left nothing in them: a refused run leaves nothing. A process that
+holds a folder's lock may take it again (re-entrant per process: the ``pt batch`` command and the flow it
 runs both take it).
 """
 

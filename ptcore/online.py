@@ -91,8 +91,8 @@ class OnlinePolicy:
 
     Attributes: ``t_`` (the clock, s), ``transport_`` (the map being switched to, or in use),
     ``transport_from_`` (the map being switched from, None when none is), ``blend_weight_`` (w of
-    the switch), ``target_`` (N, 3) the keypoints of ``transport_``, ``n_rejected_`` (folding refits rejected), ``updates_``
-    (one ``(t, refit seconds, keypoint RMSE)`` per accepted observation), and like GPPolicy
+    the switch), ``target_`` (N, 3) the keypoints of ``transport_``, ``n_rejected_`` (folding refits rejected),
+    ``updates_`` (one ``(t, refit seconds, keypoint RMSE)`` per accepted observation), and like GPPolicy
     ``start_position_``, ``start_orientation_``, ``start_gripper_``, ``duration_`` (of the first map).
     """
 
@@ -247,8 +247,8 @@ class OnlinePolicy:
         velocity of the commanded map added (module docstring, "The moving map"): a point y of the
         source moves from phi_from(y) to phi_to(y) over ``blend_time``; at the y_from = phi_from^-1(x)
         of the robot's state that is J_to(y_to) (y_from - y_to) / blend_time to first order in the
-        change (exact where the map is affine between y_to and y_from). The attractor offset is recomputed from the velocity as
-        :meth:`TransportedPolicy.push` computes it."""
+        change (exact where the map is affine between y_to and y_from). The attractor offset is recomputed from the
+        velocity as :meth:`TransportedPolicy.push` computes it."""
         if not self.map_velocity:
             return both
         ya, yb = both.source_position[:m], both.source_position[m:]

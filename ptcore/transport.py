@@ -164,8 +164,8 @@ def push_labels(
 ) -> PushedLabels:
     """The label rules of the module docstring at M points where the map has Jacobian J (M, d, d).
 
-    A (d, d): gamma's matrix (or (M, d, d), one per point); jpsi_var (M, d, d): element-wise variance of J_psi (None: a map
-    without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d);
+    A (d, d): gamma's matrix (or (M, d, d), one per point); jpsi_var (M, d, d): element-wise variance of J_psi (None: a
+    map without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d);
     rotation: polar(J) when the caller has it already.
     Validation is the caller's: :meth:`PolicyTransport.transport` (labels) and
     :class:`ptcore.policy.TransportedPolicy` (a policy's outputs) both push through here.

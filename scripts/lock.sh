@@ -49,5 +49,5 @@ git diff --stat -- "$LOCK" 2>/dev/null || true
 
 bash scripts/setup.sh
 if [ "$test" = 1 ]; then
-    .venv/bin/ruff check . && .venv/bin/python -m pytest -q
+    .venv/bin/ruff check . && .venv/bin/ruff format --check . && .venv/bin/python -m pytest -q
 fi

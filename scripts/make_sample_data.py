@@ -5,7 +5,7 @@ textures (ptcore/sim/assets/*.png), deterministically.
     .venv/bin/python scripts/make_sample_data.py            # everything
     .venv/bin/python scripts/make_sample_data.py --schemas-only           # just schemas/*.json
     .venv/bin/python scripts/make_sample_data.py --check    # regenerate to a temp dir, compare
-                                                    # (labels within sample_data.regeneration_bounds, images within a GL driver's rounding)
+        # (labels within sample_data.regeneration_bounds, images within a GL driver's rounding)
 """
 
 from __future__ import annotations

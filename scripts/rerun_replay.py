@@ -145,7 +145,8 @@ def main(argv=None) -> int:
         f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB"
     )
     print(
-        f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
+        f"  logging the scene took {state['log_seconds']:.2f} s (replay "
+        f"{state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
         + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else "")
     )
     if args.screenshot:

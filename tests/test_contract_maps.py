@@ -422,7 +422,7 @@ TAMPER = {
     ),
     "json-option-unknown": lambda p: _edit_meta(p, lambda m: {**m, "options": {**m["options"], "bogus": 1}}),
     **{
-        f"json-missing-{k}": (lambda k: lambda p: _edit_meta(p, _drop(k)))(k)
+        f"json-missing-{k}": (lambda key: lambda p: _edit_meta(p, _drop(key)))(k)
         for k in ("format", "method", "scale", "rotation", "seed", "options", "dim", "n_keypoints", "keypoint_rmse")
     },
     "npz-truncated": lambda p: (p / "arrays.npz").write_bytes((p / "arrays.npz").read_bytes()[:200]),
@@ -538,7 +538,7 @@ POLICY_TAMPER = {
     "json-noise-negative": _policy_meta(lambda m: {**m, "noise_": -1.0}),
     "json-labels-wrong": _policy_meta(lambda m: {**m, "n_labels_": m["n_labels_"] + 1}),
     **{
-        f"json-missing-{k}": _policy_meta((lambda k: lambda m: {a: b for a, b in m.items() if a != k})(k))
+        f"json-missing-{k}": _policy_meta((lambda key: lambda m: {a: b for a, b in m.items() if a != key})(k))
         for k in (
             "format",
             "params",
@@ -560,7 +560,7 @@ POLICY_TAMPER = {
     "npz-U-wrong-shape": _policy_arrays(lambda a: a.update(U=a["U"][:, :3])),
     "npz-L-strings": _policy_arrays(lambda a: a.update(L=a["L"].astype(str))),
     "npz-L-not-positive": _policy_arrays(lambda a: a.update(L=-a["L"])),
-    **{f"npz-missing-{k}": _policy_arrays((lambda k: lambda a: a.pop(k))(k)) for k in POLICY_ARRAYS},
+    **{f"npz-missing-{k}": _policy_arrays((lambda key: lambda a: a.pop(key))(k)) for k in POLICY_ARRAYS},
 }
 
 

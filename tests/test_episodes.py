@@ -8,6 +8,7 @@ import os
 import tracemalloc
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from _episodes_common import make_episode
@@ -350,7 +351,7 @@ def _poses(t, nan_at=None):
     for i, (ti, ns) in enumerate(zip(t, _ns(t), strict=False)):
         p = [ti, 0.0, 0.0]
         if i == nan_at:
-            out.append((ns, json.dumps(_pose_msg(ns, p)).replace('"x": %r' % float(ti), '"x": NaN', 1).encode()))
+            out.append((ns, json.dumps(_pose_msg(ns, p)).replace(f'"x": {float(ti)!r}', '"x": NaN', 1).encode()))
         else:
             out.append((ns, _pose_msg(ns, p)))
     return out
@@ -493,7 +494,7 @@ def test_a_failed_write_leaves_no_partial_file_and_keeps_the_old_one(tmp_path):
         write_episode(tmp_path / "new.mcap", bad)
     bad = make_episode()
     bad.cameras[0].color = np.zeros((0, 0, 3), np.uint8)  # fails while encoding, after the file was opened
-    with pytest.raises(Exception):
+    with pytest.raises(cv2.error):  # OpenCV refuses to encode an empty image
         write_episode(path, bad, overwrite=True)
     assert sorted(os.listdir(tmp_path)) == ["ep.mcap"]
     assert path.read_bytes() == original

@@ -385,16 +385,18 @@ def test_discovery_takes_mcap_files_and_rosbag2_folders_and_says_what_it_skips(t
 # ----------------------------------------------------------------------------- ros2idl schemas
 
 _IDL = {
-    "builtin_interfaces/msg/Time": "module builtin_interfaces { module msg { struct Time { int32 sec; uint32 nanosec; }; }; };",
+    "builtin_interfaces/msg/Time": "module builtin_interfaces { module msg { struct Time { "
+    "int32 sec; uint32 nanosec; }; }; };",
     "std_msgs/msg/Header": '#include "builtin_interfaces/msg/Time.idl"\nmodule std_msgs { module msg { struct Header { '
     "builtin_interfaces::msg::Time stamp; string frame_id; }; }; };",
-    "geometry_msgs/msg/Point": "module geometry_msgs { module msg { struct Point { double x; double y; double z; }; }; };",
-    "geometry_msgs/msg/Quaternion": "module geometry_msgs { module msg { struct Quaternion { double x; double y; double z; "
-    "double w; }; }; };",
-    "geometry_msgs/msg/Pose": '#include "geometry_msgs/msg/Point.idl"\nmodule geometry_msgs { module msg { struct Pose { '
-    "geometry_msgs::msg::Point position; geometry_msgs::msg::Quaternion orientation; }; }; };",
-    "geometry_msgs/msg/PoseStamped": "module geometry_msgs { module msg { struct PoseStamped { std_msgs::msg::Header header; "
-    "geometry_msgs::msg::Pose pose; }; }; };",
+    "geometry_msgs/msg/Point": "module geometry_msgs { module msg { struct Point { "
+    "double x; double y; double z; }; }; };",
+    "geometry_msgs/msg/Quaternion": "module geometry_msgs { module msg { struct Quaternion { "
+    "double x; double y; double z; double w; }; }; };",
+    "geometry_msgs/msg/Pose": '#include "geometry_msgs/msg/Point.idl"\nmodule geometry_msgs { module msg { '
+    "struct Pose { geometry_msgs::msg::Point position; geometry_msgs::msg::Quaternion orientation; }; }; };",
+    "geometry_msgs/msg/PoseStamped": "module geometry_msgs { module msg { struct PoseStamped { "
+    "std_msgs::msg::Header header; geometry_msgs::msg::Pose pose; }; }; };",
 }
 
 

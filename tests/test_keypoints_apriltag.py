@@ -127,7 +127,6 @@ def test_center_only_and_metadata_size():
 
 
 def test_bad_input_errors_name_episode_and_topic():
-    K = default_K()
     blank = np.full((480, 640, 3), 0, np.uint8)
     with pytest.raises(ValueError, match=r"^black\.mcap: /camera/color\[0\]: image is blank"):
         extract(_episode({}, "black.mcap", color=blank), "apriltag", {"tag_size": 0.04})

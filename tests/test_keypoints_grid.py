@@ -1,6 +1,5 @@
 """Gridded point cloud: ordering, ROI, smoothing along the normal, hole filling, errors, reference and sample clouds."""
 
-import warnings
 from pathlib import Path
 
 import numpy as np

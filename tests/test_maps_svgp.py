@@ -65,7 +65,7 @@ def test_svgp_jacobian_variance_is_the_derivative_process_variance(fitted):
     # the public joint covariance gives the same difference variance (its own cancellation bounded
     # by the rounding of its entries: eps * cond * prior variance of f, times 4 entries / 4 h^2)
     h = 1e-2
-    for j, e in enumerate(np.eye(2)):
+    for e in np.eye(2):
         for m in range(len(q) - 1):
             cov = model.posterior_cov(np.array([q[m] + h * e, q[m] - h * e]))  # (d, 2, 2)
             pair = cov[:, 0, 0] + cov[:, 1, 1] - 2 * cov[:, 0, 1]

@@ -54,7 +54,7 @@ def test_every_geom_is_logged_once_under_its_body(tmp_path, task):
     used = _write(tmp_path / "g.rrd", lambda rec: ms.log_scene_geometry(rec, model, ROOT))
     got = _read(tmp_path / "g.rrd")
     counted = 0
-    for b, path in used.items():
+    for path in used.values():
         for kind, arch in (
             ("boxes", "Boxes3D"),
             ("capsules", "Capsules3D"),

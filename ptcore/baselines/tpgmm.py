@@ -90,7 +90,7 @@ class TPGMM:
         resp[np.arange(n), bins] = 1.0
         prev = -np.inf
         with single_threaded():
-            for it in range(int(self.n_iter)):
+            for it in range(int(self.n_iter)):  # noqa: B007 (it counts the iterations run, read after the loop)
                 self._m_step(z, resp, reg)
                 logp = np.log(self.priors_)[None, :] + np.stack(
                     [sum(_log_gauss(z[:, j], self.means_[c, j], self.covs_[c, j]) for j in range(p)) for c in range(k)],

@@ -581,7 +581,8 @@ def run(args) -> int:
         size = path.stat().st_size
         print(
             f"generated {path.name}: {size / 1e6:.1f} MB, {counts['messages']} messages "
-            f"({counts['labels']} label instants at 200 Hz, {counts['frames']} camera frames at 5 Hz) in {write_s:.1f} s"
+            f"({counts['labels']} label instants at 200 Hz, {counts['frames']} camera frames at 5 Hz) in {write_s:.1f} "
+            f"s"
         )
         results["generated"] = {"size_mb": size / 1e6, **counts, "write_s": write_s}
         n_lab = counts["labels"] * 5

@@ -22,6 +22,7 @@ and the medians are printed beside the paper's own per-trial results
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import pickle
@@ -421,7 +422,7 @@ def evaluate(
                 continue
             frames = (demos[k]["A"], demos[k]["b"])
             for m, rollout in single.items():
-                traj = timed(m, lambda: rollout(demos[src], frames, per_frame, size))
+                traj = timed(m, functools.partial(rollout, demos[src], frames, per_frame, size))
                 add(m, _scores(traj, demos[k], frames, with_curves=True))
         if progress:
             progress(f"in distribution: repetition {rep + 1}/{repetitions}")
@@ -436,12 +437,14 @@ def evaluate(
     if "tpgmm" in methods:
         for mm in m_values:
             rng = np.random.default_rng([seed, 1, mm])
-            for rep in range(repetitions):
+            for _ in range(repetitions):
                 train = np.sort(rng.choice(n, size=mm, replace=False))
                 model = timed(
                     f"tpgmm_{mm}",
-                    lambda: TPGMM(n_components=gmm_components).fit(
-                        [demos[i]["x"] for i in train], [(demos[i]["A"], demos[i]["b"]) for i in train]
+                    functools.partial(
+                        TPGMM(n_components=gmm_components).fit,
+                        [demos[i]["x"] for i in train],
+                        [(demos[i]["A"], demos[i]["b"]) for i in train],
                     ),
                 )
                 for k in sorted(set(range(n)) - set(train)):

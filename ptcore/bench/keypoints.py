@@ -1,4 +1,5 @@
-"""``pt bench keypoints``: extraction time per frame (tags, grid, DINO, matching); ``--accuracy``: errors vs ground truth.
+"""``pt bench keypoints``: extraction time per frame (tags, grid, DINO, matching); ``--accuracy``: errors vs ground
+truth.
 
 Timing runs on the sample dataset's images and clouds (``data/``) when present, else on
 synthetic inputs. ``--accuracy`` prints, for every sample episode, each tag placed in the scene:
@@ -14,6 +15,7 @@ GP), against the scene's own tag centres (mm).
 
 from __future__ import annotations
 
+import functools
 import glob
 from pathlib import Path
 
@@ -224,7 +226,8 @@ def _print_accuracy(res: dict) -> bool:
     print(f"{'episode':<34} {'nodes':>6} {'holes':>6} {'points':>7} {'max mm':>8} {'median mm':>10}")
     for r in res["grid"]:
         print(
-            f"{r['episode']:<34} {r['nodes']:>6} {r['holes']:>6} {r['cloud_points']:>7} {r['max_mm']:8.2f} {r['median_mm']:10.3f}"
+            f"{r['episode']:<34} {r['nodes']:>6} {r['holes']:>6} {r['cloud_points']:>7} {r['max_mm']:8.2f} "
+            f"{r['median_mm']:10.3f}"
         )
         if r["nodes"] != 400 or r["max_mm"] >= HEIGHT_MM:
             ok = False
@@ -270,7 +273,9 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
         images.append(("synthetic 640x480", SimpleNamespace(color=img, K=K, distortion=None), 0.05))
     for name, cam, size in images:
         for refine in ("ecc", "apriltag", "none"):
-            t, _ = median_time(lambda: detect_tags(cam.color, cam.K, cam.distortion, size, refine=refine), repeat)
+            t, _ = median_time(
+                functools.partial(detect_tags, cam.color, cam.K, cam.distortion, size, refine=refine), repeat
+            )
             n = len(detect_tags(cam.color, cam.K, cam.distortion, size, refine=refine))
             rows.append({"case": f"apriltag refine={refine}", "input": f"{name}, {n} tags", "seconds": t})
     clouds = []
@@ -285,7 +290,7 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
         xy = rng.uniform(-0.15, 0.15, size=(5000, 2))
         clouds.append(("synthetic", np.column_stack([xy, 0.02 * np.sin(10 * xy[:, 0])])))
     for name, pts in clouds:
-        t, _ = median_time(lambda: grid_cloud(pts), repeat)
+        t, _ = median_time(functools.partial(grid_cloud, pts), repeat)
         rows.append({"case": "grid 20x20", "input": f"{name}, {len(pts)} points", "seconds": t})
     torch.manual_seed(0)
     img = images[0][1].color
@@ -300,7 +305,7 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
     for label, model in models.items():
         model.eval()
         ex = ViTFeatures(model, load_size=224)
-        t, _ = median_time(lambda: ex(img), repeat)
+        t, _ = median_time(functools.partial(ex, img), repeat)
         f, s, _ = ex(img)
         rows.append(
             {
@@ -309,7 +314,7 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
                 "seconds": t,
             }
         )
-        t, _ = median_time(lambda: select_matches(f, f[::-1].copy(), s, s[::-1].copy()), repeat)
+        t, _ = median_time(functools.partial(select_matches, f, f[::-1].copy(), s, s[::-1].copy()), repeat)
         rows.append(
             {
                 "case": f"dino best buddies + selection ({label.split(' (')[0]})",
@@ -323,7 +328,7 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
     S = np.column_stack([0.3 * U.ravel(), 0.25 * V.ravel(), 0.02 * np.sin(3 * U.ravel())])
     T = (S + 0.02 * np.sin(6 * S[:, [1, 0, 0]]))[rng.permutation(400)]
     for method in ("cpd", "assignment"):
-        t, _ = median_time(lambda: match(S, T, method=method), repeat)
+        t, _ = median_time(functools.partial(match, S, T, method=method), repeat)
         rows.append(
             {"case": f"match method={method}", "input": "400 x 400 points (threadpool_limits(1) inside)", "seconds": t}
         )

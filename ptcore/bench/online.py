@@ -5,8 +5,8 @@ layouts, 18 tag keypoints for reshelving, 48 for dressing, the 400-point grid fo
 is fitted once through the pipeline's stages with the task's configuration, then a stream of
 ``--updates`` keypoint observations follows: the scene takes a rigid step per observation (turned by
 up to ``--degrees`` about a random axis through the keypoints' centroid, shifted by up to ``--mm``)
-and each observation adds 0.3 mm of noise per keypoint (seeded). Per update it times the warm refit plus the first policy query
-(``observe(t, keypoints)`` then ``predict``, the replay's order; a query during a switch evaluates
+and each observation adds 0.3 mm of noise per keypoint (seeded). Per update it times the warm refit plus the first
+policy query (``observe(t, keypoints)`` then ``predict``, the replay's order; a query during a switch evaluates
 two push-forwards), with ``--rate`` observations per second against a 100 Hz policy clock. It also
 times one query of the push-forward (:class:`ptcore.policy.TransportedPolicy`) at states along the
 transported demonstration, and, for reference, one query of the source GPPolicy that it calls.
@@ -159,7 +159,8 @@ def _three(st: dict) -> str:
 def format_table(rows: list[dict]) -> str:
     head = (
         "| task | keypoints | map | update median / min / max (ms) | of which refit, median (ms) | "
-        "push-forward query median / min / max (ms) | source GPPolicy query median (ms) | keypoint RMSE (mm) | rejected | "
+        "push-forward query median / min / max (ms) | source GPPolicy query median (ms) | keypoint RMSE (mm) | "
+        "rejected | "
         "scene | map at fit |"
     )
     lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -194,7 +195,8 @@ def run(args) -> int:
         row = measure(args.data, name, args, scene)
         rows.append(row)
         print(
-            f"{name}: {row['n_keypoints']} keypoints ({row['method']}), update median {row['update']['median_ms']:.2f} ms "
+            f"{name}: {row['n_keypoints']} keypoints ({row['method']}), update median {row['update']['median_ms']:.2f} "
+            f"ms "
             f"max {row['update']['max_ms']:.2f} ms, push-forward query median {row['query']['median_ms']:.2f} ms",
             flush=True,
         )

@@ -143,7 +143,8 @@ def _print_row(task, row, controllers):
         )
     if "speedup_wall" in row:
         print(
-            f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by {row['path_difference_max_m'] * 1000:.2f} mm max,"
+            f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by "
+            f"{row['path_difference_max_m'] * 1000:.2f} mm max,"
             f" {row['path_difference_median_m'] * 1000:.2f} mm median"
         )
 

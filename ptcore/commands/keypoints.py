@@ -86,7 +86,10 @@ def add_parser(subparsers):
         "--tag-size",
         type=_tag_size,
         metavar="METRES",
-        help="edge of the black square (or ID=METRES,...); default: metadata tag_size, else the scene's ground-truth sizes",
+        help=(
+            "edge of the black square (or ID=METRES,...); default: metadata tag_size, "
+            "else the scene's ground-truth sizes"
+        ),
     )
     g.add_argument(
         "--cube-side",

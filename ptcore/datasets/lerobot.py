@@ -8,8 +8,8 @@ dataset_metadata.py, compute_stats.py, video_utils.py; codebase_version "v3.0"):
   total_frames, total_tasks, chunks_size 1000, data_files_size_in_mb 100, video_files_size_in_mb 200,
   ``data_path`` / ``video_path`` templates, splits {"train": "0:N"}.
 - ``data/chunk-CCC/file-FFF.parquet``: one row a frame; ``observation.state`` and ``action`` as fixed-size
-  float32 lists, ``timestamp`` float32 (frame_index / fps, as LeRobot records), ``frame_index``, ``episode_index``, ``index``,
-  ``task_index`` int64.
+  float32 lists, ``timestamp`` float32 (frame_index / fps, as LeRobot records), ``frame_index``, ``episode_index``,
+  ``index``, ``task_index`` int64.
 - ``videos/observation.images.<camera>/chunk-CCC/file-FFF.mp4``: the episodes of a file one after the other;
   an episode's frames start at its ``videos/<key>/from_timestamp``.
 - ``meta/episodes/chunk-CCC/file-FFF.parquet``: one row an episode: episode_index, tasks, length,

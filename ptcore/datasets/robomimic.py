@@ -3,11 +3,14 @@
 ``dataset.hdf5``::
 
     data/                      attrs total (sum of num_samples), env_args (JSON string: env_name, type, env_kwargs)
-      demo_<k>/                attrs num_samples, and ours: attempt_index, seed, source, success, failure_reason, metrics
-        obs/<key>              low-dimensional (T, k) float32 (the episode's keys: joint_pos, eef_pos, eef_quat x y z w, ...)
+      demo_<k>/                attrs num_samples, and ours: attempt_index, seed, source, success,
+                               failure_reason, metrics
+        obs/<key>              low-dimensional (T, k) float32 (the episode's keys: joint_pos, eef_pos,
+                               eef_quat x y z w, ...)
         obs/<camera>_image     (T, H, W, 3) uint8 RGB; obs/<camera>_depth (T, H, W, 1) float32 m
         next_obs/<key>         obs shifted by one step, the last repeated (HDF5 virtual datasets onto obs: no copy)
-        actions                (T, A) float32, the action keys concatenated (their columns in data.attrs["action_names"])
+        actions                (T, A) float32, the action keys concatenated (their columns in
+                               data.attrs["action_names"])
         action_dict/<key>      (T, k) float32 each action key on its own (robomimic's action_dict)
         states                 (T, nq + nv) float64 MuJoCo qpos then qvel
         rewards                (T,) float64: 1 at the last step of a successful episode, else 0 (sparse)

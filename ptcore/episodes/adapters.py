@@ -119,7 +119,8 @@ def _bytes(value, where: str) -> bytes:
 
 
 def _time(value, where: str) -> int:
-    """ns of a time: {sec, nsec} (JSON), Timestamp{seconds, nanos} (protobuf), sec/nanosec (ROS 2), secs/nsecs (ROS 1)."""
+    """ns of a time: {sec, nsec} (JSON), Timestamp{seconds, nanos} (protobuf), sec/nanosec (ROS 2),
+    secs/nsecs (ROS 1)."""
     for s, n in (("sec", "nsec"), ("sec", "nanosec"), ("seconds", "nanos"), ("secs", "nsecs")):
         if _has(value, s) and _has(value, n):
             sec, nsec = _get(value, s), _get(value, n)

@@ -124,7 +124,10 @@ SCHEMAS: dict[str, dict] = {
             "timestamp": _time("Timestamp of image"),
             "frame_id": {
                 "type": "string",
-                "description": "Frame of reference for the image. The origin of the frame is the optical center of the camera. +x points to the right in the image, +y points down, and +z points into the plane of the image.",
+                "description": (
+                    "Frame of reference for the image. The origin of the frame is the optical center of the camera. "
+                    "+x points to the right in the image, +y points down, and +z points into the plane of the image."
+                ),
             },
             "data": _bytes("Compressed image data"),
             "format": {
@@ -140,13 +143,20 @@ SCHEMAS: dict[str, dict] = {
             "timestamp": _time("Timestamp of image"),
             "frame_id": {
                 "type": "string",
-                "description": "Frame of reference for the image. The origin of the frame is the optical center of the camera. +x points to the right in the image, +y points down, and +z points into the plane of the image.",
+                "description": (
+                    "Frame of reference for the image. The origin of the frame is the optical center of the camera. "
+                    "+x points to the right in the image, +y points down, and +z points into the plane of the image."
+                ),
             },
             "width": _uint("Image width"),
             "height": _uint("Image height"),
             "encoding": {
                 "type": "string",
-                "description": "Encoding of the raw image data\n\nSupported values: `8UC1`, `8UC3`, `16UC1` (little endian), `32FC1` (little endian), `bayer_bggr8`, `bayer_gbrg8`, `bayer_grbg8`, `bayer_rggb8`, `bgr8`, `bgra8`, `mono8`, `mono16`, `rgb8`, `rgba8`, `uyvy` or `yuv422`, `yuyv` or `yuv422_yuy2`",
+                "description": (
+                    "Encoding of the raw image data\n\nSupported values: `8UC1`, `8UC3`, `16UC1` (little endian), "
+                    "`32FC1` (little endian), `bayer_bggr8`, `bayer_gbrg8`, `bayer_grbg8`, `bayer_rggb8`, `bgr8`, "
+                    "`bgra8`, `mono8`, `mono16`, `rgb8`, `rgba8`, `uyvy` or `yuv422`, `yuyv` or `yuv422_yuy2`"
+                ),
             },
             "step": _uint("Byte length of a single row"),
             "data": _bytes("Raw image data"),
@@ -159,18 +169,27 @@ SCHEMAS: dict[str, dict] = {
             "timestamp": _time("Timestamp of calibration data"),
             "frame_id": {
                 "type": "string",
-                "description": "Frame of reference for the camera. The origin of the frame is the optical center of the camera. +x points to the right in the image, +y points down, and +z points into the plane of the image.",
+                "description": (
+                    "Frame of reference for the camera. The origin of the frame is the optical center of the camera. "
+                    "+x points to the right in the image, +y points down, and +z points into the plane of the image."
+                ),
             },
             "width": _uint("Image width"),
             "height": _uint("Image height"),
             "distortion_model": {
                 "type": "string",
-                "description": "Name of distortion model: `plumb_bob` (k1, k2, p1, p2, k3) or `rational_polynomial` (k1, k2, p1, p2, k3, k4, k5, k6), OpenCV's Brown-Conrady pinhole model",
+                "description": (
+                    "Name of distortion model: `plumb_bob` (k1, k2, p1, p2, k3) or `rational_polynomial` (k1, k2, p1, "
+                    "p2, k3, k4, k5, k6), OpenCV's Brown-Conrady pinhole model"
+                ),
             },
             "D": {"type": "array", "items": {"type": "number"}, "description": "Distortion parameters"},
             "K": _matrix(
                 9,
-                "Intrinsic camera matrix (3x3 row-major matrix) for the raw (distorted) image: [fx 0 cx; 0 fy cy; 0 0 1]",
+                (
+                    "Intrinsic camera matrix (3x3 row-major matrix) for the raw (distorted) image: [fx 0 cx; 0 fy cy; "
+                    "0 0 1]"
+                ),
             ),
             "R": _matrix(9, "Rectification matrix (stereo cameras only, 3x3 row-major matrix)"),
             "P": _matrix(12, "Projection/camera matrix (3x4 row-major matrix): [fx' 0 cx' Tx; 0 fy' cy' Ty; 0 0 1 0]"),
@@ -178,7 +197,10 @@ SCHEMAS: dict[str, dict] = {
     ),
     "foxglove.PointCloud": _schema(
         "foxglove.PointCloud",
-        "A collection of N-dimensional points, which may contain additional fields with information like normals, intensity, etc.",
+        (
+            "A collection of N-dimensional points, which may contain additional fields with information like normals, "
+            "intensity, etc."
+        ),
         {
             "timestamp": _time("Timestamp of point cloud"),
             "frame_id": {"type": "string", "description": "Frame of reference"},
@@ -195,12 +217,18 @@ SCHEMAS: dict[str, dict] = {
                         "offset": _uint("Byte offset from start of data buffer"),
                         "type": {
                             "title": "foxglove.NumericType",
-                            "description": "Type of data in the field. Integers are stored using little-endian byte order.",
+                            "description": (
+                                "Type of data in the field. Integers are stored using little-endian byte order."
+                            ),
                             "oneOf": [{"title": t, "const": i} for i, t in enumerate(_NUMERIC_TYPES)],
                         },
                     },
                 },
-                "description": "Fields in `data`. At least 2 coordinate fields from `x`, `y`, and `z` are required for each point's position; `red`, `green`, `blue`, and `alpha` are optional for customizing each point's color.",
+                "description": (
+                    "Fields in `data`. At least 2 coordinate fields from `x`, `y`, and `z` are required for each "
+                    "point's position; `red`, `green`, `blue`, and `alpha` are optional for customizing each point's "
+                    "color."
+                ),
             },
             "data": _bytes("Point data, interpreted using `fields`"),
         },
@@ -241,7 +269,10 @@ SCHEMAS: dict[str, dict] = {
     ),
     "ptcore.Vector3Stamped": _schema(
         "ptcore.Vector3Stamped",
-        "A per-axis vector attached to a label, e.g. the position standard deviation (/ee/pose_std, m) or velocity variance (/ee/twist_var, m^2/s^2) of a transported episode",
+        (
+            "A per-axis vector attached to a label, e.g. the position standard deviation (/ee/pose_std, m) or "
+            "velocity variance (/ee/twist_var, m^2/s^2) of a transported episode"
+        ),
         {
             "timestamp": _time("Time stamp of the label"),
             "frame_id": {"type": "string", "description": "Frame of the vector (base)"},

@@ -251,7 +251,8 @@ def detect_tags(
     tag_size: black-square edge in metres (float or ``{id: size}``); refine: see :class:`AprilTagConfig`.
     Returns ``[]`` when no tag is found; raises ValueError for a blank image.
     A tag id seen twice keeps the detection with the larger image area.
-    ``corners_px`` are in the given (distorted) image, OpenCV's pixel convention (centre of the top-left pixel = (0, 0)).
+    ``corners_px`` are in the given (distorted) image, OpenCV's pixel convention (centre of the top-left pixel = (0,
+    0)).
     """
     import cv2
 
@@ -500,7 +501,8 @@ def tag_of(point_id) -> str:
 
 
 def _episode_tag_size(episode, given):
-    """Tag size: given > metadata ``tag_size`` > the sizes the scene was built with (``ground_truth.tags.<id>.size``)."""
+    """Tag size: given > metadata ``tag_size`` > the sizes the scene was built with
+    (``ground_truth.tags.<id>.size``)."""
     if given is not None:
         return given
     meta = getattr(episode, "metadata", None) or {}

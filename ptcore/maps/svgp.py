@@ -411,7 +411,6 @@ class SVGPResidual(ResidualModel):
         var = np.maximum(var, 0.0).T  # (M, d)
         if not with_jacobian:
             return mean, var, None, None
-        d = self.dim_
         # d k(x, z) / d x_j = -k (x_j - z_j) / l_j^2, for every inducing z and query x
         diff = (xs[None, :, :] - z[:, None, :]) / self.lengthscale_**2  # (M_ind, M, d)
         dk = -kzx[:, :, None] * diff  # (M_ind, M, d)

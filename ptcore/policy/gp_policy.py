@@ -48,6 +48,7 @@ from ptcore.policy._gp import SharedKernelGP, lower_factor
 
 _GRAD_PEAK = np.sqrt(2.0) * np.exp(-0.5)  # max over r of |d/dr (1 - exp(-r^2))| in scaled units
 _TRIU = np.triu_indices(3)
+_DEFAULT_DAMPING = 2.0 * np.sqrt(600.0 * 2.0)  # critical damping of the default 600 N/m at 2 kg
 FORMAT = "ptcore.GPPolicy/1"
 
 
@@ -267,7 +268,7 @@ class GPPolicy:
         uncertainty_threshold: float = 0.5,
         min_stiffness_fraction: float = 0.2,
         default_stiffness: np.ndarray | float = 600.0,
-        default_damping: np.ndarray | float = 2.0 * np.sqrt(600.0 * 2.0),
+        default_damping: np.ndarray | float = _DEFAULT_DAMPING,
     ):
         self.length_scale = length_scale
         self.phase_length_scale = phase_length_scale
@@ -457,7 +458,7 @@ class GPPolicy:
                 raise ValueError(f"positions: expected (M, 3) with M >= 2, got {P.shape}")
             m = len(P)
 
-            def arr(v, name, shape):
+            def arr(v, name, shape, m=m):  # m bound now: one label set per loop turn
                 if v is None:
                     return None
                 a = np.asarray(v, dtype=np.float64)

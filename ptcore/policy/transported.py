@@ -152,8 +152,8 @@ class TransportedPolicy:
         vanishes. Each step solves (I + J_psi(g)) dg = -h(g) and is halved until |h| decreases
         (damped Newton); the iteration has converged when |h| <= ``newton_tol``, or the correction
         |dg| is, or |h| <= 1e3 ``newton_tol`` and no step decreases it (psi's own round-off: an
-        ill-conditioned residual GP evaluates to +-5e-10 m). Where det J > 0 along the way the iteration converges quadratically
-        (a few steps for the tag tasks). Where it does not reach ``newton_tol`` in
+        ill-conditioned residual GP evaluates to +-5e-10 m). Where det J > 0 along the way the iteration converges
+        quadratically (a few steps for the tag tasks). Where it does not reach ``newton_tol`` in
         ``newton_max_iter`` steps, or I + J_psi is singular, or no halving decreases |h| (the
         map folds, det J <= 0, between y and the start), the row falls back to y = gamma^-1(x)
         and is flagged ``converged=False``. A fold makes the preimage not unique: Newton returns

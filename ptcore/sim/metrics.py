@@ -9,8 +9,8 @@ recorder, so that an instant's contacts are read and their forces computed once)
 - reshelving: box centre vs the slot where it is at the end (position error, yaw error modulo the box's 90-degree
   symmetry), grasp success (box lifted >= ``lift`` while both finger pads touch it);
 - dressing: the ring tool passes the hand, wrist and elbow and reaches the shoulder (its centre's
-  progress along the arm axis where the arm is at that tick, with the arm inside the ring), the minimum signed distance between
-  ring and arm geometry (negative = penetration), the peak contact force between them;
+  progress along the arm axis where the arm is at that tick, with the arm inside the ring), the minimum signed distance
+  between ring and arm geometry (negative = penetration), the peak contact force between them;
 - cleaning: fraction of the surface patch (less a 2 cm border band) swept by the pad while in
   contact, normal contact force mean/std while in contact (and the sponge spring's force), angle
   between the tool axis and the surface normal under the pad.

@@ -693,7 +693,8 @@ _FRAME_TARGETS: dict[Path, Path] = {}  # the temporary PNG folder of a --video f
 
 
 def _video_frame(renderer, data, frames_dir, writer, k):
-    """Render frame ``k`` into the mp4 ``writer`` (``frames_dir``: then the .mp4's path) or as a PNG into ``frames_dir``."""
+    """Render frame ``k`` into the mp4 ``writer`` (``frames_dir``: then the .mp4's path) or as a PNG into
+    ``frames_dir``."""
     cam = "camera" if _has_camera(renderer.model if hasattr(renderer, "model") else None) else -1
     renderer.update_scene(data, camera=cam)
     img = renderer.render()

@@ -111,8 +111,13 @@ SCENES: dict[str, list[tuple[str, dict, bool]]] = {
 
 _DESCRIPTIONS = {
     "reshelving": "Pick the tagged box (tag 0) from the table and place it in the tagged shelf slot (tag 1).",
-    "dressing": "Pull a sleeve (the ring tool) from beyond the hand along hand, wrist, elbow to the shoulder of a mannequin arm (tags 10-13).",
-    "cleaning": "Wipe the surface in a zig-zag in contact, tool along the surface normal; the surface is seen as /scene/points.",
+    "dressing": (
+        "Pull a sleeve (the ring tool) from beyond the hand along hand, wrist, elbow to the shoulder of a mannequin "
+        "arm (tags 10-13)."
+    ),
+    "cleaning": (
+        "Wipe the surface in a zig-zag in contact, tool along the surface normal; the surface is seen as /scene/points."
+    ),
 }
 
 

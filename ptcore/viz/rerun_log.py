@@ -748,10 +748,14 @@ class PairLogger:
                 f"library/scores/{name}",
                 rr.BarChart(np.nan_to_num(vals), abscissa=x, color=rgb, widths=np.full(len(x), 0.9 * width)),
             )
-        head = "| rank | source | score | keypoint rmse | position std | displacement std | det J > 0 | gamma residual | why |\n"
+        head = (
+            "| rank | source | score | keypoint rmse | position std | displacement std | det J > 0 | "
+            "gamma residual | why |\n"
+        )
         rows = "".join(
             f"| {c.rank} | {_cell(c.name)} | {_cell(c.score)} | {_cell(c.keypoint_rmse)} | {_cell(c.position_std)} | "
-            f"{_cell(c.displacement_std)} | {_cell(c.det_positive_fraction)} | {_cell(c.affine_rmse)} | {_cell(c.reason)} |\n"
+            f"{_cell(c.displacement_std)} | {_cell(c.det_positive_fraction)} | {_cell(c.affine_rmse)} | "
+            f"{_cell(c.reason)} |\n"
             for c in cands
         )
         text = (
