@@ -3,9 +3,13 @@ of the sample dataset for the transported policy and the untransported one.
 
 Speed: simulated seconds per wall second of :func:`ptcore.sim.replay.replay` with its default
 controller (``native``: MuJoCo evaluates the impedance law in every 1 ms step, Python runs the GP
-policy and the task metrics at 100 Hz), median of ``--repeat`` runs of a scripted reshelving
-demonstration in the default scene, one BLAS thread; and bare ``mj_step`` on the same model.
-``pt bench sim`` times each task's sample pair with both controllers.
+policy and the task metrics at 100 Hz), median of ``--repeat`` runs of each task's scripted
+demonstration (:mod:`ptcore.sim.scripted`) in its default scene, one BLAS thread; bare ``mj_step``
+on the same model, timed between the replays (median of as many runs), and their ratio. Then the
+share of each part of a policy tick (``mj_step``, the policy query, the controller's
+``set_target``, the task tracker, the recorder, the rest of the loop), from one further replay
+with each part timed by a wrapper (:func:`ptcore.bench.sim.tick_parts`). ``pt bench sim`` times
+each task's sample pair with both controllers.
 """
 
 from __future__ import annotations
@@ -30,7 +34,9 @@ def add_arguments(p):
     p.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per timed run")
     p.add_argument("--table", action="store_true", help="run every scene of the sample dataset, both variants")
     p.add_argument("--data", type=Path, default=Path("data"), help="sample dataset root (default data/)")
-    p.add_argument("--tasks", nargs="*", default=None, help="default: every built-in task with a simulator")
+    p.add_argument(
+        "--tasks", nargs="*", default=None, help="default: every built-in task with a simulator (speed: those scripted)"
+    )
     p.add_argument(
         "--keypoints",
         default="auto",
@@ -53,13 +59,13 @@ def run(args) -> int:
         result["table"] = rows
         print(format_table(rows))
     else:
-        result["speed"] = speed(args.repeat, args.seconds)
-        s = result["speed"]
-        print(
-            f"replay, one Panda, {s['controller']} controller (1 ms steps), 100 Hz GP policy ({s['n_labels']} labels): "
-            f"{s['median_rtf']:.2f} simulated s per wall s (median of {args.repeat}; runs {', '.join(f'{r:.2f}' for r in s['rtf'])})"
-        )
-        print(f"  of which bare mj_step: {s['mj_step_rtf']:.1f} sim s / wall s")
+        names = [t for t in (args.tasks or SCRIPTED) if t in SCRIPTED]
+        rows = {task: speed(args.repeat, args.seconds, task) for task in names}
+        result["speed_tasks"] = rows
+        if "reshelving" in rows:
+            result["speed"] = rows["reshelving"]  # the reshelving row where it always was
+        for task, s in rows.items():
+            print_speed(task, s, args.repeat)
     if args.json:
         from ptcore.sim.replay import write_json
 
@@ -67,37 +73,83 @@ def run(args) -> int:
     return 0
 
 
-def speed(repeat: int, seconds: float) -> dict:
+def _dressing_labels() -> dict:
+    from ptcore.sim import scenes, scripted
+
+    gt = scenes.ground_truth("dressing")["arm"]
+    return scripted.dressing_demo(gt["hand_tip"], gt["wrist"], gt["elbow"], gt["shoulder"])
+
+
+def _scripted(name: str):
+    def labels() -> dict:
+        from ptcore.sim import scripted
+
+        return getattr(scripted, name)()
+
+    return labels
+
+
+#: task -> the labels of the scripted demonstration (ptcore.sim.scripted) its speed is timed with
+SCRIPTED = {
+    "reshelving": _scripted("reshelving_demo"),
+    "dressing": _dressing_labels,
+    "cleaning": _scripted("cleaning_demo"),
+}
+
+
+def speed(repeat: int, seconds: float, task: str = "reshelving") -> dict:
+    """Replay and bare ``mj_step`` speeds (sim s per wall s, runs alternating) of ``task``'s scripted
+    demonstration in its default scene, and the wall microseconds of each part of a policy tick."""
+    import statistics
     import time
 
     import mujoco
 
     from ptcore._threads import single_threaded
+    from ptcore.bench.sim import tick_parts
     from ptcore.policy import GPPolicy
     from ptcore.sim.replay import replay, task_model
-    from ptcore.sim.scripted import reshelving_demo
 
-    policy = GPPolicy().fit(**reshelving_demo())
-    rtf = []
+    policy = GPPolicy().fit(**SCRIPTED[task]())
+    rtf, bare = [], []
     with single_threaded():
-        for _ in range(repeat):
-            r = replay(policy, "reshelving", duration=seconds, settle=0.0)
-            rtf.append(r.sim_seconds / r.wall_seconds)
-        model, data, _ = task_model("reshelving")
+        replay(policy, task, duration=0.2, settle=0.0)  # untimed: first-call costs out of the runs
+        model, data, _ = task_model(task)
         n = int(seconds / model.opt.timestep)
-        t0 = time.perf_counter()
-        for _ in range(n):
-            mujoco.mj_step(model, data)
-        bare = n * model.opt.timestep / (time.perf_counter() - t0)
-    rtf_sorted = sorted(rtf)
+        for _ in range(repeat):
+            r = replay(policy, task, duration=seconds, settle=0.0)
+            rtf.append(r.sim_seconds / r.wall_seconds)
+            mujoco.mj_resetData(model, data)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                mujoco.mj_step(model, data)
+            bare.append(n * model.opt.timestep / (time.perf_counter() - t0))
+    parts = tick_parts(policy, task, None, seconds)
+    tick = parts["tick"]
     return {
         "rtf": rtf,
-        "median_rtf": rtf_sorted[len(rtf) // 2],
-        "mj_step_rtf": bare,
+        "median_rtf": statistics.median(rtf),
+        "mj_step_rtf": statistics.median(bare),
+        "mj_step_rtf_runs": bare,
+        "share_of_bare": statistics.median(rtf) / statistics.median(bare),
+        "parts_us_per_tick": parts,
+        "parts_share": {k: v / tick for k, v in parts.items() if k != "tick"},
         "seconds": seconds,
         "n_labels": policy.n_labels_,
         "controller": r.controller,
     }
+
+
+def print_speed(task: str, s: dict, repeat: int) -> None:
+    runs = ", ".join(f"{r:.2f}" for r in s["rtf"])
+    print(
+        f"replay {task}, one Panda, {s['controller']} controller (1 ms steps), 100 Hz GP policy ({s['n_labels']} "
+        f"labels): {s['median_rtf']:.2f} simulated s per wall s (median of {repeat}; runs {runs})"
+    )
+    print(f"  bare mj_step: {s['mj_step_rtf']:.1f} sim s / wall s; the replay runs at {s['share_of_bare']:.2f} of it")
+    parts = s["parts_us_per_tick"]
+    shares = ", ".join(f"{k} {v:.0%} ({parts[k]:.0f} us)" for k, v in s["parts_share"].items())
+    print(f"  share of a {parts['tick']:.0f} us policy tick: {shares}")
 
 
 def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:
