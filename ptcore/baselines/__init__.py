@@ -12,15 +12,38 @@ transported trajectory can only be re-differentiated from it):
   with the object it acts on (``pt generate --method rigid-per-object``).
 
 The affine-only baseline is ``PolicyTransport(method="affine")`` (a map; it transports everything).
+
+All five share one signature (:mod:`ptcore.baselines.contract`): ``fit(trajectory, source,
+target)`` with the two scenes as :class:`Scene` (keypoints, frames, start / goal), then
+``rollout(n_points=None)``, the transported trajectory; :data:`BASELINES` names them.
 """
 
+from ptcore.baselines.contract import Scene, TrajectoryBaseline
 from ptcore.baselines.dmp import DMP
 from ptcore.baselines.kmp import ReshapedKMP
 from ptcore.baselines.laplacian import LaplacianEditing
 from ptcore.baselines.rigid_segments import RigidPerObject
 from ptcore.baselines.tpgmm import TPGMM
 
-__all__ = ["DMP", "LaplacianEditing", "ReshapedKMP", "RigidPerObject", "TPGMM"]
+__all__ = [
+    "BASELINES",
+    "DMP",
+    "LaplacianEditing",
+    "ReshapedKMP",
+    "RigidPerObject",
+    "Scene",
+    "TPGMM",
+    "TrajectoryBaseline",
+]
+
+#: every trajectory baseline by name, each with fit(trajectory, source, target) and rollout(n_points)
+BASELINES = {
+    "laplacian": LaplacianEditing,
+    "kmp": ReshapedKMP,
+    "tpgmm": TPGMM,
+    "dmp": DMP,
+    RigidPerObject.method: RigidPerObject,
+}
 
 # label-transport baselines that pt generate runs in place of a map (--method NAME)
 LABEL_METHODS = {RigidPerObject.method: RigidPerObject}

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ptcore.baselines.contract import Scene
+
 _SCALINGS = ("rotation", "diagonal")
 
 
@@ -60,11 +62,17 @@ class DMP:
         self.scaling = scaling
         self.substeps = substeps
 
-    def fit(self, demo) -> DMP:
-        """demo (T, D), sampled uniformly over the unit duration -> self."""
+    def fit(self, trajectory, source: Scene | None = None, target: Scene | None = None) -> DMP:
+        """trajectory (T, D), sampled uniformly over the unit duration -> self. ``target``: the
+        :class:`~ptcore.baselines.Scene` whose ``start`` / ``goal`` :meth:`rollout` adapts to
+        (default: the demonstration's own); ``source`` is not used (a DMP sees only the
+        demonstration's own start and goal)."""
         if self.scaling not in _SCALINGS:
             raise ValueError(f"scaling: choose one of {_SCALINGS}, got {self.scaling!r}")
-        y = np.asarray(demo, dtype=np.float64)
+        if target is not None and not isinstance(target, Scene):
+            raise ValueError(f"target: expected a ptcore.baselines.Scene (start, goal), got {type(target).__name__}")
+        self.target_ = target
+        y = np.asarray(trajectory, dtype=np.float64)
         if y.ndim != 2 or len(y) < 3 or not np.all(np.isfinite(y)):
             raise ValueError(f"demo: expected a finite (T >= 3, D) trajectory, got shape {y.shape}")
         n, _ = y.shape
@@ -94,10 +102,20 @@ class DMP:
         psi = self._basis(np.array([s]))[0]
         return s * (psi @ self.weights_) / (psi.sum() + 1e-10)
 
-    def rollout(self, start=None, goal=None, n_points: int | None = None) -> np.ndarray:
-        """Integrate from ``start`` to ``goal`` (default: the demonstration's) -> (n_points, D)."""
+    def rollout(self, *args, n_points: int | None = None, start=None, goal=None) -> np.ndarray:
+        """Integrate from ``start`` to ``goal`` -> (n_points, D): by default the target scene's
+        (:meth:`fit`), else the demonstration's. ``rollout(n_points)``, or the older
+        ``rollout(start, goal, n_points)``."""
         if not hasattr(self, "weights_"):
-            raise ValueError("DMP: not fitted; call fit(demo) first")
+            raise ValueError("DMP: not fitted; call fit(trajectory) first")
+        if len(args) == 1 and isinstance(args[0], (int, np.integer)):
+            n_points = args[0]
+        elif args:  # the older form rollout(start, goal=None, n_points=None)
+            start, goal, n_old = (*args, None, None)[:3]
+            n_points = n_points if n_old is None else n_old
+        scene = self.target_ or Scene()
+        start = scene.start if start is None else start
+        goal = scene.goal if goal is None else goal
         y0 = self.y0_ if start is None else np.asarray(start, dtype=np.float64)
         g = self.goal_ if goal is None else np.asarray(goal, dtype=np.float64)
         if y0.shape != self.y0_.shape or g.shape != self.goal_.shape:

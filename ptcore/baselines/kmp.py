@@ -19,6 +19,7 @@ from scipy.linalg import cho_solve, cholesky, solve_triangular
 
 from ptcore._threads import single_threaded
 from ptcore.baselines._assign import affine_then_match, check_inputs
+from ptcore.baselines.contract import keypoint_problem, resample
 
 
 class ReshapedKMP:
@@ -49,11 +50,13 @@ class ReshapedKMP:
         self.rotation = rotation
         self.scale = scale
 
-    def fit(self, source, target, trajectory) -> ReshapedKMP:
-        """source, target (N, d) keypoints; trajectory (T, d) demonstration -> self."""
+    def fit(self, trajectory, source=None, target=None) -> ReshapedKMP:
+        """trajectory (T, d) demonstration; source, target :class:`~ptcore.baselines.Scene` with
+        paired keypoints (N, d) -> self (or the older ``fit(source_keypoints, target_keypoints,
+        trajectory)``)."""
         if not self.lengthscale > 0:
             raise ValueError(f"lengthscale: must be > 0, got {self.lengthscale}")
-        s, t, x = check_inputs(source, target, trajectory)
+        s, t, x = check_inputs(*keypoint_problem("ReshapedKMP", trajectory, source, target))
         self.affine_, gx, gs, nodes, kps = affine_then_match(s, t, x, self.rotation, self.scale, self.max_distance)
         n = len(gx)
         time = np.linspace(0.0, 1.0, n)
@@ -88,7 +91,7 @@ class ReshapedKMP:
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """(n, T, d) joint posterior samples of the reshaped demonstration (phi is a GP over time)."""
         if not hasattr(self, "trajectory_"):
-            raise ValueError("ReshapedKMP: not fitted; call fit(source, target, trajectory) first")
+            raise ValueError("ReshapedKMP: not fitted; call fit(trajectory, source, target) first")
         cov = 0.5 * (self._cov + self._cov.T)
         evals, evecs = np.linalg.eigh(cov)
         root = evecs * np.sqrt(np.maximum(evals, 0.0))
@@ -98,5 +101,9 @@ class ReshapedKMP:
     def transport(self) -> np.ndarray:
         """The reshaped demonstration (T, d)."""
         if not hasattr(self, "trajectory_"):
-            raise ValueError("ReshapedKMP: not fitted; call fit(source, target, trajectory) first")
+            raise ValueError("ReshapedKMP: not fitted; call fit(trajectory, source, target) first")
         return self.trajectory_
+
+    def rollout(self, n_points: int | None = None) -> np.ndarray:
+        """The reshaped demonstration at ``n_points`` nodes (default: its own T), (n, d)."""
+        return resample(self.transport(), n_points)

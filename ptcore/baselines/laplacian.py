@@ -17,6 +17,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
 from ptcore.baselines._assign import affine_then_match, check_inputs
+from ptcore.baselines.contract import keypoint_problem, resample
 
 _GRAPHS = ("auto", "chain", "ring")
 
@@ -64,11 +65,13 @@ class LaplacianEditing:
         self.scale = scale
         self.ring_factor = ring_factor
 
-    def fit(self, source, target, trajectory) -> LaplacianEditing:
-        """source, target (N, d) keypoints; trajectory (T, d) demonstration, T >= N -> self."""
+    def fit(self, trajectory, source=None, target=None) -> LaplacianEditing:
+        """trajectory (T, d) demonstration; source, target :class:`~ptcore.baselines.Scene` with
+        paired keypoints (N, d), T >= N -> self (or the older ``fit(source_keypoints,
+        target_keypoints, trajectory)``)."""
         if self.graph not in _GRAPHS:
             raise ValueError(f"graph: choose one of {_GRAPHS}, got {self.graph!r}")
-        s, t, x = check_inputs(source, target, trajectory)
+        s, t, x = check_inputs(*keypoint_problem("LaplacianEditing", trajectory, source, target))
         self.affine_, gx, gs, nodes, kps = affine_then_match(s, t, x, self.rotation, self.scale, self.max_distance)
         if self.graph == "auto":
             step = np.max(np.linalg.norm(np.diff(x, axis=0), axis=1))
@@ -98,8 +101,12 @@ class LaplacianEditing:
     def transport(self) -> np.ndarray:
         """The edited demonstration (T, d); LE has no map of the space beyond its nodes."""
         if not hasattr(self, "trajectory_"):
-            raise ValueError("LaplacianEditing: not fitted; call fit(source, target, trajectory) first")
+            raise ValueError("LaplacianEditing: not fitted; call fit(trajectory, source, target) first")
         return self.trajectory_
+
+    def rollout(self, n_points: int | None = None) -> np.ndarray:
+        """The edited demonstration at ``n_points`` nodes (default: its own T), (n, d)."""
+        return resample(self.transport(), n_points)
 
 
 __all__ = ["LaplacianEditing", "graph_laplacian"]

@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from ptcore.affine import AffineMap
+from ptcore.baselines.contract import is_scene, resample
 
 __all__ = ["RigidPerObject", "RigidSegments"]
 
@@ -60,7 +61,26 @@ class RigidPerObject:
             raise ValueError(f"blend_time: must be >= 0 s, got {blend_time!r}")
         self.blend_time = float(blend_time)
 
-    def fit(self, source: np.ndarray, target: np.ndarray, groups=None) -> RigidPerObject:
+    def fit(self, trajectory=None, source=None, target=None, groups=None, stamps=None) -> RigidPerObject:
+        """The paired keypoints' per-object transforms -> self. The baselines' form
+        ``fit(trajectory, source, target)``: ``trajectory`` (T, 3) positions (with ``stamps`` (T,)
+        s for the blends; default 100 Hz, the rate of ptcore's demonstrations) that :meth:`rollout`
+        moves, :class:`~ptcore.baselines.Scene` source and target with keypoints (and the
+        source's ``groups``). The label form (what ``pt generate`` calls, then
+        :meth:`transport`): ``fit(source_keypoints, target_keypoints, groups)``."""
+        if is_scene(source) and is_scene(target) and trajectory is not None:
+            if source is None or target is None:
+                raise ValueError("source/target: RigidPerObject needs both scenes (their keypoints)")
+            x = np.asarray(trajectory, float)
+            self.trajectory_ = x
+            self.stamps_ = np.arange(len(x)) * 0.01 if stamps is None else np.asarray(stamps, float)
+            groups = source.groups if groups is None else groups
+            source, target = (
+                source.need("keypoints", "source", self.method),
+                target.need("keypoints", "target", self.method),
+            )
+        else:  # the label form: fit(source_keypoints, target_keypoints, groups)
+            source, target, groups = trajectory, source, target if groups is None else groups
         source, target = np.asarray(source, float), np.asarray(target, float)
         if source.shape != target.shape or source.ndim != 2 or source.shape[1] != 3:
             raise ValueError(f"keypoints: source {source.shape} and target {target.shape} must be the same (N, 3)")
@@ -78,6 +98,12 @@ class RigidPerObject:
             self.transforms_[name] = (R, c_t - R @ c_s)
             self.centres_[name] = c_s
         return self
+
+    def rollout(self, n_points: int | None = None) -> np.ndarray:
+        """The trajectory of :meth:`fit` moved segment by segment, at ``n_points`` nodes (default: its T)."""
+        if not hasattr(self, "trajectory_"):
+            raise ValueError("RigidPerObject: no trajectory; call fit(trajectory, source, target) first")
+        return resample(self.transport(self.stamps_, self.trajectory_).positions, n_points)
 
     def _segments(self, positions, gripper):
         centres = np.array([self.centres_[o] for o in self.objects_])

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from ptcore._threads import single_threaded
+from ptcore.baselines.contract import Scene
 
 
 def _log_gauss(z: np.ndarray, mu: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -62,8 +63,20 @@ class TPGMM:
         self.reg = reg
         self.tol = tol
 
-    def fit(self, demos, frames) -> TPGMM:
-        """demos: list of (T_i, D) trajectories; frames: list of (A (P, D, D), b (P, D)) per demo -> self."""
+    def fit(self, trajectory, source=None, target: Scene | None = None) -> TPGMM:
+        """trajectory: list of (T_i, D) demonstrations; source: their scenes, a list of
+        :class:`~ptcore.baselines.Scene` with ``frames`` (A (P, D, D), b (P, D)) (or the older
+        list of (A, b)); target: the scene (``frames``, optional ``start``) :meth:`rollout` runs in
+        -> self."""
+        demos = trajectory
+        if source is None:
+            raise ValueError("source: TPGMM needs one frame set per demonstration")
+        frames = [
+            s.need("frames", f"source[{i}]", "TPGMM") if isinstance(s, Scene) else s for i, s in enumerate(source)
+        ]
+        if target is not None and not isinstance(target, Scene):
+            raise ValueError(f"target: expected a ptcore.baselines.Scene (frames, start), got {type(target).__name__}")
+        self.target_ = target
         if len(demos) == 0 or len(demos) != len(frames):
             raise ValueError(f"demos/frames: need one frame set per demonstration, got {len(demos)} and {len(frames)}")
         dim = np.asarray(demos[0]).shape[1]
@@ -81,7 +94,7 @@ class TPGMM:
         k = int(self.n_components)
         if k < 1 or k > n:
             raise ValueError(f"n_components: must be in [1, {n}], got {k}")
-        self.dim_, self.n_frames_ = dim, p
+        self.dim_, self.n_frames_, self.n_samples_ = dim, p, len(np.asarray(demos[0]))
         reg = self.reg * np.var(z.reshape(-1, p * q), axis=0).reshape(p, q) + 1e-12
 
         # time-based initialisation: K equal phase bins
@@ -90,7 +103,9 @@ class TPGMM:
         resp[np.arange(n), bins] = 1.0
         prev = -np.inf
         with single_threaded():
-            for it in range(int(self.n_iter)):
+            self.n_iter_ = 0
+            for _ in range(int(self.n_iter)):
+                self.n_iter_ += 1
                 self._m_step(z, resp, reg)
                 logp = np.log(self.priors_)[None, :] + np.stack(
                     [sum(_log_gauss(z[:, j], self.means_[c, j], self.covs_[c, j]) for j in range(p)) for c in range(k)],
@@ -103,7 +118,6 @@ class TPGMM:
                     break
                 prev = total
         self.log_likelihood_ = total
-        self.n_iter_ = it + 1
         return self
 
     def _m_step(self, z, resp, reg):
@@ -153,7 +167,22 @@ class TPGMM:
         sigma = np.einsum("nk,kij->nij", h, cond) + np.einsum("nk,nki,nkj->nij", h, dev, dev)
         return x, sigma
 
-    def rollout(
+    def rollout(self, *args, n_points: int | None = None, **gains) -> np.ndarray:
+        """The execution in the target scene of :meth:`fit`: :meth:`track` of its frames from its
+        ``start`` (default: the GMR reference's first point) at ``n_points`` (default: as many as
+        the first demonstration) -> (n, D). ``gains``: kp, kv, dt of :meth:`track`. The older
+        form ``rollout(A, b, start, n_points=100, kp, kv, dt)`` is :meth:`track`."""
+        if args and not (len(args) == 1 and isinstance(args[0], (int, np.integer))):
+            return self.track(*args, **({"n_points": n_points} if n_points is not None else {}), **gains)
+        if not hasattr(self, "means_"):
+            raise ValueError("TPGMM: not fitted; call fit(trajectory, source, target) first")
+        n = int(args[0] if args else n_points or self.n_samples_)
+        target = self.target_ or Scene()
+        A, b = target.need("frames", "target", "TPGMM.rollout")
+        start = target.start if target.start is not None else self.reproduce(A, b, n)[0][0]
+        return self.track(A, b, start, n, **gains)
+
+    def track(
         self, A, b, start, n_points: int = 100, kp: float = 150.0, kv: float = 20.0, dt: float = 0.01
     ) -> np.ndarray:
         """Track the GMR reference for frames (A, b) with a spring-damper from ``start`` (D,) -> (n, D)."""
