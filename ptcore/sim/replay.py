@@ -233,7 +233,7 @@ def replay(
     )  # fmt: skip
     stream = _KeypointStream(policy, camera, camera_rate, observes)
     ticks = PolicyTicks(
-        policy, robot, tracker, state, plan.n_ticks, plan.sub, dt, reference_limit,
+        policy, robot, tracker, state, plan.sub, dt, reference_limit,
         observe=stream.observe if (camera is not None or observes) else None,
     )  # fmt: skip
     start_motion = functools.partial(_scene_motion, scene_motion, model, data, robot.prefix)
