@@ -88,3 +88,22 @@ def test_bench_sim_parts_add_up_to_the_tick_and_leave_nothing_patched(tmp_path, 
     )
     assert after == before
     assert "native tick, wall us: mj_step" in capsys.readouterr().out
+
+
+def test_bench_replay_prints_the_share_of_each_part_per_task(tmp_path, capsys):
+    """pt bench replay: per scripted task the replay's and bare mj_step's speeds, their ratio and the
+    shares of a policy tick, which add up to 1 (speed itself is not asserted); 'speed' keeps the
+    reshelving row where the JSON always had it."""
+    out = tmp_path / "replay.json"
+    rc = main(["bench", "replay", "--repeat", "1", "--seconds", "0.3", "--tasks", "reshelving", "--json", str(out)])
+    assert rc == 0
+    result = json.loads(out.read_text())
+    row = result["speed_tasks"]["reshelving"]
+    assert result["speed"] == row
+    assert row["median_rtf"] > 0 and row["mj_step_rtf"] > 0
+    assert row["share_of_bare"] == pytest.approx(row["median_rtf"] / row["mj_step_rtf"])
+    shares = row["parts_share"]
+    assert set(shares) == {"mj_step", "policy", "set_target", "tracker", "recorder", "loop"}
+    assert sum(shares.values()) == pytest.approx(1.0, rel=1e-9)
+    text = capsys.readouterr().out
+    assert "replay reshelving" in text and "share of a" in text and "mj_step " in text
