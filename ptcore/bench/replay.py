@@ -8,8 +8,12 @@ demonstration (:mod:`ptcore.sim.scripted`) in its default scene, one BLAS thread
 on the same model, timed between the replays (median of as many runs), and their ratio. Then the
 share of each part of a policy tick (``mj_step``, the policy query, the controller's
 ``set_target``, the task tracker, the recorder, the rest of the loop), from one further replay
-with each part timed by a wrapper (:func:`ptcore.bench.sim.tick_parts`). ``pt bench sim`` times
-each task's sample pair with both controllers.
+with each part timed by a wrapper (:func:`ptcore.bench.sim.tick_parts`). The bare model is the
+task's inert model (no gravity compensation: the arm falls, the tool touches nothing), so its
+steps cost what the replay's do only where the replay's contacts are few; the ``mj_step`` share of
+the tick is the replay's speed relative to its own physics steps, the quantity to compare across
+tasks (a cleaning replay's steps, the pad pressed on a height field, take twice a bare step).
+``pt bench sim`` times each task's sample pair with both controllers.
 """
 
 from __future__ import annotations
@@ -134,6 +138,7 @@ def speed(repeat: int, seconds: float, task: str = "reshelving") -> dict:
         "share_of_bare": statistics.median(rtf) / statistics.median(bare),
         "parts_us_per_tick": parts,
         "parts_share": {k: v / tick for k, v in parts.items() if k != "tick"},
+        "share_of_own_steps": parts["mj_step"] / tick,
         "seconds": seconds,
         "n_labels": policy.n_labels_,
         "controller": r.controller,
@@ -146,7 +151,10 @@ def print_speed(task: str, s: dict, repeat: int) -> None:
         f"replay {task}, one Panda, {s['controller']} controller (1 ms steps), 100 Hz GP policy ({s['n_labels']} "
         f"labels): {s['median_rtf']:.2f} simulated s per wall s (median of {repeat}; runs {runs})"
     )
-    print(f"  bare mj_step: {s['mj_step_rtf']:.1f} sim s / wall s; the replay runs at {s['share_of_bare']:.2f} of it")
+    print(
+        f"  bare mj_step (inert model): {s['mj_step_rtf']:.1f} sim s / wall s; the replay runs at"
+        f" {s['share_of_bare']:.2f} of it, at {s['share_of_own_steps']:.2f} of its own mj_step time"
+    )
     parts = s["parts_us_per_tick"]
     shares = ", ".join(f"{k} {v:.0%} ({parts[k]:.0f} us)" for k, v in s["parts_share"].items())
     print(f"  share of a {parts['tick']:.0f} us policy tick: {shares}")
