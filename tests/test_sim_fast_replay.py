@@ -5,6 +5,7 @@ scene's own (5 mm) on the task metrics.
 
 Pairs are test_sim_native.py's (scripted demonstrations on the task scenes)."""
 
+import mujoco
 import numpy as np
 import pytest
 from test_sim_native import pairs  # noqa: F401  (the module-scoped fixture)
@@ -34,16 +35,19 @@ def _previous_replay(monkeypatch):
             None if gripper is None else np.atleast_1d(gripper),
         )
 
-    def syevd(M, compute_v=1, lower=1):
-        w, V = np.linalg.eigh(M)
-        return w, V, 0
+    def eig3(M, w, vec, quat):  # numpy's eigh, made a rotation, and its quaternion
+        vals, V = np.linalg.eigh(M)
+        if np.linalg.det(V) < 0:
+            V[:, 2] *= -1.0
+        w[:], vec[:] = vals, V.ravel()
+        mujoco.mju_mat2Quat(quat, V.ravel())
 
     def gesdd(J, compute_uv=1, full_matrices=1):
         U, s, Vt = np.linalg.svd(J)
         return U, s, Vt, 0
 
     monkeypatch.setattr(GPPolicy, "_predict_one", one_as_batch)
-    monkeypatch.setattr(sim_robot, "_syevd", syevd)
+    monkeypatch.setattr(sim_robot, "_sym_eig3", eig3)
     monkeypatch.setattr(sim_robot, "_gesdd", gesdd)
 
 

@@ -33,7 +33,6 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 from scipy.linalg.lapack import dgesdd as _gesdd
-from scipy.linalg.lapack import dsyevd as _syevd
 
 from ptcore.sim import panda as _panda
 
@@ -134,9 +133,10 @@ def _as_slice(ids: np.ndarray):
     return ids
 
 
-def _det3(V: np.ndarray) -> float:
-    (a, b, c), (d, e, f), (g, h, i) = V.tolist()
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+def _sym_eig3(M, w: np.ndarray, vec: np.ndarray, quat: np.ndarray) -> None:
+    """Symmetric 3 x 3 ``M`` = V diag(w) V^T into ``w`` (3,), ``vec`` (9,) V row-major (a rotation:
+    eigenvectors by column) and ``quat`` (4,) its quaternion w, x, y, z (MuJoCo's mju_eig3)."""
+    mujoco.mju_eig3(w, vec, quat, np.asarray(M, dtype=np.float64).reshape(9))
 
 
 def _rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -387,8 +387,8 @@ class NativeImpedanceController:
         # per-tick writes through slices where the ids are consecutive (as attach_robot builds them)
         self._k, self._all, self._sites = _as_slice(self.k_ids), _as_slice(self.all_ids), _as_slice(self.sites)
         self._k_act, self._tau = _as_slice(self.k_act), _as_slice(robot.actuator_ids)
-        self._eye3 = np.eye(3)
-        self._frames, self._quats, self._w = np.zeros((3, 3, 3)), np.zeros((3, 4)), np.zeros((2, 3))
+        self._vecs, self._quats, self._w = np.zeros((2, 9)), np.zeros((3, 4)), np.zeros((2, 3))
+        self._frame_K = self._vecs[0].reshape(3, 3)  # a view: the stiffness's eigenvectors, by column
         self._lam = np.ones(NULL_RANK)
         self._bias = np.zeros((len(self.all_ids), 3))
         self._bias[9:, 1:] = -self.K_null, -self.D_null
@@ -424,21 +424,18 @@ class NativeImpedanceController:
         ``K`` and damping ``D`` (3, 3), rotational gains scaled like the reference's."""
         r = self.robot
         m, d = r.model, r.data
-        # LAPACK's symmetric eigensolver called directly (numpy's eigh costs ~10x more on 3 x 3);
-        # it reads the lower triangle, as eigh does
-        w = self._w
-        frames = self._frames
-        for k, M in enumerate((K, D)):
-            w[k], frames[k], _ = _syevd(M, compute_v=1, lower=1)
-            v = frames[k]
-            if _det3(v) < 0.0:  # right-handed: the site frames
-                v[:, 2] *= -1.0
-        V = frames[:2]
+        # MuJoCo's 3 x 3 symmetric eigensolver: K = V diag(w) V^T with V a rotation, and its
+        # quaternion for the site frame at once (half the cost of LAPACK's dsyevd through scipy plus
+        # the handedness fix and mat2Quat; numpy's eigh costs ~10x more)
+        w, vecs, quats = self._w, self._vecs, self._quats
+        _sym_eig3(K, w[0], vecs[0], quats[0])
+        _sym_eig3(D, w[1], vecs[1], quats[1])
         self._mocap_pos[self.mocap] = x_d
-        frames[2] = self._eye3 if R_d is None else R_d
-        for k in range(3):
-            mujoco.mju_mat2Quat(self._quats[k], self._frames[k].reshape(9))
-        self._site_quat[self._sites] = self._quats
+        if R_d is None:
+            quats[2] = (1.0, 0.0, 0.0, 0.0)
+        else:
+            mujoco.mju_mat2Quat(quats[2], np.asarray(R_d, dtype=np.float64).reshape(9))
+        self._site_quat[self._sites] = quats
         k_rot, d_rot = (self.K_rot * K_rot_scale, self.D_rot * np.sqrt(K_rot_scale)) if R_d is not None else (0.0, 0.0)
         # null space, frozen at the tick. With J = U S V^T the reference's projector
         # N = I - J^T (J J^T + 1e-6 I)^-1 J is V diag(1e-6 / (s_i^2 + 1e-6), 1) V^T: its leading
@@ -462,7 +459,7 @@ class NativeImpedanceController:
         self._gainprm[self._k, 0] = w[0]
         self._act[self._k_act] = 0.0
         ctrl = self._ctrl
-        ctrl[self._k] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ V[0]
+        ctrl[self._k] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ self._frame_K
         # what gravcomp does not cover: Coriolis/centrifugal and the tool's moving parts, frozen
         dof = r.dof_adr
         ctrl[self._tau] = self._qfrc_bias[dof] - self._qfrc_gravcomp[dof]
