@@ -160,3 +160,44 @@ def test_save_load_round_trip(kind, demo, source, keypoints, tmp_path):
             # the loaded factor and weights are the saved float64 arrays: the same numbers up to
             # the re-association of a few products
             np.testing.assert_allclose(vb, va, rtol=1e-9, atol=1e-12, err_msg=f"{kind}: {field}")
+
+
+def test_the_protocol_is_all_the_replay_needs(source):
+    """A policy with only the protocol's members (a learned one would look like this) replays: it
+    holds the start pose with zero velocity, so the tcp stays within 0.1 mm of it."""
+    from dataclasses import dataclass
+
+    from ptcore.sim.replay import replay
+
+    @dataclass
+    class Command:
+        velocity: np.ndarray
+        attractor_delta: np.ndarray
+        phase_rate: np.ndarray
+        orientation: np.ndarray | None
+        stiffness: np.ndarray
+        damping: np.ndarray
+        stiffness_scale: np.ndarray
+        gripper: np.ndarray | None
+        uncertainty: np.ndarray
+
+    class Hold:
+        start_position_ = source.start_position_
+        start_orientation_ = source.start_orientation_
+        start_gripper_ = 0.08
+        duration_ = 1.0
+
+        def predict(self, x, phase, orientation=None, gripper=None):
+            m = len(np.atleast_2d(x))
+            z = np.zeros((m, 3))
+            eye = np.broadcast_to(np.eye(3), (m, 3, 3))
+            q = None if self.start_orientation_ is None else np.tile(self.start_orientation_, (m, 1))
+            return Command(z, z.copy(), np.ones(m), q, 800.0 * eye, 60.0 * eye, np.ones(m), None, np.zeros(m))
+
+    hold = Hold()
+    assert isinstance(hold, ReplayPolicy)
+    check_command(hold.predict(hold.start_position_, 0.0))
+    r = replay(hold, "reshelving", duration=0.5, settle=0.1)
+    assert r.positions.shape == (50, 3) and r.stiffness.shape == (50, 3, 3)
+    # the IK start (~1 um off) held by 800 N/m against what gravity compensation leaves: ~1 um
+    assert np.linalg.norm(r.positions - hold.start_position_, axis=1).max() < 1e-4
