@@ -2,6 +2,8 @@
 the command's shapes and dtypes at one query and at a batch, the attractor at the goal, and the
 save/load round trip where the kind has one."""
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from ptcore.policy import (
     TransportedPolicy,
     check_command,
 )
+from ptcore.sim.replay import replay
 from ptcore.sim.scripted import reshelving_demo
 
 KINDS = ("gp", "transported", "online", "fused")
@@ -165,9 +168,6 @@ def test_save_load_round_trip(kind, demo, source, keypoints, tmp_path):
 def test_the_protocol_is_all_the_replay_needs(source):
     """A policy with only the protocol's members (a learned one would look like this) replays: it
     holds the start pose with zero velocity, so the tcp stays within 0.1 mm of it."""
-    from dataclasses import dataclass
-
-    from ptcore.sim.replay import replay
 
     @dataclass
     class Command:
