@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Regenerate the sample dataset (data/<task>/*.mcap), the schema files (schemas/*.json) and the tag
-textures (ptcore/sim/assets/*.png), deterministically.
+textures (ptcore/tasks/<task>/assets/*.png), deterministically.
 
     .venv/bin/python scripts/make_sample_data.py            # everything
     .venv/bin/python scripts/make_sample_data.py --schemas-only           # just schemas/*.json

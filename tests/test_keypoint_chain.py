@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ptcore.keypoints import TASK_DEFAULTS, AprilTagConfig, tag_keypoints
+from ptcore.keypoints import AprilTagConfig, tag_keypoints
+from ptcore.tasks import keypoint_recipes
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "dressing"
 
@@ -37,8 +38,8 @@ def test_a_segment_with_a_missing_tag_is_left_out_and_bad_options_are_errors():
     for chain, k in (([10], 2), (None, 1), ([10, 10], 1), ([10, 11], -1), ([10, 11], 1.5)):
         with pytest.raises(ValueError, match="chain"):
             tag_keypoints(poses([0, 0, 0], [0.3, 0, 0]), chain=chain, chain_points=k)
-    assert TASK_DEFAULTS["dressing"][1]["chain"] == "sorted"  # every tag found, in id order: no ids hard-coded
-    AprilTagConfig(**TASK_DEFAULTS["dressing"][1])
+    assert keypoint_recipes()["dressing"][1]["chain"] == "sorted"  # every tag found, in id order: no ids hard-coded
+    AprilTagConfig(**keypoint_recipes()["dressing"][1])
     kp = tag_keypoints(poses([0, 0, 0], [0.3, 0, 0], [0.3, 0.2, 0]), center_only=True, chain="sorted", chain_points=1)
     assert kp.ids == ["10", "11", "12", "10-11/p1", "11-12/p1"]
     with pytest.warns(UserWarning, match=r"chain: tag id\(s\) 3, 4 matched nothing \(tags found: 10, 11\)"):

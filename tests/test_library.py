@@ -119,15 +119,15 @@ def test_sample_reshelving_library_select_and_fuse_replay():
     from ptcore import pipeline, tasks
     from ptcore.episodes import read_episode
     from ptcore.policy import GPPolicy
-    from ptcore.sim import experts
     from ptcore.sim.library_data import (
-        RESHELVING_SOURCES,
         demonstration_library,
         fuse_transported,
         rank_library,
         transport_library,
     )
     from ptcore.sim.replay import replay
+    from ptcore.tasks.reshelving import expert as experts
+    from ptcore.tasks.reshelving.unit import LIBRARY_SOURCES as RESHELVING_SOURCES
 
     lib = demonstration_library("reshelving", RESHELVING_SOURCES)
     assert len(lib) >= 3
@@ -138,7 +138,7 @@ def test_sample_reshelving_library_select_and_fuse_replay():
         params = scene.metadata["scene_params"]
         kt = pipeline.ingest(scene, keypoints="given", task="reshelving").keypoints
         r = rank_library(lib, kt, "reshelving", top_k=len(lib))
-        expert = experts.reshelving(params).positions  # what the expert itself does in this scene
+        expert = experts.demonstrate(params).positions  # what the expert itself does in this scene
         transported = transport_library(lib, kt, "reshelving", r.order)
         runs = []
         for labels, _ in transported:
@@ -202,7 +202,8 @@ def test_bench_library_command(tmp_path):
 def reshelving_library(tmp_path_factory):
     """The three scripted-expert reshelving demonstrations as MCAP files in one folder."""
     from ptcore.episodes import write_episode
-    from ptcore.sim.library_data import RESHELVING_SOURCES, demonstration_episodes
+    from ptcore.sim.library_data import demonstration_episodes
+    from ptcore.tasks.reshelving.unit import LIBRARY_SOURCES as RESHELVING_SOURCES
 
     folder = tmp_path_factory.mktemp("library")
     for name, ep in demonstration_episodes("reshelving", RESHELVING_SOURCES):

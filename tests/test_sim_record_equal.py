@@ -19,6 +19,10 @@ from ptcore.sim import metrics as M
 from ptcore.sim.contacts import ContactSnapshot
 from ptcore.sim.moving import VARIANTS
 from ptcore.sim.robot import quat_wxyz_to_xyzw
+from ptcore.tasks.cleaning import metrics as cleaning_metrics
+from ptcore.tasks.cleaning.metrics import CleaningMetrics
+from ptcore.tasks.dressing.metrics import DressingMetrics
+from ptcore.tasks.reshelving.metrics import ReshelvingMetrics
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
@@ -54,7 +58,7 @@ def _old_touching(data, geoms, other):
     return {int(g) for g in np.concatenate([a, b]) if geoms[g]}
 
 
-class OldReshelving(M.ReshelvingMetrics):
+class OldReshelving(ReshelvingMetrics):
     def update(self, t):
         p = self.data.xpos[self.box]
         lift = float(p[2] - self.z0)
@@ -66,7 +70,7 @@ class OldReshelving(M.ReshelvingMetrics):
         self.trace.append(p.copy())
 
 
-class OldDressing(M.DressingMetrics):
+class OldDressing(DressingMetrics):
     def _locate(self):
         self.points = np.array([self.data.site_xpos[s].copy() for s in self.sites])
         seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
@@ -100,7 +104,7 @@ class OldDressing(M.DressingMetrics):
         self.peak_force = max(self.peak_force, float(f))
 
 
-class OldCleaning(M.CleaningMetrics):
+class OldCleaning(CleaningMetrics):
     def update(self, t):
         self.steps += 1
         contacts = _old_contact_normal_forces(self.model, self.data, self._pad_set, self._surf_set)
@@ -292,7 +296,7 @@ def test_dressing_against_the_arm_records_the_same(monkeypatch, sample_pairs):
 
 def test_cleaning_normal_from_the_contacts_is_the_same(monkeypatch, sample_pairs):
     # a surface that is not a height field: the alignment is measured against the contact normals
-    monkeypatch.setattr(M, "_hfield_interpolator", lambda model, geom: None)
+    monkeypatch.setattr(cleaning_metrics, "hfield_interpolator", lambda model, geom: None)
     policy, params = sample_pairs["cleaning"]
     r, old_metrics, old_arrays = _twin_replay(monkeypatch, policy, "cleaning", params, duration=4.0)
     _assert_same(r, old_metrics, old_arrays)

@@ -123,9 +123,6 @@ def table(
     return rows
 
 
-_EXTRA = {"reshelving": ("motion_box_held_t",), "dressing": ("progress",)}
-
-
 def format_table(rows: list[dict]) -> str:
     from ptcore import tasks
     from ptcore.sim.moving import VARIANTS
@@ -134,7 +131,7 @@ def format_table(rows: list[dict]) -> str:
     for name in dict.fromkeys(r["variant"] for r in rows):
         v = VARIANTS[name]
         sim = tasks.get_task(v.task).simulator
-        cols = [*(sim.table_columns if sim is not None else ()), *_EXTRA.get(v.task, ()), "map_updates"]
+        cols = [*(sim.table_columns if sim is not None else ()), *(sim.moving_columns if sim else ()), "map_updates"]
         lines.append(f"\n### {name} ({v.task}): {v.description}\n")
         lines.append("| scene | policy | success | " + " | ".join(cols) + " |")
         lines.append("|---|---|---|" + "---|" * len(cols))

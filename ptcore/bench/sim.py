@@ -21,10 +21,10 @@ import statistics
 import time
 from pathlib import Path
 
+from ptcore.sim.task import sim_task
+
 NAME = "sim"
 HELP = "replay speed per task: native controller vs the 1 kHz reference (sim s per wall s, medians)"
-
-HEADLINE = {"reshelving": "position_error", "dressing": "peak_contact_force", "cleaning": "coverage"}
 
 
 def add_arguments(p):
@@ -132,7 +132,7 @@ def run(args) -> int:
 
 def _print_row(task, row, controllers):
     print(f"{task} ({row['pair']}, {row['labels']} labels):")
-    key = HEADLINE.get(task)
+    key = sim_task(task).headline  # the metric the task's unit puts first
     for c in controllers:
         d = row[c]
         runs = ", ".join(f"{x:.1f}" for x in d["rtf_wall"])
@@ -143,7 +143,8 @@ def _print_row(task, row, controllers):
         )
     if "speedup_wall" in row:
         print(
-            f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by {row['path_difference_max_m'] * 1000:.2f} mm max,"
+            f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by "
+            f"{row['path_difference_max_m'] * 1000:.2f} mm max,"
             f" {row['path_difference_median_m'] * 1000:.2f} mm median"
         )
 
@@ -190,7 +191,7 @@ def _parts(policy, task, params, seconds) -> dict:
 
         return wrapper
 
-    tracker_cls = sim_replay.TRACKERS[task]
+    tracker_cls = sim_task(task).metrics
     patches = [
         (sim_replay.mujoco, "mj_step", mujoco.mj_step, "mj_step"),
         (NativeImpedanceController, "set_target", NativeImpedanceController.set_target, "set_target"),

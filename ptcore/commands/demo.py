@@ -1,6 +1,6 @@
 """``pt demo``: the main job on bundled data.
 
-Default: the whole chain on the sample dataset (``data/<task>/``: reshelving, dressing, cleaning):
+Default: the whole chain on the sample dataset (``data/<task>/``, every registered simulated task):
 keypoints from the recorded observations, transport maps (cached), transported MCAPs, policy
 refit + MuJoCo replay, the summary table and one Rerun recording, as a Prefect batch flow.
 ``--example 2d``: the bundled 2-D surface-cleaning example and its picture (no Prefect).
@@ -29,7 +29,7 @@ def add_parser(subparsers):
     p = subparsers.add_parser(
         NAME,
         help="run the whole chain on the bundled sample dataset (--example 2d: the 2-D example)",
-        description="Batch over the sample dataset's three tasks: transported MCAPs under "
+        description="Batch over the sample dataset's tasks: transported MCAPs under "
         "OUT/<task>/, OUT/summary.csv, OUT/run.rrd. Works without a Prefect "
         "server (a temporary one starts) and with PREFECT_API_URL set.",
     )
@@ -37,7 +37,7 @@ def add_parser(subparsers):
         "--example",
         choices=("dataset", "2d"),
         default="dataset",
-        help="dataset: the three sample tasks (default); 2d: the bundled 2-D surface-cleaning picture",
+        help="dataset: the sample tasks (default); 2d: the bundled 2-D surface-cleaning picture",
     )
     p.add_argument(
         "--out",
@@ -47,7 +47,7 @@ def add_parser(subparsers):
         help="output folder (default out/demo; each run replaces what the demo wrote there)",
     )
     p.add_argument("--data", type=Path, default=None, help="sample dataset folder (default: the repo's data/)")
-    p.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="tasks to run (default all three)")
+    p.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="tasks to run (default all)")
     add_config_arguments(p, replay_default=True)
     add_rerun_arguments(p, default_file=True)
     add_runner_arguments(p)

@@ -54,17 +54,13 @@ def scene_params(task, scene_seed: int) -> dict:
 def scene_episode(task, params: dict, tag_size=None) -> Episode:
     """The scene as a camera sees it (the sample data's renderer: colour, depth, a cropped point cloud),
     an Episode with ``scene_params`` and the printed tag sizes (``tag_size``: the demonstration's tags)."""
-    from ptcore.episodes import PointCloud
     from ptcore.sim import sample_data, scenes
     from ptcore.sim.observation import render_scene_camera
 
     sim = task.simulator.scene
     model, data = scenes.compile_scene(sim, params)
     frame = render_scene_camera(sim, params, model, data, depth_quantum=sample_data.DEPTH_QUANTUM)
-    clouds = []
-    if "surface" in params:  # a surface scene is seen as its depth's point cloud on the surface (as the sample data)
-        pts = scenes.surface_point_cloud(params["surface"], frame, stride=4)
-        clouds.append(PointCloud(stamp=0.0, points=pts.astype(np.float32).astype(np.float64), frame_id="base"))
+    clouds = task.simulator.point_clouds(params, frame)  # what the scene's observation records beside the image
     meta = {"scene_params": params}
     if tag_size is not None:
         meta["tag_size"] = tag_size

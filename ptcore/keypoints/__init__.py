@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from ptcore.keypoints._episode import episode_name
 from ptcore.keypoints.apriltag import AprilTagConfig, detect_tags, extract_apriltag, pair_tags, tag_keypoints
 from ptcore.keypoints.dino import DinoConfig, extract_dino
 from ptcore.keypoints.grid import GridConfig, extract_grid, grid_cloud
@@ -21,7 +22,6 @@ from ptcore.keypoints.points import PointsConfig, check_paired, extract_points
 
 __all__ = [
     "METHODS",
-    "task_defaults",
     "default_method",
     "extract",
     "extract_pair",
@@ -45,32 +45,13 @@ __all__ = [
 METHODS = {"apriltag": AprilTagConfig, "grid": GridConfig, "dino": DinoConfig, "points": PointsConfig}
 
 
-def __getattr__(name: str):
-    if name == "TASK_DEFAULTS":  # kept for callers: the recipes now live in ptcore.tasks
-        return task_defaults()
-    raise AttributeError(f"module 'ptcore.keypoints' has no attribute {name!r}")
-
-
-def task_defaults() -> dict[str, tuple[str, dict]]:
-    """{task: (method, options)}: the keypoint recipe of every registered task (:mod:`ptcore.tasks`)."""
-    from ptcore import tasks  # ptcore.tasks imports this package: deferred to break the cycle
-
-    return {n: (t.keypoints.method, dict(t.keypoints.options)) for n in tasks.task_names() for t in [tasks.get_task(n)]}
-
-
 def default_method(episode) -> tuple[str, dict]:
-    """(method, config fields) for an episode: its task's recipe (:mod:`ptcore.tasks`), else by what it observed."""
-    task = getattr(episode, "task", "")
-    table = task_defaults()
-    if task in table and table[task][0] in METHODS:
-        m, opts = table[task]
-        return m, dict(opts)
+    """(method, config fields) for an episode by what it observed (a point cloud: grid, images: apriltag).
+    A task's own recipe is its ``keypoints`` section (:mod:`ptcore.tasks`): callers that know the task pass it."""
     if getattr(episode, "point_clouds", None):
         return "grid", {}
     if getattr(episode, "cameras", None):
         return "apriltag", {}
-    from ptcore.keypoints._episode import episode_name
-
     raise ValueError(f"{episode_name(episode)}: no /camera/color or /scene/points to take keypoints from")
 
 
@@ -94,8 +75,9 @@ def extract(episode, method: str | None = None, config=None):
     """Keypoints (``ptcore.Keypoints``, in base) of one episode by ``method`` (apriltag, grid, points).
 
     ``config``: the method's config dataclass, a dict of its fields, or None for the defaults.
-    ``method`` None: the task's recipe (:func:`task_defaults`; a dict ``config`` is merged over
-    its options). DINO correspondences need two images: use :func:`extract_pair`.
+    ``method`` None: by what the episode observed (:func:`default_method`; a dict ``config`` is merged
+    over its options; a task's recipe: pass its method and options). DINO correspondences need two
+    images: use :func:`extract_pair`.
     """
     if method is None:
         method, opts = default_method(episode)

@@ -1,16 +1,11 @@
-"""Scripted expert demonstrations of the three tasks (the labels of the sample data).
+"""Scripted expert demonstrations (the labels of the sample data): the machinery every task's expert uses.
 
-Each expert turns a scene (``scene_params``) into end-effector labels at ``rate_hz``: tcp position,
-orientation (xyzw), linear and angular velocity, translational stiffness and damping (3x3) and,
-for reshelving, the gripper command. Motions are built at 1 kHz from minimum-jerk segments and
-sampled; velocities are central differences of the dense motion (exact to ~1e-6).
-
-Tool conventions follow ptcore.sim.panda: the tcp's z axis is the tool's approach axis.
-- reshelving (Franka Hand): tool z down, fingers close along the tool y axis; gripper label =
-  commanded opening in m (0.08 open, 0.0 close: the hand stops on the box).
-- dressing (ring): the ring centre travels along the arm axis, tool x along the path (the arm
-  passes through the ring along tool x), tool z down.
-- cleaning (wiper): tcp on the surface (the sponge presses itself), tool z along -normal.
+A task's expert (its unit's ``expert``, :class:`ptcore.sim.task.SimTask`) turns a scene
+(``scene_params``) into end-effector labels at ``rate_hz``: tcp position, orientation (xyzw), linear
+and angular velocity, translational stiffness and damping (3x3) and, with a gripper, its command.
+Motions are built at 1 kHz from minimum-jerk segments (:class:`MotionBuilder`) and sampled;
+velocities are central differences of the dense motion (exact to ~1e-6). Tool conventions follow
+ptcore.sim.panda: the tcp's z axis is the tool's approach axis.
 
 Stiffness: ``k_iso`` isotropic plus ``k_along`` along the direction of motion (weight grows with
 speed), and in contact (cleaning) ``k_normal`` along the surface normal; damping D = 2 sqrt(K)
@@ -22,9 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from ptcore.sim import scenes
+from ptcore.sim.task import UnitTable, sim_task
 
 DENSE_HZ = 1000
 K_ISO, K_ALONG, K_NORMAL, V_REF = 400.0, 1000.0, 150.0, 0.05
@@ -53,7 +49,7 @@ def min_jerk(s):
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
-class _Builder:
+class MotionBuilder:
     """Piecewise minimum-jerk motion at DENSE_HZ: positions, rotations, gripper, contact weight."""
 
     def __init__(self, p0, R0: Rotation, gripper: float | None = None):
@@ -98,8 +94,6 @@ class _Builder:
         k = int(round(duration * DENSE_HZ))
         sigma = arc[-1] * min_jerk(np.arange(1, k + 1) / k)
         P = np.column_stack([np.interp(sigma, arc, points[:, j]) for j in range(3)])
-        from scipy.spatial.transform import Slerp
-
         R = Slerp(arc, rotations)(sigma)
         _, _, g0, c0, n0 = self.last
         self.p.append(P)
@@ -182,136 +176,15 @@ def gripper_rotation(yaw_deg: float) -> Rotation:
     return Rotation.from_euler("z", np.deg2rad(yaw_deg)) * TOOL_DOWN
 
 
-# ----------------------------------------------------------------------------- the tasks
-
-
-def reshelving(scene_params: dict | None = None, rate_hz: float = 20.0, t0: float = 0.1) -> Labels:
-    """Approach the box from above, grasp, lift, carry to the slot, place, release, retreat."""
-    p = scenes.resolve_scene_params("reshelving", scene_params)
-    box, shelf = p["box"], p["shelf"]
-    bx, by = box["position"]
-    bh = float(box["size"][2])
-    grasp_depth = min(0.025, bh / 2)  # tcp below the box top
-    sx, sy = shelf["position"]
-    board = float(shelf["height"])
-    carry_z = board + 0.04 + 0.03 + (bh - grasp_depth)  # box bottom 3 cm over the dividers
-    yaw_box = _nearest_equivalent(box["yaw_deg"], 0.0, 90.0)
-    yaw_slot = _nearest_equivalent(shelf["yaw_deg"], yaw_box, 180.0)
-    R_pick, R_place = gripper_rotation(yaw_box), gripper_rotation(yaw_slot)
-    z_grasp = bh - grasp_depth
-    z_place = board + bh - grasp_depth
-    b = _Builder(HOME, TOOL_DOWN, gripper=0.08)
-    b.move("approach", 2.0, [bx, by, bh + 0.12], R_pick)
-    b.move("descend", 1.2, [bx, by, z_grasp])
-    b.move("grasp", 0.8, gripper=0.0)
-    b.move("lift", 1.2, [bx, by, carry_z])
-    b.move("carry", 2.5, [sx, sy, carry_z], R_place)
-    b.move("place", 1.4, [sx, sy, z_place])
-    b.move("release", 0.8, gripper=0.08)
-    b.move("retreat", 1.2, [sx, sy, z_place + 0.12])
-    info = {
-        "tool": "gripper",
-        "grasp_depth_below_top": grasp_depth,
-        "gripper_semantics": "commanded finger opening in m: 0.08 open, 0.0 close (the hand stops on the box)",
-    }
-    return b.labels(rate_hz, t0, True, info)
-
-
-def _nearest_equivalent(angle: float, reference: float, period: float) -> float:
+def nearest_equivalent(angle: float, reference: float, period: float) -> float:
     """``angle`` + k ``period`` closest to ``reference`` (a square box looks the same every 90 deg)."""
     return float(angle - period * np.round((angle - reference) / period))
 
 
-def dressing_path(scene_params: dict | None = None, beyond: float = 0.05, before_shoulder: float = 0.06, n: int = 400):
-    """Dense ring-centre path along the arm axis: beyond the hand tip -> tip -> wrist -> elbow -> shoulder.
-
-    Returns (points (n, 3), tangents (n, 3)); a cubic spline through the axis points (chord length).
-    """
-    from scipy.interpolate import make_interp_spline
-
-    gt = scenes.ground_truth("dressing", scene_params)["arm"]
-    S, E, W, T = (np.asarray(gt[k]) for k in ("shoulder", "elbow", "wrist", "hand_tip"))
-    d_hand = (T - W) / np.linalg.norm(T - W)
-    d_up = (E - S) / np.linalg.norm(E - S)
-    pts = np.array([T + beyond * d_hand, T, W, E, S + before_shoulder * d_up])
-    chord = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
-    spline = make_interp_spline(chord, pts, k=3, bc_type="natural")
-    s = np.linspace(0.0, chord[-1], n)
-    P = spline(s)
-    D = spline.derivative()(s)
-    return P, D / np.linalg.norm(D, axis=1, keepdims=True)
+EXPERTS = UnitTable("expert")  # task name -> its expert (a view of the registered units)
 
 
-def dressing(scene_params: dict | None = None, rate_hz: float = 20.0, t0: float = 0.1, speed: float = 0.1) -> Labels:
-    """Pull the sleeve (ring) from beyond the hand along hand -> wrist -> elbow -> shoulder."""
-    P, D = dressing_path(scene_params)
-    yaw = np.arctan2(D[:, 1], D[:, 0])
-    R = Rotation.from_euler("z", np.unwrap(yaw)[:, None]) * TOOL_DOWN
-    length = float(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1)))
-    b = _Builder(P[0], R[0])
-    b.move("hold", 0.5)
-    duration = round(max(4.0, 1.875 * length / speed), 1)  # min-jerk peak = 1.875 x mean speed; whole 0.1 s
-    b.path("dress", duration, P, R)
-    b.move("hold_end", 0.5)
-    return b.labels(rate_hz, t0, False, {"tool": "ring", "path_length": round(length, 6)})
-
-
-def cleaning(scene_params: dict | None = None, rate_hz: float = 20.0, t0: float = 0.1, strokes: int = 6) -> Labels:
-    """Approach, wipe a zig-zag in contact over most of the surface with the tool along -normal, retreat."""
-    p = scenes.resolve_scene_params("cleaning", scene_params)
-    s = p["surface"]
-    lu, lv = s["size"][0] / 2, s["size"][1] / 2
-    us = np.linspace(-(lu - 0.05), lu - 0.05, strokes)
-    v_end = lv - 0.04
-
-    def surf(u, v):
-        x, y = scenes.surface_to_base(s, u, v)
-        z = float(scenes.surface_height(s, x, y))
-        n = scenes.surface_normal(s, x, y)
-        return np.array([float(x), float(y), z]), n
-
-    def tool_rotation(n):
-        # tool z = -n, tool x = surface u direction projected orthogonal to n
-        yaw = np.deg2rad(s["yaw_deg"])
-        xdir = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-        z = -np.asarray(n)
-        x = xdir - np.dot(xdir, z) * z
-        x /= np.linalg.norm(x)
-        return Rotation.from_matrix(np.column_stack([x, np.cross(z, x), z]))
-
-    start, n_start = surf(us[0], -v_end)
-    b = _Builder(HOME, TOOL_DOWN)
-    b.move("approach", 1.5, start + 0.10 * n_start, tool_rotation(n_start), normal=n_start)
-    b.move("contact", 1.0, start, contact=1.0)
-    for i, u in enumerate(us):
-        v0, v1 = (-v_end, v_end) if i % 2 == 0 else (v_end, -v_end)
-        vv = np.linspace(v0, v1, 60)
-        pts, nrm = zip(*(surf(u, v) for v in vv), strict=False)
-        pts, nrm = np.array(pts), np.array(nrm)
-        rots = Rotation.concatenate([tool_rotation(n) for n in nrm])
-        b.path(f"wipe_{i}", 1.2, pts, rots, contact=1.0, normals=nrm)
-        if i + 1 < len(us):
-            uu = np.linspace(u, us[i + 1], 12)
-            pts, nrm = zip(*(surf(x, v1) for x in uu), strict=False)
-            pts, nrm = np.array(pts), np.array(nrm)
-            rots = Rotation.concatenate([tool_rotation(n) for n in nrm])
-            b.path(f"step_{i}", 0.5, pts, rots, contact=1.0, normals=nrm)
-    end, n_end = b.last[0], b.last[4]
-    b.move("lift", 1.0, end + 0.10 * n_end, contact=0.0)
-    b.move("retreat", 1.0, end + 0.10 * n_end + np.array([0.0, 0.0, 0.05]))
-    return b.labels(
-        rate_hz,
-        t0,
-        False,
-        {"tool": "wiper", "strokes": strokes, "contact": "tcp on the surface; the wiper's sponge presses ~5 mm"},
-    )
-
-
-EXPERTS = {"reshelving": reshelving, "dressing": dressing, "cleaning": cleaning}
-
-
-def demonstrate(task: str, scene_params: dict | None = None, rate_hz: float = 20.0, t0: float = 0.1) -> Labels:
-    """The expert labels of ``task`` in the scene ``scene_params``."""
-    if task not in EXPERTS:
-        raise ValueError(f"task: {task!r} is not one of {tuple(EXPERTS)}")
-    return EXPERTS[task](scene_params, rate_hz=rate_hz, t0=t0)
+def demonstrate(task, scene_params: dict | None = None, rate_hz: float = 20.0, t0: float = 0.1) -> Labels:
+    """The expert labels of ``task`` (a registered name or a unit) in the scene ``scene_params``."""
+    unit = sim_task(task)
+    return unit.expert(scenes.resolve_scene_params(unit, scene_params), rate_hz=rate_hz, t0=t0)

@@ -4,24 +4,14 @@
 (:mod:`ptcore.sim.experts`) in each scene as a demonstration :class:`ptcore.episodes.Episode` with
 the scene's ``ground_truth`` and ``scene_params`` (nothing is rendered: its keypoints are the
 task's recipe at the ground truth, ``--keypoints given``). ``demonstration_library`` turns them
-into library entries; ``rank_library`` / ``transport_library`` / ``fuse_transported`` run the
-pipeline's stages (:mod:`ptcore.pipeline.library`) over entries.
+into library entries (the sample reshelving library's sources:
+``ptcore.tasks.reshelving.unit.LIBRARY_SOURCES``); ``rank_library`` / ``transport_library`` /
+``fuse_transported`` run the pipeline's stages (:mod:`ptcore.pipeline.library`) over entries.
 """
 
 from __future__ import annotations
 
 from ptcore.sim import experts, scenes
-
-# Source scenes of the sample reshelving library: the default scene and two others, none of them
-# one of the five sample scenes (data/reshelving/scene_<k>.mcap).
-RESHELVING_SOURCES: list[tuple[str, dict]] = [
-    ("default", {}),
-    ("box_left_yaw_-30", {"box": {"position": [0.42, -0.2], "yaw_deg": -30.0}}),
-    (
-        "shelf_right_yaw_25",
-        {"box": {"position": [0.55, -0.05], "yaw_deg": 30.0}, "shelf": {"position": [0.55, 0.28], "yaw_deg": 25.0}},
-    ),
-]
 
 
 def demonstration_episodes(

@@ -19,10 +19,11 @@ with each move one of
 Times are on the replay's clock (t = 0 when the policy starts, after the settle). Everything is
 deterministic: the motion is a function of time and of the contacts of the simulation.
 
-:data:`VARIANTS` are named motions of the sample scenes (``pt replay --moving NAME``).
+:data:`VARIANTS` are named motions of the sample scenes (``pt replay --moving NAME``), each from the
+unit of the task it moves (``SimTask.variants``).
 
 :class:`KeypointCamera` gives the keypoints a camera would report at a rate: the task's keypoint
-recipe (``ptcore.tasks``: tag centre, cube corners, chain points) applied to the tags' poses in
+recipe (the unit's ``keypoints``: tag centre, cube corners, chain points) applied to the tags' poses in
 the simulation, optionally with seeded Gaussian noise on the tag corners (the pose is then
 re-estimated from the noisy corners). It is ground truth plus noise, not a detection of rendered
 AprilTags. A tag on a body the robot holds keeps the pose it had when the grasp began: the
@@ -32,12 +33,18 @@ keypoints describe the scene, not the load in the hand.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ptcore.sim.scenes import tag_corners, tag_size
+from ptcore.sim.task import sim_task, sim_tasks
 
 __all__ = [
     "DEFAULT_CAMERA_RATE",
@@ -66,29 +73,23 @@ class Variant:
     motion: dict
 
 
-VARIANTS: dict[str, Variant] = {
-    "conveyor-2": Variant(
-        "reshelving",
-        "the box carried on a conveyor at 2 cm/s along +x during the reach",
-        {"moves": [{"body": "box", "velocity": [0.02, 0.0, 0.0], "start": 0.0}]},
-    ),
-    "conveyor-5": Variant(
-        "reshelving",
-        "the box carried on a conveyor at 5 cm/s along +x during the reach",
-        {"moves": [{"body": "box", "velocity": [0.05, 0.0, 0.0], "start": 0.0}]},
-    ),
-    "shelf-bump": Variant(
-        "reshelving",
-        "the shelf bumped 4 cm along +x and 3 deg at t = 5 s, over 0.3 s (during the carry)",
-        {"moves": [{"body": "shelf", "translation": [0.04, 0.0, 0.0], "yaw_deg": 3.0, "start": 5.0, "duration": 0.3}]},
-    ),
-    "arm-rotate": Variant(
-        "dressing",
-        "the arm rotating 8 deg about the shoulder (vertical axis) over t = 0.5-3.5 s",
-        {"moves": [{"body": "upper_arm", "yaw_deg": 8.0, "start": 0.5, "duration": 3.0}]},
-    ),
-}
-VARIANTS["conveyor"] = VARIANTS["conveyor-2"]
+class _Variants(Mapping):
+    """Every registered task's moving variants by name (each unit's ``variants``), read when asked."""
+
+    def _table(self) -> dict[str, Variant]:
+        return {name: v for unit in sim_tasks().values() for name, v in unit.variants.items()}
+
+    def __getitem__(self, name: str) -> Variant:
+        return self._table()[name]
+
+    def __iter__(self):
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        return len(self._table())
+
+
+VARIANTS: Mapping[str, Variant] = _Variants()
 
 
 def motion_from_text(text: str) -> tuple[str | None, dict]:
@@ -314,7 +315,7 @@ class KeypointCamera:
 
     def __init__(
         self,
-        task: str,
+        task,
         model,
         data,
         prefix: str = "panda/",
@@ -322,35 +323,28 @@ class KeypointCamera:
         seed: int = 0,
         options: dict | None = None,
     ):
-        from ptcore.configs import KeypointConfig
-        from ptcore.sim.scenes import TAG_IDS, _tag_size
-        from ptcore.tasks import get_task
-
-        t = get_task(task)
-        if t.simulator is None or task not in TAG_IDS or not TAG_IDS[task]:
-            raise ValueError(f"camera_rate: task {task!r} has no tags to observe keypoints from")
+        unit = sim_task(task)
+        if not unit.tag_ids or unit.keypoints is None:
+            raise ValueError(f"camera_rate: task {unit.name!r} has no tags to observe keypoints from")
         if not (np.isfinite(noise) and noise >= 0):
             raise ValueError(f"keypoint_noise: must be >= 0 metres, got {noise!r}")
-        self.recipe = KeypointConfig(t.keypoints.method, {**t.keypoints.options, **(options or {})})
-        self.simulator = t.simulator
+        recipe = unit.keypoints  # the unit's recipe (a KeypointConfig) under ``options``
+        self.recipe = dataclasses.replace(recipe, options={**recipe.options, **(options or {})})
+        self.simulator = unit
         self.model, self.data, self.noise = model, data, float(noise)
         self.rng = np.random.default_rng(seed)
         self.pads = _pads(model, prefix)
         self.tags = []
-        for tag_id in sorted(TAG_IDS[task].values()):
+        for tag_id in sorted(unit.tag_ids.values()):
             sid = model.site(f"tag_{tag_id}").id
             body = int(model.site_bodyid[sid])
             self.tags.append(
                 dict(
-                    id=int(tag_id), site=sid, size=_tag_size(model, tag_id), geoms=_body_geoms(model, body), frozen=None
+                    id=int(tag_id), site=sid, size=tag_size(model, tag_id), geoms=_body_geoms(model, body), frozen=None
                 )
             )
 
     def _pose(self, tag):
-        from scipy.spatial.transform import Rotation
-
-        from ptcore.sim.scenes import tag_corners
-
         d = self.data
         p, R = d.site_xpos[tag["site"]].copy(), d.site_xmat[tag["site"]].reshape(3, 3).copy()
         if self.noise > 0:

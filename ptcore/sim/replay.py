@@ -46,7 +46,7 @@ import numpy as np
 from ptcore._threads import single_threaded
 from ptcore.io import Discard, OutputGuard, OutputSpaceError, disk_full
 from ptcore.sim.contacts import ContactSnapshot, GeomPairs
-from ptcore.sim.metrics import TOOLS, TRACKERS
+from ptcore.sim.metrics import TOOLS, TRACKERS  # noqa: F401  (TOOLS: the task -> tool table, kept for callers)
 from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.panda import WIPER_PAD_RADIUS
 from ptcore.sim.robot import (
@@ -56,6 +56,8 @@ from ptcore.sim.robot import (
     attach_robot,
     quat_wxyz_to_xyzw,
 )
+from ptcore.sim.scenes import build_scene, resolve_scene_params, surface_grid
+from ptcore.sim.task import sim_task
 
 
 @dataclass
@@ -167,7 +169,7 @@ class ReplayResult:
             )
 
 
-# A cleaning surface's height field in a replay. MuJoCo collides the pad with two prisms per grid
+# A surface's height field in a replay (the cleaning scene's). MuJoCo collides the pad with two prisms per grid
 # cell under it (288 at the sample scenes' 5 mm: most of a step's time), so the replay takes the
 # coarsest grid whose surface stays within REPLAY_SURFACE_TOLERANCE of the scene's own grid, with at
 # least three cells across the pad's diameter so that its contacts spread over its face: a flat,
@@ -178,14 +180,12 @@ REPLAY_SURFACE_RESOLUTION = "auto"
 
 
 def surface_grid_error(surface: dict, spacing: float) -> float:
-    """Max |bilinear interpolation of a ``spacing``-m grid of the cleaning ``surface`` - the
+    """Max |bilinear interpolation of a ``spacing``-m grid of the ``surface`` - the
     surface| (m) over the scene's own grid (resolved scene parameters)."""
     from scipy.interpolate import RegularGridInterpolator
 
-    from ptcore.sim.scenes import _surface_grid
-
-    U, V, H = _surface_grid(surface)
-    Uc, Vc, Hc = _surface_grid({**surface, "resolution": spacing})
+    U, V, H = surface_grid(surface)
+    Uc, Vc, Hc = surface_grid({**surface, "resolution": spacing})
     coarse = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)
     return float(np.abs(coarse(np.column_stack([V.ravel(), U.ravel()])) - H.ravel()).max())
 
@@ -193,7 +193,7 @@ def surface_grid_error(surface: dict, spacing: float) -> float:
 def replay_surface_resolution(
     surface: dict, pad_radius: float = WIPER_PAD_RADIUS, tolerance: float = REPLAY_SURFACE_TOLERANCE
 ) -> float:
-    """Grid spacing (m) of a cleaning ``surface`` (resolved scene parameters) in a replay: the
+    """Grid spacing (m) of a ``surface`` (resolved scene parameters) in a replay: the
     coarsest of pad diameter / 3, then 0.8 times less each, whose :func:`surface_grid_error` is
     within ``tolerance`` m; the scene's own spacing when none is."""
     own = float(surface["resolution"])
@@ -217,10 +217,11 @@ def task_model(
     """Compile the task scene with the arm attached: (model, data, Robot).
 
     The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``
-    with a cleaning surface's height field on the grid of :func:`replay_surface_resolution`
-    (``surface_resolution="auto"``), on one of at least ``surface_resolution`` m (a number), or on
-    the scene's own ``surface.resolution`` (None); the tool defaults
-    to the task's (gripper / ring / wiper). The model carries the actuators of
+    as the task's unit prepares it for a replay (``SimTask.replay_scene_params``: a surface's height
+    field on the grid of :func:`replay_surface_resolution` with ``surface_resolution="auto"``, on one
+    of at least ``surface_resolution`` m (a number), or on the scene's own ``surface.resolution``
+    (None)); the tool defaults to the unit's (gripper / ring / wiper), and the unit adds what the
+    tool holds (``SimTask.attach_tool``). The model carries the actuators of
     :class:`ptcore.sim.robot.NativeImpedanceController`, inert (no gravcomp, zero gains) until a
     replay enables them. ``scene_motion``: the bodies it displaces become mocap bodies
     (:func:`ptcore.sim.moving.apply_scene_motion`)."""
@@ -232,20 +233,15 @@ def task_model(
         raise ValueError(
             f"surface_resolution: must be 'auto', a positive number of metres or None, got {surface_resolution!r}"
         )
+    unit = sim_task(task)
     if spec is None:
-        from ptcore.sim.scenes import build_scene, resolve_scene_params
-
-        params = resolve_scene_params(task, scene_params)
-        if surface_resolution is not None and "surface" in params:
-            if surface_resolution == "auto":
-                params["surface"]["resolution"] = replay_surface_resolution(params["surface"])
-            else:
-                params["surface"]["resolution"] = max(float(params["surface"]["resolution"]), float(surface_resolution))
-        spec = build_scene(task, params)
+        params = unit.replay_scene_params(resolve_scene_params(unit, scene_params), surface_resolution)
+        spec = build_scene(unit, params)
     if scene_motion:
         apply_scene_motion(spec, scene_motion)
-    tool = tool or TOOLS.get(task, "gripper")
-    attach_robot(spec, tool=tool, impedance_actuators=True, **tool_options)
+    attach_robot(spec, tool=tool or unit.tool, impedance_actuators=True, **tool_options)
+    if tool is None or tool == unit.tool:
+        unit.attach_tool(spec, "panda/")
     model = spec.compile()
     data = mujoco.MjData(model)
     robot = Robot(model, data)
@@ -302,8 +298,7 @@ def replay(
     :class:`ptcore.sim.observation.ObservationRecorder`. Returns a :class:`ReplayResult`."""
     import time
 
-    if task not in TRACKERS:
-        raise ValueError(f"task: {task!r} is not one of {sorted(TRACKERS)}")
+    tracker_cls = sim_task(task).metrics
     if reference_limit is not None and not (np.isfinite(reference_limit) and reference_limit > 0):
         raise ValueError(f"reference_limit: must be a positive number of metres or None, got {reference_limit!r}")
     if controller not in CONTROLLERS:
@@ -360,9 +355,9 @@ def replay(
         native = None
     contacts = ContactSnapshot(model, data)  # one read of the contacts per instant, for the tracker and the recorder
     tracker_options = dict(metrics_options or {})
-    if "contacts" in inspect.signature(TRACKERS[task]).parameters:  # a registered tracker may predate the snapshot
+    if "contacts" in inspect.signature(tracker_cls).parameters:  # a registered tracker may predate the snapshot
         tracker_options["contacts"] = contacts
-    tracker = TRACKERS[task](model, data, robot, **tracker_options)
+    tracker = tracker_cls(model, data, robot, **tracker_options)
     camera = (
         KeypointCamera(task, model, data, robot.prefix, noise=keypoint_noise, seed=seed, options=keypoint_options)
         if camera_rate is not None

@@ -1,11 +1,12 @@
-"""The three task scenes of the sample data as MuJoCo models (no robot).
+"""The simulated tasks' scenes as MuJoCo models (no robot), built from their units (:mod:`ptcore.sim.task`).
 
-``build_scene(task, scene_params)`` loads ``ptcore/sim/<task>.xml`` and poses its objects from
-``scene_params`` (missing keys take the defaults of :func:`default_scene_params`). Conventions:
+``build_scene(task, scene_params)`` loads the unit's ``scene.xml`` and lets the unit pose its objects
+from ``scene_params`` (missing keys take the unit's defaults, :func:`default_scene_params`); ``task``
+is a registered name or the unit itself. Conventions every scene follows:
 
 - world frame = robot base frame ``base`` at the origin, z up; the table top is the plane z = 0
   (the robot stands on the table), objects lie 0.3-0.8 m in front of the base (+x);
-- tags are tag36h11 (ids in :data:`TAG_IDS`); a tag's ``size`` is the edge of its black square;
+- tags are tag36h11 (ids in the unit's ``tag_ids``); a tag's ``size`` is the edge of its black square;
   the textured patch adds a one-cell white border (patch = 1.25 x size); site ``tag_<id>`` is the
   tag centre with x right / y up along the printed tag and z out of its face (OpenCV's marker
   frame: corners top-left, top-right, bottom-right, bottom-left = (-s/2, s/2), (s/2, s/2),
@@ -22,70 +23,40 @@ from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from ptcore.sim.task import sim_task, sim_tasks
+
 SIM_DIR = Path(__file__).resolve().parent
-ASSET_DIR = SIM_DIR / "assets"
-TASKS = ("reshelving", "dressing", "cleaning")  # the registered scenes (SCENES, register_scene at the end)
 TAG_FAMILY = "tag36h11"
-TAG_IDS = {
-    "reshelving": {"box": 0, "slot": 1},
-    "dressing": {"shoulder": 10, "elbow": 11, "wrist": 12, "hand": 13},
-    "cleaning": {},
-}
 TAG_PX_PER_CELL = 16  # texture resolution: 10 cells (8 tag + 2 border) x 16 px = 160 px
-ARM_LENGTHS = {"upper_arm": 0.24, "forearm": 0.22, "hand": 0.142}  # shoulder-elbow, elbow-wrist, wrist-tip
-
-_CAMERAS = {
-    "reshelving": {"position": [1.17, 0.05, 0.73], "target": [0.52, 0.05, 0.06]},
-    "dressing": {"position": [1.15, 0.0, 0.78], "target": [0.52, 0.02, 0.16]},
-    "cleaning": {"position": [1.08, 0.0, 0.72], "target": [0.55, 0.0, 0.03]},
-}
-
-_DEFAULTS = {
-    "reshelving": {
-        "box": {"position": [0.45, -0.18], "yaw_deg": 0.0, "size": [0.07, 0.07, 0.08]},
-        "shelf": {"position": [0.55, 0.2], "yaw_deg": 0.0, "height": 0.15},
-    },
-    "dressing": {
-        "shoulder": [0.5, 0.3, 0.2],
-        "yaw_deg": -90.0,  # direction of the upper arm (shoulder -> elbow) about +z from +x
-        "elbow_deg": 20.0,  # flexion of the forearm about +z relative to the upper arm
-        "wrist_deg": 0.0,  # flexion of the hand about +z relative to the forearm
-    },
-    "cleaning": {
-        "surface": {
-            "center": [0.55, 0.0],
-            "yaw_deg": 0.0,
-            "size": [0.36, 0.28],  # footprint along the surface's local u (x) and v (y), m
-            "height": 0.04,  # height above the table at the centre, m
-            "slope_deg": [0.0, 0.0],  # inclination along u and along v (z rises by tan(angle) per m)
-            "curvature": 0.0,  # height of a cylindrical bulge along u: c (1 - (u / (lx/2))^2)
-            "bumps": [],  # [[u, v, amplitude, sigma], ...] Gaussian bumps, m
-            "resolution": 0.005,  # height-field grid spacing, m
-        },
-    },
-}
 _CAMERA_DEFAULT = {"fovy_deg": 45.0, "width": 1024, "height": 768}
 
 
-def default_scene_params(task: str) -> dict:
-    """The full parameter dict of ``task``'s default scene (the demonstration's)."""
-    _check_task(task)
-    params = copy.deepcopy(_DEFAULTS[task])
-    params["camera"] = {**copy.deepcopy(_CAMERAS[task]), **_CAMERA_DEFAULT}
+def __getattr__(name: str):
+    # the registered scenes' names and tag ids, asked of the units (ptcore.sim.task) when read
+    if name == "TASKS":
+        return tuple(sim_tasks())
+    if name == "TAG_IDS":
+        return {n: dict(u.tag_ids) for n, u in sim_tasks().items()}
+    raise AttributeError(f"module 'ptcore.sim.scenes' has no attribute {name!r}")
+
+
+def default_scene_params(task) -> dict:
+    """The full parameter dict of ``task``'s default scene (the demonstration's); ``task``: a
+    registered name or a :class:`~ptcore.sim.task.SimTask`."""
+    unit = sim_task(task)
+    params = copy.deepcopy(unit.defaults)
+    params["camera"] = {**copy.deepcopy(unit.camera), **_CAMERA_DEFAULT}
     return params
 
 
-def resolve_scene_params(task: str, scene_params: dict | None) -> dict:
+def resolve_scene_params(task, scene_params: dict | None) -> dict:
     """``scene_params`` merged over the defaults (nested dicts merged key by key)."""
     params = default_scene_params(task)
-    _merge(params, copy.deepcopy(scene_params or {}), task)
+    _merge(params, copy.deepcopy(scene_params or {}), sim_task(task).name)
     return params
 
 
@@ -97,11 +68,6 @@ def _merge(base: dict, update: dict, where: str) -> None:
             _merge(base[k], v, f"{where}.{k}")
         else:
             base[k] = v
-
-
-def _check_task(task: str) -> None:
-    if task not in TASKS:
-        raise ValueError(f"task: {task!r} is not one of {TASKS}")
 
 
 # ----------------------------------------------------------------------------- tags
@@ -116,19 +82,26 @@ def tag_image(tag_id: int, px_per_cell: int = TAG_PX_PER_CELL) -> np.ndarray:
     return np.pad(marker, px_per_cell, constant_values=255)
 
 
-def tag_asset_path(tag_id: int) -> Path:
-    return ASSET_DIR / f"{TAG_FAMILY}_{int(tag_id):05d}.png"
+def tag_asset_path(tag_id: int, asset_dir: Path | None = None) -> Path:
+    """The texture of tag ``tag_id`` in ``asset_dir`` (default: the folder of the task whose scene holds it)."""
+    if asset_dir is None:
+        owners = [u.asset_dir for u in sim_tasks().values() if int(tag_id) in map(int, u.tag_ids.values())]
+        if not owners:
+            raise ValueError(f"tag {tag_id}: no registered scene holds it")
+        asset_dir = owners[0]
+    return Path(asset_dir) / f"{TAG_FAMILY}_{int(tag_id):05d}.png"
 
 
 def write_tag_assets() -> list[Path]:
-    """(Re)write the tag textures the MJCF files reference (deterministic PNGs)."""
+    """(Re)write the tag textures the scenes' MJCF files reference (deterministic PNGs, each in its
+    task's ``assets/`` folder)."""
     import cv2
 
-    ASSET_DIR.mkdir(parents=True, exist_ok=True)
     out = []
-    for ids in TAG_IDS.values():
-        for tag_id in ids.values():
-            path = tag_asset_path(tag_id)
+    for unit in sim_tasks().values():
+        for tag_id in unit.tag_ids.values():
+            path = tag_asset_path(tag_id, unit.asset_dir)
+            path.parent.mkdir(parents=True, exist_ok=True)
             ok, buf = cv2.imencode(".png", tag_image(tag_id), [cv2.IMWRITE_PNG_COMPRESSION, 9])
             if not ok:
                 raise RuntimeError(f"cannot encode tag {tag_id}")
@@ -188,12 +161,13 @@ def camera_pose(model, data, name: str = "camera") -> np.ndarray:
     return T
 
 
-# ----------------------------------------------------------------------------- the cleaning surface
+# ----------------------------------------------------------------------------- a height-field surface
+# (a scene's ``scene_params["surface"]``: footprint, height, slopes, a cylindrical bulge, Gaussian bumps)
 
 
 def surface_height(surface: dict, x, y) -> np.ndarray:
-    """Height z (m, base frame) of the cleaning surface ``surface`` (scene_params["surface"]) at base (x, y)."""
-    u, v = _surface_local(surface, x, y)
+    """Height z (m, base frame) of the surface ``surface`` (scene_params["surface"]) at base (x, y)."""
+    u, v = surface_local(surface, x, y)
     return surface_height_local(surface, u, v)
 
 
@@ -224,14 +198,16 @@ def surface_to_base(surface: dict, u, v) -> tuple[np.ndarray, np.ndarray]:
     return surface["center"][0] + c * u - s * v, surface["center"][1] + s * u + c * v
 
 
-def _surface_local(surface: dict, x, y):
+def surface_local(surface: dict, x, y):
+    """The surface's local coordinates (u, v) of base (x, y)."""
     yaw = np.deg2rad(surface["yaw_deg"])
     c, s = np.cos(yaw), np.sin(yaw)
     dx, dy = np.asarray(x, float) - surface["center"][0], np.asarray(y, float) - surface["center"][1]
     return c * dx + s * dy, -s * dx + c * dy
 
 
-def _surface_grid(surface: dict):
+def surface_grid(surface: dict):
+    """(U, V, H) of the surface's height-field grid (spacing ``surface["resolution"]``), local coordinates."""
     lu, lv = surface["size"][0] / 2.0, surface["size"][1] / 2.0
     ncol = int(round(2 * lu / surface["resolution"])) + 1
     nrow = int(round(2 * lv / surface["resolution"])) + 1
@@ -244,13 +220,14 @@ def _surface_grid(surface: dict):
 # ----------------------------------------------------------------------------- building
 
 
-def build_scene(task: str, scene_params: dict | None = None):
-    """The task's world (table, objects, tags, camera, lights; no robot) as a :class:`mujoco.MjSpec`."""
+def build_scene(task, scene_params: dict | None = None):
+    """The task's world (table, objects, tags, camera, lights; no robot) as a :class:`mujoco.MjSpec`:
+    the unit's ``scene.xml`` posed by the unit from the resolved ``scene_params``."""
     import mujoco
 
-    _check_task(task)
-    p = resolve_scene_params(task, scene_params)
-    spec = mujoco.MjSpec.from_file(str(SIM_DIR / f"{task}.xml"))
+    unit = sim_task(task)
+    p = resolve_scene_params(unit, scene_params)
+    spec = mujoco.MjSpec.from_file(str(unit.xml))
 
     cam = spec.camera("camera")
     cam.pos = np.asarray(p["camera"]["position"], float)
@@ -260,11 +237,11 @@ def build_scene(task: str, scene_params: dict | None = None):
     spec.visual.global_.offwidth = max(int(p["camera"]["width"]), 640)
     spec.visual.global_.offheight = max(int(p["camera"]["height"]), 480)
 
-    SCENES[task].pose(spec, p)
+    unit.pose(spec, p)
     return spec
 
 
-def compile_scene(task: str, scene_params: dict | None = None):
+def compile_scene(task, scene_params: dict | None = None):
     """(model, data) of the built scene after ``mj_forward``."""
     import mujoco
 
@@ -277,7 +254,8 @@ def compile_scene(task: str, scene_params: dict | None = None):
 # ----------------------------------------------------------------------------- ground truth
 
 
-def _site_pose(model, data, name):
+def site_pose(model, data, name):
+    """(position (3,), quaternion xyzw (4,), rotation (3, 3)) of site ``name`` in base."""
     from scipy.spatial.transform import Rotation
 
     sid = model.site(name).id
@@ -292,15 +270,16 @@ def tag_corners(position, R, size) -> np.ndarray:
     return np.asarray(position) + local @ np.asarray(R).T
 
 
-def ground_truth(task: str, scene_params: dict | None = None, model=None, data=None) -> dict:
-    """Ground truth of a scene in base: tag poses (+ corners), slot/box poses, arm joints, or the surface."""
-    p = resolve_scene_params(task, scene_params)
+def ground_truth(task, scene_params: dict | None = None, model=None, data=None) -> dict:
+    """Ground truth of a scene in base: tag poses (+ corners) and the unit's own entries (``SimTask.truth``)."""
+    unit = sim_task(task)
+    p = resolve_scene_params(unit, scene_params)
     if model is None:
-        model, data = compile_scene(task, p)
+        model, data = compile_scene(unit, p)
     out: dict = {"frame_id": "base", "tag_family": TAG_FAMILY, "tags": {}}
-    for name, tag_id in TAG_IDS[task].items():
-        pos, quat, R = _site_pose(model, data, f"tag_{tag_id}")
-        size = _tag_size(model, tag_id)
+    for name, tag_id in unit.tag_ids.items():
+        pos, quat, R = site_pose(model, data, f"tag_{tag_id}")
+        size = tag_size(model, tag_id)
         out["tags"][str(tag_id)] = {
             "name": name,
             "position": pos.tolist(),
@@ -308,11 +287,12 @@ def ground_truth(task: str, scene_params: dict | None = None, model=None, data=N
             "size": size,
             "corners": tag_corners(pos, R, size).tolist(),
         }
-    SCENES[task].truth(model, data, p, out)
+    unit.truth(model, data, p, out)
     return out
 
 
-def _tag_size(model, tag_id: int) -> float:
+def tag_size(model, tag_id: int) -> float:
+    """The black square's edge (m) of tag ``tag_id``'s patch in a compiled model."""
     gid = model.geom(f"tag_{tag_id}").id
     mid = model.geom_dataid[gid]
     verts = model.mesh_vert[model.mesh_vertadr[mid] : model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
@@ -324,7 +304,7 @@ def _tag_size(model, tag_id: int) -> float:
 
 
 def render_observation(
-    task: str,
+    task,
     scene_params: dict | None = None,
     stamp: float = 0.0,
     model=None,
@@ -387,9 +367,9 @@ def depth_to_points(
 
 
 def surface_point_cloud(surface: dict, frame, stride: int = 4, margin: float = 0.01) -> np.ndarray:
-    """The cleaning surface seen by ``frame``: depth back-projected to base, cropped to the surface footprint."""
+    """The surface seen by ``frame``: depth back-projected to base, cropped to the surface footprint."""
     pts, _ = depth_to_points(frame.depth, frame.K, frame.T_base_camera, stride=stride)
-    u, v = _surface_local(surface, pts[:, 0], pts[:, 1])
+    u, v = surface_local(surface, pts[:, 0], pts[:, 1])
     lu, lv = surface["size"][0] / 2 - margin, surface["size"][1] / 2 - margin
     keep = (np.abs(u) <= lu) & (np.abs(v) <= lv) & (pts[:, 2] > 0.003)
     return pts[keep]
@@ -397,137 +377,3 @@ def surface_point_cloud(surface: dict, frame, stride: int = 4, margin: float = 0
 
 def scene_params_json(params: dict) -> str:
     return json.dumps(params, sort_keys=True)
-
-
-# ----------------------------------------------------------------------------- the scenes, one function each
-
-
-def _pose_reshelving(spec, p: dict) -> None:
-    box, shelf = p["box"], p["shelf"]
-    sx, sy, sz = (float(v) / 2 for v in box["size"])
-    body = spec.body("box")
-    body.pos = np.array([box["position"][0], box["position"][1], sz])
-    body.quat = yaw_quat_wxyz(box["yaw_deg"])
-    spec.geom("box_geom").size = np.array([sx, sy, sz])
-    spec.geom("tag_0").pos = np.array([0.0, 0.0, sz + 2e-4])
-    spec.site("tag_0").pos = np.array([0.0, 0.0, sz + 2e-4])
-    if min(sx, sy) * 2 < 0.07 - 1e-9:
-        spec.mesh("tag_patch_box").scale = np.array([2 * min(sx, sy), 2 * min(sx, sy), 1.0])
-    body = spec.body("shelf")
-    body.pos = np.array([shelf["position"][0], shelf["position"][1], 0.0])
-    body.quat = yaw_quat_wxyz(shelf["yaw_deg"])
-    h = float(shelf["height"])
-    spec.geom("shelf_board").pos = np.array([0.0, 0.0, h - 0.01])
-    for k in range(4):
-        g = spec.geom(f"shelf_post_{k}")
-        g.pos = np.array([g.pos[0], g.pos[1], (h - 0.02) / 2])
-        g.size = np.array([0.015, 0.015, (h - 0.02) / 2])
-    for k in range(2):
-        g = spec.geom(f"shelf_divider_{k}")
-        g.pos = np.array([0.0, g.pos[1], h + 0.02])
-    spec.geom("tag_1").pos = np.array([0.0, 0.0, h + 2e-4])
-    spec.site("tag_1").pos = np.array([0.0, 0.0, h + 2e-4])
-    spec.site("slot").pos = np.array([0.0, 0.0, h])
-
-
-def _pose_dressing(spec, p: dict) -> None:
-    up = spec.body("upper_arm")
-    up.pos = np.asarray(p["shoulder"], float)
-    up.quat = yaw_quat_wxyz(p["yaw_deg"])
-    spec.body("forearm").quat = yaw_quat_wxyz(p["elbow_deg"])
-    spec.body("hand").quat = yaw_quat_wxyz(p["wrist_deg"])
-    z = float(p["shoulder"][2])
-    if z < 0.14:
-        raise ValueError(f"scene_params: shoulder height {z} m leaves no room under the arm (>= 0.14)")
-    spec.geom("torso_post").fromto = np.array([-0.13, 0.0, -z, -0.13, 0.0, -0.13])
-
-
-def _pose_cleaning(spec, p: dict) -> None:
-    s = p["surface"]
-    U, V, H = _surface_grid(s)
-    hmin, hmax = float(H.min()), float(H.max())
-    if hmin < 0.005:
-        raise ValueError(f"scene_params: surface dips to {hmin:.4f} m, below the table (needs >= 0.005)")
-    hf = spec.hfield("surface")
-    hf.nrow, hf.ncol = H.shape
-    span = max(hmax - hmin, 1e-4)
-    hf.size = np.array([s["size"][0] / 2, s["size"][1] / 2, span, hmin])
-    hf.userdata = ((H - hmin) / span).ravel().tolist()
-    body = spec.body("surface")
-    body.pos = np.array([s["center"][0], s["center"][1], hmin])
-    body.quat = yaw_quat_wxyz(s["yaw_deg"])
-    spec.site("surface_center").pos = np.array([0.0, 0.0, float(surface_height_local(s, 0.0, 0.0)) - hmin])
-
-
-def _truth_reshelving(model, data, p: dict, out: dict) -> None:
-    pos, quat, _ = _site_pose(model, data, "slot")
-    out["slot"] = {
-        "position": pos.tolist(),
-        "quaternion": quat.tolist(),
-        "description": "centre of the slot on the shelf board top; the box is placed with its bottom centre here",
-    }
-    bid = model.body("box").id
-    from scipy.spatial.transform import Rotation
-
-    out["box"] = {
-        "position": data.xpos[bid].tolist(),
-        "quaternion": Rotation.from_matrix(data.xmat[bid].reshape(3, 3)).as_quat().tolist(),
-        "size": list(map(float, p["box"]["size"])),
-    }
-
-
-def _truth_dressing(model, data, p: dict, out: dict) -> None:
-    out["arm"] = {
-        name: _site_pose(model, data, name)[0].tolist() for name in ("shoulder", "elbow", "wrist", "hand_tip")
-    }
-    out["arm"]["radii"] = {"upper_arm": 0.045, "forearm": 0.038, "hand": 0.032}
-
-
-def _truth_cleaning(model, data, p: dict, out: dict) -> None:
-    s = p["surface"]
-    lu, lv = s["size"][0] / 2, s["size"][1] / 2
-    uu, vv = np.meshgrid(np.linspace(-0.8 * lu, 0.8 * lu, 5), np.linspace(-0.8 * lv, 0.8 * lv, 5))
-    x, y = surface_to_base(s, uu.ravel(), vv.ravel())
-    z = surface_height(s, x, y)
-    cx, cy = surface_to_base(s, 0.0, 0.0)
-    out["surface"] = {
-        "params": s,
-        "height_function": "z = height + tan(slope_u) u + tan(slope_v) v + curvature (1 - (u / (lu/2))^2) "
-        "+ sum amp exp(-((u-bu)^2 + (v-bv)^2) / (2 sigma^2)), (u, v) = surface coordinates "
-        "(yaw_deg about z at center); ptcore.sim.scenes.surface_height",
-        "samples": np.column_stack([x, y, z]).tolist(),
-        "center": [float(cx), float(cy), float(surface_height(s, cx, cy))],
-        "normal_at_center": surface_normal(s, cx, cy).tolist(),
-    }
-
-
-# ----------------------------------------------------------------------------- the registry
-
-
-@dataclass(frozen=True)
-class Scene:
-    """How one scene is posed from its parameters and what its ground truth holds (beyond the tags).
-
-    pose(spec, params): move the objects of ``ptcore/sim/<name>.xml``; truth(model, data, params, out):
-    add the scene's own entries to the ground-truth dict ``out``."""
-
-    pose: Callable[[Any, dict], None]
-    truth: Callable[[Any, Any, dict, dict], None]
-
-
-SCENES: dict[str, Scene] = {
-    "reshelving": Scene(_pose_reshelving, _truth_reshelving),
-    "dressing": Scene(_pose_dressing, _truth_dressing),
-    "cleaning": Scene(_pose_cleaning, _truth_cleaning),
-}
-
-
-def register_scene(name: str, scene: Scene, defaults: dict, camera: dict, tag_ids: dict | None = None) -> Scene:
-    """Add a scene (its MJCF at ``ptcore/sim/<name>.xml``): default parameters, camera pose, tag ids."""
-    global TASKS
-    SCENES[name] = scene
-    _DEFAULTS[name] = copy.deepcopy(defaults)
-    _CAMERAS[name] = dict(camera)
-    TAG_IDS[name] = dict(tag_ids or {})
-    TASKS = tuple(SCENES)
-    return scene

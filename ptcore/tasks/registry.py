@@ -4,16 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ptcore.tasks.task import Simulator, Task, task_from_toml
+from ptcore.sim.task import SimTask, register_sim_task
+from ptcore.tasks.task import Task, task_from_toml
 
 __all__ = ["register", "register_simulator", "get_task", "task_names", "simulators", "resolve", "UNKNOWN"]
 
 _TASKS: dict[str, Task] = {}
-_SIMULATORS: dict[str, Simulator] = {}
+_SIMULATORS: dict[str, SimTask] = {}
 
 
-def register_simulator(sim: Simulator) -> Simulator:
-    _SIMULATORS[sim.scene] = sim
+def register_simulator(sim: SimTask) -> SimTask:
+    """Make the simulated task ``sim`` (its unit) a scene tasks can name, for ptcore.sim too."""
+    _SIMULATORS[sim.scene] = register_sim_task(sim)
     return sim
 
 
@@ -23,7 +25,7 @@ def register(task: Task) -> Task:
     return task
 
 
-def simulators() -> dict[str, Simulator]:
+def simulators() -> dict[str, SimTask]:
     return dict(_SIMULATORS)
 
 

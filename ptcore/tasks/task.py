@@ -21,43 +21,33 @@ from __future__ import annotations
 
 import json
 import tomllib
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from ptcore.configs import KeypointConfig, MapConfig, PolicyConfig, ReplayConfig, known_keys
+from ptcore.sim.task import SimTask
 from ptcore.tasks.generate import GenerateConfig
 
-__all__ = ["Task", "Simulator", "task_from_toml", "task_to_toml"]
+__all__ = ["Task", "Simulator", "SimTask", "task_from_toml", "task_to_toml"]
 
 
-@dataclass(frozen=True)
-class Simulator:
-    """A built-in simulated scene a task's policy can be replayed in (:mod:`ptcore.sim`).
-
-    scene:     the scene's name in :mod:`ptcore.sim` (its MJCF, tool, expert and metric tracker)
-    ground_truth_keypoints(episode, keypoints: KeypointConfig) -> Keypoints: the keypoints of a
-               simulated episode from its ``ground_truth`` metadata (``--keypoints given``)
-    table_columns: the metrics ``pt bench replay --table`` shows
-    """
-
-    scene: str
-    ground_truth_keypoints: Callable[[Any, KeypointConfig], Any]
-    table_columns: tuple[str, ...] = ()
+# A task's simulator is its simulated unit (ptcore.sim.task.SimTask: scene, expert, metrics, ...); the
+# name is kept for task files (``simulator = NAME``) and callers.
+Simulator = SimTask
 
 
 @dataclass(frozen=True)
 class Task:
     """name, description, the four configs (defaults under the user's options), an optional simulator
-    and, for a simulated task, what ``pt generate`` draws its scenes from (``generate``)."""
+    (the simulated task's unit, :class:`ptcore.sim.task.SimTask`) and, for a simulated task, what
+    ``pt generate`` draws its scenes from (``generate``)."""
 
     name: str
     keypoints: KeypointConfig = field(default_factory=KeypointConfig)
     map: MapConfig = field(default_factory=MapConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
-    simulator: Simulator | None = None
+    simulator: SimTask | None = None
     description: str = ""
     generate: GenerateConfig = field(default_factory=GenerateConfig)
 
@@ -88,7 +78,7 @@ class Task:
     def from_json(
         cls, data: dict, where: str = "task", simulators: dict | None = None, generate_defaults: dict | None = None
     ) -> Task:
-        """A task from its table; ``simulators``: scene name -> :class:`Simulator` (the registered ones);
+        """A task from its table; ``simulators``: scene name -> :class:`SimTask` (the registered ones);
         ``generate_defaults``: scene name -> the :class:`GenerateConfig` its ``[generate]`` keys go over."""
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table, got {type(data).__name__}")

@@ -12,13 +12,16 @@ the global rotation is no segment's and swings the approach 50-60 cm on the real
 10 cm, lengthscales bounded below at 15 cm (the tags are 10-24 cm apart; the segment
 points are interpolations 5 cm apart, not observations, and the default bound lets the map bend
 within a segment).
+
+The unit: ``scene.xml`` + :mod:`.scene` (the mannequin arm, posed from ``scene_params``),
+:mod:`.expert`, :mod:`.metrics`, :mod:`.unit` (the simulated task: tool, variants, sample scenes).
 """
 
-from ptcore.configs import KeypointConfig, MapConfig
-from ptcore.tasks._tags import tag_ground_truth_keypoints
+from ptcore.configs import MapConfig
+from ptcore.tasks.dressing.unit import UNIT
 from ptcore.tasks.generate import GenerateConfig
 from ptcore.tasks.registry import register, register_simulator
-from ptcore.tasks.task import Simulator, Task
+from ptcore.tasks.task import Task
 
 # pt generate: the mannequin's shoulder moved by up to 5 cm, the arm yawed by 15 deg either way, the
 # elbow flexed 0-60 deg and the wrist +-15 deg (the sample scenes' non-far spread)
@@ -40,11 +43,9 @@ TASK = register(
     Task(
         name="dressing",
         description="Pull a sleeve along a mannequin arm from beyond the hand to the shoulder.",
-        keypoints=KeypointConfig("apriltag", {"chain": "sorted", "chain_points": 4}),
+        keypoints=UNIT.keypoints,
         map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1, "min_lengthscale": 0.15}),
-        simulator=register_simulator(
-            Simulator("dressing", tag_ground_truth_keypoints, ("min_distance", "peak_contact_force", "passed_shoulder"))
-        ),
+        simulator=register_simulator(UNIT),
         generate=GENERATE,
     )
 )

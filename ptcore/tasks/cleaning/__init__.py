@@ -3,33 +3,16 @@
 Keypoints: a 20 x 20 grid of the surface point cloud (the paper). Policy: the zig-zag is dense
 (strokes 5 cm apart), where a nearly noise-free GP policy swings 2 cm off the labels; more noise
 and a shorter phase scale keep it on them.
+
+The unit: ``scene.xml`` + :mod:`.scene` (the height-field surface, shaped from ``scene_params``),
+:mod:`.expert`, :mod:`.metrics`, :mod:`.unit` (the simulated task: tool, point cloud, sample scenes).
 """
 
-import numpy as np
-
-from ptcore.configs import KeypointConfig, PolicyConfig
+from ptcore.configs import PolicyConfig
+from ptcore.tasks.cleaning.unit import UNIT
 from ptcore.tasks.generate import GenerateConfig
 from ptcore.tasks.registry import register, register_simulator
-from ptcore.tasks.task import Simulator, Task
-from ptcore.types import Keypoints
-
-
-def surface_ground_truth_keypoints(episode, keypoints: KeypointConfig) -> Keypoints:
-    """A 10 x 8 grid on the surface's height function (``ground_truth.surface.params``)."""
-    from ptcore.sim.scenes import surface_height_local, surface_to_base  # MuJoCo-side module: deferred
-
-    gt = episode.metadata.get("ground_truth")
-    try:
-        s = gt["surface"]["params"]
-    except (KeyError, TypeError):
-        raise ValueError(f"{episode.path}: metadata ground_truth has no surface params") from None
-    lu, lv = s["size"][0] / 2, s["size"][1] / 2
-    uu, vv = np.meshgrid(np.linspace(-0.9 * lu, 0.9 * lu, 10), np.linspace(-0.9 * lv, 0.9 * lv, 8))
-    x, y = surface_to_base(s, uu.ravel(), vv.ravel())
-    z = surface_height_local(s, uu.ravel(), vv.ravel())
-    ids = [f"u{i}v{j}" for j in range(8) for i in range(10)]
-    return Keypoints(ids=ids, points=np.column_stack([x, y, z]), source="given")
-
+from ptcore.tasks.task import Task
 
 # pt generate: the surface moved by 5 cm, yawed 20 deg, raised 2-6 cm, tilted up to 8 deg along
 # each axis and bulged up to 5 cm (its lowest corner stays >= 1.5 cm above the table)
@@ -53,15 +36,9 @@ TASK = register(
     Task(
         name="cleaning",
         description="Wipe the surface in a zig-zag in contact, the tool along the surface normal.",
-        keypoints=KeypointConfig("grid"),
+        keypoints=UNIT.keypoints,
         policy=PolicyConfig({"noise": 0.03, "phase_length_scale": 0.02}),
-        simulator=register_simulator(
-            Simulator(
-                "cleaning",
-                surface_ground_truth_keypoints,
-                ("coverage", "force_mean", "force_std", "alignment_deg_mean"),
-            )
-        ),
+        simulator=register_simulator(UNIT),
         generate=GENERATE,
     )
 )

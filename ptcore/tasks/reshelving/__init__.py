@@ -4,16 +4,19 @@ Keypoints: each tag's centre + the 8 corners of a 5 cm cube around it (the paper
 Map: ``method="auto"`` (the exact GP at this size), an RBF starting at 10 cm (the authors'), gamma's
 rotation by what the tags observe (``rotation="auto"``). ``--task reshelving-paper`` is the authors'
 configuration (no rotation).
+
+The unit: ``scene.xml`` + :mod:`.scene` (the box and the shelf, posed from ``scene_params``),
+:mod:`.expert`, :mod:`.metrics`, :mod:`.unit` (the simulated task: tool, variants, sample scenes).
 """
 
-from ptcore.configs import KeypointConfig, MapConfig
-from ptcore.tasks._tags import tag_ground_truth_keypoints
+from ptcore.configs import MapConfig
 from ptcore.tasks.generate import GenerateConfig
 from ptcore.tasks.registry import register, register_simulator
-from ptcore.tasks.task import Simulator, Task
+from ptcore.tasks.reshelving.unit import UNIT
+from ptcore.tasks.task import Task
 
 # pt generate: the box anywhere on the table in front of the robot (yawed up to 30 deg), the shelf
-# moved, yawed and raised within the sample scenes' spread (ptcore.sim.scenes' scene_params); both tags
+# moved, yawed and raised within the sample scenes' spread (.unit.SAMPLE_SCENES); both tags
 # stay in the camera's view and the box clear of the shelf's posts
 GENERATE = GenerateConfig(
     scenes={
@@ -35,14 +38,12 @@ TASK = register(
     Task(
         name="reshelving",
         description="Pick the tagged box from the table and place it in the tagged shelf slot.",
-        keypoints=KeypointConfig("apriltag"),
+        keypoints=UNIT.keypoints,
         # rotation "auto": each tag's cube corners observe its orientation; on where the global rotation
         # brings both tags nearer their own (the sample's scene_3/scene_4, whose box turned 45/90 deg: the GP
         # alone misses the grasp there), off where it takes one away (the real targets 0-9)
         map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1}),
-        simulator=register_simulator(
-            Simulator("reshelving", tag_ground_truth_keypoints, ("position_error", "yaw_error_deg", "grasp_success"))
-        ),
+        simulator=register_simulator(UNIT),
         generate=GENERATE,
     )
 )
