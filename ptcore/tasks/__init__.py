@@ -14,7 +14,7 @@ calls :func:`register` (and :func:`register_simulator` for its unit), imported b
 """
 
 # registrations, in the order the sample dataset and `pt demo` list the tasks
-from ptcore.tasks import cleaning, dressing, paper, reshelving  # noqa: F401, I001
+from ptcore.tasks import cleaning, dressing, paper, peg_insertion, reshelving  # noqa: F401, I001
 from ptcore.tasks.registry import (
     UNKNOWN,
     get_task,
