@@ -119,7 +119,7 @@ def test_sample_reshelving_library_select_and_fuse_replay():
     from ptcore import pipeline, tasks
     from ptcore.episodes import read_episode
     from ptcore.policy import GPPolicy
-    from ptcore.sim.library_data import (
+    from ptcore.library_data import (
         demonstration_library,
         fuse_transported,
         rank_library,
@@ -202,7 +202,7 @@ def test_bench_library_command(tmp_path):
 def reshelving_library(tmp_path_factory):
     """The three scripted-expert reshelving demonstrations as MCAP files in one folder."""
     from ptcore.episodes import write_episode
-    from ptcore.sim.library_data import demonstration_episodes
+    from ptcore.library_data import demonstration_episodes
     from ptcore.tasks.reshelving.unit import LIBRARY_SOURCES as RESHELVING_SOURCES
 
     folder = tmp_path_factory.mktemp("library")
