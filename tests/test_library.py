@@ -118,13 +118,13 @@ def _deviation(path, reference):
 def test_sample_reshelving_library_select_and_fuse_replay():
     from ptcore import pipeline, tasks
     from ptcore.episodes import read_episode
-    from ptcore.policy import GPPolicy
     from ptcore.library_data import (
         demonstration_library,
         fuse_transported,
         rank_library,
         transport_library,
     )
+    from ptcore.policy import GPPolicy
     from ptcore.sim.replay import replay
     from ptcore.tasks.reshelving import expert as experts
     from ptcore.tasks.reshelving.unit import LIBRARY_SOURCES as RESHELVING_SOURCES
