@@ -21,10 +21,10 @@ import statistics
 import time
 from pathlib import Path
 
+from ptcore.sim.task import sim_task
+
 NAME = "sim"
 HELP = "replay speed per task: native controller vs the 1 kHz reference (sim s per wall s, medians)"
-
-HEADLINE = {"reshelving": "position_error", "dressing": "peak_contact_force", "cleaning": "coverage"}
 
 
 def add_arguments(p):
@@ -114,7 +114,7 @@ def run(args) -> int:
         result["tasks"][task] = row
         _print_row(task, row, args.controllers)
         if args.parts:
-            row["parts_us_per_tick"] = tick_parts(policy, task, params, args.seconds)
+            row["parts_us_per_tick"] = _parts(policy, task, params, args.seconds)
             print("  native tick, wall us: " + ", ".join(f"{k} {v:.0f}" for k, v in row["parts_us_per_tick"].items()))
         if args.profile:
             for c in args.controllers:
@@ -132,7 +132,7 @@ def run(args) -> int:
 
 def _print_row(task, row, controllers):
     print(f"{task} ({row['pair']}, {row['labels']} labels):")
-    key = HEADLINE.get(task)
+    key = sim_task(task).headline  # the metric the task's unit puts first
     for c in controllers:
         d = row[c]
         runs = ", ".join(f"{x:.1f}" for x in d["rtf_wall"])
@@ -143,8 +143,9 @@ def _print_row(task, row, controllers):
         )
     if "speedup_wall" in row:
         print(
-            f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by"
-            f" {row['path_difference_max_m'] * 1000:.2f} mm max, {row['path_difference_median_m'] * 1000:.2f} mm median"
+            f"  native / reference {row['speedup_wall']:.1f}x; tcp paths differ by "
+            f"{row['path_difference_max_m'] * 1000:.2f} mm max,"
+            f" {row['path_difference_median_m'] * 1000:.2f} mm median"
         )
 
 
@@ -168,7 +169,7 @@ def _profile(policy, task, params, controller, seconds, top):
     return "\n".join("    " + ln.replace(str(Path.cwd()) + "/", "") for ln in lines[start:])
 
 
-def tick_parts(policy, task, params, seconds) -> dict:
+def _parts(policy, task, params, seconds) -> dict:
     """Wall microseconds per policy tick of each part of one native replay (wrappers around the
     policy's predict, the controller's set_target, the tracker's update, the recorder and mj_step;
     'loop' is the rest), and 'tick' the whole."""
@@ -190,7 +191,7 @@ def tick_parts(policy, task, params, seconds) -> dict:
 
         return wrapper
 
-    tracker_cls = sim_replay.TRACKERS[task]
+    tracker_cls = sim_task(task).metrics
     patches = [
         (sim_replay.mujoco, "mj_step", mujoco.mj_step, "mj_step"),
         (NativeImpedanceController, "set_target", NativeImpedanceController.set_target, "set_target"),

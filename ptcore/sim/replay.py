@@ -42,13 +42,15 @@ import numpy as np
 
 from ptcore._threads import single_threaded
 from ptcore.sim.contacts import ContactSnapshot
-from ptcore.sim.metrics import TOOLS, TRACKERS
+from ptcore.sim.metrics import TOOLS, TRACKERS  # noqa: F401  (TOOLS: the task -> tool table, kept for callers)
 from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.panda import WIPER_PAD_RADIUS
 from ptcore.sim.recorder import StateRecorder
 from ptcore.sim.replay_loop import LoopOutputs, LoopPlan, PolicyTicks, run_native, run_reference
 from ptcore.sim.replay_result import ReplayResult, write_json
 from ptcore.sim.robot import CartesianImpedanceController, NativeImpedanceController, Robot, attach_robot
+from ptcore.sim.scenes import build_scene, resolve_scene_params, surface_grid
+from ptcore.sim.task import sim_task
 from ptcore.sim.video import video_close, video_frame, video_setup
 
 __all__ = [
@@ -80,10 +82,8 @@ def surface_grid_error(surface: dict, spacing: float) -> float:
     surface| (m) over the scene's own grid (resolved scene parameters)."""
     from scipy.interpolate import RegularGridInterpolator
 
-    from ptcore.sim.scenes import _surface_grid
-
-    U, V, H = _surface_grid(surface)
-    Uc, Vc, Hc = _surface_grid({**surface, "resolution": spacing})
+    U, V, H = surface_grid(surface)
+    Uc, Vc, Hc = surface_grid({**surface, "resolution": spacing})
     coarse = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)
     return float(np.abs(coarse(np.column_stack([V.ravel(), U.ravel()])) - H.ravel()).max())
 
@@ -115,10 +115,11 @@ def task_model(
     """Compile the task scene with the arm attached: (model, data, Robot).
 
     The scene comes from ``spec`` or from ``ptcore.sim.scenes.build_scene(task, scene_params)``
-    with a cleaning surface's height field on the grid of :func:`replay_surface_resolution`
-    (``surface_resolution="auto"``), on one of at least ``surface_resolution`` m (a number), or on
-    the scene's own ``surface.resolution`` (None); the tool defaults
-    to the task's (gripper / ring / wiper). The model carries the actuators of
+    as the task's unit prepares it for a replay (``SimTask.replay_scene_params``: a surface's height
+    field on the grid of :func:`replay_surface_resolution` with ``surface_resolution="auto"``, on one
+    of at least ``surface_resolution`` m (a number), or on the scene's own ``surface.resolution``
+    (None)); the tool defaults to the unit's (gripper / ring / wiper), and the unit adds what the
+    tool holds (``SimTask.attach_tool``). The model carries the actuators of
     :class:`ptcore.sim.robot.NativeImpedanceController`, inert (no gravcomp, zero gains) until a
     replay enables them. ``scene_motion``: the bodies it displaces become mocap bodies
     (:func:`ptcore.sim.moving.apply_scene_motion`)."""
@@ -130,20 +131,15 @@ def task_model(
         raise ValueError(
             f"surface_resolution: must be 'auto', a positive number of metres or None, got {surface_resolution!r}"
         )
+    unit = sim_task(task)
     if spec is None:
-        from ptcore.sim.scenes import build_scene, resolve_scene_params
-
-        params = resolve_scene_params(task, scene_params)
-        if surface_resolution is not None and "surface" in params:
-            if surface_resolution == "auto":
-                params["surface"]["resolution"] = replay_surface_resolution(params["surface"])
-            else:
-                params["surface"]["resolution"] = max(float(params["surface"]["resolution"]), float(surface_resolution))
-        spec = build_scene(task, params)
+        params = unit.replay_scene_params(resolve_scene_params(unit, scene_params), surface_resolution)
+        spec = build_scene(unit, params)
     if scene_motion:
         apply_scene_motion(spec, scene_motion)
-    tool = tool or TOOLS.get(task, "gripper")
-    attach_robot(spec, tool=tool, impedance_actuators=True, **tool_options)
+    attach_robot(spec, tool=tool or unit.tool, impedance_actuators=True, **tool_options)
+    if tool is None or tool == unit.tool:
+        unit.attach_tool(spec, "panda/")
     model = spec.compile()
     data = mujoco.MjData(model)
     robot = Robot(model, data)
@@ -274,10 +270,11 @@ def _controllers(controller, model, data, robot):
 
 def _tracker(task, model, data, robot, contacts, metrics_options):
     """The task's metric tracker, sharing the replay's contact snapshot where it takes one."""
+    tracker_cls = sim_task(task).metrics
     tracker_options = dict(metrics_options or {})
-    if "contacts" in inspect.signature(TRACKERS[task]).parameters:  # a registered tracker may predate the snapshot
+    if "contacts" in inspect.signature(tracker_cls).parameters:  # a registered tracker may predate the snapshot
         tracker_options["contacts"] = contacts
-    return TRACKERS[task](model, data, robot, **tracker_options)
+    return tracker_cls(model, data, robot, **tracker_options)
 
 
 def _run(model, data, robot, ctrl, native, ticks, plan, io, video_out, video):
@@ -301,8 +298,7 @@ def _run(model, data, robot, ctrl, native, ticks, plan, io, video_out, video):
 
 def _check_options(task, reference_limit, controller, scene_motion, policy_rate, camera_rate) -> None:
     """One-line errors for the replay's options that need no model, before any work."""
-    if task not in TRACKERS:
-        raise ValueError(f"task: {task!r} is not one of {sorted(TRACKERS)}")
+    sim_task(task)  # an unknown task: a one-line error naming the registered ones
     if reference_limit is not None and not (np.isfinite(reference_limit) and reference_limit > 0):
         raise ValueError(f"reference_limit: must be a positive number of metres or None, got {reference_limit!r}")
     if controller not in CONTROLLERS:
