@@ -10,9 +10,11 @@ OOM killer, a lost machine on a local disk) releases it with its last file descr
 ever left stuck. The file holds the holder's pid, host, command and start time, for the message
 only. A holder removes it on release (while still holding it; a waiter that then gets the lock of
 the removed file sees that it is no longer the file at that path and takes the new one), and
-removes the folders it made for it when the run left nothing in them: a refused run leaves nothing. A process that holds a
-folder's lock may take it again (re-entrant per process: the ``pt batch`` command and the flow it
-runs both take it).
+removes the folders it made for it when the run left nothing in them: a refused run leaves nothing.
+A process that holds a folder's lock may take it again (re-entrant per process: the ``pt batch`` command and the flow it
+runs both take it), except for ``exclusive=True`` holds, which refuse each other inside one process too
+(the dataset writers of ``ptcore.datasets``: two open writers of one folder in one process would
+interleave their commits as two processes would), while a plain hold around them (``pt generate``'s) is fine.
 """
 
 from __future__ import annotations
@@ -31,12 +33,14 @@ __all__ = ["LOCK_NAME", "FolderLockedError", "folder_lock", "lock_holder"]
 
 LOCK_NAME = ".pt-lock"
 
-_HELD: dict[str, list] = {}  # resolved lock path -> [fd, depth]: this process's locks
+_HELD: dict[str, list] = {}  # resolved lock path -> [depth, exclusive holds]: this process's locks
 _HELD_LOCK = threading.Lock()
 
 
-class FolderLockedError(OSError):
-    """Another process holds the folder's lock; the one-line message names the folder and the holder."""
+class FolderLockedError(OSError, ValueError):
+    """Another process holds the folder's lock (or, for an ``exclusive`` hold, this one does); the one-line
+    message names the folder and the holder. A ValueError too: the dataset writers raised ValueError for a
+    folder being written before they took this lock, and callers that catch it keep working."""
 
     def __init__(self, message: str, holder: dict | None = None):
         super().__init__(message)
@@ -68,13 +72,21 @@ def _describe(folder: Path, holder: dict, what: str) -> str:
 
 
 @contextlib.contextmanager
-def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None, poll: float = 0.5):
+def folder_lock(
+    folder,
+    timeout: float | None = 0.0,
+    command: str | None = None,
+    poll: float = 0.5,
+    exclusive: bool = False,
+):
     """Hold the lock of output folder ``folder`` (made if missing) for the block.
 
     timeout: 0 (default) refuses at once when another process holds it; a number of seconds waits
     that long first; None waits as long as it takes. A refusal is :class:`FolderLockedError`
     (one line: ``OUT: in use by pt batch (pid 4242, since 2026-12-23T23:40:02Z); wait for it ...``).
     command: what the holder is, for that message (default: this process's command line).
+    exclusive: also refuse (at once, whatever ``timeout``) when another exclusive hold of this process
+    has it; a plain hold of this process does not stop it.
     Yields the lock file's path.
     """
     folder = Path(folder)
@@ -85,13 +97,21 @@ def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None,
     with _HELD_LOCK:
         held = _HELD.get(key)
         if held is not None:
-            held[1] += 1
+            if exclusive and held[1]:
+                raise FolderLockedError(
+                    f"{folder}: already being written by this process (writers of this folder not yet closed); "
+                    "close them first or write elsewhere",
+                    lock_holder(folder),
+                )
+            held[0] += 1
+            held[1] += int(exclusive)
     if held is not None:  # this process holds it already
         try:
             yield path
         finally:
             with _HELD_LOCK:
-                held[1] -= 1
+                held[0] -= 1
+                held[1] -= int(exclusive)
         return
     deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
     fd = -1
@@ -120,7 +140,7 @@ def folder_lock(folder, timeout: float | None = 0.0, command: str | None = None,
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps(info).encode(), 0)
         with _HELD_LOCK:
-            _HELD[key] = [fd, 1]
+            _HELD[key] = [1, int(exclusive)]
         try:
             yield path
         finally:

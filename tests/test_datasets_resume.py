@@ -20,6 +20,7 @@ av = pytest.importorskip("av")
 from ptcore.datasets import existing_episodes, open_writers, recover  # noqa: E402
 from ptcore.datasets.synthetic import synthetic_episode  # noqa: E402
 from ptcore.io import OutputGuard  # noqa: E402
+from ptcore.locks import FolderLockedError, lock_holder  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 FIRST = range(3)  # the first run's attempts
@@ -123,10 +124,50 @@ def test_append_keeps_every_earlier_episode(first_run, tmp_path):
 
 def test_one_writer_at_a_time(tmp_path):
     w = open_writers(tmp_path)
-    with pytest.raises(ValueError, match="another process"):
+    with pytest.raises(FolderLockedError, match=rf"^{tmp_path}: already being written by this process"):
+        open_writers(tmp_path)
+    with pytest.raises(ValueError):  # what the writers raised before they took the folder lock
         open_writers(tmp_path)
     w.close()
     open_writers(tmp_path).close()
+
+
+# opens the writers of a folder, says so, and waits to be killed
+_HOLD = """
+import sys, time
+sys.path.insert(0, {repo!r})
+from ptcore.datasets import open_writers
+w = open_writers(sys.argv[1])
+print("open", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_second_writer_process_is_refused_and_a_killed_ones_lock_is_no_obstacle(tmp_path):
+    root = tmp_path / "ds"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    code = _HOLD.format(repo=str(REPO))
+    holder = subprocess.Popen(
+        [sys.executable, "-c", code, str(root)], env=env, stdout=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "open"
+        with pytest.raises(FolderLockedError) as err:
+            open_writers(root)
+        message = str(err.value)
+        assert message.startswith(f"{root}: in use by ") and f"pid {holder.pid}" in message, message
+        assert "\n" not in message
+        assert err.value.holder["pid"] == holder.pid
+        holder.kill()  # SIGKILL: the lock file stays behind with the dead holder's pid, the flock goes with it
+        holder.wait(timeout=30)
+        assert lock_holder(root)["pid"] == holder.pid
+        with open_writers(root) as w:
+            assert w.add_episode(_episode(0)) == 0
+        _check(root, [0])  # the stale lock file is gone with the new holder's release
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+            holder.wait(timeout=30)
 
 
 def test_input_folder_is_refused(tmp_path):

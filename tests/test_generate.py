@@ -172,6 +172,41 @@ def test_bad_input_is_one_line_before_any_work(tmp_path, capsys, args, message):
         assert not out.exists()
 
 
+# holds the dataset folder's lock as a running pt generate does, says so, and waits to be killed
+_HOLD = """
+import sys, time
+from ptcore.locks import folder_lock
+with folder_lock(sys.argv[1], command="pt generate (2 into DATASET)"):
+    print("held", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_second_generation_into_one_dataset_is_refused_and_a_killed_ones_lock_is_not(tmp_path, capsys):
+    from ptcore.cli import main
+    from ptcore.generate.run import GenerateSpec, plan
+
+    out = tmp_path / "DATASET"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD, str(out)], cwd=REPO, stdout=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert main(["generate", str(DEMO), "-o", str(out), "--n", "2", *SMALL]) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0, err
+        assert err.startswith(f"pt generate: error: {out}: in use by pt generate (2 into DATASET) (pid {holder.pid}")
+        assert sorted(p.name for p in out.iterdir()) == [".pt-lock"]  # nothing written beside the holder's lock
+        holder.kill()  # the lock file stays with the dead holder's pid; the kernel freed its flock
+        holder.wait(timeout=30)
+        p = plan(GenerateSpec(demos=[str(DEMO)], out=str(out), n=2))  # a stale lock file is not "a folder of yours"
+        assert len(p.todo) == 2
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+            holder.wait(timeout=30)
+
+
 # ----------------------------------------------------------------------------- a run, read back, resumed
 
 

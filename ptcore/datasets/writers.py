@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from collections.abc import Iterable
@@ -13,6 +14,7 @@ import numpy as np
 from ptcore.datasets.episode import RecordedEpisode
 from ptcore.datasets.parts import remove_stale_temps
 from ptcore.io import OutputGuard
+from ptcore.locks import FolderLockedError, folder_lock
 
 FORMATS = ("lerobot", "robomimic", "mcap")
 SPLITS = {"success": "", "failed": "failed"}  # split -> sub-folder of DATASET
@@ -118,7 +120,9 @@ class DatasetWriters:
     ``add_episode(ep)`` validates ``ep`` and streams it into the split its ``success`` selects (in each
     format that does not hold its ``index`` yet) and returns its number in that split;
     ``commit()`` makes every episode added so far part of the dataset; ``close()`` commits and closes.
-    While open they hold an exclusive lock on the folder: a second writer of the same folder is refused.
+    While open they hold the folder's lock (:func:`ptcore.locks.folder_lock`, exclusive): a second writer of
+    the same folder, in another process or in this one, is refused with :class:`ptcore.locks.FolderLockedError`
+    (a ValueError too); a lock left by a killed run is no obstacle (the kernel freed it).
     A context manager: leaving the block closes (commits) even on an exception.
     """
 
@@ -177,7 +181,13 @@ class DatasetWriters:
         # whatever the run's --overwrite)
         (guard if guard is not None else OutputGuard()).check_folder(self.root, option="-o")
         self.guard = OutputGuard(overwrite=True)
-        self._lock = _lock_folder(self.root)
+        self._lock = contextlib.ExitStack()
+        try:
+            self._lock.enter_context(folder_lock(self.root, exclusive=True))
+        except OSError as exc:
+            if isinstance(exc, FolderLockedError):
+                raise
+            raise ValueError(f"{self.root}: cannot open the dataset folder ({exc.strerror or exc})") from None
         self._splits: dict[str, _Split] = {}
         self._closed = False
 
@@ -206,7 +216,7 @@ class DatasetWriters:
         finally:
             for split in self._splits.values():
                 split.close()
-            os.close(self._lock)  # releases the folder's lock
+            self._lock.close()  # releases the folder's lock
 
     def __enter__(self):
         return self
@@ -221,24 +231,6 @@ class DatasetWriters:
                 self.root / SPLITS[name], name == "success", self.formats, self.options, self.guard
             )
         return self._splits[name]
-
-
-def _lock_folder(root: Path) -> int:
-    """An exclusive lock on the dataset folder for as long as the writers are open (flock on the folder
-    itself: no lock file; the kernel drops it when the process dies, so a killed run never leaves it)."""
-    import fcntl
-
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        fd = os.open(root, os.O_RDONLY)
-    except OSError as exc:
-        raise ValueError(f"{root}: cannot open the dataset folder ({exc.strerror or exc})") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        raise ValueError(f"{root}: another process (or writers not yet closed) is writing this dataset") from None
-    return fd
 
 
 def _check_formats(formats) -> tuple[str, ...]:

@@ -37,6 +37,7 @@ import numpy as np
 
 from ptcore import tasks
 from ptcore.io import OutputGuard, jsonable
+from ptcore.locks import LOCK_NAME, folder_lock
 
 __all__ = ["GenerateSpec", "Plan", "plan", "generate", "scene_seed", "FORMATS", "METHODS", "CAMERAS", "LEDGER", "STATS"]
 
@@ -241,7 +242,7 @@ def plan(spec: GenerateSpec) -> Plan:
     rrd = None if spec.rerun == "" else Path(spec.rerun or out / RERUN)
     if rrd is not None:
         guard.check(rrd, "file", "--rerun")
-    if out.is_dir() and not (out / LEDGER).exists() and any(out.iterdir()):
+    if out.is_dir() and not (out / LEDGER).exists() and any(f.name != LOCK_NAME for f in out.iterdir()):
         _fail("-o", f"{out}: exists and is not a pt generate dataset (no {LEDGER}); refusing to write into it")
     ledger = _read_ledger(out / LEDGER)
     committed = _committed(out, spec.formats)
@@ -471,7 +472,15 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
     content, with ``stats_path``, ``ledger_path``, ``rerun``). ``map_fn(fn, jobs)`` yields each
     attempt's outcome as it finishes (default: :func:`pool_map` on ``spec.workers`` processes);
     ``progress(k, n, outcome, elapsed)`` is called for each; ``writers``: the dataset writers (default
-    :func:`ptcore.datasets.open_writers` on ``spec.out``)."""
+    :func:`ptcore.datasets.open_writers` on ``spec.out``).
+
+    The dataset folder's lock (:func:`ptcore.locks.folder_lock`) is held from the plan to the last
+    commit: a second run into the same folder is refused in one line naming the folder and this run."""
+    with folder_lock(spec.out, command=f"pt generate ({spec.n} into {spec.out})"):
+        return _generate(spec, map_fn, progress, writers, artifact)
+
+
+def _generate(spec: GenerateSpec, map_fn, progress, writers, artifact) -> dict:
     from ptcore.generate.episode import attempt
 
     p = plan(spec)
