@@ -32,6 +32,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 from flows import report
 from flows.core import generalize_pair
 from flows.report import BatchFailed
+from flows.runs import rename_flow_run, workers_share_this_server
 from ptcore import pipeline
 
 TASK_RUNNERS = ("default", "threads", "dask")
@@ -66,29 +67,6 @@ def probe_dask_address(address: str, timeout: float = 3.0, what: str = "--dask-a
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
         raise ValueError(f"{what}: no Dask scheduler answers at {address} ({reason})") from None
-
-
-@contextlib.contextmanager
-def _workers_share_this_server():
-    """Point worker processes at this process's temporary Prefect server.
-
-    Without ``PREFECT_API_URL`` every process that runs a task starts a temporary server of its
-    own (a second or more of start-up and ~0.3 GB each, and their task runs and logs are lost
-    with it): inside this block the setting names the running one, and the process-pool and Dask
-    runners hand their settings to the workers."""
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
-    if PREFECT_API_URL.value():
-        yield
-        return
-    from prefect.server.api.server import SubprocessASGIServer
-
-    server = SubprocessASGIServer()
-    if not server.running:
-        yield
-        return
-    with temporary_settings({PREFECT_API_URL: server.api_url}):
-        yield
 
 
 def make_task_runner(
@@ -324,18 +302,6 @@ def _flow_run_title() -> str:
     return _title(list(flow_run.parameters.get("demos") or []))
 
 
-def _rename_flow_run(name: str, logger) -> None:
-    """Name the running flow run after its work once the pairs are planned (its name at start has no count)."""
-    from prefect.client.orchestration import get_client
-    from prefect.runtime import flow_run
-
-    try:
-        with get_client(sync_client=True) as client:
-            client.update_flow_run(flow_run.id, name=name)
-    except Exception as exc:  # a name is not worth failing the batch for
-        logger.warning("could not rename the flow run to %r: %s", name, exc)
-
-
 def _summary_artifact(rows: list[dict], title: str, summary, rrd, logger) -> None:
     from prefect.artifacts import create_markdown_artifact
 
@@ -493,7 +459,7 @@ def _batch(
         )
         pairs, unreadable, incomplete = plan.pairs, plan.unreadable, plan.incomplete
     title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
-    _rename_flow_run(title, logger)
+    rename_flow_run(title, logger)
     n_workers = workers
     if not dask_address and pairs:
         n_workers = min(workers or os.cpu_count() or 1, len(pairs))  # no idle processes to start
@@ -584,7 +550,7 @@ def _batch(
     running.update(items=items, manifest=manifest)
     if todo:
         logs = short_dask_message_logs() if kind == "dask" else contextlib.nullcontext()
-        with _workers_share_this_server(), logs:
+        with workers_share_this_server(), logs:
             rows += batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
                 todo, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight, str(out)
             )

@@ -17,8 +17,9 @@ from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 
-from flows.batch import _rename_flow_run, _workers_share_this_server, make_task_runner, short_dask_message_logs
+from flows.batch import make_task_runner, short_dask_message_logs
 from flows.core import _transient
+from flows.runs import rename_flow_run, workers_share_this_server
 from ptcore.generate import run as gen
 
 ARTIFACT_KEY = "pt-generate-stats"
@@ -140,7 +141,7 @@ def generate(spec: dict, pool_workers: int | None = None, in_flight: int = 4, pr
             logger.warning("could not create the statistics artifact: %s", exc)
 
     p = gen.plan(s)
-    _rename_flow_run(f"{title} ({len(p.todo)} to do)", logger)
+    rename_flow_run(f"{title} ({len(p.todo)} to do)", logger)
     stats = gen.generate(s, map_fn=map_fn, progress=log, artifact=artifact)
     logger.info(
         "%d successes of %d attempts; %.0f validated episodes/hour",
@@ -161,7 +162,7 @@ def run_generate(spec: dict, task_runner: str = "default", dask_address: str | N
     in_flight = _IN_FLIGHT_PER_WORKER * workers
     logs = short_dask_message_logs() if kind == "dask" else contextlib.nullcontext()
     t0 = time.perf_counter()
-    with _workers_share_this_server(), logs:
+    with workers_share_this_server(), logs:
         stats = generate.with_options(task_runner=runner)(spec, pool, in_flight)
     stats["flow_wall_s"] = time.perf_counter() - t0
     return stats
