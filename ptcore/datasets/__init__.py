@@ -32,10 +32,10 @@ metadata record).
 Commits. Episodes are streamed to new part files (never to the files an earlier commit wrote) and become
 part of the dataset at a commit: every ``commit_every`` episodes, at ``commit()`` and at ``close()``. A kill
 (SIGKILL, power loss) between commits leaves the dataset as the last commit left it: the next
-``open_writers`` or ``existing_episodes`` sees exactly the committed episodes, and ``open_writers`` (or ``recover(root)``)
-removes the parts of the interrupted commit. Nothing already committed is ever rewritten, except the small index
-files (LeRobot's meta/info.json, meta/stats.json, meta/tasks.parquet; robomimic's dataset.hdf5 index),
-which are replaced atomically through :class:`ptcore.io.OutputGuard`.
+``open_writers`` or ``existing_episodes`` sees exactly the committed episodes, and ``open_writers`` (or
+``recover(root)``) removes the parts of the interrupted commit. Nothing already committed is ever rewritten,
+except the small index files (LeRobot's meta/info.json, meta/stats.json, meta/tasks.parquet; robomimic's
+dataset.hdf5 index), which are replaced atomically through :class:`ptcore.io.OutputGuard`.
 """
 
 from __future__ import annotations

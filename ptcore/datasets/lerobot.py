@@ -8,8 +8,8 @@ dataset_metadata.py, compute_stats.py, video_utils.py; codebase_version "v3.0"):
   total_frames, total_tasks, chunks_size 1000, data_files_size_in_mb 100, video_files_size_in_mb 200,
   ``data_path`` / ``video_path`` templates, splits {"train": "0:N"}.
 - ``data/chunk-CCC/file-FFF.parquet``: one row a frame; ``observation.state`` and ``action`` as fixed-size
-  float32 lists, ``timestamp`` float32 (frame_index / fps, as LeRobot records), ``frame_index``, ``episode_index``, ``index``,
-  ``task_index`` int64.
+  float32 lists, ``timestamp`` float32 (frame_index / fps, as LeRobot records), ``frame_index``,
+  ``episode_index``, ``index``, ``task_index`` int64.
 - ``videos/observation.images.<camera>/chunk-CCC/file-FFF.mp4``: the episodes of a file one after the other;
   an episode's frames start at its ``videos/<key>/from_timestamp``.
 - ``meta/episodes/chunk-CCC/file-FFF.parquet``: one row an episode: episode_index, tasks, length,
@@ -37,6 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from ptcore.datasets.episode import RecordedEpisode
+from ptcore.datasets.format import FormatWriter
+from ptcore.datasets.lerobot_stats import (
+    aggregate_stats,
+    image_stats,
+    jsonable_stats,
+    numeric_stats,
+    stats_from_row,
+)
 from ptcore.datasets.parts import PartFile, remove, write_json
 
 CODEBASE_VERSION = "v3.0"
@@ -48,8 +56,6 @@ DATA_PATH = "data/" + CHUNK_FILE + ".parquet"
 VIDEO_PATH = "videos/{video_key}/" + CHUNK_FILE + ".mp4"
 EPISODES_PATH = "meta/episodes/" + CHUNK_FILE + ".parquet"
 TASKS_PATH = "meta/tasks.parquet"
-QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
-STAT_KEYS = ("min", "max", "mean", "std", "count") + tuple(f"q{int(round(q * 100)):02d}" for q in QUANTILES)
 # LeRobot's VideoEncoderConfig defaults
 VIDEO_PIX_FMT, VIDEO_G, VIDEO_CRF, SVTAV1_PRESET = "yuv420p", 2, 30, 12
 DEFAULT_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
@@ -103,29 +109,14 @@ def _part_of(n: int) -> tuple[int, int]:
     return n // CHUNKS_SIZE, n % CHUNKS_SIZE
 
 
-class Writer:
+class Writer(FormatWriter):
     """A LeRobot v3.0 root, appended to commit by commit (see ``ptcore.datasets``)."""
 
-    def __init__(
-        self,
-        folder: Path,
-        *,
-        success: bool,
-        guard,
-        fps,
-        tasks,
-        robot_type,
-        valid_fraction,
-        image_format,
-        video_codec,
-        image_encoding,
-    ):
-        self.folder = Path(folder)
-        self.guard = guard
-        self.fps_option = fps
-        self.task_names = dict(tasks)
-        self.robot_type = robot_type
-        self.video_codec = video_codec
+    name = "lerobot"
+    present = staticmethod(present)
+    committed = staticmethod(committed)
+
+    def _open(self) -> None:
         self._part = None
         self._load()
 
@@ -145,10 +136,10 @@ class Writer:
                     f"{info_path}: codebase_version {self.info.get('codebase_version')!r}, "
                     f"this writer appends to {CODEBASE_VERSION!r} only"
                 )
-        self.tasks: dict[str, int] = {}
+        self.task_index: dict[str, int] = {}
         if (self.folder / TASKS_PATH).is_file():
             t = pq.read_table(self.folder / TASKS_PATH)
-            self.tasks = dict(zip(t.column("task").to_pylist(), t.column("task_index").to_pylist(), strict=False))
+            self.task_index = dict(zip(t.column("task").to_pylist(), t.column("task_index").to_pylist(), strict=False))
         self.held: dict[int, int] = {}
         self.stats: dict | None = None  # the running aggregate over every episode (aggregation is associative)
         self.n_episodes = self.n_frames = 0
@@ -159,13 +150,13 @@ class Writer:
             for row in t.to_pylist():
                 self.held[int(row["attempt_index"])] = int(row["episode_index"])
                 self.n_frames = max(self.n_frames, int(row["dataset_to_index"]))
-                self._aggregate(_stats_from_row(row, cols))
+                self._aggregate(stats_from_row(row, cols))
             self.n_episodes += t.num_rows
         if sorted(self.held.values()) != list(range(self.n_episodes)):
             raise ValueError(f"{self.folder / 'meta' / 'episodes'}: episode_index is not 0..{self.n_episodes - 1}")
         self.next_part = files[-1][0][0] * CHUNKS_SIZE + files[-1][0][1] + 1 if files else 0
         self.features = self.info["features"] if self.info else None
-        self.fps = int(self.info["fps"]) if self.info else None
+        self.dataset_fps = int(self.info["fps"]) if self.info else None
 
     def _aggregate(self, stats: dict) -> None:
         self.stats = stats if self.stats is None else aggregate_stats([self.stats, stats])
@@ -195,14 +186,14 @@ class Writer:
         action, action_names = ep.action_vector()
         features = self._episode_features(ep, fps, state_names, action_names)
         if self.features is None:
-            self.features, self.fps = features, fps
+            self.features, self.dataset_fps = features, fps
         else:
             self._check_features(ep, features)
         if self._part is None:
             self._open_part()
         k, start, n = self.n_episodes, self.n_frames, ep.length
-        task = self.task_names.get(ep.task, ep.task)
-        task_index = self.tasks.setdefault(task, len(self.tasks))
+        task = (self.tasks or {}).get(ep.task, ep.task)
+        task_index = self.task_index.setdefault(task, len(self.task_index))
         columns = {
             "observation.state": state,
             "action": action,
@@ -223,7 +214,7 @@ class Writer:
             "dataset_from_index": start,
             "dataset_to_index": start + n,
         }
-        stats = {key: _numeric_stats(columns[key]) for key in columns}
+        stats = {key: numeric_stats(columns[key]) for key in columns}
         for cam, frames in ep.images.items():
             key = f"observation.images.{cam}"
             video = part["videos"][key]
@@ -237,7 +228,7 @@ class Writer:
                     f"videos/{key}/to_timestamp": video.frames / fps,
                 }
             )
-            stats[key] = _image_stats(frames)
+            stats[key] = image_stats(frames)
         row.update({"meta/episodes/chunk_index": part["chunk"], "meta/episodes/file_index": part["file"]})
         for key, s in stats.items():
             for name, value in s.items():
@@ -260,7 +251,7 @@ class Writer:
         return k
 
     def _check_fps(self, ep: RecordedEpisode) -> int:
-        fps = self.fps if self.fps is not None else (self.fps_option if self.fps_option is not None else ep.fps)
+        fps = self.dataset_fps if self.dataset_fps is not None else (self.fps if self.fps is not None else ep.fps)
         if abs(fps - round(fps)) > 1e-9 or round(fps) <= 0:
             raise ValueError(f"fps: LeRobot needs a whole number of frames per second, got {fps}")
         fps = int(round(fps))
@@ -327,7 +318,7 @@ class Writer:
             if ft["dtype"] == "video":
                 path = self.folder / VIDEO_PATH.format(video_key=key, **names)
                 part["videos"][key] = _VideoPart(
-                    PartFile(self.guard, path, suffix=".mp4"), codec, self.fps, ft["shape"][1], ft["shape"][0]
+                    PartFile(self.guard, path, suffix=".mp4"), codec, self.dataset_fps, ft["shape"][1], ft["shape"][0]
                 )
 
     def finish_parts(self) -> None:
@@ -370,7 +361,7 @@ class Writer:
             if ft["dtype"] == "video" and "info" not in ft:
                 path = self.folder / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
                 ft["info"] = _probe_video(path, video_codec_available(self.video_codec))
-        tasks = sorted(self.tasks.items(), key=lambda kv: kv[1])
+        tasks = sorted(self.task_index.items(), key=lambda kv: kv[1])
         table = pa.table(
             {
                 "task_index": pa.array([i for _, i in tasks], pa.int64()),
@@ -382,17 +373,17 @@ class Writer:
         path.parent.mkdir(parents=True, exist_ok=True)
         with self.guard.file(path, suffix=".parquet") as tmp:
             pq.write_table(table, tmp)
-        write_json(self.guard, self.folder / "meta" / "stats.json", _jsonable(self.stats or {}))
+        write_json(self.guard, self.folder / "meta" / "stats.json", jsonable_stats(self.stats or {}))
         info = {
             "codebase_version": CODEBASE_VERSION,
             "robot_type": self.robot_type,
             "total_episodes": self.n_episodes,
             "total_frames": self.n_frames,
-            "total_tasks": len(self.tasks),
+            "total_tasks": len(self.task_index),
             "chunks_size": CHUNKS_SIZE,
             "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
             "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB,
-            "fps": self.fps,
+            "fps": self.dataset_fps,
             "splits": {"train": f"0:{self.n_episodes}"},
             "data_path": DATA_PATH,
             "video_path": VIDEO_PATH if any(f["dtype"] == "video" for f in self.features.values()) else None,
@@ -570,88 +561,3 @@ def _episodes_table(rows: list[dict]):
         else:
             types[key] = pa.int64()
     return pa.table({key: pa.array([r[key] for r in rows], t) for key, t in types.items()})
-
-
-# ---------------------------------------------------------------------- statistics
-def _numeric_stats(data: np.ndarray) -> dict[str, np.ndarray]:
-    """compute_episode_stats on a numeric feature: over frames; a (T,) column keeps a (1,) axis."""
-    a = np.asarray(data, np.float64)
-    a = a.reshape(len(a), -1)
-    out = {
-        "min": a.min(axis=0),
-        "max": a.max(axis=0),
-        "mean": a.mean(axis=0),
-        "std": a.std(axis=0),
-        "count": np.array([len(a)], np.int64),
-    }
-    for q, key in zip(QUANTILES, STAT_KEYS[5:], strict=False):
-        out[key] = np.quantile(a, q, axis=0)
-    return out
-
-
-def sample_indices(n: int) -> np.ndarray:
-    """LeRobot's frame sample for image stats: n**0.75 frames (100 to 10,000, all when fewer), evenly spaced."""
-    lo = min(100, n)
-    k = max(lo, min(int(n**0.75), 10_000))
-    return np.round(np.linspace(0, n - 1, k)).astype(int)
-
-
-def _image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """compute_episode_stats on a camera: sampled frames, channel first, in [0, 1], per channel (3, 1, 1)."""
-    imgs = np.asarray(frames)[sample_indices(len(frames))].transpose(0, 3, 1, 2)
-    h, w = imgs.shape[2:]
-    if max(h, w) >= 300:  # auto_downsample_height_width
-        f = int(w / 150) if w > h else int(h / 150)
-        imgs = imgs[:, :, ::f, ::f]
-    x = imgs.astype(np.float64) / 255.0
-    axes = (0, 2, 3)
-    out = {"min": x.min(axis=axes), "max": x.max(axis=axes), "mean": x.mean(axis=axes), "std": x.std(axis=axes)}
-    out = {k: v.reshape(3, 1, 1) for k, v in out.items()}
-    out["count"] = np.array([len(imgs)], np.int64)
-    flat = x.transpose(1, 0, 2, 3).reshape(3, -1)
-    for q, key in zip(QUANTILES, STAT_KEYS[5:], strict=False):
-        out[key] = np.quantile(flat, q, axis=1).reshape(3, 1, 1)
-    return out
-
-
-def aggregate_stats(episodes: list[dict]) -> dict:
-    """LeRobot's aggregate_stats: per feature, count-weighted mean, pooled variance, min of mins, max of maxes;
-    quantiles q <= 50 the min and q > 50 the max of the episodes' (a bound, not a global quantile)."""
-    out = {}
-    keys = list(dict.fromkeys(k for ep in episodes for k in ep))
-    for key in keys:
-        s = [ep[key] for ep in episodes if key in ep]
-        means = np.stack([x["mean"] for x in s])
-        var = np.stack([x["std"] ** 2 for x in s])
-        counts = np.stack([x["count"] for x in s]).astype(np.float64)
-        total = counts.sum(axis=0)
-        c = counts.reshape(counts.shape + (1,) * (means.ndim - counts.ndim))
-        mean = (means * c).sum(axis=0) / total.reshape(total.shape + (1,) * (means.ndim - 1 - total.ndim))
-        pooled = ((var + (means - mean) ** 2) * c).sum(axis=0) / total.reshape(
-            total.shape + (1,) * (means.ndim - 1 - total.ndim)
-        )
-        agg = {
-            "min": np.min([x["min"] for x in s], axis=0),
-            "max": np.max([x["max"] for x in s], axis=0),
-            "mean": mean,
-            "std": np.sqrt(pooled),
-            "count": total.astype(np.int64),
-        }
-        for q in STAT_KEYS[5:]:
-            vals = np.stack([x[q] for x in s])
-            agg[q] = vals.min(axis=0) if int(q[1:]) <= 50 else vals.max(axis=0)
-        out[key] = agg
-    return out
-
-
-def _stats_from_row(row: dict, columns: list[str]) -> dict:
-    stats: dict[str, dict] = {}
-    for c in columns:
-        if c.startswith("stats/"):
-            key, name = c[len("stats/") :].rsplit("/", 1)
-            stats.setdefault(key, {})[name] = np.asarray(row[c], np.int64 if name == "count" else np.float64)
-    return stats
-
-
-def _jsonable(stats: dict) -> dict:
-    return {k: {n: (v.tolist() if isinstance(v, np.ndarray) else v) for n, v in s.items()} for k, s in stats.items()}

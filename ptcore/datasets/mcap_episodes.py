@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ptcore.datasets.episode import RecordedEpisode
+from ptcore.datasets.format import FormatWriter
 from ptcore.datasets.parts import PartFile, remove
 
 _FILE = re.compile(r"^episode_(\d+)\.mcap$")
@@ -148,27 +149,14 @@ def _pose(ns, pos, quat) -> dict:
     }
 
 
-class Writer:
+class Writer(FormatWriter):
     """``episode_<k>.mcap`` files; each written under a temporary name, renamed at the commit."""
 
-    def __init__(
-        self,
-        folder: Path,
-        *,
-        success: bool,
-        guard,
-        fps,
-        tasks,
-        robot_type,
-        valid_fraction,
-        image_format,
-        video_codec,
-        image_encoding,
-    ):
-        self.folder = Path(folder)
-        self.guard = guard
-        self.image_format = image_format
-        self.image_encoding = image_encoding
+    name = "mcap"
+    present = staticmethod(present)
+    committed = staticmethod(committed)
+
+    def _open(self) -> None:
         self._pending: list[PartFile] = []
         self._load()
 

@@ -3,11 +3,11 @@
 ``dataset.hdf5``::
 
     data/                      attrs total (sum of num_samples), env_args (JSON string: env_name, type, env_kwargs)
-      demo_<k>/                attrs num_samples, and ours: attempt_index, seed, source, success, failure_reason, metrics
-        obs/<key>              low-dimensional (T, k) float32 (the episode's keys: joint_pos, eef_pos, eef_quat x y z w, ...)
+      demo_<k>/                attrs num_samples; ours: attempt_index, seed, source, success, failure_reason, metrics
+        obs/<key>              low-dimensional (T, k) float32 (joint_pos, eef_pos, eef_quat x y z w, ...)
         obs/<camera>_image     (T, H, W, 3) uint8 RGB; obs/<camera>_depth (T, H, W, 1) float32 m
         next_obs/<key>         obs shifted by one step, the last repeated (HDF5 virtual datasets onto obs: no copy)
-        actions                (T, A) float32, the action keys concatenated (their columns in data.attrs["action_names"])
+        actions                (T, A) float32, the action keys concatenated (columns: data.attrs["action_names"])
         action_dict/<key>      (T, k) float32 each action key on its own (robomimic's action_dict)
         states                 (T, nq + nv) float64 MuJoCo qpos then qvel
         rewards                (T,) float64: 1 at the last step of a successful episode, else 0 (sparse)
@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ptcore.datasets.episode import RecordedEpisode
+from ptcore.datasets.format import FormatWriter
 from ptcore.datasets.parts import PartFile, remove
 
 DATASET = "dataset.hdf5"
@@ -87,27 +88,14 @@ def committed(folder: Path, plan: dict | None) -> list[tuple[int, int, int]]:
     return [(r["k"], r["attempt_index"], r["seed"]) for r in _read_index(folder) if r["part"] != skip]
 
 
-class Writer:
+class Writer(FormatWriter):
     """A robomimic dataset.hdf5 appended commit by commit (see the module docstring)."""
 
-    def __init__(
-        self,
-        folder: Path,
-        *,
-        success: bool,
-        guard,
-        fps,
-        tasks,
-        robot_type,
-        valid_fraction,
-        image_format,
-        video_codec,
-        image_encoding,
-    ):
-        self.folder = Path(folder)
-        self.guard = guard
-        self.success = success
-        self.valid_fraction = valid_fraction
+    name = "robomimic"
+    present = staticmethod(present)
+    committed = staticmethod(committed)
+
+    def _open(self) -> None:
         self._part = None
         self._load()
 

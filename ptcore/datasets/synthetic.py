@@ -20,9 +20,9 @@ def synthetic_episode(
     depth: bool = True,
 ) -> RecordedEpisode:
     """Episode ``index``: state column c of frame t is ``index + 0.01 t + 0.001 c`` (the same ramp plus
-    0.5 in the action; quaternion keys normalised), images of ``size`` (H, W) from ``seed`` (default ``index``): a random coarse
-    pattern, smoothly upsampled, drifting one pixel a frame, plus +-4 levels of noise (so that a lossy
-    video codec keeps them within a few levels, while two seeds differ by tens of levels)."""
+    0.5 in the action; quaternion keys normalised), images of ``size`` (H, W) from ``seed`` (default
+    ``index``): a random coarse pattern, smoothly upsampled, drifting one pixel a frame, plus +-4 levels of
+    noise (so that a lossy video codec keeps them within a few levels, while two seeds differ by tens of levels)."""
     seed = index if seed is None else seed
     rng = np.random.default_rng(seed)
     t = np.arange(length)
