@@ -90,6 +90,9 @@ def _read_back(root: Path, name: str) -> list[int]:
     for p in files:
         with open(p, "rb") as f:
             reader = mcap_reader.make_reader(f)
+            schemas = {sc.name: sc.data.decode() for sc in reader.get_summary().schemas.values()}
+            for schema in ("ptcore.RobotState", "ptcore.RobotAction"):  # as schemas/ holds them
+                assert schemas[schema] == (REPO / "schemas" / f"{schema}.json").read_text(), schema
             meta = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
             images = sum(1 for _, ch, _ in reader.iter_messages() if ch.topic == "/camera/scene/color")
         attempt = int(meta["episode"]["attempt_index"])

@@ -37,40 +37,6 @@ from ptcore.datasets.parts import PartFile, remove
 
 _FILE = re.compile(r"^episode_(\d+)\.mcap$")
 
-_ARRAYS = {"type": "object", "additionalProperties": {"type": "array", "items": {"type": "number"}}}
-_TIME = {
-    "type": "object",
-    "properties": {
-        "sec": {"type": "integer", "minimum": 0},
-        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
-    },
-}
-LOW_DIM_SCHEMAS = {
-    "ptcore.RobotState": {
-        "title": "ptcore.RobotState",
-        "type": "object",
-        "description": "ptcore (policy transportation) project message: one recorded frame's low-dimensional "
-        "observation, a number array per key (joint_pos, joint_vel, eef_pos, eef_quat x y z w, "
-        "eef_vel, gripper, the task's own) and label_std (m); see docs/datasets.md",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_index": {"type": "integer"},
-            "values": _ARRAYS,
-            "label_std": {"type": "number"},
-        },
-        "required": ["timestamp", "values"],
-    },
-    "ptcore.RobotAction": {
-        "title": "ptcore.RobotAction",
-        "type": "object",
-        "description": "ptcore (policy transportation) project message: one recorded frame's commanded action, "
-        "a number array per key (eq_pos, eq_quat x y z w, stiffness, damping, gripper_cmd, ...); "
-        "see docs/datasets.md",
-        "properties": {"timestamp": _TIME, "frame_index": {"type": "integer"}, "values": _ARRAYS},
-        "required": ["timestamp", "values"],
-    },
-}
-
 
 def present(folder: Path) -> bool:
     return Path(folder).is_dir() and any(_FILE.match(p.name) for p in Path(folder).iterdir())
@@ -211,7 +177,7 @@ class Writer(FormatWriter):
 
         def channel(topic: str, schema: str) -> int:
             if schema not in schema_ids:
-                data = json.dumps(LOW_DIM_SCHEMAS[schema]) if schema in LOW_DIM_SCHEMAS else schema_json(schema)
+                data = schema_json(schema)
                 schema_ids[schema] = w.register_schema(name=schema, encoding="jsonschema", data=data.encode())
             return w.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[schema])
 

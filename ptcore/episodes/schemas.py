@@ -277,6 +277,42 @@ SCHEMAS: dict[str, dict] = {
     ),
 }
 
+# the low-dimensional frames of the generated datasets' MCAP episodes (ptcore.datasets.mcap_episodes)
+_NUMBER_ARRAYS = {"type": "object", "additionalProperties": {"type": "array", "items": {"type": "number"}}}
+_STAMP = {
+    "type": "object",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+}
+_DATASET_SCHEMAS = {
+    "ptcore.RobotState": {
+        "title": "ptcore.RobotState",
+        "type": "object",
+        "description": "ptcore (policy transportation) project message: one recorded frame's low-dimensional "
+        "observation, a number array per key (joint_pos, joint_vel, eef_pos, eef_quat x y z w, "
+        "eef_vel, gripper, the task's own) and label_std (m); see docs/datasets.md",
+        "properties": {
+            "timestamp": _STAMP,
+            "frame_index": {"type": "integer"},
+            "values": _NUMBER_ARRAYS,
+            "label_std": {"type": "number"},
+        },
+        "required": ["timestamp", "values"],
+    },
+    "ptcore.RobotAction": {
+        "title": "ptcore.RobotAction",
+        "type": "object",
+        "description": "ptcore (policy transportation) project message: one recorded frame's commanded action, "
+        "a number array per key (eq_pos, eq_quat x y z w, stiffness, damping, gripper_cmd, ...); "
+        "see docs/datasets.md",
+        "properties": {"timestamp": _STAMP, "frame_index": {"type": "integer"}, "values": _NUMBER_ARRAYS},
+        "required": ["timestamp", "values"],
+    },
+}
+SCHEMAS.update(_DATASET_SCHEMAS)
+
 # Which schema each known topic carries (first = the one we write; others are also read).
 TOPIC_SCHEMAS: dict[str, tuple[str, ...]] = {
     "/ee/pose": ("foxglove.PoseInFrame",),
