@@ -194,3 +194,24 @@ def test_recorded_times_may_start_late(tmp_path):
     _write(tmp_path, [ep])
     t = pq.read_table(tmp_path / "lerobot/data/chunk-000/file-000.parquet").column("timestamp").to_pylist()
     np.testing.assert_allclose(t, np.arange(6) / 20, atol=1e-7)
+
+
+@pytest.mark.parametrize("shape", [(240, 20, 24, 3), (3, 4, 5, 3), (12, 320, 160, 3)])
+def test_image_stats_from_histograms_equal_the_pixels(shape):
+    from ptcore.datasets.lerobot_stats import _image_stats_sorted, image_stats, sample_indices
+
+    rng = np.random.default_rng(shape[0])
+    frames = rng.integers(0, 256, shape, dtype=np.uint8)
+    frames[..., 1] = frames[..., 1] // 5 + 100  # a narrow channel
+    frames[..., 2] = 7  # a constant one
+    got = image_stats(frames)
+    sampled = frames[sample_indices(len(frames))]
+    if max(shape[1:3]) >= 300:  # LeRobot's downsampling of large frames
+        sampled = sampled[:, ::2, ::2]
+    want = _image_stats_sorted(sampled)  # np.quantile / mean / std over every sampled pixel
+    assert got.keys() == want.keys()
+    for key in want:
+        # the values are k/255: only the summation order of the mean and std and the lerp rounding differ (the
+        # constant channel: std exactly 0 from the histogram, ~2e-14 from the rounded mean of the pixels)
+        np.testing.assert_allclose(got[key], want[key], rtol=1e-12, atol=1e-12, err_msg=key)
+    assert got["min"][2, 0, 0] == got["max"][2, 0, 0] == 7 / 255

@@ -44,12 +44,46 @@ def sample_indices(n: int) -> np.ndarray:
 
 
 def image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """compute_episode_stats on a camera: sampled frames, channel first, in [0, 1], per channel (3, 1, 1)."""
-    imgs = np.asarray(frames)[sample_indices(len(frames))].transpose(0, 3, 1, 2)
-    h, w = imgs.shape[2:]
+    """compute_episode_stats on a camera: sampled frames, channel first, in [0, 1], per channel (3, 1, 1).
+
+    uint8 frames take only 256 values a channel, so the statistics (quantiles with numpy's default linear
+    interpolation included) are read from one histogram a channel instead of sorting float copies of every
+    pixel: the same numbers to rounding, ~20x less time in the writers' process."""
+    imgs = np.asarray(frames)[sample_indices(len(frames))]
+    h, w = imgs.shape[1:3]
     if max(h, w) >= 300:  # auto_downsample_height_width
         f = int(w / 150) if w > h else int(h / 150)
-        imgs = imgs[:, :, ::f, ::f]
+        imgs = imgs[:, ::f, ::f]
+    if imgs.dtype != np.uint8:
+        return _image_stats_sorted(imgs)
+    channels = imgs.shape[-1]
+    counts = np.stack([np.bincount(imgs[..., c].ravel(), minlength=256) for c in range(channels)])
+    levels = np.arange(256) / 255.0
+    n = counts.sum(axis=1)
+    mean = counts @ levels / n
+    var = (counts * (levels - mean[:, None]) ** 2).sum(axis=1) / n
+    nz = counts > 0
+    out = {
+        "min": levels[nz.argmax(axis=1)],
+        "max": levels[255 - nz[:, ::-1].argmax(axis=1)],
+        "mean": mean,
+        "std": np.sqrt(var),
+    }
+    cum = np.cumsum(counts, axis=1)
+    for q, key in zip(QUANTILES, STAT_KEYS[5:], strict=False):
+        pos = (n - 1) * q  # numpy's "linear" method: between sorted values floor(pos) and floor(pos) + 1
+        lo = np.floor(pos)
+        a = levels[[np.searchsorted(cum[c], lo[c], side="right") for c in range(channels)]]
+        b = levels[[np.searchsorted(cum[c], min(lo[c] + 1, n[c] - 1), side="right") for c in range(channels)]]
+        out[key] = a + (b - a) * (pos - lo)
+    out = {k: v.reshape(channels, 1, 1) for k, v in out.items()}
+    out["count"] = np.array([len(imgs)], np.int64)
+    return out
+
+
+def _image_stats_sorted(imgs: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`image_stats` of frames of any other dtype (already sampled, channel last), from the pixels."""
+    imgs = imgs.transpose(0, 3, 1, 2)
     x = imgs.astype(np.float64) / 255.0
     axes = (0, 2, 3)
     out = {"min": x.min(axis=axes), "max": x.max(axis=axes), "mean": x.mean(axis=axes), "std": x.std(axis=axes)}
