@@ -118,3 +118,14 @@ def test_keypoint_groups_put_segment_points_with_their_tag():
     from ptcore.keypoints.apriltag import keypoint_groups
 
     assert keypoint_groups(["0", "0/c3", "1/s11", "0-1/p2", "12-13/p1"]) == ["0", "0", "1", "0", "12"]
+
+
+def test_bench_robot_default_follows_the_tasks_rotation_rule_unless_forced():
+    from ptcore import tasks
+    from ptcore.bench.robot import rotation_for
+
+    for task in ("cleaning", "dressing", "reshelving"):
+        assert rotation_for(task, "default") == tasks.get_task(task).map.rotation  # the pipeline's rule
+        assert rotation_for(task, "default", "true") is True and rotation_for(task, "default", "false") is False
+        assert rotation_for(task, "auto", "true") == "auto"  # the "auto" configuration stays what it names
+    assert rotation_for("reshelving", "default") == "auto" and rotation_for("cleaning", "default") is True

@@ -3,8 +3,9 @@
 Per target of cleaning (0-2), dressing (0-7) and reshelving (0-9) in
 ``reference-data/robot``, for each configuration:
 
-- ``default``: what the pipeline does with a task today (its keypoint recipe and map options,
-  ``rotation=True``): reshelving tag centre + 8 cube corners (5 cm) and ``lengthscale=0.1``;
+- ``default``: what the pipeline does with a task today (its keypoint recipe, map options and
+  rotation rule: ``rotation="auto"`` for reshelving and dressing, on for cleaning; ``--rotation
+  true|false|auto`` forces one): reshelving tag centre + 8 cube corners (5 cm) and ``lengthscale=0.1``;
   dressing the same plus segment points of the chain ``[10, 11, 12, 13]`` (the sample's tag ids:
   none on the real tags 0-3) and ``min_lengthscale=0.15``; cleaning the 20 x 20 grid and the
   default GP;
@@ -34,6 +35,7 @@ HELP = "real robot data (cleaning, dressing, reshelving): keypoint RMSE, det J, 
 
 TASK_FOLDERS = {"cleaning": "cleaning", "dressing": "dressing", "reshelving": "pnp"}
 CONFIGS = ("default", "auto", "paper")
+ROTATIONS = ("task", "true", "false", "auto")  # --rotation: the task's rule, or one forced
 
 
 def _task(task: str):
@@ -47,6 +49,13 @@ def add_arguments(p):
     p.add_argument("--data", type=Path, default=None, help="reference data folder (default ../shared/reference-data)")
     p.add_argument("--tasks", default="cleaning,dressing,reshelving", help="comma-separated tasks")
     p.add_argument("--configs", default="default,paper", help="comma-separated configurations: default, paper")
+    p.add_argument(
+        "--rotation",
+        choices=ROTATIONS,
+        default="task",
+        help="the default configuration's rotation of gamma: task (the pipeline's rule for the task, default) "
+        "or forced true / false / auto",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown (docs/benchmarks.md)")
 
@@ -102,14 +111,24 @@ def n_targets(data: Path, task: str) -> int:
     return len(list((Path(data) / "robot" / TASK_FOLDERS[task]).glob("target_*.npz")))
 
 
-def transport_for(task: str, config: str):
+def rotation_for(task: str, config: str, rotation: str = "task") -> bool | str:
+    """The rotation of gamma of a configuration: ``auto`` always "auto"; ``default`` the task's own rule
+    (``rotation="task"``, as the pipeline applies it) or the forced ``true`` / ``false`` / ``auto``."""
+    if config == "auto":
+        return "auto"
+    if rotation == "task":
+        return _task(task).map.rotation
+    return {"true": True, "false": False, "auto": "auto"}[rotation]
+
+
+def transport_for(task: str, config: str, rotation: str = "task"):
     from ptcore import PolicyTransport
 
     if config == "paper":
         if task == "cleaning":
             return PolicyTransport(method="svgp", n_inducing=100)
         return PolicyTransport.from_preset(f"paper-{task}")
-    return PolicyTransport(method="gp", rotation="auto" if config == "auto" else True, **_task(task).map.options)
+    return PolicyTransport(method="gp", rotation=rotation_for(task, config, rotation), **_task(task).map.options)
 
 
 def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -118,11 +137,11 @@ def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return np.degrees(2.0 * np.arccos(np.clip(dot, 0.0, 1.0)))
 
 
-def evaluate(data: Path, task: str, k: int, config: str) -> dict:
+def evaluate(data: Path, task: str, k: int, config: str, rotation: str = "task") -> dict:
     import warnings
 
     S, T, X, Q, P_ref, Q_ref, groups = load_case(data, task, k, "paper" if config == "paper" else "default", True)
-    tp = transport_for(task, config)
+    tp = transport_for(task, config, rotation)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # e.g. an SVGP stopping early: the row shows the result
@@ -169,7 +188,8 @@ def run(args) -> int:
         if c not in CONFIGS:
             raise ValueError(f"--configs: unknown configuration {c!r}; choose from {list(CONFIGS)}")
     print_machine()
-    rows = [evaluate(data, t, k, c) for t in tasks for k in range(n_targets(data, t)) for c in configs]
+    rotation = getattr(args, "rotation", "task")
+    rows = [evaluate(data, t, k, c, rotation) for t in tasks for k in range(n_targets(data, t)) for c in configs]
     head = [
         "task",
         "target",
