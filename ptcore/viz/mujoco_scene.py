@@ -668,7 +668,7 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
     ``<pair>/world/sim``. Returns an ``rrb.Horizontal`` to use as a tab."""
     import rerun.blueprint as rrb
 
-    from ptcore.viz.rerun_log import pair_prefix
+    from ptcore.viz.rerun_log import VIEW_3D_BACKGROUND, pair_prefix
 
     P = pair_prefix(name)
     root = root or f"{P}/world/sim"
@@ -686,7 +686,15 @@ def replay_blueprint(name: str, root: str | None = None, has: dict | None = None
         c = np.asarray(look[:3], float) if look else np.array([0.45, 0.0, 0.25])
         r = max(float(look[3]), 0.35) if look else 0.6
         eye = rrb.EyeControls3D(position=c + r * np.array([0.9, -1.2, 0.8]), look_target=c, eye_up=[0.0, 0.0, 1.0])
-    view3d = rrb.Spatial3DView(origin=f"{P}/world", contents=contents, name="replay", eye_controls=eye)
+    # no line grid (the floor is drawn) and a solid background: cheaper frames (rerun_log.pair_blueprint)
+    view3d = rrb.Spatial3DView(
+        origin=f"{P}/world",
+        contents=contents,
+        name="replay",
+        eye_controls=eye,
+        line_grid=False,
+        background=VIEW_3D_BACKGROUND,
+    )
     side = [
         rrb.TimeSeriesView(origin=f"{P}/replay/force", name="contact force (N)"),
         rrb.TimeSeriesView(

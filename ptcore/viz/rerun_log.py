@@ -1041,10 +1041,20 @@ def pair_blueprint(name: str, has: dict | None = None):
     elif look:
         c, r = np.asarray(look[:3], float), max(float(look[3]), 0.1)
         eye = rrb.EyeControls3D(position=c + r * np.array([1.1, -1.6, 1.1]), look_target=c, eye_up=[0.0, 0.0, 1.0])
+    # no infinite line grid and a solid background: two full-view shader passes fewer each frame, which a
+    # software rasteriser redraws after every 10 ms of loading (the lattice and keypoints give the scale)
     view3d = rrb.Spatial3DView(
-        origin=f"{P}/world", contents=[f"+ {P}/world/**", f"- {P}/world/sim/**"], name="transport", eye_controls=eye
+        origin=f"{P}/world",
+        contents=[f"+ {P}/world/**", f"- {P}/world/sim/**"],
+        name="transport",
+        eye_controls=eye,
+        line_grid=False,
+        background=VIEW_3D_BACKGROUND,
     )
     return rrb.Horizontal(view3d, rrb.Vertical(*side, row_shares=shares), column_shares=[3, 2], name=name)
+
+
+VIEW_3D_BACKGROUND = (238, 238, 238)  # the 3-D views' solid background (light grey, near the default gradient's)
 
 
 def run_blueprint(pairs: list[tuple[str, dict]], summary: bool = True, collapse_panels: bool = False):
