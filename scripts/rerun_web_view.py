@@ -9,11 +9,12 @@ Starts ``rerun --serve-web FILE.rrd`` bound to 127.0.0.1 (the recording is loade
 server, the web viewer is served over HTTP) and headless Chromium with its software rasterizer
 (SwiftShader) on the viewer's page, driven over the DevTools protocol on a loopback port. It takes
 a screenshot every ``--every`` seconds; the *first full view* is the time from opening the page to
-the first screenshot after which the picture no longer changes (``--settle`` seconds with fewer
-than 0.5 % of pixels different) and that differs from the viewer's first picture (its welcome
-screen, before any data) by more than 10 % of the pixels. A load that stalls for ``--settle`` seconds
-passes too (the viewer's page says nothing about its progress): look at the picture. Prints that time
-and writes the final picture to ``--png``.
+the first screenshot after which the picture no longer changes (``--settle`` seconds and at least
+``--shots`` screenshots with fewer than 0.5 % of pixels different: on a loaded machine one frame of
+the viewer can take longer than ``--settle``, and one unchanged frame is not a finished load) and
+that differs from the viewer's first picture (its welcome screen, before any data) by more than 10 % of
+the pixels. A load that stalls that long passes too (the viewer's page says nothing about its
+progress): look at the picture. Prints that time and writes the final picture to ``--png``.
 
 ``--docs`` makes the pictures in docs/img: it runs one pair (reshelving, scene 0, with its
 replay) into a recording of its own, then shows it twice, once with the transport tab active
@@ -101,7 +102,14 @@ def _looks_loading(png: bytes) -> bool:
 
 
 async def _watch(
-    ws_url: str, page_url: str, every: float, settle: float, timeout: float, size, frames: Path | None = None
+    ws_url: str,
+    page_url: str,
+    every: float,
+    settle: float,
+    timeout: float,
+    size,
+    frames: Path | None = None,
+    shots_needed: int = 3,
 ) -> tuple[float, bytes]:
     import websockets
 
@@ -125,6 +133,7 @@ async def _watch(
         await call("Page.navigate", url=page_url)
         shots: list[tuple[float, bytes]] = []
         first_stable = welcome = None
+        unchanged = 0  # screenshots since first_stable
         while time.monotonic() - t0 < timeout:
             await asyncio.sleep(every)
             png = base64.b64decode((await call("Page.captureScreenshot", format="png"))["data"])
@@ -138,10 +147,11 @@ async def _watch(
                 and _changed_fraction(welcome, png) > 0.1
             ):
                 first_stable = first_stable if first_stable is not None else shots[-1][0]
-                if now - first_stable >= settle:
+                unchanged += 1
+                if now - first_stable >= settle and unchanged >= shots_needed:
                     return first_stable, png
             else:
-                first_stable = None
+                first_stable, unchanged = None, 0
             shots.append((now, png))
             if frames is not None:
                 (frames / f"{now:06.1f}.png").write_bytes(png)
@@ -157,6 +167,7 @@ def web_view(
     size=(1600, 1000),
     extra: list[Path] = (),
     frames: Path | None = None,
+    shots: int = 3,
 ) -> float:
     """Seconds to the first full view of ``rrd`` (+ ``extra`` files, e.g. a ``.rbl`` blueprint) in
     the web viewer; the final picture goes to ``png``."""
@@ -212,7 +223,7 @@ def web_view(
             proxy = urllib.parse.quote(f"rerun+http://{HOST}:{grpc}/proxy", safe="")
             url = f"http://{HOST}:{web}/?url={proxy}"
             seconds, picture = asyncio.run(
-                _watch(page["webSocketDebuggerUrl"], url, every, settle, timeout, size, frames)
+                _watch(page["webSocketDebuggerUrl"], url, every, settle, timeout, size, frames, shots)
             )
         finally:
             for p in (browser, viewer):  # each started in a session of its own: end it and its children
@@ -307,11 +318,14 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "img", help="folder of --docs's pictures")
     parser.add_argument("--every", type=float, default=1.0, help="seconds between screenshots")
     parser.add_argument("--settle", type=float, default=10.0, help="seconds without change that make a view full")
+    parser.add_argument(
+        "--shots", type=int, default=3, help="unchanged screenshots (besides --settle) that make a view full"
+    )
     parser.add_argument("--timeout", type=float, default=240.0)
     parser.add_argument("--frames", type=Path, default=None, help="keep every screenshot in this folder")
     parser.add_argument("--sizes-only", action="store_true", help="print the recordings' sizes, open no viewer")
     args = parser.parse_args(argv)
-    kw = dict(every=args.every, settle=args.settle, timeout=args.timeout, frames=args.frames)
+    kw = dict(every=args.every, settle=args.settle, timeout=args.timeout, frames=args.frames, shots=args.shots)
     if args.docs:
         docs(args.out, args.rrd, **kw)
         return 0
