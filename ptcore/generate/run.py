@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ptcore import tasks
+from ptcore.generate.recording import RerunSample
 from ptcore.io import OutputGuard, jsonable
 from ptcore.locks import LOCK_NAME, folder_lock
 
@@ -492,7 +493,8 @@ def _generate(spec: GenerateSpec, map_fn, progress, writers, artifact) -> dict:
     writers = writers if writers is not None else _open_writers(p)
     attempts = p.ledger["attempts"]
     run_rows = []  # this invocation's attempts (the kept ones count in the dataset's numbers)
-    sample = _RerunSample(p, spec)
+    rrd = None if spec.rerun == "" else Path(spec.rerun or out / RERUN)
+    sample = RerunSample(rrd, spec.rerun_episodes, p.task.generate.scenes)
     t0 = time.perf_counter()
     done = 0
     write_s = [0.0]  # the writers' time in this process (encoding, parquet, HDF5), beside the workers' attempts
@@ -551,66 +553,3 @@ def _generate(spec: GenerateSpec, map_fn, progress, writers, artifact) -> dict:
     if artifact is not None:
         artifact(stats)
     return stats
-
-
-class _RerunSample:
-    """The run's Rerun recording: a few episodes with their camera streams, and every drawn scene as
-    points (its target keypoints' centres per object, coloured by outcome; the ranged scene parameters
-    as a plot per parameter)."""
-
-    COLORS = {"success": (40, 180, 60), "failure": (220, 40, 40), "gated": (240, 160, 0), "rejected": (120, 120, 120)}
-
-    def __init__(self, p: Plan, spec: GenerateSpec):
-        self.path = None if spec.rerun == "" else Path(spec.rerun or Path(spec.out) / RERUN)
-        self.k = int(spec.rerun_episodes)
-        self.episodes, self.scenes = [], []
-        self.dist = p.task.generate.scenes
-
-    def add(self, o: dict, ep) -> None:
-        if self.path is None:
-            return
-        self.scenes.append((o["status"], o.get("scene_params"), o.get("index")))
-        if ep is not None and len(self.episodes) < self.k:
-            self.episodes.append(ep)
-
-    def save(self):
-        if self.path is None or not self.scenes:
-            return None
-        import rerun as rr
-
-        from ptcore.viz.rerun_log import recording
-
-        with recording({"mode": "save", "path": str(self.path)}, name="pt generate") as rec:
-            drawn = [s for s in self.scenes if isinstance(s[1], dict)]
-            keys, pts = self.dist.points([s[1] for s in drawn]) if self.dist.ranges and drawn else ([], None)
-            colors = np.array([self.COLORS.get(s[0], (0, 0, 0)) for s in drawn], np.uint8)
-            if len(keys) >= 2:
-                xyz = pts[:, :3] if len(keys) >= 3 else np.column_stack([pts, np.zeros(len(pts))])
-                rec.log(
-                    "scene_distribution/points",
-                    rr.Points3D(
-                        xyz,
-                        colors=colors,
-                        radii=0.004 * np.ptp(xyz, axis=0).max() if np.ptp(xyz) > 0 else 0.004,
-                        labels=[f"{s[2]} {s[0]}" for s in drawn],
-                    ),
-                    static=True,
-                )
-                rec.log("scene_distribution/axes", rr.TextDocument("axes: " + ", ".join(keys[:3])), static=True)
-            for ep in self.episodes:
-                base = f"episodes/{ep.index:06d}"
-                rec.log(
-                    f"{base}/info",
-                    rr.TextDocument(
-                        f"seed {ep.seed}, {'success' if ep.success else ep.failure_reason}, "
-                        f"source {Path(ep.source).name}"
-                    ),
-                    static=True,
-                )
-                for k, t in enumerate(ep.timestamps):
-                    rec.set_time("episode_time", duration=float(t))
-                    for cam, frames in ep.images.items():
-                        rec.log(f"{base}/{cam}", rr.Image(frames[k]))
-                    rec.log(f"{base}/eef", rr.Points3D(ep.low_dim["eef_pos"][k : k + 1]))
-                    rec.log(f"{base}/label_std", rr.Scalars(float(ep.label_std[k])))
-        return str(self.path)
