@@ -10,18 +10,27 @@ from ptcore.configs import KEYPOINT_METHODS as KEYPOINTS
 from ptcore.configs import MAP_METHODS
 from ptcore.episodes import OUTPUT_FORMATS
 
-# --<section>.<option> VALUE: the typed config sections (ptcore.configs); -K / -M are aliases
+# --<section>.<key> VALUE: the typed config sections (ptcore.configs), keyed as in a task file;
+# a key that is a field of the section (--map.method, --replay.enabled) sets it, any other key is one of
+# its options (--map.lengthscale is [map.options] lengthscale); -K / -M are aliases of the options
 SECTION_FLAGS = {
-    "keypoint": "keypoint_options",
-    "map": "map_options",
-    "policy": "policy_options",
-    "replay": "replay_options",
+    "keypoint": "keypoints",
+    "keypoints": "keypoints",
+    "map": "map",
+    "policy": "policy",
+    "replay": "replay",
 }
 SECTION_HELP = {
     "keypoint": "the extractor's config",
     "map": "the residual map's arguments",
     "policy": "GPPolicy arguments",
     "replay": "replay() arguments",
+}
+_SECTION_FIELDS = {
+    "keypoints": {"method"},
+    "map": {"method", "scale", "rotation", "seed"},
+    "policy": set(),
+    "replay": {"enabled"},
 }
 
 
@@ -40,9 +49,10 @@ def _kv(text: str) -> tuple[str, object]:
 
 
 def parse_section_flags(extra: list[str]) -> dict[str, dict]:
-    """``--map.lengthscale 0.1`` / ``--policy.noise=0.03`` -> {"map_options": {...}, ...}; anything
-    else left over from argparse is a one-line error naming it."""
-    out: dict[str, dict] = {v: {} for v in SECTION_FLAGS.values()}
+    """``--map.lengthscale 0.1`` / ``--policy.noise=0.03`` / ``--map.method gp`` -> the sections' tables
+    ({"map": {"method": "gp", "options": {"lengthscale": 0.1}}, ...}); anything else left over from
+    argparse is a one-line error naming it."""
+    out: dict[str, dict] = {s: {"options": {}} for s in _SECTION_FIELDS}
     i = 0
     while i < len(extra):
         flag = extra[i]
@@ -50,16 +60,29 @@ def parse_section_flags(extra: list[str]) -> dict[str, dict]:
         section, dot, key = name.removeprefix("--").partition(".")
         if not (flag.startswith("--") and dot and section in SECTION_FLAGS and key):
             raise ValueError(
-                f"{flag}: unknown option (sections: " + ", ".join(f"--{s}.KEY" for s in SECTION_FLAGS) + ")"
+                f"{flag}: unknown option (sections: "
+                + ", ".join(f"--{s}.KEY" for s in ("keypoints", "map", "policy", "replay"))
+                + ")"
             )
         if not eq:
             if i + 1 >= len(extra):
                 raise ValueError(f"{flag}: expected a value")
             value = extra[i + 1]
             i += 1
-        out[SECTION_FLAGS[section]][key] = _value(value)
+        table = out[SECTION_FLAGS[section]]
+        if key in _SECTION_FIELDS[SECTION_FLAGS[section]]:
+            table[key] = _value(value)
+        else:
+            table["options"][key] = _value(value)
         i += 1
     return out
+
+
+def set_section_options(args, section: str, **options) -> None:
+    """Set options of a section (``"replay"``: ``--replay.KEY``) as if given by their flags."""
+    sections = getattr(args, "section_options", None) or {}
+    sections.setdefault(section, {"options": {}}).setdefault("options", {}).update(options)
+    args.section_options = sections
 
 
 def add_task_arguments(g) -> None:
@@ -79,8 +102,9 @@ def add_config_arguments(
 ) -> None:
     g = p.add_argument_group(
         "pipeline",
-        description="section options (value as JSON): "
-        + ", ".join(f"--{s}.KEY VALUE ({SECTION_HELP[s]})" for s in SECTION_FLAGS),
+        description="section options (value as JSON; the keys of a task file's sections): "
+        + ", ".join(f"--{s}.KEY VALUE ({h})" for s, h in SECTION_HELP.items())
+        + "; a section's own fields too (--map.method, --map.rotation, --replay.enabled)",
     )
     add_task_arguments(g)
     g.add_argument(
@@ -204,33 +228,50 @@ def task_from_args(args):
     return tasks.resolve(name).to_json()
 
 
+def _rotation(args):
+    if args.no_rotation:
+        return False
+    return {"true": True, "false": False, "auto": "auto", None: None}[getattr(args, "rotation", None)]
+
+
 def config_from_args(args) -> dict:
-    """The PipelineConfig of the flags, validated (unknown or ill-typed options fail here, in one line)."""
+    """The PipelineConfig of the flags, validated (unknown or ill-typed options fail here, in one line).
+
+    The named flags (``--keypoints``, ``-K``, ``--method``, ``-M``, ``--scale``, ``--rotation``,
+    ``--seed``, ``--replay``) and the section flags (``--map.KEY``) fill the same sections; a
+    section flag wins."""
     from ptcore.pipeline import PipelineConfig
 
     sections = getattr(args, "section_options", None) or {}
-    keypoints = {"extract": "auto"}.get(args.keypoints, args.keypoints)
+    kp, mp, po, rp = (dict(sections.get(k) or {"options": {}}) for k in ("keypoints", "map", "policy", "replay"))
+    keypoints = {
+        "method": kp.get("method", {"extract": "auto"}.get(args.keypoints, args.keypoints)),
+        "options": {**dict(_kv(t) for t in args.keypoint_option), **kp["options"]},
+    }
+    flags = {
+        "method": args.method,
+        "scale": True if args.scale else None,
+        "rotation": _rotation(args),
+        "seed": args.seed,
+    }
+    map_ = {
+        **{k: v for k, v in flags.items() if v is not None},
+        **{k: v for k, v in mp.items() if k != "options"},
+        "options": {**dict(_kv(t) for t in args.map_option), **mp["options"]},
+    }
+    replay = {"enabled": rp.get("enabled", bool(args.replay)), "options": rp["options"]}
     cfg = PipelineConfig(
         keypoints=keypoints,
-        keypoint_options={**dict(_kv(t) for t in args.keypoint_option), **sections.get("keypoint_options", {})},
-        method=args.method,
-        scale=True if args.scale else None,
-        rotation=False
-        if args.no_rotation
-        else {"true": True, "false": False, "auto": "auto", None: None}[getattr(args, "rotation", None)],
-        seed=args.seed,
-        map_options={**dict(_kv(t) for t in args.map_option), **sections.get("map_options", {})},
-        replay=bool(args.replay),
-        policy_options=sections.get("policy_options", {}),
-        replay_options=sections.get("replay_options", {}),
+        map=map_,
+        policy=po,
+        replay=replay,
         task=task_from_args(args),
         profile=str(Path(args.profile).resolve()) if getattr(args, "profile", None) else None,
         output_format=getattr(args, "output_format", "mcap"),
         output_storage=getattr(args, "storage", "mcap"),
     )
     if cfg.task is not None:  # the task's defaults merged with the flags must hold too
-        t = tasks.resolve(cfg.task)
-        cfg.for_task(t).map_cfg()
+        cfg.for_task(tasks.resolve(cfg.task))
     return cfg.to_json()
 
 

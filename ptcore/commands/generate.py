@@ -104,12 +104,13 @@ def spec_from_args(args):
     from ptcore.pipeline import PipelineConfig
 
     sections = getattr(args, "section_options", None) or {}
+    kp, mp, po, rp = ((sections.get(k) or {}).get("options", {}) for k in ("keypoints", "map", "policy", "replay"))
     config = PipelineConfig(
         keypoints=args.keypoints,
-        keypoint_options={**dict(_kv(t) for t in args.keypoint_option), **sections.get("keypoint_options", {})},
-        map_options=sections.get("map_options", {}),
-        policy_options=sections.get("policy_options", {}),
-        replay_options=sections.get("replay_options", {}),
+        keypoint_options={**dict(_kv(t) for t in args.keypoint_option), **kp},
+        map_options=mp,
+        policy_options=po,
+        replay_options=rp,
         task=task_from_args(args),
     ).to_json()
     return GenerateSpec(

@@ -19,6 +19,7 @@ from ptcore.commands._pipeline_args import (
     add_config_arguments,
     add_rerun_arguments,
     config_from_args,
+    set_section_options,
     sink_from_args,
 )
 from ptcore.sim.moving import VARIANTS
@@ -122,13 +123,14 @@ def run(args) -> int:
     with outputs.all_or_nothing():  # a failing run leaves none of its outputs (docs/flows.md)
         sink = sink_from_args(args)
         if args.duration is not None:
-            args.section_options = getattr(args, "section_options", None) or {}
-            args.section_options.setdefault("replay_options", {})["duration"] = args.duration
+            set_section_options(args, "replay", duration=args.duration)
         if moving is not None:
-            args.section_options = getattr(args, "section_options", None) or {}
-            ro = args.section_options.setdefault("replay_options", {})
-            ro.update(
-                scene_motion=moving[1], camera_rate=float(args.camera_rate), keypoint_noise=args.keypoint_noise / 1000.0
+            set_section_options(
+                args,
+                "replay",
+                scene_motion=moving[1],
+                camera_rate=float(args.camera_rate),
+                keypoint_noise=args.keypoint_noise / 1000.0,
             )
         config = config_from_args(args)
         cache = None if args.cache in ("", "none") else pipeline.MapCache(args.cache)

@@ -182,10 +182,10 @@ def plan(spec: GenerateSpec) -> Plan:
         if not d.is_file():
             _fail(str(d), "no such demonstration file")
     config = PipelineConfig.from_json(spec.config)
-    if config.keypoints in ("given", "recorded"):
+    if config.keypoints.method in ("given", "recorded"):
         _fail(
             "--keypoints",
-            f"{config.keypoints!r} would take the simulator's or the file's keypoints; pt generate "
+            f"{config.keypoints.method!r} would take the simulator's or the file's keypoints; pt generate "
             "extracts them from the rendered scene (auto or an extractor)",
         )
     from ptcore.episodes import episode_role

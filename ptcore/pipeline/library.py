@@ -39,8 +39,8 @@ from ptcore.pipeline import stages
 from ptcore.pipeline.cache import content_key
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name
-from ptcore.pipeline.runner import Hooks, PairResult, PairSpec, _Chain, ingest_cached, no_simulator_note, run
-from ptcore.pipeline.stages import Fitted, Ingested, Paired, pair_name
+from ptcore.pipeline.runner import Hooks, OnePair, PairResult, PairSpec, _Chain, ingest_cached, run
+from ptcore.pipeline.stages import Fitted, Ingested, Paired
 
 __all__ = [
     "SELECT",
@@ -389,125 +389,100 @@ def generalize_library(
         )
         res.metrics["library"] = ranking.to_json()
         return LibraryResult(res, ranking)
-    return _fused(
-        cands,
-        task,
-        config,
-        output,
-        overwrite,
-        k_fuse,
-        extra,
+    plan = _FusionPlan(cands, k_fuse, t_start)
+    res = run(
+        PairSpec(ds[ranking.order[0]], s, output, config, cache, use_cache, overwrite, True, video, plan=plan),
         [_LibraryRow(extra), *hs],
-        video,
-        t_start,
-        cache,
-        use_cache,
     )
+    res.metrics["library"] = ranking.to_json()
+    return LibraryResult(res, ranking, plan.fusion)
 
 
-def _fused(
-    cands: Candidates,
-    task,
-    config: PipelineConfig,
-    output,
-    overwrite: bool,
-    k: int,
-    extra: dict,
-    hooks,
-    video,
-    t_start: float,
-    cache=None,
-    use_cache: bool = True,
-) -> LibraryResult:
-    h = _Chain(hooks)
-    ranking, s = cands.ranking, cands.scene
-    order = ranking.order[:k]
-    d0 = cands.demos[order[0]]
-    name = pair_name(d0.path or "demo", s.path or "scene")
-    h.done("ingest", (d0.episode, s.episode), task=task, config=config, name=name)
-    h.done("keypoints", (d0, s), config=config)
-    transported = []
-    for r, i in enumerate(order):
-        d, paired, fitted = cands.demos[i], cands.paired[i], cands.fitted[i]
-        if r == 0:
-            h.done("fit", fitted, paired=paired)
-        tr = h.call("transport", stages.transport, d, s, paired, fitted, config, None, overwrite)
-        if r == 0:
-            h.done("transport", tr, demo=d, map=fitted.map)
-        transported.append(tr)
-    episodes = [tr.episode for tr in transported]
-    map_keys = [cands.fitted[i].cache_key for i in order]
-    replay_cache = cache if use_cache else None
-    sim = scene_params = key = hit = None
-    found = stages.scene_for_replay(task, s, required=False) if config.replay and task.simulator is not None else None
-    if found is not None:
-        sim, scene_params = found
-        if replay_cache is not None:
-            key = fused_replay_key(episodes, map_keys, sim, scene_params, config)
-            hit = replay_cache.get_json("replays", key)
-    # a cached replay needs no fused policy: the fusion's labels alone (cheap) go to the output
-    fusion = fuse_episodes(episodes, config.policy_options, fit_policy=hit is None)
-    metrics = dict(transported[0].metrics)
-    metrics["task"] = task.name if task.name != tasks.UNKNOWN else metrics.get("task")
-    fusion_info = {**fusion.to_json(), "sources": [cands.demos[i].name for i in order], "map_keys": map_keys}
-    metrics["fusion"] = fusion_info
-    if output is not None:
-        out_ep = fused_episode(fusion, episodes, s.episode, fusion_info)
-        output = Path(output)
-        write_episode(
-            output,
-            out_ep,
-            overwrite=overwrite,
-            protect=[p for p in (*(cands.demos[i].path for i in order), s.path) if p is not None],
-            format=config.output_format,
-            profile=config.profile,
-            storage=config.output_storage,
-        )
-        out_ep.path = output
-        metrics["output"] = fusion_info["output"] = str(output)
-    notes: list[str] = []
-    replayed = None
-    if config.replay:
-        if task.simulator is None:
-            notes.append(no_simulator_note(task))
-            metrics["replay"] = "no simulator"
-        elif found is None:
-            notes.append(stages.NO_SCENE_NOTE)
-            metrics["replay"] = "no simulated scene"
-        else:
-            if hit is not None:
-                r = stages.Refit(None, key, (dict(hit, cache_hit=True), replay_cache.get_arrays("replays", key) or {}))
-            elif fusion.policy is None:
-                raise ValueError(
-                    f"{d0.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)"
-                )
-            else:
-                r = stages.Refit(fusion.policy, key, None)
-            replayed = h.call("replay", stages.replay, r, sim, scene_params, config, replay_cache, video)
-            metrics.update({f"replay_{k}": v for k, v in replayed.metrics.items()})
-            h.done("replay", replayed, scene=sim, scene_params=scene_params)
-    h.done("library", ranking, fusion=fusion, transports=cands.ranking.transports, demos=cands.demos)
-    metrics["seconds"] = float(time.perf_counter() - t_start)
-    h.done("metrics", metrics)
-    metrics["library"] = ranking.to_json()
-    tr0, p0 = transported[0], cands.paired[order[0]]
-    pair = PairResult(
-        name=name,
-        metrics=metrics,
-        transported=tr0.episode,
-        transport=tr0.result,
-        map=cands.fitted[order[0]].map,
-        demo=d0,
-        scene=s,
-        source=p0.source,
-        target=p0.target,
-        output=output,
-        trajectory=replayed.trajectory if replayed else None,
-        task=task,
-        notes=notes,
-        replay=replayed.result if replayed else None,
-    )
-    return LibraryResult(pair, ranking, fusion)
+class _FusionPlan(OnePair):
+    """``select="fuse"`` through :func:`ptcore.pipeline.run`: the pair and fit stages of the ranking's
+    ``k`` best sources (already run by :func:`rank`), each transported, fused into one policy
+    (:func:`fuse_episodes`) whose labels the output holds (:func:`fused_episode`) and whose replay is
+    cached under :func:`fused_replay_key`."""
+
+    def __init__(self, cands: Candidates, k: int, t_start: float):
+        self.cands, self.t_start = cands, t_start
+        self.order = cands.ranking.order[:k]
+        self.fusion = self.key = self.hit = None
+
+    def fit(self, h, d, s, config, spec):
+        i = self.order[0]
+        return self.cands.paired[i], self.cands.fitted[i]
+
+    def transport(self, h, d0, s, paired, fitted, config, spec, task):
+        cands, order = self.cands, self.order
+        transported = [
+            h.call(
+                "transport",
+                stages.transport,
+                cands.demos[i],
+                s,
+                cands.paired[i],
+                cands.fitted[i],
+                config,
+                None,
+                spec.overwrite,
+            )
+            for i in order
+        ]
+        episodes = [tr.episode for tr in transported]
+        map_keys = [cands.fitted[i].cache_key for i in order]
+        found = None
+        if config.replay.enabled and task.simulator is not None:
+            found = spec.replay_scene or stages.scene_for_replay(task, s, required=False)
+        if found is not None and spec.cache is not None and spec.use_cache:
+            self.key = fused_replay_key(episodes, map_keys, found[0], found[1], config)
+            self.hit = spec.cache.get_json("replays", self.key)
+        # a cached replay needs no fused policy: the fusion's labels alone (cheap) go to the output
+        self.fusion = fuse_episodes(episodes, config.policy_options, fit_policy=self.hit is None)
+        metrics = dict(transported[0].metrics)
+        info = {**self.fusion.to_json(), "sources": [cands.demos[i].name for i in order], "map_keys": map_keys}
+        metrics["fusion"] = info
+        output = None
+        if spec.output is not None:
+            out_ep = fused_episode(self.fusion, episodes, s.episode, info)
+            output = Path(spec.output)
+            write_episode(
+                output,
+                out_ep,
+                overwrite=spec.overwrite,
+                protect=[p for p in (*(cands.demos[i].path for i in order), s.path) if p is not None],
+                format=config.output_format,
+                profile=config.profile,
+                storage=config.output_storage,
+            )
+            out_ep.path = output
+            metrics["output"] = info["output"] = str(output)
+        return _FusedTransport(transported[0].episode, transported[0].result, metrics, output)
+
+    def refit(self, h, episode, d, paired, fitted, sim, scene_params, config, spec):
+        if self.hit is not None:
+            arrays = spec.cache.get_arrays("replays", self.key) or {}
+            return stages.Refit(None, self.key, (dict(self.hit, cache_hit=True), arrays))
+        if self.fusion.policy is None:
+            raise ValueError(
+                f"{d.name}: the fused labels give no policy to replay (needs 3-D positions and velocities)"
+            )
+        return stages.Refit(self.fusion.policy, self.key, None)
+
+    def finish(self, h, metrics) -> None:
+        r = self.cands.ranking
+        h.done("library", r, fusion=self.fusion, transports=r.transports, demos=self.cands.demos)
+
+
+@dataclass
+class _FusedTransport:
+    """The transport stage's outcome with fusion: the best source's transported episode and result,
+    the row, and the fused episode's output path."""
+
+    episode: Episode
+    result: object
+    metrics: dict
+    output: Path | None
 
 
 def select_pairs(
@@ -538,13 +513,8 @@ def select_pairs(
             kept.append((demos[0], scene))
             continue
         try:
-            ds = [
-                ingest_cached(d, config.keypoints, config.keypoint_options, task=config.task, profile=config.profile)
-                for d in demos
-            ]
-            sc = ingest_cached(
-                scene, config.keypoints, config.keypoint_options, task=config.task, profile=config.profile
-            )
+            ds = [ingest_cached(d, config.keypoints, task=config.task, profile=config.profile) for d in demos]
+            sc = ingest_cached(scene, config.keypoints, task=config.task, profile=config.profile)
             task = tasks.resolve(config.task, ds[0].episode.task)
             cands = rank(
                 ds,

@@ -132,7 +132,7 @@ def ingest(path_or_episode, config: PipelineConfig | None = None) -> Episode:
 
 def keypoints(episode: Episode, config: PipelineConfig, task=None) -> Ingested:
     """The episode's keypoints by the configured method, the task's recipe under the user's options."""
-    method, opts = resolve_keypoint_method(episode, config.keypoints, config.keypoint_options, task)
+    method, opts = resolve_keypoint_method(episode, config.keypoints.method, config.keypoints.options, task)
     if method == "dino":  # correspondences between two images: extracted per pair in pair()
         return Ingested(
             path=episode.path,

@@ -877,7 +877,7 @@ class RerunHooks(LoggerHooks):
     def done(self, stage: str, value, **ctx) -> None:
         if stage == "ingest":
             self.name = self.name or ctx.get("name")
-            self._replay = bool(ctx["config"].replay) and ctx["task"].simulator is not None
+            self._replay = bool(ctx["config"].replay.enabled) and ctx["task"].simulator is not None
         if stage == "keypoints" and self.rec is None:
             # a batch's pair: its own recording, named by the pair, in its group's application (whose
             # blueprint the batch sends once: :func:`finish_batch`)
