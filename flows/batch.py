@@ -33,6 +33,10 @@ from flows import report
 from flows.core import generalize_pair
 from flows.report import BatchFailed
 from ptcore import pipeline
+from ptcore.locks import folder_lock
+from ptcore.pipeline.batch import SETTLE_SECONDS, plan_batch
+from ptcore.pipeline.manifest import BATCH_FILE_KEY, BatchManifest, input_key, pair_key
+from ptcore.viz import rerun_log
 
 TASK_RUNNERS = ("default", "threads", "dask")
 DASK_ADDRESS_ENV = "DASK_SCHEDULER_ADDRESS"
@@ -177,8 +181,6 @@ def batch_pairs(
     most ``max_in_flight`` submitted at a time (None: all at once); every finished pair is logged,
     and with ``out_dir`` each completed output is recorded in its manifest as it comes (a killed
     batch keeps what it finished). One row per item, whatever the runner did twice."""
-    from ptcore.pipeline.manifest import BatchManifest
-
     logger = get_run_logger()
     manifest = BatchManifest(out_dir) if out_dir else None
     t0 = time.perf_counter()
@@ -390,8 +392,6 @@ def batch(
     """
     from prefect.settings import PREFECT_API_URL
 
-    from ptcore.locks import folder_lock
-
     out = Path(out_dir).resolve()
     running: dict = {}  # the planned items and the manifest, once known: what a lost server leaves written
     api_url = PREFECT_API_URL.value()
@@ -419,8 +419,6 @@ def batch(
 
 def _written_so_far(running: dict, out: Path, api_url: str) -> str:
     """summary.csv of what is complete now (the manifest's rows, the other pairs as not run) and the line to say."""
-    from ptcore.pipeline.manifest import BATCH_FILE_KEY
-
     items, manifest = running.get("items"), running.get("manifest")
     if not items:
         return f"the Prefect server at {api_url} stopped answering before any pair ran: nothing written"
@@ -443,8 +441,6 @@ def _written_so_far(running: dict, out: Path, api_url: str) -> str:
 
 def _input_keys(items: list[dict]) -> None:
     """Each item's ``key``: the content key of its inputs and configuration (each input hashed once)."""
-    from ptcore.pipeline.manifest import input_key
-
     seen: dict[str, str] = {}
     for it in items:
         for p in (it["demo"], it["scene"]):
@@ -474,8 +470,6 @@ def _batch(
     settle,
     running: dict,
 ) -> dict:
-    from ptcore.pipeline.manifest import BATCH_FILE_KEY, BatchManifest, pair_key
-
     logger = get_run_logger()
     cache_dir = str(Path(cache_dir).resolve()) if cache_dir and "://" not in str(cache_dir) else cache_dir
     dask_address = dask_address if task_runner != "default" else dask_address_from_env(dask_address)
@@ -486,8 +480,6 @@ def _batch(
     if pairs is not None:
         pairs, unreadable = [(Path(d), Path(s)) for d, s in pairs], []
     else:
-        from ptcore.pipeline.batch import SETTLE_SECONDS, plan_batch
-
         plan = plan_batch(
             demos, scenes, profile=(config or {}).get("profile"), settle=SETTLE_SECONDS if settle is None else settle
         )
@@ -540,8 +532,6 @@ def _batch(
         rerun["per_pair"] = True  # each pair its own recording (application) in it, beside the index
     task_sink = rerun
     if rerun:
-        from ptcore.viz import rerun_log
-
         if rerun.get("mode") == "spawn":  # one viewer; every task connects to it
             run_rec = open_recordings.enter_context(rerun_log.recording(rerun, name="pt batch"))
             task_sink = dict(rerun, mode="connect", url=None)
@@ -597,8 +587,6 @@ def _batch(
 
     rrd = None
     if rerun:
-        from ptcore.viz import rerun_log
-
         merged = rerun_log.finish_batch(rerun, rows, _TABLE_COLUMNS, parts_dir, run_rec)
         if rerun.get("mode") == "save":
             rrd = str(merged)

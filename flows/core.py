@@ -8,6 +8,8 @@ anything else (a lost worker, a shared-cache hiccup) is retried once.
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 from prefect import flow, get_run_logger, task
@@ -15,7 +17,9 @@ from prefect.cache_policies import NO_CACHE
 
 from flows.report import pair_line
 from ptcore import pipeline
-from ptcore.viz.rerun_log import RerunHooks
+from ptcore.pipeline.library import select_pairs
+from ptcore.pipeline.manifest import BatchManifest
+from ptcore.viz.hooks import rerun_hooks
 
 
 def _transient(task, task_run, state) -> bool:
@@ -114,8 +118,6 @@ def generalize_pair(
     An input that changes while it is read fails the pair (InputChangedError, its output removed):
     the next run, which plans it afresh, takes it up."""
     if key and out_dir and output and Path(output).exists():
-        from ptcore.pipeline.manifest import BatchManifest
-
         done = BatchManifest(out_dir).completed(output, key)
         if done is not None:
             get_run_logger().info("%s: already completed by this batch; not made again", done["row"].get("pair"))
@@ -137,8 +139,6 @@ def generalize_pair(
             changed = changed or [scene]
         if changed:
             if output and not existed and Path(output).exists():
-                import shutil
-
                 shutil.rmtree(output) if Path(output).is_dir() else Path(output).unlink()
             raise InputChangedError(
                 f"{changed[0]}: changed while it was read (still being written?); not used: the next run takes it up"
@@ -191,18 +191,11 @@ def generalize(
     task run per stage. ``rerun``: a :class:`ptcore.viz.rerun_log.RerunSink` dict; every stage is logged as it ends."""
     name = pipeline.pair_name(demo, scene)
     cache = pipeline.MapCache(cache_dir) if cache_dir else None
-    hooks = [PrefectHooks(name)]
-    rr_hooks = RerunHooks(rerun) if rerun else None
-    if rr_hooks is not None:
-        hooks.append(rr_hooks)
-    try:
+    with rerun_hooks(rerun) as rr_hooks:
         res = pipeline.run(
             pipeline.PairSpec(str(demo), str(scene), None if output is None else str(output), config, cache, use_cache),
-            hooks,
+            [PrefectHooks(name), rr_hooks],
         )
-    finally:
-        if rr_hooks is not None:
-            rr_hooks.close()
     metrics = dict(res.metrics)
     if res.notes:
         metrics["notes"] = "; ".join(res.notes)
@@ -231,8 +224,6 @@ def generalize_library(
     fusion's stages). The top-k fits are task runs at once, each fitting in the worker pool of ``pt
     batch`` (:mod:`flows.pool`, ``workers`` processes, default one per core; 1: one after another in
     this process). Returns the metrics row with the ranking (``library``) and, fused, ``fusion``."""
-    import os
-
     name = f"library/{Path(scene).stem}"
     cache = pipeline.MapCache(cache_dir) if cache_dir else None
     n = workers or os.cpu_count() or 1
@@ -241,11 +232,7 @@ def generalize_library(
         from flows.pool import PoolExecutor
 
         executor = PoolExecutor(n)
-    hooks = [PrefectHooks(name)]
-    rr_hooks = RerunHooks(rerun) if rerun else None
-    if rr_hooks is not None:
-        hooks.append(rr_hooks)
-    try:
+    with rerun_hooks(rerun) as rr_hooks:
         res = pipeline.generalize_library(
             [str(d) for d in demos],
             str(scene),
@@ -256,12 +243,9 @@ def generalize_library(
             top_k=top_k,
             fuse_k=fuse_k,
             use_cache=use_cache,
-            hooks=hooks,
+            hooks=[PrefectHooks(name), rr_hooks],
             executor=executor,
         )
-    finally:
-        if rr_hooks is not None:
-            rr_hooks.close()
     metrics = dict(res.metrics)
     if res.pair.notes:
         metrics["notes"] = "; ".join(res.pair.notes)
@@ -288,10 +272,6 @@ def select_pairs_flow(
     """``pt batch --select best``: :func:`ptcore.pipeline.library.select_pairs`, every source's pair and
     fit stage a task run (the top-k fits of a scene at once, in the worker pool of ``pt batch``:
     ``workers`` processes, default one per core). -> (pairs kept, {scene: ranking JSON})."""
-    import os
-
-    from ptcore.pipeline.library import select_pairs
-
     cache = pipeline.MapCache(cache_dir) if cache_dir else None
     n = workers or os.cpu_count() or 1
     executor = None

@@ -19,7 +19,9 @@ from prefect.futures import as_completed
 
 from flows.batch import _rename_flow_run, _workers_share_this_server, make_task_runner, short_dask_message_logs
 from flows.core import _transient
+from ptcore.commands.generate import progress_line
 from ptcore.generate import run as gen
+from ptcore.generate.episode import attempt
 
 ARTIFACT_KEY = "pt-generate-stats"
 _IN_FLIGHT_PER_WORKER = 2
@@ -28,8 +30,6 @@ _IN_FLIGHT_PER_WORKER = 2
 @task(name="generate-attempt", retries=1, retry_condition_fn=_transient, cache_policy=NO_CACHE, persist_result=False)
 def attempt_task(job: dict, pool_workers: int | None = None) -> dict:
     """One attempt (:func:`ptcore.generate.episode.attempt`), in the worker pool when ``pool_workers``."""
-    from ptcore.generate.episode import attempt
-
     if pool_workers:
         from flows.pool import run_in_pool
 
@@ -127,8 +127,6 @@ def generate(spec: dict, pool_workers: int | None = None, in_flight: int = 4, pr
             f" ({o['reason']})" if o.get("reason") else "",
         )
         if progress:
-            from ptcore.commands.generate import progress_line
-
             progress_line(k, n, o, elapsed)
 
     def artifact(stats):

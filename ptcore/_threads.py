@@ -7,9 +7,11 @@ guard off with :func:`blas_guard` to show the difference."""
 from __future__ import annotations
 
 import contextlib
+import os
+import sys
 import threading
 
-from threadpoolctl import ThreadpoolController
+from threadpoolctl import ThreadpoolController, threadpool_limits
 
 _controller: ThreadpoolController | None = None
 _enabled = True
@@ -80,11 +82,6 @@ def one_thread_per_process() -> None:
     """A worker process's initializer: one BLAS/OpenMP and torch thread for the process's life (a pool
     has one process per core; more threads would only contend). torch is not imported for this (seconds
     per worker): OMP_NUM_THREADS set here holds when it is imported later."""
-    import os
-    import sys
-
-    from threadpoolctl import threadpool_limits
-
     os.environ["OMP_NUM_THREADS"] = "1"
     threadpool_limits(1)
     if "torch" in sys.modules:

@@ -1,8 +1,17 @@
-"""Small deterministic examples bundled with the package (no data files needed)."""
+"""Small deterministic examples bundled with the package (no data files needed), and where the
+repository's sample dataset is."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+
+
+def sample_data_dir() -> Path:
+    """The sample dataset (``data/`` of the repository this package runs from, else ``./data``)."""
+    repo = Path(__file__).resolve().parents[1]
+    return repo / "data" if (repo / "data").is_dir() else Path("data")
 
 
 def surface_cleaning_2d(n_demo: int = 200, n_keypoints: int = 20) -> dict[str, np.ndarray]:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import hashlib
+import json
 import os
 import re
 import secrets
@@ -232,7 +233,7 @@ class OutputGuard:
         try:
             yield self
         except BaseException:
-            for path, kind, before, backup in saved:
+            for path, _kind, before, backup in saved:
                 if _identity(path) == before:
                     continue  # not written by the block
                 if before is None:
@@ -462,8 +463,6 @@ def file_sha256(path) -> str:
 def read_state_json(path, fmt: str) -> dict:
     """The JSON object of a saved state (map, policy) at ``path``, whose ``format`` must be ``fmt``;
     anything else is a one-line ValueError naming the file."""
-    import json
-
     path = Path(path)
     try:
         meta = json.loads(path.read_text())

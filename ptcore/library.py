@@ -38,14 +38,19 @@ Shapes: K sources, N keypoints of dimension d, M_k labels of source k, P phase s
 from __future__ import annotations
 
 import functools
+import multiprocessing
 import pickle
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ptcore._threads import one_thread_per_process
 from ptcore._validation import as_points
 from ptcore.affine import AffineMap
+from ptcore.policy import GPPolicy
+from ptcore.transport import PolicyTransport
 
 
 @dataclass
@@ -125,8 +130,6 @@ def _displacements(positions: np.ndarray) -> np.ndarray:
 
 def _fit_map(method: str, seed: int, map_options: dict | None, index: int, S: np.ndarray, T: np.ndarray):
     """The default full fit of :func:`rank_sources` (a module-level function: a process pool pickles it)."""
-    from ptcore import PolicyTransport
-
     return PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, T)
 
 
@@ -318,11 +321,6 @@ def leave_one_out_errors(
 def fit_pool(workers: int):
     """A pool of ``workers`` spawned processes, each on one BLAS/OpenMP/torch thread, for
     :func:`rank_sources`'s ``executor`` (use it as a context manager, or ``shutdown()`` it)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    from ptcore._threads import one_thread_per_process
-
     if int(workers) < 1:
         raise ValueError(f"workers: must be >= 1 (got {workers})")
     return ProcessPoolExecutor(
@@ -532,8 +530,6 @@ def _fused_velocities(aligned: list) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, options: dict):
-    from ptcore.policy import GPPolicy
-
     V = np.stack([a["velocities"] for a in aligned])  # (k, P, 3)
     vvar = np.stack([a.get("velocity_var", np.zeros_like(a["velocities"])) for a in aligned])
     _, _, v_disagree = _fused_velocities(aligned)  # where the sets' velocities disagree

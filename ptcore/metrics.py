@@ -11,6 +11,7 @@ and the error is the absolute angle difference wrapped to [0, pi].
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import mannwhitneyu
 
 
 def _curves(a, b) -> tuple[np.ndarray, np.ndarray]:
@@ -81,8 +82,6 @@ def mann_whitney_points(
     says a's values are statistically lower (higher with ``lower_is_better=False``) than b's (p < alpha).
 
     NaN values are dropped; a method with no values gets no points and gives none."""
-    from scipy.stats import mannwhitneyu
-
     clean = {
         k: np.asarray(v, dtype=np.float64)[np.isfinite(np.asarray(v, dtype=np.float64))] for k, v in results.items()
     }

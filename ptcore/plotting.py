@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ptcore.io import atomic_output
+
 
 def _pyplot():
     import matplotlib
@@ -20,8 +22,6 @@ def plot_transport_2d(tp, demo: np.ndarray, path, title: str = "", n_samples: in
     """Three panels like the paper's Figs. 2 and 6: keypoint pairs with the demonstration; the
     deformation of a grid of points by phi; the transported demonstration with its 2-sigma band
     and posterior samples. Written atomically to ``path``."""
-    from ptcore.io import atomic_output
-
     plt = _pyplot()
     S, T = tp.source_, tp.target_
     out = tp.transport(demo, velocities=np.gradient(demo, axis=0))

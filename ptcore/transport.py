@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import inspect
 import json
+import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ from ptcore._validation import as_count, as_points, as_quaternions, as_rows, as_
 from ptcore.affine import AffineMap, choose_rotation
 from ptcore.io import atomic_directory, check_state_keys, file_sha256, jsonable, read_state_json
 from ptcore.maps import ResidualModel, residual_class
+from ptcore.maps.selection import exact_gp, suggest
 from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
 
 FORMAT = "ptcore.PolicyTransport"
@@ -96,8 +98,6 @@ def check_keypoint_scales(source: np.ndarray, target: np.ndarray, warn: bool = T
         return None  # a single point, or points that coincide up to rounding: no spread to compare
     factor = max(rs, rt) / min(rs, rt)
     if warn and factor >= UNITS_FACTOR:
-        import warnings
-
         warnings.warn(
             f"source / target keypoints: spreads {rs:.4g} and {rt:.4g} (RMS distance from their centroid, "
             f"in the units given) differ by a factor {factor:.3g} (about 10^{np.log10(factor):.0f}): keypoints "
@@ -164,8 +164,8 @@ def push_labels(
 ) -> PushedLabels:
     """The label rules of the module docstring at M points where the map has Jacobian J (M, d, d).
 
-    A (d, d): gamma's matrix (or (M, d, d), one per point); jpsi_var (M, d, d): element-wise variance of J_psi (None: a map
-    without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d);
+    A (d, d): gamma's matrix (or (M, d, d), one per point); jpsi_var (M, d, d): element-wise variance of
+    J_psi (None: a map without uncertainty); velocities (M, d); orientations (M, 4) xyzw; stiffness, damping (M, d, d);
     rotation: polar(J) when the caller has it already.
     Validation is the caller's: :meth:`PolicyTransport.transport` (labels) and
     :class:`ptcore.policy.TransportedPolicy` (a policy's outputs) both push through here.
@@ -580,8 +580,6 @@ class PolicyTransport:
         criterion: ``"position"`` (Var phi, the transported positions' std) or ``"jacobian"``
         (Var J_phi, on which velocity, orientation, stiffness and damping depend). Needs the exact
         GP map ("gp", or "auto" below its crossover). See :mod:`ptcore.maps.selection`."""
-        from ptcore.maps.selection import exact_gp, suggest
-
         self._check_fitted()
         model = exact_gp(self.residual_)
         d = self.dim

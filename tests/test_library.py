@@ -120,7 +120,7 @@ def test_sample_reshelving_library_select_and_fuse_replay():
     from ptcore.episodes import read_episode
     from ptcore.policy import GPPolicy
     from ptcore.sim import experts
-    from ptcore.sim.library_data import (
+    from ptcore.pipeline.library_data import (
         RESHELVING_SOURCES,
         demonstration_library,
         fuse_transported,
@@ -202,7 +202,7 @@ def test_bench_library_command(tmp_path):
 def reshelving_library(tmp_path_factory):
     """The three scripted-expert reshelving demonstrations as MCAP files in one folder."""
     from ptcore.episodes import write_episode
-    from ptcore.sim.library_data import RESHELVING_SOURCES, demonstration_episodes
+    from ptcore.pipeline.library_data import RESHELVING_SOURCES, demonstration_episodes
 
     folder = tmp_path_factory.mktemp("library")
     for name, ep in demonstration_episodes("reshelving", RESHELVING_SOURCES):

@@ -146,12 +146,12 @@ def _median(fn, repeat: int) -> tuple[float, list[float]]:
 
 
 def run(args) -> int:
-    from ptcore.commands._orchestrator import orchestrator
+    from ptcore.pipeline.orchestrators import orchestrator
 
     orch = orchestrator()
-    from ptcore.commands.demo import _default_data
+    from ptcore.examples import sample_data_dir
 
-    data = args.data or _default_data()
+    data = args.data or sample_data_dir()
     if args.pairs is not None:
         return run_scaling(args, orch, data)
     workers = args.workers or os.cpu_count() or 1

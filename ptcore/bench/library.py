@@ -90,7 +90,7 @@ def run(args) -> int:
     from ptcore.bench._common import median_time, print_machine
     from ptcore.episodes import read_episode
     from ptcore.library import fit_pool, rank_sources
-    from ptcore.sim.library_data import demonstration_library
+    from ptcore.pipeline.library_data import demonstration_library
 
     top_ks = list(args.top_k) if isinstance(args.top_k, (list, tuple)) else [args.top_k]
     workers = os.cpu_count() or 1 if args.workers is None else args.workers

@@ -76,8 +76,8 @@ def table(
     """One row per (variant, scene, policy): ``pt replay --moving``'s rows (``online_options``: the
     online policy's keyword arguments)."""
     from ptcore import pipeline
-    from ptcore.commands.replay import replay_row
     from ptcore.episodes import read_episode
+    from ptcore.pipeline.summary import replay_row
     from ptcore.sim.moving import VARIANTS
 
     rows = []

@@ -102,8 +102,8 @@ def speed(repeat: int, seconds: float) -> dict:
 
 def table(data: Path, tasks, keypoints: str = "auto") -> list[dict]:
     from ptcore import pipeline
-    from ptcore.commands.replay import replay_row
     from ptcore.episodes import read_episode
+    from ptcore.pipeline.summary import replay_row
 
     rows = []
     config = {"keypoints": {"extract": "auto"}.get(keypoints, keypoints), "replay": True}

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ptcore import tasks
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
+from ptcore.examples import sample_data_dir
 
 NAME = "demo"
 # the sample dataset's tasks (data/<task>/), in registration order
@@ -19,10 +20,7 @@ TASKS = tuple(tasks.scene_tasks())
 
 
 def _default_data() -> Path:
-    import ptcore
-
-    repo = Path(ptcore.__file__).resolve().parents[1]
-    return repo / "data" if (repo / "data").is_dir() else Path("data")
+    return sample_data_dir()
 
 
 def add_parser(subparsers):
@@ -80,9 +78,9 @@ def run(args) -> int:
 def run_2d(args) -> int:
     import numpy as np
 
-    from ptcore import PolicyTransport
     from ptcore.examples import surface_cleaning_2d
     from ptcore.plotting import plot_transport_2d
+    from ptcore.transport import PolicyTransport
 
     ex = surface_cleaning_2d()
     method = args.method or "gp"

@@ -144,10 +144,9 @@ def _report(args, metrics: dict, sink, outputs, where: str) -> None:
 
 def _direct(args, config, sink, cache):
     from ptcore import pipeline
-    from ptcore.viz.rerun_log import RerunHooks
+    from ptcore.viz.hooks import rerun_hooks
 
-    hooks = RerunHooks(sink) if sink else None
-    try:
+    with rerun_hooks(sink) as hooks:
         res = pipeline.generalize(
             args.demo,
             args.scene,
@@ -157,9 +156,6 @@ def _direct(args, config, sink, cache):
             use_cache=not args.no_cache,
             hooks=hooks,
         )
-    finally:
-        if hooks is not None:
-            hooks.close()
     return dict(res.metrics, **({"notes": "; ".join(res.notes)} if res.notes else {}))
 
 
@@ -181,7 +177,7 @@ def _library(args, demos) -> int:
     from ptcore import pipeline
     from ptcore.commands._outputs import guard, run_inputs
     from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
-    from ptcore.viz.rerun_log import RerunHooks
+    from ptcore.viz.hooks import rerun_hooks
 
     if args.fuse_k < 1 or args.top_k < 1:
         raise ValueError(f"--fuse-k and --top-k must be >= 1 (got {args.fuse_k}, {args.top_k})")
@@ -212,25 +208,23 @@ def _library(args, demos) -> int:
         if args.no_prefect:
             from ptcore.library import fit_pool
 
-            hooks = RerunHooks(sink) if sink else None
             pool = fit_pool(workers) if workers and workers > 1 else None
             try:
-                res = pipeline.generalize_library(
-                    paths,
-                    args.scene,
-                    args.output,
-                    config,
-                    pipeline.MapCache(cache) if cache else None,
-                    select=select,
-                    top_k=args.top_k,
-                    fuse_k=args.fuse_k,
-                    use_cache=not args.no_cache,
-                    hooks=hooks,
-                    executor=pool,
-                )
+                with rerun_hooks(sink) as hooks:
+                    res = pipeline.generalize_library(
+                        paths,
+                        args.scene,
+                        args.output,
+                        config,
+                        pipeline.MapCache(cache) if cache else None,
+                        select=select,
+                        top_k=args.top_k,
+                        fuse_k=args.fuse_k,
+                        use_cache=not args.no_cache,
+                        hooks=hooks,
+                        executor=pool,
+                    )
             finally:
-                if hooks is not None:
-                    hooks.close()
                 if pool is not None:
                     pool.shutdown()
             metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))

@@ -86,7 +86,8 @@ def add_parser(subparsers):
         "--tag-size",
         type=_tag_size,
         metavar="METRES",
-        help="edge of the black square (or ID=METRES,...); default: metadata tag_size, else the scene's ground-truth sizes",
+        help="edge of the black square (or ID=METRES,...); default: metadata tag_size, "
+        "else the scene's ground-truth sizes",
     )
     g.add_argument(
         "--cube-side",
@@ -397,7 +398,7 @@ def run_suggest(args) -> int:
     if args.budget > len(rest):
         raise ValueError(f"--budget: {args.budget} keypoints asked for, but there are only {len(rest)} candidates")
     mc = config.map_config()
-    from ptcore import PolicyTransport
+    from ptcore.transport import PolicyTransport
 
     tp = PolicyTransport(
         method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"], **mc["options"]

@@ -86,6 +86,7 @@ def add_parser(subparsers):
 def run(args) -> int:
     from ptcore import pipeline
     from ptcore.commands._outputs import guard, run_inputs
+    from ptcore.viz.hooks import rerun_hooks
 
     for path in (args.demo, args.scene):
         if not path.exists():
@@ -138,10 +139,7 @@ def run(args) -> int:
         if moving is not None:
             res, out = _run_moving(args, config, cache, uses_cache, sink, moving)
         else:
-            from ptcore.viz.rerun_log import RerunHooks
-
-            hooks = RerunHooks(sink) if sink else None
-            try:
+            with rerun_hooks(sink) as hooks:
                 res = pipeline.run(
                     pipeline.PairSpec(
                         args.demo,
@@ -155,11 +153,8 @@ def run(args) -> int:
                     ),
                     hooks,
                 )
-            finally:
-                if hooks is not None:
-                    hooks.close()
             _no_replay(args, res)
-            out = replay_row(res)
+            out = pipeline.replay_row(res)
         out["demo"], out["scene"] = str(args.demo), str(args.scene)
         if args.json:
             with outputs.file(args.json, option="--json") as tmp:
@@ -216,7 +211,7 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
                 hooks,
             )
             _no_replay(args, res)
-            rows[kind] = replay_row(res)
+            rows[kind] = pipeline.replay_row(res)
     variant, motion = moving
     out = {
         "task": rows["online"]["task"],
@@ -232,21 +227,6 @@ def _run_moving(args, config, cache, uses_cache, sink, moving):
         "online": rows["online"],
     }
     return res, out
-
-
-def replay_row(res) -> dict:
-    """The replay's metrics as ``pt replay`` prints them: the task metrics unprefixed, plus the transport's."""
-    m = res.metrics
-    out = {"task": m.get("task"), "success": bool(m["replay_success"])}
-    out.update(
-        {k.removeprefix("replay_"): v for k, v in m.items() if k.startswith("replay_") and k != "replay_success"}
-    )
-    out["transport"] = res.map is not None
-    if res.map is not None:
-        out["keypoint_rmse"] = m["keypoint_rmse"]
-        out["det_positive_fraction"] = m["det_positive_fraction"]
-    out["keypoints"] = f"{res.demo.method}/{res.scene.method}" if res.map is not None else "none"
-    return out
 
 
 def trajectory_arrays(res) -> dict:

@@ -35,7 +35,7 @@ from ptcore.pipeline.runner import (
     transport_pair,
 )
 from ptcore.pipeline.stages import Fitted, Ingested, Paired, Transported, transport_episode, transport_metrics
-from ptcore.pipeline.summary import SUMMARY_COLUMNS, failure_row, read_summary, write_summary
+from ptcore.pipeline.summary import SUMMARY_COLUMNS, failure_row, read_summary, replay_row, write_summary
 
 __all__ = [
     "PipelineConfig",
@@ -71,6 +71,7 @@ __all__ = [
     "episode_role",
     "write_summary",
     "read_summary",
+    "replay_row",
     "failure_row",
     "SUMMARY_COLUMNS",
     "KEYPOINT_METHODS",

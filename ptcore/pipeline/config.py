@@ -59,7 +59,10 @@ def _section(cls, value, where: str):
     if isinstance(value, cls):
         return replace(value)
     if isinstance(value, dict):
-        return cls(**known_keys(cls, dict(value), f"config: {where}"))
+        value = known_keys(cls, dict(value), f"config: {where}")
+        if cls is MapConfig:  # what the table leaves out is the task's
+            value = {"method": None, "scale": None, "rotation": None, **value}
+        return cls(**value)
     raise ValueError(f"config: {where}: expected a table, got {value!r}")
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import ptcore
 from ptcore.io import atomic_write_text, jsonable
+from ptcore.pipeline.batch import output_path
 
 __all__ = [
     "MANIFEST_PATH",
@@ -166,8 +167,6 @@ class BatchManifest:
 def completed_outputs(out_dir, pairs, config: dict | None, output_format: str = "mcap", extra=()) -> set[Path]:
     """The outputs of ``pairs`` (and the batch files ``extra``) that an earlier run of this batch
     completed or was making when it stopped: what a rerun keeps, or makes again, without ``--overwrite``."""
-    from ptcore.pipeline.batch import output_path
-
     manifest = BatchManifest(out_dir)
     entries = manifest.entries()
     if not entries:

@@ -24,6 +24,7 @@ from ptcore.pipeline.cache import MapCache
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.stages import Ingested, pair_name
 from ptcore.types import Keypoints
+from ptcore.viz.hooks import LoggerHooks, rerun_hooks
 
 __all__ = [
     "STAGES",
@@ -311,8 +312,6 @@ def generalize(
     object with ``ingest / fit / transport / replay / metrics`` methods called after each stage
     (e.g. :class:`ptcore.viz.rerun_log.PairLogger`). ``cache``: a :class:`MapCache` (None: no caching).
     """
-    from ptcore.viz.rerun_log import LoggerHooks
-
     hs = list(hooks) if isinstance(hooks, (list, tuple)) else [hooks]
     if logger is not None:
         hs.append(LoggerHooks(logger))
@@ -441,21 +440,12 @@ def run_pair(
     failure (the message names the file). ``rerun``: a :class:`ptcore.viz.rerun_log.RerunSink`
     dict; ``rerun_part``: this pair's own ``.rrd`` file when the sink saves (merged later).
     """
-    from ptcore.viz.rerun_log import RerunHooks
-
     config = PipelineConfig.from_json(config)
     cache = MapCache(cache_dir) if cache_dir else None
     d = ingest_cached(demo, config.keypoints, task=config.task, profile=config.profile)
-    hs = [hooks] if hooks is not None else []
-    rr_hooks = None
-    if rerun:
-        rr_hooks = RerunHooks(rerun, path=rerun_part if rerun.get("mode") == "save" else None, blueprint=False)
-        hs.append(rr_hooks)
-    try:
-        res = run(PairSpec(d, scene, output, config, cache, use_cache), hs)
-    finally:
-        if rr_hooks is not None:
-            rr_hooks.close()
+    part = rerun_part if rerun and rerun.get("mode") == "save" else None
+    with rerun_hooks(rerun, path=part, blueprint=False) as rr_hooks:
+        res = run(PairSpec(d, scene, output, config, cache, use_cache), [hooks, rr_hooks])
     row = dict(res.metrics)
     if rr_hooks is not None and rr_hooks.logger is not None:
         row["rerun_has"] = dict(rr_hooks.logger.has)

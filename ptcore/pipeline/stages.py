@@ -31,7 +31,8 @@ from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.keypoints import episode_name, extract_keypoints, pair_keypoints, resolve_keypoint_method
 from ptcore.policy import GPPolicy
 from ptcore.rotations import project_to_so3
-from ptcore.transport import PolicyTransport
+from ptcore.sim.moving import DEFAULT_CAMERA_RATE
+from ptcore.transport import UNITS_FACTOR, PolicyTransport, check_keypoint_scales
 from ptcore.types import Keypoints
 
 __all__ = [
@@ -195,8 +196,6 @@ def fit(
 
 def units_note(paired: Paired, demo: Ingested, scene: Ingested) -> str | None:
     """A note when the paired keypoints' spreads differ by ``UNITS_FACTOR`` or more (a units mistake)."""
-    from ptcore.transport import UNITS_FACTOR, check_keypoint_scales
-
     factor = check_keypoint_scales(paired.source.points, paired.target.points, warn=False)
     if factor is None or factor < UNITS_FACTOR:
         return None
@@ -437,8 +436,6 @@ def online(demo: Episode, paired: Paired, fitted: Fitted, config: PipelineConfig
     if demo.positions is None:
         raise ValueError(f"{episode_name(demo)}: /ee/pose: the demonstration has no pose labels for a policy")
     source_policy = GPPolicy(**config.policy_options).fit_episode(demo)
-    from ptcore.sim.moving import DEFAULT_CAMERA_RATE
-
     options = dict(options or {})
     options.setdefault("blend_time", 1.0 / float(config.replay_options.get("camera_rate") or DEFAULT_CAMERA_RATE))
     policy = OnlinePolicy(source_policy, paired.source.points, fitted.map, **options)

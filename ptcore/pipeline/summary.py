@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ptcore.io import atomic_write_text
 
-__all__ = ["SUMMARY_COLUMNS", "failure_row", "write_summary", "read_summary"]
+__all__ = ["SUMMARY_COLUMNS", "failure_row", "write_summary", "read_summary", "replay_row"]
 
 
 SUMMARY_COLUMNS = [
@@ -70,3 +70,18 @@ def _fmt(v):
 def read_summary(path) -> list[dict]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+def replay_row(res) -> dict:
+    """The replay's metrics as ``pt replay`` prints them: the task metrics unprefixed, plus the transport's."""
+    m = res.metrics
+    out = {"task": m.get("task"), "success": bool(m["replay_success"])}
+    out.update(
+        {k.removeprefix("replay_"): v for k, v in m.items() if k.startswith("replay_") and k != "replay_success"}
+    )
+    out["transport"] = res.map is not None
+    if res.map is not None:
+        out["keypoint_rmse"] = m["keypoint_rmse"]
+        out["det_positive_fraction"] = m["det_positive_fraction"]
+    out["keypoints"] = f"{res.demo.method}/{res.scene.method}" if res.map is not None else "none"
+    return out
