@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     from ptcore.pipeline import PipelineConfig, generalize, pair_name
     from ptcore.sim.replay import task_model
     from ptcore.viz import mujoco_scene as ms
-    from ptcore.viz.rerun_log import PairLogger, RerunSink, close_recording, open_recording, pair_blueprint
+    from ptcore.viz.rerun_log import PairLogger, RerunSink, pair_blueprint, recording
 
     if args.rrd.exists() and not args.overwrite:
         print(f"{args.rrd}: already exists (give --overwrite)", file=sys.stderr)
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
             super().transport(demo, transported, out, tp)
             state["transported"] = transported
 
-        def replay(self, metrics, traj, scene=None, scene_params=None):
+        def replay(self, metrics, traj, scene=None, scene_params=None, scene_motion=None):
             super().replay(metrics, traj)  # the path and plots; the scene below, with the camera option
             model, _, _ = task_model(scene, scene_params)
             R = traj
@@ -98,8 +98,10 @@ def main(argv=None) -> int:
             self.has["sim_camera"] = bool(info["camera_frames"])
             state["info"] = info
 
-    with atomic_output(args.rrd, overwrite=True, suffix=".rrd") as tmp:
-        rec = open_recording(RerunSink.from_args(tmp), name=name)
+    with (
+        atomic_output(args.rrd, overwrite=True, suffix=".rrd") as tmp,
+        recording(RerunSink.from_args(tmp), name=name) as rec,
+    ):
         logger = SceneLogger(rec, name)
         res = generalize(args.demo, args.scene, config=config, logger=logger, use_cache=False)
         rec.send_blueprint(
@@ -108,7 +110,6 @@ def main(argv=None) -> int:
                 collapse_panels=True,
             )
         )
-        close_recording(rec)
     info, R, model = state["info"], state["R"], state["model"]
     root = "sim"
     geo = _size_of(lambda r: ms.log_scene_geometry(r, model, root))
@@ -144,8 +145,9 @@ def main(argv=None) -> int:
         f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
         f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB"
     )
+    wall = state["metrics"].get("wall_seconds", float("nan"))
     print(
-        f"  logging the scene took {state['log_seconds']:.2f} s (replay {state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
+        f"  logging the scene took {state['log_seconds']:.2f} s (replay {wall:.2f} s wall)"
         + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else "")
     )
     if args.screenshot:

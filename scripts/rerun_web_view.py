@@ -262,11 +262,8 @@ def _pair_recording(demo: Path, scene: Path, rrd: Path) -> tuple[dict, str]:
     d = ingest_cached(demo, config.keypoints, config.keypoint_options)
     with tempfile.TemporaryDirectory() as cache:
         # no blueprint in the recording: the one given beside it (which tab is active) is the only one
-        hooks = RerunHooks(RerunSink.from_args(path=rrd), path=rrd, blueprint=False)
-        try:
+        with RerunHooks(RerunSink.from_args(path=rrd), path=rrd, blueprint=False) as hooks:
             run(PairSpec(d, scene, None, config, MapCache(cache), True), [hooks])
-        finally:
-            hooks.close()
     return hooks.logger.has, hooks.name
 
 
