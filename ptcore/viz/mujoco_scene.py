@@ -162,8 +162,6 @@ def log_replay_states(
     Returns {"rate", "ticks", "bodies" (entity paths with poses on the timeline), "contacts",
     "camera_frames"}.
     """
-    import rerun as rr
-
     t = _checked("record_t", record_t, (None,))
     Q = _checked("qpos", qpos, (len(t), model.nq))
     if len(t) == 0:
@@ -178,18 +176,11 @@ def log_replay_states(
     n = len(idx)
 
     data = mujoco.MjData(model)
-    names = _body_names(model)
     MP = MQ = None
     if mocap_pos is not None and model.nmocap:
         MP = _checked("mocap_pos", mocap_pos, (len(t), model.nmocap, 3))
         MQ = _checked("mocap_quat", mocap_quat, (len(t), model.nmocap, 4))
         MQ = np.concatenate([MQ[..., 3:], MQ[..., :3]], axis=-1)  # xyzw -> MuJoCo's wxyz
-    moved = _mocap_moved(model)
-    moving = [
-        b
-        for b in range(1, model.nbody)
-        if (int(model.body_weldid[b]) != 0 or moved[b]) and int(model.body_geomnum[b]) > 0
-    ]
     site = None
     if tcp_site is not None:
         try:
@@ -198,6 +189,34 @@ def log_replay_states(
             raise ValueError(f"tcp_site: the model has no site {tcp_site!r}") from None
     elif attractor is not None or stiffness is not None:
         site = _tcp_site(model)
+    bodies, tcp = _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_motion)
+    n_contacts = 0
+    if contacts is not None:
+        n_contacts = _log_contacts(rec, contacts, t, tk, rate, f"{root}/contacts", timeline, force_scale)
+    # the controller's state (attractor, spring, stiffness) at ``control_rate`` (None: every tick)
+    sub = np.arange(n) if control_rate is None else _ticks(tk, float(control_rate))
+    A = None if attractor is None else _checked("attractor", attractor, (len(t), 3))[idx]
+    K = None if stiffness is None else _checked("stiffness", stiffness, (len(t), 3, 3))[idx]
+    _log_control(rec, A, K, tcp if site is not None else None, tk[sub], sub, root, timeline, spring)
+    frames = 0
+    if camera is not None:
+        frames = _log_camera(rec, model, data, t, Q, root, timeline, camera, camera_rate, camera_size, MP, MQ)
+    return {"rate": rate, "ticks": n, "bodies": bodies, "contacts": n_contacts, "camera_frames": frames}
+
+
+def _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_motion):
+    """The world pose of each moving body with geoms on the ticks ``idx`` (``mj_kinematics``): their
+    entity paths, and the tcp site's position on each tick (``site`` None: not computed)."""
+    import rerun as rr
+
+    names = _body_names(model)
+    moved = _mocap_moved(model)
+    moving = [
+        b
+        for b in range(1, model.nbody)
+        if (int(model.body_weldid[b]) != 0 or moved[b]) and int(model.body_geomnum[b]) > 0
+    ]
+    n = len(idx)
     P = np.empty((n, len(moving), 3))
     R = np.empty((n, len(moving), 4))
     tcp = np.empty((n, 3))
@@ -211,7 +230,6 @@ def log_replay_states(
         if site is not None:
             tcp[k] = data.site_xpos[site]
     R = _xyzw(R)
-    time = [rr.TimeColumn(timeline, duration=tk)]
     bodies = []
     for j, b in enumerate(moving):
         path = body_entity(root, names[b])
@@ -222,34 +240,39 @@ def log_replay_states(
             columns=rr.Transform3D.columns(translation=P[rows, j], quaternion=R[rows, j]),
         )
         bodies.append(path)
+    return bodies, tcp
 
-    n_contacts = 0
-    if contacts is not None:
-        ct, cp, cf = contacts
-        ct = _checked("contact_t", ct, (None,))
-        cp = _checked("contact_pos", cp, (len(ct), 3))
-        cf = _checked("contact_force", cf, (len(ct), 3))
-        step = float(np.median(np.diff(t))) if len(t) > 1 else 1.0 / rate
-        keep, counts = _contact_partition(tk, ct, tol=max(0.5 * step, 0.5 / rate if np.isfinite(rate) else 0.0))
-        mag = np.linalg.norm(cf, axis=1)
-        colors = _colormap(mag[keep], vmax=max(float(mag.max()) if len(mag) else 0.0, 1.0))
-        # the radius is static, one value for every arrow: a cleaning pad has ~10 contacts per tick
-        # on the height field, which makes the contacts the largest part of a replay
-        rec.log(f"{root}/contacts", rr.Arrows3D.from_fields(radii=0.003), static=True)
-        rec.send_columns(
-            f"{root}/contacts",
-            indexes=time,
-            columns=rr.Arrows3D.columns(origins=cp[keep], vectors=cf[keep] * force_scale, colors=colors).partition(
-                counts
-            ),
-        )
-        n_contacts = int(len(keep))
 
-    # the controller's state (attractor, spring, stiffness) at ``control_rate`` (None: every tick)
-    sub = np.arange(n) if control_rate is None else _ticks(tk, float(control_rate))
-    m, ctime = len(sub), [rr.TimeColumn(timeline, duration=tk[sub])]
-    if attractor is not None:
-        A = _checked("attractor", attractor, (len(t), 3))[idx]
+def _log_contacts(rec, contacts, t, tk, rate, path, timeline, force_scale) -> int:
+    """Contact forces as arrows on the ticks ``tk`` (a tick without contacts clears them); their number."""
+    import rerun as rr
+
+    ct, cp, cf = contacts
+    ct = _checked("contact_t", ct, (None,))
+    cp = _checked("contact_pos", cp, (len(ct), 3))
+    cf = _checked("contact_force", cf, (len(ct), 3))
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 1.0 / rate
+    keep, counts = _contact_partition(tk, ct, tol=max(0.5 * step, 0.5 / rate if np.isfinite(rate) else 0.0))
+    mag = np.linalg.norm(cf, axis=1)
+    colors = _colormap(mag[keep], vmax=max(float(mag.max()) if len(mag) else 0.0, 1.0))
+    # the radius is static, one value for every arrow: a cleaning pad has ~10 contacts per tick
+    # on the height field, which makes the contacts the largest part of a replay
+    rec.log(path, rr.Arrows3D.from_fields(radii=0.003), static=True)
+    rec.send_columns(
+        path,
+        indexes=[rr.TimeColumn(timeline, duration=tk)],
+        columns=rr.Arrows3D.columns(origins=cp[keep], vectors=cf[keep] * force_scale, colors=colors).partition(counts),
+    )
+    return int(len(keep))
+
+
+def _log_control(rec, A, K, tcp, times, sub, root, timeline, spring: bool) -> None:
+    """The commanded attractor ``A``, the tcp -> attractor spring and the stiffness ellipsoid ``K``
+    (each on the ticks, None: not logged) at the times ``times`` (the ticks ``sub``)."""
+    import rerun as rr
+
+    m, ctime = len(sub), [rr.TimeColumn(timeline, duration=times)]
+    if A is not None:
         rec.send_columns(
             f"{root}/attractor",
             indexes=ctime,
@@ -257,7 +280,7 @@ def log_replay_states(
                 positions=A[sub], radii=np.full(m, 0.006), colors=np.tile([233, 30, 99], (m, 1))
             ),
         )
-        if site is not None and spring:
+        if tcp is not None and spring:
             rec.send_columns(
                 f"{root}/spring",
                 indexes=ctime,
@@ -267,26 +290,20 @@ def log_replay_states(
                     colors=np.tile([233, 30, 99], (m, 1)),
                 ),
             )
-    if stiffness is not None:
-        K = _checked("stiffness", stiffness, (len(t), 3, 3))[idx]
-        centers = tcp if site is not None else (A if attractor is not None else None)
-        if centers is not None:
-            half, quats = _stiffness_ellipsoids(K[sub], STIFFNESS_SIZE)
-            rec.send_columns(
-                f"{root}/stiffness",
-                indexes=ctime,
-                columns=rr.Ellipsoids3D.columns(
-                    centers=centers[sub],
-                    half_sizes=half,
-                    quaternions=quats,
-                    colors=np.tile([171, 71, 188], (m, 1)),
-                    line_radii=np.full(m, 0.0008),
-                ),
-            )
-    frames = 0
-    if camera is not None:
-        frames = _log_camera(rec, model, data, t, Q, root, timeline, camera, camera_rate, camera_size, MP, MQ)
-    return {"rate": rate, "ticks": n, "bodies": bodies, "contacts": n_contacts, "camera_frames": frames}
+    centers = tcp if tcp is not None else A
+    if K is not None and centers is not None:
+        half, quats = _stiffness_ellipsoids(K[sub], STIFFNESS_SIZE)
+        rec.send_columns(
+            f"{root}/stiffness",
+            indexes=ctime,
+            columns=rr.Ellipsoids3D.columns(
+                centers=centers[sub],
+                half_sizes=half,
+                quaternions=quats,
+                colors=np.tile([171, 71, 188], (m, 1)),
+                line_radii=np.full(m, 0.0008),
+            ),
+        )
 
 
 def _moved_rows(P: np.ndarray, Q: np.ndarray, min_motion: float) -> np.ndarray:
