@@ -150,6 +150,58 @@ def _candidate(fit, index: int, S: np.ndarray, T: np.ndarray, X: np.ndarray, V) 
     return tp, out, scores
 
 
+def _prescreen(srcs: list, T: np.ndarray, names: list) -> tuple[list, list]:
+    """Each source scored by its gamma residual alone (a rigid fit of its keypoints onto the
+    scene's), and the target it pairs with."""
+    cands, targets = [], []
+    for i, s in enumerate(srcs):
+        S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
+        Ti = T if s.get("target") is None else as_points(f"sources[{i}].target", s["target"], dim=T.shape[1])
+        if S.shape != Ti.shape:
+            raise ValueError(f"sources[{i}].keypoints: shape {S.shape} does not pair with the target's {Ti.shape}")
+        targets.append(Ti)
+        g = AffineMap(rotation=True, scale=False).fit(S, Ti)
+        rmse = float(np.sqrt(np.mean(np.sum((g(S) - Ti) ** 2, axis=1))))
+        cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
+    return cands, targets
+
+
+def _run_candidates(fitter, jobs: list, executor) -> list:
+    """:func:`_candidate` of every job, here or in ``executor`` (a one-line error when ``fitter``
+    cannot be sent to its processes)."""
+    if executor is None:
+        return [_candidate(fitter, *job) for job in jobs]
+    futures = [executor.submit(_candidate, fitter, *job) for job in jobs]
+    try:
+        return [f.result() for f in futures]
+    except (pickle.PicklingError, AttributeError, TypeError) as exc:
+        if "pickle" not in str(exc):
+            raise
+        raise ValueError(
+            f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
+            f"pass a module-level function or a thread executor"
+        ) from None
+
+
+def _reason(c, k: int, fold_tolerance: float) -> str:
+    """Why candidate ``c`` is where it is in the ranking (one line)."""
+    if not c.fitted:
+        return f"pre-screen only: gamma residual {c.affine_rmse:.3g} (not in the {k} smallest)"
+    if 1.0 - c.det_positive_fraction > fold_tolerance:
+        return (
+            f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
+            f"(min {c.det_min:.3g}); ranked after the maps that do not"
+        )
+    reason = (
+        f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
+        f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
+        f"(gamma residual {c.affine_rmse:.3g})"
+    )
+    if c.library_error is not None:
+        reason = f"library error {c.library_error:.3g} (ordered by it), " + reason
+    return reason
+
+
 def rank_sources(
     sources,
     target,
@@ -200,17 +252,7 @@ def rank_sources(
             raise ValueError(f"source_error: expected {len(srcs)} finite values, got shape {source_error.shape}")
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValueError(f"executor: expected an object with submit(fn, *args), got {type(executor).__name__}")
-    cands = []
-    targets = []
-    for i, s in enumerate(srcs):
-        S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
-        Ti = T if s.get("target") is None else as_points(f"sources[{i}].target", s["target"], dim=T.shape[1])
-        if S.shape != Ti.shape:
-            raise ValueError(f"sources[{i}].keypoints: shape {S.shape} does not pair with the target's {Ti.shape}")
-        targets.append(Ti)
-        g = AffineMap(rotation=True, scale=False).fit(S, Ti)
-        rmse = float(np.sqrt(np.mean(np.sum((g(S) - Ti) ** 2, axis=1))))
-        cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
+    cands, targets = _prescreen(srcs, T, names)
     pre = sorted(cands, key=lambda c: c.affine_rmse)
     k = len(pre) if top_k <= 0 else min(top_k, len(pre))
     fitter = fit if fit is not None else functools.partial(_fit_map, method, seed, map_options)
@@ -221,19 +263,7 @@ def rank_sources(
         X = as_points(f"sources[{c.index}].positions", s.get("positions", S), dim=T.shape[1])
         V = s.get("velocities")
         jobs.append((c.index, S, targets[c.index], X, None if V is None else np.asarray(V, dtype=np.float64)))
-    if executor is None:
-        done = [_candidate(fitter, *job) for job in jobs]
-    else:
-        futures = [executor.submit(_candidate, fitter, *job) for job in jobs]
-        try:
-            done = [f.result() for f in futures]
-        except (pickle.PicklingError, AttributeError, TypeError) as exc:
-            if "pickle" not in str(exc):
-                raise
-            raise ValueError(
-                f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
-                f"pass a module-level function or a thread executor"
-            ) from None
+    done = _run_candidates(fitter, jobs, executor)
     transports = {}
     for c, (tp, out, scores) in zip(pre[:k], done, strict=False):
         c.fitted = True
@@ -259,21 +289,7 @@ def rank_sources(
     ordered = fitted + pre[k:]
     for r, c in enumerate(ordered, 1):
         c.rank = r
-        if not c.fitted:
-            c.reason = f"pre-screen only: gamma residual {c.affine_rmse:.3g} (not in the {k} smallest)"
-        elif 1.0 - c.det_positive_fraction > fold_tolerance:
-            c.reason = (
-                f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
-                f"(min {c.det_min:.3g}); ranked after the maps that do not"
-            )
-        else:
-            c.reason = (
-                f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
-                f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
-                f"(gamma residual {c.affine_rmse:.3g})"
-            )
-            if c.library_error is not None:
-                c.reason = f"library error {c.library_error:.3g} (ordered by it), " + c.reason
+        c.reason = _reason(c, k, fold_tolerance)
     return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
 
 

@@ -110,6 +110,23 @@ def main(argv=None) -> int:
                 collapse_panels=True,
             )
         )
+    _report(args, name, res, state, ms)
+    R = state["R"]
+    if args.screenshot:
+        import numpy as np
+
+        at = args.at
+        if at is None and len(R["forces"]):
+            at = float(R["record_t"][int(np.argmax(np.linalg.norm(R["forces"], axis=1)))])
+        from ptcore.viz.rerun_log import screenshot
+
+        screenshot(args.rrd, args.screenshot, wait=10.0, port=args.port, timeout=90.0, at=at)
+        print(f"  screenshot at t = {at} s: {args.screenshot}")
+    return 0
+
+
+def _report(args, name: str, res, state: dict, ms) -> None:
+    """What the replay holds and what its scene costs in the recording (geometry, poses, the rest)."""
     info, R, model = state["info"], state["R"], state["model"]
     root = "sim"
     geo = _size_of(lambda r: ms.log_scene_geometry(r, model, root))
@@ -150,17 +167,6 @@ def main(argv=None) -> int:
         f"  logging the scene took {state['log_seconds']:.2f} s (replay {wall:.2f} s wall)"
         + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else "")
     )
-    if args.screenshot:
-        import numpy as np
-
-        at = args.at
-        if at is None and len(R["forces"]):
-            at = float(R["record_t"][int(np.argmax(np.linalg.norm(R["forces"], axis=1)))])
-        from ptcore.viz.rerun_log import screenshot
-
-        screenshot(args.rrd, args.screenshot, wait=10.0, port=args.port, timeout=90.0, at=at)
-        print(f"  screenshot at t = {at} s: {args.screenshot}")
-    return 0
 
 
 if __name__ == "__main__":

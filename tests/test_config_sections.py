@@ -89,6 +89,7 @@ def test_one_shape_in_the_constructor_json_and_the_flat_keys():
         "options": {"lengthscale": 0.1},
     }
     assert PipelineConfig.from_json(data) == nested
+    assert PipelineConfig.from_json(json.loads(json.dumps(PipelineConfig().to_json()))) == PipelineConfig()
     # the earlier flat JSON keys still read, and go over the sections' fields
     old = {"keypoints": "apriltag", "keypoint_options": {"tag_size": 0.04}, "method": "gp", "replay": True}
     cfg = PipelineConfig.from_json(old)

@@ -81,6 +81,14 @@ def add_parser(subparsers):
     p.add_argument("--target-json", type=Path, metavar="FILE", help="write the target keypoints as JSON")
     p.add_argument("--quiet", action="store_true", help="do not print the table")
     p.add_argument("--overwrite", action="store_true", help="replace --json / --target-json files that exist")
+    _add_extractor_arguments(p)
+    p.set_defaults(func=run)
+    _add_suggest(p)
+    return p
+
+
+def _add_extractor_arguments(p) -> None:
+    """The extractors' options, one group each (apriltag, grid, dino)."""
     g = p.add_argument_group("apriltag")
     g.add_argument(
         "--tag-size",
@@ -147,9 +155,6 @@ def add_parser(subparsers):
         default=None,
         help="(default key; token = the block's output, normed_token = DINOv2's x_norm_patchtokens)",
     )
-    p.set_defaults(func=run)
-    _add_suggest(p)
-    return p
 
 
 def _add_suggest(p) -> None:
@@ -350,7 +355,6 @@ def run_suggest(args) -> int:
     from ptcore import tasks
     from ptcore.commands._outputs import guard, run_inputs
     from ptcore.commands._pipeline_args import _kv
-    from ptcore.maps.selection import farthest_points
     from ptcore.pipeline import PipelineConfig, stages
 
     for path in (args.demo, args.scene):
@@ -380,20 +384,7 @@ def run_suggest(args) -> int:
         raise ValueError(f"{args.demo}: /ee/pose: the demonstration has no positions to lower the uncertainty along")
     paired = stages.pair(stages.keypoints(d_ep, config, task), stages.keypoints(s_ep, config, task), config)
     S, T, ids = paired.source.points, paired.target.points, list(paired.source.ids)
-    if args.observed is not None:
-        names = [v.strip() for v in args.observed.split(",") if v.strip()]
-        by_id = {str(i): j for j, i in enumerate(ids)}
-        missing = [v for v in names if v not in by_id]
-        if missing or not names:
-            raise ValueError(
-                f"--observed: {', '.join(missing) or 'no ids'}: not keypoint ids of the pair "
-                f"({len(ids)} keypoints, ids {ids[0]} .. {ids[-1]})"
-            )
-        start = np.array(sorted({by_id[v] for v in names}))
-    else:
-        if args.start >= len(S):
-            raise ValueError(f"--start: {args.start} keypoints observed leaves no candidates (the pair has {len(S)})")
-        start = farthest_points(S, args.start)
+    start = _observed(args, S, ids)
     rest = np.setdiff1d(np.arange(len(S)), start)
     if args.budget > len(rest):
         raise ValueError(f"--budget: {args.budget} keypoints asked for, but there are only {len(rest)} candidates")
@@ -416,11 +407,7 @@ def run_suggest(args) -> int:
             f"# {len(start)} keypoints observed, {len(rest)} candidates, {len(d_ep.positions)} demonstration "
             f"positions; criterion {args.criterion}, expected RMS std {scale * out.std[0]:.4g}{unit} before"
         )
-        print(f"{'#':>3}  {'id':>8}  {'x':>9} {'y':>9} {'z':>9}  {'expected std':>12}")
-        for i, (kid, p) in enumerate(zip(chosen, out.points, strict=False)):
-            print(
-                f"{i + 1:>3}  {str(kid):>8}  {p[0]:9.4f} {p[1]:9.4f} {p[2]:9.4f}  {scale * out.std[i + 1]:10.4g}{unit}"
-            )
+        _print_chosen(chosen, out, scale, unit)
     if args.json:
         data = {
             "demo": str(args.demo),
@@ -447,6 +434,31 @@ def run_suggest(args) -> int:
                 rec, out, S[rest], S[start], d_ep.positions, unit="mm" if args.criterion == "position" else ""
             )
     return 0
+
+
+def _observed(args, S: np.ndarray, ids: list) -> np.ndarray:
+    """The indices of the keypoints observed already: ``--observed`` ids, else ``--start`` spread ones."""
+    from ptcore.maps.selection import farthest_points
+
+    if args.observed is not None:
+        names = [v.strip() for v in args.observed.split(",") if v.strip()]
+        by_id = {str(i): j for j, i in enumerate(ids)}
+        missing = [v for v in names if v not in by_id]
+        if missing or not names:
+            raise ValueError(
+                f"--observed: {', '.join(missing) or 'no ids'}: not keypoint ids of the pair "
+                f"({len(ids)} keypoints, ids {ids[0]} .. {ids[-1]})"
+            )
+        return np.array(sorted({by_id[v] for v in names}))
+    if args.start >= len(S):
+        raise ValueError(f"--start: {args.start} keypoints observed leaves no candidates (the pair has {len(S)})")
+    return farthest_points(S, args.start)
+
+
+def _print_chosen(chosen: list, out, scale: float, unit: str) -> None:
+    print(f"{'#':>3}  {'id':>8}  {'x':>9} {'y':>9} {'z':>9}  {'expected std':>12}")
+    for i, (kid, p) in enumerate(zip(chosen, out.points, strict=False)):
+        print(f"{i + 1:>3}  {str(kid):>8}  {p[0]:9.4f} {p[1]:9.4f} {p[2]:9.4f}  {scale * out.std[i + 1]:10.4g}{unit}")
 
 
 def _lengthscale(tp) -> list[float]:

@@ -203,10 +203,7 @@ class ReplayConfig:
         return ReplayConfig({**task_replay.options, **self.options}, bool(enabled))
 
     def to_json(self) -> dict:
-        out = {"options": jsonable(self.options)}
-        if self.enabled is not None:
-            out["enabled"] = self.enabled
-        return out
+        return {"options": jsonable(self.options), "enabled": self.enabled}
 
 
 SECTIONS = {"keypoint": KeypointConfig, "map": MapConfig, "policy": PolicyConfig, "replay": ReplayConfig}

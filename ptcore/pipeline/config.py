@@ -230,7 +230,7 @@ class PipelineConfig:
                 "keypoints": self.keypoints.to_json(),
                 "map": self.map.to_json(),
                 "policy": self.policy.to_json(),
-                "replay": {**self.replay.to_json(), "enabled": bool(self.replay.enabled)},
+                "replay": self.replay.to_json(),
                 "task": self.task,
                 "profile": self.profile,
                 "output_format": self.output_format,
