@@ -118,8 +118,6 @@ def _deviation(path, reference):
 def test_sample_reshelving_library_select_and_fuse_replay():
     from ptcore import pipeline, tasks
     from ptcore.episodes import read_episode
-    from ptcore.policy import GPPolicy
-    from ptcore.sim import experts
     from ptcore.pipeline.library_data import (
         RESHELVING_SOURCES,
         demonstration_library,
@@ -127,6 +125,8 @@ def test_sample_reshelving_library_select_and_fuse_replay():
         rank_library,
         transport_library,
     )
+    from ptcore.policy import GPPolicy
+    from ptcore.sim import experts
     from ptcore.sim.replay import replay
 
     lib = demonstration_library("reshelving", RESHELVING_SOURCES)

@@ -215,7 +215,8 @@ def run(args) -> int:
 
     def line(label, r):
         print(
-            f"  {label:34s} {r['cold_s']:7.2f} s {60 * n / r['cold_s']:6.0f}/min {r['warm_s']:7.2f} s {60 * n / r['warm_s']:6.0f}/min"
+            f"  {label:34s} {r['cold_s']:7.2f} s {60 * n / r['cold_s']:6.0f}/min "
+            f"{r['warm_s']:7.2f} s {60 * n / r['warm_s']:6.0f}/min"
         )
 
     line("ptcore directly (1 thread)", results["direct"])
@@ -224,7 +225,8 @@ def run(args) -> int:
         line(f"Prefect batch (Dask, {workers} processes)", results["dask"])
     print(
         f"  Prefect overhead per task: {1e3 * results['overhead_per_task_s']:.1f} ms (1 worker vs direct, warm); "
-        f"no-op task {1e3 * results['noop_task_s']:.1f} ms (best run); temporary server start {results['prefect_startup_s']:.1f} s"
+        f"no-op task {1e3 * results['noop_task_s']:.1f} ms (best run); "
+        f"temporary server start {results['prefect_startup_s']:.1f} s"
     )
     if args.json:
         from ptcore.io import atomic_write_text

@@ -57,7 +57,8 @@ def run(args) -> int:
         s = result["speed"]
         print(
             f"replay, one Panda, {s['controller']} controller (1 ms steps), 100 Hz GP policy ({s['n_labels']} labels): "
-            f"{s['median_rtf']:.2f} simulated s per wall s (median of {args.repeat}; runs {', '.join(f'{r:.2f}' for r in s['rtf'])})"
+            f"{s['median_rtf']:.2f} simulated s per wall s "
+            f"(median of {args.repeat}; runs {', '.join(f'{r:.2f}' for r in s['rtf'])})"
         )
         print(f"  of which bare mj_step: {s['mj_step_rtf']:.1f} sim s / wall s")
     if args.json:
