@@ -16,6 +16,8 @@ command imports the pipeline when it runs. The root package's lazy public names 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from collections import defaultdict
 from functools import cache
 from pathlib import Path
@@ -346,6 +348,16 @@ def test_the_known_inner_imports_are_still_there():
         ):
             clean.append(rel)
     assert not clean, f"no inner imports left: delete from KNOWN_INNER_IMPORTS: {clean}"
+
+
+def test_the_command_line_parser_does_not_load_the_pipeline():
+    # why DEFERRING exists: `pt --help` builds every command's parser, and must not pay for the pipeline
+    code = (
+        "import sys, ptcore.cli; ptcore.cli.build_parser(); "
+        "print(sorted(m for m in ('ptcore.pipeline', 'ptcore.viz.hooks', 'torch', 'rerun') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
 def test_the_graph_reader_resolves_what_it_must(tmp_path):

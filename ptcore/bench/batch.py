@@ -146,7 +146,7 @@ def _median(fn, repeat: int) -> tuple[float, list[float]]:
 
 
 def run(args) -> int:
-    from ptcore.pipeline.orchestrators import orchestrator
+    from ptcore.orchestrators import orchestrator
 
     orch = orchestrator()
     from ptcore.examples import sample_data_dir

@@ -1,7 +1,7 @@
-"""The orchestrator the pipeline commands hand their work to (:mod:`ptcore.pipeline.orchestrators`)."""
+"""The orchestrator the pipeline commands hand their work to (:mod:`ptcore.orchestrators`)."""
 
 from __future__ import annotations
 
-from ptcore.pipeline.orchestrators import GROUP, orchestrator
+from ptcore.orchestrators import GROUP, orchestrator
 
 __all__ = ["GROUP", "orchestrator"]
