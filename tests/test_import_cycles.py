@@ -87,6 +87,18 @@ KNOWN_CYCLE_EDGES = {
 #: must have none. Delete a file from here once it has none (the test below says which have none).
 KNOWN_INNER_IMPORTS = frozenset(
     {
+        # the benchmarks (stdlib, scipy and mcap imports deferred as well as ptcore's)
+        "ptcore/bench/_common.py",
+        "ptcore/bench/batch.py",
+        "ptcore/bench/episodes.py",
+        "ptcore/bench/keypoints.py",
+        "ptcore/bench/library.py",
+        "ptcore/bench/moving.py",
+        "ptcore/bench/replay.py",
+        "ptcore/bench/robot.py",
+        "ptcore/bench/sim.py",
+        "ptcore/bench/suggest.py",
+        "ptcore/bench/svgp_scaling.py",
         # dataset writers and readers
         "ptcore/datasets/mcap_episodes.py",
         "ptcore/datasets/robomimic.py",
@@ -308,11 +320,13 @@ def test_imports_inside_functions_are_of_heavy_dependencies_only():
     bad = []
     for m in _modules():
         rel = _rel(m)
-        if m == "ptcore" or rel.startswith(DEFERRING) or rel in KNOWN_INNER_IMPORTS:
+        if m == "ptcore" or rel in KNOWN_INNER_IMPORTS:
             continue
         for target, line, inside in _imports(m):
             if not inside or target.split(".")[0] in HEAVY or target == "ptcore":
                 continue
+            if rel.startswith(DEFERRING) and target.split(".")[0] == "ptcore":
+                continue  # the command line defers ptcore, nothing else
             if target.split(".")[0] == "ptcore" and target in _modules() and _heavy_at_top(target):
                 continue
             if target.split(".")[0] == "ptcore" and _node(target) == _node(m) == "ptcore.bench":
@@ -342,8 +356,12 @@ def test_the_known_inner_imports_are_still_there():
     clean = []
     for rel in sorted(KNOWN_INNER_IMPORTS):
         m = _module_name(REPO / rel)
+        deferring = rel.startswith(DEFERRING)
         if not any(
-            inside and t.split(".")[0] not in HEAVY and not (t in _modules() and _heavy_at_top(t))
+            inside
+            and t.split(".")[0] not in HEAVY
+            and not (t in _modules() and _heavy_at_top(t))
+            and not (deferring and t.split(".")[0] == "ptcore")
             for t, _, inside in _imports(m)
         ):
             clean.append(rel)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
@@ -170,8 +171,6 @@ def _select_best(args, config: dict, cache, pairs, out: Path, outputs, orch=None
     """Rank the demonstrations per scene (:func:`ptcore.pipeline.library.select_pairs`; through the
     orchestrator's ``select_pairs`` when it has one: a flow whose fits are task runs in the batch's
     worker pool), write OUT/library.json, print each scene's choice; -> the pairs to run."""
-    import json
-
     from ptcore.pipeline import MapCache
     from ptcore.pipeline.library import select_pairs
 

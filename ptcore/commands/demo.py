@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ptcore import tasks
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
 from ptcore.examples import sample_data_dir
@@ -76,8 +78,6 @@ def run(args) -> int:
 
 
 def run_2d(args) -> int:
-    import numpy as np
-
     from ptcore.examples import surface_cleaning_2d
     from ptcore.plotting import plot_transport_2d
     from ptcore.transport import PolicyTransport

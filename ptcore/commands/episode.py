@@ -4,6 +4,8 @@ project's MCAP."""
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 
 NAME = "episode"
@@ -52,8 +54,6 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    import sys
-
     from ptcore.episodes import as_profile
 
     try:
@@ -69,16 +69,11 @@ def run(args) -> int:
 
 
 def _short(value, full: bool, width: int = 96) -> str:
-    import json
-
     text = value if isinstance(value, str) else json.dumps(value, sort_keys=True)
     return text if full or len(text) <= width else text[: width - 3] + "..."
 
 
 def _info(args) -> int:
-    import json
-    import sys
-
     from ptcore.episodes.inspect import guess_profile, summarize
     from ptcore.io import atomic_write_text
 

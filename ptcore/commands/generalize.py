@@ -7,6 +7,7 @@ demonstration does, or the ``--fuse-k`` best are fused into one policy (:mod:`pt
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments
@@ -120,8 +121,6 @@ _COLUMNS = (
 
 def _report(args, metrics: dict, sink, outputs, where: str) -> None:
     """The metrics table, where the outputs are, and the metrics as JSON (``--json``, through the guard)."""
-    import json
-
     from ptcore.commands._pipeline_args import print_table
 
     print_table([metrics], [c for c in _COLUMNS if c in metrics])

@@ -8,6 +8,7 @@ is still read as an episode)."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -281,8 +282,6 @@ def _config(method: str, args, task_opts: dict):
 
 
 def _write_json(outputs, path: Path, kp, episode_path, option: str) -> None:
-    import json
-
     data = kp.to_json()
     data["episode"] = str(episode_path)
     with outputs.file(path, option=option) as tmp:
@@ -350,8 +349,6 @@ def run(args) -> int:
 
 def run_suggest(args) -> int:
     """``pt keypoints suggest DEMO SCENE --budget K``."""
-    import json
-
     from ptcore import tasks
     from ptcore.commands._outputs import guard, run_inputs
     from ptcore.commands._pipeline_args import _kv

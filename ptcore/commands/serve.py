@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from ptcore.commands._pipeline_args import add_config_arguments, add_runner_arguments
@@ -42,8 +43,6 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    import json
-
     from ptcore.commands._pipeline_args import config_from_args
 
     config = config_from_args(args)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 from pathlib import Path
 
 NAME = "view"
@@ -28,9 +30,6 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    import os
-    import subprocess
-
     from ptcore.viz.rerun_log import rerun_executable
 
     if not args.file.is_file():
