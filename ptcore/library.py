@@ -38,14 +38,19 @@ Shapes: K sources, N keypoints of dimension d, M_k labels of source k, P phase s
 from __future__ import annotations
 
 import functools
+import multiprocessing
 import pickle
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ptcore._threads import one_thread_per_process
 from ptcore._validation import as_points
 from ptcore.affine import AffineMap
+from ptcore.policy import GPPolicy
+from ptcore.transport import PolicyTransport
 
 
 @dataclass
@@ -125,8 +130,6 @@ def _displacements(positions: np.ndarray) -> np.ndarray:
 
 def _fit_map(method: str, seed: int, map_options: dict | None, index: int, S: np.ndarray, T: np.ndarray):
     """The default full fit of :func:`rank_sources` (a module-level function: a process pool pickles it)."""
-    from ptcore import PolicyTransport
-
     return PolicyTransport(method=method, seed=seed, **(map_options or {})).fit(S, T)
 
 
@@ -145,6 +148,58 @@ def _candidate(fit, index: int, S: np.ndarray, T: np.ndarray, X: np.ndarray, V) 
         "det_positive_fraction": out.det_positive_fraction,
     }
     return tp, out, scores
+
+
+def _prescreen(srcs: list, T: np.ndarray, names: list) -> tuple[list, list]:
+    """Each source scored by its gamma residual alone (a rigid fit of its keypoints onto the
+    scene's), and the target it pairs with."""
+    cands, targets = [], []
+    for i, s in enumerate(srcs):
+        S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
+        Ti = T if s.get("target") is None else as_points(f"sources[{i}].target", s["target"], dim=T.shape[1])
+        if S.shape != Ti.shape:
+            raise ValueError(f"sources[{i}].keypoints: shape {S.shape} does not pair with the target's {Ti.shape}")
+        targets.append(Ti)
+        g = AffineMap(rotation=True, scale=False).fit(S, Ti)
+        rmse = float(np.sqrt(np.mean(np.sum((g(S) - Ti) ** 2, axis=1))))
+        cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
+    return cands, targets
+
+
+def _run_candidates(fitter, jobs: list, executor) -> list:
+    """:func:`_candidate` of every job, here or in ``executor`` (a one-line error when ``fitter``
+    cannot be sent to its processes)."""
+    if executor is None:
+        return [_candidate(fitter, *job) for job in jobs]
+    futures = [executor.submit(_candidate, fitter, *job) for job in jobs]
+    try:
+        return [f.result() for f in futures]
+    except (pickle.PicklingError, AttributeError, TypeError) as exc:
+        if "pickle" not in str(exc):
+            raise
+        raise ValueError(
+            f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
+            f"pass a module-level function or a thread executor"
+        ) from None
+
+
+def _reason(c, k: int, fold_tolerance: float) -> str:
+    """Why candidate ``c`` is where it is in the ranking (one line)."""
+    if not c.fitted:
+        return f"pre-screen only: gamma residual {c.affine_rmse:.3g} (not in the {k} smallest)"
+    if 1.0 - c.det_positive_fraction > fold_tolerance:
+        return (
+            f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
+            f"(min {c.det_min:.3g}); ranked after the maps that do not"
+        )
+    reason = (
+        f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
+        f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
+        f"(gamma residual {c.affine_rmse:.3g})"
+    )
+    if c.library_error is not None:
+        reason = f"library error {c.library_error:.3g} (ordered by it), " + reason
+    return reason
 
 
 def rank_sources(
@@ -197,17 +252,7 @@ def rank_sources(
             raise ValueError(f"source_error: expected {len(srcs)} finite values, got shape {source_error.shape}")
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValueError(f"executor: expected an object with submit(fn, *args), got {type(executor).__name__}")
-    cands = []
-    targets = []
-    for i, s in enumerate(srcs):
-        S = as_points(f"sources[{i}].keypoints", s["keypoints"], min_rows=1)
-        Ti = T if s.get("target") is None else as_points(f"sources[{i}].target", s["target"], dim=T.shape[1])
-        if S.shape != Ti.shape:
-            raise ValueError(f"sources[{i}].keypoints: shape {S.shape} does not pair with the target's {Ti.shape}")
-        targets.append(Ti)
-        g = AffineMap(rotation=True, scale=False).fit(S, Ti)
-        rmse = float(np.sqrt(np.mean(np.sum((g(S) - Ti) ** 2, axis=1))))
-        cands.append(SourceScore(index=i, name=names[i], affine_rmse=rmse, score=rmse))
+    cands, targets = _prescreen(srcs, T, names)
     pre = sorted(cands, key=lambda c: c.affine_rmse)
     k = len(pre) if top_k <= 0 else min(top_k, len(pre))
     fitter = fit if fit is not None else functools.partial(_fit_map, method, seed, map_options)
@@ -218,19 +263,7 @@ def rank_sources(
         X = as_points(f"sources[{c.index}].positions", s.get("positions", S), dim=T.shape[1])
         V = s.get("velocities")
         jobs.append((c.index, S, targets[c.index], X, None if V is None else np.asarray(V, dtype=np.float64)))
-    if executor is None:
-        done = [_candidate(fitter, *job) for job in jobs]
-    else:
-        futures = [executor.submit(_candidate, fitter, *job) for job in jobs]
-        try:
-            done = [f.result() for f in futures]
-        except (pickle.PicklingError, AttributeError, TypeError) as exc:
-            if "pickle" not in str(exc):
-                raise
-            raise ValueError(
-                f"fit: cannot be sent to the executor's processes ({' '.join(str(exc).split())}); "
-                f"pass a module-level function or a thread executor"
-            ) from None
+    done = _run_candidates(fitter, jobs, executor)
     transports = {}
     for c, (tp, out, scores) in zip(pre[:k], done, strict=False):
         c.fitted = True
@@ -256,21 +289,7 @@ def rank_sources(
     ordered = fitted + pre[k:]
     for r, c in enumerate(ordered, 1):
         c.rank = r
-        if not c.fitted:
-            c.reason = f"pre-screen only: gamma residual {c.affine_rmse:.3g} (not in the {k} smallest)"
-        elif 1.0 - c.det_positive_fraction > fold_tolerance:
-            c.reason = (
-                f"map folds: det J <= 0 on {1 - c.det_positive_fraction:.1%} of the labels "
-                f"(min {c.det_min:.3g}); ranked after the maps that do not"
-            )
-        else:
-            c.reason = (
-                f"score {c.score:.3g} = keypoint rmse {c.keypoint_rmse:.3g} + position std "
-                f"{c.position_std:.3g} + displacement std {c.displacement_std:.3g} "
-                f"(gamma residual {c.affine_rmse:.3g})"
-            )
-            if c.library_error is not None:
-                c.reason = f"library error {c.library_error:.3g} (ordered by it), " + c.reason
+        c.reason = _reason(c, k, fold_tolerance)
     return Ranking(candidates=ordered, top_k=k, method=method, seconds=time.perf_counter() - t0, transports=transports)
 
 
@@ -318,11 +337,6 @@ def leave_one_out_errors(
 def fit_pool(workers: int):
     """A pool of ``workers`` spawned processes, each on one BLAS/OpenMP/torch thread, for
     :func:`rank_sources`'s ``executor`` (use it as a context manager, or ``shutdown()`` it)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    from ptcore._threads import one_thread_per_process
-
     if int(workers) < 1:
         raise ValueError(f"workers: must be >= 1 (got {workers})")
     return ProcessPoolExecutor(
@@ -532,8 +546,6 @@ def _fused_velocities(aligned: list) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def _fit_policy(aligned: list, grid: np.ndarray, disagreement: np.ndarray, options: dict):
-    from ptcore.policy import GPPolicy
-
     V = np.stack([a["velocities"] for a in aligned])  # (k, P, 3)
     vvar = np.stack([a.get("velocity_var", np.zeros_like(a["velocities"])) for a in aligned])
     _, _, v_disagree = _fused_velocities(aligned)  # where the sets' velocities disagree

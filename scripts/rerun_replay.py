@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     from ptcore.pipeline import PipelineConfig, generalize, pair_name
     from ptcore.sim.replay import task_model
     from ptcore.viz import mujoco_scene as ms
-    from ptcore.viz.rerun_log import PairLogger, RerunSink, close_recording, open_recording, pair_blueprint
+    from ptcore.viz.rerun_log import PairLogger, RerunSink, pair_blueprint, recording
 
     if args.rrd.exists() and not args.overwrite:
         print(f"{args.rrd}: already exists (give --overwrite)", file=sys.stderr)
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
             super().transport(demo, transported, out, tp)
             state["transported"] = transported
 
-        def replay(self, metrics, traj, scene=None, scene_params=None):
+        def replay(self, metrics, traj, scene=None, scene_params=None, scene_motion=None):
             super().replay(metrics, traj)  # the path and plots; the scene below, with the camera option
             model, _, _ = task_model(scene, scene_params)
             R = traj
@@ -98,8 +98,10 @@ def main(argv=None) -> int:
             self.has["sim_camera"] = bool(info["camera_frames"])
             state["info"] = info
 
-    with atomic_output(args.rrd, overwrite=True, suffix=".rrd") as tmp:
-        rec = open_recording(RerunSink.from_args(tmp), name=name)
+    with (
+        atomic_output(args.rrd, overwrite=True, suffix=".rrd") as tmp,
+        recording(RerunSink.from_args(tmp), name=name) as rec,
+    ):
         logger = SceneLogger(rec, name)
         res = generalize(args.demo, args.scene, config=config, logger=logger, use_cache=False)
         rec.send_blueprint(
@@ -108,7 +110,23 @@ def main(argv=None) -> int:
                 collapse_panels=True,
             )
         )
-        close_recording(rec)
+    _report(args, name, res, state, ms)
+    R = state["R"]
+    if args.screenshot:
+        import numpy as np
+
+        at = args.at
+        if at is None and len(R["forces"]):
+            at = float(R["record_t"][int(np.argmax(np.linalg.norm(R["forces"], axis=1)))])
+        from ptcore.viz.rerun_log import screenshot
+
+        screenshot(args.rrd, args.screenshot, wait=10.0, port=args.port, timeout=90.0, at=at)
+        print(f"  screenshot at t = {at} s: {args.screenshot}")
+    return 0
+
+
+def _report(args, name: str, res, state: dict, ms) -> None:
+    """What the replay holds and what its scene costs in the recording (geometry, poses, the rest)."""
     info, R, model = state["info"], state["R"], state["model"]
     root = "sim"
     geo = _size_of(lambda r: ms.log_scene_geometry(r, model, root))
@@ -144,22 +162,11 @@ def main(argv=None) -> int:
         f"  scene part: geometry {geo / 1e6:.3f} MB, + poses {poses / 1e6:.3f} MB, "
         f"+ contacts/attractor/stiffness {full / 1e6:.3f} MB; whole recording {args.rrd.stat().st_size / 1e6:.3f} MB"
     )
+    wall = state["metrics"].get("wall_seconds", float("nan"))
     print(
-        f"  logging the scene took {state['log_seconds']:.2f} s (replay "
-        f"{state['metrics'].get('wall_seconds', float('nan')):.2f} s wall)"
+        f"  logging the scene took {state['log_seconds']:.2f} s (replay {wall:.2f} s wall)"
         + (f", {info['camera_frames']} camera frames" if info["camera_frames"] else "")
     )
-    if args.screenshot:
-        import numpy as np
-
-        at = args.at
-        if at is None and len(R["forces"]):
-            at = float(R["record_t"][int(np.argmax(np.linalg.norm(R["forces"], axis=1)))])
-        from ptcore.viz.rerun_log import screenshot
-
-        screenshot(args.rrd, args.screenshot, wait=10.0, port=args.port, timeout=90.0, at=at)
-        print(f"  screenshot at t = {at} s: {args.screenshot}")
-    return 0
 
 
 if __name__ == "__main__":

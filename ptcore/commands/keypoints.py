@@ -8,6 +8,7 @@ is still read as an episode)."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -81,6 +82,14 @@ def add_parser(subparsers):
     p.add_argument("--target-json", type=Path, metavar="FILE", help="write the target keypoints as JSON")
     p.add_argument("--quiet", action="store_true", help="do not print the table")
     p.add_argument("--overwrite", action="store_true", help="replace --json / --target-json files that exist")
+    _add_extractor_arguments(p)
+    p.set_defaults(func=run)
+    _add_suggest(p)
+    return p
+
+
+def _add_extractor_arguments(p) -> None:
+    """The extractors' options, one group each (apriltag, grid, dino)."""
     g = p.add_argument_group("apriltag")
     g.add_argument(
         "--tag-size",
@@ -149,9 +158,6 @@ def add_parser(subparsers):
         default=None,
         help="(default key; token = the block's output, normed_token = DINOv2's x_norm_patchtokens)",
     )
-    p.set_defaults(func=run)
-    _add_suggest(p)
-    return p
 
 
 def _add_suggest(p) -> None:
@@ -278,8 +284,6 @@ def _config(method: str, args, task_opts: dict):
 
 
 def _write_json(outputs, path: Path, kp, episode_path, option: str) -> None:
-    import json
-
     data = kp.to_json()
     data["episode"] = str(episode_path)
     with outputs.file(path, option=option) as tmp:
@@ -347,12 +351,9 @@ def run(args) -> int:
 
 def run_suggest(args) -> int:
     """``pt keypoints suggest DEMO SCENE --budget K``."""
-    import json
-
     from ptcore import tasks
     from ptcore.commands._outputs import guard, run_inputs
     from ptcore.commands._pipeline_args import _kv
-    from ptcore.maps.selection import farthest_points
     from ptcore.pipeline import PipelineConfig, stages
 
     for path in (args.demo, args.scene):
@@ -382,25 +383,12 @@ def run_suggest(args) -> int:
         raise ValueError(f"{args.demo}: /ee/pose: the demonstration has no positions to lower the uncertainty along")
     paired = stages.pair(stages.keypoints(d_ep, config, task), stages.keypoints(s_ep, config, task), config)
     S, T, ids = paired.source.points, paired.target.points, list(paired.source.ids)
-    if args.observed is not None:
-        names = [v.strip() for v in args.observed.split(",") if v.strip()]
-        by_id = {str(i): j for j, i in enumerate(ids)}
-        missing = [v for v in names if v not in by_id]
-        if missing or not names:
-            raise ValueError(
-                f"--observed: {', '.join(missing) or 'no ids'}: not keypoint ids of the pair "
-                f"({len(ids)} keypoints, ids {ids[0]} .. {ids[-1]})"
-            )
-        start = np.array(sorted({by_id[v] for v in names}))
-    else:
-        if args.start >= len(S):
-            raise ValueError(f"--start: {args.start} keypoints observed leaves no candidates (the pair has {len(S)})")
-        start = farthest_points(S, args.start)
+    start = _observed(args, S, ids)
     rest = np.setdiff1d(np.arange(len(S)), start)
     if args.budget > len(rest):
         raise ValueError(f"--budget: {args.budget} keypoints asked for, but there are only {len(rest)} candidates")
     mc = config.map_config()
-    from ptcore import PolicyTransport
+    from ptcore.transport import PolicyTransport
 
     tp = PolicyTransport(
         method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"], **mc["options"]
@@ -418,11 +406,7 @@ def run_suggest(args) -> int:
             f"# {len(start)} keypoints observed, {len(rest)} candidates, {len(d_ep.positions)} demonstration "
             f"positions; criterion {args.criterion}, expected RMS std {scale * out.std[0]:.4g}{unit} before"
         )
-        print(f"{'#':>3}  {'id':>8}  {'x':>9} {'y':>9} {'z':>9}  {'expected std':>12}")
-        for i, (kid, p) in enumerate(zip(chosen, out.points, strict=False)):
-            print(
-                f"{i + 1:>3}  {str(kid):>8}  {p[0]:9.4f} {p[1]:9.4f} {p[2]:9.4f}  {scale * out.std[i + 1]:10.4g}{unit}"
-            )
+        _print_chosen(chosen, out, scale, unit)
     if args.json:
         data = {
             "demo": str(args.demo),
@@ -449,6 +433,31 @@ def run_suggest(args) -> int:
                 rec, out, S[rest], S[start], d_ep.positions, unit="mm" if args.criterion == "position" else ""
             )
     return 0
+
+
+def _observed(args, S: np.ndarray, ids: list) -> np.ndarray:
+    """The indices of the keypoints observed already: ``--observed`` ids, else ``--start`` spread ones."""
+    from ptcore.maps.selection import farthest_points
+
+    if args.observed is not None:
+        names = [v.strip() for v in args.observed.split(",") if v.strip()]
+        by_id = {str(i): j for j, i in enumerate(ids)}
+        missing = [v for v in names if v not in by_id]
+        if missing or not names:
+            raise ValueError(
+                f"--observed: {', '.join(missing) or 'no ids'}: not keypoint ids of the pair "
+                f"({len(ids)} keypoints, ids {ids[0]} .. {ids[-1]})"
+            )
+        return np.array(sorted({by_id[v] for v in names}))
+    if args.start >= len(S):
+        raise ValueError(f"--start: {args.start} keypoints observed leaves no candidates (the pair has {len(S)})")
+    return farthest_points(S, args.start)
+
+
+def _print_chosen(chosen: list, out, scale: float, unit: str) -> None:
+    print(f"{'#':>3}  {'id':>8}  {'x':>9} {'y':>9} {'z':>9}  {'expected std':>12}")
+    for i, (kid, p) in enumerate(zip(chosen, out.points, strict=False)):
+        print(f"{i + 1:>3}  {str(kid):>8}  {p[0]:9.4f} {p[1]:9.4f} {p[2]:9.4f}  {scale * out.std[i + 1]:10.4g}{unit}")
 
 
 def _lengthscale(tp) -> list[float]:

@@ -11,11 +11,14 @@ into library entries (the sample reshelving library's sources:
 
 from __future__ import annotations
 
-from ptcore import pipeline, tasks
+from ptcore import tasks
 from ptcore.episodes import Episode
 from ptcore.library import fuse, rank_sources
-from ptcore.pipeline import PipelineConfig, stages
+from ptcore.pipeline import stages
+from ptcore.pipeline.config import PipelineConfig
+from ptcore.pipeline.keypoints import pair_keypoints
 from ptcore.pipeline.library import episode_labels
+from ptcore.pipeline.runner import ingest
 from ptcore.sim import experts, scenes
 
 
@@ -52,10 +55,9 @@ def demonstration_library(task: str, sources: list[tuple[str, dict]], rate_hz: f
     """-> one dict per source scene: ``name``, ``scene_params``, ``episode``, ``keypoints``
     (:class:`ptcore.types.Keypoints`, the task's recipe at the ground truth), ``labels`` (positions,
     velocities, stamps, orientations, stiffness, damping, gripper)."""
-
     out = []
     for name, ep in demonstration_episodes(task, sources, rate_hz):
-        kp = pipeline.ingest(ep, keypoints="given", task=task).keypoints
+        kp = ingest(ep, keypoints="given", task=task).keypoints
         out.append(
             {
                 "name": name,
@@ -71,23 +73,20 @@ def demonstration_library(task: str, sources: list[tuple[str, dict]], rate_hz: f
 def episode_source(episode, task: str | None = None, keypoints: str = "auto") -> dict:
     """A recorded demonstration (:class:`ptcore.episodes.Episode`) as a library entry like
     :func:`demonstration_library`'s (``name`` is the file name; keypoints by the pipeline's method)."""
-
     task = task or episode.task
     name = getattr(episode.path, "name", None) or str(episode.path)
     return {
         "name": str(name),
         "scene_params": episode.metadata.get("scene_params"),
         "episode": episode,
-        "keypoints": pipeline.ingest(episode, keypoints=keypoints, task=task).keypoints,
+        "keypoints": ingest(episode, keypoints=keypoints, task=task).keypoints,
         "labels": episode_labels(episode),
     }
 
 
 def _paired(library: list[dict], scene_keypoints):
 
-    return [
-        pipeline.pair_keypoints(s["keypoints"], scene_keypoints, "given", names=(s["name"], "scene")) for s in library
-    ]
+    return [pair_keypoints(s["keypoints"], scene_keypoints, "given", names=(s["name"], "scene")) for s in library]
 
 
 def _task_config(task: str, seed: int):
@@ -100,7 +99,6 @@ def rank_library(library: list[dict], scene_keypoints, task: str, top_k: int = 3
     for a scene's :class:`ptcore.types.Keypoints` -> :class:`ptcore.library.Ranking` (names are
     the entries' names), the maps fitted by stage fit with the task's map config (as
     :func:`transport_library` fits them). Keypoints are paired by id per entry."""
-
     config = _task_config(task, seed)
     pairs = _paired(library, scene_keypoints)
     sources = [
@@ -122,7 +120,6 @@ def transport_library(library: list[dict], scene_keypoints, task: str, indices, 
     """Transport the entries ``indices`` (e.g. ``ranking.order[:k]``) to the scene with every label
     (stages fit + transport with the task's map config) -> list of (transported labels dict with
     velocity_var, TransportResult)."""
-
     config = _task_config(task, seed)
     pairs = _paired(library, scene_keypoints)
     out = []
@@ -137,7 +134,6 @@ def transport_library(library: list[dict], scene_keypoints, task: str, indices, 
 def fuse_transported(transported: list[tuple], task: str, policy_options: dict | None = None):
     """Fuse (labels, TransportResult) pairs from :func:`transport_library` -> :class:`ptcore.library.Fusion`
     whose ``policy`` is the fused GPPolicy (the task's policy options)."""
-
     sets = [
         {
             "positions": lab["positions"],
