@@ -75,12 +75,7 @@ DEFERRING = ("ptcore/cli.py", "ptcore/commands/", "ptcore/bench/")
 #: cycle still fails. These run through modules being reorganised on other branches (a task as one
 #: unit: ptcore/tasks/*, ptcore/sim/{scenes,metrics,experts,sample_data,moving}.py); delete an entry
 #: once its import is gone and the test says so.
-KNOWN_CYCLE_EDGES = {
-    # keypoints -> tasks -> keypoints / configs -> keypoints: the task recipes read by the extractors
-    ("ptcore/keypoints/__init__.py", "ptcore.tasks"),
-    # tasks <-> sim: a task's scene (tasks/cleaning.py) and the moving variants' task (sim/moving.py)
-    ("ptcore/sim/moving.py", "ptcore.tasks"),
-}
+KNOWN_CYCLE_EDGES: set[tuple[str, str]] = set()  # none left: add an entry only with the files that make it
 
 #: Files with inner imports that are not of heavy dependencies (mostly scipy submodules and ptcore
 #: modules), left as they are because they are being reorganised on other branches; every other file
@@ -106,7 +101,6 @@ KNOWN_INNER_IMPORTS = frozenset(
         # episode reading and writing
         "ptcore/episodes/bag_types.py",
         "ptcore/episodes/inspect.py",
-        "ptcore/episodes/reader.py",
         "ptcore/episodes/ros2.py",
         "ptcore/episodes/schemas.py",
         "ptcore/episodes/sources.py",
@@ -115,7 +109,6 @@ KNOWN_INNER_IMPORTS = frozenset(
         "ptcore/generate/episode.py",
         "ptcore/generate/run.py",
         # the extractors (their task recipes move with the tasks)
-        "ptcore/keypoints/__init__.py",
         "ptcore/keypoints/_episode.py",
         "ptcore/keypoints/_synthetic.py",
         "ptcore/keypoints/apriltag.py",
@@ -129,17 +122,14 @@ KNOWN_INNER_IMPORTS = frozenset(
         "ptcore/maps/selection.py",
         "ptcore/maps/svgp.py",
         # the simulator (a task as one unit)
-        "ptcore/sim/experts.py",
         "ptcore/sim/gl.py",
         "ptcore/sim/metrics.py",
-        "ptcore/sim/moving.py",
         "ptcore/sim/observation.py",
         "ptcore/sim/replay.py",
         "ptcore/sim/sample_data.py",
         "ptcore/sim/scenes.py",
         "ptcore/sim/scripted.py",
         # the tasks (a task as one unit)
-        "ptcore/tasks/cleaning.py",
         "ptcore/tasks/task.py",
     }
 )

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from mcap.reader import SeekingReader
 
+from ptcore.episodes import rosbag1, rosbag2_sqlite3
 from ptcore.episodes.decoders import Decoders, DecoderUnavailable
 from ptcore.episodes.metadata import METADATA_NAME, _decode_metadata_value
 from ptcore.episodes.sources import CorruptFile, DamagedRecording, EpisodeSource, iter_raw, open_source
@@ -40,12 +41,8 @@ def _where(state: dict) -> str:
 def _container(source: EpisodeSource):
     """The module reading a bag container (``channels``, ``iter_records``), or None for MCAP files."""
     if source.kind == "ros1":
-        from ptcore.episodes import rosbag1
-
         return rosbag1
     if source.kind == "rosbag2-sqlite3":
-        from ptcore.episodes import rosbag2_sqlite3
-
         return rosbag2_sqlite3
     return None
 

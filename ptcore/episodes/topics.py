@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ptcore.episodes.adapters import adapter_for
+from ptcore.episodes.bag_types import UnresolvedType
 from ptcore.episodes.profile import ROLE_TOPICS, ROLE_TYPES, ROLES, RecordingProfile, as_profile, guess_roles
 from ptcore.episodes.sources import DamagedListing, DamagedRecording, EpisodeSource, channels_of, open_source
 from ptcore.episodes.streaming import EpisodeError, _container, _describe, _where, read_metadata
@@ -20,8 +21,6 @@ def _check_types(source: EpisodeSource, topics: list[str]) -> None:
     container = _container(source)
     if container is None or not topics:
         return
-    from ptcore.episodes.bag_types import UnresolvedType
-
     try:
         container.check_types(source, topics)
     except UnresolvedType as exc:

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ptcore.viz.rerun_log import recording
+
 __all__ = ["RerunSample"]
 
 
@@ -34,9 +36,7 @@ class RerunSample:
     def save(self):
         if self.path is None or not self.scenes:
             return None
-        import rerun as rr
-
-        from ptcore.viz.rerun_log import recording
+        import rerun as rr  # optional heavy dependency: only when a recording is asked for
 
         with recording({"mode": "save", "path": str(self.path)}, name="pt generate") as rec:
             drawn = [s for s in self.scenes if isinstance(s[1], dict)]
