@@ -43,6 +43,20 @@ def test_protocol_on_two_repetitions(demos):
     np.testing.assert_array_equal(again["gp"]["frechet"], res["gp"]["frechet"])
 
 
+def test_goal_carry_ends_where_the_source_ends_in_its_goal_frame(demos):
+    """The carry reference moves the source rigidly with its goal frame, so its final position error
+    is the distance between the source's and the target's ends in their goal frames (the floor of
+    every single-demonstration transport); the GP, which fits the goal keypoints, sits on it."""
+    from ptcore.bench.frames import evaluate
+
+    res, _ = evaluate(demos, ["carry", "gp"], repetitions=1, m_values=(7,), seed=1)
+    src = int(np.random.default_rng([1, 0]).integers(0, len(demos)))
+    floor = [np.linalg.norm(demos[src]["final_local"] - demos[k]["final_local"]) for k in range(len(demos)) if k != src]
+    np.testing.assert_allclose(res["carry"]["final_position"], floor, atol=1e-9)
+    # 0.016 units (median) from the carried end, measured over all pairs: within 0.1 units here
+    assert np.max(np.abs(np.subtract(res["gp"]["final_position"], floor))) < 0.1
+
+
 def test_cli_writes_the_json_contract(tmp_path, reference_dir):
     from ptcore.cli import main
 

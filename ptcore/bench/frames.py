@@ -232,6 +232,16 @@ def _dmp_rollout(options):
     return rollout
 
 
+def _goal_carry_rollout(src: dict, frames, per_frame, size):
+    """The source demonstration moved rigidly with its goal frame: what a transport that fits the goal
+    frame's keypoints exactly carries to the end. Its final position and angle errors are the
+    single-demonstration floor of a draw of sources and frames (the recorded demos end at different
+    points and angles of their goal frames), against which a map's end metrics are read."""
+    A, b = frames
+    local = np.linalg.solve(src["A"][1], (src["x"] - src["b"][1]).T).T
+    return local @ A[1].T + b[1]
+
+
 def single_demo_methods(methods, map_options, scale, seed):
     from ptcore.baselines import LaplacianEditing, ReshapedKMP
 
@@ -245,6 +255,8 @@ def single_demo_methods(methods, map_options, scale, seed):
             table[m] = _reshape_rollout(ReshapedKMP, map_options.get("kmp", {}))
         elif m == "dmp":
             table[m] = _dmp_rollout(map_options.get("dmp", {}))
+        elif m == "carry":
+            table[m] = _goal_carry_rollout
     return table
 
 
@@ -528,7 +540,8 @@ def add_arguments(p):
     p.add_argument(
         "--methods",
         default=DEFAULT_METHODS,
-        help=f"comma list from gp,svgp,lwt,enn,affine,le,kmp,tpgmm,dmp (default {DEFAULT_METHODS})",
+        help=f"comma list from gp,svgp,lwt,enn,affine,le,kmp,tpgmm,dmp,carry (carry: the source demo moved "
+        f"rigidly with its goal frame, the floor of the end metrics; default {DEFAULT_METHODS})",
     )
     p.add_argument("--m", default="5,6,7", help="TP-GMM training-set sizes (default 5,6,7)")
     p.add_argument("--keypoints", type=int, default=5, choices=(1, 2, 3, 5), help="keypoints per frame for the maps")
@@ -572,7 +585,7 @@ def run(args) -> int:
     data = args.data or default_reference_dir()
     demos = load_reach_target(data / "frames2d" / "reach_target.npz")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    known = set(MAP_METHODS) | set(LIBRARY_METHODS) | {"le", "kmp", "tpgmm", "dmp"}
+    known = set(MAP_METHODS) | set(LIBRARY_METHODS) | {"le", "kmp", "tpgmm", "dmp", "carry"}
     bad = [m for m in methods if m not in known]
     if bad:
         raise ValueError(f"--methods: unknown {bad}; choose from {sorted(known)}")
