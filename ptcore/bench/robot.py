@@ -49,6 +49,15 @@ def add_arguments(p):
     p.add_argument("--configs", default="default,paper", help="comma-separated configurations: default, paper")
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown (docs/benchmarks.md)")
+    p.add_argument(
+        "--map-option",
+        "-M",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="map option over the task's own in the default and auto configurations (value as JSON, e.g. "
+        "min_lengthscale=null); repeatable",
+    )
 
 
 def tag_poses(npz) -> dict:
@@ -102,14 +111,28 @@ def n_targets(data: Path, task: str) -> int:
     return len(list((Path(data) / "robot" / TASK_FOLDERS[task]).glob("target_*.npz")))
 
 
-def transport_for(task: str, config: str):
+def transport_for(task: str, config: str, map_options: dict | None = None):
+    """The transport of one configuration; ``map_options`` (``--map-option``) go over the task's own
+    map options in ``default`` and ``auto`` (not in ``paper``, the authors' configuration)."""
     from ptcore import PolicyTransport
 
     if config == "paper":
         if task == "cleaning":
             return PolicyTransport(method="svgp", n_inducing=100)
         return PolicyTransport.from_preset(f"paper-{task}")
-    return PolicyTransport(method="gp", rotation="auto" if config == "auto" else True, **_task(task).map.options)
+    options = {**_task(task).map.options, **(map_options or {})}
+    return PolicyTransport(method="gp", rotation="auto" if config == "auto" else True, **options)
+
+
+def _option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--map-option`` -> (key, value as JSON, else the string)."""
+    key, eq, value = text.partition("=")
+    if not eq or not key.strip():
+        raise ValueError(f"--map-option {text!r}: expected KEY=VALUE")
+    try:
+        return key.strip(), json.loads(value)
+    except json.JSONDecodeError:
+        return key.strip(), value
 
 
 def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -118,11 +141,11 @@ def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return np.degrees(2.0 * np.arccos(np.clip(dot, 0.0, 1.0)))
 
 
-def evaluate(data: Path, task: str, k: int, config: str) -> dict:
+def evaluate(data: Path, task: str, k: int, config: str, map_options: dict | None = None) -> dict:
     import warnings
 
     S, T, X, Q, P_ref, Q_ref, groups = load_case(data, task, k, "paper" if config == "paper" else "default", True)
-    tp = transport_for(task, config)
+    tp = transport_for(task, config, map_options)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # e.g. an SVGP stopping early: the row shows the result
@@ -168,8 +191,11 @@ def run(args) -> int:
     for c in configs:
         if c not in CONFIGS:
             raise ValueError(f"--configs: unknown configuration {c!r}; choose from {list(CONFIGS)}")
+    map_options = dict(_option(text) for text in args.map_option)
     print_machine()
-    rows = [evaluate(data, t, k, c) for t in tasks for k in range(n_targets(data, t)) for c in configs]
+    if map_options:
+        print(f"map options over the tasks' own (default, auto): {map_options}")
+    rows = [evaluate(data, t, k, c, map_options) for t in tasks for k in range(n_targets(data, t)) for c in configs]
     head = [
         "task",
         "target",
