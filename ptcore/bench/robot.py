@@ -5,8 +5,8 @@ Per target of cleaning (0-2), dressing (0-7) and reshelving (0-9) in
 
 - ``default``: what the pipeline does with a task today (its keypoint recipe and map options,
   ``rotation=True``): reshelving tag centre + 8 cube corners (5 cm) and ``lengthscale=0.1``;
-  dressing the same plus segment points of the chain ``[10, 11, 12, 13]`` (the sample's tag ids:
-  none on the real tags 0-3) and ``min_lengthscale=0.15``; cleaning the 20 x 20 grid and the
+  dressing the same plus 4 segment points between consecutive tags (``chain="sorted"``, the tags in
+  id order) and ``min_lengthscale=0.15``; cleaning the 20 x 20 grid and the
   default GP;
 - ``auto``: ``default`` with ``rotation="auto"`` (:func:`ptcore.affine.choose_rotation`, the
   keypoints grouped by tag);
