@@ -91,6 +91,11 @@ class ExactGPResidual(ResidualModel):
         Initial/fixed prior std of psi and observation noise std, in output units.
     noise_min : float
         Lower bound of the noise std relative to the output scale (keeps K well conditioned).
+    min_noise_std : float, optional
+        Lower bound of the noise std in output units (e.g. the keypoints' detection noise, metres):
+        a fit to a nearly rigid motion, whose residual is micrometres, then takes it as noise
+        instead of interpolating it at the shortest lengthscale (which a warm refit to keypoints
+        noisy by a millimetre folds). Default: none.
     min_lengthscale : float, optional
         Lower bound of the lengthscales in input units; default the median keypoint spacing.
     lengthscale_bounds : (low, high), optional
@@ -167,6 +172,7 @@ class ExactGPResidual(ResidualModel):
         hyper_subsample: int | None = 2000,
         invertible: bool = True,
         min_det: float = MIN_DET,
+        min_noise_std: float | None = None,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -190,6 +196,7 @@ class ExactGPResidual(ResidualModel):
         self.hyper_subsample = hyper_subsample
         self.invertible = invertible
         self.min_det = min_det
+        self.min_noise_std = min_noise_std
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> ExactGPResidual:
@@ -226,7 +233,7 @@ class ExactGPResidual(ResidualModel):
             hu, hz = u[pick], z[pick]
             self.hyper_points_ = sub
 
-        log_noise_min = 2 * np.log(self.noise_min)
+        log_noise_min = 2 * np.log(max(self.noise_min, (self.min_noise_std or 0.0) / self.y_scale_))
         with single_threaded():  # N x N Cholesky factorisations, like the optimisation's
             theta = self._initial_theta(hu, hz, d, log_noise_min)
         self.n_iter_ = 0
@@ -354,7 +361,7 @@ class ExactGPResidual(ResidualModel):
         as_number("noise_min", self.noise_min)
         as_count("max_iter", self.max_iter, minimum=0)
         as_number("flat_tol", self.flat_tol, strict=False)
-        for name in ("signal_std", "noise_std", "min_lengthscale"):
+        for name in ("signal_std", "noise_std", "min_lengthscale", "min_noise_std"):
             as_number(name, getattr(self, name), allow_none=True)
 
     def _query(self, x) -> np.ndarray:
@@ -671,6 +678,7 @@ class ExactGPResidual(ResidualModel):
                 "hyper_subsample": self.hyper_subsample,
                 "invertible": self.invertible,
                 "min_det": self.min_det,
+                "min_noise_std": self.min_noise_std,
             },
         }
         add_steps_state(self, arrays, params)
