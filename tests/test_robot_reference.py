@@ -129,8 +129,8 @@ def test_orientation_follows_a_synthetic_rotation_without_rotation_in_gamma(rng)
 
 def test_pt_bench_robot_map_options_go_over_the_tasks_own(reference_dir, tmp_path, capsys):
     """--map-option replaces the task's option in default / auto, not in paper: dressing's real
-    targets interpolate with the noise fixed at 0.1 mm and no floor (measured <= 6.2e-6 m), where the
-    task's own options leave 3.9-10.5 mm (target 3: 8.4 mm)."""
+    targets interpolate with the noise fixed at 0.1 mm and the lengthscale per axis (measured
+    <= 6.2e-6 m), where the task's own options leave up to 9.3 mm (target 3: 6.7 mm)."""
     import json
 
     from ptcore.cli import main
@@ -142,7 +142,7 @@ def test_pt_bench_robot_map_options_go_over_the_tasks_own(reference_dir, tmp_pat
         return {(r["target"], r["config"]): r for r in json.loads(out.read_text())["rows"]}
 
     own = rows()
-    fixed = rows("min_lengthscale=null", "optimize_noise=false", "noise_std=1e-4")
+    fixed = rows("isotropic=false", "min_noise_std=null", "optimize_noise=false", "noise_std=1e-4")
     assert own[(3, "default")]["keypoint_rmse"] > 5e-3
     assert max(r["keypoint_rmse"] for (_, c), r in fixed.items() if c == "default") < 1e-4
     assert all(fixed[(k, "paper")]["keypoint_rmse"] == own[(k, "paper")]["keypoint_rmse"] for k in range(8))

@@ -9,9 +9,12 @@ Map: ``method="auto"`` (the exact GP at this size), the rotation of gamma chosen
 keypoints determine (``rotation="auto"``: each tag's corners observe its own rotation; on where
 they all agree with the global one, a rigid motion of the whole arm; off where the arm bent, where
 the global rotation is no segment's and swings the approach 50-60 cm on the real data), RBF from
-10 cm, lengthscales bounded below at 15 cm (the tags are 10-24 cm apart; the segment
-points are interpolations 5 cm apart, not observations, and the default bound lets the map bend
-within a segment).
+10 cm, one lengthscale for every axis (``isotropic``, the paper's ``RBF(l)``) under the default
+floor: with a lengthscale per principal axis the one across the arm, where the keypoints spread
+only over the 5 cm cubes, falls to the floor and the residual decays before the sleeve, which
+passes 5-11 cm from the keypoints. Noise std at least 0.1 mm (``min_noise_std``): a nearly rigid
+scene's micrometre residual is taken as noise, not interpolated (a warm refit to keypoints noisy
+by a millimetre folds such a map). Measured in docs/benchmarks.md (pt bench robot, pt replay).
 """
 
 from ptcore.configs import KeypointConfig, MapConfig
@@ -41,7 +44,7 @@ TASK = register(
         name="dressing",
         description="Pull a sleeve along a mannequin arm from beyond the hand to the shoulder.",
         keypoints=KeypointConfig("apriltag", {"chain": "sorted", "chain_points": 4}),
-        map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1, "min_lengthscale": 0.15}),
+        map=MapConfig("auto", rotation="auto", options={"lengthscale": 0.1, "isotropic": True, "min_noise_std": 1e-4}),
         simulator=register_simulator(
             Simulator("dressing", tag_ground_truth_keypoints, ("min_distance", "peak_contact_force", "passed_shoulder"))
         ),
