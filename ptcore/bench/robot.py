@@ -6,8 +6,8 @@ Per target of cleaning (0-2), dressing (0-7) and reshelving (0-9) in
 - ``default``: what the pipeline does with a task today (its keypoint recipe, map options and
   rotation rule: ``rotation="auto"`` for reshelving and dressing, on for cleaning; ``--rotation
   true|false|auto`` forces one): reshelving tag centre + 8 cube corners (5 cm) and ``lengthscale=0.1``;
-  dressing the same plus segment points of the chain ``[10, 11, 12, 13]`` (the sample's tag ids:
-  none on the real tags 0-3) and ``min_lengthscale=0.15``; cleaning the 20 x 20 grid and the
+  dressing the same plus 4 segment points between consecutive tags (``chain="sorted"``, the tags in
+  id order) and the task's map options; cleaning the 20 x 20 grid and the
   default GP;
 - ``auto``: ``default`` with ``rotation="auto"`` (:func:`ptcore.affine.choose_rotation`, the
   keypoints grouped by tag);
@@ -58,6 +58,15 @@ def add_arguments(p):
     )
     p.add_argument("--json", type=Path, default=None, help="write the rows as JSON")
     p.add_argument("--markdown", action="store_true", help="print the table as markdown (docs/benchmarks.md)")
+    p.add_argument(
+        "--map-option",
+        "-M",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="map option over the task's own in the default and auto configurations (value as JSON, e.g. "
+        "min_lengthscale=null); repeatable",
+    )
 
 
 def tag_poses(npz) -> dict:
@@ -121,14 +130,28 @@ def rotation_for(task: str, config: str, rotation: str = "task") -> bool | str:
     return {"true": True, "false": False, "auto": "auto"}[rotation]
 
 
-def transport_for(task: str, config: str, rotation: str = "task"):
+def transport_for(task: str, config: str, rotation: str = "task", map_options: dict | None = None):
+    """The transport of one configuration; ``map_options`` (``--map-option``) go over the task's own
+    map options in ``default`` and ``auto`` (not in ``paper``, the authors' configuration)."""
     from ptcore import PolicyTransport
 
     if config == "paper":
         if task == "cleaning":
             return PolicyTransport(method="svgp", n_inducing=100)
         return PolicyTransport.from_preset(f"paper-{task}")
-    return PolicyTransport(method="gp", rotation=rotation_for(task, config, rotation), **_task(task).map.options)
+    options = {**_task(task).map.options, **(map_options or {})}
+    return PolicyTransport(method="gp", rotation=rotation_for(task, config, rotation), **options)
+
+
+def _option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--map-option`` -> (key, value as JSON, else the string)."""
+    key, eq, value = text.partition("=")
+    if not eq or not key.strip():
+        raise ValueError(f"--map-option {text!r}: expected KEY=VALUE")
+    try:
+        return key.strip(), json.loads(value)
+    except json.JSONDecodeError:
+        return key.strip(), value
 
 
 def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -137,11 +160,13 @@ def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return np.degrees(2.0 * np.arccos(np.clip(dot, 0.0, 1.0)))
 
 
-def evaluate(data: Path, task: str, k: int, config: str, rotation: str = "task") -> dict:
+def evaluate(
+    data: Path, task: str, k: int, config: str, rotation: str = "task", map_options: dict | None = None
+) -> dict:
     import warnings
 
     S, T, X, Q, P_ref, Q_ref, groups = load_case(data, task, k, "paper" if config == "paper" else "default", True)
-    tp = transport_for(task, config, rotation)
+    tp = transport_for(task, config, rotation, map_options)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # e.g. an SVGP stopping early: the row shows the result
@@ -187,9 +212,17 @@ def run(args) -> int:
     for c in configs:
         if c not in CONFIGS:
             raise ValueError(f"--configs: unknown configuration {c!r}; choose from {list(CONFIGS)}")
+    map_options = dict(_option(text) for text in args.map_option)
     print_machine()
     rotation = getattr(args, "rotation", "task")
-    rows = [evaluate(data, t, k, c, rotation) for t in tasks for k in range(n_targets(data, t)) for c in configs]
+    if map_options:
+        print(f"map options over the tasks' own (default, auto): {map_options}")
+    rows = [
+        evaluate(data, t, k, c, rotation, map_options)
+        for t in tasks
+        for k in range(n_targets(data, t))
+        for c in configs
+    ]
     head = [
         "task",
         "target",

@@ -39,6 +39,7 @@ class GPMapOptions(_InvertibleOptions):
     signal_std: float | None = None
     noise_std: float | None = None
     noise_min: float = 1e-4
+    min_noise_std: float | None = None
     optimize: bool = True
     max_iter: int = 100
     backend: str = "numpy"
