@@ -19,6 +19,7 @@ from scipy.linalg import cho_solve, cholesky, solve_triangular
 
 from ptcore._threads import single_threaded
 from ptcore.baselines._assign import affine_then_match, check_inputs
+from ptcore.kernels import SEKernel
 
 
 class ReshapedKMP:
@@ -62,8 +63,10 @@ class ReshapedKMP:
         sf = sf if sf > 0 else 1.0
         sn = self.noise_std * sf
 
-        def k(a, b):
-            return sf**2 * np.exp(-0.5 * (a[:, None] - b[None, :]) ** 2 / self.lengthscale**2)
+        kernel = SEKernel(self.lengthscale, sf**2)
+
+        def k(a, b):  # on the time axis
+            return kernel(a[:, None], b[:, None])
 
         phi, var = np.zeros_like(gx), np.full(n, sf**2)
         self._cov = k(time, time)

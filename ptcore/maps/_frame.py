@@ -13,11 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def pairwise_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Squared Euclidean distances (len(a), len(b)), clipped at 0 against round-off."""
-    sq = np.sum(a * a, 1)[:, None] + np.sum(b * b, 1)[None, :] - 2.0 * (a @ b.T)
-    return np.maximum(sq, 0.0)
+from ptcore.kernels import pairwise_sq as pairwise_sq  # the kernels' distances, importable here too
 
 
 def spacing(x: np.ndarray) -> float:

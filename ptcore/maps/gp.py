@@ -19,24 +19,23 @@ than autograd through GPyTorch's kernel, which remains available as ``backend="g
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
-from scipy.linalg.lapack import dpotri
 from scipy.optimize import minimize
 
 from ptcore._threads import single_threaded
 from ptcore._validation import as_count, as_number
+from ptcore.kernels import SEKernel
 from ptcore.maps import ResidualModel
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training, state_loader
 from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
+from ptcore.maps._likelihood import JITTER as _JITTER
+from ptcore.maps._likelihood import MarginalLikelihood, nll_isotropic, optimize_gpytorch
 from ptcore.maps.invertible import MIN_DET, InvertibleSteps, add_steps_state, read_steps_state
 from ptcore.maps.invertible import check_points as grid_check_points
 
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
 _LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
-_JITTER = 1e-10
 _MIN_LENGTHSCALE_EXTENT = 0.1  # normalised input units: a fraction of the keypoints' RMS spread
 # No lengthscale may exceed the one along the keypoints' widest axis (times this): along an axis
 # in which they barely spread (two tags' cube corners, across the line between the tags) the
@@ -342,11 +341,9 @@ class ExactGPResidual(ResidualModel):
         """:meth:`mean_and_jacobian` of the fitted GP alone (also where the constraint acts)."""
         x = self._query(x)
         with single_threaded():
-            u, ks, ls, _ = self._cross(x)
+            u, ks, _, _ = self._cross(x)
             ka = ks @ self.alpha_  # (M, d_out)
-            n, d = self.train_u_.shape
-            kua = (ks @ (self.alpha_[:, :, None] * self.train_u_[:, None, :]).reshape(n, -1)).reshape(len(u), -1, d)
-            jac_u = -(u[:, None, :] * ka[:, :, None] - kua) / ls**2
+            jac_u = self.kernel_.grad_of_sum(u, self.train_u_, self.alpha_, ks)
             jac = self.frame_.jacobian_to_base(jac_u, self.y_scale_)
         return ka * self.y_scale_, jac
 
@@ -384,7 +381,7 @@ class ExactGPResidual(ResidualModel):
             lo, hi = self._log_lengthscale_bounds(u)
             best = None
             for log_l in np.clip(np.log(spread * np.array([0.1, 0.2, 0.4, 0.8, 1.6, 3.2])), lo, hi):
-                val = _nll_isotropic(log_l, theta[d], theta[d + 1], sq, z)
+                val = nll_isotropic(log_l, theta[d], theta[d + 1], sq, z)
                 if best is None or val < best[0]:
                     best = (val, log_l)
             theta[:d] = best[1]
@@ -450,9 +447,9 @@ class ExactGPResidual(ResidualModel):
                     "backend: 'gpytorch' fits the ARD kernel with free noise in the normalised frame only; "
                     "use backend='numpy' with isotropic, optimize_noise=False or normalize=False"
                 )
-            theta, nit = _optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
+            theta, nit = optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
         else:
-            diffs = (u[:, None, :] - u[None, :, :]) ** 2  # (N, N, d), reused by every gradient
+            likelihood = MarginalLikelihood(u, z)  # per-axis squared distances and buffers, kept
             # free parameters: one (isotropic) or d log lengthscales, log sf2, log sn2 unless fixed
             n_ls = 1 if self.isotropic else d
             free_noise = self.optimize_noise
@@ -465,7 +462,7 @@ class ExactGPResidual(ResidualModel):
                 return th
 
             def objective(p):
-                nll, g = _nll_and_grad(full(p), diffs, z)
+                nll, g = likelihood(full(p))
                 gp = [g[:d].sum()] if self.isotropic else list(g[:d])
                 gp.append(g[d])
                 if free_noise:
@@ -506,6 +503,7 @@ class ExactGPResidual(ResidualModel):
     def _set_hyperparameters(self, theta):
         d = len(theta) - 2
         self.theta_ = np.array(theta, dtype=np.float64)
+        self.kernel_ = SEKernel.from_theta(self.theta_, d)
         self.lengthscale_ = np.exp(theta[:d]) * self.x_scale_
         self.signal_var_ = float(np.exp(theta[d])) * self.y_scale_**2
         self.noise_var_ = float(np.exp(theta[d + 1])) * self.y_scale_**2
@@ -517,9 +515,8 @@ class ExactGPResidual(ResidualModel):
     def _factor(self, u, z):
         """(Cholesky factor of K + (sn2 + jitter) I at the normalised inputs u, alpha = (K + ...)^-1 z)."""
         d = u.shape[1]
-        ls, sf2, sn2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d]), np.exp(self.theta_[d + 1])
-        K = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, u / ls))
-        K[np.diag_indices_from(K)] += sn2 + _JITTER
+        K = self.kernel_(u)
+        K[np.diag_indices_from(K)] += np.exp(self.theta_[d + 1]) + _JITTER
         try:
             chol = cholesky(K, lower=True, check_finite=False)
         except np.linalg.LinAlgError as exc:
@@ -537,11 +534,9 @@ class ExactGPResidual(ResidualModel):
     # --------------------------------------------------------------- prediction
     def _cross(self, x):
         """Normalised queries (M, d), cross-covariance K* (M, N) and hyperparameters."""
-        d = x.shape[1]
-        ls, sf2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d])
+        kernel = self.kernel_
         u = self.frame_(x)
-        ks = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, self.train_u_ / ls))
-        return u, ks, ls, sf2
+        return u, kernel(u, self.train_u_), kernel.lengthscale, kernel.signal_var
 
     def predict(self, x: np.ndarray, return_std: bool = False):
         """x (M, d) -> mean (M, d) [, std (M, d)] of psi(x) (latent function, no noise)."""
@@ -588,8 +583,7 @@ class ExactGPResidual(ResidualModel):
             return tuple(None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(4))
         with single_threaded():
             u, ks, ls, sf2 = self._cross(x)
-            # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
-            dk = -ks[:, :, None] * (u[:, None, :] - self.train_u_[None, :, :]) / ls**2
+            dk = self.kernel_.input_grad(u, self.train_u_, ks)  # K^10, (M, N, d)
             jac = self.frame_.jacobian_to_base(np.einsum("mnk,ni->mik", dk, self.alpha_), self.y_scale_)
             mean = (ks @ self.alpha_) * self.y_scale_
             std = jac_var = None
@@ -603,7 +597,7 @@ class ExactGPResidual(ResidualModel):
                 )
                 w = w.reshape(n, m, d)
                 # posterior covariance of the derivative directions (K^11 - K^10 K^-1 K^01), (M, d, d)
-                cov_u = np.diag(sf2 / ls**2)[None] - np.einsum("nmk,nml->mkl", w, w)
+                cov_u = self.kernel_.grad_prior_cov(d)[None] - np.einsum("nmk,nml->mkl", w, w)
                 var_j = self.frame_.variance_to_base(cov_u, self.y_scale_)  # shared by outputs
                 jac_var = np.repeat(var_j[:, None, :], d, axis=1)
         return mean, std, jac, jac_var
@@ -618,7 +612,7 @@ class ExactGPResidual(ResidualModel):
             u, ks, ls, sf2 = self._cross(x)
             mean = ks @ self.alpha_
             v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
-            cov = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, u / ls)) - v.T @ v
+            cov = self.kernel_(u) - v.T @ v
             cov = 0.5 * (cov + cov.T)
             evals, evecs = np.linalg.eigh(cov)  # robust to the rank deficiency of near-duplicate queries
             root = evecs * np.sqrt(np.maximum(evals, 0.0))
@@ -691,96 +685,3 @@ class ExactGPResidual(ResidualModel):
         model.hyper_points_ = int(params.get("hyper_points", len(model.train_u_)))
         read_steps_state(model, arrays, params)
         return model
-
-
-def _nll_isotropic(log_l, log_sf2, log_sn2, sq_dist, z):
-    """Negative log marginal likelihood (without the constant) for an isotropic lengthscale."""
-    K = np.exp(log_sf2) * np.exp(-0.5 * sq_dist / np.exp(2 * log_l))
-    K[np.diag_indices_from(K)] += np.exp(log_sn2) + _JITTER
-    try:
-        L = cholesky(K, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        return np.inf
-    alpha = cho_solve((L, True), z, check_finite=False)
-    return 0.5 * np.sum(z * alpha) + z.shape[1] * np.sum(np.log(np.diag(L)))
-
-
-def _nll_and_grad(theta, diffs, z):
-    """Negative log marginal likelihood (summed over the p outputs) and its gradient in
-    theta = [log l_1..l_d, log sf2, log sn2]:  dNLL/dtheta = -0.5 tr((a a^T - p K^-1) dK/dtheta)."""
-    d = diffs.shape[2]
-    n, p = z.shape
-    inv_l2 = np.exp(-2.0 * theta[:d])
-    sf2, sn2 = np.exp(theta[d]), np.exp(theta[d + 1])
-    kf = sf2 * np.exp(-0.5 * (diffs @ inv_l2))
-    K = kf.copy()
-    K[np.diag_indices_from(K)] += sn2 + _JITTER
-    try:
-        L = cholesky(K, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        return 1e25, np.zeros_like(theta)
-    alpha = cho_solve((L, True), z, check_finite=False)
-    nll = 0.5 * np.sum(z * alpha) + p * np.sum(np.log(np.diag(L))) + 0.5 * n * p * np.log(2 * np.pi)
-    k_inv, info = dpotri(L, lower=1)  # inverse from the Cholesky factor, lower triangle only
-    if info != 0:
-        return 1e25, np.zeros_like(theta)
-    k_inv = np.tril(k_inv) + np.tril(k_inv, -1).T
-    W = alpha @ alpha.T - p * k_inv
-    WK = W * kf
-    grad = np.empty_like(theta)
-    # dK/dlog l_j = kf * diff_j / l_j^2
-    grad[:d] = -0.5 * (WK.reshape(-1) @ diffs.reshape(-1, d)) * inv_l2
-    grad[d] = -0.5 * np.sum(WK)
-    grad[d + 1] = -0.5 * sn2 * np.trace(W)
-    return nll, grad
-
-
-def _optimize_gpytorch(theta0, u, z, bounds, max_iter):
-    """The same objective with GPyTorch's ScaleKernel(RBFKernel(ARD)) and GaussianLikelihood, by
-    autograd and torch's L-BFGS over their (constrained) raw parameters."""
-    import gpytorch
-    import torch
-
-    from ptcore._threads import torch_single_threaded
-
-    d = u.shape[1]
-    with torch_single_threaded():
-        x = torch.as_tensor(u, dtype=torch.float64)
-        y = torch.as_tensor(z, dtype=torch.float64)
-        noise_floor = float(np.exp(bounds[d + 1][0]))
-        kernel = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=d)).double()
-        likelihood = gpytorch.likelihoods.GaussianLikelihood(
-            noise_constraint=gpytorch.constraints.GreaterThan(noise_floor)
-        ).double()
-        kernel.base_kernel.lengthscale = torch.as_tensor(np.exp(theta0[:d]), dtype=torch.float64)
-        kernel.outputscale = float(np.exp(theta0[d]))
-        likelihood.noise = max(float(np.exp(theta0[d + 1])), 1.01 * noise_floor)
-        params = list(kernel.parameters()) + list(likelihood.parameters())
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
-        eye = torch.eye(len(x), dtype=torch.float64)
-        evals = [0]
-
-        def closure():
-            opt.zero_grad()
-            evals[0] += 1
-            K = kernel(x).to_dense() + (likelihood.noise + _JITTER) * eye
-            L = torch.linalg.cholesky(K)
-            alpha = torch.cholesky_solve(y, L)
-            nll = 0.5 * (y * alpha).sum() + y.shape[1] * torch.log(torch.diagonal(L)).sum()
-            nll.backward()
-            return nll
-
-        try:
-            opt.step(closure)
-        except RuntimeError as exc:  # Cholesky failure in a line search
-            warnings.warn(f"gpytorch hyperparameter optimisation stopped early: {exc}", RuntimeWarning, stacklevel=2)
-        with torch.no_grad():
-            theta = np.concatenate(
-                [
-                    np.log(kernel.base_kernel.lengthscale.numpy().ravel()),
-                    [np.log(kernel.outputscale.item()), np.log(likelihood.noise.item())],
-                ]
-            )
-    lo = np.array([b[0] for b in bounds])
-    hi = np.array([b[1] for b in bounds])
-    return np.clip(theta, lo, hi), evals[0]

@@ -33,7 +33,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cho_solve, cholesky
 
-from ptcore.maps._frame import FLAT_EXTENT_TOL, PrincipalFrame, pairwise_sq
+from ptcore.kernels import SEKernel
+from ptcore.maps._frame import FLAT_EXTENT_TOL, PrincipalFrame
 
 MIN_DET = 0.1  # each step keeps det(I + lam J) above this on the check points
 MAX_STEPS = 30
@@ -206,6 +207,9 @@ class InvertibleSteps:
         )
         return steps.fit(first, inputs, targets, points, extra)
 
+    def _kernel(self) -> SEKernel:
+        return SEKernel(np.exp(self.log_lengthscale), np.exp(self.log_signal_var))
+
     def _fit_step(self, x, r):
         u = self.frame(x)
         # the first model's flat axes stay flat while the moved keypoints still barely spread along
@@ -214,25 +218,20 @@ class InvertibleSteps:
         spread = u.std(axis=0)
         keep_flat = self.frame.flat_ & (spread < FLAT_EXTENT_TOL * spread.max(initial=0.0))
         u[:, keep_flat] = 0.0
-        ls = np.exp(self.log_lengthscale)
-        K = np.exp(self.log_signal_var) * np.exp(-0.5 * pairwise_sq(u / ls, u / ls))
+        K = self._kernel()(u)
         K[np.diag_indices_from(K)] += np.exp(self.log_noise_var) + _JITTER
         alpha = cho_solve((cholesky(K, lower=True, check_finite=False), True), r / self.y_scale, check_finite=False)
         return u, alpha
 
     def _step(self, u_train, alpha, x, jac: bool = True):
         """One correction GP's mean (M, d) [and Jacobian (M, d, d)] at x (M, d), base units."""
-        ls = np.exp(self.log_lengthscale)
+        kernel = self._kernel()
         u = self.frame(x)
-        ks = np.exp(self.log_signal_var) * np.exp(-0.5 * pairwise_sq(u / ls, u_train / ls))
+        ks = kernel(u, u_train)
         mean = (ks @ alpha) * self.y_scale
         if not jac:
             return mean, None
-        # sum_n dk_mn/du_k a_ni = -(u_mk (K a)_mi - (K (u_k a_i))_m) / l_k^2: two products, no (M, N, d)
-        # array (the exact GP's mean_and_jacobian)
-        n, d = u_train.shape
-        kua = (ks @ (alpha[:, :, None] * u_train[:, None, :]).reshape(n, -1)).reshape(len(x), -1, d)
-        jac_u = -(u[:, None, :] * (ks @ alpha)[:, :, None] - kua) / ls**2
+        jac_u = kernel.grad_of_sum(u, u_train, alpha, ks)  # two products, no (M, N, d) array
         return mean, self.frame.jacobian_to_base(jac_u, self.y_scale)
 
     def compose(self, x: np.ndarray, first, with_jacobian: bool):

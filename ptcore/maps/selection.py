@@ -46,6 +46,7 @@ from scipy.linalg import solve_triangular
 
 from ptcore._threads import single_threaded
 from ptcore._validation import as_count, as_points, check_fitted
+from ptcore.kernels import SEKernel
 
 CRITERIA = ("position", "jacobian")
 
@@ -98,11 +99,7 @@ def exact_gp(residual):
 
 def _kernel(theta: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The map's kernel between normalised points a (A, d) and b (B, d): as ``ExactGPResidual._factor``."""
-    from ptcore.maps._frame import pairwise_sq
-
-    d = a.shape[1]
-    ls, sf2 = np.exp(theta[:d]), np.exp(theta[d])
-    return sf2 * np.exp(-0.5 * pairwise_sq(a / ls, b / ls))
+    return SEKernel.from_theta(theta, a.shape[1])(a, b)
 
 
 def _rows(model, uq: np.ndarray, criterion: str, weights: np.ndarray | None):

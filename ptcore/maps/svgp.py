@@ -30,6 +30,7 @@ import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
 from ptcore._threads import single_threaded, torch_single_threaded
+from ptcore.kernels import SEKernel
 from ptcore.maps import ResidualModel
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 from ptcore.maps._frame import PrincipalFrame
@@ -381,7 +382,7 @@ class SVGPResidual(ResidualModel):
             kzx = self._k(z, xs)
             a = solve_triangular(self.chol_, kzx, lower=True)
             mean = (self.q_mean_ @ a).T
-            dk = -kzx[:, :, None] * ((xs[None, :, :] - z[:, None, :]) / self.lengthscale_**2)
+            dk = -self._kernel().input_grad(z, xs, kzx)  # d k(x, z)/dx = -d k(z, x)/dz, (M_ind, M, d)
             aj = solve_triangular(self.chol_, dk.reshape(len(z), -1), lower=True).reshape(dk.shape)
             jac = np.einsum("ci,imj->mcj", self.q_mean_, aj)
         return mean * self.y_scale_, self.frame_.jacobian_to_base(jac, self.y_scale_)
@@ -392,10 +393,12 @@ class SVGPResidual(ResidualModel):
         self.chol_ = cholesky(kzz, lower=True)
 
     # ------------------------------------------------------------- kernel
+    def _kernel(self) -> SEKernel:
+        return SEKernel(self.lengthscale_, self.outputscale_)
+
     def _k(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """standardised inputs a (P, d), b (Q, d) -> K (P, Q)."""
-        diff = (a[:, None, :] - b[None, :, :]) / self.lengthscale_
-        return self.outputscale_ * np.exp(-0.5 * np.sum(diff * diff, axis=-1))
+        return self._kernel()(a, b)
 
     # ------------------------------------------------------------- predict
     def _standardise(self, x) -> np.ndarray:
@@ -412,13 +415,12 @@ class SVGPResidual(ResidualModel):
         if not with_jacobian:
             return mean, var, None, None
         d = self.dim_
-        # d k(x, z) / d x_j = -k (x_j - z_j) / l_j^2, for every inducing z and query x
-        diff = (xs[None, :, :] - z[:, None, :]) / self.lengthscale_**2  # (M_ind, M, d)
-        dk = -kzx[:, :, None] * diff  # (M_ind, M, d)
+        kernel = self._kernel()
+        dk = -kernel.input_grad(z, xs, kzx)  # d k(x, z)/dx = -d k(z, x)/dz, (M_ind, M, d)
         aj = solve_triangular(self.chol_, dk.reshape(len(z), -1), lower=True).reshape(dk.shape)
         jac = np.einsum("ci,imj->mcj", self.q_mean_, aj)  # (M, d_out, d_in)
         # covariance of the derivative directions j, l (the frame turns them onto the base axes)
-        prior = np.diag(self.outputscale_ / self.lengthscale_**2)  # (d_in, d_in)
+        prior = kernel.grad_prior_cov()  # (d_in, d_in)
         saj = np.einsum("cik,kml->ciml", self.q_cov_, aj)  # (d_out, M_ind, M, d_in)
         jcov = prior[None, None] - np.einsum("imj,iml->mjl", aj, aj)[:, None] + np.einsum("imj,ciml->mcjl", aj, saj)
         return mean, var, jac, jcov

@@ -15,12 +15,14 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
 from ptcore._threads import single_threaded
+from ptcore.kernels import SEKernel
+
+_UNIT = SEKernel()  # unit lengthscales and signal variance: the inputs come length-scaled
 
 
 def se_kernel(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Unit-variance SE kernel between already length-scaled inputs A (M, D), B (N, D) -> (M, N)."""
-    d2 = (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2.0 * A @ B.T
-    return np.exp(-0.5 * np.maximum(d2, 0.0))
+    return _UNIT(A, B)
 
 
 class SharedKernelGP:
@@ -70,8 +72,7 @@ class SharedKernelGP:
                 if return_var:
                     out.append(var)
                 if return_grad:
-                    diff = Uq[:, None, :] - self.U_[None, :, :]  # (M, N, D)
-                    dK = -Ks[:, :, None] * diff  # d k(u, u_i) / du
+                    dK = _UNIT.input_grad(Uq, self.U_, Ks)  # d k(u, u_i) / du, (M, N, D)
                     grad_mean = np.einsum("mnd,nc->mcd", dK, self.alpha_) if return_grad_mean else None
                     grad_var = -2.0 * np.einsum("mnd,mn->md", dK, W)
                     out.extend([grad_mean, grad_var])
