@@ -86,26 +86,19 @@ class SEKernel:
         return np.diag(np.broadcast_to(self.signal_var / self.lengthscale**2, (d,)))
 
     # ------------------------------------------------ derivatives w.r.t. the hyperparameters
-    # d k / d log sf2 = k itself; those w.r.t. log l_j enter the likelihood's gradient only as the
-    # traces tr(B dK/dlog l_j), which expand into row sums and matrix products: no (N, N) array per
-    # lengthscale. With s = su_j (the j-th scaled coordinate) and symmetric B,
-    #   tr(B dK/dlog l_j) = sum_ik B_ik k_ik (s_i - s_k)^2 = sum_i s_i^2 (r_i + c_i) - 2 s^T M s
-    # where M is the lower triangle of B o K (r, c its row and column sums): the i = k terms vanish,
-    # so K's diagonal (noise included or not) does not matter.
+    # d k / d log sf2 = k itself. Those w.r.t. log l_j enter a likelihood's gradient only as the
+    # traces tr(B dK/dlog l_j) = sum_ik B_ik k_ik (a_ij - a_kj)^2 / l_j^2: one product of the
+    # per-axis squared differences (computed once per set of inputs) with B o K, no (N, N) array
+    # per lengthscale. The i = k terms vanish, so neither K's diagonal (noise or not) nor B's matters.
 
     @staticmethod
-    def trace_dlog_lengthscale(su: np.ndarray, bk_lower: np.ndarray) -> np.ndarray:
-        """tr(B dK/dlog l_j) (d,) for a symmetric B, given as the lower triangle of B o K (upper 0),
-        on the scaled inputs su (N, d)."""
-        rows, cols = bk_lower.sum(axis=1), bk_lower.sum(axis=0)
-        # the strict lower triangle stands for both halves of the symmetric sum: twice
-        return 2.0 * ((su * su).T @ (rows + cols) - 2.0 * np.einsum("nj,nj->j", su, bk_lower @ su))
+    def sq_axes(a: np.ndarray) -> np.ndarray:
+        """Per-axis squared differences (d, N * N) of the inputs a (N, d), unscaled."""
+        return np.stack([(a[:, None, j] - a[None, :, j]) ** 2 for j in range(a.shape[1])]).reshape(a.shape[1], -1)
 
-    @staticmethod
-    def outer_trace_dlog_lengthscale(su: np.ndarray, k: np.ndarray, w: np.ndarray, kw: np.ndarray) -> np.ndarray:
-        """sum_c tr(w_c w_c^T dK/dlog l_j) (d,) for weights w (N, C) with kw = K w (N, C), on the
-        scaled inputs su (N, d): 2 sum s_i^2 w_i (K w)_i - 2 (s o w)^T K (s o w), one product."""
-        n, d = su.shape
-        g = w[:, None, :] * su[:, :, None]  # (N, d, C)
-        kg = (k @ g.reshape(n, -1)).reshape(g.shape)
-        return 2.0 * np.einsum("nj,nc,nc->j", su * su, w, kw) - 2.0 * np.einsum("njc,njc->j", g, kg)
+    def trace_dlog_lengthscale(self, bk: np.ndarray, sq_axes: np.ndarray) -> np.ndarray:
+        """tr(B dK/dlog l_j) (d,) from ``bk`` = B o K (N, N) for a symmetric B, or for any matrix
+        whose sum with its transpose is 2 B off the diagonal (e.g. twice B's lower triangle), and
+        the inputs' :meth:`sq_axes`."""
+        flat = bk.reshape(-1, order="F" if bk.flags.f_contiguous else "C")
+        return (sq_axes @ flat) / np.broadcast_to(self.lengthscale**2, (len(sq_axes),))

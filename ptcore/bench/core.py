@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
 
-from ptcore._threads import blas_guard
+from ptcore._threads import blas_guard, single_threaded
 from ptcore.bench._common import machine_info, median_time, print_machine
 
 NAME = "core"
@@ -28,6 +29,9 @@ def add_arguments(p):
     p.add_argument("--repeat", type=int, default=7, help="timed runs per case (median reported)")
     p.add_argument("--compare-threads", action="store_true", help="also time with the default BLAS thread count")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    p.add_argument(
+        "--profile", action="store_true", help="also print where the time of the cleaning cases goes, stage by stage"
+    )
 
 
 def default_reference_dir() -> Path:
@@ -76,6 +80,60 @@ def run_case(method, s, t, labels, repeat):
     seconds, _ = median_time(lambda: work(), repeat=repeat)
     tp, out = work()
     return seconds, tp, out
+
+
+def lapack_floor_seconds(n: int, repeat: int = 15) -> float:
+    """Median seconds of one Cholesky factorisation and one inverse from it (dpotrf + dpotri) of an
+    n x n SPD matrix: what one evaluation of the exact GP's likelihood and gradient cannot go below."""
+    from scipy.linalg.lapack import dpotrf, dpotri
+
+    x = np.random.default_rng(0).normal(size=(n, 3))
+    K = np.asfortranarray(np.exp(-0.5 * np.sum((x[:, None] - x[None]) ** 2, axis=-1)) + 1e-6 * np.eye(n))
+
+    def once():
+        L, _ = dpotrf(K, lower=1, clean=1)
+        dpotri(L, lower=1, overwrite_c=1)
+
+    with single_threaded():
+        return median_time(once, repeat=repeat)[0]
+
+
+def print_profile(console, method, cases, repeat) -> list[dict]:
+    """Stage by stage medians of the fit + transport of each case (the exact GP's ``fit_seconds_``)."""
+    from rich.table import Table
+
+    from ptcore import PolicyTransport
+
+    table = Table(title=f"cleaning: where the time goes (method={method}, median of {repeat}, 1 BLAS thread)")
+    stages = ("affine + frame", "start", "search", "factor", "constraint", "transport", "total")
+    for col in ("case", *stages, "evaluations", "ms / evaluation", "LAPACK floor / evaluation [ms]"):
+        table.add_column(col, justify="right")
+    rows = []
+    for name, s, t, labels, _ in cases:
+        runs = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            tp = PolicyTransport(method=method).fit(s, t)
+            t1 = time.perf_counter()
+            tp.transport(**labels)
+            t2 = time.perf_counter()
+            fit = dict(getattr(tp.residual_, "fit_seconds_", {}))
+            fit["affine + frame"] = (t1 - t0) - sum(fit.values())
+            fit.update(transport=t2 - t1, total=t2 - t0, evaluations=getattr(tp.residual_, "n_evaluations_", 0))
+            runs.append(fit)
+        row = {k: float(np.median([r.get(k, 0.0) for r in runs])) for k in (*stages, "evaluations")}
+        row["ms_per_evaluation"] = 1e3 * row["search"] / max(row["evaluations"], 1)
+        row["lapack_floor_ms"] = 1e3 * lapack_floor_seconds(len(s))
+        rows.append({"case": name, **row})
+        table.add_row(
+            name,
+            *[f"{row[k]:.4f}" for k in stages],
+            f"{row['evaluations']:.0f}",
+            f"{row['ms_per_evaluation']:.2f}",
+            f"{row['lapack_floor_ms']:.2f}",
+        )
+    console.print(table)
+    return rows
 
 
 def run(args) -> int:
@@ -142,6 +200,9 @@ def run(args) -> int:
         console.print(table)
         group_rows = [r for r in results["cases"] if r["group"] == group]
         console.print(f"{group}: median seconds over cases {np.median([r['seconds'] for r in group_rows]):.4f}")
+        if args.profile and group == "cleaning":
+            with blas_guard(True):
+                results["profile"] = print_profile(console, args.method, cleaning_cases(data), args.repeat)
     if args.json:
         from ptcore.io import atomic_write_text
 

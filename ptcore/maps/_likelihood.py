@@ -54,9 +54,10 @@ class MarginalLikelihood:
         self.u = np.ascontiguousarray(u, dtype=np.float64)
         self.z = np.ascontiguousarray(z, dtype=np.float64)
         n, d = self.u.shape
-        self.sq_axes = np.stack([(self.u[:, None, j] - self.u[None, :, j]) ** 2 for j in range(d)]).reshape(d, -1)
+        self.sq_axes = SEKernel.sq_axes(self.u)  # (d, N N), D_j of dK/dlog l_j = K o D_j / l_j^2
         self._k = np.empty((n, n), order="F")
         self._factor = np.empty((n, n), order="F")
+        self._outer = np.empty((n, n))  # alpha alpha^T (symmetric: its order does not matter)
         self.evaluations = 0
 
     def __call__(self, theta: np.ndarray):
@@ -87,12 +88,14 @@ class MarginalLikelihood:
         tr_k_inv = float(np.trace(k_inv))
         aa = float(np.sum(alpha * alpha))
         za = float(np.sum(z * alpha))
-        su = kernel.scaled(u)
-        bk = np.multiply(k_inv, K, out=k_inv)  # lower triangle of K^-1 o K
+        # B = alpha alpha^T - p K^-1, as alpha alpha^T - 2 p tril(K^-1) (the diagonal does not enter
+        # the lengthscales' traces), then B o K, in the factor's buffer (all Fortran-ordered)
+        outer = np.dot(alpha, alpha.T, out=self._outer).T  # symmetric: the transpose is the F-ordered view
+        w = np.multiply(k_inv, -2.0 * p, out=k_inv)
+        w += outer
+        w *= K
         grad = np.empty_like(theta)
-        t_inv = kernel.trace_dlog_lengthscale(su, bk)
-        t_outer = kernel.outer_trace_dlog_lengthscale(su, K, alpha, z)  # K alpha = z
-        grad[:d] = -0.5 * (t_outer - p * t_inv)
+        grad[:d] = -0.5 * kernel.trace_dlog_lengthscale(w, self.sq_axes)
         # dK/dlog sf2 = K - noise I: alpha^T (K - noise I) alpha = z.alpha - noise |alpha|^2
         grad[d] = -0.5 * ((za - noise * aa) - p * (n - noise * tr_k_inv))
         grad[d + 1] = -0.5 * sn2 * (aa - p * tr_k_inv)
