@@ -198,6 +198,38 @@ class SVGPResidual(ResidualModel):
         noise = max(float(gp.noise_var_), 2.0 * float(self.noise_floor))
         return np.asarray(gp.lengthscale_, dtype=np.float64), float(gp.signal_var_), noise
 
+    def _optimizers(self, model, likelihood, n: int, natural: bool):
+        """(NGD on the variational parameters or None, Adam on the rest or on everything)."""
+        # torch and gpytorch: optional heavy dependencies, imported only for this map
+        import gpytorch
+        import torch
+
+        if not natural:
+            return None, torch.optim.Adam(list(model.parameters()) + list(likelihood.parameters()), lr=float(self.lr))
+        hyper = [p for name, p in model.named_parameters() if "variational_distribution" not in name]
+        hyper += list(likelihood.parameters())
+        ngd_lr = self.ngd_lr if self.ngd_lr is not None else (1.0 if int(self.batch_size) >= n else 0.1)
+        ngd = gpytorch.optim.NGD(model.variational_parameters(), num_data=n, lr=float(ngd_lr))
+        return ngd, torch.optim.Adam(hyper, lr=float(self.lr))
+
+    def _read_trained(self, model, likelihood, loss) -> None:
+        """The trained model's inducing points, whitened q(w), kernel and noise as numpy arrays."""
+        import torch  # optional heavy dependency, imported only for this map
+
+        model.eval()
+        with torch.no_grad():
+            strategy = model.variational_strategy
+            vdist = strategy.variational_distribution  # whitened q(w), batch (d,)
+            self.inducing_ = strategy.inducing_points.detach().numpy().copy()
+            self.q_mean_ = vdist.mean.detach().numpy().copy()  # (d, M)
+            cov = vdist.covariance_matrix.detach().numpy().copy()  # (d, M, M)
+            self.q_cov_ = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+            self.lengthscale_ = model.covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
+            self.outputscale_ = float(model.covar_module.outputscale.detach())
+            self.noise_ = float(likelihood.noise.detach().reshape(-1)[0])
+            self.final_loss_ = float(loss.detach()) if loss is not None else float("nan")
+        self._torch_model = (model, likelihood)  # kept for the consistency test; not saved
+
     def _train(self, xs: np.ndarray, ys: np.ndarray, z0: np.ndarray, init) -> None:
         import gpytorch
         import torch
@@ -242,14 +274,7 @@ class SVGPResidual(ResidualModel):
             x_t = torch.from_numpy(xs)
             y_t = torch.from_numpy(ys.T.copy())  # (d, N): one batch entry per output
             mll = gpytorch.mlls.VariationalELBO(likelihood, model, num_data=n)
-            hyper = [p for name, p in model.named_parameters() if "variational_distribution" not in name]
-            hyper += list(likelihood.parameters())
-            if natural:
-                ngd_lr = self.ngd_lr if self.ngd_lr is not None else (1.0 if int(self.batch_size) >= n else 0.1)
-                ngd = gpytorch.optim.NGD(model.variational_parameters(), num_data=n, lr=float(ngd_lr))
-                adam = torch.optim.Adam(hyper, lr=float(self.lr))
-            else:
-                adam = torch.optim.Adam(list(model.parameters()) + list(likelihood.parameters()), lr=float(self.lr))
+            ngd, adam = self._optimizers(model, likelihood, n, natural)
             gen = torch.Generator().manual_seed(int(self.seed))
             bs = min(int(self.batch_size), n)
             model.train()
@@ -297,19 +322,7 @@ class SVGPResidual(ResidualModel):
                     )
                     break
                 self.n_iter_ = it + 1
-            model.eval()
-            with torch.no_grad():
-                strategy = model.variational_strategy
-                vdist = strategy.variational_distribution  # whitened q(w), batch (d,)
-                self.inducing_ = strategy.inducing_points.detach().numpy().copy()
-                self.q_mean_ = vdist.mean.detach().numpy().copy()  # (d, M)
-                cov = vdist.covariance_matrix.detach().numpy().copy()  # (d, M, M)
-                self.q_cov_ = 0.5 * (cov + np.swapaxes(cov, -1, -2))
-                self.lengthscale_ = model.covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
-                self.outputscale_ = float(model.covar_module.outputscale.detach())
-                self.noise_ = float(likelihood.noise.detach().reshape(-1)[0])
-                self.final_loss_ = float(loss.detach()) if int(self.n_iter) > 0 else float("nan")
-            self._torch_model = (model, likelihood)  # kept for the consistency test; not saved
+            self._read_trained(model, likelihood, loss if int(self.n_iter) > 0 else None)
 
     def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> SVGPResidual:
         """Warm refit: new inputs and targets (N, d), N as fitted; kernel, noise, inducing points and

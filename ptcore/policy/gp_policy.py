@@ -30,210 +30,26 @@ Shapes: M query points; N labels after subsampling.
 
 from __future__ import annotations
 
-import json
-import math
-import zipfile
-import zlib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import cho_solve
-from scipy.linalg.lapack import dsyevd as _syevd
 
-from ptcore._threads import single_threaded
 from ptcore._validation import check_fitted
-from ptcore.io import atomic_directory, check_state_keys, file_sha256, jsonable, read_state_json
-from ptcore.policy._gp import SharedKernelGP, lower_factor
+from ptcore.policy._algebra import (
+    TRIU,
+    _continuous_quats,
+    _size,
+    _spd,
+    _sym_from_triu,
+    slerp,
+)
+from ptcore.policy._gp import SharedKernelGP
+from ptcore.policy._gp_policy_state import load_policy, save_policy
+from ptcore.policy._one_query import _OneQuery, predict_one
+from ptcore.policy._outputs import GRAD_PEAK as _GRAD_PEAK
+from ptcore.policy._outputs import PolicyOutput, Rollout
 
-_GRAD_PEAK = np.sqrt(2.0) * np.exp(-0.5)  # max over r of |d/dr (1 - exp(-r^2))| in scaled units
-_TRIU = np.triu_indices(3)
-FORMAT = "ptcore.GPPolicy/1"
-
-
-def _sym_from_triu(v: np.ndarray) -> np.ndarray:
-    """(..., 6) upper-triangle entries -> (..., 3, 3) symmetric matrices."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., _TRIU[0], _TRIU[1]] = v
-    out[..., _TRIU[1], _TRIU[0]] = v
-    return out
-
-
-def _spd(Ms: np.ndarray, min_eig: float) -> np.ndarray:
-    """Symmetrise and clip eigenvalues from below (a GP mean of SPD labels need not be SPD)."""
-    Ms = 0.5 * (Ms + np.swapaxes(Ms, -1, -2))
-    w, V = np.linalg.eigh(Ms)
-    return (V * np.maximum(w, min_eig)[..., None, :]) @ np.swapaxes(V, -1, -2)
-
-
-def _continuous_quats(q: np.ndarray) -> np.ndarray:
-    q = np.array(q, dtype=np.float64)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    for i in range(1, len(q)):
-        if q[i] @ q[i - 1] < 0:
-            q[i] *= -1.0
-    return q
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Row-wise slerp between unit quaternions q0, q1 (M, 4) xyzw with fractions t (M,)."""
-    q0 = np.atleast_2d(q0)
-    q1 = np.atleast_2d(q1).copy()
-    t = np.broadcast_to(np.asarray(t, dtype=np.float64), (len(q0),))
-    dot = np.einsum("mi,mi->m", q0, q1)
-    q1[dot < 0] *= -1.0
-    dot = np.abs(dot).clip(-1.0, 1.0)
-    theta = np.arccos(dot)
-    sin = np.sin(theta)
-    small = sin < 1e-8
-    w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / np.where(small, 1.0, sin))
-    w1 = np.where(small, t, np.sin(t * theta) / np.where(small, 1.0, sin))
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-def _size(v) -> int:
-    """np.size without its dispatch for the common per-tick arguments (a float, an array)."""
-    if isinstance(v, float):
-        return 1
-    return v.size if isinstance(v, np.ndarray) else np.size(v)
-
-
-def _spd_one(triu: np.ndarray, min_eig: float) -> np.ndarray:
-    """:func:`_spd` of one matrix given by its upper triangle (6,): the symmetric matrix itself when
-    no eigenvalue lies below ``min_eig`` by more than rounding (Sylvester's criterion on
-    M - (min_eig - tol) I: the clipping would change it by less than tol), else the
-    eigen-decomposition. A mean of constant labels sits at min_eig itself."""
-    a, b, c, d, e, f = triu.tolist()  # [[a b c] [b d e] [c e f]]
-    shift = min_eig - 1e-14 * (abs(a) + abs(d) + abs(f))
-    A, Dd, F = a - shift, d - shift, f - shift
-    M = np.array([[a, b, c], [b, d, e], [c, e, f]])
-    if A > 0.0 and A * Dd - b * b > 0.0 and A * (Dd * F - e * e) - b * (b * F - e * c) + c * (b * e - Dd * c) > 0.0:
-        return M
-    w, V, _ = _syevd(M, compute_v=1, lower=1)  # LAPACK's eigh (lower triangle, as numpy's), without numpy's wrapper
-    return (V * np.maximum(w, min_eig)) @ V.T
-
-
-def _solve_spd3(K: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """K^-1 r for one symmetric positive definite 3 x 3 K (Cholesky on scalars)."""
-    (k00, k01, k02), (_, k11, k12), (_, _, k22) = K.tolist()
-    l00 = math.sqrt(k00)
-    l10, l20 = k01 / l00, k02 / l00
-    l11 = math.sqrt(k11 - l10 * l10)
-    l21 = (k12 - l20 * l10) / l11
-    l22 = math.sqrt(k22 - l20 * l20 - l21 * l21)
-    r0, r1, r2 = r.tolist()
-    z0 = r0 / l00
-    z1 = (r1 - l10 * z0) / l11
-    z2 = (r2 - l20 * z0 - l21 * z1) / l22
-    x2 = z2 / l22
-    x1 = (z1 - l21 * x2) / l11
-    x0 = (z0 - l10 * x1 - l20 * x2) / l00
-    return np.array([x0, x1, x2])
-
-
-def _slerp_one(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
-    """:func:`slerp` of one pair (4,) with fraction t."""
-    dot = float(q0 @ q1)
-    if dot < 0:
-        q1 = -q1
-    dot = min(abs(dot), 1.0)
-    theta = math.acos(dot)
-    sin = math.sin(theta)
-    if sin < 1e-8:
-        w0, w1 = 1.0 - t, t
-    else:
-        w0, w1 = math.sin((1.0 - t) * theta) / sin, math.sin(t * theta) / sin
-    q = w0 * q0 + w1 * q1
-    return q / math.sqrt(float(q @ q))
-
-
-class _OneQuery:
-    """What :meth:`GPPolicy._predict_one` reads at every query, laid out once per fitted GP.
-
-    ``B`` = [alpha | (K + noise)^-1 | velocity_var | 1] (N, C + N + 4): one matrix-vector product
-    with the kernel row gives every channel's mean, the weights (K + noise)^-1 k of the variance and
-    its gradient, and the label-variance weights' sums. The explicit inverse (from the Cholesky
-    factor, symmetrised) costs N^2 floats once; its rounding (~cond eps, cond <= 1 + N / noise) is
-    far below what a variance in [0, 1] resolves."""
-
-    def __init__(self, policy: GPPolicy):
-        gp = policy.gp_
-        self.gp, self.alpha = gp, gp.alpha_
-        self.U = np.ascontiguousarray(gp.U_)
-        self.U_sq = (self.U * self.U).sum(1)
-        n, c = gp.alpha_.shape
-        with single_threaded():
-            inv = cho_solve(gp.chol_, np.eye(n), check_finite=False)
-        self.B = np.ascontiguousarray(
-            np.hstack([gp.alpha_, 0.5 * (inv + inv.T), policy.velocity_var_, np.ones((n, 1))])
-        )
-        self.w = slice(c, c + n)
-        self.lv = slice(c + n, c + n + 3)
-        self.length_scales = policy.length_scales_
-        self.scale, self.mean = policy.channel_scale_, policy.channel_mean_
-        ch = policy.channels_
-        span = lambda name: slice(*ch[name]) if name in ch else None
-        self.vel, self.support = span("velocity"), ch["support"][0]
-        self.rate = ch["phase_rate"][0]
-        self.orientation, self.stiffness, self.damping = span("orientation"), span("stiffness"), span("damping")
-        self.gripper = ch["gripper"][0] if "gripper" in ch else None
-        v_scale = policy.channel_scale_[self.vel]
-        self.v_scale_sq = v_scale**2
-        self.v_scale_sq_sum = float(self.v_scale_sq.sum())
-        self.has_label_var = bool(np.any(policy.velocity_var_))
-
-
-@dataclass
-class PolicyOutput:
-    """What the policy commands at M queries (x, s). Arrays are (M, ...) float64.
-
-    velocity:          (M, 3) commanded velocity = gp_velocity + stabilization, m/s
-    gp_velocity:       (M, 3) GP posterior mean of the velocity labels
-    stabilization:     (M, 3) pull towards the labels (minus gradient of the epistemic variance)
-    attractor_delta:   (M, 3) x_d - x = K^-1 D velocity, clipped: under the impedance law
-                       F = K (x_d - x) - D xdot the steady-state velocity is then ``velocity``
-    phase_rate:        (M,) ds/dt, 1/s
-    support:           (M,) ~1 on the labels, ~0 far from them
-    orientation:       (M, 4) desired xyzw, or None without orientation labels
-    stiffness, damping:(M, 3, 3) (after the optional uncertainty lowering; the defaults without labels)
-    stiffness_scale:   (M,) factor applied to the stiffness (1 = not lowered)
-    gripper:           (M,) desired opening, or None
-    epistemic_var:     (M, 3) GP posterior variance of the velocity, (m/s)^2
-    label_var:         (M, 3) transported-label velocity variance at the query, (m/s)^2
-    total_var:         (M, 3) epistemic_var + label_var (the paper's sum)
-    uncertainty:       (M,) normalised total std in [0, 1] (1 = prior level)
-    """
-
-    velocity: np.ndarray
-    gp_velocity: np.ndarray
-    stabilization: np.ndarray
-    attractor_delta: np.ndarray
-    phase_rate: np.ndarray
-    support: np.ndarray
-    orientation: np.ndarray | None
-    stiffness: np.ndarray | None
-    damping: np.ndarray | None
-    stiffness_scale: np.ndarray
-    gripper: np.ndarray | None
-    epistemic_var: np.ndarray
-    label_var: np.ndarray
-    total_var: np.ndarray
-    uncertainty: np.ndarray
-
-
-@dataclass
-class Rollout:
-    """An integrated trajectory of the policy: t (T,), positions (T, 3), phases (T,),
-    velocities (T, 3), orientations (T, 4) or None, total_std (T, 3)."""
-
-    t: np.ndarray
-    positions: np.ndarray
-    phases: np.ndarray
-    velocities: np.ndarray
-    orientations: np.ndarray | None = None
-    total_std: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
+_DEFAULT_DAMPING = 2.0 * np.sqrt(600.0 * 2.0)  # critical damping of the default stiffness, unit mass x 2
 
 
 class GPPolicy:
@@ -267,7 +83,7 @@ class GPPolicy:
         uncertainty_threshold: float = 0.5,
         min_stiffness_fraction: float = 0.2,
         default_stiffness: np.ndarray | float = 600.0,
-        default_damping: np.ndarray | float = 2.0 * np.sqrt(600.0 * 2.0),
+        default_damping: np.ndarray | float = _DEFAULT_DAMPING,
     ):
         self.length_scale = length_scale
         self.phase_length_scale = phase_length_scale
@@ -320,34 +136,7 @@ class GPPolicy:
         for k in has:
             if not has[k] and any(d[k] is not None for d in demos):
                 raise ValueError(f"{k}: given for some demonstrations but not all")
-        total = sum(len(d["positions"]) for d in demos)
-        keep_frac = min(1.0, self.max_labels / total)
-        cols = {
-            k: []
-            for k in (
-                "positions",
-                "phases",
-                "velocities",
-                "rate",
-                "orientations",
-                "stiffness",
-                "damping",
-                "gripper",
-                "velocity_var",
-                "label_noise",
-            )
-        }
-        for d in demos:
-            m = len(d["positions"])
-            n = max(2, int(round(m * keep_frac)))
-            idx = np.unique(np.round(np.linspace(0, m - 1, n)).astype(int))
-            cols["positions"].append(d["positions"][idx])
-            cols["phases"].append(d["phases"][idx])
-            cols["velocities"].append(d["velocities"][idx])
-            cols["rate"].append(np.full(len(idx), 1.0 / d["duration"]))
-            for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise"):
-                if has[k]:
-                    cols[k].append(d[k][idx])
+        cols = self._subsample_labels(demos, has)
         X = np.concatenate(cols["positions"])
         S = np.concatenate(cols["phases"])
         V = np.concatenate(cols["velocities"])
@@ -374,7 +163,7 @@ class GPPolicy:
             add("orientation", np.concatenate(cols["orientations"]), 1.0, 0.0)
         for k in ("stiffness", "damping"):
             if has[k]:
-                Y = np.concatenate(cols[k])[:, _TRIU[0], _TRIU[1]]
+                Y = np.concatenate(cols[k])[:, TRIU[0], TRIU[1]]
                 mean = Y.mean(0)
                 add(k, Y, np.maximum(Y.std(0), 1e-3 * np.abs(mean).max() + 1e-9), mean)
         if has["gripper"]:
@@ -405,6 +194,38 @@ class GPPolicy:
         self.start_orientation_ = np.concatenate(cols["orientations"])[first].copy() if has["orientations"] else None
         self.start_gripper_ = float(np.concatenate(cols["gripper"])[first]) if has["gripper"] else None
         return self
+
+    def _subsample_labels(self, demos, has) -> dict[str, list[np.ndarray]]:
+        """Every demonstration's labels evenly thinned to at most ``max_labels`` in all, per column."""
+        total = sum(len(d["positions"]) for d in demos)
+        keep_frac = min(1.0, self.max_labels / total)
+        cols = {
+            k: []
+            for k in (
+                "positions",
+                "phases",
+                "velocities",
+                "rate",
+                "orientations",
+                "stiffness",
+                "damping",
+                "gripper",
+                "velocity_var",
+                "label_noise",
+            )
+        }
+        for d in demos:
+            m = len(d["positions"])
+            n = max(2, int(round(m * keep_frac)))
+            idx = np.unique(np.round(np.linspace(0, m - 1, n)).astype(int))
+            cols["positions"].append(d["positions"][idx])
+            cols["phases"].append(d["phases"][idx])
+            cols["velocities"].append(d["velocities"][idx])
+            cols["rate"].append(np.full(len(idx), 1.0 / d["duration"]))
+            for k in ("orientations", "stiffness", "damping", "gripper", "velocity_var", "label_noise"):
+                if has[k]:
+                    cols[k].append(d[k][idx])
+        return cols
 
     def fit_episode(self, episode, velocity_var=None) -> GPPolicy:
         """Fit on an :class:`ptcore.episodes.Episode` (a demonstration or a transported one)."""
@@ -457,7 +278,7 @@ class GPPolicy:
                 raise ValueError(f"positions: expected (M, 3) with M >= 2, got {P.shape}")
             m = len(P)
 
-            def arr(v, name, shape):
+            def arr(v, name, shape, m=m):
                 if v is None:
                     return None
                 a = np.asarray(v, dtype=np.float64)
@@ -627,85 +448,8 @@ class GPPolicy:
         return np.where(uncertainty > th, self.min_stiffness_fraction + (1 - self.min_stiffness_fraction) * frac, 1.0)
 
     def _predict_one(self, x: np.ndarray, s: float, orientation=None, gripper=None) -> PolicyOutput:
-        """:meth:`predict` at one query (x (3,), s), the same numbers (to rounding: ~1e-12 relative)
-        at a fraction of the cost: a replay asks 100 times a simulated second. One product of the
-        kernel row with :class:`_OneQuery`'s matrix gives the channels' means, the variance weights
-        and the label-variance weights; the 3 x 3 algebra runs on scalars (the eigen-decomposition
-        of the SPD projection only when an eigenvalue needs clipping)."""
-        c = self._one_query_cache()
-        u = np.empty(4)
-        u[:3] = x
-        u[3] = s
-        u /= c.length_scales
-        # the kernel as se_kernel evaluates it (|u|^2 + |u_i|^2 - 2 u.u_i), for the same rounding
-        d2 = (u * u).sum() + c.U_sq - 2.0 * (c.U @ u)
-        k = np.exp(-0.5 * np.maximum(d2, 0.0, out=d2), out=d2)
-        r = k @ c.B
-        C = len(c.scale)
-        y = r[:C] * c.scale + c.mean  # every channel, in its own units
-        kw = k * r[c.w]  # k_i ((K + noise)^-1 k)_i
-        kw_sum = float(kw.sum())
-        var = min(max(1.0 - kw_sum, 0.0), 1.0)
-        grad_var = 2.0 * (kw_sum * u - kw @ c.U)  # -2 sum_i dk_i/du w_i, dk_i/du = -k_i (u - u_i)
-        gp_vel = y[c.vel]
-        stab = -(self.stabilization / _GRAD_PEAK) * grad_var[:3]
-        vel = gp_vel + stab
-        nominal_rate = 1.0 / self.duration_
-        rate = float(y[c.rate]) - (self.phase_stabilization * nominal_rate / _GRAD_PEAK) * float(grad_var[3])
-        support = min(max(float(y[c.support]), 0.0), 1.0)
-        epistemic = var * c.v_scale_sq
-        if not c.has_label_var:
-            label_var = np.zeros(3)
-        elif r[-1] > 1e-200:
-            label_var = r[c.lv] / r[-1]  # the kernel weights normalised: what _label_var computes
-        else:  # every weight underflows far from the labels: _label_var's log-space form
-            label_var = self._label_var(u[None])[0]
-        total = epistemic + label_var
-        uncertainty = math.sqrt(min(max(float(total.sum()) / c.v_scale_sq_sum, 0.0), 1.0))
-        k_scale = 1.0
-        if self.lower_stiffness and uncertainty > self.uncertainty_threshold:  # the rule only where it lowers
-            k_scale = float(self.stiffness_scale(uncertainty))
-        K = (
-            _spd_one(y[c.stiffness], self.stiffness_min_eig_)
-            if c.stiffness is not None
-            else self.default_stiffness_.copy()
-        )
-        D = _spd_one(y[c.damping], self.damping_min_eig_) if c.damping is not None else self.default_damping_.copy()
-        K *= k_scale
-        D *= math.sqrt(k_scale)
-        lim = self.attractor_limit
-        delta = np.minimum(np.maximum(_solve_spd3(K, D @ vel), -lim), lim)
-
-        q = None
-        if c.orientation is not None:
-            q = y[c.orientation]
-            q = q / max(math.sqrt(float(q @ q)), 1e-12)
-            if orientation is not None:
-                q = _slerp_one(np.asarray(orientation, dtype=np.float64).reshape(4), q, support)
-            q = q[None]
-        g = None
-        if c.gripper is not None:
-            g = float(y[c.gripper])
-            if gripper is not None:
-                g = g + (1.0 - support) * (gripper if isinstance(gripper, float) else float(np.reshape(gripper, -1)[0]))
-            g = np.array([g])
-        return PolicyOutput(
-            velocity=vel[None],
-            gp_velocity=gp_vel[None],
-            stabilization=stab[None],
-            attractor_delta=delta[None],
-            phase_rate=np.array([rate]),
-            support=np.array([support]),
-            orientation=q,
-            stiffness=K[None],
-            damping=D[None],
-            stiffness_scale=np.array([k_scale]),
-            gripper=g,
-            epistemic_var=epistemic[None],
-            label_var=label_var[None],
-            total_var=total[None],
-            uncertainty=np.array([uncertainty]),
-        )
+        """:meth:`predict` at one query (x (3,), s): :func:`ptcore.policy._one_query.predict_one`."""
+        return predict_one(self, x, s, orientation, gripper)
 
     def _one_query_cache(self) -> _OneQuery:
         c = getattr(self, "_one_query", None)
@@ -806,165 +550,10 @@ class GPPolicy:
         atomically: both files appear together or not at all. An existing saved policy there is
         replaced only with ``overwrite``; a folder holding anything else is never replaced."""
         self._check_fitted()
-        arrays = dict(
-            U=self.gp_.U_,
-            L=lower_factor(self.gp_),
-            alpha=self.gp_.alpha_,
-            length_scales=self.length_scales_,
-            channel_scale=self.channel_scale_,
-            channel_mean=self.channel_mean_,
-            X=self.X_,
-            phases=self.phases_,
-            velocities=self.velocities_,
-            velocity_var=self.velocity_var_,
-            default_stiffness=self.default_stiffness_,
-            default_damping=self.default_damping_,
-            start_position=self.start_position_,
-            end_position=self.end_position_,
-        )
-        if self.start_orientation_ is not None:
-            arrays["start_orientation"] = self.start_orientation_
-        meta = {
-            "format": FORMAT,
-            "params": jsonable({k: getattr(self, k) for k in self._PARAMS}),
-            "channels": {k: list(v) for k, v in self.channels_.items()},
-            "noise_": self.gp_.noise_,
-            "duration_": self.duration_,
-            "n_labels_": self.n_labels_,
-            "stiffness_min_eig_": self.stiffness_min_eig_,
-            "damping_min_eig_": self.damping_min_eig_,
-            "start_gripper_": self.start_gripper_,
-        }
-        with atomic_directory(directory, overwrite=overwrite, owned=(_POLICY_JSON, _POLICY_NPZ)) as tmp:
-            np.savez(tmp / _POLICY_NPZ, **arrays)
-            meta["arrays_sha256"] = file_sha256(tmp / _POLICY_NPZ)
-            (tmp / _POLICY_JSON).write_text(json.dumps(meta, indent=2))
-        return Path(directory)
+        return save_policy(self, directory, overwrite)
 
     @classmethod
     def load(cls, directory) -> GPPolicy:
         """Read a policy written by :meth:`save` (predictions bit-identical); a missing, truncated,
         modified or inconsistent file is a one-line ValueError naming it."""
-        d = Path(directory)
-        meta_file, array_file = d / _POLICY_JSON, d / _POLICY_NPZ
-        for f in (meta_file, array_file):
-            if not f.is_file():
-                raise FileNotFoundError(f"{d}: not a saved GPPolicy ({f.name} missing)")
-        meta = _read_policy_meta(meta_file)
-        if "arrays_sha256" in meta and file_sha256(array_file) != meta["arrays_sha256"]:
-            raise ValueError(
-                f"{array_file}: contents differ from the checksum in {_POLICY_JSON} (truncated or modified)"
-            )
-        arrays = _read_policy_arrays(array_file, meta)
-        try:
-            self = cls(**meta["params"])
-        except TypeError as exc:
-            raise ValueError(f"{meta_file}: params: {' '.join(str(exc).split())}") from None
-        self.gp_ = SharedKernelGP.from_arrays(arrays["U"], arrays["L"], arrays["alpha"], meta["noise_"])
-        self.length_scales_ = arrays["length_scales"]
-        self.channels_ = {k: tuple(v) for k, v in meta["channels"].items()}
-        self.channel_scale_ = arrays["channel_scale"]
-        self.channel_mean_ = arrays["channel_mean"]
-        self.X_, self.phases_, self.velocities_ = arrays["X"], arrays["phases"], arrays["velocities"]
-        self.velocity_var_ = arrays["velocity_var"]
-        self.default_stiffness_, self.default_damping_ = arrays["default_stiffness"], arrays["default_damping"]
-        self.start_position_, self.end_position_ = arrays["start_position"], arrays["end_position"]
-        self.start_orientation_ = arrays.get("start_orientation")
-        self.start_gripper_ = meta.get("start_gripper_")
-        self.duration_ = meta["duration_"]
-        self.n_labels_ = meta["n_labels_"]
-        self.stiffness_min_eig_ = meta["stiffness_min_eig_"]
-        self.damping_min_eig_ = meta["damping_min_eig_"]
-        try:  # the policy must answer at its own labels
-            out = self.predict(self.X_[:3], self.phases_[:3])
-            if not (np.all(np.isfinite(out.velocity)) and np.all(np.isfinite(out.total_var))):
-                raise ValueError("non-finite velocity or variance")
-        except (ValueError, IndexError, TypeError, KeyError, np.linalg.LinAlgError) as exc:
-            raise ValueError(
-                f"{d}: the saved policy does not evaluate at its own labels "
-                f"({type(exc).__name__}: {' '.join(str(exc).split())})"
-            ) from None
-        return self
-
-
-_POLICY_JSON, _POLICY_NPZ = "policy.json", "policy.npz"
-_NUMBER = (int, float)
-
-
-def _read_policy_meta(meta_file: Path) -> dict:
-    meta = read_state_json(meta_file, FORMAT)
-    kinds = {
-        "params": dict,
-        "channels": dict,
-        "noise_": _NUMBER,
-        "duration_": _NUMBER,
-        "n_labels_": int,
-        "stiffness_min_eig_": _NUMBER,
-        "damping_min_eig_": _NUMBER,
-    }
-    check_state_keys(meta_file, meta, kinds)
-    for key, kind in kinds.items():
-        if kind is _NUMBER and not (np.isfinite(meta[key]) and meta[key] > 0):
-            raise ValueError(f"{meta_file}: {key!r} is {meta[key]!r}, expected a finite number > 0")
-    gripper = meta.get("start_gripper_")
-    if gripper is not None and (
-        not isinstance(gripper, _NUMBER) or isinstance(gripper, bool) or not np.isfinite(gripper)
-    ):
-        raise ValueError(f"{meta_file}: 'start_gripper_' is {gripper!r}, expected a number or null")
-    for name in ("velocity", "phase_rate", "support"):
-        if name not in meta["channels"]:
-            raise ValueError(f"{meta_file}: channels: missing channel {name!r}")
-    for name, span in meta["channels"].items():
-        if not (
-            isinstance(span, list)
-            and len(span) == 2
-            and all(isinstance(i, int) and not isinstance(i, bool) for i in span)
-            and 0 <= span[0] < span[1]
-        ):
-            raise ValueError(f"{meta_file}: channels: {name!r} is {span!r}, expected [start, end) column indices")
-    return meta
-
-
-def _read_policy_arrays(array_file: Path, meta: dict) -> dict[str, np.ndarray]:
-    try:
-        with np.load(array_file, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
-        raise ValueError(
-            f"{array_file}: corrupt array file ({type(exc).__name__}: {' '.join(str(exc).split())})"
-        ) from None
-    n = arrays["X"].shape[0] if "X" in arrays and arrays["X"].ndim == 2 else meta["n_labels_"]
-    c = max(span[1] for span in meta["channels"].values())
-    shapes = {
-        "U": (n, 4),
-        "L": (n, n),
-        "alpha": (n, c),
-        "length_scales": (4,),
-        "channel_scale": (c,),
-        "channel_mean": (c,),
-        "X": (n, 3),
-        "phases": (n,),
-        "velocities": (n, 3),
-        "velocity_var": (n, 3),
-        "default_stiffness": (3, 3),
-        "default_damping": (3, 3),
-        "start_position": (3,),
-        "end_position": (3,),
-    }
-    if "orientation" in meta["channels"]:
-        shapes["start_orientation"] = (4,)
-    for key, shape in shapes.items():
-        if key not in arrays:
-            raise ValueError(f"{array_file}: missing array {key!r}")
-        a = arrays[key]
-        if a.dtype.kind != "f":
-            raise ValueError(f"{array_file}: array {key!r} has dtype {a.dtype}, expected floating point")
-        if a.shape != shape:
-            raise ValueError(f"{array_file}: array {key!r} has shape {a.shape}, expected {shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{array_file}: array {key!r} contains NaN or inf")
-    if n != meta["n_labels_"]:
-        raise ValueError(f"{array_file}: {n} labels, {_POLICY_JSON} says {meta['n_labels_']}")
-    if not np.all(arrays["length_scales"] > 0) or not np.all(np.diag(arrays["L"]) > 0):
-        raise ValueError(f"{array_file}: length scales or Cholesky diagonal not positive")
-    return arrays
+        return load_policy(cls, directory)
