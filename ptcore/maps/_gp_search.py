@@ -12,7 +12,8 @@ from scipy.optimize import minimize
 
 from ptcore.kernels import pairwise_sq
 from ptcore.maps._frame import spacing
-from ptcore.maps._likelihood import MarginalLikelihood, nll_isotropic, optimize_gpytorch
+from ptcore.maps._likelihood import MarginalLikelihood, nll_isotropic, nll_value, optimize_gpytorch
+from ptcore.maps._warm_start import WARM_STARTS
 
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
 _LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
@@ -75,9 +76,36 @@ class HyperparameterSearch:
                 if best is None or val < best[0]:
                     best = (val, log_l)
             theta[:d] = best[1]
+            if self.warm_start:
+                theta = self._warm_or(theta, u, z, log_noise_min)
         else:
             theta[:d] = 0.0
         return theta
+
+    def _search_key(self) -> tuple:
+        """The options that shape the likelihood search (a warm start is only taken between equals)."""
+        names = ("noise_min", "min_lengthscale", "lengthscale_bounds", "signal_var_bounds", "isotropic")
+        names += ("optimize_noise", "normalize", "backend", "flat_tol", "principal_axes", "signal_std", "noise_std")
+        return tuple(repr(getattr(self, k)) for k in names)
+
+    def _warm_or(self, theta, u, z, log_noise_min):
+        """The previous fit's optimum on the same inputs (:mod:`ptcore.maps._warm_start`) where its
+        likelihood beats the coarse search's start, else that start."""
+        self.warm_started_, self._search_start = False, None
+        found, warm = WARM_STARTS.find(self._search_key(), u, z)
+        if not found or warm is None or warm.shape != theta.shape:
+            return theta
+        lo, hi = self._log_lengthscale_bounds(u)
+        warm[: len(theta) - 2] = np.clip(warm[: len(theta) - 2], lo, hi)
+        warm[-1] = max(warm[-1], log_noise_min)
+        if nll_value(warm, u, z) < nll_value(theta, u, z):
+            self.warm_started_, self._search_start = True, warm
+            return warm
+        return theta
+
+    def _remember_optimum(self, u, z, theta) -> None:
+        if self.warm_start and self.optimize and self.lengthscale is None:
+            WARM_STARTS.add(self._search_key(), u, z, getattr(self, "_search_start", None), theta)
 
     def _log_lengthscale_bounds(self, u):
         """(low, high) of log lengthscale in normalised units."""

@@ -42,6 +42,19 @@ def nll_isotropic(log_l, log_sf2, log_sn2, sq_dist, z):
     return 0.5 * np.sum(z * alpha) + z.shape[1] * np.sum(np.log(np.diag(L)))
 
 
+def nll_value(theta, u, z) -> float:
+    """The NLL (without the constant) at theta for inputs u (N, d), outputs z (N, p); inf where K
+    is not positive definite. One Cholesky factorisation, no gradient."""
+    d = u.shape[1]
+    K = SEKernel.from_theta(theta, d)(u)
+    K[np.diag_indices_from(K)] += np.exp(theta[d + 1]) + JITTER
+    L, info = dpotrf(K, lower=1, clean=1, overwrite_a=1)
+    if info != 0:
+        return np.inf
+    alpha = cho_solve((L, True), z, check_finite=False)
+    return float(0.5 * np.sum(z * alpha) + z.shape[1] * np.sum(np.log(np.diag(L))))
+
+
 class MarginalLikelihood:
     """The NLL and its gradient as a function of theta for fixed normalised inputs u (N, d) and
     outputs z (N, p), for an optimiser that calls it many times: the per-axis squared differences

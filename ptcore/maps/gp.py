@@ -133,6 +133,11 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         do not (:mod:`ptcore.maps.invertible`); the mean changes there, the uncertainty does not.
     min_det : float
         Each step of that composition keeps det(I + lam J) at least this on the check points.
+    warm_start : bool
+        Start the likelihood search from the optimum of a recent fit in this process on the same
+        normalised inputs (a batch's pairs of one demonstration) where that start is the better one
+        (:mod:`ptcore.maps._warm_start`; ``warm_started_`` says whether it was taken); the optimum
+        equals the cold fit's within the optimiser's tolerance.
 
     Fitted attributes: ``lengthscale_`` (d,) along the principal axes ``frame_.axes_``,
     ``signal_var_``, ``noise_var_`` (all in original units), ``log_marginal_likelihood_``,
@@ -169,6 +174,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         hyper_subsample: int | None = 2000,
         invertible: bool = True,
         min_det: float = MIN_DET,
+        warm_start: bool = True,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -192,6 +198,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         self.hyper_subsample = hyper_subsample
         self.invertible = invertible
         self.min_det = min_det
+        self.warm_start = warm_start
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> ExactGPResidual:
@@ -229,6 +236,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
             self.hyper_points_ = sub
 
         log_noise_min = 2 * np.log(self.noise_min)
+        self.warm_started_ = False
         clock = _StageClock()
         with single_threaded():  # N x N Cholesky factorisations, like the optimisation's
             theta = self._initial_theta(hu, hz, d, log_noise_min)
@@ -244,6 +252,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
                 cap = self._lengthscale_cap(theta[:d])
                 if cap is not None:  # again, with no axis longer than the widest one
                     theta = self._optimize(theta, hu, hz, log_noise_min, upper=cap)
+                self._remember_optimum(hu, hz, theta)
             theta[:d] = tie_flat_lengthscales(theta[:d], self.frame_.flat_, self._log_flat_floor(targets))
         clock.lap("search")
         self._set_hyperparameters(theta)
@@ -539,6 +548,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
                 "hyper_subsample": self.hyper_subsample,
                 "invertible": self.invertible,
                 "min_det": self.min_det,
+                "warm_start": self.warm_start,
             },
         }
         add_steps_state(self, arrays, params)
