@@ -13,7 +13,7 @@ from scipy.optimize import minimize
 from ptcore.kernels import pairwise_sq
 from ptcore.maps._frame import spacing
 from ptcore.maps._likelihood import MarginalLikelihood, nll_isotropic, nll_value, optimize_gpytorch
-from ptcore.maps._warm_start import WARM_STARTS
+from ptcore.maps._warm_start import SHARED_DISTANCES, WARM_STARTS
 
 _LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
 _LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
@@ -168,7 +168,8 @@ class HyperparameterSearch:
             theta, nit = optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
             self.n_evaluations_ += nit
         else:
-            likelihood = MarginalLikelihood(u, z)  # per-axis squared distances and buffers, kept
+            # per-axis squared distances (shared by a batch's pairs of one demonstration) and buffers
+            likelihood = MarginalLikelihood(u, z, SHARED_DISTANCES(u) if self.warm_start else None)
             # free parameters: one (isotropic) or d log lengthscales, log sf2, log sn2 unless fixed
             n_ls = 1 if self.isotropic else d
             free_noise = self.optimize_noise

@@ -63,11 +63,12 @@ class MarginalLikelihood:
     The buffers are Fortran-ordered so that LAPACK factorises and inverts them in place; the
     matrices are symmetric, so their flat order is the same either way."""
 
-    def __init__(self, u: np.ndarray, z: np.ndarray):
+    def __init__(self, u: np.ndarray, z: np.ndarray, sq_axes: np.ndarray | None = None):
         self.u = np.ascontiguousarray(u, dtype=np.float64)
         self.z = np.ascontiguousarray(z, dtype=np.float64)
         n, d = self.u.shape
-        self.sq_axes = SEKernel.sq_axes(self.u)  # (d, N N), D_j of dK/dlog l_j = K o D_j / l_j^2
+        # (d, N N), D_j of dK/dlog l_j = K o D_j / l_j^2; given where another fit on these inputs made them
+        self.sq_axes = SEKernel.sq_axes(self.u) if sq_axes is None else sq_axes
         self._k = np.empty((n, n), order="F")
         self._factor = np.empty((n, n), order="F")
         self._outer = np.empty((n, n))  # alpha alpha^T (symmetric: its order does not matter)

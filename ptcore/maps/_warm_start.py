@@ -19,7 +19,11 @@ import threading
 
 import numpy as np
 
+from ptcore.kernels import SEKernel
+
 SIZE = 8
+DISTANCE_SETS = 2  # the per-axis squared distances of this many input sets (3.8 MB each at 400 keypoints in 3-D)
+MAX_SHARED_BYTES = 32 * 2**20  # larger sets (above ~1,150 keypoints in 3-D) are not kept between fits
 _INPUT_TOL = 1e-9  # normalised units: the same keypoints up to the rounding of gamma and the frame
 
 
@@ -66,5 +70,33 @@ class WarmStarts:
             self._entries.clear()
 
 
-#: The process's warm starts, shared by every ExactGPResidual with ``warm_start=True``.
+class SharedDistances:
+    """The per-axis squared distances (:meth:`SEKernel.sq_axes`) of the last few input sets: the
+    source keypoints' kernel distances, the same for every pair of one demonstration (the signs of
+    the principal axes do not change a squared difference)."""
+
+    def __init__(self, size: int = DISTANCE_SETS):
+        self.size = size
+        self._entries: list[tuple[np.ndarray, np.ndarray]] = []
+        self._lock = threading.Lock()
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        with self._lock:
+            for v, sq in self._entries:
+                if WarmStarts._same_inputs(u, v):
+                    return sq
+        sq = SEKernel.sq_axes(u)
+        if sq.nbytes > MAX_SHARED_BYTES:  # kept only while the fit runs
+            return sq
+        with self._lock:
+            self._entries = [*self._entries[-(self.size - 1) :], (u.copy(), sq)] if self.size > 1 else [(u.copy(), sq)]
+        return sq
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+
+
+#: The process's warm starts and source distances, shared by every ExactGPResidual with ``warm_start=True``.
 WARM_STARTS = WarmStarts()
+SHARED_DISTANCES = SharedDistances()
