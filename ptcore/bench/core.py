@@ -2,9 +2,15 @@
 
 Cases: the real-robot cleaning set (400 gridded keypoints, 263 labels with velocities,
 orientations, stiffness and damping; every target surface) and the ten 2-D ``surfaces2d`` cases
-(demo resampled to 200 points, curves to 20). Each timing is the median of ``--repeat`` runs.
-ptcore runs its small dense algebra on one BLAS thread; ``--compare-threads`` also times the
-same work with the BLAS pool left at its default size, in the same run.
+(demo resampled to 200 points, curves to 20). Each timing is the median of ``--repeat`` runs,
+each a cold fit (no warm start, :mod:`ptcore.maps._warm_start`); the cleaning cases are timed a
+second time warm-started, after an untimed fit on the previous target of the same source, as a
+batch's next pair. ptcore runs its small dense algebra on one BLAS thread; ``--compare-threads``
+also times the same work with the BLAS pool left at its default size, in the same run.
+``--profile`` prints where the cleaning cases' time goes: the affine map and frame, the start of
+the likelihood search, the search (its evaluations and milliseconds each beside the LAPACK floor
+of one evaluation, a Cholesky factorisation and the inverse from it), the factorisation, the
+invertibility check and the transport.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import numpy as np
 
 from ptcore._threads import blas_guard, single_threaded
 from ptcore.bench._common import machine_info, median_time, print_machine
+from ptcore.maps._warm_start import SHARED_DISTANCES, WARM_STARTS
 
 NAME = "core"
 HELP = "fit + transport time of the transportation map (cleaning 400 keypoints, surfaces2d)"
@@ -70,16 +77,35 @@ def surface_cases(data: Path):
         yield path.stem, s, t, dict(positions=demo, velocities=np.gradient(demo, axis=0)), None
 
 
-def run_case(method, s, t, labels, repeat):
+def forget_warm_starts() -> None:
+    """Empty the process's warm starts and shared distances: the next fit is a cold one."""
+    WARM_STARTS.clear()
+    SHARED_DISTANCES.clear()
+
+
+def run_case(method, s, t, labels, repeat, warm_from=None):
+    """(median seconds, map, result) of fit + transport, each run cold; with ``warm_from`` (another
+    target of the same source) each timed fit follows an untimed fit on it, as in a batch."""
     from ptcore import PolicyTransport
+
+    def prepare():
+        forget_warm_starts()
+        if warm_from is not None:
+            PolicyTransport(method=method).fit(s, warm_from)
 
     def work():
         tp = PolicyTransport(method=method).fit(s, t)
         return tp, tp.transport(**labels)
 
-    seconds, _ = median_time(lambda: work(), repeat=repeat)
+    times = []
+    for _ in range(repeat + 1):  # the first run untimed (imports, caches)
+        prepare()
+        t0 = time.perf_counter()
+        work()
+        times.append(time.perf_counter() - t0)
+    prepare()
     tp, out = work()
-    return seconds, tp, out
+    return float(np.median(times[1:])), tp, out
 
 
 def lapack_floor_seconds(n: int, repeat: int = 15) -> float:
@@ -104,7 +130,7 @@ def print_profile(console, method, cases, repeat) -> list[dict]:
 
     from ptcore import PolicyTransport
 
-    table = Table(title=f"cleaning: where the time goes (method={method}, median of {repeat}, 1 BLAS thread)")
+    table = Table(title=f"cleaning: where the time goes (method={method}, median of {repeat}, 1 BLAS thread, cold)")
     stages = ("affine + frame", "start", "search", "factor", "constraint", "transport", "total")
     for col in ("case", *stages, "evaluations", "ms / evaluation", "LAPACK floor / evaluation [ms]"):
         table.add_column(col, justify="right")
@@ -112,6 +138,7 @@ def print_profile(console, method, cases, repeat) -> list[dict]:
     for name, s, t, labels, _ in cases:
         runs = []
         for _ in range(repeat):
+            forget_warm_starts()
             t0 = time.perf_counter()
             tp = PolicyTransport(method=method).fit(s, t)
             t1 = time.perf_counter()
@@ -150,13 +177,15 @@ def run(args) -> int:
     if args.compare_threads:
         modes.append(("default BLAS threads", lambda: blas_guard(False)))
 
-    for group, cases in (("cleaning", cleaning_cases(data)), ("surfaces2d", surface_cases(data))):
-        table = Table(title=f"{group}: fit + transport, method={args.method}, median of {args.repeat}")
+    for group, cases in (("cleaning", list(cleaning_cases(data))), ("surfaces2d", surface_cases(data))):
+        table = Table(title=f"{group}: fit + transport, method={args.method}, median of {args.repeat}, cold")
+        warm_col = group == "cleaning"
         for col in (
             "case",
             "N",
             "M",
             *[f"seconds ({m})" for m, _ in modes],
+            *(["warm-started (1 BLAS thread)"] if warm_col else []),
             "keypoint RMSE",
             "det J>0",
             "mean std",
@@ -173,6 +202,11 @@ def run(args) -> int:
                 timings.append(seconds)
                 row[f"seconds[{mode}]"] = seconds
             row["seconds"] = timings[0]
+            if warm_col:  # after the previous target of the same source, as a batch's next pair
+                previous = cases[[c[0] for c in cases].index(name) - 1][2]
+                with blas_guard(True):
+                    row["seconds_warm_started"] = run_case(args.method, s, t, labels, args.repeat, previous)[0]
+                timings.append(row["seconds_warm_started"])
             row["keypoint_rmse"] = tp.keypoint_rmse
             row["det_positive"] = out.det_positive_fraction
             row["mean_position_std"] = float(out.position_std.mean())
