@@ -54,21 +54,25 @@ def test_cleaning_map_gives_the_reference_numbers(reference_dir):
 
 def test_a_warm_started_fit_equals_the_cold_fit(reference_dir):
     """A batch's second pair of one demonstration starts from the first pair's optimum: fewer
-    likelihood evaluations, the same map within the optimiser's tolerance (the bounds above)."""
+    L-BFGS-B iterations, the same map within the optimiser's tolerance (the bounds above)."""
     from ptcore.maps._warm_start import WARM_STARTS
 
     (_, s, t0, _, _), (name, _, t1, labels, _) = list(cleaning_cases(reference_dir))[:2]
     with blas_guard(True):
         WARM_STARTS.clear()
-        cold = PolicyTransport(method="gp").fit(s, t1)
+        cold = PolicyTransport(method="gp", warm_start=True).fit(s, t1)
+        plain = PolicyTransport(method="gp").fit(s, t1)  # warm starts off (the default): cold
         WARM_STARTS.clear()
-        PolicyTransport(method="gp").fit(s, t0)
-        warm = PolicyTransport(method="gp").fit(s, t1)
-        again = PolicyTransport(method="gp").fit(s, t1)  # the same data again: the same start, same numbers
+        PolicyTransport(method="gp", warm_start=True).fit(s, t0)
+        warm = PolicyTransport(method="gp", warm_start=True).fit(s, t1)
+        again = PolicyTransport(method="gp", warm_start=True).fit(s, t1)  # same data again: same start, same numbers
         a, b = cold.transport(**labels), warm.transport(**labels)
     assert warm.residual_.warm_started_ and not cold.residual_.warm_started_
-    assert warm.residual_.n_evaluations_ < cold.residual_.n_evaluations_
-    assert again.residual_.warm_started_
+    # L-BFGS-B iterations (measured 12 against 21; evaluations 19 against 31, but a line search's
+    # count moves with rounding)
+    assert warm.residual_.n_iter_ < 0.8 * cold.residual_.n_iter_
+    assert again.residual_.warm_started_ and not plain.residual_.warm_started_
+    np.testing.assert_array_equal(plain.residual_.theta_, cold.residual_.theta_)
     np.testing.assert_array_equal(again.residual_.theta_, warm.residual_.theta_)
     np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=POSITION_TOL)
     assert _angle_deg(b.orientations, a.orientations).max() < ANGLE_TOL_DEG

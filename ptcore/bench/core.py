@@ -3,9 +3,9 @@
 Cases: the real-robot cleaning set (400 gridded keypoints, 263 labels with velocities,
 orientations, stiffness and damping; every target surface) and the ten 2-D ``surfaces2d`` cases
 (demo resampled to 200 points, curves to 20). Each timing is the median of ``--repeat`` runs,
-each a cold fit (no warm start, :mod:`ptcore.maps._warm_start`); the cleaning cases are timed a
-second time warm-started, after an untimed fit on the previous target of the same source, as a
-batch's next pair. ptcore runs its small dense algebra on one BLAS thread; ``--compare-threads``
+each a cold fit; the cleaning cases are timed a second time warm-started
+(:mod:`ptcore.maps._warm_start`), after an untimed fit on the previous target of the same
+source, as a batch's next pair. ptcore runs its small dense algebra on one BLAS thread; ``--compare-threads``
 also times the same work with the BLAS pool left at its default size, in the same run.
 ``--profile`` prints where the cleaning cases' time goes: the affine map and frame, the start of
 the likelihood search, the search (its evaluations and milliseconds each beside the LAPACK floor
@@ -85,16 +85,19 @@ def forget_warm_starts() -> None:
 
 def run_case(method, s, t, labels, repeat, warm_from=None):
     """(median seconds, map, result) of fit + transport, each run cold; with ``warm_from`` (another
-    target of the same source) each timed fit follows an untimed fit on it, as in a batch."""
+    target of the same source) each timed fit is warm-started after an untimed fit on it, as in a
+    batch (``warm_start=True``, what the pipeline's map cache fits with)."""
     from ptcore import PolicyTransport
+
+    options = {"warm_start": True} if warm_from is not None and method in ("gp", "auto") else {}
 
     def prepare():
         forget_warm_starts()
         if warm_from is not None:
-            PolicyTransport(method=method).fit(s, warm_from)
+            PolicyTransport(method=method, **options).fit(s, warm_from)
 
     def work():
-        tp = PolicyTransport(method=method).fit(s, t)
+        tp = PolicyTransport(method=method, **options).fit(s, t)
         return tp, tp.transport(**labels)
 
     times = []

@@ -168,7 +168,7 @@ class HyperparameterSearch:
             theta, nit = optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
             self.n_evaluations_ += nit
         else:
-            # per-axis squared distances (shared by a batch's pairs of one demonstration) and buffers
+            # per-axis squared distances of exactly these inputs (shared with earlier fits on them) and buffers
             likelihood = MarginalLikelihood(u, z, SHARED_DISTANCES(u) if self.warm_start else None)
             # free parameters: one (isotropic) or d log lengthscales, log sf2, log sn2 unless fixed
             n_ls = 1 if self.isotropic else d

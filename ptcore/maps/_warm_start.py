@@ -71,9 +71,10 @@ class WarmStarts:
 
 
 class SharedDistances:
-    """The per-axis squared distances (:meth:`SEKernel.sq_axes`) of the last few input sets: the
-    source keypoints' kernel distances, the same for every pair of one demonstration (the signs of
-    the principal axes do not change a squared difference)."""
+    """The per-axis squared distances (:meth:`SEKernel.sq_axes`) of the last few input sets, for
+    inputs equal to the bit: distances made from inputs that agree only to rounding (the next
+    pair's) perturb the objective by rounding, and L-BFGS-B's path with it (24 or 40 evaluations
+    for one cleaning target), so the search would depend on which fit came first."""
 
     def __init__(self, size: int = DISTANCE_SETS):
         self.size = size
@@ -83,7 +84,7 @@ class SharedDistances:
     def __call__(self, u: np.ndarray) -> np.ndarray:
         with self._lock:
             for v, sq in self._entries:
-                if WarmStarts._same_inputs(u, v):
+                if v.shape == u.shape and np.array_equal(u, v):
                     return sq
         sq = SEKernel.sq_axes(u)
         if sq.nbytes > MAX_SHARED_BYTES:  # kept only while the fit runs

@@ -134,10 +134,12 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
     min_det : float
         Each step of that composition keeps det(I + lam J) at least this on the check points.
     warm_start : bool
-        Start the likelihood search from the optimum of a recent fit in this process on the same
-        normalised inputs (a batch's pairs of one demonstration) where that start is the better one
-        (:mod:`ptcore.maps._warm_start`; ``warm_started_`` says whether it was taken); the optimum
-        equals the cold fit's within the optimiser's tolerance.
+        Start the likelihood search from the optimum of a recent warm-start fit in this process on
+        the same normalised inputs (a batch's pairs of one demonstration) where that start is the
+        better one (:mod:`ptcore.maps._warm_start`; ``warm_started_`` says whether it was taken);
+        the optimum equals the cold fit's within the optimiser's tolerance, but depends on which
+        fits came before. Default off: a fit's numbers depend on its inputs alone; the pipeline's
+        map cache turns it on for the maps it fits (batches).
 
     Fitted attributes: ``lengthscale_`` (d,) along the principal axes ``frame_.axes_``,
     ``signal_var_``, ``noise_var_`` (all in original units), ``log_marginal_likelihood_``,
@@ -174,7 +176,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         hyper_subsample: int | None = 2000,
         invertible: bool = True,
         min_det: float = MIN_DET,
-        warm_start: bool = True,
+        warm_start: bool = False,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")

@@ -132,13 +132,16 @@ class MapCache:
                     self.hits += 1
                 return tp, key, True
         cfg = dict(map_config)
+        options = dict(cfg.get("options", {}))
+        if cfg["method"] in ("gp", "auto"):  # a batch's pairs of one demonstration: warm starts, same map to tolerance
+            options.setdefault("warm_start", True)
         t0 = time.perf_counter()
         tp = PolicyTransport(
             method=cfg["method"],
             scale=cfg["scale"],
             rotation=cfg["rotation"],
             seed=cfg["seed"],
-            **cfg.get("options", {}),
+            **options,
         ).fit(source, target, groups=groups)
         seconds = time.perf_counter() - t0
         self.save(key, tp)
