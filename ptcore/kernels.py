@@ -12,7 +12,9 @@ GP, KMP's time GP, the sparse map) live elsewhere and only call it::
     d k / d log sf2         = k
 
 The squared distances are ``|a|^2 + |b|^2 - 2 a.b`` (one matrix product, clipped at 0 against
-round-off), the form every caller used before it lived here, so results are unchanged to the bit.
+round-off), the form the exact GP map, its invertibility steps and the policy's GP used before it
+lived here (their results are unchanged to the bit); KMP and the sparse map summed squared
+differences, which agree with it to rounding.
 """
 
 from __future__ import annotations
