@@ -13,7 +13,7 @@ GP, KMP's time GP, the sparse map) live elsewhere and only call it::
 
 The squared distances are ``|a|^2 + |b|^2 - 2 a.b`` (one matrix product, clipped at 0 against
 round-off), the form the exact GP map, its invertibility steps and the policy's GP used before it
-lived here (their results are unchanged to the bit); KMP and the sparse map summed squared
+lived here (their kernel matrices are unchanged to the bit); KMP and the sparse map summed squared
 differences, which agree with it to rounding.
 """
 
