@@ -2,21 +2,29 @@
 
 Cases: the real-robot cleaning set (400 gridded keypoints, 263 labels with velocities,
 orientations, stiffness and damping; every target surface) and the ten 2-D ``surfaces2d`` cases
-(demo resampled to 200 points, curves to 20). Each timing is the median of ``--repeat`` runs.
-ptcore runs its small dense algebra on one BLAS thread; ``--compare-threads`` also times the
-same work with the BLAS pool left at its default size, in the same run.
+(demo resampled to 200 points, curves to 20). Each timing is the median of ``--repeat`` runs,
+each a cold fit; the cleaning cases are timed a second time warm-started
+(:mod:`ptcore.maps._warm_start`), after an untimed fit on the previous target of the same
+source, as a batch's next pair. ptcore runs its small dense algebra on one BLAS thread; ``--compare-threads``
+also times the same work with the BLAS pool left at its default size, in the same run.
+``--profile`` prints where the cleaning cases' time goes: the affine map and frame, the start of
+the likelihood search, the search (its evaluations and milliseconds each beside the LAPACK floor
+of one evaluation, a Cholesky factorisation and the inverse from it), the factorisation, the
+invertibility check and the transport.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
 
-from ptcore._threads import blas_guard
+from ptcore._threads import blas_guard, single_threaded
 from ptcore.bench._common import machine_info, median_time, print_machine
+from ptcore.maps._warm_start import SHARED_DISTANCES, WARM_STARTS
 
 NAME = "core"
 HELP = "fit + transport time of the transportation map (cleaning 400 keypoints, surfaces2d)"
@@ -28,6 +36,9 @@ def add_arguments(p):
     p.add_argument("--repeat", type=int, default=7, help="timed runs per case (median reported)")
     p.add_argument("--compare-threads", action="store_true", help="also time with the default BLAS thread count")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    p.add_argument(
+        "--profile", action="store_true", help="also print where the time of the cleaning cases goes, stage by stage"
+    )
 
 
 def default_reference_dir() -> Path:
@@ -66,16 +77,93 @@ def surface_cases(data: Path):
         yield path.stem, s, t, dict(positions=demo, velocities=np.gradient(demo, axis=0)), None
 
 
-def run_case(method, s, t, labels, repeat):
+def forget_warm_starts() -> None:
+    """Empty the process's warm starts and shared distances: the next fit is a cold one."""
+    WARM_STARTS.clear()
+    SHARED_DISTANCES.clear()
+
+
+def run_case(method, s, t, labels, repeat, warm_from=None):
+    """(median seconds, map, result) of fit + transport, each run cold; with ``warm_from`` (another
+    target of the same source) each timed fit is warm-started after an untimed fit on it, as in a
+    batch (``warm_start=True``, what the pipeline's map cache fits with)."""
     from ptcore import PolicyTransport
 
+    options = {"warm_start": True} if warm_from is not None and method in ("gp", "auto") else {}
+
+    def prepare():
+        forget_warm_starts()
+        if warm_from is not None:
+            PolicyTransport(method=method, **options).fit(s, warm_from)
+
     def work():
-        tp = PolicyTransport(method=method).fit(s, t)
+        tp = PolicyTransport(method=method, **options).fit(s, t)
         return tp, tp.transport(**labels)
 
-    seconds, _ = median_time(lambda: work(), repeat=repeat)
+    times = []
+    for _ in range(repeat + 1):  # the first run untimed (imports, caches)
+        prepare()
+        t0 = time.perf_counter()
+        work()
+        times.append(time.perf_counter() - t0)
+    prepare()
     tp, out = work()
-    return seconds, tp, out
+    return float(np.median(times[1:])), tp, out
+
+
+def lapack_floor_seconds(n: int, repeat: int = 15) -> float:
+    """Median seconds of one Cholesky factorisation and one inverse from it (dpotrf + dpotri) of an
+    n x n SPD matrix: what one evaluation of the exact GP's likelihood and gradient cannot go below."""
+    from scipy.linalg.lapack import dpotrf, dpotri
+
+    x = np.random.default_rng(0).normal(size=(n, 3))
+    K = np.asfortranarray(np.exp(-0.5 * np.sum((x[:, None] - x[None]) ** 2, axis=-1)) + 1e-6 * np.eye(n))
+
+    def once():
+        L, _ = dpotrf(K, lower=1, clean=1)
+        dpotri(L, lower=1, overwrite_c=1)
+
+    with single_threaded():
+        return median_time(once, repeat=repeat)[0]
+
+
+def print_profile(console, method, cases, repeat) -> list[dict]:
+    """Stage by stage medians of the fit + transport of each case (the exact GP's ``fit_seconds_``)."""
+    from rich.table import Table
+
+    from ptcore import PolicyTransport
+
+    table = Table(title=f"cleaning: where the time goes (method={method}, median of {repeat}, 1 BLAS thread, cold)")
+    stages = ("affine + frame", "start", "search", "factor", "constraint", "transport", "total")
+    for col in ("case", *stages, "evaluations", "ms / evaluation", "LAPACK floor / evaluation [ms]"):
+        table.add_column(col, justify="right")
+    rows = []
+    for name, s, t, labels, _ in cases:
+        runs = []
+        for _ in range(repeat):
+            forget_warm_starts()
+            t0 = time.perf_counter()
+            tp = PolicyTransport(method=method).fit(s, t)
+            t1 = time.perf_counter()
+            tp.transport(**labels)
+            t2 = time.perf_counter()
+            fit = dict(getattr(tp.residual_, "fit_seconds_", {}))
+            fit["affine + frame"] = (t1 - t0) - sum(fit.values())
+            fit.update(transport=t2 - t1, total=t2 - t0, evaluations=getattr(tp.residual_, "n_evaluations_", 0))
+            runs.append(fit)
+        row = {k: float(np.median([r.get(k, 0.0) for r in runs])) for k in (*stages, "evaluations")}
+        row["ms_per_evaluation"] = 1e3 * row["search"] / max(row["evaluations"], 1)
+        row["lapack_floor_ms"] = 1e3 * lapack_floor_seconds(len(s))
+        rows.append({"case": name, **row})
+        table.add_row(
+            name,
+            *[f"{row[k]:.4f}" for k in stages],
+            f"{row['evaluations']:.0f}",
+            f"{row['ms_per_evaluation']:.2f}",
+            f"{row['lapack_floor_ms']:.2f}",
+        )
+    console.print(table)
+    return rows
 
 
 def run(args) -> int:
@@ -92,13 +180,15 @@ def run(args) -> int:
     if args.compare_threads:
         modes.append(("default BLAS threads", lambda: blas_guard(False)))
 
-    for group, cases in (("cleaning", cleaning_cases(data)), ("surfaces2d", surface_cases(data))):
-        table = Table(title=f"{group}: fit + transport, method={args.method}, median of {args.repeat}")
+    for group, cases in (("cleaning", list(cleaning_cases(data))), ("surfaces2d", surface_cases(data))):
+        table = Table(title=f"{group}: fit + transport, method={args.method}, median of {args.repeat}, cold")
+        warm_col = group == "cleaning"
         for col in (
             "case",
             "N",
             "M",
             *[f"seconds ({m})" for m, _ in modes],
+            *(["warm-started (1 BLAS thread)"] if warm_col else []),
             "keypoint RMSE",
             "det J>0",
             "mean std",
@@ -115,6 +205,11 @@ def run(args) -> int:
                 timings.append(seconds)
                 row[f"seconds[{mode}]"] = seconds
             row["seconds"] = timings[0]
+            if warm_col:  # after the previous target of the same source, as a batch's next pair
+                previous = cases[[c[0] for c in cases].index(name) - 1][2]
+                with blas_guard(True):
+                    row["seconds_warm_started"] = run_case(args.method, s, t, labels, args.repeat, previous)[0]
+                timings.append(row["seconds_warm_started"])
             row["keypoint_rmse"] = tp.keypoint_rmse
             row["det_positive"] = out.det_positive_fraction
             row["mean_position_std"] = float(out.position_std.mean())
@@ -142,6 +237,9 @@ def run(args) -> int:
         console.print(table)
         group_rows = [r for r in results["cases"] if r["group"] == group]
         console.print(f"{group}: median seconds over cases {np.median([r['seconds'] for r in group_rows]):.4f}")
+        if args.profile and group == "cleaning":
+            with blas_guard(True):
+                results["profile"] = print_profile(console, args.method, cleaning_cases(data), args.repeat)
     if args.json:
         from ptcore.io import atomic_write_text
 

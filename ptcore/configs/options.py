@@ -53,6 +53,7 @@ class GPMapOptions(_InvertibleOptions):
     normalize: bool = True
     max_memory_gb: float | None = 4.0
     hyper_subsample: int | None = 2000
+    warm_start: bool = False
 
 
 @dataclass(frozen=True)

@@ -11,41 +11,47 @@ are the principal axes, flat axes flattened), outputs are scaled by ``s_y``::
     mean'    = K*^10 (K + sn2 I)^-1 Y                     (eq. derivative_gp)
     var'_j   = k**^11_jj - K*^10_j (K + sn2 I)^-1 K*^01_j,   k**^11_jj = sf2 / l_j^2
 
-Hyperparameters maximise the exact log marginal likelihood summed over outputs. The default
-optimiser is L-BFGS-B on analytic gradients in numpy (``backend="numpy"``), about 3x faster here
-than autograd through GPyTorch's kernel, which remains available as ``backend="gpytorch"``
-(same objective, same parameterisation; a test checks they agree).
+The kernel and its derivatives are :class:`ptcore.kernels.SEKernel`. Hyperparameters maximise the
+exact log marginal likelihood summed over outputs (:mod:`ptcore.maps._likelihood`), searched as
+:mod:`ptcore.maps._gp_search` says. The default optimiser is L-BFGS-B on analytic gradients in
+numpy (``backend="numpy"``), about 3x faster here than autograd through GPyTorch's kernel, which
+remains available as ``backend="gpytorch"`` (same objective, same parameterisation; a test checks
+they agree).
 """
 
 from __future__ import annotations
 
-import warnings
+import time
 
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
-from scipy.linalg.lapack import dpotri
-from scipy.optimize import minimize
 
 from ptcore._threads import single_threaded
 from ptcore._validation import as_count, as_number
+from ptcore.kernels import SEKernel
 from ptcore.maps import ResidualModel
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training, state_loader
-from ptcore.maps._frame import PrincipalFrame, pairwise_sq, spacing
+from ptcore.maps._frame import PrincipalFrame, spacing
+from ptcore.maps._gp_search import (
+    _LOG_BOUNDS_SIGNAL,
+    FLAT_LENGTHSCALE_PER_RESIDUAL,
+    HyperparameterSearch,
+    tie_flat_lengthscales,
+)
+from ptcore.maps._likelihood import JITTER as _JITTER
 from ptcore.maps.invertible import MIN_DET, InvertibleSteps, add_steps_state, read_steps_state
 from ptcore.maps.invertible import check_points as grid_check_points
 
-_LOG_BOUNDS_LENGTHSCALE = (np.log(1e-2), np.log(1e2))  # normalised input units
-_LOG_BOUNDS_SIGNAL = (np.log(1e-6), np.log(1e4))  # normalised output units
-_JITTER = 1e-10
-_MIN_LENGTHSCALE_EXTENT = 0.1  # normalised input units: a fraction of the keypoints' RMS spread
-# No lengthscale may exceed the one along the keypoints' widest axis (times this): along an axis
-# in which they barely spread (two tags' cube corners, across the line between the tags) the
-# likelihood is nearly flat in the lengthscale and takes metres, which extrapolates the residual's
-# slope linearly far from the keypoints and folds the map there (reshelving target 3 without
-# rotation: det J < 0 30 cm from the tags, lengthscales 0.25 / 2.9 / 1.3 m).
-_MAX_LENGTHSCALE_RATIO = 1.0
-FLAT_LENGTHSCALE_PER_RESIDUAL = 1.0  # x max|psi along the flat axes|: floor of their lengthscale
+__all__ = [
+    "ExactGPResidual",
+    "FLAT_LENGTHSCALE_PER_RESIDUAL",
+    "factor_memory_bytes",
+    "fit_memory_bytes",
+    "tie_flat_lengthscales",
+]
+
 _QUERY_BLOCK_BYTES = 256 * 2**20  # working memory of one block of Jacobian queries
+_MEAN_JACOBIAN_ROWS = 256  # queries per block of mean_and_jacobian (the fold checks' thousands of points)
 
 
 def fit_memory_bytes(n: int, d: int) -> int:
@@ -61,25 +67,20 @@ def factor_memory_bytes(n: int) -> int:
     return int(8 * n * n * 3)
 
 
-def tie_flat_lengthscales(log_ls: np.ndarray, flat: np.ndarray, log_floor: float = -np.inf) -> np.ndarray:
-    """Log lengthscales (d,) with those of the flat axes set to the mean of the others.
+class _StageClock:
+    """Wall seconds of the fit's stages, in order (``fit_seconds_``: what ``pt bench core --profile`` prints)."""
 
-    The training inputs do not vary along a flat axis, so the likelihood does not depend on its
-    lengthscale (its gradient is 0) and the value left there is whatever the search started
-    from. It sets how fast psi decays off the surface, where the labels lie (a wiping motion
-    1-20 mm above it): shorter than along the surface, the map folds there. Tied to the
-    surface's own lengthscales the kernel is isotropic across the surface, as the paper's; and
-    never below ``log_floor``. Off the surface at height h, psi's normal part decays as
-    exp(-h^2 / 2 l^2), so d psi_n / dh reaches 0.61 max|psi_n| / l at h = l: the map folds there
-    unless l > 0.61 max|psi_n| (:data:`FLAT_LENGTHSCALE_PER_RESIDUAL` sets the floor from that)."""
-    out = np.array(log_ls, dtype=np.float64)
-    flat = np.asarray(flat, dtype=bool)
-    if flat.any() and not flat.all():
-        out[flat] = max(np.mean(out[~flat]), log_floor)
-    return out
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self._last
+        self._last = now
 
 
-class ExactGPResidual(ResidualModel):
+class ExactGPResidual(HyperparameterSearch, ResidualModel):
     """Exact GP regression of the residual, zero prior mean (far from keypoints psi -> 0).
 
     Parameters
@@ -137,10 +138,18 @@ class ExactGPResidual(ResidualModel):
         do not (:mod:`ptcore.maps.invertible`); the mean changes there, the uncertainty does not.
     min_det : float
         Each step of that composition keeps det(I + lam J) at least this on the check points.
+    warm_start : bool
+        Start the likelihood search from the optimum of a recent warm-start fit in this process on
+        the same normalised inputs (a batch's pairs of one demonstration) where that start is the
+        better one (:mod:`ptcore.maps._warm_start`; ``warm_started_`` says whether it was taken);
+        the optimum equals the cold fit's within the optimiser's tolerance, but depends on which
+        fits came before. Default off: a fit's numbers depend on its inputs alone; the pipeline's
+        map cache turns it on for the maps it fits (batches).
 
     Fitted attributes: ``lengthscale_`` (d,) along the principal axes ``frame_.axes_``,
     ``signal_var_``, ``noise_var_`` (all in original units), ``log_marginal_likelihood_``,
-    ``n_iter_``, ``hyper_points_`` (keypoints the likelihood search saw), the factorisation
+    ``n_iter_``, ``n_evaluations_`` (of the likelihood and its gradient), ``fit_seconds_`` (wall
+    seconds per stage), ``hyper_points_`` (keypoints the likelihood search saw), the factorisation
     ``chol_``, ``alpha_``; ``steps_`` (the invertibility constraint's
     :class:`~ptcore.maps.invertible.InvertibleSteps`, None when off or nothing to constrain),
     ``constrained_`` (bool: the fitted GP folded and the map is a composition of steps) and
@@ -173,6 +182,7 @@ class ExactGPResidual(ResidualModel):
         invertible: bool = True,
         min_det: float = MIN_DET,
         min_noise_std: float | None = None,
+        warm_start: bool = False,
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -197,6 +207,7 @@ class ExactGPResidual(ResidualModel):
         self.invertible = invertible
         self.min_det = min_det
         self.min_noise_std = min_noise_std
+        self.warm_start = warm_start
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> ExactGPResidual:
@@ -234,9 +245,12 @@ class ExactGPResidual(ResidualModel):
             self.hyper_points_ = sub
 
         log_noise_min = 2 * np.log(max(self.noise_min, (self.min_noise_std or 0.0) / self.y_scale_))
+        self.warm_started_ = False
+        clock = _StageClock()
         with single_threaded():  # N x N Cholesky factorisations, like the optimisation's
             theta = self._initial_theta(hu, hz, d, log_noise_min)
-        self.n_iter_ = 0
+        clock.lap("start")
+        self.n_iter_ = self.n_evaluations_ = 0
         if degenerate:
             # No residual to explain (e.g. a rigid motion): psi = 0 and no deformation uncertainty.
             theta[d] = _LOG_BOUNDS_SIGNAL[0]
@@ -247,11 +261,16 @@ class ExactGPResidual(ResidualModel):
                 cap = self._lengthscale_cap(theta[:d])
                 if cap is not None:  # again, with no axis longer than the widest one
                     theta = self._optimize(theta, hu, hz, log_noise_min, upper=cap)
+                self._remember_optimum(hu, hz, theta)
             theta[:d] = tie_flat_lengthscales(theta[:d], self.frame_.flat_, self._log_flat_floor(targets))
+        clock.lap("search")
         self._set_hyperparameters(theta)
         with single_threaded():
             self._factorize(u, z)
+            clock.lap("factor")
             self._constrain(inputs, targets, degenerate, check_points)
+            clock.lap("constraint")
+        self.fit_seconds_ = clock.seconds
         return self
 
     def _constrain(self, inputs, targets, degenerate, extra):
@@ -348,12 +367,16 @@ class ExactGPResidual(ResidualModel):
     def _plain_mean_and_jacobian(self, x: np.ndarray):
         """:meth:`mean_and_jacobian` of the fitted GP alone (also where the constraint acts)."""
         x = self._query(x)
+        if len(x) > _MEAN_JACOBIAN_ROWS:  # blocks whose kernel rows stay in cache (6,280 check points: 1.6x faster)
+            parts = [
+                self._plain_mean_and_jacobian(x[i : i + _MEAN_JACOBIAN_ROWS])
+                for i in range(0, len(x), _MEAN_JACOBIAN_ROWS)
+            ]
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         with single_threaded():
-            u, ks, ls, _ = self._cross(x)
+            u, ks, _, _ = self._cross(x)
             ka = ks @ self.alpha_  # (M, d_out)
-            n, d = self.train_u_.shape
-            kua = (ks @ (self.alpha_[:, :, None] * self.train_u_[:, None, :]).reshape(n, -1)).reshape(len(u), -1, d)
-            jac_u = -(u[:, None, :] * ka[:, :, None] - kua) / ls**2
+            jac_u = self.kernel_.grad_of_sum(u, self.train_u_, self.alpha_, ks)
             jac = self.frame_.jacobian_to_base(jac_u, self.y_scale_)
         return ka * self.y_scale_, jac
 
@@ -369,150 +392,10 @@ class ExactGPResidual(ResidualModel):
         check_fitted(self, "alpha_")
         return check_query(x, self.train_u_.shape[1])
 
-    def _initial_theta(self, u, z, d, log_noise_min):
-        theta = np.empty(d + 2)
-        sf = self.signal_std / self.y_scale_ if self.signal_std is not None else 1.0
-        sn = self.noise_std / self.y_scale_ if self.noise_std is not None else 1e-2
-        theta[d] = 2 * np.log(max(sf, 1e-3))
-        theta[d + 1] = max(2 * np.log(max(sn, 1e-12)), log_noise_min)
-        if self.lengthscale is not None:
-            ls = np.asarray(self.lengthscale, dtype=np.float64)
-            if ls.size == d:  # per-axis lengthscales are given along the base axes: express them
-                ls = np.abs(self.frame_.axes_.T) @ ls  # approximately along the principal axes
-            ls = np.broadcast_to(ls, (d,)) / self.x_scale_
-            if not np.all(ls > 0):
-                raise ValueError("lengthscale: must be positive")
-            theta[:d] = np.log(ls)
-        elif self.optimize:
-            # Coarse search over isotropic lengthscales: the likelihood has poor local optima
-            # (everything explained as noise) that a gradient method started far away can reach.
-            sq = pairwise_sq(u, u)
-            spread = 1.0 if self.normalize else float(np.sqrt(np.mean(np.sum((u - u.mean(0)) ** 2, 1)) / d)) or 1.0
-            lo, hi = self._log_lengthscale_bounds(u)
-            best = None
-            for log_l in np.clip(np.log(spread * np.array([0.1, 0.2, 0.4, 0.8, 1.6, 3.2])), lo, hi):
-                val = _nll_isotropic(log_l, theta[d], theta[d + 1], sq, z)
-                if best is None or val < best[0]:
-                    best = (val, log_l)
-            theta[:d] = best[1]
-        else:
-            theta[:d] = 0.0
-        return theta
-
-    def _log_lengthscale_bounds(self, u):
-        """(low, high) of log lengthscale in normalised units."""
-        if self.lengthscale_bounds is not None:
-            lo, hi = (float(b) for b in self.lengthscale_bounds)
-            if not 0 < lo <= hi:
-                raise ValueError(f"lengthscale_bounds: expected 0 < low <= high, got {self.lengthscale_bounds!r}")
-            return np.log(lo / self.x_scale_), np.log(hi / self.x_scale_)
-        lo = max(_LOG_BOUNDS_LENGTHSCALE[0], np.log(self._min_lengthscale(u)))
-        return lo, max(lo, _LOG_BOUNDS_LENGTHSCALE[1])
-
-    def _log_signal_bounds(self):
-        if self.signal_var_bounds is None:
-            return _LOG_BOUNDS_SIGNAL
-        lo, hi = (float(b) for b in self.signal_var_bounds)
-        if not 0 < lo <= hi:
-            raise ValueError(f"signal_var_bounds: expected 0 < low <= high, got {self.signal_var_bounds!r}")
-        return np.log(lo / self.y_scale_**2), np.log(hi / self.y_scale_**2)
-
-    def _log_flat_floor(self, targets):
-        """log of the flat axes' lengthscale floor in normalised units (see tie_flat_lengthscales)."""
-        flat = self.frame_.flat_
-        if not flat.any():
-            return -np.inf
-        normal = np.abs(targets @ self.frame_.axes_[:, flat]).max(initial=0.0)
-        return np.log(max(FLAT_LENGTHSCALE_PER_RESIDUAL * normal / self.x_scale_, 1e-300))
-
-    def _lengthscale_cap(self, log_ls):
-        """Upper bounds (d,) of the log lengthscales if a non-flat axis is longer than the widest
-        axis's lengthscale x _MAX_LENGTHSCALE_RATIO, else None (ARD in the normalised frame only)."""
-        if self.isotropic or not self.normalize or self.lengthscale_bounds is not None:
-            return None
-        spread = getattr(self.frame_, "spread_", None)
-        if spread is None:
-            return None
-        free = ~self.frame_.flat_
-        widest = int(np.argmax(spread))
-        limit = log_ls[widest] + np.log(_MAX_LENGTHSCALE_RATIO)
-        over = free & (log_ls > limit + 1e-9)
-        if not over.any():
-            return None
-        cap = np.full(len(log_ls), np.inf)
-        cap[over] = limit
-        return cap
-
-    def _optimize(self, theta0, u, z, log_noise_min, upper=None):
-        d = u.shape[1]
-        lo, hi = self._log_lengthscale_bounds(u)
-        bounds = [(lo, hi)] * d + [self._log_signal_bounds(), (log_noise_min, max(log_noise_min, np.log(1e2)))]
-        if upper is not None:
-            bounds[:d] = [(lo, max(lo, min(hi, c))) for c in upper]
-        theta0 = np.clip(theta0, [b[0] for b in bounds], [b[1] for b in bounds])
-        tied = self.isotropic or not self.optimize_noise or not self.normalize
-        if self.backend == "gpytorch":
-            if tied:
-                raise ValueError(
-                    "backend: 'gpytorch' fits the ARD kernel with free noise in the normalised frame only; "
-                    "use backend='numpy' with isotropic, optimize_noise=False or normalize=False"
-                )
-            theta, nit = _optimize_gpytorch(theta0, u, z, bounds, self.max_iter)
-        else:
-            diffs = (u[:, None, :] - u[None, :, :]) ** 2  # (N, N, d), reused by every gradient
-            # free parameters: one (isotropic) or d log lengthscales, log sf2, log sn2 unless fixed
-            n_ls = 1 if self.isotropic else d
-            free_noise = self.optimize_noise
-
-            def full(p):
-                th = np.empty(d + 2)
-                th[:d] = p[:n_ls]
-                th[d] = p[n_ls]
-                th[d + 1] = p[n_ls + 1] if free_noise else theta0[d + 1]
-                return th
-
-            def objective(p):
-                nll, g = _nll_and_grad(full(p), diffs, z)
-                gp = [g[:d].sum()] if self.isotropic else list(g[:d])
-                gp.append(g[d])
-                if free_noise:
-                    gp.append(g[d + 1])
-                return nll, np.array(gp)
-
-            p0 = [theta0[:d].mean()] if self.isotropic else list(theta0[:d])
-            p0.append(theta0[d])
-            pb = bounds[:n_ls] + [bounds[d]]
-            if free_noise:
-                p0.append(theta0[d + 1])
-                pb.append(bounds[d + 1])
-            res = minimize(
-                objective,
-                np.array(p0),
-                jac=True,
-                method="L-BFGS-B",
-                bounds=pb,
-                options={"maxiter": self.max_iter, "ftol": 1e-12 if tied else 1e-9, "gtol": 1e-8 if tied else 1e-6},
-            )
-            theta, nit = full(res.x), int(res.nit)
-        self.n_iter_ = nit
-        return theta
-
-    def _min_lengthscale(self, u):
-        """Lower bound of the lengthscales in normalised units.
-
-        A lengthscale shorter than the spacing of the keypoints is not supported by the data;
-        along a direction in which the keypoints do not spread at all (a flat surface's normal)
-        the likelihood would otherwise shrink it to explain tiny residual noise, folding the map
-        just off the surface (det J < 0). Default: the median nearest-neighbour distance, and
-        never below 0.1 x the keypoints' RMS spread (so that a denser set of the same keypoints
-        does not lower it without end)."""
-        if self.min_lengthscale is not None:
-            return float(self.min_lengthscale) / self.x_scale_
-        return max(getattr(self, "_spacing", None) or spacing(u), _MIN_LENGTHSCALE_EXTENT)
-
     def _set_hyperparameters(self, theta):
         d = len(theta) - 2
         self.theta_ = np.array(theta, dtype=np.float64)
+        self.kernel_ = SEKernel.from_theta(self.theta_, d)
         self.lengthscale_ = np.exp(theta[:d]) * self.x_scale_
         self.signal_var_ = float(np.exp(theta[d])) * self.y_scale_**2
         self.noise_var_ = float(np.exp(theta[d + 1])) * self.y_scale_**2
@@ -524,9 +407,8 @@ class ExactGPResidual(ResidualModel):
     def _factor(self, u, z):
         """(Cholesky factor of K + (sn2 + jitter) I at the normalised inputs u, alpha = (K + ...)^-1 z)."""
         d = u.shape[1]
-        ls, sf2, sn2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d]), np.exp(self.theta_[d + 1])
-        K = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, u / ls))
-        K[np.diag_indices_from(K)] += sn2 + _JITTER
+        K = self.kernel_(u)
+        K[np.diag_indices_from(K)] += np.exp(self.theta_[d + 1]) + _JITTER
         try:
             chol = cholesky(K, lower=True, check_finite=False)
         except np.linalg.LinAlgError as exc:
@@ -544,11 +426,9 @@ class ExactGPResidual(ResidualModel):
     # --------------------------------------------------------------- prediction
     def _cross(self, x):
         """Normalised queries (M, d), cross-covariance K* (M, N) and hyperparameters."""
-        d = x.shape[1]
-        ls, sf2 = np.exp(self.theta_[:d]), np.exp(self.theta_[d])
+        kernel = self.kernel_
         u = self.frame_(x)
-        ks = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, self.train_u_ / ls))
-        return u, ks, ls, sf2
+        return u, kernel(u, self.train_u_), kernel.lengthscale, kernel.signal_var
 
     def predict(self, x: np.ndarray, return_std: bool = False):
         """x (M, d) -> mean (M, d) [, std (M, d)] of psi(x) (latent function, no noise)."""
@@ -595,8 +475,7 @@ class ExactGPResidual(ResidualModel):
             return tuple(None if parts[0][k] is None else np.concatenate([p[k] for p in parts]) for k in range(4))
         with single_threaded():
             u, ks, ls, sf2 = self._cross(x)
-            # dk(u*, u_n)/du*_j = -k * (u*_j - u_nj) / l_j^2       -> K^10, shape (M, N, d)
-            dk = -ks[:, :, None] * (u[:, None, :] - self.train_u_[None, :, :]) / ls**2
+            dk = self.kernel_.input_grad(u, self.train_u_, ks)  # K^10, (M, N, d)
             jac = self.frame_.jacobian_to_base(np.einsum("mnk,ni->mik", dk, self.alpha_), self.y_scale_)
             mean = (ks @ self.alpha_) * self.y_scale_
             std = jac_var = None
@@ -610,7 +489,7 @@ class ExactGPResidual(ResidualModel):
                 )
                 w = w.reshape(n, m, d)
                 # posterior covariance of the derivative directions (K^11 - K^10 K^-1 K^01), (M, d, d)
-                cov_u = np.diag(sf2 / ls**2)[None] - np.einsum("nmk,nml->mkl", w, w)
+                cov_u = self.kernel_.grad_prior_cov(d)[None] - np.einsum("nmk,nml->mkl", w, w)
                 var_j = self.frame_.variance_to_base(cov_u, self.y_scale_)  # shared by outputs
                 jac_var = np.repeat(var_j[:, None, :], d, axis=1)
         return mean, std, jac, jac_var
@@ -625,7 +504,7 @@ class ExactGPResidual(ResidualModel):
             u, ks, ls, sf2 = self._cross(x)
             mean = ks @ self.alpha_
             v = solve_triangular(self.chol_, ks.T, lower=True, check_finite=False)
-            cov = sf2 * np.exp(-0.5 * pairwise_sq(u / ls, u / ls)) - v.T @ v
+            cov = self.kernel_(u) - v.T @ v
             cov = 0.5 * (cov + cov.T)
             evals, evecs = np.linalg.eigh(cov)  # robust to the rank deficiency of near-duplicate queries
             root = evecs * np.sqrt(np.maximum(evals, 0.0))
@@ -679,6 +558,7 @@ class ExactGPResidual(ResidualModel):
                 "invertible": self.invertible,
                 "min_det": self.min_det,
                 "min_noise_std": self.min_noise_std,
+                "warm_start": self.warm_start,
             },
         }
         add_steps_state(self, arrays, params)
@@ -699,96 +579,3 @@ class ExactGPResidual(ResidualModel):
         model.hyper_points_ = int(params.get("hyper_points", len(model.train_u_)))
         read_steps_state(model, arrays, params)
         return model
-
-
-def _nll_isotropic(log_l, log_sf2, log_sn2, sq_dist, z):
-    """Negative log marginal likelihood (without the constant) for an isotropic lengthscale."""
-    K = np.exp(log_sf2) * np.exp(-0.5 * sq_dist / np.exp(2 * log_l))
-    K[np.diag_indices_from(K)] += np.exp(log_sn2) + _JITTER
-    try:
-        L = cholesky(K, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        return np.inf
-    alpha = cho_solve((L, True), z, check_finite=False)
-    return 0.5 * np.sum(z * alpha) + z.shape[1] * np.sum(np.log(np.diag(L)))
-
-
-def _nll_and_grad(theta, diffs, z):
-    """Negative log marginal likelihood (summed over the p outputs) and its gradient in
-    theta = [log l_1..l_d, log sf2, log sn2]:  dNLL/dtheta = -0.5 tr((a a^T - p K^-1) dK/dtheta)."""
-    d = diffs.shape[2]
-    n, p = z.shape
-    inv_l2 = np.exp(-2.0 * theta[:d])
-    sf2, sn2 = np.exp(theta[d]), np.exp(theta[d + 1])
-    kf = sf2 * np.exp(-0.5 * (diffs @ inv_l2))
-    K = kf.copy()
-    K[np.diag_indices_from(K)] += sn2 + _JITTER
-    try:
-        L = cholesky(K, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        return 1e25, np.zeros_like(theta)
-    alpha = cho_solve((L, True), z, check_finite=False)
-    nll = 0.5 * np.sum(z * alpha) + p * np.sum(np.log(np.diag(L))) + 0.5 * n * p * np.log(2 * np.pi)
-    k_inv, info = dpotri(L, lower=1)  # inverse from the Cholesky factor, lower triangle only
-    if info != 0:
-        return 1e25, np.zeros_like(theta)
-    k_inv = np.tril(k_inv) + np.tril(k_inv, -1).T
-    W = alpha @ alpha.T - p * k_inv
-    WK = W * kf
-    grad = np.empty_like(theta)
-    # dK/dlog l_j = kf * diff_j / l_j^2
-    grad[:d] = -0.5 * (WK.reshape(-1) @ diffs.reshape(-1, d)) * inv_l2
-    grad[d] = -0.5 * np.sum(WK)
-    grad[d + 1] = -0.5 * sn2 * np.trace(W)
-    return nll, grad
-
-
-def _optimize_gpytorch(theta0, u, z, bounds, max_iter):
-    """The same objective with GPyTorch's ScaleKernel(RBFKernel(ARD)) and GaussianLikelihood, by
-    autograd and torch's L-BFGS over their (constrained) raw parameters."""
-    import gpytorch
-    import torch
-
-    from ptcore._threads import torch_single_threaded
-
-    d = u.shape[1]
-    with torch_single_threaded():
-        x = torch.as_tensor(u, dtype=torch.float64)
-        y = torch.as_tensor(z, dtype=torch.float64)
-        noise_floor = float(np.exp(bounds[d + 1][0]))
-        kernel = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=d)).double()
-        likelihood = gpytorch.likelihoods.GaussianLikelihood(
-            noise_constraint=gpytorch.constraints.GreaterThan(noise_floor)
-        ).double()
-        kernel.base_kernel.lengthscale = torch.as_tensor(np.exp(theta0[:d]), dtype=torch.float64)
-        kernel.outputscale = float(np.exp(theta0[d]))
-        likelihood.noise = max(float(np.exp(theta0[d + 1])), 1.01 * noise_floor)
-        params = list(kernel.parameters()) + list(likelihood.parameters())
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
-        eye = torch.eye(len(x), dtype=torch.float64)
-        evals = [0]
-
-        def closure():
-            opt.zero_grad()
-            evals[0] += 1
-            K = kernel(x).to_dense() + (likelihood.noise + _JITTER) * eye
-            L = torch.linalg.cholesky(K)
-            alpha = torch.cholesky_solve(y, L)
-            nll = 0.5 * (y * alpha).sum() + y.shape[1] * torch.log(torch.diagonal(L)).sum()
-            nll.backward()
-            return nll
-
-        try:
-            opt.step(closure)
-        except RuntimeError as exc:  # Cholesky failure in a line search
-            warnings.warn(f"gpytorch hyperparameter optimisation stopped early: {exc}", RuntimeWarning, stacklevel=2)
-        with torch.no_grad():
-            theta = np.concatenate(
-                [
-                    np.log(kernel.base_kernel.lengthscale.numpy().ravel()),
-                    [np.log(kernel.outputscale.item()), np.log(likelihood.noise.item())],
-                ]
-            )
-    lo = np.array([b[0] for b in bounds])
-    hi = np.array([b[1] for b in bounds])
-    return np.clip(theta, lo, hi), evals[0]

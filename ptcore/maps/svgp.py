@@ -30,6 +30,7 @@ import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
 from ptcore._threads import single_threaded, torch_single_threaded
+from ptcore.kernels import SEKernel
 from ptcore.maps import ResidualModel
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 from ptcore.maps._frame import PrincipalFrame
@@ -197,6 +198,38 @@ class SVGPResidual(ResidualModel):
         noise = max(float(gp.noise_var_), 2.0 * float(self.noise_floor))
         return np.asarray(gp.lengthscale_, dtype=np.float64), float(gp.signal_var_), noise
 
+    def _optimizers(self, model, likelihood, n: int, natural: bool):
+        """(NGD on the variational parameters or None, Adam on the rest or on everything)."""
+        # torch and gpytorch: optional heavy dependencies, imported only for this map
+        import gpytorch
+        import torch
+
+        if not natural:
+            return None, torch.optim.Adam(list(model.parameters()) + list(likelihood.parameters()), lr=float(self.lr))
+        hyper = [p for name, p in model.named_parameters() if "variational_distribution" not in name]
+        hyper += list(likelihood.parameters())
+        ngd_lr = self.ngd_lr if self.ngd_lr is not None else (1.0 if int(self.batch_size) >= n else 0.1)
+        ngd = gpytorch.optim.NGD(model.variational_parameters(), num_data=n, lr=float(ngd_lr))
+        return ngd, torch.optim.Adam(hyper, lr=float(self.lr))
+
+    def _read_trained(self, model, likelihood, loss) -> None:
+        """The trained model's inducing points, whitened q(w), kernel and noise as numpy arrays."""
+        import torch  # optional heavy dependency, imported only for this map
+
+        model.eval()
+        with torch.no_grad():
+            strategy = model.variational_strategy
+            vdist = strategy.variational_distribution  # whitened q(w), batch (d,)
+            self.inducing_ = strategy.inducing_points.detach().numpy().copy()
+            self.q_mean_ = vdist.mean.detach().numpy().copy()  # (d, M)
+            cov = vdist.covariance_matrix.detach().numpy().copy()  # (d, M, M)
+            self.q_cov_ = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+            self.lengthscale_ = model.covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
+            self.outputscale_ = float(model.covar_module.outputscale.detach())
+            self.noise_ = float(likelihood.noise.detach().reshape(-1)[0])
+            self.final_loss_ = float(loss.detach()) if loss is not None else float("nan")
+        self._torch_model = (model, likelihood)  # kept for the consistency test; not saved
+
     def _train(self, xs: np.ndarray, ys: np.ndarray, z0: np.ndarray, init) -> None:
         import gpytorch
         import torch
@@ -241,14 +274,7 @@ class SVGPResidual(ResidualModel):
             x_t = torch.from_numpy(xs)
             y_t = torch.from_numpy(ys.T.copy())  # (d, N): one batch entry per output
             mll = gpytorch.mlls.VariationalELBO(likelihood, model, num_data=n)
-            hyper = [p for name, p in model.named_parameters() if "variational_distribution" not in name]
-            hyper += list(likelihood.parameters())
-            if natural:
-                ngd_lr = self.ngd_lr if self.ngd_lr is not None else (1.0 if int(self.batch_size) >= n else 0.1)
-                ngd = gpytorch.optim.NGD(model.variational_parameters(), num_data=n, lr=float(ngd_lr))
-                adam = torch.optim.Adam(hyper, lr=float(self.lr))
-            else:
-                adam = torch.optim.Adam(list(model.parameters()) + list(likelihood.parameters()), lr=float(self.lr))
+            ngd, adam = self._optimizers(model, likelihood, n, natural)
             gen = torch.Generator().manual_seed(int(self.seed))
             bs = min(int(self.batch_size), n)
             model.train()
@@ -296,19 +322,7 @@ class SVGPResidual(ResidualModel):
                     )
                     break
                 self.n_iter_ = it + 1
-            model.eval()
-            with torch.no_grad():
-                strategy = model.variational_strategy
-                vdist = strategy.variational_distribution  # whitened q(w), batch (d,)
-                self.inducing_ = strategy.inducing_points.detach().numpy().copy()
-                self.q_mean_ = vdist.mean.detach().numpy().copy()  # (d, M)
-                cov = vdist.covariance_matrix.detach().numpy().copy()  # (d, M, M)
-                self.q_cov_ = 0.5 * (cov + np.swapaxes(cov, -1, -2))
-                self.lengthscale_ = model.covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
-                self.outputscale_ = float(model.covar_module.outputscale.detach())
-                self.noise_ = float(likelihood.noise.detach().reshape(-1)[0])
-                self.final_loss_ = float(loss.detach()) if int(self.n_iter) > 0 else float("nan")
-            self._torch_model = (model, likelihood)  # kept for the consistency test; not saved
+            self._read_trained(model, likelihood, loss if int(self.n_iter) > 0 else None)
 
     def refit(self, inputs: np.ndarray, targets: np.ndarray, motion=None) -> SVGPResidual:
         """Warm refit: new inputs and targets (N, d), N as fitted; kernel, noise, inducing points and
@@ -381,7 +395,7 @@ class SVGPResidual(ResidualModel):
             kzx = self._k(z, xs)
             a = solve_triangular(self.chol_, kzx, lower=True)
             mean = (self.q_mean_ @ a).T
-            dk = -kzx[:, :, None] * ((xs[None, :, :] - z[:, None, :]) / self.lengthscale_**2)
+            dk = -self._kernel().input_grad(z, xs, kzx)  # d k(x, z)/dx = -d k(z, x)/dz, (M_ind, M, d)
             aj = solve_triangular(self.chol_, dk.reshape(len(z), -1), lower=True).reshape(dk.shape)
             jac = np.einsum("ci,imj->mcj", self.q_mean_, aj)
         return mean * self.y_scale_, self.frame_.jacobian_to_base(jac, self.y_scale_)
@@ -392,10 +406,12 @@ class SVGPResidual(ResidualModel):
         self.chol_ = cholesky(kzz, lower=True)
 
     # ------------------------------------------------------------- kernel
+    def _kernel(self) -> SEKernel:
+        return SEKernel(self.lengthscale_, self.outputscale_)
+
     def _k(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """standardised inputs a (P, d), b (Q, d) -> K (P, Q)."""
-        diff = (a[:, None, :] - b[None, :, :]) / self.lengthscale_
-        return self.outputscale_ * np.exp(-0.5 * np.sum(diff * diff, axis=-1))
+        return self._kernel()(a, b)
 
     # ------------------------------------------------------------- predict
     def _standardise(self, x) -> np.ndarray:
@@ -411,13 +427,12 @@ class SVGPResidual(ResidualModel):
         var = np.maximum(var, 0.0).T  # (M, d)
         if not with_jacobian:
             return mean, var, None, None
-        # d k(x, z) / d x_j = -k (x_j - z_j) / l_j^2, for every inducing z and query x
-        diff = (xs[None, :, :] - z[:, None, :]) / self.lengthscale_**2  # (M_ind, M, d)
-        dk = -kzx[:, :, None] * diff  # (M_ind, M, d)
+        kernel = self._kernel()
+        dk = -kernel.input_grad(z, xs, kzx)  # d k(x, z)/dx = -d k(z, x)/dz, (M_ind, M, d)
         aj = solve_triangular(self.chol_, dk.reshape(len(z), -1), lower=True).reshape(dk.shape)
         jac = np.einsum("ci,imj->mcj", self.q_mean_, aj)  # (M, d_out, d_in)
         # covariance of the derivative directions j, l (the frame turns them onto the base axes)
-        prior = np.diag(self.outputscale_ / self.lengthscale_**2)  # (d_in, d_in)
+        prior = kernel.grad_prior_cov()  # (d_in, d_in)
         saj = np.einsum("cik,kml->ciml", self.q_cov_, aj)  # (d_out, M_ind, M, d_in)
         jcov = prior[None, None] - np.einsum("imj,iml->mjl", aj, aj)[:, None] + np.einsum("imj,ciml->mcjl", aj, saj)
         return mean, var, jac, jcov
