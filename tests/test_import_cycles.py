@@ -118,7 +118,6 @@ KNOWN_INNER_IMPORTS = frozenset(
         "ptcore/keypoints/points.py",
         # the maps (one kernel for every GP)
         "ptcore/maps/_frame.py",
-        "ptcore/maps/gp.py",
         "ptcore/maps/selection.py",
         "ptcore/maps/svgp.py",
         # the simulator (a task as one unit)

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotri
 
 from ptcore._threads import blas_guard, single_threaded
 from ptcore.bench._common import machine_info, median_time, print_machine
@@ -114,8 +115,6 @@ def run_case(method, s, t, labels, repeat, warm_from=None):
 def lapack_floor_seconds(n: int, repeat: int = 15) -> float:
     """Median seconds of one Cholesky factorisation and one inverse from it (dpotrf + dpotri) of an
     n x n SPD matrix: what one evaluation of the exact GP's likelihood and gradient cannot go below."""
-    from scipy.linalg.lapack import dpotrf, dpotri
-
     x = np.random.default_rng(0).normal(size=(n, 3))
     K = np.asfortranarray(np.exp(-0.5 * np.sum((x[:, None] - x[None]) ** 2, axis=-1)) + 1e-6 * np.eye(n))
 

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.linalg import cho_solve
 from scipy.linalg.lapack import dpotrf, dpotri
 
+from ptcore._threads import torch_single_threaded
 from ptcore.kernels import SEKernel
 
 JITTER = 1e-10
@@ -127,8 +128,6 @@ def optimize_gpytorch(theta0, u, z, bounds, max_iter):
     # torch and gpytorch: optional heavy dependencies, imported only for this backend
     import gpytorch
     import torch
-
-    from ptcore._threads import torch_single_threaded
 
     d = u.shape[1]
     with torch_single_threaded():
