@@ -94,28 +94,9 @@ KNOWN_INNER_IMPORTS = frozenset(
         "ptcore/bench/sim.py",
         "ptcore/bench/suggest.py",
         "ptcore/bench/svgp_scaling.py",
-        # dataset writers and readers
-        "ptcore/datasets/mcap_episodes.py",
-        "ptcore/datasets/robomimic.py",
-        "ptcore/datasets/writers.py",
-        # episode reading and writing
-        "ptcore/episodes/bag_types.py",
-        "ptcore/episodes/inspect.py",
-        "ptcore/episodes/ros2.py",
-        "ptcore/episodes/schemas.py",
-        "ptcore/episodes/sources.py",
-        "ptcore/episodes/writer.py",
         # pt generate
         "ptcore/generate/episode.py",
         "ptcore/generate/run.py",
-        # the extractors (their task recipes move with the tasks)
-        "ptcore/keypoints/_episode.py",
-        "ptcore/keypoints/_synthetic.py",
-        "ptcore/keypoints/apriltag.py",
-        "ptcore/keypoints/dino.py",
-        "ptcore/keypoints/grid.py",
-        "ptcore/keypoints/match.py",
-        "ptcore/keypoints/points.py",
         # the maps (one kernel for every GP)
         "ptcore/maps/_frame.py",
         "ptcore/maps/gp.py",

@@ -30,10 +30,17 @@ import re
 from pathlib import Path
 
 import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
+from mcap.reader import make_reader
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 
+from ptcore import __version__
 from ptcore.datasets.episode import RecordedEpisode
 from ptcore.datasets.format import FormatWriter
 from ptcore.datasets.parts import PartFile, remove
+from ptcore.episodes.metadata import METADATA_NAME, _decode_metadata_value, _encode_metadata_value
+from ptcore.episodes.schemas import schema_json
 
 _FILE = re.compile(r"^episode_(\d+)\.mcap$")
 
@@ -50,10 +57,6 @@ def _files(folder: Path) -> dict[int, Path]:
 
 def read_metadata(path: Path) -> dict:
     """The ``episode`` metadata record of one file, values JSON-decoded where they are JSON."""
-    from mcap.reader import make_reader
-
-    from ptcore.episodes.metadata import METADATA_NAME, _decode_metadata_value
-
     with open(path, "rb") as f:
         for record in make_reader(f).iter_metadata():
             if record.name == METADATA_NAME:
@@ -75,8 +78,6 @@ def committed(folder: Path, plan: dict | None) -> list[tuple[int, int, int]]:
 def _protobuf_compressed_image():
     """Foxglove's protobuf ``foxglove.CompressedImage`` (foxglove/CompressedImage.proto: timestamp 1, data 2,
     format 3, frame_id 4) as a message class and the FileDescriptorSet that MCAP's protobuf schemas hold."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
-
     ts = descriptor_pb2.FileDescriptorProto()
     timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
     fd = descriptor_pb2.FileDescriptorProto(
@@ -164,12 +165,6 @@ class Writer(FormatWriter):
 
     def _write(self, f, ep: RecordedEpisode, k: int) -> None:
         import cv2
-        from mcap.writer import CompressionType
-        from mcap.writer import Writer as McapWriter
-
-        from ptcore import __version__
-        from ptcore.episodes.metadata import METADATA_NAME, _encode_metadata_value
-        from ptcore.episodes.schemas import schema_json
 
         w = McapWriter(f, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         w.start(profile="", library=f"ptcore {__version__}")

@@ -37,6 +37,7 @@ import numpy as np
 from ptcore.datasets.episode import RecordedEpisode
 from ptcore.datasets.format import FormatWriter
 from ptcore.datasets.parts import PartFile, remove
+from ptcore.io import atomic_output
 
 DATASET = "dataset.hdf5"
 PARTS = "parts"
@@ -262,8 +263,6 @@ class Writer(FormatWriter):
 def consolidate(dataset: Path, out: Path, overwrite: bool = False) -> Path:
     """Copy a dataset.hdf5 and the parts it links to into ONE self-contained HDF5 file ``out``."""
     import h5py
-
-    from ptcore.io import atomic_output
 
     with atomic_output(out, overwrite=overwrite, suffix=".hdf5", inputs=[dataset]) as tmp:
         with h5py.File(dataset, "r") as src, h5py.File(tmp, "w") as dst:

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ptcore.datasets import lerobot, mcap_episodes, robomimic
 from ptcore.datasets.episode import RecordedEpisode
+from ptcore.datasets.lerobot import video_codec_available
 from ptcore.datasets.parts import remove_stale_temps
 from ptcore.io import OutputGuard
 from ptcore.locks import FolderLockedError, folder_lock
@@ -151,8 +153,6 @@ class DatasetWriters:
         if not 0.0 <= float(valid_fraction) < 1.0:
             raise ValueError(f"valid_fraction: must be in [0, 1), got {valid_fraction}")
         if "lerobot" in self.formats:
-            from ptcore.datasets.lerobot import video_codec_available
-
             video_codec_available(video_codec)
             if fps is not None and (abs(float(fps) - round(float(fps))) > 1e-9):
                 raise ValueError(f"fps: the LeRobot format needs a whole number of frames per second, got {fps}")
@@ -248,13 +248,7 @@ def _check_formats(formats) -> tuple[str, ...]:
 
 
 def _format_module(name: str):
-    if name == "lerobot":
-        from ptcore.datasets import lerobot as mod
-    elif name == "robomimic":
-        from ptcore.datasets import robomimic as mod
-    else:
-        from ptcore.datasets import mcap_episodes as mod
-    return mod
+    return {"lerobot": lerobot, "robomimic": robomimic}.get(name, mcap_episodes)
 
 
 def _existing(root: Path, formats: tuple[str, ...]) -> list[ExistingEpisode]:

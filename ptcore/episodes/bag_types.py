@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from ptcore.episodes.decoders import DecoderUnavailable
+from ptcore.episodes.records import BagChannel, BagMessage, BagSchema, DamagedRecording
 
 __all__ = ["BagTypes", "ros1_name", "bag_records", "bag_channels", "check_records", "iter_bag", "UnresolvedType"]
 
@@ -128,8 +129,6 @@ def bag_records(connections, ros_version: int) -> dict:
     """connection id -> (BagSchema, BagChannel) of rosbags connections, decoders made on first use."""
     from rosbags.interfaces import MessageDefinitionFormat
 
-    from ptcore.episodes.sources import BagChannel, BagSchema
-
     types = BagTypes(ros_version)
     ros1 = ros_version == 1
     out = {}
@@ -188,8 +187,6 @@ def iter_bag(reader, records: dict, topics, state: dict, file, damaged: str):
     ``state`` tracks the last topic read; an error met on the way is a DamagedRecording of ``file``
     saying ``damaged`` and the cause.
     """
-    from ptcore.episodes.sources import BagMessage, DamagedRecording
-
     wanted = None if topics is None else set(topics)
     conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
     if not conns:

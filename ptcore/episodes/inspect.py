@@ -6,12 +6,14 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
+from ptcore.episodes.adapters import adapter_for
 from ptcore.episodes.profile import ROLES, as_profile, profile_toml
 from ptcore.episodes.reader import (
     EpisodeError,
     _channels,
     _check_types,
     _iter_source,
+    iter_messages,
     read_episode,
     resolve_roles,
     source_metadata,
@@ -94,9 +96,6 @@ def guess_profile(path: str | Path, profile=None) -> str:
     The base frame is the pose topic's ``frame_id`` when the file has a pose, else the root of
     its TF tree (the one frame that is nobody's child), else ``base``.
     """
-    from ptcore.episodes.adapters import adapter_for
-    from ptcore.episodes.reader import iter_messages
-
     path = Path(path)
     profile = as_profile(profile)
     source = open_source(path)

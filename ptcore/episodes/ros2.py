@@ -25,6 +25,7 @@ import numpy as np
 
 from ptcore.episodes.profile import ROLE_TOPICS, RecordingProfile
 from ptcore.episodes.types import Episode
+from ptcore.io import write_failure
 
 __all__ = ["write_rosbag2", "ROS2_TYPES", "ROS2_STORAGES"]
 
@@ -145,8 +146,6 @@ def write_rosbag2(
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
-
-    from ptcore.io import write_failure
 
     path = Path(path)
     if storage not in ROS2_STORAGES:

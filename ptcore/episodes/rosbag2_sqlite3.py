@@ -15,7 +15,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from ptcore.episodes.bag_types import bag_channels, bag_records, check_records, iter_bag, short_error
-from ptcore.episodes.sources import DamagedRecording
+from ptcore.episodes.records import DamagedRecording
 
 __all__ = ["check_file", "channels", "check_types", "iter_records"]
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ptcore.io import atomic_write_text
+
 __all__ = ["SCHEMAS", "TOPIC_SCHEMAS", "schema_json", "write_schema_files", "schema_filename"]
 
 
@@ -373,8 +375,6 @@ def schema_json(name: str) -> str:
 
 def write_schema_files(directory: str | Path) -> list[Path]:
     """Write every schema as ``<directory>/<name>.json``; returns the paths."""
-    from ptcore.io import atomic_write_text
-
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     out = []

@@ -18,9 +18,22 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+
+from mcap.reader import NonSeekingReader, SeekingReader
+
+from ptcore.episodes.records import (
+    RECORDING_KINDS,
+    BagChannel,
+    BagMessage,
+    BagSchema,
+    CorruptFile,
+    DamagedRecording,
+    EpisodeSource,
+)
+from ptcore.episodes.rosbag1 import check_version
+from ptcore.episodes.rosbag2_sqlite3 import check_file
 
 __all__ = [
     "EpisodeSource",
@@ -42,73 +55,6 @@ _ROS1_MAGIC = b"#ROSBAG V"
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
 _DATA_END_LEN = 1 + 8 + 4
-
-# what recording_kind() answers, and what each is called in messages
-RECORDING_KINDS = {
-    "mcap": "MCAP file",
-    "rosbag2": "rosbag2 folder (mcap storage)",
-    "rosbag2-sqlite3": "rosbag2 recording (sqlite3 storage)",
-    "ros1": "ROS 1 bag",
-}
-
-
-class CorruptFile(ValueError):
-    """A CRC mismatch or a damaged record (message says which)."""
-
-
-class DamagedRecording(ValueError):
-    """A bag that cannot be read further: ``file`` (the damaged file) and ``what`` (one line)."""
-
-    def __init__(self, file, what: str):
-        self.file, self.what = Path(file), " ".join(str(what).split())
-        super().__init__(f"{self.file}: {self.what}")
-
-
-@dataclass
-class EpisodeSource:
-    """The files of one episode and what its container says about it.
-
-    kind: a key of :data:`RECORDING_KINDS`; ``files``: the MCAP files (``mcap``, ``rosbag2``), the
-    ``.db3`` files (``rosbag2-sqlite3``) or the ``.bag`` (``ros1``).
-    """
-
-    path: Path
-    files: list[Path]
-    custom_data: dict = field(default_factory=dict)  # rosbag2 metadata.yaml custom_data (strings)
-    rosbag2: bool = False
-    kind: str = "mcap"
-
-    @property
-    def container(self) -> str:
-        return RECORDING_KINDS[self.kind]
-
-
-@dataclass(frozen=True)
-class BagSchema:
-    """A bag connection's type, as the MCAP reader's Schema: ``name`` (the bag's own type name),
-    ``encoding`` (``ros1msg``, ``ros2msg``, ``ros2idl`` or ``""`` when the bag has no definition),
-    ``data`` (the definition text). ``make_decoder()`` -> ``bytes -> message`` (raises
-    :class:`ptcore.episodes.decoders.DecoderUnavailable` when the type cannot be resolved)."""
-
-    id: int
-    name: str
-    encoding: str
-    data: bytes
-    make_decoder: Callable = field(compare=False, repr=False)
-
-
-@dataclass(frozen=True)
-class BagChannel:
-    id: int
-    topic: str
-    message_encoding: str
-    schema_id: int
-
-
-@dataclass(frozen=True)
-class BagMessage:
-    log_time: int
-    data: bytes
 
 
 def is_rosbag2(path: str | Path) -> bool:
@@ -161,13 +107,9 @@ def open_source(path: str | Path) -> EpisodeSource:
         if kind == "mcap":
             return EpisodeSource(path=path, files=[path])
         if kind == "ros1":
-            from ptcore.episodes.rosbag1 import check_version
-
             check_version(path)
             return EpisodeSource(path=path, files=[path], kind="ros1")
         if kind == "rosbag2-sqlite3":
-            from ptcore.episodes.rosbag2_sqlite3 import check_file
-
             check_file(path)
             return EpisodeSource(path=path, files=[path], rosbag2=True, kind="rosbag2-sqlite3")
         head = _head(path, 12)
@@ -225,8 +167,6 @@ def _rosbag2_source(path: Path) -> EpisodeSource:
     if not files:
         raise ValueError(f"{path}: rosbag2 folder without {suffix} files")
     if storage == "sqlite3":
-        from ptcore.episodes.rosbag2_sqlite3 import check_file
-
         for f in files:
             if f.suffix != ".zstd":  # file-compressed: rosbags decompresses it to a temp folder first
                 check_file(f)
@@ -281,8 +221,6 @@ def iter_raw(path: Path, topics: Iterable[str] | None = None, state: dict | None
     Indexed files are read chunk by chunk in log-time order; files without an index (or without a
     readable footer) linearly. Errors are raised as they come (the caller names the file).
     """
-    from mcap.reader import NonSeekingReader, SeekingReader
-
     state = state if state is not None else {}
     topics = list(topics) if topics is not None else None
     with open(path, "rb") as f:
@@ -314,8 +252,6 @@ def iter_raw(path: Path, topics: Iterable[str] | None = None, state: dict | None
 
 def channels_of(path: Path) -> dict[str, tuple[str, str, str]]:
     """topic -> (schema name, schema encoding, message encoding), from the summary (or a linear scan)."""
-    from mcap.reader import NonSeekingReader, SeekingReader
-
     out: dict[str, tuple[str, str, str]] = {}
     with open(path, "rb") as f:
         try:

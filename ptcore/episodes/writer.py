@@ -15,11 +15,16 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
+from mcap.writer import CompressionType, Writer
+from scipy.spatial.transform import Rotation
 
+from ptcore import __version__
 from ptcore.episodes.metadata import METADATA_NAME, _encode_metadata_value
 from ptcore.episodes.profile import as_profile
+from ptcore.episodes.ros2 import write_rosbag2
 from ptcore.episodes.schemas import TOPIC_SCHEMAS, schema_json
 from ptcore.episodes.types import Episode
+from ptcore.io import atomic_output
 
 __all__ = ["write_episode", "OUTPUT_FORMATS"]
 
@@ -42,8 +47,6 @@ def _xyzw(q) -> dict:
 
 def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, dict]]]:
     """topic -> generator of (log_time_ns, message dict) in time order (generated lazily)."""
-    from scipy.spatial.transform import Rotation
-
     streams: dict[str, Iterator] = {}
     if ep.stamps is not None:
         ns = [_ns(s) for s in ep.stamps]
@@ -239,11 +242,6 @@ def write_episode(
     ``episode.path`` or any path in ``protect`` (the inputs of the run), and (FileExistsError)
     onto an existing file unless ``overwrite``. Metadata values that are not strings are JSON-encoded.
     """
-    from mcap.writer import CompressionType, Writer
-
-    from ptcore import __version__
-    from ptcore.io import atomic_output
-
     path = Path(path)
     sources = [Path(p) for p in protect] + ([episode.path] if episode.path is not None else [])
     for src in sources:
@@ -254,8 +252,6 @@ def write_episode(
     if format not in OUTPUT_FORMATS:
         raise ValueError(f"format: {format!r} is not one of {', '.join(OUTPUT_FORMATS)}")
     if format == "ros2":
-        from ptcore.episodes.ros2 import write_rosbag2
-
         episode.validate(str(path))
         meta = {"role": episode.role, "task": episode.task}
         meta.update(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 
+import numpy as np
+
 __all__ = ["context", "episode_name", "camera_frames", "point_cloud"]
 
 
@@ -61,8 +63,6 @@ def camera_frames(episode, frame, need=("color",)) -> list:
 
 def point_cloud(episode, frame=0):
     """Points (P, 3) of ``/scene/points`` message ``frame`` (or all clouds stacked for ``"all"``), in base."""
-    import numpy as np
-
     clouds = list(getattr(episode, "point_clouds", None) or [])
     if not clouds:
         with context(episode, "/scene/points"):

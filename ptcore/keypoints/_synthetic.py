@@ -8,6 +8,7 @@ distortion and perspective are exact); the marker texture is sampled there. Supe
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = ["render_tags", "pose_matrix", "default_K"]
 
@@ -19,8 +20,6 @@ def default_K(width: int = 640, height: int = 480, fov_deg: float = 60.0) -> np.
 
 def pose_matrix(rotvec=(0.0, 0.0, 0.0), translation=(0.0, 0.0, 0.5)) -> np.ndarray:
     """(4, 4) transform from a rotation vector (rad) and a translation."""
-    from scipy.spatial.transform import Rotation
-
     T = np.eye(4)
     T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
     T[:3, 3] = translation

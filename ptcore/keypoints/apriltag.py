@@ -23,7 +23,9 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from ptcore.keypoints._episode import camera_frames, context, episode_name
 from ptcore.keypoints._geometry import check_calibration, check_transform
 from ptcore.types import Keypoints
 
@@ -367,8 +369,6 @@ def tag_keypoints(
                 stacklevel=2,
             )
     ids, pts, tags = [], [], {}
-    from scipy.spatial.transform import Rotation
-
     for tag_id in sorted(tag_poses, key=int):
         T, size = tag_poses[tag_id]
         T = np.asarray(T, dtype=np.float64)
@@ -423,8 +423,6 @@ def paper_tag_keypoints(
     factor = float(square_factor)
     if not factor > 0:
         raise ValueError(f"square_factor: expected a positive number, got {square_factor!r}")
-    from scipy.spatial.transform import Rotation
-
     ids, pts, tags = [], [], {}
     for tag_id in sorted(tag_poses, key=int):
         T, size = tag_poses[tag_id]
@@ -452,8 +450,6 @@ def paper_tag_keypoints(
 def tag_poses_from_arrays(tag_id, position, quaternion_xyzw, tag_size) -> dict:
     """Arrays of n tags (the reference data's ``tag_id (n,)``, ``position (n, 3)``,
     ``quaternion_xyzw (n, 4)``, ``tag_size (n,)``) -> ``{tag_id: (T_base_tag, size)}``."""
-    from scipy.spatial.transform import Rotation
-
     ids = np.asarray(tag_id).reshape(-1)
     pos = np.asarray(position, dtype=np.float64).reshape(-1, 3)
     quat = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(-1, 4)
@@ -516,8 +512,6 @@ def _episode_tag_size(episode, given):
 
 def extract_apriltag(episode, config: AprilTagConfig | None = None) -> Keypoints:
     """AprilTag keypoints of an :class:`~ptcore.episodes.Episode`, in base."""
-    from ptcore.keypoints._episode import camera_frames, context, episode_name
-
     config = config or AprilTagConfig()
     _check_config(config)
     tag_size = _episode_tag_size(episode, config.tag_size)

@@ -23,11 +23,15 @@ from __future__ import annotations
 import math
 import re
 import warnings
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.cluster.vq import kmeans2
 
+from ptcore.keypoints._episode import camera_frames, context, episode_name
+from ptcore.keypoints._geometry import backproject, check_calibration, check_transform, transform
 from ptcore.types import Keypoints
 
 __all__ = [
@@ -460,8 +464,6 @@ def _hash_uniform(name: str, n: int, seed: int) -> np.ndarray:
     """n numbers uniform in [-1, 1), the same on every machine and numpy version: SplitMix64 of the index,
     keyed by the CRC-32 of ``name`` and ``seed`` (integer arithmetic only; numpy's generators make no such
     promise across versions)."""
-    import zlib
-
     key = np.uint64((zlib.crc32(name.encode()) << 32) | (int(seed) & 0xFFFFFFFF))
     with np.errstate(over="ignore"):
         z = key + (np.arange(1, n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15))
@@ -605,8 +607,6 @@ def select_matches(fa, fb, sa, sb, threshold: float = 0.2, max_count: int = 7, s
     ia, ib, sim = ia[keep], ib[keep], sim[keep]
     sal = 0.5 * (sa[ia] + sb[ib])
     if len(ia) > max_count:
-        from scipy.cluster.vq import kmeans2
-
         desc = np.hstack([fa[ia], fb[ib]])
         _, label = kmeans2(desc, int(max_count), minit="++", seed=int(seed))
         chosen = []
@@ -638,8 +638,6 @@ def lift_pixels(uv, depth, K, distortion=None, T_base_camera=None, window: int =
     Depth at a pixel: the median of the valid (finite, > 0) readings in the (2 window + 1)^2 window
     around the nearest pixel.
     """
-    from ptcore.keypoints._geometry import backproject, check_calibration, check_transform, transform
-
     K, distortion = check_calibration(K, distortion)
     depth = np.asarray(depth, dtype=np.float64)
     if depth.ndim != 2:
@@ -692,8 +690,6 @@ def _extractor(config: DinoConfig):
 
 def extract_dino(source, target, config: DinoConfig | None = None) -> tuple[Keypoints, Keypoints]:
     """Paired DINO keypoints (ids 0..k-1, most salient first) of two episodes' colour + depth images, in base."""
-    from ptcore.keypoints._episode import camera_frames, context, episode_name
-
     config = config or DinoConfig()
     _check_config(config)
     extractor = _extractor(config)

@@ -19,7 +19,12 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import spsolve
+from scipy.spatial import cKDTree
 
+from ptcore.keypoints._episode import camera_frames, context, episode_name, point_cloud
+from ptcore.keypoints._geometry import depth_to_points
 from ptcore.types import Keypoints
 
 __all__ = ["GridConfig", "GridResult", "grid_cloud", "default_roi", "extract_grid"]
@@ -189,9 +194,6 @@ def _crop_box(pts: np.ndarray, box) -> np.ndarray:
 
 def _laplace_fill(h: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Fill invalid nodes of an (n, n) grid with the discrete harmonic interpolation of the valid ones."""
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import spsolve
-
     n = h.shape[0]
     holes = np.flatnonzero(~valid.ravel())
     if len(holes) == 0:
@@ -233,8 +235,6 @@ def grid_cloud(
     axis: str = "plane",
 ) -> GridResult:
     """Resample a cloud (P, 3) onto an ordered n x n grid (see the module docstring and :class:`GridConfig`)."""
-    from scipy.spatial import cKDTree
-
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
         raise ValueError(f"n: grid size must be an integer >= 2, got {n!r}")
     n = int(n)
@@ -376,16 +376,12 @@ def extract_grid(episode, config: GridConfig | None = None) -> Keypoints:
 
     Without a point cloud, the depth image of camera frame 0 is back-projected to base instead.
     """
-    from ptcore.keypoints._episode import camera_frames, context, point_cloud
-
     config = config or GridConfig()
     if getattr(episode, "point_clouds", None):
         topic = "/scene/points"
         with context(episode, topic):
             pts, stamp = point_cloud(episode, config.cloud)
     else:
-        from ptcore.keypoints._geometry import depth_to_points
-
         topic = "/camera/depth"
         ((idx, cam),) = camera_frames(episode, 0, need=("depth", "K", "T_base_camera"))
         with context(episode, topic, idx):
@@ -405,8 +401,6 @@ def extract_grid(episode, config: GridConfig | None = None) -> Keypoints:
             axis=config.axis,
         )
     if res.filled.any():
-        from ptcore.keypoints._episode import episode_name
-
         warnings.warn(
             f"{episode_name(episode)}: {topic}: {int(res.filled.sum())} of {len(res.filled)} grid nodes "
             f"had no points nearby and were interpolated from their neighbours",

@@ -17,6 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
 
 __all__ = ["MatchResult", "match", "cpd_affine", "cpd_nonrigid"]
 
@@ -170,10 +173,6 @@ def match(
     robust deviations of the registered source's nearest-target distances, at least half the
     target's median point spacing.
     """
-    from scipy.optimize import linear_sum_assignment
-    from scipy.spatial import cKDTree
-    from threadpoolctl import threadpool_limits
-
     if method not in METHODS:
         raise ValueError(f"match: method must be one of {METHODS}, got {method!r}")
     S, T = _check("source_points", source_points), _check("target_points", target_points)

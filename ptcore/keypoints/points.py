@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ptcore.keypoints._episode import context, point_cloud
 from ptcore.types import Keypoints
 
 __all__ = ["PointsConfig", "extract_points", "check_paired"]
@@ -23,8 +24,6 @@ class PointsConfig:
 
 
 def extract_points(episode, config: PointsConfig | None = None) -> Keypoints:
-    from ptcore.keypoints._episode import context, point_cloud
-
     config = config or PointsConfig()
     with context(episode, "/scene/points"):
         pts, stamp = point_cloud(episode, config.cloud)
