@@ -94,9 +94,6 @@ KNOWN_INNER_IMPORTS = frozenset(
         "ptcore/bench/sim.py",
         "ptcore/bench/suggest.py",
         "ptcore/bench/svgp_scaling.py",
-        # pt generate
-        "ptcore/generate/episode.py",
-        "ptcore/generate/run.py",
         # the maps (one kernel for every GP)
         "ptcore/maps/_frame.py",
         "ptcore/maps/gp.py",

@@ -13,16 +13,20 @@ depth's point cloud), never from the simulator's ground truth.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
-from ptcore import tasks
+from ptcore import baselines, tasks
 from ptcore.datasets import RecordedEpisode
-from ptcore.episodes import Episode
+from ptcore.episodes import Episode, write_episode
 from ptcore.keypoints.apriltag import keypoint_groups
 from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
 from ptcore.pipeline.runner import ingest_cached
+from ptcore.policy import GPPolicy
+from ptcore.sim import sample_data, scenes
+from ptcore.sim.replay import replay, task_model
 
 __all__ = [
     "attempt",
@@ -35,26 +39,17 @@ __all__ = [
 ]
 
 
-def _label_methods():
-    from ptcore.baselines import LABEL_METHODS
-
-    return LABEL_METHODS
-
-
-LABEL_METHODS = ("rigid-per-object",)
+LABEL_METHODS = tuple(baselines.LABEL_METHODS)  # the label baselines pt generate can run instead of a map
 
 
 def scene_params(task, scene_seed: int) -> dict:
     """The scene parameters of ``scene_seed`` drawn from ``task``'s scene distribution."""
-    from ptcore.sim import scenes
-
     return task.generate.scenes.sample(int(scene_seed), scenes.default_scene_params(task.simulator.scene))
 
 
 def scene_episode(task, params: dict, tag_size=None) -> Episode:
     """The scene as a camera sees it (the sample data's renderer: colour, depth, a cropped point cloud),
     an Episode with ``scene_params`` and the printed tag sizes (``tag_size``: the demonstration's tags)."""
-    from ptcore.sim import sample_data, scenes
     from ptcore.sim.observation import render_scene_camera
 
     sim = task.simulator.scene
@@ -122,7 +117,7 @@ def _transport(job: dict, task, config: PipelineConfig, demo, scene_ingested):
     method = job["method"]
     if method in LABEL_METHODS:
         groups = keypoint_groups(src.ids) if src.source == "apriltag" else None
-        base = _label_methods()[method](**job.get("method_options", {})).fit(src.points, tgt.points, groups)
+        base = baselines.LABEL_METHODS[method](**job.get("method_options", {})).fit(src.points, tgt.points, groups)
         out = base.transport(
             ep.stamps,
             ep.positions,
@@ -183,9 +178,7 @@ def _attempt(job: dict) -> dict:
     """One attempt (module docstring). ``job``: index, scene_seed, demo (path), task (name or table),
     config (PipelineConfig JSON, the map method already in it), method, cameras, image_size, rate,
     depth, gate (thresholds), gate_on (False: evaluate the gate, simulate anyway), env (for env_args)."""
-    from ptcore.policy import GPPolicy
     from ptcore.sim.observation import ObservationRecorder
-    from ptcore.sim.replay import replay, task_model
 
     t0, c0 = time.perf_counter(), time.process_time()
     task = tasks.resolve(job["task"])
@@ -229,10 +222,6 @@ def _attempt(job: dict) -> dict:
             out, status="gated", reason=would_reject, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0
         )
     if job.get("scene_path") and not isinstance(params, dict):  # no simulator, or a scene it cannot rebuild
-        from pathlib import Path
-
-        from ptcore.episodes import write_episode
-
         target = Path(job["transported_dir"]) / f"{Path(job['scene_path']).stem}.mcap"
         write_episode(target, transported, overwrite=True, protect=[job["scene_path"], job["demo"]])
         return dict(

@@ -28,17 +28,27 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ptcore import tasks
+from ptcore.baselines import LABEL_METHODS
+from ptcore.datasets import existing_episodes, open_writers
+from ptcore.episodes import episode_role
+from ptcore.generate.episode import attempt
 from ptcore.generate.recording import RerunSample
 from ptcore.io import OutputGuard, jsonable
 from ptcore.locks import LOCK_NAME, folder_lock
+from ptcore.maps import METHODS as MAPS
+from ptcore.pipeline import PipelineConfig, find_episodes
+from ptcore.sim import scenes
 
 __all__ = ["GenerateSpec", "Plan", "plan", "generate", "scene_seed", "FORMATS", "METHODS", "CAMERAS", "LEDGER", "STATS"]
 
@@ -52,9 +62,6 @@ LEDGER_FORMAT = "pt-generate-ledger/1"
 
 def METHODS() -> tuple[str, ...]:
     """Map methods (:mod:`ptcore.maps`, ``affine``) and label baselines (:mod:`ptcore.baselines`)."""
-    from ptcore.baselines import LABEL_METHODS
-    from ptcore.maps import METHODS as MAPS
-
     return ("affine", *MAPS, *LABEL_METHODS)
 
 
@@ -166,18 +173,12 @@ def _read_ledger(path: Path) -> dict:
 
 def _committed(out: Path, formats) -> dict:
     """index -> success of the episodes the dataset writers committed (empty without writers)."""
-    try:
-        from ptcore.datasets import existing_episodes
-    except ImportError:
-        return {}
     return {e.index: e.success for e in existing_episodes(out, formats)}
 
 
 def plan(spec: GenerateSpec) -> Plan:
     """Every check before any work: options, the task (simulated, with a scene distribution), the
     demonstrations (read), the output folder (the guard), and what a resume keeps."""
-    from ptcore.pipeline import PipelineConfig
-
     _check_spec(spec)
     demos = [Path(d) for d in spec.demos]
     for d in demos:
@@ -190,8 +191,6 @@ def plan(spec: GenerateSpec) -> Plan:
             f"{config.keypoints.method!r} would take the simulator's or the file's keypoints; pt generate "
             "extracts them from the rendered scene (auto or an extractor)",
         )
-    from ptcore.episodes import episode_role
-
     demo_tasks = set()
     for d in demos:
         role, t = episode_role(d)
@@ -203,8 +202,6 @@ def plan(spec: GenerateSpec) -> Plan:
     )
     recorded = None
     if spec.scenes is not None:  # recorded scenes: replayed where the task has a simulator, else transported only
-        from ptcore.pipeline import find_episodes
-
         recorded, _skipped = find_episodes([spec.scenes], role="scene")
         recorded = sorted(recorded)
         if not recorded:
@@ -221,8 +218,6 @@ def plan(spec: GenerateSpec) -> Plan:
         dist = task.generate.scenes
         if not dist.ranges:
             _fail("--task", f"task {task.name!r} declares no scene distribution ([generate.scenes] in its task file)")
-        from ptcore.sim import scenes
-
         dist.check_against(
             scenes.default_scene_params(task.simulator.scene), where=f"task {task.name}: [generate.scenes]"
         )
@@ -338,8 +333,6 @@ def jobs(p: Plan) -> list[dict]:
 
 
 def _worker_init() -> None:
-    from threadpoolctl import threadpool_limits
-
     threadpool_limits(1)
 
 
@@ -350,9 +343,6 @@ def pool_map(fn, items, workers: int):
         for it in items:
             yield fn(it)
         return
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init) as ex:
         todo = iter(items)
         running = set()
@@ -454,10 +444,6 @@ def statistics(rows: list[dict], run_rows: list[dict], wall_s: float, seed: int,
 
 
 def _open_writers(p: Plan):
-    try:
-        from ptcore.datasets import open_writers
-    except ImportError:
-        return None
     return open_writers(
         p.spec.out,
         p.spec.formats,
@@ -482,8 +468,6 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
 
 
 def _generate(spec: GenerateSpec, map_fn, progress, writers, artifact) -> dict:
-    from ptcore.generate.episode import attempt
-
     p = plan(spec)
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
