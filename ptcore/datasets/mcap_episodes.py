@@ -164,19 +164,24 @@ class Writer(FormatWriter):
         return k
 
     def _write(self, f, ep: RecordedEpisode, k: int) -> None:
-        import cv2
-
         w = McapWriter(f, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         w.start(profile="", library=f"ptcore {__version__}")
-        schema_ids: dict[str, int] = {}
-
-        def channel(topic: str, schema: str) -> int:
-            if schema not in schema_ids:
-                data = schema_json(schema)
-                schema_ids[schema] = w.register_schema(name=schema, encoding="jsonschema", data=data.encode())
-            return w.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[schema])
-
+        channel = _json_channels(w)
         ns = [int(round(float(t) * 1e9)) for t in ep.timestamps]
+        streams = self._image_streams(w, channel, ep, ns) + _label_streams(channel, ep, ns)
+        for i in range(ep.length):
+            for cid, build in streams:
+                m = build(i)
+                data = m if isinstance(m, bytes) else json.dumps(m, separators=(",", ":"), allow_nan=False).encode()
+                w.add_message(channel_id=cid, log_time=ns[i], publish_time=ns[i], sequence=i, data=data)
+        meta = _episode_metadata(ep, k)
+        w.add_metadata(METADATA_NAME, {key: _encode_metadata_value(v) for key, v in meta.items()})
+        w.finish()
+
+    def _image_streams(self, w, channel, ep: RecordedEpisode, ns: list[int]) -> list:
+        """(channel id, message of frame i) of each camera's colour (JSON or protobuf) and depth."""
+        import cv2  # heavy (OpenCV): loaded when images are written
+
         streams = []  # (channel id, message builder(i))
         proto = None
         if self.image_encoding == "protobuf":
@@ -229,73 +234,6 @@ class Writer(FormatWriter):
                 }
 
             streams.append((cid, raw))
-        lo, act = ep.low_dim, ep.actions
-        if "eef_pos" in lo and "eef_quat" in lo:
-            cid = channel("/robot/eef_pose", "foxglove.PoseInFrame")
-            streams.append((cid, lambda i: _pose(ns[i], lo["eef_pos"][i], lo["eef_quat"][i])))
-        if "eq_pos" in act and "eq_quat" in act:
-            cid = channel("/ee/pose", "foxglove.PoseInFrame")
-            streams.append((cid, lambda i: _pose(ns[i], act["eq_pos"][i], act["eq_quat"][i])))
-        for key in ("stiffness", "damping"):
-            full = act.get(f"{key}_matrix")  # the translational 3x3, row-major, when the recorder has it
-            if (full is not None and np.shape(full)[1] == 9) or (key in act and np.shape(act[key])[1] >= 3):
-                cid = channel(f"/ee/{key}", "ptcore.Matrix3")
-
-                def gains(i, key=key, full=full):
-                    m = (
-                        np.asarray(full[i], float)
-                        if full is not None and np.shape(full)[1] == 9
-                        else np.diag(np.asarray(act[key][i][:3], float)).ravel()
-                    )
-                    return {"timestamp": _time(ns[i]), "matrix": m.tolist()}
-
-                streams.append((cid, gains))
-        if "gripper_cmd" in act:
-            cid = channel("/ee/gripper", "ptcore.Scalar")
-            streams.append((cid, lambda i: {"timestamp": _time(ns[i]), "value": float(act["gripper_cmd"][i][0])}))
-        cid = channel("/robot/state", "ptcore.RobotState")
-
-        def state(i):
-            m = {
-                "timestamp": _time(ns[i]),
-                "frame_index": i,
-                "values": {key: np.asarray(v[i], float).tolist() for key, v in lo.items()},
-            }
-            if ep.label_std is not None:
-                m["label_std"] = float(ep.label_std[i])
-            return m
-
-        streams.append((cid, state))
-        cid = channel("/robot/action", "ptcore.RobotAction")
-        streams.append(
-            (
-                cid,
-                lambda i: {
-                    "timestamp": _time(ns[i]),
-                    "frame_index": i,
-                    "values": {key: np.asarray(v[i], float).tolist() for key, v in act.items()},
-                },
-            )
-        )
-        for i in range(ep.length):
-            for cid, build in streams:
-                m = build(i)
-                data = m if isinstance(m, bytes) else json.dumps(m, separators=(",", ":"), allow_nan=False).encode()
-                w.add_message(channel_id=cid, log_time=ns[i], publish_time=ns[i], sequence=i, data=data)
-        meta = {
-            "role": "demonstration",
-            "task": ep.task,
-            "dataset_index": k,
-            "attempt_index": int(ep.index),
-            "seed": int(ep.seed),
-            "source": ep.source,
-            "success": bool(ep.success),
-            "failure_reason": ep.failure_reason,
-            "metrics": {a: float(b) for a, b in ep.metrics.items()},
-            "fps": float(ep.fps),
-        }
-        w.add_metadata(METADATA_NAME, {key: _encode_metadata_value(v) for key, v in meta.items()})
-        w.finish()
 
     def finish_parts(self) -> None:
         pending, self._pending = self._pending, []
@@ -309,3 +247,85 @@ class Writer(FormatWriter):
         pending, self._pending = self._pending, []
         for part in pending:
             part.abort()
+
+
+def _json_channels(w):
+    """``channel(topic, schema) -> channel id`` on writer ``w``, each JSON schema registered once."""
+    schema_ids: dict[str, int] = {}
+
+    def channel(topic: str, schema: str) -> int:
+        if schema not in schema_ids:
+            data = schema_json(schema)
+            schema_ids[schema] = w.register_schema(name=schema, encoding="jsonschema", data=data.encode())
+        return w.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[schema])
+
+    return channel
+
+
+def _label_streams(channel, ep: RecordedEpisode, ns: list[int]) -> list:
+    """(channel id, message of frame i) of the poses, gains, gripper, robot state and action."""
+    streams = []
+    lo, act = ep.low_dim, ep.actions
+    if "eef_pos" in lo and "eef_quat" in lo:
+        cid = channel("/robot/eef_pose", "foxglove.PoseInFrame")
+        streams.append((cid, lambda i: _pose(ns[i], lo["eef_pos"][i], lo["eef_quat"][i])))
+    if "eq_pos" in act and "eq_quat" in act:
+        cid = channel("/ee/pose", "foxglove.PoseInFrame")
+        streams.append((cid, lambda i: _pose(ns[i], act["eq_pos"][i], act["eq_quat"][i])))
+    for key in ("stiffness", "damping"):
+        full = act.get(f"{key}_matrix")  # the translational 3x3, row-major, when the recorder has it
+        if (full is not None and np.shape(full)[1] == 9) or (key in act and np.shape(act[key])[1] >= 3):
+            cid = channel(f"/ee/{key}", "ptcore.Matrix3")
+
+            def gains(i, key=key, full=full):
+                m = (
+                    np.asarray(full[i], float)
+                    if full is not None and np.shape(full)[1] == 9
+                    else np.diag(np.asarray(act[key][i][:3], float)).ravel()
+                )
+                return {"timestamp": _time(ns[i]), "matrix": m.tolist()}
+
+            streams.append((cid, gains))
+    if "gripper_cmd" in act:
+        cid = channel("/ee/gripper", "ptcore.Scalar")
+        streams.append((cid, lambda i: {"timestamp": _time(ns[i]), "value": float(act["gripper_cmd"][i][0])}))
+    cid = channel("/robot/state", "ptcore.RobotState")
+
+    def state(i):
+        m = {
+            "timestamp": _time(ns[i]),
+            "frame_index": i,
+            "values": {key: np.asarray(v[i], float).tolist() for key, v in lo.items()},
+        }
+        if ep.label_std is not None:
+            m["label_std"] = float(ep.label_std[i])
+        return m
+
+    streams.append((cid, state))
+    cid = channel("/robot/action", "ptcore.RobotAction")
+    streams.append(
+        (
+            cid,
+            lambda i: {
+                "timestamp": _time(ns[i]),
+                "frame_index": i,
+                "values": {key: np.asarray(v[i], float).tolist() for key, v in act.items()},
+            },
+        )
+    )
+    return streams
+
+
+def _episode_metadata(ep: RecordedEpisode, k: int) -> dict:
+    return {
+        "role": "demonstration",
+        "task": ep.task,
+        "dataset_index": k,
+        "attempt_index": int(ep.index),
+        "seed": int(ep.seed),
+        "source": ep.source,
+        "success": bool(ep.success),
+        "failure_reason": ep.failure_reason,
+        "metrics": {a: float(b) for a, b in ep.metrics.items()},
+        "fps": float(ep.fps),
+    }

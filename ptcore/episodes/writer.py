@@ -50,171 +50,177 @@ def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, d
     streams: dict[str, Iterator] = {}
     if ep.stamps is not None:
         ns = [_ns(s) for s in ep.stamps]
-
-        def pose():
-            for i, n in enumerate(ns):
-                yield (
-                    n,
-                    {
-                        "timestamp": _time(n),
-                        "frame_id": "base",
-                        "pose": {"position": _xyz(ep.positions[i]), "orientation": _xyzw(ep.orientations[i])},
-                    },
-                )
-
-        streams["/ee/pose"] = pose()
+        streams["/ee/pose"] = _pose_messages(ep, ns)
         if ep.velocities is not None:
-
-            def twist():
-                for i, n in enumerate(ns):
-                    m = {"timestamp": _time(n), "frame_id": "base", "linear": _xyz(ep.velocities[i])}
-                    if ep.angular_velocities is not None:
-                        m["angular"] = _xyz(ep.angular_velocities[i])
-                    yield n, m
-
-            streams["/ee/twist"] = twist()
-
-        def matrix(arr):
-            for i, n in enumerate(ns):
-                yield n, {"timestamp": _time(n), "frame_id": "base", "matrix": [float(v) for v in arr[i].reshape(9)]}
-
-        def vector(arr):
-            for i, n in enumerate(ns):
-                yield n, {"timestamp": _time(n), "frame_id": "base", "vector": _xyz(arr[i])}
-
-        def scalar(arr):
-            for i, n in enumerate(ns):
-                yield n, {"timestamp": _time(n), "value": float(arr[i])}
-
+            streams["/ee/twist"] = _twist_messages(ep, ns)
         for topic, arr, gen in (
-            ("/ee/stiffness", ep.stiffness, matrix),
-            ("/ee/damping", ep.damping, matrix),
-            ("/ee/gripper", ep.gripper, scalar),
-            ("/ee/pose_std", ep.position_std, vector),
-            ("/ee/twist_var", ep.velocity_var, vector),
+            ("/ee/stiffness", ep.stiffness, _matrix_messages),
+            ("/ee/damping", ep.damping, _matrix_messages),
+            ("/ee/gripper", ep.gripper, _scalar_messages),
+            ("/ee/pose_std", ep.position_std, _vector_messages),
+            ("/ee/twist_var", ep.velocity_var, _vector_messages),
         ):
             if arr is not None:
-                streams[topic] = gen(arr)
-
+                streams[topic] = gen(ns, arr)
     cams = sorted(ep.cameras, key=lambda c: c.stamp)
     if cams:
-
-        def calibration():
-            for c in cams:
-                if c.K is None:
-                    continue
-                n = _ns(c.stamp)
-                shape = (c.color if c.color is not None else c.depth).shape
-                K = np.asarray(c.K, dtype=float)
-                D = [] if c.distortion is None else [float(v) for v in np.ravel(c.distortion)]
-                P = np.zeros((3, 4))
-                P[:, :3] = K
-                yield (
-                    n,
-                    {
-                        "timestamp": _time(n),
-                        "frame_id": c.frame_id,
-                        "width": int(shape[1]),
-                        "height": int(shape[0]),
-                        "distortion_model": "plumb_bob" if len(D) <= 5 else "rational_polynomial",
-                        "D": D,
-                        "K": [float(v) for v in K.reshape(9)],
-                        "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                        "P": [float(v) for v in P.reshape(12)],
-                    },
-                )
-
-        def tf():
-            for c in cams:
-                if c.T_base_camera is None:
-                    continue
-                n = _ns(c.stamp)
-                T = np.asarray(c.T_base_camera, dtype=float)
-                q = Rotation.from_matrix(T[:3, :3]).as_quat()
-                yield (
-                    n,
-                    {
-                        "timestamp": _time(n),
-                        "parent_frame_id": "base",
-                        "child_frame_id": c.frame_id,
-                        "translation": _xyz(T[:3, 3]),
-                        "rotation": _xyzw(q),
-                    },
-                )
-
-        def color():
-            import cv2
-
-            for c in cams:
-                if c.color is None:
-                    continue
-                n = _ns(c.stamp)
-                params = [cv2.IMWRITE_PNG_COMPRESSION, 9] if image_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, 95]
-                ok, buf = cv2.imencode("." + image_format, np.ascontiguousarray(c.color[:, :, ::-1]), params)
-                if not ok:
-                    raise ValueError(f"cannot encode a {c.color.shape} image as {image_format}")
-                yield (
-                    n,
-                    {
-                        "timestamp": _time(n),
-                        "frame_id": c.frame_id,
-                        "data": base64.b64encode(buf.tobytes()).decode("ascii"),
-                        "format": image_format,
-                    },
-                )
-
-        def depth():
-            for c in cams:
-                if c.depth is None:
-                    continue
-                n = _ns(c.stamp)
-                d = np.ascontiguousarray(c.depth, dtype="<f4")
-                yield (
-                    n,
-                    {
-                        "timestamp": _time(n),
-                        "frame_id": c.frame_id,
-                        "width": int(d.shape[1]),
-                        "height": int(d.shape[0]),
-                        "encoding": "32FC1",
-                        "step": int(d.shape[1] * 4),
-                        "data": base64.b64encode(d.tobytes()).decode("ascii"),
-                    },
-                )
-
-        streams["/camera/calibration"] = calibration()
-        streams["/tf"] = tf()
-        streams["/camera/color"] = color()
-        streams["/camera/depth"] = depth()
-
+        streams["/camera/calibration"] = _calibration_messages(cams)
+        streams["/tf"] = _tf_messages(cams)
+        streams["/camera/color"] = _color_messages(cams, image_format)
+        streams["/camera/depth"] = _depth_messages(cams)
     if ep.point_clouds:
-
-        def points():
-            for pc in sorted(ep.point_clouds, key=lambda p: p.stamp):
-                n = _ns(pc.stamp)
-                p = np.ascontiguousarray(np.asarray(pc.points, dtype=float), dtype="<f4")
-                yield (
-                    n,
-                    {
-                        "timestamp": _time(n),
-                        "frame_id": pc.frame_id,
-                        "pose": {"position": _xyz([0, 0, 0]), "orientation": _xyzw([0, 0, 0, 1])},
-                        "point_stride": 12,
-                        "fields": [{"name": k, "offset": 4 * i, "type": 7} for i, k in enumerate("xyz")],
-                        "data": base64.b64encode(p.tobytes()).decode("ascii"),
-                    },
-                )
-
-        streams["/scene/points"] = points()
+        streams["/scene/points"] = _point_messages(sorted(ep.point_clouds, key=lambda p: p.stamp))
     if ep.keypoints:
-
-        def kps():
-            for kp in sorted(ep.keypoints, key=lambda k: k.stamp):
-                n = _ns(kp.stamp)
-                yield n, {"timestamp": _time(n), **kp.to_json()}
-
-        streams["/scene/keypoints"] = kps()
+        streams["/scene/keypoints"] = _keypoint_messages(sorted(ep.keypoints, key=lambda k: k.stamp))
     return streams
+
+
+# one generator per topic: (log_time_ns, message dict) in the topic's schema (schemas/)
+
+
+def _pose_messages(ep: Episode, ns: list[int]):
+    for i, n in enumerate(ns):
+        yield (
+            n,
+            {
+                "timestamp": _time(n),
+                "frame_id": "base",
+                "pose": {"position": _xyz(ep.positions[i]), "orientation": _xyzw(ep.orientations[i])},
+            },
+        )
+
+
+def _twist_messages(ep: Episode, ns: list[int]):
+    for i, n in enumerate(ns):
+        m = {"timestamp": _time(n), "frame_id": "base", "linear": _xyz(ep.velocities[i])}
+        if ep.angular_velocities is not None:
+            m["angular"] = _xyz(ep.angular_velocities[i])
+        yield n, m
+
+
+def _matrix_messages(ns: list[int], arr):
+    for i, n in enumerate(ns):
+        yield n, {"timestamp": _time(n), "frame_id": "base", "matrix": [float(v) for v in arr[i].reshape(9)]}
+
+
+def _vector_messages(ns: list[int], arr):
+    for i, n in enumerate(ns):
+        yield n, {"timestamp": _time(n), "frame_id": "base", "vector": _xyz(arr[i])}
+
+
+def _scalar_messages(ns: list[int], arr):
+    for i, n in enumerate(ns):
+        yield n, {"timestamp": _time(n), "value": float(arr[i])}
+
+
+def _calibration_messages(cams: list):
+    for c in cams:
+        if c.K is None:
+            continue
+        n = _ns(c.stamp)
+        shape = (c.color if c.color is not None else c.depth).shape
+        K = np.asarray(c.K, dtype=float)
+        D = [] if c.distortion is None else [float(v) for v in np.ravel(c.distortion)]
+        P = np.zeros((3, 4))
+        P[:, :3] = K
+        yield (
+            n,
+            {
+                "timestamp": _time(n),
+                "frame_id": c.frame_id,
+                "width": int(shape[1]),
+                "height": int(shape[0]),
+                "distortion_model": "plumb_bob" if len(D) <= 5 else "rational_polynomial",
+                "D": D,
+                "K": [float(v) for v in K.reshape(9)],
+                "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                "P": [float(v) for v in P.reshape(12)],
+            },
+        )
+
+
+def _tf_messages(cams: list):
+    for c in cams:
+        if c.T_base_camera is None:
+            continue
+        n = _ns(c.stamp)
+        T = np.asarray(c.T_base_camera, dtype=float)
+        q = Rotation.from_matrix(T[:3, :3]).as_quat()
+        yield (
+            n,
+            {
+                "timestamp": _time(n),
+                "parent_frame_id": "base",
+                "child_frame_id": c.frame_id,
+                "translation": _xyz(T[:3, 3]),
+                "rotation": _xyzw(q),
+            },
+        )
+
+
+def _color_messages(cams: list, image_format: str):
+    import cv2
+
+    for c in cams:
+        if c.color is None:
+            continue
+        n = _ns(c.stamp)
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 9] if image_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, 95]
+        ok, buf = cv2.imencode("." + image_format, np.ascontiguousarray(c.color[:, :, ::-1]), params)
+        if not ok:
+            raise ValueError(f"cannot encode a {c.color.shape} image as {image_format}")
+        yield (
+            n,
+            {
+                "timestamp": _time(n),
+                "frame_id": c.frame_id,
+                "data": base64.b64encode(buf.tobytes()).decode("ascii"),
+                "format": image_format,
+            },
+        )
+
+
+def _depth_messages(cams: list):
+    for c in cams:
+        if c.depth is None:
+            continue
+        n = _ns(c.stamp)
+        d = np.ascontiguousarray(c.depth, dtype="<f4")
+        yield (
+            n,
+            {
+                "timestamp": _time(n),
+                "frame_id": c.frame_id,
+                "width": int(d.shape[1]),
+                "height": int(d.shape[0]),
+                "encoding": "32FC1",
+                "step": int(d.shape[1] * 4),
+                "data": base64.b64encode(d.tobytes()).decode("ascii"),
+            },
+        )
+
+
+def _point_messages(clouds: list):
+    for pc in clouds:
+        n = _ns(pc.stamp)
+        p = np.ascontiguousarray(np.asarray(pc.points, dtype=float), dtype="<f4")
+        yield (
+            n,
+            {
+                "timestamp": _time(n),
+                "frame_id": pc.frame_id,
+                "pose": {"position": _xyz([0, 0, 0]), "orientation": _xyzw([0, 0, 0, 1])},
+                "point_stride": 12,
+                "fields": [{"name": k, "offset": 4 * i, "type": 7} for i, k in enumerate("xyz")],
+                "data": base64.b64encode(p.tobytes()).decode("ascii"),
+            },
+        )
+
+
+def _keypoint_messages(keypoints: list):
+    for kp in keypoints:
+        n = _ns(kp.stamp)
+        yield n, {"timestamp": _time(n), **kp.to_json()}
 
 
 OUTPUT_FORMATS = ("mcap", "ros2")

@@ -16,14 +16,15 @@ interpolated with the official model's own settings (``interpolate_offset`` / ``
 per hub variant), checked against stored outputs of the official code (tests/data, made by
 scripts/dinov2_reference.py from a checkout of facebookresearch/dinov2).
 Weights come from a local file only; nothing is downloaded at run time.
+
+Here: the options, the features of an image, the matching and the lifting. The ViT and its checkpoints
+are :mod:`ptcore.keypoints.dino_vit` (torch, loaded on first use), the official architectures
+:mod:`ptcore.keypoints.dino_hub`, the machine-independent test inputs :mod:`ptcore.keypoints.dino_portable`.
 """
 
 from __future__ import annotations
 
-import math
-import re
 import warnings
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,13 +33,16 @@ from scipy.cluster.vq import kmeans2
 
 from ptcore.keypoints._episode import camera_frames, context, episode_name
 from ptcore.keypoints._geometry import backproject, check_calibration, check_transform, transform
+from ptcore.keypoints.dino_hub import FACETS, WEIGHTS_HELP, dino_architecture
+from ptcore.keypoints.dino_portable import _hash_uniform as _hash_uniform  # re-exported: the tests check it
+from ptcore.keypoints.dino_portable import portable_random_image, portable_random_weights
 from ptcore.types import Keypoints
 
 __all__ = [
     "DinoConfig",
-    "DinoViT",
+    "DinoViT",  # noqa: F822 (module __getattr__: torch on first use)
     "ViTFeatures",
-    "load_dino",
+    "load_dino",  # noqa: F822 (module __getattr__)
     "dino_architecture",
     "FACETS",
     "portable_random_weights",
@@ -51,13 +55,6 @@ __all__ = [
     "WEIGHTS_HELP",
 ]
 
-WEIGHTS_HELP = (
-    "DINO needs ViT weights from a local file: give --dino-weights FILE (Python: "
-    "DinoConfig(weights=FILE)), an official DINOv2 checkpoint (.pth or .safetensors), e.g. ViT-S/14 "
-    "dinov2_vits14_pretrain.pth downloaded once by hand from "
-    "https://dl.fbaipublicfiles.com/dinov2/dinov2_vits14/dinov2_vits14_pretrain.pth "
-    "(see https://github.com/facebookresearch/dinov2); nothing is fetched at run time"
-)
 
 _MEAN = np.array([0.485, 0.456, 0.406])
 _STD = np.array([0.229, 0.224, 0.225])
@@ -96,439 +93,16 @@ class DinoConfig:
     seed: int = 0
 
 
-# ----------------------------------------------------------------------------- the ViT
+# the ViT itself needs torch: built and loaded by ptcore.keypoints.dino_vit, imported on first use
+_VIT_NAMES = ("DinoViT", "load_dino")
 
 
-def _torch():
-    import torch
+def __getattr__(name: str):
+    if name in _VIT_NAMES:
+        from ptcore.keypoints import dino_vit  # heavy: imports torch at its top
 
-    return torch
-
-
-def _build_modules():
-    torch = _torch()
-    nn = torch.nn
-    F = nn.functional
-
-    class LayerScale(nn.Module):
-        def __init__(self, dim):
-            super().__init__()
-            self.gamma = nn.Parameter(torch.ones(dim))
-
-        def forward(self, x):
-            return x * self.gamma
-
-    class Mlp(nn.Module):
-        def __init__(self, dim, hidden):
-            super().__init__()
-            self.fc1 = nn.Linear(dim, hidden)
-            self.act = nn.GELU()
-            self.fc2 = nn.Linear(hidden, dim)
-
-        def forward(self, x):
-            return self.fc2(self.act(self.fc1(x)))
-
-    class SwiGLU(nn.Module):
-        """The feed-forward of ViT-g/14: ``w3(silu(x1) * x2)`` with ``x1, x2 = w12(x)`` split in halves."""
-
-        def __init__(self, dim, hidden):
-            super().__init__()
-            self.w12 = nn.Linear(dim, 2 * hidden)
-            self.w3 = nn.Linear(hidden, dim)
-
-        def forward(self, x):
-            x1, x2 = self.w12(x).chunk(2, dim=-1)
-            return self.w3(F.silu(x1) * x2)
-
-    class Attention(nn.Module):
-        def __init__(self, dim, num_heads):
-            super().__init__()
-            self.num_heads = num_heads
-            self.scale = (dim // num_heads) ** -0.5
-            self.qkv = nn.Linear(dim, dim * 3, bias=True)
-            self.proj = nn.Linear(dim, dim)
-
-        def forward(self, x, keep: dict | None = None):
-            """``keep``: a dict that receives query, key, value (B, heads, N, hd) and, when it has the key
-            ``"attn"``, the attention probabilities (B, heads, N, N)."""
-            B, N, C = x.shape
-            qkv = self.qkv(x).reshape(B, N, 3, self.num_heads, C // self.num_heads).permute(2, 0, 3, 1, 4)
-            q, k, v = qkv[0], qkv[1], qkv[2]  # (B, heads, N, hd)
-            if keep is not None and "attn" in keep:
-                attn = ((q * self.scale) @ k.transpose(-2, -1)).softmax(dim=-1)
-                out = attn @ v
-            else:  # the probabilities are not needed: the fused kernel (faster, no N x N matrix)
-                attn = None
-                out = F.scaled_dot_product_attention(q, k, v)
-            if keep is not None:
-                keep.update(query=q, key=k, value=v, attn=attn)
-            return self.proj(out.transpose(1, 2).reshape(B, N, C))
-
-    class Block(nn.Module):
-        def __init__(self, dim, num_heads, hidden, ffn_layer="mlp"):
-            super().__init__()
-            self.norm1 = nn.LayerNorm(dim, eps=1e-6)
-            self.attn = Attention(dim, num_heads)
-            self.ls1 = LayerScale(dim)
-            self.norm2 = nn.LayerNorm(dim, eps=1e-6)
-            self.mlp = SwiGLU(dim, hidden) if ffn_layer == "swiglu" else Mlp(dim, hidden)
-            self.ls2 = LayerScale(dim)
-
-        def forward(self, x, keep=None):
-            x = x + self.ls1(self.attn(self.norm1(x), keep))
-            return x + self.ls2(self.mlp(self.norm2(x)))
-
-    class PatchEmbed(nn.Module):
-        def __init__(self, patch, dim):
-            super().__init__()
-            self.proj = nn.Conv2d(3, dim, kernel_size=patch, stride=patch)
-
-    class _DinoViT(nn.Module):
-        """DINOv2-compatible ViT: patch embedding, CLS token, learned position embedding (interpolated to
-        any grid as the official model does), optional register tokens, pre-norm blocks with LayerScale,
-        GELU MLP (ViT-S/B/L) or SwiGLU (ViT-g) feed-forward."""
-
-        def __init__(
-            self,
-            patch_size=14,
-            embed_dim=384,
-            depth=12,
-            num_heads=6,
-            mlp_ratio=4.0,
-            num_register_tokens=0,
-            pos_grid=37,
-            ffn_layer="mlp",
-            hidden_features=None,
-            interpolate_offset=None,
-            interpolate_antialias=None,
-        ):
-            super().__init__()
-            if ffn_layer not in ("mlp", "swiglu"):
-                raise ValueError(f"ffn_layer must be 'mlp' or 'swiglu', got {ffn_layer!r}")
-            self.patch_size = patch_size
-            self.embed_dim = embed_dim
-            self.num_heads = num_heads
-            self.num_register_tokens = num_register_tokens
-            self.ffn_layer = ffn_layer
-            # the official hub models: offset 0.1 with scale factors (no registers), or the output size with
-            # antialiasing (the *_reg models); see interpolation()
-            hub_offset, hub_antialias = _HUB_INTERPOLATION[bool(num_register_tokens)]
-            self.interpolate_offset = float(hub_offset if interpolate_offset is None else interpolate_offset)
-            self.interpolate_antialias = bool(hub_antialias if interpolate_antialias is None else interpolate_antialias)
-            self.cls_token = nn.Parameter(torch.zeros(1, 1, embed_dim))
-            self.pos_embed = nn.Parameter(torch.zeros(1, 1 + pos_grid * pos_grid, embed_dim))
-            self.mask_token = nn.Parameter(torch.zeros(1, embed_dim))
-            if num_register_tokens:
-                self.register_tokens = nn.Parameter(torch.zeros(1, num_register_tokens, embed_dim))
-            self.patch_embed = PatchEmbed(patch_size, embed_dim)
-            if hidden_features is None:
-                hidden_features = int(embed_dim * mlp_ratio)
-                if ffn_layer == "swiglu":  # the official SwiGLUFFNFused rounding: 2/3 of it, to a multiple of 8
-                    hidden_features = (int(hidden_features * 2 / 3) + 7) // 8 * 8
-            self.blocks = nn.ModuleList(
-                [Block(embed_dim, num_heads, int(hidden_features), ffn_layer) for _ in range(depth)]
-            )
-            self.norm = nn.LayerNorm(embed_dim, eps=1e-6)
-
-        @property
-        def pos_grid(self) -> int:
-            return int(round(math.sqrt(self.pos_embed.shape[1] - 1)))
-
-        @property
-        def variant(self) -> str | None:
-            """The official hub model this architecture is (``"vits14"`` .. ``"vitg14"``, ``"_reg"`` with
-            registers), or None for any other shape."""
-            return _hub_variant(
-                self.patch_size,
-                self.embed_dim,
-                len(self.blocks),
-                self.ffn_layer,
-                self.num_register_tokens,
-                self.pos_grid,
-            )
-
-        def interpolation(self) -> dict:
-            """How the position embedding is resized: ``offset`` > 0 passes ``scale_factor = (n + offset) / grid``
-            to bicubic interpolation (DINOv2's ``interpolate_offset``; the hub models without registers use
-            0.1), ``offset`` 0 passes the output size; ``antialias`` is DINOv2's ``interpolate_antialias``
-            (True for the hub models with registers)."""
-            return {"offset": self.interpolate_offset, "antialias": self.interpolate_antialias, "grid": self.pos_grid}
-
-        def describe(self) -> str:
-            name = self.variant or (
-                f"ViT (patch {self.patch_size}, dim {self.embed_dim}, depth {len(self.blocks)}, "
-                f"{self.num_register_tokens} registers, {self.ffn_layer})"
-            )
-            return (
-                f"{name}; position embedding {self.pos_grid}x{self.pos_grid}, bicubic, offset "
-                f"{self.interpolate_offset:g}, antialias {self.interpolate_antialias}"
-            )
-
-        def _pos(self, h, w):
-            pos = self.pos_embed
-            m = self.pos_grid
-            if (h, w) == (m, m):
-                return pos
-            grid = pos[:, 1:].float().reshape(1, m, m, -1).permute(0, 3, 1, 2)
-            if self.interpolate_offset:
-                # DINOv2's historical offset: the scale factors (not the size) set both the output size
-                # (floor(m * scale) = n) and the sampling positions, which differ from size=(h, w)
-                size = {
-                    "scale_factor": (float(h + self.interpolate_offset) / m, float(w + self.interpolate_offset) / m)
-                }
-            else:
-                size = {"size": (h, w)}
-            grid = F.interpolate(grid, mode="bicubic", antialias=self.interpolate_antialias, **size)
-            if tuple(grid.shape[-2:]) != (h, w):
-                raise ValueError(f"position embedding interpolated to {tuple(grid.shape[-2:])}, expected {(h, w)}")
-            grid = grid.permute(0, 2, 3, 1).reshape(1, h * w, -1)
-            return torch.cat([pos[:, :1].float(), grid], dim=1).to(pos.dtype)
-
-        def forward_features(self, x, layer: int = -1, facet: str = "key", stride: int | None = None):
-            """x (1, 3, H, W) normalised -> (features (h*w, C), saliency (h*w,), (h, w)).
-
-            facet (see FACETS): "query" / "key" / "value" of block ``layer``'s attention (heads
-            concatenated), "token" its output (before the final norm; DINOv2's ``x_prenorm`` for the last
-            block), "normed_token" that output through the final LayerNorm (DINOv2's
-            ``x_norm_patchtokens`` for the last block). saliency: CLS attention to each patch in the last
-            block, mean over heads.
-            """
-            if facet not in FACETS:
-                raise ValueError(f"facet must be one of {', '.join(FACETS)}, got {facet!r}")
-            stride = stride or self.patch_size
-            w_ = self.patch_embed.proj
-            p = self.patch_size
-            h, w = (x.shape[-2] - p) // stride + 1, (x.shape[-1] - p) // stride + 1
-            # the patch convolution as im2col + matmul: the same numbers, ~10x faster than conv2d
-            # with a 14x14 kernel on CPU
-            cols = F.unfold(x, kernel_size=p, stride=stride)  # (B, 3 p p, h w)
-            tok = cols.transpose(1, 2) @ w_.weight.reshape(w_.weight.shape[0], -1).T + w_.bias
-            tok = torch.cat([self.cls_token.expand(tok.shape[0], -1, -1), tok], dim=1) + self._pos(h, w)
-            if self.num_register_tokens:
-                tok = torch.cat([tok[:, :1], self.register_tokens.expand(tok.shape[0], -1, -1), tok[:, 1:]], dim=1)
-            first = 1 + self.num_register_tokens
-            last = len(self.blocks) - 1
-            layer = layer % len(self.blocks)
-            feats = None
-            for i, blk in enumerate(self.blocks):
-                keep = None
-                if i == last:
-                    keep = {"attn": None}
-                elif i == layer and facet in ("query", "key", "value"):
-                    keep = {}
-                tok = blk(tok, keep)
-                if i == layer:
-                    if facet == "token":
-                        feats = tok[0, first:]
-                    elif facet == "normed_token":
-                        feats = self.norm(tok)[0, first:]
-                    else:
-                        f = keep[facet][0]  # (heads, N, hd)
-                        feats = f.permute(1, 0, 2).reshape(f.shape[1], -1)[first:]
-                if i == last:
-                    saliency = keep["attn"][0, :, 0, first:].mean(dim=0)
-            return feats, saliency, (int(h), int(w))
-
-    return _DinoViT
-
-
-# (offset, antialias) of the official hub constructors, by "has registers"
-_HUB_INTERPOLATION = {False: (0.1, False), True: (0.0, True)}
-# the official hub architectures (hubconf dinov2_vit*14[_reg]): (embed_dim, depth, ffn) -> name; patch 14,
-# position grid 37 (img_size 518), heads = dim / 64, 4 registers in the *_reg models
-_HUB_ARCH = {
-    (384, 12, "mlp"): "vits14",
-    (768, 12, "mlp"): "vitb14",
-    (1024, 24, "mlp"): "vitl14",
-    (1536, 40, "swiglu"): "vitg14",
-}
-FACETS = ("key", "query", "value", "token", "normed_token")
-
-
-def _hub_variant(patch, dim, depth, ffn, registers, grid) -> str | None:
-    name = _HUB_ARCH.get((int(dim), int(depth), ffn))
-    if name is None or patch != 14 or grid != 37 or registers not in (0, 4):
-        return None
-    return name + ("_reg" if registers else "")
-
-
-_CLASS = None
-
-
-def DinoViT(**kwargs):
-    """A DINOv2-style ViT (torch ``nn.Module``); defaults are ViT-S/14. See :func:`load_dino`.
-
-    ``interpolate_offset`` / ``interpolate_antialias`` default to the official hub models' (offset 0.1 without
-    registers; offset 0 with antialiasing with ``num_register_tokens``); ``ffn_layer="swiglu"`` is ViT-g's
-    feed-forward (``hidden_features`` default: the official 2/3 rounding of ``embed_dim * mlp_ratio``).
-    """
-    global _CLASS
-    if _CLASS is None:
-        _CLASS = _build_modules()
-    return _CLASS(**kwargs)
-
-
-def _read_state_dict(path: Path) -> dict:
-    if not path.is_file():
-        raise FileNotFoundError(f"--dino-weights: {path} does not exist. {WEIGHTS_HELP}")
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        sd = load_file(str(path))
-    else:
-        torch = _torch()
-        try:
-            sd = torch.load(str(path), map_location="cpu", weights_only=True)
-        except Exception as exc:  # corrupt file or a pickle with code objects
-            raise ValueError(
-                f"--dino-weights: {path}: cannot read as a tensor state dict ({exc.__class__.__name__}: "
-                f"{' '.join(str(exc).split())[:200]})"
-            ) from None
-    for wrapper in ("teacher", "model", "state_dict"):
-        if isinstance(sd, dict) and wrapper in sd and isinstance(sd[wrapper], dict):
-            sd = sd[wrapper]
-    if not isinstance(sd, dict):
-        raise ValueError(f"--dino-weights: {path}: not a state dict")
-    out = {}
-    for k, v in sd.items():
-        k = re.sub(r"^(module\.|backbone\.)+", "", k)
-        k = re.sub(r"^blocks\.\d+\.(\d+)\.", r"blocks.\1.", k)  # chunked blocks (blocks.<chunk>.<i>.)
-        out[k] = v
-    return out
-
-
-def dino_architecture(state_dict: dict) -> dict:
-    """The :class:`DinoViT` keyword arguments of a DINOv2 state dict, from its shapes only, and the official
-    hub variant they are (``"variant"``: ``"vits14"``, ``"vitb14"``, ``"vitl14"``, ``"vitg14"``, with
-    ``"_reg"`` for the models with registers; None for any other shape).
-
-    Heads are ``dim // 64`` (all official models have 64-dimensional heads); the feed-forward is the GELU
-    MLP (``mlp.fc1``) or, for ViT-g, SwiGLU (``mlp.w12``). Raises KeyError / ValueError on a state dict
-    that is not a DINOv2 ViT.
-    """
-    sd = state_dict
-    dim = int(sd["cls_token"].shape[-1])
-    patch = int(sd["patch_embed.proj.weight"].shape[-1])
-    depth = 1 + max(int(m.group(1)) for k in sd if (m := re.match(r"blocks\.(\d+)\.", k)))
-    if "blocks.0.mlp.w12.weight" in sd:
-        ffn, hidden = "swiglu", int(sd["blocks.0.mlp.w3.weight"].shape[1])
-    else:
-        ffn, hidden = "mlp", int(sd["blocks.0.mlp.fc1.weight"].shape[0])
-    n = int(sd["pos_embed"].shape[1]) - 1
-    grid = int(round(math.sqrt(n)))
-    if grid * grid != n:
-        raise ValueError(f"pos_embed has {n} patch positions, not a square grid")
-    regs = int(sd["register_tokens"].shape[1]) if "register_tokens" in sd else 0
-    arch = {
-        "patch_size": patch,
-        "embed_dim": dim,
-        "depth": depth,
-        "num_heads": max(1, dim // 64),
-        "num_register_tokens": regs,
-        "pos_grid": grid,
-        "ffn_layer": ffn,
-        "hidden_features": hidden,
-    }
-    return {**arch, "variant": _hub_variant(patch, dim, depth, ffn, regs, grid)}
-
-
-def load_dino(weights: str | Path, interpolate_offset: float | None = None, interpolate_antialias: bool | None = None):
-    """A :class:`DinoViT` built from a checkpoint's shapes (ViT-S/B/L/g, with or without registers), strict load.
-
-    The position embedding is interpolated as the official hub model of that kind does (offset 0.1 with
-    scale factors without registers; output size with antialiasing with registers) unless
-    ``interpolate_offset`` / ``interpolate_antialias`` say otherwise (a model trained with other settings).
-    ``model.variant`` names the recognised hub model, ``model.describe()`` says all of it.
-    """
-    path = Path(weights)
-    sd = _read_state_dict(path)
-    try:
-        arch = dino_architecture(sd)
-    except (KeyError, ValueError) as exc:
-        raise ValueError(f"--dino-weights: {path}: not a DINOv2 ViT state dict (missing or bad {exc})") from None
-    arch.pop("variant")
-    model = DinoViT(**arch, interpolate_offset=interpolate_offset, interpolate_antialias=interpolate_antialias)
-    try:
-        model.load_state_dict(sd, strict=True)
-    except RuntimeError as exc:
-        raise ValueError(
-            f"--dino-weights: {path}: keys do not match a DINOv2 ViT: {' '.join(str(exc).split())[:300]}"
-        ) from None
-    return model.eval()
-
-
-# ----------------------------------------------------------------------------- portable test inputs
-
-
-def _hash_uniform(name: str, n: int, seed: int) -> np.ndarray:
-    """n numbers uniform in [-1, 1), the same on every machine and numpy version: SplitMix64 of the index,
-    keyed by the CRC-32 of ``name`` and ``seed`` (integer arithmetic only; numpy's generators make no such
-    promise across versions)."""
-    key = np.uint64((zlib.crc32(name.encode()) << 32) | (int(seed) & 0xFFFFFFFF))
-    with np.errstate(over="ignore"):
-        z = key + (np.arange(1, n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15))
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        z = z ^ (z >> np.uint64(31))
-    return (z >> np.uint64(11)).astype(np.float64) * (2.0 / 2**53) - 1.0
-
-
-def portable_random_weights(state_dict: dict, seed: int = 0) -> dict:
-    """Random float32 weights (torch tensors) with the keys and shapes of a DINOv2 state dict, reproducible on
-    any machine (see ``_hash_uniform``): for reference checks against the official code, whose stored
-    outputs can then be compared without storing the weights.
-
-    Linear/conv weights with std 1/sqrt(fan_in), small biases, LayerNorm weights 1 +- 0.2, LayerScale
-    0.1..0.4, tokens +-0.5, and a position embedding that is smooth (a few plane waves per channel, as
-    trained embeddings are) plus a rough part, so that every detail of its interpolation shows.
-    """
-    torch = _torch()
-    out = {}
-    for name, ref in state_dict.items():
-        shape = tuple(ref.shape)
-        n = int(np.prod(shape))
-        u = _hash_uniform(name, n, seed)
-        if name == "pos_embed":
-            m = int(round(math.sqrt(shape[1] - 1)))
-            c = shape[2]
-            f = _hash_uniform(name + "/waves", 9 * c, seed).reshape(3, 3, c)  # 3 waves: fy, fx, phase
-            yy, xx = np.meshgrid(np.arange(m) / m, np.arange(m) / m, indexing="ij")
-            grid = (
-                sum(
-                    np.sin(
-                        2 * np.pi * (2.5 * f[k, 0] * yy[..., None] + 2.5 * f[k, 1] * xx[..., None]) + np.pi * f[k, 2]
-                    )
-                    for k in range(3)
-                )
-                / 3
-            )
-            rough = 0.2 * u.reshape(shape)[0, 1:].reshape(m, m, c)
-            a = np.concatenate([0.5 * u.reshape(shape)[0, :1], (grid + rough).reshape(m * m, c)])[None]
-        elif name in ("cls_token", "register_tokens", "mask_token"):
-            a = 0.5 * u
-        elif name.endswith(".gamma"):
-            a = 0.25 + 0.15 * u
-        elif re.search(r"(^|\.)norm\d?\.weight$", name):
-            a = 1.0 + 0.2 * u
-        elif name.endswith(".bias"):
-            a = 0.05 * u
-        else:
-            fan_in = int(np.prod(shape[1:]))
-            a = u * math.sqrt(3.0 / fan_in)
-        out[name] = torch.from_numpy(np.asarray(a, dtype=np.float32).reshape(shape))
-    return out
-
-
-def portable_random_image(height: int, width: int, seed: int = 0):
-    """A normalised input (1, 3, height, width) float32 torch tensor, reproducible on any machine: smooth
-    shapes plus texture, about the range of an ImageNet-normalised photo."""
-    torch = _torch()
-    u = _hash_uniform(f"image/{height}x{width}", 3 * height * width, seed).reshape(3, height, width)
-    w = _hash_uniform(f"image/{height}x{width}/waves", 12, seed).reshape(3, 4)
-    yy, xx = np.meshgrid(np.arange(height) / 64.0, np.arange(width) / 64.0, indexing="ij")
-    smooth = np.stack([np.sin(2 * np.pi * (w[c, 0] * yy + w[c, 1] * xx) + 3 * w[c, 2]) for c in range(3)])
-    x = 1.2 * smooth + 0.6 * u
-    return torch.from_numpy(x[None].astype(np.float32))
+        return getattr(dino_vit, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class ViTFeatures:
@@ -547,9 +121,9 @@ class ViTFeatures:
             raise ValueError(f"stride must be in 1..{self.patch}, got {self.stride}")
 
     def __call__(self, image):
-        import cv2
+        import cv2  # heavy (OpenCV, torch): loaded when an image is featurised
+        import torch
 
-        torch = _torch()
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3:
             raise ValueError(f"colour image must be (H, W, 3), got shape {img.shape}")
@@ -682,6 +256,8 @@ def _extractor(config: DinoConfig):
     if model is None:
         if config.weights is None:
             raise ValueError(WEIGHTS_HELP)
+        from ptcore.keypoints.dino_vit import load_dino  # heavy: imports torch at its top
+
         model = load_dino(config.weights)
     if hasattr(model, "forward_features"):
         return ViTFeatures(model, config.load_size, config.stride, config.layer, config.facet)

@@ -235,52 +235,13 @@ def grid_cloud(
     axis: str = "plane",
 ) -> GridResult:
     """Resample a cloud (P, 3) onto an ordered n x n grid (see the module docstring and :class:`GridConfig`)."""
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise ValueError(f"n: grid size must be an integer >= 2, got {n!r}")
-    n = int(n)
-    for name, v, lo in (
-        ("smoothing", smoothing, 0.0),
-        ("std_ratio", std_ratio, 0.0),
-        ("max_hole_fraction", max_hole_fraction, -1e-300),
-    ):
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float, np.integer, np.floating))
-            or not (np.isfinite(v) and v > lo)
-        ):
-            raise ValueError(f"{name}: expected a positive number, got {v!r}")
+    n = _check_grid_options(n, smoothing, std_ratio, max_hole_fraction)
     pts = _check_points(points)
     if box is not None:
         pts = _crop_box(pts, box)
     need = n * n if min_points is None else int(min_points)
     if roi is not None:
-        try:
-            corners = np.asarray(roi, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"roi: must be 4 finite corner points (4, 3), got {roi!r}") from None
-        if corners.shape != (4, 3) or not np.all(np.isfinite(corners)):
-            raise ValueError(f"roi: must be 4 finite corner points (4, 3), got shape {corners.shape}")
-        try:
-            origin, normal = _plane(corners, axis)
-            e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
-            quad = (corners - origin) @ np.column_stack([e1, e2])
-            _check_extent(quad, "the corners")
-        except ValueError as exc:
-            raise ValueError(f"roi: degenerate corners: {exc}") from None
-        q = (pts - origin) @ np.column_stack([e1, e2])
-        import matplotlib.path as mpath
-
-        inside = mpath.Path(quad).contains_points(q, radius=1e-9 if _area(quad) > 0 else -1e-9)
-        if inside.sum() < need:
-            raise ValueError(
-                f"{int(inside.sum())} point(s) inside the ROI, fewer than the {need} grid nodes "
-                f"(use a smaller grid size or min_points)"
-            )
-        # heights near the ROI's edges also use the points just outside it (within the kernel
-        # support), so edge nodes are not fitted from one side only
-        spacing = 0.5 * (np.linalg.norm(quad[1] - quad[0]) + np.linalg.norm(quad[3] - quad[0])) / (n - 1)
-        near = inside | (_distance_to_polygon(q, quad) <= 2.0 * max(float(smoothing), 1e-3) * spacing)
-        pts = _remove_outliers(pts[near], nb_neighbors, std_ratio)
+        pts, origin, normal, e1, e2, quad = _roi_points(pts, roi, axis, n, need, smoothing, nb_neighbors, std_ratio)
     else:
         if len(pts) < need:
             raise ValueError(
@@ -298,8 +259,67 @@ def grid_cloud(
     if len(pts) < 3:
         raise ValueError(f"{len(pts)} point(s) left after outlier removal")
     B = np.column_stack([e1, e2])
-    q = (pts - origin) @ B
-    h = (pts - origin) @ normal
+    nodes, heights, support, valid = _node_heights(
+        (pts - origin) @ B, (pts - origin) @ normal, quad, n, smoothing, min_support, max_hole_fraction
+    )
+    grid = origin + nodes @ B.T + heights[:, None] * normal
+    corners3 = origin + quad @ B.T
+    return GridResult(points=grid, filled=~valid, corners=corners3, normal=normal, support=support, n_points=len(pts))
+
+
+def _check_grid_options(n, smoothing, std_ratio, max_hole_fraction) -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ValueError(f"n: grid size must be an integer >= 2, got {n!r}")
+    for name, v, lo in (
+        ("smoothing", smoothing, 0.0),
+        ("std_ratio", std_ratio, 0.0),
+        ("max_hole_fraction", max_hole_fraction, -1e-300),
+    ):
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float, np.integer, np.floating))
+            or not (np.isfinite(v) and v > lo)
+        ):
+            raise ValueError(f"{name}: expected a positive number, got {v!r}")
+    return int(n)
+
+
+def _roi_points(pts, roi, axis, n, need, smoothing, nb_neighbors, std_ratio):
+    """The points that fit the grid inside the ROI's quadrilateral, outliers removed, and the ROI's plane:
+    (points, origin, normal, e1, e2, the corners in the plane's coordinates (4, 2))."""
+    try:
+        corners = np.asarray(roi, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"roi: must be 4 finite corner points (4, 3), got {roi!r}") from None
+    if corners.shape != (4, 3) or not np.all(np.isfinite(corners)):
+        raise ValueError(f"roi: must be 4 finite corner points (4, 3), got shape {corners.shape}")
+    try:
+        origin, normal = _plane(corners, axis)
+        e1, e2 = _in_plane_axes(normal, corners[1] - corners[0])
+        quad = (corners - origin) @ np.column_stack([e1, e2])
+        _check_extent(quad, "the corners")
+    except ValueError as exc:
+        raise ValueError(f"roi: degenerate corners: {exc}") from None
+    q = (pts - origin) @ np.column_stack([e1, e2])
+    import matplotlib.path as mpath
+
+    inside = mpath.Path(quad).contains_points(q, radius=1e-9 if _area(quad) > 0 else -1e-9)
+    if inside.sum() < need:
+        raise ValueError(
+            f"{int(inside.sum())} point(s) inside the ROI, fewer than the {need} grid nodes "
+            f"(use a smaller grid size or min_points)"
+        )
+    # heights near the ROI's edges also use the points just outside it (within the kernel
+    # support), so edge nodes are not fitted from one side only
+    spacing = 0.5 * (np.linalg.norm(quad[1] - quad[0]) + np.linalg.norm(quad[3] - quad[0])) / (n - 1)
+    near = inside | (_distance_to_polygon(q, quad) <= 2.0 * max(float(smoothing), 1e-3) * spacing)
+    return _remove_outliers(pts[near], nb_neighbors, std_ratio), origin, normal, e1, e2, quad
+
+
+def _node_heights(q, h, quad, n, smoothing, min_support, max_hole_fraction):
+    """The n x n nodes of the quadrilateral ``quad`` (plane coordinates) and the cloud's height at each (a
+    Gaussian-weighted local fit of the points ``q`` with heights ``h``, holes filled): (nodes, heights,
+    support, valid)."""
     u = np.linspace(0.0, 1.0, n)
     U, V = np.meshgrid(u, u)  # row i <-> v, column j <-> u
     U, V = U.ravel()[:, None], V.ravel()[:, None]
@@ -326,9 +346,7 @@ def grid_cloud(
         )
     if n_holes:
         heights = _laplace_fill(heights.reshape(n, n), valid.reshape(n, n)).ravel()
-    grid = origin + nodes @ B.T + heights[:, None] * normal
-    corners3 = origin + quad @ B.T
-    return GridResult(points=grid, filled=~valid, corners=corners3, normal=normal, support=support, n_points=len(pts))
+    return nodes, heights, support, valid
 
 
 RIDGE = 0.1
