@@ -16,116 +16,53 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import socket
 import sys
-import threading
 import time
 import uuid
 from pathlib import Path
-from urllib.parse import urlsplit
 
 from prefect import flow, get_run_logger
 from prefect.futures import as_completed
 from prefect.states import Failed
-from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows import report
 from flows.core import generalize_pair
 from flows.report import BatchFailed
 from flows.runs import rename_flow_run, workers_share_this_server
+from flows.server_watch import SERVER_LOST_ENV, SERVER_LOST_ROW, ServerWatch, written_so_far
+from flows.task_runners import (
+    DASK_ADDRESS_ENV,
+    DASK_MESSAGE_LOG_LENGTH,
+    TASK_RUNNERS,
+    dask_address_from_env,
+    make_task_runner,
+    probe_dask_address,
+    short_dask_message_logs,
+)
 from ptcore import pipeline
 from ptcore.locks import folder_lock
 from ptcore.pipeline.batch import SETTLE_SECONDS, plan_batch
 from ptcore.pipeline.manifest import BATCH_FILE_KEY, BatchManifest, input_key, pair_key
 from ptcore.viz import rerun_log
 
-TASK_RUNNERS = ("default", "threads", "dask")
-DASK_ADDRESS_ENV = "DASK_SCHEDULER_ADDRESS"
-
-
-def dask_address_from_env(dask_address: str | None = None) -> str | None:
-    """``dask_address``, else ``$DASK_SCHEDULER_ADDRESS`` (Dask's own variable), else None."""
-    return dask_address or os.environ.get(DASK_ADDRESS_ENV) or None
-
-
-def probe_dask_address(address: str, timeout: float = 3.0, what: str = "--dask-address") -> None:
-    """Fail fast, in one line, when nothing listens at a Dask scheduler address (``tcp://host:port``).
-
-    A TCP connection with a short timeout, before any flow starts: Dask's own client would retry
-    for its 30 s connect timeout and end in a long traceback. Schemes other than tcp/tls are not probed.
-    """
-    parts = urlsplit(address if "://" in address else f"tcp://{address}")
-    if parts.scheme not in ("tcp", "tls"):
-        return
-    try:
-        host, port = parts.hostname, parts.port or 8786
-    except ValueError:
-        raise ValueError(f"{what}: {address!r} is not a scheduler address (tcp://HOST:PORT)") from None
-    if not host:
-        raise ValueError(f"{what}: {address!r} is not a scheduler address (tcp://HOST:PORT)")
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            pass
-    except TimeoutError:
-        raise ValueError(f"{what}: no Dask scheduler answers at {address} (no answer within {timeout:g} s)") from None
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ValueError(f"{what}: no Dask scheduler answers at {address} ({reason})") from None
-
-
-def make_task_runner(
-    kind: str = "default",
-    dask_address: str | None = None,
-    workers: int | None = None,
-    dask_cluster_kwargs: dict | None = None,
-):
-    """The task runner of the pairs.
-
-    ``default``: a pool of ``workers`` threads (default: one per core) whose tasks hand each pair
-    to as many single-threaded worker processes (:mod:`flows.pool`; :func:`batch` does this, and
-    runs in-process when ``workers`` is 1); ``threads``: the same threads, the pairs computed in
-    them (sharing the GIL: for an in-memory cache, or cheap pairs); ``dask``: prefect-dask's
-    DaskTaskRunner on ``dask_address`` (``tcp://host:8786``, default ``$DASK_SCHEDULER_ADDRESS``)
-    or on a temporary LocalCluster of ``workers`` single-threaded processes (default: one per
-    core; ``dask_cluster_kwargs`` override, e.g. ``processes=False``)."""
-    cores = os.cpu_count() or 1
-    if workers is not None and workers < 1:
-        raise ValueError(f"workers: {workers} is not a positive number of workers")
-    if kind not in TASK_RUNNERS:
-        raise ValueError(f"task_runner: {kind!r} is not one of {', '.join(TASK_RUNNERS)}")
-    if kind != "dask" and dask_address:
-        raise ValueError("dask_address: only with task_runner='dask'")
-    if kind in ("default", "threads"):
-        return ThreadPoolTaskRunner(max_workers=workers or cores)
-    from prefect_dask import DaskTaskRunner
-
-    if dask_address:
-        return DaskTaskRunner(address=dask_address)
-    kwargs = {"n_workers": workers or cores, "threads_per_worker": 1, "processes": True, "dashboard_address": None}
-    kwargs.update(dask_cluster_kwargs or {})
-    return DaskTaskRunner(cluster_kwargs=kwargs)
-
-
-@contextlib.contextmanager
-def short_dask_message_logs(length: int | None = None):
-    """Keep Dask's developer logs of recent messages short while a Dask client or cluster starts in this block.
-
-    Every comm's ``BatchedSend`` (client -> scheduler, scheduler -> each worker, worker -> scheduler),
-    the scheduler's transition log and each worker's state-machine log keep their last
-    ``distributed.admin.low-level-log-length`` entries (Dask's default: 1,000), every message under
-    1 MB whole. A Prefect task's message carries its pickled run context (the flow function by
-    value, ~42 kB, and the sub-flow's parameters twice: every pair of the batch, ~0.35 kB a pair),
-    so those logs held up to 1,000 x 0.4 MB at 1,000 pairs: the memory that grew with the batch.
-    ``length`` (default :data:`DASK_MESSAGE_LOG_LENGTH`) is the most each log keeps; a shorter
-    setting of the user's is kept. The setting is read when each comm, scheduler and worker is
-    made (worker processes get the setting from their nanny), and restored on leaving."""
-    import dask
-
-    length = DASK_MESSAGE_LOG_LENGTH if length is None else length
-    current = dask.config.get("distributed.admin.low-level-log-length", None)
-    length = length if current is None else min(current, length)
-    with dask.config.set({"distributed.admin.low-level-log-length": length}):
-        yield
+__all__ = [
+    "batch",
+    "batch_pairs",
+    "run_batch",
+    "BatchFailed",
+    "KEPT_NOTE",
+    # the task runners (flows.task_runners) and the lost-server watch (flows.server_watch), re-exported
+    "TASK_RUNNERS",
+    "DASK_ADDRESS_ENV",
+    "DASK_MESSAGE_LOG_LENGTH",
+    "dask_address_from_env",
+    "probe_dask_address",
+    "make_task_runner",
+    "short_dask_message_logs",
+    "SERVER_LOST_ENV",
+    "SERVER_LOST_ROW",
+    "ServerWatch",
+]
 
 
 def _progress(k: int, n: int, row: dict, t0: float, stream=None) -> None:
@@ -213,65 +150,6 @@ def batch_pairs(
 
 
 KEPT_NOTE = "kept: completed by an earlier run of this batch"
-SERVER_LOST_ENV = "PT_EXIT_WHEN_SERVER_LOST"
-"""Set (to 1) by the ``pt`` commands: a batch whose Prefect server stops answering writes what it has and exits."""
-
-
-class ServerWatch:
-    """Polls the Prefect server's ``/health`` while a batch runs (every ``period`` s, in a thread).
-
-    When the server stops answering (``misses`` connection failures in a row) and ``exit_on_loss``,
-    the batch cannot finish its flow run (Prefect's client retries every call and event for minutes,
-    then fails): ``on_loss()`` writes what is complete (summary.csv from the manifest) and returns
-    the one line to print, and the process exits with status 1. A rerun resumes from the manifest
-    and the cache. Without ``exit_on_loss`` (Python callers) the loss is only logged."""
-
-    def __init__(self, api_url: str | None, on_loss, exit_on_loss: bool, period: float = 2.0, misses: int = 3):
-        self.api_url, self.on_loss, self.exit_on_loss = api_url, on_loss, exit_on_loss
-        self.period, self.misses = period, misses
-        self._stop = threading.Event()
-        self._thread = None
-
-    def alive(self) -> bool:
-        import urllib.error
-        import urllib.request
-
-        try:
-            with urllib.request.urlopen(f"{self.api_url.rstrip('/')}/health", timeout=self.period):
-                return True
-        except urllib.error.HTTPError:
-            return True  # it answers (an API without /health, a proxy): not lost
-        except (OSError, ValueError):
-            return False
-
-    def _watch(self) -> None:
-        missed = 0
-        while not self._stop.wait(self.period):
-            missed = 0 if self.alive() else missed + 1
-            if missed >= self.misses:
-                break
-        if self._stop.is_set():
-            return
-        try:
-            line = self.on_loss()
-        except Exception as exc:  # noqa: BLE001 - the line is said whatever happened
-            line = f"the Prefect server at {self.api_url} stopped answering ({type(exc).__name__}: {exc})"
-        print(f"\npt batch: error: {line}", file=sys.stderr, flush=True)  # Prefect's own last words end without one
-        if self.exit_on_loss:
-            sys.stdout.flush()
-            os._exit(1)  # Prefect's engine would wait on the lost server for minutes
-
-    def __enter__(self):
-        if self.api_url:
-            self._thread = threading.Thread(target=self._watch, name="pt-server-watch", daemon=True)
-            self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-
-
-SERVER_LOST_ROW = "not run: the Prefect server stopped answering; run the batch again to finish it"
 
 
 def _error_text(exc: BaseException) -> str:
@@ -361,7 +239,7 @@ def batch(
     out = Path(out_dir).resolve()
     running: dict = {}  # the planned items and the manifest, once known: what a lost server leaves written
     api_url = PREFECT_API_URL.value()
-    watch = ServerWatch(api_url, lambda: _written_so_far(running, out, api_url), os.environ.get(SERVER_LOST_ENV) == "1")
+    watch = ServerWatch(api_url, lambda: written_so_far(running, out, api_url), os.environ.get(SERVER_LOST_ENV) == "1")
     with folder_lock(out, timeout=lock_timeout, command=f"the pt-batch flow ({_title(demos)})"), watch:
         return _batch(
             demos,
@@ -381,28 +259,6 @@ def batch(
             settle,
             running,
         )
-
-
-def _written_so_far(running: dict, out: Path, api_url: str) -> str:
-    """summary.csv of what is complete now (the manifest's rows, the other pairs as not run) and the line to say."""
-    items, manifest = running.get("items"), running.get("manifest")
-    if not items:
-        return f"the Prefect server at {api_url} stopped answering before any pair ran: nothing written"
-    entries = manifest.entries()
-    rows = []
-    for it in items:
-        e = entries.get(manifest.relative(it["output"]))
-        if e is not None and e.get("key") == it["key"]:
-            rows.append(dict(e["row"], output=it["output"]))
-        else:
-            rows.append(pipeline.failure_row(it["name"], it["demo"], it["scene"], SERVER_LOST_ROW))
-    path = pipeline.write_summary(rows, out / "summary.csv")
-    manifest.record(path, BATCH_FILE_KEY, {})
-    ok = sum(r.get("status") == "ok" for r in rows)
-    rest = (
-        "run the batch again to finish the rest from the cache" if ok < len(rows) else "its flow run could not be ended"
-    )
-    return f"the Prefect server at {api_url} stopped answering: {ok} of {len(rows)} pair(s) written ({path}); {rest}"
 
 
 def _input_keys(items: list[dict]) -> None:
@@ -452,87 +308,17 @@ def _batch(
         pairs, unreadable, incomplete = plan.pairs, plan.unreadable, plan.incomplete
     title = _title(demos, len(pairs) + len(unreadable))  # an unreadable episode is a failed row
     rename_flow_run(title, logger)
-    n_workers = workers
-    if not dask_address and pairs:
-        n_workers = min(workers or os.cpu_count() or 1, len(pairs))  # no idle processes to start
-    kind = task_runner
-    if kind == "default" and cache_dir and str(cache_dir).startswith("memory://"):
-        kind = "threads"  # an in-memory cache is per process
-    runner = make_task_runner(kind, dask_address, n_workers, dask_cluster_kwargs)
-    pool_workers = (n_workers or os.cpu_count() or 1) if kind == "default" else None
-    pool_workers = pool_workers if pool_workers and pool_workers > 1 else None
-    # pairs submitted ahead of the workers: enough to keep them busy, few enough that what each
-    # submitted task holds (Dask keeps its pickled context on the scheduler) stays flat in the batch size
-    in_flight = _IN_FLIGHT_PER_WORKER * n_workers if n_workers else _IN_FLIGHT_REMOTE
-    n = n_workers or os.cpu_count() or 1
-    if dask_address:
-        runner_text = f"the Dask scheduler at {dask_address}"
-    elif kind == "dask":
-        runner_text = f"a Dask LocalCluster of {n} processes"
-    elif kind == "default" and n > 1:
-        runner_text = f"{n} worker processes"
-    else:
-        runner_text = f"{n} thread{'s' if n != 1 else ''}"
-    logger.info("%s on %s%s", title, runner_text, f", {len(unreadable)} file(s) skipped" if unreadable else "")
-    if progress:
-        print(
-            f"pt batch: {len(pairs)} pair(s) on the {task_runner} task runner ({runner_text})"
-            + (f", {len(unreadable)} file(s) skipped" if unreadable else ""),
-            flush=True,
-        )
-        for path, err in unreadable:
-            print(f"  skipped {path}: {err}", flush=True)
-        for path in incomplete:
-            print(f"  incomplete, will retry: {path} (still being written)", flush=True)
-    for path, err in unreadable:
-        logger.error("skipped %s: %s", path, err)
-    for path in incomplete:
-        logger.warning("incomplete, will retry: %s (still being written)", path)
-
-    run_rec = None
-    open_recordings = contextlib.ExitStack()  # the spawn/connect recording of the whole run
-    parts_dir = out / ".rerun-parts"
-    if rerun:
-        rerun = dict(rerun)
-        rerun.setdefault("recording_id", str(uuid.uuid4()))  # one recording per run
-        rerun["per_pair"] = True  # each pair its own recording (application) in it, beside the index
-    task_sink = rerun
-    if rerun:
-        if rerun.get("mode") == "spawn":  # one viewer; every task connects to it
-            run_rec = open_recordings.enter_context(rerun_log.recording(rerun, name="pt batch"))
-            task_sink = dict(rerun, mode="connect", url=None)
-        elif rerun.get("mode") == "connect":
-            run_rec = open_recordings.enter_context(rerun_log.recording(rerun, name="pt batch"))
-        else:
-            parts_dir.mkdir(parents=True, exist_ok=True)
-            for old in parts_dir.glob("*.rrd"):
-                old.unlink()
-    items = []
-    for k, (d, s) in enumerate(pairs):
-        name = pipeline.pair_name(d, s)
-        items.append(
-            {
-                "name": name,
-                "demo": str(Path(d).resolve()),
-                "scene": str(Path(s).resolve()),
-                "output": str(pipeline.output_path(out, d, s, (config or {}).get("output_format", "mcap"))),
-                "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None,
-            }
-        )
+    kind, runner, pool_workers, in_flight, runner_text = _pairs_runner(
+        task_runner, dask_address, workers, dask_cluster_kwargs, cache_dir, len(pairs)
+    )
+    _announce(logger, title, task_runner, runner_text, len(pairs), unreadable, incomplete, progress)
+    rerun, task_sink, run_rec, open_recordings, parts_dir = _open_rerun(rerun, out)
+    items = _items(pairs, out, config, rerun, parts_dir)
     manifest = BatchManifest(out)
     _input_keys(items)
     for it in items:
         it["key"] = pair_key(*it["inputs"], config)
-    entries = manifest.entries() if resume else {}
-    rows, todo = [], []
-    for it in items:
-        done = manifest.completed(it["output"], it["key"], entries) if resume and all(it["inputs"]) else None
-        if done is None:
-            todo.append(it)
-            continue
-        row = dict(done["row"], output=it["output"])
-        row["notes"] = "; ".join(x for x in (row.get("notes"), KEPT_NOTE) if x)
-        rows.append(row)
+    rows, todo = _kept_rows(items, manifest, resume)
     if rows:
         logger.info("%d pair(s) kept: completed by an earlier run of this batch", len(rows))
         if progress:
@@ -550,16 +336,7 @@ def _batch(
     rows.sort(key=lambda r: (order.get(r["pair"], len(order)), r["pair"]))
     summary = pipeline.write_summary(rows, out / "summary.csv")
     manifest.record(summary, BATCH_FILE_KEY, {})
-
-    rrd = None
-    if rerun:
-        merged = rerun_log.finish_batch(rerun, rows, _TABLE_COLUMNS, parts_dir, run_rec)
-        if rerun.get("mode") == "save":
-            rrd = str(merged)
-            manifest.record(rrd, BATCH_FILE_KEY, {})
-            shutil.rmtree(parts_dir, ignore_errors=True)
-        else:
-            open_recordings.close()
+    rrd = _finish_rerun(rerun, rows, parts_dir, run_rec, open_recordings, manifest)
     failed = [r["pair"] for r in rows if r.get("status") != "ok"]
     _summary_artifact(rows, title, summary, rrd, logger)
     manifest.compact()
@@ -580,6 +357,121 @@ def _batch(
     return result
 
 
+def _pairs_runner(task_runner, dask_address, workers, dask_cluster_kwargs, cache_dir, n_pairs: int):
+    """(kind, the task runner, worker processes of the default runner or None, pairs in flight, what runs them)."""
+    n_workers = workers
+    if not dask_address and n_pairs:
+        n_workers = min(workers or os.cpu_count() or 1, n_pairs)  # no idle processes to start
+    kind = task_runner
+    if kind == "default" and cache_dir and str(cache_dir).startswith("memory://"):
+        kind = "threads"  # an in-memory cache is per process
+    runner = make_task_runner(kind, dask_address, n_workers, dask_cluster_kwargs)
+    pool_workers = (n_workers or os.cpu_count() or 1) if kind == "default" else None
+    pool_workers = pool_workers if pool_workers and pool_workers > 1 else None
+    # pairs submitted ahead of the workers: enough to keep them busy, few enough that what each
+    # submitted task holds (Dask keeps its pickled context on the scheduler) stays flat in the batch size
+    in_flight = _IN_FLIGHT_PER_WORKER * n_workers if n_workers else _IN_FLIGHT_REMOTE
+    n = n_workers or os.cpu_count() or 1
+    if dask_address:
+        runner_text = f"the Dask scheduler at {dask_address}"
+    elif kind == "dask":
+        runner_text = f"a Dask LocalCluster of {n} processes"
+    elif kind == "default" and n > 1:
+        runner_text = f"{n} worker processes"
+    else:
+        runner_text = f"{n} thread{'s' if n != 1 else ''}"
+    return kind, runner, pool_workers, in_flight, runner_text
+
+
+def _announce(logger, title, task_runner, runner_text, n_pairs: int, unreadable, incomplete, progress) -> None:
+    """The run's first lines: what runs the pairs, the files skipped and those still being written."""
+    logger.info("%s on %s%s", title, runner_text, f", {len(unreadable)} file(s) skipped" if unreadable else "")
+    if progress:
+        print(
+            f"pt batch: {n_pairs} pair(s) on the {task_runner} task runner ({runner_text})"
+            + (f", {len(unreadable)} file(s) skipped" if unreadable else ""),
+            flush=True,
+        )
+        for path, err in unreadable:
+            print(f"  skipped {path}: {err}", flush=True)
+        for path in incomplete:
+            print(f"  incomplete, will retry: {path} (still being written)", flush=True)
+    for path, err in unreadable:
+        logger.error("skipped %s: %s", path, err)
+    for path in incomplete:
+        logger.warning("incomplete, will retry: %s (still being written)", path)
+
+
+def _open_rerun(rerun, out: Path):
+    """(the run's sink, each pair task's sink, the run's open recording or None, what closes it, the folder of
+    the pairs' parts): one recording per run, each pair its own application in it."""
+    run_rec = None
+    open_recordings = contextlib.ExitStack()  # the spawn/connect recording of the whole run
+    parts_dir = out / ".rerun-parts"
+    if rerun:
+        rerun = dict(rerun)
+        rerun.setdefault("recording_id", str(uuid.uuid4()))  # one recording per run
+        rerun["per_pair"] = True  # each pair its own recording (application) in it, beside the index
+    task_sink = rerun
+    if rerun:
+        if rerun.get("mode") == "spawn":  # one viewer; every task connects to it
+            run_rec = open_recordings.enter_context(rerun_log.recording(rerun, name="pt batch"))
+            task_sink = dict(rerun, mode="connect", url=None)
+        elif rerun.get("mode") == "connect":
+            run_rec = open_recordings.enter_context(rerun_log.recording(rerun, name="pt batch"))
+        else:
+            parts_dir.mkdir(parents=True, exist_ok=True)
+            for old in parts_dir.glob("*.rrd"):
+                old.unlink()
+    return rerun, task_sink, run_rec, open_recordings, parts_dir
+
+
+def _items(pairs, out: Path, config, rerun, parts_dir: Path) -> list[dict]:
+    """One work item per (demonstration, scene) pair: its name, absolute inputs, output and Rerun part."""
+    items = []
+    for k, (d, s) in enumerate(pairs):
+        name = pipeline.pair_name(d, s)
+        items.append(
+            {
+                "name": name,
+                "demo": str(Path(d).resolve()),
+                "scene": str(Path(s).resolve()),
+                "output": str(pipeline.output_path(out, d, s, (config or {}).get("output_format", "mcap"))),
+                "rerun_part": str(parts_dir / f"{k:04d}.rrd") if rerun and rerun.get("mode") == "save" else None,
+            }
+        )
+    return items
+
+
+def _kept_rows(items: list[dict], manifest: BatchManifest, resume: bool) -> tuple[list, list]:
+    """The rows of the items an earlier run completed (the manifest says so, by content key) and the items to do."""
+    entries = manifest.entries() if resume else {}
+    rows, todo = [], []
+    for it in items:
+        done = manifest.completed(it["output"], it["key"], entries) if resume and all(it["inputs"]) else None
+        if done is None:
+            todo.append(it)
+            continue
+        row = dict(done["row"], output=it["output"])
+        row["notes"] = "; ".join(x for x in (row.get("notes"), KEPT_NOTE) if x)
+        rows.append(row)
+    return rows, todo
+
+
+def _finish_rerun(rerun, rows, parts_dir: Path, run_rec, open_recordings, manifest: BatchManifest) -> str | None:
+    """The batch's index in the recording (merged with the pairs' parts when saved): the .rrd written, or None."""
+    rrd = None
+    if rerun:
+        merged = rerun_log.finish_batch(rerun, rows, _TABLE_COLUMNS, parts_dir, run_rec)
+        if rerun.get("mode") == "save":
+            rrd = str(merged)
+            manifest.record(rrd, BATCH_FILE_KEY, {})
+            shutil.rmtree(parts_dir, ignore_errors=True)
+        else:
+            open_recordings.close()
+    return rrd
+
+
 def run_batch(*args, **kwargs) -> dict:
     """:func:`batch` (same arguments) returning its dict also when pairs failed (``failed`` names them);
     the dict's ``state`` is the flow run's final state name (``Completed`` / ``Failed``)."""
@@ -592,7 +484,6 @@ def run_batch(*args, **kwargs) -> dict:
     return dict(value, state=state.name, state_message=state.message)
 
 
-DASK_MESSAGE_LOG_LENGTH = 10  # entries per Dask developer log (debugging only) during a Dask batch
 _IN_FLIGHT_PER_WORKER = 4
 _IN_FLIGHT_REMOTE = 256  # a scheduler address: its worker count is not known here
 

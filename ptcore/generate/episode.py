@@ -178,9 +178,11 @@ def _attempt(job: dict) -> dict:
     """One attempt (module docstring). ``job``: index, scene_seed, demo (path), task (name or table),
     config (PipelineConfig JSON, the map method already in it), method, cameras, image_size, rate,
     depth, gate (thresholds), gate_on (False: evaluate the gate, simulate anyway), env (for env_args)."""
-    from ptcore.sim.observation import ObservationRecorder
-
     t0, c0 = time.perf_counter(), time.process_time()
+
+    def ended(**fields) -> dict:  # the outcome so far, with the attempt's wall and CPU time until now
+        return dict(out, **fields, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
+
     task = tasks.resolve(job["task"])
     config = PipelineConfig.from_json(job["config"]).for_task(task)
     demo = ingest_cached(job["demo"], config.keypoints, config.keypoint_options, task=job["task"])
@@ -205,57 +207,26 @@ def _attempt(job: dict) -> dict:
         s = stages.keypoints(scene, config, task)
         transported, values, info = _transport(job, task, config, demo, s)
     except ValueError as exc:
-        text = " ".join(str(exc).split())
-        return dict(
-            out,
-            status="rejected",
-            reason="keypoints",
-            detail=text,
-            wall_s=time.perf_counter() - t0,
-            cpu_s=time.process_time() - c0,
-        )
+        return ended(status="rejected", reason="keypoints", detail=" ".join(str(exc).split()))
     out.update(gate=values, transport=info)
     would_reject = gate_decision(values, job["gate"])
     out["gate_reason"] = would_reject
     if would_reject is not None and job.get("gate_on", True):
-        return dict(
-            out, status="gated", reason=would_reject, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0
-        )
+        return ended(status="gated", reason=would_reject)
     if job.get("scene_path") and not isinstance(params, dict):  # no simulator, or a scene it cannot rebuild
         target = Path(job["transported_dir"]) / f"{Path(job['scene_path']).stem}.mcap"
         write_episode(target, transported, overwrite=True, protect=[job["scene_path"], job["demo"]])
-        return dict(
-            out,
-            status="transported",
-            reason=None,
-            output=str(target),
-            wall_s=time.perf_counter() - t0,
-            cpu_s=time.process_time() - c0,
-        )
+        return ended(status="transported", reason=None, output=str(target))
     t_transport = time.perf_counter()
 
     policy = GPPolicy(**config.policy_options).fit_episode(transported)
     sim = task.simulator.scene
     model, data, robot = task_model(sim, params)
     rate = float(job["rate"])
-    std = np.linalg.norm(transported.position_std, axis=1) if transported.position_std is not None else None
-    st = transported.stamps - transported.stamps[0]
-    phase = st / st[-1] if len(st) > 1 and st[-1] > 0 else np.zeros(len(st))
     options = dict(config.replay_options)
     options.pop("record_rate", None)
     duration = options.get("duration") or (1.3 * policy.duration_ + 1.0)
-    recorder = ObservationRecorder(
-        model,
-        data,
-        robot,
-        cameras=job["cameras"],
-        size=int(job["image_size"]),
-        depth=bool(job.get("depth", True)),
-        label_std=std,
-        label_phase=phase,
-        capacity=int(np.ceil(duration * rate)) + 1,
-        tail=job.get("tail", 1.0),
-    )
+    recorder = _recorder(job, transported, (model, data, robot), duration, rate)
     try:
         res = replay(
             policy,
@@ -269,27 +240,65 @@ def _attempt(job: dict) -> dict:
         )
     except ValueError as exc:  # the transported start is out of the arm's reach (IK): nothing to record
         text = " ".join(str(exc).split())
-        reason = "unreachable start" if text.startswith("IK") else "replay"
-        return dict(
-            out,
-            status="rejected",
-            reason=reason,
-            detail=text,
-            wall_s=time.perf_counter() - t0,
-            cpu_s=time.process_time() - c0,
-        )
+        return ended(status="rejected", reason="unreachable start" if text.startswith("IK") else "replay", detail=text)
     finally:
         recorder.close()
     arrays = recorder.arrays()
     metrics = stages.replay_metrics_row(res)
     success = bool(res.success)
     reason = None if success else failure_reason(res.metrics)
-    episode = RecordedEpisode(
+    episode = _recorded_episode(job, task, params, values, res, arrays, metrics, reason)
+    t_end = time.perf_counter()
+    return dict(
+        out,
+        status="success" if success else "failure",
+        reason=reason,
+        episode=episode,
+        metrics=metrics,
+        length=episode.length,
+        wall_s=t_end - t0,
+        cpu_s=time.process_time() - c0,
+        timing={
+            "render_s": t_render - t0,
+            "transport_s": t_transport - t_render,
+            "replay_s": t_end - t_transport,
+            "sim_s": float(res.sim_seconds),
+        },
+    )
+
+
+def _recorder(job: dict, transported: Episode, model_data, duration: float, rate: float):
+    """The observation recorder of the replay: the job's cameras at ``rate``, the labels' uncertainty and phase."""
+    from ptcore.sim.observation import ObservationRecorder  # heavy: loads MuJoCo's renderer
+
+    model, data, robot = model_data
+    std = np.linalg.norm(transported.position_std, axis=1) if transported.position_std is not None else None
+    st = transported.stamps - transported.stamps[0]
+    phase = st / st[-1] if len(st) > 1 and st[-1] > 0 else np.zeros(len(st))
+    return ObservationRecorder(
+        model,
+        data,
+        robot,
+        cameras=job["cameras"],
+        size=int(job["image_size"]),
+        depth=bool(job.get("depth", True)),
+        label_std=std,
+        label_phase=phase,
+        capacity=int(np.ceil(duration * rate)) + 1,
+        tail=job.get("tail", 1.0),
+    )
+
+
+def _recorded_episode(job: dict, task, params, values, res, arrays: dict, metrics: dict, reason) -> RecordedEpisode:
+    """The replay's recording as a dataset episode, with the robomimic-style ``env_args`` that rebuild its scene."""
+    sim = task.simulator.scene
+    rate = float(job["rate"])
+    return RecordedEpisode(
         task=task.name,
         index=int(job["index"]),
         seed=int(job["scene_seed"]),
         source=str(job["demo"]),
-        success=success,
+        success=bool(res.success),
         failure_reason=reason,
         fps=rate,
         metrics=metrics,
@@ -314,21 +323,4 @@ def _attempt(job: dict) -> dict:
             },
         },
         **arrays,
-    )
-    t_end = time.perf_counter()
-    return dict(
-        out,
-        status="success" if success else "failure",
-        reason=reason,
-        episode=episode,
-        metrics=metrics,
-        length=episode.length,
-        wall_s=t_end - t0,
-        cpu_s=time.process_time() - c0,
-        timing={
-            "render_s": t_render - t0,
-            "transport_s": t_transport - t_render,
-            "replay_s": t_end - t_transport,
-            "sim_s": float(res.sim_seconds),
-        },
     )

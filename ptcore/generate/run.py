@@ -191,6 +191,25 @@ def plan(spec: GenerateSpec) -> Plan:
             f"{config.keypoints.method!r} would take the simulator's or the file's keypoints; pt generate "
             "extracts them from the rendered scene (auto or an extractor)",
         )
+    task, recorded = _task_and_scenes(spec, config, demos)
+    gate = _gate(spec, task)
+    out, guard = _guarded_output(spec, demos)
+    ledger = _read_ledger(out / LEDGER)
+    committed = _committed(out, spec.formats)
+    run = _ledger_run(spec, ledger, committed, task, demos, recorded, out)
+    kept, todo = _kept_and_todo(spec, run, ledger["attempts"], committed)
+    jobs_base = _jobs_base(spec, task, config, gate)
+    if recorded is not None:
+        jobs_base["scene_paths"] = [str(Path(r).resolve()) for r in recorded]
+        jobs_base["transported_dir"] = str((out / "transported").resolve())
+        for r in recorded:
+            guard.add_input(r)
+    return Plan(spec, task, guard, run, ledger, todo, kept, gate, jobs_base)
+
+
+def _task_and_scenes(spec: GenerateSpec, config, demos: list[Path]):
+    """The task of the demonstrations (or ``--task``) and the recorded scenes (None: drawn from the task's
+    scene distribution, which is checked here)."""
     demo_tasks = set()
     for d in demos:
         role, t = episode_role(d)
@@ -221,6 +240,11 @@ def plan(spec: GenerateSpec) -> Plan:
         dist.check_against(
             scenes.default_scene_params(task.simulator.scene), where=f"task {task.name}: [generate.scenes]"
         )
+    return task, recorded
+
+
+def _gate(spec: GenerateSpec, task) -> dict:
+    """The uncertainty gate's thresholds: ``--gate-std`` over the task's (inf: no std gate)."""
     gcfg = task.generate
     gate = {
         "std": float(spec.gate_std) if spec.gate_std is not None else gcfg.gate_std,
@@ -230,6 +254,12 @@ def plan(spec: GenerateSpec) -> Plan:
     if gate["std"] is not None and math.isinf(gate["std"]):
         gate["std"] = None
 
+    return gate
+
+
+def _guarded_output(spec: GenerateSpec, demos: list[Path]) -> tuple[Path, OutputGuard]:
+    """The output folder and its guard, every file the run writes checked (a folder that is not a pt
+    generate dataset is refused)."""
     out = Path(spec.out)
     guard = OutputGuard(inputs=demos, overwrite=True)  # the dataset's own files are replaced as it grows
     guard.check_folder(out, "-o")
@@ -240,8 +270,12 @@ def plan(spec: GenerateSpec) -> Plan:
         guard.check(rrd, "file", "--rerun")
     if out.is_dir() and not (out / LEDGER).exists() and any(f.name != LOCK_NAME for f in out.iterdir()):
         _fail("-o", f"{out}: exists and is not a pt generate dataset (no {LEDGER}); refusing to write into it")
-    ledger = _read_ledger(out / LEDGER)
-    committed = _committed(out, spec.formats)
+    return out, guard
+
+
+def _ledger_run(spec: GenerateSpec, ledger: dict, committed: dict, task, demos, recorded, out: Path) -> dict:
+    """This run's ledger entry: the earlier run with the same seed, task, method (and scenes), grown to
+    ``--n``, or a new run after every index already used."""
     identity = {
         "seed": int(spec.seed),
         "task": task.name,
@@ -271,7 +305,11 @@ def plan(spec: GenerateSpec) -> Plan:
                 f"past {run['n']} attempts (give another --seed)",
             )
         run["n"] = int(spec.n)
-    attempts = ledger["attempts"]
+    return run
+
+
+def _kept_and_todo(spec: GenerateSpec, run: dict, attempts: dict, committed: dict) -> tuple[dict, list]:
+    """The finished attempts a resume keeps (index -> ledger row) and the attempt numbers still to do."""
     kept, todo = {}, []
     for i in range(int(spec.n)):
         idx = run["first_index"] + i
@@ -291,6 +329,11 @@ def plan(spec: GenerateSpec) -> Plan:
             kept[idx] = row
         else:
             todo.append(i)
+    return kept, todo
+
+
+def _jobs_base(spec: GenerateSpec, task, config, gate: dict) -> dict:
+    """What every attempt's job shares (a plain dict: it travels to worker processes)."""
     registered = task.name in tasks.task_names() and tasks.get_task(task.name) is task
     jobs_base = {
         "task": task.name if registered else task.to_json(),
@@ -306,12 +349,7 @@ def plan(spec: GenerateSpec) -> Plan:
     }
     if spec.method != "rigid-per-object":
         jobs_base["config"] = dict(jobs_base["config"], method=spec.method)
-    if recorded is not None:
-        jobs_base["scene_paths"] = [str(Path(r).resolve()) for r in recorded]
-        jobs_base["transported_dir"] = str((out / "transported").resolve())
-        for r in recorded:
-            guard.add_input(r)
-    return Plan(spec, task, guard, run, ledger, todo, kept, gate, jobs_base)
+    return jobs_base
 
 
 def jobs(p: Plan) -> list[dict]:
