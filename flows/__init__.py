@@ -7,6 +7,8 @@ Importing :mod:`flows.env` alone does not import Prefect (set the environment fi
 
 from __future__ import annotations
 
+import importlib
+
 _EXPORTS = {
     "ingest_task": "flows.core",
     "stage_task": "flows.core",
@@ -30,7 +32,5 @@ __all__ = sorted(_EXPORTS)
 
 def __getattr__(name: str):
     if name in _EXPORTS:
-        import importlib
-
         return getattr(importlib.import_module(_EXPORTS[name]), name)
     raise AttributeError(f"module 'flows' has no attribute {name!r}")

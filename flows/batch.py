@@ -22,11 +22,15 @@ import uuid
 from pathlib import Path
 
 from prefect import flow, get_run_logger
+from prefect.artifacts import create_markdown_artifact
 from prefect.futures import as_completed
+from prefect.runtime import flow_run
+from prefect.settings import PREFECT_API_URL
 from prefect.states import Failed
 
 from flows import report
 from flows.core import generalize_pair
+from flows.pool import WorkerError
 from flows.report import BatchFailed
 from flows.runs import rename_flow_run, workers_share_this_server
 from flows.server_watch import SERVER_LOST_ENV, SERVER_LOST_ROW, ServerWatch, written_so_far
@@ -153,8 +157,6 @@ KEPT_NOTE = "kept: completed by an earlier run of this batch"
 
 
 def _error_text(exc: BaseException) -> str:
-    from flows.pool import WorkerError
-
     if isinstance(exc, (ValueError, FileNotFoundError, WorkerError)):
         return str(exc)
     return f"{type(exc).__name__}: {exc}"
@@ -177,14 +179,10 @@ def _title(demos, n_pairs: int | None = None) -> str:
 
 
 def _flow_run_title() -> str:
-    from prefect.runtime import flow_run
-
     return _title(list(flow_run.parameters.get("demos") or []))
 
 
 def _summary_artifact(rows: list[dict], title: str, summary, rrd, logger) -> None:
-    from prefect.artifacts import create_markdown_artifact
-
     try:
         create_markdown_artifact(
             report.summary_markdown(rows, title, summary, rrd),
@@ -234,8 +232,6 @@ def batch(
     taken for truncated rather than still being written (default
     :data:`ptcore.pipeline.batch.SETTLE_SECONDS`); recordings still being written are left for the next run.
     """
-    from prefect.settings import PREFECT_API_URL
-
     out = Path(out_dir).resolve()
     running: dict = {}  # the planned items and the manifest, once known: what a lost server leaves written
     api_url = PREFECT_API_URL.value()

@@ -14,7 +14,9 @@ from pathlib import Path
 
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
+from prefect.runtime import flow_run
 
+from flows.pool import PoolExecutor, run_in_pool
 from flows.report import pair_line
 from ptcore import pipeline
 from ptcore.pipeline.library import select_pairs
@@ -40,8 +42,6 @@ def _pair_run_name(verb: str):
     """A flow-run name callable: ``<verb> <pair>`` (``fit-map cleaning/scene_3``) from the run's parameters."""
 
     def name() -> str:
-        from prefect.runtime import flow_run
-
         p = flow_run.parameters
         return f"{verb} {pipeline.pair_name(p['demo'], p['scene'])}"
 
@@ -49,8 +49,6 @@ def _pair_run_name(verb: str):
 
 
 def _ingest_run_name() -> str:
-    from prefect.runtime import flow_run
-
     return f"ingest {Path(flow_run.parameters['path']).name}"
 
 
@@ -127,8 +125,6 @@ def generalize_pair(
     args = (demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
     try:
         if pool_workers:
-            from flows.pool import run_in_pool
-
             row = run_in_pool(pool_workers, pipeline.run_pair, *args)
         else:
             row = pipeline.run_pair(*args)
@@ -229,8 +225,6 @@ def generalize_library(
     n = workers or os.cpu_count() or 1
     executor = None
     if n > 1:
-        from flows.pool import PoolExecutor
-
         executor = PoolExecutor(n)
     with rerun_hooks(rerun) as rr_hooks:
         res = pipeline.generalize_library(
@@ -255,8 +249,6 @@ def generalize_library(
 
 
 def _select_run_name() -> str:
-    from prefect.runtime import flow_run
-
     return f"select best of {len(flow_run.parameters['pairs'])} pairs"
 
 
@@ -276,8 +268,6 @@ def select_pairs_flow(
     n = workers or os.cpu_count() or 1
     executor = None
     if n > 1:
-        from flows.pool import PoolExecutor
-
         executor = PoolExecutor(n)
     kept, rankings = select_pairs(
         [(d, s) for d, s in pairs], config, cache, use_cache, top_k, executor=executor, hooks=PrefectHooks("library")

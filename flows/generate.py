@@ -14,11 +14,14 @@ import os
 import time
 
 from prefect import flow, get_run_logger, task
+from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
+from prefect.runtime import flow_run
 
 from flows.batch import make_task_runner, short_dask_message_logs
 from flows.core import _transient
+from flows.pool import run_in_pool
 from flows.runs import rename_flow_run, workers_share_this_server
 from ptcore.commands.generate import progress_line
 from ptcore.generate import run as gen
@@ -32,8 +35,6 @@ _IN_FLIGHT_PER_WORKER = 2
 def attempt_task(job: dict, pool_workers: int | None = None) -> dict:
     """One attempt (:func:`ptcore.generate.episode.attempt`), in the worker pool when ``pool_workers``."""
     if pool_workers:
-        from flows.pool import run_in_pool
-
         return run_in_pool(pool_workers, attempt, job)
     return attempt(job)
 
@@ -85,8 +86,6 @@ def _title(spec: dict) -> str:
 
 
 def _flow_run_title() -> str:
-    from prefect.runtime import flow_run
-
     return _title(flow_run.parameters["spec"])
 
 
@@ -131,8 +130,6 @@ def generate(spec: dict, pool_workers: int | None = None, in_flight: int = 4, pr
             progress_line(k, n, o, elapsed)
 
     def artifact(stats):
-        from prefect.artifacts import create_markdown_artifact
-
         try:
             create_markdown_artifact(stats_markdown(stats, title), key=ARTIFACT_KEY, description=f"{title}: statistics")
         except Exception as exc:  # an artifact is not worth failing the run for

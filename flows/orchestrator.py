@@ -7,6 +7,8 @@ defaults (:mod:`flows.env`): Prefect reads them when it is imported.
 
 from __future__ import annotations
 
+import os
+
 
 class PrefectOrchestrator:
     name = "prefect"
@@ -48,8 +50,6 @@ class PrefectOrchestrator:
 
         A Dask scheduler address (``dask_address``, or ``$DASK_SCHEDULER_ADDRESS`` with the default
         runner) is probed before Prefect starts: nothing listening there is one line, in seconds."""
-        import os
-
         from flows.batch import DASK_ADDRESS_ENV, probe_dask_address, run_batch
 
         what = "--dask-address"

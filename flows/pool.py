@@ -34,6 +34,8 @@ import time
 from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 
+from threadpoolctl import threadpool_limits
+
 __all__ = [
     "PoolExecutor",
     "WorkerPool",
@@ -69,12 +71,12 @@ def _worker_init() -> None:
     exit when the parent dies."""
     import numpy  # noqa: F401  (their BLAS libraries loaded first: threadpoolctl limits only what is loaded)
     import scipy.linalg  # noqa: F401
-    from threadpoolctl import threadpool_limits
 
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
     threadpool_limits(1)
     try:
+        # heavy, imported on first use: torch
         import torch
 
         torch.set_num_threads(1)

@@ -9,6 +9,7 @@ __all__ = ["rename_flow_run", "workers_share_this_server"]
 
 def rename_flow_run(name: str, logger) -> None:
     """Name the running flow run after its work once the pairs are planned (its name at start has no count)."""
+    # heavy, imported on first use: Prefect
     from prefect.client.orchestration import get_client
     from prefect.runtime import flow_run
 
@@ -27,11 +28,13 @@ def workers_share_this_server():
     own (a second or more of start-up and ~0.3 GB each, and their task runs and logs are lost
     with it): inside this block the setting names the running one, and the process-pool and Dask
     runners hand their settings to the workers."""
+    # heavy, imported on first use: Prefect
     from prefect.settings import PREFECT_API_URL, temporary_settings
 
     if PREFECT_API_URL.value():
         yield
         return
+    # heavy, imported on first use: Prefect
     from prefect.server.api.server import SubprocessASGIServer
 
     server = SubprocessASGIServer()

@@ -9,9 +9,11 @@ else starts ``prefect server start`` on localhost for as long as it serves.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
+import urllib.request
 from pathlib import Path
 
 DEFAULT_NAME = "pt-batch-watch"
@@ -38,8 +40,10 @@ def build_deployment(
     still being written (``settle``: see :func:`ptcore.pipeline.batch.plan_batch`) for the next run,
     and, when another batch writes into the output folder, ends at once, ``Failed``, with one line
     naming it (``lock_timeout`` 0; None: waits for it)."""
+    # heavy, imported on first use: Prefect
     from prefect.client.schemas.schedules import CronSchedule
 
+    # heavy, imported on first use: the batch flow (Prefect and the pipeline)
     from flows.batch import batch
 
     folder = Path(folder).resolve()
@@ -76,8 +80,6 @@ def build_deployment(
 
 
 def _start_local_server(port: int = 4200, timeout: float = 120.0) -> subprocess.Popen:
-    import urllib.request
-
     url = f"http://127.0.0.1:{port}/api"
     proc = subprocess.Popen(
         [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1", "--port", str(port)],
@@ -103,8 +105,6 @@ def _start_local_server(port: int = 4200, timeout: float = 120.0) -> subprocess.
 
 def serve(folder, cron: str, port: int = 4200, **kwargs) -> None:
     """Serve the deployment until interrupted (Ctrl-C); starts a local server if none is configured."""
-    import signal
-
     # SIGTERM (systemd, docker stop, timeout) ends like Ctrl-C: the local server is stopped too
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     server = None
@@ -112,6 +112,7 @@ def serve(folder, cron: str, port: int = 4200, **kwargs) -> None:
         print(f"pt serve: no PREFECT_API_URL: starting a local Prefect server on http://127.0.0.1:{port}", flush=True)
         server = _start_local_server(port)
     try:
+        # heavy, imported on first use: Prefect
         from prefect import serve as prefect_serve
 
         dep = build_deployment(folder, cron, **kwargs)

@@ -79,6 +79,7 @@ def make_task_runner(
         raise ValueError("dask_address: only with task_runner='dask'")
     if kind in ("default", "threads"):
         return ThreadPoolTaskRunner(max_workers=workers or cores)
+    # heavy, imported on first use: prefect-dask
     from prefect_dask import DaskTaskRunner
 
     if dask_address:
@@ -101,6 +102,7 @@ def short_dask_message_logs(length: int | None = None):
     ``length`` (default :data:`DASK_MESSAGE_LOG_LENGTH`) is the most each log keeps; a shorter
     setting of the user's is kept. The setting is read when each comm, scheduler and worker is
     made (worker processes get the setting from their nanny), and restored on leaving."""
+    # heavy, imported on first use: Dask
     import dask
 
     length = DASK_MESSAGE_LOG_LENGTH if length is None else length

@@ -64,6 +64,7 @@ _PART = re.compile(r"^chunk-(\d{3,})/file-(\d{3,})\.parquet$")
 
 def video_codec_available(name: str | None = None) -> str:
     """The encoder LeRobot would use: libsvtav1 when this PyAV has it, else libx264 (or ``name``, checked)."""
+    # heavy, imported on first use: PyAV
     import av
 
     if name is not None:
@@ -82,6 +83,7 @@ def present(folder: Path) -> bool:
 
 def committed(folder: Path, plan: dict | None) -> list[tuple[int, int, int]]:
     """(episode_index, attempt_index, seed) of the committed episodes, without an unfinished commit's file."""
+    # heavy, imported on first use: pyarrow
     import pyarrow.parquet as pq
 
     out = []
@@ -122,6 +124,7 @@ class Writer(FormatWriter):
 
     # ------------------------------------------------------------------ state
     def _load(self) -> None:
+        # heavy, imported on first use: pyarrow
         import pyarrow.parquet as pq
 
         info_path = self.folder / "meta" / "info.json"
@@ -304,6 +307,7 @@ class Writer(FormatWriter):
 
     # ------------------------------------------------------------------ parts
     def _open_part(self) -> None:
+        # heavy, imported on first use: pyarrow
         import pyarrow.parquet as pq
 
         chunk, file = _part_of(self.next_part)
@@ -323,6 +327,7 @@ class Writer(FormatWriter):
 
     def finish_parts(self) -> None:
         """Close the open commit's files and rename them: videos, data, then the episodes file."""
+        # heavy, imported on first use: pyarrow
         import pyarrow.parquet as pq
 
         part = self._part
@@ -352,6 +357,7 @@ class Writer(FormatWriter):
 
     def write_index(self) -> None:
         """Replace meta/tasks.parquet, meta/stats.json and meta/info.json (each atomically; info.json last)."""
+        # heavy, imported on first use: pyarrow
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -437,6 +443,7 @@ class _VideoPart:
     """One mp4 file of a commit: the episodes' frames one after the other at 1/fps (PyAV)."""
 
     def __init__(self, file: PartFile, codec: str, fps: int, width: int, height: int):
+        # heavy, imported on first use: PyAV
         import av
 
         os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its configuration to stderr unless told not to
@@ -450,6 +457,7 @@ class _VideoPart:
         self.stream.codec_context.time_base = Fraction(1, fps)
 
     def add(self, frames: np.ndarray) -> None:
+        # heavy, imported on first use: PyAV
         import av
 
         for img in frames:
@@ -474,6 +482,7 @@ class _VideoPart:
 
 def _probe_video(path: Path, codec: str) -> dict:
     """The ``video.*`` info of a written file, as LeRobot's ``get_video_info`` probes it, plus the encoder's."""
+    # heavy, imported on first use: PyAV
     import av
 
     with av.open(str(path), "r") as f:
@@ -504,6 +513,7 @@ def _probe_video(path: Path, codec: str) -> dict:
 
 # ---------------------------------------------------------------------- tables
 def _frames_schema(features: dict):
+    # heavy, imported on first use: pyarrow
     import pyarrow as pa
 
     fields = []
@@ -526,6 +536,7 @@ def _frames_schema(features: dict):
 
 
 def _frames_table(columns: dict, schema):
+    # heavy, imported on first use: pyarrow
     import pyarrow as pa
 
     arrays = []
@@ -541,6 +552,7 @@ def _frames_table(columns: dict, schema):
 
 
 def _episodes_table(rows: list[dict]):
+    # heavy, imported on first use: pyarrow
     import pyarrow as pa
 
     types = {}

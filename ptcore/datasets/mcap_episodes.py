@@ -234,6 +234,7 @@ class Writer(FormatWriter):
                 }
 
             streams.append((cid, raw))
+        return streams
 
     def finish_parts(self) -> None:
         pending, self._pending = self._pending, []

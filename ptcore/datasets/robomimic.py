@@ -54,6 +54,7 @@ def _part_name(n: int) -> str:
 
 def _read_index(folder: Path) -> list[dict]:
     """The demos of dataset.hdf5 in order: k, part (file name), num_samples, attempt_index, seed, success, reason."""
+    # heavy, imported on first use: h5py
     import h5py
 
     path = Path(folder) / DATASET
@@ -101,6 +102,7 @@ class Writer(FormatWriter):
         self._load()
 
     def _load(self) -> None:
+        # heavy, imported on first use: h5py
         import h5py
 
         self.demos = _read_index(self.folder)
@@ -134,6 +136,7 @@ class Writer(FormatWriter):
         self._load()
 
     def add(self, ep: RecordedEpisode) -> int | None:
+        # heavy, imported on first use: h5py
         import h5py
 
         if ep.index in self.held:
@@ -223,6 +226,7 @@ class Writer(FormatWriter):
 
     def write_index(self) -> None:
         """Replace dataset.hdf5: external links to every committed demo, attrs and filter keys."""
+        # heavy, imported on first use: h5py
         import h5py
 
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -262,6 +266,7 @@ class Writer(FormatWriter):
 
 def consolidate(dataset: Path, out: Path, overwrite: bool = False) -> Path:
     """Copy a dataset.hdf5 and the parts it links to into ONE self-contained HDF5 file ``out``."""
+    # heavy, imported on first use: h5py
     import h5py
 
     with atomic_output(out, overwrite=overwrite, suffix=".hdf5", inputs=[dataset]) as tmp:

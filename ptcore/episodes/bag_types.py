@@ -42,6 +42,7 @@ class BagTypes:
         self._cache: dict = {}
 
     def _distro_store(self):
+        # heavy, imported on first use: rosbags
         from rosbags.typesys import Stores, get_typestore
 
         if self._fallback is None:
@@ -49,6 +50,7 @@ class BagTypes:
         return self._fallback
 
     def decoder(self, conn) -> Callable[[bytes], object]:
+        # heavy, imported on first use: rosbags
         from rosbags.interfaces import MessageDefinitionFormat
 
         name, fmt, text, digest = conn.msgtype, conn.msgdef.format, conn.msgdef.data or "", conn.digest or ""
@@ -66,6 +68,7 @@ class BagTypes:
         return ros1_name(name) if self.ros1 else name
 
     def _from_definition(self, name, fmt, text, digest):
+        # heavy, imported on first use: rosbags
         from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
@@ -127,6 +130,7 @@ class BagTypes:
 
 def bag_records(connections, ros_version: int) -> dict:
     """connection id -> (BagSchema, BagChannel) of rosbags connections, decoders made on first use."""
+    # heavy, imported on first use: rosbags
     from rosbags.interfaces import MessageDefinitionFormat
 
     types = BagTypes(ros_version)

@@ -98,6 +98,7 @@ class Decoders:
 
 def _rosbags_idl_decoder(schema):
     try:
+        # heavy, imported on first use: rosbags
         from rosbags.typesys import Stores, get_types_from_idl, get_typestore
     except ImportError:
         raise DecoderUnavailable("ros2idl schemas need the rosbags package (pip install rosbags)") from None

@@ -49,6 +49,7 @@ _RAW_LAYOUTS = {
 
 def _decode_image(image: tuple) -> tuple[np.ndarray, str]:
     """(array, encoding) of an adapter's image tuple: compressed (PNG/JPEG) or raw (ROS/Foxglove encodings)."""
+    # heavy, imported on first use: OpenCV
     import cv2
 
     if image[0] == "compressed":

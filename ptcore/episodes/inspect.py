@@ -138,6 +138,7 @@ def validate_file(path: str | Path, max_errors: int = 20, profile=None) -> tuple
     message's index is in the line). Messages of topics without a role and without a JSON schema
     are not counted (nothing to check them against).
     """
+    # heavy, imported on first use: jsonschema
     import jsonschema
 
     path = Path(path)

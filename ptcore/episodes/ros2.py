@@ -144,6 +144,7 @@ def write_rosbag2(
     An existing ``path`` is replaced only with ``overwrite`` and only when it is a rosbag2 folder
     (never a file or another folder).
     """
+    # heavy, imported on first use: rosbags
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 

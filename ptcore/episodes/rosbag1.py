@@ -40,6 +40,7 @@ def check_version(path: Path) -> None:
 
 @functools.cache
 def _reader_class():
+    # heavy, imported on first use: rosbags
     from rosbags.rosbag1 import Reader
 
     class TopicReader(Reader):

@@ -41,6 +41,7 @@ def check_file(path: Path) -> None:
 
 
 def _open(source):
+    # heavy, imported on first use: rosbags
     from rosbags.rosbag2 import Reader
 
     for f in source.files:

@@ -124,6 +124,7 @@ def open_source(path: str | Path) -> EpisodeSource:
 
 
 def _rosbag2_info(path: Path) -> dict:
+    # heavy, imported on first use: PyYAML
     import yaml
 
     meta_path = path / "metadata.yaml"

@@ -159,6 +159,7 @@ def _tf_messages(cams: list):
 
 
 def _color_messages(cams: list, image_format: str):
+    # heavy, imported on first use: OpenCV
     import cv2
 
     for c in cams:

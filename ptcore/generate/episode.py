@@ -50,6 +50,7 @@ def scene_params(task, scene_seed: int) -> dict:
 def scene_episode(task, params: dict, tag_size=None) -> Episode:
     """The scene as a camera sees it (the sample data's renderer: colour, depth, a cropped point cloud),
     an Episode with ``scene_params`` and the printed tag sizes (``tag_size``: the demonstration's tags)."""
+    # heavy, imported on first use: ptcore.sim.observation (loads MuJoCo)
     from ptcore.sim.observation import render_scene_camera
 
     sim = task.simulator.scene

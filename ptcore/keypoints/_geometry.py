@@ -45,6 +45,7 @@ def pixels_to_rays(uv: np.ndarray, K: np.ndarray, distortion: np.ndarray | None 
         xy = (uv - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
         xy[:, 0] -= K[0, 1] / K[1, 1] * xy[:, 1]  # skew (zero for every camera we know)
     else:
+        # heavy, imported on first use: OpenCV
         import cv2
 
         # the default 5 iterations leave ~0.1 px for strong distortion

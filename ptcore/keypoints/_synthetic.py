@@ -27,6 +27,7 @@ def pose_matrix(rotvec=(0.0, 0.0, 0.0), translation=(0.0, 0.0, 0.5)) -> np.ndarr
 
 
 def _marker_texture(tag_id: int, pixels_per_bit: int) -> np.ndarray:
+    # heavy, imported on first use: OpenCV
     import cv2
 
     d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
@@ -48,6 +49,7 @@ def render_tags(
     y up on the printed marker, z out of its face), ``side`` is the black square's edge. Each tag
     sits on a white card extending ``white_margin * side`` beyond the black square.
     """
+    # heavy, imported on first use: OpenCV
     import cv2
 
     H, W = size

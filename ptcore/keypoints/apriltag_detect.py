@@ -45,6 +45,7 @@ class TagDetection:
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
+    # heavy, imported on first use: OpenCV
     import cv2
 
     if image is None:
@@ -64,6 +65,7 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
 
 def _detector(refine: str):
+    # heavy, imported on first use: OpenCV
     import cv2
 
     if refine not in REFINE:
@@ -104,6 +106,7 @@ def _size_of(tag_size, tag_id: int) -> float:
 
 def _marker_template(tag_id: int, ppb: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Marker with a 1-bit white border at ``ppb`` px per bit; mask (half a bit of the border); corner coords."""
+    # heavy, imported on first use: OpenCV
     import cv2
 
     d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
@@ -122,6 +125,7 @@ def _ecc_corners(gray: np.ndarray, tag_id: int, corners: np.ndarray) -> np.ndarr
     Uses every edge of the code, not just the outline; returns None when ECC does not converge or the
     result moves a corner by more than 2 px (the caller then keeps sub-pixel corners).
     """
+    # heavy, imported on first use: OpenCV
     import cv2
 
     side = float(np.mean(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)))
@@ -160,6 +164,7 @@ def detect_tags(
     ``corners_px`` are in the given (distorted) image, OpenCV's pixel convention (centre of the top-left pixel = (0,
     0)).
     """
+    # heavy, imported on first use: OpenCV
     import cv2
 
     check_tag_size(tag_size)

@@ -131,6 +131,7 @@ def _in_plane_axes(normal: np.ndarray, direction: np.ndarray) -> tuple[np.ndarra
 
 def default_roi(points: np.ndarray, axis: str = "plane") -> np.ndarray:
     """(4, 3) corners of the cloud's minimum-area bounding rectangle in its principal plane (ordered, see module)."""
+    # heavy, imported on first use: OpenCV
     import cv2
 
     pts = _check_points(points)
@@ -174,6 +175,7 @@ def _in_plane(pts: np.ndarray, axis: str):
 def _remove_outliers(pts: np.ndarray, nb_neighbors: int, std_ratio: float) -> np.ndarray:
     if nb_neighbors <= 0 or len(pts) <= nb_neighbors:
         return pts
+    # heavy, imported on first use: Open3D
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
@@ -182,6 +184,7 @@ def _remove_outliers(pts: np.ndarray, nb_neighbors: int, std_ratio: float) -> np
 
 
 def _crop_box(pts: np.ndarray, box) -> np.ndarray:
+    # heavy, imported on first use: Open3D
     import open3d as o3d
 
     lo, hi = (np.asarray(b, dtype=np.float64).reshape(3) for b in box)
@@ -301,6 +304,7 @@ def _roi_points(pts, roi, axis, n, need, smoothing, nb_neighbors, std_ratio):
     except ValueError as exc:
         raise ValueError(f"roi: degenerate corners: {exc}") from None
     q = (pts - origin) @ np.column_stack([e1, e2])
+    # heavy, imported on first use: matplotlib
     import matplotlib.path as mpath
 
     inside = mpath.Path(quad).contains_points(q, radius=1e-9 if _area(quad) > 0 else -1e-9)
