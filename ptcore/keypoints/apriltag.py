@@ -15,6 +15,9 @@ its frame (ids ``"<tag>/c0"`` .. ``"<tag>/c7"``; corner k has tag-frame coordina
 two consecutive tag centres (ids ``"<a>-<b>/p1"`` .. ``"<a>-<b>/p<k>"``): a rigid-segment prior,
 the map keeps each segment straight instead of bending a straight demonstration path round a
 fold at the tag only. Segments with a tag that was not found are left out.
+
+The detection itself (markers and their camera-frame poses: :func:`detect_tags`, :class:`TagDetection`) is
+:mod:`ptcore.keypoints.apriltag_detect`, re-exported here.
 """
 
 from __future__ import annotations
