@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from ptcore.episodes.decoders import DecoderUnavailable
+from ptcore.episodes.records import BagChannel, BagMessage, BagSchema, DamagedRecording
 
 __all__ = ["BagTypes", "ros1_name", "bag_records", "bag_channels", "check_records", "iter_bag", "UnresolvedType"]
 
@@ -41,6 +42,7 @@ class BagTypes:
         self._cache: dict = {}
 
     def _distro_store(self):
+        # heavy, imported on first use: rosbags
         from rosbags.typesys import Stores, get_typestore
 
         if self._fallback is None:
@@ -48,6 +50,7 @@ class BagTypes:
         return self._fallback
 
     def decoder(self, conn) -> Callable[[bytes], object]:
+        # heavy, imported on first use: rosbags
         from rosbags.interfaces import MessageDefinitionFormat
 
         name, fmt, text, digest = conn.msgtype, conn.msgdef.format, conn.msgdef.data or "", conn.digest or ""
@@ -65,6 +68,7 @@ class BagTypes:
         return ros1_name(name) if self.ros1 else name
 
     def _from_definition(self, name, fmt, text, digest):
+        # heavy, imported on first use: rosbags
         from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
@@ -126,9 +130,8 @@ class BagTypes:
 
 def bag_records(connections, ros_version: int) -> dict:
     """connection id -> (BagSchema, BagChannel) of rosbags connections, decoders made on first use."""
+    # heavy, imported on first use: rosbags
     from rosbags.interfaces import MessageDefinitionFormat
-
-    from ptcore.episodes.sources import BagChannel, BagSchema
 
     types = BagTypes(ros_version)
     ros1 = ros_version == 1
@@ -188,8 +191,6 @@ def iter_bag(reader, records: dict, topics, state: dict, file, damaged: str):
     ``state`` tracks the last topic read; an error met on the way is a DamagedRecording of ``file``
     saying ``damaged`` and the cause.
     """
-    from ptcore.episodes.sources import BagMessage, DamagedRecording
-
     wanted = None if topics is None else set(topics)
     conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
     if not conns:

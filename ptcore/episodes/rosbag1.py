@@ -17,7 +17,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from ptcore.episodes.bag_types import bag_channels, bag_records, check_records, iter_bag, short_error
-from ptcore.episodes.sources import DamagedRecording
+from ptcore.episodes.records import DamagedRecording
 
 __all__ = ["check_version", "channels", "check_types", "iter_records"]
 
@@ -40,6 +40,7 @@ def check_version(path: Path) -> None:
 
 @functools.cache
 def _reader_class():
+    # heavy, imported on first use: rosbags
     from rosbags.rosbag1 import Reader
 
     class TopicReader(Reader):

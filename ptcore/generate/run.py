@@ -28,17 +28,27 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ptcore import tasks
+from ptcore.baselines import LABEL_METHODS
+from ptcore.datasets import existing_episodes, open_writers
+from ptcore.episodes import episode_role
+from ptcore.generate.episode import attempt
 from ptcore.generate.recording import RerunSample
 from ptcore.io import OutputGuard, jsonable
 from ptcore.locks import LOCK_NAME, folder_lock
+from ptcore.maps import METHODS as MAPS
+from ptcore.pipeline import PipelineConfig, find_episodes
+from ptcore.sim import scenes
 
 __all__ = ["GenerateSpec", "Plan", "plan", "generate", "scene_seed", "FORMATS", "METHODS", "CAMERAS", "LEDGER", "STATS"]
 
@@ -52,9 +62,6 @@ LEDGER_FORMAT = "pt-generate-ledger/1"
 
 def METHODS() -> tuple[str, ...]:
     """Map methods (:mod:`ptcore.maps`, ``affine``) and label baselines (:mod:`ptcore.baselines`)."""
-    from ptcore.baselines import LABEL_METHODS
-    from ptcore.maps import METHODS as MAPS
-
     return ("affine", *MAPS, *LABEL_METHODS)
 
 
@@ -166,18 +173,12 @@ def _read_ledger(path: Path) -> dict:
 
 def _committed(out: Path, formats) -> dict:
     """index -> success of the episodes the dataset writers committed (empty without writers)."""
-    try:
-        from ptcore.datasets import existing_episodes
-    except ImportError:
-        return {}
     return {e.index: e.success for e in existing_episodes(out, formats)}
 
 
 def plan(spec: GenerateSpec) -> Plan:
     """Every check before any work: options, the task (simulated, with a scene distribution), the
     demonstrations (read), the output folder (the guard), and what a resume keeps."""
-    from ptcore.pipeline import PipelineConfig
-
     _check_spec(spec)
     demos = [Path(d) for d in spec.demos]
     for d in demos:
@@ -190,8 +191,25 @@ def plan(spec: GenerateSpec) -> Plan:
             f"{config.keypoints.method!r} would take the simulator's or the file's keypoints; pt generate "
             "extracts them from the rendered scene (auto or an extractor)",
         )
-    from ptcore.episodes import episode_role
+    task, recorded = _task_and_scenes(spec, config, demos)
+    gate = _gate(spec, task)
+    out, guard = _guarded_output(spec, demos)
+    ledger = _read_ledger(out / LEDGER)
+    committed = _committed(out, spec.formats)
+    run = _ledger_run(spec, ledger, committed, task, demos, recorded, out)
+    kept, todo = _kept_and_todo(spec, run, ledger["attempts"], committed)
+    jobs_base = _jobs_base(spec, task, config, gate)
+    if recorded is not None:
+        jobs_base["scene_paths"] = [str(Path(r).resolve()) for r in recorded]
+        jobs_base["transported_dir"] = str((out / "transported").resolve())
+        for r in recorded:
+            guard.add_input(r)
+    return Plan(spec, task, guard, run, ledger, todo, kept, gate, jobs_base)
 
+
+def _task_and_scenes(spec: GenerateSpec, config, demos: list[Path]):
+    """The task of the demonstrations (or ``--task``) and the recorded scenes (None: drawn from the task's
+    scene distribution, which is checked here)."""
     demo_tasks = set()
     for d in demos:
         role, t = episode_role(d)
@@ -203,8 +221,6 @@ def plan(spec: GenerateSpec) -> Plan:
     )
     recorded = None
     if spec.scenes is not None:  # recorded scenes: replayed where the task has a simulator, else transported only
-        from ptcore.pipeline import find_episodes
-
         recorded, _skipped = find_episodes([spec.scenes], role="scene")
         recorded = sorted(recorded)
         if not recorded:
@@ -221,11 +237,14 @@ def plan(spec: GenerateSpec) -> Plan:
         dist = task.generate.scenes
         if not dist.ranges:
             _fail("--task", f"task {task.name!r} declares no scene distribution ([generate.scenes] in its task file)")
-        from ptcore.sim import scenes
-
         dist.check_against(
             scenes.default_scene_params(task.simulator.scene), where=f"task {task.name}: [generate.scenes]"
         )
+    return task, recorded
+
+
+def _gate(spec: GenerateSpec, task) -> dict:
+    """The uncertainty gate's thresholds: ``--gate-std`` over the task's (inf: no std gate)."""
     gcfg = task.generate
     gate = {
         "std": float(spec.gate_std) if spec.gate_std is not None else gcfg.gate_std,
@@ -235,6 +254,12 @@ def plan(spec: GenerateSpec) -> Plan:
     if gate["std"] is not None and math.isinf(gate["std"]):
         gate["std"] = None
 
+    return gate
+
+
+def _guarded_output(spec: GenerateSpec, demos: list[Path]) -> tuple[Path, OutputGuard]:
+    """The output folder and its guard, every file the run writes checked (a folder that is not a pt
+    generate dataset is refused)."""
     out = Path(spec.out)
     guard = OutputGuard(inputs=demos, overwrite=True)  # the dataset's own files are replaced as it grows
     guard.check_folder(out, "-o")
@@ -245,8 +270,12 @@ def plan(spec: GenerateSpec) -> Plan:
         guard.check(rrd, "file", "--rerun")
     if out.is_dir() and not (out / LEDGER).exists() and any(f.name != LOCK_NAME for f in out.iterdir()):
         _fail("-o", f"{out}: exists and is not a pt generate dataset (no {LEDGER}); refusing to write into it")
-    ledger = _read_ledger(out / LEDGER)
-    committed = _committed(out, spec.formats)
+    return out, guard
+
+
+def _ledger_run(spec: GenerateSpec, ledger: dict, committed: dict, task, demos, recorded, out: Path) -> dict:
+    """This run's ledger entry: the earlier run with the same seed, task, method (and scenes), grown to
+    ``--n``, or a new run after every index already used."""
     identity = {
         "seed": int(spec.seed),
         "task": task.name,
@@ -276,7 +305,11 @@ def plan(spec: GenerateSpec) -> Plan:
                 f"past {run['n']} attempts (give another --seed)",
             )
         run["n"] = int(spec.n)
-    attempts = ledger["attempts"]
+    return run
+
+
+def _kept_and_todo(spec: GenerateSpec, run: dict, attempts: dict, committed: dict) -> tuple[dict, list]:
+    """The finished attempts a resume keeps (index -> ledger row) and the attempt numbers still to do."""
     kept, todo = {}, []
     for i in range(int(spec.n)):
         idx = run["first_index"] + i
@@ -296,6 +329,11 @@ def plan(spec: GenerateSpec) -> Plan:
             kept[idx] = row
         else:
             todo.append(i)
+    return kept, todo
+
+
+def _jobs_base(spec: GenerateSpec, task, config, gate: dict) -> dict:
+    """What every attempt's job shares (a plain dict: it travels to worker processes)."""
     registered = task.name in tasks.task_names() and tasks.get_task(task.name) is task
     jobs_base = {
         "task": task.name if registered else task.to_json(),
@@ -311,12 +349,7 @@ def plan(spec: GenerateSpec) -> Plan:
     }
     if spec.method != "rigid-per-object":
         jobs_base["config"] = dict(jobs_base["config"], method=spec.method)
-    if recorded is not None:
-        jobs_base["scene_paths"] = [str(Path(r).resolve()) for r in recorded]
-        jobs_base["transported_dir"] = str((out / "transported").resolve())
-        for r in recorded:
-            guard.add_input(r)
-    return Plan(spec, task, guard, run, ledger, todo, kept, gate, jobs_base)
+    return jobs_base
 
 
 def jobs(p: Plan) -> list[dict]:
@@ -338,8 +371,6 @@ def jobs(p: Plan) -> list[dict]:
 
 
 def _worker_init() -> None:
-    from threadpoolctl import threadpool_limits
-
     threadpool_limits(1)
 
 
@@ -350,9 +381,6 @@ def pool_map(fn, items, workers: int):
         for it in items:
             yield fn(it)
         return
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init) as ex:
         todo = iter(items)
         running = set()
@@ -454,10 +482,6 @@ def statistics(rows: list[dict], run_rows: list[dict], wall_s: float, seed: int,
 
 
 def _open_writers(p: Plan):
-    try:
-        from ptcore.datasets import open_writers
-    except ImportError:
-        return None
     return open_writers(
         p.spec.out,
         p.spec.formats,
@@ -482,8 +506,6 @@ def generate(spec: GenerateSpec, map_fn=None, progress=None, writers=None, artif
 
 
 def _generate(spec: GenerateSpec, map_fn, progress, writers, artifact) -> dict:
-    from ptcore.generate.episode import attempt
-
     p = plan(spec)
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
