@@ -16,19 +16,16 @@ ROOTS = ("ptcore", "flows")
 MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 100
 
-#: modules over MAX_MODULE_LINES, each being split on its own branch
+#: modules over MAX_MODULE_LINES, still to split by idea (delete an entry once the test says it is under)
 KNOWN_LONG_MODULES = frozenset(
     {
         # the benchmarks (being split with the rest of ptcore/bench)
         "ptcore/bench/episodes.py",
         "ptcore/bench/frames.py",
-        # the GP map and policy (one kernel for every GP: being split with ptcore/maps and ptcore/policy)
-        "ptcore/maps/gp.py",
-        "ptcore/policy/gp_policy.py",
     }
 )
 
-#: functions over MAX_FUNCTION_LINES, as (file, qualified name), each being split on its own branch
+#: functions over MAX_FUNCTION_LINES, as (file, qualified name), still to split (as above)
 KNOWN_LONG_FUNCTIONS = frozenset(
     {
         # the benchmarks
@@ -38,9 +35,6 @@ KNOWN_LONG_FUNCTIONS = frozenset(
         ("ptcore/bench/frames.py", "evaluate"),
         ("ptcore/bench/frames.py", "run"),
         ("ptcore/bench/library.py", "run"),
-        # the GPs
-        ("ptcore/maps/svgp.py", "SVGPResidual._train"),
-        ("ptcore/policy/gp_policy.py", "GPPolicy.fit"),
         # the simulator
         ("ptcore/sim/panda.py", "_add_tool"),
     }
