@@ -83,17 +83,7 @@ KNOWN_CYCLE_EDGES: set[tuple[str, str]] = set()  # none left: add an entry only 
 KNOWN_INNER_IMPORTS = frozenset(
     {
         # the benchmarks (stdlib, scipy and mcap imports deferred as well as ptcore's)
-        "ptcore/bench/_common.py",
         "ptcore/bench/batch.py",
-        "ptcore/bench/episodes.py",
-        "ptcore/bench/keypoints.py",
-        "ptcore/bench/library.py",
-        "ptcore/bench/moving.py",
-        "ptcore/bench/replay.py",
-        "ptcore/bench/robot.py",
-        "ptcore/bench/sim.py",
-        "ptcore/bench/suggest.py",
-        "ptcore/bench/svgp_scaling.py",
         # dataset writers and readers
         "ptcore/datasets/mcap_episodes.py",
         "ptcore/datasets/robomimic.py",
@@ -121,16 +111,6 @@ KNOWN_INNER_IMPORTS = frozenset(
         "ptcore/maps/gp.py",
         "ptcore/maps/selection.py",
         "ptcore/maps/svgp.py",
-        # the simulator (a task as one unit)
-        "ptcore/sim/gl.py",
-        "ptcore/sim/metrics.py",
-        "ptcore/sim/observation.py",
-        "ptcore/sim/replay.py",
-        "ptcore/sim/sample_data.py",
-        "ptcore/sim/scenes.py",
-        "ptcore/sim/scripted.py",
-        # the tasks (a task as one unit)
-        "ptcore/tasks/task.py",
     }
 )
 

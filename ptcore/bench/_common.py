@@ -8,6 +8,8 @@ import statistics
 import time
 from collections.abc import Callable
 
+from threadpoolctl import threadpool_info
+
 
 def machine_info() -> dict:
     """What the numbers were measured on: CPU, cores, Python, BLAS and its thread count."""
@@ -17,14 +19,9 @@ def machine_info() -> dict:
         "cores": os.cpu_count(),
         "python": platform.python_version(),
     }
-    try:
-        from threadpoolctl import threadpool_info
-
-        info["blas"] = [
-            f"{p.get('internal_api')} {p.get('version')} threads={p.get('num_threads')}" for p in threadpool_info()
-        ]
-    except ImportError:  # pragma: no cover
-        pass
+    info["blas"] = [
+        f"{p.get('internal_api')} {p.get('version')} threads={p.get('num_threads')}" for p in threadpool_info()
+    ]
     return info
 
 

@@ -23,6 +23,7 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+from mcap.writer import CompressionType, Writer
 
 from ptcore.bench._common import machine_info, median_time, print_machine
 
@@ -72,8 +73,8 @@ def _peak_mb(fn) -> float:
 
 def write_large_log(path: Path, size_mb: float, seed: int = 0) -> dict:
     """Write a ~``size_mb`` MB episode with plain mcap + json (streaming); returns counts."""
+    # OpenCV is heavy: loaded only where an image is encoded
     import cv2
-    from mcap.writer import CompressionType, Writer
 
     from ptcore.episodes.schemas import TOPIC_SCHEMAS, schema_json
 
@@ -230,8 +231,6 @@ def write_encoded_log(
         return [0.5 + 0.1 * np.sin(t), 0.1 * np.cos(t), 0.3 + 0.01 * t], [0.0, 0.0, np.sin(t / 4), np.cos(t / 4)]
 
     if encoding == "json":
-        from mcap.writer import Writer
-
         from ptcore.episodes.schemas import schema_json
 
         cb64, db64 = base64.b64encode(color.tobytes()).decode(), base64.b64encode(depth.tobytes()).decode()
@@ -312,6 +311,7 @@ def write_encoded_log(
             wr.add_metadata("episode", {"role": "demonstration", "task": "bench"})
             wr.finish()
     elif encoding in ("cdr", "ros1"):
+        # rosbags is heavy: only the bag containers need it
         from rosbags.typesys import Stores, get_typestore
 
         ros1 = encoding == "ros1"
@@ -327,6 +327,7 @@ def write_encoded_log(
             )
 
         if ros1:
+            # rosbags is heavy: only the bag containers need it
             from rosbags.rosbag1 import Writer as Bag1Writer
 
             wr = Bag1Writer(path)
@@ -335,9 +336,11 @@ def write_encoded_log(
                     {"bz2": Bag1Writer.CompressionFormat.BZ2, "lz4": Bag1Writer.CompressionFormat.LZ4}[compression]
                 )
         else:
-            from rosbags.rosbag2 import StoragePlugin, Writer
+            # rosbags is heavy: only the bag containers need it
+            from rosbags.rosbag2 import StoragePlugin
+            from rosbags.rosbag2 import Writer as Bag2Writer
 
-            wr = Writer(
+            wr = Bag2Writer(
                 path, version=9, storage_plugin={"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
             )
         with wr:
@@ -422,6 +425,7 @@ def write_encoded_log(
                         ),
                     )
     elif encoding == "protobuf":
+        # the Foxglove SDK is optional: only its own container needs it
         import foxglove
         from foxglove import channels as fc
         from foxglove import messages as fm
@@ -669,6 +673,7 @@ def _containers(args, report) -> None:
         )
 
         def rosbags_open():
+            # rosbags is heavy: only the bag containers need it
             from rosbags.rosbag1 import Reader
 
             with Reader(path):
@@ -686,6 +691,7 @@ def _containers(args, report) -> None:
 
 def write_ros1_busy_bag(path: Path, seconds: float = 120.0) -> dict:
     """A ROS 1 bag (rosbags' writer, Noetic types) of poses at 200 Hz and sensor_msgs/Imu at 1 kHz; returns counts."""
+    # rosbags is heavy: only the bag containers need it
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 

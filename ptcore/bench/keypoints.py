@@ -17,9 +17,14 @@ from __future__ import annotations
 
 import functools
 import glob
+import json
+import os
+import warnings
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 NAME = "keypoints"
 HELP = "keypoint extraction time per frame (apriltag, grid, dino, match); --accuracy: errors vs ground truth"
@@ -55,8 +60,6 @@ def _frames(data: Path, task: str):
 
 def tag_visible(gt_tag: dict, cam, margin_px: float = 2.0) -> bool:
     """All 4 corners project inside the image, the face looks at the camera, the depth image sees it."""
-    from scipy.spatial.transform import Rotation
-
     T_cb = np.linalg.inv(cam.T_base_camera)
     corners = np.asarray(gt_tag["corners"]) @ T_cb[:3, :3].T + T_cb[:3, 3]
     centre = T_cb[:3, :3] @ np.asarray(gt_tag["position"]) + T_cb[:3, 3]
@@ -80,8 +83,6 @@ def tag_visible(gt_tag: dict, cam, margin_px: float = 2.0) -> bool:
 
 
 def accuracy(data: Path, refine: str = "ecc") -> dict:
-    from scipy.spatial.transform import Rotation
-
     from ptcore.keypoints.apriltag import _episode_tag_size, detect_tags
     from ptcore.keypoints.grid import grid_cloud
 
@@ -134,8 +135,6 @@ def dino_accuracy(
 ) -> list[dict]:
     """DINO keypoints of every demonstration-scene pair of the sample dataset, and the tag-centre transport error
     of the maps fitted on them (the tags are ground truth the DINO keypoints never see)."""
-    import warnings
-
     from ptcore.episodes import read_episode
     from ptcore.keypoints.dino import DinoConfig, extract_dino
     from ptcore.transport import PolicyTransport
@@ -239,6 +238,7 @@ def _print_accuracy(res: dict) -> bool:
 
 
 def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
+    # torch is heavy: only the DINO timings need it
     import torch
 
     from ptcore.bench._common import median_time
@@ -268,7 +268,6 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
     if not images:
         K = default_K()
         img = render_tags({0: (pose_matrix([np.pi, 0, 0], [0, 0, 0.5]), 0.05)}, K)
-        from types import SimpleNamespace
 
         images.append(("synthetic 640x480", SimpleNamespace(color=img, K=K, distortion=None), 0.05))
     for name, cam, size in images:
@@ -336,8 +335,6 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
 
 
 def run(args) -> int:
-    import json
-
     from ptcore.bench._common import machine_info, print_machine
 
     dino_model = None
@@ -370,8 +367,6 @@ def run(args) -> int:
         out = {"machine": machine_info(), "timings": rows, "repeat": args.repeat}
         ok = True
     if args.json:
-        import os
-
         tmp = args.json.with_name(f".{args.json.name}.tmp")
         tmp.write_text(json.dumps(out, indent=1, default=float) + "\n")
         os.replace(tmp, args.json)

@@ -12,6 +12,8 @@ reported: whether the pre-screen kept the source that fitting every map in full 
 
 from __future__ import annotations
 
+import json
+import os
 import time
 from pathlib import Path
 
@@ -83,9 +85,6 @@ def dense_sources(n: int, seed: int = 0) -> tuple[list[dict], np.ndarray]:
 
 
 def run(args) -> int:
-    import json
-    import os
-
     from ptcore import pipeline, tasks
     from ptcore.bench._common import median_time, print_machine
     from ptcore.episodes import read_episode

@@ -10,6 +10,7 @@ the online policy succeeds on every scene where the one-shot fails.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 NAME = "moving"
@@ -41,8 +42,6 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    import json
-
     from ptcore.bench._common import machine_info, print_load, print_machine
     from ptcore.io import OutputExistsError, atomic_write_text, jsonable
     from ptcore.sim.moving import VARIANTS

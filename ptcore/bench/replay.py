@@ -18,6 +18,8 @@ tasks (a cleaning replay's steps, the pad pressed on a height field, take twice 
 
 from __future__ import annotations
 
+import statistics
+import time
 from pathlib import Path
 
 from ptcore.configs import KEYPOINT_METHODS
@@ -104,9 +106,7 @@ SCRIPTED = {
 def speed(repeat: int, seconds: float, task: str = "reshelving") -> dict:
     """Replay and bare ``mj_step`` speeds (sim s per wall s, runs alternating) of ``task``'s scripted
     demonstration in its default scene, and the wall microseconds of each part of a policy tick."""
-    import statistics
-    import time
-
+    # mujoco is heavy and must load after ptcore.sim.gl has chosen MUJOCO_GL
     import mujoco
 
     from ptcore._threads import single_threaded

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -163,8 +164,6 @@ def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
 def evaluate(
     data: Path, task: str, k: int, config: str, rotation: str = "task", map_options: dict | None = None
 ) -> dict:
-    import warnings
-
     S, T, X, Q, P_ref, Q_ref, groups = load_case(data, task, k, "paper" if config == "paper" else "default", True)
     tp = transport_for(task, config, rotation, map_options)
     t0 = time.perf_counter()
@@ -252,6 +251,7 @@ def run(args) -> int:
     if args.markdown:
         print(text)
     else:
+        # rich is heavy: only a terminal report needs it
         from rich.console import Console
         from rich.markdown import Markdown
 

@@ -17,9 +17,15 @@ around it, in one further replay per task).
 
 from __future__ import annotations
 
+import cProfile
+import io
+import json
+import pstats
 import statistics
 import time
 from pathlib import Path
+
+import numpy as np
 
 from ptcore.sim.task import sim_task
 
@@ -68,8 +74,6 @@ def _timed_replay(policy, task, scene_params, controller, seconds):
 
 
 def run(args) -> int:
-    import numpy as np
-
     from ptcore._threads import single_threaded
     from ptcore.bench._common import machine_info, print_load, print_machine
 
@@ -122,8 +126,6 @@ def run(args) -> int:
                 print(_profile(policy, task, params, c, args.seconds, args.profile))
     result["load_after"] = print_load("after")
     if args.json:
-        import json
-
         from ptcore.io import atomic_write_text, jsonable
 
         atomic_write_text(args.json, json.dumps(jsonable(result), indent=2))
@@ -150,10 +152,6 @@ def _print_row(task, row, controllers):
 
 
 def _profile(policy, task, params, controller, seconds, top):
-    import cProfile
-    import io
-    import pstats
-
     from ptcore._threads import single_threaded
     from ptcore.sim.replay import replay
 
@@ -173,6 +171,7 @@ def _parts(policy, task, params, seconds) -> dict:
     """Wall microseconds per policy tick of each part of one native replay (wrappers around the
     policy's predict, the controller's set_target, the tracker's update, the recorder and mj_step;
     'loop' is the rest), and 'tick' the whole."""
+    # mujoco is heavy and must load after ptcore.sim.gl has chosen MUJOCO_GL
     import mujoco
 
     from ptcore._threads import single_threaded

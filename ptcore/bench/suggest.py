@@ -25,6 +25,8 @@ stays at or below ``--tol`` for every larger n evaluated.
 from __future__ import annotations
 
 import copy
+import json
+import os
 import time
 import warnings
 from pathlib import Path
@@ -287,9 +289,11 @@ def time_selection(data: Path, repeat: int) -> dict:
 
 # ----------------------------------------------------------------------------- figure
 def plot_family(results: list[dict], path: Path, tol: float) -> None:
+    # matplotlib is heavy: only the figure needs it
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib is heavy: only the figure needs it
     import matplotlib.pyplot as plt
 
     colours = {"suggest": "tab:red", "suggest-reopt": "tab:orange", "uniform": "tab:blue", "random": "tab:gray"}
@@ -327,9 +331,6 @@ def plot_family(results: list[dict], path: Path, tol: float) -> None:
 
 # ----------------------------------------------------------------------------- run
 def run(args) -> int:
-    import json
-    import os
-
     from ptcore.bench._common import machine_info, print_load, print_machine
     from ptcore.bench._report import default_reference_dir
     from ptcore.io import OutputGuard

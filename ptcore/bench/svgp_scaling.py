@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import RectBivariateSpline
 
 NAME = "svgp-scaling"
 HELP = "fit time vs keypoint count (100 .. 10,000) for the exact GP and the SVGP, cleaning surfaces"
@@ -24,8 +25,6 @@ HELP = "fit time vs keypoint count (100 .. 10,000) for the exact GP and the SVGP
 
 def dense_grid(points: np.ndarray, side: int, n: int) -> np.ndarray:
     """(side * side, 3) row-major grid -> (n * n, 3) bicubic resampling over the grid indices."""
-    from scipy.interpolate import RectBivariateSpline
-
     if points.shape != (side * side, 3):
         raise ValueError(f"points: expected a ({side * side}, 3) row-major grid, got {points.shape}")
     grid = points.reshape(side, side, 3)

@@ -20,6 +20,7 @@ so that a render that cannot start fails with that one line, not a traceback.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import sys
 
@@ -40,8 +41,6 @@ class RenderUnavailable(OSError):
 
 
 def _loadable(name: str) -> bool:
-    import ctypes
-
     try:
         ctypes.CDLL(name)
     except OSError:
@@ -96,6 +95,7 @@ def _missing() -> str:
 
 def renderer(model, height: int, width: int):
     """A ``mujoco.Renderer`` of ``height`` x ``width``, or :class:`RenderUnavailable` in one line."""
+    # mujoco is heavy and must load after choose_platform has set MUJOCO_GL
     import mujoco
 
     try:
@@ -120,6 +120,7 @@ def _why(exc: BaseException) -> str:
 def check_can_render() -> None:
     """Raise :class:`RenderUnavailable` now if no offscreen context can be made (an 8 x 8 render of an
     empty model, ~0.1 s): a command that will render checks this before any work."""
+    # mujoco is heavy and must load after choose_platform has set MUJOCO_GL
     import mujoco
 
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")

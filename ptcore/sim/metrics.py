@@ -16,6 +16,7 @@ from typing import Protocol
 
 import mujoco
 import numpy as np
+from scipy.interpolate import RegularGridInterpolator
 
 from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.task import UnitTable
@@ -142,7 +143,6 @@ def surface_points(model, data, geom: int, cell: float = 0.01, margin: float = 0
         xs = np.arange(-rx + margin + cell / 2, rx - margin, cell)
         ys = np.arange(-ry + margin + cell / 2, ry - margin, cell)
         X, Y = np.meshgrid(xs, ys, indexing="xy")
-        from scipy.interpolate import RegularGridInterpolator
 
         # rows run along y, columns along x (MuJoCo's hfield layout)
         f = RegularGridInterpolator((np.linspace(-ry, ry, nr), np.linspace(-rx, rx, nc)), elev)

@@ -19,6 +19,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from ptcore.episodes import CameraFrame
+from ptcore.sim import scenes
+
 __all__ = ["CAMERAS", "ObservationRecorder", "camera_name", "render_cameras", "K_ROT", "D_ROT"]
 
 # camera option -> the MuJoCo camera (the robot's own under its prefix)
@@ -288,9 +291,6 @@ def render_scene_camera(scene: str, params: dict, model=None, data=None, depth_q
     """The task camera's :class:`~ptcore.episodes.CameraFrame` of a scene (no robot), as
     :func:`ptcore.sim.scenes.render_observation` renders it (same camera, resolution, shadows and
     multisampling: the image a keypoint extractor reads), in one render pass on the process's GL context."""
-    from ptcore.episodes import CameraFrame
-    from ptcore.sim import scenes
-
     p = scenes.resolve_scene_params(scene, params)
     if model is None:
         model, data = scenes.compile_scene(scene, p)

@@ -39,6 +39,7 @@ import time
 
 import mujoco
 import numpy as np
+from scipy.interpolate import RegularGridInterpolator
 
 from ptcore._threads import single_threaded
 from ptcore.sim.contacts import ContactSnapshot
@@ -80,8 +81,6 @@ REPLAY_SURFACE_RESOLUTION = "auto"
 def surface_grid_error(surface: dict, spacing: float) -> float:
     """Max |bilinear interpolation of a ``spacing``-m grid of the cleaning ``surface`` - the
     surface| (m) over the scene's own grid (resolved scene parameters)."""
-    from scipy.interpolate import RegularGridInterpolator
-
     U, V, H = surface_grid(surface)
     Uc, Vc, Hc = surface_grid({**surface, "resolution": spacing})
     coarse = RegularGridInterpolator((Vc[:, 0], Uc[0]), Hc)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ptcore.episodes import Episode, write_episode
 from ptcore.sim import experts, scenes
 from ptcore.sim.task import UnitTable, sim_task, sim_tasks
 
@@ -45,6 +46,7 @@ def observation(task, params: dict, stamp: float = 0.0):
 
 
 def _metadata(task: str, role: str, params: dict, gt: dict, description: str, far: bool) -> dict:
+    # mujoco is heavy and must load after ptcore.sim.gl has chosen MUJOCO_GL
     import mujoco
 
     return {
@@ -61,8 +63,6 @@ def _metadata(task: str, role: str, params: dict, gt: dict, description: str, fa
 
 
 def demonstration_episode(task: str):
-    from ptcore.episodes import Episode
-
     params = scenes.default_scene_params(task)
     frame, clouds, gt = observation(task, params)
     L = experts.demonstrate(task, params, rate_hz=RATE_HZ, t0=LABEL_T0)
@@ -95,8 +95,6 @@ def demonstration_episode(task: str):
 
 
 def scene_episode(task: str, k: int):
-    from ptcore.episodes import Episode
-
     description, overrides, far = sim_task(task).sample_scenes[k]
     params = scenes.resolve_scene_params(task, overrides)
     frame, clouds, gt = observation(task, params)
@@ -108,8 +106,6 @@ def scene_episode(task: str, k: int):
 def make_sample_data(out_dir: str | Path, tasks=None, log=print) -> list[Path]:
     """Write the dataset of ``tasks`` (default: every registered simulated task) under ``out_dir``
     (replacing existing files atomically)."""
-    from ptcore.episodes import write_episode
-
     out_dir = Path(out_dir)
     written = []
     for task in tuple(sim_tasks()) if tasks is None else tasks:

@@ -26,7 +26,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from ptcore.episodes import CameraFrame
+from ptcore.io import atomic_write_bytes
+from ptcore.sim import gl
 from ptcore.sim.task import sim_task, sim_tasks
 
 SIM_DIR = Path(__file__).resolve().parent
@@ -75,6 +79,7 @@ def _merge(base: dict, update: dict, where: str) -> None:
 
 def tag_image(tag_id: int, px_per_cell: int = TAG_PX_PER_CELL) -> np.ndarray:
     """(10 c, 10 c) uint8 image of tag36h11 ``tag_id`` with its one-cell white border."""
+    # OpenCV is heavy: only the tag textures need it
     import cv2
 
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
@@ -95,6 +100,7 @@ def tag_asset_path(tag_id: int, asset_dir: Path | None = None) -> Path:
 def write_tag_assets() -> list[Path]:
     """(Re)write the tag textures the scenes' MJCF files reference (deterministic PNGs, each in its
     task's ``assets/`` folder)."""
+    # OpenCV is heavy: only the tag textures need it
     import cv2
 
     out = []
@@ -111,8 +117,6 @@ def write_tag_assets() -> list[Path]:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    from ptcore.io import atomic_write_bytes
-
     atomic_write_bytes(path, data)
 
 
@@ -223,6 +227,7 @@ def surface_grid(surface: dict):
 def build_scene(task, scene_params: dict | None = None):
     """The task's world (table, objects, tags, camera, lights; no robot) as a :class:`mujoco.MjSpec`:
     the unit's ``scene.xml`` posed by the unit from the resolved ``scene_params``."""
+    # mujoco is heavy and must load after ptcore.sim.gl has chosen MUJOCO_GL
     import mujoco
 
     unit = sim_task(task)
@@ -243,6 +248,7 @@ def build_scene(task, scene_params: dict | None = None):
 
 def compile_scene(task, scene_params: dict | None = None):
     """(model, data) of the built scene after ``mj_forward``."""
+    # mujoco is heavy and must load after ptcore.sim.gl has chosen MUJOCO_GL
     import mujoco
 
     model = build_scene(task, scene_params).compile()
@@ -256,8 +262,6 @@ def compile_scene(task, scene_params: dict | None = None):
 
 def site_pose(model, data, name):
     """(position (3,), quaternion xyzw (4,), rotation (3, 3)) of site ``name`` in base."""
-    from scipy.spatial.transform import Rotation
-
     sid = model.site(name).id
     R = data.site_xmat[sid].reshape(3, 3)
     return data.site_xpos[sid].copy(), Rotation.from_matrix(R).as_quat(), R.copy()
@@ -316,9 +320,6 @@ def render_observation(
     depth_quantum: round depth to multiples of this many metres (a power of two such as 2**-13
     keeps the values exact in float32 and lets the file compress ~3x; None = MuJoCo's raw depth).
     """
-
-    from ptcore.episodes import CameraFrame
-    from ptcore.sim import gl
 
     p = resolve_scene_params(task, scene_params)
     if model is None:

@@ -7,6 +7,7 @@ between waypoints, with pauses for the gripper. Returns plain label arrays.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # xyzw: tool z pointing down, tool x along base x
 
@@ -83,8 +84,6 @@ def cleaning_demo(center=(0.55, 0.0, 0.01), half=(0.15, 0.11), strokes: int = 5,
 
 def _heading_quat(d) -> np.ndarray:
     """xyzw of the tool frame with z down and x along the horizontal direction d."""
-    from scipy.spatial.transform import Rotation
-
     d = np.array([d[0], d[1], 0.0]) / np.linalg.norm(d[:2])
     z = np.array([0.0, 0.0, -1.0])
     return Rotation.from_matrix(np.column_stack([d, np.cross(z, d), z])).as_quat()
@@ -102,7 +101,6 @@ def dressing_demo(
     P, t, seg = min_jerk(W, durs, pauses=[0.0] * (len(W) - 2) + [0.5], rate=rate)
     # heading: the arm direction of the current segment, blended at the joints
     dirs = np.array([W[k + 1] - W[k] for k in range(len(W) - 1)])
-    from scipy.spatial.transform import Rotation, Slerp
 
     keys = Rotation.from_quat(np.array([_heading_quat(d) for d in dirs]))
     mids = np.array([t[seg == k].mean() for k in range(len(dirs))])

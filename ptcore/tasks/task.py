@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ptcore.configs import KeypointConfig, MapConfig, PolicyConfig, ReplayConfig, known_keys
+from ptcore.io import jsonable
 from ptcore.sim.task import SimTask
 from ptcore.tasks.generate import GenerateConfig
 
@@ -53,8 +54,6 @@ class Task:
 
     def to_json(self) -> dict:
         """The task as a plain table (the keys of a task file; the simulator by its scene name)."""
-        from ptcore.io import jsonable
-
         out = {"name": self.name}
         if self.description:
             out["description"] = self.description
