@@ -118,7 +118,7 @@ def run(args) -> int:
         result["tasks"][task] = row
         _print_row(task, row, args.controllers)
         if args.parts:
-            row["parts_us_per_tick"] = _parts(policy, task, params, args.seconds)
+            row["parts_us_per_tick"] = tick_parts(policy, task, params, args.seconds)
             print("  native tick, wall us: " + ", ".join(f"{k} {v:.0f}" for k, v in row["parts_us_per_tick"].items()))
         if args.profile:
             for c in args.controllers:
@@ -167,7 +167,7 @@ def _profile(policy, task, params, controller, seconds, top):
     return "\n".join("    " + ln.replace(str(Path.cwd()) + "/", "") for ln in lines[start:])
 
 
-def _parts(policy, task, params, seconds) -> dict:
+def tick_parts(policy, task, params, seconds) -> dict:
     """Wall microseconds per policy tick of each part of one native replay (wrappers around the
     policy's predict, the controller's set_target, the tracker's update, the recorder and mj_step;
     'loop' is the rest), and 'tick' the whole."""
