@@ -23,14 +23,16 @@ and the medians are printed beside the paper's own per-trial results
 from __future__ import annotations
 
 import functools
-import io
 import json
-import pickle
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
+
+# the data and the methods, importable from here as before
+from ptcore.bench._frames_data import _read_npz_safely as _read_npz_safely
+from ptcore.bench._frames_data import frame_keypoints, load_published, load_reach_target, random_frames
+from ptcore.bench._frames_methods import LIBRARY_METHODS, MAP_METHODS, LibraryMethods, single_demo_methods
 
 NAME = "frames"
 HELP = "multi-reference-frame comparison (paper protocol, Mann-Whitney ranking, published results side by side)"
@@ -46,311 +48,7 @@ TITLES = {
     "ood_final_position": "final position (o.o.d.)",
     "ood_final_angle": "final angle [rad] (o.o.d.)",
 }
-MAP_METHODS = ("gp", "svgp", "lwt", "enn", "affine")
-LIBRARY_METHODS = ("gp_select", "gp_fused")
 DEFAULT_METHODS = "gp,gp_select,gp_fused,lwt,affine,le,kmp,tpgmm,dmp"
-
-# published file -> our method keys
-_PUBLISHED_NAMES = {"GPT": "gp", "LA": "le", "DMP": "dmp"}
-_PUBLISHED_METRICS = {
-    "results_df": "frechet",
-    "results_area": "area",
-    "results_dtw": "dtw",
-    "results_fde": "final_position",
-    "results_fad": "final_angle",
-}
-
-
-# ----------------------------------------------------------------------------- data
-def load_reach_target(path: Path) -> list[dict]:
-    """-> one dict per demonstration: x (T, 2), A (2, 2, 2) start/goal axes, b (2, 2) origins."""
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: frames2d data not found (set --data or PT_REFERENCE_DATA)")
-    with np.load(path, allow_pickle=False) as d:
-        try:
-            n = int(d["n_demos"])
-            demos = [
-                {
-                    "x": d[f"x_{i}"].astype(np.float64),
-                    "A": d[f"A_{i}"][0].astype(np.float64),
-                    "b": d[f"b_{i}"][0].astype(np.float64),
-                }
-                for i in range(n)
-            ]
-        except KeyError as exc:
-            raise ValueError(f"{path}: missing array {exc.args[0]!r}") from None
-    for _i, demo in enumerate(demos):
-        demo["final_local"] = np.linalg.solve(demo["A"][1], demo["x"][-1] - demo["b"][1])
-        v = np.linalg.solve(demo["A"][1], demo["x"][-1] - demo["x"][-2])
-        demo["final_angle"] = float(np.arctan2(v[1], v[0]))
-    return demos
-
-
-def frame_keypoints(A: np.ndarray, b: np.ndarray, per_frame: int = 5, size: float = 5.0) -> np.ndarray:
-    """Keypoints of P frames (A (P, 2, 2), b (P, 2)) -> (P * per_frame, 2).
-
-    1: the origin; 2: origin and one axis point (+y for the start frame, -y for the goal, as the
-    paper's LE set); 3: origin, +x, +y; 5: origin and +-size along both axes."""
-    offsets = {
-        1: [[0, 0]],
-        3: [[0, 0], [size, 0], [0, size]],
-        5: [[0, 0], [0, size], [0, -size], [size, 0], [-size, 0]],
-    }
-    pts = []
-    for j, (a, o) in enumerate(zip(A, b, strict=False)):
-        if per_frame == 2:
-            off = np.array([[0, 0], [0, size if j == 0 else -size]], dtype=np.float64)
-        elif per_frame in offsets:
-            off = np.array(offsets[per_frame], dtype=np.float64)
-        else:
-            raise ValueError(f"keypoints: per-frame count must be 1, 2, 3 or 5, got {per_frame}")
-        pts.append(o + off @ a.T)
-    return np.vstack(pts)
-
-
-def random_frames(demos: list[dict], rng: np.random.Generator, offset: float = 20.0, magnitude: float = 0.5):
-    """New (A, b) per demonstration: each frame rotated by U(-magnitude pi, magnitude pi) and moved
-    by offset * N(0, 1) - offset / 2 per axis (the authors' generator)."""
-    out = []
-    for demo in demos:
-        A, b = demo["A"].copy(), demo["b"].copy()
-        for j in range(len(A)):
-            shift = offset * rng.standard_normal(2) - offset / 2
-            th = rng.uniform(-magnitude * np.pi, magnitude * np.pi)
-            R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-            A[j] = R @ A[j]
-            b[j] = b[j] + shift
-        out.append((A, b))
-    return out
-
-
-# --------------------------------------------------------------------- published results
-class _NumpyOnlyUnpickler(pickle.Unpickler):
-    """The published per-trial results of variable length are numpy object arrays (pickled lists of
-    floats). Load them without running arbitrary code: only numpy's array rebuild is allowed."""
-
-    _ALLOWED = {
-        ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy.core.multiarray", "_reconstruct"),
-        ("numpy._core.multiarray", "scalar"),
-        ("numpy.core.multiarray", "scalar"),
-        ("numpy", "ndarray"),
-        ("numpy", "dtype"),
-    }
-
-    def find_class(self, module, name):
-        if (module, name) in self._ALLOWED:
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
-
-
-def _read_npz_safely(path: Path) -> dict[str, np.ndarray]:
-    out = {}
-    with zipfile.ZipFile(path) as z:
-        for member in z.namelist():
-            raw = io.BytesIO(z.read(member))
-            version = np.lib.format.read_magic(raw)
-            read_header = (
-                np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            )
-            shape, fortran, dtype = read_header(raw)
-            key = member[:-4] if member.endswith(".npy") else member
-            if dtype.hasobject:
-                arr = _NumpyOnlyUnpickler(raw).load()
-            else:
-                raw.seek(0)
-                arr = np.lib.format.read_array(raw, allow_pickle=False)
-            out[key] = np.asarray(arr) if not isinstance(arr, np.ndarray) else arr
-    return out
-
-
-def load_published(folder: Path) -> dict[str, dict[str, np.ndarray]]:
-    """The paper's per-trial results -> results[method][metric] with our keys (gp = their GPT)."""
-    results: dict[str, dict[str, np.ndarray]] = {}
-    if not folder.is_dir():
-        return results
-    for path in sorted(folder.glob("*.npz")):
-        ood = path.stem.endswith("_out_distribution")
-        data = _read_npz_safely(path)
-        names = [str(n) for n in np.atleast_1d(data.get("name", np.array([path.stem.split("_")[0].upper()])))]
-        for key, metric in _PUBLISHED_METRICS.items():
-            if key not in data:
-                continue
-            rows = data[key]
-            rows = [
-                np.asarray(r, dtype=np.float64).ravel() for r in (rows if rows.dtype == object else np.atleast_2d(rows))
-            ]
-            for name, row in zip(names, rows, strict=False):
-                method = _published_key(name)
-                results.setdefault(method, {})[("ood_" if ood else "") + metric] = row
-    return results
-
-
-def _published_key(name: str) -> str:
-    if name in _PUBLISHED_NAMES:
-        return _PUBLISHED_NAMES[name]
-    for prefix, key in (("TP-GMM", "tpgmm"), ("HMM", "hmm")):
-        if name.startswith(prefix):
-            return f"{key}_{name[len(prefix) :].lstrip('_')}"
-    return name.lower()
-
-
-# -------------------------------------------------------------------------- methods
-def _map_rollout(method, options, scale, seed):
-    from ptcore import PolicyTransport
-
-    def rollout(src: dict, frames, per_frame, size):
-        A, b = frames
-        tp = PolicyTransport(method=method, scale=scale, rotation=True, seed=seed, **options)
-        tp.fit(frame_keypoints(src["A"], src["b"], per_frame, size), frame_keypoints(A, b, per_frame, size))
-        return tp.predict(src["x"])
-
-    return rollout
-
-
-def _reshape_rollout(cls, options):
-    def rollout(src: dict, frames, per_frame, size):
-        A, b = frames
-        model = cls(**options).fit(
-            frame_keypoints(src["A"], src["b"], 2, size), frame_keypoints(A, b, 2, size), src["x"]
-        )
-        return model.trajectory_
-
-    return rollout
-
-
-def _dmp_rollout(options):
-    from ptcore.baselines import DMP
-
-    def rollout(src: dict, frames, per_frame, size):
-        A, b = frames
-        x = src["x"]
-        start = A[0] @ np.linalg.solve(src["A"][0], x[0] - src["b"][0]) + b[0]
-        goal = A[1] @ np.linalg.solve(src["A"][1], x[-1] - src["b"][1]) + b[1]
-        return DMP(**options).fit(x).rollout(start, goal, len(x))
-
-    return rollout
-
-
-def _goal_carry_rollout(src: dict, frames, per_frame, size):
-    """The source demonstration moved rigidly with its goal frame: what a transport that fits the goal
-    frame's keypoints exactly carries to the end. Its final position and angle errors are the
-    single-demonstration floor of a draw of sources and frames (the recorded demos end at different
-    points and angles of their goal frames), against which a map's end metrics are read."""
-    A, b = frames
-    local = np.linalg.solve(src["A"][1], (src["x"] - src["b"][1]).T).T
-    return local @ A[1].T + b[1]
-
-
-def single_demo_methods(methods, map_options, scale, seed):
-    from ptcore.baselines import LaplacianEditing, ReshapedKMP
-
-    table = {}
-    for m in methods:
-        if m in MAP_METHODS:
-            table[m] = _map_rollout(m, map_options.get(m, {}), scale, seed)
-        elif m == "le":
-            table[m] = _reshape_rollout(LaplacianEditing, {"graph": "chain", **map_options.get("le", {})})
-        elif m == "kmp":
-            table[m] = _reshape_rollout(ReshapedKMP, map_options.get("kmp", {}))
-        elif m == "dmp":
-            table[m] = _dmp_rollout(map_options.get("dmp", {}))
-        elif m == "carry":
-            table[m] = _goal_carry_rollout
-    return table
-
-
-# ------------------------------------------------------------------ library methods
-class LibraryMethods:
-    """``gp_select`` and ``gp_fused`` for target index k: the library is the other demos (with their
-    recorded frames); gp_select transports the source ranked first by :func:`ptcore.library.rank_sources`
-    ordered by each source's leave-one-out error inside the library (:func:`ptcore.library.leave_one_out_errors`:
-    where its end lands when transported to the other library demos' frames; never the target's),
-    gp_fused fuses the ``k_fused`` best (:func:`ptcore.library.fuse`). k_fused=None chooses it per
-    library by leave-one-out inside the library (never looking at the target demonstration): each
-    library demo in turn is the target of the others, and the k with the smallest mean error
-    (phase-matched distance + final position error in the goal frame) is taken; when that is all of
-    the inner library (7), all 8 are fused."""
-
-    def __init__(self, demos, per_frame, size, gp_options, scale, seed, k_fused=None, align="time"):
-        self.demos, self.per_frame, self.size = demos, per_frame, size
-        self.options = dict(gp_options or {})
-        self.scale, self.seed, self.align = scale, seed, align
-        self.k_fused = k_fused
-        self.chosen_k: dict[int, int] = {}
-        self.loo_error: dict[int, list] = {}
-        self.source_errors: dict[tuple, np.ndarray] = {}
-
-    def _kp(self, A, b):
-        return frame_keypoints(A, b, self.per_frame, self.size)
-
-    def _rank(self, library, frames, by_library_error: bool = False):
-        from ptcore.library import leave_one_out_errors, rank_sources
-
-        A, b = frames
-        opts = {"scale": self.scale, **self.options}
-        srcs = [
-            {"keypoints": self._kp(self.demos[j]["A"], self.demos[j]["b"]), "positions": self.demos[j]["x"]}
-            for j in library
-        ]
-        errors = None
-        if by_library_error:
-            key = tuple(library)
-            if key not in self.source_errors:
-                self.source_errors[key] = leave_one_out_errors(srcs, map_options=opts, seed=self.seed)
-            errors = self.source_errors[key]
-        return rank_sources(
-            srcs,
-            self._kp(A, b),
-            top_k=0,
-            map_options=opts,
-            names=[str(j) for j in library],
-            seed=self.seed,
-            source_error=errors,
-        )
-
-    def _fused(self, ranking, k):
-        from ptcore.library import fuse
-
-        sets = [ranking.transports[i][1] for i in ranking.order[:k]]
-        return fuse(sets, align=self.align, fit_policy=False).positions
-
-    def choose_k(self, exclude: int) -> int:
-        from ptcore import metrics
-
-        if self.k_fused is not None:
-            return self.k_fused
-        if exclude in self.chosen_k:
-            return self.chosen_k[exclude]
-        library = [j for j in range(len(self.demos)) if j != exclude]
-        ks = list(range(1, len(library)))  # 1 .. size of the inner library
-        err = np.zeros(len(ks))
-        for j in library:
-            ref = self.demos[j]
-            frames = (ref["A"], ref["b"])
-            ranking = self._rank([i for i in library if i != j], frames)
-            for n, k in enumerate(ks):
-                traj = self._fused(ranking, k)
-                grid = np.linspace(0, 1, len(traj))
-                refx = np.column_stack(
-                    [np.interp(grid, np.linspace(0, 1, len(ref["x"])), ref["x"][:, a]) for a in range(2)]
-                )
-                err[n] += np.mean(np.linalg.norm(traj - refx, axis=1)) + metrics.final_position_error(
-                    traj, ref["final_local"], *frames
-                )
-        self.loo_error[exclude] = (err / len(library)).tolist()
-        best = ks[int(np.argmin(err))]
-        # "all of the inner library" carries over as all of the library
-        self.chosen_k[exclude] = len(library) if best == ks[-1] else best
-        return self.chosen_k[exclude]
-
-    def trajectories(self, target: int, frames) -> dict[str, np.ndarray]:
-        """target: index of the demonstration whose frames these are (left out of the library)."""
-        library = [j for j in range(len(self.demos)) if j != target]
-        ranking = self._rank(library, frames)
-        selected = self._rank(library, frames, by_library_error=True)
-        k = self.choose_k(target)
-        return {"gp_select": selected.transports[selected.best][1].positions, "gp_fused": self._fused(ranking, k)}
 
 
 def _scores(traj: np.ndarray, ref: dict, frames, with_curves: bool) -> dict[str, float]:
@@ -403,8 +101,6 @@ def evaluate(
     (9: the library of the other 8 demos is fixed, so repetitions would repeat the same values)
     and one per new frame pair out of distribution (the library again excludes that index).
     ``info`` (a dict) receives the fused k chosen per left-out demo."""
-    from ptcore.baselines import TPGMM
-
     map_options = map_options or {}
     n = len(demos)
     single = single_demo_methods(methods, map_options, scale, seed)
@@ -412,20 +108,48 @@ def evaluate(
     lib_methods = [m for m in LIBRARY_METHODS if m in methods]
     if lib_methods:
         library = LibraryMethods(demos, per_frame, size, map_options.get("gp", {}), scale, seed, k_fused)
-    results: dict[str, dict[str, list]] = {}
-    seconds: dict[str, float] = {}
+    trials = _Trials()
+    _in_distribution(trials, demos, single, repetitions, seed, per_frame, size, progress)
+    if library is not None:
+        _library_in_distribution(trials, demos, library, lib_methods)
+    if "tpgmm" in methods:
+        _tpgmm_in_distribution(trials, demos, m_values, repetitions, seed, gmm_components, gmm_mode)
+    if ood:
+        tpgmm = _tpgmm_fit(demos, gmm_components) if "tpgmm" in methods else None
+        rollouts = (single, library, lib_methods, tpgmm, gmm_mode)
+        _out_of_distribution(trials, demos, rollouts, repetitions, seed, per_frame, size, progress)
+    arrays = {m: {k: np.asarray(v, dtype=np.float64) for k, v in per.items()} for m, per in trials.results.items()}
+    if info is not None and library is not None:
+        info["fused_k"] = dict(library.chosen_k) if k_fused is None else {j: k_fused for j in range(n)}
+        info["loo_error"] = dict(library.loo_error)
+    return arrays, trials.seconds
 
-    def add(method, scores):
-        per = results.setdefault(method, {})
+
+class _Trials:
+    """The per-trial scores of every method (``results[method][metric]``, lists) and its seconds."""
+
+    def __init__(self):
+        self.results: dict[str, dict[str, list]] = {}
+        self.seconds: dict[str, float] = {}
+
+    def add(self, method, scores):
+        per = self.results.setdefault(method, {})
         for k, v in scores.items():
             per.setdefault(k, []).append(v)
 
-    def timed(method, fn):
+    def add_ood(self, method, scores):
+        self.add(method, {"ood_" + key: v for key, v in scores.items()})
+
+    def timed(self, method, fn):
         t0 = time.perf_counter()
         value = fn()
-        seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
+        self.seconds[method] = self.seconds.get(method, 0.0) + time.perf_counter() - t0
         return value
 
+
+def _in_distribution(trials: _Trials, demos, single, repetitions, seed, per_frame, size, progress) -> None:
+    """The single-demonstration methods: a random source demo transported to each other recorded frame pair."""
+    n = len(demos)
     rng_src = np.random.default_rng([seed, 0])
     sources = rng_src.integers(0, n, size=repetitions)
     for rep, src in enumerate(sources):
@@ -434,64 +158,68 @@ def evaluate(
                 continue
             frames = (demos[k]["A"], demos[k]["b"])
             for m, rollout in single.items():
-                traj = timed(m, functools.partial(rollout, demos[src], frames, per_frame, size))
-                add(m, _scores(traj, demos[k], frames, with_curves=True))
+                traj = trials.timed(m, functools.partial(rollout, demos[src], frames, per_frame, size))
+                trials.add(m, _scores(traj, demos[k], frames, with_curves=True))
         if progress:
             progress(f"in distribution: repetition {rep + 1}/{repetitions}")
-    if library is not None:
+
+
+def _library_in_distribution(trials: _Trials, demos, library: LibraryMethods, lib_methods) -> None:
+    """gp_select / gp_fused: one trial per recorded frame pair, the library being the other demos."""
+    for k in range(len(demos)):
+        frames = (demos[k]["A"], demos[k]["b"])
+        t0 = time.perf_counter()
+        trajs = library.trajectories(k, frames)
+        for m in lib_methods:
+            trials.seconds[m] = trials.seconds.get(m, 0.0) + (time.perf_counter() - t0) / len(lib_methods)
+            trials.add(m, _scores(trajs[m], demos[k], frames, with_curves=True))
+
+
+def _tpgmm_fit(demos, gmm_components: int, train=None):
+    from ptcore.baselines import TPGMM
+
+    train = range(len(demos)) if train is None else train
+    return TPGMM(n_components=gmm_components).fit(
+        [demos[i]["x"] for i in train], [(demos[i]["A"], demos[i]["b"]) for i in train]
+    )
+
+
+def _tpgmm_in_distribution(trials: _Trials, demos, m_values, repetitions, seed, gmm_components, gmm_mode) -> None:
+    """TP-GMM trained on m random demonstrations (``tpgmm_<m>``), tested on the other n - m."""
+    n = len(demos)
+    for mm in m_values:
+        rng = np.random.default_rng([seed, 1, mm])
+        for _ in range(repetitions):
+            train = np.sort(rng.choice(n, size=mm, replace=False))
+            model = trials.timed(f"tpgmm_{mm}", functools.partial(_tpgmm_fit, demos, gmm_components, train))
+            for k in sorted(set(range(n)) - set(train)):
+                frames = (demos[k]["A"], demos[k]["b"])
+                traj = _gmm_trajectory(model, demos[k], frames, gmm_mode)
+                trials.add(f"tpgmm_{mm}", _scores(traj, demos[k], frames, with_curves=True))
+
+
+def _out_of_distribution(trials: _Trials, demos, rollouts, repetitions, seed, per_frame, size, progress) -> None:
+    """Every frame randomly moved: one random source demo (or the library, or TP-GMM on all demos) carried to
+    each new frame pair, its end compared with the demonstration of that index in its goal frame."""
+    single, library, lib_methods, tpgmm, gmm_mode = rollouts
+    n = len(demos)
+    rng = np.random.default_rng([seed, 2])
+    for rep in range(repetitions):
+        new = random_frames(demos, rng)
+        src = int(rng.integers(0, n))
         for k in range(n):
-            frames = (demos[k]["A"], demos[k]["b"])
-            t0 = time.perf_counter()
-            trajs = library.trajectories(k, frames)
-            for m in lib_methods:
-                seconds[m] = seconds.get(m, 0.0) + (time.perf_counter() - t0) / len(lib_methods)
-                add(m, _scores(trajs[m], demos[k], frames, with_curves=True))
-    if "tpgmm" in methods:
-        for mm in m_values:
-            rng = np.random.default_rng([seed, 1, mm])
-            for _ in range(repetitions):
-                train = np.sort(rng.choice(n, size=mm, replace=False))
-                model = timed(
-                    f"tpgmm_{mm}",
-                    functools.partial(
-                        TPGMM(n_components=gmm_components).fit,
-                        [demos[i]["x"] for i in train],
-                        [(demos[i]["A"], demos[i]["b"]) for i in train],
-                    ),
-                )
-                for k in sorted(set(range(n)) - set(train)):
-                    frames = (demos[k]["A"], demos[k]["b"])
-                    traj = _gmm_trajectory(model, demos[k], frames, gmm_mode)
-                    add(f"tpgmm_{mm}", _scores(traj, demos[k], frames, with_curves=True))
-    if ood:
-        rng = np.random.default_rng([seed, 2])
-        full = None
-        if "tpgmm" in methods:
-            full = TPGMM(n_components=gmm_components).fit([d["x"] for d in demos], [(d["A"], d["b"]) for d in demos])
-        for rep in range(repetitions):
-            new = random_frames(demos, rng)
-            src = int(rng.integers(0, n))
-            for k in range(n):
-                for m, rollout in single.items():
-                    traj = rollout(demos[src], new[k], per_frame, size)
-                    s = _scores(traj, demos[k], new[k], with_curves=False)
-                    add(m, {"ood_" + key: v for key, v in s.items()})
-                if library is not None:
-                    trajs = library.trajectories(k, new[k])
-                    for m in lib_methods:
-                        s = _scores(trajs[m], demos[k], new[k], with_curves=False)
-                        add(m, {"ood_" + key: v for key, v in s.items()})
-                if full is not None:
-                    traj = _gmm_trajectory(full, demos[k], new[k], gmm_mode)
-                    s = _scores(traj, demos[k], new[k], with_curves=False)
-                    add(f"tpgmm_{n}", {"ood_" + key: v for key, v in s.items()})
-            if progress:
-                progress(f"out of distribution: repetition {rep + 1}/{repetitions}")
-    arrays = {m: {k: np.asarray(v, dtype=np.float64) for k, v in per.items()} for m, per in results.items()}
-    if info is not None and library is not None:
-        info["fused_k"] = dict(library.chosen_k) if k_fused is None else {j: k_fused for j in range(n)}
-        info["loo_error"] = dict(library.loo_error)
-    return arrays, seconds
+            for m, rollout in single.items():
+                traj = rollout(demos[src], new[k], per_frame, size)
+                trials.add_ood(m, _scores(traj, demos[k], new[k], with_curves=False))
+            if library is not None:
+                trajs = library.trajectories(k, new[k])
+                for m in lib_methods:
+                    trials.add_ood(m, _scores(trajs[m], demos[k], new[k], with_curves=False))
+            if tpgmm is not None:
+                traj = _gmm_trajectory(tpgmm, demos[k], new[k], gmm_mode)
+                trials.add_ood(f"tpgmm_{n}", _scores(traj, demos[k], new[k], with_curves=False))
+        if progress:
+            progress(f"out of distribution: repetition {rep + 1}/{repetitions}")
 
 
 # ---------------------------------------------------------------------------- figures
@@ -572,34 +300,11 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ptcore.bench._common import print_machine
-    from ptcore.bench._report import (
-        box_plots,
-        default_reference_dir,
-        fmt,
-        markdown_table,
-        summarize,
-        write_json,
-        write_trials,
-    )
+    from ptcore.bench._report import default_reference_dir, summarize
 
     data = args.data or default_reference_dir()
     demos = load_reach_target(data / "frames2d" / "reach_target.npz")
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    known = set(MAP_METHODS) | set(LIBRARY_METHODS) | {"le", "kmp", "tpgmm", "dmp", "carry"}
-    bad = [m for m in methods if m not in known]
-    if bad:
-        raise ValueError(f"--methods: unknown {bad}; choose from {sorted(known)}")
-    try:
-        gp_options = json.loads(args.gp_options)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"--gp-options: not JSON ({exc})") from None
-    m_values = [int(v) for v in args.m.split(",") if v.strip()]
-    if any(not 1 <= v < len(demos) for v in m_values):
-        raise ValueError(f"--m: training-set sizes must be in [1, {len(demos) - 1}]")
-    if args.repetitions < 1:
-        raise ValueError("--repetitions: must be >= 1")
-    if args.fused_k is not None and not 1 <= args.fused_k <= len(demos) - 1:
-        raise ValueError(f"--fused-k: must be in [1, {len(demos) - 1}]")
+    methods, gp_options, m_values = _checked_arguments(args, demos)
 
     print_machine()
     print(
@@ -628,8 +333,48 @@ def run(args) -> int:
     )
     summary = summarize(results)
     published = load_published(data / "frames2d" / "published_results")
-    pub_summary = summarize(published) if published else {"medians": {}, "rank": {}}
+    _print_tables(results, summary, published)
+    if info.get("fused_k"):
+        print(
+            "\ngp_fused: k chosen by leave-one-out inside each library (left-out demo: k): "
+            + ", ".join(f"{j}: {k}" for j, k in sorted(info["fused_k"].items()))
+        )
+    print(
+        "\nseconds per method (all in-distribution fits and rollouts): "
+        + ", ".join(f"{m} {s:.1f}" for m, s in seconds.items())
+    )
+    print(f"total {time.perf_counter() - t0:.1f} s")
+    _write_outputs(args, demos, results, summary, gp_options)
+    return 0
 
+
+def _checked_arguments(args, demos) -> tuple[list[str], dict, list[int]]:
+    """(methods, gp options, TP-GMM training-set sizes) from the command line, or a one-line ValueError."""
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    known = set(MAP_METHODS) | set(LIBRARY_METHODS) | {"le", "kmp", "tpgmm", "dmp", "carry"}
+    bad = [m for m in methods if m not in known]
+    if bad:
+        raise ValueError(f"--methods: unknown {bad}; choose from {sorted(known)}")
+    try:
+        gp_options = json.loads(args.gp_options)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--gp-options: not JSON ({exc})") from None
+    m_values = [int(v) for v in args.m.split(",") if v.strip()]
+    if any(not 1 <= v < len(demos) for v in m_values):
+        raise ValueError(f"--m: training-set sizes must be in [1, {len(demos) - 1}]")
+    if args.repetitions < 1:
+        raise ValueError("--repetitions: must be >= 1")
+    if args.fused_k is not None and not 1 <= args.fused_k <= len(demos) - 1:
+        raise ValueError(f"--fused-k: must be in [1, {len(demos) - 1}]")
+    return methods, gp_options, m_values
+
+
+def _print_tables(results, summary, published) -> None:
+    """Our medians and ranks beside the published ones, our gp among the published baselines, and every
+    method of ours among every published one (when a library method ran)."""
+    from ptcore.bench._report import fmt, markdown_table, summarize
+
+    pub_summary = summarize(published) if published else {"medians": {}, "rank": {}}
     order = [m for m in results] + [m for m in published if m not in results]
     cols = METRICS_IN + METRICS_OOD
 
@@ -672,16 +417,11 @@ def run(args) -> int:
                 ),
             )
         )
-    if info.get("fused_k"):
-        print(
-            "\ngp_fused: k chosen by leave-one-out inside each library (left-out demo: k): "
-            + ", ".join(f"{j}: {k}" for j, k in sorted(info["fused_k"].items()))
-        )
-    print(
-        "\nseconds per method (all in-distribution fits and rollouts): "
-        + ", ".join(f"{m} {s:.1f}" for m, s in seconds.items())
-    )
-    print(f"total {time.perf_counter() - t0:.1f} s")
+
+
+def _write_outputs(args, demos, results, summary, gp_options) -> None:
+    """The per-trial values, the box plots and the examples figure under ``--out``, the summary as ``--json``."""
+    from ptcore.bench._report import box_plots, write_json, write_trials
 
     args.out.mkdir(parents=True, exist_ok=True)
     write_trials(args.out / "frames_trials.npz", results)
@@ -711,4 +451,3 @@ def run(args) -> int:
     if args.json:
         write_json(args.json, summary)
         print(f"wrote {args.json}")
-    return 0

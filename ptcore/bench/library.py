@@ -85,17 +85,28 @@ def dense_sources(n: int, seed: int = 0) -> tuple[list[dict], np.ndarray]:
 
 
 def run(args) -> int:
-    from ptcore import pipeline, tasks
-    from ptcore.bench._common import median_time, print_machine
-    from ptcore.episodes import read_episode
-    from ptcore.library import fit_pool, rank_sources
-    from ptcore.pipeline.library_data import demonstration_library
+    from ptcore.bench._common import print_machine
 
     top_ks = list(args.top_k) if isinstance(args.top_k, (list, tuple)) else [args.top_k]
     workers = os.cpu_count() or 1 if args.workers is None else args.workers
     if args.size < 1 or args.repeat < 1 or min(top_ks) < 0 or workers < 1:
         raise ValueError("--size, --repeat and --workers must be >= 1, --top-k >= 0")
     print_machine()
+    library, sources, target, opts = _library_and_scene(args)
+    timed = _time_selections(args, sources, target, opts, top_ks, workers)
+    ranking = _report(args, library, sources, target, opts, top_ks, workers, timed)
+    if args.json:
+        _write_json(args, ranking, workers, timed)
+    return 0
+
+
+def _library_and_scene(args):
+    """The library (built untimed), its sources paired with the scene's keypoints, the target keypoints and the
+    task's map options."""
+    from ptcore import pipeline, tasks
+    from ptcore.episodes import read_episode
+    from ptcore.pipeline.library_data import demonstration_library
+
     t0 = time.perf_counter()
     library = demonstration_library("reshelving", random_reshelving_sources(args.size, args.seed))
     build = time.perf_counter() - t0
@@ -117,15 +128,23 @@ def run(args) -> int:
         f"library: {args.size} reshelving demonstrations (built untimed in {build:.1f} s), scene {args.scene}; "
         f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}"
     )
+    return library, sources, target, opts
+
+
+def _time_selections(args, sources, target, opts, top_ks, workers) -> dict:
+    """The timed selections: each ``--top-k``, the dense case, every map in full; sequential and, with a pool,
+    concurrent (the pool's start timed apart)."""
+    from ptcore.bench._common import median_time
+    from ptcore.library import fit_pool, rank_sources
 
     pool = fit_pool(workers) if workers > 1 else None
-    pool_start = None
+    out: dict = {"pool_start": None, "full_concurrent": None}
     try:
         if pool is not None:  # start the workers (spawn + imports) untimed by the selections below
             t1 = time.perf_counter()
             list(pool.map(abs, range(workers)))
             rank_sources(sources[:workers], target, top_k=workers, map_options=opts, executor=pool)
-            pool_start = time.perf_counter() - t1
+            out["pool_start"] = time.perf_counter() - t1
         runs = []
         for k in top_ks:
 
@@ -139,33 +158,50 @@ def run(args) -> int:
                 same = select(pool).order == select().order
                 run.update(concurrent_seconds=conc, concurrent_times=conc_times, same_ranking=same)
             runs.append(run)
-        dense = None
-        if args.dense > 0:
-            d_src, d_tgt = dense_sources(args.dense, args.seed)
-
-            def dense_select(ex=None):
-                return rank_sources(d_src, d_tgt, top_k=4, executor=ex)
-
-            d_seq, d_times = median_time(dense_select, repeat=args.repeat)
-            dense = {"keypoints": len(d_tgt), "top_k": 4, "seconds": d_seq, "times": d_times}
-            if pool is not None:
-                d_conc, d_ctimes = median_time(lambda: dense_select(pool), repeat=args.repeat)
-                dense.update(
-                    concurrent_seconds=d_conc,
-                    concurrent_times=d_ctimes,
-                    same_ranking=dense_select(pool).order == dense_select().order,
-                )
+        out["runs"] = runs
+        out["dense"] = _time_dense(args, pool) if args.dense > 0 else None
         t1 = time.perf_counter()
-        full = rank_sources(sources, target, top_k=0, map_options=opts)
-        full_seconds = time.perf_counter() - t1
-        full_conc = None
+        out["full"] = rank_sources(sources, target, top_k=0, map_options=opts)
+        out["full_seconds"] = time.perf_counter() - t1
         if pool is not None:
             t1 = time.perf_counter()
             rank_sources(sources, target, top_k=0, map_options=opts, executor=pool)
-            full_conc = time.perf_counter() - t1
+            out["full_concurrent"] = time.perf_counter() - t1
     finally:
         if pool is not None:
             pool.shutdown()
+    return out
+
+
+def _time_dense(args, pool) -> dict:
+    """8 synthetic demonstrations over a ``--dense``-keypoint surface, top 4."""
+    from ptcore.bench._common import median_time
+    from ptcore.library import rank_sources
+
+    d_src, d_tgt = dense_sources(args.dense, args.seed)
+
+    def dense_select(ex=None):
+        return rank_sources(d_src, d_tgt, top_k=4, executor=ex)
+
+    d_seq, d_times = median_time(dense_select, repeat=args.repeat)
+    dense = {"keypoints": len(d_tgt), "top_k": 4, "seconds": d_seq, "times": d_times}
+    if pool is not None:
+        d_conc, d_ctimes = median_time(lambda: dense_select(pool), repeat=args.repeat)
+        dense.update(
+            concurrent_seconds=d_conc,
+            concurrent_times=d_ctimes,
+            same_ranking=dense_select(pool).order == dense_select().order,
+        )
+    return dense
+
+
+def _report(args, library, sources, target, opts, top_ks, workers, timed: dict):
+    """Print each selection (and where it ranks the full-fit best), the dense case, the pool's start and the
+    full fit; returns the ranking of the first ``--top-k``."""
+    from ptcore.library import rank_sources
+
+    runs, dense, full, pool_start = timed["runs"], timed["dense"], timed["full"], timed["pool_start"]
+    concurrent = pool_start is not None
     ranking = rank_sources(sources, target, top_k=top_ks[0], map_options=opts)
     for run in runs:
         r = (
@@ -179,7 +215,7 @@ def run(args) -> int:
             f"select (pre-screen {args.size} + top {r.top_k} GP fits): sequential median {run['seconds']:.3f} s "
             f"(runs {', '.join(f'{t:.3f}' for t in run['times'])})"
         )
-        if pool is not None:
+        if concurrent:
             line += (
                 f"; {workers} processes median {run['concurrent_seconds']:.3f} s "
                 f"(runs {', '.join(f'{t:.3f}' for t in run['concurrent_times'])}; "
@@ -203,37 +239,40 @@ def run(args) -> int:
         print(line)
     if pool_start is not None:
         print(f"process pool start ({workers} workers, once per process): {pool_start:.2f} s")
+    full_conc = timed["full_concurrent"]
     print(
-        f"every map in full (top_k=0): sequential {full_seconds:.2f} s"
+        f"every map in full (top_k=0): sequential {timed['full_seconds']:.2f} s"
         + (f", {workers} processes {full_conc:.2f} s" if full_conc is not None else "")
     )
     for c in ranking.candidates[: max(ranking.top_k, 3)]:
         print(f"  {c.rank}. {library[c.index]['name']}: {c.reason}")
-    if args.json:
-        from ptcore.io import atomic_write_text
+    return ranking
 
-        first = runs[0]
-        atomic_write_text(
-            args.json,
-            json.dumps(
-                {
-                    "size": args.size,
-                    "top_k": ranking.top_k,
-                    "seconds": first["seconds"],
-                    "times": first["times"],
-                    "full_seconds": full_seconds,
-                    "full_best": full.best,
-                    "selected": ranking.best,
-                    "full_best_rank_in_selection": first["full_best_rank_in_selection"],
-                    "ranking": ranking.to_json(),
-                    "workers": workers,
-                    "pool_start_seconds": pool_start,
-                    "full_concurrent_seconds": full_conc,
-                    "runs": runs,
-                    "dense": dense,
-                },
-                indent=2,
-            ),
-        )
-        print(f"wrote {args.json}")
-    return 0
+
+def _write_json(args, ranking, workers, timed: dict) -> None:
+    from ptcore.io import atomic_write_text
+
+    first = timed["runs"][0]
+    atomic_write_text(
+        args.json,
+        json.dumps(
+            {
+                "size": args.size,
+                "top_k": ranking.top_k,
+                "seconds": first["seconds"],
+                "times": first["times"],
+                "full_seconds": timed["full_seconds"],
+                "full_best": timed["full"].best,
+                "selected": ranking.best,
+                "full_best_rank_in_selection": first["full_best_rank_in_selection"],
+                "ranking": ranking.to_json(),
+                "workers": workers,
+                "pool_start_seconds": timed["pool_start"],
+                "full_concurrent_seconds": timed["full_concurrent"],
+                "runs": timed["runs"],
+                "dense": timed["dense"],
+            },
+            indent=2,
+        ),
+    )
+    print(f"wrote {args.json}")
