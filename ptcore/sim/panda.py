@@ -217,141 +217,161 @@ def _add_hand_camera(flange, prefix: str) -> None:
 
 
 def _add_tool(spec, flange, tool, prefix, ring_radius, ring_stiffness=None):
-    dark = np.array([0.2, 0.2, 0.22, 1.0])
+    """The tool on the flange (one of :data:`TOOLS`) with its ``{prefix}tcp`` site."""
     if tool == "none":
         s = flange.add_site()
         s.name = f"{prefix}tcp"
-        return
-    if tool == "gripper":
-        flange.mass = HAND_MASS
-        flange.ipos = np.array([0.0, 0.0, 0.03])
-        flange.inertia = np.array([0.0025, 0.0006, 0.0025])
-        flange.explicitinertial = True
-        g = flange.add_geom()
-        g.type = mujoco.mjtGeom.mjGEOM_BOX
-        g.size = np.array([0.025, 0.1, 0.03])
-        g.pos = np.array([0.0, 0.0, 0.035])
-        g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
-        g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
-        for side, sign in (("left", 1.0), ("right", -1.0)):
-            f = flange.add_body()
-            f.name = f"{prefix}finger_{side}"
-            f.pos = np.array([0.0, 0.0, 0.0584])
-            f.mass = FINGER_MASS
-            f.inertia = np.array([2e-6, 2e-6, 1e-6])
-            f.explicitinertial = True
-            j = f.add_joint()
-            j.name = f"{prefix}finger_{side}"
-            j.type = mujoco.mjtJoint.mjJNT_SLIDE
-            j.axis = np.array([0.0, sign, 0.0])
-            j.range = np.array([0.0, 0.04])
+    elif tool == "gripper":
+        _add_gripper(spec, flange, prefix)
+    elif tool == "wiper":
+        _add_wiper(flange, prefix)
+    elif tool == "ring":
+        _add_ring(flange, prefix, ring_radius, ring_stiffness)
+
+
+# the finger pads' colour
+_PAD_RGBA = np.array([0.2, 0.2, 0.22, 1.0])
+
+
+def _add_gripper(spec, flange, prefix):
+    """The Franka Hand: two mirrored fingers and the position servo ``{prefix}fingers`` of their opening."""
+    flange.mass = HAND_MASS
+    flange.ipos = np.array([0.0, 0.0, 0.03])
+    flange.inertia = np.array([0.0025, 0.0006, 0.0025])
+    flange.explicitinertial = True
+    g = flange.add_geom()
+    g.type = mujoco.mjtGeom.mjGEOM_BOX
+    g.size = np.array([0.025, 0.1, 0.03])
+    g.pos = np.array([0.0, 0.0, 0.035])
+    g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
+    g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        _add_finger(flange, prefix, side, sign)
+    # Fingers mirror each other (the real hand's mechanical coupling).
+    eq = spec.add_equality()
+    eq.type = mujoco.mjtEq.mjEQ_JOINT
+    eq.name1 = f"{prefix}finger_left"
+    eq.name2 = f"{prefix}finger_right"
+    eq.data[:5] = np.array([0.0, 1.0, 0.0, 0.0, 0.0])
+    act = spec.add_actuator()
+    act.name = f"{prefix}fingers"
+    act.target = f"{prefix}finger_left"
+    act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+    # ctrl = opening (m) = 2 * finger_left; position servo with the hand's force limit
+    act.gainprm[0] = 2000.0
+    act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+    act.biasprm[:3] = np.array([0.0, -4000.0, -50.0])
+    act.gear[0] = 1.0
+    act.ctrlrange = np.array([0.0, 0.08])
+    act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    act.forcerange = np.array([-70.0, 70.0])
+    act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    s = flange.add_site()
+    s.name = f"{prefix}tcp"
+    s.pos = np.array([0.0, 0.0, HAND_TCP])
+
+
+def _add_finger(flange, prefix, side, sign):
+    """One finger of the hand: a slide joint along the tool y axis and a frictional pad."""
+    f = flange.add_body()
+    f.name = f"{prefix}finger_{side}"
+    f.pos = np.array([0.0, 0.0, 0.0584])
+    f.mass = FINGER_MASS
+    f.inertia = np.array([2e-6, 2e-6, 1e-6])
+    f.explicitinertial = True
+    j = f.add_joint()
+    j.name = f"{prefix}finger_{side}"
+    j.type = mujoco.mjtJoint.mjJNT_SLIDE
+    j.axis = np.array([0.0, sign, 0.0])
+    j.range = np.array([0.0, 0.04])
+    j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    j.damping = np.array([5.0, 0.0, 0.0])
+    j.armature = 0.05
+    pad = f.add_geom()
+    pad.name = f"{prefix}pad_{side}"
+    pad.type = mujoco.mjtGeom.mjGEOM_BOX
+    pad.size = np.array([0.01, 0.006, 0.022])
+    pad.pos = np.array([0.0, sign * 0.006, 0.045 - 0.0])
+    pad.rgba = _PAD_RGBA
+    pad.friction = np.array([1.5, 0.01, 0.001])
+    pad.condim = 4
+    pad.contype, pad.conaffinity, pad.mass = ROBOT_GROUP, 0, 0.0
+    pad.solref = np.array([0.005, 1.0])
+
+
+def _add_wiper(flange, prefix):
+    """A sponge on a soft spring slide along the tool axis (the cleaning task's tool)."""
+    # A sponge on a soft, long-travel spring: its face rests WIPER_EXTENSION beyond the tcp.
+    # Holding the tcp on a surface with a normal stiffness K_n then gives the series-spring
+    # force F = ext K_n k / (K_n + k) and a compression of ext K_n / (K_n + k): with the sample
+    # data's K_n = 150 N/m about 4 N and 1.2 cm, so that mm-level tracking errors keep contact.
+    flange.mass, flange.explicitinertial = 0.4, True
+    flange.ipos, flange.inertia = np.array([0, 0, 0.04]), np.array([6e-4, 6e-4, 3e-4])
+    g = flange.add_geom()
+    g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    g.size = np.array([0.02, 0.04, 0])
+    g.pos = np.array([0.0, 0.0, 0.04])
+    g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
+    g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
+    tcp_z = 0.1
+    pad_body = flange.add_body()
+    pad_body.name = f"{prefix}wiper"
+    pad_body.pos = np.array([0.0, 0.0, tcp_z + WIPER_EXTENSION - 0.02])
+    pad_body.mass, pad_body.inertia, pad_body.explicitinertial = 0.05, np.array([1e-5, 1e-5, 1e-5]), True
+    j = pad_body.add_joint()
+    j.name = f"{prefix}wiper_spring"
+    j.type = mujoco.mjtJoint.mjJNT_SLIDE
+    j.axis = np.array([0.0, 0.0, 1.0])
+    j.range = np.array([-WIPER_TRAVEL, 0.0])
+    j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    j.stiffness = np.array([WIPER_STIFFNESS, 0.0, 0.0])
+    j.springref = 0.0
+    j.damping = np.array([10.0, 0.0, 0.0])
+    pad = pad_body.add_geom()
+    pad.name = f"{prefix}wiper_pad"
+    pad.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    pad.size = np.array([WIPER_PAD_RADIUS, WIPER_PAD_HALF_HEIGHT, 0])
+    pad.pos = np.array([0.0, 0.0, 0.01])
+    pad.rgba = np.array([0.2, 0.5, 0.9, 1.0])
+    pad.friction = np.array([0.3, 0.005, 0.0001])
+    pad.contype, pad.conaffinity, pad.mass = ROBOT_GROUP, 0, 0.0
+    s = flange.add_site()
+    s.name = f"{prefix}tcp"
+    s.pos = np.array([0.0, 0.0, tcp_z])
+
+
+def _add_ring(flange, prefix, ring_radius, ring_stiffness):
+    """The dressing task's sleeve: a ring of capsules beside the hand, tilting against a spring unless rigid."""
+    flange.mass, flange.explicitinertial = 0.5, True
+    flange.ipos, flange.inertia = np.array([0, 0, 0.05]), np.array([2e-3, 2e-3, 2e-3])
+    # Holder: down the tool axis, then sideways (+tool y) to the ring's rim, so that the ring hangs
+    # beside the hand: the flange stays 0.13 m closer to the robot than the sleeve (reach).
+    for p0, p1 in (((0.0, 0.0, 0.0), (0.0, 0.0, 0.1)), ((0.0, 0.0, 0.1), (0.0, 0.03, 0.1))):
+        _add_capsule(flange, p0, p1, 0.012, np.array([0.92, 0.92, 0.95, 1.0]), collide=True)
+    ring = flange.add_body()
+    ring.name = f"{prefix}ring"
+    # ring in the tool y-z plane (normal = tool x: the arm passes through it along tool x)
+    ring.pos = np.array([0.0, ring_radius + 0.03, 0.1])
+    ring.mass, ring.inertia, ring.explicitinertial = 0.05, np.array([3e-4, 1.5e-4, 1.5e-4]), True
+    if ring_stiffness is not None:
+        # A sleeve yields: the ring may tilt its plane (about tool y and z through its centre)
+        # against a torsional spring, so that contact with the arm turns it instead of jamming.
+        for axis in ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)):
+            j = ring.add_joint()
+            j.name = f"{prefix}ring_tilt_{'z' if axis[2] else 'y'}"
+            j.type = mujoco.mjtJoint.mjJNT_HINGE
+            j.axis = np.array(axis)
+            j.range = np.array([-1.0, 1.0])
             j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-            j.damping = np.array([5.0, 0.0, 0.0])
-            j.armature = 0.05
-            pad = f.add_geom()
-            pad.name = f"{prefix}pad_{side}"
-            pad.type = mujoco.mjtGeom.mjGEOM_BOX
-            pad.size = np.array([0.01, 0.006, 0.022])
-            pad.pos = np.array([0.0, sign * 0.006, 0.045 - 0.0])
-            pad.rgba = dark
-            pad.friction = np.array([1.5, 0.01, 0.001])
-            pad.condim = 4
-            pad.contype, pad.conaffinity, pad.mass = ROBOT_GROUP, 0, 0.0
-            pad.solref = np.array([0.005, 1.0])
-        # Fingers mirror each other (the real hand's mechanical coupling).
-        eq = spec.add_equality()
-        eq.type = mujoco.mjtEq.mjEQ_JOINT
-        eq.name1 = f"{prefix}finger_left"
-        eq.name2 = f"{prefix}finger_right"
-        eq.data[:5] = np.array([0.0, 1.0, 0.0, 0.0, 0.0])
-        act = spec.add_actuator()
-        act.name = f"{prefix}fingers"
-        act.target = f"{prefix}finger_left"
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        # ctrl = opening (m) = 2 * finger_left; position servo with the hand's force limit
-        act.gainprm[0] = 2000.0
-        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        act.biasprm[:3] = np.array([0.0, -4000.0, -50.0])
-        act.gear[0] = 1.0
-        act.ctrlrange = np.array([0.0, 0.08])
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.forcerange = np.array([-70.0, 70.0])
-        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        s = flange.add_site()
-        s.name = f"{prefix}tcp"
-        s.pos = np.array([0.0, 0.0, HAND_TCP])
-        return
-    if tool == "wiper":
-        # A sponge on a soft, long-travel spring: its face rests WIPER_EXTENSION beyond the tcp.
-        # Holding the tcp on a surface with a normal stiffness K_n then gives the series-spring
-        # force F = ext K_n k / (K_n + k) and a compression of ext K_n / (K_n + k): with the sample
-        # data's K_n = 150 N/m about 4 N and 1.2 cm, so that mm-level tracking errors keep contact.
-        flange.mass, flange.explicitinertial = 0.4, True
-        flange.ipos, flange.inertia = np.array([0, 0, 0.04]), np.array([6e-4, 6e-4, 3e-4])
-        g = flange.add_geom()
-        g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-        g.size = np.array([0.02, 0.04, 0])
-        g.pos = np.array([0.0, 0.0, 0.04])
-        g.rgba = np.array([0.92, 0.92, 0.95, 1.0])
-        g.contype, g.conaffinity, g.mass = ROBOT_GROUP, 0, 0.0
-        tcp_z = 0.1
-        pad_body = flange.add_body()
-        pad_body.name = f"{prefix}wiper"
-        pad_body.pos = np.array([0.0, 0.0, tcp_z + WIPER_EXTENSION - 0.02])
-        pad_body.mass, pad_body.inertia, pad_body.explicitinertial = 0.05, np.array([1e-5, 1e-5, 1e-5]), True
-        j = pad_body.add_joint()
-        j.name = f"{prefix}wiper_spring"
-        j.type = mujoco.mjtJoint.mjJNT_SLIDE
-        j.axis = np.array([0.0, 0.0, 1.0])
-        j.range = np.array([-WIPER_TRAVEL, 0.0])
-        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-        j.stiffness = np.array([WIPER_STIFFNESS, 0.0, 0.0])
-        j.springref = 0.0
-        j.damping = np.array([10.0, 0.0, 0.0])
-        pad = pad_body.add_geom()
-        pad.name = f"{prefix}wiper_pad"
-        pad.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-        pad.size = np.array([WIPER_PAD_RADIUS, WIPER_PAD_HALF_HEIGHT, 0])
-        pad.pos = np.array([0.0, 0.0, 0.01])
-        pad.rgba = np.array([0.2, 0.5, 0.9, 1.0])
-        pad.friction = np.array([0.3, 0.005, 0.0001])
-        pad.contype, pad.conaffinity, pad.mass = ROBOT_GROUP, 0, 0.0
-        s = flange.add_site()
-        s.name = f"{prefix}tcp"
-        s.pos = np.array([0.0, 0.0, tcp_z])
-        return
-    if tool == "ring":
-        flange.mass, flange.explicitinertial = 0.5, True
-        flange.ipos, flange.inertia = np.array([0, 0, 0.05]), np.array([2e-3, 2e-3, 2e-3])
-        # Holder: down the tool axis, then sideways (+tool y) to the ring's rim, so that the ring hangs
-        # beside the hand: the flange stays 0.13 m closer to the robot than the sleeve (reach).
-        for p0, p1 in (((0.0, 0.0, 0.0), (0.0, 0.0, 0.1)), ((0.0, 0.0, 0.1), (0.0, 0.03, 0.1))):
-            _add_capsule(flange, p0, p1, 0.012, np.array([0.92, 0.92, 0.95, 1.0]), collide=True)
-        ring = flange.add_body()
-        ring.name = f"{prefix}ring"
-        # ring in the tool y-z plane (normal = tool x: the arm passes through it along tool x)
-        ring.pos = np.array([0.0, ring_radius + 0.03, 0.1])
-        ring.mass, ring.inertia, ring.explicitinertial = 0.05, np.array([3e-4, 1.5e-4, 1.5e-4]), True
-        if ring_stiffness is not None:
-            # A sleeve yields: the ring may tilt its plane (about tool y and z through its centre)
-            # against a torsional spring, so that contact with the arm turns it instead of jamming.
-            for axis in ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)):
-                j = ring.add_joint()
-                j.name = f"{prefix}ring_tilt_{'z' if axis[2] else 'y'}"
-                j.type = mujoco.mjtJoint.mjJNT_HINGE
-                j.axis = np.array(axis)
-                j.range = np.array([-1.0, 1.0])
-                j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-                j.stiffness = np.array([ring_stiffness, 0.0, 0.0])
-                j.damping = np.array([0.05 * ring_stiffness, 0.0, 0.0])
-                j.armature = 1e-3
-        tcp = flange.add_site()
-        tcp.name = f"{prefix}tcp"
-        tcp.pos = ring.pos.copy()
-        n = 16
-        ang = np.linspace(0, 2 * np.pi, n + 1)
-        pts = np.column_stack([np.zeros(n + 1), ring_radius * np.cos(ang), ring_radius * np.sin(ang)])
-        for k in range(n):
-            c = _add_capsule(ring, pts[k], pts[k + 1], 0.008, np.array([0.9, 0.4, 0.2, 1.0]), collide=True)
-            c.name = f"{prefix}ring{k}"
-        return
+            j.stiffness = np.array([ring_stiffness, 0.0, 0.0])
+            j.damping = np.array([0.05 * ring_stiffness, 0.0, 0.0])
+            j.armature = 1e-3
+    tcp = flange.add_site()
+    tcp.name = f"{prefix}tcp"
+    tcp.pos = ring.pos.copy()
+    n = 16
+    ang = np.linspace(0, 2 * np.pi, n + 1)
+    pts = np.column_stack([np.zeros(n + 1), ring_radius * np.cos(ang), ring_radius * np.sin(ang)])
+    for k in range(n):
+        c = _add_capsule(ring, pts[k], pts[k + 1], 0.008, np.array([0.9, 0.4, 0.2, 1.0]), collide=True)
+        c.name = f"{prefix}ring{k}"
