@@ -238,26 +238,26 @@ def _print_accuracy(res: dict) -> bool:
 
 
 def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
-    # torch is heavy: only the DINO timings need it
-    import torch
+    """Median seconds per call of each extractor's parts: AprilTag detection per refinement, the grid, DINO's
+    features and matches (test-size, ViT-S/14 shape, ``--dino-weights``), and point matching."""
+    rows, images = _apriltag_timings(data, repeat)
+    rows += _grid_timings(data, repeat)
+    rows += _dino_timings(images[0][1].color, repeat, dino_model)
+    rows += _match_timings(repeat)
+    return rows
 
-    from ptcore.bench._common import median_time
+
+def _tag_images(data: Path) -> list[tuple]:
+    """(name, camera frame, tag size) of the sample scenes with tags, or one synthetic image of a tag."""
+    from ptcore.episodes import read_episode
     from ptcore.keypoints._synthetic import default_K, pose_matrix, render_tags
-    from ptcore.keypoints.apriltag import detect_tags
-    from ptcore.keypoints.dino import DinoViT, ViTFeatures, select_matches
-    from ptcore.keypoints.grid import grid_cloud
-    from ptcore.keypoints.match import match
+    from ptcore.keypoints.apriltag import _episode_tag_size
 
-    rows = []
     images = []
     for task in ("reshelving", "dressing"):
         f = data / task / "scene_0.mcap"
         if f.is_file():
-            from ptcore.episodes import read_episode
-
             ep = read_episode(f)
-            from ptcore.keypoints.apriltag import _episode_tag_size
-
             images.append(
                 (
                     f"{task}/scene_0 {ep.cameras[0].color.shape[1]}x{ep.cameras[0].color.shape[0]}",
@@ -268,8 +268,16 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
     if not images:
         K = default_K()
         img = render_tags({0: (pose_matrix([np.pi, 0, 0], [0, 0, 0.5]), 0.05)}, K)
-
         images.append(("synthetic 640x480", SimpleNamespace(color=img, K=K, distortion=None), 0.05))
+    return images
+
+
+def _apriltag_timings(data: Path, repeat: int) -> tuple[list[dict], list[tuple]]:
+    from ptcore.bench._common import median_time
+    from ptcore.keypoints.apriltag import detect_tags
+
+    rows = []
+    images = _tag_images(data)
     for name, cam, size in images:
         for refine in ("ecc", "apriltag", "none"):
             t, _ = median_time(
@@ -277,22 +285,38 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
             )
             n = len(detect_tags(cam.color, cam.K, cam.distortion, size, refine=refine))
             rows.append({"case": f"apriltag refine={refine}", "input": f"{name}, {n} tags", "seconds": t})
+    return rows, images
+
+
+def _grid_timings(data: Path, repeat: int) -> list[dict]:
+    from ptcore.bench._common import median_time
+    from ptcore.episodes import read_episode
+    from ptcore.keypoints.grid import grid_cloud
+
     clouds = []
     for k in (0, 3):
         f = data / "cleaning" / f"scene_{k}.mcap"
         if f.is_file():
-            from ptcore.episodes import read_episode
-
             clouds.append((f"cleaning/scene_{k}", read_episode(f).point_clouds[0].points))
     if not clouds:
         rng = np.random.default_rng(0)
         xy = rng.uniform(-0.15, 0.15, size=(5000, 2))
         clouds.append(("synthetic", np.column_stack([xy, 0.02 * np.sin(10 * xy[:, 0])])))
+    rows = []
     for name, pts in clouds:
         t, _ = median_time(functools.partial(grid_cloud, pts), repeat)
         rows.append({"case": "grid 20x20", "input": f"{name}, {len(pts)} points", "seconds": t})
+    return rows
+
+
+def _dino_timings(img: np.ndarray, repeat: int, dino_model=None) -> list[dict]:
+    # torch is heavy: only the DINO timings need it
+    import torch
+
+    from ptcore.bench._common import median_time
+    from ptcore.keypoints.dino import DinoViT, ViTFeatures, select_matches
+
     torch.manual_seed(0)
-    img = images[0][1].color
     models = {
         "test-size ViT (patch 14, dim 64, depth 2)": DinoViT(
             patch_size=14, embed_dim=64, depth=2, num_heads=2, pos_grid=8
@@ -301,6 +325,7 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
     }
     if dino_model is not None:
         models[f"{dino_model.describe().split(';')[0]} (--dino-weights)"] = dino_model
+    rows = []
     for label, model in models.items():
         model.eval()
         ex = ViTFeatures(model, load_size=224)
@@ -321,11 +346,19 @@ def _timings(data: Path, repeat: int, dino_model=None) -> list[dict]:
                 "seconds": t,
             }
         )
+    return rows
+
+
+def _match_timings(repeat: int) -> list[dict]:
+    from ptcore.bench._common import median_time
+    from ptcore.keypoints.match import match
+
     rng = np.random.default_rng(0)
     u = np.linspace(0, 1, 20)
     U, V = np.meshgrid(u, u)
     S = np.column_stack([0.3 * U.ravel(), 0.25 * V.ravel(), 0.02 * np.sin(3 * U.ravel())])
     T = (S + 0.02 * np.sin(6 * S[:, [1, 0, 0]]))[rng.permutation(400)]
+    rows = []
     for method in ("cpd", "assignment"):
         t, _ = median_time(functools.partial(match, S, T, method=method), repeat)
         rows.append(
