@@ -54,7 +54,7 @@ def single_threaded():
 
 @contextlib.contextmanager
 def torch_single_threaded():
-    import torch
+    import torch  # heavy: loaded only by the torch code paths that ask for one thread
 
     before = torch.get_num_threads()
     if _enabled:

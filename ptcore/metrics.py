@@ -26,14 +26,14 @@ def _curves(a, b) -> tuple[np.ndarray, np.ndarray]:
 
 def frechet(a, b) -> float:
     """Discrete Frechet distance between curves a (T, d) and b (U, d)."""
-    import similaritymeasures
+    import similaritymeasures  # heavy: only the curve metrics need it
 
     return float(similaritymeasures.frechet_dist(*_curves(a, b)))
 
 
 def area(a, b) -> float:
     """Area between two 2D curves (quadrilaterals between them, similaritymeasures)."""
-    import similaritymeasures
+    import similaritymeasures  # heavy: only the curve metrics need it
 
     a, b = _curves(a, b)
     return float(similaritymeasures.area_between_two_curves(a, b))
@@ -41,7 +41,7 @@ def area(a, b) -> float:
 
 def dtw(a, b) -> float:
     """Dynamic time warping distance (cumulative Euclidean) between a and b."""
-    import similaritymeasures
+    import similaritymeasures  # heavy: only the curve metrics need it
 
     return float(similaritymeasures.dtw(*_curves(a, b))[0])
 

@@ -10,6 +10,7 @@ from ptcore.io import atomic_output
 
 
 def _pyplot():
+    # matplotlib is heavy: only the figures need it (the Agg backend chosen before pyplot loads)
     import matplotlib
 
     matplotlib.use("Agg", force=False)

@@ -84,6 +84,7 @@ def markdown_table(rows: list[str], cols: list[str], cell) -> str:
 
 
 def pyplot():
+    # matplotlib is heavy: only the figures need it (the Agg backend chosen before pyplot loads)
     import matplotlib
 
     matplotlib.use("Agg", force=False)

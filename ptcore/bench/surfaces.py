@@ -120,7 +120,7 @@ def evaluate(cases: list[dict], methods: list[str], repeat: int = 3, seed: int =
 # ---------------------------------------------------------------------------- figures
 def draw_band(ax, curve: np.ndarray, std: np.ndarray, k: float = 2.0, **kw):
     """A band of k sigma around a 2-D curve, along its local normal, drawn as quadrilaterals."""
-    from matplotlib.collections import PolyCollection
+    from matplotlib.collections import PolyCollection  # heavy: only the figures need it
 
     tangent = np.gradient(curve, axis=0)
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)

@@ -302,6 +302,7 @@ HEADERS = {
 
 
 def print_table(rows: list[dict], columns: list[str], title: str = "") -> None:
+    # rich is heavy: only a printed table needs it
     from rich.console import Console
     from rich.table import Table
 
