@@ -51,9 +51,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ptcore import PolicyTransport
     from ptcore.bench._common import print_machine
-    from ptcore.bench._report import default_reference_dir, fmt, markdown_table, pyplot, save_figure
+    from ptcore.bench._report import default_reference_dir
 
     data = args.data or default_reference_dir()
     folder = data / "robot" / "cleaning"
@@ -73,6 +72,24 @@ def run(args) -> int:
         f"svgp-scaling: cleaning target_{args.target}, grids {sides}, exact GP up to {args.max_exact} keypoints, "
         f"repeat {args.repeat}, seed {args.seed}"
     )
+    rows = _fit_times(src, tgt, sides, args)
+    _print_table(rows)
+
+    if not args.no_figures:
+        _plot(rows, args.out)
+    if args.json:
+        from ptcore.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps({"rows": rows}, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _fit_times(src: np.ndarray, tgt: np.ndarray, sides: list[int], args) -> list[dict]:
+    """Per grid side: the median fit time and the keypoint RMSE of the exact GP (up to ``--max-exact``) and the SVGP."""
+    from ptcore import PolicyTransport
+    from ptcore.bench._report import fmt
+
     PolicyTransport(method="svgp", n_iter=2).fit(src[:50], tgt[:50])  # warm-up: imports, first calls
     PolicyTransport(method="gp").fit(src[:50], tgt[:50])
     rows = []
@@ -95,6 +112,11 @@ def run(args) -> int:
             f"svgp {fmt(row['svgp']['seconds'])} s",
             flush=True,
         )
+    return rows
+
+
+def _print_table(rows: list[dict]) -> None:
+    from ptcore.bench._report import fmt, markdown_table
 
     def cell(r, c):
         row = next(x for x in rows if str(x["n"]) == r)
@@ -113,28 +135,26 @@ def run(args) -> int:
         f"SVGP faster than the exact GP from N = {min(faster)}" if faster else "SVGP never faster in the fitted range"
     )
 
-    if not args.no_figures:
-        plt = pyplot()
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for method, color in (("gp", "tab:blue"), ("svgp", "tab:orange")):
-            pts = [(r["n"], r[method]["seconds"], r[method]["keypoint_rmse"]) for r in rows if r[method]]
-            if pts:
-                n, sec, rmse = map(np.array, zip(*pts, strict=False))
-                axes[0].loglog(n, sec, "o-", color=color, label="exact GP" if method == "gp" else "SVGP (100 inducing)")
-                axes[1].loglog(n, rmse, "o-", color=color)
-        axes[0].set_xlabel("keypoints N")
-        axes[0].set_ylabel("fit time [s]")
-        axes[0].legend()
-        axes[0].grid(True, which="both", alpha=0.3)
-        axes[1].set_xlabel("keypoints N")
-        axes[1].set_ylabel("keypoint RMSE [m]")
-        axes[1].grid(True, which="both", alpha=0.3)
-        args.out.mkdir(parents=True, exist_ok=True)
-        save_figure(fig, args.out / "svgp_scaling.png")
-        print(f"figure in {args.out}/svgp_scaling.png")
-    if args.json:
-        from ptcore.io import atomic_write_text
 
-        atomic_write_text(args.json, json.dumps({"rows": rows}, indent=2))
-        print(f"wrote {args.json}")
-    return 0
+def _plot(rows: list[dict], out: Path) -> None:
+    """Fit time and keypoint RMSE against N, log-log, for both methods."""
+    from ptcore.bench._report import pyplot, save_figure
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for method, color in (("gp", "tab:blue"), ("svgp", "tab:orange")):
+        pts = [(r["n"], r[method]["seconds"], r[method]["keypoint_rmse"]) for r in rows if r[method]]
+        if pts:
+            n, sec, rmse = map(np.array, zip(*pts, strict=False))
+            axes[0].loglog(n, sec, "o-", color=color, label="exact GP" if method == "gp" else "SVGP (100 inducing)")
+            axes[1].loglog(n, rmse, "o-", color=color)
+    axes[0].set_xlabel("keypoints N")
+    axes[0].set_ylabel("fit time [s]")
+    axes[0].legend()
+    axes[0].grid(True, which="both", alpha=0.3)
+    axes[1].set_xlabel("keypoints N")
+    axes[1].set_ylabel("keypoint RMSE [m]")
+    axes[1].grid(True, which="both", alpha=0.3)
+    out.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, out / "svgp_scaling.png")
+    print(f"figure in {out}/svgp_scaling.png")
