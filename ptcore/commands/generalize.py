@@ -172,27 +172,14 @@ RANKING_COLUMNS = (
 
 
 def _library(args, demos) -> int:
-
-    from ptcore import pipeline
     from ptcore.commands._outputs import guard, run_inputs
     from ptcore.commands._pipeline_args import config_from_args, print_table, sink_from_args
-    from ptcore.viz.hooks import rerun_hooks
 
-    if args.fuse_k < 1 or args.top_k < 1:
-        raise ValueError(f"--fuse-k and --top-k must be >= 1 (got {args.fuse_k}, {args.top_k})")
-    workers = getattr(args, "workers", None)
-    if workers is not None and workers < 1:
-        raise ValueError(f"--workers: must be >= 1 (got {workers})")
+    workers = _library_workers(args)
     for f in (*demos, args.scene):
         if not f.exists():
             raise FileNotFoundError(f"{f}: no such episode file or folder")
-    paths, skipped = pipeline.find_episodes(demos, role="demonstration", profile=args.profile)
-    scene = args.scene.resolve()
-    paths = [p for p in paths if p.resolve() != scene]
-    for p, why in skipped:
-        print(f"skipped {p}: {why}")
-    if not paths:
-        raise ValueError(f"{' '.join(map(str, demos))}: no demonstration episodes in the library")
+    paths = _library_paths(args, demos)
     config = config_from_args(args)
     out_kind = "folder" if config.get("output_format") == "ros2" else "file"
     outputs = guard(
@@ -204,50 +191,8 @@ def _library(args, demos) -> int:
         sink = sink_from_args(args)
         cache = None if args.cache in ("", "none") else args.cache
         select = args.select or "best"
-        if args.no_prefect:
-            from ptcore.library import fit_pool
-
-            pool = fit_pool(workers) if workers and workers > 1 else None
-            try:
-                with rerun_hooks(sink) as hooks:
-                    res = pipeline.generalize_library(
-                        paths,
-                        args.scene,
-                        args.output,
-                        config,
-                        pipeline.MapCache(cache) if cache else None,
-                        select=select,
-                        top_k=args.top_k,
-                        fuse_k=args.fuse_k,
-                        use_cache=not args.no_cache,
-                        hooks=hooks,
-                        executor=pool,
-                    )
-            finally:
-                if pool is not None:
-                    pool.shutdown()
-            metrics = dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
-        else:
-            from ptcore.commands._orchestrator import orchestrator
-
-            orch = orchestrator(verbose=args.verbose)
-            if not hasattr(orch, "generalize_library"):
-                raise ValueError(
-                    "the installed orchestrator cannot run a library (no generalize_library): pass --no-prefect"
-                )
-            metrics = orch.generalize_library(
-                [str(p) for p in paths],
-                str(args.scene),
-                str(args.output),
-                config,
-                cache,
-                sink,
-                not args.no_cache,
-                select,
-                args.top_k,
-                args.fuse_k,
-                **({"workers": workers} if workers is not None else {}),
-            )
+        run = _library_here if args.no_prefect else _library_orchestrated
+        metrics = run(args, paths, config, cache, sink, select, workers)
         print_table(
             [c for c in metrics["library"]["candidates"]],
             list(RANKING_COLUMNS),
@@ -260,3 +205,77 @@ def _library(args, demos) -> int:
         )
         _report(args, metrics, sink, outputs, where)
     return 0
+
+
+def _library_workers(args) -> int | None:
+    """``--workers`` (None: the default), after checking it and ``--fuse-k`` / ``--top-k``."""
+    if args.fuse_k < 1 or args.top_k < 1:
+        raise ValueError(f"--fuse-k and --top-k must be >= 1 (got {args.fuse_k}, {args.top_k})")
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers: must be >= 1 (got {workers})")
+    return workers
+
+
+def _library_paths(args, demos) -> list:
+    """The library's demonstration episodes (the scene itself left out; the skipped ones said)."""
+    from ptcore import pipeline
+
+    paths, skipped = pipeline.find_episodes(demos, role="demonstration", profile=args.profile)
+    scene = args.scene.resolve()
+    paths = [p for p in paths if p.resolve() != scene]
+    for p, why in skipped:
+        print(f"skipped {p}: {why}")
+    if not paths:
+        raise ValueError(f"{' '.join(map(str, demos))}: no demonstration episodes in the library")
+    return paths
+
+
+def _library_here(args, paths, config, cache, sink, select, workers) -> dict:
+    """The library run in this process (``--no-prefect``), with a pool of ``--workers`` fit processes."""
+    from ptcore import pipeline
+    from ptcore.library import fit_pool
+    from ptcore.viz.hooks import rerun_hooks
+
+    pool = fit_pool(workers) if workers and workers > 1 else None
+    try:
+        with rerun_hooks(sink) as hooks:
+            res = pipeline.generalize_library(
+                paths,
+                args.scene,
+                args.output,
+                config,
+                pipeline.MapCache(cache) if cache else None,
+                select=select,
+                top_k=args.top_k,
+                fuse_k=args.fuse_k,
+                use_cache=not args.no_cache,
+                hooks=hooks,
+                executor=pool,
+            )
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return dict(res.metrics, **({"notes": "; ".join(res.pair.notes)} if res.pair.notes else {}))
+
+
+def _library_orchestrated(args, paths, config, cache, sink, select, workers) -> dict:
+    """The library run by the installed orchestrator (Prefect's flows)."""
+    from ptcore.commands._orchestrator import orchestrator
+
+    orch = orchestrator(verbose=args.verbose)
+    if not hasattr(orch, "generalize_library"):
+        raise ValueError("the installed orchestrator cannot run a library (no generalize_library): pass --no-prefect")
+    return orch.generalize_library(
+        [str(p) for p in paths],
+        str(args.scene),
+        str(args.output),
+        config,
+        cache,
+        sink,
+        not args.no_cache,
+        select,
+        args.top_k,
+        args.fuse_k,
+        **({"workers": workers} if workers is not None else {}),
+    )
