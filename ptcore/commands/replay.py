@@ -86,26 +86,13 @@ def add_parser(subparsers):
 def run(args) -> int:
     from ptcore import pipeline
     from ptcore.commands._outputs import guard, run_inputs
-    from ptcore.viz.hooks import rerun_hooks
 
     for path in (args.demo, args.scene):
         if not path.exists():
             raise FileNotFoundError(f"{path}: no such episode file")
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration: must be a positive number of simulated seconds, got {args.duration:g}")
-    moving = None
-    if args.moving is not None:
-        from ptcore.sim.moving import motion_from_text
-
-        if args.no_transport:
-            raise ValueError("--moving: compares transports; it cannot run with --no-transport")
-        if not (0 < args.camera_rate <= 100):
-            raise ValueError(f"--camera-rate: must be in (0, 100] Hz (the policy rate), got {args.camera_rate:g}")
-        if args.blend_time is not None and not args.blend_time >= 0:
-            raise ValueError(f"--blend-time: must be >= 0 s, got {args.blend_time:g}")
-        if not args.keypoint_noise >= 0:
-            raise ValueError(f"--keypoint-noise: must be >= 0 mm, got {args.keypoint_noise:g}")
-        moving = motion_from_text(args.moving)
+    moving = _checked_motion(args)
     if args.video is not None:
         from ptcore.sim.gl import check_can_render
 
@@ -139,22 +126,7 @@ def run(args) -> int:
         if moving is not None:
             res, out = _run_moving(args, config, cache, uses_cache, sink, moving)
         else:
-            with rerun_hooks(sink) as hooks:
-                res = pipeline.run(
-                    pipeline.PairSpec(
-                        args.demo,
-                        args.scene,
-                        None,
-                        config,
-                        cache,
-                        use_cache=uses_cache,
-                        transport=not args.no_transport,
-                        video=args.video,
-                    ),
-                    hooks,
-                )
-            _no_replay(args, res)
-            out = pipeline.replay_row(res)
+            res, out = _run_pair(args, config, cache, uses_cache, sink)
         out["demo"], out["scene"] = str(args.demo), str(args.scene)
         if args.json:
             with outputs.file(args.json, option="--json") as tmp:
@@ -166,6 +138,46 @@ def run(args) -> int:
         if sink and sink.get("mode") == "save":
             print(f"rerun recording: {sink['path']}  (open with: pt view {sink['path']})")
     return 0 if out["success"] else 3
+
+
+def _checked_motion(args):
+    """The ``--moving`` scene motion (None without it), after checking the options that go with it."""
+    if args.moving is None:
+        return None
+    from ptcore.sim.moving import motion_from_text
+
+    if args.no_transport:
+        raise ValueError("--moving: compares transports; it cannot run with --no-transport")
+    if not (0 < args.camera_rate <= 100):
+        raise ValueError(f"--camera-rate: must be in (0, 100] Hz (the policy rate), got {args.camera_rate:g}")
+    if args.blend_time is not None and not args.blend_time >= 0:
+        raise ValueError(f"--blend-time: must be >= 0 s, got {args.blend_time:g}")
+    if not args.keypoint_noise >= 0:
+        raise ValueError(f"--keypoint-noise: must be >= 0 mm, got {args.keypoint_noise:g}")
+    return motion_from_text(args.moving)
+
+
+def _run_pair(args, config, cache, uses_cache, sink):
+    """(result, row) of one demonstration-scene pair through the pipeline, transported or not."""
+    from ptcore import pipeline
+    from ptcore.viz.hooks import rerun_hooks
+
+    with rerun_hooks(sink) as hooks:
+        res = pipeline.run(
+            pipeline.PairSpec(
+                args.demo,
+                args.scene,
+                None,
+                config,
+                cache,
+                use_cache=uses_cache,
+                transport=not args.no_transport,
+                video=args.video,
+            ),
+            hooks,
+        )
+    _no_replay(args, res)
+    return res, pipeline.replay_row(res)
 
 
 def _no_replay(args, res) -> None:
