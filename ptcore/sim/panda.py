@@ -148,33 +148,8 @@ def build_panda(
     g.mass = 0.0
 
     parent = base
-    for i, ((a, d, alpha), (lo, hi), (m, com, inertia)) in enumerate(
-        zip(DH, JOINT_LIMITS, INERTIAL, strict=False), start=1
-    ):
-        body = parent.add_body()
-        body.name = f"{prefix}link{i}"
-        body.pos = np.array([a, -np.sin(alpha) * d, np.cos(alpha) * d])
-        body.quat = _rotx(alpha)
-        body.mass = m
-        body.ipos = np.array(com)
-        body.fullinertia = np.array(inertia)
-        body.explicitinertial = True
-        j = body.add_joint()
-        j.name = f"{prefix}joint{i}"
-        j.type = mujoco.mjtJoint.mjJNT_HINGE
-        j.axis = np.array([0.0, 0.0, 1.0])
-        j.range = np.array([lo, hi])
-        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-        j.armature = 0.1
-        j.damping = np.array([0.5, 0.0, 0.0])
-        if gravity_compensation:
-            body.gravcomp = 1.0
-            j.actgravcomp = True
-            j.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
-            j.actfrcrange = np.array([-TORQUE_LIMITS[i - 1], TORQUE_LIMITS[i - 1]])
-        for p0, p1, r in _LINK_GEOMS[i - 1]:
-            _add_capsule(body, p0, p1, r, grey if i % 2 else dark, collide=i >= collide_from_link)
-        parent = body
+    for i in range(1, len(DH) + 1):
+        parent = _add_link(parent, i, prefix, grey if i % 2 else dark, i >= collide_from_link, gravity_compensation)
 
     flange = parent.add_body()
     flange.name = f"{prefix}flange"
@@ -195,6 +170,36 @@ def build_panda(
         act.ctrlrange = np.array([-lim, lim])
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
     return spec
+
+
+def _add_link(parent, i: int, prefix: str, rgba, collide: bool, gravity_compensation: bool):
+    """Link ``i`` (1..7) on ``parent``: its body placed by the DH row, inertia, hinge ``{prefix}joint{i}`` and
+    capsules; returns the body."""
+    (a, d, alpha), (lo, hi), (m, com, inertia) = DH[i - 1], JOINT_LIMITS[i - 1], INERTIAL[i - 1]
+    body = parent.add_body()
+    body.name = f"{prefix}link{i}"
+    body.pos = np.array([a, -np.sin(alpha) * d, np.cos(alpha) * d])
+    body.quat = _rotx(alpha)
+    body.mass = m
+    body.ipos = np.array(com)
+    body.fullinertia = np.array(inertia)
+    body.explicitinertial = True
+    j = body.add_joint()
+    j.name = f"{prefix}joint{i}"
+    j.type = mujoco.mjtJoint.mjJNT_HINGE
+    j.axis = np.array([0.0, 0.0, 1.0])
+    j.range = np.array([lo, hi])
+    j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    j.armature = 0.1
+    j.damping = np.array([0.5, 0.0, 0.0])
+    if gravity_compensation:
+        body.gravcomp = 1.0
+        j.actgravcomp = True
+        j.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        j.actfrcrange = np.array([-TORQUE_LIMITS[i - 1], TORQUE_LIMITS[i - 1]])
+    for p0, p1, r in _LINK_GEOMS[i - 1]:
+        _add_capsule(body, p0, p1, r, rgba, collide=collide)
+    return body
 
 
 # The camera on the hand (a wrist camera like a RealSense on the Franka Hand): beside the hand, off the
