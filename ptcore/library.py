@@ -460,54 +460,13 @@ def fuse(
         raise ValueError("transported: expected a non-empty list of transported label sets")
     if align not in ("time", "dtw"):
         raise ValueError(f"align: {align!r} is not one of time, dtw")
-    sets = []
-    d = None
-    for i, t in enumerate(transported):
-        X = as_points(f"transported[{i}].positions", _field(t, "positions"), min_rows=2)
-        d = X.shape[1] if d is None else d
-        if X.shape[1] != d:
-            raise ValueError(f"transported[{i}].positions: dimension {X.shape[1]}, the first set's is {d}")
-        std = _field(t, "position_std")
-        std = np.zeros_like(X) if std is None else np.asarray(std, dtype=np.float64)
-        if std.shape != X.shape or not np.all(np.isfinite(std)):
-            raise ValueError(f"transported[{i}].position_std: expected finite {X.shape}")
-        if phases is not None:
-            ph = np.asarray(phases[i], dtype=np.float64)
-        elif _field(t, "stamps") is not None:
-            st = np.asarray(_field(t, "stamps"), dtype=np.float64)
-            ph = (st - st[0]) / (st[-1] - st[0])
-        else:
-            ph = np.linspace(0.0, 1.0, len(X))
-        if ph.shape != (len(X),) or np.any(np.diff(ph) < 0):
-            raise ValueError(f"phases[{i}]: expected {len(X)} non-decreasing values")
-        sets.append({"positions": X, "position_std": std, "phase": ph, "source": t, "index": i})
+    sets = _checked_sets(transported, phases)
+    d = sets[0]["positions"].shape[1]
     if align == "dtw" and len(sets) > 1:
-        ref = sets[0]
-        for s in sets[1:]:
-            match = _dtw_path(s["positions"], ref["positions"])
-            # the matched reference phase, made strictly increasing for interpolation
-            ph = np.interp(match, np.arange(len(ref["phase"])), ref["phase"])
-            s["phase"] = np.maximum.accumulate(ph + 1e-9 * np.arange(len(ph)))
-            s["phase"] = (s["phase"] - s["phase"][0]) / max(s["phase"][-1] - s["phase"][0], 1e-12)
+        _align_by_dtw(sets)
     P = n_phases or len(sets[0]["positions"])
     grid = np.linspace(0.0, 1.0, P)
-    aligned = []
-    for s in sets:
-        a = {
-            "positions": _resample(s["positions"], s["phase"], grid),
-            "position_std": _resample(s["position_std"], s["phase"], grid),
-        }
-        for name in ("velocities", "velocity_var"):
-            v = _field(s["source"], name)
-            if v is not None:
-                a[name] = _resample(np.asarray(v, dtype=np.float64), s["phase"], grid)
-        if extra_labels is not None:
-            for name, v in (extra_labels[s["index"]] or {}).items():
-                if v is not None:
-                    a[name] = _resample(np.asarray(v, dtype=np.float64), s["phase"], grid)
-        st = _field(s["source"], "stamps")
-        a["duration"] = float(st[-1] - st[0]) if st is not None else None
-        aligned.append(a)
+    aligned = [_resampled_set(s, grid, extra_labels) for s in sets]
     Xs = np.stack([a["positions"] for a in aligned])  # (k, P, d)
     var = np.stack([a["position_std"] for a in aligned]) ** 2
     between = _between_var(Xs)
@@ -533,6 +492,62 @@ def fuse(
     if fit_policy and d == 3 and all("velocities" in a for a in aligned):
         fusion.policy = _fit_policy(aligned, grid, disagreement, policy_options or {})
     return fusion
+
+
+def _checked_sets(transported, phases) -> list[dict]:
+    """Each transported set's positions, position stds and phases, checked (one-line errors naming the set)."""
+    sets = []
+    d = None
+    for i, t in enumerate(transported):
+        X = as_points(f"transported[{i}].positions", _field(t, "positions"), min_rows=2)
+        d = X.shape[1] if d is None else d
+        if X.shape[1] != d:
+            raise ValueError(f"transported[{i}].positions: dimension {X.shape[1]}, the first set's is {d}")
+        std = _field(t, "position_std")
+        std = np.zeros_like(X) if std is None else np.asarray(std, dtype=np.float64)
+        if std.shape != X.shape or not np.all(np.isfinite(std)):
+            raise ValueError(f"transported[{i}].position_std: expected finite {X.shape}")
+        if phases is not None:
+            ph = np.asarray(phases[i], dtype=np.float64)
+        elif _field(t, "stamps") is not None:
+            st = np.asarray(_field(t, "stamps"), dtype=np.float64)
+            ph = (st - st[0]) / (st[-1] - st[0])
+        else:
+            ph = np.linspace(0.0, 1.0, len(X))
+        if ph.shape != (len(X),) or np.any(np.diff(ph) < 0):
+            raise ValueError(f"phases[{i}]: expected {len(X)} non-decreasing values")
+        sets.append({"positions": X, "position_std": std, "phase": ph, "source": t, "index": i})
+    return sets
+
+
+def _align_by_dtw(sets: list[dict]) -> None:
+    """Re-time every set's phase onto the first set's by DTW of the positions (in place)."""
+    ref = sets[0]
+    for s in sets[1:]:
+        match = _dtw_path(s["positions"], ref["positions"])
+        # the matched reference phase, made strictly increasing for interpolation
+        ph = np.interp(match, np.arange(len(ref["phase"])), ref["phase"])
+        s["phase"] = np.maximum.accumulate(ph + 1e-9 * np.arange(len(ph)))
+        s["phase"] = (s["phase"] - s["phase"][0]) / max(s["phase"][-1] - s["phase"][0], 1e-12)
+
+
+def _resampled_set(s: dict, grid: np.ndarray, extra_labels) -> dict:
+    """One set's labels resampled on the phase grid, and its duration (None without stamps)."""
+    a = {
+        "positions": _resample(s["positions"], s["phase"], grid),
+        "position_std": _resample(s["position_std"], s["phase"], grid),
+    }
+    for name in ("velocities", "velocity_var"):
+        v = _field(s["source"], name)
+        if v is not None:
+            a[name] = _resample(np.asarray(v, dtype=np.float64), s["phase"], grid)
+    if extra_labels is not None:
+        for name, v in (extra_labels[s["index"]] or {}).items():
+            if v is not None:
+                a[name] = _resample(np.asarray(v, dtype=np.float64), s["phase"], grid)
+    st = _field(s["source"], "stamps")
+    a["duration"] = float(st[-1] - st[0]) if st is not None else None
+    return a
 
 
 def _fused_velocities(aligned: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
