@@ -387,18 +387,7 @@ def run_suggest(args) -> int:
     rest = np.setdiff1d(np.arange(len(S)), start)
     if args.budget > len(rest):
         raise ValueError(f"--budget: {args.budget} keypoints asked for, but there are only {len(rest)} candidates")
-    mc = config.map_config()
-    from ptcore.transport import PolicyTransport
-
-    tp = PolicyTransport(
-        method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"], **mc["options"]
-    ).fit(S[start], T[start])
-    try:
-        out = tp.suggest_keypoints(S[rest], args.budget, along=d_ep.positions, criterion=args.criterion)
-    except ValueError as exc:
-        if str(exc).startswith("method:"):
-            raise ValueError(f"--method: {str(exc)[len('method: ') :]}") from None
-        raise
+    tp, out = _suggestion(args, config, S, T, start, rest, d_ep.positions)
     chosen = [ids[rest[i]] for i in out.order]
     unit, scale = (" mm", 1e3) if args.criterion == "position" else ("", 1.0)
     if not args.quiet:
@@ -412,15 +401,7 @@ def run_suggest(args) -> int:
             "demo": str(args.demo),
             "scene": str(args.scene),
             "task": task.name,
-            "criterion": args.criterion,
-            "observed": [ids[i] for i in start],
-            "chosen": chosen,
-            "points": out.points.tolist(),
-            "expected_std": out.std.tolist(),
-            "expected_std_unit": "m" if args.criterion == "position" else "1",
-            "candidates": [ids[i] for i in rest],
-            "gain": out.gain.tolist(),
-            "lengthscale": _lengthscale(tp),
+            **_suggestion_json(args, tp, out, ids, start, rest, chosen),
         }
         with outputs.file(args.json, option="--json") as tmp:
             tmp.write_text(json.dumps(_jsonable(data), indent=1) + "\n")
@@ -433,6 +414,38 @@ def run_suggest(args) -> int:
                 rec, out, S[rest], S[start], d_ep.positions, unit="mm" if args.criterion == "position" else ""
             )
     return 0
+
+
+def _suggestion(args, config, S, T, start, rest, along):
+    """(the map fitted on the observed keypoints, its suggestion of ``--budget`` more among the rest)."""
+    from ptcore.transport import PolicyTransport
+
+    mc = config.map_config()
+    tp = PolicyTransport(
+        method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"], **mc["options"]
+    ).fit(S[start], T[start])
+    try:
+        out = tp.suggest_keypoints(S[rest], args.budget, along=along, criterion=args.criterion)
+    except ValueError as exc:
+        if str(exc).startswith("method:"):
+            raise ValueError(f"--method: {str(exc)[len('method: ') :]}") from None
+        raise
+    return tp, out
+
+
+def _suggestion_json(args, tp, out, ids, start, rest, chosen) -> dict:
+    """The suggestion's keys of ``--json`` (after demo, scene and task)."""
+    return {
+        "criterion": args.criterion,
+        "observed": [ids[i] for i in start],
+        "chosen": chosen,
+        "points": out.points.tolist(),
+        "expected_std": out.std.tolist(),
+        "expected_std_unit": "m" if args.criterion == "position" else "1",
+        "candidates": [ids[i] for i in rest],
+        "gain": out.gain.tolist(),
+        "lengthscale": _lengthscale(tp),
+    }
 
 
 def _observed(args, S: np.ndarray, ids: list) -> np.ndarray:
