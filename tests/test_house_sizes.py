@@ -16,29 +16,11 @@ ROOTS = ("ptcore", "flows")
 MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 100
 
-#: modules over MAX_MODULE_LINES, still to split by idea (delete an entry once the test says it is under)
-KNOWN_LONG_MODULES = frozenset(
-    {
-        # the benchmarks (being split with the rest of ptcore/bench)
-        "ptcore/bench/episodes.py",
-        "ptcore/bench/frames.py",
-    }
-)
+#: modules over MAX_MODULE_LINES, none left: a new one is split by idea, or listed here with the reason
+KNOWN_LONG_MODULES: frozenset[str] = frozenset()
 
-#: functions over MAX_FUNCTION_LINES, as (file, qualified name), still to split (as above)
-KNOWN_LONG_FUNCTIONS = frozenset(
-    {
-        # the benchmarks
-        ("ptcore/bench/episodes.py", "write_large_log"),
-        ("ptcore/bench/episodes.py", "write_encoded_log"),
-        ("ptcore/bench/episodes.py", "run"),
-        ("ptcore/bench/frames.py", "evaluate"),
-        ("ptcore/bench/frames.py", "run"),
-        ("ptcore/bench/library.py", "run"),
-        # the simulator
-        ("ptcore/sim/panda.py", "_add_tool"),
-    }
-)
+#: functions over MAX_FUNCTION_LINES, as (file, qualified name), none left (as above)
+KNOWN_LONG_FUNCTIONS: frozenset[tuple[str, str]] = frozenset()
 
 
 def _files() -> list[Path]:

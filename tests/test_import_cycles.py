@@ -71,45 +71,13 @@ HEAVY = frozenset(
 #: 2 s, only when it runs)
 DEFERRING = ("ptcore/cli.py", "ptcore/commands/", "ptcore/bench/")
 
-#: Known cycles, each one import (file, the ptcore module it imports) left out of the graph. A new
-#: cycle still fails. These run through modules being reorganised on other branches (a task as one
-#: unit: ptcore/tasks/*, ptcore/sim/{scenes,metrics,experts,sample_data,moving}.py); delete an entry
-#: once its import is gone and the test says so.
-KNOWN_CYCLE_EDGES: set[tuple[str, str]] = set()  # none left: add an entry only with the files that make it
+#: Known cycles, each one import (file, the ptcore module it imports) left out of the graph; a new
+#: cycle still fails, and an entry whose import is gone fails too. None left.
+KNOWN_CYCLE_EDGES: set[tuple[str, str]] = set()
 
-#: Files with inner imports that are not of heavy dependencies (mostly scipy submodules and ptcore
-#: modules), left as they are because they are being reorganised on other branches; every other file
-#: must have none. Delete a file from here once it has none (the test below says which have none).
-KNOWN_INNER_IMPORTS = frozenset(
-    {
-        # the benchmarks (stdlib, scipy and mcap imports deferred as well as ptcore's)
-        "ptcore/bench/_common.py",
-        "ptcore/bench/batch.py",
-        "ptcore/bench/episodes.py",
-        "ptcore/bench/keypoints.py",
-        "ptcore/bench/library.py",
-        "ptcore/bench/moving.py",
-        "ptcore/bench/replay.py",
-        "ptcore/bench/robot.py",
-        "ptcore/bench/sim.py",
-        "ptcore/bench/suggest.py",
-        "ptcore/bench/svgp_scaling.py",
-        # the maps (one kernel for every GP)
-        "ptcore/maps/_frame.py",
-        "ptcore/maps/selection.py",
-        "ptcore/maps/svgp.py",
-        # the simulator (a task as one unit)
-        "ptcore/sim/gl.py",
-        "ptcore/sim/metrics.py",
-        "ptcore/sim/observation.py",
-        "ptcore/sim/replay.py",
-        "ptcore/sim/sample_data.py",
-        "ptcore/sim/scenes.py",
-        "ptcore/sim/scripted.py",
-        # the tasks (a task as one unit)
-        "ptcore/tasks/task.py",
-    }
-)
+#: Files allowed to import something light inside a function, with the reason (an entry whose file
+#: has none left fails the test below). None left: every file imports at its top.
+KNOWN_INNER_IMPORTS: frozenset[str] = frozenset()
 
 
 def _module_name(path: Path) -> str:

@@ -31,10 +31,13 @@ import os
 import shutil
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
+import psutil
+from scipy.spatial.transform import Rotation
 
 from ptcore.bench._common import machine_info, print_machine
 
@@ -71,8 +74,6 @@ def add_arguments(p):
 
 def make_workload(folder: Path, task: str, data: Path, n: int, seed: int = 0) -> tuple[Path, list[Path]]:
     """Write ``folder/demonstration.mcap`` and ``folder/scene_<k>.mcap`` (given keypoints)."""
-    from scipy.spatial.transform import Rotation
-
     import ptcore.pipeline.runner  # noqa: F401
     from ptcore import pipeline
     from ptcore.episodes import Episode, write_episode
@@ -293,15 +294,11 @@ class PeakMemory:
     """Peak resident memory (bytes) of this process and all its descendants, sampled every ``period`` s."""
 
     def __init__(self, period: float = 0.2):
-        import threading
-
         self.period, self.peak = period, 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._sample, daemon=True)
 
     def _tree_rss(self) -> int:
-        import psutil
-
         me = psutil.Process()
         total = 0
         for p in [me, *me.children(recursive=True)]:

@@ -12,6 +12,7 @@ isotropic kernel) and the fit no longer depends on how the base frame is turned.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ptcore.kernels import pairwise_sq as pairwise_sq  # the kernels' distances, importable here too
 
@@ -22,8 +23,6 @@ def spacing(x: np.ndarray) -> float:
     By a k-d tree (O(N log N) time, O(N) memory: 10,000 keypoints would need 800 MB as a matrix)."""
     if len(x) < 2:
         return 0.0
-    from scipy.spatial import cKDTree
-
     dist, _ = cKDTree(x).query(x, k=2)
     return float(np.median(dist[:, 1]))
 

@@ -47,6 +47,7 @@ from scipy.linalg import solve_triangular
 from ptcore._threads import single_threaded
 from ptcore._validation import as_count, as_points, check_fitted
 from ptcore.kernels import SEKernel
+from ptcore.maps.gp import _JITTER, ExactGPResidual
 
 CRITERIA = ("position", "jacobian")
 
@@ -84,8 +85,6 @@ class KeypointSuggestion:
 def exact_gp(residual):
     """The fitted :class:`~ptcore.maps.gp.ExactGPResidual` behind a residual ("gp", or "auto" when it
     chose the exact GP); a one-line ValueError for any other."""
-    from ptcore.maps.gp import ExactGPResidual
-
     model = getattr(residual, "model_", residual)  # "auto": the model it chose
     if not isinstance(model, ExactGPResidual):
         name = getattr(model, "method", type(model).__name__) if model is not None else "affine"
@@ -147,8 +146,6 @@ def suggest(
     k = as_count("k", k)
     if k > len(candidates):
         raise ValueError(f"k: {k} keypoints asked for, but there are only {len(candidates)} candidates")
-    from ptcore.maps.gp import _JITTER
-
     frame, theta = model.frame_, model.theta_
     sf2, noise = float(np.exp(theta[d])), float(np.exp(theta[d + 1])) + _JITTER
     X, L = model.train_u_, model.chol_

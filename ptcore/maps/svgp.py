@@ -27,6 +27,7 @@ import copy
 import warnings
 
 import numpy as np
+from scipy.cluster.vq import kmeans2
 from scipy.linalg import cholesky, solve_triangular
 
 from ptcore._threads import single_threaded, torch_single_threaded
@@ -34,7 +35,7 @@ from ptcore.kernels import SEKernel
 from ptcore.maps import ResidualModel
 from ptcore.maps._checks import check_fitted, check_query, check_sample_args, check_training
 from ptcore.maps._frame import PrincipalFrame
-from ptcore.maps.gp import FLAT_LENGTHSCALE_PER_RESIDUAL, tie_flat_lengthscales
+from ptcore.maps.gp import FLAT_LENGTHSCALE_PER_RESIDUAL, ExactGPResidual, tie_flat_lengthscales
 from ptcore.maps.invertible import MIN_DET, InvertibleSteps, add_steps_state, read_steps_state
 from ptcore.maps.invertible import check_points as grid_check_points
 
@@ -49,8 +50,6 @@ def _init_inducing(x: np.ndarray, m: int, how: str, seed: int) -> np.ndarray:
         return x.copy()
     if how == "subset":
         return x[np.sort(rng.choice(len(x), size=m, replace=False))].copy()
-    from scipy.cluster.vq import kmeans2
-
     start = x[np.sort(rng.choice(len(x), size=m, replace=False))]
     centres, labels = kmeans2(x, start, iter=20, minit="matrix", seed=rng)
     # an empty cluster keeps its start point; duplicates would make K_ZZ singular, so drop them
@@ -187,8 +186,6 @@ class SVGPResidual(ResidualModel):
     def _initial_hyperparameters(self, xs: np.ndarray, ys: np.ndarray):
         """Exact-GP marginal likelihood on a random subset of n_inducing points (cheap, O(M^3)):
         the ELBO alone, started far from it, settles on a much larger noise (the trace term)."""
-        from ptcore.maps.gp import ExactGPResidual
-
         rng = np.random.default_rng(int(self.seed))
         m = min(len(xs), max(int(self.n_inducing), 2))
         idx = np.sort(rng.choice(len(xs), size=m, replace=False))
