@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import inspect
 import json
@@ -10,8 +11,22 @@ import json
 import numpy as np
 import pytest
 
-from ptcore.configs import MapConfig, ReplayConfig, options
+from ptcore import tasks
+from ptcore.cli import build_parser
+from ptcore.commands._pipeline_args import add_config_arguments, config_from_args, parse_section_flags
+from ptcore.commands.generate import spec_from_args
+from ptcore.configs import (
+    SECTIONS,
+    GenerateConfig,
+    MapConfig,
+    ReplayConfig,
+    SceneDistribution,
+    declared_fields,
+    options,
+)
+from ptcore.generate.run import GenerateSpec
 from ptcore.pipeline import PipelineConfig
+from ptcore.tasks import generate as old_module
 
 
 def _signature(target, exclude=()) -> dict:
@@ -152,3 +167,81 @@ def test_the_command_line_sets_the_same_sections(tmp_path):
     assert cfg.keypoints.method == "points" and cfg.replay == ReplayConfig({"duration": 3}, True)
     with pytest.raises(ValueError, match=r"^--mapp\.x: unknown option"):
         parse_section_flags(["--mapp.x", "1"])
+
+
+# ----------------------------------------------------------------------------- the generate section
+
+
+def test_the_generate_section_declares_its_fields_and_is_the_tasks():
+    assert SECTIONS["generate"] is GenerateConfig
+    assert (old_module.GenerateConfig, old_module.SceneDistribution) == (GenerateConfig, SceneDistribution)
+    fields = declared_fields(GenerateConfig)
+    assert sorted(fields) == ["gate_det_min", "gate_distance", "gate_std", "scenes"]
+    assert (fields["gate_std"][1], fields["gate_det_min"][1], fields["gate_distance"][1]) == (None, 0.0, None)
+    assert fields["scenes"][1] == SceneDistribution()
+    assert isinstance(tasks.get_task("reshelving").generate, GenerateConfig)
+    # a table over a base: its gates by name, its ranges key by key
+    base = tasks.get_task("reshelving").generate
+    cfg = GenerateConfig.from_json({"gate_std": 0.03, "scenes": {"box.yaw_deg": 5}}, base, where="--generate")
+    assert cfg.gate_std == 0.03 and cfg.gate_det_min == base.gate_det_min
+    assert cfg.scenes.ranges == {**base.scenes.ranges, "box.yaw_deg": (5.0, 5.0)}
+    assert GenerateConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"gat_std": 0.1}, r"^--generate\.gat_std: unknown generate option \(known: scenes, gate_std, "),
+        ({"gate_std": -1}, r"^--generate\.gate_std: must be > 0 m, got -1$"),
+        ({"gate_distance": "far"}, r"^--generate\.gate_distance: expected a number or nothing, got 'far'$"),
+        ({"scenes": [1, 2]}, r"^--generate\.scenes: expected a table of ranges"),
+        ({"scenes": {"box.yaw_deg": [3, 1]}}, r"^--generate\.scenes 'box\.yaw_deg': empty range \[3, 1\]"),
+    ],
+)
+def test_a_bad_generate_key_is_one_line_naming_the_flag(table, message):
+    with pytest.raises(ValueError, match=message) as err:
+        GenerateConfig.from_json(table, where="--generate")
+    assert "\n" not in str(err.value)
+
+
+def test_the_command_line_sets_the_generate_section_and_the_flow_carries_it(tmp_path):
+    extra = ["--generate.gate_std", "0.03", '--generate.scenes={"box.yaw_deg": [-5, 5]}', "--map.lengthscale", "0.2"]
+    sections = parse_section_flags(extra)
+    assert sections["generate"] == {"gate_std": 0.03, "scenes": {"box.yaw_deg": [-5, 5]}}
+    args, rest = build_parser().parse_known_args(["generate", "demo.mcap", "-o", str(tmp_path / "D"), "--n", "2"])
+    assert rest == []
+    args.section_options = sections
+    spec = spec_from_args(args)
+    assert spec.generate == sections["generate"] and spec.gate_std is None
+    assert PipelineConfig.from_json(spec.config).map.options == {"lengthscale": 0.2}
+    # the flow's spec parameter: the same keys, through JSON
+    data = json.loads(json.dumps(spec.to_json()))
+    assert data["generate"] == {"gate_std": 0.03, "scenes": {"box.yaw_deg": [-5, 5]}}
+    assert GenerateSpec(**data).generate == spec.generate
+    # the other pipeline commands have no generate section: one line, not silently ignored
+
+    p = argparse.ArgumentParser()
+    add_config_arguments(p)
+    other, _ = p.parse_known_args([])
+    other.section_options = parse_section_flags(["--generate.gate_std", "0.03"])
+    with pytest.raises(ValueError, match=r"^--generate\.gate_std: only pt generate takes the generate section$"):
+        config_from_args(other)
+
+
+def test_a_task_files_generate_section_round_trips(tmp_path):
+    path = tmp_path / "gated.toml"
+    path.write_text(
+        'name = "gated"\nsimulator = "reshelving"\n[generate]\ngate_std = 0.05\ngate_distance = 0.3\n'
+        '[generate.scenes]\n"box.yaw_deg" = [-10, 10]\n'
+    )
+    t = tasks.resolve(str(path))
+    base = tasks.get_task("reshelving").generate
+    assert (t.generate.gate_std, t.generate.gate_distance, t.generate.gate_det_min) == (0.05, 0.3, base.gate_det_min)
+    assert t.generate.scenes.ranges == {**base.scenes.ranges, "box.yaw_deg": (-10.0, 10.0)}
+    again = tmp_path / "again.toml"
+    again.write_text(tasks.task_to_toml(t))
+    assert tasks.resolve(str(again)).generate == t.generate
+    with pytest.raises(ValueError, match=r"gated\.toml: \[generate\]: unknown keys \['gate'\]") as err:
+        path.write_text('name = "g"\nsimulator = "reshelving"\n[generate]\ngate = 1\n')
+        tasks.resolve(str(path))
+    assert "\n" not in str(err.value)

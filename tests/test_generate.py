@@ -293,6 +293,27 @@ def test_generate_writes_reads_back_and_first_frames_are_fresh_renders(tmp_path)
             assert diff.max() <= 2 and np.mean(diff > 0) < 0.01, (c, diff.max(), np.mean(diff > 0))
 
 
+def test_the_generate_section_on_the_command_line_gates_the_run(tmp_path):
+    """--generate.gate_std changes what pt generate does: a threshold below any transported std gates every
+    attempt before simulation, and it wins over --gate-std (a section flag wins over the named flag)."""
+    out = tmp_path / "DATASET"
+    gated = [a for a in SMALL if a != "--no-gate"] + ["--gate-std", "inf", "--generate.gate_std", "1e-9"]
+    r = subprocess.run(
+        [*PT, "generate", str(DEMO), "-o", str(out), "--n", "1", *gated],
+        cwd=REPO,
+        env=dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl")),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["gate"]["std"] == 1e-9 and stats["gate"]["applied"] is True
+    assert (stats["attempts"], stats["gated"], stats["simulated"]) == (1, 1, 0), stats
+    row = json.loads((out / "generate.json").read_text())["attempts"]["0"]
+    assert row["status"] == "gated", row
+
+
 def test_killed_run_resumes_without_losing_or_duplicating(tmp_path):
     from ptcore.datasets import existing_episodes
     from ptcore.generate.run import scene_seed

@@ -12,13 +12,15 @@ from ptcore.episodes import OUTPUT_FORMATS
 
 # --<section>.<key> VALUE: the typed config sections (ptcore.configs), keyed as in a task file;
 # a key that is a field of the section (--map.method, --replay.enabled) sets it, any other key is one of
-# its options (--map.lengthscale is [map.options] lengthscale); -K / -M are aliases of the options
+# its options (--map.lengthscale is [map.options] lengthscale); -K / -M are aliases of the options.
+# --generate.KEY (pt generate only) has fields and no options: every key is one of the [generate] table's
 SECTION_FLAGS = {
     "keypoint": "keypoints",
     "keypoints": "keypoints",
     "map": "map",
     "policy": "policy",
     "replay": "replay",
+    "generate": "generate",
 }
 SECTION_HELP = {
     "keypoint": "the extractor's config",
@@ -32,6 +34,7 @@ _SECTION_FIELDS = {
     "policy": set(),
     "replay": {"enabled"},
 }
+_FIELDS_ONLY = {"generate"}  # sections whose every key is a field (checked by the section itself)
 
 
 def _value(v: str):
@@ -53,6 +56,7 @@ def parse_section_flags(extra: list[str]) -> dict[str, dict]:
     ({"map": {"method": "gp", "options": {"lengthscale": 0.1}}, ...}); anything else left over from
     argparse is a one-line error naming it."""
     out: dict[str, dict] = {s: {"options": {}} for s in _SECTION_FIELDS}
+    out.update({s: {} for s in _FIELDS_ONLY})
     i = 0
     while i < len(extra):
         flag = extra[i]
@@ -61,7 +65,7 @@ def parse_section_flags(extra: list[str]) -> dict[str, dict]:
         if not (flag.startswith("--") and dot and section in SECTION_FLAGS and key):
             raise ValueError(
                 f"{flag}: unknown option (sections: "
-                + ", ".join(f"--{s}.KEY" for s in ("keypoints", "map", "policy", "replay"))
+                + ", ".join(f"--{s}.KEY" for s in ("keypoints", "map", "policy", "replay", "generate"))
                 + ")"
             )
         if not eq:
@@ -70,7 +74,7 @@ def parse_section_flags(extra: list[str]) -> dict[str, dict]:
             value = extra[i + 1]
             i += 1
         table = out[SECTION_FLAGS[section]]
-        if key in _SECTION_FIELDS[SECTION_FLAGS[section]]:
+        if section in _FIELDS_ONLY or key in _SECTION_FIELDS[SECTION_FLAGS[section]]:
             table[key] = _value(value)
         else:
             table["options"][key] = _value(value)
@@ -243,6 +247,8 @@ def config_from_args(args) -> dict:
     from ptcore.pipeline import PipelineConfig
 
     sections = getattr(args, "section_options", None) or {}
+    if sections.get("generate"):
+        raise ValueError(f"--generate.{next(iter(sections['generate']))}: only pt generate takes the generate section")
     kp, mp, po, rp = (dict(sections.get(k) or {"options": {}}) for k in ("keypoints", "map", "policy", "replay"))
     keypoints = {
         "method": kp.get("method", {"extract": "auto"}.get(args.keypoints, args.keypoints)),

@@ -50,7 +50,7 @@ def add_parser(subparsers):
         default=None,
         metavar="M",
         help="reject a pair whose largest transported position std passes M metres, before simulation "
-        "(default: the task's; inf: no std gate)",
+        "(default: the task's; inf: no std gate; the same as --generate.gate_std, which wins)",
     )
     p.add_argument(
         "--no-gate",
@@ -91,7 +91,9 @@ def add_parser(subparsers):
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="extractor option, value as JSON (also --map.KEY, --policy.KEY, --replay.KEY)",
+        help="extractor option, value as JSON (also --map.KEY, --policy.KEY, --replay.KEY; and --generate.KEY: "
+        "the task's [generate] keys, gate_std, gate_det_min, gate_distance, scenes, value as JSON, e.g. "
+        "--generate.gate_std 0.03)",
     )
     p.set_defaults(func=run)
     return p
@@ -130,6 +132,7 @@ def spec_from_args(args):
         scenes=args.scenes,
         workers=args.workers,
         config=config,
+        generate=dict(sections.get("generate") or {}),
         rerun=args.rerun,
         rerun_episodes=args.rerun_episodes,
         commit_every=args.commit_every,

@@ -1,4 +1,5 @@
-"""The typed sections of a generalisation (keypoints, map, policy, replay) and their checks.
+"""The typed sections of a generalisation (keypoints, map, policy, replay) and of ``pt generate``
+(:mod:`ptcore.configs.generate`: the scene distribution and gate), and their checks.
 
 A :class:`ptcore.tasks.Task` holds one of each (its defaults), and so does a
 :class:`ptcore.pipeline.PipelineConfig` (what the user asked for, over the task's). The same
@@ -17,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ptcore.configs.checks import check_options, declared_fields, known_keys, option_schema
+from ptcore.configs.generate import GenerateConfig, SceneDistribution
 from ptcore.configs.options import MAP_OPTIONS, PolicyOptions, ReplayOptions
 from ptcore.io import jsonable
 from ptcore.keypoints import METHODS as EXTRACTORS
@@ -29,6 +31,8 @@ __all__ = [
     "MapConfig",
     "PolicyConfig",
     "ReplayConfig",
+    "GenerateConfig",
+    "SceneDistribution",
     "option_schema",
     "check_options",
     "declared_fields",
@@ -206,4 +210,10 @@ class ReplayConfig:
         return {"options": jsonable(self.options), "enabled": self.enabled}
 
 
-SECTIONS = {"keypoint": KeypointConfig, "map": MapConfig, "policy": PolicyConfig, "replay": ReplayConfig}
+SECTIONS = {
+    "keypoint": KeypointConfig,
+    "map": MapConfig,
+    "policy": PolicyConfig,
+    "replay": ReplayConfig,
+    "generate": GenerateConfig,
+}

@@ -32,7 +32,7 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,7 @@ from threadpoolctl import threadpool_limits
 
 from ptcore import tasks
 from ptcore.baselines import LABEL_METHODS
+from ptcore.configs import GenerateConfig
 from ptcore.datasets import existing_episodes, open_writers
 from ptcore.episodes import episode_role
 from ptcore.generate.episode import attempt
@@ -75,6 +76,8 @@ class GenerateSpec:
     """What ``pt generate`` was asked (the command line's options; JSON-serialisable).
 
     config: a :class:`ptcore.pipeline.PipelineConfig` table (keypoint / map / policy / replay options);
+    generate: a ``[generate]`` table (:class:`ptcore.configs.GenerateConfig`'s keys: ``gate_std``,
+    ``gate_det_min``, ``gate_distance``, ``scenes``) over the task's, and over ``gate_std``;
     method: a map method or a label baseline (``rigid-per-object``); gate_std: None takes the task's;
     gate: False evaluates the gate without applying it; rerun: a .rrd path (None: DATASET/generate.rrd,
     "" for none); rerun_episodes: how many episodes the recording shows with their cameras."""
@@ -95,6 +98,7 @@ class GenerateSpec:
     scenes: str | None = None
     workers: int | None = None
     config: dict = field(default_factory=dict)
+    generate: dict = field(default_factory=dict)
     rerun: str | None = None
     rerun_episodes: int = 3
     commit_every: int = 25
@@ -145,6 +149,9 @@ def _check_spec(spec: GenerateSpec) -> None:
         _fail("--rate", f"must be in (0, 100] Hz (the policy rate), got {spec.rate!r}")
     if spec.gate_std is not None and not (isinstance(spec.gate_std, (int, float)) and spec.gate_std > 0):
         _fail("--gate-std", f"must be a positive number of metres (inf: no std gate), got {spec.gate_std!r}")
+    if spec.generate is None:
+        spec.generate = {}
+    GenerateConfig.from_json(spec.generate, where="--generate")  # its keys and gates, before any file is read
     if spec.method not in METHODS():
         _fail("--method", f"{spec.method!r} is not one of {', '.join(METHODS())}")
     if (
@@ -219,6 +226,8 @@ def _task_and_scenes(spec: GenerateSpec, config, demos: list[Path]):
     task = tasks.resolve(
         spec.task if spec.task is not None else config.task, next(iter(demo_tasks)) if len(demo_tasks) == 1 else None
     )
+    if spec.generate:  # the task's [generate] section with the given keys over it (it travels as a table)
+        task = replace(task, generate=GenerateConfig.from_json(spec.generate, task.generate, where="--generate"))
     recorded = None
     if spec.scenes is not None:  # recorded scenes: replayed where the task has a simulator, else transported only
         recorded, _skipped = find_episodes([spec.scenes], role="scene")
@@ -244,16 +253,15 @@ def _task_and_scenes(spec: GenerateSpec, config, demos: list[Path]):
 
 
 def _gate(spec: GenerateSpec, task) -> dict:
-    """The uncertainty gate's thresholds: ``--gate-std`` over the task's (inf: no std gate)."""
+    """The uncertainty gate's thresholds: ``--generate.gate_std`` (already in ``task.generate``), else
+    ``--gate-std``, else the task's (inf: no std gate)."""
     gcfg = task.generate
-    gate = {
-        "std": float(spec.gate_std) if spec.gate_std is not None else gcfg.gate_std,
-        "det_min": gcfg.gate_det_min,
-        "distance": gcfg.gate_distance,
-    }
+    std = gcfg.gate_std
+    if spec.gate_std is not None and "gate_std" not in spec.generate:
+        std = float(spec.gate_std)
+    gate = {"std": std, "det_min": gcfg.gate_det_min, "distance": gcfg.gate_distance}
     if gate["std"] is not None and math.isinf(gate["std"]):
         gate["std"] = None
-
     return gate
 
 

@@ -13,7 +13,7 @@ method = "gp"
 lengthscale = 0.1
 [policy.options]                   # ptcore.configs.PolicyConfig (GPPolicy arguments)
 [replay.options]                   # ptcore.configs.ReplayConfig (replay() arguments)
-[generate]                         # ptcore.tasks.generate.GenerateConfig (pt generate: gate thresholds)
+[generate]                         # ptcore.configs.GenerateConfig (pt generate: gate thresholds, --generate.KEY)
 [generate.scenes]                  # its scene distribution: "box.yaw_deg" = [-30, 30]
 """
 
@@ -24,10 +24,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ptcore.configs import KeypointConfig, MapConfig, PolicyConfig, ReplayConfig, known_keys
+from ptcore.configs import GenerateConfig, KeypointConfig, MapConfig, PolicyConfig, ReplayConfig, known_keys
 from ptcore.io import jsonable
 from ptcore.sim.task import SimTask
-from ptcore.tasks.generate import GenerateConfig
 
 __all__ = ["Task", "Simulator", "SimTask", "task_from_toml", "task_to_toml"]
 
