@@ -1,0 +1,132 @@
+"""Training data for behaviour cloning, read back from a ``pt generate`` dataset through its format.
+
+:func:`read_robomimic` opens ``DATASET/robomimic/dataset.hdf5`` with h5py as robomimic does
+(``swmr=True, libver="latest"``; the demos are external links into ``parts/``) and returns the
+successful episodes in dataset order (``demo_0``, ``demo_1``, ...), each with the low-dimensional
+observations, the commanded actions and the scene seed it was generated in.
+
+Observation and action of the low-dimensional policy (:func:`features`):
+
+    observation  eef_pos (3), eef_quat (4, x y z w, on the hemisphere of ``reference_quat``), gripper
+                 opening (1), the episode's clock t (1, s; the policy keeps its own clock), the scene's
+                 keypoints (3 K, the extracted target keypoints in the source demonstration's order)
+    action       eq_pos - eef_pos (3), the equilibrium's velocity (3, from eq_pos of the next frame),
+                 eq_quat (4, same hemisphere), stiffness and damping matrices (9 + 9), gripper command (1)
+
+The equilibrium is predicted relative to the measured pose (the spring's stretch), so that the same
+motion in another place is the same action; the clock disambiguates poses that a demonstration
+visits twice (a wiping stroke going and coming back).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["EpisodeArrays", "read_robomimic", "features", "OBS_KEYS", "ACTION_LAYOUT", "align_quat"]
+
+OBS_KEYS = ("eef_pos", "eef_quat", "gripper")
+ACTION_LAYOUT = {"eq_delta": 3, "eq_vel": 3, "eq_quat": 4, "stiffness": 9, "damping": 9, "gripper_cmd": 1}
+
+
+@dataclass
+class EpisodeArrays:
+    """One successful episode as the learner sees it (float64 copies of the file's float32 arrays).
+
+    seed: the scene seed (robomimic ``demo_<k>.attrs["seed"]``; None for the source demonstration's own
+    scene); key: the keypoint cache's key of its scene; fps: the recording rate."""
+
+    name: str
+    seed: int | None
+    key: str
+    fps: float
+    timestamps: np.ndarray
+    obs: dict = field(default_factory=dict)
+    actions: dict = field(default_factory=dict)
+
+    @property
+    def length(self) -> int:
+        return int(len(self.timestamps))
+
+
+def _demo_order(name: str) -> int:
+    return int(name.split("_", 1)[1])
+
+
+def read_robomimic(path, limit: int | None = None, source_key: str | None = None) -> list[EpisodeArrays]:
+    """The first ``limit`` successful episodes of the robomimic file ``path`` (``mask/success``; all of
+    them when None), read with h5py. ``source_key``: the keypoint key of every episode (the source
+    demonstration's own scene) instead of its seed."""
+    import h5py  # optional heavy dependency: only the learner reads HDF5
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no robomimic dataset (pt generate ... --format robomimic)")
+    out = []
+    with h5py.File(path, "r", swmr=True, libver="latest") as f:
+        if "data" not in f:
+            raise ValueError(f"{path}: no 'data' group (not a robomimic file)")
+        data = f["data"]
+        fps = float(json.loads(data.attrs["env_args"]).get("env_kwargs", {}).get("rate_hz", 20.0))
+        names = sorted(data.keys(), key=_demo_order)
+        if "mask" in f and "success" in f["mask"]:
+            ok = {n.decode() if isinstance(n, bytes) else str(n) for n in f["mask/success"][()]}
+            names = [n for n in names if n in ok]
+        for name in names[:limit]:
+            g = data[name]
+            seed = int(g.attrs["seed"]) if source_key is None else None
+            missing = [k for k in OBS_KEYS if k not in g["obs"]]
+            if missing or "action_dict" not in g:
+                raise ValueError(f"{path}: data/{name} lacks obs/{missing[0] if missing else ''} or action_dict")
+            out.append(
+                EpisodeArrays(
+                    name=name,
+                    seed=seed,
+                    key=source_key if source_key is not None else str(seed),
+                    fps=fps,
+                    timestamps=np.asarray(g["timestamps"][()], np.float64),
+                    obs={k: np.asarray(g["obs"][k][()], np.float64) for k in OBS_KEYS},
+                    actions={k: np.asarray(v[()], np.float64) for k, v in g["action_dict"].items()},
+                )
+            )
+    return out
+
+
+def align_quat(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``q`` (..., 4) with each quaternion's sign flipped onto the hemisphere of ``reference`` (4,)."""
+    q = np.array(q, dtype=np.float64, copy=True)
+    flip = (q @ np.asarray(reference, np.float64)) < 0
+    q[flip] *= -1.0
+    return q
+
+
+def observation(eef_pos, eef_quat, gripper, t, keypoints, reference_quat) -> np.ndarray:
+    """The observation vector(s) of :func:`features`: rows of [eef_pos, eef_quat, gripper, t, keypoints]."""
+    eef_pos, t = np.atleast_2d(eef_pos), np.reshape(t, (-1, 1))
+    n = len(eef_pos)
+    kp = np.broadcast_to(np.ravel(keypoints), (n, np.size(keypoints)))
+    q = align_quat(np.atleast_2d(eef_quat), reference_quat)
+    return np.hstack([eef_pos, q, np.reshape(gripper, (n, 1)), t, kp])
+
+
+def features(ep: EpisodeArrays, keypoints: np.ndarray, reference_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(observations (T, 9 + 3K), actions (T, 29)) of one episode (module docstring)."""
+    a = ep.actions
+    pos, eq = ep.obs["eef_pos"], a["eq_pos"]
+    X = observation(pos, ep.obs["eef_quat"], ep.obs["gripper"][:, 0], ep.timestamps, keypoints, reference_quat)
+    nxt = np.vstack([eq[1:], eq[-1:]])  # the equilibrium one frame on: its velocity (zero at the last frame)
+    vel = (nxt - eq) * ep.fps
+    Y = np.hstack(
+        [
+            eq - pos,
+            vel,
+            align_quat(a["eq_quat"], reference_quat),
+            a["stiffness_matrix"],
+            a["damping_matrix"],
+            a["gripper_cmd"],
+        ]
+    )
+    return X, Y

@@ -1,0 +1,128 @@
+"""The behaviour-cloning model: an MLP from observation to action, trained in torch on the CPU.
+
+:class:`BCModel` follows scikit-learn's estimator contract (``fit(X, Y)`` returns self, fitted state
+in trailing-underscore attributes, ``predict(X)``). Inputs and targets are standardised with the
+training set's mean and std (a constant column keeps std 1), the loss is the mean squared error in
+those units, Adam with a fixed number of gradient steps (not epochs: a 10-episode and a 100-episode
+dataset get the same optimisation budget), minibatches drawn from a ``torch.Generator`` seeded with
+``seed``. ``curve_`` is the training loss every ``log_every`` steps (the mean over those steps) and
+the loss on a held-out 10 % of the episodes, when given.
+
+After fitting, the weights are copied to numpy: the replay queries the policy at 100 Hz one
+observation at a time, where a numpy forward pass is ~10x cheaper than torch's per-call overhead.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["BCConfig", "BCModel"]
+
+
+@dataclass
+class BCConfig:
+    """hidden: widths of the hidden layers; steps: gradient steps; batch: minibatch size; lr: Adam's
+    learning rate (cosine-decayed to 10 % of it); weight_decay: AdamW's; seed: weights and minibatches;
+    threads: torch's intra-op threads (the machine is shared: 1)."""
+
+    hidden: tuple = (256, 256)
+    steps: int = 3000
+    batch: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    log_every: int = 100
+    threads: int = 1
+
+    def __post_init__(self):
+        if int(self.steps) < 1 or int(self.batch) < 1 or not self.lr > 0:
+            raise ValueError(
+                f"BCConfig: steps, batch and lr must be positive, got {self.steps}, {self.batch}, {self.lr}"
+            )
+
+
+@dataclass
+class BCModel:
+    config: BCConfig = field(default_factory=BCConfig)
+
+    def fit(self, X: np.ndarray, Y: np.ndarray, X_val: np.ndarray | None = None, Y_val: np.ndarray | None = None):
+        import torch  # optional heavy dependency: only training needs it
+
+        X, Y = np.asarray(X, np.float64), np.asarray(Y, np.float64)
+        if X.ndim != 2 or Y.ndim != 2 or len(X) != len(Y) or not len(X):
+            raise ValueError(f"BCModel.fit: X (N, d) and Y (N, a) with N > 0, got {X.shape} and {Y.shape}")
+        cfg = self.config
+        self.x_mean_, self.x_std_ = _moments(X)
+        self.y_mean_, self.y_std_ = _moments(Y)
+        torch.set_num_threads(int(cfg.threads))
+        torch.manual_seed(int(cfg.seed))
+        gen = torch.Generator().manual_seed(int(cfg.seed))
+        net = _mlp(X.shape[1], Y.shape[1], cfg.hidden)
+        opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=int(cfg.steps), eta_min=0.1 * cfg.lr)
+        xt = torch.as_tensor((X - self.x_mean_) / self.x_std_, dtype=torch.float32)
+        yt = torch.as_tensor((Y - self.y_mean_) / self.y_std_, dtype=torch.float32)
+        val = None
+        if X_val is not None and len(X_val):
+            val = (
+                torch.as_tensor((np.asarray(X_val) - self.x_mean_) / self.x_std_, dtype=torch.float32),
+                torch.as_tensor((np.asarray(Y_val) - self.y_mean_) / self.y_std_, dtype=torch.float32),
+            )
+        self.curve_, window, t0 = [], [], time.perf_counter()
+        for step in range(1, int(cfg.steps) + 1):
+            idx = torch.randint(0, len(xt), (min(int(cfg.batch), len(xt)),), generator=gen)
+            loss = torch.nn.functional.mse_loss(net(xt[idx]), yt[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            window.append(float(loss.detach()))
+            if step % int(cfg.log_every) == 0 or step == int(cfg.steps):
+                row = {"step": step, "loss": float(np.mean(window)), "wall_s": time.perf_counter() - t0}
+                if val is not None:
+                    with torch.no_grad():
+                        row["val_loss"] = float(torch.nn.functional.mse_loss(net(val[0]), val[1]))
+                self.curve_.append(row)
+                window = []
+        self.layers_ = [
+            (m.weight.detach().numpy().astype(np.float64).T.copy(), m.bias.detach().numpy().astype(np.float64).copy())
+            for m in net
+            if isinstance(m, torch.nn.Linear)
+        ]
+        self.train_s_ = time.perf_counter() - t0
+        return self
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Actions (N, a) of observations (N, d) (or one (d,) -> (a,)), by the numpy copy of the weights."""
+        X = np.asarray(X, np.float64)
+        h = (np.atleast_2d(X) - self.x_mean_) / self.x_std_
+        for i, (W, b) in enumerate(self.layers_):
+            h = h @ W + b
+            if i < len(self.layers_) - 1:
+                h = np.maximum(h, 0.0)
+        out = h * self.y_std_ + self.y_mean_
+        return out[0] if X.ndim == 1 else out
+
+    def loss(self, X: np.ndarray, Y: np.ndarray) -> float:
+        """The mean squared error in standardised units (the training loss) of the fitted model on (X, Y)."""
+        r = (self.predict(X) - np.asarray(Y)) / self.y_std_
+        return float(np.mean(r**2))
+
+
+def _moments(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mean, std = A.mean(0), A.std(0)
+    return mean, np.where(std > 1e-8, std, 1.0)
+
+
+def _mlp(d_in: int, d_out: int, hidden):
+    import torch
+
+    layers, d = [], d_in
+    for h in hidden:
+        layers += [torch.nn.Linear(d, int(h)), torch.nn.ReLU()]
+        d = int(h)
+    layers.append(torch.nn.Linear(d, d_out))
+    return torch.nn.Sequential(*layers)

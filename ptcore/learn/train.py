@@ -1,0 +1,62 @@
+"""Train a low-dimensional behaviour-cloning policy on episodes read from a dataset.
+
+``train_lowdim(episodes, keypoints, config)``: the observation/action pairs of every frame
+(:func:`ptcore.learn.data.features`), every 10th episode held out for the validation curve when
+there are 10 or more (then trained on all of them for the policy: the curve is a diagnostic), the MLP
+fitted (:class:`ptcore.learn.model.BCModel`), the start pose regressed on the keypoints, and a
+:class:`ptcore.learn.policy.LearnedPolicy` returned with the training curve.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ptcore.learn.data import EpisodeArrays, features
+from ptcore.learn.model import BCConfig, BCModel
+from ptcore.learn.policy import LearnedPolicy, StartRegressor
+
+__all__ = ["train_lowdim", "training_arrays"]
+
+
+def training_arrays(episodes: list[EpisodeArrays], keypoints, reference_quat) -> tuple[list, list, np.ndarray]:
+    """(per-episode observations, per-episode actions, per-episode keypoints (E, 3K)) of ``episodes``;
+    ``keypoints``: a :class:`ptcore.learn.scenes.SceneKeypoints` (or anything with ``of_key``)."""
+    Xs, Ys, Ks = [], [], []
+    for ep in episodes:
+        kp = keypoints.of_key(ep.key)
+        X, Y = features(ep, kp, reference_quat)
+        Xs.append(X)
+        Ys.append(Y)
+        Ks.append(np.ravel(kp))
+    return Xs, Ys, np.asarray(Ks)
+
+
+def train_lowdim(
+    episodes: list[EpisodeArrays], keypoints, config: BCConfig | None = None, has_gripper: bool = True
+) -> tuple[LearnedPolicy, dict]:
+    """The policy and a training record (``curve``, ``train_s``, ``frames``, ``episodes``)."""
+    if not episodes:
+        raise ValueError("train_lowdim: no episodes to train on")
+    config = config or BCConfig()
+    t0 = time.perf_counter()
+    reference = episodes[0].obs["eef_quat"][0]
+    Xs, Ys, K = training_arrays(episodes, keypoints, reference)
+    val = [i for i in range(len(episodes)) if len(episodes) >= 10 and i % 10 == 9]
+    X_val = np.vstack([Xs[i] for i in val]) if val else None
+    Y_val = np.vstack([Ys[i] for i in val]) if val else None
+    model = BCModel(config).fit(np.vstack(Xs), np.vstack(Ys), X_val, Y_val)
+    starts = np.array([np.concatenate([ep.obs["eef_pos"][0], ep.obs["eef_quat"][0]]) for ep in episodes])
+    starts[:, 3:] *= np.where(starts[:, 3:] @ reference < 0, -1.0, 1.0)[:, None]
+    start = StartRegressor().fit(K, starts)
+    duration = max(float(ep.timestamps[-1]) for ep in episodes)
+    policy = LearnedPolicy(model, start, duration, reference, has_gripper)
+    record = {
+        "curve": model.curve_,
+        "train_s": time.perf_counter() - t0,
+        "frames": int(sum(len(x) for x in Xs)),
+        "episodes": len(episodes),
+        "validation_episodes": len(val),
+    }
+    return policy, record
