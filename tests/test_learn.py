@@ -100,6 +100,7 @@ def test_the_dataset_is_read_through_h5py(tmp_path):
             np.testing.assert_array_equal(g.actions["eq_pos"], grp["action_dict/eq_pos"][()].astype(np.float64))
     X, Y = features(got[0], np.zeros((4, 3)), np.array([0, 0, 0, 1.0]))
     assert X.shape == (9, 3 + 4 + 1 + 1 + 12) and Y.shape == (9, 29)
+    np.testing.assert_allclose(X[:, 9:12], -got[0].obs["eef_pos"])  # keypoints relative to the tcp
     np.testing.assert_allclose(Y[:, :3], got[0].actions["eq_pos"] - got[0].obs["eef_pos"])
     np.testing.assert_allclose(Y[:-1, 3:6], np.diff(got[0].actions["eq_pos"], axis=0) * 20.0, rtol=1e-9)
 
@@ -178,3 +179,17 @@ def test_the_command_runs_end_to_end_on_a_tiny_generated_dataset(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     assert "generating" not in p.stdout
     assert json.loads((root / "gp" / "stats.json").read_text())["attempts"] == before
+
+
+def test_noise_injection_teaches_the_way_back():
+    # y = -x (an equilibrium offset that pulls a displaced x back to 0) observed only at x = 0: with 1 cm of input
+    # noise and the corrective link (the target moves by -1 x the noise) the net learns y(x) = -x around the data:
+    # at x = +-1 cm within 30 % of -+1 cm; the same noise without the link teaches y = 0 there (within 3 mm)
+    X = np.zeros((500, 1))
+    Y = np.zeros((500, 1))
+    cfg = dict(hidden=(32, 32), steps=800, batch=128, lr=3e-3, seed=0, noise=(0.01,))
+    noisy = BCModel(BCConfig(**cfg, link=((0, 0, 1.0),))).fit(X, Y, x_floor=np.array([0.01]))
+    unlinked = BCModel(BCConfig(**cfg)).fit(X, Y, x_floor=np.array([0.01]))
+    for x in (0.01, -0.01):
+        assert noisy.predict(np.array([x]))[0] == pytest.approx(-x, rel=0.3)
+        assert abs(unlinked.predict(np.array([x]))[0]) < 0.003

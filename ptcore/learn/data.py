@@ -9,7 +9,9 @@ Observation and action of the low-dimensional policy (:func:`features`):
 
     observation  eef_pos (3), eef_quat (4, x y z w, on the hemisphere of ``reference_quat``), gripper
                  opening (1), the episode's clock t (1, s; the policy keeps its own clock), the scene's
-                 keypoints (3 K, the extracted target keypoints in the source demonstration's order)
+                 keypoints relative to the tcp (3 K: the extracted target keypoints, in the source
+                 demonstration's order, minus eef_pos: where the box or the surface is from the hand,
+                 the feature a reach or a wipe depends on; with eef_pos beside it nothing is lost)
     action       eq_pos - eef_pos (3), the equilibrium's velocity (3, from eq_pos of the next frame),
                  eq_quat (4, same hemisphere), stiffness and damping matrices (9 + 9), gripper command (1)
 
@@ -26,7 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EpisodeArrays", "read_robomimic", "features", "OBS_KEYS", "ACTION_LAYOUT", "align_quat"]
+__all__ = [
+    "EpisodeArrays",
+    "read_robomimic",
+    "features",
+    "observation_floor",
+    "observation_noise",
+    "OBS_KEYS",
+    "ACTION_LAYOUT",
+    "align_quat",
+]
 
 OBS_KEYS = ("eef_pos", "eef_quat", "gripper")
 ACTION_LAYOUT = {"eq_delta": 3, "eq_vel": 3, "eq_quat": 4, "stiffness": 9, "damping": 9, "gripper_cmd": 1}
@@ -104,12 +115,35 @@ def align_quat(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 
 def observation(eef_pos, eef_quat, gripper, t, keypoints, reference_quat) -> np.ndarray:
-    """The observation vector(s) of :func:`features`: rows of [eef_pos, eef_quat, gripper, t, keypoints]."""
+    """The observation vector(s) of :func:`features`: rows of [eef_pos, eef_quat, gripper, t, keypoints -
+    eef_pos]."""
     eef_pos, t = np.atleast_2d(eef_pos), np.reshape(t, (-1, 1))
     n = len(eef_pos)
-    kp = np.broadcast_to(np.ravel(keypoints), (n, np.size(keypoints)))
+    kp = (np.asarray(keypoints, float).reshape(1, -1, 3) - eef_pos[:, None, :]).reshape(n, -1)
     q = align_quat(np.atleast_2d(eef_quat), reference_quat)
     return np.hstack([eef_pos, q, np.reshape(gripper, (n, 1)), t, kp])
+
+
+def observation_floor(n_keypoints: int) -> np.ndarray:
+    """The smallest spread each observation column is standardised by: 1 cm for positions and keypoints,
+    0.02 for a quaternion component (~2 deg), 5 mm of finger opening, 1 s of clock. A column that barely
+    varies in the training set (the orientation of a demonstration that keeps it, the keypoints of one
+    scene) would otherwise be divided by its tiny std, and a millimetre off the data in closed loop
+    would be tens of standard deviations: the network's input far outside anything it was fitted on."""
+    return np.concatenate([np.full(3, 0.01), np.full(4, 0.02), [0.005], [1.0], np.full(3 * n_keypoints, 0.01)])
+
+
+def observation_noise(n_keypoints: int) -> tuple[np.ndarray, tuple, tuple]:
+    """The training noise of the observation columns (noise injection, :class:`ptcore.learn.BCConfig`) and
+    its link to the actions: 5 mm on the tcp position, with the equilibrium's offset corrected by as much
+    (the perturbed pose is taught to return to the demonstrated equilibrium), 0.01 on the quaternion, 5 mm
+    on the finger opening and 1 mm on the keypoints, with the actions unchanged; the keypoints' columns
+    (relative to the tcp) move with the tcp's noise (the third element). Without it the
+    policy copies its own past (the finger opening follows the last gripper command, the tcp the last
+    equilibrium) and a first small error in closed loop runs away."""
+    noise = np.concatenate([np.full(3, 0.005), np.full(4, 0.01), [0.005], [0.0], np.full(3 * n_keypoints, 0.001)])
+    moved = tuple((i, 9 + 3 * k + i, -1.0) for k in range(n_keypoints) for i in range(3))  # keypoints - eef_pos
+    return noise, tuple((i, i, 1.0) for i in range(3)), moved
 
 
 def features(ep: EpisodeArrays, keypoints: np.ndarray, reference_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

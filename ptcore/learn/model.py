@@ -26,7 +26,12 @@ __all__ = ["BCConfig", "BCModel"]
 class BCConfig:
     """hidden: widths of the hidden layers; steps: gradient steps; batch: minibatch size; lr: Adam's
     learning rate (cosine-decayed to 10 % of it); weight_decay: AdamW's; seed: weights and minibatches;
-    threads: torch's intra-op threads (the machine is shared: 1)."""
+    threads: torch's intra-op threads (the machine is shared: 1). noise: (d,) std of Gaussian noise added
+    to each input column of every minibatch, in the inputs' units (None: none); link: (input column,
+    output column, coefficient) triples: the output's target moves by -coefficient x the noise of that
+    input (noise injection with corrective labels, as DART: a perturbed position gets the action that
+    leads back to the demonstration); input_link: (input column, input column, coefficient): the second
+    input moves by coefficient x the first's noise (a feature computed from the perturbed one)."""
 
     hidden: tuple = (256, 256)
     steps: int = 3000
@@ -36,6 +41,9 @@ class BCConfig:
     seed: int = 0
     log_every: int = 100
     threads: int = 1
+    noise: tuple | None = None
+    link: tuple = ()
+    input_link: tuple = ()
 
     def __post_init__(self):
         if int(self.steps) < 1 or int(self.batch) < 1 or not self.lr > 0:
@@ -48,7 +56,16 @@ class BCConfig:
 class BCModel:
     config: BCConfig = field(default_factory=BCConfig)
 
-    def fit(self, X: np.ndarray, Y: np.ndarray, X_val: np.ndarray | None = None, Y_val: np.ndarray | None = None):
+    def fit(
+        self,
+        X: np.ndarray,
+        Y: np.ndarray,
+        X_val: np.ndarray | None = None,
+        Y_val: np.ndarray | None = None,
+        x_floor: np.ndarray | None = None,
+    ):
+        """``x_floor`` (d,): the smallest std each input column is divided by (default: none, a constant
+        column keeps 1)."""
         import torch  # optional heavy dependency: only training needs it
 
         X, Y = np.asarray(X, np.float64), np.asarray(Y, np.float64)
@@ -56,6 +73,8 @@ class BCModel:
             raise ValueError(f"BCModel.fit: X (N, d) and Y (N, a) with N > 0, got {X.shape} and {Y.shape}")
         cfg = self.config
         self.x_mean_, self.x_std_ = _moments(X)
+        if x_floor is not None:
+            self.x_std_ = np.maximum(self.x_std_ * (X.std(0) > 1e-8), np.asarray(x_floor, float))
         self.y_mean_, self.y_std_ = _moments(Y)
         torch.set_num_threads(int(cfg.threads))
         torch.manual_seed(int(cfg.seed))
@@ -71,10 +90,30 @@ class BCModel:
                 torch.as_tensor((np.asarray(X_val) - self.x_mean_) / self.x_std_, dtype=torch.float32),
                 torch.as_tensor((np.asarray(Y_val) - self.y_mean_) / self.y_std_, dtype=torch.float32),
             )
+        noise = None if cfg.noise is None else torch.as_tensor(np.asarray(cfg.noise, float), dtype=torch.float32)
+        x_scale = torch.as_tensor(self.x_std_, dtype=torch.float32)
+        y_scale = torch.as_tensor(self.y_std_, dtype=torch.float32)
+        link = [(int(i), int(j), float(c)) for i, j, c in cfg.link]
+        moved = None
+        if cfg.input_link:  # as index tensors: one gather per minibatch (each target column once)
+            src, dst, coef = (np.asarray(v) for v in zip(*cfg.input_link, strict=True))
+            if len(set(dst.tolist())) != len(dst):
+                raise ValueError("BCConfig.input_link: each target column at most once")
+            moved = (torch.as_tensor(src), torch.as_tensor(dst), torch.as_tensor(coef, dtype=torch.float32))
         self.curve_, window, t0 = [], [], time.perf_counter()
         for step in range(1, int(cfg.steps) + 1):
             idx = torch.randint(0, len(xt), (min(int(cfg.batch), len(xt)),), generator=gen)
-            loss = torch.nn.functional.mse_loss(net(xt[idx]), yt[idx])
+            xb, yb = xt[idx], yt[idx]
+            if noise is not None:
+                n = torch.randn(xb.shape, generator=gen) * noise
+                if moved is not None:
+                    n[:, moved[1]] = n[:, moved[1]] + moved[2] * n[:, moved[0]]
+                xb = xb + n / x_scale
+                if link:
+                    yb = yb.clone()
+                    for i, j, c in link:
+                        yb[:, j] -= c * n[:, i] / y_scale[j]
+            loss = torch.nn.functional.mse_loss(net(xb), yb)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -37,7 +37,7 @@ class StartRegressor:
     """Ridge regression of the start pose [position (3), quaternion (4)] on the flattened keypoints,
     in standardised units (``alpha`` the ridge weight per sample)."""
 
-    alpha: float = 1.0
+    alpha: float = 1e-3
 
     def fit(self, K: np.ndarray, P: np.ndarray):
         K, P = np.asarray(K, float), np.asarray(P, float)
