@@ -47,7 +47,7 @@ def add_arguments(p):
     p.add_argument("--data", type=Path, default=Path("learn-data"), help="the datasets' folder (reused by reruns)")
     p.add_argument("--json", type=Path, help="write the rows and the run's description as JSON")
     p.add_argument("--demo", type=Path, help="source demonstration (default data/<task>/demonstration.mcap)")
-    p.add_argument("--steps", type=int, default=3000, help="gradient steps per training (default 3000)")
+    p.add_argument("--steps", type=int, default=8000, help="gradient steps per training (default 8000)")
     p.add_argument("--workers", type=int, default=None, help="generation and baseline worker processes")
     p.add_argument(
         "--max-attempts", type=float, default=3.0, help="generation attempts per wanted episode at most (default 3)"

@@ -34,7 +34,7 @@ class BCConfig:
     input moves by coefficient x the first's noise (a feature computed from the perturbed one)."""
 
     hidden: tuple = (256, 256)
-    steps: int = 3000
+    steps: int = 8000
     batch: int = 256
     lr: float = 1e-3
     weight_decay: float = 1e-4
