@@ -31,17 +31,20 @@ def surface_ground_truth_keypoints(episode, keypoints: KeypointConfig) -> Keypoi
     return Keypoints(ids=ids, points=np.column_stack([x, y, z]), source="given")
 
 
-# pt generate: the surface moved by 5 cm, yawed 20 deg, raised 2-6 cm, tilted up to 8 deg along
-# each axis and bulged up to 5 cm (its lowest corner stays >= 1.5 cm above the table)
+# pt generate: the surface moved by 5 cm, yawed 20 deg, raised 6-10 cm, tilted up to 15 deg along
+# each axis (a slanted desk or drafting board) and bulged up to 10 cm (a car bonnet, a seat's back: more
+# than the wiper spring's 4.5 cm of travel, so that a path moved rigidly leaves the surface or bottoms the
+# spring out over the bulge); its lowest corner stays >= 1.4 cm above the table (10 cm - tan 15 deg x
+# (0.18 + 0.14) m). Tilts up to 8 deg and a 5 cm bulge were within the spring's reach of any rigid map.
 GENERATE = GenerateConfig(
     scenes={
         "surface.center.0": [0.50, 0.60],
         "surface.center.1": [-0.05, 0.05],
         "surface.yaw_deg": [-20.0, 20.0],
-        "surface.height": [0.06, 0.10],
-        "surface.slope_deg.0": [-8.0, 8.0],
-        "surface.slope_deg.1": [-8.0, 8.0],
-        "surface.curvature": [0.0, 0.05],
+        "surface.height": [0.10, 0.14],
+        "surface.slope_deg.0": [-15.0, 15.0],
+        "surface.slope_deg.1": [-15.0, 15.0],
+        "surface.curvature": [0.0, 0.10],
     },
     # measured with the gate off (docs/generate.md): successes up to 6.5 cm of position std (one pair; the rest
     # under 3.1 cm)
