@@ -193,3 +193,11 @@ def test_noise_injection_teaches_the_way_back():
     for x in (0.01, -0.01):
         assert noisy.predict(np.array([x]))[0] == pytest.approx(-x, rel=0.3)
         assert abs(unlinked.predict(np.array([x]))[0]) < 0.003
+
+
+def test_a_surface_grid_is_subsampled_evenly_and_tags_are_kept_whole():
+    from ptcore.learn.data import keypoint_subset
+
+    idx = keypoint_subset(400)
+    assert len(idx) == 32 and idx[0] == 0 and idx[-1] == 399 and np.all(np.diff(idx) > 0)
+    np.testing.assert_array_equal(keypoint_subset(18), np.arange(18))

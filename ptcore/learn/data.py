@@ -114,12 +114,24 @@ def align_quat(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return q
 
 
+MAX_KEYPOINTS = 32
+
+
+def keypoint_subset(n: int, max_points: int = MAX_KEYPOINTS) -> np.ndarray:
+    """Indices of at most ``max_points`` of ``n`` keypoints, evenly spaced in the extractor's order: a surface
+    grid of 400 nodes would make a 1,200-column input (most of a cleaning policy's training time) of
+    points that say the same thing 13 times over; AprilTag corners (a few dozen) are kept whole."""
+    return np.unique(np.linspace(0, n - 1, min(n, max_points)).round().astype(int))
+
+
 def observation(eef_pos, eef_quat, gripper, t, keypoints, reference_quat) -> np.ndarray:
     """The observation vector(s) of :func:`features`: rows of [eef_pos, eef_quat, gripper, t, keypoints -
-    eef_pos]."""
+    eef_pos] (the keypoints of :func:`keypoint_subset`)."""
     eef_pos, t = np.atleast_2d(eef_pos), np.reshape(t, (-1, 1))
     n = len(eef_pos)
-    kp = (np.asarray(keypoints, float).reshape(1, -1, 3) - eef_pos[:, None, :]).reshape(n, -1)
+    pts = np.asarray(keypoints, float).reshape(-1, 3)
+    pts = pts[keypoint_subset(len(pts))]
+    kp = (pts[None] - eef_pos[:, None, :]).reshape(n, -1)
     q = align_quat(np.atleast_2d(eef_quat), reference_quat)
     return np.hstack([eef_pos, q, np.reshape(gripper, (n, 1)), t, kp])
 

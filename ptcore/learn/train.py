@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ptcore.learn.data import EpisodeArrays, features, observation_floor, observation_noise
+from ptcore.learn.data import EpisodeArrays, features, keypoint_subset, observation_floor, observation_noise
 from ptcore.learn.model import BCConfig, BCModel
 from ptcore.learn.policy import LearnedPolicy, StartRegressor
 
@@ -47,9 +47,10 @@ def train_lowdim(
     val = [i for i in range(len(episodes)) if len(episodes) >= 10 and i % 10 == 9]
     X_val = np.vstack([Xs[i] for i in val]) if val else None
     Y_val = np.vstack([Ys[i] for i in val]) if val else None
-    floor = observation_floor(K.shape[1] // 3)
+    n_kp = len(keypoint_subset(K.shape[1] // 3))
+    floor = observation_floor(n_kp)
     if config.noise is None:
-        noise, link, moved = observation_noise(K.shape[1] // 3)
+        noise, link, moved = observation_noise(n_kp)
         config = replace(config, noise=tuple(noise), link=link, input_link=moved)
     model = BCModel(config).fit(np.vstack(Xs), np.vstack(Ys), X_val, Y_val, x_floor=floor)
     starts = np.array([np.concatenate([ep.obs["eef_pos"][0], ep.obs["eef_quat"][0]]) for ep in episodes])
