@@ -44,7 +44,9 @@ def add_arguments(p):
     p.add_argument("--policy", default="lowdim", help="lowdim (MLP on the robot state and keypoints) | image")
     p.add_argument("--eval", type=int, default=50, help="held-out evaluation scenes per cell (default 50)")
     p.add_argument("--seed", type=int, default=0, help="generation seed; evaluation and training derive from it")
-    p.add_argument("--data", type=Path, default=Path("learn-data"), help="the datasets' folder (reused by reruns)")
+    p.add_argument(
+        "--data", type=Path, default=Path("out/learn"), help="the datasets' folder (default out/learn; reruns reuse it)"
+    )
     p.add_argument("--json", type=Path, help="write the rows and the run's description as JSON")
     p.add_argument("--demo", type=Path, help="source demonstration (default data/<task>/demonstration.mcap)")
     p.add_argument("--steps", type=int, default=8000, help="gradient steps per training (default 8000)")
