@@ -9,8 +9,9 @@ import numpy as np
 from ptcore.io import atomic_output
 
 
-def _pyplot():
-    # matplotlib is heavy: only the figures need it (the Agg backend chosen before pyplot loads)
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (chosen before pyplot loads: no display needed)."""
+    # matplotlib is heavy: only the figures need it
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -19,11 +20,19 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, path: Path) -> Path:
+    """Write ``fig`` as a PNG through the output guard (atomically) and close it."""
+    with atomic_output(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    pyplot().close(fig)
+    return path
+
+
 def plot_transport_2d(tp, demo: np.ndarray, path, title: str = "", n_samples: int = 5, grid_n: int = 25) -> Path:
     """Three panels like the paper's Figs. 2 and 6: keypoint pairs with the demonstration; the
     deformation of a grid of points by phi; the transported demonstration with its 2-sigma band
     and posterior samples. Written atomically to ``path``."""
-    plt = _pyplot()
+    plt = pyplot()
     S, T = tp.source_, tp.target_
     out = tp.transport(demo, velocities=np.gradient(demo, axis=0))
     samples = tp.sample(demo, n=n_samples, seed=0)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ptcore.metrics import mann_whitney_rank
+from ptcore.plotting import pyplot, save_figure  # noqa: F401  (the benchmarks' figures use them from here)
 
 
 def default_reference_dir() -> Path:
@@ -81,25 +82,6 @@ def markdown_table(rows: list[str], cols: list[str], cell) -> str:
     for r in rows:
         lines.append(f"| {r} | " + " | ".join(cell(r, c) for c in cols) + " |")
     return "\n".join(lines)
-
-
-def pyplot():
-    # matplotlib is heavy: only the figures need it (the Agg backend chosen before pyplot loads)
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_figure(fig, path: Path) -> Path:
-    from ptcore.io import atomic_output
-
-    with atomic_output(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    pyplot().close(fig)
-    return path
 
 
 def box_plots(results, metrics: list[str], titles: dict[str, str], rank: dict, path: Path, suptitle: str = "") -> Path:

@@ -63,7 +63,7 @@ def scene_episode(task, params: dict, tag_size=None) -> Episode:
     return Episode(path=None, role="scene", task=task.name, metadata=meta, cameras=[frame], point_clouds=clouds)
 
 
-def _tag_sizes(demo: Episode):
+def tag_sizes(demo: Episode):
     gt = demo.metadata.get("ground_truth")
     tags = gt.get("tags") if isinstance(gt, dict) else None
     if demo.metadata.get("tag_size") is not None:
@@ -192,7 +192,7 @@ def _attempt(job: dict) -> dict:
         params = scene.metadata.get("scene_params") if task.simulator is not None else None
     else:
         params = scene_params(task, job["scene_seed"])
-        scene = scene_episode(task, params, _tag_sizes(demo.episode))
+        scene = scene_episode(task, params, tag_sizes(demo.episode))
     out = {
         "index": int(job["index"]),
         "scene_seed": int(job["scene_seed"]),

@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.stats import binomtest
 
 from ptcore import tasks
 from ptcore.pipeline.config import PipelineConfig
@@ -27,8 +28,6 @@ __all__ = ["binomial_interval", "evaluate", "summarize"]
 
 def binomial_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Wilson's score interval of ``successes`` out of ``n`` (module docstring); (0, 1) for n = 0."""
-    from scipy.stats import binomtest
-
     if n <= 0:
         return 0.0, 1.0
     ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")

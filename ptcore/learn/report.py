@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ptcore.plotting import pyplot, save_figure
+from ptcore.viz.rerun_log import recording
+
 __all__ = ["plot_success", "log_rerun"]
 
 _COLOURS = {"gp": "tab:blue", "rigid-per-object": "tab:orange", "affine": "tab:green", "none": "tab:gray"}
@@ -14,8 +17,6 @@ _COLOURS = {"gp": "tab:blue", "rigid-per-object": "tab:orange", "affine": "tab:g
 def plot_success(rows: list[dict], transported: dict | None, path, title: str = "") -> Path:
     """Success rate (with its 95 % interval as a band) vs dataset size on a log axis, per generator, and the
     transported policy's own rate (and 90 % of it) as horizontal lines; written through the output guard."""
-    from ptcore.bench._report import pyplot, save_figure
-
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     for g in dict.fromkeys(r["generator"] for r in rows):
@@ -45,8 +46,6 @@ def log_rerun(result: dict, path, figure=None) -> Path:
     """The rows as scalar series on a ``size`` timeline (``learn/<task>/<generator>/success_rate``, its
     interval bounds beside it), the training curves on a ``step`` timeline, and the PNG."""
     import rerun as rr  # optional heavy dependency: only the recording needs it
-
-    from ptcore.viz.rerun_log import recording
 
     with recording({"mode": "save", "path": str(path)}, application_id="pt-bench-learn") as rec:
         for r in sorted(result["rows"], key=lambda r: r["size"]):

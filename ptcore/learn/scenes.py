@@ -24,7 +24,7 @@ import numpy as np
 
 from ptcore import tasks
 from ptcore.generate import scene_params
-from ptcore.generate.episode import _tag_sizes, scene_episode  # the generator's own scene rendering
+from ptcore.generate.episode import tag_sizes, scene_episode  # the generator's own scene rendering
 from ptcore.io import atomic_write_text
 from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
@@ -83,7 +83,7 @@ class SceneKeypoints:
         scene's keypoints cannot be extracted or paired (a tag out of view)."""
         key = str(int(seed))
         if key not in self._memo:
-            scene = scene_episode(self._task, self.params(seed), _tag_sizes(self._demo.episode))
+            scene = scene_episode(self._task, self.params(seed), tag_sizes(self._demo.episode))
             s = stages.keypoints(scene, self._config, self._task)
             paired = stages.pair(self._demo, s, self._config)
             pts = np.asarray(paired.target.points, float)

@@ -19,6 +19,7 @@ from ptcore.datasets import RecordedEpisode, existing_episodes, open_writers
 from ptcore.episodes import read_episode
 from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
+from ptcore.policy import GPPolicy
 
 __all__ = ["record_source"]
 
@@ -26,7 +27,6 @@ __all__ = ["record_source"]
 def record_source(demo, out, task: str | None = None, rate: float = 20.0) -> Path:
     """Write the replayed source demonstration ``demo`` (a path) as a one-episode dataset under ``out``
     (robomimic only); kept when ``out`` already holds it. Returns the robomimic file."""
-    from ptcore.policy import GPPolicy
     from ptcore.sim.observation import ObservationRecorder
     from ptcore.sim.replay import replay, task_model
 
