@@ -24,7 +24,7 @@ import numpy as np
 
 from ptcore import tasks
 from ptcore.generate import scene_params
-from ptcore.generate.episode import tag_sizes, scene_episode  # the generator's own scene rendering
+from ptcore.generate.episode import scene_episode, tag_sizes  # the generator's own scene rendering
 from ptcore.io import atomic_write_text
 from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
