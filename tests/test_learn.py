@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from ptcore.learn import BCConfig, BCModel, binomial_interval, eval_seeds, features, read_robomimic
+from ptcore.learn.data import ACTION_LAYOUT, observation
+from ptcore.learn.policy import LearnedPolicy, StartRegressor
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -201,3 +203,27 @@ def test_a_surface_grid_is_subsampled_evenly_and_tags_are_kept_whole():
     idx = keypoint_subset(400)
     assert len(idx) == 32 and idx[0] == 0 and idx[-1] == 399 and np.all(np.diff(idx) > 0)
     np.testing.assert_array_equal(keypoint_subset(18), np.arange(18))
+
+
+def test_the_learned_policy_meets_the_replay_policy_contract():
+    # the contract of every policy the replay runs (ptcore.policy.protocol): the members, and one
+    # query's command of float64 rows with the declared shapes; a model fitted for a few steps on
+    # random data is enough (the contract is about the shape of what comes out, not its quality)
+    from ptcore.policy import ReplayPolicy, check_command
+    from ptcore.sim.replay import task_model
+
+    model, data, robot = task_model("reshelving")
+    rng = np.random.default_rng(0)
+    keypoints = rng.uniform(-0.2, 0.2, (4, 3)) + [0.5, 0.0, 0.1]
+    obs = observation(robot.tcp_position(), robot.tcp_quat(), 0.04, 0.0, keypoints, [1.0, 0.0, 0.0, 0.0])
+    n_act = sum(ACTION_LAYOUT.values())
+    X = obs + 0.01 * rng.normal(size=(64, len(obs)))
+    Y = rng.normal(size=(64, n_act))
+    bc = BCModel(BCConfig(hidden=(16,), steps=5, batch=16, seed=0)).fit(X, Y)
+    start = StartRegressor().fit(keypoints.ravel()[None].repeat(2, 0), np.tile([0.5, 0, 0.3, 1.0, 0, 0, 0], (2, 1)))
+    policy = LearnedPolicy(bc, start, 5.0, [1.0, 0.0, 0.0, 0.0], gripper=True).reset(robot, keypoints)
+    assert isinstance(policy, ReplayPolicy)
+    out = policy.predict(robot.tcp_position(), 0.1)
+    check_command(out, 1, "LearnedPolicy.predict")
+    assert np.allclose(np.linalg.norm(out.orientation, axis=1), 1.0)
+    assert np.all(np.linalg.eigvalsh(out.stiffness[0]) > 0) and np.all(np.linalg.eigvalsh(out.damping[0]) > 0)
