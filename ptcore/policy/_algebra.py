@@ -61,50 +61,52 @@ def _size(v) -> int:
     return v.size if isinstance(v, np.ndarray) else np.size(v)
 
 
-def _spd_one(triu: np.ndarray, min_eig: float) -> np.ndarray:
-    """:func:`_spd` of one matrix given by its upper triangle (6,): the symmetric matrix itself when
-    no eigenvalue lies below ``min_eig`` by more than rounding (Sylvester's criterion on
-    M - (min_eig - tol) I: the clipping would change it by less than tol), else the
-    eigen-decomposition. A mean of constant labels sits at min_eig itself."""
-    a, b, c, d, e, f = triu.tolist()  # [[a b c] [b d e] [c e f]]
+def _spd_one(triu: list, min_eig: float) -> list:
+    """:func:`_spd` of one matrix given by its upper triangle (6 floats), as 3 x 3 nested lists: the
+    symmetric matrix itself when no eigenvalue lies below ``min_eig`` by more than rounding
+    (Sylvester's criterion on M - (min_eig - tol) I: the clipping would change it by less than
+    tol), else the eigen-decomposition. A mean of constant labels sits at min_eig itself."""
+    a, b, c, d, e, f = triu  # [[a b c] [b d e] [c e f]]
     shift = min_eig - 1e-14 * (abs(a) + abs(d) + abs(f))
     A, Dd, F = a - shift, d - shift, f - shift
-    M = np.array([[a, b, c], [b, d, e], [c, e, f]])
+    M = [[a, b, c], [b, d, e], [c, e, f]]
     if A > 0.0 and A * Dd - b * b > 0.0 and A * (Dd * F - e * e) - b * (b * F - e * c) + c * (b * e - Dd * c) > 0.0:
         return M
-    w, V, _ = _syevd(M, compute_v=1, lower=1)  # LAPACK's eigh (lower triangle, as numpy's), without numpy's wrapper
-    return (V * np.maximum(w, min_eig)) @ V.T
+    w, V, _ = _syevd(
+        np.array(M), compute_v=1, lower=1
+    )  # LAPACK's eigh (lower triangle, as numpy's), without numpy's wrapper
+    return ((V * np.maximum(w, min_eig)) @ V.T).tolist()
 
 
-def _solve_spd3(K: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """K^-1 r for one symmetric positive definite 3 x 3 K (Cholesky on scalars)."""
-    (k00, k01, k02), (_, k11, k12), (_, _, k22) = K.tolist()
+def _solve_spd3(K: list, r: list) -> list:
+    """K^-1 r for one symmetric positive definite 3 x 3 K (nested lists; Cholesky on scalars)."""
+    (k00, k01, k02), (_, k11, k12), (_, _, k22) = K
     l00 = math.sqrt(k00)
     l10, l20 = k01 / l00, k02 / l00
     l11 = math.sqrt(k11 - l10 * l10)
     l21 = (k12 - l20 * l10) / l11
     l22 = math.sqrt(k22 - l20 * l20 - l21 * l21)
-    r0, r1, r2 = r.tolist()
+    r0, r1, r2 = r
     z0 = r0 / l00
     z1 = (r1 - l10 * z0) / l11
     z2 = (r2 - l20 * z0 - l21 * z1) / l22
     x2 = z2 / l22
     x1 = (z1 - l21 * x2) / l11
     x0 = (z0 - l10 * x1 - l20 * x2) / l00
-    return np.array([x0, x1, x2])
+    return [x0, x1, x2]
 
 
-def _slerp_one(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
-    """:func:`slerp` of one pair (4,) with fraction t."""
-    dot = float(q0 @ q1)
+def _slerp_one(q0: list, q1: list, t: float) -> list:
+    """:func:`slerp` of one pair of xyzw quaternions (4 floats each) with fraction t."""
+    dot = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
     if dot < 0:
-        q1 = -q1
-    dot = min(abs(dot), 1.0)
-    theta = math.acos(dot)
+        q1 = [-v for v in q1]
+    theta = math.acos(min(abs(dot), 1.0))
     sin = math.sin(theta)
     if sin < 1e-8:
         w0, w1 = 1.0 - t, t
     else:
         w0, w1 = math.sin((1.0 - t) * theta) / sin, math.sin(t * theta) / sin
-    q = w0 * q0 + w1 * q1
-    return q / math.sqrt(float(q @ q))
+    q = [w0 * a + w1 * b for a, b in zip(q0, q1, strict=True)]
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return [v / norm for v in q]

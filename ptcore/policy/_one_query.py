@@ -1,5 +1,10 @@
 """The policy at one query, the replay's per-tick path: the same numbers as the batched
-:meth:`GPPolicy.predict` (to rounding, ~1e-12 relative) at a fraction of the cost."""
+:meth:`GPPolicy.predict` (to rounding, ~1e-12 relative) at a fraction of the cost.
+
+Per query: five numpy calls on the N labels (the kernel row, written into buffers laid out once),
+one matrix-vector product with every channel's weights, one product for the variance's sum and
+gradient, one affine map to the channels' units; everything on 3-6 numbers then runs on Python
+floats (numpy costs ~1 us a call on arrays that small), and the only arrays made are the result's."""
 
 from __future__ import annotations
 
@@ -15,28 +20,31 @@ from ptcore.policy._outputs import PolicyOutput
 
 
 class _OneQuery:
-    """What :meth:`predict_one` reads at every query, laid out once per fitted GP.
+    """What :func:`predict_one` reads at every query, laid out once per fitted GP.
 
     ``B`` = [alpha | (K + noise)^-1 | velocity_var | 1] (N, C + N + 4): one matrix-vector product
     with the kernel row gives every channel's mean, the weights (K + noise)^-1 k of the variance and
     its gradient, and the label-variance weights' sums. The explicit inverse (from the Cholesky
     factor, symmetrised) costs N^2 floats once; its rounding (~cond eps, cond <= 1 + N / noise) is
-    far below what a variance in [0, 1] resolves."""
+    far below what a variance in [0, 1] resolves. ``U1`` = [U | 1] (N, 5): one product with the
+    variance weights gives their sum and their U-weighted sum (the variance's gradient)."""
 
     def __init__(self, policy):
         gp = policy.gp_
         self.gp, self.alpha = gp, gp.alpha_
         self.U = np.ascontiguousarray(gp.U_)
-        self.U_sq = (self.U * self.U).sum(1)
         n, c = gp.alpha_.shape
+        self.half_U_sq = 0.5 * (self.U * self.U).sum(1)  # |u_i|^2 / 2 (halving is exact)
+        self.U1 = np.ascontiguousarray(np.hstack([self.U, np.ones((n, 1))]))
         with single_threaded():
             inv = cho_solve(gp.chol_, np.eye(n), check_finite=False)
         self.B = np.ascontiguousarray(
             np.hstack([gp.alpha_, 0.5 * (inv + inv.T), policy.velocity_var_, np.ones((n, 1))])
         )
+        self.n_channels = c
         self.w = slice(c, c + n)
-        self.lv = slice(c + n, c + n + 3)
         self.length_scales = policy.length_scales_
+        self.length_scale_values = tuple(policy.length_scales_.tolist())
         self.scale, self.mean = policy.channel_scale_, policy.channel_mean_
         ch = policy.channels_
         span = lambda name: slice(*ch[name]) if name in ch else None
@@ -46,8 +54,26 @@ class _OneQuery:
         self.gripper = ch["gripper"][0] if "gripper" in ch else None
         v_scale = policy.channel_scale_[self.vel]
         self.v_scale_sq = v_scale**2
+        self.v_scale_sq_values = tuple(self.v_scale_sq.tolist())
         self.v_scale_sq_sum = float(self.v_scale_sq.sum())
         self.has_label_var = bool(np.any(policy.velocity_var_))
+        # per-query buffers: the kernel row, its scratch, the product with B, the variance weights
+        self.k = np.empty(n)
+        self.k_tmp = np.empty(n)
+        self.r = np.empty(c + n + 4)
+        self.kw = np.empty(n)
+        self.y = np.empty(c)
+
+
+def _kernel_row(c: _OneQuery, u: np.ndarray, uu: float) -> np.ndarray:
+    """exp(-|u - u_i|^2 / 2) over the labels into ``c.k``, with the rounding of
+    ptcore.kernels.SEKernel (|u|^2 + |u_i|^2 - 2 u.u_i, clipped at 0), every term halved (exact)."""
+    k, tmp = c.k, c.k_tmp
+    np.add(c.half_U_sq, 0.5 * uu, out=tmp)
+    np.dot(c.U, u, out=k)
+    np.subtract(k, tmp, out=k)  # -d2 / 2
+    np.minimum(k, 0.0, out=k)
+    return np.exp(k, out=k)
 
 
 def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None) -> PolicyOutput:
@@ -57,76 +83,101 @@ def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None)
     and the label-variance weights; the 3 x 3 algebra runs on scalars (the eigen-decomposition
     of the SPD projection only when an eigenvalue needs clipping)."""
     c = policy._one_query_cache()
-    u = np.empty(4)
-    u[:3] = x
-    u[3] = s
-    u /= c.length_scales
-    # the kernel as ptcore.kernels.SEKernel evaluates it (|u|^2 + |u_i|^2 - 2 u.u_i), for the same rounding
-    d2 = (u * u).sum() + c.U_sq - 2.0 * (c.U @ u)
-    k = np.exp(-0.5 * np.maximum(d2, 0.0, out=d2), out=d2)
-    r = k @ c.B
-    C = len(c.scale)
-    y = r[:C] * c.scale + c.mean  # every channel, in its own units
-    kw = k * r[c.w]  # k_i ((K + noise)^-1 k)_i
-    kw_sum = float(kw.sum())
+    x0, x1, x2 = x.tolist()
+    l0, l1, l2, l3 = c.length_scale_values
+    u0, u1, u2, u3 = x0 / l0, x1 / l1, x2 / l2, s / l3
+    u = np.array((u0, u1, u2, u3))
+    k = _kernel_row(c, u, u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
+    r = np.dot(k, c.B, out=c.r)
+    C = c.n_channels
+    y = np.multiply(r[:C], c.scale, out=c.y)
+    y += c.mean  # every channel, in its own units
+    kw = np.multiply(k, r[c.w], out=c.kw)  # k_i ((K + noise)^-1 k)_i
+    g0, g1, g2, g3, kw_sum = np.dot(kw, c.U1).tolist()  # sum_i kw_i u_i, sum_i kw_i
     var = min(max(1.0 - kw_sum, 0.0), 1.0)
-    grad_var = 2.0 * (kw_sum * u - kw @ c.U)  # -2 sum_i dk_i/du w_i, dk_i/du = -k_i (u - u_i)
-    gp_vel = y[c.vel]
-    stab = -(policy.stabilization / _GRAD_PEAK) * grad_var[:3]
-    vel = gp_vel + stab
+    # grad var = -2 sum_i dk_i/du w_i, dk_i/du = -k_i (u - u_i)
+    g0, g1, g2, g3 = (
+        2.0 * (kw_sum * u0 - g0),
+        2.0 * (kw_sum * u1 - g1),
+        2.0 * (kw_sum * u2 - g2),
+        2.0 * (kw_sum * u3 - g3),
+    )
+    yv = y.tolist()
+    v = c.vel.start
+    gp_vel = yv[v : v + 3]
+    a = -(policy.stabilization / _GRAD_PEAK)
+    stab = [a * g0, a * g1, a * g2]
+    vel = [gp_vel[0] + stab[0], gp_vel[1] + stab[1], gp_vel[2] + stab[2]]
     nominal_rate = 1.0 / policy.duration_
-    rate = float(y[c.rate]) - (policy.phase_stabilization * nominal_rate / _GRAD_PEAK) * float(grad_var[3])
-    support = min(max(float(y[c.support]), 0.0), 1.0)
-    epistemic = var * c.v_scale_sq
-    if not c.has_label_var:
-        label_var = np.zeros(3)
-    elif r[-1] > 1e-200:
-        label_var = r[c.lv] / r[-1]  # the kernel weights normalised: what _label_var computes
-    else:  # every weight underflows far from the labels: _label_var's log-space form
-        label_var = policy._label_var(u[None])[0]
-    total = epistemic + label_var
-    uncertainty = math.sqrt(min(max(float(total.sum()) / c.v_scale_sq_sum, 0.0), 1.0))
+    rate = yv[c.rate] - (policy.phase_stabilization * nominal_rate / _GRAD_PEAK) * g3
+    support = min(max(yv[c.support], 0.0), 1.0)
+    epistemic = [var * vs for vs in c.v_scale_sq_values]
+    label_var = _label_var(policy, c, r, u)
+    total = [epistemic[0] + label_var[0], epistemic[1] + label_var[1], epistemic[2] + label_var[2]]
+    uncertainty = math.sqrt(min(max((total[0] + total[1] + total[2]) / c.v_scale_sq_sum, 0.0), 1.0))
     k_scale = 1.0
     if policy.lower_stiffness and uncertainty > policy.uncertainty_threshold:  # the rule only where it lowers
         k_scale = float(policy.stiffness_scale(uncertainty))
-    K = (
-        _spd_one(y[c.stiffness], policy.stiffness_min_eig_)
-        if c.stiffness is not None
-        else policy.default_stiffness_.copy()
-    )
-    D = _spd_one(y[c.damping], policy.damping_min_eig_) if c.damping is not None else policy.default_damping_.copy()
-    K *= k_scale
-    D *= math.sqrt(k_scale)
-    lim = policy.attractor_limit
-    delta = np.minimum(np.maximum(_solve_spd3(K, D @ vel), -lim), lim)
-
-    q = None
-    if c.orientation is not None:
-        q = y[c.orientation]
-        q = q / max(math.sqrt(float(q @ q)), 1e-12)
-        if orientation is not None:
-            q = _slerp_one(np.asarray(orientation, dtype=np.float64).reshape(4), q, support)
-        q = q[None]
-    g = None
-    if c.gripper is not None:
-        g = float(y[c.gripper])
-        if gripper is not None:
-            g = g + (1.0 - support) * (gripper if isinstance(gripper, float) else float(np.reshape(gripper, -1)[0]))
-        g = np.array([g])
+    K = _gain(yv, c.stiffness, policy.stiffness_min_eig_, policy.default_stiffness_, k_scale)
+    D = _gain(yv, c.damping, policy.damping_min_eig_, policy.default_damping_, math.sqrt(k_scale))
+    delta = _attractor_delta(K, D, vel, policy.attractor_limit)
     return PolicyOutput(
-        velocity=vel[None],
-        gp_velocity=gp_vel[None],
-        stabilization=stab[None],
-        attractor_delta=delta[None],
-        phase_rate=np.array([rate]),
-        support=np.array([support]),
-        orientation=q,
-        stiffness=K[None],
-        damping=D[None],
-        stiffness_scale=np.array([k_scale]),
-        gripper=g,
-        epistemic_var=epistemic[None],
-        label_var=label_var[None],
-        total_var=total[None],
-        uncertainty=np.array([uncertainty]),
+        velocity=np.array((vel,)),
+        gp_velocity=np.array((gp_vel,)),
+        stabilization=np.array((stab,)),
+        attractor_delta=np.array((delta,)),
+        phase_rate=np.array((rate,)),
+        support=np.array((support,)),
+        orientation=None if c.orientation is None else _orientation(yv, c.orientation, orientation, support),
+        stiffness=np.array((K,)),
+        damping=np.array((D,)),
+        stiffness_scale=np.array((k_scale,)),
+        gripper=None if c.gripper is None else _gripper(yv[c.gripper], gripper, support),
+        epistemic_var=np.array((epistemic,)),
+        label_var=np.array((label_var,)),
+        total_var=np.array((total,)),
+        uncertainty=np.array((uncertainty,)),
     )
+
+
+def _label_var(policy, c: _OneQuery, r: np.ndarray, u: np.ndarray) -> list:
+    """The transported labels' velocity variance at the query (3 floats): the kernel weights'
+    normalised sums, as ``GPPolicy._label_var`` computes them."""
+    if not c.has_label_var:
+        return [0.0, 0.0, 0.0]
+    v0, v1, v2, total = r[-4:].tolist()
+    if total > 1e-200:
+        return [v0 / total, v1 / total, v2 / total]
+    return policy._label_var(u[None])[0].tolist()  # every weight underflows far from the labels: the log-space form
+
+
+def _gain(yv: list, span: slice | None, min_eig: float, default: np.ndarray, factor: float) -> list:
+    """A stiffness or damping matrix (3 x 3 nested lists): the SPD projection of the channel's
+    upper triangle (or the default without one), times ``factor``."""
+    M = default.tolist() if span is None else _spd_one(yv[span.start : span.stop], min_eig)
+    if factor != 1.0:
+        M = [[factor * m for m in row] for row in M]
+    return M
+
+
+def _attractor_delta(K: list, D: list, vel: list, limit: float) -> list:
+    """K^-1 D vel for one symmetric positive definite K (3 x 3 nested lists), clipped to +-limit per axis."""
+    x = _solve_spd3(K, [row[0] * vel[0] + row[1] * vel[1] + row[2] * vel[2] for row in D])
+    return [min(max(v, -limit), limit) for v in x]
+
+
+def _orientation(yv: list, span: slice, current, support: float) -> np.ndarray:
+    """(1, 4) commanded xyzw: the GP's unit quaternion, slerped from the current one by the support."""
+    q = yv[span.start : span.stop]
+    norm = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-12)
+    q = [v / norm for v in q]
+    if current is not None:
+        q = _slerp_one(np.asarray(current, dtype=np.float64).reshape(4).tolist(), q, support)
+    return np.array((q,))
+
+
+def _gripper(g: float, current, support: float) -> np.ndarray:
+    """(1,) commanded opening: the GP's, plus the current one where the support is low."""
+    if current is not None:
+        g = g + (1.0 - support) * (current if isinstance(current, float) else float(np.reshape(current, -1)[0]))
+    return np.array((g,))
