@@ -172,7 +172,9 @@ def _orientation(yv: list, span: slice, current, support: float) -> np.ndarray:
     norm = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-12)
     q = [v / norm for v in q]
     if current is not None:
-        q = _slerp_one(np.asarray(current, dtype=np.float64).reshape(4).tolist(), q, support)
+        q0 = current.tolist() if type(current) is np.ndarray and current.shape == (4,) else None
+        q0 = np.asarray(current, dtype=np.float64).reshape(4).tolist() if q0 is None else q0
+        q = _slerp_one(q0, q, support)
     return np.array((q,))
 
 
