@@ -30,6 +30,8 @@ Two implementations of that law:
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 from scipy.linalg.lapack import dgesdd as _gesdd
@@ -389,7 +391,8 @@ class NativeImpedanceController:
         self._k_act, self._tau = _as_slice(self.k_act), _as_slice(robot.actuator_ids)
         self._vecs, self._quats, self._w = np.zeros((2, 9)), np.zeros((3, 4)), np.zeros((2, 3))
         self._frame_K = self._vecs[0].reshape(3, 3)  # a view: the stiffness's eigenvectors, by column
-        self._lam = np.ones(NULL_RANK)
+        self._sqrt_lam = np.ones(NULL_RANK)
+        self._wrap_starts = tuple(self.wrap[:NULL_RANK].tolist())
         self._bias = np.zeros((len(self.all_ids), 3))
         self._bias[9:, 1:] = -self.K_null, -self.D_null
         self._jac = np.zeros((6, m.nv))
@@ -442,16 +445,17 @@ class NativeImpedanceController:
         # eigenvectors are J's null vector (eigenvalue 1) and its weakest singular direction
         mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], r.site_id)
         _, sv, Vt, _ = _gesdd(self._jac[:, r.dof_adr], compute_uv=1, full_matrices=1)
-        lam = self._lam  # (rank,) ascending
-        lam[:-1] = 1e-6 / (sv[7 - NULL_RANK :] ** 2 + 1e-6)
-        coef = Vt[7 - NULL_RANK :].T * np.sqrt(lam)  # (7, rank)
+        sqrt_lam = self._sqrt_lam  # (rank,) ascending; the last (J's null vector) stays 1
+        for k, s in enumerate(sv[7 - NULL_RANK :].tolist()):  # the scalars numpy would compute, without its calls
+            sqrt_lam[k] = math.sqrt(1e-6 / (s * s + 1e-6))
+        coef = Vt[7 - NULL_RANK :].T * sqrt_lam  # (7, rank)
         wrap = self._wrap_prm
-        for k in range(NULL_RANK):
-            wrap[self.wrap[k] : self.wrap[k] + 7] = coef[:, k]
+        for k, a in enumerate(self._wrap_starts):
+            wrap[a : a + 7] = coef[:, k]
         # force = gain act + b0 + b1 length + b2 velocity, per actuator (rows k0-2 d0-2 r0-2 n0-1)
         bias = self._bias
-        bias[0:3, 1] = -w[0]
-        bias[3:6, 2] = -w[1]
+        np.negative(w[0], out=bias[0:3, 1])
+        np.negative(w[1], out=bias[3:6, 2])
         bias[6:9, 1] = -k_rot
         bias[6:9, 2] = -d_rot
         bias[9:, 0] = self.K_null * (coef.T @ self.q_null)
