@@ -108,6 +108,18 @@ def test_one_query_equals_batch_without_orientation_and_gripper_channels(demo):
     np.testing.assert_array_equal(one[0].stiffness[0], policy.default_stiffness_)
 
 
+def test_one_query_equals_batch_with_default_gains_lowered(demo):
+    """No stiffness or damping channels: the default gains, scaled by the lowering rule where the
+    uncertainty is high (the batch path scales the same defaults)."""
+    policy = GPPolicy().fit(demo["positions"], demo["velocities"], stamps=demo["stamps"])
+    assert "stiffness" not in policy.channels_ and "damping" not in policy.channels_
+    one, _ = _assert_one_query_is_batch(policy, orientation=True, gripper=False)
+    scale = np.concatenate([o.stiffness_scale for o in one])
+    assert (scale < 1.0).any() and (scale == 1.0).any()
+    lowered = int(np.argmin(scale))
+    np.testing.assert_allclose(one[lowered].stiffness[0], scale[lowered] * policy.default_stiffness_, rtol=1e-15)
+
+
 def test_one_query_equals_batch_where_the_spd_projection_clips(demo):
     # varying stiffness labels, and a floor above some of the GP mean's eigenvalues: both branches
     rng = np.random.default_rng(3)
