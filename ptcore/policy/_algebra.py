@@ -78,8 +78,8 @@ def _spd_one(triu: list, min_eig: float) -> list:
     return ((V * np.maximum(w, min_eig)) @ V.T).tolist()
 
 
-def _solve_spd3(K: list, r: list) -> list:
-    """K^-1 r for one symmetric positive definite 3 x 3 K (nested lists; Cholesky on scalars)."""
+def _solve_spd3(K: list, r) -> list:
+    """K^-1 r for one symmetric positive definite 3 x 3 K (nested lists) and r (3 floats): Cholesky on scalars."""
     (k00, k01, k02), (_, k11, k12), (_, _, k22) = K
     l00 = math.sqrt(k00)
     l10, l20 = k01 / l00, k02 / l00

@@ -162,8 +162,12 @@ def _gain(yv: list, span: slice | None, min_eig: float, default: np.ndarray, fac
 
 def _attractor_delta(K: list, D: list, vel: list, limit: float) -> list:
     """K^-1 D vel for one symmetric positive definite K (3 x 3 nested lists), clipped to +-limit per axis."""
-    x = _solve_spd3(K, [row[0] * vel[0] + row[1] * vel[1] + row[2] * vel[2] for row in D])
-    return [min(max(v, -limit), limit) for v in x]
+    (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = D
+    v0, v1, v2 = vel
+    x0, x1, x2 = _solve_spd3(
+        K, (d00 * v0 + d01 * v1 + d02 * v2, d10 * v0 + d11 * v1 + d12 * v2, d20 * v0 + d21 * v1 + d22 * v2)
+    )
+    return [min(max(x0, -limit), limit), min(max(x1, -limit), limit), min(max(x2, -limit), limit)]
 
 
 def _orientation(yv: list, span: slice, current, support: float) -> np.ndarray:
