@@ -2,9 +2,11 @@
 :meth:`GPPolicy.predict` (to rounding, ~1e-12 relative) at a fraction of the cost.
 
 Per query: five numpy calls on the N labels (the kernel row, written into buffers laid out once),
-one matrix-vector product with every channel's weights, one product for the variance's sum and
-gradient, one affine map to the channels' units; everything on 3-6 numbers then runs on Python
-floats (numpy costs ~1 us a call on arrays that small), and the only arrays made are the result's."""
+one matrix-vector product with every channel's weights, the variance's sum and gradient, one
+affine map to the channels' units; everything on 3-6 numbers then runs on Python floats (numpy
+costs ~1 us a call on arrays that small), and the only arrays made are the result's. The sums
+over the labels and the 3-6 number sums keep the array form's calls and order of operations, so
+they round alike: a replay through contact amplifies even the last bit."""
 
 from __future__ import annotations
 
@@ -26,8 +28,7 @@ class _OneQuery:
     with the kernel row gives every channel's mean, the weights (K + noise)^-1 k of the variance and
     its gradient, and the label-variance weights' sums. The explicit inverse (from the Cholesky
     factor, symmetrised) costs N^2 floats once; its rounding (~cond eps, cond <= 1 + N / noise) is
-    far below what a variance in [0, 1] resolves. ``U1`` = [U | 1] (N, 5): one product with the
-    variance weights gives their sum and their U-weighted sum (the variance's gradient)."""
+    far below what a variance in [0, 1] resolves."""
 
     def __init__(self, policy):
         gp = policy.gp_
@@ -35,7 +36,6 @@ class _OneQuery:
         self.U = np.ascontiguousarray(gp.U_)
         n, c = gp.alpha_.shape
         self.half_U_sq = 0.5 * (self.U * self.U).sum(1)  # |u_i|^2 / 2 (halving is exact)
-        self.U1 = np.ascontiguousarray(np.hstack([self.U, np.ones((n, 1))]))
         with single_threaded():
             inv = cho_solve(gp.chol_, np.eye(n), check_finite=False)
         self.B = np.ascontiguousarray(
@@ -93,7 +93,8 @@ def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None)
     y = np.multiply(r[:C], c.scale, out=c.y)
     y += c.mean  # every channel, in its own units
     kw = np.multiply(k, r[c.w], out=c.kw)  # k_i ((K + noise)^-1 k)_i
-    g0, g1, g2, g3, kw_sum = np.dot(kw, c.U1).tolist()  # sum_i kw_i u_i, sum_i kw_i
+    kw_sum = float(kw.sum())
+    g0, g1, g2, g3 = (kw @ c.U).tolist()  # sum_i kw_i u_i
     var = min(max(1.0 - kw_sum, 0.0), 1.0)
     # grad var = -2 sum_i dk_i/du w_i, dk_i/du = -k_i (u - u_i)
     g0, g1, g2, g3 = (
