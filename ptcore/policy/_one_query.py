@@ -121,9 +121,10 @@ def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None)
         k_scale = float(policy.stiffness_scale(uncertainty))
     K = _gain(yv, c.stiffness, policy.stiffness_min_eig_, policy.default_stiffness_, k_scale)
     D = _gain(yv, c.damping, policy.damping_min_eig_, policy.default_damping_, math.sqrt(k_scale))
-    delta = _attractor_delta(K, D, vel, policy.attractor_limit)
+    vel_out, D_out = np.array((vel,)), np.array((D,))
+    delta = _attractor_delta(K, D_out[0] @ vel_out[0], policy.attractor_limit)
     return PolicyOutput(
-        velocity=np.array((vel,)),
+        velocity=vel_out,
         gp_velocity=np.array((gp_vel,)),
         stabilization=np.array((stab,)),
         attractor_delta=np.array((delta,)),
@@ -131,7 +132,7 @@ def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None)
         support=np.array((support,)),
         orientation=None if c.orientation is None else _orientation(yv, c.orientation, orientation, support),
         stiffness=np.array((K,)),
-        damping=np.array((D,)),
+        damping=D_out,
         stiffness_scale=np.array((k_scale,)),
         gripper=None if c.gripper is None else _gripper(yv[c.gripper], gripper, support),
         epistemic_var=np.array((epistemic,)),
@@ -161,13 +162,11 @@ def _gain(yv: list, span: slice | None, min_eig: float, default: np.ndarray, fac
     return M
 
 
-def _attractor_delta(K: list, D: list, vel: list, limit: float) -> list:
-    """K^-1 D vel for one symmetric positive definite K (3 x 3 nested lists), clipped to +-limit per axis."""
-    (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = D
-    v0, v1, v2 = vel
-    x0, x1, x2 = _solve_spd3(
-        K, (d00 * v0 + d01 * v1 + d02 * v2, d10 * v0 + d11 * v1 + d12 * v2, d20 * v0 + d21 * v1 + d22 * v2)
-    )
+def _attractor_delta(K: list, Dv: np.ndarray, limit: float) -> list:
+    """K^-1 (D vel) for one symmetric positive definite K (3 x 3 nested lists), clipped to +-limit
+    per axis. D vel comes as numpy's product (BLAS may fuse its multiply-adds: a sum on floats
+    would round differently, and a replay through contact amplifies that)."""
+    x0, x1, x2 = _solve_spd3(K, Dv.tolist())
     return [min(max(x0, -limit), limit), min(max(x1, -limit), limit), min(max(x2, -limit), limit)]
 
 
