@@ -133,8 +133,10 @@ class MapCache:
                 return tp, key, True
         cfg = dict(map_config)
         options = dict(cfg.get("options", {}))
-        if cfg["method"] in ("gp", "auto"):  # a batch's pairs of one demonstration: warm starts, same map to tolerance
-            options.setdefault("warm_start", True)
+        # no warm start unless asked for (--map.warm_start true): with workers fitting pairs in whatever
+        # order they finish, a warm-started map depends on the pairs fitted before it (by ~1e-7 m, which
+        # a cleaning replay's contacts amplify to percent-level metric changes); a cached map must be a
+        # function of its key alone
         t0 = time.perf_counter()
         tp = PolicyTransport(
             method=cfg["method"],
