@@ -32,8 +32,10 @@ def test_the_unit_provides_every_part(name):
     unit = sim_task(name)
     folder = REPO / "ptcore" / "tasks" / name
     assert Path(unit.folder).resolve() == folder.resolve() and unit.xml.is_file()
-    for method in ("pose", "expert", "ground_truth_keypoints"):  # the parts without a default
-        assert getattr(type(unit), method) is not getattr(SimTask, method), f"{name}: no {method}"
+    parts = (("scene_module", "pose"), ("expert_module", "expert"), ("truth_keypoints", "ground_truth_keypoints"))
+    for part, method in parts:  # a module (or function) the base class calls, or the unit's own method
+        overridden = getattr(type(unit), method) is not getattr(SimTask, method)
+        assert overridden or getattr(unit, part) is not None, f"{name}: no {part} (nor its own {method})"
     assert inspect.isclass(unit.metrics) and callable(unit.metrics.update) and callable(unit.metrics.result)
     assert "contacts" in inspect.signature(unit.metrics).parameters
     assert unit.tool in ("gripper", "wiper", "ring", "none")

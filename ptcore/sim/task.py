@@ -48,6 +48,11 @@ class SimTask:
     variants:       {name: :class:`ptcore.sim.moving.Variant`} of moving scenes (``pt replay --moving``)
     sample_scenes:  [(description, scene_params overrides, far from the demonstration?)] of the sample data
     sample_description: the task as the sample episodes' metadata describes it
+    scene_module:   the unit's scene module: ``pose(spec, params)``, ``truth(model, data, params, out)``
+    expert_module:  the unit's expert module: ``demonstrate(params, rate_hz=, t0=)``
+    truth_keypoints: ``(episode, KeypointConfig) -> Keypoints`` from the episode's ground truth (a
+                    ``staticmethod``); :meth:`pose`, :meth:`truth`, :meth:`expert` and
+                    :meth:`ground_truth_keypoints` call these three, or a unit overrides the method
     """
 
     name: str = ""
@@ -64,6 +69,9 @@ class SimTask:
     variants: dict = {}
     sample_scenes: list = []
     sample_description: str = ""
+    scene_module: Any = None
+    expert_module: Any = None
+    truth_keypoints: Any = None
 
     @property
     def scene(self) -> str:
@@ -80,19 +88,27 @@ class SimTask:
 
     def pose(self, spec, params: dict) -> None:
         """Move the objects of ``scene.xml`` (a ``mujoco.MjSpec``) to the resolved ``params``."""
-        raise NotImplementedError(f"{type(self).__name__}.pose")
+        if self.scene_module is None:
+            raise NotImplementedError(f"{type(self).__name__}.pose: no scene_module")
+        self.scene_module.pose(spec, params)
 
     def truth(self, model, data, params: dict, out: dict) -> None:
         """Add the scene's own entries (beyond the tags) to the ground-truth dict ``out``."""
+        if self.scene_module is not None:
+            self.scene_module.truth(model, data, params, out)
 
     def expert(self, params: dict, rate_hz: float, t0: float):
         """The expert's :class:`ptcore.sim.experts.Labels` in the scene ``params`` (resolved)."""
-        raise NotImplementedError(f"{type(self).__name__}.expert")
+        if self.expert_module is None:
+            raise NotImplementedError(f"{type(self).__name__}.expert: no expert_module")
+        return self.expert_module.demonstrate(params, rate_hz=rate_hz, t0=t0)
 
     def ground_truth_keypoints(self, episode, keypoints):
         """The keypoints of a simulated ``episode`` from its ``ground_truth`` metadata, by the recipe
         ``keypoints`` (``--keypoints given``)."""
-        raise NotImplementedError(f"{type(self).__name__}.ground_truth_keypoints")
+        if self.truth_keypoints is None:
+            raise NotImplementedError(f"{type(self).__name__}.ground_truth_keypoints: no truth_keypoints")
+        return self.truth_keypoints(episode, keypoints)
 
     def point_clouds(self, params: dict, frame) -> list:
         """The point clouds an observation of the scene records beside the camera frame (none)."""

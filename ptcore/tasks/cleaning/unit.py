@@ -85,18 +85,9 @@ class Cleaning(SimTask):
     sample_description = (
         "Wipe the surface in a zig-zag in contact, tool along the surface normal; the surface is seen as /scene/points."
     )
-
-    def pose(self, spec, params: dict) -> None:
-        scene.pose(spec, params)
-
-    def truth(self, model, data, params: dict, out: dict) -> None:
-        scene.truth(model, data, params, out)
-
-    def expert(self, params: dict, rate_hz: float, t0: float):
-        return expert.demonstrate(params, rate_hz=rate_hz, t0=t0)
-
-    def ground_truth_keypoints(self, episode, keypoints):
-        return surface_ground_truth_keypoints(episode, keypoints)
+    scene_module = scene
+    expert_module = expert
+    truth_keypoints = staticmethod(surface_ground_truth_keypoints)
 
     def point_clouds(self, params: dict, frame) -> list:
         pts = surface_point_cloud(params["surface"], frame, stride=4)

@@ -65,18 +65,9 @@ class Dressing(SimTask):
         "Pull a sleeve (the ring tool) from beyond the hand along hand, wrist, elbow to the shoulder of a "
         "mannequin arm (tags 10-13)."
     )
-
-    def pose(self, spec, params: dict) -> None:
-        scene.pose(spec, params)
-
-    def truth(self, model, data, params: dict, out: dict) -> None:
-        scene.truth(model, data, params, out)
-
-    def expert(self, params: dict, rate_hz: float, t0: float):
-        return expert.demonstrate(params, rate_hz=rate_hz, t0=t0)
-
-    def ground_truth_keypoints(self, episode, keypoints):
-        return tag_ground_truth_keypoints(episode, keypoints)
+    scene_module = scene
+    expert_module = expert
+    truth_keypoints = staticmethod(tag_ground_truth_keypoints)
 
 
 UNIT = Dressing()

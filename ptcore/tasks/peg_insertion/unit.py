@@ -59,18 +59,9 @@ class PegInsertion(SimTask):
         "Insert the peg held in the hand into the chamfered hole (1.5 mm radial clearance) of the tagged "
         "board (tags 20, 21), along the hole's axis."
     )
-
-    def pose(self, spec, params: dict) -> None:
-        scene.pose(spec, params)
-
-    def truth(self, model, data, params: dict, out: dict) -> None:
-        scene.truth(model, data, params, out)
-
-    def expert(self, params: dict, rate_hz: float, t0: float):
-        return expert.demonstrate(params, rate_hz=rate_hz, t0=t0)
-
-    def ground_truth_keypoints(self, episode, keypoints):
-        return tag_ground_truth_keypoints(episode, keypoints)
+    scene_module = scene
+    expert_module = expert
+    truth_keypoints = staticmethod(tag_ground_truth_keypoints)
 
     def attach_tool(self, spec, prefix: str) -> None:
         attach_peg(spec, prefix)
