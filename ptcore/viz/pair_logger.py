@@ -20,11 +20,11 @@ Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
     P/world/deformation/online       the lattice under the online policy's map at its updates (timeline, red)
     P/plots/{std/position,std/velocity,det_J}   along the labels
     P/replay/{force/{norm,x,y,z},uncertainty}  contact force on the arm, the policy's uncertainty
+    P/metrics                        the pair's summary row (markdown)
+    run/summary                      the batch summary table (markdown)
 
 Time-varying entities use one timeline, ``time`` (seconds from the start of the skill): the
 labels at their stamps, the replay at its simulated time.
-    P/metrics                        the pair's summary row (markdown)
-    run/summary                      the batch summary table (markdown)
 """
 
 from __future__ import annotations

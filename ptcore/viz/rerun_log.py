@@ -1,34 +1,11 @@
 """Rerun recordings of generalisation runs: every stage of a pair, one recording per run.
 
 The names people import, from the modules that hold them: :mod:`ptcore.viz.sinks` (where a
-recording goes), :mod:`ptcore.viz.pair_logger` (what is logged, below), :mod:`ptcore.viz.hooks`
+recording goes), :mod:`ptcore.viz.pair_logger` (what is logged, and the entity layout), :mod:`ptcore.viz.hooks`
 (the pipeline hooks), :mod:`ptcore.viz.blueprints` (the layouts), :mod:`ptcore.viz.batch_index`
 (a batch's summary and merge), :mod:`ptcore.viz.drawing` (colours and small geometry).
 
-Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
-
-    P/world                          base frame, z up (3-D view)
-    P/world/{source,target}/keypoints     demonstration-scene and new-scene keypoints (labels = ids)
-    P/world/{source,target}/points        the scenes' point clouds (subsampled)
-    P/world/{source,target}/camera        camera pose + pinhole; .../image the colour image,
-                                          .../tags the detected tag outlines, .../keypoints projected
-    P/world/correspondences          source -> target segments
-    P/world/deformation/{source,mapped}   a lattice of lines and its image under phi (paper Fig. 2),
-                                          mapped lines coloured by the map's posterior std
-    P/world/demo/{path,frames,stiffness}  the demonstration, orientation frames, stiffness ellipsoids
-    P/world/transported/{path,labels,uncertainty,frames,stiffness,ee}
-                                          transported labels coloured and sized by their std, 2-sigma
-                                          ellipsoids, frames, stiffness, and the moving end effector
-    P/world/replay/{path,ee}         the executed replay
-    P/world/stream/keypoints         a moving scene: the keypoints the simulated camera observed, on the timeline
-    P/world/deformation/online       the lattice under the online policy's map at its updates (timeline, red)
-    P/plots/{std/position,std/velocity,det_J}   along the labels
-    P/replay/{force/{norm,x,y,z},uncertainty}  contact force on the arm, the policy's uncertainty
-
-Time-varying entities use one timeline, ``time`` (seconds from the start of the skill): the
-labels at their stamps, the replay at its simulated time.
-    P/metrics                        the pair's summary row (markdown)
-    run/summary                      the batch summary table (markdown)
+The entity layout of a pair (``pairs/<demo label>/<scene>``) is in :mod:`ptcore.viz.pair_logger`.
 
 Sinks: a ``.rrd`` file (default), ``spawn`` (a local viewer) or ``connect`` (a running viewer's
 gRPC URL). A batch records each pair from its own task (thread or Dask worker) as a recording of
