@@ -43,7 +43,7 @@ from scipy.interpolate import RegularGridInterpolator
 
 from ptcore._threads import single_threaded
 from ptcore.sim.contacts import ContactSnapshot
-from ptcore.sim.metrics import TOOLS, TRACKERS  # noqa: F401  (TOOLS: the task -> tool table, kept for callers)
+from ptcore.sim.metrics import TOOLS, TRACKERS  # noqa: F401  (the task tables as views of the units, kept for callers)
 from ptcore.sim.moving import DEFAULT_CAMERA_RATE, KeypointCamera, SceneMotion, apply_scene_motion, check_scene_motion
 from ptcore.sim.panda import WIPER_PAD_RADIUS
 from ptcore.sim.recorder import StateRecorder
