@@ -23,6 +23,7 @@ from ptcore import map_state
 from ptcore._validation import as_count, as_points, as_quaternions, as_rows, as_spd_matrices, check_fitted
 from ptcore.affine import AffineMap, choose_rotation
 from ptcore.maps import ResidualModel, residual_class
+from ptcore.maps.gamma_basis import GammaBasis
 from ptcore.maps.selection import exact_gp, suggest
 from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
 
@@ -445,7 +446,9 @@ class PolicyTransport:
         fitted = f", fitted on {len(self.source_)} keypoints" if hasattr(self, "source_") else ""
         return f"PolicyTransport(method={self.method!r}, scale={self.scale}, rotation={self.rotation}{fitted})"
 
-    def suggest_keypoints(self, candidates, k: int, along, criterion: str = "position"):
+    def suggest_keypoints(
+        self, candidates, k: int, along, criterion: str = "position", gamma_uncertainty: bool = False
+    ):
         """The k candidate source keypoints (C, d) that most lower the map's integrated posterior
         variance along the points ``along`` (M, d; the demonstration's positions), chosen greedily
         with the hyperparameters fixed -> :class:`ptcore.maps.selection.KeypointSuggestion` (the order
@@ -453,14 +456,31 @@ class PolicyTransport:
 
         criterion: ``"position"`` (Var phi, the transported positions' std) or ``"jacobian"``
         (Var J_phi, on which velocity, orientation, stiffness and damping depend). Needs the exact
-        GP map ("gp", or "auto" below its crossover). See :mod:`ptcore.maps.selection`."""
+        GP map ("gp", or "auto" below its crossover). See :mod:`ptcore.maps.selection`.
+
+        gamma_uncertainty: also count how much gamma's parameters (translation, rotation, scale as
+        fitted) would still move: they enter the GP as a linear mean with a vague Gaussian prior
+        (:mod:`ptcore.maps.gamma_basis`), so the choice spreads keypoints to pin gamma down too
+        (criterion ``"position"`` only)."""
         self._check_fitted()
         model = exact_gp(self.residual_)
         d = self.dim
         C = as_points("candidates", candidates, dim=d, min_rows=1)
         X = as_points("along", along, dim=d, min_rows=1)
         A = self.affine_.A_
-        out = suggest(model, self.affine_(C), self.affine_(X), k, criterion, jacobian_weights=np.sum(A * A, axis=1))
+        if not isinstance(gamma_uncertainty, (bool, np.bool_)):
+            raise ValueError(f"gamma_uncertainty: expected True or False, got {gamma_uncertainty!r}")
+        basis = GammaBasis.from_affine(self.affine_, model.x_scale_) if gamma_uncertainty else None
+        out = suggest(
+            model,
+            self.affine_(C),
+            self.affine_(X),
+            k,
+            criterion,
+            jacobian_weights=np.sum(A * A, axis=1),
+            gamma_basis=basis,
+            keypoints=self.affine_(self.source_) if gamma_uncertainty else None,
+        )
         out.points = C[out.order]  # the source keypoints, not gamma of them
         return out
 

@@ -9,6 +9,8 @@ keypoints (:func:`ptcore.maps.selection.farthest_points`), add the others in an 
   the ``n0`` start points, its hyperparameters fixed for the whole order;
 - ``suggest-reopt``: the same, the map re-fitted (hyperparameters re-optimised) on the keypoints so far
   each time their number doubles (the rule docs/selection.md gives);
+- ``suggest-gamma``: as ``suggest-reopt``, with gamma's uncertainty in the criterion
+  (``gamma_uncertainty=True``: gamma's parameters as the GP's linear mean, :mod:`ptcore.maps.gamma_basis`);
 - ``uniform``: farthest-point order (every prefix spread evenly over the keypoints);
 - ``random``: seeded permutations after the start points (``--seeds``; medians over them).
 
@@ -37,7 +39,7 @@ NAME = "suggest"
 HELP = "keypoint suggestion vs random and uniform choices on the real data (keypoints to reach 1 mm; figure)"
 
 FAMILIES = ("cleaning", "surfaces2d", "dressing")
-ORDERS = ("suggest", "suggest-reopt", "uniform", "random")
+ORDERS = ("suggest", "suggest-reopt", "suggest-gamma", "uniform", "random")
 MODES = ("fixed", "own_gamma", "refit", "refit_near")
 
 
@@ -46,6 +48,7 @@ def add_arguments(p):
     p.add_argument("--families", default=",".join(FAMILIES), help=f"comma list of {', '.join(FAMILIES)}")
     p.add_argument("--seeds", type=int, default=5, help="random orders per case")
     p.add_argument("--tol", type=float, default=1e-3, help="position error to reach, metres (default 1 mm)")
+    p.add_argument("--orders", default=",".join(ORDERS), help=f"comma list of {', '.join(ORDERS)}")
     p.add_argument("--timing", action="store_true", help="also time 50 of 400 candidates for 263 labels")
     p.add_argument("--repeat", type=int, default=21, help="timed runs (median reported)")
     p.add_argument("--out", type=Path, default=Path("out/bench/suggest"), help="folder for the figures and the JSON")
@@ -144,7 +147,21 @@ def _conditioned(full, S, T, idx, X, affine=None):
     return gx + mean, std[:, 0]
 
 
-def orders_for(case, seeds: int) -> dict[str, list[np.ndarray]]:
+def reoptimised_order(case, start, gamma_uncertainty: bool = False) -> np.ndarray:
+    """The suggested order with the map re-fitted (hyperparameters re-optimised) each time the set doubles."""
+    S, X = case["source"], case["labels"]
+    n = len(S)
+    chosen = list(start)
+    while len(chosen) < n:
+        left = np.setdiff1d(np.arange(n), chosen)
+        step = min(len(chosen), len(left))
+        tp = _fit(case, np.array(chosen))
+        sug = tp.suggest_keypoints(S[left], step, along=X, gamma_uncertainty=gamma_uncertainty)
+        chosen += list(left[sug.order])
+    return np.array(chosen)
+
+
+def orders_for(case, seeds: int, names=ORDERS) -> dict[str, list[np.ndarray]]:
     from ptcore.maps.selection import farthest_points
 
     S, X = case["source"], case["labels"]
@@ -154,13 +171,10 @@ def orders_for(case, seeds: int) -> dict[str, list[np.ndarray]]:
     tp0 = _fit(case, start)
     sug = tp0.suggest_keypoints(S[rest], len(rest), along=X)
     out = {"suggest": [np.r_[start, rest[sug.order]]]}
-    chosen = list(start)
-    while len(chosen) < n:  # re-optimised each time the set doubles
-        left = np.setdiff1d(np.arange(n), chosen)
-        step = min(len(chosen), len(left))
-        tp = _fit(case, np.array(chosen))
-        chosen += list(left[tp.suggest_keypoints(S[left], step, along=X).order])
-    out["suggest-reopt"] = [np.array(chosen)]
+    if "suggest-reopt" in names:
+        out["suggest-reopt"] = [reoptimised_order(case, start)]
+    if "suggest-gamma" in names:
+        out["suggest-gamma"] = [reoptimised_order(case, start, gamma_uncertainty=True)]
     if "start" in case:  # given start points: the rest spread by farthest points from them
         fps = list(start)
         dist = np.min(np.sum((S[:, None] - S[start][None]) ** 2, axis=2), axis=1)
@@ -172,6 +186,7 @@ def orders_for(case, seeds: int) -> dict[str, list[np.ndarray]]:
     else:
         out["uniform"] = [farthest_points(S, n)]
     out["random"] = [np.r_[start, np.random.default_rng(s).permutation(rest)] for s in range(seeds)]
+    out = {k: v for k, v in out.items() if k in names}
     out["_expected_std"] = sug.query_std.mean(axis=1)  # the mean over the labels, as the transported std is shown
     return out
 
@@ -196,7 +211,7 @@ def tolerance(case, tol: float) -> float:
 CLEANING_EXTENT = 0.44  # m, bounding-box diagonal of the real cleaning grid (source.npz)
 
 
-def evaluate_case(case, seeds: int, tol: float = 1e-3) -> dict:
+def evaluate_case(case, seeds: int, tol: float = 1e-3, names=ORDERS) -> dict:
     S, T, X = case["source"], case["target"], case["labels"]
     n = len(S)
     full = _fit(case, np.arange(n))
@@ -204,7 +219,7 @@ def evaluate_case(case, seeds: int, tol: float = 1e-3) -> dict:
     ref_refit = full_out.positions
     near = ~full_out.far_from_keypoints  # labels within the keypoints' RMS radius of one (the wiping, not the approach)
     ref_fixed, _ = _conditioned(full, S, T, np.arange(n), X)
-    orders = orders_for(case, seeds)
+    orders = orders_for(case, seeds, names)
     expected = orders.pop("_expected_std")
     grid = n_grid(case["n0"], n)
     tol = tolerance(case, tol)
@@ -281,9 +296,13 @@ def time_selection(data: Path, repeat: int) -> dict:
     start = farthest_points(S, 16)
     tp = PolicyTransport(method="gp").fit(S[start], T[start])
     out = {}
-    for criterion in ("position", "jacobian"):
-        med, times = median_time(lambda c=criterion: tp.suggest_keypoints(S, 50, along=X, criterion=c), repeat=repeat)
-        out[criterion] = {"median_ms": 1e3 * med, "min_ms": 1e3 * min(times), "max_ms": 1e3 * max(times)}
+    variants = {"position": ("position", False), "jacobian": ("jacobian", False), "position+gamma": ("position", True)}
+    for name, (criterion, gamma) in variants.items():
+        med, times = median_time(
+            lambda c=criterion, g=gamma: tp.suggest_keypoints(S, 50, along=X, criterion=c, gamma_uncertainty=g),
+            repeat=repeat,
+        )
+        out[name] = {"median_ms": 1e3 * med, "min_ms": 1e3 * min(times), "max_ms": 1e3 * max(times)}
     return out
 
 
@@ -296,7 +315,13 @@ def plot_family(results: list[dict], path: Path, tol: float) -> None:
     # matplotlib is heavy: only the figure needs it
     import matplotlib.pyplot as plt
 
-    colours = {"suggest": "tab:red", "suggest-reopt": "tab:orange", "uniform": "tab:blue", "random": "tab:gray"}
+    colours = {
+        "suggest": "tab:red",
+        "suggest-reopt": "tab:orange",
+        "suggest-gamma": "tab:green",
+        "uniform": "tab:blue",
+        "random": "tab:gray",
+    }
     cols = len(results)
     fig, axes = plt.subplots(5, cols, figsize=(3.2 * cols, 13.5), squeeze=False, sharex="col")
     for j, res in enumerate(results):
@@ -340,6 +365,10 @@ def run(args) -> int:
     for f in families:
         if f not in FAMILIES:
             raise ValueError(f"--families: unknown family {f!r}; choose from {', '.join(FAMILIES)}")
+    names = [o.strip() for o in args.orders.split(",") if o.strip()]
+    for o in names:
+        if o not in ORDERS:
+            raise ValueError(f"--orders: unknown order {o!r}; choose from {', '.join(ORDERS)}")
     if args.seeds < 1:
         raise ValueError(f"--seeds: expected an integer >= 1, got {args.seeds}")
     if not args.tol > 0:
@@ -365,7 +394,7 @@ def run(args) -> int:
         results[fam] = []
         for case in loaders[fam](data):
             t1 = time.perf_counter()
-            results[fam].append(evaluate_case(case, args.seeds, args.tol))
+            results[fam].append(evaluate_case(case, args.seeds, args.tol, names))
             print(f"  {case['name']}: {time.perf_counter() - t1:.1f} s", flush=True)
     load_after = print_load("after")
     lines = [
@@ -374,13 +403,13 @@ def run(args) -> int:
         f"fitted on the subset) / refit, labels near the keypoints; random: median of {args.seeds}; "
         "- : not even with all",
         "",
-        "| case | keypoints | start | " + " | ".join(ORDERS) + " |",
-        "|" + "---|" * (3 + len(ORDERS)),
+        "| case | keypoints | start | " + " | ".join(names) + " |",
+        "|" + "---|" * (3 + len(names)),
     ]
     for fam in families:
         for res in results[fam]:
             cells = []
-            for name in ORDERS:
+            for name in names:
                 r = [reach_of(res, name, mode) for mode in MODES]
                 cells.append(" / ".join("-" if v is None else f"{v:g}" for v in r))
             lines.append(f"| {res['name']} | {res['n_keypoints']} | {res['n'][0]} | " + " | ".join(cells) + " |")

@@ -47,6 +47,7 @@ from scipy.linalg import solve_triangular
 from ptcore._threads import single_threaded
 from ptcore._validation import as_count, as_points, check_fitted
 from ptcore.kernels import SEKernel
+from ptcore.maps.gamma_basis import BasisTerm, GammaBasis
 from ptcore.maps.gp import _JITTER, ExactGPResidual
 
 CRITERIA = ("position", "jacobian")
@@ -130,15 +131,25 @@ def suggest(
     k: int,
     criterion: str = "position",
     jacobian_weights: np.ndarray | None = None,
+    gamma_basis: GammaBasis | None = None,
+    keypoints: np.ndarray | None = None,
+    gamma_precision: np.ndarray | None = None,
 ) -> KeypointSuggestion:
     """Greedy choice of k of the candidates for a fitted ExactGPResidual (see the module docstring).
 
     candidates (C, d), along (M, d): points in the residual's input space (gamma's image);
     jacobian_weights (d,): r_k = sum_j A_kj^2 of gamma's matrix (None: ones), for ``"jacobian"``.
-    Candidates already chosen are not chosen again; existing keypoints among them may be (they
-    lower the variance by as much as a repeated noisy observation does: little)."""
+    gamma_basis: gamma's parameters as the GP's linear mean (:mod:`ptcore.maps.gamma_basis`; criterion
+    ``"position"``), with keypoints (N, d) the map's keypoints in gamma's image (the residual's
+    training inputs before flattening) and gamma_precision (p, p) the prior's B^-1 (None: the vague
+    prior, 0). Candidates already chosen are not chosen again; existing keypoints among them may be
+    (they lower the variance by as much as a repeated noisy observation does: little)."""
     if criterion not in CRITERIA:
         raise ValueError(f"criterion: expected one of {list(CRITERIA)}, got {criterion!r}")
+    if gamma_basis is not None and criterion != "position":
+        raise ValueError(
+            f"gamma_uncertainty: only with criterion 'position' (gamma's Jacobian term is not built), got {criterion!r}"
+        )
     check_fitted(model, "alpha_")
     d = model.train_u_.shape[1]
     candidates = as_points("candidates", candidates, dim=d, min_rows=1)
@@ -160,18 +171,27 @@ def suggest(
         C0 = cross(uc) - V.T @ W[:n]  # (R, C) conditional covariances before any addition
         row_var = row_var - np.sum(V * V, axis=0)
         s = sf2 + noise - np.sum(W[:n] ** 2, axis=0)  # conditional variance of each candidate's observation
+        term = None
+        if gamma_basis is not None:  # gamma's parameters: a (p x p) term of its own, updated alongside
+            g = as_points("keypoints", keypoints, dim=d, min_rows=n)
+            term = BasisTerm(
+                gamma_basis(g), gamma_basis(candidates), gamma_basis(along), L, W[:n], V, C0, gamma_precision
+            )
         norm = np.einsum("rc,rc->c", C0, C0)  # sum_r C_rc^2, kept up to date below
         F = np.empty((k, len(row_var)))  # the rows' new factor entries, one per step: C_t = C0 - F^T W[n:]
         chol = np.zeros((n + k, n + k))
         chol[:n, :n] = L
         per = d if criterion == "jacobian" else 1
         query_var = np.empty((k + 1, m))
-        query_var[0] = np.maximum(row_var, 0.0).reshape(m, per).sum(axis=1)
+        query_var[0] = _query_variance(row_var, term, m, per)
         order = np.empty(k, dtype=np.int64)
         free = np.ones(nc, dtype=bool)
         gain_var = None
         for t in range(k):
-            score = np.where(free, np.maximum(norm, 0.0) / np.maximum(s, 1e-300), -np.inf)
+            score = np.maximum(norm, 0.0) / np.maximum(s, 1e-300)
+            if term is not None:
+                score = score + term.gains(norm, s)
+            score = np.where(free, score, -np.inf)
             if gain_var is None:
                 gain_var = np.where(free, score, 0.0)
             c = int(np.argmax(score))
@@ -184,11 +204,13 @@ def suggest(
             # |C_t+1[:, j]|^2 = |C_t[:, j]|^2 - 2 e_j (C_t^T f)_j + e_j^2 |f|^2, without forming C_t+1:
             # one product with C0 per step instead of a rank-one update of the whole (R, C) matrix
             ctf = C0.T @ f - W[n : n + t].T @ (F[:t] @ f)
+            if term is not None:
+                term.add(c, root, f, e, ctf)
             norm = norm - 2.0 * e * ctf + e * e * (f @ f)
             W[n + t], F[t] = e, f
             s = s - e * e
             row_var = row_var - f * f
-            query_var[t + 1] = np.maximum(row_var, 0.0).reshape(m, per).sum(axis=1)
+            query_var[t + 1] = _query_variance(row_var, term, m, per)
     scale = model.y_scale_ / (model.x_scale_ if criterion == "jacobian" else 1.0)
     total0 = float(query_var[0].mean())
     gain = (np.sqrt(total0) - np.sqrt(np.maximum(total0 - gain_var / m, 0.0))) * scale
@@ -201,6 +223,14 @@ def suggest(
         criterion=criterion,
         cholesky=chol,
     )
+
+
+def _query_variance(row_var, term, m: int, per: int) -> np.ndarray:
+    """(M,) the criterion per query: psi's rows summed per query, plus gamma's term when there is one."""
+    out = np.maximum(row_var, 0.0).reshape(m, per).sum(axis=1)
+    if term is not None:
+        out = out + np.maximum(term.row_variance(), 0.0)
+    return out
 
 
 def farthest_points(points, n: int) -> np.ndarray:
