@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dpotrf, dpotri
 
 
 class GammaBasis:
@@ -99,64 +100,91 @@ class BasisTerm:
     def __init__(self, Gx, Gc, Gr, L, W, V, C0, precision=None):
         n, d, p = Gx.shape
         self.d = d
-        Q = solve_triangular(L, Gx.reshape(n, d * p), lower=True, check_finite=False).reshape(n, d, p)
-        self.M = np.einsum("nip,niq->pq", Q, Q)
+        Q = solve_triangular(L, Gx.reshape(n, d * p), lower=True, check_finite=False)  # (N, d p)
+        Qs = Q.reshape(n * d, p)
+        self.M = Qs.T @ Qs
         if precision is not None:
             self.M = self.M + np.asarray(precision, dtype=np.float64)
-        self.R = Gr - np.einsum("nr,nip->rip", V, Q)
-        self.D = Gc - np.einsum("nc,nip->cip", W, Q)
-        self.T = np.einsum("rc,rip->cip", C0, self.R)
-        self.S = np.einsum("rip,riq->pq", self.R, self.R)
+        self.R = Gr - (V.T @ Q).reshape(-1, d, p)
+        self.D = Gc - (W.T @ Q).reshape(-1, d, p)
+        self.T = (C0.T @ self.R.reshape(-1, d * p)).reshape(-1, d, p)
+        Rs = self.R.reshape(-1, p)
+        self.S = Rs.T @ Rs
         self._invert()
 
     def _invert(self):
-        try:
-            chol = np.linalg.cholesky(self.M)
-        except np.linalg.LinAlgError as exc:
+        # LAPACK's Cholesky and inverse directly: numpy.linalg's checks cost more than a 7 x 7 factor
+        chol, info = dpotrf(self.M, lower=1, clean=1)
+        if info == 0:
+            inv, info = dpotri(chol, lower=1)
+        if info != 0:
             raise ValueError(
                 "gamma_uncertainty: the observed keypoints do not determine gamma's parameters (too few or "
                 "collinear for its rotation); observe more, or leave gamma_uncertainty off"
-            ) from exc
-        inv = solve_triangular(chol, np.eye(len(self.M)), lower=True, check_finite=False)
-        self.P = inv.T @ inv
+            )
+        self.P = np.tril(inv) + np.tril(inv, -1).T
 
     def row_variance(self) -> np.ndarray:
         """(rows,) the term's variance per row, the mean over the outputs: trace(R_r^T P R_r) / d."""
-        return np.einsum("rip,pq,riq->r", self.R, self.P, self.R) / self.d
+        r, d, p = self.R.shape
+        flat = self.R.reshape(r * d, p)
+        return np.sum((flat @ self.P) * flat, axis=1).reshape(r, d).sum(axis=1) / d
 
     def gains(self, norm: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(C,) how much adding each candidate lowers the term's variance summed over the rows
         (norm = sum_r C_rc^2, s: the candidates' conditional variances)."""
         P, D, T, S = self.P, self.D, self.T, self.S
+        nc, d, p = D.shape
         s = np.maximum(s, 1e-300)
-        E = D @ P  # (C, d, p)
-        Z = np.einsum("cip,cjp->cij", E, D)  # D P D^T (C, d, d)
-        Y = np.einsum("cip,cjp->cij", E, T)  # D P T^T
+        E = (D.reshape(nc * d, p) @ P).reshape(nc, d, p)  # D_c P
+        Z = E @ np.swapaxes(D, 1, 2)  # D P D^T (C, d, d)
+        Y = E @ np.swapaxes(T, 1, 2)  # D P T^T
+        ese = (E.reshape(nc * d, p) @ S).reshape(nc, d, p) @ np.swapaxes(E, 1, 2)  # D P S P D^T
         a2 = norm / (s * s)  # sum_r (C_rc / s_c)^2
+        tr_z, tr_y = np.trace(Z, axis1=1, axis2=2), np.trace(Y, axis1=1, axis2=2)
         tr_ps = float(np.sum(P * S))
         # S_c = sum_r (R_r - D_c C_rc / s_c)^T (...) = S - (T_c^T D_c + D_c^T T_c) / s_c + a2_c D_c^T D_c
-        tr_psc = tr_ps - 2.0 * np.einsum("cip,cip->c", T, E) / s + a2 * np.einsum("cii->c", Z)
-        # (M + D_c^T D_c / s_c)^-1 = P - E_c^T (s_c I + Z_c)^-1 E_c (Woodbury, a d x d solve per candidate)
-        ese = (
-            np.einsum("cip,pq,cjq->cij", E, S, E)
-            - (Y @ Z + Z @ np.swapaxes(Y, 1, 2)) / s[:, None, None]
-            + a2[:, None, None] * (Z @ Z)
+        tr_psc = tr_ps - 2.0 * tr_y / s + a2 * tr_z
+        # (M + D_c^T D_c / s_c)^-1 = P - E_c^T W_c^-1 E_c, W_c = s_c I + Z_c (Woodbury), so the change of
+        # the trace is tr(W^-1 E S_c E^T) = tr(W^-1 (DPSPD^T - (Y Z + Z Y^T) / s + a2 Z Z)); W^-1 and Z
+        # commute (Z = W - s I): tr(W^-1 Y Z) = tr Y - s tr(W^-1 Y), tr(W^-1 Z Z) = tr Z - s d + s^2 tr W^-1
+        winv = _inverse(Z + s[:, None, None] * np.eye(d))
+        tr_wy = np.sum(winv * np.swapaxes(Y, 1, 2), axis=(1, 2))
+        woodbury = (
+            np.sum(winv * ese, axis=(1, 2))
+            - 2.0 * (tr_y / s - tr_wy)
+            + a2 * (tr_z - s * d + s * s * np.trace(winv, axis1=1, axis2=2))
         )
-        inner = Z + s[:, None, None] * np.eye(self.d)[None]
-        woodbury = np.einsum("cii->c", np.linalg.solve(inner, ese))
-        return (tr_ps - (tr_psc - woodbury)) / self.d
+        return (tr_ps - (tr_psc - woodbury)) / d
 
     def add(self, c: int, root: float, f: np.ndarray, e: np.ndarray, ctf: np.ndarray) -> None:
         """Candidate c joins (root = sqrt(s_c), f (rows,) and e (C,) the new factor entries, ctf = C^T f
         with C before the step)."""
+        r, d, p = self.R.shape
         g = self.D[c] / root  # (d, p): the new row of Q_i, per output
-        fr = np.einsum("r,rip->ip", f, self.R)
+        fr = (f @ self.R.reshape(r, d * p)).reshape(d, p)
         ff = float(f @ f)
         self.T -= e[:, None, None] * fr[None] + (ctf - e * ff)[:, None, None] * g[None]
-        cross = np.einsum("ip,iq->pq", fr, g)
-        gg = np.einsum("ip,iq->pq", g, g)
+        cross = fr.T @ g
+        gg = g.T @ g
         self.S = self.S - cross - cross.T + ff * gg
         self.R -= f[:, None, None] * g[None]
         self.D -= e[:, None, None] * g[None]
         self.M = self.M + gg
         self._invert()
+
+
+def _inverse(A: np.ndarray) -> np.ndarray:
+    """(C, d, d) inverses of a stack of symmetric d x d matrices, d in {2, 3}, by the adjugate (a
+    batched LAPACK solve of so many small systems costs more than the rest of the step)."""
+    if A.shape[1] == 2:
+        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+        adj = np.stack([np.stack([A[:, 1, 1], -A[:, 0, 1]], 1), np.stack([-A[:, 1, 0], A[:, 0, 0]], 1)], 1)
+        return adj / det[:, None, None]
+    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    e, f, i = A[:, 1, 1], A[:, 1, 2], A[:, 2, 2]
+    c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e
+    c11, c12, c22 = a * i - c * c, b * c - a * f, a * e - b * b
+    det = a * c00 + b * c01 + c * c02
+    adj = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], axis=1).reshape(-1, 3, 3)
+    return adj / det[:, None, None]

@@ -62,7 +62,9 @@ class KeypointSuggestion:
     (``"position"``: sqrt of the mean of position_std^2, metres; ``"jacobian"``: sqrt of the mean of
     sum_j Var(J)_ij, unitless); query_std (k + 1, M): the same per query; gain (C,): how much each
     candidate alone would lower ``std[0]`` (the first step's scores, as a std); criterion;
-    cholesky (N + k, N + k): the map's factor bordered by the chosen keypoints (normalised units).
+    cholesky (N + k, N + k): the map's factor bordered by the chosen keypoints (normalised units);
+    gamma_uncertainty: whether std includes gamma's parameters' term (:mod:`ptcore.maps.gamma_basis`;
+    then the RMS over the outputs, which that term couples).
     """
 
     order: np.ndarray
@@ -72,10 +74,12 @@ class KeypointSuggestion:
     gain: np.ndarray
     criterion: str
     cholesky: np.ndarray
+    gamma_uncertainty: bool = False
 
     def to_json(self) -> dict:
         return {
             "criterion": self.criterion,
+            "gamma_uncertainty": self.gamma_uncertainty,
             "order": self.order.tolist(),
             "points": self.points.tolist(),
             "std": self.std.tolist(),
@@ -222,6 +226,7 @@ def suggest(
         gain=gain,
         criterion=criterion,
         cholesky=chol,
+        gamma_uncertainty=term is not None,
     )
 
 
