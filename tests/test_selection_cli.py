@@ -45,6 +45,19 @@ def test_suggest_command_writes_json_and_a_rerun_view(tmp_path, capsys):
     assert rc == 1 and "already exists" in capsys.readouterr().err
 
 
+def test_suggest_with_gammas_uncertainty(tmp_path, capsys):
+    """--gamma-uncertainty: the JSON says so, and the expected std (psi's and gamma's) is above psi's alone."""
+    runs = {}
+    for flag in ([], ["--gamma-uncertainty"]):
+        out = tmp_path / f"s{len(flag)}.json"
+        assert main(["keypoints", "suggest", str(DEMO), str(SCENE), "--budget", "4", "--json", str(out), *flag]) == 0
+        runs[bool(flag)] = json.loads(out.read_text())
+    capsys.readouterr()
+    assert runs[True]["gamma_uncertainty"] and not runs[False]["gamma_uncertainty"]
+    assert runs[True]["expected_std"][0] > runs[False]["expected_std"][0]
+    assert np.all(np.diff(runs[True]["expected_std"]) <= 0) and runs[True]["observed"] == runs[False]["observed"]
+
+
 def test_the_episode_command_is_unchanged(tmp_path, capsys):
     out = tmp_path / "k.json"
     assert main(["keypoints", str(SCENE), "--method", "grid", "--grid-size", "5", "--json", str(out), "--quiet"]) == 0
@@ -59,6 +72,10 @@ def test_the_episode_command_is_unchanged(tmp_path, capsys):
         (["--budget", "3", "--start", "400"], "--start: 400 keypoints observed leaves no candidates"),
         (["--budget", "3", "--observed", "1,2,nope"], "--observed: nope: not keypoint ids"),
         (["--budget", "3", "--method", "lwt"], "--method: keypoint suggestion needs the exact GP map"),
+        (
+            ["--budget", "3", "--criterion", "jacobian", "--gamma-uncertainty"],
+            "--gamma-uncertainty: only with criterion 'position'",
+        ),
     ],
 )
 def test_suggest_bad_input_is_one_line(capsys, argv, needle):

@@ -194,6 +194,12 @@ def _add_suggest(p) -> None:
         help="lower the transported positions' variance (default) or the Jacobian's (orientation, "
         "stiffness and damping follow J)",
     )
+    sp.add_argument(
+        "--gamma-uncertainty",
+        action="store_true",
+        help="also count how much the map's affine part gamma would still move (its parameters as the GP's "
+        "linear mean with a vague prior): spreads the keypoints to pin gamma down too (criterion position)",
+    )
     sp.add_argument("--task", metavar="NAME_OR_FILE.toml", help="the task whose keypoint recipe and map apply")
     sp.add_argument(
         "--profile", metavar="FILE.toml", help="recording profile: which topics hold what (docs/episodes.md)"
@@ -425,10 +431,14 @@ def _suggestion(args, config, S, T, start, rest, along):
         method=mc["method"], scale=mc["scale"], rotation=mc["rotation"], seed=mc["seed"], **mc["options"]
     ).fit(S[start], T[start])
     try:
-        out = tp.suggest_keypoints(S[rest], args.budget, along=along, criterion=args.criterion)
+        out = tp.suggest_keypoints(
+            S[rest], args.budget, along=along, criterion=args.criterion, gamma_uncertainty=args.gamma_uncertainty
+        )
     except ValueError as exc:
         if str(exc).startswith("method:"):
             raise ValueError(f"--method: {str(exc)[len('method: ') :]}") from None
+        if str(exc).startswith("gamma_uncertainty:"):
+            raise ValueError(f"--gamma-uncertainty: {str(exc)[len('gamma_uncertainty: ') :]}") from None
         raise
     return tp, out
 
@@ -437,6 +447,7 @@ def _suggestion_json(args, tp, out, ids, start, rest, chosen) -> dict:
     """The suggestion's keys of ``--json`` (after demo, scene and task)."""
     return {
         "criterion": args.criterion,
+        "gamma_uncertainty": out.gamma_uncertainty,
         "observed": [ids[i] for i in start],
         "chosen": chosen,
         "points": out.points.tolist(),
