@@ -32,6 +32,12 @@ The criterion is the integrated posterior variance along the queries:
   derivative of psi along the rows of ``diag(|A_k.|) axes`` (the stiffness, damping and
   orientation follow J).
 
+With ``gamma_basis`` (``suggest_keypoints(..., gamma_uncertainty=True)``, criterion ``"position"``)
+the rows' variance also has gamma's term: gamma's parameters as the GP's linear mean with a vague
+prior (:mod:`ptcore.maps.gamma_basis`, R&W 2006 sec. 2.7). Its (p x p) matrix and its candidates'
+and rows' arrays are updated by the same bordered row (no refit per candidate); a step then costs
+O(rows x p x d + candidates x p^2 x d) more. The criterion is then the mean over the outputs.
+
 The hyperparameters stay fixed while choosing: the greedy order is what the current map's
 posterior expects. After the chosen keypoints are measured, fit the map on them (which
 re-optimises the hyperparameters) and, if the lengthscales moved, choose again.
@@ -128,6 +134,24 @@ def _rows(model, uq: np.ndarray, criterion: str, weights: np.ndarray | None):
     return cross, np.tile(prior, len(uq))
 
 
+def _checked(model, candidates, along, k, criterion: str, gamma: bool):
+    """The inputs of :func:`suggest` validated (one-line ValueErrors naming the argument)."""
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion: expected one of {list(CRITERIA)}, got {criterion!r}")
+    if gamma and criterion != "position":
+        raise ValueError(
+            f"gamma_uncertainty: only with criterion 'position' (gamma's Jacobian term is not built), got {criterion!r}"
+        )
+    check_fitted(model, "alpha_")
+    d = model.train_u_.shape[1]
+    candidates = as_points("candidates", candidates, dim=d, min_rows=1)
+    along = as_points("along", along, dim=d, min_rows=1)
+    k = as_count("k", k)
+    if k > len(candidates):
+        raise ValueError(f"k: {k} keypoints asked for, but there are only {len(candidates)} candidates")
+    return candidates, along, k
+
+
 def suggest(
     model,
     candidates: np.ndarray,
@@ -148,19 +172,8 @@ def suggest(
     training inputs before flattening) and gamma_precision (p, p) the prior's B^-1 (None: the vague
     prior, 0). Candidates already chosen are not chosen again; existing keypoints among them may be
     (they lower the variance by as much as a repeated noisy observation does: little)."""
-    if criterion not in CRITERIA:
-        raise ValueError(f"criterion: expected one of {list(CRITERIA)}, got {criterion!r}")
-    if gamma_basis is not None and criterion != "position":
-        raise ValueError(
-            f"gamma_uncertainty: only with criterion 'position' (gamma's Jacobian term is not built), got {criterion!r}"
-        )
-    check_fitted(model, "alpha_")
+    candidates, along, k = _checked(model, candidates, along, k, criterion, gamma_basis is not None)
     d = model.train_u_.shape[1]
-    candidates = as_points("candidates", candidates, dim=d, min_rows=1)
-    along = as_points("along", along, dim=d, min_rows=1)
-    k = as_count("k", k)
-    if k > len(candidates):
-        raise ValueError(f"k: {k} keypoints asked for, but there are only {len(candidates)} candidates")
     frame, theta = model.frame_, model.theta_
     sf2, noise = float(np.exp(theta[d])), float(np.exp(theta[d + 1])) + _JITTER
     X, L = model.train_u_, model.chol_
