@@ -6,11 +6,11 @@ import copy
 
 import numpy as np
 import pytest
-from scipy.linalg import cho_factor, cho_solve, expm
+from scipy.linalg import cho_factor, cho_solve, expm, solve_triangular
 
 from ptcore import PolicyTransport
 from ptcore.affine import AffineMap
-from ptcore.maps.gamma_basis import GammaBasis
+from ptcore.maps.gamma_basis import BasisTerm, GammaBasis
 from ptcore.maps.gp import _JITTER
 from ptcore.maps.selection import exact_gp, farthest_points, suggest
 
@@ -56,7 +56,8 @@ def _dense_std(tp, extra, along, precision=None):
 
 
 @pytest.mark.parametrize(
-    "d, rotation, scale", [(3, True, False), (3, True, True), (3, False, False), (2, True, False), (2, True, True)]
+    "d, rotation, scale",
+    [(3, True, False), (3, True, True), (3, False, False), (2, True, False), (2, True, True), (2, False, True)],
 )
 def test_expected_std_equals_the_basis_function_gps_std(rng, d, rotation, scale):
     S, T, path = _case(rng, d)
@@ -214,3 +215,26 @@ def test_the_updated_scores_are_those_of_a_fresh_start(rng, d):
     for j in rng.choice(len(cand), size=5, replace=False):
         drop = np.sqrt(dense0) - np.sqrt(np.mean(_dense_std(tp, cand[j : j + 1], path) ** 2))
         np.testing.assert_allclose(out.gain[j], drop, rtol=1e-6, atol=1e-12)
+
+
+def test_the_updated_state_is_that_of_a_fresh_start(rng):
+    """After k steps the (p x p) term's state (M, the rows' R, the candidates' D and T, S) equals the
+    state built from scratch on the GP refactorised on the keypoints plus the k chosen."""
+    S, T, path = _case(rng, 3)
+    start = rng.choice(len(S), size=16, replace=False)
+    tp = PolicyTransport(method="gp").fit(S[start], T[start])
+    cand = S[np.setdiff1d(np.arange(len(S)), start)]
+    out = tp.suggest_keypoints(cand, 9, along=path, gamma_uncertainty=True)
+    model, keypoints = _refactorised(tp, cand[out.order])
+    basis = GammaBasis.from_affine(tp.affine_, model.x_scale_)
+    L, kern = model.chol_, model.kernel_
+    uc, uq = model.frame_.training_inputs(tp.affine_(cand)), model.frame_(tp.affine_(path))
+    W = solve_triangular(L, kern(model.train_u_, uc), lower=True)
+    V = solve_triangular(L, kern(model.train_u_, uq), lower=True)
+    fresh = BasisTerm(
+        basis(keypoints), basis(tp.affine_(cand)), basis(tp.affine_(path)), L, W, V, kern(uq, uc) - V.T @ W
+    )
+    run = out.gamma_term
+    for name in ("M", "R", "D", "T", "S"):
+        a, b = getattr(run, name), getattr(fresh, name)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-8 * np.abs(b).max(), err_msg=name)

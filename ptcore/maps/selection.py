@@ -45,7 +45,7 @@ re-optimises the hyperparameters) and, if the lengthscales moved, choose again.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -70,7 +70,8 @@ class KeypointSuggestion:
     candidate alone would lower ``std[0]`` (the first step's scores, as a std); criterion;
     cholesky (N + k, N + k): the map's factor bordered by the chosen keypoints (normalised units);
     gamma_uncertainty: whether std includes gamma's parameters' term (:mod:`ptcore.maps.gamma_basis`;
-    then the RMS over the outputs, which that term couples).
+    then the RMS over the outputs, which that term couples); gamma_term: that term's
+    :class:`~ptcore.maps.gamma_basis.BasisTerm` after the last step (normalised units).
     """
 
     order: np.ndarray
@@ -81,6 +82,7 @@ class KeypointSuggestion:
     criterion: str
     cholesky: np.ndarray
     gamma_uncertainty: bool = False
+    gamma_term: BasisTerm | None = field(default=None, repr=False)  # its state after the last step
 
     def to_json(self) -> dict:
         return {
@@ -240,6 +242,7 @@ def suggest(
         criterion=criterion,
         cholesky=chol,
         gamma_uncertainty=term is not None,
+        gamma_term=term,
     )
 
 
