@@ -21,7 +21,8 @@ and ``fixed`` (the full set's gamma, frame and hyperparameters, conditioned on t
 GP posterior that the selection reasons about). "n to 1 mm": the smallest n from which the error
 stays at or below ``--tol`` for every larger n evaluated.
 
-``--timing``: median time of choosing 50 of the 400 cleaning grid nodes for the 263 labels (both criteria).
+``--timing``: median time of choosing 50 of the 400 cleaning grid nodes for the 263 labels (both criteria, and
+``position`` with gamma's uncertainty). ``--orders``: which orders to run (default all).
 """
 
 from __future__ import annotations
