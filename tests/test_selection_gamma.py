@@ -238,3 +238,12 @@ def test_the_updated_state_is_that_of_a_fresh_start(rng):
     for name in ("M", "R", "D", "T", "S"):
         a, b = getattr(run, name), getattr(fresh, name)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-8 * np.abs(b).max(), err_msg=name)
+
+
+def test_the_keypoints_must_be_the_maps(rng):
+    S, T, path = _case(rng, 3)
+    tp = PolicyTransport(method="gp").fit(S[::25], T[::25])
+    model = exact_gp(tp.residual_)
+    basis = GammaBasis.from_affine(tp.affine_, model.x_scale_)
+    with pytest.raises(ValueError, match="^keypoints: 15 points for the map's 16 keypoints"):
+        suggest(model, tp.affine_(S), tp.affine_(path), 2, gamma_basis=basis, keypoints=tp.affine_(S[::25][:15]))

@@ -192,7 +192,9 @@ def suggest(
         s = sf2 + noise - np.sum(W[:n] ** 2, axis=0)  # conditional variance of each candidate's observation
         term = None
         if gamma_basis is not None:  # gamma's parameters: a (p x p) term of its own, updated alongside
-            g = as_points("keypoints", keypoints, dim=d, min_rows=n)
+            g = as_points("keypoints", keypoints, dim=d, min_rows=1)
+            if len(g) != n:
+                raise ValueError(f"keypoints: {len(g)} points for the map's {n} keypoints")
             term = BasisTerm(
                 gamma_basis(g), gamma_basis(candidates), gamma_basis(along), L, W[:n], V, C0, gamma_precision
             )
