@@ -107,3 +107,9 @@ def test_online_policy_asks_for_the_next_keypoint():
     np.testing.assert_array_equal(out.order, ref.order)
     np.testing.assert_allclose(out.std, ref.std, rtol=1e-12)
     assert len(op.suggest_keypoints(cand, 2).order) == 2  # phase None: the whole demonstration
+
+
+def test_bench_suggest_orders_are_checked(tmp_path, capsys):
+    rc = main(["bench", "suggest", "--orders", "suggest-gamma,nope", "--out", str(tmp_path / "b")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and "--orders: unknown order 'nope'" in err and "\n" not in err
