@@ -230,7 +230,9 @@ class OnlinePolicy:
         return bool(np.all(np.linalg.det(A + jpsi @ A) > 0))
 
     # ------------------------------------------------------------- where to look next
-    def suggest_keypoints(self, candidates, k: int = 1, phase=None, criterion: str = "position"):
+    def suggest_keypoints(
+        self, candidates, k: int = 1, phase=None, criterion: str = "position", gamma_uncertainty: bool = False
+    ):
         """The k candidate source keypoints (C, 3) that most lower the current map's expected
         uncertainty along the source policy's labels still ahead (phase >= ``phase``; None: all of them)
         -> :class:`ptcore.maps.selection.KeypointSuggestion` (:meth:`PolicyTransport.suggest_keypoints`
@@ -240,7 +242,9 @@ class OnlinePolicy:
         if phase is not None:
             ahead = np.asarray(self.source_policy.phases_) >= as_number("phase", phase, lower=-np.inf)
             X = X[ahead] if ahead.any() else X[-1:]
-        return self.transport_.suggest_keypoints(candidates, k, along=X, criterion=criterion)
+        return self.transport_.suggest_keypoints(
+            candidates, k, along=X, criterion=criterion, gamma_uncertainty=gamma_uncertainty
+        )
 
     def _with_map_velocity(self, both: TransportedOutput, m: int) -> TransportedOutput:
         """The push-forwards of a switch (rows 0..m-1 from, m..2m-1 to, at the same states x) with the

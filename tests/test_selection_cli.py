@@ -107,6 +107,12 @@ def test_online_policy_asks_for_the_next_keypoint():
     np.testing.assert_array_equal(out.order, ref.order)
     np.testing.assert_allclose(out.std, ref.std, rtol=1e-12)
     assert len(op.suggest_keypoints(cand, 2).order) == 2  # phase None: the whole demonstration
+    # gamma's uncertainty passes through to the transport's suggestion
+    out = op.suggest_keypoints(cand, 3, phase=0.8, gamma_uncertainty=True)
+    ref = op.transport_.suggest_keypoints(cand, 3, along=policy.X_[late], gamma_uncertainty=True)
+    assert out.gamma_uncertainty and not op.suggest_keypoints(cand, 1).gamma_uncertainty
+    np.testing.assert_array_equal(out.order, ref.order)
+    np.testing.assert_allclose(out.std, ref.std, rtol=1e-12)
 
 
 def test_bench_suggest_orders_are_checked(tmp_path, capsys):
