@@ -130,14 +130,17 @@ def _mesh_archetype(model, g: int, rgba: np.ndarray):
     return rr.Mesh3D(vertex_positions=verts, triangle_indices=faces.astype(np.uint32), albedo_factor=rgba)
 
 
-def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) -> dict[int, str]:
+def log_scene_geometry(
+    rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2), primitives: bool = True
+) -> dict[int, str]:
     """Log every geom of ``model`` (visual groups ``groups``, alpha > 0) as static Rerun primitives.
 
     Boxes -> Boxes3D, capsules -> Capsules3D, cylinders -> Cylinders3D, spheres and ellipsoids ->
     Ellipsoids3D, meshes (textured when their material is), planes and height fields -> Mesh3D;
     under ``root/bodies/<body>`` with each geom's pose in its body. Bodies fixed to the world also
     get their (static) world pose here; the others get theirs from :func:`log_replay_states`.
-    Returns {body id: entity path} of the bodies logged.
+    Returns {body id: entity path} of the bodies logged. ``primitives`` False: only the meshes,
+    planes and height fields (:mod:`ptcore.viz.mujoco_compact` logs the rest).
     """
     import rerun as rr
 
@@ -152,6 +155,8 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
         if int(model.geom_group[g]) not in groups or model.geom_rgba[g][3] <= 0:
             continue
         b, kind = int(model.geom_bodyid[g]), int(model.geom_type[g])
+        if not primitives and kind not in (T.mjGEOM_MESH, T.mjGEOM_PLANE, T.mjGEOM_HFIELD):
+            continue
         pos, quat = np.asarray(model.geom_pos[g], float), np.asarray(model.geom_quat[g], float)
         size, rgba = np.asarray(model.geom_size[g], float), _geom_rgba(model, g)
         label = model.geom(g).name or f"geom_{g}"

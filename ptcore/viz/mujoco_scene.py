@@ -29,6 +29,7 @@ from ptcore.rotations import matrix_to_quat
 from ptcore.sim.gl import renderer as offscreen_renderer
 from ptcore.viz.blueprints import framing_eye, replay_blueprint  # re-exported: they were defined here
 from ptcore.viz.drawing import _colormap
+from ptcore.viz.mujoco_compact import log_compact_geometry, log_compact_poses, primitive_geoms
 from ptcore.viz.mujoco_geometry import (
     _body_names,
     _compact_texture,
@@ -51,6 +52,7 @@ __all__ = [
     "_compact_texture",  # importable from here as before (tests of the texture thumbnail)
 ]
 
+_MESHES = (int(mujoco.mjtGeom.mjGEOM_MESH), int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_HFIELD))
 DEFAULT_RATE = 100.0  # Hz of the logged poses, contacts, attractor and stiffness
 FORCE_SCALE = 0.01  # arrow length per newton (m/N): 10 N -> 10 cm
 STIFFNESS_SIZE = 0.05  # half length of the stiffest axis of the stiffness ellipsoid (m)
@@ -138,6 +140,7 @@ def log_replay_states(
     min_motion: float | None = None,
     control_rate: float | None = None,
     spring: bool = True,
+    compact: bool = False,
 ) -> dict:
     """Log a replay's states on ``timeline`` (seconds; ``record_t`` as the replay's ``t``).
 
@@ -158,7 +161,9 @@ def log_replay_states(
     rad) since its last logged pose, and on the first and last tick (None: every tick); the viewer
     shows the latest pose, so a resting body costs nothing. control_rate (Hz): the attractor, spring and
     stiffness at this lower rate (None: on every tick); spring False: no tcp -> attractor line.
-    :func:`log_scene_geometry` logs the geometry.
+    compact: the primitives' poses as :mod:`ptcore.viz.mujoco_compact` lays them out (one entity per
+    kind; only bodies with meshes get a pose of their own).
+    :func:`log_scene_geometry` (or, compact, :func:`log_compact_geometry`) logs the geometry.
     Returns {"rate", "ticks", "bodies" (entity paths with poses on the timeline), "contacts",
     "camera_frames"}.
     """
@@ -189,7 +194,7 @@ def log_replay_states(
             raise ValueError(f"tcp_site: the model has no site {tcp_site!r}") from None
     elif attractor is not None or stiffness is not None:
         site = _tcp_site(model)
-    bodies, tcp = _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_motion)
+    bodies, tcp = _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_motion, compact)
     n_contacts = 0
     if contacts is not None:
         n_contacts = _log_contacts(rec, contacts, t, tk, rate, f"{root}/contacts", timeline, force_scale)
@@ -204,9 +209,10 @@ def log_replay_states(
     return {"rate": rate, "ticks": n, "bodies": bodies, "contacts": n_contacts, "camera_frames": frames}
 
 
-def _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_motion):
+def _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_motion, compact=False):
     """The world pose of each moving body with geoms on the ticks ``idx`` (``mj_kinematics``): their
-    entity paths, and the tcp site's position on each tick (``site`` None: not computed)."""
+    entity paths, and the tcp site's position on each tick (``site`` None: not computed). ``compact``:
+    the moving primitives' world poses (:func:`log_compact_poses`) and only bodies with meshes posed."""
     import rerun as rr
 
     names = _body_names(model)
@@ -216,9 +222,16 @@ def _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_
         for b in range(1, model.nbody)
         if (int(model.body_weldid[b]) != 0 or moved[b]) and int(model.body_geomnum[b]) > 0
     ]
+    primitives = {}
+    if compact:
+        primitives = {kind: geoms for (kind, moves), geoms in primitive_geoms(model).items() if moves}
+        meshes = {int(model.geom_bodyid[g]) for g in range(model.ngeom) if int(model.geom_type[g]) in _MESHES}
+        moving = [b for b in moving if b in meshes]
     n = len(idx)
     P = np.empty((n, len(moving), 3))
     R = np.empty((n, len(moving), 4))
+    GP = np.empty((n, model.ngeom, 3)) if primitives else None
+    GM = np.empty((n, model.ngeom, 3, 3)) if primitives else None
     tcp = np.empty((n, 3))
     for k, i in enumerate(idx):
         data.qpos[:] = Q[i]
@@ -227,6 +240,8 @@ def _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_
         mujoco.mj_kinematics(model, data)
         P[k] = data.xpos[moving]
         R[k] = data.xquat[moving]
+        if primitives:
+            GP[k], GM[k] = data.geom_xpos, data.geom_xmat.reshape(-1, 3, 3)
         if site is not None:
             tcp[k] = data.site_xpos[site]
     R = _xyzw(R)
@@ -240,6 +255,8 @@ def _log_bodies(rec, model, data, Q, idx, tk, root, timeline, MP, MQ, site, min_
             columns=rr.Transform3D.columns(translation=P[rows, j], quaternion=R[rows, j]),
         )
         bodies.append(path)
+    if primitives:
+        bodies += log_compact_poses(rec, model, primitives, GP, GM, tk, root, timeline, min_motion)
     return bodies, tcp
 
 
@@ -344,7 +361,9 @@ def log_replay_scene(rec, model: mujoco.MjModel, replay, root: str, rate: float 
     contacts = None
     if field("contact_t") is not None:
         contacts = (field("contact_t"), field("contact_pos"), field("contact_force"))
-    log_scene_geometry(rec, model, root)
+    log_scene_geometry(rec, model, root, primitives=not options.get("compact"))
+    if options.get("compact"):
+        log_compact_geometry(rec, model, root)
     return log_replay_states(
         rec,
         model,

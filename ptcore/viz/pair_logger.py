@@ -365,6 +365,7 @@ class PairLogger:
                 min_motion=self.min_motion,
                 control_rate=BATCH_CONTROL_RATE if self.min_motion else None,
                 spring=not self.lean,
+                compact=self.lean,
             )
             self.has["sim"] = True
             lo, hi = scene_bounds(
