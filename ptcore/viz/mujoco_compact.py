@@ -1,13 +1,14 @@
 """The MuJoCo scene of a replay in few entities: every box, capsule, cylinder and sphere of the
-scene in one entity per kind, in world coordinates (a batch's pair).
+scene in two entities, in world coordinates (a batch's pair).
 
-A file costs about 3-6 kB per chunk and per component column beside its data (the chunk's Arrow
-schema and its row in the file's footer): one entity per body, each with its own geoms, made the
-robot 60 % of ``pt demo``'s recording. Here the geoms of bodies that never move are one static
-entity per kind (``root/fixed/<kind>``); those of moving bodies one entity per kind
-(``root/moving/<kind>``) whose sizes, colours and names are static and whose world poses
-(MuJoCo's ``geom_xpos`` / ``geom_xmat`` after ``mj_kinematics``) are on the timeline, one row
-per tick holding every geom of the kind. Meshes, planes and height fields keep their body's entity
+An ``.rrd`` costs about 1.5 kB per chunk and 0.7 kB per component column of a chunk beside the
+data (the chunk's Arrow schema and its row in the file's footer): one entity per body, each with its
+own geoms, made the robot half of the component columns of ``pt demo``'s recording. Here the geoms of bodies that never move are one static
+entity (``root/fixed``: a Boxes3D, Capsules3D, Cylinders3D and Ellipsoids3D batch, each kind's
+components its own columns); those of moving bodies one entity (``root/moving``) whose sizes,
+colours and names are static and whose world poses (MuJoCo's ``geom_xpos`` / ``geom_xmat`` after
+``mj_kinematics``) are on the timeline, one row per tick holding every geom of a kind. Meshes,
+planes and height fields keep their body's entity
 (:func:`ptcore.viz.mujoco_geometry.log_scene_geometry` with ``primitives=False``).
 """
 
@@ -83,22 +84,24 @@ def _archetype(kind: str):
 
 
 def log_compact_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) -> dict[str, list[int]]:
-    """Log the primitives of ``model``: ``root/fixed/<kind>`` (static, at their world pose) and the
-    static fields of ``root/moving/<kind>`` (their poses come from :func:`log_compact_poses`).
-    Returns {kind: moving geom ids}."""
+    """Log the primitives of ``model``: ``root/fixed`` (static, at their world pose) and the static
+    fields of ``root/moving`` (their poses come from :func:`log_compact_poses`), each in one call
+    (one chunk). Returns {kind: moving geom ids}."""
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     moving: dict[str, list[int]] = {}
-    for (kind, moves), geoms in primitive_geoms(model, groups).items():
+    parts: dict[bool, list] = {True: [], False: []}
+    for (kind, moves), geoms in sorted(primitive_geoms(model, groups).items()):
         size = np.asarray(model.geom_size[geoms], float)
-        arch = _archetype(kind)
         fields = _shape(kind, size, model, geoms)
         if moves:
-            rec.log(f"{root}/moving/{kind}", arch.from_fields(**fields), static=True)
             moving[kind] = geoms
         else:
-            pose = _poses(kind, size, data.geom_xpos[geoms], data.geom_xmat[geoms].reshape(-1, 3, 3))
-            rec.log(f"{root}/fixed/{kind}", arch.from_fields(**fields, **pose), static=True)
+            fields.update(_poses(kind, size, data.geom_xpos[geoms], data.geom_xmat[geoms].reshape(-1, 3, 3)))
+        parts[moves].append(_archetype(kind).from_fields(**fields))
+    for moves, archetypes in parts.items():
+        if archetypes:
+            rec.log(f"{root}/{'moving' if moves else 'fixed'}", *archetypes, static=True)
     return moving
 
 
@@ -133,7 +136,8 @@ def log_compact_poses(
     min_motion,
 ) -> list[str]:
     """The world poses of the moving primitives on the ticks ``tk``: ``xpos`` (n, ngeom, 3) and
-    ``xmat`` (n, ngeom, 3, 3) of every geom on each tick. Returns the entity paths logged."""
+    ``xmat`` (n, ngeom, 3, 3) of every geom on each tick, one chunk per kind. Returns
+    ``root/moving (<kind>)`` per kind logged."""
     import rerun as rr
 
     paths = []
@@ -142,11 +146,11 @@ def log_compact_poses(
         rows = _moved_ticks(P, R, min_motion)
         size = np.tile(np.asarray(model.geom_size[geoms], float), (len(rows), 1))  # one row per geom per tick
         pose = _poses(kind, size, P[rows].reshape(-1, 3), R[rows].reshape(-1, 3, 3))
-        path = f"{root}/moving/{kind}"
+        path = f"{root}/moving"
         rec.send_columns(
             path,
             indexes=[rr.TimeColumn(timeline, duration=np.asarray(tk)[rows])],
             columns=_archetype(kind).columns(**pose).partition(np.full(len(rows), len(geoms))),
         )
-        paths.append(path)
+        paths.append(f"{path} ({kind})")
     return paths

@@ -147,22 +147,13 @@ class PairLogger:
                 )
             H, W = image.shape[:2]
             K = None if cam.K is None else np.diag([sc, sc, 1.0]) @ np.asarray(cam.K, float)
-            camera = []  # pose and pinhole in one call: one chunk (each costs a few kB in the file)
+            parts: list[tuple[str, object]] = []  # (entity under the camera, archetype)
             if cam.T_base_camera is not None:
                 T = np.asarray(cam.T_base_camera, float)
-                camera.append(rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-            if K is not None:
-                camera.append(
-                    rr.Pinhole(
-                        image_from_camera=K,
-                        resolution=[W, H],
-                        camera_xyz=rr.ViewCoordinates.RDF,
-                        image_plane_distance=0.05,
-                    )
-                )
-            if camera:
-                self._log(f"{base}/camera", *camera)
-            self._log(f"{base}/camera/image", rr.Image(image).compress(jpeg_quality=75 if self.lean else 85))
+                parts.append(("", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])))
+            if K is not None:  # RDF: the Pinhole's default camera axes
+                parts.append(("", rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=0.05)))
+            parts.append(("/image", rr.Image(image).compress(jpeg_quality=75 if self.lean else 85)))
             corners = (kp.extra or {}).get("corners_px") or {}
             strips, labels = [], []
             for tag, per_frame in corners.items():
@@ -171,9 +162,7 @@ class PairLogger:
                     strips.append(np.vstack([c, c[:1]]))
                     labels.append(f"tag {tag}")
             if strips:
-                self._log(
-                    f"{base}/camera/tags", rr.LineStrips2D(strips, colors=(255, 40, 40), radii=1.5, labels=labels)
-                )
+                parts.append(("/tags", rr.LineStrips2D(strips, colors=(255, 40, 40), radii=1.5, labels=labels)))
             if cam.K is not None and cam.T_base_camera is not None:
                 T = np.linalg.inv(np.asarray(cam.T_base_camera, float))
                 pc = kp.points @ T[:3, :3].T + T[:3, 3]
@@ -181,8 +170,22 @@ class PairLogger:
                 if front.any():
                     uv = pc[front] @ K.T
                     uv = uv[:, :2] / uv[:, 2:3]
-                    self._log(f"{base}/camera/keypoints", rr.Points2D(uv, colors=rgb, radii=3.0))
+                    parts.append(("/keypoints", rr.Points2D(uv, colors=rgb, radii=3.0)))
+            self._log_camera(f"{base}/camera", parts)
             self.has[f"{role}_camera"] = True
+
+    def _log_camera(self, path: str, parts: list) -> None:
+        """A camera's pose and pinhole at ``path``, its picture, tag outlines and projected keypoints
+        under it (``/image``, ``/tags``, ``/keypoints``); a batch's pair (``lean``) all of them at
+        ``path``, in one call: one chunk, not four (each chunk costs ~1.5 kB of the file beside its data)."""
+        if self.lean:
+            self._log(path, *[a for _, a in parts])
+            return
+        by_path: dict[str, list] = {}
+        for sub, arch in parts:
+            by_path.setdefault(sub, []).append(arch)
+        for sub, archs in by_path.items():
+            self._log(path + sub, *archs)
 
     # ---- stage 2: the fitted map
     def fit(self, tp, source, target) -> None:
