@@ -3,12 +3,12 @@ scene in two entities, in world coordinates (a batch's pair).
 
 An ``.rrd`` costs about 1.5 kB per chunk and 0.7 kB per component column of a chunk beside the
 data (the chunk's Arrow schema and its row in the file's footer): one entity per body, each with its
-own geoms, made the robot half of the component columns of ``pt demo``'s recording. Here the geoms of bodies that never move are one static
-entity (``root/fixed``: a Boxes3D, Capsules3D, Cylinders3D and Ellipsoids3D batch, each kind's
-components its own columns); those of moving bodies one entity (``root/moving``) whose sizes,
-colours and names are static and whose world poses (MuJoCo's ``geom_xpos`` / ``geom_xmat`` after
-``mj_kinematics``) are on the timeline, one row per tick holding every geom of a kind. Meshes,
-planes and height fields keep their body's entity
+own geoms, made the robot half of the component columns of ``pt demo``'s recording. Here the geoms
+of bodies that never move are one static entity (``root/fixed``: a Boxes3D, Capsules3D, Cylinders3D
+and Ellipsoids3D batch, each kind's components its own columns); those of moving bodies one entity
+(``root/moving``) whose sizes, colours and names are static and whose world poses (MuJoCo's
+``geom_xpos`` / ``geom_xmat`` after ``mj_kinematics``) are on the timeline, one row per tick
+holding every geom of a kind. Meshes, planes and height fields keep their body's entity
 (:func:`ptcore.viz.mujoco_geometry.log_scene_geometry` with ``primitives=False``).
 """
 

@@ -223,33 +223,58 @@ class PairLogger:
             self.has["transport_box"] = [*map(float, box.min(0)), *map(float, box.max(0))]
 
     # ---- stage 3: the transported labels
-    def transport(self, demo, transported, out, tp) -> None:
+    def _paths(self, demo, transported, std: np.ndarray) -> None:
+        """The demonstrated and transported paths, the labels coloured by their std, their 2-sigma
+        ellipsoids, orientation frames and stiffness under ``world/demo/...`` and ``world/transported/...``;
+        a batch's pair (``lean``) the demonstration's in ``world/demo`` and the transported path, labels,
+        frames and ellipsoids in ``world/transported``, one call each (one chunk, not three or four)."""
         rr = self.rr
         X, Y = demo.positions, transported.positions
-        std = np.linalg.norm(transported.position_std, axis=1)
-        self._deformation(tp, X)
-        self._log("world/demo/path", rr.LineStrips3D([X], colors=DEMO_RGB, radii=0.0015))
-        self._log("world/transported/path", rr.LineStrips3D([Y], colors=TARGET_RGB, radii=0.0015))
+        parts: list[tuple[str, object]] = [
+            ("demo/path", rr.LineStrips3D([X], colors=DEMO_RGB, radii=0.0015)),
+            ("transported/path", rr.LineStrips3D([Y], colors=TARGET_RGB, radii=0.0015)),
+        ]
         vmax = max(float(std.max()) if len(std) else 0.0, 1e-9)
-        self._log("world/transported/labels", rr.Points3D(Y, colors=_colormap(std, vmax), radii=0.002 + 0.5 * std))
+        parts.append(("transported/labels", rr.Points3D(Y, colors=_colormap(std, vmax), radii=0.002 + 0.5 * std)))
         idx = _subsample(len(X), self.n_markers)
         half = np.maximum(2.0 * transported.position_std[idx], 1e-4)
-        self._log(
-            "world/transported/uncertainty",
-            rr.Ellipsoids3D(centers=Y[idx], half_sizes=half, colors=(244, 160, 0, 60), fill_mode="solid"),
+        parts.append(
+            (
+                "transported/uncertainty",
+                rr.Ellipsoids3D(centers=Y[idx], half_sizes=half, colors=(244, 160, 0, 60), fill_mode="solid"),
+            )
         )
         length = 0.12 * self._scale
         for who, ep in (("demo", demo), ("transported", transported)):
             P = ep.positions[idx]
             if ep.orientations is not None:
                 o, v, c = _frames(P, ep.orientations[idx], length)
-                self._log(f"world/{who}/frames", rr.Arrows3D(origins=o, vectors=v, colors=c, radii=0.0008))
+                parts.append((f"{who}/frames", rr.Arrows3D(origins=o, vectors=v, colors=c, radii=0.0008)))
             if ep.stiffness is not None:
                 hs, q = _ellipsoids(ep.stiffness[idx], 0.25 * length)
-                self._log(
-                    f"world/{who}/stiffness",
-                    rr.Ellipsoids3D(centers=P, half_sizes=hs, quaternions=q, colors=(171, 71, 188), line_radii=0.0005),
+                parts.append(
+                    (
+                        f"{who}/stiffness",
+                        rr.Ellipsoids3D(
+                            centers=P, half_sizes=hs, quaternions=q, colors=(171, 71, 188), line_radii=0.0005
+                        ),
+                    )
                 )
+        by_path: dict[str, list] = {}
+        for path, arch in parts:
+            # one entity holds one archetype of a kind: the transported stiffness (ellipsoids, like the
+            # uncertainty) keeps its own
+            merged = self.lean and path != "transported/stiffness"
+            by_path.setdefault(path.split("/")[0] if merged else path, []).append(arch)
+        for path, archs in by_path.items():
+            self._log(f"world/{path}", *archs)
+
+    def transport(self, demo, transported, out, tp) -> None:
+        rr = self.rr
+        X, Y = demo.positions, transported.positions
+        std = np.linalg.norm(transported.position_std, axis=1)
+        self._deformation(tp, X)
+        self._paths(demo, transported, std)
         t = np.asarray(transported.stamps, float)
         tl = rr.TimeColumn("time", duration=t)
         self.rec.send_columns(
