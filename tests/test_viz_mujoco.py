@@ -298,3 +298,56 @@ def test_log_replay_scene_takes_the_recorded_fields_by_name(tmp_path, cleaning_r
     assert f"{ms.body_entity(ROOT, 'surface')}/geoms/surface" in got
     with pytest.raises(ValueError, match="record_t"):
         ms.log_replay_scene(None, model, {"t": R["record_t"]}, ROOT)
+
+
+def test_compact_scene_puts_every_primitive_where_mujoco_does(tmp_path, cleaning_replay):
+    """A batch pair's layout (compact): each drawn box, capsule, cylinder and sphere once, in
+    ``root/fixed`` (static, world pose) or ``root/moving`` (static sizes; world poses on the ticks),
+    each pose MuJoCo's own; only bodies with meshes keep an entity with a pose."""
+    from ptcore.viz.mujoco_compact import primitive_geoms
+
+    _, model, R = cleaning_replay
+    info = _write(
+        tmp_path / "c.rrd",
+        lambda rec: ms.log_replay_scene(rec, model, R, ROOT, rate=25.0, min_motion=1e-3, compact=True),
+    )
+    got = _read(tmp_path / "c.rrd")
+    kinds = primitive_geoms(model)
+    drawn = sum(len(g) for g in kinds.values())
+    meshes = [g for g in _shown_geoms(model) if int(model.geom_type[g]) in ms._MESHES]
+    assert drawn + len(meshes) == len(_shown_geoms(model))
+    assert not any("/geoms/capsules" in p or "/geoms/boxes" in p for p in got)  # no per-body primitives
+    data = mujoco.MjData(model)
+    capsules = kinds[("capsules", True)]
+    (static,) = [c for s, c, _ in got[f"{ROOT}/moving"] if s]
+    assert static["Capsules3D:labels"][0] == [model.geom(g).name or f"geom_{g}" for g in capsules]
+    np.testing.assert_allclose(static["Capsules3D:lengths"][0], 2 * model.geom_size[capsules, 1], rtol=1e-6)
+    ((_, cols, tt),) = [(s, c, t) for s, c, t in got[f"{ROOT}/moving"] if not s and "Capsules3D:translations" in c]
+    assert tt[0] == pytest.approx(R["record_t"][0]) and tt[-1] == pytest.approx(R["record_t"][-1])
+    k = len(tt) // 2
+    i = int(np.argmin(np.abs(R["record_t"] - tt[k])))
+    data.qpos[:] = R["qpos"][i]
+    mujoco.mj_kinematics(model, data)
+    axis = data.geom_xmat[capsules].reshape(-1, 3, 3)[:, :, 2]
+    start = data.geom_xpos[capsules] - axis * model.geom_size[capsules, 1:2]  # Rerun's capsule starts at one end
+    np.testing.assert_allclose(np.array(cols["Capsules3D:translations"][k]), start, atol=1e-5)
+    (fixed,) = [c for s, c, _ in got[f"{ROOT}/fixed"] if s]
+    checked = 0
+    for kind, key in (("boxes", "Boxes3D:centers"), ("cylinders", "Cylinders3D:centers")):
+        if (kind, False) in kinds:
+            g = kinds[(kind, False)]
+            np.testing.assert_allclose(np.array(fixed[key][0]), _world(model, g), atol=1e-6)
+            checked += 1
+    assert checked  # the robot's base (welded to the world) at least
+    posed = [p for p in info["bodies"] if "/bodies/" in p]
+    assert all(any(int(model.geom_bodyid[g]) == b for g in meshes) for b in _bodies_of(model, posed))
+
+
+def _world(model, geoms):
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    return data.geom_xpos[geoms]
+
+
+def _bodies_of(model, paths):
+    return [b for b in range(model.nbody) if ms.body_entity(ROOT, model.body(b).name) in paths]
