@@ -125,3 +125,52 @@ def test_batch_groups_share_one_blueprint_and_frame_every_pair():
         == rl.pair_application_id("reshelving/scene_1")
         == "policy-transport-reshelving"
     )
+
+
+def test_batch_recording_has_each_pair_alone_beside_the_merged_file(tmp_path):
+    """A file sink's batch: ``run.rrd`` holds the index and every pair; ``run/index.rrd`` the index
+    alone, naming each pair's own file; ``run/<demo label>/<scene>.rrd`` one pair with its group's
+    blueprint. Each file passes ``rerun rrd verify`` and is read back with RrdReader."""
+    import subprocess
+
+    from rerun.chunk import RrdReader
+
+    from ptcore.viz.batch_index import finish_batch, pair_file, split_dir
+
+    sink = rl.RerunSink.from_args(path=tmp_path / "out" / "run.rrd", recording_id="run-1")
+    parts = tmp_path / "out" / ".rerun-parts"
+    names = ["reshelving/scene_0", "reshelving/scene_1"]
+    for k, name in enumerate(names):
+        rec = rr.RecordingStream(rl.pair_application_id(name), recording_id=rl.pair_recording_id("run-1", name))
+        parts.mkdir(parents=True, exist_ok=True)
+        rec.save(str(parts / f"{k:04d}.rrd"))
+        rec.log(f"{rl.pair_prefix('reshelving')}/metrics", rr.TextDocument(f"## {name}"), static=True)
+        rec.flush()
+        rec.disconnect()
+    rows = [{"pair": n, "status": "ok", "rerun_has": {"replay": True}} for n in names]
+    merged = finish_batch(sink, rows, ["pair", "status"], parts)
+    assert merged == tmp_path / "out" / "run.rrd"
+    index = split_dir(merged) / "index.rrd"
+    for path in (merged, index, *(pair_file(merged, n) for n in names)):
+        assert path.is_file(), path
+        assert subprocess.run([*rl.rerun_executable(), "rrd", "verify", str(path)], capture_output=True).returncode == 0
+
+    def recording_ids(path):
+        return sorted(s.recording_id for s in RrdReader(path).recordings())
+
+    pair_ids = sorted(rl.pair_recording_id("run-1", n) for n in names)
+    assert set(pair_ids) < set(recording_ids(merged))
+    assert recording_ids(pair_file(merged, names[1])) == [rl.pair_recording_id("run-1", names[1])]
+    assert pair_file(merged, names[1]) == tmp_path / "out" / "run" / "reshelving" / "scene_1.rrd"
+    text = "".join(
+        str(v)
+        for chunk in RrdReader(index).stream().to_chunks()
+        if chunk.entity_path.endswith("run/summary")
+        for v in chunk.to_record_batch().column("TextDocument:text").to_pylist()
+    )
+    assert all(str(pair_file(merged, n)) in text for n in names)
+    # the pair's own file carries its group's blueprint (a blueprint store of the pair's application)
+    stats = subprocess.run(
+        [*rl.rerun_executable(), "rrd", "stats", str(pair_file(merged, names[0]))], capture_output=True, text=True
+    ).stdout
+    assert "/viewport" in stats and "/pairs/reshelving/metrics" in stats

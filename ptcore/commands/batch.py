@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from ptcore.commands._pipeline_args import add_config_arguments, add_rerun_arguments, add_runner_arguments
+from ptcore.viz.batch_index import split_dir
 
 NAME = "batch"
 TABLE = [
@@ -161,6 +162,9 @@ def _run_batch_locked(args, demos, scenes, out: Path, title: str, overwrite: boo
     print(f"summary: {result['summary']}")
     if result["rerun"]:
         print(f"rerun recording: {result['rerun']}  (open with: pt view {result['rerun']})")
+        index = split_dir(result["rerun"]) / "index.rrd"
+        if index.is_file():  # quicker to open: the summary alone, and each pair in a file of its own
+            print(f"  the summary alone: {index}; each pair alone: {split_dir(result['rerun'])}/<task>/<scene>.rrd")
     for r in rows:
         if r.get("status") != "ok":
             print(f"FAILED {r['pair']}: {r.get('error', '')}")
