@@ -23,6 +23,12 @@ Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
     P/metrics                        the pair's summary row (markdown)
     run/summary                      the batch summary table (markdown)
 
+A batch's pair (``lean``) has fewer entities (each chunk costs ~1.5 kB of the file beside its data):
+a camera's pose, pinhole, image, tags and projected keypoints all at ``.../camera``; the
+demonstration's path, frames and stiffness at ``P/world/demo``; the transported labels and frames at
+``P/world/transported``; the simulated scene's primitives at ``P/world/sim/{fixed,moving}``
+(:mod:`ptcore.viz.mujoco_compact`).
+
 Time-varying entities use one timeline, ``time`` (seconds from the start of the skill): the
 labels at their stamps, the replay at its simulated time.
 """
@@ -61,6 +67,8 @@ BATCH_MIN_MOTION = (
 )
 BATCH_CONTROL_RATE = 5.0  # Hz of a batch pair's attractor, spring and stiffness ellipsoid
 BATCH_MAX_POINTS = 2000  # points of each scene's cloud in a batch pair
+# a batch pair's parts logged at their parent entity, in one chunk (each chunk costs ~1.5 kB of the file)
+_LEAN_MERGED = ("demo/path", "demo/frames", "demo/stiffness", "transported/labels", "transported/frames")
 BATCH_IMAGE_SCALE = 0.5  # of a batch pair's camera pictures; its force plot shows the norm only (no x, y, z)
 
 
@@ -226,8 +234,8 @@ class PairLogger:
     def _paths(self, demo, transported, std: np.ndarray) -> None:
         """The demonstrated and transported paths, the labels coloured by their std, their 2-sigma
         ellipsoids, orientation frames and stiffness under ``world/demo/...`` and ``world/transported/...``;
-        a batch's pair (``lean``) the demonstration's in ``world/demo`` and the transported path, labels,
-        frames and ellipsoids in ``world/transported``, one call each (one chunk, not three or four)."""
+        a batch's pair (``lean``) the demonstration's path, frames and stiffness in ``world/demo`` and
+        the transported labels and frames in ``world/transported``, one call each (a chunk each, not five)."""
         rr = self.rr
         X, Y = demo.positions, transported.positions
         parts: list[tuple[str, object]] = [
@@ -262,9 +270,9 @@ class PairLogger:
                 )
         by_path: dict[str, list] = {}
         for path, arch in parts:
-            # one entity holds one archetype of a kind: the transported stiffness (ellipsoids, like the
-            # uncertainty) keeps its own
-            merged = self.lean and path != "transported/stiffness"
+            # the replay tab shows the transported path and uncertainty (replay_blueprint): their own
+            # entities; one entity holds one archetype of a kind: the transported stiffness keeps its own
+            merged = self.lean and path in _LEAN_MERGED
             by_path.setdefault(path.split("/")[0] if merged else path, []).append(arch)
         for path, archs in by_path.items():
             self._log(f"world/{path}", *archs)
