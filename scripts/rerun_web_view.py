@@ -10,7 +10,7 @@ How (``ptcore.viz.web_view``): ``rerun --serve-web FILE.rrd`` on 127.0.0.1 and h
 ``--every`` seconds. The *first full view* is the time from opening the page to the first
 screenshot after which the picture stays the same (``--settle`` seconds and ``--shots``
 screenshots with fewer than 0.5 % of pixels different) and differs from the welcome picture by
-more than 10 % of the pixels. Prints that time and writes the final picture to ``--png``. Several
+more than 1 % of the pixels. Prints that time and writes the final picture to ``--png``. Several
 recordings are measured one after the other in the same run, the load beside each; ``--floor``
 measures a recording of one text document first (the viewer's floor on this machine).
 

@@ -9,7 +9,7 @@ then the page is opened on the recording and a screenshot taken every ``every`` 
 full view* is the time from opening the page to the first screenshot after which the picture no
 longer changes (``settle`` seconds and at least ``shots`` screenshots with fewer than 0.5 % of pixels
 different: on a loaded machine one frame of the viewer can take longer than ``settle``, and one
-unchanged frame is not a finished load) and that differs from the welcome picture by more than 10 %
+unchanged frame is not a finished load) and that differs from the welcome picture by more than 1 %
 of the pixels. A load that stalls that long passes too (the viewer's page says nothing about its
 progress): look at the picture.
 
@@ -26,6 +26,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 import urllib.parse
@@ -33,6 +34,9 @@ import urllib.request
 from pathlib import Path
 
 HOST = "127.0.0.1"
+# a full view differs from the viewer's page without data by more than this fraction of its pixels (a
+# one-text recording by ~3 %: the sources panel, the text and the selection panel)
+WELCOME_CHANGE = 0.01
 
 
 def _free_port() -> int:
@@ -94,16 +98,18 @@ async def _screenshot(call) -> bytes:
 
 async def _welcome(call, url: str, every: float, timeout: float) -> bytes | None:
     """The viewer's welcome picture: the page at ``url`` (a gRPC address where nothing listens) once
-    two screenshots in a row agree and the page is drawn (None: not within ``timeout`` s)."""
+    two screenshots in a row agree, else its last drawn picture after ``timeout`` s (a "connecting"
+    animation may never hold still); None: nothing drawn."""
     await call("Page.navigate", url=url)
-    t0, last = time.monotonic(), None
+    t0, drawn = time.monotonic(), None
     while time.monotonic() - t0 < timeout:
         await asyncio.sleep(every)
         png = await _screenshot(call)
-        if not _looks_loading(png) and last is not None and _changed_fraction(last, png) < 0.005:
-            return png
-        last = png
-    return None
+        if not _looks_loading(png):
+            if drawn is not None and _changed_fraction(drawn, png) < 0.005:
+                return png
+            drawn = png
+    return drawn
 
 
 async def _watch(
@@ -136,7 +142,15 @@ async def _watch(
             "Emulation.setDeviceMetricsOverride", width=size[0], height=size[1], deviceScaleFactor=1, mobile=False
         )
         # taken first: on a loaded machine the first screenshot of the recording's page can already show its data
-        welcome = await _welcome(call, welcome_url, every, timeout)
+        t_welcome = time.monotonic()
+        welcome = await _welcome(call, welcome_url, every, min(timeout, 45.0))
+        if frames is not None and welcome is not None:
+            (frames / "welcome.png").write_bytes(welcome)
+        print(
+            f"  (welcome picture {'taken' if welcome else 'not drawn'} in {time.monotonic() - t_welcome:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
         t0 = time.monotonic()
         await call("Page.navigate", url=page_url)
         shots: list[tuple[float, bytes]] = []
@@ -152,7 +166,7 @@ async def _watch(
                 shots
                 and welcome is not None
                 and _changed_fraction(shots[-1][1], png) < 0.005
-                and _changed_fraction(welcome, png) > 0.1
+                and _changed_fraction(welcome, png) > WELCOME_CHANGE
             ):
                 first_stable = first_stable if first_stable is not None else shots[-1][0]
                 unchanged += 1
