@@ -19,7 +19,11 @@ measures a recording of one text document first (the viewer's floor on this mach
 ``--docs`` makes the pictures in docs/img: it runs one pair (reshelving, scene 0, with its
 replay) into a recording of its own, then shows it twice, once with the transport tab active
 (``rerun_demo.png``, the README's) and once with the replay tab (``rerun_replay_reshelving.png``,
-the whole arm), and, given ``pt demo``'s recording, that as it opens (``rerun_batch.png``).
+the whole arm); given ``pt demo``'s recording, that as it opens (``rerun_batch.png``), the same pair
+in it alone with the replay tab (``rerun_replay_batch.png``: a batch pair's layout) and the index
+alone (``rerun_batch_index.png``).
+
+    MUJOCO_GL=egl .venv/bin/python scripts/rerun_web_view.py --docs out/demo/run.rrd
 
 Needs ``chromium`` (Debian: ``apt-get install chromium``). Only loopback addresses are used.
 """
@@ -56,31 +60,49 @@ def _pair_recording(demo: Path, scene: Path, rrd: Path) -> tuple[dict, str]:
     return hooks.logger.has, hooks.name
 
 
-def docs(out: Path, demo_rrd: Path | None, **kw) -> None:
+def _tabs(app_id: str, name: str, has: dict, tab: int, path: Path) -> Path:
+    """A blueprint of pair ``name``'s transport and replay tabs, ``tab`` active, panels collapsed."""
     import rerun.blueprint as rrb
 
     from ptcore.viz.mujoco_scene import replay_blueprint
-    from ptcore.viz.rerun_log import APP_ID, pair_blueprint
+    from ptcore.viz.rerun_log import pair_blueprint
+
+    rrb.Blueprint(
+        rrb.Tabs(pair_blueprint(name, has), replay_blueprint(name, has=has), active_tab=tab),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="time"),
+    ).save(app_id, str(path))
+    return path
+
+
+def docs(out: Path, demo_rrd: Path | None, **kw) -> None:
+    from ptcore.viz.batch_index import pair_file, split_dir
+    from ptcore.viz.rerun_log import APP_ID, pair_application_id
 
     data = REPO / "data" / "reshelving"
     with tempfile.TemporaryDirectory() as d:
         rrd = Path(d) / "pair.rrd"
         has, name = _pair_recording(data / "demonstration.mcap", data / "scene_0.mcap", rrd)
         for tab, png in ((0, "rerun_demo.png"), (1, "rerun_replay_reshelving.png")):
-            bp = Path(d) / f"tab{tab}.rbl"
-            rrb.Blueprint(
-                rrb.Tabs(pair_blueprint(name, has), replay_blueprint(name, has=has), active_tab=tab),
-                rrb.SelectionPanel(state="collapsed"),
-                rrb.BlueprintPanel(state="collapsed"),
-                rrb.TimePanel(state="collapsed", timeline="time"),
-            ).save(APP_ID, str(bp))
-            s = web_view(rrd, out / png, extra=[bp], **kw)
+            s = web_view(rrd, out / png, extra=[_tabs(APP_ID, name, has, tab, Path(d) / f"tab{tab}.rbl")], **kw)
             print(f"{out / png}: first full view {s:.1f} s", flush=True)
-    if demo_rrd is not None:
+        if demo_rrd is None:
+            return
         s = web_view(demo_rrd, out / "rerun_batch.png", **kw)
         print(
             f"{out / 'rerun_batch.png'} ({demo_rrd}, {demo_rrd.stat().st_size / 1e6:.1f} MB): first full view {s:.1f} s"
         )
+        # the same pair in pt demo's recording, alone (its batch layout: the robot as two entities), replay tab
+        alone = pair_file(demo_rrd, name)
+        if alone.is_file():
+            bp = _tabs(pair_application_id(name), "reshelving", has, 1, Path(d) / "batch_tab1.rbl")
+            s = web_view(alone, out / "rerun_replay_batch.png", extra=[bp], **kw)
+            print(f"{out / 'rerun_replay_batch.png'} ({alone}): first full view {s:.1f} s", flush=True)
+        index = split_dir(demo_rrd) / "index.rrd"
+        if index.is_file():
+            s = web_view(index, out / "rerun_batch_index.png", **kw)
+            print(f"{out / 'rerun_batch_index.png'} ({index}): first full view {s:.1f} s", flush=True)
 
 
 def main(argv=None) -> int:
