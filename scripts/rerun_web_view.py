@@ -117,7 +117,12 @@ def main(argv=None) -> int:
     parser.add_argument("--docs", action="store_true", help="regenerate docs/img's Rerun pictures")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "img", help="folder of --docs's pictures")
     parser.add_argument("--every", type=float, default=1.0, help="seconds between screenshots")
-    parser.add_argument("--settle", type=float, default=10.0, help="seconds without change that make a view full")
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=30.0,
+        help="seconds without change that make a view full (a loaded machine stalls the viewer for 10 s and more)",
+    )
     parser.add_argument(
         "--shots", type=int, default=3, help="unchanged screenshots (besides --settle) that make a view full"
     )

@@ -11,7 +11,8 @@ longer changes (``settle`` seconds and at least ``shots`` screenshots with fewer
 different: on a loaded machine one frame of the viewer can take longer than ``settle``, and one
 unchanged frame is not a finished load) and that differs from the welcome picture by more than 1 %
 of the pixels. A load that stalls that long passes too (the viewer's page says nothing about its
-progress): look at the picture.
+progress; at load 24 on 2 cores the viewer held a half-loaded batch still for more than 10 s, hence
+the 30 s default): look at the picture.
 
 Needs ``chromium`` (Debian: ``apt-get install chromium``). Only loopback addresses are used.
 """
@@ -184,7 +185,7 @@ def web_view(
     rrd: Path,
     png: Path | None,
     every: float = 1.0,
-    settle: float = 10.0,
+    settle: float = 30.0,
     timeout: float = 240.0,
     size=(1600, 1000),
     extra: list[Path] = (),
