@@ -104,7 +104,7 @@ def log_summary(
     if files:
         listed = "".join(f"- **{name}**: `{path}`\n" for name, path in sorted(files.items()))
         text += (
-            "\n## each pair on its own\n\nEvery pair is in the sources panel (left); each is also a file of "
-            f"its own, quick to open (`pt view FILE`):\n\n{listed}"
+            "\n## each pair on its own\n\nThe batch's merged recording lists every pair in the sources panel "
+            f"(left); each is also a file of its own, quick to open (`pt view FILE`):\n\n{listed}"
         )
     rec.log("run/summary", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
