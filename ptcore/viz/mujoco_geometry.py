@@ -130,6 +130,28 @@ def _mesh_archetype(model, g: int, rgba: np.ndarray):
     return rr.Mesh3D(vertex_positions=verts, triangle_indices=faces.astype(np.uint32), albedo_factor=rgba)
 
 
+def _primitives(kind: str, items: list):
+    """One Rerun batch of a body's geoms of ``kind`` (boxes, capsules, cylinders, spheres) from
+    (position, quaternion wxyz, size, rgba, label) per geom, in the body's frame."""
+    import rerun as rr
+
+    pos = np.array([i[0] for i in items])
+    quats = _xyzw(np.array([i[1] for i in items]))
+    size = np.array([i[2] for i in items])
+    common = dict(colors=np.array([i[3] for i in items]), labels=[i[4] for i in items], show_labels=False)
+    if kind == "boxes":
+        return rr.Boxes3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
+    if kind == "capsules":
+        return rr.Capsules3D(
+            translations=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1], fill_mode="solid", **common
+        )
+    if kind == "cylinders":
+        return rr.Cylinders3D(
+            centers=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1], fill_mode="solid", **common
+        )
+    return rr.Ellipsoids3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
+
+
 def log_scene_geometry(
     rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2), primitives: bool = True
 ) -> dict[int, str]:
@@ -179,35 +201,7 @@ def log_scene_geometry(
     for b, batch in per_body.items():
         path = used[b] = body_entity(root, names[b])
         for kind, items in batch.items():
-            pos = np.array([i[0] for i in items])
-            quats = _xyzw(np.array([i[1] for i in items]))
-            size = np.array([i[2] for i in items])
-            colors = np.array([i[3] for i in items])
-            labels = [i[4] for i in items]
-            common = dict(colors=colors, labels=labels, show_labels=False)
-            if kind == "boxes":
-                arch = rr.Boxes3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
-            elif kind == "capsules":
-                arch = rr.Capsules3D(
-                    translations=pos,
-                    quaternions=quats,
-                    radii=size[:, 0],
-                    lengths=2 * size[:, 1],
-                    fill_mode="solid",
-                    **common,
-                )
-            elif kind == "cylinders":
-                arch = rr.Cylinders3D(
-                    centers=pos,
-                    quaternions=quats,
-                    radii=size[:, 0],
-                    lengths=2 * size[:, 1],
-                    fill_mode="solid",
-                    **common,
-                )
-            else:
-                arch = rr.Ellipsoids3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
-            rec.log(f"{path}/geoms/{kind}", arch, static=True)
+            rec.log(f"{path}/geoms/{kind}", _primitives(kind, items), static=True)
     for g, b in meshes:
         kind = int(model.geom_type[g])
         rgba = _geom_rgba(model, g)

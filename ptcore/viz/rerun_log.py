@@ -13,9 +13,11 @@ its own (named by the pair; the viewer's sources panel lists them) under ``pairs
 group: the demonstration's label, e.g. ``reshelving``), in one application per group
 (:func:`pair_application_id`), so that one blueprint per group, sent once, lays out every pair of
 it; an index recording holds the summary table (``run/summary``). The parts are merged into one
-file with ``rerun rrd merge``. A batch pair's replay is thinned for size (:data:`BATCH_RATE`,
+file with ``rerun rrd merge``; beside it each pair alone and the index alone
+(:mod:`ptcore.viz.batch_index`). A batch pair's replay is thinned for size (:data:`BATCH_RATE`,
 :data:`BATCH_MIN_MOTION`, ...): the robot's poses only where it moved, the plots at 10 Hz keeping
-each bin's peak, camera pictures at half size, the contact force as its norm.
+each bin's peak, camera pictures at half size, the contact force as its norm; and laid out in few
+entities (the scene's primitives: :mod:`ptcore.viz.mujoco_compact`).
 """
 
 from __future__ import annotations
