@@ -13,6 +13,8 @@ screenshots with fewer than 0.5 % of pixels different) and differs from the welc
 more than 1 % of the pixels. Prints that time and writes the final picture to ``--png``. Several
 recordings are measured one after the other in the same run, the load beside each; ``--floor``
 measures a recording of one text document first (the viewer's floor on this machine).
+``--inventory`` prints where a recording's bytes are (chunks, component columns, Arrow bytes per
+entity; ``rerun rrd stats FILE`` gives the chunk counts too).
 
     .venv/bin/python scripts/rerun_web_view.py --floor OLD.rrd NEW.rrd --png-dir out/views
 
@@ -133,6 +135,9 @@ def main(argv=None) -> int:
         "--png-dir", type=Path, default=None, help="each recording's first full view: DIR/<k>_<name>.png"
     )
     parser.add_argument("--floor", action="store_true", help="first measure a recording of one text document")
+    parser.add_argument(
+        "--inventory", action="store_true", help="print where each recording's bytes are, open no viewer"
+    )
     args = parser.parse_args(argv)
     kw = dict(every=args.every, settle=args.settle, timeout=args.timeout, frames=args.frames, shots=args.shots)
     if args.docs:
@@ -140,6 +145,10 @@ def main(argv=None) -> int:
         return 0
     if not args.rrd and not args.floor:
         parser.error("give a recording (or --docs)")
+    if args.inventory:
+        for rrd in args.rrd:
+            inventory(rrd)
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         files = ([one_text_recording(Path(tmp) / "one_text.rrd")] if args.floor else []) + list(args.rrd)
         failed = 0
@@ -149,6 +158,36 @@ def main(argv=None) -> int:
                 png = args.png_dir / f"{k}_{rrd.parent.name}_{rrd.stem}.png"
             failed += _measure(rrd, png, args.sizes_only, kw)
     return 1 if failed else 0
+
+
+def inventory(rrd: Path, top: int = 40) -> None:
+    """Where a recording's bytes are: per entity (a batch pair's ``pairs/<group>`` prefix as ``P``,
+    body names as ``*``) its chunks, component columns and Arrow bytes, most columns first (each chunk
+    costs ~1.5 kB of the file and each column ~0.7 kB beside the data: schema and footer)."""
+    import re
+    import warnings
+    from collections import Counter
+
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(rrd)
+    chunks, cols, data = Counter(), Counter(), Counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for store in reader.recordings():
+            for chunk in reader.stream(store=store).to_chunks():
+                b = chunk.to_record_batch()
+                e = re.sub(r"^/?pairs/[^/]+", "P", chunk.entity_path)
+                e = re.sub(r"/bodies/.*?(/geoms/.*)?$", lambda m: "/bodies/*" + ("/geoms/*" if m.group(1) else ""), e)
+                chunks[e] += 1
+                cols[e] += sum(":" in n for n in b.schema.names)
+                data[e] += b.nbytes
+    print(
+        f"{rrd}: {sum(chunks.values())} chunks, {sum(cols.values())} component columns, "
+        f"{sum(data.values()) / 1e6:.2f} MB Arrow"
+    )
+    for e, n in cols.most_common(top):
+        print(f"  {n:6d} columns {chunks[e]:5d} chunks {data[e] / 1e3:9.1f} kB  {e}")
 
 
 def _measure(rrd: Path, png: Path | None, sizes_only: bool, kw: dict) -> int:
