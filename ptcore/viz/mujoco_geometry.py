@@ -130,14 +130,39 @@ def _mesh_archetype(model, g: int, rgba: np.ndarray):
     return rr.Mesh3D(vertex_positions=verts, triangle_indices=faces.astype(np.uint32), albedo_factor=rgba)
 
 
-def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) -> dict[int, str]:
+def _primitives(kind: str, items: list):
+    """One Rerun batch of a body's geoms of ``kind`` (boxes, capsules, cylinders, spheres) from
+    (position, quaternion wxyz, size, rgba, label) per geom, in the body's frame."""
+    import rerun as rr
+
+    pos = np.array([i[0] for i in items])
+    quats = _xyzw(np.array([i[1] for i in items]))
+    size = np.array([i[2] for i in items])
+    common = dict(colors=np.array([i[3] for i in items]), labels=[i[4] for i in items], show_labels=False)
+    if kind == "boxes":
+        return rr.Boxes3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
+    if kind == "capsules":
+        return rr.Capsules3D(
+            translations=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1], fill_mode="solid", **common
+        )
+    if kind == "cylinders":
+        return rr.Cylinders3D(
+            centers=pos, quaternions=quats, radii=size[:, 0], lengths=2 * size[:, 1], fill_mode="solid", **common
+        )
+    return rr.Ellipsoids3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
+
+
+def log_scene_geometry(
+    rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2), primitives: bool = True
+) -> dict[int, str]:
     """Log every geom of ``model`` (visual groups ``groups``, alpha > 0) as static Rerun primitives.
 
     Boxes -> Boxes3D, capsules -> Capsules3D, cylinders -> Cylinders3D, spheres and ellipsoids ->
     Ellipsoids3D, meshes (textured when their material is), planes and height fields -> Mesh3D;
     under ``root/bodies/<body>`` with each geom's pose in its body. Bodies fixed to the world also
     get their (static) world pose here; the others get theirs from :func:`log_replay_states`.
-    Returns {body id: entity path} of the bodies logged.
+    Returns {body id: entity path} of the bodies logged. ``primitives`` False: only the meshes,
+    planes and height fields (:mod:`ptcore.viz.mujoco_compact` logs the rest).
     """
     import rerun as rr
 
@@ -152,6 +177,8 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
         if int(model.geom_group[g]) not in groups or model.geom_rgba[g][3] <= 0:
             continue
         b, kind = int(model.geom_bodyid[g]), int(model.geom_type[g])
+        if not primitives and kind not in (T.mjGEOM_MESH, T.mjGEOM_PLANE, T.mjGEOM_HFIELD):
+            continue
         pos, quat = np.asarray(model.geom_pos[g], float), np.asarray(model.geom_quat[g], float)
         size, rgba = np.asarray(model.geom_size[g], float), _geom_rgba(model, g)
         label = model.geom(g).name or f"geom_{g}"
@@ -174,35 +201,7 @@ def log_scene_geometry(rec, model: mujoco.MjModel, root: str, groups=(0, 1, 2)) 
     for b, batch in per_body.items():
         path = used[b] = body_entity(root, names[b])
         for kind, items in batch.items():
-            pos = np.array([i[0] for i in items])
-            quats = _xyzw(np.array([i[1] for i in items]))
-            size = np.array([i[2] for i in items])
-            colors = np.array([i[3] for i in items])
-            labels = [i[4] for i in items]
-            common = dict(colors=colors, labels=labels, show_labels=False)
-            if kind == "boxes":
-                arch = rr.Boxes3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
-            elif kind == "capsules":
-                arch = rr.Capsules3D(
-                    translations=pos,
-                    quaternions=quats,
-                    radii=size[:, 0],
-                    lengths=2 * size[:, 1],
-                    fill_mode="solid",
-                    **common,
-                )
-            elif kind == "cylinders":
-                arch = rr.Cylinders3D(
-                    centers=pos,
-                    quaternions=quats,
-                    radii=size[:, 0],
-                    lengths=2 * size[:, 1],
-                    fill_mode="solid",
-                    **common,
-                )
-            else:
-                arch = rr.Ellipsoids3D(centers=pos, half_sizes=size, quaternions=quats, fill_mode="solid", **common)
-            rec.log(f"{path}/geoms/{kind}", arch, static=True)
+            rec.log(f"{path}/geoms/{kind}", _primitives(kind, items), static=True)
     for g, b in meshes:
         kind = int(model.geom_type[g])
         rgba = _geom_rgba(model, g)

@@ -23,6 +23,12 @@ Entity layout per pair, under ``pairs/<demo label>/<scene>`` (= P):
     P/metrics                        the pair's summary row (markdown)
     run/summary                      the batch summary table (markdown)
 
+A batch's pair (``lean``) has fewer entities (each chunk costs ~1.5 kB of the file beside its data):
+a camera's pose, pinhole, image, tags and projected keypoints all at ``.../camera``; the
+demonstration's path, frames and stiffness at ``P/world/demo``; the transported labels and frames at
+``P/world/transported``; the simulated scene's primitives at ``P/world/sim/{fixed,moving}``
+(:mod:`ptcore.viz.mujoco_compact`).
+
 Time-varying entities use one timeline, ``time`` (seconds from the start of the skill): the
 labels at their stamps, the replay at its simulated time.
 """
@@ -61,6 +67,8 @@ BATCH_MIN_MOTION = (
 )
 BATCH_CONTROL_RATE = 5.0  # Hz of a batch pair's attractor, spring and stiffness ellipsoid
 BATCH_MAX_POINTS = 2000  # points of each scene's cloud in a batch pair
+# a batch pair's parts logged at their parent entity, in one chunk (each chunk costs ~1.5 kB of the file)
+_LEAN_MERGED = ("demo/path", "demo/frames", "demo/stiffness", "transported/labels", "transported/frames")
 BATCH_IMAGE_SCALE = 0.5  # of a batch pair's camera pictures; its force plot shows the norm only (no x, y, z)
 
 
@@ -147,22 +155,13 @@ class PairLogger:
                 )
             H, W = image.shape[:2]
             K = None if cam.K is None else np.diag([sc, sc, 1.0]) @ np.asarray(cam.K, float)
-            camera = []  # pose and pinhole in one call: one chunk (each costs a few kB in the file)
+            parts: list[tuple[str, object]] = []  # (entity under the camera, archetype)
             if cam.T_base_camera is not None:
                 T = np.asarray(cam.T_base_camera, float)
-                camera.append(rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-            if K is not None:
-                camera.append(
-                    rr.Pinhole(
-                        image_from_camera=K,
-                        resolution=[W, H],
-                        camera_xyz=rr.ViewCoordinates.RDF,
-                        image_plane_distance=0.05,
-                    )
-                )
-            if camera:
-                self._log(f"{base}/camera", *camera)
-            self._log(f"{base}/camera/image", rr.Image(image).compress(jpeg_quality=75 if self.lean else 85))
+                parts.append(("", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])))
+            if K is not None:  # RDF: the Pinhole's default camera axes
+                parts.append(("", rr.Pinhole(image_from_camera=K, resolution=[W, H], image_plane_distance=0.05)))
+            parts.append(("/image", rr.Image(image).compress(jpeg_quality=75 if self.lean else 85)))
             corners = (kp.extra or {}).get("corners_px") or {}
             strips, labels = [], []
             for tag, per_frame in corners.items():
@@ -171,9 +170,7 @@ class PairLogger:
                     strips.append(np.vstack([c, c[:1]]))
                     labels.append(f"tag {tag}")
             if strips:
-                self._log(
-                    f"{base}/camera/tags", rr.LineStrips2D(strips, colors=(255, 40, 40), radii=1.5, labels=labels)
-                )
+                parts.append(("/tags", rr.LineStrips2D(strips, colors=(255, 40, 40), radii=1.5, labels=labels)))
             if cam.K is not None and cam.T_base_camera is not None:
                 T = np.linalg.inv(np.asarray(cam.T_base_camera, float))
                 pc = kp.points @ T[:3, :3].T + T[:3, 3]
@@ -181,8 +178,22 @@ class PairLogger:
                 if front.any():
                     uv = pc[front] @ K.T
                     uv = uv[:, :2] / uv[:, 2:3]
-                    self._log(f"{base}/camera/keypoints", rr.Points2D(uv, colors=rgb, radii=3.0))
+                    parts.append(("/keypoints", rr.Points2D(uv, colors=rgb, radii=3.0)))
+            self._log_camera(f"{base}/camera", parts)
             self.has[f"{role}_camera"] = True
+
+    def _log_camera(self, path: str, parts: list) -> None:
+        """A camera's pose and pinhole at ``path``, its picture, tag outlines and projected keypoints
+        under it (``/image``, ``/tags``, ``/keypoints``); a batch's pair (``lean``) all of them at
+        ``path``, in one call: one chunk, not four (each chunk costs ~1.5 kB of the file beside its data)."""
+        if self.lean:
+            self._log(path, *[a for _, a in parts])
+            return
+        by_path: dict[str, list] = {}
+        for sub, arch in parts:
+            by_path.setdefault(sub, []).append(arch)
+        for sub, archs in by_path.items():
+            self._log(path + sub, *archs)
 
     # ---- stage 2: the fitted map
     def fit(self, tp, source, target) -> None:
@@ -220,33 +231,58 @@ class PairLogger:
             self.has["transport_box"] = [*map(float, box.min(0)), *map(float, box.max(0))]
 
     # ---- stage 3: the transported labels
-    def transport(self, demo, transported, out, tp) -> None:
+    def _paths(self, demo, transported, std: np.ndarray) -> None:
+        """The demonstrated and transported paths, the labels coloured by their std, their 2-sigma
+        ellipsoids, orientation frames and stiffness under ``world/demo/...`` and ``world/transported/...``;
+        a batch's pair (``lean``) the demonstration's path, frames and stiffness in ``world/demo`` and
+        the transported labels and frames in ``world/transported``, one call each (a chunk each, not five)."""
         rr = self.rr
         X, Y = demo.positions, transported.positions
-        std = np.linalg.norm(transported.position_std, axis=1)
-        self._deformation(tp, X)
-        self._log("world/demo/path", rr.LineStrips3D([X], colors=DEMO_RGB, radii=0.0015))
-        self._log("world/transported/path", rr.LineStrips3D([Y], colors=TARGET_RGB, radii=0.0015))
+        parts: list[tuple[str, object]] = [
+            ("demo/path", rr.LineStrips3D([X], colors=DEMO_RGB, radii=0.0015)),
+            ("transported/path", rr.LineStrips3D([Y], colors=TARGET_RGB, radii=0.0015)),
+        ]
         vmax = max(float(std.max()) if len(std) else 0.0, 1e-9)
-        self._log("world/transported/labels", rr.Points3D(Y, colors=_colormap(std, vmax), radii=0.002 + 0.5 * std))
+        parts.append(("transported/labels", rr.Points3D(Y, colors=_colormap(std, vmax), radii=0.002 + 0.5 * std)))
         idx = _subsample(len(X), self.n_markers)
         half = np.maximum(2.0 * transported.position_std[idx], 1e-4)
-        self._log(
-            "world/transported/uncertainty",
-            rr.Ellipsoids3D(centers=Y[idx], half_sizes=half, colors=(244, 160, 0, 60), fill_mode="solid"),
+        parts.append(
+            (
+                "transported/uncertainty",
+                rr.Ellipsoids3D(centers=Y[idx], half_sizes=half, colors=(244, 160, 0, 60), fill_mode="solid"),
+            )
         )
         length = 0.12 * self._scale
         for who, ep in (("demo", demo), ("transported", transported)):
             P = ep.positions[idx]
             if ep.orientations is not None:
                 o, v, c = _frames(P, ep.orientations[idx], length)
-                self._log(f"world/{who}/frames", rr.Arrows3D(origins=o, vectors=v, colors=c, radii=0.0008))
+                parts.append((f"{who}/frames", rr.Arrows3D(origins=o, vectors=v, colors=c, radii=0.0008)))
             if ep.stiffness is not None:
                 hs, q = _ellipsoids(ep.stiffness[idx], 0.25 * length)
-                self._log(
-                    f"world/{who}/stiffness",
-                    rr.Ellipsoids3D(centers=P, half_sizes=hs, quaternions=q, colors=(171, 71, 188), line_radii=0.0005),
+                parts.append(
+                    (
+                        f"{who}/stiffness",
+                        rr.Ellipsoids3D(
+                            centers=P, half_sizes=hs, quaternions=q, colors=(171, 71, 188), line_radii=0.0005
+                        ),
+                    )
                 )
+        by_path: dict[str, list] = {}
+        for path, arch in parts:
+            # the replay tab shows the transported path and uncertainty (replay_blueprint): their own
+            # entities; one entity holds one archetype of a kind: the transported stiffness keeps its own
+            merged = self.lean and path in _LEAN_MERGED
+            by_path.setdefault(path.split("/")[0] if merged else path, []).append(arch)
+        for path, archs in by_path.items():
+            self._log(f"world/{path}", *archs)
+
+    def transport(self, demo, transported, out, tp) -> None:
+        rr = self.rr
+        X, Y = demo.positions, transported.positions
+        std = np.linalg.norm(transported.position_std, axis=1)
+        self._deformation(tp, X)
+        self._paths(demo, transported, std)
         t = np.asarray(transported.stamps, float)
         tl = rr.TimeColumn("time", duration=t)
         self.rec.send_columns(
@@ -365,6 +401,7 @@ class PairLogger:
                 min_motion=self.min_motion,
                 control_rate=BATCH_CONTROL_RATE if self.min_motion else None,
                 spring=not self.lean,
+                compact=self.lean,
             )
             self.has["sim"] = True
             lo, hi = scene_bounds(
