@@ -48,6 +48,7 @@ HEAVY = frozenset(
         "fsspec",
         "psutil",
         "similaritymeasures",
+        "websockets",  # the DevTools socket that drives headless Chromium (ptcore/viz/web_view.py)
         "huggingface_hub",
         "PIL",
         "imageio",

@@ -25,6 +25,7 @@ import io
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -32,7 +33,13 @@ import tempfile
 import time
 import urllib.parse
 import urllib.request
+import warnings
 from pathlib import Path
+
+import numpy as np
+
+from ptcore.io import atomic_output
+from ptcore.viz.sinks import rerun_executable
 
 HOST = "127.0.0.1"
 # a full view differs from the viewer's page without data by more than this fraction of its pixels (a
@@ -59,8 +66,6 @@ def _wait_port(port: int, timeout: float) -> None:
 
 def _end(proc: subprocess.Popen) -> None:
     """Stop ``proc``'s process group (it was started with a session of its own), then wait for it."""
-    import signal
-
     for sig in (signal.SIGTERM, signal.SIGKILL):
         try:
             os.killpg(proc.pid, sig)
@@ -74,7 +79,6 @@ def _end(proc: subprocess.Popen) -> None:
 
 
 def _changed_fraction(a: bytes, b: bytes) -> float:
-    import numpy as np
     from PIL import Image
 
     x = np.asarray(Image.open(io.BytesIO(a)).convert("RGB"), np.int16)
@@ -86,7 +90,6 @@ def _changed_fraction(a: bytes, b: bytes) -> float:
 
 def _looks_loading(png: bytes) -> bool:
     """The viewer's empty/loading page: nearly one colour."""
-    import numpy as np
     from PIL import Image
 
     x = np.asarray(Image.open(io.BytesIO(png)).convert("L"), float)
@@ -194,8 +197,6 @@ def web_view(
 ) -> float:
     """Seconds to the first full view of ``rrd`` (+ ``extra`` files, e.g. a ``.rbl`` blueprint) in
     the web viewer; the final picture goes to ``png``."""
-    from ptcore.viz.sinks import rerun_executable
-
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         raise SystemExit("chromium: not found (Debian: apt-get install chromium)")
@@ -265,8 +266,6 @@ def web_view(
                 if p is not None:
                     _end(p)
     if png is not None:
-        from ptcore.io import atomic_output
-
         with atomic_output(png, suffix=".png") as tmp:
             Path(tmp).write_bytes(picture)
     return seconds
@@ -274,8 +273,6 @@ def web_view(
 
 def recording_sizes(rrd: Path) -> list[tuple[str, str, int]]:
     """(application id, recording name or id, Arrow bytes of its chunks) per recording in ``rrd``."""
-    import warnings
-
     from rerun.chunk import RrdReader
 
     reader = RrdReader(rrd)
