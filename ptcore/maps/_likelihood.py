@@ -43,6 +43,26 @@ def nll_isotropic(log_l, log_sf2, log_sn2, sq_dist, z):
     return 0.5 * np.sum(z * alpha) + z.shape[1] * np.sum(np.log(np.diag(L)))
 
 
+def nll_isotropic_profiled(log_l, log_ratio, sq_dist, z):
+    """(NLL without the constant, log sf2) for an isotropic lengthscale and a noise-to-signal ratio
+    sn2 / sf2 = exp(log_ratio), at the signal variance that minimises the NLL for them.
+
+    With K = sf2 (k_1 + r I), k_1 the unit kernel, z^T K^-1 z = q / sf2 and log|K| = n log sf2 +
+    log|k_1 + r I|, so the NLL is least at sf2 = q / (n p): one factorisation gives the best signal
+    variance as well as the likelihood there ((inf, 0) where k_1 + r I is not positive definite)."""
+    n, p = z.shape
+    K = np.exp(sq_dist * (-0.5 / np.exp(2 * log_l)))
+    K[np.diag_indices_from(K)] += np.exp(log_ratio) + JITTER
+    L, info = dpotrf(K, lower=1, clean=1, overwrite_a=1)
+    if info != 0:
+        return np.inf, 0.0
+    q = float(np.sum(z * cho_solve((L, True), z, check_finite=False)))
+    if not q > 0:
+        return np.inf, 0.0
+    sf2 = q / (n * p)
+    return 0.5 * n * p * (1.0 + np.log(sf2)) + p * float(np.sum(np.log(np.diag(L)))), float(np.log(sf2))
+
+
 def nll_value(theta, u, z) -> float:
     """The NLL (without the constant) at theta for inputs u (N, d), outputs z (N, p); inf where K
     is not positive definite. One Cholesky factorisation, no gradient."""
