@@ -263,8 +263,11 @@ class PolicyTransport:
             gS = self.affine_(S)
             model_cls = residual_class(self.method)
             extra = {}
-            if check_points is not None and "check_points" in inspect.signature(model_cls.fit).parameters:
+            takes = inspect.signature(model_cls.fit).parameters
+            if check_points is not None and "check_points" in takes:
                 extra["check_points"] = self.affine_(as_points("check_points", check_points, dim=S.shape[1]))
+            if "source" in takes:  # what depends on S alone, shared by the fits of one demonstration
+                extra["source"] = (S, (self.affine_.A_, self.affine_.source_mean_, self.affine_.target_mean_))
             self.residual_ = model_cls(seed=self.seed, **self.options).fit(gS, T - gS, **extra)
         self.source_, self.target_ = S, T
         self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))

@@ -77,3 +77,25 @@ def test_a_warm_started_fit_equals_the_cold_fit(reference_dir):
     np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=POSITION_TOL)
     assert _angle_deg(b.orientations, a.orientations).max() < ANGLE_TOL_DEG
     np.testing.assert_allclose(b.jacobian_det, a.jacobian_det, rtol=0, atol=1e-5)
+
+
+def test_a_batch_pair_equals_the_pair_alone(reference_dir):
+    """The fits of one demonstration share what depends on its keypoints alone (the frame, the
+    distances: :mod:`ptcore.maps._source_inputs`); the last target's map in a batch of all three is
+    its map fitted alone, within 1e-9 m (to the bit on one machine)."""
+    from ptcore.maps._source_inputs import SOURCE_INPUTS
+
+    cases = list(cleaning_cases(reference_dir))
+    name, s, t, labels, _ = cases[-1]
+    with blas_guard(True):
+        SOURCE_INPUTS.clear()
+        alone = PolicyTransport(method="gp").fit(s, t).transport(**labels)
+        for _, s0, t0, _, _ in cases[:-1]:
+            PolicyTransport(method="gp").fit(s0, t0)
+        hits = SOURCE_INPUTS.hits
+        batch = PolicyTransport(method="gp").fit(s, t).transport(**labels)
+    assert SOURCE_INPUTS.hits == hits + 1, name
+    np.testing.assert_allclose(batch.positions, alone.positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(batch.velocities, alone.velocities, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(batch.jacobian_det, alone.jacobian_det, rtol=0, atol=1e-9)
+    assert _angle_deg(batch.orientations, alone.orientations).max() < 1e-7, name

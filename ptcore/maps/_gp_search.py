@@ -73,7 +73,8 @@ class HyperparameterSearch:
         elif self.optimize:
             # Coarse search over isotropic lengthscales: the likelihood has poor local optima
             # (everything explained as noise) that a gradient method started far away can reach.
-            sq = pairwise_sq(u, u)
+            shared = getattr(self, "_shared", None)  # the source keypoints' own distances, when these are they
+            sq = shared.sq if shared is not None else pairwise_sq(u, u)
             spread = 1.0 if self.normalize else float(np.sqrt(np.mean(np.sum((u - u.mean(0)) ** 2, 1)) / d)) or 1.0
             lo, hi = self._log_lengthscale_bounds(u)
             grid = np.clip(np.log(spread * np.array([0.1, 0.2, 0.4, 0.8, 1.6, 3.2])), lo, hi)
@@ -206,7 +207,9 @@ class HyperparameterSearch:
             self.n_evaluations_ += nit
         else:
             # per-axis squared distances of exactly these inputs (shared with earlier fits on them) and buffers
-            likelihood = MarginalLikelihood(u, z, SHARED_DISTANCES(u) if self.warm_start else None)
+            shared = getattr(self, "_shared", None)
+            sq_axes = shared.sq_axes if shared is not None else (SHARED_DISTANCES(u) if self.warm_start else None)
+            likelihood = MarginalLikelihood(u, z, sq_axes)
             # free parameters: one (isotropic) or d log lengthscales, log sf2, log sn2 unless fixed
             n_ls = 1 if self.isotropic else d
             free_noise = self.optimize_noise

@@ -39,6 +39,7 @@ from ptcore.maps._gp_search import (
     tie_flat_lengthscales,
 )
 from ptcore.maps._likelihood import JITTER as _JITTER
+from ptcore.maps._source_inputs import source_inputs
 from ptcore.maps.invertible import MIN_DET, InvertibleSteps, add_steps_state, read_steps_state
 from ptcore.maps.invertible import check_points as grid_check_points
 
@@ -210,11 +211,15 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         self.warm_start = warm_start
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None) -> ExactGPResidual:
+    def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None, source=None) -> ExactGPResidual:
         """inputs (N, d) = gamma(S), targets (N, d) = T - gamma(S) -> self.
 
         check_points: optional (P, d) points (in the inputs' space, e.g. gamma of the labels) where
-        the invertibility constraint must hold too, beyond its own check points."""
+        the invertibility constraint must hold too, beyond its own check points. source: optional
+        ``(S, (M, a, b))``, the keypoints before the similarity gamma(x) = M (x - a) + b that made
+        ``inputs``: the input frame and what depends on S alone are then computed from S, once per
+        process for every fit on the same S (:mod:`ptcore.maps._source_inputs`; the same numbers
+        as a fit on S alone, to the bit)."""
         inputs, targets = check_training(inputs, targets)
         self._check_options()
         n, d = inputs.shape
@@ -225,7 +230,12 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
                 f"inputs: an exact GP on {n} keypoints needs about {need / 2**30:.2f} GiB "
                 f"(max_memory_gb={self.max_memory_gb}); use method='svgp' or 'auto', or fewer keypoints"
             )
-        if self.normalize:
+        shared, frame = (
+            (None, None) if not self.normalize else source_inputs(inputs, source, self.flat_tol, self.principal_axes)
+        )
+        if shared is not None:
+            self.frame_, u = frame, shared.u
+        elif self.normalize:
             self.frame_ = PrincipalFrame(self.flat_tol, self.principal_axes).fit(inputs)
         else:
             self.frame_ = PrincipalFrame.identity(d)
@@ -233,16 +243,20 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         y_rms = float(np.sqrt(np.mean(targets**2)))
         degenerate = y_rms <= 1e-12 * max(self.x_scale_, 1.0)
         self.y_scale_ = y_rms if (self.normalize and not degenerate) else 1.0
-        u = self.frame_.training_inputs(inputs)
+        if shared is None:
+            u = self.frame_.training_inputs(inputs)
         z = targets / self.y_scale_
         self.train_u_ = u
-        self._spacing = spacing(u)  # of all keypoints, also where the search sees a subset
+        # of all keypoints, also where the search sees a subset
+        self._spacing = shared.spacing if shared is not None else spacing(u)
         hu, hz = u, z
         self.hyper_points_ = n
+        self._shared = shared  # the search's distances of these inputs
         if sub is not None:  # a seeded random subset for the likelihood search
             pick = np.sort(np.random.default_rng(int(self.seed)).choice(n, size=sub, replace=False))
             hu, hz = u[pick], z[pick]
             self.hyper_points_ = sub
+            self._shared = None
 
         log_noise_min = 2 * np.log(max(self.noise_min, (self.min_noise_std or 0.0) / self.y_scale_))
         self.warm_started_ = False
@@ -271,6 +285,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
             self._constrain(inputs, targets, degenerate, check_points)
             clock.lap("constraint")
         self.fit_seconds_ = clock.seconds
+        self._shared = None
         return self
 
     def _constrain(self, inputs, targets, degenerate, extra):
