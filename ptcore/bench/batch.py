@@ -291,12 +291,26 @@ def make_scaling_workload(
 
 
 class PeakMemory:
-    """Peak resident memory (bytes) of this process and all its descendants, sampled every ``period`` s."""
+    """Peak resident memory (bytes) of this process and all its descendants, sampled every ``period`` s,
+    and the CPU seconds each kind of process used meanwhile (``cpu``: ``workers``, the worker processes
+    the pairs run in; ``flow``, this process; ``other``, the temporary Prefect server and the rest): how
+    busy the workers kept the cores, and what the flow's own process took from them."""
 
     def __init__(self, period: float = 0.2):
         self.period, self.peak = period, 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._cpu_first: dict[int, float] = {}
+        self._cpu_last: dict[int, tuple[str, float]] = {}
+
+    @staticmethod
+    def _kind(p, me) -> str:
+        if p.pid == me.pid:
+            return "flow"
+        try:
+            return "workers" if "multiprocessing" in " ".join(p.cmdline()) else "other"
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            return "other"
 
     def _tree_rss(self) -> int:
         me = psutil.Process()
@@ -304,9 +318,23 @@ class PeakMemory:
         for p in [me, *me.children(recursive=True)]:
             try:
                 total += p.memory_info().rss
+                t = p.cpu_times()
+                cpu = t.user + t.system
             except (psutil.NoSuchProcess, psutil.AccessDenied):
-                pass
+                continue
+            if p.pid not in self._cpu_last:  # seen first: what it used before this run does not count
+                self._cpu_first[p.pid] = cpu if self._thread.ident is None else 0.0
+                self._cpu_last[p.pid] = (self._kind(p, me), cpu)
+            self._cpu_last[p.pid] = (self._cpu_last[p.pid][0], cpu)
         return total
+
+    @property
+    def cpu(self) -> dict[str, float]:
+        """CPU seconds by kind of process since entering (a process that ended loses its last period)."""
+        out = {"workers": 0.0, "flow": 0.0, "other": 0.0}
+        for pid, (kind, cpu) in self._cpu_last.items():
+            out[kind] += cpu - self._cpu_first.get(pid, 0.0)
+        return out
 
     def _sample(self):
         while not self._stop.is_set():
@@ -382,6 +410,7 @@ def run_scaling(args, orch, data: Path) -> int:
                         first = next(r for r in res["rows"] if r.get("status") != "ok")
                         raise ValueError(f"bench batch: {len(res['failed'])} pair(s) failed, e.g. {first.get('error')}")
                     entry[f"{phase}_s"], entry[f"{phase}_peak_rss_bytes"] = dt, mem.peak
+                    entry[f"{phase}_cpu_s"] = mem.cpu
                     if phase == "cold":
                         entry["replay_success_fraction"] = (
                             float(np.mean([bool(r.get("replay_success")) for r in res["rows"]]))
@@ -416,6 +445,17 @@ def run_scaling(args, orch, data: Path) -> int:
                 else ""
             )
         )
+    for e in results["runs"]:
+        for phase in ("cold", "warm"):
+            cpu, wall = e[f"{phase}_cpu_s"], e[f"{phase}_s"]
+            idle = wall * workers - cpu["workers"]
+            print(
+                f"  CPU {e['mode']}, {e['runner']}, {phase}: workers {cpu['workers']:.1f} s "
+                f"({cpu['workers'] / (wall * workers):.0%} of {workers} x wall; idle {idle:.1f} "
+                f"worker s = {1e3 * idle / n:.0f} ms a pair), flow process "
+                f"{cpu['flow']:.1f} s, server and other {cpu['other']:.1f} s; workers' CPU a pair "
+                f"{1e3 * cpu['workers'] / n:.0f} ms"
+            )
     print(
         f"  (disk/pair: transported MCAP + map/replay cache; workload written in {results['workload_s']:.1f} s, "
         f"temporary Prefect server start {results['prefect_startup_s']:.1f} s, not counted)"
