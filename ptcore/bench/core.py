@@ -25,6 +25,7 @@ from scipy.linalg.lapack import dpotrf, dpotri
 
 from ptcore._threads import blas_guard, single_threaded
 from ptcore.bench._common import machine_info, median_time, print_machine
+from ptcore.maps._source_inputs import SOURCE_INPUTS
 from ptcore.maps._warm_start import SHARED_DISTANCES, WARM_STARTS
 
 NAME = "core"
@@ -79,9 +80,10 @@ def surface_cases(data: Path):
 
 
 def forget_warm_starts() -> None:
-    """Empty the process's warm starts and shared distances: the next fit is a cold one."""
+    """Empty the process's warm starts, shared distances and source inputs: the next fit is a cold one."""
     WARM_STARTS.clear()
     SHARED_DISTANCES.clear()
+    SOURCE_INPUTS.clear()
 
 
 def run_case(method, s, t, labels, repeat, warm_from=None):
