@@ -91,8 +91,9 @@ class SourceInputsCache:
         entry = SourceInputs(source, flat_tol, principal_axes)
         if 8 * source.size * len(source) > MAX_SHARED_BYTES:  # too large to keep between fits
             return entry
-        with self._lock:
-            self._entries = [*self._entries, (key, entry)][-self.size :]
+        with self._lock:  # another thread may have made the same meanwhile: keep one
+            kept = [e for e in self._entries if e[0] != key]
+            self._entries = kept[max(0, len(kept) - self.size + 1) :] + [(key, entry)]
         return entry
 
     def clear(self) -> None:
