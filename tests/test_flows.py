@@ -535,3 +535,7 @@ def test_bench_batch_pairs_reports_rate_memory_and_disk(prefect_server, tmp_path
         assert 1e8 < e["cold_peak_rss_bytes"] < 8e9  # at least this process; less than the machine
         assert 1e4 < e["disk_per_pair_bytes"]["outputs"] < 1e7 and e["disk_per_pair_bytes"]["cache"] > 1e3
         assert len(e["load_before"]) == 3
+        cpu = e["cold_cpu_s"]  # CPU seconds of the worker processes, this process and the rest
+        assert set(cpu) == {"workers", "flow", "other"} and cpu["flow"] > 0
+        if e["runner"] == "default":  # the pairs ran in the worker processes
+            assert cpu["workers"] > 0
