@@ -53,7 +53,7 @@ def test_cleaning_map_gives_the_reference_numbers(reference_dir):
 
 
 def test_a_warm_started_fit_equals_the_cold_fit(reference_dir):
-    """A batch's second pair of one demonstration starts from the first pair's optimum: fewer
+    """A batch's second pair of one demonstration starts from the first pair's optimum: no more
     L-BFGS-B iterations, the same map within the optimiser's tolerance (the bounds above)."""
     from ptcore.maps._warm_start import WARM_STARTS
 
@@ -68,12 +68,34 @@ def test_a_warm_started_fit_equals_the_cold_fit(reference_dir):
         again = PolicyTransport(method="gp", warm_start=True).fit(s, t1)  # same data again: same start, same numbers
         a, b = cold.transport(**labels), warm.transport(**labels)
     assert warm.residual_.warm_started_ and not cold.residual_.warm_started_
-    # L-BFGS-B iterations (measured 12 against 21; evaluations 19 against 31, but a line search's
-    # count moves with rounding)
-    assert warm.residual_.n_iter_ < 0.8 * cold.residual_.n_iter_
+    # L-BFGS-B iterations: measured 12 against 21 from the fixed start (sf2 = 1), 12 against 13 since
+    # the cold start takes the signal variance from the data (a line search's count moves with rounding)
+    assert warm.residual_.n_iter_ <= cold.residual_.n_iter_ + 1
     assert again.residual_.warm_started_ and not plain.residual_.warm_started_
     np.testing.assert_array_equal(plain.residual_.theta_, cold.residual_.theta_)
     np.testing.assert_array_equal(again.residual_.theta_, warm.residual_.theta_)
     np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=POSITION_TOL)
     assert _angle_deg(b.orientations, a.orientations).max() < ANGLE_TOL_DEG
     np.testing.assert_allclose(b.jacobian_det, a.jacobian_det, rtol=0, atol=1e-5)
+
+
+def test_a_batch_pair_equals_the_pair_alone(reference_dir):
+    """The fits of one demonstration share what depends on its keypoints alone (the frame, the
+    distances: :mod:`ptcore.maps._source_inputs`); the last target's map in a batch of all three is
+    its map fitted alone, within 1e-9 m (to the bit on one machine)."""
+    from ptcore.maps._source_inputs import SOURCE_INPUTS
+
+    cases = list(cleaning_cases(reference_dir))
+    name, s, t, labels, _ = cases[-1]
+    with blas_guard(True):
+        SOURCE_INPUTS.clear()
+        alone = PolicyTransport(method="gp").fit(s, t).transport(**labels)
+        for _, s0, t0, _, _ in cases[:-1]:
+            PolicyTransport(method="gp").fit(s0, t0)
+        hits = SOURCE_INPUTS.hits
+        batch = PolicyTransport(method="gp").fit(s, t).transport(**labels)
+    assert SOURCE_INPUTS.hits == hits + 1, name
+    np.testing.assert_allclose(batch.positions, alone.positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(batch.velocities, alone.velocities, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(batch.jacobian_det, alone.jacobian_det, rtol=0, atol=1e-9)
+    assert _angle_deg(batch.orientations, alone.orientations).max() < 1e-7, name
