@@ -29,6 +29,7 @@ import os
 import pickle
 import queue
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -68,20 +69,22 @@ def _exit_with_parent(parent: int, period: float = 1.0) -> None:
 
 def _worker_init() -> None:
     """In each worker process: one BLAS/OpenMP/torch thread (the pool has one process per core), and an
-    exit when the parent dies."""
+    exit when the parent dies.
+
+    torch is not imported here: it costs ~150 MB of private memory a worker (measured: PSS 5 -> 175 MB)
+    and most calls never load it (a generation attempt with the GP map, a replay). ``OMP_NUM_THREADS=1``
+    gives it one intra-op thread when a call loads it (torch reads it at import); ptcore's torch code
+    runs inside ``torch_single_threaded`` besides."""
+    os.environ["OMP_NUM_THREADS"] = "1"
     import numpy  # noqa: F401  (their BLAS libraries loaded first: threadpoolctl limits only what is loaded)
     import scipy.linalg  # noqa: F401
 
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
     threadpool_limits(1)
-    try:
-        # heavy, imported on first use: torch
-        import torch
-
+    torch = sys.modules.get("torch")  # loaded already (an initializer of the caller's): set it directly
+    if torch is not None:
         torch.set_num_threads(1)
-    except ImportError:
-        pass
 
 
 def portable_exception(exc: BaseException) -> BaseException:
