@@ -3,6 +3,7 @@ streams, and every drawn scene as points."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,11 @@ class RerunSample:
             return
         self.scenes.append((o["status"], o.get("scene_params"), o.get("index")))
         if ep is not None and len(self.episodes) < self.k:
-            self.episodes.append(ep)
+            # only what save() logs: the depth, states and actions (~70 % of an episode at 84 x 84) would
+            # stay in memory for the whole run
+            self.episodes.append(
+                replace(ep, depth={}, actions={}, states=None, low_dim={"eef_pos": ep.low_dim["eef_pos"]})
+            )
 
     def save(self):
         if self.path is None or not self.scenes:
