@@ -20,6 +20,7 @@ import numpy as np
 from ptcore import baselines, tasks
 from ptcore.datasets import RecordedEpisode
 from ptcore.episodes import Episode, write_episode
+from ptcore.generate.memory import release_freed_heap
 from ptcore.keypoints.apriltag import keypoint_groups
 from ptcore.pipeline import stages
 from ptcore.pipeline.config import PipelineConfig
@@ -158,6 +159,7 @@ def _transport(job: dict, task, config: PipelineConfig, demo, scene_ingested):
 def attempt(job: dict) -> dict:
     """One attempt (module docstring); an unexpected exception is an ``error`` outcome naming it (the run
     goes on; a resumed run tries the attempt again)."""
+    release_freed_heap()  # the previous attempt's frames and sent outcome: resident until trimmed
     try:
         return _attempt(job)
     except Exception as exc:  # a bug or a lost resource in one attempt must not end a 1000-attempt run

@@ -44,6 +44,7 @@ from ptcore.configs import GenerateConfig
 from ptcore.datasets import existing_episodes, open_writers
 from ptcore.episodes import episode_role
 from ptcore.generate.episode import attempt
+from ptcore.generate.memory import release_freed_heap
 from ptcore.generate.recording import RerunSample
 from ptcore.io import OutputGuard, jsonable
 from ptcore.locks import LOCK_NAME, folder_lock
@@ -562,6 +563,9 @@ def _generate(spec: GenerateSpec, map_fn, progress, writers, artifact) -> dict:
                 writers.add_episode(ep)
                 write_s[0] += time.perf_counter() - tw
             sample.add(o, ep)
+            if ep is not None:
+                ep = None  # written (the sample keeps its own slim copy): its frames go back to the system
+                release_freed_heap()
             attempt_cpu[0] += float(o.get("cpu_s", 0.0))
             row = _row(o)
             attempts[str(o["index"])] = row
