@@ -5,8 +5,9 @@ sent to the main process, which unpickles and frees it after writing). glibc's m
 mmap threshold to the size of the largest block freed (up to 32 MB), so after the first attempts
 these blocks come from the heap, and the pages they freed stay resident, fragmented among live
 blocks: a worker measured 180-245 MB of PSS between attempts without a trim and 135 MB with one,
-flat. ``malloc_trim(0)`` gives every wholly free page of every arena back (``madvise``); it takes a
-few milliseconds and changes no result. Elsewhere than glibc it does nothing.
+flat. ``malloc_trim(0)`` gives every wholly free page of every arena back (``madvise``): 31 ms for
+170 MB freed in 6,000 frame-sized holes, 2.6 ms with nothing to free; it changes no result.
+Elsewhere than glibc it does nothing.
 """
 
 from __future__ import annotations
