@@ -28,9 +28,11 @@ GENERATE = GenerateConfig(
         "shelf.yaw_deg": [-20.0, 20.0],
         "shelf.height": [0.12, 0.18],
     },
-    # measured with the gate off (docs/generate.md, 140 attempts): it rejects 1 of 124 successes and 2 of 16
-    # failures; the std barely predicts a missed grasp here (failures at 2.0-4.3 cm, successes 0.6-4.4 cm)
-    gate_std=0.04,
+    # measured with the gate off (docs/generate.md, 200 seeds): the std does not predict a missed grasp here
+    # (failures at 2.3-4.1 cm, successes 0.6-5.0 cm), so the gate sits past the successes with half a cm to
+    # spare and catches only maps far off what any success needed (4 cm, set on an earlier map, rejected 20
+    # successes for 2 failures)
+    gate_std=0.055,
     gate_det_min=0.0,
 )
 
