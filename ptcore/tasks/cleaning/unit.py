@@ -78,7 +78,17 @@ class Cleaning(SimTask):
     tag_ids = scene.TAG_IDS
     tool = "wiper"
     metrics = CleaningMetrics
-    keypoints = KeypointConfig("grid")
+    # The surface is a height field over the table, seen obliquely by the task camera (scene.CAMERA): its far
+    # side, beyond a bulge's crest, is sampled at a grazing angle, a few points per cm^2 where the near side
+    # has dozens. Statistical outlier removal (a neighbour distance beyond the cloud's mean + 2 std) takes
+    # those true points for outliers, and a least-squares plane of the rest leans toward the near side: on
+    # the generator's bulged scenes the grid spanned 79-88 % of the surface and its nodes slid 3-4 cm over
+    # it, so that node k of a scene was not node k of the demonstration (docs/learn.md). The cloud is
+    # already cropped to the surface's footprint (Cleaning.point_clouds), so no outlier removal; the grid
+    # in base x-y with heights along z (the paper's wording) puts node k at the same place of every such
+    # surface (1-2 mm). On the real stereo clouds of ../shared/reference-data/pointclouds3d the nodes lie
+    # as close to the cloud either way (median 6.6-8.5 mm).
+    keypoints = KeypointConfig("grid", {"axis": "z", "nb_neighbors": 0})
     table_columns = ("coverage", "force_mean", "force_std", "alignment_deg_mean")
     headline = "coverage"
     sample_scenes = SAMPLE_SCENES
