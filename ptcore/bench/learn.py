@@ -107,9 +107,13 @@ def check(args):
 
 
 def data_root(data: Path, task) -> Path:
-    """``DATA/<task>-<hash>``: the hash of the task's scene distribution, so that a changed distribution
-    never reuses datasets (or keypoints) drawn from the old one."""
+    """``DATA/<task>-<hash>``: the hash of the task's scene distribution and keypoint recipe, so that a changed
+    distribution or extractor never reuses datasets (or keypoints) made with the old one. The recipe enters
+    only when it has options, so that the folders of tasks whose recipe is a bare method name stay as they were."""
     ranges = json.dumps({k: list(v) for k, v in sorted(task.generate.scenes.ranges.items())})
+    recipe = task.keypoints
+    if getattr(recipe, "options", None):
+        ranges += json.dumps({"keypoints": recipe.method, "options": recipe.options}, sort_keys=True)
     return Path(data) / f"{task.name}-{hashlib.sha256(ranges.encode()).hexdigest()[:8]}"
 
 
