@@ -109,7 +109,8 @@ def test_the_dataset_is_read_through_h5py(tmp_path):
 
 def test_bad_arguments_are_one_line_errors_before_any_work(tmp_path):
     for extra, word in (
-        (["--policy", "image"], "--policy"),
+        (["--policy", "cnn"], "--policy"),
+        (["--steps", "0"], "--steps"),
         (["--sizes", "0,10"], "--sizes"),
         (["--generators", "gp,mimic"], "--generators"),
         (["--eval", "0"], "--eval"),

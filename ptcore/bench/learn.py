@@ -41,7 +41,9 @@ def add_arguments(p):
     p.add_argument("--task", required=True, help="a simulated task (reshelving, cleaning, dressing, or a task file)")
     p.add_argument("--sizes", default="1,10,100,1000", help="dataset sizes, comma-separated (default 1,10,100,1000)")
     p.add_argument("--generators", default=",".join(GENERATORS), help=f"comma-separated of {', '.join(GENERATORS)}")
-    p.add_argument("--policy", default="lowdim", help="lowdim (MLP on the robot state and keypoints) | image")
+    p.add_argument(
+        "--policy", default="lowdim", help="lowdim (MLP on the robot state and keypoints) | image (CNN on the cameras)"
+    )
     p.add_argument("--eval", type=int, default=50, help="held-out evaluation scenes per cell (default 50)")
     p.add_argument("--seed", type=int, default=0, help="generation seed; evaluation and training derive from it")
     p.add_argument(
@@ -49,7 +51,9 @@ def add_arguments(p):
     )
     p.add_argument("--json", type=Path, help="write the rows and the run's description as JSON")
     p.add_argument("--demo", type=Path, help="source demonstration (default data/<task>/demonstration.mcap)")
-    p.add_argument("--steps", type=int, default=8000, help="gradient steps per training (default 8000)")
+    p.add_argument(
+        "--steps", type=int, default=None, help="gradient steps per training (default 8000 lowdim, 3000 image)"
+    )
     p.add_argument("--workers", type=int, default=None, help="generation and baseline worker processes")
     p.add_argument(
         "--max-attempts", type=float, default=3.0, help="generation attempts per wanted episode at most (default 3)"
@@ -91,11 +95,9 @@ def check(args):
     generators = parse_list(args.generators, "--generators", GENERATORS)
     if args.policy not in POLICIES:
         raise ValueError(f"--policy: {args.policy!r} is not one of {', '.join(POLICIES)}")
-    if args.policy == "image":
-        raise ValueError("--policy: image is not built yet (the low-dimensional policy is: --policy lowdim)")
     if args.eval < 1:
         raise ValueError(f"--eval: must be >= 1 scene, got {args.eval}")
-    if args.steps < 1:
+    if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps: must be >= 1, got {args.steps}")
     task = tasks.resolve(args.task)
     if task.simulator is None or not task.generate.scenes.ranges:
@@ -117,12 +119,19 @@ def data_root(data: Path, task) -> Path:
     return Path(data) / f"{task.name}-{hashlib.sha256(ranges.encode()).hexdigest()[:8]}"
 
 
+def dataset_dir(root: Path, name: str, args) -> Path:
+    """``root/<name>``: a generator's (or the source's) dataset; ``<name>-image`` with the cameras of the
+    image policy (the low-dimensional datasets are generated without them)."""
+    return root / (f"{name}-image" if args.policy == "image" else name)
+
+
 def ensure_dataset(root: Path, demo: Path, task, method: str, want: int, args) -> dict:
     """Generate (or resume) ``root/<method>`` until it holds ``want`` successes or ``--max-attempts``
     x ``want`` attempts; returns its stats.json."""
     from ptcore.generate import GenerateSpec, generate
+    from ptcore.learn.image import CAMERAS
 
-    out = root / method
+    out = dataset_dir(root, method, args)
     stats_path = out / "stats.json"
     stats = json.loads(stats_path.read_text()) if stats_path.is_file() else None
     cap = max(int(math.ceil(args.max_attempts * want)), want)
@@ -140,7 +149,7 @@ def ensure_dataset(root: Path, demo: Path, task, method: str, want: int, args) -
             seed=int(args.seed),
             method=method,
             formats=("robomimic",),
-            cameras=(),
+            cameras=CAMERAS if args.policy == "image" else (),
             depth=False,
             rerun="",
             workers=args.workers,
@@ -149,7 +158,7 @@ def ensure_dataset(root: Path, demo: Path, task, method: str, want: int, args) -
     return stats
 
 
-def _row(task, generator, size, cell, policy="lowdim") -> dict:
+def _row(task, generator, size, cell, policy) -> dict:
     return {
         "task": task,
         "generator": generator,
@@ -167,16 +176,25 @@ def _row(task, generator, size, cell, policy="lowdim") -> dict:
 def run_cell(episodes, keypoints, task, seeds, args, label: str) -> dict:
     """Train on ``episodes`` and evaluate on ``seeds``: the cell's summary with its training record."""
     from ptcore.learn import BCConfig, evaluate, summarize, train_lowdim
+    from ptcore.learn.image import ImageConfig, train_image
     from ptcore.sim.metrics import TOOLS
 
     has_gripper = TOOLS.get(task.simulator.scene, "gripper") == "gripper"
-    policy, record = train_lowdim(episodes, keypoints, BCConfig(steps=args.steps, seed=args.seed), has_gripper)
+    if args.policy == "image":
+        config = ImageConfig(steps=args.steps or ImageConfig.steps, seed=args.seed)
+        policy, record = train_image(episodes, keypoints, config, has_gripper)
+    else:
+        config = BCConfig(steps=args.steps or BCConfig.steps, seed=args.seed)
+        policy, record = train_lowdim(episodes, keypoints, config, has_gripper)
     keypoints.save()
     print(
         f"  {label}: trained on {record['episodes']} episodes ({record['frames']} frames) in {record['train_s']:.1f} s"
     )
     t0 = time.perf_counter()
-    rows = evaluate(policy, task.name, seeds, keypoints)
+    try:
+        rows = evaluate(policy, task.name, seeds, keypoints)
+    finally:
+        getattr(policy, "close", lambda: None)()  # the image policy's renderer
     keypoints.save()
     cell = summarize(rows)
     cell.update(
@@ -290,8 +308,11 @@ def run(args) -> int:
 def run_grid(task, sizes, generators, demo, args) -> dict:
     """Datasets, cells, the transported baseline: the JSON's body (``rows``, ``generation``, ``transported``)."""
     from ptcore.learn import SceneKeypoints, eval_seeds, read_robomimic
+    from ptcore.learn.image import CAMERAS
     from ptcore.learn.scenes import SOURCE_KEY
     from ptcore.learn.source import record_source
+
+    cameras = CAMERAS if args.policy == "image" else ()
 
     root = data_root(args.data, task)
     root.mkdir(parents=True, exist_ok=True)
@@ -302,22 +323,24 @@ def run_grid(task, sizes, generators, demo, args) -> dict:
             generation[g] = ensure_dataset(root, demo, task, g, big, args)
     taken = set()
     for g in generation:
-        taken |= {int(e.seed) for e in read_robomimic(root / g / "robomimic" / "dataset.hdf5")}
+        taken |= {int(e.seed) for e in read_robomimic(dataset_dir(root, g, args) / "robomimic" / "dataset.hdf5")}
     seeds = eval_seeds(args.seed, args.eval, exclude=taken)
     keypoints = SceneKeypoints(task.name, str(demo), root / "keypoints.json")
     rows, cells = [], {}
     if 1 in sizes or "none" in generators:
-        source = read_robomimic(record_source(demo, root / "source", task.name), source_key=SOURCE_KEY)
+        source_file = record_source(demo, dataset_dir(root, "source", args), task.name, cameras=cameras)
+        source = read_robomimic(source_file, source_key=SOURCE_KEY, cameras=cameras)
         cells[1] = run_cell(source, keypoints, task, seeds, args, "size 1 (the source demonstration)")
     for g in generators:
         for size in sizes:
             if size == 1 or g == "none":
-                rows.append(dict(_row(task.name, g, size, cells[1]), same_as="size 1: the source demonstration alone"))
+                same = "size 1: the source demonstration alone"
+                rows.append(dict(_row(task.name, g, size, cells[1], args.policy), same_as=same))
                 continue
-            eps = read_robomimic(root / g / "robomimic" / "dataset.hdf5", limit=size)
+            eps = read_robomimic(dataset_dir(root, g, args) / "robomimic" / "dataset.hdf5", limit=size, cameras=cameras)
             cell = run_cell(eps, keypoints, task, seeds, args, f"{g} size {size}")
             cells[(g, size)] = cell
-            rows.append(_row(task.name, g, size, cell))
+            rows.append(_row(task.name, g, size, cell, args.policy))
     out = {"rows": rows, "eval_seeds": seeds, "generation": _generation_summary(generation), "data": str(root)}
     out["curves"] = {f"{k[0]}/{k[1]}" if isinstance(k, tuple) else "source/1": c["curve"] for k, c in cells.items()}
     if not args.no_baseline:

@@ -57,6 +57,7 @@ class EpisodeArrays:
     timestamps: np.ndarray
     obs: dict = field(default_factory=dict)
     actions: dict = field(default_factory=dict)
+    images: dict = field(default_factory=dict)  # camera -> (T, H, W, 3) uint8 (read only when asked for)
 
     @property
     def length(self) -> int:
@@ -67,10 +68,11 @@ def _demo_order(name: str) -> int:
     return int(name.split("_", 1)[1])
 
 
-def read_robomimic(path, limit: int | None = None, source_key: str | None = None) -> list[EpisodeArrays]:
+def read_robomimic(path, limit: int | None = None, source_key: str | None = None, cameras=()) -> list[EpisodeArrays]:
     """The first ``limit`` successful episodes of the robomimic file ``path`` (``mask/success``; all of
     them when None), read with h5py. ``source_key``: the keypoint key of every episode (the source
-    demonstration's own scene) instead of its seed."""
+    demonstration's own scene) instead of its seed; ``cameras``: the RGB frames to read too
+    (``obs/<camera>_image``)."""
     import h5py  # optional heavy dependency: only the learner reads HDF5
 
     path = Path(path)
@@ -89,7 +91,7 @@ def read_robomimic(path, limit: int | None = None, source_key: str | None = None
         for name in names[:limit]:
             g = data[name]
             seed = int(g.attrs["seed"]) if source_key is None else None
-            missing = [k for k in OBS_KEYS if k not in g["obs"]]
+            missing = [k for k in (*OBS_KEYS, *(f"{c}_image" for c in cameras)) if k not in g["obs"]]
             if missing or "action_dict" not in g:
                 raise ValueError(f"{path}: data/{name} lacks obs/{missing[0] if missing else ''} or action_dict")
             out.append(
@@ -101,6 +103,7 @@ def read_robomimic(path, limit: int | None = None, source_key: str | None = None
                     timestamps=np.asarray(g["timestamps"][()], np.float64),
                     obs={k: np.asarray(g["obs"][k][()], np.float64) for k in OBS_KEYS},
                     actions={k: np.asarray(v[()], np.float64) for k, v in g["action_dict"].items()},
+                    images={c: np.asarray(g["obs"][f"{c}_image"][()], np.uint8) for c in cameras},
                 )
             )
     return out

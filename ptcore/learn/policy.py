@@ -104,13 +104,15 @@ class LearnedPolicy:
         g = float(r.data.qpos[self._fingers[0]] + r.data.qpos[self._fingers[1]]) if self._fingers else 0.0
         return r.tcp_position(), r.tcp_quat(), g
 
+    def _action(self, pos, quat, g, t) -> np.ndarray:
+        """The action vector (:data:`ptcore.learn.data.ACTION_LAYOUT`) of the measured state at clock ``t``."""
+        return self.model.predict(observation(pos, quat, g, t, self.keypoints, self.reference_quat))[0]
+
     def predict(self, x, phase, orientation=None, gripper=None) -> PolicyOutput:
         if self.robot is None:
             raise RuntimeError("LearnedPolicy.predict: call reset(robot, keypoints) before a replay")
         pos, quat, g = self._measured()
-        t = float(phase) * self.duration_
-        obs = observation(pos, quat, g, t, self.keypoints, self.reference_quat)
-        a = self.model.predict(obs)[0]
+        a = self._action(pos, quat, g, float(phase) * self.duration_)
         xd = pos + a[_A["eq_delta"]]
         q = a[_A["eq_quat"]]
         q = q / max(np.linalg.norm(q), 1e-9)

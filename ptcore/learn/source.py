@@ -24,9 +24,10 @@ from ptcore.policy import GPPolicy
 __all__ = ["record_source"]
 
 
-def record_source(demo, out, task: str | None = None, rate: float = 20.0) -> Path:
+def record_source(demo, out, task: str | None = None, rate: float = 20.0, cameras=(), size: int = 84) -> Path:
     """Write the replayed source demonstration ``demo`` (a path) as a one-episode dataset under ``out``
-    (robomimic only); kept when ``out`` already holds it. Returns the robomimic file."""
+    (robomimic only; with the RGB frames of ``cameras`` at ``size`` px, as ``pt generate --cameras``);
+    kept when ``out`` already holds it. Returns the robomimic file."""
     from ptcore.sim.observation import ObservationRecorder
     from ptcore.sim.replay import replay, task_model
 
@@ -47,7 +48,14 @@ def record_source(demo, out, task: str | None = None, rate: float = 20.0) -> Pat
     options.pop("record_rate", None)
     duration = options.get("duration") or (1.3 * policy.duration_ + 1.0)
     recorder = ObservationRecorder(
-        model, data, robot, cameras=(), depth=False, capacity=int(np.ceil(duration * rate)) + 1, tail=1.0
+        model,
+        data,
+        robot,
+        cameras=tuple(cameras),
+        size=size,
+        depth=False,
+        capacity=int(np.ceil(duration * rate)) + 1,
+        tail=1.0,
     )
     try:
         res = replay(
