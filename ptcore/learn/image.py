@@ -287,12 +287,14 @@ def train_image(
     reference = episodes[0].obs["eef_quat"][0]
     Xs, Ys, Is = _arrays(episodes, config.cameras, reference)
     val = [i for i in range(len(episodes)) if len(episodes) >= 10 and i % 10 == 9]
-    held = (np.concatenate([Is[i] for i in val]), np.vstack([Xs[i] for i in val]), np.vstack([Ys[i] for i in val]))
+    held = None
+    if val:  # every 10th episode, when there are 10 or more: the validation curve
+        held = (np.concatenate([Is[i] for i in val]), np.vstack([Xs[i] for i in val]), np.vstack([Ys[i] for i in val]))
     if config.noise is None:
         noise, link, _ = observation_noise(0)
         config = replace(config, noise=tuple(noise), link=link)
     model = ImageBCModel(config).fit(
-        np.concatenate(Is), np.vstack(Xs), np.vstack(Ys), held if val else None, x_floor=observation_floor(0)
+        np.concatenate(Is), np.vstack(Xs), np.vstack(Ys), held, x_floor=observation_floor(0)
     )
     K = np.asarray([np.ravel(keypoints.of_key(ep.key)) for ep in episodes])
     starts = np.array([np.concatenate([ep.obs["eef_pos"][0], ep.obs["eef_quat"][0]]) for ep in episodes])
