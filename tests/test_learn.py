@@ -168,6 +168,8 @@ def test_the_command_runs_end_to_end_on_a_tiny_generated_dataset(tmp_path):
         assert keys <= set(r), keys - set(r)
         assert r["n_eval"] == 2 and 0.0 <= r["ci_low"] <= r["success_rate"] <= r["ci_high"] <= 1.0
         assert any(k.startswith("median_") for k in r)
+        assert [sc["seed"] for sc in r["scenes"]] == result["eval_seeds"]
+        assert sum(sc["success"] for sc in r["scenes"]) == round(r["success_rate"] * r["n_eval"])
     assert {(r["generator"], r["size"]) for r in result["rows"]} == {("gp", 1), ("gp", 2), ("none", 1), ("none", 2)}
     # the evaluation scenes are none of the generated dataset's scenes
     root = Path(result["data"])

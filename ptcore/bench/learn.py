@@ -170,6 +170,9 @@ def _row(task, generator, size, cell, policy) -> dict:
         "successes": cell["successes"],
         "failure_reasons": cell["failure_reasons"],
         "final_loss": cell["final_loss"],
+        # each evaluation scene's outcome, in eval_seeds order: the generators share the scenes, so a
+        # paired test (McNemar's) can compare two rows scene by scene
+        "scenes": [{"seed": r["seed"], "success": r["success"], "reason": r["reason"]} for r in cell["scenes"]],
     }
 
 
