@@ -235,12 +235,12 @@ class ImagePolicy(LearnedPolicy):
 
     def reset(self, robot, keypoints) -> ImagePolicy:
         # heavy, imported on first use: the recorder's renderer (loads MuJoCo's GL)
-        from ptcore.sim.observation import _Camera, _no_multisampling, camera_name
+        from ptcore.sim.observation import OffscreenCamera, camera_name, no_multisampling
 
         super().reset(robot, keypoints)
         self.close()
-        _no_multisampling(robot.model)  # as the recorder renders the dataset's frames
-        self._camera = _Camera(robot.model, self.size)
+        no_multisampling(robot.model)  # as the recorder renders the dataset's frames
+        self._camera = OffscreenCamera(robot.model, self.size)
         self._names = [camera_name(c, robot.prefix) for c in self.model.config.cameras]
         self._frames = np.empty((len(self._names), self.size, self.size, 3), np.uint8)
         self._feats, self._next_frame = None, -math.inf

@@ -56,7 +56,7 @@ def _gl_context(width: int, height: int):
     return ctx
 
 
-class _Camera:
+class OffscreenCamera:
     """Offscreen rendering of one model at ``width`` x ``height``: RGB and metric depth from one pass.
 
     mujoco.Renderer makes a GL context and a 150 % font atlas per model (~0.3 s on a CPU renderer) and
@@ -115,15 +115,16 @@ class _Camera:
         self.context.free()
 
 
-def _no_multisampling(model) -> None:
+def no_multisampling(model) -> None:
+    """Offscreen renders of ``model`` without multisampling, as the recorder renders a dataset's frames."""
     model.vis.quality.offsamples = 0
 
 
 def render_cameras(model, data, cameras, size: int, prefix: str = "panda/", depth: bool = True) -> dict:
     """{camera: (rgb (H, W, 3) uint8, depth (H, W) float32 m or None)} of the current state, rendered as
     :class:`ObservationRecorder` renders (a fresh renderer: for checking a recorded frame)."""
-    _no_multisampling(model)
-    cam = _Camera(model, size)
+    no_multisampling(model)
+    cam = OffscreenCamera(model, size)
     out = {}
     try:
         for c in cameras:
@@ -166,8 +167,8 @@ class ObservationRecorder:
                 raise ValueError(f"--cameras: the model has no camera {name!r}")
         self.size, self.depth = int(size), bool(depth)
         self.tail, self._t_end = (None if tail is None else float(tail)), None
-        _no_multisampling(model)
-        self._cam = _Camera(model, self.size) if self.cameras else None
+        no_multisampling(model)
+        self._cam = OffscreenCamera(model, self.size) if self.cameras else None
         self.label_std = None if label_std is None else np.asarray(label_std, float)
         self.label_phase = None if label_phase is None else np.asarray(label_phase, float)
         self.n = 0
@@ -295,7 +296,7 @@ def render_scene_camera(scene: str, params: dict, model=None, data=None, depth_q
     if model is None:
         model, data = scenes.compile_scene(scene, p)
     w, h = int(p["camera"]["width"]), int(p["camera"]["height"])
-    cam = _Camera(model, w, h, shadows=True)
+    cam = OffscreenCamera(model, w, h, shadows=True)
     color = np.empty((h, w, 3), np.uint8)
     depth = np.empty((h, w), np.float32)
     try:
