@@ -424,10 +424,20 @@ def run_scaling(args, orch, data: Path) -> int:
                 shutil.rmtree(cache, ignore_errors=True)
     finally:
         shutil.rmtree(root, ignore_errors=True)
+    _print_scaling(results, args.task, n, workers)
+    if args.json:
+        from ptcore.io import atomic_write_text
 
+        atomic_write_text(args.json, json.dumps(results, indent=2))
+        print(f"  json: {args.json}")
+    return 0
+
+
+def _print_scaling(results: dict, task: str, n: int, workers: int) -> None:
+    """The table of :func:`run_scaling`: rates, memory and disk per run, then each run's CPU by process."""
     print_machine()
     print(
-        f"pt bench batch --pairs {n}: 1 {args.task} demonstration x {n} variants of the sample scenes "
+        f"pt bench batch --pairs {n}: 1 {task} demonstration x {n} variants of the sample scenes "
         f"(given keypoints, GP map); {workers} workers; one run each; load average before/after each row"
     )
     print(f"  {'workload':20s} {'runner':8s} {'cold':>18s} {'warm':>18s} {'peak RSS':>9s} {'disk/pair':>16s}  load")
@@ -460,9 +470,3 @@ def run_scaling(args, orch, data: Path) -> int:
         f"  (disk/pair: transported MCAP + map/replay cache; workload written in {results['workload_s']:.1f} s, "
         f"temporary Prefect server start {results['prefect_startup_s']:.1f} s, not counted)"
     )
-    if args.json:
-        from ptcore.io import atomic_write_text
-
-        atomic_write_text(args.json, json.dumps(results, indent=2))
-        print(f"  json: {args.json}")
-    return 0
