@@ -365,3 +365,23 @@ def test_killed_run_resumes_without_losing_or_duplicating(tmp_path):
     assert all({e.index: e.seed for e in after}[i] == s for i, s in kept.items())
     stats = json.loads((out / "stats.json").read_text())
     assert stats["attempts"] == n and stats["simulated"] == n
+
+
+def test_a_committed_episode_the_ledger_lost_is_kept_and_counted(tmp_path):
+    """A kill between the writers' commit and the ledger's write leaves an episode in the dataset that
+    generate.json does not name: the resume keeps it (not made again) and the ledger and statistics name it."""
+    out = tmp_path / "DATASET"
+    n = 2
+    r = _generate(out, n, "--format", "mcap")
+    assert r.returncode == 0, r.stderr
+    ledger = json.loads((out / "generate.json").read_text())
+    lost = ledger["attempts"].pop("1")
+    (out / "generate.json").write_text(json.dumps(ledger))
+    r = _generate(out, n, "--format", "mcap")
+    assert r.returncode == 0, r.stderr
+    assert f"0 of {n} attempt(s) to do" in r.stdout
+    ledger = json.loads((out / "generate.json").read_text())
+    assert sorted(ledger["attempts"]) == ["0", "1"]
+    assert ledger["attempts"]["1"]["status"] == lost["status"]
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["attempts"] == n

@@ -206,6 +206,8 @@ def plan(spec: GenerateSpec) -> Plan:
     committed = _committed(out, spec.formats)
     run = _ledger_run(spec, ledger, committed, task, demos, recorded, out)
     kept, todo = _kept_and_todo(spec, run, ledger["attempts"], committed)
+    for idx, row in kept.items():  # an episode committed after the killed run's last ledger write: named now
+        ledger["attempts"].setdefault(str(idx), row)
     jobs_base = _jobs_base(spec, task, config, gate)
     if recorded is not None:
         jobs_base["scene_paths"] = [str(Path(r).resolve()) for r in recorded]
