@@ -33,7 +33,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ptcore.learn.data import EpisodeArrays, features, observation, observation_floor, observation_noise
-from ptcore.learn.policy import LearnedPolicy, StartRegressor
+from ptcore.learn.model import adamw_cosine, numpy_layers
+from ptcore.learn.policy import LearnedPolicy
+from ptcore.learn.train import fit_start
 
 __all__ = ["ImageConfig", "ImageBCModel", "ImagePolicy", "train_image", "CAMERAS"]
 
@@ -154,8 +156,7 @@ class ImageBCModel:
         gen = torch.Generator().manual_seed(int(cfg.seed))
         enc, head = _network(images.shape[1], X.shape[1], Y.shape[1], cfg)
         params = [*enc.parameters(), *head.parameters()]
-        opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=int(cfg.steps), eta_min=0.1 * cfg.lr)
+        opt, sched = adamw_cosine(params, cfg)
         imgs = torch.as_tensor(np.ascontiguousarray(np.moveaxis(images, -1, 2)))  # (N, C, 3, H, W) uint8
         xt = torch.as_tensor((X - self.x_mean_) / self.x_std_, dtype=torch.float32)
         yt = torch.as_tensor((Y - self.y_mean_) / self.y_std_, dtype=torch.float32)
@@ -187,11 +188,7 @@ class ImageBCModel:
                 window = []
         enc.eval()
         self.encoder_ = enc
-        self.layers_ = [
-            (m.weight.detach().numpy().astype(np.float64).T.copy(), m.bias.detach().numpy().astype(np.float64).copy())
-            for m in head
-            if isinstance(m, torch.nn.Linear)
-        ]
+        self.layers_ = numpy_layers(head)
         self.train_s_ = time.perf_counter() - t0
         return self
 
@@ -297,10 +294,7 @@ def train_image(
         np.concatenate(Is), np.vstack(Xs), np.vstack(Ys), held, x_floor=observation_floor(0)
     )
     K = np.asarray([np.ravel(keypoints.of_key(ep.key)) for ep in episodes])
-    starts = np.array([np.concatenate([ep.obs["eef_pos"][0], ep.obs["eef_quat"][0]]) for ep in episodes])
-    starts[:, 3:] *= np.where(starts[:, 3:] @ reference < 0, -1.0, 1.0)[:, None]
-    start = StartRegressor().fit(K, starts)
-    duration = max(float(ep.timestamps[-1]) for ep in episodes)
+    start, duration = fit_start(episodes, K, reference)
     size = int(Is[0].shape[2])
     policy = ImagePolicy(model, start, duration, reference, has_gripper, rate=episodes[0].fps, size=size)
     record = {

@@ -80,8 +80,7 @@ class BCModel:
         torch.manual_seed(int(cfg.seed))
         gen = torch.Generator().manual_seed(int(cfg.seed))
         net = _mlp(X.shape[1], Y.shape[1], cfg.hidden)
-        opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=int(cfg.steps), eta_min=0.1 * cfg.lr)
+        opt, sched = adamw_cosine(net.parameters(), cfg)
         xt = torch.as_tensor((X - self.x_mean_) / self.x_std_, dtype=torch.float32)
         yt = torch.as_tensor((Y - self.y_mean_) / self.y_std_, dtype=torch.float32)
         val = None
@@ -126,11 +125,7 @@ class BCModel:
                         row["val_loss"] = float(torch.nn.functional.mse_loss(net(val[0]), val[1]))
                 self.curve_.append(row)
                 window = []
-        self.layers_ = [
-            (m.weight.detach().numpy().astype(np.float64).T.copy(), m.bias.detach().numpy().astype(np.float64).copy())
-            for m in net
-            if isinstance(m, torch.nn.Linear)
-        ]
+        self.layers_ = numpy_layers(net)
         self.train_s_ = time.perf_counter() - t0
         return self
 
@@ -149,6 +144,27 @@ class BCModel:
         """The mean squared error in standardised units (the training loss) of the fitted model on (X, Y)."""
         r = (self.predict(X) - np.asarray(Y)) / self.y_std_
         return float(np.mean(r**2))
+
+
+def adamw_cosine(params, config):
+    """AdamW with ``config``'s learning rate cosine-decayed to 10 % of it over ``config.steps``: the optimiser
+    and scheduler of every behaviour-cloning model here."""
+    import torch  # optional heavy dependency: only training needs it
+
+    opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+    return opt, torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=int(config.steps), eta_min=0.1 * config.lr)
+
+
+def numpy_layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(W (in, out), b) float64 copies of the Linear layers of a torch Sequential: the replay evaluates the
+    network in numpy, without torch."""
+    import torch  # optional heavy dependency: only a trained network has layers to copy
+
+    return [
+        (m.weight.detach().numpy().astype(np.float64).T.copy(), m.bias.detach().numpy().astype(np.float64).copy())
+        for m in net
+        if isinstance(m, torch.nn.Linear)
+    ]
 
 
 def _moments(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

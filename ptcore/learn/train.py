@@ -34,6 +34,14 @@ def training_arrays(episodes: list[EpisodeArrays], keypoints, reference_quat) ->
     return Xs, Ys, np.asarray(Ks)
 
 
+def fit_start(episodes: list[EpisodeArrays], K: np.ndarray, reference_quat) -> tuple[StartRegressor, float]:
+    """The start pose regressed on the scenes' keypoints ``K`` (one row per episode; quaternions on the
+    hemisphere of ``reference_quat``) and the policies' duration (the longest episode's)."""
+    starts = np.array([np.concatenate([ep.obs["eef_pos"][0], ep.obs["eef_quat"][0]]) for ep in episodes])
+    starts[:, 3:] *= np.where(starts[:, 3:] @ reference_quat < 0, -1.0, 1.0)[:, None]
+    return StartRegressor().fit(K, starts), max(float(ep.timestamps[-1]) for ep in episodes)
+
+
 def train_lowdim(
     episodes: list[EpisodeArrays], keypoints, config: BCConfig | None = None, has_gripper: bool = True
 ) -> tuple[LearnedPolicy, dict]:
@@ -53,10 +61,7 @@ def train_lowdim(
         noise, link, moved = observation_noise(n_kp)
         config = replace(config, noise=tuple(noise), link=link, input_link=moved)
     model = BCModel(config).fit(np.vstack(Xs), np.vstack(Ys), X_val, Y_val, x_floor=floor)
-    starts = np.array([np.concatenate([ep.obs["eef_pos"][0], ep.obs["eef_quat"][0]]) for ep in episodes])
-    starts[:, 3:] *= np.where(starts[:, 3:] @ reference < 0, -1.0, 1.0)[:, None]
-    start = StartRegressor().fit(K, starts)
-    duration = max(float(ep.timestamps[-1]) for ep in episodes)
+    start, duration = fit_start(episodes, K, reference)
     policy = LearnedPolicy(model, start, duration, reference, has_gripper)
     record = {
         "curve": model.curve_,
