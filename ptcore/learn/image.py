@@ -35,7 +35,7 @@ import numpy as np
 from ptcore.learn.data import EpisodeArrays, features, observation, observation_floor, observation_noise
 from ptcore.learn.model import adamw_cosine, numpy_layers
 from ptcore.learn.policy import LearnedPolicy
-from ptcore.learn.train import fit_start
+from ptcore.learn.train import fit_start, training_record
 
 __all__ = ["ImageConfig", "ImageBCModel", "ImagePolicy", "train_image", "CAMERAS"]
 
@@ -297,11 +297,4 @@ def train_image(
     start, duration = fit_start(episodes, K, reference)
     size = int(Is[0].shape[2])
     policy = ImagePolicy(model, start, duration, reference, has_gripper, rate=episodes[0].fps, size=size)
-    record = {
-        "curve": model.curve_,
-        "train_s": time.perf_counter() - t0,
-        "frames": int(sum(len(x) for x in Xs)),
-        "episodes": len(episodes),
-        "validation_episodes": len(val),
-    }
-    return policy, record
+    return policy, training_record(model, t0, Xs, episodes, val)

@@ -42,6 +42,17 @@ def fit_start(episodes: list[EpisodeArrays], K: np.ndarray, reference_quat) -> t
     return StartRegressor().fit(K, starts), max(float(ep.timestamps[-1]) for ep in episodes)
 
 
+def training_record(model, t0: float, Xs: list, episodes: list, val: list) -> dict:
+    """What a training run reports: the loss curve, the wall time since ``t0``, frames and episodes."""
+    return {
+        "curve": model.curve_,
+        "train_s": time.perf_counter() - t0,
+        "frames": int(sum(len(x) for x in Xs)),
+        "episodes": len(episodes),
+        "validation_episodes": len(val),
+    }
+
+
 def train_lowdim(
     episodes: list[EpisodeArrays], keypoints, config: BCConfig | None = None, has_gripper: bool = True
 ) -> tuple[LearnedPolicy, dict]:
@@ -63,11 +74,4 @@ def train_lowdim(
     model = BCModel(config).fit(np.vstack(Xs), np.vstack(Ys), X_val, Y_val, x_floor=floor)
     start, duration = fit_start(episodes, K, reference)
     policy = LearnedPolicy(model, start, duration, reference, has_gripper)
-    record = {
-        "curve": model.curve_,
-        "train_s": time.perf_counter() - t0,
-        "frames": int(sum(len(x) for x in Xs)),
-        "episodes": len(episodes),
-        "validation_episodes": len(val),
-    }
-    return policy, record
+    return policy, training_record(model, t0, Xs, episodes, val)
