@@ -183,3 +183,35 @@ def test_one_query_label_variance_where_every_kernel_weight_underflows(full_poli
     assert np.all(np.isfinite(one.label_var)) and one.label_var.min() > 0
     np.testing.assert_allclose(one.label_var, batch.label_var, rtol=1e-12)
     np.testing.assert_allclose(one.total_var, batch.total_var, rtol=1e-12)
+
+
+TICK_FIELDS = ("velocity", "attractor_delta", "phase_rate", "orientation", "stiffness", "damping")
+TICK_FIELDS += ("stiffness_scale", "gripper", "uncertainty")
+
+
+@pytest.mark.parametrize("orientation,gripper", [(True, True), (False, False)])
+def test_predict_tick_is_predict_bit_for_bit(full_policy, demo, orientation, gripper):
+    """The replay's tick query gives predict's row 0 to the last bit (the replay's trajectory
+    depends on every bit), on the queries of the batch comparison (the stiffness lowered on some,
+    whose float rule is GPPolicy.stiffness_scale's), with the current orientation as the array
+    predict takes and as the list the replay's tick passes."""
+    default_gains = GPPolicy().fit(demo["positions"], demo["velocities"], stamps=demo["stamps"])
+    for policy in (full_policy, default_gains):
+        X, S, Q, G = _queries(policy, n=120, seed=4)
+        lowered = 0
+        for i in range(len(X)):
+            q, g = (Q[i] if orientation else None), (float(G[i]) if gripper else None)
+            out = policy.predict(X[i], float(S[i]), orientation=q, gripper=g)
+            for current in (q, None if q is None else q.tolist()):
+                tick = policy.predict_tick(X[i], float(S[i]), orientation=current, gripper=g)
+                for f in TICK_FIELDS:
+                    a, b = getattr(tick, f), getattr(out, f)
+                    if b is None:
+                        assert a is None, f
+                        continue
+                    a = np.asarray(a, dtype=np.float64)
+                    assert a.shape == b.shape[1:], f
+                    assert a.tobytes() == b[0].tobytes(), f"{f} at query {i}"
+            lowered += out.stiffness_scale[0] < 1.0
+            assert out.stiffness_scale[0] == policy.stiffness_scale(out.uncertainty)[0]
+        assert lowered > 0  # the float rule was exercised

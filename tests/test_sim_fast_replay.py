@@ -24,8 +24,8 @@ from ptcore.sim.scenes import resolve_scene_params
 
 
 def _previous_replay(monkeypatch):
-    """Route the replay through what it called before: GPPolicy's batch path for every query, and
-    numpy's eigh / svd in the native controller's tick."""
+    """Route the replay through what it called before: GPPolicy's batch path for every query (through
+    ``predict``, not the tick's query), and numpy's eigh / svd in the native controller's tick."""
 
     def one_as_batch(self, x, s, orientation=None, gripper=None):
         return self._predict_batch(
@@ -47,6 +47,7 @@ def _previous_replay(monkeypatch):
         return U, s, Vt, 0
 
     monkeypatch.setattr(GPPolicy, "_predict_one", one_as_batch)
+    monkeypatch.setattr(GPPolicy, "predict_tick", None)  # the tick asks through predict then
     monkeypatch.setattr(sim_robot, "_sym_eig3", eig3)
     monkeypatch.setattr(sim_robot, "_gesdd", gesdd)
 

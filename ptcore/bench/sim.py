@@ -197,17 +197,20 @@ def tick_parts(policy, task, params, seconds) -> dict:
         (sim_replay._Recorder, "record", sim_replay._Recorder.record, "recorder"),
         (tracker_cls, "update", tracker_cls.update, "tracker"),
     ]
-    predict = policy.predict
+    # the replay asks through predict_tick where the policy has it, else through predict
+    queries = [name for name in ("predict", "predict_tick") if callable(getattr(policy, name, None))]
     try:
         for obj, name, fn, part in patches:
             setattr(obj, name, timed(fn, part))
-        policy.predict = timed(predict, "policy")
+        for name in queries:
+            setattr(policy, name, timed(getattr(policy, name), "policy"))
         with single_threaded():
             r = sim_replay.replay(policy, task, params, controller="native", duration=seconds)
     finally:
         for obj, name, fn, _ in patches:
             setattr(obj, name, fn)
-        del policy.predict
+        for name in queries:
+            delattr(policy, name)
     ticks = len(r.t)
     out = {k: v / ticks * 1e6 for k, v in spent.items()}
     out["loop"] = r.wall_seconds / ticks * 1e6 - sum(out.values())

@@ -19,6 +19,7 @@ from ptcore._threads import single_threaded
 from ptcore.policy._algebra import _slerp_one, _solve_spd3, _spd_one
 from ptcore.policy._outputs import GRAD_PEAK as _GRAD_PEAK
 from ptcore.policy._outputs import PolicyOutput
+from ptcore.policy.protocol import TickCommand
 
 
 class _OneQuery:
@@ -76,12 +77,9 @@ def _kernel_row(c: _OneQuery, u: np.ndarray, uu: float) -> np.ndarray:
     return np.exp(k, out=k)
 
 
-def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None) -> PolicyOutput:
-    """:meth:`GPPolicy.predict` at one query (x (3,), s), the same numbers (to rounding: ~1e-12 relative)
-    at a fraction of the cost: a replay asks 100 times a simulated second. One product of the
-    kernel row with :class:`_OneQuery`'s matrix gives the channels' means, the variance weights
-    and the label-variance weights; the 3 x 3 algebra runs on scalars (the eigen-decomposition
-    of the SPD projection only when an eigenvalue needs clipping)."""
+def _query(policy, x: np.ndarray, s: float, orientation, gripper) -> tuple:
+    """Every output of one query, as Python floats and lists (the velocity and damping as the
+    arrays D vel was computed from): the work :func:`predict_one` and :func:`predict_tick` share."""
     c = policy._one_query_cache()
     x0, x1, x2 = x.tolist()
     l0, l1, l2, l3 = c.length_scale_values
@@ -118,28 +116,57 @@ def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None)
     uncertainty = math.sqrt(min(max((total[0] + total[1] + total[2]) / c.v_scale_sq_sum, 0.0), 1.0))
     k_scale = 1.0
     if policy.lower_stiffness and uncertainty > policy.uncertainty_threshold:  # the rule only where it lowers
-        k_scale = float(policy.stiffness_scale(uncertainty))
+        k_scale = _stiffness_scale(policy, uncertainty)
     K = _gain(yv, c.stiffness, policy.stiffness_min_eig_, policy.default_stiffness_, k_scale)
     D = _gain(yv, c.damping, policy.damping_min_eig_, policy.default_damping_, math.sqrt(k_scale))
-    vel_out, D_out = np.array((vel,)), np.array((D,))
-    delta = _attractor_delta(K, D_out[0] @ vel_out[0], policy.attractor_limit)
+    vel_a, D_a = np.array(vel), np.array(D)
+    delta = _attractor_delta(K, D_a @ vel_a, policy.attractor_limit)
+    q = None if c.orientation is None else _orientation(yv, c.orientation, orientation, support)
+    g = None if c.gripper is None else _gripper(yv[c.gripper], gripper, support)
+    return vel_a, gp_vel, stab, delta, rate, support, q, K, D_a, k_scale, g, epistemic, label_var, total, uncertainty
+
+
+def predict_one(policy, x: np.ndarray, s: float, orientation=None, gripper=None) -> PolicyOutput:
+    """:meth:`GPPolicy.predict` at one query (x (3,), s), the same numbers (to rounding: ~1e-12 relative)
+    at a fraction of the cost: a replay asks 100 times a simulated second. One product of the
+    kernel row with :class:`_OneQuery`'s matrix gives the channels' means, the variance weights
+    and the label-variance weights; the 3 x 3 algebra runs on scalars (the eigen-decomposition
+    of the SPD projection only when an eigenvalue needs clipping)."""
+    vel, gp_vel, stab, delta, rate, support, q, K, D, k_scale, g, epistemic, label_var, total, unc = _query(
+        policy, x, s, orientation, gripper
+    )
     return PolicyOutput(
-        velocity=vel_out,
+        velocity=vel[None],
         gp_velocity=np.array((gp_vel,)),
         stabilization=np.array((stab,)),
         attractor_delta=np.array((delta,)),
         phase_rate=np.array((rate,)),
         support=np.array((support,)),
-        orientation=None if c.orientation is None else _orientation(yv, c.orientation, orientation, support),
+        orientation=None if q is None else np.array((q,)),
         stiffness=np.array((K,)),
-        damping=D_out,
+        damping=D[None],
         stiffness_scale=np.array((k_scale,)),
-        gripper=None if c.gripper is None else _gripper(yv[c.gripper], gripper, support),
+        gripper=None if g is None else np.array((g,)),
         epistemic_var=np.array((epistemic,)),
         label_var=np.array((label_var,)),
         total_var=np.array((total,)),
-        uncertainty=np.array((uncertainty,)),
+        uncertainty=np.array((unc,)),
     )
+
+
+def predict_tick(policy, x: np.ndarray, s: float, orientation=None, gripper=None) -> TickCommand:
+    """:func:`predict_one`'s command, bit for bit, as the replay's tick reads it (a
+    :class:`ptcore.policy.protocol.TickCommand`): no arrays for the fields a replay does not read."""
+    vel, _, _, delta, rate, _, q, K, D, k_scale, g, _, _, _, unc = _query(policy, x, s, orientation, gripper)
+    return TickCommand(vel, delta, rate, q, np.array(K), D, k_scale, g, unc)
+
+
+def _stiffness_scale(policy, uncertainty: float) -> float:
+    """``GPPolicy.stiffness_scale`` of one uncertainty above the threshold, on floats (the same
+    operations: clip, then the linear rule)."""
+    frac = min(max((1.0 - uncertainty) / (1.0 - policy.uncertainty_threshold), 0.0), 1.0)
+    f = policy.min_stiffness_fraction
+    return f + (1 - f) * frac
 
 
 def _label_var(policy, c: _OneQuery, r: np.ndarray, u: np.ndarray) -> list:
@@ -170,20 +197,25 @@ def _attractor_delta(K: list, Dv: np.ndarray, limit: float) -> list:
     return [min(max(x0, -limit), limit), min(max(x1, -limit), limit), min(max(x2, -limit), limit)]
 
 
-def _orientation(yv: list, span: slice, current, support: float) -> np.ndarray:
-    """(1, 4) commanded xyzw: the GP's unit quaternion, slerped from the current one by the support."""
+def _orientation(yv: list, span: slice, current, support: float) -> list:
+    """The commanded xyzw (4 floats): the GP's unit quaternion, slerped from the current one (an
+    array (4,), a list or None) by the support."""
     q = yv[span.start : span.stop]
     norm = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-12)
     q = [v / norm for v in q]
     if current is not None:
-        q0 = current.tolist() if type(current) is np.ndarray and current.shape == (4,) else None
-        q0 = np.asarray(current, dtype=np.float64).reshape(4).tolist() if q0 is None else q0
+        if type(current) is list:
+            q0 = current
+        elif type(current) is np.ndarray and current.shape == (4,):
+            q0 = current.tolist()
+        else:
+            q0 = np.asarray(current, dtype=np.float64).reshape(4).tolist()
         q = _slerp_one(q0, q, support)
-    return np.array((q,))
+    return q
 
 
-def _gripper(g: float, current, support: float) -> np.ndarray:
-    """(1,) commanded opening: the GP's, plus the current one where the support is low."""
+def _gripper(g: float, current, support: float) -> float:
+    """The commanded opening: the GP's, plus the current one where the support is low."""
     if current is not None:
         g = g + (1.0 - support) * (current if isinstance(current, float) else float(np.reshape(current, -1)[0]))
-    return np.array((g,))
+    return g

@@ -45,9 +45,10 @@ from ptcore.policy._algebra import (
 )
 from ptcore.policy._gp import SharedKernelGP
 from ptcore.policy._gp_policy_state import load_policy, save_policy
-from ptcore.policy._one_query import _OneQuery, predict_one
+from ptcore.policy._one_query import _OneQuery, predict_one, predict_tick
 from ptcore.policy._outputs import GRAD_PEAK as _GRAD_PEAK
 from ptcore.policy._outputs import PolicyOutput, Rollout
+from ptcore.policy.protocol import TickCommand
 
 _DEFAULT_DAMPING = 2.0 * np.sqrt(600.0 * 2.0)  # critical damping of the default stiffness, unit mass x 2
 
@@ -450,6 +451,12 @@ class GPPolicy:
     def _predict_one(self, x: np.ndarray, s: float, orientation=None, gripper=None) -> PolicyOutput:
         """:meth:`predict` at one query (x (3,), s): :func:`ptcore.policy._one_query.predict_one`."""
         return predict_one(self, x, s, orientation, gripper)
+
+    def predict_tick(self, x: np.ndarray, phase: float, orientation=None, gripper=None) -> TickCommand:
+        """The replay's per-tick query: :meth:`predict`'s command at one fitted query (x (3,)
+        float64, a float phase, the current orientation xyzw (4,) and opening), bit for bit, as a
+        :class:`ptcore.policy.protocol.TickCommand` (no arrays for what the replay does not read)."""
+        return predict_tick(self, x, phase, orientation, gripper)
 
     def _one_query_cache(self) -> _OneQuery:
         c = getattr(self, "_one_query", None)

@@ -11,6 +11,10 @@ here as :class:`typing.Protocol` classes (structural: a policy does not inherit 
 - :class:`PolicyCommand`: what ``predict`` returns, float64 arrays with M rows (the replay reads
   row 0 of a one-query call). :data:`COMMAND_SHAPES` lists the shapes and
   :func:`check_command` checks them.
+- ``predict_tick(x, phase, orientation=None, gripper=None)`` (optional): the one-query command as
+  a :class:`TickCommand`, bit for bit the row of ``predict``'s; the replay calls it at every tick
+  where a policy has it (:class:`ptcore.policy.GPPolicy` does) and :func:`tick_command` of
+  ``predict``'s result where not.
 - :class:`ObservingPolicy` (optional): ``observe(t, keypoints=None)`` is called at every policy
   tick before ``predict``, with the camera's keypoints when a frame arrived; ``updates_`` (a
   sequence, one entry per map update) is counted into the replay's metrics.
@@ -32,7 +36,15 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["COMMAND_SHAPES", "ObservingPolicy", "PolicyCommand", "ReplayPolicy", "check_command"]
+__all__ = [
+    "COMMAND_SHAPES",
+    "ObservingPolicy",
+    "PolicyCommand",
+    "ReplayPolicy",
+    "TickCommand",
+    "check_command",
+    "tick_command",
+]
 
 #: field -> shape after the leading M, and whether the field may be None
 COMMAND_SHAPES: dict[str, tuple[tuple[int, ...], bool]] = {
@@ -61,6 +73,57 @@ class PolicyCommand(Protocol):
     stiffness_scale: np.ndarray
     gripper: np.ndarray | None
     uncertainty: np.ndarray
+
+
+class TickCommand:
+    """One query's command as the replay's tick reads it: ``velocity`` (3,) and ``stiffness``,
+    ``damping`` (3, 3) float64 arrays (new at every query: the replay's log keeps them),
+    ``attractor_delta`` and ``orientation`` (xyzw, or None) sequences of floats, ``phase_rate``,
+    ``stiffness_scale``, ``gripper`` (or None) and ``uncertainty`` floats; the meanings of
+    :data:`COMMAND_SHAPES`."""
+
+    __slots__ = (
+        "velocity",
+        "attractor_delta",
+        "phase_rate",
+        "orientation",
+        "stiffness",
+        "damping",
+        "stiffness_scale",
+        "gripper",
+        "uncertainty",
+    )
+
+    def __init__(
+        self,
+        velocity,
+        attractor_delta,
+        phase_rate,
+        orientation,
+        stiffness,
+        damping,
+        stiffness_scale,
+        gripper,
+        uncertainty,
+    ):
+        self.velocity, self.attractor_delta, self.phase_rate = velocity, attractor_delta, phase_rate
+        self.orientation, self.stiffness, self.damping = orientation, stiffness, damping
+        self.stiffness_scale, self.gripper, self.uncertainty = stiffness_scale, gripper, uncertainty
+
+
+def tick_command(out) -> TickCommand:
+    """Row 0 of a :class:`PolicyCommand` as a :class:`TickCommand` (the same numbers)."""
+    return TickCommand(
+        out.velocity[0],
+        out.attractor_delta[0],
+        float(out.phase_rate[0]),
+        None if out.orientation is None else out.orientation[0],
+        out.stiffness[0],
+        out.damping[0],
+        float(out.stiffness_scale[0]),
+        None if out.gripper is None else float(out.gripper[0]),
+        float(out.uncertainty[0]),
+    )
 
 
 @runtime_checkable

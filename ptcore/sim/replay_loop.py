@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ptcore.policy.protocol import TickCommand, tick_command
+
 _XYZW_TO_WXYZ = np.array([3, 0, 1, 2])
 
 
@@ -61,7 +63,9 @@ class PolicyTicks:
     """The policy at its ticks, on its reference position and phase belief (see
     :mod:`ptcore.sim.replay`). ``state`` is the command held between ticks (``xd_tick``, ``v_cmd``,
     ``t_tick``, ``R_d``, ``K``, ``D``, ``kscale``, ``g``, the phase ``s``, ``x_ref``), as the
-    observer receives it. The log of every tick is one tuple appended to a list (cheaper per
+    observer receives it. The policy is asked through its ``predict_tick`` where it has one (a
+    :class:`ptcore.policy.protocol.TickCommand`, no arrays for what the tick does not read), else
+    through ``predict``. The log of every tick is one tuple appended to a list (cheaper per
     tick than writing rows of preallocated arrays: ~0.3 against ~1.5 us for the nine fields),
     turned into arrays once, by :meth:`logs`."""
 
@@ -81,13 +85,21 @@ class PolicyTicks:
         self.reference_limit = reference_limit
         self.observe = observe
         self.has_fingers = robot.finger_actuator is not None
+        self.command = getattr(policy, "predict_tick", None) or self._command_from_predict
+        # the tcp's rows of MjData (their memory is MjData's for its lifetime) and a quaternion buffer
+        self._tcp_pos = robot.data.site_xpos[robot.site_id]
+        self._tcp_mat = robot.data.site_xmat[robot.site_id]
+        self._quat = np.empty(4)
         self.rows: list[tuple] = []  # (t, x, q, xd, s, g, u, K, D) per tick
 
+    def _command_from_predict(self, x, s, orientation, gripper) -> TickCommand:
+        return tick_command(self.policy.predict(x, s, orientation=np.array(orientation), gripper=gripper))
+
     def tick(self, t: float) -> None:
-        st, robot = self.st, self.robot
+        st = self.st
         if self.observe is not None:
             self.observe(t)
-        x_meas = robot.tcp_position()
+        x_meas = self._tcp_pos.copy()
         x_ref = st["x_ref"]
         lim = self.reference_limit
         if lim is None or x_ref is None:
@@ -98,21 +110,27 @@ class PolicyTicks:
             n_dev = math.sqrt(float(dev @ dev))
             if n_dev > lim:
                 x_ref = x_meas + dev * (lim / n_dev)
-        qcur = robot.tcp_quat()
-        out = self.policy.predict(x_ref, st["s"], orientation=qcur, gripper=st["g"])
+        mujoco.mju_mat2Quat(self._quat, self._tcp_mat)
+        w, qx, qy, qz = self._quat.tolist()
+        qcur = [qx, qy, qz, w]  # x, y, z, w
+        cmd = self.command(x_ref, st["s"], qcur, st["g"])
         st["x_ref"] = x_ref
-        st["v_cmd"] = out.velocity[0]
-        st["xd_tick"] = x_ref + out.attractor_delta[0]
+        st["v_cmd"] = cmd.velocity
+        st["xd_tick"] = xd = x_ref + cmd.attractor_delta
         st["t_tick"] = t
-        if out.orientation is not None:
-            st["R_d"] = quat_matrix(out.orientation[0])
-        st["K"], st["D"], st["kscale"] = out.stiffness[0], out.damping[0], float(out.stiffness_scale[0])
-        if out.gripper is not None:
-            st["g"] = float(out.gripper[0])
-        st["s"] = min(max(st["s"] + float(out.phase_rate[0]) * self.sub * self.dt, 0.0), 1.0)
+        q = cmd.orientation
+        if q is not None:
+            R = np.empty(9)
+            mujoco.mju_quat2Mat(R, np.array((q[3], q[0], q[1], q[2])))
+            st["R_d"] = R.reshape(3, 3)
+        K, D = cmd.stiffness, cmd.damping
+        st["K"], st["D"], st["kscale"] = K, D, cmd.stiffness_scale
+        if cmd.gripper is not None:
+            st["g"] = cmd.gripper
+        st["s"] = s = min(max(st["s"] + cmd.phase_rate * self.sub * self.dt, 0.0), 1.0)
         self.tracker.update(t)
         g_log = st["g"] if self.has_fingers else np.nan
-        self.rows.append((t, x_meas, qcur, st["xd_tick"], st["s"], g_log, out.uncertainty[0], st["K"], st["D"]))
+        self.rows.append((t, x_meas, qcur, xd, s, g_log, cmd.uncertainty, K, D))
 
     def logs(self) -> dict:
         """The ticks' log, trimmed: t, positions, orientations, attractors, phases, gripper,

@@ -396,6 +396,9 @@ class NativeImpedanceController:
         self._bias = np.zeros((len(self.all_ids), 3))
         self._bias[9:, 1:] = -self.K_null, -self.D_null
         self._jac = np.zeros((6, m.nv))
+        self._jacp, self._jacr = self._jac[:3], self._jac[3:]
+        dof = robot.dof_adr
+        self._jac_arm = self._jac[:, dof] if isinstance(dof, slice) else None  # a view where it can be
         # the bindings build a new array view at every attribute access: keep them
         d = robot.data
         self._biasprm, self._gainprm, self._site_quat, self._wrap_prm = (
@@ -439,12 +442,16 @@ class NativeImpedanceController:
         else:
             mujoco.mju_mat2Quat(quats[2], np.asarray(R_d, dtype=np.float64).reshape(9))
         self._site_quat[self._sites] = quats
-        k_rot, d_rot = (self.K_rot * K_rot_scale, self.D_rot * np.sqrt(K_rot_scale)) if R_d is not None else (0.0, 0.0)
+        # math.sqrt rounds as np.sqrt (IEEE) at a tenth of its cost on a float
+        k_rot, d_rot = (
+            (self.K_rot * K_rot_scale, self.D_rot * math.sqrt(K_rot_scale)) if R_d is not None else (0.0, 0.0)
+        )
         # null space, frozen at the tick. With J = U S V^T the reference's projector
         # N = I - J^T (J J^T + 1e-6 I)^-1 J is V diag(1e-6 / (s_i^2 + 1e-6), 1) V^T: its leading
         # eigenvectors are J's null vector (eigenvalue 1) and its weakest singular direction
-        mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], r.site_id)
-        _, sv, Vt, _ = _gesdd(self._jac[:, r.dof_adr], compute_uv=1, full_matrices=1)
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, r.site_id)
+        jac = self._jac_arm if self._jac_arm is not None else self._jac[:, r.dof_adr]
+        _, sv, Vt, _ = _gesdd(jac, compute_uv=1, full_matrices=1)
         sqrt_lam = self._sqrt_lam  # (rank,) ascending; the last (J's null vector) stays 1
         for k, s in enumerate(sv[7 - NULL_RANK :].tolist()):  # the scalars numpy would compute, without its calls
             sqrt_lam[k] = math.sqrt(1e-6 / (s * s + 1e-6))
@@ -456,8 +463,7 @@ class NativeImpedanceController:
         bias = self._bias
         np.negative(w[0], out=bias[0:3, 1])
         np.negative(w[1], out=bias[3:6, 2])
-        bias[6:9, 1] = -k_rot
-        bias[6:9, 2] = -d_rot
+        bias[6:9, 1:] = (-k_rot, -d_rot)
         bias[9:, 0] = self.K_null * (coef.T @ self.q_null)
         self._biasprm[self._all, :3] = bias
         self._gainprm[self._k, 0] = w[0]
