@@ -7,14 +7,15 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import numpy as np
 
 from ptcore.sim.contacts import ContactSnapshot, GeomPairs
 from ptcore.sim.metrics import contact_normal_forces, geom_ids, geom_mask
+from ptcore.sim.min_distance import MinGeomDistance
 from ptcore.sim.robot import Robot
 
 DRESSING_KEYPOINTS = ("hand_tip", "wrist", "elbow", "shoulder")
+DISTANCE_MAX = 0.1  # m: the ring-arm distance is resolved up to this (mj_geomDistance's distmax)
 DRESSING_ARM_GEOMS = (
     "shoulder_ball",
     "upper_arm",
@@ -71,14 +72,7 @@ class DressingMetrics:
         self.peak_force = 0.0
         self._arm_set, self._ring_set = geom_mask(model, self.arm), geom_mask(model, self.ring)
         self._ring_arm = GeomPairs(self._ring_set, self._arm_set)
-        rb = model.geom_rbound
-        # unbounded geoms (planes: rbound 0) always get the exact call
-        self._rbound_sum = np.where(
-            (rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
-            rb[self.ring][:, None] + rb[self.arm][None, :],
-            np.inf,
-        )
-        self._ring_idx, self._arm_idx = np.array(self.ring), np.array(self.arm)
+        self._distance = MinGeomDistance(model, data, self.ring, self.arm, DISTANCE_MAX)
 
     def _locate(self) -> None:
         # the arm polyline where the mannequin is now (a moving scene rotates it); recomputed only
@@ -124,19 +118,7 @@ class DressingMetrics:
             self.progress = max(self.progress, arc)
             self.passed |= arc >= self._pass_at
         self.min_lateral = min(self.min_lateral, lateral)
-        # Bounding spheres first (the same minimum, ~10x fewer calls): a pair whose spheres are
-        # >= distmax apart returns distmax, one whose spheres are farther than the minimum so far
-        # cannot lower it.
-        xpos, dmax = self.data.geom_xpos, 0.1
-        diff = xpos[self._ring_idx][:, None, :] - xpos[self._arm_idx][None, :, :]
-        lower = np.sqrt(np.add.reduce(diff * diff, axis=2)) - self._rbound_sum  # np.linalg.norm's own sum
-        if dmax < self.min_distance and (lower >= dmax).any():
-            self.min_distance = dmax
-        m, d, ring, arm = self.model, self.data, self.ring, self.arm
-        for a, b in np.argwhere(lower < min(self.min_distance, dmax)).tolist():
-            dist = mujoco.mj_geomDistance(m, d, ring[a], arm[b], dmax, None)  # no closest points: ~25% cheaper
-            if dist < self.min_distance:
-                self.min_distance = float(dist)
+        self.min_distance = self._distance.update()
         fn = contact_normal_forces(self.contacts.refresh(), self._ring_arm)
         self.peak_force = max(self.peak_force, float(sum(fn.tolist())))
 
