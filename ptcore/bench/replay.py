@@ -12,7 +12,11 @@ with each part timed by a wrapper (:func:`ptcore.bench.sim.tick_parts`). The bar
 task's inert model (no gravity compensation: the arm falls, the tool touches nothing), so its
 steps cost what the replay's do only where the replay's contacts are few; the ``mj_step`` share of
 the tick is the replay's speed relative to its own physics steps, the quantity to compare across
-tasks (a cleaning replay's steps, the pad pressed on a height field, take twice a bare step).
+tasks (a cleaning replay's steps, the pad pressed on a height field, take twice a bare step). A
+last replay runs each of its ``mj_step`` calls twice (:func:`same_state_steps`): as the replay
+runs it, after the tick's Python, and at once again from the same state (``mj_setState``): a bare
+step of the replay's own contact state, on warm caches; the replay's speed against that is the
+share of the physics it could reach with no Python at all.
 ``pt bench sim`` times each task's sample pair with both controllers.
 """
 
@@ -129,7 +133,9 @@ def speed(repeat: int, seconds: float, task: str = "reshelving") -> dict:
                 mujoco.mj_step(model, data)
             bare.append(n * model.opt.timestep / (time.perf_counter() - t0))
     parts = tick_parts(policy, task, None, seconds)
+    same = same_state_steps(policy, task, seconds)
     tick = parts["tick"]
+    same_rtf = same["tick_seconds"] / (same["again_us_per_tick"] * 1e-6)
     return {
         "rtf": rtf,
         "median_rtf": statistics.median(rtf),
@@ -139,9 +145,65 @@ def speed(repeat: int, seconds: float, task: str = "reshelving") -> dict:
         "parts_us_per_tick": parts,
         "parts_share": {k: v / tick for k, v in parts.items() if k != "tick"},
         "share_of_own_steps": parts["mj_step"] / tick,
+        "same_state_steps": same,
+        "same_state_rtf": same_rtf,
+        "share_of_same_state": statistics.median(rtf) / same_rtf,
         "seconds": seconds,
         "n_labels": policy.n_labels_,
         "controller": r.controller,
+    }
+
+
+def same_state_steps(policy, task: str, seconds: float) -> dict:
+    """Wall us per policy tick of the ``mj_step`` calls of one native replay, each run twice: as
+    the replay runs it (``own``) and at once again from the state before it, restored with
+    ``mj_setState`` (``again``: the same contact state, caches warm). MuJoCo is deterministic, so
+    the second call ends where the first did and the replay goes on unchanged (``mismatches``
+    counts the calls where it did not)."""
+    # mujoco is heavy and must load after ptcore.sim.gl has chosen MUJOCO_GL
+    import mujoco
+    import numpy as np
+
+    from ptcore._threads import single_threaded
+    from ptcore.sim import replay as sim_replay
+
+    step, spec = mujoco.mj_step, mujoco.mjtState.mjSTATE_INTEGRATION
+    spent = {"own": 0.0, "again": 0.0, "calls": 0, "mismatches": 0}
+    buffers = {}
+
+    def twice(model, data, nstep=1):
+        if id(model) not in buffers:
+            n = mujoco.mj_stateSize(model, spec)
+            buffers[id(model)] = (np.empty(n), np.empty(n), np.empty(n))
+        before, after, again = buffers[id(model)]
+        mujoco.mj_getState(model, data, before, spec)
+        t0 = time.perf_counter()
+        step(model, data, nstep)
+        t1 = time.perf_counter()
+        mujoco.mj_getState(model, data, after, spec)
+        mujoco.mj_setState(model, data, before, spec)
+        t2 = time.perf_counter()
+        step(model, data, nstep)
+        t3 = time.perf_counter()
+        mujoco.mj_getState(model, data, again, spec)
+        spent["own"] += t1 - t0
+        spent["again"] += t3 - t2
+        spent["calls"] += 1
+        spent["mismatches"] += int(not np.array_equal(after, again))
+
+    try:
+        sim_replay.mujoco.mj_step = twice
+        with single_threaded():
+            r = sim_replay.replay(policy, task, controller="native", duration=seconds, settle=0.0)
+    finally:
+        sim_replay.mujoco.mj_step = step
+    ticks = len(r.t)
+    return {
+        "own_us_per_tick": spent["own"] / ticks * 1e6,
+        "again_us_per_tick": spent["again"] / ticks * 1e6,
+        "calls": spent["calls"],
+        "mismatches": spent["mismatches"],
+        "tick_seconds": r.sim_seconds / ticks,  # simulated, settle 0
     }
 
 
@@ -154,6 +216,12 @@ def print_speed(task: str, s: dict, repeat: int) -> None:
     print(
         f"  bare mj_step (inert model): {s['mj_step_rtf']:.1f} sim s / wall s; the replay runs at"
         f" {s['share_of_bare']:.2f} of it, at {s['share_of_own_steps']:.2f} of its own mj_step time"
+    )
+    same = s["same_state_steps"]
+    print(
+        f"  mj_step from the replay's own states: {same['own_us_per_tick']:.0f} us a tick as the replay runs it,"
+        f" {same['again_us_per_tick']:.0f} us run again at once from the same state ({s['same_state_rtf']:.1f}"
+        f" sim s / wall s); the replay runs at {s['share_of_same_state']:.2f} of the latter"
     )
     parts = s["parts_us_per_tick"]
     shares = ", ".join(f"{k} {v:.0%} ({parts[k]:.0f} us)" for k, v in s["parts_share"].items())
