@@ -65,6 +65,11 @@ class DressingMetrics:
         self._pass_tol = np.array([0.01, 0.01, 0.01, self.shoulder_tol])
         self.points = None
         self._locate()
+        # a still mannequin (its sites' bodies welded to the world, none mocap) never moves them
+        bodies = model.site_bodyid[self.sites]
+        self._sites_move = bool(
+            ((model.body_weldid[bodies] != 0) | (model.body_mocapid[model.body_rootid[bodies]] >= 0)).any()
+        )
         self.passed = np.zeros(len(self.sites), dtype=bool)
         self.progress = 0.0
         self.min_lateral = np.inf
@@ -76,7 +81,7 @@ class DressingMetrics:
 
     def _locate(self) -> None:
         # the arm polyline where the mannequin is now (a moving scene rotates it); recomputed only
-        # when a keypoint site moved, so a still scene pays a comparison per tick
+        # when a keypoint site moved (a still scene's are not even compared)
         points = self.data.site_xpos[self.sites]
         if self.points is not None and not (points != self.points).any():
             return
@@ -112,7 +117,8 @@ class DressingMetrics:
         return best
 
     def update(self, t: float) -> None:
-        self._locate()
+        if self._sites_move:
+            self._locate()
         lateral, arc = self._project(self.robot.tcp_position())
         if lateral < self.lateral_tol:
             self.progress = max(self.progress, arc)
