@@ -395,6 +395,12 @@ class NativeImpedanceController:
         self._wrap_starts = tuple(self.wrap[:NULL_RANK].tolist())
         self._bias = np.zeros((len(self.all_ids), 3))
         self._bias[9:, 1:] = -self.K_null, -self.D_null
+        # views bound once (each index of an array builds a new view object)
+        self._w_K, self._w_D, self._vec_K, self._vec_D = self._w[0], self._w[1], self._vecs[0], self._vecs[1]
+        self._quat_K, self._quat_D, self._quat_R = self._quats[0], self._quats[1], self._quats[2]
+        self._bias_k, self._bias_d = self._bias[0:3, 1], self._bias[3:6, 2]
+        self._bias_r, self._bias_n = self._bias[6:9, 1:], self._bias[9:, 0]
+        self._gains = (None, None)  # the bytes of the last K and D decomposed
         self._jac = np.zeros((6, m.nv))
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         dof = robot.dof_adr
@@ -409,6 +415,11 @@ class NativeImpedanceController:
         )
         self._act, self._ctrl, self._mocap_pos = d.act, d.ctrl, d.mocap_pos
         self._qfrc_bias, self._qfrc_gravcomp = d.qfrc_bias, d.qfrc_gravcomp
+        dof = robot.dof_adr
+        if isinstance(dof, slice) and isinstance(self._tau, slice):
+            self._coriolis = (d.qfrc_bias[dof], d.qfrc_gravcomp[dof], d.ctrl[self._tau])
+        else:
+            self._coriolis = None
 
     def enable(self) -> None:
         """Gravity compensation on (call mj_forward before the first set_target)."""
@@ -433,14 +444,18 @@ class NativeImpedanceController:
         # MuJoCo's 3 x 3 symmetric eigensolver: K = V diag(w) V^T with V a rotation, and its
         # quaternion for the site frame at once (half the cost of LAPACK's dsyevd through scipy plus
         # the handedness fix and mat2Quat; numpy's eigh costs ~10x more)
-        w, vecs, quats = self._w, self._vecs, self._quats
-        _sym_eig3(K, w[0], vecs[0], quats[0])
-        _sym_eig3(D, w[1], vecs[1], quats[1])
+        # a gain equal to the last tick's to the bit has the same decomposition (held gains are the rule)
+        gains = (K.tobytes(), D.tobytes()) if type(K) is np.ndarray and type(D) is np.ndarray else (None, None)
+        if gains[0] is None or gains != self._gains:
+            _sym_eig3(K, self._w_K, self._vec_K, self._quat_K)
+            _sym_eig3(D, self._w_D, self._vec_D, self._quat_D)
+            self._gains = gains
         self._mocap_pos[self.mocap] = x_d
+        quats = self._quats
         if R_d is None:
             quats[2] = (1.0, 0.0, 0.0, 0.0)
         else:
-            mujoco.mju_mat2Quat(quats[2], np.asarray(R_d, dtype=np.float64).reshape(9))
+            mujoco.mju_mat2Quat(self._quat_R, np.asarray(R_d, dtype=np.float64).reshape(9))
         self._site_quat[self._sites] = quats
         # math.sqrt rounds as np.sqrt (IEEE) at a tenth of its cost on a float
         k_rot, d_rot = (
@@ -460,16 +475,18 @@ class NativeImpedanceController:
         for k, a in enumerate(self._wrap_starts):
             wrap[a : a + 7] = coef[:, k]
         # force = gain act + b0 + b1 length + b2 velocity, per actuator (rows k0-2 d0-2 r0-2 n0-1)
-        bias = self._bias
-        np.negative(w[0], out=bias[0:3, 1])
-        np.negative(w[1], out=bias[3:6, 2])
-        bias[6:9, 1:] = (-k_rot, -d_rot)
-        bias[9:, 0] = self.K_null * (coef.T @ self.q_null)
-        self._biasprm[self._all, :3] = bias
-        self._gainprm[self._k, 0] = w[0]
+        np.negative(self._w_K, out=self._bias_k)
+        np.negative(self._w_D, out=self._bias_d)
+        self._bias_r[:] = (-k_rot, -d_rot)
+        self._bias_n[:] = self.K_null * (coef.T @ self.q_null)
+        self._biasprm[self._all, :3] = self._bias
+        self._gainprm[self._k, 0] = self._w_K
         self._act[self._k_act] = 0.0
         ctrl = self._ctrl
         ctrl[self._k] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ self._frame_K
         # what gravcomp does not cover: Coriolis/centrifugal and the tool's moving parts, frozen
-        dof = r.dof_adr
-        ctrl[self._tau] = self._qfrc_bias[dof] - self._qfrc_gravcomp[dof]
+        if self._coriolis is not None:
+            np.subtract(*self._coriolis[:2], out=self._coriolis[2])
+        else:
+            dof = r.dof_adr
+            ctrl[self._tau] = self._qfrc_bias[dof] - self._qfrc_gravcomp[dof]
