@@ -71,6 +71,15 @@ class OldReshelving(ReshelvingMetrics):
 
 
 class OldDressing(DressingMetrics):
+    def __init__(self, model, data, robot, **options):
+        super().__init__(model, data, robot, **options)
+        rb = model.geom_rbound  # the bounding spheres' lower bound of every ring-arm pair
+        self._rbound_sum = np.where(
+            (rb[self.ring][:, None] > 0) & (rb[self.arm][None, :] > 0),
+            rb[self.ring][:, None] + rb[self.arm][None, :],
+            np.inf,
+        )
+
     def _locate(self):
         self.points = np.array([self.data.site_xpos[s].copy() for s in self.sites])
         seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
