@@ -5,7 +5,9 @@ Speed: simulated seconds per wall second of :func:`ptcore.sim.replay.replay` wit
 controller (``native``: MuJoCo evaluates the impedance law in every 1 ms step, Python runs the GP
 policy and the task metrics at 100 Hz), median of ``--repeat`` runs of each task's scripted
 demonstration (:mod:`ptcore.sim.scripted`) in its default scene, one BLAS thread; bare ``mj_step``
-on the same model, timed between the replays (median of as many runs), and their ratio. Then the
+on the same model, timed between the replays (median of as many runs), and their ratio; the same
+per CPU second of this thread (the replay's loop and the bare steps, ``time.thread_time``: what
+another process's load changes least). Then the
 share of each part of a policy tick (``mj_step``, the policy query, the controller's
 ``set_target``, the task tracker, the recorder, the rest of the loop), from one further replay
 with each part timed by a wrapper (:func:`ptcore.bench.sim.tick_parts`). The bare model is the
@@ -116,22 +118,38 @@ def speed(repeat: int, seconds: float, task: str = "reshelving") -> dict:
     from ptcore._threads import single_threaded
     from ptcore.bench.sim import tick_parts
     from ptcore.policy import GPPolicy
-    from ptcore.sim.replay import replay, task_model
+    from ptcore.sim import replay as sim_replay
 
     policy = GPPolicy().fit(**SCRIPTED[task]())
-    rtf, bare = [], []
+    rtf, bare, rtf_cpu, bare_cpu = [], [], [], []
+    loop_cpu = []
+    run = sim_replay._run
+
+    def timed_run(*a, **kw):  # the replay's loop, in CPU seconds of this thread
+        c0 = time.thread_time()
+        try:
+            return run(*a, **kw)
+        finally:
+            loop_cpu.append(time.thread_time() - c0)
+
     with single_threaded():
-        replay(policy, task, duration=0.2, settle=0.0)  # untimed: first-call costs out of the runs
-        model, data, _ = task_model(task)
+        sim_replay.replay(policy, task, duration=0.2, settle=0.0)  # untimed: first-call costs out of the runs
+        model, data, _ = sim_replay.task_model(task)
         n = int(seconds / model.opt.timestep)
         for _ in range(repeat):
-            r = replay(policy, task, duration=seconds, settle=0.0)
+            sim_replay._run = timed_run
+            try:
+                r = sim_replay.replay(policy, task, duration=seconds, settle=0.0)
+            finally:
+                sim_replay._run = run
             rtf.append(r.sim_seconds / r.wall_seconds)
+            rtf_cpu.append(r.sim_seconds / loop_cpu[-1])
             mujoco.mj_resetData(model, data)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             for _ in range(n):
                 mujoco.mj_step(model, data)
             bare.append(n * model.opt.timestep / (time.perf_counter() - t0))
+            bare_cpu.append(n * model.opt.timestep / (time.thread_time() - c0))
     parts = tick_parts(policy, task, None, seconds)
     same = same_state_steps(policy, task, seconds)
     tick = parts["tick"]
@@ -142,6 +160,9 @@ def speed(repeat: int, seconds: float, task: str = "reshelving") -> dict:
         "mj_step_rtf": statistics.median(bare),
         "mj_step_rtf_runs": bare,
         "share_of_bare": statistics.median(rtf) / statistics.median(bare),
+        "cpu_rtf": rtf_cpu,
+        "mj_step_cpu_rtf": bare_cpu,
+        "share_of_bare_cpu": statistics.median(rtf_cpu) / statistics.median(bare_cpu),
         "parts_us_per_tick": parts,
         "parts_share": {k: v / tick for k, v in parts.items() if k != "tick"},
         "share_of_own_steps": parts["mj_step"] / tick,
@@ -216,6 +237,11 @@ def print_speed(task: str, s: dict, repeat: int) -> None:
     print(
         f"  bare mj_step (inert model): {s['mj_step_rtf']:.1f} sim s / wall s; the replay runs at"
         f" {s['share_of_bare']:.2f} of it, at {s['share_of_own_steps']:.2f} of its own mj_step time"
+    )
+    print(
+        f"  per CPU s of this thread (less sensitive to other processes): replay {statistics.median(s['cpu_rtf']):.2f},"
+        f" bare mj_step {statistics.median(s['mj_step_cpu_rtf']):.1f}; the replay runs at {s['share_of_bare_cpu']:.2f}"
+        " of it"
     )
     same = s["same_state_steps"]
     print(
