@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 MARGIN = 1e-6  # m: kept from each pair's budget against the rounding of MuJoCo's distances
+HOT = 5e-3  # m: pairs this close to the minimum are checked on floats (a tool moves ~1 mm a tick)
 
 
 class MinGeomDistance:
@@ -41,6 +42,7 @@ class MinGeomDistance:
         self.bodies = bodies
         self._slot_a = np.array([slot[int(model.geom_bodyid[g])] for g in self.pair_a.tolist()], dtype=np.int64)
         self._slot_b = np.array([slot[int(model.geom_bodyid[g])] for g in self.pair_b.tolist()], dtype=np.int64)
+        self._slot_list = (self._slot_a.tolist(), self._slot_b.tolist())
         # reach: the farthest any of the body's geoms' points lies from its origin; unbounded geoms
         # (planes: rbound 0) have none, so their pairs are evaluated at every instant
         reach = np.zeros(len(bodies))
@@ -55,16 +57,18 @@ class MinGeomDistance:
         # the body pairs the geom pairs span: the largest travel sum over them bounds every pair's
         self._body_pairs = sorted(set(zip(self._slot_a.tolist(), self._slot_b.tolist(), strict=True)))
         self._prev = {}  # body -> (position, rotation) at the last update, as Python floats
-        self.travel = np.zeros(len(bodies))  # C_b
-        # a pair is evaluated when travel[a] + travel[b] exceeds its due (-inf: never evaluated)
-        self._due = np.full(len(self._pairs), -np.inf)
+        self.travel = [0.0] * len(bodies)  # C_b
+        # A pair is evaluated when the travel of its two bodies exceeds its due (-inf: never
+        # evaluated). Pairs within HOT of the minimum (the minimum's own is due at every motion) are
+        # checked one by one on floats; the others through the array, behind its least due.
+        self._due = np.full(len(self._pairs), -np.inf)  # inf for the hot pairs
         self._next_due = -np.inf
+        self._hot: dict[int, float] = {}  # pair -> due
         self.value = math.inf
         self.n_calls = 0
 
-    def _move(self) -> float:
-        """Add each moving body's travel since the last update; returns the largest travel sum
-        of a pair's two bodies."""
+    def _move(self) -> list:
+        """Add each moving body's travel since the last update; returns the travels (a list)."""
         xpos, xmat, travel, prev = self.data.xpos, self.data.xmat, self.travel, self._prev
         for i, body, reach in self._moving:
             p, R = xpos[body].tolist(), xmat[body].tolist()
@@ -77,18 +81,22 @@ class MinGeomDistance:
             dR = math.sqrt(sum((r - r0) ** 2 for r, r0 in zip(R, R0, strict=True)))
             if dp or dR:
                 travel[i] += dp + reach * dR if math.isfinite(reach) else math.inf
-        t = travel.tolist()
-        return max(t[i] + t[j] for i, j in self._body_pairs)
+        return travel
 
     def update(self) -> float:
         """Evaluate the pairs that could lower the minimum now; returns the minimum."""
-        bound = self._move()
-        if bound <= self._next_due:
+        t = self._move()
+        slot_a, slot_b = self._slot_list
+        todo = [k for k, due in self._hot.items() if t[slot_a[k]] + t[slot_b[k]] > due]
+        if max(t[i] + t[j] for i, j in self._body_pairs) > self._next_due:
+            travel = np.array(t)
+            cold = np.flatnonzero(travel[self._slot_a] + travel[self._slot_b] > self._due).tolist()
+            todo += cold
+        else:
+            cold = None
+        if not todo:
             return self.value  # no pair has travelled its budget
-        travel, due = self.travel, self._due
-        pair_travel = travel[self._slot_a] + travel[self._slot_b]
         m, d, dmax, pairs = self.model, self.data, self.distmax, self._pairs
-        todo = np.flatnonzero(pair_travel > due).tolist()
         dist = []
         for k in todo:
             a, b = pairs[k]
@@ -98,6 +106,17 @@ class MinGeomDistance:
                 self.value = float(v)
         self.n_calls += len(todo)
         # budgets against the minimum after this instant (a lower minimum only lengthens them)
-        due[todo] = pair_travel[todo] + (np.asarray(dist) - self.value - MARGIN)
-        self._next_due = float(due.min())
+        due, hot = self._due, self._hot
+        lowered = False  # an array due set: the least one may have fallen
+        for k, v in zip(todo, dist, strict=True):
+            budget = v - self.value - MARGIN
+            if budget < HOT:
+                hot[k] = t[slot_a[k]] + t[slot_b[k]] + budget
+                due[k] = math.inf
+            else:
+                hot.pop(k, None)
+                due[k] = t[slot_a[k]] + t[slot_b[k]] + budget
+                lowered = True
+        if cold is not None or lowered:
+            self._next_due = float(due.min())
         return self.value
