@@ -410,3 +410,60 @@ def test_a_tracker_without_the_snapshot_keyword_still_runs(monkeypatch, sample_p
     policy, params = sample_pairs["reshelving"]
     r = rp.replay(policy, "reshelving", params, duration=0.5, settle=0.05)
     assert r.metrics["updates"] == 50 and len(r.record_t) == 50
+
+
+@pytest.mark.parametrize("task", ["reshelving", "cleaning"])
+def test_few_contacts_lookup_on_python_ints_picks_what_numpy_picks(monkeypatch, task):
+    """Up to FEW_CONTACTS contacts the pair lookup runs on Python ints: the same indices, the same
+    directions and dtypes as the array lookup, for every pair of geom sets tried (the arm drops
+    onto the scene, so the contacts and their activity change along the steps)."""
+    from ptcore.sim import contacts as C
+
+    model, data, robot = rp.task_model(task)
+    names = [model.body(int(b)).name for b in model.geom_bodyid]
+    mine = np.array([n.startswith(robot.prefix) for n in names])
+    rng = np.random.default_rng(0)
+    sets = [(mine, ~mine), (~mine, mine), (mine, mine)] + [
+        (rng.random(model.ngeom) < 0.5, rng.random(model.ngeom) < 0.5) for _ in range(4)
+    ]
+    seen = 0
+    for _ in range(60):
+        mujoco.mj_step(model, data, 25)
+        for in_a, in_b in sets:
+            pairs = C.GeomPairs(in_a, in_b)
+            got = {}
+            for few in (0, 10**6):
+                monkeypatch.setattr(C, "FEW_CONTACTS", few)
+                got[few] = ContactSnapshot(model, data).refresh().between(pairs)
+            (i0, f0), (i1, f1) = got[0], got[10**6]
+            assert i0.dtype == i1.dtype and f0.dtype == f1.dtype
+            np.testing.assert_array_equal(i0, i1)
+            np.testing.assert_array_equal(f0, f1)
+            seen += len(i1)
+    assert seen > 0 and data.ncon > 0
+
+
+def test_few_contacts_lookup_skips_inactive_contacts_as_numpy_does(monkeypatch):
+    """The same on made-up contact lists (random geom pairs, a third inactive: efc_address -1),
+    where every branch of both lookups is reached."""
+    from ptcore.sim import contacts as C
+
+    model, data, _ = rp.task_model("reshelving")
+    rng = np.random.default_rng(1)
+    for trial in range(200):
+        n = int(rng.integers(1, 12))
+        snap = ContactSnapshot(model, data)
+        snap.ncon = n
+        snap.geom = rng.integers(0, model.ngeom, (n, 2)).astype(np.int32)
+        snap.efc_address = np.where(rng.random(n) < 0.3, -1, rng.integers(0, 50, n)).astype(np.int32)
+        snap.active = snap.efc_address >= 0
+        pairs = C.GeomPairs(rng.random(model.ngeom) < 0.4, rng.random(model.ngeom) < 0.6)
+        got = {}
+        for few in (0, 10**6):
+            monkeypatch.setattr(C, "FEW_CONTACTS", few)
+            snap._pair_id = snap._rows = None
+            got[few] = snap.between(pairs)
+        (i0, f0), (i1, f1) = got[0], got[10**6]
+        np.testing.assert_array_equal(i0, i1, err_msg=str(trial))
+        np.testing.assert_array_equal(f0, f1, err_msg=str(trial))
+        assert i0.dtype == i1.dtype and f0.dtype == f1.dtype

@@ -18,6 +18,9 @@ import math
 import mujoco
 import numpy as np
 
+FEW_CONTACTS = 12  # up to this many contacts an instant, the geom-pair lookup runs on Python ints
+_NO_INDEX, _NO_FORWARD = np.zeros(0, dtype=np.intp), np.zeros(0, dtype=bool)
+
 
 class ContactSnapshot:
     """The contacts of ``data`` now: call :meth:`refresh` at each instant, then read.
@@ -43,6 +46,7 @@ class ContactSnapshot:
         self._force = None
         self._known = None
         self._pair_id = None
+        self._rows = None  # the contacts' table rows as Python ints (few contacts)
         self._table_size = model.ngeom**2 + 1  # of the model's GeomPairs tables
 
     def refresh(self) -> ContactSnapshot:
@@ -53,7 +57,7 @@ class ContactSnapshot:
             return self
         self._key = key
         self.ncon = n = key[1]
-        self._force = self._known = self._pair_id = None
+        self._force = self._known = self._pair_id = self._rows = None
         if n:
             con = d.contact
             self.geom = con.geom
@@ -66,6 +70,26 @@ class ContactSnapshot:
             self.geom, self.efc_address, self.active = self.geom[:0], self.efc_address[:0], self.active[:0]
             self.dist, self.frame, self.pos = self.dist[:0], self.frame[:0], self.pos[:0]
         return self
+
+    def _between_few(self, codes: list, ngeom: int):
+        """:meth:`between` on Python ints for a few contacts (numpy's calls cost more there)."""
+        rows = self._rows
+        if rows is None:
+            # each contact's row in the tables, inactive ones on the trailing 0
+            last = ngeom * ngeom
+            rows = self._rows = [
+                g1 * ngeom + g2 if adr >= 0 else last
+                for (g1, g2), adr in zip(self.geom.tolist(), self.efc_address.tolist(), strict=True)
+            ]
+        idx, forward = [], []
+        for i, row in enumerate(rows):
+            c = codes[row]
+            if c:
+                idx.append(i)
+                forward.append(c > 0)
+        if not idx:
+            return _NO_INDEX, _NO_FORWARD
+        return np.array(idx, dtype=np.intp), np.array(forward, dtype=bool)
 
     def forces(self, idx: np.ndarray) -> np.ndarray:
         """(len(idx), 6) ``mj_contactForce`` of the contacts ``idx`` (indices of active contacts):
@@ -90,6 +114,8 @@ class ContactSnapshot:
             ngeom = self.model.ngeom
             if len(table) != self._table_size:
                 raise ValueError(f"GeomPairs: masks over {math.isqrt(len(table) - 1)} geoms, the model has {ngeom}")
+            if self.ncon <= FEW_CONTACTS:
+                return self._between_few(pairs.codes(), ngeom)
             pair_id = self._pair_id
             if pair_id is None:
                 # the contacts' rows in every GeomPairs table of the model, inactive ones on its trailing 0
@@ -118,6 +144,13 @@ class GeomPairs:
         self.in_a, self.in_b = np.asarray(in_a, dtype=bool), np.asarray(in_b, dtype=bool)
         n = len(self.in_a)
         self.table = None
+        self._codes = None
         if n <= self.MAX_TABLE:
             forward = self.in_a[:, None] & self.in_b[None, :]
             self.table = np.append(np.where(forward, 1, np.where(forward.T, -1, 0)).ravel(), 0).astype(np.int8)
+
+    def codes(self) -> list:
+        """``table`` as a list of Python ints (made once)."""
+        if self._codes is None:
+            self._codes = self.table.tolist()
+        return self._codes
