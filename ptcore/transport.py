@@ -24,6 +24,7 @@ from ptcore._validation import as_count, as_points, as_quaternions, as_rows, as_
 from ptcore.affine import AffineMap, choose_rotation
 from ptcore.maps import ResidualModel, residual_class
 from ptcore.maps.gamma_basis import GammaBasis
+from ptcore.maps.gamma_gls import check_gamma_fit, fit_gamma
 from ptcore.maps.selection import exact_gp, suggest
 from ptcore.rotations import matrix_to_quat, project_to_so3, quat_to_matrix
 
@@ -219,6 +220,7 @@ class PolicyTransport:
             raise ValueError(f"rotation: expected True, False or 'auto', got {rotation!r}")
         if method != "affine":
             _check_options(method, residual_class(method), options)  # fail early on an unknown method or option
+            check_gamma_fit(options.get("gamma_fit", "kabsch"))
         elif options:
             raise ValueError(f"{next(iter(options))}: unknown option of transport method 'affine' (it has none)")
         if not isinstance(scale, (bool, np.bool_)):
@@ -270,6 +272,8 @@ class PolicyTransport:
             if "source" in takes:  # what depends on S alone, shared by the fits of one demonstration
                 extra["source"] = (S, (self.affine_.A_, self.affine_.source_mean_, self.affine_.target_mean_))
             self.residual_ = model_cls(seed=self.seed, **self.options).fit(gS, T - gS, **extra)
+            # "gls": gamma re-estimated given the residual's kernel and noise (ptcore.maps.gamma_gls)
+            self.affine_ = fit_gamma(self.affine_, self.residual_, S, T, self.options.get("gamma_fit", "kabsch"))
         self.source_, self.target_ = S, T
         self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
         return self
@@ -310,6 +314,7 @@ class PolicyTransport:
             # gamma_new(gamma_old^-1(g)) = A_new A_old^-1 (g - mean T_old) + mean T_new
             motion = None if same else (affine.A_ @ np.linalg.inv(old.A_), old.target_mean_, affine.target_mean_)
             residual.refit(gS, T - gS, motion)
+            affine = fit_gamma(affine, residual, S, T, self.options.get("gamma_fit", "kabsch"))
         self.affine_, self.target_ = affine, T
         self.keypoint_rmse_ = float(np.sqrt(np.mean(np.sum((self.predict(S) - T) ** 2, axis=1))))
         return self

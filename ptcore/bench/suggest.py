@@ -18,8 +18,14 @@ Each prefix of n keypoints is scored against the transport with all of them, by 
 demonstration's labels of the position error and by the mean transported std, in two ways:
 ``refit`` (the map fitted on the n keypoints as a user fits it: its own hyperparameters and gamma)
 and ``fixed`` (the full set's gamma, frame and hyperparameters, conditioned on the n keypoints: the
-GP posterior that the selection reasons about). "n to 1 mm": the smallest n from which the error
-stays at or below ``--tol`` for every larger n evaluated.
+GP posterior that the selection reasons about); also ``own_gamma`` (the full set's hyperparameters,
+the subset's gamma) and ``full_hyper`` (the map fitted on the subset with the full set's
+hyperparameters: with ``--gamma-fit gls`` its gamma is the GLS estimate given them; with Kabsch it
+is ``own_gamma``). "n to 1 mm": the smallest n from which the error stays at or below ``--tol`` for
+every larger n evaluated.
+
+``--gamma-fit gls``: every map, the subsets' and the full set's, with ``gamma_fit="gls"``
+(:mod:`ptcore.maps.gamma_gls`).
 
 ``--timing``: median time of choosing 50 of the 400 cleaning grid nodes for the 263 labels (both criteria, and
 ``position`` with gamma's uncertainty). ``--orders``: which orders to run (default all).
@@ -41,7 +47,8 @@ HELP = "keypoint suggestion vs random and uniform choices on the real data (keyp
 
 FAMILIES = ("cleaning", "surfaces2d", "dressing")
 ORDERS = ("suggest", "suggest-reopt", "suggest-gamma", "uniform", "random")
-MODES = ("fixed", "own_gamma", "refit", "refit_near")
+MODES = ("fixed", "own_gamma", "full_hyper", "refit", "refit_near")
+GAMMA_FITS = ("kabsch", "gls")
 
 
 def add_arguments(p):
@@ -50,6 +57,12 @@ def add_arguments(p):
     p.add_argument("--seeds", type=int, default=5, help="random orders per case")
     p.add_argument("--tol", type=float, default=1e-3, help="position error to reach, metres (default 1 mm)")
     p.add_argument("--orders", default=",".join(ORDERS), help=f"comma list of {', '.join(ORDERS)}")
+    p.add_argument(
+        "--gamma-fit",
+        default="kabsch",
+        choices=GAMMA_FITS,
+        help="the map's gamma in every fit, the subsets' and the full set's (the gp option gamma_fit; default kabsch)",
+    )
     p.add_argument("--timing", action="store_true", help="also time 50 of 400 candidates for 263 labels")
     p.add_argument("--repeat", type=int, default=21, help="timed runs (median reported)")
     p.add_argument("--out", type=Path, default=Path("out/bench/suggest"), help="folder for the figures and the JSON")
@@ -131,13 +144,26 @@ def _fit(case, idx):
         return PolicyTransport(**case["options"]).fit(case["source"][idx], case["target"][idx])
 
 
-def _conditioned(full, S, T, idx, X, affine=None):
+def _conditioned(full, S, T, idx, X, affine=None, own_gls=False):
     """Positions and std at X of the full map's plain GP (its frame, hyperparameters and, unless
-    ``affine`` is given, its gamma) conditioned on the keypoints idx only."""
+    ``affine`` is given, its gamma) conditioned on the keypoints idx only. ``own_gls``: gamma is the
+    subset's GLS estimate given the full map's kernel and noise (from the subset's Kabsch gamma)."""
+    from ptcore.affine import AffineMap
+    from ptcore.maps.gamma_gls import gls_affine
     from ptcore.maps.selection import exact_gp
 
     affine = full.affine_ if affine is None else affine
     model = copy.copy(exact_gp(full.residual_))
+    if own_gls:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            affine = AffineMap(rotation=full.rotation_used_, scale=full.scale).fit(S[idx], T[idx])
+        g = affine(S[idx])
+        chol, _ = model._factor(model.frame_.training_inputs(g), np.zeros_like(g))
+        new, _ = gls_affine(affine, chol, model.x_scale_, S[idx], T[idx])
+        # the frame follows gamma's change (a similarity): the same normalised inputs, the same kernel matrix
+        model.frame_ = model.frame_.moved((new.A_ @ np.linalg.inv(affine.A_), affine.target_mean_, new.target_mean_))
+        affine = new
     g = affine(S[idx])
     u = model.frame_.training_inputs(g)
     model.train_u_ = u
@@ -215,6 +241,7 @@ CLEANING_EXTENT = 0.44  # m, bounding-box diagonal of the real cleaning grid (so
 def evaluate_case(case, seeds: int, tol: float = 1e-3, names=ORDERS) -> dict:
     S, T, X = case["source"], case["target"], case["labels"]
     n = len(S)
+    gls = case["options"].get("gamma_fit", "kabsch") == "gls"
     full = _fit(case, np.arange(n))
     full_out = full.transport(X)
     ref_refit = full_out.positions
@@ -243,6 +270,7 @@ def evaluate_case(case, seeds: int, tol: float = 1e-3, names=ORDERS) -> dict:
             "fixed_error": [],
             "fixed_std": [],
             "own_gamma_error": [],
+            "full_hyper_error": [],
         }
         for order in runs:
             cur = {k: [] for k in per}
@@ -259,6 +287,9 @@ def evaluate_case(case, seeds: int, tol: float = 1e-3, names=ORDERS) -> dict:
                 cur["fixed_std"].append(float(std.mean()))
                 pos, _ = _conditioned(full, S, T, idx, X, affine=tp.affine_)
                 cur["own_gamma_error"].append(float(np.linalg.norm(pos - ref_fixed, axis=1).max()))
+                if gls:  # the subset's own gamma given the full set's hyperparameters
+                    pos, _ = _conditioned(full, S, T, idx, X, own_gls=True)
+                cur["full_hyper_error"].append(float(np.linalg.norm(pos - ref_fixed, axis=1).max()))
             for k in per:
                 per[k].append(cur[k])
         res["curves"][name] = {k: np.median(np.array(v), axis=0).tolist() for k, v in per.items()}
@@ -394,13 +425,17 @@ def run(args) -> int:
     for fam in families:
         results[fam] = []
         for case in loaders[fam](data):
+            if args.gamma_fit != "kabsch":
+                case["options"] = {**case["options"], "gamma_fit": args.gamma_fit}
             t1 = time.perf_counter()
             results[fam].append(evaluate_case(case, args.seeds, args.tol, names))
             print(f"  {case['name']}: {time.perf_counter() - t1:.1f} s", flush=True)
     load_after = print_load("after")
     lines = [
-        f"keypoints to reach {1e3 * args.tol:g} mm max error against all keypoints: fixed (the full set's gamma "
-        "and hyperparameters) / own gamma (the subset's gamma, the full set's hyperparameters) / refit (the map "
+        f"keypoints to reach {1e3 * args.tol:g} mm max error against all keypoints (gamma_fit={args.gamma_fit}): "
+        "fixed (the full set's gamma and hyperparameters) / own gamma (the subset's gamma, the full set's "
+        "hyperparameters) / full hyper (the map fitted on the subset with the full set's hyperparameters: "
+        "its gamma by gamma_fit given them) / refit (the map "
         f"fitted on the subset) / refit, labels near the keypoints; random: median of {args.seeds}; "
         "- : not even with all",
         "",
@@ -424,6 +459,7 @@ def run(args) -> int:
         "load_before": load_before,
         "load_after": load_after,
         "tol": args.tol,
+        "gamma_fit": args.gamma_fit,
         "seconds": time.perf_counter() - t0,
         "timing": timing,
         "results": results,

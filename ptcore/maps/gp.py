@@ -146,6 +146,8 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         the optimum equals the cold fit's within the optimiser's tolerance, but depends on which
         fits came before. Default off: a fit's numbers depend on its inputs alone; the pipeline's
         map cache turns it on for the maps it fits (batches).
+    gamma_fit : "kabsch" | "gls"
+        The map's gamma (fitted by PolicyTransport): Kabsch, or GLS given this GP (:mod:`ptcore.maps.gamma_gls`).
 
     Fitted attributes: ``lengthscale_`` (d,) along the principal axes ``frame_.axes_``,
     ``signal_var_``, ``noise_var_`` (all in original units), ``log_marginal_likelihood_``,
@@ -184,6 +186,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         min_det: float = MIN_DET,
         min_noise_std: float | None = None,
         warm_start: bool = False,
+        gamma_fit: str = "kabsch",
     ):
         if backend not in ("numpy", "gpytorch"):
             raise ValueError(f"backend: expected 'numpy' or 'gpytorch', got {backend!r}")
@@ -209,6 +212,7 @@ class ExactGPResidual(HyperparameterSearch, ResidualModel):
         self.min_det = min_det
         self.min_noise_std = min_noise_std
         self.warm_start = warm_start
+        self.gamma_fit = gamma_fit  # checked and used by PolicyTransport, which fits gamma
 
     # ------------------------------------------------------------------ fitting
     def fit(self, inputs: np.ndarray, targets: np.ndarray, check_points=None, source=None) -> ExactGPResidual:
