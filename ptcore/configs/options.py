@@ -54,6 +54,7 @@ class GPMapOptions(_InvertibleOptions):
     max_memory_gb: float | None = 4.0
     hyper_subsample: int | None = 2000
     warm_start: bool = False
+    gamma_fit: str = "kabsch"  # or "gls": gamma as the GLS estimate given the GP (ptcore.maps.gamma_gls)
 
 
 @dataclass(frozen=True)
