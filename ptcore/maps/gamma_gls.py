@@ -38,7 +38,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.linalg import expm, solve_triangular
+from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ptcore._threads import single_threaded
@@ -87,7 +87,7 @@ def apply_step(affine: AffineMap, beta: np.ndarray, basis: GammaBasis) -> Affine
     if basis.rotation:
         if d == 3:
             w = beta[3:6] / basis.unit
-            R = expm(np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]))
+            R = _rotation(w)
             k = 6
         else:
             a = float(beta[2]) / basis.unit
@@ -102,6 +102,15 @@ def apply_step(affine: AffineMap, beta: np.ndarray, basis: GammaBasis) -> Affine
     out.target_mean_ = affine.target_mean_ + t  # gamma(mean S): no longer the targets' mean
     out.rank_ = affine.rank_
     return out
+
+
+def _rotation(w: np.ndarray) -> np.ndarray:
+    """exp([w]_x) by Rodrigues' formula (scipy's expm costs ~1000x more on a 3 x 3 here)."""
+    theta = float(np.linalg.norm(w))
+    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if theta < 1e-8:  # the series to second order: the next term is below 1e-24
+        return np.eye(3) + W + 0.5 * W @ W
+    return np.eye(3) + (np.sin(theta) / theta) * W + ((1.0 - np.cos(theta)) / theta**2) * (W @ W)
 
 
 def gls_affine(affine: AffineMap, factor: np.ndarray, inputs_unit: float, source, target) -> tuple[AffineMap, int]:
