@@ -4,11 +4,12 @@ Williams 2006, sec. 2.7, vague prior), checked against that formula computed den
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from ptcore import PolicyTransport
 from ptcore.affine import AffineMap
 from ptcore.maps.gamma_basis import GammaBasis
-from ptcore.maps.gamma_gls import gls_step
+from ptcore.maps.gamma_gls import gls_step, stationary_gls_affine
 from ptcore.maps.gp import _JITTER
 from ptcore.maps.selection import exact_gp
 
@@ -71,29 +72,44 @@ def test_translation_is_rw_formula_and_posterior_mean(d):
 
 
 @pytest.mark.parametrize("d, scale", [(3, False), (3, True), (2, False), (2, True)])
-def test_rotation_is_a_fixed_point_of_rw_formula(d, scale):
-    # rotation is not linear in its angles: the map's gamma is where R&W's formula, linearised about
-    # it, moves it no more (the stationary point of the weighted residual); the first Gauss-Newton
-    # step equals the formula about Kabsch's gamma
+def test_rotation_is_rw_formula_about_kabsch(d, scale):
+    # rotation is not linear in its angles: the map's gamma is R&W's formula linearised about the
+    # Kabsch fit (GammaBasis's parameters), applied exactly; the residual is then refitted on it
     S, T = _case(d)
     kabsch = _fit(S, T, True, scale, "kabsch")
     gls = _fit(S, T, True, scale, "gls")
-    model = exact_gp(kabsch.residual_)
-    beta0, basis0, _ = _dense(kabsch, S, T, kabsch.affine_)
-    step, _ = gls_step(kabsch.affine_, model.chol_, model.x_scale_, S, T)
-    np.testing.assert_allclose(step, beta0, rtol=0, atol=1e-9 * np.max(np.abs(beta0)) + 1e-12)
-    beta, basis, Ky = _dense(gls, S, T, gls.affine_)
+    beta, basis, Ky = _dense(kabsch, S, T, kabsch.affine_)
     spread = np.sqrt(np.mean(np.sum((S - S.mean(0)) ** 2, axis=1)))
-    moved_kabsch = np.max(np.abs(np.einsum("nip,p->ni", basis0(kabsch.affine_(S)), beta0)))
-    moved = np.max(np.abs(np.einsum("nip,p->ni", basis(gls.affine_(S)), beta)))
-    assert moved_kabsch > 1e-4 * spread  # Kabsch is not the GLS estimate here
-    assert moved < 1e-9 * spread
+    assert np.max(np.abs(np.einsum("nip,p->ni", basis(kabsch.affine_(S)), beta))) > 1e-4 * spread
+    unit, p = basis.unit, len(beta)
+    angle = beta[d : d + (3 if d == 3 else 1)] / unit
+    W = np.array([[0, -angle[2], angle[1]], [angle[2], 0, -angle[0]], [-angle[1], angle[0], 0]]) if d == 3 else None
+    R = expm(W) if d == 3 else np.array([[np.cos(angle[0]), -np.sin(angle[0])], [np.sin(angle[0]), np.cos(angle[0])]])
+    c = 1.0 + beta[p - 1] / unit if scale else 1.0
+    np.testing.assert_allclose(gls.affine_.A_, c * R @ kabsch.affine_.A_, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(gls.affine_.target_mean_, kabsch.affine_.target_mean_ + beta[:d], rtol=0, atol=1e-9)
     np.testing.assert_allclose(np.linalg.det(gls.affine_.rotation_), 1.0, atol=1e-12)
-    # the residual is refitted on the GLS gamma with the same kernel: the mean is R&W's with beta = 0
+    # the residual is refitted on the GLS gamma with the same kernel (R&W eq. 2.41's mean about it)
+    model = exact_gp(gls.residual_)
     x = S[::3] + 0.01
-    ks = exact_gp(gls.residual_).kernel_(exact_gp(gls.residual_).frame_(gls.affine_(x)), model.train_u_)
+    ks = model.kernel_(model.frame_(gls.affine_(x)), model.train_u_)
     mean = gls.affine_(x) + ks @ np.linalg.solve(Ky, T - gls.affine_(S))
     np.testing.assert_allclose(gls.predict(x), mean, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("d, scale", [(3, False), (2, True)])
+def test_stationary_gls_is_a_fixed_point_of_rw_formula(d, scale):
+    # iterated, the step stops where R&W's formula linearised about the result moves it no more
+    S, T = _case(d)
+    kabsch = _fit(S, T, True, scale, "kabsch")
+    model = exact_gp(kabsch.residual_)
+    affine, steps = stationary_gls_affine(kabsch.affine_, model.chol_, model.x_scale_, S, T)
+    step, basis = gls_step(affine, model.chol_, model.x_scale_, S, T)
+    beta, _, _ = _dense(kabsch, S, T, affine)
+    np.testing.assert_allclose(step, beta, rtol=0, atol=1e-9 * (1 + np.max(np.abs(beta))))
+    spread = np.sqrt(np.mean(np.sum((S - S.mean(0)) ** 2, axis=1)))
+    assert steps > 2
+    assert np.max(np.abs(np.einsum("nip,p->ni", basis(affine(S)), beta))) < 1e-9 * spread
 
 
 def test_noise_dominating_tends_to_least_squares():

@@ -160,7 +160,7 @@ def _conditioned(full, S, T, idx, X, affine=None, own_gls=False):
             affine = AffineMap(rotation=full.rotation_used_, scale=full.scale).fit(S[idx], T[idx])
         g = affine(S[idx])
         chol, _ = model._factor(model.frame_.training_inputs(g), np.zeros_like(g))
-        new, _ = gls_affine(affine, chol, model.x_scale_, S[idx], T[idx])
+        new = gls_affine(affine, chol, model.x_scale_, S[idx], T[idx])
         # the frame follows gamma's change (a similarity): the same normalised inputs, the same kernel matrix
         model.frame_ = model.frame_.moved((new.A_ @ np.linalg.inv(affine.A_), affine.target_mean_, new.target_mean_))
         affine = new

@@ -18,18 +18,21 @@ whose posterior mean of beta is the GLS estimate (R&W eq. 2.42's beta-bar, vague
 ones), and whose posterior mean of y is gamma_beta + the GP fitted on the residual y - gamma_beta(S)
 with the same kernel (R&W eq. 2.41). So the map is that gamma and the residual refitted on it.
 
-gamma is linear in its translation and scale but not in its rotation: the GLS estimate is found by
-Gauss-Newton steps, each the GLS formula with H the derivative of gamma in its parameters at the
-current gamma (:class:`~ptcore.maps.gamma_basis.GammaBasis`: translation, small angles on the target
-side, scale), applied exactly (R <- exp([w]_x) R, c <- c (1 + eps)); it stops when a step moves
-gamma at the keypoints by less than 1e-10 of their spread. Its fixed
-point is the similarity minimising sum_i (y_i - gamma(S)_i)^T K_y^-1 (y_i - gamma(S)_i).
+gamma is linear in its translation and scale but not in its rotation. The map's estimate is the
+formula linearised about the Kabsch fit, as the selection's :class:`~ptcore.maps.gamma_basis.GammaBasis`
+linearises it (H the derivative of gamma in translation, small angles on the target side, scale),
+one step, applied exactly (R <- exp([w]_x) R, c <- c (1 + eps)): exact for a translation and a
+scale, first order in the angles. Iterating the step to its fixed point (the similarity minimising
+sum_i (y_i - gamma(S)_i)^T K_y^-1 (y_i - gamma(S)_i), :func:`stationary_gls_affine`) is not the
+map's estimate: the weighted residual is not convex in the rotation and is flat along the smooth
+motions the kernel already explains, and on the real 2-D surfaces the iteration runs 8-29 deg
+from Kabsch (the step: 1-19 deg), on one of them 175 deg (docs/selection.md).
 
 The kernel and noise are those of the residual fitted on the Kabsch residual (its likelihood search
-runs once; the GLS estimate is then computed with them held, not alternated with the search: see
-docs/selection.md). K_y is unchanged by the steps: the residual's input frame follows gamma(S),
+runs once; the GLS estimate is computed with them held, not alternated with the search: see
+docs/selection.md). K_y is unchanged by the step: the residual's input frame follows gamma(S),
 which moves by a similarity, so the normalised inputs, the kernel matrix and its Cholesky factor
-stay those of the fit (each step is triangular solves, O(N^2 d p)). As the noise dominates the
+stay those of the fit (the residual's refit is a triangular solve). As the noise dominates the
 kernel (K_y -> sn2 I) the estimate tends to ordinary least squares, i.e. Kabsch / Umeyama.
 """
 
@@ -47,10 +50,12 @@ from ptcore.maps.gamma_basis import GammaBasis
 
 GAMMA_FITS = ("kabsch", "gls")
 
-#: Gauss-Newton stops when a step moves gamma at the keypoints by less than this fraction of their spread
+#: :func:`stationary_gls_affine` stops when a step moves gamma at the keypoints by less than this x their spread
 STEP_TOL = 1e-10
 #: ... or after this many (with a warning); each costs O(N d p)
 MAX_STEPS = 200
+#: a step that does not lower the weighted residual is halved up to this many times
+HALVINGS = 40
 
 
 def check_gamma_fit(value) -> str:
@@ -113,8 +118,16 @@ def _rotation(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + (np.sin(theta) / theta) * W + ((1.0 - np.cos(theta)) / theta**2) * (W @ W)
 
 
-def gls_affine(affine: AffineMap, factor: np.ndarray, inputs_unit: float, source, target) -> tuple[AffineMap, int]:
-    """The GLS gamma (Gauss-Newton from ``affine``, K_y's factor L held) and the number of steps taken.
+def gls_affine(affine: AffineMap, factor: np.ndarray, inputs_unit: float, source, target) -> AffineMap:
+    """The map's GLS gamma: one step of R&W's formula linearised about ``affine`` (the Kabsch fit)."""
+    beta, basis = gls_step(affine, factor, inputs_unit, source, target)
+    return apply_step(affine, beta, basis)
+
+
+def stationary_gls_affine(affine: AffineMap, factor: np.ndarray, inputs_unit: float, source, target):
+    """The step iterated to its fixed point -> (gamma, steps taken): Gauss-Newton from ``affine``, each
+    step halved until it lowers the weighted residual, K_y's factor L held. Not the map's estimate
+    (see the module docstring): the diagnostic that measures how far the nonlinear GLS estimate runs.
 
     Every step's L^-1 H^T and L^-1 y come from one triangular solve made before the first: gamma(S)
     is a similarity of gamma0(S), and the basis functions are linear in (1, gamma(S)), so
@@ -129,17 +142,33 @@ def gls_affine(affine: AffineMap, factor: np.ndarray, inputs_unit: float, source
         )
     one, a0, yt = solved[:, 0], solved[:, 1 : 1 + d], solved[:, 1 + d :]
     A0inv, start = np.linalg.inv(affine.A_), affine
+
+    def whitened(aff):
+        """(L^-1 (gamma(S) - gamma(mean S)), L^-1 (y - gamma(S))), from A A0^-1 and gamma(mean S) alone."""
+        a = a0 @ (aff.A_ @ A0inv).T
+        return a, yt - a - one[:, None] * aff.target_mean_
+
+    a, z = whitened(affine)
+    objective = float(np.sum(z * z))  # (y - gamma(S))^T K_y^-1 (y - gamma(S)), summed over the outputs
     for step in range(1, MAX_STEPS + 1):
-        relative = affine.A_ @ A0inv  # gamma(S) - gamma(mean S) = relative (gamma0(S) - gamma0(mean S))
-        a = a0 @ relative.T  # L^-1 (gamma(S) - gamma(mean S))
         basis = GammaBasis.from_affine(affine, inputs_unit)
         Q = basis(affine.target_mean_ + a)  # L^-1 H^T: the translation columns are L^-1 1 ...
         Q[:, :, :d] *= one[:, None, None]  # ... the others linear in gamma(S) - gamma(mean S)
-        z = yt - a - one[:, None] * affine.target_mean_  # L^-1 (y - gamma(S))
         beta = _normal_solve(Q.reshape(-1, Q.shape[2]), z.reshape(-1))
-        new = apply_step(affine, beta, basis)
+        # halve a step that does not lower the weighted residual (the rotation makes it non-convex: a
+        # full step can overshoot to another stationary point, on one 2-D surface 175 deg away)
+        for _ in range(HALVINGS):
+            new = apply_step(affine, beta, basis)
+            a_new, z_new = whitened(new)
+            # a step below 1e-6 of the spread is taken as it is: the objective's rounding cannot judge it
+            small = float(np.max(np.abs(new(source) - affine(source)))) <= 1e-6 * spread
+            if small or float(np.sum(z_new * z_new)) <= objective:
+                break
+            beta = 0.5 * beta
+        else:
+            return affine, step  # no step lowers it any more: a minimum, to rounding
         moved = float(np.max(np.abs(new(source) - affine(source))))
-        affine = new
+        affine, a, z, objective = new, a_new, z_new, float(np.sum(z_new * z_new))
         if moved <= STEP_TOL * spread:
             return affine, step
     warnings.warn(
@@ -178,7 +207,7 @@ def fit_gamma(affine: AffineMap, residual, source: np.ndarray, target: np.ndarra
         )
         return affine
     try:
-        new, steps = gls_affine(affine, factor, model.x_scale_, source, target)
+        new = gls_affine(affine, factor, model.x_scale_, source, target)
     except np.linalg.LinAlgError:
         warnings.warn(
             "gamma_fit: the keypoints do not determine gamma's parameters (too few or collinear for its "
@@ -191,5 +220,4 @@ def fit_gamma(affine: AffineMap, residual, source: np.ndarray, target: np.ndarra
     # gamma_new(gamma_old^-1(g)) = A_new A_old^-1 (g - gamma_old(mean S)) + gamma_new(mean S): a similarity
     motion = (new.A_ @ np.linalg.inv(affine.A_), affine.target_mean_, new.target_mean_)
     residual.refit(gS, target - gS, motion)
-    model.gamma_steps_ = steps
     return new
