@@ -153,3 +153,12 @@ def test_save_load_and_warm_refit(tmp_path):
     T2 = T + np.array([0.01, -0.02, 0.005])
     moved = back.refit(T2)
     np.testing.assert_allclose(moved.affine_(x), tp.affine_(x) + np.array([0.01, -0.02, 0.005]), atol=1e-9)
+
+
+def test_auto_below_its_crossover_is_the_gp_map():
+    S, T = _case(3)
+    gp = PolicyTransport(method="gp", gamma_fit="gls", invertible=False).fit(S, T)
+    auto = PolicyTransport(method="auto", gamma_fit="gls", invertible=False).fit(S, T)
+    assert auto.residual_.method_used_ == "gp"
+    np.testing.assert_array_equal(auto.affine_.A_, gp.affine_.A_)
+    assert not np.array_equal(auto.affine_.A_, AffineMap(rotation=True).fit(S, T).A_)
