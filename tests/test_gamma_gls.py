@@ -160,5 +160,7 @@ def test_auto_below_its_crossover_is_the_gp_map():
     gp = PolicyTransport(method="gp", gamma_fit="gls", invertible=False).fit(S, T)
     auto = PolicyTransport(method="auto", gamma_fit="gls", invertible=False).fit(S, T)
     assert auto.residual_.method_used_ == "gp"
-    np.testing.assert_array_equal(auto.affine_.A_, gp.affine_.A_)
-    assert not np.array_equal(auto.affine_.A_, AffineMap(rotation=True).fit(S, T).A_)
+    # auto's GP is fitted without the shared source inputs: its optimum agrees to the search's
+    # tolerance, not the bit (measured 1e-9 in A); the GLS step (~1e-2 here) is far above that
+    np.testing.assert_allclose(auto.affine_.A_, gp.affine_.A_, rtol=0, atol=1e-6)
+    assert np.max(np.abs(auto.affine_.A_ - AffineMap(rotation=True).fit(S, T).A_)) > 1e-3
