@@ -157,7 +157,12 @@ def _conditioned(full, S, T, idx, X, affine=None, own_gls=False):
     if own_gls:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            affine = AffineMap(rotation=full.rotation_used_, scale=full.scale).fit(S[idx], T[idx])
+            kabsch = AffineMap(rotation=full.rotation_used_, scale=full.scale)
+            full_k, affine = kabsch.fit(S, T), copy.copy(kabsch).fit(S[idx], T[idx])
+        # the kernel was fitted in the frame of the full set's Kabsch gamma; the full map's frame has
+        # followed its GLS step since: take it back (x -> M^-1 (x - b) + a undoes x -> M (x - a) + b)
+        back = np.linalg.inv(full.affine_.A_ @ np.linalg.inv(full_k.A_))
+        model.frame_ = model.frame_.moved((back, full.affine_.target_mean_, full_k.target_mean_))
         g = affine(S[idx])
         chol, _ = model._factor(model.frame_.training_inputs(g), np.zeros_like(g))
         new = gls_affine(affine, chol, model.x_scale_, S[idx], T[idx])
