@@ -114,6 +114,7 @@ def test_bad_arguments_are_one_line_errors_before_any_work(tmp_path):
         (["--sizes", "0,10"], "--sizes"),
         (["--generators", "gp,mimic"], "--generators"),
         (["--eval", "0"], "--eval"),
+        (["--train-seed", "-1"], "--train-seed"),
     ):
         cmd = [
             sys.executable,
@@ -178,12 +179,23 @@ def test_the_command_runs_end_to_end_on_a_tiny_generated_dataset(tmp_path):
     assert result["transported"]["n_eval"] == 2
     assert (root / "learn_reshelving.png").is_file() and (root / "learn_reshelving.rrd").is_file()
     assert result["curves"]["gp/2"][-1]["step"] == 40
-    # a rerun reuses the dataset: no new attempt
+    assert result["train_seed"] == 0 and all(r["train_seed"] == 0 for r in result["rows"])  # default: --seed
+    # a rerun reuses the dataset: no new attempt; another training seed trains another network on the same
+    # episodes and evaluates it on the same scenes
     before = json.loads((root / "gp" / "stats.json").read_text())["attempts"]
-    p = subprocess.run([*cmd[:-2], "--no-baseline"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    out1 = tmp_path / "learn_train1.json"
+    rerun = [*cmd[:-2], "--no-baseline", "--train-seed", "1", "--json", str(out1)]
+    p = subprocess.run(rerun, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     assert "generating" not in p.stdout
     assert json.loads((root / "gp" / "stats.json").read_text())["attempts"] == before
+    again = json.loads(out1.read_text())
+    assert again["seed"] == 0 and again["train_seed"] == 1 and all(r["train_seed"] == 1 for r in again["rows"])
+    assert again["eval_seeds"] == result["eval_seeds"]
+    # the first logged loss is the mean over the first steps: another initialisation and other minibatches
+    # give another value (equal to float precision only by accident)
+    first = [c[0]["loss"] for c in (result["curves"]["gp/2"], again["curves"]["gp/2"])]
+    assert abs(first[0] - first[1]) > 1e-6 * max(abs(first[0]), 1e-12), first
 
 
 def test_noise_injection_teaches_the_way_back():

@@ -2,7 +2,7 @@
 datasets, success vs dataset size, one line per generator (docs/learn.md).
 
     pt bench learn --task T [--sizes 1,10,100,1000] [--generators gp,rigid-per-object,affine,none]
-                   [--policy lowdim|image] [--eval 50] [--seed S] [--data DATASET] [--json F]
+                   [--policy lowdim|image] [--eval 50] [--seed S] [--train-seed S] [--data DATASET] [--json F]
 
 Per generator (a ``pt generate`` method: ``gp``, ``rigid-per-object``, ``affine``; ``none``: no
 generation), one dataset ``DATA/<task>-<distribution hash>/<generator>/`` generated with ``--seed S``
@@ -16,7 +16,9 @@ the size-1 training set, so those cells are trained and evaluated once and their
 (``same_as``). Every cell is evaluated on the same ``--eval`` held-out scenes
 (:func:`ptcore.learn.scenes.eval_seeds`: disjoint from every generation seed), and so is the
 transported policy itself (``pt generate``'s attempt with the gate off and no recording), for the
-size at which the learned policy reaches 90 % of its success rate.
+size at which the learned policy reaches 90 % of its success rate. ``--train-seed`` (default: ``--seed``)
+seeds only the training (the network's initialisation, its minibatches and its injected noise), so that a
+second training seed is trained on the same datasets and evaluated on the same scenes.
 """
 
 from __future__ import annotations
@@ -46,6 +48,12 @@ def add_arguments(p):
     )
     p.add_argument("--eval", type=int, default=50, help="held-out evaluation scenes per cell (default 50)")
     p.add_argument("--seed", type=int, default=0, help="generation seed; evaluation and training derive from it")
+    p.add_argument(
+        "--train-seed",
+        type=int,
+        default=None,
+        help="seed of the training alone (initialisation, minibatches, noise; default --seed); same data and scenes",
+    )
     p.add_argument(
         "--data", type=Path, default=Path("out/learn"), help="the datasets' folder (default out/learn; reruns reuse it)"
     )
@@ -99,6 +107,8 @@ def check(args):
         raise ValueError(f"--eval: must be >= 1 scene, got {args.eval}")
     if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps: must be >= 1, got {args.steps}")
+    if args.train_seed is not None and args.train_seed < 0:
+        raise ValueError(f"--train-seed: must be >= 0, got {args.train_seed}")
     task = tasks.resolve(args.task)
     if task.simulator is None or not task.generate.scenes.ranges:
         raise ValueError(f"--task: {task.name!r} has no simulator and scene distribution to generate and evaluate in")
@@ -117,6 +127,11 @@ def data_root(data: Path, task) -> Path:
     if getattr(recipe, "options", None):
         ranges += json.dumps({"keypoints": recipe.method, "options": recipe.options}, sort_keys=True)
     return Path(data) / f"{task.name}-{hashlib.sha256(ranges.encode()).hexdigest()[:8]}"
+
+
+def train_seed(args) -> int:
+    """The training's seed: ``--train-seed``, or ``--seed`` when it is not given."""
+    return int(args.seed if getattr(args, "train_seed", None) is None else args.train_seed)
 
 
 def dataset_dir(root: Path, name: str, args) -> Path:
@@ -158,12 +173,13 @@ def ensure_dataset(root: Path, demo: Path, task, method: str, want: int, args) -
     return stats
 
 
-def _row(task, generator, size, cell, policy) -> dict:
+def _row(task, generator, size, cell, policy, seed: int) -> dict:
     return {
         "task": task,
         "generator": generator,
         "size": int(size),
         "policy": policy,
+        "train_seed": int(seed),
         **{k: cell[k] for k in ("success_rate", "ci_low", "ci_high", "n_eval", "train_s", "eval_s")},
         **{k: v for k, v in cell.items() if k.startswith("median_")},
         "episodes": cell["episodes"],
@@ -184,10 +200,10 @@ def run_cell(episodes, keypoints, task, seeds, args, label: str) -> dict:
 
     has_gripper = TOOLS.get(task.simulator.scene, "gripper") == "gripper"
     if args.policy == "image":
-        config = ImageConfig(steps=args.steps or ImageConfig.steps, seed=args.seed)
+        config = ImageConfig(steps=args.steps or ImageConfig.steps, seed=train_seed(args))
         policy, record = train_image(episodes, keypoints, config, has_gripper)
     else:
-        config = BCConfig(steps=args.steps or BCConfig.steps, seed=args.seed)
+        config = BCConfig(steps=args.steps or BCConfig.steps, seed=train_seed(args))
         policy, record = train_lowdim(episodes, keypoints, config, has_gripper)
     keypoints.save()
     print(
@@ -280,9 +296,12 @@ def run(args) -> int:
         return _fail(*str(exc).split(": ", 1)) if ": " in str(exc) else _fail("pt bench learn", str(exc))
     print_machine()
     load0 = print_load("before")
+    print(f"seed {args.seed} (generation, evaluation scenes), train seed {train_seed(args)}", flush=True)
     t_all = time.perf_counter()
     result = run_grid(task, sizes, generators, demo, args)
     result.update(
+        seed=int(args.seed),
+        train_seed=train_seed(args),
         machine=machine_info(),
         load_before=load0,
         load_after=os.getloadavg(),
@@ -338,12 +357,12 @@ def run_grid(task, sizes, generators, demo, args) -> dict:
         for size in sizes:
             if size == 1 or g == "none":
                 same = "size 1: the source demonstration alone"
-                rows.append(dict(_row(task.name, g, size, cells[1], args.policy), same_as=same))
+                rows.append(dict(_row(task.name, g, size, cells[1], args.policy, train_seed(args)), same_as=same))
                 continue
             eps = read_robomimic(dataset_dir(root, g, args) / "robomimic" / "dataset.hdf5", limit=size, cameras=cameras)
             cell = run_cell(eps, keypoints, task, seeds, args, f"{g} size {size}")
             cells[(g, size)] = cell
-            rows.append(_row(task.name, g, size, cell, args.policy))
+            rows.append(_row(task.name, g, size, cell, args.policy, train_seed(args)))
     out = {"rows": rows, "eval_seeds": seeds, "generation": _generation_summary(generation), "data": str(root)}
     out["curves"] = {f"{k[0]}/{k[1]}" if isinstance(k, tuple) else "source/1": c["curve"] for k, c in cells.items()}
     if not args.no_baseline:
