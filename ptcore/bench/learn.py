@@ -27,6 +27,7 @@ import hashlib
 import json
 import math
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -306,7 +307,7 @@ def run(args) -> int:
         load_before=load0,
         load_after=os.getloadavg(),
         wall_s=time.perf_counter() - t_all,
-        command="pt bench learn " + " ".join(sys.argv[sys.argv.index("learn") + 1 :] if "learn" in sys.argv else []),
+        command="pt bench learn " + shlex.join(sys.argv[sys.argv.index("learn") + 1 :] if "learn" in sys.argv else []),
     )
     print_load("after")
     print(format_table(result["rows"], result.get("transported")))
