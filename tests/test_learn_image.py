@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ptcore.learn.data import ACTION_LAYOUT, read_robomimic
-from ptcore.learn.image import ImageBCModel, ImageConfig, ImagePolicy
+from ptcore.learn.image import ImageBCModel, ImageConfig, ImagePolicy, _network, padded_frames, shifted_frames
 from ptcore.learn.policy import StartRegressor
 
 REPO = Path(__file__).resolve().parents[1]
@@ -81,6 +81,48 @@ def test_the_network_learns_what_the_frames_show():
     assert net.curve_[-1]["val_loss"] < 0.25 * net.curve_[0]["val_loss"]
     pred = np.array([net.head(net.encode(held[0][i]), held[1][i])[0] for i in range(20)])
     assert np.corrcoef(pred, held[2][:20, 0])[0, 1] > 0.8
+
+
+def test_random_shifts_are_crops_of_the_frames_padded_with_their_edges():
+    # DrQ's augmentation written out the slow way (each frame as float, padded by replicating its edge,
+    # cropped at its own offset, the offsets drawn as the fit draws them): the slices of the frames padded
+    # once must be those crops exactly (integers / 255 either way: no rounding can differ)
+    import torch
+
+    rng = np.random.default_rng(2)
+    images = rng.integers(0, 256, (7, 2, 12, 12, 3), dtype=np.uint8)
+    idx = torch.tensor([3, 0, 6, 3, 5])
+    shift = 3
+    off = torch.randint(0, 2 * shift + 1, (len(idx) * 2, 2), generator=torch.Generator().manual_seed(5))
+    flat = torch.as_tensor(np.moveaxis(images[idx.numpy()], -1, 2)).float().reshape(-1, 3, 12, 12) / 255.0
+    padded = torch.nn.functional.pad(flat, (shift,) * 4, mode="replicate")
+    want = torch.stack([padded[i, :, oy : oy + 12, ox : ox + 12] for i, (oy, ox) in enumerate(off.tolist())])
+    want = want.reshape(len(idx), 2, 3, 12, 12).permute(0, 1, 3, 4, 2)
+    got = shifted_frames(padded_frames(images, shift), idx, shift, torch.Generator().manual_seed(5))
+    assert got.shape == (5, 2, 12, 12, 3)
+    torch.testing.assert_close(got, want, rtol=0, atol=0)
+    plain = torch.as_tensor(images[idx.numpy()]).float() / 255.0
+    assert (got != plain).any()  # the frames did move
+    torch.testing.assert_close(shifted_frames(padded_frames(images, 0), idx, 0, None), plain, rtol=0, atol=0)
+
+
+def test_the_encoder_reads_the_pixel_interleaved_frames_as_each_cameras_image():
+    # the encoder takes (B, C, H, W, 3) as the dataset holds the frames; each camera's convolutions must see
+    # that camera's (3, H, W) image, not a transposed or another camera's one: the same modules applied to
+    # explicit contiguous NCHW copies give the same features (to float rounding: other conv algorithms)
+    import torch
+
+    torch.manual_seed(0)
+    enc, _ = _network(2, 9, 29, ImageConfig(channels=(8, 8, 8)))
+    x = torch.rand(4, 2, 84, 84, 3)
+    x[:, 1, :40] = 0.0  # the cameras differ, and no image is its own transpose
+    with torch.no_grad():
+        got = enc(x)
+        want = torch.cat([net(x[:, i].permute(0, 3, 1, 2).contiguous()) for i, net in enumerate(enc.cams)], 1)
+        swapped = torch.cat([net(x[:, 1 - i].permute(0, 3, 2, 1).contiguous()) for i, net in enumerate(enc.cams)], 1)
+    assert got.shape == (4, 2 * 2 * 8)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+    assert (got - swapped).abs().max() > 1e-2
 
 
 def test_the_image_command_runs_end_to_end_on_a_tiny_generated_dataset(tmp_path):

@@ -37,7 +37,7 @@ from ptcore.learn.model import adamw_cosine, numpy_layers
 from ptcore.learn.policy import LearnedPolicy
 from ptcore.learn.train import fit_start, training_record
 
-__all__ = ["ImageConfig", "ImageBCModel", "ImagePolicy", "train_image", "CAMERAS"]
+__all__ = ["ImageConfig", "ImageBCModel", "ImagePolicy", "train_image", "CAMERAS", "padded_frames", "shifted_frames"]
 
 CAMERAS = ("scene", "hand")
 N_STATE = 9  # eef_pos, eef_quat, finger opening, clock: the low-dimensional observation without keypoints
@@ -74,7 +74,7 @@ class ImageConfig:
 
 
 def _network(n_cameras: int, d_state: int, d_out: int, cfg: ImageConfig):
-    """(encoder, head) torch modules: encoder (B, C, 3, H, W) float in [0, 1] -> (B, C * 2 * channels[-1])."""
+    """(encoder, head) torch modules: encoder (B, C, H, W, 3) float in [0, 1] -> (B, C * 2 * channels[-1])."""
     import torch  # optional heavy dependency: only the image policy needs it
 
     class SpatialSoftmax(torch.nn.Module):
@@ -102,9 +102,14 @@ def _network(n_cameras: int, d_state: int, d_out: int, cfg: ImageConfig):
                 )
                 for _ in range(n_cameras)
             )
+            # the frames arrive pixel-interleaved (H, W, 3), as the dataset holds them: NCHW views with
+            # channels-last strides, which oneDNN's CPU convolutions take without a copy (the
+            # forward-backward pass ~20-30 % faster than on contiguous NCHW here)
+            self.to(memory_format=torch.channels_last)
 
         def forward(self, images):
-            return torch.cat([net(images[:, i]) for i, net in enumerate(self.cams)], dim=1)
+            """images (B, C, H, W, 3) float in [0, 1] -> (B, C * 2 * channels[-1])."""
+            return torch.cat([net(images[:, i].permute(0, 3, 1, 2)) for i, net in enumerate(self.cams)], dim=1)
 
     layers, d = [], n_cameras * 2 * int(cfg.channels[-1]) + d_state
     for h in cfg.hidden:
@@ -114,19 +119,33 @@ def _network(n_cameras: int, d_state: int, d_out: int, cfg: ImageConfig):
     return Encoder(), torch.nn.Sequential(*layers)
 
 
-def _shifted(batch, shift: int, gen):
-    """Every frame of ``batch`` (B, C, 3, H, W) moved by its own random offset of up to ``shift`` px, the
-    border repeated (DrQ's augmentation)."""
+def padded_frames(images: np.ndarray, shift: int):
+    """The frames (N, C, H, W, 3) uint8 as a torch tensor, padded by ``shift`` px on each side with their
+    edge pixels (once for the whole training set: a crop is then a slice)."""
+    import torch
+
+    pad = max(int(shift), 0)
+    if pad:
+        images = np.pad(images, ((0, 0), (0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    return torch.as_tensor(np.ascontiguousarray(images, np.uint8))
+
+
+def shifted_frames(padded, idx, shift: int, gen):
+    """The frames ``idx`` of :func:`padded_frames` (B, C, H, W, 3) float in [0, 1], every frame moved by its
+    own random offset of up to ``shift`` px, the border repeated (DrQ's augmentation: the crop at that
+    offset of the frame padded with its edge pixels)."""
     import torch
 
     if shift <= 0:
-        return batch
-    b, c, ch, h, w = batch.shape
-    flat = batch.reshape(b * c, ch, h, w)
-    padded = torch.nn.functional.pad(flat, (shift, shift, shift, shift), mode="replicate")
-    off = torch.randint(0, 2 * shift + 1, (b * c, 2), generator=gen)
-    out = torch.stack([padded[i, :, oy : oy + h, ox : ox + w] for i, (oy, ox) in enumerate(off.tolist())])
-    return out.reshape(b, c, ch, h, w)
+        return padded[idx].float() / 255.0
+    b, c = len(idx), padded.shape[1]
+    h, w = padded.shape[2] - 2 * shift, padded.shape[3] - 2 * shift
+    off = torch.randint(0, 2 * shift + 1, (b * c, 2), generator=gen).reshape(b, c, 2).tolist()
+    out = torch.empty((b, c, h, w, 3), dtype=torch.uint8)
+    for i, n in enumerate(idx.tolist()):
+        for j, (oy, ox) in enumerate(off[i]):
+            out[i, j] = padded[n, j, oy : oy + h, ox : ox + w]
+    return out.float() / 255.0
 
 
 class ImageBCModel:
@@ -157,7 +176,7 @@ class ImageBCModel:
         enc, head = _network(images.shape[1], X.shape[1], Y.shape[1], cfg)
         params = [*enc.parameters(), *head.parameters()]
         opt, sched = adamw_cosine(params, cfg)
-        imgs = torch.as_tensor(np.ascontiguousarray(np.moveaxis(images, -1, 2)))  # (N, C, 3, H, W) uint8
+        imgs = padded_frames(images, int(cfg.shift))  # (N, C, H + 2 shift, W + 2 shift, 3) uint8
         xt = torch.as_tensor((X - self.x_mean_) / self.x_std_, dtype=torch.float32)
         yt = torch.as_tensor((Y - self.y_mean_) / self.y_std_, dtype=torch.float32)
         noise = None if cfg.noise is None else torch.as_tensor(np.asarray(cfg.noise, float), dtype=torch.float32)
@@ -166,7 +185,7 @@ class ImageBCModel:
         self.curve_, window, t0 = [], [], time.perf_counter()
         for step in range(1, int(cfg.steps) + 1):
             idx = torch.randint(0, len(xt), (min(int(cfg.batch), len(xt)),), generator=gen)
-            ib = _shifted(imgs[idx].float() / 255.0, int(cfg.shift), gen)
+            ib = shifted_frames(imgs, idx, int(cfg.shift), gen)
             xb, yb = xt[idx], yt[idx]
             if noise is not None:
                 n = torch.randn(xb.shape, generator=gen) * noise
@@ -198,7 +217,7 @@ class ImageBCModel:
         with torch.no_grad():
             out = []
             for i in range(0, len(X), 256):  # in chunks: a validation set of thousands of frames
-                ib = torch.as_tensor(np.moveaxis(images[i : i + 256], -1, 2)).float() / 255.0
+                ib = torch.as_tensor(images[i : i + 256]).float() / 255.0
                 xb = torch.as_tensor((X[i : i + 256] - self.x_mean_) / self.x_std_, dtype=torch.float32)
                 out.append(head(torch.cat([enc(ib), xb], dim=1)).numpy())
         r = np.vstack(out) - (np.asarray(Y) - self.y_mean_) / self.y_std_
@@ -209,7 +228,7 @@ class ImageBCModel:
         import torch
 
         with torch.no_grad():
-            ib = torch.as_tensor(np.moveaxis(np.asarray(frames)[None], -1, 2)).float() / 255.0
+            ib = torch.as_tensor(np.asarray(frames, np.uint8)[None]).float() / 255.0
             return self.encoder_(ib)[0].numpy().astype(np.float64)
 
     def head(self, feats: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -290,11 +309,11 @@ def train_image(
     if config.noise is None:
         noise, link, _ = observation_noise(0)
         config = replace(config, noise=tuple(noise), link=link)
-    model = ImageBCModel(config).fit(
-        np.concatenate(Is), np.vstack(Xs), np.vstack(Ys), held, x_floor=observation_floor(0)
-    )
+    frames, size = np.concatenate(Is), int(Is[0].shape[2])
+    del Is  # the per-episode copies: the frames are held once (and once more, padded, in the fit)
+    model = ImageBCModel(config).fit(frames, np.vstack(Xs), np.vstack(Ys), held, x_floor=observation_floor(0))
+    del frames
     K = np.asarray([np.ravel(keypoints.of_key(ep.key)) for ep in episodes])
     start, duration = fit_start(episodes, K, reference)
-    size = int(Is[0].shape[2])
     policy = ImagePolicy(model, start, duration, reference, has_gripper, rate=episodes[0].fps, size=size)
     return policy, training_record(model, t0, Xs, episodes, val)
