@@ -13,7 +13,8 @@ ends in one too), the cameras' features and the standardised state through an ML
 :data:`ptcore.learn.data.ACTION_LAYOUT`. Training: random shifts of up to ``shift`` px (DrQ's
 augmentation, every frame of a minibatch its own), the state's noise with the corrective label on the
 equilibrium offset (as the low-dimensional policy), AdamW, cosine-decayed; seeded. The images are
-held as uint8 in memory (100 episodes of ~300 frames from two cameras: ~1.3 GB).
+held as uint8 in memory (100 reshelving episodes of ~244 frames from two cameras: ~1.0 GB), and once more
+padded by ``shift`` px for the training.
 
 Closed loop (:class:`ImagePolicy`): the replay queries the policy at its tick rate; the cameras are
 rendered at the recording rate (``rate``, the dataset's fps), by the renderer the recorder of
