@@ -7,11 +7,9 @@ or not at all.
 from __future__ import annotations
 
 import base64
-import heapq
 import json
 import os
-from collections import defaultdict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -45,72 +43,70 @@ def _xyzw(q) -> dict:
     return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
 
 
-def _messages(ep: Episode, image_format: str) -> dict[str, Iterator[tuple[int, dict]]]:
-    """topic -> generator of (log_time_ns, message dict) in time order (generated lazily)."""
-    streams: dict[str, Iterator] = {}
+def _messages(ep: Episode, image_format: str) -> dict[str, Iterable[tuple[int, bytes]]]:
+    """topic -> (log_time_ns, serialised message) in time order, in the order the channels are registered.
+
+    The label topics (one message per stamp) are serialised at once from their arrays
+    (:func:`_label_messages`); the rest (cameras, clouds, keypoints: a few messages each) through
+    ``json.dumps`` of the message dict, lazily."""
+    streams: dict[str, Iterable] = {}
     if ep.stamps is not None:
         ns = [_ns(s) for s in ep.stamps]
-        streams["/ee/pose"] = _pose_messages(ep, ns)
+        labels = [("/ee/pose", _POSE, (ep.positions, ep.orientations))]
         if ep.velocities is not None:
-            streams["/ee/twist"] = _twist_messages(ep, ns)
-        for topic, arr, gen in (
-            ("/ee/stiffness", ep.stiffness, _matrix_messages),
-            ("/ee/damping", ep.damping, _matrix_messages),
-            ("/ee/gripper", ep.gripper, _scalar_messages),
-            ("/ee/pose_std", ep.position_std, _vector_messages),
-            ("/ee/twist_var", ep.velocity_var, _vector_messages),
+            twist = _TWIST if ep.angular_velocities is None else _TWIST_ANGULAR
+            labels.append(("/ee/twist", twist, (ep.velocities, ep.angular_velocities)))
+        for topic, arr, template in (
+            ("/ee/stiffness", ep.stiffness, _MATRIX),
+            ("/ee/damping", ep.damping, _MATRIX),
+            ("/ee/gripper", ep.gripper, _SCALAR),
+            ("/ee/pose_std", ep.position_std, _VECTOR),
+            ("/ee/twist_var", ep.velocity_var, _VECTOR),
         ):
             if arr is not None:
-                streams[topic] = gen(ns, arr)
+                labels.append((topic, template, (arr,)))
+        for topic, template, arrays in labels:
+            streams[topic] = _label_messages(ns, template, arrays)
     cams = sorted(ep.cameras, key=lambda c: c.stamp)
     if cams:
-        streams["/camera/calibration"] = _calibration_messages(cams)
-        streams["/tf"] = _tf_messages(cams)
-        streams["/camera/color"] = _color_messages(cams, image_format)
-        streams["/camera/depth"] = _depth_messages(cams)
+        streams["/camera/calibration"] = _json(_calibration_messages(cams))
+        streams["/tf"] = _json(_tf_messages(cams))
+        streams["/camera/color"] = _json(_color_messages(cams, image_format))
+        streams["/camera/depth"] = _json(_depth_messages(cams))
     if ep.point_clouds:
-        streams["/scene/points"] = _point_messages(sorted(ep.point_clouds, key=lambda p: p.stamp))
+        streams["/scene/points"] = _json(_point_messages(sorted(ep.point_clouds, key=lambda p: p.stamp)))
     if ep.keypoints:
-        streams["/scene/keypoints"] = _keypoint_messages(sorted(ep.keypoints, key=lambda k: k.stamp))
+        streams["/scene/keypoints"] = _json(_keypoint_messages(sorted(ep.keypoints, key=lambda k: k.stamp)))
     return streams
 
 
-# one generator per topic: (log_time_ns, message dict) in the topic's schema (schemas/)
+def _json(gen):
+    for n, m in gen:
+        yield n, json.dumps(m, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _pose_messages(ep: Episode, ns: list[int]):
-    for i, n in enumerate(ns):
-        yield (
-            n,
-            {
-                "timestamp": _time(n),
-                "frame_id": "base",
-                "pose": {"position": _xyz(ep.positions[i]), "orientation": _xyzw(ep.orientations[i])},
-            },
-        )
+# The label topics' messages in their schemas (schemas/), as ``json.dumps(m, separators=(",", ":"))``
+# writes them: the same keys in the same order, floats as ``repr`` (what json writes for a float), so
+# the bytes are those of the message dicts (tests/test_episodes_writer.py checks it). The arrays
+# are finite (Episode.validate), which json.dumps(allow_nan=False) would otherwise check.
+_STAMP = '{"timestamp":{"sec":%d,"nsec":%d},'
+_XYZ = '{"x":%r,"y":%r,"z":%r}'
+_POSE = _STAMP + '"frame_id":"base","pose":{"position":' + _XYZ + ',"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}}'
+_TWIST = _STAMP + '"frame_id":"base","linear":' + _XYZ + "}"
+_TWIST_ANGULAR = _STAMP + '"frame_id":"base","linear":' + _XYZ + ',"angular":' + _XYZ + "}"
+_MATRIX = _STAMP + '"frame_id":"base","matrix":[' + ",".join(["%r"] * 9) + "]}"
+_VECTOR = _STAMP + '"frame_id":"base","vector":' + _XYZ + "}"
+_SCALAR = _STAMP + '"value":%r}'
 
 
-def _twist_messages(ep: Episode, ns: list[int]):
-    for i, n in enumerate(ns):
-        m = {"timestamp": _time(n), "frame_id": "base", "linear": _xyz(ep.velocities[i])}
-        if ep.angular_velocities is not None:
-            m["angular"] = _xyz(ep.angular_velocities[i])
-        yield n, m
-
-
-def _matrix_messages(ns: list[int], arr):
-    for i, n in enumerate(ns):
-        yield n, {"timestamp": _time(n), "frame_id": "base", "matrix": [float(v) for v in arr[i].reshape(9)]}
-
-
-def _vector_messages(ns: list[int], arr):
-    for i, n in enumerate(ns):
-        yield n, {"timestamp": _time(n), "frame_id": "base", "vector": _xyz(arr[i])}
-
-
-def _scalar_messages(ns: list[int], arr):
-    for i, n in enumerate(ns):
-        yield n, {"timestamp": _time(n), "value": float(arr[i])}
+def _label_messages(ns: list[int], template: str, arrays) -> list[tuple[int, bytes]]:
+    """One message a stamp: ``template`` filled with the stamp and the row of every array in ``arrays``
+    (None ones skipped), as Python floats."""
+    rows = [np.asarray(a, dtype=np.float64).reshape(len(ns), -1) for a in arrays if a is not None]
+    values = (np.hstack(rows) if len(rows) > 1 else rows[0]).tolist()
+    return [
+        (n, (template % (n // 1_000_000_000, n % 1_000_000_000, *v)).encode()) for n, v in zip(ns, values, strict=True)
+    ]
 
 
 def _calibration_messages(cams: list):
@@ -268,6 +264,8 @@ def write_episode(
     if image_format not in ("png", "jpeg"):
         raise ValueError(f"image_format must be 'png' or 'jpeg', got {image_format!r}")
     episode.validate(str(path))
+    if episode.stamps is not None and episode.orientations is None:
+        raise ValueError(f"{path}: /ee/pose: orientations are needed for the pose messages (none given)")
     if compression not in ("zstd", "lz4", "none"):
         raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
     ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
@@ -291,27 +289,18 @@ def write_episode(
                     name=name, encoding="jsonschema", data=schema_json(name).encode()
                 )
             channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[name])
-        merged = heapq.merge(*[_tagged(topic, gen) for topic, gen in streams.items()], key=lambda x: (x[0], x[1]))
-        counts = defaultdict(int)
-        for n, _, topic, m in merged:
-            writer.add_message(
-                channel_id=channels[topic],
-                log_time=n,
-                publish_time=n,
-                sequence=counts[topic],
-                data=json.dumps(m, separators=(",", ":"), allow_nan=False).encode(),
-            )
-            counts[topic] += 1
+        # every topic's messages in time order; at equal times the topics' order: what a merge of the
+        # topics by (time, index in the topic) gives, sorted at once
+        messages = sorted(
+            (n, k, c, data) for c, stream in enumerate(streams.values()) for k, (n, data) in enumerate(stream)
+        )
+        add = writer.add_message
+        ids = list(channels.values())
+        for n, k, c, data in messages:
+            add(channel_id=ids[c], log_time=n, publish_time=n, sequence=k, data=data)
         writer.add_metadata(METADATA_NAME, meta)
-        writer.finish()
-        f.flush()
-        os.fsync(f.fileno())
+        writer.finish()  # closed here; the output guard flushes the file to disk before renaming it into place
     return path
-
-
-def _tagged(topic: str, gen):
-    for k, (n, m) in enumerate(gen):
-        yield n, k, topic, m
 
 
 def _same_file(a: Path, b: Path) -> bool:
