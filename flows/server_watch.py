@@ -85,7 +85,7 @@ def written_so_far(running: dict, out: Path, api_url: str) -> str:
     rows = []
     for it in items:
         e = entries.get(manifest.relative(it["output"]))
-        if e is not None and e.get("key") == it["key"]:
+        if e is not None and e.get("key") == it["key"] and "row" in e:  # not an intent line: a pair in flight
             rows.append(dict(e["row"], output=it["output"]))
         else:
             rows.append(pipeline.failure_row(it["name"], it["demo"], it["scene"], SERVER_LOST_ROW))
