@@ -14,6 +14,7 @@ _EXPORTS = {
     "stage_task": "flows.core",
     "PrefectHooks": "flows.core",
     "generalize_pair": "flows.core",
+    "generalize_pairs": "flows.core",
     "ingest_flow": "flows.core",
     "fit_map_flow": "flows.core",
     "generalize": "flows.core",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import statistics
 import sys
 import time
 import uuid
@@ -29,8 +30,7 @@ from prefect.settings import PREFECT_API_URL
 from prefect.states import Failed
 
 from flows import report
-from flows.core import generalize_pair
-from flows.pool import WorkerError
+from flows.core import error_text, generalize_pairs, pairs_task_run_name
 from flows.report import BatchFailed
 from flows.runs import rename_flow_run, workers_share_this_server
 from flows.server_watch import SERVER_LOST_ENV, SERVER_LOST_ROW, ServerWatch, written_so_far
@@ -94,72 +94,110 @@ def batch_pairs(
     pool_workers: int | None = None,
     max_in_flight: int | None = None,
     out_dir: str | None = None,
+    pairs_per_task: int | None = None,
 ) -> list[dict]:
-    """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``, ``key``) as a concurrent task
-    (task run ``generalize <pair>``; its stages in the worker processes when ``pool_workers``), at
-    most ``max_in_flight`` submitted at a time (None: all at once); every finished pair is logged,
-    and with ``out_dir`` each completed output is recorded in its manifest as it comes (a killed
-    batch keeps what it finished). One row per item, whatever the runner did twice."""
+    """Run every item (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``, ``key``) in concurrent task
+    runs of :func:`flows.core.generalize_pairs` (``generalize <pair>``, or ``generalize <first> .. <last>
+    (N pairs)``; their stages in the worker processes when ``pool_workers``), at most ``max_in_flight``
+    task runs submitted at a time (None: all at once). ``pairs_per_task``: the pairs a task run holds
+    (None: :class:`TaskSizes` chooses, one pair a task run while pairs take seconds). Every finished pair
+    is logged, and with ``out_dir`` each completed output is recorded in its manifest as it comes (a
+    killed batch keeps what it finished). One row per item, whatever the runner did twice."""
     logger = get_run_logger()
     manifest = BatchManifest(out_dir) if out_dir else None
     t0 = time.perf_counter()
     window = max_in_flight or len(items)
-    todo = iter(items)
+    sizes = TaskSizes(pairs_per_task)
+    todo = list(reversed(items))
     in_flight: dict = {}
 
     def submit_next() -> None:
-        it = next(todo, None)
-        if it is not None:
-            if manifest is not None and it.get("key") and it.get("output"):
-                manifest.intend(it["output"], it["key"])
-            fut = generalize_pair.with_options(task_run_name=f"generalize {it['name']}").submit(
-                it["demo"],
-                it["scene"],
-                it["output"],
+        chunk = [todo.pop() for _ in range(min(sizes.next(), len(todo)))]
+        if chunk:
+            if manifest is not None:
+                for it in chunk:
+                    if it.get("key") and it.get("output"):
+                        manifest.intend(it["output"], it["key"])
+            fut = generalize_pairs.with_options(task_run_name=pairs_task_run_name(chunk)).submit(
+                [{k: it.get(k) for k in _ITEM_KEYS} for it in chunk],
                 config,
                 cache_dir,
                 rerun,
-                it.get("rerun_part"),
                 use_cache,
                 pool_workers,
-                it.get("key"),
                 out_dir,
             )
-            in_flight[fut] = it
+            in_flight[fut] = chunk
 
     for _ in range(window):
         submit_next()
     rows = []
     while in_flight:
         fut = next(iter(as_completed(list(in_flight))))
-        it = in_flight.pop(fut)
-        submit_next()  # a bounded number of pairs in flight: memory does not grow with the batch
+        chunk = in_flight.pop(fut)
         try:
-            row = fut.result()
-        except Exception as exc:  # the task's own exception: one line naming the file
-            row = pipeline.failure_row(it["name"], it["demo"], it["scene"], _error_text(exc))
+            done = fut.result(raise_on_failure=False)  # a task run with failed pairs ends Failed, its rows kept
+            if isinstance(done, BaseException):
+                raise done
+        except Exception as exc:  # the task run itself failed (a lost worker of a Dask cluster): its pairs fail
+            done = [pipeline.failure_row(it["name"], it["demo"], it["scene"], error_text(exc)) for it in chunk]
         _release(fut)
-        if row.get("status") == "ok" and manifest is not None and row.get("output") and it.get("key"):
-            try:
-                manifest.record(row["output"], it["key"], row)
-            except OSError as exc:  # the output stands; a rerun redoes it
-                logger.warning("%s: not recorded in %s (%s)", it["name"], manifest.path, exc)
-        rows.append(row)
-        (logger.info if row.get("status") == "ok" else logger.error)(
-            "[%d/%d] %s", len(rows), len(items), report.pair_line(row)
-        )
-        if progress:
-            _progress(len(rows), len(items), row, t0)
+        sizes.finished(done)
+        submit_next()  # a bounded number of pairs in flight: memory does not grow with the batch
+        for it, row in zip(chunk, done, strict=True):
+            _record(manifest, it, row, logger)
+            rows.append(row)
+            (logger.info if row.get("status") == "ok" else logger.error)(
+                "[%d/%d] %s", len(rows), len(items), report.pair_line(row)
+            )
+            if progress:
+                _progress(len(rows), len(items), row, t0)
     return rows
 
 
+_ITEM_KEYS = ("name", "demo", "scene", "output", "rerun_part", "key")
+
+
+class TaskSizes:
+    """How many pairs the next task run of a batch holds: ``fixed`` if given, else about
+    :data:`SECONDS_PER_TASK` of work by the median pair so far (one pair a task run until a pair is
+    known, and while a pair takes that long, as a replay does), at most :data:`MAX_PAIRS_PER_TASK`.
+
+    A task run costs the flow's process and the Prefect server about 65 ms of CPU (measured on 2 cores,
+    docs/benchmarks.md): a third of a cold 400-keypoint transport, a few percent of 2 s of work."""
+
+    def __init__(self, fixed: int | None = None):
+        if fixed is not None and int(fixed) < 1:
+            raise ValueError(f"pairs_per_task: {fixed} is not a positive number of pairs")
+        self.fixed = None if fixed is None else int(fixed)
+        self.seconds: list[float] = []
+
+    def finished(self, rows: list[dict]) -> None:
+        self.seconds += [float(r["seconds"]) for r in rows if isinstance(r.get("seconds"), (int, float))]
+
+    def next(self) -> int:
+        if self.fixed is not None:
+            return self.fixed
+        if not self.seconds:
+            return 1
+        pair = max(statistics.median(self.seconds[-200:]), 1e-3)
+        return int(min(MAX_PAIRS_PER_TASK, max(1, SECONDS_PER_TASK // pair)))
+
+
+SECONDS_PER_TASK = 2.0
+MAX_PAIRS_PER_TASK = 16
+
+
+def _record(manifest, it: dict, row: dict, logger) -> None:
+    """A completed pair's output in the batch folder's manifest (as it comes: a killed batch keeps it)."""
+    if row.get("status") == "ok" and manifest is not None and row.get("output") and it.get("key"):
+        try:
+            manifest.record(row["output"], it["key"], row)
+        except OSError as exc:  # the output stands; a rerun redoes it
+            logger.warning("%s: not recorded in %s (%s)", it["name"], manifest.path, exc)
+
+
 KEPT_NOTE = "kept: completed by an earlier run of this batch"
-
-
-def _error_text(exc: BaseException) -> str:
-    if isinstance(exc, (ValueError, FileNotFoundError, WorkerError)):
-        return str(exc)
-    return f"{type(exc).__name__}: {exc}"
 
 
 def _release(fut) -> None:
@@ -211,6 +249,7 @@ def batch(
     resume: bool = True,
     lock_timeout: float | None = 0.0,
     settle: float | None = None,
+    pairs_per_task: int | None = None,
 ) -> dict:
     """Every demonstration x every scene episode (same task) -> transported MCAPs, summary.csv, run.rrd.
 
@@ -231,6 +270,8 @@ def batch(
     once, None: wait). settle: seconds a recording without its end must have been quiet before it is
     taken for truncated rather than still being written (default
     :data:`ptcore.pipeline.batch.SETTLE_SECONDS`); recordings still being written are left for the next run.
+    pairs_per_task: the pairs one task run of ``pt-batch-pairs`` holds (None: about 2 s of work each,
+    one pair a task run while pairs take that long, up to 16 cheap ones: :class:`TaskSizes`).
     """
     out = Path(out_dir).resolve()
     running: dict = {}  # the planned items and the manifest, once known: what a lost server leaves written
@@ -254,6 +295,7 @@ def batch(
             resume,
             settle,
             running,
+            pairs_per_task,
         )
 
 
@@ -287,8 +329,10 @@ def _batch(
     resume,
     settle,
     running: dict,
+    pairs_per_task: int | None = None,
 ) -> dict:
     logger = get_run_logger()
+    TaskSizes(pairs_per_task)  # a bad value: one line before any work
     cache_dir = str(Path(cache_dir).resolve()) if cache_dir and "://" not in str(cache_dir) else cache_dir
     dask_address = dask_address if task_runner != "default" else dask_address_from_env(dask_address)
     if dask_address:
@@ -324,7 +368,16 @@ def _batch(
         logs = short_dask_message_logs() if kind == "dask" else contextlib.nullcontext()
         with workers_share_this_server(), logs:
             rows += batch_pairs.with_options(task_runner=runner, flow_run_name=f"pairs of {title}")(
-                todo, config, cache_dir, task_sink, use_cache, progress, pool_workers, in_flight, str(out)
+                todo,
+                config,
+                cache_dir,
+                task_sink,
+                use_cache,
+                progress,
+                pool_workers,
+                in_flight,
+                str(out),
+                pairs_per_task,
             )
     for path, err in unreadable:
         rows.append(pipeline.failure_row(Path(path).stem, None, path, err))

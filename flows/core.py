@@ -15,8 +15,10 @@ from pathlib import Path
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.runtime import flow_run
+from prefect.states import Failed
 
-from flows.pool import PoolExecutor, run_in_pool
+from flows import report
+from flows.pool import PoolExecutor, WorkerError, get_pool
 from flows.report import pair_line
 from ptcore import pipeline
 from ptcore.pipeline.library import select_pairs
@@ -92,6 +94,52 @@ def _snapshot(paths) -> list:
     return shot
 
 
+class _PairRun:
+    """One batch item's run: its inputs' snapshot taken when it starts, its stages in the worker pool
+    (``pool_workers``) or in this thread, and the check that the inputs did not change meanwhile."""
+
+    def __init__(self, args: tuple, pool_workers: int | None):
+        self.args, self.pool_workers = args, pool_workers
+        self.demo, self.scene, self.output = args[0], args[1], args[2]
+        self.future = None
+
+    def start(self) -> _PairRun:
+        self.existed = self.output is not None and Path(self.output).exists()
+        self.before = _snapshot([self.demo, self.scene])
+        if self.pool_workers:  # queued in the pool now: the pairs of a task run share its workers
+            self.future = get_pool(self.pool_workers).submit(pipeline.run_pair, *self.args)
+        return self
+
+    def result(self) -> dict:
+        """The pair's row; its exception, or InputChangedError (its new output removed) when an input changed."""
+        try:
+            return self.future.result() if self.future is not None else pipeline.run_pair(*self.args)
+        finally:
+            self._check_inputs()
+
+    def _check_inputs(self) -> None:
+        after = _snapshot([self.demo, self.scene])
+        changed = [f for (f, *a), (_, *b) in zip(self.before, after, strict=False) if a != b]
+        if len(after) != len(self.before):
+            changed = changed or [self.scene]
+        if changed:
+            output = self.output
+            if output and not self.existed and Path(output).exists():
+                shutil.rmtree(output) if Path(output).is_dir() else Path(output).unlink()
+            raise InputChangedError(
+                f"{changed[0]}: changed while it was read (still being written?); not used: the next run takes it up"
+            )
+
+
+def _completed_row(output: str | None, key: str | None, out_dir: str | None, entries=None) -> dict | None:
+    """The row of an output that the batch folder's manifest records as completed for ``key``, else None."""
+    if key and out_dir and output and Path(output).exists():
+        done = BatchManifest(out_dir).completed(output, key, entries)
+        if done is not None:
+            return dict(done["row"], output=output)
+    return None
+
+
 @task(name="generalize-pair", retries=1, retry_condition_fn=_transient, **_TASK)
 def generalize_pair(
     demo: str,
@@ -106,40 +154,93 @@ def generalize_pair(
     key: str | None = None,
     out_dir: str | None = None,
 ) -> dict:
-    """One batch item (all stages in one task, so a pair is the unit of concurrency): its summary row,
-    also logged to the task run (metrics, map and replay cache hits). ``pool_workers``: run the
-    stages in the pool of that many worker processes (:mod:`flows.pool`), else in this thread.
+    """One batch item (all stages in one task): its summary row, also logged to the task run (metrics,
+    map and replay cache hits). ``pool_workers``: run the stages in the pool of that many worker
+    processes (:mod:`flows.pool`), else in this thread. :func:`generalize_pairs` runs several in one task run.
 
     ``key``, ``out_dir``: the pair's content key and the batch's folder; an output that the folder's
     manifest already records as completed for ``key`` is not made again (a runner that runs a
     finished task twice, as Dask does for the tasks of a worker that died, writes nothing twice).
     An input that changes while it is read fails the pair (InputChangedError, its output removed):
     the next run, which plans it afresh, takes it up."""
-    if key and out_dir and output and Path(output).exists():
-        done = BatchManifest(out_dir).completed(output, key)
-        if done is not None:
-            get_run_logger().info("%s: already completed by this batch; not made again", done["row"].get("pair"))
-            return dict(done["row"], output=output)
-    existed = output is not None and Path(output).exists()
-    before = _snapshot([demo, scene])
+    done = _completed_row(output, key, out_dir)
+    if done is not None:
+        get_run_logger().info("%s: already completed by this batch; not made again", done.get("pair"))
+        return done
     args = (demo, scene, output, config, cache_dir, rerun, rerun_part, use_cache)
-    try:
-        if pool_workers:
-            row = run_in_pool(pool_workers, pipeline.run_pair, *args)
-        else:
-            row = pipeline.run_pair(*args)
-    finally:
-        after = _snapshot([demo, scene])
-        changed = [f for (f, *a), (_, *b) in zip(before, after, strict=False) if a != b]
-        if len(after) != len(before):
-            changed = changed or [scene]
-        if changed:
-            if output and not existed and Path(output).exists():
-                shutil.rmtree(output) if Path(output).is_dir() else Path(output).unlink()
-            raise InputChangedError(
-                f"{changed[0]}: changed while it was read (still being written?); not used: the next run takes it up"
-            )
+    row = _PairRun(args, pool_workers).start().result()
     get_run_logger().info(pair_line(row))
+    return row
+
+
+def error_text(exc: BaseException) -> str:
+    """A failed pair's one-line error: an input error's message as it is, else with its type."""
+    if isinstance(exc, (ValueError, FileNotFoundError, WorkerError)):
+        return str(exc)
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _retried(exc: BaseException) -> bool:
+    """What :func:`generalize_pair`'s retry runs again: anything but a deterministic input error."""
+    return not isinstance(exc, (ValueError, FileNotFoundError, FileExistsError))
+
+
+def pairs_task_run_name(items: list[dict]) -> str:
+    """``generalize <pair>`` for one pair; ``generalize <first> .. <last> (N pairs)`` for several."""
+    if len(items) == 1:
+        return f"generalize {items[0]['name']}"
+    return f"generalize {items[0]['name']} .. {items[-1]['name']} ({len(items)} pairs)"
+
+
+@task(name="generalize-pairs", **_TASK)
+def generalize_pairs(
+    items: list[dict],
+    config: dict,
+    cache_dir: str | None,
+    rerun: dict | None = None,
+    use_cache: bool = True,
+    pool_workers: int | None = None,
+    out_dir: str | None = None,
+):
+    """Several batch items (``name``, ``demo``, ``scene``, ``output``, ``rerun_part``, ``key``) in one task
+    run: one row each, in order, as :func:`generalize_pair` makes it (a pair that fails is a failed row
+    naming the file; anything but an input error is run once more, as that task's retry does). With
+    ``pool_workers`` the pairs are queued in the worker pool at once, so they run on every worker.
+    Each pair's line is logged in the task run as it finishes; when a pair failed, the task run ends
+    ``Failed`` with the failed pairs in its message (its rows still returned)."""
+    logger = get_run_logger()
+    entries = None
+    if out_dir and any(it.get("key") and it.get("output") and Path(it["output"]).exists() for it in items):
+        entries = BatchManifest(out_dir).entries()  # read once for the task run's pairs
+    runs: list = []
+    for it in items:
+        done = _completed_row(it.get("output"), it.get("key"), out_dir, entries or {})
+        if done is not None:
+            logger.info("%s: already completed by this batch; not made again", done.get("pair"))
+        args = (it["demo"], it["scene"], it["output"], config, cache_dir, rerun, it.get("rerun_part"), use_cache)
+        runs.append(done if done is not None else _PairRun(args, pool_workers).start())
+    rows = []
+    for it, run in zip(items, runs, strict=True):
+        rows.append(run if isinstance(run, dict) else _pair_row(it, run, logger))
+    failed = [r["pair"] for r in rows if r.get("status") != "ok"]
+    if failed:
+        return Failed(message=report.failure_message(failed, len(rows)), data=rows)
+    return rows
+
+
+def _pair_row(item: dict, run: _PairRun, logger) -> dict:
+    """The row of one started pair of :func:`generalize_pairs` (run again once after a transient failure)."""
+    for attempt in (1, 2):
+        try:
+            row = run.result()
+            break
+        except Exception as exc:  # the pair's own failure: a row naming the file
+            if attempt == 1 and _retried(exc):
+                logger.warning("%s: %s; running it again", item["name"], error_text(exc))
+                run.start()
+                continue
+            row = pipeline.failure_row(item["name"], item["demo"], item["scene"], error_text(exc))
+    (logger.info if row.get("status") == "ok" else logger.error)(pair_line(row))
     return row
 
 
