@@ -91,6 +91,13 @@ class PrefectOrchestrator:
 
         shutdown()
 
+    def worker_times(self) -> dict:
+        """The default runner's workers' time since they started: calls, busy and between calls
+        (:meth:`flows.pool.WorkerPool.times`; ``pt bench batch`` reports the serial section between pairs)."""
+        from flows.pool import pool_times
+
+        return pool_times()
+
     def noop(self, m: int) -> int:
         """Prefect's own cost per task (``pt bench batch``)."""
         from flows.bench import noop_flow

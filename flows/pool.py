@@ -44,6 +44,7 @@ __all__ = [
     "WorkerError",
     "run_in_pool",
     "get_pool",
+    "pool_times",
     "shutdown",
     "BrokenProcessPool",
 ]
@@ -165,8 +166,10 @@ class WorkerPool:
         self._closed = False
         self._procs: list = []
         self._ctx = multiprocessing.get_context("spawn")
+        self._times = [dict(_NO_TIMES) for _ in range(self.workers)]
         self._threads = [
-            threading.Thread(target=self._serve, name=f"pt-pool-{k}", daemon=True) for k in range(self.workers)
+            threading.Thread(target=self._serve, args=(k,), name=f"pt-pool-{k}", daemon=True)
+            for k in range(self.workers)
         ]
         for t in self._threads:
             t.start()
@@ -204,9 +207,16 @@ class WorkerPool:
         if proc in self._procs:
             self._procs.remove(proc)
 
-    def _serve(self) -> None:
+    def times(self) -> dict:
+        """The workers' time so far, summed over them: ``calls``; ``busy_s``, from sending a call to its answer;
+        ``between_s``, from an answer to the same worker's next call (waiting for work: the pool's serial
+        section between calls, and a queue left empty)."""
+        return {k: sum(t[k] for t in self._times) for k in _NO_TIMES}
+
+    def _serve(self, index: int) -> None:
         """One worker process's dispatcher thread: jobs from the shared queue, one at a time."""
         proc = conn = None
+        times, answered = self._times[index], None
         while True:
             job = self._jobs.get()
             if job is None:
@@ -217,6 +227,10 @@ class WorkerPool:
                 if proc is None or not proc.is_alive():
                     self._stop(proc, conn)
                     proc, conn = self._start()
+                    answered = None
+                sent = time.perf_counter()
+                if answered is not None:
+                    times["between_s"] += sent - answered
                 conn.send((job.fn, job.args, job.kwargs))
             except (pickle.PicklingError, TypeError, AttributeError) as exc:  # the call does not pickle
                 job.future.set_exception(exc)
@@ -227,6 +241,9 @@ class WorkerPool:
                 )
                 continue
             self._wait(job, proc, conn)
+            answered = time.perf_counter()
+            times["busy_s"] += answered - sent
+            times["calls"] += 1
             if not proc.is_alive():
                 self._stop(proc, conn)
                 proc = conn = None
@@ -280,6 +297,9 @@ class WorkerPool:
                 t.join()
 
 
+_NO_TIMES = {"calls": 0, "busy_s": 0.0, "between_s": 0.0}
+
+
 def get_pool(workers: int) -> WorkerPool:
     """The pool of ``workers`` processes (made on first use, kept for the process's life)."""
     with _LOCK:
@@ -287,6 +307,13 @@ def get_pool(workers: int) -> WorkerPool:
         if pool is None:
             pool = _POOLS[workers] = WorkerPool(workers)
         return pool
+
+
+def pool_times() -> dict:
+    """:meth:`WorkerPool.times` of every pool of this process, summed (``pt bench batch``)."""
+    with _LOCK:
+        pools = list(_POOLS.values())
+    return {k: sum(pool.times()[k] for pool in pools) for k in _NO_TIMES}
 
 
 def run_in_pool(workers: int, fn, *args, **kwargs):

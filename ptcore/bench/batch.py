@@ -302,6 +302,8 @@ class PeakMemory:
         self._thread = threading.Thread(target=self._sample, daemon=True)
         self._cpu_first: dict[int, float] = {}
         self._cpu_last: dict[int, tuple[str, float]] = {}
+        self._queued_first: dict[int, float] = {}
+        self._queued_last: dict[int, float] = {}
 
     @staticmethod
     def _kind(p, me) -> str:
@@ -322,10 +324,13 @@ class PeakMemory:
                 cpu = t.user + t.system
             except (psutil.NoSuchProcess, psutil.AccessDenied):
                 continue
+            queued = _run_queue_seconds(p.pid)
             if p.pid not in self._cpu_last:  # seen first: what it used before this run does not count
                 self._cpu_first[p.pid] = cpu if self._thread.ident is None else 0.0
+                self._queued_first[p.pid] = queued if self._thread.ident is None else 0.0
                 self._cpu_last[p.pid] = (self._kind(p, me), cpu)
             self._cpu_last[p.pid] = (self._cpu_last[p.pid][0], cpu)
+            self._queued_last[p.pid] = queued
         return total
 
     @property
@@ -334,6 +339,15 @@ class PeakMemory:
         out = {"workers": 0.0, "flow": 0.0, "other": 0.0}
         for pid, (kind, cpu) in self._cpu_last.items():
             out[kind] += cpu - self._cpu_first.get(pid, 0.0)
+        return out
+
+    @property
+    def run_queue(self) -> dict[str, float]:
+        """Seconds each kind of process was ready to run but waited for a core (other processes had it;
+        Linux's ``/proc/PID/schedstat``; 0 where it is not available)."""
+        out = {"workers": 0.0, "flow": 0.0, "other": 0.0}
+        for pid, (kind, _) in self._cpu_last.items():
+            out[kind] += self._queued_last.get(pid, 0.0) - self._queued_first.get(pid, 0.0)
         return out
 
     def _sample(self):
@@ -350,6 +364,15 @@ class PeakMemory:
         self._stop.set()
         self._thread.join()
         self.peak = max(self.peak, self._tree_rss())
+
+
+def _run_queue_seconds(pid: int) -> float:
+    """How long process ``pid`` has waited on a run queue (ready, not running), in seconds; 0 if unknown."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, ValueError, IndexError):
+        return 0.0
 
 
 def _disk_bytes(*folders: Path) -> int:
@@ -411,6 +434,9 @@ def run_scaling(args, orch, data: Path) -> int:
                         raise ValueError(f"bench batch: {len(res['failed'])} pair(s) failed, e.g. {first.get('error')}")
                     entry[f"{phase}_s"], entry[f"{phase}_peak_rss_bytes"] = dt, mem.peak
                     entry[f"{phase}_cpu_s"] = mem.cpu
+                    entry[f"{phase}_run_queue_s"] = mem.run_queue
+                    if hasattr(orch, "worker_times"):
+                        entry[f"{phase}_pool"] = orch.worker_times()
                     if phase == "cold":
                         entry["replay_success_fraction"] = (
                             float(np.mean([bool(r.get("replay_success")) for r in res["rows"]]))
@@ -457,16 +483,33 @@ def _print_scaling(results: dict, task: str, n: int, workers: int) -> None:
         )
     for e in results["runs"]:
         for phase in ("cold", "warm"):
-            cpu, wall = e[f"{phase}_cpu_s"], e[f"{phase}_s"]
-            idle = wall * workers - cpu["workers"]
-            print(
-                f"  CPU {e['mode']}, {e['runner']}, {phase}: workers {cpu['workers']:.1f} s "
-                f"({cpu['workers'] / (wall * workers):.0%} of {workers} x wall; idle {idle:.1f} "
-                f"worker s = {1e3 * idle / n:.0f} ms a pair), flow process "
-                f"{cpu['flow']:.1f} s, server and other {cpu['other']:.1f} s; workers' CPU a pair "
-                f"{1e3 * cpu['workers'] / n:.0f} ms"
-            )
+            _print_cpu(e, phase, n, workers)
     print(
         f"  (disk/pair: transported MCAP + map/replay cache; workload written in {results['workload_s']:.1f} s, "
         f"temporary Prefect server start {results['prefect_startup_s']:.1f} s, not counted)"
     )
+
+
+def _print_cpu(e: dict, phase: str, n: int, workers: int) -> None:
+    """One run's CPU by process, and where the workers' time that was not CPU went: on the run queue (the
+    machine's other processes had the core), waiting for their next pair (the runner's serial section
+    between pairs, from the pool's own clock), and the rest (blocked in I/O, the workers' start)."""
+    cpu, wall = e[f"{phase}_cpu_s"], e[f"{phase}_s"]
+    queued = e.get(f"{phase}_run_queue_s", {}).get("workers", 0.0)
+    idle = wall * workers - cpu["workers"]
+    print(
+        f"  CPU {e['mode']}, {e['runner']}, {phase}: workers {cpu['workers']:.1f} s "
+        f"({cpu['workers'] / (wall * workers):.0%} of {workers} x wall; idle {idle:.1f} "
+        f"worker s = {1e3 * idle / n:.0f} ms a pair), flow process "
+        f"{cpu['flow']:.1f} s, server and other {cpu['other']:.1f} s; workers' CPU a pair "
+        f"{1e3 * cpu['workers'] / n:.0f} ms"
+    )
+    pool = e.get(f"{phase}_pool")
+    if pool and pool.get("calls"):
+        between = pool["between_s"]
+        rest = idle - queued - between
+        print(
+            f"    workers' idle a pair: {1e3 * queued / n:.0f} ms on the run queue (other processes had the core), "
+            f"{1e3 * between / n:.1f} ms waiting for their next pair ({pool['calls']} calls), "
+            f"{1e3 * rest / n:.0f} ms the rest (I/O, start-up)"
+        )
