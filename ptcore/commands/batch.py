@@ -56,6 +56,14 @@ def add_parser(subparsers):
     add_config_arguments(p, output_format=True)
     add_rerun_arguments(p, default_file=True)
     add_runner_arguments(p)
+    p.add_argument(
+        "--pairs-per-task",
+        type=int,
+        default=None,
+        metavar="N",
+        help="pairs a Prefect task run holds (default: about 2 s of work, one pair while pairs take that "
+        "long, up to 16 cheap ones; 1: every pair its own task run in the UI)",
+    )
     g = p.add_argument_group("library")
     g.add_argument(
         "--select",
@@ -76,6 +84,8 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
+    if getattr(args, "pairs_per_task", None) is not None and args.pairs_per_task < 1:
+        raise ValueError(f"--pairs-per-task: must be >= 1, got {args.pairs_per_task}")
     result = run_batch(args, args.demos, args.scenes, args.out, overwrite=args.overwrite)
     return 1 if result["failed"] else 0
 
@@ -150,6 +160,7 @@ def _run_batch_locked(args, demos, scenes, out: Path, title: str, overwrite: boo
         use_cache=not args.no_cache,
         resume=not overwrite,
         settle=getattr(args, "settle", None),
+        pairs_per_task=getattr(args, "pairs_per_task", None),
         **({"pairs": selected} if selected is not None else {}),
     )
     rows = result["rows"]
