@@ -28,6 +28,8 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ptcore.configs import KEYPOINT_METHODS
 
 NAME = "replay"
@@ -183,7 +185,6 @@ def same_state_steps(policy, task: str, seconds: float) -> dict:
     counts the calls where it did not)."""
     # mujoco is heavy and must load after ptcore.sim.gl has chosen MUJOCO_GL
     import mujoco
-    import numpy as np
 
     from ptcore._threads import single_threaded
     from ptcore.sim import replay as sim_replay
