@@ -139,15 +139,9 @@ def test_unfitted_and_non_gp_maps_are_refused(rng):
 
 
 @pytest.mark.parametrize("criterion", ["position", "jacobian"])
-def test_expected_std_on_the_real_cleaning_grid(reference_dir, criterion):
+def test_expected_std_on_the_real_cleaning_grid(cleaning_grid_start, criterion):
     """The real 400-point cleaning grid, 16 well-spread nodes to start, 30 added, the 263 demonstration labels."""
-    from ptcore.maps.selection import farthest_points
-
-    src = np.load(reference_dir / "robot" / "cleaning" / "source.npz")
-    S, X = src["source_points"], src["demo_position"]
-    T = np.load(reference_dir / "robot" / "cleaning" / "target_0.npz")["target_points"]
-    start = farthest_points(S, 16)
-    tp = PolicyTransport(method="gp").fit(S[start], T[start])
+    S, X, tp = cleaning_grid_start
     out = tp.suggest_keypoints(S, 30, along=X, criterion=criterion)
     scale = float(_refitted_std(tp, S[:0], S[:1] + 1e3, criterion)[0][0])
     for t in (1, 10, 30):

@@ -12,7 +12,7 @@ from ptcore import PolicyTransport
 from ptcore.affine import AffineMap
 from ptcore.maps.gamma_basis import BasisTerm, GammaBasis
 from ptcore.maps.gp import _JITTER
-from ptcore.maps.selection import exact_gp, farthest_points, suggest
+from ptcore.maps.selection import exact_gp, suggest
 
 
 def _case(rng, d):
@@ -146,14 +146,10 @@ def test_the_basis_is_gammas_derivative_in_its_parameters(rng, d, rotation, scal
     np.testing.assert_allclose((moved(eps) - moved(-eps)) / (2 * eps), G @ beta, rtol=0, atol=1e-7)
 
 
-def test_gamma_uncertainty_on_the_real_cleaning_grid(reference_dir):
+def test_gamma_uncertainty_on_the_real_cleaning_grid(cleaning_grid_start):
     """The real 400-point grid, 16 well-spread nodes to start, 30 added, the 263 labels; and it goes
     elsewhere than psi's criterion alone (where the gamma term pins the rotation)."""
-    src = np.load(reference_dir / "robot" / "cleaning" / "source.npz")
-    S, X = src["source_points"], src["demo_position"]
-    T = np.load(reference_dir / "robot" / "cleaning" / "target_0.npz")["target_points"]
-    start = farthest_points(S, 16)
-    tp = PolicyTransport(method="gp").fit(S[start], T[start])
+    S, X, tp = cleaning_grid_start
     out = tp.suggest_keypoints(S, 30, along=X, gamma_uncertainty=True)
     model = exact_gp(tp.residual_)
     scale_ = np.sqrt(np.exp(model.theta_[3])) * model.y_scale_
