@@ -215,3 +215,39 @@ def test_predict_tick_is_predict_bit_for_bit(full_policy, demo, orientation, gri
             lowered += out.stiffness_scale[0] < 1.0
             assert out.stiffness_scale[0] == policy.stiffness_scale(out.uncertainty)[0]
         assert lowered > 0  # the float rule was exercised
+
+
+def test_one_query_band_leaves_out_only_negligible_labels(full_policy):
+    """The labels a query reads are those within PHASE_BAND phase length scales: every label left
+    out has a kernel value below 2^-64 at that query, and the labels read are a contiguous range
+    of the phase-sorted rows (about half of them at the default phase length scale)."""
+    from ptcore.policy._one_query import PHASE_BAND
+
+    c = full_policy._one_query_cache()
+    X, S, _, _ = _queries(full_policy, n=200, seed=5)
+    u = np.hstack([X, S[:, None]]) / c.length_scales
+    sizes = []
+    for ui in u:
+        b = c.band(float(ui[3]))
+        lo = b.w.start - (c.n_channels + 4)
+        hi = lo + len(b.k)
+        d2 = ((c.U - ui) ** 2).sum(1)
+        k = np.exp(-0.5 * d2)
+        out = np.ones(c.n_labels, dtype=bool)
+        out[lo:hi] = False
+        assert np.all(np.abs(c.U[out, 3] - ui[3]) > PHASE_BAND)
+        assert k[out].max(initial=0.0) < 2.0**-64
+        sizes.append(hi - lo)
+    assert 0.3 * c.n_labels < np.median(sizes) < 0.7 * c.n_labels
+
+
+def test_one_query_equals_batch_on_labels_out_of_phase_order(demo):
+    """Two demonstrations: the labels come in two phase sweeps, which the one-query path sorts
+    into one (its band is a contiguous range of sorted rows)."""
+    shifted = {k: v for k, v in demo.items()}
+    shifted["positions"] = demo["positions"] + np.array([0.0, 0.03, 0.01])
+    policy = GPPolicy().fit(**{k: [demo[k], shifted[k]] for k in demo})
+    assert np.any(np.diff(policy.gp_.U_[:, 3]) < 0)
+    c = policy._one_query_cache()
+    assert np.all(np.diff(c.U[:, 3]) >= 0)
+    _assert_one_query_is_batch(policy, orientation=True, gripper=True)
