@@ -391,8 +391,13 @@ class NativeImpedanceController:
         self._k_act, self._tau = _as_slice(self.k_act), _as_slice(robot.actuator_ids)
         self._vecs, self._quats, self._w = np.zeros((2, 9)), np.zeros((3, 4)), np.zeros((2, 3))
         self._frame_K = self._vecs[0].reshape(3, 3)  # a view: the stiffness's eigenvectors, by column
-        self._sqrt_lam = np.ones(NULL_RANK)
+        self._sqrt_lam = np.ones((NULL_RANK, 1))
         self._wrap_starts = tuple(self.wrap[:NULL_RANK].tolist())
+        a0 = self._wrap_starts[0]
+        consecutive = self._wrap_starts == tuple(range(a0, a0 + 7 * NULL_RANK, 7))
+        # the coefficient rows as a view of the model's wrap_prm (or a buffer copied into it)
+        self._wrap_rows = m.wrap_prm[a0 : a0 + 7 * NULL_RANK].reshape(NULL_RANK, 7) if consecutive else None
+        self._coef = self._wrap_rows if consecutive else np.empty((NULL_RANK, 7))
         self._bias = np.zeros((len(self.all_ids), 3))
         self._bias[9:, 1:] = -self.K_null, -self.D_null
         # views bound once (each index of an array builds a new view object)
@@ -401,6 +406,7 @@ class NativeImpedanceController:
         self._bias_k, self._bias_d = self._bias[0:3, 1], self._bias[3:6, 2]
         self._bias_r, self._bias_n = self._bias[6:9, 1:], self._bias[9:, 0]
         self._gains = (None, None)  # the bytes of the last K and D decomposed
+        self._rot_gains = (None, None)  # the last rotational stiffness and damping written
         self._jac = np.zeros((6, m.nv))
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         dof = robot.dof_adr
@@ -434,6 +440,7 @@ class NativeImpedanceController:
         m.actuator_biasprm[self.all_ids] = 0.0
         d.ctrl[self.all_ids] = 0.0
         d.act[self.k_act] = 0.0
+        self._gains = self._rot_gains = (None, None)  # the next set_target writes every gain again
 
     def set_target(self, x_d, R_d, K, D, K_rot_scale: float = 1.0, velocity=None) -> None:
         """Configure the steps up to the next tick: attractor ``x_d`` (3,) moving on with
@@ -450,6 +457,11 @@ class NativeImpedanceController:
             _sym_eig3(K, self._w_K, self._vec_K, self._quat_K)
             _sym_eig3(D, self._w_D, self._vec_D, self._quat_D)
             self._gains = gains
+            # force = gain act + b0 + b1 length + b2 velocity, per actuator (rows k0-2 d0-2 r0-2
+            # n0-1): the translational rows' gains and springs change with K and D only
+            np.negative(self._w_K, out=self._bias_k)
+            np.negative(self._w_D, out=self._bias_d)
+            self._gainprm[self._k, 0] = self._w_K
         self._mocap_pos[self.mocap] = x_d
         quats = self._quats
         if R_d is None:
@@ -467,20 +479,20 @@ class NativeImpedanceController:
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, r.site_id)
         jac = self._jac_arm if self._jac_arm is not None else self._jac[:, r.dof_adr]
         _, sv, Vt, _ = _gesdd(jac, compute_uv=1, full_matrices=1)
-        sqrt_lam = self._sqrt_lam  # (rank,) ascending; the last (J's null vector) stays 1
+        sqrt_lam = self._sqrt_lam  # (rank, 1) ascending; the last (J's null vector) stays 1
         for k, s in enumerate(sv[7 - NULL_RANK :].tolist()):  # the scalars numpy would compute, without its calls
-            sqrt_lam[k] = math.sqrt(1e-6 / (s * s + 1e-6))
-        coef = Vt[7 - NULL_RANK :].T * sqrt_lam  # (7, rank)
-        wrap = self._wrap_prm
-        for k, a in enumerate(self._wrap_starts):
-            wrap[a : a + 7] = coef[:, k]
-        # force = gain act + b0 + b1 length + b2 velocity, per actuator (rows k0-2 d0-2 r0-2 n0-1)
-        np.negative(self._w_K, out=self._bias_k)
-        np.negative(self._w_D, out=self._bias_d)
-        self._bias_r[:] = (-k_rot, -d_rot)
-        self._bias_n[:] = self.K_null * (coef.T @ self.q_null)
+            sqrt_lam[k, 0] = math.sqrt(1e-6 / (s * s + 1e-6))
+        # the tendons' coefficient rows, written in place where their wraps are consecutive
+        coef = np.multiply(Vt[7 - NULL_RANK :], sqrt_lam, out=self._coef)  # (rank, 7)
+        if coef is not self._wrap_rows:
+            wrap = self._wrap_prm
+            for k, a in enumerate(self._wrap_starts):
+                wrap[a : a + 7] = coef[k]
+        if (k_rot, d_rot) != self._rot_gains:  # they change with the stiffness scale only
+            self._bias_r[:] = (-k_rot, -d_rot)
+            self._rot_gains = (k_rot, d_rot)
+        self._bias_n[:] = self.K_null * (coef @ self.q_null)
         self._biasprm[self._all, :3] = self._bias
-        self._gainprm[self._k, 0] = self._w_K
         self._act[self._k_act] = 0.0
         ctrl = self._ctrl
         ctrl[self._k] = 0.0 if velocity is None else np.asarray(velocity, dtype=np.float64) @ self._frame_K
