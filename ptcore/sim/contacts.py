@@ -47,6 +47,7 @@ class ContactSnapshot:
         self._known = None
         self._pair_id = None
         self._rows = None  # the contacts' table rows as Python ints (few contacts)
+        self._pairs = None  # geom as Python ints
         self._table_size = model.ngeom**2 + 1  # of the model's GeomPairs tables
 
     def refresh(self) -> ContactSnapshot:
@@ -57,7 +58,7 @@ class ContactSnapshot:
             return self
         self._key = key
         self.ncon = n = key[1]
-        self._force = self._known = self._pair_id = self._rows = None
+        self._force = self._known = self._pair_id = self._rows = self._pairs = None
         if n:
             con = d.contact
             self.geom = con.geom
@@ -71,6 +72,12 @@ class ContactSnapshot:
             self.dist, self.frame, self.pos = self.dist[:0], self.frame[:0], self.pos[:0]
         return self
 
+    def geom_pairs(self) -> list:
+        """``geom`` as a list of [geom1, geom2] Python ints (made once per instant)."""
+        if self._pairs is None:
+            self._pairs = self.geom.tolist()
+        return self._pairs
+
     def _between_few(self, codes: list, ngeom: int):
         """:meth:`between` on Python ints for a few contacts (numpy's calls cost more there)."""
         rows = self._rows
@@ -79,7 +86,7 @@ class ContactSnapshot:
             last = ngeom * ngeom
             rows = self._rows = [
                 g1 * ngeom + g2 if adr >= 0 else last
-                for (g1, g2), adr in zip(self.geom.tolist(), self.efc_address.tolist(), strict=True)
+                for (g1, g2), adr in zip(self.geom_pairs(), self.efc_address.tolist(), strict=True)
             ]
         idx, forward = [], []
         for i, row in enumerate(rows):

@@ -88,7 +88,7 @@ def touching(contacts: ContactSnapshot, geoms: np.ndarray, other: int) -> set:
     if not contacts.ncon:
         return out
     # a plain loop: a grasp has ~10 contacts, fewer than a numpy pass pays for
-    for (a, b), near in zip(contacts.geom.tolist(), (contacts.dist < 1e-3).tolist(), strict=False):
+    for (a, b), near in zip(contacts.geom_pairs(), (contacts.dist < 1e-3).tolist(), strict=False):
         if near:
             if b == other:
                 if geoms[a]:

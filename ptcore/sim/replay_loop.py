@@ -99,24 +99,30 @@ class PolicyTicks:
         st = self.st
         if self.observe is not None:
             self.observe(t)
-        x_meas = self._tcp_pos.copy()
-        x_ref = st["x_ref"]
+        # 3-vectors on Python floats (numpy costs ~1 us a call on arrays that small)
+        m0, m1, m2 = x_meas = self._tcp_pos.tolist()
         lim = self.reference_limit
-        if lim is None or x_ref is None:
-            x_ref = x_meas.copy()
+        if lim is None or st["x_ref"] is None:
+            r0, r1, r2 = m0, m1, m2
         else:
-            x_ref = x_ref + st["v_cmd"] * (t - st["t_tick"])
-            dev = x_ref - x_meas
-            n_dev = math.sqrt(float(dev @ dev))
+            x0, x1, x2 = st["x_ref"].tolist()
+            v0, v1, v2 = st["v_cmd"].tolist()
+            dt = t - st["t_tick"]
+            r0, r1, r2 = x0 + v0 * dt, x1 + v1 * dt, x2 + v2 * dt
+            d0, d1, d2 = r0 - m0, r1 - m1, r2 - m2
+            n_dev = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if n_dev > lim:
-                x_ref = x_meas + dev * (lim / n_dev)
+                f = lim / n_dev
+                r0, r1, r2 = m0 + d0 * f, m1 + d1 * f, m2 + d2 * f
+        x_ref = np.array((r0, r1, r2))
         mujoco.mju_mat2Quat(self._quat, self._tcp_mat)
         w, qx, qy, qz = self._quat.tolist()
         qcur = [qx, qy, qz, w]  # x, y, z, w
         cmd = self.command(x_ref, st["s"], qcur, st["g"])
         st["x_ref"] = x_ref
         st["v_cmd"] = cmd.velocity
-        st["xd_tick"] = xd = x_ref + cmd.attractor_delta
+        a0, a1, a2 = cmd.attractor_delta
+        st["xd_tick"] = xd = np.array((r0 + a0, r1 + a1, r2 + a2))
         st["t_tick"] = t
         q = cmd.orientation
         if q is not None:
