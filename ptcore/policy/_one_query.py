@@ -1,11 +1,11 @@
 """The policy at one query, the replay's per-tick path: the same numbers as the batched
 :meth:`GPPolicy.predict` (to rounding, ~1e-12 relative) at a fraction of the cost.
 
-Per query: five numpy calls on the labels near the query's phase (the kernel row, written into
-buffers laid out once), one matrix-vector product with every channel's weights, the variance's
-sum and gradient, one affine map to the channels' units; everything on 3-6 numbers then runs on
-Python floats (numpy costs ~1 us a call on arrays that small), and the only arrays made are the
-result's. The 3-6 number sums keep the array form's calls and order of operations.
+Per query, on the labels near the query's phase: the kernel row (three numpy calls into buffers
+laid out once), one matrix-vector product with every channel's weights (in the channels' units),
+one for the variance's sum and gradient, the channels' means added; everything on 3-6 numbers then
+runs on Python floats (numpy costs ~1 us a call on arrays that small), and the only arrays made are
+the result's.
 
 The labels near the phase: the kernel is a product over the four coordinates, so a label more than
 :data:`PHASE_BAND` phase length scales away has a kernel value below 2^-64 whatever its position.
@@ -87,8 +87,8 @@ class _OneQuery:
         self.v_scale_sq_values = tuple(self.v_scale_sq.tolist())
         self.v_scale_sq_sum = float(self.v_scale_sq.sum())
         self.has_label_var = bool(np.any(policy.velocity_var_))
-        # per-query buffers: the kernel row, (K + noise)^-1 k and k times it, the product with A,
-        # the channels in their units
+        # per-query buffers: the kernel row, k times (K + noise)^-1 k, the product with B, the
+        # channels in their units
         self.k = np.empty(n)
         self.kw = np.empty(n)
         self.r = np.empty(c + 4 + n)
